@@ -1,0 +1,11 @@
+//! `invs-runtime node` (not built yet: issue 5).
+
+#[allow(unused_imports)]
+use std::path::Path;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {}
+
+pub fn run(_config: &Path, _args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("`invs-runtime node` is not implemented yet (issue 5)")
+}

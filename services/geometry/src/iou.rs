@@ -1,0 +1,194 @@
+//! Rotated IoU by convex-polygon clipping (Sutherland–Hodgman) on fixed-size arrays, so it never
+//! allocates and is cheap enough for NMS, fusion pruning and AP matching. Computed in f64: the
+//! areas of nearly-identical boxes would otherwise lose their last digits.
+
+use crate::Box3d;
+
+/// Corners of a `l × w` rectangle at (cx, cy) turned by `yaw`, counter-clockwise from front-left.
+pub fn rectangle_corners(cx: f32, cy: f32, l: f32, w: f32, yaw: f32) -> [[f32; 2]; 4] {
+    let (s, c) = yaw.sin_cos();
+    let (hl, hw) = (0.5 * l, 0.5 * w);
+    let local = [[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]];
+    local.map(|[x, y]| [cx + c * x - s * y, cy + s * x + c * y])
+}
+
+fn corners_f64(b: &Box3d) -> [[f64; 2]; 4] {
+    let (s, c) = (b.yaw_rad as f64).sin_cos();
+    let (cx, cy) = (b.center_m.x as f64, b.center_m.y as f64);
+    let (hl, hw) = (0.5 * b.size_m.x as f64, 0.5 * b.size_m.y as f64);
+    [[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]]
+        .map(|[x, y]| [cx + c * x - s * y, cy + s * x + c * y])
+}
+
+/// Shoelace area of a simple polygon (positive when counter-clockwise).
+pub fn polygon_area(p: &[[f64; 2]]) -> f64 {
+    let n = p.len();
+    let mut a = 0.0;
+    for i in 0..n {
+        let j = (i + 1) % n;
+        a += p[i][0] * p[j][1] - p[j][0] * p[i][1];
+    }
+    0.5 * a
+}
+
+/// Area of the intersection of the two boxes' ground-plane rectangles (m²).
+pub fn bev_intersection_area(a: &Box3d, b: &Box3d) -> f64 {
+    // Quick reject on circumscribed circles.
+    let dx = (a.center_m.x - b.center_m.x) as f64;
+    let dy = (a.center_m.y - b.center_m.y) as f64;
+    let ra = 0.5 * ((a.size_m.x as f64).hypot(a.size_m.y as f64));
+    let rb = 0.5 * ((b.size_m.x as f64).hypot(b.size_m.y as f64));
+    if dx * dx + dy * dy >= (ra + rb) * (ra + rb) {
+        return 0.0;
+    }
+    let pa = corners_f64(a);
+    let pb = corners_f64(b);
+    // Clip polygon `pa` by each edge of the convex CCW polygon `pb`.
+    let mut buf = [[0.0f64; 2]; 16];
+    let mut tmp = [[0.0f64; 2]; 16];
+    buf[..4].copy_from_slice(&pa);
+    let mut n = 4usize;
+    for e in 0..4 {
+        let p0 = pb[e];
+        let p1 = pb[(e + 1) % 4];
+        let (ex, ey) = (p1[0] - p0[0], p1[1] - p0[1]);
+        let side = |q: [f64; 2]| ex * (q[1] - p0[1]) - ey * (q[0] - p0[0]);
+        let mut m = 0usize;
+        for i in 0..n {
+            let cur = buf[i];
+            let nxt = buf[(i + 1) % n];
+            let sc = side(cur);
+            let sn = side(nxt);
+            if sc >= 0.0 {
+                tmp[m] = cur;
+                m += 1;
+            }
+            if (sc >= 0.0) != (sn >= 0.0) {
+                let t = sc / (sc - sn);
+                tmp[m] = [
+                    cur[0] + t * (nxt[0] - cur[0]),
+                    cur[1] + t * (nxt[1] - cur[1]),
+                ];
+                m += 1;
+            }
+        }
+        n = m;
+        if n < 3 {
+            return 0.0;
+        }
+        buf[..n].copy_from_slice(&tmp[..n]);
+    }
+    polygon_area(&buf[..n]).max(0.0)
+}
+
+/// Rotated IoU on the ground plane, in [0, 1]. Degenerate boxes give 0.
+pub fn bev_iou(a: &Box3d, b: &Box3d) -> f32 {
+    let area_a = a.size_m.x as f64 * a.size_m.y as f64;
+    let area_b = b.size_m.x as f64 * b.size_m.y as f64;
+    if !(area_a > 0.0 && area_b > 0.0) {
+        return 0.0;
+    }
+    let inter = bev_intersection_area(a, b);
+    let union = area_a + area_b - inter;
+    if union <= 0.0 {
+        0.0
+    } else {
+        (inter / union).clamp(0.0, 1.0) as f32
+    }
+}
+
+/// Rotated 3D IoU (BEV intersection × z overlap over the union volume), in [0, 1].
+pub fn iou_3d(a: &Box3d, b: &Box3d) -> f32 {
+    let va = a.volume_m3() as f64;
+    let vb = b.volume_m3() as f64;
+    if !(va > 0.0 && vb > 0.0) {
+        return 0.0;
+    }
+    let (a0, a1) = a.z_range_m();
+    let (b0, b1) = b.z_range_m();
+    let dz = (a1.min(b1) - a0.max(b0)) as f64;
+    if dz <= 0.0 {
+        return 0.0;
+    }
+    let inter = bev_intersection_area(a, b) * dz;
+    let union = va + vb - inter;
+    if union <= 0.0 {
+        0.0
+    } else {
+        (inter / union).clamp(0.0, 1.0) as f32
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Vec3;
+    use proptest::prelude::*;
+
+    fn bx(x: f32, y: f32, z: f32, l: f32, w: f32, h: f32, yaw: f32) -> Box3d {
+        Box3d::new(Vec3::new(x, y, z), Vec3::new(l, w, h), yaw)
+    }
+
+    #[test]
+    fn known_values() {
+        let a = bx(0.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0);
+        let b = bx(1.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0);
+        assert!((bev_iou(&a, &b) - 1.0 / 3.0).abs() < 1e-6);
+        assert!((iou_3d(&a, &b) - 1.0 / 3.0).abs() < 1e-6);
+        let c = bx(0.0, 0.0, 1.0, 2.0, 2.0, 2.0, 0.0);
+        assert!((iou_3d(&a, &c) - 1.0 / 3.0).abs() < 1e-6);
+        // A square turned by 45° inside itself: intersection is an octagon of area 8(√2−1).
+        let d = bx(0.0, 0.0, 0.0, 2.0, 2.0, 2.0, std::f32::consts::FRAC_PI_4);
+        let inter = 8.0 * (2f64.sqrt() - 1.0);
+        let want = inter / (8.0 - inter);
+        assert!((bev_iou(&a, &d) as f64 - want).abs() < 1e-5);
+    }
+
+    fn arb_box() -> impl Strategy<Value = Box3d> {
+        (
+            -20.0f32..20.0,
+            -20.0f32..20.0,
+            -2.0f32..2.0,
+            0.5f32..8.0,
+            0.5f32..4.0,
+            0.5f32..4.0,
+            -4.0f32..4.0,
+        )
+            .prop_map(|(x, y, z, l, w, h, yaw)| bx(x, y, z, l, w, h, yaw))
+    }
+
+    proptest! {
+        #[test]
+        fn iou_symmetric_bounded(a in arb_box(), b in arb_box()) {
+            let ab = bev_iou(&a, &b);
+            let ba = bev_iou(&b, &a);
+            prop_assert!((0.0..=1.0).contains(&ab));
+            prop_assert!((ab - ba).abs() < 1e-5);
+            let ab3 = iou_3d(&a, &b);
+            prop_assert!((0.0..=1.0).contains(&ab3));
+            prop_assert!((ab3 - iou_3d(&b, &a)).abs() < 1e-5);
+        }
+
+        #[test]
+        fn iou_identity(a in arb_box()) {
+            prop_assert!((bev_iou(&a, &a) - 1.0).abs() < 1e-5);
+            prop_assert!((iou_3d(&a, &a) - 1.0).abs() < 1e-5);
+        }
+
+        #[test]
+        fn iou_rigid_invariant(a in arb_box(), b in arb_box(), tx in -50.0f64..50.0, ty in -50.0f64..50.0, yaw in -3.2f64..3.2) {
+            let p = crate::Pose::new(tx, ty, 0.3, yaw);
+            let (ta, tb) = (p.transform_box(&a), p.transform_box(&b));
+            prop_assert!((bev_iou(&a, &b) - bev_iou(&ta, &tb)).abs() < 1e-4);
+            prop_assert!((iou_3d(&a, &b) - iou_3d(&ta, &tb)).abs() < 1e-4);
+        }
+
+        #[test]
+        fn iou_disjoint_zero(a in arb_box(), dx in 20.0f32..100.0) {
+            let mut b = a;
+            b.center_m.x += dx;
+            prop_assert_eq!(bev_iou(&a, &b), 0.0);
+            prop_assert_eq!(iou_3d(&a, &b), 0.0);
+        }
+    }
+}

@@ -1,0 +1,3 @@
+//! Federated averaging and knowledge distillation (paper Alg. 2 and 3).
+
+pub mod config;

@@ -1,0 +1,3 @@
+//! The vehicle's point-cloud detector Φ(·|w).
+
+pub mod config;

@@ -1,0 +1,3 @@
+//! The crossroad world that stands in for CARLA.
+
+pub mod config;
