@@ -1,3 +1,4 @@
 //! The crossroad world that stands in for CARLA.
 
 pub mod config;
+pub mod truth;
