@@ -220,7 +220,7 @@ mod tests {
         #[test]
         fn round_trip_through_virtual_camera(
             x in -80.0f32..80.0, y in -80.0f32..80.0, z in -3.0f32..3.0,
-            l in 0.5f32..20.0, w in 0.5f32..4.0, h in 0.5f32..5.0, yaw in -3.14f32..3.14,
+            l in 0.5f32..20.0, w in 0.5f32..4.0, h in 0.5f32..5.0, yaw in -PI..PI,
         ) {
             let c = Calib::virtual_camera();
             let b = Box3d::new(Vec3::new(x, y, z), Vec3::new(l, w, h), yaw);
