@@ -1,0 +1,226 @@
+//! Head values → boxes: sigmoid heatmap, 3×3 local maxima among the active cells, top-K,
+//! box from the regression channels, rotated BEV NMS, score threshold.
+
+use crate::targets::{BevGrid, CH_HEATMAP, HEAD_CHANNELS};
+use invs_geometry::{Box3d, Detection, nms_bev_into};
+use std::collections::HashMap;
+
+/// Decode settings (from `[detector]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DecodeParams {
+    pub score_threshold: f32,
+    pub nms_iou: f32,
+    pub top_k: usize,
+    pub max_detections: usize,
+}
+
+impl Default for DecodeParams {
+    fn default() -> Self {
+        Self {
+            score_threshold: 0.1,
+            nms_iou: 0.1,
+            top_k: 128,
+            max_detections: 64,
+        }
+    }
+}
+
+impl DecodeParams {
+    pub fn from_config(c: &crate::config::DetectorConfig) -> Self {
+        Self {
+            score_threshold: c.score_threshold,
+            nms_iou: c.nms_iou,
+            top_k: c.top_k,
+            max_detections: c.max_detections,
+        }
+    }
+}
+
+/// Why head values cannot be decoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum DecodeError {
+    #[error("head has {0} channels, expected {HEAD_CHANNELS}")]
+    Channels(usize),
+    #[error("head values hold {values} floats for {cells} cells")]
+    Length { values: usize, cells: usize },
+}
+
+/// Sizes are clamped to this range (m) so a wild regression cannot produce a degenerate box.
+const MIN_SIZE_M: f32 = 0.05;
+const MAX_SIZE_M: f32 = 30.0;
+
+#[inline]
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// Decodes the box regressed at cell `c` from its 8 regression values.
+pub fn decode_box(grid: &BevGrid, c: [i32; 2], r: &[f32]) -> Box3d {
+    let ctr = grid.cell_center_m(c);
+    let size = |v: f32| v.clamp(MIN_SIZE_M.ln(), MAX_SIZE_M.ln()).exp();
+    Box3d::new(
+        glam::Vec3::new(
+            ctr[0] + r[0] * grid.cell_size_m[0],
+            ctr[1] + r[1] * grid.cell_size_m[1],
+            r[2],
+        ),
+        glam::Vec3::new(size(r[3]), size(r[4]), size(r[5])),
+        r[6].atan2(r[7]),
+    )
+}
+
+/// Reusable decode state: after the first frames, decoding allocates nothing.
+#[derive(Debug, Default)]
+pub struct Decoder {
+    pub params: DecodeParams,
+    candidates: Vec<(f32, u32)>,
+    logit_at: HashMap<(i32, i32), f32>,
+    dets: Vec<Detection>,
+    order: Vec<u32>,
+    keep: Vec<u32>,
+}
+
+impl Decoder {
+    pub fn new(params: DecodeParams) -> Self {
+        Self {
+            params,
+            ..Default::default()
+        }
+    }
+
+    /// Decodes one frame's head into `out` (cleared first), best score first.
+    pub fn decode(
+        &mut self,
+        grid: &BevGrid,
+        cells: &[[i32; 2]],
+        values: &[f32],
+        channels: usize,
+        out: &mut Vec<Detection>,
+    ) -> Result<(), DecodeError> {
+        out.clear();
+        if channels != HEAD_CHANNELS {
+            return Err(DecodeError::Channels(channels));
+        }
+        if values.len() != cells.len() * HEAD_CHANNELS {
+            return Err(DecodeError::Length {
+                values: values.len(),
+                cells: cells.len(),
+            });
+        }
+        let p = self.params;
+        let thr = p.score_threshold.clamp(1e-7, 1.0 - 1e-7);
+        let logit_thr = (thr / (1.0 - thr)).ln();
+        self.candidates.clear();
+        self.logit_at.clear();
+        for (i, c) in cells.iter().enumerate() {
+            let x = values[i * HEAD_CHANNELS + CH_HEATMAP];
+            if x >= logit_thr && x.is_finite() {
+                self.candidates.push((x, i as u32));
+                self.logit_at.insert((c[0], c[1]), x);
+            }
+        }
+        // 3×3 local maxima (the sparse counterpart of CenterNet's max-pool); ties survive.
+        let map = &self.logit_at;
+        self.candidates.retain(|&(x, i)| {
+            let c = cells[i as usize];
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    if (dx, dy) != (0, 0)
+                        && map.get(&(c[0] + dx, c[1] + dy)).is_some_and(|&n| n > x)
+                    {
+                        return false;
+                    }
+                }
+            }
+            true
+        });
+        let by_score = |a: &(f32, u32), b: &(f32, u32)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));
+        if self.candidates.len() > p.top_k {
+            self.candidates.select_nth_unstable_by(p.top_k, by_score);
+            self.candidates.truncate(p.top_k);
+        }
+        self.candidates.sort_unstable_by(by_score);
+        self.dets.clear();
+        for &(x, i) in &self.candidates {
+            let base = i as usize * HEAD_CHANNELS;
+            let bbox = decode_box(grid, cells[i as usize], &values[base + 1..base + HEAD_CHANNELS]);
+            if bbox.validate(MAX_SIZE_M, 1e4).is_err() {
+                continue;
+            }
+            let score = sigmoid(x).clamp(1e-6, 1.0 - 1e-6);
+            self.dets.push(Detection::new(bbox, score));
+        }
+        nms_bev_into(
+            &self.dets,
+            p.nms_iou,
+            p.max_detections,
+            &mut self.order,
+            &mut self.keep,
+        );
+        out.extend(self.keep.iter().map(|&k| self.dets[k as usize]));
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::targets::encode_box;
+    use glam::Vec3;
+
+    fn grid() -> BevGrid {
+        BevGrid {
+            cell_size_m: [0.8, 0.8],
+            origin_m: [0.0, -40.0],
+        }
+    }
+
+    /// Hand-made head: two cars, each with a peak and a weaker neighbour, plus background.
+    #[test]
+    fn decodes_hand_made_head_values() {
+        let g = grid();
+        let car_a = Box3d::new(Vec3::new(10.3, 2.1, -0.9), Vec3::new(4.2, 1.8, 1.5), 0.4);
+        let car_b = Box3d::new(Vec3::new(25.0, -6.0, -1.0), Vec3::new(4.6, 1.9, 1.6), -2.0);
+        let cells: Vec<[i32; 2]> = vec![[12, 52], [13, 52], [31, 42], [31, 43], [60, 10]];
+        let mut values = vec![0.0f32; cells.len() * 9];
+        let logits = [2.0, 0.5, 1.0, -0.5, -4.0];
+        for (i, c) in cells.iter().enumerate() {
+            values[i * 9] = logits[i];
+            let b = if i < 2 { car_a } else { car_b };
+            values[i * 9 + 1..i * 9 + 9].copy_from_slice(&encode_box(&g, *c, &b));
+        }
+        let mut dec = Decoder::new(DecodeParams {
+            score_threshold: 0.3,
+            ..Default::default()
+        });
+        let mut out = Vec::new();
+        dec.decode(&g, &cells, &values, 9, &mut out).unwrap();
+        assert_eq!(out.len(), 2, "{out:?}");
+        assert!((out[0].score - sigmoid(2.0)).abs() < 1e-6);
+        assert!((out[1].score - sigmoid(1.0)).abs() < 1e-6);
+        for (d, want) in out.iter().zip([car_a, car_b]) {
+            assert!((d.bbox.center_m - want.center_m).abs().max_element() < 1e-4);
+            assert!((d.bbox.size_m - want.size_m).abs().max_element() < 1e-4);
+            assert!((d.bbox.yaw_rad - want.yaw_rad).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn nms_drops_overlapping_non_neighbours_and_threshold_drops_weak() {
+        let g = grid();
+        let car = Box3d::new(Vec3::new(10.0, 0.0, -1.0), Vec3::new(4.0, 1.8, 1.5), 0.0);
+        // Cells two apart (not 3×3 neighbours) regress the same box: NMS keeps one.
+        let cells: Vec<[i32; 2]> = vec![[11, 50], [13, 50], [40, 50]];
+        let mut values = vec![0.0f32; 27];
+        for (i, c) in cells.iter().enumerate() {
+            values[i * 9] = [3.0, 2.5, -3.0][i];
+            values[i * 9 + 1..i * 9 + 9].copy_from_slice(&encode_box(&g, *c, &car));
+        }
+        let mut dec = Decoder::new(DecodeParams::default());
+        let mut out = Vec::new();
+        dec.decode(&g, &cells, &values, 9, &mut out).unwrap();
+        assert_eq!(out.len(), 1);
+        assert!((out[0].score - sigmoid(3.0)).abs() < 1e-6);
+        assert!(dec.decode(&g, &cells, &values[..20], 9, &mut out).is_err());
+    }
+}

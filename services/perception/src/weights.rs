@@ -1,0 +1,390 @@
+//! Detector weights in safetensors: one F32 tensor per network parameter (the parameter's name
+//! and shape, little-endian, row-major), plus metadata (`format`, `version`, `network_config` as
+//! JSON). Training checkpoints add the AdamW moments as `optim.m.<name>` / `optim.v.<name>` and a
+//! `train_state` JSON entry. See `docs/weights.md`.
+
+use crate::optim::TrainableParam;
+use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// Value of the `format` metadata entry.
+pub const FORMAT: &str = "invs-detector";
+/// Value of the `version` metadata entry; bump on any incompatible layout change.
+pub const VERSION: &str = "1";
+/// Prefix of optimiser-state tensors in checkpoints (ignored when loading weights only).
+pub const OPTIM_PREFIX: &str = "optim.";
+
+#[derive(Debug, thiserror::Error)]
+pub enum WeightsError {
+    #[error("cannot access weights file {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("weights file {path} is truncated: {detail}")]
+    Truncated { path: PathBuf, detail: String },
+    #[error("weights file {path} is not a valid safetensors file: {detail}")]
+    Corrupt { path: PathBuf, detail: String },
+    #[error("weights file {path} lacks tensor `{name}`")]
+    MissingTensor { path: PathBuf, name: String },
+    #[error("weights file {path}: tensor `{name}` has shape {found:?}, the network expects {expected:?}")]
+    ShapeMismatch {
+        path: PathBuf,
+        name: String,
+        expected: Vec<usize>,
+        found: Vec<usize>,
+    },
+    #[error("weights file {path}: tensor `{name}` has dtype {found}, expected F32")]
+    Dtype {
+        path: PathBuf,
+        name: String,
+        found: String,
+    },
+    #[error("weights file {path} holds tensor `{name}`, which this network does not have")]
+    UnexpectedTensor { path: PathBuf, name: String },
+    #[error("weights file {path}: metadata `{key}`: {detail}")]
+    Metadata {
+        path: PathBuf,
+        key: String,
+        detail: String,
+    },
+}
+
+/// A parsed weights file: tensors (shape, values) by name and the metadata.
+#[derive(Debug, Clone)]
+pub struct WeightsFile {
+    pub path: PathBuf,
+    pub metadata: HashMap<String, String>,
+    pub tensors: HashMap<String, (Vec<usize>, Vec<f32>)>,
+}
+
+impl WeightsFile {
+    pub fn read(path: &Path) -> Result<Self, WeightsError> {
+        let bytes = std::fs::read(path).map_err(|source| WeightsError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_bytes(&bytes, path)
+    }
+
+    /// Parses safetensors bytes; `path` is only used in messages.
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, WeightsError> {
+        let p = || path.to_path_buf();
+        if bytes.len() < 8 {
+            return Err(WeightsError::Truncated {
+                path: p(),
+                detail: format!("{} bytes, the header length alone needs 8", bytes.len()),
+            });
+        }
+        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap_or([0; 8]));
+        if n > (bytes.len() - 8) as u64 {
+            return Err(WeightsError::Truncated {
+                path: p(),
+                detail: format!(
+                    "the header says {n} bytes but only {} follow",
+                    bytes.len() - 8
+                ),
+            });
+        }
+        // The header's largest data offset tells how long the file must be; checking it here
+        // turns safetensors' generic "incomplete buffer" into a message about truncation.
+        let header = &bytes[8..8 + n as usize];
+        let json: serde_json::Value =
+            serde_json::from_slice(header).map_err(|e| WeightsError::Corrupt {
+                path: p(),
+                detail: format!("header is not JSON: {e}"),
+            })?;
+        let data_len = json
+            .as_object()
+            .map(|o| {
+                o.iter()
+                    .filter(|(k, _)| k.as_str() != "__metadata__")
+                    .filter_map(|(_, v)| v.get("data_offsets")?.get(1)?.as_u64())
+                    .max()
+                    .unwrap_or(0)
+            })
+            .unwrap_or(0);
+        let have = (bytes.len() - 8 - n as usize) as u64;
+        if data_len > have {
+            return Err(WeightsError::Truncated {
+                path: p(),
+                detail: format!("tensor data needs {data_len} bytes but only {have} are present"),
+            });
+        }
+        let corrupt = |e: safetensors::SafeTensorError| WeightsError::Corrupt {
+            path: p(),
+            detail: e.to_string(),
+        };
+        let (_, meta) = SafeTensors::read_metadata(bytes).map_err(corrupt)?;
+        let st = SafeTensors::deserialize(bytes).map_err(corrupt)?;
+        let mut tensors = HashMap::new();
+        for (name, view) in st.iter() {
+            if view.dtype() != Dtype::F32 {
+                return Err(WeightsError::Dtype {
+                    path: p(),
+                    name: name.to_string(),
+                    found: format!("{:?}", view.dtype()),
+                });
+            }
+            let values: Vec<f32> = view
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            tensors.insert(name.to_string(), (view.shape().to_vec(), values));
+        }
+        Ok(Self {
+            path: path.to_path_buf(),
+            metadata: meta.metadata().clone().unwrap_or_default(),
+            tensors,
+        })
+    }
+
+    /// Checks `format` and `version` and returns a metadata entry.
+    pub fn meta(&self, key: &str) -> Result<&str, WeightsError> {
+        self.metadata
+            .get(key)
+            .map(String::as_str)
+            .ok_or_else(|| WeightsError::Metadata {
+                path: self.path.clone(),
+                key: key.to_string(),
+                detail: "missing".into(),
+            })
+    }
+
+    /// Fails unless the file is this crate's format at this version.
+    pub fn check_format(&self) -> Result<(), WeightsError> {
+        let bad = |key: &str, detail: String| WeightsError::Metadata {
+            path: self.path.clone(),
+            key: key.into(),
+            detail,
+        };
+        let f = self.meta("format")?;
+        if f != FORMAT {
+            return Err(bad("format", format!("is `{f}`, expected `{FORMAT}`")));
+        }
+        let v = self.meta("version")?;
+        if v != VERSION {
+            return Err(bad("version", format!("is `{v}`, this build reads `{VERSION}`")));
+        }
+        Ok(())
+    }
+
+    /// Copies every parameter's tensor into `params`; fails naming the first missing tensor,
+    /// wrong shape, or extra (non-optimiser) tensor.
+    pub fn load_into<P: TrainableParam>(&self, params: &mut [P]) -> Result<(), WeightsError> {
+        for prm in params.iter() {
+            let (shape, _) = self.expect(prm.name(), prm.shape())?;
+            debug_assert_eq!(shape, prm.shape());
+        }
+        let known: std::collections::HashSet<&str> = params.iter().map(|p| p.name()).collect();
+        let mut extra: Vec<&String> = self
+            .tensors
+            .keys()
+            .filter(|k| !k.starts_with(OPTIM_PREFIX) && !known.contains(k.as_str()))
+            .collect();
+        extra.sort();
+        if let Some(name) = extra.first() {
+            return Err(WeightsError::UnexpectedTensor {
+                path: self.path.clone(),
+                name: (*name).clone(),
+            });
+        }
+        for prm in params.iter_mut() {
+            let (_, values) = &self.tensors[prm.name()];
+            prm.value_and_grad().0.copy_from_slice(values);
+        }
+        Ok(())
+    }
+
+    /// The tensor `name`, which must have `shape`.
+    pub fn expect(&self, name: &str, shape: &[usize]) -> Result<(&[usize], &[f32]), WeightsError> {
+        let (s, v) = self
+            .tensors
+            .get(name)
+            .ok_or_else(|| WeightsError::MissingTensor {
+                path: self.path.clone(),
+                name: name.to_string(),
+            })?;
+        if s.as_slice() != shape {
+            return Err(WeightsError::ShapeMismatch {
+                path: self.path.clone(),
+                name: name.to_string(),
+                expected: shape.to_vec(),
+                found: s.clone(),
+            });
+        }
+        Ok((s, v))
+    }
+}
+
+/// A tensor to write.
+#[derive(Debug, Clone, Copy)]
+pub struct TensorRef<'a> {
+    pub name: &'a str,
+    pub shape: &'a [usize],
+    pub data: &'a [f32],
+}
+
+/// Serialises tensors and metadata to safetensors bytes.
+pub fn to_bytes(
+    tensors: &[TensorRef<'_>],
+    metadata: HashMap<String, String>,
+) -> Result<Vec<u8>, safetensors::SafeTensorError> {
+    let raw: Vec<Vec<u8>> = tensors
+        .iter()
+        .map(|t| t.data.iter().flat_map(|v| v.to_le_bytes()).collect())
+        .collect();
+    let mut views = Vec::with_capacity(tensors.len());
+    for (t, bytes) in tensors.iter().zip(&raw) {
+        views.push((t.name, TensorView::new(Dtype::F32, t.shape.to_vec(), bytes)?));
+    }
+    safetensors::serialize(views, Some(metadata))
+}
+
+/// Metadata of a weights file for a network with config JSON `network_config`.
+pub fn base_metadata(network_config_json: String) -> HashMap<String, String> {
+    HashMap::from([
+        ("format".to_string(), FORMAT.to_string()),
+        ("version".to_string(), VERSION.to_string()),
+        ("network_config".to_string(), network_config_json),
+    ])
+}
+
+/// Writes `params` (plus `extra` tensors) atomically: to `path.tmp`, then renamed.
+pub fn save<P: TrainableParam>(
+    path: &Path,
+    params: &[P],
+    extra: &[TensorRef<'_>],
+    metadata: HashMap<String, String>,
+) -> Result<(), WeightsError> {
+    let mut all: Vec<TensorRef<'_>> = params
+        .iter()
+        .map(|p| TensorRef {
+            name: p.name(),
+            shape: p.shape(),
+            data: p.value(),
+        })
+        .collect();
+    all.extend_from_slice(extra);
+    let bytes = to_bytes(&all, metadata).map_err(|e| WeightsError::Corrupt {
+        path: path.to_path_buf(),
+        detail: format!("cannot serialise: {e}"),
+    })?;
+    let io = |source| WeightsError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io)?;
+    }
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    std::fs::write(&tmp, &bytes).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::optim::tests::T;
+
+    fn params() -> Vec<T> {
+        vec![
+            T {
+                name: "conv1.weight".into(),
+                shape: vec![27, 4, 16],
+                data: (0..27 * 4 * 16).map(|i| i as f32 * 0.01 - 3.0).collect(),
+                grad: vec![0.0; 27 * 4 * 16],
+            },
+            T {
+                name: "conv1.bias".into(),
+                shape: vec![16],
+                data: (0..16).map(|i| -(i as f32)).collect(),
+                grad: vec![0.0; 16],
+            },
+        ]
+    }
+
+    fn tmp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("invs-weights-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d.join(name)
+    }
+
+    #[test]
+    fn round_trip_preserves_values_shapes_and_metadata() {
+        let p = tmp("rt.safetensors");
+        let ps = params();
+        save(&p, &ps, &[], base_metadata("{\"a\":1}".into())).unwrap();
+        let f = WeightsFile::read(&p).unwrap();
+        f.check_format().unwrap();
+        assert_eq!(f.meta("network_config").unwrap(), "{\"a\":1}");
+        let mut back = params();
+        for b in &mut back {
+            b.data.fill(0.0);
+        }
+        f.load_into(&mut back).unwrap();
+        for (a, b) in ps.iter().zip(&back) {
+            assert_eq!(a.data, b.data);
+        }
+        // Layout: the raw bytes of the bias are its f32 values, little-endian.
+        let bytes = std::fs::read(&p).unwrap();
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let v = st.tensor("conv1.bias").unwrap();
+        assert_eq!(&v.data()[4..8], &(-1.0f32).to_le_bytes());
+    }
+
+    #[test]
+    fn bad_files_fail_naming_the_problem() {
+        let p = tmp("bad.safetensors");
+        let ps = params();
+        save(&p, &ps, &[], base_metadata("{}".into())).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+
+        let e = WeightsFile::from_bytes(&bytes[..bytes.len() - 10], &p).unwrap_err();
+        assert!(matches!(e, WeightsError::Truncated { .. }), "{e}");
+        assert!(e.to_string().contains("truncated") && e.to_string().contains("bad.safetensors"));
+        let e = WeightsFile::from_bytes(&bytes[..20], &p).unwrap_err();
+        assert!(e.to_string().contains("truncated"), "{e}");
+        let e = WeightsFile::from_bytes(&bytes[..3], &p).unwrap_err();
+        assert!(e.to_string().contains("truncated"), "{e}");
+        let e = WeightsFile::from_bytes(b"\x04\0\0\0\0\0\0\0oops", &p).unwrap_err();
+        assert!(matches!(e, WeightsError::Corrupt { .. }), "{e}");
+
+        // Missing tensor.
+        save(&p, &ps[..1], &[], base_metadata("{}".into())).unwrap();
+        let e = WeightsFile::read(&p).unwrap().load_into(&mut params()).unwrap_err();
+        assert!(e.to_string().contains("lacks tensor `conv1.bias`"), "{e}");
+
+        // Wrong shape.
+        let mut wrong = params();
+        wrong[1].shape = vec![4, 4];
+        save(&p, &wrong, &[], base_metadata("{}".into())).unwrap();
+        let e = WeightsFile::read(&p).unwrap().load_into(&mut params()).unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("`conv1.bias`") && msg.contains("[4, 4]") && msg.contains("[16]"), "{msg}");
+
+        // Extra tensor.
+        let mut more = params();
+        more.push(T {
+            name: "head.extra".into(),
+            shape: vec![1],
+            data: vec![0.0],
+            grad: vec![0.0],
+        });
+        save(&p, &more, &[], base_metadata("{}".into())).unwrap();
+        let e = WeightsFile::read(&p).unwrap().load_into(&mut params()).unwrap_err();
+        assert!(e.to_string().contains("head.extra"), "{e}");
+
+        // Wrong version / missing file.
+        let mut md = base_metadata("{}".into());
+        md.insert("version".into(), "99".into());
+        save(&p, &ps, &[], md).unwrap();
+        let e = WeightsFile::read(&p).unwrap().check_format().unwrap_err();
+        assert!(e.to_string().contains("version"), "{e}");
+        let e = WeightsFile::read(Path::new("/nonexistent/x.safetensors")).unwrap_err();
+        assert!(e.to_string().contains("/nonexistent/x.safetensors"), "{e}");
+    }
+}
