@@ -1,17 +1,358 @@
-//! `[learning]` section.
+//! `[learning]` section: federated rounds, aggregation, update validation, knowledge
+//! distillation and the training-data schedule (DESIGN.md §7, paper Alg. 2 and 3).
 
-use invs_config::{FieldError, Validate};
+use invs_config::{FieldError, Validate, check_positive, check_range, join};
 use serde::{Deserialize, Serialize};
 
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+/// How the edge combines the accepted uploads of a round.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AggregatorKind {
+    /// g = Σ n_k w_k / Σ n_k (the paper's FedAvg; equal n_k give the plain mean).
+    #[default]
+    Fedavg,
+    /// Coordinate-wise median (unweighted; robust to < K/2 bad clients).
+    Median,
+    /// Coordinate-wise mean after dropping the `trim_fraction` lowest and highest values.
+    TrimmedMean,
+}
+
+/// Which labels the vehicles train on during the FL phase.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KdMode {
+    /// Teacher-student ("perfect FL"): labels from a teacher that knows the truth.
+    Perfect,
+    /// Ensemble distillation: global-map boxes brought back into each vehicle's frame.
+    #[default]
+    Edfl,
+}
+
+/// Which truth objects the perfect-FL teacher labels for vehicle k.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TeacherScope {
+    /// Objects with ≥ `teacher_min_points` points in vehicle k's own cloud.
+    #[default]
+    Own,
+    /// Objects with ≥ `teacher_min_points` points in the cloud of any intelligent vehicle.
+    Fleet,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LearningConfig {
     /// Run the FL/KD phases live inside the runtime.
     pub enabled: bool,
+    /// FL rounds, I_max in the paper.
+    pub rounds: u32,
+    /// Local epochs per round, E in the paper.
+    pub local_epochs: u32,
+    pub aggregator: AggregatorKind,
+    /// `trimmed_mean`: fraction of clients dropped at each end per coordinate, in [0, 0.5).
+    pub trim_fraction: f32,
+    /// FedProx proximal weight μ; 0 disables the term (plain FedAvg local training).
+    pub fedprox_mu: f32,
+    /// A round with fewer accepted uploads keeps the previous global model.
+    pub min_clients: u32,
+    /// The edge closes a round this long after it opened, with whatever arrived.
+    pub round_timeout_s: f64,
+    /// When false, any rejected or missing upload makes the round keep the previous model
+    /// (Flower's `accept_failures = False`).
+    pub accept_failures: bool,
+    /// Reject an upload whose ‖w_k − g‖₂ exceeds this.
+    pub max_update_norm: f32,
+    /// Also reject an upload whose norm exceeds this multiple of the round's median update
+    /// norm; 0 disables the relative check.
+    pub max_update_norm_ratio: f32,
+    pub kd_mode: KdMode,
+    pub teacher_scope: TeacherScope,
+    /// Perfect FL: a truth object is a label when it has at least this many points.
+    pub teacher_min_points: u32,
+    /// EDFL: a global-map box is a label when vehicle k's cloud has MORE than this many points
+    /// inside the box grown by `kd_margin_m` (reference code: > 5).
+    pub kd_min_points: u32,
+    /// EDFL: growth of the box on every side for the point count (m).
+    pub kd_margin_m: f32,
+    /// Vehicle k's detection region, x range in its own frame (m), inclusive.
+    pub kd_region_x_m: [f32; 2],
+    /// Vehicle k's detection region, y range in its own frame (m), inclusive.
+    pub kd_region_y_m: [f32; 2],
+    /// A vehicle is a student for a frame when some local box differs from its fused box by
+    /// more than this in L2 over (x, y, z, l, w, h).
+    pub student_l2_threshold: f32,
+    /// EDFL: a vehicle trains only on the frames where it is a student (paper Alg. 3).
+    pub students_only: bool,
+    /// Vehicles keep every n-th frame for training…
+    pub train_every_nth_frame: u32,
+    /// …of the frames before this one (the rest of the scenario is the test phase).
+    pub train_frames_end: u32,
+    /// Learning rate of the first round's local training.
+    pub lr: f32,
+    /// Learning rate of the last round; rounds in between interpolate geometrically.
+    pub lr_final: f32,
+    pub seed: u64,
+}
+
+impl Default for LearningConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            rounds: 5,
+            local_epochs: 2,
+            aggregator: AggregatorKind::Fedavg,
+            trim_fraction: 0.2,
+            fedprox_mu: 0.0,
+            min_clients: 3,
+            round_timeout_s: 60.0,
+            accept_failures: true,
+            max_update_norm: 100.0,
+            max_update_norm_ratio: 4.0,
+            kd_mode: KdMode::Edfl,
+            teacher_scope: TeacherScope::Own,
+            teacher_min_points: 5,
+            kd_min_points: 5,
+            kd_margin_m: 0.2,
+            kd_region_x_m: [0.0, 80.0],
+            kd_region_y_m: [-40.0, 40.0],
+            student_l2_threshold: 0.5,
+            students_only: true,
+            train_every_nth_frame: 3,
+            train_frames_end: 510,
+            lr: 1e-4,
+            lr_final: 1e-6,
+            seed: 7,
+        }
+    }
+}
+
+impl LearningConfig {
+    /// Whether frame `frame` is kept for training (every n-th frame before `train_frames_end`).
+    pub fn is_training_frame(&self, frame: u32) -> bool {
+        frame < self.train_frames_end && frame % self.train_every_nth_frame.max(1) == 0
+    }
+
+    /// Learning rate for 0-based `round`: `lr` at round 0, `lr_final` at the last round,
+    /// geometric in between.
+    pub fn lr_for_round(&self, round: u32) -> f32 {
+        if self.rounds <= 1 {
+            return self.lr;
+        }
+        let t = (round.min(self.rounds - 1)) as f64 / (self.rounds - 1) as f64;
+        let (a, b) = (self.lr as f64, self.lr_final as f64);
+        (a * (b / a).powf(t)) as f32
+    }
+
+    /// The aggregation rule with its parameter.
+    pub fn aggregator(&self) -> crate::Aggregator {
+        match self.aggregator {
+            AggregatorKind::Fedavg => crate::Aggregator::FedAvg,
+            AggregatorKind::Median => crate::Aggregator::Median,
+            AggregatorKind::TrimmedMean => crate::Aggregator::TrimmedMean {
+                trim_fraction: self.trim_fraction,
+            },
+        }
+    }
+
+    /// The update-validation bounds.
+    pub fn validation(&self) -> crate::ValidationConfig {
+        crate::ValidationConfig {
+            max_update_norm: self.max_update_norm,
+            max_update_norm_ratio: self.max_update_norm_ratio,
+        }
+    }
+
+    /// The round policy (minimum clients, failures).
+    pub fn round_policy(&self) -> crate::RoundPolicy {
+        crate::RoundPolicy {
+            min_clients: self.min_clients as usize,
+            accept_failures: self.accept_failures,
+            round_timeout: std::time::Duration::from_secs_f64(self.round_timeout_s),
+        }
+    }
+
+    /// The EDFL label parameters.
+    pub fn edfl(&self) -> crate::EdflParams {
+        crate::EdflParams {
+            min_points: self.kd_min_points,
+            margin_m: self.kd_margin_m,
+            region: self.region(),
+        }
+    }
+
+    /// The perfect-FL teacher parameters.
+    pub fn teacher(&self) -> crate::TeacherParams {
+        crate::TeacherParams {
+            scope: self.teacher_scope,
+            min_points: self.teacher_min_points,
+            region: self.region(),
+        }
+    }
+
+    pub fn region(&self) -> crate::DetectionRegion {
+        crate::DetectionRegion {
+            x_m: self.kd_region_x_m,
+            y_m: self.kd_region_y_m,
+        }
+    }
+}
+
+fn check_interval(s: &str, field: &str, v: [f32; 2], lo: f32, hi: f32) -> Result<(), FieldError> {
+    check_range(s, field, v[0], lo, hi)?;
+    check_range(s, field, v[1], lo, hi)?;
+    if v[0] >= v[1] {
+        return Err(FieldError::new(
+            join(s, field),
+            format!("[{}, {}] must be an increasing interval", v[0], v[1]),
+        ));
+    }
+    Ok(())
 }
 
 impl Validate for LearningConfig {
-    fn validate(&self, _s: &str) -> Result<(), FieldError> {
+    fn validate(&self, s: &str) -> Result<(), FieldError> {
+        check_range(s, "rounds", self.rounds, 1, 10_000)?;
+        check_range(s, "local_epochs", self.local_epochs, 1, 10_000)?;
+        // < 0.5 so at least one value per coordinate survives the trim.
+        check_range(s, "trim_fraction", self.trim_fraction, 0.0, 0.499)?;
+        check_range(s, "fedprox_mu", self.fedprox_mu, 0.0, 1e6)?;
+        check_range(s, "min_clients", self.min_clients, 1, 100_000)?;
+        check_positive(s, "round_timeout_s", self.round_timeout_s)?;
+        check_range(s, "round_timeout_s", self.round_timeout_s, 1e-3, 86_400.0)?;
+        check_positive(s, "max_update_norm", self.max_update_norm as f64)?;
+        if self.max_update_norm_ratio != 0.0 {
+            check_range(
+                s,
+                "max_update_norm_ratio",
+                self.max_update_norm_ratio,
+                1.0,
+                1e9,
+            )?;
+        }
+        check_range(
+            s,
+            "teacher_min_points",
+            self.teacher_min_points,
+            0,
+            1_000_000,
+        )?;
+        check_range(s, "kd_min_points", self.kd_min_points, 0, 1_000_000)?;
+        check_range(s, "kd_margin_m", self.kd_margin_m, 0.0, 10.0)?;
+        check_interval(s, "kd_region_x_m", self.kd_region_x_m, -1000.0, 1000.0)?;
+        check_interval(s, "kd_region_y_m", self.kd_region_y_m, -1000.0, 1000.0)?;
+        check_range(
+            s,
+            "student_l2_threshold",
+            self.student_l2_threshold,
+            0.0,
+            1e3,
+        )?;
+        check_range(
+            s,
+            "train_every_nth_frame",
+            self.train_every_nth_frame,
+            1,
+            1_000_000,
+        )?;
+        check_range(s, "train_frames_end", self.train_frames_end, 1, u32::MAX)?;
+        check_range(s, "lr", self.lr, 1e-12, 10.0)?;
+        check_range(s, "lr_final", self.lr_final, 1e-12, self.lr)?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate() {
+        assert!(LearningConfig::default().validate("learning").is_ok());
+    }
+
+    #[test]
+    fn bad_values_name_the_field() {
+        let cases: Vec<(&str, Box<dyn Fn(&mut LearningConfig)>)> = vec![
+            ("learning.rounds", Box::new(|c| c.rounds = 0)),
+            ("learning.local_epochs", Box::new(|c| c.local_epochs = 0)),
+            (
+                "learning.trim_fraction",
+                Box::new(|c| c.trim_fraction = 0.5),
+            ),
+            ("learning.fedprox_mu", Box::new(|c| c.fedprox_mu = -1.0)),
+            ("learning.min_clients", Box::new(|c| c.min_clients = 0)),
+            (
+                "learning.round_timeout_s",
+                Box::new(|c| c.round_timeout_s = f64::NAN),
+            ),
+            (
+                "learning.max_update_norm",
+                Box::new(|c| c.max_update_norm = 0.0),
+            ),
+            (
+                "learning.max_update_norm_ratio",
+                Box::new(|c| c.max_update_norm_ratio = 0.5),
+            ),
+            ("learning.kd_margin_m", Box::new(|c| c.kd_margin_m = -0.1)),
+            (
+                "learning.kd_region_x_m",
+                Box::new(|c| c.kd_region_x_m = [80.0, 0.0]),
+            ),
+            (
+                "learning.kd_region_y_m",
+                Box::new(|c| c.kd_region_y_m = [f32::NAN, 1.0]),
+            ),
+            (
+                "learning.student_l2_threshold",
+                Box::new(|c| c.student_l2_threshold = -1.0),
+            ),
+            (
+                "learning.train_every_nth_frame",
+                Box::new(|c| c.train_every_nth_frame = 0),
+            ),
+            (
+                "learning.train_frames_end",
+                Box::new(|c| c.train_frames_end = 0),
+            ),
+            ("learning.lr", Box::new(|c| c.lr = 0.0)),
+            ("learning.lr_final", Box::new(|c| c.lr_final = 1.0)),
+        ];
+        for (path, mutate) in cases {
+            let mut c = LearningConfig::default();
+            mutate(&mut c);
+            let e = c.validate("learning").unwrap_err();
+            assert_eq!(e.path, path, "{e}");
+        }
+    }
+
+    #[test]
+    fn toml_round_trip_and_unknown_keys() {
+        let c: LearningConfig = toml::from_str(
+            "enabled = true\naggregator = \"trimmed_mean\"\nkd_mode = \"perfect\"\n\
+             teacher_scope = \"fleet\"\nkd_region_x_m = [0.0, 70.4]\n",
+        )
+        .unwrap();
+        assert!(c.enabled);
+        assert_eq!(c.aggregator, AggregatorKind::TrimmedMean);
+        assert_eq!(c.kd_mode, KdMode::Perfect);
+        assert_eq!(c.teacher_scope, TeacherScope::Fleet);
+        assert_eq!(c.kd_region_x_m, [0.0, 70.4]);
+        assert_eq!(c.rounds, 5);
+        let e = toml::from_str::<LearningConfig>("round = 3\n").unwrap_err();
+        assert!(e.to_string().contains("round"), "{e}");
+        let e = toml::from_str::<LearningConfig>("aggregator = \"krum\"\n").unwrap_err();
+        assert!(e.to_string().contains("krum"), "{e}");
+    }
+
+    #[test]
+    fn schedule_and_lr() {
+        let c = LearningConfig::default();
+        let frames: Vec<u32> = (0..1010).filter(|&f| c.is_training_frame(f)).collect();
+        assert_eq!(frames.len(), 170);
+        assert_eq!(frames[0], 0);
+        assert_eq!(*frames.last().unwrap(), 507);
+        assert!((c.lr_for_round(0) - 1e-4).abs() < 1e-10);
+        assert!((c.lr_for_round(4) - 1e-6).abs() < 1e-11);
+        assert!((c.lr_for_round(2) - 1e-5).abs() < 1e-10);
     }
 }

@@ -1,3 +1,35 @@
-//! Federated averaging and knowledge distillation (paper Alg. 2 and 3).
+//! Federated averaging and knowledge distillation (paper Alg. 2 and 3, DESIGN.md §7).
+//!
+//! - [`model`]: the model as FL sees it — a flat `f32` vector plus a [`Manifest`] of tensor
+//!   names and shapes; conversions from/to per-tensor buffers (e.g. the detector's parameters).
+//! - [`aggregate`]: FedAvg weighted by sample counts, coordinate median, trimmed mean, the
+//!   FedProx proximal gradient, and per-upload validation with typed [`RejectReason`]s.
+//! - [`round`]: [`FlServer`], the edge's round protocol (minimum clients, timeout,
+//!   `accept_failures`, deterministic client order, round stats).
+//! - [`wire`]: the byte format of uploads and of the global-model broadcast.
+//! - [`kd`]: perfect-FL (teacher) and EDFL (ensemble) labels.
+//! - [`student`]: the student-set rule.
+//!
+//! A pure library: no transport, no clock, no iceoryx2.
 
+pub mod aggregate;
 pub mod config;
+pub mod kd;
+pub mod model;
+pub mod round;
+pub mod student;
+pub mod wire;
+
+pub use aggregate::{
+    AggregateError, Aggregator, RejectKind, RejectReason, ValidationConfig, add_proximal_grad,
+    fedavg_into, l2_distance, median_into, proximal_loss, trimmed_mean_into, validate_update,
+};
+pub use config::{AggregatorKind, KdMode, LearningConfig, TeacherScope};
+pub use kd::{
+    DetectionRegion, EdflParams, LabelStats, PointCounter, TeacherParams, TruthView, edfl_labels,
+    teacher_labels, teacher_labels_world,
+};
+pub use model::{GlobalModel, Manifest, ModelError, ModelUpdate, TensorSpec};
+pub use round::{FlServer, RoundError, RoundPolicy, RoundStats, RoundStatus, SkipReason};
+pub use student::{ClusterMember, box_l2_diff, is_student, mark_students};
+pub use wire::{DecodeError, PayloadKind, WireHeader};
