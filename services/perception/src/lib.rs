@@ -3,8 +3,10 @@
 
 pub mod augment;
 pub mod config;
+pub mod dataset;
 pub mod decode;
 pub mod loss;
+pub mod metrics;
 pub mod optim;
 pub mod sparse;
 pub mod targets;
