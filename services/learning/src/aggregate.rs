@@ -354,7 +354,8 @@ pub fn validate_update(
         }
     }
     let norm = sq.sqrt() as f32;
-    if !(norm <= cfg.max_update_norm) {
+    // NaN-safe: a NaN norm (inf − inf) is refused too.
+    if norm.is_nan() || norm > cfg.max_update_norm {
         return Err(RejectReason::NormTooLarge {
             norm,
             bound: cfg.max_update_norm,

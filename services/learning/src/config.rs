@@ -129,7 +129,7 @@ impl Default for LearningConfig {
 impl LearningConfig {
     /// Whether frame `frame` is kept for training (every n-th frame before `train_frames_end`).
     pub fn is_training_frame(&self, frame: u32) -> bool {
-        frame < self.train_frames_end && frame % self.train_every_nth_frame.max(1) == 0
+        frame < self.train_frames_end && frame.is_multiple_of(self.train_every_nth_frame.max(1))
     }
 
     /// Learning rate for 0-based `round`: `lr` at round 0, `lr_final` at the last round,
@@ -272,7 +272,8 @@ mod tests {
 
     #[test]
     fn bad_values_name_the_field() {
-        let cases: Vec<(&str, Box<dyn Fn(&mut LearningConfig)>)> = vec![
+        type Mutation = Box<dyn Fn(&mut LearningConfig)>;
+        let cases: Vec<(&str, Mutation)> = vec![
             ("learning.rounds", Box::new(|c| c.rounds = 0)),
             ("learning.local_epochs", Box::new(|c| c.local_epochs = 0)),
             (
