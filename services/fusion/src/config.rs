@@ -1,16 +1,37 @@
 //! `[fusion]` section.
 
-use invs_config::{FieldError, Validate, check_range};
+use invs_config::{FieldError, Validate, check_positive, check_range};
 use serde::{Deserialize, Serialize};
+
+/// How the three-stage fusion scores a fused object from its members' confidences p.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ScoreRule {
+    /// q = Σ γ·p with γ = p / Σp (the paper's q_m).
+    #[default]
+    WeightedMean,
+    /// q = max p (what the authors' released code does).
+    Max,
+    /// q = 1 − Π(1 − p): independent votes, more members → more confident.
+    NoisyOr,
+}
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FusionConfig {
-    /// DBSCAN neighbourhood radius on BEV centres (m), inclusive.
+    /// DBSCAN neighbourhood radius on BEV centres (m), inclusive (`d ≤ eps`).
     pub eps_m: f64,
+    /// DBSCAN: neighbours (the point itself included) a core point needs. 1 = no noise.
     pub min_samples: u32,
-    /// Pruning: drop a box whose 3D IoU with a kept box exceeds this.
+    /// Pruning δ: drop a box whose 3D IoU with a kept, higher-scored box exceeds this.
     pub prune_iou: f64,
+    /// Fused score of the three-stage method (the baselines have their own, fixed rules).
+    pub score_rule: ScoreRule,
+    /// Objects with any size above this (m) are rejected as corrupt.
+    pub max_box_size_m: f64,
+    /// Objects whose centre has a coordinate beyond ±this (m), in the sender's or in the world
+    /// frame, are rejected as corrupt.
+    pub max_abs_coord_m: f64,
 }
 
 impl Default for FusionConfig {
@@ -19,14 +40,62 @@ impl Default for FusionConfig {
             eps_m: 1.5,
             min_samples: 1,
             prune_iou: 0.1,
+            score_rule: ScoreRule::WeightedMean,
+            max_box_size_m: 30.0,
+            max_abs_coord_m: 100_000.0,
         }
     }
 }
 
 impl Validate for FusionConfig {
     fn validate(&self, s: &str) -> Result<(), FieldError> {
-        check_range(s, "eps_m", self.eps_m, 0.0, 100.0)?;
+        check_positive(s, "eps_m", self.eps_m)?;
+        check_range(s, "eps_m", self.eps_m, 1e-3, 100.0)?;
         check_range(s, "min_samples", self.min_samples, 1, 1000)?;
-        check_range(s, "prune_iou", self.prune_iou, 0.0, 1.0)
+        check_range(s, "prune_iou", self.prune_iou, 0.0, 1.0)?;
+        check_positive(s, "max_box_size_m", self.max_box_size_m)?;
+        check_range(s, "max_box_size_m", self.max_box_size_m, 0.1, 1000.0)?;
+        check_positive(s, "max_abs_coord_m", self.max_abs_coord_m)?;
+        check_range(s, "max_abs_coord_m", self.max_abs_coord_m, 1.0, 1e7)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate_and_bad_values_name_the_field() {
+        assert!(FusionConfig::default().validate("fusion").is_ok());
+        let c = FusionConfig {
+            eps_m: 0.0,
+            ..Default::default()
+        };
+        assert_eq!(c.validate("fusion").unwrap_err().path, "fusion.eps_m");
+        let c = FusionConfig {
+            prune_iou: 1.5,
+            ..Default::default()
+        };
+        assert_eq!(c.validate("fusion").unwrap_err().path, "fusion.prune_iou");
+        let c = FusionConfig {
+            max_abs_coord_m: f64::NAN,
+            ..Default::default()
+        };
+        assert_eq!(
+            c.validate("fusion").unwrap_err().path,
+            "fusion.max_abs_coord_m"
+        );
+    }
+
+    #[test]
+    fn score_rule_names() {
+        #[derive(Deserialize)]
+        struct W {
+            r: ScoreRule,
+        }
+        let w: W = serde_json::from_str(r#"{"r":"noisy-or"}"#).unwrap();
+        assert_eq!(w.r, ScoreRule::NoisyOr);
+        let w: W = serde_json::from_str(r#"{"r":"weighted-mean"}"#).unwrap();
+        assert_eq!(w.r, ScoreRule::WeightedMean);
     }
 }

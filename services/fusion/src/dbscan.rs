@@ -1,0 +1,261 @@
+//! DBSCAN on 2D points with scikit-learn's semantics: a point's neighbourhood is every point at
+//! distance `≤ eps` (itself included); a core point has at least `min_samples` neighbours;
+//! clusters grow from core points in input order and a border point joins the first cluster
+//! that reaches it; points reached by no cluster are noise.
+//!
+//! Neighbour queries go through a uniform grid of `eps`-sized cells stored as a sorted key array
+//! (so it reuses its buffers and never allocates after warm-up): every neighbour of a point lies
+//! in the 3 × 3 cells around its own, and each row of three cells is one contiguous run of the
+//! sorted keys, found by binary search. Building is O(n log n); a query is O(log n + k).
+
+/// Label of a point that belongs to no cluster.
+pub const NOISE: i32 = -1;
+const UNSET: i32 = -2;
+
+/// DBSCAN with reusable buffers.
+#[derive(Debug, Default, Clone)]
+pub struct Dbscan {
+    /// (cell x, cell y, point index), sorted.
+    cells: Vec<(i64, i64, u32)>,
+    core: Vec<bool>,
+    stack: Vec<u32>,
+}
+
+#[inline]
+fn cell_of(p: [f64; 2], inv_eps: f64) -> (i64, i64) {
+    (
+        (p[0] * inv_eps).floor() as i64,
+        (p[1] * inv_eps).floor() as i64,
+    )
+}
+
+#[inline]
+fn within(a: [f64; 2], b: [f64; 2], eps2: f64) -> bool {
+    let (dx, dy) = (a[0] - b[0], a[1] - b[1]);
+    dx * dx + dy * dy <= eps2
+}
+
+impl Dbscan {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Sizes the buffers for up to `n` points.
+    pub fn reserve(&mut self, n: usize) {
+        self.cells.reserve(n);
+        self.core.reserve(n);
+        self.stack.reserve(n);
+    }
+
+    /// Calls `f(j)` for every neighbour `j` of `points[i]` (itself included).
+    #[inline]
+    fn for_each_neighbour(
+        &self,
+        points: &[[f64; 2]],
+        i: usize,
+        inv_eps: f64,
+        eps2: f64,
+        mut f: impl FnMut(usize),
+    ) {
+        let p = points[i];
+        let (cx, cy) = cell_of(p, inv_eps);
+        for dx in -1..=1 {
+            let row = cx + dx;
+            let lo = self
+                .cells
+                .partition_point(|&(x, y, _)| (x, y) < (row, cy - 1));
+            let hi = self
+                .cells
+                .partition_point(|&(x, y, _)| (x, y) <= (row, cy + 1));
+            for &(_, _, j) in &self.cells[lo..hi] {
+                let j = j as usize;
+                if within(p, points[j], eps2) {
+                    f(j);
+                }
+            }
+        }
+    }
+
+    /// Clusters `points`; `labels[i]` becomes the cluster id (0, 1, … in order of each cluster's
+    /// first core point) or [`NOISE`]. Returns the number of clusters. `eps` must be > 0 and the
+    /// points finite (the fusion rejects other objects before clustering).
+    pub fn run(
+        &mut self,
+        points: &[[f64; 2]],
+        eps: f64,
+        min_samples: usize,
+        labels: &mut Vec<i32>,
+    ) -> usize {
+        let n = points.len();
+        labels.clear();
+        labels.resize(n, UNSET);
+        if n == 0 {
+            return 0;
+        }
+        let inv_eps = 1.0 / eps;
+        let eps2 = eps * eps;
+        self.cells.clear();
+        self.cells.extend(points.iter().enumerate().map(|(i, &p)| {
+            let (x, y) = cell_of(p, inv_eps);
+            (x, y, i as u32)
+        }));
+        // In-place unstable sort: no allocation; keys are unique thanks to the index.
+        self.cells.sort_unstable();
+
+        self.core.clear();
+        if min_samples <= 1 {
+            self.core.resize(n, true);
+        } else {
+            self.core.resize(n, false);
+            for i in 0..n {
+                let mut count = 0usize;
+                self.for_each_neighbour(points, i, inv_eps, eps2, |_| count += 1);
+                self.core[i] = count >= min_samples;
+            }
+        }
+
+        let mut clusters = 0i32;
+        let mut stack = std::mem::take(&mut self.stack);
+        for i in 0..n {
+            if labels[i] != UNSET || !self.core[i] {
+                continue;
+            }
+            let c = clusters;
+            clusters += 1;
+            labels[i] = c;
+            stack.clear();
+            stack.push(i as u32);
+            while let Some(j) = stack.pop() {
+                let j = j as usize;
+                // Only core points spread the cluster; a border point is claimed but stops.
+                if !self.core[j] {
+                    continue;
+                }
+                self.for_each_neighbour(points, j, inv_eps, eps2, |q| {
+                    if labels[q] == UNSET {
+                        labels[q] = c;
+                        stack.push(q as u32);
+                    }
+                });
+            }
+        }
+        self.stack = stack;
+        for l in labels.iter_mut() {
+            if *l == UNSET {
+                *l = NOISE;
+            }
+        }
+        clusters as usize
+    }
+}
+
+/// The same algorithm with O(n²) neighbour search: the reference the grid version is tested
+/// against (and a baseline for the benchmark). Allocates.
+pub fn dbscan_brute_force(points: &[[f64; 2]], eps: f64, min_samples: usize) -> (Vec<i32>, usize) {
+    let n = points.len();
+    let eps2 = eps * eps;
+    let neighbours = |i: usize| (0..n).filter(move |&j| within(points[i], points[j], eps2));
+    let core: Vec<bool> = (0..n)
+        .map(|i| neighbours(i).count() >= min_samples.max(1))
+        .collect();
+    let mut labels = vec![UNSET; n];
+    let mut clusters = 0;
+    for i in 0..n {
+        if labels[i] != UNSET || !core[i] {
+            continue;
+        }
+        labels[i] = clusters;
+        let mut queue = std::collections::VecDeque::from([i]);
+        while let Some(j) = queue.pop_front() {
+            if !core[j] {
+                continue;
+            }
+            for q in neighbours(j) {
+                if labels[q] == UNSET {
+                    labels[q] = clusters;
+                    queue.push_back(q);
+                }
+            }
+        }
+        clusters += 1;
+    }
+    for l in &mut labels {
+        if *l == UNSET {
+            *l = NOISE;
+        }
+    }
+    (labels, clusters as usize)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn grid(points: &[[f64; 2]], eps: f64, min_samples: usize) -> (Vec<i32>, usize) {
+        let mut d = Dbscan::new();
+        let mut labels = Vec::new();
+        let n = d.run(points, eps, min_samples, &mut labels);
+        (labels, n)
+    }
+
+    #[test]
+    fn chains_at_exactly_eps_inclusive() {
+        // Spacing exactly 1.5 (exactly representable): one chain; one ulp more breaks it.
+        let pts: Vec<[f64; 2]> = (0..6).map(|i| [i as f64 * 1.5, -3.0]).collect();
+        assert_eq!(grid(&pts, 1.5, 1), (vec![0; 6], 1));
+        let pts2 = vec![[0.0, 0.0], [1.5, 0.0], [3.0f64.next_up(), 0.0]];
+        assert!(pts2[2][0] - pts2[1][0] > 1.5);
+        assert_eq!(grid(&pts2, 1.5, 1), (vec![0, 0, 1], 2));
+        for p in [&pts, &pts2] {
+            assert_eq!(grid(p, 1.5, 1), dbscan_brute_force(p, 1.5, 1));
+        }
+        // Diagonal chain across cell corners at exactly eps = 5 (3-4-5 steps, exact in f64).
+        let pts3: Vec<[f64; 2]> = (0..5).map(|i| [i as f64 * 3.0, i as f64 * 4.0]).collect();
+        assert_eq!(grid(&pts3, 5.0, 1), (vec![0; 5], 1));
+        assert_eq!(grid(&pts3, 5.0f64.next_down(), 1).1, 5);
+    }
+
+    #[test]
+    fn min_samples_makes_noise_and_borders() {
+        // A dense triple, a border point within eps of one of them, and a far lone point.
+        let pts = vec![[0.0, 0.0], [0.5, 0.0], [0.0, 0.5], [1.9, 0.0], [10.0, 10.0]];
+        let (labels, n) = grid(&pts, 1.5, 3);
+        assert_eq!(n, 1);
+        assert_eq!(labels, vec![0, 0, 0, 0, NOISE]);
+        assert_eq!((labels.clone(), n), dbscan_brute_force(&pts, 1.5, 3));
+        // Labels come in order of each cluster's first core point.
+        let pts = vec![[50.0, 0.0], [0.0, 0.0], [50.5, 0.0]];
+        assert_eq!(grid(&pts, 1.5, 1).0, vec![0, 1, 0]);
+    }
+
+    #[test]
+    fn empty_and_negative_coordinates() {
+        assert_eq!(grid(&[], 1.5, 1), (vec![], 0));
+        let pts = vec![[-0.1, -0.1], [0.1, 0.1], [-1000.0, 999.0]];
+        assert_eq!(grid(&pts, 1.5, 1), (vec![0, 0, 1], 2));
+    }
+
+    proptest! {
+        #[test]
+        fn grid_equals_brute_force(
+            pts in prop::collection::vec((-20i32..20, -20i32..20), 0..120),
+            eps_steps in 1u32..8,
+            min_samples in 1usize..5,
+        ) {
+            // Coordinates on a 0.25 m lattice so many pairs sit at exactly eps.
+            let eps = eps_steps as f64 * 0.25;
+            let pts: Vec<[f64; 2]> = pts.iter().map(|&(x, y)| [x as f64 * 0.25, y as f64 * 0.25]).collect();
+            prop_assert_eq!(grid(&pts, eps, min_samples), dbscan_brute_force(&pts, eps, min_samples));
+        }
+
+        #[test]
+        fn grid_equals_brute_force_continuous(
+            pts in prop::collection::vec((-30.0f64..30.0, -30.0f64..30.0), 0..150),
+            min_samples in 1usize..4,
+        ) {
+            let pts: Vec<[f64; 2]> = pts.iter().map(|&(x, y)| [x, y]).collect();
+            prop_assert_eq!(grid(&pts, 1.5, min_samples), dbscan_brute_force(&pts, 1.5, min_samples));
+        }
+    }
+}

@@ -1,0 +1,654 @@
+//! Three-stage map fusion (DESIGN.md §6) and the mean / max-score baselines, on reusable
+//! buffers so the real-time edge can call it every frame without allocating.
+
+use crate::config::{FusionConfig, ScoreRule};
+use crate::dbscan::{Dbscan, NOISE};
+use glam::Vec3;
+use invs_config::{FieldError, Validate};
+use invs_geometry::{Box3d, BoxError, Detection, Pose, iou_3d, wrap_angle_rad};
+use serde::{Deserialize, Serialize};
+use std::f64::consts::{FRAC_PI_2, PI};
+
+/// How the members of one cluster become one global object.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// Score-weighted least squares (γ = p/Σp), π-aligned weighted circular mean of yaw, score
+    /// by [`ScoreRule`] (default q = Σγ·p).
+    ThreeStage,
+    /// Unweighted mean of centre and size, π-aligned circular mean of yaw, score = max p.
+    Mean,
+    /// The most confident member as it is.
+    MaxScore,
+}
+
+impl Method {
+    pub const ALL: [Method; 3] = [Method::ThreeStage, Method::Mean, Method::MaxScore];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::ThreeStage => "three-stage",
+            Method::Mean => "mean",
+            Method::MaxScore => "max-score",
+        }
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| {
+                format!("unknown fusion method '{s}' (expected three-stage, mean or max-score)")
+            })
+    }
+}
+
+/// One vehicle's local object map: objects in its own frame (x fwd, y left, z up, geometric
+/// centre) and the pose it reports.
+#[derive(Debug, Clone, Copy)]
+pub struct VehicleInput<'a> {
+    pub vehicle_id: u32,
+    pub world_from_vehicle: Pose,
+    pub objects: &'a [Detection],
+}
+
+/// Why an input object was not fused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum Rejection {
+    #[error("{0}")]
+    Box(BoxError),
+    #[error("the sender's pose is NaN or infinite")]
+    BadPose,
+}
+
+/// What happened to one input object: the association matrices A^[k] in sparse form.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Assignment {
+    /// Failed validation.
+    Rejected(Rejection),
+    /// DBSCAN noise (only with `min_samples > 1`).
+    Noise,
+    /// Member of DBSCAN cluster `cluster`; `fused` is the index of the global object it became,
+    /// `None` when pruning dropped that cluster's box.
+    Clustered { cluster: u32, fused: Option<u32> },
+}
+
+/// One object of the global map (world frame).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FusedObject {
+    pub detection: Detection,
+    /// The DBSCAN cluster it came from.
+    pub cluster: u32,
+    /// Local objects in the cluster.
+    pub num_members: u32,
+    support_start: u32,
+    support_len: u32,
+}
+
+/// The global map of one frame plus the association of every input object.
+#[derive(Debug, Clone, Default)]
+pub struct FusedMap {
+    objects: Vec<FusedObject>,
+    support: Vec<u32>,
+    assignments: Vec<Assignment>,
+    vehicle_starts: Vec<u32>,
+    vehicle_ids: Vec<u32>,
+    num_clusters: usize,
+}
+
+impl FusedMap {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Reserves room for frames of up to `objects` input objects from `vehicles` senders.
+    pub fn reserve(&mut self, objects: usize, vehicles: usize) {
+        self.objects.reserve(objects);
+        self.support.reserve(objects);
+        self.assignments.reserve(objects);
+        self.vehicle_starts.reserve(vehicles + 1);
+        self.vehicle_ids.reserve(vehicles);
+    }
+
+    /// Global objects, highest score first.
+    pub fn objects(&self) -> &[FusedObject] {
+        &self.objects
+    }
+
+    /// Ids of the vehicles that contributed to `o` (in input order, each once).
+    pub fn support(&self, o: &FusedObject) -> &[u32] {
+        let s = o.support_start as usize;
+        &self.support[s..s + o.support_len as usize]
+    }
+
+    /// Number of DBSCAN clusters (M, the columns of the association matrices), pruned or not.
+    pub fn num_clusters(&self) -> usize {
+        self.num_clusters
+    }
+
+    /// Senders in input order.
+    pub fn num_vehicles(&self) -> usize {
+        self.vehicle_ids.len()
+    }
+
+    pub fn vehicle_id(&self, k: usize) -> u32 {
+        self.vehicle_ids[k]
+    }
+
+    /// What became of each local object of the `k`-th sender (input order).
+    pub fn assignments(&self, k: usize) -> &[Assignment] {
+        let (a, b) = (
+            self.vehicle_starts[k] as usize,
+            self.vehicle_starts[k + 1] as usize,
+        );
+        &self.assignments[a..b]
+    }
+
+    /// The dense association matrix A^[k] (rows: local objects of sender k, columns: clusters),
+    /// `true` where the object went into the cluster. Allocates; for offline use.
+    pub fn association_matrix(&self, k: usize) -> Vec<Vec<bool>> {
+        self.assignments(k)
+            .iter()
+            .map(|a| {
+                let mut row = vec![false; self.num_clusters];
+                if let Assignment::Clustered { cluster, .. } = a {
+                    row[*cluster as usize] = true;
+                }
+                row
+            })
+            .collect()
+    }
+
+    fn clear(&mut self) {
+        self.objects.clear();
+        self.support.clear();
+        self.assignments.clear();
+        self.vehicle_starts.clear();
+        self.vehicle_ids.clear();
+        self.num_clusters = 0;
+    }
+}
+
+/// Counters of one fusion call.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct FusionStats {
+    pub input_objects: u32,
+    pub rejected_non_finite: u32,
+    pub rejected_non_positive_size: u32,
+    pub rejected_size_too_large: u32,
+    pub rejected_out_of_range: u32,
+    pub rejected_score: u32,
+    pub rejected_bad_pose: u32,
+    pub noise: u32,
+    pub clusters: u32,
+    pub pruned: u32,
+    pub output_objects: u32,
+}
+
+impl FusionStats {
+    pub fn rejected(&self) -> u32 {
+        self.rejected_non_finite
+            + self.rejected_non_positive_size
+            + self.rejected_size_too_large
+            + self.rejected_out_of_range
+            + self.rejected_score
+            + self.rejected_bad_pose
+    }
+
+    fn count(&mut self, r: Rejection) {
+        match r {
+            Rejection::BadPose => self.rejected_bad_pose += 1,
+            Rejection::Box(BoxError::NonFinite) => self.rejected_non_finite += 1,
+            Rejection::Box(BoxError::NonPositiveSize) => self.rejected_non_positive_size += 1,
+            Rejection::Box(BoxError::SizeTooLarge) => self.rejected_size_too_large += 1,
+            Rejection::Box(BoxError::CenterOutOfRange) => self.rejected_out_of_range += 1,
+            Rejection::Box(BoxError::ScoreOutOfRange) => self.rejected_score += 1,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Item {
+    /// World-frame detection (centre rounded to f32).
+    det: Detection,
+    /// World-frame centre in f64: clustering and averaging keep full precision.
+    center: [f64; 3],
+    vehicle: u32,
+    /// Index into the flat assignment list.
+    input: u32,
+}
+
+/// Reusable fusion state. Buffers grow to the largest frame seen and are then reused: after
+/// warm-up (or [`Fuser::reserve`]) a call does not allocate.
+#[derive(Debug, Clone)]
+pub struct Fuser {
+    eps_m: f64,
+    min_samples: usize,
+    prune_iou: f32,
+    score_rule: ScoreRule,
+    max_box_size_m: f32,
+    max_abs_coord_m: f32,
+    dbscan: Dbscan,
+    items: Vec<Item>,
+    xy: Vec<[f64; 2]>,
+    labels: Vec<i32>,
+    cluster_starts: Vec<u32>,
+    members: Vec<u32>,
+    cand: Vec<Detection>,
+    order: Vec<u32>,
+    prune_cells: Vec<(i64, i64, u32)>,
+    kept: Vec<bool>,
+    fused_of_cluster: Vec<u32>,
+    // Per frame, filled by `add_vehicle`.
+    assignments: Vec<Assignment>,
+    vehicle_starts: Vec<u32>,
+    vehicle_ids: Vec<u32>,
+    stats: FusionStats,
+}
+
+const NOT_KEPT: u32 = u32::MAX;
+
+impl Fuser {
+    /// Validates the config (errors name `fusion.<field>`).
+    pub fn new(cfg: &FusionConfig) -> Result<Self, FieldError> {
+        cfg.validate("fusion")?;
+        Ok(Self {
+            eps_m: cfg.eps_m,
+            min_samples: cfg.min_samples as usize,
+            prune_iou: cfg.prune_iou as f32,
+            score_rule: cfg.score_rule,
+            max_box_size_m: cfg.max_box_size_m as f32,
+            max_abs_coord_m: cfg.max_abs_coord_m as f32,
+            dbscan: Dbscan::new(),
+            items: Vec::new(),
+            xy: Vec::new(),
+            labels: Vec::new(),
+            cluster_starts: Vec::new(),
+            members: Vec::new(),
+            cand: Vec::new(),
+            order: Vec::new(),
+            prune_cells: Vec::new(),
+            kept: Vec::new(),
+            fused_of_cluster: Vec::new(),
+            assignments: Vec::new(),
+            vehicle_starts: Vec::new(),
+            vehicle_ids: Vec::new(),
+            stats: FusionStats::default(),
+        })
+    }
+
+    /// Sizes every buffer for frames of up to `objects` input objects from `vehicles` senders,
+    /// so that the real-time loop never allocates (pair with [`FusedMap::reserve`]).
+    pub fn reserve(&mut self, objects: usize, vehicles: usize) {
+        self.items.reserve(objects);
+        self.xy.reserve(objects);
+        self.labels.reserve(objects);
+        self.cluster_starts.reserve(objects + 2);
+        self.members.reserve(objects);
+        self.cand.reserve(objects);
+        self.order.reserve(objects);
+        self.prune_cells.reserve(objects);
+        self.kept.reserve(objects);
+        self.fused_of_cluster.reserve(objects);
+        self.assignments.reserve(objects);
+        self.vehicle_starts.reserve(vehicles + 1);
+        self.vehicle_ids.reserve(vehicles);
+        self.dbscan.reserve(objects);
+    }
+
+    /// Starts a frame.
+    pub fn begin(&mut self) {
+        self.items.clear();
+        self.assignments.clear();
+        self.vehicle_starts.clear();
+        self.vehicle_starts.push(0);
+        self.vehicle_ids.clear();
+        self.stats = FusionStats::default();
+    }
+
+    /// Adds one sender's local map (objects in its frame): stage 1, F_L→G, with validation.
+    pub fn add_vehicle(
+        &mut self,
+        vehicle_id: u32,
+        world_from_vehicle: &Pose,
+        objects: &[Detection],
+    ) {
+        let k = self.vehicle_ids.len() as u32;
+        self.vehicle_ids.push(vehicle_id);
+        let pose_ok = world_from_vehicle.is_finite()
+            && world_from_vehicle.x_m.abs() <= self.max_abs_coord_m as f64
+            && world_from_vehicle.y_m.abs() <= self.max_abs_coord_m as f64
+            && world_from_vehicle.z_m.abs() <= self.max_abs_coord_m as f64;
+        for d in objects {
+            self.stats.input_objects += 1;
+            let input = self.assignments.len() as u32;
+            let verdict = if !pose_ok {
+                Err(Rejection::BadPose)
+            } else {
+                d.validate(self.max_box_size_m, self.max_abs_coord_m)
+                    .map_err(Rejection::Box)
+                    .and_then(|()| {
+                        let c = d.bbox.center_m;
+                        let w = world_from_vehicle
+                            .transform_point_f64([c.x as f64, c.y as f64, c.z as f64]);
+                        let lim = self.max_abs_coord_m as f64;
+                        if w.iter().all(|v| v.abs() <= lim) {
+                            Ok(w)
+                        } else {
+                            Err(Rejection::Box(BoxError::CenterOutOfRange))
+                        }
+                    })
+            };
+            match verdict {
+                Err(r) => {
+                    self.stats.count(r);
+                    self.assignments.push(Assignment::Rejected(r));
+                }
+                Ok(center) => {
+                    let bbox = Box3d {
+                        center_m: Vec3::new(center[0] as f32, center[1] as f32, center[2] as f32),
+                        size_m: d.bbox.size_m,
+                        yaw_rad: wrap_angle_rad(d.bbox.yaw_rad as f64 + world_from_vehicle.yaw_rad)
+                            as f32,
+                    };
+                    self.items.push(Item {
+                        det: Detection::new(bbox, d.score),
+                        center,
+                        vehicle: k,
+                        input,
+                    });
+                    // Placeholder until clustering decides.
+                    self.assignments.push(Assignment::Noise);
+                }
+            }
+        }
+        self.vehicle_starts.push(self.assignments.len() as u32);
+    }
+
+    /// Stages 2–4 on the objects added since [`Fuser::begin`]; writes the global map to `out`.
+    pub fn finish(&mut self, method: Method, out: &mut FusedMap) -> FusionStats {
+        out.clear();
+        // Stage 2: DBSCAN over BEV centres.
+        self.xy.clear();
+        self.xy
+            .extend(self.items.iter().map(|it| [it.center[0], it.center[1]]));
+        let nc = self
+            .dbscan
+            .run(&self.xy, self.eps_m, self.min_samples, &mut self.labels);
+        self.stats.clusters = nc as u32;
+
+        // Group members by cluster, keeping input order inside each (a counting sort).
+        self.cluster_starts.clear();
+        self.cluster_starts.resize(nc + 1, 0);
+        for &l in &self.labels {
+            if l != NOISE {
+                self.cluster_starts[l as usize + 1] += 1;
+            }
+        }
+        for c in 0..nc {
+            self.cluster_starts[c + 1] += self.cluster_starts[c];
+        }
+        let total = self.cluster_starts[nc] as usize;
+        self.members.clear();
+        self.members.resize(total, 0);
+        // `fused_of_cluster` doubles as the fill cursor per cluster here.
+        self.fused_of_cluster.clear();
+        self.fused_of_cluster
+            .extend_from_slice(&self.cluster_starts[..nc]);
+        for (i, &l) in self.labels.iter().enumerate() {
+            if l == NOISE {
+                self.stats.noise += 1;
+                continue;
+            }
+            let slot = &mut self.fused_of_cluster[l as usize];
+            self.members[*slot as usize] = i as u32;
+            *slot += 1;
+        }
+
+        // Stage 3: one box per cluster.
+        self.cand.clear();
+        for c in 0..nc {
+            let m =
+                &self.members[self.cluster_starts[c] as usize..self.cluster_starts[c + 1] as usize];
+            self.cand
+                .push(fuse_cluster(&self.items, m, method, self.score_rule));
+        }
+
+        // Stage 4: greedy pruning by score (ties: cluster order = input order).
+        self.order.clear();
+        self.order.extend(0..nc as u32);
+        let cand = &self.cand;
+        self.order.sort_unstable_by(|&a, &b| {
+            cand[b as usize]
+                .score
+                .total_cmp(&cand[a as usize].score)
+                .then(a.cmp(&b))
+        });
+        self.prune();
+
+        // Output in score order, with support and associations.
+        self.fused_of_cluster.clear();
+        self.fused_of_cluster.resize(nc, NOT_KEPT);
+        for &c in &self.order {
+            let c = c as usize;
+            if !self.kept[c] {
+                continue;
+            }
+            let idx = out.objects.len() as u32;
+            self.fused_of_cluster[c] = idx;
+            let m =
+                &self.members[self.cluster_starts[c] as usize..self.cluster_starts[c + 1] as usize];
+            let start = out.support.len();
+            for &i in m {
+                let id = self.vehicle_ids[self.items[i as usize].vehicle as usize];
+                if !out.support[start..].contains(&id) {
+                    out.support.push(id);
+                }
+            }
+            out.objects.push(FusedObject {
+                detection: self.cand[c],
+                cluster: c as u32,
+                num_members: m.len() as u32,
+                support_start: start as u32,
+                support_len: (out.support.len() - start) as u32,
+            });
+        }
+        self.stats.output_objects = out.objects.len() as u32;
+        self.stats.pruned = nc as u32 - self.stats.output_objects;
+
+        for (it, &l) in self.items.iter().zip(&self.labels) {
+            if l != NOISE {
+                let f = self.fused_of_cluster[l as usize];
+                self.assignments[it.input as usize] = Assignment::Clustered {
+                    cluster: l as u32,
+                    fused: (f != NOT_KEPT).then_some(f),
+                };
+            }
+        }
+        out.assignments.extend_from_slice(&self.assignments);
+        out.vehicle_starts.extend_from_slice(&self.vehicle_starts);
+        out.vehicle_ids.extend_from_slice(&self.vehicle_ids);
+        out.num_clusters = nc;
+        self.stats
+    }
+
+    /// Greedy suppression in `self.order`: a box is dropped when its 3D IoU with a kept box
+    /// exceeds δ. Kept boxes are looked up in a grid of cells two circumradii wide (boxes
+    /// further apart cannot overlap), so this is O(n log n) for a map of bounded density.
+    fn prune(&mut self) {
+        let n = self.cand.len();
+        self.kept.clear();
+        self.kept.resize(n, false);
+        let r_max = self
+            .cand
+            .iter()
+            .map(|d| 0.5 * d.bbox.size_m.x.hypot(d.bbox.size_m.y))
+            .fold(0.0f32, f32::max) as f64;
+        let cell = (2.0 * r_max).max(1e-3) * (1.0 + 1e-6);
+        let inv = 1.0 / cell;
+        let key = |d: &Detection| {
+            (
+                (d.bbox.center_m.x as f64 * inv).floor() as i64,
+                (d.bbox.center_m.y as f64 * inv).floor() as i64,
+            )
+        };
+        self.prune_cells.clear();
+        self.prune_cells
+            .extend(self.cand.iter().enumerate().map(|(i, d)| {
+                let (x, y) = key(d);
+                (x, y, i as u32)
+            }));
+        self.prune_cells.sort_unstable();
+        for &i in &self.order {
+            let i = i as usize;
+            let b = &self.cand[i].bbox;
+            let (cx, cy) = key(&self.cand[i]);
+            let mut suppressed = false;
+            'rows: for dx in -1..=1 {
+                let row = cx + dx;
+                let lo = self
+                    .prune_cells
+                    .partition_point(|&(x, y, _)| (x, y) < (row, cy - 1));
+                let hi = self
+                    .prune_cells
+                    .partition_point(|&(x, y, _)| (x, y) <= (row, cy + 1));
+                for &(_, _, j) in &self.prune_cells[lo..hi] {
+                    if self.kept[j as usize]
+                        && iou_3d(b, &self.cand[j as usize].bbox) > self.prune_iou
+                    {
+                        suppressed = true;
+                        break 'rows;
+                    }
+                }
+            }
+            self.kept[i] = !suppressed;
+        }
+    }
+
+    /// `begin` + `add_vehicle` for each input + `finish`.
+    pub fn fuse(
+        &mut self,
+        inputs: &[VehicleInput<'_>],
+        method: Method,
+        out: &mut FusedMap,
+    ) -> FusionStats {
+        self.begin();
+        for v in inputs {
+            self.add_vehicle(v.vehicle_id, &v.world_from_vehicle, v.objects);
+        }
+        self.finish(method, out)
+    }
+}
+
+/// Allocating convenience: validate `cfg`, fuse one frame.
+pub fn fuse_frame(
+    inputs: &[VehicleInput<'_>],
+    method: Method,
+    cfg: &FusionConfig,
+) -> Result<(FusedMap, FusionStats), FieldError> {
+    let mut f = Fuser::new(cfg)?;
+    let mut out = FusedMap::new();
+    let stats = f.fuse(inputs, method, &mut out);
+    Ok((out, stats))
+}
+
+/// The most confident member; ties go to the first in input order.
+fn most_confident(items: &[Item], members: &[u32]) -> usize {
+    let mut best = members[0] as usize;
+    for &m in &members[1..] {
+        if items[m as usize].det.score > items[best].det.score {
+            best = m as usize;
+        }
+    }
+    best
+}
+
+/// Weighted circular mean of the members' yaws after turning each by π where it differs from
+/// `ref_yaw` by more than π/2 (opposite heading estimates of the same car).
+fn aligned_circular_mean(
+    items: &[Item],
+    members: &[u32],
+    weight: impl Fn(&Item) -> f64,
+    ref_yaw: f64,
+) -> f64 {
+    let (mut s, mut c) = (0.0f64, 0.0f64);
+    for &m in members {
+        let it = &items[m as usize];
+        let mut y = it.det.bbox.yaw_rad as f64;
+        if wrap_angle_rad(y - ref_yaw).abs() > FRAC_PI_2 {
+            y += PI;
+        }
+        let w = weight(it);
+        s += w * y.sin();
+        c += w * y.cos();
+    }
+    // All aligned yaws lie within π/2 of the reference, so the resultant only vanishes in the
+    // degenerate case of members exactly ±π/2 off with equal weight: fall back to the reference.
+    if s.hypot(c) < 1e-12 {
+        wrap_angle_rad(ref_yaw)
+    } else {
+        wrap_angle_rad(s.atan2(c))
+    }
+}
+
+fn fuse_cluster(items: &[Item], members: &[u32], method: Method, rule: ScoreRule) -> Detection {
+    let best = most_confident(items, members);
+    let best_det = items[best].det;
+    if method == Method::MaxScore {
+        return best_det;
+    }
+    let weight = |it: &Item| match method {
+        Method::ThreeStage => it.det.score as f64,
+        _ => 1.0,
+    };
+    let wsum: f64 = members.iter().map(|&m| weight(&items[m as usize])).sum();
+    let (mut ctr, mut size) = ([0.0f64; 3], [0.0f64; 3]);
+    for &m in members {
+        let it = &items[m as usize];
+        let g = weight(it) / wsum;
+        for k in 0..3 {
+            ctr[k] += g * it.center[k];
+            size[k] += g * it.det.bbox.size_m[k] as f64;
+        }
+    }
+    let yaw = aligned_circular_mean(items, members, weight, best_det.bbox.yaw_rad as f64);
+    let score = match method {
+        Method::ThreeStage => match rule {
+            ScoreRule::WeightedMean => {
+                members
+                    .iter()
+                    .map(|&m| {
+                        let p = items[m as usize].det.score as f64;
+                        p * p
+                    })
+                    .sum::<f64>()
+                    / wsum
+            }
+            ScoreRule::Max => best_det.score as f64,
+            ScoreRule::NoisyOr => {
+                1.0 - members
+                    .iter()
+                    .map(|&m| 1.0 - items[m as usize].det.score as f64)
+                    .product::<f64>()
+            }
+        },
+        _ => best_det.score as f64,
+    };
+    Detection::new(
+        Box3d {
+            center_m: Vec3::new(ctr[0] as f32, ctr[1] as f32, ctr[2] as f32),
+            size_m: Vec3::new(size[0] as f32, size[1] as f32, size[2] as f32),
+            yaw_rad: yaw as f32,
+        },
+        score as f32,
+    )
+}

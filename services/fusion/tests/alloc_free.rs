@@ -1,0 +1,78 @@
+//! After warm-up, `Fuser::fuse` must not touch the heap: the edge calls it every 50 ms.
+
+use glam::Vec3;
+use invs_fusion::{FusedMap, Fuser, FusionConfig, Method, VehicleInput};
+use invs_geometry::{Box3d, Detection, Pose};
+use rand::{Rng, SeedableRng};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+struct Counting;
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static A: Counting = Counting;
+
+fn frame(rng: &mut rand_chacha::ChaCha8Rng, vehicles: usize, per: usize) -> Vec<Vec<Detection>> {
+    (0..vehicles)
+        .map(|_| {
+            (0..per)
+                .map(|_| {
+                    Detection::new(
+                        Box3d::new(
+                            Vec3::new(
+                                rng.random_range(0.0..80.0),
+                                rng.random_range(-40.0..40.0),
+                                0.8,
+                            ),
+                            Vec3::new(4.2, 1.8, 1.6),
+                            rng.random_range(-3.1..3.1),
+                        ),
+                        rng.random_range(0.05..1.0),
+                    )
+                })
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn fuse_does_not_allocate_after_warm_up() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let mut fuser = Fuser::new(&FusionConfig::default()).unwrap();
+    let mut out = FusedMap::new();
+    fuser.reserve(400, 8);
+    out.reserve(400, 8);
+    let frames: Vec<_> = (0..20).map(|_| frame(&mut rng, 5, 40)).collect();
+    let poses: Vec<Pose> = (0..5)
+        .map(|k| Pose::new(k as f64 * 7.0, -3.0, 0.0, k as f64 * 0.4))
+        .collect();
+    for method in Method::ALL {
+        for f in &frames {
+            let inputs: [VehicleInput<'_>; 5] = std::array::from_fn(|k| VehicleInput {
+                vehicle_id: k as u32,
+                world_from_vehicle: poses[k],
+                objects: &f[k],
+            });
+            let before = ALLOCS.load(Ordering::Relaxed);
+            let s = fuser.fuse(&inputs, method, &mut out);
+            let after = ALLOCS.load(Ordering::Relaxed);
+            assert_eq!(after - before, 0, "{method}: fuse allocated");
+            assert!(s.output_objects > 0);
+        }
+    }
+}

@@ -1,0 +1,425 @@
+//! Each stage pinned on hand-made frames with known answers.
+
+use glam::Vec3;
+use invs_fusion::{
+    Assignment, FusedMap, Fuser, FusionConfig, Method, Rejection, ScoreRule, VehicleInput,
+    fuse_frame,
+};
+use invs_geometry::{Box3d, BoxError, Detection, Pose};
+use std::f32::consts::PI;
+
+fn det(x: f32, y: f32, yaw: f32, score: f32) -> Detection {
+    Detection::new(
+        Box3d::new(Vec3::new(x, y, 0.8), Vec3::new(4.0, 1.8, 1.6), yaw),
+        score,
+    )
+}
+
+fn close(a: f32, b: f32, tol: f32) -> bool {
+    (a - b).abs() <= tol
+}
+
+fn run(inputs: &[VehicleInput<'_>], m: Method) -> FusedMap {
+    fuse_frame(inputs, m, &FusionConfig::default()).unwrap().0
+}
+
+#[test]
+fn weighted_mean_across_two_poses() {
+    // Vehicle 7 at the origin; vehicle 9 at (20, 0) facing back (yaw π) sees the same car.
+    let a = [det(10.0, 0.0, 0.0, 0.8)];
+    let mut b0 = det(10.0, 0.5, PI, 0.2);
+    b0.bbox.size_m = Vec3::new(5.0, 2.0, 2.0);
+    let b = [b0];
+    let inputs = [
+        VehicleInput {
+            vehicle_id: 7,
+            world_from_vehicle: Pose::IDENTITY,
+            objects: &a,
+        },
+        VehicleInput {
+            vehicle_id: 9,
+            world_from_vehicle: Pose::new(20.0, 0.0, 0.0, std::f64::consts::PI),
+            objects: &b,
+        },
+    ];
+    // In the world: (10, 0) p 0.8 and (10, −0.5) p 0.2 → γ = (0.8, 0.2).
+    let m = run(&inputs, Method::ThreeStage);
+    assert_eq!(m.objects().len(), 1);
+    let o = m.objects()[0];
+    let d = o.detection;
+    assert!(close(d.bbox.center_m.x, 10.0, 1e-5));
+    assert!(close(d.bbox.center_m.y, -0.1, 1e-5), "{:?}", d.bbox);
+    assert!(close(d.bbox.size_m.x, 0.8 * 4.0 + 0.2 * 5.0, 1e-5));
+    assert!(close(d.bbox.size_m.z, 0.8 * 1.6 + 0.2 * 2.0, 1e-5));
+    // Yaws 0 and π + π = 0 in the world: no turn needed.
+    assert!(close(d.bbox.yaw_rad, 0.0, 1e-5));
+    // q = Σγp = (0.64 + 0.04) / 1.0
+    assert!(close(d.score, 0.68, 1e-6));
+    assert_eq!(m.support(&o), &[7, 9]);
+    assert_eq!(o.num_members, 2);
+
+    let mean = run(&inputs, Method::Mean).objects()[0].detection;
+    assert!(close(mean.bbox.center_m.y, -0.25, 1e-5));
+    assert!(close(mean.bbox.size_m.x, 4.5, 1e-5));
+    assert!(close(mean.score, 0.8, 1e-6));
+
+    let max = run(&inputs, Method::MaxScore).objects()[0].detection;
+    assert_eq!(max, a[0]);
+}
+
+#[test]
+fn score_rules() {
+    let a = [det(0.0, 0.0, 0.0, 0.5)];
+    let b = [det(0.5, 0.0, 0.0, 0.6)];
+    let inputs = [
+        VehicleInput {
+            vehicle_id: 1,
+            world_from_vehicle: Pose::IDENTITY,
+            objects: &a,
+        },
+        VehicleInput {
+            vehicle_id: 2,
+            world_from_vehicle: Pose::IDENTITY,
+            objects: &b,
+        },
+    ];
+    let with = |rule| {
+        let cfg = FusionConfig {
+            score_rule: rule,
+            ..Default::default()
+        };
+        fuse_frame(&inputs, Method::ThreeStage, &cfg)
+            .unwrap()
+            .0
+            .objects()[0]
+            .detection
+            .score
+    };
+    assert!(close(
+        with(ScoreRule::WeightedMean),
+        (0.25 + 0.36) / 1.1,
+        1e-6
+    ));
+    assert!(close(with(ScoreRule::Max), 0.6, 1e-6));
+    assert!(close(with(ScoreRule::NoisyOr), 1.0 - 0.5 * 0.4, 1e-6));
+}
+
+#[test]
+fn yaw_is_pi_aligned_to_the_heaviest_member_and_circular() {
+    // Heaviest member says 0.1 rad; a weak one says the opposite heading (π − 0.1).
+    let a = [det(0.0, 0.0, 0.1, 0.9)];
+    let b = [det(0.3, 0.0, PI - 0.1, 0.1)];
+    let inputs = [
+        VehicleInput {
+            vehicle_id: 1,
+            world_from_vehicle: Pose::IDENTITY,
+            objects: &a,
+        },
+        VehicleInput {
+            vehicle_id: 2,
+            world_from_vehicle: Pose::IDENTITY,
+            objects: &b,
+        },
+    ];
+    let y = run(&inputs, Method::ThreeStage).objects()[0]
+        .detection
+        .bbox
+        .yaw_rad;
+    // Turned to −0.1; weighted circular mean of 0.1 (0.9) and −0.1 (0.1).
+    let want = (0.9f64 * 0.1f64.sin() + 0.1 * (-0.1f64).sin())
+        .atan2(0.9 * 0.1f64.cos() + 0.1 * 0.1f64.cos());
+    assert!(close(y, want as f32, 1e-5), "{y} vs {want}");
+    // Mean fusion aligns to the most confident member too, then weighs equally → 0.
+    let y = run(&inputs, Method::Mean).objects()[0]
+        .detection
+        .bbox
+        .yaw_rad;
+    assert!(close(y, 0.0, 1e-5), "{y}");
+
+    // Near ±π a linear mean would give 0 (the opposite heading); the circular mean gives π.
+    let a = [det(0.0, 0.0, 3.1, 0.5)];
+    let b = [det(0.3, 0.0, -3.1, 0.5)];
+    let inputs = [
+        VehicleInput {
+            vehicle_id: 1,
+            world_from_vehicle: Pose::IDENTITY,
+            objects: &a,
+        },
+        VehicleInput {
+            vehicle_id: 2,
+            world_from_vehicle: Pose::IDENTITY,
+            objects: &b,
+        },
+    ];
+    let y = run(&inputs, Method::ThreeStage).objects()[0]
+        .detection
+        .bbox
+        .yaw_rad;
+    assert!(close(y.abs(), PI, 1e-5), "{y}");
+    // Just under π/2 apart: no turn; just over: the weak one is turned by π.
+    for (other, want) in [(1.57f32, 0.785f32), (1.58, (1.58 - PI) / 2.0)] {
+        let a = [det(0.0, 0.0, 0.0, 0.5)];
+        let b = [det(0.3, 0.0, other, 0.5)];
+        let inputs = [
+            VehicleInput {
+                vehicle_id: 1,
+                world_from_vehicle: Pose::IDENTITY,
+                objects: &a,
+            },
+            VehicleInput {
+                vehicle_id: 2,
+                world_from_vehicle: Pose::IDENTITY,
+                objects: &b,
+            },
+        ];
+        let y = run(&inputs, Method::ThreeStage).objects()[0]
+            .detection
+            .bbox
+            .yaw_rad;
+        assert!(close(y, want, 1e-5), "{y} vs {want}");
+    }
+}
+
+#[test]
+fn ties_go_to_the_first_member_in_input_order() {
+    let a = [det(0.0, 0.0, 0.0, 0.7)];
+    let b = [det(0.4, 0.0, 0.2, 0.7)];
+    let va = VehicleInput {
+        vehicle_id: 1,
+        world_from_vehicle: Pose::IDENTITY,
+        objects: &a,
+    };
+    let vb = VehicleInput {
+        vehicle_id: 2,
+        world_from_vehicle: Pose::IDENTITY,
+        objects: &b,
+    };
+    assert_eq!(
+        run(&[va, vb], Method::MaxScore).objects()[0].detection,
+        a[0]
+    );
+    assert_eq!(
+        run(&[vb, va], Method::MaxScore).objects()[0].detection,
+        b[0]
+    );
+    // Mean fusion's yaw reference follows the same rule: both within π/2 here, so the result is
+    // the plain mean either way.
+    let y = run(&[vb, va], Method::Mean).objects()[0]
+        .detection
+        .bbox
+        .yaw_rad;
+    assert!(close(y, 0.1, 1e-5));
+}
+
+#[test]
+fn pruning_keeps_higher_score_and_reports_it_in_the_associations() {
+    // A 12 m truck box and a car box whose centres are 3 m apart (two clusters at eps 1.5) but
+    // overlap in 3D; a far car stays.
+    let truck = Detection::new(
+        Box3d::new(Vec3::new(0.0, 0.0, 1.5), Vec3::new(12.0, 2.5, 3.0), 0.0),
+        0.6,
+    );
+    let car = det(3.0, 0.0, 0.0, 0.9);
+    let far = det(40.0, 0.0, 0.0, 0.3);
+    let objs = [truck, car, far];
+    let inputs = [VehicleInput {
+        vehicle_id: 4,
+        world_from_vehicle: Pose::IDENTITY,
+        objects: &objs,
+    }];
+    assert!(invs_geometry::iou_3d(&truck.bbox, &car.bbox) > 0.1);
+    let (m, stats) = fuse_frame(&inputs, Method::ThreeStage, &FusionConfig::default()).unwrap();
+    assert_eq!(stats.clusters, 3);
+    assert_eq!(stats.pruned, 1);
+    let scores: Vec<f32> = m.objects().iter().map(|o| o.detection.score).collect();
+    assert_eq!(scores, vec![0.9, 0.3]);
+    assert_eq!(
+        m.assignments(0),
+        &[
+            Assignment::Clustered {
+                cluster: 0,
+                fused: None
+            },
+            Assignment::Clustered {
+                cluster: 1,
+                fused: Some(0)
+            },
+            Assignment::Clustered {
+                cluster: 2,
+                fused: Some(1)
+            },
+        ]
+    );
+    assert_eq!(
+        m.association_matrix(0),
+        vec![
+            vec![true, false, false],
+            vec![false, true, false],
+            vec![false, false, true]
+        ]
+    );
+    // Raise the truck's score: now it wins and the car goes.
+    let objs = [
+        Detection {
+            score: 0.95,
+            ..truck
+        },
+        car,
+        far,
+    ];
+    let inputs = [VehicleInput {
+        vehicle_id: 4,
+        world_from_vehicle: Pose::IDENTITY,
+        objects: &objs,
+    }];
+    let m = run(&inputs, Method::ThreeStage);
+    assert_eq!(m.objects().len(), 2);
+    assert_eq!(m.objects()[0].detection.bbox.size_m.x, 12.0);
+    // δ = 1 keeps everything (IoU never exceeds 1).
+    let cfg = FusionConfig {
+        prune_iou: 1.0,
+        ..Default::default()
+    };
+    assert_eq!(
+        fuse_frame(&inputs, Method::ThreeStage, &cfg)
+            .unwrap()
+            .0
+            .objects()
+            .len(),
+        3
+    );
+}
+
+#[test]
+fn bad_input_is_rejected_per_object_and_counted() {
+    let good = det(5.0, 0.0, 0.0, 0.5);
+    let mut nan = good;
+    nan.bbox.center_m.y = f32::NAN;
+    let mut inf = good;
+    inf.bbox.yaw_rad = f32::INFINITY;
+    let mut neg = good;
+    neg.bbox.size_m.x = -1.0;
+    let mut huge = good;
+    huge.bbox.size_m.x = 500.0;
+    let mut far = good;
+    far.bbox.center_m.x = 1e9;
+    let objs = [
+        nan,
+        good,
+        inf,
+        neg,
+        huge,
+        far,
+        Detection { score: 0.0, ..good },
+        Detection { score: 1.5, ..good },
+        Detection {
+            score: f32::NAN,
+            ..good
+        },
+    ];
+    let other = [det(5.2, 0.0, 0.0, 0.5)];
+    let inputs = [
+        VehicleInput {
+            vehicle_id: 1,
+            world_from_vehicle: Pose::IDENTITY,
+            objects: &objs,
+        },
+        VehicleInput {
+            vehicle_id: 2,
+            world_from_vehicle: Pose::new(f64::NAN, 0.0, 0.0, 0.0),
+            objects: &other,
+        },
+        // A valid local box that lands at an absurd world position.
+        VehicleInput {
+            vehicle_id: 3,
+            world_from_vehicle: Pose::new(99_999.0, 0.0, 0.0, 0.0),
+            objects: &other,
+        },
+    ];
+    for method in Method::ALL {
+        let (m, s) = fuse_frame(&inputs, method, &FusionConfig::default()).unwrap();
+        assert_eq!(s.input_objects, 11);
+        assert_eq!(s.rejected_non_finite, 2);
+        assert_eq!(s.rejected_non_positive_size, 1);
+        assert_eq!(s.rejected_size_too_large, 1);
+        assert_eq!(s.rejected_out_of_range, 2);
+        assert_eq!(s.rejected_score, 3);
+        assert_eq!(s.rejected_bad_pose, 1);
+        assert_eq!(s.rejected(), 10);
+        assert_eq!(m.objects().len(), 1);
+        assert_eq!(m.objects()[0].detection, good);
+        assert_eq!(
+            m.assignments(1),
+            &[Assignment::Rejected(Rejection::BadPose)]
+        );
+        assert_eq!(
+            m.assignments(0)[0],
+            Assignment::Rejected(Rejection::Box(BoxError::NonFinite))
+        );
+    }
+}
+
+#[test]
+fn empty_frames_give_empty_maps() {
+    let (m, s) = fuse_frame(&[], Method::ThreeStage, &FusionConfig::default()).unwrap();
+    assert!(m.objects().is_empty());
+    assert_eq!(s.clusters, 0);
+    let none: [Detection; 0] = [];
+    let inputs = [VehicleInput {
+        vehicle_id: 1,
+        world_from_vehicle: Pose::IDENTITY,
+        objects: &none,
+    }];
+    let (m, _) = fuse_frame(&inputs, Method::Mean, &FusionConfig::default()).unwrap();
+    assert!(m.objects().is_empty());
+    assert_eq!(m.num_vehicles(), 1);
+    assert!(m.assignments(0).is_empty());
+}
+
+#[test]
+fn min_samples_drops_lone_objects_as_noise() {
+    let a = [det(0.0, 0.0, 0.0, 0.5), det(30.0, 0.0, 0.0, 0.9)];
+    let b = [det(0.5, 0.0, 0.0, 0.5)];
+    let inputs = [
+        VehicleInput {
+            vehicle_id: 1,
+            world_from_vehicle: Pose::IDENTITY,
+            objects: &a,
+        },
+        VehicleInput {
+            vehicle_id: 2,
+            world_from_vehicle: Pose::IDENTITY,
+            objects: &b,
+        },
+    ];
+    let cfg = FusionConfig {
+        min_samples: 2,
+        ..Default::default()
+    };
+    let (m, s) = fuse_frame(&inputs, Method::ThreeStage, &cfg).unwrap();
+    assert_eq!(s.noise, 1);
+    assert_eq!(m.objects().len(), 1);
+    assert_eq!(m.assignments(0)[1], Assignment::Noise);
+}
+
+#[test]
+fn invalid_config_is_refused_with_the_field() {
+    let cfg = FusionConfig {
+        eps_m: -1.0,
+        ..Default::default()
+    };
+    assert_eq!(Fuser::new(&cfg).unwrap_err().path, "fusion.eps_m");
+}
+
+#[test]
+fn method_names_parse() {
+    for m in Method::ALL {
+        assert_eq!(m.name().parse::<Method>().unwrap(), m);
+    }
+    assert!(
+        "average"
+            .parse::<Method>()
+            .unwrap_err()
+            .contains("three-stage")
+    );
+}
