@@ -9,6 +9,7 @@
 //! - [`wire`]: the byte format of uploads and of the global-model broadcast.
 //! - [`kd`]: perfect-FL (teacher) and EDFL (ensemble) labels.
 //! - [`student`]: the student-set rule.
+//! - `perception` (feature `perception`): conversions from/to the detector's `Param` tensors.
 //!
 //! A pure library: no transport, no clock, no iceoryx2.
 
@@ -16,6 +17,8 @@ pub mod aggregate;
 pub mod config;
 pub mod kd;
 pub mod model;
+#[cfg(feature = "perception")]
+pub mod perception;
 pub mod round;
 pub mod student;
 pub mod wire;
