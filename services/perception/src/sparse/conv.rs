@@ -48,18 +48,59 @@ fn rm_mut<T: Real>(s: &mut [T], rows: usize, cols: usize) -> MatMut<'_, T> {
     MatMut::from_row_major_slice_mut(&mut s[..rows * cols], rows, cols)
 }
 
+/// Row widths with a fully unrolled copy/add (no `memcpy` call per row).
+macro_rules! dispatch_width {
+    ($c:expr, $f:ident, $($arg:expr),*) => {
+        match $c {
+            4 => $f::<T, SIDE, 4>($($arg),*),
+            8 => $f::<T, SIDE, 8>($($arg),*),
+            16 => $f::<T, SIDE, 16>($($arg),*),
+            32 => $f::<T, SIDE, 32>($($arg),*),
+            64 => $f::<T, SIDE, 64>($($arg),*),
+            128 => $f::<T, SIDE, 128>($($arg),*),
+            _ => $f::<T, SIDE, 0>($($arg),*),
+        }
+    };
+}
+
 /// Copies row `pair[SIDE]` of `src` into consecutive rows of `dst`.
 #[inline]
 fn gather<T: Real, const SIDE: usize>(src: &[T], c: usize, pairs: &[[u32; 2]], dst: &mut [T]) {
+    dispatch_width!(c, gather_w, src, c, pairs, dst)
+}
+
+/// `W` = row width known at compile time (0: use `c`).
+#[inline(always)]
+fn gather_w<T: Real, const SIDE: usize, const W: usize>(
+    src: &[T],
+    c: usize,
+    pairs: &[[u32; 2]],
+    dst: &mut [T],
+) {
+    let c = if W == 0 { c } else { W };
     for (d, p) in dst.chunks_exact_mut(c).zip(pairs) {
         let s = p[SIDE] as usize * c;
-        d.copy_from_slice(&src[s..s + c]);
+        let s = &src[s..s + c];
+        for (o, &v) in d.iter_mut().zip(s) {
+            *o = v;
+        }
     }
 }
 
 /// Adds consecutive rows of `src` into row `pair[SIDE]` of `dst`.
 #[inline]
 fn scatter_add<T: Real, const SIDE: usize>(src: &[T], c: usize, pairs: &[[u32; 2]], dst: &mut [T]) {
+    dispatch_width!(c, scatter_add_w, src, c, pairs, dst)
+}
+
+#[inline(always)]
+fn scatter_add_w<T: Real, const SIDE: usize, const W: usize>(
+    src: &[T],
+    c: usize,
+    pairs: &[[u32; 2]],
+    dst: &mut [T],
+) {
+    let c = if W == 0 { c } else { W };
     for (s, p) in src.chunks_exact(c).zip(pairs) {
         let o = p[SIDE] as usize * c;
         for (d, &v) in dst[o..o + c].iter_mut().zip(s) {
@@ -151,9 +192,7 @@ pub fn conv_forward<T: Real>(
     }
     if relu {
         for v in y.iter_mut() {
-            if !(*v > T::ZERO) {
-                *v = T::ZERO;
-            }
+            *v = v.relu();
         }
         sw.lap(&mut t.scatter_ns);
     }
@@ -210,9 +249,8 @@ pub fn conv_backward<T: Real>(
     let mut sw = Stopwatch::start(timings.is_some());
     if relu {
         for (g, &v) in dy.iter_mut().zip(y) {
-            if !(v > T::ZERO) {
-                *g = T::ZERO;
-            }
+            // Branch-free mask (vectorises): y > 0 exactly where the unit was active.
+            *g = if v > T::ZERO { *g } else { T::ZERO };
         }
     }
     for row in dy.chunks_exact(cout) {

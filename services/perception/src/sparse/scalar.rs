@@ -27,6 +27,8 @@ pub trait Real:
     fn from_f64(v: f64) -> Self;
     fn to_f64(self) -> f64;
     fn to_f32(self) -> f32;
+    /// `max(self, 0)`, branch-free (vectorises); NaN maps to 0.
+    fn relu(self) -> Self;
 }
 
 impl Real for f32 {
@@ -48,6 +50,10 @@ impl Real for f32 {
     fn to_f32(self) -> f32 {
         self
     }
+    #[inline]
+    fn relu(self) -> Self {
+        self.max(0.0)
+    }
 }
 
 impl Real for f64 {
@@ -68,5 +74,9 @@ impl Real for f64 {
     #[inline]
     fn to_f32(self) -> f32 {
         self as f32
+    }
+    #[inline]
+    fn relu(self) -> Self {
+        self.max(0.0)
     }
 }

@@ -1,0 +1,620 @@
+//! The detector's network: voxelizer → SECOND-like sparse 3-D backbone →
+//! height collapse to BEV → sparse 2-D stage → sparse centre head.
+//!
+//! Default layout ("R1" of `shared/notes/detector.md`), `[x, y, z]` order:
+//!
+//! | layer      | op                                   | channels | stride (x,y) |
+//! |------------|--------------------------------------|----------|--------------|
+//! | `conv1`    | SpConv3d k3 s2 p1                    | 7 → 16   | 0.2 m        |
+//! | `conv2`    | SpConv3d k3 s2 p1                    | 16 → 32  | 0.4 m        |
+//! | `subm2_0`  | SubMConv3d k3                        | 32 → 32  |              |
+//! | `conv3`    | SpConv3d k3 s2 p1                    | 32 → 64  | 0.8 m        |
+//! | `subm3_0`  | SubMConv3d k3                        | 64 → 64  |              |
+//! | `collapse` | SpConv3d k(1,1,nz) s(1,1,nz): z → 1  | 64 → 64  | BEV          |
+//! | `bev_dil0` | SparseConv2d k3 s1 p1 (dilating)     | 64 → 64  |              |
+//! | `bev_subm0`| SubMConv2d k3                        | 64 → 64  |              |
+//! | `head`     | SubM 1×1, no ReLU                    | 64 → 9   |              |
+//!
+//! Every layer but the head is bias + ReLU (no BatchNorm, so FedAvg averages
+//! plain tensors), He-initialised from a seed.
+//!
+//! **Parameters** ([`Network::params`]): for each layer `<name>.weight` of
+//! shape `[taps, cin, cout]` (row-major; tap `(kx·Ky + ky)·Kz + kz` over the
+//! kernel extent `[Kx, Ky, Kz]` in `[x, y, z]`, so `out[o] += x[o·s − p + k] ·
+//! W[k]`, a cross-correlation like PyTorch/spconv) and `<name>.bias` of shape
+//! `[cout]`, in layer order. (spconv stores `[Kz, Ky, Kx, cin, cout]`-like
+//! layouts in `z, y, x` order; transpose the tap axes to load there.)
+//!
+//! **Head channels** ([`HEAD_CHANNELS`] = 9, raw pre-activation values):
+//! `[heatmap logit, dx, dy (centre offset from the cell centre, in cells),
+//! z (m), ln l, ln w, ln h, sin yaw, cos yaw]`. The heatmap bias starts at
+//! [`HEATMAP_PRIOR_BIAS`] (CenterNet's prior 0.1).
+
+use crate::sparse::{
+    ConvGeom, ConvWorkspace, Real, Rulebook, Sites, Stopwatch, Timings, build_strided, build_subm,
+    conv_backward, conv_forward,
+};
+use crate::voxel::{VOXEL_FEATURES, VoxelConfig, VoxelStats, Voxelizer};
+use invs_config::{FieldError, Validate, check_range, join};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// Head output channels (see the module docs for their meaning).
+pub const HEAD_CHANNELS: usize = 9;
+/// Initial bias of the heatmap logit: `−ln((1 − 0.1) / 0.1)`.
+pub const HEATMAP_PRIOR_BIAS: f32 = -2.19;
+
+/// `[detector.network]`: region, voxels and layer sizes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NetworkConfig {
+    pub voxel: VoxelConfig,
+    /// Output channels of the three strided 3-D stages.
+    pub stage_channels: [usize; 3],
+    /// Kernel of the stride-2 stage convs: 2 (k2 s2, non-overlapping: each
+    /// input feeds one output, so the active set does not dilate) or 3
+    /// (k3 s2 p1 as in SECOND: about 3× the pairs and more output sites).
+    pub stage_kernel: u32,
+    /// Submanifold 3×3×3 layers after each stage's strided conv.
+    pub stage_subm: [usize; 3],
+    /// Channels of the BEV stage (the height collapse outputs these).
+    pub bev_channels: usize,
+    /// Dilating (regular, stride 1) 3×3 sparse 2-D convs: each grows the
+    /// active BEV set by one cell, so object centres get cells.
+    pub bev_dilate: usize,
+    /// Submanifold 3×3 2-D convs after the dilating ones.
+    pub bev_subm: usize,
+}
+
+impl Default for NetworkConfig {
+    fn default() -> Self {
+        Self {
+            voxel: VoxelConfig::default(),
+            stage_channels: [16, 32, 64],
+            stage_kernel: 2,
+            stage_subm: [0, 1, 1],
+            bev_channels: 64,
+            bev_dilate: 1,
+            bev_subm: 1,
+        }
+    }
+}
+
+impl Validate for NetworkConfig {
+    fn validate(&self, s: &str) -> Result<(), FieldError> {
+        self.voxel.validate(&join(s, "voxel"))?;
+        for (i, &c) in self.stage_channels.iter().enumerate() {
+            check_range(s, &format!("stage_channels[{i}]"), c, 1, 1024)?;
+        }
+        for (i, &c) in self.stage_subm.iter().enumerate() {
+            check_range(s, &format!("stage_subm[{i}]"), c, 0, 8)?;
+        }
+        check_range(s, "stage_kernel", self.stage_kernel, 2, 3)?;
+        check_range(s, "bev_channels", self.bev_channels, 1, 1024)?;
+        check_range(s, "bev_dilate", self.bev_dilate, 0, 4)?;
+        check_range(s, "bev_subm", self.bev_subm, 0, 8)?;
+        let shape = self
+            .voxel
+            .grid_shape()
+            .map(|v| v.div_ceil(GRID_MULTIPLE) * GRID_MULTIPLE);
+        let mut sh = shape;
+        for _ in 0..3 {
+            sh = stage_geom(self.stage_kernel).out_shape(sh).ok_or_else(|| {
+                FieldError::new(
+                    join(s, "voxel"),
+                    format!("voxel grid {shape:?} is too small for three stride-2 stages"),
+                )
+            })?;
+        }
+        if sh[2] > crate::sparse::rulebook::MAX_KERNEL {
+            return Err(FieldError::new(
+                join(s, "voxel.voxel_size_m"),
+                format!(
+                    "{} height cells remain after the 3-D stages (grid {shape:?}); at most {} can be \
+                     collapsed to BEV — use taller voxels or a lower region",
+                    sh[2],
+                    crate::sparse::rulebook::MAX_KERNEL
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The voxel grid is padded to a multiple of the total 3-D stride.
+const GRID_MULTIPLE: u32 = 8;
+
+fn stage_geom(kernel: u32) -> ConvGeom {
+    ConvGeom {
+        kernel: [kernel; 3],
+        stride: [2; 3],
+        pad: [(kernel - 1) / 2; 3],
+    }
+}
+
+/// One trainable tensor. `data` and `grad` have `shape.iter().product()`
+/// elements, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Param<T = f32> {
+    /// Stable name (`conv1.weight`, `conv1.bias`, …).
+    pub name: String,
+    pub shape: Vec<usize>,
+    pub data: Vec<T>,
+    pub grad: Vec<T>,
+}
+
+/// The head's output for the last forward pass.
+#[derive(Debug, Clone, Copy)]
+pub struct HeadOutput<'a, T = f32> {
+    /// Active BEV cells `(ix, iy)`, one per row of `values`.
+    pub cells: &'a [[i32; 2]],
+    /// Cell extent in x and y (m).
+    pub cell_size_m: [f32; 2],
+    /// Sensor-frame xy of cell (0, 0)'s lower corner: cell `(ix, iy)` covers
+    /// `origin + [ix, iy] · cell_size … + cell_size`.
+    pub origin_m: [f32; 2],
+    pub channels: usize,
+    /// `cells.len() × channels`, row-major, raw (pre-activation).
+    pub values: &'a [T],
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Op {
+    Strided(ConvGeom),
+    Subm([u32; 3]),
+}
+
+#[derive(Debug, Clone)]
+struct Layer {
+    op: Op,
+    cin: usize,
+    cout: usize,
+    relu: bool,
+    /// Site-set indices of input and output.
+    sites_in: usize,
+    sites_out: usize,
+    rulebook: usize,
+}
+
+/// The detector network (`T = f32` for use; `f64` for gradient checks).
+/// `Clone` copies the weights (and the workspaces).
+#[derive(Debug, Clone)]
+pub struct Network<T: Real = f32> {
+    cfg: NetworkConfig,
+    layers: Vec<Layer>,
+    params: Vec<Param<T>>,
+    voxelizer: Voxelizer,
+    /// Site sets: `[0]` voxels, then one per strided layer.
+    sites: Vec<Sites>,
+    rulebooks: Vec<Rulebook>,
+    /// `acts[0]` voxel features, `acts[l + 1]` output of layer `l`.
+    acts: Vec<Vec<T>>,
+    grads: Vec<Vec<T>>,
+    ws: ConvWorkspace<T>,
+    cells: Vec<[i32; 2]>,
+    cell_size_m: [f32; 2],
+    origin_m: [f32; 2],
+    timing_enabled: bool,
+    timings: Timings,
+    backward_timings: Timings,
+    voxel_stats: VoxelStats,
+    /// Whether the activations belong to a completed forward pass.
+    forward_done: bool,
+}
+
+fn he_normal(rng: &mut ChaCha8Rng, n: usize, std: f64) -> impl Iterator<Item = f64> + '_ {
+    (0..n).map(move |_| {
+        // Box–Muller; `1 − u` keeps the log argument in (0, 1].
+        let u1: f64 = 1.0 - rng.random::<f64>();
+        let u2: f64 = rng.random::<f64>();
+        std * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    })
+}
+
+/// Assembles the layer list, tracking site sets, rulebooks and the
+/// receptive-field centre of output index `o` (`a·o + b` voxels along x, y).
+struct Builder {
+    layers: Vec<Layer>,
+    names: Vec<String>,
+    n_sites: usize,
+    n_rb: usize,
+    shape: [u32; 3],
+    a: [f64; 2],
+    b: [f64; 2],
+}
+
+impl Builder {
+    fn strided(&mut self, name: String, geom: ConvGeom, cin: usize, cout: usize) {
+        self.layers.push(Layer {
+            op: Op::Strided(geom),
+            cin,
+            cout,
+            relu: true,
+            sites_in: self.n_sites - 1,
+            sites_out: self.n_sites,
+            rulebook: self.n_rb,
+        });
+        self.names.push(name);
+        self.n_sites += 1;
+        self.n_rb += 1;
+        self.shape = geom
+            .out_shape(self.shape)
+            .expect("validated network config");
+        for d in 0..2 {
+            // Output o reads inputs o·s − p + k: its centre is k = (K − 1)/2.
+            self.b[d] += self.a[d] * ((geom.kernel[d] as f64 - 1.0) / 2.0 - geom.pad[d] as f64);
+            self.a[d] *= geom.stride[d] as f64;
+        }
+    }
+
+    /// SubM layers on one site set with one kernel share one rulebook.
+    fn subm(&mut self, name: String, kernel: [u32; 3], cin: usize, cout: usize, relu: bool) {
+        let site = self.layers.last().map_or(0, |l| l.sites_out);
+        let shared = self
+            .layers
+            .iter()
+            .find(|l| l.op == Op::Subm(kernel) && l.sites_out == site)
+            .map(|l| l.rulebook);
+        let rulebook = shared.unwrap_or_else(|| {
+            self.n_rb += 1;
+            self.n_rb - 1
+        });
+        self.layers.push(Layer {
+            op: Op::Subm(kernel),
+            cin,
+            cout,
+            relu,
+            sites_in: site,
+            sites_out: site,
+            rulebook,
+        });
+        self.names.push(name);
+    }
+}
+
+impl Network<f32> {
+    /// A freshly initialised network (He normal weights from `seed`). `cfg`
+    /// should have passed [`Validate`].
+    pub fn new(cfg: &NetworkConfig, seed: u64) -> Self {
+        Self::with_scalar(cfg, seed)
+    }
+}
+
+impl<T: Real> Network<T> {
+    /// As [`Network::new`], for any scalar type.
+    pub fn with_scalar(cfg: &NetworkConfig, seed: u64) -> Self {
+        let voxelizer = Voxelizer::with_grid_multiple(&cfg.voxel, GRID_MULTIPLE);
+        let mut bl = Builder {
+            layers: Vec::new(),
+            names: Vec::new(),
+            n_sites: 1,
+            n_rb: 0,
+            shape: voxelizer.shape(),
+            a: [1.0; 2],
+            b: [0.0; 2],
+        };
+        let mut cin = VOXEL_FEATURES;
+        for st in 0..3 {
+            let c = cfg.stage_channels[st];
+            bl.strided(
+                format!("conv{}", st + 1),
+                stage_geom(cfg.stage_kernel),
+                cin,
+                c,
+            );
+            cin = c;
+            for j in 0..cfg.stage_subm[st] {
+                bl.subm(format!("subm{}_{j}", st + 1), [3; 3], c, c, true);
+            }
+        }
+        let nz = bl.shape[2];
+        let collapse = ConvGeom {
+            kernel: [1, 1, nz],
+            stride: [1, 1, nz],
+            pad: [0; 3],
+        };
+        bl.strided("collapse".into(), collapse, cin, cfg.bev_channels);
+        cin = cfg.bev_channels;
+        let dil = ConvGeom {
+            kernel: [3, 3, 1],
+            stride: [1; 3],
+            pad: [1, 1, 0],
+        };
+        for j in 0..cfg.bev_dilate {
+            bl.strided(format!("bev_dil{j}"), dil, cin, cin);
+        }
+        for j in 0..cfg.bev_subm {
+            bl.subm(format!("bev_subm{j}"), [3, 3, 1], cin, cin, true);
+        }
+        bl.subm("head".into(), [1, 1, 1], cin, HEAD_CHANNELS, false);
+        let Builder {
+            layers,
+            names,
+            a,
+            b,
+            ..
+        } = bl;
+
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut params = Vec::with_capacity(2 * layers.len());
+        let n_layers = layers.len();
+        for (i, (l, name)) in layers.iter().zip(&names).enumerate() {
+            let taps = match l.op {
+                Op::Strided(g) => g.taps(),
+                Op::Subm(k) => k.iter().map(|&v| v as usize).product(),
+            };
+            let fan_in = (taps * l.cin) as f64;
+            let is_head = i + 1 == n_layers;
+            // He for ReLU layers; a small linear init for the raw head.
+            let std = if is_head {
+                0.1 / fan_in.sqrt()
+            } else {
+                (2.0 / fan_in).sqrt()
+            };
+            let n = taps * l.cin * l.cout;
+            let w: Vec<T> = he_normal(&mut rng, n, std).map(T::from_f64).collect();
+            let mut bias = vec![T::ZERO; l.cout];
+            if is_head {
+                bias[0] = T::from_f32(HEATMAP_PRIOR_BIAS);
+            }
+            params.push(Param {
+                name: format!("{name}.weight"),
+                shape: vec![taps, l.cin, l.cout],
+                grad: vec![T::ZERO; n],
+                data: w,
+            });
+            params.push(Param {
+                name: format!("{name}.bias"),
+                shape: vec![l.cout],
+                grad: vec![T::ZERO; l.cout],
+                data: bias,
+            });
+        }
+        let vs = cfg.voxel.voxel_size_m;
+        let lo = cfg.voxel.range_min_m;
+        let cell_size_m = [(a[0] * vs[0] as f64) as f32, (a[1] * vs[1] as f64) as f32];
+        let origin_m = std::array::from_fn(|d| {
+            (lo[d] as f64 + (b[d] + 0.5) * vs[d] as f64 - 0.5 * a[d] * vs[d] as f64) as f32
+        });
+        let n_sites_total = layers.iter().map(|l| l.sites_out).max().unwrap_or(0) + 1;
+        let n_rb_total = layers.iter().map(|l| l.rulebook).max().unwrap_or(0) + 1;
+        Self {
+            cfg: cfg.clone(),
+            acts: vec![Vec::new(); layers.len() + 1],
+            grads: vec![Vec::new(); layers.len() + 1],
+            layers,
+            params,
+            voxelizer,
+            sites: (0..n_sites_total).map(|_| Sites::new()).collect(),
+            rulebooks: (0..n_rb_total).map(|_| Rulebook::new()).collect(),
+            ws: ConvWorkspace::new(),
+            cells: Vec::new(),
+            cell_size_m,
+            origin_m,
+            timing_enabled: false,
+            timings: Timings::default(),
+            backward_timings: Timings::default(),
+            voxel_stats: VoxelStats::default(),
+            forward_done: false,
+        }
+    }
+
+    pub fn config(&self) -> &NetworkConfig {
+        &self.cfg
+    }
+
+    pub fn params(&self) -> &[Param<T>] {
+        &self.params
+    }
+
+    pub fn params_mut(&mut self) -> &mut [Param<T>] {
+        &mut self.params
+    }
+
+    /// Total number of scalar parameters.
+    pub fn num_parameters(&self) -> usize {
+        self.params.iter().map(|p| p.data.len()).sum()
+    }
+
+    /// Copies all parameter values from `other` (same config), keeping this
+    /// network's buffers. Panics on a layout mismatch.
+    pub fn copy_weights_from(&mut self, other: &Network<T>) {
+        assert_eq!(
+            self.params.len(),
+            other.params.len(),
+            "networks have different layouts"
+        );
+        for (p, q) in self.params.iter_mut().zip(&other.params) {
+            assert_eq!(
+                p.shape, q.shape,
+                "parameter {} has a different shape",
+                p.name
+            );
+            p.data.copy_from_slice(&q.data);
+        }
+    }
+
+    /// Records per-stage times from now on (off by default; costs nothing off).
+    pub fn set_timing(&mut self, enabled: bool) {
+        self.timing_enabled = enabled;
+    }
+
+    /// Stage times of the last forward pass (zero unless timing is enabled).
+    pub fn last_timings(&self) -> &Timings {
+        &self.timings
+    }
+
+    /// Stage times of the last backward pass (zero unless timing is enabled).
+    pub fn last_backward_timings(&self) -> &Timings {
+        &self.backward_timings
+    }
+
+    pub fn last_voxel_stats(&self) -> &VoxelStats {
+        &self.voxel_stats
+    }
+
+    /// Active sites per site set in the last forward (voxels first).
+    pub fn last_site_counts(&self) -> impl Iterator<Item = usize> + '_ {
+        self.sites.iter().map(Sites::len)
+    }
+
+    /// Multiply-add FLOPs (2 per MAC) of the last forward's convolutions.
+    pub fn last_forward_flops(&self) -> u64 {
+        self.layers
+            .iter()
+            .map(|l| 2 * (self.rulebooks[l.rulebook].total_pairs() * l.cin * l.cout) as u64)
+            .sum()
+    }
+
+    /// Zeroes every parameter gradient.
+    pub fn zero_grad(&mut self) {
+        for p in &mut self.params {
+            p.grad.fill(T::ZERO);
+        }
+    }
+
+    /// Runs voxelize → backbone → head on one cloud (`[x, y, z, intensity]`
+    /// in the sensor frame). Allocation-free once the buffers have grown to
+    /// the largest frame seen.
+    pub fn forward(&mut self, points: &[[f32; 4]]) -> HeadOutput<'_, T> {
+        let timed = self.timing_enabled;
+        let mut tm = Timings::default();
+        let t_all = Stopwatch::start(timed);
+        let mut sw = t_all;
+        self.voxel_stats = self
+            .voxelizer
+            .voxelize(points, &mut self.sites[0], &mut self.acts[0]);
+        sw.lap(&mut tm.voxelize_ns);
+        let n_layers = self.layers.len();
+        let mut built_subm = [usize::MAX; 16];
+        for li in 0..n_layers {
+            let l = &self.layers[li];
+            let rb = &mut self.rulebooks[l.rulebook];
+            match l.op {
+                Op::Strided(geom) => {
+                    let (lo, hi) = self.sites.split_at_mut(l.sites_out);
+                    build_strided(&lo[l.sites_in], &geom, &mut hi[0], rb);
+                }
+                Op::Subm(kernel) => {
+                    // A shared rulebook is built once per frame, by its first layer.
+                    if !built_subm.contains(&l.rulebook) {
+                        build_subm(&self.sites[l.sites_in], kernel, rb);
+                        if let Some(slot) = built_subm.iter_mut().find(|s| **s == usize::MAX) {
+                            *slot = l.rulebook;
+                        }
+                    }
+                }
+            }
+            sw.lap(&mut tm.rulebook_ns);
+            let rb = &self.rulebooks[l.rulebook];
+            let (xs, ys) = self.acts.split_at_mut(li + 1);
+            let y = &mut ys[0];
+            y.clear();
+            y.resize(rb.n_out() * l.cout, T::ZERO);
+            let is_head = li + 1 == n_layers;
+            let w = &self.params[2 * li].data;
+            let bias = &self.params[2 * li + 1].data;
+            let t = if timed && !is_head {
+                Some(&mut tm)
+            } else {
+                None
+            };
+            conv_forward(
+                rb,
+                &xs[li],
+                l.cin,
+                w,
+                bias,
+                l.cout,
+                l.relu,
+                y,
+                &mut self.ws,
+                t,
+            );
+            if is_head {
+                sw.lap(&mut tm.head_ns);
+            } else {
+                // Re-sync after the conv (its own stage times are in `tm`).
+                sw = Stopwatch::start(timed);
+            }
+        }
+        let out_sites = &self.sites[self.layers[n_layers - 1].sites_out];
+        self.cells.clear();
+        self.cells.extend(
+            out_sites
+                .coords()
+                .iter()
+                .map(|c| [c[0] as i32, c[1] as i32]),
+        );
+        let mut total = t_all;
+        total.lap(&mut tm.total_ns);
+        self.timings = tm;
+        self.forward_done = true;
+        self.last_output()
+    }
+
+    /// The output of the last forward pass.
+    pub fn last_output(&self) -> HeadOutput<'_, T> {
+        HeadOutput {
+            cells: &self.cells,
+            cell_size_m: self.cell_size_m,
+            origin_m: self.origin_m,
+            channels: HEAD_CHANNELS,
+            values: &self.acts[self.layers.len()],
+        }
+    }
+
+    /// Back-propagates `d_head` (∂loss/∂[`HeadOutput::values`], same layout)
+    /// through the last forward pass, accumulating into every `Param::grad`.
+    /// The weights must not have changed since that forward.
+    pub fn backward(&mut self, d_head: &[T]) {
+        assert!(self.forward_done, "backward called before forward");
+        let n_layers = self.layers.len();
+        assert_eq!(
+            d_head.len(),
+            self.acts[n_layers].len(),
+            "d_head: {} cells × {HEAD_CHANNELS} values expected",
+            self.cells.len()
+        );
+        let timed = self.timing_enabled;
+        let mut tm = Timings::default();
+        let mut t_all = Stopwatch::start(timed);
+        let top = &mut self.grads[n_layers];
+        top.clear();
+        top.extend_from_slice(d_head);
+        for li in (0..n_layers).rev() {
+            let l = &self.layers[li];
+            let rb = &self.rulebooks[l.rulebook];
+            let (gx, gy) = self.grads.split_at_mut(li + 1);
+            let dx = if li > 0 {
+                let dx = &mut gx[li];
+                dx.clear();
+                dx.resize(self.acts[li].len(), T::ZERO);
+                Some(dx.as_mut_slice())
+            } else {
+                None
+            };
+            let (pw, pb) = self.params[2 * li..2 * li + 2].split_at_mut(1);
+            let (pw, pb) = (&mut pw[0], &mut pb[0]);
+            let t = if timed { Some(&mut tm) } else { None };
+            conv_backward(
+                rb,
+                &self.acts[li],
+                l.cin,
+                &pw.data,
+                l.cout,
+                l.relu,
+                &self.acts[li + 1],
+                &mut gy[0],
+                dx,
+                &mut pw.grad,
+                &mut pb.grad,
+                &mut self.ws,
+                t,
+            );
+        }
+        t_all.lap(&mut tm.total_ns);
+        self.backward_timings = tm;
+    }
+}
