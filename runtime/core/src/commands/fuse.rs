@@ -1,11 +1,357 @@
-//! `invs-runtime fuse` (not built yet: issue 3).
+//! `invs-runtime fuse`: fuse local object maps into a global map (DESIGN.md §6), offline.
+//!
+//! Two modes:
+//! - `--input local.json --output global.json`: object lists per vehicle and frame in JSON
+//!   (objects in the sender's frame: x forward, y left, z up, geometric centre; pose =
+//!   `world_from_vehicle`); the global map is written in the world frame with, per object, the
+//!   ids of the vehicles that supported it.
+//! - `--sim DIR --out DIR2`: the local maps of a simulator export — from `--det DIR` (KITTI
+//!   lines with scores in `DIR/vehicle_<k>/<frame>.txt`) or, without it, from the
+//!   detector-noise model (TEST DATA, seeded by `--seed`) — are fused per frame, and the global
+//!   map is written for each vehicle `k` in its own frame, restricted to its detection region, as
+//!   `DIR2/vehicle_<k>/<frame>.txt` KITTI lines with scores, ready for `eval`. `--method none`
+//!   writes each vehicle's own local map instead (the no-fusion baseline).
+//!
+//! Thresholds come from the config's `[fusion]` section.
 
-#[allow(unused_imports)]
-use std::path::Path;
+use anyhow::{Context, bail};
+use glam::Vec3;
+use invs_eval::dataset;
+use invs_eval::synthetic::NoiseModel;
+use invs_fusion::{FusedMap, Fuser, FusionStats, Method};
+use invs_geometry::{Box3d, Detection, Pose};
+use invs_kitti::{Calib, label_from_box, write_labels};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum FuseMethod {
+    /// Score-weighted three-stage fusion (the paper's method).
+    ThreeStage,
+    /// Unweighted mean of each cluster.
+    Mean,
+    /// The most confident member of each cluster.
+    MaxScore,
+    /// No fusion: each vehicle's own map (only with --sim).
+    None,
+}
+
+impl FuseMethod {
+    fn fusion(self) -> Option<Method> {
+        match self {
+            FuseMethod::ThreeStage => Some(Method::ThreeStage),
+            FuseMethod::Mean => Some(Method::Mean),
+            FuseMethod::MaxScore => Some(Method::MaxScore),
+            FuseMethod::None => None,
+        }
+    }
+}
 
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    #[arg(long, value_enum, default_value_t = FuseMethod::ThreeStage)]
+    pub method: FuseMethod,
+    /// Local maps as JSON (`{"frames":[{"frame":0,"vehicles":[{"id":1,"pose":{..},"objects":[..]}]}]}`).
+    #[arg(long, value_name = "FILE", requires = "output", conflicts_with = "sim")]
+    pub input: Option<PathBuf>,
+    /// Where the global maps go (JSON, world frame).
+    #[arg(long, value_name = "FILE", requires = "input")]
+    pub output: Option<PathBuf>,
+    /// A simulator export (`DIR/vehicle_<k>/meta/<frame>.json`, …).
+    #[arg(long, value_name = "DIR", requires = "out")]
+    pub sim: Option<PathBuf>,
+    /// Output directory for --sim: `OUT/vehicle_<k>/<frame>.txt`.
+    #[arg(long, value_name = "DIR", requires = "sim")]
+    pub out: Option<PathBuf>,
+    /// Detections to fuse instead of the noise model: `DET/vehicle_<k>/<frame>.txt`.
+    #[arg(long, value_name = "DIR", requires = "sim")]
+    pub det: Option<PathBuf>,
+    /// Seed of the detector-noise model (test data) used when --det is not given.
+    #[arg(long, default_value_t = NoiseModel::default().seed)]
+    pub seed: u64,
+}
 
-pub fn run(_config: &Path, _args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`invs-runtime fuse` is not implemented yet (issue 3)")
+#[derive(Debug, Deserialize, Serialize, Clone, Copy, PartialEq)]
+pub struct PoseJson {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub yaw: f64,
+}
+
+#[derive(Debug, Deserialize, Clone, Copy)]
+pub struct LocalObject {
+    pub x: f32,
+    pub y: f32,
+    pub z: f32,
+    pub l: f32,
+    pub w: f32,
+    pub h: f32,
+    pub yaw: f32,
+    pub score: f32,
+}
+
+#[derive(Debug, Deserialize)]
+pub struct LocalVehicle {
+    pub id: u32,
+    pub pose: PoseJson,
+    #[serde(default)]
+    pub objects: Vec<LocalObject>,
+}
+
+#[derive(Debug, Deserialize)]
+pub struct LocalFrame {
+    pub frame: u32,
+    #[serde(default)]
+    pub vehicles: Vec<LocalVehicle>,
+}
+
+#[derive(Debug, Deserialize)]
+pub struct LocalFile {
+    pub frames: Vec<LocalFrame>,
+}
+
+#[derive(Debug, Serialize, Deserialize, PartialEq)]
+pub struct GlobalObject {
+    pub x: f32,
+    pub y: f32,
+    pub z: f32,
+    pub l: f32,
+    pub w: f32,
+    pub h: f32,
+    pub yaw: f32,
+    pub score: f32,
+    pub support: Vec<u32>,
+}
+
+#[derive(Debug, Serialize, Deserialize, PartialEq)]
+pub struct GlobalFrame {
+    pub frame: u32,
+    pub objects: Vec<GlobalObject>,
+}
+
+#[derive(Debug, Serialize, Deserialize, PartialEq)]
+pub struct GlobalFile {
+    pub frames: Vec<GlobalFrame>,
+}
+
+fn add_stats(total: &mut FusionStats, s: &FusionStats) {
+    total.input_objects += s.input_objects;
+    total.rejected_non_finite += s.rejected_non_finite;
+    total.rejected_non_positive_size += s.rejected_non_positive_size;
+    total.rejected_size_too_large += s.rejected_size_too_large;
+    total.rejected_out_of_range += s.rejected_out_of_range;
+    total.rejected_score += s.rejected_score;
+    total.rejected_bad_pose += s.rejected_bad_pose;
+    total.noise += s.noise;
+    total.clusters += s.clusters;
+    total.pruned += s.pruned;
+    total.output_objects += s.output_objects;
+}
+
+fn report(frames: usize, t: &FusionStats) {
+    println!(
+        "fused {frames} frames: {} local objects in, {} rejected, {} clusters, {} pruned, {} global objects out",
+        t.input_objects,
+        t.rejected(),
+        t.clusters,
+        t.pruned,
+        t.output_objects
+    );
+    if t.rejected() > 0 {
+        tracing::warn!(
+            non_finite = t.rejected_non_finite,
+            non_positive_size = t.rejected_non_positive_size,
+            size_too_large = t.rejected_size_too_large,
+            out_of_range = t.rejected_out_of_range,
+            bad_score = t.rejected_score,
+            bad_pose = t.rejected_bad_pose,
+            "objects rejected"
+        );
+    }
+}
+
+pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
+    let (cfg, cfg_path) = super::load_config(config)?;
+    let mut fuser =
+        Fuser::new(&cfg.fusion).map_err(|e| anyhow::anyhow!("{}: {e}", cfg_path.display()))?;
+    match (&args.input, &args.output, &args.sim, &args.out) {
+        (Some(input), Some(output), None, _) => {
+            let Some(method) = args.method.fusion() else {
+                bail!("--method none only applies to --sim (there is nothing to fuse)");
+            };
+            fuse_json(&mut fuser, method, input, output)
+        }
+        (None, _, Some(sim), Some(out)) => {
+            let region = (
+                cfg.scenario.region_x_m.map(|v| v as f32),
+                cfg.scenario.region_y_m.map(|v| v as f32),
+            );
+            fuse_sim(&mut fuser, &args, sim, out, region)
+        }
+        _ => bail!("give either --input FILE --output FILE, or --sim DIR --out DIR"),
+    }
+}
+
+fn fuse_json(fuser: &mut Fuser, method: Method, input: &Path, output: &Path) -> anyhow::Result<()> {
+    let text =
+        std::fs::read_to_string(input).with_context(|| format!("reading {}", input.display()))?;
+    let local: LocalFile = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a local-map file", input.display()))?;
+    let mut map = FusedMap::new();
+    let mut total = FusionStats::default();
+    let mut frames = Vec::with_capacity(local.frames.len());
+    let mut dets: Vec<Detection> = Vec::new();
+    for f in &local.frames {
+        fuser.begin();
+        for v in &f.vehicles {
+            dets.clear();
+            dets.extend(v.objects.iter().map(|o| {
+                Detection::new(
+                    Box3d::new(Vec3::new(o.x, o.y, o.z), Vec3::new(o.l, o.w, o.h), o.yaw),
+                    o.score,
+                )
+            }));
+            let pose = Pose::new(v.pose.x, v.pose.y, v.pose.z, v.pose.yaw);
+            fuser.add_vehicle(v.id, &pose, &dets);
+        }
+        let s = fuser.finish(method, &mut map);
+        add_stats(&mut total, &s);
+        frames.push(GlobalFrame {
+            frame: f.frame,
+            objects: map
+                .objects()
+                .iter()
+                .map(|o| {
+                    let b = o.detection.bbox;
+                    GlobalObject {
+                        x: b.center_m.x,
+                        y: b.center_m.y,
+                        z: b.center_m.z,
+                        l: b.size_m.x,
+                        w: b.size_m.y,
+                        h: b.size_m.z,
+                        yaw: b.yaw_rad,
+                        score: o.detection.score,
+                        support: map.support(o).to_vec(),
+                    }
+                })
+                .collect(),
+        });
+    }
+    let n = frames.len();
+    let text = serde_json::to_string(&GlobalFile { frames })?;
+    std::fs::write(output, text).with_context(|| format!("writing {}", output.display()))?;
+    report(n, &total);
+    Ok(())
+}
+
+fn in_region(b: &Box3d, region: ([f32; 2], [f32; 2])) -> bool {
+    let c = b.center_m;
+    c.x >= region.0[0] && c.x <= region.0[1] && c.y >= region.1[0] && c.y <= region.1[1]
+}
+
+fn fuse_sim(
+    fuser: &mut Fuser,
+    args: &Args,
+    sim: &Path,
+    out: &Path,
+    region: ([f32; 2], [f32; 2]),
+) -> anyhow::Result<()> {
+    let vehicles = dataset::sim_vehicle_dirs(sim)
+        .with_context(|| format!("reading simulator export {}", sim.display()))?;
+    if vehicles.is_empty() {
+        bail!(
+            "{}: no vehicle_<k> directories (is it a simulator export?)",
+            sim.display()
+        );
+    }
+    let stems: Vec<String> = dataset::list_files(&vehicles[0].1.join("meta"), "json")?
+        .into_iter()
+        .map(|(s, _)| s)
+        .collect();
+    if stems.is_empty() {
+        bail!(
+            "{}: no metadata files",
+            vehicles[0].1.join("meta").display()
+        );
+    }
+    let noise = NoiseModel {
+        seed: args.seed,
+        ..NoiseModel::default()
+    };
+    let calib = Calib::virtual_camera();
+    for (k, _) in &vehicles {
+        let d = out.join(format!("vehicle_{k}"));
+        std::fs::create_dir_all(&d).with_context(|| format!("creating {}", d.display()))?;
+    }
+    let mut map = FusedMap::new();
+    let mut total = FusionStats::default();
+    let mut locals: Vec<(u32, Pose, Vec<Detection>)> = Vec::with_capacity(vehicles.len());
+    for stem in &stems {
+        locals.clear();
+        for (k, vdir) in &vehicles {
+            let mp = vdir.join("meta").join(format!("{stem}.json"));
+            let meta = dataset::read_meta(&mp)?;
+            let dets = match &args.det {
+                Some(det) => {
+                    let p = det.join(format!("vehicle_{k}")).join(format!("{stem}.txt"));
+                    if p.exists() {
+                        dataset::read_detections(&p)?
+                    } else {
+                        Vec::new()
+                    }
+                }
+                None => noise.detect(&meta, region.0, region.1),
+            };
+            locals.push((*k, meta.reported_world_from_vehicle, dets));
+        }
+        match args.method.fusion() {
+            None => {
+                for (k, _, dets) in &locals {
+                    let labels: Vec<_> = dets
+                        .iter()
+                        .map(|d| label_from_box(&d.bbox, Some(d.score), &calib, 1242, 375))
+                        .collect();
+                    let p = out.join(format!("vehicle_{k}")).join(format!("{stem}.txt"));
+                    write_labels(&p, &labels)?;
+                }
+            }
+            Some(method) => {
+                fuser.begin();
+                for (k, pose, dets) in &locals {
+                    fuser.add_vehicle(*k, pose, dets);
+                }
+                let s = fuser.finish(method, &mut map);
+                add_stats(&mut total, &s);
+                for (k, pose, _) in &locals {
+                    let vehicle_from_world = pose.inverse();
+                    let labels: Vec<_> = map
+                        .objects()
+                        .iter()
+                        .map(|o| {
+                            (
+                                vehicle_from_world.transform_box(&o.detection.bbox),
+                                o.detection.score,
+                            )
+                        })
+                        .filter(|(b, _)| in_region(b, region))
+                        .map(|(b, s)| label_from_box(&b, Some(s), &calib, 1242, 375))
+                        .collect();
+                    let p = out.join(format!("vehicle_{k}")).join(format!("{stem}.txt"));
+                    write_labels(&p, &labels)?;
+                }
+            }
+        }
+    }
+    if args.method.fusion().is_some() {
+        report(stems.len(), &total);
+    } else {
+        println!(
+            "wrote the local maps of {} vehicles for {} frames",
+            vehicles.len(),
+            stems.len()
+        );
+    }
+    Ok(())
 }
