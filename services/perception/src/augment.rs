@@ -32,7 +32,11 @@ impl GlobalAugment {
         );
         let flip_y = rng.random::<f32>() < cfg.flip_probability;
         let r = cfg.rotation_deg.to_radians();
-        let rotation_rad = if r > 0.0 { rng.random_range(-r..=r) } else { 0.0 };
+        let rotation_rad = if r > 0.0 {
+            rng.random_range(-r..=r)
+        } else {
+            0.0
+        };
         let scale = if cfg.scale_max > cfg.scale_min {
             rng.random_range(cfg.scale_min..=cfg.scale_max)
         } else {
@@ -121,7 +125,10 @@ mod tests {
         g.apply_points(&mut pts);
         g.apply_boxes(&mut boxes);
         for p in &pts {
-            assert!(boxes[0].contains_point(Vec3::new(p[0], p[1], p[2]), 1e-4), "{p:?}");
+            assert!(
+                boxes[0].contains_point(Vec3::new(p[0], p[1], p[2]), 1e-4),
+                "{p:?}"
+            );
             assert_eq!(p[3], 0.3);
         }
         assert!((boxes[0].size_m.x - 4.16).abs() < 1e-5);

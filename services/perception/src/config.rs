@@ -19,6 +19,8 @@ pub struct DetectorConfig {
     pub max_detections: usize,
     /// Training labels: objects with fewer points in the vehicle's own cloud are ignored.
     pub min_points: u32,
+    /// Network layout used when training from scratch (a weights file carries its own).
+    pub network: crate::network::NetworkConfig,
     pub train: TrainConfig,
 }
 
@@ -31,6 +33,7 @@ impl Default for DetectorConfig {
             top_k: 128,
             max_detections: 64,
             min_points: 5,
+            network: crate::network::NetworkConfig::default(),
             train: TrainConfig::default(),
         }
     }
@@ -65,7 +68,7 @@ pub struct TrainConfig {
     /// Worker threads computing gradients of different samples.
     pub threads: u32,
     pub seed: u64,
-    /// Every `held_out_every`-th labelled frame is held out for evaluation.
+    /// Every `held_out_every`-th block of 50 frames is held out for evaluation.
     pub held_out_every: u32,
     /// Only every `frame_stride`-th simulated frame is used (consecutive frames are near duplicates).
     pub frame_stride: u32,
@@ -132,6 +135,7 @@ impl Validate for DetectorConfig {
         check_range(s, "top_k", self.top_k, 1, 100_000)?;
         check_range(s, "max_detections", self.max_detections, 1, 100_000)?;
         check_range(s, "min_points", self.min_points, 0, 1_000_000)?;
+        self.network.validate(&join(s, "network"))?;
         self.train.validate(&join(s, "train"))
     }
 }
@@ -168,6 +172,7 @@ impl Validate for AugmentConfig {
 }
 
 #[cfg(test)]
+#[allow(clippy::field_reassign_with_default)]
 mod tests {
     use super::*;
 

@@ -133,7 +133,9 @@ pub fn read_export(
             format!("{}/", seq.file_name().unwrap_or_default().to_string_lossy())
         };
         for (frame, stem) in frame_stems(&seq)? {
-            if frame % frame_stride.max(1) != 0 || frames.as_ref().is_some_and(|r| !r.contains(&frame)) {
+            if frame % frame_stride.max(1) != 0
+                || frames.as_ref().is_some_and(|r| !r.contains(&frame))
+            {
                 continue;
             }
             let boxes = read_boxes(&seq, &stem, min_points)?;

@@ -143,7 +143,11 @@ impl Decoder {
         self.dets.clear();
         for &(x, i) in &self.candidates {
             let base = i as usize * HEAD_CHANNELS;
-            let bbox = decode_box(grid, cells[i as usize], &values[base + 1..base + HEAD_CHANNELS]);
+            let bbox = decode_box(
+                grid,
+                cells[i as usize],
+                &values[base + 1..base + HEAD_CHANNELS],
+            );
             if bbox.validate(MAX_SIZE_M, 1e4).is_err() {
                 continue;
             }

@@ -1,15 +1,25 @@
-//! The vehicle's point-cloud detector Φ(·|w): targets, losses, decode, optimiser, augmentation
-//! and weights I/O around the sparse-convolution network.
+//! The vehicle's point-cloud detector Φ(·|w): voxelizer and sparse-convolution network
+//! (`voxel`, `sparse`, `network`), and around it the targets, losses, decode, optimiser,
+//! augmentation, weights I/O, datasets and the training loop.
 
 pub mod augment;
 pub mod config;
 pub mod dataset;
 pub mod decode;
+pub mod detector;
 pub mod loss;
 pub mod metrics;
 pub mod network;
 pub mod optim;
 pub mod sparse;
 pub mod targets;
+pub mod train;
 pub mod voxel;
 pub mod weights;
+
+pub use decode::{DecodeParams, Decoder};
+pub use detector::Detector;
+pub use network::{Network, NetworkConfig};
+
+// The head channel contract between `network` (producer) and `targets`/`decode` (consumers).
+const _: () = assert!(targets::HEAD_CHANNELS == network::HEAD_CHANNELS);

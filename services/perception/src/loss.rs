@@ -76,7 +76,10 @@ pub fn detection_loss(
             // L = −(1−y)^β p^α log(1−p) ; dL/dx = w (p^{α+1} − α p^α (1−p) log(1−p))
             let w = (1.0 - y).powi(BETA);
             let pa = p.powi(ALPHA);
-            (-w * pa * log_q, w * (pa * p - ALPHA as f32 * pa * q * log_q))
+            (
+                -w * pa * log_q,
+                w * (pa * p - ALPHA as f32 * pa * q * log_q),
+            )
         };
         hm += l as f64;
         d_head[i * HEAD_CHANNELS + CH_HEATMAP] = g * norm;
@@ -89,7 +92,14 @@ pub fn detection_loss(
             let d = values[base + k] - pos.target[k];
             l1 += d.abs() as f64;
             // sign(0) = 0 keeps the subgradient symmetric.
-            d_head[base + k] += scale * if d > 0.0 { 1.0 } else if d < 0.0 { -1.0 } else { 0.0 };
+            d_head[base + k] += scale
+                * if d > 0.0 {
+                    1.0
+                } else if d < 0.0 {
+                    -1.0
+                } else {
+                    0.0
+                };
         }
     }
     let heatmap = hm as f32 * norm;
@@ -178,7 +188,9 @@ mod tests {
             heatmap: vec![1.0, 0.0],
             positives: vec![],
         };
-        let values = vec![-100.0, 0., 0., 0., 0., 0., 0., 0., 0., 100.0, 0., 0., 0., 0., 0., 0., 0., 0.];
+        let values = vec![
+            -100.0, 0., 0., 0., 0., 0., 0., 0., 0., 100.0, 0., 0., 0., 0., 0., 0., 0., 0.,
+        ];
         let mut d = vec![0.0; 18];
         let l = detection_loss(&values, 9, &t, 2.0, &mut d).unwrap();
         assert!(l.total.is_finite() && l.total > 100.0);

@@ -28,7 +28,12 @@ pub fn average_precision_r40(frames: &[FrameResult], kind: IouKind, iou_threshol
     let mut order: Vec<(f32, usize, usize)> = frames
         .iter()
         .enumerate()
-        .flat_map(|(fi, f)| f.detections.iter().enumerate().map(move |(di, d)| (d.score, fi, di)))
+        .flat_map(|(fi, f)| {
+            f.detections
+                .iter()
+                .enumerate()
+                .map(move |(di, d)| (d.score, fi, di))
+        })
         .collect();
     order.sort_by(|a, b| b.0.total_cmp(&a.0).then((a.1, a.2).cmp(&(b.1, b.2))));
     let mut matched: Vec<Vec<bool>> = frames.iter().map(|f| vec![false; f.truth.len()]).collect();
@@ -65,7 +70,10 @@ pub fn average_precision_r40(frames: &[FrameResult], kind: IouKind, iou_threshol
     let mut ap = 0.0;
     for k in 1..=40 {
         let r = k as f32 / 40.0;
-        let p = pr.iter().find(|&&(rec, _)| rec >= r - 1e-6).map_or(0.0, |&(_, p)| p);
+        let p = pr
+            .iter()
+            .find(|&&(rec, _)| rec >= r - 1e-6)
+            .map_or(0.0, |&(_, p)| p);
         ap += p;
     }
     ap / 40.0
@@ -76,7 +84,12 @@ pub fn recall(frames: &[FrameResult], kind: IouKind, iou_threshold: f32, min_sco
     let filtered: Vec<FrameResult> = frames
         .iter()
         .map(|f| FrameResult {
-            detections: f.detections.iter().filter(|d| d.score >= min_score).copied().collect(),
+            detections: f
+                .detections
+                .iter()
+                .filter(|d| d.score >= min_score)
+                .copied()
+                .collect(),
             truth: f.truth.clone(),
         })
         .collect();
@@ -130,14 +143,20 @@ mod tests {
             detections: truth.iter().map(|b| Detection::new(*b, 0.9)).collect(),
             truth: truth.clone(),
         };
-        assert!((average_precision_r40(&[perfect.clone()], IouKind::Bev, 0.7) - 1.0).abs() < 1e-6);
+        assert!(
+            (average_precision_r40(std::slice::from_ref(&perfect), IouKind::Bev, 0.7) - 1.0).abs()
+                < 1e-6
+        );
         assert!((average_precision_r40(&[perfect], IouKind::ThreeD, 0.7) - 1.0).abs() < 1e-6);
         // One hit, one miss: recall reaches 0.5 → 20 of 40 recall points at precision 1.
         let half = FrameResult {
             detections: vec![Detection::new(car(10.0), 0.9)],
             truth: truth.clone(),
         };
-        assert!((average_precision_r40(&[half.clone()], IouKind::Bev, 0.7) - 0.5).abs() < 1e-6);
+        assert!(
+            (average_precision_r40(std::slice::from_ref(&half), IouKind::Bev, 0.7) - 0.5).abs()
+                < 1e-6
+        );
         assert!((recall(&[half], IouKind::Bev, 0.7, 0.1) - 0.5).abs() < 1e-6);
         // A false positive ranked first halves precision at every recall.
         let fp_first = FrameResult {

@@ -98,7 +98,12 @@ impl AdamW {
     pub fn grad_norm<P: TrainableParam>(params: &[P]) -> f32 {
         let s: f64 = params
             .iter()
-            .map(|p| p.grad().iter().map(|&g| (g as f64) * (g as f64)).sum::<f64>())
+            .map(|p| {
+                p.grad()
+                    .iter()
+                    .map(|&g| (g as f64) * (g as f64))
+                    .sum::<f64>()
+            })
             .sum();
         s.sqrt() as f32
     }
@@ -106,7 +111,11 @@ impl AdamW {
     /// One update with learning rate `lr`; gradients are clipped to `clip_norm` on the fly
     /// (the stored gradients are left untouched). A non-finite gradient skips the step.
     pub fn update<P: TrainableParam>(&mut self, params: &mut [P], lr: f32) -> StepInfo {
-        assert_eq!(params.len(), self.m.len(), "optimiser built for another network");
+        assert_eq!(
+            params.len(),
+            self.m.len(),
+            "optimiser built for another network"
+        );
         let grad_norm = Self::grad_norm(params);
         if !grad_norm.is_finite() {
             tracing::warn!("non-finite gradient norm; step skipped");
@@ -123,7 +132,11 @@ impl AdamW {
         let bc2 = 1.0 - self.beta2.powi(t);
         let (b1, b2, eps) = (self.beta1, self.beta2, self.eps);
         for (k, p) in params.iter_mut().enumerate() {
-            let decay = if p.decays() { 1.0 - lr * self.weight_decay } else { 1.0 };
+            let decay = if p.decays() {
+                1.0 - lr * self.weight_decay
+            } else {
+                1.0
+            };
             let (w, g) = p.value_and_grad();
             let (m, v) = (&mut self.m[k], &mut self.v[k]);
             for i in 0..w.len() {
@@ -140,6 +153,7 @@ impl AdamW {
 }
 
 #[cfg(test)]
+#[allow(clippy::field_reassign_with_default, clippy::needless_range_loop)]
 pub(crate) mod tests {
     use super::*;
 

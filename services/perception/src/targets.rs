@@ -148,7 +148,11 @@ impl Targets {
             let cutoff2 = 9.0 * sigma * sigma;
             for (i, c) in cells.iter().enumerate() {
                 let d_gt = sq_dist(ctr, c);
-                let d_nc = if assigned { sq_dist(nc, c) } else { f32::INFINITY };
+                let d_nc = if assigned {
+                    sq_dist(nc, c)
+                } else {
+                    f32::INFINITY
+                };
                 let d2 = d_gt.min(d_nc);
                 if d2 > cutoff2 {
                     continue;

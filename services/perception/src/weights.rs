@@ -28,7 +28,9 @@ pub enum WeightsError {
     Corrupt { path: PathBuf, detail: String },
     #[error("weights file {path} lacks tensor `{name}`")]
     MissingTensor { path: PathBuf, name: String },
-    #[error("weights file {path}: tensor `{name}` has shape {found:?}, the network expects {expected:?}")]
+    #[error(
+        "weights file {path}: tensor `{name}` has shape {found:?}, the network expects {expected:?}"
+    )]
     ShapeMismatch {
         path: PathBuf,
         name: String,
@@ -166,7 +168,10 @@ impl WeightsFile {
         }
         let v = self.meta("version")?;
         if v != VERSION {
-            return Err(bad("version", format!("is `{v}`, this build reads `{VERSION}`")));
+            return Err(bad(
+                "version",
+                format!("is `{v}`, this build reads `{VERSION}`"),
+            ));
         }
         Ok(())
     }
@@ -238,7 +243,10 @@ pub fn to_bytes(
         .collect();
     let mut views = Vec::with_capacity(tensors.len());
     for (t, bytes) in tensors.iter().zip(&raw) {
-        views.push((t.name, TensorView::new(Dtype::F32, t.shape.to_vec(), bytes)?));
+        views.push((
+            t.name,
+            TensorView::new(Dtype::F32, t.shape.to_vec(), bytes)?,
+        ));
     }
     safetensors::serialize(views, Some(metadata))
 }
@@ -355,16 +363,25 @@ mod tests {
 
         // Missing tensor.
         save(&p, &ps[..1], &[], base_metadata("{}".into())).unwrap();
-        let e = WeightsFile::read(&p).unwrap().load_into(&mut params()).unwrap_err();
+        let e = WeightsFile::read(&p)
+            .unwrap()
+            .load_into(&mut params())
+            .unwrap_err();
         assert!(e.to_string().contains("lacks tensor `conv1.bias`"), "{e}");
 
         // Wrong shape.
         let mut wrong = params();
         wrong[1].shape = vec![4, 4];
         save(&p, &wrong, &[], base_metadata("{}".into())).unwrap();
-        let e = WeightsFile::read(&p).unwrap().load_into(&mut params()).unwrap_err();
+        let e = WeightsFile::read(&p)
+            .unwrap()
+            .load_into(&mut params())
+            .unwrap_err();
         let msg = e.to_string();
-        assert!(msg.contains("`conv1.bias`") && msg.contains("[4, 4]") && msg.contains("[16]"), "{msg}");
+        assert!(
+            msg.contains("`conv1.bias`") && msg.contains("[4, 4]") && msg.contains("[16]"),
+            "{msg}"
+        );
 
         // Extra tensor.
         let mut more = params();
@@ -375,7 +392,10 @@ mod tests {
             grad: vec![0.0],
         });
         save(&p, &more, &[], base_metadata("{}".into())).unwrap();
-        let e = WeightsFile::read(&p).unwrap().load_into(&mut params()).unwrap_err();
+        let e = WeightsFile::read(&p)
+            .unwrap()
+            .load_into(&mut params())
+            .unwrap_err();
         assert!(e.to_string().contains("head.extra"), "{e}");
 
         // Wrong version / missing file.

@@ -1,0 +1,442 @@
+//! The training loop: augmentation → forward → targets → loss → backward, gradients of the
+//! samples of one batch computed on `threads` network replicas and averaged, then one AdamW
+//! step (clipped, one-cycle LR). Checkpoints hold the weights, the AdamW moments and the
+//! position in the schedule, so a resumed run continues exactly.
+
+use crate::augment::GlobalAugment;
+use crate::config::TrainConfig;
+use crate::dataset::{DatasetError, Sample};
+use crate::decode::{DecodeParams, Decoder};
+use crate::detector::{network_from_weights, save_network};
+use crate::loss::{LossError, LossParts, detection_loss};
+use crate::metrics::{FrameResult, IouKind, average_precision_r40, recall};
+use crate::network::{Network, NetworkConfig};
+use crate::optim::{AdamW, OneCycle, TrainableParam};
+use crate::targets::{BevGrid, TargetParams, Targets};
+use crate::weights::{OPTIM_PREFIX, TensorRef, WeightsError, WeightsFile};
+use invs_geometry::{Box3d, Detection};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::Path;
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error(transparent)]
+    Loss(#[from] LossError),
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+    #[error("checkpoint {path}: {detail}")]
+    Checkpoint { path: String, detail: String },
+}
+
+/// Where a run stands; stored in checkpoints as the `train_state` metadata entry.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    /// Epochs completed.
+    pub epoch: u32,
+    /// Optimiser steps taken.
+    pub step: u64,
+    /// Steps the schedule was laid out for.
+    pub total_steps: u64,
+}
+
+/// Mean loss over the samples of one step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StepStats {
+    pub loss: LossParts,
+    pub grad_norm: f32,
+    pub lr: f32,
+}
+
+/// Held-out accuracy.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct EvalStats {
+    pub frames: usize,
+    pub truth: usize,
+    pub ap_bev_r40: f32,
+    pub ap_3d_r40: f32,
+    /// Recall at BEV IoU 0.7 of detections scoring ≥ 0.3.
+    pub recall_bev: f32,
+}
+
+/// One replica's buffers.
+struct Worker {
+    net: Network,
+    points: Vec<[f32; 4]>,
+    boxes: Vec<Box3d>,
+    targets: Targets,
+    d_head: Vec<f32>,
+    loss: LossParts,
+    samples: u32,
+    error: Option<TrainError>,
+}
+
+impl Worker {
+    fn new(net: Network) -> Self {
+        Self {
+            net,
+            points: Vec::new(),
+            boxes: Vec::new(),
+            targets: Targets::default(),
+            d_head: Vec::new(),
+            loss: LossParts::default(),
+            samples: 0,
+            error: None,
+        }
+    }
+
+    /// Forward + loss + backward of one sample; gradients accumulate in the replica.
+    fn accumulate(
+        &mut self,
+        s: &Sample,
+        aug: GlobalAugment,
+        tp: &TargetParams,
+        box_weight: f32,
+    ) -> Result<(), TrainError> {
+        s.points_into(&mut self.points)?;
+        self.boxes.clear();
+        self.boxes.extend_from_slice(&s.boxes);
+        aug.apply_points(&mut self.points);
+        aug.apply_boxes(&mut self.boxes);
+        let head = self.net.forward(&self.points);
+        let grid = BevGrid {
+            cell_size_m: head.cell_size_m,
+            origin_m: head.origin_m,
+        };
+        self.targets.build(&grid, head.cells, &self.boxes, tp);
+        self.d_head.resize(head.values.len(), 0.0);
+        let l = detection_loss(
+            head.values,
+            head.channels,
+            &self.targets,
+            box_weight,
+            &mut self.d_head,
+        )?;
+        self.net.backward(&self.d_head);
+        self.loss.heatmap += l.heatmap;
+        self.loss.box_l1 += l.box_l1;
+        self.loss.total += l.total;
+        self.loss.positives += l.positives;
+        self.samples += 1;
+        Ok(())
+    }
+}
+
+/// Trainer over `threads` network replicas (replica 0 holds the master weights).
+pub struct Trainer {
+    workers: Vec<Worker>,
+    pub network_config: NetworkConfig,
+    pub cfg: TrainConfig,
+    pub opt: AdamW,
+    pub schedule: OneCycle,
+    pub state: TrainState,
+    pub target_params: TargetParams,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer")
+            .field("state", &self.state)
+            .finish()
+    }
+}
+
+impl Trainer {
+    /// A fresh run laid out for `total_steps` optimiser steps.
+    pub fn new(network_config: &NetworkConfig, cfg: &TrainConfig, total_steps: u64) -> Self {
+        let master = Network::new(network_config, cfg.seed);
+        Self::from_network(master, network_config, cfg, total_steps)
+    }
+
+    fn from_network(
+        master: Network,
+        network_config: &NetworkConfig,
+        cfg: &TrainConfig,
+        total_steps: u64,
+    ) -> Self {
+        let opt = AdamW::new(cfg, master.params());
+        let mut workers = vec![Worker::new(master)];
+        for _ in 1..cfg.threads.max(1) {
+            let mut net = Network::new(network_config, cfg.seed);
+            copy_values(workers[0].net.params(), net.params_mut());
+            workers.push(Worker::new(net));
+        }
+        Self {
+            workers,
+            network_config: network_config.clone(),
+            cfg: cfg.clone(),
+            opt,
+            schedule: OneCycle::new(cfg, total_steps),
+            state: TrainState {
+                epoch: 0,
+                step: 0,
+                total_steps,
+            },
+            target_params: TargetParams {
+                gaussian_overlap: cfg.gaussian_overlap,
+                min_radius_cells: cfg.min_radius_cells,
+                ..TargetParams::default()
+            },
+        }
+    }
+
+    /// The master network (for detection or saving).
+    pub fn network(&self) -> &Network {
+        &self.workers[0].net
+    }
+
+    /// Sets every replica's weights to `net`'s (same layout).
+    pub fn load_weights_from(&mut self, net: &Network) {
+        for w in &mut self.workers {
+            w.net.copy_weights_from(net);
+        }
+    }
+
+    /// One optimiser step on `batch`; `ids[i]` seeds the augmentation of `batch[i]`.
+    pub fn step(&mut self, batch: &[&Sample], ids: &[u64]) -> Result<StepStats, TrainError> {
+        assert_eq!(batch.len(), ids.len());
+        let aug_cfg = self.cfg.augment.clone();
+        let (seed, epoch) = (self.cfg.seed, self.state.epoch);
+        let tp = self.target_params;
+        let box_weight = self.cfg.box_weight;
+        let nw = self.workers.len();
+        for w in &mut self.workers {
+            w.net.zero_grad();
+            w.loss = LossParts::default();
+            w.samples = 0;
+            w.error = None;
+        }
+        let run = |wi: usize, w: &mut Worker| {
+            for i in (wi..batch.len()).step_by(nw) {
+                let aug = GlobalAugment::draw(&aug_cfg, seed, epoch, ids[i]);
+                if let Err(e) = w.accumulate(batch[i], aug, &tp, box_weight) {
+                    w.error = Some(e);
+                    return;
+                }
+            }
+        };
+        let (first, rest) = self.workers.split_at_mut(1);
+        if rest.is_empty() || batch.len() == 1 {
+            run(0, &mut first[0]);
+        } else {
+            std::thread::scope(|sc| {
+                for (k, w) in rest.iter_mut().enumerate() {
+                    sc.spawn(move || run(k + 1, w));
+                }
+                run(0, &mut first[0]);
+            });
+        }
+        for w in &mut self.workers {
+            if let Some(e) = w.error.take() {
+                return Err(e);
+            }
+        }
+        // Average gradients into the master replica.
+        let n = batch.len().max(1) as f32;
+        let (master, others) = self.workers.split_at_mut(1);
+        let mut loss = master[0].loss;
+        for w in others.iter() {
+            for (pm, pw) in master[0].net.params_mut().iter_mut().zip(w.net.params()) {
+                for (g, h) in pm.grad.iter_mut().zip(&pw.grad) {
+                    *g += *h;
+                }
+            }
+            loss.heatmap += w.loss.heatmap;
+            loss.box_l1 += w.loss.box_l1;
+            loss.total += w.loss.total;
+            loss.positives += w.loss.positives;
+        }
+        for p in master[0].net.params_mut() {
+            for g in &mut p.grad {
+                *g /= n;
+            }
+        }
+        let lr = self.schedule.lr(self.state.step);
+        let info = self.opt.update(master[0].net.params_mut(), lr);
+        for w in others.iter_mut() {
+            copy_values(master[0].net.params(), w.net.params_mut());
+        }
+        self.state.step += 1;
+        Ok(StepStats {
+            loss: LossParts {
+                heatmap: loss.heatmap / n,
+                box_l1: loss.box_l1 / n,
+                total: loss.total / n,
+                positives: loss.positives,
+            },
+            grad_norm: info.grad_norm,
+            lr,
+        })
+    }
+
+    /// Detections of the master network on `samples` (no augmentation), split over the replicas.
+    pub fn detect_all(
+        &mut self,
+        samples: &[Sample],
+        decode: DecodeParams,
+    ) -> Result<Vec<Vec<Detection>>, TrainError> {
+        let nw = self.workers.len();
+        let mut results: Vec<Vec<Detection>> = vec![Vec::new(); samples.len()];
+        let mut chunks: Vec<Vec<(usize, &mut Vec<Detection>)>> =
+            (0..nw).map(|_| Vec::new()).collect();
+        for (i, r) in results.iter_mut().enumerate() {
+            chunks[i % nw].push((i, r));
+        }
+        let errors: Vec<Option<TrainError>> = std::thread::scope(|sc| {
+            let handles: Vec<_> = self
+                .workers
+                .iter_mut()
+                .zip(chunks)
+                .map(|(w, chunk)| {
+                    sc.spawn(move || {
+                        let mut dec = Decoder::new(decode);
+                        for (i, out) in chunk {
+                            if let Err(e) = samples[i].points_into(&mut w.points) {
+                                return Some(TrainError::from(e));
+                            }
+                            let head = w.net.forward(&w.points);
+                            let grid = BevGrid {
+                                cell_size_m: head.cell_size_m,
+                                origin_m: head.origin_m,
+                            };
+                            // Shapes come from the network itself; a mismatch is a bug there.
+                            if let Err(e) =
+                                dec.decode(&grid, head.cells, head.values, head.channels, out)
+                            {
+                                return Some(TrainError::Checkpoint {
+                                    path: String::new(),
+                                    detail: format!("decode failed: {e}"),
+                                });
+                            }
+                        }
+                        None
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().ok().flatten())
+                .collect()
+        });
+        if let Some(e) = errors.into_iter().flatten().next() {
+            return Err(e);
+        }
+        Ok(results)
+    }
+
+    /// AP_BEV / AP_3D (R40, IoU 0.7) and recall of the master network on `samples`.
+    pub fn evaluate(
+        &mut self,
+        samples: &[Sample],
+        decode: DecodeParams,
+    ) -> Result<EvalStats, TrainError> {
+        let dets = self.detect_all(samples, decode)?;
+        Ok(eval_stats(samples, dets))
+    }
+
+    /// Writes a checkpoint: weights, AdamW moments (`optim.m.*`, `optim.v.*`), `train_state`.
+    pub fn save_checkpoint(&self, path: &Path) -> Result<(), TrainError> {
+        let net = self.network();
+        let names: Vec<(String, String)> = net
+            .params()
+            .iter()
+            .map(|p| {
+                (
+                    format!("{OPTIM_PREFIX}m.{}", p.name()),
+                    format!("{OPTIM_PREFIX}v.{}", p.name()),
+                )
+            })
+            .collect();
+        let mut extra = Vec::with_capacity(2 * names.len());
+        for (k, p) in net.params().iter().enumerate() {
+            extra.push(TensorRef {
+                name: &names[k].0,
+                shape: p.shape(),
+                data: &self.opt.m[k],
+            });
+            extra.push(TensorRef {
+                name: &names[k].1,
+                shape: p.shape(),
+                data: &self.opt.v[k],
+            });
+        }
+        let state = serde_json::to_string(&self.state).unwrap_or_default();
+        let meta = HashMap::from([
+            ("train_state".to_string(), state),
+            ("adam_step".to_string(), self.opt.step.to_string()),
+        ]);
+        Ok(save_network(path, net, &self.network_config, &extra, meta)?)
+    }
+
+    /// Continues a run from a checkpoint written by [`Trainer::save_checkpoint`].
+    pub fn resume(path: &Path, cfg: &TrainConfig) -> Result<Self, TrainError> {
+        let file = WeightsFile::read(path)?;
+        let (net, network_config) = network_from_weights(&file)?;
+        let bad = |detail: String| TrainError::Checkpoint {
+            path: path.display().to_string(),
+            detail,
+        };
+        let state: TrainState = serde_json::from_str(file.meta("train_state")?)
+            .map_err(|e| bad(format!("train_state: {e}")))?;
+        let adam_step: u64 = file
+            .meta("adam_step")?
+            .parse()
+            .map_err(|e| bad(format!("adam_step: {e}")))?;
+        let mut t = Self::from_network(net, &network_config, cfg, state.total_steps);
+        t.state = state;
+        t.opt.step = adam_step;
+        for (k, p) in t.workers[0].net.params().iter().enumerate() {
+            let (_, m) = file.expect(&format!("{OPTIM_PREFIX}m.{}", p.name()), p.shape())?;
+            let (_, v) = file.expect(&format!("{OPTIM_PREFIX}v.{}", p.name()), p.shape())?;
+            t.opt.m[k].copy_from_slice(m);
+            t.opt.v[k].copy_from_slice(v);
+        }
+        Ok(t)
+    }
+}
+
+/// AP and recall of `dets` (one list per sample) against the samples' boxes.
+pub fn eval_stats(samples: &[Sample], dets: Vec<Vec<Detection>>) -> EvalStats {
+    let frames: Vec<FrameResult> = samples
+        .iter()
+        .zip(dets)
+        .map(|(s, d)| FrameResult {
+            detections: d,
+            truth: s.boxes.clone(),
+        })
+        .collect();
+    EvalStats {
+        frames: frames.len(),
+        truth: frames.iter().map(|f| f.truth.len()).sum(),
+        ap_bev_r40: average_precision_r40(&frames, IouKind::Bev, 0.7),
+        ap_3d_r40: average_precision_r40(&frames, IouKind::ThreeD, 0.7),
+        recall_bev: recall(&frames, IouKind::Bev, 0.7, 0.3),
+    }
+}
+
+fn copy_values<P: TrainableParam, Q: TrainableParam>(from: &[P], to: &mut [Q]) {
+    for (a, b) in from.iter().zip(to.iter_mut()) {
+        b.value_and_grad().0.copy_from_slice(a.value());
+    }
+}
+
+/// Splits samples into (train, held-out): frames in every `every`-th block of 50 frames are
+/// held out, so held-out frames are not 50 ms neighbours of training frames.
+pub fn split_held_out(samples: Vec<Sample>, every: u32) -> (Vec<Sample>, Vec<Sample>) {
+    samples
+        .into_iter()
+        .partition(|s| (s.frame / 50) % every.max(2) != every.max(2) - 1)
+}
+
+/// The seeded sample order of one epoch.
+pub fn epoch_order(n: usize, seed: u64, epoch: u32) -> Vec<usize> {
+    use rand::SeedableRng;
+    use rand::seq::SliceRandom;
+    let mut order: Vec<usize> = (0..n).collect();
+    let mut rng =
+        rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_0000_0000 ^ ((epoch as u64) << 8));
+    order.shuffle(&mut rng);
+    order
+}
