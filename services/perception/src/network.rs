@@ -467,6 +467,24 @@ impl<T: Real> Network<T> {
             .sum()
     }
 
+    /// The forward GEMM shapes `[m, k, n]` (rows × cin · cin × cout) of the
+    /// last forward, layer by layer and tap by tap (identity taps included),
+    /// appended to `out`. For benchmarking GEMM efficiency.
+    pub fn last_gemm_shapes(&self, out: &mut Vec<[usize; 3]>) {
+        for l in &self.layers {
+            let rb = &self.rulebooks[l.rulebook];
+            if rb.identity_tap().is_some() {
+                out.push([rb.n_out(), l.cin, l.cout]);
+            }
+            for t in 0..rb.taps() {
+                let n = rb.pairs(t).len();
+                if n > 0 {
+                    out.push([n, l.cin, l.cout]);
+                }
+            }
+        }
+    }
+
     /// Zeroes every parameter gradient.
     pub fn zero_grad(&mut self) {
         for p in &mut self.params {

@@ -1,0 +1,292 @@
+//! The detector network, single thread: forward (voxelize → backbone → head)
+//! and one training step's forward + backward, on crossroad frames from the
+//! simulator (test frames 510–1009, all 5 vehicles) and on synthetic scans.
+//!
+//! `cargo bench -p invs-benches --bench perception_network` first runs a
+//! percentile harness (p50/p90/p99/max, stage split, GEMM efficiency vs faer
+//! alone on the same shapes, FLOP rate) and prints it, then the criterion
+//! benches. `-- --harness-only` skips criterion.
+
+use criterion::Criterion;
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+use invs_perception::network::{Network, NetworkConfig};
+use invs_perception::sparse::Timings;
+use invs_perception::voxel::synthetic;
+use invs_sim::World;
+use invs_sim::config::{LidarConfig, ScenarioConfig, TrafficConfig};
+use std::hint::black_box;
+use std::time::Instant;
+
+/// Core f32 peak of this machine: 2 FMA-512 ports × 16 lanes × 2 FLOP × 2.6 GHz.
+const PEAK_GFLOPS: f64 = 166.0;
+
+#[derive(serde::Deserialize)]
+struct WorldSections {
+    scenario: ScenarioConfig,
+    traffic: TrafficConfig,
+    lidar: LidarConfig,
+}
+
+/// Clouds of every intelligent vehicle at `frames` of `config/crossroad.toml`.
+fn crossroad_clouds(frames: impl Iterator<Item = u32>) -> Vec<Vec<[f32; 4]>> {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/crossroad.toml");
+    let text = std::fs::read_to_string(path).expect("read config/crossroad.toml");
+    let s: WorldSections = toml::from_str(&text).expect("parse config/crossroad.toml");
+    let mut world = World::new(&s.scenario, &s.traffic, &s.lidar).expect("crossroad world");
+    let k_n = s.traffic.intelligent_vehicles as usize;
+    let mut clouds = Vec::new();
+    for f in frames {
+        while world.frame() < f {
+            world.step();
+        }
+        for k in 0..k_n {
+            let mut pts = Vec::new();
+            world.scan_into(k, &mut pts);
+            clouds.push(pts);
+        }
+    }
+    clouds
+}
+
+fn pct(sorted: &[f64], p: f64) -> f64 {
+    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
+    sorted[i]
+}
+
+fn summary(name: &str, mut ms: Vec<f64>) -> f64 {
+    ms.sort_by(f64::total_cmp);
+    let p50 = pct(&ms, 0.5);
+    println!(
+        "{name:<44} n={:<4} p50 {p50:6.2} ms  p90 {:6.2}  p99 {:6.2}  max {:6.2}",
+        ms.len(),
+        pct(&ms, 0.9),
+        pct(&ms, 0.99),
+        ms[ms.len() - 1]
+    );
+    p50
+}
+
+fn ms_since(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Forward and train-step percentiles plus the stage split over `clouds`.
+fn harness(label: &str, cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: usize) {
+    let mut net = Network::new(cfg, 1);
+    let d_heads: Vec<Vec<f32>> = clouds
+        .iter()
+        .map(|c| {
+            let n = net.forward(c).values.len();
+            (0..n).map(|i| ((i % 7) as f32 - 3.0) * 1e-3).collect()
+        })
+        .collect();
+    for (c, d) in clouds.iter().zip(&d_heads) {
+        net.forward(c);
+        net.backward(d);
+    }
+    let (mut fwd, mut step) = (Vec::new(), Vec::new());
+    let mut flops = 0u64;
+    let mut fwd_total_ms = 0.0;
+    for _ in 0..passes {
+        for (c, d) in clouds.iter().zip(&d_heads) {
+            let t = Instant::now();
+            black_box(net.forward(c).values.len());
+            let f = ms_since(t);
+            fwd.push(f);
+            fwd_total_ms += f;
+            flops += net.last_forward_flops();
+            let t = Instant::now();
+            net.forward(c);
+            net.backward(d);
+            step.push(ms_since(t));
+        }
+    }
+    let p50 = summary(&format!("{label}: forward"), fwd);
+    summary(&format!("{label}: train step (fwd + bwd)"), step);
+    let gflops = flops as f64 / (fwd_total_ms * 1e-3) * 1e-9;
+    println!(
+        "{label}: {:.3} GFLOP per forward (mean), {gflops:.1} GFLOP/s = {:.0}% of the {PEAK_GFLOPS} GFLOP/s core peak; {} parameters; p50 {p50:.2} ms",
+        flops as f64 / (passes * clouds.len()) as f64 * 1e-9,
+        100.0 * gflops / PEAK_GFLOPS,
+        net.num_parameters()
+    );
+    // Stage split (timing on), forward and backward, mean per frame.
+    net.set_timing(true);
+    let (mut f_acc, mut b_acc) = (Timings::default(), Timings::default());
+    let add = |a: &mut Timings, t: &Timings| {
+        a.voxelize_ns += t.voxelize_ns;
+        a.rulebook_ns += t.rulebook_ns;
+        a.gather_ns += t.gather_ns;
+        a.gemm_ns += t.gemm_ns;
+        a.scatter_ns += t.scatter_ns;
+        a.head_ns += t.head_ns;
+        a.total_ns += t.total_ns;
+    };
+    let mut sites = vec![0usize; 0];
+    for (c, d) in clouds.iter().zip(&d_heads) {
+        net.forward(c);
+        add(&mut f_acc, net.last_timings());
+        net.backward(d);
+        add(&mut b_acc, net.last_backward_timings());
+        let s: Vec<usize> = net.last_site_counts().collect();
+        if sites.is_empty() {
+            sites = vec![0; s.len()];
+        }
+        sites.iter_mut().zip(&s).for_each(|(a, b)| *a += b);
+    }
+    let n = clouds.len() as f64;
+    let m = |v: u64| v as f64 / n * 1e-6;
+    println!(
+        "{label}: forward split (mean ms, timing on): total {:.2} = voxelize {:.2} + rulebooks {:.2} + gather {:.2} + GEMM {:.2} + scatter/bias/ReLU {:.2} + head {:.2}",
+        m(f_acc.total_ns),
+        m(f_acc.voxelize_ns),
+        m(f_acc.rulebook_ns),
+        m(f_acc.gather_ns),
+        m(f_acc.gemm_ns),
+        m(f_acc.scatter_ns),
+        m(f_acc.head_ns)
+    );
+    println!(
+        "{label}: backward split (mean ms): total {:.2} = gather {:.2} + GEMM {:.2} + scatter/mask {:.2}",
+        m(b_acc.total_ns),
+        m(b_acc.gather_ns),
+        m(b_acc.gemm_ns),
+        m(b_acc.scatter_ns)
+    );
+    println!(
+        "{label}: mean active sites per set (voxels, stages…, BEV): {:?}",
+        sites
+            .iter()
+            .map(|&s| (s as f64 / n).round() as usize)
+            .collect::<Vec<_>>()
+    );
+}
+
+/// The forward's GEMMs: time inside the network (from the stage timer) vs
+/// the same `[m, k, n]` shapes replayed through faer alone on contiguous
+/// buffers, and vs one batched GEMM per distinct `[k, n]` (Σm rows).
+fn gemm_efficiency(cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>]) {
+    let mut net = Network::new(cfg, 1);
+    net.set_timing(true);
+    let mut shapes = Vec::new();
+    for c in clouds {
+        net.forward(c);
+    }
+    let (mut in_net_ns, mut replay_ns, mut batched_ns, mut fl) = (0u64, 0u64, 0u64, 0u64);
+    let reps = 3;
+    for _ in 0..reps {
+        for c in clouds {
+            net.forward(c);
+            // The head GEMM is timed under `head_ns`; exclude it from both sides.
+            in_net_ns += net.last_timings().gemm_ns;
+            shapes.clear();
+            net.last_gemm_shapes(&mut shapes);
+            shapes.pop(); // head (1×1 identity tap, last)
+            let max_a = shapes.iter().map(|s| s[0] * s[1]).max().unwrap_or(0);
+            let max_b = shapes.iter().map(|s| s[1] * s[2]).max().unwrap_or(0);
+            let max_c = shapes.iter().map(|s| s[0] * s[2]).max().unwrap_or(0);
+            let a = vec![0.5f32; max_a];
+            let b = vec![0.25f32; max_b];
+            let mut cbuf = vec![0.0f32; max_c];
+            let t = Instant::now();
+            for &[m, k, n] in &shapes {
+                matmul(
+                    MatMut::from_row_major_slice_mut(&mut cbuf[..m * n], m, n),
+                    Accum::Replace,
+                    MatRef::from_row_major_slice(&a[..m * k], m, k),
+                    MatRef::from_row_major_slice(&b[..k * n], k, n),
+                    1.0f32,
+                    Par::Seq,
+                );
+            }
+            replay_ns += t.elapsed().as_nanos() as u64;
+            black_box(&cbuf);
+            fl += shapes
+                .iter()
+                .map(|s| 2 * (s[0] * s[1] * s[2]) as u64)
+                .sum::<u64>();
+            // Batched: one GEMM per consecutive run of equal [k, n] (a layer).
+            let mut runs: Vec<[usize; 3]> = Vec::new();
+            for &[m, k, n] in &shapes {
+                match runs.last_mut() {
+                    Some(r) if r[1] == k && r[2] == n => r[0] += m,
+                    _ => runs.push([m, k, n]),
+                }
+            }
+            let max_a = runs.iter().map(|s| s[0] * s[1]).max().unwrap_or(0);
+            let max_c = runs.iter().map(|s| s[0] * s[2]).max().unwrap_or(0);
+            let a = vec![0.5f32; max_a];
+            let mut cbuf = vec![0.0f32; max_c];
+            // Touch once so page faults are not timed.
+            black_box(&mut cbuf).fill(0.0);
+            let t = Instant::now();
+            for &[m, k, n] in &runs {
+                matmul(
+                    MatMut::from_row_major_slice_mut(&mut cbuf[..m * n], m, n),
+                    Accum::Replace,
+                    MatRef::from_row_major_slice(&a[..m * k], m, k),
+                    MatRef::from_row_major_slice(&b[..k * n], k, n),
+                    1.0f32,
+                    Par::Seq,
+                );
+            }
+            batched_ns += t.elapsed().as_nanos() as u64;
+            black_box(&cbuf);
+        }
+    }
+    let g = |ns: u64| fl as f64 / ns as f64;
+    println!(
+        "GEMM efficiency ({} forward GEMMs per frame): in network {:.1} GFLOP/s; faer alone, same per-tap shapes {:.1} GFLOP/s; faer batched per layer {:.1} GFLOP/s; network / faer same shapes = {:.0}%, / batched = {:.0}%",
+        shapes.len(),
+        g(in_net_ns),
+        g(replay_ns),
+        g(batched_ns),
+        100.0 * replay_ns as f64 / in_net_ns as f64,
+        100.0 * batched_ns as f64 / in_net_ns as f64
+    );
+}
+
+fn main() {
+    let harness_only = std::env::args().any(|a| a == "--harness-only");
+    let t = Instant::now();
+    // Test frames 510–1009: every 25th frame, all 5 vehicles → 100 clouds.
+    let crossroad = crossroad_clouds((510..1010).step_by(25));
+    let npts: usize = crossroad.iter().map(Vec::len).sum();
+    println!(
+        "crossroad: {} clouds, mean {} points (simulated in {:.1} s)",
+        crossroad.len(),
+        npts / crossroad.len(),
+        t.elapsed().as_secs_f64()
+    );
+    let synth: Vec<_> = (0..20).map(|s| synthetic::scan(s, 14).0).collect();
+    let cfg = NetworkConfig::default();
+    harness("crossroad default (k2 stages)", &cfg, &crossroad, 3);
+    gemm_efficiency(&cfg, &crossroad);
+    harness("synthetic default (k2 stages)", &cfg, &synth, 3);
+    let k3 = NetworkConfig {
+        stage_kernel: 3,
+        ..Default::default()
+    };
+    harness("crossroad k3 s2 stages (SECOND-like)", &k3, &crossroad, 2);
+    if harness_only {
+        return;
+    }
+    let mut c = Criterion::default()
+        .sample_size(30)
+        .measurement_time(std::time::Duration::from_secs(4))
+        .configure_from_args();
+    let cloud = &crossroad[crossroad.len() / 2];
+    let mut net = Network::new(&cfg, 1);
+    let d: Vec<f32> = vec![1e-3; net.forward(cloud).values.len()];
+    c.bench_function("perception_network/forward_crossroad", |b| {
+        b.iter(|| black_box(net.forward(black_box(cloud)).values.len()))
+    });
+    c.bench_function("perception_network/train_step_fwd_bwd_crossroad", |b| {
+        b.iter(|| {
+            net.forward(black_box(cloud));
+            net.backward(black_box(&d));
+        })
+    });
+    c.final_summary();
+}
