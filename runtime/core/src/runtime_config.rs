@@ -3,23 +3,99 @@
 use invs_config::{FieldError, Validate, check_range};
 use serde::{Deserialize, Serialize};
 
+/// What a vehicle node runs on its clouds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum VehicleDetector {
+    /// The learned sparse-conv detector with `[detector] weights` (the product).
+    Learned,
+    /// No detector: vehicles publish empty lists. Only for transport and timing checks; the
+    /// report says so and its AP is meaningless.
+    None,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RuntimeConfig {
     /// The edge fuses a frame when all lists are in or this long after capture (ms).
     pub fusion_bound_ms: f64,
+    /// iceoryx2 `global.prefix` of the run's domain; `--prefix` overrides it.
+    pub prefix: String,
+    pub detector: VehicleDetector,
+    /// Restart a node that dies (vehicle or edge; the world too, continuing the frame count).
+    pub restart: bool,
+    /// Delay before a restart (ms).
+    pub restart_delay_ms: u64,
+    /// Restarts per node before the supervisor gives up on it.
+    pub max_restarts: u32,
+    /// Capacity of the ring between a real-time loop and its stats thread (records).
+    pub stats_ring: usize,
+    /// Status-line refresh (ms).
+    pub status_interval_ms: u64,
 }
 
 impl Default for RuntimeConfig {
     fn default() -> Self {
         Self {
             fusion_bound_ms: 35.0,
+            prefix: "invs_".into(),
+            detector: VehicleDetector::Learned,
+            restart: true,
+            restart_delay_ms: 100,
+            max_restarts: 20,
+            stats_ring: 1 << 16,
+            status_interval_ms: 500,
         }
     }
 }
 
 impl Validate for RuntimeConfig {
     fn validate(&self, s: &str) -> Result<(), FieldError> {
-        check_range(s, "fusion_bound_ms", self.fusion_bound_ms, 0.1, 10_000.0)
+        check_range(s, "fusion_bound_ms", self.fusion_bound_ms, 0.1, 10_000.0)?;
+        if self.prefix.is_empty()
+            || self.prefix.len() > 64
+            || !self
+                .prefix
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-' || b == b'.')
+        {
+            return Err(FieldError {
+                path: format!("{s}.prefix"),
+                message: format!(
+                    "{:?} is not a valid iceoryx2 prefix: use 1-64 characters of [A-Za-z0-9_.-]",
+                    self.prefix
+                ),
+            });
+        }
+        check_range(s, "restart_delay_ms", self.restart_delay_ms, 0, 60_000)?;
+        check_range(s, "max_restarts", self.max_restarts, 0, 1_000_000)?;
+        check_range(s, "stats_ring", self.stats_ring, 16, 1 << 24)?;
+        check_range(s, "status_interval_ms", self.status_interval_ms, 10, 60_000)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_bad_values_named() {
+        RuntimeConfig::default().validate("runtime").unwrap();
+        let c = RuntimeConfig {
+            prefix: "a/b".into(),
+            ..Default::default()
+        };
+        assert_eq!(c.validate("runtime").unwrap_err().path, "runtime.prefix");
+        let c = RuntimeConfig {
+            fusion_bound_ms: 0.0,
+            ..Default::default()
+        };
+        assert_eq!(
+            c.validate("runtime").unwrap_err().path,
+            "runtime.fusion_bound_ms"
+        );
+        let t: RuntimeConfig = toml::from_str("detector = 'none'\nprefix = 'x_'").unwrap();
+        assert_eq!(t.detector, VehicleDetector::None);
+        assert!(toml::from_str::<RuntimeConfig>("bogus = 1").is_err());
     }
 }

@@ -1,0 +1,559 @@
+//! The edge node: waits for the K object lists of a frame (blocking WaitSet, per-vehicle
+//! deadlines), fuses when all are in or at the fusion bound, whichever is first, and publishes
+//! the global map. Lists for a frame already fused are late: dropped and counted. Malformed
+//! lists and objects are rejected and counted; nothing a peer sends can crash the edge.
+//!
+//! [`EdgeCore`] is the frame logic without iceoryx2 (unit-tested); [`run`] is the process loop.
+
+use super::{NodeContext, detection_from_msg, pose_from_msg, should_stop};
+use crate::clock::{FrameClock, mono_now_ns};
+use crate::transport::{self, TransportError, my_layout_hash};
+use anyhow::Context;
+use iceoryx2::prelude::*;
+use invs_fusion::{FusedMap, Fuser, Method};
+use invs_geometry::{Detection, Pose};
+use invs_msgs::{
+    FrameHeader, GLOBAL_MAP_CAPACITY, GlobalMap, MAX_VEHICLES, MapHeader, MapObject,
+    OBJECT_LIST_CAPACITY, ObjectList,
+};
+
+#[derive(Debug, Clone)]
+struct Slot {
+    dets: Vec<Detection>,
+    pose: Pose,
+    transit_ns: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct OpenFrame {
+    frame: u64,
+    scenario_frame: u32,
+    run_id: u64,
+    capture_ns: u64,
+    bound_ns: u64,
+    mask: u32,
+}
+
+/// Counters since the previous map (they go into its header) and in total.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct EdgeCounters {
+    pub late_lists: u64,
+    pub rejected_objects: u64,
+    pub rejected_lists: u64,
+    pub skipped_frames: u64,
+    pub maps: u64,
+    pub fused_at_bound: u64,
+}
+
+/// What [`EdgeCore::fuse`] produced, for the map header.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FuseOutcome {
+    pub frame: u64,
+    pub scenario_frame: u32,
+    pub run_id: u64,
+    pub capture_ns: u64,
+    pub received_mask: u32,
+    pub at_bound: bool,
+    pub fusion_ns: u64,
+}
+
+/// The edge's frame logic: which lists belong to which frame, when to fuse, what to reject.
+pub struct EdgeCore {
+    k: usize,
+    clock: FrameClock,
+    fuser: Fuser,
+    method: Method,
+    pub fused: FusedMap,
+    slots: Vec<Slot>,
+    open: Option<OpenFrame>,
+    last_done: Option<u64>,
+    /// 0 until the first tick or list (nodes started by hand adopt the world's run id).
+    run_id: u64,
+    delta: EdgeCounters,
+    pub total: EdgeCounters,
+}
+
+impl EdgeCore {
+    pub fn new(
+        k: usize,
+        clock: FrameClock,
+        fusion: &invs_fusion::FusionConfig,
+        run_id: u64,
+    ) -> anyhow::Result<Self> {
+        anyhow::ensure!(
+            (1..=MAX_VEHICLES).contains(&k),
+            "the edge supports 1..={MAX_VEHICLES} vehicles, got {k}"
+        );
+        let mut fuser = Fuser::new(fusion).context("invalid [fusion] section")?;
+        fuser.reserve(k * OBJECT_LIST_CAPACITY, k);
+        let mut fused = FusedMap::new();
+        fused.reserve(k * OBJECT_LIST_CAPACITY, k);
+        Ok(Self {
+            k,
+            clock,
+            fuser,
+            method: Method::ThreeStage,
+            fused,
+            slots: (0..k)
+                .map(|_| Slot {
+                    dets: Vec::with_capacity(OBJECT_LIST_CAPACITY),
+                    pose: Pose::IDENTITY,
+                    transit_ns: 0,
+                })
+                .collect(),
+            open: None,
+            last_done: None,
+            run_id,
+            delta: EdgeCounters::default(),
+            total: EdgeCounters::default(),
+        })
+    }
+
+    fn all_mask(&self) -> u32 {
+        if self.k >= 32 {
+            u32::MAX
+        } else {
+            (1u32 << self.k) - 1
+        }
+    }
+
+    /// Opens `frame` unless it is old; a newer frame replaces an unfused one (skipped, counted).
+    /// Returns whether `frame` is the open frame afterwards.
+    fn open_frame(&mut self, h: &FrameHeader) -> bool {
+        if self.last_done.is_some_and(|d| h.frame <= d) {
+            return false;
+        }
+        match self.open {
+            Some(o) if o.frame == h.frame => return true,
+            Some(o) if o.frame > h.frame => return false,
+            Some(_) => {
+                self.delta.skipped_frames += 1;
+                self.total.skipped_frames += 1;
+            }
+            None => {}
+        }
+        self.open = Some(OpenFrame {
+            frame: h.frame,
+            scenario_frame: h.scenario_frame,
+            run_id: h.run_id,
+            capture_ns: h.capture_ns,
+            bound_ns: self.clock.fusion_bound_at_ns(h.capture_ns),
+            mask: 0,
+        });
+        true
+    }
+
+    fn accept_run(&mut self, h: &FrameHeader) -> bool {
+        if h.layout_hash != my_layout_hash() {
+            return false;
+        }
+        if self.run_id == 0 {
+            self.run_id = h.run_id;
+        }
+        // A restarted world keeps the run id; another run on the same prefix does not.
+        h.run_id == self.run_id
+    }
+
+    /// The world's tick for a frame.
+    pub fn on_tick(&mut self, h: &FrameHeader) {
+        if self.accept_run(h) {
+            self.open_frame(h);
+        }
+    }
+
+    fn reject_list(&mut self) {
+        self.delta.rejected_lists += 1;
+        self.total.rejected_lists += 1;
+    }
+
+    fn late(&mut self) {
+        self.delta.late_lists += 1;
+        self.total.late_lists += 1;
+    }
+
+    /// Vehicle `k`'s list, received at `recv_ns`.
+    pub fn on_list(&mut self, k: usize, h: &FrameHeader, list: &ObjectList, recv_ns: u64) {
+        if k >= self.k || !self.accept_run(h) || h.vehicle_id as usize != k {
+            self.reject_list();
+            return;
+        }
+        let count = h.count as usize;
+        if count > OBJECT_LIST_CAPACITY || list.count as usize != count {
+            self.reject_list();
+            return;
+        }
+        if !self.open_frame(h) {
+            self.late();
+            return;
+        }
+        let open = self.open.as_mut().expect("open_frame returned true");
+        open.mask |= 1 << k;
+        let slot = &mut self.slots[k];
+        slot.dets.clear();
+        // The fuser validates every object (NaN, sizes, range) and counts rejections.
+        slot.dets
+            .extend(list.objects[..count].iter().map(detection_from_msg));
+        slot.pose = pose_from_msg(&h.world_from_vehicle);
+        slot.transit_ns = recv_ns.saturating_sub(h.send_ns);
+    }
+
+    /// The open frame's fusion bound, if one is open.
+    pub fn bound_ns(&self) -> Option<u64> {
+        self.open.map(|o| o.bound_ns)
+    }
+
+    /// All lists are in, or the bound has passed.
+    pub fn ready(&self, now_ns: u64) -> bool {
+        self.open
+            .is_some_and(|o| o.mask == self.all_mask() || now_ns >= o.bound_ns)
+    }
+
+    /// Fuses the open frame (call when [`EdgeCore::ready`]).
+    pub fn fuse(&mut self, now_ns: u64) -> Option<FuseOutcome> {
+        let o = self.open.take()?;
+        let t0 = mono_now_ns();
+        self.fuser.begin();
+        for k in 0..self.k {
+            if o.mask & (1 << k) != 0 {
+                let s = &self.slots[k];
+                self.fuser.add_vehicle(k as u32, &s.pose, &s.dets);
+            }
+        }
+        let stats = self.fuser.finish(self.method, &mut self.fused);
+        let fusion_ns = mono_now_ns() - t0;
+        self.delta.rejected_objects += stats.rejected() as u64;
+        self.total.rejected_objects += stats.rejected() as u64;
+        let at_bound = o.mask != self.all_mask() && now_ns >= o.bound_ns;
+        self.total.fused_at_bound += at_bound as u64;
+        self.last_done = Some(o.frame);
+        Some(FuseOutcome {
+            frame: o.frame,
+            scenario_frame: o.scenario_frame,
+            run_id: o.run_id,
+            capture_ns: o.capture_ns,
+            received_mask: o.mask,
+            at_bound,
+            fusion_ns,
+        })
+    }
+
+    /// Writes the map header (and resets the per-map counters).
+    pub fn header(&mut self, out: &FuseOutcome) -> MapHeader {
+        let mut list_transit_ns = [0u64; MAX_VEHICLES];
+        for (k, t) in list_transit_ns.iter_mut().enumerate().take(self.k) {
+            if out.received_mask & (1 << k) != 0 {
+                *t = self.slots[k].transit_ns.max(1);
+            }
+        }
+        let c = std::mem::take(&mut self.delta);
+        self.total.maps += 1;
+        let sat = |v: u64| v.min(u32::MAX as u64) as u32;
+        MapHeader {
+            layout_hash: my_layout_hash(),
+            run_id: out.run_id,
+            frame: out.frame,
+            capture_ns: out.capture_ns,
+            send_ns: 0,
+            fusion_ns: out.fusion_ns,
+            list_transit_ns,
+            expected_lists: self.k as u32,
+            received_mask: out.received_mask,
+            fused_at_bound: out.at_bound as u32,
+            late_lists: sat(c.late_lists),
+            rejected_objects: sat(c.rejected_objects),
+            rejected_lists: sat(c.rejected_lists),
+            skipped_frames: sat(c.skipped_frames),
+            scenario_frame: out.scenario_frame,
+        }
+    }
+
+    /// Copies the fused objects into a map payload (at most [`GLOBAL_MAP_CAPACITY`]).
+    pub fn write_map(&self, map: &mut GlobalMap) {
+        let objs = self.fused.objects();
+        let n = objs.len().min(GLOBAL_MAP_CAPACITY);
+        map.count = n as u32;
+        for (i, o) in objs[..n].iter().enumerate() {
+            let mut mask = 0u32;
+            let support = self.fused.support(o);
+            for &v in support {
+                mask |= 1 << (v & 31);
+            }
+            let b = &o.detection.bbox;
+            map.objects[i] = MapObject {
+                center_m: b.center_m.to_array(),
+                size_m: b.size_m.to_array(),
+                yaw_rad: b.yaw_rad,
+                score: o.detection.score,
+                support_mask: mask,
+                support_count: o.num_members,
+                id: i as u32,
+                _reserved: 0,
+            };
+        }
+    }
+}
+
+/// `invs-runtime node edge`: runs until SIGINT/SIGTERM.
+pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
+    let cfg = &ctx.cfg;
+    let k = cfg.traffic.intelligent_vehicles as usize;
+    let clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
+    let mut core = EdgeCore::new(k, clock, &cfg.fusion, ctx.run_id)?;
+
+    let node = ctx.domain.node("edge", true)?;
+    let tick = transport::tick_inlet(&node)?;
+    let lists = (0..k as u32)
+        .map(|v| transport::objects_inlet(&node, v))
+        .collect::<Result<Vec<_>, TransportError>>()?;
+    let map = transport::map_outlet(&node)?;
+
+    let ws = WaitSetBuilder::new()
+        .create::<transport::S>()
+        .map_err(|e| anyhow::anyhow!("cannot create the edge WaitSet: {e:?}"))?;
+    let tick_guard = ws
+        .attach_notification(&tick.listener)
+        .map_err(|e| anyhow::anyhow!("cannot attach the tick listener: {e:?}"))?;
+    // A vehicle silent for two periods shows up as a missed deadline (logged, not fatal).
+    let silence = clock.period() * 2;
+    let guards = lists
+        .iter()
+        .map(|l| ws.attach_deadline(&l.listener, silence))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| anyhow::anyhow!("cannot attach a list listener: {e:?}"))?;
+    tracing::info!(vehicles = k, "edge ready");
+
+    let mut silent_mask = 0u32;
+    loop {
+        let now = mono_now_ns();
+        let timeout = match core.bound_ns() {
+            Some(b) => FrameClock::until(b, now),
+            None => clock.period() * 2,
+        };
+        let mut newly_silent = 0u32;
+        let r = ws
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    for (v, g) in guards.iter().enumerate() {
+                        if id.has_missed_deadline(g) {
+                            newly_silent |= 1 << v;
+                        }
+                    }
+                    let _ = id.has_event_from(&tick_guard);
+                    CallbackProgression::Continue
+                },
+                timeout,
+            )
+            .map_err(|e| anyhow::anyhow!("edge WaitSet failed: {e:?}"))?;
+        if should_stop(&r) {
+            break;
+        }
+        if newly_silent & !silent_mask != 0 {
+            tracing::warn!(mask = newly_silent, "vehicle lists missing for two periods");
+        }
+        silent_mask = newly_silent;
+
+        tick.drain_events();
+        while let Ok(Some(s)) = tick.subscriber.receive() {
+            core.on_tick(s.user_header());
+        }
+        for (v, l) in lists.iter().enumerate() {
+            l.drain_events();
+            loop {
+                match l.subscriber.receive() {
+                    Ok(Some(s)) => core.on_list(v, s.user_header(), s.payload(), mono_now_ns()),
+                    Ok(None) => break,
+                    Err(e) => {
+                        tracing::warn!(vehicle = v, "receive failed: {e:?}");
+                        break;
+                    }
+                }
+            }
+        }
+        let now = mono_now_ns();
+        if core.ready(now)
+            && let Some(out) = core.fuse(now)
+        {
+            publish(&map, &mut core, &out);
+        }
+    }
+    tracing::info!(?core.total, "edge stopped");
+    Ok(core.total)
+}
+
+fn publish(map: &transport::MapOutlet, core: &mut EdgeCore, out: &FuseOutcome) {
+    let mut header = core.header(out);
+    let mut s = match map.publisher.loan_uninit() {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::warn!("cannot loan a map sample: {e:?}");
+            return;
+        }
+    };
+    // SAFETY: all-zero bytes are a valid `GlobalMap` (integers and floats only); the payload is
+    // zeroed in place, so no 24 KB value is built on the stack.
+    let mut s = unsafe {
+        s.payload_mut().as_mut_ptr().write_bytes(0, 1);
+        s.assume_init()
+    };
+    core.write_map(s.payload_mut());
+    header.send_ns = mono_now_ns();
+    *s.user_header_mut() = header;
+    if let Err(e) = s.send() {
+        tracing::warn!("cannot send the global map: {e:?}");
+        return;
+    }
+    map.notify();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use invs_msgs::{LAYOUT_HASH, ObjectMsg};
+
+    fn core(k: usize) -> EdgeCore {
+        EdgeCore::new(
+            k,
+            FrameClock::new(20.0, 35.0),
+            &invs_fusion::FusionConfig::default(),
+            9,
+        )
+        .unwrap()
+    }
+
+    fn tick(frame: u64, capture_ns: u64) -> FrameHeader {
+        FrameHeader::new(9, frame, capture_ns)
+    }
+
+    fn list(
+        k: u32,
+        frame: u64,
+        capture_ns: u64,
+        objs: &[ObjectMsg],
+    ) -> (FrameHeader, Box<ObjectList>) {
+        let mut l = Box::new(ObjectList {
+            count: objs.len() as u32,
+            _reserved: 0,
+            objects: [ObjectMsg::default(); OBJECT_LIST_CAPACITY],
+        });
+        l.objects[..objs.len()].copy_from_slice(objs);
+        let h = FrameHeader {
+            vehicle_id: k,
+            count: objs.len() as u32,
+            send_ns: capture_ns + 10,
+            world_from_vehicle: super::super::pose_to_msg(&Pose::new(
+                10.0 * k as f64,
+                0.0,
+                0.0,
+                0.0,
+            )),
+            ..FrameHeader::new(9, frame, capture_ns)
+        };
+        (h, l)
+    }
+
+    fn car(x: f32, score: f32) -> ObjectMsg {
+        ObjectMsg {
+            center_m: [x, 0.0, 0.8],
+            size_m: [4.5, 1.9, 1.6],
+            yaw_rad: 0.0,
+            score,
+            id: 0,
+            _reserved: 0,
+        }
+    }
+
+    #[test]
+    fn fuses_when_all_lists_are_in() {
+        let mut c = core(2);
+        c.on_tick(&tick(1, 1_000));
+        let (h, l) = list(0, 1, 1_000, &[car(20.0, 0.9)]);
+        c.on_list(0, &h, &l, 2_000);
+        assert!(!c.ready(2_000));
+        // Vehicle 1 sits 10 m further along x, so the same car is at x = 10 in its frame.
+        let (h, l) = list(1, 1, 1_000, &[car(10.0, 0.7)]);
+        c.on_list(1, &h, &l, 2_000);
+        assert!(c.ready(2_000));
+        let out = c.fuse(2_000).unwrap();
+        assert_eq!(out.received_mask, 0b11);
+        assert!(!out.at_bound);
+        assert_eq!(c.fused.objects().len(), 1, "one car seen by both");
+        let hdr = c.header(&out);
+        assert_eq!(hdr.list_transit_ns[0], 1_000 - 10);
+        let mut m = Box::new(GlobalMap {
+            count: 0,
+            _reserved: 0,
+            objects: [MapObject::default(); GLOBAL_MAP_CAPACITY],
+        });
+        c.write_map(&mut m);
+        assert_eq!(m.count, 1);
+        assert_eq!(m.objects[0].support_mask, 0b11);
+    }
+
+    #[test]
+    fn the_bound_fuses_partial_frames_and_later_lists_are_late() {
+        let mut c = core(2);
+        c.on_tick(&tick(1, 0));
+        let (h, l) = list(0, 1, 0, &[car(20.0, 0.9)]);
+        c.on_list(0, &h, &l, 1_000);
+        assert!(!c.ready(34_999_999));
+        assert!(c.ready(35_000_000));
+        let out = c.fuse(35_000_000).unwrap();
+        assert!(out.at_bound);
+        assert_eq!(out.received_mask, 0b01);
+        let (h, l) = list(1, 1, 0, &[car(10.0, 0.9)]);
+        c.on_list(1, &h, &l, 36_000_000);
+        assert_eq!(c.total.late_lists, 1);
+        assert!(
+            c.bound_ns().is_none(),
+            "a late list does not reopen its frame"
+        );
+        let hdr = c.header(&out);
+        assert_eq!(hdr.late_lists, 1);
+        assert_eq!(c.header(&out).late_lists, 0, "per-map counters reset");
+    }
+
+    #[test]
+    fn malformed_lists_and_objects_are_rejected_and_counted() {
+        let mut c = core(1);
+        c.on_tick(&tick(1, 0));
+        let mut nan = car(5.0, 0.9);
+        nan.center_m[1] = f32::NAN;
+        let mut huge = car(8.0, 0.9);
+        huge.size_m[0] = 1e6;
+        let mut neg = car(9.0, 0.9);
+        neg.size_m[2] = -1.0;
+        let (h, l) = list(0, 1, 0, &[car(20.0, 0.9), nan, huge, neg]);
+        c.on_list(0, &h, &l, 10);
+        let _ = c.fuse(10).unwrap();
+        assert_eq!(c.total.rejected_objects, 3);
+        assert_eq!(c.fused.objects().len(), 1);
+        // Count above capacity, wrong layout hash, wrong vehicle id: whole list rejected.
+        c.on_tick(&tick(2, 50_000_000));
+        let (mut h, l) = list(0, 2, 50_000_000, &[car(20.0, 0.9)]);
+        h.count = OBJECT_LIST_CAPACITY as u32 + 1;
+        c.on_list(0, &h, &l, 50_000_100);
+        let (mut h, l) = list(0, 2, 50_000_000, &[car(20.0, 0.9)]);
+        h.layout_hash = LAYOUT_HASH ^ 1;
+        c.on_list(0, &h, &l, 50_000_100);
+        let (h, l) = list(3, 2, 50_000_000, &[car(20.0, 0.9)]);
+        c.on_list(0, &h, &l, 50_000_100);
+        assert_eq!(c.total.rejected_lists, 3);
+        assert!(!c.ready(50_000_100));
+    }
+
+    #[test]
+    fn a_newer_frame_skips_an_unfused_one() {
+        let mut c = core(2);
+        c.on_tick(&tick(1, 0));
+        c.on_tick(&tick(2, 50_000_000));
+        assert_eq!(c.total.skipped_frames, 1);
+        let (h, l) = list(0, 1, 0, &[]);
+        c.on_list(0, &h, &l, 50_000_100);
+        assert_eq!(c.total.late_lists, 1);
+        // Another run on the same prefix is ignored.
+        let mut other = tick(3, 100_000_000);
+        other.run_id = 1234;
+        c.on_tick(&other);
+        assert_eq!(c.bound_ns(), Some(85_000_000));
+    }
+}

@@ -1,0 +1,564 @@
+//! The iceoryx2 transport: one domain (prefix) per run, the services of `docs/messages.md` with
+//! one shared QoS definition for both sides, the layout check, stale-resource reclaim and the
+//! "one runtime per prefix" rule.
+
+use iceoryx2::node::NodeView;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use invs_msgs::{
+    FrameHeader, FrameTick, GlobalMap, LAYOUT_ATTRIBUTE, LAYOUT_HASH, MapHeader, ObjectList, Point,
+    TruthList, layout_attribute_value, names,
+};
+
+pub type S = ipc::Service;
+
+/// Subscribers per data service: the consumer, the runtime's monitor and spares for outside
+/// clients (`iox2 service subscribe`, Python).
+pub const MAX_SUBSCRIBERS: usize = 5;
+/// A restarted node opens a second publisher while the dead one is not yet reclaimed.
+pub const MAX_PUBLISHERS: usize = 2;
+const MAX_NODES: usize = 24;
+
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    #[error("invalid iceoryx2 prefix {prefix:?}: {detail}")]
+    Prefix { prefix: String, detail: String },
+    #[error("cannot create iceoryx2 node {name:?}: {detail}")]
+    Node { name: String, detail: String },
+    #[error(
+        "service {service:?} was created by a peer built with a different message layout \
+         (this build: invs.layout={ours}, peer: invs.layout={theirs}); rebuild every node from \
+         the same invs-msgs"
+    )]
+    LayoutMismatch {
+        service: String,
+        ours: String,
+        theirs: String,
+    },
+    #[error(
+        "service {service:?} exists with different payload types (a peer built from another \
+         message layout, or another program using this iceoryx2 prefix): {detail}"
+    )]
+    IncompatibleTypes { service: String, detail: String },
+    #[error("cannot open service {service:?}: {detail}")]
+    Service { service: String, detail: String },
+    #[error("cannot create a port on {service:?}: {detail}")]
+    Port { service: String, detail: String },
+    #[error(
+        "another INVS runtime is already running with iceoryx2 prefix {prefix:?} (node {node:?}, \
+         pid {pid}); stop it or choose another prefix with --prefix"
+    )]
+    AlreadyRunning {
+        prefix: String,
+        node: String,
+        pid: i32,
+    },
+    #[error("cannot list iceoryx2 nodes: {0}")]
+    List(String),
+}
+
+/// One iceoryx2 domain: a config with its own `global.prefix`.
+#[derive(Debug, Clone)]
+pub struct Domain {
+    pub prefix: String,
+    pub config: iceoryx2::config::Config,
+}
+
+impl Domain {
+    pub fn new(prefix: &str) -> Result<Self, TransportError> {
+        let bad = |detail: String| TransportError::Prefix {
+            prefix: prefix.to_string(),
+            detail,
+        };
+        if prefix.is_empty()
+            || !prefix
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-' || b == b'.')
+        {
+            return Err(bad("use 1-64 characters of [A-Za-z0-9_.-]".into()));
+        }
+        if prefix.len() > 64 {
+            return Err(bad("longer than 64 characters".into()));
+        }
+        let mut config = iceoryx2::config::Config::default();
+        config.global.prefix =
+            FileName::new(prefix.as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
+        Ok(Self {
+            prefix: prefix.to_string(),
+            config,
+        })
+    }
+
+    /// A node of this domain. Signals (SIGINT/SIGTERM) end the node's WaitSets unless
+    /// `handle_signals` is false (the orchestrator handles them itself).
+    pub fn node(&self, name: &str, handle_signals: bool) -> Result<Node<S>, TransportError> {
+        let err = |detail: String| TransportError::Node {
+            name: name.to_string(),
+            detail,
+        };
+        let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
+        let mode = if handle_signals {
+            SignalHandlingMode::HandleTerminationRequests
+        } else {
+            SignalHandlingMode::Disabled
+        };
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(&self.config)
+            .signal_handling_mode(mode)
+            .create::<S>()
+            .map_err(|e| err(format!("{e:?}")))
+    }
+
+    /// Nodes of this domain: `(name, pid, alive)`.
+    pub fn list_nodes(&self) -> Result<Vec<(String, i32, bool)>, TransportError> {
+        let mut out = Vec::new();
+        Node::<S>::list(&self.config, |state| {
+            let (view, alive) = match &state {
+                NodeState::Alive(v) => (Some(v.details().clone()), true),
+                NodeState::Dead(v) => (Some(v.details().clone()), false),
+                _ => (None, false),
+            };
+            if let Some(Some(d)) = view {
+                out.push((d.name().to_string(), d.process_id().value(), alive));
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| TransportError::List(format!("{e:?}")))?;
+        Ok(out)
+    }
+
+    /// Removes the resources of dead nodes of this domain; returns how many were reclaimed.
+    pub fn reclaim_stale(&self) -> Result<usize, TransportError> {
+        let mut dead = Vec::new();
+        Node::<S>::list(&self.config, |state| {
+            if let NodeState::Dead(v) = state {
+                dead.push(v);
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| TransportError::List(format!("{e:?}")))?;
+        let mut n = 0;
+        for v in dead {
+            let name = v
+                .details()
+                .as_ref()
+                .map(|d| d.name().to_string())
+                .unwrap_or_default();
+            match v.try_remove_stale_resources() {
+                Ok(()) => {
+                    tracing::info!(node = %name, "reclaimed stale iceoryx2 resources of a dead node");
+                    n += 1;
+                }
+                Err(e) => tracing::warn!(node = %name, "cannot reclaim a dead node: {e:?}"),
+            }
+        }
+        Ok(n)
+    }
+
+    /// Fails with [`TransportError::AlreadyRunning`] when a live node (other than this process)
+    /// matches `pred` — e.g. any node for the orchestrator, the same node name for `node`.
+    pub fn refuse_if_running(&self, pred: impl Fn(&str) -> bool) -> Result<(), TransportError> {
+        let me = std::process::id() as i32;
+        for (name, pid, alive) in self.list_nodes()? {
+            if alive && pid != me && pred(&name) {
+                return Err(TransportError::AlreadyRunning {
+                    prefix: self.prefix.clone(),
+                    node: name,
+                    pid,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+fn service_name(name: &str) -> Result<ServiceName, TransportError> {
+    ServiceName::new(name).map_err(|e| TransportError::Service {
+        service: name.to_string(),
+        detail: format!("{e:?}"),
+    })
+}
+
+fn layout_verifier(hash: u64) -> AttributeVerifier {
+    let key = AttributeKey::new(LAYOUT_ATTRIBUTE.as_bytes()).expect("static key is valid");
+    let value =
+        AttributeValue::new(layout_attribute_value(hash).as_bytes()).expect("16 hex digits");
+    AttributeVerifier::new()
+        .require(&key, &value)
+        .expect("one attribute fits")
+}
+
+/// The `invs.layout` value the existing service was created with, for the error message.
+fn existing_layout(domain_cfg: &iceoryx2::config::Config, name: &ServiceName) -> String {
+    let key = AttributeKey::new(LAYOUT_ATTRIBUTE.as_bytes()).expect("static key is valid");
+    match S::details(name, domain_cfg, MessagingPattern::PublishSubscribe) {
+        Ok(Some(d)) => d
+            .static_details
+            .attributes()
+            .key_value(&key, 0)
+            .map(|v| v.to_string())
+            .unwrap_or_else(|| "<none>".into()),
+        _ => "<unknown>".into(),
+    }
+}
+
+fn map_open_error(
+    node: &Node<S>,
+    name: &str,
+    sn: &ServiceName,
+    e: impl core::fmt::Debug,
+) -> TransportError {
+    let detail = format!("{e:?}");
+    if detail.contains("IncompatibleAttributes") {
+        TransportError::LayoutMismatch {
+            service: name.to_string(),
+            ours: layout_attribute_value(layout_override().unwrap_or(LAYOUT_HASH)),
+            theirs: existing_layout(node.config(), sn),
+        }
+    } else if detail.contains("IncompatibleTypes") {
+        TransportError::IncompatibleTypes {
+            service: name.to_string(),
+            detail,
+        }
+    } else {
+        TransportError::Service {
+            service: name.to_string(),
+            detail,
+        }
+    }
+}
+
+static LAYOUT_OVERRIDE: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
+
+/// Fault injection for the layout-mismatch test: makes this process claim another layout hash
+/// (service attribute and headers), as a peer built from a different invs-msgs would.
+pub fn set_layout_override(hash: u64) {
+    let _ = LAYOUT_OVERRIDE.set(hash);
+}
+
+fn layout_override() -> Option<u64> {
+    LAYOUT_OVERRIDE.get().copied()
+}
+
+/// The layout hash this process stamps into headers.
+pub fn my_layout_hash() -> u64 {
+    layout_override().unwrap_or(LAYOUT_HASH)
+}
+
+macro_rules! open_pubsub {
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr) => {{
+        let name: &str = $name;
+        let sn = service_name(name)?;
+        $node
+            .service_builder(&sn)
+            .publish_subscribe::<$payload>()
+            .user_header::<$header>()
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .history_size($history)
+            .subscriber_max_buffer_size(2)
+            .subscriber_max_borrowed_samples(2)
+            .enable_safe_overflow(true)
+            .open_or_create_with_attributes(&layout_verifier(my_layout_hash()))
+            .map_err(|e| map_open_error($node, name, &sn, e))?
+    }};
+}
+
+fn open_event(node: &Node<S>, name: &str) -> Result<EventFactory<S>, TransportError> {
+    let sn = service_name(name)?;
+    node.service_builder(&sn)
+        .event()
+        .max_notifiers(MAX_PUBLISHERS + 1)
+        .max_listeners(MAX_SUBSCRIBERS)
+        .max_nodes(MAX_NODES)
+        .open_or_create()
+        .map_err(|e| TransportError::Service {
+            service: name.to_string(),
+            detail: format!("{e:?}"),
+        })
+}
+
+fn port_err(name: &str, e: impl core::fmt::Debug) -> TransportError {
+    TransportError::Port {
+        service: name.to_string(),
+        detail: format!("{e:?}"),
+    }
+}
+
+/// Sending side of a data service and its event service.
+pub struct Outlet<
+    P: ?Sized + core::fmt::Debug + IceoryxSend + 'static,
+    H: core::fmt::Debug + ZeroCopySend + 'static,
+> {
+    pub publisher: Publisher<S, P, H>,
+    pub notifier: Notifier<S>,
+    pub name: String,
+    _data: PubSubFactory<S, P, H>,
+    _event: EventFactory<S>,
+}
+
+/// Receiving side of a data service and its event service.
+pub struct Inlet<
+    P: ?Sized + core::fmt::Debug + IceoryxSend + 'static,
+    H: core::fmt::Debug + ZeroCopySend + 'static,
+> {
+    pub subscriber: Subscriber<S, P, H>,
+    pub listener: Listener<S>,
+    pub name: String,
+    _data: PubSubFactory<S, P, H>,
+    _event: EventFactory<S>,
+}
+
+impl<P: ?Sized + core::fmt::Debug + IceoryxSend, H: core::fmt::Debug + ZeroCopySend> Outlet<P, H> {
+    /// Wakes every listener; a failed notify is not fatal for the data (logged by the caller).
+    pub fn notify(&self) -> bool {
+        self.notifier.notify().is_ok()
+    }
+}
+
+impl<P: ?Sized + core::fmt::Debug + IceoryxSend, H: core::fmt::Debug + ZeroCopySend> Inlet<P, H> {
+    /// Consumes pending event activations so the listener's fd goes quiet again.
+    pub fn drain_events(&self) {
+        let _ = self.listener.try_wait(|_| {});
+    }
+}
+
+macro_rules! outlet {
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, |$pb:ident| $cfg:expr) => {{
+        let name: String = $name;
+        let data = open_pubsub!($node, &name, $payload, $header, $history);
+        let event = open_event($node, &name)?;
+        let $pb = data.publisher_builder();
+        let publisher = $cfg.create().map_err(|e| port_err(&name, e))?;
+        let notifier = event
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_err(&name, e))?;
+        Outlet {
+            publisher,
+            notifier,
+            name,
+            _data: data,
+            _event: event,
+        }
+    }};
+}
+
+macro_rules! inlet {
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr) => {{
+        let name: String = $name;
+        let data = open_pubsub!($node, &name, $payload, $header, $history);
+        let event = open_event($node, &name)?;
+        let subscriber = data
+            .subscriber_builder()
+            .buffer_size(2)
+            .create()
+            .map_err(|e| port_err(&name, e))?;
+        let listener = event
+            .listener_builder()
+            .create()
+            .map_err(|e| port_err(&name, e))?;
+        Inlet {
+            subscriber,
+            listener,
+            name,
+            _data: data,
+            _event: event,
+        }
+    }};
+}
+
+pub type PointsOutlet = Outlet<[Point], FrameHeader>;
+pub type PointsInlet = Inlet<[Point], FrameHeader>;
+pub type ObjectsOutlet = Outlet<ObjectList, FrameHeader>;
+pub type ObjectsInlet = Inlet<ObjectList, FrameHeader>;
+pub type MapOutlet = Outlet<GlobalMap, MapHeader>;
+pub type MapInlet = Inlet<GlobalMap, MapHeader>;
+pub type TickOutlet = Outlet<FrameTick, FrameHeader>;
+pub type TickInlet = Inlet<FrameTick, FrameHeader>;
+pub type TruthOutlet = Outlet<TruthList, FrameHeader>;
+pub type TruthInlet = Inlet<TruthList, FrameHeader>;
+
+/// Vehicle k's cloud publisher, sized for `max_points` points per scan.
+pub fn points_outlet(
+    node: &Node<S>,
+    k: u32,
+    max_points: usize,
+) -> Result<PointsOutlet, TransportError> {
+    Ok(outlet!(
+        node,
+        names::points(k),
+        [Point],
+        FrameHeader,
+        0,
+        |b| b
+            .initial_max_slice_len(max_points.max(1))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .max_loaned_samples(1)
+    ))
+}
+
+pub fn points_inlet(node: &Node<S>, k: u32) -> Result<PointsInlet, TransportError> {
+    Ok(inlet!(node, names::points(k), [Point], FrameHeader, 0))
+}
+
+pub fn objects_outlet(node: &Node<S>, k: u32) -> Result<ObjectsOutlet, TransportError> {
+    Ok(outlet!(
+        node,
+        names::objects(k),
+        ObjectList,
+        FrameHeader,
+        0,
+        |b| b.max_loaned_samples(1)
+    ))
+}
+
+pub fn objects_inlet(node: &Node<S>, k: u32) -> Result<ObjectsInlet, TransportError> {
+    Ok(inlet!(node, names::objects(k), ObjectList, FrameHeader, 0))
+}
+
+pub fn map_outlet(node: &Node<S>) -> Result<MapOutlet, TransportError> {
+    Ok(outlet!(
+        node,
+        names::GLOBAL_MAP.to_string(),
+        GlobalMap,
+        MapHeader,
+        1,
+        |b| b.max_loaned_samples(1)
+    ))
+}
+
+pub fn map_inlet(node: &Node<S>) -> Result<MapInlet, TransportError> {
+    Ok(inlet!(
+        node,
+        names::GLOBAL_MAP.to_string(),
+        GlobalMap,
+        MapHeader,
+        1
+    ))
+}
+
+pub fn tick_outlet(node: &Node<S>) -> Result<TickOutlet, TransportError> {
+    Ok(outlet!(
+        node,
+        names::TICK.to_string(),
+        FrameTick,
+        FrameHeader,
+        0,
+        |b| b.max_loaned_samples(1)
+    ))
+}
+
+pub fn tick_inlet(node: &Node<S>) -> Result<TickInlet, TransportError> {
+    Ok(inlet!(
+        node,
+        names::TICK.to_string(),
+        FrameTick,
+        FrameHeader,
+        0
+    ))
+}
+
+pub fn truth_outlet(node: &Node<S>) -> Result<TruthOutlet, TransportError> {
+    Ok(outlet!(
+        node,
+        names::TRUTH.to_string(),
+        TruthList,
+        FrameHeader,
+        0,
+        |b| b.max_loaned_samples(1)
+    ))
+}
+
+pub fn truth_inlet(node: &Node<S>) -> Result<TruthInlet, TransportError> {
+    Ok(inlet!(
+        node,
+        names::TRUTH.to_string(),
+        TruthList,
+        FrameHeader,
+        0
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn unique_prefix(tag: &str) -> String {
+        format!(
+            "invs_ut_{tag}_{}_{}_",
+            std::process::id(),
+            invs_msgs::mono_now_ns() % 1_000_000
+        )
+    }
+
+    #[test]
+    fn prefix_is_validated() {
+        assert!(Domain::new("ok_prefix_").is_ok());
+        let e = Domain::new("bad/prefix").unwrap_err().to_string();
+        assert!(e.contains("bad/prefix"), "{e}");
+        assert!(Domain::new("").is_err());
+    }
+
+    #[test]
+    fn points_round_trip_through_shared_memory() {
+        let d = Domain::new(&unique_prefix("pts")).unwrap();
+        let node = d.node("ut_points", false).unwrap();
+        let out = points_outlet(&node, 0, 1000).unwrap();
+        let inp = points_inlet(&node, 0).unwrap();
+        let s = out.publisher.loan_slice_uninit(1000).unwrap();
+        let mut s = s.write_from_fn(|i| Point::new(i as f32, 0.0, 0.0, 1.0));
+        *s.user_header_mut() = FrameHeader {
+            count: 1000,
+            ..FrameHeader::new(7, 3, 11)
+        };
+        s.send().unwrap();
+        assert!(out.notify());
+        let r = inp.subscriber.receive().unwrap().expect("one sample");
+        assert_eq!(r.user_header().frame, 3);
+        assert_eq!(r.user_header().layout_hash, LAYOUT_HASH);
+        assert_eq!(r.payload().len(), 1000);
+        assert_eq!(r.payload()[999].x_m, 999.0);
+    }
+
+    #[test]
+    fn a_peer_with_another_layout_is_refused() {
+        let d = Domain::new(&unique_prefix("lay")).unwrap();
+        let node = d.node("ut_layout", false).unwrap();
+        let _ours = objects_outlet(&node, 0).unwrap();
+        // Open the same service claiming another layout, as a differently built peer would.
+        let sn = service_name(&names::objects(0)).unwrap();
+        let e = node
+            .service_builder(&sn)
+            .publish_subscribe::<ObjectList>()
+            .user_header::<FrameHeader>()
+            .open_or_create_with_attributes(&layout_verifier(LAYOUT_HASH ^ 1))
+            .unwrap_err();
+        let mapped = map_open_error(&node, &names::objects(0), &sn, e);
+        let msg = mapped.to_string();
+        assert!(
+            matches!(mapped, TransportError::LayoutMismatch { .. }),
+            "{msg}"
+        );
+        assert!(msg.contains(&layout_attribute_value(LAYOUT_HASH)), "{msg}");
+    }
+
+    #[test]
+    fn nodes_are_listed_and_a_second_runtime_is_refused() {
+        let d = Domain::new(&unique_prefix("run")).unwrap();
+        let _node = d.node("ut_first", false).unwrap();
+        let nodes = d.list_nodes().unwrap();
+        assert!(nodes.iter().any(|(n, _, alive)| n == "ut_first" && *alive));
+        // Our own node never counts as "another runtime".
+        d.refuse_if_running(|_| true).unwrap();
+        assert_eq!(d.reclaim_stale().unwrap(), 0);
+    }
+}
