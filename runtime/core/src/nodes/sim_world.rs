@@ -1,41 +1,92 @@
-//! The simulator as the world node's [`WorldSource`](super::world::WorldSource).
+//! The simulator (`invs_sim::World`) as the world node's [`WorldSource`].
 
-use super::world::WorldSource;
+use super::world::{WorldSource, truth_object};
 use crate::config::Config;
+use anyhow::Context;
+use invs_msgs::{MAX_VEHICLES, TRUTH_CAPACITY, TruthList};
+use invs_sim::truth::VehicleKind;
 
-/// The crossroad simulator of `invs-sim`.
-pub fn make(cfg: &Config) -> anyhow::Result<Unavailable> {
-    let _ = cfg;
-    anyhow::bail!(
-        "the world node needs invs-sim's World, which this build does not provide yet \
-         (scenario {:?})",
-        cfg.scenario.name
-    )
+pub struct SimWorld {
+    world: invs_sim::World,
+    k: usize,
+    /// `(object id, region mask, seen mask)` of the current frame, reused between frames.
+    masks: Vec<(u32, u32, u32)>,
 }
 
-/// Placeholder type until `invs_sim::World` exists; never constructed.
-pub enum Unavailable {}
+/// A fresh world at frame 0 from the config's scenario, traffic and LiDAR sections.
+pub fn make(cfg: &Config) -> anyhow::Result<SimWorld> {
+    let world = invs_sim::World::new(&cfg.scenario, &cfg.traffic, &cfg.lidar)
+        .with_context(|| format!("cannot build the world of scenario {:?}", cfg.scenario.name))?;
+    Ok(SimWorld {
+        world,
+        k: cfg.traffic.intelligent_vehicles as usize,
+        masks: Vec::with_capacity(TRUTH_CAPACITY),
+    })
+}
 
-impl WorldSource for Unavailable {
+fn kind_code(k: VehicleKind) -> u32 {
+    match k {
+        VehicleKind::Sedan => 0,
+        VehicleKind::Suv => 1,
+        VehicleKind::Van => 2,
+        VehicleKind::Truck => 3,
+    }
+}
+
+impl WorldSource for SimWorld {
     fn num_intelligent(&self) -> usize {
-        match *self {}
+        self.k
     }
     fn max_points_per_scan(&self) -> usize {
-        match *self {}
+        self.world.max_points_per_scan()
     }
     fn frame(&self) -> u32 {
-        match *self {}
+        self.world.frame()
     }
     fn step(&mut self) {
-        match *self {}
+        self.world.step();
     }
-    fn reported_world_from_vehicle(&self, _k: usize) -> invs_geometry::Pose {
-        match *self {}
+    fn reported_world_from_vehicle(&self, k: usize) -> invs_geometry::Pose {
+        self.world.reported_world_from_vehicle(k)
     }
-    fn scan<F: FnMut(usize, [f32; 4])>(&mut self, _k: usize, _sink: F) -> usize {
-        match *self {}
+    fn scan<F: FnMut(usize, [f32; 4])>(&mut self, k: usize, sink: F) -> usize {
+        self.world.scan(k, sink)
     }
-    fn truth(&mut self, _out: &mut invs_msgs::TruthList) {
-        match *self {}
+    fn truth(&mut self, out: &mut TruthList) {
+        // Which vehicle's region holds each object and whose cloud sees it (≥ 5 points); the
+        // scans of this frame are already cast, so `vehicle_meta` does not cast again.
+        self.masks.clear();
+        for k in 0..self.k.min(MAX_VEHICLES) {
+            let meta = self.world.vehicle_meta(k);
+            for o in &meta.objects {
+                let seen = o.seen_by.iter().fold(0u32, |m, &q| m | (1 << (q & 31)));
+                match self.masks.iter_mut().find(|m| m.0 == o.id) {
+                    Some(m) => {
+                        m.1 |= 1 << k;
+                        m.2 |= seen;
+                    }
+                    None => self.masks.push((o.id, 1 << k, seen)),
+                }
+            }
+        }
+        let truth = self.world.world_truth();
+        let n = truth.objects.len().min(TRUTH_CAPACITY);
+        out.count = n as u32;
+        for (slot, o) in out.objects.iter_mut().zip(&truth.objects[..n]) {
+            let (region, seen) = self
+                .masks
+                .iter()
+                .find(|m| m.0 == o.id)
+                .map(|m| (m.1, m.2))
+                .unwrap_or((0, 0));
+            *slot = truth_object(
+                &o.world_box,
+                o.id,
+                kind_code(o.kind),
+                o.intelligent_index,
+                region,
+                seen,
+            );
+        }
     }
 }

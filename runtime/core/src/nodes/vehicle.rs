@@ -37,12 +37,41 @@ pub fn make_detector(cfg: &crate::config::Config) -> anyhow::Result<Box<dyn Loca
 }
 
 fn learned_detector(cfg: &crate::config::Config) -> anyhow::Result<Box<dyn LocalDetector>> {
-    anyhow::bail!(
-        "the learned detector ({}) cannot be loaded: invs-perception does not provide a \
-         runtime Detector in this build yet; set `[runtime] detector = \"none\"` for a \
-         transport-only run",
-        cfg.detector.weights.display()
+    let path = &cfg.detector.weights;
+    let det = invs_perception::Detector::from_weights(
+        path,
+        invs_perception::DecodeParams::from_config(&cfg.detector),
     )
+    .map_err(|e| {
+        anyhow::anyhow!(
+            "cannot load the detector weights {}: {e} (train them with `invs-runtime train`, \
+             or set `[runtime] detector = \"none\"` for a transport-only run)",
+            path.display()
+        )
+    })?;
+    Ok(Box::new(Learned { det, failures: 0 }))
+}
+
+/// The learned sparse-conv detector of invs-perception.
+struct Learned {
+    det: invs_perception::Detector,
+    failures: u64,
+}
+
+impl LocalDetector for Learned {
+    fn name(&self) -> &'static str {
+        "learned"
+    }
+    fn detect(&mut self, points: &[[f32; 4]], out: &mut Vec<Detection>) {
+        if let Err(e) = self.det.detect(points, out) {
+            // A decode failure costs this frame's list, never the node.
+            self.failures += 1;
+            out.clear();
+            if self.failures.is_power_of_two() {
+                tracing::warn!(failures = self.failures, "detector failed: {e}");
+            }
+        }
+    }
 }
 
 /// Fault injection for the malformed-list test: a vehicle that appends broken objects to every
