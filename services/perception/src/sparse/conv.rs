@@ -53,6 +53,8 @@ macro_rules! dispatch_width {
     ($c:expr, $f:ident, $($arg:expr),*) => {
         match $c {
             4 => $f::<T, SIDE, 4>($($arg),*),
+            7 => $f::<T, SIDE, 7>($($arg),*), // voxel features
+            9 => $f::<T, SIDE, 9>($($arg),*), // head channels
             8 => $f::<T, SIDE, 8>($($arg),*),
             16 => $f::<T, SIDE, 16>($($arg),*),
             32 => $f::<T, SIDE, 32>($($arg),*),
