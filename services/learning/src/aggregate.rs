@@ -68,36 +68,124 @@ pub fn fedavg_into(
     if total <= 0.0 {
         return Err(AggregateError::ZeroTotalWeight);
     }
-    // Weights normalised in f64, applied in f32: one streaming pass per client.
-    let a0 = (num_samples[0] as f64 / total) as f32;
-    for (o, &x) in out.iter_mut().zip(models[0]) {
-        *o = a0 * x;
-    }
-    for (m, &n) in models.iter().zip(num_samples).skip(1) {
-        let a = (n as f64 / total) as f32;
-        for (o, &x) in out.iter_mut().zip(*m) {
-            *o += a * x;
+    // Weights normalised in f64, applied in f32, in blocks that stay in L1 so `out` is written
+    // once instead of once per client.
+    let a: Vec<f32> = num_samples
+        .iter()
+        .map(|&n| (n as f64 / total) as f32)
+        .collect();
+    const BLOCK: usize = 2048;
+    for (bi, ob) in out.chunks_mut(BLOCK).enumerate() {
+        let lo = bi * BLOCK;
+        let hi = lo + ob.len();
+        for (o, &x) in ob.iter_mut().zip(&models[0][lo..hi]) {
+            *o = a[0] * x;
+        }
+        for (m, &ak) in models.iter().zip(&a).skip(1) {
+            for (o, &x) in ob.iter_mut().zip(&m[lo..hi]) {
+                *o += ak * x;
+            }
         }
     }
     Ok(())
+}
+
+/// f32 → i32 whose integer order is IEEE total order (as `f32::total_cmp`); an involution.
+#[inline(always)]
+fn ordered_key(bits: i32) -> i32 {
+    bits ^ ((((bits >> 31) as u32) >> 1) as i32)
+}
+
+/// Column block width for the order statistics: K rows of this many keys stay in L1.
+const OS_BLOCK: usize = 256;
+/// Above this many clients a per-coordinate sort beats the K-pass network.
+const OS_NETWORK_MAX: usize = 64;
+
+/// Coordinate-wise order statistics: for every coordinate, sorts the K client values (total
+/// order) and writes the mean of sorted positions `keep.0 .. keep.1`.
+/// Small K: a branchless odd-even transposition network over blocks of coordinates (integer
+/// min/max on ordered keys, vectorised), instead of one branchy sort per coordinate.
+fn order_statistic_into(models: &[&[f32]], out: &mut [f32], keep: (usize, usize)) {
+    let k = models.len();
+    if k > OS_NETWORK_MAX {
+        let mut col = vec![0i32; k];
+        for (i, o) in out.iter_mut().enumerate() {
+            for (c, m) in col.iter_mut().zip(models) {
+                *c = ordered_key(m[i].to_bits() as i32);
+            }
+            col.sort_unstable();
+            *o = col[keep.0..keep.1]
+                .iter()
+                .map(|&c| key_value(c))
+                .sum::<f32>()
+                / (keep.1 - keep.0) as f32;
+        }
+        return;
+    }
+    let mut rows = vec![0i32; k * OS_BLOCK];
+    for (bi, ob) in out.chunks_mut(OS_BLOCK).enumerate() {
+        let lo = bi * OS_BLOCK;
+        let n = ob.len();
+        for (r, m) in rows.chunks_exact_mut(OS_BLOCK).zip(models) {
+            for (d, &x) in r[..n].iter_mut().zip(&m[lo..lo + n]) {
+                *d = ordered_key(x.to_bits() as i32);
+            }
+        }
+        // K passes of compare-exchange between neighbouring rows sort every column.
+        for pass in 0..k {
+            let mut i = pass % 2;
+            while i + 1 < k {
+                let (a, b) = rows.split_at_mut((i + 1) * OS_BLOCK);
+                let ra = &mut a[i * OS_BLOCK..i * OS_BLOCK + n];
+                let rb = &mut b[..n];
+                for (x, y) in ra.iter_mut().zip(rb.iter_mut()) {
+                    let (mn, mx) = ((*x).min(*y), (*x).max(*y));
+                    *x = mn;
+                    *y = mx;
+                }
+                i += 2;
+            }
+        }
+        // Rows are now sorted columns: reduce the kept rows element-wise.
+        let (first, last) = keep;
+        let count = (last - first) as f32;
+        for (r, row) in rows
+            .chunks_exact(OS_BLOCK)
+            .enumerate()
+            .take(last)
+            .skip(first)
+        {
+            if r == first {
+                for (o, &c) in ob.iter_mut().zip(&row[..n]) {
+                    *o = key_value(c);
+                }
+            } else {
+                for (o, &c) in ob.iter_mut().zip(&row[..n]) {
+                    *o += key_value(c);
+                }
+            }
+        }
+        if last - first > 1 {
+            ob.iter_mut().for_each(|o| *o /= count);
+        }
+    }
+}
+
+#[inline(always)]
+fn key_value(k: i32) -> f32 {
+    f32::from_bits(ordered_key(k) as u32)
 }
 
 /// Coordinate-wise median.
 pub fn median_into(models: &[&[f32]], out: &mut [f32]) -> Result<(), AggregateError> {
     check_lengths(models, out)?;
     let k = models.len();
-    let mut col = vec![0.0f32; k];
-    for (i, o) in out.iter_mut().enumerate() {
-        for (c, m) in col.iter_mut().zip(models) {
-            *c = m[i];
-        }
-        col.sort_unstable_by(f32::total_cmp);
-        *o = if k % 2 == 1 {
-            col[k / 2]
-        } else {
-            0.5 * (col[k / 2 - 1] + col[k / 2])
-        };
-    }
+    let keep = if k % 2 == 1 {
+        (k / 2, k / 2 + 1)
+    } else {
+        (k / 2 - 1, k / 2 + 1)
+    };
+    order_statistic_into(models, out, keep);
     Ok(())
 }
 
@@ -123,15 +211,7 @@ pub fn trimmed_mean_into(
         let w = vec![1u64; k];
         return fedavg_into(models, &w, out);
     }
-    let kept = (k - 2 * t) as f32;
-    let mut col = vec![0.0f32; k];
-    for (i, o) in out.iter_mut().enumerate() {
-        for (c, m) in col.iter_mut().zip(models) {
-            *c = m[i];
-        }
-        col.sort_unstable_by(f32::total_cmp);
-        *o = col[t..k - t].iter().sum::<f32>() / kept;
-    }
+    order_statistic_into(models, out, (t, k - t));
     Ok(())
 }
 
@@ -426,6 +506,78 @@ mod tests {
             trimmed_mean_into(&refs, 0.5, &mut out),
             Err(AggregateError::BadTrimFraction)
         );
+    }
+
+    /// The block network and the sort fallback agree with a naive per-coordinate sort, for
+    /// K = 1 … 70 and awkward values (±0, ±inf, NaN, subnormals).
+    #[test]
+    fn order_statistics_match_a_naive_sort() {
+        let mut state = 0x1234_5678_u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let special = [
+            0.0f32,
+            -0.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            1e-40,
+            -1e-40,
+            f32::NAN,
+            -f32::NAN,
+        ];
+        for k in (1..=12).chain([33, 64, 65, 70]) {
+            let len = 300 + k; // not a multiple of the block width
+            let models: Vec<Vec<f32>> = (0..k)
+                .map(|_| {
+                    (0..len)
+                        .map(|_| {
+                            let r = next();
+                            if r % 17 == 0 {
+                                special[(r >> 8) as usize % special.len()]
+                            } else {
+                                ((r >> 11) as f64 / (1u64 << 53) as f64 * 4.0 - 2.0) as f32
+                            }
+                        })
+                        .collect()
+                })
+                .collect();
+            let refs: Vec<&[f32]> = models.iter().map(|m| m.as_slice()).collect();
+            let mut med = vec![0.0f32; len];
+            let mut tri = vec![0.0f32; len];
+            median_into(&refs, &mut med).unwrap();
+            trimmed_mean_into(&refs, 0.25, &mut tri).unwrap();
+            let t = trim_count(k, 0.25);
+            for i in 0..len {
+                let mut col: Vec<f32> = refs.iter().map(|m| m[i]).collect();
+                col.sort_by(f32::total_cmp);
+                let want = if k % 2 == 1 {
+                    col[k / 2]
+                } else {
+                    0.5 * (col[k / 2 - 1] + col[k / 2])
+                };
+                assert!(
+                    want.to_bits() == med[i].to_bits() || (want.is_nan() && med[i].is_nan()),
+                    "K={k} i={i}: median {} want {want}",
+                    med[i]
+                );
+                let want_t = if t == 0 {
+                    None
+                } else {
+                    Some(col[t..k - t].iter().sum::<f32>() / (k - 2 * t) as f32)
+                };
+                if let Some(w) = want_t {
+                    assert!(
+                        w.to_bits() == tri[i].to_bits() || (w.is_nan() && tri[i].is_nan()),
+                        "K={k} i={i}: trimmed {} want {w}",
+                        tri[i]
+                    );
+                }
+            }
+        }
     }
 
     #[test]

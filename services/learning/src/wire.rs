@@ -83,24 +83,40 @@ pub fn encoded_len(num_values: usize) -> usize {
 const K0: u64 = 0x9e37_79b9_7f4a_7c15;
 const K1: u64 = 0xff51_afd7_ed55_8ccd;
 
-/// Hash over 8-byte words (zero-padded tail), plus the length.
+#[inline]
+fn mix(h: u64, w: u64) -> u64 {
+    let h = (h ^ w).wrapping_mul(K1);
+    h ^ (h >> 29)
+}
+
+/// Hash over 8-byte words (zero-padded tail) and the length. Four independent lanes (word i
+/// goes to lane i mod 4) so the multiply chains overlap; every step, and the final combine,
+/// is a bijection of the lane that changed, so a change confined to one word always shows.
 fn checksum(head: &[u8], payload: &[u8]) -> u64 {
-    let mut h = K0 ^ (payload.len() as u64);
-    let mut step = |w: u64| {
-        h = (h ^ w).wrapping_mul(K1);
-        h ^= h >> 29;
-    };
-    for bytes in [head, payload] {
-        let mut it = bytes.chunks_exact(8);
-        for c in &mut it {
-            step(u64::from_le_bytes(c.try_into().unwrap()));
+    let mut lanes = [K0 ^ (payload.len() as u64), K0 ^ 1, K0 ^ 2, K0 ^ 3];
+    for c in head.chunks(8) {
+        let mut w = [0u8; 8];
+        w[..c.len()].copy_from_slice(c);
+        lanes[0] = mix(lanes[0], u64::from_le_bytes(w));
+    }
+    let mut it = payload.chunks_exact(32);
+    for c in &mut it {
+        for (j, l) in lanes.iter_mut().enumerate() {
+            *l = mix(
+                *l,
+                u64::from_le_bytes(c[8 * j..8 * j + 8].try_into().unwrap()),
+            );
         }
-        let r = it.remainder();
-        if !r.is_empty() {
-            let mut last = [0u8; 8];
-            last[..r.len()].copy_from_slice(r);
-            step(u64::from_le_bytes(last));
-        }
+    }
+    let r = it.remainder();
+    for (j, c) in r.chunks(8).enumerate() {
+        let mut w = [0u8; 8];
+        w[..c.len()].copy_from_slice(c);
+        lanes[j] = mix(lanes[j], u64::from_le_bytes(w));
+    }
+    let mut h = lanes[0];
+    for &l in &lanes[1..] {
+        h = mix(h, l);
     }
     h
 }
@@ -121,8 +137,9 @@ fn encode_into(hdr: &WireHeader, params: &[f32], out: &mut Vec<u8>) {
     out.extend_from_slice(&hdr.num_samples.to_le_bytes());
     out.extend_from_slice(&(params.len() as u64).to_le_bytes());
     out.extend_from_slice(&[0u8; 8]);
-    for v in params {
-        out.extend_from_slice(&v.to_le_bytes());
+    out.resize(encoded_len(params.len()), 0);
+    for (dst, v) in out[HEADER_LEN..].chunks_exact_mut(4).zip(params) {
+        dst.copy_from_slice(&v.to_le_bytes());
     }
     let sum = checksum(&out[..40], &out[HEADER_LEN..]);
     out[40..48].copy_from_slice(&sum.to_le_bytes());
