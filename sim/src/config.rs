@@ -1,57 +1,449 @@
-//! The simulator's configuration sections: `[scenario]`, `[traffic]`, `[lidar]`.
-//! (Placeholder fields; the simulator issue fills these in.)
+//! The simulator's configuration sections: `[scenario]` (map, length, rate, detection region),
+//! `[traffic]` (vehicle counts, mix, driving behaviour, GPS noise) and `[lidar]` (the sensor of
+//! every intelligent vehicle). Every field has a default (the paper's crossroad), so a section
+//! may list only what differs.
 
-use invs_config::{FieldError, Validate, check_positive, check_range};
+use crate::truth::VehicleKind;
+use invs_config::{FieldError, Validate, check_positive, check_range, join};
 use serde::{Deserialize, Serialize};
 
+/// Road layout of a scenario.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Layout {
+    /// Four-way junction (arms west, south, east, north).
+    #[default]
+    Crossroad,
+    /// Three-way junction: the north arm is missing.
+    Tjunction,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct ScenarioConfig {
     pub name: String,
     pub seed: u64,
     pub frames: u32,
     pub rate_hz: f64,
+    pub layout: Layout,
+    /// Lanes per direction on every arm.
+    pub lanes_per_direction: u32,
+    pub lane_width_m: f64,
+    /// Distance from the junction centre to the end of every arm (where vehicles appear/leave).
+    pub arm_length_m: f64,
+    /// Gap between the road edge and the buildings.
+    pub building_setback_m: f64,
+    /// Building heights are drawn uniformly from this range.
+    pub building_height_m: [f64; 2],
+    /// Detection region of every vehicle, in its LiDAR frame: objects whose centre lies inside
+    /// are labelled and listed in its metadata.
+    pub region_x_m: [f64; 2],
+    pub region_y_m: [f64; 2],
+}
+
+impl Default for ScenarioConfig {
+    fn default() -> Self {
+        Self {
+            name: "crossroad".into(),
+            seed: 2021,
+            frames: 1010,
+            rate_hz: 20.0,
+            layout: Layout::Crossroad,
+            lanes_per_direction: 2,
+            lane_width_m: 3.5,
+            arm_length_m: 120.0,
+            building_setback_m: 3.0,
+            building_height_m: [10.0, 25.0],
+            region_x_m: [0.0, 80.0],
+            region_y_m: [-40.0, 40.0],
+        }
+    }
+}
+
+fn check_interval(s: &str, f: &str, v: [f64; 2], lo: f64, hi: f64) -> Result<(), FieldError> {
+    if !(v[0].is_finite() && v[1].is_finite() && v[0] < v[1] && v[0] >= lo && v[1] <= hi) {
+        return Err(FieldError::new(
+            join(s, f),
+            format!(
+                "[{}, {}] must be an interval [lo, hi] with lo < hi inside [{lo}, {hi}]",
+                v[0], v[1]
+            ),
+        ));
+    }
+    Ok(())
 }
 
 impl Validate for ScenarioConfig {
     fn validate(&self, s: &str) -> Result<(), FieldError> {
+        if self.name.trim().is_empty() {
+            return Err(FieldError::new(join(s, "name"), "must not be empty"));
+        }
         check_positive(s, "rate_hz", self.rate_hz)?;
-        check_range(s, "frames", self.frames, 1, 1_000_000)
+        check_range(s, "rate_hz", self.rate_hz, 0.1, 1000.0)?;
+        check_range(s, "frames", self.frames, 1, 1_000_000)?;
+        check_range(s, "lanes_per_direction", self.lanes_per_direction, 1, 3)?;
+        check_range(s, "lane_width_m", self.lane_width_m, 2.5, 5.0)?;
+        check_range(s, "arm_length_m", self.arm_length_m, 40.0, 1000.0)?;
+        check_range(s, "building_setback_m", self.building_setback_m, 0.5, 50.0)?;
+        check_interval(s, "building_height_m", self.building_height_m, 1.0, 300.0)?;
+        check_interval(s, "region_x_m", self.region_x_m, -500.0, 500.0)?;
+        check_interval(s, "region_y_m", self.region_y_m, -500.0, 500.0)
+    }
+}
+
+/// Relative weights of the vehicle kinds among ordinary vehicles (need not sum to 1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KindMix {
+    pub sedan: f64,
+    pub suv: f64,
+    pub van: f64,
+    pub truck: f64,
+}
+
+impl Default for KindMix {
+    fn default() -> Self {
+        Self {
+            sedan: 0.4,
+            suv: 0.25,
+            van: 0.2,
+            truck: 0.15,
+        }
+    }
+}
+
+impl KindMix {
+    pub fn weights(&self) -> [(VehicleKind, f64); 4] {
+        [
+            (VehicleKind::Sedan, self.sedan),
+            (VehicleKind::Suv, self.suv),
+            (VehicleKind::Van, self.van),
+            (VehicleKind::Truck, self.truck),
+        ]
     }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct TrafficConfig {
     pub intelligent_vehicles: u32,
     pub ordinary_vehicles: u32,
+    /// Body type of the intelligent vehicles.
+    pub intelligent_kind: VehicleKind,
+    pub kind_mix: KindMix,
+    /// Desired speeds of ordinary vehicles are drawn uniformly from this range.
+    pub speed_mps: [f64; 2],
+    /// Desired speed of the intelligent vehicles.
+    pub intelligent_speed_mps: f64,
+    /// Probability of turning left / right where the lane allows it (else straight on).
+    pub turn_left_prob: f64,
+    pub turn_right_prob: f64,
+    /// Car following (IDM): standstill gap, time headway, acceleration, comfortable braking.
+    pub min_gap_m: f64,
+    pub time_headway_s: f64,
+    pub max_accel_mps2: f64,
+    pub comfort_decel_mps2: f64,
+    /// Lateral acceleration allowed in turns (sets the turning speed).
+    pub max_lateral_accel_mps2: f64,
+    /// Traffic-light phases: green for straight-on and right turns of one road, then for its
+    /// left turns, then the same for the crossing road (seconds each).
+    pub signal_green_s: f64,
+    pub signal_left_green_s: f64,
+    /// GPS error of the reported poses: σ of x and y (m) and of yaw (degrees).
+    pub gps_sigma_m: f64,
+    pub gps_sigma_deg: f64,
+}
+
+impl Default for TrafficConfig {
+    fn default() -> Self {
+        Self {
+            intelligent_vehicles: 5,
+            ordinary_vehicles: 32,
+            intelligent_kind: VehicleKind::Sedan,
+            kind_mix: KindMix::default(),
+            speed_mps: [7.0, 11.0],
+            intelligent_speed_mps: 7.0,
+            turn_left_prob: 0.25,
+            turn_right_prob: 0.25,
+            min_gap_m: 2.0,
+            time_headway_s: 1.2,
+            max_accel_mps2: 2.0,
+            comfort_decel_mps2: 2.5,
+            max_lateral_accel_mps2: 2.5,
+            signal_green_s: 9.0,
+            signal_left_green_s: 5.0,
+            gps_sigma_m: 0.0,
+            gps_sigma_deg: 0.0,
+        }
+    }
 }
 
 impl Validate for TrafficConfig {
     fn validate(&self, s: &str) -> Result<(), FieldError> {
-        check_range(s, "intelligent_vehicles", self.intelligent_vehicles, 1, 16)
+        check_range(s, "intelligent_vehicles", self.intelligent_vehicles, 1, 16)?;
+        check_range(s, "ordinary_vehicles", self.ordinary_vehicles, 0, 200)?;
+        let m = &self.kind_mix;
+        for (f, v) in [
+            ("sedan", m.sedan),
+            ("suv", m.suv),
+            ("van", m.van),
+            ("truck", m.truck),
+        ] {
+            check_range(&join(s, "kind_mix"), f, v, 0.0, 1e6)?;
+        }
+        if m.sedan + m.suv + m.van + m.truck <= 0.0 {
+            return Err(FieldError::new(
+                join(s, "kind_mix"),
+                "at least one kind needs a positive weight",
+            ));
+        }
+        check_interval(s, "speed_mps", self.speed_mps, 0.5, 40.0)?;
+        check_range(
+            s,
+            "intelligent_speed_mps",
+            self.intelligent_speed_mps,
+            0.5,
+            40.0,
+        )?;
+        check_range(s, "turn_left_prob", self.turn_left_prob, 0.0, 1.0)?;
+        check_range(s, "turn_right_prob", self.turn_right_prob, 0.0, 1.0)?;
+        if self.turn_left_prob + self.turn_right_prob > 1.0 {
+            return Err(FieldError::new(
+                join(s, "turn_right_prob"),
+                format!(
+                    "turn_left_prob + turn_right_prob = {} must not exceed 1",
+                    self.turn_left_prob + self.turn_right_prob
+                ),
+            ));
+        }
+        check_range(s, "min_gap_m", self.min_gap_m, 0.5, 20.0)?;
+        check_range(s, "time_headway_s", self.time_headway_s, 0.1, 5.0)?;
+        check_range(s, "max_accel_mps2", self.max_accel_mps2, 0.1, 10.0)?;
+        check_range(s, "comfort_decel_mps2", self.comfort_decel_mps2, 0.1, 10.0)?;
+        check_range(
+            s,
+            "max_lateral_accel_mps2",
+            self.max_lateral_accel_mps2,
+            0.5,
+            10.0,
+        )?;
+        check_range(s, "signal_green_s", self.signal_green_s, 2.0, 300.0)?;
+        check_range(
+            s,
+            "signal_left_green_s",
+            self.signal_left_green_s,
+            2.0,
+            300.0,
+        )?;
+        check_range(s, "gps_sigma_m", self.gps_sigma_m, 0.0, 100.0)?;
+        check_range(s, "gps_sigma_deg", self.gps_sigma_deg, 0.0, 180.0)
     }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct LidarConfig {
     pub channels: u32,
+    /// Elevation of the top and bottom channel (degrees; channels are evenly spaced).
+    pub upper_fov_deg: f64,
+    pub lower_fov_deg: f64,
+    /// Horizontal field of view and the azimuth of its centre (0 = forward, + = left).
+    pub horizontal_fov_deg: f64,
+    pub horizontal_center_deg: f64,
+    pub azimuth_step_deg: f64,
     pub range_m: f64,
+    /// Scans per second; one scan per simulator frame, so it must equal `scenario.rate_hz`.
+    pub rate_hz: f64,
+    /// Height of the sensor above the road.
+    pub mount_height_m: f64,
+    /// σ of the Gaussian range noise (m).
+    pub range_noise_sigma_m: f64,
+    /// Probability that a return is lost.
+    pub dropout: f64,
 }
+
+impl Default for LidarConfig {
+    fn default() -> Self {
+        Self {
+            channels: 64,
+            upper_fov_deg: 10.0,
+            lower_fov_deg: -30.0,
+            horizontal_fov_deg: 90.0,
+            horizontal_center_deg: 0.0,
+            azimuth_step_deg: 0.2,
+            range_m: 100.0,
+            rate_hz: 20.0,
+            mount_height_m: 2.5,
+            range_noise_sigma_m: 0.02,
+            dropout: 0.0,
+        }
+    }
+}
+
+impl LidarConfig {
+    /// Azimuth columns of one scan.
+    pub fn columns(&self) -> usize {
+        (self.horizontal_fov_deg / self.azimuth_step_deg)
+            .round()
+            .max(1.0) as usize
+    }
+
+    /// Rays of one scan (an upper bound on its points).
+    pub fn rays(&self) -> usize {
+        self.columns() * self.channels as usize
+    }
+}
+
+/// Most rays one scan may have (keeps the buffers and the shared-memory samples bounded).
+pub const MAX_RAYS: usize = 1 << 21;
 
 impl Validate for LidarConfig {
     fn validate(&self, s: &str) -> Result<(), FieldError> {
         check_range(s, "channels", self.channels, 1, 256)?;
-        check_positive(s, "range_m", self.range_m)
+        check_range(s, "upper_fov_deg", self.upper_fov_deg, -89.0, 89.0)?;
+        check_range(s, "lower_fov_deg", self.lower_fov_deg, -89.0, 89.0)?;
+        if self.channels > 1 && self.lower_fov_deg >= self.upper_fov_deg {
+            return Err(FieldError::new(
+                join(s, "lower_fov_deg"),
+                format!(
+                    "{} must be below upper_fov_deg = {}",
+                    self.lower_fov_deg, self.upper_fov_deg
+                ),
+            ));
+        }
+        if !(self.horizontal_fov_deg > 0.0 && self.horizontal_fov_deg <= 360.0) {
+            return Err(FieldError::new(
+                join(s, "horizontal_fov_deg"),
+                format!(
+                    "{} is out of range (expected a field of view in (0, 360] degrees)",
+                    self.horizontal_fov_deg
+                ),
+            ));
+        }
+        check_range(
+            s,
+            "horizontal_center_deg",
+            self.horizontal_center_deg,
+            -180.0,
+            180.0,
+        )?;
+        check_positive(s, "azimuth_step_deg", self.azimuth_step_deg)?;
+        check_range(
+            s,
+            "azimuth_step_deg",
+            self.azimuth_step_deg,
+            0.01,
+            self.horizontal_fov_deg,
+        )?;
+        check_positive(s, "range_m", self.range_m)?;
+        check_range(s, "range_m", self.range_m, 1.0, 1000.0)?;
+        check_positive(s, "rate_hz", self.rate_hz)?;
+        check_range(s, "mount_height_m", self.mount_height_m, 0.2, 20.0)?;
+        check_range(s, "range_noise_sigma_m", self.range_noise_sigma_m, 0.0, 1.0)?;
+        check_range(s, "dropout", self.dropout, 0.0, 0.99)?;
+        if self.rays() > MAX_RAYS {
+            return Err(FieldError::new(
+                join(s, "azimuth_step_deg"),
+                format!(
+                    "{} channels × {} columns = {} rays per scan exceeds the limit {MAX_RAYS}",
+                    self.channels,
+                    self.columns(),
+                    self.rays()
+                ),
+            ));
+        }
+        Ok(())
     }
 }
 
-/// Rules that span the world's sections (e.g. more intelligent vehicles than spawn points).
+/// Rules that span the world's sections: the LiDAR scans once per frame, the intelligent
+/// vehicles need distinct spawn points, and all vehicles must fit on the roads.
 pub fn validate_world(
-    _scenario: &ScenarioConfig,
-    _traffic: &TrafficConfig,
-    _lidar: &LidarConfig,
+    scenario: &ScenarioConfig,
+    traffic: &TrafficConfig,
+    lidar: &LidarConfig,
 ) -> Result<(), FieldError> {
+    if (lidar.rate_hz - scenario.rate_hz).abs() > 1e-9 {
+        return Err(FieldError::new(
+            "lidar.rate_hz",
+            format!(
+                "{} Hz must equal scenario.rate_hz = {} Hz (one scan per frame)",
+                lidar.rate_hz, scenario.rate_hz
+            ),
+        ));
+    }
+    let spawns =
+        crate::map::intelligent_spawn_points(scenario.layout, scenario.lanes_per_direction);
+    if traffic.intelligent_vehicles as usize > spawns.len() {
+        return Err(FieldError::new(
+            "traffic.intelligent_vehicles",
+            format!(
+                "{} intelligent vehicles but the {:?} layout has only {} spawn points",
+                traffic.intelligent_vehicles,
+                scenario.layout,
+                spawns.len()
+            ),
+        ));
+    }
+    let capacity = crate::map::vehicle_capacity(scenario);
+    let total = (traffic.intelligent_vehicles + traffic.ordinary_vehicles) as usize;
+    if total > capacity {
+        return Err(FieldError::new(
+            "traffic.ordinary_vehicles",
+            format!(
+                "{total} vehicles in all do not fit on the roads of this map (at most {capacity}; \
+                 lengthen scenario.arm_length_m or add lanes)"
+            ),
+        ));
+    }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid() {
+        let (s, t, l) = (
+            ScenarioConfig::default(),
+            TrafficConfig::default(),
+            LidarConfig::default(),
+        );
+        s.validate("scenario").unwrap();
+        t.validate("traffic").unwrap();
+        l.validate("lidar").unwrap();
+        validate_world(&s, &t, &l).unwrap();
+        assert_eq!(l.columns(), 450);
+        assert_eq!(l.rays(), 28_800);
+    }
+
+    #[test]
+    fn bad_values_name_their_field() {
+        let l = LidarConfig {
+            horizontal_fov_deg: 400.0,
+            ..Default::default()
+        };
+        assert_eq!(
+            l.validate("lidar").unwrap_err().path,
+            "lidar.horizontal_fov_deg"
+        );
+        let l = LidarConfig {
+            channels: 0,
+            ..Default::default()
+        };
+        assert_eq!(l.validate("lidar").unwrap_err().path, "lidar.channels");
+        let t = TrafficConfig {
+            intelligent_vehicles: 12,
+            ..Default::default()
+        };
+        let e = validate_world(&ScenarioConfig::default(), &t, &LidarConfig::default());
+        assert_eq!(e.unwrap_err().path, "traffic.intelligent_vehicles");
+        let t = TrafficConfig {
+            ordinary_vehicles: 200,
+            ..Default::default()
+        };
+        let e = validate_world(&ScenarioConfig::default(), &t, &LidarConfig::default());
+        assert_eq!(e.unwrap_err().path, "traffic.ordinary_vehicles");
+    }
 }

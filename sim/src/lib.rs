@@ -1,4 +1,34 @@
-//! The crossroad world that stands in for CARLA.
+//! The crossroad world that stands in for CARLA: a junction with lanes, turning traffic of
+//! shaped vehicles, buildings that occlude, one angular-grid LiDAR per intelligent vehicle,
+//! exact ground truth and KITTI-format export.
+//!
+//! ```no_run
+//! use invs_sim::{World, config::*};
+//! let mut w = World::new(&ScenarioConfig::default(), &TrafficConfig::default(), &LidarConfig::default())?;
+//! let mut cloud = Vec::new();
+//! w.scan(0, |_, p| cloud.push(p));
+//! let meta = w.vehicle_meta(0);
+//! w.step();
+//! # Ok::<(), invs_sim::SimError>(())
+//! ```
 
 pub mod config;
+pub mod export;
+pub mod lidar;
+pub mod map;
+pub mod render;
+pub mod shapes;
+pub mod traffic;
 pub mod truth;
+mod world;
+
+pub use world::{MIN_POINTS_SEEN, World};
+
+/// Why a world could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("invalid configuration: {0}")]
+    Config(#[from] invs_config::FieldError),
+    #[error("cannot place the vehicles: {0}")]
+    Placement(String),
+}

@@ -1,0 +1,1 @@
+//! Bird's-eye picture of one frame, rasterised into an RGB buffer (the caller encodes it).

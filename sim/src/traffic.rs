@@ -1,0 +1,640 @@
+//! Traffic: vehicles drive along routes (entry lane → connector → exit lane) with IDM car
+//! following; the junction is shared by first-come-first-served reservations of non-conflicting
+//! connectors. Two hard guards make overlaps impossible rather than unlikely: a vehicle never
+//! advances past its leader's current rear (minus a gap) or an unreserved stop line, and a final
+//! separating-axis check freezes any vehicle whose move would touch another.
+
+use crate::SimError;
+use crate::config::TrafficConfig;
+use crate::map::{Map, Movement, movement_allowed, rects_overlap};
+use crate::shapes::{MAX_SCALE, nominal_size_m};
+use crate::truth::VehicleKind;
+use glam::{Vec2, Vec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Hard standstill gap the position clamp keeps to the leader's rear (m).
+const HARD_GAP_M: f32 = 0.6;
+/// Strongest braking IDM may ask for (m/s²).
+const MAX_BRAKE_MPS2: f32 = 9.0;
+/// Margin of the final overlap check (m).
+const OVERLAP_MARGIN_M: f32 = 0.05;
+const NO_REQUEST: u32 = u32::MAX;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Vehicle {
+    pub id: u32,
+    pub kind: VehicleKind,
+    /// Label box size (l, w, h).
+    pub size_m: Vec3,
+    /// `Some(k)` for intelligent vehicle k.
+    pub intelligent: Option<u32>,
+    /// `false` while waiting off the map to re-enter.
+    pub active: bool,
+    pub route: u16,
+    /// Route coordinate of the box centre.
+    pub s_m: f32,
+    pub v_mps: f32,
+    pub desired_mps: f32,
+    /// Holds the junction for its connector.
+    pub reserved: bool,
+    request_since: u32,
+    /// Footprint centre and heading in the world.
+    pub pos_m: Vec2,
+    pub yaw_rad: f32,
+}
+
+impl Vehicle {
+    /// Size class for junction conflicts.
+    pub fn class(&self) -> usize {
+        crate::map::size_class(self.size_m.x, self.size_m.y)
+    }
+
+    pub fn half_xy(&self) -> Vec2 {
+        Vec2::new(self.size_m.x, self.size_m.y) * 0.5
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Params {
+    s0: f32,
+    t_headway: f32,
+    a_max: f32,
+    b_comf: f32,
+    a_lat: f32,
+    p_left: f32,
+    p_right: f32,
+    speed: [f32; 2],
+    intelligent_speed: f32,
+    mix: [(VehicleKind, f64); 4],
+}
+
+/// Last seconds of a green phase in which no new vehicle is let into the junction, so the
+/// junction is clear when the next phase starts.
+const AMBER_S: f32 = 2.0;
+
+/// Traffic-light plan: phase of every route and the phases' durations.
+#[derive(Debug, Clone)]
+struct Signals {
+    route_phase: Vec<u8>,
+    /// Phase in which a left turn may also go when it does not cut across anyone (permissive
+    /// left, yielding to the phase's own traffic); `u8::MAX` for other movements.
+    permissive_phase: Vec<u8>,
+    durations: Vec<f32>,
+    cycle_s: f32,
+}
+
+impl Signals {
+    fn new(map: &Map, green_s: f32, left_s: f32) -> Signals {
+        // Phases: (road, left?) for the east-west road (arms 0, 2) then the north-south one.
+        let key = |r: &crate::map::Route| (r.arm % 2, r.movement == Movement::Left);
+        let order = [(0, false), (0, true), (1, false), (1, true)];
+        let present: Vec<(u8, bool)> = order
+            .into_iter()
+            .filter(|k| map.routes.iter().any(|r| key(r) == *k))
+            .collect();
+        let route_phase = map
+            .routes
+            .iter()
+            .map(|r| present.iter().position(|k| *k == key(r)).unwrap() as u8)
+            .collect();
+        let permissive_phase = map
+            .routes
+            .iter()
+            .map(|r| match r.movement {
+                Movement::Left => present
+                    .iter()
+                    .position(|k| *k == (r.arm % 2, false))
+                    .map_or(u8::MAX, |p| p as u8),
+                _ => u8::MAX,
+            })
+            .collect();
+        let durations: Vec<f32> = present
+            .iter()
+            .map(|k| if k.1 { left_s } else { green_s })
+            .collect();
+        let cycle_s = durations.iter().sum();
+        Signals {
+            route_phase,
+            permissive_phase,
+            durations,
+            cycle_s,
+        }
+    }
+
+    /// Phase at time `t_s` and the seconds left in it.
+    fn phase_at(&self, t_s: f32) -> (u8, f32) {
+        let mut t = t_s % self.cycle_s;
+        for (i, d) in self.durations.iter().enumerate() {
+            if t < *d {
+                return (i as u8, d - t);
+            }
+            t -= d;
+        }
+        (0, self.durations[0])
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Traffic {
+    pub vehicles: Vec<Vehicle>,
+    p: Params,
+    signals: Signals,
+    rng: ChaCha8Rng,
+    next_id: u32,
+    step_count: u32,
+    /// Moves cancelled by the final overlap check (should stay near zero).
+    pub emergency_stops: u64,
+    /// Vehicles that left the map and came back.
+    pub respawns: u64,
+    // Scratch, reused every step.
+    old: Vec<(f32, Vec2, f32)>,
+    leader: Vec<(f32, f32)>,
+    requests: Vec<(bool, u32, u32, usize)>,
+    blocked: Vec<usize>,
+}
+
+fn pick_kind(rng: &mut ChaCha8Rng, mix: &[(VehicleKind, f64); 4]) -> VehicleKind {
+    let total: f64 = mix.iter().map(|m| m.1).sum();
+    let mut u = rng.random_range(0.0..total);
+    for &(k, w) in mix {
+        if u < w {
+            return k;
+        }
+        u -= w;
+    }
+    mix[0].0
+}
+
+impl Traffic {
+    pub fn new(map: &Map, cfg: &TrafficConfig, seed: u64) -> Result<Traffic, SimError> {
+        let p = Params {
+            s0: cfg.min_gap_m as f32,
+            t_headway: cfg.time_headway_s as f32,
+            a_max: cfg.max_accel_mps2 as f32,
+            b_comf: cfg.comfort_decel_mps2 as f32,
+            a_lat: cfg.max_lateral_accel_mps2 as f32,
+            p_left: cfg.turn_left_prob as f32,
+            p_right: cfg.turn_right_prob as f32,
+            speed: [cfg.speed_mps[0] as f32, cfg.speed_mps[1] as f32],
+            intelligent_speed: cfg.intelligent_speed_mps as f32,
+            mix: cfg.kind_mix.weights(),
+        };
+        let mut t = Traffic {
+            vehicles: Vec::new(),
+            p,
+            signals: Signals::new(
+                map,
+                cfg.signal_green_s as f32,
+                cfg.signal_left_green_s as f32,
+            ),
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x7AFF_1C00),
+            next_id: 0,
+            step_count: 0,
+            emergency_stops: 0,
+            respawns: 0,
+            old: Vec::new(),
+            leader: Vec::new(),
+            requests: Vec::new(),
+            blocked: Vec::new(),
+        };
+        let k_n = cfg.intelligent_vehicles as usize;
+        let spawns = crate::map::intelligent_spawn_points(map.layout, map.lanes);
+        if k_n > spawns.len() {
+            return Err(SimError::Placement(format!(
+                "{k_n} intelligent vehicles but only {} spawn points",
+                spawns.len()
+            )));
+        }
+        for (k, sp) in spawns.iter().take(k_n).enumerate() {
+            let route = t.pick_movement(map, sp.arm, sp.lane);
+            let size = t.jittered_size(cfg.intelligent_kind);
+            let r = &map.routes[route];
+            let s = r.start_s[1] - sp.before_stop_m - 0.5 * size.x;
+            let v = t.make_vehicle(
+                map,
+                k as u32,
+                cfg.intelligent_kind,
+                size,
+                Some(k as u32),
+                route,
+                s,
+            );
+            if t.overlaps_any(&v, 2.0 * t.p.s0) {
+                return Err(SimError::Placement(format!(
+                    "intelligent vehicle {k} overlaps another at its spawn point"
+                )));
+            }
+            t.vehicles.push(v);
+        }
+        t.next_id = k_n as u32;
+        for _ in 0..cfg.ordinary_vehicles {
+            let kind = pick_kind(&mut t.rng, &t.p.mix);
+            let size = t.jittered_size(kind);
+            let mut placed = None;
+            for _attempt in 0..4000 {
+                let arm = map.arms[t.rng.random_range(0..map.arms.len())];
+                let lane = t.rng.random_range(0..map.lanes) as u8;
+                let route = t.pick_movement(map, arm, lane);
+                let r = &map.routes[route];
+                let half = 0.5 * size.x;
+                // On the entry lane before the stop line, or on the exit lane.
+                let s = if t.rng.random_bool(0.65) {
+                    t.rng.random_range(half + 1.0..r.start_s[1] - half - 1.0)
+                } else {
+                    t.rng
+                        .random_range(r.start_s[2] + half + 2.0..r.len - half - 2.0)
+                };
+                let id = t.next_id;
+                let v = t.make_vehicle(map, id, kind, size, None, route, s);
+                if !t.overlaps_any(&v, (2.0 * t.p.s0).max(4.0)) {
+                    placed = Some(v);
+                    break;
+                }
+            }
+            let v = placed.ok_or_else(|| {
+                SimError::Placement(format!(
+                    "no free place for ordinary vehicle {} of {}",
+                    t.vehicles.len() - k_n + 1,
+                    cfg.ordinary_vehicles
+                ))
+            })?;
+            t.next_id += 1;
+            t.vehicles.push(v);
+        }
+        // Start at speeds that can stop behind the leader and at the stop line.
+        let n = t.vehicles.len();
+        t.leader.resize(n, (f32::INFINITY, 0.0));
+        t.find_leaders(map);
+        for i in 0..n {
+            let (gap, _) = t.leader[i];
+            let b = t.p.b_comf;
+            let v = &mut t.vehicles[i];
+            v.v_mps = v.v_mps.min((2.0 * b * (gap - t.p.s0).max(0.0)).sqrt());
+        }
+        Ok(t)
+    }
+
+    fn jittered_size(&mut self, kind: VehicleKind) -> Vec3 {
+        let n = nominal_size_m(kind);
+        let sl = self.rng.random_range(1.0 / MAX_SCALE..=MAX_SCALE);
+        let sh = self.rng.random_range(1.0 / MAX_SCALE..=MAX_SCALE);
+        Vec3::new(n.x * sl, n.y * sl.sqrt(), n.z * sh)
+    }
+
+    /// A route from (arm, lane): left/right with their probabilities where allowed.
+    fn pick_movement(&mut self, map: &Map, arm: u8, lane: u8) -> usize {
+        let mut opts: [(usize, f32); 3] = [(usize::MAX, 0.0); 3];
+        let mut n = 0;
+        for m in [Movement::Straight, Movement::Left, Movement::Right] {
+            if !movement_allowed(lane as u32, map.lanes, m) {
+                continue;
+            }
+            if let Some(r) = map.find_route(arm, lane, m) {
+                let w = match m {
+                    Movement::Left => self.p.p_left,
+                    Movement::Right => self.p.p_right,
+                    Movement::Straight => (1.0 - self.p.p_left - self.p.p_right).max(0.0),
+                };
+                opts[n] = (r, w);
+                n += 1;
+            }
+        }
+        let opts = &opts[..n];
+        let total: f32 = opts.iter().map(|o| o.1).sum();
+        if total <= 0.0 {
+            return opts[self.rng.random_range(0..n)].0;
+        }
+        let mut u = self.rng.random_range(0.0..total);
+        for &(r, w) in opts {
+            if u < w {
+                return r;
+            }
+            u -= w;
+        }
+        opts[n - 1].0
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn make_vehicle(
+        &mut self,
+        map: &Map,
+        id: u32,
+        kind: VehicleKind,
+        size_m: Vec3,
+        intelligent: Option<u32>,
+        route: usize,
+        s_m: f32,
+    ) -> Vehicle {
+        let desired = match intelligent {
+            Some(_) => self.p.intelligent_speed,
+            None => self.rng.random_range(self.p.speed[0]..=self.p.speed[1]),
+        };
+        let (pos, yaw) = map.route_pose(route, s_m);
+        Vehicle {
+            id,
+            kind,
+            size_m,
+            intelligent,
+            active: true,
+            route: route as u16,
+            s_m,
+            v_mps: 0.7 * desired,
+            desired_mps: desired,
+            reserved: false,
+            request_since: NO_REQUEST,
+            pos_m: pos,
+            yaw_rad: yaw,
+        }
+    }
+
+    fn overlaps_any(&self, v: &Vehicle, margin: f32) -> bool {
+        self.vehicles.iter().any(|o| {
+            o.active
+                && rects_overlap(
+                    v.pos_m,
+                    v.yaw_rad,
+                    v.half_xy(),
+                    o.pos_m,
+                    o.yaw_rad,
+                    o.half_xy(),
+                    margin,
+                )
+        })
+    }
+
+    /// For every active vehicle: the gap (m, bumper to bumper along its route) to the nearest
+    /// vehicle ahead on its lanes, and that vehicle's speed.
+    fn find_leaders(&mut self, map: &Map) {
+        let n = self.vehicles.len();
+        for i in 0..n {
+            let me = &self.vehicles[i];
+            let mut best = (f32::INFINITY, 0.0f32);
+            if me.active {
+                let r = &map.routes[me.route as usize];
+                let k = r.seg_index(me.s_m);
+                let front = me.s_m + 0.5 * me.size_m.x;
+                for (j, o) in self.vehicles.iter().enumerate() {
+                    if j == i || !o.active {
+                        continue;
+                    }
+                    let ro = &map.routes[o.route as usize];
+                    let ko = ro.seg_index(o.s_m);
+                    let seg = ro.segs[ko];
+                    // Where the other vehicle is in my route's coordinate, if on my lanes.
+                    let m = if r.segs[k..].contains(&seg) {
+                        r.segs.iter().position(|&x| x == seg)
+                    } else if ko == 1 && k <= 1 && ro.segs[0] == r.segs[0] {
+                        // Already turning off my entry lane onto a sibling connector.
+                        Some(1)
+                    } else {
+                        None
+                    };
+                    let Some(m) = m else { continue };
+                    let at = r.start_s[m] + (o.s_m - ro.start_s[ko]);
+                    if at <= me.s_m {
+                        continue;
+                    }
+                    let gap = at - 0.5 * o.size_m.x - front;
+                    if gap < best.0 {
+                        best = (gap, o.v_mps);
+                    }
+                }
+            }
+            self.leader[i] = best;
+        }
+    }
+
+    /// Advances all vehicles by `dt_s`.
+    pub fn step(&mut self, map: &Map, dt_s: f32) {
+        self.step_count += 1;
+        let n = self.vehicles.len();
+        let (green, left_s) = self.signals.phase_at(self.step_count as f32 * dt_s);
+        let admitting = left_s > AMBER_S;
+        self.leader.resize(n, (f32::INFINITY, 0.0));
+        self.old.clear();
+        self.old
+            .extend(self.vehicles.iter().map(|v| (v.s_m, v.pos_m, v.yaw_rad)));
+
+        // 1. Release the junction once the rear is out of it.
+        for v in self.vehicles.iter_mut() {
+            if v.reserved && v.active {
+                let r = &map.routes[v.route as usize];
+                if v.s_m - 0.5 * v.size_m.x > r.start_s[2] + 0.5 {
+                    v.reserved = false;
+                }
+            }
+        }
+        // 2. First-come-first-served requests of the first vehicle of each entry lane.
+        self.requests.clear();
+        for i in 0..n {
+            let v = &self.vehicles[i];
+            if !v.active || v.reserved || !admitting {
+                continue;
+            }
+            let primary = self.signals.route_phase[v.route as usize] == green;
+            if !primary && self.signals.permissive_phase[v.route as usize] != green {
+                continue;
+            }
+            let r = &map.routes[v.route as usize];
+            if r.seg_index(v.s_m) != 0 {
+                continue;
+            }
+            let to_stop = r.start_s[1] - (v.s_m + 0.5 * v.size_m.x);
+            if to_stop > (v.v_mps * v.v_mps / (2.0 * self.p.b_comf) + 4.0).max(8.0) {
+                continue;
+            }
+            let first = !self.vehicles.iter().any(|o| {
+                o.active
+                    && o.s_m > v.s_m
+                    && map.routes[o.route as usize].segs[0] == r.segs[0]
+                    && map.routes[o.route as usize].seg_index(o.s_m) == 0
+            });
+            if !first {
+                continue;
+            }
+            let since = if v.request_since == NO_REQUEST {
+                self.step_count
+            } else {
+                v.request_since
+            };
+            self.requests.push((!primary, since, v.id, i));
+        }
+        self.requests.sort_unstable();
+        self.blocked.clear();
+        for q in 0..self.requests.len() {
+            let (permissive, since, _, i) = self.requests[q];
+            let ri = self.vehicles[i].route as usize;
+            let ci = self.vehicles[i].class();
+            let conflicting = self.vehicles.iter().any(|o| {
+                o.active
+                    && o.reserved
+                    && map.conflict_at(o.route as usize, o.class(), o.s_m, ri, ci)
+            }) || self.blocked.iter().any(|&b| {
+                let o = &self.vehicles[b];
+                map.conflict(ri, ci, o.route as usize, o.class())
+            });
+            let v = &mut self.vehicles[i];
+            if conflicting {
+                v.request_since = since;
+                // A waiting vehicle with right of way keeps later conflicting ones out.
+                if !permissive {
+                    self.blocked.push(i);
+                }
+            } else {
+                v.reserved = true;
+                v.request_since = NO_REQUEST;
+            }
+        }
+
+        // 3. Car following.
+        self.find_leaders(map);
+        for i in 0..n {
+            if !self.vehicles[i].active {
+                continue;
+            }
+            let (mut gap, mut v_lead) = self.leader[i];
+            let v = &self.vehicles[i];
+            let r = &map.routes[v.route as usize];
+            let front = v.s_m + 0.5 * v.size_m.x;
+            if !v.reserved && r.seg_index(v.s_m) == 0 {
+                let to_stop = r.start_s[1] - 0.3 - front;
+                if to_stop < gap {
+                    gap = to_stop;
+                    v_lead = 0.0;
+                }
+            }
+            // Slow down for the turn ahead, smoothly.
+            let mut v0 = v.desired_mps;
+            if r.radius_m.is_finite() && v.s_m - 0.5 * v.size_m.x < r.start_s[2] {
+                let v_turn = (self.p.a_lat * r.radius_m).sqrt();
+                let d = (r.start_s[1] - front).max(0.0);
+                v0 = v0.min((v_turn * v_turn + 2.0 * self.p.b_comf * d).sqrt());
+            }
+            let p = &self.p;
+            let speed = v.v_mps;
+            let s_star = p.s0
+                + (speed * p.t_headway
+                    + speed * (speed - v_lead) / (2.0 * (p.a_max * p.b_comf).sqrt()))
+                .max(0.0);
+            let free = 1.0 - (speed / v0.max(0.1)).powi(4);
+            let inter = if gap.is_finite() {
+                (s_star / gap.max(0.1)).powi(2)
+            } else {
+                0.0
+            };
+            let acc = (p.a_max * (free - inter)).clamp(-MAX_BRAKE_MPS2, p.a_max);
+            let v_new = (speed + acc * dt_s).max(0.0);
+            let mut ds = 0.5 * (speed + v_new) * dt_s;
+            let mut v_new = v_new;
+            if gap.is_finite() {
+                let room = (gap - HARD_GAP_M).max(0.0);
+                if ds > room {
+                    ds = room;
+                    v_new = v_new.min(room / dt_s);
+                }
+            }
+            let v = &mut self.vehicles[i];
+            v.s_m += ds;
+            v.v_mps = v_new;
+            let (pos, yaw) = map.route_pose(v.route as usize, v.s_m);
+            v.pos_m = pos;
+            v.yaw_rad = yaw;
+        }
+
+        // 4. Final guard: no move may create an overlap; undo moves until none does.
+        for _round in 0..n.max(1) {
+            let mut changed = false;
+            for i in 0..n {
+                for j in (i + 1)..n {
+                    let (a, b) = (&self.vehicles[i], &self.vehicles[j]);
+                    if !a.active || !b.active {
+                        continue;
+                    }
+                    if !rects_overlap(
+                        a.pos_m,
+                        a.yaw_rad,
+                        a.half_xy(),
+                        b.pos_m,
+                        b.yaw_rad,
+                        b.half_xy(),
+                        OVERLAP_MARGIN_M,
+                    ) {
+                        continue;
+                    }
+                    for idx in [i, j] {
+                        let (s, pos, yaw) = self.old[idx];
+                        let v = &mut self.vehicles[idx];
+                        if v.s_m != s {
+                            v.s_m = s;
+                            v.pos_m = pos;
+                            v.yaw_rad = yaw;
+                            v.v_mps = 0.0;
+                            self.emergency_stops += 1;
+                            changed = true;
+                        }
+                    }
+                }
+            }
+            if !changed {
+                break;
+            }
+        }
+
+        // 5. Leave at the end of the route; come back at an arm's end when there is room.
+        for i in 0..n {
+            let v = &mut self.vehicles[i];
+            if v.active && v.s_m + 0.5 * v.size_m.x >= map.routes[v.route as usize].len {
+                v.active = false;
+                v.reserved = false;
+                v.request_since = NO_REQUEST;
+            }
+        }
+        for i in 0..n {
+            if !self.vehicles[i].active {
+                self.try_respawn(map, i);
+            }
+        }
+    }
+
+    fn try_respawn(&mut self, map: &Map, i: usize) {
+        let arm = map.arms[self.rng.random_range(0..map.arms.len())];
+        let lane = self.rng.random_range(0..map.lanes) as u8;
+        let route = self.pick_movement(map, arm, lane);
+        let old = self.vehicles[i];
+        let s = 0.5 * old.size_m.x + 0.5;
+        let id = match old.intelligent {
+            Some(k) => k,
+            None => self.next_id,
+        };
+        let mut v = self.make_vehicle(map, id, old.kind, old.size_m, old.intelligent, route, s);
+        if self.overlaps_any(&v, 2.0 * self.p.s0) {
+            return;
+        }
+        // Enter no faster than the vehicle ahead allows.
+        let r = &map.routes[route];
+        let mut gap = f32::INFINITY;
+        let mut v_lead = v.desired_mps;
+        for o in self.vehicles.iter().filter(|o| o.active) {
+            let ro = &map.routes[o.route as usize];
+            if ro.segs[0] == r.segs[0] && ro.seg_index(o.s_m) == 0 {
+                let g = o.s_m - 0.5 * o.size_m.x - (s + 0.5 * v.size_m.x);
+                if g < gap {
+                    gap = g;
+                    v_lead = o.v_mps;
+                }
+            }
+        }
+        let stop = r.start_s[1] - (s + 0.5 * v.size_m.x);
+        let room = gap.min(stop) - self.p.s0;
+        v.v_mps = v
+            .desired_mps
+            .min(v_lead.max((2.0 * self.p.b_comf * room.max(0.0)).sqrt()))
+            .min((2.0 * self.p.b_comf * room.max(0.0)).sqrt());
+        if old.intelligent.is_none() {
+            self.next_id += 1;
+        }
+        self.respawns += 1;
+        self.vehicles[i] = v;
+    }
+}

@@ -1,0 +1,299 @@
+//! The world: map, traffic and one LiDAR per intelligent vehicle, advanced frame by frame.
+
+use crate::SimError;
+use crate::config::{LidarConfig, ScenarioConfig, TrafficConfig, validate_world};
+use crate::lidar::{Caster, splitmix64};
+use crate::map::{Building, Map};
+use crate::traffic::{Traffic, Vehicle};
+use crate::truth::{ObjectView, VehicleFrameMeta, WorldFrameTruth, WorldObject};
+use glam::Vec3;
+use invs_config::Validate;
+use invs_geometry::{Box3d, Pose};
+
+/// Points an object needs in a vehicle's own cloud to count as seen by it.
+pub const MIN_POINTS_SEEN: u32 = 5;
+
+/// Deterministic from its configuration and seed: the same sections give the same frames,
+/// point for point.
+#[derive(Debug, Clone)]
+pub struct World {
+    scenario: ScenarioConfig,
+    traffic_cfg: TrafficConfig,
+    lidar_cfg: LidarConfig,
+    map: Map,
+    traffic: Traffic,
+    caster: Caster,
+    frame: u32,
+    dt_s: f32,
+    k_n: usize,
+    /// `points[k * slots + slot]`: points of vehicle `slot` in intelligent vehicle k's cloud.
+    points: Vec<u32>,
+    unoccluded: Vec<u32>,
+    scanned: Vec<bool>,
+}
+
+impl World {
+    pub fn new(
+        scenario: &ScenarioConfig,
+        traffic: &TrafficConfig,
+        lidar: &LidarConfig,
+    ) -> Result<World, SimError> {
+        scenario.validate("scenario")?;
+        traffic.validate("traffic")?;
+        lidar.validate("lidar")?;
+        validate_world(scenario, traffic, lidar)?;
+        let map = Map::new(scenario);
+        let t = Traffic::new(&map, traffic, scenario.seed)?;
+        let k_n = traffic.intelligent_vehicles as usize;
+        let slots = t.vehicles.len();
+        Ok(World {
+            caster: Caster::new(lidar, scenario.seed),
+            scenario: scenario.clone(),
+            traffic_cfg: traffic.clone(),
+            lidar_cfg: lidar.clone(),
+            map,
+            traffic: t,
+            frame: 0,
+            dt_s: (1.0 / scenario.rate_hz) as f32,
+            k_n,
+            points: vec![0; k_n * slots],
+            unoccluded: vec![0; k_n * slots],
+            scanned: vec![false; k_n],
+        })
+    }
+
+    /// Frame index of the current state (0 after `new`).
+    pub fn frame(&self) -> u32 {
+        self.frame
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.frame as f64 / self.scenario.rate_hz
+    }
+
+    /// Advances traffic by one frame period.
+    pub fn step(&mut self) {
+        self.traffic.step(&self.map, self.dt_s);
+        self.frame += 1;
+        self.scanned.fill(false);
+    }
+
+    pub fn num_intelligent(&self) -> usize {
+        self.k_n
+    }
+
+    pub fn scenario(&self) -> &ScenarioConfig {
+        &self.scenario
+    }
+
+    pub fn traffic_config(&self) -> &TrafficConfig {
+        &self.traffic_cfg
+    }
+
+    pub fn lidar_config(&self) -> &LidarConfig {
+        &self.lidar_cfg
+    }
+
+    pub fn map(&self) -> &Map {
+        &self.map
+    }
+
+    pub fn buildings(&self) -> &[Building] {
+        &self.map.buildings
+    }
+
+    /// All vehicle slots (inactive ones are off the map, waiting to re-enter).
+    pub fn vehicles(&self) -> &[Vehicle] {
+        &self.traffic.vehicles
+    }
+
+    /// Moves the traffic guard had to cancel so far (a healthy scenario keeps this near 0).
+    pub fn emergency_stops(&self) -> u64 {
+        self.traffic.emergency_stops
+    }
+
+    pub fn respawns(&self) -> u64 {
+        self.traffic.respawns
+    }
+
+    fn slot_of(&self, k: usize) -> usize {
+        // Intelligent vehicles are created first and keep their slot.
+        assert!(
+            k < self.k_n,
+            "intelligent vehicle {k} out of range 0..{}",
+            self.k_n
+        );
+        k
+    }
+
+    /// True LiDAR pose of intelligent vehicle k.
+    pub fn world_from_vehicle(&self, k: usize) -> Pose {
+        let v = &self.traffic.vehicles[self.slot_of(k)];
+        Pose::new(
+            v.pos_m.x as f64,
+            v.pos_m.y as f64,
+            self.lidar_cfg.mount_height_m,
+            v.yaw_rad as f64,
+        )
+    }
+
+    /// The pose vehicle k reports: the truth plus the configured GPS noise (seeded per frame
+    /// and vehicle, so it does not depend on call order).
+    pub fn reported_world_from_vehicle(&self, k: usize) -> Pose {
+        let mut p = self.world_from_vehicle(k);
+        let (sm, sd) = (self.traffic_cfg.gps_sigma_m, self.traffic_cfg.gps_sigma_deg);
+        if sm == 0.0 && sd == 0.0 {
+            return p;
+        }
+        let base =
+            self.scenario.seed ^ 0x6790_5000 ^ ((self.frame as u64) << 20) ^ ((k as u64) << 8);
+        let g = |i: u64| {
+            let h1 = splitmix64(base ^ (2 * i));
+            let h2 = splitmix64(base ^ (2 * i + 1));
+            let u1 = ((h1 >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
+            let u2 = (h2 >> 11) as f64 / (1u64 << 53) as f64;
+            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        };
+        p.x_m += sm * g(0);
+        p.y_m += sm * g(1);
+        p.yaw_rad = invs_geometry::wrap_angle_rad(p.yaw_rad + sd.to_radians() * g(2));
+        p
+    }
+
+    /// Upper bound on the points of one scan (= rays).
+    pub fn max_points_per_scan(&self) -> usize {
+        self.caster.rays()
+    }
+
+    fn scan_seed(&self, k: usize) -> u64 {
+        splitmix64(
+            self.scenario.seed ^ 0x5CA7_0000 ^ ((self.frame as u64) << 24) ^ ((k as u64) << 4),
+        )
+    }
+
+    /// Casts vehicle k's LiDAR for the current frame; calls `sink(i, [x, y, z, intensity])` for
+    /// i = 0..n in order, points in the vehicle frame (x forward, y left, z up, origin at the
+    /// LiDAR). Returns n. Allocates nothing after the first call.
+    pub fn scan<F: FnMut(usize, [f32; 4])>(&mut self, k: usize, sink: F) -> usize {
+        let slot = self.slot_of(k);
+        let slots = self.traffic.vehicles.len();
+        let seed = self.scan_seed(k);
+        let pts = &mut self.points[k * slots..(k + 1) * slots];
+        let unocc = &mut self.unoccluded[k * slots..(k + 1) * slots];
+        pts.fill(0);
+        unocc.fill(0);
+        let n = self.caster.scan(
+            &self.traffic.vehicles,
+            slot,
+            &self.map.buildings,
+            seed,
+            pts,
+            unocc,
+            sink,
+        );
+        self.scanned[k] = true;
+        n
+    }
+
+    /// [`World::scan`] into `out` (cleared first).
+    pub fn scan_into(&mut self, k: usize, out: &mut Vec<[f32; 4]>) -> usize {
+        out.clear();
+        self.scan(k, |_, p| out.push(p))
+    }
+
+    fn ensure_scanned(&mut self) {
+        for k in 0..self.k_n {
+            if !self.scanned[k] {
+                self.scan(k, |_, _| {});
+            }
+        }
+    }
+
+    fn world_box(v: &Vehicle) -> Box3d {
+        Box3d::new(
+            Vec3::new(v.pos_m.x, v.pos_m.y, 0.5 * v.size_m.z),
+            v.size_m,
+            v.yaw_rad,
+        )
+    }
+
+    /// Every object on the map, in the world frame.
+    pub fn world_truth(&self) -> WorldFrameTruth {
+        WorldFrameTruth {
+            frame: self.frame,
+            time_s: self.time_s(),
+            objects: self
+                .traffic
+                .vehicles
+                .iter()
+                .filter(|v| v.active)
+                .map(|v| WorldObject {
+                    id: v.id,
+                    kind: v.kind,
+                    world_box: Self::world_box(v),
+                    intelligent_index: v.intelligent,
+                    speed_mps: v.v_mps,
+                })
+                .collect(),
+        }
+    }
+
+    /// Points of object slot `slot` in intelligent vehicle k's cloud of this frame (after scans).
+    pub fn points_on(&self, k: usize, slot: usize) -> (u32, u32) {
+        let i = k * self.traffic.vehicles.len() + slot;
+        (self.points[i], self.unoccluded[i])
+    }
+
+    /// `true` when the box centre (vehicle frame) lies in the detection region.
+    pub fn in_region(&self, b: &Box3d) -> bool {
+        let (rx, ry) = (self.scenario.region_x_m, self.scenario.region_y_m);
+        let (x, y) = (b.center_m.x as f64, b.center_m.y as f64);
+        x >= rx[0] && x <= rx[1] && y >= ry[0] && y <= ry[1]
+    }
+
+    /// Truth as vehicle k sees it this frame; casts the frame's scans that were not cast yet.
+    pub fn vehicle_meta(&mut self, k: usize) -> VehicleFrameMeta {
+        self.ensure_scanned();
+        let slot = self.slot_of(k);
+        let pose = self.world_from_vehicle(k);
+        let vehicle_from_world = pose.inverse();
+        let slots = self.traffic.vehicles.len();
+        let mut objects = Vec::new();
+        for (j, v) in self.traffic.vehicles.iter().enumerate() {
+            if j == slot || !v.active {
+                continue;
+            }
+            let b = vehicle_from_world.transform_box(&Self::world_box(v));
+            if !self.in_region(&b) {
+                continue;
+            }
+            let (points, unocc) = (self.points[k * slots + j], self.unoccluded[k * slots + j]);
+            let seen_by = (0..self.k_n)
+                .filter(|&q| self.points[q * slots + j] >= MIN_POINTS_SEEN)
+                .map(|q| q as u32)
+                .collect();
+            objects.push(ObjectView {
+                id: v.id,
+                kind: v.kind,
+                vehicle_box: b,
+                points,
+                points_unoccluded: unocc,
+                distance_m: b.center_m.truncate().length(),
+                visibility: if unocc == 0 {
+                    0.0
+                } else {
+                    (points as f32 / unocc as f32).min(1.0)
+                },
+                seen_by,
+            });
+        }
+        VehicleFrameMeta {
+            frame: self.frame,
+            vehicle_index: k as u32,
+            object_id: self.traffic.vehicles[slot].id,
+            world_from_vehicle: pose,
+            reported_world_from_vehicle: self.reported_world_from_vehicle(k),
+            objects,
+        }
+    }
+}
