@@ -533,6 +533,10 @@ impl<T: Real> Network<T> {
             let is_head = li + 1 == n_layers;
             let w = &self.params[2 * li].data;
             let bias = &self.params[2 * li + 1].data;
+            // Output buffer set-up counts as scatter (it initialises the output).
+            if !is_head {
+                sw.lap(&mut tm.scatter_ns);
+            }
             let t = if timed && !is_head {
                 Some(&mut tm)
             } else {
@@ -565,6 +569,7 @@ impl<T: Real> Network<T> {
                 .iter()
                 .map(|c| [c[0] as i32, c[1] as i32]),
         );
+        sw.lap(&mut tm.head_ns);
         let mut total = t_all;
         total.lap(&mut tm.total_ns);
         self.timings = tm;

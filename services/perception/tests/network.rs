@@ -254,3 +254,41 @@ fn invalid_network_config_names_the_field() {
             .is_ok()
     );
 }
+
+#[test]
+fn empty_and_out_of_region_clouds_give_no_cells() {
+    let mut net = Network::new(&NetworkConfig::default(), 1);
+    for pts in [
+        vec![],
+        vec![
+            [-5.0f32, 0.0, 0.0, 1.0],
+            [10.0, 50.0, 0.0, 1.0],
+            [f32::NAN; 4],
+        ],
+    ] {
+        let out = net.forward(&pts);
+        assert!(out.cells.is_empty() && out.values.is_empty());
+        net.backward(&[]);
+        assert_eq!(net.last_voxel_stats().points_outside, pts.len());
+    }
+    assert!(
+        net.params()
+            .iter()
+            .all(|p| p.grad.iter().all(|&g| g == 0.0))
+    );
+}
+
+#[test]
+fn stage_timings_add_up_when_enabled_and_are_zero_when_disabled() {
+    let mut net = Network::new(&NetworkConfig::default(), 1);
+    let (pts, _) = synthetic::scan(6, 12);
+    net.forward(&pts);
+    assert_eq!(*net.last_timings(), Default::default());
+    net.set_timing(true);
+    net.forward(&pts);
+    let t = *net.last_timings();
+    assert!(t.voxelize_ns > 0 && t.rulebook_ns > 0 && t.gemm_ns > 0 && t.head_ns > 0);
+    // The stages cover the pass (slack for clock reads and preemption on a shared machine).
+    assert!(t.stages_sum_ns() <= t.total_ns, "{t:?}");
+    assert!(t.stages_sum_ns() * 2 >= t.total_ns, "{t:?}");
+}
