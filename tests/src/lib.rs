@@ -1,1 +1,194 @@
-//! invs-tests
+//! invs-tests: end-to-end, fault-injection and soak tests of the real `invs-runtime` binary.
+//!
+//! Helpers: find (or build once) `target/release/invs-runtime`, write a test config next to a
+//! unique iceoryx2 prefix, start runs and read their reports. Tests that start whole systems
+//! take [`serial`] so they do not fight over the machine's two cores.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::{Mutex, MutexGuard, OnceLock};
+use std::time::{Duration, Instant};
+
+/// The workspace root (this crate lives in `tests/`).
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ has a parent")
+        .to_path_buf()
+}
+
+/// `target/<profile>/invs-runtime` next to the test executable (`target/<profile>/deps/…`),
+/// built with `cargo build --release -p invs-runtime` once if it is missing.
+pub fn runtime_bin() -> PathBuf {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| {
+        let exe = std::env::current_exe().expect("test executable path");
+        let profile_dir = exe
+            .parent()
+            .and_then(|d| d.parent())
+            .expect("target/<profile>/deps/<test>")
+            .to_path_buf();
+        let bin = profile_dir.join("invs-runtime");
+        if !bin.exists() {
+            let st = Command::new(env!("CARGO"))
+                .args(["build", "--release", "-p", "invs-runtime"])
+                .current_dir(workspace_root())
+                .status()
+                .expect("running cargo build");
+            assert!(st.success(), "cargo build --release -p invs-runtime failed");
+        }
+        let release = workspace_root().join("target/release/invs-runtime");
+        if bin.exists() { bin } else { release }
+    })
+    .clone()
+}
+
+/// Whole-system tests run one at a time.
+pub fn serial() -> MutexGuard<'static, ()> {
+    static M: Mutex<()> = Mutex::new(());
+    M.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// A prefix no other test (or test run) uses.
+pub fn unique_prefix(tag: &str) -> String {
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_micros()
+        % 1_000_000_000;
+    format!("invst_{tag}_{}_{t}_", std::process::id())
+}
+
+/// A fresh folder under the system temp dir.
+pub fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(unique_prefix(tag));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Which detector the vehicles of a test run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TestDetector {
+    /// The real sparse-conv detector with seeded, untrained weights: the real compute path
+    /// (AP is near zero, timing is real).
+    LearnedUntrained,
+    /// Empty lists (transport and fault tests).
+    None,
+}
+
+/// `config/smoke.toml` plus a `[runtime]` section, written into `dir`.
+pub fn smoke_config(dir: &Path, detector: TestDetector, extra_runtime: &str) -> PathBuf {
+    let smoke = std::fs::read_to_string(workspace_root().join("config/smoke.toml"))
+        .expect("config/smoke.toml");
+    let mut text = String::new();
+    let mut in_detector = false;
+    for line in smoke.lines() {
+        let t = line.trim();
+        if t.starts_with('[') {
+            in_detector = t == "[detector]";
+        }
+        // The weights path is replaced below for the learned detector.
+        if in_detector && t.starts_with("weights") {
+            continue;
+        }
+        text.push_str(line);
+        text.push('\n');
+    }
+    let det = match detector {
+        TestDetector::None => "none",
+        TestDetector::LearnedUntrained => {
+            let w = dir.join("untrained.safetensors");
+            let d = invs_perception::Detector::new(
+                &invs_perception::NetworkConfig::default(),
+                7,
+                invs_perception::DecodeParams::default(),
+            );
+            d.save(&w).expect("saving untrained weights");
+            if !text.contains("[detector]") {
+                text.push_str("\n[detector]\n");
+            }
+            text = text.replace(
+                "[detector]\n",
+                &format!("[detector]\nweights = {:?}\n", w.display().to_string()),
+            );
+            "learned"
+        }
+    };
+    text.push_str(&format!(
+        "\n[runtime]\ndetector = \"{det}\"\n{extra_runtime}\n"
+    ));
+    let p = dir.join("test.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// `invs-runtime --config CFG` with `args`, stdout/stderr captured.
+pub fn runtime(cfg: &Path, args: &[&str]) -> Command {
+    let mut c = Command::new(runtime_bin());
+    c.arg("--config").arg(cfg).args(args);
+    c.current_dir(workspace_root());
+    c.stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    c
+}
+
+/// Waits for a child with a limit; kills it (and fails) past the limit.
+pub fn wait_with_limit(mut child: Child, limit: Duration) -> Output {
+    let t0 = Instant::now();
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            return child.wait_with_output().unwrap();
+        }
+        if t0.elapsed() > limit {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            panic!(
+                "process ran past {limit:?}\nstdout:\n{}\nstderr:\n{}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+pub fn read_json(p: &Path) -> serde_json::Value {
+    let t = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    serde_json::from_str(&t).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+/// Pid of `node` from the run's `nodes.json`, once it is listed and running.
+pub fn node_pid(out: &Path, node: &str, limit: Duration) -> u32 {
+    let t0 = Instant::now();
+    loop {
+        if let Ok(t) = std::fs::read_to_string(out.join("nodes.json"))
+            && let Ok(v) = serde_json::from_str::<serde_json::Value>(&t)
+            && let Some(n) = v
+                .as_array()
+                .and_then(|a| a.iter().find(|n| n["node"] == node && n["running"] == true))
+        {
+            return n["pid"].as_u64().unwrap() as u32;
+        }
+        assert!(
+            t0.elapsed() < limit,
+            "{node} not in nodes.json after {limit:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+pub fn signal(pid: u32, sig: i32) {
+    // SAFETY: kill(2) on a pid this test started (directly or via the runtime).
+    let r = unsafe { libc::kill(pid as i32, sig) };
+    assert_eq!(r, 0, "kill({pid}, {sig}) failed");
+}
+
+pub fn text(out: &Output) -> String {
+    format!(
+        "status {:?}\nstdout:\n{}\nstderr:\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}

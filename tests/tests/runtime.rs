@@ -1,0 +1,405 @@
+//! End-to-end and fault-injection tests of the real-time runtime: the real binary, real child
+//! processes, real iceoryx2 shared memory, each run in its own iceoryx2 prefix.
+
+use invs_tests::*;
+use std::time::Duration;
+
+fn stage(r: &serde_json::Value, s: &str, k: &str) -> f64 {
+    r["stages"][s][k]
+        .as_f64()
+        .unwrap_or_else(|| panic!("stages.{s}.{k} missing"))
+}
+
+#[test]
+fn end_to_end_smoke_scenario_with_the_learned_detector() {
+    let _g = serial();
+    let dir = temp_dir("e2e");
+    let cfg = smoke_config(&dir, TestDetector::LearnedUntrained, "");
+    let out_dir = dir.join("out");
+    let prefix = unique_prefix("e2e");
+    let child = runtime(
+        &cfg,
+        &[
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--quiet",
+        ],
+    )
+    .spawn()
+    .unwrap();
+    // Hangs on the run's own clock; the assertion below needs nothing from the machine's speed.
+    let out = wait_with_limit(child, Duration::from_secs(60));
+    assert!(out.status.success(), "{}", text(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("end_to_end"), "report printed: {stdout}");
+
+    let r = read_json(&out_dir.join("report.json"));
+    assert_eq!(r["ended"], "scenario complete", "{r:#}");
+    let frames = r["frames"].as_u64().unwrap();
+    // smoke.toml has 60 frames; the world publishes each one exactly once.
+    assert!((58..=60).contains(&frames), "frames {frames}");
+    let maps = r["maps_published"].as_u64().unwrap();
+    assert!(maps * 10 >= frames * 9, "maps {maps} of {frames} frames");
+    assert!(r["deadline_misses"].as_u64().unwrap() <= frames);
+    for s in [
+        "ray_cast",
+        "cloud_transit",
+        "detector",
+        "list_transit",
+        "fusion",
+        "map_publish",
+        "end_to_end",
+        "frame_period_jitter",
+    ] {
+        assert!(
+            stage(&r, s, "count") > 0.0,
+            "stage {s} recorded nothing: {r:#}"
+        );
+        assert!(stage(&r, s, "p50_us") <= stage(&r, s, "p99_us"));
+        assert!(stage(&r, s, "p99_us") <= stage(&r, s, "max_us"));
+    }
+    // Two vehicles detect on every cloud: the detector ran for (nearly) every frame.
+    assert!(stage(&r, "detector", "count") >= (2 * frames - 4) as f64);
+    let e2e_p50 = stage(&r, "end_to_end", "p50_us");
+    assert!(e2e_p50 > 0.0 && e2e_p50 < 50_000.0, "e2e p50 {e2e_p50} µs");
+    let ap = &r["ap"];
+    assert_eq!(ap["vehicles"].as_array().unwrap().len(), 2);
+    assert!(
+        ap["global_map"]["num_gt"].as_u64().unwrap() > 0,
+        "truth reached the monitor"
+    );
+    assert!(out_dir.join("latency.png").exists());
+    assert_eq!(r["rejected_objects"], 0);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// SIGKILL a vehicle mid-run: the edge keeps publishing from the other one, the missing lists
+/// are counted, the supervisor restarts it and it is back within 1 s.
+#[test]
+fn a_killed_vehicle_is_restarted_within_a_second() {
+    let _g = serial();
+    let dir = temp_dir("killv");
+    let cfg = smoke_config(&dir, TestDetector::None, "");
+    let out_dir = dir.join("out");
+    let prefix = unique_prefix("killv");
+    let child = runtime(
+        &cfg,
+        &[
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--quiet",
+            "--repeat",
+            "--duration",
+            "5s",
+        ],
+    )
+    .spawn()
+    .unwrap();
+    let pid = node_pid(&out_dir, "vehicle_1", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(1500));
+    signal(pid, libc::SIGKILL);
+    let out = wait_with_limit(child, Duration::from_secs(40));
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&out_dir.join("report.json"));
+    let v1 = r["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["node"] == "vehicle_1")
+        .unwrap()
+        .clone();
+    assert!(v1["restarts"].as_u64().unwrap() >= 1, "{r:#}");
+    assert!(
+        v1["deaths"][0].as_str().unwrap().contains("signal 9"),
+        "{v1}"
+    );
+    let rec = r["recoveries"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|x| x["node"] == "vehicle_1")
+        .unwrap_or_else(|| panic!("vehicle_1 never came back: {r:#}"))
+        .clone();
+    let ms = rec["recovered_ms"].as_f64().unwrap();
+    assert!(ms > 0.0 && ms < 1000.0, "vehicle_1 back after {ms} ms");
+    assert!(r["missing_lists"].as_u64().unwrap() >= 1, "{r:#}");
+    // The edge never stopped: maps for (nearly) every frame, from vehicle 0 alone meanwhile.
+    let frames = r["frames"].as_u64().unwrap();
+    let maps = r["maps_published"].as_u64().unwrap();
+    assert!(
+        frames > 60 && maps * 10 >= frames * 9,
+        "maps {maps} of {frames}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Kill the edge: the supervisor restarts it, it publishes again, the vehicles never stop.
+#[test]
+fn a_killed_edge_restarts_and_the_vehicles_go_on() {
+    let _g = serial();
+    let dir = temp_dir("kille");
+    let cfg = smoke_config(&dir, TestDetector::None, "");
+    let out_dir = dir.join("out");
+    let prefix = unique_prefix("kille");
+    let child = runtime(
+        &cfg,
+        &[
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--quiet",
+            "--repeat",
+            "--duration",
+            "5s",
+        ],
+    )
+    .spawn()
+    .unwrap();
+    let pid = node_pid(&out_dir, "edge", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(1500));
+    signal(pid, libc::SIGKILL);
+    let out = wait_with_limit(child, Duration::from_secs(40));
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&out_dir.join("report.json"));
+    let edge = r["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["node"] == "edge")
+        .unwrap()
+        .clone();
+    assert!(edge["restarts"].as_u64().unwrap() >= 1, "{r:#}");
+    let rec = r["recoveries"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|x| x["node"] == "edge")
+        .unwrap_or_else(|| panic!("the edge never published again: {r:#}"))
+        .clone();
+    assert!(rec["recovered_ms"].as_f64().unwrap() < 2000.0, "{rec}");
+    // Vehicles kept sending a list per frame throughout.
+    let frames = r["frames"].as_u64().unwrap();
+    for l in r["lists_received"].as_array().unwrap() {
+        let l = l.as_u64().unwrap();
+        assert!(
+            l * 10 >= frames * 9,
+            "a vehicle stalled: {l} lists for {frames} frames"
+        );
+    }
+    let vehicles_restarted: u64 = r["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|n| n["node"].as_str().unwrap().starts_with("vehicle"))
+        .map(|n| n["restarts"].as_u64().unwrap())
+        .sum();
+    assert_eq!(vehicles_restarted, 0);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A vehicle that sends NaN boxes, impossible sizes, bad scores and counts above capacity:
+/// those are rejected and counted, the edge never crashes.
+#[test]
+fn malformed_lists_are_rejected_and_counted() {
+    let _g = serial();
+    let dir = temp_dir("bad");
+    let cfg = smoke_config(&dir, TestDetector::None, "");
+    let out_dir = dir.join("out");
+    let prefix = unique_prefix("bad");
+    let out = runtime(
+        &cfg,
+        &[
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--quiet",
+            "--inject-malformed",
+            "1",
+        ],
+    )
+    .output()
+    .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&out_dir.join("report.json"));
+    let frames = r["frames"].as_u64().unwrap();
+    // 3 bad objects per list; every 4th list claims count > capacity and is rejected whole.
+    let rejected_lists = r["rejected_lists"].as_u64().unwrap();
+    let rejected_objects = r["rejected_objects"].as_u64().unwrap();
+    assert!(
+        rejected_lists >= frames / 4 - 2,
+        "{rejected_lists} of {frames}"
+    );
+    assert!(
+        rejected_objects >= 3 * (frames / 2),
+        "{rejected_objects} of {frames}"
+    );
+    let edge = r["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["node"] == "edge")
+        .unwrap()
+        .clone();
+    assert_eq!(edge["restarts"], 0, "{edge}");
+    assert!(edge["deaths"].as_array().unwrap().is_empty(), "{edge}");
+    assert!(r["maps_published"].as_u64().unwrap() * 10 >= frames * 9);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A peer built with a different message layout is refused with an error that says so.
+#[test]
+fn a_peer_with_another_message_layout_is_refused() {
+    let _g = serial();
+    let dir = temp_dir("layout");
+    let cfg = smoke_config(&dir, TestDetector::None, "");
+    let prefix = unique_prefix("layout");
+    let edge = runtime(&cfg, &["node", "--prefix", &prefix, "edge"])
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(700));
+    let out = runtime(
+        &cfg,
+        &[
+            "node",
+            "--prefix",
+            &prefix,
+            "--layout-hash-override",
+            "deadbeef",
+            "vehicle",
+            "--id",
+            "0",
+        ],
+    )
+    .output()
+    .unwrap();
+    signal(edge.id(), libc::SIGTERM);
+    let edge_out = wait_with_limit(edge, Duration::from_secs(10));
+    assert!(!out.status.success(), "{}", text(&out));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("different message layout"), "{err}");
+    assert!(
+        err.contains("00000000deadbeef"),
+        "names the peer's layout: {err}"
+    );
+    assert!(
+        edge_out.status.success(),
+        "edge stops cleanly: {}",
+        text(&edge_out)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A second runtime on the same prefix is refused; SIGINT (Ctrl-C) stops the first cleanly and
+/// it still writes its report.
+#[test]
+fn a_second_runtime_is_refused_and_ctrl_c_still_reports() {
+    let _g = serial();
+    let dir = temp_dir("twice");
+    let cfg = smoke_config(&dir, TestDetector::None, "");
+    let out_dir = dir.join("out");
+    let prefix = unique_prefix("twice");
+    let first = runtime(
+        &cfg,
+        &[
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--quiet",
+            "--repeat",
+            "--duration",
+            "30s",
+        ],
+    )
+    .spawn()
+    .unwrap();
+    node_pid(&out_dir, "world", Duration::from_secs(20));
+    let second = runtime(
+        &cfg,
+        &[
+            "--out",
+            dir.join("out2").to_str().unwrap(),
+            "--prefix",
+            &prefix,
+        ],
+    )
+    .output()
+    .unwrap();
+    assert!(!second.status.success(), "{}", text(&second));
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        err.contains("already running") && err.contains(&prefix),
+        "{err}"
+    );
+
+    std::thread::sleep(Duration::from_millis(1000));
+    signal(first.id(), libc::SIGINT);
+    let out = wait_with_limit(first, Duration::from_secs(20));
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&out_dir.join("report.json"));
+    assert_eq!(r["ended"], "interrupted");
+    assert!(r["maps_published"].as_u64().unwrap() > 5, "{r:#}");
+    let t = std::fs::read_to_string(out_dir.join("nodes.json")).unwrap();
+    assert!(!t.contains("\"running\": true"), "every node stopped: {t}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every process of a run SIGKILLed: the next runtime on the prefix reclaims what they left.
+#[test]
+fn stale_resources_of_dead_nodes_are_reclaimed() {
+    let _g = serial();
+    let dir = temp_dir("stale");
+    let cfg = smoke_config(&dir, TestDetector::None, "");
+    let out1 = dir.join("out1");
+    let prefix = unique_prefix("stale");
+    let first = runtime(
+        &cfg,
+        &[
+            "--out",
+            out1.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--quiet",
+            "--repeat",
+            "--duration",
+            "30s",
+        ],
+    )
+    .spawn()
+    .unwrap();
+    node_pid(&out1, "world", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(500));
+    let nodes = read_json(&out1.join("nodes.json"));
+    for n in nodes.as_array().unwrap() {
+        signal(n["pid"].as_u64().unwrap() as u32, libc::SIGKILL);
+    }
+    signal(first.id(), libc::SIGKILL);
+    let _ = wait_with_limit(first, Duration::from_secs(5));
+    std::thread::sleep(Duration::from_millis(200));
+
+    let out2 = dir.join("out2");
+    let out = runtime(
+        &cfg,
+        &[
+            "--out",
+            out2.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--quiet",
+        ],
+    )
+    .output()
+    .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&out2.join("report.json"));
+    // world, edge, 2 vehicles and the monitor died without cleaning up.
+    assert!(r["stale_nodes_reclaimed"].as_u64().unwrap() >= 4, "{r:#}");
+    assert_eq!(r["ended"], "scenario complete");
+    let _ = std::fs::remove_dir_all(&dir);
+}
