@@ -3,10 +3,11 @@
 //! clusters grow from core points in input order and a border point joins the first cluster
 //! that reaches it; points reached by no cluster are noise.
 //!
-//! Neighbour queries go through a uniform grid of `eps`-sized cells stored as a sorted key array
-//! (so it reuses its buffers and never allocates after warm-up): every neighbour of a point lies
-//! in the 3 × 3 cells around its own, and each row of three cells is one contiguous run of the
-//! sorted keys, found by binary search. Building is O(n log n); a query is O(log n + k).
+//! Neighbour queries go through a uniform grid of `eps`-sized cells ([`CellGrid`], reusable
+//! buffers, no allocation after warm-up): every neighbour of a point lies in the 3 × 3 cells
+//! around its own. Building is O(n log n); a query is O(1 + k) for bounded density.
+
+use crate::grid::CellGrid;
 
 /// Label of a point that belongs to no cluster.
 pub const NOISE: i32 = -1;
@@ -15,18 +16,9 @@ const UNSET: i32 = -2;
 /// DBSCAN with reusable buffers.
 #[derive(Debug, Default, Clone)]
 pub struct Dbscan {
-    /// (cell x, cell y, point index), sorted.
-    cells: Vec<(i64, i64, u32)>,
+    grid: CellGrid,
     core: Vec<bool>,
     stack: Vec<u32>,
-}
-
-#[inline]
-fn cell_of(p: [f64; 2], inv_eps: f64) -> (i64, i64) {
-    (
-        (p[0] * inv_eps).floor() as i64,
-        (p[1] * inv_eps).floor() as i64,
-    )
 }
 
 #[inline]
@@ -42,7 +34,7 @@ impl Dbscan {
 
     /// Sizes the buffers for up to `n` points.
     pub fn reserve(&mut self, n: usize) {
-        self.cells.reserve(n);
+        self.grid.reserve(n);
         self.core.reserve(n);
         self.stack.reserve(n);
     }
@@ -53,27 +45,15 @@ impl Dbscan {
         &self,
         points: &[[f64; 2]],
         i: usize,
-        inv_eps: f64,
         eps2: f64,
         mut f: impl FnMut(usize),
     ) {
         let p = points[i];
-        let (cx, cy) = cell_of(p, inv_eps);
-        for dx in -1..=1 {
-            let row = cx + dx;
-            let lo = self
-                .cells
-                .partition_point(|&(x, y, _)| (x, y) < (row, cy - 1));
-            let hi = self
-                .cells
-                .partition_point(|&(x, y, _)| (x, y) <= (row, cy + 1));
-            for &(_, _, j) in &self.cells[lo..hi] {
-                let j = j as usize;
-                if within(p, points[j], eps2) {
-                    f(j);
-                }
+        self.grid.for_each_candidate(p, |j| {
+            if within(p, points[j], eps2) {
+                f(j);
             }
-        }
+        });
     }
 
     /// Clusters `points`; `labels[i]` becomes the cluster id (0, 1, … in order of each cluster's
@@ -92,15 +72,8 @@ impl Dbscan {
         if n == 0 {
             return 0;
         }
-        let inv_eps = 1.0 / eps;
         let eps2 = eps * eps;
-        self.cells.clear();
-        self.cells.extend(points.iter().enumerate().map(|(i, &p)| {
-            let (x, y) = cell_of(p, inv_eps);
-            (x, y, i as u32)
-        }));
-        // In-place unstable sort: no allocation; keys are unique thanks to the index.
-        self.cells.sort_unstable();
+        self.grid.build(points.iter().copied(), eps);
 
         self.core.clear();
         if min_samples <= 1 {
@@ -109,7 +82,7 @@ impl Dbscan {
             self.core.resize(n, false);
             for i in 0..n {
                 let mut count = 0usize;
-                self.for_each_neighbour(points, i, inv_eps, eps2, |_| count += 1);
+                self.for_each_neighbour(points, i, eps2, |_| count += 1);
                 self.core[i] = count >= min_samples;
             }
         }
@@ -131,7 +104,7 @@ impl Dbscan {
                 if !self.core[j] {
                     continue;
                 }
-                self.for_each_neighbour(points, j, inv_eps, eps2, |q| {
+                self.for_each_neighbour(points, j, eps2, |q| {
                     if labels[q] == UNSET {
                         labels[q] = c;
                         stack.push(q as u32);

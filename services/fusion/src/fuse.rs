@@ -3,6 +3,7 @@
 
 use crate::config::{FusionConfig, ScoreRule};
 use crate::dbscan::{Dbscan, NOISE};
+use crate::grid::CellGrid;
 use glam::Vec3;
 use invs_config::{FieldError, Validate};
 use invs_geometry::{Box3d, BoxError, Detection, Pose, iou_3d, wrap_angle_rad};
@@ -245,7 +246,7 @@ pub struct Fuser {
     members: Vec<u32>,
     cand: Vec<Detection>,
     order: Vec<u32>,
-    prune_cells: Vec<(i64, i64, u32)>,
+    prune_grid: CellGrid,
     kept: Vec<bool>,
     fused_of_cluster: Vec<u32>,
     // Per frame, filled by `add_vehicle`.
@@ -276,7 +277,7 @@ impl Fuser {
             members: Vec::new(),
             cand: Vec::new(),
             order: Vec::new(),
-            prune_cells: Vec::new(),
+            prune_grid: CellGrid::default(),
             kept: Vec::new(),
             fused_of_cluster: Vec::new(),
             assignments: Vec::new(),
@@ -296,7 +297,7 @@ impl Fuser {
         self.members.reserve(objects);
         self.cand.reserve(objects);
         self.order.reserve(objects);
-        self.prune_cells.reserve(objects);
+        self.prune_grid.reserve(objects);
         self.kept.reserve(objects);
         self.fused_of_cluster.reserve(objects);
         self.assignments.reserve(objects);
@@ -328,6 +329,8 @@ impl Fuser {
             && world_from_vehicle.x_m.abs() <= self.max_abs_coord_m as f64
             && world_from_vehicle.y_m.abs() <= self.max_abs_coord_m as f64
             && world_from_vehicle.z_m.abs() <= self.max_abs_coord_m as f64;
+        // Once per sender rather than per object (what `Pose::transform_point_f64` computes).
+        let (sin_yaw, cos_yaw) = world_from_vehicle.yaw_rad.sin_cos();
         for d in objects {
             self.stats.input_objects += 1;
             let input = self.assignments.len() as u32;
@@ -338,8 +341,12 @@ impl Fuser {
                     .map_err(Rejection::Box)
                     .and_then(|()| {
                         let c = d.bbox.center_m;
-                        let w = world_from_vehicle
-                            .transform_point_f64([c.x as f64, c.y as f64, c.z as f64]);
+                        let (cx, cy) = (c.x as f64, c.y as f64);
+                        let w = [
+                            world_from_vehicle.x_m + cos_yaw * cx - sin_yaw * cy,
+                            world_from_vehicle.y_m + sin_yaw * cx + cos_yaw * cy,
+                            world_from_vehicle.z_m + c.z as f64,
+                        ];
                         let lim = self.max_abs_coord_m as f64;
                         if w.iter().all(|v| v.abs() <= lim) {
                             Ok(w)
@@ -357,7 +364,7 @@ impl Fuser {
                     let bbox = Box3d {
                         center_m: Vec3::new(center[0] as f32, center[1] as f32, center[2] as f32),
                         size_m: d.bbox.size_m,
-                        yaw_rad: wrap_angle_rad(d.bbox.yaw_rad as f64 + world_from_vehicle.yaw_rad)
+                        yaw_rad: wrap_fast(d.bbox.yaw_rad as f64 + world_from_vehicle.yaw_rad)
                             as f32,
                     };
                     self.items.push(Item {
@@ -493,43 +500,25 @@ impl Fuser {
             .iter()
             .map(|d| 0.5 * d.bbox.size_m.x.hypot(d.bbox.size_m.y))
             .fold(0.0f32, f32::max) as f64;
-        let cell = (2.0 * r_max).max(1e-3) * (1.0 + 1e-6);
-        let inv = 1.0 / cell;
-        let key = |d: &Detection| {
-            (
-                (d.bbox.center_m.x as f64 * inv).floor() as i64,
-                (d.bbox.center_m.y as f64 * inv).floor() as i64,
-            )
-        };
-        self.prune_cells.clear();
-        self.prune_cells
-            .extend(self.cand.iter().enumerate().map(|(i, d)| {
-                let (x, y) = key(d);
-                (x, y, i as u32)
-            }));
-        self.prune_cells.sort_unstable();
+        // Boxes overlap only if their centres are closer than the sum of their circumradii.
+        let reach = (2.0 * r_max).max(1e-3) * (1.0 + 1e-6);
+        self.prune_grid.build(
+            self.cand
+                .iter()
+                .map(|d| [d.bbox.center_m.x as f64, d.bbox.center_m.y as f64]),
+            reach,
+        );
         for &i in &self.order {
             let i = i as usize;
             let b = &self.cand[i].bbox;
-            let (cx, cy) = key(&self.cand[i]);
             let mut suppressed = false;
-            'rows: for dx in -1..=1 {
-                let row = cx + dx;
-                let lo = self
-                    .prune_cells
-                    .partition_point(|&(x, y, _)| (x, y) < (row, cy - 1));
-                let hi = self
-                    .prune_cells
-                    .partition_point(|&(x, y, _)| (x, y) <= (row, cy + 1));
-                for &(_, _, j) in &self.prune_cells[lo..hi] {
-                    if self.kept[j as usize]
-                        && iou_3d(b, &self.cand[j as usize].bbox) > self.prune_iou
-                    {
+            let (kept, cand, thr) = (&self.kept, &self.cand, self.prune_iou);
+            self.prune_grid
+                .for_each_candidate([b.center_m.x as f64, b.center_m.y as f64], |j| {
+                    if !suppressed && kept[j] && iou_3d(b, &cand[j].bbox) > thr {
                         suppressed = true;
-                        break 'rows;
                     }
-                }
-            }
+                });
             self.kept[i] = !suppressed;
         }
     }
@@ -561,6 +550,21 @@ pub fn fuse_frame(
     Ok((out, stats))
 }
 
+/// [`wrap_angle_rad`] without `fmod` for the common case of angles within (−3π, 3π].
+#[inline]
+fn wrap_fast(a: f64) -> f64 {
+    use std::f64::consts::TAU;
+    if a > -PI && a <= PI {
+        a
+    } else if a > PI && a <= 3.0 * PI {
+        a - TAU
+    } else if a > -3.0 * PI && a <= -PI {
+        a + TAU
+    } else {
+        wrap_angle_rad(a)
+    }
+}
+
 /// The most confident member; ties go to the first in input order.
 fn most_confident(items: &[Item], members: &[u32]) -> usize {
     let mut best = members[0] as usize;
@@ -584,12 +588,14 @@ fn aligned_circular_mean(
     for &m in members {
         let it = &items[m as usize];
         let mut y = it.det.bbox.yaw_rad as f64;
-        if wrap_angle_rad(y - ref_yaw).abs() > FRAC_PI_2 {
+        if wrap_fast(y - ref_yaw).abs() > FRAC_PI_2 {
             y += PI;
         }
         let w = weight(it);
-        s += w * y.sin();
-        c += w * y.cos();
+        // f32 trigonometry: the yaws are f32 already, and sinf/cosf cost half of sin/cos.
+        let (sy, cy) = (y as f32).sin_cos();
+        s += w * sy as f64;
+        c += w * cy as f64;
     }
     // All aligned yaws lie within π/2 of the reference, so the resultant only vanishes in the
     // degenerate case of members exactly ±π/2 off with equal weight: fall back to the reference.

@@ -13,6 +13,7 @@
 pub mod config;
 pub mod dbscan;
 mod fuse;
+pub mod grid;
 
 pub use config::{FusionConfig, ScoreRule};
 pub use fuse::{
