@@ -211,7 +211,7 @@ impl Validate for TrafficConfig {
             return Err(FieldError::new(
                 join(s, "turn_right_prob"),
                 format!(
-                    "turn_left_prob + turn_right_prob = {} must not exceed 1",
+                    "turn_left_prob + turn_right_prob = {:.3} must not exceed 1",
                     self.turn_left_prob + self.turn_right_prob
                 ),
             ));
