@@ -1,8 +1,10 @@
-//! The main job: `invs-runtime --config config/crossroad.toml`.
+//! The main job: `invs-runtime --config config/crossroad.toml` starts the world, the K vehicles
+//! and the edge as child processes, runs the scenario in real time with a live status line, and
+//! prints and writes the report (`crate::orchestrator`).
 //!
-//! Until the real-time runtime lands this runs the world over the scenario and prints a
-//! compact per-frame summary: objects on the map, and per intelligent vehicle the points of its
-//! cloud, the objects in its detection region and how many of them it sees (≥ 5 points).
+//! `--summary` instead runs the world alone, as fast as it goes, and prints a compact per-frame
+//! summary: objects on the map, and per intelligent vehicle the points of its cloud, the
+//! objects in its detection region and how many of them it sees (≥ 5 points).
 
 use anyhow::Context;
 use invs_sim::{MIN_POINTS_SEEN, World};
@@ -11,13 +13,27 @@ use std::time::Instant;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Frames to run (default: the scenario's `frames`).
+    #[command(flatten)]
+    pub system: crate::orchestrator::Args,
+    /// Print the world's per-frame summary instead of running the real-time system.
     #[arg(long)]
+    pub summary: bool,
+    /// With --summary: frames to run (default: the scenario's `frames`).
+    #[arg(long, requires = "summary")]
     pub frames: Option<u32>,
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     let (cfg, path) = super::load_config(config)?;
+    if !args.summary {
+        let o = crate::orchestrator::run(&cfg, &path, &args.system)?;
+        print!("{}", o.report.to_text());
+        println!(
+            "written: {} (report.json, latency.png, nodes.json, logs/)",
+            o.out_dir.display()
+        );
+        return Ok(());
+    }
     let frames = args.frames.unwrap_or(cfg.scenario.frames);
     let mut world = World::new(&cfg.scenario, &cfg.traffic, &cfg.lidar)
         .with_context(|| format!("building the world of {}", path.display()))?;
