@@ -389,3 +389,9 @@ fn truth_boxes_are_consistent() {
     )
     .unwrap();
 }
+
+#[test]
+fn world_is_send_and_clone() {
+    fn assert_send<T: Send + Clone>() {}
+    assert_send::<World>();
+}
