@@ -279,3 +279,167 @@ fn fuse_json_contract() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("bad.json") && err.contains("pose"), "{err}");
 }
+
+/// The metadata of `count` frames starting at `first`, captured in-process (nothing on disk).
+fn capture_metas(
+    config: &str,
+    first: u32,
+    count: u32,
+) -> Vec<Vec<invs_sim::truth::VehicleFrameMeta>> {
+    let (cfg, _) = invs_runtime::config::Config::load(&root().join("config").join(config)).unwrap();
+    let mut world = invs_sim::World::new(&cfg.scenario, &cfg.traffic, &cfg.lidar).unwrap();
+    for _ in 0..first {
+        world.step();
+    }
+    (0..count)
+        .map(|_| {
+            let b = invs_sim::export::capture(&mut world);
+            world.step();
+            b.vehicles.into_iter().map(|(_, m)| m).collect()
+        })
+        .collect()
+}
+
+fn r40s(config: &str, first: u32, count: u32) -> Vec<(&'static str, f64, f64)> {
+    use invs_eval::bins::Bin;
+    use invs_eval::compare::{Region, compare_with_noise_model};
+    let frames = capture_metas(config, first, count);
+    let mut fuser = invs_fusion::Fuser::new(&invs_fusion::FusionConfig::default()).unwrap();
+    let region = Region {
+        x_m: [0.0, 80.0],
+        y_m: [-40.0, 40.0],
+    };
+    let noise = invs_eval::synthetic::NoiseModel::default();
+    compare_with_noise_model(&frames, &noise, &mut fuser, &region, 0.7)
+        .into_iter()
+        .map(|r| {
+            let all = r.pooled.iter().find(|(b, _)| *b == Bin::All).unwrap().1;
+            (
+                r.scheme.name(),
+                all.three_d.r40.unwrap(),
+                all.bev.r40.unwrap(),
+            )
+        })
+        .collect()
+}
+
+/// The whole crossroad (1010 frames, 5 vehicles) with the detector-noise model (TEST DATA), at
+/// IoU 0.7 pooled over all vehicles: fusion beats no fusion by far, and three-stage fusion beats
+/// max-score fusion in 3D and BEV AP_R40. Three-stage vs mean is within a few thousandths here
+/// and flips on sub-ranges of frames (benches/results/fusion.md), so it is reported, not pinned.
+#[test]
+fn three_stage_beats_no_fusion_and_max_score_on_crossroad_with_the_noise_model() {
+    let r = r40s("crossroad.toml", 0, 1010);
+    eprintln!("crossroad frames 0..1010 (scheme, 3D R40, BEV R40): {r:?}");
+    let get = |n: &str| *r.iter().find(|x| x.0 == n).unwrap();
+    let ts = get("three-stage");
+    let none = get("none");
+    assert!(
+        ts.1 > none.1 + 0.1 && ts.2 > none.2 + 0.1,
+        "three-stage {ts:?} vs none {none:?}"
+    );
+    let max = get("max-score");
+    assert!(
+        ts.1 > max.1 && ts.2 > max.2,
+        "three-stage {ts:?} vs max-score {max:?}"
+    );
+    let mean = get("mean");
+    assert!(mean.1 > none.1 + 0.1, "mean {mean:?} vs none {none:?}");
+}
+
+/// On the 2-vehicle smoke scenario every fusion method clearly beats no fusion; there max-score
+/// fusion beats three-stage (one near and one far view per object: γ = p/Σp does not discount
+/// the far view enough — benches/results/fusion.md), so only the no-fusion margin is pinned.
+#[test]
+fn fusion_beats_no_fusion_on_smoke_with_the_noise_model() {
+    let r = r40s("smoke.toml", 0, 60);
+    eprintln!("smoke (scheme, 3D R40, BEV R40): {r:?}");
+    let get = |n: &str| *r.iter().find(|x| x.0 == n).unwrap();
+    let none = get("none");
+    for m in ["three-stage", "mean", "max-score"] {
+        let f = get(m);
+        assert!(
+            f.1 > none.1 + 0.03 && f.2 > none.2 + 0.03,
+            "{m} {f:?} vs none {none:?}"
+        );
+    }
+}
+
+#[test]
+fn fuse_sim_writes_per_vehicle_maps_that_eval_scores() {
+    let d = tmp("fuse-sim");
+    let cfg = root().join("config/smoke.toml");
+    let sim = d.join("sim");
+    let st = bin()
+        .args([
+            "--config",
+            cfg.to_str().unwrap(),
+            "sim",
+            "--out",
+            sim.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let fuse = |method: &str, out: &Path, det: Option<&Path>| {
+        let mut c = bin();
+        c.args([
+            "--config",
+            cfg.to_str().unwrap(),
+            "fuse",
+            "--sim",
+            sim.to_str().unwrap(),
+        ]);
+        c.args(["--method", method, "--out", out.to_str().unwrap()]);
+        if let Some(det) = det {
+            c.args(["--det", det.to_str().unwrap()]);
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let (none, ts, ts_det) = (d.join("none"), d.join("ts"), d.join("ts-det"));
+    fuse("none", &none, None);
+    fuse("three-stage", &ts, None);
+    // Fusing the written local maps gives the same files as fusing the noise model directly.
+    fuse("three-stage", &ts_det, Some(&none));
+    for k in 0..2 {
+        for f in 0..60 {
+            let name = format!("vehicle_{k}/{f:06}.txt");
+            let a = std::fs::read_to_string(ts.join(&name)).unwrap();
+            let b = std::fs::read_to_string(ts_det.join(&name)).unwrap();
+            assert_eq!(a.lines().count(), b.lines().count(), "{name}");
+        }
+    }
+    let eval = |det: &Path| {
+        let mut args: Vec<String> = vec!["eval".into(), "--format".into(), "json".into()];
+        for k in 0..2 {
+            let v = sim.join(format!("vehicle_{k}"));
+            for (flag, p) in [
+                ("--gt", v.join("label_2")),
+                ("--det", det.join(format!("vehicle_{k}"))),
+                ("--meta", v.join("meta")),
+            ] {
+                args.push(flag.into());
+                args.push(p.to_str().unwrap().into());
+            }
+        }
+        let a: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+        run_json(&a)
+    };
+    let e_none = eval(&none);
+    let e_ts = eval(&ts);
+    assert_eq!(e_none["num_gt"], e_ts["num_gt"]);
+    assert!(e_ts["num_det"].as_u64() > e_none["num_det"].as_u64());
+    for b in ["SR", "MR", "LR", "NO", "PO", "LO", "LD", "HD"] {
+        assert!(e_ts["bins"][b].is_object(), "bin {b} missing: {e_ts}");
+    }
+    assert!(
+        e_ts["3d"]["r40"].as_f64().unwrap() > e_none["3d"]["r40"].as_f64().unwrap(),
+        "{e_ts} vs {e_none}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -206,3 +206,25 @@ pub fn sim_vehicle_dirs(dir: &Path) -> Result<Vec<(u32, PathBuf)>, DatasetError>
     out.sort();
     Ok(out)
 }
+
+/// The metadata of a whole simulator export: per frame (sorted), every vehicle's
+/// `vehicle_<k>/meta/<frame>.json` (frames missing for some vehicle are skipped for all).
+pub fn load_sim_metas(dir: &Path) -> Result<Vec<Vec<VehicleFrameMeta>>, DatasetError> {
+    let vehicles = sim_vehicle_dirs(dir)?;
+    let Some((_, first)) = vehicles.first() else {
+        return Ok(Vec::new());
+    };
+    let mut out = Vec::new();
+    'frames: for (stem, _) in list_files(&first.join("meta"), "json")? {
+        let mut metas = Vec::with_capacity(vehicles.len());
+        for (_, vdir) in &vehicles {
+            let p = vdir.join("meta").join(format!("{stem}.json"));
+            if !p.exists() {
+                continue 'frames;
+            }
+            metas.push(read_meta(&p)?);
+        }
+        out.push(metas);
+    }
+    Ok(out)
+}

@@ -4,6 +4,7 @@
 
 pub mod ap;
 pub mod bins;
+pub mod compare;
 pub mod dataset;
 pub mod synthetic;
 

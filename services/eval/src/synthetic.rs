@@ -7,11 +7,14 @@
 //! the order frames are processed in):
 //! - an object with no point in the vehicle's own cloud is never detected; others are detected
 //!   with a probability that falls with few points, low visibility and distance;
+//! - a centre pulled towards the sensor (only the near faces are seen), growing with distance;
 //! - centre noise σ = σ₀ + σ_d·d + σ_occ·(1 − v) per horizontal axis (half that in z), size noise
 //!   and yaw noise that grow with occlusion, and an occasional heading flip by π;
 //! - false positives (Poisson per frame) at random places in the detection region;
-//! - scores that correlate with the actual quality: a logistic of how far the noisy box ended up
-//!   from the truth and of the visibility, plus score noise; false positives score low.
+//! - scores that correlate with quality the way a detector's can: a logistic of the expected
+//!   accuracy of the view (σ, visibility) plus score noise — by default nothing of the realised
+//!   error, since classification confidence predicts localisation poorly (IoU-Net, Jiang et al.
+//!   2018); false positives score low.
 
 use glam::Vec3;
 use invs_geometry::{Box3d, Detection, wrap_angle_rad_f32};
@@ -27,6 +30,11 @@ pub struct NoiseModel {
     pub center_sigma_m: f32,
     pub center_sigma_per_m: f32,
     pub center_sigma_occluded_m: f32,
+    /// A LiDAR sees the near faces of a car, so its box centre is pulled towards the sensor:
+    /// bias = view_bias_m + view_bias_per_m · distance, along the line of sight. Views from
+    /// different vehicles are biased in different directions.
+    pub view_bias_m: f32,
+    pub view_bias_per_m: f32,
     /// Relative size noise at full visibility, and added at zero visibility.
     pub size_sigma: f32,
     pub size_sigma_occluded: f32,
@@ -39,6 +47,12 @@ pub struct NoiseModel {
     /// Range at which the detection probability has fallen by half from distance alone.
     pub range_half_m: f32,
     pub false_positives_per_frame: f32,
+    /// Score logit = bias + visibility_gain·v − sigma_gain·σ/0.3 m − error_gain·(realised
+    /// error) + noise·N(0, 1).
+    pub score_bias: f32,
+    pub score_visibility_gain: f32,
+    pub score_sigma_gain: f32,
+    pub score_error_gain: f32,
     /// Standard deviation of the score logit noise.
     pub score_noise: f32,
 }
@@ -50,6 +64,8 @@ impl Default for NoiseModel {
             center_sigma_m: 0.06,
             center_sigma_per_m: 0.004,
             center_sigma_occluded_m: 0.35,
+            view_bias_m: 0.1,
+            view_bias_per_m: 0.003,
             size_sigma: 0.03,
             size_sigma_occluded: 0.08,
             yaw_sigma_rad: 0.02,
@@ -58,7 +74,11 @@ impl Default for NoiseModel {
             points_scale: 15.0,
             range_half_m: 150.0,
             false_positives_per_frame: 0.5,
-            score_noise: 0.5,
+            score_bias: 1.5,
+            score_visibility_gain: 1.5,
+            score_sigma_gain: 2.0,
+            score_error_gain: 0.0,
+            score_noise: 1.0,
         }
     }
 }
@@ -104,7 +124,13 @@ impl NoiseModel {
                 + self.center_sigma_per_m * d
                 + self.center_sigma_occluded_m * occ;
             let t = o.vehicle_box;
-            let dc = Vec3::new(n[0] * sigma, n[1] * sigma, 0.5 * n[2] * sigma);
+            let los = glam::Vec2::new(t.center_m.x, t.center_m.y).normalize_or_zero();
+            let bias = self.view_bias_m + self.view_bias_per_m * d;
+            let dc = Vec3::new(
+                n[0] * sigma - bias * los.x,
+                n[1] * sigma - bias * los.y,
+                0.5 * n[2] * sigma,
+            );
             let s_sigma = self.size_sigma + self.size_sigma_occluded * occ;
             let scale = Vec3::new(
                 (1.0 + n[3] * s_sigma).max(0.5),
@@ -117,9 +143,14 @@ impl NoiseModel {
                 yaw += std::f32::consts::PI;
             }
             let bbox = Box3d::new(t.center_m + dc, t.size_m * scale, wrap_angle_rad_f32(yaw));
-            // Quality: how far the box ended up from the truth, relative to a car's width.
+            // A detector knows how good its view was (points, visibility → σ), not its actual
+            // error: the score follows the expected quality, plus a little of the realised error
+            // and noise.
             let err = dc.length() / 0.5 + (scale - Vec3::ONE).abs().max_element() / 0.1;
-            let logit = 2.5 - 1.5 * err + 1.0 * v + self.score_noise * n[7];
+            let logit = self.score_bias + self.score_visibility_gain * v
+                - self.score_sigma_gain * sigma / 0.3
+                - self.score_error_gain * err
+                + self.score_noise * n[7];
             out.push(Detection::new(bbox, sigmoid(logit).clamp(0.01, 0.99)));
         }
         // False positives: car-sized boxes at the height of the truth objects.

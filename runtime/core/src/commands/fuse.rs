@@ -16,11 +16,14 @@
 
 use anyhow::{Context, bail};
 use glam::Vec3;
+use invs_eval::compare::{LocalMap, Region, Scheme, vehicle_maps};
 use invs_eval::dataset;
 use invs_eval::synthetic::NoiseModel;
 use invs_fusion::{FusedMap, Fuser, FusionStats, Method};
 use invs_geometry::{Box3d, Detection, Pose};
-use invs_kitti::{Calib, label_from_box, write_labels};
+use invs_kitti::{
+    Calib, VIRTUAL_IMAGE_HEIGHT_PX, VIRTUAL_IMAGE_WIDTH_PX, label_from_box, write_labels,
+};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -183,10 +186,10 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             fuse_json(&mut fuser, method, input, output)
         }
         (None, _, Some(sim), Some(out)) => {
-            let region = (
-                cfg.scenario.region_x_m.map(|v| v as f32),
-                cfg.scenario.region_y_m.map(|v| v as f32),
-            );
+            let region = Region {
+                x_m: cfg.scenario.region_x_m.map(|v| v as f32),
+                y_m: cfg.scenario.region_y_m.map(|v| v as f32),
+            };
             fuse_sim(&mut fuser, &args, sim, out, region)
         }
         _ => bail!("give either --input FILE --output FILE, or --sim DIR --out DIR"),
@@ -246,17 +249,12 @@ fn fuse_json(fuser: &mut Fuser, method: Method, input: &Path, output: &Path) -> 
     Ok(())
 }
 
-fn in_region(b: &Box3d, region: ([f32; 2], [f32; 2])) -> bool {
-    let c = b.center_m;
-    c.x >= region.0[0] && c.x <= region.0[1] && c.y >= region.1[0] && c.y <= region.1[1]
-}
-
 fn fuse_sim(
     fuser: &mut Fuser,
     args: &Args,
     sim: &Path,
     out: &Path,
-    region: ([f32; 2], [f32; 2]),
+    region: Region,
 ) -> anyhow::Result<()> {
     let vehicles = dataset::sim_vehicle_dirs(sim)
         .with_context(|| format!("reading simulator export {}", sim.display()))?;
@@ -302,46 +300,41 @@ fn fuse_sim(
                         Vec::new()
                     }
                 }
-                None => noise.detect(&meta, region.0, region.1),
+                None => noise.detect(&meta, region.x_m, region.y_m),
             };
             locals.push((*k, meta.reported_world_from_vehicle, dets));
         }
-        match args.method.fusion() {
-            None => {
-                for (k, _, dets) in &locals {
-                    let labels: Vec<_> = dets
-                        .iter()
-                        .map(|d| label_from_box(&d.bbox, Some(d.score), &calib, 1242, 375))
-                        .collect();
-                    let p = out.join(format!("vehicle_{k}")).join(format!("{stem}.txt"));
-                    write_labels(&p, &labels)?;
-                }
-            }
-            Some(method) => {
-                fuser.begin();
-                for (k, pose, dets) in &locals {
-                    fuser.add_vehicle(*k, pose, dets);
-                }
-                let s = fuser.finish(method, &mut map);
-                add_stats(&mut total, &s);
-                for (k, pose, _) in &locals {
-                    let vehicle_from_world = pose.inverse();
-                    let labels: Vec<_> = map
-                        .objects()
-                        .iter()
-                        .map(|o| {
-                            (
-                                vehicle_from_world.transform_box(&o.detection.bbox),
-                                o.detection.score,
-                            )
-                        })
-                        .filter(|(b, _)| in_region(b, region))
-                        .map(|(b, s)| label_from_box(&b, Some(s), &calib, 1242, 375))
-                        .collect();
-                    let p = out.join(format!("vehicle_{k}")).join(format!("{stem}.txt"));
-                    write_labels(&p, &labels)?;
-                }
-            }
+        let local_maps: Vec<LocalMap<'_>> = locals
+            .iter()
+            .map(|(k, pose, dets)| LocalMap {
+                vehicle_id: *k,
+                reported_world_from_vehicle: *pose,
+                objects: dets,
+            })
+            .collect();
+        let scheme = match args.method.fusion() {
+            Some(m) => Scheme::Fusion(m),
+            None => Scheme::NoFusion,
+        };
+        let (maps, stats) = vehicle_maps(scheme, &local_maps, fuser, &mut map, &region);
+        if let Some(s) = stats {
+            add_stats(&mut total, &s);
+        }
+        for ((k, _, _), dets) in locals.iter().zip(maps) {
+            let labels: Vec<_> = dets
+                .iter()
+                .map(|d| {
+                    label_from_box(
+                        &d.bbox,
+                        Some(d.score),
+                        &calib,
+                        VIRTUAL_IMAGE_WIDTH_PX,
+                        VIRTUAL_IMAGE_HEIGHT_PX,
+                    )
+                })
+                .collect();
+            let p = out.join(format!("vehicle_{k}")).join(format!("{stem}.txt"));
+            write_labels(&p, &labels)?;
         }
     }
     if args.method.fusion().is_some() {
