@@ -403,3 +403,52 @@ fn stale_resources_of_dead_nodes_are_reclaimed() {
     assert_eq!(r["ended"], "scenario complete");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A short soak: the scenario repeats (60 frames = 3 s, so it restarts at least once), misses
+/// per 10 000 frames, latency windows and resident memory are reported.
+#[test]
+fn a_short_soak_repeats_the_scenario_and_reports() {
+    let _g = serial();
+    let dir = temp_dir("soak");
+    let cfg = smoke_config(&dir, TestDetector::None, "");
+    let out_dir = dir.join("out");
+    let prefix = unique_prefix("soak");
+    let out = runtime(
+        &cfg,
+        &[
+            "soak",
+            "--duration",
+            "5s",
+            "--window",
+            "1s",
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--quiet",
+        ],
+    )
+    .output()
+    .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let s = read_json(&out_dir.join("soak.json"));
+    let frames = s["frames"].as_u64().unwrap();
+    // 5 s at 20 Hz, past the 60-frame scenario: the world started over.
+    assert!(frames > 70, "{s:#}");
+    let r = read_json(&out_dir.join("report.json"));
+    assert!(
+        r["maps_published"].as_u64().unwrap() * 10 >= frames * 9,
+        "{r:#}"
+    );
+    let per10k = s["misses_per_10k_frames"].as_f64().unwrap();
+    let misses = s["deadline_misses"].as_f64().unwrap();
+    assert!((per10k - misses * 1e4 / frames as f64).abs() < 1e-6);
+    assert!(
+        s["end_to_end_windows"].as_array().unwrap().len() >= 3,
+        "{s:#}"
+    );
+    let rss = s["rss_start_kb"].as_array().unwrap();
+    assert_eq!(rss.len(), 4, "world, edge, 2 vehicles: {s:#}");
+    assert_eq!(s["rss_end_kb"].as_array().unwrap().len(), 4);
+    let _ = std::fs::remove_dir_all(&dir);
+}
