@@ -4,6 +4,7 @@
 pub mod clock;
 pub mod commands;
 pub mod config;
+pub mod experiment;
 pub mod monitor;
 pub mod nodes;
 pub mod orchestrator;

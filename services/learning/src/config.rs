@@ -74,6 +74,9 @@ pub struct LearningConfig {
     pub kd_min_points: u32,
     /// EDFL: growth of the box on every side for the point count (m).
     pub kd_margin_m: f32,
+    /// EDFL: only global-map objects scoring at least this become labels (reference code: a
+    /// fused cluster is output when its best logit exceeds −0.8, i.e. sigmoid ≈ 0.31).
+    pub kd_min_score: f32,
     /// Vehicle k's detection region, x range in its own frame (m), inclusive.
     pub kd_region_x_m: [f32; 2],
     /// Vehicle k's detection region, y range in its own frame (m), inclusive.
@@ -113,6 +116,7 @@ impl Default for LearningConfig {
             teacher_min_points: 5,
             kd_min_points: 5,
             kd_margin_m: 0.2,
+            kd_min_score: 0.3,
             kd_region_x_m: [0.0, 80.0],
             kd_region_y_m: [-40.0, 40.0],
             student_l2_threshold: 0.5,
@@ -238,6 +242,7 @@ impl Validate for LearningConfig {
         )?;
         check_range(s, "kd_min_points", self.kd_min_points, 0, 1_000_000)?;
         check_range(s, "kd_margin_m", self.kd_margin_m, 0.0, 10.0)?;
+        check_range(s, "kd_min_score", self.kd_min_score, 0.0, 1.0)?;
         check_interval(s, "kd_region_x_m", self.kd_region_x_m, -1000.0, 1000.0)?;
         check_interval(s, "kd_region_y_m", self.kd_region_y_m, -1000.0, 1000.0)?;
         check_range(
@@ -295,6 +300,7 @@ mod tests {
                 Box::new(|c| c.max_update_norm_ratio = 0.5),
             ),
             ("learning.kd_margin_m", Box::new(|c| c.kd_margin_m = -0.1)),
+            ("learning.kd_min_score", Box::new(|c| c.kd_min_score = 1.5)),
             (
                 "learning.kd_region_x_m",
                 Box::new(|c| c.kd_region_x_m = [80.0, 0.0]),

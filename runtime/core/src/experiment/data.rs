@@ -1,0 +1,157 @@
+//! The simulated frames the experiment works on, and the detectors run over them on all
+//! cores (one job per model × vehicle, pulled by worker threads).
+
+use anyhow::Context;
+use invs_geometry::{Box3d, Detection};
+use invs_perception::decode::{DecodeParams, Decoder};
+use invs_perception::{Detector, Network, NetworkConfig};
+use invs_sim::World;
+use invs_sim::truth::VehicleFrameMeta;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// One training frame (FL/KD phase): every intelligent vehicle's cloud and truth.
+#[derive(Debug, Clone)]
+pub struct TrainFrame {
+    pub frame: u32,
+    /// `clouds[k]`: vehicle k's scan, its own frame, x y z intensity.
+    pub clouds: Vec<Vec<[f32; 4]>>,
+    pub metas: Vec<VehicleFrameMeta>,
+}
+
+/// One test frame: truth, the vehicles' own boxes and every model's detections (clouds are
+/// dropped once detected).
+#[derive(Debug, Clone)]
+pub struct TestFrame {
+    pub frame: u32,
+    pub metas: Vec<VehicleFrameMeta>,
+    /// `ego[k]`: vehicle k's own body in its own frame (fused maps contain it; it is no truth).
+    pub ego: Vec<Box3d>,
+    /// Frame-wide HD rule over all vehicles' metadata.
+    pub dense: bool,
+    /// `dets[model][k]`: detections of `model` on vehicle k's cloud, its own frame.
+    pub dets: Vec<Vec<Vec<Detection>>>,
+}
+
+/// Scans every intelligent vehicle of the current frame and reads its truth.
+pub fn scan_frame(world: &mut World) -> (Vec<Vec<[f32; 4]>>, Vec<VehicleFrameMeta>) {
+    let k_n = world.num_intelligent();
+    let clouds: Vec<Vec<[f32; 4]>> = (0..k_n)
+        .map(|k| {
+            let mut c = Vec::with_capacity(world.max_points_per_scan());
+            world.scan_into(k, &mut c);
+            c
+        })
+        .collect();
+    let metas = (0..k_n).map(|k| world.vehicle_meta(k)).collect();
+    (clouds, metas)
+}
+
+/// Each intelligent vehicle's body box in its own (true) frame.
+pub fn ego_boxes(world: &World, metas: &[VehicleFrameMeta]) -> Vec<Box3d> {
+    let truth = world.world_truth();
+    metas
+        .iter()
+        .map(|m| {
+            let vehicle_from_world = m.world_from_vehicle.inverse();
+            truth
+                .objects
+                .iter()
+                .find(|o| o.id == m.object_id)
+                .map(|o| vehicle_from_world.transform_box(&o.world_box))
+                // A vehicle is always on the map; a zero box overlaps nothing if it were not.
+                .unwrap_or(Box3d::new(glam::Vec3::ZERO, glam::Vec3::ZERO, 0.0))
+        })
+        .collect()
+}
+
+/// Finished jobs of one worker: (job index, detections).
+type Done = Vec<(usize, Vec<Detection>)>;
+
+/// `threads` sets of detectors, one per model, so several clouds are detected at once.
+pub struct DetectorPool {
+    workers: Vec<Vec<Detector>>,
+}
+
+impl std::fmt::Debug for DetectorPool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DetectorPool")
+            .field("threads", &self.workers.len())
+            .field("models", &self.workers.first().map_or(0, |w| w.len()))
+            .finish()
+    }
+}
+
+impl DetectorPool {
+    pub fn new(
+        models: &[&Network],
+        ncfg: &NetworkConfig,
+        decode: DecodeParams,
+        threads: usize,
+    ) -> Self {
+        let workers = (0..threads.max(1))
+            .map(|_| {
+                models
+                    .iter()
+                    .map(|net| Detector {
+                        net: (*net).clone(),
+                        network_config: ncfg.clone(),
+                        decoder: Decoder::new(decode),
+                    })
+                    .collect()
+            })
+            .collect();
+        Self { workers }
+    }
+
+    pub fn num_models(&self) -> usize {
+        self.workers.first().map_or(0, |w| w.len())
+    }
+
+    /// `out[model][k]`: every model on every cloud.
+    pub fn detect(&mut self, clouds: &[Vec<[f32; 4]>]) -> anyhow::Result<Vec<Vec<Vec<Detection>>>> {
+        let nm = self.num_models();
+        let nk = clouds.len();
+        let jobs = nm * nk;
+        let next = AtomicUsize::new(0);
+        let run = |dets: &mut Vec<Detector>| -> anyhow::Result<Done> {
+            let mut done = Vec::new();
+            loop {
+                let j = next.fetch_add(1, Ordering::Relaxed);
+                if j >= jobs {
+                    return Ok(done);
+                }
+                let (m, k) = (j / nk, j % nk);
+                let mut out = Vec::new();
+                dets[m]
+                    .detect(&clouds[k], &mut out)
+                    .with_context(|| format!("detecting on vehicle {k}'s cloud"))?;
+                done.push((j, out));
+            }
+        };
+        let parts: Vec<anyhow::Result<Done>> = if self.workers.len() == 1 || jobs <= 1 {
+            vec![run(&mut self.workers[0])]
+        } else {
+            std::thread::scope(|s| {
+                let handles: Vec<_> = self
+                    .workers
+                    .iter_mut()
+                    .map(|w| s.spawn(|| run(w)))
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| {
+                        h.join()
+                            .unwrap_or_else(|_| Err(anyhow::anyhow!("a detector thread panicked")))
+                    })
+                    .collect()
+            })
+        };
+        let mut out = vec![vec![Vec::new(); nk]; nm];
+        for part in parts {
+            for (j, d) in part? {
+                out[j / nk][j % nk] = d;
+            }
+        }
+        Ok(out)
+    }
+}

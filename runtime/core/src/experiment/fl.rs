@@ -1,0 +1,211 @@
+//! Federated fine-tuning (paper Alg. 2): every round each vehicle starts from the global model
+//! g, trains E local epochs on its own samples with the pretraining optimiser (AdamW, clip,
+//! augmentation, one-cycle schedule peaking at the round's learning rate; its AdamW moments
+//! persist across rounds), uploads w_k, and the edge's [`FlServer`] validates and aggregates.
+//! A poisoned client can be injected for the robustness figures.
+
+use anyhow::Context;
+use indicatif::ProgressBar;
+use invs_learning::perception::{global_from_params, load_global, update_from_params};
+use invs_learning::{
+    Aggregator, FlServer, LearningConfig, ModelUpdate, RoundStatus, ValidationConfig,
+};
+use invs_perception::config::TrainConfig;
+use invs_perception::dataset::Sample;
+use invs_perception::optim::OneCycle;
+use invs_perception::train::{Trainer, epoch_order};
+use invs_perception::{Network, NetworkConfig};
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// What a poisoned client uploads instead of its trained model.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Poison {
+    /// The global model with every 1000th value NaN.
+    Nan,
+    /// The global model scaled by this factor.
+    Scale(f32),
+}
+
+/// One FL run.
+#[derive(Debug, Clone)]
+pub struct FlSpec {
+    pub name: String,
+    /// `samples[k]`: vehicle k's training set.
+    pub samples: Arc<Vec<Vec<Sample>>>,
+    /// (vehicle, poison): that vehicle does not train and uploads the poison every round.
+    pub poison: Option<(usize, Poison)>,
+    pub aggregator: Aggregator,
+    pub validation: ValidationConfig,
+}
+
+/// What the fixed inputs of every run are.
+#[derive(Debug, Clone, Copy)]
+pub struct FlContext<'a> {
+    pub pretrained: &'a Network,
+    pub network_config: &'a NetworkConfig,
+    pub train: &'a TrainConfig,
+    pub learning: &'a LearningConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RoundSummary {
+    pub round: u32,
+    /// Peak learning rate of the round's local training.
+    pub lr: f32,
+    /// "aggregated" or why the previous model was kept.
+    pub status: String,
+    /// (vehicle 1-based, ‖w_k − g‖₂) of the averaged uploads.
+    pub accepted: Vec<(u32, f32)>,
+    /// (vehicle 1-based, reason) of the refused uploads.
+    pub rejected: Vec<(u32, String)>,
+    pub global_delta_norm: f32,
+    /// Mean training loss over the round's local steps of all vehicles.
+    pub mean_loss: f64,
+}
+
+#[derive(Debug, Clone)]
+pub struct FlOutcome {
+    pub name: String,
+    pub network: Network,
+    pub rounds: Vec<RoundSummary>,
+    pub samples_per_client: Vec<u64>,
+    pub train_s: f64,
+}
+
+/// Optimiser steps one client takes in the whole run.
+pub fn client_steps(spec: &FlSpec, k: usize, ctx: &FlContext<'_>) -> u64 {
+    if spec.poison.is_some_and(|(p, _)| p == k) {
+        return 0;
+    }
+    let batch = ctx.train.batch_size.max(1) as usize;
+    let per_epoch = spec.samples[k].len().div_ceil(batch) as u64;
+    per_epoch * ctx.learning.local_epochs as u64 * ctx.learning.rounds as u64
+}
+
+fn poison_params(p: Poison, params: &mut [f32]) {
+    match p {
+        Poison::Nan => params.iter_mut().step_by(1000).for_each(|v| *v = f32::NAN),
+        Poison::Scale(s) => params.iter_mut().for_each(|v| *v *= s),
+    }
+}
+
+pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::Result<FlOutcome> {
+    let t0 = Instant::now();
+    let lcfg = ctx.learning;
+    let mut tcfg = ctx.train.clone();
+    // Runs go in parallel with each other; one thread each.
+    tcfg.threads = 1;
+    let k_n = spec.samples.len();
+    let batch = tcfg.batch_size.max(1) as usize;
+    let epochs = lcfg.local_epochs.max(1);
+    let global0 = global_from_params(ctx.pretrained.params()).context("pretrained model")?;
+    let manifest = Arc::clone(&global0.manifest);
+    let mut server = FlServer::new(
+        global0,
+        spec.aggregator,
+        spec.validation,
+        lcfg.round_policy(),
+    );
+    let mut scratch = ctx.pretrained.clone();
+    let poisoned = |k: usize| spec.poison.is_some_and(|(p, _)| p == k);
+    let mut trainers: Vec<Option<Trainer>> = (0..k_n)
+        .map(|k| {
+            (!poisoned(k) && !spec.samples[k].is_empty()).then(|| {
+                let mut t = Trainer::new(ctx.network_config, &tcfg, 1);
+                t.load_weights_from(ctx.pretrained);
+                t
+            })
+        })
+        .collect();
+    let samples_per_client: Vec<u64> = (0..k_n).map(|k| spec.samples[k].len() as u64).collect();
+    let ids: Vec<u32> = (0..k_n as u32).collect();
+    let mut rounds = Vec::new();
+    for r in 0..lcfg.rounds {
+        server.open_round(&ids)?;
+        let lr = lcfg.lr_for_round(r);
+        load_global(server.global(), scratch.params_mut())?;
+        let (mut loss_sum, mut loss_n) = (0.0f64, 0u64);
+        for (k, trainer) in trainers.iter_mut().enumerate() {
+            pb.set_message(format!("round {}/{} vehicle {}", r + 1, lcfg.rounds, k + 1));
+            let update = if let Some((_, p)) = spec.poison.filter(|(v, _)| *v == k) {
+                let mut params = server.global().params.clone();
+                poison_params(p, &mut params);
+                let n = spec.samples[k].len().max(1) as u64;
+                ModelUpdate::from_flat(k as u32, r, n, Arc::clone(&manifest), params)?
+            } else if let Some(t) = trainer.as_mut() {
+                let samples = &spec.samples[k];
+                let n = samples.len();
+                t.load_weights_from(&scratch);
+                let steps = n.div_ceil(batch) as u64 * epochs as u64;
+                t.schedule = OneCycle {
+                    lr_max: lr,
+                    total_steps: steps.max(1),
+                    pct_start: tcfg.pct_start,
+                    div_factor: tcfg.div_factor,
+                    final_div_factor: tcfg.final_div_factor,
+                };
+                t.state.step = 0;
+                for e in 0..epochs {
+                    let epoch = r * epochs + e;
+                    // The epoch drives the augmentation draw; different per round and epoch.
+                    t.state.epoch = epoch;
+                    let order = epoch_order(n, tcfg.seed ^ ((k as u64 + 1) << 40), epoch);
+                    for chunk in order.chunks(batch) {
+                        let refs: Vec<&Sample> = chunk.iter().map(|&i| &samples[i]).collect();
+                        let sids: Vec<u64> = chunk
+                            .iter()
+                            .map(|&i| ((k as u64) << 32) | i as u64)
+                            .collect();
+                        let s = t.step(&refs, &sids).with_context(|| {
+                            format!("{}: vehicle {} round {r}", spec.name, k + 1)
+                        })?;
+                        loss_sum += s.loss.total as f64;
+                        loss_n += 1;
+                        pb.inc(1);
+                    }
+                }
+                update_from_params(k as u32, r, n as u64, &manifest, t.network().params())?
+            } else {
+                // No samples: this vehicle sits the round out (counted as missing).
+                continue;
+            };
+            // A refusal is recorded in the round's stats; it never reaches g.
+            let _ = server.submit(update);
+        }
+        let stats = server.close_round()?;
+        let status = match stats.status {
+            RoundStatus::Aggregated => "aggregated".to_string(),
+            RoundStatus::KeptPrevious(why) => format!("kept previous: {why}"),
+        };
+        tracing::info!(run = %spec.name, round = r, %status, delta = stats.global_delta_norm, "FL round");
+        rounds.push(RoundSummary {
+            round: r,
+            lr,
+            status,
+            accepted: stats.accepted.iter().map(|&(c, n)| (c + 1, n)).collect(),
+            rejected: stats
+                .rejected
+                .iter()
+                .map(|(c, why)| (c + 1, why.to_string()))
+                .collect(),
+            global_delta_norm: stats.global_delta_norm,
+            mean_loss: if loss_n == 0 {
+                0.0
+            } else {
+                loss_sum / loss_n as f64
+            },
+        });
+    }
+    let mut network = ctx.pretrained.clone();
+    load_global(server.global(), network.params_mut())?;
+    Ok(FlOutcome {
+        name: spec.name.clone(),
+        network,
+        rounds,
+        samples_per_client,
+        train_s: t0.elapsed().as_secs_f64(),
+    })
+}

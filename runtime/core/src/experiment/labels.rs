@@ -1,0 +1,201 @@
+//! Training labels of the FL phase (paper Alg. 3): perfect labels from a teacher that knows
+//! the truth, and EDFL labels from the three-stage global map of the pretrained detectors,
+//! brought back into each vehicle's frame; plus the student-set rule and how good the EDFL
+//! labels are against the perfect ones.
+
+use super::data::TrainFrame;
+use invs_fusion::{Assignment, FusedMap, Fuser, FusionConfig, Method};
+use invs_geometry::{Detection, bev_iou};
+use invs_learning::{
+    ClusterMember, LabelStats, LearningConfig, TruthView, edfl_labels, mark_students,
+    teacher_labels,
+};
+use invs_perception::dataset::{PointSource, Sample};
+use serde::{Deserialize, Serialize};
+
+/// Per-vehicle training sets of both label kinds.
+#[derive(Debug)]
+pub struct LabelSets {
+    /// `perfect[k]`: every training frame of vehicle k with the teacher's labels.
+    pub perfect: Vec<Vec<Sample>>,
+    /// `edfl[k]`: vehicle k's EDFL frames (all of them, or only those where it is a student).
+    pub edfl: Vec<Vec<Sample>>,
+    pub report: LabelReport,
+}
+
+/// What the labels look like (summed over vehicles and frames unless per vehicle).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LabelReport {
+    pub frames_per_vehicle: u32,
+    pub perfect_labels: u64,
+    pub edfl_labels: u64,
+    /// Global-map objects dropped for scoring below `kd_min_score`.
+    pub edfl_low_score_dropped: u64,
+    /// EDFL candidates outside the vehicle's region / with too few of its points.
+    pub edfl_outside_region: u64,
+    pub edfl_too_few_points: u64,
+    /// EDFL labels that match a perfect label (BEV IoU > 0.7) / share of all EDFL labels.
+    pub edfl_matching_perfect_07: u64,
+    pub edfl_label_precision_07: f64,
+    /// Perfect labels covered by an EDFL label (BEV IoU > 0.7) / share of all perfect labels.
+    pub edfl_label_recall_07: f64,
+    /// The same at BEV IoU > 0.5.
+    pub edfl_label_precision_05: f64,
+    pub edfl_label_recall_05: f64,
+    /// Frames in which vehicle k is a student (its map differs from the global map).
+    pub student_frames: Vec<u32>,
+    /// Frames vehicle k trains on in EDFL.
+    pub edfl_frames: Vec<u32>,
+}
+
+fn add(a: &mut LabelStats, b: LabelStats) {
+    a.candidates += b.candidates;
+    a.kept += b.kept;
+    a.outside_region += b.outside_region;
+    a.too_few_points += b.too_few_points;
+    a.invalid += b.invalid;
+}
+
+/// Greedy one-to-one matches of `a` against `b` at BEV IoU > `thr`.
+fn matches(a: &[Detection], b: &[Detection], thr: f32) -> u64 {
+    let mut used = vec![false; b.len()];
+    let mut n = 0;
+    for x in a {
+        let best = b
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| !used[*j])
+            .map(|(j, y)| (j, bev_iou(&x.bbox, &y.bbox)))
+            .max_by(|p, q| p.1.total_cmp(&q.1));
+        if let Some((j, iou)) = best
+            && iou > thr
+        {
+            used[j] = true;
+            n += 1;
+        }
+    }
+    n
+}
+
+/// Builds both label sets from the training frames and the pretrained detections
+/// (`dets[i][k]` for frame i, vehicle k). Consumes the clouds (they move into the samples).
+pub fn build(
+    frames: Vec<TrainFrame>,
+    dets: &[Vec<Vec<Detection>>],
+    lcfg: &LearningConfig,
+    fcfg: &FusionConfig,
+) -> anyhow::Result<LabelSets> {
+    let k_n = frames.first().map_or(0, |f| f.clouds.len());
+    let mut fuser = Fuser::new(fcfg)?;
+    let mut map = FusedMap::new();
+    let edfl_p = lcfg.edfl();
+    let teacher_p = lcfg.teacher();
+    let mut report = LabelReport {
+        frames_per_vehicle: frames.len() as u32,
+        student_frames: vec![0; k_n],
+        edfl_frames: vec![0; k_n],
+        ..Default::default()
+    };
+    let (mut edfl_stats, mut matched05, mut covered07, mut covered05) =
+        (LabelStats::default(), 0u64, 0u64, 0u64);
+    let mut perfect: Vec<Vec<Sample>> = (0..k_n).map(|_| Vec::new()).collect();
+    let mut edfl: Vec<Vec<Sample>> = (0..k_n).map(|_| Vec::new()).collect();
+    let mut members = Vec::new();
+    let mut global = Vec::new();
+    for (i, tf) in frames.into_iter().enumerate() {
+        let d = &dets[i];
+        // The edge's view: every vehicle's pretrained map with the pose it reports.
+        fuser.begin();
+        for (k, m) in tf.metas.iter().enumerate() {
+            fuser.add_vehicle(k as u32, &m.reported_world_from_vehicle, &d[k]);
+        }
+        fuser.finish(Method::ThreeStage, &mut map);
+        global.clear();
+        for o in map.objects() {
+            if o.detection.score >= lcfg.kd_min_score {
+                global.push(o.detection);
+            } else {
+                report.edfl_low_score_dropped += 1;
+            }
+        }
+        // Student rule: some local box far from the fused box of its cluster.
+        members.clear();
+        for (k, dk) in d.iter().enumerate().take(map.num_vehicles()) {
+            let pose = tf.metas[k].reported_world_from_vehicle;
+            for (n, a) in map.assignments(k).iter().enumerate() {
+                if let Assignment::Clustered { fused: Some(j), .. } = a {
+                    members.push(ClusterMember {
+                        vehicle: k as u32,
+                        local_box: pose.transform_box(&dk[n].bbox),
+                        fused_box: map.objects()[*j as usize].detection.bbox,
+                    });
+                }
+            }
+        }
+        let mut students = vec![false; k_n];
+        mark_students(&members, lcfg.student_l2_threshold, &mut students);
+
+        for (k, cloud) in tf.clouds.into_iter().enumerate() {
+            let meta = &tf.metas[k];
+            let mut teach = Vec::new();
+            teacher_labels(
+                meta.objects.iter().map(|o| TruthView {
+                    vehicle_box: o.vehicle_box,
+                    own_points: o.points,
+                    fleet_seen: !o.seen_by.is_empty(),
+                }),
+                &teacher_p,
+                &mut teach,
+            );
+            let mut kd = Vec::new();
+            add(
+                &mut edfl_stats,
+                edfl_labels(
+                    &global,
+                    &meta.reported_world_from_vehicle,
+                    &cloud,
+                    &edfl_p,
+                    &mut kd,
+                ),
+            );
+            report.perfect_labels += teach.len() as u64;
+            report.edfl_labels += kd.len() as u64;
+            report.edfl_matching_perfect_07 += matches(&kd, &teach, 0.7);
+            matched05 += matches(&kd, &teach, 0.5);
+            covered07 += matches(&teach, &kd, 0.7);
+            covered05 += matches(&teach, &kd, 0.5);
+            if students[k] {
+                report.student_frames[k] += 1;
+            }
+            let id = format!("vehicle_{k}/{:06}", tf.frame);
+            let use_edfl = students[k] || !lcfg.students_only;
+            if use_edfl {
+                report.edfl_frames[k] += 1;
+                edfl[k].push(Sample {
+                    id: id.clone(),
+                    frame: tf.frame,
+                    points: PointSource::Memory(cloud.clone()),
+                    boxes: kd.iter().map(|x| x.bbox).collect(),
+                });
+            }
+            perfect[k].push(Sample {
+                id,
+                frame: tf.frame,
+                points: PointSource::Memory(cloud),
+                boxes: teach.iter().map(|x| x.bbox).collect(),
+            });
+        }
+    }
+    report.edfl_outside_region = edfl_stats.outside_region as u64;
+    report.edfl_too_few_points = edfl_stats.too_few_points as u64;
+    let ratio = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+    report.edfl_label_precision_07 = ratio(report.edfl_matching_perfect_07, report.edfl_labels);
+    report.edfl_label_precision_05 = ratio(matched05, report.edfl_labels);
+    report.edfl_label_recall_07 = ratio(covered07, report.perfect_labels);
+    report.edfl_label_recall_05 = ratio(covered05, report.perfect_labels);
+    Ok(LabelSets {
+        perfect,
+        edfl,
+        report,
+    })
+}

@@ -1,0 +1,132 @@
+//! `invs-runtime experiment` on the smoke scenario, with the robustness figures: the output
+//! files exist and hold what the issue specifies, poisoned uploads never reach the global
+//! model, and the σ = 0 point of the pose-noise sweep reproduces the main fusion numbers.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn png_size(p: &Path) -> (u32, u32) {
+    let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(p).unwrap()));
+    let r = dec.read_info().unwrap();
+    (r.info().width, r.info().height)
+}
+
+#[test]
+fn smoke_experiment_writes_the_results_and_figures() {
+    let out = std::env::temp_dir().join(format!("invs_experiment_smoke_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let status = Command::new(env!("CARGO_BIN_EXE_invs-runtime"))
+        .current_dir(workspace_root())
+        .args([
+            "experiment",
+            "--config",
+            "config/smoke.toml",
+            "--robustness",
+            "--out",
+        ])
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success());
+
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let schemes = v["schemes"].as_object().unwrap();
+    let keys = [
+        "no_fusion",
+        "edfl",
+        "perfect_fl",
+        "mean_fusion",
+        "max_score_fusion",
+        "three_stage",
+        "perfect_fl_fusion",
+        "edfl_fusion",
+    ];
+    assert_eq!(schemes.len(), keys.len());
+    for k in keys {
+        let s = &schemes[k];
+        for veh in ["1", "2", "all"] {
+            for m in ["bev_r40", "3d_r40"] {
+                let x = s[veh][m]
+                    .as_f64()
+                    .unwrap_or_else(|| panic!("{k}/{veh}/{m}"));
+                assert!((0.0..=1.0).contains(&x), "{k}/{veh}/{m} = {x}");
+            }
+        }
+        assert!(s.get("3").is_none(), "the smoke scenario has 2 vehicles");
+        let bins = s["all"]["bins"].as_object().unwrap();
+        let names: Vec<&str> = bins.keys().map(|s| s.as_str()).collect();
+        for b in ["SR", "MR", "LR", "NO", "PO", "LO", "LD", "HD"] {
+            assert!(names.contains(&b), "{k}: bin {b} missing");
+        }
+        assert!(s["1"].get("bins").is_none());
+    }
+    // Own maps and fused maps see the same truth.
+    let gt = |k: &str| schemes[k]["all"]["num_gt"].as_u64().unwrap();
+    assert!(gt("no_fusion") > 0);
+    assert_eq!(gt("no_fusion"), gt("three_stage"));
+    assert_eq!(v["run"]["training_frames_per_vehicle"], 10);
+
+    // FL: every round of the clean runs aggregated both vehicles.
+    for run in ["perfect_fl", "edfl"] {
+        let rounds = v["fl"][run]["rounds"].as_array().unwrap();
+        assert_eq!(rounds.len(), 2);
+        for r in rounds {
+            assert_eq!(r["status"], "aggregated", "{run}: {r}");
+            assert_eq!(r["accepted"].as_array().unwrap().len(), 2);
+        }
+    }
+    // Robustness: NaN and ×100 are refused every round, the median run takes the upload in.
+    let rob = &v["robustness"];
+    let poison = rob["poison"].as_array().unwrap();
+    assert_eq!(poison.len(), 3);
+    for p in &poison[..2] {
+        assert_eq!(p["poisoned_rejected"], 2, "{p}");
+    }
+    assert!(poison[0]["reason"].as_str().unwrap().contains("NaN"));
+    assert_eq!(poison[2]["poisoned_rejected"], 0);
+    // σ = 0 of the sweep is the main experiment's fusion.
+    assert_eq!(rob["noise"]["sigmas"].as_array().unwrap().len(), 4);
+    for k in ["mean_fusion", "max_score_fusion", "three_stage"] {
+        let at0 = &rob["noise"]["methods"][k][0];
+        assert_eq!(at0["bev_r40"], schemes[k]["all"]["bev_r40"], "{k}");
+        assert_eq!(at0["3d_r40"], schemes[k]["all"]["3d_r40"], "{k}");
+    }
+
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    for needle in [
+        "## AP_BEV @ IoU 0.7 (R40), per vehicle",
+        "## The paper's claims, checked",
+        "Three-stage fusion beats mean and max-score",
+        "EDFL and perfect FL beat no FL",
+        "FL-based fusion beats every other scheme",
+        "EDFL fusion comes close to perfect-FL fusion",
+        "## Robustness",
+    ] {
+        assert!(md.contains(needle), "results.md lacks {needle:?}");
+    }
+    assert_eq!(png_size(&out.join("ap_by_vehicle.png")), (1500, 980));
+    assert_eq!(png_size(&out.join("bins_radar.png")), (1440, 900));
+    assert_eq!(png_size(&out.join("pose_noise.png")), (1400, 640));
+
+    // --replot redraws from the JSON alone.
+    std::fs::remove_file(out.join("results.md")).unwrap();
+    let status = Command::new(env!("CARGO_BIN_EXE_invs-runtime"))
+        .current_dir(workspace_root())
+        .args(["experiment", "--replot", "--out"])
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    assert_eq!(
+        std::fs::read_to_string(out.join("results.md"))
+            .unwrap()
+            .len(),
+        md.len()
+    );
+    std::fs::remove_dir_all(&out).unwrap();
+}
