@@ -26,15 +26,19 @@ fn lidar(c: &mut Criterion) {
         let k_n = w.num_intelligent();
         let mut buf = vec![[0.0f32; 4]; w.max_points_per_scan()];
         g.throughput(Throughput::Elements((w.max_points_per_scan() * k_n) as u64));
-        g.bench_with_input(BenchmarkId::new("crossroad_all_clouds", frame), &frame, |b, _| {
-            b.iter(|| {
-                let mut n = 0;
-                for k in 0..k_n {
-                    n += w.scan(k, |i, p| buf[i] = p);
-                }
-                black_box(n)
-            })
-        });
+        g.bench_with_input(
+            BenchmarkId::new("crossroad_all_clouds", frame),
+            &frame,
+            |b, _| {
+                b.iter(|| {
+                    let mut n = 0;
+                    for k in 0..k_n {
+                        n += w.scan(k, |i, p| buf[i] = p);
+                    }
+                    black_box(n)
+                })
+            },
+        );
     }
     let mut w = crossroad_at(300);
     let mut buf = vec![[0.0f32; 4]; w.max_points_per_scan()];
