@@ -12,7 +12,10 @@ use crate::stats::{Histograms, Stage, StatsThread};
 use crate::transport::{self, Domain, TransportError};
 use iceoryx2::prelude::*;
 use invs_geometry::{Box3d, Detection};
-use invs_msgs::{LAYOUT_HASH, MAX_VEHICLES, TruthObject};
+use invs_msgs::{
+    FL_DONE, FL_ROUND_CLOSED, FlStatus, LAYOUT_HASH, MAX_VEHICLES, PHASE_FL_PAUSE, PHASE_TEST,
+    TruthObject,
+};
 use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::Arc;
@@ -74,6 +77,7 @@ pub struct RunCounters {
 /// One frame's evaluation material (world frame).
 #[derive(Debug, Default)]
 struct EvalFrame {
+    scenario_frame: u32,
     truth: Vec<TruthObject>,
     map: Vec<Detection>,
     lists: Vec<Vec<Detection>>,
@@ -107,11 +111,16 @@ impl EvalData {
     /// each vehicle's own map (truth: objects in its region seen by any intelligent vehicle).
     /// Frames without a map or a list count with no detections.
     pub fn live_ap(&self) -> LiveAp {
+        self.live_ap_where(|_| true)
+    }
+
+    /// [`EvalData::live_ap`] over the frames whose scenario frame satisfies `keep`.
+    pub fn live_ap_where(&self, keep: impl Fn(u32) -> bool) -> LiveAp {
         use invs_eval::ap::{EvalFrame as EF, IouKind, average_precision};
         let frames: Vec<&EvalFrame> = self
             .frames
             .values()
-            .filter(|f| !f.truth.is_empty())
+            .filter(|f| !f.truth.is_empty() && keep(f.scenario_frame))
             .collect();
         let gt_of = |f: &EvalFrame, mask: u32| -> Vec<Box3d> {
             f.truth
@@ -159,6 +168,19 @@ impl EvalData {
     }
 }
 
+/// What the monitor saw of the learning phases.
+#[derive(Debug, Default, Clone)]
+pub struct FlObserved {
+    /// Every closed round, in order.
+    pub rounds: Vec<FlStatus>,
+    pub done: Option<FlStatus>,
+    /// When the world paused its clock / resumed it (CLOCK_MONOTONIC ns).
+    pub paused_ns: Option<u64>,
+    pub resumed_ns: Option<u64>,
+    /// Object lists per (test phase?, model version).
+    pub lists_by_version: BTreeMap<(bool, u32), u64>,
+}
+
 /// Everything the monitor saw.
 #[derive(Debug)]
 pub struct MonitorResult {
@@ -166,6 +188,7 @@ pub struct MonitorResult {
     pub counters: RunCounters,
     pub recoveries: Vec<Recovery>,
     pub eval: EvalData,
+    pub fl: FlObserved,
 }
 
 #[derive(Debug, Clone)]
@@ -176,6 +199,8 @@ pub struct MonitorOptions {
     /// Keep truth, maps and lists for the live AP.
     pub evaluate: bool,
     pub stats_ring: usize,
+    /// Scenario frames from here on are the test phase (`[learning] train_frames_end`).
+    pub train_frames_end: u32,
 }
 
 /// Starts the monitor thread; it runs until `live.stop` is set. Returns once its services are
@@ -221,15 +246,17 @@ fn monitor_thread(
         let tick = transport::tick_inlet(&node)?;
         let truth = transport::truth_inlet(&node)?;
         let map = transport::map_inlet(&node)?;
+        let phase = transport::phase_inlet(&node)?;
+        let fl = transport::fl_status_inlet(&node)?;
         let mut clouds = Vec::new();
         let mut lists = Vec::new();
         for v in 0..k as u32 {
             clouds.push(transport::points_inlet(&node, v)?);
             lists.push(transport::objects_inlet(&node, v)?);
         }
-        Ok((node, tick, truth, map, clouds, lists))
+        Ok((node, tick, truth, map, clouds, lists, phase, fl))
     };
-    let (_node, tick, truth, map, clouds, lists) = match open() {
+    let (_node, tick, truth, map, clouds, lists, phase, fl_status) = match open() {
         Ok(x) => x,
         Err(e) => {
             let _ = ready.send(Err(e.to_string()));
@@ -241,10 +268,16 @@ fn monitor_thread(
         .create::<transport::S>()
         .map_err(|e| anyhow::anyhow!("cannot create the monitor WaitSet: {e:?}"))?;
     let mut guards = Vec::new();
-    for l in [&tick.listener, &truth.listener, &map.listener]
-        .into_iter()
-        .chain(clouds.iter().map(|c| &c.listener))
-        .chain(lists.iter().map(|c| &c.listener))
+    for l in [
+        &tick.listener,
+        &truth.listener,
+        &map.listener,
+        &phase.listener,
+        &fl_status.listener,
+    ]
+    .into_iter()
+    .chain(clouds.iter().map(|c| &c.listener))
+    .chain(lists.iter().map(|c| &c.listener))
     {
         guards.push(
             ws.attach_notification(l)
@@ -263,6 +296,7 @@ fn monitor_thread(
         k,
         ..Default::default()
     };
+    let mut fl = FlObserved::default();
     let mut pending: VecDeque<Pending> = VecDeque::with_capacity(64);
     let mut last_tick: Option<(u64, u64)> = None;
     let clock = opts.clock;
@@ -275,6 +309,37 @@ fn monitor_thread(
         )
         .map_err(|e| anyhow::anyhow!("monitor WaitSet failed: {e:?}"))?;
         let now = mono_now_ns();
+
+        // Before the ticks: the first tick after a pause must not count as period jitter.
+        phase.drain_events();
+        while let Ok(Some(s)) = phase.subscriber.receive() {
+            let p = s.payload();
+            if !accept(p.layout_hash, p.run_id) {
+                continue;
+            }
+            match p.phase {
+                PHASE_FL_PAUSE => fl.paused_ns = Some(p.send_ns),
+                PHASE_TEST => fl.resumed_ns = Some(p.send_ns),
+                _ => {}
+            }
+            last_tick = None;
+        }
+        fl_status.drain_events();
+        while let Ok(Some(s)) = fl_status.subscriber.receive() {
+            let m = *s.payload();
+            if !accept(m.layout_hash, m.run_id) {
+                continue;
+            }
+            match m.state {
+                FL_ROUND_CLOSED => {
+                    // A restarted edge runs the phase anew: its rounds replace the old ones.
+                    fl.rounds.retain(|r| r.round < m.round);
+                    fl.rounds.push(m);
+                }
+                FL_DONE => fl.done = Some(m),
+                _ => {}
+            }
+        }
 
         tick.drain_events();
         while let Ok(Some(s)) = tick.subscriber.receive() {
@@ -308,7 +373,9 @@ fn monitor_thread(
                 continue;
             }
             let n = (s.payload().count as usize).min(s.payload().objects.len());
-            eval.frames.entry(h.frame).or_default().truth = s.payload().objects[..n].to_vec();
+            let f = eval.frames.entry(h.frame).or_default();
+            f.truth = s.payload().objects[..n].to_vec();
+            f.scenario_frame = h.scenario_frame;
         }
 
         for (v, cl) in clouds.iter().enumerate() {
@@ -331,6 +398,9 @@ fn monitor_thread(
                 }
                 c.lists_received[v] += 1;
                 c.vehicle_skipped_clouds += h.skipped_stale as u64;
+                *fl.lists_by_version
+                    .entry((h.scenario_frame >= opts.train_frames_end, h.model_version))
+                    .or_default() += 1;
                 rec.record(
                     Stage::CloudTransit,
                     h.frame,
@@ -433,7 +503,9 @@ fn monitor_thread(
             }
             if opts.evaluate {
                 let n = (s.payload().count as usize).min(s.payload().objects.len());
-                eval.frames.entry(h.frame).or_default().map = s.payload().objects[..n]
+                let f = eval.frames.entry(h.frame).or_default();
+                f.scenario_frame = h.scenario_frame;
+                f.map = s.payload().objects[..n]
                     .iter()
                     .map(detection_from_map)
                     .collect();
@@ -484,5 +556,6 @@ fn monitor_thread(
         counters: c,
         recoveries,
         eval,
+        fl,
     })
 }

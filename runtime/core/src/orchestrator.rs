@@ -6,7 +6,7 @@
 use crate::clock::{FrameClock, mono_now_ns};
 use crate::config::Config;
 use crate::monitor::{self, Liveness, MonitorOptions};
-use crate::report::Report;
+use crate::report::{LearningReport, PhaseAp, Report};
 use crate::stats::Histograms;
 use crate::supervisor::{LaunchSpec, NodeKind, Supervisor};
 use crate::transport::Domain;
@@ -37,6 +37,9 @@ pub struct Args {
     /// Fault injection (tests): vehicle K sends malformed lists. Repeatable.
     #[arg(long, hide = true, value_name = "K")]
     pub inject_malformed: Vec<u32>,
+    /// Fault injection (tests): vehicle K uploads its trained model with NaN values. Repeatable.
+    #[arg(long, hide = true, value_name = "K")]
+    pub inject_nan_upload: Vec<u32>,
     /// Repeat the scenario until --duration ends (soak).
     #[arg(long, hide = true)]
     pub repeat: bool,
@@ -146,6 +149,19 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         .prefix
         .clone()
         .unwrap_or_else(|| cfg.runtime.prefix.clone());
+    if cfg.learning.enabled {
+        anyhow::ensure!(
+            cfg.runtime.detector == crate::runtime_config::VehicleDetector::Learned,
+            "[learning] enabled needs `[runtime] detector = \"learned\"`: there is nothing to \
+             train with detector = \"none\""
+        );
+        anyhow::ensure!(
+            cfg.learning.train_frames_end < cfg.scenario.frames,
+            "[learning] train_frames_end = {} leaves no test frames: the scenario has {} frames",
+            cfg.learning.train_frames_end,
+            cfg.scenario.frames
+        );
+    }
     let domain = Domain::new(&prefix)?;
     domain.refuse_if_running(|_| true)?;
     let reclaimed = domain.reclaim_stale()?;
@@ -176,6 +192,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             run_id,
             evaluate: !args.no_eval,
             stats_ring: cfg.runtime.stats_ring,
+            train_frames_end: cfg.learning.train_frames_end,
         },
         live.clone(),
         Some((Duration::from_secs(5), live_tx)),
@@ -190,6 +207,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             log_dir: log_dir.clone(),
             repeat_world: args.repeat,
             malformed: args.inject_malformed.clone(),
+            nan_upload: args.inject_nan_upload.clone(),
         },
         &cfg.runtime,
         live.clone(),
@@ -237,6 +255,13 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         nodes: sup.records(),
         recoveries: mon.recoveries.clone(),
         stale_nodes_reclaimed: reclaimed,
+        ap_by_phase: (!args.no_eval
+            && (cfg.learning.enabled || cfg.learning.train_frames_end < cfg.scenario.frames))
+            .then(|| PhaseAp::from_eval(&mon.eval, cfg.learning.train_frames_end)),
+        learning: cfg
+            .learning
+            .enabled
+            .then(|| LearningReport::from_observed(&cfg.learning, &mon.fl)),
     };
     std::fs::write(
         out_dir.join("report.json"),

@@ -1,7 +1,8 @@
 //! The run report: printed at the end of every run (also after Ctrl-C) and written as
 //! `report.json` (`deadline_misses`, `frames`, per stage `{"p50_us", "p99_us", "max_us", …}`).
 
-use crate::monitor::{LiveAp, Recovery, RunCounters};
+use crate::monitor::{EvalData, FlObserved, LiveAp, Recovery, RunCounters};
+use crate::nodes::fl_edge::reject_name;
 use crate::stats::{Histograms, Stage, StageSummary};
 use crate::supervisor::NodeRecord;
 use serde::Serialize;
@@ -32,6 +33,150 @@ pub struct Report {
     pub nodes: Vec<NodeRecord>,
     pub recoveries: Vec<Recovery>,
     pub stale_nodes_reclaimed: usize,
+    /// AP of the frames before `[learning] train_frames_end` and of those from it on (with
+    /// learning enabled: the model before FL and the model after FL).
+    pub ap_by_phase: Option<PhaseAp>,
+    /// The live FL/KD phases (`[learning] enabled`).
+    pub learning: Option<LearningReport>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PhaseAp {
+    pub train_frames_end: u32,
+    /// Scenario frames 0 … train_frames_end−1.
+    pub train_phase: LiveAp,
+    /// Scenario frames train_frames_end … (the test phase).
+    pub test_phase: LiveAp,
+}
+
+impl PhaseAp {
+    pub fn from_eval(eval: &EvalData, train_frames_end: u32) -> Self {
+        Self {
+            train_frames_end,
+            train_phase: eval.live_ap_where(|f| f < train_frames_end),
+            test_phase: eval.live_ap_where(|f| f >= train_frames_end),
+        }
+    }
+}
+
+/// One federated round as the edge reported it.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct RoundReport {
+    pub round: u32,
+    /// "aggregated" (new g) or "kept_previous".
+    pub status: String,
+    pub round_ms: f64,
+    /// Vehicles whose upload was averaged, with ‖w_k − g‖₂ and n_k.
+    pub accepted: Vec<AcceptedUpload>,
+    /// Vehicles whose upload was refused, with the reason.
+    pub rejected: Vec<(u32, String)>,
+    /// Vehicles that delivered no valid model (refused, declined, dead or late).
+    pub missing: Vec<u32>,
+    pub global_delta_norm: f32,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct AcceptedUpload {
+    pub vehicle: u32,
+    pub update_norm: f32,
+    pub samples: u32,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LearningReport {
+    pub kd_mode: String,
+    pub rounds_configured: u32,
+    pub local_epochs: u32,
+    pub train_every_nth_frame: u32,
+    pub train_frames_end: u32,
+    /// The world's frame clock paused → resumed (s): the whole FL phase as the world saw it.
+    pub fl_phase_s: Option<f64>,
+    /// The FL phase at the edge, first broadcast → final broadcast (s).
+    pub edge_fl_s: Option<f64>,
+    /// Version of g after the last round (rounds closed); None when FL never finished.
+    pub final_model_version: Option<u32>,
+    pub rounds: Vec<RoundReport>,
+    pub uploads_accepted: u64,
+    pub uploads_rejected: u64,
+    pub rejected_by_reason: BTreeMap<String, u64>,
+    /// Object lists per model version: `train_phase` / `test_phase` → version → lists.
+    pub lists_by_model_version: BTreeMap<&'static str, BTreeMap<u32, u64>>,
+}
+
+impl LearningReport {
+    pub fn from_observed(cfg: &invs_learning::LearningConfig, fl: &FlObserved) -> Self {
+        let mut rejected_by_reason = BTreeMap::new();
+        let (mut acc, mut rej) = (0u64, 0u64);
+        let rounds = fl
+            .rounds
+            .iter()
+            .map(|m| {
+                let bits = |mask: u32| -> Vec<u32> {
+                    (0..invs_msgs::MAX_VEHICLES as u32)
+                        .filter(|v| mask & (1 << v) != 0)
+                        .collect()
+                };
+                let accepted: Vec<AcceptedUpload> = bits(m.accepted_mask)
+                    .into_iter()
+                    .map(|v| AcceptedUpload {
+                        vehicle: v,
+                        update_norm: m.update_norm[v as usize],
+                        samples: m.samples[v as usize],
+                    })
+                    .collect();
+                let rejected: Vec<(u32, String)> = bits(m.rejected_mask)
+                    .into_iter()
+                    .map(|v| (v, reject_name(m.reject_code[v as usize]).to_string()))
+                    .collect();
+                acc += accepted.len() as u64;
+                rej += rejected.len() as u64;
+                for (_, why) in &rejected {
+                    *rejected_by_reason.entry(why.clone()).or_insert(0) += 1;
+                }
+                RoundReport {
+                    round: m.round,
+                    status: if m.aggregated == 1 {
+                        "aggregated".into()
+                    } else {
+                        "kept_previous".into()
+                    },
+                    round_ms: m.round_ns as f64 / 1e6,
+                    accepted,
+                    rejected,
+                    missing: bits(m.missing_mask),
+                    global_delta_norm: m.global_delta_norm,
+                }
+            })
+            .collect();
+        let mut lists_by_model_version: BTreeMap<&'static str, BTreeMap<u32, u64>> =
+            BTreeMap::new();
+        for (&(test, v), &n) in &fl.lists_by_version {
+            let key = if test { "test_phase" } else { "train_phase" };
+            *lists_by_model_version
+                .entry(key)
+                .or_default()
+                .entry(v)
+                .or_default() += n;
+        }
+        Self {
+            kd_mode: format!("{:?}", cfg.kd_mode).to_lowercase(),
+            rounds_configured: cfg.rounds,
+            local_epochs: cfg.local_epochs,
+            train_every_nth_frame: cfg.train_every_nth_frame,
+            train_frames_end: cfg.train_frames_end,
+            fl_phase_s: match (fl.paused_ns, fl.resumed_ns) {
+                (Some(a), Some(b)) if b >= a => Some((b - a) as f64 / 1e9),
+                _ => None,
+            },
+            edge_fl_s: fl.done.map(|d| d.round_ns as f64 / 1e9),
+            final_model_version: fl.done.map(|d| d.model_version),
+            rounds,
+            uploads_accepted: acc,
+            uploads_rejected: rej,
+            rejected_by_reason,
+            lists_by_model_version,
+        }
+    }
 }
 
 impl Report {
@@ -116,6 +261,68 @@ impl Report {
                     f(v.r3d_r40),
                     v.num_gt,
                     v.num_det
+                );
+            }
+        }
+        let f = |v: Option<f64>| v.map(|x| format!("{:.2}", 100.0 * x)).unwrap_or("-".into());
+        if let Some(l) = &self.learning {
+            let _ = writeln!(
+                o,
+                "federated learning ({} labels, E = {}, every {}-th of frames 0-{}): {} of {} rounds, \
+                 final model version {}, FL phase {} s (world paused), uploads accepted {} rejected {}{}",
+                l.kd_mode,
+                l.local_epochs,
+                l.train_every_nth_frame,
+                l.train_frames_end.saturating_sub(1),
+                l.rounds.len(),
+                l.rounds_configured,
+                l.final_model_version
+                    .map(|v| v.to_string())
+                    .unwrap_or("- (not finished)".into()),
+                l.fl_phase_s
+                    .map(|s| format!("{s:.1}"))
+                    .unwrap_or("-".into()),
+                l.uploads_accepted,
+                l.uploads_rejected,
+                if l.rejected_by_reason.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({:?})", l.rejected_by_reason)
+                }
+            );
+            for r in &l.rounds {
+                let _ = writeln!(
+                    o,
+                    "  round {}: {} in {:.0} ms, accepted {:?}, rejected {:?}, missing {:?}, |Δg| {:.4}",
+                    r.round,
+                    r.status,
+                    r.round_ms,
+                    r.accepted.iter().map(|a| a.vehicle).collect::<Vec<_>>(),
+                    r.rejected,
+                    r.missing,
+                    r.global_delta_norm
+                );
+            }
+            for (phase, m) in &l.lists_by_model_version {
+                let _ = writeln!(o, "  {phase} object lists by model version: {m:?}");
+            }
+        }
+        if let Some(p) = &self.ap_by_phase {
+            for (name, ap) in [
+                ("frames before FL (train phase)", &p.train_phase),
+                ("frames after FL (test phase)", &p.test_phase),
+            ] {
+                let _ = writeln!(
+                    o,
+                    "AP@0.7 (R40, %) {name}, {} frames: global map BEV {} 3D {}; own maps BEV {}",
+                    ap.frames,
+                    f(ap.global_map.bev_r40),
+                    f(ap.global_map.r3d_r40),
+                    ap.vehicles
+                        .iter()
+                        .map(|v| f(v.bev_r40))
+                        .collect::<Vec<_>>()
+                        .join(" ")
                 );
             }
         }

@@ -41,6 +41,8 @@ pub struct LaunchSpec {
     pub repeat_world: bool,
     /// Vehicles that run with the malformed-list fault (tests).
     pub malformed: Vec<u32>,
+    /// Vehicles that upload NaN models (tests).
+    pub nan_upload: Vec<u32>,
 }
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -129,6 +131,9 @@ impl Supervisor {
                 a.push(k.to_string().into());
                 if self.spec.malformed.contains(&k) {
                     a.push("--inject-malformed".into());
+                }
+                if self.spec.nan_upload.contains(&k) {
+                    a.push("--inject-nan-upload".into());
                 }
             }
             NodeKind::Edge => a.push("edge".into()),

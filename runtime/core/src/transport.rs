@@ -12,8 +12,9 @@ use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use invs_msgs::{
-    FrameHeader, FrameTick, GlobalMap, LAYOUT_ATTRIBUTE, LAYOUT_HASH, MapHeader, ObjectList, Point,
-    TruthList, layout_attribute_value, names,
+    FlStatus, FrameHeader, FrameTick, GlobalMap, LAYOUT_ATTRIBUTE, LAYOUT_HASH, MAX_VEHICLES,
+    MapHeader, ModelHeader, ObjectList, PhaseMsg, Point, TeacherList, TruthList, UploadAck,
+    UploadHeader, layout_attribute_value, names,
 };
 
 pub type S = ipc::Service;
@@ -252,8 +253,17 @@ pub fn my_layout_hash() -> u64 {
     layout_override().unwrap_or(LAYOUT_HASH)
 }
 
+/// Subscribers of the global-model broadcast: every vehicle, a restarted one before its dead
+/// predecessor is reclaimed, and outside clients.
+pub const MODEL_MAX_SUBSCRIBERS: usize = MAX_VEHICLES + 3;
+/// Clients of the upload service (one per vehicle, plus restarts).
+pub const UPLOAD_MAX_CLIENTS: usize = MAX_VEHICLES + 3;
+
 macro_rules! open_pubsub {
-    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr) => {{
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr) => {
+        open_pubsub!($node, $name, $payload, $header, $history, MAX_SUBSCRIBERS)
+    };
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr) => {{
         let name: &str = $name;
         let sn = service_name(name)?;
         $node
@@ -261,7 +271,7 @@ macro_rules! open_pubsub {
             .publish_subscribe::<$payload>()
             .user_header::<$header>()
             .max_publishers(MAX_PUBLISHERS)
-            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_subscribers($subs)
             .max_nodes(MAX_NODES)
             .history_size($history)
             .subscriber_max_buffer_size(2)
@@ -277,7 +287,7 @@ fn open_event(node: &Node<S>, name: &str) -> Result<EventFactory<S>, TransportEr
     node.service_builder(&sn)
         .event()
         .max_notifiers(MAX_PUBLISHERS + 1)
-        .max_listeners(MAX_SUBSCRIBERS)
+        .max_listeners(MODEL_MAX_SUBSCRIBERS)
         .max_nodes(MAX_NODES)
         .open_or_create()
         .map_err(|e| TransportError::Service {
@@ -322,6 +332,13 @@ impl<P: ?Sized + core::fmt::Debug + IceoryxSend, H: core::fmt::Debug + ZeroCopyS
     pub fn notify(&self) -> bool {
         self.notifier.notify().is_ok()
     }
+
+    /// Connects subscribers that joined since the last send and hands them the history (iceoryx2
+    /// does this only on send or here), so a restarted node gets the latest sample at once.
+    pub fn offer_history(&self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let _ = self.publisher.update_connections();
+    }
 }
 
 impl<P: ?Sized + core::fmt::Debug + IceoryxSend, H: core::fmt::Debug + ZeroCopySend> Inlet<P, H> {
@@ -332,9 +349,20 @@ impl<P: ?Sized + core::fmt::Debug + IceoryxSend, H: core::fmt::Debug + ZeroCopyS
 }
 
 macro_rules! outlet {
-    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, |$pb:ident| $cfg:expr) => {{
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, |$pb:ident| $cfg:expr) => {
+        outlet!(
+            $node,
+            $name,
+            $payload,
+            $header,
+            $history,
+            MAX_SUBSCRIBERS,
+            |$pb| $cfg
+        )
+    };
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr, |$pb:ident| $cfg:expr) => {{
         let name: String = $name;
-        let data = open_pubsub!($node, &name, $payload, $header, $history);
+        let data = open_pubsub!($node, &name, $payload, $header, $history, $subs);
         let event = open_event($node, &name)?;
         let $pb = data.publisher_builder();
         let publisher = $cfg.create().map_err(|e| port_err(&name, e))?;
@@ -353,9 +381,12 @@ macro_rules! outlet {
 }
 
 macro_rules! inlet {
-    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr) => {{
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr) => {
+        inlet!($node, $name, $payload, $header, $history, MAX_SUBSCRIBERS)
+    };
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr) => {{
         let name: String = $name;
-        let data = open_pubsub!($node, &name, $payload, $header, $history);
+        let data = open_pubsub!($node, &name, $payload, $header, $history, $subs);
         let event = open_event($node, &name)?;
         let subscriber = data
             .subscriber_builder()
@@ -386,6 +417,25 @@ pub type TickOutlet = Outlet<FrameTick, FrameHeader>;
 pub type TickInlet = Inlet<FrameTick, FrameHeader>;
 pub type TruthOutlet = Outlet<TruthList, FrameHeader>;
 pub type TruthInlet = Inlet<TruthList, FrameHeader>;
+pub type TeacherOutlet = Outlet<TeacherList, FrameHeader>;
+pub type TeacherInlet = Inlet<TeacherList, FrameHeader>;
+pub type PhaseOutlet = Outlet<PhaseMsg, FrameHeader>;
+pub type PhaseInlet = Inlet<PhaseMsg, FrameHeader>;
+pub type FlStatusOutlet = Outlet<FlStatus, FrameHeader>;
+pub type FlStatusInlet = Inlet<FlStatus, FrameHeader>;
+pub type ModelOutlet = Outlet<[u8], ModelHeader>;
+pub type ModelInlet = Inlet<[u8], ModelHeader>;
+pub type UploadFactory = iceoryx2::service::port_factory::request_response::PortFactory<
+    S,
+    [u8],
+    UploadHeader,
+    UploadAck,
+    (),
+>;
+pub type UploadClient = iceoryx2::port::client::Client<S, [u8], UploadHeader, UploadAck, ()>;
+pub type UploadServer = iceoryx2::port::server::Server<S, [u8], UploadHeader, UploadAck, ()>;
+pub type UploadPending =
+    iceoryx2::pending_response::PendingResponse<S, [u8], UploadHeader, UploadAck, ()>;
 
 /// Vehicle k's cloud publisher, sized for `max_points` points per scan.
 pub fn points_outlet(
@@ -488,6 +538,133 @@ pub fn truth_inlet(node: &Node<S>) -> Result<TruthInlet, TransportError> {
     ))
 }
 
+/// The world's per-vehicle teacher truth (perfect-FL labels; training frames only).
+pub fn teacher_outlet(node: &Node<S>, k: u32) -> Result<TeacherOutlet, TransportError> {
+    Ok(outlet!(
+        node,
+        names::teacher(k),
+        TeacherList,
+        FrameHeader,
+        0,
+        |b| b.max_loaned_samples(1)
+    ))
+}
+
+pub fn teacher_inlet(node: &Node<S>, k: u32) -> Result<TeacherInlet, TransportError> {
+    Ok(inlet!(node, names::teacher(k), TeacherList, FrameHeader, 0))
+}
+
+pub fn phase_outlet(node: &Node<S>) -> Result<PhaseOutlet, TransportError> {
+    Ok(outlet!(
+        node,
+        names::PHASE.to_string(),
+        PhaseMsg,
+        FrameHeader,
+        1,
+        |b| b.max_loaned_samples(1)
+    ))
+}
+
+pub fn phase_inlet(node: &Node<S>) -> Result<PhaseInlet, TransportError> {
+    Ok(inlet!(
+        node,
+        names::PHASE.to_string(),
+        PhaseMsg,
+        FrameHeader,
+        1
+    ))
+}
+
+pub fn fl_status_outlet(node: &Node<S>) -> Result<FlStatusOutlet, TransportError> {
+    Ok(outlet!(
+        node,
+        names::FL_STATUS.to_string(),
+        FlStatus,
+        FrameHeader,
+        1,
+        |b| b.max_loaned_samples(1)
+    ))
+}
+
+pub fn fl_status_inlet(node: &Node<S>) -> Result<FlStatusInlet, TransportError> {
+    Ok(inlet!(
+        node,
+        names::FL_STATUS.to_string(),
+        FlStatus,
+        FrameHeader,
+        1
+    ))
+}
+
+/// The edge's global-model broadcast, sized for `max_bytes` (the encoded model).
+pub fn model_outlet(node: &Node<S>, max_bytes: usize) -> Result<ModelOutlet, TransportError> {
+    Ok(outlet!(
+        node,
+        names::GLOBAL_MODEL.to_string(),
+        [u8],
+        ModelHeader,
+        1,
+        MODEL_MAX_SUBSCRIBERS,
+        |b| b
+            .initial_max_slice_len(max_bytes.max(1))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .max_loaned_samples(1)
+    ))
+}
+
+/// A vehicle's subscription to g; history 1, so a (re)started vehicle gets the latest g at once.
+pub fn model_inlet(node: &Node<S>) -> Result<ModelInlet, TransportError> {
+    Ok(inlet!(
+        node,
+        names::GLOBAL_MODEL.to_string(),
+        [u8],
+        ModelHeader,
+        1,
+        MODEL_MAX_SUBSCRIBERS
+    ))
+}
+
+fn upload_service(node: &Node<S>) -> Result<UploadFactory, TransportError> {
+    let name = names::UPLOAD;
+    let sn = service_name(name)?;
+    node.service_builder(&sn)
+        .request_response::<[u8], UploadAck>()
+        .request_user_header::<UploadHeader>()
+        .max_clients(UPLOAD_MAX_CLIENTS)
+        .max_servers(MAX_PUBLISHERS)
+        .max_nodes(MAX_NODES)
+        .max_active_requests_per_client(1)
+        .max_response_buffer_size(1)
+        .enable_fire_and_forget_requests(false)
+        .open_or_create_with_attributes(&layout_verifier(my_layout_hash()))
+        .map_err(|e| map_open_error(node, name, &sn, e))
+}
+
+/// The edge's end of the upload service.
+pub fn upload_server(node: &Node<S>) -> Result<(UploadFactory, UploadServer), TransportError> {
+    let svc = upload_service(node)?;
+    let server = svc
+        .server_builder()
+        .create()
+        .map_err(|e| port_err(names::UPLOAD, e))?;
+    Ok((svc, server))
+}
+
+/// A vehicle's end of the upload service, sized for `max_bytes` per upload.
+pub fn upload_client(
+    node: &Node<S>,
+    max_bytes: usize,
+) -> Result<(UploadFactory, UploadClient), TransportError> {
+    let svc = upload_service(node)?;
+    let client = svc
+        .client_builder()
+        .initial_max_slice_len(max_bytes.max(1))
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .create()
+        .map_err(|e| port_err(names::UPLOAD, e))?;
+    Ok((svc, client))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -549,6 +726,51 @@ mod tests {
             "{msg}"
         );
         assert!(msg.contains(&layout_attribute_value(LAYOUT_HASH)), "{msg}");
+    }
+
+    #[test]
+    fn model_broadcast_history_and_upload_round_trip() {
+        let d = Domain::new(&unique_prefix("fl")).unwrap();
+        let node = d.node("ut_fl", false).unwrap();
+        let out = model_outlet(&node, 4096).unwrap();
+        let bytes: Vec<u8> = (0..3000u32).map(|i| (i % 251) as u8).collect();
+        let mut s = out
+            .publisher
+            .loan_slice_uninit(bytes.len())
+            .unwrap()
+            .write_from_slice(&bytes);
+        s.user_header_mut().version = 3;
+        s.send().unwrap();
+        // A subscriber that comes later (a restarted vehicle) still gets the latest g.
+        let late = model_inlet(&node).unwrap();
+        assert!(late.subscriber.receive().unwrap().is_none());
+        out.offer_history();
+        let r = late
+            .subscriber
+            .receive()
+            .unwrap()
+            .expect("history delivers g");
+        assert_eq!(r.user_header().version, 3);
+        assert_eq!(r.payload(), &bytes[..]);
+
+        let (_s, server) = upload_server(&node).unwrap();
+        let (_c, client) = upload_client(&node, 2048).unwrap();
+        let mut req = client.loan_slice_uninit(2000).unwrap();
+        req.user_header_mut().vehicle_id = 1;
+        let pending = req.write_from_fn(|i| i as u8).send().unwrap();
+        let active = server.receive().unwrap().expect("request arrives");
+        assert_eq!(active.payload().len(), 2000);
+        assert_eq!(active.user_header().vehicle_id, 1);
+        active
+            .send_copy(UploadAck {
+                round: 0,
+                accepted: 1,
+                reject_code: 0,
+                update_norm: 0.5,
+            })
+            .unwrap();
+        let ack = pending.receive().unwrap().expect("ack arrives");
+        assert_eq!(ack.payload().accepted, 1);
     }
 
     #[test]

@@ -14,7 +14,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped by hand when a field changes meaning without changing the layout.
-pub const MSG_VERSION: u32 = 1;
+pub const MSG_VERSION: u32 = 2;
 /// Most intelligent vehicles a run may have (`supporting vehicle` masks are `u32`).
 pub const MAX_VEHICLES: usize = 16;
 /// Capacity of one vehicle's object list.
@@ -100,6 +100,10 @@ pub struct FrameHeader {
     pub count: u32,
     /// Stale inputs this sender skipped since its previous sample (load shedding).
     pub skipped_stale: u32,
+    /// Object lists: version of the detector weights that produced the list (0 = the
+    /// pretrained model, r = the global model g after r federated rounds); 0 elsewhere.
+    pub model_version: u32,
+    pub _reserved: u32,
 }
 
 impl FrameHeader {
@@ -249,6 +253,171 @@ pub struct TruthList {
     pub objects: [TruthObject; TRUTH_CAPACITY],
 }
 
+/// One object of the perfect-FL teacher's list for vehicle k: its truth box in k's frame and
+/// how well k sees it. Layout: 40 bytes, align 4.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("invs::TeacherObject")]
+pub struct TeacherObject {
+    pub center_m: [f32; 3],
+    pub size_m: [f32; 3],
+    pub yaw_rad: f32,
+    /// Stable object id for the scenario.
+    pub id: u32,
+    /// Points of vehicle k's own cloud on the object.
+    pub own_points: u32,
+    /// 1 when some intelligent vehicle's cloud has ≥ 5 points on it, else 0.
+    pub fleet_seen: u32,
+}
+
+/// The teacher's truth for one vehicle and frame (perfect-FL labels): `objects[..count]` are
+/// valid. Sent only on training frames with `[learning] kd_mode = "perfect"`; read only by the
+/// vehicle's learning phase, never by its detector.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("invs::TeacherList")]
+pub struct TeacherList {
+    pub count: u32,
+    pub _reserved: u32,
+    pub objects: [TeacherObject; TRUTH_CAPACITY],
+}
+
+/// `PhaseMsg::phase`: frames 0 … train_frames_end−1 run, vehicles keep training samples.
+pub const PHASE_TRAIN: u32 = 0;
+/// `PhaseMsg::phase`: the world's frame clock is paused while the FL rounds run.
+pub const PHASE_FL_PAUSE: u32 = 1;
+/// `PhaseMsg::phase`: the test frames run with the new global model.
+pub const PHASE_TEST: u32 = 2;
+
+/// The world's learning phase (history 1: a late or restarted node sees the current phase).
+/// Layout: 40 bytes, align 8.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("invs::Phase")]
+pub struct PhaseMsg {
+    pub layout_hash: u64,
+    pub run_id: u64,
+    pub send_ns: u64,
+    /// Frame sequence number of the last frame published before this message.
+    pub last_frame: u64,
+    /// [`PHASE_TRAIN`], [`PHASE_FL_PAUSE`] or [`PHASE_TEST`].
+    pub phase: u32,
+    /// Scenario frame the world publishes next.
+    pub next_scenario_frame: u32,
+}
+
+/// `ModelHeader::purpose`: vehicles train E local epochs from this g and upload w_k for `round`.
+pub const MODEL_TRAIN_ROUND: u32 = 1;
+/// `ModelHeader::purpose`: the final global model after the last round; vehicles detect with it.
+pub const MODEL_FINAL: u32 = 2;
+
+/// User header of the global-model broadcast; the payload is the model in the `INVM` wire
+/// format of invs-learning (`services/learning/src/wire.rs`). Layout: 56 bytes, align 8.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("invs::ModelHeader")]
+pub struct ModelHeader {
+    pub layout_hash: u64,
+    pub run_id: u64,
+    pub send_ns: u64,
+    /// Identifies one FL phase of the edge (its start time, ns); a restarted edge starts anew.
+    pub fl_session: u64,
+    /// Version of g: rounds closed so far (0 = the pretrained model). For
+    /// [`MODEL_TRAIN_ROUND`] it is also the round vehicles train for.
+    pub version: u32,
+    /// [`MODEL_TRAIN_ROUND`] or [`MODEL_FINAL`].
+    pub purpose: u32,
+    /// Rounds configured.
+    pub rounds: u32,
+    /// Peak learning rate of this round's local training.
+    pub lr: f32,
+    /// Valid payload bytes.
+    pub num_bytes: u32,
+    pub _reserved: u32,
+}
+
+/// User header of an upload request (payload: w_k in the `INVM` wire format, or empty when
+/// the vehicle declines the round because it holds no samples). Layout: 48 bytes, align 8.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("invs::UploadHeader")]
+pub struct UploadHeader {
+    pub layout_hash: u64,
+    pub run_id: u64,
+    /// `ModelHeader::fl_session` of the round trained for.
+    pub fl_session: u64,
+    pub send_ns: u64,
+    pub vehicle_id: u32,
+    pub round: u32,
+    /// Local training samples n_k.
+    pub num_samples: u32,
+    /// 1: no upload (no samples); the edge counts the vehicle as answered and missing.
+    pub declined: u32,
+}
+
+/// `reject_code` values beyond `1 + RejectKind` index (invs-learning): the buffer did not
+/// decode as a model of the global model's layout.
+pub const REJECT_MALFORMED: u32 = 100;
+/// `reject_code`: the vehicle declined the round (no samples).
+pub const REJECT_DECLINED: u32 = 101;
+/// `reject_code`: the upload names another run, FL session or message layout.
+pub const REJECT_FOREIGN: u32 = 102;
+
+/// The edge's answer to an upload. Layout: 16 bytes, align 4.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("invs::UploadAck")]
+pub struct UploadAck {
+    pub round: u32,
+    /// 1: validated and kept for aggregation; 0: refused (see `reject_code`).
+    pub accepted: u32,
+    /// 0, `1 + RejectKind` index, or [`REJECT_MALFORMED`] / [`REJECT_DECLINED`] / [`REJECT_FOREIGN`].
+    pub reject_code: u32,
+    /// ‖w_k − g‖₂ (0 when not computed).
+    pub update_norm: f32,
+}
+
+/// `FlStatus::state`: round `round` is open (g of version `round` broadcast).
+pub const FL_ROUND_OPEN: u32 = 1;
+/// `FlStatus::state`: round `round` closed; the per-vehicle fields describe it.
+pub const FL_ROUND_CLOSED: u32 = 2;
+/// `FlStatus::state`: every round ran and the final g is broadcast; the world resumes.
+pub const FL_DONE: u32 = 3;
+
+/// The edge's FL progress (history 1). Layout: 264 bytes, align 8.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("invs::FlStatus")]
+pub struct FlStatus {
+    pub layout_hash: u64,
+    pub run_id: u64,
+    pub send_ns: u64,
+    /// Round open → closed (ns); for [`FL_DONE`] the whole FL phase at the edge.
+    pub round_ns: u64,
+    /// [`FL_ROUND_OPEN`], [`FL_ROUND_CLOSED`] or [`FL_DONE`].
+    pub state: u32,
+    pub round: u32,
+    pub rounds: u32,
+    /// Version of g after this message (rounds closed so far).
+    pub model_version: u32,
+    /// Bit k: vehicle k was asked / uploaded a model that was averaged / was refused / never
+    /// delivered a valid model (refused ones included).
+    pub expected_mask: u32,
+    pub accepted_mask: u32,
+    pub rejected_mask: u32,
+    pub missing_mask: u32,
+    /// 1: the round produced a new g; 0: it kept the previous one (too few clients, …).
+    pub aggregated: u32,
+    /// ‖g_new − g_old‖₂.
+    pub global_delta_norm: f32,
+    /// Per vehicle: why its upload was refused (see [`UploadAck::reject_code`]); 0 = not refused.
+    pub reject_code: [u32; MAX_VEHICLES],
+    /// Per vehicle: ‖w_k − g‖₂ of its upload (0 when none was validated).
+    pub update_norm: [f32; MAX_VEHICLES],
+    /// Per vehicle: the sample count n_k of its upload.
+    pub samples: [u32; MAX_VEHICLES],
+}
+
 /// Service names (relative to the iceoryx2 prefix of the run). Each data service has an event
 /// service of the same name; publishers notify it after every send.
 pub mod names {
@@ -266,8 +435,20 @@ pub mod names {
     pub const TRUTH: &str = "invs/world/truth";
     /// [`GlobalMap`](super::GlobalMap) + [`MapHeader`](super::MapHeader).
     pub const GLOBAL_MAP: &str = "invs/edge/global_map";
-    /// Reserved for the federated global model broadcast (`[u8]`, history 1; issue 6).
+    /// `[u8]` (the `INVM` model format) + [`ModelHeader`](super::ModelHeader), history 1.
     pub const GLOBAL_MODEL: &str = "invs/edge/global_model";
+    /// Request-response: `[u8]` + [`UploadHeader`](super::UploadHeader) →
+    /// [`UploadAck`](super::UploadAck). Vehicles upload w_k, the edge answers.
+    pub const UPLOAD: &str = "invs/edge/fl_upload";
+    /// [`FlStatus`](super::FlStatus) + [`FrameHeader`](super::FrameHeader), history 1.
+    pub const FL_STATUS: &str = "invs/edge/fl_status";
+    /// [`PhaseMsg`](super::PhaseMsg) + [`FrameHeader`](super::FrameHeader), history 1.
+    pub const PHASE: &str = "invs/world/phase";
+    /// [`TeacherList`](super::TeacherList) + [`FrameHeader`](super::FrameHeader): perfect-FL
+    /// truth for vehicle k (training frames only).
+    pub fn teacher(k: u32) -> String {
+        format!("invs/world/vehicle_{k}/teacher")
+    }
 }
 
 /// CLOCK_MONOTONIC in nanoseconds (system-wide, comparable across processes).
@@ -330,7 +511,9 @@ const LAYOUT_WORDS: &[u64] = layout_words!(
         vehicle_id,
         scenario_frame,
         count,
-        skipped_stale
+        skipped_stale,
+        model_version,
+        _reserved
     },
     ObjectMsg {
         center_m,
@@ -397,6 +580,74 @@ const LAYOUT_WORDS: &[u64] = layout_words!(
         _reserved,
         objects
     },
+    TeacherObject {
+        center_m,
+        size_m,
+        yaw_rad,
+        id,
+        own_points,
+        fleet_seen
+    },
+    TeacherList {
+        count,
+        _reserved,
+        objects
+    },
+    PhaseMsg {
+        layout_hash,
+        run_id,
+        send_ns,
+        last_frame,
+        phase,
+        next_scenario_frame
+    },
+    ModelHeader {
+        layout_hash,
+        run_id,
+        send_ns,
+        fl_session,
+        version,
+        purpose,
+        rounds,
+        lr,
+        num_bytes,
+        _reserved
+    },
+    UploadHeader {
+        layout_hash,
+        run_id,
+        fl_session,
+        send_ns,
+        vehicle_id,
+        round,
+        num_samples,
+        declined
+    },
+    UploadAck {
+        round,
+        accepted,
+        reject_code,
+        update_norm
+    },
+    FlStatus {
+        layout_hash,
+        run_id,
+        send_ns,
+        round_ns,
+        state,
+        round,
+        rounds,
+        model_version,
+        expected_mask,
+        accepted_mask,
+        rejected_mask,
+        missing_mask,
+        aggregated,
+        global_delta_norm,
+        reject_code,
+        update_norm,
+        samples
+    },
 );
 
 const fn layout_hash() -> u64 {
@@ -429,8 +680,9 @@ mod tests {
         assert_eq!((size_of::<PoseMsg>(), align_of::<PoseMsg>()), (32, 8));
         assert_eq!(
             (size_of::<FrameHeader>(), align_of::<FrameHeader>()),
-            (104, 8)
+            (112, 8)
         );
+        assert_eq!(offset_of!(FrameHeader, model_version), 104);
         assert_eq!(offset_of!(FrameHeader, world_from_vehicle), 56);
         assert_eq!(offset_of!(FrameHeader, vehicle_id), 88);
         assert_eq!(offset_of!(FrameHeader, skipped_stale), 100);
@@ -443,6 +695,22 @@ mod tests {
         assert_eq!(size_of::<FrameTick>(), 16);
         assert_eq!(size_of::<TruthObject>(), 48);
         assert_eq!(size_of::<TruthList>(), 8 + 48 * TRUTH_CAPACITY);
+        assert_eq!(size_of::<TeacherObject>(), 40);
+        assert_eq!(size_of::<TeacherList>(), 8 + 40 * TRUTH_CAPACITY);
+        assert_eq!((size_of::<PhaseMsg>(), align_of::<PhaseMsg>()), (40, 8));
+        assert_eq!(offset_of!(PhaseMsg, next_scenario_frame), 36);
+        assert_eq!(
+            (size_of::<ModelHeader>(), align_of::<ModelHeader>()),
+            (56, 8)
+        );
+        assert_eq!(offset_of!(ModelHeader, num_bytes), 48);
+        assert_eq!(size_of::<UploadHeader>(), 48);
+        assert_eq!(offset_of!(UploadHeader, vehicle_id), 32);
+        assert_eq!(size_of::<UploadAck>(), 16);
+        assert_eq!((size_of::<FlStatus>(), align_of::<FlStatus>()), (264, 8));
+        assert_eq!(offset_of!(FlStatus, reject_code), 72);
+        assert_eq!(offset_of!(FlStatus, update_norm), 136);
+        assert_eq!(offset_of!(FlStatus, samples), 200);
     }
 
     #[test]
@@ -456,6 +724,12 @@ mod tests {
             assert_eq!(MapHeader::type_name(), "invs::MapHeader");
             assert_eq!(TruthList::type_name(), "invs::TruthList");
             assert_eq!(FrameTick::type_name(), "invs::FrameTick");
+            assert_eq!(TeacherList::type_name(), "invs::TeacherList");
+            assert_eq!(PhaseMsg::type_name(), "invs::Phase");
+            assert_eq!(ModelHeader::type_name(), "invs::ModelHeader");
+            assert_eq!(UploadHeader::type_name(), "invs::UploadHeader");
+            assert_eq!(UploadAck::type_name(), "invs::UploadAck");
+            assert_eq!(FlStatus::type_name(), "invs::FlStatus");
         }
     }
 

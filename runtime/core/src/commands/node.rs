@@ -40,6 +40,9 @@ pub enum Role {
         /// Fault injection (tests): send malformed lists.
         #[arg(long, hide = true)]
         inject_malformed: bool,
+        /// Fault injection (tests): upload the locally trained model with NaN values.
+        #[arg(long, hide = true)]
+        inject_nan_upload: bool,
     },
     /// The edge: fuses the object lists into the global map.
     Edge,
@@ -81,11 +84,13 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         Role::Vehicle {
             id,
             inject_malformed,
+            inject_nan_upload,
         } => nodes::vehicle::run(
             &ctx,
             id,
             nodes::vehicle::Faults {
                 malformed: inject_malformed,
+                nan_upload: inject_nan_upload,
             },
         )?,
         Role::Edge => {

@@ -61,6 +61,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             quiet: args.quiet,
             no_eval: true,
             inject_malformed: Vec::new(),
+            inject_nan_upload: Vec::new(),
             repeat: true,
         },
     )?;

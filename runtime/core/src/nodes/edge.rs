@@ -68,7 +68,7 @@ pub struct EdgeCore {
     open: Option<OpenFrame>,
     last_done: Option<u64>,
     /// 0 until the first tick or list (nodes started by hand adopt the world's run id).
-    run_id: u64,
+    pub run_id: u64,
     delta: EdgeCounters,
     pub total: EdgeCounters,
 }
@@ -306,6 +306,14 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
         .map(|v| transport::objects_inlet(&node, v))
         .collect::<Result<Vec<_>, TransportError>>()?;
     let map = transport::map_outlet(&node)?;
+    // Federated rounds run here while the world is paused (`[learning] enabled`).
+    let mut fl = if cfg.learning.enabled {
+        Some(super::fl_edge::FlEdge::open(cfg, &node)?)
+    } else {
+        None
+    };
+    let phase = transport::phase_inlet(&node)?;
+    let mut fl_done = false;
 
     let ws = WaitSetBuilder::new()
         .create::<transport::S>()
@@ -313,6 +321,9 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     let tick_guard = ws
         .attach_notification(&tick.listener)
         .map_err(|e| anyhow::anyhow!("cannot attach the tick listener: {e:?}"))?;
+    let _phase_guard = ws
+        .attach_notification(&phase.listener)
+        .map_err(|e| anyhow::anyhow!("cannot attach the phase listener: {e:?}"))?;
     // A vehicle silent for two periods shows up as a missed deadline (logged, not fatal).
     let silence = clock.period() * 2;
     let guards = lists
@@ -323,6 +334,7 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     tracing::info!(vehicles = k, "edge ready");
 
     let mut silent_mask = 0u32;
+    let mut history_offered_ns = 0u64;
     loop {
         let now = mono_now_ns();
         let timeout = match core.bound_ns() {
@@ -374,6 +386,41 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
             && let Some(out) = core.fuse(now)
         {
             publish(&map, &mut core, &out);
+        }
+
+        if let Some(f) = &fl
+            && now >= history_offered_ns + 100_000_000
+        {
+            history_offered_ns = now;
+            f.offer_history();
+        }
+        phase.drain_events();
+        let mut pause = false;
+        while let Ok(Some(s)) = phase.subscriber.receive() {
+            let p = s.payload();
+            let ours = p.layout_hash == my_layout_hash()
+                && (core.run_id == 0 || p.run_id == core.run_id || p.run_id == ctx.run_id);
+            // history 1: a restarted edge sees a pause still in progress and runs it anew.
+            pause = ours && p.phase == invs_msgs::PHASE_FL_PAUSE;
+            if pause && core.run_id == 0 {
+                core.run_id = p.run_id;
+            }
+        }
+        if pause
+            && !fl_done
+            && let Some(f) = fl.as_mut()
+        {
+            // The world's clock is paused: the last training frame is fused and published.
+            if core.ready(u64::MAX)
+                && let Some(out) = core.fuse(mono_now_ns())
+            {
+                publish(&map, &mut core, &out);
+            }
+            fl_done = true;
+            if f.run_phase(&node, &ctx.domain, core.run_id)? == super::fl_edge::PhaseEnd::Terminated
+            {
+                break;
+            }
         }
     }
     tracing::info!(?core.total, "edge stopped");

@@ -2,8 +2,11 @@
 //! and the edge (fusion). Each runs one blocking WaitSet loop that does not allocate or lock.
 
 pub mod edge;
+pub mod fl_edge;
+pub mod learner;
 pub mod sim_world;
 pub mod vehicle;
+pub mod vehicle_fl;
 pub mod world;
 
 use invs_geometry::{Detection, Pose};

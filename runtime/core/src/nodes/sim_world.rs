@@ -3,7 +3,7 @@
 use super::world::{WorldSource, truth_object};
 use crate::config::Config;
 use anyhow::Context;
-use invs_msgs::{MAX_VEHICLES, TRUTH_CAPACITY, TruthList};
+use invs_msgs::{MAX_VEHICLES, TRUTH_CAPACITY, TeacherList, TeacherObject, TruthList};
 use invs_sim::truth::VehicleKind;
 
 pub struct SimWorld {
@@ -51,6 +51,22 @@ impl WorldSource for SimWorld {
     }
     fn scan<F: FnMut(usize, [f32; 4])>(&mut self, k: usize, sink: F) -> usize {
         self.world.scan(k, sink)
+    }
+    fn teacher(&mut self, k: usize, out: &mut TeacherList) {
+        let meta = self.world.vehicle_meta(k);
+        let n = meta.objects.len().min(out.objects.len());
+        out.count = n as u32;
+        for (slot, o) in out.objects.iter_mut().zip(&meta.objects[..n]) {
+            let b = &o.vehicle_box;
+            *slot = TeacherObject {
+                center_m: b.center_m.to_array(),
+                size_m: b.size_m.to_array(),
+                yaw_rad: b.yaw_rad,
+                id: o.id,
+                own_points: o.points,
+                fleet_seen: (!o.seen_by.is_empty()) as u32,
+            };
+        }
     }
     fn truth(&mut self, out: &mut TruthList) {
         // Which vehicle's region holds each object and whose cloud sees it (≥ 5 points); the

@@ -2,6 +2,7 @@
 //! world's shared memory), runs the detector and publishes its object list with its pose.
 //! Stale clouds (a newer one already waiting) are skipped and counted, so latency never piles up.
 
+use super::vehicle_fl::VehicleFl;
 use super::{NodeContext, detection_to_msg, should_stop};
 use crate::clock::{FrameClock, mono_now_ns};
 use crate::runtime_config::VehicleDetector;
@@ -15,6 +16,10 @@ pub trait LocalDetector {
     fn name(&self) -> &'static str;
     /// Must not allocate once warmed up; `out` is cleared by the caller.
     fn detect(&mut self, points: &[[f32; 4]], out: &mut Vec<Detection>);
+    /// The learned detector, for loading a federated global model (None: nothing to learn).
+    fn learned_mut(&mut self) -> Option<&mut invs_perception::Detector> {
+        None
+    }
 }
 
 /// `detector = "none"`: publishes empty lists (transport and timing checks only).
@@ -62,6 +67,9 @@ impl LocalDetector for Learned {
     fn name(&self) -> &'static str {
         "learned"
     }
+    fn learned_mut(&mut self) -> Option<&mut invs_perception::Detector> {
+        Some(&mut self.det)
+    }
     fn detect(&mut self, points: &[[f32; 4]], out: &mut Vec<Detection>) {
         if let Err(e) = self.det.detect(points, out) {
             // A decode failure costs this frame's list, never the node.
@@ -74,11 +82,13 @@ impl LocalDetector for Learned {
     }
 }
 
-/// Fault injection for the malformed-list test: a vehicle that appends broken objects to every
-/// list and claims a count above capacity on every 4th frame.
+/// Fault injection for tests.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Faults {
+    /// Append broken objects to every list and claim a count above capacity on every 4th frame.
     pub malformed: bool,
+    /// Upload the locally trained model with NaN values (the edge must refuse it).
+    pub nan_upload: bool,
 }
 
 /// `invs-runtime node vehicle --id K`: runs until SIGINT/SIGTERM.
@@ -96,31 +106,71 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
     let node = ctx.domain.node(&format!("vehicle_{k}"), true)?;
     let cloud = transport::points_inlet(&node, k)?;
     let objects = transport::objects_outlet(&node, k)?;
+    let (fl_ports, mut fl) = if cfg.learning.enabled {
+        let (p, f) = VehicleFl::open(ctx, &node, k, detector.as_mut(), faults.nan_upload)?;
+        (Some(p), Some(f))
+    } else {
+        (None, None)
+    };
     let ws = WaitSetBuilder::new()
         .create::<transport::S>()
         .map_err(|e| anyhow::anyhow!("cannot create the vehicle WaitSet: {e:?}"))?;
     let _guard = ws
         .attach_deadline(&cloud.listener, clock.period() * 4)
         .map_err(|e| anyhow::anyhow!("cannot attach the cloud listener: {e:?}"))?;
+    let mut fl_guards = Vec::new();
+    if let Some(p) = &fl_ports {
+        for l in p.listeners() {
+            fl_guards.push(
+                ws.attach_notification(l)
+                    .map_err(|e| anyhow::anyhow!("cannot attach a learning listener: {e:?}"))?,
+            );
+        }
+    }
+    // A (re)started vehicle takes the latest global model (history 1) before its first frame.
+    if let (Some(f), Some(p)) = (fl.as_mut(), &fl_ports) {
+        // The edge hands history to new subscribers every 100 ms; a fresh run has none yet
+        // and only loses this wait at start-up (the world starts after every vehicle is up).
+        let t0 = std::time::Instant::now();
+        while !p.has_model() && t0.elapsed() < std::time::Duration::from_millis(250) {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        f.poll(p, detector.as_mut());
+    }
     tracing::info!(vehicle = k, detector = detector.name(), "vehicle ready");
 
     let mut dets: Vec<Detection> = Vec::with_capacity(OBJECT_LIST_CAPACITY * 2);
     let mut last_frame: Option<u64> = None;
     let mut skipped: u32 = 0;
     loop {
+        // While training or awaiting an ack, wake often enough to hand the upload over.
+        let timeout = if fl.as_ref().is_some_and(|f| f.busy()) {
+            std::time::Duration::from_millis(10)
+        } else {
+            clock.period() * 4
+        };
         let r = ws
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                clock.period() * 4,
-            )
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
             .map_err(|e| anyhow::anyhow!("vehicle WaitSet failed: {e:?}"))?;
         if should_stop(&r) {
             break;
         }
+        // Broadcasts first: g sent before the world resumed is loaded before the next cloud.
+        if let (Some(f), Some(p)) = (fl.as_mut(), &fl_ports) {
+            f.poll(p, detector.as_mut());
+        }
         cloud.drain_events();
-        // Newest cloud wins; older ones still queued are stale.
+        // Newest cloud wins; older ones still queued are stale (training frames are kept
+        // even when stale: the copy goes into a buffer reserved at start-up).
         let mut newest = None;
         while let Ok(Some(s)) = cloud.subscriber.receive() {
+            if let Some(f) = fl.as_mut() {
+                let h = s.user_header();
+                if h.layout_hash == my_layout_hash() && f.learner.wants(h.scenario_frame) {
+                    let n = (h.count as usize).min(s.payload().len());
+                    f.learner.keep(h, Point::as_arrays(&s.payload()[..n]));
+                }
+            }
             if newest.replace(s).is_some() {
                 skipped += 1;
             }
@@ -143,6 +193,13 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
         detector.detect(Point::as_arrays(&payload[..n]), &mut dets);
         let detect_ns = mono_now_ns() - t0;
         drop(sample);
+        let model_version = match fl.as_mut() {
+            Some(f) => {
+                f.learner.set_local(h.frame, &dets);
+                f.model_version
+            }
+            None => 0,
+        };
 
         let mut out = match objects.publisher.loan_uninit() {
             Ok(s) => s,
@@ -184,6 +241,8 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
             scenario_frame: h.scenario_frame,
             count: claimed as u32,
             skipped_stale: std::mem::take(&mut skipped),
+            model_version,
+            _reserved: 0,
         };
         if let Err(e) = out.send() {
             tracing::warn!("cannot send the object list: {e:?}");

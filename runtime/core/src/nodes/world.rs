@@ -2,13 +2,24 @@
 //! the simulator, publishes the frame tick, casts each vehicle's LiDAR straight into a loaned
 //! shared-memory sample (no intermediate copy) and publishes the ground truth (for live
 //! evaluation only; vehicles never subscribe to it).
+//!
+//! With `[learning] enabled`, the world is also the clock of the learning phases: on training
+//! frames it publishes each vehicle's teacher truth (`kd_mode = "perfect"`; read only by the
+//! vehicle's learning phase), and before scenario frame `train_frames_end` it **pauses its
+//! frame clock** (publishes the `PHASE_FL_PAUSE` phase, sends no frames) until the edge reports
+//! the FL rounds done (`FL_DONE` on the FL status service) or a pause limit of
+//! `rounds × round_timeout_s + 120 s` passes; then it publishes `PHASE_TEST` and goes on with
+//! the test frames. Frames keep their sequence numbers; only the capture times jump.
 
 use super::{NodeContext, pose_to_msg, should_stop};
 use crate::clock::{FrameClock, mono_now_ns};
 use crate::transport::{self, TransportError, my_layout_hash};
 use iceoryx2::prelude::*;
 use invs_geometry::Pose;
-use invs_msgs::{FrameHeader, FrameTick, MAX_VEHICLES, Point, TruthList, TruthObject};
+use invs_msgs::{
+    FL_DONE, FrameHeader, FrameTick, MAX_VEHICLES, PHASE_FL_PAUSE, PHASE_TEST, PHASE_TRAIN,
+    PhaseMsg, Point, TeacherList, TruthList, TruthObject,
+};
 use std::mem::MaybeUninit;
 
 /// What the world node needs from a simulator.
@@ -27,6 +38,10 @@ pub trait WorldSource {
     fn scan<F: FnMut(usize, [f32; 4])>(&mut self, k: usize, sink: F) -> usize;
     /// Ground truth of the current frame into `out` (`count` set, at most the capacity).
     fn truth(&mut self, out: &mut TruthList);
+    /// The perfect-FL teacher's truth for vehicle `k` (its frame) into `out`.
+    fn teacher(&mut self, _k: usize, out: &mut TeacherList) {
+        out.count = 0;
+    }
 }
 
 /// Where the world starts and whether it repeats the scenario.
@@ -67,6 +82,25 @@ pub fn run<W: WorldSource>(
         .map(|v| transport::points_outlet(&node, v, max_points))
         .collect::<Result<Vec<_>, TransportError>>()?;
     let truth = transport::truth_outlet(&node)?;
+    let lcfg = &cfg.learning;
+    let learning = lcfg.enabled && lcfg.train_frames_end < frames;
+    let perfect = learning && lcfg.kd_mode == invs_learning::KdMode::Perfect;
+    let teachers = if perfect {
+        (0..k as u32)
+            .map(|v| transport::teacher_outlet(&node, v))
+            .collect::<Result<Vec<_>, TransportError>>()?
+    } else {
+        Vec::new()
+    };
+    let (phase, fl_status) = if learning {
+        (
+            Some(transport::phase_outlet(&node)?),
+            Some(transport::fl_status_inlet(&node)?),
+        )
+    } else {
+        (None, None)
+    };
+    let mut paused = false;
     let ws = WaitSetBuilder::new()
         .create::<transport::S>()
         .map_err(|e| anyhow::anyhow!("cannot create the world WaitSet: {e:?}"))?;
@@ -77,12 +111,65 @@ pub fn run<W: WorldSource>(
 
     let mut seq = opts.first_seq;
     let mut first = true;
+    if let Some(p) = &phase {
+        publish_phase(p, run_id, seq, PHASE_TRAIN, 0);
+    }
     loop {
         let r = ws
             .wait_and_process_once(|_| CallbackProgression::Continue)
             .map_err(|e| anyhow::anyhow!("world WaitSet failed: {e:?}"))?;
         if should_stop(&r) {
             break;
+        }
+        if let (Some(p), Some(st)) = (&phase, &fl_status)
+            && !paused
+            && !first
+            && world.frame() + 1 == lcfg.train_frames_end
+        {
+            paused = true;
+            let next = lcfg.train_frames_end;
+            publish_phase(p, run_id, seq.saturating_sub(1), PHASE_FL_PAUSE, next);
+            tracing::info!(next_frame = next, "frame clock paused for the FL rounds");
+            let limit = std::time::Duration::from_secs_f64(
+                lcfg.rounds as f64 * lcfg.round_timeout_s + 120.0,
+            );
+            let t0 = std::time::Instant::now();
+            let mut stop = false;
+            'pause: loop {
+                let r = ws
+                    .wait_and_process_once(|_| CallbackProgression::Continue)
+                    .map_err(|e| anyhow::anyhow!("world WaitSet failed: {e:?}"))?;
+                if should_stop(&r) {
+                    stop = true;
+                    break;
+                }
+                // A restarted edge learns of the pause from the phase history.
+                p.offer_history();
+                st.drain_events();
+                while let Ok(Some(s)) = st.subscriber.receive() {
+                    let m = s.payload();
+                    if m.layout_hash == my_layout_hash() && m.run_id == run_id && m.state == FL_DONE
+                    {
+                        tracing::info!(
+                            version = m.model_version,
+                            paused_s = t0.elapsed().as_secs_f64(),
+                            "FL done; frame clock resumes"
+                        );
+                        break 'pause;
+                    }
+                }
+                if t0.elapsed() > limit {
+                    tracing::warn!(
+                        ?limit,
+                        "FL not done within the pause limit; resuming anyway"
+                    );
+                    break;
+                }
+            }
+            if stop {
+                break;
+            }
+            publish_phase(p, run_id, seq.saturating_sub(1), PHASE_TEST, next);
         }
         let capture_ns = mono_now_ns();
         if !first {
@@ -119,6 +206,13 @@ pub fn run<W: WorldSource>(
             }
         }
 
+        // The teacher's truth goes out before the clouds, so a vehicle has it when it keeps
+        // the cloud (only on training frames; nothing else reads it).
+        if perfect && lcfg.is_training_frame(scenario_frame) {
+            for (v, out) in teachers.iter().enumerate() {
+                publish_teacher(&mut world, v, out, &base);
+            }
+        }
         for (v, out) in clouds.iter().enumerate() {
             publish_cloud(&mut world, v, out, max_points, &base);
         }
@@ -144,6 +238,56 @@ pub fn run<W: WorldSource>(
     }
     tracing::info!(frames = seq - opts.first_seq, "world stopped");
     Ok(seq)
+}
+
+fn publish_phase(out: &transport::PhaseOutlet, run_id: u64, last: u64, phase: u32, next: u32) {
+    let Ok(s) = out.publisher.loan_uninit() else {
+        tracing::warn!("cannot loan a phase sample");
+        return;
+    };
+    let mut s = s.write_payload(PhaseMsg {
+        layout_hash: my_layout_hash(),
+        run_id,
+        send_ns: mono_now_ns(),
+        last_frame: last,
+        phase,
+        next_scenario_frame: next,
+    });
+    *s.user_header_mut() = FrameHeader {
+        layout_hash: my_layout_hash(),
+        ..FrameHeader::new(run_id, last, 0)
+    };
+    if s.send().is_ok() {
+        out.notify();
+    }
+}
+
+fn publish_teacher<W: WorldSource>(
+    world: &mut W,
+    v: usize,
+    out: &transport::TeacherOutlet,
+    base: &FrameHeader,
+) {
+    let Ok(mut s) = out.publisher.loan_uninit() else {
+        tracing::warn!(vehicle = v, "cannot loan a teacher sample");
+        return;
+    };
+    // SAFETY: all-zero bytes are a valid `TeacherList`; zeroed in place (20 KB).
+    let mut s = unsafe {
+        s.payload_mut().as_mut_ptr().write_bytes(0, 1);
+        s.assume_init()
+    };
+    world.teacher(v, s.payload_mut());
+    let count = s.payload().count;
+    *s.user_header_mut() = FrameHeader {
+        vehicle_id: v as u32,
+        count,
+        send_ns: mono_now_ns(),
+        ..*base
+    };
+    if s.send().is_ok() {
+        out.notify();
+    }
 }
 
 fn publish_cloud<W: WorldSource>(

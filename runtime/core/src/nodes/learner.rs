@@ -1,0 +1,615 @@
+//! A vehicle's side of federated learning (paper Alg. 2 and 3), without iceoryx2:
+//!
+//! - [`Learner`] keeps every `train_every_nth_frame`-th cloud of the training phase in buffers
+//!   allocated at start-up (the 20 Hz loop only copies into them) and labels it: `perfect` from
+//!   the world's teacher list of that frame, `edfl` from the edge's global map of that frame
+//!   brought back into the vehicle's frame (kept where the vehicle has more than
+//!   `kd_min_points` points in the box grown by `kd_margin_m`), with the student rule.
+//! - [`TrainWorker`] trains E local epochs from the broadcast global model on a thread of its
+//!   own, so the vehicle's loop stays responsive (signals, broadcasts) while it trains; it
+//!   hands back the encoded upload w_k.
+
+use invs_geometry::{Box3d, Detection, Pose};
+use invs_learning::perception::{load_global, update_from_params};
+use invs_learning::{
+    GlobalModel, KdMode, LearningConfig, Manifest, TruthView, box_l2_diff, edfl_labels,
+    teacher_labels, wire,
+};
+use invs_msgs::{FrameHeader, GLOBAL_MAP_CAPACITY, GlobalMap, MapHeader, TeacherList};
+use invs_perception::config::TrainConfig;
+use invs_perception::dataset::{PointSource, Sample};
+use invs_perception::optim::OneCycle;
+use invs_perception::train::{Trainer, epoch_order};
+use invs_perception::{Network, NetworkConfig};
+use std::sync::Arc;
+
+/// One kept training frame.
+#[derive(Debug)]
+struct KeptFrame {
+    seq: u64,
+    scenario_frame: u32,
+    /// The pose the vehicle reported with the cloud (what the edge fused with).
+    world_from_vehicle: Pose,
+    points: Vec<[f32; 4]>,
+    /// The vehicle's own detections of the frame, world frame (student rule).
+    local_world: Vec<Box3d>,
+    labels: Vec<Box3d>,
+    labelled: bool,
+    student: bool,
+}
+
+/// What the learner kept and labelled.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct LearnerStats {
+    pub kept_frames: u32,
+    pub labelled_frames: u32,
+    pub labels: u64,
+    pub student_frames: u32,
+    /// Training frames that found every buffer in use (more frames than the schedule said).
+    pub dropped_frames: u32,
+}
+
+/// Keeps and labels the training frames of one vehicle.
+pub struct Learner {
+    cfg: LearningConfig,
+    vehicle: u32,
+    frames: Vec<KeptFrame>,
+    used: usize,
+    collecting: bool,
+    /// The newest teacher list, in case it arrives before its cloud is kept.
+    teacher: Box<TeacherList>,
+    teacher_seq: Option<u64>,
+    global: Vec<Detection>,
+    scratch: Vec<Detection>,
+    pub stats: LearnerStats,
+}
+
+/// Number of training frames the schedule keeps of a scenario of `frames` frames.
+pub fn training_frames(cfg: &LearningConfig, frames: u32) -> usize {
+    (0..cfg.train_frames_end.min(frames))
+        .filter(|&f| cfg.is_training_frame(f))
+        .count()
+}
+
+impl Learner {
+    /// Buffers for every training frame of the schedule, each for `max_points` points (the
+    /// LiDAR's rays); reserved, not touched, so unused capacity costs no memory.
+    pub fn new(
+        cfg: &LearningConfig,
+        vehicle: u32,
+        scenario_frames: u32,
+        max_points: usize,
+    ) -> Self {
+        let n = training_frames(cfg, scenario_frames);
+        let frames = (0..n)
+            .map(|_| KeptFrame {
+                seq: 0,
+                scenario_frame: 0,
+                world_from_vehicle: Pose::IDENTITY,
+                points: Vec::with_capacity(max_points),
+                local_world: Vec::with_capacity(invs_msgs::OBJECT_LIST_CAPACITY),
+                labels: Vec::with_capacity(GLOBAL_MAP_CAPACITY),
+                labelled: false,
+                student: false,
+            })
+            .collect();
+        let teacher = Box::new(TeacherList {
+            count: 0,
+            _reserved: 0,
+            objects: [invs_msgs::TeacherObject::default(); invs_msgs::TRUTH_CAPACITY],
+        });
+        Self {
+            cfg: cfg.clone(),
+            vehicle,
+            frames,
+            used: 0,
+            collecting: true,
+            teacher,
+            teacher_seq: None,
+            global: Vec::with_capacity(GLOBAL_MAP_CAPACITY),
+            scratch: Vec::with_capacity(GLOBAL_MAP_CAPACITY),
+            stats: LearnerStats::default(),
+        }
+    }
+
+    /// Whether the cloud of `scenario_frame` is to be kept.
+    pub fn wants(&self, scenario_frame: u32) -> bool {
+        self.collecting && self.cfg.is_training_frame(scenario_frame)
+    }
+
+    pub fn is_collecting(&self) -> bool {
+        self.collecting
+    }
+
+    /// Copies the cloud of a training frame (no allocation: the buffer was reserved).
+    pub fn keep(&mut self, h: &FrameHeader, points: &[[f32; 4]]) {
+        if !self.wants(h.scenario_frame) {
+            return;
+        }
+        if self.frames[..self.used].iter().any(|f| f.seq == h.frame) {
+            return;
+        }
+        let Some(f) = self.frames.get_mut(self.used) else {
+            self.stats.dropped_frames += 1;
+            return;
+        };
+        self.used += 1;
+        self.stats.kept_frames += 1;
+        f.seq = h.frame;
+        f.scenario_frame = h.scenario_frame;
+        f.world_from_vehicle = super::pose_from_msg(&h.world_from_vehicle);
+        f.points.clear();
+        // Within the reserved capacity unless the cloud is larger than the LiDAR's rays.
+        f.points.extend_from_slice(points);
+        f.local_world.clear();
+        f.labels.clear();
+        f.labelled = false;
+        f.student = false;
+        if self.cfg.kd_mode == KdMode::Perfect && self.teacher_seq == Some(h.frame) {
+            self.label_from_teacher(self.used - 1);
+        }
+    }
+
+    /// The vehicle's detections (own frame) of a kept frame, for the student rule.
+    pub fn set_local(&mut self, seq: u64, dets: &[Detection]) {
+        if let Some(f) = self.frames[..self.used]
+            .iter_mut()
+            .rev()
+            .find(|f| f.seq == seq)
+        {
+            f.local_world.clear();
+            f.local_world.extend(
+                dets.iter()
+                    .take(f.local_world.capacity())
+                    .map(|d| f.world_from_vehicle.transform_box(&d.bbox)),
+            );
+        }
+    }
+
+    fn label_from_teacher(&mut self, i: usize) {
+        let n = (self.teacher.count as usize).min(self.teacher.objects.len());
+        self.scratch.clear();
+        let s = teacher_labels(
+            self.teacher.objects[..n].iter().map(|o| TruthView {
+                vehicle_box: Box3d::new(o.center_m.into(), o.size_m.into(), o.yaw_rad),
+                own_points: o.own_points,
+                fleet_seen: o.fleet_seen != 0,
+            }),
+            &self.cfg.teacher(),
+            &mut self.scratch,
+        );
+        let f = &mut self.frames[i];
+        f.labels.clear();
+        f.labels.extend(self.scratch.iter().map(|d| d.bbox));
+        f.labelled = true;
+        self.stats.labelled_frames += 1;
+        self.stats.labels += s.kept as u64;
+    }
+
+    /// The world's teacher list (perfect FL) for vehicle k.
+    pub fn on_teacher(&mut self, h: &FrameHeader, list: &TeacherList) {
+        if self.cfg.kd_mode != KdMode::Perfect || !self.collecting || h.vehicle_id != self.vehicle {
+            return;
+        }
+        *self.teacher = *list;
+        self.teacher_seq = Some(h.frame);
+        if let Some(i) = self.frames[..self.used]
+            .iter()
+            .rposition(|f| f.seq == h.frame && !f.labelled)
+        {
+            self.label_from_teacher(i);
+        }
+    }
+
+    /// The edge's global map (EDFL): labels the kept frame of the same sequence number.
+    pub fn on_map(&mut self, h: &MapHeader, map: &GlobalMap) {
+        if self.cfg.kd_mode != KdMode::Edfl || !self.collecting {
+            return;
+        }
+        let Some(i) = self.frames[..self.used]
+            .iter()
+            .rposition(|f| f.seq == h.frame && !f.labelled)
+        else {
+            return;
+        };
+        let n = (map.count as usize).min(map.objects.len());
+        let objs = &map.objects[..n];
+        self.global.clear();
+        self.global.extend(
+            objs.iter()
+                .filter(|o| o.score >= self.cfg.kd_min_score)
+                .map(super::detection_from_map),
+        );
+        let f = &mut self.frames[i];
+        self.scratch.clear();
+        let s = edfl_labels(
+            &self.global,
+            &f.world_from_vehicle,
+            &f.points,
+            &self.cfg.edfl(),
+            &mut self.scratch,
+        );
+        f.labels.clear();
+        f.labels.extend(self.scratch.iter().map(|d| d.bbox));
+        f.labelled = true;
+        // Student rule: the edge's cluster membership is not on the wire, so each local box is
+        // compared with the nearest fused object this vehicle supported (DBSCAN eps puts a
+        // member's fused box within a few metres of it).
+        let bit = 1u32 << (self.vehicle & 31);
+        f.student = f.local_world.iter().any(|l| {
+            objs.iter()
+                .filter(|o| o.support_mask & bit != 0)
+                .map(|o| {
+                    let dx = o.center_m[0] - l.center_m.x;
+                    let dy = o.center_m[1] - l.center_m.y;
+                    (dx * dx + dy * dy, o)
+                })
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .is_some_and(|(_, o)| {
+                    let fused = Box3d::new(o.center_m.into(), o.size_m.into(), o.yaw_rad);
+                    box_l2_diff(l, &fused) > self.cfg.student_l2_threshold
+                })
+        });
+        self.stats.labelled_frames += 1;
+        self.stats.labels += s.kept as u64;
+        self.stats.student_frames += f.student as u32;
+    }
+
+    /// Ends collection and hands over the training set (frames with labels; with EDFL and
+    /// `students_only`, only the frames where this vehicle was a student). Frees the buffers.
+    pub fn take_samples(&mut self) -> Vec<Sample> {
+        self.collecting = false;
+        let edfl_students = self.cfg.kd_mode == KdMode::Edfl && self.cfg.students_only;
+        let k = self.vehicle;
+        let samples = self.frames[..self.used]
+            .iter_mut()
+            .filter(|f| f.labelled && (!edfl_students || f.student))
+            .map(|f| Sample {
+                id: format!("vehicle_{k}/{:06}", f.scenario_frame),
+                frame: f.scenario_frame,
+                points: PointSource::Memory(std::mem::take(&mut f.points)),
+                boxes: std::mem::take(&mut f.labels),
+            })
+            .collect();
+        self.frames = Vec::new();
+        self.used = 0;
+        samples
+    }
+}
+
+/// One round of local training.
+#[derive(Debug, Clone)]
+pub struct TrainJob {
+    pub session: u64,
+    pub round: u32,
+    pub lr: f32,
+    /// The global model g (flat, manifest order).
+    pub global: Vec<f32>,
+}
+
+/// What a round of local training produced.
+#[derive(Debug)]
+pub struct TrainOutcome {
+    pub session: u64,
+    pub round: u32,
+    pub num_samples: u32,
+    /// w_k in the `INVM` wire format, or why training failed.
+    pub upload: Result<Vec<u8>, String>,
+    pub mean_loss: f64,
+    pub train_s: f64,
+}
+
+/// The training thread of a vehicle.
+pub struct TrainWorker {
+    jobs: crossbeam::channel::Sender<TrainJob>,
+    results: crossbeam::channel::Receiver<TrainOutcome>,
+    handle: Option<std::thread::JoinHandle<()>>,
+    pub busy: bool,
+}
+
+/// What the worker needs besides its samples.
+pub struct WorkerSetup {
+    pub vehicle: u32,
+    /// A copy of the detector's network (its layout; the weights are replaced by g each round).
+    pub network: Network,
+    pub network_config: NetworkConfig,
+    pub train: TrainConfig,
+    pub learning: LearningConfig,
+    pub manifest: Arc<Manifest>,
+    /// Fault injection (tests): upload the trained model with every 1000th value NaN.
+    pub nan_upload: bool,
+}
+
+impl TrainWorker {
+    pub fn spawn(setup: WorkerSetup, samples: Vec<Sample>) -> std::io::Result<Self> {
+        let (jobs, job_rx) = crossbeam::channel::unbounded::<TrainJob>();
+        let (res_tx, results) = crossbeam::channel::unbounded::<TrainOutcome>();
+        let handle = std::thread::Builder::new()
+            .name(format!("invs-train-{}", setup.vehicle))
+            .spawn(move || worker_loop(setup, samples, job_rx, res_tx))?;
+        Ok(Self {
+            jobs,
+            results,
+            handle: Some(handle),
+            busy: false,
+        })
+    }
+
+    pub fn submit(&mut self, job: TrainJob) {
+        if self.jobs.send(job).is_ok() {
+            self.busy = true;
+        }
+    }
+
+    pub fn try_result(&mut self) -> Option<TrainOutcome> {
+        let r = self.results.try_recv().ok();
+        if r.is_some() && self.results.is_empty() {
+            self.busy = false;
+        }
+        r
+    }
+}
+
+impl Drop for TrainWorker {
+    fn drop(&mut self) {
+        // Closing the job channel ends the loop after the current round.
+        let (dead, _) = crossbeam::channel::bounded(0);
+        drop(std::mem::replace(&mut self.jobs, dead));
+        if let Some(h) = self.handle.take()
+            && h.is_finished()
+        {
+            let _ = h.join();
+        }
+    }
+}
+
+fn worker_loop(
+    setup: WorkerSetup,
+    samples: Vec<Sample>,
+    jobs: crossbeam::channel::Receiver<TrainJob>,
+    results: crossbeam::channel::Sender<TrainOutcome>,
+) {
+    let mut tcfg = setup.train.clone();
+    // One thread per vehicle: K vehicles already train in parallel processes.
+    tcfg.threads = 1;
+    let batch = tcfg.batch_size.max(1) as usize;
+    let epochs = setup.learning.local_epochs.max(1);
+    let mut scratch = setup.network;
+    let mut trainer = Trainer::new(&setup.network_config, &tcfg, 1);
+    let n = samples.len();
+    let k = setup.vehicle;
+    let mut bytes = Vec::new();
+    while let Ok(job) = jobs.recv() {
+        let t0 = std::time::Instant::now();
+        let mut loss = (0.0f64, 0u64);
+        let upload = (|| -> Result<Vec<u8>, String> {
+            let g = GlobalModel {
+                round: job.round,
+                ..GlobalModel::new(Arc::clone(&setup.manifest), job.global)
+                    .map_err(|e| e.to_string())?
+            };
+            load_global(&g, scratch.params_mut()).map_err(|e| e.to_string())?;
+            trainer.load_weights_from(&scratch);
+            let steps = n.div_ceil(batch) as u64 * epochs as u64;
+            trainer.schedule = OneCycle {
+                lr_max: job.lr,
+                total_steps: steps.max(1),
+                pct_start: tcfg.pct_start,
+                div_factor: tcfg.div_factor,
+                final_div_factor: tcfg.final_div_factor,
+            };
+            trainer.state.step = 0;
+            for e in 0..epochs {
+                let epoch = job.round * epochs + e;
+                // The epoch drives the augmentation draw: different per round and epoch.
+                trainer.state.epoch = epoch;
+                let order = epoch_order(n, tcfg.seed ^ ((k as u64 + 1) << 40), epoch);
+                for chunk in order.chunks(batch) {
+                    let refs: Vec<&Sample> = chunk.iter().map(|&i| &samples[i]).collect();
+                    let ids: Vec<u64> = chunk
+                        .iter()
+                        .map(|&i| ((k as u64) << 32) | i as u64)
+                        .collect();
+                    let s = trainer.step(&refs, &ids).map_err(|e| e.to_string())?;
+                    loss.0 += s.loss.total as f64;
+                    loss.1 += 1;
+                }
+            }
+            let mut u = update_from_params(
+                k,
+                job.round,
+                n as u64,
+                &setup.manifest,
+                trainer.network().params(),
+            )
+            .map_err(|e| e.to_string())?;
+            if setup.nan_upload {
+                u.params
+                    .iter_mut()
+                    .step_by(1000)
+                    .for_each(|v| *v = f32::NAN);
+            }
+            wire::encode_update_into(&u, &mut bytes);
+            Ok(bytes.clone())
+        })();
+        let out = TrainOutcome {
+            session: job.session,
+            round: job.round,
+            num_samples: n as u32,
+            upload,
+            mean_loss: if loss.1 == 0 {
+                0.0
+            } else {
+                loss.0 / loss.1 as f64
+            },
+            train_s: t0.elapsed().as_secs_f64(),
+        };
+        if results.send(out).is_err() {
+            break;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use invs_msgs::{MapObject, TeacherObject};
+
+    fn cfg(mode: KdMode) -> LearningConfig {
+        LearningConfig {
+            enabled: true,
+            kd_mode: mode,
+            train_every_nth_frame: 3,
+            train_frames_end: 9,
+            students_only: false,
+            kd_min_points: 2,
+            ..Default::default()
+        }
+    }
+
+    fn empty_map() -> Box<GlobalMap> {
+        Box::new(GlobalMap {
+            count: 0,
+            _reserved: 0,
+            objects: [MapObject::default(); GLOBAL_MAP_CAPACITY],
+        })
+    }
+
+    fn header(seq: u64, frame: u32) -> FrameHeader {
+        FrameHeader {
+            scenario_frame: frame,
+            vehicle_id: 0,
+            world_from_vehicle: super::super::pose_to_msg(&Pose::new(100.0, 0.0, 0.0, 0.0)),
+            ..FrameHeader::new(1, seq, 0)
+        }
+    }
+
+    /// Points on a car-sized box at (10, 0) in the vehicle frame.
+    fn cloud() -> Vec<[f32; 4]> {
+        (0..20)
+            .map(|i| [9.0 + 0.1 * i as f32, 0.3, 0.5, 1.0])
+            .collect()
+    }
+
+    #[test]
+    fn keeps_the_scheduled_frames_and_labels_them_from_the_map() {
+        let c = cfg(KdMode::Edfl);
+        assert_eq!(training_frames(&c, 60), 3);
+        let mut l = Learner::new(&c, 0, 60, 64);
+        let pts = cloud();
+        for f in 0..12u32 {
+            if l.wants(f) {
+                l.keep(&header(f as u64 + 100, f), &pts);
+            }
+        }
+        assert_eq!(l.stats.kept_frames, 3);
+        let mut map = empty_map();
+        map.count = 2;
+        // World frame: the vehicle is at x = 100, so the car at vehicle x = 10 is world x = 110.
+        map.objects[0] = MapObject {
+            center_m: [110.0, 0.0, 0.8],
+            size_m: [4.0, 1.8, 1.5],
+            score: 0.9,
+            support_mask: 1,
+            ..Default::default()
+        };
+        // No points of ours on this one: not a label.
+        map.objects[1] = MapObject {
+            center_m: [130.0, 5.0, 0.8],
+            size_m: [4.0, 1.8, 1.5],
+            score: 0.9,
+            ..Default::default()
+        };
+        let mh = MapHeader {
+            frame: 103,
+            ..Default::default()
+        };
+        l.on_map(&mh, &map);
+        assert_eq!(l.stats.labelled_frames, 1);
+        assert_eq!(l.stats.labels, 1);
+        let s = l.take_samples();
+        assert_eq!(s.len(), 1, "only the labelled frame trains");
+        assert_eq!(s[0].frame, 3);
+        assert!((s[0].boxes[0].center_m.x - 10.0).abs() < 1e-4);
+        assert!(!l.wants(0), "collection ends with the hand-over");
+    }
+
+    #[test]
+    fn teacher_labels_work_in_either_order() {
+        let c = cfg(KdMode::Perfect);
+        let mut l = Learner::new(&c, 0, 60, 64);
+        let mut t = Box::new(TeacherList {
+            count: 0,
+            _reserved: 0,
+            objects: [TeacherObject::default(); invs_msgs::TRUTH_CAPACITY],
+        });
+        t.count = 2;
+        t.objects[0] = TeacherObject {
+            center_m: [10.0, 0.0, 0.8],
+            size_m: [4.0, 1.8, 1.5],
+            own_points: 20,
+            ..Default::default()
+        };
+        t.objects[1] = TeacherObject {
+            center_m: [30.0, 0.0, 0.8],
+            size_m: [4.0, 1.8, 1.5],
+            own_points: 1,
+            ..Default::default()
+        };
+        // Teacher before the cloud (frame 0), cloud before the teacher (frame 3).
+        l.on_teacher(&header(10, 0), &t);
+        l.keep(&header(10, 0), &cloud());
+        l.keep(&header(13, 3), &cloud());
+        l.on_teacher(&header(13, 3), &t);
+        assert_eq!(l.stats.labelled_frames, 2);
+        assert_eq!(l.stats.labels, 2, "the object with 1 point is not a label");
+        let s = l.take_samples();
+        assert_eq!(s.len(), 2);
+    }
+
+    #[test]
+    fn students_only_keeps_frames_with_a_far_local_box() {
+        let c = LearningConfig {
+            students_only: true,
+            ..cfg(KdMode::Edfl)
+        };
+        let mut l = Learner::new(&c, 0, 60, 64);
+        let mut map = empty_map();
+        map.count = 1;
+        map.objects[0] = MapObject {
+            center_m: [110.0, 0.0, 0.8],
+            size_m: [4.0, 1.8, 1.5],
+            score: 0.9,
+            support_mask: 1,
+            ..Default::default()
+        };
+        let det = |x: f32| {
+            Detection::new(
+                Box3d::new(
+                    glam::Vec3::new(x, 0.0, 0.8),
+                    glam::Vec3::new(4.0, 1.8, 1.5),
+                    0.0,
+                ),
+                0.8,
+            )
+        };
+        for (seq, f, x) in [(1u64, 0u32, 10.0f32), (4, 3, 11.0)] {
+            l.keep(&header(seq, f), &cloud());
+            l.set_local(seq, &[det(x)]);
+            l.on_map(
+                &MapHeader {
+                    frame: seq,
+                    ..Default::default()
+                },
+                &map,
+            );
+        }
+        assert_eq!(l.stats.student_frames, 1);
+        let s = l.take_samples();
+        assert_eq!(s.len(), 1);
+        assert_eq!(
+            s[0].frame, 3,
+            "the frame whose box is 1 m off the fused one"
+        );
+    }
+}
