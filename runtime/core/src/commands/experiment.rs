@@ -25,6 +25,12 @@ pub struct Args {
     /// Worker threads (detection, FL runs).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
+    /// Overrides `learning.lr` (peak lr of the first round's local training).
+    #[arg(long)]
+    pub lr: Option<f32>,
+    /// Overrides `learning.lr_final` (peak lr of the last round).
+    #[arg(long)]
+    pub lr_final: Option<f32>,
     /// Only redraw results.md and the figures from an existing DIR/results.json.
     #[arg(long)]
     pub replot: bool,
@@ -51,7 +57,19 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     {
         bail!("--noise-sigmas: {s} is not a non-negative number");
     }
-    let (cfg, cfg_path) = super::load_config(config)?;
+    let (mut cfg, cfg_path) = super::load_config(config)?;
+    if let Some(lr) = args.lr {
+        cfg.learning.lr = lr;
+    }
+    if let Some(lr) = args.lr_final {
+        cfg.learning.lr_final = lr;
+    }
+    if args.lr.is_some() || args.lr_final.is_some() {
+        use invs_config::Validate;
+        cfg.learning
+            .validate("learning")
+            .map_err(|e| anyhow::anyhow!("--lr/--lr-final: {e}"))?;
+    }
     let opts = Options {
         robustness: args.robustness,
         noise_sigmas: args.noise_sigmas,

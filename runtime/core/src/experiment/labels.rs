@@ -5,7 +5,7 @@
 
 use super::data::TrainFrame;
 use invs_fusion::{Assignment, FusedMap, Fuser, FusionConfig, Method};
-use invs_geometry::{Detection, bev_iou};
+use invs_geometry::{Box3d, Detection, bev_iou, iou_3d};
 use invs_learning::{
     ClusterMember, LabelStats, LearningConfig, TruthView, edfl_labels, mark_students,
     teacher_labels,
@@ -42,6 +42,11 @@ pub struct LabelReport {
     /// The same at BEV IoU > 0.5.
     pub edfl_label_precision_05: f64,
     pub edfl_label_recall_05: f64,
+    /// The same at 3D IoU > 0.7.
+    #[serde(default)]
+    pub edfl_label_precision_3d_07: f64,
+    #[serde(default)]
+    pub edfl_label_recall_3d_07: f64,
     /// Frames in which vehicle k is a student (its map differs from the global map).
     pub student_frames: Vec<u32>,
     /// Frames vehicle k trains on in EDFL.
@@ -58,6 +63,10 @@ fn add(a: &mut LabelStats, b: LabelStats) {
 
 /// Greedy one-to-one matches of `a` against `b` at BEV IoU > `thr`.
 fn matches(a: &[Detection], b: &[Detection], thr: f32) -> u64 {
+    matches_by(a, b, thr, bev_iou)
+}
+
+fn matches_by(a: &[Detection], b: &[Detection], thr: f32, iou: fn(&Box3d, &Box3d) -> f32) -> u64 {
     let mut used = vec![false; b.len()];
     let mut n = 0;
     for x in a {
@@ -65,7 +74,7 @@ fn matches(a: &[Detection], b: &[Detection], thr: f32) -> u64 {
             .iter()
             .enumerate()
             .filter(|(j, _)| !used[*j])
-            .map(|(j, y)| (j, bev_iou(&x.bbox, &y.bbox)))
+            .map(|(j, y)| (j, iou(&x.bbox, &y.bbox)))
             .max_by(|p, q| p.1.total_cmp(&q.1));
         if let Some((j, iou)) = best
             && iou > thr
@@ -98,6 +107,7 @@ pub fn build(
     };
     let (mut edfl_stats, mut matched05, mut covered07, mut covered05) =
         (LabelStats::default(), 0u64, 0u64, 0u64);
+    let (mut matched3d, mut covered3d) = (0u64, 0u64);
     let mut perfect: Vec<Vec<Sample>> = (0..k_n).map(|_| Vec::new()).collect();
     let mut edfl: Vec<Vec<Sample>> = (0..k_n).map(|_| Vec::new()).collect();
     let mut members = Vec::new();
@@ -164,6 +174,8 @@ pub fn build(
             matched05 += matches(&kd, &teach, 0.5);
             covered07 += matches(&teach, &kd, 0.7);
             covered05 += matches(&teach, &kd, 0.5);
+            matched3d += matches_by(&kd, &teach, 0.7, iou_3d);
+            covered3d += matches_by(&teach, &kd, 0.7, iou_3d);
             if students[k] {
                 report.student_frames[k] += 1;
             }
@@ -193,6 +205,8 @@ pub fn build(
     report.edfl_label_precision_05 = ratio(matched05, report.edfl_labels);
     report.edfl_label_recall_07 = ratio(covered07, report.perfect_labels);
     report.edfl_label_recall_05 = ratio(covered05, report.perfect_labels);
+    report.edfl_label_precision_3d_07 = ratio(matched3d, report.edfl_labels);
+    report.edfl_label_recall_3d_07 = ratio(covered3d, report.perfect_labels);
     Ok(LabelSets {
         perfect,
         edfl,

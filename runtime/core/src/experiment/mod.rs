@@ -386,6 +386,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         schemes.insert(name.to_string(), entry(s));
     }
 
+    let fusion_diag = score::fusion_diagnostics(&test, 0, &mut fuser);
     let robustness = if opts.robustness {
         let clean_own = scores[1].1.all;
         let clean_fused = scores[7].1.all;
@@ -462,6 +463,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
             timings,
         ),
         labels: label_report,
+        fusion_diagnostics: fusion_diag,
         fl,
         robustness,
     })

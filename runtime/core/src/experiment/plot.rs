@@ -159,7 +159,7 @@ impl Canvas {
 }
 
 /// A legend row: colour swatch + name, wrapped over as many rows as needed.
-fn legend(c: &mut Canvas, x0: i64, y0: i64, max_w: i64, names: &[&str]) {
+fn legend(c: &mut Canvas, x0: i64, y0: i64, max_w: i64, names: &[&str], first_color: usize) {
     let (mut x, mut y) = (x0, y0);
     for (i, n) in names.iter().enumerate() {
         let w = 26 + Canvas::text_width(n, 2) + 30;
@@ -167,7 +167,7 @@ fn legend(c: &mut Canvas, x0: i64, y0: i64, max_w: i64, names: &[&str]) {
             x = x0;
             y += 26;
         }
-        c.fill_rect(x, y, x + 18, y + 14, palette(i));
+        c.fill_rect(x, y, x + 18, y + 14, palette(first_color + i));
         c.text(x + 26, y, n, 2, BLACK);
         x += w;
     }
@@ -270,7 +270,7 @@ pub fn grouped_bars(
             c.text_centered(gx + (bar_w * ns) / 2, p.y0 + p.h + 10, g, 2, BLACK);
         }
     }
-    legend(&mut c, 90, 880, w as i64 - 130, series);
+    legend(&mut c, 90, 880, w as i64 - 130, series, 0);
     c.write_png(path)
 }
 
@@ -330,17 +330,20 @@ pub fn radar(
             }
         }
     }
-    legend(&mut c, 40, 790, w as i64 - 80, series);
+    legend(&mut c, 40, 790, w as i64 - 80, series, 0);
     c.write_png(path)
 }
 
-/// Lines over a numeric x axis: `values[series][i]` at `xs[i]`, BEV and 3D side by side.
+/// Lines over a numeric x axis: `values[series][i]` at `xs[i]`, BEV and 3D side by side;
+/// series i gets colour `palette(first_color + i)`.
+#[allow(clippy::too_many_arguments)]
 pub fn lines(
     path: &Path,
     title: &str,
     x_label: &str,
     xs: &[f64],
     series: &[&str],
+    first_color: usize,
     panels: &[(&str, &[Vec<Option<f64>>])],
 ) -> anyhow::Result<()> {
     let np = panels.len().max(1) as i64;
@@ -372,14 +375,21 @@ pub fn lines(
                 .filter_map(|(&x, v)| v.map(|v| (px(x), p.y(v))))
                 .collect();
             for win in pts.windows(2) {
-                c.line(win[0].0, win[0].1, win[1].0, win[1].1, 3, palette(si));
+                c.line(
+                    win[0].0,
+                    win[0].1,
+                    win[1].0,
+                    win[1].1,
+                    3,
+                    palette(first_color + si),
+                );
             }
             for q in &pts {
-                c.dot(q.0, q.1, 5, palette(si));
+                c.dot(q.0, q.1, 5, palette(first_color + si));
             }
         }
     }
-    legend(&mut c, 90, 580, w as i64 - 120, series);
+    legend(&mut c, 90, 580, w as i64 - 120, series, first_color);
     c.write_png(path)
 }
 

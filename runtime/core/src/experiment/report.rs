@@ -6,7 +6,7 @@ use super::data::TestFrame;
 use super::fl::{FlOutcome, FlSpec, Poison, RoundSummary};
 use super::labels::LabelReport;
 use super::plot;
-use super::score::{ApPair, BINS};
+use super::score::{ApPair, BINS, FusionDiagnostics};
 use crate::config::Config;
 use anyhow::Context;
 use invs_learning::Aggregator;
@@ -264,6 +264,9 @@ pub struct Results {
     pub schemes: BTreeMap<String, BTreeMap<String, SchemeEntry>>,
     pub run: RunInfo,
     pub labels: LabelReport,
+    /// Pretrained maps: how the three fusion methods' boxes fit the truth per cluster.
+    #[serde(default)]
+    pub fusion_diagnostics: FusionDiagnostics,
     pub fl: BTreeMap<String, FlReport>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robustness: Option<Robustness>,
@@ -397,6 +400,8 @@ pub fn write_plots(r: &Results, dir: &Path) -> anyhow::Result<()> {
             "SIGMA (M AND DEG)",
             &rob.noise.sigmas,
             &["Mean fusion", "Max-score fusion", "Three-stage fusion"],
+            // The colours these schemes have in the other figures.
+            3,
             &[("AP_BEV @ IOU 0.7", &bev), ("AP_3D @ IOU 0.7", &d3)],
         )?;
     }
@@ -509,7 +514,7 @@ pub fn markdown(r: &Results) -> String {
         "- Training labels over {} frames × {} vehicles: perfect {} boxes, EDFL {} boxes \
          ({} global objects under the KD score bound, {} candidates outside the region, {} with too \
          few own points). EDFL labels matching a perfect label: precision {:.1} % / recall {:.1} % \
-         at BEV IoU > 0.7, {:.1} % / {:.1} % at > 0.5.",
+         at BEV IoU > 0.7, {:.1} % / {:.1} % at > 0.5, {:.1} % / {:.1} % at 3D IoU > 0.7.",
         l.frames_per_vehicle,
         run.intelligent_vehicles,
         l.perfect_labels,
@@ -521,11 +526,43 @@ pub fn markdown(r: &Results) -> String {
         100.0 * l.edfl_label_recall_07,
         100.0 * l.edfl_label_precision_05,
         100.0 * l.edfl_label_recall_05,
+        100.0 * l.edfl_label_precision_3d_07,
+        100.0 * l.edfl_label_recall_3d_07,
     );
     let _ = writeln!(
         s,
         "- Student frames per vehicle: {:?}; EDFL training frames per vehicle: {:?}.",
         l.student_frames, l.edfl_frames
+    );
+    let fd = &r.fusion_diagnostics;
+    let _ = writeln!(
+        s,
+        "- Fusion of the pretrained maps, per DBSCAN cluster: {} clusters, {} with one member; \
+         {} with ≥ 2 members on a truth object. Their box fits the truth (BEV IoU > 0.7) in \
+         {:.1} % (three-stage) / {:.1} % (mean) / {:.1} % (max-score) of them, mean IoU {:.3} / \
+         {:.3} / {:.3}; the best member would in {:.1} %; the most confident member is the \
+         best-fitting one in {:.1} %; members disagree in yaw by > 20° in {:.1} %. Where they agree \
+         ({} clusters) the box fits in {:.1} / {:.1} / {:.1} %, where they disagree in {:.1} / {:.1} / \
+         {:.1} % (three-stage / mean / max-score).",
+        fd.clusters,
+        fd.single_member,
+        fd.multi_on_truth,
+        100.0 * fd.share_iou_07[0],
+        100.0 * fd.share_iou_07[1],
+        100.0 * fd.share_iou_07[2],
+        fd.mean_iou[0],
+        fd.mean_iou[1],
+        fd.mean_iou[2],
+        100.0 * fd.share_best_member_07,
+        100.0 * fd.share_max_score_is_best,
+        100.0 * fd.share_yaw_spread_20deg,
+        fd.yaw_agree,
+        100.0 * fd.share_iou_07_yaw_agree[0],
+        100.0 * fd.share_iou_07_yaw_agree[1],
+        100.0 * fd.share_iou_07_yaw_agree[2],
+        100.0 * fd.share_iou_07_yaw_disagree[0],
+        100.0 * fd.share_iou_07_yaw_disagree[1],
+        100.0 * fd.share_iou_07_yaw_disagree[2],
     );
     for (name, f) in &r.fl {
         let _ = writeln!(

@@ -214,3 +214,155 @@ mod tests {
         assert!(!r.contains(&b(10.0, 40.5)));
     }
 }
+
+/// Why the fusion methods differ: over the clusters with ≥ 2 members that lie on a truth
+/// object (world frame, BEV IoU > 0.1 with some counting truth box), how well each method's
+/// box of that cluster fits the truth, and how much the members disagree in yaw.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FusionDiagnostics {
+    pub clusters: u64,
+    pub single_member: u64,
+    /// Clusters with ≥ 2 members on a truth object.
+    pub multi_on_truth: u64,
+    /// Mean BEV IoU with the truth of the cluster's box: three-stage, mean, max-score.
+    pub mean_iou: [f64; 3],
+    /// Share of those clusters whose box has BEV IoU > 0.7: three-stage, mean, max-score.
+    pub share_iou_07: [f64; 3],
+    /// Share where the best member (by IoU, an oracle) exceeds 0.7.
+    pub share_best_member_07: f64,
+    /// Share whose members' yaws (π-aligned) spread more than 20°.
+    pub share_yaw_spread_20deg: f64,
+    /// Share in which the most confident member is also the best-fitting one.
+    pub share_max_score_is_best: f64,
+    /// Clusters whose members agree in yaw within 20°, and their share with BEV IoU > 0.7:
+    /// three-stage, mean, max-score.
+    pub yaw_agree: u64,
+    pub share_iou_07_yaw_agree: [f64; 3],
+    /// The same for the clusters that disagree by more than 20°.
+    pub share_iou_07_yaw_disagree: [f64; 3],
+}
+
+/// [`FusionDiagnostics`] of `model`'s maps fused with the reported poses.
+pub fn fusion_diagnostics(
+    test: &[TestFrame],
+    model: usize,
+    fuser: &mut Fuser,
+) -> FusionDiagnostics {
+    use invs_fusion::Assignment;
+    let mut d = FusionDiagnostics::default();
+    let mut maps = [FusedMap::new(), FusedMap::new(), FusedMap::new()];
+    let methods = [Method::ThreeStage, Method::Mean, Method::MaxScore];
+    let (mut iou_sum, mut hit, mut best_hit, mut spread, mut ms_best) =
+        ([0.0f64; 3], [0u64; 3], 0u64, 0u64, 0u64);
+    let (mut hit_agree, mut hit_disagree) = ([0u64; 3], [0u64; 3]);
+    for t in test {
+        let k_n = t.metas.len();
+        for (m, map) in methods.iter().zip(maps.iter_mut()) {
+            fuser.begin();
+            for k in 0..k_n {
+                fuser.add_vehicle(
+                    k as u32,
+                    &t.metas[k].reported_world_from_vehicle,
+                    &t.dets[model][k],
+                );
+            }
+            fuser.finish(*m, map);
+        }
+        // Counting truth in the world frame, each object once.
+        let mut truth: Vec<(u32, Box3d)> = Vec::new();
+        for m in &t.metas {
+            for o in m.objects.iter().filter(|o| !o.seen_by.is_empty()) {
+                if !truth.iter().any(|(id, _)| *id == o.id) {
+                    truth.push((o.id, m.world_from_vehicle.transform_box(&o.vehicle_box)));
+                }
+            }
+        }
+        // Members per cluster (world frame), from the three-stage map's associations.
+        let nc = maps[0].num_clusters();
+        d.clusters += nc as u64;
+        let mut members: Vec<Vec<Detection>> = vec![Vec::new(); nc];
+        for k in 0..k_n {
+            let pose = t.metas[k].reported_world_from_vehicle;
+            for (n, a) in maps[0].assignments(k).iter().enumerate() {
+                if let Assignment::Clustered { cluster, .. } = a {
+                    let det = t.dets[model][k][n];
+                    members[*cluster as usize]
+                        .push(Detection::new(pose.transform_box(&det.bbox), det.score));
+                }
+            }
+        }
+        let best_truth = |b: &Box3d| {
+            truth
+                .iter()
+                .map(|(_, g)| bev_iou(b, g))
+                .fold(0.0f32, f32::max)
+        };
+        for (c, mem) in members.iter().enumerate() {
+            if mem.len() < 2 {
+                d.single_member += mem.len().min(1) as u64;
+                continue;
+            }
+            // The cluster's box under each method (absent when pruned).
+            let boxes: Vec<Option<Box3d>> = maps
+                .iter()
+                .map(|mp| {
+                    mp.objects()
+                        .iter()
+                        .find(|o| o.cluster == c as u32)
+                        .map(|o| o.detection.bbox)
+                })
+                .collect();
+            let Some(ts) = boxes[0] else { continue };
+            if best_truth(&ts) <= 0.1 {
+                continue;
+            }
+            d.multi_on_truth += 1;
+            let mut hits = [0u64; 3];
+            for (i, b) in boxes.iter().enumerate() {
+                let iou = b.map_or(0.0, |b| best_truth(&b)) as f64;
+                iou_sum[i] += iou;
+                hits[i] = (iou > 0.7) as u64;
+                hit[i] += hits[i];
+            }
+            let ious: Vec<f32> = mem.iter().map(|m| best_truth(&m.bbox)).collect();
+            let best = ious.iter().copied().fold(0.0f32, f32::max);
+            best_hit += (best > 0.7) as u64;
+            let conf = mem
+                .iter()
+                .enumerate()
+                .max_by(|a, b| a.1.score.total_cmp(&b.1.score))
+                .map_or(0, |(i, _)| i);
+            ms_best += (ious[conf] >= best) as u64;
+            let y0 = mem[conf].bbox.yaw_rad as f64;
+            let max_dev = mem
+                .iter()
+                .map(|m| {
+                    let dy = invs_geometry::wrap_angle_rad(m.bbox.yaw_rad as f64 - y0).abs();
+                    dy.min(std::f64::consts::PI - dy)
+                })
+                .fold(0.0f64, f64::max);
+            let disagree = max_dev > 20f64.to_radians();
+            spread += disagree as u64;
+            let acc = if disagree {
+                &mut hit_disagree
+            } else {
+                &mut hit_agree
+            };
+            for i in 0..3 {
+                acc[i] += hits[i];
+            }
+        }
+    }
+    let n = d.multi_on_truth.max(1) as f64;
+    d.mean_iou = iou_sum.map(|s| s / n);
+    d.share_iou_07 = hit.map(|h| h as f64 / n);
+    d.share_best_member_07 = best_hit as f64 / n;
+    d.share_yaw_spread_20deg = spread as f64 / n;
+    d.share_max_score_is_best = ms_best as f64 / n;
+    d.yaw_agree = d.multi_on_truth - spread;
+    let na = d.yaw_agree.max(1) as f64;
+    let nd = spread.max(1) as f64;
+    d.share_iou_07_yaw_agree = hit_agree.map(|h| h as f64 / na);
+    d.share_iou_07_yaw_disagree = hit_disagree.map(|h| h as f64 / nd);
+    d
+}
