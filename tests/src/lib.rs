@@ -122,6 +122,49 @@ pub fn smoke_config(dir: &Path, detector: TestDetector, extra_runtime: &str) -> 
     p
 }
 
+/// Replaces the `[learning]` section of a config written by [`smoke_config`] with `learning`
+/// (TOML lines) and applies `(from, to)` text substitutions elsewhere (e.g. the frame count).
+pub fn with_learning(cfg: &Path, learning: &str, subst: &[(&str, &str)]) {
+    let text = std::fs::read_to_string(cfg).unwrap();
+    let mut out = String::new();
+    let mut in_learning = false;
+    for line in text.lines() {
+        let t = line.trim();
+        if t.starts_with('[') {
+            in_learning = t == "[learning]";
+            if in_learning {
+                continue;
+            }
+        }
+        if !in_learning {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    for (a, b) in subst {
+        assert!(out.contains(a), "{a:?} not in the config");
+        out = out.replacen(a, b, 1);
+    }
+    out.push_str(&format!("\n[learning]\n{learning}\n"));
+    std::fs::write(cfg, out).unwrap();
+}
+
+/// Waits until `file` contains `needle`.
+pub fn wait_for_text(file: &Path, needle: &str, limit: Duration) {
+    let t0 = Instant::now();
+    loop {
+        if std::fs::read_to_string(file).is_ok_and(|t| t.contains(needle)) {
+            return;
+        }
+        assert!(
+            t0.elapsed() < limit,
+            "{needle:?} not in {} after {limit:?}",
+            file.display()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// `invs-runtime --config CFG` with `args`, stdout/stderr captured.
 pub fn runtime(cfg: &Path, args: &[&str]) -> Command {
     let mut c = Command::new(runtime_bin());

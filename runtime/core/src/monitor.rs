@@ -39,6 +39,10 @@ pub struct Liveness {
     pub last_e2e_us: AtomicU64,
     /// When the orchestrator began stopping the nodes; frames in flight then are not misses.
     pub shutdown_ns: AtomicU64,
+    /// FL rounds closed so far.
+    pub fl_rounds_closed: AtomicU64,
+    /// The world is paused for the FL rounds.
+    pub fl_paused: AtomicBool,
     pub stop: AtomicBool,
 }
 
@@ -318,8 +322,14 @@ fn monitor_thread(
                 continue;
             }
             match p.phase {
-                PHASE_FL_PAUSE => fl.paused_ns = Some(p.send_ns),
-                PHASE_TEST => fl.resumed_ns = Some(p.send_ns),
+                PHASE_FL_PAUSE => {
+                    fl.paused_ns = Some(p.send_ns);
+                    live.fl_paused.store(true, Ordering::Relaxed);
+                }
+                PHASE_TEST => {
+                    fl.resumed_ns = Some(p.send_ns);
+                    live.fl_paused.store(false, Ordering::Relaxed);
+                }
                 _ => {}
             }
             last_tick = None;
@@ -335,6 +345,8 @@ fn monitor_thread(
                     // A restarted edge runs the phase anew: its rounds replace the old ones.
                     fl.rounds.retain(|r| r.round < m.round);
                     fl.rounds.push(m);
+                    live.fl_rounds_closed
+                        .store(fl.rounds.len() as u64, Ordering::Relaxed);
                 }
                 FL_DONE => fl.done = Some(m),
                 _ => {}

@@ -343,6 +343,19 @@ fn drive(
                 .filter_map(|(n, p)| rss_kb(p).map(|r| (n, r)))
                 .collect();
         }
+        if !args.quiet
+            && last_status.elapsed() >= status_every
+            && live.fl_paused.load(Ordering::Relaxed)
+        {
+            last_status = Instant::now();
+            eprint!(
+                "\r[{:>6.1} s] world paused for federated learning: {}/{} rounds closed              ",
+                started.elapsed().as_secs_f64(),
+                live.fl_rounds_closed.load(Ordering::Relaxed),
+                cfg.learning.rounds
+            );
+            let _ = std::io::stderr().flush();
+        }
         if !args.quiet && last_status.elapsed() >= status_every {
             last_status = Instant::now();
             eprint!(

@@ -308,10 +308,15 @@ impl Report {
             }
         }
         if let Some(p) = &self.ap_by_phase {
-            for (name, ap) in [
-                ("frames before FL (train phase)", &p.train_phase),
-                ("frames after FL (test phase)", &p.test_phase),
-            ] {
+            let (before, after) = if self.learning.is_some() {
+                (
+                    "frames before FL (train phase)",
+                    "frames after FL (test phase)",
+                )
+            } else {
+                ("train-phase frames (no FL)", "test-phase frames (no FL)")
+            };
+            for (name, ap) in [(before, &p.train_phase), (after, &p.test_phase)] {
                 let _ = writeln!(
                     o,
                     "AP@0.7 (R40, %) {name}, {} frames: global map BEV {} 3D {}; own maps BEV {}",

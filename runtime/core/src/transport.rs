@@ -253,8 +253,9 @@ pub fn my_layout_hash() -> u64 {
     layout_override().unwrap_or(LAYOUT_HASH)
 }
 
-/// Subscribers of the global-model broadcast: every vehicle, a restarted one before its dead
-/// predecessor is reclaimed, and outside clients.
+/// Subscribers of the services every vehicle reads (the global model; the global map, which
+/// EDFL vehicles read for their labels): every vehicle, a restarted one before its dead
+/// predecessor is reclaimed, the monitor and outside clients.
 pub const MODEL_MAX_SUBSCRIBERS: usize = MAX_VEHICLES + 3;
 /// Clients of the upload service (one per vehicle, plus restarts).
 pub const UPLOAD_MAX_CLIENTS: usize = MAX_VEHICLES + 3;
@@ -482,6 +483,7 @@ pub fn map_outlet(node: &Node<S>) -> Result<MapOutlet, TransportError> {
         GlobalMap,
         MapHeader,
         1,
+        MODEL_MAX_SUBSCRIBERS,
         |b| b.max_loaned_samples(1)
     ))
 }
@@ -492,7 +494,8 @@ pub fn map_inlet(node: &Node<S>) -> Result<MapInlet, TransportError> {
         names::GLOBAL_MAP.to_string(),
         GlobalMap,
         MapHeader,
-        1
+        1,
+        MODEL_MAX_SUBSCRIBERS
     ))
 }
 

@@ -1,0 +1,178 @@
+//! Federated learning live inside the runtime: the real binary, real child processes, FL rounds
+//! over iceoryx2 (uploads by request-response, the global model broadcast with history), each
+//! run in its own iceoryx2 prefix. Tiny learning sections keep them fast: smoke.toml's first
+//! 30 frames train (every 3rd: 10 samples per vehicle), one round of one local epoch.
+
+use invs_tests::*;
+use std::time::Duration;
+
+const LEARNING: &str = "enabled = true\nrounds = 1\nlocal_epochs = 1\nmin_clients = 1\n\
+    train_every_nth_frame = 3\ntrain_frames_end = 30\nstudents_only = false\n\
+    round_timeout_s = 60.0\nlr = 2e-4\nlr_final = 2e-4";
+
+fn start(
+    tag: &str,
+    learning: &str,
+    subst: &[(&str, &str)],
+    extra: &[&str],
+) -> (std::path::PathBuf, std::process::Child) {
+    let dir = temp_dir(tag);
+    let cfg = smoke_config(&dir, TestDetector::LearnedUntrained, "");
+    with_learning(&cfg, learning, subst);
+    let out_dir = dir.join("out");
+    let prefix = unique_prefix(tag);
+    let mut args = vec![
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--prefix",
+        &prefix,
+        "--quiet",
+    ];
+    args.extend_from_slice(extra);
+    let child = runtime(&cfg, &args).spawn().unwrap();
+    (dir, child)
+}
+
+fn versions(r: &serde_json::Value, phase: &str) -> Vec<(u64, u64)> {
+    r["learning"]["lists_by_model_version"][phase]
+        .as_object()
+        .unwrap_or_else(|| panic!("no {phase} lists: {r:#}"))
+        .iter()
+        .map(|(v, n)| (v.parse().unwrap(), n.as_u64().unwrap()))
+        .collect()
+}
+
+#[test]
+fn a_learning_run_broadcasts_a_new_model_that_the_test_phase_uses() {
+    let _g = serial();
+    let (dir, child) = start("fl", LEARNING, &[], &[]);
+    let out = wait_with_limit(child, Duration::from_secs(120));
+    assert!(out.status.success(), "{}", text(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("federated learning"), "{stdout}");
+    assert!(stdout.contains("frames after FL (test phase)"), "{stdout}");
+
+    let r = read_json(&dir.join("out/report.json"));
+    assert_eq!(r["ended"], "scenario complete", "{r:#}");
+    let l = &r["learning"];
+    assert_eq!(l["final_model_version"], 1, "{l:#}");
+    let rounds = l["rounds"].as_array().unwrap();
+    assert_eq!(rounds.len(), 1);
+    assert_eq!(rounds[0]["status"], "aggregated");
+    let accepted: Vec<u64> = rounds[0]["accepted"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a["vehicle"].as_u64().unwrap())
+        .collect();
+    assert_eq!(
+        accepted,
+        [0, 1],
+        "both vehicles trained and uploaded: {l:#}"
+    );
+    for a in rounds[0]["accepted"].as_array().unwrap() {
+        assert_eq!(a["samples"], 10, "every 3rd of frames 0-29: {a}");
+        assert!(
+            a["update_norm"].as_f64().unwrap() > 0.0,
+            "training moved w_k: {a}"
+        );
+    }
+    assert!(rounds[0]["global_delta_norm"].as_f64().unwrap() > 0.0);
+    assert!(rounds[0]["round_ms"].as_f64().unwrap() > 0.0);
+    assert!(l["fl_phase_s"].as_f64().unwrap() > 0.0, "{l:#}");
+    assert_eq!(l["uploads_rejected"], 0);
+    // Lists carry the version of the model that made them: the pretrained one before the
+    // pause, the broadcast g after it, and nothing else.
+    assert_eq!(versions(&r, "train_phase"), [(0, 60)], "{l:#}");
+    let test = versions(&r, "test_phase");
+    assert_eq!(test.len(), 1, "{l:#}");
+    assert_eq!(test[0].0, 1);
+    assert!(test[0].1 >= 56, "{l:#}");
+    // AP before and after, each over its own frames.
+    let p = &r["ap_by_phase"];
+    assert_eq!(p["train_phase"]["frames"], 30, "{p:#}");
+    assert_eq!(p["test_phase"]["frames"], 30, "{p:#}");
+    assert!(p["test_phase"]["global_map"]["num_gt"].as_u64().unwrap() > 0);
+    // The pause is not a frame: no deadline misses came from it.
+    assert_eq!(r["frames"], 60);
+    assert_eq!(r["unpublished_frames"], 0, "{r:#}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_nan_upload_is_rejected_and_counted_and_the_round_still_completes() {
+    let _g = serial();
+    let (dir, child) = start("flnan", LEARNING, &[], &["--inject-nan-upload", "1"]);
+    let out = wait_with_limit(child, Duration::from_secs(120));
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&dir.join("out/report.json"));
+    assert_eq!(r["ended"], "scenario complete", "{r:#}");
+    let l = &r["learning"];
+    let round = &l["rounds"][0];
+    assert_eq!(round["status"], "aggregated", "{l:#}");
+    assert_eq!(round["accepted"].as_array().unwrap().len(), 1, "{l:#}");
+    assert_eq!(round["accepted"][0]["vehicle"], 0);
+    assert_eq!(
+        round["rejected"],
+        serde_json::json!([[1, "non_finite"]]),
+        "{l:#}"
+    );
+    assert_eq!(round["missing"], serde_json::json!([1]));
+    assert_eq!(l["uploads_rejected"], 1);
+    assert_eq!(l["rejected_by_reason"]["non_finite"], 1);
+    assert_eq!(l["final_model_version"], 1);
+    // The refused model never reached g: the test phase ran a finite model that detects.
+    assert_eq!(versions(&r, "test_phase").len(), 1);
+    assert_eq!(
+        r["rejected_objects"], 0,
+        "no NaN boxes from a NaN model: {r:#}"
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("non_finite"), "{stdout}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// SIGKILL a vehicle in the test phase: the restarted one gets the latest g from the
+/// broadcast's history before its first frame, so no test-phase list comes from the old model.
+#[test]
+fn a_restarted_vehicle_gets_the_latest_global_model_at_once() {
+    let _g = serial();
+    let (dir, child) = start("flrst", LEARNING, &[("frames = 60", "frames = 110")], &[]);
+    let out_dir = dir.join("out");
+    wait_for_text(
+        &out_dir.join("logs/world.log"),
+        "frame clock resumes",
+        Duration::from_secs(60),
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let pid = node_pid(&out_dir, "vehicle_0", Duration::from_secs(5));
+    signal(pid, libc::SIGKILL);
+    let out = wait_with_limit(child, Duration::from_secs(120));
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&out_dir.join("report.json"));
+    let v0 = r["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["node"] == "vehicle_0")
+        .unwrap()
+        .clone();
+    assert!(v0["restarts"].as_u64().unwrap() >= 1, "{r:#}");
+    let rec = r["recoveries"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|x| x["node"] == "vehicle_0")
+        .unwrap_or_else(|| panic!("vehicle_0 never came back: {r:#}"))
+        .clone();
+    assert!(rec["recovered_ms"].as_f64().unwrap() < 1000.0, "{rec}");
+    let test = versions(&r, "test_phase");
+    assert_eq!(
+        test.len(),
+        1,
+        "a test-phase list came from another model: {:#}",
+        r["learning"]
+    );
+    assert_eq!(test[0].0, 1);
+    let _ = std::fs::remove_dir_all(&dir);
+}
