@@ -387,6 +387,17 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
     }
 
     let fusion_diag = score::fusion_diagnostics(&test, 0, &mut fuser);
+    // Not in the paper's figure: the baselines on the perfect-FL maps, to see whether the
+    // ranking of the fusion methods depends on how good the local maps are.
+    let mut extra = BTreeMap::new();
+    for (key, method) in [
+        ("mean_fusion_perfect_fl", Method::Mean),
+        ("max_score_fusion_perfect_fl", Method::MaxScore),
+        ("three_stage_perfect_fl", Method::ThreeStage),
+    ] {
+        let frames = score::fused_frames(&test, 1, method, &mut fuser, reported, &region);
+        extra.insert(key.to_string(), score::score(&frames, k_n, false).all);
+    }
     let robustness = if opts.robustness {
         let clean_own = scores[1].1.all;
         let clean_fused = scores[7].1.all;
@@ -464,6 +475,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         ),
         labels: label_report,
         fusion_diagnostics: fusion_diag,
+        fusion_on_perfect_fl: extra,
         fl,
         robustness,
     })

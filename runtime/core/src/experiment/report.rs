@@ -123,7 +123,7 @@ impl RunInfo {
             frames: cfg.scenario.frames,
             train_frames: format!(
                 "every {} of 0-{}",
-                l.train_every_nth_frame,
+                ordinal(l.train_every_nth_frame),
                 l.train_frames_end.saturating_sub(1)
             ),
             training_frames_per_vehicle: n_train,
@@ -267,6 +267,9 @@ pub struct Results {
     /// Pretrained maps: how the three fusion methods' boxes fit the truth per cluster.
     #[serde(default)]
     pub fusion_diagnostics: FusionDiagnostics,
+    /// The three fusion methods on the perfect-FL maps, all vehicles (not in the paper).
+    #[serde(default)]
+    pub fusion_on_perfect_fl: BTreeMap<String, ApPair>,
     pub fl: BTreeMap<String, FlReport>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robustness: Option<Robustness>,
@@ -303,6 +306,18 @@ impl Results {
             .collect();
         v.push("all".into());
         v
+    }
+}
+
+/// "frame", "2nd", "3rd", "4th", … (for "every N-th frame").
+fn ordinal(n: u32) -> String {
+    match (n, n % 10, n % 100) {
+        (1, _, _) => "frame".into(),
+        (_, _, 11..=13) => format!("{n}th"),
+        (_, 1, _) => format!("{n}st"),
+        (_, 2, _) => format!("{n}nd"),
+        (_, 3, _) => format!("{n}rd"),
+        _ => format!("{n}th"),
     }
 }
 
@@ -564,6 +579,25 @@ pub fn markdown(r: &Results) -> String {
         100.0 * fd.share_iou_07_yaw_disagree[1],
         100.0 * fd.share_iou_07_yaw_disagree[2],
     );
+    if !r.fusion_on_perfect_fl.is_empty() {
+        let g = |k: &str, d: bool| {
+            f1(r.fusion_on_perfect_fl
+                .get(k)
+                .and_then(|a| if d { a.three_d_r40 } else { a.bev_r40 })
+                .map(|v| 100.0 * v))
+        };
+        let _ = writeln!(
+            s,
+            "- The three fusion methods on the perfect-FL maps (all vehicles, AP_BEV / AP_3D): \
+             mean {} / {}, max-score {} / {}, three-stage {} / {}.",
+            g("mean_fusion_perfect_fl", false),
+            g("mean_fusion_perfect_fl", true),
+            g("max_score_fusion_perfect_fl", false),
+            g("max_score_fusion_perfect_fl", true),
+            g("three_stage_perfect_fl", false),
+            g("three_stage_perfect_fl", true),
+        );
+    }
     for (name, f) in &r.fl {
         let _ = writeln!(
             s,
