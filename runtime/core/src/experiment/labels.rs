@@ -213,3 +213,32 @@ pub fn build(
         report,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Vec3;
+
+    fn det(x: f32, y: f32) -> Detection {
+        Detection::new(
+            Box3d::new(Vec3::new(x, y, -1.5), Vec3::new(4.5, 1.8, 1.5), 0.0),
+            0.9,
+        )
+    }
+
+    #[test]
+    fn matches_are_one_to_one() {
+        let truth = [det(10.0, 0.0), det(20.0, 0.0)];
+        // Two labels on the first car, one slightly off the second, one on nothing.
+        let labels = [
+            det(10.0, 0.0),
+            det(10.05, 0.0),
+            det(20.1, 0.0),
+            det(40.0, 5.0),
+        ];
+        assert_eq!(matches(&labels, &truth, 0.7), 2);
+        assert_eq!(matches(&truth, &labels, 0.7), 2);
+        assert_eq!(matches_by(&labels, &truth, 0.7, iou_3d), 2);
+        assert_eq!(matches(&labels[3..], &truth, 0.1), 0);
+    }
+}
