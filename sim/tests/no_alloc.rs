@@ -3,24 +3,8 @@
 
 mod common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
-struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-}
-
 #[global_allocator]
-static A: Counting = Counting;
+static GLOBAL: invs_alloc_count::CountingAlloc = invs_alloc_count::CountingAlloc;
 
 #[test]
 fn scan_does_not_allocate_after_warm_up() {
@@ -30,7 +14,7 @@ fn scan_does_not_allocate_after_warm_up() {
         w.scan(k, |i, p| buf[i] = p);
     }
     w.step();
-    let before = ALLOCS.load(Ordering::Relaxed);
+    let before = invs_alloc_count::allocations();
     let mut total = 0;
     for _ in 0..3 {
         for k in 0..w.num_intelligent() {
@@ -38,7 +22,7 @@ fn scan_does_not_allocate_after_warm_up() {
         }
         w.step();
     }
-    let after = ALLOCS.load(Ordering::Relaxed);
+    let after = invs_alloc_count::allocations();
     assert!(total > 0);
     assert_eq!(
         after - before,

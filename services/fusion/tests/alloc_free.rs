@@ -4,28 +4,9 @@ use glam::Vec3;
 use invs_fusion::{FusedMap, Fuser, FusionConfig, Method, VehicleInput};
 use invs_geometry::{Box3d, Detection, Pose};
 use rand::{Rng, SeedableRng};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
-struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.realloc(p, l, n) }
-    }
-}
 
 #[global_allocator]
-static A: Counting = Counting;
+static GLOBAL: invs_alloc_count::CountingAlloc = invs_alloc_count::CountingAlloc;
 
 fn frame(rng: &mut rand_chacha::ChaCha8Rng, vehicles: usize, per: usize) -> Vec<Vec<Detection>> {
     (0..vehicles)
@@ -68,9 +49,9 @@ fn fuse_does_not_allocate_after_warm_up() {
                 world_from_vehicle: poses[k],
                 objects: &f[k],
             });
-            let before = ALLOCS.load(Ordering::Relaxed);
+            let before = invs_alloc_count::allocations();
             let s = fuser.fuse(&inputs, method, &mut out);
-            let after = ALLOCS.load(Ordering::Relaxed);
+            let after = invs_alloc_count::allocations();
             assert_eq!(after - before, 0, "{method}: fuse allocated");
             assert!(s.output_objects > 0);
         }

@@ -4,38 +4,9 @@
 mod common;
 
 use invs_perception::{DecodeParams, Detector, NetworkConfig};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-
-struct Counting;
-
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: invs_alloc_count::CountingAlloc = invs_alloc_count::CountingAlloc;
 
 #[test]
 fn detect_allocates_nothing_after_warm_up() {
@@ -60,20 +31,16 @@ fn detect_allocates_nothing_after_warm_up() {
     for f in &frames {
         det.detect(f, &mut out).unwrap();
     }
-    let mut produced = 0;
-    ALLOCS.store(0, Ordering::SeqCst);
-    COUNTING.store(true, Ordering::SeqCst);
-    for _ in 0..2 {
-        for f in &frames {
-            det.detect(f, &mut out).unwrap();
-            produced += out.len();
+    let (produced, allocs) = invs_alloc_count::counted(|| {
+        let mut produced = 0;
+        for _ in 0..2 {
+            for f in &frames {
+                det.detect(f, &mut out).unwrap();
+                produced += out.len();
+            }
         }
-    }
-    COUNTING.store(false, Ordering::SeqCst);
+        produced
+    });
     assert!(produced > 0);
-    assert_eq!(
-        ALLOCS.load(Ordering::SeqCst),
-        0,
-        "allocations during detect"
-    );
+    assert_eq!(allocs, 0, "allocations during detect");
 }
