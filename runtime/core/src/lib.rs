@@ -9,6 +9,7 @@ pub mod monitor;
 pub mod nodes;
 pub mod orchestrator;
 pub mod plot;
+pub mod raster;
 pub mod report;
 pub mod runtime_config;
 pub mod stats;

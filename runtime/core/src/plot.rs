@@ -2,45 +2,13 @@
 //! latency per frame with the fusion bound (orange) and the deadline (red); bottom panel:
 //! frame-period jitter. Grid lines every 10 ms (top) and 1 ms (bottom).
 
-use std::io::BufWriter;
+use crate::raster::{BLACK, Canvas, Rgb};
 use std::path::Path;
 
 const W: usize = 1200;
 const H: usize = 700;
-
-struct Canvas {
-    px: Vec<[u8; 3]>,
-}
-
-impl Canvas {
-    fn new() -> Self {
-        Self {
-            px: vec![[255, 255, 255]; W * H],
-        }
-    }
-    fn set(&mut self, x: i64, y: i64, c: [u8; 3]) {
-        if x >= 0 && y >= 0 && (x as usize) < W && (y as usize) < H {
-            self.px[y as usize * W + x as usize] = c;
-        }
-    }
-    fn hline(&mut self, x0: i64, x1: i64, y: i64, c: [u8; 3]) {
-        for x in x0..=x1 {
-            self.set(x, y, c);
-        }
-    }
-    fn vline(&mut self, x: i64, y0: i64, y1: i64, c: [u8; 3]) {
-        for y in y0.min(y1)..=y0.max(y1) {
-            self.set(x, y, c);
-        }
-    }
-    fn dot(&mut self, x: i64, y: i64, c: [u8; 3]) {
-        for dy in -1..=1 {
-            for dx in -1..=1 {
-                self.set(x + dx, y + dy, c);
-            }
-        }
-    }
-}
+const GRID: Rgb = [225, 225, 225];
+const LABEL: Rgb = [70, 70, 70];
 
 /// A panel: pixel rectangle and the value range of its y axis (ms).
 struct Panel {
@@ -56,18 +24,20 @@ impl Panel {
         let t = (ms / self.y_max_ms).clamp(0.0, 1.0);
         self.y0 + self.h - (t * self.h as f64).round() as i64
     }
-    fn frame(&self, c: &mut Canvas, grid_ms: f64) {
-        let grey = [225, 225, 225];
-        let mut g = grid_ms;
-        while g < self.y_max_ms {
-            c.hline(self.x0, self.x0 + self.w, self.y(g), grey);
+    /// Border, a grid line every `grid_ms` labelled on the y axis, and the panel's title.
+    fn frame(&self, c: &mut Canvas, grid_ms: f64, title: &str) {
+        let mut g = 0.0;
+        while g <= self.y_max_ms {
+            if g > 0.0 {
+                c.line(self.x0, self.y(g), self.x0 + self.w, self.y(g), 1, GRID);
+            }
+            let label = format!("{g:.0}");
+            let x = self.x0 - 6 - Canvas::text_width(&label, 1);
+            c.text(x, self.y(g) - 3, &label, 1, LABEL);
             g += grid_ms;
         }
-        let black = [0, 0, 0];
-        c.hline(self.x0, self.x0 + self.w, self.y0, black);
-        c.hline(self.x0, self.x0 + self.w, self.y0 + self.h, black);
-        c.vline(self.x0, self.y0, self.y0 + self.h, black);
-        c.vline(self.x0 + self.w, self.y0, self.y0 + self.h, black);
+        c.rect_outline(self.x0, self.y0, self.x0 + self.w, self.y0 + self.h, BLACK);
+        c.text(self.x0, self.y0 - 12, title, 1, BLACK);
     }
 }
 
@@ -79,7 +49,7 @@ pub fn write_png(
     period_ms: f64,
     bound_ms: f64,
 ) -> anyhow::Result<()> {
-    let mut c = Canvas::new();
+    let mut c = Canvas::new(W, H);
     let first = e2e.iter().chain(jitter).map(|r| r.0).min().unwrap_or(0);
     let last = e2e
         .iter()
@@ -107,13 +77,32 @@ pub fn write_png(
         h: 180,
         y_max_ms: jmax * 1.1,
     };
-    top.frame(&mut c, 10.0);
-    bottom.frame(&mut c, 1.0);
+    top.frame(
+        &mut c,
+        10.0,
+        "END-TO-END LATENCY PER FRAME (MS): ORANGE = FUSION BOUND, RED = DEADLINE",
+    );
+    let jitter_grid_ms = if jmax > 10.0 { 5.0 } else { 1.0 };
+    bottom.frame(&mut c, jitter_grid_ms, "FRAME-PERIOD JITTER (MS)");
     let x_of = |p: &Panel, f: u64| {
         p.x0 + ((f - first) as f64 / (last - first) as f64 * p.w as f64).round() as i64
     };
-    c.hline(top.x0, top.x0 + top.w, top.y(bound_ms), [255, 150, 0]);
-    c.hline(top.x0, top.x0 + top.w, top.y(period_ms), [220, 0, 0]);
+    c.line(
+        top.x0,
+        top.y(bound_ms),
+        top.x0 + top.w,
+        top.y(bound_ms),
+        1,
+        [255, 150, 0],
+    );
+    c.line(
+        top.x0,
+        top.y(period_ms),
+        top.x0 + top.w,
+        top.y(period_ms),
+        1,
+        [220, 0, 0],
+    );
     for &(f, _, v) in e2e {
         let ms = v as f64 / 1e6;
         let col = if ms > period_ms {
@@ -121,19 +110,28 @@ pub fn write_png(
         } else {
             [20, 90, 200]
         };
-        c.dot(x_of(&top, f), top.y(ms), col);
+        c.dot(x_of(&top, f), top.y(ms), 1, col);
     }
     for &(f, _, v) in jitter {
         let x = x_of(&bottom, f);
-        c.vline(x, bottom.y(0.0), bottom.y(v as f64 / 1e6), [40, 150, 60]);
+        c.line(
+            x,
+            bottom.y(0.0),
+            x,
+            bottom.y(v as f64 / 1e6),
+            1,
+            [40, 150, 60],
+        );
     }
-    let file = std::fs::File::create(path)?;
-    let mut enc = png::Encoder::new(BufWriter::new(file), W as u32, H as u32);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut w = enc.write_header()?;
-    let data: Vec<u8> = c.px.iter().flat_map(|p| p.iter().copied()).collect();
-    w.write_image_data(&data)?;
+    let label = format!("FRAMES {first}-{last}");
+    c.text_centered(
+        bottom.x0 + bottom.w / 2,
+        bottom.y0 + bottom.h + 8,
+        &label,
+        1,
+        LABEL,
+    );
+    c.write_png(path)?;
     Ok(())
 }
 

@@ -10,7 +10,6 @@
 
 pub mod data;
 pub mod fl;
-mod font;
 pub mod labels;
 pub mod plot;
 pub mod report;
