@@ -261,6 +261,7 @@ pub fn lines(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::raster::WHITE;
 
     #[test]
     fn text_and_lines_touch_the_expected_pixels() {
