@@ -22,7 +22,7 @@ pub mod traffic;
 pub mod truth;
 mod world;
 
-pub use world::{MIN_POINTS_SEEN, World};
+pub use world::{MIN_POINTS_SEEN, ViewRef, World};
 
 /// Why a world could not be built.
 #[derive(Debug, thiserror::Error)]

@@ -5,7 +5,7 @@ use crate::config::{LidarConfig, ScenarioConfig, TrafficConfig, validate_world};
 use crate::lidar::{Caster, splitmix64};
 use crate::map::{Building, Map};
 use crate::traffic::{Traffic, Vehicle};
-use crate::truth::{ObjectView, VehicleFrameMeta, WorldFrameTruth, WorldObject};
+use crate::truth::{ObjectView, VehicleFrameMeta, VehicleKind, WorldFrameTruth, WorldObject};
 use glam::Vec3;
 use invs_config::Validate;
 use invs_geometry::{Box3d, Pose};
@@ -219,22 +219,12 @@ impl World {
 
     /// Every object on the map, in the world frame.
     pub fn world_truth(&self) -> WorldFrameTruth {
+        let mut objects = Vec::new();
+        self.for_each_object(|o| objects.push(o));
         WorldFrameTruth {
             frame: self.frame,
             time_s: self.time_s(),
-            objects: self
-                .traffic
-                .vehicles
-                .iter()
-                .filter(|v| v.active)
-                .map(|v| WorldObject {
-                    id: v.id,
-                    kind: v.kind,
-                    world_box: Self::world_box(v),
-                    intelligent_index: v.intelligent,
-                    speed_mps: v.v_mps,
-                })
-                .collect(),
+            objects,
         }
     }
 
@@ -251,14 +241,15 @@ impl World {
         x >= rx[0] && x <= rx[1] && y >= ry[0] && y <= ry[1]
     }
 
-    /// Truth as vehicle k sees it this frame; casts the frame's scans that were not cast yet.
-    pub fn vehicle_meta(&mut self, k: usize) -> VehicleFrameMeta {
+    /// Calls `f` for every object in vehicle k's detection region this frame, as k sees it, with
+    /// the bit mask of the intelligent vehicles whose cloud has ≥ [`MIN_POINTS_SEEN`] points on
+    /// it (bit q = vehicle q). Casts the frame's scans that were not cast yet; allocates nothing,
+    /// so the real-time world node can publish truth every frame.
+    pub fn for_each_view(&mut self, k: usize, mut f: impl FnMut(ViewRef)) {
         self.ensure_scanned();
         let slot = self.slot_of(k);
-        let pose = self.world_from_vehicle(k);
-        let vehicle_from_world = pose.inverse();
+        let vehicle_from_world = self.world_from_vehicle(k).inverse();
         let slots = self.traffic.vehicles.len();
-        let mut objects = Vec::new();
         for (j, v) in self.traffic.vehicles.iter().enumerate() {
             if j == slot || !v.active {
                 continue;
@@ -267,33 +258,73 @@ impl World {
             if !self.in_region(&b) {
                 continue;
             }
-            let (points, unocc) = (self.points[k * slots + j], self.unoccluded[k * slots + j]);
-            let seen_by = (0..self.k_n)
+            let seen_mask = (0..self.k_n.min(32))
                 .filter(|&q| self.points[q * slots + j] >= MIN_POINTS_SEEN)
-                .map(|q| q as u32)
-                .collect();
-            objects.push(ObjectView {
+                .fold(0u32, |m, q| m | (1 << q));
+            f(ViewRef {
                 id: v.id,
                 kind: v.kind,
                 vehicle_box: b,
-                points,
+                points: self.points[k * slots + j],
+                points_unoccluded: self.unoccluded[k * slots + j],
+                seen_mask,
+            });
+        }
+    }
+
+    /// Calls `f` for every object of the world (world frame); allocates nothing.
+    pub fn for_each_object(&self, mut f: impl FnMut(WorldObject)) {
+        for v in self.traffic.vehicles.iter().filter(|v| v.active) {
+            f(WorldObject {
+                id: v.id,
+                kind: v.kind,
+                world_box: Self::world_box(v),
+                intelligent_index: v.intelligent,
+                speed_mps: v.v_mps,
+            });
+        }
+    }
+
+    /// Truth as vehicle k sees it this frame; casts the frame's scans that were not cast yet.
+    pub fn vehicle_meta(&mut self, k: usize) -> VehicleFrameMeta {
+        let mut objects = Vec::new();
+        self.for_each_view(k, |v| {
+            let unocc = v.points_unoccluded;
+            objects.push(ObjectView {
+                id: v.id,
+                kind: v.kind,
+                vehicle_box: v.vehicle_box,
+                points: v.points,
                 points_unoccluded: unocc,
-                distance_m: b.center_m.truncate().length(),
+                distance_m: v.vehicle_box.center_m.truncate().length(),
                 visibility: if unocc == 0 {
                     0.0
                 } else {
-                    (points as f32 / unocc as f32).min(1.0)
+                    (v.points as f32 / unocc as f32).min(1.0)
                 },
-                seen_by,
+                seen_by: (0..32).filter(|q| v.seen_mask & (1 << q) != 0).collect(),
             });
-        }
+        });
         VehicleFrameMeta {
             frame: self.frame,
             vehicle_index: k as u32,
-            object_id: self.traffic.vehicles[slot].id,
-            world_from_vehicle: pose,
+            object_id: self.traffic.vehicles[self.slot_of(k)].id,
+            world_from_vehicle: self.world_from_vehicle(k),
             reported_world_from_vehicle: self.reported_world_from_vehicle(k),
             objects,
         }
     }
+}
+
+/// One object as an intelligent vehicle sees it (see [`World::for_each_view`]); the
+/// allocation-free form of [`ObjectView`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewRef {
+    pub id: u32,
+    pub kind: VehicleKind,
+    pub vehicle_box: Box3d,
+    pub points: u32,
+    pub points_unoccluded: u32,
+    /// Bit q set when intelligent vehicle q's cloud has ≥ 5 points on the object.
+    pub seen_mask: u32,
 }

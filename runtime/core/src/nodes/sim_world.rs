@@ -53,56 +53,60 @@ impl WorldSource for SimWorld {
         self.world.scan(k, sink)
     }
     fn teacher(&mut self, k: usize, out: &mut TeacherList) {
-        let meta = self.world.vehicle_meta(k);
-        let n = meta.objects.len().min(out.objects.len());
+        let cap = out.objects.len();
+        let mut n = 0;
+        self.world.for_each_view(k, |o| {
+            if n < cap {
+                let b = &o.vehicle_box;
+                out.objects[n] = TeacherObject {
+                    center_m: b.center_m.to_array(),
+                    size_m: b.size_m.to_array(),
+                    yaw_rad: b.yaw_rad,
+                    id: o.id,
+                    own_points: o.points,
+                    fleet_seen: (o.seen_mask != 0) as u32,
+                };
+                n += 1;
+            }
+        });
         out.count = n as u32;
-        for (slot, o) in out.objects.iter_mut().zip(&meta.objects[..n]) {
-            let b = &o.vehicle_box;
-            *slot = TeacherObject {
-                center_m: b.center_m.to_array(),
-                size_m: b.size_m.to_array(),
-                yaw_rad: b.yaw_rad,
-                id: o.id,
-                own_points: o.points,
-                fleet_seen: (!o.seen_by.is_empty()) as u32,
-            };
-        }
     }
     fn truth(&mut self, out: &mut TruthList) {
-        // Which vehicle's region holds each object and whose cloud sees it (≥ 5 points); the
-        // scans of this frame are already cast, so `vehicle_meta` does not cast again.
+        // Which vehicle's region holds each object and whose cloud sees it (≥ 5 points), in
+        // reused buffers: this runs in the world's 20 Hz loop and must not allocate.
         self.masks.clear();
         for k in 0..self.k.min(MAX_VEHICLES) {
-            let meta = self.world.vehicle_meta(k);
-            for o in &meta.objects {
-                let seen = o.seen_by.iter().fold(0u32, |m, &q| m | (1 << (q & 31)));
-                match self.masks.iter_mut().find(|m| m.0 == o.id) {
-                    Some(m) => {
-                        m.1 |= 1 << k;
-                        m.2 |= seen;
-                    }
-                    None => self.masks.push((o.id, 1 << k, seen)),
+            let masks = &mut self.masks;
+            self.world.for_each_view(k, |o| {
+                if let Some(m) = masks.iter_mut().find(|m| m.0 == o.id) {
+                    m.1 |= 1 << k;
+                    m.2 |= o.seen_mask;
+                } else if masks.len() < masks.capacity() {
+                    masks.push((o.id, 1 << k, o.seen_mask));
                 }
+            });
+        }
+        let cap = out.objects.len().min(TRUTH_CAPACITY);
+        let mut n = 0;
+        let masks = &self.masks;
+        self.world.for_each_object(|o| {
+            if n < cap {
+                let (region, seen) = masks
+                    .iter()
+                    .find(|m| m.0 == o.id)
+                    .map(|m| (m.1, m.2))
+                    .unwrap_or((0, 0));
+                out.objects[n] = truth_object(
+                    &o.world_box,
+                    o.id,
+                    kind_code(o.kind),
+                    o.intelligent_index,
+                    region,
+                    seen,
+                );
+                n += 1;
             }
-        }
-        let truth = self.world.world_truth();
-        let n = truth.objects.len().min(TRUTH_CAPACITY);
+        });
         out.count = n as u32;
-        for (slot, o) in out.objects.iter_mut().zip(&truth.objects[..n]) {
-            let (region, seen) = self
-                .masks
-                .iter()
-                .find(|m| m.0 == o.id)
-                .map(|m| (m.1, m.2))
-                .unwrap_or((0, 0));
-            *slot = truth_object(
-                &o.world_box,
-                o.id,
-                kind_code(o.kind),
-                o.intelligent_index,
-                region,
-                seen,
-            );
-        }
     }
 }
