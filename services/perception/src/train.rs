@@ -133,6 +133,9 @@ pub struct Trainer {
     pub schedule: OneCycle,
     pub state: TrainState,
     pub target_params: TargetParams,
+    /// FedProx: `(μ, anchor weights per parameter)`; each step adds μ(w − anchor) to the
+    /// averaged gradient before the optimiser update. `None` = plain local training.
+    proximal: Option<(f32, Vec<Vec<f32>>)>,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -179,7 +182,25 @@ impl Trainer {
                 min_radius_cells: cfg.min_radius_cells,
                 ..TargetParams::default()
             },
+            proximal: None,
         }
+    }
+
+    /// FedProx local training: from now on every step pulls the weights towards the current
+    /// master weights (the round's global model, loaded just before) with strength `mu`;
+    /// `mu = 0` turns it off. Reuses the anchor buffers from round to round.
+    pub fn set_proximal(&mut self, mu: f32) {
+        if mu == 0.0 {
+            self.proximal = None;
+            return;
+        }
+        let mut anchor = self.proximal.take().map(|(_, a)| a).unwrap_or_default();
+        anchor.resize(self.workers[0].net.params().len(), Vec::new());
+        for (a, p) in anchor.iter_mut().zip(self.workers[0].net.params()) {
+            a.clear();
+            a.extend_from_slice(&p.data);
+        }
+        self.proximal = Some((mu, anchor));
     }
 
     /// The master network (for detection or saving).
@@ -251,6 +272,13 @@ impl Trainer {
         for p in master[0].net.params_mut() {
             for g in &mut p.grad {
                 *g /= n;
+            }
+        }
+        if let Some((mu, anchor)) = &self.proximal {
+            for (p, a) in master[0].net.params_mut().iter_mut().zip(anchor) {
+                for ((g, w), w0) in p.grad.iter_mut().zip(&p.data).zip(a) {
+                    *g += mu * (w - w0);
+                }
             }
         }
         let lr = self.schedule.lr(self.state.step);

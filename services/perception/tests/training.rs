@@ -107,3 +107,51 @@ fn detector_weights_round_trip_and_detect_identically() {
     e.detect(&pts, &mut ob).unwrap();
     assert_eq!(oa, ob);
 }
+
+/// FedProx: the proximal term μ(w − anchor) keeps local training near the round's global model;
+/// μ = 0 is plain training, bit for bit.
+#[test]
+fn fedprox_pulls_towards_the_anchor() {
+    let samples = set();
+    let net_cfg = NetworkConfig::default();
+    let c = cfg(1);
+    let run = |mu: Option<f32>| {
+        let mut t = Trainer::new(&net_cfg, &c, 40);
+        if let Some(mu) = mu {
+            t.set_proximal(mu);
+        }
+        let start: Vec<Vec<f32>> = t
+            .network()
+            .params()
+            .iter()
+            .map(|p| p.data.clone())
+            .collect();
+        for i in 0..20 {
+            t.step(&[&samples[i % 4]], &[i as u64]).unwrap();
+        }
+        let drift: f64 = t
+            .network()
+            .params()
+            .iter()
+            .zip(&start)
+            .flat_map(|(p, s)| p.data.iter().zip(s).map(|(a, b)| ((a - b) as f64).powi(2)))
+            .sum::<f64>()
+            .sqrt();
+        let weights: Vec<Vec<f32>> = t
+            .network()
+            .params()
+            .iter()
+            .map(|p| p.data.clone())
+            .collect();
+        (drift, weights)
+    };
+    let (plain, w_plain) = run(None);
+    let (_, w_zero) = run(Some(0.0));
+    let (prox, _) = run(Some(50.0));
+    assert_eq!(w_plain, w_zero, "mu = 0 is plain training");
+    assert!(plain > 0.0);
+    assert!(
+        prox < 0.8 * plain,
+        "drift with FedProx {prox} vs plain {plain}"
+    );
+}

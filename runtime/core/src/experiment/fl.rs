@@ -139,6 +139,7 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
                 let samples = &spec.samples[k];
                 let n = samples.len();
                 t.load_weights_from(&scratch);
+                t.set_proximal(lcfg.fedprox_mu);
                 let steps = n.div_ceil(batch) as u64 * epochs as u64;
                 t.schedule = OneCycle {
                     lr_max: lr,

@@ -202,12 +202,6 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
             "learning.train_frames_end = {train_end} leaves no test frames (scenario.frames = {frames})"
         );
     }
-    if lcfg.fedprox_mu != 0.0 {
-        bail!(
-            "learning.fedprox_mu = {}: the experiment runs plain FedAvg local training; set it to 0",
-            lcfg.fedprox_mu
-        );
-    }
     if opts.robustness && opts.poison_vehicle >= k_n {
         bail!(
             "--poison-vehicle {} is not one of the {k_n} intelligent vehicles",

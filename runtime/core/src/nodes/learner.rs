@@ -390,6 +390,7 @@ fn worker_loop(
             };
             load_global(&g, scratch.params_mut()).map_err(|e| e.to_string())?;
             trainer.load_weights_from(&scratch);
+            trainer.set_proximal(setup.learning.fedprox_mu);
             let steps = n.div_ceil(batch) as u64 * epochs as u64;
             trainer.schedule = OneCycle {
                 lr_max: job.lr,
