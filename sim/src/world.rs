@@ -201,6 +201,18 @@ impl World {
         self.scan(k, |_, p| out.push(p))
     }
 
+    /// Every intelligent vehicle's cloud of the current frame, in fresh buffers (for offline
+    /// tools; the real-time world writes through [`World::scan`] instead).
+    pub fn scan_all(&mut self) -> Vec<Vec<[f32; 4]>> {
+        (0..self.k_n)
+            .map(|k| {
+                let mut c = Vec::with_capacity(self.max_points_per_scan());
+                self.scan_into(k, &mut c);
+                c
+            })
+            .collect()
+    }
+
     fn ensure_scanned(&mut self) {
         for k in 0..self.k_n {
             if !self.scanned[k] {

@@ -297,14 +297,7 @@ fn generate(
         }
         let wanted = f % stride.max(1) == 0 && range.as_ref().is_none_or(|r| r.contains(&f));
         if wanted {
-            let k_n = world.num_intelligent();
-            let clouds: Vec<Vec<[f32; 4]>> = (0..k_n)
-                .map(|k| {
-                    let mut c = Vec::with_capacity(world.max_points_per_scan());
-                    world.scan_into(k, &mut c);
-                    c
-                })
-                .collect();
+            let clouds = world.scan_all();
             for (k, cloud) in clouds.into_iter().enumerate() {
                 let meta = world.vehicle_meta(k);
                 let boxes = meta

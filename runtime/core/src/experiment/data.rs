@@ -34,14 +34,8 @@ pub struct TestFrame {
 
 /// Scans every intelligent vehicle of the current frame and reads its truth.
 pub fn scan_frame(world: &mut World) -> (Vec<Vec<[f32; 4]>>, Vec<VehicleFrameMeta>) {
-    let k_n = world.num_intelligent();
-    let clouds: Vec<Vec<[f32; 4]>> = (0..k_n)
-        .map(|k| {
-            let mut c = Vec::with_capacity(world.max_points_per_scan());
-            world.scan_into(k, &mut c);
-            c
-        })
-        .collect();
+    let clouds = world.scan_all();
+    let k_n = clouds.len();
     let metas = (0..k_n).map(|k| world.vehicle_meta(k)).collect();
     (clouds, metas)
 }
