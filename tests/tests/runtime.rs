@@ -75,15 +75,13 @@ fn end_to_end_smoke_scenario_with_the_learned_detector() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// SIGKILL a vehicle mid-run: the edge keeps publishing from the other one, the missing lists
-/// are counted, the supervisor restarts it and it is back within 1 s.
-#[test]
-fn a_killed_vehicle_is_restarted_within_a_second() {
-    let _g = serial();
-    let dir = temp_dir("killv");
+/// Runs the smoke scenario in a loop for 5 s, SIGKILLs `node` 1.5 s after it started, and
+/// returns the test folder and the run's report.
+fn run_and_kill(tag: &str, node: &str) -> (std::path::PathBuf, serde_json::Value) {
+    let dir = temp_dir(tag);
     let cfg = smoke_config(&dir, TestDetector::None, "");
     let out_dir = dir.join("out");
-    let prefix = unique_prefix("killv");
+    let prefix = unique_prefix(tag);
     let child = runtime(
         &cfg,
         &[
@@ -99,31 +97,38 @@ fn a_killed_vehicle_is_restarted_within_a_second() {
     )
     .spawn()
     .unwrap();
-    let pid = node_pid(&out_dir, "vehicle_1", Duration::from_secs(20));
+    let pid = node_pid(&out_dir, node, Duration::from_secs(20));
     std::thread::sleep(Duration::from_millis(1500));
     signal(pid, libc::SIGKILL);
     let out = wait_with_limit(child, Duration::from_secs(40));
     assert!(out.status.success(), "{}", text(&out));
     let r = read_json(&out_dir.join("report.json"));
-    let v1 = r["nodes"]
-        .as_array()
-        .unwrap()
+    (dir, r)
+}
+
+/// The entry of `node` in the report's list `key` (`nodes`, `recoveries`).
+fn report_entry(r: &serde_json::Value, key: &str, node: &str) -> Option<serde_json::Value> {
+    r[key]
+        .as_array()?
         .iter()
-        .find(|n| n["node"] == "vehicle_1")
-        .unwrap()
-        .clone();
+        .find(|x| x["node"] == node)
+        .cloned()
+}
+
+/// SIGKILL a vehicle mid-run: the edge keeps publishing from the other one, the missing lists
+/// are counted, the supervisor restarts it and it is back within 1 s.
+#[test]
+fn a_killed_vehicle_is_restarted_within_a_second() {
+    let _g = serial();
+    let (dir, r) = run_and_kill("killv", "vehicle_1");
+    let v1 = report_entry(&r, "nodes", "vehicle_1").unwrap();
     assert!(v1["restarts"].as_u64().unwrap() >= 1, "{r:#}");
     assert!(
         v1["deaths"][0].as_str().unwrap().contains("signal 9"),
         "{v1}"
     );
-    let rec = r["recoveries"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|x| x["node"] == "vehicle_1")
-        .unwrap_or_else(|| panic!("vehicle_1 never came back: {r:#}"))
-        .clone();
+    let rec = report_entry(&r, "recoveries", "vehicle_1")
+        .unwrap_or_else(|| panic!("vehicle_1 never came back: {r:#}"));
     let ms = rec["recovered_ms"].as_f64().unwrap();
     assert!(ms > 0.0 && ms < 1000.0, "vehicle_1 back after {ms} ms");
     assert!(r["missing_lists"].as_u64().unwrap() >= 1, "{r:#}");
@@ -141,46 +146,11 @@ fn a_killed_vehicle_is_restarted_within_a_second() {
 #[test]
 fn a_killed_edge_restarts_and_the_vehicles_go_on() {
     let _g = serial();
-    let dir = temp_dir("kille");
-    let cfg = smoke_config(&dir, TestDetector::None, "");
-    let out_dir = dir.join("out");
-    let prefix = unique_prefix("kille");
-    let child = runtime(
-        &cfg,
-        &[
-            "--out",
-            out_dir.to_str().unwrap(),
-            "--prefix",
-            &prefix,
-            "--quiet",
-            "--repeat",
-            "--duration",
-            "5s",
-        ],
-    )
-    .spawn()
-    .unwrap();
-    let pid = node_pid(&out_dir, "edge", Duration::from_secs(20));
-    std::thread::sleep(Duration::from_millis(1500));
-    signal(pid, libc::SIGKILL);
-    let out = wait_with_limit(child, Duration::from_secs(40));
-    assert!(out.status.success(), "{}", text(&out));
-    let r = read_json(&out_dir.join("report.json"));
-    let edge = r["nodes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|n| n["node"] == "edge")
-        .unwrap()
-        .clone();
+    let (dir, r) = run_and_kill("kille", "edge");
+    let edge = report_entry(&r, "nodes", "edge").unwrap();
     assert!(edge["restarts"].as_u64().unwrap() >= 1, "{r:#}");
-    let rec = r["recoveries"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|x| x["node"] == "edge")
-        .unwrap_or_else(|| panic!("the edge never published again: {r:#}"))
-        .clone();
+    let rec = report_entry(&r, "recoveries", "edge")
+        .unwrap_or_else(|| panic!("the edge never published again: {r:#}"));
     assert!(rec["recovered_ms"].as_f64().unwrap() < 2000.0, "{rec}");
     // Vehicles kept sending a list per frame throughout.
     let frames = r["frames"].as_u64().unwrap();
