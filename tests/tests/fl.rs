@@ -77,6 +77,7 @@ fn a_learning_run_broadcasts_a_new_model_that_the_test_phase_uses() {
             "training moved w_k: {a}"
         );
     }
+    assert_capture_complete(l);
     assert!(rounds[0]["global_delta_norm"].as_f64().unwrap() > 0.0);
     assert!(rounds[0]["round_ms"].as_f64().unwrap() > 0.0);
     assert!(l["fl_phase_s"].as_f64().unwrap() > 0.0, "{l:#}");
@@ -96,6 +97,52 @@ fn a_learning_run_broadcasts_a_new_model_that_the_test_phase_uses() {
     // The pause is not a frame: no deadline misses came from it.
     assert_eq!(r["frames"], 60);
     assert_eq!(r["unpublished_frames"], 0, "{r:#}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every vehicle kept and labelled all 10 training frames of the schedule.
+fn assert_capture_complete(l: &serde_json::Value) {
+    let capture = l["capture"].as_array().unwrap_or_else(|| panic!("{l:#}"));
+    assert_eq!(capture.len(), 2, "{l:#}");
+    for (v, c) in capture.iter().enumerate() {
+        assert_eq!(c["vehicle"], v as u64, "{c}");
+        for (field, want) in [
+            ("scheduled", 10),
+            ("kept", 10),
+            ("lost", 0),
+            ("labelled", 10),
+            ("unlabelled", 0),
+        ] {
+            assert_eq!(c[field], want, "{field} of vehicle {v}: {l:#}");
+        }
+    }
+    assert_eq!(l["capture_unreported"], serde_json::json!([]), "{l:#}");
+}
+
+/// A detector three frames slow overflows vehicle 1's 2-deep cloud queue on most frames; its
+/// training frames travel on their own queue and all 10 still reach its training set.
+#[test]
+fn a_slow_detector_loses_no_training_frame() {
+    let _g = serial();
+    let (dir, child) = start("flslow", LEARNING, &[], &["--inject-slow-detector", "1"]);
+    let out = wait_with_limit(child, Duration::from_secs(120));
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&dir.join("out/report.json"));
+    let l = &r["learning"];
+    assert_capture_complete(l);
+    let accepted = l["rounds"][0]["accepted"].as_array().unwrap();
+    assert_eq!(accepted.len(), 2, "{l:#}");
+    for a in accepted {
+        assert_eq!(a["samples"], 10, "{a}");
+    }
+    // The fault is real: vehicle 1 answered fewer than half of the clouds.
+    let lists = |v: usize| r["lists_received"][v].as_u64().unwrap();
+    assert!(
+        2 * lists(1) < lists(0),
+        "vehicle 1 kept up after all: {:?}",
+        r["lists_received"]
+    );
+    assert!(r["vehicle_skipped_clouds"].as_u64().unwrap() > 10, "{r:#}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -40,6 +40,9 @@ pub struct Args {
     /// Fault injection (tests): vehicle K uploads its trained model with NaN values. Repeatable.
     #[arg(long, hide = true, value_name = "K")]
     pub inject_nan_upload: Vec<u32>,
+    /// Fault injection (tests): vehicle K's detector takes 150 ms more per cloud. Repeatable.
+    #[arg(long, hide = true, value_name = "K")]
+    pub inject_slow_detector: Vec<u32>,
     /// Repeat the scenario until --duration ends (soak).
     #[arg(long, hide = true)]
     pub repeat: bool,
@@ -208,6 +211,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             repeat_world: args.repeat,
             malformed: args.inject_malformed.clone(),
             nan_upload: args.inject_nan_upload.clone(),
+            slow_detector: args.inject_slow_detector.clone(),
         },
         &cfg.runtime,
         live.clone(),

@@ -5,6 +5,7 @@ use crate::monitor::{EvalData, FlObserved, LiveAp, Recovery, RunCounters};
 use crate::nodes::fl_edge::reject_name;
 use crate::stats::{Histograms, Stage, StageSummary};
 use crate::supervisor::NodeRecord;
+use invs_msgs::FlStatus;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -101,6 +102,46 @@ pub struct LearningReport {
     pub rejected_by_reason: BTreeMap<String, u64>,
     /// Object lists per model version: `train_phase` / `test_phase` → version → lists.
     pub lists_by_model_version: BTreeMap<&'static str, BTreeMap<u32, u64>>,
+    /// Per vehicle that answered a round: its training frames scheduled, kept, lost, labelled.
+    pub capture: Vec<CaptureReport>,
+    /// Vehicles that never answered a round (no capture figures: e.g. dead in the FL pause).
+    pub capture_unreported: Vec<u32>,
+}
+
+/// One vehicle's training-frame capture, as its last upload reported it.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct CaptureReport {
+    pub vehicle: u32,
+    /// Training frames of the schedule.
+    pub scheduled: u32,
+    /// Training clouds kept.
+    pub kept: u32,
+    /// Scheduled but never kept (the vehicle was not running, or its queue overflowed).
+    pub lost: u32,
+    /// Kept frames with KD labels.
+    pub labelled: u32,
+    /// Kept frames that never got labels.
+    pub unlabelled: u32,
+}
+
+impl CaptureReport {
+    /// Vehicle `v`'s figures in the newest round it answered.
+    fn of(rounds: &[FlStatus], v: usize) -> Option<Self> {
+        let m = rounds.iter().rev().find(|m| m.frames_scheduled[v] > 0)?;
+        let (scheduled, kept, labelled) = (
+            m.frames_scheduled[v],
+            m.frames_kept[v],
+            m.frames_labelled[v],
+        );
+        Some(Self {
+            vehicle: v as u32,
+            scheduled,
+            kept,
+            lost: scheduled.saturating_sub(kept),
+            labelled,
+            unlabelled: kept.saturating_sub(labelled),
+        })
+    }
 }
 
 impl LearningReport {
@@ -158,6 +199,22 @@ impl LearningReport {
                 .entry(v)
                 .or_default() += n;
         }
+        let k = fl
+            .rounds
+            .iter()
+            .map(|m| 32 - m.expected_mask.leading_zeros())
+            .max()
+            .unwrap_or(0) as usize;
+        let (capture, capture_unreported) = (0..k.min(invs_msgs::MAX_VEHICLES)).fold(
+            (Vec::new(), Vec::new()),
+            |(mut c, mut u), v| {
+                match CaptureReport::of(&fl.rounds, v) {
+                    Some(r) => c.push(r),
+                    None => u.push(v as u32),
+                }
+                (c, u)
+            },
+        );
         Self {
             kd_mode: format!("{:?}", cfg.kd_mode).to_lowercase(),
             rounds_configured: cfg.rounds,
@@ -175,6 +232,8 @@ impl LearningReport {
             uploads_rejected: rej,
             rejected_by_reason,
             lists_by_model_version,
+            capture,
+            capture_unreported,
         }
     }
 }
@@ -305,6 +364,20 @@ impl Report {
             }
             for (phase, m) in &l.lists_by_model_version {
                 let _ = writeln!(o, "  {phase} object lists by model version: {m:?}");
+            }
+            for c in &l.capture {
+                let _ = writeln!(
+                    o,
+                    "  vehicle {} training frames: {} scheduled, {} kept, {} lost, {} labelled, {} unlabelled",
+                    c.vehicle, c.scheduled, c.kept, c.lost, c.labelled, c.unlabelled
+                );
+            }
+            if !l.capture_unreported.is_empty() {
+                let _ = writeln!(
+                    o,
+                    "  vehicles that reported no training frames: {:?}",
+                    l.capture_unreported
+                );
             }
         }
         if let Some(p) = &self.ap_by_phase {

@@ -43,6 +43,8 @@ pub struct LaunchSpec {
     pub malformed: Vec<u32>,
     /// Vehicles that upload NaN models (tests).
     pub nan_upload: Vec<u32>,
+    /// Vehicles whose detector is slowed down (tests).
+    pub slow_detector: Vec<u32>,
 }
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -134,6 +136,9 @@ impl Supervisor {
                 }
                 if self.spec.nan_upload.contains(&k) {
                     a.push("--inject-nan-upload".into());
+                }
+                if self.spec.slow_detector.contains(&k) {
+                    a.push("--inject-slow-detector".into());
                 }
             }
             NodeKind::Edge => a.push("edge".into()),

@@ -13,8 +13,8 @@ use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use invs_msgs::{
     FlStatus, FrameHeader, FrameTick, GlobalMap, LAYOUT_ATTRIBUTE, LAYOUT_HASH, MAX_VEHICLES,
-    MapHeader, ModelHeader, ObjectList, PhaseMsg, Point, TeacherList, TruthList, UploadAck,
-    UploadHeader, layout_attribute_value, names,
+    MapHeader, ModelHeader, ObjectList, PhaseMsg, Point, TRAIN_QUEUE_FRAMES, TeacherList,
+    TruthList, UploadAck, UploadHeader, layout_attribute_value, names,
 };
 
 pub type S = ipc::Service;
@@ -259,12 +259,18 @@ pub fn my_layout_hash() -> u64 {
 pub const MODEL_MAX_SUBSCRIBERS: usize = MAX_VEHICLES + 3;
 /// Clients of the upload service (one per vehicle, plus restarts).
 pub const UPLOAD_MAX_CLIENTS: usize = MAX_VEHICLES + 3;
+/// Subscribers of a vehicle's training services: the vehicle and a restarted one (no monitor,
+/// no clients: each holds a queue of [`TRAIN_QUEUE_FRAMES`] clouds of shared memory).
+pub const TRAIN_SUBSCRIBERS: usize = 2;
 
 macro_rules! open_pubsub {
     ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr) => {
         open_pubsub!($node, $name, $payload, $header, $history, MAX_SUBSCRIBERS)
     };
-    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr) => {{
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr) => {
+        open_pubsub!($node, $name, $payload, $header, $history, $subs, 2)
+    };
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr, $buffer:expr) => {{
         let name: &str = $name;
         let sn = service_name(name)?;
         $node
@@ -275,7 +281,7 @@ macro_rules! open_pubsub {
             .max_subscribers($subs)
             .max_nodes(MAX_NODES)
             .history_size($history)
-            .subscriber_max_buffer_size(2)
+            .subscriber_max_buffer_size($buffer)
             .subscriber_max_borrowed_samples(2)
             .enable_safe_overflow(true)
             .open_or_create_with_attributes(&layout_verifier(my_layout_hash()))
@@ -361,9 +367,14 @@ macro_rules! outlet {
             |$pb| $cfg
         )
     };
-    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr, |$pb:ident| $cfg:expr) => {{
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr, |$pb:ident| $cfg:expr) => {
+        outlet!($node, $name, $payload, $header, $history, $subs, 2, |$pb| {
+            $cfg
+        })
+    };
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr, $buffer:expr, |$pb:ident| $cfg:expr) => {{
         let name: String = $name;
-        let data = open_pubsub!($node, &name, $payload, $header, $history, $subs);
+        let data = open_pubsub!($node, &name, $payload, $header, $history, $subs, $buffer);
         let event = open_event($node, &name)?;
         let $pb = data.publisher_builder();
         let publisher = $cfg.create().map_err(|e| port_err(&name, e))?;
@@ -385,13 +396,25 @@ macro_rules! inlet {
     ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr) => {
         inlet!($node, $name, $payload, $header, $history, MAX_SUBSCRIBERS)
     };
-    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr) => {{
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr) => {
+        inlet!($node, $name, $payload, $header, $history, $subs, 2, 2)
+    };
+    // `$max_buffer`: the service's largest subscriber buffer; `$buffer`: this subscriber's.
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr, $max_buffer:expr, $buffer:expr) => {{
         let name: String = $name;
-        let data = open_pubsub!($node, &name, $payload, $header, $history, $subs);
+        let data = open_pubsub!(
+            $node,
+            &name,
+            $payload,
+            $header,
+            $history,
+            $subs,
+            $max_buffer
+        );
         let event = open_event($node, &name)?;
         let subscriber = data
             .subscriber_builder()
-            .buffer_size(2)
+            .buffer_size($buffer)
             .create()
             .map_err(|e| port_err(&name, e))?;
         let listener = event
@@ -484,10 +507,12 @@ pub fn map_outlet(node: &Node<S>) -> Result<MapOutlet, TransportError> {
         MapHeader,
         1,
         MODEL_MAX_SUBSCRIBERS,
+        TRAIN_QUEUE_FRAMES,
         |b| b.max_loaned_samples(1)
     ))
 }
 
+/// The global map with the usual 2-sample buffer (monitor, clients).
 pub fn map_inlet(node: &Node<S>) -> Result<MapInlet, TransportError> {
     Ok(inlet!(
         node,
@@ -495,7 +520,24 @@ pub fn map_inlet(node: &Node<S>) -> Result<MapInlet, TransportError> {
         GlobalMap,
         MapHeader,
         1,
-        MODEL_MAX_SUBSCRIBERS
+        MODEL_MAX_SUBSCRIBERS,
+        TRAIN_QUEUE_FRAMES,
+        2
+    ))
+}
+
+/// An EDFL vehicle's global map: a queue of [`TRAIN_QUEUE_FRAMES`], so the map of every
+/// training frame reaches its labeller even while the detector is busy.
+pub fn map_label_inlet(node: &Node<S>) -> Result<MapInlet, TransportError> {
+    Ok(inlet!(
+        node,
+        names::GLOBAL_MAP.to_string(),
+        GlobalMap,
+        MapHeader,
+        1,
+        MODEL_MAX_SUBSCRIBERS,
+        TRAIN_QUEUE_FRAMES,
+        TRAIN_QUEUE_FRAMES
     ))
 }
 
@@ -549,12 +591,60 @@ pub fn teacher_outlet(node: &Node<S>, k: u32) -> Result<TeacherOutlet, Transport
         TeacherList,
         FrameHeader,
         0,
+        TRAIN_SUBSCRIBERS,
+        TRAIN_QUEUE_FRAMES,
         |b| b.max_loaned_samples(1)
     ))
 }
 
+/// Vehicle k's teacher lists, queued like its training clouds.
 pub fn teacher_inlet(node: &Node<S>, k: u32) -> Result<TeacherInlet, TransportError> {
-    Ok(inlet!(node, names::teacher(k), TeacherList, FrameHeader, 0))
+    Ok(inlet!(
+        node,
+        names::teacher(k),
+        TeacherList,
+        FrameHeader,
+        0,
+        TRAIN_SUBSCRIBERS,
+        TRAIN_QUEUE_FRAMES,
+        TRAIN_QUEUE_FRAMES
+    ))
+}
+
+/// Vehicle k's training clouds (a copy of its cloud on each training frame), for
+/// `max_points` points.
+pub fn train_points_outlet(
+    node: &Node<S>,
+    k: u32,
+    max_points: usize,
+) -> Result<PointsOutlet, TransportError> {
+    Ok(outlet!(
+        node,
+        names::train_points(k),
+        [Point],
+        FrameHeader,
+        0,
+        TRAIN_SUBSCRIBERS,
+        TRAIN_QUEUE_FRAMES,
+        |b| b
+            .initial_max_slice_len(max_points.max(1))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .max_loaned_samples(1)
+    ))
+}
+
+/// Vehicle k's training clouds, a queue of [`TRAIN_QUEUE_FRAMES`].
+pub fn train_points_inlet(node: &Node<S>, k: u32) -> Result<PointsInlet, TransportError> {
+    Ok(inlet!(
+        node,
+        names::train_points(k),
+        [Point],
+        FrameHeader,
+        0,
+        TRAIN_SUBSCRIBERS,
+        TRAIN_QUEUE_FRAMES,
+        TRAIN_QUEUE_FRAMES
+    ))
 }
 
 pub fn phase_outlet(node: &Node<S>) -> Result<PhaseOutlet, TransportError> {

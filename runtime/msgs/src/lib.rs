@@ -17,6 +17,10 @@ use iceoryx2::prelude::ZeroCopySend;
 pub const MSG_VERSION: u32 = 2;
 /// Most intelligent vehicles a run may have (`supporting vehicle` masks are `u32`).
 pub const MAX_VEHICLES: usize = 16;
+/// Depth of a vehicle's training-phase queues (training clouds, teacher lists, global maps):
+/// with every 3rd frame training, a detector may stall for 64 × 3 frames (9.6 s at 20 Hz) before
+/// a training frame is lost; a loss beyond that is counted and reported, never silent.
+pub const TRAIN_QUEUE_FRAMES: usize = 64;
 /// Capacity of one vehicle's object list.
 pub const OBJECT_LIST_CAPACITY: usize = 256;
 /// Capacity of the global map.
@@ -337,7 +341,7 @@ pub struct ModelHeader {
 }
 
 /// User header of an upload request (payload: w_k in the `INVM` wire format, or empty when
-/// the vehicle declines the round because it holds no samples). Layout: 48 bytes, align 8.
+/// the vehicle declines the round because it holds no samples). Layout: 64 bytes, align 8.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("invs::UploadHeader")]
@@ -353,6 +357,14 @@ pub struct UploadHeader {
     pub num_samples: u32,
     /// 1: no upload (no samples); the edge counts the vehicle as answered and missing.
     pub declined: u32,
+    /// Training frames the schedule had for this vehicle (every n-th of the training phase).
+    pub frames_scheduled: u32,
+    /// Training clouds this vehicle kept (scheduled − kept were lost: it was not running, or
+    /// its training queue overflowed).
+    pub frames_kept: u32,
+    /// Kept training frames that got KD labels (kept − labelled never got their labels).
+    pub frames_labelled: u32,
+    pub _reserved: u32,
 }
 
 /// `reject_code` values beyond `1 + RejectKind` index (invs-learning): the buffer did not
@@ -384,7 +396,7 @@ pub const FL_ROUND_CLOSED: u32 = 2;
 /// `FlStatus::state`: every round ran and the final g is broadcast; the world resumes.
 pub const FL_DONE: u32 = 3;
 
-/// The edge's FL progress (history 1). Layout: 264 bytes, align 8.
+/// The edge's FL progress (history 1). Layout: 456 bytes, align 8.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("invs::FlStatus")]
@@ -416,6 +428,11 @@ pub struct FlStatus {
     pub update_norm: [f32; MAX_VEHICLES],
     /// Per vehicle: the sample count n_k of its upload.
     pub samples: [u32; MAX_VEHICLES],
+    /// Per vehicle, from its upload: training frames scheduled, kept and labelled
+    /// ([`UploadHeader::frames_scheduled`] …); all 0 when it never answered.
+    pub frames_scheduled: [u32; MAX_VEHICLES],
+    pub frames_kept: [u32; MAX_VEHICLES],
+    pub frames_labelled: [u32; MAX_VEHICLES],
 }
 
 /// Service names (relative to the iceoryx2 prefix of the run). Each data service has an event
@@ -448,6 +465,12 @@ pub mod names {
     /// truth for vehicle k (training frames only).
     pub fn teacher(k: u32) -> String {
         format!("invs/world/vehicle_{k}/teacher")
+    }
+    /// `[Point]` + [`FrameHeader`](super::FrameHeader): a copy of vehicle k's cloud on each
+    /// training frame of the training phase, on a deep queue
+    /// ([`TRAIN_QUEUE_FRAMES`](super::TRAIN_QUEUE_FRAMES)) so a busy detector loses none.
+    pub fn train_points(k: u32) -> String {
+        format!("invs/world/vehicle_{k}/train_points")
     }
 }
 
@@ -621,7 +644,11 @@ const LAYOUT_WORDS: &[u64] = layout_words!(
         vehicle_id,
         round,
         num_samples,
-        declined
+        declined,
+        frames_scheduled,
+        frames_kept,
+        frames_labelled,
+        _reserved
     },
     UploadAck {
         round,
@@ -646,7 +673,10 @@ const LAYOUT_WORDS: &[u64] = layout_words!(
         global_delta_norm,
         reject_code,
         update_norm,
-        samples
+        samples,
+        frames_scheduled,
+        frames_kept,
+        frames_labelled
     },
 );
 
@@ -704,10 +734,10 @@ mod tests {
             (56, 8)
         );
         assert_eq!(offset_of!(ModelHeader, num_bytes), 48);
-        assert_eq!(size_of::<UploadHeader>(), 48);
+        assert_eq!(size_of::<UploadHeader>(), 64);
         assert_eq!(offset_of!(UploadHeader, vehicle_id), 32);
         assert_eq!(size_of::<UploadAck>(), 16);
-        assert_eq!((size_of::<FlStatus>(), align_of::<FlStatus>()), (264, 8));
+        assert_eq!((size_of::<FlStatus>(), align_of::<FlStatus>()), (456, 8));
         assert_eq!(offset_of!(FlStatus, reject_code), 72);
         assert_eq!(offset_of!(FlStatus, update_norm), 136);
         assert_eq!(offset_of!(FlStatus, samples), 200);

@@ -43,6 +43,9 @@ pub enum Role {
         /// Fault injection (tests): upload the locally trained model with NaN values.
         #[arg(long, hide = true)]
         inject_nan_upload: bool,
+        /// Fault injection (tests): a detector 150 ms slower per cloud.
+        #[arg(long, hide = true)]
+        inject_slow_detector: bool,
     },
     /// The edge: fuses the object lists into the global map.
     Edge,
@@ -85,12 +88,14 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             id,
             inject_malformed,
             inject_nan_upload,
+            inject_slow_detector,
         } => nodes::vehicle::run(
             &ctx,
             id,
             nodes::vehicle::Faults {
                 malformed: inject_malformed,
                 nan_upload: inject_nan_upload,
+                slow_detector: inject_slow_detector,
             },
         )?,
         Role::Edge => {

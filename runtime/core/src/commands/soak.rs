@@ -62,6 +62,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             no_eval: true,
             inject_malformed: Vec::new(),
             inject_nan_upload: Vec::new(),
+            inject_slow_detector: Vec::new(),
             repeat: true,
         },
     )?;

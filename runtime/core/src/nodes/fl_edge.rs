@@ -14,6 +14,7 @@ use invs_learning::{FlServer, GlobalModel, LearningConfig, RejectKind, RoundStat
 use invs_msgs::{
     FL_DONE, FL_ROUND_CLOSED, FL_ROUND_OPEN, FlStatus, FrameHeader, MAX_VEHICLES, MODEL_FINAL,
     MODEL_TRAIN_ROUND, ModelHeader, REJECT_DECLINED, REJECT_FOREIGN, REJECT_MALFORMED, UploadAck,
+    UploadHeader,
 };
 use std::time::{Duration, Instant};
 
@@ -212,12 +213,14 @@ impl FlEdge {
                             "upload of another run, session or layout refused"
                         );
                     } else if h.declined == 1 {
+                        record_capture(&mut st, v, &h);
                         ack.reject_code = REJECT_DECLINED;
                         st.reject_code[v] = REJECT_DECLINED;
                         answered |= 1 << v;
                     } else {
                         answered |= 1 << v;
                         st.samples[v] = h.num_samples;
+                        record_capture(&mut st, v, &h);
                         match wire::decode_update(req.payload(), &manifest) {
                             Err(e) => {
                                 tracing::warn!(vehicle = v, "upload does not decode: {e}");
@@ -345,4 +348,11 @@ mod tests {
         assert_eq!(reject_name(0), "none");
         assert_eq!(reject_name(77), "unknown");
     }
+}
+
+/// What vehicle `v`'s upload says of its training-frame capture.
+fn record_capture(st: &mut FlStatus, v: usize, h: &UploadHeader) {
+    st.frames_scheduled[v] = h.frames_scheduled;
+    st.frames_kept[v] = h.frames_kept;
+    st.frames_labelled[v] = h.frames_labelled;
 }

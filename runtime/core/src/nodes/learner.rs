@@ -41,12 +41,58 @@ struct KeptFrame {
 /// What the learner kept and labelled.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct LearnerStats {
+    /// Training frames of the schedule (every n-th of the training phase).
+    pub scheduled_frames: u32,
     pub kept_frames: u32,
     pub labelled_frames: u32,
     pub labels: u64,
     pub student_frames: u32,
     /// Training frames that found every buffer in use (more frames than the schedule said).
     pub dropped_frames: u32,
+}
+
+impl LearnerStats {
+    /// Scheduled training frames whose cloud never reached the learner.
+    pub fn lost_frames(&self) -> u32 {
+        self.scheduled_frames.saturating_sub(self.kept_frames)
+    }
+
+    /// Kept training frames that never got their labels.
+    pub fn unlabelled_frames(&self) -> u32 {
+        self.kept_frames.saturating_sub(self.labelled_frames)
+    }
+}
+
+/// Labels (teacher lists, global maps) that arrived before the cloud of their frame, a few
+/// frames deep, in buffers allocated at start-up.
+struct Pending<T: Copy> {
+    slots: Vec<(Option<u64>, Box<T>)>,
+    next: usize,
+}
+
+impl<T: Copy> Pending<T> {
+    const DEPTH: usize = 4;
+
+    fn new(empty: impl Fn() -> Box<T>) -> Self {
+        Self {
+            slots: (0..Self::DEPTH).map(|_| (None, empty())).collect(),
+            next: 0,
+        }
+    }
+
+    fn store(&mut self, seq: u64, value: &T) {
+        let slot = &mut self.slots[self.next];
+        slot.0 = Some(seq);
+        *slot.1 = *value;
+        self.next = (self.next + 1) % self.slots.len();
+    }
+
+    /// The stored value of frame `seq`, handed out once.
+    fn take(&mut self, seq: u64) -> Option<&T> {
+        let slot = self.slots.iter_mut().find(|s| s.0 == Some(seq))?;
+        slot.0 = None;
+        Some(&*slot.1)
+    }
 }
 
 /// Keeps and labels the training frames of one vehicle.
@@ -56,9 +102,9 @@ pub struct Learner {
     frames: Vec<KeptFrame>,
     used: usize,
     collecting: bool,
-    /// The newest teacher list, in case it arrives before its cloud is kept.
-    teacher: Box<TeacherList>,
-    teacher_seq: Option<u64>,
+    /// Teacher lists and maps that arrived before their cloud was kept.
+    teachers: Pending<TeacherList>,
+    maps: Pending<GlobalMap>,
     global: Vec<Detection>,
     scratch: Vec<Detection>,
     pub stats: LearnerStats,
@@ -93,22 +139,36 @@ impl Learner {
                 student: false,
             })
             .collect();
-        let teacher = Box::new(TeacherList {
-            count: 0,
-            _reserved: 0,
-            objects: [invs_msgs::TeacherObject::default(); invs_msgs::TRUTH_CAPACITY],
-        });
+        let (teachers, maps) = match cfg.kd_mode {
+            KdMode::Perfect => (
+                Pending::new(empty_teacher),
+                Pending {
+                    slots: vec![],
+                    next: 0,
+                },
+            ),
+            KdMode::Edfl => (
+                Pending {
+                    slots: vec![],
+                    next: 0,
+                },
+                Pending::new(empty_map),
+            ),
+        };
         Self {
             cfg: cfg.clone(),
             vehicle,
             frames,
             used: 0,
             collecting: true,
-            teacher,
-            teacher_seq: None,
+            teachers,
+            maps,
             global: Vec::with_capacity(GLOBAL_MAP_CAPACITY),
             scratch: Vec::with_capacity(GLOBAL_MAP_CAPACITY),
-            stats: LearnerStats::default(),
+            stats: LearnerStats {
+                scheduled_frames: n as u32,
+                ..Default::default()
+            },
         }
     }
 
@@ -145,8 +205,32 @@ impl Learner {
         f.labels.clear();
         f.labelled = false;
         f.student = false;
-        if self.cfg.kd_mode == KdMode::Perfect && self.teacher_seq == Some(h.frame) {
-            self.label_from_teacher(self.used - 1);
+        let i = self.used - 1;
+        match self.cfg.kd_mode {
+            KdMode::Perfect => {
+                if let Some(t) = self.teachers.take(h.frame) {
+                    label_from_teacher(
+                        &self.cfg,
+                        &mut self.frames[i],
+                        t,
+                        &mut self.scratch,
+                        &mut self.stats,
+                    );
+                }
+            }
+            KdMode::Edfl => {
+                if let Some(m) = self.maps.take(h.frame) {
+                    label_from_map(
+                        &self.cfg,
+                        self.vehicle,
+                        &mut self.frames[i],
+                        m,
+                        &mut self.global,
+                        &mut self.scratch,
+                        &mut self.stats,
+                    );
+                }
+            }
         }
     }
 
@@ -166,38 +250,24 @@ impl Learner {
         }
     }
 
-    fn label_from_teacher(&mut self, i: usize) {
-        let n = (self.teacher.count as usize).min(self.teacher.objects.len());
-        self.scratch.clear();
-        let s = teacher_labels(
-            self.teacher.objects[..n].iter().map(|o| TruthView {
-                vehicle_box: Box3d::new(o.center_m.into(), o.size_m.into(), o.yaw_rad),
-                own_points: o.own_points,
-                fleet_seen: o.fleet_seen != 0,
-            }),
-            &self.cfg.teacher(),
-            &mut self.scratch,
-        );
-        let f = &mut self.frames[i];
-        f.labels.clear();
-        f.labels.extend(self.scratch.iter().map(|d| d.bbox));
-        f.labelled = true;
-        self.stats.labelled_frames += 1;
-        self.stats.labels += s.kept as u64;
-    }
-
     /// The world's teacher list (perfect FL) for vehicle k.
     pub fn on_teacher(&mut self, h: &FrameHeader, list: &TeacherList) {
         if self.cfg.kd_mode != KdMode::Perfect || !self.collecting || h.vehicle_id != self.vehicle {
             return;
         }
-        *self.teacher = *list;
-        self.teacher_seq = Some(h.frame);
-        if let Some(i) = self.frames[..self.used]
+        match self.frames[..self.used]
             .iter()
             .rposition(|f| f.seq == h.frame && !f.labelled)
         {
-            self.label_from_teacher(i);
+            Some(i) => label_from_teacher(
+                &self.cfg,
+                &mut self.frames[i],
+                list,
+                &mut self.scratch,
+                &mut self.stats,
+            ),
+            // Sent before its cloud: labels the cloud when it is kept.
+            None => self.teachers.store(h.frame, list),
         }
     }
 
@@ -206,53 +276,25 @@ impl Learner {
         if self.cfg.kd_mode != KdMode::Edfl || !self.collecting {
             return;
         }
-        let Some(i) = self.frames[..self.used]
+        match self.frames[..self.used]
             .iter()
             .rposition(|f| f.seq == h.frame && !f.labelled)
-        else {
-            return;
-        };
-        let n = (map.count as usize).min(map.objects.len());
-        let objs = &map.objects[..n];
-        self.global.clear();
-        self.global.extend(
-            objs.iter()
-                .filter(|o| o.score >= self.cfg.kd_min_score)
-                .map(super::detection_from_map),
-        );
-        let f = &mut self.frames[i];
-        self.scratch.clear();
-        let s = edfl_labels(
-            &self.global,
-            &f.world_from_vehicle,
-            &f.points,
-            &self.cfg.edfl(),
-            &mut self.scratch,
-        );
-        f.labels.clear();
-        f.labels.extend(self.scratch.iter().map(|d| d.bbox));
-        f.labelled = true;
-        // Student rule: the edge's cluster membership is not on the wire, so each local box is
-        // compared with the nearest fused object this vehicle supported (DBSCAN eps puts a
-        // member's fused box within a few metres of it).
-        let bit = 1u32 << (self.vehicle & 31);
-        f.student = f.local_world.iter().any(|l| {
-            objs.iter()
-                .filter(|o| o.support_mask & bit != 0)
-                .map(|o| {
-                    let dx = o.center_m[0] - l.center_m.x;
-                    let dy = o.center_m[1] - l.center_m.y;
-                    (dx * dx + dy * dy, o)
-                })
-                .min_by(|a, b| a.0.total_cmp(&b.0))
-                .is_some_and(|(_, o)| {
-                    let fused = Box3d::new(o.center_m.into(), o.size_m.into(), o.yaw_rad);
-                    box_l2_diff(l, &fused) > self.cfg.student_l2_threshold
-                })
-        });
-        self.stats.labelled_frames += 1;
-        self.stats.labels += s.kept as u64;
-        self.stats.student_frames += f.student as u32;
+        {
+            Some(i) => label_from_map(
+                &self.cfg,
+                self.vehicle,
+                &mut self.frames[i],
+                map,
+                &mut self.global,
+                &mut self.scratch,
+                &mut self.stats,
+            ),
+            None if self.cfg.is_training_frame(h.scenario_frame) => {
+                // Its cloud is still queued (or lost): label it when it is kept.
+                self.maps.store(h.frame, map)
+            }
+            None => {}
+        }
     }
 
     /// Ends collection and hands over the training set (frames with labels; with EDFL and
@@ -275,6 +317,98 @@ impl Learner {
         self.used = 0;
         samples
     }
+}
+
+fn empty_teacher() -> Box<TeacherList> {
+    Box::new(TeacherList {
+        count: 0,
+        _reserved: 0,
+        objects: [invs_msgs::TeacherObject::default(); invs_msgs::TRUTH_CAPACITY],
+    })
+}
+
+fn empty_map() -> Box<GlobalMap> {
+    Box::new(GlobalMap {
+        count: 0,
+        _reserved: 0,
+        objects: [invs_msgs::MapObject::default(); GLOBAL_MAP_CAPACITY],
+    })
+}
+
+fn label_from_teacher(
+    cfg: &LearningConfig,
+    f: &mut KeptFrame,
+    list: &TeacherList,
+    scratch: &mut Vec<Detection>,
+    stats: &mut LearnerStats,
+) {
+    let n = (list.count as usize).min(list.objects.len());
+    scratch.clear();
+    let s = teacher_labels(
+        list.objects[..n].iter().map(|o| TruthView {
+            vehicle_box: Box3d::new(o.center_m.into(), o.size_m.into(), o.yaw_rad),
+            own_points: o.own_points,
+            fleet_seen: o.fleet_seen != 0,
+        }),
+        &cfg.teacher(),
+        scratch,
+    );
+    f.labels.clear();
+    f.labels.extend(scratch.iter().map(|d| d.bbox));
+    f.labelled = true;
+    stats.labelled_frames += 1;
+    stats.labels += s.kept as u64;
+}
+
+fn label_from_map(
+    cfg: &LearningConfig,
+    vehicle: u32,
+    f: &mut KeptFrame,
+    map: &GlobalMap,
+    global: &mut Vec<Detection>,
+    scratch: &mut Vec<Detection>,
+    stats: &mut LearnerStats,
+) {
+    let n = (map.count as usize).min(map.objects.len());
+    let objs = &map.objects[..n];
+    global.clear();
+    global.extend(
+        objs.iter()
+            .filter(|o| o.score >= cfg.kd_min_score)
+            .map(super::detection_from_map),
+    );
+    scratch.clear();
+    let s = edfl_labels(
+        global,
+        &f.world_from_vehicle,
+        &f.points,
+        &cfg.edfl(),
+        scratch,
+    );
+    f.labels.clear();
+    f.labels.extend(scratch.iter().map(|d| d.bbox));
+    f.labelled = true;
+    // Student rule: the edge's cluster membership is not on the wire, so each local box is
+    // compared with the nearest fused object this vehicle supported (DBSCAN eps puts a
+    // member's fused box within a few metres of it).
+    let bit = 1u32 << (vehicle & 31);
+    f.student = f.local_world.iter().any(|l| {
+        objs.iter()
+            .filter(|o| o.support_mask & bit != 0)
+            .map(|o| {
+                let dx = o.center_m[0] - l.center_m.x;
+                let dy = o.center_m[1] - l.center_m.y;
+                (dx * dx + dy * dy, o)
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .is_some_and(|(_, o)| {
+                let fused = Box3d::new(o.center_m.into(), o.size_m.into(), o.yaw_rad);
+                box_l2_diff(l, &fused) > cfg.student_l2_threshold
+            })
+    });
+    stats.labelled_frames += 1;
+    stats.labels += s.kept as u64;
+    stats.student_frames += f.student as u32;
 }
 
 /// One round of local training.
@@ -468,14 +602,6 @@ mod tests {
         }
     }
 
-    fn empty_map() -> Box<GlobalMap> {
-        Box::new(GlobalMap {
-            count: 0,
-            _reserved: 0,
-            objects: [MapObject::default(); GLOBAL_MAP_CAPACITY],
-        })
-    }
-
     fn header(seq: u64, frame: u32) -> FrameHeader {
         FrameHeader {
             scenario_frame: frame,
@@ -533,6 +659,42 @@ mod tests {
         assert_eq!(s[0].frame, 3);
         assert!((s[0].boxes[0].center_m.x - 10.0).abs() < 1e-4);
         assert!(!l.wants(0), "collection ends with the hand-over");
+    }
+
+    #[test]
+    fn a_map_before_its_cloud_labels_the_cloud_when_kept_and_losses_are_counted() {
+        let c = cfg(KdMode::Edfl);
+        let mut l = Learner::new(&c, 0, 60, 64);
+        let mut map = empty_map();
+        map.count = 1;
+        map.objects[0] = MapObject {
+            center_m: [110.0, 0.0, 0.8],
+            size_m: [4.0, 1.8, 1.5],
+            score: 0.9,
+            ..Default::default()
+        };
+        // Frame 0: its map comes first (the cloud still queued); frame 3: cloud, no map ever;
+        // frame 6: never kept (lost).
+        l.on_map(
+            &MapHeader {
+                frame: 100,
+                scenario_frame: 0,
+                ..Default::default()
+            },
+            &map,
+        );
+        assert_eq!(l.stats.labelled_frames, 0);
+        l.keep(&header(100, 0), &cloud());
+        l.keep(&header(103, 3), &cloud());
+        let st = l.stats;
+        assert_eq!(
+            (st.scheduled_frames, st.kept_frames, st.labelled_frames),
+            (3, 2, 1)
+        );
+        assert_eq!((st.lost_frames(), st.unlabelled_frames()), (1, 1));
+        let s = l.take_samples();
+        assert_eq!(s.len(), 1);
+        assert_eq!(s[0].frame, 0);
     }
 
     #[test]

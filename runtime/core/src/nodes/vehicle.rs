@@ -89,7 +89,13 @@ pub struct Faults {
     pub malformed: bool,
     /// Upload the locally trained model with NaN values (the edge must refuse it).
     pub nan_upload: bool,
+    /// A detector that takes [`SLOW_DETECTOR`] per cloud (3 frames at 20 Hz): the cloud queue
+    /// overflows, training frames must not be lost.
+    pub slow_detector: bool,
 }
+
+/// The extra time a `slow_detector` fault spends per cloud.
+pub const SLOW_DETECTOR: std::time::Duration = std::time::Duration::from_millis(150);
 
 /// `invs-runtime node vehicle --id K`: runs until SIGINT/SIGTERM.
 pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
@@ -155,22 +161,16 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
         if should_stop(&r) {
             break;
         }
-        // Broadcasts first: g sent before the world resumed is loaded before the next cloud.
+        // Learning first: training clouds and their labels come off their own deep queues
+        // before the detector runs, and g sent before the world resumed is loaded before the
+        // next cloud.
         if let (Some(f), Some(p)) = (fl.as_mut(), &fl_ports) {
             f.poll(p, detector.as_mut());
         }
         cloud.drain_events();
-        // Newest cloud wins; older ones still queued are stale (training frames are kept
-        // even when stale: the copy goes into a buffer reserved at start-up).
+        // Newest cloud wins; older ones still queued are stale.
         let mut newest = None;
         while let Ok(Some(s)) = cloud.subscriber.receive() {
-            if let Some(f) = fl.as_mut() {
-                let h = s.user_header();
-                if h.layout_hash == my_layout_hash() && f.learner.wants(h.scenario_frame) {
-                    let n = (h.count as usize).min(s.payload().len());
-                    f.learner.keep(h, Point::as_arrays(&s.payload()[..n]));
-                }
-            }
             if newest.replace(s).is_some() {
                 skipped += 1;
             }
@@ -191,6 +191,9 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
         let t0 = mono_now_ns();
         dets.clear();
         detector.detect(Point::as_arrays(&payload[..n]), &mut dets);
+        if faults.slow_detector {
+            std::thread::sleep(SLOW_DETECTOR);
+        }
         let detect_ns = mono_now_ns() - t0;
         drop(sample);
         let model_version = match fl.as_mut() {

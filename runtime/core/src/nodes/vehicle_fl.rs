@@ -15,11 +15,13 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use invs_learning::perception::{check_layout, manifest_of};
 use invs_learning::{KdMode, Manifest, wire};
-use invs_msgs::{MODEL_FINAL, MODEL_TRAIN_ROUND, ModelHeader, UploadHeader};
+use invs_msgs::{MODEL_FINAL, MODEL_TRAIN_ROUND, ModelHeader, Point, UploadHeader};
 use std::sync::Arc;
 
 /// The vehicle's learning ports (borrowed by its WaitSet, hence apart from [`VehicleFl`]).
 pub struct FlPorts {
+    /// Training clouds on their own deep queue: their capture never waits for the detector.
+    train: transport::PointsInlet,
     model: transport::ModelInlet,
     map: Option<transport::MapInlet>,
     teacher: Option<transport::TeacherInlet>,
@@ -30,7 +32,7 @@ pub struct FlPorts {
 impl FlPorts {
     /// Listeners to wake the vehicle's WaitSet on.
     pub fn listeners(&self) -> Vec<&Listener<transport::S>> {
-        let mut v = vec![&self.model.listener];
+        let mut v = vec![&self.train.listener, &self.model.listener];
         if let Some(m) = &self.map {
             v.push(&m.listener);
         }
@@ -76,9 +78,10 @@ impl VehicleFl {
         )?;
         let manifest = Arc::new(manifest_of(det.net.params()).context("detector manifest")?);
         let max_bytes = wire::encoded_len(manifest.total_len());
+        let train = transport::train_points_inlet(node, k)?;
         let model = transport::model_inlet(node)?;
         let map = match cfg.learning.kd_mode {
-            KdMode::Edfl => Some(transport::map_inlet(node)?),
+            KdMode::Edfl => Some(transport::map_label_inlet(node)?),
             KdMode::Perfect => None,
         };
         let teacher = match cfg.learning.kd_mode {
@@ -102,6 +105,7 @@ impl VehicleFl {
             nan_upload,
         };
         let ports = FlPorts {
+            train,
             model,
             map,
             teacher,
@@ -130,9 +134,26 @@ impl VehicleFl {
         self.pending.is_some() || self.worker.as_ref().is_some_and(|w| w.busy)
     }
 
-    /// Handles everything that arrived: teacher lists, maps (labels), global models, finished
-    /// local training, upload acks.
+    /// Handles everything that arrived: training clouds, teacher lists, maps (labels), global
+    /// models, finished local training, upload acks. Call it before detecting: it is what
+    /// keeps the training frames, whatever the detector's pace.
     pub fn poll(&mut self, ports: &FlPorts, detector: &mut dyn LocalDetector) {
+        // The newest g is taken first and handled last: every training cloud, teacher list and
+        // map was sent before the broadcast that ends the capture, so draining them after
+        // taking g leaves none behind when the training set is handed over.
+        ports.model.drain_events();
+        let mut newest = None;
+        while let Ok(Some(s)) = ports.model.subscriber.receive() {
+            newest = Some(s);
+        }
+        ports.train.drain_events();
+        while let Ok(Some(s)) = ports.train.subscriber.receive() {
+            let h = s.user_header();
+            if h.layout_hash == my_layout_hash() {
+                let n = (h.count as usize).min(s.payload().len());
+                self.learner.keep(h, Point::as_arrays(&s.payload()[..n]));
+            }
+        }
         if let Some(t) = &ports.teacher {
             t.drain_events();
             while let Ok(Some(s)) = t.subscriber.receive() {
@@ -148,11 +169,6 @@ impl VehicleFl {
                     self.learner.on_map(s.user_header(), s.payload());
                 }
             }
-        }
-        ports.model.drain_events();
-        let mut newest = None;
-        while let Ok(Some(s)) = ports.model.subscriber.receive() {
-            newest = Some(s);
         }
         if let Some(s) = newest {
             let h = *s.user_header();
@@ -239,10 +255,20 @@ impl VehicleFl {
                 self.last_round = Some((h.fl_session, h.version));
                 if self.learner.is_collecting() {
                     let samples = self.learner.take_samples();
+                    let st = self.learner.stats;
+                    if st.lost_frames() > 0 || st.unlabelled_frames() > 0 {
+                        tracing::warn!(
+                            vehicle = self.k,
+                            scheduled = st.scheduled_frames,
+                            lost = st.lost_frames(),
+                            unlabelled = st.unlabelled_frames(),
+                            "training frames missing from the local training set"
+                        );
+                    }
                     tracing::info!(
                         vehicle = self.k,
                         samples = samples.len(),
-                        stats = ?self.learner.stats,
+                        stats = ?st,
                         "training phase over; local training set ready"
                     );
                     if !samples.is_empty()
@@ -334,6 +360,10 @@ impl VehicleFl {
             round,
             num_samples: samples,
             declined: bytes.is_none() as u32,
+            frames_scheduled: self.learner.stats.scheduled_frames,
+            frames_kept: self.learner.stats.kept_frames,
+            frames_labelled: self.learner.stats.labelled_frames,
+            _reserved: 0,
         };
         let pending = req
             .write_from_slice(payload)

@@ -92,6 +92,15 @@ pub fn run<W: WorldSource>(
     } else {
         Vec::new()
     };
+    // Training clouds travel on their own deep queue (a copy of the cloud), so their capture
+    // does not depend on the vehicle's detector keeping up with its 2-deep cloud queue.
+    let train_clouds = if learning {
+        (0..k as u32)
+            .map(|v| transport::train_points_outlet(&node, v, max_points))
+            .collect::<Result<Vec<_>, TransportError>>()?
+    } else {
+        Vec::new()
+    };
     let (phase, fl_status) = if learning {
         (
             Some(transport::phase_outlet(&node)?),
@@ -213,8 +222,10 @@ pub fn run<W: WorldSource>(
                 publish_teacher(&mut world, v, out, &base);
             }
         }
+        let train = learning && lcfg.is_training_frame(scenario_frame);
         for (v, out) in clouds.iter().enumerate() {
-            publish_cloud(&mut world, v, out, max_points, &base);
+            let copy_to = if train { train_clouds.get(v) } else { None };
+            publish_cloud(&mut world, v, out, copy_to, max_points, &base);
         }
 
         if let Ok(mut s) = truth.publisher.loan_uninit() {
@@ -294,6 +305,7 @@ fn publish_cloud<W: WorldSource>(
     world: &mut W,
     v: usize,
     out: &transport::PointsOutlet,
+    train: Option<&transport::PointsOutlet>,
     max_points: usize,
     base: &FrameHeader,
 ) {
@@ -336,11 +348,37 @@ fn publish_cloud<W: WorldSource>(
         send_ns: mono_now_ns(),
         ..*base
     };
+    if let Some(t) = train {
+        publish_train_copy(v, t, &s.payload()[..n], s.user_header());
+    }
     if let Err(e) = s.send() {
         tracing::warn!(vehicle = v, "cannot send a cloud: {e:?}");
         return;
     }
     out.notify();
+}
+
+/// The training frame's copy of a cloud (only its `count` points).
+fn publish_train_copy(v: usize, out: &transport::PointsOutlet, points: &[Point], h: &FrameHeader) {
+    let s = match out.publisher.loan_slice_uninit(points.len().max(1)) {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::warn!(vehicle = v, "cannot loan a training cloud: {e:?}");
+            return;
+        }
+    };
+    let mut s = if points.is_empty() {
+        s.write_from_fn(|_| Point::default())
+    } else {
+        s.write_from_slice(points)
+    };
+    *s.user_header_mut() = *h;
+    match s.send() {
+        Ok(_) => {
+            out.notify();
+        }
+        Err(e) => tracing::warn!(vehicle = v, "cannot send a training cloud: {e:?}"),
+    }
 }
 
 /// Fills one truth object (shared by every [`WorldSource`] implementation).
