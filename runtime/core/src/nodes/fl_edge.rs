@@ -334,6 +334,13 @@ impl FlEdge {
     }
 }
 
+/// What vehicle `v`'s upload says of its training-frame capture.
+fn record_capture(st: &mut FlStatus, v: usize, h: &UploadHeader) {
+    st.frames_scheduled[v] = h.frames_scheduled;
+    st.frames_kept[v] = h.frames_kept;
+    st.frames_labelled[v] = h.frames_labelled;
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -348,11 +355,4 @@ mod tests {
         assert_eq!(reject_name(0), "none");
         assert_eq!(reject_name(77), "unknown");
     }
-}
-
-/// What vehicle `v`'s upload says of its training-frame capture.
-fn record_capture(st: &mut FlStatus, v: usize, h: &UploadHeader) {
-    st.frames_scheduled[v] = h.frames_scheduled;
-    st.frames_kept[v] = h.frames_kept;
-    st.frames_labelled[v] = h.frames_labelled;
 }
