@@ -4,7 +4,7 @@
 //! `cargo bench -p invs-benches --bench sim_lidar`
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use invs_runtime::config::Config;
+use invs_scenario::Config;
 use invs_sim::World;
 use std::hint::black_box;
 use std::path::Path;

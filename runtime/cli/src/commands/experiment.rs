@@ -1,0 +1,107 @@
+//! `invs-runtime experiment`: the paper's comparison of fusion and FL schemes, end to end
+//! (see [`invs_experiment`]). Writes `results.json`, `results.md`, `ap_by_vehicle.png` and
+//! `bins_radar.png` (and `pose_noise.png` with `--robustness`) into `--out`.
+
+use anyhow::{Context, bail};
+use indicatif::MultiProgress;
+use invs_experiment::{self as experiment, Options, report};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Output folder (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also run the robustness figures: a poisoned client (NaN; ×100 with FedAvg and with the
+    /// coordinate median) and the pose-noise sweep on the three fusion methods.
+    #[arg(long)]
+    pub robustness: bool,
+    /// Pose-noise σ values of the sweep (metres for x/y and degrees for yaw at once).
+    #[arg(long, value_delimiter = ',', default_value = "0,0.2,0.4,0.6")]
+    pub noise_sigmas: Vec<f64>,
+    /// The vehicle (1-based) that uploads the poisoned model.
+    #[arg(long, default_value_t = 1)]
+    pub poison_vehicle: usize,
+    /// Worker threads (detection, FL runs).
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Overrides `learning.lr` (peak lr of the first round's local training).
+    #[arg(long)]
+    pub lr: Option<f32>,
+    /// Overrides `learning.lr_final` (peak lr of the last round).
+    #[arg(long)]
+    pub lr_final: Option<f32>,
+    /// Only redraw results.md and the figures from an existing DIR/results.json.
+    #[arg(long)]
+    pub replot: bool,
+}
+
+pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
+    if args.replot {
+        let p = args.out.join("results.json");
+        let text =
+            std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+        let r: report::Results =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+        report::write_all(&r, &args.out)?;
+        println!("redrew {}", args.out.display());
+        return Ok(());
+    }
+    if args.poison_vehicle == 0 {
+        bail!("--poison-vehicle is 1-based (1 = the first intelligent vehicle)");
+    }
+    if let Some(s) = args
+        .noise_sigmas
+        .iter()
+        .find(|s| !s.is_finite() || **s < 0.0)
+    {
+        bail!("--noise-sigmas: {s} is not a non-negative number");
+    }
+    let (mut cfg, cfg_path) = super::load_config(config)?;
+    if let Some(lr) = args.lr {
+        cfg.learning.lr = lr;
+    }
+    if let Some(lr) = args.lr_final {
+        cfg.learning.lr_final = lr;
+    }
+    if args.lr.is_some() || args.lr_final.is_some() {
+        use invs_config::Validate;
+        cfg.learning
+            .validate("learning")
+            .map_err(|e| anyhow::anyhow!("--lr/--lr-final: {e}"))?;
+    }
+    let opts = Options {
+        robustness: args.robustness,
+        noise_sigmas: args.noise_sigmas,
+        poison_vehicle: args.poison_vehicle - 1,
+        threads: args.threads.max(1),
+        config_path: cfg_path.display().to_string(),
+    };
+    let mp = MultiProgress::new();
+    let results = experiment::run(&cfg, &opts, &mp)?;
+    mp.clear().ok();
+    report::write_all(&results, &args.out)?;
+    let all = |k: &str| {
+        results
+            .schemes
+            .get(k)
+            .and_then(|m| m.get("all"))
+            .map(|e| (e.bev_r40.unwrap_or(0.0), e.three_d_r40.unwrap_or(0.0)))
+            .unwrap_or_default()
+    };
+    println!(
+        "experiment {} done in {:.0} s -> {}",
+        results.run.scenario,
+        results.run.timings.total_s,
+        args.out.display()
+    );
+    for (key, name) in experiment::SCHEMES {
+        let (b, d) = all(key);
+        println!(
+            "  {name:<20} all: AP_BEV {:5.1}  AP_3D {:5.1}",
+            100.0 * b,
+            100.0 * d
+        );
+    }
+    Ok(())
+}

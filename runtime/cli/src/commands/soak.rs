@@ -1,0 +1,129 @@
+//! `invs-runtime soak --config FILE --duration 10m`: repeats the scenario for a long time and
+//! reports deadline misses per 10 000 frames, latency percentiles over time and resident memory
+//! of every node at the start and the end.
+
+use invs_realtime::orchestrator::{self, parse_duration};
+use invs_realtime::stats::Stage;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// How long to run (e.g. 10m, 90s).
+    #[arg(long, value_parser = parse_duration, default_value = "10m")]
+    pub duration: Duration,
+    /// Width of the latency-over-time windows.
+    #[arg(long, value_parser = parse_duration, default_value = "60s")]
+    pub window: Duration,
+    /// Output folder (default runs/soak-<start time>/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// iceoryx2 prefix (default: `[runtime] prefix`).
+    #[arg(long)]
+    pub prefix: Option<String>,
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct Window {
+    start_s: f64,
+    maps: u64,
+    p50_us: f64,
+    p99_us: f64,
+    max_us: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct SoakReport {
+    duration_s: f64,
+    frames: u64,
+    deadline_misses: u64,
+    misses_per_10k_frames: f64,
+    end_to_end_windows: Vec<Window>,
+    rss_start_kb: Vec<(String, u64)>,
+    rss_end_kb: Vec<(String, u64)>,
+}
+
+pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
+    let (cfg, path) = super::load_config(config)?;
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from("runs").join(format!("soak-{}", orchestrator::timestamp()))
+    });
+    let o = orchestrator::run(
+        &cfg,
+        &path,
+        &orchestrator::Args {
+            out: Some(out.clone()),
+            prefix: args.prefix.clone(),
+            duration: Some(args.duration),
+            quiet: args.quiet,
+            no_eval: true,
+            inject_malformed: Vec::new(),
+            inject_nan_upload: Vec::new(),
+            inject_slow_detector: Vec::new(),
+            repeat: true,
+        },
+    )?;
+    let r = &o.report;
+    let e2e = &o.histograms.end_to_end;
+    let t0 = e2e.first().map(|x| x.1).unwrap_or(0);
+    let w_ns = args.window.as_nanos().max(1) as u64;
+    let mut windows = Vec::new();
+    let mut i = 0;
+    while i < e2e.len() {
+        let wi = (e2e[i].1 - t0) / w_ns;
+        let mut h = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 3_600_000_000_000, 3)?;
+        while i < e2e.len() && (e2e[i].1 - t0) / w_ns == wi {
+            h.saturating_record(e2e[i].2.max(1));
+            i += 1;
+        }
+        windows.push(Window {
+            start_s: (wi * w_ns) as f64 / 1e9,
+            maps: h.len(),
+            p50_us: h.value_at_quantile(0.5) as f64 / 1e3,
+            p99_us: h.value_at_quantile(0.99) as f64 / 1e3,
+            max_us: h.max() as f64 / 1e3,
+        });
+    }
+    let soak = SoakReport {
+        duration_s: r.duration_s,
+        frames: r.frames,
+        deadline_misses: r.deadline_misses,
+        misses_per_10k_frames: if r.frames > 0 {
+            r.deadline_misses as f64 * 1e4 / r.frames as f64
+        } else {
+            0.0
+        },
+        end_to_end_windows: windows,
+        rss_start_kb: o.rss_start_kb.clone(),
+        rss_end_kb: o.rss_end_kb.clone(),
+    };
+    std::fs::write(out.join("soak.json"), serde_json::to_vec_pretty(&soak)?)?;
+    print!("{}", r.to_text());
+    println!(
+        "soak: {} frames, {} deadline misses = {:.2} per 10 000 frames",
+        soak.frames, soak.deadline_misses, soak.misses_per_10k_frames
+    );
+    println!(
+        "end-to-end over time ({} s windows):",
+        args.window.as_secs_f64()
+    );
+    for w in &soak.end_to_end_windows {
+        println!(
+            "  t={:>7.0} s  maps {:>6}  p50 {:>8.1} µs  p99 {:>8.1} µs  max {:>8.1} µs",
+            w.start_s, w.maps, w.p50_us, w.p99_us, w.max_us
+        );
+    }
+    for (n, kb) in &soak.rss_start_kb {
+        let end = soak.rss_end_kb.iter().find(|(m, _)| m == n).map(|x| x.1);
+        println!(
+            "  rss {n}: start {kb} kB, end {}",
+            end.map(|e| format!("{e} kB")).unwrap_or("-".into())
+        );
+    }
+    let _ = Stage::EndToEnd;
+    println!("written: {}", out.display());
+    Ok(())
+}

@@ -1,0 +1,101 @@
+//! Golden invalid configs (`config/invalid/*.toml`): each must be rejected with a message that
+//! names the file, the line and column of the offending key, and the field. The repository's
+//! scenario files must load.
+
+use invs_scenario::{Config, ConfigError};
+use std::path::PathBuf;
+
+fn config_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../config")
+}
+
+/// (file, line, column, field named in the message, part of the message)
+const GOLDEN: &[(&str, usize, usize, &str, &str)] = &[
+    ("unknown_field", 14, 1, "chanels", "unknown field"),
+    ("unknown_section", 13, 2, "lidarr", "unknown field"),
+    ("wrong_type", 14, 12, "sixty-four", "invalid type"),
+    ("zero_channels", 14, 1, "lidar.channels", "out of range"),
+    ("negative_rate", 7, 1, "scenario.rate_hz", "positive"),
+    ("fov_over_360", 16, 1, "lidar.horizontal_fov_deg", "360"),
+    (
+        "too_many_intelligent",
+        10,
+        1,
+        "traffic.intelligent_vehicles",
+        "spawn points",
+    ),
+    (
+        "lidar_rate_mismatch",
+        15,
+        1,
+        "lidar.rate_hz",
+        "scenario.rate_hz",
+    ),
+    (
+        "inverted_vertical_fov",
+        16,
+        1,
+        "lidar.lower_fov_deg",
+        "below upper_fov_deg",
+    ),
+    (
+        "turn_probabilities",
+        13,
+        1,
+        "traffic.turn_right_prob",
+        "must not exceed 1",
+    ),
+];
+
+#[test]
+fn golden_invalid_configs_name_file_line_column_and_field() {
+    let dir = config_dir().join("invalid");
+    let mut on_disk: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".toml"))
+        .collect();
+    on_disk.sort();
+    let mut listed: Vec<String> = GOLDEN.iter().map(|g| format!("{}.toml", g.0)).collect();
+    listed.sort();
+    assert_eq!(on_disk, listed, "every golden file is checked here");
+    for &(name, line, column, field, part) in GOLDEN {
+        let path = dir.join(format!("{name}.toml"));
+        let err = Config::load(&path).expect_err(name);
+        let msg = err.to_string();
+        let prefix = format!("{}:{line}:{column}: ", path.display());
+        assert!(
+            msg.starts_with(&prefix),
+            "{name}: `{msg}` does not start with `{prefix}`"
+        );
+        assert!(
+            msg.contains(field),
+            "{name}: `{msg}` does not name `{field}`"
+        );
+        assert!(msg.contains(part), "{name}: `{msg}` does not say `{part}`");
+        match err {
+            ConfigError::Invalid { field: f, .. } => assert_eq!(f, field, "{name}"),
+            ConfigError::Parse { .. } => {}
+            ConfigError::Io { .. } => panic!("{name}: could not read the file"),
+        }
+    }
+}
+
+#[test]
+fn the_scenario_files_load() {
+    for (name, k, frames) in [
+        ("crossroad", 5, 1010),
+        ("pretrain", 3, 900),
+        ("smoke", 2, 60),
+    ] {
+        let (cfg, _) = Config::load(&config_dir().join(format!("{name}.toml"))).unwrap();
+        assert_eq!(cfg.scenario.name, name);
+        assert_eq!(cfg.traffic.intelligent_vehicles, k);
+        assert_eq!(cfg.scenario.frames, frames);
+        invs_sim::World::new(&cfg.scenario, &cfg.traffic, &cfg.lidar).unwrap();
+    }
+    let (c, _) = Config::load(&config_dir().join("crossroad.toml")).unwrap();
+    assert_eq!(c.traffic.ordinary_vehicles, 32);
+    assert_eq!(c.lidar.channels, 64);
+    assert_eq!(c.lidar.rays(), 28_800);
+}

@@ -1,0 +1,475 @@
+//! The paper's experiment end to end (issue 6): simulate the crossroad, detect with the
+//! pretrained model, make perfect and EDFL labels on every n-th frame of the FL phase, run
+//! federated fine-tuning with each, detect the test frames with all models, fuse, and score
+//! the eight schemes of the paper's figure per vehicle, pooled, and per bin. Optionally the
+//! robustness figures: a poisoned client and a pose-noise sweep.
+//!
+//! Phases and threads: the simulator runs on its own thread and feeds frames through a
+//! bounded channel while `threads` workers detect (one job per model × vehicle); the FL runs
+//! are independent and go on `threads` workers, one run each.
+
+pub mod data;
+pub mod fl;
+pub mod labels;
+pub mod plot;
+pub mod report;
+pub mod score;
+
+use anyhow::{Context, bail};
+use data::{DetectorPool, TestFrame, TrainFrame, ego_boxes, scan_frame};
+use fl::{FlContext, FlOutcome, FlSpec, Poison};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use invs_fusion::{Fuser, Method};
+use invs_geometry::{Box3d, Detection};
+use invs_learning::{Aggregator, ValidationConfig};
+use invs_perception::Detector;
+use invs_perception::decode::DecodeParams;
+use invs_scenario::Config;
+use invs_sim::World;
+use invs_sim::truth::VehicleFrameMeta;
+use report::{
+    FlReport, NoiseSweep, PoisonResult, Results, Robustness, RunInfo, SchemeEntry, Timings,
+};
+use score::{Region, SchemeScore};
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+/// The eight schemes of the paper's comparison, in its order: (results key, display name).
+pub const SCHEMES: [(&str, &str); 8] = [
+    ("no_fusion", "No fusion / no FL"),
+    ("edfl", "EDFL"),
+    ("perfect_fl", "Perfect FL"),
+    ("mean_fusion", "Mean fusion"),
+    ("max_score_fusion", "Max-score fusion"),
+    ("three_stage", "Three-stage fusion"),
+    ("perfect_fl_fusion", "Perfect-FL fusion"),
+    ("edfl_fusion", "EDFL fusion"),
+];
+
+/// What to run beyond the core experiment.
+#[derive(Debug, Clone)]
+pub struct Options {
+    /// Also the poisoned-client runs and the pose-noise sweep.
+    pub robustness: bool,
+    /// σ of the sweep, applied as metres to x and y and as degrees to yaw.
+    pub noise_sigmas: Vec<f64>,
+    /// 0-based vehicle that uploads the poisoned model.
+    pub poison_vehicle: usize,
+    /// Worker threads for detection and for FL runs.
+    pub threads: usize,
+    /// Shown in results (the file the config came from).
+    pub config_path: String,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            robustness: false,
+            noise_sigmas: vec![0.0, 0.2, 0.4, 0.6],
+            poison_vehicle: 0,
+            threads: 2,
+            config_path: String::new(),
+        }
+    }
+}
+
+fn bar(mp: &MultiProgress, len: u64, what: &str) -> ProgressBar {
+    let pb = mp.add(ProgressBar::new(len));
+    pb.set_style(
+        ProgressStyle::with_template(&format!(
+            "{what:>22} [{{bar:30}}] {{pos}}/{{len}} {{msg}} ({{elapsed}}<{{eta}})"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    pb
+}
+
+type FrameData = (u32, Vec<Vec<[f32; 4]>>, Vec<VehicleFrameMeta>, Vec<Box3d>);
+
+/// Steps `world` up to (not including) frame `until`; every frame `wanted` is scanned on the
+/// simulator thread and detected by `pool` here; `sink` gets it with its detections.
+fn stream(
+    world: &mut World,
+    until: u32,
+    wanted: impl Fn(u32) -> bool + Send,
+    pool: &mut DetectorPool,
+    pb: &ProgressBar,
+    mut sink: impl FnMut(FrameData, Vec<Vec<Vec<Detection>>>),
+) -> anyhow::Result<()> {
+    let (tx, rx) = crossbeam::channel::bounded::<FrameData>(2);
+    std::thread::scope(|s| {
+        let sim = s.spawn(move || {
+            while world.frame() < until {
+                let f = world.frame();
+                if wanted(f) {
+                    let (clouds, metas) = scan_frame(world);
+                    let ego = ego_boxes(world, &metas);
+                    if tx.send((f, clouds, metas, ego)).is_err() {
+                        break; // the consumer stopped (error)
+                    }
+                }
+                world.step();
+            }
+        });
+        let mut result = Ok(());
+        for fd in rx.iter() {
+            match pool.detect(&fd.1) {
+                Ok(dets) => sink(fd, dets),
+                Err(e) => {
+                    result = Err(e);
+                    break;
+                }
+            }
+            pb.inc(1);
+        }
+        drop(rx);
+        sim.join()
+            .map_err(|_| anyhow::anyhow!("the simulator thread panicked"))?;
+        result
+    })
+}
+
+/// Runs `specs` on `threads` workers; results in spec order.
+fn run_fl_all(
+    specs: &[FlSpec],
+    ctx: &FlContext<'_>,
+    threads: usize,
+    mp: &MultiProgress,
+) -> anyhow::Result<Vec<FlOutcome>> {
+    let bars: Vec<ProgressBar> = specs
+        .iter()
+        .map(|s| {
+            let steps: u64 = (0..s.samples.len())
+                .map(|k| fl::client_steps(s, k, ctx))
+                .sum();
+            bar(mp, steps, &format!("FL {}", s.name))
+        })
+        .collect();
+    let next = AtomicUsize::new(0);
+    let slots: Vec<std::sync::Mutex<Option<anyhow::Result<FlOutcome>>>> =
+        specs.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    std::thread::scope(|s| {
+        for _ in 0..threads.clamp(1, specs.len().max(1)) {
+            s.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    if i >= specs.len() {
+                        break;
+                    }
+                    let r = fl::run_fl(&specs[i], ctx, &bars[i]);
+                    bars[i].finish_with_message("done");
+                    if let Ok(mut slot) = slots[i].lock() {
+                        *slot = Some(r);
+                    }
+                }
+            });
+        }
+    });
+    slots
+        .into_iter()
+        .zip(specs)
+        .map(|(m, s)| {
+            m.into_inner()
+                .ok()
+                .flatten()
+                .unwrap_or_else(|| Err(anyhow::anyhow!("FL run {} did not finish", s.name)))
+                .with_context(|| format!("FL run {}", s.name))
+        })
+        .collect()
+}
+
+fn entry(s: &SchemeScore) -> BTreeMap<String, SchemeEntry> {
+    let mut m = BTreeMap::new();
+    for (k, ap) in s.per_vehicle.iter().enumerate() {
+        m.insert((k + 1).to_string(), SchemeEntry::plain(*ap));
+    }
+    m.insert("all".to_string(), SchemeEntry::with_bins(s.all, &s.bins));
+    m
+}
+
+/// Runs the experiment described by `cfg`.
+pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<Results> {
+    let t_all = Instant::now();
+    let lcfg = &cfg.learning;
+    let frames = cfg.scenario.frames;
+    let train_end = lcfg.train_frames_end;
+    let k_n = cfg.traffic.intelligent_vehicles as usize;
+    if train_end >= frames {
+        bail!(
+            "learning.train_frames_end = {train_end} leaves no test frames (scenario.frames = {frames})"
+        );
+    }
+    if opts.robustness && opts.poison_vehicle >= k_n {
+        bail!(
+            "--poison-vehicle {} is not one of the {k_n} intelligent vehicles",
+            opts.poison_vehicle + 1
+        );
+    }
+    let threads = opts.threads.max(1);
+    let decode = DecodeParams::from_config(&cfg.detector);
+    let pretrained = Detector::from_weights(&cfg.detector.weights, decode).with_context(|| {
+        format!(
+            "loading the pretrained detector {}",
+            cfg.detector.weights.display()
+        )
+    })?;
+    let ncfg = pretrained.network_config.clone();
+    let region = Region {
+        x_m: cfg.scenario.region_x_m,
+        y_m: cfg.scenario.region_y_m,
+    };
+    let mut timings = Timings::default();
+
+    // Phase 1: the FL/KD frames, with the pretrained detector.
+    let t = Instant::now();
+    let mut world = World::new(&cfg.scenario, &cfg.traffic, &cfg.lidar)
+        .context("building the simulated world")?;
+    let n_train = (0..train_end)
+        .filter(|&f| lcfg.is_training_frame(f))
+        .count();
+    let mut pool = DetectorPool::new(&[&pretrained.net], &ncfg, decode, threads);
+    let pb = bar(mp, n_train as u64, "train frames");
+    let mut train_frames: Vec<TrainFrame> = Vec::with_capacity(n_train);
+    let mut train_dets: Vec<Vec<Vec<Detection>>> = Vec::with_capacity(n_train);
+    stream(
+        &mut world,
+        train_end,
+        |f| lcfg.is_training_frame(f),
+        &mut pool,
+        &pb,
+        |(frame, clouds, metas, _), mut dets| {
+            train_frames.push(TrainFrame {
+                frame,
+                clouds,
+                metas,
+            });
+            train_dets.push(dets.swap_remove(0));
+        },
+    )?;
+    pb.finish_and_clear();
+    drop(pool);
+    timings.train_frames_s = t.elapsed().as_secs_f64();
+
+    // Phase 2: labels.
+    let t = Instant::now();
+    let sets = labels::build(train_frames, &train_dets, lcfg, &cfg.fusion)?;
+    timings.labels_s = t.elapsed().as_secs_f64();
+    let label_report = sets.report.clone();
+    tracing::info!(?label_report, "labels");
+
+    // Phase 3: federated learning.
+    let t = Instant::now();
+    let perfect = Arc::new(sets.perfect);
+    let edfl = Arc::new(sets.edfl);
+    let validation = lcfg.validation();
+    let aggregator = lcfg.aggregator();
+    let mut specs = vec![
+        FlSpec {
+            name: "perfect_fl".into(),
+            samples: Arc::clone(&perfect),
+            poison: None,
+            aggregator,
+            validation,
+        },
+        FlSpec {
+            name: "edfl".into(),
+            samples: Arc::clone(&edfl),
+            poison: None,
+            aggregator,
+            validation,
+        },
+    ];
+    if opts.robustness {
+        let pv = opts.poison_vehicle;
+        specs.push(FlSpec {
+            name: "edfl_poison_nan".into(),
+            samples: Arc::clone(&edfl),
+            poison: Some((pv, Poison::Nan)),
+            aggregator,
+            validation,
+        });
+        specs.push(FlSpec {
+            name: "edfl_poison_x100".into(),
+            samples: Arc::clone(&edfl),
+            poison: Some((pv, Poison::Scale(100.0))),
+            aggregator,
+            validation,
+        });
+        // No norm bound at all: only the coordinate median stands between ×100 and g.
+        specs.push(FlSpec {
+            name: "edfl_poison_x100_median".into(),
+            samples: Arc::clone(&edfl),
+            poison: Some((pv, Poison::Scale(100.0))),
+            aggregator: Aggregator::Median,
+            validation: ValidationConfig {
+                max_update_norm: f32::MAX,
+                max_update_norm_ratio: 0.0,
+            },
+        });
+    }
+    let ctx = FlContext {
+        pretrained: &pretrained.net,
+        network_config: &ncfg,
+        train: &cfg.detector.train,
+        learning: lcfg,
+    };
+    let outcomes = run_fl_all(&specs, &ctx, threads, mp)?;
+    drop(perfect);
+    drop(edfl);
+    timings.fl_s = t.elapsed().as_secs_f64();
+
+    // Phase 4: the test frames, every model.
+    let t = Instant::now();
+    let mut nets = vec![&pretrained.net];
+    nets.extend(outcomes.iter().map(|o| &o.network));
+    let mut pool = DetectorPool::new(&nets, &ncfg, decode, threads);
+    let pb = bar(mp, (frames - train_end) as u64, "test frames");
+    let mut test: Vec<TestFrame> = Vec::with_capacity((frames - train_end) as usize);
+    stream(
+        &mut world,
+        frames,
+        |_| true,
+        &mut pool,
+        &pb,
+        |(frame, _clouds, metas, ego), dets| {
+            let dense = invs_eval::frame_is_dense(&metas);
+            test.push(TestFrame {
+                frame,
+                metas,
+                ego,
+                dense,
+                dets,
+            });
+        },
+    )?;
+    pb.finish_and_clear();
+    drop(pool);
+    timings.test_frames_s = t.elapsed().as_secs_f64();
+
+    // Phase 5: scores. Model indices: 0 pretrained, 1 perfect FL, 2 EDFL, then robustness.
+    let t = Instant::now();
+    let mut fuser = Fuser::new(&cfg.fusion)?;
+    let reported = |t: &TestFrame, k: usize| t.metas[k].reported_world_from_vehicle;
+    let own = |m: usize| score::score(&score::own_frames(&test, m, &region), k_n, true);
+    let mut fused = |m: usize, method: Method| {
+        score::score(
+            &score::fused_frames(&test, m, method, &mut fuser, reported, &region),
+            k_n,
+            true,
+        )
+    };
+    let scores: Vec<(&str, SchemeScore)> = vec![
+        ("no_fusion", own(0)),
+        ("edfl", own(2)),
+        ("perfect_fl", own(1)),
+        ("mean_fusion", fused(0, Method::Mean)),
+        ("max_score_fusion", fused(0, Method::MaxScore)),
+        ("three_stage", fused(0, Method::ThreeStage)),
+        ("perfect_fl_fusion", fused(1, Method::ThreeStage)),
+        ("edfl_fusion", fused(2, Method::ThreeStage)),
+    ];
+    let mut schemes = BTreeMap::new();
+    for (name, s) in &scores {
+        for (b, ap) in score::BINS.iter().zip(&s.bins) {
+            tracing::debug!(scheme = name, bin = b.name(), ?ap, "bin");
+        }
+        schemes.insert(name.to_string(), entry(s));
+    }
+
+    let fusion_diag = score::fusion_diagnostics(&test, 0, &mut fuser);
+    // Not in the paper's figure: the baselines on the perfect-FL maps, to see whether the
+    // ranking of the fusion methods depends on how good the local maps are.
+    let mut extra = BTreeMap::new();
+    for (key, method) in [
+        ("mean_fusion_perfect_fl", Method::Mean),
+        ("max_score_fusion_perfect_fl", Method::MaxScore),
+        ("three_stage_perfect_fl", Method::ThreeStage),
+    ] {
+        let frames = score::fused_frames(&test, 1, method, &mut fuser, reported, &region);
+        extra.insert(key.to_string(), score::score(&frames, k_n, false).all);
+    }
+    let robustness = if opts.robustness {
+        let clean_own = scores[1].1.all;
+        let clean_fused = scores[7].1.all;
+        let mut poison = Vec::new();
+        for (i, o) in outcomes.iter().enumerate().skip(2) {
+            let m = i + 1;
+            let own_all = score::score(&score::own_frames(&test, m, &region), k_n, false).all;
+            let fused_all = score::score(
+                &score::fused_frames(&test, m, Method::ThreeStage, &mut fuser, reported, &region),
+                k_n,
+                false,
+            )
+            .all;
+            poison.push(PoisonResult::new(
+                &specs[i],
+                o,
+                own_all,
+                fused_all,
+                clean_own,
+                clean_fused,
+            ));
+        }
+        let mut methods: BTreeMap<String, Vec<score::ApPair>> = BTreeMap::new();
+        let seed = cfg.scenario.seed;
+        for &sigma in &opts.noise_sigmas {
+            let noisy = |t: &TestFrame, k: usize| {
+                score::noisy_pose(
+                    &t.metas[k].reported_world_from_vehicle,
+                    sigma,
+                    sigma,
+                    seed,
+                    t.frame,
+                    k,
+                )
+            };
+            for (key, method) in [
+                ("mean_fusion", Method::Mean),
+                ("max_score_fusion", Method::MaxScore),
+                ("three_stage", Method::ThreeStage),
+            ] {
+                let frames = score::fused_frames(&test, 0, method, &mut fuser, noisy, &region);
+                methods
+                    .entry(key.to_string())
+                    .or_default()
+                    .push(score::score(&frames, k_n, false).all);
+            }
+        }
+        Some(Robustness {
+            poison_vehicle: opts.poison_vehicle as u32 + 1,
+            poison,
+            noise: NoiseSweep {
+                sigmas: opts.noise_sigmas.clone(),
+                methods,
+            },
+        })
+    } else {
+        None
+    };
+    timings.score_s = t.elapsed().as_secs_f64();
+    timings.total_s = t_all.elapsed().as_secs_f64();
+
+    let fl = outcomes
+        .iter()
+        .map(|o| (o.name.clone(), FlReport::from(o)))
+        .collect();
+    Ok(Results {
+        schemes,
+        run: RunInfo::new(
+            cfg,
+            opts,
+            pretrained.net.num_parameters(),
+            n_train,
+            &test,
+            timings,
+        ),
+        labels: label_report,
+        fusion_diagnostics: fusion_diag,
+        fusion_on_perfect_fl: extra,
+        fl,
+        robustness,
+    })
+}

@@ -1,0 +1,13 @@
+//! The real-time INVS runtime: the iceoryx2 transport, the frame clock, deadlines, latency
+//! histograms, the world, vehicle and edge nodes, the supervisor, the live monitor and the run
+//! report. The command-line front end is `invs-runtime` (runtime/cli).
+
+pub mod clock;
+pub mod monitor;
+pub mod nodes;
+pub mod orchestrator;
+pub mod plot;
+pub mod report;
+pub mod stats;
+pub mod supervisor;
+pub mod transport;

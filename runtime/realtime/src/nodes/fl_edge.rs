@@ -1,0 +1,358 @@
+//! The edge's federated rounds (paper Alg. 2) over iceoryx2, run while the world's frame clock
+//! is paused: for each round the edge broadcasts g (pub-sub `[u8]`, history 1), collects the
+//! vehicles' uploads w_k (request-response `[u8]`), validates each with [`FlServer`] (names
+//! and shapes, finite, norm bound), answers with an ack, closes the round when every vehicle
+//! answered, the live ones did, or the round timeout passed, aggregates, and publishes the
+//! round's stats. After the last round it broadcasts the final g and tells the world to resume.
+
+use crate::clock::mono_now_ns;
+use crate::transport::{self, Domain, my_layout_hash};
+use anyhow::Context;
+use iceoryx2::prelude::*;
+use invs_learning::perception::global_from_params;
+use invs_learning::{FlServer, GlobalModel, LearningConfig, RejectKind, RoundStatus, wire};
+use invs_msgs::{
+    FL_DONE, FL_ROUND_CLOSED, FL_ROUND_OPEN, FlStatus, FrameHeader, MAX_VEHICLES, MODEL_FINAL,
+    MODEL_TRAIN_ROUND, ModelHeader, REJECT_DECLINED, REJECT_FOREIGN, REJECT_MALFORMED, UploadAck,
+    UploadHeader,
+};
+use std::time::{Duration, Instant};
+
+/// `reject_code` of a [`invs_learning::RejectReason`]: 1 + its kind's index.
+pub fn reject_code(kind: RejectKind) -> u32 {
+    1 + RejectKind::ALL.iter().position(|k| *k == kind).unwrap_or(0) as u32
+}
+
+/// The name of a `reject_code` (report and logs).
+pub fn reject_name(code: u32) -> &'static str {
+    match code {
+        0 => "none",
+        REJECT_MALFORMED => "malformed",
+        REJECT_DECLINED => "declined",
+        REJECT_FOREIGN => "foreign",
+        c => RejectKind::ALL
+            .get(c as usize - 1)
+            .map(|k| k.as_str())
+            .unwrap_or("unknown"),
+    }
+}
+
+pub struct FlEdge {
+    cfg: LearningConfig,
+    k: usize,
+    pretrained: GlobalModel,
+    model: transport::ModelOutlet,
+    status: transport::FlStatusOutlet,
+    _upload_svc: transport::UploadFactory,
+    upload: transport::UploadServer,
+    bytes: Vec<u8>,
+}
+
+/// How an FL phase ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PhaseEnd {
+    Done,
+    /// SIGINT/SIGTERM during the rounds.
+    Terminated,
+}
+
+impl FlEdge {
+    /// Opens the FL services and loads the pretrained detector as g of version 0.
+    pub fn open(cfg: &invs_scenario::Config, node: &Node<transport::S>) -> anyhow::Result<Self> {
+        let det = invs_perception::Detector::from_weights(
+            &cfg.detector.weights,
+            invs_perception::DecodeParams::from_config(&cfg.detector),
+        )
+        .map_err(|e| {
+            anyhow::anyhow!(
+                "[learning] enabled: the edge cannot load the initial global model {}: {e}",
+                cfg.detector.weights.display()
+            )
+        })?;
+        let pretrained = global_from_params(det.net.params()).context("pretrained model")?;
+        let max_bytes = wire::encoded_len(pretrained.params.len());
+        let (upload_svc, upload) = transport::upload_server(node)?;
+        Ok(Self {
+            cfg: cfg.learning.clone(),
+            k: cfg.traffic.intelligent_vehicles as usize,
+            model: transport::model_outlet(node, max_bytes)?,
+            status: transport::fl_status_outlet(node)?,
+            _upload_svc: upload_svc,
+            upload,
+            pretrained,
+            bytes: Vec::with_capacity(max_bytes),
+        })
+    }
+
+    /// Hands the latest g and FL status to nodes that joined since (a restarted vehicle or world).
+    pub fn offer_history(&self) {
+        self.model.offer_history();
+        self.status.offer_history();
+    }
+
+    fn broadcast(&mut self, g: &GlobalModel, run_id: u64, session: u64, purpose: u32, lr: f32) {
+        wire::encode_global_into(g, &mut self.bytes);
+        let s = match self.model.publisher.loan_slice_uninit(self.bytes.len()) {
+            Ok(s) => s,
+            Err(e) => {
+                tracing::error!("cannot loan a global-model sample: {e:?}");
+                return;
+            }
+        };
+        let mut s = s.write_from_slice(&self.bytes);
+        *s.user_header_mut() = ModelHeader {
+            layout_hash: my_layout_hash(),
+            run_id,
+            send_ns: mono_now_ns(),
+            fl_session: session,
+            version: g.round,
+            purpose,
+            rounds: self.cfg.rounds,
+            lr,
+            num_bytes: self.bytes.len() as u32,
+            _reserved: 0,
+        };
+        match s.send() {
+            Ok(n) => tracing::info!(
+                version = g.round,
+                purpose,
+                receivers = n,
+                bytes = self.bytes.len(),
+                "global model broadcast"
+            ),
+            Err(e) => tracing::error!("cannot send the global model: {e:?}"),
+        }
+        self.model.notify();
+    }
+
+    fn publish(&self, st: FlStatus) {
+        let Ok(s) = self.status.publisher.loan_uninit() else {
+            tracing::warn!("cannot loan an FL status sample");
+            return;
+        };
+        let mut s = s.write_payload(FlStatus {
+            layout_hash: my_layout_hash(),
+            send_ns: mono_now_ns(),
+            ..st
+        });
+        *s.user_header_mut() = FrameHeader::new(st.run_id, 0, 0);
+        s.user_header_mut().layout_hash = my_layout_hash();
+        if s.send().is_ok() {
+            self.status.notify();
+        }
+    }
+
+    /// Runs every round; blocks (the world is paused). `node` gives signal-aware sleeps,
+    /// `domain` the liveness of vehicle nodes.
+    pub fn run_phase(
+        &mut self,
+        node: &Node<transport::S>,
+        domain: &Domain,
+        run_id: u64,
+    ) -> anyhow::Result<PhaseEnd> {
+        let session = mono_now_ns();
+        let phase_t0 = Instant::now();
+        let mut server = FlServer::new(
+            self.pretrained.clone(),
+            self.cfg.aggregator(),
+            self.cfg.validation(),
+            self.cfg.round_policy(),
+        );
+        let manifest = std::sync::Arc::clone(&self.pretrained.manifest);
+        let ids: Vec<u32> = (0..self.k as u32).collect();
+        let all: u32 = if self.k >= 32 {
+            u32::MAX
+        } else {
+            (1 << self.k) - 1
+        };
+        tracing::info!(
+            rounds = self.cfg.rounds,
+            vehicles = self.k,
+            "FL phase begins"
+        );
+        for r in 0..self.cfg.rounds {
+            let t0 = Instant::now();
+            server.open_round(&ids)?;
+            let g = server.global().clone();
+            let lr = self.cfg.lr_for_round(r);
+            self.broadcast(&g, run_id, session, MODEL_TRAIN_ROUND, lr);
+            let mut st = FlStatus {
+                run_id,
+                state: FL_ROUND_OPEN,
+                round: g.round,
+                rounds: self.cfg.rounds,
+                model_version: g.round,
+                expected_mask: all,
+                ..Default::default()
+            };
+            self.publish(st);
+            let mut answered = 0u32;
+            let mut dead = 0u32;
+            let mut last_live = Instant::now();
+            loop {
+                while let Some(req) = self
+                    .upload
+                    .receive()
+                    .map_err(|e| anyhow::anyhow!("upload server failed: {e:?}"))?
+                {
+                    let h = *req.user_header();
+                    let v = h.vehicle_id as usize;
+                    let mut ack = UploadAck {
+                        round: g.round,
+                        ..Default::default()
+                    };
+                    if h.layout_hash != my_layout_hash()
+                        || h.run_id != run_id
+                        || h.fl_session != session
+                        || v >= self.k.min(MAX_VEHICLES)
+                    {
+                        ack.reject_code = REJECT_FOREIGN;
+                        tracing::warn!(
+                            vehicle = h.vehicle_id,
+                            round = h.round,
+                            "upload of another run, session or layout refused"
+                        );
+                    } else if h.declined == 1 {
+                        record_capture(&mut st, v, &h);
+                        ack.reject_code = REJECT_DECLINED;
+                        st.reject_code[v] = REJECT_DECLINED;
+                        answered |= 1 << v;
+                    } else {
+                        answered |= 1 << v;
+                        st.samples[v] = h.num_samples;
+                        record_capture(&mut st, v, &h);
+                        match wire::decode_update(req.payload(), &manifest) {
+                            Err(e) => {
+                                tracing::warn!(vehicle = v, "upload does not decode: {e}");
+                                ack.reject_code = REJECT_MALFORMED;
+                                st.reject_code[v] = REJECT_MALFORMED;
+                            }
+                            Ok(u) if u.client_id as usize != v => {
+                                tracing::warn!(
+                                    vehicle = v,
+                                    claimed = u.client_id,
+                                    "upload names another vehicle"
+                                );
+                                ack.reject_code = REJECT_MALFORMED;
+                                st.reject_code[v] = REJECT_MALFORMED;
+                            }
+                            Ok(u) => match server.submit(u) {
+                                Ok(norm) => {
+                                    ack.accepted = 1;
+                                    ack.update_norm = norm;
+                                    st.update_norm[v] = norm;
+                                }
+                                Err(reason) => {
+                                    tracing::warn!(vehicle = v, round = g.round, %reason, "upload rejected");
+                                    ack.reject_code = reject_code(reason.kind());
+                                    st.reject_code[v] = ack.reject_code;
+                                }
+                            },
+                        }
+                    }
+                    if let Err(e) = req.send_copy(ack) {
+                        tracing::warn!(vehicle = v, "cannot answer an upload: {e:?}");
+                    }
+                }
+                // A dead vehicle will not upload: do not wait for it until the timeout.
+                if last_live.elapsed() > Duration::from_millis(100) {
+                    last_live = Instant::now();
+                    self.offer_history();
+                    let alive: Vec<String> = domain
+                        .list_nodes()?
+                        .into_iter()
+                        .filter(|(_, _, a)| *a)
+                        .map(|(n, _, _)| n)
+                        .collect();
+                    for v in 0..self.k {
+                        if !alive.iter().any(|n| *n == format!("vehicle_{v}")) {
+                            dead |= 1 << v;
+                        } else {
+                            dead &= !(1 << v);
+                        }
+                    }
+                }
+                if server.should_close(t0.elapsed()) || (answered | dead) & all == all {
+                    break;
+                }
+                match node.wait(Duration::from_millis(2)) {
+                    Ok(()) => {}
+                    Err(_) => return Ok(PhaseEnd::Terminated),
+                }
+            }
+            let stats = server.close_round()?;
+            st.state = FL_ROUND_CLOSED;
+            st.round_ns = t0.elapsed().as_nanos() as u64;
+            st.model_version = server.global().round;
+            st.aggregated = matches!(stats.status, RoundStatus::Aggregated) as u32;
+            st.global_delta_norm = stats.global_delta_norm;
+            for &(c, n) in &stats.accepted {
+                st.accepted_mask |= 1 << c;
+                st.update_norm[c as usize] = n;
+            }
+            for (c, why) in &stats.rejected {
+                st.rejected_mask |= 1 << c;
+                st.reject_code[*c as usize] = reject_code(why.kind());
+            }
+            for v in 0..self.k {
+                if st.reject_code[v] == REJECT_MALFORMED {
+                    st.rejected_mask |= 1 << v;
+                }
+            }
+            for &c in &stats.missing {
+                st.missing_mask |= 1 << c;
+            }
+            tracing::info!(
+                round = stats.round,
+                status = ?stats.status,
+                accepted = stats.accepted.len(),
+                rejected = stats.rejected.len(),
+                missing = stats.missing.len(),
+                round_s = t0.elapsed().as_secs_f64(),
+                "FL round closed"
+            );
+            self.publish(st);
+        }
+        let g = server.global().clone();
+        self.broadcast(&g, run_id, session, MODEL_FINAL, 0.0);
+        self.publish(FlStatus {
+            run_id,
+            state: FL_DONE,
+            round: self.cfg.rounds,
+            rounds: self.cfg.rounds,
+            model_version: g.round,
+            expected_mask: all,
+            round_ns: phase_t0.elapsed().as_nanos() as u64,
+            ..Default::default()
+        });
+        tracing::info!(
+            version = g.round,
+            phase_s = phase_t0.elapsed().as_secs_f64(),
+            "FL phase done"
+        );
+        Ok(PhaseEnd::Done)
+    }
+}
+
+/// What vehicle `v`'s upload says of its training-frame capture.
+fn record_capture(st: &mut FlStatus, v: usize, h: &UploadHeader) {
+    st.frames_scheduled[v] = h.frames_scheduled;
+    st.frames_kept[v] = h.frames_kept;
+    st.frames_labelled[v] = h.frames_labelled;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reject_codes_round_trip_to_names() {
+        for k in RejectKind::ALL {
+            assert_eq!(reject_name(reject_code(k)), k.as_str());
+        }
+        assert_eq!(reject_name(REJECT_MALFORMED), "malformed");
+        assert_eq!(reject_name(REJECT_DECLINED), "declined");
+        assert_eq!(reject_name(0), "none");
+        assert_eq!(reject_name(77), "unknown");
+    }
+}

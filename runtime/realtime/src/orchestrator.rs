@@ -1,0 +1,449 @@
+//! The whole system in one command: claims the iceoryx2 prefix (refusing a second runtime on
+//! it, reclaiming what dead nodes left), starts the edge, the K vehicles and the world as child
+//! processes, watches the run (status line, monitor), stops everything on Ctrl-C / SIGTERM /
+//! the end of the scenario / `--duration`, and prints and writes the report.
+
+use crate::clock::{FrameClock, mono_now_ns};
+use crate::monitor::{self, Liveness, MonitorOptions};
+use crate::report::{LearningReport, PhaseAp, Report};
+use crate::stats::Histograms;
+use crate::supervisor::{LaunchSpec, NodeKind, Supervisor};
+use crate::transport::Domain;
+use anyhow::Context;
+use invs_scenario::Config;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct Args {
+    /// Output folder for report.json, latency.png, nodes.json and logs/ (default runs/<start time>/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// iceoryx2 prefix of the run's domain (default: `[runtime] prefix`).
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Stop after this long (e.g. 30s, 10m) instead of at the end of the scenario.
+    #[arg(long, value_parser = parse_duration)]
+    pub duration: Option<Duration>,
+    /// No live status line.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Skip the live AP (no truth kept in memory).
+    #[arg(long)]
+    pub no_eval: bool,
+    /// Fault injection (tests): vehicle K sends malformed lists. Repeatable.
+    #[arg(long, hide = true, value_name = "K")]
+    pub inject_malformed: Vec<u32>,
+    /// Fault injection (tests): vehicle K uploads its trained model with NaN values. Repeatable.
+    #[arg(long, hide = true, value_name = "K")]
+    pub inject_nan_upload: Vec<u32>,
+    /// Fault injection (tests): vehicle K's detector takes 150 ms more per cloud. Repeatable.
+    #[arg(long, hide = true, value_name = "K")]
+    pub inject_slow_detector: Vec<u32>,
+    /// Repeat the scenario until --duration ends (soak).
+    #[arg(long, hide = true)]
+    pub repeat: bool,
+}
+
+/// `30s`, `10m`, `1h`, `250ms` or plain seconds.
+pub fn parse_duration(s: &str) -> Result<Duration, String> {
+    let s = s.trim();
+    let (num, mul) = if let Some(v) = s.strip_suffix("ms") {
+        (v, 1e-3)
+    } else if let Some(v) = s.strip_suffix('s') {
+        (v, 1.0)
+    } else if let Some(v) = s.strip_suffix('m') {
+        (v, 60.0)
+    } else if let Some(v) = s.strip_suffix('h') {
+        (v, 3600.0)
+    } else {
+        (s, 1.0)
+    };
+    let v: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a duration (examples: 30s, 10m, 1h, 250ms)"))?;
+    if !(v.is_finite() && v > 0.0) {
+        return Err(format!("{s:?} must be a positive duration"));
+    }
+    Ok(Duration::from_secs_f64(v * mul))
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+fn install_signal_handlers() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+}
+
+/// `YYYYmmdd-HHMMSS` (UTC) of now, for the default output folder.
+pub fn timestamp() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0) as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Civil-from-days (H. Hinnant).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + (m <= 2) as i64;
+    format!(
+        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
+
+fn new_run_id() -> u64 {
+    let wall = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0);
+    // splitmix64 of wall time, monotonic time and pid: unique enough per start, never 0.
+    let mut z = wall ^ mono_now_ns().rotate_left(17) ^ ((std::process::id() as u64) << 40);
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    (z ^ (z >> 31)) | 1
+}
+
+/// What `run` hands back besides printing it (the soak uses the histograms).
+#[derive(Debug)]
+pub struct RunOutcome {
+    pub report: Report,
+    pub histograms: Histograms,
+    pub out_dir: PathBuf,
+    /// Resident memory (kB) per node: shortly after start and at the end.
+    pub rss_start_kb: Vec<(String, u64)>,
+    pub rss_end_kb: Vec<(String, u64)>,
+}
+
+/// VmRSS of a process in kB.
+pub fn rss_kb(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines()
+        .find(|l| l.starts_with("VmRSS:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
+}
+
+/// Runs the whole system; see the module docs.
+pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunOutcome> {
+    let prefix = args
+        .prefix
+        .clone()
+        .unwrap_or_else(|| cfg.runtime.prefix.clone());
+    if cfg.learning.enabled {
+        anyhow::ensure!(
+            cfg.runtime.detector == invs_scenario::runtime::VehicleDetector::Learned,
+            "[learning] enabled needs `[runtime] detector = \"learned\"`: there is nothing to \
+             train with detector = \"none\""
+        );
+        anyhow::ensure!(
+            cfg.learning.train_frames_end < cfg.scenario.frames,
+            "[learning] train_frames_end = {} leaves no test frames: the scenario has {} frames",
+            cfg.learning.train_frames_end,
+            cfg.scenario.frames
+        );
+    }
+    let domain = Domain::new(&prefix)?;
+    domain.refuse_if_running(|_| true)?;
+    let reclaimed = domain.reclaim_stale()?;
+    let k = cfg.traffic.intelligent_vehicles;
+    let clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
+    let run_id = new_run_id();
+
+    let out_dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(timestamp()));
+    let log_dir = out_dir.join("logs");
+    std::fs::create_dir_all(&log_dir)
+        .with_context(|| format!("cannot create the output folder {}", log_dir.display()))?;
+    let config_abs =
+        std::fs::canonicalize(config_path).unwrap_or_else(|_| config_path.to_path_buf());
+    let exe = std::env::current_exe().context("cannot find the invs-runtime executable")?;
+
+    install_signal_handlers();
+    STOP.store(false, Ordering::SeqCst);
+    let live = Arc::new(Liveness::default());
+    let (live_tx, live_rx) = crossbeam::channel::bounded::<Histograms>(1);
+    let monitor = monitor::spawn(
+        domain.clone(),
+        MonitorOptions {
+            k: k as usize,
+            clock,
+            run_id,
+            evaluate: !args.no_eval,
+            stats_ring: cfg.runtime.stats_ring,
+            train_frames_end: cfg.learning.train_frames_end,
+        },
+        live.clone(),
+        Some((Duration::from_secs(5), live_tx)),
+    )?;
+
+    let mut sup = Supervisor::new(
+        LaunchSpec {
+            exe,
+            config: config_abs,
+            prefix: prefix.clone(),
+            run_id,
+            log_dir: log_dir.clone(),
+            repeat_world: args.repeat,
+            malformed: args.inject_malformed.clone(),
+            nan_upload: args.inject_nan_upload.clone(),
+            slow_detector: args.inject_slow_detector.clone(),
+        },
+        &cfg.runtime,
+        live.clone(),
+    );
+    let nodes_json = out_dir.join("nodes.json");
+    let started = Instant::now();
+    let result = drive(cfg, args, &domain, &mut sup, &live, &nodes_json, k, started);
+    // Whatever happened, stop every child before reporting.
+    live.shutdown_ns.store(mono_now_ns(), Ordering::Relaxed);
+    sup.shutdown(Duration::from_secs(3));
+    let _ = sup.write_nodes(&nodes_json);
+    live.stop.store(true, Ordering::Relaxed);
+    let mon = monitor
+        .join()
+        .map_err(|_| anyhow::anyhow!("the monitor thread panicked"))??;
+    drop(live_rx);
+    let (ended, rss) = result?;
+    if !args.quiet {
+        eprintln!();
+    }
+
+    let frames = mon.counters.frames;
+    let report = Report {
+        scenario: cfg.scenario.name.clone(),
+        config: config_path.display().to_string(),
+        prefix,
+        run_id,
+        detector: format!("{:?}", cfg.runtime.detector).to_lowercase(),
+        vehicles: k,
+        rate_hz: cfg.scenario.rate_hz,
+        fusion_bound_ms: cfg.runtime.fusion_bound_ms,
+        duration_s: started.elapsed().as_secs_f64(),
+        ended,
+        frames,
+        deadline_misses: mon.counters.deadline_misses,
+        deadline_miss_rate: if frames > 0 {
+            mon.counters.deadline_misses as f64 / frames as f64
+        } else {
+            0.0
+        },
+        maps_published: mon.counters.maps_published,
+        counters: mon.counters.clone(),
+        stages: Report::stages_from(&mon.histograms),
+        ap: (!args.no_eval).then(|| mon.eval.live_ap()),
+        nodes: sup.records(),
+        recoveries: mon.recoveries.clone(),
+        stale_nodes_reclaimed: reclaimed,
+        ap_by_phase: (!args.no_eval
+            && (cfg.learning.enabled || cfg.learning.train_frames_end < cfg.scenario.frames))
+            .then(|| PhaseAp::from_eval(&mon.eval, cfg.learning.train_frames_end)),
+        learning: cfg
+            .learning
+            .enabled
+            .then(|| LearningReport::from_observed(&cfg.learning, &mon.fl)),
+    };
+    std::fs::write(
+        out_dir.join("report.json"),
+        serde_json::to_vec_pretty(&report)?,
+    )
+    .context("cannot write report.json")?;
+    crate::plot::write_png(
+        &out_dir.join("latency.png"),
+        &mon.histograms.end_to_end,
+        &mon.histograms.jitter,
+        clock.period_ns as f64 / 1e6,
+        cfg.runtime.fusion_bound_ms,
+    )
+    .context("cannot write latency.png")?;
+    Ok(RunOutcome {
+        report,
+        histograms: mon.histograms,
+        out_dir,
+        rss_start_kb: rss.0,
+        rss_end_kb: rss.1,
+    })
+}
+
+type Rss = (Vec<(String, u64)>, Vec<(String, u64)>);
+
+#[allow(clippy::too_many_arguments)]
+fn drive(
+    cfg: &Config,
+    args: &Args,
+    domain: &Domain,
+    sup: &mut Supervisor,
+    live: &Liveness,
+    nodes_json: &Path,
+    k: u32,
+    started: Instant,
+) -> anyhow::Result<(String, Rss)> {
+    // Consumers first, the world (the clock) last, so the first frames find everyone listening.
+    sup.start(NodeKind::Edge)?;
+    for v in 0..k {
+        sup.start(NodeKind::Vehicle(v))?;
+    }
+    wait_for_nodes(domain, sup, k, Duration::from_secs(20))?;
+    sup.start(NodeKind::World)?;
+    sup.write_nodes(nodes_json)?;
+
+    let status_every = Duration::from_millis(cfg.runtime.status_interval_ms);
+    let mut last_status = Instant::now();
+    let mut restarts_seen = 0;
+    let mut world_done_at: Option<Instant> = None;
+    let mut rss_start: Vec<(String, u64)> = Vec::new();
+    let ended = loop {
+        if STOP.load(Ordering::SeqCst) {
+            break "interrupted".to_string();
+        }
+        if let Some(d) = args.duration
+            && started.elapsed() >= d
+        {
+            break "duration reached".to_string();
+        }
+        sup.poll(false)?;
+        if sup.total_restarts() != restarts_seen {
+            restarts_seen = sup.total_restarts();
+            sup.write_nodes(nodes_json)?;
+        }
+        if let Some(n) = sup.gave_up() {
+            break format!("node {n} died and is not restarted");
+        }
+        if sup.world_finished() && world_done_at.is_none() {
+            world_done_at = Some(Instant::now());
+        }
+        // Give the last frame time to be fused and published.
+        if world_done_at.is_some_and(|t| t.elapsed() > Duration::from_millis(300)) {
+            break "scenario complete".to_string();
+        }
+        if rss_start.is_empty() && started.elapsed() > Duration::from_secs(3) {
+            rss_start = sup
+                .pids()
+                .into_iter()
+                .filter_map(|(n, p)| rss_kb(p).map(|r| (n, r)))
+                .collect();
+        }
+        if !args.quiet
+            && last_status.elapsed() >= status_every
+            && live.fl_paused.load(Ordering::Relaxed)
+        {
+            last_status = Instant::now();
+            eprint!(
+                "\r[{:>6.1} s] world paused for federated learning: {}/{} rounds closed              ",
+                started.elapsed().as_secs_f64(),
+                live.fl_rounds_closed.load(Ordering::Relaxed),
+                cfg.learning.rounds
+            );
+            let _ = std::io::stderr().flush();
+        }
+        if !args.quiet && last_status.elapsed() >= status_every {
+            last_status = Instant::now();
+            eprint!(
+                "\r[{:>6.1} s] frame {:>6}  maps {:>6}  misses {:>4}  e2e {:>6.1} ms  restarts {}   ",
+                started.elapsed().as_secs_f64(),
+                live.last_frame.load(Ordering::Relaxed),
+                live.maps.load(Ordering::Relaxed),
+                live.misses.load(Ordering::Relaxed),
+                live.last_e2e_us.load(Ordering::Relaxed) as f64 / 1e3,
+                sup.total_restarts()
+            );
+            let _ = std::io::stderr().flush();
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let rss_end = sup
+        .pids()
+        .into_iter()
+        .filter_map(|(n, p)| rss_kb(p).map(|r| (n, r)))
+        .collect();
+    Ok((ended, (rss_start, rss_end)))
+}
+
+/// Waits until the edge and every vehicle have their iceoryx2 node up (or one died).
+fn wait_for_nodes(
+    domain: &Domain,
+    sup: &mut Supervisor,
+    k: u32,
+    limit: Duration,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    let mut want: Vec<String> = (0..k).map(|v| format!("vehicle_{v}")).collect();
+    want.push("edge".into());
+    loop {
+        sup.poll(false)?;
+        if let Some(n) = sup.gave_up() {
+            anyhow::bail!("node {n} failed to start; see its log in the output folder's logs/");
+        }
+        let alive: Vec<String> = domain
+            .list_nodes()?
+            .into_iter()
+            .filter(|(_, _, a)| *a)
+            .map(|(n, _, _)| n)
+            .collect();
+        if want.iter().all(|w| alive.contains(w)) {
+            // The node exists before its ports; give them a moment to open.
+            std::thread::sleep(Duration::from_millis(150));
+            return Ok(());
+        }
+        if STOP.load(Ordering::SeqCst) {
+            return Ok(());
+        }
+        if t0.elapsed() > limit {
+            anyhow::bail!(
+                "nodes not up after {:?}: missing {:?}; see the logs in the output folder",
+                limit,
+                want.iter()
+                    .filter(|w| !alive.contains(w))
+                    .collect::<Vec<_>>()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn durations_parse() {
+        assert_eq!(parse_duration("10m").unwrap(), Duration::from_secs(600));
+        assert_eq!(parse_duration("30s").unwrap(), Duration::from_secs(30));
+        assert_eq!(parse_duration("250ms").unwrap(), Duration::from_millis(250));
+        assert_eq!(parse_duration("2").unwrap(), Duration::from_secs(2));
+        assert!(parse_duration("-1s").is_err());
+        assert!(parse_duration("soon").unwrap_err().contains("soon"));
+    }
+
+    #[test]
+    fn timestamps_look_like_dates() {
+        let t = timestamp();
+        assert_eq!(t.len(), 15, "{t}");
+        assert!(t.starts_with("20"), "{t}");
+        assert_ne!(new_run_id(), 0);
+    }
+}

@@ -1,0 +1,315 @@
+//! The supervisor: starts every node as a child process (a re-exec of this binary), restarts a
+//! node that dies (per `[runtime] restart`), and stops them all cleanly (SIGTERM, then SIGKILL
+//! after a grace period). Children die with the supervisor (PR_SET_PDEATHSIG), so a killed
+//! runtime leaves no orphans behind.
+
+use crate::monitor::{EDGE_SLOT, Liveness};
+use anyhow::Context;
+use serde::Serialize;
+use std::ffi::OsString;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NodeKind {
+    World,
+    Vehicle(u32),
+    Edge,
+}
+
+impl NodeKind {
+    pub fn name(self) -> String {
+        match self {
+            NodeKind::World => "world".into(),
+            NodeKind::Vehicle(k) => format!("vehicle_{k}"),
+            NodeKind::Edge => "edge".into(),
+        }
+    }
+}
+
+/// What every child gets on its command line besides its role.
+#[derive(Debug, Clone)]
+pub struct LaunchSpec {
+    pub exe: PathBuf,
+    pub config: PathBuf,
+    pub prefix: String,
+    pub run_id: u64,
+    pub log_dir: PathBuf,
+    pub repeat_world: bool,
+    /// Vehicles that run with the malformed-list fault (tests).
+    pub malformed: Vec<u32>,
+    /// Vehicles that upload NaN models (tests).
+    pub nan_upload: Vec<u32>,
+    /// Vehicles whose detector is slowed down (tests).
+    pub slow_detector: Vec<u32>,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct NodeRecord {
+    pub node: String,
+    pub pid: u32,
+    pub restarts: u32,
+    /// Deaths the supervisor saw (exit status or signal, as text).
+    pub deaths: Vec<String>,
+    pub running: bool,
+}
+
+struct Slot {
+    kind: NodeKind,
+    child: Option<Child>,
+    pid: u32,
+    restarts: u32,
+    deaths: Vec<String>,
+    restart_at: Option<Instant>,
+    /// The node ended on its own with success (the world at the end of the scenario).
+    finished: bool,
+    gave_up: bool,
+}
+
+pub struct Supervisor {
+    spec: LaunchSpec,
+    slots: Vec<Slot>,
+    restart: bool,
+    restart_delay: Duration,
+    max_restarts: u32,
+    live: Arc<Liveness>,
+}
+
+fn describe(st: &ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (st.code(), st.signal()) {
+        (Some(c), _) => format!("exit code {c}"),
+        (None, Some(s)) => format!("signal {s}"),
+        _ => "unknown".into(),
+    }
+}
+
+impl Supervisor {
+    pub fn new(
+        spec: LaunchSpec,
+        rt: &invs_scenario::runtime::RuntimeConfig,
+        live: Arc<Liveness>,
+    ) -> Self {
+        Self {
+            spec,
+            slots: Vec::new(),
+            restart: rt.restart,
+            restart_delay: Duration::from_millis(rt.restart_delay_ms),
+            max_restarts: rt.max_restarts,
+            live,
+        }
+    }
+
+    fn args(&self, kind: NodeKind) -> Vec<OsString> {
+        let mut a: Vec<OsString> = vec![
+            "--config".into(),
+            self.spec.config.clone().into(),
+            "node".into(),
+            "--prefix".into(),
+            self.spec.prefix.clone().into(),
+            "--run-id".into(),
+            self.spec.run_id.to_string().into(),
+        ];
+        match kind {
+            NodeKind::World => {
+                a.push("world".into());
+                let last = self.live.last_frame.load(Ordering::Relaxed);
+                let frames = self.live.frames.load(Ordering::Relaxed);
+                if last > 0 || frames > 0 {
+                    // A restarted world continues the frame count, so nothing looks stale.
+                    a.push("--first-seq".into());
+                    a.push((last + 1).to_string().into());
+                }
+                if self.spec.repeat_world {
+                    a.push("--repeat".into());
+                }
+            }
+            NodeKind::Vehicle(k) => {
+                a.push("vehicle".into());
+                a.push("--id".into());
+                a.push(k.to_string().into());
+                if self.spec.malformed.contains(&k) {
+                    a.push("--inject-malformed".into());
+                }
+                if self.spec.nan_upload.contains(&k) {
+                    a.push("--inject-nan-upload".into());
+                }
+                if self.spec.slow_detector.contains(&k) {
+                    a.push("--inject-slow-detector".into());
+                }
+            }
+            NodeKind::Edge => a.push("edge".into()),
+        }
+        a
+    }
+
+    fn spawn_slot(&mut self, i: usize) -> anyhow::Result<()> {
+        let kind = self.slots[i].kind;
+        let name = kind.name();
+        let log_path = self.spec.log_dir.join(format!("{name}.log"));
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log_path)
+            .with_context(|| format!("cannot open {}", log_path.display()))?;
+        let mut cmd = Command::new(&self.spec.exe);
+        cmd.args(self.args(kind))
+            .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log);
+        if std::env::var_os("RUST_LOG").is_none() {
+            cmd.env("RUST_LOG", "info");
+        }
+        // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+        unsafe {
+            use std::os::unix::process::CommandExt;
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                Ok(())
+            });
+        }
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("cannot start node {name} ({})", self.spec.exe.display()))?;
+        tracing::info!(node = %name, pid = child.id(), "node started");
+        let s = &mut self.slots[i];
+        s.pid = child.id();
+        s.child = Some(child);
+        s.restart_at = None;
+        Ok(())
+    }
+
+    /// Starts a node.
+    pub fn start(&mut self, kind: NodeKind) -> anyhow::Result<()> {
+        self.slots.push(Slot {
+            kind,
+            child: None,
+            pid: 0,
+            restarts: 0,
+            deaths: Vec::new(),
+            restart_at: None,
+            finished: false,
+            gave_up: false,
+        });
+        self.spawn_slot(self.slots.len() - 1)
+    }
+
+    fn liveness_slot(kind: NodeKind) -> Option<usize> {
+        match kind {
+            NodeKind::Vehicle(k) => Some(k as usize),
+            NodeKind::Edge => Some(EDGE_SLOT),
+            NodeKind::World => None,
+        }
+    }
+
+    /// Reaps dead children and restarts them when due. Call every few milliseconds.
+    pub fn poll(&mut self, stopping: bool) -> anyhow::Result<()> {
+        let now = Instant::now();
+        for i in 0..self.slots.len() {
+            let s = &mut self.slots[i];
+            if let Some(child) = s.child.as_mut()
+                && let Some(st) = child.try_wait()?
+            {
+                s.child = None;
+                let kind = s.kind;
+                if st.success() && (kind == NodeKind::World || stopping) {
+                    s.finished = true;
+                    tracing::info!(node = %kind.name(), "node finished");
+                    continue;
+                }
+                if stopping {
+                    continue;
+                }
+                let what = describe(&st);
+                tracing::warn!(node = %kind.name(), pid = s.pid, "node died ({what})");
+                s.deaths.push(what);
+                if let Some(l) = Self::liveness_slot(kind) {
+                    self.live.death_ns[l].store(crate::clock::mono_now_ns(), Ordering::Relaxed);
+                }
+                let s = &mut self.slots[i];
+                if self.restart && s.restarts < self.max_restarts {
+                    s.restart_at = Some(now + self.restart_delay);
+                } else {
+                    s.gave_up = true;
+                }
+            }
+            let s = &mut self.slots[i];
+            if !stopping && s.child.is_none() && s.restart_at.is_some_and(|t| now >= t) {
+                s.restarts += 1;
+                self.spawn_slot(i)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The world ended the scenario on its own.
+    pub fn world_finished(&self) -> bool {
+        self.slots
+            .iter()
+            .any(|s| s.kind == NodeKind::World && s.finished)
+    }
+
+    /// A node died and will not be restarted.
+    pub fn gave_up(&self) -> Option<String> {
+        self.slots.iter().find(|s| s.gave_up).map(|s| s.kind.name())
+    }
+
+    pub fn total_restarts(&self) -> u32 {
+        self.slots.iter().map(|s| s.restarts).sum()
+    }
+
+    /// Pids of the running children, by node name.
+    pub fn pids(&self) -> Vec<(String, u32)> {
+        self.slots
+            .iter()
+            .filter(|s| s.child.is_some())
+            .map(|s| (s.kind.name(), s.pid))
+            .collect()
+    }
+
+    pub fn records(&self) -> Vec<NodeRecord> {
+        self.slots
+            .iter()
+            .map(|s| NodeRecord {
+                node: s.kind.name(),
+                pid: s.pid,
+                restarts: s.restarts,
+                deaths: s.deaths.clone(),
+                running: s.child.is_some(),
+            })
+            .collect()
+    }
+
+    /// Writes `nodes.json` (name, pid, restarts): lets an operator or a test find a node.
+    pub fn write_nodes(&self, path: &Path) -> anyhow::Result<()> {
+        let tmp = path.with_extension("json.tmp");
+        std::fs::write(&tmp, serde_json::to_vec_pretty(&self.records())?)?;
+        std::fs::rename(&tmp, path)?;
+        Ok(())
+    }
+
+    /// SIGTERM to every child, then SIGKILL to those still alive after `grace`.
+    pub fn shutdown(&mut self, grace: Duration) {
+        for s in &self.slots {
+            if let Some(c) = &s.child {
+                // SAFETY: plain kill(2) on our own child's pid.
+                unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+            }
+        }
+        let until = Instant::now() + grace;
+        while Instant::now() < until && self.slots.iter().any(|s| s.child.is_some()) {
+            let _ = self.poll(true);
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        for s in &mut self.slots {
+            if let Some(mut c) = s.child.take() {
+                tracing::warn!(node = %s.kind.name(), "node did not stop in time; killing it");
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+    }
+}
