@@ -85,7 +85,9 @@ fn golden_invalid_configs_name_file_line_column_and_field() {
 fn the_scenario_files_load() {
     for (name, k, frames) in [
         ("crossroad", 5, 1010),
+        ("crossroad_val", 5, 1010),
         ("pretrain", 3, 900),
+        ("pretrain_sedans", 3, 900),
         ("smoke", 2, 60),
     ] {
         let (cfg, _) = Config::load(&config_dir().join(format!("{name}.toml"))).unwrap();
