@@ -57,7 +57,13 @@ pub fn sigmoid(x: f32) -> f32 {
 /// Decodes the box regressed at cell `c` from its 8 regression values.
 pub fn decode_box(grid: &BevGrid, c: [i32; 2], r: &[f32]) -> Box3d {
     let ctr = grid.cell_center_m(c);
-    let size = |v: f32| v.clamp(MIN_SIZE_M.ln(), MAX_SIZE_M.ln()).exp();
+    // Clamp after `exp` too: in f32, exp(ln 30) is 30.000002, which the fusion's size limit
+    // (30 m) would reject.
+    let size = |v: f32| {
+        v.clamp(MIN_SIZE_M.ln(), MAX_SIZE_M.ln())
+            .exp()
+            .clamp(MIN_SIZE_M, MAX_SIZE_M)
+    };
     Box3d::new(
         glam::Vec3::new(
             ctr[0] + r[0] * grid.cell_size_m[0],
@@ -177,6 +183,21 @@ mod tests {
             cell_size_m: [0.8, 0.8],
             origin_m: [0.0, -40.0],
         }
+    }
+
+    #[test]
+    fn sizes_stay_within_the_limits_the_fusion_accepts() {
+        // ln 30 = 3.4012: a size regressed at the limit must not come out above it.
+        let b = decode_box(
+            &grid(),
+            [3, 4],
+            &[0.0, 0.0, 0.5, 99.0, -99.0, 3.4012, 0.0, 1.0],
+        );
+        assert_eq!(b.size_m.x, MAX_SIZE_M);
+        assert_eq!(b.size_m.y, MIN_SIZE_M);
+        assert!(b.size_m.z <= MAX_SIZE_M);
+        let d = invs_geometry::Detection::new(b, 0.5);
+        assert!(d.validate(MAX_SIZE_M, 1e5).is_ok(), "{b:?}");
     }
 
     /// Hand-made head: two cars, each with a peak and a weaker neighbour, plus background.
