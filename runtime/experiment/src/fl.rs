@@ -210,3 +210,108 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
         train_s: t0.elapsed().as_secs_f64(),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use invs_perception::dataset::PointSource;
+    use invs_perception::voxel::{VoxelConfig, synthetic};
+
+    /// A detector small enough for a unit test (a few thousand parameters).
+    fn tiny_network() -> NetworkConfig {
+        NetworkConfig {
+            voxel: VoxelConfig {
+                range_min_m: [0.0, -20.0, -3.0],
+                range_max_m: [40.0, 20.0, 1.0],
+                voxel_size_m: [0.4, 0.4, 0.2],
+                max_voxels: 20_000,
+            },
+            stage_channels: [4, 5, 6],
+            stage_kernel: 2,
+            stage_subm: [0, 1, 1],
+            bev_channels: 6,
+            bev_dilate: 1,
+            bev_subm: 1,
+        }
+    }
+
+    fn samples(k: usize, n: usize) -> Vec<Sample> {
+        (0..n)
+            .map(|i| {
+                let (points, boxes) = synthetic::scan(40 + 10 * k as u64 + i as u64, 6);
+                Sample {
+                    id: format!("vehicle_{k}/{i:06}"),
+                    frame: 3 * i as u32,
+                    points: PointSource::Memory(points),
+                    boxes,
+                }
+            })
+            .collect()
+    }
+
+    fn fnv(h: u64, bits: u64) -> u64 {
+        bits.to_le_bytes()
+            .iter()
+            .fold(h, |h, &b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3))
+    }
+
+    /// Pins the numbers of a small FL run (weights, losses, norms) so that moving the local
+    /// round into a library cannot change them: results.json depends on every bit.
+    #[test]
+    fn a_small_fl_run_gives_pinned_numbers() {
+        let ncfg = tiny_network();
+        let pretrained = Network::new(&ncfg, 3);
+        let train = TrainConfig {
+            batch_size: 2,
+            ..TrainConfig::default()
+        };
+        let mut got = Vec::new();
+        for (mu, expected) in [
+            (0.0f32, 8121749121370388010u64),
+            (0.01, 6320369036655997183),
+        ] {
+            let learning = LearningConfig {
+                rounds: 2,
+                local_epochs: 2,
+                min_clients: 1,
+                fedprox_mu: mu,
+                lr: 3e-3,
+                lr_final: 3e-4,
+                ..LearningConfig::default()
+            };
+            let spec = FlSpec {
+                name: "pin".into(),
+                samples: Arc::new(vec![samples(0, 3), samples(1, 2)]),
+                poison: None,
+                aggregator: learning.aggregator(),
+                validation: learning.validation(),
+            };
+            let ctx = FlContext {
+                pretrained: &pretrained,
+                network_config: &ncfg,
+                train: &train,
+                learning: &learning,
+            };
+            let out = run_fl(&spec, &ctx, &ProgressBar::hidden()).unwrap();
+            let mut h = 0xcbf2_9ce4_8422_2325u64;
+            for p in out.network.params() {
+                for v in &p.data {
+                    h = fnv(h, v.to_bits() as u64);
+                }
+            }
+            for r in &out.rounds {
+                assert_eq!(r.status, "aggregated");
+                h = fnv(h, r.mean_loss.to_bits());
+                h = fnv(h, r.global_delta_norm.to_bits() as u64);
+                for &(c, n) in &r.accepted {
+                    h = fnv(h, ((c as u64) << 32) | n.to_bits() as u64);
+                }
+            }
+            got.push((mu, h, expected, format!("{:?}", out.rounds)));
+        }
+        assert!(
+            got.iter().all(|g| g.1 == g.2),
+            "(mu, got, expected, rounds): {got:#?}"
+        );
+    }
+}

@@ -775,4 +775,102 @@ mod tests {
             "the frame whose box is 1 m off the fused one"
         );
     }
+
+    /// A detector small enough for a unit test (a few thousand parameters).
+    fn tiny_network() -> NetworkConfig {
+        NetworkConfig {
+            voxel: invs_perception::voxel::VoxelConfig {
+                range_min_m: [0.0, -20.0, -3.0],
+                range_max_m: [40.0, 20.0, 1.0],
+                voxel_size_m: [0.4, 0.4, 0.2],
+                max_voxels: 20_000,
+            },
+            stage_channels: [4, 5, 6],
+            stage_kernel: 2,
+            stage_subm: [0, 1, 1],
+            bev_channels: 6,
+            bev_dilate: 1,
+            bev_subm: 1,
+        }
+    }
+
+    fn fnv(h: u64, bits: u64) -> u64 {
+        bits.to_le_bytes()
+            .iter()
+            .fold(h, |h, &b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3))
+    }
+
+    /// Pins two rounds of the worker's local training (upload bytes and mean loss), so that
+    /// moving the local round into a library cannot change what a vehicle uploads.
+    #[test]
+    fn local_training_gives_pinned_uploads() {
+        use invs_perception::voxel::synthetic;
+        let ncfg = tiny_network();
+        let net = Network::new(&ncfg, 3);
+        let manifest = Arc::new(invs_learning::perception::manifest_of(net.params()).unwrap());
+        let global = invs_learning::perception::global_from_params(net.params()).unwrap();
+        let samples: Vec<Sample> = (0..3)
+            .map(|i| {
+                let (points, boxes) = synthetic::scan(60 + i, 6);
+                Sample {
+                    id: format!("vehicle_2/{i:06}"),
+                    frame: 3 * i as u32,
+                    points: PointSource::Memory(points),
+                    boxes,
+                }
+            })
+            .collect();
+        let mut got = Vec::new();
+        for (mu, expected) in [
+            (0.0f32, 1177282126446721839u64),
+            (0.01, 4593501403640463273),
+        ] {
+            let setup = WorkerSetup {
+                vehicle: 2,
+                network: net.clone(),
+                network_config: ncfg.clone(),
+                train: TrainConfig {
+                    batch_size: 2,
+                    ..TrainConfig::default()
+                },
+                learning: LearningConfig {
+                    local_epochs: 2,
+                    fedprox_mu: mu,
+                    ..LearningConfig::default()
+                },
+                manifest: Arc::clone(&manifest),
+                nan_upload: false,
+            };
+            let mut w = TrainWorker::spawn(setup, samples.clone()).unwrap();
+            let mut h = 0xcbf2_9ce4_8422_2325u64;
+            let mut g = global.params.clone();
+            for round in 0..2 {
+                w.submit(TrainJob {
+                    session: 7,
+                    round,
+                    lr: 3e-3 / (round + 1) as f32,
+                    global: g.clone(),
+                });
+                let o = loop {
+                    if let Some(o) = w.try_result() {
+                        break o;
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(5));
+                };
+                assert_eq!((o.session, o.round, o.num_samples), (7, round, 3));
+                let bytes = o.upload.unwrap();
+                for b in &bytes {
+                    h = fnv(h, *b as u64);
+                }
+                h = fnv(h, o.mean_loss.to_bits());
+                // The next round starts from this upload (as if it were the only client).
+                g = wire::decode_update(&bytes, &manifest).unwrap().params;
+            }
+            got.push((mu, h, expected));
+        }
+        assert!(
+            got.iter().all(|&(_, h, e)| h == e),
+            "(mu, got, expected): {got:?}"
+        );
+    }
 }
