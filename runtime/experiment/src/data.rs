@@ -3,10 +3,11 @@
 
 use anyhow::Context;
 use invs_geometry::{Box3d, Detection};
+use invs_perception::dataset::{PointSource, Sample};
 use invs_perception::decode::{DecodeParams, Decoder};
 use invs_perception::{Detector, Network, NetworkConfig};
-use invs_sim::World;
 use invs_sim::truth::VehicleFrameMeta;
+use invs_sim::{SimError, World};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// One training frame (FL/KD phase): every intelligent vehicle's cloud and truth.
@@ -38,6 +39,53 @@ pub fn scan_frame(world: &mut World) -> (Vec<Vec<[f32; 4]>>, Vec<VehicleFrameMet
     let k_n = clouds.len();
     let metas = (0..k_n).map(|k| world.vehicle_meta(k)).collect();
     (clouds, metas)
+}
+
+/// The pretraining data of a scenario (`invs-runtime train` without `--data`): runs the
+/// scenario and keeps every `stride`-th frame within `range` of every intelligent vehicle, its
+/// cloud and the boxes of objects with at least `min_points` points in that cloud.
+/// `on_frame(f, last)` is called after every simulated frame f (progress).
+pub fn simulated_samples(
+    cfg: &invs_scenario::Config,
+    min_points: u32,
+    stride: u32,
+    range: Option<std::ops::RangeInclusive<u32>>,
+    mut on_frame: impl FnMut(u32, u32),
+) -> Result<Vec<Sample>, SimError> {
+    let mut world = World::new(&cfg.scenario, &cfg.traffic, &cfg.lidar)?;
+    let frames = cfg.scenario.frames;
+    let last = range
+        .as_ref()
+        .map_or(frames - 1, |r| (*r.end()).min(frames - 1));
+    let mut out = Vec::new();
+    loop {
+        let f = world.frame();
+        if f > last {
+            break;
+        }
+        let wanted = f % stride.max(1) == 0 && range.as_ref().is_none_or(|r| r.contains(&f));
+        if wanted {
+            let clouds = world.scan_all();
+            for (k, cloud) in clouds.into_iter().enumerate() {
+                let meta = world.vehicle_meta(k);
+                let boxes = meta
+                    .objects
+                    .iter()
+                    .filter(|o| o.points >= min_points)
+                    .map(|o| o.vehicle_box)
+                    .collect();
+                out.push(Sample {
+                    id: format!("vehicle_{k}/{f:06}"),
+                    frame: f,
+                    points: PointSource::Memory(cloud),
+                    boxes,
+                });
+            }
+        }
+        on_frame(f, last);
+        world.step();
+    }
+    Ok(out)
 }
 
 /// Each intelligent vehicle's body box in its own (true) frame.

@@ -6,14 +6,13 @@
 
 use anyhow::Context;
 use indicatif::ProgressBar;
-use invs_learning::perception::{global_from_params, load_global, update_from_params};
+use invs_learning::local::LocalTrainer;
+use invs_learning::perception::{global_from_params, load_global};
 use invs_learning::{
     Aggregator, FlServer, LearningConfig, ModelUpdate, RoundStatus, ValidationConfig,
 };
 use invs_perception::config::TrainConfig;
 use invs_perception::dataset::Sample;
-use invs_perception::optim::OneCycle;
-use invs_perception::train::{Trainer, epoch_order};
 use invs_perception::{Network, NetworkConfig};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -95,12 +94,7 @@ fn poison_params(p: Poison, params: &mut [f32]) {
 pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::Result<FlOutcome> {
     let t0 = Instant::now();
     let lcfg = ctx.learning;
-    let mut tcfg = ctx.train.clone();
-    // Runs go in parallel with each other; one thread each.
-    tcfg.threads = 1;
     let k_n = spec.samples.len();
-    let batch = tcfg.batch_size.max(1) as usize;
-    let epochs = lcfg.local_epochs.max(1);
     let global0 = global_from_params(ctx.pretrained.params()).context("pretrained model")?;
     let manifest = Arc::clone(&global0.manifest);
     let mut server = FlServer::new(
@@ -109,14 +103,18 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
         spec.validation,
         lcfg.round_policy(),
     );
-    let mut scratch = ctx.pretrained.clone();
     let poisoned = |k: usize| spec.poison.is_some_and(|(p, _)| p == k);
-    let mut trainers: Vec<Option<Trainer>> = (0..k_n)
+    // One trainer per client for the whole run: its AdamW moments persist across rounds.
+    let mut clients: Vec<Option<LocalTrainer>> = (0..k_n)
         .map(|k| {
             (!poisoned(k) && !spec.samples[k].is_empty()).then(|| {
-                let mut t = Trainer::new(ctx.network_config, &tcfg, 1);
-                t.load_weights_from(ctx.pretrained);
-                t
+                LocalTrainer::new(
+                    k as u32,
+                    ctx.pretrained.clone(),
+                    ctx.network_config,
+                    ctx.train,
+                    lcfg,
+                )
             })
         })
         .collect();
@@ -126,49 +124,22 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
     for r in 0..lcfg.rounds {
         server.open_round(&ids)?;
         let lr = lcfg.lr_for_round(r);
-        load_global(server.global(), scratch.params_mut())?;
         let (mut loss_sum, mut loss_n) = (0.0f64, 0u64);
-        for (k, trainer) in trainers.iter_mut().enumerate() {
+        for (k, client) in clients.iter_mut().enumerate() {
             pb.set_message(format!("round {}/{} vehicle {}", r + 1, lcfg.rounds, k + 1));
             let update = if let Some((_, p)) = spec.poison.filter(|(v, _)| *v == k) {
                 let mut params = server.global().params.clone();
                 poison_params(p, &mut params);
                 let n = spec.samples[k].len().max(1) as u64;
                 ModelUpdate::from_flat(k as u32, r, n, Arc::clone(&manifest), params)?
-            } else if let Some(t) = trainer.as_mut() {
-                let samples = &spec.samples[k];
-                let n = samples.len();
-                t.load_weights_from(&scratch);
-                t.set_proximal(lcfg.fedprox_mu);
-                let steps = n.div_ceil(batch) as u64 * epochs as u64;
-                t.schedule = OneCycle {
-                    lr_max: lr,
-                    total_steps: steps.max(1),
-                    pct_start: tcfg.pct_start,
-                    div_factor: tcfg.div_factor,
-                    final_div_factor: tcfg.final_div_factor,
-                };
-                t.state.step = 0;
-                for e in 0..epochs {
-                    let epoch = r * epochs + e;
-                    // The epoch drives the augmentation draw; different per round and epoch.
-                    t.state.epoch = epoch;
-                    let order = epoch_order(n, tcfg.seed ^ ((k as u64 + 1) << 40), epoch);
-                    for chunk in order.chunks(batch) {
-                        let refs: Vec<&Sample> = chunk.iter().map(|&i| &samples[i]).collect();
-                        let sids: Vec<u64> = chunk
-                            .iter()
-                            .map(|&i| ((k as u64) << 32) | i as u64)
-                            .collect();
-                        let s = t.step(&refs, &sids).with_context(|| {
-                            format!("{}: vehicle {} round {r}", spec.name, k + 1)
-                        })?;
-                        loss_sum += s.loss.total as f64;
-                        loss_n += 1;
-                        pb.inc(1);
-                    }
-                }
-                update_from_params(k as u32, r, n as u64, &manifest, t.network().params())?
+            } else if let Some(c) = client.as_mut() {
+                c.run_round(server.global(), r, lr, &spec.samples[k], |s| {
+                    loss_sum += s.loss.total as f64;
+                    loss_n += 1;
+                    pb.inc(1);
+                })
+                .with_context(|| format!("{}: vehicle {} round {r}", spec.name, k + 1))?
+                .update
             } else {
                 // No samples: this vehicle sits the round out (counted as missing).
                 continue;

@@ -10,12 +10,16 @@
 //! - [`kd`]: perfect-FL (teacher) and EDFL (ensemble) labels.
 //! - [`student`]: the student-set rule.
 //! - `perception` (feature `perception`): conversions from/to the detector's `Param` tensors.
+//! - `local` (feature `perception`): [`local::LocalTrainer`], the FL client's local round
+//!   (used by the offline experiment and the live vehicle alike).
 //!
 //! A pure library: no transport, no clock, no iceoryx2.
 
 pub mod aggregate;
 pub mod config;
 pub mod kd;
+#[cfg(feature = "perception")]
+pub mod local;
 pub mod model;
 #[cfg(feature = "perception")]
 pub mod perception;

@@ -29,6 +29,9 @@ pub enum TrainError {
     Weights(#[from] WeightsError),
     #[error("checkpoint {path}: {detail}")]
     Checkpoint { path: String, detail: String },
+    /// A progress observer asked to stop (e.g. it could not write its log).
+    #[error("{0}")]
+    Stopped(String),
 }
 
 /// Where a run stands; stored in checkpoints as the `train_state` metadata entry.
@@ -48,6 +51,30 @@ pub struct StepStats {
     pub loss: LossParts,
     pub grad_norm: f32,
     pub lr: f32,
+}
+
+/// Sums over the steps of one epoch (f64, in step order).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EpochStats {
+    pub steps: u64,
+    pub loss_sum: f64,
+    pub heatmap_sum: f64,
+    pub box_l1_sum: f64,
+}
+
+impl EpochStats {
+    /// Mean total loss per step (0 without steps).
+    pub fn mean_loss(&self) -> f64 {
+        self.loss_sum / self.steps.max(1) as f64
+    }
+
+    pub fn mean_heatmap(&self) -> f64 {
+        self.heatmap_sum / self.steps.max(1) as f64
+    }
+
+    pub fn mean_box_l1(&self) -> f64 {
+        self.box_l1_sum / self.steps.max(1) as f64
+    }
 }
 
 /// Held-out accuracy.
@@ -297,6 +324,38 @@ impl Trainer {
             grad_norm: info.grad_norm,
             lr,
         })
+    }
+
+    /// One epoch over `samples`: the seeded order of epoch `state.epoch` ([`epoch_order`] with
+    /// `order_seed`), batches of `cfg.batch_size` in that order, one [`Trainer::step`] each;
+    /// sample i's augmentation id is `id_base | i`. `on_step` sees every step and the sums so
+    /// far. Does not advance `state.epoch` (callers number epochs their own way).
+    pub fn train_epoch(
+        &mut self,
+        samples: &[Sample],
+        order_seed: u64,
+        id_base: u64,
+        mut on_step: impl FnMut(&StepStats, &EpochStats),
+    ) -> Result<EpochStats, TrainError> {
+        let batch = self.cfg.batch_size.max(1) as usize;
+        let order = epoch_order(samples.len(), order_seed, self.state.epoch);
+        let mut sums = EpochStats::default();
+        for chunk in order.chunks(batch) {
+            let refs: Vec<&Sample> = chunk.iter().map(|&i| &samples[i]).collect();
+            let ids: Vec<u64> = chunk.iter().map(|&i| id_base | i as u64).collect();
+            let s = self.step(&refs, &ids)?;
+            sums.loss_sum += s.loss.total as f64;
+            sums.heatmap_sum += s.loss.heatmap as f64;
+            sums.box_l1_sum += s.loss.box_l1 as f64;
+            sums.steps += 1;
+            on_step(&s, &sums);
+        }
+        Ok(sums)
+    }
+
+    /// Optimiser steps of one epoch over `n` samples.
+    pub fn steps_per_epoch(&self, n: usize) -> u64 {
+        n.div_ceil(self.cfg.batch_size.max(1) as usize) as u64
     }
 
     /// Detections of the master network on `samples` (no augmentation), split over the replicas.

@@ -4,10 +4,13 @@
 
 use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use invs_perception::dataset::{PointSource, Sample, read_export};
+use invs_experiment::data::simulated_samples;
+use invs_perception::config::TrainConfig;
+use invs_perception::dataset::{Sample, read_export};
 use invs_perception::decode::DecodeParams;
 use invs_perception::detector::network_from_weights;
-use invs_perception::train::{EvalStats, Trainer, epoch_order, split_held_out};
+use invs_perception::pretrain::{EpochReport, FitObserver, fit};
+use invs_perception::train::{EpochStats, StepStats, Trainer, split_held_out};
 use invs_perception::weights::WeightsFile;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -70,48 +73,9 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         tcfg.threads = t.max(1);
     }
     let decode = DecodeParams::from_config(det);
-    let range = args.frames.map(|(a, b)| a..=b);
-
-    let t_data = Instant::now();
-    let samples = match &args.data {
-        Some(dir) => read_export(dir, det.min_points, tcfg.frame_stride, range.clone())
-            .with_context(|| format!("reading training data from {}", dir.display()))?,
-        None => generate(&cfg, det.min_points, tcfg.frame_stride, range.clone())?,
-    };
-    if samples.is_empty() {
-        bail!("no frames selected (check --frames / --frame-stride / --data)");
-    }
-    let n_boxes: usize = samples.iter().map(|s| s.boxes.len()).sum();
-    println!(
-        "data: {} samples, {} boxes with >= {} points ({}, {:.1} s)",
-        samples.len(),
-        n_boxes,
-        det.min_points,
-        args.data.as_ref().map_or_else(
-            || format!("generated from {}", cfg_path.display()),
-            |d| d.display().to_string()
-        ),
-        t_data.elapsed().as_secs_f32()
-    );
-
+    let samples = load_samples(&cfg, &cfg_path, &args, &tcfg)?;
     if let Some(w) = &args.eval_only {
-        let file = WeightsFile::read(w)?;
-        let (net, ncfg) = network_from_weights(&file)?;
-        let mut t = Trainer::new(&ncfg, &tcfg, 1);
-        t.load_weights_from(&net);
-        let t0 = Instant::now();
-        let s = t.evaluate(&samples, decode)?;
-        println!(
-            "eval {}: {} frames, {} objects: AP_BEV@0.7(R40) {:.4}  AP_3D@0.7(R40) {:.4}  recall_BEV@0.7 {:.4}  ({:.1} s)",
-            w.display(),
-            s.frames,
-            s.truth,
-            s.ap_bev_r40,
-            s.ap_3d_r40,
-            s.recall_bev,
-            t0.elapsed().as_secs_f32()
-        );
-        return Ok(());
+        return eval_only(w, &tcfg, &samples, decode);
     }
 
     let out = args.out.clone().context("--out is required")?;
@@ -122,7 +86,6 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     }
     let batch = tcfg.batch_size.max(1) as usize;
     let steps_per_epoch = train.len().div_ceil(batch) as u64;
-    let total_steps = steps_per_epoch * tcfg.epochs as u64;
     let mut trainer = match &args.resume {
         Some(p) => {
             let t = Trainer::resume(p, &tcfg)
@@ -135,7 +98,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             );
             t
         }
-        None => Trainer::new(&det.network, &tcfg, total_steps),
+        None => Trainer::new(&det.network, &tcfg, steps_per_epoch * tcfg.epochs as u64),
     };
     println!(
         "train: {} samples, held out: {} samples; {} epochs x {} steps (batch {}, {} threads); {} parameters",
@@ -147,91 +110,15 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         tcfg.threads,
         trainer.network().num_parameters()
     );
-    let mut log = match &args.log {
+    let log = match &args.log {
         Some(p) => {
             Some(std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?)
         }
         None => None,
     };
     let t_run = Instant::now();
-    let mut last_eval: Option<EvalStats> = None;
-    while trainer.state.epoch < tcfg.epochs {
-        let epoch = trainer.state.epoch;
-        let order = epoch_order(train.len(), tcfg.seed, epoch);
-        let pb = ProgressBar::new(steps_per_epoch);
-        pb.set_style(
-            ProgressStyle::with_template(
-                "epoch {prefix} [{bar:30}] {pos}/{len} {msg} ({elapsed}<{eta})",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-        );
-        pb.set_prefix(format!("{}/{}", epoch + 1, tcfg.epochs));
-        let t_epoch = Instant::now();
-        let (mut sum, mut sum_hm, mut sum_box, mut n) = (0.0f64, 0.0f64, 0.0f64, 0u64);
-        for chunk in order.chunks(batch) {
-            let refs: Vec<&Sample> = chunk.iter().map(|&i| &train[i]).collect();
-            let ids: Vec<u64> = chunk.iter().map(|&i| i as u64).collect();
-            let s = trainer.step(&refs, &ids)?;
-            sum += s.loss.total as f64;
-            sum_hm += s.loss.heatmap as f64;
-            sum_box += s.loss.box_l1 as f64;
-            n += 1;
-            pb.set_message(format!("loss {:.3} lr {:.2e}", sum / n as f64, s.lr));
-            pb.inc(1);
-        }
-        pb.finish_and_clear();
-        let train_s = t_epoch.elapsed().as_secs_f64();
-        trainer.state.epoch += 1;
-        let eval = if held.is_empty() {
-            None
-        } else {
-            Some(trainer.evaluate(&held, decode)?)
-        };
-        trainer
-            .save_checkpoint(&ckpt)
-            .with_context(|| format!("writing checkpoint {}", ckpt.display()))?;
-        let nf = n.max(1) as f64;
-        let ms_per_sample = 1e3 * train_s / train.len() as f64;
-        match &eval {
-            Some(e) => println!(
-                "epoch {}/{}: loss {:.4} (heatmap {:.4}, box L1 {:.4}); held-out AP_BEV@0.7 {:.4} AP_3D@0.7 {:.4} recall {:.4}; {:.0} s ({:.1} ms/sample)",
-                epoch + 1,
-                tcfg.epochs,
-                sum / nf,
-                sum_hm / nf,
-                sum_box / nf,
-                e.ap_bev_r40,
-                e.ap_3d_r40,
-                e.recall_bev,
-                train_s,
-                ms_per_sample
-            ),
-            None => println!(
-                "epoch {}/{}: loss {:.4} (heatmap {:.4}, box L1 {:.4}); {:.0} s",
-                epoch + 1,
-                tcfg.epochs,
-                sum / nf,
-                sum_hm / nf,
-                sum_box / nf,
-                train_s
-            ),
-        }
-        if let Some(f) = log.as_mut() {
-            use std::io::Write;
-            let line = serde_json::json!({
-                "epoch": epoch + 1, "loss": sum / nf, "heatmap": sum_hm / nf, "box_l1": sum_box / nf,
-                "train_s": train_s, "eval": eval,
-            });
-            writeln!(f, "{line}").context("writing the log")?;
-        }
-        last_eval = eval;
-    }
-    trainer
-        .network()
-        .params()
-        .iter()
-        .for_each(|p| debug_assert!(p.data.iter().all(|v| v.is_finite()), "{}", p.name));
+    let mut progress = Progress { bar: None, log };
+    let last_eval = fit(&mut trainer, &train, &held, decode, &ckpt, &mut progress)?;
     invs_perception::detector::save_network(
         &out,
         trainer.network(),
@@ -262,61 +149,147 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The selected frames, generated from the scenario or read from `--data`.
+fn load_samples(
+    cfg: &invs_scenario::Config,
+    cfg_path: &Path,
+    args: &Args,
+    tcfg: &TrainConfig,
+) -> anyhow::Result<Vec<Sample>> {
+    let min_points = cfg.detector.min_points;
+    let range = args.frames.map(|(a, b)| a..=b);
+    let t_data = Instant::now();
+    let samples = match &args.data {
+        Some(dir) => read_export(dir, min_points, tcfg.frame_stride, range)
+            .with_context(|| format!("reading training data from {}", dir.display()))?,
+        None => {
+            let pb = ProgressBar::new(0);
+            pb.set_style(
+                ProgressStyle::with_template(
+                    "simulating [{bar:30}] {pos}/{len} frames ({elapsed}<{eta})",
+                )
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+            let s = simulated_samples(cfg, min_points, tcfg.frame_stride, range, |_, last| {
+                pb.set_length(last as u64 + 1);
+                pb.inc(1);
+            })
+            .context("building the simulated world")?;
+            pb.finish_and_clear();
+            s
+        }
+    };
+    if samples.is_empty() {
+        bail!("no frames selected (check --frames / --frame-stride / --data)");
+    }
+    let n_boxes: usize = samples.iter().map(|s| s.boxes.len()).sum();
+    println!(
+        "data: {} samples, {} boxes with >= {} points ({}, {:.1} s)",
+        samples.len(),
+        n_boxes,
+        min_points,
+        args.data.as_ref().map_or_else(
+            || format!("generated from {}", cfg_path.display()),
+            |d| d.display().to_string()
+        ),
+        t_data.elapsed().as_secs_f32()
+    );
+    Ok(samples)
+}
+
+/// `--eval-only WEIGHTS`: AP of the weights on all selected frames.
+fn eval_only(
+    w: &Path,
+    tcfg: &TrainConfig,
+    samples: &[Sample],
+    decode: DecodeParams,
+) -> anyhow::Result<()> {
+    let file = WeightsFile::read(w)?;
+    let (net, ncfg) = network_from_weights(&file)?;
+    let mut t = Trainer::new(&ncfg, tcfg, 1);
+    t.load_weights_from(&net);
+    let t0 = Instant::now();
+    let s = t.evaluate(samples, decode)?;
+    println!(
+        "eval {}: {} frames, {} objects: AP_BEV@0.7(R40) {:.4}  AP_3D@0.7(R40) {:.4}  recall_BEV@0.7 {:.4}  ({:.1} s)",
+        w.display(),
+        s.frames,
+        s.truth,
+        s.ap_bev_r40,
+        s.ap_3d_r40,
+        s.recall_bev,
+        t0.elapsed().as_secs_f32()
+    );
+    Ok(())
+}
+
+/// The terminal side of a run: a progress bar per epoch, one line per epoch, the JSON log.
+struct Progress {
+    bar: Option<ProgressBar>,
+    log: Option<std::fs::File>,
+}
+
+impl FitObserver for Progress {
+    fn epoch_started(&mut self, epoch: u32, epochs: u32, steps: u64) {
+        let pb = ProgressBar::new(steps);
+        pb.set_style(
+            ProgressStyle::with_template(
+                "epoch {prefix} [{bar:30}] {pos}/{len} {msg} ({elapsed}<{eta})",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+        );
+        pb.set_prefix(format!("{}/{}", epoch + 1, epochs));
+        self.bar = Some(pb);
+    }
+
+    fn step_done(&mut self, step: &StepStats, sums: &EpochStats) {
+        if let Some(pb) = &self.bar {
+            pb.set_message(format!("loss {:.3} lr {:.2e}", sums.mean_loss(), step.lr));
+            pb.inc(1);
+        }
+    }
+
+    fn epoch_done(&mut self, r: &EpochReport) -> Result<(), String> {
+        if let Some(pb) = self.bar.take() {
+            pb.finish_and_clear();
+        }
+        let s = &r.stats;
+        let (loss, hm, box_l1) = (s.mean_loss(), s.mean_heatmap(), s.mean_box_l1());
+        match &r.eval {
+            Some(e) => println!(
+                "epoch {}/{}: loss {loss:.4} (heatmap {hm:.4}, box L1 {box_l1:.4}); held-out AP_BEV@0.7 {:.4} AP_3D@0.7 {:.4} recall {:.4}; {:.0} s ({:.1} ms/sample)",
+                r.epoch + 1,
+                r.epochs,
+                e.ap_bev_r40,
+                e.ap_3d_r40,
+                e.recall_bev,
+                r.train_s,
+                1e3 * r.train_s / r.samples.max(1) as f64
+            ),
+            None => println!(
+                "epoch {}/{}: loss {loss:.4} (heatmap {hm:.4}, box L1 {box_l1:.4}); {:.0} s",
+                r.epoch + 1,
+                r.epochs,
+                r.train_s
+            ),
+        }
+        if let Some(f) = self.log.as_mut() {
+            use std::io::Write;
+            let line = serde_json::json!({
+                "epoch": r.epoch + 1, "loss": loss, "heatmap": hm, "box_l1": box_l1,
+                "train_s": r.train_s, "eval": r.eval,
+            });
+            writeln!(f, "{line}").map_err(|e| format!("writing the log: {e}"))?;
+        }
+        Ok(())
+    }
+}
+
 /// `<out>.ckpt.safetensors` next to the output.
 pub fn checkpoint_path(out: &Path) -> PathBuf {
     let mut s = out.with_extension("").into_os_string();
     s.push(".ckpt.safetensors");
     PathBuf::from(s)
-}
-
-/// Runs the scenario in-process and keeps every `stride`-th frame of every intelligent vehicle:
-/// its cloud and the boxes of objects with ≥ `min_points` points in that cloud.
-fn generate(
-    cfg: &invs_scenario::Config,
-    min_points: u32,
-    stride: u32,
-    range: Option<std::ops::RangeInclusive<u32>>,
-) -> anyhow::Result<Vec<Sample>> {
-    let mut world = invs_sim::World::new(&cfg.scenario, &cfg.traffic, &cfg.lidar)
-        .context("building the simulated world")?;
-    let frames = cfg.scenario.frames;
-    let last = range
-        .as_ref()
-        .map_or(frames - 1, |r| (*r.end()).min(frames - 1));
-    let pb = ProgressBar::new(last as u64 + 1);
-    pb.set_style(
-        ProgressStyle::with_template("simulating [{bar:30}] {pos}/{len} frames ({elapsed}<{eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
-    let mut out = Vec::new();
-    loop {
-        let f = world.frame();
-        if f > last {
-            break;
-        }
-        let wanted = f % stride.max(1) == 0 && range.as_ref().is_none_or(|r| r.contains(&f));
-        if wanted {
-            let clouds = world.scan_all();
-            for (k, cloud) in clouds.into_iter().enumerate() {
-                let meta = world.vehicle_meta(k);
-                let boxes = meta
-                    .objects
-                    .iter()
-                    .filter(|o| o.points >= min_points)
-                    .map(|o| o.vehicle_box)
-                    .collect();
-                out.push(Sample {
-                    id: format!("vehicle_{k}/{f:06}"),
-                    frame: f,
-                    points: PointSource::Memory(cloud),
-                    boxes,
-                });
-            }
-        }
-        pb.inc(1);
-        world.step();
-    }
-    pb.finish_and_clear();
-    Ok(out)
 }

@@ -10,7 +10,7 @@
 //!   hands back the encoded upload w_k.
 
 use invs_geometry::{Box3d, Detection, Pose};
-use invs_learning::perception::{load_global, update_from_params};
+use invs_learning::local::LocalTrainer;
 use invs_learning::{
     GlobalModel, KdMode, LearningConfig, Manifest, TruthView, box_l2_diff, edfl_labels,
     teacher_labels, wire,
@@ -18,8 +18,6 @@ use invs_learning::{
 use invs_msgs::{FrameHeader, GLOBAL_MAP_CAPACITY, GlobalMap, MapHeader, TeacherList};
 use invs_perception::config::TrainConfig;
 use invs_perception::dataset::{PointSource, Sample};
-use invs_perception::optim::OneCycle;
-use invs_perception::train::{Trainer, epoch_order};
 use invs_perception::{Network, NetworkConfig};
 use std::sync::Arc;
 
@@ -503,61 +501,30 @@ fn worker_loop(
     jobs: crossbeam::channel::Receiver<TrainJob>,
     results: crossbeam::channel::Sender<TrainOutcome>,
 ) {
-    let mut tcfg = setup.train.clone();
-    // One thread per vehicle: K vehicles already train in parallel processes.
-    tcfg.threads = 1;
-    let batch = tcfg.batch_size.max(1) as usize;
-    let epochs = setup.learning.local_epochs.max(1);
-    let mut scratch = setup.network;
-    let mut trainer = Trainer::new(&setup.network_config, &tcfg, 1);
-    let n = samples.len();
     let k = setup.vehicle;
+    let mut client = LocalTrainer::new(
+        k,
+        setup.network,
+        &setup.network_config,
+        &setup.train,
+        &setup.learning,
+    );
+    let n = samples.len();
     let mut bytes = Vec::new();
     while let Ok(job) = jobs.recv() {
         let t0 = std::time::Instant::now();
-        let mut loss = (0.0f64, 0u64);
+        let mut mean_loss = 0.0;
         let upload = (|| -> Result<Vec<u8>, String> {
             let g = GlobalModel {
                 round: job.round,
                 ..GlobalModel::new(Arc::clone(&setup.manifest), job.global)
                     .map_err(|e| e.to_string())?
             };
-            load_global(&g, scratch.params_mut()).map_err(|e| e.to_string())?;
-            trainer.load_weights_from(&scratch);
-            trainer.set_proximal(setup.learning.fedprox_mu);
-            let steps = n.div_ceil(batch) as u64 * epochs as u64;
-            trainer.schedule = OneCycle {
-                lr_max: job.lr,
-                total_steps: steps.max(1),
-                pct_start: tcfg.pct_start,
-                div_factor: tcfg.div_factor,
-                final_div_factor: tcfg.final_div_factor,
-            };
-            trainer.state.step = 0;
-            for e in 0..epochs {
-                let epoch = job.round * epochs + e;
-                // The epoch drives the augmentation draw: different per round and epoch.
-                trainer.state.epoch = epoch;
-                let order = epoch_order(n, tcfg.seed ^ ((k as u64 + 1) << 40), epoch);
-                for chunk in order.chunks(batch) {
-                    let refs: Vec<&Sample> = chunk.iter().map(|&i| &samples[i]).collect();
-                    let ids: Vec<u64> = chunk
-                        .iter()
-                        .map(|&i| ((k as u64) << 32) | i as u64)
-                        .collect();
-                    let s = trainer.step(&refs, &ids).map_err(|e| e.to_string())?;
-                    loss.0 += s.loss.total as f64;
-                    loss.1 += 1;
-                }
-            }
-            let mut u = update_from_params(
-                k,
-                job.round,
-                n as u64,
-                &setup.manifest,
-                trainer.network().params(),
-            )
-            .map_err(|e| e.to_string())?;
+            let local = client
+                .run_round(&g, job.round, job.lr, &samples, |_| {})
+                .map_err(|e| e.to_string())?;
+            mean_loss = local.mean_loss;
+            let mut u = local.update;
             if setup.nan_upload {
                 u.params
                     .iter_mut()
@@ -572,11 +539,7 @@ fn worker_loop(
             round: job.round,
             num_samples: n as u32,
             upload,
-            mean_loss: if loss.1 == 0 {
-                0.0
-            } else {
-                loss.0 / loss.1 as f64
-            },
+            mean_loss,
             train_s: t0.elapsed().as_secs_f64(),
         };
         if results.send(out).is_err() {
