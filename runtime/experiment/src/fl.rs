@@ -186,25 +186,7 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
 mod tests {
     use super::*;
     use invs_perception::dataset::PointSource;
-    use invs_perception::voxel::{VoxelConfig, synthetic};
-
-    /// A detector small enough for a unit test (a few thousand parameters).
-    fn tiny_network() -> NetworkConfig {
-        NetworkConfig {
-            voxel: VoxelConfig {
-                range_min_m: [0.0, -20.0, -3.0],
-                range_max_m: [40.0, 20.0, 1.0],
-                voxel_size_m: [0.4, 0.4, 0.2],
-                max_voxels: 20_000,
-            },
-            stage_channels: [4, 5, 6],
-            stage_kernel: 2,
-            stage_subm: [0, 1, 1],
-            bev_channels: 6,
-            bev_dilate: 1,
-            bev_subm: 1,
-        }
-    }
+    use invs_perception::voxel::synthetic;
 
     fn samples(k: usize, n: usize) -> Vec<Sample> {
         (0..n)
@@ -230,7 +212,7 @@ mod tests {
     /// round into a library cannot change them: results.json depends on every bit.
     #[test]
     fn a_small_fl_run_gives_pinned_numbers() {
-        let ncfg = tiny_network();
+        let ncfg = NetworkConfig::tiny();
         let pretrained = Network::new(&ncfg, 3);
         let train = TrainConfig {
             batch_size: 2,

@@ -81,6 +81,27 @@ impl Default for NetworkConfig {
     }
 }
 
+impl NetworkConfig {
+    /// A detector of a few thousand parameters over a 40 m × 40 m region (0.4 m voxels): fast
+    /// enough for unit tests of what is built around the detector (training loops, FL rounds).
+    pub fn tiny() -> Self {
+        Self {
+            voxel: VoxelConfig {
+                range_min_m: [0.0, -20.0, -3.0],
+                range_max_m: [40.0, 20.0, 1.0],
+                voxel_size_m: [0.4, 0.4, 0.2],
+                max_voxels: 20_000,
+            },
+            stage_channels: [4, 5, 6],
+            stage_kernel: 2,
+            stage_subm: [0, 1, 1],
+            bev_channels: 6,
+            bev_dilate: 1,
+            bev_subm: 1,
+        }
+    }
+}
+
 impl Validate for NetworkConfig {
     fn validate(&self, s: &str) -> Result<(), FieldError> {
         self.voxel.validate(&join(s, "voxel"))?;

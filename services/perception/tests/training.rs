@@ -155,3 +155,86 @@ fn fedprox_pulls_towards_the_anchor() {
         "drift with FedProx {prox} vs plain {plain}"
     );
 }
+
+/// `pretrain::fit`: an interrupted run (the observer stops it after epoch 1, its checkpoint
+/// written) resumed to the end gives the uninterrupted run's weights bit for bit; the observer
+/// sees every epoch and step.
+#[test]
+fn fit_stops_and_resumes_to_the_same_weights() {
+    use invs_perception::pretrain::{EpochReport, FitObserver, fit};
+    use invs_perception::train::{EpochStats, StepStats, TrainError};
+
+    #[derive(Default)]
+    struct Seen {
+        epochs: Vec<(u32, u32, u64)>,
+        steps: u64,
+        done: Vec<EpochReport>,
+        stop_after: Option<u32>,
+    }
+    impl FitObserver for Seen {
+        fn epoch_started(&mut self, epoch: u32, epochs: u32, steps: u64) {
+            self.epochs.push((epoch, epochs, steps));
+        }
+        fn step_done(&mut self, _: &StepStats, sums: &EpochStats) {
+            self.steps += 1;
+            assert!(sums.steps >= 1 && sums.loss_sum.is_finite());
+        }
+        fn epoch_done(&mut self, r: &EpochReport) -> Result<(), String> {
+            self.done.push(*r);
+            match self.stop_after {
+                Some(e) if e == r.epoch => Err("stop".into()),
+                _ => Ok(()),
+            }
+        }
+    }
+
+    let samples = set();
+    let (train, held) = (&samples[..3], &samples[3..]);
+    let net_cfg = NetworkConfig::tiny();
+    let mut c = cfg(1);
+    c.epochs = 2;
+    c.batch_size = 2;
+    c.augment.enabled = true;
+    let dir = std::env::temp_dir().join(format!("invs-fit-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let decode = DecodeParams::default();
+
+    let mut whole = Trainer::new(&net_cfg, &c, 4);
+    let mut seen = Seen::default();
+    let last = fit(
+        &mut whole,
+        train,
+        held,
+        decode,
+        &dir.join("a.ckpt"),
+        &mut seen,
+    )
+    .unwrap();
+    assert_eq!(seen.epochs, [(0, 2, 2), (1, 2, 2)]);
+    assert_eq!(seen.steps, 4);
+    assert_eq!(seen.done.len(), 2);
+    assert_eq!(seen.done[1].stats.steps, 2);
+    assert_eq!(last, seen.done[1].eval);
+    assert_eq!(whole.state.epoch, 2);
+
+    let ckpt = dir.join("b.ckpt");
+    let mut first = Trainer::new(&net_cfg, &c, 4);
+    let mut stop = Seen {
+        stop_after: Some(0),
+        ..Seen::default()
+    };
+    let e = fit(&mut first, train, held, decode, &ckpt, &mut stop).unwrap_err();
+    assert!(matches!(e, TrainError::Stopped(_)), "{e}");
+    let mut resumed = Trainer::resume(&ckpt, &c).unwrap();
+    assert_eq!(resumed.state.epoch, 1);
+    fit(&mut resumed, train, held, decode, &ckpt, &mut ()).unwrap();
+    for (pa, pb) in whole
+        .network()
+        .params()
+        .iter()
+        .zip(resumed.network().params())
+    {
+        assert_eq!(pa.data, pb.data, "{}", pa.name);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

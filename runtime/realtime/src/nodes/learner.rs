@@ -739,24 +739,6 @@ mod tests {
         );
     }
 
-    /// A detector small enough for a unit test (a few thousand parameters).
-    fn tiny_network() -> NetworkConfig {
-        NetworkConfig {
-            voxel: invs_perception::voxel::VoxelConfig {
-                range_min_m: [0.0, -20.0, -3.0],
-                range_max_m: [40.0, 20.0, 1.0],
-                voxel_size_m: [0.4, 0.4, 0.2],
-                max_voxels: 20_000,
-            },
-            stage_channels: [4, 5, 6],
-            stage_kernel: 2,
-            stage_subm: [0, 1, 1],
-            bev_channels: 6,
-            bev_dilate: 1,
-            bev_subm: 1,
-        }
-    }
-
     fn fnv(h: u64, bits: u64) -> u64 {
         bits.to_le_bytes()
             .iter()
@@ -768,7 +750,7 @@ mod tests {
     #[test]
     fn local_training_gives_pinned_uploads() {
         use invs_perception::voxel::synthetic;
-        let ncfg = tiny_network();
+        let ncfg = NetworkConfig::tiny();
         let net = Network::new(&ncfg, 3);
         let manifest = Arc::new(invs_learning::perception::manifest_of(net.params()).unwrap());
         let global = invs_learning::perception::global_from_params(net.params()).unwrap();
