@@ -4,11 +4,10 @@
 //! labels are against the perfect ones.
 
 use super::data::TrainFrame;
-use invs_fusion::{Assignment, FusedMap, Fuser, FusionConfig, Method};
+use invs_fusion::{FusedMap, Fuser, FusionConfig, Method};
 use invs_geometry::{Box3d, Detection, bev_iou, iou_3d};
 use invs_learning::{
-    ClusterMember, LabelStats, LearningConfig, TruthView, edfl_labels, mark_students,
-    teacher_labels,
+    LabelStats, LearningConfig, TruthView, edfl_labels, student_mask, teacher_labels,
 };
 use invs_perception::dataset::{PointSource, Sample};
 use serde::{Deserialize, Serialize};
@@ -110,7 +109,6 @@ pub fn build(
     let (mut matched3d, mut covered3d) = (0u64, 0u64);
     let mut perfect: Vec<Vec<Sample>> = (0..k_n).map(|_| Vec::new()).collect();
     let mut edfl: Vec<Vec<Sample>> = (0..k_n).map(|_| Vec::new()).collect();
-    let mut members = Vec::new();
     let mut global = Vec::new();
     for (i, tf) in frames.into_iter().enumerate() {
         let d = &dets[i];
@@ -129,21 +127,15 @@ pub fn build(
             }
         }
         // Student rule: some local box far from the fused box of its cluster.
-        members.clear();
-        for (k, dk) in d.iter().enumerate().take(map.num_vehicles()) {
-            let pose = tf.metas[k].reported_world_from_vehicle;
-            for (n, a) in map.assignments(k).iter().enumerate() {
-                if let Assignment::Clustered { fused: Some(j), .. } = a {
-                    members.push(ClusterMember {
-                        vehicle: k as u32,
-                        local_box: pose.transform_box(&dk[n].bbox),
-                        fused_box: map.objects()[*j as usize].detection.bbox,
-                    });
-                }
-            }
-        }
-        let mut students = vec![false; k_n];
-        mark_students(&members, lcfg.student_l2_threshold, &mut students);
+        let students = student_mask(
+            &map,
+            tf.metas
+                .iter()
+                .zip(d)
+                .map(|(m, dk)| (&m.reported_world_from_vehicle, dk.as_slice())),
+            lcfg.student_l2_threshold,
+        );
+        let is_student = |k: usize| students & (1 << k) != 0;
 
         for (k, cloud) in tf.clouds.into_iter().enumerate() {
             let meta = &tf.metas[k];
@@ -176,11 +168,11 @@ pub fn build(
             covered05 += matches(&teach, &kd, 0.5);
             matched3d += matches_by(&kd, &teach, 0.7, iou_3d);
             covered3d += matches_by(&teach, &kd, 0.7, iou_3d);
-            if students[k] {
+            if is_student(k) {
                 report.student_frames[k] += 1;
             }
             let id = format!("vehicle_{k}/{:06}", tf.frame);
-            let use_edfl = students[k] || !lcfg.students_only;
+            let use_edfl = is_student(k) || !lcfg.students_only;
             if use_edfl {
                 report.edfl_frames[k] += 1;
                 edfl[k].push(Sample {
@@ -240,5 +232,79 @@ mod tests {
         assert_eq!(matches(&truth, &labels, 0.7), 2);
         assert_eq!(matches_by(&labels, &truth, 0.7, iou_3d), 2);
         assert_eq!(matches(&labels[3..], &truth, 0.1), 0);
+    }
+
+    /// The student mask gives the verdicts of the rule as it was written here before it moved
+    /// to `invs_learning::student_mask` (every clustered member against its fused box), on
+    /// random frames of five vehicles: the EDFL training sets cannot change.
+    #[test]
+    fn the_student_mask_agrees_with_the_member_rule() {
+        use invs_fusion::Assignment;
+        use invs_geometry::Pose;
+        use invs_learning::box_l2_diff;
+        use invs_sim::lidar::splitmix64;
+        let mut state = 11u64;
+        let mut u = |lo: f32, hi: f32| {
+            state = splitmix64(state);
+            lo + (hi - lo) * ((state >> 40) as f32 / (1u64 << 24) as f32)
+        };
+        let mut fuser = Fuser::new(&FusionConfig::default()).unwrap();
+        let mut map = FusedMap::new();
+        let (mut students_seen, mut frames) = (0, 0);
+        for _ in 0..200 {
+            let poses: Vec<Pose> = (0..5)
+                .map(|_| {
+                    Pose::new(
+                        u(-5.0, 5.0) as f64,
+                        u(-5.0, 5.0) as f64,
+                        2.5,
+                        u(-0.2, 0.2) as f64,
+                    )
+                })
+                .collect();
+            let dets: Vec<Vec<Detection>> = (0..5)
+                .map(|_| {
+                    (0..(u(0.0, 6.0) as usize))
+                        .map(|_| {
+                            let b = Box3d::new(
+                                Vec3::new(u(0.0, 30.0), u(-3.0, 3.0), u(-2.0, -1.5)),
+                                Vec3::new(u(3.8, 5.0), u(1.7, 2.1), u(1.4, 1.8)),
+                                u(-0.3, 0.3),
+                            );
+                            Detection::new(b, u(0.2, 0.95))
+                        })
+                        .collect()
+                })
+                .collect();
+            fuser.begin();
+            for k in 0..5 {
+                fuser.add_vehicle(k as u32, &poses[k], &dets[k]);
+            }
+            fuser.finish(Method::ThreeStage, &mut map);
+            let mut old = [false; 5];
+            for (k, dk) in dets.iter().enumerate() {
+                for (n, a) in map.assignments(k).iter().enumerate() {
+                    if let Assignment::Clustered { fused: Some(j), .. } = a {
+                        let l = poses[k].transform_box(&dk[n].bbox);
+                        let f = map.objects()[*j as usize].detection.bbox;
+                        old[k] |= box_l2_diff(&l, &f) > 0.5;
+                    }
+                }
+            }
+            let mask = student_mask(
+                &map,
+                poses.iter().zip(dets.iter().map(|d| d.as_slice())),
+                0.5,
+            );
+            for (k, &o) in old.iter().enumerate() {
+                assert_eq!(mask & (1 << k) != 0, o, "vehicle {k}");
+            }
+            students_seen += mask.count_ones();
+            frames += 1;
+        }
+        assert!(
+            students_seen > 20 && students_seen < 5 * frames,
+            "{students_seen}"
+        );
     }
 }

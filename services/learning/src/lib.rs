@@ -8,7 +8,7 @@
 //!   `accept_failures`, deterministic client order, round stats).
 //! - [`wire`]: the byte format of uploads and of the global-model broadcast.
 //! - [`kd`]: perfect-FL (teacher) and EDFL (ensemble) labels.
-//! - [`student`]: the student-set rule.
+//! - [`student`]: the student-set rule (`student_mask` on a fused frame with feature `fusion`).
 //! - `perception` (feature `perception`): conversions from/to the detector's `Param` tensors.
 //! - `local` (feature `perception`): [`local::LocalTrainer`], the FL client's local round
 //!   (used by the offline experiment and the live vehicle alike).
@@ -38,5 +38,7 @@ pub use kd::{
 };
 pub use model::{GlobalModel, Manifest, ModelError, ModelUpdate, TensorSpec};
 pub use round::{FlServer, RoundError, RoundPolicy, RoundStats, RoundStatus, SkipReason};
-pub use student::{ClusterMember, box_l2_diff, is_student, mark_students};
+#[cfg(feature = "fusion")]
+pub use student::student_mask;
+pub use student::{box_l2_diff, differs};
 pub use wire::{DecodeError, PayloadKind, WireHeader};
