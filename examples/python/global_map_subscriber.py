@@ -64,6 +64,8 @@ class MapHeader(ctypes.Structure):
         ("rejected_lists", ctypes.c_uint32),
         ("skipped_frames", ctypes.c_uint32),
         ("scenario_frame", ctypes.c_uint32),
+        ("student_mask", ctypes.c_uint32),
+        ("_reserved", ctypes.c_uint32),
     ]
 
     @staticmethod

@@ -213,6 +213,11 @@ pub struct MapHeader {
     /// Since the previous map: frames opened but skipped because a newer one arrived.
     pub skipped_frames: u32,
     pub scenario_frame: u32,
+    /// Bit k set: vehicle k is a student in this frame (DESIGN.md §7: some box of its list
+    /// differs from the fused box of its cluster by more than `student_l2_threshold` in L2
+    /// over x, y, z, l, w, h). Only fused lists count.
+    pub student_mask: u32,
+    pub _reserved: u32,
 }
 
 /// Payload of the world's frame tick: tells the edge a frame was captured.
@@ -581,7 +586,9 @@ const LAYOUT_WORDS: &[u64] = layout_words!(
         rejected_objects,
         rejected_lists,
         skipped_frames,
-        scenario_frame
+        scenario_frame,
+        student_mask,
+        _reserved
     },
     FrameTick {
         period_ns,
@@ -720,8 +727,10 @@ mod tests {
         assert_eq!(size_of::<ObjectList>(), 8 + 40 * OBJECT_LIST_CAPACITY);
         assert_eq!(size_of::<MapObject>(), 48);
         assert_eq!(size_of::<GlobalMap>(), 8 + 48 * GLOBAL_MAP_CAPACITY);
-        assert_eq!(size_of::<MapHeader>(), 48 + 8 * MAX_VEHICLES + 32);
+        assert_eq!(size_of::<MapHeader>(), 48 + 8 * MAX_VEHICLES + 40);
         assert_eq!(offset_of!(MapHeader, expected_lists), 176);
+        assert_eq!(offset_of!(MapHeader, scenario_frame), 204);
+        assert_eq!(offset_of!(MapHeader, student_mask), 208);
         assert_eq!(size_of::<FrameTick>(), 16);
         assert_eq!(size_of::<TruthObject>(), 48);
         assert_eq!(size_of::<TruthList>(), 8 + 48 * TRUTH_CAPACITY);

@@ -55,6 +55,8 @@ pub struct FuseOutcome {
     pub received_mask: u32,
     pub at_bound: bool,
     pub fusion_ns: u64,
+    /// Bit k: vehicle k is a student in this frame (`invs_learning::student_mask`).
+    pub student_mask: u32,
 }
 
 /// The edge's frame logic: which lists belong to which frame, when to fuse, what to reject.
@@ -71,6 +73,8 @@ pub struct EdgeCore {
     pub run_id: u64,
     delta: EdgeCounters,
     pub total: EdgeCounters,
+    /// The student rule's threshold (`[learning] student_l2_threshold`).
+    pub student_l2_threshold: f32,
 }
 
 impl EdgeCore {
@@ -106,6 +110,7 @@ impl EdgeCore {
             run_id,
             delta: EdgeCounters::default(),
             total: EdgeCounters::default(),
+            student_l2_threshold: invs_learning::LearningConfig::default().student_l2_threshold,
         })
     }
 
@@ -221,6 +226,14 @@ impl EdgeCore {
         }
         let stats = self.fuser.finish(self.method, &mut self.fused);
         let fusion_ns = mono_now_ns() - t0;
+        // The same senders, in the same order, as went into the fuser.
+        let student_mask = invs_learning::student_mask(
+            &self.fused,
+            (0..self.k)
+                .filter(|k| o.mask & (1 << k) != 0)
+                .map(|k| (&self.slots[k].pose, self.slots[k].dets.as_slice())),
+            self.student_l2_threshold,
+        );
         self.delta.rejected_objects += stats.rejected() as u64;
         self.total.rejected_objects += stats.rejected() as u64;
         let at_bound = o.mask != self.all_mask() && now_ns >= o.bound_ns;
@@ -234,6 +247,7 @@ impl EdgeCore {
             received_mask: o.mask,
             at_bound,
             fusion_ns,
+            student_mask,
         })
     }
 
@@ -264,6 +278,8 @@ impl EdgeCore {
             rejected_lists: sat(c.rejected_lists),
             skipped_frames: sat(c.skipped_frames),
             scenario_frame: out.scenario_frame,
+            student_mask: out.student_mask,
+            _reserved: 0,
         }
     }
 
@@ -299,6 +315,7 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     let k = cfg.traffic.intelligent_vehicles as usize;
     let clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
     let mut core = EdgeCore::new(k, clock, &cfg.fusion, ctx.run_id)?;
+    core.student_l2_threshold = cfg.learning.student_l2_threshold;
 
     let node = ctx.domain.node("edge", true)?;
     let tick = transport::tick_inlet(&node)?;
@@ -534,6 +551,37 @@ mod tests {
         c.write_map(&mut m);
         assert_eq!(m.count, 1);
         assert_eq!(m.objects[0].support_mask, 0b11);
+    }
+
+    #[test]
+    fn the_header_names_the_students() {
+        let mut c = core(3);
+        c.on_tick(&tick(1, 1_000));
+        // One car at world x = 30 (vehicle k sits at x = 10k); vehicle 2 sees it 1 m too long.
+        for (k, len) in [(0u32, 4.5f32), (1, 4.6), (2, 5.5)] {
+            let obj = ObjectMsg {
+                size_m: [len, 1.9, 1.6],
+                ..car(30.0 - 10.0 * k as f32, 0.8)
+            };
+            let (h, l) = list(k, 1, 1_000, &[obj]);
+            c.on_list(k as usize, &h, &l, 2_000);
+        }
+        let out = c.fuse(2_000).unwrap();
+        assert_eq!(c.fused.objects().len(), 1);
+        // Fused length 4.87: vehicles 0 and 1 are within 0.5 of it, vehicle 2 is 0.63 off.
+        assert_eq!(out.student_mask, 0b100);
+        assert_eq!(c.header(&out).student_mask, 0b100);
+        c.student_l2_threshold = 0.3;
+        c.on_tick(&tick(2, 2_000));
+        for (k, len) in [(0u32, 4.5f32), (1, 4.6), (2, 5.5)] {
+            let obj = ObjectMsg {
+                size_m: [len, 1.9, 1.6],
+                ..car(30.0 - 10.0 * k as f32, 0.8)
+            };
+            let (h, l) = list(k, 2, 2_000, &[obj]);
+            c.on_list(k as usize, &h, &l, 3_000);
+        }
+        assert_eq!(c.fuse(3_000).unwrap().student_mask, 0b101);
     }
 
     #[test]

@@ -4,7 +4,8 @@
 //!   allocated at start-up (the 20 Hz loop only copies into them) and labels it: `perfect` from
 //!   the world's teacher list of that frame, `edfl` from the edge's global map of that frame
 //!   brought back into the vehicle's frame (kept where the vehicle has more than
-//!   `kd_min_points` points in the box grown by `kd_margin_m`), with the student rule.
+//!   `kd_min_points` points in the box grown by `kd_margin_m`); whether the vehicle is a
+//!   student in that frame is the edge's verdict (`MapHeader::student_mask`).
 //! - [`TrainWorker`] trains E local epochs from the broadcast global model on a thread of its
 //!   own, so the vehicle's loop stays responsive (signals, broadcasts) while it trains; it
 //!   hands back the encoded upload w_k.
@@ -12,8 +13,7 @@
 use invs_geometry::{Box3d, Detection, Pose};
 use invs_learning::local::LocalTrainer;
 use invs_learning::{
-    GlobalModel, KdMode, LearningConfig, Manifest, TruthView, box_l2_diff, edfl_labels,
-    teacher_labels, wire,
+    GlobalModel, KdMode, LearningConfig, Manifest, TruthView, edfl_labels, teacher_labels, wire,
 };
 use invs_msgs::{FrameHeader, GLOBAL_MAP_CAPACITY, GlobalMap, MapHeader, TeacherList};
 use invs_perception::config::TrainConfig;
@@ -29,8 +29,6 @@ struct KeptFrame {
     /// The pose the vehicle reported with the cloud (what the edge fused with).
     world_from_vehicle: Pose,
     points: Vec<[f32; 4]>,
-    /// The vehicle's own detections of the frame, world frame (student rule).
-    local_world: Vec<Box3d>,
     labels: Vec<Box3d>,
     labelled: bool,
     student: bool,
@@ -78,10 +76,10 @@ impl<T: Copy> Pending<T> {
         }
     }
 
-    fn store(&mut self, seq: u64, value: &T) {
+    fn store(&mut self, seq: u64, write: impl FnOnce(&mut T)) {
         let slot = &mut self.slots[self.next];
         slot.0 = Some(seq);
-        *slot.1 = *value;
+        write(&mut slot.1);
         self.next = (self.next + 1) % self.slots.len();
     }
 
@@ -93,6 +91,13 @@ impl<T: Copy> Pending<T> {
     }
 }
 
+/// A global map kept for a cloud still queued, with the edge's student verdict of its frame.
+#[derive(Clone, Copy)]
+struct MapLabel {
+    student: bool,
+    map: GlobalMap,
+}
+
 /// Keeps and labels the training frames of one vehicle.
 pub struct Learner {
     cfg: LearningConfig,
@@ -102,7 +107,7 @@ pub struct Learner {
     collecting: bool,
     /// Teacher lists and maps that arrived before their cloud was kept.
     teachers: Pending<TeacherList>,
-    maps: Pending<GlobalMap>,
+    maps: Pending<MapLabel>,
     global: Vec<Detection>,
     scratch: Vec<Detection>,
     pub stats: LearnerStats,
@@ -131,7 +136,6 @@ impl Learner {
                 scenario_frame: 0,
                 world_from_vehicle: Pose::IDENTITY,
                 points: Vec::with_capacity(max_points),
-                local_world: Vec::with_capacity(invs_msgs::OBJECT_LIST_CAPACITY),
                 labels: Vec::with_capacity(GLOBAL_MAP_CAPACITY),
                 labelled: false,
                 student: false,
@@ -150,7 +154,12 @@ impl Learner {
                     slots: vec![],
                     next: 0,
                 },
-                Pending::new(empty_map),
+                Pending::new(|| {
+                    Box::new(MapLabel {
+                        student: false,
+                        map: *empty_map(),
+                    })
+                }),
             ),
         };
         Self {
@@ -199,7 +208,6 @@ impl Learner {
         f.points.clear();
         // Within the reserved capacity unless the cloud is larger than the LiDAR's rays.
         f.points.extend_from_slice(points);
-        f.local_world.clear();
         f.labels.clear();
         f.labelled = false;
         f.student = false;
@@ -220,31 +228,15 @@ impl Learner {
                 if let Some(m) = self.maps.take(h.frame) {
                     label_from_map(
                         &self.cfg,
-                        self.vehicle,
                         &mut self.frames[i],
-                        m,
+                        &m.map,
+                        m.student,
                         &mut self.global,
                         &mut self.scratch,
                         &mut self.stats,
                     );
                 }
             }
-        }
-    }
-
-    /// The vehicle's detections (own frame) of a kept frame, for the student rule.
-    pub fn set_local(&mut self, seq: u64, dets: &[Detection]) {
-        if let Some(f) = self.frames[..self.used]
-            .iter_mut()
-            .rev()
-            .find(|f| f.seq == seq)
-        {
-            f.local_world.clear();
-            f.local_world.extend(
-                dets.iter()
-                    .take(f.local_world.capacity())
-                    .map(|d| f.world_from_vehicle.transform_box(&d.bbox)),
-            );
         }
     }
 
@@ -265,7 +257,7 @@ impl Learner {
                 &mut self.stats,
             ),
             // Sent before its cloud: labels the cloud when it is kept.
-            None => self.teachers.store(h.frame, list),
+            None => self.teachers.store(h.frame, |t| *t = *list),
         }
     }
 
@@ -274,22 +266,27 @@ impl Learner {
         if self.cfg.kd_mode != KdMode::Edfl || !self.collecting {
             return;
         }
+        // The student rule is the edge's: it knows which cluster each of our boxes joined.
+        let student = h.student_mask & (1u32 << (self.vehicle & 31)) != 0;
         match self.frames[..self.used]
             .iter()
             .rposition(|f| f.seq == h.frame && !f.labelled)
         {
             Some(i) => label_from_map(
                 &self.cfg,
-                self.vehicle,
                 &mut self.frames[i],
                 map,
+                student,
                 &mut self.global,
                 &mut self.scratch,
                 &mut self.stats,
             ),
             None if self.cfg.is_training_frame(h.scenario_frame) => {
                 // Its cloud is still queued (or lost): label it when it is kept.
-                self.maps.store(h.frame, map)
+                self.maps.store(h.frame, |m| {
+                    m.student = student;
+                    m.map = *map;
+                })
             }
             None => {}
         }
@@ -360,9 +357,9 @@ fn label_from_teacher(
 
 fn label_from_map(
     cfg: &LearningConfig,
-    vehicle: u32,
     f: &mut KeptFrame,
     map: &GlobalMap,
+    student: bool,
     global: &mut Vec<Detection>,
     scratch: &mut Vec<Detection>,
     stats: &mut LearnerStats,
@@ -386,24 +383,7 @@ fn label_from_map(
     f.labels.clear();
     f.labels.extend(scratch.iter().map(|d| d.bbox));
     f.labelled = true;
-    // Student rule: the edge's cluster membership is not on the wire, so each local box is
-    // compared with the nearest fused object this vehicle supported (DBSCAN eps puts a
-    // member's fused box within a few metres of it).
-    let bit = 1u32 << (vehicle & 31);
-    f.student = f.local_world.iter().any(|l| {
-        objs.iter()
-            .filter(|o| o.support_mask & bit != 0)
-            .map(|o| {
-                let dx = o.center_m[0] - l.center_m.x;
-                let dy = o.center_m[1] - l.center_m.y;
-                (dx * dx + dy * dy, o)
-            })
-            .min_by(|a, b| a.0.total_cmp(&b.0))
-            .is_some_and(|(_, o)| {
-                let fused = Box3d::new(o.center_m.into(), o.size_m.into(), o.yaw_rad);
-                box_l2_diff(l, &fused) > cfg.student_l2_threshold
-            })
-    });
+    f.student = student;
     stats.labelled_frames += 1;
     stats.labels += s.kept as u64;
     stats.student_frames += f.student as u32;
@@ -694,49 +674,44 @@ mod tests {
     }
 
     #[test]
-    fn students_only_keeps_frames_with_a_far_local_box() {
+    fn students_only_keeps_the_frames_the_edge_names() {
         let c = LearningConfig {
             students_only: true,
             ..cfg(KdMode::Edfl)
         };
-        let mut l = Learner::new(&c, 0, 60, 64);
+        // Vehicle 2: its bit in the map header's student mask is 0b100.
+        let mut l = Learner::new(&c, 2, 60, 64);
         let mut map = empty_map();
         map.count = 1;
         map.objects[0] = MapObject {
             center_m: [110.0, 0.0, 0.8],
             size_m: [4.0, 1.8, 1.5],
             score: 0.9,
-            support_mask: 1,
+            support_mask: 0b100,
             ..Default::default()
         };
-        let det = |x: f32| {
-            Detection::new(
-                Box3d::new(
-                    glam::Vec3::new(x, 0.0, 0.8),
-                    glam::Vec3::new(4.0, 1.8, 1.5),
-                    0.0,
-                ),
-                0.8,
-            )
+        let mh = |seq: u64, frame: u32, student_mask: u32| MapHeader {
+            frame: seq,
+            scenario_frame: frame,
+            student_mask,
+            ..Default::default()
         };
-        for (seq, f, x) in [(1u64, 0u32, 10.0f32), (4, 3, 11.0)] {
-            l.keep(&header(seq, f), &cloud());
-            l.set_local(seq, &[det(x)]);
-            l.on_map(
-                &MapHeader {
-                    frame: seq,
-                    ..Default::default()
-                },
-                &map,
-            );
-        }
-        assert_eq!(l.stats.student_frames, 1);
+        let hdr = |seq: u64, frame: u32| FrameHeader {
+            vehicle_id: 2,
+            ..header(seq, frame)
+        };
+        // Frame 0: another vehicle is the student. Frame 3: we are. Frame 6: we are, and the
+        // map comes before the cloud (the verdict waits with the map).
+        l.keep(&hdr(1, 0), &cloud());
+        l.on_map(&mh(1, 0, 0b001), &map);
+        l.keep(&hdr(4, 3), &cloud());
+        l.on_map(&mh(4, 3, 0b101), &map);
+        l.on_map(&mh(7, 6, 0b100), &map);
+        l.keep(&hdr(7, 6), &cloud());
+        assert_eq!(l.stats.labelled_frames, 3);
+        assert_eq!(l.stats.student_frames, 2);
         let s = l.take_samples();
-        assert_eq!(s.len(), 1);
-        assert_eq!(
-            s[0].frame, 3,
-            "the frame whose box is 1 m off the fused one"
-        );
+        assert_eq!(s.iter().map(|s| s.frame).collect::<Vec<_>>(), [3, 6]);
     }
 
     fn fnv(h: u64, bits: u64) -> u64 {

@@ -197,10 +197,7 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
         let detect_ns = mono_now_ns() - t0;
         drop(sample);
         let model_version = match fl.as_mut() {
-            Some(f) => {
-                f.learner.set_local(h.frame, &dets);
-                f.model_version
-            }
+            Some(f) => f.model_version,
             None => 0,
         };
 
