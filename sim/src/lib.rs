@@ -16,6 +16,7 @@ pub mod config;
 pub mod export;
 pub mod lidar;
 pub mod map;
+pub mod noise;
 pub mod render;
 pub mod shapes;
 pub mod traffic;
@@ -31,4 +32,6 @@ pub enum SimError {
     Config(#[from] invs_config::FieldError),
     #[error("cannot place the vehicles: {0}")]
     Placement(String),
+    #[error("traffic.gps_sigma_m / gps_sigma_deg: {0}")]
+    GpsNoise(#[from] rand_distr::NormalError),
 }

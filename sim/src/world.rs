@@ -4,6 +4,7 @@ use crate::SimError;
 use crate::config::{LidarConfig, ScenarioConfig, TrafficConfig, validate_world};
 use crate::lidar::{Caster, splitmix64};
 use crate::map::{Building, Map};
+use crate::noise::PoseNoise;
 use crate::traffic::{Traffic, Vehicle};
 use crate::truth::{ObjectView, VehicleFrameMeta, VehicleKind, WorldFrameTruth, WorldObject};
 use glam::Vec3;
@@ -30,7 +31,12 @@ pub struct World {
     points: Vec<u32>,
     unoccluded: Vec<u32>,
     scanned: Vec<bool>,
+    /// The reported poses' GPS error; `None` when both σ are zero.
+    gps_noise: Option<PoseNoise>,
 }
+
+/// Noise stream of the reported poses' GPS error.
+const GPS_NOISE_STREAM: u64 = 0x6790_5000;
 
 impl World {
     pub fn new(
@@ -46,6 +52,7 @@ impl World {
         let t = Traffic::new(&map, traffic, scenario.seed)?;
         let k_n = traffic.intelligent_vehicles as usize;
         let slots = t.vehicles.len();
+        let gps = PoseNoise::new(traffic.gps_sigma_m, traffic.gps_sigma_deg, GPS_NOISE_STREAM)?;
         Ok(World {
             caster: Caster::new(lidar, scenario.seed),
             scenario: scenario.clone(),
@@ -59,6 +66,7 @@ impl World {
             points: vec![0; k_n * slots],
             unoccluded: vec![0; k_n * slots],
             scanned: vec![false; k_n],
+            gps_noise: (!gps.is_zero()).then_some(gps),
         })
     }
 
@@ -140,24 +148,11 @@ impl World {
     /// The pose vehicle k reports: the truth plus the configured GPS noise (seeded per frame
     /// and vehicle, so it does not depend on call order).
     pub fn reported_world_from_vehicle(&self, k: usize) -> Pose {
-        let mut p = self.world_from_vehicle(k);
-        let (sm, sd) = (self.traffic_cfg.gps_sigma_m, self.traffic_cfg.gps_sigma_deg);
-        if sm == 0.0 && sd == 0.0 {
-            return p;
+        let p = self.world_from_vehicle(k);
+        match &self.gps_noise {
+            Some(n) => n.apply(&p, self.scenario.seed, self.frame, k),
+            None => p,
         }
-        let base =
-            self.scenario.seed ^ 0x6790_5000 ^ ((self.frame as u64) << 20) ^ ((k as u64) << 8);
-        let g = |i: u64| {
-            let h1 = splitmix64(base ^ (2 * i));
-            let h2 = splitmix64(base ^ (2 * i + 1));
-            let u1 = ((h1 >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
-            let u2 = (h2 >> 11) as f64 / (1u64 << 53) as f64;
-            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-        };
-        p.x_m += sm * g(0);
-        p.y_m += sm * g(1);
-        p.yaw_rad = invs_geometry::wrap_angle_rad(p.yaw_rad + sd.to_radians() * g(2));
-        p
     }
 
     /// Upper bound on the points of one scan (= rays).

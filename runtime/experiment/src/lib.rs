@@ -26,6 +26,7 @@ use invs_perception::Detector;
 use invs_perception::decode::DecodeParams;
 use invs_scenario::Config;
 use invs_sim::World;
+use invs_sim::noise::PoseNoise;
 use invs_sim::truth::VehicleFrameMeta;
 use report::{
     FlReport, NoiseSweep, PoisonResult, Results, Robustness, RunInfo, SchemeEntry, Timings,
@@ -47,6 +48,9 @@ pub const SCHEMES: [(&str, &str); 8] = [
     ("perfect_fl_fusion", "Perfect-FL fusion"),
     ("edfl_fusion", "EDFL fusion"),
 ];
+
+/// Noise stream of the robustness sweep's extra pose error.
+const POSE_SWEEP_STREAM: u64 = 0x0915_E5EE_D000;
 
 /// What to run beyond the core experiment.
 #[derive(Debug, Clone)]
@@ -416,15 +420,11 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         let mut methods: BTreeMap<String, Vec<score::ApPair>> = BTreeMap::new();
         let seed = cfg.scenario.seed;
         for &sigma in &opts.noise_sigmas {
+            // Extra noise on top of the reported pose, on a stream of its own.
+            let noise = PoseNoise::new(sigma, sigma, POSE_SWEEP_STREAM)
+                .with_context(|| format!("pose-noise σ {sigma}"))?;
             let noisy = |t: &TestFrame, k: usize| {
-                score::noisy_pose(
-                    &t.metas[k].reported_world_from_vehicle,
-                    sigma,
-                    sigma,
-                    seed,
-                    t.frame,
-                    k,
-                )
+                noise.apply(&t.metas[k].reported_world_from_vehicle, seed, t.frame, k)
             };
             for (key, method) in [
                 ("mean_fusion", Method::Mean),

@@ -160,47 +160,9 @@ pub fn score(frames: &[VehicleFrame], k_n: usize, with_bins: bool) -> SchemeScor
     }
 }
 
-/// Reported pose with extra GPS noise: x, y ~ N(0, σ_m²), yaw ~ N(0, σ_deg²), drawn from a
-/// hash of (seed, frame, vehicle) so every σ of a sweep sees the same unit draws.
-pub fn noisy_pose(p: &Pose, sigma_m: f64, sigma_deg: f64, seed: u64, frame: u32, k: usize) -> Pose {
-    use invs_sim::lidar::splitmix64;
-    let base = seed ^ 0x0915_E5EE_D000 ^ ((frame as u64) << 20) ^ ((k as u64) << 8);
-    let g = |i: u64| {
-        let h1 = splitmix64(base ^ (2 * i));
-        let h2 = splitmix64(base ^ (2 * i + 1));
-        let u1 = ((h1 >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
-        let u2 = (h2 >> 11) as f64 / (1u64 << 53) as f64;
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    };
-    let mut q = *p;
-    q.x_m += sigma_m * g(0);
-    q.y_m += sigma_m * g(1);
-    q.yaw_rad = invs_geometry::wrap_angle_rad(q.yaw_rad + sigma_deg.to_radians() * g(2));
-    q
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn noise_is_deterministic_and_scales_with_sigma() {
-        let p = Pose::new(10.0, -5.0, 2.5, 0.3);
-        let a = noisy_pose(&p, 0.2, 0.2, 7, 510, 3);
-        let b = noisy_pose(&p, 0.2, 0.2, 7, 510, 3);
-        assert_eq!(a, b);
-        assert_eq!(noisy_pose(&p, 0.0, 0.0, 7, 510, 3), p);
-        let c = noisy_pose(&p, 0.4, 0.4, 7, 510, 3);
-        assert!(((c.x_m - p.x_m) - 2.0 * (a.x_m - p.x_m)).abs() < 1e-9);
-        assert_ne!(noisy_pose(&p, 0.2, 0.2, 7, 511, 3), a);
-        // Roughly unit variance over many draws.
-        let n = 4000;
-        let var: f64 = (0..n)
-            .map(|f| (noisy_pose(&p, 1.0, 0.0, 7, f, 0).x_m - p.x_m).powi(2))
-            .sum::<f64>()
-            / n as f64;
-        assert!((var - 1.0).abs() < 0.1, "{var}");
-    }
 
     #[test]
     fn region_is_inclusive() {
