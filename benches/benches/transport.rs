@@ -22,11 +22,11 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("transport_28k_cloud");
     g.bench_function("iceoryx2_loan_fill_send_receive", |b| {
         b.iter(|| {
-            let s = out.publisher.loan_slice_uninit(N).unwrap();
+            let s = out.raw_publisher().loan_slice_uninit(N).unwrap();
             let mut s = s.write_from_fn(|i| Point::new(i as f32, 0.0, 0.5, 1.0));
             *s.user_header_mut() = FrameHeader::new(1, 0, 0);
             s.send().unwrap();
-            let r = inp.subscriber.receive().unwrap().unwrap();
+            let r = inp.raw_subscriber().receive().unwrap().unwrap();
             std::hint::black_box(r.payload()[N - 1].x_m)
         })
     });

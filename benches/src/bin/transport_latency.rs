@@ -120,7 +120,7 @@ fn run_cloud(mode: &str, n: u64) -> anyhow::Result<String> {
         // Wait for the subscriber (and its listener) to connect.
         let t0 = Instant::now();
         while t0.elapsed() < Duration::from_secs(5) {
-            let s = out.publisher.loan_slice_uninit(CLOUD_POINTS)?;
+            let s = out.raw_publisher().loan_slice_uninit(CLOUD_POINTS)?;
             let mut s = s.write_from_fn(|_| Point::default());
             s.user_header_mut().frame = u64::MAX;
             if s.send()? > 0 {
@@ -130,15 +130,18 @@ fn run_cloud(mode: &str, n: u64) -> anyhow::Result<String> {
         }
         std::thread::sleep(Duration::from_millis(200));
         for i in 0..n + 20 {
-            let s = out.publisher.loan_slice_uninit(CLOUD_POINTS)?;
-            let mut s = s.write_from_fn(|j| Point::new(j as f32, i as f32, 0.5, 1.0));
+            // The nodes' operation: loan, fill in order, send + notify.
+            let (mut s, ()) = out.loan_slice_with(CLOUD_POINTS, |w| {
+                for j in 0..CLOUD_POINTS {
+                    w.push(Point::new(j as f32, i as f32, 0.5, 1.0));
+                }
+            })?;
             *s.user_header_mut() = FrameHeader {
                 count: CLOUD_POINTS as u32,
                 ..FrameHeader::new(1, i, 0)
             };
             s.user_header_mut().send_ns = mono_now_ns();
             s.send()?;
-            out.notify();
             std::thread::sleep(Duration::from_micros(1500));
         }
         let o = child.wait_with_output()?;
@@ -184,9 +187,11 @@ fn child(mode: &str, where_: &str, n: u64) -> anyhow::Result<()> {
             let mut idle = Instant::now();
             'outer: loop {
                 if mode == "iox2-event" {
-                    let _ = inp.listener.timed_wait(|_| {}, Duration::from_millis(500));
+                    let _ = inp
+                        .listener()
+                        .timed_wait(|_| {}, Duration::from_millis(500));
                 }
-                while let Some(s) = inp.subscriber.receive()? {
+                while let Some(s) = inp.raw_subscriber().receive()? {
                     let now = mono_now_ns();
                     idle = Instant::now();
                     let hd = *s.user_header();
@@ -358,7 +363,7 @@ fn pp_project(
     let send = |i: u64| -> anyhow::Result<()> {
         // SAFETY: as in the reference benchmark, the payload is sent as loaned (no content is
         // written or read: the transport alone is measured); the header is written in full.
-        let mut s = unsafe { out.publisher.loan_slice_uninit(N)?.assume_init() };
+        let mut s = unsafe { out.raw_publisher().loan_slice_uninit(N)?.assume_init() };
         *s.user_header_mut() = FrameHeader {
             count: N as u32,
             send_ns: mono_now_ns(),
@@ -370,9 +375,9 @@ fn pp_project(
     for i in 0..it {
         if side == 0 {
             send(i)?;
-            while inp.subscriber.receive()?.is_none() {}
+            while inp.raw_subscriber().receive()?.is_none() {}
         } else {
-            while inp.subscriber.receive()?.is_none() {}
+            while inp.raw_subscriber().receive()?.is_none() {}
             send(i)?;
         }
     }

@@ -6,21 +6,23 @@
 //! ray cast and detector by their own nodes, cloud transit by the vehicle, list transit and
 //! fusion by the edge, map publish by this subscriber, end-to-end as map send − capture.
 
-use crate::clock::{FrameClock, mono_now_ns};
+use crate::clock::{Clock, FrameClock};
 use crate::nodes::{box_from_truth, detection_from_map, detection_from_msg, pose_from_msg};
-use crate::stats::{Histograms, Stage, StatsThread};
-use crate::transport::{self, Domain, TransportError};
+use crate::stats::{Histograms, Recorder, Stage, StatsThread};
+use crate::transport::{self, Accept, Domain, TransportError, WaitSetContext};
 use iceoryx2::prelude::*;
 use invs_geometry::{Box3d, Detection};
 use invs_msgs::{
-    FL_DONE, FL_ROUND_CLOSED, FlStatus, LAYOUT_HASH, MAX_VEHICLES, PHASE_FL_PAUSE, PHASE_TEST,
-    TruthObject,
+    FL_DONE, FL_ROUND_CLOSED, FlStatus, MAX_VEHICLES, PHASE_FL_PAUSE, PHASE_TEST, TruthObject,
 };
 use serde::Serialize;
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
+
+mod accounting;
+pub use accounting::FrameBook;
 
 /// Index of the edge in [`Liveness::death_ns`].
 pub const EDGE_SLOT: usize = MAX_VEHICLES;
@@ -198,7 +200,9 @@ pub struct MonitorResult {
 #[derive(Debug, Clone)]
 pub struct MonitorOptions {
     pub k: usize,
-    pub clock: FrameClock,
+    pub frame: FrameClock,
+    /// The clock the nodes and the supervisor stamp their times with.
+    pub clock: Arc<dyn Clock>,
     pub run_id: u64,
     /// Keep truth, maps and lists for the live AP.
     pub evaluate: bool,
@@ -232,9 +236,48 @@ pub fn spawn(
     }
 }
 
-struct Pending {
-    frame: u64,
-    capture_ns: u64,
+/// Every service the monitor reads.
+struct MonitorPorts {
+    tick: transport::TickInlet,
+    truth: transport::TruthInlet,
+    map: transport::MapInlet,
+    phase: transport::PhaseInlet,
+    fl_status: transport::FlStatusInlet,
+    clouds: Vec<transport::PointsInlet>,
+    lists: Vec<transport::ObjectsInlet>,
+}
+
+impl MonitorPorts {
+    fn open(node: &Node<transport::S>, k: usize) -> Result<Self, TransportError> {
+        let mut clouds = Vec::new();
+        let mut lists = Vec::new();
+        for v in 0..k as u32 {
+            clouds.push(transport::points_inlet(node, v)?);
+            lists.push(transport::objects_inlet(node, v)?);
+        }
+        Ok(Self {
+            tick: transport::tick_inlet(node)?,
+            truth: transport::truth_inlet(node)?,
+            map: transport::map_inlet(node)?,
+            phase: transport::phase_inlet(node)?,
+            fl_status: transport::fl_status_inlet(node)?,
+            clouds,
+            lists,
+        })
+    }
+
+    fn listeners(&self) -> impl Iterator<Item = &iceoryx2::port::listener::Listener<transport::S>> {
+        [
+            self.tick.listener(),
+            self.truth.listener(),
+            self.map.listener(),
+            self.phase.listener(),
+            self.fl_status.listener(),
+        ]
+        .into_iter()
+        .chain(self.clouds.iter().map(|c| c.listener()))
+        .chain(self.lists.iter().map(|c| c.listener()))
+    }
 }
 
 fn monitor_thread(
@@ -244,175 +287,203 @@ fn monitor_thread(
     live_stats: Option<(Duration, crossbeam::channel::Sender<Histograms>)>,
     ready: crossbeam::channel::Sender<Result<(), String>>,
 ) -> anyhow::Result<MonitorResult> {
-    let k = opts.k;
-    let open = || -> Result<_, TransportError> {
-        let node = domain.node("monitor", false)?;
-        let tick = transport::tick_inlet(&node)?;
-        let truth = transport::truth_inlet(&node)?;
-        let map = transport::map_inlet(&node)?;
-        let phase = transport::phase_inlet(&node)?;
-        let fl = transport::fl_status_inlet(&node)?;
-        let mut clouds = Vec::new();
-        let mut lists = Vec::new();
-        for v in 0..k as u32 {
-            clouds.push(transport::points_inlet(&node, v)?);
-            lists.push(transport::objects_inlet(&node, v)?);
-        }
-        Ok((node, tick, truth, map, clouds, lists, phase, fl))
-    };
-    let (_node, tick, truth, map, clouds, lists, phase, fl_status) = match open() {
+    let opened = domain.node("monitor", false).and_then(|node| {
+        let ports = MonitorPorts::open(&node, opts.k)?;
+        Ok((node, ports))
+    });
+    let (_node, ports) = match opened {
         Ok(x) => x,
         Err(e) => {
             let _ = ready.send(Err(e.to_string()));
             return Err(e.into());
         }
     };
-    let ws = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<transport::S>()
-        .map_err(|e| anyhow::anyhow!("cannot create the monitor WaitSet: {e:?}"))?;
+    let ws = transport::waitset(false)?;
     let mut guards = Vec::new();
-    for l in [
-        &tick.listener,
-        &truth.listener,
-        &map.listener,
-        &phase.listener,
-        &fl_status.listener,
-    ]
-    .into_iter()
-    .chain(clouds.iter().map(|c| &c.listener))
-    .chain(lists.iter().map(|c| &c.listener))
-    {
+    for l in ports.listeners() {
         guards.push(
             ws.attach_notification(l)
-                .map_err(|e| anyhow::anyhow!("cannot attach a monitor listener: {e:?}"))?,
+                .or_ws("cannot attach a monitor listener")?,
         );
     }
     let _ = ready.send(Ok(()));
 
-    let (mut rec, stats) = StatsThread::spawn(opts.stats_ring, live_stats);
-    let mut c = RunCounters {
-        lists_received: vec![0; k],
-        ..Default::default()
+    let (rec, stats) = StatsThread::spawn(opts.stats_ring, live_stats, Arc::clone(&opts.clock));
+    let mut m = Monitor {
+        accept: Accept::run(opts.run_id),
+        book: FrameBook::new(opts.k, opts.frame),
+        rec,
+        recoveries: Vec::new(),
+        eval: EvalData {
+            k: opts.k,
+            ..Default::default()
+        },
+        fl: FlObserved::default(),
+        opts: &opts,
+        live: &live,
     };
-    let mut recoveries = Vec::new();
-    let mut eval = EvalData {
-        k,
-        ..Default::default()
-    };
-    let mut fl = FlObserved::default();
-    let mut pending: VecDeque<Pending> = VecDeque::with_capacity(64);
-    let mut last_tick: Option<(u64, u64)> = None;
-    let clock = opts.clock;
-    let accept = |layout: u64, run: u64| layout == LAYOUT_HASH && run == opts.run_id;
-
     while !live.stop.load(Ordering::Relaxed) {
         ws.wait_and_process_once_with_timeout(
             |_| CallbackProgression::Continue,
             Duration::from_millis(100),
         )
-        .map_err(|e| anyhow::anyhow!("monitor WaitSet failed: {e:?}"))?;
-        let now = mono_now_ns();
-
+        .or_ws("monitor WaitSet failed")?;
+        let now = opts.clock.now_ns();
         // Before the ticks: the first tick after a pause must not count as period jitter.
-        phase.drain_events();
-        while let Ok(Some(s)) = phase.subscriber.receive() {
+        m.phases(&ports.phase);
+        m.fl_status(&ports.fl_status);
+        m.ticks(&ports.tick);
+        m.truth(&ports.truth);
+        m.clouds(&ports.clouds);
+        m.lists(&ports.lists);
+        m.maps(&ports.map);
+        m.book.sweep(now, live.shutdown_ns.load(Ordering::Relaxed));
+        let c = &m.book.counters;
+        live.frames.store(c.frames, Ordering::Relaxed);
+        live.maps.store(c.maps_published, Ordering::Relaxed);
+        live.misses.store(c.deadline_misses, Ordering::Relaxed);
+    }
+    // Frames still pending at stop: a miss only if their deadline passed a period before the
+    // nodes were told to stop.
+    let shutdown = live.shutdown_ns.load(Ordering::Relaxed);
+    let stop_ns = if shutdown != 0 {
+        shutdown
+    } else {
+        opts.clock.now_ns()
+    };
+    let Monitor {
+        mut book,
+        rec,
+        recoveries,
+        eval,
+        fl,
+        ..
+    } = m;
+    book.finish(stop_ns);
+    book.counters.stats_ring_overflow = rec.overflowed;
+    drop(rec);
+    let histograms = stats.finish();
+    Ok(MonitorResult {
+        histograms,
+        counters: book.counters,
+        recoveries,
+        eval,
+        fl,
+    })
+}
+
+/// The monitor's state: the deadline book (the core), stage records, recoveries, the live
+/// AP material and the learning phases seen.
+struct Monitor<'a> {
+    opts: &'a MonitorOptions,
+    live: &'a Liveness,
+    accept: Accept,
+    book: FrameBook,
+    rec: Recorder,
+    recoveries: Vec<Recovery>,
+    eval: EvalData,
+    fl: FlObserved,
+}
+
+impl Monitor<'_> {
+    fn phases(&mut self, inlet: &transport::PhaseInlet) {
+        let accept = self.accept;
+        let _ = inlet.for_each(|s| {
             let p = s.payload();
-            if !accept(p.layout_hash, p.run_id) {
-                continue;
+            if !accept.admits(p) {
+                return;
             }
             match p.phase {
                 PHASE_FL_PAUSE => {
-                    fl.paused_ns = Some(p.send_ns);
-                    live.fl_paused.store(true, Ordering::Relaxed);
+                    self.fl.paused_ns = Some(p.send_ns);
+                    self.live.fl_paused.store(true, Ordering::Relaxed);
                 }
                 PHASE_TEST => {
-                    fl.resumed_ns = Some(p.send_ns);
-                    live.fl_paused.store(false, Ordering::Relaxed);
+                    self.fl.resumed_ns = Some(p.send_ns);
+                    self.live.fl_paused.store(false, Ordering::Relaxed);
                 }
                 _ => {}
             }
-            last_tick = None;
-        }
-        fl_status.drain_events();
-        while let Ok(Some(s)) = fl_status.subscriber.receive() {
+            self.book.on_phase();
+        });
+    }
+
+    fn fl_status(&mut self, inlet: &transport::FlStatusInlet) {
+        let accept = self.accept;
+        let _ = inlet.for_each(|s| {
             let m = *s.payload();
-            if !accept(m.layout_hash, m.run_id) {
-                continue;
+            if !accept.admits(&m) {
+                return;
             }
             match m.state {
                 FL_ROUND_CLOSED => {
                     // A restarted edge runs the phase anew: its rounds replace the old ones.
-                    fl.rounds.retain(|r| r.round < m.round);
-                    fl.rounds.push(m);
-                    live.fl_rounds_closed
-                        .store(fl.rounds.len() as u64, Ordering::Relaxed);
+                    self.fl.rounds.retain(|r| r.round < m.round);
+                    self.fl.rounds.push(m);
+                    self.live
+                        .fl_rounds_closed
+                        .store(self.fl.rounds.len() as u64, Ordering::Relaxed);
                 }
-                FL_DONE => fl.done = Some(m),
+                FL_DONE => self.fl.done = Some(m),
                 _ => {}
             }
-        }
+        });
+    }
 
-        tick.drain_events();
-        while let Ok(Some(s)) = tick.subscriber.receive() {
+    fn ticks(&mut self, inlet: &transport::TickInlet) {
+        let accept = self.accept;
+        let _ = inlet.for_each_accepted(&accept, |s| {
             let h = s.user_header();
-            if !accept(h.layout_hash, h.run_id) {
-                continue;
+            if let Some(jitter) = self.book.on_tick(h) {
+                self.rec
+                    .record(Stage::FramePeriodJitter, h.frame, h.capture_ns, jitter);
             }
-            if let Some((f, t)) = last_tick
-                && h.frame == f + 1
-            {
-                let dt = h.capture_ns.saturating_sub(t);
-                rec.record(
-                    Stage::FramePeriodJitter,
-                    h.frame,
-                    h.capture_ns,
-                    dt.abs_diff(clock.period_ns),
-                );
-            }
-            last_tick = Some((h.frame, h.capture_ns));
-            pending.push_back(Pending {
-                frame: h.frame,
-                capture_ns: h.capture_ns,
-            });
-            live.last_frame.store(h.frame, Ordering::Relaxed);
-        }
+            self.live.last_frame.store(h.frame, Ordering::Relaxed);
+        });
+    }
 
-        truth.drain_events();
-        while let Ok(Some(s)) = truth.subscriber.receive() {
+    fn truth(&mut self, inlet: &transport::TruthInlet) {
+        let accept = self.accept;
+        let evaluate = self.opts.evaluate;
+        let eval = &mut self.eval;
+        let _ = inlet.for_each_accepted(&accept, |s| {
             let h = s.user_header();
-            if !opts.evaluate || !accept(h.layout_hash, h.run_id) {
-                continue;
+            if !evaluate {
+                return;
             }
             let n = (s.payload().count as usize).min(s.payload().objects.len());
             let f = eval.frames.entry(h.frame).or_default();
             f.truth = s.payload().objects[..n].to_vec();
             f.scenario_frame = h.scenario_frame;
-        }
+        });
+    }
 
-        for (v, cl) in clouds.iter().enumerate() {
-            cl.drain_events();
-            while let Ok(Some(s)) = cl.subscriber.receive() {
+    fn clouds(&mut self, clouds: &[transport::PointsInlet]) {
+        let accept = self.accept;
+        for cl in clouds {
+            let _ = cl.for_each_accepted(&accept, |s| {
                 let h = s.user_header();
-                if accept(h.layout_hash, h.run_id) {
-                    rec.record(Stage::RayCast, h.frame, h.capture_ns, h.proc_ns);
-                }
-                let _ = v;
-            }
+                self.rec
+                    .record(Stage::RayCast, h.frame, h.capture_ns, h.proc_ns);
+            });
         }
+    }
 
+    fn lists(&mut self, lists: &[transport::ObjectsInlet]) {
+        let (accept, k) = (self.accept, self.opts.k);
         for (v, l) in lists.iter().enumerate() {
-            l.drain_events();
-            while let Ok(Some(s)) = l.subscriber.receive() {
+            let _ = l.for_each_accepted(&accept, |s| {
                 let h = s.user_header();
-                if !accept(h.layout_hash, h.run_id) {
-                    continue;
-                }
-                c.lists_received[v] += 1;
-                c.vehicle_skipped_clouds += h.skipped_stale as u64;
-                *fl.lists_by_version
-                    .entry((h.scenario_frame >= opts.train_frames_end, h.model_version))
+                self.book.on_list(v, h);
+                *self
+                    .fl
+                    .lists_by_version
+                    .entry((
+                        h.scenario_frame >= self.opts.train_frames_end,
+                        h.model_version,
+                    ))
                     .or_default() += 1;
+                let rec = &mut self.rec;
                 rec.record(
                     Stage::CloudTransit,
                     h.frame,
@@ -420,15 +491,8 @@ fn monitor_thread(
                     h.upstream_transit_ns,
                 );
                 rec.record(Stage::Detector, h.frame, h.capture_ns, h.proc_ns);
-                let died = live.death_ns[v].load(Ordering::Relaxed);
-                if died != 0 && h.send_ns > died {
-                    live.death_ns[v].store(0, Ordering::Relaxed);
-                    recoveries.push(Recovery {
-                        node: format!("vehicle_{v}"),
-                        recovered_ms: (h.send_ns - died) as f64 / 1e6,
-                    });
-                }
-                if opts.evaluate {
+                self.recovered(v, || format!("vehicle_{v}"), h.send_ns);
+                if self.opts.evaluate {
                     let pose = pose_from_msg(&h.world_from_vehicle);
                     let n = (h.count as usize).min(s.payload().objects.len());
                     let dets = s.payload().objects[..n]
@@ -437,54 +501,39 @@ fn monitor_thread(
                         .filter(|d| d.validate(1e3, 1e6).is_ok())
                         .map(|d| Detection::new(pose.transform_box(&d.bbox), d.score))
                         .collect();
-                    let f = eval.frames.entry(h.frame).or_default();
+                    let f = self.eval.frames.entry(h.frame).or_default();
                     if f.lists.len() < k {
                         f.lists.resize_with(k, Vec::new);
                     }
                     f.lists[v] = dets;
                 }
-            }
+            });
         }
+    }
 
-        map.drain_events();
-        while let Ok(Some(s)) = map.subscriber.receive() {
-            let recv = mono_now_ns();
+    /// A node awaited back since its death (`slot` of [`Liveness::death_ns`]) sent at
+    /// `send_ns`; its name is made only then.
+    fn recovered(&mut self, slot: usize, node: impl FnOnce() -> String, send_ns: u64) {
+        let died = self.live.death_ns[slot].load(Ordering::Relaxed);
+        if died != 0 && send_ns > died {
+            self.live.death_ns[slot].store(0, Ordering::Relaxed);
+            self.recoveries.push(Recovery {
+                node: node(),
+                recovered_ms: (send_ns - died) as f64 / 1e6,
+            });
+        }
+    }
+
+    fn maps(&mut self, inlet: &transport::MapInlet) {
+        let (accept, k) = (self.accept, self.opts.k);
+        let _ = inlet.for_each(|s| {
+            let recv = self.opts.clock.now_ns();
             let h = *s.user_header();
-            if !accept(h.layout_hash, h.run_id) {
-                continue;
+            if !accept.admits(&h) {
+                return;
             }
-            // Frames before this one that never got a map will not get one (the edge never
-            // goes back); this one is resolved now.
-            let mut on_time = None;
-            while let Some(p) = pending.front() {
-                if p.frame < h.frame {
-                    c.unpublished_frames += 1;
-                    c.deadline_misses += 1;
-                    c.frames += 1;
-                    pending.pop_front();
-                } else {
-                    if p.frame == h.frame {
-                        pending.pop_front();
-                        on_time = Some(!clock.is_deadline_miss(h.capture_ns, h.send_ns));
-                    }
-                    break;
-                }
-            }
-            c.frames += 1;
-            c.maps_published += 1;
-            if on_time == Some(false)
-                || (on_time.is_none() && clock.is_deadline_miss(h.capture_ns, h.send_ns))
-            {
-                c.late_maps += 1;
-                c.deadline_misses += 1;
-            }
-            let received = h.received_mask.count_ones() as u64;
-            c.missing_lists += (h.expected_lists as u64).saturating_sub(received);
-            c.late_lists += h.late_lists as u64;
-            c.rejected_objects += h.rejected_objects as u64;
-            c.rejected_lists += h.rejected_lists as u64;
-            c.edge_skipped_frames += h.skipped_frames as u64;
-            c.fused_at_bound += h.fused_at_bound as u64;
+            self.book.on_map(&h);
+            let rec = &mut self.rec;
             for v in 0..k.min(MAX_VEHICLES) {
                 if h.received_mask & (1 << v) != 0 {
                     rec.record(
@@ -504,70 +553,17 @@ fn monitor_thread(
             );
             let e2e = h.send_ns.saturating_sub(h.capture_ns);
             rec.record(Stage::EndToEnd, h.frame, h.capture_ns, e2e);
-            live.last_e2e_us.store(e2e / 1000, Ordering::Relaxed);
-            let died = live.death_ns[EDGE_SLOT].load(Ordering::Relaxed);
-            if died != 0 && h.send_ns > died {
-                live.death_ns[EDGE_SLOT].store(0, Ordering::Relaxed);
-                recoveries.push(Recovery {
-                    node: "edge".into(),
-                    recovered_ms: (h.send_ns - died) as f64 / 1e6,
-                });
-            }
-            if opts.evaluate {
+            self.live.last_e2e_us.store(e2e / 1000, Ordering::Relaxed);
+            self.recovered(EDGE_SLOT, || "edge".into(), h.send_ns);
+            if self.opts.evaluate {
                 let n = (s.payload().count as usize).min(s.payload().objects.len());
-                let f = eval.frames.entry(h.frame).or_default();
+                let f = self.eval.frames.entry(h.frame).or_default();
                 f.scenario_frame = h.scenario_frame;
                 f.map = s.payload().objects[..n]
                     .iter()
                     .map(detection_from_map)
                     .collect();
             }
-        }
-
-        // A frame whose deadline passed two periods ago without a map is unpublished.
-        let shutdown = live.shutdown_ns.load(Ordering::Relaxed);
-        let horizon = if shutdown != 0 {
-            now.min(shutdown)
-        } else {
-            now
-        };
-        while let Some(p) = pending.front() {
-            if horizon > clock.deadline_ns(p.capture_ns) + clock.period_ns * 2 {
-                c.unpublished_frames += 1;
-                c.deadline_misses += 1;
-                c.frames += 1;
-                pending.pop_front();
-            } else {
-                break;
-            }
-        }
-        live.frames.store(c.frames, Ordering::Relaxed);
-        live.maps.store(c.maps_published, Ordering::Relaxed);
-        live.misses.store(c.deadline_misses, Ordering::Relaxed);
+        });
     }
-    // Frames still pending at stop: a miss only if their deadline passed a period before the
-    // nodes were told to stop.
-    let shutdown = live.shutdown_ns.load(Ordering::Relaxed);
-    let stop_ns = if shutdown != 0 {
-        shutdown
-    } else {
-        mono_now_ns()
-    };
-    for p in pending {
-        if clock.deadline_ns(p.capture_ns) + clock.period_ns < stop_ns {
-            c.unpublished_frames += 1;
-            c.deadline_misses += 1;
-            c.frames += 1;
-        }
-    }
-    c.stats_ring_overflow = rec.overflowed;
-    drop(rec);
-    let histograms = stats.finish();
-    Ok(MonitorResult {
-        histograms,
-        counters: c,
-        recoveries,
-        eval,
-        fl,
-    })
 }

@@ -3,7 +3,7 @@
 //! processes, watches the run (status line, monitor), stops everything on Ctrl-C / SIGTERM /
 //! the end of the scenario / `--duration`, and prints and writes the report.
 
-use crate::clock::{FrameClock, mono_now_ns};
+use crate::clock::{Clock, FrameClock, SystemClock, mono_now_ns};
 use crate::monitor::{self, Liveness, MonitorOptions};
 use crate::report::{LearningReport, PhaseAp, Report};
 use crate::stats::Histograms;
@@ -15,7 +15,7 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct Args {
@@ -116,7 +116,8 @@ fn new_run_id() -> u64 {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(0);
-    // splitmix64 of wall time, monotonic time and pid: unique enough per start, never 0.
+    // splitmix64 of wall time, monotonic time and pid: unique enough per start, never 0
+    // (entropy, not a time reading: the system clock whatever the run's clock).
     let mut z = wall ^ mono_now_ns().rotate_left(17) ^ ((std::process::id() as u64) << 40);
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
@@ -169,7 +170,9 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     domain.refuse_if_running(|_| true)?;
     let reclaimed = domain.reclaim_stale()?;
     let k = cfg.traffic.intelligent_vehicles;
-    let clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
+    let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
+    // The nodes are processes on CLOCK_MONOTONIC; the monitor and supervisor read the same.
+    let clock = SystemClock::shared();
     let run_id = new_run_id();
 
     let out_dir = args
@@ -191,7 +194,8 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         domain.clone(),
         MonitorOptions {
             k: k as usize,
-            clock,
+            frame: frame_clock,
+            clock: Arc::clone(&clock),
             run_id,
             evaluate: !args.no_eval,
             stats_ring: cfg.runtime.stats_ring,
@@ -215,12 +219,13 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         },
         &cfg.runtime,
         live.clone(),
+        Arc::clone(&clock),
     );
     let nodes_json = out_dir.join("nodes.json");
-    let started = Instant::now();
-    let result = drive(cfg, args, &domain, &mut sup, &live, &nodes_json, k, started);
+    let started = clock.now_ns();
+    let result = drive(cfg, args, &domain, &mut sup, &live, &nodes_json, k, &*clock);
     // Whatever happened, stop every child before reporting.
-    live.shutdown_ns.store(mono_now_ns(), Ordering::Relaxed);
+    live.shutdown_ns.store(clock.now_ns(), Ordering::Relaxed);
     sup.shutdown(Duration::from_secs(3));
     let _ = sup.write_nodes(&nodes_json);
     live.stop.store(true, Ordering::Relaxed);
@@ -243,7 +248,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         vehicles: k,
         rate_hz: cfg.scenario.rate_hz,
         fusion_bound_ms: cfg.runtime.fusion_bound_ms,
-        duration_s: started.elapsed().as_secs_f64(),
+        duration_s: clock.elapsed(started).as_secs_f64(),
         ended,
         frames,
         deadline_misses: mon.counters.deadline_misses,
@@ -276,7 +281,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         &out_dir.join("latency.png"),
         &mon.histograms.end_to_end,
         &mon.histograms.jitter,
-        clock.period_ns as f64 / 1e6,
+        frame_clock.period_ns as f64 / 1e6,
         cfg.runtime.fusion_bound_ms,
     )
     .context("cannot write latency.png")?;
@@ -300,28 +305,29 @@ fn drive(
     live: &Liveness,
     nodes_json: &Path,
     k: u32,
-    started: Instant,
+    clock: &dyn Clock,
 ) -> anyhow::Result<(String, Rss)> {
+    let started = clock.now_ns();
     // Consumers first, the world (the clock) last, so the first frames find everyone listening.
     sup.start(NodeKind::Edge)?;
     for v in 0..k {
         sup.start(NodeKind::Vehicle(v))?;
     }
-    wait_for_nodes(domain, sup, k, Duration::from_secs(20))?;
+    wait_for_nodes(domain, sup, k, Duration::from_secs(20), clock)?;
     sup.start(NodeKind::World)?;
     sup.write_nodes(nodes_json)?;
 
     let status_every = Duration::from_millis(cfg.runtime.status_interval_ms);
-    let mut last_status = Instant::now();
+    let mut last_status = clock.now_ns();
     let mut restarts_seen = 0;
-    let mut world_done_at: Option<Instant> = None;
+    let mut world_done_at: Option<u64> = None;
     let mut rss_start: Vec<(String, u64)> = Vec::new();
     let ended = loop {
         if STOP.load(Ordering::SeqCst) {
             break "interrupted".to_string();
         }
         if let Some(d) = args.duration
-            && started.elapsed() >= d
+            && clock.elapsed(started) >= d
         {
             break "duration reached".to_string();
         }
@@ -334,13 +340,13 @@ fn drive(
             break format!("node {n} died and is not restarted");
         }
         if sup.world_finished() && world_done_at.is_none() {
-            world_done_at = Some(Instant::now());
+            world_done_at = Some(clock.now_ns());
         }
         // Give the last frame time to be fused and published.
-        if world_done_at.is_some_and(|t| t.elapsed() > Duration::from_millis(300)) {
+        if world_done_at.is_some_and(|t| clock.elapsed(t) > Duration::from_millis(300)) {
             break "scenario complete".to_string();
         }
-        if rss_start.is_empty() && started.elapsed() > Duration::from_secs(3) {
+        if rss_start.is_empty() && clock.elapsed(started) > Duration::from_secs(3) {
             rss_start = sup
                 .pids()
                 .into_iter()
@@ -348,23 +354,23 @@ fn drive(
                 .collect();
         }
         if !args.quiet
-            && last_status.elapsed() >= status_every
+            && clock.elapsed(last_status) >= status_every
             && live.fl_paused.load(Ordering::Relaxed)
         {
-            last_status = Instant::now();
+            last_status = clock.now_ns();
             eprint!(
                 "\r[{:>6.1} s] world paused for federated learning: {}/{} rounds closed              ",
-                started.elapsed().as_secs_f64(),
+                clock.elapsed(started).as_secs_f64(),
                 live.fl_rounds_closed.load(Ordering::Relaxed),
                 cfg.learning.rounds
             );
             let _ = std::io::stderr().flush();
         }
-        if !args.quiet && last_status.elapsed() >= status_every {
-            last_status = Instant::now();
+        if !args.quiet && clock.elapsed(last_status) >= status_every {
+            last_status = clock.now_ns();
             eprint!(
                 "\r[{:>6.1} s] frame {:>6}  maps {:>6}  misses {:>4}  e2e {:>6.1} ms  restarts {}   ",
-                started.elapsed().as_secs_f64(),
+                clock.elapsed(started).as_secs_f64(),
                 live.last_frame.load(Ordering::Relaxed),
                 live.maps.load(Ordering::Relaxed),
                 live.misses.load(Ordering::Relaxed),
@@ -389,8 +395,9 @@ fn wait_for_nodes(
     sup: &mut Supervisor,
     k: u32,
     limit: Duration,
+    clock: &dyn Clock,
 ) -> anyhow::Result<()> {
-    let t0 = Instant::now();
+    let t0 = clock.now_ns();
     let mut want: Vec<String> = (0..k).map(|v| format!("vehicle_{v}")).collect();
     want.push("edge".into());
     loop {
@@ -412,7 +419,7 @@ fn wait_for_nodes(
         if STOP.load(Ordering::SeqCst) {
             return Ok(());
         }
-        if t0.elapsed() > limit {
+        if clock.elapsed(t0) > limit {
             anyhow::bail!(
                 "nodes not up after {:?}: missing {:?}; see the logs in the output folder",
                 limit,

@@ -172,17 +172,19 @@ pub struct StatsThread {
 
 impl StatsThread {
     /// A ring of `capacity` records and the thread that drains it. `live` (if any) receives a
-    /// snapshot of the histograms about every `live_every`, for status lines and soak windows.
+    /// snapshot of the histograms about every `live_every` of `clock`, for status lines and
+    /// soak windows.
     pub fn spawn(
         capacity: usize,
         live: Option<(Duration, crossbeam::channel::Sender<Histograms>)>,
+        clock: std::sync::Arc<dyn crate::clock::Clock>,
     ) -> (Recorder, StatsThread) {
         let (producer, mut consumer) = rtrb::RingBuffer::<Record>::new(capacity.max(16));
         let handle = std::thread::Builder::new()
             .name("invs-stats".into())
             .spawn(move || {
                 let mut h = Histograms::default();
-                let mut last_live = std::time::Instant::now();
+                let mut last_live = clock.now_ns();
                 loop {
                     let mut got = 0usize;
                     while let Ok(r) = consumer.pop() {
@@ -190,15 +192,16 @@ impl StatsThread {
                         got += 1;
                     }
                     if let Some((every, tx)) = &live
-                        && last_live.elapsed() >= *every
+                        && clock.elapsed(last_live) >= *every
                     {
-                        last_live = std::time::Instant::now();
+                        last_live = clock.now_ns();
                         let _ = tx.try_send(h.clone());
                     }
                     if got == 0 {
                         if consumer.is_abandoned() && consumer.is_empty() {
                             break;
                         }
+                        // A real pause, whatever the clock: it only yields the CPU.
                         std::thread::sleep(Duration::from_millis(2));
                     }
                 }
@@ -226,7 +229,8 @@ mod tests {
 
     #[test]
     fn records_reach_the_histograms() {
-        let (mut rec, th) = StatsThread::spawn(1024, None);
+        let clock = crate::clock::SystemClock::shared();
+        let (mut rec, th) = StatsThread::spawn(1024, None, clock);
         for i in 1..=100u64 {
             rec.record(Stage::Fusion, i, i * 50, i * 1_000);
             rec.record(Stage::EndToEnd, i, i * 50, 10_000);

@@ -3,6 +3,7 @@
 //! after a grace period). Children die with the supervisor (PR_SET_PDEATHSIG), so a killed
 //! runtime leaves no orphans behind.
 
+use crate::clock::Clock;
 use crate::monitor::{EDGE_SLOT, Liveness};
 use anyhow::Context;
 use serde::Serialize;
@@ -11,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NodeKind {
@@ -63,7 +64,8 @@ struct Slot {
     pid: u32,
     restarts: u32,
     deaths: Vec<String>,
-    restart_at: Option<Instant>,
+    /// When to restart it (ns of the supervisor's clock).
+    restart_at: Option<u64>,
     /// The node ended on its own with success (the world at the end of the scenario).
     finished: bool,
     gave_up: bool,
@@ -76,6 +78,8 @@ pub struct Supervisor {
     restart_delay: Duration,
     max_restarts: u32,
     live: Arc<Liveness>,
+    /// The clock the monitor reads: deaths are compared with the nodes' send times.
+    clock: Arc<dyn Clock>,
 }
 
 fn describe(st: &ExitStatus) -> String {
@@ -92,6 +96,7 @@ impl Supervisor {
         spec: LaunchSpec,
         rt: &invs_scenario::runtime::RuntimeConfig,
         live: Arc<Liveness>,
+        clock: Arc<dyn Clock>,
     ) -> Self {
         Self {
             spec,
@@ -100,6 +105,7 @@ impl Supervisor {
             restart_delay: Duration::from_millis(rt.restart_delay_ms),
             max_restarts: rt.max_restarts,
             live,
+            clock,
         }
     }
 
@@ -207,7 +213,7 @@ impl Supervisor {
 
     /// Reaps dead children and restarts them when due. Call every few milliseconds.
     pub fn poll(&mut self, stopping: bool) -> anyhow::Result<()> {
-        let now = Instant::now();
+        let now = self.clock.now_ns();
         for i in 0..self.slots.len() {
             let s = &mut self.slots[i];
             if let Some(child) = s.child.as_mut()
@@ -227,11 +233,12 @@ impl Supervisor {
                 tracing::warn!(node = %kind.name(), pid = s.pid, "node died ({what})");
                 s.deaths.push(what);
                 if let Some(l) = Self::liveness_slot(kind) {
-                    self.live.death_ns[l].store(crate::clock::mono_now_ns(), Ordering::Relaxed);
+                    let died = self.clock.now_ns();
+                    self.live.death_ns[l].store(died, Ordering::Relaxed);
                 }
                 let s = &mut self.slots[i];
                 if self.restart && s.restarts < self.max_restarts {
-                    s.restart_at = Some(now + self.restart_delay);
+                    s.restart_at = Some(now + self.restart_delay.as_nanos() as u64);
                 } else {
                     s.gave_up = true;
                 }
@@ -299,9 +306,10 @@ impl Supervisor {
                 unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
             }
         }
-        let until = Instant::now() + grace;
-        while Instant::now() < until && self.slots.iter().any(|s| s.child.is_some()) {
+        let t0 = self.clock.now_ns();
+        while self.clock.elapsed(t0) < grace && self.slots.iter().any(|s| s.child.is_some()) {
             let _ = self.poll(true);
+            // A real pause: the children stop in real time, whatever the clock.
             std::thread::sleep(Duration::from_millis(5));
         }
         for s in &mut self.slots {

@@ -2,19 +2,34 @@
 //! one shared QoS definition for both sides, the layout check, stale-resource reclaim and the
 //! "one runtime per prefix" rule.
 
-use iceoryx2::node::NodeView;
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::node::{NodeCreationFailure, NodeListFailure, NodeView};
+use iceoryx2::port::listener::ListenerCreateError;
+use iceoryx2::port::notifier::NotifierCreateError;
+use iceoryx2::port::publisher::PublisherCreateError;
+use iceoryx2::port::subscriber::SubscriberCreateError;
 use iceoryx2::prelude::*;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
+use iceoryx2::service::builder::event::EventOpenOrCreateError;
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use iceoryx2::service::builder::request_response::{
+    RequestResponseOpenError, RequestResponseOpenOrCreateError,
+};
+use iceoryx2::service::port_factory::client::ClientCreateError;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
-use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use iceoryx2::service::port_factory::server::ServerCreateError;
+use iceoryx2::service::service_name::ServiceNameError;
+use iceoryx2::waitset::{WaitSetAttachmentError, WaitSetCreateError, WaitSetRunError};
 use invs_msgs::{
     FlStatus, FrameHeader, FrameTick, GlobalMap, LAYOUT_ATTRIBUTE, LAYOUT_HASH, MAX_VEHICLES,
     MapHeader, ModelHeader, ObjectList, PhaseMsg, Point, TRAIN_QUEUE_FRAMES, TeacherList,
     TruthList, UploadAck, UploadHeader, layout_attribute_value, names,
+};
+
+mod ports;
+pub use ports::{
+    Accept, Inlet, Loan, Newest, Outlet, SampleError, SliceWriter, Stamped, ZeroValid,
 };
 
 pub type S = ipc::Service;
@@ -26,12 +41,72 @@ pub const MAX_SUBSCRIBERS: usize = 5;
 pub const MAX_PUBLISHERS: usize = 2;
 const MAX_NODES: usize = 24;
 
+/// A set-up failure of iceoryx2, as iceoryx2 typed it (every one is a `Copy` enum). Displays
+/// as the enum's `Debug`, e.g. `PublishSubscribeOpenError(DoesNotExist)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Iox2Error {
+    Name(SemanticStringError),
+    ServiceName(ServiceNameError),
+    Node(NodeCreationFailure),
+    List(NodeListFailure),
+    PubSub(PublishSubscribeOpenOrCreateError),
+    Event(EventOpenOrCreateError),
+    RequestResponse(RequestResponseOpenOrCreateError),
+    Publisher(PublisherCreateError),
+    Subscriber(SubscriberCreateError),
+    Notifier(NotifierCreateError),
+    Listener(ListenerCreateError),
+    Server(ServerCreateError),
+    Client(ClientCreateError),
+    WaitSetCreate(WaitSetCreateError),
+    Attach(WaitSetAttachmentError),
+    Wait(WaitSetRunError),
+}
+
+macro_rules! iox2_from {
+    ($($v:ident($t:ty)),* $(,)?) => {
+        $(impl From<$t> for Iox2Error {
+            fn from(e: $t) -> Self {
+                Iox2Error::$v(e)
+            }
+        })*
+        impl core::fmt::Display for Iox2Error {
+            fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+                match self {
+                    $(Iox2Error::$v(e) => write!(f, "{e:?}"),)*
+                }
+            }
+        }
+    };
+}
+
+iox2_from!(
+    Name(SemanticStringError),
+    ServiceName(ServiceNameError),
+    Node(NodeCreationFailure),
+    List(NodeListFailure),
+    PubSub(PublishSubscribeOpenOrCreateError),
+    Event(EventOpenOrCreateError),
+    RequestResponse(RequestResponseOpenOrCreateError),
+    Publisher(PublisherCreateError),
+    Subscriber(SubscriberCreateError),
+    Notifier(NotifierCreateError),
+    Listener(ListenerCreateError),
+    Server(ServerCreateError),
+    Client(ClientCreateError),
+    WaitSetCreate(WaitSetCreateError),
+    Attach(WaitSetAttachmentError),
+    Wait(WaitSetRunError),
+);
+
+impl std::error::Error for Iox2Error {}
+
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
     #[error("invalid iceoryx2 prefix {prefix:?}: {detail}")]
     Prefix { prefix: String, detail: String },
-    #[error("cannot create iceoryx2 node {name:?}: {detail}")]
-    Node { name: String, detail: String },
+    #[error("cannot create iceoryx2 node {name:?}: {source}")]
+    Node { name: String, source: Iox2Error },
     #[error(
         "service {service:?} was created by a peer built with a different message layout \
          (this build: invs.layout={ours}, peer: invs.layout={theirs}); rebuild every node from \
@@ -44,13 +119,13 @@ pub enum TransportError {
     },
     #[error(
         "service {service:?} exists with different payload types (a peer built from another \
-         message layout, or another program using this iceoryx2 prefix): {detail}"
+         message layout, or another program using this iceoryx2 prefix): {source}"
     )]
-    IncompatibleTypes { service: String, detail: String },
-    #[error("cannot open service {service:?}: {detail}")]
-    Service { service: String, detail: String },
-    #[error("cannot create a port on {service:?}: {detail}")]
-    Port { service: String, detail: String },
+    IncompatibleTypes { service: String, source: Iox2Error },
+    #[error("cannot open service {service:?}: {source}")]
+    Service { service: String, source: Iox2Error },
+    #[error("cannot create a port on {service:?}: {source}")]
+    Port { service: String, source: Iox2Error },
     #[error(
         "another INVS runtime is already running with iceoryx2 prefix {prefix:?} (node {node:?}, \
          pid {pid}); stop it or choose another prefix with --prefix"
@@ -61,7 +136,42 @@ pub enum TransportError {
         pid: i32,
     },
     #[error("cannot list iceoryx2 nodes: {0}")]
-    List(String),
+    List(Iox2Error),
+    /// A WaitSet could not be created, attached to or waited on; `what` says which.
+    #[error("{what}: {source}")]
+    WaitSet {
+        what: &'static str,
+        source: Iox2Error,
+    },
+    #[error(transparent)]
+    Sample(#[from] SampleError),
+}
+
+/// Names the WaitSet step that failed, keeping iceoryx2's error typed.
+pub trait WaitSetContext<T> {
+    fn or_ws(self, what: &'static str) -> Result<T, TransportError>;
+}
+
+impl<T, E: Into<Iox2Error>> WaitSetContext<T> for Result<T, E> {
+    fn or_ws(self, what: &'static str) -> Result<T, TransportError> {
+        self.map_err(|e| TransportError::WaitSet {
+            what,
+            source: e.into(),
+        })
+    }
+}
+
+/// A WaitSet of this transport; `handle_signals` as for [`Domain::node`].
+pub fn waitset(handle_signals: bool) -> Result<WaitSet<S>, TransportError> {
+    let mode = if handle_signals {
+        SignalHandlingMode::HandleTerminationRequests
+    } else {
+        SignalHandlingMode::Disabled
+    };
+    WaitSetBuilder::new()
+        .signal_handling_mode(mode)
+        .create::<S>()
+        .or_ws("cannot create a WaitSet")
 }
 
 /// One iceoryx2 domain: a config with its own `global.prefix`.
@@ -99,11 +209,11 @@ impl Domain {
     /// A node of this domain. Signals (SIGINT/SIGTERM) end the node's WaitSets unless
     /// `handle_signals` is false (the orchestrator handles them itself).
     pub fn node(&self, name: &str, handle_signals: bool) -> Result<Node<S>, TransportError> {
-        let err = |detail: String| TransportError::Node {
+        let err = |e: Iox2Error| TransportError::Node {
             name: name.to_string(),
-            detail,
+            source: e,
         };
-        let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
+        let node_name = NodeName::new(name).map_err(|e| err(e.into()))?;
         let mode = if handle_signals {
             SignalHandlingMode::HandleTerminationRequests
         } else {
@@ -114,7 +224,7 @@ impl Domain {
             .config(&self.config)
             .signal_handling_mode(mode)
             .create::<S>()
-            .map_err(|e| err(format!("{e:?}")))
+            .map_err(|e| err(e.into()))
     }
 
     /// Nodes of this domain: `(name, pid, alive)`.
@@ -131,7 +241,7 @@ impl Domain {
             }
             CallbackProgression::Continue
         })
-        .map_err(|e| TransportError::List(format!("{e:?}")))?;
+        .map_err(|e| TransportError::List(e.into()))?;
         Ok(out)
     }
 
@@ -144,7 +254,7 @@ impl Domain {
             }
             CallbackProgression::Continue
         })
-        .map_err(|e| TransportError::List(format!("{e:?}")))?;
+        .map_err(|e| TransportError::List(e.into()))?;
         let mut n = 0;
         for v in dead {
             let name = v
@@ -183,7 +293,7 @@ impl Domain {
 fn service_name(name: &str) -> Result<ServiceName, TransportError> {
     ServiceName::new(name).map_err(|e| TransportError::Service {
         service: name.to_string(),
-        detail: format!("{e:?}"),
+        source: e.into(),
     })
 }
 
@@ -197,9 +307,13 @@ fn layout_verifier(hash: u64) -> AttributeVerifier {
 }
 
 /// The `invs.layout` value the existing service was created with, for the error message.
-fn existing_layout(domain_cfg: &iceoryx2::config::Config, name: &ServiceName) -> String {
+fn existing_layout(
+    domain_cfg: &iceoryx2::config::Config,
+    name: &ServiceName,
+    pattern: MessagingPattern,
+) -> String {
     let key = AttributeKey::new(LAYOUT_ATTRIBUTE.as_bytes()).expect("static key is valid");
-    match S::details(name, domain_cfg, MessagingPattern::PublishSubscribe) {
+    match S::details(name, domain_cfg, pattern) {
         Ok(Some(d)) => d
             .static_details
             .attributes()
@@ -210,28 +324,58 @@ fn existing_layout(domain_cfg: &iceoryx2::config::Config, name: &ServiceName) ->
     }
 }
 
-fn map_open_error(
+/// How a failed open tells a layout or type mismatch (matched on iceoryx2's typed variants).
+trait OpenFailure: Into<Iox2Error> {
+    const PATTERN: MessagingPattern;
+    fn incompatible_attributes(&self) -> bool;
+    fn incompatible_types(&self) -> bool;
+}
+
+impl OpenFailure for PublishSubscribeOpenOrCreateError {
+    const PATTERN: MessagingPattern = MessagingPattern::PublishSubscribe;
+    fn incompatible_attributes(&self) -> bool {
+        *self == Self::PublishSubscribeOpenError(PublishSubscribeOpenError::IncompatibleAttributes)
+    }
+    fn incompatible_types(&self) -> bool {
+        *self == Self::PublishSubscribeOpenError(PublishSubscribeOpenError::IncompatibleTypes)
+    }
+}
+
+impl OpenFailure for RequestResponseOpenOrCreateError {
+    const PATTERN: MessagingPattern = MessagingPattern::RequestResponse;
+    fn incompatible_attributes(&self) -> bool {
+        *self == Self::RequestResponseOpenError(RequestResponseOpenError::IncompatibleAttributes)
+    }
+    fn incompatible_types(&self) -> bool {
+        *self
+            == Self::RequestResponseOpenError(
+                RequestResponseOpenError::IncompatibleRequestOrResponseType,
+            )
+    }
+}
+
+fn map_open_error<E: OpenFailure>(
     node: &Node<S>,
     name: &str,
     sn: &ServiceName,
-    e: impl core::fmt::Debug,
+    e: E,
 ) -> TransportError {
-    let detail = format!("{e:?}");
-    if detail.contains("IncompatibleAttributes") {
+    let service = name.to_string();
+    if e.incompatible_attributes() {
         TransportError::LayoutMismatch {
-            service: name.to_string(),
-            ours: layout_attribute_value(layout_override().unwrap_or(LAYOUT_HASH)),
-            theirs: existing_layout(node.config(), sn),
+            service,
+            ours: layout_attribute_value(my_layout_hash()),
+            theirs: existing_layout(node.config(), sn, E::PATTERN),
         }
-    } else if detail.contains("IncompatibleTypes") {
+    } else if e.incompatible_types() {
         TransportError::IncompatibleTypes {
-            service: name.to_string(),
-            detail,
+            service,
+            source: e.into(),
         }
     } else {
         TransportError::Service {
-            service: name.to_string(),
-            detail,
+            service,
+            source: e.into(),
         }
     }
 }
@@ -299,59 +443,14 @@ fn open_event(node: &Node<S>, name: &str) -> Result<EventFactory<S>, TransportEr
         .open_or_create()
         .map_err(|e| TransportError::Service {
             service: name.to_string(),
-            detail: format!("{e:?}"),
+            source: e.into(),
         })
 }
 
-fn port_err(name: &str, e: impl core::fmt::Debug) -> TransportError {
+fn port_err(name: &str, e: impl Into<Iox2Error>) -> TransportError {
     TransportError::Port {
         service: name.to_string(),
-        detail: format!("{e:?}"),
-    }
-}
-
-/// Sending side of a data service and its event service.
-pub struct Outlet<
-    P: ?Sized + core::fmt::Debug + IceoryxSend + 'static,
-    H: core::fmt::Debug + ZeroCopySend + 'static,
-> {
-    pub publisher: Publisher<S, P, H>,
-    pub notifier: Notifier<S>,
-    pub name: String,
-    _data: PubSubFactory<S, P, H>,
-    _event: EventFactory<S>,
-}
-
-/// Receiving side of a data service and its event service.
-pub struct Inlet<
-    P: ?Sized + core::fmt::Debug + IceoryxSend + 'static,
-    H: core::fmt::Debug + ZeroCopySend + 'static,
-> {
-    pub subscriber: Subscriber<S, P, H>,
-    pub listener: Listener<S>,
-    pub name: String,
-    _data: PubSubFactory<S, P, H>,
-    _event: EventFactory<S>,
-}
-
-impl<P: ?Sized + core::fmt::Debug + IceoryxSend, H: core::fmt::Debug + ZeroCopySend> Outlet<P, H> {
-    /// Wakes every listener; a failed notify is not fatal for the data (logged by the caller).
-    pub fn notify(&self) -> bool {
-        self.notifier.notify().is_ok()
-    }
-
-    /// Connects subscribers that joined since the last send and hands them the history (iceoryx2
-    /// does this only on send or here), so a restarted node gets the latest sample at once.
-    pub fn offer_history(&self) {
-        use iceoryx2::port::update_connections::UpdateConnections;
-        let _ = self.publisher.update_connections();
-    }
-}
-
-impl<P: ?Sized + core::fmt::Debug + IceoryxSend, H: core::fmt::Debug + ZeroCopySend> Inlet<P, H> {
-    /// Consumes pending event activations so the listener's fd goes quiet again.
-    pub fn drain_events(&self) {
-        let _ = self.listener.try_wait(|_| {});
+        source: e.into(),
     }
 }
 
@@ -784,19 +883,79 @@ mod tests {
         let node = d.node("ut_points", false).unwrap();
         let out = points_outlet(&node, 0, 1000).unwrap();
         let inp = points_inlet(&node, 0).unwrap();
-        let s = out.publisher.loan_slice_uninit(1000).unwrap();
-        let mut s = s.write_from_fn(|i| Point::new(i as f32, 0.0, 0.0, 1.0));
-        *s.user_header_mut() = FrameHeader {
-            count: 1000,
-            ..FrameHeader::new(7, 3, 11)
-        };
-        s.send().unwrap();
-        assert!(out.notify());
-        let r = inp.subscriber.receive().unwrap().expect("one sample");
-        assert_eq!(r.user_header().frame, 3);
+        for frame in [3, 4] {
+            // 600 points written in order; the rest of the 1000-point loan is zero-filled.
+            let (mut s, n) = out
+                .loan_slice_with(1000, |w| {
+                    for i in 0..2000 {
+                        if !w.push(Point::new(i as f32, 0.0, 0.0, 1.0)) || i == 599 {
+                            break;
+                        }
+                    }
+                    w.len()
+                })
+                .unwrap();
+            assert_eq!(n, 600);
+            *s.user_header_mut() = FrameHeader {
+                count: n as u32,
+                ..FrameHeader::new(7, frame, 11)
+            };
+            assert_eq!(s.send(), Ok(1));
+        }
+        let got = inp.receive_newest().unwrap();
+        assert_eq!(got.older, 1, "frame 3 was stale");
+        let r = got.sample.expect("the newest sample");
+        assert_eq!(r.user_header().frame, 4);
         assert_eq!(r.user_header().layout_hash, LAYOUT_HASH);
         assert_eq!(r.payload().len(), 1000);
-        assert_eq!(r.payload()[999].x_m, 999.0);
+        assert_eq!(r.payload()[599].x_m, 599.0);
+        assert_eq!(r.payload()[999], Point::default());
+        drop(r);
+        assert!(inp.receive_newest().unwrap().sample.is_none());
+    }
+
+    #[test]
+    fn zeroed_loans_and_the_accept_check() {
+        let d = Domain::new(&unique_prefix("acc")).unwrap();
+        let node = d.node("ut_accept", false).unwrap();
+        let out = objects_outlet(&node, 0).unwrap();
+        let inp = objects_inlet(&node, 0).unwrap();
+        for (run, layout) in [(5, LAYOUT_HASH), (6, LAYOUT_HASH), (5, LAYOUT_HASH ^ 1)] {
+            let mut s = out.loan_zeroed().unwrap();
+            assert_eq!(s.payload().count, 0);
+            assert_eq!(s.payload().objects[255].score, 0.0);
+            s.payload_mut().count = 1;
+            *s.user_header_mut() = FrameHeader {
+                layout_hash: layout,
+                ..FrameHeader::new(run, 1, 0)
+            };
+            s.send().unwrap();
+            // The 2-sample buffer keeps the newest; read after each send.
+            let mut seen = Vec::new();
+            let n = inp
+                .for_each_accepted(&Accept::run(5), |s| seen.push(s.user_header().run_id))
+                .unwrap();
+            assert_eq!(n, seen.len());
+            assert_eq!(
+                seen,
+                if run == 5 && layout == LAYOUT_HASH {
+                    vec![5]
+                } else {
+                    vec![]
+                }
+            );
+        }
+        let mut any = Accept::any_run();
+        let h = |run| FrameHeader::new(run, 0, 0);
+        assert!(any.admits(&h(9)) && any.admits(&h(10)));
+        assert!(any.admits_adopting(&h(9)), "adopts run 9");
+        assert!(!any.admits_adopting(&h(10)));
+        assert_eq!(any.run_id, 9);
+        let foreign = FrameHeader {
+            layout_hash: LAYOUT_HASH ^ 1,
+            ..h(9)
+        };
+        assert!(!any.admits(&foreign));
     }
 
     #[test]
@@ -827,21 +986,20 @@ mod tests {
         let node = d.node("ut_fl", false).unwrap();
         let out = model_outlet(&node, 4096).unwrap();
         let bytes: Vec<u8> = (0..3000u32).map(|i| (i % 251) as u8).collect();
-        let mut s = out
-            .publisher
-            .loan_slice_uninit(bytes.len())
-            .unwrap()
-            .write_from_slice(&bytes);
-        s.user_header_mut().version = 3;
-        s.send().unwrap();
+        let h = ModelHeader {
+            version: 3,
+            ..Default::default()
+        };
+        out.send_slice(&bytes, h).unwrap();
         // A subscriber that comes later (a restarted vehicle) still gets the latest g.
         let late = model_inlet(&node).unwrap();
-        assert!(late.subscriber.receive().unwrap().is_none());
+        assert!(!late.has_samples());
         out.offer_history();
+        assert!(late.has_samples());
         let r = late
-            .subscriber
-            .receive()
+            .receive_newest()
             .unwrap()
+            .sample
             .expect("history delivers g");
         assert_eq!(r.user_header().version, 3);
         assert_eq!(r.payload(), &bytes[..]);

@@ -73,11 +73,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     // One node of each name per domain; what a dead one left behind is reclaimed first.
     domain.refuse_if_running(|n| n == name)?;
     domain.reclaim_stale()?;
-    let ctx = NodeContext {
-        cfg,
-        domain,
-        run_id: args.run_id,
-    };
+    let ctx = NodeContext::new(cfg, domain, args.run_id);
     match args.role {
         Role::World { first_seq, repeat } => {
             let opts = nodes::world::WorldOptions { first_seq, repeat };

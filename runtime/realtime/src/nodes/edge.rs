@@ -6,8 +6,8 @@
 //! [`EdgeCore`] is the frame logic without iceoryx2 (unit-tested); [`run`] is the process loop.
 
 use super::{NodeContext, detection_from_msg, pose_from_msg, should_stop};
-use crate::clock::{FrameClock, mono_now_ns};
-use crate::transport::{self, TransportError, my_layout_hash};
+use crate::clock::{Clock, FrameClock, SystemClock};
+use crate::transport::{self, Accept, TransportError, WaitSetContext, my_layout_hash};
 use anyhow::Context;
 use iceoryx2::prelude::*;
 use invs_fusion::{FusedMap, Fuser, Method};
@@ -16,6 +16,7 @@ use invs_msgs::{
     FrameHeader, GLOBAL_MAP_CAPACITY, GlobalMap, MAX_VEHICLES, MapHeader, MapObject,
     OBJECT_LIST_CAPACITY, ObjectList,
 };
+use std::sync::Arc;
 
 #[derive(Debug, Clone)]
 struct Slot {
@@ -71,6 +72,8 @@ pub struct EdgeCore {
     pub run_id: u64,
     delta: EdgeCounters,
     pub total: EdgeCounters,
+    /// Times the fusion (the system clock unless [`EdgeCore::with_clock`]).
+    time: Arc<dyn Clock>,
 }
 
 impl EdgeCore {
@@ -106,7 +109,14 @@ impl EdgeCore {
             run_id,
             delta: EdgeCounters::default(),
             total: EdgeCounters::default(),
+            time: SystemClock::shared(),
         })
+    }
+
+    /// Times the fusion with `clock` (a node's clock; a manual one in tests and replay).
+    pub fn with_clock(mut self, clock: Arc<dyn Clock>) -> Self {
+        self.time = clock;
+        self
     }
 
     fn all_mask(&self) -> u32 {
@@ -144,14 +154,11 @@ impl EdgeCore {
     }
 
     fn accept_run(&mut self, h: &FrameHeader) -> bool {
-        if h.layout_hash != my_layout_hash() {
-            return false;
-        }
-        if self.run_id == 0 {
-            self.run_id = h.run_id;
-        }
         // A restarted world keeps the run id; another run on the same prefix does not.
-        h.run_id == self.run_id
+        let mut accept = Accept::run(self.run_id);
+        let ok = accept.admits_adopting(h);
+        self.run_id = accept.run_id;
+        ok
     }
 
     /// The world's tick for a frame.
@@ -211,7 +218,7 @@ impl EdgeCore {
     /// Fuses the open frame (call when [`EdgeCore::ready`]).
     pub fn fuse(&mut self, now_ns: u64) -> Option<FuseOutcome> {
         let o = self.open.take()?;
-        let t0 = mono_now_ns();
+        let t0 = self.time.now_ns();
         self.fuser.begin();
         for k in 0..self.k {
             if o.mask & (1 << k) != 0 {
@@ -220,7 +227,7 @@ impl EdgeCore {
             }
         }
         let stats = self.fuser.finish(self.method, &mut self.fused);
-        let fusion_ns = mono_now_ns() - t0;
+        let fusion_ns = self.time.now_ns().saturating_sub(t0);
         self.delta.rejected_objects += stats.rejected() as u64;
         self.total.rejected_objects += stats.rejected() as u64;
         let at_bound = o.mask != self.all_mask() && now_ns >= o.bound_ns;
@@ -293,53 +300,94 @@ impl EdgeCore {
     }
 }
 
+/// The edge's input ports.
+struct EdgeInputs {
+    tick: transport::TickInlet,
+    lists: Vec<transport::ObjectsInlet>,
+    phase: transport::PhaseInlet,
+}
+
+impl EdgeInputs {
+    /// Hands every tick and list that arrived to the core.
+    fn drain(&self, core: &mut EdgeCore, clock: &dyn Clock) {
+        let _ = self.tick.for_each(|s| core.on_tick(s.user_header()));
+        for (v, l) in self.lists.iter().enumerate() {
+            if let Err(e) =
+                l.for_each(|s| core.on_list(v, s.user_header(), s.payload(), clock.now_ns()))
+            {
+                tracing::warn!(vehicle = v, "receive failed: {e}");
+            }
+        }
+    }
+
+    /// Whether the world's newest phase of this run is the FL pause (history 1: a restarted
+    /// edge sees a pause still in progress and runs it anew). Adopts the run id of a pause.
+    fn fl_pause(&self, core: &mut EdgeCore) -> bool {
+        let mut pause = false;
+        let _ = self.phase.for_each(|s| {
+            let p = s.payload();
+            pause = Accept::run(core.run_id).admits(p) && p.phase == invs_msgs::PHASE_FL_PAUSE;
+            if pause && core.run_id == 0 {
+                core.run_id = p.run_id;
+            }
+        });
+        pause
+    }
+}
+
 /// `invs-runtime node edge`: runs until SIGINT/SIGTERM.
 pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     let cfg = &ctx.cfg;
+    let clock = &*ctx.clock;
     let k = cfg.traffic.intelligent_vehicles as usize;
-    let clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
-    let mut core = EdgeCore::new(k, clock, &cfg.fusion, ctx.run_id)?;
+    let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
+    let mut core =
+        EdgeCore::new(k, frame_clock, &cfg.fusion, ctx.run_id)?.with_clock(Arc::clone(&ctx.clock));
 
     let node = ctx.domain.node("edge", true)?;
-    let tick = transport::tick_inlet(&node)?;
-    let lists = (0..k as u32)
-        .map(|v| transport::objects_inlet(&node, v))
-        .collect::<Result<Vec<_>, TransportError>>()?;
+    let inputs = EdgeInputs {
+        tick: transport::tick_inlet(&node)?,
+        lists: (0..k as u32)
+            .map(|v| transport::objects_inlet(&node, v))
+            .collect::<Result<Vec<_>, TransportError>>()?,
+        phase: transport::phase_inlet(&node)?,
+    };
     let map = transport::map_outlet(&node)?;
     // Federated rounds run here while the world is paused (`[learning] enabled`).
     let mut fl = if cfg.learning.enabled {
-        Some(super::fl_edge::FlEdge::open(cfg, &node)?)
+        Some(super::fl_edge::FlEdge::open(
+            cfg,
+            &node,
+            Arc::clone(&ctx.clock),
+        )?)
     } else {
         None
     };
-    let phase = transport::phase_inlet(&node)?;
     let mut fl_done = false;
 
-    let ws = WaitSetBuilder::new()
-        .create::<transport::S>()
-        .map_err(|e| anyhow::anyhow!("cannot create the edge WaitSet: {e:?}"))?;
+    let ws = transport::waitset(true)?;
     let tick_guard = ws
-        .attach_notification(&tick.listener)
-        .map_err(|e| anyhow::anyhow!("cannot attach the tick listener: {e:?}"))?;
+        .attach_notification(inputs.tick.listener())
+        .or_ws("cannot attach the tick listener")?;
     let _phase_guard = ws
-        .attach_notification(&phase.listener)
-        .map_err(|e| anyhow::anyhow!("cannot attach the phase listener: {e:?}"))?;
+        .attach_notification(inputs.phase.listener())
+        .or_ws("cannot attach the phase listener")?;
     // A vehicle silent for two periods shows up as a missed deadline (logged, not fatal).
-    let silence = clock.period() * 2;
-    let guards = lists
+    let silence = frame_clock.period() * 2;
+    let guards = inputs
+        .lists
         .iter()
-        .map(|l| ws.attach_deadline(&l.listener, silence))
+        .map(|l| ws.attach_deadline(l.listener(), silence))
         .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| anyhow::anyhow!("cannot attach a list listener: {e:?}"))?;
+        .or_ws("cannot attach a list listener")?;
     tracing::info!(vehicles = k, "edge ready");
 
     let mut silent_mask = 0u32;
     let mut history_offered_ns = 0u64;
     loop {
-        let now = mono_now_ns();
         let timeout = match core.bound_ns() {
-            Some(b) => FrameClock::until(b, now),
-            None => clock.period() * 2,
+            Some(b) => FrameClock::until(b, clock.now_ns()),
+            None => frame_clock.period() * 2,
         };
         let mut newly_silent = 0u32;
         let r = ws
@@ -355,7 +403,7 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
                 },
                 timeout,
             )
-            .map_err(|e| anyhow::anyhow!("edge WaitSet failed: {e:?}"))?;
+            .or_ws("edge WaitSet failed")?;
         if should_stop(&r) {
             break;
         }
@@ -364,28 +412,12 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
         }
         silent_mask = newly_silent;
 
-        tick.drain_events();
-        while let Ok(Some(s)) = tick.subscriber.receive() {
-            core.on_tick(s.user_header());
-        }
-        for (v, l) in lists.iter().enumerate() {
-            l.drain_events();
-            loop {
-                match l.subscriber.receive() {
-                    Ok(Some(s)) => core.on_list(v, s.user_header(), s.payload(), mono_now_ns()),
-                    Ok(None) => break,
-                    Err(e) => {
-                        tracing::warn!(vehicle = v, "receive failed: {e:?}");
-                        break;
-                    }
-                }
-            }
-        }
-        let now = mono_now_ns();
+        inputs.drain(&mut core, clock);
+        let now = clock.now_ns();
         if core.ready(now)
             && let Some(out) = core.fuse(now)
         {
-            publish(&map, &mut core, &out);
+            publish(&map, &mut core, &out, clock);
         }
 
         if let Some(f) = &fl
@@ -394,27 +426,15 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
             history_offered_ns = now;
             f.offer_history();
         }
-        phase.drain_events();
-        let mut pause = false;
-        while let Ok(Some(s)) = phase.subscriber.receive() {
-            let p = s.payload();
-            let ours = p.layout_hash == my_layout_hash()
-                && (core.run_id == 0 || p.run_id == core.run_id || p.run_id == ctx.run_id);
-            // history 1: a restarted edge sees a pause still in progress and runs it anew.
-            pause = ours && p.phase == invs_msgs::PHASE_FL_PAUSE;
-            if pause && core.run_id == 0 {
-                core.run_id = p.run_id;
-            }
-        }
-        if pause
+        if inputs.fl_pause(&mut core)
             && !fl_done
             && let Some(f) = fl.as_mut()
         {
             // The world's clock is paused: the last training frame is fused and published.
             if core.ready(u64::MAX)
-                && let Some(out) = core.fuse(mono_now_ns())
+                && let Some(out) = core.fuse(clock.now_ns())
             {
-                publish(&map, &mut core, &out);
+                publish(&map, &mut core, &out, clock);
             }
             fl_done = true;
             if f.run_phase(&node, &ctx.domain, core.run_id)? == super::fl_edge::PhaseEnd::Terminated
@@ -427,29 +447,21 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     Ok(core.total)
 }
 
-fn publish(map: &transport::MapOutlet, core: &mut EdgeCore, out: &FuseOutcome) {
+fn publish(map: &transport::MapOutlet, core: &mut EdgeCore, out: &FuseOutcome, clock: &dyn Clock) {
     let mut header = core.header(out);
-    let mut s = match map.publisher.loan_uninit() {
+    let mut s = match map.loan_zeroed() {
         Ok(s) => s,
         Err(e) => {
-            tracing::warn!("cannot loan a map sample: {e:?}");
+            tracing::warn!("cannot loan a map sample: {e}");
             return;
         }
     };
-    // SAFETY: all-zero bytes are a valid `GlobalMap` (integers and floats only); the payload is
-    // zeroed in place, so no 24 KB value is built on the stack.
-    let mut s = unsafe {
-        s.payload_mut().as_mut_ptr().write_bytes(0, 1);
-        s.assume_init()
-    };
     core.write_map(s.payload_mut());
-    header.send_ns = mono_now_ns();
+    header.send_ns = clock.now_ns();
     *s.user_header_mut() = header;
     if let Err(e) = s.send() {
-        tracing::warn!("cannot send the global map: {e:?}");
-        return;
+        tracing::warn!("cannot send the global map: {e}");
     }
-    map.notify();
 }
 
 #[cfg(test)]

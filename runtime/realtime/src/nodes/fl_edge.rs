@@ -5,7 +5,7 @@
 //! answered, the live ones did, or the round timeout passed, aggregates, and publishes the
 //! round's stats. After the last round it broadcasts the final g and tells the world to resume.
 
-use crate::clock::mono_now_ns;
+use crate::clock::Clock;
 use crate::transport::{self, Domain, my_layout_hash};
 use anyhow::Context;
 use iceoryx2::prelude::*;
@@ -16,7 +16,8 @@ use invs_msgs::{
     MODEL_TRAIN_ROUND, ModelHeader, REJECT_DECLINED, REJECT_FOREIGN, REJECT_MALFORMED, UploadAck,
     UploadHeader,
 };
-use std::time::{Duration, Instant};
+use std::sync::Arc;
+use std::time::Duration;
 
 /// `reject_code` of a [`invs_learning::RejectReason`]: 1 + its kind's index.
 pub fn reject_code(kind: RejectKind) -> u32 {
@@ -46,6 +47,7 @@ pub struct FlEdge {
     _upload_svc: transport::UploadFactory,
     upload: transport::UploadServer,
     bytes: Vec<u8>,
+    clock: Arc<dyn Clock>,
 }
 
 /// How an FL phase ended.
@@ -58,7 +60,11 @@ pub enum PhaseEnd {
 
 impl FlEdge {
     /// Opens the FL services and loads the pretrained detector as g of version 0.
-    pub fn open(cfg: &invs_scenario::Config, node: &Node<transport::S>) -> anyhow::Result<Self> {
+    pub fn open(
+        cfg: &invs_scenario::Config,
+        node: &Node<transport::S>,
+        clock: Arc<dyn Clock>,
+    ) -> anyhow::Result<Self> {
         let det = invs_perception::Detector::from_weights(
             &cfg.detector.weights,
             invs_perception::DecodeParams::from_config(&cfg.detector),
@@ -81,6 +87,7 @@ impl FlEdge {
             upload,
             pretrained,
             bytes: Vec::with_capacity(max_bytes),
+            clock,
         })
     }
 
@@ -92,18 +99,10 @@ impl FlEdge {
 
     fn broadcast(&mut self, g: &GlobalModel, run_id: u64, session: u64, purpose: u32, lr: f32) {
         wire::encode_global_into(g, &mut self.bytes);
-        let s = match self.model.publisher.loan_slice_uninit(self.bytes.len()) {
-            Ok(s) => s,
-            Err(e) => {
-                tracing::error!("cannot loan a global-model sample: {e:?}");
-                return;
-            }
-        };
-        let mut s = s.write_from_slice(&self.bytes);
-        *s.user_header_mut() = ModelHeader {
+        let header = ModelHeader {
             layout_hash: my_layout_hash(),
             run_id,
-            send_ns: mono_now_ns(),
+            send_ns: self.clock.now_ns(),
             fl_session: session,
             version: g.round,
             purpose,
@@ -112,7 +111,7 @@ impl FlEdge {
             num_bytes: self.bytes.len() as u32,
             _reserved: 0,
         };
-        match s.send() {
+        match self.model.send_slice(&self.bytes, header) {
             Ok(n) => tracing::info!(
                 version = g.round,
                 purpose,
@@ -120,25 +119,22 @@ impl FlEdge {
                 bytes = self.bytes.len(),
                 "global model broadcast"
             ),
-            Err(e) => tracing::error!("cannot send the global model: {e:?}"),
+            Err(e) => tracing::error!("cannot send the global model: {e}"),
         }
-        self.model.notify();
     }
 
     fn publish(&self, st: FlStatus) {
-        let Ok(s) = self.status.publisher.loan_uninit() else {
-            tracing::warn!("cannot loan an FL status sample");
-            return;
-        };
-        let mut s = s.write_payload(FlStatus {
+        let msg = FlStatus {
             layout_hash: my_layout_hash(),
-            send_ns: mono_now_ns(),
+            send_ns: self.clock.now_ns(),
             ..st
-        });
-        *s.user_header_mut() = FrameHeader::new(st.run_id, 0, 0);
-        s.user_header_mut().layout_hash = my_layout_hash();
-        if s.send().is_ok() {
-            self.status.notify();
+        };
+        let header = FrameHeader {
+            layout_hash: my_layout_hash(),
+            ..FrameHeader::new(st.run_id, 0, 0)
+        };
+        if let Err(e) = self.status.send_value(msg, header) {
+            tracing::warn!("cannot publish the FL status: {e}");
         }
     }
 
@@ -150,8 +146,9 @@ impl FlEdge {
         domain: &Domain,
         run_id: u64,
     ) -> anyhow::Result<PhaseEnd> {
-        let session = mono_now_ns();
-        let phase_t0 = Instant::now();
+        let clock = Arc::clone(&self.clock);
+        let session = clock.now_ns();
+        let phase_t0 = clock.now_ns();
         let mut server = FlServer::new(
             self.pretrained.clone(),
             self.cfg.aggregator(),
@@ -171,7 +168,7 @@ impl FlEdge {
             "FL phase begins"
         );
         for r in 0..self.cfg.rounds {
-            let t0 = Instant::now();
+            let t0 = clock.now_ns();
             server.open_round(&ids)?;
             let g = server.global().clone();
             let lr = self.cfg.lr_for_round(r);
@@ -188,7 +185,7 @@ impl FlEdge {
             self.publish(st);
             let mut answered = 0u32;
             let mut dead = 0u32;
-            let mut last_live = Instant::now();
+            let mut last_live = clock.now_ns();
             loop {
                 while let Some(req) = self
                     .upload
@@ -255,8 +252,8 @@ impl FlEdge {
                     }
                 }
                 // A dead vehicle will not upload: do not wait for it until the timeout.
-                if last_live.elapsed() > Duration::from_millis(100) {
-                    last_live = Instant::now();
+                if clock.elapsed(last_live) > Duration::from_millis(100) {
+                    last_live = clock.now_ns();
                     self.offer_history();
                     let alive: Vec<String> = domain
                         .list_nodes()?
@@ -272,7 +269,7 @@ impl FlEdge {
                         }
                     }
                 }
-                if server.should_close(t0.elapsed()) || (answered | dead) & all == all {
+                if server.should_close(clock.elapsed(t0)) || (answered | dead) & all == all {
                     break;
                 }
                 match node.wait(Duration::from_millis(2)) {
@@ -282,7 +279,7 @@ impl FlEdge {
             }
             let stats = server.close_round()?;
             st.state = FL_ROUND_CLOSED;
-            st.round_ns = t0.elapsed().as_nanos() as u64;
+            st.round_ns = clock.elapsed(t0).as_nanos() as u64;
             st.model_version = server.global().round;
             st.aggregated = matches!(stats.status, RoundStatus::Aggregated) as u32;
             st.global_delta_norm = stats.global_delta_norm;
@@ -308,7 +305,7 @@ impl FlEdge {
                 accepted = stats.accepted.len(),
                 rejected = stats.rejected.len(),
                 missing = stats.missing.len(),
-                round_s = t0.elapsed().as_secs_f64(),
+                round_s = clock.elapsed(t0).as_secs_f64(),
                 "FL round closed"
             );
             self.publish(st);
@@ -322,12 +319,12 @@ impl FlEdge {
             rounds: self.cfg.rounds,
             model_version: g.round,
             expected_mask: all,
-            round_ns: phase_t0.elapsed().as_nanos() as u64,
+            round_ns: clock.elapsed(phase_t0).as_nanos() as u64,
             ..Default::default()
         });
         tracing::info!(
             version = g.round,
-            phase_s = phase_t0.elapsed().as_secs_f64(),
+            phase_s = clock.elapsed(phase_t0).as_secs_f64(),
             "FL phase done"
         );
         Ok(PhaseEnd::Done)

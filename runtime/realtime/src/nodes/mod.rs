@@ -9,8 +9,10 @@ pub mod vehicle;
 pub mod vehicle_fl;
 pub mod world;
 
+use crate::clock::{Clock, SystemClock};
 use invs_geometry::{Detection, Pose};
 use invs_msgs::{MapObject, ObjectMsg, PoseMsg, TruthObject};
+use std::sync::Arc;
 
 /// What every node needs to join a run.
 #[derive(Debug, Clone)]
@@ -19,6 +21,20 @@ pub struct NodeContext {
     pub domain: crate::transport::Domain,
     /// 0 = adopt the run id of the world's samples (nodes started by hand).
     pub run_id: u64,
+    /// Every timestamp and time decision of the node (a manual clock in tests and replay).
+    pub clock: Arc<dyn Clock>,
+}
+
+impl NodeContext {
+    /// A node of a real run: the system clock.
+    pub fn new(cfg: invs_scenario::Config, domain: crate::transport::Domain, run_id: u64) -> Self {
+        Self {
+            cfg,
+            domain,
+            run_id,
+            clock: SystemClock::shared(),
+        }
+    }
 }
 
 pub fn pose_to_msg(p: &Pose) -> PoseMsg {

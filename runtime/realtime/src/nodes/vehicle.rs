@@ -4,8 +4,8 @@
 
 use super::vehicle_fl::VehicleFl;
 use super::{NodeContext, detection_to_msg, should_stop};
-use crate::clock::{FrameClock, mono_now_ns};
-use crate::transport::{self, my_layout_hash};
+use crate::clock::{Clock, FrameClock};
+use crate::transport::{self, Accept, Newest, WaitSetContext, my_layout_hash};
 use iceoryx2::prelude::*;
 use invs_geometry::Detection;
 use invs_msgs::{FrameHeader, OBJECT_LIST_CAPACITY, ObjectMsg, Point};
@@ -97,9 +97,85 @@ pub struct Faults {
 /// The extra time a `slow_detector` fault spends per cloud.
 pub const SLOW_DETECTOR: std::time::Duration = std::time::Duration::from_millis(150);
 
+/// What the vehicle does with the newest cloud of a drain.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CloudVerdict {
+    Detect,
+    /// Another message layout.
+    Foreign,
+    /// Not newer than the last cloud detected (a repeat, or a frame out of order).
+    Old,
+}
+
+/// The vehicle's frame logic without iceoryx2: the newest cloud wins, the older ones queued
+/// with it are stale (counted into the next list's `skipped_stale`), foreign and old frames
+/// are ignored.
+#[derive(Debug, Clone)]
+pub struct VehicleCore {
+    k: u32,
+    accept: Accept,
+    last_frame: Option<u64>,
+    skipped: u32,
+}
+
+impl VehicleCore {
+    pub fn new(k: u32) -> Self {
+        Self {
+            k,
+            // A vehicle serves whichever run its world is in.
+            accept: Accept::any_run(),
+            last_frame: None,
+            skipped: 0,
+        }
+    }
+
+    /// A drain of the cloud queue ended with `newest`; `older` clouds came before it.
+    pub fn on_cloud(&mut self, older: u32, newest: &FrameHeader) -> CloudVerdict {
+        self.skipped = self.skipped.saturating_add(older);
+        if !self.accept.admits(newest) {
+            return CloudVerdict::Foreign;
+        }
+        if self.last_frame.is_some_and(|f| newest.frame <= f) {
+            return CloudVerdict::Old;
+        }
+        self.last_frame = Some(newest.frame);
+        CloudVerdict::Detect
+    }
+
+    /// The header of the object list made from `cloud` (received at `recv_ns`, detected in
+    /// `detect_ns`, sent at `send_ns`); hands over the stale count.
+    pub fn list_header(
+        &mut self,
+        cloud: &FrameHeader,
+        recv_ns: u64,
+        detect_ns: u64,
+        send_ns: u64,
+        count: u32,
+        model_version: u32,
+    ) -> FrameHeader {
+        FrameHeader {
+            layout_hash: my_layout_hash(),
+            run_id: cloud.run_id,
+            frame: cloud.frame,
+            capture_ns: cloud.capture_ns,
+            send_ns,
+            proc_ns: detect_ns,
+            upstream_transit_ns: recv_ns.saturating_sub(cloud.send_ns),
+            world_from_vehicle: cloud.world_from_vehicle,
+            vehicle_id: self.k,
+            scenario_frame: cloud.scenario_frame,
+            count,
+            skipped_stale: std::mem::take(&mut self.skipped),
+            model_version,
+            _reserved: 0,
+        }
+    }
+}
+
 /// `invs-runtime node vehicle --id K`: runs until SIGINT/SIGTERM.
 pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
     let cfg = &ctx.cfg;
+    let clock = &*ctx.clock;
     anyhow::ensure!(
         k < cfg.traffic.intelligent_vehicles,
         "vehicle id {k} is out of range: the scenario has {} intelligent vehicles (0..{})",
@@ -107,7 +183,7 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
         cfg.traffic.intelligent_vehicles
     );
     let mut detector = make_detector(cfg)?;
-    let clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
+    let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
 
     let node = ctx.domain.node(&format!("vehicle_{k}"), true)?;
     let cloud = transport::points_inlet(&node, k)?;
@@ -118,18 +194,16 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
     } else {
         (None, None)
     };
-    let ws = WaitSetBuilder::new()
-        .create::<transport::S>()
-        .map_err(|e| anyhow::anyhow!("cannot create the vehicle WaitSet: {e:?}"))?;
+    let ws = transport::waitset(true)?;
     let _guard = ws
-        .attach_deadline(&cloud.listener, clock.period() * 4)
-        .map_err(|e| anyhow::anyhow!("cannot attach the cloud listener: {e:?}"))?;
+        .attach_deadline(cloud.listener(), frame_clock.period() * 4)
+        .or_ws("cannot attach the cloud listener")?;
     let mut fl_guards = Vec::new();
     if let Some(p) = &fl_ports {
         for l in p.listeners() {
             fl_guards.push(
                 ws.attach_notification(l)
-                    .map_err(|e| anyhow::anyhow!("cannot attach a learning listener: {e:?}"))?,
+                    .or_ws("cannot attach a learning listener")?,
             );
         }
     }
@@ -137,27 +211,26 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
     if let (Some(f), Some(p)) = (fl.as_mut(), &fl_ports) {
         // The edge hands history to new subscribers every 100 ms; a fresh run has none yet
         // and only loses this wait at start-up (the world starts after every vehicle is up).
-        let t0 = std::time::Instant::now();
-        while !p.has_model() && t0.elapsed() < std::time::Duration::from_millis(250) {
-            std::thread::sleep(std::time::Duration::from_millis(5));
+        let t0 = clock.now_ns();
+        while !p.has_model() && clock.elapsed(t0) < std::time::Duration::from_millis(250) {
+            clock.sleep(std::time::Duration::from_millis(5));
         }
         f.poll(p, detector.as_mut());
     }
     tracing::info!(vehicle = k, detector = detector.name(), "vehicle ready");
 
+    let mut core = VehicleCore::new(k);
     let mut dets: Vec<Detection> = Vec::with_capacity(OBJECT_LIST_CAPACITY * 2);
-    let mut last_frame: Option<u64> = None;
-    let mut skipped: u32 = 0;
     loop {
         // While training or awaiting an ack, wake often enough to hand the upload over.
         let timeout = if fl.as_ref().is_some_and(|f| f.busy()) {
             std::time::Duration::from_millis(10)
         } else {
-            clock.period() * 4
+            frame_clock.period() * 4
         };
         let r = ws
             .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
-            .map_err(|e| anyhow::anyhow!("vehicle WaitSet failed: {e:?}"))?;
+            .or_ws("vehicle WaitSet failed")?;
         if should_stop(&r) {
             break;
         }
@@ -167,34 +240,32 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
         if let (Some(f), Some(p)) = (fl.as_mut(), &fl_ports) {
             f.poll(p, detector.as_mut());
         }
-        cloud.drain_events();
-        // Newest cloud wins; older ones still queued are stale.
-        let mut newest = None;
-        while let Ok(Some(s)) = cloud.subscriber.receive() {
-            if newest.replace(s).is_some() {
-                skipped += 1;
-            }
-        }
-        let Some(sample) = newest else { continue };
-        let recv_ns = mono_now_ns();
+        let Ok(Newest {
+            sample: Some(sample),
+            older,
+        }) = cloud.receive_newest()
+        else {
+            continue;
+        };
+        let recv_ns = clock.now_ns();
         let h = *sample.user_header();
-        if h.layout_hash != my_layout_hash() {
-            tracing::warn!(vehicle = k, "cloud with a foreign message layout ignored");
-            continue;
+        match core.on_cloud(older, &h) {
+            CloudVerdict::Detect => {}
+            CloudVerdict::Foreign => {
+                tracing::warn!(vehicle = k, "cloud with a foreign message layout ignored");
+                continue;
+            }
+            CloudVerdict::Old => continue,
         }
-        if last_frame.is_some_and(|f| h.frame <= f) {
-            continue;
-        }
-        last_frame = Some(h.frame);
         let payload = sample.payload();
         let n = (h.count as usize).min(payload.len());
-        let t0 = mono_now_ns();
+        let t0 = clock.now_ns();
         dets.clear();
         detector.detect(Point::as_arrays(&payload[..n]), &mut dets);
         if faults.slow_detector {
-            std::thread::sleep(SLOW_DETECTOR);
+            clock.sleep(SLOW_DETECTOR);
         }
-        let detect_ns = mono_now_ns() - t0;
+        let detect_ns = clock.now_ns().saturating_sub(t0);
         drop(sample);
         let model_version = match fl.as_mut() {
             Some(f) => {
@@ -203,57 +274,66 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
             }
             None => 0,
         };
-
-        let mut out = match objects.publisher.loan_uninit() {
-            Ok(s) => s,
-            Err(e) => {
-                tracing::warn!("cannot loan an object list: {e:?}");
-                continue;
-            }
-        };
-        // SAFETY: all-zero bytes are a valid `ObjectList`; zeroing in place avoids a 10 KB copy.
-        let mut out = unsafe {
-            out.payload_mut().as_mut_ptr().write_bytes(0, 1);
-            out.assume_init()
-        };
-        let list = out.payload_mut();
-        let mut count = dets.len().min(OBJECT_LIST_CAPACITY);
-        for (i, d) in dets[..count].iter().enumerate() {
-            list.objects[i] = detection_to_msg(d, i as u32);
-        }
-        let mut claimed = count;
-        if faults.malformed {
-            count = inject_malformed(&mut list.objects, count);
-            claimed = if h.frame % 4 == 0 {
-                OBJECT_LIST_CAPACITY + 1
-            } else {
-                count
-            };
-        }
-        list.count = claimed as u32;
-        *out.user_header_mut() = FrameHeader {
-            layout_hash: my_layout_hash(),
-            run_id: h.run_id,
-            frame: h.frame,
-            capture_ns: h.capture_ns,
-            send_ns: mono_now_ns(),
-            proc_ns: detect_ns,
-            upstream_transit_ns: recv_ns.saturating_sub(h.send_ns),
-            world_from_vehicle: h.world_from_vehicle,
-            vehicle_id: k,
-            scenario_frame: h.scenario_frame,
-            count: claimed as u32,
-            skipped_stale: std::mem::take(&mut skipped),
+        let list = ListOut {
+            cloud: h,
+            recv_ns,
+            detect_ns,
             model_version,
-            _reserved: 0,
         };
-        if let Err(e) = out.send() {
-            tracing::warn!("cannot send the object list: {e:?}");
-            continue;
-        }
-        objects.notify();
+        publish_list(&objects, &mut core, clock, &dets, &list, faults.malformed);
     }
     Ok(())
+}
+
+/// What the object list of one cloud is made of, besides the detections.
+struct ListOut {
+    cloud: FrameHeader,
+    recv_ns: u64,
+    detect_ns: u64,
+    model_version: u32,
+}
+
+fn publish_list(
+    objects: &transport::ObjectsOutlet,
+    core: &mut VehicleCore,
+    clock: &dyn Clock,
+    dets: &[Detection],
+    l: &ListOut,
+    malformed: bool,
+) {
+    let mut out = match objects.loan_zeroed() {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::warn!("cannot loan an object list: {e}");
+            return;
+        }
+    };
+    let list = out.payload_mut();
+    let mut count = dets.len().min(OBJECT_LIST_CAPACITY);
+    for (i, d) in dets[..count].iter().enumerate() {
+        list.objects[i] = detection_to_msg(d, i as u32);
+    }
+    let mut claimed = count;
+    if malformed {
+        count = inject_malformed(&mut list.objects, count);
+        claimed = if l.cloud.frame % 4 == 0 {
+            OBJECT_LIST_CAPACITY + 1
+        } else {
+            count
+        };
+    }
+    list.count = claimed as u32;
+    *out.user_header_mut() = core.list_header(
+        &l.cloud,
+        l.recv_ns,
+        l.detect_ns,
+        clock.now_ns(),
+        claimed as u32,
+        l.model_version,
+    );
+    if let Err(e) = out.send() {
+        tracing::warn!("cannot send the object list: {e}");
+    }
 }
 
 /// Appends a NaN box, an impossible size and a zero score after the first `count` objects.
@@ -286,4 +366,71 @@ fn inject_malformed(objects: &mut [ObjectMsg; OBJECT_LIST_CAPACITY], count: usiz
         }
     }
     n
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::ManualClock;
+    use invs_msgs::LAYOUT_HASH;
+
+    fn cloud(frame: u64, send_ns: u64) -> FrameHeader {
+        FrameHeader {
+            send_ns,
+            scenario_frame: frame as u32,
+            count: 100,
+            ..FrameHeader::new(42, frame, send_ns.saturating_sub(1_000))
+        }
+    }
+
+    #[test]
+    fn the_newest_cloud_wins_and_the_stale_ones_are_counted() {
+        let clock = ManualClock::new(5_000_000);
+        let mut c = VehicleCore::new(3);
+        // One cloud per drain: nothing skipped.
+        assert_eq!(
+            c.on_cloud(0, &cloud(1, clock.now_ns())),
+            CloudVerdict::Detect
+        );
+        let h = c.list_header(&cloud(1, 4_000_000), clock.now_ns(), 7, 6_000_000, 2, 1);
+        assert_eq!(h.skipped_stale, 0);
+        assert_eq!(h.upstream_transit_ns, 1_000_000);
+        assert_eq!((h.vehicle_id, h.frame, h.run_id, h.count), (3, 1, 42, 2));
+        assert_eq!((h.proc_ns, h.send_ns, h.model_version), (7, 6_000_000, 1));
+        assert_eq!(h.capture_ns, 3_999_000);
+        // A slow detector: frames 2..4 queued, 4 wins, 2 and 3 are stale.
+        clock.advance(std::time::Duration::from_millis(150));
+        assert_eq!(
+            c.on_cloud(2, &cloud(4, clock.now_ns())),
+            CloudVerdict::Detect
+        );
+        let h = c.list_header(&cloud(4, 0), 0, 0, 0, 0, 0);
+        assert_eq!(h.skipped_stale, 2);
+        assert_eq!(
+            h.upstream_transit_ns, 0,
+            "a clock behind the sender saturates"
+        );
+        assert_eq!(c.list_header(&cloud(4, 0), 0, 0, 0, 0, 0).skipped_stale, 0);
+    }
+
+    #[test]
+    fn old_and_foreign_clouds_are_ignored_and_their_skips_carry_over() {
+        let mut c = VehicleCore::new(0);
+        assert_eq!(c.on_cloud(0, &cloud(10, 1)), CloudVerdict::Detect);
+        // A repeat of frame 10, then an older frame (out of order): neither is detected.
+        assert_eq!(c.on_cloud(0, &cloud(10, 1)), CloudVerdict::Old);
+        assert_eq!(c.on_cloud(1, &cloud(9, 1)), CloudVerdict::Old);
+        let foreign = FrameHeader {
+            layout_hash: LAYOUT_HASH ^ 1,
+            ..cloud(11, 1)
+        };
+        assert_eq!(c.on_cloud(1, &foreign), CloudVerdict::Foreign);
+        // Any run is served (the world decides the run), and the count reaches the next list.
+        let other_run = FrameHeader {
+            run_id: 7,
+            ..cloud(12, 1)
+        };
+        assert_eq!(c.on_cloud(0, &other_run), CloudVerdict::Detect);
+        assert_eq!(c.list_header(&other_run, 0, 0, 0, 0, 0).skipped_stale, 2);
+    }
 }

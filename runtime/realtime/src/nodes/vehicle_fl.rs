@@ -8,8 +8,8 @@
 use super::NodeContext;
 use super::learner::{Learner, TrainJob, TrainOutcome, TrainWorker, WorkerSetup};
 use super::vehicle::LocalDetector;
-use crate::clock::mono_now_ns;
-use crate::transport::{self, my_layout_hash};
+use crate::clock::Clock;
+use crate::transport::{self, Accept, my_layout_hash};
 use anyhow::Context;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
@@ -32,19 +32,19 @@ pub struct FlPorts {
 impl FlPorts {
     /// Listeners to wake the vehicle's WaitSet on.
     pub fn listeners(&self) -> Vec<&Listener<transport::S>> {
-        let mut v = vec![&self.train.listener, &self.model.listener];
+        let mut v = vec![self.train.listener(), self.model.listener()];
         if let Some(m) = &self.map {
-            v.push(&m.listener);
+            v.push(m.listener());
         }
         if let Some(t) = &self.teacher {
-            v.push(&t.listener);
+            v.push(t.listener());
         }
         v
     }
 
     /// A global model is waiting (history of a run in progress).
     pub fn has_model(&self) -> bool {
-        self.model.subscriber.has_samples().unwrap_or(false)
+        self.model.has_samples()
     }
 }
 
@@ -62,6 +62,7 @@ pub struct VehicleFl {
     pub model_version: u32,
     /// (FL session, round) of the last round this vehicle took part in.
     last_round: Option<(u64, u32)>,
+    clock: Arc<dyn Clock>,
 }
 
 impl VehicleFl {
@@ -125,6 +126,7 @@ impl VehicleFl {
                 manifest,
                 model_version: 0,
                 last_round: None,
+                clock: Arc::clone(&ctx.clock),
             },
         ))
     }
@@ -141,34 +143,21 @@ impl VehicleFl {
         // The newest g is taken first and handled last: every training cloud, teacher list and
         // map was sent before the broadcast that ends the capture, so draining them after
         // taking g leaves none behind when the training set is handed over.
-        ports.model.drain_events();
-        let mut newest = None;
-        while let Ok(Some(s)) = ports.model.subscriber.receive() {
-            newest = Some(s);
-        }
-        ports.train.drain_events();
-        while let Ok(Some(s)) = ports.train.subscriber.receive() {
+        let newest = ports.model.receive_newest().ok().and_then(|n| n.sample);
+        let any = Accept::any_run();
+        let _ = ports.train.for_each_accepted(&any, |s| {
             let h = s.user_header();
-            if h.layout_hash == my_layout_hash() {
-                let n = (h.count as usize).min(s.payload().len());
-                self.learner.keep(h, Point::as_arrays(&s.payload()[..n]));
-            }
-        }
+            let n = (h.count as usize).min(s.payload().len());
+            self.learner.keep(h, Point::as_arrays(&s.payload()[..n]));
+        });
         if let Some(t) = &ports.teacher {
-            t.drain_events();
-            while let Ok(Some(s)) = t.subscriber.receive() {
-                if s.user_header().layout_hash == my_layout_hash() {
-                    self.learner.on_teacher(s.user_header(), s.payload());
-                }
-            }
+            let _ = t.for_each_accepted(&any, |s| {
+                self.learner.on_teacher(s.user_header(), s.payload())
+            });
         }
         if let Some(m) = &ports.map {
-            m.drain_events();
-            while let Ok(Some(s)) = m.subscriber.receive() {
-                if s.user_header().layout_hash == my_layout_hash() {
-                    self.learner.on_map(s.user_header(), s.payload());
-                }
-            }
+            let _ =
+                m.for_each_accepted(&any, |s| self.learner.on_map(s.user_header(), s.payload()));
         }
         if let Some(s) = newest {
             let h = *s.user_header();
@@ -355,7 +344,7 @@ impl VehicleFl {
             layout_hash: my_layout_hash(),
             run_id: self.run_id,
             fl_session: session,
-            send_ns: mono_now_ns(),
+            send_ns: self.clock.now_ns(),
             vehicle_id: self.k,
             round,
             num_samples: samples,

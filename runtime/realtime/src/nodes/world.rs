@@ -12,15 +12,15 @@
 //! the test frames. Frames keep their sequence numbers; only the capture times jump.
 
 use super::{NodeContext, pose_to_msg, should_stop};
-use crate::clock::{FrameClock, mono_now_ns};
-use crate::transport::{self, TransportError, my_layout_hash};
+use crate::clock::{Clock, FrameClock};
+use crate::transport::{self, Accept, TransportError, WaitSetContext, my_layout_hash};
 use iceoryx2::prelude::*;
 use invs_geometry::Pose;
+use invs_learning::LearningConfig;
 use invs_msgs::{
     FL_DONE, FrameHeader, FrameTick, MAX_VEHICLES, PHASE_FL_PAUSE, PHASE_TEST, PHASE_TRAIN,
     PhaseMsg, Point, TeacherList, TruthList, TruthObject,
 };
-use std::mem::MaybeUninit;
 
 /// What the world node needs from a simulator.
 pub trait WorldSource {
@@ -53,6 +53,224 @@ pub struct WorldOptions {
     pub repeat: bool,
 }
 
+/// Why the frame clock resumed after the FL pause.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ResumeReason {
+    /// The edge reported the FL rounds done.
+    FlDone,
+    /// The pause limit passed first.
+    PauseLimit,
+}
+
+/// The FL pause that just ended: publish `PHASE_TEST` before the frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Resumed {
+    pub reason: ResumeReason,
+    pub paused_ns: u64,
+    pub last_frame: u64,
+    pub next_scenario_frame: u32,
+}
+
+/// How the source moves before a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Advance {
+    /// The first frame: the source as built.
+    Stay,
+    Step,
+    /// The scenario ended and repeats: a fresh source.
+    Restart,
+}
+
+/// What the world does on a wake-up of its frame interval.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WorldAction {
+    /// Publish `PHASE_FL_PAUSE`; no frames until the pause ends.
+    Pause {
+        last_frame: u64,
+        next_scenario_frame: u32,
+    },
+    /// Paused: nothing to send.
+    Wait,
+    /// Move the source, then publish frame `seq`.
+    Frame {
+        seq: u64,
+        advance: Advance,
+        resumed: Option<Resumed>,
+    },
+    /// The scenario is over (no repeat).
+    End,
+}
+
+/// The world's frame logic without iceoryx2: frame numbers, scenario end and repeat, and the
+/// FL pause (before `train_frames_end`, until FL_DONE or the pause limit).
+#[derive(Debug, Clone)]
+pub struct WorldCore {
+    frames: u32,
+    repeat: bool,
+    /// `train_frames_end` when the run has learning phases.
+    pause_before: Option<u32>,
+    pause_limit_ns: u64,
+    seq: u64,
+    first: bool,
+    paused_once: bool,
+    paused_since_ns: Option<u64>,
+}
+
+impl WorldCore {
+    /// `learning`: the `[learning]` section when it is enabled.
+    pub fn new(frames: u32, opts: WorldOptions, learning: Option<&LearningConfig>) -> Self {
+        let learning = learning.filter(|l| l.enabled && l.train_frames_end < frames);
+        let limit_s = learning.map_or(0.0, |l| l.rounds as f64 * l.round_timeout_s + 120.0);
+        Self {
+            frames,
+            repeat: opts.repeat,
+            pause_before: learning.map(|l| l.train_frames_end),
+            pause_limit_ns: (limit_s * 1e9) as u64,
+            seq: opts.first_seq,
+            first: true,
+            paused_once: false,
+            paused_since_ns: None,
+        }
+    }
+
+    /// The run has learning phases (pause, phase messages).
+    pub fn learning(&self) -> bool {
+        self.pause_before.is_some()
+    }
+
+    pub fn is_paused(&self) -> bool {
+        self.paused_since_ns.is_some()
+    }
+
+    /// Sequence number of the next frame.
+    pub fn next_seq(&self) -> u64 {
+        self.seq
+    }
+
+    pub fn pause_limit(&self) -> std::time::Duration {
+        std::time::Duration::from_nanos(self.pause_limit_ns)
+    }
+
+    /// The interval fired at `now_ns`; `frame` is the source's scenario frame, `fl_done` says
+    /// an FL_DONE of this run arrived since the previous wake-up.
+    pub fn on_wake(&mut self, now_ns: u64, frame: u32, fl_done: bool) -> WorldAction {
+        if let Some(since) = self.paused_since_ns {
+            let reason = if fl_done {
+                ResumeReason::FlDone
+            } else if now_ns.saturating_sub(since) > self.pause_limit_ns {
+                ResumeReason::PauseLimit
+            } else {
+                return WorldAction::Wait;
+            };
+            self.paused_since_ns = None;
+            let resumed = Resumed {
+                reason,
+                paused_ns: now_ns.saturating_sub(since),
+                last_frame: self.seq.saturating_sub(1),
+                next_scenario_frame: self.pause_before.unwrap_or(0),
+            };
+            return self.frame(frame, Some(resumed));
+        }
+        if let Some(end) = self.pause_before
+            && !self.paused_once
+            && !self.first
+            && frame + 1 == end
+        {
+            self.paused_once = true;
+            self.paused_since_ns = Some(now_ns);
+            return WorldAction::Pause {
+                last_frame: self.seq.saturating_sub(1),
+                next_scenario_frame: end,
+            };
+        }
+        self.frame(frame, None)
+    }
+
+    fn frame(&mut self, frame: u32, resumed: Option<Resumed>) -> WorldAction {
+        let advance = if self.first {
+            Advance::Stay
+        } else if frame + 1 >= self.frames {
+            if !self.repeat {
+                return WorldAction::End;
+            }
+            Advance::Restart
+        } else {
+            Advance::Step
+        };
+        self.first = false;
+        self.seq += 1;
+        WorldAction::Frame {
+            seq: self.seq - 1,
+            advance,
+            resumed,
+        }
+    }
+}
+
+/// The world's ports; the learning ones are open only when the run has learning phases.
+struct WorldPorts {
+    tick: transport::TickOutlet,
+    clouds: Vec<transport::PointsOutlet>,
+    truth: transport::TruthOutlet,
+    teachers: Vec<transport::TeacherOutlet>,
+    train_clouds: Vec<transport::PointsOutlet>,
+    phase: Option<transport::PhaseOutlet>,
+    fl_status: Option<transport::FlStatusInlet>,
+}
+
+impl WorldPorts {
+    fn open(
+        node: &Node<transport::S>,
+        k: u32,
+        max_points: usize,
+        learning: bool,
+        perfect: bool,
+    ) -> Result<Self, TransportError> {
+        fn each<T>(
+            n: u32,
+            f: impl Fn(u32) -> Result<T, TransportError>,
+        ) -> Result<Vec<T>, TransportError> {
+            (0..n).map(f).collect()
+        }
+        let n = |on: bool| if on { k } else { 0 };
+        Ok(Self {
+            tick: transport::tick_outlet(node)?,
+            clouds: each(k, |v| transport::points_outlet(node, v, max_points))?,
+            truth: transport::truth_outlet(node)?,
+            teachers: each(n(perfect), |v| transport::teacher_outlet(node, v))?,
+            // Training clouds travel on their own deep queue (a copy of the cloud), so their
+            // capture does not depend on the vehicle's detector keeping up with its 2-deep
+            // cloud queue.
+            train_clouds: each(n(learning), |v| {
+                transport::train_points_outlet(node, v, max_points)
+            })?,
+            phase: learning
+                .then(|| transport::phase_outlet(node))
+                .transpose()?,
+            fl_status: learning
+                .then(|| transport::fl_status_inlet(node))
+                .transpose()?,
+        })
+    }
+
+    /// While paused: hands the phase history to a restarted edge and looks for FL_DONE of
+    /// this run; the model version it reports.
+    fn fl_done(&self, run_id: u64) -> Option<u32> {
+        if let Some(p) = &self.phase {
+            p.offer_history();
+        }
+        let mut done = None;
+        if let Some(st) = &self.fl_status {
+            let _ = st.for_each_accepted(&Accept::run(run_id), |s| {
+                if s.payload().state == FL_DONE && done.is_none() {
+                    done = Some(s.payload().model_version);
+                }
+            });
+        }
+        done
+    }
+}
+
 /// `invs-runtime node world`: runs the scenario (or repeats it) until it ends or a signal.
 pub fn run<W: WorldSource>(
     ctx: &NodeContext,
@@ -60,7 +278,8 @@ pub fn run<W: WorldSource>(
     mut make: impl FnMut() -> anyhow::Result<W>,
 ) -> anyhow::Result<u64> {
     let cfg = &ctx.cfg;
-    let clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
+    let clock = &*ctx.clock;
+    let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
     let frames = cfg.scenario.frames;
     let mut world = make()?;
     let k = world.num_intelligent();
@@ -71,313 +290,245 @@ pub fn run<W: WorldSource>(
     let max_points = world.max_points_per_scan().max(1);
     let run_id = if ctx.run_id == 0 {
         // Started by hand: a run id of its own so peers can tell runs apart.
-        mono_now_ns() ^ ((std::process::id() as u64) << 32)
+        clock.now_ns() ^ ((std::process::id() as u64) << 32)
     } else {
         ctx.run_id
     };
+    let lcfg = &cfg.learning;
+    let mut core = WorldCore::new(frames, opts, Some(lcfg));
+    let perfect = core.learning() && lcfg.kd_mode == invs_learning::KdMode::Perfect;
 
     let node = ctx.domain.node("world", true)?;
-    let tick = transport::tick_outlet(&node)?;
-    let clouds = (0..k as u32)
-        .map(|v| transport::points_outlet(&node, v, max_points))
-        .collect::<Result<Vec<_>, TransportError>>()?;
-    let truth = transport::truth_outlet(&node)?;
-    let lcfg = &cfg.learning;
-    let learning = lcfg.enabled && lcfg.train_frames_end < frames;
-    let perfect = learning && lcfg.kd_mode == invs_learning::KdMode::Perfect;
-    let teachers = if perfect {
-        (0..k as u32)
-            .map(|v| transport::teacher_outlet(&node, v))
-            .collect::<Result<Vec<_>, TransportError>>()?
-    } else {
-        Vec::new()
-    };
-    // Training clouds travel on their own deep queue (a copy of the cloud), so their capture
-    // does not depend on the vehicle's detector keeping up with its 2-deep cloud queue.
-    let train_clouds = if learning {
-        (0..k as u32)
-            .map(|v| transport::train_points_outlet(&node, v, max_points))
-            .collect::<Result<Vec<_>, TransportError>>()?
-    } else {
-        Vec::new()
-    };
-    let (phase, fl_status) = if learning {
-        (
-            Some(transport::phase_outlet(&node)?),
-            Some(transport::fl_status_inlet(&node)?),
-        )
-    } else {
-        (None, None)
-    };
-    let mut paused = false;
-    let ws = WaitSetBuilder::new()
-        .create::<transport::S>()
-        .map_err(|e| anyhow::anyhow!("cannot create the world WaitSet: {e:?}"))?;
+    let ports = WorldPorts::open(&node, k as u32, max_points, core.learning(), perfect)?;
+    let ws = transport::waitset(true)?;
     let _interval = ws
-        .attach_interval(clock.period())
-        .map_err(|e| anyhow::anyhow!("cannot attach the frame interval: {e:?}"))?;
+        .attach_interval(frame_clock.period())
+        .or_ws("cannot attach the frame interval")?;
     tracing::info!(vehicles = k, max_points, frames, "world ready");
 
-    let mut seq = opts.first_seq;
-    let mut first = true;
-    if let Some(p) = &phase {
-        publish_phase(p, run_id, seq, PHASE_TRAIN, 0);
-    }
+    let sender = Sender {
+        clock,
+        ports: &ports,
+        run_id,
+        max_points,
+        period_ns: frame_clock.period_ns,
+    };
+    sender.phase(PHASE_TRAIN, core.next_seq(), 0);
     loop {
         let r = ws
             .wait_and_process_once(|_| CallbackProgression::Continue)
-            .map_err(|e| anyhow::anyhow!("world WaitSet failed: {e:?}"))?;
+            .or_ws("world WaitSet failed")?;
         if should_stop(&r) {
             break;
         }
-        if let (Some(p), Some(st)) = (&phase, &fl_status)
-            && !paused
-            && !first
-            && world.frame() + 1 == lcfg.train_frames_end
-        {
-            paused = true;
-            let next = lcfg.train_frames_end;
-            publish_phase(p, run_id, seq.saturating_sub(1), PHASE_FL_PAUSE, next);
-            tracing::info!(next_frame = next, "frame clock paused for the FL rounds");
-            let limit = std::time::Duration::from_secs_f64(
-                lcfg.rounds as f64 * lcfg.round_timeout_s + 120.0,
-            );
-            let t0 = std::time::Instant::now();
-            let mut stop = false;
-            'pause: loop {
-                let r = ws
-                    .wait_and_process_once(|_| CallbackProgression::Continue)
-                    .map_err(|e| anyhow::anyhow!("world WaitSet failed: {e:?}"))?;
-                if should_stop(&r) {
-                    stop = true;
-                    break;
-                }
-                // A restarted edge learns of the pause from the phase history.
-                p.offer_history();
-                st.drain_events();
-                while let Ok(Some(s)) = st.subscriber.receive() {
-                    let m = s.payload();
-                    if m.layout_hash == my_layout_hash() && m.run_id == run_id && m.state == FL_DONE
-                    {
-                        tracing::info!(
-                            version = m.model_version,
-                            paused_s = t0.elapsed().as_secs_f64(),
-                            "FL done; frame clock resumes"
-                        );
-                        break 'pause;
+        let done = if core.is_paused() {
+            ports.fl_done(run_id)
+        } else {
+            None
+        };
+        let (seq, advance) = match core.on_wake(clock.now_ns(), world.frame(), done.is_some()) {
+            WorldAction::Wait => continue,
+            WorldAction::End => break,
+            WorldAction::Pause {
+                last_frame,
+                next_scenario_frame: next,
+            } => {
+                sender.phase(PHASE_FL_PAUSE, last_frame, next);
+                tracing::info!(next_frame = next, "frame clock paused for the FL rounds");
+                continue;
+            }
+            WorldAction::Frame {
+                seq,
+                advance,
+                resumed,
+            } => {
+                if let Some(r) = resumed {
+                    let paused_s = r.paused_ns as f64 / 1e9;
+                    match r.reason {
+                        ResumeReason::FlDone => {
+                            tracing::info!(version = done, paused_s, "FL done; frame clock resumes")
+                        }
+                        ResumeReason::PauseLimit => tracing::warn!(
+                            limit = ?core.pause_limit(),
+                            "FL not done within the pause limit; resuming anyway"
+                        ),
                     }
+                    sender.phase(PHASE_TEST, r.last_frame, r.next_scenario_frame);
                 }
-                if t0.elapsed() > limit {
-                    tracing::warn!(
-                        ?limit,
-                        "FL not done within the pause limit; resuming anyway"
-                    );
-                    break;
-                }
+                (seq, advance)
             }
-            if stop {
-                break;
-            }
-            publish_phase(p, run_id, seq.saturating_sub(1), PHASE_TEST, next);
+        };
+        let capture_ns = clock.now_ns();
+        match advance {
+            Advance::Stay => {}
+            Advance::Step => world.step(),
+            Advance::Restart => world = make()?,
         }
-        let capture_ns = mono_now_ns();
-        if !first {
-            if world.frame() + 1 >= frames {
-                if !opts.repeat {
-                    break;
-                }
-                world = make()?;
-            } else {
-                world.step();
-            }
-        }
-        first = false;
         let scenario_frame = world.frame();
         let base = FrameHeader {
             layout_hash: my_layout_hash(),
             scenario_frame,
             ..FrameHeader::new(run_id, seq, capture_ns)
         };
+        let training = core.learning() && lcfg.is_training_frame(scenario_frame);
+        sender.frame(&mut world, &base, training, perfect && training);
+    }
+    let sent = core.next_seq() - opts.first_seq;
+    tracing::info!(frames = sent, "world stopped");
+    Ok(core.next_seq())
+}
 
-        // The tick first: the edge opens the frame before any list can arrive.
-        if let Ok(s) = tick.publisher.loan_uninit() {
-            let mut s = s.write_payload(FrameTick {
-                period_ns: clock.period_ns,
-                num_vehicles: k as u32,
-                _reserved: 0,
-            });
-            *s.user_header_mut() = FrameHeader {
-                send_ns: mono_now_ns(),
-                ..base
-            };
-            if s.send().is_ok() {
-                tick.notify();
-            }
+/// Publishes the world's samples (the frame path allocates nothing).
+struct Sender<'a> {
+    clock: &'a dyn Clock,
+    ports: &'a WorldPorts,
+    run_id: u64,
+    max_points: usize,
+    period_ns: u64,
+}
+
+impl Sender<'_> {
+    fn phase(&self, phase: u32, last: u64, next: u32) {
+        let Some(out) = &self.ports.phase else { return };
+        let msg = PhaseMsg {
+            layout_hash: my_layout_hash(),
+            run_id: self.run_id,
+            send_ns: self.clock.now_ns(),
+            last_frame: last,
+            phase,
+            next_scenario_frame: next,
+        };
+        let header = FrameHeader {
+            layout_hash: my_layout_hash(),
+            ..FrameHeader::new(self.run_id, last, 0)
+        };
+        if let Err(e) = out.send_value(msg, header) {
+            tracing::warn!("cannot publish the phase: {e}");
         }
+    }
 
+    /// One frame: the tick, teacher lists (`teacher`), every cloud (with its training copy
+    /// when `training`) and the truth.
+    fn frame<W: WorldSource>(
+        &self,
+        world: &mut W,
+        base: &FrameHeader,
+        training: bool,
+        teacher: bool,
+    ) {
+        let p = self.ports;
+        // The tick first: the edge opens the frame before any list can arrive.
+        let tick = FrameTick {
+            period_ns: self.period_ns,
+            num_vehicles: p.clouds.len() as u32,
+            _reserved: 0,
+        };
+        let h = FrameHeader {
+            send_ns: self.clock.now_ns(),
+            ..*base
+        };
+        let _ = p.tick.send_value(tick, h);
         // The teacher's truth goes out before the clouds, so a vehicle has it when it keeps
         // the cloud (only on training frames; nothing else reads it).
-        if perfect && lcfg.is_training_frame(scenario_frame) {
-            for (v, out) in teachers.iter().enumerate() {
-                publish_teacher(&mut world, v, out, &base);
+        if teacher {
+            for (v, out) in p.teachers.iter().enumerate() {
+                self.teacher(world, v, out, base);
             }
         }
-        let train = learning && lcfg.is_training_frame(scenario_frame);
-        for (v, out) in clouds.iter().enumerate() {
-            let copy_to = if train { train_clouds.get(v) } else { None };
-            publish_cloud(&mut world, v, out, copy_to, max_points, &base);
-        }
-
-        if let Ok(mut s) = truth.publisher.loan_uninit() {
-            // SAFETY: all-zero bytes are a valid `TruthList`; zeroed in place (24 KB).
-            let mut s = unsafe {
-                s.payload_mut().as_mut_ptr().write_bytes(0, 1);
-                s.assume_init()
+        for (v, out) in p.clouds.iter().enumerate() {
+            let copy_to = if training {
+                p.train_clouds.get(v)
+            } else {
+                None
             };
+            self.cloud(world, v, out, copy_to, base);
+        }
+        if let Ok(mut s) = p.truth.loan_zeroed() {
             world.truth(s.payload_mut());
             let count = s.payload().count;
             *s.user_header_mut() = FrameHeader {
                 count,
-                send_ns: mono_now_ns(),
-                ..base
+                send_ns: self.clock.now_ns(),
+                ..*base
             };
-            if s.send().is_ok() {
-                truth.notify();
+            let _ = s.send();
+        }
+    }
+
+    fn teacher<W: WorldSource>(
+        &self,
+        world: &mut W,
+        v: usize,
+        out: &transport::TeacherOutlet,
+        base: &FrameHeader,
+    ) {
+        let Ok(mut s) = out.loan_zeroed() else {
+            tracing::warn!(vehicle = v, "cannot loan a teacher sample");
+            return;
+        };
+        world.teacher(v, s.payload_mut());
+        let count = s.payload().count;
+        *s.user_header_mut() = FrameHeader {
+            vehicle_id: v as u32,
+            count,
+            send_ns: self.clock.now_ns(),
+            ..*base
+        };
+        let _ = s.send();
+    }
+
+    fn cloud<W: WorldSource>(
+        &self,
+        world: &mut W,
+        v: usize,
+        out: &transport::PointsOutlet,
+        train: Option<&transport::PointsOutlet>,
+        base: &FrameHeader,
+    ) {
+        let t0 = self.clock.now_ns();
+        // Only an in-order, gap-free prefix counts, so the count is exactly what was written; a
+        // source that reports more points than it promised loses the excess.
+        let loaned = out.loan_slice_with(self.max_points, |w| {
+            let reported = world.scan(v, |i, [x, y, z, intensity]| {
+                if i == w.len() {
+                    w.push(Point::new(x, y, z, intensity));
+                }
+            });
+            (reported, w.len())
+        });
+        let (mut s, (reported, n)) = match loaned {
+            Ok(x) => x,
+            Err(e) => {
+                tracing::warn!(vehicle = v, "cannot loan a cloud sample: {e}");
+                return;
             }
+        };
+        if reported != n {
+            tracing::debug!(
+                vehicle = v,
+                reported,
+                written = n,
+                "scan count differs from sink calls"
+            );
         }
-        seq += 1;
-    }
-    tracing::info!(frames = seq - opts.first_seq, "world stopped");
-    Ok(seq)
-}
-
-fn publish_phase(out: &transport::PhaseOutlet, run_id: u64, last: u64, phase: u32, next: u32) {
-    let Ok(s) = out.publisher.loan_uninit() else {
-        tracing::warn!("cannot loan a phase sample");
-        return;
-    };
-    let mut s = s.write_payload(PhaseMsg {
-        layout_hash: my_layout_hash(),
-        run_id,
-        send_ns: mono_now_ns(),
-        last_frame: last,
-        phase,
-        next_scenario_frame: next,
-    });
-    *s.user_header_mut() = FrameHeader {
-        layout_hash: my_layout_hash(),
-        ..FrameHeader::new(run_id, last, 0)
-    };
-    if s.send().is_ok() {
-        out.notify();
-    }
-}
-
-fn publish_teacher<W: WorldSource>(
-    world: &mut W,
-    v: usize,
-    out: &transport::TeacherOutlet,
-    base: &FrameHeader,
-) {
-    let Ok(mut s) = out.publisher.loan_uninit() else {
-        tracing::warn!(vehicle = v, "cannot loan a teacher sample");
-        return;
-    };
-    // SAFETY: all-zero bytes are a valid `TeacherList`; zeroed in place (20 KB).
-    let mut s = unsafe {
-        s.payload_mut().as_mut_ptr().write_bytes(0, 1);
-        s.assume_init()
-    };
-    world.teacher(v, s.payload_mut());
-    let count = s.payload().count;
-    *s.user_header_mut() = FrameHeader {
-        vehicle_id: v as u32,
-        count,
-        send_ns: mono_now_ns(),
-        ..*base
-    };
-    if s.send().is_ok() {
-        out.notify();
-    }
-}
-
-fn publish_cloud<W: WorldSource>(
-    world: &mut W,
-    v: usize,
-    out: &transport::PointsOutlet,
-    train: Option<&transport::PointsOutlet>,
-    max_points: usize,
-    base: &FrameHeader,
-) {
-    let mut s = match out.publisher.loan_slice_uninit(max_points) {
-        Ok(s) => s,
-        Err(e) => {
-            tracing::warn!(vehicle = v, "cannot loan a cloud sample: {e:?}");
-            return;
+        let raycast_ns = self.clock.now_ns().saturating_sub(t0);
+        *s.user_header_mut() = FrameHeader {
+            vehicle_id: v as u32,
+            count: n as u32,
+            proc_ns: raycast_ns,
+            world_from_vehicle: pose_to_msg(&world.reported_world_from_vehicle(v)),
+            send_ns: self.clock.now_ns(),
+            ..*base
+        };
+        // The training copy goes first, so a vehicle woken by the cloud finds it queued.
+        if let Some(t) = train
+            && let Err(e) = t.send_slice(&s.payload()[..n], *s.user_header())
+        {
+            tracing::warn!(vehicle = v, "cannot send a training cloud: {e}");
         }
-    };
-    let t0 = mono_now_ns();
-    let buf = s.payload_mut();
-    // Only an in-order, gap-free prefix counts, so `n` is exactly what was written; a source
-    // that reports more points than it promised loses the excess, never memory safety.
-    let mut n = 0usize;
-    let reported = world.scan(v, |i, [x, y, z, w]| {
-        if i == n && i < buf.len() {
-            buf[i].write(Point::new(x, y, z, w));
-            n += 1;
+        if let Err(e) = s.send() {
+            tracing::warn!(vehicle = v, "cannot send a cloud: {e}");
         }
-    });
-    if reported != n {
-        tracing::debug!(
-            vehicle = v,
-            reported,
-            written = n,
-            "scan count differs from sink calls"
-        );
-    }
-    // The tail is zeroed so every byte an outside reader can see is initialised.
-    buf[n..].fill(MaybeUninit::new(Point::default()));
-    let raycast_ns = mono_now_ns() - t0;
-    // SAFETY: elements 0..n were written by the sink above and n..max_points were just filled.
-    let mut s = unsafe { s.assume_init() };
-    *s.user_header_mut() = FrameHeader {
-        vehicle_id: v as u32,
-        count: n as u32,
-        proc_ns: raycast_ns,
-        world_from_vehicle: pose_to_msg(&world.reported_world_from_vehicle(v)),
-        send_ns: mono_now_ns(),
-        ..*base
-    };
-    if let Some(t) = train {
-        publish_train_copy(v, t, &s.payload()[..n], s.user_header());
-    }
-    if let Err(e) = s.send() {
-        tracing::warn!(vehicle = v, "cannot send a cloud: {e:?}");
-        return;
-    }
-    out.notify();
-}
-
-/// The training frame's copy of a cloud (only its `count` points).
-fn publish_train_copy(v: usize, out: &transport::PointsOutlet, points: &[Point], h: &FrameHeader) {
-    let s = match out.publisher.loan_slice_uninit(points.len().max(1)) {
-        Ok(s) => s,
-        Err(e) => {
-            tracing::warn!(vehicle = v, "cannot loan a training cloud: {e:?}");
-            return;
-        }
-    };
-    let mut s = if points.is_empty() {
-        s.write_from_fn(|_| Point::default())
-    } else {
-        s.write_from_slice(points)
-    };
-    *s.user_header_mut() = *h;
-    match s.send() {
-        Ok(_) => {
-            out.notify();
-        }
-        Err(e) => tracing::warn!(vehicle = v, "cannot send a training cloud: {e:?}"),
     }
 }
 
@@ -399,5 +550,173 @@ pub fn truth_object(
         seen_mask,
         intelligent: intelligent.map(|i| i + 1).unwrap_or(0),
         kind,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::ManualClock;
+    use std::time::Duration;
+
+    const PERIOD: Duration = Duration::from_millis(50);
+
+    fn learning(end: u32) -> LearningConfig {
+        LearningConfig {
+            enabled: true,
+            train_frames_end: end,
+            rounds: 2,
+            round_timeout_s: 10.0,
+            ..LearningConfig::default()
+        }
+    }
+
+    /// Drives `core` as the shell does, with a source that steps one frame per `Step`.
+    struct Driver {
+        core: WorldCore,
+        clock: ManualClock,
+        frame: u32,
+    }
+
+    impl Driver {
+        fn new(core: WorldCore) -> Self {
+            Self {
+                core,
+                clock: ManualClock::new(1_000_000_000),
+                frame: 0,
+            }
+        }
+        fn wake(&mut self, fl_done: bool) -> WorldAction {
+            self.clock.advance(PERIOD);
+            let a = self.core.on_wake(self.clock.now_ns(), self.frame, fl_done);
+            if let WorldAction::Frame { advance, .. } = a {
+                match advance {
+                    Advance::Stay => {}
+                    Advance::Step => self.frame += 1,
+                    Advance::Restart => self.frame = 0,
+                }
+            }
+            a
+        }
+        fn frame(&mut self) -> (u64, Advance) {
+            match self.wake(false) {
+                WorldAction::Frame {
+                    seq,
+                    advance,
+                    resumed: None,
+                } => (seq, advance),
+                a => panic!("expected a frame, got {a:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn frames_run_to_the_scenario_end_or_repeat() {
+        let opts = WorldOptions {
+            first_seq: 7,
+            repeat: false,
+        };
+        let mut d = Driver::new(WorldCore::new(3, opts, None));
+        assert!(!d.core.learning());
+        assert_eq!(d.frame(), (7, Advance::Stay));
+        assert_eq!(d.frame(), (8, Advance::Step));
+        assert_eq!(d.frame(), (9, Advance::Step));
+        assert_eq!(d.wake(false), WorldAction::End);
+        assert_eq!(d.core.next_seq(), 10);
+
+        let opts = WorldOptions {
+            first_seq: 0,
+            repeat: true,
+        };
+        let mut d = Driver::new(WorldCore::new(2, opts, None));
+        let got: Vec<_> = (0..5).map(|_| d.frame()).collect();
+        use Advance::*;
+        let want = [(0, Stay), (1, Step), (2, Restart), (3, Step), (4, Restart)];
+        assert_eq!(got, want, "sequence numbers go on across repeats");
+    }
+
+    #[test]
+    fn the_world_pauses_before_train_frames_end_and_resumes_on_fl_done() {
+        let l = learning(3);
+        let mut d = Driver::new(WorldCore::new(10, WorldOptions::default(), Some(&l)));
+        assert!(d.core.learning());
+        for f in 0..3 {
+            assert_eq!(d.frame().0, f);
+        }
+        // Frame 2 went out; frame 3 is the first test frame: the clock pauses.
+        assert_eq!(
+            d.wake(false),
+            WorldAction::Pause {
+                last_frame: 2,
+                next_scenario_frame: 3
+            }
+        );
+        assert!(d.core.is_paused());
+        for _ in 0..10 {
+            assert_eq!(d.wake(false), WorldAction::Wait);
+        }
+        let WorldAction::Frame {
+            seq: 3,
+            advance: Advance::Step,
+            resumed: Some(r),
+        } = d.wake(true)
+        else {
+            panic!("FL_DONE resumes at once with the next frame");
+        };
+        assert_eq!(r.reason, ResumeReason::FlDone);
+        assert_eq!(r.paused_ns, 11 * PERIOD.as_nanos() as u64);
+        assert_eq!((r.last_frame, r.next_scenario_frame), (2, 3));
+        assert_eq!(d.frame, 3);
+        // Only one pause per run.
+        assert_eq!(d.frame().0, 4);
+    }
+
+    #[test]
+    fn a_pause_that_times_out_resumes_anyway() {
+        let l = learning(2);
+        let mut d = Driver::new(WorldCore::new(10, WorldOptions::default(), Some(&l)));
+        assert_eq!(
+            d.core.pause_limit(),
+            Duration::from_secs(140),
+            "2 × 10 s + 120 s"
+        );
+        d.frame();
+        d.frame();
+        assert!(matches!(d.wake(false), WorldAction::Pause { .. }));
+        d.clock.advance(Duration::from_secs(140) - PERIOD);
+        assert_eq!(
+            d.wake(false),
+            WorldAction::Wait,
+            "exactly at the limit: still paused"
+        );
+        let WorldAction::Frame {
+            resumed: Some(r), ..
+        } = d.wake(false)
+        else {
+            panic!("past the limit the clock resumes");
+        };
+        assert_eq!(r.reason, ResumeReason::PauseLimit);
+        assert!(!d.core.is_paused());
+    }
+
+    #[test]
+    fn learning_that_leaves_no_test_frames_never_pauses() {
+        let mut l = learning(5);
+        let mut d = Driver::new(WorldCore::new(5, WorldOptions::default(), Some(&l)));
+        assert!(!d.core.learning());
+        for _ in 0..5 {
+            d.frame();
+        }
+        assert_eq!(d.wake(false), WorldAction::End);
+        l.enabled = false;
+        assert!(!WorldCore::new(50, WorldOptions::default(), Some(&l)).learning());
+        // A pause due before the first frame is not taken (the first frame opens the run).
+        let l = learning(1);
+        let mut d = Driver::new(WorldCore::new(5, WorldOptions::default(), Some(&l)));
+        assert_eq!(d.frame().0, 0);
+        assert!(matches!(
+            d.wake(false),
+            WorldAction::Pause { last_frame: 0, .. }
+        ));
     }
 }

@@ -1,0 +1,287 @@
+//! The monitor's deadline accounting without iceoryx2: which frames were opened (ticks), which
+//! got their global map in time, late, or never, and the run's counters from the headers.
+
+use super::RunCounters;
+use crate::clock::FrameClock;
+use invs_msgs::{FrameHeader, MapHeader};
+use std::collections::VecDeque;
+
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    frame: u64,
+    capture_ns: u64,
+}
+
+/// Frames awaiting their map, and the counters of the run.
+#[derive(Debug, Clone)]
+pub struct FrameBook {
+    frame: FrameClock,
+    pending: VecDeque<Pending>,
+    /// (frame, capture) of the previous tick, for the period jitter.
+    last_tick: Option<(u64, u64)>,
+    pub counters: RunCounters,
+}
+
+impl FrameBook {
+    pub fn new(k: usize, frame: FrameClock) -> Self {
+        Self {
+            frame,
+            pending: VecDeque::with_capacity(64),
+            last_tick: None,
+            counters: RunCounters {
+                lists_received: vec![0; k],
+                ..Default::default()
+            },
+        }
+    }
+
+    /// A phase change: the first tick after a pause is not a period sample.
+    pub fn on_phase(&mut self) {
+        self.last_tick = None;
+    }
+
+    /// The world opened a frame; the period jitter when it directly follows the previous one.
+    pub fn on_tick(&mut self, h: &FrameHeader) -> Option<u64> {
+        let jitter = match self.last_tick {
+            Some((f, t)) if h.frame == f + 1 => Some(
+                h.capture_ns
+                    .saturating_sub(t)
+                    .abs_diff(self.frame.period_ns),
+            ),
+            _ => None,
+        };
+        self.last_tick = Some((h.frame, h.capture_ns));
+        self.pending.push_back(Pending {
+            frame: h.frame,
+            capture_ns: h.capture_ns,
+        });
+        jitter
+    }
+
+    /// Vehicle `v`'s object list.
+    pub fn on_list(&mut self, v: usize, h: &FrameHeader) {
+        if let Some(n) = self.counters.lists_received.get_mut(v) {
+            *n += 1;
+        }
+        self.counters.vehicle_skipped_clouds += h.skipped_stale as u64;
+    }
+
+    fn unpublished(&mut self) {
+        let c = &mut self.counters;
+        c.unpublished_frames += 1;
+        c.deadline_misses += 1;
+        c.frames += 1;
+    }
+
+    /// A global map: its frame is resolved (on time or late), and earlier frames still
+    /// waiting never get one (the edge never goes back).
+    pub fn on_map(&mut self, h: &MapHeader) {
+        let mut on_time = None;
+        while let Some(p) = self.pending.front().copied() {
+            if p.frame < h.frame {
+                self.unpublished();
+                self.pending.pop_front();
+            } else {
+                if p.frame == h.frame {
+                    self.pending.pop_front();
+                    on_time = Some(!self.frame.is_deadline_miss(h.capture_ns, h.send_ns));
+                }
+                break;
+            }
+        }
+        let c = &mut self.counters;
+        c.frames += 1;
+        c.maps_published += 1;
+        // A map whose tick was not seen (or came out of order) is judged by its own header.
+        if !on_time.unwrap_or_else(|| !self.frame.is_deadline_miss(h.capture_ns, h.send_ns)) {
+            c.late_maps += 1;
+            c.deadline_misses += 1;
+        }
+        let received = h.received_mask.count_ones() as u64;
+        c.missing_lists += (h.expected_lists as u64).saturating_sub(received);
+        c.late_lists += h.late_lists as u64;
+        c.rejected_objects += h.rejected_objects as u64;
+        c.rejected_lists += h.rejected_lists as u64;
+        c.edge_skipped_frames += h.skipped_frames as u64;
+        c.fused_at_bound += h.fused_at_bound as u64;
+    }
+
+    /// Frames whose deadline passed two periods before `now_ns` without a map are
+    /// unpublished; once the nodes are being stopped (`shutdown_ns` ≠ 0) time stops there.
+    pub fn sweep(&mut self, now_ns: u64, shutdown_ns: u64) {
+        let horizon = if shutdown_ns != 0 {
+            now_ns.min(shutdown_ns)
+        } else {
+            now_ns
+        };
+        while let Some(p) = self.pending.front().copied() {
+            if horizon > self.frame.deadline_ns(p.capture_ns) + self.frame.period_ns * 2 {
+                self.unpublished();
+                self.pending.pop_front();
+            } else {
+                break;
+            }
+        }
+    }
+
+    /// The run ended at `stop_ns`: a frame still waiting is a miss only if its deadline
+    /// passed a period before (frames in flight at the stop are not).
+    pub fn finish(&mut self, stop_ns: u64) {
+        while let Some(p) = self.pending.pop_front() {
+            if self.frame.deadline_ns(p.capture_ns) + self.frame.period_ns < stop_ns {
+                self.unpublished();
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::{Clock, ManualClock};
+    use std::time::Duration;
+
+    const MS: u64 = 1_000_000;
+
+    /// The world's tick for `frame`, captured now.
+    fn tick(clock: &ManualClock, frame: u64) -> FrameHeader {
+        FrameHeader::new(1, frame, clock.now_ns())
+    }
+
+    fn map(frame: u64, capture_ns: u64, send_ns: u64) -> MapHeader {
+        MapHeader {
+            frame,
+            capture_ns,
+            send_ns,
+            expected_lists: 2,
+            received_mask: 0b11,
+            ..Default::default()
+        }
+    }
+
+    fn book() -> (FrameBook, ManualClock) {
+        (
+            FrameBook::new(2, FrameClock::new(20.0, 35.0)),
+            ManualClock::new(1_000 * MS),
+        )
+    }
+
+    #[test]
+    fn on_time_and_late_maps() {
+        let (mut b, clock) = book();
+        let t1 = tick(&clock, 1);
+        assert_eq!(b.on_tick(&t1), None, "no period before the first tick");
+        b.on_map(&map(1, t1.capture_ns, t1.capture_ns + 50 * MS));
+        clock.advance(Duration::from_millis(52));
+        let t2 = tick(&clock, 2);
+        assert_eq!(b.on_tick(&t2), Some(2 * MS), "52 ms after a 50 ms period");
+        b.on_map(&map(2, t2.capture_ns, t2.capture_ns + 50 * MS + 1));
+        let c = &b.counters;
+        assert_eq!((c.frames, c.maps_published), (2, 2));
+        assert_eq!(
+            (c.late_maps, c.deadline_misses, c.unpublished_frames),
+            (1, 1, 0)
+        );
+    }
+
+    #[test]
+    fn a_frame_that_never_gets_a_map_is_a_miss() {
+        let (mut b, clock) = book();
+        for f in 1..=3 {
+            b.on_tick(&tick(&clock, f));
+            clock.advance(Duration::from_millis(50));
+        }
+        // Frame 3's map arrives: frames 1 and 2 will never get one.
+        b.on_map(&map(3, 1_100 * MS, 1_120 * MS));
+        let c = &b.counters;
+        assert_eq!(
+            (c.frames, c.unpublished_frames, c.deadline_misses),
+            (3, 2, 2)
+        );
+        // Frame 4 has no map at all: a miss once its deadline is two periods gone.
+        let t4 = tick(&clock, 4);
+        b.on_tick(&t4);
+        clock.advance(Duration::from_millis(150));
+        b.sweep(clock.now_ns(), 0);
+        assert_eq!(
+            b.counters.unpublished_frames, 2,
+            "exactly deadline + 2 periods"
+        );
+        clock.advance(Duration::from_nanos(1));
+        b.sweep(clock.now_ns(), 0);
+        assert_eq!(b.counters.unpublished_frames, 3);
+        assert_eq!(b.counters.frames, 4);
+    }
+
+    #[test]
+    fn out_of_order_maps_and_phase_gaps() {
+        let (mut b, clock) = book();
+        let t5 = tick(&clock, 5);
+        b.on_tick(&t5);
+        b.on_map(&map(5, t5.capture_ns, t5.capture_ns + MS));
+        // A map of an older frame (never ticked here) is judged by its own times.
+        b.on_map(&map(3, 900 * MS, 990 * MS));
+        b.on_map(&map(2, 900 * MS, 940 * MS));
+        let c = &b.counters;
+        assert_eq!((c.frames, c.maps_published, c.late_maps), (3, 3, 1));
+        // A pause between frames 5 and 6: the tick after it is no period sample.
+        b.on_phase();
+        clock.advance(Duration::from_secs(30));
+        assert_eq!(b.on_tick(&tick(&clock, 6)), None);
+        // A gap in the frame numbers is none either.
+        assert_eq!(b.on_tick(&tick(&clock, 8)), None);
+    }
+
+    #[test]
+    fn header_counters_add_up() {
+        let (mut b, _) = book();
+        let mut m = map(1, 0, MS);
+        m.received_mask = 0b01;
+        m.late_lists = 2;
+        m.rejected_objects = 3;
+        m.rejected_lists = 1;
+        m.skipped_frames = 4;
+        m.fused_at_bound = 1;
+        b.on_map(&m);
+        b.on_list(
+            1,
+            &FrameHeader {
+                skipped_stale: 5,
+                ..FrameHeader::new(1, 1, 0)
+            },
+        );
+        b.on_list(7, &FrameHeader::new(1, 1, 0));
+        let c = &b.counters;
+        assert_eq!(c.missing_lists, 1);
+        assert_eq!(
+            (c.late_lists, c.rejected_objects, c.rejected_lists),
+            (2, 3, 1)
+        );
+        assert_eq!((c.edge_skipped_frames, c.fused_at_bound), (4, 1));
+        assert_eq!(
+            c.lists_received,
+            vec![0, 1],
+            "an unknown vehicle is not counted"
+        );
+        assert_eq!(c.vehicle_skipped_clouds, 5);
+    }
+
+    #[test]
+    fn frames_in_flight_at_shutdown_are_not_misses() {
+        let (mut b, clock) = book();
+        b.on_tick(&tick(&clock, 1)); // deadline + period passes before the stop
+        clock.advance(Duration::from_millis(60));
+        b.on_tick(&tick(&clock, 2)); // in flight when the nodes are told to stop
+        let stop = clock.now_ns() + 45 * MS;
+        // The sweep never looks past the shutdown, however late the monitor wakes.
+        clock.advance(Duration::from_secs(5));
+        b.sweep(clock.now_ns(), stop);
+        assert_eq!(b.counters.unpublished_frames, 0);
+        b.finish(stop);
+        let c = &b.counters;
+        assert_eq!(
+            (c.frames, c.unpublished_frames, c.deadline_misses),
+            (1, 1, 1)
+        );
+    }
+}
