@@ -147,12 +147,8 @@ pub fn rss_kb(pid: u32) -> Option<u64> {
         .ok()
 }
 
-/// Runs the whole system; see the module docs.
-pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunOutcome> {
-    let prefix = args
-        .prefix
-        .clone()
-        .unwrap_or_else(|| cfg.runtime.prefix.clone());
+/// A learning run needs a learned detector and test frames after the training phase.
+fn check_learning(cfg: &Config) -> anyhow::Result<()> {
     if cfg.learning.enabled {
         anyhow::ensure!(
             cfg.runtime.detector == invs_scenario::runtime::VehicleDetector::Learned,
@@ -166,6 +162,16 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             cfg.scenario.frames
         );
     }
+    Ok(())
+}
+
+/// Runs the whole system; see the module docs.
+pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunOutcome> {
+    let prefix = args
+        .prefix
+        .clone()
+        .unwrap_or_else(|| cfg.runtime.prefix.clone());
+    check_learning(cfg)?;
     let domain = Domain::new(&prefix)?;
     domain.refuse_if_running(|_| true)?;
     let reclaimed = domain.reclaim_stale()?;
@@ -272,19 +278,14 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             .enabled
             .then(|| LearningReport::from_observed(&cfg.learning, &mon.fl)),
     };
-    std::fs::write(
-        out_dir.join("report.json"),
-        serde_json::to_vec_pretty(&report)?,
-    )
-    .context("cannot write report.json")?;
-    crate::plot::write_png(
-        &out_dir.join("latency.png"),
-        &mon.histograms.end_to_end,
-        &mon.histograms.jitter,
-        frame_clock.period_ns as f64 / 1e6,
+    let period_ms = frame_clock.period_ns as f64 / 1e6;
+    write_outputs(
+        &out_dir,
+        &report,
+        &mon.histograms,
+        period_ms,
         cfg.runtime.fusion_bound_ms,
-    )
-    .context("cannot write latency.png")?;
+    )?;
     Ok(RunOutcome {
         report,
         histograms: mon.histograms,
@@ -292,6 +293,29 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         rss_start_kb: rss.0,
         rss_end_kb: rss.1,
     })
+}
+
+/// `report.json` and `latency.png` in `out_dir`.
+fn write_outputs(
+    out_dir: &Path,
+    report: &Report,
+    h: &Histograms,
+    period_ms: f64,
+    bound_ms: f64,
+) -> anyhow::Result<()> {
+    std::fs::write(
+        out_dir.join("report.json"),
+        serde_json::to_vec_pretty(report)?,
+    )
+    .context("cannot write report.json")?;
+    crate::plot::write_png(
+        &out_dir.join("latency.png"),
+        &h.end_to_end,
+        &h.jitter,
+        period_ms,
+        bound_ms,
+    )
+    .context("cannot write latency.png")
 }
 
 type Rss = (Vec<(String, u64)>, Vec<(String, u64)>);

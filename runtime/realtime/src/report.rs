@@ -246,6 +246,7 @@ impl Report {
             .collect()
     }
 
+    // Long by design: one page of text, top to bottom, in the order it prints.
     pub fn to_text(&self) -> String {
         let mut o = String::new();
         let _ = writeln!(

@@ -41,30 +41,14 @@ pub const MAX_SUBSCRIBERS: usize = 5;
 pub const MAX_PUBLISHERS: usize = 2;
 const MAX_NODES: usize = 24;
 
-/// A set-up failure of iceoryx2, as iceoryx2 typed it (every one is a `Copy` enum). Displays
-/// as the enum's `Debug`, e.g. `PublishSubscribeOpenError(DoesNotExist)`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Iox2Error {
-    Name(SemanticStringError),
-    ServiceName(ServiceNameError),
-    Node(NodeCreationFailure),
-    List(NodeListFailure),
-    PubSub(PublishSubscribeOpenOrCreateError),
-    Event(EventOpenOrCreateError),
-    RequestResponse(RequestResponseOpenOrCreateError),
-    Publisher(PublisherCreateError),
-    Subscriber(SubscriberCreateError),
-    Notifier(NotifierCreateError),
-    Listener(ListenerCreateError),
-    Server(ServerCreateError),
-    Client(ClientCreateError),
-    WaitSetCreate(WaitSetCreateError),
-    Attach(WaitSetAttachmentError),
-    Wait(WaitSetRunError),
-}
-
-macro_rules! iox2_from {
+macro_rules! iox2_error {
     ($($v:ident($t:ty)),* $(,)?) => {
+        /// A set-up failure of iceoryx2, as iceoryx2 typed it (every one is a `Copy` enum).
+        /// Displays as the enum's `Debug`, e.g. `PublishSubscribeOpenError(DoesNotExist)`.
+        #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+        pub enum Iox2Error {
+            $($v($t),)*
+        }
         $(impl From<$t> for Iox2Error {
             fn from(e: $t) -> Self {
                 Iox2Error::$v(e)
@@ -80,7 +64,7 @@ macro_rules! iox2_from {
     };
 }
 
-iox2_from!(
+iox2_error!(
     Name(SemanticStringError),
     ServiceName(ServiceNameError),
     Node(NodeCreationFailure),
@@ -407,25 +391,58 @@ pub const UPLOAD_MAX_CLIENTS: usize = MAX_VEHICLES + 3;
 /// no clients: each holds a queue of [`TRAIN_QUEUE_FRAMES`] clouds of shared memory).
 pub const TRAIN_SUBSCRIBERS: usize = 2;
 
+/// A data service's QoS, the same on both sides (docs/messages.md).
+#[derive(Debug, Clone, Copy)]
+struct Qos {
+    history: usize,
+    subscribers: usize,
+    /// The largest subscriber buffer the service allows.
+    max_buffer: usize,
+}
+
+/// Per-frame data: no history, the newest 2 samples per subscriber.
+const FRAME: Qos = Qos {
+    history: 0,
+    subscribers: MAX_SUBSCRIBERS,
+    max_buffer: 2,
+};
+/// State that a (re)started reader needs at once (phase, FL status): history 1.
+const LATEST: Qos = Qos {
+    history: 1,
+    ..FRAME
+};
+/// The global map: every vehicle reads it, EDFL vehicles with a deep queue.
+const MAP: Qos = Qos {
+    history: 1,
+    subscribers: MODEL_MAX_SUBSCRIBERS,
+    max_buffer: TRAIN_QUEUE_FRAMES,
+};
+/// The global model g: every vehicle reads it.
+const MODEL: Qos = Qos {
+    history: 1,
+    subscribers: MODEL_MAX_SUBSCRIBERS,
+    max_buffer: 2,
+};
+/// A vehicle's training services: its own deep queue.
+const TRAIN: Qos = Qos {
+    history: 0,
+    subscribers: TRAIN_SUBSCRIBERS,
+    max_buffer: TRAIN_QUEUE_FRAMES,
+};
+
 macro_rules! open_pubsub {
-    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr) => {
-        open_pubsub!($node, $name, $payload, $header, $history, MAX_SUBSCRIBERS)
-    };
-    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr) => {
-        open_pubsub!($node, $name, $payload, $header, $history, $subs, 2)
-    };
-    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr, $buffer:expr) => {{
-        let name: &str = $name;
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $qos:expr) => {{
+        let (name, qos): (&str, Qos) = ($name, $qos);
         let sn = service_name(name)?;
         $node
             .service_builder(&sn)
             .publish_subscribe::<$payload>()
             .user_header::<$header>()
             .max_publishers(MAX_PUBLISHERS)
-            .max_subscribers($subs)
+            .max_subscribers(qos.subscribers)
             .max_nodes(MAX_NODES)
-            .history_size($history)
-            .subscriber_max_buffer_size($buffer)
+            .history_size(qos.history)
+            .subscriber_max_buffer_size(qos.max_buffer)
             .subscriber_max_borrowed_samples(2)
             .enable_safe_overflow(true)
             .open_or_create_with_attributes(&layout_verifier(my_layout_hash()))
@@ -454,62 +471,45 @@ fn port_err(name: &str, e: impl Into<Iox2Error>) -> TransportError {
     }
 }
 
+// One loaned sample per publisher: every node sends a sample before it loans the next.
 macro_rules! outlet {
-    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, |$pb:ident| $cfg:expr) => {
-        outlet!(
-            $node,
-            $name,
-            $payload,
-            $header,
-            $history,
-            MAX_SUBSCRIBERS,
-            |$pb| $cfg
-        )
+    // A slice service, loans of up to `$max_len` elements first (PowerOfTwo grows them).
+    ($node:expr, $name:expr, [$elem:ty], $header:ty, $qos:expr, $max_len:expr) => {
+        outlet!(@ $node, $name, [$elem], $header, $qos, |b| b
+            .initial_max_slice_len(($max_len).max(1))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo))
     };
-    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr, |$pb:ident| $cfg:expr) => {
-        outlet!($node, $name, $payload, $header, $history, $subs, 2, |$pb| {
-            $cfg
-        })
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $qos:expr) => {
+        outlet!(@ $node, $name, $payload, $header, $qos, |b| b)
     };
-    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr, $buffer:expr, |$pb:ident| $cfg:expr) => {{
+    (@ $node:expr, $name:expr, $payload:ty, $header:ty, $qos:expr, |$pb:ident| $cfg:expr) => {{
         let name: String = $name;
-        let data = open_pubsub!($node, &name, $payload, $header, $history, $subs, $buffer);
+        let data = open_pubsub!($node, &name, $payload, $header, $qos);
         let event = open_event($node, &name)?;
         let $pb = data.publisher_builder();
-        let publisher = $cfg.create().map_err(|e| port_err(&name, e))?;
+        let publisher = $cfg
+            .max_loaned_samples(1)
+            .create()
+            .map_err(|e| port_err(&name, e))?;
         let notifier = event
             .notifier_builder()
             .create()
             .map_err(|e| port_err(&name, e))?;
-        Outlet {
+        Ok(Outlet {
             publisher,
             notifier,
             name,
             _data: data,
             _event: event,
-        }
+        })
     }};
 }
 
+// `$buffer`: this subscriber's buffer (at most the service's `max_buffer`).
 macro_rules! inlet {
-    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr) => {
-        inlet!($node, $name, $payload, $header, $history, MAX_SUBSCRIBERS)
-    };
-    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr) => {
-        inlet!($node, $name, $payload, $header, $history, $subs, 2, 2)
-    };
-    // `$max_buffer`: the service's largest subscriber buffer; `$buffer`: this subscriber's.
-    ($node:expr, $name:expr, $payload:ty, $header:ty, $history:expr, $subs:expr, $max_buffer:expr, $buffer:expr) => {{
+    ($node:expr, $name:expr, $payload:ty, $header:ty, $qos:expr, $buffer:expr) => {{
         let name: String = $name;
-        let data = open_pubsub!(
-            $node,
-            &name,
-            $payload,
-            $header,
-            $history,
-            $subs,
-            $max_buffer
-        );
+        let data = open_pubsub!($node, &name, $payload, $header, $qos);
         let event = open_event($node, &name)?;
         let subscriber = data
             .subscriber_builder()
@@ -520,13 +520,13 @@ macro_rules! inlet {
             .listener_builder()
             .create()
             .map_err(|e| port_err(&name, e))?;
-        Inlet {
+        Ok(Inlet {
             subscriber,
             listener,
             name,
             _data: data,
             _event: event,
-        }
+        })
     }};
 }
 
@@ -561,259 +561,132 @@ pub type UploadPending =
     iceoryx2::pending_response::PendingResponse<S, [u8], UploadHeader, UploadAck, ()>;
 
 /// Vehicle k's cloud publisher, sized for `max_points` points per scan.
-pub fn points_outlet(
-    node: &Node<S>,
-    k: u32,
-    max_points: usize,
-) -> Result<PointsOutlet, TransportError> {
-    Ok(outlet!(
-        node,
-        names::points(k),
-        [Point],
-        FrameHeader,
-        0,
-        |b| b
-            .initial_max_slice_len(max_points.max(1))
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
-            .max_loaned_samples(1)
-    ))
+pub fn points_outlet(node: &Node<S>, k: u32, max: usize) -> Result<PointsOutlet, TransportError> {
+    outlet!(node, names::points(k), [Point], FrameHeader, FRAME, max)
 }
 
 pub fn points_inlet(node: &Node<S>, k: u32) -> Result<PointsInlet, TransportError> {
-    Ok(inlet!(node, names::points(k), [Point], FrameHeader, 0))
+    inlet!(node, names::points(k), [Point], FrameHeader, FRAME, 2)
 }
 
 pub fn objects_outlet(node: &Node<S>, k: u32) -> Result<ObjectsOutlet, TransportError> {
-    Ok(outlet!(
-        node,
-        names::objects(k),
-        ObjectList,
-        FrameHeader,
-        0,
-        |b| b.max_loaned_samples(1)
-    ))
+    outlet!(node, names::objects(k), ObjectList, FrameHeader, FRAME)
 }
 
 pub fn objects_inlet(node: &Node<S>, k: u32) -> Result<ObjectsInlet, TransportError> {
-    Ok(inlet!(node, names::objects(k), ObjectList, FrameHeader, 0))
+    inlet!(node, names::objects(k), ObjectList, FrameHeader, FRAME, 2)
 }
 
 pub fn map_outlet(node: &Node<S>) -> Result<MapOutlet, TransportError> {
-    Ok(outlet!(
-        node,
-        names::GLOBAL_MAP.to_string(),
-        GlobalMap,
-        MapHeader,
-        1,
-        MODEL_MAX_SUBSCRIBERS,
-        TRAIN_QUEUE_FRAMES,
-        |b| b.max_loaned_samples(1)
-    ))
+    outlet!(node, names::GLOBAL_MAP.into(), GlobalMap, MapHeader, MAP)
 }
 
 /// The global map with the usual 2-sample buffer (monitor, clients).
 pub fn map_inlet(node: &Node<S>) -> Result<MapInlet, TransportError> {
-    Ok(inlet!(
-        node,
-        names::GLOBAL_MAP.to_string(),
-        GlobalMap,
-        MapHeader,
-        1,
-        MODEL_MAX_SUBSCRIBERS,
-        TRAIN_QUEUE_FRAMES,
-        2
-    ))
+    inlet!(node, names::GLOBAL_MAP.into(), GlobalMap, MapHeader, MAP, 2)
 }
 
 /// An EDFL vehicle's global map: a queue of [`TRAIN_QUEUE_FRAMES`], so the map of every
 /// training frame reaches its labeller even while the detector is busy.
 pub fn map_label_inlet(node: &Node<S>) -> Result<MapInlet, TransportError> {
-    Ok(inlet!(
-        node,
-        names::GLOBAL_MAP.to_string(),
-        GlobalMap,
-        MapHeader,
-        1,
-        MODEL_MAX_SUBSCRIBERS,
-        TRAIN_QUEUE_FRAMES,
-        TRAIN_QUEUE_FRAMES
-    ))
+    let n = TRAIN_QUEUE_FRAMES;
+    inlet!(node, names::GLOBAL_MAP.into(), GlobalMap, MapHeader, MAP, n)
 }
 
 pub fn tick_outlet(node: &Node<S>) -> Result<TickOutlet, TransportError> {
-    Ok(outlet!(
-        node,
-        names::TICK.to_string(),
-        FrameTick,
-        FrameHeader,
-        0,
-        |b| b.max_loaned_samples(1)
-    ))
+    outlet!(node, names::TICK.into(), FrameTick, FrameHeader, FRAME)
 }
 
 pub fn tick_inlet(node: &Node<S>) -> Result<TickInlet, TransportError> {
-    Ok(inlet!(
-        node,
-        names::TICK.to_string(),
-        FrameTick,
-        FrameHeader,
-        0
-    ))
+    inlet!(node, names::TICK.into(), FrameTick, FrameHeader, FRAME, 2)
 }
 
 pub fn truth_outlet(node: &Node<S>) -> Result<TruthOutlet, TransportError> {
-    Ok(outlet!(
-        node,
-        names::TRUTH.to_string(),
-        TruthList,
-        FrameHeader,
-        0,
-        |b| b.max_loaned_samples(1)
-    ))
+    outlet!(node, names::TRUTH.into(), TruthList, FrameHeader, FRAME)
 }
 
 pub fn truth_inlet(node: &Node<S>) -> Result<TruthInlet, TransportError> {
-    Ok(inlet!(
-        node,
-        names::TRUTH.to_string(),
-        TruthList,
-        FrameHeader,
-        0
-    ))
+    inlet!(node, names::TRUTH.into(), TruthList, FrameHeader, FRAME, 2)
 }
 
 /// The world's per-vehicle teacher truth (perfect-FL labels; training frames only).
 pub fn teacher_outlet(node: &Node<S>, k: u32) -> Result<TeacherOutlet, TransportError> {
-    Ok(outlet!(
-        node,
-        names::teacher(k),
-        TeacherList,
-        FrameHeader,
-        0,
-        TRAIN_SUBSCRIBERS,
-        TRAIN_QUEUE_FRAMES,
-        |b| b.max_loaned_samples(1)
-    ))
+    outlet!(node, names::teacher(k), TeacherList, FrameHeader, TRAIN)
 }
 
 /// Vehicle k's teacher lists, queued like its training clouds.
 pub fn teacher_inlet(node: &Node<S>, k: u32) -> Result<TeacherInlet, TransportError> {
-    Ok(inlet!(
-        node,
-        names::teacher(k),
-        TeacherList,
-        FrameHeader,
-        0,
-        TRAIN_SUBSCRIBERS,
-        TRAIN_QUEUE_FRAMES,
-        TRAIN_QUEUE_FRAMES
-    ))
+    let n = TRAIN_QUEUE_FRAMES;
+    inlet!(node, names::teacher(k), TeacherList, FrameHeader, TRAIN, n)
 }
 
-/// Vehicle k's training clouds (a copy of its cloud on each training frame), for
-/// `max_points` points.
+/// Vehicle k's training clouds (a copy of its cloud on each training frame), for `max` points.
 pub fn train_points_outlet(
     node: &Node<S>,
     k: u32,
-    max_points: usize,
+    max: usize,
 ) -> Result<PointsOutlet, TransportError> {
-    Ok(outlet!(
+    outlet!(
         node,
         names::train_points(k),
         [Point],
         FrameHeader,
-        0,
-        TRAIN_SUBSCRIBERS,
-        TRAIN_QUEUE_FRAMES,
-        |b| b
-            .initial_max_slice_len(max_points.max(1))
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
-            .max_loaned_samples(1)
-    ))
+        TRAIN,
+        max
+    )
 }
 
 /// Vehicle k's training clouds, a queue of [`TRAIN_QUEUE_FRAMES`].
 pub fn train_points_inlet(node: &Node<S>, k: u32) -> Result<PointsInlet, TransportError> {
-    Ok(inlet!(
-        node,
-        names::train_points(k),
-        [Point],
-        FrameHeader,
-        0,
-        TRAIN_SUBSCRIBERS,
-        TRAIN_QUEUE_FRAMES,
-        TRAIN_QUEUE_FRAMES
-    ))
+    let n = TRAIN_QUEUE_FRAMES;
+    inlet!(node, names::train_points(k), [Point], FrameHeader, TRAIN, n)
 }
 
 pub fn phase_outlet(node: &Node<S>) -> Result<PhaseOutlet, TransportError> {
-    Ok(outlet!(
-        node,
-        names::PHASE.to_string(),
-        PhaseMsg,
-        FrameHeader,
-        1,
-        |b| b.max_loaned_samples(1)
-    ))
+    outlet!(node, names::PHASE.into(), PhaseMsg, FrameHeader, LATEST)
 }
 
 pub fn phase_inlet(node: &Node<S>) -> Result<PhaseInlet, TransportError> {
-    Ok(inlet!(
-        node,
-        names::PHASE.to_string(),
-        PhaseMsg,
-        FrameHeader,
-        1
-    ))
+    inlet!(node, names::PHASE.into(), PhaseMsg, FrameHeader, LATEST, 2)
 }
 
 pub fn fl_status_outlet(node: &Node<S>) -> Result<FlStatusOutlet, TransportError> {
-    Ok(outlet!(
-        node,
-        names::FL_STATUS.to_string(),
-        FlStatus,
-        FrameHeader,
-        1,
-        |b| b.max_loaned_samples(1)
-    ))
+    outlet!(node, names::FL_STATUS.into(), FlStatus, FrameHeader, LATEST)
 }
 
 pub fn fl_status_inlet(node: &Node<S>) -> Result<FlStatusInlet, TransportError> {
-    Ok(inlet!(
+    inlet!(
         node,
-        names::FL_STATUS.to_string(),
+        names::FL_STATUS.into(),
         FlStatus,
         FrameHeader,
-        1
-    ))
+        LATEST,
+        2
+    )
 }
 
 /// The edge's global-model broadcast, sized for `max_bytes` (the encoded model).
 pub fn model_outlet(node: &Node<S>, max_bytes: usize) -> Result<ModelOutlet, TransportError> {
-    Ok(outlet!(
+    outlet!(
         node,
-        names::GLOBAL_MODEL.to_string(),
+        names::GLOBAL_MODEL.into(),
         [u8],
         ModelHeader,
-        1,
-        MODEL_MAX_SUBSCRIBERS,
-        |b| b
-            .initial_max_slice_len(max_bytes.max(1))
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
-            .max_loaned_samples(1)
-    ))
+        MODEL,
+        max_bytes
+    )
 }
 
 /// A vehicle's subscription to g; history 1, so a (re)started vehicle gets the latest g at once.
 pub fn model_inlet(node: &Node<S>) -> Result<ModelInlet, TransportError> {
-    Ok(inlet!(
+    inlet!(
         node,
-        names::GLOBAL_MODEL.to_string(),
+        names::GLOBAL_MODEL.into(),
         [u8],
         ModelHeader,
-        1,
-        MODEL_MAX_SUBSCRIBERS
-    ))
+        MODEL,
+        2
+    )
 }
 
 fn upload_service(node: &Node<S>) -> Result<UploadFactory, TransportError> {
