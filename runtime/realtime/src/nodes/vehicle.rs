@@ -316,7 +316,7 @@ fn publish_list(
     let mut claimed = count;
     if malformed {
         count = inject_malformed(&mut list.objects, count);
-        claimed = if l.cloud.frame % 4 == 0 {
+        claimed = if l.cloud.frame.is_multiple_of(4) {
             OBJECT_LIST_CAPACITY + 1
         } else {
             count
