@@ -1,6 +1,7 @@
 //! The iceoryx2 transport: one domain (prefix) per run, the services of `docs/messages.md` with
-//! one shared QoS definition for both sides, the layout check, stale-resource reclaim and the
-//! "one runtime per prefix" rule.
+//! one shared QoS definition for both sides (`Qos`), the layout check, stale-resource reclaim
+//! and the "one runtime per prefix" rule. The typed operations nodes send and receive with are
+//! in `ports.rs`; set-up failures keep iceoryx2's typed errors ([`Iox2Error`]).
 
 use iceoryx2::node::{NodeCreationFailure, NodeListFailure, NodeView};
 use iceoryx2::port::listener::ListenerCreateError;
