@@ -1,18 +1,13 @@
-//! KITTI-format export of a scenario, one folder per intelligent vehicle:
-//!
-//! ```text
-//! DIR/vehicle_<k>/velodyne/<frame:06>.bin   float32 x, y, z, intensity (LiDAR frame)
-//! DIR/vehicle_<k>/label_2/<frame:06>.txt    objects in the region with ≥ 5 points in k's own cloud
-//! DIR/vehicle_<k>/calib/<frame:06>.txt      the virtual camera (invs_kitti::Calib::virtual_camera)
-//! DIR/vehicle_<k>/meta/<frame:06>.json      VehicleFrameMeta: poses and truth of every object in the region
-//! DIR/world/<frame:06>.json                 WorldFrameTruth: every object in the world frame
-//! ```
+//! KITTI-format export of a scenario, one folder per intelligent vehicle (`velodyne/`,
+//! `label_2/`, `calib/`, `meta/`) plus `world/`, in the layout [`invs_dataset::layout`] defines
+//! and [`invs_dataset::read`] reads back.
 //!
 //! Simulation and casting run on the calling thread while a second thread formats and writes
 //! the files, so both cores work.
 
 use crate::truth::{VehicleFrameMeta, WorldFrameTruth};
 use crate::{MIN_POINTS_SEEN, World};
+use invs_dataset::layout;
 use invs_kitti::{Calib, KittiError, KittiLabel, VIRTUAL_IMAGE_HEIGHT_PX, VIRTUAL_IMAGE_WIDTH_PX};
 use std::path::{Path, PathBuf};
 
@@ -116,10 +111,10 @@ fn mkdir(path: PathBuf) -> Result<(), ExportError> {
 
 /// Creates the folder tree for `k_n` vehicles.
 pub fn create_dirs(out: &Path, k_n: usize) -> Result<(), ExportError> {
-    mkdir(out.join("world"))?;
-    for k in 0..k_n {
-        for sub in ["velodyne", "label_2", "calib", "meta"] {
-            mkdir(out.join(format!("vehicle_{k}")).join(sub))?;
+    mkdir(out.join(layout::WORLD_DIR))?;
+    for k in 0..k_n as u32 {
+        for sub in layout::SEQUENCE_DIRS {
+            mkdir(layout::vehicle_dir(out, k).join(sub))?;
         }
     }
     Ok(())
@@ -132,34 +127,31 @@ pub fn write_bundle(
     calib: &Calib,
     calib_text: &str,
 ) -> Result<u64, ExportError> {
-    let name = format!("{:06}", b.frame);
+    let name = layout::frame_stem(b.frame);
     let json = serde_json::to_vec(&b.world).map_err(|source| ExportError::Json {
         what: "world truth",
         source,
     })?;
-    write(out.join("world").join(format!("{name}.json")), &json)?;
+    write(layout::world_path(out, &name), &json)?;
     let mut n_labels = 0;
     for (k, (cloud, meta)) in b.vehicles.iter().enumerate() {
-        let dir = out.join(format!("vehicle_{k}"));
+        let dir = layout::vehicle_dir(out, k as u32);
         write(
-            dir.join("velodyne").join(format!("{name}.bin")),
+            layout::velodyne_path(&dir, &name),
             &invs_kitti::velodyne_bytes(cloud),
         )?;
         let ls = labels(meta, calib);
         n_labels += ls.len() as u64;
         write(
-            dir.join("label_2").join(format!("{name}.txt")),
+            layout::label_path(&dir, &name),
             invs_kitti::format_labels(&ls).as_bytes(),
         )?;
-        write(
-            dir.join("calib").join(format!("{name}.txt")),
-            calib_text.as_bytes(),
-        )?;
+        write(layout::calib_path(&dir, &name), calib_text.as_bytes())?;
         let json = serde_json::to_vec(meta).map_err(|source| ExportError::Json {
             what: "vehicle metadata",
             source,
         })?;
-        write(dir.join("meta").join(format!("{name}.json")), &json)?;
+        write(layout::meta_path(&dir, &name), &json)?;
     }
     Ok(n_labels)
 }

@@ -19,10 +19,12 @@ pub mod map;
 pub mod render;
 pub mod shapes;
 pub mod traffic;
-pub mod truth;
 mod world;
 
-pub use world::{MIN_POINTS_SEEN, ViewRef, World};
+/// The truth types live in `invs-dataset` (their one home); re-exported for the simulator's users.
+pub use invs_dataset::truth;
+
+pub use world::{MIN_POINTS_SEEN, World};
 
 /// Why a world could not be built.
 #[derive(Debug, thiserror::Error)]

@@ -5,13 +5,13 @@ use crate::config::{LidarConfig, ScenarioConfig, TrafficConfig, validate_world};
 use crate::lidar::{Caster, splitmix64};
 use crate::map::{Building, Map};
 use crate::traffic::{Traffic, Vehicle};
-use crate::truth::{ObjectView, VehicleFrameMeta, VehicleKind, WorldFrameTruth, WorldObject};
+use crate::truth::{ObjectView, VehicleFrameMeta, Viewers, WorldFrameTruth, WorldObject};
 use glam::Vec3;
 use invs_config::Validate;
 use invs_geometry::{Box3d, Pose};
 
 /// Points an object needs in a vehicle's own cloud to count as seen by it.
-pub const MIN_POINTS_SEEN: u32 = 5;
+pub use crate::truth::MIN_POINTS_SEEN;
 
 /// Deterministic from its configuration and seed: the same sections give the same frames,
 /// point for point.
@@ -254,10 +254,10 @@ impl World {
     }
 
     /// Calls `f` for every object in vehicle k's detection region this frame, as k sees it, with
-    /// the bit mask of the intelligent vehicles whose cloud has ≥ [`MIN_POINTS_SEEN`] points on
-    /// it (bit q = vehicle q). Casts the frame's scans that were not cast yet; allocates nothing,
-    /// so the real-time world node can publish truth every frame.
-    pub fn for_each_view(&mut self, k: usize, mut f: impl FnMut(ViewRef)) {
+    /// the intelligent vehicles whose cloud has ≥ [`MIN_POINTS_SEEN`] points on it. Casts the
+    /// frame's scans that were not cast yet; allocates nothing, so the real-time world node can
+    /// publish truth every frame.
+    pub fn for_each_view(&mut self, k: usize, mut f: impl FnMut(ObjectView)) {
         self.ensure_scanned();
         let slot = self.slot_of(k);
         let vehicle_from_world = self.world_from_vehicle(k).inverse();
@@ -273,14 +273,14 @@ impl World {
             let seen_mask = (0..self.k_n.min(32))
                 .filter(|&q| self.points[q * slots + j] >= MIN_POINTS_SEEN)
                 .fold(0u32, |m, q| m | (1 << q));
-            f(ViewRef {
-                id: v.id,
-                kind: v.kind,
-                vehicle_box: b,
-                points: self.points[k * slots + j],
-                points_unoccluded: self.unoccluded[k * slots + j],
-                seen_mask,
-            });
+            f(ObjectView::new(
+                v.id,
+                v.kind,
+                b,
+                self.points[k * slots + j],
+                self.unoccluded[k * slots + j],
+                Viewers::from_mask(seen_mask),
+            ));
         }
     }
 
@@ -300,23 +300,7 @@ impl World {
     /// Truth as vehicle k sees it this frame; casts the frame's scans that were not cast yet.
     pub fn vehicle_meta(&mut self, k: usize) -> VehicleFrameMeta {
         let mut objects = Vec::new();
-        self.for_each_view(k, |v| {
-            let unocc = v.points_unoccluded;
-            objects.push(ObjectView {
-                id: v.id,
-                kind: v.kind,
-                vehicle_box: v.vehicle_box,
-                points: v.points,
-                points_unoccluded: unocc,
-                distance_m: v.vehicle_box.center_m.truncate().length(),
-                visibility: if unocc == 0 {
-                    0.0
-                } else {
-                    (v.points as f32 / unocc as f32).min(1.0)
-                },
-                seen_by: (0..32).filter(|q| v.seen_mask & (1 << q) != 0).collect(),
-            });
-        });
+        self.for_each_view(k, |v| objects.push(v));
         VehicleFrameMeta {
             frame: self.frame,
             vehicle_index: k as u32,
@@ -326,17 +310,4 @@ impl World {
             objects,
         }
     }
-}
-
-/// One object as an intelligent vehicle sees it (see [`World::for_each_view`]); the
-/// allocation-free form of [`ObjectView`].
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ViewRef {
-    pub id: u32,
-    pub kind: VehicleKind,
-    pub vehicle_box: Box3d,
-    pub points: u32,
-    pub points_unoccluded: u32,
-    /// Bit q set when intelligent vehicle q's cloud has ≥ 5 points on the object.
-    pub seen_mask: u32,
 }

@@ -64,7 +64,7 @@ impl WorldSource for SimWorld {
                     yaw_rad: b.yaw_rad,
                     id: o.id,
                     own_points: o.points,
-                    fleet_seen: (o.seen_mask != 0) as u32,
+                    fleet_seen: o.fleet_seen() as u32,
                 };
                 n += 1;
             }
@@ -80,9 +80,9 @@ impl WorldSource for SimWorld {
             self.world.for_each_view(k, |o| {
                 if let Some(m) = masks.iter_mut().find(|m| m.0 == o.id) {
                     m.1 |= 1 << k;
-                    m.2 |= o.seen_mask;
+                    m.2 |= o.seen_by.mask();
                 } else if masks.len() < masks.capacity() {
-                    masks.push((o.id, 1 << k, o.seen_mask));
+                    masks.push((o.id, 1 << k, o.seen_by.mask()));
                 }
             });
         }
