@@ -52,6 +52,21 @@ pub enum ConfigError {
 }
 
 impl Config {
+    /// How this scenario scores a vehicle's map (DESIGN.md §8): `[scenario]`'s detection region
+    /// and `[fusion]`'s box limits — the one rule of the live monitor, the experiment and `fuse`.
+    pub fn map_rule(&self) -> invs_eval::MapRule {
+        invs_eval::MapRule::new(
+            invs_eval::Region {
+                x_m: self.scenario.region_x_m,
+                y_m: self.scenario.region_y_m,
+            },
+            invs_eval::BoxLimits {
+                max_size_m: self.fusion.max_box_size_m as f32,
+                max_abs_coord_m: self.fusion.max_abs_coord_m as f32,
+            },
+        )
+    }
+
     /// Resolves `name` (a path, or a file under `config/`), reads, parses and validates it.
     pub fn load(name: &Path) -> Result<(Config, PathBuf), ConfigError> {
         let path = resolve_config_path(name);

@@ -410,7 +410,10 @@ mod tests {
         assert!((d[0].score - 0.9).abs() < 1e-6);
         std::fs::write(&p, format!("{line} 0.9\n\n{line}\n")).unwrap();
         let e = read_detections(&p).unwrap_err();
-        assert!(matches!(e, DatasetError::MissingScore { line: 3, .. }), "{e}");
+        assert!(
+            matches!(e, DatasetError::MissingScore { line: 3, .. }),
+            "{e}"
+        );
         assert_eq!(read_car_boxes(&p).unwrap().len(), 2);
         let e = sequence_dirs(&root.join("none")).unwrap_err();
         assert!(e.to_string().contains("none"), "{e}");

@@ -7,16 +7,16 @@
 //!
 //! Truth for vehicle k in frame t: every object of its metadata (centre in k's detection
 //! region); it counts when at least one intelligent vehicle has ≥ 5 points on it
-//! (`!seen_by.is_empty()`), so fusion is credited for objects k could not see itself. Objects
+//! ([`ObjectView::fleet_seen`]), so fusion is credited for objects k could not see itself. Objects
 //! nobody saw, and objects outside the bin, are ignored truth: a detection matched to one is
 //! neither TP nor FP. For the distance bins a detection that matches nothing is dropped (not a
 //! FP) when its own distance lies outside the bin; visibility is unknown for a detection, so in
 //! the NO/PO/LO bins an unmatched detection is a FP. LD/HD select whole frames.
 
 use crate::ap::{ApResult, EvalFrame, IouKind, average_precision};
+use invs_dataset::truth::{ObjectView, VehicleFrameMeta};
 use invs_geometry::{Box3d, Detection};
-use invs_sim::truth::VehicleFrameMeta;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Breakdown bins; `All` is no breakdown.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
@@ -44,8 +44,8 @@ pub const LO_MAX_VIS: f32 = 0.3;
 pub const HD_MIN_VIEWERS: usize = 3;
 
 impl Bin {
-    pub const ALL: [Bin; 9] = [
-        Bin::All,
+    /// The paper's eight breakdown bins, in the order of its radar figure.
+    pub const BREAKDOWN: [Bin; 8] = [
         Bin::Sr,
         Bin::Mr,
         Bin::Lr,
@@ -55,6 +55,17 @@ impl Bin {
         Bin::Ld,
         Bin::Hd,
     ];
+
+    /// No breakdown, then [`Bin::BREAKDOWN`].
+    pub const ALL: [Bin; 9] = {
+        let mut all = [Bin::All; 9];
+        let mut i = 0;
+        while i < Bin::BREAKDOWN.len() {
+            all[i + 1] = Bin::BREAKDOWN[i];
+            i += 1;
+        }
+        all
+    };
 
     pub fn name(self) -> &'static str {
         match self {
@@ -89,7 +100,9 @@ impl Bin {
     }
 }
 
-/// One truth object for one vehicle.
+/// One truth object for one vehicle, as scoring needs it (the simulator's full record is
+/// [`ObjectView`]; this one is also built from bare label boxes and from the live wire, which
+/// know less — see `invs_dataset::truth` for why both exist).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TruthObject {
     /// In the evaluating vehicle's frame.
@@ -98,6 +111,18 @@ pub struct TruthObject {
     pub visibility: f32,
     /// Counts as truth (some intelligent vehicle has ≥ 5 points on it).
     pub counts: bool,
+}
+
+impl TruthObject {
+    /// The simulator's view of the object, under the per-vehicle truth rule.
+    pub fn from_view(o: &ObjectView) -> Self {
+        TruthObject {
+            bbox: o.vehicle_box,
+            distance_m: o.distance_m,
+            visibility: o.visibility,
+            counts: o.fleet_seen(),
+        }
+    }
 }
 
 /// Truth and detections of one vehicle in one frame, in that vehicle's frame.
@@ -124,16 +149,7 @@ impl VehicleFrame {
         VehicleFrame {
             frame: meta.frame,
             vehicle: meta.vehicle_index,
-            truth: meta
-                .objects
-                .iter()
-                .map(|o| TruthObject {
-                    bbox: o.vehicle_box,
-                    distance_m: o.distance_m,
-                    visibility: o.visibility,
-                    counts: !o.seen_by.is_empty(),
-                })
-                .collect(),
+            truth: meta.objects.iter().map(TruthObject::from_view).collect(),
             dets,
             dense: frame_is_dense(std::slice::from_ref(meta)),
         }
@@ -204,6 +220,35 @@ pub fn frame_is_dense(metas: &[VehicleFrameMeta]) -> bool {
         .any(|o| o.seen_by.len() >= HD_MIN_VIEWERS)
 }
 
+/// AP_BEV and AP_3D (R40) of one set of frames in one bin, and the counts behind them — the
+/// figure the experiment's `results.json` and the live report give per scheme and vehicle.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct ApPair {
+    pub bev_r40: Option<f64>,
+    #[serde(rename = "3d_r40")]
+    pub three_d_r40: Option<f64>,
+    pub num_gt: usize,
+    pub num_det: usize,
+    pub tp_bev: usize,
+    pub tp_3d: usize,
+}
+
+impl ApPair {
+    /// [`evaluate_bin`] in BEV and 3D.
+    pub fn of(frames: &[VehicleFrame], bin: Bin, iou_threshold: f32) -> Self {
+        let b = evaluate_bin(frames, bin, IouKind::Bev, iou_threshold);
+        let t = evaluate_bin(frames, bin, IouKind::ThreeD, iou_threshold);
+        ApPair {
+            bev_r40: b.r40,
+            three_d_r40: t.r40,
+            num_gt: b.num_gt,
+            num_det: b.num_det,
+            tp_bev: b.tp,
+            tp_3d: t.tp,
+        }
+    }
+}
+
 /// AP of `frames` (any mix of vehicles: pooling them is the "all vehicles" figure) in `bin`.
 pub fn evaluate_bin(
     frames: &[VehicleFrame],
@@ -243,8 +288,8 @@ pub fn evaluate_all_bins(frames: &[VehicleFrame], iou_threshold: f32) -> Vec<(Bi
 mod tests {
     use super::*;
     use glam::Vec3;
+    use invs_dataset::truth::{VehicleKind, Viewers};
     use invs_geometry::Pose;
-    use invs_sim::truth::{ObjectView, VehicleKind};
 
     fn view(id: u32, x: f32, vis: f32, seen_by: Vec<u32>) -> ObjectView {
         ObjectView {
@@ -255,7 +300,7 @@ mod tests {
             points_unoccluded: 100,
             distance_m: x,
             visibility: vis,
-            seen_by,
+            seen_by: seen_by.into_iter().collect::<Viewers>(),
         }
     }
 
@@ -307,6 +352,29 @@ mod tests {
         assert_eq!(r(Bin::Po).num_gt, 1);
         assert_eq!(r(Bin::Ld).num_gt, 3);
         assert_eq!(r(Bin::Hd).num_gt, 0);
+    }
+
+    #[test]
+    fn all_is_no_breakdown_then_the_paper_bins() {
+        assert_eq!(Bin::ALL[0], Bin::All);
+        assert_eq!(Bin::ALL[1..], Bin::BREAKDOWN);
+        let names: Vec<&str> = Bin::BREAKDOWN.iter().map(|b| b.name()).collect();
+        assert_eq!(names, ["SR", "MR", "LR", "NO", "PO", "LO", "LD", "HD"]);
+    }
+
+    #[test]
+    fn ap_pair_is_bev_and_3d_of_one_bin() {
+        let m = meta(vec![
+            view(1, 10.0, 0.9, vec![0]),
+            view(2, 30.0, 0.5, vec![0]),
+        ]);
+        let vf = VehicleFrame::from_meta(&m, vec![Detection::new(m.objects[0].vehicle_box, 0.9)]);
+        let p = ApPair::of(std::slice::from_ref(&vf), Bin::All, 0.7);
+        assert_eq!((p.num_gt, p.num_det, p.tp_bev, p.tp_3d), (2, 1, 1, 1));
+        assert_eq!(p.bev_r40, Some(0.5));
+        assert_eq!(p.three_d_r40, Some(0.5));
+        let sr = ApPair::of(&[vf], Bin::Sr, 0.7);
+        assert_eq!((sr.num_gt, sr.bev_r40), (1, Some(1.0)));
     }
 
     #[test]

@@ -17,8 +17,8 @@
 //!   2018); false positives score low.
 
 use glam::Vec3;
+use invs_dataset::truth::VehicleFrameMeta;
 use invs_geometry::{Box3d, Detection, wrap_angle_rad_f32};
-use invs_sim::truth::VehicleFrameMeta;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal, Poisson};
@@ -187,8 +187,8 @@ impl NoiseModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use invs_dataset::truth::{ObjectView, VehicleKind, Viewers};
     use invs_geometry::{Pose, iou_3d};
-    use invs_sim::truth::{ObjectView, VehicleKind};
 
     fn meta(frame: u32, vehicle: u32) -> VehicleFrameMeta {
         let objects = (0..30)
@@ -211,7 +211,7 @@ mod tests {
                     points_unoccluded: 400,
                     distance_m: x,
                     visibility: vis,
-                    seen_by: vec![vehicle],
+                    seen_by: [vehicle].into_iter().collect::<Viewers>(),
                 }
             })
             .collect();
