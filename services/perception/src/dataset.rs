@@ -1,29 +1,18 @@
 //! Training samples: one LiDAR cloud and the boxes to learn (vehicle frame), read from a
 //! simulator/KITTI export or built in memory.
 //!
-//! Export layout (the simulator's KITTI export): `DIR/vehicle_<k>/{velodyne,label_2,calib}/<frame>.*`
-//! plus an optional `meta/<frame>.json` sidecar; or a plain KITTI `DIR/{velodyne,label_2,calib}`.
-//! With the sidecar, the boxes are its `objects[*].vehicle_box` having ≥ `min_points` points in
-//! this vehicle's cloud; without it, the `Car` lines of `label_2` (through `calib`).
+//! The folders are read through the one export reader (`invs_dataset::read`): the simulator's
+//! export `DIR/vehicle_<k>/{velodyne,label_2,calib,meta}/<frame>.*` or a plain KITTI
+//! `DIR/{velodyne,label_2,calib}`; the boxes of a frame are
+//! [`invs_dataset::read_training_boxes`] (the sidecar's objects with ≥ `min_points` points in
+//! this vehicle's cloud, else the `Car` lines of `label_2`).
 
+use invs_dataset::{frame_stems, layout, read_training_boxes, sequence_dirs};
 use invs_geometry::Box3d;
-use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
-#[derive(Debug, thiserror::Error)]
-pub enum DatasetError {
-    #[error("cannot read {path}: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error(transparent)]
-    Kitti(#[from] invs_kitti::KittiError),
-    #[error("{path}: {detail}")]
-    Format { path: PathBuf, detail: String },
-    #[error("{0} holds no velodyne/ folder and no vehicle_<k>/ folders")]
-    NoData(PathBuf),
-}
+/// The export reader's error (one enum for every reader of the layout).
+pub use invs_dataset::DatasetError;
 
 /// Where a sample's points are.
 #[derive(Debug, Clone)]
@@ -59,63 +48,6 @@ impl Sample {
     }
 }
 
-/// Only the sidecar fields this crate needs (the full type lives in `invs_sim::truth`).
-#[derive(Deserialize)]
-struct MetaLite {
-    objects: Vec<ObjectLite>,
-}
-#[derive(Deserialize)]
-struct ObjectLite {
-    vehicle_box: Box3d,
-    points: u32,
-}
-
-/// The per-vehicle (or plain KITTI) folders under `dir`, sorted; `dir` itself if it has `velodyne/`.
-pub fn sequence_dirs(dir: &Path) -> Result<Vec<PathBuf>, DatasetError> {
-    if dir.join("velodyne").is_dir() {
-        return Ok(vec![dir.to_path_buf()]);
-    }
-    let rd = std::fs::read_dir(dir).map_err(|source| DatasetError::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
-    let mut out: Vec<(u32, PathBuf)> = rd
-        .filter_map(|e| e.ok())
-        .filter_map(|e| {
-            let name = e.file_name().to_string_lossy().to_string();
-            let k: u32 = name.strip_prefix("vehicle_")?.parse().ok()?;
-            e.path().join("velodyne").is_dir().then(|| (k, e.path()))
-        })
-        .collect();
-    out.sort();
-    if out.is_empty() {
-        return Err(DatasetError::NoData(dir.to_path_buf()));
-    }
-    Ok(out.into_iter().map(|(_, p)| p).collect())
-}
-
-/// Frame stems (`000123`) of `seq/velodyne/*.bin`, sorted by number.
-pub fn frame_stems(seq: &Path) -> Result<Vec<(u32, String)>, DatasetError> {
-    let vd = seq.join("velodyne");
-    let rd = std::fs::read_dir(&vd).map_err(|source| DatasetError::Io {
-        path: vd.clone(),
-        source,
-    })?;
-    let mut out: Vec<(u32, String)> = rd
-        .filter_map(|e| e.ok())
-        .filter_map(|e| {
-            let p = e.path();
-            if p.extension()? != "bin" {
-                return None;
-            }
-            let stem = p.file_stem()?.to_string_lossy().to_string();
-            Some((stem.parse().ok()?, stem))
-        })
-        .collect();
-    out.sort();
-    Ok(out)
-}
-
 /// Reads every labelled frame of an export (points read lazily). Frames are kept when
 /// `frame % frame_stride == 0` and `frame` is in `frames` (if given).
 pub fn read_export(
@@ -125,7 +57,7 @@ pub fn read_export(
     frames: Option<std::ops::RangeInclusive<u32>>,
 ) -> Result<Vec<Sample>, DatasetError> {
     let mut out = Vec::new();
-    let plain = dir.join("velodyne").is_dir();
+    let plain = dir.join(layout::VELODYNE_DIR).is_dir();
     for seq in sequence_dirs(dir)? {
         let prefix = if plain {
             String::new()
@@ -138,53 +70,16 @@ pub fn read_export(
             {
                 continue;
             }
-            let boxes = read_boxes(&seq, &stem, min_points)?;
+            let boxes = read_training_boxes(&seq, &stem, min_points)?;
             out.push(Sample {
                 id: format!("{prefix}{stem}"),
                 frame,
-                points: PointSource::File(seq.join("velodyne").join(format!("{stem}.bin"))),
+                points: PointSource::File(layout::velodyne_path(&seq, &stem)),
                 boxes,
             });
         }
     }
     Ok(out)
-}
-
-/// The trainable boxes of one frame (see the module docs).
-pub fn read_boxes(seq: &Path, stem: &str, min_points: u32) -> Result<Vec<Box3d>, DatasetError> {
-    let meta = seq.join("meta").join(format!("{stem}.json"));
-    if meta.is_file() {
-        let text = std::fs::read_to_string(&meta).map_err(|source| DatasetError::Io {
-            path: meta.clone(),
-            source,
-        })?;
-        let m: MetaLite = serde_json::from_str(&text).map_err(|e| DatasetError::Format {
-            path: meta.clone(),
-            detail: e.to_string(),
-        })?;
-        return Ok(m
-            .objects
-            .into_iter()
-            .filter(|o| o.points >= min_points)
-            .map(|o| o.vehicle_box)
-            .collect());
-    }
-    let label = seq.join("label_2").join(format!("{stem}.txt"));
-    if !label.is_file() {
-        return Ok(Vec::new());
-    }
-    let calib_path = seq.join("calib").join(format!("{stem}.txt"));
-    let calib = if calib_path.is_file() {
-        invs_kitti::Calib::read(&calib_path)?
-    } else {
-        invs_kitti::Calib::virtual_camera()
-    };
-    let labels = invs_kitti::read_labels(&label)?;
-    Ok(labels
-        .iter()
-        .filter(|l| l.is_car())
-        .filter_map(|l| l.to_lidar_box(&calib))
-        .collect())
 }
 
 #[cfg(test)]

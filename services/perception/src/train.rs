@@ -9,7 +9,7 @@ use crate::dataset::{DatasetError, Sample};
 use crate::decode::{DecodeParams, Decoder};
 use crate::detector::{network_from_weights, save_network};
 use crate::loss::{LossError, LossParts, detection_loss};
-use crate::metrics::{FrameResult, IouKind, average_precision_r40, recall};
+use crate::metrics::{HELD_OUT_IOU, RECALL_MIN_SCORE, eval_frames, r40, recall};
 use crate::network::{Network, NetworkConfig};
 use crate::optim::{AdamW, OneCycle, TrainableParam};
 use crate::targets::{BevGrid, TargetParams, Targets};
@@ -427,20 +427,14 @@ impl Trainer {
 
 /// AP and recall of `dets` (one list per sample) against the samples' boxes.
 pub fn eval_stats(samples: &[Sample], dets: Vec<Vec<Detection>>) -> EvalStats {
-    let frames: Vec<FrameResult> = samples
-        .iter()
-        .zip(dets)
-        .map(|(s, d)| FrameResult {
-            detections: d,
-            truth: s.boxes.clone(),
-        })
-        .collect();
+    use invs_eval::IouKind::{Bev, ThreeD};
+    let frames = eval_frames(samples, dets);
     EvalStats {
         frames: frames.len(),
-        truth: frames.iter().map(|f| f.truth.len()).sum(),
-        ap_bev_r40: average_precision_r40(&frames, IouKind::Bev, 0.7),
-        ap_3d_r40: average_precision_r40(&frames, IouKind::ThreeD, 0.7),
-        recall_bev: recall(&frames, IouKind::Bev, 0.7, 0.3),
+        truth: frames.iter().map(|f| f.gt.len()).sum(),
+        ap_bev_r40: r40(&frames, Bev, HELD_OUT_IOU),
+        ap_3d_r40: r40(&frames, ThreeD, HELD_OUT_IOU),
+        recall_bev: recall(&frames, Bev, HELD_OUT_IOU, RECALL_MIN_SCORE),
     }
 }
 
