@@ -2,11 +2,11 @@
 //! cores (one job per model × vehicle, pulled by worker threads).
 
 use anyhow::Context;
+use invs_dataset::VehicleFrameMeta;
 use invs_geometry::{Box3d, Detection};
 use invs_perception::decode::{DecodeParams, Decoder};
 use invs_perception::{Detector, Network, NetworkConfig};
 use invs_sim::World;
-use invs_sim::truth::VehicleFrameMeta;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// One training frame (FL/KD phase): every intelligent vehicle's cloud and truth.
@@ -43,19 +43,7 @@ pub fn scan_frame(world: &mut World) -> (Vec<Vec<[f32; 4]>>, Vec<VehicleFrameMet
 /// Each intelligent vehicle's body box in its own (true) frame.
 pub fn ego_boxes(world: &World, metas: &[VehicleFrameMeta]) -> Vec<Box3d> {
     let truth = world.world_truth();
-    metas
-        .iter()
-        .map(|m| {
-            let vehicle_from_world = m.world_from_vehicle.inverse();
-            truth
-                .objects
-                .iter()
-                .find(|o| o.id == m.object_id)
-                .map(|o| vehicle_from_world.transform_box(&o.world_box))
-                // A vehicle is always on the map; a zero box overlaps nothing if it were not.
-                .unwrap_or(Box3d::new(glam::Vec3::ZERO, glam::Vec3::ZERO, 0.0))
-        })
-        .collect()
+    metas.iter().map(|m| truth.ego_box(m)).collect()
 }
 
 /// Finished jobs of one worker: (job index, detections).

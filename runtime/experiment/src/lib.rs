@@ -8,17 +8,20 @@
 //! bounded channel while `threads` workers detect (one job per model × vehicle); the FL runs
 //! are independent and go on `threads` workers, one run each.
 
+pub mod compare;
 pub mod data;
 pub mod fl;
 pub mod labels;
 pub mod plot;
 pub mod report;
+pub mod scheme;
 pub mod score;
 
 use anyhow::{Context, bail};
 use data::{DetectorPool, TestFrame, TrainFrame, ego_boxes, scan_frame};
 use fl::{FlContext, FlOutcome, FlSpec, Poison};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use invs_dataset::VehicleFrameMeta;
 use invs_fusion::{Fuser, Method};
 use invs_geometry::{Box3d, Detection};
 use invs_learning::{Aggregator, ValidationConfig};
@@ -26,27 +29,15 @@ use invs_perception::Detector;
 use invs_perception::decode::DecodeParams;
 use invs_scenario::Config;
 use invs_sim::World;
-use invs_sim::truth::VehicleFrameMeta;
 use report::{
     FlReport, NoiseSweep, PoisonResult, Results, Robustness, RunInfo, SchemeEntry, Timings,
 };
-use score::{Region, SchemeScore};
+use scheme::{Fusion, Scheme};
+use score::SchemeScore;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
-
-/// The eight schemes of the paper's comparison, in its order: (results key, display name).
-pub const SCHEMES: [(&str, &str); 8] = [
-    ("no_fusion", "No fusion / no FL"),
-    ("edfl", "EDFL"),
-    ("perfect_fl", "Perfect FL"),
-    ("mean_fusion", "Mean fusion"),
-    ("max_score_fusion", "Max-score fusion"),
-    ("three_stage", "Three-stage fusion"),
-    ("perfect_fl_fusion", "Perfect-FL fusion"),
-    ("edfl_fusion", "EDFL fusion"),
-];
 
 /// What to run beyond the core experiment.
 #[derive(Debug, Clone)]
@@ -217,10 +208,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         )
     })?;
     let ncfg = pretrained.network_config.clone();
-    let region = Region {
-        x_m: cfg.scenario.region_x_m,
-        y_m: cfg.scenario.region_y_m,
-    };
+    let rule = cfg.map_rule();
     let mut timings = Timings::default();
 
     // Phase 1: the FL/KD frames, with the pretrained detector.
@@ -353,53 +341,51 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
     let t = Instant::now();
     let mut fuser = Fuser::new(&cfg.fusion)?;
     let reported = |t: &TestFrame, k: usize| t.metas[k].reported_world_from_vehicle;
-    let own = |m: usize| score::score(&score::own_frames(&test, m, &region), k_n, true);
-    let mut fused = |m: usize, method: Method| {
-        score::score(
-            &score::fused_frames(&test, m, method, &mut fuser, reported, &region),
-            k_n,
-            true,
-        )
+    let mut scheme_score = |s: Scheme| {
+        let model = s.model().index();
+        let frames = match s.fusion() {
+            Fusion::None => score::own_frames(&test, model, &rule),
+            Fusion::Method(m) => score::fused_frames(&test, model, m, &mut fuser, reported, &rule),
+        };
+        score::score(&frames, k_n, true)
     };
-    let scores: Vec<(&str, SchemeScore)> = vec![
-        ("no_fusion", own(0)),
-        ("edfl", own(2)),
-        ("perfect_fl", own(1)),
-        ("mean_fusion", fused(0, Method::Mean)),
-        ("max_score_fusion", fused(0, Method::MaxScore)),
-        ("three_stage", fused(0, Method::ThreeStage)),
-        ("perfect_fl_fusion", fused(1, Method::ThreeStage)),
-        ("edfl_fusion", fused(2, Method::ThreeStage)),
-    ];
+    let scores: Vec<(Scheme, SchemeScore)> =
+        Scheme::ALL.iter().map(|&s| (s, scheme_score(s))).collect();
     let mut schemes = BTreeMap::new();
-    for (name, s) in &scores {
-        for (b, ap) in score::BINS.iter().zip(&s.bins) {
-            tracing::debug!(scheme = name, bin = b.name(), ?ap, "bin");
+    for (s, sc) in &scores {
+        for (b, ap) in invs_eval::Bin::BREAKDOWN.iter().zip(&sc.bins) {
+            tracing::debug!(scheme = s.key(), bin = b.name(), ?ap, "bin");
         }
-        schemes.insert(name.to_string(), entry(s));
+        schemes.insert(s.key().to_string(), entry(sc));
     }
 
     let fusion_diag = score::fusion_diagnostics(&test, 0, &mut fuser);
     // Not in the paper's figure: the baselines on the perfect-FL maps, to see whether the
     // ranking of the fusion methods depends on how good the local maps are.
     let mut extra = BTreeMap::new();
-    for (key, method) in [
-        ("mean_fusion_perfect_fl", Method::Mean),
-        ("max_score_fusion_perfect_fl", Method::MaxScore),
-        ("three_stage_perfect_fl", Method::ThreeStage),
-    ] {
-        let frames = score::fused_frames(&test, 1, method, &mut fuser, reported, &region);
-        extra.insert(key.to_string(), score::score(&frames, k_n, false).all);
+    let perfect = scheme::Model::PerfectFl.index();
+    for s in Scheme::FUSION_METHODS {
+        if let Fusion::Method(method) = s.fusion() {
+            let frames = score::fused_frames(&test, perfect, method, &mut fuser, reported, &rule);
+            extra.insert(s.on_perfect_fl_key(), score::score(&frames, k_n, false).all);
+        }
     }
     let robustness = if opts.robustness {
-        let clean_own = scores[1].1.all;
-        let clean_fused = scores[7].1.all;
+        let all_of = |want: Scheme| {
+            scores
+                .iter()
+                .find(|(s, _)| *s == want)
+                .map(|(_, sc)| sc.all)
+                .expect("every scheme is scored")
+        };
+        let clean_own = all_of(Scheme::Edfl);
+        let clean_fused = all_of(Scheme::EdflFusion);
         let mut poison = Vec::new();
         for (i, o) in outcomes.iter().enumerate().skip(2) {
             let m = i + 1;
-            let own_all = score::score(&score::own_frames(&test, m, &region), k_n, false).all;
+            let own_all = score::score(&score::own_frames(&test, m, &rule), k_n, false).all;
             let fused_all = score::score(
-                &score::fused_frames(&test, m, Method::ThreeStage, &mut fuser, reported, &region),
+                &score::fused_frames(&test, m, Method::ThreeStage, &mut fuser, reported, &rule),
                 k_n,
                 false,
             )
@@ -426,16 +412,16 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
                     k,
                 )
             };
-            for (key, method) in [
-                ("mean_fusion", Method::Mean),
-                ("max_score_fusion", Method::MaxScore),
-                ("three_stage", Method::ThreeStage),
-            ] {
-                let frames = score::fused_frames(&test, 0, method, &mut fuser, noisy, &region);
-                methods
-                    .entry(key.to_string())
-                    .or_default()
-                    .push(score::score(&frames, k_n, false).all);
+            for s in Scheme::FUSION_METHODS {
+                if let Fusion::Method(method) = s.fusion() {
+                    let model = s.model().index();
+                    let frames =
+                        score::fused_frames(&test, model, method, &mut fuser, noisy, &rule);
+                    methods
+                        .entry(s.key().to_string())
+                        .or_default()
+                        .push(score::score(&frames, k_n, false).all);
+                }
             }
         }
         Some(Robustness {

@@ -1,13 +1,14 @@
 //! `results.json`, `results.md` (tables and the paper's claims checked against the numbers)
 //! and the figures, all from [`Results`] so they can be regenerated from the JSON.
 
-use super::SCHEMES;
 use super::data::TestFrame;
 use super::fl::{FlOutcome, FlSpec, Poison, RoundSummary};
 use super::labels::LabelReport;
 use super::plot;
-use super::score::{ApPair, BINS, FusionDiagnostics};
+use super::scheme::Scheme::{self, *};
+use super::score::{ApPair, FusionDiagnostics};
 use anyhow::Context;
+use invs_eval::Bin;
 use invs_learning::Aggregator;
 use invs_scenario::Config;
 use serde::{Deserialize, Serialize};
@@ -49,7 +50,7 @@ impl SchemeEntry {
 
     pub fn with_bins(a: ApPair, bins: &[ApPair]) -> Self {
         let mut e = Self::plain(a);
-        let names = BINS.iter().map(|b| b.name().to_string());
+        let names = Bin::BREAKDOWN.iter().map(|b| b.name().to_string());
         e.bins = Some(
             names
                 .clone()
@@ -276,18 +277,18 @@ pub struct Results {
 }
 
 impl Results {
-    fn cell(&self, scheme: &str, vehicle: &str) -> Option<&SchemeEntry> {
-        self.schemes.get(scheme).and_then(|m| m.get(vehicle))
+    fn cell(&self, scheme: Scheme, vehicle: &str) -> Option<&SchemeEntry> {
+        self.schemes.get(scheme.key()).and_then(|m| m.get(vehicle))
     }
 
     /// AP ×100 (None when the cell does not exist or has no truth).
-    fn ap(&self, scheme: &str, vehicle: &str, three_d: bool) -> Option<f64> {
+    fn ap(&self, scheme: Scheme, vehicle: &str, three_d: bool) -> Option<f64> {
         self.cell(scheme, vehicle)
             .and_then(|e| if three_d { e.three_d_r40 } else { e.bev_r40 })
             .map(|v| 100.0 * v)
     }
 
-    fn bin(&self, scheme: &str, bin: &str, three_d: bool) -> Option<f64> {
+    fn bin(&self, scheme: Scheme, bin: &str, three_d: bool) -> Option<f64> {
         self.cell(scheme, "all")
             .and_then(|e| {
                 if three_d {
@@ -342,7 +343,7 @@ pub fn write_all(r: &Results, dir: &Path) -> anyhow::Result<()> {
 }
 
 pub fn write_plots(r: &Results, dir: &Path) -> anyhow::Result<()> {
-    let names: Vec<&str> = SCHEMES.iter().map(|(_, n)| *n).collect();
+    let names: Vec<&str> = Scheme::ALL.iter().map(|s| s.label()).collect();
     let vehicles = r.vehicles();
     let groups: Vec<String> = vehicles
         .iter()
@@ -355,9 +356,9 @@ pub fn write_plots(r: &Results, dir: &Path) -> anyhow::Result<()> {
         })
         .collect();
     let series = |three_d: bool| -> Vec<Vec<Option<f64>>> {
-        SCHEMES
+        Scheme::ALL
             .iter()
-            .map(|(key, _)| {
+            .map(|&key| {
                 vehicles
                     .iter()
                     .map(|v| r.ap(key, v, three_d).map(|x| x / 100.0))
@@ -376,11 +377,11 @@ pub fn write_plots(r: &Results, dir: &Path) -> anyhow::Result<()> {
         &series(false),
         &series(true),
     )?;
-    let axes: Vec<&str> = BINS.iter().map(|b| b.name()).collect();
+    let axes: Vec<&str> = Bin::BREAKDOWN.iter().map(|b| b.name()).collect();
     let radar_vals = |three_d: bool| -> Vec<Vec<Option<f64>>> {
-        SCHEMES
+        Scheme::ALL
             .iter()
-            .map(|(key, _)| {
+            .map(|&key| {
                 axes.iter()
                     .map(|b| r.bin(key, b, three_d).map(|x| x / 100.0))
                     .collect()
@@ -396,11 +397,11 @@ pub fn write_plots(r: &Results, dir: &Path) -> anyhow::Result<()> {
         &[("AP_BEV (R40)", &bev), ("AP_3D (R40)", &d3)],
     )?;
     if let Some(rob) = &r.robustness {
-        let keys = ["mean_fusion", "max_score_fusion", "three_stage"];
         let vals = |three_d: bool| -> Vec<Vec<Option<f64>>> {
-            keys.iter()
+            Scheme::FUSION_METHODS
+                .iter()
                 .map(|k| {
-                    rob.noise.methods.get(*k).map_or(Vec::new(), |v| {
+                    rob.noise.methods.get(k.key()).map_or(Vec::new(), |v| {
                         v.iter()
                             .map(|a| if three_d { a.three_d_r40 } else { a.bev_r40 })
                             .collect()
@@ -414,7 +415,7 @@ pub fn write_plots(r: &Results, dir: &Path) -> anyhow::Result<()> {
             "FUSION AP VS POSE NOISE (ALL VEHICLES, PRETRAINED MAPS)",
             "SIGMA (M AND DEG)",
             &rob.noise.sigmas,
-            &["Mean fusion", "Max-score fusion", "Three-stage fusion"],
+            &Scheme::FUSION_METHODS.map(|s| s.label()),
             // The colours these schemes have in the other figures.
             3,
             &[("AP_BEV @ IOU 0.7", &bev), ("AP_3D @ IOU 0.7", &d3)],
@@ -485,7 +486,8 @@ pub fn markdown(r: &Results) -> String {
         }
         let _ = writeln!(s);
         let _ = writeln!(s, "|---|{}", "---:|".repeat(vehicles.len()));
-        for (key, name) in SCHEMES {
+        for key in Scheme::ALL {
+            let name = key.label();
             let _ = write!(s, "| {name} |");
             for v in &vehicles {
                 let _ = write!(s, " {} |", f1(r.ap(key, v, three_d)));
@@ -497,21 +499,22 @@ pub fn markdown(r: &Results) -> String {
     for (three_d, title) in [(true, "AP_3D"), (false, "AP_BEV")] {
         let _ = writeln!(s, "## {title} @ IoU 0.7 (R40) per bin, all vehicles\n");
         let _ = write!(s, "| scheme |");
-        for b in BINS {
+        for b in Bin::BREAKDOWN {
             let _ = write!(s, " {} |", b.name());
         }
         let _ = writeln!(s);
-        let _ = writeln!(s, "|---|{}", "---:|".repeat(BINS.len()));
-        for (key, name) in SCHEMES {
+        let _ = writeln!(s, "|---|{}", "---:|".repeat(Bin::BREAKDOWN.len()));
+        for key in Scheme::ALL {
+            let name = key.label();
             let _ = write!(s, "| {name} |");
-            for b in BINS {
+            for b in Bin::BREAKDOWN {
                 let _ = write!(s, " {} |", f1(r.bin(key, b.name(), three_d)));
             }
             let _ = writeln!(s);
         }
         let _ = writeln!(s);
     }
-    if let Some(e) = r.cell("no_fusion", "all") {
+    if let Some(e) = r.cell(NoFusion, "all") {
         let _ = writeln!(
             s,
             "Truth objects pooled over vehicles and test frames: {}. Bins: SR < 20 m ≤ MR < 40 m ≤ LR; \
@@ -580,9 +583,9 @@ pub fn markdown(r: &Results) -> String {
         100.0 * fd.share_iou_07_yaw_disagree[2],
     );
     if !r.fusion_on_perfect_fl.is_empty() {
-        let g = |k: &str, d: bool| {
+        let g = |k: Scheme, d: bool| {
             f1(r.fusion_on_perfect_fl
-                .get(k)
+                .get(&k.on_perfect_fl_key())
                 .and_then(|a| if d { a.three_d_r40 } else { a.bev_r40 })
                 .map(|v| 100.0 * v))
         };
@@ -590,12 +593,12 @@ pub fn markdown(r: &Results) -> String {
             s,
             "- The three fusion methods on the perfect-FL maps (all vehicles, AP_BEV / AP_3D): \
              mean {} / {}, max-score {} / {}, three-stage {} / {}.",
-            g("mean_fusion_perfect_fl", false),
-            g("mean_fusion_perfect_fl", true),
-            g("max_score_fusion_perfect_fl", false),
-            g("max_score_fusion_perfect_fl", true),
-            g("three_stage_perfect_fl", false),
-            g("three_stage_perfect_fl", true),
+            g(MeanFusion, false),
+            g(MeanFusion, true),
+            g(MaxScoreFusion, false),
+            g(MaxScoreFusion, true),
+            g(ThreeStage, false),
+            g(ThreeStage, true),
         );
     }
     for (name, f) in &r.fl {
@@ -661,10 +664,10 @@ fn robustness_md(r: &Results, rob: &Robustness) -> String {
     let _ = writeln!(
         s,
         "Clean EDFL run for reference: own maps AP_BEV {} / AP_3D {}, EDFL fusion {} / {}.\n",
-        f1(r.ap("edfl", "all", false)),
-        f1(r.ap("edfl", "all", true)),
-        f1(r.ap("edfl_fusion", "all", false)),
-        f1(r.ap("edfl_fusion", "all", true)),
+        f1(r.ap(Edfl, "all", false)),
+        f1(r.ap(Edfl, "all", true)),
+        f1(r.ap(EdflFusion, "all", false)),
+        f1(r.ap(EdflFusion, "all", true)),
     );
     let _ = writeln!(
         s,
@@ -708,13 +711,9 @@ fn robustness_md(r: &Results, rob: &Robustness) -> String {
     }
     let _ = writeln!(s);
     let _ = writeln!(s, "|---|{}", "---:|---:|".repeat(rob.noise.sigmas.len()));
-    for (key, name) in [
-        ("mean_fusion", "Mean fusion"),
-        ("max_score_fusion", "Max-score fusion"),
-        ("three_stage", "Three-stage fusion"),
-    ] {
-        let _ = write!(s, "| {name} |");
-        if let Some(v) = rob.noise.methods.get(key) {
+    for key in Scheme::FUSION_METHODS {
+        let _ = write!(s, "| {} |", key.label());
+        if let Some(v) = rob.noise.methods.get(key.key()) {
             for a in v {
                 let _ = write!(
                     s,
@@ -734,18 +733,17 @@ fn robustness_md(r: &Results, rob: &Robustness) -> String {
 fn claims(r: &Results) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "## The paper's claims, checked\n");
-    let a = |k: &str, d: bool| r.ap(k, "all", d).unwrap_or(0.0);
+    let a = |k: Scheme, d: bool| r.ap(k, "all", d).unwrap_or(0.0);
     let both = |f: &dyn Fn(bool) -> bool| f(false) && f(true);
 
     // 1. Three-stage beats mean and max-score.
-    let c1 = both(&|d| {
-        a("three_stage", d) > a("mean_fusion", d) && a("three_stage", d) > a("max_score_fusion", d)
-    });
-    let bins_won = BINS
+    let c1 =
+        both(&|d| a(ThreeStage, d) > a(MeanFusion, d) && a(ThreeStage, d) > a(MaxScoreFusion, d));
+    let bins_won = Bin::BREAKDOWN
         .iter()
         .filter(|b| {
-            let v = |k| r.bin(k, b.name(), true).unwrap_or(0.0);
-            v("three_stage") >= v("mean_fusion") && v("three_stage") >= v("max_score_fusion")
+            let v = |k: Scheme| r.bin(k, b.name(), true).unwrap_or(0.0);
+            v(ThreeStage) >= v(MeanFusion) && v(ThreeStage) >= v(MaxScoreFusion)
         })
         .count();
     let _ = writeln!(
@@ -754,65 +752,64 @@ fn claims(r: &Results) -> String {
          {:.1} (mean) / {:.1} (max-score); AP_3D {:.1} vs {:.1} / {:.1}. Best of the three fusion \
          methods in {}/8 bins (AP_3D).",
         verdict(c1),
-        a("three_stage", false),
-        a("mean_fusion", false),
-        a("max_score_fusion", false),
-        a("three_stage", true),
-        a("mean_fusion", true),
-        a("max_score_fusion", true),
+        a(ThreeStage, false),
+        a(MeanFusion, false),
+        a(MaxScoreFusion, false),
+        a(ThreeStage, true),
+        a(MeanFusion, true),
+        a(MaxScoreFusion, true),
         bins_won
     );
     // 2. FL beats no FL.
-    let c2e = both(&|d| a("edfl", d) > a("no_fusion", d));
-    let c2p = both(&|d| a("perfect_fl", d) > a("no_fusion", d));
+    let c2e = both(&|d| a(Edfl, d) > a(NoFusion, d));
+    let c2p = both(&|d| a(PerfectFl, d) > a(NoFusion, d));
     let _ = writeln!(
         s,
         "2. *EDFL and perfect FL beat no FL* — EDFL {}, perfect FL {}: AP_BEV {:.1} (EDFL) / {:.1} \
          (perfect) vs {:.1} (no FL); AP_3D {:.1} / {:.1} vs {:.1}.",
         verdict(c2e),
         verdict(c2p),
-        a("edfl", false),
-        a("perfect_fl", false),
-        a("no_fusion", false),
-        a("edfl", true),
-        a("perfect_fl", true),
-        a("no_fusion", true)
+        a(Edfl, false),
+        a(PerfectFl, false),
+        a(NoFusion, false),
+        a(Edfl, true),
+        a(PerfectFl, true),
+        a(NoFusion, true)
     );
     // 3. FL-based fusion beats the rest.
     let rest = [
-        "no_fusion",
-        "edfl",
-        "perfect_fl",
-        "mean_fusion",
-        "max_score_fusion",
-        "three_stage",
+        NoFusion,
+        Edfl,
+        PerfectFl,
+        MeanFusion,
+        MaxScoreFusion,
+        ThreeStage,
     ];
-    let best_rest = |d: bool| rest.iter().map(|k| a(k, d)).fold(f64::MIN, f64::max);
-    let c3p = both(&|d| a("perfect_fl_fusion", d) > best_rest(d));
-    let c3e = both(&|d| a("edfl_fusion", d) > best_rest(d));
+    let best_rest = |d: bool| rest.iter().map(|&k| a(k, d)).fold(f64::MIN, f64::max);
+    let c3p = both(&|d| a(PerfectFlFusion, d) > best_rest(d));
+    let c3e = both(&|d| a(EdflFusion, d) > best_rest(d));
     let _ = writeln!(
         s,
         "3. *FL-based fusion beats every other scheme* — perfect-FL fusion {}, EDFL fusion {}: AP_BEV \
          {:.1} / {:.1} vs best other {:.1}; AP_3D {:.1} / {:.1} vs {:.1}.",
         verdict(c3p),
         verdict(c3e),
-        a("perfect_fl_fusion", false),
-        a("edfl_fusion", false),
+        a(PerfectFlFusion, false),
+        a(EdflFusion, false),
         best_rest(false),
-        a("perfect_fl_fusion", true),
-        a("edfl_fusion", true),
+        a(PerfectFlFusion, true),
+        a(EdflFusion, true),
         best_rest(true)
     );
     // 4. EDFL fusion close to perfect-FL fusion, notably in LR and LO.
     let gap = |b: &str| {
-        r.bin("perfect_fl_fusion", b, true).unwrap_or(0.0)
-            - r.bin("edfl_fusion", b, true).unwrap_or(0.0)
+        r.bin(PerfectFlFusion, b, true).unwrap_or(0.0) - r.bin(EdflFusion, b, true).unwrap_or(0.0)
     };
     let gap_all = [
-        a("perfect_fl_fusion", false) - a("edfl_fusion", false),
-        a("perfect_fl_fusion", true) - a("edfl_fusion", true),
+        a(PerfectFlFusion, false) - a(EdflFusion, false),
+        a(PerfectFlFusion, true) - a(EdflFusion, true),
     ];
-    let others: Vec<f64> = BINS
+    let others: Vec<f64> = Bin::BREAKDOWN
         .iter()
         .map(|b| b.name())
         .filter(|n| *n != "LR" && *n != "LO")
@@ -821,7 +818,7 @@ fn claims(r: &Results) -> String {
     let mean_other = others.iter().sum::<f64>() / others.len().max(1) as f64;
     let close = gap_all.iter().all(|g| g.abs() <= 5.0);
     let notably = gap("LR") <= mean_other && gap("LO") <= mean_other;
-    let bins_txt: Vec<String> = BINS
+    let bins_txt: Vec<String> = Bin::BREAKDOWN
         .iter()
         .map(|b| format!("{} {:+.1}", b.name(), gap(b.name())))
         .collect();
@@ -839,18 +836,18 @@ fn claims(r: &Results) -> String {
         mean_other
     );
     // 5. The radar: perfect-FL fusion outermost, no fusion innermost.
-    let outer = BINS
+    let outer = Bin::BREAKDOWN
         .iter()
         .filter(|b| {
-            let v = |k: &str| r.bin(k, b.name(), true).unwrap_or(0.0);
-            SCHEMES.iter().all(|(k, _)| v("perfect_fl_fusion") >= v(k))
+            let v = |k: Scheme| r.bin(k, b.name(), true).unwrap_or(0.0);
+            Scheme::ALL.iter().all(|&k| v(PerfectFlFusion) >= v(k))
         })
         .count();
-    let inner = BINS
+    let inner = Bin::BREAKDOWN
         .iter()
         .filter(|b| {
-            let v = |k: &str| r.bin(k, b.name(), true).unwrap_or(0.0);
-            SCHEMES.iter().all(|(k, _)| v("no_fusion") <= v(k))
+            let v = |k: Scheme| r.bin(k, b.name(), true).unwrap_or(0.0);
+            Scheme::ALL.iter().all(|&k| v(NoFusion) <= v(k))
         })
         .count();
     let _ = writeln!(
