@@ -3,6 +3,7 @@
 //! report. The command-line front end is `invs-runtime` (runtime/cli).
 
 pub mod clock;
+pub mod live_ap;
 pub mod monitor;
 pub mod nodes;
 pub mod orchestrator;

@@ -7,14 +7,12 @@
 //! fusion by the edge, map publish by this subscriber, end-to-end as map send − capture.
 
 use crate::clock::{FrameClock, mono_now_ns};
-use crate::nodes::{box_from_truth, detection_from_map, detection_from_msg, pose_from_msg};
+use crate::nodes::{detection_from_map, detection_from_msg, pose_from_msg};
 use crate::stats::{Histograms, Stage, StatsThread};
 use crate::transport::{self, Domain, TransportError};
 use iceoryx2::prelude::*;
-use invs_geometry::{Box3d, Detection};
 use invs_msgs::{
     FL_DONE, FL_ROUND_CLOSED, FlStatus, LAYOUT_HASH, MAX_VEHICLES, PHASE_FL_PAUSE, PHASE_TEST,
-    TruthObject,
 };
 use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};
@@ -78,99 +76,7 @@ pub struct RunCounters {
     pub stats_ring_overflow: u64,
 }
 
-/// One frame's evaluation material (world frame).
-#[derive(Debug, Default)]
-struct EvalFrame {
-    scenario_frame: u32,
-    truth: Vec<TruthObject>,
-    map: Vec<Detection>,
-    lists: Vec<Vec<Detection>>,
-}
-
-/// What the live AP is computed from.
-#[derive(Debug, Default)]
-pub struct EvalData {
-    frames: BTreeMap<u64, EvalFrame>,
-    k: usize,
-}
-
-/// AP_R40 at IoU 0.7 of one map, BEV and 3D.
-#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
-pub struct ApPair {
-    pub bev_r40: Option<f64>,
-    pub r3d_r40: Option<f64>,
-    pub num_gt: usize,
-    pub num_det: usize,
-}
-
-#[derive(Debug, Clone, Default, Serialize, PartialEq)]
-pub struct LiveAp {
-    pub frames: usize,
-    pub global_map: ApPair,
-    pub vehicles: Vec<ApPair>,
-}
-
-impl EvalData {
-    /// AP of the global map (truth: objects in some vehicle's region and seen by one) and of
-    /// each vehicle's own map (truth: objects in its region seen by any intelligent vehicle).
-    /// Frames without a map or a list count with no detections.
-    pub fn live_ap(&self) -> LiveAp {
-        self.live_ap_where(|_| true)
-    }
-
-    /// [`EvalData::live_ap`] over the frames whose scenario frame satisfies `keep`.
-    pub fn live_ap_where(&self, keep: impl Fn(u32) -> bool) -> LiveAp {
-        use invs_eval::ap::{EvalFrame as EF, IouKind, average_precision};
-        let frames: Vec<&EvalFrame> = self
-            .frames
-            .values()
-            .filter(|f| !f.truth.is_empty() && keep(f.scenario_frame))
-            .collect();
-        let gt_of = |f: &EvalFrame, mask: u32| -> Vec<Box3d> {
-            f.truth
-                .iter()
-                .filter(|t| t.seen_mask != 0 && t.region_mask & mask != 0)
-                .map(box_from_truth)
-                .collect()
-        };
-        let pair = |efs: Vec<EF>| {
-            let bev = average_precision(&efs, IouKind::Bev, 0.7);
-            let d3 = average_precision(&efs, IouKind::ThreeD, 0.7);
-            ApPair {
-                bev_r40: bev.r40,
-                r3d_r40: d3.r40,
-                num_gt: bev.num_gt,
-                num_det: bev.num_det,
-            }
-        };
-        let global = pair(
-            frames
-                .iter()
-                .map(|f| EF::new(gt_of(f, u32::MAX), f.map.clone()))
-                .collect(),
-        );
-        let vehicles = (0..self.k)
-            .map(|k| {
-                pair(
-                    frames
-                        .iter()
-                        .map(|f| {
-                            EF::new(
-                                gt_of(f, 1 << k),
-                                f.lists.get(k).cloned().unwrap_or_default(),
-                            )
-                        })
-                        .collect(),
-                )
-            })
-            .collect();
-        LiveAp {
-            frames: frames.len(),
-            global_map: global,
-            vehicles,
-        }
-    }
-}
+pub use crate::live_ap::{EvalData, LiveAp};
 
 /// What the monitor saw of the learning phases.
 #[derive(Debug, Default, Clone)]
@@ -202,6 +108,8 @@ pub struct MonitorOptions {
     pub run_id: u64,
     /// Keep truth, maps and lists for the live AP.
     pub evaluate: bool,
+    /// How the live AP makes and scores each vehicle's map (the scenario's rule).
+    pub map_rule: invs_eval::MapRule,
     pub stats_ring: usize,
     /// Scenario frames from here on are the test phase (`[learning] train_frames_end`).
     pub train_frames_end: u32,
@@ -296,10 +204,7 @@ fn monitor_thread(
         ..Default::default()
     };
     let mut recoveries = Vec::new();
-    let mut eval = EvalData {
-        k,
-        ..Default::default()
-    };
+    let mut eval = EvalData::new(k, opts.map_rule);
     let mut fl = FlObserved::default();
     let mut pending: VecDeque<Pending> = VecDeque::with_capacity(64);
     let mut last_tick: Option<(u64, u64)> = None;
@@ -385,9 +290,7 @@ fn monitor_thread(
                 continue;
             }
             let n = (s.payload().count as usize).min(s.payload().objects.len());
-            let f = eval.frames.entry(h.frame).or_default();
-            f.truth = s.payload().objects[..n].to_vec();
-            f.scenario_frame = h.scenario_frame;
+            eval.set_truth(h.frame, h.scenario_frame, &s.payload().objects[..n]);
         }
 
         for (v, cl) in clouds.iter().enumerate() {
@@ -429,19 +332,12 @@ fn monitor_thread(
                     });
                 }
                 if opts.evaluate {
-                    let pose = pose_from_msg(&h.world_from_vehicle);
                     let n = (h.count as usize).min(s.payload().objects.len());
                     let dets = s.payload().objects[..n]
                         .iter()
                         .map(detection_from_msg)
-                        .filter(|d| d.validate(1e3, 1e6).is_ok())
-                        .map(|d| Detection::new(pose.transform_box(&d.bbox), d.score))
                         .collect();
-                    let f = eval.frames.entry(h.frame).or_default();
-                    if f.lists.len() < k {
-                        f.lists.resize_with(k, Vec::new);
-                    }
-                    f.lists[v] = dets;
+                    eval.set_list(h.frame, v, pose_from_msg(&h.world_from_vehicle), dets);
                 }
             }
         }
@@ -515,12 +411,11 @@ fn monitor_thread(
             }
             if opts.evaluate {
                 let n = (s.payload().count as usize).min(s.payload().objects.len());
-                let f = eval.frames.entry(h.frame).or_default();
-                f.scenario_frame = h.scenario_frame;
-                f.map = s.payload().objects[..n]
+                let map = s.payload().objects[..n]
                     .iter()
                     .map(detection_from_map)
                     .collect();
+                eval.set_map(h.frame, h.scenario_frame, map);
             }
         }
 

@@ -194,6 +194,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             clock,
             run_id,
             evaluate: !args.no_eval,
+            map_rule: cfg.map_rule(),
             stats_ring: cfg.runtime.stats_ring,
             train_frames_end: cfg.learning.train_frames_end,
         },

@@ -305,21 +305,28 @@ impl Report {
             let f = |v: Option<f64>| v.map(|x| format!("{:.2}", 100.0 * x)).unwrap_or("-".into());
             let _ = writeln!(
                 o,
-                "AP@0.7 (R40, %) over {} frames: global map BEV {} 3D {} (truth {}, detections {})",
+                "AP@0.7 (R40, %) over {} frames, every vehicle's map in its frame and region: \
+                 from the global map BEV {} 3D {} (truth {}, detections {}); own maps BEV {} 3D {}",
                 ap.frames,
                 f(ap.global_map.bev_r40),
-                f(ap.global_map.r3d_r40),
+                f(ap.global_map.three_d_r40),
                 ap.global_map.num_gt,
-                ap.global_map.num_det
+                ap.global_map.num_det,
+                f(ap.own_maps.bev_r40),
+                f(ap.own_maps.three_d_r40)
             );
             for (k, v) in ap.vehicles.iter().enumerate() {
+                let g = ap.global_map_by_vehicle.get(k).copied().unwrap_or_default();
                 let _ = writeln!(
                     o,
-                    "  vehicle {k} own map: BEV {} 3D {} (truth {}, detections {})",
+                    "  vehicle {k}: own map BEV {} 3D {} (truth {}, detections {}); from the global \
+                     map BEV {} 3D {}",
                     f(v.bev_r40),
-                    f(v.r3d_r40),
+                    f(v.three_d_r40),
                     v.num_gt,
-                    v.num_det
+                    v.num_det,
+                    f(g.bev_r40),
+                    f(g.three_d_r40)
                 );
             }
         }
@@ -392,10 +399,10 @@ impl Report {
             for (name, ap) in [(before, &p.train_phase), (after, &p.test_phase)] {
                 let _ = writeln!(
                     o,
-                    "AP@0.7 (R40, %) {name}, {} frames: global map BEV {} 3D {}; own maps BEV {}",
+                    "AP@0.7 (R40, %) {name}, {} frames: from the global map BEV {} 3D {}; own maps BEV {}",
                     ap.frames,
                     f(ap.global_map.bev_r40),
-                    f(ap.global_map.r3d_r40),
+                    f(ap.global_map.three_d_r40),
                     ap.vehicles
                         .iter()
                         .map(|v| f(v.bev_r40))
