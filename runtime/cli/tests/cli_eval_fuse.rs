@@ -280,12 +280,9 @@ fn fuse_json_contract() {
     assert!(err.contains("bad.json") && err.contains("pose"), "{err}");
 }
 
-/// The metadata of `count` frames starting at `first`, captured in-process (nothing on disk).
-fn capture_metas(
-    config: &str,
-    first: u32,
-    count: u32,
-) -> Vec<Vec<invs_sim::truth::VehicleFrameMeta>> {
+/// `count` frames starting at `first` as an export holds them, captured in-process (nothing on
+/// disk).
+fn capture_frames(config: &str, first: u32, count: u32) -> Vec<invs_dataset::SimFrame> {
     let (cfg, _) = invs_scenario::Config::load(&root().join("config").join(config)).unwrap();
     let mut world = invs_sim::World::new(&cfg.scenario, &cfg.traffic, &cfg.lidar).unwrap();
     for _ in 0..first {
@@ -295,27 +292,34 @@ fn capture_metas(
         .map(|_| {
             let b = invs_sim::export::capture(&mut world);
             world.step();
-            b.vehicles.into_iter().map(|(_, m)| m).collect()
+            invs_dataset::SimFrame {
+                stem: invs_dataset::layout::frame_stem(b.frame),
+                metas: b.vehicles.into_iter().map(|(_, m)| m).collect(),
+                world: b.world,
+            }
         })
         .collect()
 }
 
 fn r40s(config: &str, first: u32, count: u32) -> Vec<(&'static str, f64, f64)> {
-    use invs_eval::bins::Bin;
-    use invs_eval::compare::{Region, compare_with_noise_model};
-    let frames = capture_metas(config, first, count);
+    use invs_eval::{Bin, BoxLimits, MapRule, Region};
+    use invs_experiment::compare::compare_with_noise_model;
+    let frames = capture_frames(config, first, count);
     let mut fuser = invs_fusion::Fuser::new(&invs_fusion::FusionConfig::default()).unwrap();
-    let region = Region {
-        x_m: [0.0, 80.0],
-        y_m: [-40.0, 40.0],
-    };
+    let rule = MapRule::new(
+        Region {
+            x_m: [0.0, 80.0],
+            y_m: [-40.0, 40.0],
+        },
+        BoxLimits::default(),
+    );
     let noise = invs_eval::synthetic::NoiseModel::default();
-    compare_with_noise_model(&frames, &noise, &mut fuser, &region, 0.7)
+    compare_with_noise_model(&frames, &noise, &mut fuser, &rule, 0.7)
         .into_iter()
         .map(|r| {
             let all = r.pooled.iter().find(|(b, _)| *b == Bin::All).unwrap().1;
             (
-                r.scheme.name(),
+                r.fusion.name(),
                 all.three_d.r40.unwrap(),
                 all.bev.r40.unwrap(),
             )

@@ -6,8 +6,8 @@
 //! simulator's virtual camera when there is none.
 
 use anyhow::Context;
-use invs_kitti::{Calib, VIRTUAL_IMAGE_HEIGHT_PX, VIRTUAL_IMAGE_WIDTH_PX, label_from_box};
-use invs_perception::dataset::{frame_stems, sequence_dirs};
+use invs_dataset::{frame_stems, layout, read_calib_or_virtual, sequence_dirs};
+use invs_kitti::{VIRTUAL_IMAGE_HEIGHT_PX, VIRTUAL_IMAGE_WIDTH_PX, label_from_box};
 use invs_perception::{DecodeParams, Detector};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -57,7 +57,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     }
     let mut det = Detector::from_weights(&weights, decode)
         .with_context(|| format!("loading detector weights {}", weights.display()))?;
-    let plain = args.data.join("velodyne").is_dir();
+    let plain = args.data.join(layout::VELODYNE_DIR).is_dir();
     let seqs = sequence_dirs(&args.data)?;
     let mut points = Vec::new();
     let mut dets = Vec::new();
@@ -73,18 +73,13 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         std::fs::create_dir_all(&out_dir)
             .with_context(|| format!("creating {}", out_dir.display()))?;
         for (_, stem) in frame_stems(seq)? {
-            let bin = seq.join("velodyne").join(format!("{stem}.bin"));
+            let bin = layout::velodyne_path(seq, &stem);
             invs_kitti::read_velodyne_into(&bin, &mut points)?;
             let t0 = Instant::now();
             det.detect(&points, &mut dets)
                 .with_context(|| format!("decoding {}", bin.display()))?;
             forward_ns.push(t0.elapsed().as_nanos() as u64);
-            let calib_path = seq.join("calib").join(format!("{stem}.txt"));
-            let calib = if calib_path.is_file() {
-                Calib::read(&calib_path)?
-            } else {
-                Calib::virtual_camera()
-            };
+            let calib = read_calib_or_virtual(seq, &stem)?;
             text.clear();
             for d in &dets {
                 let l = label_from_box(

@@ -95,8 +95,9 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         results.run.timings.total_s,
         args.out.display()
     );
-    for (key, name) in experiment::SCHEMES {
-        let (b, d) = all(key);
+    for s in experiment::scheme::Scheme::ALL {
+        let (b, d) = all(s.key());
+        let name = s.label();
         println!(
             "  {name:<20} all: AP_BEV {:5.1}  AP_3D {:5.1}",
             100.0 * b,

@@ -10,15 +10,20 @@
 //!   detector-noise model (TEST DATA, seeded by `--seed`) — are fused per frame, and the global
 //!   map is written for each vehicle `k` in its own frame, restricted to its detection region, as
 //!   `DIR2/vehicle_<k>/<frame>.txt` KITTI lines with scores, ready for `eval`. `--method none`
-//!   writes each vehicle's own local map instead (the no-fusion baseline).
+//!   writes each vehicle's own local map instead (the no-fusion baseline). Either map follows
+//!   the one per-vehicle rule of the experiment and the live monitor (`invs_eval::map`: valid
+//!   boxes, centre in the region, not the vehicle itself), so `eval --meta` on these files
+//!   scores what the experiment scores.
 //!
 //! Thresholds come from the config's `[fusion]` section.
 
 use anyhow::{Context, bail};
 use glam::Vec3;
-use invs_eval::compare::{LocalMap, Region, Scheme, vehicle_maps};
-use invs_eval::dataset;
+use invs_dataset::{SimExport, layout, read_detections};
+use invs_eval::MapRule;
 use invs_eval::synthetic::NoiseModel;
+use invs_experiment::compare::{LocalMap, vehicle_maps};
+use invs_experiment::scheme::Fusion;
 use invs_fusion::{FusedMap, Fuser, FusionStats, Method};
 use invs_geometry::{Box3d, Detection, Pose};
 use invs_kitti::{
@@ -27,33 +32,13 @@ use invs_kitti::{
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum FuseMethod {
-    /// Score-weighted three-stage fusion (the paper's method).
-    ThreeStage,
-    /// Unweighted mean of each cluster.
-    Mean,
-    /// The most confident member of each cluster.
-    MaxScore,
-    /// No fusion: each vehicle's own map (only with --sim).
-    None,
-}
-
-impl FuseMethod {
-    fn fusion(self) -> Option<Method> {
-        match self {
-            FuseMethod::ThreeStage => Some(Method::ThreeStage),
-            FuseMethod::Mean => Some(Method::Mean),
-            FuseMethod::MaxScore => Some(Method::MaxScore),
-            FuseMethod::None => None,
-        }
-    }
-}
-
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    #[arg(long, value_enum, default_value_t = FuseMethod::ThreeStage)]
-    pub method: FuseMethod,
+    /// `three-stage` (score-weighted, the paper's method), `mean` (unweighted mean of each
+    /// cluster), `max-score` (the most confident member), or `none` (each vehicle's own map;
+    /// only with --sim).
+    #[arg(long, default_value_t = Fusion::Method(Method::ThreeStage))]
+    pub method: Fusion,
     /// Local maps as JSON (`{"frames":[{"frame":0,"vehicles":[{"id":1,"pose":{..},"objects":[..]}]}]}`).
     #[arg(long, value_name = "FILE", requires = "output", conflicts_with = "sim")]
     pub input: Option<PathBuf>,
@@ -180,18 +165,12 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         Fuser::new(&cfg.fusion).map_err(|e| anyhow::anyhow!("{}: {e}", cfg_path.display()))?;
     match (&args.input, &args.output, &args.sim, &args.out) {
         (Some(input), Some(output), None, _) => {
-            let Some(method) = args.method.fusion() else {
+            let Fusion::Method(method) = args.method else {
                 bail!("--method none only applies to --sim (there is nothing to fuse)");
             };
             fuse_json(&mut fuser, method, input, output)
         }
-        (None, _, Some(sim), Some(out)) => {
-            let region = Region {
-                x_m: cfg.scenario.region_x_m.map(|v| v as f32),
-                y_m: cfg.scenario.region_y_m.map(|v| v as f32),
-            };
-            fuse_sim(&mut fuser, &args, sim, out, region)
-        }
+        (None, _, Some(sim), Some(out)) => fuse_sim(&mut fuser, &args, sim, out, &cfg.map_rule()),
         _ => bail!("give either --input FILE --output FILE, or --sim DIR --out DIR"),
     }
 }
@@ -254,73 +233,70 @@ fn fuse_sim(
     args: &Args,
     sim: &Path,
     out: &Path,
-    region: Region,
+    rule: &MapRule,
 ) -> anyhow::Result<()> {
-    let vehicles = dataset::sim_vehicle_dirs(sim)
+    let export = SimExport::open(sim)
         .with_context(|| format!("reading simulator export {}", sim.display()))?;
-    if vehicles.is_empty() {
+    if export.vehicles.is_empty() {
         bail!(
             "{}: no vehicle_<k> directories (is it a simulator export?)",
             sim.display()
         );
     }
-    let stems: Vec<String> = dataset::list_files(&vehicles[0].1.join("meta"), "json")?
-        .into_iter()
-        .map(|(s, _)| s)
-        .collect();
-    if stems.is_empty() {
+    if export.stems.is_empty() {
         bail!(
             "{}: no metadata files",
-            vehicles[0].1.join("meta").display()
+            export.vehicles[0].1.join(layout::META_DIR).display()
         );
     }
     let noise = NoiseModel {
         seed: args.seed,
         ..NoiseModel::default()
     };
+    let (rx, ry) = (
+        rule.region.x_m.map(|v| v as f32),
+        rule.region.y_m.map(|v| v as f32),
+    );
     let calib = Calib::virtual_camera();
-    for (k, _) in &vehicles {
-        let d = out.join(format!("vehicle_{k}"));
+    for (k, _) in &export.vehicles {
+        let d = layout::vehicle_dir(out, *k);
         std::fs::create_dir_all(&d).with_context(|| format!("creating {}", d.display()))?;
     }
     let mut map = FusedMap::new();
     let mut total = FusionStats::default();
-    let mut locals: Vec<(u32, Pose, Vec<Detection>)> = Vec::with_capacity(vehicles.len());
-    for stem in &stems {
-        locals.clear();
-        for (k, vdir) in &vehicles {
-            let mp = vdir.join("meta").join(format!("{stem}.json"));
-            let meta = dataset::read_meta(&mp)?;
-            let dets = match &args.det {
+    for stem in &export.stems {
+        let frame = export.frame(stem)?;
+        let mut dets: Vec<Vec<Detection>> = Vec::with_capacity(frame.metas.len());
+        for ((k, _), meta) in export.vehicles.iter().zip(&frame.metas) {
+            dets.push(match &args.det {
                 Some(det) => {
-                    let p = det.join(format!("vehicle_{k}")).join(format!("{stem}.txt"));
+                    let p = layout::vehicle_dir(det, *k).join(format!("{stem}.txt"));
                     if p.exists() {
-                        dataset::read_detections(&p)?
+                        read_detections(&p)?
                     } else {
                         Vec::new()
                     }
                 }
-                None => noise.detect(&meta, region.x_m, region.y_m),
-            };
-            locals.push((*k, meta.reported_world_from_vehicle, dets));
+                None => noise.detect(meta, rx, ry),
+            });
         }
-        let local_maps: Vec<LocalMap<'_>> = locals
+        let local_maps: Vec<LocalMap<'_>> = export
+            .vehicles
             .iter()
-            .map(|(k, pose, dets)| LocalMap {
+            .zip(&frame.metas)
+            .zip(&dets)
+            .map(|(((k, _), meta), d)| LocalMap {
                 vehicle_id: *k,
-                reported_world_from_vehicle: *pose,
-                objects: dets,
+                reported_world_from_vehicle: meta.reported_world_from_vehicle,
+                objects: d,
             })
             .collect();
-        let scheme = match args.method.fusion() {
-            Some(m) => Scheme::Fusion(m),
-            None => Scheme::NoFusion,
-        };
-        let (maps, stats) = vehicle_maps(scheme, &local_maps, fuser, &mut map, &region);
+        let egos = frame.ego_boxes();
+        let (maps, stats) = vehicle_maps(args.method, &local_maps, &egos, fuser, &mut map, rule);
         if let Some(s) = stats {
             add_stats(&mut total, &s);
         }
-        for ((k, _, _), dets) in locals.iter().zip(maps) {
+        for ((k, _), dets) in export.vehicles.iter().zip(maps) {
             let labels: Vec<_> = dets
                 .iter()
                 .map(|d| {
@@ -333,17 +309,17 @@ fn fuse_sim(
                     )
                 })
                 .collect();
-            let p = out.join(format!("vehicle_{k}")).join(format!("{stem}.txt"));
+            let p = layout::vehicle_dir(out, *k).join(format!("{stem}.txt"));
             write_labels(&p, &labels)?;
         }
     }
-    if args.method.fusion().is_some() {
-        report(stems.len(), &total);
+    if matches!(args.method, Fusion::Method(_)) {
+        report(export.stems.len(), &total);
     } else {
         println!(
             "wrote the local maps of {} vehicles for {} frames",
-            vehicles.len(),
-            stems.len()
+            export.vehicles.len(),
+            export.stems.len()
         );
     }
     Ok(())
