@@ -1,7 +1,7 @@
 //! Turning detections into the paper's numbers: each scheme's map for vehicle k in k's frame
-//! (own detections, or the fused global map brought back with k's pose), cropped to k's
-//! detection region, against k's truth (DESIGN.md §8), then AP per vehicle, pooled ("all"),
-//! and per bin.
+//! (own detections, or the fused global map brought back with k's pose), made and scored by the
+//! one per-vehicle rule ([`invs_eval::map`]: valid, in k's region, not k itself, against k's
+//! truth, DESIGN.md §8), then AP per vehicle, pooled ("all"), and per bin.
 
 use super::compare::{LocalMap, global_map};
 use super::data::TestFrame;
