@@ -2,14 +2,14 @@
 //! detector-noise model (TEST DATA), pooled over all vehicles, in every bin.
 //!
 //! ```text
-//! cargo run --release -p invs-eval --example fusion_compare -- DIR [--iou 0.7] [--seed N]
+//! cargo run --release -p invs-experiment --example fusion_compare -- DIR [--iou 0.7] [--seed N]
 //!     [--frames FIRST END] [--region X0 X1 Y0 Y1] [--score-sigma-gain G] [--score-noise S] [--score-error-gain E]
 //! ```
 
-use invs_eval::bins::Bin;
-use invs_eval::compare::{Region, compare_with_noise_model};
-use invs_eval::dataset::load_sim_metas;
+use invs_dataset::SimExport;
 use invs_eval::synthetic::NoiseModel;
+use invs_eval::{Bin, BoxLimits, MapRule, Region};
+use invs_experiment::compare::compare_with_noise_model;
 use invs_fusion::{Fuser, FusionConfig};
 
 fn main() {
@@ -28,18 +28,18 @@ fn main() {
     };
     let mut range = (0usize, usize::MAX);
     let mut i = 1;
-    let num = |i: usize| -> f32 {
+    let num = |i: usize| -> f64 {
         args[i]
             .parse()
             .unwrap_or_else(|_| panic!("{} is not a number", args[i]))
     };
     while i < args.len() {
         match args[i].as_str() {
-            "--iou" => iou = num(i + 1),
+            "--iou" => iou = num(i + 1) as f32,
             "--seed" => noise.seed = args[i + 1].parse().expect("seed"),
-            "--score-sigma-gain" => noise.score_sigma_gain = num(i + 1),
-            "--score-noise" => noise.score_noise = num(i + 1),
-            "--score-error-gain" => noise.score_error_gain = num(i + 1),
+            "--score-sigma-gain" => noise.score_sigma_gain = num(i + 1) as f32,
+            "--score-noise" => noise.score_noise = num(i + 1) as f32,
+            "--score-error-gain" => noise.score_error_gain = num(i + 1) as f32,
             "--frames" => {
                 range = (num(i + 1) as usize, num(i + 2) as usize);
                 i += 1;
@@ -55,20 +55,23 @@ fn main() {
         }
         i += 2;
     }
-    let frames: Vec<_> = load_sim_metas(std::path::Path::new(dir))
+    let frames: Vec<_> = SimExport::open(std::path::Path::new(dir))
+        .and_then(|e| e.frames())
         .expect("reading the export")
         .into_iter()
         .filter(|f| {
-            f.first()
+            f.metas
+                .first()
                 .is_some_and(|m| (range.0..range.1).contains(&(m.frame as usize)))
         })
         .collect();
     let mut fuser = Fuser::new(&FusionConfig::default()).expect("default fusion config");
-    let reports = compare_with_noise_model(&frames, &noise, &mut fuser, &region, iou);
+    let rule = MapRule::new(region, BoxLimits::default());
+    let reports = compare_with_noise_model(&frames, &noise, &mut fuser, &rule, iou);
     println!(
         "{} frames × {} vehicles, IoU > {iou}, AP_R40 pooled over all vehicles (3D / BEV)",
         frames.len(),
-        frames.first().map_or(0, |f| f.len())
+        frames.first().map_or(0, |f| f.metas.len())
     );
     print!("{:<12}", "scheme");
     for b in Bin::ALL {
@@ -76,7 +79,7 @@ fn main() {
     }
     println!();
     for r in &reports {
-        print!("{:<12}", r.scheme.name());
+        print!("{:<12}", r.fusion.name());
         for (_, br) in &r.pooled {
             match (br.three_d.r40, br.bev.r40) {
                 (Some(a), Some(b)) => print!(" {:>6.4}/{:.4}", a, b),
@@ -96,7 +99,7 @@ fn main() {
     );
     println!("per vehicle (all bins, 3D R40):");
     for r in &reports {
-        print!("{:<12}", r.scheme.name());
+        print!("{:<12}", r.fusion.name());
         for (k, br) in &r.per_vehicle {
             print!("  v{k} {:.4}", br.three_d.r40.unwrap_or(f64::NAN));
         }
