@@ -1,11 +1,13 @@
-//! Bird's-eye picture of one frame, rasterised into an RGB buffer (the caller encodes it):
-//! roads, buildings, every vehicle's box, each LiDAR's points in its own colour (ground returns
-//! dimmed, so the shadows that buildings and vehicles cast are visible), the intelligent
-//! vehicles filled in their colour with their field of view drawn. Boxes that no LiDAR has
+//! Bird's-eye picture of one frame, drawn with plotters into an RGB buffer (the caller encodes
+//! it): roads, buildings, every vehicle's box, each LiDAR's points in its own colour (ground
+//! returns dimmed, so the shadows that buildings and vehicles cast are visible), the
+//! intelligent vehicles filled in their colour with their field of view drawn. Boxes that no LiDAR has
 //! ≥ 5 points on are drawn in red: hidden from the whole fleet.
 
 use crate::{MIN_POINTS_SEEN, World};
 use glam::Vec2;
+use plotters::coord::Shift;
+use plotters::prelude::*;
 
 /// An 8-bit RGB image, rows top to bottom.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -52,75 +54,44 @@ const BUILDING: [u8; 3] = [120, 96, 78];
 const SEEN: [u8; 3] = [235, 235, 235];
 const HIDDEN: [u8; 3] = [255, 50, 50];
 
-struct Canvas {
-    img: Image,
-    o: RenderOptions,
+/// Why a picture could not be drawn.
+#[derive(Debug, thiserror::Error)]
+#[error("drawing the bird's-eye view: {0}")]
+pub struct RenderError(String);
+
+type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+
+fn colour(c: [u8; 3]) -> RGBColor {
+    RGBColor(c[0], c[1], c[2])
 }
 
-impl Canvas {
-    fn px(&self, p: Vec2) -> Vec2 {
+/// World metres to image pixels, north up.
+struct View {
+    o: RenderOptions,
+    side: u32,
+}
+
+impl View {
+    fn px(&self, p: Vec2) -> (i32, i32) {
         let d = (p - self.o.center_m) * self.o.px_per_m;
-        let h = self.img.width as f32 * 0.5;
+        let h = self.side as f32 * 0.5;
         // North up: image y grows southwards.
-        Vec2::new(h + d.x, h - d.y)
+        ((h + d.x).floor() as i32, (h - d.y).floor() as i32)
     }
 
-    fn put(&mut self, x: i32, y: i32, c: [u8; 3]) {
-        if x >= 0 && y >= 0 && (x as u32) < self.img.width && (y as u32) < self.img.height {
-            let i = 3 * (y as usize * self.img.width as usize + x as usize);
-            self.img.rgb[i..i + 3].copy_from_slice(&c);
-        }
+    fn poly(&self, poly: &[Vec2]) -> Vec<(i32, i32)> {
+        poly.iter().map(|&p| self.px(p)).collect()
     }
 
-    /// Fills a convex polygon given in world coordinates.
-    fn fill(&mut self, poly: &[Vec2], c: [u8; 3]) {
-        let pts: Vec<Vec2> = poly.iter().map(|&p| self.px(p)).collect();
-        let (mut lo, mut hi) = (pts[0], pts[0]);
-        for p in &pts {
-            lo = lo.min(*p);
-            hi = hi.max(*p);
-        }
-        let (x0, x1) = (
-            lo.x.floor().max(0.0) as i32,
-            hi.x.ceil().min(self.img.width as f32) as i32,
-        );
-        let (y0, y1) = (
-            lo.y.floor().max(0.0) as i32,
-            hi.y.ceil().min(self.img.height as f32) as i32,
-        );
-        let n = pts.len();
-        // Orientation-independent inside test: all edge cross products share a sign.
-        for y in y0..y1 {
-            for x in x0..x1 {
-                let q = Vec2::new(x as f32 + 0.5, y as f32 + 0.5);
-                let (mut pos, mut neg) = (false, false);
-                for i in 0..n {
-                    let (a, b) = (pts[i], pts[(i + 1) % n]);
-                    let cr = (b - a).perp_dot(q - a);
-                    pos |= cr > 0.0;
-                    neg |= cr < 0.0;
-                }
-                if !(pos && neg) {
-                    self.put(x, y, c);
-                }
-            }
-        }
+    fn closed(&self, poly: &[Vec2]) -> Vec<(i32, i32)> {
+        let mut v = self.poly(poly);
+        v.push(v[0]);
+        v
     }
+}
 
-    fn line(&mut self, a: Vec2, b: Vec2, c: [u8; 3]) {
-        let (pa, pb) = (self.px(a), self.px(b));
-        let steps = (pb - pa).abs().max_element().ceil().max(1.0) as i32;
-        for i in 0..=steps {
-            let p = pa + (pb - pa) * (i as f32 / steps as f32);
-            self.put(p.x as i32, p.y as i32, c);
-        }
-    }
-
-    fn polyline(&mut self, poly: &[Vec2], c: [u8; 3]) {
-        for i in 0..poly.len() {
-            self.line(poly[i], poly[(i + 1) % poly.len()], c);
-        }
-    }
+fn err<E: std::fmt::Display>(e: E) -> RenderError {
+    RenderError(e.to_string())
 }
 
 fn rect(center: Vec2, half: Vec2, yaw: f32) -> [Vec2; 4] {
@@ -141,29 +112,50 @@ fn scale(c: [u8; 3], f: f32) -> [u8; 3] {
 }
 
 /// Draws the world's current frame (casting every LiDAR of the frame).
-pub fn render_bev(world: &mut World, o: &RenderOptions) -> Image {
+pub fn render_bev(world: &mut World, o: &RenderOptions) -> Result<Image, RenderError> {
     let side = (2.0 * o.half_extent_m * o.px_per_m).round().max(1.0) as u32;
-    let mut cv = Canvas {
-        img: Image {
-            width: side,
-            height: side,
-            rgb: BACKGROUND.repeat((side * side) as usize),
-        },
-        o: *o,
-    };
-    let map = world.map().clone();
+    let view = View { o: *o, side };
+    let mut rgb = vec![0u8; side as usize * side as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (side, side)).into_drawing_area();
+        root.fill(&colour(BACKGROUND)).map_err(err)?;
+        draw_scenery(&root, &view, world)?;
+        draw_points(&root, &view, world)?;
+        draw_vehicles(&root, &view, world)?;
+        root.present().map_err(err)?;
+    }
+    Ok(Image {
+        width: side,
+        height: side,
+        rgb,
+    })
+}
+
+/// Roads and buildings.
+fn draw_scenery(root: &Area<'_>, view: &View, world: &World) -> Result<(), RenderError> {
+    let map = world.map();
     let (w, l) = (map.half_road_m, map.arm_length_m);
+    let road = colour(ROAD).filled();
     for &a in &map.arms {
         let dir = Vec2::from_angle(a as f32 * std::f32::consts::FRAC_PI_2 + std::f32::consts::PI);
         let c = dir * (0.5 * l);
-        cv.fill(&rect(c, Vec2::new(0.5 * l, w), dir.y.atan2(dir.x)), ROAD);
+        let r = rect(c, Vec2::new(0.5 * l, w), dir.y.atan2(dir.x));
+        root.draw(&Polygon::new(view.poly(&r), road))
+            .map_err(err)?;
     }
     let j = map.junction_half_m;
-    cv.fill(&rect(Vec2::ZERO, Vec2::splat(j), 0.0), ROAD);
+    let r = rect(Vec2::ZERO, Vec2::splat(j), 0.0);
+    root.draw(&Polygon::new(view.poly(&r), road)).map_err(err)?;
     for b in &map.buildings {
-        cv.fill(&rect(b.center, b.half, 0.0), BUILDING);
+        let r = rect(b.center, b.half, 0.0);
+        root.draw(&Polygon::new(view.poly(&r), colour(BUILDING).filled()))
+            .map_err(err)?;
     }
-    // Points, vehicle by vehicle, in world coordinates.
+    Ok(())
+}
+
+/// Every LiDAR's points in world coordinates, in the colour of its vehicle.
+fn draw_points(root: &Area<'_>, view: &View, world: &mut World) -> Result<(), RenderError> {
     let mount = world.lidar_config().mount_height_m as f32;
     let mut cloud = Vec::new();
     for k in 0..world.num_intelligent() {
@@ -172,48 +164,95 @@ pub fn render_bev(world: &mut World, o: &RenderOptions) -> Image {
         let (s, c) = (pose.yaw_rad as f32).sin_cos();
         let origin = Vec2::new(pose.x_m as f32, pose.y_m as f32);
         let col = PALETTE[k % PALETTE.len()];
+        let (dim, full) = (colour(scale(col, 0.45)), colour(col).filled());
         for p in &cloud {
             let q = origin + Vec2::new(p[0] * c - p[1] * s, p[0] * s + p[1] * c);
-            let ground = p[2] < -mount + 0.15;
-            let px = cv.px(q);
-            let (x, y) = (px.x as i32, px.y as i32);
-            if ground {
-                cv.put(x, y, scale(col, 0.45));
+            let (x, y) = view.px(q);
+            if p[2] < -mount + 0.15 {
+                // Ground returns dimmed, one pixel: the shadows of occluders stay visible.
+                root.draw_pixel((x, y), &dim).map_err(err)?;
             } else {
-                // Returns from objects and walls a little bigger, so they stand out.
-                for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                    cv.put(x + dx, y + dy, col);
-                }
+                // Returns from objects and walls 2 × 2 pixels, so they stand out.
+                root.draw(&Rectangle::new([(x, y), (x + 2, y + 2)], full))
+                    .map_err(err)?;
             }
         }
     }
+    Ok(())
+}
+
+/// Boxes: intelligent vehicles filled with their field of view, the others outlined, red when
+/// no LiDAR has ≥ 5 points on them.
+fn draw_vehicles(root: &Area<'_>, view: &View, world: &World) -> Result<(), RenderError> {
     let k_n = world.num_intelligent();
-    let vehicles = world.vehicles().to_vec();
-    for (slot, v) in vehicles.iter().enumerate().filter(|(_, v)| v.active) {
+    let lc = world.lidar_config();
+    let (fov, ctr) = (
+        (lc.horizontal_fov_deg as f32).to_radians(),
+        (lc.horizontal_center_deg as f32).to_radians(),
+    );
+    for (slot, v) in world.vehicles().iter().enumerate().filter(|(_, v)| v.active) {
         let poly = rect(v.pos_m, v.half_xy(), v.yaw_rad);
         if let Some(k) = v.intelligent {
             let col = PALETTE[k as usize % PALETTE.len()];
-            cv.fill(&poly, col);
-            cv.polyline(&poly, SEEN);
+            root.draw(&Polygon::new(view.poly(&poly), colour(col).filled()))
+                .map_err(err)?;
+            root.draw(&PathElement::new(view.closed(&poly), colour(SEEN)))
+                .map_err(err)?;
             // Field of view edges, 40 m long.
-            let lc = world.lidar_config();
-            let (fov, ctr) = (
-                (lc.horizontal_fov_deg as f32).to_radians(),
-                (lc.horizontal_center_deg as f32).to_radians(),
-            );
             if fov < std::f32::consts::TAU - 1e-3 {
                 for e in [ctr - 0.5 * fov, ctr + 0.5 * fov] {
-                    cv.line(
-                        v.pos_m,
-                        v.pos_m + Vec2::from_angle(v.yaw_rad + e) * 40.0,
-                        scale(col, 0.8),
-                    );
+                    let tip = v.pos_m + Vec2::from_angle(v.yaw_rad + e) * 40.0;
+                    root.draw(&PathElement::new(
+                        view.poly(&[v.pos_m, tip]),
+                        colour(scale(col, 0.8)),
+                    ))
+                    .map_err(err)?;
                 }
             }
             continue;
         }
         let seen = (0..k_n).any(|k| world.points_on(k, slot).0 >= MIN_POINTS_SEEN);
-        cv.polyline(&poly, if seen { SEEN } else { HIDDEN });
+        let c = colour(if seen { SEEN } else { HIDDEN });
+        root.draw(&PathElement::new(view.closed(&poly), c))
+            .map_err(err)?;
     }
-    cv.img
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{LidarConfig, ScenarioConfig, TrafficConfig};
+
+    fn count(img: &Image, c: [u8; 3]) -> usize {
+        img.rgb.chunks_exact(3).filter(|p| *p == c).count()
+    }
+
+    #[test]
+    fn draws_roads_buildings_points_and_vehicles() {
+        let mut w = World::new(
+            &ScenarioConfig::default(),
+            &TrafficConfig::default(),
+            &LidarConfig::default(),
+        )
+        .unwrap();
+        let o = RenderOptions {
+            px_per_m: 2.0,
+            ..Default::default()
+        };
+        let img = render_bev(&mut w, &o).unwrap();
+        assert_eq!((img.width, img.height), (320, 320));
+        assert_eq!(img.rgb.len(), 320 * 320 * 3);
+        // The junction's centre is road, and every kind of thing got some pixels.
+        let centre = 3 * (160 * 320 + 160);
+        assert_eq!(img.rgb[centre..centre + 3], ROAD);
+        for (c, what) in [
+            (BUILDING, "buildings"),
+            (PALETTE[0], "vehicle 0 and its points"),
+            (scale(PALETTE[0], 0.45), "vehicle 0's ground returns"),
+            (SEEN, "outlines of seen vehicles"),
+        ] {
+            assert!(count(&img, c) > 20, "{what}: {} px", count(&img, c));
+        }
+    }
 }

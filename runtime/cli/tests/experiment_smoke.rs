@@ -10,9 +10,8 @@ fn workspace_root() -> PathBuf {
 }
 
 fn png_size(p: &Path) -> (u32, u32) {
-    let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(p).unwrap()));
-    let r = dec.read_info().unwrap();
-    (r.info().width, r.info().height)
+    let (w, h, _) = invs_plot::read_rgb_png(p).unwrap();
+    (w, h)
 }
 
 #[test]

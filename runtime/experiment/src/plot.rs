@@ -1,84 +1,72 @@
-//! The experiment's figures, rasterised here and written with the `png` crate: AP per vehicle
-//! as grouped bars (the paper's figure a), the eight bins as a radar per scheme (figure b) and
-//! AP against pose noise (robustness).
+//! The experiment's figures, drawn with plotters through `invs-plot`: AP per vehicle as grouped
+//! bars (the paper's figure a), the eight bins as a radar per scheme (figure b) and AP against
+//! pose noise (robustness).
 
-use invs_plot::BLACK;
-pub use invs_plot::{Canvas, Rgb};
+pub use invs_plot::palette;
+use invs_plot::plotters::prelude::*;
+use invs_plot::{AXIS_GREY, Area, GRID, draw_png, legend, text, text_centered};
 use std::path::Path;
-const GRID: Rgb = [222, 222, 222];
-const AXIS_GREY: Rgb = [120, 120, 120];
 
-/// One colour per series, in series order (8 distinct, then repeating).
-pub fn palette(i: usize) -> Rgb {
-    const P: [Rgb; 8] = [
-        [140, 140, 140], // grey
-        [120, 180, 230], // light blue
-        [30, 90, 200],   // blue
-        [245, 150, 40],  // orange
-        [190, 160, 40],  // ochre
-        [40, 160, 70],   // green
-        [215, 40, 40],   // red
-        [140, 60, 190],  // purple
-    ];
-    P[i % P.len()]
+/// The legend entries of `series`, coloured from `palette(first_color)` on.
+fn entries<'a>(series: &[&'a str], first_color: usize) -> Vec<(&'a str, RGBColor)> {
+    series
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (*n, palette(first_color + i)))
+        .collect()
 }
 
-/// A legend row: colour swatch + name, wrapped over as many rows as needed.
-fn legend(c: &mut Canvas, x0: i64, y0: i64, max_w: i64, names: &[&str], first_color: usize) {
-    let (mut x, mut y) = (x0, y0);
-    for (i, n) in names.iter().enumerate() {
-        let w = 26 + Canvas::text_width(n, 2) + 30;
-        if x + w > x0 + max_w {
-            x = x0;
-            y += 26;
-        }
-        c.fill_rect(x, y, x + 18, y + 14, palette(first_color + i));
-        c.text(x + 26, y, n, 2, BLACK);
-        x += w;
+/// One panel of grouped bars: `vals[series][group]`, AP from 0 to 1 on the y axis and the
+/// group names under the bars.
+fn bar_panel(
+    area: &Area<'_>,
+    name: &str,
+    groups: &[String],
+    vals: &[Vec<Option<f64>>],
+) -> anyhow::Result<()> {
+    let ng = groups.len().max(1);
+    let ns = vals.len().max(1);
+    let mut chart = ChartBuilder::on(area)
+        .caption(name, text(24))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(64)
+        .build_cartesian_2d(0f64..ng as f64, 0f64..1f64)?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        // Group names are drawn under each group below; the x axis has no numbers.
+        .x_labels(0)
+        .y_labels(6)
+        .y_label_formatter(&|v| format!("{v:.1}"))
+        .y_desc("AP")
+        .bold_line_style(GRID)
+        .light_line_style(WHITE)
+        .label_style(text(18))
+        .axis_desc_style(text(18))
+        .draw()?;
+    let bar_w = 0.9 / ns as f64;
+    chart.draw_series(vals.iter().enumerate().flat_map(|(si, row)| {
+        row.iter().enumerate().filter_map(move |(gi, v)| {
+            let x = gi as f64 + 0.05 + si as f64 * bar_w;
+            v.map(|v| {
+                Rectangle::new(
+                    [(x, 0.0), (x + bar_w * 0.92, v.clamp(0.0, 1.0))],
+                    palette(si).filled(),
+                )
+            })
+        })
+    }))?;
+    let base = area.get_base_pixel();
+    for (gi, g) in groups.iter().enumerate() {
+        let (x, y) = chart.backend_coord(&(gi as f64 + 0.5, 0.0));
+        area.draw(&Text::new(
+            g.clone(),
+            (x - base.0, y - base.1 + 18),
+            text_centered(20),
+        ))?;
     }
-}
-
-/// A value axis from 0 to `y_max` with grid lines every `step`.
-struct Panel {
-    x0: i64,
-    y0: i64,
-    w: i64,
-    h: i64,
-    y_max: f64,
-}
-
-impl Panel {
-    fn y(&self, v: f64) -> i64 {
-        let t = (v / self.y_max).clamp(0.0, 1.0);
-        self.y0 + self.h - (t * self.h as f64).round() as i64
-    }
-
-    fn axes(&self, c: &mut Canvas, step: f64, title: &str) {
-        let mut v = 0.0;
-        while v <= self.y_max + 1e-9 {
-            let y = self.y(v);
-            c.line(self.x0, y, self.x0 + self.w, y, 1, GRID);
-            let label = format!("{v:.1}");
-            c.text(
-                self.x0 - 10 - Canvas::text_width(&label, 2),
-                y - 7,
-                &label,
-                2,
-                BLACK,
-            );
-            v += step;
-        }
-        c.line(self.x0, self.y0, self.x0, self.y0 + self.h, 1, BLACK);
-        c.line(
-            self.x0,
-            self.y0 + self.h,
-            self.x0 + self.w,
-            self.y0 + self.h,
-            1,
-            BLACK,
-        );
-        c.text(self.x0, self.y0 - 24, title, 2, BLACK);
-    }
+    Ok(())
 }
 
 /// Grouped bars: `values[series][group]` (None = no truth, drawn as nothing), two panels
@@ -91,52 +79,67 @@ pub fn grouped_bars(
     bev: &[Vec<Option<f64>>],
     three_d: &[Vec<Option<f64>>],
 ) -> anyhow::Result<()> {
-    let (w, h) = (1500usize, 980usize);
-    let mut c = Canvas::new(w, h);
-    c.text_centered(w as i64 / 2, 12, title, 3, BLACK);
-    let panels = [
+    draw_png(path, (1500, 980), |root| {
+        let (body, foot) = root.split_vertically(880);
+        let body = body.margin(8, 0, 0, 0).titled(title, text(30))?;
+        let panels = body.split_evenly((2, 1));
+        bar_panel(&panels[0], "AP_BEV @ IoU 0.7 (R40)", groups, bev)?;
+        bar_panel(&panels[1], "AP_3D @ IoU 0.7 (R40)", groups, three_d)?;
+        legend(&foot, (90, 10), 1370, &entries(series, 0))
+    })
+}
+
+/// One radar on `area` (720 × 900 px): axis 0 points up, the rest go clockwise; values in
+/// [0, 1] (None drawn as 0).
+fn radar_panel(
+    area: &Area<'_>,
+    name: &str,
+    axes: &[&str],
+    vals: &[Vec<Option<f64>>],
+) -> anyhow::Result<()> {
+    let n = axes.len().max(3);
+    let (cx, cy, r) = (360.0f64, 400.0f64, 270.0f64);
+    let at = |i: usize, v: f64| {
+        let a = -std::f64::consts::FRAC_PI_2 + std::f64::consts::TAU * i as f64 / n as f64;
+        let rr = r * v.clamp(0.0, 1.0);
         (
-            Panel {
-                x0: 90,
-                y0: 80,
-                w: w as i64 - 130,
-                h: 320,
-                y_max: 1.0,
-            },
-            "AP_BEV @ IOU 0.7 (R40)",
-            bev,
-        ),
-        (
-            Panel {
-                x0: 90,
-                y0: 500,
-                w: w as i64 - 130,
-                h: 320,
-                y_max: 1.0,
-            },
-            "AP_3D @ IOU 0.7 (R40)",
-            three_d,
-        ),
-    ];
-    let ng = groups.len().max(1) as i64;
-    let ns = series.len().max(1) as i64;
-    for (p, name, vals) in &panels {
-        p.axes(&mut c, 0.2, name);
-        let gw = p.w / ng;
-        let bar_w = ((gw - 24) / ns).max(2);
-        for (gi, g) in groups.iter().enumerate() {
-            let gx = p.x0 + gi as i64 * gw + 12;
-            for (si, row) in vals.iter().enumerate() {
-                if let Some(Some(v)) = row.get(gi) {
-                    let x = gx + si as i64 * bar_w;
-                    c.fill_rect(x, p.y(*v), x + bar_w - 2, p.y(0.0) - 1, palette(si));
-                }
-            }
-            c.text_centered(gx + (bar_w * ns) / 2, p.y0 + p.h + 10, g, 2, BLACK);
+            (cx + rr * a.cos()).round() as i32,
+            (cy + rr * a.sin()).round() as i32,
+        )
+    };
+    area.draw(&Text::new(name.to_string(), (360, 70), text_centered(24)))?;
+    for ring in 1..=5 {
+        let v = ring as f64 / 5.0;
+        let mut pts: Vec<(i32, i32)> = (0..n).map(|i| at(i, v)).collect();
+        pts.push(pts[0]);
+        area.draw(&PathElement::new(pts, GRID))?;
+        // Ring values along the first spoke, just right of it, below each ring.
+        let (lx, ly) = at(0, v);
+        area.draw(&Text::new(
+            format!("{v:.1}"),
+            (lx + 5, ly + 2),
+            text(15).color(&AXIS_GREY),
+        ))?;
+    }
+    for (i, a) in axes.iter().enumerate() {
+        area.draw(&PathElement::new(
+            vec![(cx as i32, cy as i32), at(i, 1.0)],
+            AXIS_GREY,
+        ))?;
+        area.draw(&Text::new(a.to_string(), at(i, 1.13), text_centered(22)))?;
+    }
+    for (si, row) in vals.iter().enumerate() {
+        let mut pts: Vec<(i32, i32)> = (0..axes.len())
+            .map(|i| at(i, row.get(i).copied().flatten().unwrap_or(0.0)))
+            .collect();
+        let markers = pts.clone();
+        pts.push(pts[0]);
+        area.draw(&PathElement::new(pts, palette(si).stroke_width(3)))?;
+        for p in markers {
+            area.draw(&Circle::new(p, 5, palette(si).filled()))?;
         }
     }
-    legend(&mut c, 90, 880, w as i64 - 130, series, 0);
-    c.write_png(path)
+    Ok(())
 }
 
 /// Radar charts: `values[series][axis]` in [0, 1] (None drawn as 0), one radar per panel.
@@ -148,55 +151,67 @@ pub fn radar(
     panels: &[(&str, &[Vec<Option<f64>>])],
 ) -> anyhow::Result<()> {
     let np = panels.len().max(1);
-    let (w, h) = (720 * np, 900usize);
-    let mut c = Canvas::new(w, h);
-    c.text_centered(w as i64 / 2, 12, title, 3, BLACK);
-    let n = axes.len().max(3);
-    let r = 270.0f64;
-    for (pi, (name, vals)) in panels.iter().enumerate() {
-        let (cx, cy) = (360.0 + 720.0 * pi as f64, 400.0);
-        c.text_centered(cx as i64, 56, name, 2, BLACK);
-        let at = |i: usize, v: f64| {
-            // Axis 0 points up, the rest go clockwise.
-            let a = -std::f64::consts::FRAC_PI_2 + std::f64::consts::TAU * i as f64 / n as f64;
-            let rr = r * v.clamp(0.0, 1.0);
-            (
-                (cx + rr * a.cos()).round() as i64,
-                (cy + rr * a.sin()).round() as i64,
-            )
-        };
-        for ring in 1..=5 {
-            let v = ring as f64 / 5.0;
-            for i in 0..n {
-                let (x0, y0) = at(i, v);
-                let (x1, y1) = at((i + 1) % n, v);
-                c.line(x0, y0, x1, y1, 1, GRID);
-            }
-            // Ring values along the first spoke, just right of it, below each ring.
-            let (lx, ly) = at(0, v);
-            c.text(lx + 4, ly + 3, &format!("{v:.1}"), 1, AXIS_GREY);
+    draw_png(path, (720 * np as u32, 900), |root| {
+        root.draw(&Text::new(
+            title.to_string(),
+            (360 * np as i32, 24),
+            text_centered(30),
+        ))?;
+        let cells = root.split_evenly((1, np));
+        for (cell, (name, vals)) in cells.iter().zip(panels) {
+            radar_panel(cell, name, axes, vals)?;
         }
-        for (i, a) in axes.iter().enumerate() {
-            let (x, y) = at(i, 1.0);
-            c.line(cx as i64, cy as i64, x, y, 1, AXIS_GREY);
-            let (lx, ly) = at(i, 1.15);
-            c.text_centered(lx, ly - 7, a, 2, BLACK);
-        }
-        for (si, row) in vals.iter().enumerate() {
-            let pts: Vec<(i64, i64)> = (0..axes.len())
-                .map(|i| at(i, row.get(i).copied().flatten().unwrap_or(0.0)))
-                .collect();
-            for i in 0..pts.len() {
-                let (a, b) = (pts[i], pts[(i + 1) % pts.len()]);
-                c.line(a.0, a.1, b.0, b.1, 3, palette(si));
-            }
-            for p in &pts {
-                c.dot(p.0, p.1, 4, palette(si));
-            }
-        }
+        legend(root, (40, 800), 720 * np as i32 - 80, &entries(series, 0))
+    })
+}
+
+/// One panel of lines over `xs`, AP from 0 to 1, series colours from `first_color` on.
+fn lines_panel(
+    area: &Area<'_>,
+    name: &str,
+    x_label: &str,
+    xs: &[f64],
+    first_color: usize,
+    vals: &[Vec<Option<f64>>],
+) -> anyhow::Result<()> {
+    let x_min = xs.iter().copied().fold(f64::INFINITY, f64::min);
+    let x_max = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let (x_min, x_max) = if x_max > x_min {
+        (x_min, x_max)
+    } else {
+        (x_min.min(0.0), x_min.max(0.0) + 1.0)
+    };
+    let pad = 0.04 * (x_max - x_min);
+    let mut chart = ChartBuilder::on(area)
+        .caption(name, text(24))
+        .margin(16)
+        .x_label_area_size(56)
+        .y_label_area_size(64)
+        .build_cartesian_2d((x_min - pad)..(x_max + pad), 0f64..1f64)?;
+    chart
+        .configure_mesh()
+        .x_labels(xs.len().clamp(2, 12))
+        .y_labels(6)
+        .x_label_formatter(&|v| format!("{v:.1}"))
+        .y_label_formatter(&|v| format!("{v:.1}"))
+        .x_desc(x_label)
+        .y_desc("AP")
+        .bold_line_style(GRID)
+        .light_line_style(WHITE)
+        .label_style(text(18))
+        .axis_desc_style(text(18))
+        .draw()?;
+    for (si, row) in vals.iter().enumerate() {
+        let c = palette(first_color + si);
+        let pts: Vec<(f64, f64)> = xs
+            .iter()
+            .zip(row)
+            .filter_map(|(&x, v)| v.map(|v| (x, v)))
+            .collect();
+        chart.draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(3)))?;
+        chart.draw_series(pts.iter().map(|&p| Circle::new(p, 6, c.filled())))?;
     }
-    legend(&mut c, 40, 790, w as i64 - 80, series, 0);
-    c.write_png(path)
+    Ok(())
 }
 
 /// Lines over a numeric x axis: `values[series][i]` at `xs[i]`, BEV and 3D side by side;
@@ -211,67 +226,61 @@ pub fn lines(
     first_color: usize,
     panels: &[(&str, &[Vec<Option<f64>>])],
 ) -> anyhow::Result<()> {
-    let np = panels.len().max(1) as i64;
-    let (w, h) = (700 * np as usize, 640usize);
-    let mut c = Canvas::new(w, h);
-    c.text_centered(w as i64 / 2, 12, title, 3, BLACK);
-    let x_min = xs.iter().copied().fold(f64::INFINITY, f64::min);
-    let x_max = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let span = if x_max > x_min { x_max - x_min } else { 1.0 };
-    for (pi, (name, vals)) in panels.iter().enumerate() {
-        let p = Panel {
-            x0: 90 + 700 * pi as i64,
-            y0: 90,
-            w: 560,
-            h: 400,
-            y_max: 1.0,
-        };
-        p.axes(&mut c, 0.2, name);
-        let px = |x: f64| p.x0 + ((x - x_min) / span * p.w as f64).round() as i64;
-        for &x in xs {
-            let label = format!("{x:.1}");
-            c.text_centered(px(x), p.y0 + p.h + 10, &label, 2, BLACK);
+    let np = panels.len().max(1);
+    let w = 700 * np as u32;
+    draw_png(path, (w, 640), |root| {
+        let (body, foot) = root.split_vertically(580);
+        let body = body.margin(8, 0, 0, 0).titled(title, text(30))?;
+        let cells = body.split_evenly((1, np));
+        for (cell, (name, vals)) in cells.iter().zip(panels) {
+            lines_panel(cell, name, x_label, xs, first_color, vals)?;
         }
-        c.text_centered(p.x0 + p.w / 2, p.y0 + p.h + 36, x_label, 2, BLACK);
-        for (si, row) in vals.iter().enumerate() {
-            let pts: Vec<(i64, i64)> = xs
-                .iter()
-                .zip(row)
-                .filter_map(|(&x, v)| v.map(|v| (px(x), p.y(v))))
-                .collect();
-            for win in pts.windows(2) {
-                c.line(
-                    win[0].0,
-                    win[0].1,
-                    win[1].0,
-                    win[1].1,
-                    3,
-                    palette(first_color + si),
-                );
-            }
-            for q in &pts {
-                c.dot(q.0, q.1, 5, palette(first_color + si));
-            }
-        }
-    }
-    legend(&mut c, 90, 580, w as i64 - 120, series, first_color);
-    c.write_png(path)
+        legend(&foot, (90, 8), w as i32 - 120, &entries(series, first_color))
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use invs_plot::WHITE;
+    use invs_plot::{count_colour, read_rgb_png};
+
+    fn tmp(name: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("invs_exp_plot_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir.join(name)
+    }
 
     #[test]
-    fn text_and_lines_touch_the_expected_pixels() {
-        let mut c = Canvas::new(40, 20);
-        c.text(1, 1, "1", 1, BLACK);
-        // '1' has its stem in column 2 on every row but the first.
-        assert_eq!(c.get(3, 3), BLACK);
-        assert_eq!(c.get(0, 0), WHITE);
-        c.line(0, 19, 39, 19, 1, [1, 2, 3]);
-        assert_eq!(c.get(20, 19), [1, 2, 3]);
-        assert_eq!(Canvas::text_width("ab", 2), 22);
+    fn bars_draw_every_series_and_leave_missing_values_out() {
+        let p = tmp("bars.png");
+        let groups = vec!["vehicle 0".to_string(), "all".to_string()];
+        let bev = vec![vec![Some(0.5), Some(0.9)], vec![None, None]];
+        let d3 = vec![vec![Some(0.2), None], vec![None, None]];
+        grouped_bars(&p, "AP", &groups, &["a", "b"], &bev, &d3).unwrap();
+        let (w, h, rgb) = read_rgb_png(&p).unwrap();
+        assert_eq!((w, h), (1500, 980));
+        // Series 0 has three bars plus its legend swatch; series 1 only the swatch.
+        let (a, b) = (
+            count_colour(&rgb, palette(0)),
+            count_colour(&rgb, palette(1)),
+        );
+        assert!(a > 20 * b, "series 0 {a} px, series 1 {b} px");
+        assert!(b > 0, "series 1 is in the legend");
+    }
+
+    #[test]
+    fn radar_and_lines_have_the_sizes_of_their_panels() {
+        let p = tmp("radar.png");
+        let vals = vec![vec![Some(0.8), Some(0.4), None]];
+        radar(&p, "bins", &["SR", "MR", "LR"], &["s"], &[("BEV", &vals), ("3D", &vals)]).unwrap();
+        let (w, h, rgb) = read_rgb_png(&p).unwrap();
+        assert_eq!((w, h), (1440, 900));
+        assert!(count_colour(&rgb, palette(0)) > 500);
+        let p = tmp("lines.png");
+        let vals = vec![vec![Some(0.8), Some(0.6), Some(0.5)]];
+        lines(&p, "noise", "sigma", &[0.0, 0.1, 0.2], &["m"], 3, &[("BEV", &vals)]).unwrap();
+        let (w, h, rgb) = read_rgb_png(&p).unwrap();
+        assert_eq!((w, h), (700, 640));
+        assert!(count_colour(&rgb, palette(3)) > 300, "series drawn in colour 3");
     }
 }

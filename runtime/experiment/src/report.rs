@@ -348,9 +348,9 @@ pub fn write_plots(r: &Results, dir: &Path) -> anyhow::Result<()> {
         .iter()
         .map(|v| {
             if v == "all" {
-                "ALL".into()
+                "all".into()
             } else {
-                format!("VEHICLE {v}")
+                format!("vehicle {v}")
             }
         })
         .collect();
@@ -368,7 +368,7 @@ pub fn write_plots(r: &Results, dir: &Path) -> anyhow::Result<()> {
     plot::grouped_bars(
         &dir.join("ap_by_vehicle.png"),
         &format!(
-            "OBJECT MAPS AP AT IOU 0.7 ({}, TEST FRAMES {})",
+            "Object maps AP at IoU 0.7 ({}, test frames {})",
             r.run.scenario, r.run.test_frames
         ),
         &groups,
@@ -390,7 +390,7 @@ pub fn write_plots(r: &Results, dir: &Path) -> anyhow::Result<()> {
     let (bev, d3) = (radar_vals(false), radar_vals(true));
     plot::radar(
         &dir.join("bins_radar.png"),
-        "MAP FUSION SCHEMES PER BIN, AP AT IOU 0.7 (ALL VEHICLES)",
+        "Map fusion schemes per bin, AP at IoU 0.7 (all vehicles)",
         &axes,
         &names,
         &[("AP_BEV (R40)", &bev), ("AP_3D (R40)", &d3)],
@@ -411,13 +411,13 @@ pub fn write_plots(r: &Results, dir: &Path) -> anyhow::Result<()> {
         let (bev, d3) = (vals(false), vals(true));
         plot::lines(
             &dir.join("pose_noise.png"),
-            "FUSION AP VS POSE NOISE (ALL VEHICLES, PRETRAINED MAPS)",
-            "SIGMA (M AND DEG)",
+            "Fusion AP vs pose noise (all vehicles, pretrained maps)",
+            "pose noise σ (m and deg)",
             &rob.noise.sigmas,
             &["Mean fusion", "Max-score fusion", "Three-stage fusion"],
             // The colours these schemes have in the other figures.
             3,
-            &[("AP_BEV @ IOU 0.7", &bev), ("AP_3D @ IOU 0.7", &d3)],
+            &[("AP_BEV @ IoU 0.7 (R40)", &bev), ("AP_3D @ IoU 0.7 (R40)", &d3)],
         )?;
     }
     Ok(())

@@ -1,142 +1,190 @@
-//! A small RGB raster with the primitives the plots need (rectangles, lines, dots, 5×7 text)
-//! and PNG output: the runtime's latency plot and the experiment's figures draw on it.
-
-mod font;
+//! The drawing home of the runtime and the experiment: every chart is drawn with `plotters`
+//! on its bitmap backend, styled here (one font, one palette, one legend) and written as PNG
+//! with the `png` crate.
+//!
+//! Text uses DejaVu Sans, shipped in `fonts/` and registered with plotters' `ab_glyph` font
+//! support, so drawing needs no system font library (plotters' `ttf` feature would pull
+//! font-kit and fontconfig) and gives the same pixels on every machine.
 
 use anyhow::Context;
+use plotters::coord::Shift;
+use plotters::prelude::*;
 use std::io::BufWriter;
 use std::path::Path;
+use std::sync::Once;
 
-pub type Rgb = [u8; 3];
+pub use plotters;
 
-pub const WHITE: Rgb = [255, 255, 255];
-pub const BLACK: Rgb = [0, 0, 0];
+/// A drawing area in pixels over an RGB buffer, origin top left.
+pub type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 
-/// An RGB raster with the few primitives the plots need.
-pub struct Canvas {
-    w: usize,
-    h: usize,
-    px: Vec<Rgb>,
+/// The family every text style names; [`draw_png`] registers the shipped font under it.
+pub const FONT: &str = "sans-serif";
+
+static FONT_TTF: &[u8] = include_bytes!("../fonts/DejaVuSans.ttf");
+static REGISTER: Once = Once::new();
+
+/// Registers the shipped font with plotters (once per process). Call before drawing text on an
+/// area that [`draw_png`] did not make.
+pub fn register_font() {
+    REGISTER.call_once(|| {
+        // The bytes are compiled in and known to parse; a failure here is a broken build.
+        if plotters::style::register_font(FONT, FontStyle::Normal, FONT_TTF).is_err() {
+            panic!("the shipped DejaVuSans.ttf does not parse");
+        }
+    });
 }
 
-impl Canvas {
-    pub fn new(w: usize, h: usize) -> Self {
-        Self {
-            w,
-            h,
-            px: vec![WHITE; w * h],
+/// Text in the shared font, `px` pixels high.
+pub fn text(px: u32) -> TextStyle<'static> {
+    (FONT, px).into_font().color(&BLACK)
+}
+
+/// Text in the shared font, `px` pixels high, centred on its anchor.
+pub fn text_centered(px: u32) -> TextStyle<'static> {
+    text(px).pos(plotters::style::text_anchor::Pos::new(
+        plotters::style::text_anchor::HPos::Center,
+        plotters::style::text_anchor::VPos::Center,
+    ))
+}
+
+/// Light grey of grid lines.
+pub const GRID: RGBColor = RGBColor(222, 222, 222);
+/// Mid grey of secondary axes and their labels.
+pub const AXIS_GREY: RGBColor = RGBColor(120, 120, 120);
+
+/// One colour per series, in series order (8 distinct, then repeating).
+pub fn palette(i: usize) -> RGBColor {
+    const P: [RGBColor; 8] = [
+        RGBColor(140, 140, 140), // grey
+        RGBColor(120, 180, 230), // light blue
+        RGBColor(30, 90, 200),   // blue
+        RGBColor(245, 150, 40),  // orange
+        RGBColor(190, 160, 40),  // ochre
+        RGBColor(40, 160, 70),   // green
+        RGBColor(215, 40, 40),   // red
+        RGBColor(140, 60, 190),  // purple
+    ];
+    P[i % P.len()]
+}
+
+/// A legend of colour swatches and names from (x0, y0), wrapped into rows `max_w` wide.
+pub fn legend(
+    area: &Area<'_>,
+    (x0, y0): (i32, i32),
+    max_w: i32,
+    entries: &[(&str, RGBColor)],
+) -> anyhow::Result<()> {
+    let style = text(22);
+    let (mut x, mut y) = (x0, y0);
+    for (name, colour) in entries {
+        let (tw, _) = area.estimate_text_size(name, &style)?;
+        let w = 26 + tw as i32 + 30;
+        if x + w > x0 + max_w && x > x0 {
+            x = x0;
+            y += 30;
         }
+        area.draw(&Rectangle::new([(x, y + 2), (x + 18, y + 18)], colour.filled()))?;
+        area.draw(&Text::new(name.to_string(), (x + 26, y), style.clone()))?;
+        x += w;
+    }
+    Ok(())
+}
+
+/// Draws a `w × h` picture with `draw` on a white area and writes it to `path` as PNG.
+pub fn draw_png(
+    path: &Path,
+    (w, h): (u32, u32),
+    draw: impl FnOnce(&Area<'_>) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    register_font();
+    let mut rgb = vec![255u8; w as usize * h as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        draw(&root).with_context(|| format!("drawing {}", path.display()))?;
+        root.present()?;
+    }
+    write_rgb_png(path, w, h, &rgb)
+}
+
+/// Writes 8-bit RGB pixels (rows top to bottom) as a PNG file.
+pub fn write_rgb_png(path: &Path, w: u32, h: u32, rgb: &[u8]) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        rgb.len() == w as usize * h as usize * 3,
+        "{}: {} bytes for a {w}×{h} RGB image",
+        path.display(),
+        rgb.len()
+    );
+    let file =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut enc = png::Encoder::new(BufWriter::new(file), w, h);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut wr = enc
+        .write_header()
+        .with_context(|| format!("writing {}", path.display()))?;
+    wr.write_image_data(rgb)
+        .with_context(|| format!("writing {}", path.display()))?;
+    wr.finish()
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// Reads a PNG written by [`draw_png`] back as (width, height, RGB bytes): for tests.
+pub fn read_rgb_png(path: &Path) -> anyhow::Result<(u32, u32, Vec<u8>)> {
+    let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut r = png::Decoder::new(std::io::BufReader::new(file)).read_info()?;
+    let mut buf = vec![0; r.output_buffer_size().context("PNG too large")?];
+    let info = r.next_frame(&mut buf)?;
+    anyhow::ensure!(
+        info.color_type == png::ColorType::Rgb && info.bit_depth == png::BitDepth::Eight,
+        "{}: not 8-bit RGB",
+        path.display()
+    );
+    buf.truncate(info.buffer_size());
+    Ok((info.width, info.height, buf))
+}
+
+/// How many pixels of `rgb` have exactly colour `c`: lets tests check that a series was drawn.
+pub fn count_colour(rgb: &[u8], c: RGBColor) -> usize {
+    rgb.chunks_exact(3)
+        .filter(|p| p[0] == c.0 && p[1] == c.1 && p[2] == c.2)
+        .count()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn draws_text_and_shapes_into_a_png() {
+        let dir = std::env::temp_dir().join(format!("invs_plot_lib_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("t.png");
+        draw_png(&p, (200, 80), |a| {
+            a.draw(&Rectangle::new([(0, 0), (49, 39)], palette(2).filled()))?;
+            a.draw(&Text::new("AP 0.7", (60, 10), text(20)))?;
+            legend(a, (0, 50), 200, &[("one", palette(5))])?;
+            Ok(())
+        })
+        .unwrap();
+        let (w, h, rgb) = read_rgb_png(&p).unwrap();
+        assert_eq!((w, h), (200, 80));
+        // plotters fills a rectangle up to, not including, its far corner.
+        assert_eq!(count_colour(&rgb, palette(2)), 49 * 39);
+        // The text rasterised something dark right of the rectangle.
+        let dark = (0..40)
+            .flat_map(|y| (55..200).map(move |x| (x, y)))
+            .filter(|&(x, y)| rgb[3 * (y * 200 + x)] < 100)
+            .count();
+        assert!(dark > 20, "no text drawn ({dark} dark pixels)");
+        assert!(count_colour(&rgb, palette(5)) > 100, "legend swatch");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
-    pub fn width(&self) -> usize {
-        self.w
-    }
-
-    pub fn height(&self) -> usize {
-        self.h
-    }
-
-    pub fn get(&self, x: usize, y: usize) -> Rgb {
-        self.px[y * self.w + x]
-    }
-
-    pub fn set(&mut self, x: i64, y: i64, c: Rgb) {
-        if x >= 0 && y >= 0 && (x as usize) < self.w && (y as usize) < self.h {
-            self.px[y as usize * self.w + x as usize] = c;
-        }
-    }
-
-    pub fn fill_rect(&mut self, x0: i64, y0: i64, x1: i64, y1: i64, c: Rgb) {
-        for y in y0.min(y1)..=y0.max(y1) {
-            for x in x0.min(x1)..=x0.max(x1) {
-                self.set(x, y, c);
-            }
-        }
-    }
-
-    pub fn rect_outline(&mut self, x0: i64, y0: i64, x1: i64, y1: i64, c: Rgb) {
-        self.line(x0, y0, x1, y0, 1, c);
-        self.line(x1, y0, x1, y1, 1, c);
-        self.line(x1, y1, x0, y1, 1, c);
-        self.line(x0, y1, x0, y0, 1, c);
-    }
-
-    /// Bresenham line; `thick` > 1 stamps a square of that width at every step.
-    pub fn line(&mut self, x0: i64, y0: i64, x1: i64, y1: i64, thick: i64, c: Rgb) {
-        let (dx, dy) = ((x1 - x0).abs(), -(y1 - y0).abs());
-        let (sx, sy) = (if x0 < x1 { 1 } else { -1 }, if y0 < y1 { 1 } else { -1 });
-        let (mut x, mut y, mut err) = (x0, y0, dx + dy);
-        let r0 = -(thick - 1) / 2;
-        let r1 = thick / 2;
-        loop {
-            for oy in r0..=r1 {
-                for ox in r0..=r1 {
-                    self.set(x + ox, y + oy, c);
-                }
-            }
-            if x == x1 && y == y1 {
-                break;
-            }
-            let e2 = 2 * err;
-            if e2 >= dy {
-                err += dy;
-                x += sx;
-            }
-            if e2 <= dx {
-                err += dx;
-                y += sy;
-            }
-        }
-    }
-
-    pub fn dot(&mut self, x: i64, y: i64, r: i64, c: Rgb) {
-        for oy in -r..=r {
-            for ox in -r..=r {
-                if ox * ox + oy * oy <= r * r {
-                    self.set(x + ox, y + oy, c);
-                }
-            }
-        }
-    }
-
-    /// Width in pixels of `s` at `scale`.
-    pub fn text_width(s: &str, scale: i64) -> i64 {
-        (s.chars().count() as i64 * font::ADVANCE - 1).max(0) * scale
-    }
-
-    /// Draws `s` with its top-left corner at (x, y).
-    pub fn text(&mut self, x: i64, y: i64, s: &str, scale: i64, c: Rgb) {
-        for (i, ch) in s.chars().enumerate() {
-            let g = font::glyph(ch);
-            let gx = x + i as i64 * font::ADVANCE * scale;
-            for (row, bits) in g.iter().enumerate() {
-                for col in 0..5 {
-                    if bits & (0x10 >> col) != 0 {
-                        let (px, py) = (gx + col * scale, y + row as i64 * scale);
-                        self.fill_rect(px, py, px + scale - 1, py + scale - 1, c);
-                    }
-                }
-            }
-        }
-    }
-
-    /// Text centred horizontally on `cx`.
-    pub fn text_centered(&mut self, cx: i64, y: i64, s: &str, scale: i64, c: Rgb) {
-        self.text(cx - Self::text_width(s, scale) / 2, y, s, scale, c);
-    }
-
-    pub fn write_png(&self, path: &Path) -> anyhow::Result<()> {
-        let file =
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        let mut enc = png::Encoder::new(BufWriter::new(file), self.w as u32, self.h as u32);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let mut w = enc
-            .write_header()
-            .with_context(|| format!("writing {}", path.display()))?;
-        let data: Vec<u8> = self.px.iter().flat_map(|p| p.iter().copied()).collect();
-        w.write_image_data(&data)
-            .with_context(|| format!("writing {}", path.display()))?;
-        Ok(())
+    #[test]
+    fn refuses_a_buffer_of_the_wrong_size() {
+        let p = std::env::temp_dir().join("invs_plot_wrong_size.png");
+        assert!(write_rgb_png(&p, 2, 2, &[0; 11]).is_err());
     }
 }

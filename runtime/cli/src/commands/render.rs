@@ -41,17 +41,8 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             px_per_m: args.px_per_m,
             ..Default::default()
         },
-    );
-    let file = std::fs::File::create(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), img.width, img.height);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut w = enc
-        .write_header()
-        .with_context(|| format!("writing {}", args.out.display()))?;
-    w.write_image_data(&img.rgb)
-        .with_context(|| format!("writing {}", args.out.display()))?;
+    )?;
+    invs_plot::write_rgb_png(&args.out, img.width, img.height, &img.rgb)?;
     println!(
         "{}: frame {} of {} ({}×{} px)",
         args.out.display(),
