@@ -17,6 +17,7 @@ pub mod export;
 pub mod lidar;
 pub mod map;
 pub mod render;
+pub mod scene;
 pub mod shapes;
 pub mod traffic;
 pub mod truth;

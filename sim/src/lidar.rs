@@ -15,7 +15,7 @@ use crate::config::LidarConfig;
 use crate::map::Building;
 use crate::shapes;
 use crate::traffic::Vehicle;
-use glam::Vec2;
+use glam::{Vec2, Vec3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -47,6 +47,15 @@ pub fn splitmix64(mut x: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
+}
+
+/// What a ray hit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Hit {
+    Ground,
+    Building,
+    /// A part of the vehicle in this slot of the traffic.
+    Vehicle(u32),
 }
 
 /// Where the sensor is in the world.
@@ -179,6 +188,31 @@ impl Caster {
 
     pub fn range_m(&self) -> f32 {
         self.range_m
+    }
+
+    /// Unit direction of ray `ray` (column-major, as the scan emits them) in the sensor frame:
+    /// x forward, y left, z up, origin at the LiDAR.
+    pub fn ray_direction(&self, ray: usize) -> Vec3 {
+        let (j, cc) = (ray / self.channels, ray % self.channels);
+        Vec3::new(
+            self.ce[cc] * self.col_ca[j],
+            self.ce[cc] * self.col_sa[j],
+            self.se[cc],
+        )
+    }
+
+    /// The nearest surface ray `ray` met in the last scan, before range noise and dropout:
+    /// range along the ray (m) and what it hit. For the parry oracle and tests.
+    pub fn last_hit(&self, ray: usize) -> Option<(f32, Hit)> {
+        let hit = match self.prim[ray] {
+            NONE => return None,
+            GROUND => Hit::Ground,
+            p => match self.prims[p as usize].object {
+                STATIC => Hit::Building,
+                slot => Hit::Vehicle(slot),
+            },
+        };
+        Some((self.depth[ray], hit))
     }
 
     #[allow(clippy::too_many_arguments)]

@@ -140,8 +140,7 @@ fn draw_scenery(root: &Area<'_>, view: &View, world: &World) -> Result<(), Rende
         let dir = Vec2::from_angle(a as f32 * std::f32::consts::FRAC_PI_2 + std::f32::consts::PI);
         let c = dir * (0.5 * l);
         let r = rect(c, Vec2::new(0.5 * l, w), dir.y.atan2(dir.x));
-        root.draw(&Polygon::new(view.poly(&r), road))
-            .map_err(err)?;
+        root.draw(&Polygon::new(view.poly(&r), road)).map_err(err)?;
     }
     let j = map.junction_half_m;
     let r = rect(Vec2::ZERO, Vec2::splat(j), 0.0);
@@ -190,7 +189,12 @@ fn draw_vehicles(root: &Area<'_>, view: &View, world: &World) -> Result<(), Rend
         (lc.horizontal_fov_deg as f32).to_radians(),
         (lc.horizontal_center_deg as f32).to_radians(),
     );
-    for (slot, v) in world.vehicles().iter().enumerate().filter(|(_, v)| v.active) {
+    for (slot, v) in world
+        .vehicles()
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| v.active)
+    {
         let poly = rect(v.pos_m, v.half_xy(), v.yaw_rad);
         if let Some(k) = v.intelligent {
             let col = PALETTE[k as usize % PALETTE.len()];

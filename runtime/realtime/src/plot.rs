@@ -30,6 +30,8 @@ fn latency_panel(
     chart
         .configure_mesh()
         .y_desc("latency (ms)")
+        .x_label_formatter(&|f| format!("{f:.0}"))
+        .y_label_formatter(&|v| format!("{v:.0}"))
         .bold_line_style(GRID)
         .light_line_style(WHITE)
         .label_style(text(15))
@@ -38,7 +40,7 @@ fn latency_panel(
     chart
         .draw_series(e2e.iter().filter_map(|&(f, _, v)| {
             let ms = v as f64 / 1e6;
-            (ms <= period_ms).then(|| Circle::new((f as f64, ms), 1, ON_TIME.filled()))
+            (ms <= period_ms).then(|| Circle::new((f as f64, ms), 2, ON_TIME.filled()))
         }))?
         .label("map on time")
         .legend(|(x, y)| Circle::new((x + 10, y), 3, ON_TIME.filled()));
@@ -47,7 +49,7 @@ fn latency_panel(
             let ms = v as f64 / 1e6;
             // Drawn at the top edge when beyond the panel, so no late map goes unseen.
             (ms > period_ms)
-                .then(|| Circle::new((f as f64, ms.min(period_ms * 1.5)), 2, LATE.filled()))
+                .then(|| Circle::new((f as f64, ms.min(period_ms * 1.5)), 3, LATE.filled()))
         }))?
         .label("map late (deadline miss)")
         .legend(|(x, y)| Circle::new((x + 10, y), 3, LATE.filled()));
@@ -94,6 +96,8 @@ fn jitter_panel(
     chart
         .configure_mesh()
         .x_desc("frame")
+        .x_label_formatter(&|f| format!("{f:.0}"))
+        .y_label_formatter(&|v| format!("{v:.1}"))
         .y_desc("jitter (ms)")
         .bold_line_style(GRID)
         .light_line_style(WHITE)

@@ -81,6 +81,37 @@ pub fn bev_intersection_area(a: &Box3d, b: &Box3d) -> f64 {
     polygon_area(&buf[..n]).max(0.0)
 }
 
+/// [`bev_intersection_area`] by parry2d's convex-polygon intersection (O'Rourke's algorithm,
+/// in f32): the hand clipper's oracle in the property tests and its opponent in the benchmark
+/// (`benches/benches/parry_vs_hand.rs`). The hand clipper stays on the hot path because it is
+/// faster (BENCHMARKS.md) and works in f64.
+pub fn bev_intersection_area_parry(a: &Box3d, b: &Box3d) -> f64 {
+    use glam::Vec2;
+    let d = (b.center_m - a.center_m).truncate();
+    let ra = 0.5 * a.size_m.x.hypot(a.size_m.y);
+    let rb = 0.5 * b.size_m.x.hypot(b.size_m.y);
+    if d.length_squared() >= (ra + rb) * (ra + rb) {
+        return 0.0;
+    }
+    // Relative to a's centre, so f32 spends its digits on the shapes, not on the position.
+    let pa = rectangle_corners(0.0, 0.0, a.size_m.x, a.size_m.y, a.yaw_rad).map(Vec2::from);
+    let pb = rectangle_corners(d.x, d.y, b.size_m.x, b.size_m.y, b.yaw_rad).map(Vec2::from);
+    let mut pts = [[0.0f64; 2]; 16];
+    let mut n = 0;
+    parry2d::transformation::convex_polygons_intersection(&pa, &pb, |on_a, on_b| {
+        let p = match (on_a, on_b) {
+            (Some(l), _) => l.to_point(&pa),
+            (None, Some(l)) => l.to_point(&pb),
+            (None, None) => return,
+        };
+        if n < pts.len() {
+            pts[n] = [p.x as f64, p.y as f64];
+            n += 1;
+        }
+    });
+    polygon_area(&pts[..n]).abs()
+}
+
 /// Rotated IoU on the ground plane, in [0, 1]. Degenerate boxes give 0.
 pub fn bev_iou(a: &Box3d, b: &Box3d) -> f32 {
     let area_a = a.size_m.x as f64 * a.size_m.y as f64;
@@ -181,6 +212,22 @@ mod tests {
             let (ta, tb) = (p.transform_box(&a), p.transform_box(&b));
             prop_assert!((bev_iou(&a, &b) - bev_iou(&ta, &tb)).abs() < 1e-4);
             prop_assert!((iou_3d(&a, &b) - iou_3d(&ta, &tb)).abs() < 1e-4);
+        }
+
+        /// parry2d is the oracle of the hand clipper: the same intersection area, to f32
+        /// precision of the boxes' own size.
+        #[test]
+        fn intersection_area_agrees_with_parry(a in arb_box(), b in arb_box(), near in 0.0f32..1.0) {
+            // Pull b towards a so most pairs overlap.
+            let mut b = b;
+            b.center_m = b.center_m * near + a.center_m * (1.0 - near);
+            let hand = bev_intersection_area(&a, &b);
+            let oracle = bev_intersection_area_parry(&a, &b);
+            let scale = (a.size_m.x * a.size_m.y).max(b.size_m.x * b.size_m.y) as f64;
+            prop_assert!(
+                (hand - oracle).abs() <= 1e-4 * scale,
+                "hand {} parry {} for {:?} {:?}", hand, oracle, a, b
+            );
         }
 
         #[test]
