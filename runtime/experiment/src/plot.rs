@@ -235,7 +235,12 @@ pub fn lines(
         for (cell, (name, vals)) in cells.iter().zip(panels) {
             lines_panel(cell, name, x_label, xs, first_color, vals)?;
         }
-        legend(&foot, (90, 8), w as i32 - 120, &entries(series, first_color))
+        legend(
+            &foot,
+            (90, 8),
+            w as i32 - 120,
+            &entries(series, first_color),
+        )
     })
 }
 
@@ -272,15 +277,34 @@ mod tests {
     fn radar_and_lines_have_the_sizes_of_their_panels() {
         let p = tmp("radar.png");
         let vals = vec![vec![Some(0.8), Some(0.4), None]];
-        radar(&p, "bins", &["SR", "MR", "LR"], &["s"], &[("BEV", &vals), ("3D", &vals)]).unwrap();
+        radar(
+            &p,
+            "bins",
+            &["SR", "MR", "LR"],
+            &["s"],
+            &[("BEV", &vals), ("3D", &vals)],
+        )
+        .unwrap();
         let (w, h, rgb) = read_rgb_png(&p).unwrap();
         assert_eq!((w, h), (1440, 900));
         assert!(count_colour(&rgb, palette(0)) > 500);
         let p = tmp("lines.png");
         let vals = vec![vec![Some(0.8), Some(0.6), Some(0.5)]];
-        lines(&p, "noise", "sigma", &[0.0, 0.1, 0.2], &["m"], 3, &[("BEV", &vals)]).unwrap();
+        lines(
+            &p,
+            "noise",
+            "sigma",
+            &[0.0, 0.1, 0.2],
+            &["m"],
+            3,
+            &[("BEV", &vals)],
+        )
+        .unwrap();
         let (w, h, rgb) = read_rgb_png(&p).unwrap();
         assert_eq!((w, h), (700, 640));
-        assert!(count_colour(&rgb, palette(3)) > 300, "series drawn in colour 3");
+        assert!(
+            count_colour(&rgb, palette(3)) > 300,
+            "series drawn in colour 3"
+        );
     }
 }

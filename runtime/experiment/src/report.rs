@@ -417,7 +417,10 @@ pub fn write_plots(r: &Results, dir: &Path) -> anyhow::Result<()> {
             &["Mean fusion", "Max-score fusion", "Three-stage fusion"],
             // The colours these schemes have in the other figures.
             3,
-            &[("AP_BEV @ IoU 0.7 (R40)", &bev), ("AP_3D @ IoU 0.7 (R40)", &d3)],
+            &[
+                ("AP_BEV @ IoU 0.7 (R40)", &bev),
+                ("AP_3D @ IoU 0.7 (R40)", &d3),
+            ],
         )?;
     }
     Ok(())

@@ -84,7 +84,10 @@ pub fn legend(
             x = x0;
             y += 30;
         }
-        area.draw(&Rectangle::new([(x, y + 2), (x + 18, y + 18)], colour.filled()))?;
+        area.draw(&Rectangle::new(
+            [(x, y + 2), (x + 18, y + 18)],
+            colour.filled(),
+        ))?;
         area.draw(&Text::new(name.to_string(), (x + 26, y), style.clone()))?;
         x += w;
     }
