@@ -1,8 +1,11 @@
 //! Bird's-eye picture of one frame, drawn with plotters into an RGB buffer (the caller encodes
 //! it): roads, buildings, every vehicle's box, each LiDAR's points in its own colour (ground
 //! returns dimmed, so the shadows that buildings and vehicles cast are visible), the
-//! intelligent vehicles filled in their colour with their field of view drawn. Boxes that no LiDAR has
-//! ≥ 5 points on are drawn in red: hidden from the whole fleet.
+//! intelligent vehicles filled in their colour with their field of view drawn. Boxes that no
+//! LiDAR has ≥ 5 points on are drawn in red: hidden from the whole fleet.
+//!
+//! plotters directly, not `invs-plot`: the simulator sits below `runtime/` and this picture
+//! has no text, so it needs neither the shared font nor the chart styling.
 
 use crate::{MIN_POINTS_SEEN, World};
 use glam::Vec2;
