@@ -18,6 +18,7 @@ pub mod lidar;
 pub mod map;
 pub mod noise;
 pub mod render;
+pub mod scene;
 pub mod shapes;
 pub mod traffic;
 mod world;
