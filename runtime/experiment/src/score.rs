@@ -101,7 +101,6 @@ pub fn score(frames: &[VehicleFrame], k_n: usize, with_bins: bool) -> SchemeScor
     }
 }
 
-
 /// Why the fusion methods differ: over the clusters with ≥ 2 members that lie on a truth
 /// object (world frame, BEV IoU > 0.1 with some counting truth box), how well each method's
 /// box of that cluster fits the truth, and how much the members disagree in yaw.

@@ -11,9 +11,7 @@ use crate::nodes::{detection_from_map, detection_from_msg, pose_from_msg};
 use crate::stats::{Histograms, Recorder, Stage, StatsThread};
 use crate::transport::{self, Accept, Domain, TransportError, WaitSetContext};
 use iceoryx2::prelude::*;
-use invs_msgs::{
-    FL_DONE, FL_ROUND_CLOSED, FlStatus, MAX_VEHICLES, PHASE_FL_PAUSE, PHASE_TEST,
-};
+use invs_msgs::{FL_DONE, FL_ROUND_CLOSED, FlStatus, MAX_VEHICLES, PHASE_FL_PAUSE, PHASE_TEST};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::sync::Arc;
