@@ -204,7 +204,7 @@ impl Learner {
         self.stats.kept_frames += 1;
         f.seq = h.frame;
         f.scenario_frame = h.scenario_frame;
-        f.world_from_vehicle = super::pose_from_msg(&h.world_from_vehicle);
+        f.world_from_vehicle = crate::convert::pose_from_msg(&h.world_from_vehicle);
         f.points.clear();
         // Within the reserved capacity unless the cloud is larger than the LiDAR's rays.
         f.points.extend_from_slice(points);
@@ -370,7 +370,7 @@ fn label_from_map(
     global.extend(
         objs.iter()
             .filter(|o| o.score >= cfg.kd_min_score)
-            .map(super::detection_from_map),
+            .map(crate::convert::detection_from_map),
     );
     scratch.clear();
     let s = edfl_labels(
@@ -549,7 +549,7 @@ mod tests {
         FrameHeader {
             scenario_frame: frame,
             vehicle_id: 0,
-            world_from_vehicle: super::super::pose_to_msg(&Pose::new(100.0, 0.0, 0.0, 0.0)),
+            world_from_vehicle: crate::convert::pose_to_msg(&Pose::new(100.0, 0.0, 0.0, 0.0)),
             ..FrameHeader::new(1, seq, 0)
         }
     }
