@@ -282,6 +282,8 @@ pub fn rects_overlap(
 }
 
 impl Map {
+    // Long by design: the layout built piece by piece (roads, lanes, routes, buildings, spawn
+    // points), each a commented block.
     pub fn new(cfg: &ScenarioConfig) -> Map {
         let lanes = cfg.lanes_per_direction.max(1);
         let w = cfg.lane_width_m as f32;

@@ -406,6 +406,8 @@ impl Traffic {
     }
 
     /// Advances all vehicles by `dt_s`.
+    // Long by design: one traffic step in order (signals, reservations, IDM, lane changes,
+    // turns, despawn/spawn), each a commented block over the same vehicle arrays.
     pub fn step(&mut self, map: &Map, dt_s: f32) {
         self.step_count += 1;
         let n = self.vehicles.len();

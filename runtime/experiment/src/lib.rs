@@ -186,6 +186,8 @@ fn entry(s: &SchemeScore) -> BTreeMap<String, SchemeEntry> {
 }
 
 /// Runs the experiment described by `cfg`.
+// Long by design: the five phases in order, each a commented block whose world, detector pools
+// and frames feed the next; the robustness figures are split off into `robustness`.
 pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<Results> {
     let t_all = Instant::now();
     let lcfg = &cfg.learning;
@@ -375,63 +377,9 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         }
     }
     let robustness = if opts.robustness {
-        let all_of = |want: Scheme| {
-            scores
-                .iter()
-                .find(|(s, _)| *s == want)
-                .map(|(_, sc)| sc.all)
-                .expect("every scheme is scored")
-        };
-        let clean_own = all_of(Scheme::Edfl);
-        let clean_fused = all_of(Scheme::EdflFusion);
-        let mut poison = Vec::new();
-        for (i, o) in outcomes.iter().enumerate().skip(2) {
-            let m = i + 1;
-            let own_all = score::score(&score::own_frames(&test, m, &rule), k_n, false).all;
-            let fused_all = score::score(
-                &score::fused_frames(&test, m, Method::ThreeStage, &mut fuser, reported, &rule),
-                k_n,
-                false,
-            )
-            .all;
-            poison.push(PoisonResult::new(
-                &specs[i],
-                o,
-                own_all,
-                fused_all,
-                clean_own,
-                clean_fused,
-            ));
-        }
-        let mut methods: BTreeMap<String, Vec<score::ApPair>> = BTreeMap::new();
-        let seed = cfg.scenario.seed;
-        for &sigma in &opts.noise_sigmas {
-            // Extra noise on top of the reported pose, on a stream of its own.
-            let noise = PoseNoise::new(sigma, sigma, POSE_SWEEP_STREAM)
-                .with_context(|| format!("pose-noise σ {sigma}"))?;
-            let noisy = |t: &TestFrame, k: usize| {
-                noise.apply(&t.metas[k].reported_world_from_vehicle, seed, t.frame, k)
-            };
-            for s in Scheme::FUSION_METHODS {
-                if let Fusion::Method(method) = s.fusion() {
-                    let model = s.model().index();
-                    let frames =
-                        score::fused_frames(&test, model, method, &mut fuser, noisy, &rule);
-                    methods
-                        .entry(s.key().to_string())
-                        .or_default()
-                        .push(score::score(&frames, k_n, false).all);
-                }
-            }
-        }
-        Some(Robustness {
-            poison_vehicle: opts.poison_vehicle as u32 + 1,
-            poison,
-            noise: NoiseSweep {
-                sigmas: opts.noise_sigmas.clone(),
-                methods,
-            },
-        })
+        Some(robustness(
+            cfg, opts, &scores, &outcomes, &specs, &test, &mut fuser, &rule,
+        )?)
     } else {
         None
     };
@@ -457,5 +405,78 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         fusion_on_perfect_fl: extra,
         fl,
         robustness,
+    })
+}
+
+/// The robustness figures: the poisoned-client runs and the pose-noise sweep, scored as the
+/// clean schemes are.
+#[allow(clippy::too_many_arguments)]
+fn robustness(
+    cfg: &Config,
+    opts: &Options,
+    scores: &[(Scheme, SchemeScore)],
+    outcomes: &[FlOutcome],
+    specs: &[FlSpec],
+    test: &[TestFrame],
+    fuser: &mut Fuser,
+    rule: &invs_eval::MapRule,
+) -> anyhow::Result<Robustness> {
+    let k_n = cfg.traffic.intelligent_vehicles as usize;
+    let reported = |t: &TestFrame, k: usize| t.metas[k].reported_world_from_vehicle;
+    let all_of = |want: Scheme| {
+        scores
+            .iter()
+            .find(|(s, _)| *s == want)
+            .map(|(_, sc)| sc.all)
+            .expect("every scheme is scored")
+    };
+    let clean_own = all_of(Scheme::Edfl);
+    let clean_fused = all_of(Scheme::EdflFusion);
+    let mut poison = Vec::new();
+    for (i, o) in outcomes.iter().enumerate().skip(2) {
+        let m = i + 1;
+        let own_all = score::score(&score::own_frames(test, m, rule), k_n, false).all;
+        let fused_all = score::score(
+            &score::fused_frames(test, m, Method::ThreeStage, fuser, reported, rule),
+            k_n,
+            false,
+        )
+        .all;
+        poison.push(PoisonResult::new(
+            &specs[i],
+            o,
+            own_all,
+            fused_all,
+            clean_own,
+            clean_fused,
+        ));
+    }
+    let mut methods: BTreeMap<String, Vec<score::ApPair>> = BTreeMap::new();
+    let seed = cfg.scenario.seed;
+    for &sigma in &opts.noise_sigmas {
+        // Extra noise on top of the reported pose, on a stream of its own.
+        let noise = PoseNoise::new(sigma, sigma, POSE_SWEEP_STREAM)
+            .with_context(|| format!("pose-noise σ {sigma}"))?;
+        let noisy = |t: &TestFrame, k: usize| {
+            noise.apply(&t.metas[k].reported_world_from_vehicle, seed, t.frame, k)
+        };
+        for s in Scheme::FUSION_METHODS {
+            if let Fusion::Method(method) = s.fusion() {
+                let model = s.model().index();
+                let frames = score::fused_frames(test, model, method, fuser, noisy, rule);
+                methods
+                    .entry(s.key().to_string())
+                    .or_default()
+                    .push(score::score(&frames, k_n, false).all);
+            }
+        }
+    }
+    Ok(Robustness {
+        poison_vehicle: opts.poison_vehicle as u32 + 1,
+        poison,
+        noise: NoiseSweep {
+            sigmas: opts.noise_sigmas.clone(),
+            methods,
+        },
     })
 }

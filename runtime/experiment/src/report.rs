@@ -428,6 +428,7 @@ pub fn write_plots(r: &Results, dir: &Path) -> anyhow::Result<()> {
 }
 
 /// The tables and the claims.
+// Long by design: results.md top to bottom, one block per section, in the order it is read.
 pub fn markdown(r: &Results) -> String {
     let mut s = String::new();
     let run = &r.run;
@@ -733,6 +734,7 @@ fn robustness_md(r: &Results, rob: &Robustness) -> String {
 }
 
 /// The paper's claims, each with the numbers and a verdict.
+// Long by design: one block per claim of the paper, each checked in BEV and in 3D.
 fn claims(r: &Results) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "## The paper's claims, checked\n");

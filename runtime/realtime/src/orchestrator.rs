@@ -166,6 +166,8 @@ fn check_learning(cfg: &Config) -> anyhow::Result<()> {
 }
 
 /// Runs the whole system; see the module docs.
+// Long by design: the run's life in order (domain, monitor, supervisor, wait, shutdown,
+// report); each step is a few lines that share the run's state.
 pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunOutcome> {
     let prefix = args
         .prefix
