@@ -1,6 +1,8 @@
 //! The edge node: waits for the K object lists of a frame (blocking WaitSet, per-vehicle
 //! deadlines), fuses when all are in or at the fusion bound, whichever is first, and publishes
-//! the global map. Lists for a frame already fused are late: dropped and counted. Malformed
+//! the global map. Up to [`OPEN_FRAMES`] frames wait at once and are fused oldest first, so an
+//! edge that falls a period behind publishes every map (late) rather than dropping one. Lists
+//! for a frame already fused are late: dropped and counted. Malformed
 //! lists and objects are rejected and counted; nothing a peer sends can crash the edge.
 //!
 //! [`EdgeCore`] is the frame logic without iceoryx2 (unit-tested); [`run`] is the process loop.
@@ -60,6 +62,12 @@ pub struct FuseOutcome {
     pub student_mask: u32,
 }
 
+/// Frames the edge keeps open at once. An edge that was not scheduled for a period finds the
+/// next tick before it fused the previous frame; it fuses both (the older one late) instead of
+/// dropping the older, so a training frame still gets the map its EDFL labels come from. Only
+/// a stall of this many periods skips a frame.
+pub const OPEN_FRAMES: usize = 4;
+
 /// The edge's frame logic: which lists belong to which frame, when to fuse, what to reject.
 pub struct EdgeCore {
     k: usize,
@@ -67,8 +75,12 @@ pub struct EdgeCore {
     fuser: Fuser,
     method: Method,
     pub fused: FusedMap,
+    /// The lists of the frame fused last (its map header reads their transit times).
     slots: Vec<Slot>,
-    open: Option<OpenFrame>,
+    /// Frames waiting for lists, oldest first, each with its lists (at most [`OPEN_FRAMES`]).
+    open: Vec<(OpenFrame, Vec<Slot>)>,
+    /// Recycled list sets: opening a frame never allocates.
+    spare: Vec<Vec<Slot>>,
     last_done: Option<u64>,
     /// 0 until the first tick or list (nodes started by hand adopt the world's run id).
     pub run_id: u64,
@@ -101,14 +113,9 @@ impl EdgeCore {
             fuser,
             method: Method::ThreeStage,
             fused,
-            slots: (0..k)
-                .map(|_| Slot {
-                    dets: Vec::with_capacity(OBJECT_LIST_CAPACITY),
-                    pose: Pose::IDENTITY,
-                    transit_ns: 0,
-                })
-                .collect(),
-            open: None,
+            slots: slot_set(k),
+            open: Vec::with_capacity(OPEN_FRAMES + 1),
+            spare: (0..OPEN_FRAMES).map(|_| slot_set(k)).collect(),
             last_done: None,
             run_id,
             delta: EdgeCounters::default(),
@@ -132,30 +139,37 @@ impl EdgeCore {
         }
     }
 
-    /// Opens `frame` unless it is old; a newer frame replaces an unfused one (skipped, counted).
-    /// Returns whether `frame` is the open frame afterwards.
-    fn open_frame(&mut self, h: &FrameHeader) -> bool {
+    /// Opens `frame` unless it is old (fused already, or older than every open frame of a full
+    /// window); a full window skips its oldest frame (counted). Returns the frame's index in
+    /// `open`.
+    fn open_frame(&mut self, h: &FrameHeader) -> Option<usize> {
         if self.last_done.is_some_and(|d| h.frame <= d) {
-            return false;
+            return None;
         }
-        match self.open {
-            Some(o) if o.frame == h.frame => return true,
-            Some(o) if o.frame > h.frame => return false,
-            Some(_) => {
-                self.delta.skipped_frames += 1;
-                self.total.skipped_frames += 1;
+        if let Some(i) = self.open.iter().position(|(o, _)| o.frame == h.frame) {
+            return Some(i);
+        }
+        if self.open.len() >= OPEN_FRAMES {
+            if self.open[0].0.frame > h.frame {
+                return None;
             }
-            None => {}
+            let (_, slots) = self.open.remove(0);
+            self.spare.push(slots);
+            self.delta.skipped_frames += 1;
+            self.total.skipped_frames += 1;
         }
-        self.open = Some(OpenFrame {
+        let at = self.open.partition_point(|(o, _)| o.frame < h.frame);
+        let slots = self.spare.pop().unwrap_or_else(|| slot_set(self.k));
+        let o = OpenFrame {
             frame: h.frame,
             scenario_frame: h.scenario_frame,
             run_id: h.run_id,
             capture_ns: h.capture_ns,
             bound_ns: self.clock.fusion_bound_at_ns(h.capture_ns),
             mask: 0,
-        });
-        true
+        };
+        self.open.insert(at, (o, slots));
+        Some(at)
     }
 
     fn accept_run(&mut self, h: &FrameHeader) -> bool {
@@ -194,13 +208,13 @@ impl EdgeCore {
             self.reject_list();
             return;
         }
-        if !self.open_frame(h) {
+        let Some(i) = self.open_frame(h) else {
             self.late();
             return;
-        }
-        let open = self.open.as_mut().expect("open_frame returned true");
+        };
+        let (open, slots) = &mut self.open[i];
         open.mask |= 1 << k;
-        let slot = &mut self.slots[k];
+        let slot = &mut slots[k];
         slot.dets.clear();
         // The fuser validates every object (NaN, sizes, range) and counts rejections.
         slot.dets
@@ -209,20 +223,27 @@ impl EdgeCore {
         slot.transit_ns = recv_ns.saturating_sub(h.send_ns);
     }
 
-    /// The open frame's fusion bound, if one is open.
+    /// The oldest open frame's fusion bound, if one is open.
     pub fn bound_ns(&self) -> Option<u64> {
-        self.open.map(|o| o.bound_ns)
+        self.open.first().map(|(o, _)| o.bound_ns)
     }
 
-    /// All lists are in, or the bound has passed.
+    /// The oldest open frame has all its lists, or its bound has passed. (Frames are fused
+    /// oldest first; call [`EdgeCore::fuse`] while this holds.)
     pub fn ready(&self, now_ns: u64) -> bool {
         self.open
-            .is_some_and(|o| o.mask == self.all_mask() || now_ns >= o.bound_ns)
+            .first()
+            .is_some_and(|(o, _)| o.mask == self.all_mask() || now_ns >= o.bound_ns)
     }
 
-    /// Fuses the open frame (call when [`EdgeCore::ready`]).
+    /// Fuses the oldest open frame (call when [`EdgeCore::ready`]).
     pub fn fuse(&mut self, now_ns: u64) -> Option<FuseOutcome> {
-        let o = self.open.take()?;
+        if self.open.is_empty() {
+            return None;
+        }
+        let (o, slots) = self.open.remove(0);
+        let done = std::mem::replace(&mut self.slots, slots);
+        self.spare.push(done);
         let t0 = self.time.now_ns();
         self.fuser.begin();
         for k in 0..self.k {
@@ -351,6 +372,16 @@ impl EdgeInputs {
     }
 }
 
+fn slot_set(k: usize) -> Vec<Slot> {
+    (0..k)
+        .map(|_| Slot {
+            dets: Vec::with_capacity(OBJECT_LIST_CAPACITY),
+            pose: Pose::IDENTITY,
+            transit_ns: 0,
+        })
+        .collect()
+}
+
 /// `invs-runtime node edge`: runs until SIGINT/SIGTERM.
 pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     let cfg = &ctx.cfg;
@@ -431,7 +462,8 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
 
         inputs.drain(&mut core, clock);
         let now = clock.now_ns();
-        if core.ready(now)
+        // Oldest first; after a stall several frames may be due at once.
+        while core.ready(now)
             && let Some(out) = core.fuse(now)
         {
             publish(&map, &mut core, &out, clock);
@@ -447,8 +479,8 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
             && !fl_done
             && let Some(f) = fl.as_mut()
         {
-            // The world's clock is paused: the last training frame is fused and published.
-            if core.ready(u64::MAX)
+            // The world's clock is paused: the last training frames are fused and published.
+            while core.ready(u64::MAX)
                 && let Some(out) = core.fuse(clock.now_ns())
             {
                 publish(&map, &mut core, &out, clock);
@@ -649,18 +681,47 @@ mod tests {
     }
 
     #[test]
-    fn a_newer_frame_skips_an_unfused_one() {
+    fn a_newer_frame_keeps_an_unfused_one_open_and_both_are_fused_in_order() {
         let mut c = core(2);
         c.on_tick(&tick(1, 0));
         c.on_tick(&tick(2, 50_000_000));
-        assert_eq!(c.total.skipped_frames, 1);
-        let (h, l) = list(0, 1, 0, &[]);
+        assert_eq!(c.total.skipped_frames, 0);
+        // Frame 1's list still counts, though frame 2 is open too.
+        let (h, l) = list(0, 1, 0, &[car(20.0, 0.9)]);
         c.on_list(0, &h, &l, 50_000_100);
+        assert_eq!(c.total.late_lists, 0);
+        assert_eq!(c.bound_ns(), Some(35_000_000));
+        // Past both bounds: frame 1, then frame 2.
+        let now = 90_000_000;
+        assert!(c.ready(now));
+        let a = c.fuse(now).unwrap();
+        assert_eq!((a.frame, a.received_mask), (1, 1));
+        assert_eq!(c.fused.objects().len(), 1);
+        assert!(c.ready(now));
+        assert_eq!(c.fuse(now).unwrap().frame, 2);
+        assert!(!c.ready(now));
+        // A list for a frame already fused is late.
+        let (h, l) = list(1, 1, 0, &[]);
+        c.on_list(1, &h, &l, now);
         assert_eq!(c.total.late_lists, 1);
         // Another run on the same prefix is ignored.
         let mut other = tick(3, 100_000_000);
         other.run_id = 1234;
         c.on_tick(&other);
-        assert_eq!(c.bound_ns(), Some(85_000_000));
+        assert_eq!(c.bound_ns(), None);
+    }
+
+    #[test]
+    fn a_full_window_skips_its_oldest_frame() {
+        let mut c = core(2);
+        for f in 0..=OPEN_FRAMES as u64 {
+            c.on_tick(&tick(f + 1, f * 50_000_000));
+        }
+        assert_eq!(c.total.skipped_frames, 1);
+        // Frame 1 went; frame 2 is the oldest now, and a list for frame 1 is late.
+        assert_eq!(c.bound_ns(), Some(50_000_000 + 35_000_000));
+        let (h, l) = list(0, 1, 0, &[]);
+        c.on_list(0, &h, &l, 300_000_000);
+        assert_eq!(c.total.late_lists, 1);
     }
 }
