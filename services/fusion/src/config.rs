@@ -16,11 +16,53 @@ pub enum ScoreRule {
     NoisyOr,
 }
 
+/// What DBSCAN measures between two world-frame objects (stage 2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Association {
+    /// The authors' clustering space without its seam: √(Δx² + Δy² + Δz² + Δl² + Δw² + Δh² + δ²)
+    /// in metres and radians, δ = the axial heading difference in [0, π/2]. Boxes ~90° apart
+    /// (length ↔ width) never share a cluster.
+    #[default]
+    Box,
+    /// BEV centres only (the first system's rule).
+    Centre,
+}
+
+impl Association {
+    pub const ALL: [Association; 2] = [Association::Box, Association::Centre];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Association::Box => "box",
+            Association::Centre => "centre",
+        }
+    }
+}
+
+impl std::fmt::Display for Association {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Association {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Association::ALL
+            .into_iter()
+            .find(|a| a.name() == s)
+            .ok_or_else(|| format!("unknown association '{s}' (expected box or centre)"))
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FusionConfig {
-    /// DBSCAN neighbourhood radius on BEV centres (m), inclusive (`d ≤ eps`).
+    /// DBSCAN neighbourhood radius (m in the `association` distance), inclusive (`d ≤ eps`).
     pub eps_m: f64,
+    /// The distance DBSCAN clusters with.
+    pub association: Association,
     /// DBSCAN: neighbours (the point itself included) a core point needs. 1 = no noise.
     pub min_samples: u32,
     /// Pruning δ: drop a box whose 3D IoU with a kept, higher-scored box exceeds this.
@@ -38,6 +80,7 @@ impl Default for FusionConfig {
     fn default() -> Self {
         Self {
             eps_m: 1.5,
+            association: Association::Box,
             min_samples: 1,
             prune_iou: 0.1,
             score_rule: ScoreRule::WeightedMean,

@@ -6,6 +6,10 @@
 //! Neighbour queries go through a uniform grid of `eps`-sized cells ([`CellGrid`], reusable
 //! buffers, no allocation after warm-up): every neighbour of a point lies in the 3 × 3 cells
 //! around its own. Building is O(n log n); a query is O(1 + k) for bounded density.
+//!
+//! [`Dbscan::run_with`] clusters in any metric that is never shorter than the 2D distance of
+//! the points (the fusion's 7-D box distance): the grid finds the 2D candidates and a caller's
+//! predicate decides which of them are neighbours.
 
 use crate::grid::CellGrid;
 
@@ -46,11 +50,12 @@ impl Dbscan {
         points: &[[f64; 2]],
         i: usize,
         eps2: f64,
+        near: &impl Fn(usize, usize) -> bool,
         mut f: impl FnMut(usize),
     ) {
         let p = points[i];
         self.grid.for_each_candidate(p, |j| {
-            if within(p, points[j], eps2) {
+            if within(p, points[j], eps2) && near(i, j) {
                 f(j);
             }
         });
@@ -65,6 +70,20 @@ impl Dbscan {
         eps: f64,
         min_samples: usize,
         labels: &mut Vec<i32>,
+    ) -> usize {
+        self.run_with(points, eps, min_samples, labels, |_, _| true)
+    }
+
+    /// As [`Dbscan::run`], with `i` and `j` neighbours only where their 2D distance is `≤ eps`
+    /// **and** `near(i, j)`: for a metric d ≥ the 2D distance, `near` = "d(i, j) ≤ eps". `near`
+    /// must be symmetric and true for `i == j`.
+    pub fn run_with(
+        &mut self,
+        points: &[[f64; 2]],
+        eps: f64,
+        min_samples: usize,
+        labels: &mut Vec<i32>,
+        near: impl Fn(usize, usize) -> bool,
     ) -> usize {
         let n = points.len();
         labels.clear();
@@ -82,7 +101,7 @@ impl Dbscan {
             self.core.resize(n, false);
             for i in 0..n {
                 let mut count = 0usize;
-                self.for_each_neighbour(points, i, eps2, |_| count += 1);
+                self.for_each_neighbour(points, i, eps2, &near, |_| count += 1);
                 self.core[i] = count >= min_samples;
             }
         }
@@ -104,7 +123,7 @@ impl Dbscan {
                 if !self.core[j] {
                     continue;
                 }
-                self.for_each_neighbour(points, j, eps2, |q| {
+                self.for_each_neighbour(points, j, eps2, &near, |q| {
                     if labels[q] == UNSET {
                         labels[q] = c;
                         stack.push(q as u32);
@@ -125,9 +144,21 @@ impl Dbscan {
 /// The same algorithm with O(n²) neighbour search: the reference the grid version is tested
 /// against (and a baseline for the benchmark). Allocates.
 pub fn dbscan_brute_force(points: &[[f64; 2]], eps: f64, min_samples: usize) -> (Vec<i32>, usize) {
-    let n = points.len();
     let eps2 = eps * eps;
-    let neighbours = |i: usize| (0..n).filter(move |&j| within(points[i], points[j], eps2));
+    dbscan_brute_force_by(points.len(), min_samples, |i, j| {
+        within(points[i], points[j], eps2)
+    })
+}
+
+/// Brute-force DBSCAN over `n` items whose neighbourhood relation is `near` (symmetric,
+/// reflexive): the oracle of [`Dbscan::run_with`].
+pub fn dbscan_brute_force_by(
+    n: usize,
+    min_samples: usize,
+    near: impl Fn(usize, usize) -> bool,
+) -> (Vec<i32>, usize) {
+    let near = &near;
+    let neighbours = |i: usize| (0..n).filter(move |&j| near(i, j));
     let core: Vec<bool> = (0..n)
         .map(|i| neighbours(i).count() >= min_samples.max(1))
         .collect();
@@ -220,6 +251,26 @@ mod tests {
             let eps = eps_steps as f64 * 0.25;
             let pts: Vec<[f64; 2]> = pts.iter().map(|&(x, y)| [x as f64 * 0.25, y as f64 * 0.25]).collect();
             prop_assert_eq!(grid(&pts, eps, min_samples), dbscan_brute_force(&pts, eps, min_samples));
+        }
+
+        #[test]
+        fn run_with_equals_brute_force_in_a_longer_metric(
+            pts in prop::collection::vec((-20i32..20, -20i32..20, -8i32..8), 0..120),
+            min_samples in 1usize..4,
+        ) {
+            // A third coordinate makes the metric longer than the 2D distance, as the fusion's
+            // 7-D box distance is; the grid must still find every neighbour.
+            let p3: Vec<[f64; 3]> = pts.iter().map(|&(x, y, z)| [x as f64 * 0.25, y as f64 * 0.25, z as f64 * 0.25]).collect();
+            let p2: Vec<[f64; 2]> = p3.iter().map(|p| [p[0], p[1]]).collect();
+            let eps = 1.5;
+            let near = |i: usize, j: usize| {
+                let d: f64 = (0..3).map(|a| (p3[i][a] - p3[j][a]).powi(2)).sum();
+                d <= eps * eps
+            };
+            let mut d = Dbscan::new();
+            let mut labels = Vec::new();
+            let n = d.run_with(&p2, eps, min_samples, &mut labels, near);
+            prop_assert_eq!((labels, n), dbscan_brute_force_by(p3.len(), min_samples, near));
         }
 
         #[test]

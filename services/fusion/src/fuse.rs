@@ -1,7 +1,7 @@
 //! Three-stage map fusion (DESIGN.md §6) and the mean / max-score baselines, on reusable
 //! buffers so the real-time edge can call it every frame without allocating.
 
-use crate::config::{FusionConfig, ScoreRule};
+use crate::config::{Association, FusionConfig, ScoreRule};
 use crate::dbscan::{Dbscan, NOISE};
 use crate::grid::CellGrid;
 use glam::Vec3;
@@ -228,11 +228,53 @@ struct Item {
     input: u32,
 }
 
+/// |wrap(a − b)| folded into [0, π/2]: the heading difference of two undirected boxes.
+pub fn axial_heading_diff_rad(a_rad: f64, b_rad: f64) -> f64 {
+    let d = wrap_fast(a_rad - b_rad).abs();
+    if d > FRAC_PI_2 { PI - d } else { d }
+}
+
+/// The association distance² of two world-frame boxes (DESIGN §6): Δx² + Δy² + Δz² + Δl² +
+/// Δw² + Δh² + δ², with δ = [`axial_heading_diff_rad`].
+pub fn association_distance_sq(a: &Box3d, b: &Box3d) -> f64 {
+    let c = |x: Vec3| [x.x as f64, x.y as f64, x.z as f64];
+    box7_sq(
+        c(a.center_m),
+        c(a.size_m),
+        a.yaw_rad as f64,
+        c(b.center_m),
+        c(b.size_m),
+        b.yaw_rad as f64,
+    )
+}
+
+fn box_distance_sq(a: &Item, b: &Item) -> f64 {
+    let s = |x: Vec3| [x.x as f64, x.y as f64, x.z as f64];
+    box7_sq(
+        a.center,
+        s(a.det.bbox.size_m),
+        a.det.bbox.yaw_rad as f64,
+        b.center,
+        s(b.det.bbox.size_m),
+        b.det.bbox.yaw_rad as f64,
+    )
+}
+
+#[inline]
+fn box7_sq(ca: [f64; 3], sa: [f64; 3], ya: f64, cb: [f64; 3], sb: [f64; 3], yb: f64) -> f64 {
+    let mut d2 = 0.0;
+    for i in 0..3 {
+        d2 += (ca[i] - cb[i]).powi(2) + (sa[i] - sb[i]).powi(2);
+    }
+    d2 + axial_heading_diff_rad(ya, yb).powi(2)
+}
+
 /// Reusable fusion state. Buffers grow to the largest frame seen and are then reused: after
 /// warm-up (or [`Fuser::reserve`]) a call does not allocate.
 #[derive(Debug, Clone)]
 pub struct Fuser {
     eps_m: f64,
+    association: Association,
     min_samples: usize,
     prune_iou: f32,
     score_rule: ScoreRule,
@@ -264,6 +306,7 @@ impl Fuser {
         cfg.validate("fusion")?;
         Ok(Self {
             eps_m: cfg.eps_m,
+            association: cfg.association,
             min_samples: cfg.min_samples as usize,
             prune_iou: cfg.prune_iou as f32,
             score_rule: cfg.score_rule,
@@ -384,13 +427,26 @@ impl Fuser {
     /// Stages 2–4 on the objects added since [`Fuser::begin`]; writes the global map to `out`.
     pub fn finish(&mut self, method: Method, out: &mut FusedMap) -> FusionStats {
         out.clear();
-        // Stage 2: DBSCAN over BEV centres.
+        // Stage 2: DBSCAN; the grid works on BEV centres, which no association distance is
+        // shorter than.
         self.xy.clear();
         self.xy
             .extend(self.items.iter().map(|it| [it.center[0], it.center[1]]));
-        let nc = self
-            .dbscan
-            .run(&self.xy, self.eps_m, self.min_samples, &mut self.labels);
+        let items = &self.items;
+        let eps2 = self.eps_m * self.eps_m;
+        let nc = match self.association {
+            Association::Centre => {
+                self.dbscan
+                    .run(&self.xy, self.eps_m, self.min_samples, &mut self.labels)
+            }
+            Association::Box => self.dbscan.run_with(
+                &self.xy,
+                self.eps_m,
+                self.min_samples,
+                &mut self.labels,
+                |i, j| box_distance_sq(&items[i], &items[j]) <= eps2,
+            ),
+        };
         self.stats.clusters = nc as u32;
 
         // Group members by cluster, keeping input order inside each (a counting sort).

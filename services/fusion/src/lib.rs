@@ -15,8 +15,8 @@ pub mod dbscan;
 mod fuse;
 pub mod grid;
 
-pub use config::{FusionConfig, ScoreRule};
+pub use config::{Association, FusionConfig, ScoreRule};
 pub use fuse::{
     Assignment, FusedMap, FusedObject, Fuser, FusionStats, Method, Rejection, VehicleInput,
-    fuse_frame,
+    association_distance_sq, axial_heading_diff_rad, fuse_frame,
 };

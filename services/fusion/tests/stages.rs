@@ -156,7 +156,12 @@ fn yaw_is_pi_aligned_to_the_heaviest_member_and_circular() {
         .bbox
         .yaw_rad;
     assert!(close(y.abs(), PI, 1e-5), "{y}");
-    // Just under π/2 apart: no turn; just over: the weak one is turned by π.
+    // Just under π/2 apart: no turn; just over: the weak one is turned by π. (Members this far
+    // apart only share a cluster with centre association.)
+    let centre = FusionConfig {
+        association: invs_fusion::Association::Centre,
+        ..Default::default()
+    };
     for (other, want) in [(1.57f32, 0.785f32), (1.58, (1.58 - PI) / 2.0)] {
         let a = [det(0.0, 0.0, 0.0, 0.5)];
         let b = [det(0.3, 0.0, other, 0.5)];
@@ -172,7 +177,7 @@ fn yaw_is_pi_aligned_to_the_heaviest_member_and_circular() {
                 objects: &b,
             },
         ];
-        let y = run(&inputs, Method::ThreeStage).objects()[0]
+        let y = fuse_frame(&inputs, Method::ThreeStage, &centre).unwrap().0.objects()[0]
             .detection
             .bbox
             .yaw_rad;
@@ -422,4 +427,60 @@ fn method_names_parse() {
             .unwrap_err()
             .contains("three-stage")
     );
+}
+
+/// Two vehicles see one car; one of them has it 90° off (length ↔ width). The box association
+/// keeps the two apart (the wrong box cannot drag the right one); centre association merges.
+#[test]
+fn box_association_separates_boxes_90_degrees_apart_and_centre_merges_them() {
+    let a = [det(10.0, 0.0, 0.0, 0.8)];
+    let b = [det(10.3, 0.0, PI / 2.0, 0.6)];
+    // 180° apart is the same undirected box: still one cluster.
+    let c = [det(10.0, 0.2, PI, 0.5)];
+    let objs: [&[Detection]; 3] = [&a, &b, &c];
+    let frame = [0u32, 1, 2].map(|k| VehicleInput {
+        vehicle_id: k,
+        world_from_vehicle: Pose::IDENTITY,
+        objects: objs[k as usize],
+    });
+    let cfg = FusionConfig {
+        prune_iou: 1.0,
+        ..Default::default()
+    };
+    let (boxed, stats) = fuse_frame(&frame, Method::ThreeStage, &cfg).unwrap();
+    assert_eq!(stats.clusters, 2, "{boxed:?}");
+    assert_eq!(boxed.assignments(0), boxed.assignments(2));
+    assert_ne!(boxed.assignments(0), boxed.assignments(1));
+    let centre = FusionConfig {
+        association: invs_fusion::Association::Centre,
+        ..cfg
+    };
+    let (_, stats) = fuse_frame(&frame, Method::ThreeStage, &centre).unwrap();
+    assert_eq!(stats.clusters, 1);
+}
+
+#[test]
+fn association_distance_is_the_7d_box_distance_with_axial_heading() {
+    use invs_fusion::{association_distance_sq, axial_heading_diff_rad};
+    let a = Box3d::new(Vec3::new(1.0, 2.0, 0.5), Vec3::new(4.0, 2.0, 1.5), 0.1);
+    let b = Box3d::new(Vec3::new(2.0, 0.0, 0.5), Vec3::new(3.0, 2.0, 1.0), 0.1 + PI);
+    // Δx 1, Δy 2, Δl 1, Δh 0.5, δ 0 (π apart).
+    let want = 1.0 + 4.0 + 1.0 + 0.25;
+    assert!((association_distance_sq(&a, &b) - want).abs() < 1e-5);
+    assert!((axial_heading_diff_rad(0.0, 3.0) - (std::f64::consts::PI - 3.0)).abs() < 1e-12);
+    assert!((axial_heading_diff_rad(3.0, -3.0) - (2.0 * std::f64::consts::PI - 6.0)).abs() < 1e-12);
+    let d = axial_heading_diff_rad(0.0, std::f64::consts::FRAC_PI_2);
+    assert!((d - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+}
+
+#[test]
+fn association_names_parse() {
+    use invs_fusion::Association;
+    for a in Association::ALL {
+        assert_eq!(a.name().parse::<Association>().unwrap(), a);
+    }
+    let c: FusionConfig = serde_json::from_str(r#"{"association": "centre"}"#).unwrap();
+    assert_eq!(c.association, Association::Centre);
+    assert_eq!(FusionConfig::default().association, Association::Box);
+    assert!("7d".parse::<Association>().is_err());
 }
