@@ -177,7 +177,10 @@ fn yaw_is_pi_aligned_to_the_heaviest_member_and_circular() {
                 objects: &b,
             },
         ];
-        let y = fuse_frame(&inputs, Method::ThreeStage, &centre).unwrap().0.objects()[0]
+        let y = fuse_frame(&inputs, Method::ThreeStage, &centre)
+            .unwrap()
+            .0
+            .objects()[0]
             .detection
             .bbox
             .yaw_rad;

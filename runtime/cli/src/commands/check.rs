@@ -22,8 +22,8 @@ pub fn run(config: &Path, _args: Args) -> anyhow::Result<()> {
     );
     println!("detector  weights {}", cfg.detector.weights.display());
     println!(
-        "fusion    eps {} m, min_samples {}, prune IoU > {}",
-        cfg.fusion.eps_m, cfg.fusion.min_samples, cfg.fusion.prune_iou
+        "fusion    {} association, eps {}, min_samples {}, prune IoU > {}",
+        cfg.fusion.association, cfg.fusion.eps_m, cfg.fusion.min_samples, cfg.fusion.prune_iou
     );
     println!(
         "learning  {}",

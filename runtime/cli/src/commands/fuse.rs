@@ -54,6 +54,10 @@ impl FuseMethod {
 pub struct Args {
     #[arg(long, value_enum, default_value_t = FuseMethod::ThreeStage)]
     pub method: FuseMethod,
+    /// DBSCAN's distance: `box` (7-D box distance with axial heading) or `centre` (BEV centres);
+    /// default: `[fusion] association` of the config.
+    #[arg(long, value_name = "box|centre")]
+    pub association: Option<invs_fusion::Association>,
     /// Local maps as JSON (`{"frames":[{"frame":0,"vehicles":[{"id":1,"pose":{..},"objects":[..]}]}]}`).
     #[arg(long, value_name = "FILE", requires = "output", conflicts_with = "sim")]
     pub input: Option<PathBuf>,
@@ -175,7 +179,10 @@ fn report(frames: usize, t: &FusionStats) {
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
-    let (cfg, cfg_path) = super::load_config(config)?;
+    let (mut cfg, cfg_path) = super::load_config(config)?;
+    if let Some(a) = args.association {
+        cfg.fusion.association = a;
+    }
     let mut fuser =
         Fuser::new(&cfg.fusion).map_err(|e| anyhow::anyhow!("{}: {e}", cfg_path.display()))?;
     match (&args.input, &args.output, &args.sim, &args.out) {
