@@ -16,13 +16,17 @@ pub mod config;
 pub mod export;
 pub mod lidar;
 pub mod map;
+pub mod noise;
 pub mod render;
+pub mod scene;
 pub mod shapes;
 pub mod traffic;
-pub mod truth;
 mod world;
 
-pub use world::{MIN_POINTS_SEEN, ViewRef, World};
+/// The truth types live in `invs-dataset` (their one home); re-exported for the simulator's users.
+pub use invs_dataset::truth;
+
+pub use world::{MIN_POINTS_SEEN, World};
 
 /// Why a world could not be built.
 #[derive(Debug, thiserror::Error)]
@@ -31,4 +35,6 @@ pub enum SimError {
     Config(#[from] invs_config::FieldError),
     #[error("cannot place the vehicles: {0}")]
     Placement(String),
+    #[error("traffic.gps_sigma_m / gps_sigma_deg: {0}")]
+    GpsNoise(#[from] rand_distr::NormalError),
 }

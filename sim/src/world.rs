@@ -4,14 +4,15 @@ use crate::SimError;
 use crate::config::{LidarConfig, ScenarioConfig, TrafficConfig, validate_world};
 use crate::lidar::{Caster, splitmix64};
 use crate::map::{Building, Map};
+use crate::noise::PoseNoise;
 use crate::traffic::{Traffic, Vehicle};
-use crate::truth::{ObjectView, VehicleFrameMeta, VehicleKind, WorldFrameTruth, WorldObject};
+use crate::truth::{ObjectView, VehicleFrameMeta, Viewers, WorldFrameTruth, WorldObject};
 use glam::Vec3;
 use invs_config::Validate;
 use invs_geometry::{Box3d, Pose};
 
 /// Points an object needs in a vehicle's own cloud to count as seen by it.
-pub const MIN_POINTS_SEEN: u32 = 5;
+pub use crate::truth::MIN_POINTS_SEEN;
 
 /// Deterministic from its configuration and seed: the same sections give the same frames,
 /// point for point.
@@ -30,7 +31,12 @@ pub struct World {
     points: Vec<u32>,
     unoccluded: Vec<u32>,
     scanned: Vec<bool>,
+    /// The reported poses' GPS error; `None` when both σ are zero.
+    gps_noise: Option<PoseNoise>,
 }
+
+/// Noise stream of the reported poses' GPS error.
+const GPS_NOISE_STREAM: u64 = 0x6790_5000;
 
 impl World {
     pub fn new(
@@ -46,6 +52,7 @@ impl World {
         let t = Traffic::new(&map, traffic, scenario.seed)?;
         let k_n = traffic.intelligent_vehicles as usize;
         let slots = t.vehicles.len();
+        let gps = PoseNoise::new(traffic.gps_sigma_m, traffic.gps_sigma_deg, GPS_NOISE_STREAM)?;
         Ok(World {
             caster: Caster::new(lidar, scenario.seed),
             scenario: scenario.clone(),
@@ -59,6 +66,7 @@ impl World {
             points: vec![0; k_n * slots],
             unoccluded: vec![0; k_n * slots],
             scanned: vec![false; k_n],
+            gps_noise: (!gps.is_zero()).then_some(gps),
         })
     }
 
@@ -140,24 +148,11 @@ impl World {
     /// The pose vehicle k reports: the truth plus the configured GPS noise (seeded per frame
     /// and vehicle, so it does not depend on call order).
     pub fn reported_world_from_vehicle(&self, k: usize) -> Pose {
-        let mut p = self.world_from_vehicle(k);
-        let (sm, sd) = (self.traffic_cfg.gps_sigma_m, self.traffic_cfg.gps_sigma_deg);
-        if sm == 0.0 && sd == 0.0 {
-            return p;
+        let p = self.world_from_vehicle(k);
+        match &self.gps_noise {
+            Some(n) => n.apply(&p, self.scenario.seed, self.frame, k),
+            None => p,
         }
-        let base =
-            self.scenario.seed ^ 0x6790_5000 ^ ((self.frame as u64) << 20) ^ ((k as u64) << 8);
-        let g = |i: u64| {
-            let h1 = splitmix64(base ^ (2 * i));
-            let h2 = splitmix64(base ^ (2 * i + 1));
-            let u1 = ((h1 >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
-            let u2 = (h2 >> 11) as f64 / (1u64 << 53) as f64;
-            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-        };
-        p.x_m += sm * g(0);
-        p.y_m += sm * g(1);
-        p.yaw_rad = invs_geometry::wrap_angle_rad(p.yaw_rad + sd.to_radians() * g(2));
-        p
     }
 
     /// Upper bound on the points of one scan (= rays).
@@ -254,10 +249,10 @@ impl World {
     }
 
     /// Calls `f` for every object in vehicle k's detection region this frame, as k sees it, with
-    /// the bit mask of the intelligent vehicles whose cloud has ≥ [`MIN_POINTS_SEEN`] points on
-    /// it (bit q = vehicle q). Casts the frame's scans that were not cast yet; allocates nothing,
-    /// so the real-time world node can publish truth every frame.
-    pub fn for_each_view(&mut self, k: usize, mut f: impl FnMut(ViewRef)) {
+    /// the intelligent vehicles whose cloud has ≥ [`MIN_POINTS_SEEN`] points on it. Casts the
+    /// frame's scans that were not cast yet; allocates nothing, so the real-time world node can
+    /// publish truth every frame.
+    pub fn for_each_view(&mut self, k: usize, mut f: impl FnMut(ObjectView)) {
         self.ensure_scanned();
         let slot = self.slot_of(k);
         let vehicle_from_world = self.world_from_vehicle(k).inverse();
@@ -273,14 +268,14 @@ impl World {
             let seen_mask = (0..self.k_n.min(32))
                 .filter(|&q| self.points[q * slots + j] >= MIN_POINTS_SEEN)
                 .fold(0u32, |m, q| m | (1 << q));
-            f(ViewRef {
-                id: v.id,
-                kind: v.kind,
-                vehicle_box: b,
-                points: self.points[k * slots + j],
-                points_unoccluded: self.unoccluded[k * slots + j],
-                seen_mask,
-            });
+            f(ObjectView::new(
+                v.id,
+                v.kind,
+                b,
+                self.points[k * slots + j],
+                self.unoccluded[k * slots + j],
+                Viewers::from_mask(seen_mask),
+            ));
         }
     }
 
@@ -300,23 +295,7 @@ impl World {
     /// Truth as vehicle k sees it this frame; casts the frame's scans that were not cast yet.
     pub fn vehicle_meta(&mut self, k: usize) -> VehicleFrameMeta {
         let mut objects = Vec::new();
-        self.for_each_view(k, |v| {
-            let unocc = v.points_unoccluded;
-            objects.push(ObjectView {
-                id: v.id,
-                kind: v.kind,
-                vehicle_box: v.vehicle_box,
-                points: v.points,
-                points_unoccluded: unocc,
-                distance_m: v.vehicle_box.center_m.truncate().length(),
-                visibility: if unocc == 0 {
-                    0.0
-                } else {
-                    (v.points as f32 / unocc as f32).min(1.0)
-                },
-                seen_by: (0..32).filter(|q| v.seen_mask & (1 << q) != 0).collect(),
-            });
-        });
+        self.for_each_view(k, |v| objects.push(v));
         VehicleFrameMeta {
             frame: self.frame,
             vehicle_index: k as u32,
@@ -326,17 +305,4 @@ impl World {
             objects,
         }
     }
-}
-
-/// One object as an intelligent vehicle sees it (see [`World::for_each_view`]); the
-/// allocation-free form of [`ObjectView`].
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ViewRef {
-    pub id: u32,
-    pub kind: VehicleKind,
-    pub vehicle_box: Box3d,
-    pub points: u32,
-    pub points_unoccluded: u32,
-    /// Bit q set when intelligent vehicle q's cloud has ≥ 5 points on the object.
-    pub seen_mask: u32,
 }

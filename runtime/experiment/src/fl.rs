@@ -6,14 +6,13 @@
 
 use anyhow::Context;
 use indicatif::ProgressBar;
-use invs_learning::perception::{global_from_params, load_global, update_from_params};
+use invs_learning::local::LocalTrainer;
+use invs_learning::perception::{global_from_params, load_global};
 use invs_learning::{
     Aggregator, FlServer, LearningConfig, ModelUpdate, RoundStatus, ValidationConfig,
 };
 use invs_perception::config::TrainConfig;
 use invs_perception::dataset::Sample;
-use invs_perception::optim::OneCycle;
-use invs_perception::train::{Trainer, epoch_order};
 use invs_perception::{Network, NetworkConfig};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -95,12 +94,7 @@ fn poison_params(p: Poison, params: &mut [f32]) {
 pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::Result<FlOutcome> {
     let t0 = Instant::now();
     let lcfg = ctx.learning;
-    let mut tcfg = ctx.train.clone();
-    // Runs go in parallel with each other; one thread each.
-    tcfg.threads = 1;
     let k_n = spec.samples.len();
-    let batch = tcfg.batch_size.max(1) as usize;
-    let epochs = lcfg.local_epochs.max(1);
     let global0 = global_from_params(ctx.pretrained.params()).context("pretrained model")?;
     let manifest = Arc::clone(&global0.manifest);
     let mut server = FlServer::new(
@@ -109,14 +103,18 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
         spec.validation,
         lcfg.round_policy(),
     );
-    let mut scratch = ctx.pretrained.clone();
     let poisoned = |k: usize| spec.poison.is_some_and(|(p, _)| p == k);
-    let mut trainers: Vec<Option<Trainer>> = (0..k_n)
+    // One trainer per client for the whole run: its AdamW moments persist across rounds.
+    let mut clients: Vec<Option<LocalTrainer>> = (0..k_n)
         .map(|k| {
             (!poisoned(k) && !spec.samples[k].is_empty()).then(|| {
-                let mut t = Trainer::new(ctx.network_config, &tcfg, 1);
-                t.load_weights_from(ctx.pretrained);
-                t
+                LocalTrainer::new(
+                    k as u32,
+                    ctx.pretrained.clone(),
+                    ctx.network_config,
+                    ctx.train,
+                    lcfg,
+                )
             })
         })
         .collect();
@@ -126,49 +124,22 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
     for r in 0..lcfg.rounds {
         server.open_round(&ids)?;
         let lr = lcfg.lr_for_round(r);
-        load_global(server.global(), scratch.params_mut())?;
         let (mut loss_sum, mut loss_n) = (0.0f64, 0u64);
-        for (k, trainer) in trainers.iter_mut().enumerate() {
+        for (k, client) in clients.iter_mut().enumerate() {
             pb.set_message(format!("round {}/{} vehicle {}", r + 1, lcfg.rounds, k + 1));
             let update = if let Some((_, p)) = spec.poison.filter(|(v, _)| *v == k) {
                 let mut params = server.global().params.clone();
                 poison_params(p, &mut params);
                 let n = spec.samples[k].len().max(1) as u64;
                 ModelUpdate::from_flat(k as u32, r, n, Arc::clone(&manifest), params)?
-            } else if let Some(t) = trainer.as_mut() {
-                let samples = &spec.samples[k];
-                let n = samples.len();
-                t.load_weights_from(&scratch);
-                t.set_proximal(lcfg.fedprox_mu);
-                let steps = n.div_ceil(batch) as u64 * epochs as u64;
-                t.schedule = OneCycle {
-                    lr_max: lr,
-                    total_steps: steps.max(1),
-                    pct_start: tcfg.pct_start,
-                    div_factor: tcfg.div_factor,
-                    final_div_factor: tcfg.final_div_factor,
-                };
-                t.state.step = 0;
-                for e in 0..epochs {
-                    let epoch = r * epochs + e;
-                    // The epoch drives the augmentation draw; different per round and epoch.
-                    t.state.epoch = epoch;
-                    let order = epoch_order(n, tcfg.seed ^ ((k as u64 + 1) << 40), epoch);
-                    for chunk in order.chunks(batch) {
-                        let refs: Vec<&Sample> = chunk.iter().map(|&i| &samples[i]).collect();
-                        let sids: Vec<u64> = chunk
-                            .iter()
-                            .map(|&i| ((k as u64) << 32) | i as u64)
-                            .collect();
-                        let s = t.step(&refs, &sids).with_context(|| {
-                            format!("{}: vehicle {} round {r}", spec.name, k + 1)
-                        })?;
-                        loss_sum += s.loss.total as f64;
-                        loss_n += 1;
-                        pb.inc(1);
-                    }
-                }
-                update_from_params(k as u32, r, n as u64, &manifest, t.network().params())?
+            } else if let Some(c) = client.as_mut() {
+                c.run_round(server.global(), r, lr, &spec.samples[k], |s| {
+                    loss_sum += s.loss.total as f64;
+                    loss_n += 1;
+                    pb.inc(1);
+                })
+                .with_context(|| format!("{}: vehicle {} round {r}", spec.name, k + 1))?
+                .update
             } else {
                 // No samples: this vehicle sits the round out (counted as missing).
                 continue;
@@ -209,4 +180,91 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
         samples_per_client,
         train_s: t0.elapsed().as_secs_f64(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use invs_perception::dataset::PointSource;
+    use invs_perception::voxel::synthetic;
+
+    fn samples(k: usize, n: usize) -> Vec<Sample> {
+        (0..n)
+            .map(|i| {
+                let (points, boxes) = synthetic::scan(40 + 10 * k as u64 + i as u64, 6);
+                Sample {
+                    id: format!("vehicle_{k}/{i:06}"),
+                    frame: 3 * i as u32,
+                    points: PointSource::Memory(points),
+                    boxes,
+                }
+            })
+            .collect()
+    }
+
+    fn fnv(h: u64, bits: u64) -> u64 {
+        bits.to_le_bytes()
+            .iter()
+            .fold(h, |h, &b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3))
+    }
+
+    /// Pins the numbers of a small FL run (weights, losses, norms) so that moving the local
+    /// round into a library cannot change them: results.json depends on every bit.
+    #[test]
+    fn a_small_fl_run_gives_pinned_numbers() {
+        let ncfg = NetworkConfig::tiny();
+        let pretrained = Network::new(&ncfg, 3);
+        let train = TrainConfig {
+            batch_size: 2,
+            ..TrainConfig::default()
+        };
+        let mut got = Vec::new();
+        for (mu, expected) in [
+            (0.0f32, 8121749121370388010u64),
+            (0.01, 6320369036655997183),
+        ] {
+            let learning = LearningConfig {
+                rounds: 2,
+                local_epochs: 2,
+                min_clients: 1,
+                fedprox_mu: mu,
+                lr: 3e-3,
+                lr_final: 3e-4,
+                ..LearningConfig::default()
+            };
+            let spec = FlSpec {
+                name: "pin".into(),
+                samples: Arc::new(vec![samples(0, 3), samples(1, 2)]),
+                poison: None,
+                aggregator: learning.aggregator(),
+                validation: learning.validation(),
+            };
+            let ctx = FlContext {
+                pretrained: &pretrained,
+                network_config: &ncfg,
+                train: &train,
+                learning: &learning,
+            };
+            let out = run_fl(&spec, &ctx, &ProgressBar::hidden()).unwrap();
+            let mut h = 0xcbf2_9ce4_8422_2325u64;
+            for p in out.network.params() {
+                for v in &p.data {
+                    h = fnv(h, v.to_bits() as u64);
+                }
+            }
+            for r in &out.rounds {
+                assert_eq!(r.status, "aggregated");
+                h = fnv(h, r.mean_loss.to_bits());
+                h = fnv(h, r.global_delta_norm.to_bits() as u64);
+                for &(c, n) in &r.accepted {
+                    h = fnv(h, ((c as u64) << 32) | n.to_bits() as u64);
+                }
+            }
+            got.push((mu, h, expected, format!("{:?}", out.rounds)));
+        }
+        assert!(
+            got.iter().all(|g| g.1 == g.2),
+            "(mu, got, expected, rounds): {got:#?}"
+        );
+    }
 }

@@ -8,17 +8,20 @@
 //! bounded channel while `threads` workers detect (one job per model × vehicle); the FL runs
 //! are independent and go on `threads` workers, one run each.
 
+pub mod compare;
 pub mod data;
 pub mod fl;
 pub mod labels;
 pub mod plot;
 pub mod report;
+pub mod scheme;
 pub mod score;
 
 use anyhow::{Context, bail};
 use data::{DetectorPool, TestFrame, TrainFrame, ego_boxes, scan_frame};
 use fl::{FlContext, FlOutcome, FlSpec, Poison};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use invs_dataset::VehicleFrameMeta;
 use invs_fusion::{Fuser, Method};
 use invs_geometry::{Box3d, Detection};
 use invs_learning::{Aggregator, ValidationConfig};
@@ -26,27 +29,19 @@ use invs_perception::Detector;
 use invs_perception::decode::DecodeParams;
 use invs_scenario::Config;
 use invs_sim::World;
-use invs_sim::truth::VehicleFrameMeta;
+use invs_sim::noise::PoseNoise;
 use report::{
     FlReport, NoiseSweep, PoisonResult, Results, Robustness, RunInfo, SchemeEntry, Timings,
 };
-use score::{Region, SchemeScore};
+use scheme::{Fusion, Scheme};
+use score::SchemeScore;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-/// The eight schemes of the paper's comparison, in its order: (results key, display name).
-pub const SCHEMES: [(&str, &str); 8] = [
-    ("no_fusion", "No fusion / no FL"),
-    ("edfl", "EDFL"),
-    ("perfect_fl", "Perfect FL"),
-    ("mean_fusion", "Mean fusion"),
-    ("max_score_fusion", "Max-score fusion"),
-    ("three_stage", "Three-stage fusion"),
-    ("perfect_fl_fusion", "Perfect-FL fusion"),
-    ("edfl_fusion", "EDFL fusion"),
-];
+/// Noise stream of the robustness sweep's extra pose error.
+const POSE_SWEEP_STREAM: u64 = 0x0915_E5EE_D000;
 
 /// What to run beyond the core experiment.
 #[derive(Debug, Clone)]
@@ -191,6 +186,8 @@ fn entry(s: &SchemeScore) -> BTreeMap<String, SchemeEntry> {
 }
 
 /// Runs the experiment described by `cfg`.
+// Long by design: the five phases in order, each a commented block whose world, detector pools
+// and frames feed the next; the robustness figures are split off into `robustness`.
 pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<Results> {
     let t_all = Instant::now();
     let lcfg = &cfg.learning;
@@ -217,10 +214,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         )
     })?;
     let ncfg = pretrained.network_config.clone();
-    let region = Region {
-        x_m: cfg.scenario.region_x_m,
-        y_m: cfg.scenario.region_y_m,
-    };
+    let rule = cfg.map_rule();
     let mut timings = Timings::default();
 
     // Phase 1: the FL/KD frames, with the pretrained detector.
@@ -353,99 +347,39 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
     let t = Instant::now();
     let mut fuser = Fuser::new(&cfg.fusion)?;
     let reported = |t: &TestFrame, k: usize| t.metas[k].reported_world_from_vehicle;
-    let own = |m: usize| score::score(&score::own_frames(&test, m, &region), k_n, true);
-    let mut fused = |m: usize, method: Method| {
-        score::score(
-            &score::fused_frames(&test, m, method, &mut fuser, reported, &region),
-            k_n,
-            true,
-        )
+    let mut scheme_score = |s: Scheme| {
+        let model = s.model().index();
+        let frames = match s.fusion() {
+            Fusion::None => score::own_frames(&test, model, &rule),
+            Fusion::Method(m) => score::fused_frames(&test, model, m, &mut fuser, reported, &rule),
+        };
+        score::score(&frames, k_n, true)
     };
-    let scores: Vec<(&str, SchemeScore)> = vec![
-        ("no_fusion", own(0)),
-        ("edfl", own(2)),
-        ("perfect_fl", own(1)),
-        ("mean_fusion", fused(0, Method::Mean)),
-        ("max_score_fusion", fused(0, Method::MaxScore)),
-        ("three_stage", fused(0, Method::ThreeStage)),
-        ("perfect_fl_fusion", fused(1, Method::ThreeStage)),
-        ("edfl_fusion", fused(2, Method::ThreeStage)),
-    ];
+    let scores: Vec<(Scheme, SchemeScore)> =
+        Scheme::ALL.iter().map(|&s| (s, scheme_score(s))).collect();
     let mut schemes = BTreeMap::new();
-    for (name, s) in &scores {
-        for (b, ap) in score::BINS.iter().zip(&s.bins) {
-            tracing::debug!(scheme = name, bin = b.name(), ?ap, "bin");
+    for (s, sc) in &scores {
+        for (b, ap) in invs_eval::Bin::BREAKDOWN.iter().zip(&sc.bins) {
+            tracing::debug!(scheme = s.key(), bin = b.name(), ?ap, "bin");
         }
-        schemes.insert(name.to_string(), entry(s));
+        schemes.insert(s.key().to_string(), entry(sc));
     }
 
     let fusion_diag = score::fusion_diagnostics(&test, 0, &mut fuser);
     // Not in the paper's figure: the baselines on the perfect-FL maps, to see whether the
     // ranking of the fusion methods depends on how good the local maps are.
     let mut extra = BTreeMap::new();
-    for (key, method) in [
-        ("mean_fusion_perfect_fl", Method::Mean),
-        ("max_score_fusion_perfect_fl", Method::MaxScore),
-        ("three_stage_perfect_fl", Method::ThreeStage),
-    ] {
-        let frames = score::fused_frames(&test, 1, method, &mut fuser, reported, &region);
-        extra.insert(key.to_string(), score::score(&frames, k_n, false).all);
+    let perfect = scheme::Model::PerfectFl.index();
+    for s in Scheme::FUSION_METHODS {
+        if let Fusion::Method(method) = s.fusion() {
+            let frames = score::fused_frames(&test, perfect, method, &mut fuser, reported, &rule);
+            extra.insert(s.on_perfect_fl_key(), score::score(&frames, k_n, false).all);
+        }
     }
     let robustness = if opts.robustness {
-        let clean_own = scores[1].1.all;
-        let clean_fused = scores[7].1.all;
-        let mut poison = Vec::new();
-        for (i, o) in outcomes.iter().enumerate().skip(2) {
-            let m = i + 1;
-            let own_all = score::score(&score::own_frames(&test, m, &region), k_n, false).all;
-            let fused_all = score::score(
-                &score::fused_frames(&test, m, Method::ThreeStage, &mut fuser, reported, &region),
-                k_n,
-                false,
-            )
-            .all;
-            poison.push(PoisonResult::new(
-                &specs[i],
-                o,
-                own_all,
-                fused_all,
-                clean_own,
-                clean_fused,
-            ));
-        }
-        let mut methods: BTreeMap<String, Vec<score::ApPair>> = BTreeMap::new();
-        let seed = cfg.scenario.seed;
-        for &sigma in &opts.noise_sigmas {
-            let noisy = |t: &TestFrame, k: usize| {
-                score::noisy_pose(
-                    &t.metas[k].reported_world_from_vehicle,
-                    sigma,
-                    sigma,
-                    seed,
-                    t.frame,
-                    k,
-                )
-            };
-            for (key, method) in [
-                ("mean_fusion", Method::Mean),
-                ("max_score_fusion", Method::MaxScore),
-                ("three_stage", Method::ThreeStage),
-            ] {
-                let frames = score::fused_frames(&test, 0, method, &mut fuser, noisy, &region);
-                methods
-                    .entry(key.to_string())
-                    .or_default()
-                    .push(score::score(&frames, k_n, false).all);
-            }
-        }
-        Some(Robustness {
-            poison_vehicle: opts.poison_vehicle as u32 + 1,
-            poison,
-            noise: NoiseSweep {
-                sigmas: opts.noise_sigmas.clone(),
-                methods,
-            },
-        })
+        Some(robustness(
+            cfg, opts, &scores, &outcomes, &specs, &test, &mut fuser, &rule,
+        )?)
     } else {
         None
     };
@@ -471,5 +405,78 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         fusion_on_perfect_fl: extra,
         fl,
         robustness,
+    })
+}
+
+/// The robustness figures: the poisoned-client runs and the pose-noise sweep, scored as the
+/// clean schemes are.
+#[allow(clippy::too_many_arguments)]
+fn robustness(
+    cfg: &Config,
+    opts: &Options,
+    scores: &[(Scheme, SchemeScore)],
+    outcomes: &[FlOutcome],
+    specs: &[FlSpec],
+    test: &[TestFrame],
+    fuser: &mut Fuser,
+    rule: &invs_eval::MapRule,
+) -> anyhow::Result<Robustness> {
+    let k_n = cfg.traffic.intelligent_vehicles as usize;
+    let reported = |t: &TestFrame, k: usize| t.metas[k].reported_world_from_vehicle;
+    let all_of = |want: Scheme| {
+        scores
+            .iter()
+            .find(|(s, _)| *s == want)
+            .map(|(_, sc)| sc.all)
+            .expect("every scheme is scored")
+    };
+    let clean_own = all_of(Scheme::Edfl);
+    let clean_fused = all_of(Scheme::EdflFusion);
+    let mut poison = Vec::new();
+    for (i, o) in outcomes.iter().enumerate().skip(2) {
+        let m = i + 1;
+        let own_all = score::score(&score::own_frames(test, m, rule), k_n, false).all;
+        let fused_all = score::score(
+            &score::fused_frames(test, m, Method::ThreeStage, fuser, reported, rule),
+            k_n,
+            false,
+        )
+        .all;
+        poison.push(PoisonResult::new(
+            &specs[i],
+            o,
+            own_all,
+            fused_all,
+            clean_own,
+            clean_fused,
+        ));
+    }
+    let mut methods: BTreeMap<String, Vec<score::ApPair>> = BTreeMap::new();
+    let seed = cfg.scenario.seed;
+    for &sigma in &opts.noise_sigmas {
+        // Extra noise on top of the reported pose, on a stream of its own.
+        let noise = PoseNoise::new(sigma, sigma, POSE_SWEEP_STREAM)
+            .with_context(|| format!("pose-noise σ {sigma}"))?;
+        let noisy = |t: &TestFrame, k: usize| {
+            noise.apply(&t.metas[k].reported_world_from_vehicle, seed, t.frame, k)
+        };
+        for s in Scheme::FUSION_METHODS {
+            if let Fusion::Method(method) = s.fusion() {
+                let model = s.model().index();
+                let frames = score::fused_frames(test, model, method, fuser, noisy, rule);
+                methods
+                    .entry(s.key().to_string())
+                    .or_default()
+                    .push(score::score(&frames, k_n, false).all);
+            }
+        }
+    }
+    Ok(Robustness {
+        poison_vehicle: opts.poison_vehicle as u32 + 1,
+        poison,
+        noise: NoiseSweep {
+            sigmas: opts.noise_sigmas.clone(),
+            methods,
+        },
     })
 }

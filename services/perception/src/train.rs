@@ -9,7 +9,7 @@ use crate::dataset::{DatasetError, Sample};
 use crate::decode::{DecodeParams, Decoder};
 use crate::detector::{network_from_weights, save_network};
 use crate::loss::{LossError, LossParts, detection_loss};
-use crate::metrics::{FrameResult, IouKind, average_precision_r40, recall};
+use crate::metrics::{HELD_OUT_IOU, RECALL_MIN_SCORE, eval_frames, r40, recall};
 use crate::network::{Network, NetworkConfig};
 use crate::optim::{AdamW, OneCycle, TrainableParam};
 use crate::targets::{BevGrid, TargetParams, Targets};
@@ -29,6 +29,9 @@ pub enum TrainError {
     Weights(#[from] WeightsError),
     #[error("checkpoint {path}: {detail}")]
     Checkpoint { path: String, detail: String },
+    /// A progress observer asked to stop (e.g. it could not write its log).
+    #[error("{0}")]
+    Stopped(String),
 }
 
 /// Where a run stands; stored in checkpoints as the `train_state` metadata entry.
@@ -48,6 +51,30 @@ pub struct StepStats {
     pub loss: LossParts,
     pub grad_norm: f32,
     pub lr: f32,
+}
+
+/// Sums over the steps of one epoch (f64, in step order).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EpochStats {
+    pub steps: u64,
+    pub loss_sum: f64,
+    pub heatmap_sum: f64,
+    pub box_l1_sum: f64,
+}
+
+impl EpochStats {
+    /// Mean total loss per step (0 without steps).
+    pub fn mean_loss(&self) -> f64 {
+        self.loss_sum / self.steps.max(1) as f64
+    }
+
+    pub fn mean_heatmap(&self) -> f64 {
+        self.heatmap_sum / self.steps.max(1) as f64
+    }
+
+    pub fn mean_box_l1(&self) -> f64 {
+        self.box_l1_sum / self.steps.max(1) as f64
+    }
 }
 
 /// Held-out accuracy.
@@ -299,6 +326,38 @@ impl Trainer {
         })
     }
 
+    /// One epoch over `samples`: the seeded order of epoch `state.epoch` ([`epoch_order`] with
+    /// `order_seed`), batches of `cfg.batch_size` in that order, one [`Trainer::step`] each;
+    /// sample i's augmentation id is `id_base | i`. `on_step` sees every step and the sums so
+    /// far. Does not advance `state.epoch` (callers number epochs their own way).
+    pub fn train_epoch(
+        &mut self,
+        samples: &[Sample],
+        order_seed: u64,
+        id_base: u64,
+        mut on_step: impl FnMut(&StepStats, &EpochStats),
+    ) -> Result<EpochStats, TrainError> {
+        let batch = self.cfg.batch_size.max(1) as usize;
+        let order = epoch_order(samples.len(), order_seed, self.state.epoch);
+        let mut sums = EpochStats::default();
+        for chunk in order.chunks(batch) {
+            let refs: Vec<&Sample> = chunk.iter().map(|&i| &samples[i]).collect();
+            let ids: Vec<u64> = chunk.iter().map(|&i| id_base | i as u64).collect();
+            let s = self.step(&refs, &ids)?;
+            sums.loss_sum += s.loss.total as f64;
+            sums.heatmap_sum += s.loss.heatmap as f64;
+            sums.box_l1_sum += s.loss.box_l1 as f64;
+            sums.steps += 1;
+            on_step(&s, &sums);
+        }
+        Ok(sums)
+    }
+
+    /// Optimiser steps of one epoch over `n` samples.
+    pub fn steps_per_epoch(&self, n: usize) -> u64 {
+        n.div_ceil(self.cfg.batch_size.max(1) as usize) as u64
+    }
+
     /// Detections of the master network on `samples` (no augmentation), split over the replicas.
     pub fn detect_all(
         &mut self,
@@ -427,20 +486,14 @@ impl Trainer {
 
 /// AP and recall of `dets` (one list per sample) against the samples' boxes.
 pub fn eval_stats(samples: &[Sample], dets: Vec<Vec<Detection>>) -> EvalStats {
-    let frames: Vec<FrameResult> = samples
-        .iter()
-        .zip(dets)
-        .map(|(s, d)| FrameResult {
-            detections: d,
-            truth: s.boxes.clone(),
-        })
-        .collect();
+    use invs_eval::IouKind::{Bev, ThreeD};
+    let frames = eval_frames(samples, dets);
     EvalStats {
         frames: frames.len(),
-        truth: frames.iter().map(|f| f.truth.len()).sum(),
-        ap_bev_r40: average_precision_r40(&frames, IouKind::Bev, 0.7),
-        ap_3d_r40: average_precision_r40(&frames, IouKind::ThreeD, 0.7),
-        recall_bev: recall(&frames, IouKind::Bev, 0.7, 0.3),
+        truth: frames.iter().map(|f| f.gt.len()).sum(),
+        ap_bev_r40: r40(&frames, Bev, HELD_OUT_IOU),
+        ap_3d_r40: r40(&frames, ThreeD, HELD_OUT_IOU),
+        recall_bev: recall(&frames, Bev, HELD_OUT_IOU, RECALL_MIN_SCORE),
     }
 }
 

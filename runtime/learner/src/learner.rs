@@ -4,22 +4,20 @@
 //!   allocated at start-up (the 20 Hz loop only copies into them) and labels it: `perfect` from
 //!   the world's teacher list of that frame, `edfl` from the edge's global map of that frame
 //!   brought back into the vehicle's frame (kept where the vehicle has more than
-//!   `kd_min_points` points in the box grown by `kd_margin_m`), with the student rule.
+//!   `kd_min_points` points in the box grown by `kd_margin_m`); whether the vehicle is a
+//!   student in that frame is the edge's verdict (`MapHeader::student_mask`).
 //! - [`TrainWorker`] trains E local epochs from the broadcast global model on a thread of its
 //!   own, so the vehicle's loop stays responsive (signals, broadcasts) while it trains; it
 //!   hands back the encoded upload w_k.
 
 use invs_geometry::{Box3d, Detection, Pose};
-use invs_learning::perception::{load_global, update_from_params};
+use invs_learning::local::LocalTrainer;
 use invs_learning::{
-    GlobalModel, KdMode, LearningConfig, Manifest, TruthView, box_l2_diff, edfl_labels,
-    teacher_labels, wire,
+    GlobalModel, KdMode, LearningConfig, Manifest, TruthView, edfl_labels, teacher_labels, wire,
 };
 use invs_msgs::{FrameHeader, GLOBAL_MAP_CAPACITY, GlobalMap, MapHeader, TeacherList};
 use invs_perception::config::TrainConfig;
 use invs_perception::dataset::{PointSource, Sample};
-use invs_perception::optim::OneCycle;
-use invs_perception::train::{Trainer, epoch_order};
 use invs_perception::{Network, NetworkConfig};
 use std::sync::Arc;
 
@@ -31,8 +29,6 @@ struct KeptFrame {
     /// The pose the vehicle reported with the cloud (what the edge fused with).
     world_from_vehicle: Pose,
     points: Vec<[f32; 4]>,
-    /// The vehicle's own detections of the frame, world frame (student rule).
-    local_world: Vec<Box3d>,
     labels: Vec<Box3d>,
     labelled: bool,
     student: bool,
@@ -80,10 +76,10 @@ impl<T: Copy> Pending<T> {
         }
     }
 
-    fn store(&mut self, seq: u64, value: &T) {
+    fn store(&mut self, seq: u64, write: impl FnOnce(&mut T)) {
         let slot = &mut self.slots[self.next];
         slot.0 = Some(seq);
-        *slot.1 = *value;
+        write(&mut slot.1);
         self.next = (self.next + 1) % self.slots.len();
     }
 
@@ -95,6 +91,13 @@ impl<T: Copy> Pending<T> {
     }
 }
 
+/// A global map kept for a cloud still queued, with the edge's student verdict of its frame.
+#[derive(Clone, Copy)]
+struct MapLabel {
+    student: bool,
+    map: GlobalMap,
+}
+
 /// Keeps and labels the training frames of one vehicle.
 pub struct Learner {
     cfg: LearningConfig,
@@ -104,7 +107,7 @@ pub struct Learner {
     collecting: bool,
     /// Teacher lists and maps that arrived before their cloud was kept.
     teachers: Pending<TeacherList>,
-    maps: Pending<GlobalMap>,
+    maps: Pending<MapLabel>,
     global: Vec<Detection>,
     scratch: Vec<Detection>,
     pub stats: LearnerStats,
@@ -133,7 +136,6 @@ impl Learner {
                 scenario_frame: 0,
                 world_from_vehicle: Pose::IDENTITY,
                 points: Vec::with_capacity(max_points),
-                local_world: Vec::with_capacity(invs_msgs::OBJECT_LIST_CAPACITY),
                 labels: Vec::with_capacity(GLOBAL_MAP_CAPACITY),
                 labelled: false,
                 student: false,
@@ -152,7 +154,12 @@ impl Learner {
                     slots: vec![],
                     next: 0,
                 },
-                Pending::new(empty_map),
+                Pending::new(|| {
+                    Box::new(MapLabel {
+                        student: false,
+                        map: *empty_map(),
+                    })
+                }),
             ),
         };
         Self {
@@ -197,11 +204,10 @@ impl Learner {
         self.stats.kept_frames += 1;
         f.seq = h.frame;
         f.scenario_frame = h.scenario_frame;
-        f.world_from_vehicle = super::pose_from_msg(&h.world_from_vehicle);
+        f.world_from_vehicle = crate::convert::pose_from_msg(&h.world_from_vehicle);
         f.points.clear();
         // Within the reserved capacity unless the cloud is larger than the LiDAR's rays.
         f.points.extend_from_slice(points);
-        f.local_world.clear();
         f.labels.clear();
         f.labelled = false;
         f.student = false;
@@ -222,31 +228,15 @@ impl Learner {
                 if let Some(m) = self.maps.take(h.frame) {
                     label_from_map(
                         &self.cfg,
-                        self.vehicle,
                         &mut self.frames[i],
-                        m,
+                        &m.map,
+                        m.student,
                         &mut self.global,
                         &mut self.scratch,
                         &mut self.stats,
                     );
                 }
             }
-        }
-    }
-
-    /// The vehicle's detections (own frame) of a kept frame, for the student rule.
-    pub fn set_local(&mut self, seq: u64, dets: &[Detection]) {
-        if let Some(f) = self.frames[..self.used]
-            .iter_mut()
-            .rev()
-            .find(|f| f.seq == seq)
-        {
-            f.local_world.clear();
-            f.local_world.extend(
-                dets.iter()
-                    .take(f.local_world.capacity())
-                    .map(|d| f.world_from_vehicle.transform_box(&d.bbox)),
-            );
         }
     }
 
@@ -267,7 +257,7 @@ impl Learner {
                 &mut self.stats,
             ),
             // Sent before its cloud: labels the cloud when it is kept.
-            None => self.teachers.store(h.frame, list),
+            None => self.teachers.store(h.frame, |t| *t = *list),
         }
     }
 
@@ -276,22 +266,27 @@ impl Learner {
         if self.cfg.kd_mode != KdMode::Edfl || !self.collecting {
             return;
         }
+        // The student rule is the edge's: it knows which cluster each of our boxes joined.
+        let student = h.student_mask & (1u32 << (self.vehicle & 31)) != 0;
         match self.frames[..self.used]
             .iter()
             .rposition(|f| f.seq == h.frame && !f.labelled)
         {
             Some(i) => label_from_map(
                 &self.cfg,
-                self.vehicle,
                 &mut self.frames[i],
                 map,
+                student,
                 &mut self.global,
                 &mut self.scratch,
                 &mut self.stats,
             ),
             None if self.cfg.is_training_frame(h.scenario_frame) => {
                 // Its cloud is still queued (or lost): label it when it is kept.
-                self.maps.store(h.frame, map)
+                self.maps.store(h.frame, |m| {
+                    m.student = student;
+                    m.map = *map;
+                })
             }
             None => {}
         }
@@ -362,9 +357,9 @@ fn label_from_teacher(
 
 fn label_from_map(
     cfg: &LearningConfig,
-    vehicle: u32,
     f: &mut KeptFrame,
     map: &GlobalMap,
+    student: bool,
     global: &mut Vec<Detection>,
     scratch: &mut Vec<Detection>,
     stats: &mut LearnerStats,
@@ -375,7 +370,7 @@ fn label_from_map(
     global.extend(
         objs.iter()
             .filter(|o| o.score >= cfg.kd_min_score)
-            .map(super::detection_from_map),
+            .map(crate::convert::detection_from_map),
     );
     scratch.clear();
     let s = edfl_labels(
@@ -388,24 +383,7 @@ fn label_from_map(
     f.labels.clear();
     f.labels.extend(scratch.iter().map(|d| d.bbox));
     f.labelled = true;
-    // Student rule: the edge's cluster membership is not on the wire, so each local box is
-    // compared with the nearest fused object this vehicle supported (DBSCAN eps puts a
-    // member's fused box within a few metres of it).
-    let bit = 1u32 << (vehicle & 31);
-    f.student = f.local_world.iter().any(|l| {
-        objs.iter()
-            .filter(|o| o.support_mask & bit != 0)
-            .map(|o| {
-                let dx = o.center_m[0] - l.center_m.x;
-                let dy = o.center_m[1] - l.center_m.y;
-                (dx * dx + dy * dy, o)
-            })
-            .min_by(|a, b| a.0.total_cmp(&b.0))
-            .is_some_and(|(_, o)| {
-                let fused = Box3d::new(o.center_m.into(), o.size_m.into(), o.yaw_rad);
-                box_l2_diff(l, &fused) > cfg.student_l2_threshold
-            })
-    });
+    f.student = student;
     stats.labelled_frames += 1;
     stats.labels += s.kept as u64;
     stats.student_frames += f.student as u32;
@@ -503,61 +481,30 @@ fn worker_loop(
     jobs: crossbeam::channel::Receiver<TrainJob>,
     results: crossbeam::channel::Sender<TrainOutcome>,
 ) {
-    let mut tcfg = setup.train.clone();
-    // One thread per vehicle: K vehicles already train in parallel processes.
-    tcfg.threads = 1;
-    let batch = tcfg.batch_size.max(1) as usize;
-    let epochs = setup.learning.local_epochs.max(1);
-    let mut scratch = setup.network;
-    let mut trainer = Trainer::new(&setup.network_config, &tcfg, 1);
-    let n = samples.len();
     let k = setup.vehicle;
+    let mut client = LocalTrainer::new(
+        k,
+        setup.network,
+        &setup.network_config,
+        &setup.train,
+        &setup.learning,
+    );
+    let n = samples.len();
     let mut bytes = Vec::new();
     while let Ok(job) = jobs.recv() {
         let t0 = std::time::Instant::now();
-        let mut loss = (0.0f64, 0u64);
+        let mut mean_loss = 0.0;
         let upload = (|| -> Result<Vec<u8>, String> {
             let g = GlobalModel {
                 round: job.round,
                 ..GlobalModel::new(Arc::clone(&setup.manifest), job.global)
                     .map_err(|e| e.to_string())?
             };
-            load_global(&g, scratch.params_mut()).map_err(|e| e.to_string())?;
-            trainer.load_weights_from(&scratch);
-            trainer.set_proximal(setup.learning.fedprox_mu);
-            let steps = n.div_ceil(batch) as u64 * epochs as u64;
-            trainer.schedule = OneCycle {
-                lr_max: job.lr,
-                total_steps: steps.max(1),
-                pct_start: tcfg.pct_start,
-                div_factor: tcfg.div_factor,
-                final_div_factor: tcfg.final_div_factor,
-            };
-            trainer.state.step = 0;
-            for e in 0..epochs {
-                let epoch = job.round * epochs + e;
-                // The epoch drives the augmentation draw: different per round and epoch.
-                trainer.state.epoch = epoch;
-                let order = epoch_order(n, tcfg.seed ^ ((k as u64 + 1) << 40), epoch);
-                for chunk in order.chunks(batch) {
-                    let refs: Vec<&Sample> = chunk.iter().map(|&i| &samples[i]).collect();
-                    let ids: Vec<u64> = chunk
-                        .iter()
-                        .map(|&i| ((k as u64) << 32) | i as u64)
-                        .collect();
-                    let s = trainer.step(&refs, &ids).map_err(|e| e.to_string())?;
-                    loss.0 += s.loss.total as f64;
-                    loss.1 += 1;
-                }
-            }
-            let mut u = update_from_params(
-                k,
-                job.round,
-                n as u64,
-                &setup.manifest,
-                trainer.network().params(),
-            )
-            .map_err(|e| e.to_string())?;
+            let local = client
+                .run_round(&g, job.round, job.lr, &samples, |_| {})
+                .map_err(|e| e.to_string())?;
+            mean_loss = local.mean_loss;
+            let mut u = local.update;
             if setup.nan_upload {
                 u.params
                     .iter_mut()
@@ -572,11 +519,7 @@ fn worker_loop(
             round: job.round,
             num_samples: n as u32,
             upload,
-            mean_loss: if loss.1 == 0 {
-                0.0
-            } else {
-                loss.0 / loss.1 as f64
-            },
+            mean_loss,
             train_s: t0.elapsed().as_secs_f64(),
         };
         if results.send(out).is_err() {
@@ -606,7 +549,7 @@ mod tests {
         FrameHeader {
             scenario_frame: frame,
             vehicle_id: 0,
-            world_from_vehicle: super::super::pose_to_msg(&Pose::new(100.0, 0.0, 0.0, 0.0)),
+            world_from_vehicle: crate::convert::pose_to_msg(&Pose::new(100.0, 0.0, 0.0, 0.0)),
             ..FrameHeader::new(1, seq, 0)
         }
     }
@@ -731,48 +674,123 @@ mod tests {
     }
 
     #[test]
-    fn students_only_keeps_frames_with_a_far_local_box() {
+    fn students_only_keeps_the_frames_the_edge_names() {
         let c = LearningConfig {
             students_only: true,
             ..cfg(KdMode::Edfl)
         };
-        let mut l = Learner::new(&c, 0, 60, 64);
+        // Vehicle 2: its bit in the map header's student mask is 0b100.
+        let mut l = Learner::new(&c, 2, 60, 64);
         let mut map = empty_map();
         map.count = 1;
         map.objects[0] = MapObject {
             center_m: [110.0, 0.0, 0.8],
             size_m: [4.0, 1.8, 1.5],
             score: 0.9,
-            support_mask: 1,
+            support_mask: 0b100,
             ..Default::default()
         };
-        let det = |x: f32| {
-            Detection::new(
-                Box3d::new(
-                    glam::Vec3::new(x, 0.0, 0.8),
-                    glam::Vec3::new(4.0, 1.8, 1.5),
-                    0.0,
-                ),
-                0.8,
-            )
+        let mh = |seq: u64, frame: u32, student_mask: u32| MapHeader {
+            frame: seq,
+            scenario_frame: frame,
+            student_mask,
+            ..Default::default()
         };
-        for (seq, f, x) in [(1u64, 0u32, 10.0f32), (4, 3, 11.0)] {
-            l.keep(&header(seq, f), &cloud());
-            l.set_local(seq, &[det(x)]);
-            l.on_map(
-                &MapHeader {
-                    frame: seq,
-                    ..Default::default()
-                },
-                &map,
-            );
-        }
-        assert_eq!(l.stats.student_frames, 1);
+        let hdr = |seq: u64, frame: u32| FrameHeader {
+            vehicle_id: 2,
+            ..header(seq, frame)
+        };
+        // Frame 0: another vehicle is the student. Frame 3: we are. Frame 6: we are, and the
+        // map comes before the cloud (the verdict waits with the map).
+        l.keep(&hdr(1, 0), &cloud());
+        l.on_map(&mh(1, 0, 0b001), &map);
+        l.keep(&hdr(4, 3), &cloud());
+        l.on_map(&mh(4, 3, 0b101), &map);
+        l.on_map(&mh(7, 6, 0b100), &map);
+        l.keep(&hdr(7, 6), &cloud());
+        assert_eq!(l.stats.labelled_frames, 3);
+        assert_eq!(l.stats.student_frames, 2);
         let s = l.take_samples();
-        assert_eq!(s.len(), 1);
-        assert_eq!(
-            s[0].frame, 3,
-            "the frame whose box is 1 m off the fused one"
+        assert_eq!(s.iter().map(|s| s.frame).collect::<Vec<_>>(), [3, 6]);
+    }
+
+    fn fnv(h: u64, bits: u64) -> u64 {
+        bits.to_le_bytes()
+            .iter()
+            .fold(h, |h, &b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3))
+    }
+
+    /// Pins two rounds of the worker's local training (upload bytes and mean loss), so that
+    /// moving the local round into a library cannot change what a vehicle uploads.
+    #[test]
+    fn local_training_gives_pinned_uploads() {
+        use invs_perception::voxel::synthetic;
+        let ncfg = NetworkConfig::tiny();
+        let net = Network::new(&ncfg, 3);
+        let manifest = Arc::new(invs_learning::perception::manifest_of(net.params()).unwrap());
+        let global = invs_learning::perception::global_from_params(net.params()).unwrap();
+        let samples: Vec<Sample> = (0..3)
+            .map(|i| {
+                let (points, boxes) = synthetic::scan(60 + i, 6);
+                Sample {
+                    id: format!("vehicle_2/{i:06}"),
+                    frame: 3 * i as u32,
+                    points: PointSource::Memory(points),
+                    boxes,
+                }
+            })
+            .collect();
+        let mut got = Vec::new();
+        for (mu, expected) in [
+            (0.0f32, 1177282126446721839u64),
+            (0.01, 4593501403640463273),
+        ] {
+            let setup = WorkerSetup {
+                vehicle: 2,
+                network: net.clone(),
+                network_config: ncfg.clone(),
+                train: TrainConfig {
+                    batch_size: 2,
+                    ..TrainConfig::default()
+                },
+                learning: LearningConfig {
+                    local_epochs: 2,
+                    fedprox_mu: mu,
+                    ..LearningConfig::default()
+                },
+                manifest: Arc::clone(&manifest),
+                nan_upload: false,
+            };
+            let mut w = TrainWorker::spawn(setup, samples.clone()).unwrap();
+            let mut h = 0xcbf2_9ce4_8422_2325u64;
+            let mut g = global.params.clone();
+            for round in 0..2 {
+                w.submit(TrainJob {
+                    session: 7,
+                    round,
+                    lr: 3e-3 / (round + 1) as f32,
+                    global: g.clone(),
+                });
+                let o = loop {
+                    if let Some(o) = w.try_result() {
+                        break o;
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(5));
+                };
+                assert_eq!((o.session, o.round, o.num_samples), (7, round, 3));
+                let bytes = o.upload.unwrap();
+                for b in &bytes {
+                    h = fnv(h, *b as u64);
+                }
+                h = fnv(h, o.mean_loss.to_bits());
+                // The next round starts from this upload (as if it were the only client).
+                g = wire::decode_update(&bytes, &manifest).unwrap().params;
+            }
+            got.push((mu, h, expected));
+        }
+        assert!(
+            got.iter().all(|&(_, h, e)| h == e),
+            "(mu, got, expected): {got:?}"
         );
     }
 }
