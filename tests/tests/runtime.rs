@@ -78,6 +78,16 @@ fn end_to_end_smoke_scenario_with_the_learned_detector() {
 /// Runs the smoke scenario in a loop for 5 s, SIGKILLs `node` 1.5 s after it started, and
 /// returns the test folder and the run's report.
 fn run_and_kill(tag: &str, node: &str) -> (std::path::PathBuf, serde_json::Value) {
+    run_with_fault(tag, node, |pid| signal(pid, libc::SIGKILL))
+}
+
+/// Runs the smoke scenario in a loop for 5 s and calls `fault(pid of node)` 1.5 s after the
+/// node started; returns the test folder and the run's report.
+fn run_with_fault(
+    tag: &str,
+    node: &str,
+    fault: impl FnOnce(u32),
+) -> (std::path::PathBuf, serde_json::Value) {
     let dir = temp_dir(tag);
     let cfg = smoke_config(&dir, TestDetector::None, "");
     let out_dir = dir.join("out");
@@ -99,7 +109,7 @@ fn run_and_kill(tag: &str, node: &str) -> (std::path::PathBuf, serde_json::Value
     .unwrap();
     let pid = node_pid(&out_dir, node, Duration::from_secs(20));
     std::thread::sleep(Duration::from_millis(1500));
-    signal(pid, libc::SIGKILL);
+    fault(pid);
     let out = wait_with_limit(child, Duration::from_secs(40));
     assert!(out.status.success(), "{}", text(&out));
     let r = read_json(&out_dir.join("report.json"));
@@ -169,6 +179,30 @@ fn a_killed_edge_restarts_and_the_vehicles_go_on() {
         .map(|n| n["restarts"].as_u64().unwrap())
         .sum();
     assert_eq!(vehicles_restarted, 0);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// SIGSTOP then SIGCONT (job control, a debugger) makes the kernel return EINTR from the
+/// node's blocking wait: that is not a stop. The edge stalled for 0.3 s goes on in the same
+/// process (no death, no restart) and publishes again.
+#[test]
+fn a_stopped_and_continued_edge_goes_on_without_a_restart() {
+    let _g = serial();
+    let (dir, r) = run_with_fault("stopcont", "edge", |pid| {
+        signal(pid, libc::SIGSTOP);
+        std::thread::sleep(Duration::from_millis(300));
+        signal(pid, libc::SIGCONT);
+    });
+    let edge = report_entry(&r, "nodes", "edge").unwrap();
+    assert_eq!(edge["restarts"], 0, "{r:#}");
+    assert_eq!(edge["deaths"], serde_json::json!([]), "{r:#}");
+    // 5 s at 20 Hz; the stall costs a few maps at most.
+    let frames = r["frames"].as_u64().unwrap();
+    let maps = r["maps_published"].as_u64().unwrap();
+    assert!(
+        frames > 60 && maps * 10 >= frames * 8,
+        "maps {maps} of {frames}: {r:#}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

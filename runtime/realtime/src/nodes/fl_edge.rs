@@ -273,8 +273,11 @@ impl FlEdge {
                     break;
                 }
                 match node.wait(Duration::from_millis(2)) {
-                    Ok(()) => {}
-                    Err(_) => return Ok(PhaseEnd::Terminated),
+                    // EINTR after SIGSTOP/SIGCONT is not a stop (see `should_stop`).
+                    Ok(()) | Err(iceoryx2::node::NodeWaitFailure::Interrupt) => {}
+                    Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) => {
+                        return Ok(PhaseEnd::Terminated);
+                    }
                 }
             }
             let stats = server.close_round()?;

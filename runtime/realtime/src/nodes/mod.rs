@@ -40,7 +40,12 @@ impl NodeContext {
 }
 
 /// Result of one WaitSet wake-up: whether the loop should end.
+///
+/// `Interrupt` is not a stop: Linux returns EINTR from a blocking wait after SIGSTOP/SIGCONT
+/// (job control, a debugger, a frozen cgroup) without any signal handler running, and iceoryx2
+/// reports that as `Interrupt`. A real SIGINT/SIGTERM is caught by iceoryx2's handler, and the
+/// next wait returns `TerminationRequest`.
 pub(crate) fn should_stop(r: &iceoryx2::waitset::WaitSetRunResult) -> bool {
     use iceoryx2::waitset::WaitSetRunResult as R;
-    matches!(r, R::Interrupt | R::TerminationRequest | R::StopRequest)
+    matches!(r, R::TerminationRequest | R::StopRequest)
 }
