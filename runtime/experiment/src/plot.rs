@@ -4,7 +4,7 @@
 
 pub use invs_plot::palette;
 use invs_plot::plotters::prelude::*;
-use invs_plot::{AXIS_GREY, Area, GRID, draw_png, legend, text, text_centered};
+use invs_plot::{AXIS_GREY, Area, GRID, draw_png, house_mesh, legend, text, text_centered};
 use std::path::Path;
 
 /// The legend entries of `series`, coloured from `palette(first_color)` on.
@@ -32,19 +32,19 @@ fn bar_panel(
         .x_label_area_size(36)
         .y_label_area_size(64)
         .build_cartesian_2d(0f64..ng as f64, 0f64..1f64)?;
-    chart
-        .configure_mesh()
-        .disable_x_mesh()
-        // Group names are drawn under each group below; the x axis has no numbers.
-        .x_labels(0)
-        .y_labels(6)
-        .y_label_formatter(&|v| format!("{v:.1}"))
-        .y_desc("AP")
-        .bold_line_style(GRID)
-        .light_line_style(WHITE)
-        .label_style(text(18))
-        .axis_desc_style(text(18))
-        .draw()?;
+    house_mesh(
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            // Group names are drawn under each group below; the x axis has no numbers.
+            .x_labels(0)
+            .y_labels(6)
+            .y_label_formatter(&|v| format!("{v:.1}"))
+            .y_desc("AP"),
+        18,
+        18,
+    )
+    .draw()?;
     let bar_w = 0.9 / ns as f64;
     chart.draw_series(vals.iter().enumerate().flat_map(|(si, row)| {
         row.iter().enumerate().filter_map(move |(gi, v)| {
@@ -188,19 +188,19 @@ fn lines_panel(
         .x_label_area_size(56)
         .y_label_area_size(64)
         .build_cartesian_2d((x_min - pad)..(x_max + pad), 0f64..1f64)?;
-    chart
-        .configure_mesh()
-        .x_labels(xs.len().clamp(2, 12))
-        .y_labels(6)
-        .x_label_formatter(&|v| format!("{v:.1}"))
-        .y_label_formatter(&|v| format!("{v:.1}"))
-        .x_desc(x_label)
-        .y_desc("AP")
-        .bold_line_style(GRID)
-        .light_line_style(WHITE)
-        .label_style(text(18))
-        .axis_desc_style(text(18))
-        .draw()?;
+    house_mesh(
+        chart
+            .configure_mesh()
+            .x_labels(xs.len().clamp(2, 12))
+            .y_labels(6)
+            .x_label_formatter(&|v| format!("{v:.1}"))
+            .y_label_formatter(&|v| format!("{v:.1}"))
+            .x_desc(x_label)
+            .y_desc("AP"),
+        18,
+        18,
+    )
+    .draw()?;
     for (si, row) in vals.iter().enumerate() {
         let c = palette(first_color + si);
         let pts: Vec<(f64, f64)> = xs

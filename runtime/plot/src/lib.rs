@@ -50,6 +50,24 @@ pub fn text_centered(px: u32) -> TextStyle<'static> {
 
 /// Light grey of grid lines.
 pub const GRID: RGBColor = RGBColor(222, 222, 222);
+
+/// The house style of a chart's mesh: grey major grid, no minor grid, labels of `label_px`
+/// and axis descriptions of `desc_px` in the shared font.
+pub fn house_mesh<'m, 'a, 'b, X, Y, DB>(
+    mesh: &'m mut plotters::chart::MeshStyle<'a, 'b, X, Y, DB>,
+    label_px: u32,
+    desc_px: u32,
+) -> &'m mut plotters::chart::MeshStyle<'a, 'b, X, Y, DB>
+where
+    X: plotters::coord::ranged1d::Ranged,
+    Y: plotters::coord::ranged1d::Ranged,
+    DB: plotters::backend::DrawingBackend,
+{
+    mesh.bold_line_style(GRID)
+        .light_line_style(WHITE)
+        .label_style(text(label_px))
+        .axis_desc_style(text(desc_px))
+}
 /// Mid grey of secondary axes and their labels.
 pub const AXIS_GREY: RGBColor = RGBColor(120, 120, 120);
 

@@ -3,7 +3,7 @@
 //! bound and the deadline; bottom panel: frame-period jitter per frame.
 
 use invs_plot::plotters::prelude::*;
-use invs_plot::{Area, GRID, draw_png, text};
+use invs_plot::{Area, draw_png, house_mesh, text};
 use std::path::Path;
 
 const W: u32 = 1200;
@@ -27,16 +27,16 @@ fn latency_panel(
         .x_label_area_size(30)
         .y_label_area_size(56)
         .build_cartesian_2d(frames.0..frames.1, 0f64..period_ms * 1.5)?;
-    chart
-        .configure_mesh()
-        .y_desc("latency (ms)")
-        .x_label_formatter(&|f| format!("{f:.0}"))
-        .y_label_formatter(&|v| format!("{v:.0}"))
-        .bold_line_style(GRID)
-        .light_line_style(WHITE)
-        .label_style(text(15))
-        .axis_desc_style(text(16))
-        .draw()?;
+    house_mesh(
+        chart
+            .configure_mesh()
+            .y_desc("latency (ms)")
+            .x_label_formatter(&|f| format!("{f:.0}"))
+            .y_label_formatter(&|v| format!("{v:.0}")),
+        15,
+        16,
+    )
+    .draw()?;
     chart
         .draw_series(e2e.iter().filter_map(|&(f, _, v)| {
             let ms = v as f64 / 1e6;
@@ -93,17 +93,17 @@ fn jitter_panel(
         .x_label_area_size(44)
         .y_label_area_size(56)
         .build_cartesian_2d(frames.0..frames.1, 0f64..jmax * 1.1)?;
-    chart
-        .configure_mesh()
-        .x_desc("frame")
-        .x_label_formatter(&|f| format!("{f:.0}"))
-        .y_label_formatter(&|v| format!("{v:.1}"))
-        .y_desc("jitter (ms)")
-        .bold_line_style(GRID)
-        .light_line_style(WHITE)
-        .label_style(text(15))
-        .axis_desc_style(text(16))
-        .draw()?;
+    house_mesh(
+        chart
+            .configure_mesh()
+            .x_desc("frame")
+            .x_label_formatter(&|f| format!("{f:.0}"))
+            .y_label_formatter(&|v| format!("{v:.1}"))
+            .y_desc("jitter (ms)"),
+        15,
+        16,
+    )
+    .draw()?;
     chart.draw_series(jitter.iter().map(|&(f, _, v)| {
         let x = f as f64;
         PathElement::new([(x, 0.0), (x, (v as f64 / 1e6).min(jmax * 1.1))], JITTER)
