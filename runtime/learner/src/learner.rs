@@ -76,8 +76,18 @@ impl<T: Copy> Pending<T> {
         }
     }
 
+    /// No slots: for the label kind this learner's KD mode never receives.
+    fn none() -> Self {
+        Self {
+            slots: Vec::new(),
+            next: 0,
+        }
+    }
+
     fn store(&mut self, seq: u64, write: impl FnOnce(&mut T)) {
-        let slot = &mut self.slots[self.next];
+        let Some(slot) = self.slots.get_mut(self.next) else {
+            return;
+        };
         slot.0 = Some(seq);
         write(&mut slot.1);
         self.next = (self.next + 1) % self.slots.len();
@@ -142,18 +152,9 @@ impl Learner {
             })
             .collect();
         let (teachers, maps) = match cfg.kd_mode {
-            KdMode::Perfect => (
-                Pending::new(empty_teacher),
-                Pending {
-                    slots: vec![],
-                    next: 0,
-                },
-            ),
+            KdMode::Perfect => (Pending::new(empty_teacher), Pending::none()),
             KdMode::Edfl => (
-                Pending {
-                    slots: vec![],
-                    next: 0,
-                },
+                Pending::none(),
                 Pending::new(|| {
                     Box::new(MapLabel {
                         student: false,
