@@ -276,10 +276,13 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         ap_by_phase: (!args.no_eval
             && (cfg.learning.enabled || cfg.learning.train_frames_end < cfg.scenario.frames))
             .then(|| PhaseAp::from_eval(&mon.eval, cfg.learning.train_frames_end)),
-        learning: cfg
-            .learning
-            .enabled
-            .then(|| LearningReport::from_observed(&cfg.learning, &mon.fl)),
+        learning: cfg.learning.enabled.then(|| {
+            LearningReport::from_observed(
+                &cfg.learning,
+                cfg.traffic.intelligent_vehicles as usize,
+                &mon.fl,
+            )
+        }),
     };
     let period_ms = frame_clock.period_ns as f64 / 1e6;
     write_outputs(

@@ -145,7 +145,12 @@ impl CaptureReport {
 }
 
 impl LearningReport {
-    pub fn from_observed(cfg: &invs_learning::LearningConfig, fl: &FlObserved) -> Self {
+    /// `vehicles`: the run's intelligent vehicles (K).
+    pub fn from_observed(
+        cfg: &invs_learning::LearningConfig,
+        vehicles: usize,
+        fl: &FlObserved,
+    ) -> Self {
         let mut rejected_by_reason = BTreeMap::new();
         let (mut acc, mut rej) = (0u64, 0u64);
         let rounds = fl
@@ -199,22 +204,14 @@ impl LearningReport {
                 .entry(v)
                 .or_default() += n;
         }
-        let k = fl
-            .rounds
-            .iter()
-            .map(|m| 32 - m.expected_mask.leading_zeros())
-            .max()
-            .unwrap_or(0) as usize;
-        let (capture, capture_unreported) = (0..k.min(invs_msgs::MAX_VEHICLES)).fold(
-            (Vec::new(), Vec::new()),
-            |(mut c, mut u), v| {
-                match CaptureReport::of(&fl.rounds, v) {
-                    Some(r) => c.push(r),
-                    None => u.push(v as u32),
-                }
-                (c, u)
-            },
-        );
+        let mut capture = Vec::new();
+        let mut capture_unreported = Vec::new();
+        for v in 0..vehicles.min(invs_msgs::MAX_VEHICLES) {
+            match CaptureReport::of(&fl.rounds, v) {
+                Some(r) => capture.push(r),
+                None => capture_unreported.push(v as u32),
+            }
+        }
         Self {
             kd_mode: format!("{:?}", cfg.kd_mode).to_lowercase(),
             rounds_configured: cfg.rounds,
