@@ -63,6 +63,9 @@ pub struct TrainConfig {
     pub gaussian_overlap: f32,
     /// Minimum Gaussian radius, in BEV cells.
     pub min_radius_cells: u32,
+    /// A box whose nearest active BEV cell is farther than this (cells) from its centre gets no
+    /// positive. A truck seen from behind has its centre ~4.7 cells (3.8 m) from its rear face.
+    pub max_assign_distance_cells: f32,
     /// Samples per optimiser step; gradients are averaged (split over `threads`).
     pub batch_size: u32,
     /// Worker threads computing gradients of different samples.
@@ -90,6 +93,7 @@ impl Default for TrainConfig {
             box_weight: 2.0,
             gaussian_overlap: 0.1,
             min_radius_cells: 2,
+            max_assign_distance_cells: 4.0,
             batch_size: 2,
             threads: 2,
             seed: 1,
@@ -111,6 +115,13 @@ pub struct AugmentConfig {
     pub rotation_deg: f32,
     pub scale_min: f32,
     pub scale_max: f32,
+    /// Ground-truth sampling (`paste.rs`): objects pasted into each pretraining sample from a
+    /// bank of the training set's long bodies; 0 turns it off.
+    pub paste_objects: u32,
+    /// Only boxes at least this long go into the bank (trucks: rare in the data).
+    pub paste_min_length_m: f32,
+    /// Only objects with at least this many points go into the bank.
+    pub paste_min_points: u32,
 }
 
 impl Default for AugmentConfig {
@@ -121,6 +132,9 @@ impl Default for AugmentConfig {
             rotation_deg: 45.0,
             scale_min: 0.95,
             scale_max: 1.05,
+            paste_objects: 0,
+            paste_min_length_m: 6.0,
+            paste_min_points: 20,
         }
     }
 }
@@ -154,6 +168,13 @@ impl Validate for TrainConfig {
         check_range(s, "box_weight", self.box_weight, 0.0, 1e3)?;
         check_range(s, "gaussian_overlap", self.gaussian_overlap, 0.01, 0.99)?;
         check_range(s, "min_radius_cells", self.min_radius_cells, 0, 64)?;
+        check_range(
+            s,
+            "max_assign_distance_cells",
+            self.max_assign_distance_cells,
+            0.0,
+            64.0,
+        )?;
         check_range(s, "batch_size", self.batch_size, 1, 1024)?;
         check_range(s, "threads", self.threads, 1, 64)?;
         check_range(s, "held_out_every", self.held_out_every, 2, 1_000_000)?;
@@ -167,7 +188,10 @@ impl Validate for AugmentConfig {
         check_range(s, "flip_probability", self.flip_probability, 0.0, 1.0)?;
         check_range(s, "rotation_deg", self.rotation_deg, 0.0, 180.0)?;
         check_range(s, "scale_min", self.scale_min, 0.1, 10.0)?;
-        check_range(s, "scale_max", self.scale_max, self.scale_min, 10.0)
+        check_range(s, "scale_max", self.scale_max, self.scale_min, 10.0)?;
+        check_range(s, "paste_objects", self.paste_objects, 0, 64)?;
+        check_range(s, "paste_min_length_m", self.paste_min_length_m, 0.0, 30.0)?;
+        check_range(s, "paste_min_points", self.paste_min_points, 1, 1_000_000)
     }
 }
 

@@ -71,7 +71,7 @@ pub fn decode_box(grid: &BevGrid, c: [i32; 2], r: &[f32]) -> Box3d {
             r[2],
         ),
         glam::Vec3::new(size(r[3]), size(r[4]), size(r[5])),
-        r[6].atan2(r[7]),
+        grid.heading.decode(r[6], r[7]),
     )
 }
 
@@ -182,6 +182,7 @@ mod tests {
         BevGrid {
             cell_size_m: [0.8, 0.8],
             origin_m: [0.0, -40.0],
+            heading: crate::targets::HeadingEncoding::Directed,
         }
     }
 

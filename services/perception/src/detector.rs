@@ -3,7 +3,6 @@
 use crate::decode::{DecodeError, DecodeParams, Decoder};
 use crate::network::{Network, NetworkConfig, Param};
 use crate::optim::TrainableParam;
-use crate::targets::BevGrid;
 use crate::weights::{self, TensorRef, WeightsError, WeightsFile};
 use invs_geometry::Detection;
 use std::collections::HashMap;
@@ -31,11 +30,18 @@ impl TrainableParam for Param {
 pub fn network_from_weights(file: &WeightsFile) -> Result<(Network, NetworkConfig), WeightsError> {
     file.check_format()?;
     let json = file.meta("network_config")?;
-    let cfg: NetworkConfig = serde_json::from_str(json).map_err(|e| WeightsError::Metadata {
+    let bad = |e: serde_json::Error| WeightsError::Metadata {
         path: file.path.clone(),
         key: "network_config".into(),
         detail: format!("not a network config: {e}"),
-    })?;
+    };
+    let mut value: serde_json::Value = serde_json::from_str(json).map_err(bad)?;
+    // Files written before the heading encoding was recorded regress (sin θ, cos θ).
+    if let Some(obj) = value.as_object_mut() {
+        obj.entry("heading")
+            .or_insert_with(|| serde_json::json!("directed"));
+    }
+    let cfg: NetworkConfig = serde_json::from_value(value).map_err(bad)?;
     let mut net = Network::new(&cfg, 0);
     file.load_into(net.params_mut())?;
     Ok((net, cfg))
@@ -103,10 +109,7 @@ impl Detector {
         out: &mut Vec<Detection>,
     ) -> Result<(), DecodeError> {
         let head = self.net.forward(points);
-        let grid = BevGrid {
-            cell_size_m: head.cell_size_m,
-            origin_m: head.origin_m,
-        };
+        let grid = head.grid();
         self.decoder
             .decode(&grid, head.cells, head.values, head.channels, out)
     }

@@ -11,6 +11,7 @@ pub mod loss;
 pub mod metrics;
 pub mod network;
 pub mod optim;
+pub mod paste;
 pub mod pretrain;
 pub mod sparse;
 pub mod targets;

@@ -34,6 +34,7 @@ use crate::sparse::{
     ConvGeom, ConvWorkspace, Real, Rulebook, Sites, Stopwatch, Timings, build_strided, build_subm,
     conv_backward, conv_forward,
 };
+use crate::targets::{BevGrid, HeadingEncoding};
 use crate::voxel::{VOXEL_FEATURES, VoxelConfig, VoxelStats, Voxelizer};
 use invs_config::{FieldError, Validate, check_range, join};
 use rand::{Rng, SeedableRng};
@@ -65,6 +66,8 @@ pub struct NetworkConfig {
     pub bev_dilate: usize,
     /// Submanifold 3×3 2-D convs after the dilating ones.
     pub bev_subm: usize,
+    /// How the head's last two channels hold the heading.
+    pub heading: HeadingEncoding,
 }
 
 impl Default for NetworkConfig {
@@ -77,6 +80,7 @@ impl Default for NetworkConfig {
             bev_channels: 64,
             bev_dilate: 1,
             bev_subm: 1,
+            heading: HeadingEncoding::default(),
         }
     }
 }
@@ -98,6 +102,7 @@ impl NetworkConfig {
             bev_channels: 6,
             bev_dilate: 1,
             bev_subm: 1,
+            heading: HeadingEncoding::default(),
         }
     }
 }
@@ -178,6 +183,19 @@ pub struct HeadOutput<'a, T = f32> {
     pub channels: usize,
     /// `cells.len() × channels`, row-major, raw (pre-activation).
     pub values: &'a [T],
+    /// How the heading channels hold the yaw.
+    pub heading: HeadingEncoding,
+}
+
+impl<T> HeadOutput<'_, T> {
+    /// The cell geometry and channel encoding, for targets and decoding.
+    pub fn grid(&self) -> BevGrid {
+        BevGrid {
+            cell_size_m: self.cell_size_m,
+            origin_m: self.origin_m,
+            heading: self.heading,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -606,6 +624,7 @@ impl<T: Real> Network<T> {
             origin_m: self.origin_m,
             channels: HEAD_CHANNELS,
             values: &self.acts[self.layers.len()],
+            heading: self.cfg.heading,
         }
     }
 

@@ -5,6 +5,7 @@
 
 use crate::dataset::Sample;
 use crate::decode::DecodeParams;
+use crate::paste::ObjectBank;
 use crate::train::{EpochStats, EvalStats, StepStats, TrainError, Trainer};
 use std::path::Path;
 use std::time::Instant;
@@ -27,6 +28,9 @@ pub struct EpochReport {
 
 /// Sees a [`fit`] run as it goes. Every method has a default that does nothing.
 pub trait FitObserver {
+    /// The ground-truth sampling bank holds `objects` objects (called once, before the first
+    /// epoch, when `augment.paste_objects` > 0).
+    fn object_bank(&mut self, _objects: usize) {}
     /// Epoch `epoch` (0-based) of `epochs` starts; it takes `steps` optimiser steps.
     fn epoch_started(&mut self, _epoch: u32, _epochs: u32, _steps: u64) {}
     /// One optimiser step is done; `sums` covers the epoch's steps so far.
@@ -43,7 +47,8 @@ impl FitObserver for () {}
 
 /// Trains `trainer` until it has completed `trainer.cfg.epochs` epochs (a resumed trainer
 /// continues at `trainer.state.epoch`), evaluating on `held` and writing `checkpoint` after
-/// every epoch. Returns the last held-out evaluation.
+/// every epoch; with `augment.paste_objects` > 0 the training samples get objects pasted from a
+/// bank of `train`'s long bodies ([`ObjectBank`]). Returns the last held-out evaluation.
 pub fn fit(
     trainer: &mut Trainer,
     train: &[Sample],
@@ -56,6 +61,12 @@ pub fn fit(
     let seed = trainer.cfg.seed;
     let steps = trainer.steps_per_epoch(train.len());
     let mut last_eval = None;
+    let aug = &trainer.cfg.augment;
+    if aug.enabled && aug.paste_objects > 0 {
+        let bank = ObjectBank::build(train, aug)?;
+        observer.object_bank(bank.len());
+        trainer.set_object_bank(Some(bank));
+    }
     while trainer.state.epoch < epochs {
         let epoch = trainer.state.epoch;
         observer.epoch_started(epoch, epochs, steps);

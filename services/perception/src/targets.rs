@@ -15,12 +15,50 @@ pub const CH_HEATMAP: usize = 0;
 /// Number of regression channels that follow the heatmap logit.
 pub const BOX_CHANNELS: usize = 8;
 
-/// Where the head's cells lie: cell `(ix, iy)` covers
+/// How the head's last two regression channels hold the heading.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HeadingEncoding {
+    /// `(sin θ, cos θ)`, decoded by `atan2`: a car whose front and back the points cannot tell
+    /// apart has two targets half a turn apart, and L1 regression settles between them, near
+    /// (0, 0), where the decoded angle is noise — 90° errors included. Weights files written
+    /// before the encoding was recorded have this one.
+    Directed,
+    /// `(sin 2θ, cos 2θ)`, decoded by `½·atan2` into (−π/2, π/2]: the box without its direction,
+    /// which is all that IoU, the fusion's association and its π-aligned yaw mean use. 180°
+    /// flips cost nothing; the regression has one target per box.
+    #[default]
+    Axial,
+}
+
+impl HeadingEncoding {
+    /// The two channel values of `yaw_rad`.
+    #[inline]
+    pub fn encode(self, yaw_rad: f32) -> [f32; 2] {
+        let (s, c) = match self {
+            Self::Directed => yaw_rad.sin_cos(),
+            Self::Axial => (2.0 * yaw_rad).sin_cos(),
+        };
+        [s, c]
+    }
+
+    /// The yaw of the two channel values.
+    #[inline]
+    pub fn decode(self, sin: f32, cos: f32) -> f32 {
+        match self {
+            Self::Directed => sin.atan2(cos),
+            Self::Axial => 0.5 * sin.atan2(cos),
+        }
+    }
+}
+
+/// Where the head's cells lie and how its channels encode a box: cell `(ix, iy)` covers
 /// `origin + [ix, ix + 1) · cell_size` on each axis; its centre is at `ix + 0.5`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BevGrid {
     pub cell_size_m: [f32; 2],
     pub origin_m: [f32; 2],
+    pub heading: HeadingEncoding,
 }
 
 impl BevGrid {
@@ -44,10 +82,10 @@ impl BevGrid {
 }
 
 /// Regression target of a box seen from cell `c`:
-/// `[dx, dy (cells from the cell centre), z (m), ln l, ln w, ln h, sin yaw, cos yaw]`.
+/// `[dx, dy (cells from the cell centre), z (m), ln l, ln w, ln h, heading (2 channels)]`.
 pub fn encode_box(grid: &BevGrid, c: [i32; 2], b: &Box3d) -> [f32; BOX_CHANNELS] {
     let p = grid.to_cells(b.center_m.x, b.center_m.y);
-    let (s, co) = b.yaw_rad.sin_cos();
+    let [s, co] = grid.heading.encode(b.yaw_rad);
     [
         p[0] - (c[0] as f32 + 0.5),
         p[1] - (c[1] as f32 + 0.5),
@@ -201,6 +239,7 @@ mod tests {
         BevGrid {
             cell_size_m: [0.8, 0.8],
             origin_m: [0.0, -40.0],
+            heading: HeadingEncoding::Directed,
         }
     }
 

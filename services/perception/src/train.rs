@@ -12,7 +12,8 @@ use crate::loss::{LossError, LossParts, detection_loss};
 use crate::metrics::{HELD_OUT_IOU, RECALL_MIN_SCORE, eval_frames, r40, recall};
 use crate::network::{Network, NetworkConfig};
 use crate::optim::{AdamW, OneCycle, TrainableParam};
-use crate::targets::{BevGrid, TargetParams, Targets};
+use crate::paste::ObjectBank;
+use crate::targets::{TargetParams, Targets};
 use crate::weights::{OPTIM_PREFIX, TensorRef, WeightsError, WeightsFile};
 use invs_geometry::{Box3d, Detection};
 use serde::{Deserialize, Serialize};
@@ -118,6 +119,7 @@ impl Worker {
     fn accumulate(
         &mut self,
         s: &Sample,
+        paste: Option<(&ObjectBank, [u64; 2], u32)>,
         aug: GlobalAugment,
         tp: &TargetParams,
         box_weight: f32,
@@ -125,13 +127,13 @@ impl Worker {
         s.points_into(&mut self.points)?;
         self.boxes.clear();
         self.boxes.extend_from_slice(&s.boxes);
+        if let Some((bank, [seed, id], epoch)) = paste {
+            bank.paste(seed, epoch, id, &mut self.points, &mut self.boxes);
+        }
         aug.apply_points(&mut self.points);
         aug.apply_boxes(&mut self.boxes);
         let head = self.net.forward(&self.points);
-        let grid = BevGrid {
-            cell_size_m: head.cell_size_m,
-            origin_m: head.origin_m,
-        };
+        let grid = head.grid();
         self.targets.build(&grid, head.cells, &self.boxes, tp);
         self.d_head.resize(head.values.len(), 0.0);
         let l = detection_loss(
@@ -160,6 +162,8 @@ pub struct Trainer {
     pub schedule: OneCycle,
     pub state: TrainState,
     pub target_params: TargetParams,
+    /// Ground-truth sampling for pretraining ([`Trainer::set_object_bank`]); none in FL.
+    object_bank: Option<std::sync::Arc<ObjectBank>>,
     /// FedProx: `(μ, anchor weights per parameter)`; each step adds μ(w − anchor) to the
     /// averaged gradient before the optimiser update. `None` = plain local training.
     proximal: Option<(f32, Vec<Vec<f32>>)>,
@@ -207,10 +211,17 @@ impl Trainer {
             target_params: TargetParams {
                 gaussian_overlap: cfg.gaussian_overlap,
                 min_radius_cells: cfg.min_radius_cells,
-                ..TargetParams::default()
+                max_assign_distance_cells: cfg.max_assign_distance_cells,
             },
             proximal: None,
+            object_bank: None,
         }
+    }
+
+    /// From now on every training sample gets objects pasted from `bank` (before the global
+    /// augmentation); `None` stops it.
+    pub fn set_object_bank(&mut self, bank: Option<ObjectBank>) {
+        self.object_bank = bank.filter(|b| !b.is_empty()).map(std::sync::Arc::new);
     }
 
     /// FedProx local training: from now on every step pulls the weights towards the current
@@ -256,10 +267,12 @@ impl Trainer {
             w.samples = 0;
             w.error = None;
         }
+        let bank = self.object_bank.as_deref();
         let run = |wi: usize, w: &mut Worker| {
             for i in (wi..batch.len()).step_by(nw) {
                 let aug = GlobalAugment::draw(&aug_cfg, seed, epoch, ids[i]);
-                if let Err(e) = w.accumulate(batch[i], aug, &tp, box_weight) {
+                let paste = bank.map(|b| (b, [seed, ids[i]], epoch));
+                if let Err(e) = w.accumulate(batch[i], paste, aug, &tp, box_weight) {
                     w.error = Some(e);
                     return;
                 }
@@ -384,10 +397,7 @@ impl Trainer {
                                 return Some(TrainError::from(e));
                             }
                             let head = w.net.forward(&w.points);
-                            let grid = BevGrid {
-                                cell_size_m: head.cell_size_m,
-                                origin_m: head.origin_m,
-                            };
+                            let grid = head.grid();
                             // Shapes come from the network itself; a mismatch is a bug there.
                             if let Err(e) =
                                 dec.decode(&grid, head.cells, head.values, head.channels, out)

@@ -2,6 +2,7 @@
 
 pub mod check;
 pub mod detect;
+pub mod detector_errors;
 pub mod eval;
 pub mod experiment;
 pub mod fuse;

@@ -42,6 +42,10 @@ pub struct Args {
     /// Do not train: evaluate WEIGHTS on all selected frames and print AP.
     #[arg(long, value_name = "WEIGHTS")]
     pub eval_only: Option<PathBuf>,
+    /// With --eval-only: also print per body type the heading and size errors of the
+    /// detection nearest each truth box.
+    #[arg(long, requires = "eval_only")]
+    pub errors: bool,
     /// Also write per-epoch statistics as JSON lines here.
     #[arg(long)]
     pub log: Option<PathBuf>,
@@ -75,7 +79,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     let decode = DecodeParams::from_config(det);
     let samples = load_samples(&cfg, &cfg_path, &args, &tcfg)?;
     if let Some(w) = &args.eval_only {
-        return eval_only(w, &tcfg, &samples, decode);
+        return eval_only(w, &tcfg, &samples, decode, args.errors);
     }
 
     let out = args.out.clone().context("--out is required")?;
@@ -204,6 +208,7 @@ fn eval_only(
     tcfg: &TrainConfig,
     samples: &[Sample],
     decode: DecodeParams,
+    errors: bool,
 ) -> anyhow::Result<()> {
     let file = WeightsFile::read(w)?;
     let (net, ncfg) = network_from_weights(&file)?;
@@ -221,6 +226,10 @@ fn eval_only(
         s.recall_bev,
         t0.elapsed().as_secs_f32()
     );
+    if errors {
+        let dets = t.detect_all(samples, decode)?;
+        super::detector_errors::print(samples, &dets, invs_perception::metrics::RECALL_MIN_SCORE);
+    }
     Ok(())
 }
 
@@ -231,6 +240,10 @@ struct Progress {
 }
 
 impl FitObserver for Progress {
+    fn object_bank(&mut self, objects: usize) {
+        println!("ground-truth sampling: {objects} long bodies in the bank");
+    }
+
     fn epoch_started(&mut self, epoch: u32, epochs: u32, steps: u64) {
         let pb = ProgressBar::new(steps);
         pb.set_style(
