@@ -354,6 +354,42 @@ fn a_second_runtime_is_refused_and_ctrl_c_still_reports() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// An outside client (any node name that is not the runtime's own) already waiting on the
+/// prefix does not make the runtime refuse to start, and stays attached through the run.
+#[test]
+fn an_outside_client_waiting_on_the_prefix_does_not_block_the_start() {
+    let _g = serial();
+    let dir = temp_dir("client");
+    let cfg = smoke_config(&dir, TestDetector::None, "");
+    let out_dir = dir.join("out");
+    let prefix = unique_prefix("client");
+    let domain = invs_realtime::transport::Domain::new(&prefix).unwrap();
+    let client = domain.node("py_client", false).unwrap();
+    let out = runtime(
+        &cfg,
+        &[
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--quiet",
+        ],
+    )
+    .output()
+    .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&out_dir.join("report.json"));
+    assert_eq!(r["ended"], "scenario complete", "{r:#}");
+    assert!(r["maps_published"].as_u64().unwrap() > 5, "{r:#}");
+    let nodes = domain.list_nodes().unwrap();
+    assert!(
+        nodes.iter().any(|(n, _, alive)| n == "py_client" && *alive),
+        "the client is still there: {nodes:?}"
+    );
+    drop(client);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// Every process of a run SIGKILLed: the next runtime on the prefix reclaims what they left.
 #[test]
 fn stale_resources_of_dead_nodes_are_reclaimed() {

@@ -175,7 +175,8 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         .unwrap_or_else(|| cfg.runtime.prefix.clone());
     check_learning(cfg)?;
     let domain = Domain::new(&prefix)?;
-    domain.refuse_if_running(|_| true)?;
+    // Outside clients (a Python subscriber waiting for the system) are not a runtime.
+    domain.refuse_if_running(crate::supervisor::is_runtime_node_name)?;
     let reclaimed = domain.reclaim_stale()?;
     let k = cfg.traffic.intelligent_vehicles;
     let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);

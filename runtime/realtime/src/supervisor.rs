@@ -21,6 +21,16 @@ pub enum NodeKind {
     Edge,
 }
 
+/// Whether `name` is a node name the runtime itself gives (`world`, `edge`, `monitor`,
+/// `vehicle_<k>`): only those say "a runtime is running"; outside clients of any other name
+/// come and go freely.
+pub fn is_runtime_node_name(name: &str) -> bool {
+    matches!(name, "world" | "edge" | "monitor")
+        || name
+            .strip_prefix("vehicle_")
+            .is_some_and(|k| !k.is_empty() && k.bytes().all(|b| b.is_ascii_digit()))
+}
+
 impl NodeKind {
     pub fn name(self) -> String {
         match self {
@@ -318,6 +328,31 @@ impl Supervisor {
                 let _ = c.kill();
                 let _ = c.wait();
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_the_runtimes_own_node_names_count() {
+        for n in ["world", "edge", "monitor", "vehicle_0", "vehicle_15"] {
+            assert!(is_runtime_node_name(n), "{n}");
+        }
+        for n in [
+            "py_client",
+            "vehicle_",
+            "vehicle_x",
+            "edge2",
+            "iox2_listener",
+            "",
+        ] {
+            assert!(!is_runtime_node_name(n), "{n}");
+        }
+        for k in [NodeKind::World, NodeKind::Edge, NodeKind::Vehicle(7)] {
+            assert!(is_runtime_node_name(&k.name()));
         }
     }
 }
