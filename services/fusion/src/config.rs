@@ -69,6 +69,11 @@ pub struct FusionConfig {
     pub prune_iou: f64,
     /// Fused score of the three-stage method (the baselines have their own, fixed rules).
     pub score_rule: ScoreRule,
+    /// Three-stage: only members whose BEV IoU with the cluster's most confident member is at
+    /// least this enter the score-weighted average (and the score): a member ~40° off in
+    /// heading is another estimate, not noise around the same box. 0 = every member (the
+    /// paper's average).
+    pub average_min_iou: f64,
     /// Objects with any size above this (m) are rejected as corrupt.
     pub max_box_size_m: f64,
     /// Objects whose centre has a coordinate beyond ±this (m), in the sender's or in the world
@@ -84,6 +89,7 @@ impl Default for FusionConfig {
             min_samples: 1,
             prune_iou: 0.1,
             score_rule: ScoreRule::WeightedMean,
+            average_min_iou: 0.0,
             max_box_size_m: 30.0,
             max_abs_coord_m: 100_000.0,
         }
@@ -96,6 +102,7 @@ impl Validate for FusionConfig {
         check_range(s, "eps_m", self.eps_m, 1e-3, 100.0)?;
         check_range(s, "min_samples", self.min_samples, 1, 1000)?;
         check_range(s, "prune_iou", self.prune_iou, 0.0, 1.0)?;
+        check_range(s, "average_min_iou", self.average_min_iou, 0.0, 1.0)?;
         check_positive(s, "max_box_size_m", self.max_box_size_m)?;
         check_range(s, "max_box_size_m", self.max_box_size_m, 0.1, 1000.0)?;
         check_positive(s, "max_abs_coord_m", self.max_abs_coord_m)?;

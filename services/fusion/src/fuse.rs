@@ -6,7 +6,7 @@ use crate::dbscan::{Dbscan, NOISE};
 use crate::grid::CellGrid;
 use glam::Vec3;
 use invs_config::{FieldError, Validate};
-use invs_geometry::{Box3d, BoxError, Detection, Pose, iou_3d, wrap_angle_rad};
+use invs_geometry::{Box3d, BoxError, Detection, Pose, bev_iou, iou_3d, wrap_angle_rad};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -278,6 +278,7 @@ pub struct Fuser {
     min_samples: usize,
     prune_iou: f32,
     score_rule: ScoreRule,
+    average_min_iou: f32,
     max_box_size_m: f32,
     max_abs_coord_m: f32,
     dbscan: Dbscan,
@@ -310,6 +311,7 @@ impl Fuser {
             min_samples: cfg.min_samples as usize,
             prune_iou: cfg.prune_iou as f32,
             score_rule: cfg.score_rule,
+            average_min_iou: cfg.average_min_iou as f32,
             max_box_size_m: cfg.max_box_size_m as f32,
             max_abs_coord_m: cfg.max_abs_coord_m as f32,
             dbscan: Dbscan::new(),
@@ -482,8 +484,13 @@ impl Fuser {
         for c in 0..nc {
             let m =
                 &self.members[self.cluster_starts[c] as usize..self.cluster_starts[c + 1] as usize];
-            self.cand
-                .push(fuse_cluster(&self.items, m, method, self.score_rule));
+            self.cand.push(fuse_cluster(
+                &self.items,
+                m,
+                method,
+                self.score_rule,
+                self.average_min_iou,
+            ));
         }
 
         // Stage 4: greedy pruning by score (ties: cluster order = input order).
@@ -662,14 +669,25 @@ fn aligned_circular_mean(
     }
 }
 
-fn fuse_cluster(items: &[Item], members: &[u32], method: Method, rule: ScoreRule) -> Detection {
+fn fuse_cluster(
+    items: &[Item],
+    members: &[u32],
+    method: Method,
+    rule: ScoreRule,
+    average_min_iou: f32,
+) -> Detection {
     let best = most_confident(items, members);
     let best_det = items[best].det;
     if method == Method::MaxScore {
         return best_det;
     }
+    // The gate keeps the most confident member itself (IoU 1), so a weight never sums to 0.
+    let agrees = |it: &Item| {
+        average_min_iou <= 0.0 || bev_iou(&it.det.bbox, &best_det.bbox) >= average_min_iou
+    };
     let weight = |it: &Item| match method {
-        Method::ThreeStage => it.det.score as f64,
+        Method::ThreeStage if agrees(it) => it.det.score as f64,
+        Method::ThreeStage => 0.0,
         _ => 1.0,
     };
     let wsum: f64 = members.iter().map(|&m| weight(&items[m as usize])).sum();
@@ -685,12 +703,13 @@ fn fuse_cluster(items: &[Item], members: &[u32], method: Method, rule: ScoreRule
     let yaw = aligned_circular_mean(items, members, weight, best_det.bbox.yaw_rad as f64);
     let score = match method {
         Method::ThreeStage => match rule {
+            // q = Σγ·p over the members that entered the average.
             ScoreRule::WeightedMean => {
                 members
                     .iter()
                     .map(|&m| {
-                        let p = items[m as usize].det.score as f64;
-                        p * p
+                        let it = &items[m as usize];
+                        weight(it) * it.det.score as f64
                     })
                     .sum::<f64>()
                     / wsum
@@ -699,7 +718,9 @@ fn fuse_cluster(items: &[Item], members: &[u32], method: Method, rule: ScoreRule
             ScoreRule::NoisyOr => {
                 1.0 - members
                     .iter()
-                    .map(|&m| 1.0 - items[m as usize].det.score as f64)
+                    .map(|&m| &items[m as usize])
+                    .filter(|it| agrees(it))
+                    .map(|it| 1.0 - it.det.score as f64)
                     .product::<f64>()
             }
         },

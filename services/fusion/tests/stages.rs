@@ -487,3 +487,46 @@ fn association_names_parse() {
     assert_eq!(FusionConfig::default().association, Association::Box);
     assert!("7d".parse::<Association>().is_err());
 }
+
+/// `average_min_iou`: a member that disagrees with the most confident one (here 35° off in
+/// heading, BEV IoU ≈ 0.45) stays out of the three-stage average and score; 0 averages all.
+#[test]
+fn the_average_gate_keeps_disagreeing_members_out() {
+    let best = det(10.0, 0.0, 0.0, 0.9);
+    let off = det(10.3, 0.0, 35f32.to_radians(), 0.6);
+    let near = det(10.2, 0.1, 0.02, 0.5);
+    let (a, b, c) = ([best], [off], [near]);
+    let inputs: Vec<VehicleInput<'_>> = [&a[..], &b[..], &c[..]]
+        .iter()
+        .enumerate()
+        .map(|(i, o)| VehicleInput {
+            vehicle_id: i as u32 + 1,
+            world_from_vehicle: Pose::IDENTITY,
+            objects: o,
+        })
+        .collect();
+    let fused = |gate: f64, rule: ScoreRule| {
+        let cfg = FusionConfig {
+            average_min_iou: gate,
+            score_rule: rule,
+            ..Default::default()
+        };
+        let (map, _) = fuse_frame(&inputs, Method::ThreeStage, &cfg).unwrap();
+        assert_eq!(map.objects().len(), 1, "one cluster");
+        map.objects()[0].detection
+    };
+    let all = fused(0.0, ScoreRule::WeightedMean);
+    let gated = fused(0.6, ScoreRule::WeightedMean);
+    // Gated: only `best` and `near`, weights 0.9 and 0.5.
+    let x = (0.9 * 10.0 + 0.5 * 10.2) / 1.4;
+    assert!(close(gated.bbox.center_m.x, x, 1e-4), "{gated:?}");
+    assert!(close(gated.score, (0.81 + 0.25) / 1.4, 1e-5));
+    assert!(gated.bbox.yaw_rad.abs() < 0.01, "{gated:?}");
+    // Ungated: the 35° member pulls the heading by ~10°.
+    assert!(all.bbox.yaw_rad > 5f32.to_radians(), "{all:?}");
+    assert!(close(
+        fused(0.6, ScoreRule::NoisyOr).score,
+        1.0 - 0.1 * 0.5,
+        1e-5
+    ));
+}
