@@ -209,7 +209,8 @@ mod tests {
     }
 
     /// Pins the numbers of a small FL run (weights, losses, norms) so that moving the local
-    /// round into a library cannot change them: results.json depends on every bit.
+    /// round into a library cannot change them: results.json depends on every bit. (Re-pinned
+    /// when the tiny network's heading encoding became axial.)
     #[test]
     fn a_small_fl_run_gives_pinned_numbers() {
         let ncfg = NetworkConfig::tiny();
@@ -220,8 +221,8 @@ mod tests {
         };
         let mut got = Vec::new();
         for (mu, expected) in [
-            (0.0f32, 8121749121370388010u64),
-            (0.01, 6320369036655997183),
+            (0.0f32, 12809030997516432616u64),
+            (0.01, 16551994041817193416),
         ] {
             let learning = LearningConfig {
                 rounds: 2,

@@ -56,6 +56,8 @@ pub struct Options {
     pub threads: usize,
     /// Shown in results (the file the config came from).
     pub config_path: String,
+    /// Markdown put into results.md under "Choices made on validation".
+    pub notes: Option<String>,
 }
 
 impl Default for Options {
@@ -66,6 +68,7 @@ impl Default for Options {
             poison_vehicle: 0,
             threads: 2,
             config_path: String::new(),
+            notes: None,
         }
     }
 }

@@ -99,10 +99,34 @@ pub struct RunInfo {
     pub kd_min_score: f32,
     pub students_only: bool,
     pub detector_weights: String,
+    /// The fusion settings the three methods ran with (a one-line summary).
+    #[serde(default)]
+    pub fusion: String,
+    /// Markdown from `experiment --notes FILE`: what was chosen on validation, and how.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub notes: Option<String>,
     pub detector_parameters: usize,
     pub score_threshold: f32,
     pub threads: usize,
     pub timings: Timings,
+}
+
+/// One line on how the maps were fused (DESIGN.md §6).
+fn fusion_summary(f: &invs_fusion::FusionConfig) -> String {
+    let gate = if f.average_min_iou > 0.0 {
+        format!(
+            "over the members with BEV IoU ≥ {} to the most confident one",
+            f.average_min_iou
+        )
+    } else {
+        "over every member".to_string()
+    };
+    format!(
+        "DBSCAN on the {:?} distance (eps {}, min_samples {}); three-stage: score-weighted average \
+         {gate}, score rule {:?}; pruning at 3D IoU > {}",
+        f.association, f.eps_m, f.min_samples, f.score_rule, f.prune_iou
+    )
+    .to_lowercase()
 }
 
 impl RunInfo {
@@ -145,6 +169,8 @@ impl RunInfo {
             kd_min_score: l.kd_min_score,
             students_only: l.students_only,
             detector_weights: cfg.detector.weights.display().to_string(),
+            fusion: fusion_summary(&cfg.fusion),
+            notes: opts.notes.clone(),
             detector_parameters,
             score_threshold: cfg.detector.score_threshold,
             threads: opts.threads,
@@ -465,6 +491,9 @@ pub fn markdown(r: &Results) -> String {
         run.kd_margin_m,
         run.students_only,
     );
+    if !run.fusion.is_empty() {
+        let _ = writeln!(s, "Fusion: {}.\n", run.fusion);
+    }
     let t = &run.timings;
     let _ = writeln!(
         s,
@@ -527,6 +556,9 @@ pub fn markdown(r: &Results) -> String {
         );
     }
 
+    if let Some(notes) = &r.run.notes {
+        let _ = writeln!(s, "## Choices made on validation\n\n{}\n", notes.trim_end());
+    }
     s.push_str(&claims(r));
 
     let _ = writeln!(s, "## Diagnostics\n");

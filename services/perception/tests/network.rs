@@ -22,6 +22,7 @@ fn small_cfg(stage_kernel: u32) -> NetworkConfig {
         bev_channels: 6,
         bev_dilate: 1,
         bev_subm: 2,
+        heading: Default::default(),
     }
 }
 

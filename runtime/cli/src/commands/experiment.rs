@@ -31,6 +31,10 @@ pub struct Args {
     /// Overrides `learning.lr_final` (peak lr of the last round).
     #[arg(long)]
     pub lr_final: Option<f32>,
+    /// A markdown file saying which choices were made on the validation scenario and how; it
+    /// goes into results.json and results.md.
+    #[arg(long, value_name = "FILE")]
+    pub notes: Option<PathBuf>,
     /// Only redraw results.md and the figures from an existing DIR/results.json.
     #[arg(long)]
     pub replot: bool,
@@ -76,6 +80,13 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         poison_vehicle: args.poison_vehicle - 1,
         threads: args.threads.max(1),
         config_path: cfg_path.display().to_string(),
+        notes: match &args.notes {
+            Some(p) => Some(
+                std::fs::read_to_string(p)
+                    .with_context(|| format!("reading --notes {}", p.display()))?,
+            ),
+            None => None,
+        },
     };
     let mp = MultiProgress::new();
     let results = experiment::run(&cfg, &opts, &mp)?;
