@@ -89,10 +89,13 @@ mod tests {
     #[test]
     fn reads_the_real_kitti_frame() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/kitti/training");
-        if !dir.is_dir() {
-            eprintln!("skipped: {} not present", dir.display());
-            return;
-        }
+        // As services/kitti/tests/real_frame.rs: the frame ships beside the repository, and a
+        // test that skips when it is missing would pass without reading anything.
+        assert!(
+            dir.is_dir(),
+            "{} not present (the real KITTI frame 000008, see ../shared/data/kitti/README.md)",
+            dir.display()
+        );
         let s = read_export(&dir, 5, 1, None).unwrap();
         assert_eq!(s.len(), 1);
         assert_eq!(s[0].id, "000008");

@@ -1,33 +1,40 @@
 //! The detector's network: voxelizer → SECOND-like sparse 3-D backbone →
 //! height collapse to BEV → sparse 2-D stage → sparse centre head.
 //!
-//! Default layout ("R1" of `shared/notes/detector.md`), `[x, y, z]` order:
+//! What [`NetworkConfig::default`] builds ("R1" of `shared/notes/detector.md`
+//! with `stage_kernel = 2`), `[x, y, z]` order, on the 800 × 800 × 20 grid of
+//! 0.1 × 0.1 × 0.2 m voxels padded to 800 × 800 × 24 (a multiple of the total
+//! stride 8):
 //!
-//! | layer      | op                                   | channels | stride (x,y) |
-//! |------------|--------------------------------------|----------|--------------|
-//! | `conv1`    | SpConv3d k3 s2 p1                    | 7 → 16   | 0.2 m        |
-//! | `conv2`    | SpConv3d k3 s2 p1                    | 16 → 32  | 0.4 m        |
-//! | `subm2_0`  | SubMConv3d k3                        | 32 → 32  |              |
-//! | `conv3`    | SpConv3d k3 s2 p1                    | 32 → 64  | 0.8 m        |
-//! | `subm3_0`  | SubMConv3d k3                        | 64 → 64  |              |
-//! | `collapse` | SpConv3d k(1,1,nz) s(1,1,nz): z → 1  | 64 → 64  | BEV          |
-//! | `bev_dil0` | SparseConv2d k3 s1 p1 (dilating)     | 64 → 64  |              |
-//! | `bev_subm0`| SubMConv2d k3                        | 64 → 64  |              |
-//! | `head`     | SubM 1×1, no ReLU                    | 64 → 9   |              |
+//! | layer      | op                                   | channels | cell (x,y) |
+//! |------------|--------------------------------------|----------|------------|
+//! | `conv1`    | SpConv3d k2 s2 p0                    | 7 → 16   | 0.2 m      |
+//! | `conv2`    | SpConv3d k2 s2 p0                    | 16 → 32  | 0.4 m      |
+//! | `subm2_0`  | SubMConv3d k3                        | 32 → 32  |            |
+//! | `conv3`    | SpConv3d k2 s2 p0                    | 32 → 64  | 0.8 m      |
+//! | `subm3_0`  | SubMConv3d k3                        | 64 → 64  |            |
+//! | `collapse` | SpConv3d k(1,1,nz) s(1,1,nz): z → 1  | 64 → 64  | BEV, nz = 3 |
+//! | `bev_dil0` | SparseConv2d k3 s1 p1 (dilating)     | 64 → 64  |            |
+//! | `bev_subm0`| SubMConv2d k3                        | 64 → 64  |            |
+//! | `head`     | SubM 1×1, no ReLU                    | 64 → 9   |            |
 //!
-//! Every layer but the head is bias + ReLU (no BatchNorm, so FedAvg averages
-//! plain tensors), He-initialised from a seed.
+//! `stage_kernel = 3` makes the three stride-2 convs k3 s2 p1 as in SECOND
+//! (27 taps instead of 8, about 3× the pairs, more output sites; the BEV
+//! origin moves by −3.5 voxels). Every layer but the head is bias + ReLU (no
+//! BatchNorm, so FedAvg averages plain tensors), He-initialised from a seed.
 //!
 //! **Parameters** ([`Network::params`]): for each layer `<name>.weight` of
 //! shape `[taps, cin, cout]` (row-major; tap `(kx·Ky + ky)·Kz + kz` over the
 //! kernel extent `[Kx, Ky, Kz]` in `[x, y, z]`, so `out[o] += x[o·s − p + k] ·
 //! W[k]`, a cross-correlation like PyTorch/spconv) and `<name>.bias` of shape
-//! `[cout]`, in layer order. (spconv stores `[Kz, Ky, Kx, cin, cout]`-like
-//! layouts in `z, y, x` order; transpose the tap axes to load there.)
+//! `[cout]`, in layer order. (spconv 2.x stores `[cout, K0, K1, K2, cin]` in
+//! the axis order of its indices; `docs/weights.md` gives the transpose.)
 //!
 //! **Head channels** ([`HEAD_CHANNELS`] = 9, raw pre-activation values):
 //! `[heatmap logit, dx, dy (centre offset from the cell centre, in cells),
-//! z (m), ln l, ln w, ln h, sin yaw, cos yaw]`. The heatmap bias starts at
+//! z (m), ln l, ln w, ln h, h0, h1]`, the heading `(h0, h1)` as
+//! [`HeadingEncoding`] says: `(sin 2θ, cos 2θ)` (axial, the default) or
+//! `(sin θ, cos θ)` (directed). The heatmap bias starts at
 //! [`HEATMAP_PRIOR_BIAS`] (CenterNet's prior 0.1).
 
 use crate::sparse::{

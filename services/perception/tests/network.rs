@@ -22,6 +22,7 @@ fn small_cfg(stage_kernel: u32) -> NetworkConfig {
         bev_channels: 6,
         bev_dilate: 1,
         bev_subm: 2,
+        heading: Default::default(),
     }
 }
 
@@ -230,6 +231,15 @@ fn head_cells_cover_the_points() {
         }
         if stage_kernel == 2 {
             assert_eq!(out.cells.len(), 2);
+        } else {
+            // k3 s2 p1: cell o is centred on voxel 8o, so the origin is 3.5 voxels (0.35 m)
+            // below the region's corner (docs/weights.md).
+            let want = [-0.35f32, -40.35];
+            assert!(
+                (0..2).all(|d| (out.origin_m[d] - want[d]).abs() < 1e-4),
+                "{:?}",
+                out.origin_m
+            );
         }
     }
 }
