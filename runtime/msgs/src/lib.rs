@@ -75,7 +75,7 @@ pub struct PoseMsg {
 }
 
 /// The user header on every points, object-list, tick and truth sample.
-/// Layout: 104 bytes, align 8 (see `docs/messages.md` for offsets).
+/// Layout: 112 bytes, align 8 (see `docs/messages.md` for offsets).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("invs::FrameHeader")]
@@ -750,6 +750,81 @@ mod tests {
         assert_eq!(offset_of!(FlStatus, reject_code), 72);
         assert_eq!(offset_of!(FlStatus, update_norm), 136);
         assert_eq!(offset_of!(FlStatus, samples), 200);
+    }
+
+    /// Every `### \`Rust\` — \`type name\`, N bytes, align A` heading of docs/messages.md names
+    /// its type's real type name, size and alignment (iceoryx2 compares all three), and every
+    /// message type has one.
+    #[test]
+    fn the_documented_headings_match_the_types() {
+        macro_rules! row {
+            ($t:ty, $name:literal) => {
+                // SAFETY: `type_name` is unsafe only because implementors must keep it unique.
+                (
+                    $name,
+                    unsafe { <$t as ZeroCopySend>::type_name() },
+                    size_of::<$t>(),
+                    align_of::<$t>(),
+                )
+            };
+        }
+        let types = [
+            row!(Point, "Point"),
+            row!(PoseMsg, "PoseMsg"),
+            row!(FrameHeader, "FrameHeader"),
+            row!(FrameTick, "FrameTick"),
+            row!(ObjectMsg, "ObjectMsg"),
+            row!(ObjectList, "ObjectList"),
+            row!(MapObject, "MapObject"),
+            row!(GlobalMap, "GlobalMap"),
+            row!(MapHeader, "MapHeader"),
+            row!(TruthObject, "TruthObject"),
+            row!(TruthList, "TruthList"),
+            row!(PhaseMsg, "PhaseMsg"),
+            row!(TeacherObject, "TeacherObject"),
+            row!(TeacherList, "TeacherList"),
+            row!(ModelHeader, "ModelHeader"),
+            row!(UploadHeader, "UploadHeader"),
+            row!(UploadAck, "UploadAck"),
+            row!(FlStatus, "FlStatus"),
+        ];
+        let doc = include_str!("../../../docs/messages.md");
+        let mut seen = Vec::new();
+        for line in doc.lines().filter(|l| l.starts_with("### `")) {
+            // "### `Name` — `type::name`, 10 248 bytes, align 4 (…)"
+            let parts: Vec<&str> = line.split('`').collect();
+            assert!(parts.len() >= 5, "heading without a type name: {line}");
+            let (name, type_name, rest) = (parts[1], parts[3], parts[4]);
+            let (size_txt, rest) = rest
+                .split_once(" bytes, align ")
+                .unwrap_or_else(|| panic!("heading without \"N bytes, align A\": {line}"));
+            let size: usize = size_txt
+                .chars()
+                .filter(char::is_ascii_digit)
+                .collect::<String>()
+                .parse()
+                .unwrap();
+            let align: usize = rest
+                .chars()
+                .take_while(char::is_ascii_digit)
+                .collect::<String>()
+                .parse()
+                .unwrap_or_else(|_| panic!("no alignment in: {line}"));
+            let t = types
+                .iter()
+                .find(|t| t.0 == name)
+                .unwrap_or_else(|| panic!("heading of an unknown type: {line}"));
+            assert_eq!((type_name, size, align), (t.1, t.2, t.3), "{line}");
+            seen.push(name);
+        }
+        for t in &types {
+            assert_eq!(
+                seen.iter().filter(|n| **n == t.0).count(),
+                1,
+                "docs/messages.md needs one heading for {}",
+                t.0
+            );
+        }
     }
 
     #[test]
