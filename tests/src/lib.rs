@@ -235,3 +235,68 @@ pub fn text(out: &Output) -> String {
         String::from_utf8_lossy(&out.stderr)
     )
 }
+
+/// The deadline figures of a normal smoke run: at most 1 frame in 20 misses its deadline (this
+/// 2-core machine, shared with other work, misses a few; a broken or disturbed frame path misses
+/// most) and the misses add up (`late_maps + unpublished_frames`).
+pub fn assert_normal_deadlines(r: &serde_json::Value) {
+    let get = |k: &str| {
+        r[k].as_u64()
+            .unwrap_or_else(|| panic!("{k} missing: {r:#}"))
+    };
+    let (frames, misses) = (get("frames"), get("deadline_misses"));
+    assert!(frames > 0, "{r:#}");
+    assert!(
+        misses * 20 <= frames,
+        "{misses} deadline misses in {frames} frames (a normal run: at most 5 %)"
+    );
+    assert_eq!(
+        misses,
+        get("late_maps") + get("unpublished_frames"),
+        "{r:#}"
+    );
+}
+
+/// Runs `program args`, returning its stdout, or fails the test saying how to install it: an
+/// outside-client test never passes silently without its tool.
+pub fn require_tool(program: &str, args: &[&str], want: &str, install: &str) -> String {
+    let out = Command::new(program).args(args).output();
+    let text = match &out {
+        Ok(o) if o.status.success() => String::from_utf8_lossy(&o.stdout).trim().to_string(),
+        Ok(o) => format!(
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        ),
+        Err(e) => e.to_string(),
+    };
+    assert!(
+        text == want,
+        "`{program} {}` gave {text:?}, not {want:?}: install it with `{install}` (.ci/run does)",
+        args.join(" ")
+    );
+    text
+}
+
+/// The `iox2` CLI of iceoryx2 0.10.0 (with its `service` command) is installed.
+pub fn require_iox2() {
+    require_tool(
+        "iox2",
+        &["service", "--version"],
+        "iox2 service 0.10.0",
+        "cargo install iceoryx2-cli --version 0.10.0 --locked",
+    );
+}
+
+/// `python3` with the `iceoryx2` 0.10.0 package.
+pub fn require_python_iceoryx2() {
+    require_tool(
+        "python3",
+        &[
+            "-c",
+            "import importlib.metadata as m, iceoryx2; print(m.version('iceoryx2'))",
+        ],
+        "0.10.0",
+        "python3 -m pip install iceoryx2==0.10.0",
+    );
+}

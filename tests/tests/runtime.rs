@@ -42,7 +42,7 @@ fn end_to_end_smoke_scenario_with_the_learned_detector() {
     assert!((58..=60).contains(&frames), "frames {frames}");
     let maps = r["maps_published"].as_u64().unwrap();
     assert!(maps * 10 >= frames * 9, "maps {maps} of {frames} frames");
-    assert!(r["deadline_misses"].as_u64().unwrap() <= frames);
+    assert_normal_deadlines(&r);
     for s in [
         "ray_cast",
         "cloud_transit",
@@ -380,13 +380,85 @@ fn an_outside_client_waiting_on_the_prefix_does_not_block_the_start() {
     assert!(out.status.success(), "{}", text(&out));
     let r = read_json(&out_dir.join("report.json"));
     assert_eq!(r["ended"], "scenario complete", "{r:#}");
-    assert!(r["maps_published"].as_u64().unwrap() > 5, "{r:#}");
+    let frames = r["frames"].as_u64().unwrap();
+    assert!(
+        r["maps_published"].as_u64().unwrap() * 10 >= frames * 9,
+        "{r:#}"
+    );
+    assert_normal_deadlines(&r);
     let nodes = domain.list_nodes().unwrap();
     assert!(
         nodes.iter().any(|(n, _, alive)| n == "py_client" && *alive),
         "the client is still there: {nodes:?}"
     );
     drop(client);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// An outside client attaches mid-run (a subscriber on vehicle 0's object lists), reads a few
+/// lists and leaves while the run goes on; the run completes with a normal run's deadlines.
+#[test]
+fn an_outside_client_attaching_mid_run_and_leaving_does_not_disturb_the_deadlines() {
+    use invs_realtime::transport;
+    let _g = serial();
+    let dir = temp_dir("midrun");
+    let cfg = smoke_config(&dir, TestDetector::None, "");
+    let out_dir = dir.join("out");
+    let prefix = unique_prefix("midrun");
+    let mut child = runtime(
+        &cfg,
+        &[
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--quiet",
+        ],
+    )
+    .spawn()
+    .unwrap();
+    node_pid(&out_dir, "vehicle_0", Duration::from_secs(20));
+    let domain = transport::Domain::new(&prefix).unwrap();
+    let lists = {
+        let node = domain.node("outside_reader", false).unwrap();
+        let inlet = transport::objects_inlet(&node, 0).unwrap();
+        let t0 = std::time::Instant::now();
+        let mut lists = Vec::new();
+        while lists.len() < 5 && t0.elapsed() < Duration::from_secs(10) {
+            inlet
+                .for_each(|s| lists.push((s.user_header().frame, s.user_header().vehicle_id)))
+                .unwrap();
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        lists
+        // The client's node and ports go here: it leaves.
+    };
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "the run ended before the client left"
+    );
+    assert!(lists.len() >= 5, "the client read {lists:?}");
+    assert!(lists.iter().all(|&(_, v)| v == 0), "{lists:?}");
+    assert!(lists.windows(2).all(|w| w[0].0 < w[1].0), "{lists:?}");
+
+    let out = wait_with_limit(child, Duration::from_secs(60));
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&out_dir.join("report.json"));
+    assert_eq!(r["ended"], "scenario complete", "{r:#}");
+    let frames = r["frames"].as_u64().unwrap();
+    assert!(
+        r["maps_published"].as_u64().unwrap() * 10 >= frames * 9,
+        "{r:#}"
+    );
+    for l in r["lists_received"].as_array().unwrap() {
+        assert!(l.as_u64().unwrap() * 10 >= frames * 9, "{r:#}");
+    }
+    assert_normal_deadlines(&r);
+    let nodes = domain.list_nodes().unwrap();
+    assert!(
+        !nodes.iter().any(|(n, _, _)| n == "outside_reader"),
+        "the client left cleanly: {nodes:?}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
