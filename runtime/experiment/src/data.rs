@@ -152,9 +152,9 @@ impl DetectorPool {
                 }
                 let (m, k) = (j / nk, j % nk);
                 let mut out = Vec::new();
-                dets[m]
-                    .detect(&clouds[k], &mut out)
-                    .with_context(|| format!("detecting on vehicle {k}'s cloud"))?;
+                dets[m].detect(&clouds[k], &mut out).with_context(|| {
+                    format!("detecting on vehicle {}'s cloud (vehicle_{k})", k + 1)
+                })?;
                 done.push((j, out));
             }
         };

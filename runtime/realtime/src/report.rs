@@ -235,6 +235,18 @@ impl LearningReport {
     }
 }
 
+/// Vehicle `k` (0-based) in the report text: people count from 1, as the experiment's tables
+/// do, and the node name (`vehicle_<k>`, 0-based like every identifier) says which node it is.
+pub fn vehicle_label(k: usize) -> String {
+    format!("vehicle {} (vehicle_{k})", k + 1)
+}
+
+/// Vehicles named by their nodes: `[vehicle_0, vehicle_2]`.
+fn node_list<'a>(ks: impl IntoIterator<Item = &'a u32>) -> String {
+    let names: Vec<String> = ks.into_iter().map(|k| format!("vehicle_{k}")).collect();
+    format!("[{}]", names.join(", "))
+}
+
 impl Report {
     pub fn stages_from(h: &Histograms) -> BTreeMap<&'static str, StageSummary> {
         Stage::ALL
@@ -317,8 +329,9 @@ impl Report {
                 let g = ap.global_map_by_vehicle.get(k).copied().unwrap_or_default();
                 let _ = writeln!(
                     o,
-                    "  vehicle {k}: own map BEV {} 3D {} (truth {}, detections {}); from the global \
+                    "  {}: own map BEV {} 3D {} (truth {}, detections {}); from the global \
                      map BEV {} 3D {}",
+                    vehicle_label(k),
                     f(v.bev_r40),
                     f(v.three_d_r40),
                     v.num_gt,
@@ -357,13 +370,20 @@ impl Report {
             for r in &l.rounds {
                 let _ = writeln!(
                     o,
-                    "  round {}: {} in {:.0} ms, accepted {:?}, rejected {:?}, missing {:?}, |Δg| {:.4}",
+                    "  round {}: {} in {:.0} ms, accepted {}, rejected {}, missing {}, |Δg| {:.4}",
                     r.round,
                     r.status,
                     r.round_ms,
-                    r.accepted.iter().map(|a| a.vehicle).collect::<Vec<_>>(),
-                    r.rejected,
-                    r.missing,
+                    node_list(r.accepted.iter().map(|a| &a.vehicle)),
+                    format!(
+                        "[{}]",
+                        r.rejected
+                            .iter()
+                            .map(|(v, why)| format!("vehicle_{v}: {why}"))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                    node_list(&r.missing),
                     r.global_delta_norm
                 );
             }
@@ -373,15 +393,20 @@ impl Report {
             for c in &l.capture {
                 let _ = writeln!(
                     o,
-                    "  vehicle {} training frames: {} scheduled, {} kept, {} lost, {} labelled, {} unlabelled",
-                    c.vehicle, c.scheduled, c.kept, c.lost, c.labelled, c.unlabelled
+                    "  {} training frames: {} scheduled, {} kept, {} lost, {} labelled, {} unlabelled",
+                    vehicle_label(c.vehicle as usize),
+                    c.scheduled,
+                    c.kept,
+                    c.lost,
+                    c.labelled,
+                    c.unlabelled
                 );
             }
             if !l.capture_unreported.is_empty() {
                 let _ = writeln!(
                     o,
-                    "  vehicles that reported no training frames: {:?}",
-                    l.capture_unreported
+                    "  vehicles that reported no training frames: {}",
+                    node_list(&l.capture_unreported)
                 );
             }
         }
@@ -435,5 +460,18 @@ impl Report {
             );
         }
         o
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn vehicles_are_counted_from_1_and_named_by_their_0_based_nodes() {
+        assert_eq!(vehicle_label(0), "vehicle 1 (vehicle_0)");
+        assert_eq!(vehicle_label(4), "vehicle 5 (vehicle_4)");
+        assert_eq!(node_list(&[0, 2]), "[vehicle_0, vehicle_2]");
+        assert_eq!(node_list(&[]), "[]");
     }
 }
