@@ -368,21 +368,19 @@ impl Report {
                 }
             );
             for r in &l.rounds {
+                let rejected: Vec<String> = r
+                    .rejected
+                    .iter()
+                    .map(|(v, why)| format!("vehicle_{v}: {why}"))
+                    .collect();
                 let _ = writeln!(
                     o,
-                    "  round {}: {} in {:.0} ms, accepted {}, rejected {}, missing {}, |Δg| {:.4}",
+                    "  round {}: {} in {:.0} ms, accepted {}, rejected [{}], missing {}, |Δg| {:.4}",
                     r.round,
                     r.status,
                     r.round_ms,
                     node_list(r.accepted.iter().map(|a| &a.vehicle)),
-                    format!(
-                        "[{}]",
-                        r.rejected
-                            .iter()
-                            .map(|(v, why)| format!("vehicle_{v}: {why}"))
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    ),
+                    rejected.join(", "),
                     node_list(&r.missing),
                     r.global_delta_norm
                 );
