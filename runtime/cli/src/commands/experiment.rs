@@ -25,6 +25,10 @@ pub struct Args {
     /// Worker threads (detection, FL runs).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
+    /// Overrides `detector.weights` (e.g. the sedan-only stress case,
+    /// `weights/pretrained_sedans.safetensors`).
+    #[arg(long, value_name = "FILE")]
+    pub weights: Option<PathBuf>,
     /// Overrides `learning.lr` (peak lr of the first round's local training).
     #[arg(long)]
     pub lr: Option<f32>,
@@ -62,6 +66,9 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         bail!("--noise-sigmas: {s} is not a non-negative number");
     }
     let (mut cfg, cfg_path) = super::load_config(config)?;
+    if let Some(w) = &args.weights {
+        cfg.detector.weights = w.clone();
+    }
     if let Some(lr) = args.lr {
         cfg.learning.lr = lr;
     }
