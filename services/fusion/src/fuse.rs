@@ -196,6 +196,21 @@ pub struct FusionStats {
 }
 
 impl FusionStats {
+    /// Adds `s`'s counters to these (totals over frames).
+    pub fn add(&mut self, s: &FusionStats) {
+        self.input_objects += s.input_objects;
+        self.rejected_non_finite += s.rejected_non_finite;
+        self.rejected_non_positive_size += s.rejected_non_positive_size;
+        self.rejected_size_too_large += s.rejected_size_too_large;
+        self.rejected_out_of_range += s.rejected_out_of_range;
+        self.rejected_score += s.rejected_score;
+        self.rejected_bad_pose += s.rejected_bad_pose;
+        self.noise += s.noise;
+        self.clusters += s.clusters;
+        self.pruned += s.pruned;
+        self.output_objects += s.output_objects;
+    }
+
     pub fn rejected(&self) -> u32 {
         self.rejected_non_finite
             + self.rejected_non_positive_size

@@ -17,6 +17,7 @@ pub mod config;
 pub mod dbscan;
 mod fuse;
 pub mod grid;
+pub mod local_maps;
 
 pub use config::{Association, FusionConfig, ScoreRule};
 pub use fuse::{

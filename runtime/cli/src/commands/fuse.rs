@@ -15,21 +15,21 @@
 //!   boxes, centre in the region, not the vehicle itself), so `eval --meta` on these files
 //!   scores what the experiment scores.
 //!
-//! Thresholds come from the config's `[fusion]` section.
+//! Thresholds come from the config's `[fusion]` section. The JSON format and its parser live in
+//! `invs_fusion::local_maps`.
 
 use anyhow::{Context, bail};
-use glam::Vec3;
 use invs_dataset::{SimExport, layout, read_detections};
 use invs_eval::MapRule;
 use invs_eval::synthetic::NoiseModel;
 use invs_experiment::compare::{LocalMap, vehicle_maps};
 use invs_experiment::scheme::Fusion;
+use invs_fusion::local_maps::{LocalFile, fuse_local_file};
 use invs_fusion::{FusedMap, Fuser, FusionStats, Method};
-use invs_geometry::{Box3d, Detection, Pose};
+use invs_geometry::Detection;
 use invs_kitti::{
     Calib, VIRTUAL_IMAGE_HEIGHT_PX, VIRTUAL_IMAGE_WIDTH_PX, label_from_box, write_labels,
 };
-use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, clap::Args)]
@@ -61,84 +61,6 @@ pub struct Args {
     /// Seed of the detector-noise model (test data) used when --det is not given.
     #[arg(long, default_value_t = NoiseModel::default().seed)]
     pub seed: u64,
-}
-
-#[derive(Debug, Deserialize, Serialize, Clone, Copy, PartialEq)]
-pub struct PoseJson {
-    pub x: f64,
-    pub y: f64,
-    pub z: f64,
-    pub yaw: f64,
-}
-
-#[derive(Debug, Deserialize, Clone, Copy)]
-pub struct LocalObject {
-    pub x: f32,
-    pub y: f32,
-    pub z: f32,
-    pub l: f32,
-    pub w: f32,
-    pub h: f32,
-    pub yaw: f32,
-    pub score: f32,
-}
-
-#[derive(Debug, Deserialize)]
-pub struct LocalVehicle {
-    pub id: u32,
-    pub pose: PoseJson,
-    #[serde(default)]
-    pub objects: Vec<LocalObject>,
-}
-
-#[derive(Debug, Deserialize)]
-pub struct LocalFrame {
-    pub frame: u32,
-    #[serde(default)]
-    pub vehicles: Vec<LocalVehicle>,
-}
-
-#[derive(Debug, Deserialize)]
-pub struct LocalFile {
-    pub frames: Vec<LocalFrame>,
-}
-
-#[derive(Debug, Serialize, Deserialize, PartialEq)]
-pub struct GlobalObject {
-    pub x: f32,
-    pub y: f32,
-    pub z: f32,
-    pub l: f32,
-    pub w: f32,
-    pub h: f32,
-    pub yaw: f32,
-    pub score: f32,
-    pub support: Vec<u32>,
-}
-
-#[derive(Debug, Serialize, Deserialize, PartialEq)]
-pub struct GlobalFrame {
-    pub frame: u32,
-    pub objects: Vec<GlobalObject>,
-}
-
-#[derive(Debug, Serialize, Deserialize, PartialEq)]
-pub struct GlobalFile {
-    pub frames: Vec<GlobalFrame>,
-}
-
-fn add_stats(total: &mut FusionStats, s: &FusionStats) {
-    total.input_objects += s.input_objects;
-    total.rejected_non_finite += s.rejected_non_finite;
-    total.rejected_non_positive_size += s.rejected_non_positive_size;
-    total.rejected_size_too_large += s.rejected_size_too_large;
-    total.rejected_out_of_range += s.rejected_out_of_range;
-    total.rejected_score += s.rejected_score;
-    total.rejected_bad_pose += s.rejected_bad_pose;
-    total.noise += s.noise;
-    total.clusters += s.clusters;
-    total.pruned += s.pruned;
-    total.output_objects += s.output_objects;
 }
 
 fn report(frames: usize, t: &FusionStats) {
@@ -185,51 +107,10 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
 fn fuse_json(fuser: &mut Fuser, method: Method, input: &Path, output: &Path) -> anyhow::Result<()> {
     let text =
         std::fs::read_to_string(input).with_context(|| format!("reading {}", input.display()))?;
-    let local: LocalFile = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a local-map file", input.display()))?;
-    let mut map = FusedMap::new();
-    let mut total = FusionStats::default();
-    let mut frames = Vec::with_capacity(local.frames.len());
-    let mut dets: Vec<Detection> = Vec::new();
-    for f in &local.frames {
-        fuser.begin();
-        for v in &f.vehicles {
-            dets.clear();
-            dets.extend(v.objects.iter().map(|o| {
-                Detection::new(
-                    Box3d::new(Vec3::new(o.x, o.y, o.z), Vec3::new(o.l, o.w, o.h), o.yaw),
-                    o.score,
-                )
-            }));
-            let pose = Pose::new(v.pose.x, v.pose.y, v.pose.z, v.pose.yaw);
-            fuser.add_vehicle(v.id, &pose, &dets);
-        }
-        let s = fuser.finish(method, &mut map);
-        add_stats(&mut total, &s);
-        frames.push(GlobalFrame {
-            frame: f.frame,
-            objects: map
-                .objects()
-                .iter()
-                .map(|o| {
-                    let b = o.detection.bbox;
-                    GlobalObject {
-                        x: b.center_m.x,
-                        y: b.center_m.y,
-                        z: b.center_m.z,
-                        l: b.size_m.x,
-                        w: b.size_m.y,
-                        h: b.size_m.z,
-                        yaw: b.yaw_rad,
-                        score: o.detection.score,
-                        support: map.support(o).to_vec(),
-                    }
-                })
-                .collect(),
-        });
-    }
-    let n = frames.len();
-    let text = serde_json::to_string(&GlobalFile { frames })?;
+    let local = LocalFile::from_json(&text).with_context(|| input.display().to_string())?;
+    let (global, total) = fuse_local_file(fuser, method, &local);
+    let n = global.frames.len();
+    let text = serde_json::to_string(&global)?;
     std::fs::write(output, text).with_context(|| format!("writing {}", output.display()))?;
     report(n, &total);
     Ok(())
@@ -301,7 +182,7 @@ fn fuse_sim(
         let egos = frame.ego_boxes();
         let (maps, stats) = vehicle_maps(args.method, &local_maps, &egos, fuser, &mut map, rule);
         if let Some(s) = stats {
-            add_stats(&mut total, &s);
+            total.add(&s);
         }
         for ((k, _), dets) in export.vehicles.iter().zip(maps) {
             let labels: Vec<_> = dets
