@@ -4,6 +4,7 @@ use crate::decode::{DecodeError, DecodeParams, Decoder};
 use crate::network::{Network, NetworkConfig, Param};
 use crate::optim::TrainableParam;
 use crate::weights::{self, TensorRef, WeightsError, WeightsFile};
+use invs_config::Validate;
 use invs_geometry::Detection;
 use std::collections::HashMap;
 use std::path::Path;
@@ -42,6 +43,18 @@ pub fn network_from_weights(file: &WeightsFile) -> Result<(Network, NetworkConfi
             .or_insert_with(|| serde_json::json!("directed"));
     }
     let cfg: NetworkConfig = serde_json::from_value(value).map_err(bad)?;
+    // A file is outside input: its config gets the checks a TOML `[detector.network]` gets, and
+    // every parameter must be in the file with its shape before the network is allocated, so
+    // a hostile config cannot ask for more memory than the file itself holds.
+    cfg.validate("network_config")
+        .map_err(|e| WeightsError::Metadata {
+            path: file.path.clone(),
+            key: "network_config".into(),
+            detail: format!("`{}`: {}", e.path, e.message),
+        })?;
+    for (name, shape) in crate::network::param_shapes(&cfg) {
+        file.expect(&name, &shape)?;
+    }
     let mut net = Network::new(&cfg, 0);
     file.load_into(net.params_mut())?;
     Ok((net, cfg))
@@ -116,5 +129,68 @@ impl Detector {
 
     pub fn save(&self, path: &Path) -> Result<(), WeightsError> {
         save_network(path, &self.net, &self.network_config, &[], HashMap::new())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A weights file holding `net`'s tensors with `network_config` replaced by `json`.
+    fn file_with_config(net: &Network, json: &str) -> WeightsFile {
+        let tensors: Vec<TensorRef<'_>> = net
+            .params()
+            .iter()
+            .map(|p| TensorRef {
+                name: &p.name,
+                shape: &p.shape,
+                data: &p.data,
+            })
+            .collect();
+        let bytes = weights::to_bytes(&tensors, weights::base_metadata(json.to_string())).unwrap();
+        WeightsFile::from_bytes(&bytes, Path::new("w.safetensors")).unwrap()
+    }
+
+    #[test]
+    fn a_valid_file_loads() {
+        let cfg = NetworkConfig::tiny();
+        let net = Network::new(&cfg, 3);
+        let f = file_with_config(&net, &serde_json::to_string(&cfg).unwrap());
+        let (back, back_cfg) = network_from_weights(&f).unwrap();
+        assert_eq!(back_cfg, cfg);
+        assert_eq!(back.params(), net.params());
+    }
+
+    /// Regression (fuzzing, issue 13): the config in a file's metadata was used unvalidated, so
+    /// `stage_kernel: 0` underflowed `(kernel − 1) / 2` and huge channel counts made
+    /// `Network::new` allocate (or overflow) before any tensor was compared.
+    #[test]
+    fn a_hostile_config_is_refused_before_the_network_is_built() {
+        let cfg = NetworkConfig::tiny();
+        let net = Network::new(&cfg, 3);
+        let mut v = serde_json::to_value(&cfg).unwrap();
+        v["stage_kernel"] = 0.into();
+        let e = network_from_weights(&file_with_config(&net, &v.to_string()))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("network_config") && e.contains("stage_kernel"),
+            "{e}"
+        );
+
+        let mut v = serde_json::to_value(&cfg).unwrap();
+        v["stage_channels"] = serde_json::json!([1024, 1024, 1024]);
+        v["stage_subm"] = serde_json::json!([8, 8, 8]);
+        let e = network_from_weights(&file_with_config(&net, &v.to_string()))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("conv1.weight") && e.contains("shape"), "{e}");
+
+        let mut v = serde_json::to_value(&cfg).unwrap();
+        v["voxel"]["voxel_size_m"] = serde_json::json!([0.0, 0.4, 0.2]);
+        let e = network_from_weights(&file_with_config(&net, &v.to_string()))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("voxel_size_m[0]"), "{e}");
     }
 }

@@ -223,6 +223,15 @@ struct Layer {
     rulebook: usize,
 }
 
+impl Layer {
+    fn taps(&self) -> usize {
+        match self.op {
+            Op::Strided(g) => g.taps(),
+            Op::Subm(k) => k.iter().map(|&v| v as usize).product(),
+        }
+    }
+}
+
 /// The detector network (`T = f32` for use; `f64` for gradient checks).
 /// `Clone` copies the weights (and the workspaces).
 #[derive(Debug, Clone)]
@@ -294,49 +303,17 @@ impl Builder {
         }
     }
 
-    /// SubM layers on one site set with one kernel share one rulebook.
-    fn subm(&mut self, name: String, kernel: [u32; 3], cin: usize, cout: usize, relu: bool) {
-        let site = self.layers.last().map_or(0, |l| l.sites_out);
-        let shared = self
-            .layers
-            .iter()
-            .find(|l| l.op == Op::Subm(kernel) && l.sites_out == site)
-            .map(|l| l.rulebook);
-        let rulebook = shared.unwrap_or_else(|| {
-            self.n_rb += 1;
-            self.n_rb - 1
-        });
-        self.layers.push(Layer {
-            op: Op::Subm(kernel),
-            cin,
-            cout,
-            relu,
-            sites_in: site,
-            sites_out: site,
-            rulebook,
-        });
-        self.names.push(name);
-    }
-}
-
-impl Network<f32> {
-    /// A freshly initialised network (He normal weights from `seed`). `cfg`
-    /// should have passed [`Validate`].
-    pub fn new(cfg: &NetworkConfig, seed: u64) -> Self {
-        Self::with_scalar(cfg, seed)
-    }
-}
-
-impl<T: Real> Network<T> {
-    /// As [`Network::new`], for any scalar type.
-    pub fn with_scalar(cfg: &NetworkConfig, seed: u64) -> Self {
-        let voxelizer = Voxelizer::with_grid_multiple(&cfg.voxel, GRID_MULTIPLE);
+    /// The layer list of `cfg` (which must have passed [`Validate`]); allocates only the list.
+    fn plan(cfg: &NetworkConfig) -> Self {
         let mut bl = Builder {
             layers: Vec::new(),
             names: Vec::new(),
             n_sites: 1,
             n_rb: 0,
-            shape: voxelizer.shape(),
+            shape: cfg
+                .voxel
+                .grid_shape()
+                .map(|v| v.div_ceil(GRID_MULTIPLE) * GRID_MULTIPLE),
             a: [1.0; 2],
             b: [0.0; 2],
         };
@@ -374,22 +351,72 @@ impl<T: Real> Network<T> {
             bl.subm(format!("bev_subm{j}"), [3, 3, 1], cin, cin, true);
         }
         bl.subm("head".into(), [1, 1, 1], cin, HEAD_CHANNELS, false);
+        bl
+    }
+
+    /// SubM layers on one site set with one kernel share one rulebook.
+    fn subm(&mut self, name: String, kernel: [u32; 3], cin: usize, cout: usize, relu: bool) {
+        let site = self.layers.last().map_or(0, |l| l.sites_out);
+        let shared = self
+            .layers
+            .iter()
+            .find(|l| l.op == Op::Subm(kernel) && l.sites_out == site)
+            .map(|l| l.rulebook);
+        let rulebook = shared.unwrap_or_else(|| {
+            self.n_rb += 1;
+            self.n_rb - 1
+        });
+        self.layers.push(Layer {
+            op: Op::Subm(kernel),
+            cin,
+            cout,
+            relu,
+            sites_in: site,
+            sites_out: site,
+            rulebook,
+        });
+        self.names.push(name);
+    }
+}
+
+/// Name and shape of every parameter of the network `cfg` describes (which must have passed
+/// [`Validate`]), in [`Network::params`] order, without allocating the network: a loader checks
+/// them against a file before it builds anything ([`crate::detector::network_from_weights`]).
+pub fn param_shapes(cfg: &NetworkConfig) -> Vec<(String, Vec<usize>)> {
+    let bl = Builder::plan(cfg);
+    let mut out = Vec::with_capacity(2 * bl.layers.len());
+    for (l, name) in bl.layers.iter().zip(&bl.names) {
+        out.push((format!("{name}.weight"), vec![l.taps(), l.cin, l.cout]));
+        out.push((format!("{name}.bias"), vec![l.cout]));
+    }
+    out
+}
+
+impl Network<f32> {
+    /// A freshly initialised network (He normal weights from `seed`). `cfg`
+    /// should have passed [`Validate`].
+    pub fn new(cfg: &NetworkConfig, seed: u64) -> Self {
+        Self::with_scalar(cfg, seed)
+    }
+}
+
+impl<T: Real> Network<T> {
+    /// As [`Network::new`], for any scalar type.
+    pub fn with_scalar(cfg: &NetworkConfig, seed: u64) -> Self {
+        let voxelizer = Voxelizer::with_grid_multiple(&cfg.voxel, GRID_MULTIPLE);
         let Builder {
             layers,
             names,
             a,
             b,
             ..
-        } = bl;
+        } = Builder::plan(cfg);
 
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut params = Vec::with_capacity(2 * layers.len());
         let n_layers = layers.len();
         for (i, (l, name)) in layers.iter().zip(&names).enumerate() {
-            let taps = match l.op {
-                Op::Strided(g) => g.taps(),
-                Op::Subm(k) => k.iter().map(|&v| v as usize).product(),
-            };
+            let taps = l.taps();
             let fan_in = (taps * l.cin) as f64;
             let is_head = i + 1 == n_layers;
             // He for ReLU layers; a small linear init for the raw head.
