@@ -1,0 +1,106 @@
+//! Valid inputs of every harness: the starting corpus of the fuzz targets
+//! (`cargo run --release -p invs-fuzz --example write_corpus`) and the documents the bounded
+//! run mutates.
+
+use invs_perception::weights::{TensorRef, base_metadata, to_bytes};
+use invs_perception::{Network, NetworkConfig};
+
+const CONFIGS: &[&str] = &[
+    include_str!("../../../config/smoke.toml"),
+    include_str!("../../../config/crossroad.toml"),
+    include_str!("../../../config/pretrain.toml"),
+    include_str!("../../../config/invalid/unknown_field.toml"),
+    include_str!("../../../config/invalid/zero_channels.toml"),
+];
+
+const LABELS: &str = "Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59\n\
+Van 0.50 2 1.2 0 0 100 50 2.2 1.9 5.1 3.0 1.6 20.0 0.3\n\
+\n\
+DontCare -1 -1 -10 503.89 169.71 590.61 190.13 -1 -1 -1 -1000 -1000 -1000 -10\n\
+Car 0 0 0.5 10 20 30 40 1.5 1.6 4.2 1 1.7 12 0.1 0.87\n";
+
+/// A calib file with the devkit's keys and an unknown one (ignored).
+const CALIB: &str = "P0: 7.215377e+02 0 6.095593e+02 0 0 7.215377e+02 1.728540e+02 0 0 0 1 0\n\
+P1: 7.215377e+02 0 6.095593e+02 -3.875744e+02 0 7.215377e+02 1.728540e+02 0 0 0 1 0\n\
+P2: 7.215377e+02 0 6.095593e+02 4.485728e+01 0 7.215377e+02 1.728540e+02 2.163791e-01 0 0 1 2.745884e-03\n\
+P3: 7.215377e+02 0 6.095593e+02 -3.395242e+02 0 7.215377e+02 1.728540e+02 2.199936e+00 0 0 1 2.729905e-03\n\
+R0_rect: 9.999239e-01 9.837760e-03 -7.445048e-03 -9.869795e-03 9.999421e-01 -4.278459e-03 7.402527e-03 4.351614e-03 9.999631e-01\n\
+Tr_velo_to_cam: 7.533745e-03 -9.999714e-01 -6.166020e-04 -4.069766e-03 1.480249e-02 7.280733e-04 -9.998902e-01 -7.631618e-02 9.998621e-01 7.523790e-03 1.480755e-02 -2.717806e-01\n\
+Tr_imu_to_velo: 9.999976e-01 7.553071e-04 -2.035826e-03 -8.086759e-01 -7.854027e-04 9.998898e-01 -1.482298e-02 3.195559e-01 2.024406e-03 1.482454e-02 9.998881e-01 -7.997231e-01\n\
+extra: 1 2 3\n";
+
+const LOCAL_MAPS: &str = r#"{"frames":[{"frame":0,"vehicles":[
+ {"id":1,"pose":{"x":0,"y":0,"z":0,"yaw":0},"objects":[
+  {"x":10,"y":0,"z":0.8,"l":4,"w":1.8,"h":1.6,"yaw":0,"score":0.8},
+  {"x":40,"y":0,"z":0.8,"l":4,"w":1.8,"h":1.6,"yaw":0,"score":0.4}]},
+ {"id":3,"pose":{"x":20,"y":0,"z":0,"yaw":3.141592653589793},"objects":[
+  {"x":10,"y":0.5,"z":0.8,"l":5,"w":1.8,"h":1.6,"yaw":3.141592653589793,"score":0.2}]}]},
+ {"frame":7,"vehicles":[]}]}"#;
+
+/// The tiny detector's weights as a file would hold them.
+pub fn tiny_weights() -> Vec<u8> {
+    let cfg = NetworkConfig::tiny();
+    let net = Network::new(&cfg, 5);
+    let tensors: Vec<TensorRef<'_>> = net
+        .params()
+        .iter()
+        .map(|p| TensorRef {
+            name: &p.name,
+            shape: &p.shape,
+            data: &p.data,
+        })
+        .collect();
+    let json = serde_json::to_string(&cfg).expect("config serialises");
+    to_bytes(&tensors, base_metadata(json)).expect("tensors serialise")
+}
+
+/// Message streams: op byte, then the op's fields (see `messages.rs`); zero bytes read as
+/// zeros, so short streams are valid too.
+fn message_seeds() -> Vec<Vec<u8>> {
+    let mut tick_list_fuse = vec![0u8];
+    tick_list_fuse.extend([0u8; 112]);
+    for k in 0..4u8 {
+        tick_list_fuse.extend([1, k]);
+        tick_list_fuse.extend([0u8; 112]);
+        tick_list_fuse.extend([2, 0]); // two objects
+        for _ in 0..2 {
+            tick_list_fuse.extend([0, 25 + k, 128, 100, 100, 90, 80, 128, 200]);
+        }
+        tick_list_fuse.extend([0; 9]);
+    }
+    tick_list_fuse.push(2);
+    tick_list_fuse.extend(u64::MAX.to_le_bytes());
+    vec![tick_list_fuse, vec![0; 64], (0..=255).collect()]
+}
+
+/// The seeds of harness `target` (see [`crate::TARGETS`]).
+pub fn seeds(target: &str) -> Vec<Vec<u8>> {
+    match target {
+        "config_toml" => CONFIGS.iter().map(|c| c.as_bytes().to_vec()).collect(),
+        "kitti_label" => vec![LABELS.into(), b"Car 0 0 0 0 0 0 0 1 1 1 0 0 0 0".to_vec()],
+        "kitti_calib" => vec![
+            CALIB.into(),
+            invs_kitti::Calib::virtual_camera().to_text().into_bytes(),
+        ],
+        "kitti_velodyne" => vec![invs_kitti::velodyne_bytes(&[
+            [10.0, -2.5, 0.25, 0.9],
+            [f32::MAX, 0.0, -0.0, 1e-7],
+            [35.0, 12.0, -1.0, 0.0],
+        ])],
+        "fuse_json" => vec![LOCAL_MAPS.into()],
+        "weights" => vec![tiny_weights()],
+        "invm" => {
+            // A valid upload of client 1 for the harness's manifest, and bytes for the
+            // structured half (which builds its own models).
+            let m = crate::parsers::manifest(&[6, 4]);
+            let p = (0..10).map(|i| i as f32 * 0.01).collect();
+            let u = invs_learning::ModelUpdate::from_flat(1, 0, 12, m, p).expect("length");
+            vec![
+                invs_learning::wire::encode_update(&u),
+                (0..200).map(|i| (i * 37) as u8).collect(),
+            ]
+        }
+        "msg_edge" | "msg_vehicle" | "msg_learner" => message_seeds(),
+        _ => Vec::new(),
+    }
+}
