@@ -128,12 +128,14 @@ impl FrameClock {
 
     /// The frame's global map must be published by this time.
     pub fn deadline_ns(&self, capture_ns: u64) -> u64 {
-        capture_ns + self.period_ns
+        // Saturating: `capture_ns` comes from a peer's header.
+        capture_ns.saturating_add(self.period_ns)
     }
 
     /// The edge stops waiting for lists at this time.
     pub fn fusion_bound_at_ns(&self, capture_ns: u64) -> u64 {
-        capture_ns + self.fusion_bound_ns
+        // Saturating: `capture_ns` comes from a peer's header (it overflowed under fuzzing).
+        capture_ns.saturating_add(self.fusion_bound_ns)
     }
 
     /// A map sent after capture + period misses its deadline.
@@ -160,6 +162,17 @@ mod tests {
         assert!(c.is_deadline_miss(0, 50_000_001));
         assert_eq!(FrameClock::until(10, 20), Duration::ZERO);
         assert_eq!(FrameClock::until(30, 20), Duration::from_nanos(10));
+    }
+
+    /// Regression (fuzzing, issue 13, `msg_edge`): a tick or list whose header claims a capture
+    /// time near `u64::MAX` overflowed the bound (a panic with overflow checks; in release a
+    /// bound in the past, so the frame was fused at once). The bound saturates instead.
+    #[test]
+    fn bounds_of_a_hostile_capture_time_saturate() {
+        let c = FrameClock::new(20.0, 35.0);
+        assert_eq!(c.fusion_bound_at_ns(u64::MAX - 5), u64::MAX);
+        assert_eq!(c.deadline_ns(u64::MAX - 5), u64::MAX);
+        assert!(!c.is_deadline_miss(u64::MAX - 5, u64::MAX));
     }
 
     #[test]

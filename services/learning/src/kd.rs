@@ -179,6 +179,11 @@ pub fn edfl_labels(
             continue;
         }
         let b = vehicle_from_world.transform_box(&d.bbox);
+        // The pose comes with the cloud: a non-finite one makes a usable world box unusable.
+        if !box_is_usable(&b) {
+            s.invalid += 1;
+            continue;
+        }
         if !p.region.contains(&b) {
             s.outside_region += 1;
             continue;

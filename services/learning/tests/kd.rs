@@ -233,3 +233,35 @@ fn invalid_boxes_are_skipped_not_labelled() {
     assert_eq!((st.invalid, st.kept), (1, 0));
     assert!(out.is_empty());
 }
+
+/// Regression (fuzzing, issue 13, `msg_learner`): a training cloud whose header carried a NaN
+/// pose z made every EDFL label NaN in z (the map box was checked in the world frame only, and
+/// a NaN z passes the region's x/y test and the point count), so NaN boxes reached training.
+#[test]
+fn edfl_labels_of_a_non_finite_pose_are_dropped() {
+    let world_box = Box3d::new(Vec3::new(20.0, 0.0, 0.8), Vec3::new(4.0, 1.8, 1.6), 0.0);
+    let cloud: Vec<[f32; 4]> = (0..50)
+        .map(|i| [19.0 + 0.04 * i as f32, 0.1, 0.8, 0.5])
+        .collect();
+    let map = [Detection::new(world_box, 0.9)];
+    for pose in [
+        Pose::new(0.0, 0.0, f64::NAN, 0.0),
+        Pose::new(f64::NAN, 0.0, 0.0, 0.0),
+        Pose::new(0.0, 0.0, 0.0, f64::INFINITY),
+    ] {
+        let mut out = Vec::new();
+        let st = edfl_labels(&map, &pose, &cloud, &EdflParams::default(), &mut out);
+        assert!(out.is_empty(), "{pose:?}: {out:?}");
+        assert_eq!((st.candidates, st.invalid), (1, 1), "{pose:?}: {st:?}");
+    }
+    // The same map and cloud with a finite pose give the label.
+    let mut out = Vec::new();
+    edfl_labels(
+        &map,
+        &Pose::IDENTITY,
+        &cloud,
+        &EdflParams::default(),
+        &mut out,
+    );
+    assert_eq!(out.len(), 1);
+}

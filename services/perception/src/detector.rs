@@ -193,4 +193,19 @@ mod tests {
             .to_string();
         assert!(e.contains("voxel_size_m[0]"), "{e}");
     }
+
+    /// Regression (found reviewing the parsers for fuzzing, issue 13): a grid under the voxel
+    /// check's 2^32 − 1 cells that padding to multiples of 8 pushes past it validated, and the
+    /// first forward pass panicked in `Sites::reset` (the sparse key space).
+    #[test]
+    fn a_grid_that_padding_pushes_past_the_key_space_is_refused() {
+        let mut cfg = NetworkConfig::tiny();
+        cfg.voxel.range_min_m = [0.0, -4096.5, -3.0];
+        cfg.voxel.range_max_m = [65529.0, 4096.5, -2.0];
+        cfg.voxel.voxel_size_m = [1.0, 1.0, 1.0];
+        cfg.voxel.validate("v").unwrap();
+        let e = cfg.validate("network").unwrap_err();
+        assert_eq!(e.path, "network.voxel.voxel_size_m", "{e:?}");
+        assert!(e.message.contains("[65536, 8200, 8]"), "{e:?}");
+    }
 }

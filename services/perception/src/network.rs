@@ -131,6 +131,18 @@ impl Validate for NetworkConfig {
             .voxel
             .grid_shape()
             .map(|v| v.div_ceil(GRID_MULTIPLE) * GRID_MULTIPLE);
+        // The voxel check counts the grid before padding; the network indexes the padded one
+        // (up to 8× more cells along a short axis), and a sparse key must still fit.
+        let cells = shape.iter().map(|&v| v as u64).product::<u64>();
+        if cells > crate::sparse::hash::MAX_KEY as u64 + 1 {
+            return Err(FieldError::new(
+                join(s, "voxel.voxel_size_m"),
+                format!(
+                    "the grid padded to multiples of {GRID_MULTIPLE} is {shape:?}, {cells} cells; \
+                     at most 2^32 − 1 fit the packed coordinate"
+                ),
+            ));
+        }
         let mut sh = shape;
         for _ in 0..3 {
             sh = stage_geom(self.stage_kernel).out_shape(sh).ok_or_else(|| {

@@ -142,7 +142,7 @@ pub const MAX_VOXELS: usize = 10_000_000;
 
 /// Detector weights ([`invs_perception::weights::WeightsFile::from_bytes`], then
 /// [`invs_perception::detector::network_from_weights`]): a rejection names the file; a loaded
-/// network has the file's tensors. Bound: 1 MiB + 4 × input for the parse; the network adds
+/// network has the file's tensors and runs a forward pass. Bound: 1 MiB + 4 × input for the parse; the network adds
 /// 20 B × [`MAX_VOXELS`] (the voxelizer's reserve).
 pub fn weights(data: &[u8]) -> Verdict {
     use invs_perception::weights::WeightsFile;
@@ -156,14 +156,35 @@ pub fn weights(data: &[u8]) -> Verdict {
         }
     };
     let (r, _) = with_limit(bound(data.len(), 4) + 20 * MAX_VOXELS, || {
-        invs_perception::detector::network_from_weights(&file)
+        let mut r = invs_perception::detector::network_from_weights(&file);
+        if let Ok((net, cfg)) = &mut r {
+            // A loaded network runs: one point in the first voxel of its region.
+            let (lo, vs) = (cfg.voxel.range_min_m, cfg.voxel.voxel_size_m);
+            let p = [
+                lo[0] + 0.5 * vs[0],
+                lo[1] + 0.5 * vs[1],
+                lo[2] + 0.5 * vs[2],
+                0.5,
+            ];
+            let head = net.forward(&[p; 3]);
+            assert_eq!(
+                head.values.len(),
+                head.cells.len() * head.channels,
+                "weights: head output"
+            );
+        }
+        r
     });
     if let Ok((net, _)) = &r {
+        // Bit for bit: a file's NaN weights load as the same NaN.
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         for p in net.params() {
+            let t = file.tensors.get(&p.name).map(|t| bits(&t.1));
             assert_eq!(
-                file.tensors.get(&p.name).map(|t| &t.1),
-                Some(&p.data),
-                "weights: loaded tensor differs"
+                t,
+                Some(bits(&p.data)),
+                "weights: loaded tensor {} differs",
+                p.name
             );
         }
     }

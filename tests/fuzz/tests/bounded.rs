@@ -173,6 +173,24 @@ fn every_seed_is_accepted() {
     }
 }
 
+/// Every crasher the long runs found (`tests/fuzz/regressions/<target>/`), through its harness.
+#[test]
+fn the_crashers_found_stay_fixed() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("regressions");
+    let mut n = 0;
+    for (name, harness) in TARGETS {
+        let Ok(dir) = std::fs::read_dir(root.join(name)) else {
+            continue;
+        };
+        for f in dir {
+            let path = f.expect("readable directory").path();
+            harness(&std::fs::read(&path).expect("readable crasher"));
+            n += 1;
+        }
+    }
+    assert!(n >= 3, "only {n} crashers under {}", root.display());
+}
+
 macro_rules! bounded {
     ($($name:ident: $seed:literal, $raw:literal, $mutated:literal;)*) => {$(
         #[test]
