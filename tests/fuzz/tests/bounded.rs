@@ -56,11 +56,11 @@ enum Edit {
 fn edit() -> impl Strategy<Value = Edit> {
     let pos = any::<usize>();
     prop_oneof![
-        (pos.clone(), 1u8..).prop_map(|(p, x)| Edit::Flip(p, x)),
-        (pos.clone(), any::<u8>()).prop_map(|(p, x)| Edit::Insert(p, x)),
-        (pos.clone(), 1usize..64).prop_map(|(p, n)| Edit::Delete(p, n)),
-        (pos.clone(), 1usize..64).prop_map(|(p, n)| Edit::Duplicate(p, n)),
-        (pos.clone(), 0..TOKENS.len()).prop_map(|(p, t)| Edit::Token(p, t)),
+        (pos, 1u8..).prop_map(|(p, x)| Edit::Flip(p, x)),
+        (pos, any::<u8>()).prop_map(|(p, x)| Edit::Insert(p, x)),
+        (pos, 1usize..64).prop_map(|(p, n)| Edit::Delete(p, n)),
+        (pos, 1usize..64).prop_map(|(p, n)| Edit::Duplicate(p, n)),
+        (pos, 0..TOKENS.len()).prop_map(|(p, t)| Edit::Token(p, t)),
         pos.prop_map(Edit::Truncate),
     ]
 }
@@ -162,11 +162,11 @@ fn every_seed_is_accepted() {
         for (i, s) in seeds(name).iter().enumerate() {
             // The invalid configs, the fuzz-style message streams and the raw INVM seeds are
             // there to be mutated; the others are valid documents.
-            let must_accept = !matches!(*name, "invm" | "msg_vehicle" | "msg_learner")
-                && !(*name == "config_toml" && i >= 3)
-                && !(*name == "msg_edge" && i > 0);
+            let mutate_only = matches!(*name, "invm" | "msg_vehicle" | "msg_learner")
+                || (*name == "config_toml" && i >= 3)
+                || (*name == "msg_edge" && i > 0);
             let v = harness(s);
-            if must_accept {
+            if !mutate_only {
                 assert_eq!(v, Verdict::Accepted, "{name} seed {i}");
             }
         }
@@ -201,14 +201,14 @@ macro_rules! bounded {
 }
 
 bounded! {
-    config_toml: 1, 200, 400;
-    kitti_label: 2, 400, 800;
-    kitti_calib: 3, 400, 800;
-    kitti_velodyne: 4, 400, 400;
-    fuse_json: 5, 400, 800;
-    weights: 6, 200, 400;
-    invm: 7, 400, 800;
-    msg_edge: 8, 200, 400;
-    msg_vehicle: 9, 100, 200;
-    msg_learner: 10, 200, 400;
+    config_toml: 1, 10_000, 40_000;
+    kitti_label: 2, 20_000, 80_000;
+    kitti_calib: 3, 20_000, 80_000;
+    kitti_velodyne: 4, 20_000, 40_000;
+    fuse_json: 5, 20_000, 80_000;
+    weights: 6, 10_000, 40_000;
+    invm: 7, 20_000, 80_000;
+    msg_edge: 8, 10_000, 40_000;
+    msg_vehicle: 9, 5_000, 20_000;
+    msg_learner: 10, 10_000, 40_000;
 }
