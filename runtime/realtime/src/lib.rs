@@ -4,6 +4,7 @@
 //! testable core plus a thin I/O shell), the supervisor, the live monitor and the run report.
 //! The command-line front end is `invs-runtime` (runtime/cli).
 
+pub mod chaos;
 pub mod clock;
 pub mod live_ap;
 pub mod monitor;

@@ -19,7 +19,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
 mod accounting;
-pub use accounting::FrameBook;
+pub use accounting::{FrameBook, Miss, MissKind};
 
 /// Index of the edge in [`Liveness::death_ns`].
 pub const EDGE_SLOT: usize = MAX_VEHICLES;
@@ -42,6 +42,13 @@ pub struct Liveness {
     pub fl_rounds_closed: AtomicU64,
     /// The world is paused for the FL rounds.
     pub fl_paused: AtomicBool,
+    /// Send time of the newest list of vehicle k (the edge's newest map at [`EDGE_SLOT`]) the
+    /// monitor accepted: the chaos soak's "the node is back".
+    pub output_ns: [AtomicU64; MAX_VEHICLES + 1],
+    /// The edge's rejection and late counters so far (from the map headers).
+    pub rejected_lists: AtomicU64,
+    pub rejected_objects: AtomicU64,
+    pub late_lists: AtomicU64,
     pub stop: AtomicBool,
 }
 
@@ -100,6 +107,9 @@ pub struct MonitorResult {
     pub recoveries: Vec<Recovery>,
     pub eval: EvalData,
     pub fl: FlObserved,
+    /// Every deadline miss with its frame's capture time (up to [`accounting::MISS_LOG_CAP`]).
+    pub misses: Vec<Miss>,
+    pub misses_not_kept: u64,
 }
 
 #[derive(Debug, Clone)]
@@ -246,6 +256,10 @@ fn monitor_thread(
         live.frames.store(c.frames, Ordering::Relaxed);
         live.maps.store(c.maps_published, Ordering::Relaxed);
         live.misses.store(c.deadline_misses, Ordering::Relaxed);
+        live.rejected_lists.store(c.rejected_lists, Ordering::Relaxed);
+        live.rejected_objects
+            .store(c.rejected_objects, Ordering::Relaxed);
+        live.late_lists.store(c.late_lists, Ordering::Relaxed);
     }
     // Frames still pending at stop: a miss only if their deadline passed a period before the
     // nodes were told to stop.
@@ -273,6 +287,8 @@ fn monitor_thread(
         recoveries,
         eval,
         fl,
+        misses: book.misses,
+        misses_not_kept: book.misses_not_kept,
     })
 }
 
@@ -377,6 +393,7 @@ impl Monitor<'_> {
             let _ = l.for_each_accepted(&accept, |s| {
                 let h = s.user_header();
                 self.book.on_list(v, h);
+                self.live.output_ns[v].fetch_max(h.send_ns, Ordering::Relaxed);
                 *self
                     .fl
                     .lists_by_version
@@ -429,6 +446,7 @@ impl Monitor<'_> {
                 return;
             }
             self.book.on_map(&h);
+            self.live.output_ns[EDGE_SLOT].fetch_max(h.send_ns, Ordering::Relaxed);
             let rec = &mut self.rec;
             for v in 0..k.min(MAX_VEHICLES) {
                 if h.received_mask & (1 << v) != 0 {

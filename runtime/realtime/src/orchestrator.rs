@@ -3,6 +3,7 @@
 //! processes, watches the run (status line, monitor), stops everything on Ctrl-C / SIGTERM /
 //! the end of the scenario / `--duration`, and prints and writes the report.
 
+use crate::chaos::{self, Chaos, ChaosPlan, ChaosReport};
 use crate::clock::{Clock, FrameClock, SystemClock, mono_now_ns};
 use crate::monitor::{self, Liveness, MonitorOptions};
 use crate::report::{LearningReport, PhaseAp, Report};
@@ -46,6 +47,9 @@ pub struct Args {
     /// Repeat the scenario until --duration ends (soak).
     #[arg(long, hide = true)]
     pub repeat: bool,
+    /// The chaos soak's fault schedule (`soak --chaos`).
+    #[arg(skip)]
+    pub chaos: Option<ChaosPlan>,
 }
 
 /// `30s`, `10m`, `1h`, `250ms` or plain seconds.
@@ -177,12 +181,34 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     let domain = Domain::new(&prefix)?;
     // Outside clients (a Python subscriber waiting for the system) are not a runtime.
     domain.refuse_if_running(crate::supervisor::is_runtime_node_name)?;
+    let config_abs =
+        std::fs::canonicalize(config_path).unwrap_or_else(|_| config_path.to_path_buf());
+    let exe = std::env::current_exe().context("cannot find the invs-runtime executable")?;
+    // Chaos: a dead node's shared memory under the prefix, for the reclaim below to meet.
+    let planted = args.chaos.as_ref().map(|_| {
+        chaos::plant_stale_node(&exe, &config_abs, &prefix, &domain).map_err(|e| format!("{e:#}"))
+    });
+    let reclaim_t0 = mono_now_ns();
     let reclaimed = domain.reclaim_stale()?;
+    let reclaim_ms = (mono_now_ns() - reclaim_t0) as f64 / 1e6;
     let k = cfg.traffic.intelligent_vehicles;
     let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
     // The nodes are processes on CLOCK_MONOTONIC; the monitor and supervisor read the same.
     let clock = SystemClock::shared();
     let run_id = new_run_id();
+    let mut nan_upload = args.inject_nan_upload.clone();
+    let mut chaos = args.chaos.clone().map(|plan| {
+        let mut c = Chaos::new(plan, k, run_id, domain.clone());
+        if let Some(p) = planted.clone() {
+            c.record(chaos::stale_shm_event(p, reclaimed, reclaim_ms));
+        }
+        let v = c.pick_vehicle();
+        if cfg.learning.enabled {
+            nan_upload.push(v);
+        }
+        c.record(chaos::nan_upload_event(cfg.learning.enabled, v));
+        c
+    });
 
     let out_dir = args
         .out
@@ -191,9 +217,6 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     let log_dir = out_dir.join("logs");
     std::fs::create_dir_all(&log_dir)
         .with_context(|| format!("cannot create the output folder {}", log_dir.display()))?;
-    let config_abs =
-        std::fs::canonicalize(config_path).unwrap_or_else(|_| config_path.to_path_buf());
-    let exe = std::env::current_exe().context("cannot find the invs-runtime executable")?;
 
     install_signal_handlers();
     STOP.store(false, Ordering::SeqCst);
@@ -224,7 +247,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             log_dir: log_dir.clone(),
             repeat_world: args.repeat,
             malformed: args.inject_malformed.clone(),
-            nan_upload: args.inject_nan_upload.clone(),
+            nan_upload,
             slow_detector: args.inject_slow_detector.clone(),
         },
         &cfg.runtime,
@@ -233,7 +256,17 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     );
     let nodes_json = out_dir.join("nodes.json");
     let started = clock.now_ns();
-    let result = drive(cfg, args, &domain, &mut sup, &live, &nodes_json, k, &*clock);
+    let result = drive(
+        cfg,
+        args,
+        &domain,
+        &mut sup,
+        &live,
+        &nodes_json,
+        k,
+        &*clock,
+        chaos.as_mut(),
+    );
     // Whatever happened, stop every child before reporting.
     live.shutdown_ns.store(clock.now_ns(), Ordering::Relaxed);
     sup.shutdown(Duration::from_secs(3));
@@ -282,6 +315,16 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
                 &cfg.learning,
                 cfg.traffic.intelligent_vehicles as usize,
                 &mon.fl,
+            )
+        }),
+        chaos: args.chaos.as_ref().zip(chaos).map(|(plan, c)| {
+            ChaosReport::build(
+                plan,
+                c.into_events(),
+                &mon.misses,
+                mon.misses_not_kept,
+                &mon.counters,
+                frame_clock.period_ns,
             )
         }),
     };
@@ -337,6 +380,7 @@ fn drive(
     nodes_json: &Path,
     k: u32,
     clock: &dyn Clock,
+    mut chaos: Option<&mut Chaos>,
 ) -> anyhow::Result<(String, Rss)> {
     let started = clock.now_ns();
     // Consumers first, the world (the clock) last, so the first frames find everyone listening.
@@ -347,6 +391,9 @@ fn drive(
     wait_for_nodes(domain, sup, k, Duration::from_secs(20), clock)?;
     sup.start(NodeKind::World)?;
     sup.write_nodes(nodes_json)?;
+    if let Some(c) = chaos.as_deref_mut() {
+        c.begin(clock.now_ns());
+    }
 
     let status_every = Duration::from_millis(cfg.runtime.status_interval_ms);
     let mut last_status = clock.now_ns();
@@ -363,6 +410,9 @@ fn drive(
             break "duration reached".to_string();
         }
         sup.poll(false)?;
+        if let Some(c) = chaos.as_deref_mut() {
+            c.step(clock.now_ns(), sup, live);
+        }
         if sup.total_restarts() != restarts_seen {
             restarts_seen = sup.total_restarts();
             sup.write_nodes(nodes_json)?;
@@ -412,6 +462,10 @@ fn drive(
         }
         std::thread::sleep(Duration::from_millis(5));
     };
+    if let Some(c) = chaos {
+        // Before the shutdown: a stopped vehicle is continued so it can stop.
+        c.finish(clock.now_ns());
+    }
     let rss_end = sup
         .pids()
         .into_iter()

@@ -39,6 +39,9 @@ pub struct Report {
     pub ap_by_phase: Option<PhaseAp>,
     /// The live FL/KD phases (`[learning] enabled`).
     pub learning: Option<LearningReport>,
+    /// The chaos soak's faults, recoveries and miss attribution (`soak --chaos`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub chaos: Option<crate::chaos::ChaosReport>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -456,6 +459,9 @@ impl Report {
                 "reclaimed the resources of {} dead node(s) at start-up",
                 self.stale_nodes_reclaimed
             );
+        }
+        if let Some(c) = &self.chaos {
+            o.push_str(&c.to_text());
         }
         o
     }

@@ -578,6 +578,24 @@ pub fn objects_inlet(node: &Node<S>, k: u32) -> Result<ObjectsInlet, TransportEr
     inlet!(node, names::objects(k), ObjectList, FrameHeader, FRAME, 2)
 }
 
+/// Opens vehicle k's object-list service claiming another message layout, as a peer built
+/// from other sources would (the chaos soak's rogue publisher): the open must be refused with
+/// [`TransportError::LayoutMismatch`]; `Ok` means it was not.
+pub fn open_objects_claiming_layout(
+    node: &Node<S>,
+    k: u32,
+    layout_hash: u64,
+) -> Result<(), TransportError> {
+    let name = names::objects(k);
+    let sn = service_name(&name)?;
+    node.service_builder(&sn)
+        .publish_subscribe::<ObjectList>()
+        .user_header::<FrameHeader>()
+        .open_or_create_with_attributes(&layout_verifier(layout_hash))
+        .map(drop)
+        .map_err(|e| map_open_error(node, &name, &sn, e))
+}
+
 pub fn map_outlet(node: &Node<S>) -> Result<MapOutlet, TransportError> {
     outlet!(node, names::GLOBAL_MAP.into(), GlobalMap, MapHeader, MAP)
 }

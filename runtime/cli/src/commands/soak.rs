@@ -1,7 +1,9 @@
 //! `invs-runtime soak --config FILE --duration 10m`: repeats the scenario for a long time and
 //! reports deadline misses per 10 000 frames, latency percentiles over time and resident memory
-//! of every node at the start and the end.
+//! of every node at the start and the end. With `--chaos [--seed S]` it injects faults on a
+//! seeded schedule (invs_realtime::chaos); report.json then has a `chaos` section.
 
+use invs_realtime::chaos::ChaosPlan;
 use invs_realtime::orchestrator::{self, parse_duration};
 use invs_realtime::stats::Stage;
 use serde::Serialize;
@@ -24,6 +26,17 @@ pub struct Args {
     pub prefix: Option<String>,
     #[arg(long)]
     pub quiet: bool,
+    /// Inject faults on a seeded schedule: kills, a stopped vehicle, a rogue publisher, stale
+    /// shared memory at the start (and a NaN upload when live FL runs).
+    #[arg(long)]
+    pub chaos: bool,
+    /// Seed of the chaos schedule.
+    #[arg(long, default_value_t = 1, requires = "chaos")]
+    pub seed: u64,
+    /// Spacing between one fault's recovery and the next fault: this to twice this (tests use
+    /// a dense schedule).
+    #[arg(long, hide = true, value_parser = parse_duration, default_value = "20s")]
+    pub chaos_interval: Duration,
 }
 
 #[derive(Debug, Serialize)]
@@ -44,6 +57,8 @@ struct SoakReport {
     end_to_end_windows: Vec<Window>,
     rss_start_kb: Vec<(String, u64)>,
     rss_end_kb: Vec<(String, u64)>,
+    /// The orchestrator itself (supervisor and monitor), at the start and the end.
+    orchestrator_rss_kb: (u64, u64),
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
@@ -51,6 +66,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("runs").join(format!("soak-{}", orchestrator::timestamp()))
     });
+    let rss_self_start = orchestrator::rss_kb(std::process::id()).unwrap_or(0);
     let o = orchestrator::run(
         &cfg,
         &path,
@@ -64,6 +80,10 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             inject_nan_upload: Vec::new(),
             inject_slow_detector: Vec::new(),
             repeat: true,
+            chaos: args.chaos.then(|| ChaosPlan {
+                seed: args.seed,
+                interval: args.chaos_interval,
+            }),
         },
     )?;
     let r = &o.report;
@@ -99,6 +119,10 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         end_to_end_windows: windows,
         rss_start_kb: o.rss_start_kb.clone(),
         rss_end_kb: o.rss_end_kb.clone(),
+        orchestrator_rss_kb: (
+            rss_self_start,
+            orchestrator::rss_kb(std::process::id()).unwrap_or(0),
+        ),
     };
     std::fs::write(out.join("soak.json"), serde_json::to_vec_pretty(&soak)?)?;
     print!("{}", r.to_text());
@@ -123,6 +147,10 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             end.map(|e| format!("{e} kB")).unwrap_or("-".into())
         );
     }
+    println!(
+        "  rss orchestrator: start {} kB, end {} kB",
+        soak.orchestrator_rss_kb.0, soak.orchestrator_rss_kb.1
+    );
     let _ = Stage::EndToEnd;
     println!("written: {}", out.display());
     Ok(())

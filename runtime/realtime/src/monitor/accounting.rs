@@ -12,6 +12,28 @@ struct Pending {
     capture_ns: u64,
 }
 
+/// How a frame missed its deadline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MissKind {
+    /// Its map was sent after capture + period.
+    Late,
+    /// It never got a map.
+    Unpublished,
+}
+
+/// One deadline miss, kept so the chaos soak can attribute it to a fault.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Miss {
+    pub frame: u64,
+    pub capture_ns: u64,
+    pub kind: MissKind,
+}
+
+/// At most this many misses are kept (12 000 frames is 10 minutes at 20 Hz); the rest are
+/// only counted, in [`FrameBook::misses_not_kept`].
+pub const MISS_LOG_CAP: usize = 100_000;
+
 /// Frames awaiting their map, and the counters of the run.
 #[derive(Debug, Clone)]
 pub struct FrameBook {
@@ -20,6 +42,9 @@ pub struct FrameBook {
     /// (frame, capture) of the previous tick, for the period jitter.
     last_tick: Option<(u64, u64)>,
     pub counters: RunCounters,
+    /// Every deadline miss, in the order seen (up to [`MISS_LOG_CAP`]).
+    pub misses: Vec<Miss>,
+    pub misses_not_kept: u64,
 }
 
 impl FrameBook {
@@ -32,6 +57,20 @@ impl FrameBook {
                 lists_received: vec![0; k],
                 ..Default::default()
             },
+            misses: Vec::new(),
+            misses_not_kept: 0,
+        }
+    }
+
+    fn log_miss(&mut self, frame: u64, capture_ns: u64, kind: MissKind) {
+        if self.misses.len() < MISS_LOG_CAP {
+            self.misses.push(Miss {
+                frame,
+                capture_ns,
+                kind,
+            });
+        } else {
+            self.misses_not_kept += 1;
         }
     }
 
@@ -66,7 +105,8 @@ impl FrameBook {
         self.counters.vehicle_skipped_clouds += h.skipped_stale as u64;
     }
 
-    fn unpublished(&mut self) {
+    fn unpublished(&mut self, p: Pending) {
+        self.log_miss(p.frame, p.capture_ns, MissKind::Unpublished);
         let c = &mut self.counters;
         c.unpublished_frames += 1;
         c.deadline_misses += 1;
@@ -79,7 +119,7 @@ impl FrameBook {
         let mut on_time = None;
         while let Some(p) = self.pending.front().copied() {
             if p.frame < h.frame {
-                self.unpublished();
+                self.unpublished(p);
                 self.pending.pop_front();
             } else {
                 if p.frame == h.frame {
@@ -89,11 +129,16 @@ impl FrameBook {
                 break;
             }
         }
+        // A map whose tick was not seen (or came out of order) is judged by its own header.
+        let late =
+            !on_time.unwrap_or_else(|| !self.frame.is_deadline_miss(h.capture_ns, h.send_ns));
+        if late {
+            self.log_miss(h.frame, h.capture_ns, MissKind::Late);
+        }
         let c = &mut self.counters;
         c.frames += 1;
         c.maps_published += 1;
-        // A map whose tick was not seen (or came out of order) is judged by its own header.
-        if !on_time.unwrap_or_else(|| !self.frame.is_deadline_miss(h.capture_ns, h.send_ns)) {
+        if late {
             c.late_maps += 1;
             c.deadline_misses += 1;
         }
@@ -116,7 +161,7 @@ impl FrameBook {
         };
         while let Some(p) = self.pending.front().copied() {
             if horizon > self.frame.deadline_ns(p.capture_ns) + self.frame.period_ns * 2 {
-                self.unpublished();
+                self.unpublished(p);
                 self.pending.pop_front();
             } else {
                 break;
@@ -129,7 +174,7 @@ impl FrameBook {
     pub fn finish(&mut self, stop_ns: u64) {
         while let Some(p) = self.pending.pop_front() {
             if self.frame.deadline_ns(p.capture_ns) + self.frame.period_ns < stop_ns {
-                self.unpublished();
+                self.unpublished(p);
             }
         }
     }
@@ -182,6 +227,14 @@ mod tests {
             (c.late_maps, c.deadline_misses, c.unpublished_frames),
             (1, 1, 0)
         );
+        assert_eq!(
+            b.misses,
+            [Miss {
+                frame: 2,
+                capture_ns: t2.capture_ns,
+                kind: MissKind::Late
+            }]
+        );
     }
 
     #[test]
@@ -211,6 +264,13 @@ mod tests {
         b.sweep(clock.now_ns(), 0);
         assert_eq!(b.counters.unpublished_frames, 3);
         assert_eq!(b.counters.frames, 4);
+        // Every miss is kept with its frame and capture time, for the chaos attribution.
+        let kept: Vec<(u64, MissKind)> = b.misses.iter().map(|m| (m.frame, m.kind)).collect();
+        assert_eq!(
+            kept,
+            [1, 2, 4].map(|f| (f, MissKind::Unpublished)).to_vec()
+        );
+        assert_eq!(b.misses[2].capture_ns, t4.capture_ns);
     }
 
     #[test]
