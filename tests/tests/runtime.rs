@@ -564,3 +564,102 @@ fn a_short_soak_repeats_the_scenario_and_reports() {
     assert_eq!(s["rss_end_kb"].as_array().unwrap().len(), 4);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A short chaos soak with a dense schedule: every fault kind is injected and recovers within
+/// a second, every frame is accounted for, and the rogue's malformed lists are all counted.
+#[test]
+fn a_short_chaos_soak_recovers_from_every_fault_and_accounts_for_every_frame() {
+    let _g = serial();
+    let dir = temp_dir("chaos");
+    let cfg = smoke_config(&dir, TestDetector::None, "");
+    let out_dir = dir.join("out");
+    let prefix = unique_prefix("chaos");
+    let out = runtime(
+        &cfg,
+        &[
+            "soak",
+            "--chaos",
+            "--seed",
+            "3",
+            "--chaos-interval",
+            "750ms",
+            "--duration",
+            "12s",
+            "--window",
+            "2s",
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--quiet",
+        ],
+    )
+    .output()
+    .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&out_dir.join("report.json"));
+    let c = &r["chaos"];
+    let events = c["events"].as_array().unwrap();
+    let of = |kind: &str| -> Vec<&serde_json::Value> {
+        events.iter().filter(|e| e["kind"] == kind).collect()
+    };
+    for kind in [
+        "kill_vehicle",
+        "kill_edge",
+        "stop_vehicle",
+        "rogue_lists",
+        "stale_shm",
+    ] {
+        let es = of(kind);
+        assert!(!es.is_empty(), "no {kind} event: {c:#}");
+        for e in es {
+            let ms = e["recovery_ms"]
+                .as_f64()
+                .unwrap_or_else(|| panic!("{kind} not recovered: {e:#}"));
+            assert!(ms < 1000.0, "{kind} recovered in {ms} ms: {e:#}");
+        }
+    }
+    // smoke.toml runs without live FL: the NaN upload is reported as skipped, not faked.
+    assert!(
+        of("nan_upload")[0]["skipped"]
+            .as_str()
+            .unwrap()
+            .contains("live FL off"),
+        "{c:#}"
+    );
+    assert!(
+        of("stop_vehicle")[0]["fault_ms"].as_f64().unwrap() >= 200.0,
+        "{c:#}"
+    );
+    // Every frame: on time + late + unpublished, and every miss with a cause.
+    let f = &c["frames"];
+    let n = |v: &serde_json::Value| v.as_u64().unwrap();
+    assert_eq!(n(&f["frames"]), n(&r["frames"]));
+    assert_eq!(
+        n(&f["on_time"]) + n(&f["late"]) + n(&f["unpublished"]),
+        n(&f["frames"]),
+        "{f:#}"
+    );
+    assert_eq!(
+        n(&c["attributed_misses"]) + n(&c["unattributed_misses"]),
+        n(&r["deadline_misses"]),
+        "{c:#}"
+    );
+    let by_cause: u64 = ["late_by_cause", "unpublished_by_cause"]
+        .iter()
+        .flat_map(|k| f[*k].as_object().unwrap().values())
+        .map(n)
+        .sum();
+    assert_eq!(by_cause, n(&r["deadline_misses"]));
+    // The rogue's lists were rejected and counted, and the other-layout open was refused.
+    assert_eq!(c["rogue_lists_all_counted"], true, "{c:#}");
+    for e in of("rogue_lists") {
+        let g = &e["rogue"];
+        assert_eq!(n(&g["layout_opens_refused"]), 1, "{g:#}");
+        assert!(n(&g["edge_rejected_lists"]) >= 12, "{g:#}");
+        assert_eq!(n(&g["sent"]["nan_objects"]), 4, "{g:#}");
+    }
+    assert!(n(&r["rejected_lists"]) >= 12, "{r:#}");
+    assert!(n(&r["stale_nodes_reclaimed"]) >= 1, "{r:#}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

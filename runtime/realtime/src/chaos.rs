@@ -187,7 +187,10 @@ enum Phase {
         cont_at_ns: u64,
     },
     /// Continued at `after_ns`: waiting for output sent after it.
-    AwaitOutput { slot: usize, after_ns: u64 },
+    AwaitOutput {
+        slot: usize,
+        after_ns: u64,
+    },
     Rogue(Box<RogueState>),
 }
 
@@ -219,12 +222,13 @@ pub struct Chaos {
     events: Vec<FaultEvent>,
     k: u32,
     run_id: u64,
+    period_ns: u64,
     started_ns: u64,
     domain: Domain,
 }
 
 impl Chaos {
-    pub fn new(plan: ChaosPlan, k: u32, run_id: u64, domain: Domain) -> Self {
+    pub fn new(plan: ChaosPlan, k: u32, run_id: u64, period_ns: u64, domain: Domain) -> Self {
         let rng = ChaCha8Rng::seed_from_u64(plan.seed);
         Self {
             plan,
@@ -236,6 +240,7 @@ impl Chaos {
             events: Vec::new(),
             k,
             run_id,
+            period_ns,
             started_ns: 0,
             domain,
         }
@@ -515,8 +520,12 @@ impl Chaos {
             if now_ns >= r.next_send_ns {
                 let kind = ROGUE_KINDS[(r.sent as usize) % ROGUE_KINDS.len()];
                 if let Some(o) = &r.outlet {
-                    let frame = live.last_frame.load(Ordering::Relaxed);
-                    if send_rogue(o, kind, r.vehicle, self.run_id, frame) {
+                    // The next frame, with the capture time its tick will have: the list is
+                    // in time for it, so its NaN objects reach the fuser (and the real list
+                    // of that frame becomes the rejected duplicate).
+                    let frame = live.last_frame.load(Ordering::Relaxed) + 1;
+                    let capture = live.last_capture_ns.load(Ordering::Relaxed) + self.period_ns;
+                    if send_rogue(o, kind, r.vehicle, self.run_id, frame, capture) {
                         *r.outcome.sent.entry(kind.name()).or_default() += 1;
                         if kind == Rogue::Nan {
                             r.outcome.nan_objects_sent += NAN_OBJECTS as u64;
@@ -533,13 +542,21 @@ impl Chaos {
         o.edge_rejected_lists = live.rejected_lists.load(Ordering::Relaxed) - r.base.0;
         o.edge_rejected_objects = live.rejected_objects.load(Ordering::Relaxed) - r.base.1;
         o.edge_late_lists = live.late_lists.load(Ordering::Relaxed) - r.base.2;
-        let whole: u64 = [Rogue::OverCapacity, Rogue::WrongRunId, Rogue::WrongLayoutHash]
-            .iter()
-            .map(|k| o.sent.get(k.name()).copied().unwrap_or(0))
-            .sum();
+        let whole: u64 = [
+            Rogue::OverCapacity,
+            Rogue::WrongRunId,
+            Rogue::WrongLayoutHash,
+        ]
+        .iter()
+        .map(|k| o.sent.get(k.name()).copied().unwrap_or(0))
+        .sum();
         let nan_lists = o.sent.get(Rogue::Nan.name()).copied().unwrap_or(0);
-        // A NaN list for a frame fused already is counted late, not rejected.
-        let nan_counted = o.edge_rejected_objects / NAN_OBJECTS as u64 + o.edge_late_lists;
+        // Each NaN list shows somewhere: its objects rejected by the fuser, late (its frame
+        // fused already) or, second for its frame, a rejected duplicate (rejected lists beyond
+        // the whole-list malformations).
+        let nan_counted = o.edge_rejected_objects / NAN_OBJECTS as u64
+            + o.edge_late_lists
+            + o.edge_rejected_lists.saturating_sub(whole);
         o.all_counted = o.edge_rejected_lists >= whole
             && nan_counted >= nan_lists
             && o.layout_opens_refused == o.layout_opens_tried;
@@ -574,7 +591,14 @@ fn signal(pid: u32, sig: libc::c_int) {
 }
 
 /// One malformed list on vehicle `v`'s service; false if it could not be sent.
-fn send_rogue(o: &transport::ObjectsOutlet, kind: Rogue, v: u32, run_id: u64, frame: u64) -> bool {
+fn send_rogue(
+    o: &transport::ObjectsOutlet,
+    kind: Rogue,
+    v: u32,
+    run_id: u64,
+    frame: u64,
+    capture_ns: u64,
+) -> bool {
     let mut s = match o.loan_zeroed() {
         Ok(s) => s,
         Err(e) => {
@@ -583,7 +607,7 @@ fn send_rogue(o: &transport::ObjectsOutlet, kind: Rogue, v: u32, run_id: u64, fr
         }
     };
     let now = mono_now_ns();
-    let mut h = invs_msgs::FrameHeader::new(run_id, frame, now);
+    let mut h = invs_msgs::FrameHeader::new(run_id, frame, capture_ns);
     h.send_ns = now;
     h.vehicle_id = v;
     let list = s.payload_mut();
@@ -874,7 +898,11 @@ pub fn nan_upload_event(fl_enabled: bool, vehicle: u32) -> FaultEvent {
 }
 
 /// The stale-memory fault: `reclaimed` dead nodes removed in `reclaim_ms` at the start.
-pub fn stale_shm_event(planted: Result<u32, String>, reclaimed: usize, reclaim_ms: f64) -> FaultEvent {
+pub fn stale_shm_event(
+    planted: Result<u32, String>,
+    reclaimed: usize,
+    reclaim_ms: f64,
+) -> FaultEvent {
     let mut e = FaultEvent::new(FaultKind::StaleShm, "vehicle_0".into());
     match planted {
         Ok(pid) => {
@@ -955,7 +983,7 @@ mod tests {
             interval: Duration::from_secs(20),
         };
         let draw = |d: &Domain| {
-            let mut c = Chaos::new(plan.clone(), 5, 1, d.clone());
+            let mut c = Chaos::new(plan.clone(), 5, 1, 50_000_000, d.clone());
             c.begin(1_000);
             let first = c.next_at_ns;
             let kinds: Vec<FaultKind> = (0..8).map(|_| c.draw_kind()).collect();
@@ -964,7 +992,10 @@ mod tests {
         let (a, b) = (draw(&d), draw(&d));
         assert_eq!(a, b, "same seed, same schedule");
         let first = a.0 - 1_000;
-        assert!((20_000_000_000..=40_000_000_000).contains(&first), "{first}");
+        assert!(
+            (20_000_000_000..=40_000_000_000).contains(&first),
+            "{first}"
+        );
         for cycle in a.1.chunks(4) {
             let mut c = cycle.to_vec();
             c.sort();

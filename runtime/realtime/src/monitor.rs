@@ -35,6 +35,8 @@ pub struct Liveness {
     pub maps: AtomicU64,
     pub misses: AtomicU64,
     pub last_frame: AtomicU64,
+    /// Capture time of `last_frame` (the chaos rogue aims at the next frame).
+    pub last_capture_ns: AtomicU64,
     pub last_e2e_us: AtomicU64,
     /// When the orchestrator began stopping the nodes; frames in flight then are not misses.
     pub shutdown_ns: AtomicU64,
@@ -256,7 +258,8 @@ fn monitor_thread(
         live.frames.store(c.frames, Ordering::Relaxed);
         live.maps.store(c.maps_published, Ordering::Relaxed);
         live.misses.store(c.deadline_misses, Ordering::Relaxed);
-        live.rejected_lists.store(c.rejected_lists, Ordering::Relaxed);
+        live.rejected_lists
+            .store(c.rejected_lists, Ordering::Relaxed);
         live.rejected_objects
             .store(c.rejected_objects, Ordering::Relaxed);
         live.late_lists.store(c.late_lists, Ordering::Relaxed);
@@ -358,6 +361,9 @@ impl Monitor<'_> {
                 self.rec
                     .record(Stage::FramePeriodJitter, h.frame, h.capture_ns, jitter);
             }
+            self.live
+                .last_capture_ns
+                .store(h.capture_ns, Ordering::Relaxed);
             self.live.last_frame.store(h.frame, Ordering::Relaxed);
         });
     }

@@ -138,6 +138,8 @@ pub struct RunOutcome {
     /// Resident memory (kB) per node: shortly after start and at the end.
     pub rss_start_kb: Vec<(String, u64)>,
     pub rss_end_kb: Vec<(String, u64)>,
+    /// The orchestrator's own (supervisor, monitor), read at the same moments.
+    pub orchestrator_rss_kb: (u64, u64),
 }
 
 /// VmRSS of a process in kB.
@@ -198,7 +200,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     let run_id = new_run_id();
     let mut nan_upload = args.inject_nan_upload.clone();
     let mut chaos = args.chaos.clone().map(|plan| {
-        let mut c = Chaos::new(plan, k, run_id, domain.clone());
+        let mut c = Chaos::new(plan, k, run_id, frame_clock.period_ns, domain.clone());
         if let Some(p) = planted.clone() {
             c.record(chaos::stale_shm_event(p, reclaimed, reclaim_ms));
         }
@@ -342,6 +344,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         out_dir,
         rss_start_kb: rss.0,
         rss_end_kb: rss.1,
+        orchestrator_rss_kb: rss.2,
     })
 }
 
@@ -368,7 +371,8 @@ fn write_outputs(
     .context("cannot write latency.png")
 }
 
-type Rss = (Vec<(String, u64)>, Vec<(String, u64)>);
+/// Per node at the start and the end, and the orchestrator's own (start, end).
+type Rss = (Vec<(String, u64)>, Vec<(String, u64)>, (u64, u64));
 
 #[allow(clippy::too_many_arguments)]
 fn drive(
@@ -400,6 +404,7 @@ fn drive(
     let mut restarts_seen = 0;
     let mut world_done_at: Option<u64> = None;
     let mut rss_start: Vec<(String, u64)> = Vec::new();
+    let mut rss_self_start = 0;
     let ended = loop {
         if STOP.load(Ordering::SeqCst) {
             break "interrupted".to_string();
@@ -433,6 +438,7 @@ fn drive(
                 .into_iter()
                 .filter_map(|(n, p)| rss_kb(p).map(|r| (n, r)))
                 .collect();
+            rss_self_start = rss_kb(std::process::id()).unwrap_or(0);
         }
         if !args.quiet
             && clock.elapsed(last_status) >= status_every
@@ -471,7 +477,8 @@ fn drive(
         .into_iter()
         .filter_map(|(n, p)| rss_kb(p).map(|r| (n, r)))
         .collect();
-    Ok((ended, (rss_start, rss_end)))
+    let rss_self = (rss_self_start, rss_kb(std::process::id()).unwrap_or(0));
+    Ok((ended, (rss_start, rss_end, rss_self)))
 }
 
 /// Waits until the edge and every vehicle have their iceoryx2 node up (or one died).

@@ -66,7 +66,6 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("runs").join(format!("soak-{}", orchestrator::timestamp()))
     });
-    let rss_self_start = orchestrator::rss_kb(std::process::id()).unwrap_or(0);
     let o = orchestrator::run(
         &cfg,
         &path,
@@ -119,10 +118,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         end_to_end_windows: windows,
         rss_start_kb: o.rss_start_kb.clone(),
         rss_end_kb: o.rss_end_kb.clone(),
-        orchestrator_rss_kb: (
-            rss_self_start,
-            orchestrator::rss_kb(std::process::id()).unwrap_or(0),
-        ),
+        orchestrator_rss_kb: o.orchestrator_rss_kb,
     };
     std::fs::write(out.join("soak.json"), serde_json::to_vec_pretty(&soak)?)?;
     print!("{}", r.to_text());

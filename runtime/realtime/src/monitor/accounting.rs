@@ -266,10 +266,7 @@ mod tests {
         assert_eq!(b.counters.frames, 4);
         // Every miss is kept with its frame and capture time, for the chaos attribution.
         let kept: Vec<(u64, MissKind)> = b.misses.iter().map(|m| (m.frame, m.kind)).collect();
-        assert_eq!(
-            kept,
-            [1, 2, 4].map(|f| (f, MissKind::Unpublished)).to_vec()
-        );
+        assert_eq!(kept, [1, 2, 4].map(|f| (f, MissKind::Unpublished)).to_vec());
         assert_eq!(b.misses[2].capture_ns, t4.capture_ns);
     }
 

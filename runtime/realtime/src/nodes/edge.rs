@@ -213,6 +213,12 @@ impl EdgeCore {
             return;
         };
         let (open, slots) = &mut self.open[i];
+        // One list per vehicle and frame: a second one (a rogue peer on the vehicle's
+        // service) would silently replace the first, so it is rejected and counted instead.
+        if open.mask & (1 << k) != 0 {
+            self.reject_list();
+            return;
+        }
         open.mask |= 1 << k;
         let slot = &mut slots[k];
         slot.dets.clear();
@@ -678,6 +684,14 @@ mod tests {
         c.on_list(0, &h, &l, 50_000_100);
         assert_eq!(c.total.rejected_lists, 3);
         assert!(!c.ready(50_000_100));
+        // A second list of the same vehicle for the same frame is rejected, the first kept.
+        let (h, l) = list(0, 2, 50_000_000, &[car(20.0, 0.9)]);
+        c.on_list(0, &h, &l, 50_000_200);
+        let (h, l) = list(0, 2, 50_000_000, &[car(20.0, 0.9), car(30.0, 0.9)]);
+        c.on_list(0, &h, &l, 50_000_300);
+        assert_eq!(c.total.rejected_lists, 4);
+        let _ = c.fuse(50_000_300).unwrap();
+        assert_eq!(c.fused.objects().len(), 1, "the first list was fused");
     }
 
     #[test]
