@@ -79,7 +79,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             inject_nan_upload: Vec::new(),
             inject_slow_detector: Vec::new(),
             repeat: true,
-            chaos: args.chaos.then(|| ChaosPlan {
+            chaos: args.chaos.then_some(ChaosPlan {
                 seed: args.seed,
                 interval: args.chaos_interval,
             }),
