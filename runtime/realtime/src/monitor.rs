@@ -19,7 +19,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
 mod accounting;
-pub use accounting::FrameBook;
+pub use accounting::{FrameBook, Miss, MissKind};
 
 /// Index of the edge in [`Liveness::death_ns`].
 pub const EDGE_SLOT: usize = MAX_VEHICLES;
@@ -35,6 +35,8 @@ pub struct Liveness {
     pub maps: AtomicU64,
     pub misses: AtomicU64,
     pub last_frame: AtomicU64,
+    /// Capture time of `last_frame` (the chaos rogue aims at the next frame).
+    pub last_capture_ns: AtomicU64,
     pub last_e2e_us: AtomicU64,
     /// When the orchestrator began stopping the nodes; frames in flight then are not misses.
     pub shutdown_ns: AtomicU64,
@@ -42,6 +44,13 @@ pub struct Liveness {
     pub fl_rounds_closed: AtomicU64,
     /// The world is paused for the FL rounds.
     pub fl_paused: AtomicBool,
+    /// Send time of the newest list of vehicle k (the edge's newest map at [`EDGE_SLOT`]) the
+    /// monitor accepted: the chaos soak's "the node is back".
+    pub output_ns: [AtomicU64; MAX_VEHICLES + 1],
+    /// The edge's rejection and late counters so far (from the map headers).
+    pub rejected_lists: AtomicU64,
+    pub rejected_objects: AtomicU64,
+    pub late_lists: AtomicU64,
     pub stop: AtomicBool,
 }
 
@@ -100,6 +109,9 @@ pub struct MonitorResult {
     pub recoveries: Vec<Recovery>,
     pub eval: EvalData,
     pub fl: FlObserved,
+    /// Every deadline miss with its frame's capture time (up to [`accounting::MISS_LOG_CAP`]).
+    pub misses: Vec<Miss>,
+    pub misses_not_kept: u64,
 }
 
 #[derive(Debug, Clone)]
@@ -246,6 +258,11 @@ fn monitor_thread(
         live.frames.store(c.frames, Ordering::Relaxed);
         live.maps.store(c.maps_published, Ordering::Relaxed);
         live.misses.store(c.deadline_misses, Ordering::Relaxed);
+        live.rejected_lists
+            .store(c.rejected_lists, Ordering::Relaxed);
+        live.rejected_objects
+            .store(c.rejected_objects, Ordering::Relaxed);
+        live.late_lists.store(c.late_lists, Ordering::Relaxed);
     }
     // Frames still pending at stop: a miss only if their deadline passed a period before the
     // nodes were told to stop.
@@ -273,6 +290,8 @@ fn monitor_thread(
         recoveries,
         eval,
         fl,
+        misses: book.misses,
+        misses_not_kept: book.misses_not_kept,
     })
 }
 
@@ -342,6 +361,9 @@ impl Monitor<'_> {
                 self.rec
                     .record(Stage::FramePeriodJitter, h.frame, h.capture_ns, jitter);
             }
+            self.live
+                .last_capture_ns
+                .store(h.capture_ns, Ordering::Relaxed);
             self.live.last_frame.store(h.frame, Ordering::Relaxed);
         });
     }
@@ -377,6 +399,7 @@ impl Monitor<'_> {
             let _ = l.for_each_accepted(&accept, |s| {
                 let h = s.user_header();
                 self.book.on_list(v, h);
+                self.live.output_ns[v].fetch_max(h.send_ns, Ordering::Relaxed);
                 *self
                     .fl
                     .lists_by_version
@@ -429,6 +452,7 @@ impl Monitor<'_> {
                 return;
             }
             self.book.on_map(&h);
+            self.live.output_ns[EDGE_SLOT].fetch_max(h.send_ns, Ordering::Relaxed);
             let rec = &mut self.rec;
             for v in 0..k.min(MAX_VEHICLES) {
                 if h.received_mask & (1 << v) != 0 {
