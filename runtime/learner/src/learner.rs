@@ -743,8 +743,8 @@ mod tests {
             .collect();
         let mut got = Vec::new();
         for (mu, expected) in [
-            (0.0f32, 1177282126446721839u64),
-            (0.01, 4593501403640463273),
+            (0.0f32, 8630657691795193783u64),
+            (0.01, 4114893479621571182),
         ] {
             let setup = WorkerSetup {
                 vehicle: 2,

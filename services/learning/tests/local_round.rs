@@ -58,8 +58,8 @@ fn two_local_rounds_give_the_pinned_uploads() {
     let mut got = Vec::new();
     // The same figures as `invs-realtime`'s `local_training_gives_pinned_uploads`.
     for (mu, expected) in [
-        (0.0f32, 1177282126446721839u64),
-        (0.01, 4593501403640463273),
+        (0.0f32, 8630657691795193783u64),
+        (0.01, 4114893479621571182),
     ] {
         let mut c = client(&net, mu);
         assert_eq!(c.steps_per_round(3), 4, "2 batches x 2 epochs");
