@@ -618,7 +618,10 @@ fn a_short_chaos_soak_recovers_from_every_fault_and_accounts_for_every_frame() {
             let ms = e["recovery_ms"]
                 .as_f64()
                 .unwrap_or_else(|| panic!("{kind} not recovered: {e:#}"));
-            assert!(ms.is_finite() && ms >= 0.0, "{kind} recovery {ms} ms: {e:#}");
+            assert!(
+                ms.is_finite() && ms >= 0.0,
+                "{kind} recovery {ms} ms: {e:#}"
+            );
         }
     }
     // smoke.toml runs without live FL: the NaN upload is reported as skipped, not faked.
