@@ -28,6 +28,9 @@ use std::time::Duration;
 pub const STOP_MS: u64 = 200;
 /// A node not back this long after its fault counts as not recovered.
 const RECOVERY_TIMEOUT_NS: u64 = 5_000_000_000;
+/// No fault starts this close to the end of a run with a `--duration`: every fault of the
+/// schedule gets room to recover (recoveries measured here take ≤ 0.5 s).
+pub const END_MARGIN: std::time::Duration = std::time::Duration::from_secs(2);
 /// The rogue's lists per malformation, one every [`ROGUE_SPACING_NS`] (slower than a frame
 /// period, so the edge drains each before the next and none is overwritten in its buffer).
 const ROGUE_PER_KIND: u32 = 4;
@@ -282,8 +285,9 @@ impl Chaos {
         kind
     }
 
-    /// Advances the event in progress, or starts the next one when due.
-    pub fn step(&mut self, now_ns: u64, sup: &Supervisor, live: &Liveness) {
+    /// Advances the event in progress, or starts the next one when due and `may_start` (false
+    /// near the end of a run of known length: a fault needs room to recover).
+    pub fn step(&mut self, now_ns: u64, sup: &Supervisor, live: &Liveness, may_start: bool) {
         if self.next_at_ns == 0 {
             return;
         }
@@ -294,7 +298,7 @@ impl Chaos {
             }
             return;
         }
-        if now_ns >= self.next_at_ns && !live.fl_paused.load(Ordering::Relaxed) {
+        if may_start && now_ns >= self.next_at_ns && !live.fl_paused.load(Ordering::Relaxed) {
             let kind = self.draw_kind();
             match self.start(kind, sup, live) {
                 Some(a) => self.active = Some(a),

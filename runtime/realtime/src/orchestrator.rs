@@ -416,7 +416,10 @@ fn drive(
         }
         sup.poll(false)?;
         if let Some(c) = chaos.as_deref_mut() {
-            c.step(clock.now_ns(), sup, live);
+            let may_start = args
+                .duration
+                .is_none_or(|d| clock.elapsed(started) + chaos::END_MARGIN < d);
+            c.step(clock.now_ns(), sup, live, may_start);
         }
         if sup.total_restarts() != restarts_seen {
             restarts_seen = sup.total_restarts();
