@@ -302,6 +302,8 @@ pub struct Fuser {
     labels: Vec<i32>,
     cluster_starts: Vec<u32>,
     members: Vec<u32>,
+    /// The current cluster's member weights (stage 3), parallel to its slice of `members`.
+    member_weights: Vec<f64>,
     cand: Vec<Detection>,
     order: Vec<u32>,
     prune_grid: CellGrid,
@@ -335,6 +337,7 @@ impl Fuser {
             labels: Vec::new(),
             cluster_starts: Vec::new(),
             members: Vec::new(),
+            member_weights: Vec::new(),
             cand: Vec::new(),
             order: Vec::new(),
             prune_grid: CellGrid::default(),
@@ -355,6 +358,7 @@ impl Fuser {
         self.labels.reserve(objects);
         self.cluster_starts.reserve(objects + 2);
         self.members.reserve(objects);
+        self.member_weights.reserve(objects);
         self.cand.reserve(objects);
         self.order.reserve(objects);
         self.prune_grid.reserve(objects);
@@ -502,6 +506,7 @@ impl Fuser {
             self.cand.push(fuse_cluster(
                 &self.items,
                 m,
+                &mut self.member_weights,
                 method,
                 self.score_rule,
                 self.average_min_iou,
@@ -656,20 +661,14 @@ fn most_confident(items: &[Item], members: &[u32]) -> usize {
 
 /// Weighted circular mean of the members' yaws after turning each by π where it differs from
 /// `ref_yaw` by more than π/2 (opposite heading estimates of the same car).
-fn aligned_circular_mean(
-    items: &[Item],
-    members: &[u32],
-    weight: impl Fn(&Item) -> f64,
-    ref_yaw: f64,
-) -> f64 {
+fn aligned_circular_mean(items: &[Item], members: &[u32], weights: &[f64], ref_yaw: f64) -> f64 {
     let (mut s, mut c) = (0.0f64, 0.0f64);
-    for &m in members {
+    for (&m, &w) in members.iter().zip(weights) {
         let it = &items[m as usize];
         let mut y = it.det.bbox.yaw_rad as f64;
         if wrap_fast(y - ref_yaw).abs() > FRAC_PI_2 {
             y += PI;
         }
-        let w = weight(it);
         // f32 trigonometry: the yaws are f32 already, and sinf/cosf cost half of sin/cos.
         let (sy, cy) = (y as f32).sin_cos();
         s += w * sy as f64;
@@ -684,9 +683,11 @@ fn aligned_circular_mean(
     }
 }
 
+/// One fused box of a cluster; `weights` is scratch (reused, so no allocation after warm-up).
 fn fuse_cluster(
     items: &[Item],
     members: &[u32],
+    weights: &mut Vec<f64>,
     method: Method,
     rule: ScoreRule,
     average_min_iou: f32,
@@ -696,36 +697,43 @@ fn fuse_cluster(
     if method == Method::MaxScore {
         return best_det;
     }
-    // The gate keeps the most confident member itself (IoU 1), so a weight never sums to 0.
-    let agrees = |it: &Item| {
-        average_min_iou <= 0.0 || bev_iou(&it.det.bbox, &best_det.bbox) >= average_min_iou
-    };
-    let weight = |it: &Item| match method {
-        Method::ThreeStage if agrees(it) => it.det.score as f64,
-        Method::ThreeStage => 0.0,
-        _ => 1.0,
-    };
-    let wsum: f64 = members.iter().map(|&m| weight(&items[m as usize])).sum();
-    let (mut ctr, mut size) = ([0.0f64; 3], [0.0f64; 3]);
-    for &m in members {
+    // Each member's weight, once (the gate's IoU is the costly part). The gate keeps the most
+    // confident member itself (IoU 1), so the weights never sum to 0; a three-stage weight is 0
+    // exactly when the member is gated out (valid scores are > 0).
+    weights.clear();
+    weights.extend(members.iter().map(|&m| {
         let it = &items[m as usize];
-        let g = weight(it) / wsum;
+        match method {
+            Method::ThreeStage
+                if average_min_iou <= 0.0
+                    || bev_iou(&it.det.bbox, &best_det.bbox) >= average_min_iou =>
+            {
+                it.det.score as f64
+            }
+            Method::ThreeStage => 0.0,
+            _ => 1.0,
+        }
+    }));
+    let weights = &weights[..];
+    let wsum: f64 = weights.iter().sum();
+    let (mut ctr, mut size) = ([0.0f64; 3], [0.0f64; 3]);
+    for (&m, &w) in members.iter().zip(weights) {
+        let it = &items[m as usize];
+        let g = w / wsum;
         for k in 0..3 {
             ctr[k] += g * it.center[k];
             size[k] += g * it.det.bbox.size_m[k] as f64;
         }
     }
-    let yaw = aligned_circular_mean(items, members, weight, best_det.bbox.yaw_rad as f64);
+    let yaw = aligned_circular_mean(items, members, weights, best_det.bbox.yaw_rad as f64);
     let score = match method {
         Method::ThreeStage => match rule {
             // q = Σγ·p over the members that entered the average.
             ScoreRule::WeightedMean => {
                 members
                     .iter()
-                    .map(|&m| {
-                        let it = &items[m as usize];
-                        weight(it) * it.det.score as f64
-                    })
+                    .zip(weights)
+                    .map(|(&m, &w)| w * items[m as usize].det.score as f64)
                     .sum::<f64>()
                     / wsum
             }
@@ -733,9 +741,9 @@ fn fuse_cluster(
             ScoreRule::NoisyOr => {
                 1.0 - members
                     .iter()
-                    .map(|&m| &items[m as usize])
-                    .filter(|it| agrees(it))
-                    .map(|it| 1.0 - it.det.score as f64)
+                    .zip(weights)
+                    .filter(|(_, w)| **w > 0.0)
+                    .map(|(&m, _)| 1.0 - items[m as usize].det.score as f64)
                     .product::<f64>()
             }
         },

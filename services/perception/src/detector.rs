@@ -138,15 +138,7 @@ mod tests {
 
     /// A weights file holding `net`'s tensors with `network_config` replaced by `json`.
     fn file_with_config(net: &Network, json: &str) -> WeightsFile {
-        let tensors: Vec<TensorRef<'_>> = net
-            .params()
-            .iter()
-            .map(|p| TensorRef {
-                name: &p.name,
-                shape: &p.shape,
-                data: &p.data,
-            })
-            .collect();
+        let tensors = weights::tensor_refs(net.params());
         let bytes = weights::to_bytes(&tensors, weights::base_metadata(json.to_string())).unwrap();
         WeightsFile::from_bytes(&bytes, Path::new("w.safetensors")).unwrap()
     }

@@ -260,6 +260,18 @@ pub fn base_metadata(network_config_json: String) -> HashMap<String, String> {
     ])
 }
 
+/// The tensors of `params`, borrowed, in order (what [`save`] and [`to_bytes`] write).
+pub fn tensor_refs<P: TrainableParam>(params: &[P]) -> Vec<TensorRef<'_>> {
+    params
+        .iter()
+        .map(|p| TensorRef {
+            name: p.name(),
+            shape: p.shape(),
+            data: p.value(),
+        })
+        .collect()
+}
+
 /// Writes `params` (plus `extra` tensors) atomically: to `path.tmp`, then renamed.
 pub fn save<P: TrainableParam>(
     path: &Path,
@@ -267,14 +279,7 @@ pub fn save<P: TrainableParam>(
     extra: &[TensorRef<'_>],
     metadata: HashMap<String, String>,
 ) -> Result<(), WeightsError> {
-    let mut all: Vec<TensorRef<'_>> = params
-        .iter()
-        .map(|p| TensorRef {
-            name: p.name(),
-            shape: p.shape(),
-            data: p.value(),
-        })
-        .collect();
+    let mut all = tensor_refs(params);
     all.extend_from_slice(extra);
     let bytes = to_bytes(&all, metadata).map_err(|e| WeightsError::Corrupt {
         path: path.to_path_buf(),

@@ -2,7 +2,7 @@
 //! (`cargo run --release -p invs-fuzz --example write_corpus`) and the documents the bounded
 //! run mutates.
 
-use invs_perception::weights::{TensorRef, base_metadata, to_bytes};
+use invs_perception::weights::{base_metadata, tensor_refs, to_bytes};
 use invs_perception::{Network, NetworkConfig};
 
 const CONFIGS: &[&str] = &[
@@ -41,15 +41,7 @@ const LOCAL_MAPS: &str = r#"{"frames":[{"frame":0,"vehicles":[
 pub fn tiny_weights() -> Vec<u8> {
     let cfg = NetworkConfig::tiny();
     let net = Network::new(&cfg, 5);
-    let tensors: Vec<TensorRef<'_>> = net
-        .params()
-        .iter()
-        .map(|p| TensorRef {
-            name: &p.name,
-            shape: &p.shape,
-            data: &p.data,
-        })
-        .collect();
+    let tensors = tensor_refs(net.params());
     let json = serde_json::to_string(&cfg).expect("config serialises");
     to_bytes(&tensors, base_metadata(json)).expect("tensors serialise")
 }
