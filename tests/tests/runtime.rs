@@ -533,6 +533,8 @@ fn a_short_soak_repeats_the_scenario_and_reports() {
             "5s",
             "--window",
             "1s",
+            "--set",
+            "runtime.status_interval_ms=750",
             "--out",
             out_dir.to_str().unwrap(),
             "--prefix",
@@ -559,9 +561,21 @@ fn a_short_soak_repeats_the_scenario_and_reports() {
         s["end_to_end_windows"].as_array().unwrap().len() >= 3,
         "{s:#}"
     );
-    let rss = s["rss_start_kb"].as_array().unwrap();
-    assert_eq!(rss.len(), 4, "world, edge, 2 vehicles: {s:#}");
-    assert_eq!(s["rss_end_kb"].as_array().unwrap().len(), 4);
+    // Memory read at 3 s and at the end: world, edge, 2 vehicles and the orchestrator.
+    let growth = s["memory_growth"].as_array().unwrap();
+    let names: Vec<&str> = growth.iter().map(|g| g["node"].as_str().unwrap()).collect();
+    assert_eq!(
+        names,
+        ["edge", "orchestrator", "vehicle_0", "vehicle_1", "world"],
+        "{s:#}"
+    );
+    for g in growth {
+        assert!(g["samples"].as_u64().unwrap() >= 2, "{g:#}");
+        assert!(g["first_kb"].as_u64().unwrap() > 1000, "{g:#}");
+    }
+    // The nodes ran on the config written to the run's folder, the override in it.
+    let written = std::fs::read_to_string(out_dir.join("config.toml")).unwrap();
+    assert!(written.contains("status_interval_ms = 750"), "{written}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

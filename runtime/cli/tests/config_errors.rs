@@ -77,6 +77,9 @@ fn golden_invalid_configs_name_file_line_column_and_field() {
             ConfigError::Invalid { field: f, .. } => assert_eq!(f, field, "{name}"),
             ConfigError::Parse { .. } => {}
             ConfigError::Io { .. } => panic!("{name}: could not read the file"),
+            e @ (ConfigError::Override { .. } | ConfigError::WithOverrides { .. }) => {
+                panic!("{name}: no --set was given, yet {e}")
+            }
         }
     }
 }
@@ -100,4 +103,38 @@ fn the_scenario_files_load() {
     assert_eq!(c.traffic.ordinary_vehicles, 32);
     assert_eq!(c.lidar.channels, 64);
     assert_eq!(c.lidar.rays(), 28_800);
+}
+
+/// `--set` reaches every subcommand that reads the file; a bad one is named on stderr.
+#[test]
+fn set_overrides_the_file_and_a_bad_one_is_named() {
+    let run = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_invs-runtime"))
+            .arg("--config")
+            .arg(config_dir().join("smoke.toml"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let ok = run(&["--set", "traffic.ordinary_vehicles=3", "check"]);
+    let stdout = String::from_utf8_lossy(&ok.stdout);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    assert!(stdout.contains("+ 3 ordinary"), "{stdout}");
+    for (set, want) in [
+        (
+            "learning.rounds=0",
+            "--set learning.rounds: invalid value for `learning.rounds`",
+        ),
+        ("learning.roundz=2", "unknown field `roundz`"),
+        ("rounds", "--set rounds: expected KEY=VALUE"),
+    ] {
+        let bad = run(&["--set", set, "check"]);
+        let stderr = String::from_utf8_lossy(&bad.stderr);
+        assert!(!bad.status.success(), "{set}");
+        assert!(stderr.contains(want), "{set}: {stderr}");
+    }
 }

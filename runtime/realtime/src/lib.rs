@@ -7,6 +7,7 @@
 pub mod chaos;
 pub mod clock;
 pub mod live_ap;
+pub mod memory;
 pub mod monitor;
 pub mod nodes;
 pub mod orchestrator;

@@ -136,12 +136,11 @@ pub fn spawn(
     domain: Domain,
     opts: MonitorOptions,
     live: Arc<Liveness>,
-    live_stats: Option<(Duration, crossbeam::channel::Sender<Histograms>)>,
 ) -> anyhow::Result<std::thread::JoinHandle<anyhow::Result<MonitorResult>>> {
     let (ready_tx, ready_rx) = crossbeam::channel::bounded::<Result<(), String>>(1);
     let h = std::thread::Builder::new()
         .name("invs-monitor".into())
-        .spawn(move || monitor_thread(domain, opts, live, live_stats, ready_tx))?;
+        .spawn(move || monitor_thread(domain, opts, live, ready_tx))?;
     match ready_rx.recv() {
         Ok(Ok(())) => Ok(h),
         Ok(Err(e)) => {
@@ -203,7 +202,6 @@ fn monitor_thread(
     domain: Domain,
     opts: MonitorOptions,
     live: Arc<Liveness>,
-    live_stats: Option<(Duration, crossbeam::channel::Sender<Histograms>)>,
     ready: crossbeam::channel::Sender<Result<(), String>>,
 ) -> anyhow::Result<MonitorResult> {
     let opened = domain.node("monitor", false).and_then(|node| {
@@ -227,7 +225,7 @@ fn monitor_thread(
     }
     let _ = ready.send(Ok(()));
 
-    let (rec, stats) = StatsThread::spawn(opts.stats_ring, live_stats, Arc::clone(&opts.clock));
+    let (rec, stats) = StatsThread::spawn(opts.stats_ring);
     let mut m = Monitor {
         accept: Accept::run(opts.run_id),
         book: FrameBook::new(opts.k, opts.frame),

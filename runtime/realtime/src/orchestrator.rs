@@ -5,6 +5,7 @@
 
 use crate::chaos::{self, Chaos, ChaosPlan, ChaosReport};
 use crate::clock::{Clock, FrameClock, SystemClock, mono_now_ns};
+use crate::memory::{MemoryTrace, ORCHESTRATOR};
 use crate::monitor::{self, Liveness, MonitorOptions};
 use crate::report::{LearningReport, PhaseAp, Report};
 use crate::stats::Histograms;
@@ -135,22 +136,8 @@ pub struct RunOutcome {
     pub report: Report,
     pub histograms: Histograms,
     pub out_dir: PathBuf,
-    /// Resident memory (kB) per node: shortly after start and at the end.
-    pub rss_start_kb: Vec<(String, u64)>,
-    pub rss_end_kb: Vec<(String, u64)>,
-    /// The orchestrator's own (supervisor, monitor), read at the same moments.
-    pub orchestrator_rss_kb: (u64, u64),
-}
-
-/// VmRSS of a process in kB.
-pub fn rss_kb(pid: u32) -> Option<u64> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    s.lines()
-        .find(|l| l.starts_with("VmRSS:"))?
-        .split_whitespace()
-        .nth(1)?
-        .parse()
-        .ok()
+    /// Resident memory of every node and of the orchestrator, sampled through the run.
+    pub memory: MemoryTrace,
 }
 
 /// A learning run needs a learned detector and test frames after the training phase.
@@ -183,8 +170,22 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     let domain = Domain::new(&prefix)?;
     // Outside clients (a Python subscriber waiting for the system) are not a runtime.
     domain.refuse_if_running(crate::supervisor::is_runtime_node_name)?;
-    let config_abs =
-        std::fs::canonicalize(config_path).unwrap_or_else(|_| config_path.to_path_buf());
+    let out_dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(timestamp()));
+    let log_dir = out_dir.join("logs");
+    std::fs::create_dir_all(&log_dir)
+        .with_context(|| format!("cannot create the output folder {}", log_dir.display()))?;
+    // The nodes read the config this run uses (`--set` overrides included) from the run's
+    // folder, which also keeps it with the results.
+    let run_config = out_dir.join("config.toml");
+    std::fs::write(
+        &run_config,
+        cfg.to_toml().context("cannot write the config as TOML")?,
+    )
+    .with_context(|| format!("cannot write {}", run_config.display()))?;
+    let config_abs = std::fs::canonicalize(&run_config).unwrap_or(run_config);
     let exe = std::env::current_exe().context("cannot find the invs-runtime executable")?;
     // Chaos: a dead node's shared memory under the prefix, for the reclaim below to meet.
     let planted = args.chaos.as_ref().map(|_| {
@@ -212,18 +213,9 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         c
     });
 
-    let out_dir = args
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("runs").join(timestamp()));
-    let log_dir = out_dir.join("logs");
-    std::fs::create_dir_all(&log_dir)
-        .with_context(|| format!("cannot create the output folder {}", log_dir.display()))?;
-
     install_signal_handlers();
     STOP.store(false, Ordering::SeqCst);
     let live = Arc::new(Liveness::default());
-    let (live_tx, live_rx) = crossbeam::channel::bounded::<Histograms>(1);
     let monitor = monitor::spawn(
         domain.clone(),
         MonitorOptions {
@@ -237,7 +229,6 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             train_frames_end: cfg.learning.train_frames_end,
         },
         live.clone(),
-        Some((Duration::from_secs(5), live_tx)),
     )?;
 
     let mut sup = Supervisor::new(
@@ -277,8 +268,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     let mon = monitor
         .join()
         .map_err(|_| anyhow::anyhow!("the monitor thread panicked"))??;
-    drop(live_rx);
-    let (ended, rss) = result?;
+    let (ended, memory) = result?;
     if !args.quiet {
         eprintln!();
     }
@@ -342,9 +332,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         report,
         histograms: mon.histograms,
         out_dir,
-        rss_start_kb: rss.0,
-        rss_end_kb: rss.1,
-        orchestrator_rss_kb: rss.2,
+        memory,
     })
 }
 
@@ -371,9 +359,6 @@ fn write_outputs(
     .context("cannot write latency.png")
 }
 
-/// Per node at the start and the end, and the orchestrator's own (start, end).
-type Rss = (Vec<(String, u64)>, Vec<(String, u64)>, (u64, u64));
-
 #[allow(clippy::too_many_arguments)]
 fn drive(
     cfg: &Config,
@@ -385,7 +370,7 @@ fn drive(
     k: u32,
     clock: &dyn Clock,
     mut chaos: Option<&mut Chaos>,
-) -> anyhow::Result<(String, Rss)> {
+) -> anyhow::Result<(String, MemoryTrace)> {
     let started = clock.now_ns();
     // Consumers first, the world (the clock) last, so the first frames find everyone listening.
     sup.start(NodeKind::Edge)?;
@@ -403,8 +388,9 @@ fn drive(
     let mut last_status = clock.now_ns();
     let mut restarts_seen = 0;
     let mut world_done_at: Option<u64> = None;
-    let mut rss_start: Vec<(String, u64)> = Vec::new();
-    let mut rss_self_start = 0;
+    let mut memory = MemoryTrace::new(RSS_EVERY.as_secs_f64());
+    // The first reading after start-up, then every RSS_EVERY.
+    let mut next_rss = started + RSS_FIRST.as_nanos() as u64;
     let ended = loop {
         if STOP.load(Ordering::SeqCst) {
             break "interrupted".to_string();
@@ -435,13 +421,9 @@ fn drive(
         if world_done_at.is_some_and(|t| clock.elapsed(t) > Duration::from_millis(300)) {
             break "scenario complete".to_string();
         }
-        if rss_start.is_empty() && clock.elapsed(started) > Duration::from_secs(3) {
-            rss_start = sup
-                .pids()
-                .into_iter()
-                .filter_map(|(n, p)| rss_kb(p).map(|r| (n, r)))
-                .collect();
-            rss_self_start = rss_kb(std::process::id()).unwrap_or(0);
+        if clock.now_ns() >= next_rss {
+            next_rss += RSS_EVERY.as_nanos() as u64;
+            sample_memory(&mut memory, sup, clock.elapsed(started));
         }
         if !args.quiet
             && clock.elapsed(last_status) >= status_every
@@ -475,13 +457,17 @@ fn drive(
         // Before the shutdown: a stopped vehicle is continued so it can stop.
         c.finish(clock.now_ns());
     }
-    let rss_end = sup
-        .pids()
-        .into_iter()
-        .filter_map(|(n, p)| rss_kb(p).map(|r| (n, r)))
-        .collect();
-    let rss_self = (rss_self_start, rss_kb(std::process::id()).unwrap_or(0));
-    Ok((ended, (rss_start, rss_end, rss_self)))
+    sample_memory(&mut memory, sup, clock.elapsed(started));
+    Ok((ended, memory))
+}
+
+/// When the first memory reading is taken (after start-up) and how often after it.
+const RSS_FIRST: Duration = Duration::from_secs(3);
+const RSS_EVERY: Duration = Duration::from_secs(10);
+
+fn sample_memory(memory: &mut MemoryTrace, sup: &Supervisor, t: Duration) {
+    let own = (ORCHESTRATOR.to_string(), std::process::id());
+    memory.sample(t.as_secs_f64(), sup.pids().into_iter().chain([own]));
 }
 
 /// Waits until the edge and every vehicle have their iceoryx2 node up (or one died).

@@ -171,31 +171,18 @@ pub struct StatsThread {
 }
 
 impl StatsThread {
-    /// A ring of `capacity` records and the thread that drains it. `live` (if any) receives a
-    /// snapshot of the histograms about every `live_every` of `clock`, for status lines and
-    /// soak windows.
-    pub fn spawn(
-        capacity: usize,
-        live: Option<(Duration, crossbeam::channel::Sender<Histograms>)>,
-        clock: std::sync::Arc<dyn crate::clock::Clock>,
-    ) -> (Recorder, StatsThread) {
+    /// A ring of `capacity` records and the thread that drains it into the histograms.
+    pub fn spawn(capacity: usize) -> (Recorder, StatsThread) {
         let (producer, mut consumer) = rtrb::RingBuffer::<Record>::new(capacity.max(16));
         let handle = std::thread::Builder::new()
             .name("invs-stats".into())
             .spawn(move || {
                 let mut h = Histograms::default();
-                let mut last_live = clock.now_ns();
                 loop {
                     let mut got = 0usize;
                     while let Ok(r) = consumer.pop() {
                         h.add(&r);
                         got += 1;
-                    }
-                    if let Some((every, tx)) = &live
-                        && clock.elapsed(last_live) >= *every
-                    {
-                        last_live = clock.now_ns();
-                        let _ = tx.try_send(h.clone());
                     }
                     if got == 0 {
                         if consumer.is_abandoned() && consumer.is_empty() {
@@ -229,8 +216,7 @@ mod tests {
 
     #[test]
     fn records_reach_the_histograms() {
-        let clock = crate::clock::SystemClock::shared();
-        let (mut rec, th) = StatsThread::spawn(1024, None, clock);
+        let (mut rec, th) = StatsThread::spawn(1024);
         for i in 1..=100u64 {
             rec.record(Stage::Fusion, i, i * 50, i * 1_000);
             rec.record(Stage::EndToEnd, i, i * 50, 10_000);

@@ -49,6 +49,54 @@ pub enum ConfigError {
         field: String,
         message: String,
     },
+    /// A `--set KEY=VALUE` override that is malformed or names no field.
+    #[error("--set {key}: {message}")]
+    Override { key: String, message: String },
+    /// The file with its `--set` overrides applied does not make a valid scenario.
+    #[error("{path} with --set {keys}: {message}")]
+    WithOverrides {
+        path: PathBuf,
+        keys: String,
+        message: String,
+    },
+}
+
+/// One `--set section.field=VALUE` of the command line: VALUE is a TOML value (`5`, `true`,
+/// `"text"`, `[1, 2]`); a bare word that is not one is taken as a string (`--set
+/// runtime.prefix=my_run`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Override {
+    /// Dotted path: `learning.rounds`.
+    pub key: String,
+    pub value: toml::Value,
+}
+
+impl std::str::FromStr for Override {
+    type Err = ConfigError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let bad = |message: &str| ConfigError::Override {
+            key: s.to_string(),
+            message: message.to_string(),
+        };
+        let (key, raw) = s
+            .split_once('=')
+            .ok_or_else(|| bad("expected KEY=VALUE, e.g. learning.rounds=1"))?;
+        let key = key.trim();
+        if key.is_empty() || key.split('.').any(|p| p.trim().is_empty()) {
+            return Err(bad("the key must be a dotted path like learning.rounds"));
+        }
+        let raw = raw.trim();
+        // Parse VALUE as the right-hand side of a TOML key; a bare word falls back to a string.
+        let value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+        Ok(Self {
+            key: key.to_string(),
+            value,
+        })
+    }
 }
 
 impl Config {
@@ -76,6 +124,77 @@ impl Config {
         })?;
         let cfg = Self::from_toml_str(&text, &path)?;
         Ok((cfg, path))
+    }
+
+    /// [`Config::load`] with `--set` overrides applied on top of the file, before validation.
+    pub fn load_with(
+        name: &Path,
+        overrides: &[Override],
+    ) -> Result<(Config, PathBuf), ConfigError> {
+        if overrides.is_empty() {
+            return Self::load(name);
+        }
+        let path = resolve_config_path(name);
+        let text = std::fs::read_to_string(&path).map_err(|source| ConfigError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        let cfg = Self::from_toml_str_with(&text, &path, overrides)?;
+        Ok((cfg, path))
+    }
+
+    /// [`Config::from_toml_str`] with overrides: syntax errors name the file's line, errors in
+    /// an overridden field name its `--set`.
+    pub fn from_toml_str_with(
+        text: &str,
+        path: &Path,
+        overrides: &[Override],
+    ) -> Result<Config, ConfigError> {
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| {
+            let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((1, 1));
+            ConfigError::Parse {
+                path: path.to_path_buf(),
+                line,
+                column,
+                message: e.message().trim().to_string(),
+            }
+        })?;
+        for o in overrides {
+            set_dotted(&mut table, o)?;
+        }
+        let keys = overrides
+            .iter()
+            .map(|o| o.key.as_str())
+            .collect::<Vec<_>>()
+            .join(", ");
+        let cfg: Config = Config::deserialize(table).map_err(|e| ConfigError::WithOverrides {
+            path: path.to_path_buf(),
+            keys: keys.clone(),
+            message: e.message().trim().to_string(),
+        })?;
+        cfg.validate().map_err(|fe| {
+            if let Some(o) = overrides.iter().find(|o| fe.path.starts_with(&o.key)) {
+                return ConfigError::Override {
+                    key: o.key.clone(),
+                    message: format!("invalid value for `{}`: {}", fe.path, fe.message),
+                };
+            }
+            let (line, column) = locate_key(text, &fe.path).unwrap_or((1, 1));
+            ConfigError::Invalid {
+                path: path.to_path_buf(),
+                line,
+                column,
+                field: fe.path,
+                message: fe.message,
+            }
+        })?;
+        Ok(cfg)
+    }
+
+    /// The scenario as a TOML file that loads back to the same `Config` (a run's
+    /// `config.toml`: what its nodes read, overrides included).
+    pub fn to_toml(&self) -> Result<String, toml::ser::Error> {
+        toml::to_string(self)
     }
 
     /// Parses and validates `text`; `path` is only used in error messages.
@@ -133,6 +252,25 @@ pub fn resolve_config_path(name: &Path) -> PathBuf {
     name.to_path_buf()
 }
 
+/// Sets `o.key` (dotted) in `table`, creating the tables on the way; a key inside a value that
+/// is not a table is an error naming it.
+fn set_dotted(table: &mut toml::Table, o: &Override) -> Result<(), ConfigError> {
+    let parts: Vec<&str> = o.key.split('.').map(str::trim).collect();
+    let (last, tables) = parts.split_last().expect("FromStr rejects an empty key");
+    let mut t = table;
+    for (i, p) in tables.iter().enumerate() {
+        let entry = t
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        t = entry.as_table_mut().ok_or_else(|| ConfigError::Override {
+            key: o.key.clone(),
+            message: format!("`{}` is a value, not a section", parts[..=i].join(".")),
+        })?;
+    }
+    t.insert(last.to_string(), o.value.clone());
+    Ok(())
+}
+
 /// 1-based line and column of byte offset `pos`.
 fn line_col(text: &str, pos: usize) -> (usize, usize) {
     let pos = pos.min(text.len());
@@ -186,6 +324,79 @@ mod tests {
         assert_eq!(line_col(t, 0), (1, 1));
         assert_eq!(line_col(t, 6), (2, 1));
         assert_eq!(line_col(t, 9), (2, 4));
+    }
+
+    fn crossroad() -> (String, PathBuf) {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/crossroad.toml");
+        (std::fs::read_to_string(&p).unwrap(), p)
+    }
+
+    fn set(s: &str) -> Override {
+        s.parse().unwrap()
+    }
+
+    #[test]
+    fn overrides_set_fields_and_name_themselves_in_errors() {
+        let (text, p) = crossroad();
+        let base = Config::from_toml_str(&text, &p).unwrap();
+        let c = Config::from_toml_str_with(
+            &text,
+            &p,
+            &[
+                set("learning.enabled=true"),
+                set("learning.rounds = 1"),
+                set("runtime.prefix=my_run"),
+                set("fusion.eps_m=2.5"),
+            ],
+        )
+        .unwrap();
+        assert!(c.learning.enabled && !base.learning.enabled);
+        assert_eq!(c.learning.rounds, 1);
+        assert_eq!(c.runtime.prefix, "my_run");
+        assert_eq!(c.fusion.eps_m, 2.5);
+        assert_eq!(c.traffic, base.traffic, "untouched sections stay");
+
+        let err = |o: &str| {
+            Config::from_toml_str_with(&text, &p, &[set(o)])
+                .unwrap_err()
+                .to_string()
+        };
+        // An unknown field, a wrong type, an invalid value, a key through a value.
+        assert!(
+            err("learning.roundz=1").contains("roundz"),
+            "{}",
+            err("learning.roundz=1")
+        );
+        let e = err("learning.rounds=\"five\"");
+        assert!(
+            e.contains("--set learning.rounds") && e.contains("crossroad.toml"),
+            "{e}"
+        );
+        let e = err("learning.rounds=0");
+        assert!(e.starts_with("--set learning.rounds: invalid value"), "{e}");
+        let e = err("learning.rounds.x=1");
+        assert!(e.contains("`learning.rounds` is a value"), "{e}");
+        for bad in ["rounds", "=1", "a..b=1"] {
+            assert!(bad.parse::<Override>().is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn a_config_written_as_toml_loads_back_equal() {
+        for name in [
+            "crossroad.toml",
+            "crossroad_val.toml",
+            "smoke.toml",
+            "pretrain.toml",
+        ] {
+            let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../../config")
+                .join(name);
+            let (c, _) = Config::load(&p).unwrap();
+            let written = c.to_toml().unwrap();
+            let back = Config::from_toml_str(&written, &p).unwrap();
+            assert_eq!(back, c, "{name}");
+        }
     }
 
     #[test]

@@ -24,6 +24,11 @@ pub struct Cli {
     /// Scenario file; a NAME that is not an existing path is looked up as config/NAME(.toml).
     #[arg(long, global = true, default_value = "config/crossroad.toml")]
     pub config: PathBuf,
+    /// Override one field of the scenario file, as `section.field=VALUE` (a TOML value; a bare
+    /// word is a string); repeatable. A run writes the config it used, overrides included, to
+    /// its output folder as config.toml.
+    #[arg(long = "set", global = true, value_name = "KEY=VALUE")]
+    pub set: Vec<invs_scenario::Override>,
     /// More log output (-v info, -vv debug); RUST_LOG overrides it.
     #[arg(short, long, global = true, action = clap::ArgAction::Count)]
     pub verbose: u8,
@@ -72,8 +77,13 @@ pub fn init_tracing(verbose: u8) {
         .try_init();
 }
 
+/// The command line's `--set` overrides: set once in [`dispatch`], read by [`load_config`], so
+/// every subcommand that reads the scenario file applies them the same way.
+static OVERRIDES: std::sync::OnceLock<Vec<invs_scenario::Override>> = std::sync::OnceLock::new();
+
 pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
     let config = cli.config;
+    let _ = OVERRIDES.set(cli.set);
     match cli.command {
         None => run::run(&config, cli.run),
         Some(Command::Check(a)) => check::run(&config, a),
@@ -91,5 +101,6 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
 
 /// Loads the config named on the command line, with the file in the error context.
 pub fn load_config(path: &std::path::Path) -> anyhow::Result<(invs_scenario::Config, PathBuf)> {
-    Ok(invs_scenario::Config::load(path)?)
+    let overrides = OVERRIDES.get().map_or(&[][..], |o| &o[..]);
+    Ok(invs_scenario::Config::load_with(path, overrides)?)
 }

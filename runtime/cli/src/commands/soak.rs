@@ -55,10 +55,11 @@ struct SoakReport {
     deadline_misses: u64,
     misses_per_10k_frames: f64,
     end_to_end_windows: Vec<Window>,
-    rss_start_kb: Vec<(String, u64)>,
-    rss_end_kb: Vec<(String, u64)>,
-    /// The orchestrator itself (supervisor and monitor), at the start and the end.
-    orchestrator_rss_kb: (u64, u64),
+    /// Per node (and the orchestrator): its last process's resident memory, first reading,
+    /// half-way and end, and the growth over the second half of its life.
+    memory_growth: Vec<invs_realtime::memory::Growth>,
+    /// Every reading (every `every_s` seconds).
+    memory: invs_realtime::memory::MemoryTrace,
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
@@ -116,9 +117,8 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             0.0
         },
         end_to_end_windows: windows,
-        rss_start_kb: o.rss_start_kb.clone(),
-        rss_end_kb: o.rss_end_kb.clone(),
-        orchestrator_rss_kb: o.orchestrator_rss_kb,
+        memory_growth: o.memory.growth(),
+        memory: o.memory.clone(),
     };
     std::fs::write(out.join("soak.json"), serde_json::to_vec_pretty(&soak)?)?;
     print!("{}", r.to_text());
@@ -136,17 +136,18 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             w.start_s, w.maps, w.p50_us, w.p99_us, w.max_us
         );
     }
-    for (n, kb) in &soak.rss_start_kb {
-        let end = soak.rss_end_kb.iter().find(|(m, _)| m == n).map(|x| x.1);
+    println!("resident memory (each node's last process; second half of its life):");
+    for g in &soak.memory_growth {
         println!(
-            "  rss {n}: start {kb} kB, end {}",
-            end.map(|e| format!("{e} kB")).unwrap_or("-".into())
+            "  {:<13} first {:>7} kB  half-way {:>7} kB  end {:>7} kB  second half {:>+6} kB ({:+.0} kB/min)",
+            g.node,
+            g.first_kb,
+            g.half_kb,
+            g.end_kb,
+            g.second_half_growth_kb,
+            g.second_half_slope_kb_per_min
         );
     }
-    println!(
-        "  rss orchestrator: start {} kB, end {} kB",
-        soak.orchestrator_rss_kb.0, soak.orchestrator_rss_kb.1
-    );
     let _ = Stage::EndToEnd;
     println!("written: {}", out.display());
     Ok(())

@@ -1,0 +1,182 @@
+//! Resident memory over a run: every node's VmRSS (and the orchestrator's own) sampled at a
+//! fixed interval, and per process the growth over the second half of its life — so a soak
+//! can tell warm-up (buffers growing to their high-water mark) from a leak (growth that
+//! goes on).
+
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// The orchestrator's own entry in the trace.
+pub const ORCHESTRATOR: &str = "orchestrator";
+
+/// VmRSS of a process in kB.
+pub fn rss_kb(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines()
+        .find(|l| l.starts_with("VmRSS:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
+}
+
+/// One reading of one process.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RssPoint {
+    /// Since the run started (s).
+    pub t_s: f64,
+    pub pid: u32,
+    pub kb: u64,
+}
+
+/// Every reading, per node name (a restarted node continues its series with a new pid).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct MemoryTrace {
+    pub every_s: f64,
+    pub nodes: BTreeMap<String, Vec<RssPoint>>,
+}
+
+/// One process's memory over its life in the run: its last pid's readings only.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Growth {
+    pub node: String,
+    pub pid: u32,
+    pub samples: usize,
+    pub first_kb: u64,
+    /// The reading at half of the process's sampled life.
+    pub half_kb: u64,
+    pub end_kb: u64,
+    /// `end_kb - half_kb` (negative when it shrank).
+    pub second_half_growth_kb: i64,
+    /// Least-squares slope over the second half (kB per minute).
+    pub second_half_slope_kb_per_min: f64,
+}
+
+impl MemoryTrace {
+    pub fn new(every_s: f64) -> Self {
+        Self {
+            every_s,
+            nodes: BTreeMap::new(),
+        }
+    }
+
+    /// Reads every `(node, pid)` (a process gone since is skipped) at `t_s`.
+    pub fn sample(&mut self, t_s: f64, pids: impl IntoIterator<Item = (String, u32)>) {
+        for (node, pid) in pids {
+            if let Some(kb) = rss_kb(pid) {
+                self.nodes
+                    .entry(node)
+                    .or_default()
+                    .push(RssPoint { t_s, pid, kb });
+            }
+        }
+    }
+
+    /// The first reading of `node` (the start of the run as the soak prints it).
+    pub fn first_kb(&self, node: &str) -> Option<u64> {
+        self.nodes.get(node)?.first().map(|p| p.kb)
+    }
+
+    /// Per node, its last process's growth; nodes with fewer than 2 readings are left out.
+    pub fn growth(&self) -> Vec<Growth> {
+        self.nodes
+            .iter()
+            .filter_map(|(node, pts)| growth_of(node, pts))
+            .collect()
+    }
+}
+
+fn growth_of(node: &str, pts: &[RssPoint]) -> Option<Growth> {
+    let last = pts.last()?;
+    let life: Vec<RssPoint> = pts.iter().filter(|p| p.pid == last.pid).copied().collect();
+    if life.len() < 2 {
+        return None;
+    }
+    let (t0, t1) = (life[0].t_s, last.t_s);
+    let mid = t0 + (t1 - t0) / 2.0;
+    let second: Vec<RssPoint> = life.iter().filter(|p| p.t_s >= mid).copied().collect();
+    let half = second[0];
+    Some(Growth {
+        node: node.to_string(),
+        pid: last.pid,
+        samples: life.len(),
+        first_kb: life[0].kb,
+        half_kb: half.kb,
+        end_kb: last.kb,
+        second_half_growth_kb: last.kb as i64 - half.kb as i64,
+        second_half_slope_kb_per_min: slope_per_min(&second),
+    })
+}
+
+/// Least-squares slope of kB over time, per minute (0 for fewer than 2 distinct times).
+fn slope_per_min(pts: &[RssPoint]) -> f64 {
+    let n = pts.len() as f64;
+    let mt = pts.iter().map(|p| p.t_s).sum::<f64>() / n;
+    let mk = pts.iter().map(|p| p.kb as f64).sum::<f64>() / n;
+    let (mut sxy, mut sxx) = (0.0, 0.0);
+    for p in pts {
+        sxy += (p.t_s - mt) * (p.kb as f64 - mk);
+        sxx += (p.t_s - mt) * (p.t_s - mt);
+    }
+    if sxx > 0.0 { 60.0 * sxy / sxx } else { 0.0 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pt(t_s: f64, pid: u32, kb: u64) -> RssPoint {
+        RssPoint { t_s, pid, kb }
+    }
+
+    #[test]
+    fn warm_up_is_not_growth_and_a_leak_is() {
+        // Grows to its high-water mark in the first half, then flat.
+        let warm: Vec<RssPoint> = (0..=20)
+            .map(|i| pt(i as f64 * 10.0, 7, 1000 + 50 * i.min(8)))
+            .collect();
+        let g = growth_of("world", &warm).unwrap();
+        assert_eq!(g.second_half_growth_kb, 0);
+        assert_eq!(g.second_half_slope_kb_per_min, 0.0);
+        assert_eq!((g.first_kb, g.end_kb, g.samples), (1000, 1400, 21));
+        // 1 kB per second throughout: 60 kB per minute in the second half.
+        let leak: Vec<RssPoint> = (0..=20)
+            .map(|i| pt(i as f64 * 10.0, 7, 1000 + 10 * i))
+            .collect();
+        let g = growth_of("world", &leak).unwrap();
+        assert_eq!(g.second_half_growth_kb, 100);
+        assert!((g.second_half_slope_kb_per_min - 60.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_restarted_node_is_judged_on_its_last_process() {
+        let pts = [
+            pt(0.0, 1, 100),
+            pt(10.0, 1, 900),
+            pt(20.0, 2, 200),
+            pt(30.0, 2, 200),
+        ];
+        let g = growth_of("edge", &pts).unwrap();
+        assert_eq!((g.pid, g.samples, g.first_kb, g.end_kb), (2, 2, 200, 200));
+        assert!(
+            growth_of("edge", &pts[..3]).is_none(),
+            "one reading of pid 2"
+        );
+    }
+
+    #[test]
+    fn this_process_can_be_read() {
+        let mut m = MemoryTrace::new(1.0);
+        m.sample(0.0, [(ORCHESTRATOR.to_string(), std::process::id())]);
+        m.sample(
+            1.0,
+            [
+                (ORCHESTRATOR.to_string(), std::process::id()),
+                ("gone".into(), u32::MAX),
+            ],
+        );
+        assert_eq!(m.nodes[ORCHESTRATOR].len(), 2);
+        assert!(!m.nodes.contains_key("gone"));
+        assert!(m.first_kb(ORCHESTRATOR).unwrap() > 0);
+    }
+}
