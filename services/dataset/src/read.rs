@@ -40,6 +40,12 @@ pub enum DatasetError {
         frame: String,
         expected: PathBuf,
     },
+    #[error("{path}: `{field}`: {message}")]
+    Invalid {
+        path: PathBuf,
+        field: String,
+        message: String,
+    },
     #[error("{0}: not a directory")]
     NotADirectory(PathBuf),
     #[error("{0} holds no velodyne/ folder and no vehicle_<k>/ folders")]
@@ -64,12 +70,74 @@ fn read_dir_paths(dir: &Path) -> Result<Vec<PathBuf>, DatasetError> {
     Ok(out)
 }
 
-fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, DatasetError> {
-    let text = std::fs::read_to_string(path).map_err(io(path))?;
-    serde_json::from_str(&text).map_err(|source| DatasetError::Json {
+fn read_text(path: &Path) -> Result<String, DatasetError> {
+    std::fs::read_to_string(path).map_err(io(path))
+}
+
+fn parse_json<T: DeserializeOwned>(text: &str, path: &Path) -> Result<T, DatasetError> {
+    serde_json::from_str(text).map_err(|source| DatasetError::Json {
         path: path.to_path_buf(),
         source,
     })
+}
+
+/// Largest |coordinate| (m) a truth box or pose may have: far beyond any scenario, small
+/// enough that f32 arithmetic on it stays exact to the centimetre.
+pub const MAX_TRUTH_COORD_M: f32 = 1.0e5;
+/// Largest truth box side (m).
+pub const MAX_TRUTH_SIZE_M: f32 = 100.0;
+
+fn check_box(path: &Path, field: String, b: &Box3d) -> Result<(), DatasetError> {
+    b.validate(MAX_TRUTH_SIZE_M, MAX_TRUTH_COORD_M)
+        .map_err(|e| DatasetError::Invalid {
+            path: path.to_path_buf(),
+            field,
+            message: e.to_string(),
+        })
+}
+
+fn check_pose(path: &Path, field: &str, p: &invs_geometry::Pose) -> Result<(), DatasetError> {
+    let max = MAX_TRUTH_COORD_M as f64;
+    if !p.is_finite() || [p.x_m, p.y_m, p.z_m].iter().any(|v| v.abs() > max) {
+        return Err(DatasetError::Invalid {
+            path: path.to_path_buf(),
+            field: field.to_string(),
+            message: format!("a pose must be finite with |x|, |y|, |z| ≤ {max} m"),
+        });
+    }
+    Ok(())
+}
+
+/// Parses a simulator metadata file's text; every box and pose must be finite and in range
+/// (an error names the file and the field). `path` is only used in messages.
+pub fn parse_meta(text: &str, path: &Path) -> Result<VehicleFrameMeta, DatasetError> {
+    let m: VehicleFrameMeta = parse_json(text, path)?;
+    check_pose(path, "world_from_vehicle", &m.world_from_vehicle)?;
+    check_pose(
+        path,
+        "reported_world_from_vehicle",
+        &m.reported_world_from_vehicle,
+    )?;
+    for (i, o) in m.objects.iter().enumerate() {
+        check_box(path, format!("objects[{i}].vehicle_box"), &o.vehicle_box)?;
+        if !(o.distance_m.is_finite() && o.visibility.is_finite()) {
+            return Err(DatasetError::Invalid {
+                path: path.to_path_buf(),
+                field: format!("objects[{i}]"),
+                message: "distance_m and visibility must be finite".into(),
+            });
+        }
+    }
+    Ok(m)
+}
+
+/// Parses a world truth file's text; every box must be finite and in range.
+pub fn parse_world(text: &str, path: &Path) -> Result<WorldFrameTruth, DatasetError> {
+    let w: WorldFrameTruth = parse_json(text, path)?;
+    for (i, o) in w.objects.iter().enumerate() {
+        check_box(path, format!("objects[{i}].world_box"), &o.world_box)?;
+    }
+    Ok(w)
 }
 
 /// `(stem, path)` of every `*.<ext>` file in `dir`, sorted by stem.
@@ -127,12 +195,12 @@ pub fn frame_stems(seq: &Path) -> Result<Vec<(u32, String)>, DatasetError> {
 
 /// Reads one simulator metadata file (`vehicle_<k>/meta/<frame>.json`).
 pub fn read_meta(path: &Path) -> Result<VehicleFrameMeta, DatasetError> {
-    read_json(path)
+    parse_meta(&read_text(path)?, path)
 }
 
 /// Reads one world truth file (`world/<frame>.json`).
 pub fn read_world(path: &Path) -> Result<WorldFrameTruth, DatasetError> {
-    read_json(path)
+    parse_world(&read_text(path)?, path)
 }
 
 /// `Car` boxes of a label file in the z-up comparison frame, with their scores (if any).
@@ -420,5 +488,29 @@ mod tests {
         let e = sequence_dirs(&root).unwrap_err();
         assert!(matches!(e, DatasetError::NoData(_)), "{e}");
         let _ = std::fs::remove_dir_all(&root);
+    }
+
+    #[test]
+    fn truth_out_of_range_is_refused_naming_the_field() {
+        let p = Path::new("w.json");
+        let world = |size: &str| {
+            format!(
+                r#"{{"frame":1,"time_s":0.0,"objects":[{{"id":2,"kind":"van","world_box":
+                {{"center_m":[1.0,2.0,0.5],"size_m":{size},"yaw_rad":0.0}},
+                "intelligent_index":null,"speed_mps":0.0}}]}}"#
+            )
+        };
+        assert_eq!(
+            parse_world(&world("[4.0,2.0,1.5]"), p)
+                .unwrap()
+                .objects
+                .len(),
+            1
+        );
+        // 1e39 is a valid JSON number and infinite as f32; a zero side is no body.
+        for size in ["[1e39,2.0,1.5]", "[4.0,0.0,1.5]"] {
+            let e = parse_world(&world(size), p).unwrap_err().to_string();
+            assert!(e.contains("w.json: `objects[0].world_box`"), "{e}");
+        }
     }
 }

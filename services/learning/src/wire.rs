@@ -73,6 +73,9 @@ pub enum DecodeError {
         expected: PayloadKind,
         got: PayloadKind,
     },
+    /// A global model is loaded as it is: one NaN or ∞ would poison the detector.
+    #[error("global model value {index} is {} (not finite)", f32::from_bits(*bits))]
+    NonFinite { index: usize, bits: u32 },
 }
 
 /// Buffer size for a model of `num_values` parameters.
@@ -283,13 +286,23 @@ pub fn decode_update(buf: &[u8], manifest: &Arc<Manifest>) -> Result<ModelUpdate
     })
 }
 
-/// Decodes a global-model broadcast into `params` (reused); returns the header (round).
+/// Decodes a global-model broadcast into `params` (reused); returns the header (round). Unlike
+/// an upload, a global model is checked here: every value must be finite, since a vehicle
+/// loads it into its detector as it is (FlServer never aggregates a non-finite upload, so
+/// only a broken or forged broadcast fails).
 pub fn decode_global_into(
     buf: &[u8],
     manifest: &Manifest,
     params: &mut Vec<f32>,
 ) -> Result<WireHeader, DecodeError> {
-    decode_params(buf, manifest, PayloadKind::GlobalModel, params)
+    let hdr = decode_params(buf, manifest, PayloadKind::GlobalModel, params)?;
+    if let Some((index, &value)) = params.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(DecodeError::NonFinite {
+            index,
+            bits: value.to_bits(),
+        });
+    }
+    Ok(hdr)
 }
 
 /// Decodes a global-model broadcast.

@@ -158,3 +158,23 @@ fn random_corruption_never_panics_or_decodes_silently() {
         Err(DecodeError::LengthMismatch { .. })
     ));
 }
+
+#[test]
+fn a_non_finite_global_model_is_refused_but_an_upload_decodes_for_the_server_to_judge() {
+    let (m, u) = small();
+    for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+        let mut p = u.params.clone();
+        p[4] = bad;
+        let g = GlobalModel::new(Arc::clone(&m), p.clone()).unwrap();
+        match decode_global(&encode_global(&g), &m) {
+            Err(e @ DecodeError::NonFinite { index: 4, bits }) => {
+                assert_eq!(bits, bad.to_bits());
+                assert!(e.to_string().contains("value 4 is"), "{e}");
+            }
+            other => panic!("{bad}: {other:?}"),
+        }
+        let up = ModelUpdate::from_flat(3, 2, 170, Arc::clone(&m), p).unwrap();
+        // FlServer::submit rejects it, with the reason counted (tests/fl_rounds.rs).
+        assert!(decode_update(&encode_update(&up), &m).is_ok());
+    }
+}

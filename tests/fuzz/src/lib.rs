@@ -14,7 +14,7 @@ pub mod seeds;
 
 pub use messages::{msg_edge, msg_learner, msg_vehicle};
 pub use parsers::{
-    config_toml, fuse_json, invm, kitti_calib, kitti_label, kitti_velodyne, weights,
+    config_toml, export_json, fuse_json, invm, kitti_calib, kitti_label, kitti_velodyne, weights,
 };
 
 /// What a harness did with its input.
@@ -35,6 +35,7 @@ pub const TARGETS: &[(&str, Harness)] = &[
     ("kitti_calib", kitti_calib),
     ("kitti_velodyne", kitti_velodyne),
     ("fuse_json", fuse_json),
+    ("export_json", export_json),
     ("weights", weights),
     ("invm", invm),
     ("msg_edge", msg_edge),

@@ -136,6 +136,56 @@ pub fn fuse_json(data: &[u8]) -> Verdict {
     verdict("fuse_json", &r, must)
 }
 
+/// The simulator export's JSON ([`invs_dataset::read::parse_meta`] for
+/// `vehicle_<k>/meta/<frame>.json` when the first byte is even, [`invs_dataset::read::parse_world`]
+/// for `world/<frame>.json` when odd): a rejection names the file (and the field of a box or
+/// pose out of range); what is accepted gives finite boxes in the vehicle's frame (the reader's
+/// `ego_box`, `box_in`). Bound: 1 MiB + 64 × input.
+pub fn export_json(data: &[u8]) -> Verdict {
+    use invs_dataset::read::{parse_meta, parse_world};
+    let Some((&which, rest)) = data.split_first() else {
+        return Verdict::Rejected;
+    };
+    let t = text(rest);
+    let finite = |b: &invs_geometry::Box3d| {
+        b.center_m.is_finite() && b.size_m.is_finite() && b.yaw_rad.is_finite()
+    };
+    if which % 2 == 0 {
+        let path = Path::new("meta.json");
+        let (r, _) = with_limit(bound(t.len(), 64), || parse_meta(t, path));
+        if let Ok(m) = &r {
+            for o in &m.objects {
+                assert!(finite(&o.vehicle_box), "export_json: accepted {o:?}");
+            }
+            // The vehicle's own body, a unit box at the world origin, seen from its pose.
+            let world = invs_dataset::WorldFrameTruth {
+                frame: m.frame,
+                time_s: 0.0,
+                objects: vec![invs_dataset::WorldObject {
+                    id: m.object_id,
+                    kind: invs_dataset::VehicleKind::Sedan,
+                    world_box: invs_geometry::Box3d::new(glam::Vec3::ZERO, glam::Vec3::ONE, 0.0),
+                    intelligent_index: Some(m.vehicle_index),
+                    speed_mps: 0.0,
+                }],
+            };
+            assert!(finite(&world.ego_box(m)), "export_json: ego box of {m:?}");
+        }
+        verdict("export_json", &r, &["meta.json"])
+    } else {
+        let path = Path::new("world.json");
+        let (r, _) = with_limit(bound(t.len(), 64), || parse_world(t, path));
+        if let Ok(w) = &r {
+            let pose = invs_geometry::Pose::IDENTITY;
+            for o in &w.objects {
+                let b = w.box_in(o.id, &pose).expect("the id is in the frame");
+                assert!(finite(&b), "export_json: accepted {o:?}");
+            }
+        }
+        verdict("export_json", &r, &["world.json"])
+    }
+}
+
 /// Most voxels a valid `[detector.network.voxel]` may ask for (`max_voxels`' Validate limit):
 /// the voxelizer reserves that many 20-byte sums up front, so the loader's bound includes them.
 pub const MAX_VOXELS: usize = 10_000_000;
@@ -282,8 +332,17 @@ fn invm_structured(data: &[u8], m: &Arc<Manifest>) {
     let u = wire::decode_update(&buf, m);
     match (global, same_manifest) {
         (true, true) => {
-            let g = g.expect("invm: an encoded global model must decode");
-            assert_eq!((g.round, bits(&g.params)), (round, bits(&params)));
+            match params.iter().position(|v| !v.is_finite()) {
+                // A vehicle never loads a non-finite global model.
+                Some(i) => assert!(
+                    matches!(g, Err(E::NonFinite { index, .. }) if index == i),
+                    "invm: {g:?}"
+                ),
+                None => {
+                    let g = g.expect("invm: an encoded global model must decode");
+                    assert_eq!((g.round, bits(&g.params)), (round, bits(&params)));
+                }
+            }
             assert!(matches!(u, Err(E::WrongKind { .. })), "invm: {u:?}");
         }
         (false, true) => {

@@ -46,6 +46,51 @@ pub fn tiny_weights() -> Vec<u8> {
     to_bytes(&tensors, base_metadata(json)).expect("tensors serialise")
 }
 
+/// A metadata file (prefix 0) and a world file (prefix 1) as the export writes them.
+fn export_seeds() -> Vec<Vec<u8>> {
+    use invs_dataset::{
+        ObjectView, VehicleFrameMeta, VehicleKind, Viewers, WorldFrameTruth, WorldObject,
+    };
+    use invs_geometry::{Box3d, Pose};
+    let b = Box3d::new(
+        glam::Vec3::new(12.0, -3.5, 0.8),
+        glam::Vec3::new(4.5, 1.9, 1.6),
+        0.3,
+    );
+    let pose = Pose::new(-20.0, 5.0, 1.9, 1.2);
+    let meta = VehicleFrameMeta {
+        frame: 42,
+        vehicle_index: 1,
+        object_id: 7,
+        world_from_vehicle: pose,
+        reported_world_from_vehicle: pose,
+        objects: vec![ObjectView::new(
+            3,
+            VehicleKind::Van,
+            b,
+            120,
+            300,
+            [0, 1].into_iter().collect::<Viewers>(),
+        )],
+    };
+    let world = WorldFrameTruth {
+        frame: 42,
+        time_s: 2.1,
+        objects: vec![WorldObject {
+            id: 7,
+            kind: VehicleKind::Truck,
+            world_box: b,
+            intelligent_index: Some(1),
+            speed_mps: 6.0,
+        }],
+    };
+    let with = |p: u8, json: String| [vec![p], json.into_bytes()].concat();
+    vec![
+        with(0, serde_json::to_string(&meta).expect("meta serialises")),
+        with(1, serde_json::to_string(&world).expect("world serialises")),
+    ]
+}
+
 /// Message streams: op byte, then the op's fields (see `messages.rs`); zero bytes read as
 /// zeros, so short streams are valid too.
 fn message_seeds() -> Vec<Vec<u8>> {
@@ -80,6 +125,7 @@ pub fn seeds(target: &str) -> Vec<Vec<u8>> {
             [35.0, 12.0, -1.0, 0.0],
         ])],
         "fuse_json" => vec![LOCAL_MAPS.into()],
+        "export_json" => export_seeds(),
         "weights" => vec![tiny_weights()],
         "invm" => {
             // A valid upload of client 1 for the harness's manifest, and bytes for the
