@@ -901,6 +901,46 @@ pub fn nan_upload_event(fl_enabled: bool, vehicle: u32) -> FaultEvent {
     e
 }
 
+/// The NaN upload's outcome, read from the FL rounds the edge reported: recovered when the
+/// edge refused the vehicle's upload as non-finite and the round still closed (its duration is
+/// the recovery: the fleet got a finite g without the poisoned upload).
+pub fn resolve_nan_upload(events: &mut [FaultEvent], rounds: &[crate::report::RoundReport]) {
+    for e in events
+        .iter_mut()
+        .filter(|e| e.kind == FaultKind::NanUpload && e.skipped.is_none())
+    {
+        let Some(v) = e
+            .target
+            .strip_prefix("vehicle_")
+            .and_then(|k| k.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        let refused = rounds.iter().find(|r| {
+            r.rejected
+                .iter()
+                .any(|(k, why)| *k == v && why == "non_finite")
+        });
+        match refused {
+            Some(r) => {
+                e.recovery_ms = Some(r.round_ms);
+                e.detail = Some(format!(
+                    "round {}: the upload was refused as non_finite; the round closed                      ({}) with {} accepted uploads",
+                    r.round,
+                    r.status,
+                    r.accepted.len()
+                ));
+            }
+            None => {
+                e.detail = Some(
+                    "no FL round refused this vehicle's upload (it uploaded nothing, or the                      phase never came)"
+                        .into(),
+                )
+            }
+        }
+    }
+}
+
 /// The stale-memory fault: `reclaimed` dead nodes removed in `reclaim_ms` at the start.
 pub fn stale_shm_event(
     planted: Result<u32, String>,
@@ -925,6 +965,40 @@ pub fn stale_shm_event(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_nan_upload_recovers_when_its_round_refused_it_and_closed() {
+        use crate::report::{AcceptedUpload, RoundReport};
+        let round = |rejected: Vec<(u32, String)>| RoundReport {
+            round: 0,
+            status: "aggregated".into(),
+            round_ms: 812.5,
+            accepted: vec![AcceptedUpload {
+                vehicle: 0,
+                update_norm: 1.0,
+                samples: 10,
+            }],
+            rejected,
+            missing: vec![2],
+            global_delta_norm: 0.5,
+        };
+        let mut events = vec![nan_upload_event(true, 2), nan_upload_event(false, 1)];
+        resolve_nan_upload(&mut events, &[round(vec![(2, "non_finite".into())])]);
+        assert_eq!(events[0].recovery_ms, Some(812.5));
+        assert!(
+            events[0]
+                .detail
+                .as_ref()
+                .unwrap()
+                .contains("refused as non_finite")
+        );
+        assert_eq!(events[1].recovery_ms, None, "skipped stays skipped");
+        // Refused for another reason, or never refused: not recovered, and said why.
+        let mut events = vec![nan_upload_event(true, 2)];
+        resolve_nan_upload(&mut events, &[round(vec![(2, "norm".into())])]);
+        assert_eq!(events[0].recovery_ms, None);
+        assert!(events[0].detail.as_ref().unwrap().contains("no FL round"));
+    }
 
     fn ev(kind: FaultKind, start_ns: u64, end_ns: u64) -> FaultEvent {
         FaultEvent {

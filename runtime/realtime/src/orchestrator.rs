@@ -274,6 +274,26 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     }
 
     let frames = mon.counters.frames;
+    let learning = cfg.learning.enabled.then(|| {
+        LearningReport::from_observed(
+            &cfg.learning,
+            cfg.traffic.intelligent_vehicles as usize,
+            &mon.fl,
+        )
+    });
+    let chaos_report = args.chaos.as_ref().zip(chaos).map(|(plan, c)| {
+        let mut events = c.into_events();
+        let rounds = learning.as_ref().map_or(&[][..], |l| &l.rounds[..]);
+        chaos::resolve_nan_upload(&mut events, rounds);
+        ChaosReport::build(
+            plan,
+            events,
+            &mon.misses,
+            mon.misses_not_kept,
+            &mon.counters,
+            frame_clock.period_ns,
+        )
+    });
     let report = Report {
         scenario: cfg.scenario.name.clone(),
         config: config_path.display().to_string(),
@@ -302,23 +322,8 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         ap_by_phase: (!args.no_eval
             && (cfg.learning.enabled || cfg.learning.train_frames_end < cfg.scenario.frames))
             .then(|| PhaseAp::from_eval(&mon.eval, cfg.learning.train_frames_end)),
-        learning: cfg.learning.enabled.then(|| {
-            LearningReport::from_observed(
-                &cfg.learning,
-                cfg.traffic.intelligent_vehicles as usize,
-                &mon.fl,
-            )
-        }),
-        chaos: args.chaos.as_ref().zip(chaos).map(|(plan, c)| {
-            ChaosReport::build(
-                plan,
-                c.into_events(),
-                &mon.misses,
-                mon.misses_not_kept,
-                &mon.counters,
-                frame_clock.period_ns,
-            )
-        }),
+        learning,
+        chaos: chaos_report,
     };
     let period_ms = frame_clock.period_ns as f64 / 1e6;
     write_outputs(

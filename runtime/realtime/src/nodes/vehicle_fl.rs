@@ -281,9 +281,15 @@ impl VehicleFl {
                     None => self.send(ports, h.fl_session, h.version, 0, None)?,
                 }
             }
-            MODEL_FINAL if self.learner.is_collecting() => {
-                // Joined after the rounds: nothing to train any more.
-                drop(self.learner.take_samples());
+            MODEL_FINAL => {
+                // The rounds are over: the training set (~80 MB of clouds) and the worker's
+                // optimiser state are not needed any more. A vehicle that joined after the
+                // rounds never trained: it only drops what it collected.
+                if self.learner.is_collecting() {
+                    drop(self.learner.take_samples());
+                }
+                self.worker = None;
+                self.setup = None;
             }
             _ => {}
         }
