@@ -527,6 +527,15 @@ fn worker_loop(
             break;
         }
     }
+    // The rounds are over: give the training set's ~80 MB back to the system (glibc keeps freed
+    // heap pages of this thread's arena otherwise, and the vehicle runs on for hours).
+    drop(samples);
+    drop(client);
+    drop(bytes);
+    // SAFETY: malloc_trim only releases free memory; it is safe to call at any time.
+    unsafe {
+        libc::malloc_trim(0);
+    }
 }
 
 #[cfg(test)]

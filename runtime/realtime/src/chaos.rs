@@ -925,7 +925,7 @@ pub fn resolve_nan_upload(events: &mut [FaultEvent], rounds: &[crate::report::Ro
             Some(r) => {
                 e.recovery_ms = Some(r.round_ms);
                 e.detail = Some(format!(
-                    "round {}: the upload was refused as non_finite; the round closed                      ({}) with {} accepted uploads",
+                    "round {}: the upload was refused as non_finite; the round closed ({}) with {} accepted uploads",
                     r.round,
                     r.status,
                     r.accepted.len()
@@ -933,7 +933,7 @@ pub fn resolve_nan_upload(events: &mut [FaultEvent], rounds: &[crate::report::Ro
             }
             None => {
                 e.detail = Some(
-                    "no FL round refused this vehicle's upload (it uploaded nothing, or the                      phase never came)"
+                    "no FL round refused this vehicle's upload (it uploaded nothing, or the phase never came)"
                         .into(),
                 )
             }
