@@ -12,7 +12,7 @@ mod messages;
 mod parsers;
 pub mod seeds;
 
-pub use messages::{msg_edge, msg_learner, msg_vehicle};
+pub use messages::{msg_edge, msg_fl_upload, msg_learner, msg_vehicle};
 pub use parsers::{
     config_toml, export_json, fuse_json, invm, kitti_calib, kitti_label, kitti_velodyne, weights,
 };
@@ -41,6 +41,7 @@ pub const TARGETS: &[(&str, Harness)] = &[
     ("msg_edge", msg_edge),
     ("msg_vehicle", msg_vehicle),
     ("msg_learner", msg_learner),
+    ("msg_fl_upload", msg_fl_upload),
 ];
 
 /// Panics unless `msg` is a clear rejection: non-empty and naming each of `must_name`.

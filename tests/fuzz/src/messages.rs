@@ -295,3 +295,110 @@ pub fn msg_learner(data: &[u8]) -> Verdict {
         Verdict::Accepted
     }
 }
+
+/// The edge's judgement of FL uploads ([`invs_realtime::nodes::fl_edge::judge_upload`]) in one
+/// open round of K vehicles: headers are arbitrary bytes under this build's layout hash (1 in 256
+/// foreign; run, session and vehicle mostly right), payloads either an encoded upload of values
+/// from the input (NaN and ∞ included, sometimes naming another vehicle) or raw bytes. Every
+/// answer is consistent: only vehicles of the round count as answered, an accepted upload has a
+/// finite norm and no reject code, every reject code has a name, and the round then closes to a
+/// finite global model.
+pub fn msg_fl_upload(data: &[u8]) -> Verdict {
+    use invs_learning::{
+        Aggregator, FlServer, GlobalModel, ModelUpdate, RoundPolicy, ValidationConfig, wire,
+    };
+    use invs_msgs::{FlStatus, UploadHeader};
+    use invs_realtime::nodes::fl_edge::{OpenRound, judge_upload, reject_name};
+    const SESSION: u64 = 11;
+    let m = crate::parsers::manifest(&[6, 4]);
+    let mut server = FlServer::new(
+        GlobalModel::new(std::sync::Arc::clone(&m), vec![0.0; m.total_len()]).expect("length"),
+        Aggregator::FedAvg,
+        ValidationConfig::default(),
+        RoundPolicy::default(),
+    );
+    let round = server.open_round(&[0, 1, 2, 3]).expect("no round open");
+    let open = OpenRound {
+        run_id: RUN,
+        session: SESSION,
+        k: K,
+        round,
+        manifest: &m,
+    };
+    let mut inp = Input::new(data);
+    let mut st = FlStatus::default();
+    let mut answered = 0u32;
+    let mut accepted = 0;
+    let (closed, _) = with_limit(MESSAGE_BOUND, || {
+        while !inp.is_empty() {
+            let mut h = *inp.pod::<UploadHeader>();
+            if h.layout_hash & 0xff != 0xff {
+                h.layout_hash = LAYOUT_HASH;
+            }
+            if h.run_id & 1 == 0 {
+                h.run_id = RUN;
+            }
+            if h.fl_session & 1 == 0 {
+                h.fl_session = SESSION;
+            }
+            h.vehicle_id = tame_u32(h.vehicle_id, K as u32 + 1);
+            h.declined = tame_u32(h.declined, 4);
+            let payload = match inp.u8() % 4 {
+                0 => {
+                    let n = inp.u16() as usize % 256;
+                    inp.take(n).to_vec()
+                }
+                flag => {
+                    let params: Vec<f32> = (0..m.total_len())
+                        .map(|_| crate::input::float(&mut inp, -1.0, 0.01))
+                        .collect();
+                    let client = if flag == 3 {
+                        h.vehicle_id ^ 1
+                    } else {
+                        h.vehicle_id
+                    };
+                    let u = ModelUpdate::from_flat(
+                        client,
+                        round,
+                        1 + inp.u8() as u64,
+                        std::sync::Arc::clone(&m),
+                        params,
+                    )
+                    .expect("length");
+                    wire::encode_update(&u)
+                }
+            };
+            let ack = judge_upload(&h, &payload, &open, &mut server, &mut st, &mut answered);
+            assert!(
+                answered & !((1u32 << K) - 1) == 0,
+                "msg_fl_upload: answered {answered:#x}"
+            );
+            assert_eq!(ack.round, round, "msg_fl_upload: ack round");
+            if ack.accepted == 1 {
+                accepted += 1;
+                assert!(
+                    ack.reject_code == 0 && ack.update_norm.is_finite(),
+                    "msg_fl_upload: accepted {ack:?}"
+                );
+            } else {
+                assert_ne!(
+                    reject_name(ack.reject_code),
+                    "unknown",
+                    "msg_fl_upload: {ack:?}"
+                );
+            }
+        }
+        server.close_round()
+    });
+    if closed.is_ok() {
+        assert!(
+            server.global().params.iter().all(|v| v.is_finite()),
+            "msg_fl_upload: non-finite global model after {accepted} accepted uploads"
+        );
+    }
+    if accepted > 0 {
+        Verdict::Accepted
+    } else {
+        Verdict::Rejected
+    }
+}

@@ -91,6 +91,22 @@ fn export_seeds() -> Vec<Vec<u8>> {
     ]
 }
 
+/// Two uploads of vehicles 0 and 1 (headers of zeros: this run's layout, run and session are
+/// filled in by the harness; an encoded update of sensible values).
+fn upload_seeds() -> Vec<Vec<u8>> {
+    let header = size_of::<invs_msgs::UploadHeader>();
+    let mut s = Vec::new();
+    for v in 0..2u8 {
+        let mut h = vec![0u8; header];
+        h[32] = v; // vehicle_id
+        s.extend(h);
+        s.push(1); // an encoded update
+        s.extend((0..10).map(|i| 40 + i * 3 + v));
+        s.push(16); // samples
+    }
+    vec![s]
+}
+
 /// Message streams: op byte, then the op's fields (see `messages.rs`); zero bytes read as
 /// zeros, so short streams are valid too.
 fn message_seeds() -> Vec<Vec<u8>> {
@@ -139,6 +155,7 @@ pub fn seeds(target: &str) -> Vec<Vec<u8>> {
             ]
         }
         "msg_edge" | "msg_vehicle" | "msg_learner" => message_seeds(),
+        "msg_fl_upload" => upload_seeds(),
         _ => Vec::new(),
     }
 }

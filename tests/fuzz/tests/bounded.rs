@@ -212,4 +212,5 @@ bounded! {
     msg_vehicle: 9, 5_000, 20_000;
     msg_learner: 10, 10_000, 40_000;
     export_json: 11, 20_000, 80_000;
+    msg_fl_upload: 12, 10_000, 40_000;
 }

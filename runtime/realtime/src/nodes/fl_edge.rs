@@ -185,6 +185,13 @@ impl FlEdge {
             self.publish(st);
             let mut answered = 0u32;
             let mut dead = 0u32;
+            let open = OpenRound {
+                run_id,
+                session,
+                k: self.k,
+                round: g.round,
+                manifest: &manifest,
+            };
             let mut last_live = clock.now_ns();
             loop {
                 while let Some(req) = self
@@ -194,59 +201,14 @@ impl FlEdge {
                 {
                     let h = *req.user_header();
                     let v = h.vehicle_id as usize;
-                    let mut ack = UploadAck {
-                        round: g.round,
-                        ..Default::default()
-                    };
-                    if h.layout_hash != my_layout_hash()
-                        || h.run_id != run_id
-                        || h.fl_session != session
-                        || v >= self.k.min(MAX_VEHICLES)
-                    {
-                        ack.reject_code = REJECT_FOREIGN;
-                        tracing::warn!(
-                            vehicle = h.vehicle_id,
-                            round = h.round,
-                            "upload of another run, session or layout refused"
-                        );
-                    } else if h.declined == 1 {
-                        record_capture(&mut st, v, &h);
-                        ack.reject_code = REJECT_DECLINED;
-                        st.reject_code[v] = REJECT_DECLINED;
-                        answered |= 1 << v;
-                    } else {
-                        answered |= 1 << v;
-                        st.samples[v] = h.num_samples;
-                        record_capture(&mut st, v, &h);
-                        match wire::decode_update(req.payload(), &manifest) {
-                            Err(e) => {
-                                tracing::warn!(vehicle = v, "upload does not decode: {e}");
-                                ack.reject_code = REJECT_MALFORMED;
-                                st.reject_code[v] = REJECT_MALFORMED;
-                            }
-                            Ok(u) if u.client_id as usize != v => {
-                                tracing::warn!(
-                                    vehicle = v,
-                                    claimed = u.client_id,
-                                    "upload names another vehicle"
-                                );
-                                ack.reject_code = REJECT_MALFORMED;
-                                st.reject_code[v] = REJECT_MALFORMED;
-                            }
-                            Ok(u) => match server.submit(u) {
-                                Ok(norm) => {
-                                    ack.accepted = 1;
-                                    ack.update_norm = norm;
-                                    st.update_norm[v] = norm;
-                                }
-                                Err(reason) => {
-                                    tracing::warn!(vehicle = v, round = g.round, %reason, "upload rejected");
-                                    ack.reject_code = reject_code(reason.kind());
-                                    st.reject_code[v] = ack.reject_code;
-                                }
-                            },
-                        }
-                    }
+                    let ack = judge_upload(
+                        &h,
+                        req.payload(),
+                        &open,
+                        &mut server,
+                        &mut st,
+                        &mut answered,
+                    );
                     if let Err(e) = req.send_copy(ack) {
                         tracing::warn!(vehicle = v, "cannot answer an upload: {e:?}");
                     }
@@ -332,6 +294,88 @@ impl FlEdge {
         );
         Ok(PhaseEnd::Done)
     }
+}
+
+/// What the edge knows of the round an upload is for.
+#[derive(Debug, Clone, Copy)]
+pub struct OpenRound<'a> {
+    pub run_id: u64,
+    pub session: u64,
+    /// Intelligent vehicles: a vehicle id past them is foreign.
+    pub k: usize,
+    /// The version of g the round trains.
+    pub round: u32,
+    pub manifest: &'a Arc<invs_learning::Manifest>,
+}
+
+/// Judges one upload and returns the ack to send: an upload of another run, FL session or
+/// message layout, or from a vehicle id past K, is refused as foreign and changes nothing else;
+/// otherwise the vehicle counts as answered (`answered` gets its bit), `st` gets its capture
+/// figures, and a decline, an upload that does not decode or names another vehicle, and
+/// [`FlServer::submit`]'s verdict (finite, norm) set its reject code.
+pub fn judge_upload(
+    h: &UploadHeader,
+    payload: &[u8],
+    open: &OpenRound<'_>,
+    server: &mut FlServer,
+    st: &mut FlStatus,
+    answered: &mut u32,
+) -> UploadAck {
+    let v = h.vehicle_id as usize;
+    let mut ack = UploadAck {
+        round: open.round,
+        ..Default::default()
+    };
+    if h.layout_hash != my_layout_hash()
+        || h.run_id != open.run_id
+        || h.fl_session != open.session
+        || v >= open.k.min(MAX_VEHICLES)
+    {
+        ack.reject_code = REJECT_FOREIGN;
+        tracing::warn!(
+            vehicle = h.vehicle_id,
+            round = h.round,
+            "upload of another run, session or layout refused"
+        );
+        return ack;
+    }
+    *answered |= 1 << v;
+    record_capture(st, v, h);
+    if h.declined == 1 {
+        ack.reject_code = REJECT_DECLINED;
+        st.reject_code[v] = REJECT_DECLINED;
+        return ack;
+    }
+    st.samples[v] = h.num_samples;
+    match wire::decode_update(payload, open.manifest) {
+        Err(e) => {
+            tracing::warn!(vehicle = v, "upload does not decode: {e}");
+            ack.reject_code = REJECT_MALFORMED;
+        }
+        Ok(u) if u.client_id as usize != v => {
+            tracing::warn!(
+                vehicle = v,
+                claimed = u.client_id,
+                "upload names another vehicle"
+            );
+            ack.reject_code = REJECT_MALFORMED;
+        }
+        Ok(u) => match server.submit(u) {
+            Ok(norm) => {
+                ack.accepted = 1;
+                ack.update_norm = norm;
+                st.update_norm[v] = norm;
+            }
+            Err(reason) => {
+                tracing::warn!(vehicle = v, round = open.round, %reason, "upload rejected");
+                ack.reject_code = reject_code(reason.kind());
+            }
+        },
+    }
+    if ack.accepted == 0 {
+        st.reject_code[v] = ack.reject_code;
+    }
+    ack
 }
 
 /// What vehicle `v`'s upload says of its training-frame capture.
