@@ -117,13 +117,7 @@ impl Config {
 
     /// Resolves `name` (a path, or a file under `config/`), reads, parses and validates it.
     pub fn load(name: &Path) -> Result<(Config, PathBuf), ConfigError> {
-        let path = resolve_config_path(name);
-        let text = std::fs::read_to_string(&path).map_err(|source| ConfigError::Io {
-            path: path.clone(),
-            source,
-        })?;
-        let cfg = Self::from_toml_str(&text, &path)?;
-        Ok((cfg, path))
+        Self::load_with(name, &[])
     }
 
     /// [`Config::load`] with `--set` overrides applied on top of the file, before validation.
@@ -131,15 +125,16 @@ impl Config {
         name: &Path,
         overrides: &[Override],
     ) -> Result<(Config, PathBuf), ConfigError> {
-        if overrides.is_empty() {
-            return Self::load(name);
-        }
         let path = resolve_config_path(name);
         let text = std::fs::read_to_string(&path).map_err(|source| ConfigError::Io {
             path: path.clone(),
             source,
         })?;
-        let cfg = Self::from_toml_str_with(&text, &path, overrides)?;
+        let cfg = if overrides.is_empty() {
+            Self::from_toml_str(&text, &path)?
+        } else {
+            Self::from_toml_str_with(&text, &path, overrides)?
+        };
         Ok((cfg, path))
     }
 
@@ -150,15 +145,8 @@ impl Config {
         path: &Path,
         overrides: &[Override],
     ) -> Result<Config, ConfigError> {
-        let mut table: toml::Table = toml::from_str(text).map_err(|e| {
-            let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((1, 1));
-            ConfigError::Parse {
-                path: path.to_path_buf(),
-                line,
-                column,
-                message: e.message().trim().to_string(),
-            }
-        })?;
+        let mut table: toml::Table =
+            toml::from_str(text).map_err(|e| parse_error(text, path, &e))?;
         for o in overrides {
             set_dotted(&mut table, o)?;
         }
@@ -173,19 +161,12 @@ impl Config {
             message: e.message().trim().to_string(),
         })?;
         cfg.validate().map_err(|fe| {
-            if let Some(o) = overrides.iter().find(|o| fe.path.starts_with(&o.key)) {
-                return ConfigError::Override {
+            match overrides.iter().find(|o| fe.path.starts_with(&o.key)) {
+                Some(o) => ConfigError::Override {
                     key: o.key.clone(),
                     message: format!("invalid value for `{}`: {}", fe.path, fe.message),
-                };
-            }
-            let (line, column) = locate_key(text, &fe.path).unwrap_or((1, 1));
-            ConfigError::Invalid {
-                path: path.to_path_buf(),
-                line,
-                column,
-                field: fe.path,
-                message: fe.message,
+                },
+                None => invalid(text, path, fe),
             }
         })?;
         Ok(cfg)
@@ -199,25 +180,8 @@ impl Config {
 
     /// Parses and validates `text`; `path` is only used in error messages.
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Config, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| {
-            let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((1, 1));
-            ConfigError::Parse {
-                path: path.to_path_buf(),
-                line,
-                column,
-                message: e.message().trim().to_string(),
-            }
-        })?;
-        cfg.validate().map_err(|fe| {
-            let (line, column) = locate_key(text, &fe.path).unwrap_or((1, 1));
-            ConfigError::Invalid {
-                path: path.to_path_buf(),
-                line,
-                column,
-                field: fe.path,
-                message: fe.message,
-            }
-        })?;
+        let cfg: Config = toml::from_str(text).map_err(|e| parse_error(text, path, &e))?;
+        cfg.validate().map_err(|fe| invalid(text, path, fe))?;
         Ok(cfg)
     }
 
@@ -250,6 +214,29 @@ pub fn resolve_config_path(name: &Path) -> PathBuf {
         return with_ext;
     }
     name.to_path_buf()
+}
+
+/// A TOML syntax or type error at its line and column of `text`.
+fn parse_error(text: &str, path: &Path, e: &toml::de::Error) -> ConfigError {
+    let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((1, 1));
+    ConfigError::Parse {
+        path: path.to_path_buf(),
+        line,
+        column,
+        message: e.message().trim().to_string(),
+    }
+}
+
+/// A value refused by `Validate`, at its key's line and column of `text`.
+fn invalid(text: &str, path: &Path, fe: FieldError) -> ConfigError {
+    let (line, column) = locate_key(text, &fe.path).unwrap_or((1, 1));
+    ConfigError::Invalid {
+        path: path.to_path_buf(),
+        line,
+        column,
+        field: fe.path,
+        message: fe.message,
+    }
 }
 
 /// Sets `o.key` (dotted) in `table`, creating the tables on the way; a key inside a value that
