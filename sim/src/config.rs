@@ -385,6 +385,24 @@ pub fn validate_world(
             ),
         ));
     }
+    // Every spawn point in use must lie on its entry lane with room for the longest body.
+    let entry_m = crate::map::entry_length_m(scenario);
+    if let Some(far) = spawns
+        .iter()
+        .take(traffic.intelligent_vehicles as usize)
+        .map(|p| p.before_stop_m as f64)
+        .reduce(f64::max)
+        && far + crate::shapes::MAX_LENGTH_M as f64 > entry_m
+    {
+        return Err(FieldError::new(
+            "scenario.arm_length_m",
+            format!(
+                "{} intelligent vehicles need entry lanes of at least {:.0} m (spawn points up                  to {far} m before the stop line), the arms give {entry_m:.0} m",
+                traffic.intelligent_vehicles,
+                far + crate::shapes::MAX_LENGTH_M as f64
+            ),
+        ));
+    }
     let capacity = crate::map::vehicle_capacity(scenario);
     let total = (traffic.intelligent_vehicles + traffic.ordinary_vehicles) as usize;
     if total > capacity {
@@ -433,12 +451,49 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(l.validate("lidar").unwrap_err().path, "lidar.channels");
+        // The crossroad has 16 spawn points, the T-junction 6.
         let t = TrafficConfig {
-            intelligent_vehicles: 12,
+            intelligent_vehicles: 16,
             ..Default::default()
         };
-        let e = validate_world(&ScenarioConfig::default(), &t, &LidarConfig::default());
+        validate_world(&ScenarioConfig::default(), &t, &LidarConfig::default()).unwrap();
+        t.validate("traffic").unwrap();
+        let t17 = TrafficConfig {
+            intelligent_vehicles: 17,
+            ..Default::default()
+        };
+        let e = validate_world(&ScenarioConfig::default(), &t17, &LidarConfig::default());
+        let e = e.unwrap_err();
+        assert_eq!(e.path, "traffic.intelligent_vehicles");
+        assert!(e.message.contains("only 16 spawn points"), "{}", e.message);
+        let tj = ScenarioConfig {
+            layout: Layout::Tjunction,
+            ..Default::default()
+        };
+        let t7 = TrafficConfig {
+            intelligent_vehicles: 7,
+            ordinary_vehicles: 10,
+            ..Default::default()
+        };
+        let e = validate_world(&tj, &t7, &LidarConfig::default());
         assert_eq!(e.unwrap_err().path, "traffic.intelligent_vehicles");
+        // Short arms: the far spawn points of a large K do not fit.
+        let short = ScenarioConfig {
+            arm_length_m: 60.0,
+            ..Default::default()
+        };
+        let few = TrafficConfig {
+            ordinary_vehicles: 2,
+            intelligent_vehicles: 1,
+            ..Default::default()
+        };
+        validate_world(&short, &few, &LidarConfig::default()).unwrap();
+        let many = TrafficConfig {
+            intelligent_vehicles: 16,
+            ..few
+        };
+        let e = validate_world(&short, &many, &LidarConfig::default());
+        assert_eq!(e.unwrap_err().path, "scenario.arm_length_m");
         let t = TrafficConfig {
             ordinary_vehicles: 200,
             ..Default::default()

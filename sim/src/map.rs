@@ -171,6 +171,17 @@ pub fn intelligent_spawn_points(layout: Layout, lanes: u32) -> Vec<SpawnPoint> {
             (2, 0, 18.0),
             (1, 1, 35.0),
             (3, 0, 55.0),
+            // 8..16 (issue 14, scaling to K = 16): a second vehicle on every lane, behind or
+            // ahead of the first one by ≥ 15 m on the same arm whatever the lane count, so
+            // the first eight (and every result made with them) are unchanged.
+            (0, 1, 50.0),
+            (2, 0, 70.0),
+            (1, 0, 85.0),
+            (3, 1, 40.0),
+            (0, 0, 90.0),
+            (2, 1, 95.0),
+            (1, 1, 10.0),
+            (3, 0, 80.0),
         ],
         Layout::Tjunction => &[
             (0, 0, 30.0),
@@ -196,6 +207,11 @@ fn arms_of(layout: Layout) -> Vec<u8> {
         Layout::Crossroad => vec![0, 1, 2, 3],
         Layout::Tjunction => vec![0, 1, 2],
     }
+}
+
+/// Length of an entry lane, arm end to stop line (where the spawn points lie).
+pub fn entry_length_m(s: &ScenarioConfig) -> f64 {
+    s.arm_length_m - s.lanes_per_direction.max(1) as f64 * s.lane_width_m - CORNER_RADIUS_M as f64
 }
 
 /// Upper bound on the vehicles the lanes hold at the start (one per 12 m of lane).
@@ -598,6 +614,59 @@ mod tests {
 
     fn close(a: Vec2, b: Vec2) -> bool {
         (a - b).length() < 1e-2
+    }
+
+    #[test]
+    fn sixteen_crossroad_spawn_points_apart_and_on_their_lanes() {
+        let sp = intelligent_spawn_points(Layout::Crossroad, 2);
+        assert_eq!(sp.len(), 16);
+        // The first eight are pinned: earlier results and tests were made with them.
+        assert_eq!(
+            sp[..8]
+                .iter()
+                .map(|p| (p.arm, p.lane, p.before_stop_m))
+                .collect::<Vec<_>>(),
+            vec![
+                (0, 0, 30.0),
+                (2, 1, 45.0),
+                (1, 0, 60.0),
+                (3, 1, 25.0),
+                (0, 1, 75.0),
+                (2, 0, 18.0),
+                (1, 1, 35.0),
+                (3, 0, 55.0)
+            ]
+        );
+        let entry = entry_length_m(&ScenarioConfig::default()) as f32;
+        for lanes in [1, 2] {
+            let cfg = ScenarioConfig {
+                lanes_per_direction: lanes,
+                ..Default::default()
+            };
+            let map = Map::new(&cfg);
+            let sp = intelligent_spawn_points(Layout::Crossroad, lanes);
+            // The largest vehicle's footprint at each point, as the traffic places it.
+            let rects: Vec<(Vec2, f32)> = sp
+                .iter()
+                .map(|p| {
+                    assert!(p.before_stop_m + MAX_LENGTH_M < entry, "{p:?} off its arm");
+                    let r = map.find_route(p.arm, p.lane, Movement::Straight).unwrap();
+                    let s = map.routes[r].start_s[1] - p.before_stop_m - 0.5 * MAX_LENGTH_M;
+                    assert!(s > 0.0);
+                    map.route_pose(r, s)
+                })
+                .collect();
+            let half = Vec2::new(0.5 * MAX_LENGTH_M, 0.5 * MAX_WIDTH_M);
+            for i in 0..rects.len() {
+                for j in i + 1..rects.len() {
+                    let ((a, ya), (b, yb)) = (rects[i], rects[j]);
+                    assert!(
+                        !rects_overlap(a, ya, half, b, yb, half, 4.0),
+                        "lanes {lanes}: spawn points {i} and {j} overlap"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -35,7 +35,10 @@ fn same_config_and_seed_give_identical_frames() {
 }
 
 fn assert_no_overlaps(name: &str) {
-    let mut w = common::world(name);
+    assert_no_overlaps_in(name, common::world(name));
+}
+
+fn assert_no_overlaps_in(name: &str, mut w: World) {
     let frames = w.scenario().frames;
     let mut crossed = vec![false; w.num_intelligent()];
     let start_routes: Vec<u16> = (0..w.num_intelligent())
@@ -103,6 +106,13 @@ fn assert_no_overlaps(name: &str) {
 #[test]
 fn no_two_vehicles_ever_overlap_in_the_crossroad() {
     assert_no_overlaps("crossroad");
+}
+
+#[test]
+fn sixteen_intelligent_vehicles_fit_on_the_crossroad_and_never_overlap() {
+    let w = common::world_with("crossroad", |c| c.traffic.intelligent_vehicles = 16);
+    assert_eq!(w.num_intelligent(), 16);
+    assert_no_overlaps_in("crossroad with K = 16", w);
 }
 
 #[test]

@@ -12,6 +12,7 @@ pub mod nodes;
 pub mod orchestrator;
 pub mod plot;
 pub mod report;
+pub mod scale;
 pub mod stats;
 pub mod supervisor;
 pub mod transport;

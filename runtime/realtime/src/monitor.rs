@@ -82,7 +82,14 @@ pub struct RunCounters {
     pub vehicle_skipped_clouds: u64,
     /// Maps fused at the bound (some list missing) rather than complete.
     pub fused_at_bound: u64,
+    /// K lists per frame whose deadline passed (the denominator of the list loss rate).
+    pub lists_expected: u64,
+    /// Of those, lists not in their frame's global map: late at the fusion bound, never
+    /// sent (skipped, dead vehicle), rejected, or their frame never got a map.
+    pub lists_late_or_missing: u64,
     pub lists_received: Vec<u64>,
+    /// Clouds each vehicle skipped (stale, or too late to make the fusion bound).
+    pub skipped_clouds_by_vehicle: Vec<u64>,
     pub stats_ring_overflow: u64,
 }
 

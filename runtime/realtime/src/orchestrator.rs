@@ -35,6 +35,10 @@ pub struct Args {
     /// Skip the live AP (no truth kept in memory).
     #[arg(long)]
     pub no_eval: bool,
+    /// Intelligent vehicles K, overriding `[traffic] intelligent_vehicles` (at most the
+    /// layout's spawn points: 16 on the crossroad).
+    #[arg(long, value_name = "K")]
+    pub vehicles: Option<u32>,
     /// Fault injection (tests): vehicle K sends malformed lists. Repeatable.
     #[arg(long, hide = true, value_name = "K")]
     pub inject_malformed: Vec<u32>,
@@ -140,6 +144,24 @@ pub struct RunOutcome {
     pub rss_end_kb: Vec<(String, u64)>,
     /// The orchestrator's own (supervisor, monitor), read at the same moments.
     pub orchestrator_rss_kb: (u64, u64),
+    /// CPU time (user + system, ns) per node over its life, read just before the shutdown
+    /// (a restarted node: its last incarnation only).
+    pub cpu_ns: Vec<(String, u64)>,
+    /// The orchestrator's own CPU time (monitor, stats, live AP, supervisor) over the run.
+    pub orchestrator_cpu_ns: u64,
+}
+
+/// User + system CPU time of a process in ns (`/proc/PID/stat` fields 14 and 15).
+pub fn cpu_ns(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name (field 2) may hold spaces; the fields after it are plain numbers.
+    let rest = &s[s.rfind(')')? + 1..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    let hz = if hz > 0 { hz as u64 } else { 100 };
+    Some(ticks * (1_000_000_000 / hz))
 }
 
 /// VmRSS of a process in kB.
@@ -175,6 +197,21 @@ fn check_learning(cfg: &Config) -> anyhow::Result<()> {
 // Long by design: the run's life in order (domain, monitor, supervisor, wait, shutdown,
 // report); each step is a few lines that share the run's state.
 pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunOutcome> {
+    let overridden;
+    let cfg = match args.vehicles {
+        Some(k) => {
+            overridden = cfg.with_intelligent_vehicles(k).map_err(|e| {
+                anyhow::anyhow!(
+                    "{}: invalid value for `{}`: {}",
+                    config_path.display(),
+                    e.path,
+                    e.message
+                )
+            })?;
+            &overridden
+        }
+        None => cfg,
+    };
     let prefix = args
         .prefix
         .clone()
@@ -251,6 +288,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             malformed: args.inject_malformed.clone(),
             nan_upload,
             slow_detector: args.inject_slow_detector.clone(),
+            vehicles: args.vehicles,
         },
         &cfg.runtime,
         live.clone(),
@@ -278,7 +316,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         .join()
         .map_err(|_| anyhow::anyhow!("the monitor thread panicked"))??;
     drop(live_rx);
-    let (ended, rss) = result?;
+    let (ended, rss, cpu) = result?;
     if !args.quiet {
         eprintln!();
     }
@@ -345,6 +383,8 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         rss_start_kb: rss.0,
         rss_end_kb: rss.1,
         orchestrator_rss_kb: rss.2,
+        cpu_ns: cpu,
+        orchestrator_cpu_ns: cpu_ns(std::process::id()).unwrap_or(0),
     })
 }
 
@@ -385,7 +425,7 @@ fn drive(
     k: u32,
     clock: &dyn Clock,
     mut chaos: Option<&mut Chaos>,
-) -> anyhow::Result<(String, Rss)> {
+) -> anyhow::Result<(String, Rss, Vec<(String, u64)>)> {
     let started = clock.now_ns();
     // Consumers first, the world (the clock) last, so the first frames find everyone listening.
     sup.start(NodeKind::Edge)?;
@@ -481,7 +521,12 @@ fn drive(
         .filter_map(|(n, p)| rss_kb(p).map(|r| (n, r)))
         .collect();
     let rss_self = (rss_self_start, rss_kb(std::process::id()).unwrap_or(0));
-    Ok((ended, (rss_start, rss_end, rss_self)))
+    let cpu = sup
+        .pids()
+        .into_iter()
+        .filter_map(|(n, p)| cpu_ns(p).map(|c| (n, c)))
+        .collect();
+    Ok((ended, (rss_start, rss_end, rss_self), cpu))
 }
 
 /// Waits until the edge and every vehicle have their iceoryx2 node up (or one died).
@@ -539,6 +584,19 @@ mod tests {
         assert_eq!(parse_duration("2").unwrap(), Duration::from_secs(2));
         assert!(parse_duration("-1s").is_err());
         assert!(parse_duration("soon").unwrap_err().contains("soon"));
+    }
+
+    #[test]
+    fn own_cpu_time_is_read_and_grows() {
+        let a = cpu_ns(std::process::id()).expect("/proc/self/stat");
+        let t0 = std::time::Instant::now();
+        let mut x = 0u64;
+        while t0.elapsed() < Duration::from_millis(60) {
+            x = std::hint::black_box(x.wrapping_mul(31).wrapping_add(7));
+        }
+        let b = cpu_ns(std::process::id()).unwrap();
+        assert!(b > a, "{a} -> {b} after 60 ms of spinning");
+        assert_eq!(cpu_ns(u32::MAX), None);
     }
 
     #[test]

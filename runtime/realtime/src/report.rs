@@ -285,6 +285,15 @@ impl Report {
         let c = &self.counters;
         let _ = writeln!(
             o,
+            "lists: {} of {} late or missing at the fusion bound ({:.3} %); skipped clouds \
+             per vehicle {:?}",
+            c.lists_late_or_missing,
+            c.lists_expected,
+            100.0 * c.lists_late_or_missing as f64 / c.lists_expected.max(1) as f64,
+            c.skipped_clouds_by_vehicle
+        );
+        let _ = writeln!(
+            o,
             "lists: missing {}  late (dropped) {}  rejected lists {}  rejected objects {}  \
              fused at bound {}  skipped: edge frames {}, vehicle clouds {}",
             c.missing_lists,

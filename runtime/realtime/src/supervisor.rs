@@ -56,6 +56,8 @@ pub struct LaunchSpec {
     pub nan_upload: Vec<u32>,
     /// Vehicles whose detector is slowed down (tests).
     pub slow_detector: Vec<u32>,
+    /// `--vehicles K`: every node runs with K intelligent vehicles, not the file's.
+    pub vehicles: Option<u32>,
 }
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -129,6 +131,10 @@ impl Supervisor {
             "--run-id".into(),
             self.spec.run_id.to_string().into(),
         ];
+        if let Some(k) = self.spec.vehicles {
+            a.push("--vehicles".into());
+            a.push(k.to_string().into());
+        }
         match kind {
             NodeKind::World => {
                 a.push("world".into());

@@ -102,6 +102,19 @@ impl Config {
         Ok(cfg)
     }
 
+    /// This scenario with `k` intelligent vehicles (`--vehicles K`, overriding `[traffic]
+    /// intelligent_vehicles`), validated again: a K beyond the layout's spawn points or the
+    /// messages' limit is an error naming the field and the limit.
+    pub fn with_intelligent_vehicles(&self, k: u32) -> Result<Config, FieldError> {
+        let mut c = self.clone();
+        c.traffic.intelligent_vehicles = k;
+        c.validate().map_err(|e| FieldError {
+            message: format!("--vehicles {k} (overrides it): {}", e.message),
+            ..e
+        })?;
+        Ok(c)
+    }
+
     /// Checks every section and the rules that span sections.
     pub fn validate(&self) -> Result<(), FieldError> {
         self.scenario.validate("scenario")?;
@@ -179,6 +192,29 @@ fn locate_key(text: &str, dotted: &str) -> Option<(usize, usize)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn vehicles_override_is_validated() {
+        let path = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/crossroad.toml"
+        ));
+        let (cfg, _) = Config::load(path).unwrap();
+        assert_eq!(cfg.traffic.intelligent_vehicles, 5);
+        let c16 = cfg.with_intelligent_vehicles(16).unwrap();
+        assert_eq!(c16.traffic.intelligent_vehicles, 16);
+        assert_eq!(c16.scenario, cfg.scenario);
+        for bad in [0, 17] {
+            let e = cfg.with_intelligent_vehicles(bad).unwrap_err();
+            assert_eq!(e.path, "traffic.intelligent_vehicles");
+            assert!(
+                e.message.contains(&format!("--vehicles {bad}")),
+                "{}",
+                e.message
+            );
+            assert!(e.message.contains("16"), "{}", e.message);
+        }
+    }
 
     #[test]
     fn line_col_counts_from_one() {

@@ -9,6 +9,7 @@ pub mod fuse;
 pub mod node;
 pub mod render;
 pub mod run;
+pub mod scale;
 pub mod sim;
 pub mod soak;
 pub mod train;
@@ -54,6 +55,8 @@ pub enum Command {
     Node(node::Args),
     /// Repeat the scenario for a long time and count deadline misses.
     Soak(soak::Args),
+    /// Run K = k1, k2, … intelligent vehicles in turn: the cost curve (scale.json, scale.png).
+    Scale(scale::Args),
     /// Reproduce the paper's comparison of fusion and FL schemes.
     Experiment(experiment::Args),
 }
@@ -85,6 +88,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Detect(a)) => detect::run(&config, a),
         Some(Command::Node(a)) => node::run(&config, a),
         Some(Command::Soak(a)) => soak::run(&config, a),
+        Some(Command::Scale(a)) => scale::run(&config, a),
         Some(Command::Experiment(a)) => experiment::run(&config, a),
     }
 }
@@ -92,4 +96,20 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
 /// Loads the config named on the command line, with the file in the error context.
 pub fn load_config(path: &std::path::Path) -> anyhow::Result<(invs_scenario::Config, PathBuf)> {
     Ok(invs_scenario::Config::load(path)?)
+}
+
+/// `cfg` with `--vehicles K`; the error names the file and the field.
+pub fn with_vehicles(
+    cfg: &invs_scenario::Config,
+    path: &std::path::Path,
+    k: u32,
+) -> anyhow::Result<invs_scenario::Config> {
+    cfg.with_intelligent_vehicles(k).map_err(|e| {
+        anyhow::anyhow!(
+            "{}: invalid value for `{}`: {}",
+            path.display(),
+            e.path,
+            e.message
+        )
+    })
 }

@@ -13,6 +13,10 @@ pub struct Args {
     /// Run id stamped by the world (0: the world picks one, the others adopt it).
     #[arg(long, default_value_t = 0)]
     pub run_id: u64,
+    /// Intelligent vehicles K, overriding `[traffic] intelligent_vehicles` (every node of a
+    /// system must be started with the same K).
+    #[arg(long, value_name = "K")]
+    pub vehicles: Option<u32>,
     /// Fault injection (tests): claim this message layout hash (hex), as a peer built from a
     /// different invs-msgs would.
     #[arg(long, hide = true, value_parser = parse_hex)]
@@ -56,7 +60,11 @@ fn parse_hex(s: &str) -> Result<u64, String> {
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
-    let (cfg, _path) = super::load_config(config)?;
+    let (cfg, path) = super::load_config(config)?;
+    let cfg = match args.vehicles {
+        Some(k) => super::with_vehicles(&cfg, &path, k)?,
+        None => cfg,
+    };
     if let Some(h) = args.layout_hash_override {
         set_layout_override(h);
     }

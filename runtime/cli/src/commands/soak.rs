@@ -26,6 +26,9 @@ pub struct Args {
     pub prefix: Option<String>,
     #[arg(long)]
     pub quiet: bool,
+    /// Intelligent vehicles K, overriding `[traffic] intelligent_vehicles`.
+    #[arg(long, value_name = "K")]
+    pub vehicles: Option<u32>,
     /// Inject faults on a seeded schedule: kills, a stopped vehicle, a rogue publisher, stale
     /// shared memory at the start (and a NaN upload when live FL runs).
     #[arg(long)]
@@ -75,6 +78,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             duration: Some(args.duration),
             quiet: args.quiet,
             no_eval: true,
+            vehicles: args.vehicles,
             inject_malformed: Vec::new(),
             inject_nan_upload: Vec::new(),
             inject_slow_detector: Vec::new(),

@@ -55,6 +55,7 @@ impl FrameBook {
             last_tick: None,
             counters: RunCounters {
                 lists_received: vec![0; k],
+                skipped_clouds_by_vehicle: vec![0; k],
                 ..Default::default()
             },
             misses: Vec::new(),
@@ -103,6 +104,9 @@ impl FrameBook {
             *n += 1;
         }
         self.counters.vehicle_skipped_clouds += h.skipped_stale as u64;
+        if let Some(n) = self.counters.skipped_clouds_by_vehicle.get_mut(v) {
+            *n += h.skipped_stale as u64;
+        }
     }
 
     fn unpublished(&mut self, p: Pending) {
@@ -111,6 +115,10 @@ impl FrameBook {
         c.unpublished_frames += 1;
         c.deadline_misses += 1;
         c.frames += 1;
+        // No map: none of the frame's K lists reached one.
+        let k = c.lists_received.len() as u64;
+        c.lists_expected += k;
+        c.lists_late_or_missing += k;
     }
 
     /// A global map: its frame is resolved (on time or late), and earlier frames still
@@ -144,6 +152,8 @@ impl FrameBook {
         }
         let received = h.received_mask.count_ones() as u64;
         c.missing_lists += (h.expected_lists as u64).saturating_sub(received);
+        c.lists_expected += h.expected_lists as u64;
+        c.lists_late_or_missing += (h.expected_lists as u64).saturating_sub(received);
         c.late_lists += h.late_lists as u64;
         c.rejected_objects += h.rejected_objects as u64;
         c.rejected_lists += h.rejected_lists as u64;
@@ -268,6 +278,11 @@ mod tests {
         let kept: Vec<(u64, MissKind)> = b.misses.iter().map(|m| (m.frame, m.kind)).collect();
         assert_eq!(kept, [1, 2, 4].map(|f| (f, MissKind::Unpublished)).to_vec());
         assert_eq!(b.misses[2].capture_ns, t4.capture_ns);
+        // Lists: frame 3's map had both, the three unpublished frames lost K = 2 each.
+        assert_eq!(
+            (b.counters.lists_expected, b.counters.lists_late_or_missing),
+            (8, 6)
+        );
     }
 
     #[test]
@@ -321,6 +336,8 @@ mod tests {
             "an unknown vehicle is not counted"
         );
         assert_eq!(c.vehicle_skipped_clouds, 5);
+        assert_eq!(c.skipped_clouds_by_vehicle, vec![0, 5]);
+        assert_eq!((c.lists_expected, c.lists_late_or_missing), (2, 1));
     }
 
     #[test]

@@ -1,6 +1,8 @@
 //! A vehicle node: takes the newest cloud of its LiDAR service (zero-copy: the detector reads the
 //! world's shared memory), runs the detector and publishes its object list with its pose.
-//! Stale clouds (a newer one already waiting) are skipped and counted, so latency never piles up.
+//! Stale clouds (a newer one already waiting) are skipped and counted, so latency never piles up;
+//! so is a cloud whose list could not reach the edge by the fusion bound any more (a vehicle
+//! that cannot keep up sheds frames instead of sending every list late).
 
 use super::vehicle_fl::VehicleFl;
 use super::{NodeContext, detection_to_msg, should_stop};
@@ -116,7 +118,18 @@ pub struct VehicleCore {
     accept: Accept,
     last_frame: Option<u64>,
     skipped: u32,
+    /// Wall times of the last [`RECENT_DETECTS`] detections (0: not yet filled).
+    recent_detect_ns: [u64; RECENT_DETECTS],
+    next_recent: usize,
+    /// The previous cloud was shed on the estimate (the next one is always detected, so the
+    /// estimate keeps being measured and a detector that became fast again is seen).
+    shed_last: bool,
+    /// Clouds shed because their list could not make the fusion bound (in total).
+    pub shed_late: u64,
 }
+
+/// Detections the "can this list still make the bound?" estimate looks back on.
+pub const RECENT_DETECTS: usize = 8;
 
 impl VehicleCore {
     pub fn new(k: u32) -> Self {
@@ -126,7 +139,42 @@ impl VehicleCore {
             accept: Accept::any_run(),
             last_frame: None,
             skipped: 0,
+            recent_detect_ns: [0; RECENT_DETECTS],
+            next_recent: 0,
+            shed_last: false,
+            shed_late: 0,
         }
+    }
+
+    /// A cloud to detect, received at `recv_ns`, whose frame is fused at `bound_ns`: false when
+    /// its list cannot arrive in time (the bound has passed, or even the fastest of the recent
+    /// detections would end after it). The edge would drop that list as late, so the cloud is
+    /// shed (counted with the skipped clouds) and the core goes to the next frame instead of
+    /// pushing every later list past its bound too. At most every other cloud is shed on the
+    /// estimate alone.
+    pub fn in_time(&mut self, recv_ns: u64, bound_ns: u64) -> bool {
+        let fastest = self
+            .recent_detect_ns
+            .iter()
+            .copied()
+            .filter(|&d| d > 0)
+            .min();
+        let passed = recv_ns >= bound_ns;
+        let predicted = !self.shed_last && fastest.is_some_and(|d| recv_ns + d > bound_ns);
+        if passed || predicted {
+            self.shed_last = !passed;
+            self.skipped = self.skipped.saturating_add(1);
+            self.shed_late += 1;
+            return false;
+        }
+        self.shed_last = false;
+        true
+    }
+
+    /// A detection took `detect_ns` (wall time, as the bound is).
+    pub fn detected(&mut self, detect_ns: u64) {
+        self.recent_detect_ns[self.next_recent] = detect_ns.max(1);
+        self.next_recent = (self.next_recent + 1) % RECENT_DETECTS;
     }
 
     /// A drain of the cloud queue ended with `newest`; `older` clouds came before it.
@@ -257,6 +305,16 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
             }
             CloudVerdict::Old => continue,
         }
+        if !core.in_time(recv_ns, frame_clock.fusion_bound_at_ns(h.capture_ns)) {
+            if core.shed_late.is_power_of_two() {
+                tracing::info!(
+                    vehicle = k,
+                    shed = core.shed_late,
+                    "cloud shed: its list could not make the fusion bound"
+                );
+            }
+            continue;
+        }
         let payload = sample.payload();
         let n = (h.count as usize).min(payload.len());
         let t0 = clock.now_ns();
@@ -266,6 +324,7 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
             clock.sleep(SLOW_DETECTOR);
         }
         let detect_ns = clock.now_ns().saturating_sub(t0);
+        core.detected(detect_ns);
         drop(sample);
         let model_version = match fl.as_mut() {
             Some(f) => f.model_version,
@@ -408,6 +467,33 @@ mod tests {
             "a clock behind the sender saturates"
         );
         assert_eq!(c.list_header(&cloud(4, 0), 0, 0, 0, 0, 0).skipped_stale, 0);
+    }
+
+    #[test]
+    fn a_cloud_whose_list_cannot_make_the_bound_is_shed_and_counted() {
+        const MS: u64 = 1_000_000;
+        let mut c = VehicleCore::new(0);
+        // No detection measured yet: only a bound already passed sheds.
+        assert!(c.in_time(10 * MS, 35 * MS));
+        assert!(!c.in_time(35 * MS, 35 * MS));
+        assert!(!c.in_time(40 * MS, 35 * MS), "a passed bound always sheds");
+        c.detected(20 * MS);
+        c.detected(12 * MS);
+        // The fastest recent detection (12 ms) decides: 25 + 12 > 35 sheds, 20 + 12 does not.
+        assert!(c.in_time(20 * MS, 35 * MS));
+        assert!(!c.in_time(25 * MS, 35 * MS));
+        // Never two in a row on the estimate: the next one is measured again.
+        assert!(c.in_time(25 * MS, 35 * MS));
+        assert!(!c.in_time(25 * MS, 35 * MS));
+        assert_eq!(c.shed_late, 4);
+        // The shed clouds reach the next list's skipped count.
+        let h = c.list_header(&cloud(5, 0), 0, 0, 0, 0, 0);
+        assert_eq!(h.skipped_stale, 4);
+        // Old measurements leave the window: eight fast ones replace the slow ones.
+        for _ in 0..RECENT_DETECTS {
+            c.detected(2 * MS);
+        }
+        assert!(c.in_time(30 * MS, 35 * MS));
     }
 
     #[test]
