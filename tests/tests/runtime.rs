@@ -668,3 +668,156 @@ fn a_short_chaos_soak_recovers_from_every_fault_and_accounts_for_every_frame() {
     assert!(n(&r["stale_nodes_reclaimed"]) >= 1, "{r:#}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `scale --vehicles 1,3` on the smoke scenario (2 vehicles in its file: K = 3 comes from the
+/// override): scale.json has every field per K, the counts agree with each other and with each
+/// K's own report.json, and scale.png is written.
+#[test]
+fn a_short_scale_run_writes_consistent_figures_per_k() {
+    let _g = serial();
+    let dir = temp_dir("scale");
+    let cfg = smoke_config(&dir, TestDetector::LearnedUntrained, "");
+    let out_dir = dir.join("out");
+    let prefix = unique_prefix("scale");
+    let child = runtime(
+        &cfg,
+        &[
+            "scale",
+            "--vehicles",
+            "1,3",
+            "--duration",
+            "3s",
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--quiet",
+        ],
+    )
+    .spawn()
+    .unwrap();
+    let out = wait_with_limit(child, Duration::from_secs(90));
+    assert!(out.status.success(), "{}", text(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("scale: K = 3 (2 of 2)"),
+        "progress: {stderr}"
+    );
+    let s = read_json(&out_dir.join("scale.json"));
+    let points = s["points"].as_array().unwrap();
+    assert_eq!(points.len(), 2, "{s:#}");
+    let u = |p: &serde_json::Value, k: &str| {
+        p[k].as_u64()
+            .unwrap_or_else(|| panic!("{k} missing: {p:#}"))
+    };
+    let f = |p: &serde_json::Value, k: &str| {
+        p[k].as_f64()
+            .unwrap_or_else(|| panic!("{k} missing: {p:#}"))
+    };
+    let mut all_within = true;
+    for (p, k) in points.iter().zip([1u64, 3]) {
+        assert_eq!(u(p, "vehicles"), k);
+        let frames = u(p, "frames");
+        // 3 s at 20 Hz, less the start.
+        assert!((40..=62).contains(&frames), "K = {k}: {frames} frames");
+        assert!(u(p, "maps_published") <= frames);
+        let misses = u(p, "deadline_misses");
+        assert!((f(p, "deadline_miss_rate") - misses as f64 / frames as f64).abs() < 1e-12);
+        // K lists per frame; lost ones are a share of them, late ones a part of the lost.
+        assert_eq!(u(p, "lists_expected"), k * frames, "{p:#}");
+        let lost = u(p, "lists_late_or_missing");
+        assert!(lost <= k * frames && u(p, "lists_late") <= lost, "{p:#}");
+        let rate = lost as f64 / (k * frames) as f64;
+        assert!((f(p, "lists_late_or_missing_rate") - rate).abs() < 1e-12);
+        let within = misses as f64 <= 0.001 * frames as f64 && rate <= 0.01;
+        assert_eq!(p["within_limits"], within, "{p:#}");
+        all_within &= within;
+        let skipped = p["skipped_clouds_by_vehicle"].as_array().unwrap();
+        assert_eq!(skipped.len() as u64, k);
+        let sum: u64 = skipped.iter().map(|v| v.as_u64().unwrap()).sum();
+        assert_eq!(sum, u(p, "vehicle_skipped_clouds"));
+        for stage in ["end_to_end", "detector", "fusion"] {
+            let st = &p[stage];
+            assert!(st["count"].as_u64().unwrap() > 0, "{stage}: {p:#}");
+            assert!(st["p50_us"].as_f64().unwrap() > 0.0, "{stage}: {p:#}");
+            assert!(st["p50_us"].as_f64() <= st["p99_us"].as_f64(), "{stage}");
+        }
+        // CPU per frame by kind adds up; every kind did work.
+        let cpu = &p["cpu_ms_per_frame"];
+        let c = |n: &str| cpu[n].as_f64().unwrap_or_else(|| panic!("cpu {n}: {p:#}"));
+        assert!(c("vehicle") > 0.0 && c("world") > 0.0, "{p:#}");
+        let parts = c("world") + c("edge") + c("vehicles") + c("orchestrator");
+        assert!((c("total") - parts).abs() < 1e-6, "{p:#}");
+        assert!((c("vehicles") - k as f64 * c("vehicle")).abs() <= 0.01 * c("vehicles") + 1e-3);
+        let rss = &p["rss_kb"];
+        for n in [
+            "world",
+            "edge",
+            "vehicle",
+            "vehicles",
+            "orchestrator",
+            "total",
+        ] {
+            assert!(rss[n].as_u64().unwrap() > 1000, "rss {n}: {p:#}");
+        }
+        assert!(u(p, "ap_frames") > 0);
+        assert!(p["global_map_ap_bev_r40"].is_number(), "{p:#}");
+        // The K's own report says the same.
+        let r = read_json(&out_dir.join(format!("k{k}/report.json")));
+        assert_eq!(r["vehicles"].as_u64(), Some(k));
+        assert_eq!(r["frames"].as_u64(), Some(frames));
+        assert_eq!(r["lists_late_or_missing"].as_u64(), Some(lost));
+        // The vehicles run at `[runtime] vehicle_nice` (default 10), world and edge at the
+        // nice value they inherit (this test's own).
+        // SAFETY: getpriority has no preconditions.
+        let own = unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) };
+        for n in r["nodes"].as_array().unwrap() {
+            let want = if n["node"].as_str().unwrap().starts_with("vehicle_") {
+                own.max(10)
+            } else {
+                own
+            };
+            assert_eq!(n["nice"], want, "{n}");
+        }
+        let received = r["lists_received"].as_array().unwrap();
+        assert_eq!(received.len() as u64, k);
+        // One detector time per list the monitor received.
+        let sum: u64 = received.iter().map(|v| v.as_u64().unwrap()).sum();
+        assert_eq!(p["detector"]["count"].as_u64(), Some(sum), "{p:#}");
+    }
+    let largest = &s["largest_k_within_limits"];
+    match (points[0]["within_limits"].as_bool().unwrap(), all_within) {
+        (_, true) => assert_eq!(largest, 3),
+        (true, false) => assert_eq!(largest, 1),
+        (false, _) => assert!(largest.is_null()),
+    }
+    assert!(
+        stdout.contains("largest K") || stdout.contains("no K ran"),
+        "{stdout}"
+    );
+    assert!(out_dir.join("scale.png").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `--vehicles` beyond the crossroad's 16 spawn points (or 0) fails before anything starts,
+/// naming the file, the field and the limit.
+#[test]
+fn too_many_vehicles_is_a_clear_error() {
+    let crossroad = workspace_root().join("config/crossroad.toml");
+    for args in [
+        &["--vehicles", "17", "--duration", "1s"][..],
+        &["soak", "--vehicles", "0", "--duration", "1s"][..],
+        &["scale", "--vehicles", "4,17", "--duration", "1s"][..],
+    ] {
+        let out = runtime(&crossroad, args).output().unwrap();
+        assert!(!out.status.success(), "{args:?}: {}", text(&out));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("crossroad.toml")
+                && err.contains("traffic.intelligent_vehicles")
+                && err.contains("1 ..= 16"),
+            "{args:?}: {err}"
+        );
+    }
+}

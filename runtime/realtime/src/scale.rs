@@ -358,6 +358,8 @@ fn panel(
         chart
             .configure_mesh()
             .x_desc("intelligent vehicles K")
+            // One tick per integer K.
+            .x_labels(k_max as usize + 2)
             .y_desc(y_desc)
             .x_label_formatter(&|k| format!("{k:.0}"))
             .y_label_formatter(&|v| format!("{v:.2}")),

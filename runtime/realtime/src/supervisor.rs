@@ -58,6 +58,8 @@ pub struct LaunchSpec {
     pub slow_detector: Vec<u32>,
     /// `--vehicles K`: every node runs with K intelligent vehicles, not the file's.
     pub vehicles: Option<u32>,
+    /// `[runtime] vehicle_nice`: the vehicles' nice value.
+    pub vehicle_nice: i32,
 }
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -68,6 +70,18 @@ pub struct NodeRecord {
     /// Deaths the supervisor saw (exit status or signal, as text).
     pub deaths: Vec<String>,
     pub running: bool,
+    /// Its nice value as the kernel reports it, read right after its (latest) start.
+    pub nice: Option<i32>,
+}
+
+/// Nice value of a process (`/proc/PID/stat` field 19).
+pub fn nice_of(pid: u32) -> Option<i32> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    s[s.rfind(')')? + 1..]
+        .split_whitespace()
+        .nth(16)?
+        .parse()
+        .ok()
 }
 
 struct Slot {
@@ -81,6 +95,7 @@ struct Slot {
     /// The node ended on its own with success (the world at the end of the scenario).
     finished: bool,
     gave_up: bool,
+    nice: Option<i32>,
 }
 
 pub struct Supervisor {
@@ -185,11 +200,21 @@ impl Supervisor {
         if std::env::var_os("RUST_LOG").is_none() {
             cmd.env("RUST_LOG", "info");
         }
-        // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+        let nice = match kind {
+            NodeKind::Vehicle(_) => self.spec.vehicle_nice,
+            _ => 0,
+        };
+        // SAFETY: prctl and setpriority are plain system calls, async-signal-safe, and touch
+        // no memory of the parent.
         unsafe {
             use std::os::unix::process::CommandExt;
-            cmd.pre_exec(|| {
+            cmd.pre_exec(move || {
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                if nice != 0 {
+                    // Lowering one's own priority is always permitted; a failure only costs
+                    // the scheduling preference, never the node.
+                    libc::setpriority(libc::PRIO_PROCESS, 0, nice);
+                }
                 Ok(())
             });
         }
@@ -199,6 +224,8 @@ impl Supervisor {
         tracing::info!(node = %name, pid = child.id(), "node started");
         let s = &mut self.slots[i];
         s.pid = child.id();
+        // spawn returns after the exec, so the pre-exec priority is in place.
+        s.nice = nice_of(s.pid);
         s.child = Some(child);
         s.restart_at = None;
         Ok(())
@@ -215,6 +242,7 @@ impl Supervisor {
             restart_at: None,
             finished: false,
             gave_up: false,
+            nice: None,
         });
         self.spawn_slot(self.slots.len() - 1)
     }
@@ -302,6 +330,7 @@ impl Supervisor {
                 restarts: s.restarts,
                 deaths: s.deaths.clone(),
                 running: s.child.is_some(),
+                nice: s.nice,
             })
             .collect()
     }
@@ -341,6 +370,14 @@ impl Supervisor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn nice_is_read_from_proc() {
+        // SAFETY: getpriority has no preconditions.
+        let own = unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) };
+        assert_eq!(nice_of(std::process::id()), Some(own));
+        assert_eq!(nice_of(u32::MAX), None);
+    }
 
     #[test]
     fn only_the_runtimes_own_node_names_count() {

@@ -916,6 +916,29 @@ mod tests {
         assert_eq!(ack.payload().accepted, 1);
     }
 
+    /// The shared services are sized for the largest fleet (K = MAX_VEHICLES): every vehicle
+    /// reads g and the global map from its own node, with the edge publishing, the monitor
+    /// and a restarted vehicle (its dead predecessor not yet reclaimed) subscribed too.
+    #[test]
+    fn shared_services_take_the_largest_fleet_with_a_restart_and_the_monitor() {
+        let d = Domain::new(&unique_prefix("fleet")).unwrap();
+        let edge = d.node("ut_edge", false).unwrap();
+        let _map_out = map_outlet(&edge).unwrap();
+        let _model_out = model_outlet(&edge, 1024).unwrap();
+        let (_s, _server) = upload_server(&edge).unwrap();
+        // K vehicles, one restarted vehicle, the monitor (maps only).
+        let mut held = Vec::new();
+        for v in 0..=MAX_VEHICLES {
+            let node = d.node(&format!("ut_vehicle_{v}"), false).unwrap();
+            let map = map_label_inlet(&node).unwrap_or_else(|e| panic!("vehicle {v}: map: {e}"));
+            let model = model_inlet(&node).unwrap_or_else(|e| panic!("vehicle {v}: g: {e}"));
+            let up = upload_client(&node, 1024).unwrap_or_else(|e| panic!("vehicle {v}: {e}"));
+            held.push((node, map, model, up));
+        }
+        let monitor = d.node("ut_monitor", false).unwrap();
+        let _m = map_inlet(&monitor).expect("the monitor's map subscription");
+    }
+
     #[test]
     fn nodes_are_listed_and_a_second_runtime_is_refused() {
         let d = Domain::new(&unique_prefix("run")).unwrap();

@@ -32,6 +32,11 @@ pub struct RuntimeConfig {
     pub stats_ring: usize,
     /// Status-line refresh (ms).
     pub status_interval_ms: u64,
+    /// Nice value the vehicle processes run at (0–19; raising it is always permitted). The
+    /// world (the frame clock) and the edge (the map's deadline) keep 0, so when K detectors
+    /// need more CPU than there is, the vehicles wait — and shed the frames they cannot make —
+    /// rather than the tick and the map.
+    pub vehicle_nice: i32,
 }
 
 impl Default for RuntimeConfig {
@@ -45,6 +50,7 @@ impl Default for RuntimeConfig {
             max_restarts: 20,
             stats_ring: 1 << 16,
             status_interval_ms: 500,
+            vehicle_nice: 10,
         }
     }
 }
@@ -70,7 +76,8 @@ impl Validate for RuntimeConfig {
         check_range(s, "restart_delay_ms", self.restart_delay_ms, 0, 60_000)?;
         check_range(s, "max_restarts", self.max_restarts, 0, 1_000_000)?;
         check_range(s, "stats_ring", self.stats_ring, 16, 1 << 24)?;
-        check_range(s, "status_interval_ms", self.status_interval_ms, 10, 60_000)
+        check_range(s, "status_interval_ms", self.status_interval_ms, 10, 60_000)?;
+        check_range(s, "vehicle_nice", self.vehicle_nice, 0, 19)
     }
 }
 
@@ -93,6 +100,14 @@ mod tests {
         assert_eq!(
             c.validate("runtime").unwrap_err().path,
             "runtime.fusion_bound_ms"
+        );
+        let c = RuntimeConfig {
+            vehicle_nice: -1,
+            ..Default::default()
+        };
+        assert_eq!(
+            c.validate("runtime").unwrap_err().path,
+            "runtime.vehicle_nice"
         );
         let t: RuntimeConfig = toml::from_str("detector = 'none'\nprefix = 'x_'").unwrap();
         assert_eq!(t.detector, VehicleDetector::None);
