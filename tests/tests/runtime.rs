@@ -768,17 +768,17 @@ fn a_short_scale_run_writes_consistent_figures_per_k() {
         assert_eq!(r["vehicles"].as_u64(), Some(k));
         assert_eq!(r["frames"].as_u64(), Some(frames));
         assert_eq!(r["lists_late_or_missing"].as_u64(), Some(lost));
-        // The vehicles run at `[runtime] vehicle_nice` (default 10), world and edge at the
-        // nice value they inherit (this test's own).
+        // World and edge run 5 nice steps above this test where that is permitted (root or
+        // CAP_SYS_NICE), else at its own; the vehicles at its own (`[runtime]` defaults).
         // SAFETY: getpriority has no preconditions.
         let own = unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) };
         for n in r["nodes"].as_array().unwrap() {
-            let want = if n["node"].as_str().unwrap().starts_with("vehicle_") {
-                own.max(10)
+            let nice = n["nice"].as_i64().unwrap_or_else(|| panic!("{n}")) as i32;
+            if n["node"].as_str().unwrap().starts_with("vehicle_") {
+                assert_eq!(nice, own, "{n}");
             } else {
-                own
-            };
-            assert_eq!(n["nice"], want, "{n}");
+                assert!(nice == own || nice == (own - 5).max(-20), "{n}");
+            }
         }
         let received = r["lists_received"].as_array().unwrap();
         assert_eq!(received.len() as u64, k);

@@ -289,6 +289,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             nan_upload,
             slow_detector: args.inject_slow_detector.clone(),
             vehicles: args.vehicles,
+            world_edge_nice: cfg.runtime.world_edge_nice,
             vehicle_nice: cfg.runtime.vehicle_nice,
         },
         &cfg.runtime,

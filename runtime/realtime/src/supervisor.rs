@@ -58,7 +58,8 @@ pub struct LaunchSpec {
     pub slow_detector: Vec<u32>,
     /// `--vehicles K`: every node runs with K intelligent vehicles, not the file's.
     pub vehicles: Option<u32>,
-    /// `[runtime] vehicle_nice`: the vehicles' nice value.
+    /// `[runtime] world_edge_nice` and `vehicle_nice`.
+    pub world_edge_nice: i32,
     pub vehicle_nice: i32,
 }
 
@@ -202,7 +203,7 @@ impl Supervisor {
         }
         let nice = match kind {
             NodeKind::Vehicle(_) => self.spec.vehicle_nice,
-            _ => 0,
+            NodeKind::World | NodeKind::Edge => self.spec.world_edge_nice,
         };
         // SAFETY: prctl and setpriority are plain system calls, async-signal-safe, and touch
         // no memory of the parent.
@@ -211,9 +212,14 @@ impl Supervisor {
             cmd.pre_exec(move || {
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
                 if nice != 0 {
-                    // Lowering one's own priority is always permitted; a failure only costs
-                    // the scheduling preference, never the node.
-                    libc::setpriority(libc::PRIO_PROCESS, 0, nice);
+                    // Relative to the runtime's own nice. A raise the process may not make
+                    // (EPERM) only costs the scheduling preference, never the node; the
+                    // value that took is read back into nodes.json.
+                    *libc::__errno_location() = 0;
+                    let own = libc::getpriority(libc::PRIO_PROCESS, 0);
+                    if *libc::__errno_location() == 0 {
+                        libc::setpriority(libc::PRIO_PROCESS, 0, (own + nice).clamp(-20, 19));
+                    }
                 }
                 Ok(())
             });

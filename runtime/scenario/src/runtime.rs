@@ -32,10 +32,13 @@ pub struct RuntimeConfig {
     pub stats_ring: usize,
     /// Status-line refresh (ms).
     pub status_interval_ms: u64,
-    /// Nice value the vehicle processes run at (0–19; raising it is always permitted). The
-    /// world (the frame clock) and the edge (the map's deadline) keep 0, so when K detectors
-    /// need more CPU than there is, the vehicles wait — and shed the frames they cannot make —
-    /// rather than the tick and the map.
+    /// Nice value of the world (the frame clock) and the edge (the map's deadline), where
+    /// permitted (a negative value needs CAP_SYS_NICE or root; without it they keep the
+    /// runtime's own). When K detectors need more CPU than there is, the vehicles wait — and
+    /// shed the frames they cannot make — rather than the tick and the map.
+    pub world_edge_nice: i32,
+    /// Nice value of the vehicle processes. Raising it always works, but on a machine shared
+    /// with other work it also puts the detectors behind that work, hence 0.
     pub vehicle_nice: i32,
 }
 
@@ -50,7 +53,8 @@ impl Default for RuntimeConfig {
             max_restarts: 20,
             stats_ring: 1 << 16,
             status_interval_ms: 500,
-            vehicle_nice: 10,
+            world_edge_nice: -5,
+            vehicle_nice: 0,
         }
     }
 }
@@ -77,7 +81,8 @@ impl Validate for RuntimeConfig {
         check_range(s, "max_restarts", self.max_restarts, 0, 1_000_000)?;
         check_range(s, "stats_ring", self.stats_ring, 16, 1 << 24)?;
         check_range(s, "status_interval_ms", self.status_interval_ms, 10, 60_000)?;
-        check_range(s, "vehicle_nice", self.vehicle_nice, 0, 19)
+        check_range(s, "world_edge_nice", self.world_edge_nice, -20, 19)?;
+        check_range(s, "vehicle_nice", self.vehicle_nice, -20, 19)
     }
 }
 
@@ -102,7 +107,7 @@ mod tests {
             "runtime.fusion_bound_ms"
         );
         let c = RuntimeConfig {
-            vehicle_nice: -1,
+            vehicle_nice: 20,
             ..Default::default()
         };
         assert_eq!(
