@@ -19,7 +19,7 @@ const GOLDEN: &[(&str, usize, usize, &str, &str)] = &[
     ("fov_over_360", 16, 1, "lidar.horizontal_fov_deg", "360"),
     (
         "too_many_intelligent",
-        10,
+        11,
         1,
         "traffic.intelligent_vehicles",
         "spawn points",
