@@ -415,6 +415,8 @@ fn write_outputs(
 
 /// Per node at the start and the end, and the orchestrator's own (start, end).
 type Rss = (Vec<(String, u64)>, Vec<(String, u64)>, (u64, u64));
+/// CPU time (ns) per node.
+type Cpu = Vec<(String, u64)>;
 
 #[allow(clippy::too_many_arguments)]
 fn drive(
@@ -427,7 +429,7 @@ fn drive(
     k: u32,
     clock: &dyn Clock,
     mut chaos: Option<&mut Chaos>,
-) -> anyhow::Result<(String, Rss, Vec<(String, u64)>)> {
+) -> anyhow::Result<(String, Rss, Cpu)> {
     let started = clock.now_ns();
     // Consumers first, the world (the clock) last, so the first frames find everyone listening.
     sup.start(NodeKind::Edge)?;
