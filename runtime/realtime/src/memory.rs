@@ -77,6 +77,19 @@ impl MemoryTrace {
         self.nodes.get(node)?.first().map(|p| p.kb)
     }
 
+    /// The last reading of every node but the orchestrator, and the orchestrator's own (0 when
+    /// never read): the end of the run.
+    pub fn end_kb(&self) -> (Vec<(String, u64)>, u64) {
+        let last = |pts: &Vec<RssPoint>| pts.last().map_or(0, |p| p.kb);
+        let nodes = self
+            .nodes
+            .iter()
+            .filter(|(n, _)| n.as_str() != ORCHESTRATOR)
+            .map(|(n, pts)| (n.clone(), last(pts)))
+            .collect();
+        (nodes, self.nodes.get(ORCHESTRATOR).map_or(0, last))
+    }
+
     /// Per node, its last process's growth; nodes with fewer than 2 readings are left out.
     pub fn growth(&self) -> Vec<Growth> {
         self.nodes

@@ -36,6 +36,10 @@ pub struct Args {
     /// Skip the live AP (no truth kept in memory).
     #[arg(long)]
     pub no_eval: bool,
+    /// Intelligent vehicles K, overriding `[traffic] intelligent_vehicles` (at most the
+    /// layout's spawn points: 16 on the crossroad).
+    #[arg(long, value_name = "K")]
+    pub vehicles: Option<u32>,
     /// Fault injection (tests): vehicle K sends malformed lists. Repeatable.
     #[arg(long, hide = true, value_name = "K")]
     pub inject_malformed: Vec<u32>,
@@ -138,6 +142,24 @@ pub struct RunOutcome {
     pub out_dir: PathBuf,
     /// Resident memory of every node and of the orchestrator, sampled through the run.
     pub memory: MemoryTrace,
+    /// CPU time (user + system, ns) per node over its life, read just before the shutdown
+    /// (a restarted node: its last incarnation only).
+    pub cpu_ns: Vec<(String, u64)>,
+    /// The orchestrator's own CPU time (monitor, stats, live AP, supervisor) over the run.
+    pub orchestrator_cpu_ns: u64,
+}
+
+/// User + system CPU time of a process in ns (`/proc/PID/stat` fields 14 and 15).
+pub fn cpu_ns(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name (field 2) may hold spaces; the fields after it are plain numbers.
+    let rest = &s[s.rfind(')')? + 1..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    let hz = if hz > 0 { hz as u64 } else { 100 };
+    Some(ticks * (1_000_000_000 / hz))
 }
 
 /// A learning run needs a learned detector and test frames after the training phase.
@@ -162,6 +184,21 @@ fn check_learning(cfg: &Config) -> anyhow::Result<()> {
 // Long by design: the run's life in order (domain, monitor, supervisor, wait, shutdown,
 // report); each step is a few lines that share the run's state.
 pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunOutcome> {
+    let overridden;
+    let cfg = match args.vehicles {
+        Some(k) => {
+            overridden = cfg.with_intelligent_vehicles(k).map_err(|e| {
+                anyhow::anyhow!(
+                    "{}: invalid value for `{}`: {}",
+                    config_path.display(),
+                    e.path,
+                    e.message
+                )
+            })?;
+            &overridden
+        }
+        None => cfg,
+    };
     let prefix = args
         .prefix
         .clone()
@@ -242,6 +279,8 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             malformed: args.inject_malformed.clone(),
             nan_upload,
             slow_detector: args.inject_slow_detector.clone(),
+            world_edge_nice: cfg.runtime.world_edge_nice,
+            vehicle_nice: cfg.runtime.vehicle_nice,
         },
         &cfg.runtime,
         live.clone(),
@@ -268,7 +307,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     let mon = monitor
         .join()
         .map_err(|_| anyhow::anyhow!("the monitor thread panicked"))??;
-    let (ended, memory) = result?;
+    let (ended, memory, cpu) = result?;
     if !args.quiet {
         eprintln!();
     }
@@ -338,6 +377,8 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         histograms: mon.histograms,
         out_dir,
         memory,
+        cpu_ns: cpu,
+        orchestrator_cpu_ns: cpu_ns(std::process::id()).unwrap_or(0),
     })
 }
 
@@ -364,6 +405,9 @@ fn write_outputs(
     .context("cannot write latency.png")
 }
 
+/// CPU time (ns) per node.
+type Cpu = Vec<(String, u64)>;
+
 #[allow(clippy::too_many_arguments)]
 fn drive(
     cfg: &Config,
@@ -375,7 +419,7 @@ fn drive(
     k: u32,
     clock: &dyn Clock,
     mut chaos: Option<&mut Chaos>,
-) -> anyhow::Result<(String, MemoryTrace)> {
+) -> anyhow::Result<(String, MemoryTrace, Cpu)> {
     let started = clock.now_ns();
     // Consumers first, the world (the clock) last, so the first frames find everyone listening.
     sup.start(NodeKind::Edge)?;
@@ -463,7 +507,12 @@ fn drive(
         c.finish(clock.now_ns());
     }
     sample_memory(&mut memory, sup, clock.elapsed(started));
-    Ok((ended, memory))
+    let cpu = sup
+        .pids()
+        .into_iter()
+        .filter_map(|(n, p)| cpu_ns(p).map(|c| (n, c)))
+        .collect();
+    Ok((ended, memory, cpu))
 }
 
 /// When the first memory reading is taken (after start-up) and how often after it.
@@ -530,6 +579,19 @@ mod tests {
         assert_eq!(parse_duration("2").unwrap(), Duration::from_secs(2));
         assert!(parse_duration("-1s").is_err());
         assert!(parse_duration("soon").unwrap_err().contains("soon"));
+    }
+
+    #[test]
+    fn own_cpu_time_is_read_and_grows() {
+        let a = cpu_ns(std::process::id()).expect("/proc/self/stat");
+        let t0 = std::time::Instant::now();
+        let mut x = 0u64;
+        while t0.elapsed() < Duration::from_millis(60) {
+            x = std::hint::black_box(x.wrapping_mul(31).wrapping_add(7));
+        }
+        let b = cpu_ns(std::process::id()).unwrap();
+        assert!(b > a, "{a} -> {b} after 60 ms of spinning");
+        assert_eq!(cpu_ns(u32::MAX), None);
     }
 
     #[test]

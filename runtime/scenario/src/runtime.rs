@@ -32,6 +32,14 @@ pub struct RuntimeConfig {
     pub stats_ring: usize,
     /// Status-line refresh (ms).
     pub status_interval_ms: u64,
+    /// Nice value of the world (the frame clock) and the edge (the map's deadline), where
+    /// permitted (a negative value needs CAP_SYS_NICE or root; without it they keep the
+    /// runtime's own). When K detectors need more CPU than there is, the vehicles wait — and
+    /// shed the frames they cannot make — rather than the tick and the map.
+    pub world_edge_nice: i32,
+    /// Nice value of the vehicle processes. Raising it always works, but on a machine shared
+    /// with other work it also puts the detectors behind that work, hence 0.
+    pub vehicle_nice: i32,
 }
 
 impl Default for RuntimeConfig {
@@ -45,6 +53,8 @@ impl Default for RuntimeConfig {
             max_restarts: 20,
             stats_ring: 1 << 16,
             status_interval_ms: 500,
+            world_edge_nice: -5,
+            vehicle_nice: 0,
         }
     }
 }
@@ -70,7 +80,9 @@ impl Validate for RuntimeConfig {
         check_range(s, "restart_delay_ms", self.restart_delay_ms, 0, 60_000)?;
         check_range(s, "max_restarts", self.max_restarts, 0, 1_000_000)?;
         check_range(s, "stats_ring", self.stats_ring, 16, 1 << 24)?;
-        check_range(s, "status_interval_ms", self.status_interval_ms, 10, 60_000)
+        check_range(s, "status_interval_ms", self.status_interval_ms, 10, 60_000)?;
+        check_range(s, "world_edge_nice", self.world_edge_nice, -20, 19)?;
+        check_range(s, "vehicle_nice", self.vehicle_nice, -20, 19)
     }
 }
 
@@ -93,6 +105,14 @@ mod tests {
         assert_eq!(
             c.validate("runtime").unwrap_err().path,
             "runtime.fusion_bound_ms"
+        );
+        let c = RuntimeConfig {
+            vehicle_nice: 20,
+            ..Default::default()
+        };
+        assert_eq!(
+            c.validate("runtime").unwrap_err().path,
+            "runtime.vehicle_nice"
         );
         let t: RuntimeConfig = toml::from_str("detector = 'none'\nprefix = 'x_'").unwrap();
         assert_eq!(t.detector, VehicleDetector::None);
