@@ -1,11 +1,13 @@
 //! Forward and backward of one sparse convolution given its rulebook:
 //! per tap gather → faer GEMM → scatter-add.
 
+use super::fused;
 use super::rulebook::Rulebook;
 use super::scalar::Real;
 use super::timing::{Stopwatch, Timings};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
+use std::any::TypeId;
 
 /// Scratch buffers reused across layers and frames (they only ever grow).
 #[derive(Debug, Clone, Default)]
@@ -46,6 +48,23 @@ fn rm<T: Real>(s: &[T], rows: usize, cols: usize) -> MatRef<'_, T> {
 #[inline]
 fn rm_mut<T: Real>(s: &mut [T], rows: usize, cols: usize) -> MatMut<'_, T> {
     MatMut::from_row_major_slice_mut(&mut s[..rows * cols], rows, cols)
+}
+
+/// `s` as `f32` when `T` is `f32` (the fused kernel is `f32`-only).
+#[inline]
+fn as_f32<T: Real>(s: &[T]) -> Option<&[f32]> {
+    (TypeId::of::<T>() == TypeId::of::<f32>()).then(|| {
+        // SAFETY: `T` is `f32`, so the slice has the same layout and lifetime.
+        unsafe { std::slice::from_raw_parts(s.as_ptr().cast::<f32>(), s.len()) }
+    })
+}
+
+#[inline]
+fn as_f32_mut<T: Real>(s: &mut [T]) -> Option<&mut [f32]> {
+    (TypeId::of::<T>() == TypeId::of::<f32>()).then(|| {
+        // SAFETY: `T` is `f32`; the borrow of `s` is moved into the result.
+        unsafe { std::slice::from_raw_parts_mut(s.as_mut_ptr().cast::<f32>(), s.len()) }
+    })
 }
 
 /// Row widths with a fully unrolled copy/add (no `memcpy` call per row).
@@ -158,6 +177,33 @@ pub fn conv_forward<T: Real>(
     }
     sw.lap(&mut t.scatter_ns);
     let wsz = cin * cout;
+    if let (Some(x32), Some(w32), Some(y32)) = (as_f32(x), as_f32(weight), as_f32_mut(y))
+        && fused::supported(cout)
+    {
+        // Same tap order as below (identity first), so only the order of the
+        // `cin` sum inside one tap differs from the faer path.
+        if let Some(c) = rb.identity_tap() {
+            fused::tap_forward(rb, None, x32, cin, &w32[c * wsz..], cout, y32);
+        }
+        for tap in 0..rb.taps() {
+            let pairs = rb.pairs(tap);
+            if !pairs.is_empty() {
+                fused::tap_forward(rb, Some(pairs), x32, cin, &w32[tap * wsz..], cout, y32);
+            }
+        }
+        sw.lap(&mut t.gemm_ns);
+        if relu {
+            for v in y32.iter_mut() {
+                *v = v.max(0.0);
+            }
+            sw.lap(&mut t.scatter_ns);
+        }
+        if let Some(acc) = timings {
+            acc.gemm_ns += t.gemm_ns;
+            acc.scatter_ns += t.scatter_ns;
+        }
+        return;
+    }
     if let Some(c) = rb.identity_tap() {
         let n = rb.n_out();
         matmul(

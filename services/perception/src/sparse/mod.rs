@@ -11,6 +11,7 @@
 //! `[taps, cin, cout]` row-major with tap index `(kx * Ky + ky) * Kz + kz`.
 
 pub mod conv;
+mod fused;
 pub mod hash;
 pub mod rulebook;
 pub mod scalar;

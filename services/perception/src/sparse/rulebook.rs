@@ -238,8 +238,14 @@ fn dim_taps(
     buf: &mut [(u32, u32); MAX_KERNEL as usize],
 ) -> usize {
     let cp = c + p;
-    let r = cp % s;
-    let mut q = cp / s; // output index for tap r
+    // Strides are 1, 2 or the collapsed height: shift and mask instead of a
+    // division where possible (two divisions per dimension per input site
+    // were a visible share of the rulebook time).
+    let (mut q, r) = if s.is_power_of_two() {
+        (cp >> s.trailing_zeros(), cp & (s - 1))
+    } else {
+        (cp / s, cp % s)
+    }; // q: output index for tap r
     let mut n = 0;
     let mut kk = r;
     while kk < k {

@@ -343,3 +343,100 @@ fn backward_matches_finite_differences_f64() {
         }
     }
 }
+
+/// The widths the fused `f32` kernel serves (`cout` 16/32/64/128, any `cin`), on the
+/// network's layer kinds: its output must match the dense f64 oracle within f32 rounding
+/// of a `taps·cin`-term sum (the faer path's tolerance scaled by the term count).
+#[test]
+fn wide_channel_forward_matches_dense_reference_f32() {
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    let k2s2 = ConvGeom {
+        kernel: [2; 3],
+        stride: [2; 3],
+        pad: [0; 3],
+    };
+    let collapse = ConvGeom {
+        kernel: [1, 1, 3],
+        stride: [1, 1, 3],
+        pad: [0; 3],
+    };
+    let subm3 = ConvGeom {
+        kernel: [3; 3],
+        stride: [1; 3],
+        pad: [1; 3],
+    };
+    let k2d = k2d_regular().geom;
+    let subm2d = ConvGeom { ..k2d };
+    let layers = [
+        ([16, 14, 12], k2s2, false, 7, 16),
+        ([16, 14, 12], k2s2, false, 16, 32),
+        ([10, 9, 8], subm3, true, 32, 32),
+        ([10, 9, 8], subm3, true, 64, 64),
+        ([12, 10, 6], k2s2, false, 32, 64),
+        ([9, 8, 3], collapse, false, 64, 64),
+        ([15, 13, 1], k2d, false, 64, 64),
+        ([15, 13, 1], subm2d, true, 64, 64),
+        ([15, 13, 1], subm2d, true, 33, 128),
+        ([15, 13, 1], subm2d, true, 64, 9),
+    ];
+    for (li, &(shape, geom, subm, cin, cout)) in layers.iter().enumerate() {
+        let case = Case {
+            shape,
+            n: 150,
+            geom,
+            subm,
+            cin,
+            cout,
+        };
+        for relu in [false, true] {
+            let input = random_sites(case.shape, case.n, &mut rng);
+            let (rb, out) = build(&case, &input);
+            let x: Vec<f32> = random_vec(input.len() * cin, &mut rng);
+            let w: Vec<f32> = random_vec(geom.taps() * cin * cout, &mut rng);
+            let b: Vec<f32> = random_vec(cout, &mut rng);
+            // Garbage in the output buffer must not leak into the result.
+            let mut y = vec![f32::NAN; out.len() * cout];
+            let mut tm = Timings::default();
+            conv_forward(
+                &rb,
+                &x,
+                cin,
+                &w,
+                &b,
+                cout,
+                relu,
+                &mut y,
+                &mut ConvWorkspace::new(),
+                Some(&mut tm),
+            );
+            // The fused kernel does no separate gather.
+            assert_eq!(
+                tm.gather_ns == 0,
+                super::fused::supported(cout),
+                "layer {li}: wrong kernel chosen"
+            );
+            let f = |v: &[f32]| v.iter().map(|&a| a as f64).collect::<Vec<_>>();
+            let want = dense_reference(
+                &input,
+                &f(&x),
+                cin,
+                &geom,
+                &f(&w),
+                &f(&b),
+                cout,
+                relu,
+                out.coords(),
+            );
+            let err = y
+                .iter()
+                .zip(&want)
+                .map(|(&a, &b)| (a as f64 - b).abs())
+                .fold(0.0, f64::max);
+            let tol = 1e-4 * ((geom.taps() * cin) as f64 / 16.0).sqrt().max(1.0);
+            assert!(
+                err <= tol,
+                "layer {li} relu {relu}: max abs err {err} > {tol}"
+            );
+        }
+    }
+}
