@@ -71,6 +71,20 @@ fn ms_since(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
+/// CPU time of the calling thread (ms). On this shared 2-vCPU machine the wall clock also
+/// counts time the thread sat descheduled behind other builds; this does not (cache
+/// pollution by them still shows). Printed beside the wall-clock percentiles, never instead.
+fn thread_cpu_ms() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid out-pointer; CLOCK_THREAD_CPUTIME_ID exists on Linux.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID)");
+    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
+}
+
 /// Forward and train-step percentiles plus the stage split over `clouds`.
 fn harness(label: &str, cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: usize) {
     let mut net = Network::new(cfg, 1);
@@ -85,14 +99,16 @@ fn harness(label: &str, cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: u
         net.forward(c);
         net.backward(d);
     }
-    let (mut fwd, mut step) = (Vec::new(), Vec::new());
+    let (mut fwd, mut step, mut fwd_cpu) = (Vec::new(), Vec::new(), Vec::new());
     let mut flops = 0u64;
     let mut fwd_total_ms = 0.0;
     for _ in 0..passes {
         for (c, d) in clouds.iter().zip(&d_heads) {
+            let cpu0 = thread_cpu_ms();
             let t = Instant::now();
             black_box(net.forward(c).values.len());
             let f = ms_since(t);
+            fwd_cpu.push(thread_cpu_ms() - cpu0);
             fwd.push(f);
             fwd_total_ms += f;
             flops += net.last_forward_flops();
@@ -103,12 +119,16 @@ fn harness(label: &str, cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: u
         }
     }
     let p50 = summary(&format!("{label}: forward"), fwd);
+    let cpu_total: f64 = fwd_cpu.iter().sum();
+    summary(&format!("{label}: forward, thread CPU time"), fwd_cpu);
     summary(&format!("{label}: train step (fwd + bwd)"), step);
     let gflops = flops as f64 / (fwd_total_ms * 1e-3) * 1e-9;
+    let gflops_cpu = flops as f64 / (cpu_total * 1e-3) * 1e-9;
     println!(
-        "{label}: {:.3} GFLOP per forward (mean), {gflops:.1} GFLOP/s = {:.0}% of the {PEAK_GFLOPS} GFLOP/s core peak; {} parameters; p50 {p50:.2} ms",
+        "{label}: {:.3} GFLOP per forward (mean), {gflops:.1} GFLOP/s = {:.0}% of the {PEAK_GFLOPS} GFLOP/s core peak (per thread CPU second: {gflops_cpu:.1} = {:.0}%); {} parameters; p50 {p50:.2} ms",
         flops as f64 / (passes * clouds.len()) as f64 * 1e-9,
         100.0 * gflops / PEAK_GFLOPS,
+        100.0 * gflops_cpu / PEAK_GFLOPS,
         net.num_parameters()
     );
     // Stage split (timing on), forward and backward, mean per frame.
@@ -138,14 +158,15 @@ fn harness(label: &str, cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: u
     let n = clouds.len() as f64;
     let m = |v: u64| v as f64 / n * 1e-6;
     println!(
-        "{label}: forward split (mean ms, timing on): total {:.2} = voxelize {:.2} + rulebooks {:.2} + gather {:.2} + GEMM {:.2} + scatter/bias/ReLU {:.2} + head {:.2}",
+        "{label}: forward split (mean ms, timing on): total {:.2} = voxelize {:.2} + rulebooks {:.2} + gather {:.2} + GEMM {:.2} + scatter/bias/ReLU {:.2} + head {:.2}; GEMM share {:.0}% (f32 convs with cout 16/32/64/128 run the fused kernel: their gather and scatter-add are inside GEMM)",
         m(f_acc.total_ns),
         m(f_acc.voxelize_ns),
         m(f_acc.rulebook_ns),
         m(f_acc.gather_ns),
         m(f_acc.gemm_ns),
         m(f_acc.scatter_ns),
-        m(f_acc.head_ns)
+        m(f_acc.head_ns),
+        100.0 * f_acc.gemm_ns as f64 / f_acc.total_ns as f64
     );
     println!(
         "{label}: backward split (mean ms): total {:.2} = gather {:.2} + GEMM {:.2} + scatter/mask {:.2}",
@@ -247,8 +268,80 @@ fn gemm_efficiency(cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>]) {
     );
 }
 
+/// `--forward-only [--passes N]`: crossroad forwards only (untimed p50, then one timed
+/// pass for the split) — quick A/B runs, and a short target for
+/// `valgrind --tool=callgrind --toggle-collect='*Network*forward*'`.
+fn forward_only(cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: usize) {
+    let mut net = Network::new(cfg, 1);
+    for c in clouds {
+        net.forward(c);
+    }
+    let (mut fwd, mut fwd_cpu) = (Vec::new(), Vec::new());
+    let (mut flops, mut total_ms, mut cpu_ms) = (0u64, 0.0, 0.0);
+    for _ in 0..passes {
+        for c in clouds {
+            let cpu0 = thread_cpu_ms();
+            let t = Instant::now();
+            black_box(net.forward(c).values.len());
+            let f = ms_since(t);
+            let fc = thread_cpu_ms() - cpu0;
+            fwd.push(f);
+            fwd_cpu.push(fc);
+            total_ms += f;
+            cpu_ms += fc;
+            flops += net.last_forward_flops();
+        }
+    }
+    let p50 = summary("crossroad default: forward", fwd);
+    let p50_cpu = summary("crossroad default: forward, thread CPU time", fwd_cpu);
+    let g = |ms: f64| flops as f64 / (ms * 1e-3) * 1e-9;
+    println!(
+        "crossroad default: {:.1} GFLOP/s = {:.0}% of peak (wall), {:.1} GFLOP/s = {:.0}% per thread CPU second; p50 {p50:.2} ms wall, {p50_cpu:.2} ms CPU",
+        g(total_ms),
+        100.0 * g(total_ms) / PEAK_GFLOPS,
+        g(cpu_ms),
+        100.0 * g(cpu_ms) / PEAK_GFLOPS
+    );
+    net.set_timing(true);
+    let mut a = Timings::default();
+    for c in clouds {
+        net.forward(c);
+        let t = net.last_timings();
+        a.voxelize_ns += t.voxelize_ns;
+        a.rulebook_ns += t.rulebook_ns;
+        a.gather_ns += t.gather_ns;
+        a.gemm_ns += t.gemm_ns;
+        a.scatter_ns += t.scatter_ns;
+        a.head_ns += t.head_ns;
+        a.total_ns += t.total_ns;
+    }
+    let m = |v: u64| v as f64 / clouds.len() as f64 * 1e-6;
+    println!(
+        "crossroad default: split (mean ms, timing on): total {:.2} = voxelize {:.2} + rulebooks {:.2} + gather {:.2} + GEMM {:.2} + scatter/bias/ReLU {:.2} + head {:.2}; GEMM share {:.0}%",
+        m(a.total_ns),
+        m(a.voxelize_ns),
+        m(a.rulebook_ns),
+        m(a.gather_ns),
+        m(a.gemm_ns),
+        m(a.scatter_ns),
+        m(a.head_ns),
+        100.0 * a.gemm_ns as f64 / a.total_ns as f64
+    );
+}
+
 fn main() {
-    let harness_only = std::env::args().any(|a| a == "--harness-only");
+    let args: Vec<String> = std::env::args().collect();
+    let harness_only = args.iter().any(|a| a == "--harness-only");
+    if args.iter().any(|a| a == "--forward-only") {
+        let passes = args
+            .iter()
+            .position(|a| a == "--passes")
+            .and_then(|i| args.get(i + 1))
+            .map_or(5, |v| v.parse().expect("--passes N"));
+        let crossroad = crossroad_clouds((510..1010).step_by(25));
+        forward_only(&NetworkConfig::default(), &crossroad, passes);
+        return;
+    }
     let t = Instant::now();
     // Test frames 510–1009: every 25th frame, all 5 vehicles → 100 clouds.
     let crossroad = crossroad_clouds((510..1010).step_by(25));

@@ -613,7 +613,8 @@ impl<T: Real> Network<T> {
             let rb = &self.rulebooks[l.rulebook];
             let (xs, ys) = self.acts.split_at_mut(li + 1);
             let y = &mut ys[0];
-            y.clear();
+            // No clear: `conv_forward` writes every row (bias first), so only
+            // growth is zero-filled.
             y.resize(rb.n_out() * l.cout, T::ZERO);
             let is_head = li + 1 == n_layers;
             let w = &self.params[2 * li].data;

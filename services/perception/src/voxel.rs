@@ -153,6 +153,7 @@ impl Voxelizer {
             points_in: points.len(),
             ..Default::default()
         };
+        let (mut last_key, mut last_row) = (u32::MAX, 0u32);
         for p in points {
             // `!(a && b)` so NaN falls outside too.
             if !(p[0] >= lo[0]
@@ -166,9 +167,19 @@ impl Voxelizer {
                 continue;
             }
             let c: [u32; 3] = std::array::from_fn(|d| {
-                (((p[d] - lo[d]) * self.inv_size[d]) as u32).min(self.shape[d] - 1)
+                let v = (p[d] - lo[d]) * self.inv_size[d];
+                // SAFETY: `lo ≤ p < hi` (checked above, so finite), hence `v`
+                // is finite and in `[0, 2^33)`, inside `i64`: one truncating
+                // convert, without the saturating `as` cast's fix-ups.
+                let i = unsafe { v.to_int_unchecked::<i64>() };
+                i.min(self.shape[d] as i64 - 1) as u32
             });
-            let row = if sites.len() < cfg.max_voxels {
+            // Consecutive returns often share a voxel (near range, one beam
+            // column): reuse the last row without a lookup.
+            let key = sites.key(c);
+            let row = if key == last_key {
+                last_row
+            } else if sites.len() < cfg.max_voxels {
                 let (row, inserted) = sites.insert(c);
                 if inserted {
                     self.sums.push([0.0; 5]);
@@ -180,6 +191,7 @@ impl Voxelizer {
                 st.points_over_cap += 1;
                 continue;
             };
+            (last_key, last_row) = (key, row);
             let s = &mut self.sums[row as usize];
             s[0] += p[0];
             s[1] += p[1];

@@ -6,13 +6,26 @@ use super::hash::{CoordHash, MAX_KEY};
 /// Largest kernel extent per dimension.
 pub const MAX_KERNEL: u32 = 8;
 
+/// Grids of at most this many cells index their sites with a dense `u32`
+/// array (4 MiB at the limit) instead of the hash: one load per lookup, no
+/// probing. The network's 0.4 m, 0.8 m and BEV grids (240 k, 30 k and 10 k
+/// cells) are dense; the voxel and 0.2 m grids (15 M, 1.9 M) hash.
+pub const DENSE_MAX_CELLS: u64 = 1 << 20;
+
+const NO_ROW: u32 = u32::MAX;
+
 /// The active sites of one sparse tensor: grid shape, coordinates (row order)
-/// and the hash from packed coordinate to row.
+/// and the map from packed coordinate to row (dense array or hash).
 #[derive(Debug, Clone, Default)]
 pub struct Sites {
     shape: [u32; 3],
     coords: Vec<[u32; 3]>,
     hash: CoordHash,
+    /// Row per cell (`NO_ROW`: inactive) when `use_dense`; kept across
+    /// frames and cleared cell by cell from `coords`, so after the first frame
+    /// a reset costs O(sites), not O(cells), and allocates nothing.
+    dense: Vec<u32>,
+    use_dense: bool,
 }
 
 impl Sites {
@@ -31,9 +44,35 @@ impl Sites {
             cells <= MAX_KEY as u64 + 1,
             "sparse grid {shape:?} has {cells} cells, more than a u32 key can index"
         );
+        if self.use_dense {
+            for c in &self.coords {
+                let k = self.key(*c) as usize;
+                self.dense[k] = NO_ROW;
+            }
+        }
         self.shape = shape;
         self.coords.clear();
-        self.hash.reset(expected);
+        self.use_dense = cells <= DENSE_MAX_CELLS;
+        if self.use_dense {
+            // Grows once; a shape change on a reused set (tests) refills it.
+            if self.dense.len() != cells as usize {
+                self.dense.clear();
+                self.dense.resize(cells as usize, NO_ROW);
+            }
+        } else {
+            self.hash.reset(expected);
+        }
+    }
+
+    /// Row of the packed key `key` (of an in-bounds coordinate), if active.
+    #[inline]
+    pub fn row_of_key(&self, key: u32) -> Option<u32> {
+        if self.use_dense {
+            let r = self.dense[key as usize];
+            (r != NO_ROW).then_some(r)
+        } else {
+            self.hash.get(key)
+        }
     }
 
     #[inline]
@@ -65,7 +104,7 @@ impl Sites {
     /// Row of `c` (in bounds), if active.
     #[inline]
     pub fn row(&self, c: [u32; 3]) -> Option<u32> {
-        self.hash.get(self.key(c))
+        self.row_of_key(self.key(c))
     }
 
     /// Row of `c`, activating it (as the next row) if new. Returns
@@ -74,7 +113,18 @@ impl Sites {
     pub fn insert(&mut self, c: [u32; 3]) -> (u32, bool) {
         debug_assert!(c.iter().zip(self.shape).all(|(&a, s)| a < s));
         let next = self.coords.len() as u32;
-        let (row, inserted) = self.hash.get_or_insert(self.key(c), next);
+        let key = self.key(c);
+        let (row, inserted) = if self.use_dense {
+            let slot = &mut self.dense[key as usize];
+            if *slot == NO_ROW {
+                *slot = next;
+                (next, true)
+            } else {
+                (*slot, false)
+            }
+        } else {
+            self.hash.get_or_insert(key, next)
+        };
         if inserted {
             self.coords.push(c);
         }
@@ -124,6 +174,11 @@ pub struct Rulebook {
     pairs: Vec<Vec<[u32; 2]>>,
     /// Scratch for submanifold tap offsets (kept to avoid allocation).
     deltas: Vec<([i32; 3], i64)>,
+    /// Strided builds, per dimension: the valid `(tap, output)` pairs of input
+    /// coordinate `c` are `dim_tab[d][dim_start[d][c] .. dim_start[d][c + 1]]`
+    /// (computed once per call for every coordinate instead of per site).
+    dim_start: [Vec<u32>; 3],
+    dim_tab: [Vec<(u32, u32)>; 3],
 }
 
 impl Rulebook {
@@ -216,7 +271,7 @@ pub fn build_subm(sites: &Sites, kernel: [u32; 3], rb: &mut Rulebook) {
             if nx >= shape[0] || ny >= shape[1] || nz >= shape[2] {
                 continue;
             }
-            if let Some(j) = sites.hash.get((key + dkey) as u32) {
+            if let Some(j) = sites.row_of_key((key + dkey) as u32) {
                 rb.pairs[t].push([j, i as u32]);
                 rb.pairs[taps - 1 - t].push([i as u32, j]);
             }
@@ -278,38 +333,34 @@ pub fn build_strided(input: &Sites, geom: &ConvGeom, out: &mut Sites, rb: &mut R
     let taps = geom.taps();
     rb.reset(taps, false, input.len(), 0);
     let [kx_n, ky_n, kz_n] = geom.kernel;
-    let mut bx = [(0u32, 0u32); MAX_KERNEL as usize];
-    let mut by = bx;
-    let mut bz = bx;
+    let in_shape = input.shape();
+    let mut buf = [(0u32, 0u32); MAX_KERNEL as usize];
+    for d in 0..3 {
+        let (start, tab) = (&mut rb.dim_start[d], &mut rb.dim_tab[d]);
+        start.clear();
+        tab.clear();
+        for c in 0..in_shape[d] {
+            start.push(tab.len() as u32);
+            let n = dim_taps(
+                c,
+                geom.kernel[d],
+                geom.stride[d],
+                geom.pad[d],
+                out_shape[d],
+                &mut buf,
+            );
+            tab.extend_from_slice(&buf[..n]);
+        }
+        start.push(tab.len() as u32);
+    }
+    let [sx, sy, sz] = &rb.dim_start;
+    let [tx, ty, tz] = &rb.dim_tab;
+    let span = |start: &[u32], c: u32| start[c as usize] as usize..start[c as usize + 1] as usize;
     for (i, &c) in input.coords().iter().enumerate() {
-        let nx = dim_taps(
-            c[0],
-            kx_n,
-            geom.stride[0],
-            geom.pad[0],
-            out_shape[0],
-            &mut bx,
-        );
-        let ny = dim_taps(
-            c[1],
-            ky_n,
-            geom.stride[1],
-            geom.pad[1],
-            out_shape[1],
-            &mut by,
-        );
-        let nz = dim_taps(
-            c[2],
-            kz_n,
-            geom.stride[2],
-            geom.pad[2],
-            out_shape[2],
-            &mut bz,
-        );
-        for &(kx, ox) in &bx[..nx] {
-            for &(ky, oy) in &by[..ny] {
+        for &(kx, ox) in &tx[span(sx, c[0])] {
+            for &(ky, oy) in &ty[span(sy, c[1])] {
                 let txy = (kx * ky_n + ky) * kz_n;
-                for &(kz, oz) in &bz[..nz] {
+                for &(kz, oz) in &tz[span(sz, c[2])] {
                     let (row, _) = out.insert([ox, oy, oz]);
                     rb.pairs[(txy + kz) as usize].push([i as u32, row]);
                 }
@@ -392,6 +443,46 @@ mod tests {
                 }
             })
             .collect()
+    }
+
+    /// The same cluster of sites in a grid indexed densely and, shifted by
+    /// even offsets, in one too big for that (hashed): identical rulebooks.
+    #[test]
+    fn hashed_and_dense_grids_give_the_same_rulebooks() {
+        let (small, big) = ([14, 14, 12], [1100, 1000, 12]);
+        assert!(14 * 14 * 12 <= DENSE_MAX_CELLS && 1100 * 1000 * 12 > DENSE_MAX_CELLS);
+        let shift = [1000, 900, 0];
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let (mut a, mut b) = (Sites::new(), Sites::new());
+        for round in 0..2 {
+            // Round 2 reuses the sets (reset clears the dense array).
+            a.reset(small, 4);
+            b.reset(big, 4);
+            for _ in 0..400 {
+                let c: [u32; 3] = std::array::from_fn(|d| rng.random_range(0..small[d]));
+                a.insert(c);
+                b.insert(std::array::from_fn(|d| c[d] + shift[d]));
+            }
+            assert_eq!(a.len(), b.len());
+            let (mut ra, mut rb) = (Rulebook::new(), Rulebook::new());
+            build_subm(&a, [3; 3], &mut ra);
+            build_subm(&b, [3; 3], &mut rb);
+            assert_eq!(as_sets(&ra), as_sets(&rb), "subm, round {round}");
+            for kernel in [2, 3] {
+                let geom = ConvGeom {
+                    kernel: [kernel; 3],
+                    stride: [2; 3],
+                    pad: [(kernel - 1) / 2; 3],
+                };
+                let (mut oa, mut ob) = (Sites::new(), Sites::new());
+                build_strided(&a, &geom, &mut oa, &mut ra);
+                build_strided(&b, &geom, &mut ob, &mut rb);
+                assert_eq!(as_sets(&ra), as_sets(&rb), "k{kernel}, round {round}");
+                for (ca, cb) in oa.coords().iter().zip(ob.coords()) {
+                    assert_eq!(std::array::from_fn(|d| ca[d] + shift[d] / 2), *cb);
+                }
+            }
+        }
     }
 
     #[test]
