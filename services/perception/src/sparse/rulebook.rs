@@ -459,7 +459,9 @@ mod tests {
             a.reset(small, 4);
             b.reset(big, 4);
             for _ in 0..400 {
-                let c: [u32; 3] = std::array::from_fn(|d| rng.random_range(0..small[d]));
+                // Off the small grid's border, where k3 p1 outputs would fall
+                // outside it but inside the big one.
+                let c: [u32; 3] = std::array::from_fn(|d| rng.random_range(1..small[d] - 1));
                 a.insert(c);
                 b.insert(std::array::from_fn(|d| c[d] + shift[d]));
             }
