@@ -152,6 +152,9 @@ mod avx512 {
     }
 
     /// Rows `i .. i + MR`: accumulators `MR × NV` zmm, `k` outermost.
+    // Index loops over the const-size register arrays: one pattern for the
+    // FMA grid and the stores, fully unrolled either way.
+    #[allow(clippy::needless_range_loop)]
     #[target_feature(enable = "avx512f")]
     #[inline]
     unsafe fn block<const NV: usize, const MR: usize>(

@@ -332,7 +332,7 @@ pub fn build_strided(input: &Sites, geom: &ConvGeom, out: &mut Sites, rb: &mut R
     out.reset(out_shape, input.len());
     let taps = geom.taps();
     rb.reset(taps, false, input.len(), 0);
-    let [kx_n, ky_n, kz_n] = geom.kernel;
+    let [_, ky_n, kz_n] = geom.kernel;
     let in_shape = input.shape();
     let mut buf = [(0u32, 0u32); MAX_KERNEL as usize];
     for d in 0..3 {
@@ -450,7 +450,7 @@ mod tests {
     #[test]
     fn hashed_and_dense_grids_give_the_same_rulebooks() {
         let (small, big) = ([14, 14, 12], [1100, 1000, 12]);
-        assert!(14 * 14 * 12 <= DENSE_MAX_CELLS && 1100 * 1000 * 12 > DENSE_MAX_CELLS);
+        const { assert!(14 * 14 * 12 <= DENSE_MAX_CELLS && 1100 * 1000 * 12 > DENSE_MAX_CELLS) };
         let shift = [1000, 900, 0];
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let (mut a, mut b) = (Sites::new(), Sites::new());
