@@ -1,4 +1,5 @@
-//! Sparse convolution on faer GEMM: coordinate hash, rulebooks, and the
+//! Sparse convolution on faer GEMM (forward of wide f32 layers: the fused
+//! AVX-512 kernel in `fused`): coordinate hash, rulebooks, and the
 //! gather → GEMM → scatter-add forward/backward kernels.
 //!
 //! Everything here is three-dimensional; a 2-D sparse convolution is a 3-D one
