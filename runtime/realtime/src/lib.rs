@@ -11,6 +11,8 @@ pub mod monitor;
 pub mod nodes;
 pub mod orchestrator;
 pub mod plot;
+pub mod recorder;
+pub mod replay;
 pub mod report;
 pub mod stats;
 pub mod supervisor;

@@ -29,6 +29,9 @@ pub struct Args {
     /// Stop after this long (e.g. 30s, 10m) instead of at the end of the scenario.
     #[arg(long, value_parser = parse_duration)]
     pub duration: Option<Duration>,
+    /// Record every service's samples (and Foxglove view channels) into this MCAP file.
+    #[arg(long, value_name = "R.mcap")]
+    pub record: Option<PathBuf>,
     /// No live status line.
     #[arg(long)]
     pub quiet: bool,
@@ -240,6 +243,18 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         Some((Duration::from_secs(5), live_tx)),
     )?;
 
+    // Before the nodes: the recording holds the run's first frame.
+    let recorder = match &args.record {
+        Some(p) => Some(
+            crate::recorder::Recorder::spawn(
+                domain.clone(),
+                crate::recorder::RecorderOptions::new(p, cfg, config_path, &prefix, run_id),
+            )
+            .with_context(|| format!("cannot start the recording {}", p.display()))?,
+        ),
+        None => None,
+    };
+
     let mut sup = Supervisor::new(
         LaunchSpec {
             exe,
@@ -273,6 +288,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     live.shutdown_ns.store(clock.now_ns(), Ordering::Relaxed);
     sup.shutdown(Duration::from_secs(3));
     let _ = sup.write_nodes(&nodes_json);
+    let recording = recorder.map(|r| r.stop());
     live.stop.store(true, Ordering::Relaxed);
     let mon = monitor
         .join()
@@ -329,6 +345,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
                 frame_clock.period_ns,
             )
         }),
+        recording,
     };
     let period_ms = frame_clock.period_ns as f64 / 1e6;
     write_outputs(

@@ -42,6 +42,9 @@ pub struct Report {
     /// The chaos soak's faults, recoveries and miss attribution (`soak --chaos`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub chaos: Option<crate::chaos::ChaosReport>,
+    /// The MCAP recording of the run (`--record`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recording: Option<crate::recorder::RecordingReport>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -295,6 +298,20 @@ impl Report {
             c.edge_skipped_frames,
             c.vehicle_skipped_clouds
         );
+        if let Some(r) = &self.recording {
+            let _ = writeln!(
+                o,
+                "recording {}: {} messages, {:.1} MB, {} samples dropped{}",
+                r.path,
+                r.messages.values().sum::<u64>(),
+                r.bytes as f64 / 1e6,
+                r.dropped,
+                r.error
+                    .as_ref()
+                    .map(|e| format!("; {e}"))
+                    .unwrap_or_default()
+            );
+        }
         let _ = writeln!(
             o,
             "{:<20} {:>8} {:>10} {:>10} {:>10} {:>10} {:>10}",

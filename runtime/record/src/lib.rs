@@ -179,6 +179,12 @@ unsafe impl Pod for PhaseMsg {}
 unsafe impl Pod for FlStatus {}
 // SAFETY: as above.
 unsafe impl Pod for invs_msgs::Point {}
+// SAFETY: as above.
+unsafe impl Pod for invs_msgs::ObjectMsg {}
+// SAFETY: as above.
+unsafe impl Pod for invs_msgs::MapObject {}
+// SAFETY: as above.
+unsafe impl Pod for invs_msgs::TruthObject {}
 // SAFETY: plain bytes.
 unsafe impl Pod for u8 {}
 

@@ -183,7 +183,7 @@ struct Channels {
 }
 
 impl Channels {
-    fn raw(&mut self, w: &mut McapWriter, s: Stream) -> Result<u16, mcap::McapError> {
+    fn raw(&mut self, w: &mut McapWriter, s: Stream, layout: &str) -> Result<u16, mcap::McapError> {
         let topic = s.service();
         if let Some(&id) = self.ids.get(&topic) {
             return Ok(id);
@@ -194,10 +194,8 @@ impl Channels {
         md.insert("invs.type".to_string(), payload.to_string());
         md.insert("invs.header_type".to_string(), header.to_string());
         md.insert("invs.header_bytes".to_string(), header_bytes.to_string());
-        md.insert(
-            invs_msgs::LAYOUT_ATTRIBUTE.to_string(),
-            invs_msgs::layout_attribute_value(invs_msgs::LAYOUT_HASH),
-        );
+        // The recording build's layout (the recorder stamps what its peers use).
+        md.insert(invs_msgs::LAYOUT_ATTRIBUTE.to_string(), layout.to_string());
         let id = w.add_channel(0, &topic, RAW_ENCODING, &md)?;
         self.ids.insert(topic, id);
         Ok(id)
@@ -339,7 +337,7 @@ fn writer_loop(
         };
         let body = &buf[PREFIX..];
         let r = (|| -> Result<(), mcap::McapError> {
-            let id = ch.raw(mw, stream)?;
+            let id = ch.raw(mw, stream, &opts.meta.layout)?;
             ch.write(mw, id, &stream.service(), log, publish, body)?;
             if opts.views {
                 for m in views.encode(stream, &body[..hlen], &body[hlen..]) {

@@ -7,7 +7,9 @@ pub mod eval;
 pub mod experiment;
 pub mod fuse;
 pub mod node;
+pub mod record;
 pub mod render;
+pub mod replay;
 pub mod run;
 pub mod sim;
 pub mod soak;
@@ -56,6 +58,10 @@ pub enum Command {
     Soak(soak::Args),
     /// Reproduce the paper's comparison of fusion and FL schemes.
     Experiment(experiment::Args),
+    /// Record a running system (an outside client) into an MCAP file.
+    Record(record::Args),
+    /// Replay a recording into one node and compare its outputs with the recorded ones.
+    Replay(replay::Args),
 }
 
 pub fn init_tracing(verbose: u8) {
@@ -86,6 +92,8 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Node(a)) => node::run(&config, a),
         Some(Command::Soak(a)) => soak::run(&config, a),
         Some(Command::Experiment(a)) => experiment::run(&config, a),
+        Some(Command::Record(a)) => record::run(&config, a),
+        Some(Command::Replay(a)) => replay::run(a),
     }
 }
 

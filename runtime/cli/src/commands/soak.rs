@@ -26,6 +26,9 @@ pub struct Args {
     pub prefix: Option<String>,
     #[arg(long)]
     pub quiet: bool,
+    /// Record the soak into this MCAP file (to measure what recording costs).
+    #[arg(long, value_name = "R.mcap")]
+    pub record: Option<PathBuf>,
     /// Inject faults on a seeded schedule: kills, a stopped vehicle, a rogue publisher, stale
     /// shared memory at the start (and a NaN upload when live FL runs).
     #[arg(long)]
@@ -74,6 +77,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             prefix: args.prefix.clone(),
             duration: Some(args.duration),
             quiet: args.quiet,
+            record: args.record.clone(),
             no_eval: true,
             inject_malformed: Vec::new(),
             inject_nan_upload: Vec::new(),

@@ -1,0 +1,76 @@
+//! `invs-runtime replay R.mcap [--rate 1.0|max] [--only edge|vehicle_K] [--verify]
+//! [--weights W]`: drives one node's core on exactly the recorded inputs with a manual clock
+//! and compares its outputs with the recorded ones (invs_realtime::replay).
+
+use invs_realtime::replay::{self, Only, ReplayOptions};
+use invs_record::reader::Recording;
+use std::path::PathBuf;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The recording (`invs-runtime --record` or `invs-runtime record`).
+    pub recording: PathBuf,
+    /// Pace: a multiple of the recorded pace (1.0 = as recorded), or `max`.
+    #[arg(long, default_value = "1.0", value_parser = parse_rate)]
+    pub rate: Rate,
+    /// The node to replay: `edge` (fusion) or `vehicle_K` (detector).
+    #[arg(long, default_value = "edge")]
+    pub only: Only,
+    /// Exit non-zero unless every replayed output is identical to the recorded one.
+    #[arg(long)]
+    pub verify: bool,
+    /// A vehicle's detector weights instead of the recorded ones (compare models on
+    /// identical clouds).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct Rate(Option<f64>);
+
+fn parse_rate(s: &str) -> Result<Rate, String> {
+    if s == "max" {
+        return Ok(Rate(None));
+    }
+    match s.parse::<f64>() {
+        Ok(r) if r.is_finite() && r > 0.0 => Ok(Rate(Some(r))),
+        _ => Err(format!(
+            "{s:?}: a positive number (1.0 = recorded pace) or `max`"
+        )),
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.weights.is_none() || args.only != Only::Edge,
+        "--weights replaces a vehicle's detector; use it with --only vehicle_K"
+    );
+    let rec = Recording::read(&args.recording)?;
+    let o = replay::replay(
+        &rec,
+        &ReplayOptions {
+            only: args.only,
+            rate: args.rate.0,
+            weights: args.weights.clone(),
+        },
+    )?;
+    for d in &o.differences {
+        println!("  differs: {d}");
+    }
+    for n in &o.notes {
+        println!("  note: {n}");
+    }
+    println!("{}", o.summary_line());
+    if args.verify && o.identical != o.frames {
+        anyhow::bail!(
+            "replay differs from the recording in {} of {} {}",
+            o.frames - o.identical,
+            o.frames,
+            o.what
+        );
+    }
+    if args.verify && o.frames == 0 {
+        anyhow::bail!("nothing to verify: the recording has no {}", o.what);
+    }
+    Ok(())
+}
