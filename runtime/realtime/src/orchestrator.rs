@@ -32,6 +32,10 @@ pub struct Args {
     /// Record every service's samples (and Foxglove view channels) into this MCAP file.
     #[arg(long, value_name = "R.mcap")]
     pub record: Option<PathBuf>,
+    /// With --record: record the clouds of every N-th frame only (0: none). Clouds are most of
+    /// a recording (~440 KB per vehicle and frame, ~9 MB/s per vehicle at 20 Hz).
+    #[arg(long, value_name = "N", default_value_t = 1, requires = "record")]
+    pub record_clouds: u32,
     /// No live status line.
     #[arg(long)]
     pub quiet: bool,
@@ -248,7 +252,8 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         Some(p) => Some(
             crate::recorder::Recorder::spawn(
                 domain.clone(),
-                crate::recorder::RecorderOptions::new(p, cfg, config_path, &prefix, run_id),
+                crate::recorder::RecorderOptions::new(p, cfg, config_path, &prefix, run_id)
+                    .with_clouds_every(args.record_clouds),
             )
             .with_context(|| format!("cannot start the recording {}", p.display()))?,
         ),

@@ -48,9 +48,18 @@ impl RecorderOptions {
                 prefix: prefix.to_string(),
                 run_id,
                 views: true,
+                cloud_every: 1,
             },
             models: true,
         }
+    }
+}
+
+impl RecorderOptions {
+    /// Clouds of every n-th frame only (0: none).
+    pub fn with_clouds_every(mut self, n: u32) -> Self {
+        self.meta.cloud_every = n;
+        self
     }
 }
 
@@ -235,7 +244,7 @@ fn capture_loop(
                 std::thread::sleep(Duration::from_millis(5));
             }
         }
-        drain(&ports, &mut cap);
+        drain(&ports, &mut cap, opts.meta.cloud_every);
         if let Some(why) = cap.stopped()
             && !reported
         {
@@ -245,15 +254,18 @@ fn capture_loop(
         }
     }
     // What arrived before the stop still goes in.
-    drain(&ports, &mut cap);
+    drain(&ports, &mut cap, opts.meta.cloud_every);
     drop(cap);
     Ok(w.finish())
 }
 
-fn drain(p: &Ports, cap: &mut writer::Capture) {
+fn drain(p: &Ports, cap: &mut writer::Capture, cloud_every: u32) {
     for (k, inlet) in p.points.iter().enumerate() {
         let _ = inlet.for_each(|s| {
             let h = s.user_header();
+            if cloud_every == 0 || !h.frame.is_multiple_of(cloud_every as u64) {
+                return;
+            }
             let pts = s.payload();
             let n = (h.count as usize).min(pts.len());
             cap.push(

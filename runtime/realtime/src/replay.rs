@@ -105,7 +105,14 @@ pub fn replay(rec: &Recording, opts: &ReplayOptions) -> anyhow::Result<ReplayOut
                 "vehicle_{k}: the recording has vehicles 0..{}",
                 meta.vehicles
             );
-            replay_vehicle(rec, &cfg, k, opts.rate, opts.weights.is_some())
+            replay_vehicle(
+                rec,
+                &cfg,
+                k,
+                opts.rate,
+                opts.weights.is_some(),
+                meta.cloud_every,
+            )
         }
     }
 }
@@ -381,6 +388,7 @@ fn replay_vehicle(
     k: u32,
     rate: Option<f64>,
     other_weights: bool,
+    cloud_every: u32,
 ) -> anyhow::Result<ReplayOutcome> {
     let mut det = crate::nodes::vehicle::make_detector(cfg)?;
     let clouds: HashMap<u64, (Box<FrameHeader>, Vec<Point>)> = rec
@@ -397,6 +405,7 @@ fn replay_vehicle(
     let mut pace = Pace::new(rate);
     let mut dets = Vec::with_capacity(OBJECT_LIST_CAPACITY * 2);
     let mut later_models = 0;
+    let mut not_recorded = 0;
     for m in rec.of(Stream::Objects(k)) {
         let (Some(h), Some(list)) = (
             read_pod::<FrameHeader>(&m.header),
@@ -410,14 +419,20 @@ fn replay_vehicle(
             continue;
         }
         pace.wait(h.capture_ns);
-        o.frames += 1;
         let Some((ch, pts)) = clouds.get(&h.frame) else {
+            if cloud_every != 1 {
+                // Recorded with --record-clouds N: this frame's cloud was left out by design.
+                not_recorded += 1;
+                continue;
+            }
+            o.frames += 1;
             o.differences.push(format!(
                 "frame {}: its cloud is not in the recording",
                 h.frame
             ));
             continue;
         };
+        o.frames += 1;
         let n = (ch.count as usize).min(pts.len());
         dets.clear();
         det.detect(Point::as_arrays(&pts[..n]), &mut dets);
@@ -441,8 +456,15 @@ fn replay_vehicle(
             ));
         }
     }
+    if not_recorded > 0 {
+        o.skipped += not_recorded;
+        o.notes.push(format!(
+            "{not_recorded} lists have no recorded cloud (recorded with clouds of every \
+             {cloud_every}-th frame only)"
+        ));
+    }
     if later_models > 0 {
-        o.skipped = later_models;
+        o.skipped += later_models;
         o.notes.push(format!(
             "{later_models} lists were detected with a federated global model (model_version > 0) \
              and are not compared; --weights W compares them against W"

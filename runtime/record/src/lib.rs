@@ -243,6 +243,9 @@ pub struct RecordingMeta {
     pub run_id: u64,
     /// Whether the Foxglove view channels were written.
     pub views: bool,
+    /// Clouds of every n-th frame were recorded (1: all, 0: none); clouds are ~440 KB per
+    /// vehicle and frame, most of a recording's size.
+    pub cloud_every: u32,
 }
 
 impl RecordingMeta {
@@ -258,6 +261,7 @@ impl RecordingMeta {
         m.insert("prefix".into(), self.prefix.clone());
         m.insert("run_id".into(), self.run_id.to_string());
         m.insert("views".into(), self.views.to_string());
+        m.insert("cloud_every".into(), self.cloud_every.to_string());
         m
     }
 
@@ -274,6 +278,7 @@ impl RecordingMeta {
             prefix: g("prefix").unwrap_or_default(),
             run_id: g("run_id")?.parse().ok()?,
             views: g("views")? == "true",
+            cloud_every: g("cloud_every").and_then(|v| v.parse().ok()).unwrap_or(1),
         })
     }
 }

@@ -220,6 +220,7 @@ mod tests {
             prefix: "p".into(),
             run_id: 1,
             views: true,
+            cloud_every: 1,
         }
     }
 

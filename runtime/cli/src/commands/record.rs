@@ -22,6 +22,9 @@ pub struct Args {
     /// Stop after this long (default: until Ctrl-C / SIGTERM).
     #[arg(long, value_parser = parse_duration)]
     pub duration: Option<Duration>,
+    /// Record the clouds of every N-th frame only (0: none).
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub clouds: u32,
     /// Raw channels only (no Foxglove view channels).
     #[arg(long)]
     pub no_views: bool,
@@ -39,7 +42,8 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     let (cfg, path) = super::load_config(config)?;
     let prefix = args.prefix.unwrap_or_else(|| cfg.runtime.prefix.clone());
     let domain = Domain::new(&prefix)?;
-    let mut opts = RecorderOptions::new(&args.out, &cfg, &path, &prefix, 0);
+    let mut opts =
+        RecorderOptions::new(&args.out, &cfg, &path, &prefix, 0).with_clouds_every(args.clouds);
     opts.meta.views = !args.no_views;
     if let Some(h) = args.layout_hash_override {
         opts.meta.layout = invs_msgs_layout(h);

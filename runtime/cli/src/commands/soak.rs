@@ -29,6 +29,9 @@ pub struct Args {
     /// Record the soak into this MCAP file (to measure what recording costs).
     #[arg(long, value_name = "R.mcap")]
     pub record: Option<PathBuf>,
+    /// With --record: the clouds of every N-th frame only (0: none).
+    #[arg(long, value_name = "N", default_value_t = 1, requires = "record")]
+    pub record_clouds: u32,
     /// Inject faults on a seeded schedule: kills, a stopped vehicle, a rogue publisher, stale
     /// shared memory at the start (and a NaN upload when live FL runs).
     #[arg(long)]
@@ -62,6 +65,11 @@ struct SoakReport {
     rss_end_kb: Vec<(String, u64)>,
     /// The orchestrator itself (supervisor and monitor), at the start and the end.
     orchestrator_rss_kb: (u64, u64),
+    /// With --record: the file's size per minute of soak (MB = 10^6 bytes), samples dropped.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    recording_mb_per_minute: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    recording_dropped: Option<u64>,
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
@@ -78,6 +86,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             duration: Some(args.duration),
             quiet: args.quiet,
             record: args.record.clone(),
+            record_clouds: args.record_clouds,
             no_eval: true,
             inject_malformed: Vec::new(),
             inject_nan_upload: Vec::new(),
@@ -123,6 +132,11 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         rss_start_kb: o.rss_start_kb.clone(),
         rss_end_kb: o.rss_end_kb.clone(),
         orchestrator_rss_kb: o.orchestrator_rss_kb,
+        recording_mb_per_minute: r
+            .recording
+            .as_ref()
+            .map(|x| x.bytes as f64 / 1e6 / (r.duration_s / 60.0).max(1e-9)),
+        recording_dropped: r.recording.as_ref().map(|x| x.dropped),
     };
     std::fs::write(out.join("soak.json"), serde_json::to_vec_pretty(&soak)?)?;
     print!("{}", r.to_text());
@@ -130,6 +144,9 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         "soak: {} frames, {} deadline misses = {:.2} per 10 000 frames",
         soak.frames, soak.deadline_misses, soak.misses_per_10k_frames
     );
+    if let (Some(mb), Some(d)) = (soak.recording_mb_per_minute, soak.recording_dropped) {
+        println!("recording: {mb:.1} MB per minute, {d} samples dropped");
+    }
     println!(
         "end-to-end over time ({} s windows):",
         args.window.as_secs_f64()
