@@ -226,6 +226,97 @@ fn draw_vehicles(root: &Area<'_>, view: &View, world: &World) -> Result<(), Rend
     Ok(())
 }
 
+/// A box drawn over [`render_overlay`]'s picture (world frame).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OverlayBox {
+    pub center_m: Vec2,
+    pub length_m: f32,
+    pub width_m: f32,
+    pub yaw_rad: f32,
+    pub rgb: [u8; 3],
+    /// Outline width in pixels.
+    pub stroke_px: u32,
+}
+
+/// A vehicle's cloud for [`render_overlay`]: sensor-frame points and the vehicle's pose.
+#[derive(Debug, Clone, Copy)]
+pub struct OverlayCloud<'a> {
+    pub origin_m: Vec2,
+    pub yaw_rad: f32,
+    pub points: &'a [[f32; 4]],
+    pub rgb: [u8; 3],
+}
+
+const PAPER: [u8; 3] = [255, 255, 255];
+const PAPER_ROAD: [u8; 3] = [226, 226, 226];
+const PAPER_BUILDING: [u8; 3] = [196, 186, 176];
+
+/// The paper's Fig. 3 style (white ground): the world's roads and buildings, the given clouds
+/// (light, one pixel), then the boxes in order (later on top). Draws what it is given, so a
+/// recording's maps can be drawn without re-simulating them.
+pub fn render_overlay(
+    world: &World,
+    o: &RenderOptions,
+    clouds: &[OverlayCloud<'_>],
+    boxes: &[OverlayBox],
+) -> Result<Image, RenderError> {
+    let side = (2.0 * o.half_extent_m * o.px_per_m).round().max(1.0) as u32;
+    let view = View { o: *o, side };
+    let mut rgb = vec![0u8; side as usize * side as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (side, side)).into_drawing_area();
+        root.fill(&colour(PAPER)).map_err(err)?;
+        let map = world.map();
+        let (w, l) = (map.half_road_m, map.arm_length_m);
+        for &a in &map.arms {
+            let dir =
+                Vec2::from_angle(a as f32 * std::f32::consts::FRAC_PI_2 + std::f32::consts::PI);
+            let r = rect(dir * (0.5 * l), Vec2::new(0.5 * l, w), dir.y.atan2(dir.x));
+            root.draw(&Polygon::new(view.poly(&r), colour(PAPER_ROAD).filled()))
+                .map_err(err)?;
+        }
+        let j = map.junction_half_m;
+        let r = rect(Vec2::ZERO, Vec2::splat(j), 0.0);
+        root.draw(&Polygon::new(view.poly(&r), colour(PAPER_ROAD).filled()))
+            .map_err(err)?;
+        for b in &map.buildings {
+            let r = rect(b.center, b.half, 0.0);
+            root.draw(&Polygon::new(
+                view.poly(&r),
+                colour(PAPER_BUILDING).filled(),
+            ))
+            .map_err(err)?;
+        }
+        for c in clouds {
+            let (s, co) = c.yaw_rad.sin_cos();
+            // Light: the boxes are the subject.
+            let light = colour(c.rgb.map(|v| (v as f32 * 0.35 + 255.0 * 0.65) as u8));
+            for p in c.points {
+                let q = c.origin_m + Vec2::new(p[0] * co - p[1] * s, p[0] * s + p[1] * co);
+                root.draw_pixel(view.px(q), &light).map_err(err)?;
+            }
+        }
+        for b in boxes {
+            let poly = rect(
+                b.center_m,
+                Vec2::new(0.5 * b.length_m, 0.5 * b.width_m),
+                b.yaw_rad,
+            );
+            root.draw(&PathElement::new(
+                view.closed(&poly),
+                colour(b.rgb).stroke_width(b.stroke_px.max(1)),
+            ))
+            .map_err(err)?;
+        }
+        root.present().map_err(err)?;
+    }
+    Ok(Image {
+        width: side,
+        height: side,
+        rgb,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -261,5 +352,46 @@ mod tests {
         ] {
             assert!(count(&img, c) > 20, "{what}: {} px", count(&img, c));
         }
+    }
+
+    #[test]
+    fn overlays_draw_the_boxes_they_are_given() {
+        let w = World::new(
+            &ScenarioConfig::default(),
+            &TrafficConfig::default(),
+            &LidarConfig::default(),
+        )
+        .unwrap();
+        let o = RenderOptions {
+            px_per_m: 2.0,
+            ..Default::default()
+        };
+        let b = |x: f32, rgb| OverlayBox {
+            center_m: Vec2::new(x, 0.0),
+            length_m: 10.0,
+            width_m: 4.0,
+            yaw_rad: 0.0,
+            rgb,
+            stroke_px: 1,
+        };
+        let pts = [[5.0f32, 0.0, 0.0, 1.0]];
+        let cloud = OverlayCloud {
+            origin_m: Vec2::new(0.0, 30.0),
+            yaw_rad: 0.0,
+            points: &pts,
+            rgb: PALETTE[0],
+        };
+        let none = render_overlay(&w, &o, &[], &[]).unwrap();
+        assert_eq!(count(&none, [0, 0, 0]), 0);
+        let img = render_overlay(
+            &w,
+            &o,
+            &[cloud],
+            &[b(-20.0, [0, 0, 0]), b(20.0, [255, 0, 0])],
+        )
+        .unwrap();
+        assert!(count(&img, [0, 0, 0]) > 20, "the black box");
+        assert!(count(&img, [255, 0, 0]) > 20, "the red box");
+        assert_ne!(img.rgb, none.rgb);
     }
 }

@@ -44,6 +44,98 @@ pub struct Recording {
     pub damage: Option<String>,
 }
 
+/// Chunks larger than this (uncompressed) are refused: the writer makes 4 MiB chunks, and one
+/// message (a cloud, a model) is at most a few MB.
+pub const MAX_CHUNK_BYTES: u64 = 64 << 20;
+
+#[derive(Default)]
+struct ReadState {
+    schemas: HashMap<u16, String>,
+    /// Channel id → (topic, raw stream).
+    chans: HashMap<u16, (String, Option<Stream>)>,
+    header_len: HashMap<u16, usize>,
+    saw_footer: bool,
+    messages: usize,
+    damage_text: Option<String>,
+    stopped: bool,
+}
+
+impl ReadState {
+    fn damage(&mut self, d: String) {
+        self.damage_text = Some(d);
+        self.stopped = true;
+    }
+
+    /// Takes one record; false when reading must stop (damage).
+    fn record(&mut self, r: mcap::records::Record<'_>, rec: &mut Recording) -> bool {
+        use mcap::records::Record;
+        match r {
+            Record::Schema { header, .. } => {
+                self.schemas.insert(header.id, header.name.clone());
+            }
+            Record::Channel(c) => {
+                let stream = (c.message_encoding == RAW_ENCODING)
+                    .then(|| c.metadata.get("invs.service"))
+                    .flatten()
+                    .and_then(|s| Stream::from_service(s));
+                if let Some(n) = c
+                    .metadata
+                    .get("invs.header_bytes")
+                    .and_then(|v| v.parse().ok())
+                {
+                    self.header_len.insert(c.id, n);
+                }
+                if !self.chans.contains_key(&c.id) {
+                    rec.channels.push(ChannelInfo {
+                        topic: c.topic.clone(),
+                        message_encoding: c.message_encoding.clone(),
+                        schema: self.schemas.get(&c.schema_id).cloned().unwrap_or_default(),
+                        metadata: c.metadata.clone(),
+                    });
+                }
+                self.chans.insert(c.id, (c.topic, stream));
+            }
+            Record::Metadata(m) if m.name == META_NAME => {
+                rec.meta = RecordingMeta::from_map(&m.metadata);
+            }
+            Record::Message { header, data } => {
+                self.messages += 1;
+                let n = self.messages;
+                let Some((topic, stream)) = self.chans.get(&header.channel_id) else {
+                    self.damage(format!(
+                        "message {n} names channel {} that was never declared",
+                        header.channel_id
+                    ));
+                    return false;
+                };
+                *rec.counts.entry(topic.clone()).or_insert(0) += 1;
+                if let Some(s) = stream {
+                    let hl = self
+                        .header_len
+                        .get(&header.channel_id)
+                        .copied()
+                        .unwrap_or(0);
+                    if data.len() < hl {
+                        let t = topic.clone();
+                        self.damage(format!("message {n} on {t} is shorter than its header"));
+                        return false;
+                    }
+                    rec.raw.push(RawMessage {
+                        stream: *s,
+                        log_time_ns: header.log_time,
+                        publish_time_ns: header.publish_time,
+                        header: data[..hl].to_vec(),
+                        payload: data[hl..].to_vec(),
+                    });
+                }
+            }
+            Record::Footer(_) => self.saw_footer = true,
+            _ => {}
+        }
+        true
+    }
+}
+
 impl Recording {
     /// Reads `path`; fails only when it cannot be read or is no MCAP file at all.
     pub fn read(path: &Path) -> Result<Recording, RecordError> {
@@ -70,7 +162,10 @@ impl Recording {
             counts: BTreeMap::new(),
             damage: None,
         };
-        let reader = mcap::read::ChunkFlattener::new_with_options(
+        // Records one by one, chunks whole (the outer records are bounded by the file's size),
+        // so a chunk's declared uncompressed size is checked before anything is allocated
+        // for it: a hostile header could otherwise ask for terabytes.
+        let reader = mcap::read::LinearReader::new_with_options(
             buf,
             mcap::read::Options::IgnoreEndMagic.into(),
         )
@@ -78,84 +173,92 @@ impl Recording {
             path: path.to_path_buf(),
             detail: mcap_error_text(&e),
         })?;
-        let mut schemas: HashMap<u16, String> = HashMap::new();
-        // Channel id → (topic, raw stream).
-        let mut chans: HashMap<u16, (String, Option<Stream>)> = HashMap::new();
-        let mut header_len: HashMap<u16, usize> = HashMap::new();
-        let mut saw_footer = false;
-        let mut messages = 0usize;
+        let mut st = ReadState::default();
         for r in reader {
             let r = match r {
                 Ok(r) => r,
                 Err(e) => {
-                    rec.damage = Some(format!(
-                        "reading stopped after {messages} messages: {}",
+                    st.damage(format!(
+                        "reading stopped after {} messages: {}",
+                        st.messages,
                         mcap_error_text(&e)
                     ));
                     break;
                 }
             };
-            use mcap::records::Record;
-            match r {
-                Record::Schema { header, .. } => {
-                    schemas.insert(header.id, header.name.clone());
+            if let mcap::records::Record::Chunk { header, data } = r {
+                if header.uncompressed_size > MAX_CHUNK_BYTES {
+                    st.damage(format!(
+                        "a chunk after {} messages declares {} bytes uncompressed (at most {} \
+                         are read)",
+                        st.messages, header.uncompressed_size, MAX_CHUNK_BYTES
+                    ));
+                    break;
                 }
-                Record::Channel(c) => {
-                    let stream = (c.message_encoding == RAW_ENCODING)
-                        .then(|| c.metadata.get("invs.service"))
-                        .flatten()
-                        .and_then(|s| Stream::from_service(s));
-                    if let Some(n) = c
-                        .metadata
-                        .get("invs.header_bytes")
-                        .and_then(|v| v.parse().ok())
-                    {
-                        header_len.insert(c.id, n);
-                    }
-                    if !chans.contains_key(&c.id) {
-                        rec.channels.push(ChannelInfo {
-                            topic: c.topic.clone(),
-                            message_encoding: c.message_encoding.clone(),
-                            schema: schemas.get(&c.schema_id).cloned().unwrap_or_default(),
-                            metadata: c.metadata.clone(),
-                        });
-                    }
-                    chans.insert(c.id, (c.topic, stream));
-                }
-                Record::Metadata(m) if m.name == META_NAME => {
-                    rec.meta = RecordingMeta::from_map(&m.metadata);
-                }
-                Record::Message { header, data } => {
-                    messages += 1;
-                    let Some((topic, stream)) = chans.get(&header.channel_id) else {
-                        rec.damage = Some(format!(
-                            "message {messages} names channel {} that was never declared",
-                            header.channel_id
+                // Decompressed here, to the declared (checked) size, and its records read with
+                // their lengths bounded by the chunk: mcap's own chunk reader trusts a record
+                // length inside a chunk and resizes a buffer to it (a crash at 2^63).
+                let plain = match header.compression.as_str() {
+                    "" => Ok(data.into_owned()),
+                    "zstd" => zstd::bulk::decompress(&data, header.uncompressed_size as usize)
+                        .map_err(|e| e.to_string()),
+                    other => Err(format!("unsupported compression {other:?}")),
+                };
+                let plain = match plain {
+                    Ok(p) if p.len() as u64 == header.uncompressed_size => p,
+                    Ok(p) => {
+                        st.damage(format!(
+                            "a chunk after {} messages holds {} bytes, not the {} it declares",
+                            st.messages,
+                            p.len(),
+                            header.uncompressed_size
                         ));
                         break;
-                    };
-                    *rec.counts.entry(topic.clone()).or_insert(0) += 1;
-                    if let Some(s) = stream {
-                        let hl = header_len.get(&header.channel_id).copied().unwrap_or(0);
-                        if data.len() < hl {
-                            rec.damage = Some(format!(
-                                "message {messages} on {topic} is shorter than its header"
-                            ));
+                    }
+                    Err(e) => {
+                        st.damage(format!(
+                            "a chunk after {} messages cannot be decompressed: {e}",
+                            st.messages
+                        ));
+                        break;
+                    }
+                };
+                // A chunk is kept whole or not at all: a damaged one ends the reading with
+                // only the complete chunks before it.
+                let mut inner = Vec::new();
+                let mut bad = None;
+                for r in mcap::read::LinearReader::sans_magic(&plain) {
+                    match r {
+                        Ok(r) => inner.push(r.into_owned()),
+                        Err(e) => {
+                            bad = Some(mcap_error_text(&e));
                             break;
                         }
-                        rec.raw.push(RawMessage {
-                            stream: *s,
-                            log_time_ns: header.log_time,
-                            publish_time_ns: header.publish_time,
-                            header: data[..hl].to_vec(),
-                            payload: data[hl..].to_vec(),
-                        });
                     }
                 }
-                Record::Footer(_) => saw_footer = true,
-                _ => {}
+                if let Some(e) = bad {
+                    st.damage(format!(
+                        "a chunk after {} messages is damaged: {e}",
+                        st.messages
+                    ));
+                    break;
+                }
+                for r in inner {
+                    if !st.record(r, &mut rec) {
+                        break;
+                    }
+                }
+                if st.stopped {
+                    break;
+                }
+            } else if !st.record(r, &mut rec) {
+                break;
             }
         }
+        if let Some(d) = st.damage_text.take() {
+            rec.damage = Some(d);
+        }
+        let (saw_footer, messages) = (st.saw_footer, st.messages);
         if rec.damage.is_none() && !saw_footer {
             rec.damage = Some(format!(
                 "it ends after {messages} messages without the MCAP footer (the recorder did \
@@ -198,6 +301,73 @@ impl Recording {
     /// The raw samples of one stream, in file order.
     pub fn of(&self, s: Stream) -> impl Iterator<Item = &RawMessage> {
         self.raw.iter().filter(move |m| m.stream == s)
+    }
+}
+
+/// What a recording holds of one frame, for pictures: world-frame truth and fused map, each
+/// vehicle's local map and cloud in its own frame with its pose.
+#[derive(Debug, Clone, Default)]
+pub struct FrameData {
+    pub truth: Vec<invs_msgs::TruthObject>,
+    /// (vehicle, world_from_vehicle, objects).
+    pub local_maps: Vec<(u32, invs_msgs::PoseMsg, Vec<invs_msgs::ObjectMsg>)>,
+    pub global_map: Vec<invs_msgs::MapObject>,
+    /// (vehicle, world_from_vehicle, points).
+    pub clouds: Vec<(u32, invs_msgs::PoseMsg, Vec<invs_msgs::Point>)>,
+}
+
+impl Recording {
+    /// Per frame sequence number, what the recording holds of it.
+    pub fn frames(&self) -> BTreeMap<u64, FrameData> {
+        use crate::{read_pod, read_pod_slice};
+        use invs_msgs::{FrameHeader, GlobalMap, MapHeader, ObjectList, Point, TruthList};
+        let mut out: BTreeMap<u64, FrameData> = BTreeMap::new();
+        for m in &self.raw {
+            match m.stream {
+                Stream::Truth => {
+                    if let (Some(h), Some(t)) = (
+                        read_pod::<FrameHeader>(&m.header),
+                        read_pod::<TruthList>(&m.payload),
+                    ) {
+                        let n = (t.count as usize).min(t.objects.len());
+                        out.entry(h.frame).or_default().truth = t.objects[..n].to_vec();
+                    }
+                }
+                Stream::Objects(k) => {
+                    if let (Some(h), Some(l)) = (
+                        read_pod::<FrameHeader>(&m.header),
+                        read_pod::<ObjectList>(&m.payload),
+                    ) {
+                        let n = (l.count as usize).min(l.objects.len());
+                        out.entry(h.frame).or_default().local_maps.push((
+                            k,
+                            h.world_from_vehicle,
+                            l.objects[..n].to_vec(),
+                        ));
+                    }
+                }
+                Stream::GlobalMap => {
+                    if let (Some(h), Some(g)) = (
+                        read_pod::<MapHeader>(&m.header),
+                        read_pod::<GlobalMap>(&m.payload),
+                    ) {
+                        let n = (g.count as usize).min(g.objects.len());
+                        out.entry(h.frame).or_default().global_map = g.objects[..n].to_vec();
+                    }
+                }
+                Stream::Points(k) => {
+                    if let Some(h) = read_pod::<FrameHeader>(&m.header) {
+                        out.entry(h.frame).or_default().clouds.push((
+                            k,
+                            h.world_from_vehicle,
+                            read_pod_slice::<Point>(&m.payload),
+                        ));
+                    }
+                }
+                _ => {}
+            }
+        }
+        out
     }
 }
 
@@ -350,6 +520,25 @@ mod tests {
         assert!(!cap.push(Stream::Points(0), 0, 0, bytes_of(&h), &big));
         drop(cap);
         assert!(w.finish().error.is_some());
+    }
+
+    #[test]
+    fn a_chunk_declaring_a_huge_size_is_refused_before_it_is_allocated() {
+        let p = tmp("huge");
+        write_sample(&p, 10);
+        let mut bytes = std::fs::read(&p).unwrap();
+        // Walk the records (opcode, u64 length, body) to the first chunk (opcode 0x06).
+        let mut at = mcap::MAGIC.len();
+        while bytes[at] != 0x06 {
+            at += 9 + u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        }
+        // Body: message start time, end time, then the uncompressed size.
+        let size_at = at + 9 + 16;
+        bytes[size_at..size_at + 8].copy_from_slice(&(1u64 << 42).to_le_bytes());
+        let r = Recording::from_bytes(&bytes, &p).unwrap();
+        let d = r.damage.expect("refused");
+        assert!(d.contains("declares 4398046511104 bytes"), "{d}");
+        let _ = std::fs::remove_file(&p);
     }
 
     #[test]

@@ -14,7 +14,7 @@ pub mod seeds;
 
 pub use messages::{msg_edge, msg_learner, msg_vehicle};
 pub use parsers::{
-    config_toml, fuse_json, invm, kitti_calib, kitti_label, kitti_velodyne, weights,
+    config_toml, fuse_json, invm, kitti_calib, kitti_label, kitti_velodyne, mcap_recording, weights,
 };
 
 /// What a harness did with its input.
@@ -40,6 +40,7 @@ pub const TARGETS: &[(&str, Harness)] = &[
     ("msg_edge", msg_edge),
     ("msg_vehicle", msg_vehicle),
     ("msg_learner", msg_learner),
+    ("mcap_recording", mcap_recording),
 ];
 
 /// Panics unless `msg` is a clear rejection: non-empty and naming each of `must_name`.

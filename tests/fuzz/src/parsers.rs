@@ -309,3 +309,31 @@ fn invm_structured(data: &[u8], m: &Arc<Manifest>) {
         "invm: byte {at} changed (xor {x:#04x}) and the buffer still decodes"
     );
 }
+
+/// An MCAP recording ([`invs_record::reader::Recording::from_bytes`], the reader of `replay`
+/// and `render --recording`), then its replay check and its per-frame view. A damaged file is
+/// read up to the damage; a rejection names the file. Bound: 4 GiB + the largest chunk it
+/// decompresses ([`invs_record::reader::MAX_CHUNK_BYTES`]) + 1 MiB + 16 × input — the 4 GiB
+/// because mcap 0.26 (through binrw) reserves a string's declared `u32` length before reading
+/// it, whatever the record's size (found by this harness; docs/fuzzing.md). Reserved, not
+/// touched: the pages are never written.
+pub fn mcap_recording(data: &[u8]) -> Verdict {
+    use invs_record::reader::{MAX_CHUNK_BYTES, Recording};
+    let limit = u32::MAX as usize + MAX_CHUNK_BYTES as usize + bound(data.len(), 16);
+    let (r, _) = with_limit(limit, || {
+        let rec = Recording::from_bytes(data, Path::new("fuzz.mcap"))?;
+        if let Some(d) = &rec.damage {
+            assert!(!d.trim().is_empty(), "mcap_recording: empty damage text");
+        }
+        let frames = rec.frames();
+        for f in frames.values() {
+            assert!(
+                f.local_maps
+                    .iter()
+                    .all(|(k, _, _)| (*k as usize) < invs_msgs::MAX_VEHICLES)
+            );
+        }
+        rec.require_replayable(invs_msgs::LAYOUT_HASH).map(|_| ())
+    });
+    verdict("mcap_recording", &r, &["fuzz.mcap"])
+}

@@ -93,6 +93,120 @@ pub fn seeds(target: &str) -> Vec<Vec<u8>> {
             ]
         }
         "msg_edge" | "msg_vehicle" | "msg_learner" => message_seeds(),
+        "mcap_recording" => vec![small_recording()],
         _ => Vec::new(),
     }
+}
+
+/// A recording as the recorder writes it: 3 frames of one vehicle's cloud and list, a tick and
+/// a global map each, with the Foxglove view channels.
+pub fn small_recording() -> Vec<u8> {
+    use invs_msgs::{
+        FrameHeader, FrameTick, GlobalMap, MapHeader, MapObject, ObjectList, ObjectMsg, Point,
+    };
+    use invs_record::{RecordingMeta, Stream, bytes_of, bytes_of_slice, writer};
+    let path = std::env::temp_dir().join(format!("invs_fuzz_seed_{}.mcap", std::process::id()));
+    let meta = RecordingMeta {
+        layout: invs_msgs::layout_attribute_value(invs_msgs::LAYOUT_HASH),
+        vehicles: 1,
+        rate_hz: 20.0,
+        fusion_bound_ms: 35.0,
+        mount_height_m: 2.5,
+        config_toml: String::new(),
+        config_path: "seed".into(),
+        prefix: "seed".into(),
+        run_id: 1,
+        views: true,
+        cloud_every: 1,
+    };
+    let mut o = writer::Options::new(&path, meta);
+    o.ring_bytes = 1 << 20;
+    let (mut cap, w) = writer::start(o).expect("temp file");
+    for f in 0..3u64 {
+        let h = FrameHeader {
+            vehicle_id: 0,
+            count: 2,
+            send_ns: 10 + f,
+            ..FrameHeader::new(1, f, 5 + f)
+        };
+        let pts = [
+            Point::new(1.0, 2.0, 0.5, 0.3),
+            Point::new(8.0, -1.0, -2.4, 0.9),
+        ];
+        cap.push(
+            Stream::Points(0),
+            h.capture_ns,
+            h.send_ns,
+            bytes_of(&h),
+            bytes_of_slice(&pts),
+        );
+        let mut l = Box::new(ObjectList {
+            count: 1,
+            _reserved: 0,
+            objects: [ObjectMsg::default(); invs_msgs::OBJECT_LIST_CAPACITY],
+        });
+        l.objects[0] = ObjectMsg {
+            center_m: [9.0, 0.0, 0.8],
+            size_m: [4.5, 1.9, 1.6],
+            score: 0.8,
+            ..Default::default()
+        };
+        let lh = FrameHeader { count: 1, ..h };
+        cap.push(
+            Stream::Objects(0),
+            h.capture_ns,
+            h.send_ns,
+            bytes_of(&lh),
+            bytes_of(&*l),
+        );
+        let tick = FrameTick {
+            period_ns: 50_000_000,
+            num_vehicles: 1,
+            _reserved: 0,
+        };
+        let th = FrameHeader::new(1, f, 5 + f);
+        cap.push(
+            Stream::Tick,
+            th.capture_ns,
+            th.capture_ns,
+            bytes_of(&th),
+            bytes_of(&tick),
+        );
+        let mut m = Box::new(GlobalMap {
+            count: 1,
+            _reserved: 0,
+            objects: [MapObject::default(); invs_msgs::GLOBAL_MAP_CAPACITY],
+        });
+        m.objects[0] = MapObject {
+            center_m: [9.0, 0.0, 0.8],
+            size_m: [4.5, 1.9, 1.6],
+            score: 0.8,
+            support_mask: 1,
+            support_count: 1,
+            ..Default::default()
+        };
+        let mh = MapHeader {
+            layout_hash: invs_msgs::LAYOUT_HASH,
+            run_id: 1,
+            frame: f,
+            capture_ns: 5 + f,
+            send_ns: 20 + f,
+            expected_lists: 1,
+            received_mask: 1,
+            ..Default::default()
+        };
+        cap.push(
+            Stream::GlobalMap,
+            mh.capture_ns,
+            mh.send_ns,
+            bytes_of(&mh),
+            bytes_of(&*m),
+        );
+    }
+    drop(cap);
+    let s = w.finish();
+    assert!(s.error.is_none(), "{:?}", s.error);
+    let bytes = std::fs::read(&path).expect("the seed recording");
+    let _ = std::fs::remove_file(&path);
+    bytes
 }

@@ -211,4 +211,5 @@ bounded! {
     msg_edge: 8, 10_000, 40_000;
     msg_vehicle: 9, 5_000, 20_000;
     msg_learner: 10, 10_000, 40_000;
+    mcap_recording: 11, 10_000, 20_000;
 }
