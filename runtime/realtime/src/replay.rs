@@ -269,6 +269,7 @@ fn replay_edge(
             events.push((t, Event::Tick(h)));
         }
     }
+    let mut late: Vec<(u64, usize, usize, Box<FrameHeader>, Box<ObjectList>)> = Vec::new();
     for v in 0..k {
         for m in rec.of(Stream::Objects(v as u32)) {
             let (Some(h), Some(list)) = (
@@ -277,13 +278,16 @@ fn replay_edge(
             ) else {
                 continue;
             };
-            let t = match by_frame.get(&h.frame).map(|&i| &*maps[i].0) {
+            let t = match by_frame.get(&h.frame).map(|&i| (i, &*maps[i].0)) {
                 // Fused: at the edge's own receive time, which its map recorded.
-                Some(mh) if mh.received_mask & (1 << v) != 0 && mh.run_id == h.run_id => {
+                Some((_, mh)) if mh.received_mask & (1 << v) != 0 && mh.run_id == h.run_id => {
                     h.send_ns.saturating_add(mh.list_transit_ns[v])
                 }
-                // Not taken by its frame's map: it reached the edge after that fusion.
-                Some(mh) => h.send_ns.max(fused_at(mh) + 1),
+                // Not taken by its frame's map: late, placed below.
+                Some((i, _)) => {
+                    late.push((h.send_ns, v, i, h, list));
+                    continue;
+                }
                 None => h.send_ns,
             };
             events.push((
@@ -296,6 +300,42 @@ fn replay_edge(
                 },
             ));
         }
+    }
+    // A late list reached the edge after its frame's fusion, and the edge counted it into the
+    // `late_lists` of the next map it published: each map's count says how many arrived in its
+    // window (after the previous map, up to it). Late lists are handed out to those windows in
+    // the order they were sent, never to a window before their own frame's map.
+    late.sort_by_key(|l| (l.0, l.1));
+    let mut room: Vec<u32> = maps.iter().map(|(h, _)| h.late_lists).collect();
+    let mut window = 0usize;
+    let mut uncounted = 0usize;
+    for (send_ns, v, own, h, list) in late {
+        let mut i = window.max(own + 1);
+        while i < room.len() && room[i] == 0 {
+            i += 1;
+        }
+        if i >= room.len() {
+            // Counted by no map: the edge never received it (its 2-sample queue overflowed,
+            // or it came after the last map). A late list's content is never used, only
+            // counted, so leaving it out is what the edge saw.
+            uncounted += 1;
+            continue;
+        }
+        room[i] -= 1;
+        window = i;
+        // Inside the window: after the previous map, at the latest with this one.
+        let t = send_ns
+            .max(fused_at(&maps[i - 1].0) + 1)
+            .min(fused_at(&maps[i].0));
+        events.push((
+            t,
+            Event::List {
+                k: v,
+                h,
+                list,
+                recv_ns: t,
+            },
+        ));
     }
     for m in rec.of(Stream::Phase) {
         if let Some(p) = read_pod::<PhaseMsg>(&m.payload)
@@ -359,6 +399,12 @@ fn replay_edge(
         frames: maps.len(),
         ..Default::default()
     };
+    if uncounted > 0 {
+        o.notes.push(format!(
+            "{uncounted} late lists the recording has were counted by no map (the edge's queue \
+             dropped them, or they came after its last map); not replayed"
+        ));
+    }
     for (h, m) in &maps {
         match replayed.get(&h.frame) {
             Some((gh, gm))
