@@ -78,7 +78,13 @@ impl Capture {
             return false;
         }
         let total = PREFIX + header.len() + payload.len();
-        if total > self.ring.buffer().capacity() || self.ring.slots() < total {
+        // Clouds are dropped first: they leave an eighth of the ring to the small samples
+        // (lists, maps, ticks), so a writer that cannot keep up loses clouds, not maps.
+        let keep = match stream {
+            Stream::Points(_) | Stream::Model => self.ring.buffer().capacity() / 8,
+            _ => 0,
+        };
+        if total > self.ring.buffer().capacity() || self.ring.slots() < total + keep {
             self.shared.dropped.fetch_add(1, Ordering::Relaxed);
             return false;
         }
