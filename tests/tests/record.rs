@@ -224,6 +224,26 @@ fn a_recorded_smoke_run_reads_back_and_replays_identically() {
         "{s}"
     );
 
+    // Pictures from the recording: one PNG per frame, truth black and the fused map red.
+    let frames_dir = dir.join("frames");
+    let mut c = Command::new(runtime_bin());
+    c.args(["render", "--recording"])
+        .arg(&rec_path)
+        .args(["--frames", "20-22", "--px-per-m", "4", "--out"])
+        .arg(&frames_dir)
+        .current_dir(workspace_root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let o = wait_with_limit(c.spawn().unwrap(), Duration::from_secs(60));
+    assert!(o.status.success(), "{}", text(&o));
+    for f in 20..=22 {
+        let p = frames_dir.join(format!("frame_{f:06}.png"));
+        let (_, _, rgb) = invs_plot::read_rgb_png(&p).unwrap();
+        let px = |c: [u8; 3]| rgb.chunks_exact(3).filter(|p| *p == c).count();
+        assert!(px([0, 0, 0]) > 20, "{}: truth boxes (black)", p.display());
+        assert!(px([220, 0, 0]) > 20, "{}: fused boxes (red)", p.display());
+    }
+
     // One fused object's score changed by one ulp: the verify sees it and fails.
     let meta = rec.meta.clone().unwrap();
     let tampered = dir.join("tampered.mcap");
