@@ -222,6 +222,10 @@ fn describe_map_difference(
     format!("frame {}: {}", rec.frame, what.join(", "))
 }
 
+/// A list its frame's map did not take: (send_ns, vehicle, index of its frame's map, header,
+/// list).
+type LateList = (u64, usize, usize, Box<FrameHeader>, Box<ObjectList>);
+
 fn replay_edge(
     rec: &Recording,
     cfg: &invs_scenario::Config,
@@ -269,7 +273,7 @@ fn replay_edge(
             events.push((t, Event::Tick(h)));
         }
     }
-    let mut late: Vec<(u64, usize, usize, Box<FrameHeader>, Box<ObjectList>)> = Vec::new();
+    let mut late: Vec<LateList> = Vec::new();
     for v in 0..k {
         for m in rec.of(Stream::Objects(v as u32)) {
             let (Some(h), Some(list)) = (
