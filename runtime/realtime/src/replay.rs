@@ -456,6 +456,7 @@ fn replay_vehicle(
     let mut dets = Vec::with_capacity(OBJECT_LIST_CAPACITY * 2);
     let mut later_models = 0;
     let mut not_recorded = 0;
+    let (mut objects_recorded, mut objects_replayed) = (0usize, 0usize);
     for m in rec.of(Stream::Objects(k)) {
         let (Some(h), Some(list)) = (
             read_pod::<FrameHeader>(&m.header),
@@ -493,6 +494,8 @@ fn replay_vehicle(
             .map(|(i, d)| crate::nodes::detection_to_msg(d, i as u32))
             .collect();
         let theirs = &list.objects[..(list.count as usize).min(OBJECT_LIST_CAPACITY)];
+        objects_recorded += theirs.len();
+        objects_replayed += mine.len();
         if mine.len() == theirs.len()
             && invs_record::bytes_of_slice(&mine) == invs_record::bytes_of_slice(theirs)
         {
@@ -505,6 +508,13 @@ fn replay_vehicle(
                 mine.len()
             ));
         }
+    }
+    if other_weights {
+        // Comparing models on identical clouds: how many boxes each found.
+        o.notes.push(format!(
+            "objects over the compared lists: recorded {objects_recorded}, replayed with the \
+             other weights {objects_replayed}"
+        ));
     }
     if not_recorded > 0 {
         o.skipped += not_recorded;
