@@ -30,6 +30,13 @@ pub struct Args {
     /// Stop after this long (e.g. 30s, 10m) instead of at the end of the scenario.
     #[arg(long, value_parser = parse_duration)]
     pub duration: Option<Duration>,
+    /// Record every service's samples (and Foxglove view channels) into this MCAP file.
+    #[arg(long, value_name = "R.mcap")]
+    pub record: Option<PathBuf>,
+    /// With --record: record the clouds of every N-th frame only (0: none). Clouds are most of
+    /// a recording (~440 KB per vehicle and frame, ~9 MB/s per vehicle at 20 Hz).
+    #[arg(long, value_name = "N", default_value_t = 1, requires = "record")]
+    pub record_clouds: u32,
     /// No live status line.
     #[arg(long)]
     pub quiet: bool,
@@ -268,6 +275,19 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         live.clone(),
     )?;
 
+    // Before the nodes: the recording holds the run's first frame.
+    let recorder = match &args.record {
+        Some(p) => Some(
+            crate::recorder::Recorder::spawn(
+                domain.clone(),
+                crate::recorder::RecorderOptions::new(p, cfg, config_path, &prefix, run_id)
+                    .with_clouds_every(args.record_clouds),
+            )
+            .with_context(|| format!("cannot start the recording {}", p.display()))?,
+        ),
+        None => None,
+    };
+
     let mut sup = Supervisor::new(
         LaunchSpec {
             exe,
@@ -303,6 +323,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     live.shutdown_ns.store(clock.now_ns(), Ordering::Relaxed);
     sup.shutdown(Duration::from_secs(3));
     let _ = sup.write_nodes(&nodes_json);
+    let recording = recorder.map(|r| r.stop());
     live.stop.store(true, Ordering::Relaxed);
     let mon = monitor
         .join()
@@ -363,6 +384,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             .then(|| PhaseAp::from_eval(&mon.eval, cfg.learning.train_frames_end)),
         learning,
         chaos: chaos_report,
+        recording,
     };
     let period_ms = frame_clock.period_ns as f64 / 1e6;
     write_outputs(
