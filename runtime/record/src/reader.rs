@@ -165,6 +165,11 @@ impl Recording {
         // Records one by one, chunks whole (the outer records are bounded by the file's size),
         // so a chunk's declared uncompressed size is checked before anything is allocated
         // for it: a hostile header could otherwise ask for terabytes.
+        // mcap 0.26 panics on an attachment record too short for its own fields: such a
+        // record ends the readable part of the file.
+        let magic = mcap::MAGIC.len();
+        let bad_attachment = first_bad_attachment(&buf[magic..]).map(|off| magic + off);
+        let buf = &buf[..bad_attachment.unwrap_or(buf.len())];
         let reader = mcap::read::LinearReader::new_with_options(
             buf,
             mcap::read::Options::IgnoreEndMagic.into(),
@@ -223,6 +228,14 @@ impl Recording {
                         break;
                     }
                 };
+                if let Some(off) = first_bad_attachment(&plain) {
+                    st.damage(format!(
+                        "a chunk after {} messages holds a malformed attachment record at its \
+                         byte {off}",
+                        st.messages
+                    ));
+                    break;
+                }
                 // A chunk is kept whole or not at all: a damaged one ends the reading with
                 // only the complete chunks before it.
                 let mut inner = Vec::new();
@@ -254,6 +267,12 @@ impl Recording {
             } else if !st.record(r, &mut rec) {
                 break;
             }
+        }
+        if let Some(off) = bad_attachment {
+            st.damage(format!(
+                "reading stopped after {} messages at byte {off}: a malformed attachment record",
+                st.messages
+            ));
         }
         if let Some(d) = st.damage_text.take() {
             rec.damage = Some(d);
@@ -371,6 +390,44 @@ impl Recording {
     }
 }
 
+/// The offset in `records` (a sequence of MCAP records, no magic) of the first attachment
+/// record whose fields do not fit its body, if any: mcap 0.26 slices such a body before it
+/// checks the lengths, and panics. Stops at a record that runs past the end (mcap reports it).
+fn first_bad_attachment(records: &[u8]) -> Option<usize> {
+    const ATTACHMENT: u8 = 0x09;
+    let mut at = 0usize;
+    while records.len().saturating_sub(at) >= 9 {
+        let len = u64::from_le_bytes(records[at + 1..at + 9].try_into().expect("8 bytes"));
+        let start = at + 9;
+        let end = usize::try_from(len)
+            .ok()
+            .and_then(|l| start.checked_add(l))
+            .filter(|&e| e <= records.len())?;
+        if records[at] == ATTACHMENT && !attachment_fits(&records[start..end]) {
+            return Some(at);
+        }
+        at = end;
+    }
+    None
+}
+
+/// An attachment body holds log and create time, two length-prefixed strings, the data length
+/// and a 4-byte CRC.
+fn attachment_fits(body: &[u8]) -> bool {
+    let mut p = 16usize;
+    for _ in 0..2 {
+        let Some(l) = body.get(p..p + 4) else {
+            return false;
+        };
+        let l = u32::from_le_bytes(l.try_into().expect("4 bytes")) as usize;
+        match p.checked_add(4 + l) {
+            Some(next) => p = next,
+            None => return false,
+        }
+    }
+    p.checked_add(12).is_some_and(|e| e <= body.len())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -392,6 +449,37 @@ mod tests {
             views: true,
             cloud_every: 1,
         }
+    }
+
+    #[test]
+    fn a_short_attachment_ends_the_file_instead_of_panicking() {
+        // Found by the mcap_recording fuzz target: an attachment whose body is shorter than its
+        // own header made mcap 0.26 slice out of range.
+        let crash = include_bytes!(
+            "../../../tests/fuzz/regressions/mcap_recording/crash-5acd8799dc375a5ed4129de58e25b6d54866a137"
+        );
+        let r = Recording::from_bytes(crash, Path::new("crash.mcap")).expect("an MCAP file");
+        assert!(
+            r.damage.as_ref().unwrap().contains("attachment"),
+            "{:?}",
+            r.damage
+        );
+        // A well-formed attachment body is accepted by the check.
+        let mut body = vec![0u8; 16];
+        for s in ["a.txt", "text/plain"] {
+            body.extend((s.len() as u32).to_le_bytes());
+            body.extend(s.as_bytes());
+        }
+        body.extend(2u64.to_le_bytes());
+        assert!(!attachment_fits(&body), "no room for the data and the CRC");
+        body.extend([7, 7, 0, 0, 0, 0]);
+        assert!(attachment_fits(&body));
+        let mut rec = vec![0x09];
+        rec.extend((body.len() as u64).to_le_bytes());
+        rec.extend(&body);
+        assert_eq!(first_bad_attachment(&rec), None);
+        rec[9 + 17] = 0xff; // the name's length now runs past the body
+        assert_eq!(first_bad_attachment(&rec), Some(0));
     }
 
     fn write_sample(path: &Path, frames: u64) -> writer::Summary {
