@@ -228,3 +228,52 @@ fn a_restarted_vehicle_gets_the_latest_global_model_at_once() {
     assert_eq!(test[0].0, 1);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The edge is killed after the rounds, then a vehicle: the restarted edge offers the final g it
+/// kept, so the restarted vehicle runs it too (before, it ran the pretrained model).
+#[test]
+fn a_vehicle_restarted_after_an_edge_restart_still_gets_the_final_model() {
+    let _g = serial();
+    let (dir, child) = start("flerst", LEARNING, &[("frames = 60", "frames = 200")], &[]);
+    let out_dir = dir.join("out");
+    wait_for_text(
+        &out_dir.join("logs/world.log"),
+        "frame clock resumes",
+        Duration::from_secs(60),
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    signal(
+        node_pid(&out_dir, "edge", Duration::from_secs(5)),
+        libc::SIGKILL,
+    );
+    wait_for_text(
+        &out_dir.join("logs/edge.log"),
+        "final global model restored",
+        Duration::from_secs(20),
+    );
+    signal(
+        node_pid(&out_dir, "vehicle_0", Duration::from_secs(5)),
+        libc::SIGKILL,
+    );
+    let out = wait_with_limit(child, Duration::from_secs(120));
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&out_dir.join("report.json"));
+    for node in ["edge", "vehicle_0"] {
+        let n = r["nodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|n| n["node"] == node)
+            .unwrap();
+        assert!(n["restarts"].as_u64().unwrap() >= 1, "{node}: {r:#}");
+    }
+    let test = versions(&r, "test_phase");
+    assert_eq!(
+        test.len(),
+        1,
+        "a test-phase list came from another model: {:#}",
+        r["learning"]
+    );
+    assert_eq!(test[0].0, 1);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -235,6 +235,8 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     let planted = args.chaos.as_ref().map(|_| {
         chaos::plant_stale_node(&exe, &config_abs, &prefix, &domain).map_err(|e| format!("{e:#}"))
     });
+    // State a previous run under this prefix left (the edge's final model of another run).
+    let _ = std::fs::remove_dir_all(domain.state_dir());
     let reclaim_t0 = mono_now_ns();
     let reclaimed = domain.reclaim_stale()?;
     let reclaim_ms = (mono_now_ns() - reclaim_t0) as f64 / 1e6;
@@ -322,6 +324,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     // Whatever happened, stop every child before reporting.
     live.shutdown_ns.store(clock.now_ns(), Ordering::Relaxed);
     sup.shutdown(Duration::from_secs(3));
+    let _ = std::fs::remove_dir_all(domain.state_dir());
     let _ = sup.write_nodes(&nodes_json);
     let recording = recorder.map(|r| r.stop());
     live.stop.store(true, Ordering::Relaxed);

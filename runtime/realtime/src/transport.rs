@@ -167,6 +167,13 @@ pub struct Domain {
 }
 
 impl Domain {
+    /// Where the nodes of this prefix keep state that must outlive a node's restart (the
+    /// edge's final global model): a folder per prefix under the system's temp dir, removed
+    /// by the orchestrator at the start and the end of a run.
+    pub fn state_dir(&self) -> std::path::PathBuf {
+        std::env::temp_dir().join("invs-state").join(&self.prefix)
+    }
+
     pub fn new(prefix: &str) -> Result<Self, TransportError> {
         let bad = |detail: String| TransportError::Prefix {
             prefix: prefix.to_string(),

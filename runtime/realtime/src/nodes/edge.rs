@@ -417,7 +417,11 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     } else {
         None
     };
-    let mut fl_done = false;
+    // A restart after the rounds: the final g is offered again, and no second phase is run.
+    let mut fl_done = fl
+        .as_mut()
+        .and_then(|f| f.restore_final(&ctx.domain.state_dir(), ctx.run_id))
+        .is_some();
 
     let ws = transport::waitset(true)?;
     let tick_guard = ws

@@ -38,6 +38,9 @@ pub fn reject_name(code: u32) -> &'static str {
     }
 }
 
+/// The file [`FlEdge::persist_final`] writes in the prefix's state folder.
+pub const FINAL_MODEL_FILE: &str = "edge_final_model.invm";
+
 pub struct FlEdge {
     cfg: LearningConfig,
     k: usize,
@@ -89,6 +92,49 @@ impl FlEdge {
             bytes: Vec::with_capacity(max_bytes),
             clock,
         })
+    }
+
+    /// Keeps the final g of run `run_id` in `dir` (written to a temporary file, then renamed),
+    /// for an edge that restarts after the rounds: it would otherwise have only the pretrained
+    /// model to offer a restarted vehicle. A write error is logged, never fatal.
+    pub fn persist_final(&self, dir: &std::path::Path, run_id: u64, g: &GlobalModel) {
+        let write = || -> std::io::Result<()> {
+            std::fs::create_dir_all(dir)?;
+            let tmp = dir.join(format!("{FINAL_MODEL_FILE}.tmp"));
+            let mut bytes = run_id.to_le_bytes().to_vec();
+            bytes.extend(wire::encode_global(g));
+            std::fs::write(&tmp, bytes)?;
+            std::fs::rename(&tmp, dir.join(FINAL_MODEL_FILE))
+        };
+        if let Err(e) = write() {
+            tracing::warn!(dir = %dir.display(), "cannot keep the final global model: {e}");
+        }
+    }
+
+    /// An edge started after the rounds of run `run_id` (a restart): broadcasts the final g kept
+    /// by [`FlEdge::persist_final`] and returns its version; `None` when there is none for this
+    /// run (a first start, another run's file, or a file that does not decode).
+    pub fn restore_final(&mut self, dir: &std::path::Path, run_id: u64) -> Option<u32> {
+        let bytes = std::fs::read(dir.join(FINAL_MODEL_FILE)).ok()?;
+        let (id, model) = bytes.split_at_checked(8)?;
+        if u64::from_le_bytes(id.try_into().ok()?) != run_id {
+            return None;
+        }
+        let g = match wire::decode_global(model, &self.pretrained.manifest) {
+            Ok(g) => g,
+            Err(e) => {
+                tracing::warn!(dir = %dir.display(), "kept global model ignored: {e}");
+                return None;
+            }
+        };
+        // The model only: the FL status of the phase (its FL_DONE, its duration) was published
+        // by the edge that ran it and stays the monitor's record.
+        self.broadcast(&g, run_id, 0, MODEL_FINAL, 0.0);
+        tracing::info!(
+            version = g.round,
+            "restarted after the rounds: final global model restored"
+        );
+        Some(g.round)
     }
 
     /// Hands the latest g and FL status to nodes that joined since (a restarted vehicle or world).
@@ -277,6 +323,7 @@ impl FlEdge {
         }
         let g = server.global().clone();
         self.broadcast(&g, run_id, session, MODEL_FINAL, 0.0);
+        self.persist_final(&domain.state_dir(), run_id, &g);
         self.publish(FlStatus {
             run_id,
             state: FL_DONE,
