@@ -33,6 +33,18 @@ fn start(
     (dir, child)
 }
 
+/// How often the report says `node` was restarted.
+fn restarts(r: &serde_json::Value, node: &str) -> u64 {
+    r["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["node"] == node)
+        .unwrap_or_else(|| panic!("no node {node}: {r:#}"))["restarts"]
+        .as_u64()
+        .unwrap()
+}
+
 fn versions(r: &serde_json::Value, phase: &str) -> Vec<(u64, u64)> {
     r["learning"]["lists_by_model_version"][phase]
         .as_object()
@@ -202,14 +214,7 @@ fn a_restarted_vehicle_gets_the_latest_global_model_at_once() {
     let out = wait_with_limit(child, Duration::from_secs(120));
     assert!(out.status.success(), "{}", text(&out));
     let r = read_json(&out_dir.join("report.json"));
-    let v0 = r["nodes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|n| n["node"] == "vehicle_0")
-        .unwrap()
-        .clone();
-    assert!(v0["restarts"].as_u64().unwrap() >= 1, "{r:#}");
+    assert!(restarts(&r, "vehicle_0") >= 1, "{r:#}");
     let rec = r["recoveries"]
         .as_array()
         .unwrap()
@@ -259,13 +264,7 @@ fn a_vehicle_restarted_after_an_edge_restart_still_gets_the_final_model() {
     assert!(out.status.success(), "{}", text(&out));
     let r = read_json(&out_dir.join("report.json"));
     for node in ["edge", "vehicle_0"] {
-        let n = r["nodes"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|n| n["node"] == node)
-            .unwrap();
-        assert!(n["restarts"].as_u64().unwrap() >= 1, "{node}: {r:#}");
+        assert!(restarts(&r, node) >= 1, "{node}: {r:#}");
     }
     let test = versions(&r, "test_phase");
     assert_eq!(

@@ -187,6 +187,19 @@ fn check_learning(cfg: &Config) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `cfg` with `--vehicles K` (the run, soak, scale and node commands); the error names the
+/// file and the field.
+pub fn with_vehicles(cfg: &Config, config_path: &Path, k: u32) -> anyhow::Result<Config> {
+    cfg.with_intelligent_vehicles(k).map_err(|e| {
+        anyhow::anyhow!(
+            "{}: invalid value for `{}`: {}",
+            config_path.display(),
+            e.path,
+            e.message
+        )
+    })
+}
+
 /// Runs the whole system; see the module docs.
 // Long by design: the run's life in order (domain, monitor, supervisor, wait, shutdown,
 // report); each step is a few lines that share the run's state.
@@ -194,14 +207,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     let overridden;
     let cfg = match args.vehicles {
         Some(k) => {
-            overridden = cfg.with_intelligent_vehicles(k).map_err(|e| {
-                anyhow::anyhow!(
-                    "{}: invalid value for `{}`: {}",
-                    config_path.display(),
-                    e.path,
-                    e.message
-                )
-            })?;
+            overridden = with_vehicles(cfg, config_path, k)?;
             &overridden
         }
         None => cfg,

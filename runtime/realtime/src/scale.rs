@@ -249,14 +249,7 @@ pub fn run(
     anyhow::ensure!(!opts.vehicles.is_empty(), "--vehicles: no K given");
     // Every K is checked before the first run starts, so a bad list fails at once.
     for &k in &opts.vehicles {
-        cfg.with_intelligent_vehicles(k).map_err(|e| {
-            anyhow::anyhow!(
-                "{}: invalid value for `{}`: {}",
-                config_path.display(),
-                e.path,
-                e.message
-            )
-        })?;
+        crate::orchestrator::with_vehicles(cfg, config_path, k)?;
     }
     std::fs::create_dir_all(&opts.out)?;
     let base_prefix = opts

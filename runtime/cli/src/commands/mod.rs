@@ -116,19 +116,3 @@ pub fn load_config(path: &std::path::Path) -> anyhow::Result<(invs_scenario::Con
     let overrides = OVERRIDES.get().map_or(&[][..], |o| &o[..]);
     Ok(invs_scenario::Config::load_with(path, overrides)?)
 }
-
-/// `cfg` with `--vehicles K`; the error names the file and the field.
-pub fn with_vehicles(
-    cfg: &invs_scenario::Config,
-    path: &std::path::Path,
-    k: u32,
-) -> anyhow::Result<invs_scenario::Config> {
-    cfg.with_intelligent_vehicles(k).map_err(|e| {
-        anyhow::anyhow!(
-            "{}: invalid value for `{}`: {}",
-            path.display(),
-            e.path,
-            e.message
-        )
-    })
-}
