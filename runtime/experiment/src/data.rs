@@ -79,6 +79,7 @@ pub fn simulated_samples(
                     frame: f,
                     points: PointSource::Memory(cloud),
                     boxes,
+                    ignore: Vec::new(),
                 });
             }
         }

@@ -197,6 +197,7 @@ mod tests {
                     frame: 3 * i as u32,
                     points: PointSource::Memory(points),
                     boxes,
+                    ignore: Vec::new(),
                 }
             })
             .collect()

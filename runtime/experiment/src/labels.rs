@@ -28,6 +28,12 @@ pub struct LabelReport {
     pub frames_per_vehicle: u32,
     pub perfect_labels: u64,
     pub edfl_labels: u64,
+    /// Boxes left out of the heatmap loss (`kd_ignore_uncertain`): EDFL's uncertain band and
+    /// few-point boxes, the teacher's few-point objects.
+    #[serde(default)]
+    pub edfl_ignored: u64,
+    #[serde(default)]
+    pub perfect_ignored: u64,
     /// Global-map objects dropped for scoring below `kd_min_score`.
     pub edfl_low_score_dropped: u64,
     /// EDFL candidates outside the vehicle's region / with too few of its points.
@@ -57,6 +63,8 @@ fn add(a: &mut LabelStats, b: LabelStats) {
     a.kept += b.kept;
     a.outside_region += b.outside_region;
     a.too_few_points += b.too_few_points;
+    a.ignored += b.ignored;
+    a.low_score += b.low_score;
     a.invalid += b.invalid;
 }
 
@@ -119,13 +127,11 @@ pub fn build(
         }
         fuser.finish(Method::ThreeStage, &mut map);
         global.clear();
-        for o in map.objects() {
-            if o.detection.score >= lcfg.kd_min_score {
-                global.push(o.detection);
-            } else {
-                report.edfl_low_score_dropped += 1;
-            }
-        }
+        global.extend(map.objects().iter().map(|o| o.detection));
+        report.edfl_low_score_dropped += global
+            .iter()
+            .filter(|d| !(d.score >= lcfg.kd_min_score))
+            .count() as u64;
         // Student rule: some local box far from the fused box of its cluster.
         let students = student_mask(
             &map,
@@ -139,7 +145,7 @@ pub fn build(
 
         for (k, cloud) in tf.clouds.into_iter().enumerate() {
             let meta = &tf.metas[k];
-            let mut teach = Vec::new();
+            let (mut teach, mut teach_ignore) = (Vec::new(), Vec::new());
             teacher_labels(
                 meta.objects.iter().map(|o| TruthView {
                     vehicle_box: o.vehicle_box,
@@ -148,8 +154,9 @@ pub fn build(
                 }),
                 &teacher_p,
                 &mut teach,
+                &mut teach_ignore,
             );
-            let mut kd = Vec::new();
+            let (mut kd, mut kd_ignore) = (Vec::new(), Vec::new());
             add(
                 &mut edfl_stats,
                 edfl_labels(
@@ -158,10 +165,13 @@ pub fn build(
                     &cloud,
                     &edfl_p,
                     &mut kd,
+                    &mut kd_ignore,
                 ),
             );
             report.perfect_labels += teach.len() as u64;
             report.edfl_labels += kd.len() as u64;
+            report.edfl_ignored += kd_ignore.len() as u64;
+            report.perfect_ignored += teach_ignore.len() as u64;
             report.edfl_matching_perfect_07 += matches(&kd, &teach, 0.7);
             matched05 += matches(&kd, &teach, 0.5);
             covered07 += matches(&teach, &kd, 0.7);
@@ -180,6 +190,7 @@ pub fn build(
                     frame: tf.frame,
                     points: PointSource::Memory(cloud.clone()),
                     boxes: kd.iter().map(|x| x.bbox).collect(),
+                    ignore: kd_ignore,
                 });
             }
             perfect[k].push(Sample {
@@ -187,6 +198,7 @@ pub fn build(
                 frame: tf.frame,
                 points: PointSource::Memory(cloud),
                 boxes: teach.iter().map(|x| x.bbox).collect(),
+                ignore: teach_ignore,
             });
         }
     }

@@ -30,6 +30,8 @@ struct KeptFrame {
     world_from_vehicle: Pose,
     points: Vec<[f32; 4]>,
     labels: Vec<Box3d>,
+    /// Boxes the label rule is unsure of (left out of the heatmap loss).
+    ignore: Vec<Box3d>,
     labelled: bool,
     student: bool,
 }
@@ -147,6 +149,12 @@ impl Learner {
                 world_from_vehicle: Pose::IDENTITY,
                 points: Vec::with_capacity(max_points),
                 labels: Vec::with_capacity(GLOBAL_MAP_CAPACITY),
+                // Only the ignore rule fills it; reserved so labelling never allocates.
+                ignore: Vec::with_capacity(if cfg.kd_ignore_uncertain {
+                    GLOBAL_MAP_CAPACITY
+                } else {
+                    0
+                }),
                 labelled: false,
                 student: false,
             })
@@ -307,6 +315,7 @@ impl Learner {
                 frame: f.scenario_frame,
                 points: PointSource::Memory(std::mem::take(&mut f.points)),
                 boxes: std::mem::take(&mut f.labels),
+                ignore: std::mem::take(&mut f.ignore),
             })
             .collect();
         self.frames = Vec::new();
@@ -340,6 +349,7 @@ fn label_from_teacher(
 ) {
     let n = (list.count as usize).min(list.objects.len());
     scratch.clear();
+    f.ignore.clear();
     let s = teacher_labels(
         list.objects[..n].iter().map(|o| TruthView {
             vehicle_box: Box3d::new(o.center_m.into(), o.size_m.into(), o.yaw_rad),
@@ -348,6 +358,7 @@ fn label_from_teacher(
         }),
         &cfg.teacher(),
         scratch,
+        &mut f.ignore,
     );
     f.labels.clear();
     f.labels.extend(scratch.iter().map(|d| d.bbox));
@@ -368,18 +379,16 @@ fn label_from_map(
     let n = (map.count as usize).min(map.objects.len());
     let objs = &map.objects[..n];
     global.clear();
-    global.extend(
-        objs.iter()
-            .filter(|o| o.score >= cfg.kd_min_score)
-            .map(crate::convert::detection_from_map),
-    );
+    global.extend(objs.iter().map(crate::convert::detection_from_map));
     scratch.clear();
+    f.ignore.clear();
     let s = edfl_labels(
         global,
         &f.world_from_vehicle,
         &f.points,
         &cfg.edfl(),
         scratch,
+        &mut f.ignore,
     );
     f.labels.clear();
     f.labels.extend(scratch.iter().map(|d| d.bbox));
@@ -747,6 +756,7 @@ mod tests {
                     frame: 3 * i as u32,
                     points: PointSource::Memory(points),
                     boxes,
+                    ignore: Vec::new(),
                 }
             })
             .collect();

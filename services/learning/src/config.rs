@@ -77,6 +77,14 @@ pub struct LearningConfig {
     /// EDFL: only global-map objects scoring at least this become labels (reference code: a
     /// fused cluster is output when its best logit exceeds −0.8, i.e. sigmoid ≈ 0.31).
     pub kd_min_score: f32,
+    /// EDFL confidence bands (ST3D): a global-map box scoring at least `kd_min_score` but less
+    /// than this is *uncertain*. With `kd_ignore_uncertain` it is ignored in the heatmap loss;
+    /// without, it is a label like the confident ones. Equal to `kd_min_score`: one band.
+    pub kd_confident_score: f32,
+    /// Leave out of the heatmap loss, instead of calling them background, the boxes a label
+    /// rule is unsure of: EDFL's uncertain band and its boxes with too few own points (but at
+    /// least one), and the teacher's objects with too few own points (but at least one).
+    pub kd_ignore_uncertain: bool,
     /// Vehicle k's detection region, x range in its own frame (m), inclusive.
     pub kd_region_x_m: [f32; 2],
     /// Vehicle k's detection region, y range in its own frame (m), inclusive.
@@ -117,6 +125,8 @@ impl Default for LearningConfig {
             kd_min_points: 5,
             kd_margin_m: 0.2,
             kd_min_score: 0.3,
+            kd_confident_score: 0.3,
+            kd_ignore_uncertain: false,
             kd_region_x_m: [0.0, 80.0],
             kd_region_y_m: [-40.0, 40.0],
             student_l2_threshold: 0.5,
@@ -181,6 +191,9 @@ impl LearningConfig {
             min_points: self.kd_min_points,
             margin_m: self.kd_margin_m,
             region: self.region(),
+            min_score: self.kd_min_score,
+            confident_score: self.kd_confident_score,
+            ignore_uncertain: self.kd_ignore_uncertain,
         }
     }
 
@@ -190,6 +203,7 @@ impl LearningConfig {
             scope: self.teacher_scope,
             min_points: self.teacher_min_points,
             region: self.region(),
+            ignore_few_points: self.kd_ignore_uncertain,
         }
     }
 
@@ -243,6 +257,13 @@ impl Validate for LearningConfig {
         check_range(s, "kd_min_points", self.kd_min_points, 0, 1_000_000)?;
         check_range(s, "kd_margin_m", self.kd_margin_m, 0.0, 10.0)?;
         check_range(s, "kd_min_score", self.kd_min_score, 0.0, 1.0)?;
+        check_range(
+            s,
+            "kd_confident_score",
+            self.kd_confident_score,
+            self.kd_min_score,
+            1.0,
+        )?;
         check_interval(s, "kd_region_x_m", self.kd_region_x_m, -1000.0, 1000.0)?;
         check_interval(s, "kd_region_y_m", self.kd_region_y_m, -1000.0, 1000.0)?;
         check_range(

@@ -43,6 +43,13 @@ pub struct EdflParams {
     /// Growth of the box on every side for the point count (m).
     pub margin_m: f32,
     pub region: DetectionRegion,
+    /// Global-map boxes scoring less are dropped (background for k).
+    pub min_score: f32,
+    /// Boxes scoring in [`min_score`, this) are uncertain (see `ignore_uncertain`).
+    pub confident_score: f32,
+    /// Uncertain boxes, and boxes with too few (but some) of k's points, go to the ignore
+    /// list instead of being labels or background.
+    pub ignore_uncertain: bool,
 }
 
 impl Default for EdflParams {
@@ -51,6 +58,9 @@ impl Default for EdflParams {
             min_points: 5,
             margin_m: 0.2,
             region: DetectionRegion::default(),
+            min_score: 0.3,
+            confident_score: 0.3,
+            ignore_uncertain: false,
         }
     }
 }
@@ -62,6 +72,9 @@ pub struct TeacherParams {
     /// Keep an object with at least this many points.
     pub min_points: u32,
     pub region: DetectionRegion,
+    /// Objects in the region with fewer than `min_points` own points but at least one go to
+    /// the ignore list instead of being background.
+    pub ignore_few_points: bool,
 }
 
 impl Default for TeacherParams {
@@ -70,6 +83,7 @@ impl Default for TeacherParams {
             scope: TeacherScope::Own,
             min_points: 5,
             region: DetectionRegion::default(),
+            ignore_few_points: false,
         }
     }
 }
@@ -79,8 +93,12 @@ impl Default for TeacherParams {
 pub struct LabelStats {
     pub candidates: u32,
     pub kept: u32,
+    /// Scoring under the label threshold (EDFL).
+    pub low_score: u32,
     pub outside_region: u32,
     pub too_few_points: u32,
+    /// Sent to the ignore list (uncertain score, or too few points with the ignore rule on).
+    pub ignored: u32,
     /// Non-finite or non-positive boxes, skipped.
     pub invalid: u32,
 }
@@ -159,21 +177,29 @@ fn box_is_usable(b: &Box3d) -> bool {
     v.iter().all(|x| x.is_finite()) && b.size_m.min_element() > 0.0
 }
 
-/// EDFL labels for vehicle k: each global-map box (world frame) is brought into k's frame with
-/// `world_from_vehicle.inverse()` and kept when its centre lies in k's detection region and
-/// k's own cloud (`points`, k's frame, x y z intensity) has more than `min_points` points inside
-/// the box grown by `margin_m`. The fused score is kept. Appends to `out`.
+/// EDFL labels for vehicle k: each global-map box (world frame) scoring at least `min_score`
+/// is brought into k's frame with `world_from_vehicle.inverse()` and kept when its centre lies
+/// in k's detection region and k's own cloud (`points`, k's frame, x y z intensity) has more
+/// than `min_points` points inside the box grown by `margin_m`. The fused score is kept.
+/// Appends labels to `out`; with `ignore_uncertain`, the boxes of the uncertain band and those
+/// with too few (but some) of k's points to `ignore`.
 pub fn edfl_labels(
     global_map: &[Detection],
     world_from_vehicle: &Pose,
     points: &[[f32; 4]],
     p: &EdflParams,
     out: &mut Vec<Detection>,
+    ignore: &mut Vec<Box3d>,
 ) -> LabelStats {
     let vehicle_from_world = world_from_vehicle.inverse();
     let mut s = LabelStats::default();
     for d in global_map {
         s.candidates += 1;
+        // NaN scores fail this test too: a box of unknown confidence is no label.
+        if !(d.score >= p.min_score) {
+            s.low_score += 1;
+            continue;
+        }
         if !box_is_usable(&d.bbox) {
             s.invalid += 1;
             continue;
@@ -189,8 +215,18 @@ pub fn edfl_labels(
             continue;
         }
         let need = p.min_points.saturating_add(1);
-        if PointCounter::new(&b, p.margin_m).count(points, need) < need {
+        let n = PointCounter::new(&b, p.margin_m).count(points, need);
+        if n < need {
             s.too_few_points += 1;
+            if p.ignore_uncertain && n > 0 {
+                s.ignored += 1;
+                ignore.push(b);
+            }
+            continue;
+        }
+        if p.ignore_uncertain && d.score < p.confident_score {
+            s.ignored += 1;
+            ignore.push(b);
             continue;
         }
         s.kept += 1;
@@ -212,11 +248,13 @@ pub struct TruthView {
 
 /// Perfect-FL labels from per-vehicle truth: objects in the detection region with at least
 /// `min_points` own points (scope `own`), or also those some other intelligent vehicle sees
-/// (scope `fleet`). Score 1 (the teacher is certain). Appends to `out`.
+/// (scope `fleet`). Score 1 (the teacher is certain). Appends to `out`; with
+/// `ignore_few_points`, the objects with too few (but some) own points to `ignore`.
 pub fn teacher_labels(
     truth: impl IntoIterator<Item = TruthView>,
     p: &TeacherParams,
     out: &mut Vec<Detection>,
+    ignore: &mut Vec<Box3d>,
 ) -> LabelStats {
     let mut s = LabelStats::default();
     for t in truth {
@@ -233,6 +271,10 @@ pub fn teacher_labels(
             t.own_points >= p.min_points || (p.scope == TeacherScope::Fleet && t.fleet_seen);
         if !visible {
             s.too_few_points += 1;
+            if p.ignore_few_points && t.own_points > 0 {
+                s.ignored += 1;
+                ignore.push(t.vehicle_box);
+            }
             continue;
         }
         s.kept += 1;

@@ -90,6 +90,7 @@ fn edfl_keeps_boxes_with_enough_points_and_drops_others() {
         &cloud,
         &EdflParams::default(),
         &mut out,
+        &mut Vec::new(),
     );
     assert_eq!(st.candidates, 5);
     assert_eq!(st.kept, 2, "{st:?}");
@@ -113,7 +114,14 @@ fn edfl_keeps_boxes_with_enough_points_and_drops_others() {
         margin_m: 0.0,
         ..EdflParams::default()
     };
-    let st = edfl_labels(&global_map, &world_from_vehicle, &cloud, &p, &mut out);
+    let st = edfl_labels(
+        &global_map,
+        &world_from_vehicle,
+        &cloud,
+        &p,
+        &mut out,
+        &mut Vec::new(),
+    );
     assert_eq!(st.kept, 1);
     // min_points = 4 keeps "five" too.
     let mut out = Vec::new();
@@ -121,10 +129,57 @@ fn edfl_keeps_boxes_with_enough_points_and_drops_others() {
         min_points: 4,
         ..EdflParams::default()
     };
-    assert_eq!(
-        edfl_labels(&global_map, &world_from_vehicle, &cloud, &p, &mut out).kept,
-        3
+    let mut ignore = Vec::new();
+    let st = edfl_labels(
+        &global_map,
+        &world_from_vehicle,
+        &cloud,
+        &p,
+        &mut out,
+        &mut ignore,
     );
+    assert_eq!(st.kept, 3);
+    assert!(ignore.is_empty(), "no ignore list without the rule");
+
+    // Confidence bands: "six" (0.5) is uncertain under 0.65 and "five" has too few but some
+    // points: both ignored; "margin" (0.7) stays a label; "empty" (no points) is background.
+    let p = EdflParams {
+        confident_score: 0.65,
+        ignore_uncertain: true,
+        ..EdflParams::default()
+    };
+    let (mut out, mut ignore) = (Vec::new(), Vec::new());
+    let st = edfl_labels(
+        &global_map,
+        &world_from_vehicle,
+        &cloud,
+        &p,
+        &mut out,
+        &mut ignore,
+    );
+    assert_eq!(
+        (st.kept, st.ignored, st.too_few_points),
+        (1, 2, 2),
+        "{st:?}"
+    );
+    assert!((out[0].bbox.center_m - margin.center_m).length() < 1e-3);
+    assert!((ignore[0].center_m - six.center_m).length() < 1e-3);
+    assert!((ignore[1].center_m - five.center_m).length() < 1e-3);
+    // Under the label threshold a box is background, not ignored.
+    let p = EdflParams {
+        min_score: 0.55,
+        ..p
+    };
+    let (mut out, mut ignore) = (Vec::new(), Vec::new());
+    let st = edfl_labels(
+        &global_map,
+        &world_from_vehicle,
+        &cloud,
+        &p,
+        &mut out,
+        &mut ignore,
+    );
+    assert_eq!((st.low_score, st.kept, st.ignored), (1, 1, 1), "{st:?}");
 }
 
 #[test]
@@ -186,15 +241,25 @@ fn teacher_labels_own_and_fleet_scope() {
         },
     ];
     let mut out = Vec::new();
-    let st = teacher_labels(views, &TeacherParams::default(), &mut out);
+    let mut ignore = Vec::new();
+    let st = teacher_labels(views, &TeacherParams::default(), &mut out, &mut ignore);
     assert_eq!((st.kept, st.too_few_points, st.outside_region), (1, 2, 1));
+    assert!(ignore.is_empty());
+    // With the ignore rule the 4-point object is ignored; the unseen one stays background.
+    let p = TeacherParams {
+        ignore_few_points: true,
+        ..TeacherParams::default()
+    };
+    let st = teacher_labels(views, &p, &mut Vec::new(), &mut ignore);
+    assert_eq!((st.kept, st.ignored), (1, 1));
+    assert_eq!(ignore, vec![views[1].vehicle_box]);
     assert_eq!(out[0].score, 1.0);
     let mut out = Vec::new();
     let p = TeacherParams {
         scope: TeacherScope::Fleet,
         ..TeacherParams::default()
     };
-    assert_eq!(teacher_labels(views, &p, &mut out).kept, 2);
+    assert_eq!(teacher_labels(views, &p, &mut out, &mut Vec::new()).kept, 2);
 
     // World-frame truth counted against the own cloud: ≥ 5 (inclusive).
     let mut rng = ChaCha8Rng::seed_from_u64(11);
@@ -229,6 +294,7 @@ fn invalid_boxes_are_skipped_not_labelled() {
         &[[10.0, 0.0, -1.6, 0.0]; 10],
         &EdflParams::default(),
         &mut out,
+        &mut Vec::new(),
     );
     assert_eq!((st.invalid, st.kept), (1, 0));
     assert!(out.is_empty());
@@ -250,7 +316,14 @@ fn edfl_labels_of_a_non_finite_pose_are_dropped() {
         Pose::new(0.0, 0.0, 0.0, f64::INFINITY),
     ] {
         let mut out = Vec::new();
-        let st = edfl_labels(&map, &pose, &cloud, &EdflParams::default(), &mut out);
+        let st = edfl_labels(
+            &map,
+            &pose,
+            &cloud,
+            &EdflParams::default(),
+            &mut out,
+            &mut Vec::new(),
+        );
         assert!(out.is_empty(), "{pose:?}: {out:?}");
         assert_eq!((st.candidates, st.invalid), (1, 1), "{pose:?}: {st:?}");
     }
@@ -262,6 +335,7 @@ fn edfl_labels_of_a_non_finite_pose_are_dropped() {
         &cloud,
         &EdflParams::default(),
         &mut out,
+        &mut Vec::new(),
     );
     assert_eq!(out.len(), 1);
 }

@@ -22,6 +22,7 @@ fn samples(n: u64) -> Vec<Sample> {
                 frame: 3 * i as u32,
                 points: PointSource::Memory(points),
                 boxes,
+                ignore: Vec::new(),
             }
         })
         .collect()

@@ -32,6 +32,10 @@ pub struct Sample {
     pub points: PointSource,
     /// Trainable objects (vehicle frame, geometric centre).
     pub boxes: Vec<Box3d>,
+    /// Objects the labeller is unsure of (vehicle frame): the active cells under their
+    /// footprint are neither positive nor background in the heatmap loss (ST3D's ignored
+    /// band). Empty for ground-truth data.
+    pub ignore: Vec<Box3d>,
 }
 
 impl Sample {
@@ -76,6 +80,7 @@ pub fn read_export(
                 frame,
                 points: PointSource::File(layout::velodyne_path(&seq, &stem)),
                 boxes,
+                ignore: Vec::new(),
             });
         }
     }

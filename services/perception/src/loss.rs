@@ -2,7 +2,8 @@
 //!
 //! Heatmap: CenterNet focal loss (α = 2, β = 4) on the sigmoid of channel 0, normalised by the
 //! number of positives. Boxes: L1 on the 8 regression channels of each positive, normalised by
-//! the number of positives and weighted by `box_weight` (CenterPoint's `loc_weight` 2).
+//! the number of positives and weighted by `box_weight` (CenterPoint's `loc_weight` 2). Cells
+//! the targets mark as ignored contribute neither loss nor gradient.
 
 use crate::targets::{BOX_CHANNELS, CH_HEATMAP, HEAD_CHANNELS, Targets};
 
@@ -63,6 +64,9 @@ pub fn detection_loss(
     let norm = 1.0 / (npos.max(1) as f32);
     let mut hm = 0.0f64;
     for i in 0..n {
+        if t.ignored.get(i).copied().unwrap_or(false) {
+            continue;
+        }
         let x = values[i * HEAD_CHANNELS + CH_HEATMAP];
         let y = t.heatmap[i];
         let p = 1.0 / (1.0 + (-x).exp());
@@ -137,7 +141,14 @@ mod tests {
                 target: [-0.3, 0.2, -0.7, 1.5, 0.5, 0.3, -0.2, 0.9],
             },
         ];
-        (values, Targets { heatmap, positives })
+        (
+            values,
+            Targets {
+                heatmap,
+                positives,
+                ignored: Vec::new(),
+            },
+        )
     }
 
     #[test]
@@ -187,6 +198,7 @@ mod tests {
         let t = Targets {
             heatmap: vec![1.0, 0.0],
             positives: vec![],
+            ignored: Vec::new(),
         };
         let values = vec![
             -100.0, 0., 0., 0., 0., 0., 0., 0., 0., 100.0, 0., 0., 0., 0., 0., 0., 0., 0.,
@@ -196,6 +208,23 @@ mod tests {
         assert!(l.total.is_finite() && l.total > 100.0);
         assert!(d.iter().all(|g| g.is_finite()));
         assert!(d[0] < 0.0 && d[9] > 0.0);
+    }
+
+    #[test]
+    fn ignored_cells_have_no_loss_and_no_gradient() {
+        let (values, mut t) = setup();
+        let mut d = vec![0.0; values.len()];
+        let all = detection_loss(&values, 9, &t, 2.0, &mut d).unwrap();
+        // Ignore every background cell: only the positives' terms are left.
+        t.ignored = t.heatmap.iter().map(|&h| h < 1.0).collect();
+        let kept = detection_loss(&values, 9, &t, 2.0, &mut d).unwrap();
+        assert!(kept.heatmap < all.heatmap, "{kept:?} {all:?}");
+        assert_eq!(kept.box_l1, all.box_l1);
+        for (i, ign) in t.ignored.iter().enumerate() {
+            if *ign {
+                assert_eq!(d[i * 9], 0.0, "cell {i}");
+            }
+        }
     }
 
     #[test]

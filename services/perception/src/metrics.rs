@@ -62,6 +62,7 @@ mod tests {
             frame: 0,
             points: PointSource::Memory(Vec::new()),
             boxes: truth.to_vec(),
+            ignore: Vec::new(),
         };
         let d = dets.iter().map(|&(b, p)| Detection::new(b, p)).collect();
         eval_frames(&[s], vec![d])

@@ -157,6 +157,7 @@ mod tests {
             frame: 0,
             points: PointSource::Memory(pts),
             boxes,
+            ignore: Vec::new(),
         }
     }
 

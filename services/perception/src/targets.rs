@@ -128,6 +128,9 @@ pub struct Targets {
     /// Heatmap target per active cell, in [0, 1]; exactly 1 on positives.
     pub heatmap: Vec<f32>,
     pub positives: Vec<Positive>,
+    /// Per active cell: left out of the heatmap loss (under an ignored box). Empty when the
+    /// frame has no ignored boxes.
+    pub ignored: Vec<bool>,
 }
 
 /// Parameters of the target assignment.
@@ -157,6 +160,7 @@ impl Targets {
         self.heatmap.clear();
         self.heatmap.resize(cells.len(), 0.0);
         self.positives.clear();
+        self.ignored.clear();
         if cells.is_empty() {
             return;
         }
@@ -223,6 +227,37 @@ impl Targets {
     }
 }
 
+impl Targets {
+    /// Leaves the cells under `ignore` (their BEV footprint grown by `margin_m`) out of the
+    /// heatmap loss, except positives and cells a label's Gaussian already claims (an ignored
+    /// box beside a label must not hide the label's neighbourhood). Call after [`Self::build`].
+    pub fn ignore_boxes(
+        &mut self,
+        grid: &BevGrid,
+        cells: &[[i32; 2]],
+        ignore: &[Box3d],
+        margin_m: f32,
+    ) {
+        if ignore.is_empty() || cells.is_empty() {
+            return;
+        }
+        self.ignored.clear();
+        self.ignored.resize(cells.len(), false);
+        for b in ignore {
+            for (i, c) in cells.iter().enumerate() {
+                if self.heatmap[i] > 0.0 {
+                    continue;
+                }
+                let m = grid.cell_center_m(*c);
+                let p = glam::Vec3::new(m[0], m[1], b.center_m.z);
+                if b.contains_point(p, margin_m) {
+                    self.ignored[i] = true;
+                }
+            }
+        }
+    }
+}
+
 #[inline]
 fn sq_dist(p: [f32; 2], c: &[i32; 2]) -> f32 {
     let dx = p[0] - (c[0] as f32 + 0.5);
@@ -274,6 +309,26 @@ mod tests {
         let c = g.cell_center_m(cells[1]);
         assert!((c[0] + p.target[0] * 0.8 - 9.4).abs() < 1e-4);
         assert!((c[1] + p.target[1] * 0.8 - 0.5).abs() < 1e-4);
+    }
+
+    #[test]
+    fn ignored_box_masks_only_its_own_background_cells() {
+        let g = grid();
+        // A label at cell (12, 50); an ignored box 8 m further on, over cells (22..23, 50).
+        let cells = vec![[12, 50], [22, 50], [23, 50], [40, 50]];
+        let label = Box3d::new(Vec3::new(10.0, 0.4, -0.8), Vec3::new(4.0, 1.8, 1.5), 0.0);
+        let unsure = Box3d::new(Vec3::new(18.4, 0.4, -0.8), Vec3::new(4.0, 1.8, 1.5), 0.0);
+        let mut t = Targets::default();
+        t.build(&g, &cells, &[label], &TargetParams::default());
+        t.ignore_boxes(&g, &cells, &[unsure], 0.4);
+        assert_eq!(t.ignored, vec![false, true, true, false]);
+        assert_eq!(t.positives.len(), 1);
+        // A rebuild forgets the mask.
+        t.build(&g, &cells, &[label], &TargetParams::default());
+        assert!(t.ignored.is_empty());
+        // A label's own cells stay trained even under an ignored box.
+        t.ignore_boxes(&g, &cells, &[label], 0.4);
+        assert_eq!(t.ignored, vec![false; 4]);
     }
 
     #[test]

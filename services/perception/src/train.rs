@@ -20,6 +20,10 @@ use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::Path;
 
+/// Growth of an ignored box's footprint (m): a cell of 0.8 m whose centre lies just outside
+/// still holds the object's points.
+const IGNORE_MARGIN_M: f32 = 0.4;
+
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
     #[error(transparent)]
@@ -94,6 +98,7 @@ struct Worker {
     net: Network,
     points: Vec<[f32; 4]>,
     boxes: Vec<Box3d>,
+    ignore: Vec<Box3d>,
     targets: Targets,
     d_head: Vec<f32>,
     loss: LossParts,
@@ -107,6 +112,7 @@ impl Worker {
             net,
             points: Vec::new(),
             boxes: Vec::new(),
+            ignore: Vec::new(),
             targets: Targets::default(),
             d_head: Vec::new(),
             loss: LossParts::default(),
@@ -130,11 +136,16 @@ impl Worker {
         if let Some((bank, [seed, id], epoch)) = paste {
             bank.paste(seed, epoch, id, &mut self.points, &mut self.boxes);
         }
+        self.ignore.clear();
+        self.ignore.extend_from_slice(&s.ignore);
         aug.apply_points(&mut self.points);
         aug.apply_boxes(&mut self.boxes);
+        aug.apply_boxes(&mut self.ignore);
         let head = self.net.forward(&self.points);
         let grid = head.grid();
         self.targets.build(&grid, head.cells, &self.boxes, tp);
+        self.targets
+            .ignore_boxes(&grid, head.cells, &self.ignore, IGNORE_MARGIN_M);
         self.d_head.resize(head.values.len(), 0.0);
         let l = detection_loss(
             head.values,

@@ -80,5 +80,6 @@ pub fn scene(seed: u64, cars: usize) -> Sample {
         frame: seed as u32,
         points: PointSource::Memory(pts),
         boxes,
+        ignore: Vec::new(),
     }
 }
