@@ -379,6 +379,17 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
             extra.insert(s.on_perfect_fl_key(), score::score(&frames, k_n, false).all);
         }
     }
+    let detector_own_visible = [
+        ("pretrained", scheme::Model::Pretrained),
+        ("perfect_fl", scheme::Model::PerfectFl),
+        ("edfl", scheme::Model::Edfl),
+    ]
+    .into_iter()
+    .map(|(name, m)| {
+        let frames = score::own_visible_frames(&test, m.index(), &rule);
+        (name.to_string(), score::score(&frames, k_n, false).all)
+    })
+    .collect();
     let robustness = if opts.robustness {
         Some(robustness(
             cfg, opts, &scores, &outcomes, &specs, &test, &mut fuser, &rule,
@@ -386,6 +397,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
     } else {
         None
     };
+    let ceiling = ceiling(&mut test, k_n, &mut fuser, &rule);
     timings.score_s = t.elapsed().as_secs_f64();
     timings.total_s = t_all.elapsed().as_secs_f64();
 
@@ -406,9 +418,47 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         labels: label_report,
         fusion_diagnostics: fusion_diag,
         fusion_on_perfect_fl: extra,
+        ceiling: Some(ceiling),
+        detector_own_visible,
         fl,
         robustness,
     })
+}
+
+/// What these definitions allow at best: an oracle detector that finds every object with at
+/// least [`invs_dataset::MIN_POINTS_SEEN`] points of the vehicle's own cloud in its region, box
+/// exact, score 1, scored as a vehicle's own map and as the three-stage fused map. Truth for
+/// vehicle k is what *any* intelligent vehicle sees in k's region, so the own map cannot reach
+/// 100, and neither can the fused map where the only vehicles that see an object have it
+/// outside their own region. Appends the oracle as the last model of `test`.
+fn ceiling(
+    test: &mut [TestFrame],
+    k_n: usize,
+    fuser: &mut Fuser,
+    rule: &invs_eval::MapRule,
+) -> report::Ceiling {
+    for t in test.iter_mut() {
+        let oracle = t
+            .metas
+            .iter()
+            .map(|m| {
+                m.objects
+                    .iter()
+                    .filter(|o| o.points >= invs_dataset::MIN_POINTS_SEEN)
+                    .map(|o| Detection::new(o.vehicle_box, 1.0))
+                    .collect()
+            })
+            .collect();
+        t.dets.push(oracle);
+    }
+    let model = test.first().map_or(0, |t| t.dets.len() - 1);
+    let reported = |t: &TestFrame, k: usize| t.metas[k].reported_world_from_vehicle;
+    let own = score::own_frames(test, model, rule);
+    let fused = score::fused_frames(test, model, Method::ThreeStage, fuser, reported, rule);
+    report::Ceiling {
+        own: score::score(&own, k_n, false).all,
+        three_stage: score::score(&fused, k_n, false).all,
+    }
 }
 
 /// The robustness figures: the poisoned-client runs and the pose-noise sweep, scored as the

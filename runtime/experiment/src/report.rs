@@ -285,6 +285,13 @@ pub struct Robustness {
 }
 
 /// Everything the experiment measured.
+/// The oracle detector's maps (see `ceiling` in the experiment).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Ceiling {
+    pub own: ApPair,
+    pub three_stage: ApPair,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Results {
     /// scheme → vehicle ("1".., "all") → AP.
@@ -297,6 +304,13 @@ pub struct Results {
     /// The three fusion methods on the perfect-FL maps, all vehicles (not in the paper).
     #[serde(default)]
     pub fusion_on_perfect_fl: BTreeMap<String, ApPair>,
+    /// The oracle's own and fused maps: the most these definitions allow.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ceiling: Option<Ceiling>,
+    /// Each model's own maps against the objects the vehicle itself sees (≥ 5 own points):
+    /// whether FL made the detector better, apart from what only the fleet sees.
+    #[serde(default)]
+    pub detector_own_visible: BTreeMap<String, ApPair>,
     pub fl: BTreeMap<String, FlReport>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robustness: Option<Robustness>,
@@ -635,6 +649,39 @@ pub fn markdown(r: &Results) -> String {
             g(MaxScoreFusion, true),
             g(ThreeStage, false),
             g(ThreeStage, true),
+        );
+    }
+    if !r.detector_own_visible.is_empty() {
+        let p = |k: &str, d: bool| {
+            f1(r.detector_own_visible
+                .get(k)
+                .and_then(|a| if d { a.three_d_r40 } else { a.bev_r40 })
+                .map(|v| 100.0 * v))
+        };
+        let _ = writeln!(
+            s,
+            "- Each detector alone, against the objects the vehicle itself sees (≥ 5 own points; \
+             all vehicles, AP_BEV / AP_3D): pretrained {} / {}, perfect FL {} / {}, EDFL {} / {}.",
+            p("pretrained", false),
+            p("pretrained", true),
+            p("perfect_fl", false),
+            p("perfect_fl", true),
+            p("edfl", false),
+            p("edfl", true),
+        );
+    }
+    if let Some(c) = &r.ceiling {
+        let p =
+            |a: &ApPair, d: bool| f1(if d { a.three_d_r40 } else { a.bev_r40 }.map(|v| 100.0 * v));
+        let _ = writeln!(
+            s,
+            "- Ceiling (an oracle detector: every object with ≥ 5 own points in the region, exact \
+             box, score 1; all vehicles, AP_BEV / AP_3D): own map {} / {}, three-stage fused \
+             map {} / {}. Truth for vehicle k is what any intelligent vehicle sees in k's region.",
+            p(&c.own, false),
+            p(&c.own, true),
+            p(&c.three_stage, false),
+            p(&c.three_stage, true),
         );
     }
     for (name, f) in &r.fl {

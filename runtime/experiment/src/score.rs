@@ -34,6 +34,21 @@ pub fn own_frames(test: &[TestFrame], model: usize, rule: &MapRule) -> Vec<Vehic
     out
 }
 
+/// [`own_frames`] against the objects the vehicle itself sees (≥
+/// [`invs_dataset::MIN_POINTS_SEEN`] own points): the detector alone, as `train --eval-only`
+/// scores it, apart from what the fleet could add.
+pub fn own_visible_frames(test: &[TestFrame], model: usize, rule: &MapRule) -> Vec<VehicleFrame> {
+    let mut frames = own_frames(test, model, rule);
+    let n = test.len();
+    for (i, f) in frames.iter_mut().enumerate() {
+        let meta = &test[i % n].metas[i / n];
+        for (t, o) in f.truth.iter_mut().zip(&meta.objects) {
+            t.counts &= o.points >= invs_dataset::MIN_POINTS_SEEN;
+        }
+    }
+    frames
+}
+
 /// Fused maps of `model`'s detections by `method`, every vehicle reporting `pose(t, k)`, each
 /// vehicle's copy brought into its frame with its own reported pose, under `rule`.
 /// Vehicle-major.
