@@ -130,7 +130,7 @@ pub fn build(
         global.extend(map.objects().iter().map(|o| o.detection));
         report.edfl_low_score_dropped += global
             .iter()
-            .filter(|d| !(d.score >= lcfg.kd_min_score))
+            .filter(|d| d.score.is_nan() || d.score < lcfg.kd_min_score)
             .count() as u64;
         // Student rule: some local box far from the fused box of its cluster.
         let students = student_mask(

@@ -133,6 +133,8 @@ pub struct MonitorOptions {
     /// How the live AP makes and scores each vehicle's map (the scenario's rule).
     pub map_rule: invs_eval::MapRule,
     pub stats_ring: usize,
+    /// Width of the end-to-end latency windows (the soak's latency over time).
+    pub latency_window: std::time::Duration,
     /// Scenario frames from here on are the test phase (`[learning] train_frames_end`).
     pub train_frames_end: u32,
 }
@@ -232,7 +234,7 @@ fn monitor_thread(
     }
     let _ = ready.send(Ok(()));
 
-    let (rec, stats) = StatsThread::spawn(opts.stats_ring);
+    let (rec, stats) = StatsThread::spawn(opts.stats_ring, opts.latency_window);
     let mut m = Monitor {
         accept: Accept::run(opts.run_id),
         book: FrameBook::new(opts.k, opts.frame),

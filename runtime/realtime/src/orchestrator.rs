@@ -62,6 +62,9 @@ pub struct Args {
     /// The chaos soak's fault schedule (`soak --chaos`).
     #[arg(skip)]
     pub chaos: Option<ChaosPlan>,
+    /// Width of the end-to-end latency windows (`soak --window`; default 60 s).
+    #[arg(skip)]
+    pub latency_window: Option<Duration>,
 }
 
 /// `30s`, `10m`, `1h`, `250ms` or plain seconds.
@@ -278,6 +281,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             evaluate: !args.no_eval,
             map_rule: cfg.map_rule(),
             stats_ring: cfg.runtime.stats_ring,
+            latency_window: args.latency_window.unwrap_or(crate::stats::DEFAULT_WINDOW),
             train_frames_end: cfg.learning.train_frames_end,
         },
         live.clone(),
@@ -428,8 +432,8 @@ fn write_outputs(
     .context("cannot write report.json")?;
     crate::plot::write_png(
         &out_dir.join("latency.png"),
-        &h.end_to_end,
-        &h.jitter,
+        h.end_to_end.points(),
+        h.jitter.points(),
         period_ms,
         bound_ms,
     )

@@ -196,7 +196,7 @@ pub fn edfl_labels(
     for d in global_map {
         s.candidates += 1;
         // NaN scores fail this test too: a box of unknown confidence is no label.
-        if !(d.score >= p.min_score) {
+        if d.score.is_nan() || d.score < p.min_score {
             s.low_score += 1;
             continue;
         }

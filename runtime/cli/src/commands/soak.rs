@@ -5,7 +5,7 @@
 
 use invs_realtime::chaos::ChaosPlan;
 use invs_realtime::orchestrator::{self, parse_duration};
-use invs_realtime::stats::Stage;
+use invs_realtime::stats::{LatencyWindow, Stage};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -49,21 +49,12 @@ pub struct Args {
 }
 
 #[derive(Debug, Serialize)]
-struct Window {
-    start_s: f64,
-    maps: u64,
-    p50_us: f64,
-    p99_us: f64,
-    max_us: f64,
-}
-
-#[derive(Debug, Serialize)]
 struct SoakReport {
     duration_s: f64,
     frames: u64,
     deadline_misses: u64,
     misses_per_10k_frames: f64,
-    end_to_end_windows: Vec<Window>,
+    end_to_end_windows: Vec<LatencyWindow>,
     /// Per node (and the orchestrator): its last process's resident memory, first reading,
     /// half-way and end, and the growth over the second half of its life.
     memory_growth: Vec<invs_realtime::memory::Growth>,
@@ -97,6 +88,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             inject_nan_upload: Vec::new(),
             inject_slow_detector: Vec::new(),
             repeat: true,
+            latency_window: Some(args.window),
             chaos: args.chaos.then_some(ChaosPlan {
                 seed: args.seed,
                 interval: args.chaos_interval,
@@ -104,26 +96,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         },
     )?;
     let r = &o.report;
-    let e2e = &o.histograms.end_to_end;
-    let t0 = e2e.first().map(|x| x.1).unwrap_or(0);
-    let w_ns = args.window.as_nanos().max(1) as u64;
-    let mut windows = Vec::new();
-    let mut i = 0;
-    while i < e2e.len() {
-        let wi = (e2e[i].1 - t0) / w_ns;
-        let mut h = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 3_600_000_000_000, 3)?;
-        while i < e2e.len() && (e2e[i].1 - t0) / w_ns == wi {
-            h.saturating_record(e2e[i].2.max(1));
-            i += 1;
-        }
-        windows.push(Window {
-            start_s: (wi * w_ns) as f64 / 1e9,
-            maps: h.len(),
-            p50_us: h.value_at_quantile(0.5) as f64 / 1e3,
-            p99_us: h.value_at_quantile(0.99) as f64 / 1e3,
-            max_us: h.max() as f64 / 1e3,
-        });
-    }
+    let windows = o.histograms.end_to_end_windows.clone().finish();
     let soak = SoakReport {
         duration_s: r.duration_s,
         frames: r.frames,
