@@ -315,6 +315,21 @@ pub struct PhaseMsg {
     pub next_scenario_frame: u32,
 }
 
+/// One step of a replay's manual clock (`invs-runtime replay`): the replayer moves the replayed
+/// node's clock to `now_ns` and the node, once it has handled every input sent before the step,
+/// answers with the same `seq` on the done service. Only replays use it. Layout: 24 bytes,
+/// align 8.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("invs::ReplayClock")]
+pub struct ReplayClock {
+    pub layout_hash: u64,
+    /// Step number, from 1; 0 in the node's first answer ("ready, no step handled yet").
+    pub seq: u64,
+    /// The node's time from this step on (ns of the recording's CLOCK_MONOTONIC).
+    pub now_ns: u64,
+}
+
 /// `ModelHeader::purpose`: vehicles train E local epochs from this g and upload w_k for `round`.
 pub const MODEL_TRAIN_ROUND: u32 = 1;
 /// `ModelHeader::purpose`: the final global model after the last round; vehicles detect with it.
@@ -477,6 +492,12 @@ pub mod names {
     pub fn train_points(k: u32) -> String {
         format!("invs/world/vehicle_{k}/train_points")
     }
+    /// [`ReplayClock`](super::ReplayClock), no user header: a replay's clock steps, replayer →
+    /// replayed node (only under a replay's prefix).
+    pub const REPLAY_CLOCK: &str = "invs/replay/clock";
+    /// [`ReplayClock`](super::ReplayClock), no user header: the replayed node's answer, the
+    /// last step it has handled.
+    pub const REPLAY_DONE: &str = "invs/replay/done";
 }
 
 /// CLOCK_MONOTONIC in nanoseconds (system-wide, comparable across processes).
@@ -685,6 +706,11 @@ const LAYOUT_WORDS: &[u64] = layout_words!(
         frames_kept,
         frames_labelled
     },
+    ReplayClock {
+        layout_hash,
+        seq,
+        now_ns
+    },
 );
 
 const fn layout_hash() -> u64 {
@@ -750,6 +776,10 @@ mod tests {
         assert_eq!(offset_of!(FlStatus, reject_code), 72);
         assert_eq!(offset_of!(FlStatus, update_norm), 136);
         assert_eq!(offset_of!(FlStatus, samples), 200);
+        assert_eq!(
+            (size_of::<ReplayClock>(), align_of::<ReplayClock>()),
+            (24, 8)
+        );
     }
 
     /// Every `### \`Rust\` — \`type name\`, N bytes, align A` heading of docs/messages.md names
@@ -787,6 +817,7 @@ mod tests {
             row!(UploadHeader, "UploadHeader"),
             row!(UploadAck, "UploadAck"),
             row!(FlStatus, "FlStatus"),
+            row!(ReplayClock, "ReplayClock"),
         ];
         let doc = include_str!("../../../docs/messages.md");
         let mut seen = Vec::new();
@@ -843,6 +874,7 @@ mod tests {
             assert_eq!(ModelHeader::type_name(), "invs::ModelHeader");
             assert_eq!(UploadHeader::type_name(), "invs::UploadHeader");
             assert_eq!(UploadAck::type_name(), "invs::UploadAck");
+            assert_eq!(ReplayClock::type_name(), "invs::ReplayClock");
             assert_eq!(FlStatus::type_name(), "invs::FlStatus");
         }
     }

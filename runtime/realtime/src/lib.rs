@@ -14,6 +14,7 @@ pub mod orchestrator;
 pub mod plot;
 pub mod recorder;
 pub mod replay;
+pub mod replay_clock;
 pub mod report;
 pub mod scale;
 pub mod stats;

@@ -1,5 +1,8 @@
-//! Replay: drives one node's core on exactly the recorded inputs of an MCAP recording, with a
-//! [`ManualClock`] set to the recorded times, and compares its outputs with the recorded ones.
+//! Replay: publishes the recorded inputs of one node into iceoryx2 and lets the real node run
+//! on them — the same process the `node` subcommand starts (`invs-runtime node --replay-clock
+//! edge` or `vehicle --id K`), under a fresh iceoryx2 prefix — with a manual clock the replayer
+//! drives ([`crate::replay_clock`]); it subscribes to the node's outputs on the real services
+//! and compares them with the recorded ones.
 //!
 //! The edge's output depends on arrival timing through the fusion bound: a frame is fused when
 //! all K lists are in or when the bound passes, whichever is first, so which lists went into a
@@ -10,24 +13,26 @@
 //! (`received_mask`), their transit (`list_transit_ns`: edge receive − vehicle send) and its
 //! own send and fusion times. So the replay puts every fused list at the edge's own receive
 //! time (`send_ns + list_transit_ns[k]`), every list the map did not take after the map's
-//! fusion, and wakes the core exactly where the edge fused (`map.send_ns − map.fusion_ns`),
-//! all on the manual clock. The core then decides for itself, with the same code as the live
-//! edge; nothing of the comparison is relaxed except the two fields that are measurements of
-//! this machine's speed (`fusion_ns`, `send_ns`).
+//! fusion, and wakes the node exactly where the edge fused (`map.send_ns − map.fusion_ns`),
+//! each as one step of the node's clock: the replayer publishes the step's input, moves the
+//! clock to the step's time and waits until the node has handled it, so the node reads every
+//! input at its recorded receive time and decides for itself, with the code of the live node.
+//! Nothing of the comparison is relaxed except the two fields that are measurements of this
+//! machine's speed (`fusion_ns`, `send_ns`). A vehicle gets each recorded cloud at its recorded
+//! receive time (`cloud send_ns + list upstream_transit_ns`).
 
-use crate::clock::{Clock, FrameClock, ManualClock};
-use crate::nodes::edge::EdgeCore;
-use crate::transport::my_layout_hash;
+use crate::replay_clock::{ClockDriver, DriveError};
+use crate::transport::{self, Domain, my_layout_hash};
 use anyhow::Context;
 use invs_msgs::{
-    FrameHeader, GLOBAL_MAP_CAPACITY, GlobalMap, MapHeader, MapObject, OBJECT_LIST_CAPACITY,
-    ObjectList, ObjectMsg, PHASE_FL_PAUSE, PhaseMsg, Point,
+    FrameHeader, FrameTick, GLOBAL_MAP_CAPACITY, GlobalMap, MapHeader, MapObject,
+    OBJECT_LIST_CAPACITY, ObjectList, ObjectMsg, PHASE_FL_PAUSE, PhaseMsg, Point,
 };
 use invs_record::reader::Recording;
 use invs_record::{Stream, bytes_of, read_pod, read_pod_slice};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// Which node to replay.
@@ -57,6 +62,10 @@ pub struct ReplayOptions {
     pub rate: Option<f64>,
     /// A vehicle's detector weights instead of the recorded config's.
     pub weights: Option<PathBuf>,
+    /// The `invs-runtime` executable that runs the replayed node (`node --replay-clock`).
+    pub exe: PathBuf,
+    /// iceoryx2 prefix of the replay (None: a fresh one, so no running system is touched).
+    pub prefix: Option<String>,
 }
 
 /// What a replay produced and how it compares.
@@ -73,6 +82,10 @@ pub struct ReplayOutcome {
     /// The first differences, one line each.
     pub differences: Vec<String>,
     pub notes: Vec<String>,
+    /// Samples the replayer published into iceoryx2 for the node (ticks, lists, phases, clouds).
+    pub published: usize,
+    /// Outputs the replayer received from the node on iceoryx2 (maps, object lists).
+    pub received: usize,
 }
 
 impl ReplayOutcome {
@@ -97,8 +110,9 @@ pub fn replay(rec: &Recording, opts: &ReplayOptions) -> anyhow::Result<ReplayOut
     if let Some(w) = &opts.weights {
         cfg.detector.weights = w.clone();
     }
-    match opts.only {
-        Only::Edge => replay_edge(rec, &cfg, meta.run_id, opts.rate),
+    let mut s = Session::open(opts, &cfg, meta.run_id)?;
+    let mut o = match opts.only {
+        Only::Edge => replay_edge(rec, &cfg, &mut s, opts.rate)?,
         Only::Vehicle(k) => {
             anyhow::ensure!(
                 k < meta.vehicles,
@@ -107,13 +121,184 @@ pub fn replay(rec: &Recording, opts: &ReplayOptions) -> anyhow::Result<ReplayOut
             );
             replay_vehicle(
                 rec,
-                &cfg,
                 k,
+                &mut s,
                 opts.rate,
                 opts.weights.is_some(),
                 meta.cloud_every,
-            )
+            )?
         }
+    };
+    let (name, pid, steps) = (s.role.clone(), s.child_pid(), s.driver_steps());
+    s.stop()?;
+    o.notes.push(format!(
+        "node {name} (pid {pid}, `node --replay-clock`) ran on iceoryx2 prefix {}: {} inputs \
+         published to it, {steps} clock steps, {} outputs received from it",
+        s.domain.prefix, o.published, o.received
+    ));
+    Ok(o)
+}
+
+/// One replay's iceoryx2 domain, the replayer's own iceoryx2 node and clock driver, and the
+/// replayed node's process. Dropping it stops the process and removes its config.
+struct Session {
+    domain: Domain,
+    node: iceoryx2::node::Node<transport::S>,
+    driver: Option<ClockDriver>,
+    child: Option<Child>,
+    role: String,
+    dir: PathBuf,
+    args: Vec<String>,
+    exe: PathBuf,
+}
+
+impl Session {
+    /// A fresh domain (or `opts.prefix`), the recorded config (with `--weights`) written for the
+    /// node; the node process itself starts with [`Session::start`], after the replayer's
+    /// ports exist.
+    fn open(
+        opts: &ReplayOptions,
+        cfg: &invs_scenario::Config,
+        run_id: u64,
+    ) -> anyhow::Result<Self> {
+        let prefix = opts.prefix.clone().unwrap_or_else(|| {
+            format!(
+                "invs-replay-{}-{:x}",
+                std::process::id(),
+                crate::clock::mono_now_ns()
+            )
+        });
+        let domain = Domain::new(&prefix)?;
+        let role = match opts.only {
+            Only::Edge => "edge".to_string(),
+            Only::Vehicle(k) => format!("vehicle_{k}"),
+        };
+        domain.refuse_if_running(|n| n == role)?;
+        domain.reclaim_stale()?;
+        let dir = std::env::temp_dir().join("invs-replay").join(&prefix);
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        let config = dir.join("config.toml");
+        std::fs::write(
+            &config,
+            cfg.to_toml().context("cannot write the config as TOML")?,
+        )
+        .with_context(|| format!("cannot write {}", config.display()))?;
+        let node = domain.node("replayer", false)?;
+        let driver = ClockDriver::open(&node)?;
+        let mut args: Vec<String> = vec![
+            "--config".into(),
+            config.display().to_string(),
+            "node".into(),
+            "--prefix".into(),
+            prefix,
+            "--run-id".into(),
+            run_id.to_string(),
+            "--replay-clock".into(),
+        ];
+        match opts.only {
+            Only::Edge => args.push("edge".into()),
+            Only::Vehicle(k) => args.extend(["vehicle".into(), "--id".into(), k.to_string()]),
+        }
+        Ok(Self {
+            domain,
+            node,
+            driver: Some(driver),
+            child: None,
+            role,
+            dir,
+            args,
+            exe: opts.exe.clone(),
+        })
+    }
+
+    /// Starts the node process and waits until its ports are open.
+    fn start(&mut self) -> anyhow::Result<()> {
+        let mut cmd = Command::new(&self.exe);
+        cmd.args(&self.args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit());
+        // SAFETY: prctl is a plain system call, async-signal-safe, touching no parent memory.
+        unsafe {
+            use std::os::unix::process::CommandExt;
+            // The node dies with the replayer (Ctrl-C), as the supervisor's children do.
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                Ok(())
+            });
+        }
+        let child = cmd.spawn().with_context(|| {
+            format!(
+                "cannot start the replayed node ({} {})",
+                self.exe.display(),
+                self.args.join(" ")
+            )
+        })?;
+        tracing::info!(node = %self.role, pid = child.id(), prefix = %self.domain.prefix, "replayed node started");
+        self.child = Some(child);
+        self.step(None)
+    }
+
+    fn child_pid(&self) -> u32 {
+        self.child.as_ref().map_or(0, |c| c.id())
+    }
+
+    fn driver_steps(&self) -> u64 {
+        self.driver.as_ref().map_or(0, |d| d.steps())
+    }
+
+    /// One clock step to `now_ns` (None: the node's "ready"), waiting for the node.
+    fn step(&mut self, now_ns: Option<u64>) -> anyhow::Result<()> {
+        let (Some(driver), Some(child)) = (self.driver.as_mut(), self.child.as_mut()) else {
+            anyhow::bail!("the replayed node is not running");
+        };
+        let mut alive = || match child.try_wait() {
+            Ok(None) => Ok(()),
+            Ok(Some(st)) => Err(st.to_string()),
+            Err(e) => Err(e.to_string()),
+        };
+        let r: Result<(), DriveError> = match now_ns {
+            None => driver.wait_ready(&mut alive),
+            Some(t) => driver.step(t, &mut alive),
+        };
+        r.with_context(|| format!("replaying into node {}", self.role))
+    }
+
+    /// Stops the node (SIGTERM, as the supervisor does) and checks that it ended cleanly.
+    fn stop(&mut self) -> anyhow::Result<()> {
+        let Some(mut child) = self.child.take() else {
+            return Ok(());
+        };
+        // SAFETY: kill(2) on the pid of our own child, which has not been waited for yet.
+        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        let t0 = Instant::now();
+        loop {
+            if let Some(st) = child.try_wait().context("waiting for the replayed node")? {
+                anyhow::ensure!(
+                    st.success(),
+                    "the replayed node {} ended with {st}",
+                    self.role
+                );
+                return Ok(());
+            }
+            if t0.elapsed() > Duration::from_secs(10) {
+                let _ = child.kill();
+                let _ = child.wait();
+                anyhow::bail!("the replayed node {} did not stop within 10 s", self.role);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for Session {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
 
@@ -143,14 +328,13 @@ impl Pace {
 }
 
 enum Event {
-    Tick(Box<FrameHeader>),
+    Tick(Box<FrameHeader>, FrameTick),
     List {
         k: usize,
         h: Box<FrameHeader>,
         list: Box<ObjectList>,
-        recv_ns: u64,
     },
-    Pause,
+    Pause(Box<FrameHeader>, PhaseMsg),
     /// The edge fused a recorded map here.
     Wake,
 }
@@ -159,9 +343,9 @@ impl Event {
     /// At one instant, inputs come before the wake that reads them.
     fn order(&self) -> u8 {
         match self {
-            Event::Tick(_) => 0,
+            Event::Tick(..) => 0,
             Event::List { .. } => 1,
-            Event::Pause => 2,
+            Event::Pause(..) => 2,
             Event::Wake => 3,
         }
     }
@@ -229,15 +413,10 @@ type LateList = (u64, usize, usize, Box<FrameHeader>, Box<ObjectList>);
 fn replay_edge(
     rec: &Recording,
     cfg: &invs_scenario::Config,
-    run_id: u64,
+    session: &mut Session,
     rate: Option<f64>,
 ) -> anyhow::Result<ReplayOutcome> {
     let k = cfg.traffic.intelligent_vehicles as usize;
-    let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
-    let clock = ManualClock::new(0);
-    let mut core = EdgeCore::new(k, frame_clock, &cfg.fusion, run_id)?
-        .with_clock(Arc::new(clock.clone()) as Arc<dyn Clock>);
-    core.student_l2_threshold = cfg.learning.student_l2_threshold;
 
     // The recorded maps, and when the edge fused each one.
     let mut maps: Vec<(Box<MapHeader>, Box<GlobalMap>)> = Vec::new();
@@ -264,13 +443,16 @@ fn replay_edge(
 
     let mut events: Vec<(u64, Event)> = Vec::new();
     for m in rec.of(Stream::Tick) {
-        if let Some(h) = read_pod::<FrameHeader>(&m.header) {
+        if let (Some(h), Some(p)) = (
+            read_pod::<FrameHeader>(&m.header),
+            read_pod::<FrameTick>(&m.payload),
+        ) {
             let t = if h.send_ns != 0 {
                 h.send_ns
             } else {
                 h.capture_ns
             };
-            events.push((t, Event::Tick(h)));
+            events.push((t, Event::Tick(h, *p)));
         }
     }
     let mut late: Vec<LateList> = Vec::new();
@@ -294,15 +476,7 @@ fn replay_edge(
                 }
                 None => h.send_ns,
             };
-            events.push((
-                t,
-                Event::List {
-                    k: v,
-                    h,
-                    list,
-                    recv_ns: t,
-                },
-            ));
+            events.push((t, Event::List { k: v, h, list }));
         }
     }
     // A late list reached the edge after its frame's fusion, and the edge counted it into the
@@ -331,21 +505,15 @@ fn replay_edge(
         let t = send_ns
             .max(fused_at(&maps[i - 1].0) + 1)
             .min(fused_at(&maps[i].0));
-        events.push((
-            t,
-            Event::List {
-                k: v,
-                h,
-                list,
-                recv_ns: t,
-            },
-        ));
+        events.push((t, Event::List { k: v, h, list }));
     }
     for m in rec.of(Stream::Phase) {
-        if let Some(p) = read_pod::<PhaseMsg>(&m.payload)
-            && p.phase == PHASE_FL_PAUSE
+        if let (Some(h), Some(p)) = (
+            read_pod::<FrameHeader>(&m.header),
+            read_pod::<PhaseMsg>(&m.payload),
+        ) && p.phase == PHASE_FL_PAUSE
         {
-            events.push((p.send_ns, Event::Pause));
+            events.push((p.send_ns, Event::Pause(h, *p)));
         }
     }
     for (h, _) in &maps {
@@ -353,54 +521,63 @@ fn replay_edge(
     }
     events.sort_by_key(|(t, e)| (*t, e.order()));
 
+    // The edge's inputs as the recorded world and vehicles published them, and its output.
+    let node = &session.node;
+    let tick_out = transport::tick_outlet(node)?;
+    let phase_out = transport::phase_outlet(node)?;
+    let list_outs = (0..k as u32)
+        .map(|v| transport::objects_outlet(node, v))
+        .collect::<Result<Vec<_>, _>>()?;
+    // The deep queue: a pause may fuse several open frames in one step.
+    let maps_in = transport::map_label_inlet(node)?;
+    session.start()?;
+
     let mut replayed: HashMap<u64, (MapHeader, Box<GlobalMap>)> = HashMap::new();
     let mut extra = Vec::new();
-    let mut pause = false;
     let mut pace = Pace::new(rate);
-    let mut emit = |core: &mut EdgeCore, now: u64| {
-        while let Some(out) = core.fuse(now) {
-            let h = core.header(&out);
-            let mut m = empty_map();
-            core.write_map(&mut m);
-            if !by_frame.contains_key(&h.frame) {
-                extra.push(h.frame);
-            }
-            replayed.insert(h.frame, (h, m));
-            if !core.ready(now) {
-                break;
-            }
-        }
-    };
+    let (mut published, mut received) = (0usize, 0usize);
     for (t, e) in events {
         pace.wait(t);
-        clock.set(t);
         match e {
-            Event::Tick(h) => core.on_tick(&h),
-            Event::List {
-                k,
-                h,
-                list,
-                recv_ns,
-            } => core.on_list(k, &h, &list, recv_ns),
-            Event::Pause => pause = true,
-            Event::Wake => {
-                if core.ready(t) {
-                    emit(&mut core, t);
-                }
-                // The world paused for FL: the edge fuses every open frame with what it has.
-                if pause {
-                    while core.bound_ns().is_some() {
-                        emit(&mut core, t);
-                    }
-                    pause = false;
-                }
+            Event::Tick(h, p) => {
+                tick_out.send_value(p, *h)?;
+                published += 1;
             }
+            Event::List { k, h, list, .. } => {
+                let mut s = list_outs[k].loan_zeroed()?;
+                *s.payload_mut() = *list;
+                *s.user_header_mut() = *h;
+                s.send()?;
+                published += 1;
+            }
+            Event::Pause(h, p) => {
+                phase_out.send_value(p, *h)?;
+                published += 1;
+            }
+            // Nothing to send: the step itself wakes the edge where it fused.
+            Event::Wake => {}
         }
+        // The node reads the step's input at `t`, decides and publishes, then answers.
+        session.step(Some(t))?;
+        maps_in
+            .for_each(|m| {
+                received += 1;
+                let h = *m.user_header();
+                let mut g = empty_map();
+                *g = *m.payload();
+                if !by_frame.contains_key(&h.frame) {
+                    extra.push(h.frame);
+                }
+                replayed.insert(h.frame, (h, g));
+            })
+            .context("receiving the replayed global maps")?;
     }
 
     let mut o = ReplayOutcome {
         what: "global maps",
         frames: maps.len(),
+        published,
+        received,
         ..Default::default()
     };
     if uncounted > 0 {
@@ -434,13 +611,12 @@ fn replay_edge(
 
 fn replay_vehicle(
     rec: &Recording,
-    cfg: &invs_scenario::Config,
     k: u32,
+    session: &mut Session,
     rate: Option<f64>,
     other_weights: bool,
     cloud_every: u32,
 ) -> anyhow::Result<ReplayOutcome> {
-    let mut det = crate::nodes::vehicle::make_detector(cfg)?;
     let clouds: HashMap<u64, (Box<FrameHeader>, Vec<Point>)> = rec
         .of(Stream::Points(k))
         .filter_map(|m| {
@@ -448,12 +624,17 @@ fn replay_vehicle(
             Some((h.frame, (h, read_pod_slice::<Point>(&m.payload))))
         })
         .collect();
+    // The vehicle's input as the recorded world published it, and its output.
+    let max_points = clouds.values().map(|(_, p)| p.len()).max().unwrap_or(1);
+    let cloud_out = transport::points_outlet(&session.node, k, max_points)?;
+    let lists_in = transport::objects_inlet(&session.node, k)?;
+    session.start()?;
+
     let mut o = ReplayOutcome {
         what: "object lists",
         ..Default::default()
     };
     let mut pace = Pace::new(rate);
-    let mut dets = Vec::with_capacity(OBJECT_LIST_CAPACITY * 2);
     let mut later_models = 0;
     let mut not_recorded = 0;
     let (mut objects_recorded, mut objects_replayed) = (0usize, 0usize);
@@ -484,15 +665,28 @@ fn replay_vehicle(
             continue;
         };
         o.frames += 1;
-        let n = (ch.count as usize).min(pts.len());
-        dets.clear();
-        det.detect(Point::as_arrays(&pts[..n]), &mut dets);
-        let count = dets.len().min(OBJECT_LIST_CAPACITY);
-        let mine: Vec<ObjectMsg> = dets[..count]
-            .iter()
-            .enumerate()
-            .map(|(i, d)| crate::nodes::detection_to_msg(d, i as u32))
-            .collect();
+        cloud_out.send_slice(pts, **ch)?;
+        o.published += 1;
+        // At the vehicle's recorded receive time: the list's header has the cloud's transit.
+        session.step(Some(ch.send_ns.saturating_add(h.upstream_transit_ns)))?;
+        let mut mine: Option<Vec<ObjectMsg>> = None;
+        lists_in
+            .for_each(|s| {
+                let l = s.payload();
+                let n = (l.count as usize).min(OBJECT_LIST_CAPACITY);
+                if s.user_header().frame == h.frame {
+                    mine = Some(l.objects[..n].to_vec());
+                }
+            })
+            .context("receiving the replayed object lists")?;
+        let Some(mine) = mine else {
+            o.differences.push(format!(
+                "frame {}: the replayed vehicle sent no list for it",
+                h.frame
+            ));
+            continue;
+        };
+        o.received += 1;
         let theirs = &list.objects[..(list.count as usize).min(OBJECT_LIST_CAPACITY)];
         objects_recorded += theirs.len();
         objects_replayed += mine.len();

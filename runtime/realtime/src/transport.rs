@@ -24,8 +24,8 @@ use iceoryx2::service::service_name::ServiceNameError;
 use iceoryx2::waitset::{WaitSetAttachmentError, WaitSetCreateError, WaitSetRunError};
 use invs_msgs::{
     FlStatus, FrameHeader, FrameTick, GlobalMap, LAYOUT_ATTRIBUTE, LAYOUT_HASH, MAX_VEHICLES,
-    MapHeader, ModelHeader, ObjectList, PhaseMsg, Point, TRAIN_QUEUE_FRAMES, TeacherList,
-    TruthList, UploadAck, UploadHeader, layout_attribute_value, names,
+    MapHeader, ModelHeader, ObjectList, PhaseMsg, Point, ReplayClock, TRAIN_QUEUE_FRAMES,
+    TeacherList, TruthList, UploadAck, UploadHeader, layout_attribute_value, names,
 };
 
 mod ports;
@@ -554,6 +554,8 @@ pub type PhaseOutlet = Outlet<PhaseMsg, FrameHeader>;
 pub type PhaseInlet = Inlet<PhaseMsg, FrameHeader>;
 pub type FlStatusOutlet = Outlet<FlStatus, FrameHeader>;
 pub type FlStatusInlet = Inlet<FlStatus, FrameHeader>;
+pub type ReplayClockOutlet = Outlet<ReplayClock, ()>;
+pub type ReplayClockInlet = Inlet<ReplayClock, ()>;
 pub type ModelOutlet = Outlet<[u8], ModelHeader>;
 pub type ModelInlet = Inlet<[u8], ModelHeader>;
 pub type UploadFactory = iceoryx2::service::port_factory::request_response::PortFactory<
@@ -674,6 +676,25 @@ pub fn phase_outlet(node: &Node<S>) -> Result<PhaseOutlet, TransportError> {
 
 pub fn phase_inlet(node: &Node<S>) -> Result<PhaseInlet, TransportError> {
     inlet!(node, names::PHASE.into(), PhaseMsg, FrameHeader, LATEST, 2)
+}
+
+/// A replay's clock steps (replayer → replayed node); history 1, so a step is never lost to a
+/// subscriber that connects late.
+pub fn replay_clock_outlet(node: &Node<S>) -> Result<ReplayClockOutlet, TransportError> {
+    outlet!(node, names::REPLAY_CLOCK.into(), ReplayClock, (), LATEST)
+}
+
+pub fn replay_clock_inlet(node: &Node<S>) -> Result<ReplayClockInlet, TransportError> {
+    inlet!(node, names::REPLAY_CLOCK.into(), ReplayClock, (), LATEST, 2)
+}
+
+/// The replayed node's answers: the last clock step it has handled.
+pub fn replay_done_outlet(node: &Node<S>) -> Result<ReplayClockOutlet, TransportError> {
+    outlet!(node, names::REPLAY_DONE.into(), ReplayClock, (), LATEST)
+}
+
+pub fn replay_done_inlet(node: &Node<S>) -> Result<ReplayClockInlet, TransportError> {
+    inlet!(node, names::REPLAY_DONE.into(), ReplayClock, (), LATEST, 2)
 }
 
 pub fn fl_status_outlet(node: &Node<S>) -> Result<FlStatusOutlet, TransportError> {

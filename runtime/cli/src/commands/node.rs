@@ -21,6 +21,10 @@ pub struct Args {
     /// different invs-msgs would.
     #[arg(long, hide = true, value_parser = parse_hex)]
     pub layout_hash_override: Option<u64>,
+    /// Run on the clock of `invs-runtime replay` (its steps on `invs/replay/clock`) instead of
+    /// CLOCK_MONOTONIC; the replay starts the node so (edge or vehicle).
+    #[arg(long)]
+    pub replay_clock: bool,
     #[command(subcommand)]
     pub role: Role,
 }
@@ -81,7 +85,21 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     // One node of each name per domain; what a dead one left behind is reclaimed first.
     domain.refuse_if_running(|n| n == name)?;
     domain.reclaim_stale()?;
-    let ctx = NodeContext::new(cfg, domain, args.run_id);
+    let mut ctx = NodeContext::new(cfg, domain, args.run_id);
+    if args.replay_clock {
+        match &args.role {
+            Role::World { .. } => anyhow::bail!(
+                "--replay-clock: the world is not replayed (a replay publishes its recorded samples)"
+            ),
+            // The fault sleeps on the node's clock, which only the replayer moves.
+            Role::Vehicle {
+                inject_slow_detector: true,
+                ..
+            } => anyhow::bail!("--replay-clock cannot be combined with --inject-slow-detector"),
+            _ => {}
+        }
+        ctx = ctx.following_replay();
+    }
     match args.role {
         Role::World { first_seq, repeat } => {
             let opts = nodes::world::WorldOptions { first_seq, repeat };

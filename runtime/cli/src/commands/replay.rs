@@ -1,7 +1,9 @@
 //! `invs-runtime replay R.mcap [--rate 1.0|max] [--only edge|vehicle_K] [--verify]
-//! [--weights W]`: drives one node's core on exactly the recorded inputs with a manual clock
-//! and compares its outputs with the recorded ones (invs_realtime::replay).
+//! [--weights W] [--prefix P]`: publishes the recorded inputs of one node into iceoryx2, runs the
+//! real node on them (`node --replay-clock`, a child process) with a manual clock the replay
+//! drives, and compares its outputs with the recorded ones (invs_realtime::replay).
 
+use anyhow::Context;
 use invs_realtime::replay::{self, Only, ReplayOptions};
 use invs_record::reader::Recording;
 use std::path::PathBuf;
@@ -23,6 +25,10 @@ pub struct Args {
     /// identical clouds).
     #[arg(long)]
     pub weights: Option<PathBuf>,
+    /// iceoryx2 prefix the replay runs under (default: a fresh one per replay, so no running
+    /// system is touched); outside clients may subscribe there.
+    #[arg(long)]
+    pub prefix: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -52,6 +58,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             only: args.only,
             rate: args.rate.0,
             weights: args.weights.clone(),
+            exe: std::env::current_exe().context("cannot find the invs-runtime executable")?,
+            prefix: args.prefix.clone(),
         },
     )?;
     for d in &o.differences {

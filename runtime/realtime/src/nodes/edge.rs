@@ -9,6 +9,7 @@
 
 use super::{NodeContext, detection_from_msg, pose_from_msg, should_stop};
 use crate::clock::{Clock, FrameClock, SystemClock};
+use crate::replay_clock::ClockFollower;
 use crate::transport::{self, Accept, TransportError, WaitSetContext, my_layout_hash};
 use anyhow::Context;
 use iceoryx2::prelude::*;
@@ -391,14 +392,23 @@ fn slot_set(k: usize) -> Vec<Slot> {
 /// `invs-runtime node edge`: runs until SIGINT/SIGTERM.
 pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     let cfg = &ctx.cfg;
-    let clock = &*ctx.clock;
     let k = cfg.traffic.intelligent_vehicles as usize;
     let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
+    let node = ctx.domain.node("edge", true)?;
+    // `node --replay-clock`: time is the replayer's, step by step (replay_clock.rs).
+    let follower = if ctx.replay_clock {
+        Some(ClockFollower::open(&node)?)
+    } else {
+        None
+    };
+    let clock_arc = follower
+        .as_ref()
+        .map_or_else(|| Arc::clone(&ctx.clock), |f| f.clock());
+    let clock = &*clock_arc;
     let mut core =
-        EdgeCore::new(k, frame_clock, &cfg.fusion, ctx.run_id)?.with_clock(Arc::clone(&ctx.clock));
+        EdgeCore::new(k, frame_clock, &cfg.fusion, ctx.run_id)?.with_clock(Arc::clone(&clock_arc));
     core.student_l2_threshold = cfg.learning.student_l2_threshold;
 
-    let node = ctx.domain.node("edge", true)?;
     let inputs = EdgeInputs {
         tick: transport::tick_inlet(&node)?,
         lists: (0..k as u32)
@@ -407,16 +417,19 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
         phase: transport::phase_inlet(&node)?,
     };
     let map = transport::map_outlet(&node)?;
-    // Federated rounds run here while the world is paused (`[learning] enabled`).
-    let mut fl = if cfg.learning.enabled {
+    // Federated rounds run here while the world is paused (`[learning] enabled`). Not in a
+    // replay: no vehicle uploads there (the recorded rounds' models are in the recording); the
+    // pause still fuses the open frames, as the recorded edge did before its rounds.
+    let mut fl = if cfg.learning.enabled && follower.is_none() {
         Some(super::fl_edge::FlEdge::open(
             cfg,
             &node,
-            Arc::clone(&ctx.clock),
+            Arc::clone(&clock_arc),
         )?)
     } else {
         None
     };
+    let pauses = fl.is_some() || (cfg.learning.enabled && follower.is_some());
     // A restart after the rounds: the final g is offered again, and no second phase is run.
     let mut fl_done = fl
         .as_mut()
@@ -424,28 +437,46 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
         .is_some();
 
     let ws = transport::waitset(true)?;
-    let tick_guard = ws
-        .attach_notification(inputs.tick.listener())
-        .or_ws("cannot attach the tick listener")?;
-    let _phase_guard = ws
-        .attach_notification(inputs.phase.listener())
-        .or_ws("cannot attach the phase listener")?;
-    // A vehicle silent for two periods shows up as a missed deadline (logged, not fatal).
-    let silence = frame_clock.period() * 2;
-    let guards = inputs
-        .lists
-        .iter()
-        .map(|l| ws.attach_deadline(l.listener(), silence))
-        .collect::<Result<Vec<_>, _>>()
-        .or_ws("cannot attach a list listener")?;
-    tracing::info!(vehicles = k, "edge ready");
+    // Live: ticks, lists (each with a silence deadline) and the phase wake the edge. Replayed:
+    // only the replayer's steps do; it sends a step's inputs before the step.
+    let (tick_guard, _phase_guard, guards, _step_guard) = match &follower {
+        None => {
+            let tick = ws
+                .attach_notification(inputs.tick.listener())
+                .or_ws("cannot attach the tick listener")?;
+            let phase = ws
+                .attach_notification(inputs.phase.listener())
+                .or_ws("cannot attach the phase listener")?;
+            // A vehicle silent for two periods shows up as a missed deadline (logged, not
+            // fatal).
+            let silence = frame_clock.period() * 2;
+            let lists = inputs
+                .lists
+                .iter()
+                .map(|l| ws.attach_deadline(l.listener(), silence))
+                .collect::<Result<Vec<_>, _>>()
+                .or_ws("cannot attach a list listener")?;
+            (Some(tick), Some(phase), lists, None)
+        }
+        Some(f) => {
+            let step = ws
+                .attach_notification(f.listener())
+                .or_ws("cannot attach the replay clock listener")?;
+            (None, None, Vec::new(), Some(step))
+        }
+    };
+    if let Some(f) = &follower {
+        f.ready()?;
+    }
+    tracing::info!(vehicles = k, replay = follower.is_some(), "edge ready");
 
     let mut silent_mask = 0u32;
     let mut history_offered_ns = 0u64;
     loop {
-        let timeout = match core.bound_ns() {
-            Some(b) => FrameClock::until(b, clock.now_ns()),
-            None => frame_clock.period() * 2,
+        let timeout = match (&follower, core.bound_ns()) {
+            (Some(_), _) => super::REPLAY_POLL,
+            (None, Some(b)) => FrameClock::until(b, clock.now_ns()),
+            (None, None) => frame_clock.period() * 2,
         };
         let mut newly_silent = 0u32;
         let r = ws
@@ -456,7 +487,9 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
                             newly_silent |= 1 << v;
                         }
                     }
-                    let _ = id.has_event_from(&tick_guard);
+                    if let Some(t) = &tick_guard {
+                        let _ = id.has_event_from(t);
+                    }
                     CallbackProgression::Continue
                 },
                 timeout,
@@ -464,6 +497,12 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
             .or_ws("edge WaitSet failed")?;
         if should_stop(&r) {
             break;
+        }
+        // Replayed: a wake-up without a new step is not the replayer's and changes nothing.
+        if let Some(f) = &follower
+            && !f.step()
+        {
+            continue;
         }
         if newly_silent & !silent_mask != 0 {
             tracing::warn!(mask = newly_silent, "vehicle lists missing for two periods");
@@ -485,10 +524,7 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
             history_offered_ns = now;
             f.offer_history();
         }
-        if inputs.fl_pause(&mut core)
-            && !fl_done
-            && let Some(f) = fl.as_mut()
-        {
+        if inputs.fl_pause(&mut core) && !fl_done && pauses {
             // The world's clock is paused: the last training frames are fused and published.
             while core.ready(u64::MAX)
                 && let Some(out) = core.fuse(clock.now_ns())
@@ -496,10 +532,15 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
                 publish(&map, &mut core, &out, clock);
             }
             fl_done = true;
-            if f.run_phase(&node, &ctx.domain, core.run_id)? == super::fl_edge::PhaseEnd::Terminated
+            if let Some(f) = fl.as_mut()
+                && f.run_phase(&node, &ctx.domain, core.run_id)?
+                    == super::fl_edge::PhaseEnd::Terminated
             {
                 break;
             }
+        }
+        if let Some(f) = &follower {
+            f.done()?;
         }
     }
     tracing::info!(?core.total, "edge stopped");

@@ -25,6 +25,9 @@ pub struct NodeContext {
     pub run_id: u64,
     /// Every timestamp and time decision of the node (a manual clock in tests and replay).
     pub clock: Arc<dyn Clock>,
+    /// `node --replay-clock`: the node runs on the clock of `invs-runtime replay`
+    /// ([`crate::replay_clock`]) instead of `clock`, woken only by its steps.
+    pub replay_clock: bool,
 }
 
 impl NodeContext {
@@ -35,9 +38,20 @@ impl NodeContext {
             domain,
             run_id,
             clock: SystemClock::shared(),
+            replay_clock: false,
         }
     }
+
+    /// This node follows the replayer's clock ([`crate::replay_clock::ClockFollower`]).
+    pub fn following_replay(mut self) -> Self {
+        self.replay_clock = true;
+        self
+    }
 }
+
+/// How often a replayed node's WaitSet returns without a step, in real time: only to notice a
+/// termination request; such a wake-up changes nothing.
+pub(crate) const REPLAY_POLL: std::time::Duration = std::time::Duration::from_millis(500);
 
 /// Result of one WaitSet wake-up: whether the loop should end.
 ///

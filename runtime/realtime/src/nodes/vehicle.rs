@@ -7,6 +7,7 @@
 use super::vehicle_fl::VehicleFl;
 use super::{NodeContext, detection_to_msg, should_stop};
 use crate::clock::{Clock, FrameClock};
+use crate::replay_clock::ClockFollower;
 use crate::transport::{self, Accept, Newest, WaitSetContext, my_layout_hash};
 use iceoryx2::prelude::*;
 use invs_geometry::Detection;
@@ -223,7 +224,6 @@ impl VehicleCore {
 /// `invs-runtime node vehicle --id K`: runs until SIGINT/SIGTERM.
 pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
     let cfg = &ctx.cfg;
-    let clock = &*ctx.clock;
     anyhow::ensure!(
         k < cfg.traffic.intelligent_vehicles,
         "vehicle id {k} is out of range: the scenario has {} intelligent vehicles (0..{})",
@@ -234,22 +234,42 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
     let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
 
     let node = ctx.domain.node(&format!("vehicle_{k}"), true)?;
+    // `node --replay-clock`: time is the replayer's, step by step (replay_clock.rs).
+    let follower = if ctx.replay_clock {
+        Some(ClockFollower::open(&node)?)
+    } else {
+        None
+    };
+    let clock_arc = follower
+        .as_ref()
+        .map_or_else(|| std::sync::Arc::clone(&ctx.clock), |f| f.clock());
+    let clock = &*clock_arc;
     let cloud = transport::points_inlet(&node, k)?;
     let objects = transport::objects_outlet(&node, k)?;
-    let (fl_ports, mut fl) = if cfg.learning.enabled {
+    // Not in a replay: it compares the detector on recorded clouds, and no edge runs the
+    // rounds there.
+    let (fl_ports, mut fl) = if cfg.learning.enabled && follower.is_none() {
         let (p, f) = VehicleFl::open(ctx, &node, k, detector.as_mut(), faults.nan_upload)?;
         (Some(p), Some(f))
     } else {
         (None, None)
     };
     let ws = transport::waitset(true)?;
-    let _guard = ws
-        .attach_deadline(cloud.listener(), frame_clock.period() * 4)
-        .or_ws("cannot attach the cloud listener")?;
-    let mut fl_guards = Vec::new();
+    let mut guards = Vec::new();
+    match &follower {
+        // Replayed: only the replayer's steps wake the vehicle (it sends the cloud first).
+        Some(f) => guards.push(
+            ws.attach_notification(f.listener())
+                .or_ws("cannot attach the replay clock listener")?,
+        ),
+        None => guards.push(
+            ws.attach_deadline(cloud.listener(), frame_clock.period() * 4)
+                .or_ws("cannot attach the cloud listener")?,
+        ),
+    }
     if let Some(p) = &fl_ports {
         for l in p.listeners() {
-            fl_guards.push(
+            guards.push(
                 ws.attach_notification(l)
                     .or_ws("cannot attach a learning listener")?,
             );
@@ -265,13 +285,23 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
         }
         f.poll(p, detector.as_mut());
     }
-    tracing::info!(vehicle = k, detector = detector.name(), "vehicle ready");
+    if let Some(f) = &follower {
+        f.ready()?;
+    }
+    tracing::info!(
+        vehicle = k,
+        detector = detector.name(),
+        replay = follower.is_some(),
+        "vehicle ready"
+    );
 
     let mut core = VehicleCore::new(k);
     let mut dets: Vec<Detection> = Vec::with_capacity(OBJECT_LIST_CAPACITY * 2);
     loop {
         // While training or awaiting an ack, wake often enough to hand the upload over.
-        let timeout = if fl.as_ref().is_some_and(|f| f.busy()) {
+        let timeout = if follower.is_some() {
+            super::REPLAY_POLL
+        } else if fl.as_ref().is_some_and(|f| f.busy()) {
             std::time::Duration::from_millis(10)
         } else {
             frame_clock.period() * 4
@@ -282,61 +312,72 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
         if should_stop(&r) {
             break;
         }
-        // Learning first: training clouds and their labels come off their own deep queues
-        // before the detector runs, and g sent before the world resumed is loaded before the
-        // next cloud.
-        if let (Some(f), Some(p)) = (fl.as_mut(), &fl_ports) {
-            f.poll(p, detector.as_mut());
-        }
-        let Ok(Newest {
-            sample: Some(sample),
-            older,
-        }) = cloud.receive_newest()
-        else {
-            continue;
-        };
-        let recv_ns = clock.now_ns();
-        let h = *sample.user_header();
-        match core.on_cloud(older, &h) {
-            CloudVerdict::Detect => {}
-            CloudVerdict::Foreign => {
-                tracing::warn!(vehicle = k, "cloud with a foreign message layout ignored");
-                continue;
-            }
-            CloudVerdict::Old => continue,
-        }
-        if !core.in_time(recv_ns, frame_clock.fusion_bound_at_ns(h.capture_ns)) {
-            if core.shed_late.is_power_of_two() {
-                tracing::info!(
-                    vehicle = k,
-                    shed = core.shed_late,
-                    "cloud shed: its list could not make the fusion bound"
-                );
-            }
+        // Replayed: a wake-up without a new step is not the replayer's and changes nothing.
+        if let Some(f) = &follower
+            && !f.step()
+        {
             continue;
         }
-        let payload = sample.payload();
-        let n = (h.count as usize).min(payload.len());
-        let t0 = clock.now_ns();
-        dets.clear();
-        detector.detect(Point::as_arrays(&payload[..n]), &mut dets);
-        if faults.slow_detector {
-            clock.sleep(SLOW_DETECTOR);
+        'wake: {
+            // Learning first: training clouds and their labels come off their own deep queues
+            // before the detector runs, and g sent before the world resumed is loaded before
+            // the next cloud.
+            if let (Some(f), Some(p)) = (fl.as_mut(), &fl_ports) {
+                f.poll(p, detector.as_mut());
+            }
+            let Ok(Newest {
+                sample: Some(sample),
+                older,
+            }) = cloud.receive_newest()
+            else {
+                break 'wake;
+            };
+            let recv_ns = clock.now_ns();
+            let h = *sample.user_header();
+            match core.on_cloud(older, &h) {
+                CloudVerdict::Detect => {}
+                CloudVerdict::Foreign => {
+                    tracing::warn!(vehicle = k, "cloud with a foreign message layout ignored");
+                    break 'wake;
+                }
+                CloudVerdict::Old => break 'wake,
+            }
+            if !core.in_time(recv_ns, frame_clock.fusion_bound_at_ns(h.capture_ns)) {
+                if core.shed_late.is_power_of_two() {
+                    tracing::info!(
+                        vehicle = k,
+                        shed = core.shed_late,
+                        "cloud shed: its list could not make the fusion bound"
+                    );
+                }
+                break 'wake;
+            }
+            let payload = sample.payload();
+            let n = (h.count as usize).min(payload.len());
+            let t0 = clock.now_ns();
+            dets.clear();
+            detector.detect(Point::as_arrays(&payload[..n]), &mut dets);
+            if faults.slow_detector {
+                clock.sleep(SLOW_DETECTOR);
+            }
+            let detect_ns = clock.now_ns().saturating_sub(t0);
+            core.detected(detect_ns);
+            drop(sample);
+            let model_version = match fl.as_mut() {
+                Some(f) => f.model_version,
+                None => 0,
+            };
+            let list = ListOut {
+                cloud: h,
+                recv_ns,
+                detect_ns,
+                model_version,
+            };
+            publish_list(&objects, &mut core, clock, &dets, &list, faults.malformed);
         }
-        let detect_ns = clock.now_ns().saturating_sub(t0);
-        core.detected(detect_ns);
-        drop(sample);
-        let model_version = match fl.as_mut() {
-            Some(f) => f.model_version,
-            None => 0,
-        };
-        let list = ListOut {
-            cloud: h,
-            recv_ns,
-            detect_ns,
-            model_version,
-        };
-        publish_list(&objects, &mut core, clock, &dets, &list, faults.malformed);
+        if let Some(f) = &follower {
+            f.done()?;
+        }
     }
     Ok(())
 }

@@ -1,0 +1,190 @@
+//! The replay clock across processes: the replayer ([`ClockDriver`]) moves a replayed node's
+//! time in steps over iceoryx2 (`invs/replay/clock`), and the node ([`ClockFollower`], started
+//! with `node --replay-clock`) answers each step on `invs/replay/done` once it has handled every
+//! input sent before it. That lockstep is what makes a replay through the real transport
+//! deterministic: the replayer sends a step's inputs, then the step; the node sets its
+//! [`ManualClock`] to the step's time *before* it reads those inputs (so a list is stamped with
+//! the recorded receive time), decides and publishes, then answers; only then does the replayer
+//! send the next step. No real time enters the node's decisions: a wake-up of its WaitSet that
+//! brings no new step does nothing.
+
+use crate::clock::{Clock, ManualClock};
+use crate::transport::{
+    self, ReplayClockInlet, ReplayClockOutlet, S, TransportError, my_layout_hash,
+};
+use iceoryx2::prelude::*;
+use invs_msgs::ReplayClock;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// The replayed node's side: its clock, and the step it is handling.
+pub struct ClockFollower {
+    clock: ManualClock,
+    steps: ReplayClockInlet,
+    done: ReplayClockOutlet,
+    // A cell: the node's WaitSet holds a borrow of `steps`' listener while the loop steps.
+    seq: std::cell::Cell<u64>,
+}
+
+impl ClockFollower {
+    /// Opens the two services and tells the replayer the node is ready (step 0): every input
+    /// port of the node must exist by then, or the first inputs would find no subscriber.
+    pub fn open(node: &Node<S>) -> Result<Self, TransportError> {
+        Ok(Self {
+            clock: ManualClock::new(0),
+            steps: transport::replay_clock_inlet(node)?,
+            done: transport::replay_done_outlet(node)?,
+            seq: std::cell::Cell::new(0),
+        })
+    }
+
+    /// The node's clock (moves only with the replayer's steps).
+    pub fn clock(&self) -> Arc<dyn Clock> {
+        Arc::new(self.clock.clone())
+    }
+
+    /// What to attach to the node's WaitSet.
+    pub fn listener(&self) -> &iceoryx2::port::listener::Listener<S> {
+        self.steps.listener()
+    }
+
+    /// Sends the "ready" answer (step 0). Call once every input port is open.
+    pub fn ready(&self) -> Result<(), TransportError> {
+        self.answer()
+    }
+
+    /// Takes the newest step: moves the clock to its time. False when no new step came (the
+    /// wake-up was not the replayer's; the node must not act on it).
+    pub fn step(&self) -> bool {
+        let mut newest: Option<ReplayClock> = None;
+        let _ = self.steps.for_each(|s| {
+            let c = *s.payload();
+            if c.layout_hash == my_layout_hash() && c.seq > self.seq.get() {
+                newest = Some(c);
+            }
+        });
+        match newest {
+            Some(c) => {
+                self.clock.set(c.now_ns);
+                self.seq.set(c.seq);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Tells the replayer the current step is handled (its outputs are sent).
+    pub fn done(&self) -> Result<(), TransportError> {
+        self.answer()
+    }
+
+    fn answer(&self) -> Result<(), TransportError> {
+        self.done.send_value(
+            ReplayClock {
+                layout_hash: my_layout_hash(),
+                seq: self.seq.get(),
+                now_ns: self.clock.now_ns(),
+            },
+            (),
+        )?;
+        Ok(())
+    }
+}
+
+/// Why a step did not complete.
+#[derive(Debug, thiserror::Error)]
+pub enum DriveError {
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    #[error("the replayed node did not answer step {seq} within {waited_s:.0} s")]
+    Timeout { seq: u64, waited_s: f64 },
+    #[error("the replayed node ended before step {seq}: {status}")]
+    NodeEnded { seq: u64, status: String },
+}
+
+/// The replayer's side: sends steps and waits for the node's answers.
+pub struct ClockDriver {
+    steps: ReplayClockOutlet,
+    done: ReplayClockInlet,
+    seq: u64,
+    /// Longest wait for one answer (a vehicle's detector on a cloud; the node's start-up).
+    pub timeout: Duration,
+}
+
+impl ClockDriver {
+    /// Opens the services; do this before the node starts, so its first answer is not lost.
+    pub fn open(node: &Node<S>) -> Result<Self, TransportError> {
+        Ok(Self {
+            steps: transport::replay_clock_outlet(node)?,
+            done: transport::replay_done_inlet(node)?,
+            seq: 0,
+            timeout: Duration::from_secs(60),
+        })
+    }
+
+    /// Waits for the node's "ready" (step 0). `alive` is asked while waiting: `Err(status)`
+    /// once the node process has ended.
+    pub fn wait_ready(
+        &mut self,
+        alive: &mut dyn FnMut() -> Result<(), String>,
+    ) -> Result<(), DriveError> {
+        self.wait_for(0, alive)
+    }
+
+    /// Moves the node's clock to `now_ns` and waits until it has handled everything sent
+    /// before this call.
+    pub fn step(
+        &mut self,
+        now_ns: u64,
+        alive: &mut dyn FnMut() -> Result<(), String>,
+    ) -> Result<(), DriveError> {
+        self.seq += 1;
+        self.steps
+            .send_value(
+                ReplayClock {
+                    layout_hash: my_layout_hash(),
+                    seq: self.seq,
+                    now_ns,
+                },
+                (),
+            )
+            .map_err(TransportError::from)?;
+        self.wait_for(self.seq, alive)
+    }
+
+    /// Steps sent so far.
+    pub fn steps(&self) -> u64 {
+        self.seq
+    }
+
+    fn wait_for(
+        &mut self,
+        seq: u64,
+        alive: &mut dyn FnMut() -> Result<(), String>,
+    ) -> Result<(), DriveError> {
+        // Real time here only bounds how long the replayer waits for a dead or stuck node; it
+        // never enters the node's decisions.
+        let t0 = Instant::now();
+        loop {
+            let mut answered = false;
+            let _ = self.done.for_each(|s| {
+                let c = s.payload();
+                answered |= c.layout_hash == my_layout_hash() && c.seq >= seq;
+            });
+            if answered {
+                return Ok(());
+            }
+            alive().map_err(|status| DriveError::NodeEnded { seq, status })?;
+            if t0.elapsed() > self.timeout {
+                return Err(DriveError::Timeout {
+                    seq,
+                    waited_s: t0.elapsed().as_secs_f64(),
+                });
+            }
+            let _ = self
+                .done
+                .listener()
+                .timed_wait(|_| {}, Duration::from_millis(20));
+        }
+    }
+}
