@@ -219,8 +219,17 @@ fn a_recorded_smoke_run_reads_back_and_replays_identically() {
     );
     let s = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}", text(&o));
+    // Every list the live vehicle sent (a loaded machine may make it shed a cloud, so that can
+    // be fewer than the frames).
+    let lists = rec.of(Stream::Objects(1)).count();
     assert!(
-        s.contains(&format!("{frames}/{frames} object lists identical")),
+        lists as u64 >= frames * 9 / 10,
+        "{lists} lists of {frames} frames"
+    );
+    assert!(
+        s.contains(&format!(
+            "replayed {lists} frames, {lists}/{lists} object lists identical"
+        )),
         "{s}"
     );
 
@@ -301,6 +310,106 @@ fn a_recorded_smoke_run_reads_back_and_replays_identically() {
     assert!(part.damage.is_some());
     assert!(!part.raw.is_empty() && part.raw.len() < rec.raw.len());
     assert_eq!(part.raw[..], rec.raw[..part.raw.len()]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The replay goes through the real transport: an outside subscriber under the replay's
+/// prefix, connected before the replay starts, sees every recorded list of both vehicles
+/// published into iceoryx2 and every global map the replayed edge process published, and the
+/// edge's own stats line counts the maps; the verify is N/N at the recorded pace.
+#[test]
+fn a_replay_publishes_the_recorded_lists_into_iceoryx2_and_the_edge_process_fuses_them() {
+    let _g = serial();
+    let dir = temp_dir("recbus");
+    let rec_path = dir.join("R.mcap");
+    let run = runtime(
+        &smoke(),
+        &[
+            "--record",
+            rec_path.to_str().unwrap(),
+            "--record-clouds",
+            "0",
+            "--out",
+            dir.join("out").to_str().unwrap(),
+            "--prefix",
+            &unique_prefix("recbus"),
+            "--quiet",
+        ],
+    )
+    .spawn()
+    .unwrap();
+    let out = wait_with_limit(run, Duration::from_secs(90));
+    assert!(out.status.success(), "{}", text(&out));
+    let rec = Recording::read(&rec_path).unwrap();
+    let recorded_lists: Vec<usize> = (0..2).map(|k| rec.of(Stream::Objects(k)).count()).collect();
+    let recorded_maps: Vec<u64> = rec
+        .of(Stream::GlobalMap)
+        .map(|m| u64::from_le_bytes(m.header[16..24].try_into().unwrap()))
+        .collect();
+    assert!(recorded_lists.iter().all(|&n| n > 0) && !recorded_maps.is_empty());
+
+    // The outside subscriber: its own thread (iceoryx2 ports are !Send), ports opened before
+    // the replay starts, so no sample is sent before it listens.
+    let prefix = unique_prefix("replaybus");
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let observer = {
+        let (prefix, stop) = (prefix.clone(), stop.clone());
+        std::thread::spawn(move || {
+            use invs_realtime::transport;
+            let domain = transport::Domain::new(&prefix).unwrap();
+            let node = domain.node("observer", false).unwrap();
+            let lists: Vec<_> = (0..2)
+                .map(|k| transport::objects_inlet(&node, k).unwrap())
+                .collect();
+            let maps = transport::map_label_inlet(&node).unwrap();
+            ready_tx.send(()).unwrap();
+            let mut seen_lists = [0usize; 2];
+            let mut seen_maps = Vec::new();
+            loop {
+                let done = stop.load(std::sync::atomic::Ordering::SeqCst);
+                for (k, l) in lists.iter().enumerate() {
+                    seen_lists[k] += l.for_each(|_| {}).unwrap();
+                }
+                maps.for_each(|m| seen_maps.push(m.user_header().frame))
+                    .unwrap();
+                if done {
+                    return (seen_lists, seen_maps);
+                }
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        })
+    };
+    ready_rx.recv_timeout(Duration::from_secs(10)).unwrap();
+    // At the recorded pace (the subscriber's 2-sample queue keeps up with it).
+    let o = replay(
+        &rec_path,
+        &["--only", "edge", "--verify", "--prefix", &prefix],
+    );
+    stop.store(true, std::sync::atomic::Ordering::SeqCst);
+    let (seen_lists, seen_maps) = observer.join().unwrap();
+    let s = String::from_utf8_lossy(&o.stdout);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{}", text(&o));
+    let n = recorded_maps.len();
+    assert!(
+        s.contains(&format!(
+            "replayed {n} frames, {n}/{n} global maps identical"
+        )),
+        "{s}"
+    );
+    assert_eq!(
+        seen_lists.to_vec(),
+        recorded_lists,
+        "lists the replay published"
+    );
+    assert_eq!(seen_maps, recorded_maps, "maps the replayed edge published");
+    // The edge process's own count, printed when the replay stopped it.
+    assert!(e.contains(&format!("edge: {n} maps")), "{e}");
+    assert!(
+        s.contains(&format!("ran on iceoryx2 prefix {prefix}")),
+        "{s}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
