@@ -317,7 +317,7 @@ pub struct PhaseMsg {
 
 /// One step of a replay's manual clock (`invs-runtime replay`): the replayer moves the replayed
 /// node's clock to `now_ns` and the node, once it has handled every input sent before the step,
-/// answers with the same `seq` on the done service. Only replays use it. Layout: 24 bytes,
+/// answers with the same `seq` on the done service. Only replays use it. Layout: 32 bytes,
 /// align 8.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -328,7 +328,17 @@ pub struct ReplayClock {
     pub seq: u64,
     /// The node's time from this step on (ns of the recording's CLOCK_MONOTONIC).
     pub now_ns: u64,
+    /// [`REPLAY_WAKE`]: the node takes the step's inputs and decides, as after a wake-up of
+    /// its WaitSet (the recorded edge fused here); [`REPLAY_DELIVER`]: it only takes them, each
+    /// stamped with `now_ns` as its receive time.
+    pub kind: u32,
+    pub _reserved: u32,
 }
+
+/// [`ReplayClock::kind`]: take the inputs, then decide (fuse, detect) as the live node would.
+pub const REPLAY_WAKE: u32 = 1;
+/// [`ReplayClock::kind`]: only take the inputs (the recorded node decided nothing here).
+pub const REPLAY_DELIVER: u32 = 0;
 
 /// `ModelHeader::purpose`: vehicles train E local epochs from this g and upload w_k for `round`.
 pub const MODEL_TRAIN_ROUND: u32 = 1;
@@ -709,7 +719,9 @@ const LAYOUT_WORDS: &[u64] = layout_words!(
     ReplayClock {
         layout_hash,
         seq,
-        now_ns
+        now_ns,
+        kind,
+        _reserved
     },
 );
 
@@ -778,7 +790,7 @@ mod tests {
         assert_eq!(offset_of!(FlStatus, samples), 200);
         assert_eq!(
             (size_of::<ReplayClock>(), align_of::<ReplayClock>()),
-            (24, 8)
+            (32, 8)
         );
     }
 

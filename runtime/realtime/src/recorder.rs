@@ -43,7 +43,12 @@ impl RecorderOptions {
                 rate_hz: cfg.scenario.rate_hz,
                 fusion_bound_ms: cfg.runtime.fusion_bound_ms,
                 mount_height_m: cfg.lidar.mount_height_m,
-                config_toml: std::fs::read_to_string(config_path).unwrap_or_default(),
+                // The config the run used (`--set` and `--vehicles` included), not the file's
+                // text: a replay runs the node on it (a run with `--set
+                // runtime.fusion_bound_ms=4` replayed with the file's 35 ms fused other sets).
+                config_toml: cfg
+                    .to_toml()
+                    .unwrap_or_else(|_| std::fs::read_to_string(config_path).unwrap_or_default()),
                 config_path: config_path.display().to_string(),
                 prefix: prefix.to_string(),
                 run_id,

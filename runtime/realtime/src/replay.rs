@@ -21,7 +21,7 @@
 //! machine's speed (`fusion_ns`, `send_ns`). A vehicle gets each recorded cloud at its recorded
 //! receive time (`cloud send_ns + list upstream_transit_ns`).
 
-use crate::replay_clock::{ClockDriver, DriveError};
+use crate::replay_clock::{ClockDriver, DriveError, Step};
 use crate::transport::{self, Domain, my_layout_hash};
 use anyhow::Context;
 use invs_msgs::{
@@ -248,8 +248,8 @@ impl Session {
         self.driver.as_ref().map_or(0, |d| d.steps())
     }
 
-    /// One clock step to `now_ns` (None: the node's "ready"), waiting for the node.
-    fn step(&mut self, now_ns: Option<u64>) -> anyhow::Result<()> {
+    /// One clock step (None: the node's "ready"), waiting for the node.
+    fn step(&mut self, step: Option<(u64, Step)>) -> anyhow::Result<()> {
         let (Some(driver), Some(child)) = (self.driver.as_mut(), self.child.as_mut()) else {
             anyhow::bail!("the replayed node is not running");
         };
@@ -258,9 +258,9 @@ impl Session {
             Ok(Some(st)) => Err(st.to_string()),
             Err(e) => Err(e.to_string()),
         };
-        let r: Result<(), DriveError> = match now_ns {
+        let r: Result<(), DriveError> = match step {
             None => driver.wait_ready(&mut alive),
-            Some(t) => driver.step(t, &mut alive),
+            Some((t, kind)) => driver.step(t, kind, &mut alive),
         };
         r.with_context(|| format!("replaying into node {}", self.role))
     }
@@ -538,6 +538,13 @@ fn replay_edge(
     let (mut published, mut received) = (0usize, 0usize);
     for (t, e) in events {
         pace.wait(t);
+        // The node takes the step's input at `t`; it decides (and publishes) only where the
+        // recorded edge fused, as the live edge's check found nothing due anywhere else.
+        let step = if matches!(e, Event::Wake) {
+            Step::Wake
+        } else {
+            Step::Deliver
+        };
         match e {
             Event::Tick(h, p) => {
                 tick_out.send_value(p, *h)?;
@@ -557,8 +564,7 @@ fn replay_edge(
             // Nothing to send: the step itself wakes the edge where it fused.
             Event::Wake => {}
         }
-        // The node reads the step's input at `t`, decides and publishes, then answers.
-        session.step(Some(t))?;
+        session.step(Some((t, step)))?;
         maps_in
             .for_each(|m| {
                 received += 1;
@@ -668,7 +674,10 @@ fn replay_vehicle(
         cloud_out.send_slice(pts, **ch)?;
         o.published += 1;
         // At the vehicle's recorded receive time: the list's header has the cloud's transit.
-        session.step(Some(ch.send_ns.saturating_add(h.upstream_transit_ns)))?;
+        session.step(Some((
+            ch.send_ns.saturating_add(h.upstream_transit_ns),
+            Step::Wake,
+        )))?;
         let mut mine: Option<Vec<ObjectMsg>> = None;
         lists_in
             .for_each(|s| {

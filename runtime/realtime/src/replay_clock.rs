@@ -7,13 +7,30 @@
 //! the recorded receive time), decides and publishes, then answers; only then does the replayer
 //! send the next step. No real time enters the node's decisions: a wake-up of its WaitSet that
 //! brings no new step does nothing.
+//!
+//! A step is a [`Step::Wake`] (take the inputs, then decide: fuse what is due, detect) or a
+//! [`Step::Deliver`] (only take them). The live edge decides once per wake-up, after draining
+//! everything that arrived, and each list gets its own receive time; a replay gives each list
+//! its own step (its recorded receive time) and wakes the edge where the recorded edge fused,
+//! so the edge decides at the recorded fusions and nowhere else. At every other wake-up of the
+//! live edge its check found nothing due (it would have fused there, and the recording would
+//! have that map).
+
+/// What a step asks of the node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Step {
+    /// Take the step's inputs and decide, as after a wake-up of the WaitSet.
+    Wake,
+    /// Only take the step's inputs (each stamped with the step's time).
+    Deliver,
+}
 
 use crate::clock::{Clock, ManualClock};
 use crate::transport::{
     self, ReplayClockInlet, ReplayClockOutlet, S, TransportError, my_layout_hash,
 };
 use iceoryx2::prelude::*;
-use invs_msgs::ReplayClock;
+use invs_msgs::{REPLAY_DELIVER, REPLAY_WAKE, ReplayClock};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -53,9 +70,9 @@ impl ClockFollower {
         self.answer()
     }
 
-    /// Takes the newest step: moves the clock to its time. False when no new step came (the
+    /// Takes the newest step: moves the clock to its time. None when no new step came (the
     /// wake-up was not the replayer's; the node must not act on it).
-    pub fn step(&self) -> bool {
+    pub fn step(&self) -> Option<Step> {
         let mut newest: Option<ReplayClock> = None;
         let _ = self.steps.for_each(|s| {
             let c = *s.payload();
@@ -67,9 +84,13 @@ impl ClockFollower {
             Some(c) => {
                 self.clock.set(c.now_ns);
                 self.seq.set(c.seq);
-                true
+                Some(if c.kind == REPLAY_WAKE {
+                    Step::Wake
+                } else {
+                    Step::Deliver
+                })
             }
-            None => false,
+            None => None,
         }
     }
 
@@ -84,6 +105,7 @@ impl ClockFollower {
                 layout_hash: my_layout_hash(),
                 seq: self.seq.get(),
                 now_ns: self.clock.now_ns(),
+                ..Default::default()
             },
             (),
         )?;
@@ -132,10 +154,11 @@ impl ClockDriver {
     }
 
     /// Moves the node's clock to `now_ns` and waits until it has handled everything sent
-    /// before this call.
+    /// before this call (and, for [`Step::Wake`], decided).
     pub fn step(
         &mut self,
         now_ns: u64,
+        step: Step,
         alive: &mut dyn FnMut() -> Result<(), String>,
     ) -> Result<(), DriveError> {
         self.seq += 1;
@@ -145,6 +168,11 @@ impl ClockDriver {
                     layout_hash: my_layout_hash(),
                     seq: self.seq,
                     now_ns,
+                    kind: match step {
+                        Step::Wake => REPLAY_WAKE,
+                        Step::Deliver => REPLAY_DELIVER,
+                    },
+                    _reserved: 0,
                 },
                 (),
             )

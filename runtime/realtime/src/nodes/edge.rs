@@ -9,7 +9,7 @@
 
 use super::{NodeContext, detection_from_msg, pose_from_msg, should_stop};
 use crate::clock::{Clock, FrameClock, SystemClock};
-use crate::replay_clock::ClockFollower;
+use crate::replay_clock::{ClockFollower, Step};
 use crate::transport::{self, Accept, TransportError, WaitSetContext, my_layout_hash};
 use anyhow::Context;
 use iceoryx2::prelude::*;
@@ -498,12 +498,13 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
         if should_stop(&r) {
             break;
         }
-        // Replayed: a wake-up without a new step is not the replayer's and changes nothing.
-        if let Some(f) = &follower
-            && !f.step()
-        {
-            continue;
-        }
+        // Replayed: a wake-up without a new step is not the replayer's and changes nothing; a
+        // delivery step only hands the inputs over (replay_clock.rs says why).
+        let decide = match follower.as_ref().map(|f| f.step()) {
+            None => true,
+            Some(None) => continue,
+            Some(Some(step)) => step == Step::Wake,
+        };
         if newly_silent & !silent_mask != 0 {
             tracing::warn!(mask = newly_silent, "vehicle lists missing for two periods");
         }
@@ -511,6 +512,12 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
 
         inputs.drain(&mut core, clock);
         let now = clock.now_ns();
+        if !decide {
+            if let Some(f) = &follower {
+                f.done()?;
+            }
+            continue;
+        }
         // Oldest first; after a stall several frames may be due at once.
         while core.ready(now)
             && let Some(out) = core.fuse(now)

@@ -312,9 +312,10 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
         if should_stop(&r) {
             break;
         }
-        // Replayed: a wake-up without a new step is not the replayer's and changes nothing.
+        // Replayed: a wake-up without a new step is not the replayer's and changes nothing
+        // (every step of a vehicle's replay brings a cloud and is a wake).
         if let Some(f) = &follower
-            && !f.step()
+            && f.step().is_none()
         {
             continue;
         }
