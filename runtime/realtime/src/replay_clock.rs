@@ -216,3 +216,59 @@ impl ClockDriver {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::transport::Domain;
+
+    /// Lockstep over real iceoryx2: each step reaches the follower with its time and kind
+    /// before the driver goes on, and a dead follower is reported, not waited for forever.
+    #[test]
+    fn steps_arrive_in_lockstep_with_their_time_and_kind() {
+        let prefix = format!(
+            "invsu_rclock_{}_{}_",
+            std::process::id(),
+            crate::clock::mono_now_ns() % 1_000_000_000
+        );
+        let domain = Domain::new(&prefix).unwrap();
+        let node = domain.node("replayer", false).unwrap();
+        let mut driver = ClockDriver::open(&node).unwrap();
+        let (seen_tx, seen_rx) = std::sync::mpsc::channel();
+        let follower = {
+            let domain = domain.clone();
+            std::thread::spawn(move || {
+                let node = domain.node("edge", false).unwrap();
+                let f = ClockFollower::open(&node).unwrap();
+                let clock = f.clock();
+                f.ready().unwrap();
+                let mut steps = 0;
+                while steps < 3 {
+                    match f.step() {
+                        Some(s) => {
+                            seen_tx.send((clock.now_ns(), s)).unwrap();
+                            f.done().unwrap();
+                            steps += 1;
+                        }
+                        None => std::thread::sleep(Duration::from_millis(1)),
+                    }
+                }
+            })
+        };
+        let mut alive = || Ok(());
+        driver.wait_ready(&mut alive).unwrap();
+        for (t, s) in [(100, Step::Deliver), (100, Step::Wake), (250, Step::Wake)] {
+            driver.step(t, s, &mut alive).unwrap();
+            // Answered: the follower has taken this step, at this time, already.
+            assert_eq!(seen_rx.try_recv().unwrap(), (t, s));
+        }
+        assert_eq!(driver.steps(), 3);
+        follower.join().unwrap();
+        // Nobody answers now: the driver reports the node as ended instead of waiting.
+        let mut dead = || Err("exit status: 1".to_string());
+        match driver.step(300, Step::Wake, &mut dead) {
+            Err(DriveError::NodeEnded { seq: 4, .. }) => {}
+            other => panic!("{other:?}"),
+        }
+    }
+}
