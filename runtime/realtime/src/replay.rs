@@ -110,24 +110,24 @@ pub fn replay(rec: &Recording, opts: &ReplayOptions) -> anyhow::Result<ReplayOut
     if let Some(w) = &opts.weights {
         cfg.detector.weights = w.clone();
     }
+    if let Only::Vehicle(k) = opts.only {
+        anyhow::ensure!(
+            k < meta.vehicles,
+            "vehicle_{k}: the recording has vehicles 0..{}",
+            meta.vehicles
+        );
+    }
     let mut s = Session::open(opts, &cfg, meta.run_id)?;
     let mut o = match opts.only {
         Only::Edge => replay_edge(rec, &cfg, &mut s, opts.rate)?,
-        Only::Vehicle(k) => {
-            anyhow::ensure!(
-                k < meta.vehicles,
-                "vehicle_{k}: the recording has vehicles 0..{}",
-                meta.vehicles
-            );
-            replay_vehicle(
-                rec,
-                k,
-                &mut s,
-                opts.rate,
-                opts.weights.is_some(),
-                meta.cloud_every,
-            )?
-        }
+        Only::Vehicle(k) => replay_vehicle(
+            rec,
+            k,
+            &mut s,
+            opts.rate,
+            opts.weights.is_some(),
+            meta.cloud_every,
+        )?,
     };
     let (name, pid, steps) = (s.role.clone(), s.child_pid(), s.driver_steps());
     s.stop()?;
@@ -550,7 +550,7 @@ fn replay_edge(
                 tick_out.send_value(p, *h)?;
                 published += 1;
             }
-            Event::List { k, h, list, .. } => {
+            Event::List { k, h, list } => {
                 let mut s = list_outs[k].loan_zeroed()?;
                 *s.payload_mut() = *list;
                 *s.user_header_mut() = *h;
