@@ -62,6 +62,10 @@ pub struct Args {
     /// The chaos soak's fault schedule (`soak --chaos`).
     #[arg(skip)]
     pub chaos: Option<ChaosPlan>,
+    /// A multi-host run on this machine (`invs-runtime multihost`): where each node runs.
+    /// `prefix` is then the edge host's prefix (the monitor's).
+    #[arg(skip)]
+    pub hosts: Option<crate::supervisor::HostPlan>,
 }
 
 /// `30s`, `10m`, `1h`, `250ms` or plain seconds.
@@ -309,6 +313,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             slow_detector: args.inject_slow_detector.clone(),
             world_edge_nice: cfg.runtime.world_edge_nice,
             vehicle_nice: cfg.runtime.vehicle_nice,
+            hosts: args.hosts.clone(),
         },
         &cfg.runtime,
         live.clone(),
@@ -453,11 +458,35 @@ fn drive(
 ) -> anyhow::Result<(String, MemoryTrace, Cpu)> {
     let started = clock.now_ns();
     // Consumers first, the world (the clock) last, so the first frames find everyone listening.
+    let mut want: Vec<(Domain, String)> = Vec::new();
+    if let Some(h) = &args.hosts {
+        // Each host's bridge first: it opens the services that cross.
+        sup.start(NodeKind::Bridge(None))?;
+        for v in 0..k {
+            sup.start(NodeKind::Bridge(Some(v)))?;
+            sup.start(NodeKind::HostWorld(v))?;
+        }
+        for (v, slot) in h.vehicles.iter().enumerate() {
+            let d = Domain::new(&slot.prefix)?;
+            for n in ["bridge_in", "bridge_out", "world"] {
+                want.push((d.clone(), n.into()));
+            }
+            want.push((d, format!("vehicle_{v}")));
+        }
+        want.push((domain.clone(), "bridge_in".into()));
+        want.push((domain.clone(), "bridge_out".into()));
+    } else {
+        want.extend((0..k).map(|v| (domain.clone(), format!("vehicle_{v}"))));
+    }
+    want.push((domain.clone(), "edge".into()));
     sup.start(NodeKind::Edge)?;
     for v in 0..k {
         sup.start(NodeKind::Vehicle(v))?;
     }
-    wait_for_nodes(domain, sup, k, Duration::from_secs(20), clock)?;
+    wait_for_nodes(sup, &want, Duration::from_secs(20), clock)?;
+    if let Some(h) = &args.hosts {
+        wait_for_links(sup, h, k, Duration::from_secs(20), clock)?;
+    }
     sup.start(NodeKind::World)?;
     sup.write_nodes(nodes_json)?;
     if let Some(c) = chaos.as_deref_mut() {
@@ -555,29 +584,39 @@ fn sample_memory(memory: &mut MemoryTrace, sup: &Supervisor, t: Duration) {
     memory.sample(t.as_secs_f64(), sup.pids().into_iter().chain([own]));
 }
 
-/// Waits until the edge and every vehicle have their iceoryx2 node up (or one died).
+/// Waits until every `(domain, node name)` has its iceoryx2 node up (or one died).
 fn wait_for_nodes(
-    domain: &Domain,
     sup: &mut Supervisor,
-    k: u32,
+    want: &[(Domain, String)],
     limit: Duration,
     clock: &dyn Clock,
 ) -> anyhow::Result<()> {
     let t0 = clock.now_ns();
-    let mut want: Vec<String> = (0..k).map(|v| format!("vehicle_{v}")).collect();
-    want.push("edge".into());
     loop {
         sup.poll(false)?;
         if let Some(n) = sup.gave_up() {
             anyhow::bail!("node {n} failed to start; see its log in the output folder's logs/");
         }
-        let alive: Vec<String> = domain
-            .list_nodes()?
-            .into_iter()
-            .filter(|(_, _, a)| *a)
-            .map(|(n, _, _)| n)
+        let mut alive: Vec<String> = Vec::new();
+        let mut listed: Vec<&str> = Vec::new();
+        for (d, _) in want {
+            // Each domain once.
+            if !listed.contains(&d.prefix.as_str()) {
+                listed.push(&d.prefix);
+                alive.extend(
+                    d.list_nodes()?
+                        .into_iter()
+                        .filter(|(_, _, a)| *a)
+                        .map(|(n, _, _)| format!("{}/{n}", d.prefix)),
+                );
+            }
+        }
+        let missing: Vec<String> = want
+            .iter()
+            .map(|(d, n)| format!("{}/{n}", d.prefix))
+            .filter(|w| !alive.contains(w))
             .collect();
-        if want.iter().all(|w| alive.contains(w)) {
+        if missing.is_empty() {
             // The node exists before its ports; give them a moment to open.
             std::thread::sleep(Duration::from_millis(150));
             return Ok(());
@@ -589,12 +628,57 @@ fn wait_for_nodes(
             anyhow::bail!(
                 "nodes not up after {:?}: missing {:?}; see the logs in the output folder",
                 limit,
-                want.iter()
-                    .filter(|w| !alive.contains(w))
-                    .collect::<Vec<_>>()
+                missing
             );
         }
         std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Multi-host: waits until every vehicle host's bridge has a zenoh peer and the edge's has
+/// all K (their stats files say so), so the first frames cross.
+fn wait_for_links(
+    sup: &mut Supervisor,
+    hosts: &crate::supervisor::HostPlan,
+    k: u32,
+    limit: Duration,
+    clock: &dyn Clock,
+) -> anyhow::Result<()> {
+    let t0 = clock.now_ns();
+    let peers = |host: &str| -> usize {
+        std::fs::read(hosts.stats_dir.join(format!("bridge_{host}.json")))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+            .and_then(|v| v.get("connected_peers")?.as_u64())
+            .unwrap_or(0) as usize
+    };
+    loop {
+        sup.poll(false)?;
+        if let Some(n) = sup.gave_up() {
+            anyhow::bail!("node {n} failed to start; see its log in the output folder's logs/");
+        }
+        let mut missing: Vec<String> = (0..k)
+            .map(|v| format!("vehicle_{v}"))
+            .filter(|h| peers(h) == 0)
+            .collect();
+        if peers("edge") < k as usize {
+            missing.push("edge".into());
+        }
+        if missing.is_empty() {
+            // Connected; give the subscriptions a moment to be declared to the peers.
+            std::thread::sleep(Duration::from_millis(300));
+            return Ok(());
+        }
+        if STOP.load(Ordering::SeqCst) {
+            return Ok(());
+        }
+        if clock.elapsed(t0) > limit {
+            anyhow::bail!(
+                "zenoh links not up after {limit:?}: hosts without their peers {missing:?}; see \
+                 the bridges' logs in the output folder"
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
     }
 }
 

@@ -19,6 +19,10 @@ pub enum NodeKind {
     World,
     Vehicle(u32),
     Edge,
+    /// Multi-host: vehicle k's host's world, following the edge host's frame ticks.
+    HostWorld(u32),
+    /// Multi-host: the bridge of the edge host (`None`) or of vehicle k's host.
+    Bridge(Option<u32>),
 }
 
 /// Whether `name` is a node name the runtime itself gives (`world`, `edge`, `monitor`,
@@ -37,6 +41,41 @@ impl NodeKind {
             NodeKind::World => "world".into(),
             NodeKind::Vehicle(k) => format!("vehicle_{k}"),
             NodeKind::Edge => "edge".into(),
+            NodeKind::HostWorld(k) => format!("vehicle_{k}_world"),
+            NodeKind::Bridge(None) => "bridge_edge".into(),
+            NodeKind::Bridge(Some(k)) => format!("bridge_vehicle_{k}"),
+        }
+    }
+}
+
+/// One host of a multi-host run on this machine: its network namespace and iceoryx2 prefix.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HostSlot {
+    pub netns: String,
+    pub prefix: String,
+    /// Appended to this host's bridge command line (its zenoh endpoints, link faults).
+    pub bridge_args: Vec<String>,
+}
+
+/// Where each node of a multi-host run runs: the edge host (world, edge, its bridge) and
+/// one host per vehicle (its world follower, the vehicle, its bridge). Nodes are started
+/// with `ip netns exec NETNS` and their host's prefix.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HostPlan {
+    pub edge: HostSlot,
+    pub vehicles: Vec<HostSlot>,
+    /// Where the bridges write their stats (`bridge_<host>.json`).
+    pub stats_dir: PathBuf,
+}
+
+impl HostPlan {
+    /// The host a node runs on.
+    pub fn slot(&self, kind: NodeKind) -> &HostSlot {
+        match kind {
+            NodeKind::Vehicle(k) | NodeKind::HostWorld(k) | NodeKind::Bridge(Some(k)) => {
+                &self.vehicles[k as usize]
+            }
+            NodeKind::World | NodeKind::Edge | NodeKind::Bridge(None) => &self.edge,
         }
     }
 }
@@ -59,6 +98,8 @@ pub struct LaunchSpec {
     /// `[runtime] world_edge_nice` and `vehicle_nice`.
     pub world_edge_nice: i32,
     pub vehicle_nice: i32,
+    /// A multi-host run on this machine (`invs-runtime multihost`); `None`: one host.
+    pub hosts: Option<HostPlan>,
 }
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -136,12 +177,16 @@ impl Supervisor {
     }
 
     fn args(&self, kind: NodeKind) -> Vec<OsString> {
+        let prefix = match &self.spec.hosts {
+            Some(h) => h.slot(kind).prefix.clone(),
+            None => self.spec.prefix.clone(),
+        };
         let mut a: Vec<OsString> = vec![
             "--config".into(),
             self.spec.config.clone().into(),
             "node".into(),
             "--prefix".into(),
-            self.spec.prefix.clone().into(),
+            prefix.into(),
             "--run-id".into(),
             self.spec.run_id.to_string().into(),
         ];
@@ -157,6 +202,10 @@ impl Supervisor {
                 }
                 if self.spec.repeat_world {
                     a.push("--repeat".into());
+                }
+                if self.spec.hosts.is_some() {
+                    // Clouds are made on each vehicle's own host.
+                    a.push("--no-clouds".into());
                 }
             }
             NodeKind::Vehicle(k) => {
@@ -174,6 +223,30 @@ impl Supervisor {
                 }
             }
             NodeKind::Edge => a.push("edge".into()),
+            NodeKind::HostWorld(k) => {
+                a.extend(["world".into(), "--follow".into(), k.to_string().into()]);
+            }
+            NodeKind::Bridge(v) => {
+                a.push("bridge".into());
+                match v {
+                    Some(k) => a.extend([
+                        "--role".into(),
+                        "vehicle".into(),
+                        "--id".into(),
+                        k.to_string().into(),
+                    ]),
+                    None => a.extend(["--role".into(), "edge".into()]),
+                }
+                if let Some(h) = &self.spec.hosts {
+                    let host = match v {
+                        Some(k) => format!("vehicle_{k}"),
+                        None => "edge".into(),
+                    };
+                    a.push("--stats".into());
+                    a.push(h.stats_dir.join(format!("bridge_{host}.json")).into());
+                    a.extend(h.slot(kind).bridge_args.iter().map(OsString::from));
+                }
+            }
         }
         a
     }
@@ -187,7 +260,17 @@ impl Supervisor {
             .append(true)
             .open(&log_path)
             .with_context(|| format!("cannot open {}", log_path.display()))?;
-        let mut cmd = Command::new(&self.spec.exe);
+        // A multi-host run: the node runs in its host's network namespace (`ip netns exec`
+        // execs it in place, so the pid, the death signal and the nice value are its own).
+        let mut cmd = match &self.spec.hosts {
+            Some(h) => {
+                let mut c = Command::new("ip");
+                c.args(["netns", "exec", &h.slot(kind).netns])
+                    .arg(&self.spec.exe);
+                c
+            }
+            None => Command::new(&self.spec.exe),
+        };
         cmd.args(self.args(kind))
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)
@@ -197,7 +280,10 @@ impl Supervisor {
         }
         let nice = match kind {
             NodeKind::Vehicle(_) => self.spec.vehicle_nice,
-            NodeKind::World | NodeKind::Edge => self.spec.world_edge_nice,
+            // The bridges and host worlds carry the frame's deadline path as the world does.
+            NodeKind::World | NodeKind::Edge | NodeKind::HostWorld(_) | NodeKind::Bridge(_) => {
+                self.spec.world_edge_nice
+            }
         };
         // SAFETY: prctl and setpriority are plain system calls, async-signal-safe, and touch
         // no memory of the parent.
@@ -251,7 +337,7 @@ impl Supervisor {
         match kind {
             NodeKind::Vehicle(k) => Some(k as usize),
             NodeKind::Edge => Some(EDGE_SLOT),
-            NodeKind::World => None,
+            NodeKind::World | NodeKind::HostWorld(_) | NodeKind::Bridge(_) => None,
         }
     }
 

@@ -6,7 +6,9 @@ use invs_config::{FieldError, Validate};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+pub mod network;
 pub mod runtime;
+pub use network::{HostRole, NetworkConfig};
 pub use runtime::{RuntimeConfig, VehicleDetector};
 
 /// One scenario: world, traffic, sensors, detector, fusion, learning and runtime settings.
@@ -24,6 +26,9 @@ pub struct Config {
     pub learning: invs_learning::config::LearningConfig,
     #[serde(default)]
     pub runtime: RuntimeConfig,
+    /// Multi-host deployment (role `single`, the default, is the one-host system).
+    #[serde(default)]
+    pub network: NetworkConfig,
 }
 
 /// A configuration file that could not be read, parsed or accepted.
@@ -207,6 +212,7 @@ impl Config {
         self.fusion.validate("fusion")?;
         self.learning.validate("learning")?;
         self.runtime.validate("runtime")?;
+        self.network.validate("network")?;
         invs_sim::config::validate_world(&self.scenario, &self.traffic, &self.lidar)?;
         Ok(())
     }

@@ -6,6 +6,7 @@ pub mod detector_errors;
 pub mod eval;
 pub mod experiment;
 pub mod fuse;
+pub mod multihost;
 pub mod node;
 pub mod record;
 pub mod render;
@@ -58,8 +59,12 @@ pub enum Command {
     Train(train::Args),
     /// Run the detector over exported point clouds.
     Detect(detect::Args),
-    /// Run a single node (world, vehicle or edge) of the real-time system.
+    /// Run a single node (world, vehicle, edge or a host's bridge) of the real-time system.
     Node(node::Args),
+    /// The whole system as K + 1 hosts in network namespaces, zenoh between them (root).
+    Multihost(multihost::Args),
+    /// Write ed25519 keys for the edge and K vehicle hosts (`[network] keys_dir`).
+    Keygen(multihost::KeygenArgs),
     /// Repeat the scenario for a long time and count deadline misses.
     Soak(soak::Args),
     /// Run K = k1, k2, … intelligent vehicles in turn: the cost curve (scale.json, scale.png).
@@ -103,6 +108,8 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Train(a)) => train::run(&config, a),
         Some(Command::Detect(a)) => detect::run(&config, a),
         Some(Command::Node(a)) => node::run(&config, a),
+        Some(Command::Multihost(a)) => multihost::run(&config, a),
+        Some(Command::Keygen(a)) => multihost::keygen(&config, a),
         Some(Command::Soak(a)) => soak::run(&config, a),
         Some(Command::Scale(a)) => scale::run(&config, a),
         Some(Command::Experiment(a)) => experiment::run(&config, a),

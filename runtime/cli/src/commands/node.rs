@@ -35,6 +35,14 @@ pub enum Role {
         /// Start the scenario over when it ends.
         #[arg(long)]
         repeat: bool,
+        /// Multi-host, the edge host: publish the ticks and the truth but no clouds (each
+        /// vehicle host makes its own).
+        #[arg(long, conflicts_with = "follow")]
+        no_clouds: bool,
+        /// Multi-host, vehicle K's host: no frame clock; follow the frame ticks that cross
+        /// from the edge host and publish vehicle K's cloud only.
+        #[arg(long, value_name = "K")]
+        follow: Option<u32>,
     },
     /// An intelligent vehicle: detector on its cloud, object list out.
     Vehicle {
@@ -53,6 +61,40 @@ pub enum Role {
     },
     /// The edge: fuses the object lists into the global map.
     Edge,
+    /// Multi-host: this host's bridge (zenoh between hosts, signed; `[network]`).
+    Bridge {
+        /// This host's role, overriding `[network] role`.
+        #[arg(long, value_enum)]
+        role: Option<BridgeRole>,
+        /// The vehicle of this host (role vehicle), overriding `[network] vehicle_id`.
+        #[arg(long)]
+        id: Option<u32>,
+        /// Write the bridge's stats (bytes, latency, rejections) to this JSON file every second.
+        #[arg(long)]
+        stats: Option<std::path::PathBuf>,
+        /// zenoh endpoint to listen on, replacing `[network] listen` (repeatable).
+        #[arg(long)]
+        listen: Vec<String>,
+        /// zenoh endpoint to connect to, replacing `[network] connect` (repeatable).
+        #[arg(long)]
+        connect: Vec<String>,
+        /// Delay added to every message this host receives (ms), replacing `[network] delay_ms`.
+        #[arg(long)]
+        delay_ms: Option<f64>,
+        /// Fraction of received messages dropped, replacing `[network] loss`.
+        #[arg(long)]
+        loss: Option<f64>,
+        /// Fault injection (tests): after every N-th list also send it forged, replayed and
+        /// unsigned.
+        #[arg(long, hide = true, default_value_t = 0)]
+        inject_bad_every: u32,
+    },
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum BridgeRole {
+    Edge,
+    Vehicle,
 }
 
 fn parse_hex(s: &str) -> Result<u64, String> {
@@ -77,16 +119,83 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         Role::World { .. } => "world".to_string(),
         Role::Vehicle { id, .. } => format!("vehicle_{id}"),
         Role::Edge => "edge".to_string(),
+        Role::Bridge { .. } => "bridge_out".to_string(),
     };
     // One node of each name per domain; what a dead one left behind is reclaimed first.
     domain.refuse_if_running(|n| n == name)?;
     domain.reclaim_stale()?;
     let ctx = NodeContext::new(cfg, domain, args.run_id);
     match args.role {
-        Role::World { first_seq, repeat } => {
-            let opts = nodes::world::WorldOptions { first_seq, repeat };
+        Role::World {
+            first_seq,
+            repeat,
+            no_clouds,
+            follow,
+        } => {
             let cfg = ctx.cfg.clone();
-            nodes::world::run(&ctx, opts, || nodes::sim_world::make(&cfg))?;
+            match follow {
+                Some(k) => {
+                    nodes::world::run_follower(&ctx, k, || nodes::sim_world::make(&cfg))?;
+                }
+                None => {
+                    let opts = nodes::world::WorldOptions {
+                        first_seq,
+                        repeat,
+                        no_clouds,
+                    };
+                    nodes::world::run(&ctx, opts, || nodes::sim_world::make(&cfg))?;
+                }
+            }
+        }
+        Role::Bridge {
+            role,
+            id,
+            stats,
+            listen,
+            connect,
+            delay_ms,
+            loss,
+            inject_bad_every,
+        } => {
+            let mut net = ctx.cfg.network.clone();
+            if !listen.is_empty() {
+                net.listen = listen;
+            }
+            if !connect.is_empty() {
+                net.connect = connect;
+            }
+            if let Some(d) = delay_ms {
+                net.delay_ms = d;
+            }
+            if let Some(l) = loss {
+                net.loss = l;
+            }
+            {
+                use invs_config::Validate;
+                net.validate("network")
+                    .map_err(|e| anyhow::anyhow!("invalid bridge option: {e}"))?;
+            }
+            match role {
+                Some(BridgeRole::Edge) => net.role = invs_scenario::HostRole::Edge,
+                Some(BridgeRole::Vehicle) => net.role = invs_scenario::HostRole::Vehicle,
+                None => {}
+            }
+            if let Some(k) = id {
+                net.vehicle_id = k;
+            }
+            let s = invs_bridge::bridge::run(invs_bridge::bridge::BridgeOptions {
+                net,
+                vehicles: ctx.cfg.traffic.intelligent_vehicles,
+                domain: ctx.domain.clone(),
+                stats,
+                inject_bad_every,
+            })?;
+            eprintln!(
+                "bridge {}: {} ticks, {} messages rejected",
+                s.host,
+                s.ticks,
+                s.rejected.total()
+            );
         }
         Role::Vehicle {
             id,

@@ -101,6 +101,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
                 seed: args.seed,
                 interval: args.chaos_interval,
             }),
+            hosts: None,
         },
     )?;
     let r = &o.report;

@@ -51,6 +51,9 @@ pub struct WorldOptions {
     pub first_seq: u64,
     /// Start over when the scenario ends (soak); otherwise the node exits with success.
     pub repeat: bool,
+    /// Publish no clouds (the edge host of a multi-host run: its vehicles' clouds are made
+    /// on their own hosts; this world is the frame clock and the truth).
+    pub no_clouds: bool,
 }
 
 /// Why the frame clock resumed after the FL pause.
@@ -225,6 +228,7 @@ impl WorldPorts {
         max_points: usize,
         learning: bool,
         perfect: bool,
+        clouds: bool,
     ) -> Result<Self, TransportError> {
         fn each<T>(
             n: u32,
@@ -235,7 +239,7 @@ impl WorldPorts {
         let n = |on: bool| if on { k } else { 0 };
         Ok(Self {
             tick: transport::tick_outlet(node)?,
-            clouds: each(k, |v| transport::points_outlet(node, v, max_points))?,
+            clouds: each(n(clouds), |v| transport::points_outlet(node, v, max_points))?,
             truth: transport::truth_outlet(node)?,
             teachers: each(n(perfect), |v| transport::teacher_outlet(node, v))?,
             // Training clouds travel on their own deep queue (a copy of the cloud), so their
@@ -299,7 +303,18 @@ pub fn run<W: WorldSource>(
     let perfect = core.learning() && lcfg.kd_mode == invs_learning::KdMode::Perfect;
 
     let node = ctx.domain.node("world", true)?;
-    let ports = WorldPorts::open(&node, k as u32, max_points, core.learning(), perfect)?;
+    anyhow::ensure!(
+        !(opts.no_clouds && core.learning()),
+        "a world without clouds (multi-host) does not run the learning phases"
+    );
+    let ports = WorldPorts::open(
+        &node,
+        k as u32,
+        max_points,
+        core.learning(),
+        perfect,
+        !opts.no_clouds,
+    )?;
     let ws = transport::waitset(true)?;
     let _interval = ws
         .attach_interval(frame_clock.period())
@@ -312,6 +327,7 @@ pub fn run<W: WorldSource>(
         run_id,
         max_points,
         period_ns: frame_clock.period_ns,
+        k: k as u32,
     };
     sender.phase(PHASE_TRAIN, core.next_seq(), 0);
     loop {
@@ -378,6 +394,84 @@ pub fn run<W: WorldSource>(
     Ok(core.next_seq())
 }
 
+/// `invs-runtime node world --follow K`: vehicle K's host in a multi-host run. No frame clock
+/// of its own: it follows the frame ticks that cross from the edge host, steps its own
+/// instance of the (deterministic) simulator to each tick's scenario frame and publishes only
+/// vehicle K's cloud, with the tick's frame number, run id and capture time, on this host.
+/// The cloud is the one the single-host world would cast; it never leaves the host.
+pub fn run_follower<W: WorldSource>(
+    ctx: &NodeContext,
+    k: u32,
+    mut make: impl FnMut() -> anyhow::Result<W>,
+) -> anyhow::Result<u64> {
+    let clock = &*ctx.clock;
+    let mut world = make()?;
+    anyhow::ensure!(
+        (k as usize) < world.num_intelligent(),
+        "--follow {k}: the world has {} intelligent vehicles",
+        world.num_intelligent()
+    );
+    let max_points = world.max_points_per_scan().max(1);
+    let node = ctx.domain.node("world", true)?;
+    let ticks = transport::tick_inlet(&node)?;
+    let cloud = transport::points_outlet(&node, k, max_points)?;
+    let ws = transport::waitset(true)?;
+    let _guard = ws
+        .attach_notification(ticks.listener())
+        .or_ws("cannot attach the tick listener")?;
+    let mut accept = Accept::run(ctx.run_id);
+    let mut frames = 0u64;
+    let mut skipped = 0u32;
+    tracing::info!(vehicle = k, max_points, "world follower ready");
+    loop {
+        let r = ws
+            .wait_and_process_once(|_| CallbackProgression::Continue)
+            .or_ws("world follower WaitSet failed")?;
+        if should_stop(&r) {
+            break;
+        }
+        // The newest tick only: a late frame is not worth casting.
+        let Ok(newest) = ticks.receive_newest() else {
+            continue;
+        };
+        skipped += newest.older;
+        let Some(s) = newest.sample else { continue };
+        let tick = *s.user_header();
+        drop(s);
+        if !accept.admits_adopting(&tick) {
+            continue;
+        }
+        let target = tick.scenario_frame;
+        if world.frame() > target {
+            // The scenario started over (repeat, or a restarted world on the edge host).
+            world = make()?;
+        }
+        while world.frame() < target {
+            world.step();
+        }
+        let sender = CloudSender { clock, max_points };
+        sender.cloud(
+            &mut world,
+            k as usize,
+            &cloud,
+            None,
+            &FrameHeader {
+                skipped_stale: std::mem::take(&mut skipped),
+                ..tick
+            },
+        );
+        frames += 1;
+    }
+    tracing::info!(frames, "world follower stopped");
+    Ok(frames)
+}
+
+/// Casts and publishes one cloud (the world and its followers).
+struct CloudSender<'a> {
+    clock: &'a dyn Clock,
+    max_points: usize,
+}
+
 /// Publishes the world's samples (the frame path allocates nothing).
 struct Sender<'a> {
     clock: &'a dyn Clock,
@@ -385,6 +479,8 @@ struct Sender<'a> {
     run_id: u64,
     max_points: usize,
     period_ns: u64,
+    /// Intelligent vehicles K (also when this world publishes no clouds).
+    k: u32,
 }
 
 impl Sender<'_> {
@@ -420,7 +516,7 @@ impl Sender<'_> {
         // The tick first: the edge opens the frame before any list can arrive.
         let tick = FrameTick {
             period_ns: self.period_ns,
-            num_vehicles: p.clouds.len() as u32,
+            num_vehicles: self.k,
             _reserved: 0,
         };
         let h = FrameHeader {
@@ -477,6 +573,23 @@ impl Sender<'_> {
         let _ = s.send();
     }
 
+    fn cloud<W: WorldSource>(
+        &self,
+        world: &mut W,
+        v: usize,
+        out: &transport::PointsOutlet,
+        train: Option<&transport::PointsOutlet>,
+        base: &FrameHeader,
+    ) {
+        CloudSender {
+            clock: self.clock,
+            max_points: self.max_points,
+        }
+        .cloud(world, v, out, train, base)
+    }
+}
+
+impl CloudSender<'_> {
     fn cloud<W: WorldSource>(
         &self,
         world: &mut W,
@@ -615,6 +728,7 @@ mod tests {
         let opts = WorldOptions {
             first_seq: 7,
             repeat: false,
+            ..Default::default()
         };
         let mut d = Driver::new(WorldCore::new(3, opts, None));
         assert!(!d.core.learning());
@@ -627,6 +741,7 @@ mod tests {
         let opts = WorldOptions {
             first_seq: 0,
             repeat: true,
+            ..Default::default()
         };
         let mut d = Driver::new(WorldCore::new(2, opts, None));
         let got: Vec<_> = (0..5).map(|_| d.frame()).collect();

@@ -1,0 +1,813 @@
+//! The bridge process of one host: iceoryx2 inside the host, zenoh between hosts.
+//!
+//! Two threads, each with its own iceoryx2 node (ports are `!Send`):
+//! - **out** waits on the local services that leave this host (edge: frame tick and global
+//!   map; vehicle k: its object list), signs each sample into an [`envelope`] and puts it on
+//!   its zenoh key expression;
+//! - **in** takes what zenoh delivers (edge: every vehicle's list; vehicle: tick and map),
+//!   verifies the signature and the counter, applies the injected delay and loss, maps the
+//!   sender's CLOCK_MONOTONIC stamps onto this host's clock (through CLOCK_REALTIME) and
+//!   publishes the sample on the local iceoryx2 service of the same name.
+//!
+//! What crosses is a fixed table ([`crossing_services`]): point clouds are not in it, so
+//! they cannot leave their host; the out thread still measures the local cloud size
+//! (`raw_cloud_bytes_per_frame`) to set the crossing bytes beside it. Stats go to a JSON file
+//! every second and at exit. A malformed, forged or replayed message is counted and dropped;
+//! nothing a peer sends ends the bridge.
+
+use crate::codec::{self, StampMap};
+use crate::envelope::{
+    self, Channel, EDGE_SENDER, Keyring, Outgoing, RejectCounts, Verifier, sender_name,
+};
+use anyhow::Context;
+use ed25519_dalek::SigningKey;
+use hdrhistogram::Histogram;
+use iceoryx2::prelude::*;
+use invs_msgs::{
+    FrameHeader, FrameTick, GLOBAL_MAP_CAPACITY, MapHeader, MapObject, OBJECT_LIST_CAPACITY,
+    ObjectMsg, names,
+};
+use invs_realtime::transport::{self, Domain, WaitSetContext};
+use invs_scenario::{HostRole, NetworkConfig};
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, VecDeque};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use zenoh::Wait;
+
+/// CLOCK_REALTIME in ns: the cross-host time base (assumed synchronised by PTP/chrony).
+pub fn real_now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// Who this bridge is.
+#[derive(Debug, Clone)]
+pub struct BridgeOptions {
+    pub net: NetworkConfig,
+    /// Intelligent vehicles K of the system (the edge subscribes to each one's list).
+    pub vehicles: u32,
+    pub domain: Domain,
+    /// Where the stats JSON goes (rewritten every second).
+    pub stats: Option<PathBuf>,
+    /// Fault injection (tests): every N-th list also goes out forged, replayed and unsigned.
+    pub inject_bad_every: u32,
+}
+
+/// One direction of one service across hosts.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Crossing {
+    pub channel: Channel,
+    /// The iceoryx2 service name (docs/messages.md), the same on both hosts.
+    pub service: String,
+    /// Vehicle k for a list, None for the edge's services.
+    pub vehicle: Option<u32>,
+}
+
+/// Everything that crosses between the edge and K vehicle hosts: object lists up, the tick
+/// and the global map down. The one table both directions and the cloud-count check use.
+pub fn crossing_services(k: u32) -> Vec<Crossing> {
+    let mut v: Vec<Crossing> = (0..k)
+        .map(|k| Crossing {
+            channel: Channel::Objects,
+            service: names::objects(k),
+            vehicle: Some(k),
+        })
+        .collect();
+    v.push(Crossing {
+        channel: Channel::Tick,
+        service: names::TICK.into(),
+        vehicle: None,
+    });
+    v.push(Crossing {
+        channel: Channel::GlobalMap,
+        service: names::GLOBAL_MAP.into(),
+        vehicle: None,
+    });
+    v
+}
+
+/// The zenoh key expression of a service: `<key_prefix>/<service name>`.
+pub fn key_expr(key_prefix: &str, service: &str) -> String {
+    format!("{key_prefix}/{service}")
+}
+
+/// Messages and bytes (envelopes as put on zenoh, without zenoh's and TCP's framing).
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub struct Traffic {
+    pub messages: u64,
+    pub bytes: u64,
+}
+
+impl Traffic {
+    fn add(&mut self, bytes: usize) {
+        self.messages += 1;
+        self.bytes += bytes as u64;
+    }
+}
+
+/// One incoming link's latency: sender bridge put → this bridge's zenoh callback, both on
+/// CLOCK_REALTIME (µs).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LinkLatency {
+    pub messages: u64,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub max_us: f64,
+}
+
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub struct Injected {
+    pub delay_ms: f64,
+    pub loss: f64,
+    pub dropped: u64,
+    pub delayed: u64,
+}
+
+/// What `stats.json` holds.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(default)]
+pub struct BridgeStats {
+    pub host: String,
+    pub role: String,
+    /// Frame ticks this host saw (edge: sent; vehicle: received and published).
+    pub ticks: u64,
+    pub sent: BTreeMap<String, Traffic>,
+    pub received: BTreeMap<String, Traffic>,
+    /// Bytes of point clouds put on zenoh (0: clouds are not in the crossing table).
+    pub point_cloud_bytes_crossing_hosts: u64,
+    /// Local clouds seen on this host (vehicle): frames and raw bytes (16 B per point).
+    pub raw_cloud_frames: u64,
+    pub raw_cloud_bytes: u64,
+    pub rejected: RejectCounts,
+    /// Verified messages whose payload did not decode (lengths, counts).
+    pub undecodable: u64,
+    /// Local publish / zenoh put failures.
+    pub send_failures: u64,
+    pub links: BTreeMap<String, LinkLatency>,
+    pub injected: Injected,
+    /// zenoh peers this host's session is connected to (the edge: its vehicles).
+    pub connected_peers: usize,
+    /// CLOCK_REALTIME when these stats were written.
+    pub written_realtime_ns: u64,
+}
+
+#[derive(Default)]
+struct Shared {
+    stats: BridgeStats,
+    latency: BTreeMap<String, Histogram<u64>>,
+}
+
+impl Shared {
+    fn snapshot(&self) -> BridgeStats {
+        let mut s = self.stats.clone();
+        s.links = self
+            .latency
+            .iter()
+            .map(|(k, h)| {
+                let q = |p: f64| h.value_at_quantile(p) as f64;
+                (
+                    k.clone(),
+                    LinkLatency {
+                        messages: h.len(),
+                        p50_us: q(0.5),
+                        p99_us: q(0.99),
+                        max_us: h.max() as f64,
+                    },
+                )
+            })
+            .collect();
+        s.point_cloud_bytes_crossing_hosts = s
+            .sent
+            .iter()
+            .filter(|(n, _)| n.contains("/points") || n.contains("train_points"))
+            .map(|(_, t)| t.bytes)
+            .sum();
+        s.written_realtime_ns = real_now_ns();
+        s
+    }
+}
+
+/// A message zenoh delivered, with this host's clocks read in the callback.
+struct Arrival {
+    bytes: Vec<u8>,
+    recv_real_ns: u64,
+    recv_mono_ns: u64,
+    /// Which crossing it came in on (index into the table).
+    crossing: usize,
+}
+
+fn zenoh_config(net: &NetworkConfig) -> anyhow::Result<zenoh::Config> {
+    let mut c = zenoh::Config::default();
+    let set = |c: &mut zenoh::Config, k: &str, v: String| {
+        c.insert_json5(k, &v)
+            .map_err(|e| anyhow::anyhow!("zenoh config {k} = {v}: {e}"))
+    };
+    set(&mut c, "mode", "\"peer\"".into())?;
+    // Only the endpoints of [network]: no multicast or gossip discovery, so traffic goes
+    // exactly where the config says.
+    set(&mut c, "scouting/multicast/enabled", "false".into())?;
+    set(&mut c, "scouting/gossip/enabled", "false".into())?;
+    set(
+        &mut c,
+        "listen/endpoints",
+        serde_json::to_string(&net.listen)?,
+    )?;
+    set(
+        &mut c,
+        "connect/endpoints",
+        serde_json::to_string(&net.connect)?,
+    )?;
+    // Do not wait for the peer at start: retry in the background, so a vehicle host that
+    // starts before the edge (or outlives an edge restart) reconnects by itself.
+    set(&mut c, "connect/timeout_ms", "0".into())?;
+    set(&mut c, "connect/exit_on_failure", "false".into())?;
+    set(&mut c, "connect/retry/period_init_ms", "100".into())?;
+    set(&mut c, "connect/retry/period_max_ms", "1000".into())?;
+    Ok(c)
+}
+
+/// The crossings this host sends (out) and receives (in), as indices into the table.
+fn split(role: HostRole, me: u32, table: &[Crossing]) -> (Vec<usize>, Vec<usize>) {
+    let mut out = Vec::new();
+    let mut inp = Vec::new();
+    for (i, c) in table.iter().enumerate() {
+        let up = c.channel == Channel::Objects;
+        match role {
+            HostRole::Edge => {
+                if up {
+                    inp.push(i)
+                } else {
+                    out.push(i)
+                }
+            }
+            HostRole::Vehicle => {
+                if up {
+                    if c.vehicle == Some(me) {
+                        out.push(i)
+                    }
+                } else {
+                    inp.push(i)
+                }
+            }
+            HostRole::Single => {}
+        }
+    }
+    (out, inp)
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// `invs-runtime node bridge`: runs until SIGINT/SIGTERM.
+pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
+    let net = &opts.net;
+    anyhow::ensure!(
+        net.role != HostRole::Single,
+        "[network] role = \"single\" has nothing to bridge: set role = \"edge\" or \"vehicle\" \
+         (or --role)"
+    );
+    anyhow::ensure!(
+        net.role != HostRole::Vehicle || net.vehicle_id < opts.vehicles,
+        "[network] vehicle_id = {} but the scenario has {} intelligent vehicles",
+        net.vehicle_id,
+        opts.vehicles
+    );
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+    let me = match net.role {
+        HostRole::Vehicle => net.vehicle_id,
+        _ => EDGE_SENDER,
+    };
+    let host = sender_name(me);
+    let keys_dir = PathBuf::from(&net.keys_dir);
+    let secret_path = if net.secret_key.is_empty() {
+        keys_dir.join(format!("{host}.key"))
+    } else {
+        PathBuf::from(&net.secret_key)
+    };
+    let key = envelope::load_secret(&secret_path)?;
+    // The edge accepts every vehicle; a vehicle accepts the edge only.
+    let peers: Vec<u32> = match net.role {
+        HostRole::Edge => (0..opts.vehicles).collect(),
+        _ => vec![EDGE_SENDER],
+    };
+    let ring = Keyring::load(&keys_dir, peers)?;
+
+    let table = crossing_services(opts.vehicles);
+    let (out_idx, in_idx) = split(net.role, me, &table);
+    let shared = Arc::new(Mutex::new(Shared {
+        stats: BridgeStats {
+            host: host.clone(),
+            role: format!("{:?}", net.role).to_lowercase(),
+            injected: Injected {
+                delay_ms: net.delay_ms,
+                loss: net.loss,
+                ..Default::default()
+            },
+            ..Default::default()
+        },
+        latency: BTreeMap::new(),
+    }));
+
+    let session = zenoh::open(zenoh_config(net)?)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot open the zenoh session: {e}"))?;
+    tracing::info!(host = %host, listen = ?net.listen, connect = ?net.connect, "zenoh session open");
+
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Arrival>(1024);
+    let mut subscribers = Vec::new();
+    for &i in &in_idx {
+        let ke = key_expr(&net.key_prefix, &table[i].service);
+        let tx = tx.clone();
+        let sub = session
+            .declare_subscriber(&ke)
+            .callback(move |sample| {
+                let recv_real_ns = real_now_ns();
+                let recv_mono_ns = invs_msgs::mono_now_ns();
+                // A full queue drops (the in thread is stalled): never block zenoh.
+                let _ = tx.try_send(Arrival {
+                    bytes: sample.payload().to_bytes().into_owned(),
+                    recv_real_ns,
+                    recv_mono_ns,
+                    crossing: i,
+                });
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("cannot subscribe to {ke}: {e}"))?;
+        subscribers.push(sub);
+    }
+    drop(tx);
+    let mut publishers = Vec::new();
+    for &i in &out_idx {
+        let ke = key_expr(&net.key_prefix, &table[i].service);
+        let p = session
+            .declare_publisher(ke.clone())
+            // Real-time data: drop under congestion rather than block, and no batching.
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .express(true)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("cannot declare the publisher {ke}: {e}"))?;
+        publishers.push((i, p));
+    }
+
+    let in_thread = {
+        let shared = Arc::clone(&shared);
+        let domain = opts.domain.clone();
+        let table = table.clone();
+        let net = net.clone();
+        std::thread::Builder::new()
+            .name("bridge-in".into())
+            .spawn(move || inbound(&domain, &table, &net, Verifier::new(ring), rx, &shared))?
+    };
+    let out_thread = {
+        let shared = Arc::clone(&shared);
+        let domain = opts.domain.clone();
+        let table = table.clone();
+        let role = net.role;
+        let bad_every = opts.inject_bad_every;
+        std::thread::Builder::new()
+            .name("bridge-out".into())
+            .spawn(move || {
+                outbound(
+                    &domain,
+                    &table,
+                    role,
+                    me,
+                    &key,
+                    &publishers,
+                    bad_every,
+                    &shared,
+                )
+            })?
+    };
+    tracing::info!(host = %host, out = out_idx.len(), r#in = in_idx.len(), "bridge ready");
+
+    let write_stats = |s: &BridgeStats| {
+        if let Some(p) = &opts.stats {
+            let tmp = p.with_extension("json.tmp");
+            if let Ok(b) = serde_json::to_vec_pretty(s) {
+                let _ = std::fs::write(&tmp, b).and_then(|_| std::fs::rename(&tmp, p));
+            }
+        }
+    };
+    let mut ticks = 0u64;
+    while !STOP.load(Ordering::SeqCst) && !in_thread.is_finished() && !out_thread.is_finished() {
+        std::thread::sleep(Duration::from_millis(100));
+        ticks += 1;
+        // Peers at once while they connect (the orchestrator waits for them), then each second.
+        if ticks % 10 == 0 || ticks < 100 {
+            let peers = session.info().peers_zid().wait().count();
+            let mut snap = shared.lock().map(|s| s.snapshot()).unwrap_or_default();
+            snap.connected_peers = peers;
+            write_stats(&snap);
+        }
+    }
+    STOP.store(true, Ordering::SeqCst);
+    let r_in = in_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the bridge's in thread panicked"))?;
+    let r_out = out_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the bridge's out thread panicked"))?;
+    drop(subscribers);
+    let _ = session.close().wait();
+    let snap = shared.lock().map(|s| s.snapshot()).unwrap_or_default();
+    write_stats(&snap);
+    r_in.context("bridge in thread")?;
+    r_out.context("bridge out thread")?;
+    Ok(snap)
+}
+
+/// Local iceoryx2 samples → signed envelopes on zenoh.
+#[allow(clippy::too_many_arguments)]
+fn outbound(
+    domain: &Domain,
+    table: &[Crossing],
+    role: HostRole,
+    me: u32,
+    key: &SigningKey,
+    publishers: &[(usize, zenoh::pubsub::Publisher<'static>)],
+    bad_every: u32,
+    shared: &Mutex<Shared>,
+) -> anyhow::Result<()> {
+    let node = domain.node("bridge_out", false)?;
+    enum In {
+        Objects(transport::ObjectsInlet),
+        Tick(transport::TickInlet),
+        Map(transport::MapInlet),
+    }
+    let mut inlets = Vec::new();
+    for (i, p) in publishers {
+        let c = &table[*i];
+        let inlet = match c.channel {
+            Channel::Objects => {
+                In::Objects(transport::objects_inlet(&node, c.vehicle.unwrap_or(0))?)
+            }
+            Channel::Tick => In::Tick(transport::tick_inlet(&node)?),
+            Channel::GlobalMap => In::Map(transport::map_inlet(&node)?),
+        };
+        inlets.push((c, p, inlet));
+    }
+    // The vehicle's own cloud, read here only to count its size: it is never forwarded.
+    let cloud = match role {
+        HostRole::Vehicle => Some(transport::points_inlet(&node, me)?),
+        _ => None,
+    };
+    let ws = transport::waitset(false)?;
+    let mut guards = Vec::new();
+    for (_, _, inlet) in &inlets {
+        let l = match inlet {
+            In::Objects(x) => x.listener(),
+            In::Tick(x) => x.listener(),
+            In::Map(x) => x.listener(),
+        };
+        guards.push(
+            ws.attach_notification(l)
+                .or_ws("cannot attach a bridge listener")?,
+        );
+    }
+    if let Some(c) = &cloud {
+        guards.push(
+            ws.attach_notification(c.listener())
+                .or_ws("cannot attach the cloud listener")?,
+        );
+    }
+    let mut seal = Sealer {
+        // Counters start at CLOCK_REALTIME, so a restarted bridge continues above what its
+        // predecessor sent (receivers reject counters that do not grow).
+        counter: real_now_ns(),
+        me,
+        key,
+        buf: Vec::with_capacity(32 * 1024),
+    };
+    let mut hdr = Vec::with_capacity(256);
+    let mut body = Vec::with_capacity(32 * 1024);
+    let mut lists_sent = 0u64;
+    let mut last_good: Vec<u8> = Vec::new();
+    while !STOP.load(Ordering::SeqCst) {
+        ws.wait_and_process_once_with_timeout(
+            |_| CallbackProgression::Continue,
+            Duration::from_millis(100),
+        )
+        .or_ws("bridge WaitSet failed")?;
+        if let Some(c) = &cloud {
+            let (mut frames, mut bytes) = (0u64, 0u64);
+            let _ = c.for_each(|s| {
+                frames += 1;
+                bytes +=
+                    s.user_header().count as u64 * core::mem::size_of::<invs_msgs::Point>() as u64;
+            });
+            if frames > 0 {
+                let mut g = shared.lock().expect("stats lock");
+                g.stats.raw_cloud_frames += frames;
+                g.stats.raw_cloud_bytes += bytes;
+            }
+        }
+        for (c, p, inlet) in &inlets {
+            // Each sample: its header's bytes + only its valid elements, signed, put.
+            let mut sent = Vec::new();
+            match inlet {
+                In::Objects(x) => {
+                    let _ = x.for_each(|s| {
+                        let h = *s.user_header();
+                        let n = (h.count as usize).min(OBJECT_LIST_CAPACITY);
+                        hdr.clear();
+                        hdr.extend_from_slice(codec::bytes_of(&[h]));
+                        body.clear();
+                        body.extend_from_slice(codec::bytes_of(&s.payload().objects[..n]));
+                        let env = seal.seal(c.channel, &hdr, &body);
+                        sent.push((env.len(), p.put(env).wait().is_ok()));
+                        lists_sent += 1;
+                        if bad_every > 0 && lists_sent % bad_every as u64 == 0 {
+                            inject_bad(p, env, &last_good);
+                        }
+                        last_good.clear();
+                        last_good.extend_from_slice(env);
+                    });
+                }
+                In::Tick(x) => {
+                    let _ = x.for_each(|s| {
+                        hdr.clear();
+                        hdr.extend_from_slice(codec::bytes_of(&[*s.user_header()]));
+                        body.clear();
+                        body.extend_from_slice(codec::bytes_of(&[*s.payload()]));
+                        let env = seal.seal(c.channel, &hdr, &body);
+                        sent.push((env.len(), p.put(env).wait().is_ok()));
+                    });
+                }
+                In::Map(x) => {
+                    let _ = x.for_each(|s| {
+                        let m = s.payload();
+                        let n = (m.count as usize).min(GLOBAL_MAP_CAPACITY);
+                        hdr.clear();
+                        hdr.extend_from_slice(codec::bytes_of(&[*s.user_header()]));
+                        body.clear();
+                        body.extend_from_slice(codec::bytes_of(&m.objects[..n]));
+                        let env = seal.seal(c.channel, &hdr, &body);
+                        sent.push((env.len(), p.put(env).wait().is_ok()));
+                    });
+                }
+            }
+            if !sent.is_empty() {
+                let mut g = shared.lock().expect("stats lock");
+                for (len, ok) in sent {
+                    g.stats.sent.entry(c.service.clone()).or_default().add(len);
+                    if c.channel == Channel::Tick {
+                        g.stats.ticks += 1;
+                    }
+                    if !ok {
+                        g.stats.send_failures += 1;
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Signs outgoing messages with this host's key and counter.
+struct Sealer<'a> {
+    counter: u64,
+    me: u32,
+    key: &'a SigningKey,
+    buf: Vec<u8>,
+}
+
+impl Sealer<'_> {
+    fn seal(&mut self, channel: Channel, header: &[u8], payload: &[u8]) -> &[u8] {
+        self.counter += 1;
+        envelope::encode(
+            &Outgoing {
+                channel,
+                sender: self.me,
+                counter: self.counter,
+                sent_realtime_ns: real_now_ns(),
+                sent_mono_ns: invs_msgs::mono_now_ns(),
+                header,
+                payload,
+            },
+            Some(self.key),
+            &mut self.buf,
+        );
+        &self.buf
+    }
+}
+
+/// Fault injection: after a genuine list, the same list forged (a header byte altered after
+/// signing), the previous list replayed as it was, and the list unsigned.
+fn inject_bad(p: &zenoh::pubsub::Publisher<'static>, good: &[u8], previous: &[u8]) {
+    let mut forged = good.to_vec();
+    forged[envelope::FIXED_BYTES + 8] ^= 0x40;
+    let _ = p.put(forged).wait();
+    if !previous.is_empty() {
+        let _ = p.put(previous.to_vec()).wait();
+    }
+    let mut unsigned = good.to_vec();
+    unsigned[6] = 0;
+    unsigned[7] = 0;
+    let _ = p.put(unsigned).wait();
+}
+
+/// Verified zenoh messages → local iceoryx2 samples, after the injected delay and loss.
+fn inbound(
+    domain: &Domain,
+    table: &[Crossing],
+    net: &NetworkConfig,
+    mut verifier: Verifier,
+    rx: std::sync::mpsc::Receiver<Arrival>,
+    shared: &Mutex<Shared>,
+) -> anyhow::Result<()> {
+    let node = domain.node("bridge_in", false)?;
+    enum Out {
+        Objects(transport::ObjectsOutlet),
+        Tick(transport::TickOutlet),
+        Map(transport::MapOutlet),
+    }
+    let role = net.role;
+    let me = net.vehicle_id;
+    let (_, in_idx) = split(role, me, table);
+    let mut outlets: Vec<Option<Out>> = (0..table.len()).map(|_| None).collect();
+    for &i in &in_idx {
+        let c = &table[i];
+        outlets[i] = Some(match c.channel {
+            Channel::Objects => {
+                Out::Objects(transport::objects_outlet(&node, c.vehicle.unwrap_or(0))?)
+            }
+            Channel::Tick => Out::Tick(transport::tick_outlet(&node)?),
+            Channel::GlobalMap => Out::Map(transport::map_outlet(&node)?),
+        });
+    }
+    let delay_ns = (net.delay_ms * 1e6) as u64;
+    let mut rng = 0x9E37_79B9_7F4A_7C15u64 ^ real_now_ns();
+    let mut pending: VecDeque<(u64, Arrival)> = VecDeque::new();
+    let mut objects = vec![ObjectMsg::default(); OBJECT_LIST_CAPACITY];
+    let mut map_objects = vec![MapObject::default(); GLOBAL_MAP_CAPACITY];
+    while !STOP.load(Ordering::SeqCst) {
+        let wait = match pending.front() {
+            Some((due, _)) => Duration::from_nanos(due.saturating_sub(invs_msgs::mono_now_ns())),
+            None => Duration::from_millis(100),
+        };
+        match rx.recv_timeout(wait) {
+            Ok(a) => {
+                // Loss first (the message never arrived), then the delay queue.
+                if net.loss > 0.0 {
+                    rng = splitmix(rng);
+                    if (rng >> 11) as f64 / (1u64 << 53) as f64 <= net.loss {
+                        shared.lock().expect("stats lock").stats.injected.dropped += 1;
+                        continue;
+                    }
+                }
+                if delay_ns > 0 {
+                    shared.lock().expect("stats lock").stats.injected.delayed += 1;
+                }
+                pending.push_back((a.recv_mono_ns + delay_ns, a));
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+        let now = invs_msgs::mono_now_ns();
+        while pending.front().is_some_and(|(due, _)| *due <= now) {
+            let (_, a) = pending.pop_front().expect("checked");
+            let c = &table[a.crossing];
+            let Some(out) = &outlets[a.crossing] else {
+                continue;
+            };
+            let v = match verifier.verify(&a.bytes) {
+                Ok(v) => v,
+                Err(e) => {
+                    tracing::debug!(service = %c.service, "rejected: {e}");
+                    shared.lock().expect("stats lock").stats.rejected = verifier.rejected;
+                    continue;
+                }
+            };
+            // A list on vehicle k's key must be signed by k; the tick and map by the edge.
+            let expected = c.vehicle.unwrap_or(EDGE_SENDER);
+            if v.sender != expected || v.channel != c.channel {
+                verifier.rejected.forged += 1;
+                shared.lock().expect("stats lock").stats.rejected = verifier.rejected;
+                continue;
+            }
+            // Publish with the sender's stamps mapped onto this host's monotonic clock; the
+            // delay injected here shows up as transit, as a slow link's would.
+            let map = StampMap::new(
+                v.sent_realtime_ns,
+                v.sent_mono_ns,
+                real_now_ns(),
+                invs_msgs::mono_now_ns(),
+            );
+            let published = match out {
+                Out::Objects(o) => codec::read::<FrameHeader>(v.header)
+                    .filter(|h| h.vehicle_id == expected)
+                    .and_then(|h| {
+                        let n = codec::read_objects(&h, v.payload, &mut objects)?;
+                        let mut s = o.loan_zeroed().ok()?;
+                        let p = s.payload_mut();
+                        p.count = n as u32;
+                        p.objects[..n].copy_from_slice(&objects[..n]);
+                        *s.user_header_mut() = FrameHeader {
+                            capture_ns: map.map(h.capture_ns),
+                            send_ns: map.map(h.send_ns),
+                            ..h
+                        };
+                        Some(s.send().is_ok())
+                    }),
+                Out::Tick(o) => codec::read::<FrameHeader>(v.header).and_then(|h| {
+                    let t = codec::read::<FrameTick>(v.payload)?;
+                    let h = FrameHeader {
+                        capture_ns: map.map(h.capture_ns),
+                        send_ns: map.map(h.send_ns),
+                        ..h
+                    };
+                    Some(o.send_value(t, h).is_ok())
+                }),
+                Out::Map(o) => codec::read::<MapHeader>(v.header).and_then(|h| {
+                    let n = codec::read_map_objects(v.payload, &mut map_objects)?;
+                    let mut s = o.loan_zeroed().ok()?;
+                    let p = s.payload_mut();
+                    p.count = n as u32;
+                    p.objects[..n].copy_from_slice(&map_objects[..n]);
+                    *s.user_header_mut() = MapHeader {
+                        capture_ns: map.map(h.capture_ns),
+                        send_ns: map.map(h.send_ns),
+                        ..h
+                    };
+                    Some(s.send().is_ok())
+                }),
+            };
+            let mut g = shared.lock().expect("stats lock");
+            g.stats
+                .received
+                .entry(c.service.clone())
+                .or_default()
+                .add(a.bytes.len());
+            match published {
+                None => g.stats.undecodable += 1,
+                Some(false) => g.stats.send_failures += 1,
+                Some(true) => {
+                    if c.channel == Channel::Tick {
+                        g.stats.ticks += 1;
+                    }
+                }
+            }
+            let link = format!(
+                "{}->{}",
+                sender_name(v.sender),
+                sender_name(if role == HostRole::Edge {
+                    EDGE_SENDER
+                } else {
+                    me
+                })
+            );
+            let us = a.recv_real_ns.saturating_sub(v.sent_realtime_ns) / 1000;
+            g.latency
+                .entry(link)
+                .or_insert_with(|| Histogram::new_with_max(60_000_000, 3).expect("valid bounds"))
+                .saturating_record(us.max(1));
+        }
+    }
+    Ok(())
+}
+
+fn splitmix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn no_point_cloud_service_crosses_and_each_host_sends_its_own() {
+        for k in [1, 5, 16] {
+            let t = crossing_services(k);
+            assert!(
+                t.iter().all(|c| !c.service.contains("points")),
+                "a cloud service in the crossing table: {t:?}"
+            );
+            let (out, inp) = split(HostRole::Edge, EDGE_SENDER, &t);
+            assert_eq!((out.len(), inp.len()), (2, k as usize));
+            let (out, inp) = split(HostRole::Vehicle, k - 1, &t);
+            assert_eq!(out.len(), 1, "a vehicle sends its own list only");
+            assert_eq!(t[out[0]].service, names::objects(k - 1));
+            assert_eq!(inp.len(), 2, "tick and map");
+        }
+        assert_eq!(
+            key_expr("invs/run1", &names::objects(2)),
+            "invs/run1/invs/vehicle_2/objects"
+        );
+    }
+}

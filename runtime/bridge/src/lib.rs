@@ -1,0 +1,13 @@
+//! invs-bridge: the INVS runtime across hosts. zenoh carries the object-level services
+//! between hosts (object lists with pose up, frame tick and global map down; point clouds
+//! never), iceoryx2 stays the transport inside each host, and every message that crosses is
+//! signed with its sender's ed25519 key ([`envelope`]). [`netns`] runs a whole system on one
+//! machine as K + 1 hosts in Linux network namespaces (`invs-runtime multihost`).
+//!
+//! Only this crate imports zenoh; the algorithm crates and invs-realtime never do.
+
+pub mod bridge;
+pub mod codec;
+pub mod envelope;
+pub mod netns;
+pub mod report;

@@ -1,0 +1,159 @@
+//! `[network]` section: how this host joins a multi-host system (docs/multihost.md). The
+//! default role `single` is the one-host system of shared memory only, unchanged; `edge` and
+//! `vehicle` run a bridge (invs-bridge) that carries the object-level services between hosts
+//! on zenoh, signed with ed25519.
+
+use invs_config::{FieldError, Validate, check_range, join};
+use serde::{Deserialize, Serialize};
+
+/// What this host is in a multi-host system.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HostRole {
+    /// Everything on one host over shared memory; no bridge.
+    Single,
+    /// The edge server's host: world (frame clock, truth), edge, bridge.
+    Edge,
+    /// One intelligent vehicle's host (`vehicle_id`): its world follower, its detector, bridge.
+    Vehicle,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NetworkConfig {
+    pub role: HostRole,
+    /// The vehicle this host runs (role `vehicle`).
+    pub vehicle_id: u32,
+    /// zenoh endpoints this host listens on (`tcp/0.0.0.0:7447`); the edge listens.
+    pub listen: Vec<String>,
+    /// zenoh endpoints this host connects to (a vehicle: the edge's `tcp/ADDR:7447`).
+    pub connect: Vec<String>,
+    /// Folder with the public keys of every host (`edge.pub`, `vehicle_<k>.pub`) and, unless
+    /// `secret_key` names another file, this host's own secret key (`<name>.key`); written by
+    /// `invs-runtime keygen`.
+    pub keys_dir: String,
+    /// This host's ed25519 secret key file ("" = `keys_dir/<edge|vehicle_K>.key`).
+    pub secret_key: String,
+    /// First segment of every zenoh key expression (`<key_prefix>/vehicle_0/objects`), so
+    /// two systems on one network do not see each other.
+    pub key_prefix: String,
+    /// Fault injection: delay added to every message this host receives from another (ms).
+    pub delay_ms: f64,
+    /// Fault injection: fraction of the messages this host receives that are dropped (0..1).
+    pub loss: f64,
+}
+
+impl Default for NetworkConfig {
+    fn default() -> Self {
+        Self {
+            role: HostRole::Single,
+            vehicle_id: 0,
+            listen: Vec::new(),
+            connect: Vec::new(),
+            keys_dir: "keys".into(),
+            secret_key: String::new(),
+            key_prefix: "invs".into(),
+            delay_ms: 0.0,
+            loss: 0.0,
+        }
+    }
+}
+
+impl NetworkConfig {
+    /// This host's name as its key files and the report call it: `edge` or `vehicle_<k>`.
+    pub fn host_name(&self) -> String {
+        match self.role {
+            HostRole::Vehicle => format!("vehicle_{}", self.vehicle_id),
+            HostRole::Edge | HostRole::Single => "edge".into(),
+        }
+    }
+}
+
+fn check_endpoint(section: &str, field: &str, i: usize, e: &str) -> Result<(), FieldError> {
+    // zenoh locators are `<proto>/<address>`; only the transports this build has are accepted.
+    let ok = e
+        .split_once('/')
+        .is_some_and(|(p, a)| matches!(p, "tcp" | "tls") && !a.is_empty());
+    if ok {
+        Ok(())
+    } else {
+        Err(FieldError::new(
+            format!("{}[{i}]", join(section, field)),
+            format!("{e:?} is not a zenoh endpoint: use tcp/ADDRESS:PORT (or tls/… with TLS)"),
+        ))
+    }
+}
+
+impl Validate for NetworkConfig {
+    fn validate(&self, s: &str) -> Result<(), FieldError> {
+        check_range(s, "vehicle_id", self.vehicle_id, 0, 15)?;
+        for (i, e) in self.listen.iter().enumerate() {
+            check_endpoint(s, "listen", i, e)?;
+        }
+        for (i, e) in self.connect.iter().enumerate() {
+            check_endpoint(s, "connect", i, e)?;
+        }
+        if self.key_prefix.is_empty()
+            || !self.key_prefix.split('/').all(|p| {
+                !p.is_empty()
+                    && p.bytes()
+                        .all(|b| b.is_ascii_alphanumeric() || b"_-.".contains(&b))
+            })
+        {
+            return Err(FieldError::new(
+                join(s, "key_prefix"),
+                format!(
+                    "{:?} is not a zenoh key prefix: use /-separated words of [A-Za-z0-9_.-]",
+                    self.key_prefix
+                ),
+            ));
+        }
+        if self.role != HostRole::Single && self.keys_dir.is_empty() {
+            return Err(FieldError::new(
+                join(s, "keys_dir"),
+                "a multi-host role needs the folder of the hosts' public keys",
+            ));
+        }
+        check_range(s, "delay_ms", self.delay_ms, 0.0, 10_000.0)?;
+        check_range(s, "loss", self.loss, 0.0, 1.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_keep_one_host_and_bad_values_are_named() {
+        let d = NetworkConfig::default();
+        d.validate("network").unwrap();
+        assert_eq!(d.role, HostRole::Single);
+        let bad = |c: NetworkConfig| c.validate("network").unwrap_err().path;
+        assert_eq!(
+            bad(NetworkConfig {
+                loss: 1.5,
+                ..Default::default()
+            }),
+            "network.loss"
+        );
+        assert_eq!(
+            bad(NetworkConfig {
+                connect: vec!["tcp/10.0.0.1:7447".into(), "udp:1".into()],
+                ..Default::default()
+            }),
+            "network.connect[1]"
+        );
+        assert_eq!(
+            bad(NetworkConfig {
+                key_prefix: "a//b".into(),
+                ..Default::default()
+            }),
+            "network.key_prefix"
+        );
+        let t: NetworkConfig =
+            toml::from_str("role = 'vehicle'\nvehicle_id = 3\nconnect = ['tcp/1.2.3.4:7447']")
+                .unwrap();
+        assert_eq!(t.host_name(), "vehicle_3");
+        assert!(toml::from_str::<NetworkConfig>("roles = 'edge'").is_err());
+    }
+}
