@@ -226,8 +226,11 @@ fn zenoh_config(net: &NetworkConfig) -> anyhow::Result<zenoh::Config> {
     // starts before the edge (or outlives an edge restart) reconnects by itself.
     set(&mut c, "connect/timeout_ms", "0".into())?;
     set(&mut c, "connect/exit_on_failure", "false".into())?;
-    set(&mut c, "connect/retry/period_init_ms", "100".into())?;
-    set(&mut c, "connect/retry/period_max_ms", "1000".into())?;
+    set(
+        &mut c,
+        "connect/retry",
+        r#"{"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}"#.into(),
+    )?;
     Ok(c)
 }
 
