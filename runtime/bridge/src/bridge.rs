@@ -409,7 +409,7 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
         std::thread::sleep(Duration::from_millis(100));
         ticks += 1;
         // Peers at once while they connect (the orchestrator waits for them), then each second.
-        if ticks % 10 == 0 || ticks < 100 {
+        if ticks.is_multiple_of(10) || ticks < 100 {
             let peers = session.info().peers_zid().wait().count();
             let mut snap = shared.lock().map(|s| s.snapshot()).unwrap_or_default();
             snap.connected_peers = peers;
@@ -532,7 +532,7 @@ fn outbound(
                         let env = seal.seal(c.channel, &hdr, &body);
                         sent.push((env.len(), p.put(env).wait().is_ok()));
                         lists_sent += 1;
-                        if bad_every > 0 && lists_sent % bad_every as u64 == 0 {
+                        if bad_every > 0 && lists_sent.is_multiple_of(bad_every as u64) {
                             inject_bad(p, env, &last_good);
                         }
                         last_good.clear();

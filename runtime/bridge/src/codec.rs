@@ -57,7 +57,7 @@ pub fn read<T: Wire>(b: &[u8]) -> Option<T> {
 /// Copies `b` (a whole number of `T`s, at most `cap`) into `out`; the element count.
 pub fn read_slice<T: Wire>(b: &[u8], out: &mut [T], cap: usize) -> Option<usize> {
     let sz = core::mem::size_of::<T>();
-    if b.len() % sz != 0 || b.len() / sz > cap.min(out.len()) {
+    if !b.len().is_multiple_of(sz) || b.len() / sz > cap.min(out.len()) {
         return None;
     }
     let n = b.len() / sz;
