@@ -110,8 +110,8 @@ impl Traffic {
     }
 }
 
-/// One incoming link's latency: sender bridge put → this bridge's zenoh callback, both on
-/// CLOCK_REALTIME (µs).
+/// One incoming link's latency: sender bridge put → published into this host's iceoryx2
+/// (verified, decoded, after any injected delay), both on CLOCK_REALTIME (µs).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct LinkLatency {
     pub messages: u64,
@@ -192,10 +192,9 @@ impl Shared {
     }
 }
 
-/// A message zenoh delivered, with this host's clocks read in the callback.
+/// A message zenoh delivered, with this host's monotonic clock read in the callback.
 struct Arrival {
     bytes: Vec<u8>,
-    recv_real_ns: u64,
     recv_mono_ns: u64,
     /// Which crossing it came in on (index into the table).
     crossing: usize,
@@ -222,9 +221,9 @@ fn zenoh_config(net: &NetworkConfig) -> anyhow::Result<zenoh::Config> {
         "connect/endpoints",
         serde_json::to_string(&net.connect)?,
     )?;
-    // Do not wait for the peer at start: retry in the background, so a vehicle host that
-    // starts before the edge (or outlives an edge restart) reconnects by itself.
-    set(&mut c, "connect/timeout_ms", "0".into())?;
+    // zenoh's peer default (no connect timeout, no exit on failure) connects in the
+    // background and retries, so a vehicle host that starts before the edge (or outlives an
+    // edge restart) connects by itself; a connect timeout of 0 would try once only.
     set(&mut c, "connect/exit_on_failure", "false".into())?;
     set(
         &mut c,
@@ -336,12 +335,10 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
         let sub = session
             .declare_subscriber(&ke)
             .callback(move |sample| {
-                let recv_real_ns = real_now_ns();
                 let recv_mono_ns = invs_msgs::mono_now_ns();
                 // A full queue drops (the in thread is stalled): never block zenoh.
                 let _ = tx.try_send(Arrival {
                     bytes: sample.payload().to_bytes().into_owned(),
-                    recv_real_ns,
                     recv_mono_ns,
                     crossing: i,
                 });
@@ -772,7 +769,9 @@ fn inbound(
                     me
                 })
             );
-            let us = a.recv_real_ns.saturating_sub(v.sent_realtime_ns) / 1000;
+            // Put on the sending host → published on this one (an injected delay included),
+            // both on CLOCK_REALTIME.
+            let us = real_now_ns().saturating_sub(v.sent_realtime_ns) / 1000;
             g.latency
                 .entry(link)
                 .or_insert_with(|| Histogram::new_with_max(60_000_000, 3).expect("valid bounds"))

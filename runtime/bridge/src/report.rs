@@ -42,7 +42,8 @@ pub struct NetworkReport {
     pub hosts: Vec<HostEntry>,
     pub bytes_per_frame: BTreeMap<String, HostBytes>,
     pub point_cloud_bytes_crossing_hosts: u64,
-    /// Per link `sender->receiver`: bridge put → bridge receive, CLOCK_REALTIME (µs).
+    /// Per link `sender->receiver`: bridge put → published on the receiving host,
+    /// CLOCK_REALTIME (µs).
     pub latency: BTreeMap<String, LinkLatency>,
     /// Messages refused by the receiving bridges, summed, and per receiving host.
     pub rejected: RejectCounts,
