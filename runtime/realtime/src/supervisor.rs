@@ -466,6 +466,69 @@ mod tests {
     }
 
     #[test]
+    fn a_host_plan_puts_each_node_in_its_hosts_namespace_and_prefix() {
+        let slot = |n: &str, extra: &[&str]| HostSlot {
+            netns: format!("ns_{n}"),
+            prefix: format!("p_{n}_"),
+            bridge_args: extra.iter().map(|s| s.to_string()).collect(),
+        };
+        let plan = HostPlan {
+            edge: slot("edge", &["--listen", "tcp/10.0.0.1:7447"]),
+            vehicles: vec![slot("v0", &[]), slot("v1", &["--delay-ms", "10"])],
+            stats_dir: PathBuf::from("/out/network"),
+        };
+        let spec = LaunchSpec {
+            exe: PathBuf::from("/bin/invs-runtime"),
+            config: PathBuf::from("/out/config.toml"),
+            prefix: "p_edge_".into(),
+            run_id: 7,
+            log_dir: PathBuf::from("/out/logs"),
+            repeat_world: false,
+            malformed: Vec::new(),
+            nan_upload: Vec::new(),
+            slow_detector: Vec::new(),
+            world_edge_nice: 0,
+            vehicle_nice: 0,
+            hosts: Some(plan.clone()),
+        };
+        let sup = Supervisor::new(
+            spec,
+            &invs_scenario::RuntimeConfig::default(),
+            Arc::new(Liveness::default()),
+            crate::clock::SystemClock::shared(),
+        );
+        let args = |k: NodeKind| -> Vec<String> {
+            sup.args(k)
+                .into_iter()
+                .map(|a| a.to_string_lossy().into_owned())
+                .collect()
+        };
+        let has = |a: &[String], w: &[&str]| a.windows(w.len()).any(|x| x == w);
+        let b1 = args(NodeKind::Bridge(Some(1)));
+        assert!(has(&b1, &["--prefix", "p_v1_"]), "{b1:?}");
+        assert!(
+            has(&b1, &["bridge", "--role", "vehicle", "--id", "1"]),
+            "{b1:?}"
+        );
+        assert!(
+            has(&b1, &["--stats", "/out/network/bridge_vehicle_1.json"]),
+            "{b1:?}"
+        );
+        assert!(has(&b1, &["--delay-ms", "10"]), "{b1:?}");
+        let be = args(NodeKind::Bridge(None));
+        assert!(has(&be, &["--role", "edge"]) && has(&be, &["--listen", "tcp/10.0.0.1:7447"]));
+        let w = args(NodeKind::World);
+        assert!(has(&w, &["--prefix", "p_edge_"]) && w.contains(&"--no-clouds".to_string()));
+        let f = args(NodeKind::HostWorld(0));
+        assert!(has(&f, &["--prefix", "p_v0_"]) && has(&f, &["world", "--follow", "0"]));
+        assert!(has(&args(NodeKind::Vehicle(1)), &["--prefix", "p_v1_"]));
+        assert_eq!(plan.slot(NodeKind::Vehicle(1)).netns, "ns_v1");
+        assert_eq!(plan.slot(NodeKind::Edge).netns, "ns_edge");
+        assert_eq!(NodeKind::HostWorld(3).name(), "vehicle_3_world");
+        assert_eq!(NodeKind::Bridge(None).name(), "bridge_edge");
+    }
+
+    #[test]
     fn only_the_runtimes_own_node_names_count() {
         for n in ["world", "edge", "monitor", "vehicle_0", "vehicle_15"] {
             assert!(is_runtime_node_name(n), "{n}");
