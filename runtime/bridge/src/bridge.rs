@@ -201,7 +201,13 @@ struct Arrival {
 }
 
 fn zenoh_config(net: &NetworkConfig) -> anyhow::Result<zenoh::Config> {
-    let mut c = zenoh::Config::default();
+    let mut c = if net.zenoh_config.is_empty() {
+        zenoh::Config::default()
+    } else {
+        zenoh::Config::from_file(&net.zenoh_config).map_err(|e| {
+            anyhow::anyhow!("cannot read the zenoh config {}: {e}", net.zenoh_config)
+        })?
+    };
     let set = |c: &mut zenoh::Config, k: &str, v: String| {
         c.insert_json5(k, &v)
             .map_err(|e| anyhow::anyhow!("zenoh config {k} = {v}: {e}"))

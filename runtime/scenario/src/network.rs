@@ -34,6 +34,10 @@ pub struct NetworkConfig {
     pub keys_dir: String,
     /// This host's ed25519 secret key file ("" = `keys_dir/<edge|vehicle_K>.key`).
     pub secret_key: String,
+    /// A zenoh configuration file (JSON5) the bridge starts from, e.g. for TLS certificates
+    /// (`transport/link/tls/…`); the endpoints and discovery settings above replace its own.
+    /// "" = zenoh's defaults.
+    pub zenoh_config: String,
     /// First segment of every zenoh key expression (`<key_prefix>/vehicle_0/objects`), so
     /// two systems on one network do not see each other.
     pub key_prefix: String,
@@ -52,6 +56,7 @@ impl Default for NetworkConfig {
             connect: Vec::new(),
             keys_dir: "keys".into(),
             secret_key: String::new(),
+            zenoh_config: String::new(),
             key_prefix: "invs".into(),
             delay_ms: 0.0,
             loss: 0.0,
