@@ -119,3 +119,67 @@ fn multihost_smoke_runs_across_namespaces_with_signed_object_lists_and_no_clouds
     assert!(r["stages"]["list_transit"]["count"].as_f64().unwrap() >= (2 * frames / 2) as f64);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_killed_vehicle_hosts_bridge_is_restarted_and_its_lists_come_back() {
+    require_root();
+    let _g = serial();
+    let dir = temp_dir("mhkill");
+    let cfg = smoke_config(&dir, TestDetector::None, "");
+    let out_dir = dir.join("out");
+    let prefix = unique_prefix("mhkill");
+    let child = runtime(
+        &cfg,
+        &[
+            "--set",
+            "scenario.frames=240",
+            "multihost",
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--duration",
+            "10s",
+            "--quiet",
+        ],
+    )
+    .spawn()
+    .unwrap();
+    // Once frames flow, SIGKILL vehicle 1's bridge (its host's only link to the edge).
+    let pid = node_pid(&out_dir, "bridge_vehicle_1", Duration::from_secs(30));
+    wait_for_text(
+        &out_dir.join("logs/bridge_vehicle_1.log"),
+        "bridge ready",
+        Duration::from_secs(30),
+    );
+    std::thread::sleep(Duration::from_secs(3));
+    signal(pid, libc::SIGKILL);
+    let out = wait_with_limit(child, Duration::from_secs(90));
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&out_dir.join("report.json"));
+    let bridge = r["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["node"] == "bridge_vehicle_1")
+        .unwrap();
+    assert_eq!(bridge["restarts"], 1, "{bridge}");
+    // The restarted bridge's lists reached the edge (its counters start above its
+    // predecessor's, so none was taken for a replay).
+    let n = &r["network"];
+    assert!(
+        n["bytes_per_frame"]["vehicle_1"]["sent"]["invs/vehicle_1/objects"]["messages"]
+            .as_u64()
+            .unwrap()
+            > 20,
+        "{n:#}"
+    );
+    assert_eq!(n["rejected"]["replayed"], 0, "{n:#}");
+    let frames = r["frames"].as_u64().unwrap();
+    let maps = r["maps_published"].as_u64().unwrap();
+    assert!(
+        frames >= 150 && maps * 10 >= frames * 9,
+        "{frames} frames, {maps} maps"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
