@@ -39,6 +39,13 @@ const GOLDEN: &[(&str, usize, usize, &str, &str)] = &[
         "below upper_fov_deg",
     ),
     (
+        "network_endpoint",
+        21,
+        12,
+        "network.connect[0]",
+        "not a zenoh endpoint",
+    ),
+    (
         "turn_probabilities",
         13,
         1,
