@@ -142,11 +142,13 @@ fn bench_edfl(c: &mut Criterion) {
         .collect();
     let p = EdflParams::default();
     let mut out = Vec::with_capacity(64);
+    let mut ignore = Vec::with_capacity(64);
     let mut grp = c.benchmark_group("learning");
     grp.bench_function("edfl_labels_40boxes_28kpts", |b| {
         b.iter(|| {
             out.clear();
-            edfl_labels(black_box(&map), &pose, &cloud, &p, &mut out)
+            ignore.clear();
+            edfl_labels(black_box(&map), &pose, &cloud, &p, &mut out, &mut ignore)
         })
     });
     grp.finish();

@@ -70,6 +70,33 @@ fn smoke_experiment_writes_the_results_and_figures() {
     assert_eq!(gt("no_fusion"), gt("three_stage"));
     assert_eq!(v["run"]["training_frames_per_vehicle"], 10);
 
+    // The oracle's fused map bounds every fused scheme; each detector alone (objects the
+    // vehicle itself sees) scores at least what it scores against the fleet's truth.
+    let ap = |x: &serde_json::Value| x["bev_r40"].as_f64().unwrap();
+    let ceiling = ap(&v["ceiling"]["three_stage"]);
+    assert!(ceiling > 0.9, "oracle fused map {ceiling}");
+    for k in [
+        "mean_fusion",
+        "max_score_fusion",
+        "three_stage",
+        "edfl_fusion",
+    ] {
+        assert!(ap(&schemes[k]["all"]) <= ceiling, "{k}");
+    }
+    let alone = &v["detector_own_visible"];
+    for (model, scheme) in [
+        ("pretrained", "no_fusion"),
+        ("perfect_fl", "perfect_fl"),
+        ("edfl", "edfl"),
+    ] {
+        assert!(
+            ap(&alone[model]) >= ap(&schemes[scheme]["all"]),
+            "{model}: {} vs {}",
+            alone[model],
+            schemes[scheme]["all"]
+        );
+    }
+
     // FL: every round of the clean runs aggregated both vehicles.
     for run in ["perfect_fl", "edfl"] {
         let rounds = v["fl"][run]["rounds"].as_array().unwrap();

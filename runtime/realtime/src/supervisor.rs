@@ -19,6 +19,10 @@ pub enum NodeKind {
     World,
     Vehicle(u32),
     Edge,
+    /// Multi-host: vehicle k's host's world, following the edge host's frame ticks.
+    HostWorld(u32),
+    /// Multi-host: the bridge of the edge host (`None`) or of vehicle k's host.
+    Bridge(Option<u32>),
 }
 
 /// Whether `name` is a node name the runtime itself gives (`world`, `edge`, `monitor`,
@@ -37,6 +41,41 @@ impl NodeKind {
             NodeKind::World => "world".into(),
             NodeKind::Vehicle(k) => format!("vehicle_{k}"),
             NodeKind::Edge => "edge".into(),
+            NodeKind::HostWorld(k) => format!("vehicle_{k}_world"),
+            NodeKind::Bridge(None) => "bridge_edge".into(),
+            NodeKind::Bridge(Some(k)) => format!("bridge_vehicle_{k}"),
+        }
+    }
+}
+
+/// One host of a multi-host run on this machine: its network namespace and iceoryx2 prefix.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HostSlot {
+    pub netns: String,
+    pub prefix: String,
+    /// Appended to this host's bridge command line (its zenoh endpoints, link faults).
+    pub bridge_args: Vec<String>,
+}
+
+/// Where each node of a multi-host run runs: the edge host (world, edge, its bridge) and
+/// one host per vehicle (its world follower, the vehicle, its bridge). Nodes are started
+/// with `ip netns exec NETNS` and their host's prefix.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HostPlan {
+    pub edge: HostSlot,
+    pub vehicles: Vec<HostSlot>,
+    /// Where the bridges write their stats (`bridge_<host>.json`).
+    pub stats_dir: PathBuf,
+}
+
+impl HostPlan {
+    /// The host a node runs on.
+    pub fn slot(&self, kind: NodeKind) -> &HostSlot {
+        match kind {
+            NodeKind::Vehicle(k) | NodeKind::HostWorld(k) | NodeKind::Bridge(Some(k)) => {
+                &self.vehicles[k as usize]
+            }
+            NodeKind::World | NodeKind::Edge | NodeKind::Bridge(None) => &self.edge,
         }
     }
 }
@@ -59,6 +98,8 @@ pub struct LaunchSpec {
     /// `[runtime] world_edge_nice` and `vehicle_nice`.
     pub world_edge_nice: i32,
     pub vehicle_nice: i32,
+    /// A multi-host run on this machine (`invs-runtime multihost`); `None`: one host.
+    pub hosts: Option<HostPlan>,
 }
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -136,12 +177,16 @@ impl Supervisor {
     }
 
     fn args(&self, kind: NodeKind) -> Vec<OsString> {
+        let prefix = match &self.spec.hosts {
+            Some(h) => h.slot(kind).prefix.clone(),
+            None => self.spec.prefix.clone(),
+        };
         let mut a: Vec<OsString> = vec![
             "--config".into(),
             self.spec.config.clone().into(),
             "node".into(),
             "--prefix".into(),
-            self.spec.prefix.clone().into(),
+            prefix.into(),
             "--run-id".into(),
             self.spec.run_id.to_string().into(),
         ];
@@ -157,6 +202,10 @@ impl Supervisor {
                 }
                 if self.spec.repeat_world {
                     a.push("--repeat".into());
+                }
+                if self.spec.hosts.is_some() {
+                    // Clouds are made on each vehicle's own host.
+                    a.push("--no-clouds".into());
                 }
             }
             NodeKind::Vehicle(k) => {
@@ -174,6 +223,30 @@ impl Supervisor {
                 }
             }
             NodeKind::Edge => a.push("edge".into()),
+            NodeKind::HostWorld(k) => {
+                a.extend(["world".into(), "--follow".into(), k.to_string().into()]);
+            }
+            NodeKind::Bridge(v) => {
+                a.push("bridge".into());
+                match v {
+                    Some(k) => a.extend([
+                        "--role".into(),
+                        "vehicle".into(),
+                        "--id".into(),
+                        k.to_string().into(),
+                    ]),
+                    None => a.extend(["--role".into(), "edge".into()]),
+                }
+                if let Some(h) = &self.spec.hosts {
+                    let host = match v {
+                        Some(k) => format!("vehicle_{k}"),
+                        None => "edge".into(),
+                    };
+                    a.push("--stats".into());
+                    a.push(h.stats_dir.join(format!("bridge_{host}.json")).into());
+                    a.extend(h.slot(kind).bridge_args.iter().map(OsString::from));
+                }
+            }
         }
         a
     }
@@ -187,7 +260,17 @@ impl Supervisor {
             .append(true)
             .open(&log_path)
             .with_context(|| format!("cannot open {}", log_path.display()))?;
-        let mut cmd = Command::new(&self.spec.exe);
+        // A multi-host run: the node runs in its host's network namespace (`ip netns exec`
+        // execs it in place, so the pid, the death signal and the nice value are its own).
+        let mut cmd = match &self.spec.hosts {
+            Some(h) => {
+                let mut c = Command::new("ip");
+                c.args(["netns", "exec", &h.slot(kind).netns])
+                    .arg(&self.spec.exe);
+                c
+            }
+            None => Command::new(&self.spec.exe),
+        };
         cmd.args(self.args(kind))
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)
@@ -197,7 +280,10 @@ impl Supervisor {
         }
         let nice = match kind {
             NodeKind::Vehicle(_) => self.spec.vehicle_nice,
-            NodeKind::World | NodeKind::Edge => self.spec.world_edge_nice,
+            // The bridges and host worlds carry the frame's deadline path as the world does.
+            NodeKind::World | NodeKind::Edge | NodeKind::HostWorld(_) | NodeKind::Bridge(_) => {
+                self.spec.world_edge_nice
+            }
         };
         // SAFETY: prctl and setpriority are plain system calls, async-signal-safe, and touch
         // no memory of the parent.
@@ -251,7 +337,7 @@ impl Supervisor {
         match kind {
             NodeKind::Vehicle(k) => Some(k as usize),
             NodeKind::Edge => Some(EDGE_SLOT),
-            NodeKind::World => None,
+            NodeKind::World | NodeKind::HostWorld(_) | NodeKind::Bridge(_) => None,
         }
     }
 
@@ -377,6 +463,69 @@ mod tests {
         let own = unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) };
         assert_eq!(nice_of(std::process::id()), Some(own));
         assert_eq!(nice_of(u32::MAX), None);
+    }
+
+    #[test]
+    fn a_host_plan_puts_each_node_in_its_hosts_namespace_and_prefix() {
+        let slot = |n: &str, extra: &[&str]| HostSlot {
+            netns: format!("ns_{n}"),
+            prefix: format!("p_{n}_"),
+            bridge_args: extra.iter().map(|s| s.to_string()).collect(),
+        };
+        let plan = HostPlan {
+            edge: slot("edge", &["--listen", "tcp/10.0.0.1:7447"]),
+            vehicles: vec![slot("v0", &[]), slot("v1", &["--delay-ms", "10"])],
+            stats_dir: PathBuf::from("/out/network"),
+        };
+        let spec = LaunchSpec {
+            exe: PathBuf::from("/bin/invs-runtime"),
+            config: PathBuf::from("/out/config.toml"),
+            prefix: "p_edge_".into(),
+            run_id: 7,
+            log_dir: PathBuf::from("/out/logs"),
+            repeat_world: false,
+            malformed: Vec::new(),
+            nan_upload: Vec::new(),
+            slow_detector: Vec::new(),
+            world_edge_nice: 0,
+            vehicle_nice: 0,
+            hosts: Some(plan.clone()),
+        };
+        let sup = Supervisor::new(
+            spec,
+            &invs_scenario::RuntimeConfig::default(),
+            Arc::new(Liveness::default()),
+            crate::clock::SystemClock::shared(),
+        );
+        let args = |k: NodeKind| -> Vec<String> {
+            sup.args(k)
+                .into_iter()
+                .map(|a| a.to_string_lossy().into_owned())
+                .collect()
+        };
+        let has = |a: &[String], w: &[&str]| a.windows(w.len()).any(|x| x == w);
+        let b1 = args(NodeKind::Bridge(Some(1)));
+        assert!(has(&b1, &["--prefix", "p_v1_"]), "{b1:?}");
+        assert!(
+            has(&b1, &["bridge", "--role", "vehicle", "--id", "1"]),
+            "{b1:?}"
+        );
+        assert!(
+            has(&b1, &["--stats", "/out/network/bridge_vehicle_1.json"]),
+            "{b1:?}"
+        );
+        assert!(has(&b1, &["--delay-ms", "10"]), "{b1:?}");
+        let be = args(NodeKind::Bridge(None));
+        assert!(has(&be, &["--role", "edge"]) && has(&be, &["--listen", "tcp/10.0.0.1:7447"]));
+        let w = args(NodeKind::World);
+        assert!(has(&w, &["--prefix", "p_edge_"]) && w.contains(&"--no-clouds".to_string()));
+        let f = args(NodeKind::HostWorld(0));
+        assert!(has(&f, &["--prefix", "p_v0_"]) && has(&f, &["world", "--follow", "0"]));
+        assert!(has(&args(NodeKind::Vehicle(1)), &["--prefix", "p_v1_"]));
+        assert_eq!(plan.slot(NodeKind::Vehicle(1)).netns, "ns_v1");
+        assert_eq!(plan.slot(NodeKind::Edge).netns, "ns_edge");
+        assert_eq!(NodeKind::HostWorld(3).name(), "vehicle_3_world");
+        assert_eq!(NodeKind::Bridge(None).name(), "bridge_edge");
     }
 
     #[test]
