@@ -55,6 +55,21 @@ impl ClockFollower {
         })
     }
 
+    /// A node's follower and clock: with `replay` (`node --replay-clock`) the replayer's,
+    /// stepped; without, no follower and the node's own `clock`.
+    pub fn for_node(
+        node: &Node<S>,
+        replay: bool,
+        clock: &Arc<dyn Clock>,
+    ) -> Result<(Option<Self>, Arc<dyn Clock>), TransportError> {
+        if !replay {
+            return Ok((None, Arc::clone(clock)));
+        }
+        let f = Self::open(node)?;
+        let c = f.clock();
+        Ok((Some(f), c))
+    }
+
     /// The node's clock (moves only with the replayer's steps).
     pub fn clock(&self) -> Arc<dyn Clock> {
         Arc::new(self.clock.clone())

@@ -396,14 +396,7 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
     let node = ctx.domain.node("edge", true)?;
     // `node --replay-clock`: time is the replayer's, step by step (replay_clock.rs).
-    let follower = if ctx.replay_clock {
-        Some(ClockFollower::open(&node)?)
-    } else {
-        None
-    };
-    let clock_arc = follower
-        .as_ref()
-        .map_or_else(|| Arc::clone(&ctx.clock), |f| f.clock());
+    let (follower, clock_arc) = ClockFollower::for_node(&node, ctx.replay_clock, &ctx.clock)?;
     let clock = &*clock_arc;
     let mut core =
         EdgeCore::new(k, frame_clock, &cfg.fusion, ctx.run_id)?.with_clock(Arc::clone(&clock_arc));

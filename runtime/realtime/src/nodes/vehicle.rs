@@ -235,14 +235,7 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
 
     let node = ctx.domain.node(&format!("vehicle_{k}"), true)?;
     // `node --replay-clock`: time is the replayer's, step by step (replay_clock.rs).
-    let follower = if ctx.replay_clock {
-        Some(ClockFollower::open(&node)?)
-    } else {
-        None
-    };
-    let clock_arc = follower
-        .as_ref()
-        .map_or_else(|| std::sync::Arc::clone(&ctx.clock), |f| f.clock());
+    let (follower, clock_arc) = ClockFollower::for_node(&node, ctx.replay_clock, &ctx.clock)?;
     let clock = &*clock_arc;
     let cloud = transport::points_inlet(&node, k)?;
     let objects = transport::objects_outlet(&node, k)?;
