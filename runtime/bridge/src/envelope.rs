@@ -197,9 +197,10 @@ impl Keyring {
     }
 }
 
-/// A message ready to sign: what the sending bridge fills.
+/// One envelope's fields: what the sending bridge fills ([`Outgoing`]) and what a receiver
+/// gets back once every check passed ([`Verified`]).
 #[derive(Debug, Clone, Copy)]
-pub struct Outgoing<'a> {
+pub struct Message<'a> {
     pub channel: Channel,
     pub sender: u32,
     pub counter: u64,
@@ -236,17 +237,11 @@ pub fn encode(m: &Outgoing<'_>, key: Option<&SigningKey>, out: &mut Vec<u8>) {
     }
 }
 
+/// A message ready to sign.
+pub type Outgoing<'a> = Message<'a>;
+
 /// A message that passed every check.
-#[derive(Debug, Clone, Copy)]
-pub struct Verified<'a> {
-    pub channel: Channel,
-    pub sender: u32,
-    pub counter: u64,
-    pub sent_realtime_ns: u64,
-    pub sent_mono_ns: u64,
-    pub header: &'a [u8],
-    pub payload: &'a [u8],
-}
+pub type Verified<'a> = Message<'a>;
 
 /// Why a message was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]

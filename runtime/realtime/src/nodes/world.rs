@@ -325,7 +325,7 @@ pub fn run<W: WorldSource>(
         clock,
         ports: &ports,
         run_id,
-        max_points,
+        clouds: CloudSender { clock, max_points },
         period_ns: frame_clock.period_ns,
         k: k as u32,
     };
@@ -477,7 +477,8 @@ struct Sender<'a> {
     clock: &'a dyn Clock,
     ports: &'a WorldPorts,
     run_id: u64,
-    max_points: usize,
+    /// The clouds' half, shared with the world follower.
+    clouds: CloudSender<'a>,
     period_ns: u64,
     /// Intelligent vehicles K (also when this world publishes no clouds).
     k: u32,
@@ -537,7 +538,7 @@ impl Sender<'_> {
             } else {
                 None
             };
-            self.cloud(world, v, out, copy_to, base);
+            self.clouds.cloud(world, v, out, copy_to, base);
         }
         if let Ok(mut s) = p.truth.loan_zeroed() {
             world.truth(s.payload_mut());
@@ -571,21 +572,6 @@ impl Sender<'_> {
             ..*base
         };
         let _ = s.send();
-    }
-
-    fn cloud<W: WorldSource>(
-        &self,
-        world: &mut W,
-        v: usize,
-        out: &transport::PointsOutlet,
-        train: Option<&transport::PointsOutlet>,
-        base: &FrameHeader,
-    ) {
-        CloudSender {
-            clock: self.clock,
-            max_points: self.max_points,
-        }
-        .cloud(world, v, out, train, base)
     }
 }
 
