@@ -183,3 +183,105 @@ fn a_killed_vehicle_hosts_bridge_is_restarted_and_its_lists_come_back() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Live FL across hosts: g goes down to every vehicle host, each vehicle trains on the clouds
+/// its own host cast and the global maps that crossed (EDFL labels), its upload w_k goes up
+/// through the bridges and the edge's ack comes back, and the test phase runs the new g.
+#[test]
+fn federated_learning_runs_across_hosts_with_the_model_and_uploads_signed() {
+    require_root();
+    let _g = serial();
+    let dir = temp_dir("mhfl");
+    let cfg = smoke_config(&dir, TestDetector::LearnedUntrained, "");
+    with_learning(
+        &cfg,
+        "enabled = true\nrounds = 1\nlocal_epochs = 1\nmin_clients = 1\n\
+         train_every_nth_frame = 3\ntrain_frames_end = 30\nstudents_only = false\n\
+         round_timeout_s = 60.0\nlr = 2e-4\nlr_final = 2e-4",
+        &[],
+    );
+    let out_dir = dir.join("out");
+    let prefix = unique_prefix("mhfl");
+    let child = runtime(
+        &cfg,
+        &[
+            "multihost",
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--quiet",
+        ],
+    )
+    .spawn()
+    .unwrap();
+    let out = wait_with_limit(child, Duration::from_secs(150));
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&out_dir.join("report.json"));
+    assert_eq!(r["ended"], "scenario complete", "{r:#}");
+    let l = &r["learning"];
+    assert_eq!(l["final_model_version"], 1, "{l:#}");
+    let rounds = l["rounds"].as_array().unwrap();
+    assert_eq!(rounds.len(), 1, "{l:#}");
+    assert_eq!(rounds[0]["status"], "aggregated", "{l:#}");
+    let accepted: Vec<u64> = rounds[0]["accepted"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a["vehicle"].as_u64().unwrap())
+        .collect();
+    assert_eq!(accepted, [0, 1], "both remote vehicles uploaded: {l:#}");
+    for a in rounds[0]["accepted"].as_array().unwrap() {
+        assert_eq!(
+            a["samples"], 10,
+            "every 3rd of frames 0-29, cast on its own host: {a}"
+        );
+        assert!(a["update_norm"].as_f64().unwrap() > 0.0, "{a}");
+    }
+    // Every training frame was kept on its vehicle's host and got its label from a global
+    // map that crossed.
+    for c in l["capture"].as_array().unwrap() {
+        for (field, want) in [("scheduled", 10), ("kept", 10), ("labelled", 10)] {
+            assert_eq!(c[field], want, "{field}: {c}");
+        }
+    }
+    // The test phase ran the new g (its first lists may still come from the old model while
+    // g crosses: the model and the frame ticks travel on different zenoh channels).
+    let test: std::collections::BTreeMap<String, u64> =
+        serde_json::from_value(l["lists_by_model_version"]["test_phase"].clone()).unwrap();
+    let new = test.get("1").copied().unwrap_or(0);
+    let all: u64 = test.values().sum();
+    assert!(
+        all > 0 && new * 10 >= all * 9,
+        "test-phase lists by version {test:?}"
+    );
+    assert!(test.keys().all(|v| v == "0" || v == "1"), "{test:?}");
+
+    let n = &r["network"];
+    assert_eq!(n["point_cloud_bytes_crossing_hosts"], 0, "{n:#}");
+    assert_eq!(n["rejected"]["forged"], 0, "{n:#}");
+    let fl = &n["fl_traffic"];
+    let model = |host: &str, dir: &str| {
+        fl[host][dir]["invs/edge/global_model"]["messages"]
+            .as_u64()
+            .unwrap_or(0)
+    };
+    // Two broadcasts (round 0 and the final g), put once by the edge, received by each host.
+    assert_eq!(model("edge", "sent"), 2, "{fl:#}");
+    for v in 0..2 {
+        let host = format!("vehicle_{v}");
+        assert_eq!(model(&host, "received"), 2, "{fl:#}");
+        let up = &fl[&host]["sent"][format!("invs/edge/fl_upload/vehicle_{v}")];
+        assert_eq!(up["messages"], 1, "{fl:#}");
+        assert!(
+            up["bytes"].as_u64().unwrap() > 100_000,
+            "w_k is the whole model: {up}"
+        );
+        assert_eq!(
+            fl["edge"]["sent"][format!("invs/edge/fl_upload/vehicle_{v}/ack")]["messages"],
+            1,
+            "{fl:#}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

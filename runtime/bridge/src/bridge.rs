@@ -56,6 +56,8 @@ pub struct BridgeOptions {
     pub stats: Option<PathBuf>,
     /// Fault injection (tests): every N-th list also goes out forged, replayed and unsigned.
     pub inject_bad_every: u32,
+    /// Live FL (`[learning] enabled`): also relay g, the uploads and their acks ([`crate::fl`]).
+    pub learning: bool,
 }
 
 /// One direction of one service across hosts.
@@ -104,7 +106,7 @@ pub struct Traffic {
 }
 
 impl Traffic {
-    fn add(&mut self, bytes: usize) {
+    pub(crate) fn add(&mut self, bytes: usize) {
         self.messages += 1;
         self.bytes += bytes as u64;
     }
@@ -152,19 +154,25 @@ pub struct BridgeStats {
     pub injected: Injected,
     /// zenoh peers this host's session is connected to (the edge: its vehicles).
     pub connected_peers: usize,
+    /// Live FL's traffic (g, uploads, acks, heartbeats), apart from the per-frame bytes.
+    pub fl_sent: BTreeMap<String, Traffic>,
+    pub fl_received: BTreeMap<String, Traffic>,
     /// CLOCK_REALTIME when these stats were written.
     pub written_realtime_ns: u64,
 }
 
 #[derive(Default)]
-struct Shared {
-    stats: BridgeStats,
+pub(crate) struct Shared {
+    pub(crate) stats: BridgeStats,
     latency: BTreeMap<String, Histogram<u64>>,
+    /// The FL thread's verifier's refusals (its channels have their own counters).
+    pub(crate) fl_rejected: RejectCounts,
 }
 
 impl Shared {
     fn snapshot(&self) -> BridgeStats {
         let mut s = self.stats.clone();
+        s.rejected = s.rejected.plus(&self.fl_rejected);
         s.links = self
             .latency
             .iter()
@@ -268,7 +276,7 @@ fn split(role: HostRole, me: u32, table: &[Crossing]) -> (Vec<usize>, Vec<usize>
     (out, inp)
 }
 
-static STOP: AtomicBool = AtomicBool::new(false);
+pub(crate) static STOP: AtomicBool = AtomicBool::new(false);
 
 extern "C" fn on_signal(_: libc::c_int) {
     STOP.store(true, Ordering::SeqCst);
@@ -311,6 +319,7 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
         _ => vec![EDGE_SENDER],
     };
     let ring = Keyring::load(&keys_dir, peers)?;
+    let (fl_ring, fl_key) = (ring.clone(), key.clone());
 
     let table = crossing_services(opts.vehicles);
     let (out_idx, in_idx) = split(net.role, me, &table);
@@ -326,6 +335,7 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
             ..Default::default()
         },
         latency: BTreeMap::new(),
+        fl_rejected: RejectCounts::default(),
     }));
 
     let session = zenoh::open(zenoh_config(net)?)
@@ -397,7 +407,35 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
                 )
             })?
     };
-    tracing::info!(host = %host, out = out_idx.len(), r#in = in_idx.len(), "bridge ready");
+    let fl_thread = opts
+        .learning
+        .then(|| {
+            let shared = Arc::clone(&shared);
+            let domain = opts.domain.clone();
+            let session = session.clone();
+            let key_prefix = net.key_prefix.clone();
+            let (vehicles, role, key) = (opts.vehicles, net.role, fl_key);
+            std::thread::Builder::new()
+                .name("bridge-fl".into())
+                .spawn(move || {
+                    let link = crate::fl::FlLink {
+                        domain: &domain,
+                        session: &session,
+                        key_prefix: &key_prefix,
+                        vehicles,
+                        me,
+                        key: &key,
+                        verifier: Verifier::new(fl_ring),
+                        shared: &shared,
+                    };
+                    match role {
+                        HostRole::Edge => crate::fl::edge(link),
+                        _ => crate::fl::vehicle(link),
+                    }
+                })
+        })
+        .transpose()?;
+    tracing::info!(host = %host, out = out_idx.len(), r#in = in_idx.len(), fl = opts.learning, "bridge ready");
 
     let write_stats = |s: &BridgeStats| {
         if let Some(p) = &opts.stats {
@@ -408,7 +446,12 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
         }
     };
     let mut ticks = 0u64;
-    while !STOP.load(Ordering::SeqCst) && !in_thread.is_finished() && !out_thread.is_finished() {
+    let fl_alive = || fl_thread.as_ref().is_none_or(|t| !t.is_finished());
+    while !STOP.load(Ordering::SeqCst)
+        && !in_thread.is_finished()
+        && !out_thread.is_finished()
+        && fl_alive()
+    {
         std::thread::sleep(Duration::from_millis(100));
         ticks += 1;
         // Peers at once while they connect (the orchestrator waits for them), then each second.
@@ -426,12 +469,21 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
     let r_out = out_thread
         .join()
         .map_err(|_| anyhow::anyhow!("the bridge's out thread panicked"))?;
+    let r_fl = fl_thread
+        .map(|t| {
+            t.join()
+                .map_err(|_| anyhow::anyhow!("the bridge's FL thread panicked"))
+        })
+        .transpose()?;
     drop(subscribers);
     let _ = session.close().wait();
     let snap = shared.lock().map(|s| s.snapshot()).unwrap_or_default();
     write_stats(&snap);
     r_in.context("bridge in thread")?;
     r_out.context("bridge out thread")?;
+    if let Some(r) = r_fl {
+        r.context("bridge FL thread")?;
+    }
     Ok(snap)
 }
 
@@ -462,6 +514,7 @@ fn outbound(
             }
             Channel::Tick => In::Tick(transport::tick_inlet(&node)?),
             Channel::GlobalMap => In::Map(transport::map_inlet(&node)?),
+            other => anyhow::bail!("{other:?} is not a frame-path crossing"),
         };
         inlets.push((c, p, inlet));
     }
@@ -489,14 +542,7 @@ fn outbound(
                 .or_ws("cannot attach the cloud listener")?,
         );
     }
-    let mut seal = Sealer {
-        // Counters start at CLOCK_REALTIME, so a restarted bridge continues above what its
-        // predecessor sent (receivers reject counters that do not grow).
-        counter: real_now_ns(),
-        me,
-        key,
-        buf: Vec::with_capacity(32 * 1024),
-    };
+    let mut seal = Sealer::new(me, key);
     let mut hdr = Vec::with_capacity(256);
     let mut body = Vec::with_capacity(32 * 1024);
     let mut lists_sent = 0u64;
@@ -583,15 +629,26 @@ fn outbound(
 }
 
 /// Signs outgoing messages with this host's key and counter.
-struct Sealer<'a> {
+pub(crate) struct Sealer<'a> {
     counter: u64,
     me: u32,
     key: &'a SigningKey,
     buf: Vec<u8>,
 }
 
-impl Sealer<'_> {
-    fn seal(&mut self, channel: Channel, header: &[u8], payload: &[u8]) -> &[u8] {
+impl<'a> Sealer<'a> {
+    pub(crate) fn new(me: u32, key: &'a SigningKey) -> Self {
+        Self {
+            // Counters start at CLOCK_REALTIME, so a restarted bridge continues above what
+            // its predecessor sent (receivers reject counters that do not grow).
+            counter: real_now_ns(),
+            me,
+            key,
+            buf: Vec::with_capacity(32 * 1024),
+        }
+    }
+
+    pub(crate) fn seal(&mut self, channel: Channel, header: &[u8], payload: &[u8]) -> &[u8] {
         self.counter += 1;
         envelope::encode(
             &Outgoing {
@@ -652,6 +709,7 @@ fn inbound(
             }
             Channel::Tick => Out::Tick(transport::tick_outlet(&node)?),
             Channel::GlobalMap => Out::Map(transport::map_outlet(&node)?),
+            other => anyhow::bail!("{other:?} is not a frame-path crossing"),
         });
     }
     let delay_ns = (net.delay_ms * 1e6) as u64;

@@ -5,8 +5,8 @@
 //! message, never a panic.
 
 use invs_msgs::{
-    FrameHeader, FrameTick, GLOBAL_MAP_CAPACITY, MapHeader, MapObject, OBJECT_LIST_CAPACITY,
-    ObjectMsg,
+    FrameHeader, FrameTick, GLOBAL_MAP_CAPACITY, MapHeader, MapObject, ModelHeader,
+    OBJECT_LIST_CAPACITY, ObjectMsg, UploadAck, UploadHeader,
 };
 
 /// A `#[repr(C)]` message type without padding whose every bit pattern is valid (integers
@@ -22,6 +22,9 @@ const _: () = assert!(core::mem::size_of::<MapHeader>() == 216);
 const _: () = assert!(core::mem::size_of::<FrameTick>() == 16);
 const _: () = assert!(core::mem::size_of::<ObjectMsg>() == 40);
 const _: () = assert!(core::mem::size_of::<MapObject>() == 48);
+const _: () = assert!(core::mem::size_of::<ModelHeader>() == 56);
+const _: () = assert!(core::mem::size_of::<UploadHeader>() == 64);
+const _: () = assert!(core::mem::size_of::<UploadAck>() == 16);
 
 // SAFETY: repr(C) structs of u64/u32/f64/f32 (and arrays of them) whose sizes, asserted
 // above, equal the sum of their fields: no padding, every bit pattern valid.
@@ -34,6 +37,12 @@ unsafe impl Wire for FrameTick {}
 unsafe impl Wire for ObjectMsg {}
 // SAFETY: as above.
 unsafe impl Wire for MapObject {}
+// SAFETY: as above.
+unsafe impl Wire for ModelHeader {}
+// SAFETY: as above.
+unsafe impl Wire for UploadHeader {}
+// SAFETY: as above.
+unsafe impl Wire for UploadAck {}
 
 /// The bytes of `items`.
 pub fn bytes_of<T: Wire>(items: &[T]) -> &[u8] {

@@ -32,8 +32,12 @@ pub const FIXED_BYTES: usize = 48;
 pub const SIGNATURE_BYTES: usize = 64;
 /// Sender id of the edge host (vehicles are 0..16).
 pub const EDGE_SENDER: u32 = u32::MAX;
-/// Largest envelope accepted (the global map with 512 objects is ~25 KB).
+/// Largest envelope accepted on the per-frame channels (the global map with 512 objects is
+/// ~25 KB).
 pub const MAX_ENVELOPE_BYTES: usize = 1 << 20;
+/// Largest envelope accepted on the model channels (g and w_k: today's detector is ~1 MB in
+/// the INVM format; room for a network 60 times larger).
+pub const MAX_MODEL_ENVELOPE_BYTES: usize = 64 << 20;
 const FLAG_SIGNED: u16 = 1;
 
 /// What a message is; part of the signed bytes.
@@ -46,6 +50,14 @@ pub enum Channel {
     Tick = 2,
     /// The global map (MapHeader + count × MapObject).
     GlobalMap = 3,
+    /// The global model g (ModelHeader + the INVM bytes).
+    Model = 4,
+    /// A vehicle's upload w_k (UploadHeader + the INVM bytes, or one byte when it declines).
+    Upload = 5,
+    /// The edge's answer to an upload (UploadHeader of the upload answered + UploadAck).
+    UploadAck = 6,
+    /// A vehicle host's heartbeat (one byte: 1 while its vehicle node is alive).
+    Alive = 7,
 }
 
 impl Channel {
@@ -54,7 +66,19 @@ impl Channel {
             1 => Some(Self::Objects),
             2 => Some(Self::Tick),
             3 => Some(Self::GlobalMap),
+            4 => Some(Self::Model),
+            5 => Some(Self::Upload),
+            6 => Some(Self::UploadAck),
+            7 => Some(Self::Alive),
             _ => None,
+        }
+    }
+
+    /// The largest envelope this channel accepts.
+    pub fn max_envelope_bytes(self) -> usize {
+        match self {
+            Self::Model | Self::Upload => MAX_MODEL_ENVELOPE_BYTES,
+            _ => MAX_ENVELOPE_BYTES,
         }
     }
 }
@@ -269,6 +293,17 @@ pub struct RejectCounts {
 }
 
 impl RejectCounts {
+    /// Both counts summed, kind by kind.
+    pub fn plus(&self, o: &Self) -> Self {
+        Self {
+            malformed: self.malformed + o.malformed,
+            unsigned: self.unsigned + o.unsigned,
+            unknown_sender: self.unknown_sender + o.unknown_sender,
+            forged: self.forged + o.forged,
+            replayed: self.replayed + o.replayed,
+        }
+    }
+
     pub fn total(&self) -> u64 {
         self.malformed + self.unsigned + self.unknown_sender + self.forged + self.replayed
     }
@@ -319,13 +354,16 @@ impl Verifier {
 
     fn check<'a>(&mut self, b: &'a [u8]) -> Result<Verified<'a>, Reject> {
         if b.len() < FIXED_BYTES + SIGNATURE_BYTES
-            || b.len() > MAX_ENVELOPE_BYTES
+            || b.len() > MAX_MODEL_ENVELOPE_BYTES
             || b[..4] != MAGIC
             || b[4] != VERSION
         {
             return Err(Reject::Malformed);
         }
         let channel = Channel::from_u8(b[5]).ok_or(Reject::Malformed)?;
+        if b.len() > channel.max_envelope_bytes() {
+            return Err(Reject::Malformed);
+        }
         let flags = u16::from_le_bytes([b[6], b[7]]);
         let header_len = u32_at(b, 40) as usize;
         let payload_len = u32_at(b, 44) as usize;
@@ -463,6 +501,32 @@ mod tests {
                 replayed: 2,
             }
         );
+    }
+
+    #[test]
+    fn a_model_sized_envelope_passes_only_on_the_model_channels() {
+        let mut v = verifier();
+        let k = test_key(2);
+        let model = vec![7u8; 2 << 20];
+        for (channel, ok) in [
+            (Channel::Upload, true),
+            (Channel::Objects, false),
+            (Channel::Alive, false),
+        ] {
+            let m = Outgoing {
+                channel,
+                ..msg(1, &model)
+            };
+            let bytes = enc(&m, Some(&k));
+            let r = v.verify(&bytes).map(|_| ());
+            assert_eq!(r.is_ok(), ok, "{channel:?}: {r:?}");
+        }
+        let too_big = vec![0u8; MAX_MODEL_ENVELOPE_BYTES];
+        let m = Outgoing {
+            channel: Channel::Upload,
+            ..msg(2, &too_big)
+        };
+        assert_eq!(v.verify(&enc(&m, Some(&k))).unwrap_err(), Reject::Malformed);
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! invs-bridge: the INVS runtime across hosts. zenoh carries the object-level services
 //! between hosts (object lists with pose up, frame tick and global map down; point clouds
-//! never), iceoryx2 stays the transport inside each host, and every message that crosses is
+//! never) and, with live FL, the model traffic ([`fl`]: g down, w_k up, the edge's acks), iceoryx2 stays the transport inside each host, and every message that crosses is
 //! signed with its sender's ed25519 key ([`envelope`]). [`netns`] runs a whole system on one
 //! machine as K + 1 hosts in Linux network namespaces (`invs-runtime multihost`).
 //!
@@ -9,5 +9,6 @@
 pub mod bridge;
 pub mod codec;
 pub mod envelope;
+pub mod fl;
 pub mod netns;
 pub mod report;

@@ -34,6 +34,16 @@ pub struct HostBytes {
     pub received: BTreeMap<String, crate::bridge::Traffic>,
 }
 
+/// Live FL's traffic of one host (g, w_k, acks, heartbeats), per key; not in the per-frame
+/// bytes: it crosses while the world is paused.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct HostFlTraffic {
+    pub sent_bytes: u64,
+    pub received_bytes: u64,
+    pub sent: BTreeMap<String, crate::bridge::Traffic>,
+    pub received: BTreeMap<String, crate::bridge::Traffic>,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct NetworkReport {
     pub transport: &'static str,
@@ -41,6 +51,8 @@ pub struct NetworkReport {
     pub clock: &'static str,
     pub hosts: Vec<HostEntry>,
     pub bytes_per_frame: BTreeMap<String, HostBytes>,
+    /// Live FL only (empty without it).
+    pub fl_traffic: BTreeMap<String, HostFlTraffic>,
     pub point_cloud_bytes_crossing_hosts: u64,
     /// Per link `sender->receiver`: bridge put → published on the receiving host,
     /// CLOCK_REALTIME (µs).
@@ -63,10 +75,12 @@ pub fn stats_path(dir: &Path, name: &str) -> std::path::PathBuf {
 pub fn build(dir: &Path, hosts: Vec<HostEntry>) -> NetworkReport {
     let mut r = NetworkReport {
         transport: "zenoh",
-        zenoh: "1.10 (TCP, peer mode, express, drop on congestion)",
+        zenoh: "1.10 (TCP, peer mode; frame path express, drop on congestion; FL model traffic \
+            reliable, blocking on congestion)",
         clock: CLOCK_NOTE,
         hosts: Vec::new(),
         bytes_per_frame: BTreeMap::new(),
+        fl_traffic: BTreeMap::new(),
         point_cloud_bytes_crossing_hosts: 0,
         latency: BTreeMap::new(),
         rejected: RejectCounts::default(),
@@ -112,14 +126,21 @@ pub fn build(dir: &Path, hosts: Vec<HostEntry>) -> NetworkReport {
                 received: s.received.clone(),
             },
         );
+        if !s.fl_sent.is_empty() || !s.fl_received.is_empty() {
+            r.fl_traffic.insert(
+                h.name.clone(),
+                HostFlTraffic {
+                    sent_bytes: s.fl_sent.values().map(|t| t.bytes).sum(),
+                    received_bytes: s.fl_received.values().map(|t| t.bytes).sum(),
+                    sent: s.fl_sent.clone(),
+                    received: s.fl_received.clone(),
+                },
+            );
+        }
         r.point_cloud_bytes_crossing_hosts += s.point_cloud_bytes_crossing_hosts;
         r.latency.extend(s.links.clone());
         let rj = s.rejected;
-        r.rejected.malformed += rj.malformed;
-        r.rejected.unsigned += rj.unsigned;
-        r.rejected.unknown_sender += rj.unknown_sender;
-        r.rejected.forged += rj.forged;
-        r.rejected.replayed += rj.replayed;
+        r.rejected = r.rejected.plus(&rj);
         r.rejected_by_host.insert(h.name.clone(), rj);
         r.undecodable += s.undecodable;
         r.injected.insert(h.name.clone(), s.injected);

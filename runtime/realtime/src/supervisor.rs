@@ -25,6 +25,21 @@ pub enum NodeKind {
     Bridge(Option<u32>),
 }
 
+/// The node the edge host's bridge holds while vehicle `k`, on its own host, is alive (its
+/// signed heartbeats arrive): the edge's FL rounds judge a vehicle's liveness by
+/// [`vehicle_present`], whichever host it runs on.
+pub fn remote_vehicle_node_name(k: u32) -> String {
+    format!("remote_vehicle_{k}")
+}
+
+/// Whether the node list of the edge's prefix (names of live nodes) shows vehicle `k`: its
+/// own node (one host) or the bridge's stand-in (multi-host).
+pub fn vehicle_present<'a>(alive: impl IntoIterator<Item = &'a str>, k: u32) -> bool {
+    let own = NodeKind::Vehicle(k).name();
+    let remote = remote_vehicle_node_name(k);
+    alive.into_iter().any(|n| n == own || n == remote)
+}
+
 /// Whether `name` is a node name the runtime itself gives (`world`, `edge`, `monitor`,
 /// `vehicle_<k>`): only those say "a runtime is running"; outside clients of any other name
 /// come and go freely.

@@ -569,6 +569,9 @@ pub type UploadClient = iceoryx2::port::client::Client<S, [u8], UploadHeader, Up
 pub type UploadServer = iceoryx2::port::server::Server<S, [u8], UploadHeader, UploadAck, ()>;
 pub type UploadPending =
     iceoryx2::pending_response::PendingResponse<S, [u8], UploadHeader, UploadAck, ()>;
+/// An upload request a server holds until it answers.
+pub type UploadActive =
+    iceoryx2::active_request::ActiveRequest<S, [u8], UploadHeader, UploadAck, ()>;
 
 /// Vehicle k's cloud publisher, sized for `max_points` points per scan.
 pub fn points_outlet(node: &Node<S>, k: u32, max: usize) -> Result<PointsOutlet, TransportError> {

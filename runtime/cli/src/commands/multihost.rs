@@ -57,11 +57,6 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         Some(k) => invs_realtime::orchestrator::with_vehicles(&cfg, &path, k)?,
         None => cfg,
     };
-    anyhow::ensure!(
-        !cfg.learning.enabled,
-        "multihost does not carry federated learning across hosts yet (the global model and \
-         the uploads stay on one host): run it with `[learning] enabled = false`"
-    );
     if !netns::is_root() {
         return Err(netns::NetnsError::NotRoot.into());
     }

@@ -207,6 +207,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
                 domain: ctx.domain.clone(),
                 stats,
                 inject_bad_every,
+                learning: ctx.cfg.learning.enabled,
             })?;
             eprintln!(
                 "bridge {}: {} ticks, {} messages rejected",

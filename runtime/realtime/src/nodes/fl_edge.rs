@@ -270,7 +270,8 @@ impl FlEdge {
                         .map(|(n, _, _)| n)
                         .collect();
                     for v in 0..self.k {
-                        if !alive.iter().any(|n| *n == format!("vehicle_{v}")) {
+                        let names = alive.iter().map(String::as_str);
+                        if !crate::supervisor::vehicle_present(names, v as u32) {
                             dead |= 1 << v;
                         } else {
                             dead &= !(1 << v);

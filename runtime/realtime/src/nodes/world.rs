@@ -237,15 +237,17 @@ impl WorldPorts {
             (0..n).map(f).collect()
         }
         let n = |on: bool| if on { k } else { 0 };
+        // Without clouds (the edge host of a multi-host run) the per-vehicle services are
+        // the followers' on each vehicle's host: the training copies and teacher lists too.
         Ok(Self {
             tick: transport::tick_outlet(node)?,
             clouds: each(n(clouds), |v| transport::points_outlet(node, v, max_points))?,
             truth: transport::truth_outlet(node)?,
-            teachers: each(n(perfect), |v| transport::teacher_outlet(node, v))?,
+            teachers: each(n(perfect && clouds), |v| transport::teacher_outlet(node, v))?,
             // Training clouds travel on their own deep queue (a copy of the cloud), so their
             // capture does not depend on the vehicle's detector keeping up with its 2-deep
             // cloud queue.
-            train_clouds: each(n(learning), |v| {
+            train_clouds: each(n(learning && clouds), |v| {
                 transport::train_points_outlet(node, v, max_points)
             })?,
             phase: learning
@@ -303,10 +305,6 @@ pub fn run<W: WorldSource>(
     let perfect = core.learning() && lcfg.kd_mode == invs_learning::KdMode::Perfect;
 
     let node = ctx.domain.node("world", true)?;
-    anyhow::ensure!(
-        !(opts.no_clouds && core.learning()),
-        "a world without clouds (multi-host) does not run the learning phases"
-    );
     let ports = WorldPorts::open(
         &node,
         k as u32,
@@ -415,6 +413,20 @@ pub fn run_follower<W: WorldSource>(
     let node = ctx.domain.node("world", true)?;
     let ticks = transport::tick_inlet(&node)?;
     let cloud = transport::points_outlet(&node, k, max_points)?;
+    // Live FL: the training copy of this vehicle's cloud and, for perfect KD, its teacher
+    // truth are made here too, by the same rule as the single-host world (`is_training_frame`
+    // of the tick's scenario frame): clouds never leave the host, and the simulator's truth
+    // is an oracle each host's instance has, not V2X traffic.
+    let lcfg = &ctx.cfg.learning;
+    let learning =
+        WorldCore::new(ctx.cfg.scenario.frames, WorldOptions::default(), Some(lcfg)).learning();
+    let perfect = learning && lcfg.kd_mode == invs_learning::KdMode::Perfect;
+    let train = learning
+        .then(|| transport::train_points_outlet(&node, k, max_points))
+        .transpose()?;
+    let teacher = perfect
+        .then(|| transport::teacher_outlet(&node, k))
+        .transpose()?;
     let ws = transport::waitset(true)?;
     let _guard = ws
         .attach_notification(ticks.listener())
@@ -450,16 +462,16 @@ pub fn run_follower<W: WorldSource>(
             world.step();
         }
         let sender = CloudSender { clock, max_points };
-        sender.cloud(
-            &mut world,
-            k as usize,
-            &cloud,
-            None,
-            &FrameHeader {
-                skipped_stale: std::mem::take(&mut skipped),
-                ..tick
-            },
-        );
+        let base = FrameHeader {
+            skipped_stale: std::mem::take(&mut skipped),
+            ..tick
+        };
+        let training = learning && lcfg.is_training_frame(target);
+        if training && let Some(t) = &teacher {
+            sender.teacher(&mut world, k as usize, t, &base);
+        }
+        let copy_to = if training { train.as_ref() } else { None };
+        sender.cloud(&mut world, k as usize, &cloud, copy_to, &base);
         frames += 1;
     }
     tracing::info!(frames, "world follower stopped");
@@ -529,7 +541,7 @@ impl Sender<'_> {
         // the cloud (only on training frames; nothing else reads it).
         if teacher {
             for (v, out) in p.teachers.iter().enumerate() {
-                self.teacher(world, v, out, base);
+                self.clouds.teacher(world, v, out, base);
             }
         }
         for (v, out) in p.clouds.iter().enumerate() {
@@ -551,7 +563,9 @@ impl Sender<'_> {
             let _ = s.send();
         }
     }
+}
 
+impl CloudSender<'_> {
     fn teacher<W: WorldSource>(
         &self,
         world: &mut W,
@@ -573,9 +587,7 @@ impl Sender<'_> {
         };
         let _ = s.send();
     }
-}
 
-impl CloudSender<'_> {
     fn cloud<W: WorldSource>(
         &self,
         world: &mut W,
