@@ -285,3 +285,60 @@ fn federated_learning_runs_across_hosts_with_the_model_and_uploads_signed() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A link 50 ms slow for the first 5 s of the run, then healed: the lists of that time are
+/// late or shed (counted), the maps still go out on time, and once the link heals the lists
+/// reach the fusion again.
+#[test]
+fn a_slow_link_that_heals_costs_lists_only_while_it_is_slow() {
+    require_root();
+    let _g = serial();
+    let dir = temp_dir("mhheal");
+    let cfg = smoke_config(&dir, TestDetector::LearnedUntrained, "");
+    let out_dir = dir.join("out");
+    let prefix = unique_prefix("mhheal");
+    let child = runtime(
+        &cfg,
+        &[
+            "--set",
+            "scenario.frames=240",
+            "multihost",
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--duration",
+            "12s",
+            "--delay-ms",
+            "50",
+            "--impair-for",
+            "5s",
+            "--quiet",
+            "--no-eval",
+        ],
+    )
+    .spawn()
+    .unwrap();
+    let out = wait_with_limit(child, Duration::from_secs(90));
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("link healed 5 s after the start"),
+        "{}",
+        text(&out)
+    );
+    let r = read_json(&out_dir.join("report.json"));
+    assert_normal_deadlines(&r);
+    let w = r["lists_by_window"].as_array().unwrap();
+    assert!(w.len() >= 2, "{w:?}");
+    let lost = |i: usize| {
+        w[i]["lists_late_or_missing"].as_f64().unwrap() / w[i]["lists_expected"].as_f64().unwrap()
+    };
+    // The first window (frames from ~1.5 s after the command's start) is mostly slow link;
+    // the second is all healed.
+    assert!(lost(0) > 0.5, "lists lost while the link was slow: {w:?}");
+    assert!(lost(1) < 0.1, "lists lost after it healed: {w:?}");
+    let inj = &r["network"]["injected"]["vehicle_0"];
+    assert!(inj["delayed"].as_u64().unwrap() > 0, "{inj}");
+    assert!(inj["until_realtime_ns"].as_u64().unwrap() > 0, "{inj}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -58,6 +58,8 @@ pub struct BridgeOptions {
     pub inject_bad_every: u32,
     /// Live FL (`[learning] enabled`): also relay g, the uploads and their acks ([`crate::fl`]).
     pub learning: bool,
+    /// The injected delay and loss end at this CLOCK_REALTIME (ns): the link heals; 0 = never.
+    pub impair_until_realtime_ns: u64,
 }
 
 /// One direction of one service across hosts.
@@ -128,6 +130,9 @@ pub struct Injected {
     pub loss: f64,
     pub dropped: u64,
     pub delayed: u64,
+    /// When the faults end (CLOCK_REALTIME ns; 0: they last the whole run).
+    #[serde(default)]
+    pub until_realtime_ns: u64,
 }
 
 /// What `stats.json` holds.
@@ -330,6 +335,7 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
             injected: Injected {
                 delay_ms: net.delay_ms,
                 loss: net.loss,
+                until_realtime_ns: opts.impair_until_realtime_ns,
                 ..Default::default()
             },
             ..Default::default()
@@ -382,9 +388,20 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
         let domain = opts.domain.clone();
         let table = table.clone();
         let net = net.clone();
+        let until = opts.impair_until_realtime_ns;
         std::thread::Builder::new()
             .name("bridge-in".into())
-            .spawn(move || inbound(&domain, &table, &net, Verifier::new(ring), rx, &shared))?
+            .spawn(move || {
+                inbound(
+                    &domain,
+                    &table,
+                    &net,
+                    until,
+                    Verifier::new(ring),
+                    rx,
+                    &shared,
+                )
+            })?
     };
     let out_thread = {
         let shared = Arc::clone(&shared);
@@ -687,6 +704,7 @@ fn inbound(
     domain: &Domain,
     table: &[Crossing],
     net: &NetworkConfig,
+    impair_until_realtime_ns: u64,
     mut verifier: Verifier,
     rx: std::sync::mpsc::Receiver<Arrival>,
     shared: &Mutex<Shared>,
@@ -724,8 +742,11 @@ fn inbound(
         };
         match rx.recv_timeout(wait) {
             Ok(a) => {
+                let impaired =
+                    impair_until_realtime_ns == 0 || real_now_ns() < impair_until_realtime_ns;
+                let delay_ns = if impaired { delay_ns } else { 0 };
                 // Loss first (the message never arrived), then the delay queue.
-                if net.loss > 0.0 {
+                if impaired && net.loss > 0.0 {
                     rng = splitmix(rng);
                     if (rng >> 11) as f64 / (1u64 << 53) as f64 <= net.loss {
                         shared.lock().expect("stats lock").stats.injected.dropped += 1;

@@ -19,7 +19,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
 mod accounting;
-pub use accounting::{FrameBook, Miss, MissKind};
+pub use accounting::{FrameBook, ListWindow, Miss, MissKind};
 
 /// Index of the edge in [`Liveness::death_ns`].
 pub const EDGE_SLOT: usize = MAX_VEHICLES;
@@ -91,6 +91,8 @@ pub struct RunCounters {
     /// Clouds each vehicle skipped (stale, or too late to make the fusion bound).
     pub skipped_clouds_by_vehicle: Vec<u64>,
     pub stats_ring_overflow: u64,
+    /// Lists expected and lost per window of capture time (filled at the end of the run).
+    pub lists_by_window: Vec<accounting::ListWindow>,
 }
 
 pub use crate::live_ap::{EvalData, LiveAp};
@@ -289,6 +291,7 @@ fn monitor_thread(
     } = m;
     book.finish(stop_ns);
     book.counters.stats_ring_overflow = rec.overflowed;
+    book.counters.lists_by_window = book.list_windows().to_vec();
     drop(rec);
     let histograms = stats.finish();
     Ok(MonitorResult {

@@ -39,6 +39,10 @@ pub struct Args {
     /// Vehicle hosts whose link gets --delay-ms / --loss (repeatable; default: every link).
     #[arg(long = "impair", value_name = "K")]
     pub impair: Vec<u32>,
+    /// The link heals this long after the start (e.g. 20s): --delay-ms / --loss end then;
+    /// default: they last the whole run.
+    #[arg(long, value_parser = invs_realtime::orchestrator::parse_duration)]
+    pub impair_for: Option<Duration>,
     /// No live status line.
     #[arg(long)]
     pub quiet: bool,
@@ -102,12 +106,19 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         (args.delay_ms > 0.0 || args.loss > 0.0)
             && (args.impair.is_empty() || args.impair.contains(&v))
     };
+    // One absolute end for every bridge (CLOCK_REALTIME), so a restarted bridge does not
+    // start its faults over.
+    let impair_until_ns = args.impair_for.map_or(0, |d| {
+        invs_bridge::bridge::real_now_ns() + d.as_nanos() as u64
+    });
     let fault_args = || {
         vec![
             "--delay-ms".to_string(),
             args.delay_ms.to_string(),
             "--loss".to_string(),
             args.loss.to_string(),
+            "--impair-until-realtime-ns".to_string(),
+            impair_until_ns.to_string(),
         ]
     };
     let edge_args = {
@@ -193,6 +204,25 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("cannot write {}", report_path.display()))?;
     print!("{}", o.report.to_text());
     print!("{}", network_text(&net));
+    if let Some(d) = args.impair_for {
+        // Whether the system came back once the link healed, window by window.
+        let w = &o.report.counters.lists_by_window;
+        let series: Vec<String> = w
+            .iter()
+            .map(|w| {
+                format!(
+                    "{:.0}s {:.1}%",
+                    w.start_s,
+                    100.0 * w.lists_late_or_missing as f64 / w.lists_expected.max(1) as f64
+                )
+            })
+            .collect();
+        println!(
+            "  link healed {:.0} s after the start; lists late or missing per window: {}",
+            d.as_secs_f64(),
+            series.join(", ")
+        );
+    }
     println!(
         "written: {} (report.json with `network`, latency.png, nodes.json, logs/, network/, keys/)",
         o.out_dir.display()

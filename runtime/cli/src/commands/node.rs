@@ -92,6 +92,10 @@ pub enum Role {
         /// unsigned.
         #[arg(long, hide = true, default_value_t = 0)]
         inject_bad_every: u32,
+        /// The injected delay and loss end at this CLOCK_REALTIME (ns since the epoch): the
+        /// link heals (`multihost --impair-for`); 0 = they last.
+        #[arg(long, default_value_t = 0)]
+        impair_until_realtime_ns: u64,
     },
 }
 
@@ -174,6 +178,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             delay_ms,
             loss,
             inject_bad_every,
+            impair_until_realtime_ns,
         } => {
             let mut net = ctx.cfg.network.clone();
             if !listen.is_empty() {
@@ -208,6 +213,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
                 stats,
                 inject_bad_every,
                 learning: ctx.cfg.learning.enabled,
+                impair_until_realtime_ns,
             })?;
             eprintln!(
                 "bridge {}: {} ticks, {} messages rejected",

@@ -34,6 +34,76 @@ pub struct Miss {
 /// only counted, in [`FrameBook::misses_not_kept`].
 pub const MISS_LOG_CAP: usize = 100_000;
 
+/// Lists expected and lost per window of capture time, from the first frame: when lists went
+/// missing and when they came back (a link that heals, a restarted node).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct ListWindow {
+    pub start_s: f64,
+    pub width_s: f64,
+    pub lists_expected: u64,
+    pub lists_late_or_missing: u64,
+}
+
+/// The first width of the list windows.
+pub const LIST_WINDOW_NS: u64 = 5_000_000_000;
+/// At most this many windows; when full, neighbours merge and the width doubles, so a run of
+/// any length keeps a bounded series.
+pub const LIST_WINDOWS_CAP: usize = 1024;
+
+/// [`ListWindow`]s with a width that doubles when the series is full.
+#[derive(Debug, Clone, PartialEq)]
+struct ListSeries {
+    t0_ns: Option<u64>,
+    width_ns: u64,
+    windows: Vec<ListWindow>,
+}
+
+impl ListSeries {
+    fn new() -> Self {
+        Self {
+            t0_ns: None,
+            width_ns: LIST_WINDOW_NS,
+            windows: Vec::with_capacity(LIST_WINDOWS_CAP),
+        }
+    }
+
+    fn add(&mut self, capture_ns: u64, expected: u64, lost: u64) {
+        let t0 = *self.t0_ns.get_or_insert(capture_ns);
+        let mut i = (capture_ns.saturating_sub(t0) / self.width_ns) as usize;
+        while i >= LIST_WINDOWS_CAP {
+            self.halve();
+            i = (capture_ns.saturating_sub(t0) / self.width_ns) as usize;
+        }
+        while self.windows.len() <= i {
+            let n = self.windows.len() as u64;
+            self.windows.push(ListWindow {
+                start_s: (n * self.width_ns) as f64 / 1e9,
+                width_s: self.width_ns as f64 / 1e9,
+                ..Default::default()
+            });
+        }
+        let w = &mut self.windows[i];
+        w.lists_expected += expected;
+        w.lists_late_or_missing += lost;
+    }
+
+    fn halve(&mut self) {
+        self.width_ns *= 2;
+        let merged: Vec<ListWindow> = self
+            .windows
+            .chunks(2)
+            .map(|c| ListWindow {
+                start_s: c[0].start_s,
+                width_s: self.width_ns as f64 / 1e9,
+                lists_expected: c.iter().map(|w| w.lists_expected).sum(),
+                lists_late_or_missing: c.iter().map(|w| w.lists_late_or_missing).sum(),
+            })
+            .collect();
+        self.windows.clear();
+        self.windows.extend(merged);
+    }
+}
+
 /// Frames awaiting their map, and the counters of the run.
 #[derive(Debug, Clone)]
 pub struct FrameBook {
@@ -45,6 +115,7 @@ pub struct FrameBook {
     /// Every deadline miss, in the order seen (up to [`MISS_LOG_CAP`]).
     pub misses: Vec<Miss>,
     pub misses_not_kept: u64,
+    lists: ListSeries,
 }
 
 impl FrameBook {
@@ -60,7 +131,13 @@ impl FrameBook {
             },
             misses: Vec::new(),
             misses_not_kept: 0,
+            lists: ListSeries::new(),
         }
+    }
+
+    /// The lists per window of capture time so far.
+    pub fn list_windows(&self) -> &[ListWindow] {
+        &self.lists.windows
     }
 
     fn log_miss(&mut self, frame: u64, capture_ns: u64, kind: MissKind) {
@@ -119,6 +196,7 @@ impl FrameBook {
         let k = c.lists_received.len() as u64;
         c.lists_expected += k;
         c.lists_late_or_missing += k;
+        self.lists.add(p.capture_ns, k, k);
     }
 
     /// A global map: its frame is resolved (on time or late), and earlier frames still
@@ -153,12 +231,14 @@ impl FrameBook {
         let received = h.received_mask.count_ones() as u64;
         c.missing_lists += (h.expected_lists as u64).saturating_sub(received);
         c.lists_expected += h.expected_lists as u64;
-        c.lists_late_or_missing += (h.expected_lists as u64).saturating_sub(received);
+        let lost = (h.expected_lists as u64).saturating_sub(received);
+        c.lists_late_or_missing += lost;
         c.late_lists += h.late_lists as u64;
         c.rejected_objects += h.rejected_objects as u64;
         c.rejected_lists += h.rejected_lists as u64;
         c.edge_skipped_frames += h.skipped_frames as u64;
         c.fused_at_bound += h.fused_at_bound as u64;
+        self.lists.add(h.capture_ns, h.expected_lists as u64, lost);
     }
 
     /// Frames whose deadline passed two periods before `now_ns` without a map are
@@ -283,6 +363,32 @@ mod tests {
             (b.counters.lists_expected, b.counters.lists_late_or_missing),
             (8, 6)
         );
+    }
+
+    #[test]
+    fn list_windows_show_when_lists_came_back_and_stay_bounded() {
+        let mut w = ListSeries::new();
+        let s = 1_000_000_000u64;
+        // Lists lost in the first 5 s, none after.
+        w.add(100 * s, 2, 2);
+        w.add(104 * s, 2, 1);
+        w.add(106 * s, 2, 0);
+        w.add(112 * s, 2, 0);
+        let got: Vec<(f64, u64, u64)> = w
+            .windows
+            .iter()
+            .map(|x| (x.start_s, x.lists_expected, x.lists_late_or_missing))
+            .collect();
+        assert_eq!(got, [(0.0, 4, 3), (5.0, 2, 0), (10.0, 2, 0)]);
+        // Far past the cap: the width doubles until it fits, the sums are kept.
+        w.add(100 * s + LIST_WINDOW_NS * LIST_WINDOWS_CAP as u64 * 3, 2, 2);
+        assert!(w.windows.len() <= LIST_WINDOWS_CAP);
+        assert_eq!(w.width_ns, LIST_WINDOW_NS * 4);
+        let total: (u64, u64) = w.windows.iter().fold((0, 0), |a, x| {
+            (a.0 + x.lists_expected, a.1 + x.lists_late_or_missing)
+        });
+        assert_eq!(total, (10, 5));
+        assert_eq!(w.windows[0].lists_late_or_missing, 3);
     }
 
     #[test]
