@@ -7,11 +7,13 @@
 //! cargo-fuzz targets (`fuzz/`) call the same functions; see `docs/fuzzing.md`.
 
 pub mod alloc;
+mod bridge;
 pub mod input;
 mod messages;
 mod parsers;
 pub mod seeds;
 
+pub use bridge::bridge_envelope;
 pub use messages::{msg_edge, msg_fl_upload, msg_learner, msg_vehicle};
 pub use parsers::{
     config_toml, export_json, fuse_json, invm, kitti_calib, kitti_label, kitti_velodyne,
@@ -44,6 +46,7 @@ pub const TARGETS: &[(&str, Harness)] = &[
     ("msg_learner", msg_learner),
     ("msg_fl_upload", msg_fl_upload),
     ("mcap_recording", mcap_recording),
+    ("bridge_envelope", bridge_envelope),
 ];
 
 /// Panics unless `msg` is a clear rejection: non-empty and naming each of `must_name`.

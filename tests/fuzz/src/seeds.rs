@@ -157,6 +157,7 @@ pub fn seeds(target: &str) -> Vec<Vec<u8>> {
         "msg_edge" | "msg_vehicle" | "msg_learner" => message_seeds(),
         "msg_fl_upload" => upload_seeds(),
         "mcap_recording" => vec![small_recording()],
+        "bridge_envelope" => vec![crate::bridge::seed_list(), (0..120).collect()],
         _ => Vec::new(),
     }
 }

@@ -164,7 +164,8 @@ fn every_seed_is_accepted() {
             // there to be mutated; the others are valid documents.
             let mutate_only = matches!(*name, "invm" | "msg_vehicle" | "msg_learner")
                 || (*name == "config_toml" && i >= 3)
-                || (*name == "msg_edge" && i > 0);
+                || (*name == "msg_edge" && i > 0)
+                || (*name == "bridge_envelope" && i > 0);
             let v = harness(s);
             if !mutate_only {
                 assert_eq!(v, Verdict::Accepted, "{name} seed {i}");
@@ -214,4 +215,6 @@ bounded! {
     export_json: 11, 20_000, 80_000;
     msg_fl_upload: 12, 10_000, 40_000;
     mcap_recording: 13, 10_000, 20_000;
+    // Each input is signed once and verified three times (ed25519): fewer of them.
+    bridge_envelope: 14, 5_000, 10_000;
 }
