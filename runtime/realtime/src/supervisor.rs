@@ -561,5 +561,16 @@ mod tests {
         for k in [NodeKind::World, NodeKind::Edge, NodeKind::Vehicle(7)] {
             assert!(is_runtime_node_name(&k.name()));
         }
+        // The bridge's stand-in is not a runtime node: it does not block a start.
+        assert!(!is_runtime_node_name(&remote_vehicle_node_name(2)));
+    }
+
+    #[test]
+    fn a_vehicle_is_present_by_its_own_node_or_the_bridges_stand_in() {
+        let alive = ["edge", "vehicle_0", "remote_vehicle_2", "vehicle_30"];
+        assert!(vehicle_present(alive, 0));
+        assert!(vehicle_present(alive, 2));
+        assert!(!vehicle_present(alive, 1));
+        assert!(!vehicle_present(alive, 3), "vehicle_30 is not vehicle_3");
     }
 }
