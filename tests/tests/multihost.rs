@@ -28,6 +28,29 @@ fn our_namespaces() -> Vec<String> {
         .collect()
 }
 
+/// Starts `multihost` on `cfg` with its output in `out_dir` under a fresh prefix: `before`
+/// goes before the command (`--set …`), `extra` after its own `--out`, `--prefix`, `--quiet`.
+fn multihost(
+    cfg: &std::path::Path,
+    tag: &str,
+    out_dir: &std::path::Path,
+    before: &[&str],
+    extra: &[&str],
+) -> std::process::Child {
+    let prefix = unique_prefix(tag);
+    let mut args: Vec<&str> = before.to_vec();
+    args.extend([
+        "multihost",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--prefix",
+        &prefix,
+        "--quiet",
+    ]);
+    args.extend_from_slice(extra);
+    runtime(cfg, &args).spawn().unwrap()
+}
+
 #[test]
 fn multihost_smoke_runs_across_namespaces_with_signed_object_lists_and_no_clouds_crossing() {
     require_root();
@@ -35,30 +58,19 @@ fn multihost_smoke_runs_across_namespaces_with_signed_object_lists_and_no_clouds
     let dir = temp_dir("mh");
     let cfg = smoke_config(&dir, TestDetector::LearnedUntrained, "");
     let out_dir = dir.join("out");
-    let prefix = unique_prefix("mh");
     // A stale set of a killed run (a pid that does not exist) is removed at the start.
     let stale = "invsmh-999999999-edge";
     let _ = std::process::Command::new("ip")
         .args(["netns", "add", stale])
         .status();
-    let child = runtime(
+    // Vehicle 0's bridge also sends every 10th list forged, replayed and unsigned.
+    let child = multihost(
         &cfg,
-        &[
-            "multihost",
-            "--out",
-            out_dir.to_str().unwrap(),
-            "--prefix",
-            &prefix,
-            "--duration",
-            "6s",
-            "--quiet",
-            // Vehicle 0's bridge also sends every 10th list forged, replayed and unsigned.
-            "--inject-bad-every",
-            "10",
-        ],
-    )
-    .spawn()
-    .unwrap();
+        "mh",
+        &out_dir,
+        &[],
+        &["--duration", "6s", "--inject-bad-every", "10"],
+    );
     let pid = child.id();
     let out = wait_with_limit(child, Duration::from_secs(90));
     assert!(out.status.success(), "{}", text(&out));
@@ -127,24 +139,13 @@ fn a_killed_vehicle_hosts_bridge_is_restarted_and_its_lists_come_back() {
     let dir = temp_dir("mhkill");
     let cfg = smoke_config(&dir, TestDetector::None, "");
     let out_dir = dir.join("out");
-    let prefix = unique_prefix("mhkill");
-    let child = runtime(
+    let child = multihost(
         &cfg,
-        &[
-            "--set",
-            "scenario.frames=240",
-            "multihost",
-            "--out",
-            out_dir.to_str().unwrap(),
-            "--prefix",
-            &prefix,
-            "--duration",
-            "10s",
-            "--quiet",
-        ],
-    )
-    .spawn()
-    .unwrap();
+        "mhkill",
+        &out_dir,
+        &["--set", "scenario.frames=240"],
+        &["--duration", "10s"],
+    );
     // Once frames flow, SIGKILL vehicle 1's bridge (its host's only link to the edge).
     let pid = node_pid(&out_dir, "bridge_vehicle_1", Duration::from_secs(30));
     wait_for_text(
@@ -201,20 +202,7 @@ fn federated_learning_runs_across_hosts_with_the_model_and_uploads_signed() {
         &[],
     );
     let out_dir = dir.join("out");
-    let prefix = unique_prefix("mhfl");
-    let child = runtime(
-        &cfg,
-        &[
-            "multihost",
-            "--out",
-            out_dir.to_str().unwrap(),
-            "--prefix",
-            &prefix,
-            "--quiet",
-        ],
-    )
-    .spawn()
-    .unwrap();
+    let child = multihost(&cfg, "mhfl", &out_dir, &[], &[]);
     let out = wait_with_limit(child, Duration::from_secs(150));
     assert!(out.status.success(), "{}", text(&out));
     let r = read_json(&out_dir.join("report.json"));
@@ -296,29 +284,21 @@ fn a_slow_link_that_heals_costs_lists_only_while_it_is_slow() {
     let dir = temp_dir("mhheal");
     let cfg = smoke_config(&dir, TestDetector::LearnedUntrained, "");
     let out_dir = dir.join("out");
-    let prefix = unique_prefix("mhheal");
-    let child = runtime(
+    let child = multihost(
         &cfg,
+        "mhheal",
+        &out_dir,
+        &["--set", "scenario.frames=240"],
         &[
-            "--set",
-            "scenario.frames=240",
-            "multihost",
-            "--out",
-            out_dir.to_str().unwrap(),
-            "--prefix",
-            &prefix,
             "--duration",
             "12s",
             "--delay-ms",
             "50",
             "--impair-for",
             "5s",
-            "--quiet",
             "--no-eval",
         ],
-    )
-    .spawn()
-    .unwrap();
+    );
     let out = wait_with_limit(child, Duration::from_secs(90));
     assert!(out.status.success(), "{}", text(&out));
     assert!(
