@@ -2,6 +2,12 @@
 //! fixed interval, and per process the growth over the second half of its life — so a soak
 //! can tell warm-up (buffers growing to their high-water mark) from a leak (growth that
 //! goes on).
+//!
+//! Each reading also splits VmRSS into RssAnon (private heap and stacks: what a leak grows),
+//! RssFile (mapped files: the executable, libraries) and RssShmem (shared memory: the iceoryx2
+//! segments). A subscriber that touches a data segment's slots for the first time raises its
+//! RssShmem until every slot was touched once — a plateau, not a leak — so the growth is
+//! reported for VmRSS and for each part.
 
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -9,15 +15,53 @@ use std::collections::BTreeMap;
 /// The orchestrator's own entry in the trace.
 pub const ORCHESTRATOR: &str = "orchestrator";
 
+/// A process's resident memory and its parts, from `/proc/PID/status` (kB).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Resident {
+    /// VmRSS: the sum of the three below.
+    pub rss_kb: u64,
+    pub anon_kb: u64,
+    pub file_kb: u64,
+    pub shmem_kb: u64,
+}
+
+impl Resident {
+    /// Parses the text of `/proc/PID/status`; `None` without a VmRSS line (a kernel thread, a
+    /// zombie). A missing part (kernels before 4.5) reads 0.
+    pub fn parse(status: &str) -> Option<Self> {
+        let mut r = Resident::default();
+        let mut rss = None;
+        for l in status.lines() {
+            let Some((key, rest)) = l.split_once(':') else {
+                continue;
+            };
+            let field = match key {
+                "VmRSS" => &mut r.rss_kb,
+                "RssAnon" => &mut r.anon_kb,
+                "RssFile" => &mut r.file_kb,
+                "RssShmem" => &mut r.shmem_kb,
+                _ => continue,
+            };
+            let Some(kb) = rest.split_whitespace().next().and_then(|v| v.parse().ok()) else {
+                continue;
+            };
+            *field = kb;
+            if key == "VmRSS" {
+                rss = Some(kb);
+            }
+        }
+        rss.map(|_| r)
+    }
+}
+
+/// Resident memory of a process and its parts.
+pub fn resident(pid: u32) -> Option<Resident> {
+    Resident::parse(&std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?)
+}
+
 /// VmRSS of a process in kB.
 pub fn rss_kb(pid: u32) -> Option<u64> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    s.lines()
-        .find(|l| l.starts_with("VmRSS:"))?
-        .split_whitespace()
-        .nth(1)?
-        .parse()
-        .ok()
+    resident(pid).map(|r| r.rss_kb)
 }
 
 /// One reading of one process.
@@ -26,7 +70,25 @@ pub struct RssPoint {
     /// Since the run started (s).
     pub t_s: f64,
     pub pid: u32,
+    /// VmRSS.
     pub kb: u64,
+    /// Of `kb`: private (heap, stacks), mapped files, shared memory.
+    pub anon_kb: u64,
+    pub file_kb: u64,
+    pub shmem_kb: u64,
+}
+
+impl RssPoint {
+    pub fn new(t_s: f64, pid: u32, r: Resident) -> Self {
+        Self {
+            t_s,
+            pid,
+            kb: r.rss_kb,
+            anon_kb: r.anon_kb,
+            file_kb: r.file_kb,
+            shmem_kb: r.shmem_kb,
+        }
+    }
 }
 
 /// Every reading, per node name (a restarted node continues its series with a new pid).
@@ -50,6 +112,16 @@ pub struct Growth {
     pub second_half_growth_kb: i64,
     /// Least-squares slope over the second half (kB per minute).
     pub second_half_slope_kb_per_min: f64,
+    /// The same for RssAnon (private memory: what a leak grows)...
+    pub first_anon_kb: u64,
+    pub half_anon_kb: u64,
+    pub end_anon_kb: u64,
+    pub second_half_anon_growth_kb: i64,
+    pub second_half_anon_slope_kb_per_min: f64,
+    /// ... and the second-half growth of RssShmem (shared-memory pages touched) and RssFile.
+    pub second_half_shmem_growth_kb: i64,
+    pub second_half_shmem_slope_kb_per_min: f64,
+    pub second_half_file_growth_kb: i64,
 }
 
 impl MemoryTrace {
@@ -63,11 +135,11 @@ impl MemoryTrace {
     /// Reads every `(node, pid)` (a process gone since is skipped) at `t_s`.
     pub fn sample(&mut self, t_s: f64, pids: impl IntoIterator<Item = (String, u32)>) {
         for (node, pid) in pids {
-            if let Some(kb) = rss_kb(pid) {
+            if let Some(r) = resident(pid) {
                 self.nodes
                     .entry(node)
                     .or_default()
-                    .push(RssPoint { t_s, pid, kb });
+                    .push(RssPoint::new(t_s, pid, r));
             }
         }
     }
@@ -109,6 +181,7 @@ fn growth_of(node: &str, pts: &[RssPoint]) -> Option<Growth> {
     let mid = t0 + (t1 - t0) / 2.0;
     let second: Vec<RssPoint> = life.iter().filter(|p| p.t_s >= mid).copied().collect();
     let half = second[0];
+    let diff = |f: fn(&RssPoint) -> u64| f(last) as i64 - f(&half) as i64;
     Some(Growth {
         node: node.to_string(),
         pid: last.pid,
@@ -116,19 +189,28 @@ fn growth_of(node: &str, pts: &[RssPoint]) -> Option<Growth> {
         first_kb: life[0].kb,
         half_kb: half.kb,
         end_kb: last.kb,
-        second_half_growth_kb: last.kb as i64 - half.kb as i64,
-        second_half_slope_kb_per_min: slope_per_min(&second),
+        second_half_growth_kb: diff(|p| p.kb),
+        second_half_slope_kb_per_min: slope_per_min(&second, |p| p.kb),
+        first_anon_kb: life[0].anon_kb,
+        half_anon_kb: half.anon_kb,
+        end_anon_kb: last.anon_kb,
+        second_half_anon_growth_kb: diff(|p| p.anon_kb),
+        second_half_anon_slope_kb_per_min: slope_per_min(&second, |p| p.anon_kb),
+        second_half_shmem_growth_kb: diff(|p| p.shmem_kb),
+        second_half_shmem_slope_kb_per_min: slope_per_min(&second, |p| p.shmem_kb),
+        second_half_file_growth_kb: diff(|p| p.file_kb),
     })
 }
 
-/// Least-squares slope of kB over time, per minute (0 for fewer than 2 distinct times).
-fn slope_per_min(pts: &[RssPoint]) -> f64 {
+/// Least-squares slope of `kb(point)` over time, per minute (0 for fewer than 2 distinct
+/// times).
+fn slope_per_min(pts: &[RssPoint], kb: fn(&RssPoint) -> u64) -> f64 {
     let n = pts.len() as f64;
     let mt = pts.iter().map(|p| p.t_s).sum::<f64>() / n;
-    let mk = pts.iter().map(|p| p.kb as f64).sum::<f64>() / n;
+    let mk = pts.iter().map(|p| kb(p) as f64).sum::<f64>() / n;
     let (mut sxy, mut sxx) = (0.0, 0.0);
     for p in pts {
-        sxy += (p.t_s - mt) * (p.kb as f64 - mk);
+        sxy += (p.t_s - mt) * (kb(p) as f64 - mk);
         sxx += (p.t_s - mt) * (p.t_s - mt);
     }
     if sxx > 0.0 { 60.0 * sxy / sxx } else { 0.0 }
@@ -139,7 +221,65 @@ mod tests {
     use super::*;
 
     fn pt(t_s: f64, pid: u32, kb: u64) -> RssPoint {
-        RssPoint { t_s, pid, kb }
+        RssPoint::new(
+            t_s,
+            pid,
+            Resident {
+                rss_kb: kb,
+                anon_kb: kb,
+                file_kb: 0,
+                shmem_kb: 0,
+            },
+        )
+    }
+
+    #[test]
+    fn status_is_split_into_anon_file_and_shmem() {
+        let status = "Name:\tinvs-runtime\nVmHWM:\t   90000 kB\nVmRSS:\t   81234 kB\n\
+                      RssAnon:\t   50000 kB\nRssFile:\t   20000 kB\nRssShmem:\t   11234 kB\n\
+                      VmData:\t  400000 kB\n";
+        assert_eq!(
+            Resident::parse(status),
+            Some(Resident {
+                rss_kb: 81_234,
+                anon_kb: 50_000,
+                file_kb: 20_000,
+                shmem_kb: 11_234,
+            })
+        );
+        // An old kernel: VmRSS only.
+        let old = Resident::parse("VmRSS:\t 100 kB\n").unwrap();
+        assert_eq!((old.rss_kb, old.anon_kb, old.shmem_kb), (100, 0, 0));
+        // A zombie has no VmRSS.
+        assert_eq!(Resident::parse("Name:\tx\nState:\tZ (zombie)\n"), None);
+    }
+
+    #[test]
+    fn touched_shared_memory_is_not_anon_growth() {
+        // Anon flat; shared-memory pages touched at 6 kB/s throughout (a subscriber meeting new
+        // slots): VmRSS grows but the private part does not.
+        let pts: Vec<RssPoint> = (0..=20)
+            .map(|i| {
+                let r = Resident {
+                    rss_kb: 3000 + 60 * i,
+                    anon_kb: 2000,
+                    file_kb: 1000,
+                    shmem_kb: 60 * i,
+                };
+                RssPoint::new(i as f64 * 10.0, 3, r)
+            })
+            .collect();
+        let g = growth_of("orchestrator", &pts).unwrap();
+        assert_eq!(g.second_half_growth_kb, 600);
+        assert_eq!(g.second_half_shmem_growth_kb, 600);
+        assert!((g.second_half_shmem_slope_kb_per_min - 360.0).abs() < 1e-9);
+        assert_eq!(g.second_half_anon_growth_kb, 0);
+        assert_eq!(g.second_half_anon_slope_kb_per_min, 0.0);
+        assert_eq!(
+            (g.first_anon_kb, g.half_anon_kb, g.end_anon_kb),
+            (2000, 2000, 2000)
+        );
+        assert_eq!(g.second_half_file_growth_kb, 0);
     }
 
     #[test]
@@ -159,6 +299,10 @@ mod tests {
         let g = growth_of("world", &leak).unwrap();
         assert_eq!(g.second_half_growth_kb, 100);
         assert!((g.second_half_slope_kb_per_min - 60.0).abs() < 1e-9);
+        // All of it private (the helper puts VmRSS in RssAnon).
+        assert_eq!(g.second_half_anon_growth_kb, 100);
+        assert!((g.second_half_anon_slope_kb_per_min - 60.0).abs() < 1e-9);
+        assert_eq!(g.second_half_shmem_growth_kb, 0);
     }
 
     #[test]
@@ -191,5 +335,9 @@ mod tests {
         assert_eq!(m.nodes[ORCHESTRATOR].len(), 2);
         assert!(!m.nodes.contains_key("gone"));
         assert!(m.first_kb(ORCHESTRATOR).unwrap() > 0);
+        let p = m.nodes[ORCHESTRATOR][1];
+        // Linux prints VmRSS as the sum of the three parts.
+        assert!(p.anon_kb > 0 && p.file_kb > 0, "{p:?}");
+        assert_eq!(p.anon_kb + p.file_kb + p.shmem_kb, p.kb, "{p:?}");
     }
 }

@@ -135,16 +135,24 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             w.start_s, w.maps, w.p50_us, w.p99_us, w.max_us
         );
     }
-    println!("resident memory (each node's last process; second half of its life):");
+    // Anon is private memory (what a leak grows); shmem is shared-memory pages touched, which
+    // stops growing once every slot of a segment was touched.
+    println!(
+        "resident memory (each node's last process; second half of its life; anon = private, \
+         shmem = shared memory touched):"
+    );
     for g in &soak.memory_growth {
         println!(
-            "  {:<13} first {:>7} kB  half-way {:>7} kB  end {:>7} kB  second half {:>+6} kB ({:+.0} kB/min)",
+            "  {:<13} first {:>7} kB  half-way {:>7} kB  end {:>7} kB  second half {:>+6} kB ({:+.0} kB/min)  anon {:>+6} kB ({:+.0} kB/min)  shmem {:>+6} kB",
             g.node,
             g.first_kb,
             g.half_kb,
             g.end_kb,
             g.second_half_growth_kb,
-            g.second_half_slope_kb_per_min
+            g.second_half_slope_kb_per_min,
+            g.second_half_anon_growth_kb,
+            g.second_half_anon_slope_kb_per_min,
+            g.second_half_shmem_growth_kb
         );
     }
     let _ = Stage::EndToEnd;
