@@ -2,8 +2,9 @@
 //! wait-free rtrb ring ([`Recorder::record`] never allocates, locks or blocks); a stats thread
 //! drains the ring into one HDR histogram per [`Stage`], a bounded per-frame timeline for the
 //! plot ([`Timeline`]) and the end-to-end latency per time window ([`LatencyWindow`]) for the
-//! soak. Its memory does not grow with the run: the timeline is reserved and touched at start
-//! and halves its resolution when full, and a window costs one summary.
+//! soak. Its memory does not grow with the run: the ring and the timeline are reserved and
+//! written once at start (the timeline halves its resolution when full), and a window costs
+//! one summary.
 
 use hdrhistogram::Histogram;
 use serde::Serialize;
@@ -126,7 +127,10 @@ impl Timeline {
     /// resident size does not creep up as the run goes on.
     pub fn with_capacity(cap: usize) -> Self {
         let cap = cap.max(2) & !1;
-        let mut points = vec![(0u64, 0u64, 0u64); cap];
+        // Not zeros: `vec![0; n]` (and a zero `resize`) becomes a zeroed allocation whose pages
+        // the kernel maps only when first written, so the resident size would grow by 24 B a
+        // frame until the timeline filled (~27 minutes at 20 Hz).
+        let mut points = vec![(u64::MAX, u64::MAX, u64::MAX); cap];
         points.clear();
         Self {
             points,
@@ -329,7 +333,18 @@ impl StatsThread {
     /// A ring of `capacity` records and the thread that drains it into the histograms, with
     /// end-to-end latency windows `window` wide.
     pub fn spawn(capacity: usize, window: Duration) -> (Recorder, StatsThread) {
-        let (producer, mut consumer) = rtrb::RingBuffer::<Record>::new(capacity.max(16));
+        let (mut producer, mut consumer) = rtrb::RingBuffer::<Record>::new(capacity.max(16));
+        // Every slot written once now: the ring's pages are mapped before the run rather than
+        // faulted in by the real-time loop (and the resident size creeping up) until it first
+        // wraps.
+        let filler = Record {
+            stage: Stage::RayCast,
+            frame: u64::MAX,
+            capture_ns: u64::MAX,
+            value_ns: u64::MAX,
+        };
+        while producer.push(filler).is_ok() {}
+        while consumer.pop().is_ok() {}
         let handle = std::thread::Builder::new()
             .name("invs-stats".into())
             .spawn(move || {
@@ -415,6 +430,29 @@ mod tests {
             t.points().iter().any(|p| p.2 == 5_000),
             "the spike survives"
         );
+    }
+
+    /// Of the pages holding `bytes` from `ptr`, the fraction the process has resident.
+    fn resident_fraction(ptr: *const u8, bytes: usize) -> f64 {
+        // SAFETY: sysconf has no preconditions.
+        let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) } as usize;
+        let start = ptr as usize & !(page - 1);
+        let len = ptr as usize + bytes - start;
+        let mut vec = vec![0u8; len.div_ceil(page)];
+        // SAFETY: `start..start + len` lies in one live allocation (page-aligned down), and
+        // `vec` has one byte per page of it.
+        let rc = unsafe { libc::mincore(start as *mut libc::c_void, len, vec.as_mut_ptr()) };
+        assert_eq!(rc, 0, "mincore: {}", std::io::Error::last_os_error());
+        vec.iter().filter(|b| *b & 1 == 1).count() as f64 / vec.len() as f64
+    }
+
+    #[test]
+    fn a_new_timeline_is_resident_before_its_first_point() {
+        // Large enough for its own pages (an mmap, not the heap's already-touched ones).
+        let t = Timeline::with_capacity(1 << 16);
+        let bytes = t.points.capacity() * std::mem::size_of::<(u64, u64, u64)>();
+        let f = resident_fraction(t.points.as_ptr().cast(), bytes);
+        assert!(f > 0.99, "only {:.0} % of the timeline resident", 100.0 * f);
     }
 
     #[test]
