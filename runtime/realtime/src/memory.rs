@@ -23,6 +23,9 @@ pub struct Resident {
     pub anon_kb: u64,
     pub file_kb: u64,
     pub shmem_kb: u64,
+    /// Size of the process's shared mappings of `/dev/shm` (from `/proc/PID/maps`): the most
+    /// that touching them can add to `shmem_kb`.
+    pub shm_mapped_kb: u64,
 }
 
 impl Resident {
@@ -54,9 +57,36 @@ impl Resident {
     }
 }
 
+/// Total size (kB) of the shared mappings of `/dev/shm` files in the text of `/proc/PID/maps`.
+pub fn shm_mapped_kb(maps: &str) -> u64 {
+    let mut bytes = 0u64;
+    for l in maps.lines() {
+        let mut f = l.split_whitespace();
+        let (Some(range), Some(perms)) = (f.next(), f.next()) else {
+            continue;
+        };
+        // Offset, device and inode come before the path.
+        let path = f.nth(3).unwrap_or("");
+        if !(path.starts_with("/dev/shm/") && perms.ends_with('s')) {
+            continue;
+        }
+        let Some((a, b)) = range.split_once('-') else {
+            continue;
+        };
+        if let (Ok(a), Ok(b)) = (u64::from_str_radix(a, 16), u64::from_str_radix(b, 16)) {
+            bytes += b.saturating_sub(a);
+        }
+    }
+    bytes / 1024
+}
+
 /// Resident memory of a process and its parts.
 pub fn resident(pid: u32) -> Option<Resident> {
-    Resident::parse(&std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?)
+    let mut r = Resident::parse(&std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?)?;
+    r.shm_mapped_kb = std::fs::read_to_string(format!("/proc/{pid}/maps"))
+        .map(|m| shm_mapped_kb(&m))
+        .unwrap_or(0);
+    Some(r)
 }
 
 /// VmRSS of a process in kB.
@@ -76,6 +106,8 @@ pub struct RssPoint {
     pub anon_kb: u64,
     pub file_kb: u64,
     pub shmem_kb: u64,
+    /// The ceiling of `shmem_kb`: the size of the shared-memory segments mapped.
+    pub shm_mapped_kb: u64,
 }
 
 impl RssPoint {
@@ -87,6 +119,7 @@ impl RssPoint {
             anon_kb: r.anon_kb,
             file_kb: r.file_kb,
             shmem_kb: r.shmem_kb,
+            shm_mapped_kb: r.shm_mapped_kb,
         }
     }
 }
@@ -122,6 +155,9 @@ pub struct Growth {
     pub second_half_shmem_growth_kb: i64,
     pub second_half_shmem_slope_kb_per_min: f64,
     pub second_half_file_growth_kb: i64,
+    /// The last reading's shared memory touched and mapped: RssShmem cannot pass the latter.
+    pub end_shmem_kb: u64,
+    pub end_shm_mapped_kb: u64,
 }
 
 impl MemoryTrace {
@@ -199,6 +235,8 @@ fn growth_of(node: &str, pts: &[RssPoint]) -> Option<Growth> {
         second_half_shmem_growth_kb: diff(|p| p.shmem_kb),
         second_half_shmem_slope_kb_per_min: slope_per_min(&second, |p| p.shmem_kb),
         second_half_file_growth_kb: diff(|p| p.file_kb),
+        end_shmem_kb: last.shmem_kb,
+        end_shm_mapped_kb: last.shm_mapped_kb,
     })
 }
 
@@ -229,6 +267,7 @@ mod tests {
                 anon_kb: kb,
                 file_kb: 0,
                 shmem_kb: 0,
+                shm_mapped_kb: 0,
             },
         )
     }
@@ -245,6 +284,7 @@ mod tests {
                 anon_kb: 50_000,
                 file_kb: 20_000,
                 shmem_kb: 11_234,
+                shm_mapped_kb: 0,
             })
         );
         // An old kernel: VmRSS only.
@@ -265,6 +305,7 @@ mod tests {
                     anon_kb: 2000,
                     file_kb: 1000,
                     shmem_kb: 60 * i,
+                    shm_mapped_kb: 9456,
                 };
                 RssPoint::new(i as f64 * 10.0, 3, r)
             })
@@ -280,6 +321,22 @@ mod tests {
             (2000, 2000, 2000)
         );
         assert_eq!(g.second_half_file_growth_kb, 0);
+        assert_eq!((g.end_shmem_kb, g.end_shm_mapped_kb), (1200, 9456));
+    }
+
+    #[test]
+    fn only_shared_mappings_of_dev_shm_count_as_mapped() {
+        let maps = "\
+55d0a0000000-55d0a0100000 r-xp 00000000 08:01 123 /usr/bin/invs-runtime
+7f28ec287000-7f28ecbc3000 rw-s 00000000 00:1c 16644 /dev/shm/iox2_a__0.data
+7f28ecbc3000-7f28ecbc4000 r--s 00000000 00:1c 16645 /dev/shm/iox2_a.connection
+7f28ecc00000-7f28ecd00000 rw-p 00000000 00:1c 16646 /dev/shm/private_copy
+7f28ece00000-7f28ecf00000 rw-p 00000000 00:00 0
+7ffd00000000-7ffd00021000 rw-p 00000000 00:00 0 [stack]
+";
+        // 9456 kB + 4 kB; the private mapping and the anonymous ones are not shared memory.
+        assert_eq!(shm_mapped_kb(maps), 9460);
+        assert_eq!(shm_mapped_kb(""), 0);
     }
 
     #[test]

@@ -143,7 +143,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     );
     for g in &soak.memory_growth {
         println!(
-            "  {:<13} first {:>7} kB  half-way {:>7} kB  end {:>7} kB  second half {:>+6} kB ({:+.0} kB/min)  anon {:>+6} kB ({:+.0} kB/min)  shmem {:>+6} kB",
+            "  {:<13} first {:>7} kB  half-way {:>7} kB  end {:>7} kB  second half {:>+6} kB ({:+.0} kB/min)  anon {:>+6} kB ({:+.0} kB/min)  shmem {:>+6} kB (end {} of {} kB mapped)",
             g.node,
             g.first_kb,
             g.half_kb,
@@ -152,7 +152,9 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             g.second_half_slope_kb_per_min,
             g.second_half_anon_growth_kb,
             g.second_half_anon_slope_kb_per_min,
-            g.second_half_shmem_growth_kb
+            g.second_half_shmem_growth_kb,
+            g.end_shmem_kb,
+            g.end_shm_mapped_kb
         );
     }
     let _ = Stage::EndToEnd;
