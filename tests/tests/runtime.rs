@@ -572,6 +572,10 @@ fn a_short_soak_repeats_the_scenario_and_reports() {
     for g in growth {
         assert!(g["samples"].as_u64().unwrap() >= 2, "{g:#}");
         assert!(g["first_kb"].as_u64().unwrap() > 1000, "{g:#}");
+        // VmRSS split into private and shared memory; every node maps iceoryx2 segments.
+        assert!(g["first_anon_kb"].as_u64().unwrap() > 0, "{g:#}");
+        assert!(g["end_shm_mapped_kb"].as_u64().unwrap() > 0, "{g:#}");
+        assert!(g["second_half_anon_growth_kb"].is_i64(), "{g:#}");
     }
     // The nodes ran on the config written to the run's folder, the override in it.
     let written = std::fs::read_to_string(out_dir.join("config.toml")).unwrap();
