@@ -376,7 +376,11 @@ pub fn run<W: WorldSource>(
         match advance {
             Advance::Stay => {}
             Advance::Step => world.step(),
-            Advance::Restart => world = make()?,
+            Advance::Restart => {
+                // The old world goes first: two worlds at once is a one-off heap step.
+                drop(world);
+                world = make()?;
+            }
         }
         let scenario_frame = world.frame();
         let base = FrameHeader {
@@ -456,6 +460,7 @@ pub fn run_follower<W: WorldSource>(
         let target = tick.scenario_frame;
         if world.frame() > target {
             // The scenario started over (repeat, or a restarted world on the edge host).
+            drop(world);
             world = make()?;
         }
         while world.frame() < target {
