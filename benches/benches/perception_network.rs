@@ -6,19 +6,26 @@
 //! percentile harness (p50/p90/p99/max, stage split, GEMM efficiency vs faer
 //! alone on the same shapes, FLOP rate) and prints it, then the criterion
 //! benches. `-- --harness-only` skips criterion.
+//!
+//! f32 convolutions with `cout` 16/32/64/128 run the fused kernel (AVX-512F, else
+//! AVX2 + FMA) where the CPU has one. `INVS_NO_FUSED=1` in the environment (read once, at
+//! start) forces the gather → faer → scatter path for the whole run instead;
+//! `-- --forward-only --ab [--rounds R] [--passes N]` times both in one process,
+//! alternating fused and faer R times (default 2) and printing the median of their p50s.
 
 use criterion::Criterion;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 use invs_perception::network::{Network, NetworkConfig};
-use invs_perception::sparse::Timings;
+use invs_perception::sparse::{Timings, fused_kernel_name, set_fused_kernel};
 use invs_perception::voxel::synthetic;
 use invs_sim::World;
 use invs_sim::config::{LidarConfig, ScenarioConfig, TrafficConfig};
 use std::hint::black_box;
 use std::time::Instant;
 
-/// Core f32 peak of this machine: 2 FMA-512 ports × 16 lanes × 2 FLOP × 2.6 GHz.
+/// Core f32 peak of the development Xeon (BENCHMARKS.md): 2 FMA-512 ports × 16 lanes ×
+/// 2 FLOP × 2.6 GHz. Other machines' "% of peak" are relative to it.
 const PEAK_GFLOPS: f64 = 166.0;
 
 #[derive(serde::Deserialize)]
@@ -268,6 +275,32 @@ fn gemm_efficiency(cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>]) {
     );
 }
 
+/// Wall and thread CPU times (ms) of `passes` forwards over `clouds`, and their FLOPs.
+struct ForwardTimes {
+    wall: Vec<f64>,
+    cpu: Vec<f64>,
+    flops: u64,
+}
+
+fn time_forwards(net: &mut Network, clouds: &[Vec<[f32; 4]>], passes: usize) -> ForwardTimes {
+    let mut t = ForwardTimes {
+        wall: Vec::new(),
+        cpu: Vec::new(),
+        flops: 0,
+    };
+    for _ in 0..passes {
+        for c in clouds {
+            let cpu0 = thread_cpu_ms();
+            let t0 = Instant::now();
+            black_box(net.forward(c).values.len());
+            t.wall.push(ms_since(t0));
+            t.cpu.push(thread_cpu_ms() - cpu0);
+            t.flops += net.last_forward_flops();
+        }
+    }
+    t
+}
+
 /// `--forward-only [--passes N]`: crossroad forwards only (untimed p50, then one timed
 /// pass for the split) — quick A/B runs, and a short target for
 /// `valgrind --tool=callgrind --toggle-collect='*Network*forward*'`.
@@ -276,22 +309,12 @@ fn forward_only(cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: usize) {
     for c in clouds {
         net.forward(c);
     }
-    let (mut fwd, mut fwd_cpu) = (Vec::new(), Vec::new());
-    let (mut flops, mut total_ms, mut cpu_ms) = (0u64, 0.0, 0.0);
-    for _ in 0..passes {
-        for c in clouds {
-            let cpu0 = thread_cpu_ms();
-            let t = Instant::now();
-            black_box(net.forward(c).values.len());
-            let f = ms_since(t);
-            let fc = thread_cpu_ms() - cpu0;
-            fwd.push(f);
-            fwd_cpu.push(fc);
-            total_ms += f;
-            cpu_ms += fc;
-            flops += net.last_forward_flops();
-        }
-    }
+    let ForwardTimes {
+        wall: fwd,
+        cpu: fwd_cpu,
+        flops,
+    } = time_forwards(&mut net, clouds, passes);
+    let (total_ms, cpu_ms): (f64, f64) = (fwd.iter().sum(), fwd_cpu.iter().sum());
     let p50 = summary("crossroad default: forward", fwd);
     let p50_cpu = summary("crossroad default: forward, thread CPU time", fwd_cpu);
     let g = |ms: f64| flops as f64 / (ms * 1e-3) * 1e-9;
@@ -329,17 +352,88 @@ fn forward_only(cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: usize) {
     );
 }
 
+/// `--forward-only --ab`: fused kernel and faer path alternately, `rounds` times each,
+/// `passes` over `clouds` per turn, on one network (same weights, same frames).
+fn forward_ab(cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: usize, rounds: usize) {
+    let Some(kernel) = fused_kernel_name() else {
+        println!("--ab: no fused kernel on this machine (or INVS_NO_FUSED=1); nothing to compare");
+        return;
+    };
+    let mut net = Network::new(cfg, 1);
+    // Warm both paths (the faer one sizes its gather/GEMM buffers on first use).
+    for fused in [false, true] {
+        set_fused_kernel(fused);
+        for c in clouds {
+            net.forward(c);
+        }
+    }
+    // [fused, faer]: per-turn p50 wall, p50 CPU, GFLOP/s (wall).
+    let mut turns: [Vec<[f64; 3]>; 2] = [Vec::new(), Vec::new()];
+    for round in 0..rounds {
+        for (mode, fused) in [true, false].into_iter().enumerate() {
+            set_fused_kernel(fused);
+            let name = if fused { kernel } else { "faer" };
+            let t = time_forwards(&mut net, clouds, passes);
+            let gflops = t.flops as f64 / (t.wall.iter().sum::<f64>() * 1e-3) * 1e-9;
+            let p50 = summary(&format!("round {round} {name}: forward"), t.wall);
+            let p50_cpu = summary(&format!("round {round} {name}: forward, thread CPU"), t.cpu);
+            turns[mode].push([p50, p50_cpu, gflops]);
+        }
+    }
+    set_fused_kernel(true);
+    let median = |v: &[[f64; 3]], j: usize| {
+        let mut c: Vec<f64> = v.iter().map(|t| t[j]).collect();
+        c.sort_by(f64::total_cmp);
+        c[c.len() / 2]
+    };
+    for (mode, name) in [kernel, "faer"].into_iter().enumerate() {
+        println!(
+            "A/B {name:<10} median of {rounds} turns: p50 {:.2} ms wall, {:.2} ms CPU; {:.1} GFLOP/s wall",
+            median(&turns[mode], 0),
+            median(&turns[mode], 1),
+            median(&turns[mode], 2)
+        );
+    }
+    println!(
+        "A/B faer / fused p50 (medians): {:.2}× wall, {:.2}× CPU",
+        median(&turns[1], 0) / median(&turns[0], 0),
+        median(&turns[1], 1) / median(&turns[0], 1)
+    );
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let harness_only = args.iter().any(|a| a == "--harness-only");
-    if args.iter().any(|a| a == "--forward-only") {
-        let passes = args
-            .iter()
-            .position(|a| a == "--passes")
+    if std::env::var_os("INVS_NO_FUSED").is_some_and(|v| v == "1") {
+        set_fused_kernel(false);
+    }
+    println!(
+        "conv kernel for f32 cout 16/32/64/128: {}",
+        fused_kernel_name().map_or("faer (gather → GEMM → scatter)".into(), |k| format!(
+            "fused, {k}"
+        ))
+    );
+    let arg = |name: &str, default: usize| {
+        args.iter()
+            .position(|a| a == name)
             .and_then(|i| args.get(i + 1))
-            .map_or(5, |v| v.parse().expect("--passes N"));
+            .map_or(default, |v| {
+                v.parse().unwrap_or_else(|_| panic!("{name} N"))
+            })
+    };
+    if args.iter().any(|a| a == "--forward-only") {
+        let passes = arg("--passes", 5);
         let crossroad = crossroad_clouds((510..1010).step_by(25));
-        forward_only(&NetworkConfig::default(), &crossroad, passes);
+        if args.iter().any(|a| a == "--ab") {
+            forward_ab(
+                &NetworkConfig::default(),
+                &crossroad,
+                passes,
+                arg("--rounds", 2),
+            );
+        } else {
+            forward_only(&NetworkConfig::default(), &crossroad, passes);
+        }
         return;
     }
     let t = Instant::now();

@@ -1,5 +1,5 @@
 //! Sparse convolution on faer GEMM (forward of wide f32 layers: the fused
-//! AVX-512 kernel in `fused`): coordinate hash, rulebooks, and the
+//! AVX-512 / AVX2 kernel in `fused`): coordinate hash, rulebooks, and the
 //! gather → GEMM → scatter-add forward/backward kernels.
 //!
 //! Everything here is three-dimensional; a 2-D sparse convolution is a 3-D one
@@ -19,6 +19,7 @@ pub mod scalar;
 pub mod timing;
 
 pub use conv::{ConvWorkspace, conv_backward, conv_forward};
+pub use fused::{kernel_name as fused_kernel_name, set_enabled as set_fused_kernel};
 pub use hash::CoordHash;
 pub use rulebook::{ConvGeom, Rulebook, Sites, build_strided, build_subm};
 pub use scalar::Real;

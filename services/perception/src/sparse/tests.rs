@@ -440,3 +440,84 @@ fn wide_channel_forward_matches_dense_reference_f32() {
         }
     }
 }
+
+/// The AVX2 + FMA micro-kernel called directly (also on AVX-512 machines, where
+/// `conv_forward` prefers the AVX-512 one) against `y += x·W` summed in f64 over the same
+/// pairs: every `cout` it serves, `cin` off the 8-lane width, pair counts off its 6-row
+/// block, the identity tap, an empty list, and output rows repeated inside one block.
+#[test]
+fn avx2_kernel_matches_scalar_f32() {
+    use super::fused::{Isa, tap_forward_isa};
+    if !Isa::Avx2Fma.available() {
+        eprintln!("avx2_kernel_matches_scalar_f32: skipped, no AVX2 + FMA here");
+        return;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(14);
+    let input = random_sites([6, 6, 5], 140, &mut rng);
+    let mut rb = Rulebook::new();
+    build_subm(&input, [3; 3], &mut rb);
+    let n = rb.n_in();
+    let longest = (0..rb.taps())
+        .map(|t| rb.pairs(t))
+        .max_by_key(|p| p.len())
+        .unwrap()
+        .to_vec();
+    assert!(longest.len() > 13, "too few pairs: {}", longest.len());
+    let mut lists: Vec<Option<Vec<[u32; 2]>>> = vec![None, Some(Vec::new())];
+    for len in [1, 5, 6, 7, 12, 13, longest.len()] {
+        lists.push(Some(longest[..len].to_vec()));
+    }
+    // 17 pairs onto 3 output rows: repeats inside one block must accumulate.
+    lists.push(Some(
+        (0..17u32).map(|j| [(j * 5) % n as u32, j % 3]).collect(),
+    ));
+    for cout in [16, 32, 64, 128] {
+        for cin in [7, 13, 64] {
+            let x: Vec<f32> = random_vec(n * cin, &mut rng);
+            let w: Vec<f32> = random_vec(cin * cout, &mut rng);
+            let y0: Vec<f32> = random_vec(n * cout, &mut rng);
+            for (li, list) in lists.iter().enumerate() {
+                let mut y = y0.clone();
+                tap_forward_isa(
+                    Isa::Avx2Fma,
+                    &rb,
+                    list.as_deref(),
+                    &x,
+                    cin,
+                    &w,
+                    cout,
+                    &mut y,
+                );
+                let pairs: Vec<[u32; 2]> = match list {
+                    Some(p) => p.clone(),
+                    None => (0..n as u32).map(|i| [i, i]).collect(),
+                };
+                let mut want: Vec<f64> = y0.iter().map(|&v| v as f64).collect();
+                let mut hits = vec![0usize; n];
+                for &[i, o] in &pairs {
+                    let (i, o) = (i as usize, o as usize);
+                    hits[o] += 1;
+                    for co in 0..cout {
+                        let s: f64 = (0..cin)
+                            .map(|ci| x[i * cin + ci] as f64 * w[ci * cout + co] as f64)
+                            .sum();
+                        want[o * cout + co] += s;
+                    }
+                }
+                let err = y
+                    .iter()
+                    .zip(&want)
+                    .map(|(&a, &b)| (a as f64 - b).abs())
+                    .fold(0.0, f64::max);
+                // As the wide-channel test: f32 rounding of the terms summed per value.
+                let terms = cin * hits.iter().copied().max().unwrap_or(0);
+                let tol = 1e-4 * (terms as f64 / 16.0).sqrt().max(1.0);
+                assert!(
+                    err <= tol,
+                    "cout {cout} cin {cin} list {li} ({} pairs): max abs err {err} > {tol}",
+                    pairs.len()
+                );
+            }
+        }
+    }
+}
