@@ -165,7 +165,7 @@ fn harness(label: &str, cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: u
     let n = clouds.len() as f64;
     let m = |v: u64| v as f64 / n * 1e-6;
     println!(
-        "{label}: forward split (mean ms, timing on): total {:.2} = voxelize {:.2} + rulebooks {:.2} + gather {:.2} + GEMM {:.2} + scatter/bias/ReLU {:.2} + head {:.2}; GEMM share {:.0}% (f32 convs with cout 16/32/64/128 run the fused kernel: their gather and scatter-add are inside GEMM)",
+        "{label}: forward split (mean ms, timing on): total {:.2} = voxelize {:.2} + rulebooks {:.2} + gather {:.2} + GEMM {:.2} + scatter/bias/ReLU {:.2} + head {:.2}; GEMM share {:.0}% ({})",
         m(f_acc.total_ns),
         m(f_acc.voxelize_ns),
         m(f_acc.rulebook_ns),
@@ -173,7 +173,12 @@ fn harness(label: &str, cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: u
         m(f_acc.gemm_ns),
         m(f_acc.scatter_ns),
         m(f_acc.head_ns),
-        100.0 * f_acc.gemm_ns as f64 / f_acc.total_ns as f64
+        100.0 * f_acc.gemm_ns as f64 / f_acc.total_ns as f64,
+        match fused_kernel_name() {
+            Some(_) =>
+                "f32 convs with cout 16/32/64/128 run the fused kernel: their gather and scatter-add are inside GEMM",
+            None => "every conv on the faer path",
+        }
     );
     println!(
         "{label}: backward split (mean ms): total {:.2} = gather {:.2} + GEMM {:.2} + scatter/mask {:.2}",
