@@ -15,7 +15,9 @@ fn main() {
     let usage = "usage: stable_run TARGET N [SEED]";
     let target = args.next().expect(usage);
     let n: u64 = args.next().expect(usage).parse().expect("N: a count");
-    let seed: u64 = args.next().map_or(1, |s| s.parse().expect("SEED: a number"));
+    let seed: u64 = args
+        .next()
+        .map_or(1, |s| s.parse().expect("SEED: a number"));
     let harness = invs_fuzz::TARGETS
         .iter()
         .find(|t| t.0 == target)
@@ -47,7 +49,11 @@ fn main() {
             invs_fuzz::Verdict::Rejected => rejected += 1,
         }
         if (i + 1) % 100_000 == 0 {
-            eprintln!("{target}: {} inputs, {:.0} s", i + 1, t0.elapsed().as_secs_f64());
+            eprintln!(
+                "{target}: {} inputs, {:.0} s",
+                i + 1,
+                t0.elapsed().as_secs_f64()
+            );
         }
     }
     let s = t0.elapsed().as_secs_f64();
