@@ -206,6 +206,33 @@ impl Rows<'_> {
             Rows::Identity(_) => (i, i),
         }
     }
+
+    /// The input and output row pointers of pairs `i .. i + R` (both kernels' blocks).
+    ///
+    /// # Safety
+    /// Every pair's input row must lie inside `x` (`cin` values a row) and its output row
+    /// inside `y` (`cout` values a row), and `i + R ≤ len`.
+    #[inline(always)]
+    unsafe fn pointers<const R: usize>(
+        &self,
+        i: usize,
+        x: *const f32,
+        cin: usize,
+        y: *mut f32,
+        cout: usize,
+    ) -> ([*const f32; R], [*mut f32; R]) {
+        let mut xr = [x; R];
+        let mut yr = [y; R];
+        for r in 0..R {
+            let (a, b) = self.get(i + r);
+            // SAFETY: in range (the caller's contract).
+            unsafe {
+                xr[r] = x.add(a * cin);
+                yr[r] = y.add(b * cout);
+            }
+        }
+        (xr, yr)
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -256,16 +283,8 @@ mod avx512 {
         y: *mut f32,
     ) {
         let cout = 16 * NV;
-        let mut xr = [x; MR];
-        let mut yr = [y; MR];
-        for r in 0..MR {
-            let (a, b) = rows.get(i + r);
-            // SAFETY: rows are in range (caller's contract).
-            unsafe {
-                xr[r] = x.add(a * cin);
-                yr[r] = y.add(b * cout);
-            }
-        }
+        // SAFETY: rows are in range (caller's contract).
+        let (xr, yr) = unsafe { rows.pointers::<MR>(i, x, cin, y, cout) };
         let mut acc = [[_mm512_setzero_ps(); NV]; MR];
         for k in 0..cin {
             let mut wv = [_mm512_setzero_ps(); NV];
@@ -354,16 +373,8 @@ mod avx2 {
         y: *mut f32,
     ) {
         let cout = 16 * NP;
-        let mut xr = [x; R];
-        let mut yr = [y; R];
-        for r in 0..R {
-            let (a, b) = rows.get(i + r);
-            // SAFETY: rows are in range (caller's contract).
-            unsafe {
-                xr[r] = x.add(a * cin);
-                yr[r] = y.add(b * cout);
-            }
-        }
+        // SAFETY: rows are in range (caller's contract).
+        let (xr, yr) = unsafe { rows.pointers::<R>(i, x, cin, y, cout) };
         for p in 0..NP {
             // SAFETY: `p < NP`: column `16·p` of `w` (cin × cout).
             let wp = unsafe { w.add(16 * p) };
