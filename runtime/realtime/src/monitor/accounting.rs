@@ -87,20 +87,21 @@ impl ListSeries {
         w.lists_late_or_missing += lost;
     }
 
+    /// Neighbours merge in place (no allocation: the series keeps its reserved capacity).
     fn halve(&mut self) {
         self.width_ns *= 2;
-        let merged: Vec<ListWindow> = self
-            .windows
-            .chunks(2)
-            .map(|c| ListWindow {
-                start_s: c[0].start_s,
-                width_s: self.width_ns as f64 / 1e9,
-                lists_expected: c.iter().map(|w| w.lists_expected).sum(),
-                lists_late_or_missing: c.iter().map(|w| w.lists_late_or_missing).sum(),
-            })
-            .collect();
-        self.windows.clear();
-        self.windows.extend(merged);
+        let width_s = self.width_ns as f64 / 1e9;
+        let n = self.windows.len().div_ceil(2);
+        for j in 0..n {
+            let mut w = self.windows[2 * j];
+            if let Some(b) = self.windows.get(2 * j + 1) {
+                w.lists_expected += b.lists_expected;
+                w.lists_late_or_missing += b.lists_late_or_missing;
+            }
+            w.width_s = width_s;
+            self.windows[j] = w;
+        }
+        self.windows.truncate(n);
     }
 }
 
@@ -229,9 +230,9 @@ impl FrameBook {
             c.deadline_misses += 1;
         }
         let received = h.received_mask.count_ones() as u64;
-        c.missing_lists += (h.expected_lists as u64).saturating_sub(received);
-        c.lists_expected += h.expected_lists as u64;
         let lost = (h.expected_lists as u64).saturating_sub(received);
+        c.missing_lists += lost;
+        c.lists_expected += h.expected_lists as u64;
         c.lists_late_or_missing += lost;
         c.late_lists += h.late_lists as u64;
         c.rejected_objects += h.rejected_objects as u64;
