@@ -16,6 +16,7 @@
 use criterion::Criterion;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
+use invs_benches::thread_cpu_ms;
 use invs_perception::network::{Network, NetworkConfig};
 use invs_perception::sparse::{Timings, fused_kernel_name, set_fused_kernel};
 use invs_perception::voxel::synthetic;
@@ -25,8 +26,29 @@ use std::hint::black_box;
 use std::time::Instant;
 
 /// Core f32 peak of the development Xeon (BENCHMARKS.md): 2 FMA-512 ports × 16 lanes ×
-/// 2 FLOP × 2.6 GHz. Other machines' "% of peak" are relative to it.
-const PEAK_GFLOPS: f64 = 166.0;
+/// 2 FLOP × 2.6 GHz; the reference where this machine's peak cannot be measured.
+const XEON_PEAK_GFLOPS: f64 = 166.0;
+
+/// This core's f32 peak, measured once per run (best of 7 runs of 100 ms CPU time of independent
+/// FMAs; `invs_benches::peak`) and printed with its ISA.
+fn peak_gflops() -> f64 {
+    static PEAK: std::sync::OnceLock<f64> = std::sync::OnceLock::new();
+    *PEAK.get_or_init(|| match invs_benches::peak::measure(7, 100.0) {
+        Some(p) => {
+            println!(
+                "core f32 peak, measured: {:.1} GFLOP/s ({}, one thread, best of 7 runs of 100 ms CPU time)",
+                p.gflops, p.isa
+            );
+            p.gflops
+        }
+        None => {
+            println!(
+                "core f32 peak: no AVX-512F or AVX2 + FMA to measure it with; the Xeon's {XEON_PEAK_GFLOPS} GFLOP/s is the reference"
+            );
+            XEON_PEAK_GFLOPS
+        }
+    })
+}
 
 #[derive(serde::Deserialize)]
 struct WorldSections {
@@ -81,16 +103,6 @@ fn ms_since(t: Instant) -> f64 {
 /// CPU time of the calling thread (ms). On this shared 2-vCPU machine the wall clock also
 /// counts time the thread sat descheduled behind other builds; this does not (cache
 /// pollution by them still shows). Printed beside the wall-clock percentiles, never instead.
-fn thread_cpu_ms() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid out-pointer; CLOCK_THREAD_CPUTIME_ID exists on Linux.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID)");
-    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
-}
 
 /// Forward and train-step percentiles plus the stage split over `clouds`.
 fn harness(label: &str, cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: usize) {
@@ -132,10 +144,11 @@ fn harness(label: &str, cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: u
     let gflops = flops as f64 / (fwd_total_ms * 1e-3) * 1e-9;
     let gflops_cpu = flops as f64 / (cpu_total * 1e-3) * 1e-9;
     println!(
-        "{label}: {:.3} GFLOP per forward (mean), {gflops:.1} GFLOP/s = {:.0}% of the {PEAK_GFLOPS} GFLOP/s core peak (per thread CPU second: {gflops_cpu:.1} = {:.0}%); {} parameters; p50 {p50:.2} ms",
+        "{label}: {:.3} GFLOP per forward (mean), {gflops:.1} GFLOP/s = {:.0}% of the {:.1} GFLOP/s core peak (per thread CPU second: {gflops_cpu:.1} = {:.0}%); {} parameters; p50 {p50:.2} ms",
         flops as f64 / (passes * clouds.len()) as f64 * 1e-9,
-        100.0 * gflops / PEAK_GFLOPS,
-        100.0 * gflops_cpu / PEAK_GFLOPS,
+        100.0 * gflops / peak_gflops(),
+        peak_gflops(),
+        100.0 * gflops_cpu / peak_gflops(),
         net.num_parameters()
     );
     // Stage split (timing on), forward and backward, mean per frame.
@@ -326,9 +339,9 @@ fn forward_only(cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: usize) {
     println!(
         "crossroad default: {:.1} GFLOP/s = {:.0}% of peak (wall), {:.1} GFLOP/s = {:.0}% per thread CPU second; p50 {p50:.2} ms wall, {p50_cpu:.2} ms CPU",
         g(total_ms),
-        100.0 * g(total_ms) / PEAK_GFLOPS,
+        100.0 * g(total_ms) / peak_gflops(),
         g(cpu_ms),
-        100.0 * g(cpu_ms) / PEAK_GFLOPS
+        100.0 * g(cpu_ms) / peak_gflops()
     );
     net.set_timing(true);
     let mut a = Timings::default();
@@ -418,6 +431,7 @@ fn main() {
             "fused, {k}"
         ))
     );
+    peak_gflops();
     let arg = |name: &str, default: usize| {
         args.iter()
             .position(|a| a == name)
