@@ -11,7 +11,8 @@
 //! AVX2 + FMA) where the CPU has one. `INVS_NO_FUSED=1` in the environment (read once, at
 //! start) forces the gather → faer → scatter path for the whole run instead;
 //! `-- --forward-only --ab [--rounds R] [--passes N]` times both in one process,
-//! alternating fused and faer R times (default 2) and printing the median of their p50s.
+//! alternating fused and faer R times (default 2) and printing the median of their p50s;
+//! `--bev-dilate N` times another number of dilating BEV convs than the default network's.
 
 use criterion::Criterion;
 use faer::linalg::matmul::matmul;
@@ -443,15 +444,15 @@ fn main() {
     if args.iter().any(|a| a == "--forward-only") {
         let passes = arg("--passes", 5);
         let crossroad = crossroad_clouds((510..1010).step_by(25));
+        // `--bev-dilate N`: another number of dilating BEV convs than the default network's.
+        let cfg = NetworkConfig {
+            bev_dilate: arg("--bev-dilate", NetworkConfig::default().bev_dilate),
+            ..Default::default()
+        };
         if args.iter().any(|a| a == "--ab") {
-            forward_ab(
-                &NetworkConfig::default(),
-                &crossroad,
-                passes,
-                arg("--rounds", 2),
-            );
+            forward_ab(&cfg, &crossroad, passes, arg("--rounds", 2));
         } else {
-            forward_only(&NetworkConfig::default(), &crossroad, passes);
+            forward_only(&cfg, &crossroad, passes);
         }
         return;
     }
