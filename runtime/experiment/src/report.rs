@@ -611,7 +611,8 @@ pub fn markdown(r: &Results) -> String {
          {:.3} / {:.3}; the best member would in {:.1} %; the most confident member is the \
          best-fitting one in {:.1} %; members disagree in yaw by > 20° in {:.1} %. Where they agree \
          ({} clusters) the box fits in {:.1} / {:.1} / {:.1} %, where they disagree in {:.1} / {:.1} / \
-         {:.1} % (three-stage / mean / max-score).",
+         {:.1} % (three-stage / mean / max-score). A member's score and its BEV IoU with the \
+         truth have Spearman ρ = {:.2} over these members ({:.2} within a cluster, mean).",
         fd.clusters,
         fd.single_member,
         fd.multi_on_truth,
@@ -631,6 +632,8 @@ pub fn markdown(r: &Results) -> String {
         100.0 * fd.share_iou_07_yaw_disagree[0],
         100.0 * fd.share_iou_07_yaw_disagree[1],
         100.0 * fd.share_iou_07_yaw_disagree[2],
+        fd.score_iou_spearman,
+        fd.score_iou_spearman_within,
     );
     if !r.fusion_on_perfect_fl.is_empty() {
         let g = |k: Scheme, d: bool| {

@@ -141,6 +141,15 @@ pub struct FusionDiagnostics {
     pub share_iou_07_yaw_agree: [f64; 3],
     /// The same for the clusters that disagree by more than 20°.
     pub share_iou_07_yaw_disagree: [f64; 3],
+    /// Spearman rank correlation of a member's score with its BEV IoU to the truth, over the
+    /// members of those clusters: whether a higher score means a better box (what the
+    /// score-weighted average assumes). Members of the same cluster ranked against each other
+    /// in `score_iou_spearman_within`, the mean over clusters whose members' scores and IoUs
+    /// are not all tied.
+    #[serde(default)]
+    pub score_iou_spearman: f64,
+    #[serde(default)]
+    pub score_iou_spearman_within: f64,
 }
 
 /// [`FusionDiagnostics`] of `model`'s maps fused with the reported poses.
@@ -156,6 +165,8 @@ pub fn fusion_diagnostics(
     let (mut iou_sum, mut hit, mut best_hit, mut spread, mut ms_best) =
         ([0.0f64; 3], [0u64; 3], 0u64, 0u64, 0u64);
     let (mut hit_agree, mut hit_disagree) = ([0u64; 3], [0u64; 3]);
+    let (mut all_scores, mut all_ious) = (Vec::new(), Vec::new());
+    let (mut within_sum, mut within_n) = (0.0f64, 0u64);
     for t in test {
         let k_n = t.metas.len();
         for (m, map) in methods.iter().zip(maps.iter_mut()) {
@@ -226,6 +237,13 @@ pub fn fusion_diagnostics(
                 hit[i] += hits[i];
             }
             let ious: Vec<f32> = mem.iter().map(|m| best_truth(&m.bbox)).collect();
+            let scores: Vec<f32> = mem.iter().map(|m| m.score).collect();
+            if let Some(rho) = spearman(&scores, &ious) {
+                within_sum += rho;
+                within_n += 1;
+            }
+            all_scores.extend_from_slice(&scores);
+            all_ious.extend_from_slice(&ious);
             let best = ious.iter().copied().fold(0.0f32, f32::max);
             best_hit += (best > 0.7) as u64;
             let conf = mem
@@ -265,5 +283,58 @@ pub fn fusion_diagnostics(
     let nd = spread.max(1) as f64;
     d.share_iou_07_yaw_agree = hit_agree.map(|h| h as f64 / na);
     d.share_iou_07_yaw_disagree = hit_disagree.map(|h| h as f64 / nd);
+    d.score_iou_spearman = spearman(&all_scores, &all_ious).unwrap_or(0.0);
+    d.score_iou_spearman_within = within_sum / within_n.max(1) as f64;
     d
+}
+
+/// Ranks of `v` from 1, ties sharing their mean rank.
+fn ranks(v: &[f32]) -> Vec<f64> {
+    let mut idx: Vec<usize> = (0..v.len()).collect();
+    idx.sort_by(|&a, &b| v[a].total_cmp(&v[b]));
+    let mut r = vec![0.0; v.len()];
+    let mut i = 0;
+    while i < idx.len() {
+        let mut j = i;
+        while j + 1 < idx.len() && v[idx[j + 1]] == v[idx[i]] {
+            j += 1;
+        }
+        let mean_rank = (i + j) as f64 / 2.0 + 1.0;
+        for &k in &idx[i..=j] {
+            r[k] = mean_rank;
+        }
+        i = j + 1;
+    }
+    r
+}
+
+/// Spearman's ρ (Pearson's r of the ranks); `None` when either side is constant.
+fn spearman(a: &[f32], b: &[f32]) -> Option<f64> {
+    let (ra, rb) = (ranks(a), ranks(b));
+    let n = ra.len() as f64;
+    let (ma, mb) = (ra.iter().sum::<f64>() / n, rb.iter().sum::<f64>() / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in ra.iter().zip(&rb) {
+        sab += (x - ma) * (y - mb);
+        saa += (x - ma) * (x - ma);
+        sbb += (y - mb) * (y - mb);
+    }
+    (saa > 0.0 && sbb > 0.0).then(|| sab / (saa * sbb).sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spearman_matches_hand_computed_values() {
+        // Monotone → 1, reversed → −1, constant → undefined.
+        assert_eq!(spearman(&[1.0, 2.0, 3.0], &[0.1, 0.5, 0.9]), Some(1.0));
+        assert_eq!(spearman(&[1.0, 2.0, 3.0], &[0.9, 0.5, 0.1]), Some(-1.0));
+        assert_eq!(spearman(&[1.0, 1.0], &[0.1, 0.2]), None);
+        // Ties: ranks a = [1.5, 1.5, 3], b = [1, 2, 3] → r = 1.5 / √3.
+        let rho = spearman(&[0.5, 0.5, 0.9], &[0.1, 0.2, 0.3]).unwrap();
+        assert!((rho - 0.866_025_403_8).abs() < 1e-9, "{rho}");
+        assert_eq!(ranks(&[3.0, 1.0, 3.0, 2.0]), vec![3.5, 1.0, 3.5, 2.0]);
+    }
 }
