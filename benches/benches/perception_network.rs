@@ -101,10 +101,6 @@ fn ms_since(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-/// CPU time of the calling thread (ms). On this shared 2-vCPU machine the wall clock also
-/// counts time the thread sat descheduled behind other builds; this does not (cache
-/// pollution by them still shows). Printed beside the wall-clock percentiles, never instead.
-
 /// Forward and train-step percentiles plus the stage split over `clouds`.
 fn harness(label: &str, cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: usize) {
     let mut net = Network::new(cfg, 1);

@@ -50,8 +50,11 @@ pub fn measure(runs: usize, run_ms: f64) -> Option<Peak> {
     Some(Peak { gflops: best, isa })
 }
 
+/// An FMA loop of `n` iterations, named by the ISA it needs.
+type Kernel = (&'static str, fn(u64) -> f32);
+
 #[cfg(target_arch = "x86_64")]
-fn pick() -> Option<(&'static str, fn(u64) -> f32)> {
+fn pick() -> Option<Kernel> {
     if std::arch::is_x86_feature_detected!("avx512f") {
         // SAFETY: the feature was detected just above.
         return Some(("avx512f", |n| unsafe { x86::fma_avx512(n) }));
@@ -64,7 +67,7 @@ fn pick() -> Option<(&'static str, fn(u64) -> f32)> {
 }
 
 #[cfg(not(target_arch = "x86_64"))]
-fn pick() -> Option<(&'static str, fn(u64) -> f32)> {
+fn pick() -> Option<Kernel> {
     None
 }
 
