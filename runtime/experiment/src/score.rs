@@ -141,13 +141,13 @@ pub struct FusionDiagnostics {
     pub share_iou_07_yaw_agree: [f64; 3],
     /// The same for the clusters that disagree by more than 20°.
     pub share_iou_07_yaw_disagree: [f64; 3],
-    /// Spearman rank correlation of a member's score with its BEV IoU to the truth, over the
-    /// members of those clusters: whether a higher score means a better box (what the
-    /// score-weighted average assumes). Members of the same cluster ranked against each other
-    /// in `score_iou_spearman_within`, the mean over clusters whose members' scores and IoUs
-    /// are not all tied.
+    /// Spearman's ρ between a member's score and its BEV IoU with the truth, over all members
+    /// of those clusters: whether a higher score means a better box (what the score-weighted
+    /// average assumes).
     #[serde(default)]
     pub score_iou_spearman: f64,
+    /// The same within each cluster, averaged over the clusters whose scores and IoUs are not
+    /// all tied.
     #[serde(default)]
     pub score_iou_spearman_within: f64,
 }
