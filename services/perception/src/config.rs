@@ -17,6 +17,9 @@ pub struct DetectorConfig {
     pub top_k: usize,
     /// Decode: at most this many boxes come out.
     pub max_detections: usize,
+    /// Decode, for weights with the IoU-quality head: a box scores `p^(1−α) · q^α` (`p` the
+    /// heatmap's confidence, `q` the predicted IoU). 0 scores by the heatmap alone.
+    pub iou_alpha: f32,
     /// Training labels: objects with fewer points in the vehicle's own cloud are ignored.
     pub min_points: u32,
     /// Network layout used when training from scratch (a weights file carries its own).
@@ -32,6 +35,7 @@ impl Default for DetectorConfig {
             nms_iou: 0.1,
             top_k: 128,
             max_detections: 64,
+            iou_alpha: 0.5,
             min_points: 5,
             network: crate::network::NetworkConfig::default(),
             train: TrainConfig::default(),
@@ -59,6 +63,8 @@ pub struct TrainConfig {
     pub grad_clip_norm: f32,
     /// Weight of the L1 box terms relative to the heatmap focal loss.
     pub box_weight: f32,
+    /// Weight of the IoU-quality cross-entropy (networks with `iou_head`).
+    pub iou_weight: f32,
     /// Gaussian radius from this minimum overlap (CenterNet).
     pub gaussian_overlap: f32,
     /// Minimum Gaussian radius, in BEV cells.
@@ -91,6 +97,7 @@ impl Default for TrainConfig {
             beta2: 0.999,
             grad_clip_norm: 10.0,
             box_weight: 2.0,
+            iou_weight: 1.0,
             gaussian_overlap: 0.1,
             min_radius_cells: 2,
             max_assign_distance_cells: 4.0,
@@ -148,6 +155,7 @@ impl Validate for DetectorConfig {
         check_range(s, "nms_iou", self.nms_iou, 0.0, 1.0)?;
         check_range(s, "top_k", self.top_k, 1, 100_000)?;
         check_range(s, "max_detections", self.max_detections, 1, 100_000)?;
+        check_range(s, "iou_alpha", self.iou_alpha, 0.0, 1.0)?;
         check_range(s, "min_points", self.min_points, 0, 1_000_000)?;
         self.network.validate(&join(s, "network"))?;
         self.train.validate(&join(s, "train"))
@@ -166,6 +174,7 @@ impl Validate for TrainConfig {
         check_range(s, "beta2", self.beta2, 0.0, 0.999999)?;
         check_positive(s, "grad_clip_norm", self.grad_clip_norm as f64)?;
         check_range(s, "box_weight", self.box_weight, 0.0, 1e3)?;
+        check_range(s, "iou_weight", self.iou_weight, 0.0, 1e3)?;
         check_range(s, "gaussian_overlap", self.gaussian_overlap, 0.01, 0.99)?;
         check_range(s, "min_radius_cells", self.min_radius_cells, 0, 64)?;
         check_range(

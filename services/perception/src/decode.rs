@@ -1,7 +1,11 @@
 //! Head values → boxes: sigmoid heatmap, 3×3 local maxima among the active cells, top-K,
-//! box from the regression channels, rotated BEV NMS, score threshold.
+//! box from the regression channels, IoU-aware score, rotated BEV NMS, score threshold.
+//!
+//! A head with the IoU-quality channel scores a box `p^(1−α) · q^α` (AFDetV2's IoU-aware
+//! rectification), `p` the heatmap's sigmoid and `q` the predicted IoU, so the boxes that fit
+//! best rank first: in NMS, in the fusion's weighted average and in the AP's ordering.
 
-use crate::targets::{BevGrid, CH_HEATMAP, HEAD_CHANNELS};
+use crate::targets::{BevGrid, CH_HEATMAP, CH_IOU, HEAD_CHANNELS, head_has_iou};
 use invs_geometry::{Box3d, Detection, nms_bev_into};
 use std::collections::HashMap;
 
@@ -12,16 +16,13 @@ pub struct DecodeParams {
     pub nms_iou: f32,
     pub top_k: usize,
     pub max_detections: usize,
+    /// α of the IoU-aware score (0: the heatmap alone); heads without the channel ignore it.
+    pub iou_alpha: f32,
 }
 
 impl Default for DecodeParams {
     fn default() -> Self {
-        Self {
-            score_threshold: 0.1,
-            nms_iou: 0.1,
-            top_k: 128,
-            max_detections: 64,
-        }
+        Self::from_config(&crate::config::DetectorConfig::default())
     }
 }
 
@@ -32,6 +33,7 @@ impl DecodeParams {
             nms_iou: c.nms_iou,
             top_k: c.top_k,
             max_detections: c.max_detections,
+            iou_alpha: c.iou_alpha,
         }
     }
 }
@@ -39,7 +41,7 @@ impl DecodeParams {
 /// Why head values cannot be decoded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum DecodeError {
-    #[error("head has {0} channels, expected {HEAD_CHANNELS}")]
+    #[error("head has {0} channels, expected {HEAD_CHANNELS} or {with_iou} (with IoU)", with_iou = HEAD_CHANNELS + 1)]
     Channels(usize),
     #[error("head values hold {values} floats for {cells} cells")]
     Length { values: usize, cells: usize },
@@ -104,10 +106,8 @@ impl Decoder {
         out: &mut Vec<Detection>,
     ) -> Result<(), DecodeError> {
         out.clear();
-        if channels != HEAD_CHANNELS {
-            return Err(DecodeError::Channels(channels));
-        }
-        if values.len() != cells.len() * HEAD_CHANNELS {
+        let has_iou = head_has_iou(channels).ok_or(DecodeError::Channels(channels))?;
+        if values.len() != cells.len() * channels {
             return Err(DecodeError::Length {
                 values: values.len(),
                 cells: cells.len(),
@@ -119,7 +119,7 @@ impl Decoder {
         self.candidates.clear();
         self.logit_at.clear();
         for (i, c) in cells.iter().enumerate() {
-            let x = values[i * HEAD_CHANNELS + CH_HEATMAP];
+            let x = values[i * channels + CH_HEATMAP];
             if x >= logit_thr && x.is_finite() {
                 self.candidates.push((x, i as u32));
                 self.logit_at.insert((c[0], c[1]), x);
@@ -148,7 +148,7 @@ impl Decoder {
         self.candidates.sort_unstable_by(by_score);
         self.dets.clear();
         for &(x, i) in &self.candidates {
-            let base = i as usize * HEAD_CHANNELS;
+            let base = i as usize * channels;
             let bbox = decode_box(
                 grid,
                 cells[i as usize],
@@ -157,7 +157,14 @@ impl Decoder {
             if bbox.validate(MAX_SIZE_M, 1e4).is_err() {
                 continue;
             }
-            let score = sigmoid(x).clamp(1e-6, 1.0 - 1e-6);
+            let mut score = sigmoid(x);
+            if has_iou && p.iou_alpha > 0.0 {
+                let q = values[base + CH_IOU];
+                // A non-finite quality says nothing about the box: score it as a poor fit.
+                let q = if q.is_finite() { sigmoid(q) } else { 0.0 };
+                score = score.powf(1.0 - p.iou_alpha) * q.powf(p.iou_alpha);
+            }
+            let score = score.clamp(1e-6, 1.0 - 1e-6);
             self.dets.push(Detection::new(bbox, score));
         }
         nms_bev_into(
@@ -229,6 +236,50 @@ mod tests {
             assert!((d.bbox.size_m - want.size_m).abs().max_element() < 1e-4);
             assert!((d.bbox.yaw_rad - want.yaw_rad).abs() < 1e-5);
         }
+    }
+
+    /// With the IoU channel the score is p^(1−α)·q^α and orders the boxes; α = 0 or a head
+    /// without the channel gives the heatmap's score.
+    #[test]
+    fn iou_channel_rescores_and_reorders() {
+        let g = grid();
+        let car_a = Box3d::new(Vec3::new(10.3, 2.1, -0.9), Vec3::new(4.2, 1.8, 1.5), 0.4);
+        let car_b = Box3d::new(Vec3::new(25.0, -6.0, -1.0), Vec3::new(4.6, 1.9, 1.6), -2.0);
+        let cells: Vec<[i32; 2]> = vec![[12, 52], [31, 42]];
+        // a: heatmap 2.0, IoU logit −2 (poor fit); b: heatmap 1.0, IoU logit 3 (good fit).
+        let mut values = vec![0.0f32; cells.len() * 10];
+        for (i, (c, b)) in cells.iter().zip([car_a, car_b]).enumerate() {
+            values[i * 10] = [2.0, 1.0][i];
+            values[i * 10 + 1..i * 10 + 9].copy_from_slice(&encode_box(&g, *c, &b));
+            values[i * 10 + 9] = [-2.0, 3.0][i];
+        }
+        let mut out = Vec::new();
+        let mut dec = Decoder::new(DecodeParams {
+            iou_alpha: 0.5,
+            ..Default::default()
+        });
+        dec.decode(&g, &cells, &values, 10, &mut out).unwrap();
+        assert_eq!(out.len(), 2);
+        let want_b = (sigmoid(1.0) * sigmoid(3.0)).sqrt();
+        assert!((out[0].score - want_b).abs() < 1e-6, "{out:?}");
+        assert!((out[0].bbox.center_m - car_b.center_m).abs().max_element() < 1e-4);
+        assert!((out[1].score - (sigmoid(2.0) * sigmoid(-2.0)).sqrt()).abs() < 1e-6);
+        dec.params.iou_alpha = 0.0;
+        dec.decode(&g, &cells, &values, 10, &mut out).unwrap();
+        assert!((out[0].score - sigmoid(2.0)).abs() < 1e-6, "{out:?}");
+        // A NaN quality scores the box as a poor fit, not as NaN.
+        values[19] = f32::NAN;
+        dec.params.iou_alpha = 0.5;
+        dec.decode(&g, &cells, &values, 10, &mut out).unwrap();
+        assert!(out.iter().all(|d| d.score.is_finite() && d.score > 0.0), "{out:?}");
+        assert_eq!(
+            dec.decode(&g, &cells, &values[..19], 10, &mut out),
+            Err(DecodeError::Length {
+                values: 19,
+                cells: 2
+            })
+        );
+        assert!(dec.decode(&g, &cells, &values, 11, &mut out).is_err());
     }
 
     #[test]

@@ -2,13 +2,28 @@
 //!
 //! Heatmap: CenterNet focal loss (α = 2, β = 4) on the sigmoid of channel 0, normalised by the
 //! number of positives. Boxes: L1 on the 8 regression channels of each positive, normalised by
-//! the number of positives and weighted by `box_weight` (CenterPoint's `loc_weight` 2). Cells
-//! the targets mark as ignored contribute neither loss nor gradient.
+//! the number of positives and weighted by `box_weight` (CenterPoint's `loc_weight` 2). IoU
+//! quality (heads with a tenth channel): binary cross-entropy of that channel's sigmoid against
+//! the 3-D IoU of the positive's decoded box with its target box, weighted by `iou_weight`; the
+//! IoU is a target, not differentiated through the box (AFDetV2, CIA-SSD). Cells the targets
+//! mark as ignored contribute neither loss nor gradient.
 
-use crate::targets::{BOX_CHANNELS, CH_HEATMAP, HEAD_CHANNELS, Targets};
+use crate::decode::decode_box;
+use crate::targets::{
+    BOX_CHANNELS, BevGrid, CH_HEATMAP, CH_IOU, HEAD_CHANNELS, Targets, head_has_iou,
+};
 
 const ALPHA: i32 = 2;
 const BETA: i32 = 4;
+
+/// How the loss terms are weighted.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossWeights {
+    /// Weight of the L1 box terms relative to the heatmap focal loss.
+    pub box_weight: f32,
+    /// Weight of the IoU-quality term (heads with the IoU channel).
+    pub iou_weight: f32,
+}
 
 /// The parts of one frame's loss.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -16,7 +31,9 @@ pub struct LossParts {
     pub heatmap: f32,
     /// Mean L1 per positive (sum over its 8 channels), before `box_weight`.
     pub box_l1: f32,
-    /// `heatmap + box_weight · box_l1`.
+    /// Mean IoU-quality cross-entropy per positive, before `iou_weight` (0 without the channel).
+    pub iou: f32,
+    /// `heatmap + box_weight · box_l1 + iou_weight · iou`.
     pub total: f32,
     pub positives: u32,
 }
@@ -24,10 +41,14 @@ pub struct LossParts {
 /// Why the loss cannot be computed (shape mismatches between head values and targets).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum LossError {
-    #[error("head has {0} channels, expected {HEAD_CHANNELS}")]
+    #[error("head has {0} channels, expected {HEAD_CHANNELS} or {with_iou} (with IoU)", with_iou = HEAD_CHANNELS + 1)]
     Channels(usize),
-    #[error("head values hold {values} floats for {cells} cells × {HEAD_CHANNELS} channels")]
-    Length { values: usize, cells: usize },
+    #[error("head values hold {values} floats for {cells} cells × {channels} channels")]
+    Length {
+        values: usize,
+        cells: usize,
+        channels: usize,
+    },
 }
 
 /// `log σ(x)` and `log(1 − σ(x))`, stable for large |x|.
@@ -40,23 +61,24 @@ fn log_sigmoids(x: f32) -> (f32, f32) {
     (log_p, log_q)
 }
 
-/// Computes the loss of `values` (cells × 9, raw) against `t` and writes its gradient into
-/// `d_head` (same length; overwritten). Allocation-free.
+/// Computes the loss of `values` (cells × `channels`, raw) against `t` and writes its gradient
+/// into `d_head` (same length; overwritten). `grid` decodes the boxes whose IoU the quality
+/// channel is trained on. Allocation-free.
 pub fn detection_loss(
     values: &[f32],
     channels: usize,
     t: &Targets,
-    box_weight: f32,
+    grid: &BevGrid,
+    w: LossWeights,
     d_head: &mut [f32],
 ) -> Result<LossParts, LossError> {
-    if channels != HEAD_CHANNELS {
-        return Err(LossError::Channels(channels));
-    }
+    let has_iou = head_has_iou(channels).ok_or(LossError::Channels(channels))?;
     let n = t.heatmap.len();
-    if values.len() != n * HEAD_CHANNELS || d_head.len() != values.len() {
+    if values.len() != n * channels || d_head.len() != values.len() {
         return Err(LossError::Length {
             values: values.len(),
             cells: n,
+            channels,
         });
     }
     d_head.fill(0.0);
@@ -67,7 +89,7 @@ pub fn detection_loss(
         if t.ignored.get(i).copied().unwrap_or(false) {
             continue;
         }
-        let x = values[i * HEAD_CHANNELS + CH_HEATMAP];
+        let x = values[i * channels + CH_HEATMAP];
         let y = t.heatmap[i];
         let p = 1.0 / (1.0 + (-x).exp());
         let q = 1.0 - p;
@@ -86,12 +108,14 @@ pub fn detection_loss(
             )
         };
         hm += l as f64;
-        d_head[i * HEAD_CHANNELS + CH_HEATMAP] = g * norm;
+        d_head[i * channels + CH_HEATMAP] = g * norm;
     }
     let mut l1 = 0.0f64;
-    let scale = box_weight * norm;
+    let mut iou_ce = 0.0f64;
+    let scale = w.box_weight * norm;
     for pos in &t.positives {
-        let base = pos.cell as usize * HEAD_CHANNELS + 1;
+        let row = pos.cell as usize * channels;
+        let base = row + 1;
         for k in 0..BOX_CHANNELS {
             let d = values[base + k] - pos.target[k];
             l1 += d.abs() as f64;
@@ -105,13 +129,26 @@ pub fn detection_loss(
                     0.0
                 };
         }
+        if has_iou {
+            // Both boxes are decoded from the same cell, so the cell's position cancels.
+            let pred = decode_box(grid, [0, 0], &values[base..base + BOX_CHANNELS]);
+            let want = decode_box(grid, [0, 0], &pos.target);
+            let target = invs_geometry::iou_3d(&pred, &want);
+            let x = values[row + CH_IOU];
+            let (log_p, log_q) = log_sigmoids(x);
+            iou_ce -= (target * log_p + (1.0 - target) * log_q) as f64;
+            let p = 1.0 / (1.0 + (-x).exp());
+            d_head[row + CH_IOU] = w.iou_weight * norm * (p - target);
+        }
     }
     let heatmap = hm as f32 * norm;
     let box_l1 = l1 as f32 * norm;
+    let iou = iou_ce as f32 * norm;
     Ok(LossParts {
         heatmap,
         box_l1,
-        total: heatmap + box_weight * box_l1,
+        iou,
+        total: heatmap + w.box_weight * box_l1 + w.iou_weight * iou,
         positives: npos as u32,
     })
 }
@@ -120,7 +157,30 @@ pub fn detection_loss(
 mod tests {
     use super::*;
     use crate::targets::Positive;
+    use crate::targets::HeadingEncoding;
     use rand::{Rng, SeedableRng};
+
+    const W: LossWeights = LossWeights {
+        box_weight: 2.0,
+        iou_weight: 1.0,
+    };
+
+    fn grid() -> BevGrid {
+        BevGrid {
+            cell_size_m: [0.8, 0.8],
+            origin_m: [0.0, -40.0],
+            heading: HeadingEncoding::Axial,
+        }
+    }
+
+    /// `values` (9 channels) with an IoU logit appended to every cell.
+    fn with_iou(values: &[f32], logits: impl Fn(usize) -> f32) -> Vec<f32> {
+        values
+            .chunks(9)
+            .enumerate()
+            .flat_map(|(i, c)| c.iter().copied().chain([logits(i)]))
+            .collect()
+    }
 
     fn setup() -> (Vec<f32>, Targets) {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
@@ -155,15 +215,15 @@ mod tests {
     fn gradient_matches_central_differences() {
         let (values, t) = setup();
         let mut d = vec![0.0; values.len()];
-        detection_loss(&values, 9, &t, 2.0, &mut d).unwrap();
+        detection_loss(&values, 9, &t, &grid(), W, &mut d).unwrap();
         let mut scratch = vec![0.0; values.len()];
         let h = 1e-3f32;
         for i in 0..values.len() {
             let mut v = values.clone();
             v[i] += h;
-            let lp = detection_loss(&v, 9, &t, 2.0, &mut scratch).unwrap().total as f64;
+            let lp = detection_loss(&v, 9, &t, &grid(), W, &mut scratch).unwrap().total as f64;
             v[i] -= 2.0 * h;
-            let lm = detection_loss(&v, 9, &t, 2.0, &mut scratch).unwrap().total as f64;
+            let lm = detection_loss(&v, 9, &t, &grid(), W, &mut scratch).unwrap().total as f64;
             let fd = ((lp - lm) / (2.0 * h as f64)) as f32;
             // L1 kinks: skip channels sitting within h of their target.
             assert!(
@@ -178,7 +238,7 @@ mod tests {
     fn perfect_prediction_has_small_loss_and_wrong_one_large() {
         let (mut values, t) = setup();
         let mut d = vec![0.0; values.len()];
-        let bad = detection_loss(&values, 9, &t, 2.0, &mut d).unwrap();
+        let bad = detection_loss(&values, 9, &t, &grid(), W, &mut d).unwrap();
         for i in 0..t.heatmap.len() {
             values[i * 9] = if t.heatmap[i] >= 1.0 { 8.0 } else { -8.0 };
         }
@@ -187,7 +247,7 @@ mod tests {
                 values[p.cell as usize * 9 + 1 + k] = p.target[k];
             }
         }
-        let good = detection_loss(&values, 9, &t, 2.0, &mut d).unwrap();
+        let good = detection_loss(&values, 9, &t, &grid(), W, &mut d).unwrap();
         assert!(good.total < 1e-2 && bad.total > 1.0, "{good:?} {bad:?}");
         assert_eq!(good.positives, 2);
         assert!(good.box_l1.abs() < 1e-6);
@@ -204,7 +264,7 @@ mod tests {
             -100.0, 0., 0., 0., 0., 0., 0., 0., 0., 100.0, 0., 0., 0., 0., 0., 0., 0., 0.,
         ];
         let mut d = vec![0.0; 18];
-        let l = detection_loss(&values, 9, &t, 2.0, &mut d).unwrap();
+        let l = detection_loss(&values, 9, &t, &grid(), W, &mut d).unwrap();
         assert!(l.total.is_finite() && l.total > 100.0);
         assert!(d.iter().all(|g| g.is_finite()));
         assert!(d[0] < 0.0 && d[9] > 0.0);
@@ -214,10 +274,10 @@ mod tests {
     fn ignored_cells_have_no_loss_and_no_gradient() {
         let (values, mut t) = setup();
         let mut d = vec![0.0; values.len()];
-        let all = detection_loss(&values, 9, &t, 2.0, &mut d).unwrap();
+        let all = detection_loss(&values, 9, &t, &grid(), W, &mut d).unwrap();
         // Ignore every background cell: only the positives' terms are left.
         t.ignored = t.heatmap.iter().map(|&h| h < 1.0).collect();
-        let kept = detection_loss(&values, 9, &t, 2.0, &mut d).unwrap();
+        let kept = detection_loss(&values, 9, &t, &grid(), W, &mut d).unwrap();
         assert!(kept.heatmap < all.heatmap, "{kept:?} {all:?}");
         assert_eq!(kept.box_l1, all.box_l1);
         for (i, ign) in t.ignored.iter().enumerate() {
@@ -232,9 +292,62 @@ mod tests {
         let (values, t) = setup();
         let mut d = vec![0.0; values.len()];
         assert_eq!(
-            detection_loss(&values, 7, &t, 2.0, &mut d),
+            detection_loss(&values, 7, &t, &grid(), W, &mut d),
             Err(LossError::Channels(7))
         );
-        assert!(detection_loss(&values[1..], 9, &t, 2.0, &mut d[1..]).is_err());
+        assert!(detection_loss(&values[1..], 9, &t, &grid(), W, &mut d[1..]).is_err());
+    }
+
+    #[test]
+    fn iou_channel_is_trained_towards_the_boxes_iou_and_leaves_the_rest_alone() {
+        let (values, t) = setup();
+        let mut d9 = vec![0.0; values.len()];
+        let l9 = detection_loss(&values, 9, &t, &grid(), W, &mut d9).unwrap();
+        let v10 = with_iou(&values, |i| 0.3 * i as f32 - 1.0);
+        let mut d10 = vec![0.0; v10.len()];
+        let l10 = detection_loss(&v10, 10, &t, &grid(), W, &mut d10).unwrap();
+        assert_eq!((l10.heatmap, l10.box_l1), (l9.heatmap, l9.box_l1));
+        assert!(l10.iou > 0.0 && (l10.total - l9.total - l10.iou).abs() < 1e-4);
+        for i in 0..t.heatmap.len() {
+            // The box gradients do not see the IoU term (its target is not differentiated).
+            assert_eq!(&d10[i * 10..i * 10 + 9], &d9[i * 9..i * 9 + 9], "cell {i}");
+            let is_pos = t.positives.iter().any(|p| p.cell as usize == i);
+            if !is_pos {
+                assert_eq!(d10[i * 10 + 9], 0.0, "cell {i}: no IoU target off the positives");
+            }
+        }
+        // The IoU channel's gradient matches central differences of the loss.
+        let mut scratch = vec![0.0; v10.len()];
+        for p in &t.positives {
+            let k = p.cell as usize * 10 + 9;
+            let h = 1e-3f32;
+            let mut v = v10.clone();
+            v[k] += h;
+            let lp = detection_loss(&v, 10, &t, &grid(), W, &mut scratch).unwrap().total as f64;
+            v[k] -= 2.0 * h;
+            let lm = detection_loss(&v, 10, &t, &grid(), W, &mut scratch).unwrap().total as f64;
+            let fd = ((lp - lm) / (2.0 * h as f64)) as f32;
+            assert!((fd - d10[k]).abs() < 2e-3, "analytic {} vs numeric {fd}", d10[k]);
+        }
+        // A box regressed exactly has IoU 1: the gradient pushes its logit up; a box far off
+        // (IoU 0) has it pushed down.
+        let mut exact = values.clone();
+        for p in &t.positives {
+            let c = p.cell as usize;
+            exact[c * 9 + 1..c * 9 + 9].copy_from_slice(&p.target);
+        }
+        let exact = with_iou(&exact, |_| 0.0);
+        detection_loss(&exact, 10, &t, &grid(), W, &mut d10).unwrap();
+        for p in &t.positives {
+            assert!((d10[p.cell as usize * 10 + 9] + 0.5 / 2.0).abs() < 1e-4);
+        }
+        let mut far = exact.clone();
+        for p in &t.positives {
+            far[p.cell as usize * 10 + 1] += 40.0;
+        }
+        detection_loss(&far, 10, &t, &grid(), W, &mut d10).unwrap();
+        for p in &t.positives {
+            assert!((d10[p.cell as usize * 10 + 9] - 0.5 / 2.0).abs() < 1e-4);
+        }
     }
 }

@@ -16,7 +16,7 @@
 //! | `collapse` | SpConv3d k(1,1,nz) s(1,1,nz): z → 1  | 64 → 64  | BEV, nz = 3 |
 //! | `bev_dil0` | SparseConv2d k3 s1 p1 (dilating)     | 64 → 64  |            |
 //! | `bev_subm0`| SubMConv2d k3                        | 64 → 64  |            |
-//! | `head`     | SubM 1×1, no ReLU                    | 64 → 9   |            |
+//! | `head`     | SubM 1×1, no ReLU                    | 64 → 9 (10 with `iou_head`) |  |
 //!
 //! `stage_kernel = 3` makes the three stride-2 convs k3 s2 p1 as in SECOND
 //! (27 taps instead of 8, about 3× the pairs, more output sites; the BEV
@@ -34,7 +34,9 @@
 //! `[heatmap logit, dx, dy (centre offset from the cell centre, in cells),
 //! z (m), ln l, ln w, ln h, h0, h1]`, the heading `(h0, h1)` as
 //! [`HeadingEncoding`] says: `(sin 2θ, cos 2θ)` (axial, the default) or
-//! `(sin θ, cos θ)` (directed). The heatmap bias starts at
+//! `(sin θ, cos θ)` (directed). With `iou_head` a tenth channel ([`CH_IOU`]) is
+//! the logit of the box's predicted 3-D IoU with its object (AFDetV2 / CIA-SSD
+//! IoU-aware scoring; [`NetworkConfig::head_channels`]). The heatmap bias starts at
 //! [`HEATMAP_PRIOR_BIAS`] (CenterNet's prior 0.1).
 
 use crate::sparse::{
@@ -48,8 +50,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-/// Head output channels (see the module docs for their meaning).
+/// Head output channels without the IoU-quality channel (see the module docs).
 pub const HEAD_CHANNELS: usize = 9;
+pub use crate::targets::CH_IOU;
 /// Initial bias of the heatmap logit: `−ln((1 − 0.1) / 0.1)`.
 pub const HEATMAP_PRIOR_BIAS: f32 = -2.19;
 
@@ -73,8 +76,19 @@ pub struct NetworkConfig {
     pub bev_dilate: usize,
     /// Submanifold 3×3 2-D convs after the dilating ones.
     pub bev_subm: usize,
-    /// How the head's last two channels hold the heading.
+    /// How the head's heading channels hold the yaw.
     pub heading: HeadingEncoding,
+    /// A tenth head channel regressing the 3-D IoU of the cell's box with its object, so a
+    /// score can say how well the box fits, not only that there is a car (weights files
+    /// written before it existed have none).
+    pub iou_head: bool,
+}
+
+impl NetworkConfig {
+    /// Channels of the head: [`HEAD_CHANNELS`], plus one with `iou_head`.
+    pub fn head_channels(&self) -> usize {
+        HEAD_CHANNELS + usize::from(self.iou_head)
+    }
 }
 
 impl Default for NetworkConfig {
@@ -88,6 +102,7 @@ impl Default for NetworkConfig {
             bev_dilate: 1,
             bev_subm: 1,
             heading: HeadingEncoding::default(),
+            iou_head: false,
         }
     }
 }
@@ -110,6 +125,7 @@ impl NetworkConfig {
             bev_dilate: 1,
             bev_subm: 1,
             heading: HeadingEncoding::default(),
+            iou_head: false,
         }
     }
 }
@@ -362,7 +378,7 @@ impl Builder {
         for j in 0..cfg.bev_subm {
             bl.subm(format!("bev_subm{j}"), [3, 3, 1], cin, cin, true);
         }
-        bl.subm("head".into(), [1, 1, 1], cin, HEAD_CHANNELS, false);
+        bl.subm("head".into(), [1, 1, 1], cin, cfg.head_channels(), false);
         bl
     }
 
@@ -669,7 +685,7 @@ impl<T: Real> Network<T> {
             cells: &self.cells,
             cell_size_m: self.cell_size_m,
             origin_m: self.origin_m,
-            channels: HEAD_CHANNELS,
+            channels: self.cfg.head_channels(),
             values: &self.acts[self.layers.len()],
             heading: self.cfg.heading,
         }
@@ -684,8 +700,9 @@ impl<T: Real> Network<T> {
         assert_eq!(
             d_head.len(),
             self.acts[n_layers].len(),
-            "d_head: {} cells × {HEAD_CHANNELS} values expected",
-            self.cells.len()
+            "d_head: {} cells × {} values expected",
+            self.cells.len(),
+            self.cfg.head_channels()
         );
         let timed = self.timing_enabled;
         let mut tm = Timings::default();

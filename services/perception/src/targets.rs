@@ -14,6 +14,19 @@ pub const HEAD_CHANNELS: usize = 9;
 pub const CH_HEATMAP: usize = 0;
 /// Number of regression channels that follow the heatmap logit.
 pub const BOX_CHANNELS: usize = 8;
+/// Index of the IoU-quality logit, after the box channels, in a head that has one
+/// (`NetworkConfig::iou_head`).
+pub const CH_IOU: usize = HEAD_CHANNELS;
+
+/// Whether a head of `channels` has the IoU-quality channel; `None` when it is neither layout.
+#[inline]
+pub fn head_has_iou(channels: usize) -> Option<bool> {
+    match channels {
+        HEAD_CHANNELS => Some(false),
+        c if c == HEAD_CHANNELS + 1 => Some(true),
+        _ => None,
+    }
+}
 
 /// How the head's last two regression channels hold the heading.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]

@@ -8,7 +8,7 @@ use crate::config::TrainConfig;
 use crate::dataset::{DatasetError, Sample};
 use crate::decode::{DecodeParams, Decoder};
 use crate::detector::{network_from_weights, save_network};
-use crate::loss::{LossError, LossParts, detection_loss};
+use crate::loss::{LossError, LossParts, LossWeights, detection_loss};
 use crate::metrics::{HELD_OUT_IOU, RECALL_MIN_SCORE, eval_frames, r40, recall};
 use crate::network::{Network, NetworkConfig};
 use crate::optim::{AdamW, OneCycle, TrainableParam};
@@ -65,6 +65,7 @@ pub struct EpochStats {
     pub loss_sum: f64,
     pub heatmap_sum: f64,
     pub box_l1_sum: f64,
+    pub iou_sum: f64,
 }
 
 impl EpochStats {
@@ -79,6 +80,11 @@ impl EpochStats {
 
     pub fn mean_box_l1(&self) -> f64 {
         self.box_l1_sum / self.steps.max(1) as f64
+    }
+
+    /// Mean IoU-quality cross-entropy (0 for a network without the IoU head).
+    pub fn mean_iou(&self) -> f64 {
+        self.iou_sum / self.steps.max(1) as f64
     }
 }
 
@@ -128,7 +134,7 @@ impl Worker {
         paste: Option<(&ObjectBank, [u64; 2], u32)>,
         aug: GlobalAugment,
         tp: &TargetParams,
-        box_weight: f32,
+        weights: LossWeights,
     ) -> Result<(), TrainError> {
         s.points_into(&mut self.points)?;
         self.boxes.clear();
@@ -151,12 +157,14 @@ impl Worker {
             head.values,
             head.channels,
             &self.targets,
-            box_weight,
+            &grid,
+            weights,
             &mut self.d_head,
         )?;
         self.net.backward(&self.d_head);
         self.loss.heatmap += l.heatmap;
         self.loss.box_l1 += l.box_l1;
+        self.loss.iou += l.iou;
         self.loss.total += l.total;
         self.loss.positives += l.positives;
         self.samples += 1;
@@ -270,7 +278,10 @@ impl Trainer {
         let aug_cfg = self.cfg.augment.clone();
         let (seed, epoch) = (self.cfg.seed, self.state.epoch);
         let tp = self.target_params;
-        let box_weight = self.cfg.box_weight;
+        let weights = LossWeights {
+            box_weight: self.cfg.box_weight,
+            iou_weight: self.cfg.iou_weight,
+        };
         let nw = self.workers.len();
         for w in &mut self.workers {
             w.net.zero_grad();
@@ -283,7 +294,7 @@ impl Trainer {
             for i in (wi..batch.len()).step_by(nw) {
                 let aug = GlobalAugment::draw(&aug_cfg, seed, epoch, ids[i]);
                 let paste = bank.map(|b| (b, [seed, ids[i]], epoch));
-                if let Err(e) = w.accumulate(batch[i], paste, aug, &tp, box_weight) {
+                if let Err(e) = w.accumulate(batch[i], paste, aug, &tp, weights) {
                     w.error = Some(e);
                     return;
                 }
@@ -317,6 +328,7 @@ impl Trainer {
             }
             loss.heatmap += w.loss.heatmap;
             loss.box_l1 += w.loss.box_l1;
+            loss.iou += w.loss.iou;
             loss.total += w.loss.total;
             loss.positives += w.loss.positives;
         }
@@ -342,6 +354,7 @@ impl Trainer {
             loss: LossParts {
                 heatmap: loss.heatmap / n,
                 box_l1: loss.box_l1 / n,
+                iou: loss.iou / n,
                 total: loss.total / n,
                 positives: loss.positives,
             },
@@ -371,6 +384,7 @@ impl Trainer {
             sums.loss_sum += s.loss.total as f64;
             sums.heatmap_sum += s.loss.heatmap as f64;
             sums.box_l1_sum += s.loss.box_l1 as f64;
+            sums.iou_sum += s.loss.iou as f64;
             sums.steps += 1;
             on_step(&s, &sums);
         }

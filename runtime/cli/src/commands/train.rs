@@ -269,10 +269,15 @@ impl FitObserver for Progress {
             pb.finish_and_clear();
         }
         let s = &r.stats;
-        let (loss, hm, box_l1) = (s.mean_loss(), s.mean_heatmap(), s.mean_box_l1());
+        let (loss, hm, box_l1, iou) = (
+            s.mean_loss(),
+            s.mean_heatmap(),
+            s.mean_box_l1(),
+            s.mean_iou(),
+        );
         match &r.eval {
             Some(e) => println!(
-                "epoch {}/{}: loss {loss:.4} (heatmap {hm:.4}, box L1 {box_l1:.4}); held-out AP_BEV@0.7 {:.4} AP_3D@0.7 {:.4} recall {:.4}; {:.0} s ({:.1} ms/sample)",
+                "epoch {}/{}: loss {loss:.4} (heatmap {hm:.4}, box L1 {box_l1:.4}, IoU {iou:.4}); held-out AP_BEV@0.7 {:.4} AP_3D@0.7 {:.4} recall {:.4}; {:.0} s ({:.1} ms/sample)",
                 r.epoch + 1,
                 r.epochs,
                 e.ap_bev_r40,
@@ -282,7 +287,7 @@ impl FitObserver for Progress {
                 1e3 * r.train_s / r.samples.max(1) as f64
             ),
             None => println!(
-                "epoch {}/{}: loss {loss:.4} (heatmap {hm:.4}, box L1 {box_l1:.4}); {:.0} s",
+                "epoch {}/{}: loss {loss:.4} (heatmap {hm:.4}, box L1 {box_l1:.4}, IoU {iou:.4}); {:.0} s",
                 r.epoch + 1,
                 r.epochs,
                 r.train_s
@@ -292,7 +297,7 @@ impl FitObserver for Progress {
             use std::io::Write;
             let line = serde_json::json!({
                 "epoch": r.epoch + 1, "loss": loss, "heatmap": hm, "box_l1": box_l1,
-                "train_s": r.train_s, "eval": r.eval,
+                "iou": iou, "train_s": r.train_s, "eval": r.eval,
             });
             writeln!(f, "{line}").map_err(|e| format!("writing the log: {e}"))?;
         }
