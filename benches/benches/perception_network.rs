@@ -12,7 +12,8 @@
 //! start) forces the gather → faer → scatter path for the whole run instead;
 //! `-- --forward-only --ab [--rounds R] [--passes N]` times both in one process,
 //! alternating fused and faer R times (default 2) and printing the median of their p50s;
-//! `--bev-dilate N` times another number of dilating BEV convs than the default network's.
+//! `--bev-dilate N` times another number of dilating BEV convs than the default network's,
+//! `--iou-head` the head with the IoU-quality channel.
 
 use criterion::Criterion;
 use faer::linalg::matmul::matmul;
@@ -443,6 +444,7 @@ fn main() {
         // `--bev-dilate N`: another number of dilating BEV convs than the default network's.
         let cfg = NetworkConfig {
             bev_dilate: arg("--bev-dilate", NetworkConfig::default().bev_dilate),
+            iou_head: args.iter().any(|a| a == "--iou-head"),
             ..Default::default()
         };
         if args.iter().any(|a| a == "--ab") {

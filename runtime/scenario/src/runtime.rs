@@ -40,6 +40,11 @@ pub struct RuntimeConfig {
     /// Nice value of the vehicle processes. Raising it always works, but on a machine shared
     /// with other work it also puts the detectors behind that work, hence 0.
     pub vehicle_nice: i32,
+    /// The world casts the next frame's LiDAR clouds once the fusion bound of the frame it
+    /// just sent has passed (when the detectors are done or late anyway), so a tick only sends
+    /// them: the simulator's ray casting, which a real sensor does not have, leaves the
+    /// frame's critical path. `false` casts every cloud at its tick, one vehicle after another.
+    pub cast_ahead: bool,
 }
 
 impl Default for RuntimeConfig {
@@ -55,6 +60,7 @@ impl Default for RuntimeConfig {
             status_interval_ms: 500,
             world_edge_nice: -5,
             vehicle_nice: 0,
+            cast_ahead: true,
         }
     }
 }

@@ -271,7 +271,10 @@ mod tests {
         values[19] = f32::NAN;
         dec.params.iou_alpha = 0.5;
         dec.decode(&g, &cells, &values, 10, &mut out).unwrap();
-        assert!(out.iter().all(|d| d.score.is_finite() && d.score > 0.0), "{out:?}");
+        assert!(
+            out.iter().all(|d| d.score.is_finite() && d.score > 0.0),
+            "{out:?}"
+        );
         assert_eq!(
             dec.decode(&g, &cells, &values[..19], 10, &mut out),
             Err(DecodeError::Length {

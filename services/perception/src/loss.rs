@@ -156,8 +156,8 @@ pub fn detection_loss(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::targets::Positive;
     use crate::targets::HeadingEncoding;
+    use crate::targets::Positive;
     use rand::{Rng, SeedableRng};
 
     const W: LossWeights = LossWeights {
@@ -221,9 +221,13 @@ mod tests {
         for i in 0..values.len() {
             let mut v = values.clone();
             v[i] += h;
-            let lp = detection_loss(&v, 9, &t, &grid(), W, &mut scratch).unwrap().total as f64;
+            let lp = detection_loss(&v, 9, &t, &grid(), W, &mut scratch)
+                .unwrap()
+                .total as f64;
             v[i] -= 2.0 * h;
-            let lm = detection_loss(&v, 9, &t, &grid(), W, &mut scratch).unwrap().total as f64;
+            let lm = detection_loss(&v, 9, &t, &grid(), W, &mut scratch)
+                .unwrap()
+                .total as f64;
             let fd = ((lp - lm) / (2.0 * h as f64)) as f32;
             // L1 kinks: skip channels sitting within h of their target.
             assert!(
@@ -313,7 +317,11 @@ mod tests {
             assert_eq!(&d10[i * 10..i * 10 + 9], &d9[i * 9..i * 9 + 9], "cell {i}");
             let is_pos = t.positives.iter().any(|p| p.cell as usize == i);
             if !is_pos {
-                assert_eq!(d10[i * 10 + 9], 0.0, "cell {i}: no IoU target off the positives");
+                assert_eq!(
+                    d10[i * 10 + 9],
+                    0.0,
+                    "cell {i}: no IoU target off the positives"
+                );
             }
         }
         // The IoU channel's gradient matches central differences of the loss.
@@ -323,11 +331,19 @@ mod tests {
             let h = 1e-3f32;
             let mut v = v10.clone();
             v[k] += h;
-            let lp = detection_loss(&v, 10, &t, &grid(), W, &mut scratch).unwrap().total as f64;
+            let lp = detection_loss(&v, 10, &t, &grid(), W, &mut scratch)
+                .unwrap()
+                .total as f64;
             v[k] -= 2.0 * h;
-            let lm = detection_loss(&v, 10, &t, &grid(), W, &mut scratch).unwrap().total as f64;
+            let lm = detection_loss(&v, 10, &t, &grid(), W, &mut scratch)
+                .unwrap()
+                .total as f64;
             let fd = ((lp - lm) / (2.0 * h as f64)) as f32;
-            assert!((fd - d10[k]).abs() < 2e-3, "analytic {} vs numeric {fd}", d10[k]);
+            assert!(
+                (fd - d10[k]).abs() < 2e-3,
+                "analytic {} vs numeric {fd}",
+                d10[k]
+            );
         }
         // A box regressed exactly has IoU 1: the gradient pushes its logit up; a box far off
         // (IoU 0) has it pushed down.

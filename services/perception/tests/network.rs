@@ -23,6 +23,7 @@ fn small_cfg(stage_kernel: u32) -> NetworkConfig {
         bev_dilate: 1,
         bev_subm: 2,
         heading: Default::default(),
+        iou_head: false,
     }
 }
 
@@ -203,6 +204,27 @@ fn output_contract_and_parameter_layout() {
         out.origin_m
     );
     assert!(out.values.iter().all(|v| v.is_finite()));
+    let cells = out.cells.to_vec();
+
+    // The IoU-quality channel adds one output to the head and changes nothing before it.
+    let iou_cfg = NetworkConfig {
+        iou_head: true,
+        ..NetworkConfig::default()
+    };
+    let mut with_iou = Network::new(&iou_cfg, 1);
+    assert_eq!(
+        with_iou.params().last().unwrap().shape,
+        [HEAD_CHANNELS + 1],
+        "head bias"
+    );
+    let n = net.params().len();
+    assert_eq!(net.params()[..n - 2], with_iou.params()[..n - 2]);
+    let out10 = with_iou.forward(&pts);
+    assert_eq!(
+        (out10.channels, out10.cells),
+        (HEAD_CHANNELS + 1, &cells[..])
+    );
+    assert_eq!(out10.values.len(), cells.len() * (HEAD_CHANNELS + 1));
 }
 
 /// Every occupied BEV cell must come out of the head, at the cell that

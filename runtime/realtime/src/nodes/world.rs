@@ -3,6 +3,12 @@
 //! shared-memory sample (no intermediate copy) and publishes the ground truth (for live
 //! evaluation only; vehicles never subscribe to it).
 //!
+//! With `[runtime] cast_ahead` (the default) the stepping and casting of frame t + 1 happen
+//! before its tick, once frame t's fusion bound has passed, into samples the world holds on
+//! loan; the tick then only stamps and sends them. The clouds are the same (the simulator
+//! seeds each scan by frame and vehicle); what changes is that the last vehicle's cloud no
+//! longer waits for every other vehicle's ray casting.
+//!
 //! With `[learning] enabled`, the world is also the clock of the learning phases: on training
 //! frames it publishes each vehicle's teacher truth (`kd_mode = "perfect"`; read only by the
 //! vehicle's learning phase), and before scenario frame `train_frames_end` it **pauses its
@@ -21,6 +27,7 @@ use invs_msgs::{
     FL_DONE, FrameHeader, FrameTick, MAX_VEHICLES, PHASE_FL_PAUSE, PHASE_TEST, PHASE_TRAIN,
     PhaseMsg, Point, TeacherList, TruthList, TruthObject,
 };
+use std::time::Duration;
 
 /// What the world node needs from a simulator.
 pub trait WorldSource {
@@ -150,8 +157,8 @@ impl WorldCore {
         self.seq
     }
 
-    pub fn pause_limit(&self) -> std::time::Duration {
-        std::time::Duration::from_nanos(self.pause_limit_ns)
+    pub fn pause_limit(&self) -> Duration {
+        Duration::from_nanos(self.pause_limit_ns)
     }
 
     /// The interval fired at `now_ns`; `frame` is the source's scenario frame, `fl_done` says
@@ -187,6 +194,15 @@ impl WorldCore {
             };
         }
         self.frame(frame, None)
+    }
+
+    /// Whether the next wake-up, with the source at `frame` and no FL news, will step the
+    /// source to `frame + 1` and publish it (so its clouds can be cast ahead of the tick).
+    pub fn next_wake_steps(&self, frame: u32) -> bool {
+        let pauses = self
+            .pause_before
+            .is_some_and(|end| !self.paused_once && frame + 1 == end);
+        !self.first && !self.is_paused() && !pauses && frame + 1 < self.frames
     }
 
     fn frame(&mut self, frame: u32, resumed: Option<Resumed>) -> WorldAction {
@@ -314,10 +330,11 @@ pub fn run<W: WorldSource>(
         !opts.no_clouds,
     )?;
     let ws = transport::waitset(true)?;
-    let _interval = ws
+    let interval = ws
         .attach_interval(frame_clock.period())
         .or_ws("cannot attach the frame interval")?;
-    tracing::info!(vehicles = k, max_points, frames, "world ready");
+    let cast_ahead = cfg.runtime.cast_ahead && !opts.no_clouds;
+    tracing::info!(vehicles = k, max_points, frames, cast_ahead, "world ready");
 
     let sender = Sender {
         clock,
@@ -328,19 +345,50 @@ pub fn run<W: WorldSource>(
         k: k as u32,
     };
     sender.phase(PHASE_TRAIN, core.next_seq(), 0);
+    // The next frame's clouds, cast ahead (one per vehicle; `None` where the loan failed), and
+    // the scenario frame the source was stepped to for them. Reused: no allocation per frame.
+    let mut ahead: Vec<Option<Cast<'_>>> = Vec::with_capacity(k);
+    let mut ahead_frame: Option<u32> = None;
+    // When to cast ahead: the fusion bound of the frame just sent.
+    let mut cast_at_ns: Option<u64> = None;
     loop {
-        let r = ws
-            .wait_and_process_once(|_| CallbackProgression::Continue)
-            .or_ws("world WaitSet failed")?;
+        let mut ticked = true;
+        let r = match cast_at_ns {
+            Some(at_ns) => {
+                ticked = false;
+                let wait = Duration::from_nanos(at_ns.saturating_sub(clock.now_ns()));
+                ws.wait_and_process_once_with_timeout(
+                    |id| {
+                        ticked |= id.has_event_from(&interval);
+                        CallbackProgression::Continue
+                    },
+                    wait,
+                )
+            }
+            None => ws.wait_and_process_once(|_| CallbackProgression::Continue),
+        }
+        .or_ws("world WaitSet failed")?;
         if should_stop(&r) {
             break;
+        }
+        cast_at_ns = None;
+        if !ticked {
+            world.step();
+            ahead_frame = Some(world.frame());
+            ahead.clear();
+            for (v, out) in ports.clouds.iter().enumerate() {
+                ahead.push(sender.clouds.cast(&mut world, v, out));
+            }
+            continue;
         }
         let done = if core.is_paused() {
             ports.fl_done(run_id)
         } else {
             None
         };
-        let (seq, advance) = match core.on_wake(clock.now_ns(), world.frame(), done.is_some()) {
+        // The frame last published (the source is one ahead of it after a cast-ahead).
+        let published = ahead_frame.map_or(world.frame(), |f| f - 1);
+        let (seq, advance) = match core.on_wake(clock.now_ns(), published, done.is_some()) {
             WorldAction::Wait => continue,
             WorldAction::End => break,
             WorldAction::Pause {
@@ -373,10 +421,13 @@ pub fn run<W: WorldSource>(
             }
         };
         let capture_ns = clock.now_ns();
-        match advance {
-            Advance::Stay => {}
-            Advance::Step => world.step(),
-            Advance::Restart => {
+        match (advance, ahead_frame.take()) {
+            (Advance::Stay, _) => {}
+            // Stepped before the tick, with the clouds.
+            (Advance::Step, Some(_)) => {}
+            (Advance::Step, None) => world.step(),
+            (Advance::Restart, _) => {
+                ahead.clear();
                 // The old world goes first: two worlds at once is a one-off heap step.
                 drop(world);
                 world = make()?;
@@ -389,7 +440,10 @@ pub fn run<W: WorldSource>(
             ..FrameHeader::new(run_id, seq, capture_ns)
         };
         let training = core.learning() && lcfg.is_training_frame(scenario_frame);
-        sender.frame(&mut world, &base, training, perfect && training);
+        sender.frame(&mut world, &base, training, perfect && training, &mut ahead);
+        if cast_ahead && core.next_wake_steps(scenario_frame) {
+            cast_at_ns = Some(frame_clock.fusion_bound_at_ns(capture_ns));
+        }
     }
     let sent = core.next_seq() - opts.first_seq;
     tracing::info!(frames = sent, "world stopped");
@@ -476,7 +530,9 @@ pub fn run_follower<W: WorldSource>(
             sender.teacher(&mut world, k as usize, t, &base);
         }
         let copy_to = if training { train.as_ref() } else { None };
-        sender.cloud(&mut world, k as usize, &cloud, copy_to, &base);
+        if let Some(c) = sender.cast(&mut world, k as usize, &cloud) {
+            sender.send(&world, k as usize, c, copy_to, &base);
+        }
         frames += 1;
     }
     tracing::info!(frames, "world follower stopped");
@@ -522,13 +578,15 @@ impl Sender<'_> {
     }
 
     /// One frame: the tick, teacher lists (`teacher`), every cloud (with its training copy
-    /// when `training`) and the truth.
-    fn frame<W: WorldSource>(
-        &self,
+    /// when `training`) and the truth. Clouds cast ahead are taken from `ahead` (emptied);
+    /// the others are cast now.
+    fn frame<'p, W: WorldSource>(
+        &'p self,
         world: &mut W,
         base: &FrameHeader,
         training: bool,
         teacher: bool,
+        ahead: &mut Vec<Option<Cast<'p>>>,
     ) {
         let p = self.ports;
         // The tick first: the edge opens the frame before any list can arrive.
@@ -555,8 +613,15 @@ impl Sender<'_> {
             } else {
                 None
             };
-            self.clouds.cloud(world, v, out, copy_to, base);
+            let cast = match ahead.get_mut(v).and_then(Option::take) {
+                Some(c) => Some(c),
+                None => self.clouds.cast(world, v, out),
+            };
+            if let Some(c) = cast {
+                self.clouds.send(world, v, c, copy_to, base);
+            }
         }
+        ahead.clear();
         if let Ok(mut s) = p.truth.loan_zeroed() {
             world.truth(s.payload_mut());
             let count = s.payload().count;
@@ -593,14 +658,14 @@ impl CloudSender<'_> {
         let _ = s.send();
     }
 
-    fn cloud<W: WorldSource>(
+    /// Casts vehicle `v`'s LiDAR into a sample loaned from `out`; `None` (logged) when no
+    /// sample can be loaned.
+    fn cast<'p, W: WorldSource>(
         &self,
         world: &mut W,
         v: usize,
-        out: &transport::PointsOutlet,
-        train: Option<&transport::PointsOutlet>,
-        base: &FrameHeader,
-    ) {
+        out: &'p transport::PointsOutlet,
+    ) -> Option<Cast<'p>> {
         let t0 = self.clock.now_ns();
         // Only an in-order, gap-free prefix counts, so the count is exactly what was written; a
         // source that reports more points than it promised loses the excess.
@@ -612,11 +677,11 @@ impl CloudSender<'_> {
             });
             (reported, w.len())
         });
-        let (mut s, (reported, n)) = match loaned {
+        let (sample, (reported, n)) = match loaned {
             Ok(x) => x,
             Err(e) => {
                 tracing::warn!(vehicle = v, "cannot loan a cloud sample: {e}");
-                return;
+                return None;
             }
         };
         if reported != n {
@@ -627,8 +692,28 @@ impl CloudSender<'_> {
                 "scan count differs from sink calls"
             );
         }
-        let raycast_ns = self.clock.now_ns().saturating_sub(t0);
-        *s.user_header_mut() = FrameHeader {
+        Some(Cast {
+            sample,
+            points: n,
+            raycast_ns: self.clock.now_ns().saturating_sub(t0),
+        })
+    }
+
+    /// Stamps and sends a cast cloud (its training copy first, when `train`).
+    fn send<W: WorldSource>(
+        &self,
+        world: &W,
+        v: usize,
+        cast: Cast<'_>,
+        train: Option<&transport::PointsOutlet>,
+        base: &FrameHeader,
+    ) {
+        let Cast {
+            mut sample,
+            points: n,
+            raycast_ns,
+        } = cast;
+        *sample.user_header_mut() = FrameHeader {
             vehicle_id: v as u32,
             count: n as u32,
             proc_ns: raycast_ns,
@@ -638,14 +723,22 @@ impl CloudSender<'_> {
         };
         // The training copy goes first, so a vehicle woken by the cloud finds it queued.
         if let Some(t) = train
-            && let Err(e) = t.send_slice(&s.payload()[..n], *s.user_header())
+            && let Err(e) = t.send_slice(&sample.payload()[..n], *sample.user_header())
         {
             tracing::warn!(vehicle = v, "cannot send a training cloud: {e}");
         }
-        if let Err(e) = s.send() {
+        if let Err(e) = sample.send() {
             tracing::warn!(vehicle = v, "cannot send a cloud: {e}");
         }
     }
+}
+
+/// One vehicle's cloud, cast into its loaned sample and not sent yet.
+struct Cast<'p> {
+    sample: transport::Loan<'p, [Point], FrameHeader>,
+    points: usize,
+    /// How long the cast took (the cloud header's `proc_ns`).
+    raycast_ns: u64,
 }
 
 /// Fills one truth object (shared by every [`WorldSource`] implementation).
@@ -836,5 +929,46 @@ mod tests {
             d.wake(false),
             WorldAction::Pause { last_frame: 0, .. }
         ));
+    }
+
+    /// The cast-ahead is only taken when the next wake-up plainly steps: never before the
+    /// scenario's end, a repeat, the FL pause or while paused.
+    #[test]
+    fn next_wake_steps_predicts_the_next_action() {
+        let cases: [(u32, bool, Option<u32>); 4] = [
+            (6, false, None),
+            (4, true, None),
+            (10, false, Some(4)),
+            (10, true, Some(1)),
+        ];
+        for (frames, repeat, pause) in cases {
+            let l = pause.map(learning);
+            let opts = WorldOptions {
+                repeat,
+                ..Default::default()
+            };
+            let mut d = Driver::new(WorldCore::new(frames, opts, l.as_ref()));
+            for i in 0..3 * frames {
+                let predicted = d.core.next_wake_steps(d.frame);
+                // Resume on the 3rd wake-up of a pause, to see predictions while paused too.
+                let fl_done = d.core.is_paused() && i % 3 == 0;
+                let a = d.wake(fl_done);
+                let plain_step = matches!(
+                    a,
+                    WorldAction::Frame {
+                        advance: Advance::Step,
+                        resumed: None,
+                        ..
+                    }
+                );
+                assert_eq!(
+                    predicted, plain_step,
+                    "frames {frames}, repeat {repeat}, pause {pause:?}, wake {i}: {a:?}"
+                );
+                if a == WorldAction::End {
+                    break;
+                }
+            }
+        }
     }
 }
