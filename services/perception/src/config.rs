@@ -18,7 +18,8 @@ pub struct DetectorConfig {
     /// Decode: at most this many boxes come out.
     pub max_detections: usize,
     /// Decode, for weights with the IoU-quality head: a box scores `p^(1−α) · q^α` (`p` the
-    /// heatmap's confidence, `q` the predicted IoU). 0 scores by the heatmap alone.
+    /// heatmap's confidence, `q` the predicted IoU). 0 scores by the heatmap alone; 0.3 gave the
+    /// best validation three-stage fusion (`results/crossroad_val/choices.md`).
     pub iou_alpha: f32,
     /// Training labels: objects with fewer points in the vehicle's own cloud are ignored.
     pub min_points: u32,
@@ -35,7 +36,7 @@ impl Default for DetectorConfig {
             nms_iou: 0.1,
             top_k: 128,
             max_detections: 64,
-            iou_alpha: 0.5,
+            iou_alpha: 0.3,
             min_points: 5,
             network: crate::network::NetworkConfig::default(),
             train: TrainConfig::default(),
