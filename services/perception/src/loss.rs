@@ -173,6 +173,23 @@ mod tests {
         }
     }
 
+    /// ∂loss/∂values[i] by central differences.
+    fn numeric_gradient(values: &[f32], channels: usize, t: &Targets, i: usize) -> f32 {
+        let mut scratch = vec![0.0; values.len()];
+        let h = 1e-3f32;
+        let mut v = values.to_vec();
+        let mut loss = |v: &[f32]| {
+            detection_loss(v, channels, t, &grid(), W, &mut scratch)
+                .unwrap()
+                .total as f64
+        };
+        v[i] += h;
+        let lp = loss(&v);
+        v[i] -= 2.0 * h;
+        let lm = loss(&v);
+        ((lp - lm) / (2.0 * h as f64)) as f32
+    }
+
     /// `values` (9 channels) with an IoU logit appended to every cell.
     fn with_iou(values: &[f32], logits: impl Fn(usize) -> f32) -> Vec<f32> {
         values
@@ -216,19 +233,8 @@ mod tests {
         let (values, t) = setup();
         let mut d = vec![0.0; values.len()];
         detection_loss(&values, 9, &t, &grid(), W, &mut d).unwrap();
-        let mut scratch = vec![0.0; values.len()];
-        let h = 1e-3f32;
         for i in 0..values.len() {
-            let mut v = values.clone();
-            v[i] += h;
-            let lp = detection_loss(&v, 9, &t, &grid(), W, &mut scratch)
-                .unwrap()
-                .total as f64;
-            v[i] -= 2.0 * h;
-            let lm = detection_loss(&v, 9, &t, &grid(), W, &mut scratch)
-                .unwrap()
-                .total as f64;
-            let fd = ((lp - lm) / (2.0 * h as f64)) as f32;
+            let fd = numeric_gradient(&values, 9, &t, i);
             // L1 kinks: skip channels sitting within h of their target.
             assert!(
                 (fd - d[i]).abs() <= 2e-3 + 1e-2 * d[i].abs(),
@@ -325,20 +331,9 @@ mod tests {
             }
         }
         // The IoU channel's gradient matches central differences of the loss.
-        let mut scratch = vec![0.0; v10.len()];
         for p in &t.positives {
             let k = p.cell as usize * 10 + 9;
-            let h = 1e-3f32;
-            let mut v = v10.clone();
-            v[k] += h;
-            let lp = detection_loss(&v, 10, &t, &grid(), W, &mut scratch)
-                .unwrap()
-                .total as f64;
-            v[k] -= 2.0 * h;
-            let lm = detection_loss(&v, 10, &t, &grid(), W, &mut scratch)
-                .unwrap()
-                .total as f64;
-            let fd = ((lp - lm) / (2.0 * h as f64)) as f32;
+            let fd = numeric_gradient(&v10, 10, &t, k);
             assert!(
                 (fd - d10[k]).abs() < 2e-3,
                 "analytic {} vs numeric {fd}",
