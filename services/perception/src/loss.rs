@@ -233,13 +233,12 @@ mod tests {
         let (values, t) = setup();
         let mut d = vec![0.0; values.len()];
         detection_loss(&values, 9, &t, &grid(), W, &mut d).unwrap();
-        for i in 0..values.len() {
+        for (i, &di) in d.iter().enumerate() {
             let fd = numeric_gradient(&values, 9, &t, i);
             // L1 kinks: skip channels sitting within h of their target.
             assert!(
-                (fd - d[i]).abs() <= 2e-3 + 1e-2 * d[i].abs(),
-                "value {i}: analytic {} vs numeric {fd}",
-                d[i]
+                (fd - di).abs() <= 2e-3 + 1e-2 * di.abs(),
+                "value {i}: analytic {di} vs numeric {fd}"
             );
         }
     }
