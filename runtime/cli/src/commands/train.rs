@@ -121,7 +121,11 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         None => None,
     };
     let t_run = Instant::now();
-    let mut progress = Progress { bar: None, log };
+    let mut progress = Progress {
+        bar: None,
+        log,
+        iou_head: trainer.network_config.iou_head,
+    };
     let last_eval = fit(&mut trainer, &train, &held, decode, &ckpt, &mut progress)?;
     invs_perception::detector::save_network(
         &out,
@@ -237,6 +241,8 @@ fn eval_only(
 struct Progress {
     bar: Option<ProgressBar>,
     log: Option<std::fs::File>,
+    /// The network has the IoU-quality channel (its loss term is printed and logged).
+    iou_head: bool,
 }
 
 impl FitObserver for Progress {
@@ -269,15 +275,12 @@ impl FitObserver for Progress {
             pb.finish_and_clear();
         }
         let s = &r.stats;
-        let (loss, hm, box_l1, iou) = (
-            s.mean_loss(),
-            s.mean_heatmap(),
-            s.mean_box_l1(),
-            s.mean_iou(),
-        );
+        let (loss, hm, box_l1) = (s.mean_loss(), s.mean_heatmap(), s.mean_box_l1());
+        let iou = self.iou_head.then(|| s.mean_iou());
+        let iou_part = iou.map_or(String::new(), |v| format!(", IoU {v:.4}"));
         match &r.eval {
             Some(e) => println!(
-                "epoch {}/{}: loss {loss:.4} (heatmap {hm:.4}, box L1 {box_l1:.4}, IoU {iou:.4}); held-out AP_BEV@0.7 {:.4} AP_3D@0.7 {:.4} recall {:.4}; {:.0} s ({:.1} ms/sample)",
+                "epoch {}/{}: loss {loss:.4} (heatmap {hm:.4}, box L1 {box_l1:.4}{iou_part}); held-out AP_BEV@0.7 {:.4} AP_3D@0.7 {:.4} recall {:.4}; {:.0} s ({:.1} ms/sample)",
                 r.epoch + 1,
                 r.epochs,
                 e.ap_bev_r40,
@@ -287,7 +290,7 @@ impl FitObserver for Progress {
                 1e3 * r.train_s / r.samples.max(1) as f64
             ),
             None => println!(
-                "epoch {}/{}: loss {loss:.4} (heatmap {hm:.4}, box L1 {box_l1:.4}, IoU {iou:.4}); {:.0} s",
+                "epoch {}/{}: loss {loss:.4} (heatmap {hm:.4}, box L1 {box_l1:.4}{iou_part}); {:.0} s",
                 r.epoch + 1,
                 r.epochs,
                 r.train_s
