@@ -22,6 +22,3 @@ pub mod weights;
 pub use decode::{DecodeParams, Decoder};
 pub use detector::Detector;
 pub use network::{Network, NetworkConfig};
-
-// The head channel contract between `network` (producer) and `targets`/`decode` (consumers).
-const _: () = assert!(targets::HEAD_CHANNELS == network::HEAD_CHANNELS);

@@ -50,9 +50,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-/// Head output channels without the IoU-quality channel (see the module docs).
-pub const HEAD_CHANNELS: usize = 9;
-pub use crate::targets::CH_IOU;
+/// The head's channel layout (owned by the targets, which encode what the channels mean).
+pub use crate::targets::{CH_IOU, HEAD_CHANNELS};
 /// Initial bias of the heatmap logit: `−ln((1 − 0.1) / 0.1)`.
 pub const HEATMAP_PRIOR_BIAS: f32 = -2.19;
 

@@ -8,7 +8,8 @@
 
 use invs_geometry::Box3d;
 
-/// Channels of the head, in order (the head channel contract with `network.rs`).
+/// Channels of the head without the IoU-quality channel, in order (the head channel contract;
+/// `network.rs` builds the head with these).
 pub const HEAD_CHANNELS: usize = 9;
 /// Index of the heatmap logit.
 pub const CH_HEATMAP: usize = 0;

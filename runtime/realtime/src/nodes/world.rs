@@ -346,9 +346,9 @@ pub fn run<W: WorldSource>(
     };
     sender.phase(PHASE_TRAIN, core.next_seq(), 0);
     // The next frame's clouds, cast ahead (one per vehicle; `None` where the loan failed), and
-    // the scenario frame the source was stepped to for them. Reused: no allocation per frame.
+    // whether the source was stepped for them. Reused: no allocation per frame.
     let mut ahead: Vec<Option<Cast<'_>>> = Vec::with_capacity(k);
-    let mut ahead_frame: Option<u32> = None;
+    let mut stepped_ahead = false;
     // When to cast ahead: the fusion bound of the frame just sent.
     let mut cast_at_ns: Option<u64> = None;
     loop {
@@ -374,7 +374,7 @@ pub fn run<W: WorldSource>(
         cast_at_ns = None;
         if !ticked {
             world.step();
-            ahead_frame = Some(world.frame());
+            stepped_ahead = true;
             ahead.clear();
             for (v, out) in ports.clouds.iter().enumerate() {
                 ahead.push(sender.clouds.cast(&mut world, v, out));
@@ -387,7 +387,7 @@ pub fn run<W: WorldSource>(
             None
         };
         // The frame last published (the source is one ahead of it after a cast-ahead).
-        let published = ahead_frame.map_or(world.frame(), |f| f - 1);
+        let published = world.frame() - u32::from(stepped_ahead);
         let (seq, advance) = match core.on_wake(clock.now_ns(), published, done.is_some()) {
             WorldAction::Wait => continue,
             WorldAction::End => break,
@@ -421,11 +421,11 @@ pub fn run<W: WorldSource>(
             }
         };
         let capture_ns = clock.now_ns();
-        match (advance, ahead_frame.take()) {
+        match (advance, std::mem::take(&mut stepped_ahead)) {
             (Advance::Stay, _) => {}
             // Stepped before the tick, with the clouds.
-            (Advance::Step, Some(_)) => {}
-            (Advance::Step, None) => world.step(),
+            (Advance::Step, true) => {}
+            (Advance::Step, false) => world.step(),
             (Advance::Restart, _) => {
                 ahead.clear();
                 // The old world goes first: two worlds at once is a one-off heap step.
@@ -613,11 +613,8 @@ impl Sender<'_> {
             } else {
                 None
             };
-            let cast = match ahead.get_mut(v).and_then(Option::take) {
-                Some(c) => Some(c),
-                None => self.clouds.cast(world, v, out),
-            };
-            if let Some(c) = cast {
+            let cast = ahead.get_mut(v).and_then(Option::take);
+            if let Some(c) = cast.or_else(|| self.clouds.cast(world, v, out)) {
                 self.clouds.send(world, v, c, copy_to, base);
             }
         }
