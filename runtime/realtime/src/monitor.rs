@@ -195,7 +195,12 @@ impl MonitorPorts {
         })
     }
 
-    fn listeners(&self) -> impl Iterator<Item = &iceoryx2::port::listener::Listener<transport::S>> {
+    /// The ports that wake the monitor. Not the K clouds and K lists: everything the monitor
+    /// takes from them is stamped in their headers, so reading them at the next tick or map
+    /// (at least twice a frame; each buffer holds 2 frames) loses nothing, while waking for
+    /// each of them cost the monitor 2K + 5 wake-ups a frame, each reading every port (~5 ms
+    /// of CPU per frame at K = 10, on the cores the detectors need before the bound).
+    fn wakers(&self) -> [&iceoryx2::port::listener::Listener<transport::S>; 5] {
         [
             self.tick.listener(),
             self.truth.listener(),
@@ -203,9 +208,6 @@ impl MonitorPorts {
             self.phase.listener(),
             self.fl_status.listener(),
         ]
-        .into_iter()
-        .chain(self.clouds.iter().map(|c| c.listener()))
-        .chain(self.lists.iter().map(|c| c.listener()))
     }
 }
 
@@ -228,7 +230,7 @@ fn monitor_thread(
     };
     let ws = transport::waitset(false)?;
     let mut guards = Vec::new();
-    for l in ports.listeners() {
+    for l in ports.wakers() {
         guards.push(
             ws.attach_notification(l)
                 .or_ws("cannot attach a monitor listener")?,

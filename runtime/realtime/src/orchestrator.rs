@@ -215,6 +215,15 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     let cfg = match args.vehicles {
         Some(k) => {
             overridden = with_vehicles(cfg, config_path, k)?;
+            if overridden.runtime.fusion_bound_ms != cfg.runtime.fusion_bound_ms {
+                tracing::info!(
+                    vehicles = k,
+                    fusion_bound_ms = overridden.runtime.fusion_bound_ms,
+                    scenario_vehicles = cfg.traffic.intelligent_vehicles,
+                    scenario_bound_ms = cfg.runtime.fusion_bound_ms,
+                    "fusion bound grown with the fleet (runtime.fusion_bound_max_ms)"
+                );
+            }
             &overridden
         }
         None => cfg,

@@ -46,6 +46,9 @@ pub struct Percentiles {
 #[derive(Debug, Clone, Serialize)]
 pub struct ScalePoint {
     pub vehicles: u32,
+    /// The fusion bound this K ran with (grown with the fleet, `[runtime]
+    /// fusion_bound_max_ms`).
+    pub fusion_bound_ms: f64,
     pub duration_s: f64,
     /// How the run ended ("duration reached" unless interrupted or a node gave up).
     pub ended: String,
@@ -94,6 +97,7 @@ pub struct ScaleReport {
     pub config: String,
     pub scenario: String,
     pub rate_hz: f64,
+    /// The scenario's own bound; each point has the one its K ran with.
     pub fusion_bound_ms: f64,
     pub detector: String,
     pub duration_per_k_s: f64,
@@ -164,6 +168,7 @@ pub fn point_of(o: &RunOutcome, k: u32, load: (Option<f64>, Option<f64>)) -> Sca
     let ap = r.ap.as_ref();
     ScalePoint {
         vehicles: k,
+        fusion_bound_ms: r.fusion_bound_ms,
         duration_s: r.duration_s,
         ended: r.ended.clone(),
         frames: r.frames,
@@ -210,10 +215,11 @@ pub fn largest_within_limits(points: &[ScalePoint]) -> Option<u32> {
 pub fn point_line(p: &ScalePoint) -> String {
     let ms = |us: f64| us / 1e3;
     format!(
-        "scale: K = {:>2}: {} frames, deadline misses {} ({:.3} %), lists late or missing {} of {} \
-         ({:.2} %), skipped clouds {}, e2e p50/p99 {:.1}/{:.1} ms, detector p50/p99 {:.1}/{:.1} ms, \
+        "scale: K = {:>2}: bound {:.0} ms, {} frames, deadline misses {} ({:.3} %), lists late or \
+         missing {} of {} ({:.2} %), skipped clouds {}, e2e p50/p99 {:.1}/{:.1} ms, detector p50/p99 {:.1}/{:.1} ms, \
          fusion p99 {:.2} ms, CPU {:.1} ms/frame, AP BEV {}{}",
         p.vehicles,
+        p.fusion_bound_ms,
         p.frames,
         p.deadline_misses,
         100.0 * p.deadline_miss_rate,
@@ -445,6 +451,7 @@ mod tests {
     fn point(k: u32, misses: f64, lists: f64) -> ScalePoint {
         ScalePoint {
             vehicles: k,
+            fusion_bound_ms: 35.0,
             duration_s: 1.0,
             ended: "duration reached".into(),
             frames: 1000,

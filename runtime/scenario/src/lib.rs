@@ -192,10 +192,14 @@ impl Config {
 
     /// This scenario with `k` intelligent vehicles (`--vehicles K`, overriding `[traffic]
     /// intelligent_vehicles`), validated again: a K beyond the layout's spawn points or the
-    /// messages' limit is an error naming the field and the limit.
+    /// messages' limit is an error naming the field and the limit. A larger fleet gets a
+    /// later fusion bound ([`RuntimeConfig::fusion_bound_for_fleet_ms`]).
     pub fn with_intelligent_vehicles(&self, k: u32) -> Result<Config, FieldError> {
         let mut c = self.clone();
         c.traffic.intelligent_vehicles = k;
+        c.runtime.fusion_bound_ms = self
+            .runtime
+            .fusion_bound_for_fleet_ms(k, self.traffic.intelligent_vehicles);
         c.validate().map_err(|e| FieldError {
             message: format!("--vehicles {k} (overrides it): {}", e.message),
             ..e

@@ -17,8 +17,15 @@ pub enum VehicleDetector {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RuntimeConfig {
-    /// The edge fuses a frame when all lists are in or this long after capture (ms).
+    /// The edge fuses a frame when all lists are in or this long after capture (ms), for the
+    /// scenario's own fleet (`[traffic] intelligent_vehicles`); see `fusion_bound_max_ms`.
     pub fusion_bound_ms: f64,
+    /// The latest the bound grows to when `--vehicles K` runs more intelligent vehicles than
+    /// the scenario's K₀ (ms). K detectors sharing the same cores deliver their lists about
+    /// K/K₀ times later, so the bound grows in proportion, `fusion_bound_ms · K/K₀`, up to
+    /// this, which keeps the rest of the frame for fusing and publishing before the deadline.
+    /// It never lowers the bound; equal to `fusion_bound_ms`, the bound stays fixed.
+    pub fusion_bound_max_ms: f64,
     /// iceoryx2 `global.prefix` of the run's domain; `--prefix` overrides it.
     pub prefix: String,
     pub detector: VehicleDetector,
@@ -51,6 +58,7 @@ impl Default for RuntimeConfig {
     fn default() -> Self {
         Self {
             fusion_bound_ms: 35.0,
+            fusion_bound_max_ms: 45.0,
             prefix: "invs_".into(),
             detector: VehicleDetector::Learned,
             restart: true,
@@ -65,9 +73,24 @@ impl Default for RuntimeConfig {
     }
 }
 
+impl RuntimeConfig {
+    /// The fusion bound for `k` intelligent vehicles when the scenario has `k_own` (ms): the
+    /// configured bound, grown by `k / k_own` for a larger fleet up to `fusion_bound_max_ms`.
+    pub fn fusion_bound_for_fleet_ms(&self, k: u32, k_own: u32) -> f64 {
+        if k <= k_own || k_own == 0 {
+            return self.fusion_bound_ms;
+        }
+        let grown = self.fusion_bound_ms * f64::from(k) / f64::from(k_own);
+        grown
+            .min(self.fusion_bound_max_ms)
+            .max(self.fusion_bound_ms)
+    }
+}
+
 impl Validate for RuntimeConfig {
     fn validate(&self, s: &str) -> Result<(), FieldError> {
         check_range(s, "fusion_bound_ms", self.fusion_bound_ms, 0.1, 10_000.0)?;
+        check_range(s, "fusion_bound_max_ms", self.fusion_bound_max_ms, 0.1, 10_000.0)?;
         if self.prefix.is_empty()
             || self.prefix.len() > 64
             || !self
@@ -120,8 +143,34 @@ mod tests {
             c.validate("runtime").unwrap_err().path,
             "runtime.vehicle_nice"
         );
+        let c = RuntimeConfig {
+            fusion_bound_max_ms: -1.0,
+            ..Default::default()
+        };
+        assert_eq!(
+            c.validate("runtime").unwrap_err().path,
+            "runtime.fusion_bound_max_ms"
+        );
         let t: RuntimeConfig = toml::from_str("detector = 'none'\nprefix = 'x_'").unwrap();
         assert_eq!(t.detector, VehicleDetector::None);
         assert!(toml::from_str::<RuntimeConfig>("bogus = 1").is_err());
+    }
+
+    #[test]
+    fn the_bound_grows_with_the_fleet_up_to_its_maximum() {
+        let c = RuntimeConfig::default();
+        // The scenario's own fleet and smaller ones keep the configured bound.
+        assert_eq!(c.fusion_bound_for_fleet_ms(5, 5), 35.0);
+        assert_eq!(c.fusion_bound_for_fleet_ms(1, 5), 35.0);
+        // 6 of 5: 35 · 6/5 = 42; 10 of 5 would be 70, capped at 45.
+        assert!((c.fusion_bound_for_fleet_ms(6, 5) - 42.0).abs() < 1e-9);
+        assert_eq!(c.fusion_bound_for_fleet_ms(10, 5), 45.0);
+        // A maximum below the bound never lowers it; equal to it, the bound is fixed.
+        let pinned = RuntimeConfig {
+            fusion_bound_max_ms: 20.0,
+            ..c.clone()
+        };
+        assert_eq!(pinned.fusion_bound_for_fleet_ms(10, 5), 35.0);
+        assert_eq!(c.fusion_bound_for_fleet_ms(3, 0), 35.0);
     }
 }
