@@ -781,8 +781,13 @@ fn a_short_scale_run_writes_consistent_figures_per_k() {
         }
         assert!(u(p, "ap_frames") > 0);
         assert!(p["global_map_ap_bev_r40"].is_number(), "{p:#}");
+        // The smoke file's 2 vehicles keep the default 35 ms bound; K = 3 runs with it grown
+        // by 3/2 up to `fusion_bound_max_ms` (45), and its report says the same.
+        let bound = if k == 3 { 45.0 } else { 35.0 };
+        assert_eq!(f(p, "fusion_bound_ms"), bound, "{p:#}");
         // The K's own report says the same.
         let r = read_json(&out_dir.join(format!("k{k}/report.json")));
+        assert_eq!(r["fusion_bound_ms"].as_f64(), Some(bound));
         assert_eq!(r["vehicles"].as_u64(), Some(k));
         assert_eq!(r["frames"].as_u64(), Some(frames));
         assert_eq!(r["lists_late_or_missing"].as_u64(), Some(lost));

@@ -339,6 +339,9 @@ mod tests {
         let c16 = cfg.with_intelligent_vehicles(16).unwrap();
         assert_eq!(c16.traffic.intelligent_vehicles, 16);
         assert_eq!(c16.scenario, cfg.scenario);
+        // A larger fleet gets the later bound (35 · 16/5, capped at 45 ms).
+        assert_eq!(c16.runtime.fusion_bound_ms, 45.0);
+        assert_eq!(cfg.with_intelligent_vehicles(5).unwrap(), cfg);
         for bad in [0, 17] {
             let e = cfg.with_intelligent_vehicles(bad).unwrap_err();
             assert_eq!(e.path, "traffic.intelligent_vehicles");

@@ -90,7 +90,13 @@ impl RuntimeConfig {
 impl Validate for RuntimeConfig {
     fn validate(&self, s: &str) -> Result<(), FieldError> {
         check_range(s, "fusion_bound_ms", self.fusion_bound_ms, 0.1, 10_000.0)?;
-        check_range(s, "fusion_bound_max_ms", self.fusion_bound_max_ms, 0.1, 10_000.0)?;
+        check_range(
+            s,
+            "fusion_bound_max_ms",
+            self.fusion_bound_max_ms,
+            0.1,
+            10_000.0,
+        )?;
         if self.prefix.is_empty()
             || self.prefix.len() > 64
             || !self
