@@ -198,8 +198,9 @@ impl MonitorPorts {
     /// The ports that wake the monitor. Not the K clouds and K lists: everything the monitor
     /// takes from them is stamped in their headers, so reading them at the next tick or map
     /// (at least twice a frame; each buffer holds 2 frames) loses nothing, while waking for
-    /// each of them cost the monitor 2K + 5 wake-ups a frame, each reading every port (~5 ms
-    /// of CPU per frame at K = 10, on the cores the detectors need before the bound).
+    /// each of them cost the monitor 2K + 5 wake-ups a frame, each reading every port, on the
+    /// cores the detectors need before the bound (the orchestrator at K = 10: 4.6 → 3.8 ms of
+    /// CPU per frame without them, BENCHMARKS.md).
     fn wakers(&self) -> [&iceoryx2::port::listener::Listener<transport::S>; 5] {
         [
             self.tick.listener(),

@@ -216,8 +216,8 @@ pub fn point_line(p: &ScalePoint) -> String {
     let ms = |us: f64| us / 1e3;
     format!(
         "scale: K = {:>2}: bound {:.0} ms, {} frames, deadline misses {} ({:.3} %), lists late or \
-         missing {} of {} ({:.2} %), skipped clouds {}, e2e p50/p99 {:.1}/{:.1} ms, detector p50/p99 {:.1}/{:.1} ms, \
-         fusion p99 {:.2} ms, CPU {:.1} ms/frame, AP BEV {}{}",
+         missing {} of {} ({:.2} %), skipped clouds {}, e2e p50/p99 {:.1}/{:.1} ms, detector \
+         p50/p99 {:.1}/{:.1} ms, fusion p99 {:.2} ms, CPU {:.1} ms/frame, AP BEV {}{}",
         p.vehicles,
         p.fusion_bound_ms,
         p.frames,
