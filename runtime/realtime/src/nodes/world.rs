@@ -293,6 +293,17 @@ impl WorldPorts {
     }
 }
 
+/// Kept between the end of a cast-ahead batch and the next tick: the wake-up's slack.
+const CAST_SLACK_NS: u64 = 500_000;
+
+/// When to step and cast the next frame: at the fusion bound of the frame just sent (the
+/// detectors are done or late by then), or earlier if a batch as long as the last one,
+/// started there, would run past the next tick (`next_tick_ns`) — a large fleet's casts
+/// with its later bound — since a late tick shifts the whole next frame.
+fn cast_ahead_at_ns(bound_ns: u64, next_tick_ns: u64, last_batch_ns: u64) -> u64 {
+    bound_ns.min(next_tick_ns.saturating_sub(last_batch_ns.saturating_add(CAST_SLACK_NS)))
+}
+
 /// `invs-runtime node world`: runs the scenario (or repeats it) until it ends or a signal.
 pub fn run<W: WorldSource>(
     ctx: &NodeContext,
@@ -349,8 +360,9 @@ pub fn run<W: WorldSource>(
     // whether the source was stepped for them. Reused: no allocation per frame.
     let mut ahead: Vec<Option<Cast<'_>>> = Vec::with_capacity(k);
     let mut stepped_ahead = false;
-    // When to cast ahead: the fusion bound of the frame just sent.
+    // When to cast ahead (see `cast_ahead_at_ns`), and how long the last batch took.
     let mut cast_at_ns: Option<u64> = None;
+    let mut last_batch_ns = 0u64;
     loop {
         let mut ticked = true;
         let r = match cast_at_ns {
@@ -373,12 +385,14 @@ pub fn run<W: WorldSource>(
         }
         cast_at_ns = None;
         if !ticked {
+            let t0 = clock.now_ns();
             world.step();
             stepped_ahead = true;
             ahead.clear();
             for (v, out) in ports.clouds.iter().enumerate() {
                 ahead.push(sender.clouds.cast(&mut world, v, out));
             }
+            last_batch_ns = clock.now_ns().saturating_sub(t0);
             continue;
         }
         let done = if core.is_paused() {
@@ -442,7 +456,11 @@ pub fn run<W: WorldSource>(
         let training = core.learning() && lcfg.is_training_frame(scenario_frame);
         sender.frame(&mut world, &base, training, perfect && training, &mut ahead);
         if cast_ahead && core.next_wake_steps(scenario_frame) {
-            cast_at_ns = Some(frame_clock.fusion_bound_at_ns(capture_ns));
+            cast_at_ns = Some(cast_ahead_at_ns(
+                frame_clock.fusion_bound_at_ns(capture_ns),
+                frame_clock.deadline_ns(capture_ns),
+                last_batch_ns,
+            ));
         }
     }
     let sent = core.next_seq() - opts.first_seq;
@@ -766,6 +784,18 @@ mod tests {
     use std::time::Duration;
 
     const PERIOD: Duration = Duration::from_millis(50);
+
+    #[test]
+    fn the_cast_ahead_starts_at_the_bound_unless_it_would_overrun_the_tick() {
+        const MS: u64 = 1_000_000;
+        // Casts that fit between the bound and the tick start at the bound.
+        assert_eq!(cast_ahead_at_ns(45 * MS, 50 * MS, 2 * MS), 45 * MS);
+        assert_eq!(cast_ahead_at_ns(35 * MS, 50 * MS, 0), 35 * MS);
+        // Ten casts of 0.5 ms after a 45 ms bound: started early enough to end 0.5 ms before it.
+        assert_eq!(cast_ahead_at_ns(45 * MS, 50 * MS, 5 * MS), 44 * MS + MS / 2);
+        // A batch longer than the frame: at once (the wait is then zero).
+        assert_eq!(cast_ahead_at_ns(45 * MS, 50 * MS, 60 * MS), 0);
+    }
 
     fn learning(end: u32) -> LearningConfig {
         LearningConfig {
