@@ -115,7 +115,11 @@ pub struct RunInfo {
 fn fusion_summary(f: &invs_fusion::FusionConfig) -> String {
     let gate = if f.average_min_iou > 0.0 {
         format!(
-            "over the members with BEV IoU ≥ {} to the most confident one",
+            "over the members with {} IoU ≥ {} to the most confident one",
+            match f.average_gate {
+                invs_fusion::AverageGate::Bev => "BEV",
+                invs_fusion::AverageGate::ThreeD => "3D",
+            },
             f.average_min_iou
         )
     } else {
@@ -612,7 +616,8 @@ pub fn markdown(r: &Results) -> String {
          best-fitting one in {:.1} %; members disagree in yaw by > 20° in {:.1} %. Where they agree \
          ({} clusters) the box fits in {:.1} / {:.1} / {:.1} %, where they disagree in {:.1} / {:.1} / \
          {:.1} % (three-stage / mean / max-score). A member's score and its BEV IoU with the \
-         truth have Spearman ρ = {:.2} over these members ({:.2} within a cluster, mean).",
+         truth have Spearman ρ = {:.2} over these members ({:.2} within a cluster, mean). In 3D \
+         (3D IoU > 0.7) the box fits in {:.1} / {:.1} / {:.1} %, the best member would in {:.1} %.",
         fd.clusters,
         fd.single_member,
         fd.multi_on_truth,
@@ -634,6 +639,10 @@ pub fn markdown(r: &Results) -> String {
         100.0 * fd.share_iou_07_yaw_disagree[2],
         fd.score_iou_spearman,
         fd.score_iou_spearman_within,
+        100.0 * fd.share_iou3d_07[0],
+        100.0 * fd.share_iou3d_07[1],
+        100.0 * fd.share_iou3d_07[2],
+        100.0 * fd.share_best_member_3d_07,
     );
     if !r.fusion_on_perfect_fl.is_empty() {
         let g = |k: Scheme, d: bool| {

@@ -7,7 +7,7 @@ use super::compare::{LocalMap, global_map};
 use super::data::TestFrame;
 use invs_eval::{Bin, MapRule, VehicleFrame, VehicleMap, VehicleTruth};
 use invs_fusion::{FusedMap, Fuser, Method};
-use invs_geometry::{Box3d, Detection, Pose, bev_iou};
+use invs_geometry::{Box3d, Detection, Pose, bev_iou, iou_3d};
 use serde::{Deserialize, Serialize};
 
 pub use invs_eval::ApPair;
@@ -150,6 +150,13 @@ pub struct FusionDiagnostics {
     /// all tied.
     #[serde(default)]
     pub score_iou_spearman_within: f64,
+    /// Share of those clusters whose box has 3D IoU > 0.7 with the truth: three-stage, mean,
+    /// max-score (BEV fits do not see a wrong ground level or height).
+    #[serde(default)]
+    pub share_iou3d_07: [f64; 3],
+    /// Share where the best member by 3D IoU exceeds 0.7.
+    #[serde(default)]
+    pub share_best_member_3d_07: f64,
 }
 
 /// [`FusionDiagnostics`] of `model`'s maps fused with the reported poses.
@@ -165,6 +172,7 @@ pub fn fusion_diagnostics(
     let (mut iou_sum, mut hit, mut best_hit, mut spread, mut ms_best) =
         ([0.0f64; 3], [0u64; 3], 0u64, 0u64, 0u64);
     let (mut hit_agree, mut hit_disagree) = ([0u64; 3], [0u64; 3]);
+    let (mut hit3d, mut best_hit3d) = ([0u64; 3], 0u64);
     let (mut all_scores, mut all_ious) = (Vec::new(), Vec::new());
     let (mut within_sum, mut within_n) = (0.0f64, 0u64);
     for t in test {
@@ -209,6 +217,12 @@ pub fn fusion_diagnostics(
                 .map(|(_, g)| bev_iou(b, g))
                 .fold(0.0f32, f32::max)
         };
+        let best_truth_3d = |b: &Box3d| {
+            truth
+                .iter()
+                .map(|(_, g)| iou_3d(b, g))
+                .fold(0.0f32, f32::max)
+        };
         for (c, mem) in members.iter().enumerate() {
             if mem.len() < 2 {
                 d.single_member += mem.len().min(1) as u64;
@@ -235,7 +249,9 @@ pub fn fusion_diagnostics(
                 iou_sum[i] += iou;
                 hits[i] = (iou > 0.7) as u64;
                 hit[i] += hits[i];
+                hit3d[i] += b.is_some_and(|b| best_truth_3d(&b) > 0.7) as u64;
             }
+            best_hit3d += mem.iter().any(|m| best_truth_3d(&m.bbox) > 0.7) as u64;
             let ious: Vec<f32> = mem.iter().map(|m| best_truth(&m.bbox)).collect();
             let scores: Vec<f32> = mem.iter().map(|m| m.score).collect();
             if let Some(rho) = spearman(&scores, &ious) {
@@ -285,6 +301,8 @@ pub fn fusion_diagnostics(
     d.share_iou_07_yaw_disagree = hit_disagree.map(|h| h as f64 / nd);
     d.score_iou_spearman = spearman(&all_scores, &all_ious).unwrap_or(0.0);
     d.score_iou_spearman_within = within_sum / within_n.max(1) as f64;
+    d.share_iou3d_07 = hit3d.map(|h| h as f64 / n);
+    d.share_best_member_3d_07 = best_hit3d as f64 / n;
     d
 }
 

@@ -56,6 +56,19 @@ impl std::str::FromStr for Association {
     }
 }
 
+/// Which overlap the three-stage average's gate (`average_min_iou`) measures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum AverageGate {
+    /// Rotated IoU of the ground-plane footprints.
+    #[default]
+    #[serde(rename = "bev")]
+    Bev,
+    /// 3D IoU: a member whose height or ground level disagrees with the most confident one's
+    /// stays out of the average even when the footprints agree.
+    #[serde(rename = "3d")]
+    ThreeD,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FusionConfig {
@@ -74,6 +87,8 @@ pub struct FusionConfig {
     /// heading is another estimate, not noise around the same box. 0 = every member (the
     /// paper's average).
     pub average_min_iou: f64,
+    /// The overlap `average_min_iou` is measured in.
+    pub average_gate: AverageGate,
     /// Objects with any size above this (m) are rejected as corrupt.
     pub max_box_size_m: f64,
     /// Objects whose centre has a coordinate beyond ±this (m), in the sender's or in the world
@@ -90,6 +105,7 @@ impl Default for FusionConfig {
             prune_iou: 0.1,
             score_rule: ScoreRule::WeightedMean,
             average_min_iou: 0.0,
+            average_gate: AverageGate::Bev,
             max_box_size_m: 30.0,
             max_abs_coord_m: 100_000.0,
         }
@@ -147,5 +163,18 @@ mod tests {
         assert_eq!(w.r, ScoreRule::NoisyOr);
         let w: W = serde_json::from_str(r#"{"r":"weighted-mean"}"#).unwrap();
         assert_eq!(w.r, ScoreRule::WeightedMean);
+    }
+
+    #[test]
+    fn average_gate_names() {
+        #[derive(Deserialize)]
+        struct W {
+            g: AverageGate,
+        }
+        let w: W = serde_json::from_str(r#"{"g":"3d"}"#).unwrap();
+        assert_eq!(w.g, AverageGate::ThreeD);
+        let w: W = serde_json::from_str(r#"{"g":"bev"}"#).unwrap();
+        assert_eq!(w.g, AverageGate::Bev);
+        assert!(serde_json::from_str::<W>(r#"{"g":"3D"}"#).is_err());
     }
 }

@@ -1,7 +1,7 @@
 //! Three-stage map fusion (DESIGN.md §6) and the mean / max-score baselines, on reusable
 //! buffers so the real-time edge can call it every frame without allocating.
 
-use crate::config::{Association, FusionConfig, ScoreRule};
+use crate::config::{Association, AverageGate, FusionConfig, ScoreRule};
 use crate::dbscan::{Dbscan, NOISE};
 use crate::grid::CellGrid;
 use glam::Vec3;
@@ -294,6 +294,7 @@ pub struct Fuser {
     prune_iou: f32,
     score_rule: ScoreRule,
     average_min_iou: f32,
+    average_gate: AverageGate,
     max_box_size_m: f32,
     max_abs_coord_m: f32,
     dbscan: Dbscan,
@@ -329,6 +330,7 @@ impl Fuser {
             prune_iou: cfg.prune_iou as f32,
             score_rule: cfg.score_rule,
             average_min_iou: cfg.average_min_iou as f32,
+            average_gate: cfg.average_gate,
             max_box_size_m: cfg.max_box_size_m as f32,
             max_abs_coord_m: cfg.max_abs_coord_m as f32,
             dbscan: Dbscan::new(),
@@ -509,7 +511,7 @@ impl Fuser {
                 &mut self.member_weights,
                 method,
                 self.score_rule,
-                self.average_min_iou,
+                (self.average_gate, self.average_min_iou),
             ));
         }
 
@@ -690,7 +692,7 @@ fn fuse_cluster(
     weights: &mut Vec<f64>,
     method: Method,
     rule: ScoreRule,
-    average_min_iou: f32,
+    (gate, average_min_iou): (AverageGate, f32),
 ) -> Detection {
     let best = most_confident(items, members);
     let best_det = items[best].det;
@@ -701,12 +703,16 @@ fn fuse_cluster(
     // confident member itself (IoU 1), so the weights never sum to 0; a three-stage weight is 0
     // exactly when the member is gated out (valid scores are > 0).
     weights.clear();
+    let overlap = |a: &Box3d, b: &Box3d| match gate {
+        AverageGate::Bev => bev_iou(a, b),
+        AverageGate::ThreeD => iou_3d(a, b),
+    };
     weights.extend(members.iter().map(|&m| {
         let it = &items[m as usize];
         match method {
             Method::ThreeStage
                 if average_min_iou <= 0.0
-                    || bev_iou(&it.det.bbox, &best_det.bbox) >= average_min_iou =>
+                    || overlap(&it.det.bbox, &best_det.bbox) >= average_min_iou =>
             {
                 it.det.score as f64
             }

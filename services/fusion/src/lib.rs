@@ -19,7 +19,7 @@ mod fuse;
 pub mod grid;
 pub mod local_maps;
 
-pub use config::{Association, FusionConfig, ScoreRule};
+pub use config::{Association, AverageGate, FusionConfig, ScoreRule};
 pub use fuse::{
     Assignment, FusedMap, FusedObject, Fuser, FusionStats, Method, Rejection, VehicleInput,
     association_distance_sq, axial_heading_diff_rad, fuse_frame,

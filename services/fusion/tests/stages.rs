@@ -530,3 +530,44 @@ fn the_average_gate_keeps_disagreeing_members_out() {
         1e-5
     ));
 }
+
+/// `average_gate = "3d"`: a member with the same footprint but another ground level and height
+/// (3D IoU ≈ 0.44 with the most confident one) enters the BEV-gated average and stays out of
+/// the 3D-gated one.
+#[test]
+fn the_3d_gate_keeps_members_of_another_height_out() {
+    use invs_fusion::AverageGate;
+    let best = det(10.0, 0.0, 0.0, 0.9);
+    let low = Detection::new(
+        Box3d::new(Vec3::new(10.0, 0.0, 0.3), Vec3::new(4.0, 1.8, 1.0), 0.0),
+        0.6,
+    );
+    let (a, b) = ([best], [low]);
+    let inputs: Vec<VehicleInput<'_>> = [&a[..], &b[..]]
+        .iter()
+        .enumerate()
+        .map(|(i, o)| VehicleInput {
+            vehicle_id: i as u32 + 1,
+            world_from_vehicle: Pose::IDENTITY,
+            objects: o,
+        })
+        .collect();
+    let fused = |gate: AverageGate| {
+        let cfg = FusionConfig {
+            average_min_iou: 0.5,
+            average_gate: gate,
+            ..Default::default()
+        };
+        let (map, _) = fuse_frame(&inputs, Method::ThreeStage, &cfg).unwrap();
+        assert_eq!(map.objects().len(), 1, "one cluster");
+        map.objects()[0].detection
+    };
+    let bev = fused(AverageGate::Bev);
+    let z = (0.9 * 0.8 + 0.6 * 0.3) / 1.5;
+    let h = (0.9 * 1.6 + 0.6 * 1.0) / 1.5;
+    assert!(close(bev.bbox.center_m.z, z, 1e-5), "{bev:?}");
+    assert!(close(bev.bbox.size_m.z, h, 1e-5), "{bev:?}");
+    let three_d = fused(AverageGate::ThreeD);
+    assert!(close(three_d.bbox.center_m.z, 0.8, 1e-6), "{three_d:?}");
+    assert!(close(three_d.bbox.size_m.z, 1.6, 1e-6), "{three_d:?}");
+}
