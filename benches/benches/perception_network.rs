@@ -13,7 +13,9 @@
 //! `-- --forward-only --ab [--rounds R] [--passes N]` times both in one process,
 //! alternating fused and faer R times (default 2) and printing the median of their p50s;
 //! `--bev-dilate N` times another number of dilating BEV convs than the default network's,
-//! `--iou-head` the head with the IoU-quality channel.
+//! `--iou-head` the head with the IoU-quality channel; `--gap-ms G` sleeps G ms after each
+//! timed forward (a detector at 20 Hz waits ~40 ms between clouds), busy-waiting with
+//! `--gap-spin`.
 
 use criterion::Criterion;
 use faer::linalg::matmul::matmul;
@@ -291,6 +293,12 @@ fn gemm_efficiency(cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>]) {
     );
 }
 
+/// `--gap-spin`: the gap busy-waits instead of sleeping (the vCPU never idles, caches are left
+/// alone): tells a cold cache from a core that slowed down while idle.
+fn gap_spin() -> bool {
+    std::env::args().any(|a| a == "--gap-spin")
+}
+
 /// Wall and thread CPU times (ms) of `passes` forwards over `clouds`, and their FLOPs.
 struct ForwardTimes {
     wall: Vec<f64>,
@@ -298,7 +306,12 @@ struct ForwardTimes {
     flops: u64,
 }
 
-fn time_forwards(net: &mut Network, clouds: &[Vec<[f32; 4]>], passes: usize) -> ForwardTimes {
+fn time_forwards(
+    net: &mut Network,
+    clouds: &[Vec<[f32; 4]>],
+    passes: usize,
+    gap: std::time::Duration,
+) -> ForwardTimes {
     let mut t = ForwardTimes {
         wall: Vec::new(),
         cpu: Vec::new(),
@@ -312,6 +325,16 @@ fn time_forwards(net: &mut Network, clouds: &[Vec<[f32; 4]>], passes: usize) -> 
             t.wall.push(ms_since(t0));
             t.cpu.push(thread_cpu_ms() - cpu0);
             t.flops += net.last_forward_flops();
+            if !gap.is_zero() {
+                if gap_spin() {
+                    let t = Instant::now();
+                    while t.elapsed() < gap {
+                        std::hint::spin_loop();
+                    }
+                } else {
+                    std::thread::sleep(gap);
+                }
+            }
         }
     }
     t
@@ -320,7 +343,12 @@ fn time_forwards(net: &mut Network, clouds: &[Vec<[f32; 4]>], passes: usize) -> 
 /// `--forward-only [--passes N]`: crossroad forwards only (untimed p50, then one timed
 /// pass for the split) — quick A/B runs, and a short target for
 /// `valgrind --tool=callgrind --toggle-collect='*Network*forward*'`.
-fn forward_only(cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: usize) {
+fn forward_only(
+    cfg: &NetworkConfig,
+    clouds: &[Vec<[f32; 4]>],
+    passes: usize,
+    gap: std::time::Duration,
+) {
     let mut net = Network::new(cfg, 1);
     for c in clouds {
         net.forward(c);
@@ -329,7 +357,7 @@ fn forward_only(cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: usize) {
         wall: fwd,
         cpu: fwd_cpu,
         flops,
-    } = time_forwards(&mut net, clouds, passes);
+    } = time_forwards(&mut net, clouds, passes, gap);
     let (total_ms, cpu_ms): (f64, f64) = (fwd.iter().sum(), fwd_cpu.iter().sum());
     let p50 = summary("crossroad default: forward", fwd);
     let p50_cpu = summary("crossroad default: forward, thread CPU time", fwd_cpu);
@@ -389,7 +417,7 @@ fn forward_ab(cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: usize, roun
         for (mode, fused) in [true, false].into_iter().enumerate() {
             set_fused_kernel(fused);
             let name = if fused { kernel } else { "faer" };
-            let t = time_forwards(&mut net, clouds, passes);
+            let t = time_forwards(&mut net, clouds, passes, std::time::Duration::ZERO);
             let gflops = t.flops as f64 / (t.wall.iter().sum::<f64>() * 1e-3) * 1e-9;
             let p50 = summary(&format!("round {round} {name}: forward"), t.wall);
             let p50_cpu = summary(&format!("round {round} {name}: forward, thread CPU"), t.cpu);
@@ -450,7 +478,8 @@ fn main() {
         if args.iter().any(|a| a == "--ab") {
             forward_ab(&cfg, &crossroad, passes, arg("--rounds", 2));
         } else {
-            forward_only(&cfg, &crossroad, passes);
+            let gap = std::time::Duration::from_millis(arg("--gap-ms", 0) as u64);
+            forward_only(&cfg, &crossroad, passes, gap);
         }
         return;
     }
