@@ -8,6 +8,7 @@
 //! bounded channel while `threads` workers detect (one job per model × vehicle); the FL runs
 //! are independent and go on `threads` workers, one run each.
 
+pub mod bootstrap;
 pub mod compare;
 pub mod data;
 pub mod fl;
@@ -350,16 +351,20 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
     let t = Instant::now();
     let mut fuser = Fuser::new(&cfg.fusion)?;
     let reported = |t: &TestFrame, k: usize| t.metas[k].reported_world_from_vehicle;
+    let mut matches = Vec::with_capacity(Scheme::ALL.len());
     let mut scheme_score = |s: Scheme| {
         let model = s.model().index();
         let frames = match s.fusion() {
             Fusion::None => score::own_frames(&test, model, &rule),
             Fusion::Method(m) => score::fused_frames(&test, model, m, &mut fuser, reported, &rule),
         };
+        matches.push(bootstrap::SchemeMatches::new(s, &frames, score::IOU));
         score::score(&frames, k_n, true)
     };
     let scores: Vec<(Scheme, SchemeScore)> =
         Scheme::ALL.iter().map(|&s| (s, scheme_score(s))).collect();
+    let bootstrap = bootstrap::run(&matches, test.len(), k_n);
+    drop(matches);
     let mut schemes = BTreeMap::new();
     for (s, sc) in &scores {
         for (b, ap) in invs_eval::Bin::BREAKDOWN.iter().zip(&sc.bins) {
@@ -420,6 +425,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         fusion_on_perfect_fl: extra,
         ceiling: Some(ceiling),
         detector_own_visible,
+        bootstrap: Some(bootstrap),
         fl,
         robustness,
     })

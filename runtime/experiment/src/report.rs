@@ -315,6 +315,9 @@ pub struct Results {
     /// whether FL made the detector better, apart from what only the fleet sees.
     #[serde(default)]
     pub detector_own_visible: BTreeMap<String, ApPair>,
+    /// The claims' differences with their paired block-bootstrap intervals over test frames.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bootstrap: Option<crate::bootstrap::Bootstrap>,
     pub fl: BTreeMap<String, FlReport>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robustness: Option<Robustness>,
@@ -578,6 +581,9 @@ pub fn markdown(r: &Results) -> String {
         let _ = writeln!(s, "## Choices made on validation\n\n{}\n", notes.trim_end());
     }
     s.push_str(&claims(r));
+    if let Some(b) = &r.bootstrap {
+        s.push_str(&bootstrap_md(b));
+    }
 
     let _ = writeln!(s, "## Diagnostics\n");
     let l = &r.labels;
@@ -826,6 +832,47 @@ fn robustness_md(r: &Results, rob: &Robustness) -> String {
 
 /// The paper's claims, each with the numbers and a verdict.
 // Long by design: one block per claim of the paper, each checked in BEV and in 3D.
+/// The bootstrap table: each claim's difference and whether the test frames' spread covers 0.
+fn bootstrap_md(b: &crate::bootstrap::Bootstrap) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "## The differences against the test frames' own spread\n\n\
+         Paired moving-block bootstrap: {} resamples of the test frames in blocks of {} \
+         consecutive frames, the same frames for both schemes and every vehicle; all vehicles, \
+         AP points (a − b) and the 95 % percentile interval. An interval that holds 0 means \
+         these frames cannot tell the two apart.\n\n\
+         | a − b | AP_BEV | AP_3D |\n|---|---:|---:|",
+        b.resamples, b.block_frames
+    );
+    let label = |key: &str| {
+        Scheme::ALL
+            .iter()
+            .find(|s| s.key() == key)
+            .map_or(key.to_string(), |s| s.label().to_string())
+    };
+    let cell = |d: &crate::bootstrap::DiffInterval| {
+        let v = format!("{:+.2} [{:+.2}, {:+.2}]", d.diff, d.lo, d.hi);
+        if d.excludes_zero() {
+            format!("**{v}**")
+        } else {
+            v
+        }
+    };
+    for p in &b.pairs {
+        let _ = writeln!(
+            s,
+            "| {} − {} | {} | {} |",
+            label(&p.a),
+            label(&p.b),
+            cell(&p.bev),
+            cell(&p.three_d)
+        );
+    }
+    let _ = writeln!(s);
+    s
+}
+
 fn claims(r: &Results) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "## The paper's claims, checked\n");

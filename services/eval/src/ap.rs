@@ -67,69 +67,169 @@ pub struct ApResult {
     pub r11: Option<f64>,
 }
 
+/// What became of one detection of a frame (see [`FrameMatches`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    Tp,
+    Fp,
+    /// Matched an ignored truth box, or unmatched and ignored itself: neither TP nor FP.
+    Ignored,
+}
+
+/// One frame matched: its counting truth boxes and each detection's score and outcome. A
+/// frame's matching does not depend on the other frames (detections claim truth boxes in score
+/// order within their frame), so AP over any multiset of frames — a bootstrap resample — is
+/// [`ap_of_matches`] over their matches, without matching again.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FrameMatches {
+    pub num_gt: usize,
+    pub dets: Vec<(f32, Outcome)>,
+}
+
+impl FrameMatches {
+    /// Greedy matching of `f` by descending score (ties by index); TP iff IoU > threshold.
+    pub fn of(f: &EvalFrame, kind: IouKind, iou_threshold: f32) -> Self {
+        let num_gt = (0..f.gt.len())
+            .filter(|&i| !f.gt_ignore.get(i).copied().unwrap_or(false))
+            .count();
+        let mut order: Vec<u32> = (0..f.dets.len() as u32).collect();
+        order.sort_unstable_by(|&a, &b| {
+            f.dets[b as usize]
+                .score
+                .total_cmp(&f.dets[a as usize].score)
+                .then(a.cmp(&b))
+        });
+        let mut matched = vec![false; f.gt.len()];
+        let mut dets = Vec::with_capacity(order.len());
+        for di in order {
+            let d = &f.dets[di as usize];
+            let mut best: Option<(usize, f32)> = None;
+            for (gi, g) in f.gt.iter().enumerate() {
+                if matched[gi] {
+                    continue;
+                }
+                let iou = kind.iou(&d.bbox, g);
+                if best.is_none_or(|(_, b)| iou > b) {
+                    best = Some((gi, iou));
+                }
+            }
+            let outcome = match best {
+                Some((gi, iou)) if iou > iou_threshold => {
+                    matched[gi] = true;
+                    if f.gt_ignore.get(gi).copied().unwrap_or(false) {
+                        Outcome::Ignored
+                    } else {
+                        Outcome::Tp
+                    }
+                }
+                _ if f.det_ignore.get(di as usize).copied().unwrap_or(false) => Outcome::Ignored,
+                _ => Outcome::Fp,
+            };
+            dets.push((d.score, outcome));
+        }
+        Self { num_gt, dets }
+    }
+}
+
 /// AP over `frames` with overlap `kind` and threshold `iou_threshold` (TP iff IoU > threshold).
 pub fn average_precision(frames: &[EvalFrame], kind: IouKind, iou_threshold: f32) -> ApResult {
-    let num_gt: usize = frames
+    let matches: Vec<FrameMatches> = frames
         .iter()
-        .map(|f| {
-            (0..f.gt.len())
-                .filter(|&i| !f.gt_ignore.get(i).copied().unwrap_or(false))
-                .count()
-        })
-        .sum();
-    let num_det: usize = frames.iter().map(|f| f.dets.len()).sum();
-    let mut order: Vec<(f32, u32, u32)> = Vec::with_capacity(num_det);
-    for (fi, f) in frames.iter().enumerate() {
-        for (di, d) in f.dets.iter().enumerate() {
-            order.push((d.score, fi as u32, di as u32));
+        .map(|f| FrameMatches::of(f, kind, iou_threshold))
+        .collect();
+    ap_of_matches(matches.iter())
+}
+
+/// AP of matched frames (repeats allowed: each occurrence counts); `num_det` counts the
+/// detections given.
+pub fn ap_of_matches<'a>(frames: impl Iterator<Item = &'a FrameMatches> + Clone) -> ApResult {
+    let num_gt: usize = frames.clone().map(|m| m.num_gt).sum();
+    let mut all: Vec<(f32, Outcome)> = frames.flat_map(|m| m.dets.iter().copied()).collect();
+    // Score descending; the order inside a tie does not change the curve (its points are
+    // taken after the tie's last detection).
+    all.sort_unstable_by(|a, b| b.0.total_cmp(&a.0));
+    let num_det = all.len();
+    let (tp, fp, ap) = curve_ap(all.iter().map(|&(s, o)| (s, o, 1)), num_gt);
+    ApResult {
+        num_gt,
+        num_det,
+        tp,
+        fp,
+        r40: ap.map(|a| a.0),
+        r11: ap.map(|a| a.1),
+    }
+}
+
+/// Every detection of a set of matched frames in one descending score order, so that AP over
+/// any reweighting of the frames (a bootstrap resample: frame i drawn `w[i]` times) is one
+/// linear pass ([`SortedMatches::r40`]), not a sort.
+#[derive(Debug, Clone, Default)]
+pub struct SortedMatches {
+    /// (score, frame index, outcome), score descending.
+    dets: Vec<(f32, u32, Outcome)>,
+    num_gt: Vec<usize>,
+}
+
+impl SortedMatches {
+    pub fn new(frames: &[FrameMatches]) -> Self {
+        let mut dets: Vec<(f32, u32, Outcome)> = frames
+            .iter()
+            .enumerate()
+            .flat_map(|(i, m)| m.dets.iter().map(move |&(s, o)| (s, i as u32, o)))
+            .collect();
+        dets.sort_unstable_by(|a, b| b.0.total_cmp(&a.0));
+        Self {
+            dets,
+            num_gt: frames.iter().map(|m| m.num_gt).collect(),
         }
     }
-    // Score descending; ties by frame then index, which only orders matching inside a frame.
-    order.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
 
-    let mut matched: Vec<Vec<bool>> = frames.iter().map(|f| vec![false; f.gt.len()]).collect();
+    pub fn num_frames(&self) -> usize {
+        self.num_gt.len()
+    }
+
+    /// AP R40 with frame i counted `weights[i]` times (`None` without truth).
+    ///
+    /// # Panics
+    /// If `weights` does not have one entry per frame.
+    pub fn r40(&self, weights: &[u32]) -> Option<f64> {
+        assert_eq!(weights.len(), self.num_gt.len(), "one weight per frame");
+        let num_gt = self
+            .num_gt
+            .iter()
+            .zip(weights)
+            .map(|(&g, &w)| g * w as usize)
+            .sum();
+        let items = self
+            .dets
+            .iter()
+            .map(|&(s, i, o)| (s, o, weights[i as usize] as usize));
+        curve_ap(items, num_gt).2.map(|a| a.0)
+    }
+}
+
+/// TP, FP and (R40, R11) of detections in descending score order, each `(score, outcome,
+/// count)`; the curve gets a point after the last detection of each tie.
+fn curve_ap(
+    items: impl Iterator<Item = (f32, Outcome, usize)>,
+    num_gt: usize,
+) -> (usize, usize, Option<(f64, f64)>) {
     let (mut tp, mut fp) = (0usize, 0usize);
     let mut curve: Vec<(f64, f64)> = Vec::new(); // (recall, precision)
-    for (k, &(score, fi, di)) in order.iter().enumerate() {
-        let f = &frames[fi as usize];
-        let d = &f.dets[di as usize];
-        let mut best: Option<(usize, f32)> = None;
-        for (gi, g) in f.gt.iter().enumerate() {
-            if matched[fi as usize][gi] {
-                continue;
-            }
-            let iou = kind.iou(&d.bbox, g);
-            if best.is_none_or(|(_, b)| iou > b) {
-                best = Some((gi, iou));
-            }
+    let mut items = items.peekable();
+    while let Some((score, outcome, n)) = items.next() {
+        match outcome {
+            Outcome::Tp => tp += n,
+            Outcome::Fp => fp += n,
+            Outcome::Ignored => {}
         }
-        match best {
-            Some((gi, iou)) if iou > iou_threshold => {
-                matched[fi as usize][gi] = true;
-                if !f.gt_ignore.get(gi).copied().unwrap_or(false) {
-                    tp += 1;
-                }
-            }
-            _ => {
-                if !f.det_ignore.get(di as usize).copied().unwrap_or(false) {
-                    fp += 1;
-                }
-            }
-        }
-        let last_of_tie = order.get(k + 1).is_none_or(|n| n.0 != score);
+        let last_of_tie = items.peek().is_none_or(|next| next.0 != score);
         if last_of_tie && tp + fp > 0 && num_gt > 0 {
             curve.push((tp as f64 / num_gt as f64, tp as f64 / (tp + fp) as f64));
         }
     }
     if num_gt == 0 {
-        return ApResult {
-            num_gt,
-            num_det,
-            tp,
-            fp,
-            r40: None,
-            r11: None,
-        };
+        return (tp, fp, None);
     }
     // Running maximum from the right.
     for i in (0..curve.len().saturating_sub(1)).rev() {
@@ -142,14 +242,7 @@ pub fn average_precision(frames: &[EvalFrame], kind: IouKind, iou_threshold: f32
     };
     let r40 = (1..=40).map(|i| at(i as f64 / 40.0)).sum::<f64>() / 40.0;
     let r11 = (0..=10).map(|i| at(i as f64 / 10.0)).sum::<f64>() / 11.0;
-    ApResult {
-        num_gt,
-        num_det,
-        tp,
-        fp,
-        r40: Some(r40),
-        r11: Some(r11),
-    }
+    (tp, fp, Some((r40, r11)))
 }
 
 #[cfg(test)]
@@ -262,6 +355,92 @@ mod tests {
         })
     }
 
+    /// The implementation before per-frame matching (one greedy pass over all frames in
+    /// global score order), kept as the oracle of [`average_precision`] and [`ap_of_matches`].
+    fn global_greedy_ap(frames: &[EvalFrame], kind: IouKind, iou_threshold: f32) -> ApResult {
+        let num_gt: usize = frames
+            .iter()
+            .map(|f| {
+                (0..f.gt.len())
+                    .filter(|&i| !f.gt_ignore.get(i).copied().unwrap_or(false))
+                    .count()
+            })
+            .sum();
+        let num_det: usize = frames.iter().map(|f| f.dets.len()).sum();
+        let mut order: Vec<(f32, u32, u32)> = Vec::with_capacity(num_det);
+        for (fi, f) in frames.iter().enumerate() {
+            for (di, d) in f.dets.iter().enumerate() {
+                order.push((d.score, fi as u32, di as u32));
+            }
+        }
+        // Score descending; ties by frame then index, which only orders matching inside a frame.
+        order.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+
+        let mut matched: Vec<Vec<bool>> = frames.iter().map(|f| vec![false; f.gt.len()]).collect();
+        let (mut tp, mut fp) = (0usize, 0usize);
+        let mut curve: Vec<(f64, f64)> = Vec::new(); // (recall, precision)
+        for (k, &(score, fi, di)) in order.iter().enumerate() {
+            let f = &frames[fi as usize];
+            let d = &f.dets[di as usize];
+            let mut best: Option<(usize, f32)> = None;
+            for (gi, g) in f.gt.iter().enumerate() {
+                if matched[fi as usize][gi] {
+                    continue;
+                }
+                let iou = kind.iou(&d.bbox, g);
+                if best.is_none_or(|(_, b)| iou > b) {
+                    best = Some((gi, iou));
+                }
+            }
+            match best {
+                Some((gi, iou)) if iou > iou_threshold => {
+                    matched[fi as usize][gi] = true;
+                    if !f.gt_ignore.get(gi).copied().unwrap_or(false) {
+                        tp += 1;
+                    }
+                }
+                _ => {
+                    if !f.det_ignore.get(di as usize).copied().unwrap_or(false) {
+                        fp += 1;
+                    }
+                }
+            }
+            let last_of_tie = order.get(k + 1).is_none_or(|n| n.0 != score);
+            if last_of_tie && tp + fp > 0 && num_gt > 0 {
+                curve.push((tp as f64 / num_gt as f64, tp as f64 / (tp + fp) as f64));
+            }
+        }
+        if num_gt == 0 {
+            return ApResult {
+                num_gt,
+                num_det,
+                tp,
+                fp,
+                r40: None,
+                r11: None,
+            };
+        }
+        // Running maximum from the right.
+        for i in (0..curve.len().saturating_sub(1)).rev() {
+            curve[i].1 = curve[i].1.max(curve[i + 1].1);
+        }
+        let at = |r: f64| -> f64 {
+            // First point whose recall reaches r (recall is non-decreasing along the curve).
+            let i = curve.partition_point(|&(rec, _)| rec < r - 1e-12);
+            curve.get(i).map_or(0.0, |&(_, p)| p)
+        };
+        let r40 = (1..=40).map(|i| at(i as f64 / 40.0)).sum::<f64>() / 40.0;
+        let r11 = (0..=10).map(|i| at(i as f64 / 10.0)).sum::<f64>() / 11.0;
+        ApResult {
+            num_gt,
+            num_det,
+            tp,
+            fp,
+            r40: Some(r40),
+            r11: Some(r11),
+        }
+    }
+
     proptest! {
         #[test]
         fn perfect_detector_scores_one(frames in random_frames()) {
@@ -301,6 +480,35 @@ mod tests {
             }
             let r = average_precision(&shuffled, IouKind::Bev, 0.5);
             prop_assert_eq!(r, base);
+        }
+
+        #[test]
+        fn per_frame_matching_equals_one_global_pass_also_on_resamples(
+            frames in random_frames(),
+            picks in proptest::collection::vec(any::<u16>(), 0..12),
+        ) {
+            for kind in [IouKind::Bev, IouKind::ThreeD] {
+                prop_assert_eq!(
+                    average_precision(&frames, kind, 0.5),
+                    global_greedy_ap(&frames, kind, 0.5)
+                );
+                // A bootstrap resample (repeats allowed) from the matches alone.
+                if frames.is_empty() {
+                    continue;
+                }
+                let idx: Vec<usize> = picks.iter().map(|&p| p as usize % frames.len()).collect();
+                let resample: Vec<EvalFrame> = idx.iter().map(|&i| frames[i].clone()).collect();
+                let matches: Vec<FrameMatches> =
+                    frames.iter().map(|f| FrameMatches::of(f, kind, 0.5)).collect();
+                let reference = global_greedy_ap(&resample, kind, 0.5);
+                prop_assert_eq!(ap_of_matches(idx.iter().map(|&i| &matches[i])), reference);
+                // The same resample as weights over the original frames.
+                let mut w = vec![0u32; frames.len()];
+                for &i in &idx {
+                    w[i] += 1;
+                }
+                prop_assert_eq!(SortedMatches::new(&matches).r40(&w), reference.r40);
+            }
         }
     }
 }

@@ -13,7 +13,10 @@ pub mod dataset;
 pub mod map;
 pub mod synthetic;
 
-pub use ap::{ApResult, EvalFrame, IouKind, average_precision};
+pub use ap::{
+    ApResult, EvalFrame, FrameMatches, IouKind, Outcome, SortedMatches, ap_of_matches,
+    average_precision,
+};
 pub use bins::{
     ApPair, Bin, BinReport, TruthObject, VehicleFrame, evaluate_all_bins, evaluate_bin,
     frame_is_dense,
