@@ -8,10 +8,10 @@
 //! bounded channel while `threads` workers detect (one job per model × vehicle); the FL runs
 //! are independent and go on `threads` workers, one run each.
 
-pub mod bootstrap;
 pub mod compare;
 pub mod data;
 pub mod fl;
+pub mod jackknife;
 pub mod labels;
 pub mod plot;
 pub mod report;
@@ -358,12 +358,12 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
             Fusion::None => score::own_frames(&test, model, &rule),
             Fusion::Method(m) => score::fused_frames(&test, model, m, &mut fuser, reported, &rule),
         };
-        matches.push(bootstrap::SchemeMatches::new(s, &frames, score::IOU));
+        matches.push(jackknife::SchemeMatches::new(s, &frames, score::IOU));
         score::score(&frames, k_n, true)
     };
     let scores: Vec<(Scheme, SchemeScore)> =
         Scheme::ALL.iter().map(|&s| (s, scheme_score(s))).collect();
-    let bootstrap = bootstrap::run(&matches, test.len(), k_n);
+    let jackknife = jackknife::run(&matches, test.len(), k_n);
     drop(matches);
     let mut schemes = BTreeMap::new();
     for (s, sc) in &scores {
@@ -425,7 +425,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         fusion_on_perfect_fl: extra,
         ceiling: Some(ceiling),
         detector_own_visible,
-        bootstrap: Some(bootstrap),
+        jackknife: Some(jackknife),
         fl,
         robustness,
     })

@@ -315,9 +315,9 @@ pub struct Results {
     /// whether FL made the detector better, apart from what only the fleet sees.
     #[serde(default)]
     pub detector_own_visible: BTreeMap<String, ApPair>,
-    /// The claims' differences with their paired block-bootstrap intervals over test frames.
+    /// The claims' differences with their block-jackknife intervals over test frames.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub bootstrap: Option<crate::bootstrap::Bootstrap>,
+    pub jackknife: Option<crate::jackknife::Jackknife>,
     pub fl: BTreeMap<String, FlReport>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robustness: Option<Robustness>,
@@ -581,8 +581,8 @@ pub fn markdown(r: &Results) -> String {
         let _ = writeln!(s, "## Choices made on validation\n\n{}\n", notes.trim_end());
     }
     s.push_str(&claims(r));
-    if let Some(b) = &r.bootstrap {
-        s.push_str(&bootstrap_md(b));
+    if let Some(j) = &r.jackknife {
+        s.push_str(&jackknife_md(j));
     }
 
     let _ = writeln!(s, "## Diagnostics\n");
@@ -832,18 +832,18 @@ fn robustness_md(r: &Results, rob: &Robustness) -> String {
 
 /// The paper's claims, each with the numbers and a verdict.
 // Long by design: one block per claim of the paper, each checked in BEV and in 3D.
-/// The bootstrap table: each claim's difference and whether the test frames' spread covers 0.
-fn bootstrap_md(b: &crate::bootstrap::Bootstrap) -> String {
+/// The jackknife table: each claim's difference and whether the test frames' spread covers 0.
+fn jackknife_md(j: &crate::jackknife::Jackknife) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
         "## The differences against the test frames' own spread\n\n\
-         Paired moving-block bootstrap: {} resamples of the test frames in blocks of {} \
-         consecutive frames, the same frames for both schemes and every vehicle; all vehicles, \
-         AP points (a − b) and the 95 % percentile interval. An interval that holds 0 means \
-         these frames cannot tell the two apart.\n\n\
+         Delete-one-block jackknife: the test frames cut into {} blocks of {} consecutive \
+         frames, each replicate leaving one block out for both schemes and every vehicle; all \
+         vehicles, AP points (a − b) and the 95 % interval (± 1.96 jackknife standard errors). \
+         An interval that holds 0 (not bold) means these frames cannot tell the two apart.\n\n\
          | a − b | AP_BEV | AP_3D |\n|---|---:|---:|",
-        b.resamples, b.block_frames
+        j.blocks, j.block_frames
     );
     let label = |key: &str| {
         Scheme::ALL
@@ -851,7 +851,7 @@ fn bootstrap_md(b: &crate::bootstrap::Bootstrap) -> String {
             .find(|s| s.key() == key)
             .map_or(key.to_string(), |s| s.label().to_string())
     };
-    let cell = |d: &crate::bootstrap::DiffInterval| {
+    let cell = |d: &crate::jackknife::DiffInterval| {
         let v = format!("{:+.2} [{:+.2}, {:+.2}]", d.diff, d.lo, d.hi);
         if d.excludes_zero() {
             format!("**{v}**")
@@ -859,7 +859,7 @@ fn bootstrap_md(b: &crate::bootstrap::Bootstrap) -> String {
             v
         }
     };
-    for p in &b.pairs {
+    for p in &j.pairs {
         let _ = writeln!(
             s,
             "| {} − {} | {} | {} |",
