@@ -2,8 +2,15 @@
 //! delete-one-block jackknife over test frames. The frames are cut into blocks of
 //! [`BLOCK_FRAMES`] consecutive frames (neighbouring frames show the same objects, so single
 //! frames are not independent draws); each replicate leaves one block out, for both schemes
-//! and every vehicle, and scores both (all vehicles, AP R40 at the paper's IoU). The interval is
-//! the difference ± 1.96 jackknife standard errors.
+//! and every vehicle, and scores both (all vehicles, at the paper's IoU). The interval is the
+//! R40 difference ± 1.96 jackknife standard errors of the all-point AP difference.
+//!
+//! Why the all-point AP for the spread: R40 reads the curve at 40 fixed recall levels and
+//! counts 0 past the largest recall reached, so leaving out one block can move that recall
+//! across a level and R40 by ~p/40 at once, and the jackknife multiplies such a jump by √(n−1)
+//! (measured on the validation run: standard errors of 2–3.4 points beside 0.2 for the same
+//! pairs in the other view). The all-point AP (area under the same interpolated curve) has no
+//! levels and moves smoothly.
 //!
 //! Why not the bootstrap: a resample repeats frames, and AP's interpolated precision (a running
 //! maximum) rises with the noise that repeats bring — on synthetic frames the resampled AP's
@@ -30,13 +37,20 @@ pub const PAIRS: [(Scheme, Scheme); 8] = [
     (Scheme::PerfectFlFusion, Scheme::EdflFusion),
 ];
 
-/// A difference in AP points (×100), its jackknife standard error and 95 % interval.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+/// A difference in R40 AP points (×100), the jackknife standard error of the all-point AP
+/// difference and the 95 % interval.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct DiffInterval {
     pub diff: f64,
     pub se: f64,
     pub lo: f64,
     pub hi: f64,
+    /// The all-point AP difference, full set.
+    #[serde(default)]
+    pub all_points_diff: f64,
+    /// The all-point AP difference with each block left out, in block order.
+    #[serde(default)]
+    pub replicates: Vec<f64>,
 }
 
 impl DiffInterval {
@@ -108,20 +122,25 @@ pub fn run(schemes: &[SchemeMatches], n_test: usize, k_n: usize) -> Jackknife {
         .collect();
     let blocks = n_test.div_ceil(BLOCK_FRAMES);
     let mut w = Vec::new();
-    // aps[replicate][scheme] = [BEV, 3D] in points; replicate 0 is the full set.
+    // aps[replicate][scheme] = all-point [BEV, 3D] in points; replicate 0 is the full set.
     let aps: Vec<Vec<[f64; 2]>> = std::iter::once(None)
         .chain((0..blocks).map(Some))
         .map(|b| {
             weights(n_test, k_n, b, &mut w);
-            let ap = |m: &SortedMatches| 100.0 * m.r40(&w).unwrap_or(0.0);
+            let ap = |m: &SortedMatches| 100.0 * m.all_points(&w).unwrap_or(0.0);
             schemes
                 .iter()
                 .map(|m| [ap(&m.bev), ap(&m.three_d)])
                 .collect()
         })
         .collect();
+    weights(n_test, k_n, None, &mut w);
+    let r40: Vec<[f64; 2]> = schemes
+        .iter()
+        .map(|m| [&m.bev, &m.three_d].map(|s| 100.0 * s.r40(&w).unwrap_or(0.0)))
+        .collect();
     let interval = |i: usize, j: usize, v: usize| {
-        let diff = aps[0][i][v] - aps[0][j][v];
+        let diff = r40[i][v] - r40[j][v];
         let reps: Vec<f64> = aps[1..].iter().map(|r| r[i][v] - r[j][v]).collect();
         let n = reps.len() as f64;
         let mean = reps.iter().sum::<f64>() / n.max(1.0);
@@ -135,6 +154,8 @@ pub fn run(schemes: &[SchemeMatches], n_test: usize, k_n: usize) -> Jackknife {
             se,
             lo: diff - 1.96 * se,
             hi: diff + 1.96 * se,
+            all_points_diff: aps[0][i][v] - aps[0][j][v],
+            replicates: reps,
         }
     };
     Jackknife {
@@ -231,7 +252,8 @@ mod tests {
             "{vs_max:?}"
         );
         let vs_mean = &j.pairs[1];
-        assert_eq!(vs_mean.bev, DiffInterval::default());
+        assert_eq!((vs_mean.bev.diff, vs_mean.bev.se), (0.0, 0.0));
+        assert_eq!(vs_mean.bev.replicates, vec![0.0; 10]);
         assert!(!vs_mean.bev.excludes_zero());
     }
 
@@ -258,7 +280,7 @@ mod tests {
             SchemeMatches::new(Scheme::ThreeStage, &a, 0.7),
             SchemeMatches::new(Scheme::MaxScoreFusion, &b, 0.7),
         ];
-        let d = run(&schemes, n, k_n).pairs[0].bev;
+        let d = run(&schemes, n, k_n).pairs[0].bev.clone();
         assert!(!d.excludes_zero(), "{d:?}");
         assert!(d.se > 1.0, "{d:?}");
     }

@@ -840,8 +840,10 @@ fn jackknife_md(j: &crate::jackknife::Jackknife) -> String {
         "## The differences against the test frames' own spread\n\n\
          Delete-one-block jackknife: the test frames cut into {} blocks of {} consecutive \
          frames, each replicate leaving one block out for both schemes and every vehicle; all \
-         vehicles, AP points (a − b) and the 95 % interval (± 1.96 jackknife standard errors). \
-         An interval that holds 0 (not bold) means these frames cannot tell the two apart.\n\n\
+         vehicles, R40 AP points (a − b) and the 95 % interval, ± 1.96 jackknife standard \
+         errors of the all-point AP difference (R40's fixed recall levels make its own jackknife \
+         jump). An interval that holds 0 (not bold) means these frames cannot tell the two \
+         apart.\n\n\
          | a − b | AP_BEV | AP_3D |\n|---|---:|---:|",
         j.blocks, j.block_frames
     );

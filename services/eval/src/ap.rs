@@ -155,8 +155,8 @@ pub fn ap_of_matches<'a>(frames: impl Iterator<Item = &'a FrameMatches> + Clone)
         num_det,
         tp,
         fp,
-        r40: ap.map(|a| a.0),
-        r11: ap.map(|a| a.1),
+        r40: ap.map(|a| a.r40),
+        r11: ap.map(|a| a.r11),
     }
 }
 
@@ -193,6 +193,20 @@ impl SortedMatches {
     /// # Panics
     /// If `weights` does not have one entry per frame.
     pub fn r40(&self, weights: &[u32]) -> Option<f64> {
+        let (items, num_gt) = self.weighted(weights);
+        curve_ap(items, num_gt).2.map(|a| a.r40)
+    }
+
+    /// The all-point AP (area under the interpolated curve) with the same weights.
+    pub fn all_points(&self, weights: &[u32]) -> Option<f64> {
+        let (items, num_gt) = self.weighted(weights);
+        curve_ap(items, num_gt).2.map(|a| a.area)
+    }
+
+    fn weighted<'a>(
+        &'a self,
+        weights: &'a [u32],
+    ) -> (impl Iterator<Item = (f32, Outcome, usize)> + 'a, usize) {
         assert_eq!(weights.len(), self.num_gt.len(), "one weight per frame");
         let num_gt = self
             .num_gt
@@ -203,8 +217,8 @@ impl SortedMatches {
         let items = self
             .dets
             .iter()
-            .map(|&(s, i, o)| (s, o, weights[i as usize] as usize));
-        curve_ap(items, num_gt).2.map(|a| a.0)
+            .map(move |&(s, i, o)| (s, o, weights[i as usize] as usize));
+        (items, num_gt)
     }
 }
 
@@ -213,7 +227,7 @@ impl SortedMatches {
 fn curve_ap(
     items: impl Iterator<Item = (f32, Outcome, usize)>,
     num_gt: usize,
-) -> (usize, usize, Option<(f64, f64)>) {
+) -> (usize, usize, Option<CurveAp>) {
     let (mut tp, mut fp) = (0usize, 0usize);
     let mut curve: Vec<(f64, f64)> = Vec::new(); // (recall, precision)
     let mut items = items.peekable();
@@ -242,7 +256,23 @@ fn curve_ap(
     };
     let r40 = (1..=40).map(|i| at(i as f64 / 40.0)).sum::<f64>() / 40.0;
     let r11 = (0..=10).map(|i| at(i as f64 / 10.0)).sum::<f64>() / 11.0;
-    (tp, fp, Some((r40, r11)))
+    let mut area = 0.0;
+    let mut prev_recall = 0.0;
+    for &(r, p) in &curve {
+        area += (r - prev_recall) * p;
+        prev_recall = r;
+    }
+    (tp, fp, Some(CurveAp { r40, r11, area }))
+}
+
+/// AP summaries of one interpolated precision-recall curve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct CurveAp {
+    r40: f64,
+    r11: f64,
+    /// The area under the interpolated curve (all-point AP, as VOC 2010+): no fixed recall
+    /// levels, so it moves smoothly when a few truth boxes are added or taken away.
+    area: f64,
 }
 
 #[cfg(test)]
@@ -267,13 +297,17 @@ mod tests {
                 Detection::new(car(20.0, 5.0), 0.7),
             ],
         );
-        let r = average_precision(&[f], IouKind::ThreeD, 0.7);
+        let r = average_precision(std::slice::from_ref(&f), IouKind::ThreeD, 0.7);
         assert_eq!((r.tp, r.fp, r.num_gt), (2, 1, 2));
         let want40 = (20.0 * 1.0 + 20.0 * (2.0 / 3.0)) / 40.0;
         assert!((r.r40.unwrap() - want40).abs() < 1e-12);
         // R11: recall 0..0.5 → 1.0 (6 points), 0.6..1.0 → 2/3 (5 points).
         let want11 = (6.0 + 5.0 * (2.0 / 3.0)) / 11.0;
         assert!((r.r11.unwrap() - want11).abs() < 1e-12);
+        // All-point: recall 0 → 0.5 at 1.0, 0.5 → 1.0 at 2/3.
+        let m = FrameMatches::of(&f, IouKind::ThreeD, 0.7);
+        let area = SortedMatches::new(&[m]).all_points(&[1]).unwrap();
+        assert!((area - (0.5 + 0.5 * 2.0 / 3.0)).abs() < 1e-12, "{area}");
     }
 
     #[test]
@@ -507,7 +541,13 @@ mod tests {
                 for &i in &idx {
                     w[i] += 1;
                 }
-                prop_assert_eq!(SortedMatches::new(&matches).r40(&w), reference.r40);
+                let sorted = SortedMatches::new(&matches);
+                prop_assert_eq!(sorted.r40(&w), reference.r40);
+                // The all-point AP lies within [0, 1] and is 1 exactly when R40 is.
+                if let Some(a) = sorted.all_points(&w) {
+                    prop_assert!((0.0..=1.0 + 1e-12).contains(&a), "{}", a);
+                    prop_assert_eq!((a - 1.0).abs() < 1e-9, reference.r40 == Some(1.0));
+                }
             }
         }
     }
