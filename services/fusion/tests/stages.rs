@@ -19,6 +19,19 @@ fn close(a: f32, b: f32, tol: f32) -> bool {
     (a - b).abs() <= tol
 }
 
+/// Vehicles 1, 2, … all at the world origin, each sending one list.
+fn at_identity<'a>(lists: &[&'a [Detection]]) -> Vec<VehicleInput<'a>> {
+    lists
+        .iter()
+        .enumerate()
+        .map(|(i, o)| VehicleInput {
+            vehicle_id: i as u32 + 1,
+            world_from_vehicle: Pose::IDENTITY,
+            objects: o,
+        })
+        .collect()
+}
+
 fn run(inputs: &[VehicleInput<'_>], m: Method) -> FusedMap {
     fuse_frame(inputs, m, &FusionConfig::default()).unwrap().0
 }
@@ -496,15 +509,7 @@ fn the_average_gate_keeps_disagreeing_members_out() {
     let off = det(10.3, 0.0, 35f32.to_radians(), 0.6);
     let near = det(10.2, 0.1, 0.02, 0.5);
     let (a, b, c) = ([best], [off], [near]);
-    let inputs: Vec<VehicleInput<'_>> = [&a[..], &b[..], &c[..]]
-        .iter()
-        .enumerate()
-        .map(|(i, o)| VehicleInput {
-            vehicle_id: i as u32 + 1,
-            world_from_vehicle: Pose::IDENTITY,
-            objects: o,
-        })
-        .collect();
+    let inputs = at_identity(&[&a, &b, &c]);
     let fused = |gate: f64, rule: ScoreRule| {
         let cfg = FusionConfig {
             average_min_iou: gate,
@@ -543,15 +548,7 @@ fn the_3d_gate_keeps_members_of_another_height_out() {
         0.6,
     );
     let (a, b) = ([best], [low]);
-    let inputs: Vec<VehicleInput<'_>> = [&a[..], &b[..]]
-        .iter()
-        .enumerate()
-        .map(|(i, o)| VehicleInput {
-            vehicle_id: i as u32 + 1,
-            world_from_vehicle: Pose::IDENTITY,
-            objects: o,
-        })
-        .collect();
+    let inputs = at_identity(&[&a, &b]);
     let fused = |gate: AverageGate| {
         let cfg = FusionConfig {
             average_min_iou: 0.5,
