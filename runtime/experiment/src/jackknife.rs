@@ -113,14 +113,18 @@ fn weights(n_test: usize, k_n: usize, b: Option<usize>, out: &mut Vec<u32>) {
 }
 
 /// The jackknife of [`PAIRS`] over `schemes` (each matched on the same vehicle-major frames:
-/// `k_n` vehicles × `n_test` frames). Pairs with a scheme missing are left out.
-pub fn run(schemes: &[SchemeMatches], n_test: usize, k_n: usize) -> Jackknife {
+/// `k_n` vehicles × `n_test` frames). Pairs with a scheme missing are left out. `None` with
+/// fewer than two blocks of test frames: no spread to measure.
+pub fn run(schemes: &[SchemeMatches], n_test: usize, k_n: usize) -> Option<Jackknife> {
     let find = |s: Scheme| schemes.iter().position(|m| m.scheme == s);
     let pairs: Vec<(usize, usize)> = PAIRS
         .iter()
         .filter_map(|&(a, b)| Some((find(a)?, find(b)?)))
         .collect();
     let blocks = n_test.div_ceil(BLOCK_FRAMES);
+    if blocks < 2 {
+        return None;
+    }
     let mut w = Vec::new();
     // aps[replicate][scheme] = all-point [BEV, 3D] in points; replicate 0 is the full set.
     let aps: Vec<Vec<[f64; 2]>> = std::iter::once(None)
@@ -143,12 +147,8 @@ pub fn run(schemes: &[SchemeMatches], n_test: usize, k_n: usize) -> Jackknife {
         let diff = r40[i][v] - r40[j][v];
         let reps: Vec<f64> = aps[1..].iter().map(|r| r[i][v] - r[j][v]).collect();
         let n = reps.len() as f64;
-        let mean = reps.iter().sum::<f64>() / n.max(1.0);
-        let se = if reps.len() > 1 {
-            ((n - 1.0) / n * reps.iter().map(|d| (d - mean).powi(2)).sum::<f64>()).sqrt()
-        } else {
-            0.0
-        };
+        let mean = reps.iter().sum::<f64>() / n;
+        let se = ((n - 1.0) / n * reps.iter().map(|d| (d - mean).powi(2)).sum::<f64>()).sqrt();
         DiffInterval {
             diff,
             se,
@@ -158,7 +158,7 @@ pub fn run(schemes: &[SchemeMatches], n_test: usize, k_n: usize) -> Jackknife {
             replicates: reps,
         }
     };
-    Jackknife {
+    Some(Jackknife {
         block_frames: BLOCK_FRAMES,
         blocks,
         pairs: pairs
@@ -170,7 +170,7 @@ pub fn run(schemes: &[SchemeMatches], n_test: usize, k_n: usize) -> Jackknife {
                 three_d: interval(i, j, 1),
             })
             .collect(),
-    }
+    })
 }
 
 #[cfg(test)]
@@ -229,11 +229,15 @@ mod tests {
             SchemeMatches::new(Scheme::MaxScoreFusion, &poor, 0.7),
             SchemeMatches::new(Scheme::MeanFusion, &good, 0.7),
         ];
-        let j = run(&schemes, n, k_n);
+        let j = run(&schemes, n, k_n).unwrap();
         assert_eq!(
             (j.blocks, j.pairs.len()),
             (10, 2),
             "only the pairs whose schemes are there"
+        );
+        assert!(
+            run(&schemes, BLOCK_FRAMES, k_n).is_none(),
+            "one block: no spread"
         );
         let vs_max = &j.pairs[0];
         assert_eq!(
@@ -280,7 +284,7 @@ mod tests {
             SchemeMatches::new(Scheme::ThreeStage, &a, 0.7),
             SchemeMatches::new(Scheme::MaxScoreFusion, &b, 0.7),
         ];
-        let d = run(&schemes, n, k_n).pairs[0].bev.clone();
+        let d = run(&schemes, n, k_n).unwrap().pairs[0].bev.clone();
         assert!(!d.excludes_zero(), "{d:?}");
         assert!(d.se > 1.0, "{d:?}");
     }

@@ -425,7 +425,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         fusion_on_perfect_fl: extra,
         ceiling: Some(ceiling),
         detector_own_visible,
-        jackknife: Some(jackknife),
+        jackknife,
         fl,
         robustness,
     })
