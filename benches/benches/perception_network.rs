@@ -293,10 +293,29 @@ fn gemm_efficiency(cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>]) {
     );
 }
 
-/// `--gap-spin`: the gap busy-waits instead of sleeping (the vCPU never idles, caches are left
-/// alone): tells a cold cache from a core that slowed down while idle.
-fn gap_spin() -> bool {
-    std::env::args().any(|a| a == "--gap-spin")
+/// The wait after each timed forward (`--gap-ms`): none, a sleep, or a busy-wait
+/// (`--gap-spin`: the vCPU never idles, caches are left alone), which tells a cold cache from a
+/// core that slowed down while idle.
+#[derive(Clone, Copy)]
+enum Gap {
+    None,
+    Sleep(std::time::Duration),
+    Spin(std::time::Duration),
+}
+
+impl Gap {
+    fn wait(self) {
+        match self {
+            Gap::None => {}
+            Gap::Sleep(d) => std::thread::sleep(d),
+            Gap::Spin(d) => {
+                let t = Instant::now();
+                while t.elapsed() < d {
+                    std::hint::spin_loop();
+                }
+            }
+        }
+    }
 }
 
 /// Wall and thread CPU times (ms) of `passes` forwards over `clouds`, and their FLOPs.
@@ -310,7 +329,7 @@ fn time_forwards(
     net: &mut Network,
     clouds: &[Vec<[f32; 4]>],
     passes: usize,
-    gap: std::time::Duration,
+    gap: Gap,
 ) -> ForwardTimes {
     let mut t = ForwardTimes {
         wall: Vec::new(),
@@ -325,16 +344,7 @@ fn time_forwards(
             t.wall.push(ms_since(t0));
             t.cpu.push(thread_cpu_ms() - cpu0);
             t.flops += net.last_forward_flops();
-            if !gap.is_zero() {
-                if gap_spin() {
-                    let t = Instant::now();
-                    while t.elapsed() < gap {
-                        std::hint::spin_loop();
-                    }
-                } else {
-                    std::thread::sleep(gap);
-                }
-            }
+            gap.wait();
         }
     }
     t
@@ -343,12 +353,7 @@ fn time_forwards(
 /// `--forward-only [--passes N]`: crossroad forwards only (untimed p50, then one timed
 /// pass for the split) — quick A/B runs, and a short target for
 /// `valgrind --tool=callgrind --toggle-collect='*Network*forward*'`.
-fn forward_only(
-    cfg: &NetworkConfig,
-    clouds: &[Vec<[f32; 4]>],
-    passes: usize,
-    gap: std::time::Duration,
-) {
+fn forward_only(cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: usize, gap: Gap) {
     let mut net = Network::new(cfg, 1);
     for c in clouds {
         net.forward(c);
@@ -417,7 +422,7 @@ fn forward_ab(cfg: &NetworkConfig, clouds: &[Vec<[f32; 4]>], passes: usize, roun
         for (mode, fused) in [true, false].into_iter().enumerate() {
             set_fused_kernel(fused);
             let name = if fused { kernel } else { "faer" };
-            let t = time_forwards(&mut net, clouds, passes, std::time::Duration::ZERO);
+            let t = time_forwards(&mut net, clouds, passes, Gap::None);
             let gflops = t.flops as f64 / (t.wall.iter().sum::<f64>() * 1e-3) * 1e-9;
             let p50 = summary(&format!("round {round} {name}: forward"), t.wall);
             let p50_cpu = summary(&format!("round {round} {name}: forward, thread CPU"), t.cpu);
@@ -478,7 +483,11 @@ fn main() {
         if args.iter().any(|a| a == "--ab") {
             forward_ab(&cfg, &crossroad, passes, arg("--rounds", 2));
         } else {
-            let gap = std::time::Duration::from_millis(arg("--gap-ms", 0) as u64);
+            let gap = match std::time::Duration::from_millis(arg("--gap-ms", 0) as u64) {
+                d if d.is_zero() => Gap::None,
+                d if args.iter().any(|a| a == "--gap-spin") => Gap::Spin(d),
+                d => Gap::Sleep(d),
+            };
             forward_only(&cfg, &crossroad, passes, gap);
         }
         return;

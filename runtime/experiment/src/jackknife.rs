@@ -9,8 +9,8 @@
 //! counts 0 past the largest recall reached, so leaving out one block can move that recall
 //! across a level and R40 by ~p/40 at once, and the jackknife multiplies such a jump by √(n−1)
 //! (measured on the validation run: standard errors of 2.5–3.8 points for 10 of the 16
-//! differences, 0.2–0.4 for the other 6). The all-point AP (area under the same interpolated curve) has no
-//! levels and moves smoothly.
+//! differences, 0.2–0.4 for the other 6). The all-point AP (area under the same interpolated
+//! curve) has no levels and moves smoothly.
 //!
 //! Why not the bootstrap: a resample repeats frames, and AP's interpolated precision (a running
 //! maximum) rises with the noise that repeats bring — on synthetic frames the resampled AP's

@@ -116,10 +116,7 @@ fn fusion_summary(f: &invs_fusion::FusionConfig) -> String {
     let gate = if f.average_min_iou > 0.0 {
         format!(
             "over the members with {} IoU ≥ {} to the most confident one",
-            match f.average_gate {
-                invs_fusion::AverageGate::Bev => "BEV",
-                invs_fusion::AverageGate::ThreeD => "3D",
-            },
+            f.average_gate.name(),
             f.average_min_iou
         )
     } else {
@@ -830,8 +827,6 @@ fn robustness_md(r: &Results, rob: &Robustness) -> String {
     s
 }
 
-/// The paper's claims, each with the numbers and a verdict.
-// Long by design: one block per claim of the paper, each checked in BEV and in 3D.
 /// The jackknife table: each claim's difference and whether the test frames' spread covers 0.
 fn jackknife_md(j: &crate::jackknife::Jackknife) -> String {
     let mut s = String::new();
@@ -875,6 +870,8 @@ fn jackknife_md(j: &crate::jackknife::Jackknife) -> String {
     s
 }
 
+/// The paper's claims, each with the numbers and a verdict.
+// Long by design: one block per claim of the paper, each checked in BEV and in 3D.
 fn claims(r: &Results) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "## The paper's claims, checked\n");

@@ -78,8 +78,8 @@ pub enum Outcome {
 
 /// One frame matched: its counting truth boxes and each detection's score and outcome. A
 /// frame's matching does not depend on the other frames (detections claim truth boxes in score
-/// order within their frame), so AP over any multiset of frames — a bootstrap resample — is
-/// [`ap_of_matches`] over their matches, without matching again.
+/// order within their frame), so AP over any reweighting of the frames is
+/// [`SortedMatches::evaluate`] over their matches, without matching again.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct FrameMatches {
     pub num_gt: usize,
@@ -137,32 +137,12 @@ pub fn average_precision(frames: &[EvalFrame], kind: IouKind, iou_threshold: f32
         .iter()
         .map(|f| FrameMatches::of(f, kind, iou_threshold))
         .collect();
-    ap_of_matches(matches.iter())
-}
-
-/// AP of matched frames (repeats allowed: each occurrence counts); `num_det` counts the
-/// detections given.
-pub fn ap_of_matches<'a>(frames: impl Iterator<Item = &'a FrameMatches> + Clone) -> ApResult {
-    let num_gt: usize = frames.clone().map(|m| m.num_gt).sum();
-    let mut all: Vec<(f32, Outcome)> = frames.flat_map(|m| m.dets.iter().copied()).collect();
-    // Score descending; the order inside a tie does not change the curve (its points are
-    // taken after the tie's last detection).
-    all.sort_unstable_by(|a, b| b.0.total_cmp(&a.0));
-    let num_det = all.len();
-    let (tp, fp, ap) = curve_ap(all.iter().map(|&(s, o)| (s, o, 1)), num_gt);
-    ApResult {
-        num_gt,
-        num_det,
-        tp,
-        fp,
-        r40: ap.map(|a| a.r40),
-        r11: ap.map(|a| a.r11),
-    }
+    SortedMatches::new(&matches).evaluate(&vec![1; matches.len()])
 }
 
 /// Every detection of a set of matched frames in one descending score order, so that AP over
-/// any reweighting of the frames (a bootstrap resample: frame i drawn `w[i]` times) is one
-/// linear pass ([`SortedMatches::r40`]), not a sort.
+/// any reweighting of the frames (frame i counted `w[i]` times: 0 leaves it out) is one
+/// linear pass ([`SortedMatches::evaluate`]), not a sort.
 #[derive(Debug, Clone, Default)]
 pub struct SortedMatches {
     /// (score, frame index, outcome), score descending.
@@ -184,17 +164,30 @@ impl SortedMatches {
         }
     }
 
-    pub fn num_frames(&self) -> usize {
-        self.num_gt.len()
-    }
-
-    /// AP R40 with frame i counted `weights[i]` times (`None` without truth).
+    /// AP and its counts with frame i counted `weights[i]` times.
     ///
     /// # Panics
     /// If `weights` does not have one entry per frame.
-    pub fn r40(&self, weights: &[u32]) -> Option<f64> {
+    pub fn evaluate(&self, weights: &[u32]) -> ApResult {
         let (items, num_gt) = self.weighted(weights);
-        curve_ap(items, num_gt).2.map(|a| a.r40)
+        let (tp, fp, ap) = curve_ap(items, num_gt);
+        ApResult {
+            num_gt,
+            num_det: self
+                .dets
+                .iter()
+                .map(|&(_, i, _)| weights[i as usize] as usize)
+                .sum(),
+            tp,
+            fp,
+            r40: ap.map(|a| a.r40),
+            r11: ap.map(|a| a.r11),
+        }
+    }
+
+    /// AP R40 with frame i counted `weights[i]` times (`None` without truth).
+    pub fn r40(&self, weights: &[u32]) -> Option<f64> {
+        self.evaluate(weights).r40
     }
 
     /// The all-point AP (area under the interpolated curve) with the same weights.
@@ -390,7 +383,8 @@ mod tests {
     }
 
     /// The implementation before per-frame matching (one greedy pass over all frames in
-    /// global score order), kept as the oracle of [`average_precision`] and [`ap_of_matches`].
+    /// global score order), kept as the oracle of [`average_precision`] and
+    /// [`SortedMatches::evaluate`].
     fn global_greedy_ap(frames: &[EvalFrame], kind: IouKind, iou_threshold: f32) -> ApResult {
         let num_gt: usize = frames
             .iter()
@@ -535,13 +529,13 @@ mod tests {
                 let matches: Vec<FrameMatches> =
                     frames.iter().map(|f| FrameMatches::of(f, kind, 0.5)).collect();
                 let reference = global_greedy_ap(&resample, kind, 0.5);
-                prop_assert_eq!(ap_of_matches(idx.iter().map(|&i| &matches[i])), reference);
                 // The same resample as weights over the original frames.
                 let mut w = vec![0u32; frames.len()];
                 for &i in &idx {
                     w[i] += 1;
                 }
                 let sorted = SortedMatches::new(&matches);
+                prop_assert_eq!(sorted.evaluate(&w), reference);
                 prop_assert_eq!(sorted.r40(&w), reference.r40);
                 // The all-point AP lies within [0, 1] and is 1 exactly when R40 is.
                 if let Some(a) = sorted.all_points(&w) {

@@ -14,8 +14,7 @@ pub mod map;
 pub mod synthetic;
 
 pub use ap::{
-    ApResult, EvalFrame, FrameMatches, IouKind, Outcome, SortedMatches, ap_of_matches,
-    average_precision,
+    ApResult, EvalFrame, FrameMatches, IouKind, Outcome, SortedMatches, average_precision,
 };
 pub use bins::{
     ApPair, Bin, BinReport, TruthObject, VehicleFrame, evaluate_all_bins, evaluate_bin,

@@ -69,6 +69,16 @@ pub enum AverageGate {
     ThreeD,
 }
 
+impl AverageGate {
+    /// The name in config files.
+    pub fn name(self) -> &'static str {
+        match self {
+            AverageGate::Bev => "bev",
+            AverageGate::ThreeD => "3d",
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FusionConfig {
@@ -176,5 +186,9 @@ mod tests {
         let w: W = serde_json::from_str(r#"{"g":"bev"}"#).unwrap();
         assert_eq!(w.g, AverageGate::Bev);
         assert!(serde_json::from_str::<W>(r#"{"g":"3D"}"#).is_err());
+        for g in [AverageGate::Bev, AverageGate::ThreeD] {
+            let json = format!(r#"{{"g":"{}"}}"#, g.name());
+            assert_eq!(serde_json::from_str::<W>(&json).unwrap().g, g);
+        }
     }
 }
