@@ -14,6 +14,10 @@ pub enum ScoreRule {
     Max,
     /// q = 1 − Π(1 − p): independent votes, more members → more confident.
     NoisyOr,
+    /// q = 1 − Π(1 − p·o), o = the gate's IoU (`average_gate`) of the member with the most
+    /// confident one (1 for itself): a vote counts as much as it agrees with the box, so
+    /// members that saw the object differently do not make a poor box confident.
+    Agreement,
 }
 
 /// What DBSCAN measures between two world-frame objects (stage 2).
@@ -171,6 +175,8 @@ mod tests {
         }
         let w: W = serde_json::from_str(r#"{"r":"noisy-or"}"#).unwrap();
         assert_eq!(w.r, ScoreRule::NoisyOr);
+        let w: W = serde_json::from_str(r#"{"r":"agreement"}"#).unwrap();
+        assert_eq!(w.r, ScoreRule::Agreement);
         let w: W = serde_json::from_str(r#"{"r":"weighted-mean"}"#).unwrap();
         assert_eq!(w.r, ScoreRule::WeightedMean);
     }

@@ -115,6 +115,14 @@ fn score_rules() {
     ));
     assert!(close(with(ScoreRule::Max), 0.6, 1e-6));
     assert!(close(with(ScoreRule::NoisyOr), 1.0 - 0.5 * 0.4, 1e-6));
+    // Footprints 0.5 m apart along their 4 m length: BEV IoU 3.5 / 4.5; the weaker vote counts
+    // that much.
+    let o = 3.5 / 4.5;
+    assert!(close(
+        with(ScoreRule::Agreement),
+        1.0 - 0.4 * (1.0 - 0.5 * o),
+        1e-5
+    ));
 }
 
 #[test]
@@ -532,6 +540,14 @@ fn the_average_gate_keeps_disagreeing_members_out() {
     assert!(close(
         fused(0.6, ScoreRule::NoisyOr).score,
         1.0 - 0.1 * 0.5,
+        1e-5
+    ));
+    // Agreement: the gated-out member adds nothing, `near` adds its vote times its IoU.
+    let o_near = invs_geometry::bev_iou(&near.bbox, &best.bbox);
+    assert!(o_near > 0.6 && o_near < 0.99, "{o_near}");
+    assert!(close(
+        fused(0.6, ScoreRule::Agreement).score,
+        1.0 - 0.1 * (1.0 - 0.5 * o_near),
         1e-5
     ));
 }
