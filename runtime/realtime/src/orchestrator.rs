@@ -159,7 +159,8 @@ pub struct RunOutcome {
     /// CPU time (user + system, ns) per node over its life, read just before the shutdown
     /// (a restarted node: its last incarnation only).
     pub cpu_ns: Vec<(String, u64)>,
-    /// The orchestrator's own CPU time (monitor, stats, live AP, supervisor) over the run.
+    /// The orchestrator's own CPU time (monitor, stats, live AP, supervisor) from the start of
+    /// [`run`] to the shutdown of its nodes (not what the process did before, nor the report).
     pub orchestrator_cpu_ns: u64,
 }
 
@@ -211,6 +212,9 @@ pub fn with_vehicles(cfg: &Config, config_path: &Path, k: u32) -> anyhow::Result
 // Long by design: the run's life in order (domain, monitor, supervisor, wait, shutdown,
 // report); each step is a few lines that share the run's state.
 pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunOutcome> {
+    // This process's CPU time is counted from here: a `scale` sweep runs one K after another in
+    // the same process, and the earlier runs are not this one's cost.
+    let own_cpu_start_ns = cpu_ns(std::process::id()).unwrap_or(0);
     let overridden;
     let cfg = match args.vehicles {
         Some(k) => {
@@ -355,6 +359,10 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     let mon = monitor
         .join()
         .map_err(|_| anyhow::anyhow!("the monitor thread panicked"))??;
+    // Before the report is written and plotted: that is not the run's cost.
+    let own_cpu_ns = cpu_ns(std::process::id())
+        .unwrap_or(0)
+        .saturating_sub(own_cpu_start_ns);
     let (ended, memory, cpu) = result?;
     if !args.quiet {
         eprintln!();
@@ -427,7 +435,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         out_dir,
         memory,
         cpu_ns: cpu,
-        orchestrator_cpu_ns: cpu_ns(std::process::id()).unwrap_or(0),
+        orchestrator_cpu_ns: own_cpu_ns,
     })
 }
 
