@@ -647,6 +647,28 @@ pub fn markdown(r: &Results) -> String {
         100.0 * fd.share_iou3d_07[2],
         100.0 * fd.share_best_member_3d_07,
     );
+    if !fd.by_kind.is_empty() {
+        let parts: Vec<String> = fd
+            .by_kind
+            .iter()
+            .map(|(kind, f)| {
+                format!(
+                    "{kind} {} truth objects, {} clusters, {:.1} / {:.1} / {:.1} %",
+                    f.truth_objects,
+                    f.multi_on_truth,
+                    100.0 * f.share_iou3d_07[0],
+                    100.0 * f.share_iou3d_07[2],
+                    100.0 * f.share_best_member_3d_07,
+                )
+            })
+            .collect();
+        let _ = writeln!(
+            s,
+            "- The same 3D fits by the body type of the truth object (three-stage / max-score / \
+             best member): {}.",
+            parts.join("; ")
+        );
+    }
     if !r.fusion_on_perfect_fl.is_empty() {
         let g = |k: Scheme, d: bool| {
             f1(r.fusion_on_perfect_fl

@@ -5,10 +5,12 @@
 
 use super::compare::{LocalMap, global_map};
 use super::data::TestFrame;
+use invs_dataset::VehicleKind;
 use invs_eval::{Bin, MapRule, VehicleFrame, VehicleMap, VehicleTruth};
 use invs_fusion::{FusedMap, Fuser, Method};
 use invs_geometry::{Box3d, Detection, Pose, bev_iou, iou_3d};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 pub use invs_eval::ApPair;
 
@@ -157,6 +159,23 @@ pub struct FusionDiagnostics {
     /// Share where the best member by 3D IoU exceeds 0.7.
     #[serde(default)]
     pub share_best_member_3d_07: f64,
+    /// The same 3D fits per body type of the truth object the cluster lies on (`sedan`, `suv`,
+    /// `van`, `truck`), with how often that body type is truth: scenarios differ in their mix.
+    #[serde(default)]
+    pub by_kind: BTreeMap<String, KindFit>,
+}
+
+/// [`FusionDiagnostics`]' 3D fits for one body type.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct KindFit {
+    /// Counting truth objects of this type, summed over the test frames (each once a frame).
+    pub truth_objects: u64,
+    /// Clusters with ≥ 2 members on a truth object of this type.
+    pub multi_on_truth: u64,
+    /// Share of them whose box has 3D IoU > 0.7: three-stage, mean, max-score.
+    pub share_iou3d_07: [f64; 3],
+    /// Share where the best member by 3D IoU exceeds 0.7.
+    pub share_best_member_3d_07: f64,
 }
 
 /// [`FusionDiagnostics`] of `model`'s maps fused with the reported poses.
@@ -175,6 +194,9 @@ pub fn fusion_diagnostics(
     let (mut hit3d, mut best_hit3d) = ([0u64; 3], 0u64);
     let (mut all_scores, mut all_ious) = (Vec::new(), Vec::new());
     let (mut within_sum, mut within_n) = (0.0f64, 0u64);
+    // Per body type: the fits being counted, and 3D hits (three-stage, mean, max-score, best
+    // member).
+    let mut kinds: BTreeMap<&'static str, (KindFit, [u64; 4])> = BTreeMap::new();
     for t in test {
         let k_n = t.metas.len();
         for (m, map) in methods.iter().zip(maps.iter_mut()) {
@@ -189,11 +211,13 @@ pub fn fusion_diagnostics(
             fuser.finish(*m, map);
         }
         // Counting truth in the world frame, each object once.
-        let mut truth: Vec<(u32, Box3d)> = Vec::new();
+        let mut truth: Vec<(u32, Box3d, VehicleKind)> = Vec::new();
         for m in &t.metas {
             for o in m.objects.iter().filter(|o| !o.seen_by.is_empty()) {
-                if !truth.iter().any(|(id, _)| *id == o.id) {
-                    truth.push((o.id, m.world_from_vehicle.transform_box(&o.vehicle_box)));
+                if !truth.iter().any(|(id, ..)| *id == o.id) {
+                    let b = m.world_from_vehicle.transform_box(&o.vehicle_box);
+                    truth.push((o.id, b, o.kind));
+                    kinds.entry(o.kind.name()).or_default().0.truth_objects += 1;
                 }
             }
         }
@@ -214,14 +238,22 @@ pub fn fusion_diagnostics(
         let best_truth = |b: &Box3d| {
             truth
                 .iter()
-                .map(|(_, g)| bev_iou(b, g))
+                .map(|(_, g, _)| bev_iou(b, g))
                 .fold(0.0f32, f32::max)
         };
         let best_truth_3d = |b: &Box3d| {
             truth
                 .iter()
-                .map(|(_, g)| iou_3d(b, g))
+                .map(|(_, g, _)| iou_3d(b, g))
                 .fold(0.0f32, f32::max)
+        };
+        // The body type of the truth object a box overlaps most in BEV.
+        let kind_under = |b: &Box3d| {
+            truth
+                .iter()
+                .map(|(_, g, k)| (bev_iou(b, g), *k))
+                .max_by(|a, b| a.0.total_cmp(&b.0))
+                .map(|(_, k)| k)
         };
         for (c, mem) in members.iter().enumerate() {
             if mem.len() < 2 {
@@ -243,15 +275,23 @@ pub fn fusion_diagnostics(
                 continue;
             }
             d.multi_on_truth += 1;
+            let (by_kind, kind_hits) = &mut *kinds
+                .entry(kind_under(&ts).map_or("unknown", VehicleKind::name))
+                .or_default();
+            by_kind.multi_on_truth += 1;
             let mut hits = [0u64; 3];
             for (i, b) in boxes.iter().enumerate() {
                 let iou = b.map_or(0.0, |b| best_truth(&b)) as f64;
                 iou_sum[i] += iou;
                 hits[i] = (iou > 0.7) as u64;
                 hit[i] += hits[i];
-                hit3d[i] += b.is_some_and(|b| best_truth_3d(&b) > 0.7) as u64;
+                let h3 = b.is_some_and(|b| best_truth_3d(&b) > 0.7) as u64;
+                hit3d[i] += h3;
+                kind_hits[i] += h3;
             }
-            best_hit3d += mem.iter().any(|m| best_truth_3d(&m.bbox) > 0.7) as u64;
+            let best3 = mem.iter().any(|m| best_truth_3d(&m.bbox) > 0.7) as u64;
+            best_hit3d += best3;
+            kind_hits[3] += best3;
             let ious: Vec<f32> = mem.iter().map(|m| best_truth(&m.bbox)).collect();
             let scores: Vec<f32> = mem.iter().map(|m| m.score).collect();
             if let Some(rho) = spearman(&scores, &ious) {
@@ -303,6 +343,15 @@ pub fn fusion_diagnostics(
     d.score_iou_spearman_within = within_sum / within_n.max(1) as f64;
     d.share_iou3d_07 = hit3d.map(|h| h as f64 / n);
     d.share_best_member_3d_07 = best_hit3d as f64 / n;
+    d.by_kind = kinds
+        .into_iter()
+        .map(|(name, (mut f, h))| {
+            let n = f.multi_on_truth.max(1) as f64;
+            f.share_iou3d_07 = [h[0], h[1], h[2]].map(|x| x as f64 / n);
+            f.share_best_member_3d_07 = h[3] as f64 / n;
+            (name.to_string(), f)
+        })
+        .collect();
     d
 }
 
@@ -343,6 +392,63 @@ fn spearman(a: &[f32], b: &[f32]) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use glam::Vec3;
+    use invs_dataset::{ObjectView, VehicleFrameMeta, Viewers};
+
+    fn view(id: u32, kind: VehicleKind, b: Box3d, seen_by: Vec<u32>) -> ObjectView {
+        ObjectView {
+            id,
+            kind,
+            vehicle_box: b,
+            points: 50,
+            points_unoccluded: 100,
+            distance_m: b.center_m.x,
+            visibility: 0.5,
+            seen_by: seen_by.into_iter().collect::<Viewers>(),
+        }
+    }
+
+    /// A truck seen by both vehicles (one two-member cluster, the second member 0.3 m off) and a
+    /// sedan seen by one: the truck's cluster is counted for trucks, the sedan only as truth.
+    #[test]
+    fn fusion_diagnostics_count_fits_by_body_type() {
+        let truck = Box3d::new(Vec3::new(20.0, 0.0, 1.5), Vec3::new(9.0, 2.5, 3.0), 0.0);
+        let sedan = Box3d::new(Vec3::new(30.0, 8.0, 0.8), Vec3::new(4.6, 1.85, 1.45), 0.0);
+        let objects = vec![
+            view(1, VehicleKind::Truck, truck, vec![0, 1]),
+            view(2, VehicleKind::Sedan, sedan, vec![0]),
+        ];
+        let meta = |k: u32| VehicleFrameMeta {
+            frame: 0,
+            vehicle_index: k,
+            object_id: 90 + k,
+            world_from_vehicle: Pose::IDENTITY,
+            reported_world_from_vehicle: Pose::IDENTITY,
+            objects: objects.clone(),
+        };
+        let mut off = truck;
+        off.center_m.x += 0.3;
+        let test = vec![TestFrame {
+            frame: 0,
+            metas: vec![meta(0), meta(1)],
+            ego: vec![],
+            dense: false,
+            dets: vec![vec![
+                vec![Detection::new(truck, 0.9), Detection::new(sedan, 0.8)],
+                vec![Detection::new(off, 0.6)],
+            ]],
+        }];
+        let mut fuser = Fuser::new(&invs_fusion::FusionConfig::default()).unwrap();
+        let d = fusion_diagnostics(&test, 0, &mut fuser);
+        assert_eq!((d.clusters, d.single_member, d.multi_on_truth), (2, 1, 1));
+        let t = &d.by_kind["truck"];
+        assert_eq!((t.truth_objects, t.multi_on_truth), (1, 1));
+        assert_eq!(t.share_iou3d_07, [1.0; 3]);
+        assert_eq!(t.share_best_member_3d_07, 1.0);
+        let s = &d.by_kind["sedan"];
+        assert_eq!((s.truth_objects, s.multi_on_truth), (1, 0));
+        assert_eq!(d.by_kind.len(), 2, "{:?}", d.by_kind);
+    }
 
     #[test]
     fn spearman_matches_hand_computed_values() {

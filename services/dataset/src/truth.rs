@@ -44,6 +44,25 @@ pub enum VehicleKind {
     Truck,
 }
 
+impl VehicleKind {
+    pub const ALL: [VehicleKind; 4] = [
+        VehicleKind::Sedan,
+        VehicleKind::Suv,
+        VehicleKind::Van,
+        VehicleKind::Truck,
+    ];
+
+    /// The name in files (as serialized).
+    pub fn name(self) -> &'static str {
+        match self {
+            VehicleKind::Sedan => "sedan",
+            VehicleKind::Suv => "suv",
+            VehicleKind::Van => "van",
+            VehicleKind::Truck => "truck",
+        }
+    }
+}
+
 /// One object of the world in the world frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WorldObject {
@@ -228,6 +247,16 @@ pub struct VehicleFrameMeta {
 mod tests {
     use super::*;
     use glam::Vec3;
+
+    #[test]
+    fn kind_names_are_the_serialized_names() {
+        for k in VehicleKind::ALL {
+            assert_eq!(
+                serde_json::to_string(&k).unwrap(),
+                format!("\"{}\"", k.name())
+            );
+        }
+    }
 
     #[test]
     fn viewers_are_a_sorted_list_in_json() {
