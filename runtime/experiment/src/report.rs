@@ -483,7 +483,8 @@ pub fn markdown(r: &Results) -> String {
     );
     let _ = writeln!(
         s,
-        "`invs-runtime experiment --config {}` — {} intelligent + {} ordinary vehicles, {} frames; \
+        "`invs-runtime experiment --config {}` — scenario seed {}, {} intelligent + {} ordinary \
+         vehicles, {} frames; \
          FL/KD on {} ({} frames per vehicle), test frames {}. FL: {} rounds × {} local epochs, \
          {} aggregation, batch {}, one-cycle AdamW per round with peak lr {:.0e} (round 1) → {:.0e} \
          (round {}). EDFL labels: fused score ≥ {}, > {} own points in the box grown by {} m; \
@@ -491,6 +492,7 @@ pub fn markdown(r: &Results) -> String {
          evaluated for vehicle k in k's frame, cropped to k's detection region, against k's truth \
          (objects in its region seen by ≥ 5 points of at least one intelligent vehicle).\n",
         run.config,
+        run.seed,
         run.intelligent_vehicles,
         run.ordinary_vehicles,
         run.frames,
@@ -1023,4 +1025,18 @@ fn claims(r: &Results) -> String {
         inner
     );
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `experiment --replot` reads results.json and writes it back: a published file must come
+    /// back byte for byte (every f64 to its last digit; serde_json's `float_roundtrip`).
+    #[test]
+    fn published_results_round_trip_exactly() {
+        let text = include_str!("../../../results/crossroad_val/results.json");
+        let r: Results = serde_json::from_str(text).unwrap();
+        assert_eq!(serde_json::to_string_pretty(&r).unwrap() + "\n", text);
+    }
 }
