@@ -139,7 +139,8 @@ fn smoke_experiment_writes_the_results_and_figures() {
     assert_eq!(png_size(&out.join("bins_radar.png")), (1440, 900));
     assert_eq!(png_size(&out.join("pose_noise.png")), (1400, 640));
 
-    // --replot redraws from the JSON alone.
+    // --replot redraws from the JSON alone, and leaves the JSON as the run wrote it.
+    let json = std::fs::read(out.join("results.json")).unwrap();
     std::fs::remove_file(out.join("results.md")).unwrap();
     let status = Command::new(env!("CARGO_BIN_EXE_invs-runtime"))
         .current_dir(workspace_root())
@@ -154,5 +155,6 @@ fn smoke_experiment_writes_the_results_and_figures() {
             .len(),
         md.len()
     );
+    assert!(std::fs::read(out.join("results.json")).unwrap() == json);
     std::fs::remove_dir_all(&out).unwrap();
 }

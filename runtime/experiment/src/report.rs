@@ -381,6 +381,12 @@ pub fn write_all(r: &Results, dir: &Path) -> anyhow::Result<()> {
     let json = serde_json::to_string_pretty(r)?;
     let p = dir.join("results.json");
     std::fs::write(&p, json + "\n").with_context(|| format!("writing {}", p.display()))?;
+    write_report(r, dir)
+}
+
+/// `results.md` and the figures only: `experiment --replot` leaves results.json as the run
+/// wrote it (read back and written again, a float's last digit can change).
+pub fn write_report(r: &Results, dir: &Path) -> anyhow::Result<()> {
     let p = dir.join("results.md");
     std::fs::write(&p, markdown(r)).with_context(|| format!("writing {}", p.display()))?;
     write_plots(r, dir)
@@ -1025,18 +1031,4 @@ fn claims(r: &Results) -> String {
         inner
     );
     s
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// `experiment --replot` reads results.json and writes it back: a published file must come
-    /// back byte for byte (every f64 to its last digit; serde_json's `float_roundtrip`).
-    #[test]
-    fn published_results_round_trip_exactly() {
-        let text = include_str!("../../../results/crossroad_val/results.json");
-        let r: Results = serde_json::from_str(text).unwrap();
-        assert_eq!(serde_json::to_string_pretty(&r).unwrap() + "\n", text);
-    }
 }

@@ -51,7 +51,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
         let r: report::Results =
             serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
-        report::write_all(&r, &args.out)?;
+        report::write_report(&r, &args.out)?;
         println!("redrew {}", args.out.display());
         return Ok(());
     }
