@@ -183,15 +183,11 @@ impl Validate for TrafficConfig {
         check_range(s, "intelligent_vehicles", self.intelligent_vehicles, 1, 16)?;
         check_range(s, "ordinary_vehicles", self.ordinary_vehicles, 0, 200)?;
         let m = &self.kind_mix;
-        for (f, v) in [
-            ("sedan", m.sedan),
-            ("suv", m.suv),
-            ("van", m.van),
-            ("truck", m.truck),
-        ] {
-            check_range(&join(s, "kind_mix"), f, v, 0.0, 1e6)?;
+        // The mix's fields are named as the kinds are.
+        for (kind, v) in m.weights() {
+            check_range(&join(s, "kind_mix"), kind.name(), v, 0.0, 1e6)?;
         }
-        if m.sedan + m.suv + m.van + m.truck <= 0.0 {
+        if m.weights().iter().map(|(_, w)| w).sum::<f64>() <= 0.0 {
             return Err(FieldError::new(
                 join(s, "kind_mix"),
                 "at least one kind needs a positive weight",

@@ -191,11 +191,10 @@ pub fn fusion_diagnostics(
     let (mut iou_sum, mut hit, mut best_hit, mut spread, mut ms_best) =
         ([0.0f64; 3], [0u64; 3], 0u64, 0u64, 0u64);
     let (mut hit_agree, mut hit_disagree) = ([0u64; 3], [0u64; 3]);
-    let (mut hit3d, mut best_hit3d) = ([0u64; 3], 0u64);
     let (mut all_scores, mut all_ious) = (Vec::new(), Vec::new());
     let (mut within_sum, mut within_n) = (0.0f64, 0u64);
     // Per body type: the fits being counted, and 3D hits (three-stage, mean, max-score, best
-    // member).
+    // member); the totals over all types are their sums.
     let mut kinds: BTreeMap<&'static str, (KindFit, [u64; 4])> = BTreeMap::new();
     for t in test {
         let k_n = t.metas.len();
@@ -235,25 +234,19 @@ pub fn fusion_diagnostics(
                 }
             }
         }
-        let best_truth = |b: &Box3d| {
+        // The truth object a box overlaps most in BEV: that IoU and its body type.
+        let nearest_truth = |b: &Box3d| {
             truth
                 .iter()
-                .map(|(_, g, _)| bev_iou(b, g))
-                .fold(0.0f32, f32::max)
+                .map(|(_, g, k)| (bev_iou(b, g), *k))
+                .max_by(|a, b| a.0.total_cmp(&b.0))
         };
+        let best_truth = |b: &Box3d| nearest_truth(b).map_or(0.0, |(iou, _)| iou);
         let best_truth_3d = |b: &Box3d| {
             truth
                 .iter()
                 .map(|(_, g, _)| iou_3d(b, g))
                 .fold(0.0f32, f32::max)
-        };
-        // The body type of the truth object a box overlaps most in BEV.
-        let kind_under = |b: &Box3d| {
-            truth
-                .iter()
-                .map(|(_, g, k)| (bev_iou(b, g), *k))
-                .max_by(|a, b| a.0.total_cmp(&b.0))
-                .map(|(_, k)| k)
         };
         for (c, mem) in members.iter().enumerate() {
             if mem.len() < 2 {
@@ -270,14 +263,14 @@ pub fn fusion_diagnostics(
                         .map(|o| o.detection.bbox)
                 })
                 .collect();
-            let Some(ts) = boxes[0] else { continue };
-            if best_truth(&ts) <= 0.1 {
+            let Some((_, kind)) = boxes[0]
+                .and_then(|ts| nearest_truth(&ts))
+                .filter(|&(iou, _)| iou > 0.1)
+            else {
                 continue;
-            }
+            };
             d.multi_on_truth += 1;
-            let (by_kind, kind_hits) = &mut *kinds
-                .entry(kind_under(&ts).map_or("unknown", VehicleKind::name))
-                .or_default();
+            let (by_kind, kind_hits) = &mut *kinds.entry(kind.name()).or_default();
             by_kind.multi_on_truth += 1;
             let mut hits = [0u64; 3];
             for (i, b) in boxes.iter().enumerate() {
@@ -285,13 +278,9 @@ pub fn fusion_diagnostics(
                 iou_sum[i] += iou;
                 hits[i] = (iou > 0.7) as u64;
                 hit[i] += hits[i];
-                let h3 = b.is_some_and(|b| best_truth_3d(&b) > 0.7) as u64;
-                hit3d[i] += h3;
-                kind_hits[i] += h3;
+                kind_hits[i] += b.is_some_and(|b| best_truth_3d(&b) > 0.7) as u64;
             }
-            let best3 = mem.iter().any(|m| best_truth_3d(&m.bbox) > 0.7) as u64;
-            best_hit3d += best3;
-            kind_hits[3] += best3;
+            kind_hits[3] += mem.iter().any(|m| best_truth_3d(&m.bbox) > 0.7) as u64;
             let ious: Vec<f32> = mem.iter().map(|m| best_truth(&m.bbox)).collect();
             let scores: Vec<f32> = mem.iter().map(|m| m.score).collect();
             if let Some(rho) = spearman(&scores, &ious) {
@@ -341,8 +330,11 @@ pub fn fusion_diagnostics(
     d.share_iou_07_yaw_disagree = hit_disagree.map(|h| h as f64 / nd);
     d.score_iou_spearman = spearman(&all_scores, &all_ious).unwrap_or(0.0);
     d.score_iou_spearman_within = within_sum / within_n.max(1) as f64;
-    d.share_iou3d_07 = hit3d.map(|h| h as f64 / n);
-    d.share_best_member_3d_07 = best_hit3d as f64 / n;
+    let hit3d = kinds.values().fold([0u64; 4], |acc, (_, h)| {
+        std::array::from_fn(|i| acc[i] + h[i])
+    });
+    d.share_iou3d_07 = [hit3d[0], hit3d[1], hit3d[2]].map(|h| h as f64 / n);
+    d.share_best_member_3d_07 = hit3d[3] as f64 / n;
     d.by_kind = kinds
         .into_iter()
         .map(|(name, (mut f, h))| {

@@ -305,8 +305,6 @@ pub struct Fuser {
     members: Vec<u32>,
     /// The current cluster's member weights (stage 3), parallel to its slice of `members`.
     member_weights: Vec<f64>,
-    /// Their gate IoU with the most confident member (stage 3).
-    member_overlaps: Vec<f64>,
     cand: Vec<Detection>,
     order: Vec<u32>,
     prune_grid: CellGrid,
@@ -342,7 +340,6 @@ impl Fuser {
             cluster_starts: Vec::new(),
             members: Vec::new(),
             member_weights: Vec::new(),
-            member_overlaps: Vec::new(),
             cand: Vec::new(),
             order: Vec::new(),
             prune_grid: CellGrid::default(),
@@ -364,7 +361,6 @@ impl Fuser {
         self.cluster_starts.reserve(objects + 2);
         self.members.reserve(objects);
         self.member_weights.reserve(objects);
-        self.member_overlaps.reserve(objects);
         self.cand.reserve(objects);
         self.order.reserve(objects);
         self.prune_grid.reserve(objects);
@@ -513,7 +509,6 @@ impl Fuser {
                 &self.items,
                 m,
                 &mut self.member_weights,
-                &mut self.member_overlaps,
                 method,
                 self.score_rule,
                 (self.average_gate, self.average_min_iou),
@@ -690,13 +685,11 @@ fn aligned_circular_mean(items: &[Item], members: &[u32], weights: &[f64], ref_y
     }
 }
 
-/// One fused box of a cluster; `weights` and `overlaps` are scratch (reused, so no allocation
-/// after warm-up).
+/// One fused box of a cluster; `weights` is scratch (reused, so no allocation after warm-up).
 fn fuse_cluster(
     items: &[Item],
     members: &[u32],
     weights: &mut Vec<f64>,
-    overlaps: &mut Vec<f64>,
     method: Method,
     rule: ScoreRule,
     (gate, average_min_iou): (AverageGate, f32),
@@ -708,17 +701,16 @@ fn fuse_cluster(
     }
     // Each member's weight, once (the gate's IoU is the costly part). The gate keeps the most
     // confident member itself (IoU 1), so the weights never sum to 0; a three-stage weight is 0
-    // exactly when the member is gated out (valid scores are > 0).
-    // `overlaps` holds the gate's IoU with the most confident member where the gate or the
-    // score rule needs it (1 elsewhere).
+    // exactly when the member is gated out (valid scores are > 0). The noisy-or and agreement
+    // scores' products over the members that enter run along: 1 − Π(1 − p), 1 − Π(1 − p·o).
     weights.clear();
-    overlaps.clear();
     let overlap = |a: &Box3d, b: &Box3d| match gate {
         AverageGate::Bev => bev_iou(a, b),
         AverageGate::ThreeD => iou_3d(a, b),
     };
     let need_overlap =
         method == Method::ThreeStage && (average_min_iou > 0.0 || rule == ScoreRule::Agreement);
+    let (mut miss_noisy_or, mut miss_agreement) = (1.0f64, 1.0f64);
     for &m in members {
         let it = &items[m as usize];
         let o = if !need_overlap || m as usize == best {
@@ -726,16 +718,20 @@ fn fuse_cluster(
         } else {
             overlap(&it.det.bbox, &best_det.bbox)
         };
-        overlaps.push(o as f64);
-        weights.push(match method {
+        let w = match method {
             Method::ThreeStage if average_min_iou <= 0.0 || o >= average_min_iou => {
                 it.det.score as f64
             }
             Method::ThreeStage => 0.0,
             _ => 1.0,
-        });
+        };
+        if method == Method::ThreeStage && w > 0.0 {
+            miss_noisy_or *= 1.0 - w;
+            miss_agreement *= 1.0 - w * o as f64;
+        }
+        weights.push(w);
     }
-    let (weights, overlaps) = (&weights[..], &overlaps[..]);
+    let weights = &weights[..];
     let wsum: f64 = weights.iter().sum();
     let (mut ctr, mut size) = ([0.0f64; 3], [0.0f64; 3]);
     for (&m, &w) in members.iter().zip(weights) {
@@ -759,22 +755,8 @@ fn fuse_cluster(
                     / wsum
             }
             ScoreRule::Max => best_det.score as f64,
-            ScoreRule::NoisyOr => {
-                1.0 - members
-                    .iter()
-                    .zip(weights)
-                    .filter(|(_, w)| **w > 0.0)
-                    .map(|(&m, _)| 1.0 - items[m as usize].det.score as f64)
-                    .product::<f64>()
-            }
-            ScoreRule::Agreement => {
-                1.0 - members
-                    .iter()
-                    .zip(weights.iter().zip(overlaps))
-                    .filter(|(_, (w, _))| **w > 0.0)
-                    .map(|(&m, (_, o))| 1.0 - items[m as usize].det.score as f64 * o)
-                    .product::<f64>()
-            }
+            ScoreRule::NoisyOr => 1.0 - miss_noisy_or,
+            ScoreRule::Agreement => 1.0 - miss_agreement,
         },
         _ => best_det.score as f64,
     };
