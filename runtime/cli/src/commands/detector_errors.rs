@@ -1,6 +1,9 @@
 //! `train --eval-only … --errors`: where a detector's boxes go wrong, per body type — the
 //! axial heading error (|Δθ| folded into [0°, 90°]; 180° flips leave IoU unchanged, 90° ones
-//! swap length and width) and the size error of the detection nearest each truth box.
+//! swap length and width) and the size error of the detection nearest each truth box; and for
+//! the boxes with no detection on them, why (a detection below the score, one off-centre, none
+//! near) and how many own points they had (a well-seen missed box is the detector's fault, a
+//! few-point one may be the data's).
 //!
 //! The body type of a truth box is read from its height: the simulator's nominal heights
 //! (`invs_sim::shapes::nominal_size_m`) are 1.45 / 1.75 / 2.1 / 3.3 m with a per-vehicle jitter of
@@ -22,6 +25,9 @@ const KINDS: [VehicleKind; 4] = [
 const HEADING_EDGES_DEG: [f64; 5] = [5.0, 10.0, 20.0, 45.0, 70.0];
 /// A detection counts as "on" a truth box when its centre is this close (BEV).
 const MATCH_DISTANCE_M: f32 = 2.0;
+/// A missed box with a detection of any score within this distance was found off-centre
+/// (or weakly); beyond it, not at all.
+const NEAR_MISS_DISTANCE_M: f32 = 5.0;
 
 fn kind_of(b: &Box3d) -> VehicleKind {
     let h = b.size_m.z;
@@ -44,28 +50,90 @@ struct KindErrors {
     /// Sums of detection / truth for l, w, h over matches whose heading error is < 20°.
     size_ratio_sum: [f64; 3],
     size_n: usize,
+    /// Missed boxes by cause: a detection within `MATCH_DISTANCE_M` below the score, the
+    /// nearest detection of any score `MATCH_DISTANCE_M..NEAR_MISS_DISTANCE_M` away, none nearer.
+    missed_low_score: usize,
+    missed_off_centre: usize,
+    missed_none: usize,
+    /// Own points of the matched and of the missed boxes (for their medians).
+    points_matched: Vec<u32>,
+    points_missed: Vec<u32>,
+}
+
+/// Why a truth box has no detection of the reporting score on it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum MissCause {
+    /// A detection is on it, below the score.
+    LowScore,
+    /// The nearest detection of any score is off its centre by up to `NEAR_MISS_DISTANCE_M`.
+    OffCentre,
+    /// Nothing was detected near it.
+    None,
+}
+
+impl MissCause {
+    /// The cause, from the BEV distance of the nearest detection of any score (∞ if none).
+    fn of(nearest_any_m: f32) -> Self {
+        if nearest_any_m < MATCH_DISTANCE_M {
+            Self::LowScore
+        } else if nearest_any_m < NEAR_MISS_DISTANCE_M {
+            Self::OffCentre
+        } else {
+            Self::None
+        }
+    }
+}
+
+fn median(v: &mut [u32]) -> u32 {
+    if v.is_empty() {
+        return 0;
+    }
+    v.sort_unstable();
+    v[v.len() / 2]
 }
 
 /// Prints, per body type, the match rate, BEV IoU > 0.7 rate, the heading error histogram and
-/// the mean size ratios of the detection (score ≥ `min_score`) nearest each truth box.
-pub fn print(samples: &[Sample], dets: &[Vec<Detection>], min_score: f32) {
+/// the mean size ratios of the detection (score ≥ `min_score`) nearest each truth box, and why
+/// the missed ones were missed. `dets` holds every decoded detection, below `min_score` too.
+pub fn print(
+    samples: &[Sample],
+    dets: &[Vec<Detection>],
+    min_score: f32,
+) -> Result<(), invs_perception::dataset::DatasetError> {
     let mut per: Vec<KindErrors> = KINDS.iter().map(|_| KindErrors::default()).collect();
+    let mut points = Vec::new();
     for (s, d) in samples.iter().zip(dets) {
+        s.points_into(&mut points)?;
         for t in &s.boxes {
             let e = &mut per[KINDS.iter().position(|k| *k == kind_of(t)).unwrap_or(0)];
             e.truth += 1;
+            let own_points = points
+                .iter()
+                .filter(|p| t.contains_point(glam::Vec3::new(p[0], p[1], p[2]), 0.0))
+                .count() as u32;
+            let bev_dist = |x: &Detection| {
+                let dx = x.bbox.center_m.x - t.center_m.x;
+                let dy = x.bbox.center_m.y - t.center_m.y;
+                (dx * dx + dy * dy).sqrt()
+            };
             let near = d
                 .iter()
                 .filter(|x| x.score >= min_score)
-                .map(|x| {
-                    let dx = x.bbox.center_m.x - t.center_m.x;
-                    let dy = x.bbox.center_m.y - t.center_m.y;
-                    ((dx * dx + dy * dy).sqrt(), x)
-                })
+                .map(|x| (bev_dist(x), x))
                 .filter(|(dist, _)| *dist < MATCH_DISTANCE_M)
                 .min_by(|a, b| a.0.total_cmp(&b.0));
-            let Some((_, x)) = near else { continue };
+            let Some((_, x)) = near else {
+                let nearest_any_m = d.iter().map(bev_dist).fold(f32::INFINITY, f32::min);
+                *match MissCause::of(nearest_any_m) {
+                    MissCause::LowScore => &mut e.missed_low_score,
+                    MissCause::OffCentre => &mut e.missed_off_centre,
+                    MissCause::None => &mut e.missed_none,
+                } += 1;
+                e.points_missed.push(own_points);
+                continue;
+            };
             e.matched += 1;
+            e.points_matched.push(own_points);
             if bev_iou(&x.bbox, t) > 0.7 {
                 e.iou_over_07 += 1;
             }
@@ -110,7 +178,7 @@ pub fn print(samples: &[Sample], dets: &[Vec<Detection>], min_score: f32) {
         let sn = e.size_n.max(1) as f64;
         println!(
             "  {:<6} {:>6} {:>7.1}% {:>7.1}% | {:>5.1} {:>5.1} {:>5.1} {:>5.1} {:>5.1} {:>5.1} | {:.3} {:.3} {:.3}",
-            format!("{k:?}").to_lowercase(),
+            k.name(),
             e.truth,
             100.0 * e.matched as f64 / e.truth.max(1) as f64,
             100.0 * e.iou_over_07 as f64 / e.truth.max(1) as f64,
@@ -125,12 +193,45 @@ pub fn print(samples: &[Sample], dets: &[Vec<Detection>], min_score: f32) {
             e.size_ratio_sum[2] / sn,
         );
     }
+    println!(
+        "missed boxes by cause, in % of the truth: a detection within {MATCH_DISTANCE_M} m below the \
+         score, the nearest {MATCH_DISTANCE_M}–{NEAR_MISS_DISTANCE_M} m off, none within \
+         {NEAR_MISS_DISTANCE_M} m; median own points of the matched / missed"
+    );
+    println!(
+        "  {:<6} {:>9} {:>10} {:>6} | {:>8} {:>7}",
+        "kind", "low score", "off centre", "none", "matched", "missed"
+    );
+    for (k, e) in KINDS.iter().zip(per.iter_mut()) {
+        let pct = |n: usize| 100.0 * n as f64 / e.truth.max(1) as f64;
+        println!(
+            "  {:<6} {:>8.1}% {:>9.1}% {:>5.1}% | {:>8} {:>7}",
+            k.name(),
+            pct(e.missed_low_score),
+            pct(e.missed_off_centre),
+            pct(e.missed_none),
+            median(&mut e.points_matched),
+            median(&mut e.points_missed),
+        );
+    }
+    Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use glam::Vec3;
+
+    #[test]
+    fn a_miss_is_told_by_the_distance_of_the_nearest_detection() {
+        assert_eq!(MissCause::of(0.3), MissCause::LowScore);
+        assert_eq!(MissCause::of(MATCH_DISTANCE_M), MissCause::OffCentre);
+        assert_eq!(MissCause::of(4.9), MissCause::OffCentre);
+        assert_eq!(MissCause::of(NEAR_MISS_DISTANCE_M), MissCause::None);
+        assert_eq!(MissCause::of(f32::INFINITY), MissCause::None);
+        assert_eq!(median(&mut []), 0);
+        assert_eq!(median(&mut [9, 1, 5]), 5);
+    }
 
     #[test]
     fn body_type_is_read_from_height() {

@@ -232,7 +232,8 @@ fn eval_only(
     );
     if errors {
         let dets = t.detect_all(samples, decode)?;
-        super::detector_errors::print(samples, &dets, invs_perception::metrics::RECALL_MIN_SCORE);
+        super::detector_errors::print(samples, &dets, invs_perception::metrics::RECALL_MIN_SCORE)
+            .context("reading the evaluation clouds for the error table")?;
     }
     Ok(())
 }
