@@ -156,5 +156,20 @@ fn smoke_experiment_writes_the_results_and_figures() {
         md.len()
     );
     assert!(std::fs::read(out.join("results.json")).unwrap() == json);
+    // --replot --notes puts notes written after the run into results.md, not into the JSON.
+    let notes = out.join("later_notes.md");
+    std::fs::write(&notes, "Chosen after the run: nothing yet.\n").unwrap();
+    let status = Command::new(env!("CARGO_BIN_EXE_invs-runtime"))
+        .current_dir(workspace_root())
+        .args(["experiment", "--replot", "--out"])
+        .arg(&out)
+        .arg("--notes")
+        .arg(&notes)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(md.contains("## Choices made on validation\n\nChosen after the run: nothing yet."));
+    assert!(std::fs::read(out.join("results.json")).unwrap() == json);
     std::fs::remove_dir_all(&out).unwrap();
 }

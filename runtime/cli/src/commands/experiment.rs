@@ -36,7 +36,8 @@ pub struct Args {
     #[arg(long)]
     pub lr_final: Option<f32>,
     /// A markdown file saying which choices were made on the validation scenario and how; it
-    /// goes into results.json and results.md.
+    /// goes into results.json and results.md. With --replot it goes into results.md only (a
+    /// choice written down after the run), and results.json keeps the run's notes.
     #[arg(long, value_name = "FILE")]
     pub notes: Option<PathBuf>,
     /// Only redraw results.md and the figures from an existing DIR/results.json.
@@ -49,8 +50,11 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         let p = args.out.join("results.json");
         let text =
             std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
-        let r: report::Results =
+        let mut r: report::Results =
             serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+        if let Some(n) = &args.notes {
+            r.run.notes = Some(read_notes(n)?);
+        }
         report::write_report(&r, &args.out)?;
         println!("redrew {}", args.out.display());
         return Ok(());
@@ -87,13 +91,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         poison_vehicle: args.poison_vehicle - 1,
         threads: args.threads.max(1),
         config_path: cfg_path.display().to_string(),
-        notes: match &args.notes {
-            Some(p) => Some(
-                std::fs::read_to_string(p)
-                    .with_context(|| format!("reading --notes {}", p.display()))?,
-            ),
-            None => None,
-        },
+        notes: args.notes.as_deref().map(read_notes).transpose()?,
     };
     let mp = MultiProgress::new();
     let results = experiment::run(&cfg, &opts, &mp)?;
@@ -123,4 +121,8 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+fn read_notes(p: &Path) -> anyhow::Result<String> {
+    std::fs::read_to_string(p).with_context(|| format!("reading --notes {}", p.display()))
 }
