@@ -96,7 +96,7 @@ fn the_scenario_files_load() {
     for (name, k, frames) in [
         ("crossroad", 5, 1010),
         ("crossroad_val", 5, 1010),
-        ("pretrain", 3, 900),
+        ("pretrain", 3, 2700),
         ("pretrain_sedans", 3, 900),
         ("smoke", 2, 60),
     ] {
