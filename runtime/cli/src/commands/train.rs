@@ -43,7 +43,8 @@ pub struct Args {
     #[arg(long, value_name = "WEIGHTS")]
     pub eval_only: Option<PathBuf>,
     /// With --eval-only: also print per body type the heading and size errors of the
-    /// detection nearest each truth box.
+    /// detection nearest each truth box, and why the missed boxes were missed (below the score,
+    /// off-centre, nothing near) with their own points.
     #[arg(long, requires = "eval_only")]
     pub errors: bool,
     /// Also write per-epoch statistics as JSON lines here.
