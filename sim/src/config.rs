@@ -182,12 +182,12 @@ impl Validate for TrafficConfig {
     fn validate(&self, s: &str) -> Result<(), FieldError> {
         check_range(s, "intelligent_vehicles", self.intelligent_vehicles, 1, 16)?;
         check_range(s, "ordinary_vehicles", self.ordinary_vehicles, 0, 200)?;
-        let m = &self.kind_mix;
         // The mix's fields are named as the kinds are.
-        for (kind, v) in m.weights() {
+        let weights = self.kind_mix.weights();
+        for (kind, v) in weights {
             check_range(&join(s, "kind_mix"), kind.name(), v, 0.0, 1e6)?;
         }
-        if m.weights().iter().map(|(_, w)| w).sum::<f64>() <= 0.0 {
+        if weights.iter().map(|(_, w)| w).sum::<f64>() <= 0.0 {
             return Err(FieldError::new(
                 join(s, "kind_mix"),
                 "at least one kind needs a positive weight",

@@ -12,15 +12,11 @@
 use invs_dataset::VehicleKind;
 use invs_fusion::axial_heading_diff_rad;
 use invs_geometry::{Box3d, Detection, bev_iou};
+use invs_learning::PointCounter;
 use invs_perception::dataset::Sample;
 use invs_sim::shapes::nominal_size_m;
 
-const KINDS: [VehicleKind; 4] = [
-    VehicleKind::Sedan,
-    VehicleKind::Suv,
-    VehicleKind::Van,
-    VehicleKind::Truck,
-];
+const KINDS: [VehicleKind; 4] = VehicleKind::ALL;
 /// Upper edges (degrees) of the heading-error bins; the last bin ends at 90°.
 const HEADING_EDGES_DEG: [f64; 5] = [5.0, 10.0, 20.0, 45.0, 70.0];
 /// A detection counts as "on" a truth box when its centre is this close (BEV).
@@ -107,10 +103,7 @@ pub fn print(
         for t in &s.boxes {
             let e = &mut per[KINDS.iter().position(|k| *k == kind_of(t)).unwrap_or(0)];
             e.truth += 1;
-            let own_points = points
-                .iter()
-                .filter(|p| t.contains_point(glam::Vec3::new(p[0], p[1], p[2]), 0.0))
-                .count() as u32;
+            let own_points = PointCounter::new(t, 0.0).count(&points, u32::MAX);
             let bev_dist = |x: &Detection| {
                 let dx = x.bbox.center_m.x - t.center_m.x;
                 let dy = x.bbox.center_m.y - t.center_m.y;

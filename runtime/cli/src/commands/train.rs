@@ -220,7 +220,10 @@ fn eval_only(
     let mut t = Trainer::new(&ncfg, tcfg, 1);
     t.load_weights_from(&net);
     let t0 = Instant::now();
-    let s = t.evaluate(samples, decode)?;
+    // One detection pass serves the AP and the error table.
+    let dets = t.detect_all(samples, decode)?;
+    let dets_for_errors = errors.then(|| dets.clone());
+    let s = invs_perception::train::eval_stats(samples, dets);
     println!(
         "eval {}: {} frames, {} objects: AP_BEV@0.7(R40) {:.4}  AP_3D@0.7(R40) {:.4}  recall_BEV@0.7 {:.4}  ({:.1} s)",
         w.display(),
@@ -231,8 +234,7 @@ fn eval_only(
         s.recall_bev,
         t0.elapsed().as_secs_f32()
     );
-    if errors {
-        let dets = t.detect_all(samples, decode)?;
+    if let Some(dets) = dets_for_errors {
         super::detector_errors::print(samples, &dets, invs_perception::metrics::RECALL_MIN_SCORE)
             .context("reading the evaluation clouds for the error table")?;
     }
