@@ -14,6 +14,7 @@ pub mod fl;
 pub mod jackknife;
 pub mod labels;
 pub mod plot;
+pub mod replay;
 pub mod report;
 pub mod scheme;
 pub mod score;
@@ -258,10 +259,25 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
     let label_report = sets.report.clone();
     tracing::info!(?label_report, "labels");
 
-    // Phase 3: federated learning.
+    // Phase 3: federated learning, each client on its labels and its replayed share.
     let t = Instant::now();
-    let perfect = Arc::new(sets.perfect);
-    let edfl = Arc::new(sets.edfl);
+    let (perfect, edfl) = if lcfg.replay_samples > 0 {
+        let pb = bar(mp, 0, "replayed frames");
+        let shares = replay::replay_shares(lcfg, k_n, |_, last| {
+            pb.set_length(last as u64 + 1);
+            pb.inc(1);
+        })?;
+        pb.finish_and_clear();
+        timings.replay_s = t.elapsed().as_secs_f64();
+        (
+            replay::with_replay(&sets.perfect, &shares),
+            replay::with_replay(&sets.edfl, &shares),
+        )
+    } else {
+        (sets.perfect, sets.edfl)
+    };
+    let perfect = Arc::new(perfect);
+    let edfl = Arc::new(edfl);
     let validation = lcfg.validation();
     let aggregator = lcfg.aggregator();
     let mut specs = vec![

@@ -67,6 +67,10 @@ pub struct Timings {
     /// Simulating frames 0..train_end and detecting the training frames (pretrained model).
     pub train_frames_s: f64,
     pub labels_s: f64,
+    /// Simulating the replayed scenario's frames (`[learning] replay_samples`; 0 without), part
+    /// of `fl_s`.
+    #[serde(default)]
+    pub replay_s: f64,
     /// All FL runs (in parallel).
     pub fl_s: f64,
     /// Simulating and detecting the test frames with every model.
@@ -98,6 +102,11 @@ pub struct RunInfo {
     pub kd_margin_m: f32,
     pub kd_min_score: f32,
     pub students_only: bool,
+    /// Labelled frames of `replay_config` each client also trains on (0: none).
+    #[serde(default)]
+    pub replay_samples: u32,
+    #[serde(default)]
+    pub replay_config: String,
     pub detector_weights: String,
     /// The fusion settings the three methods ran with (a one-line summary).
     #[serde(default)]
@@ -169,6 +178,8 @@ impl RunInfo {
             kd_margin_m: l.kd_margin_m,
             kd_min_score: l.kd_min_score,
             students_only: l.students_only,
+            replay_samples: l.replay_samples,
+            replay_config: l.replay_config.display().to_string(),
             detector_weights: cfg.detector.weights.display().to_string(),
             fusion: fusion_summary(&cfg.fusion),
             notes: opts.notes.clone(),
@@ -519,6 +530,14 @@ pub fn markdown(r: &Results) -> String {
     );
     if !run.fusion.is_empty() {
         let _ = writeln!(s, "Fusion: {}.\n", run.fusion);
+    }
+    if run.replay_samples > 0 {
+        let _ = writeln!(
+            s,
+            "Source-data replay: every vehicle also trains on {} labelled pretraining frames of \
+             `{}` each local epoch.\n",
+            run.replay_samples, run.replay_config
+        );
     }
     let t = &run.timings;
     let _ = writeln!(

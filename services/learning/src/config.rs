@@ -102,6 +102,15 @@ pub struct LearningConfig {
     pub lr: f32,
     /// Learning rate of the last round; rounds in between interpolate geometrically.
     pub lr_final: f32,
+    /// Source-data replay (ST3D++ keeps labelled source data while it self-trains): each
+    /// client also trains, every local epoch, on this many labelled frames of the scenario
+    /// `replay_config` (the pretraining data, its own truth as labels); 0 disables. Offline
+    /// experiment only: the live learner refuses it.
+    pub replay_samples: u32,
+    /// The scenario file whose labelled frames are replayed (relative to the working
+    /// directory, as `detector.weights`); its `[detector.train] frame_stride` and held-out
+    /// split pick the frames, so they are pretraining frames, not its held-out ones.
+    pub replay_config: std::path::PathBuf,
     pub seed: u64,
 }
 
@@ -135,6 +144,8 @@ impl Default for LearningConfig {
             train_frames_end: 510,
             lr: 1e-4,
             lr_final: 1e-6,
+            replay_samples: 0,
+            replay_config: "config/pretrain.toml".into(),
             seed: 7,
         }
     }
@@ -283,6 +294,21 @@ impl Validate for LearningConfig {
         check_range(s, "train_frames_end", self.train_frames_end, 1, u32::MAX)?;
         check_range(s, "lr", self.lr, 1e-12, 10.0)?;
         check_range(s, "lr_final", self.lr_final, 1e-12, self.lr)?;
+        check_range(s, "replay_samples", self.replay_samples, 0, 100_000)?;
+        if self.replay_samples > 0 && self.replay_config.as_os_str().is_empty() {
+            return Err(FieldError::new(
+                join(s, "replay_config"),
+                "replay_samples > 0 needs a scenario file to replay".to_string(),
+            ));
+        }
+        if self.replay_samples > 0 && self.enabled {
+            return Err(FieldError::new(
+                join(s, "replay_samples"),
+                "source-data replay runs in `invs-runtime experiment` only; live FL \
+                 (`enabled = true`) needs replay_samples = 0"
+                    .to_string(),
+            ));
+        }
         Ok(())
     }
 }
@@ -344,6 +370,24 @@ mod tests {
             ),
             ("learning.lr", Box::new(|c| c.lr = 0.0)),
             ("learning.lr_final", Box::new(|c| c.lr_final = 1.0)),
+            (
+                "learning.replay_samples",
+                Box::new(|c| c.replay_samples = 200_000),
+            ),
+            (
+                "learning.replay_config",
+                Box::new(|c| {
+                    c.replay_samples = 10;
+                    c.replay_config = "".into();
+                }),
+            ),
+            (
+                "learning.replay_samples",
+                Box::new(|c| {
+                    c.replay_samples = 10;
+                    c.enabled = true;
+                }),
+            ),
         ];
         for (path, mutate) in cases {
             let mut c = LearningConfig::default();
