@@ -32,12 +32,18 @@ pub fn replay_shares(
     let src_vehicles = src.traffic.intelligent_vehicles.max(1) as usize;
     let every = tcfg.held_out_every.max(2) as usize;
     // Frames the pretraining trained on, and the frames the shares need.
-    let available = (src.scenario.frames as usize).div_ceil(base_stride as usize) * (every - 1)
-        / every;
+    let available =
+        (src.scenario.frames as usize).div_ceil(base_stride as usize) * (every - 1) / every;
     let needed = (per_client * clients).div_ceil(src_vehicles);
     let widen = (available / needed.max(1)).max(1) as u32;
-    let samples = simulated_samples(&src, src.detector.min_points, base_stride * widen, None, on_frame)
-        .with_context(|| format!("simulating the replayed scenario {}", path.display()))?;
+    let samples = simulated_samples(
+        &src,
+        src.detector.min_points,
+        base_stride * widen,
+        None,
+        on_frame,
+    )
+    .with_context(|| format!("simulating the replayed scenario {}", path.display()))?;
     let (train, _held_out) = split_held_out(samples, tcfg.held_out_every);
     if train.len() < per_client * clients {
         bail!(
@@ -94,7 +100,10 @@ mod tests {
         let s = replay_shares(&l, 2, |_, _| {}).unwrap();
         assert_eq!(s.iter().map(Vec::len).collect::<Vec<_>>(), [5, 5]);
         let mut ids: Vec<&str> = s.iter().flatten().map(|x| x.id.as_str()).collect();
-        assert!(ids.iter().all(|i| i.starts_with("replay/vehicle_")), "{ids:?}");
+        assert!(
+            ids.iter().all(|i| i.starts_with("replay/vehicle_")),
+            "{ids:?}"
+        );
         assert!(s.iter().flatten().all(|x| x.frame % 10 == 0), "{ids:?}");
         // Real clouds with their truth, not empty frames.
         for x in s.iter().flatten() {
