@@ -173,3 +173,73 @@ fn smoke_experiment_writes_the_results_and_figures() {
     assert!(std::fs::read(out.join("results.json")).unwrap() == json);
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn a_missing_replay_scenario_fails_before_any_frame_is_simulated() {
+    let out = std::env::temp_dir().join(format!("invs_experiment_replay_{}", std::process::id()));
+    let o = Command::new(env!("CARGO_BIN_EXE_invs-runtime"))
+        .current_dir(workspace_root())
+        .args([
+            "experiment",
+            "--config",
+            "config/smoke.toml",
+            "--set",
+            "learning.replay_samples=4",
+            "--set",
+            "learning.replay_config=config/no_such_scenario.toml",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("learning.replay_config = config/no_such_scenario.toml"),
+        "{stderr}"
+    );
+    assert!(!out.join("results.json").exists());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn replayed_frames_reach_every_client() {
+    let out =
+        std::env::temp_dir().join(format!("invs_experiment_replay_ok_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let status = Command::new(env!("CARGO_BIN_EXE_invs-runtime"))
+        .current_dir(workspace_root())
+        .args([
+            "experiment",
+            "--config",
+            "config/smoke.toml",
+            "--set",
+            "learning.replay_samples=4",
+            "--set",
+            "learning.replay_config=config/smoke.toml",
+            "--out",
+        ])
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    // smoke.toml trains on every 3rd of frames 0-29: 10 own frames, plus the 4 replayed.
+    for run in ["edfl", "perfect_fl"] {
+        assert_eq!(
+            v["fl"][run]["samples_per_client"],
+            serde_json::json!([14, 14]),
+            "{run}"
+        );
+    }
+    assert_eq!(v["run"]["replay_samples"], 4);
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(
+        md.contains(
+            "every vehicle also trains on 4 labelled pretraining frames of `config/smoke.toml`"
+        ),
+        "{md}"
+    );
+    std::fs::remove_dir_all(&out).unwrap();
+}

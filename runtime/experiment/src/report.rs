@@ -67,8 +67,8 @@ pub struct Timings {
     /// Simulating frames 0..train_end and detecting the training frames (pretrained model).
     pub train_frames_s: f64,
     pub labels_s: f64,
-    /// Simulating the replayed scenario's frames (`[learning] replay_samples`; 0 without), part
-    /// of `fl_s`.
+    /// Simulating the replayed scenario's frames (`[learning] replay_samples`; 0 without), before
+    /// the training frames.
     #[serde(default)]
     pub replay_s: f64,
     /// All FL runs (in parallel).
@@ -535,8 +535,8 @@ pub fn markdown(r: &Results) -> String {
         let _ = writeln!(
             s,
             "Source-data replay: every vehicle also trains on {} labelled pretraining frames of \
-             `{}` each local epoch.\n",
-            run.replay_samples, run.replay_config
+             `{}` each local epoch (simulating them took {:.1} s).\n",
+            run.replay_samples, run.replay_config, run.timings.replay_s
         );
     }
     let t = &run.timings;
