@@ -174,24 +174,24 @@ fn smoke_experiment_writes_the_results_and_figures() {
     std::fs::remove_dir_all(&out).unwrap();
 }
 
+/// `experiment` on the smoke scenario with 4 replayed frames of `replay_config` per client.
+fn smoke_with_replay(replay_config: &str, out: &Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_invs-runtime"))
+        .current_dir(workspace_root())
+        .args(["experiment", "--config", "config/smoke.toml", "--set"])
+        .arg("learning.replay_samples=4")
+        .arg("--set")
+        .arg(format!("learning.replay_config={replay_config}"))
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn a_missing_replay_scenario_fails_before_any_frame_is_simulated() {
     let out = std::env::temp_dir().join(format!("invs_experiment_replay_{}", std::process::id()));
-    let o = Command::new(env!("CARGO_BIN_EXE_invs-runtime"))
-        .current_dir(workspace_root())
-        .args([
-            "experiment",
-            "--config",
-            "config/smoke.toml",
-            "--set",
-            "learning.replay_samples=4",
-            "--set",
-            "learning.replay_config=config/no_such_scenario.toml",
-            "--out",
-        ])
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = smoke_with_replay("config/no_such_scenario.toml", &out);
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{stderr}");
     assert!(
@@ -207,22 +207,8 @@ fn replayed_frames_reach_every_client() {
     let out =
         std::env::temp_dir().join(format!("invs_experiment_replay_ok_{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    let status = Command::new(env!("CARGO_BIN_EXE_invs-runtime"))
-        .current_dir(workspace_root())
-        .args([
-            "experiment",
-            "--config",
-            "config/smoke.toml",
-            "--set",
-            "learning.replay_samples=4",
-            "--set",
-            "learning.replay_config=config/smoke.toml",
-            "--out",
-        ])
-        .arg(&out)
-        .status()
-        .unwrap();
-    assert!(status.success());
+    let o = smoke_with_replay("config/smoke.toml", &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
     // smoke.toml trains on every 3rd of frames 0-29: 10 own frames, plus the 4 replayed.
