@@ -222,19 +222,15 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
     let rule = cfg.map_rule();
     let mut timings = Timings::default();
 
-    // The replayed pretraining frames first, so that a bad `replay_config` fails at once.
+    // The replayed pretraining frames first (none when replay is off), so that a bad
+    // `replay_config` fails at once.
     let t = Instant::now();
-    let replay = if lcfg.replay_samples > 0 {
-        let pb = bar(mp, 0, "replayed frames");
-        let shares = replay::replay_shares(lcfg, k_n, |_, last| {
-            pb.set_length(last as u64 + 1);
-            pb.inc(1);
-        })?;
-        pb.finish_and_clear();
-        Some(shares)
-    } else {
-        None
-    };
+    let pb = bar(mp, 0, "replayed frames");
+    let replay = replay::replay_shares(lcfg, k_n, |_, last| {
+        pb.set_length(last as u64 + 1);
+        pb.inc(1);
+    })?;
+    pb.finish_and_clear();
     timings.replay_s = t.elapsed().as_secs_f64();
 
     // Phase 1: the FL/KD frames, with the pretrained detector.
@@ -276,16 +272,9 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
 
     // Phase 3: federated learning, each client on its labels and its replayed share.
     let t = Instant::now();
-    let (perfect, edfl) = match &replay {
-        Some(shares) => (
-            replay::with_replay(&sets.perfect, shares),
-            replay::with_replay(&sets.edfl, shares),
-        ),
-        None => (sets.perfect, sets.edfl),
-    };
+    let perfect = Arc::new(replay::with_replay(sets.perfect, &replay));
+    let edfl = Arc::new(replay::with_replay(sets.edfl, &replay));
     drop(replay);
-    let perfect = Arc::new(perfect);
-    let edfl = Arc::new(edfl);
     let validation = lcfg.validation();
     let aggregator = lcfg.aggregator();
     let mut specs = vec![

@@ -65,16 +65,13 @@ pub fn replay_shares(
     Ok(shares)
 }
 
-/// Client k's training set: its own samples, then its replayed share.
-pub fn with_replay(own: &[Vec<Sample>], shares: &[Vec<Sample>]) -> Vec<Vec<Sample>> {
-    own.iter()
-        .enumerate()
-        .map(|(k, o)| {
-            let mut v = o.clone();
-            v.extend(shares.get(k).into_iter().flatten().cloned());
-            v
-        })
-        .collect()
+/// Client k's training set: its own samples (moved, not copied: they hold the clouds), then
+/// its replayed share.
+pub fn with_replay(mut own: Vec<Vec<Sample>>, shares: &[Vec<Sample>]) -> Vec<Vec<Sample>> {
+    for (o, share) in own.iter_mut().zip(shares) {
+        o.extend(share.iter().cloned());
+    }
+    own
 }
 
 #[cfg(test)]
