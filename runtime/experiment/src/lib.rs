@@ -272,9 +272,8 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
 
     // Phase 3: federated learning, each client on its labels and its replayed share.
     let t = Instant::now();
-    let perfect = Arc::new(replay::with_replay(sets.perfect, &replay));
-    let edfl = Arc::new(replay::with_replay(sets.edfl, &replay));
-    drop(replay);
+    let perfect = Arc::new(replay::with_replay(sets.perfect, replay.clone()));
+    let edfl = Arc::new(replay::with_replay(sets.edfl, replay));
     let validation = lcfg.validation();
     let aggregator = lcfg.aggregator();
     let mut specs = vec![

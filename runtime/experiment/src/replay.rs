@@ -55,21 +55,18 @@ pub fn replay_shares(
         );
     }
     let mut shares: Vec<Vec<Sample>> = vec![Vec::with_capacity(per_client); clients];
-    for (j, mut s) in train.into_iter().enumerate() {
-        let k = j % clients;
-        if shares[k].len() < per_client {
-            s.id = format!("replay/{}", s.id);
-            shares[k].push(s);
-        }
+    for (j, mut s) in train.into_iter().take(per_client * clients).enumerate() {
+        s.id = format!("replay/{}", s.id);
+        shares[j % clients].push(s);
     }
     Ok(shares)
 }
 
-/// Client k's training set: its own samples (moved, not copied: they hold the clouds), then
-/// its replayed share.
-pub fn with_replay(mut own: Vec<Vec<Sample>>, shares: &[Vec<Sample>]) -> Vec<Vec<Sample>> {
+/// Client k's training set: its own samples, then its replayed share (both moved, not
+/// copied: they hold the clouds).
+pub fn with_replay(mut own: Vec<Vec<Sample>>, shares: Vec<Vec<Sample>>) -> Vec<Vec<Sample>> {
     for (o, share) in own.iter_mut().zip(shares) {
-        o.extend(share.iter().cloned());
+        o.extend(share);
     }
     own
 }
@@ -77,6 +74,14 @@ pub fn with_replay(mut own: Vec<Vec<Sample>>, shares: &[Vec<Sample>]) -> Vec<Vec
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn replaying(samples: u32, config: &str) -> LearningConfig {
+        LearningConfig {
+            replay_samples: samples,
+            replay_config: config.into(),
+            ..LearningConfig::default()
+        }
+    }
 
     #[test]
     fn replay_off_gives_empty_shares() {
@@ -89,11 +94,7 @@ mod tests {
     #[test]
     fn shares_are_disjoint_pretraining_frames() {
         // 60 frames, 2 vehicles, stride 1: 10 samples need 5 frames, so every 10th is simulated.
-        let l = LearningConfig {
-            replay_samples: 5,
-            replay_config: "../../config/smoke.toml".into(),
-            ..LearningConfig::default()
-        };
+        let l = replaying(5, "../../config/smoke.toml");
         let s = replay_shares(&l, 2, |_, _| {}).unwrap();
         assert_eq!(s.iter().map(Vec::len).collect::<Vec<_>>(), [5, 5]);
         let mut ids: Vec<&str> = s.iter().flatten().map(|x| x.id.as_str()).collect();
@@ -113,21 +114,14 @@ mod tests {
         ids.sort_unstable();
         ids.dedup();
         assert_eq!(ids.len(), 10);
-        let too_many = LearningConfig {
-            replay_samples: 70,
-            ..l
-        };
+        let too_many = replaying(70, "../../config/smoke.toml");
         let e = format!("{:#}", replay_shares(&too_many, 2, |_, _| {}).unwrap_err());
         assert!(e.contains("learning.replay_samples = 70"), "{e}");
     }
 
     #[test]
     fn a_missing_replay_file_names_the_field() {
-        let l = LearningConfig {
-            replay_samples: 2,
-            replay_config: "no/such/scenario.toml".into(),
-            ..LearningConfig::default()
-        };
+        let l = replaying(2, "no/such/scenario.toml");
         let e = format!("{:#}", replay_shares(&l, 2, |_, _| {}).unwrap_err());
         assert!(e.contains("learning.replay_config"), "{e}");
         assert!(e.contains("no/such/scenario.toml"), "{e}");
