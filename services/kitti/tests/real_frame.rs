@@ -1,4 +1,4 @@
-//! The real KITTI frame 000008 (see ../shared/data/kitti/README.md): the reader must read it, and
+//! The real KITTI frame 000008 (tests/data/kitti/README.md): the reader must read it, and
 //! the labels converted to the LiDAR frame through its calibration must enclose their points.
 
 use glam::Vec3;
@@ -6,7 +6,7 @@ use invs_kitti::{Calib, label_from_box, read_labels, read_velodyne};
 use std::path::PathBuf;
 
 fn data_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/kitti/training")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/kitti/training")
 }
 
 #[test]

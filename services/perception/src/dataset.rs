@@ -93,12 +93,12 @@ mod tests {
 
     #[test]
     fn reads_the_real_kitti_frame() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/kitti/training");
-        // As services/kitti/tests/real_frame.rs: the frame ships beside the repository, and a
-        // test that skips when it is missing would pass without reading anything.
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/kitti/training");
+        // As services/kitti/tests/real_frame.rs: the frame ships in the repository, and a test
+        // that skipped when it is missing would pass without reading anything.
         assert!(
             dir.is_dir(),
-            "{} not present (the real KITTI frame 000008, see ../shared/data/kitti/README.md)",
+            "{} not present (the real KITTI frame 000008, see tests/data/kitti/README.md)",
             dir.display()
         );
         let s = read_export(&dir, 5, 1, None).unwrap();

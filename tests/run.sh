@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# The README's test command: installs the outside clients the tests drive (each only when
+# missing), then runs every test target of the workspace, all of them even when one fails.
+#
+#   tests/run.sh            # everything
+#   tests/run.sh -p invs-fusion   # extra arguments go to `cargo test`
+#
+# What it installs, and why:
+# - the `iox2` CLI, iceoryx2-cli 0.10.0 (`cargo install`, ~4 min to compile once), and the Python
+#   `iceoryx2` 0.10.0: tests/tests/outside_clients.rs runs the commands of docs/messages.md
+#   against a live run; the version must equal the crates' (=0.10.0) or they do not see each other;
+# - the Python `mcap` package: tests/tests/record.rs reads a recording back with it
+#   (examples/python/read_recording.py);
+# - `ip` (Debian's iproute2, as root only): tests/tests/multihost.rs makes network namespaces.
+# Set INVS_NO_INSTALL=1 to install nothing (the tests that need a missing tool then fail and say
+# which).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+if [ "${INVS_NO_INSTALL:-0}" != 1 ]; then
+    if [ "$(iox2 service --version 2>/dev/null)" != "iox2 service 0.10.0" ]; then
+        echo "tests/run.sh: installing the iox2 CLI (iceoryx2-cli 0.10.0, ~4 min)" >&2
+        cargo install iceoryx2-cli --version 0.10.0 --locked
+    fi
+    py_version() {
+        python3 -c "import importlib.metadata as m; print(m.version('$1'))" 2>/dev/null || true
+    }
+    if [ "$(py_version iceoryx2)" != "0.10.0" ]; then
+        echo "tests/run.sh: installing the Python iceoryx2 0.10.0" >&2
+        python3 -m pip install --quiet iceoryx2==0.10.0
+    fi
+    if [ -z "$(py_version mcap)" ]; then
+        echo "tests/run.sh: installing the Python mcap package" >&2
+        python3 -m pip install --quiet mcap
+    fi
+    if ! command -v ip >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+        echo "tests/run.sh: installing iproute2 (ip) for the multi-host test" >&2
+        apt-get update -qq && apt-get install -y -qq iproute2
+    fi
+fi
+
+exec cargo test --workspace --release --no-fail-fast "$@"
