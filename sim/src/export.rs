@@ -165,6 +165,15 @@ pub fn export(
     mut progress: impl FnMut(u32),
 ) -> Result<ExportSummary, ExportError> {
     create_dirs(out, world.num_intelligent())?;
+    // The clouds' frame, for readers that move them into a detector's (invs_perception::frame).
+    let sensor = invs_dataset::read::SensorInfo {
+        sensor_height_m: world.lidar_config().mount_height_m,
+    };
+    let json = serde_json::to_vec(&sensor).map_err(|source| ExportError::Json {
+        what: "sensor declaration",
+        source,
+    })?;
+    write(out.join(layout::SENSOR_FILE), &json)?;
     let calib = Calib::virtual_camera();
     let calib_text = calib.to_text();
     let (tx, rx) = crossbeam::channel::bounded::<FrameBundle>(4);

@@ -5,7 +5,7 @@ use anyhow::Context;
 use invs_dataset::VehicleFrameMeta;
 use invs_geometry::{Box3d, Detection};
 use invs_perception::dataset::{PointSource, Sample};
-use invs_perception::decode::{DecodeParams, Decoder};
+use invs_perception::decode::DecodeParams;
 use invs_perception::{Detector, Network, NetworkConfig};
 use invs_sim::{SimError, World};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -78,6 +78,7 @@ pub fn simulated_samples(
                     id: format!("vehicle_{k}/{f:06}"),
                     frame: f,
                     points: PointSource::Memory(cloud),
+                    sensor_height_m: cfg.lidar.mount_height_m as f32,
                     boxes,
                     ignore: Vec::new(),
                 });
@@ -118,15 +119,16 @@ impl DetectorPool {
         ncfg: &NetworkConfig,
         decode: DecodeParams,
         threads: usize,
+        source_sensor_height_m: f32,
     ) -> Self {
         let workers = (0..threads.max(1))
             .map(|_| {
                 models
                     .iter()
-                    .map(|net| Detector {
-                        net: (*net).clone(),
-                        network_config: ncfg.clone(),
-                        decoder: Decoder::new(decode),
+                    .map(|net| {
+                        let mut d = Detector::from_network((*net).clone(), ncfg.clone(), decode);
+                        d.set_source_sensor_height_m(source_sensor_height_m);
+                        d
                     })
                     .collect()
             })

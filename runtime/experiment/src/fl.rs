@@ -196,6 +196,7 @@ mod tests {
                     id: format!("vehicle_{k}/{i:06}"),
                     frame: 3 * i as u32,
                     points: PointSource::Memory(points),
+                    sensor_height_m: invs_perception::frame::DEFAULT_SENSOR_HEIGHT_M,
                     boxes,
                     ignore: Vec::new(),
                 }

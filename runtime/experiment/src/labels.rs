@@ -100,6 +100,7 @@ pub fn build(
     dets: &[Vec<Vec<Detection>>],
     lcfg: &LearningConfig,
     fcfg: &FusionConfig,
+    sensor_height_m: f32,
 ) -> anyhow::Result<LabelSets> {
     let k_n = frames.first().map_or(0, |f| f.clouds.len());
     let mut fuser = Fuser::new(fcfg)?;
@@ -189,6 +190,7 @@ pub fn build(
                     id: id.clone(),
                     frame: tf.frame,
                     points: PointSource::Memory(cloud.clone()),
+                    sensor_height_m,
                     boxes: kd.iter().map(|x| x.bbox).collect(),
                     ignore: kd_ignore,
                 });
@@ -197,6 +199,7 @@ pub fn build(
                 id,
                 frame: tf.frame,
                 points: PointSource::Memory(cloud),
+                sensor_height_m,
                 boxes: teach.iter().map(|x| x.bbox).collect(),
                 ignore: teach_ignore,
             });

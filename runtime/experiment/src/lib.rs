@@ -240,7 +240,13 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
     let n_train = (0..train_end)
         .filter(|&f| lcfg.is_training_frame(f))
         .count();
-    let mut pool = DetectorPool::new(&[&pretrained.net], &ncfg, decode, threads);
+    let mut pool = DetectorPool::new(
+        &[&pretrained.net],
+        &ncfg,
+        decode,
+        threads,
+        cfg.lidar.mount_height_m as f32,
+    );
     let pb = bar(mp, n_train as u64, "train frames");
     let mut train_frames: Vec<TrainFrame> = Vec::with_capacity(n_train);
     let mut train_dets: Vec<Vec<Vec<Detection>>> = Vec::with_capacity(n_train);
@@ -265,7 +271,13 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
 
     // Phase 2: labels.
     let t = Instant::now();
-    let sets = labels::build(train_frames, &train_dets, lcfg, &cfg.fusion)?;
+    let sets = labels::build(
+        train_frames,
+        &train_dets,
+        lcfg,
+        &cfg.fusion,
+        cfg.lidar.mount_height_m as f32,
+    )?;
     timings.labels_s = t.elapsed().as_secs_f64();
     let label_report = sets.report.clone();
     tracing::info!(?label_report, "labels");
@@ -335,7 +347,13 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
     let t = Instant::now();
     let mut nets = vec![&pretrained.net];
     nets.extend(outcomes.iter().map(|o| &o.network));
-    let mut pool = DetectorPool::new(&nets, &ncfg, decode, threads);
+    let mut pool = DetectorPool::new(
+        &nets,
+        &ncfg,
+        decode,
+        threads,
+        cfg.lidar.mount_height_m as f32,
+    );
     let pb = bar(mp, (frames - train_end) as u64, "test frames");
     let mut test: Vec<TestFrame> = Vec::with_capacity((frames - train_end) as usize);
     stream(

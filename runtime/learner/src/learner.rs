@@ -302,8 +302,9 @@ impl Learner {
     }
 
     /// Ends collection and hands over the training set (frames with labels; with EDFL and
-    /// `students_only`, only the frames where this vehicle was a student). Frees the buffers.
-    pub fn take_samples(&mut self) -> Vec<Sample> {
+    /// `students_only`, only the frames where this vehicle was a student), in the frame of this
+    /// vehicle's LiDAR, `sensor_height_m` above the road. Frees the buffers.
+    pub fn take_samples(&mut self, sensor_height_m: f32) -> Vec<Sample> {
         self.collecting = false;
         let edfl_students = self.cfg.kd_mode == KdMode::Edfl && self.cfg.students_only;
         let k = self.vehicle;
@@ -314,6 +315,7 @@ impl Learner {
                 id: format!("vehicle_{k}/{:06}", f.scenario_frame),
                 frame: f.scenario_frame,
                 points: PointSource::Memory(std::mem::take(&mut f.points)),
+                sensor_height_m,
                 boxes: std::mem::take(&mut f.labels),
                 ignore: std::mem::take(&mut f.ignore),
             })
@@ -616,7 +618,7 @@ mod tests {
         l.on_map(&mh, &map);
         assert_eq!(l.stats.labelled_frames, 1);
         assert_eq!(l.stats.labels, 1);
-        let s = l.take_samples();
+        let s = l.take_samples(invs_perception::frame::DEFAULT_SENSOR_HEIGHT_M);
         assert_eq!(s.len(), 1, "only the labelled frame trains");
         assert_eq!(s[0].frame, 3);
         assert!((s[0].boxes[0].center_m.x - 10.0).abs() < 1e-4);
@@ -654,7 +656,7 @@ mod tests {
             (3, 2, 1)
         );
         assert_eq!((st.lost_frames(), st.unlabelled_frames()), (1, 1));
-        let s = l.take_samples();
+        let s = l.take_samples(invs_perception::frame::DEFAULT_SENSOR_HEIGHT_M);
         assert_eq!(s.len(), 1);
         assert_eq!(s[0].frame, 0);
     }
@@ -688,7 +690,7 @@ mod tests {
         l.on_teacher(&header(13, 3), &t);
         assert_eq!(l.stats.labelled_frames, 2);
         assert_eq!(l.stats.labels, 2, "the object with 1 point is not a label");
-        let s = l.take_samples();
+        let s = l.take_samples(invs_perception::frame::DEFAULT_SENSOR_HEIGHT_M);
         assert_eq!(s.len(), 2);
     }
 
@@ -729,7 +731,7 @@ mod tests {
         l.keep(&hdr(7, 6), &cloud());
         assert_eq!(l.stats.labelled_frames, 3);
         assert_eq!(l.stats.student_frames, 2);
-        let s = l.take_samples();
+        let s = l.take_samples(invs_perception::frame::DEFAULT_SENSOR_HEIGHT_M);
         assert_eq!(s.iter().map(|s| s.frame).collect::<Vec<_>>(), [3, 6]);
     }
 
@@ -755,6 +757,7 @@ mod tests {
                     id: format!("vehicle_2/{i:06}"),
                     frame: 3 * i as u32,
                     points: PointSource::Memory(points),
+                    sensor_height_m: invs_perception::frame::DEFAULT_SENSOR_HEIGHT_M,
                     boxes,
                     ignore: Vec::new(),
                 }

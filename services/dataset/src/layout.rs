@@ -7,6 +7,7 @@
 //! DIR/vehicle_<k>/calib/<frame:06>.txt      the virtual camera (invs_kitti::Calib::virtual_camera)
 //! DIR/vehicle_<k>/meta/<frame:06>.json      VehicleFrameMeta: poses and truth of every object in the region
 //! DIR/world/<frame:06>.json                 WorldFrameTruth: every object in the world frame
+//! DIR/sensor.json                           SensorInfo: the LiDAR's height above the road
 //! ```
 //!
 //! A plain KITTI folder (`DIR/{velodyne,label_2,calib}`) is one "sequence" of the same shape
@@ -19,6 +20,8 @@ pub const VELODYNE_DIR: &str = "velodyne";
 pub const LABEL_DIR: &str = "label_2";
 pub const CALIB_DIR: &str = "calib";
 pub const META_DIR: &str = "meta";
+/// The export's sensor declaration ([`crate::read::SensorInfo`]), beside the vehicle folders.
+pub const SENSOR_FILE: &str = "sensor.json";
 /// The folders of one vehicle's sequence.
 pub const SEQUENCE_DIRS: [&str; 4] = [VELODYNE_DIR, LABEL_DIR, CALIB_DIR, META_DIR];
 const VEHICLE_PREFIX: &str = "vehicle_";

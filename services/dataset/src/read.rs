@@ -280,6 +280,50 @@ pub fn read_training_boxes(
         .collect())
 }
 
+/// `DIR/sensor.json` of a simulator export: what the clouds' frame is.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorInfo {
+    /// The LiDAR's height above the road (the clouds' origin), metres.
+    pub sensor_height_m: f64,
+}
+
+/// The height above the road of the sensor of sequence `seq` (its first frame `stem`), as
+/// the data declare it: a simulator export's `sensor.json` (in the sequence or the folder
+/// above it); else a real KITTI calibration (not the simulator's virtual camera) through
+/// [`Calib::kitti_velodyne_height_m`]; else `None` (undeclared).
+pub fn declared_sensor_height_m(seq: &Path, stem: &str) -> Result<Option<f64>, DatasetError> {
+    for dir in [Some(seq), seq.parent()].into_iter().flatten() {
+        let p = dir.join(layout::SENSOR_FILE);
+        if p.is_file() {
+            let info: SensorInfo =
+                serde_json::from_str(&read_text(&p)?).map_err(|source| DatasetError::Json {
+                    path: p.clone(),
+                    source,
+                })?;
+            if !(info.sensor_height_m.is_finite() && (0.0..=20.0).contains(&info.sensor_height_m)) {
+                return Err(DatasetError::Invalid {
+                    path: p,
+                    field: "sensor_height_m".into(),
+                    message: format!(
+                        "{} m is not a height above the road (0 to 20 m)",
+                        info.sensor_height_m
+                    ),
+                });
+            }
+            return Ok(Some(info.sensor_height_m));
+        }
+    }
+    let calib = layout::calib_path(seq, stem);
+    if calib.is_file() {
+        let c = Calib::read(&calib)?;
+        if c != Calib::virtual_camera() {
+            return Ok(Some(c.kitti_velodyne_height_m()));
+        }
+    }
+    Ok(None)
+}
+
 /// The frame's `calib/<stem>.txt`, or the simulator's virtual camera when there is none.
 pub fn read_calib_or_virtual(seq: &Path, stem: &str) -> Result<Calib, DatasetError> {
     let p = layout::calib_path(seq, stem);

@@ -22,6 +22,10 @@ pub const VIRTUAL_FOCAL_PX: f64 = 621.0;
 pub const VIRTUAL_CX_PX: f64 = 621.0;
 pub const VIRTUAL_CY_PX: f64 = 187.5;
 
+/// KITTI's camera 0 is 1.65 m above the road (Geiger et al., IJRR 2013, the recording
+/// platform); a calibration places the Velodyne relative to it.
+pub const KITTI_CAMERA_HEIGHT_M: f64 = 1.65;
+
 /// A KITTI calibration file.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Calib {
@@ -63,6 +67,14 @@ impl Calib {
             tr_velo_to_cam: tr,
             tr_imu_to_velo: Matrix3x4::identity(),
         }
+    }
+
+    /// The Velodyne's height above the road for a calibration of KITTI's recording platform:
+    /// the camera's height ([`KITTI_CAMERA_HEIGHT_M`]) minus the Velodyne origin's y in the
+    /// camera frame (y points down). 1.726 m for the training split (KITTI states 1.73 m).
+    /// Meaningless for the simulator's virtual camera, which sits at the LiDAR.
+    pub fn kitti_velodyne_height_m(&self) -> f64 {
+        KITTI_CAMERA_HEIGHT_M - self.tr_velo_to_cam[(1, 3)]
     }
 
     /// The 4×4 map LiDAR → rectified camera.

@@ -21,6 +21,7 @@ fn samples(n: u64) -> Vec<Sample> {
                 id: format!("vehicle_2/{i:06}"),
                 frame: 3 * i as u32,
                 points: PointSource::Memory(points),
+                sensor_height_m: invs_perception::frame::DEFAULT_SENSOR_HEIGHT_M,
                 boxes,
                 ignore: Vec::new(),
             }

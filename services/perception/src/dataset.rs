@@ -30,6 +30,9 @@ pub struct Sample {
     /// Frame number (from the file name).
     pub frame: u32,
     pub points: PointSource,
+    /// Height above the road of the sensor whose frame the points and boxes are in (z = 0 at
+    /// the sensor): what moves them into a network's frame ([`crate::frame`]).
+    pub sensor_height_m: f32,
     /// Trainable objects (vehicle frame, geometric centre).
     pub boxes: Vec<Box3d>,
     /// Objects the labeller is unsure of (vehicle frame): the active cells under their
@@ -53,12 +56,16 @@ impl Sample {
 }
 
 /// Reads every labelled frame of an export (points read lazily). Frames are kept when
-/// `frame % frame_stride == 0` and `frame` is in `frames` (if given).
+/// `frame % frame_stride == 0` and `frame` is in `frames` (if given). The sensor height of
+/// each sequence is `sensor_height_m` when given, else what the data declare
+/// ([`invs_dataset::read::declared_sensor_height_m`]: a simulator export's `sensor.json`, a
+/// KITTI calibration), else [`crate::frame::DEFAULT_SENSOR_HEIGHT_M`].
 pub fn read_export(
     dir: &Path,
     min_points: u32,
     frame_stride: u32,
     frames: Option<std::ops::RangeInclusive<u32>>,
+    sensor_height_m: Option<f32>,
 ) -> Result<Vec<Sample>, DatasetError> {
     let mut out = Vec::new();
     let plain = dir.join(layout::VELODYNE_DIR).is_dir();
@@ -68,7 +75,14 @@ pub fn read_export(
         } else {
             format!("{}/", seq.file_name().unwrap_or_default().to_string_lossy())
         };
-        for (frame, stem) in frame_stems(&seq)? {
+        let stems = frame_stems(&seq)?;
+        let height = match (sensor_height_m, stems.first()) {
+            (Some(h), _) => h,
+            (None, Some((_, stem))) => invs_dataset::read::declared_sensor_height_m(&seq, stem)?
+                .map_or(crate::frame::DEFAULT_SENSOR_HEIGHT_M, |h| h as f32),
+            (None, None) => crate::frame::DEFAULT_SENSOR_HEIGHT_M,
+        };
+        for (frame, stem) in stems {
             if frame % frame_stride.max(1) != 0
                 || frames.as_ref().is_some_and(|r| !r.contains(&frame))
             {
@@ -79,6 +93,7 @@ pub fn read_export(
                 id: format!("{prefix}{stem}"),
                 frame,
                 points: PointSource::File(layout::velodyne_path(&seq, &stem)),
+                sensor_height_m: height,
                 boxes,
                 ignore: Vec::new(),
             });
@@ -101,8 +116,16 @@ mod tests {
             "{} not present (the real KITTI frame 000008, see tests/data/kitti/README.md)",
             dir.display()
         );
-        let s = read_export(&dir, 5, 1, None).unwrap();
+        let s = read_export(&dir, 5, 1, None, None).unwrap();
         assert_eq!(s.len(), 1);
+        // The Velodyne's height from the frame's calibration: KITTI states 1.73 m.
+        assert!(
+            (s[0].sensor_height_m - 1.73).abs() < 0.01,
+            "{}",
+            s[0].sensor_height_m
+        );
+        let forced = read_export(&dir, 5, 1, None, Some(2.0)).unwrap();
+        assert_eq!(forced[0].sensor_height_m, 2.0);
         assert_eq!(s[0].id, "000008");
         assert_eq!(s[0].boxes.len(), 6, "6 Car labels");
         let mut buf = Vec::new();
@@ -116,7 +139,7 @@ mod tests {
 
     #[test]
     fn missing_folder_is_named() {
-        let e = read_export(Path::new("/nonexistent/export"), 5, 1, None).unwrap_err();
+        let e = read_export(Path::new("/nonexistent/export"), 5, 1, None, None).unwrap_err();
         assert!(e.to_string().contains("/nonexistent/export"), "{e}");
     }
 }

@@ -1,6 +1,7 @@
 //! The detector: the network plus decode, with reusable buffers, and its weights I/O.
 
 use crate::decode::{DecodeError, DecodeParams, Decoder};
+use crate::frame;
 use crate::network::{Network, NetworkConfig, Param};
 use crate::optim::TrainableParam;
 use crate::weights::{self, TensorRef, WeightsError, WeightsFile};
@@ -57,7 +58,25 @@ pub fn network_from_weights(file: &WeightsFile) -> Result<(Network, NetworkConfi
     }
     let mut net = Network::new(&cfg, 0);
     file.load_into(net.params_mut())?;
+    net.set_sensor_height_m(sensor_height_from_meta(file)?);
     Ok((net, cfg))
+}
+
+/// The frame a weights file was trained in: its `sensor_height_m` entry, or
+/// [`frame::DEFAULT_SENSOR_HEIGHT_M`] for files written before the entry existed.
+fn sensor_height_from_meta(file: &WeightsFile) -> Result<f32, WeightsError> {
+    let Ok(text) = file.meta(frame::META_SENSOR_HEIGHT) else {
+        return Ok(frame::DEFAULT_SENSOR_HEIGHT_M);
+    };
+    text.trim()
+        .parse::<f64>()
+        .map_err(|e| e.to_string())
+        .and_then(frame::check_sensor_height_m)
+        .map_err(|detail| WeightsError::Metadata {
+            path: file.path.clone(),
+            key: frame::META_SENSOR_HEIGHT.into(),
+            detail: format!("{text:?}: {detail}"),
+        })
 }
 
 /// Writes `net`'s parameters (and `extra` tensors, `extra_meta` entries) to `path`.
@@ -74,6 +93,10 @@ pub fn save_network(
         detail: e.to_string(),
     })?;
     let mut meta = weights::base_metadata(json);
+    meta.insert(
+        frame::META_SENSOR_HEIGHT.to_string(),
+        net.sensor_height_m().to_string(),
+    );
     meta.extend(extra_meta);
     weights::save(path, net.params(), extra, meta)
 }
@@ -83,6 +106,11 @@ pub struct Detector {
     pub net: Network,
     pub network_config: NetworkConfig,
     pub decoder: Decoder,
+    /// Height above the road of the sensor whose clouds `detect` gets ([`crate::frame`]);
+    /// the network's own until [`Detector::set_source_sensor_height_m`].
+    source_sensor_height_m: f32,
+    /// The cloud moved into the network's frame, when the heights differ.
+    aligned: Vec<[f32; 4]>,
 }
 
 impl std::fmt::Debug for Detector {
@@ -97,34 +125,60 @@ impl std::fmt::Debug for Detector {
 impl Detector {
     /// A detector with freshly initialised (untrained) weights.
     pub fn new(cfg: &NetworkConfig, seed: u64, decode: DecodeParams) -> Self {
+        Self::from_network(Network::new(cfg, seed), cfg.clone(), decode)
+    }
+
+    /// A detector around `net`, fed clouds from a sensor at the network's own height.
+    pub fn from_network(net: Network, network_config: NetworkConfig, decode: DecodeParams) -> Self {
         Self {
-            net: Network::new(cfg, seed),
-            network_config: cfg.clone(),
+            source_sensor_height_m: net.sensor_height_m(),
+            net,
+            network_config,
             decoder: Decoder::new(decode),
+            aligned: Vec::new(),
         }
+    }
+
+    /// The clouds given to [`Detector::detect`] come from a sensor `h` metres above the road
+    /// (the simulator's `lidar.mount_height_m`, a KITTI calibration's, a recording's): they
+    /// are moved into the network's frame and the boxes back.
+    pub fn set_source_sensor_height_m(&mut self, h: f32) {
+        self.source_sensor_height_m = h;
+    }
+
+    pub fn source_sensor_height_m(&self) -> f32 {
+        self.source_sensor_height_m
     }
 
     /// Loads a weights file written by [`save_network`] (e.g. `weights/pretrained.safetensors`).
     pub fn from_weights(path: &Path, decode: DecodeParams) -> Result<Self, WeightsError> {
         let file = WeightsFile::read(path)?;
         let (net, network_config) = network_from_weights(&file)?;
-        Ok(Self {
-            net,
-            network_config,
-            decoder: Decoder::new(decode),
-        })
+        Ok(Self::from_network(net, network_config, decode))
     }
 
-    /// Detects cars in one cloud (vehicle frame); `out` is cleared first, best score first.
+    /// Detects cars in one cloud (the source sensor's frame); `out` is cleared first, best
+    /// score first, boxes in the same frame as the points.
     pub fn detect(
         &mut self,
         points: &[[f32; 4]],
         out: &mut Vec<Detection>,
     ) -> Result<(), DecodeError> {
-        let head = self.net.forward(points);
+        let dz = frame::z_shift_m(self.source_sensor_height_m, self.net.sensor_height_m());
+        let input = if dz == 0.0 {
+            points
+        } else {
+            self.aligned.clear();
+            self.aligned.extend_from_slice(points);
+            frame::shift_points(&mut self.aligned, dz);
+            &self.aligned
+        };
+        let head = self.net.forward(input);
         let grid = head.grid();
         self.decoder
-            .decode(&grid, head.cells, head.values, head.channels, out)
+            .decode(&grid, head.cells, head.values, head.channels, out)?;
+        frame::shift_detections(out, -dz);
+        Ok(())
     }
 
     pub fn save(&self, path: &Path) -> Result<(), WeightsError> {
@@ -199,5 +253,73 @@ mod tests {
         let e = cfg.validate("network").unwrap_err();
         assert_eq!(e.path, "network.voxel.voxel_size_m", "{e:?}");
         assert!(e.message.contains("[65536, 8200, 8]"), "{e:?}");
+    }
+
+    #[test]
+    fn a_file_records_its_frame_and_older_files_are_the_simulators_mount() {
+        let cfg = NetworkConfig::tiny();
+        let mut net = Network::new(&cfg, 3);
+        // No entry: trained before the frame was recorded, on the 2.5 m mount.
+        let old = file_with_config(&net, &serde_json::to_string(&cfg).unwrap());
+        assert_eq!(network_from_weights(&old).unwrap().0.sensor_height_m(), 2.5);
+        net.set_sensor_height_m(1.73);
+        let path =
+            std::env::temp_dir().join(format!("invs-frame-{}.safetensors", std::process::id()));
+        save_network(&path, &net, &cfg, &[], HashMap::new()).unwrap();
+        let back = Detector::from_weights(&path, DecodeParams::default()).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!(back.net.sensor_height_m(), 1.73);
+        // Until told otherwise the source is the network's own mount: nothing is moved.
+        assert_eq!(back.source_sensor_height_m(), 1.73);
+
+        let tensors = weights::tensor_refs(net.params());
+        let mut meta = weights::base_metadata(serde_json::to_string(&cfg).unwrap());
+        meta.insert(frame::META_SENSOR_HEIGHT.into(), "tall".into());
+        let bytes = weights::to_bytes(&tensors, meta).unwrap();
+        let f = WeightsFile::from_bytes(&bytes, Path::new("w.safetensors")).unwrap();
+        let e = network_from_weights(&f).unwrap_err().to_string();
+        assert!(e.contains("sensor_height_m") && e.contains("tall"), "{e}");
+    }
+
+    /// A cloud from a 2.5 m mount given to a network trained at 1.73 m is detected exactly as
+    /// the same cloud moved down by hand, and the boxes come back in the 2.5 m sensor's frame.
+    #[test]
+    fn a_cloud_from_another_mount_is_moved_into_the_networks_frame() {
+        use rand::{Rng, SeedableRng};
+        let cfg = NetworkConfig::tiny();
+        let mut net = Network::new(&cfg, 7);
+        net.set_sensor_height_m(1.73);
+        let decode = DecodeParams {
+            score_threshold: 0.0,
+            ..DecodeParams::default()
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let cloud: Vec<[f32; 4]> = (0..3000)
+            .map(|_| {
+                [
+                    rng.random_range(1.0..39.0),
+                    rng.random_range(-19.0..19.0),
+                    rng.random_range(-2.5..-0.5),
+                    0.5,
+                ]
+            })
+            .collect();
+        let dz = frame::z_shift_m(2.5, 1.73);
+        let mut by_hand = cloud.clone();
+        frame::shift_points(&mut by_hand, dz);
+
+        let mut a = Detector::from_network(net.clone(), cfg.clone(), decode);
+        a.set_source_sensor_height_m(2.5);
+        let mut b = Detector::from_network(net, cfg, decode);
+        let (mut da, mut db) = (Vec::new(), Vec::new());
+        a.detect(&cloud, &mut da).unwrap();
+        b.detect(&by_hand, &mut db).unwrap();
+        assert!(!da.is_empty());
+        assert_eq!(da.len(), db.len());
+        for (x, y) in da.iter().zip(&db) {
+            assert_eq!(x.score, y.score);
+            assert_eq!(x.bbox.center_m.x, y.bbox.center_m.x);
+            assert!((x.bbox.center_m.z - (y.bbox.center_m.z - dz)).abs() < 1e-5);
+        }
     }
 }

@@ -7,6 +7,7 @@ pub mod config;
 pub mod dataset;
 pub mod decode;
 pub mod detector;
+pub mod frame;
 pub mod loss;
 pub mod metrics;
 pub mod network;

@@ -61,6 +61,7 @@ mod tests {
             id: "0".into(),
             frame: 0,
             points: PointSource::Memory(Vec::new()),
+            sensor_height_m: crate::frame::DEFAULT_SENSOR_HEIGHT_M,
             boxes: truth.to_vec(),
             ignore: Vec::new(),
         };

@@ -283,6 +283,9 @@ pub struct Network<T: Real = f32> {
     voxel_stats: VoxelStats,
     /// Whether the activations belong to a completed forward pass.
     forward_done: bool,
+    /// The frame this network sees: that of a sensor this high above the road
+    /// ([`crate::frame`]); recorded in its weights file.
+    sensor_height_m: f32,
 }
 
 fn he_normal(rng: &mut ChaCha8Rng, n: usize, std: f64) -> impl Iterator<Item = f64> + '_ {
@@ -497,6 +500,7 @@ impl<T: Real> Network<T> {
             backward_timings: Timings::default(),
             voxel_stats: VoxelStats::default(),
             forward_done: false,
+            sensor_height_m: crate::frame::DEFAULT_SENSOR_HEIGHT_M,
         }
     }
 
@@ -517,9 +521,21 @@ impl<T: Real> Network<T> {
         self.params.iter().map(|p| p.data.len()).sum()
     }
 
-    /// Copies all parameter values from `other` (same config), keeping this
+    /// Height above the road of the sensor whose frame this network sees ([`crate::frame`]).
+    pub fn sensor_height_m(&self) -> f32 {
+        self.sensor_height_m
+    }
+
+    /// Sets the frame this network is trained in (before training from scratch: the training
+    /// data's sensor height).
+    pub fn set_sensor_height_m(&mut self, h: f32) {
+        self.sensor_height_m = h;
+    }
+
+    /// Copies all parameter values from `other` (same config) and its frame, keeping this
     /// network's buffers. Panics on a layout mismatch.
     pub fn copy_weights_from(&mut self, other: &Network<T>) {
+        self.sensor_height_m = other.sensor_height_m;
         assert_eq!(
             self.params.len(),
             other.params.len(),

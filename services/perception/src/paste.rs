@@ -36,7 +36,14 @@ pub struct ObjectBank {
 impl ObjectBank {
     /// Collects, from `samples`, every box at least `cfg.paste_min_length_m` long with at least
     /// `cfg.paste_min_points` points. Empty (and pasting nothing) when `cfg.paste_objects` is 0.
-    pub fn build(samples: &[Sample], cfg: &AugmentConfig) -> Result<Self, DatasetError> {
+    ///
+    /// Entries are kept in the frame of a network at `network_height_m` ([`crate::frame`]),
+    /// the frame the samples they are pasted into are moved to.
+    pub fn build(
+        samples: &[Sample],
+        cfg: &AugmentConfig,
+        network_height_m: f32,
+    ) -> Result<Self, DatasetError> {
         let mut bank = Self {
             entries: Vec::new(),
             per_sample: cfg.paste_objects,
@@ -50,18 +57,23 @@ impl ObjectBank {
                 continue;
             }
             s.points_into(&mut buf)?;
-            for b in s
+            let dz = crate::frame::z_shift_m(s.sensor_height_m, network_height_m);
+            crate::frame::shift_points(&mut buf, dz);
+            let mut long: Vec<Box3d> = s
                 .boxes
                 .iter()
                 .filter(|b| b.size_m.x >= cfg.paste_min_length_m)
-            {
+                .copied()
+                .collect();
+            crate::frame::shift_boxes(&mut long, dz);
+            for b in long {
                 let points: Vec<[f32; 4]> = buf
                     .iter()
                     .filter(|p| b.contains_point(Vec3::new(p[0], p[1], p[2]), BOX_MARGIN_M))
                     .copied()
                     .collect();
                 if points.len() >= cfg.paste_min_points as usize {
-                    bank.entries.push(Entry { bbox: *b, points });
+                    bank.entries.push(Entry { bbox: b, points });
                 }
             }
         }
@@ -156,6 +168,7 @@ mod tests {
             id: "s".into(),
             frame: 0,
             points: PointSource::Memory(pts),
+            sensor_height_m: crate::frame::DEFAULT_SENSOR_HEIGHT_M,
             boxes,
             ignore: Vec::new(),
         }
@@ -174,10 +187,14 @@ mod tests {
     fn bank_holds_long_bodies_with_their_points_only() {
         let car = Box3d::new(Vec3::new(20.0, 5.0, -1.0), Vec3::new(4.6, 1.85, 1.45), 0.0);
         let samples = vec![sample(vec![truck(15.0, 0.0), car]), sample(vec![car])];
-        let bank = ObjectBank::build(&samples, &cfg(2)).unwrap();
+        let bank = ObjectBank::build(&samples, &cfg(2), 2.5).unwrap();
         assert_eq!(bank.len(), 1);
         assert_eq!(bank.entries[0].points.len(), 40);
-        assert!(ObjectBank::build(&samples, &cfg(0)).unwrap().is_empty());
+        assert!(
+            ObjectBank::build(&samples, &cfg(0), 2.5)
+                .unwrap()
+                .is_empty()
+        );
     }
 
     #[test]
@@ -193,7 +210,7 @@ mod tests {
             sample(vec![truck(30.0, 10.0)]),
             empty,
         ];
-        let bank = ObjectBank::build(&samples, &cfg(2)).unwrap();
+        let bank = ObjectBank::build(&samples, &cfg(2), 2.5).unwrap();
         assert_eq!(bank.len(), 2);
         let run = |seed: u64| {
             let mut pts = Vec::new();

@@ -63,7 +63,7 @@ pub fn fit(
     let mut last_eval = None;
     let aug = &trainer.cfg.augment;
     if aug.enabled && aug.paste_objects > 0 {
-        let bank = ObjectBank::build(train, aug)?;
+        let bank = ObjectBank::build(train, aug, trainer.network().sensor_height_m())?;
         observer.object_bank(bank.len());
         trainer.set_object_bank(Some(bank));
     }

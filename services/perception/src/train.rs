@@ -8,6 +8,7 @@ use crate::config::TrainConfig;
 use crate::dataset::{DatasetError, Sample};
 use crate::decode::{DecodeParams, Decoder};
 use crate::detector::{network_from_weights, save_network};
+use crate::frame;
 use crate::loss::{LossError, LossParts, LossWeights, detection_loss};
 use crate::metrics::{HELD_OUT_IOU, RECALL_MIN_SCORE, eval_frames, r40, recall};
 use crate::network::{Network, NetworkConfig};
@@ -136,14 +137,19 @@ impl Worker {
         tp: &TargetParams,
         weights: LossWeights,
     ) -> Result<(), TrainError> {
+        // Into the network's frame first (crate::frame): the bank's objects are kept there.
+        let dz = frame::z_shift_m(s.sensor_height_m, self.net.sensor_height_m());
         s.points_into(&mut self.points)?;
+        frame::shift_points(&mut self.points, dz);
         self.boxes.clear();
         self.boxes.extend_from_slice(&s.boxes);
+        frame::shift_boxes(&mut self.boxes, dz);
         if let Some((bank, [seed, id], epoch)) = paste {
             bank.paste(seed, epoch, id, &mut self.points, &mut self.boxes);
         }
         self.ignore.clear();
         self.ignore.extend_from_slice(&s.ignore);
+        frame::shift_boxes(&mut self.ignore, dz);
         aug.apply_points(&mut self.points);
         aug.apply_boxes(&mut self.boxes);
         aug.apply_boxes(&mut self.ignore);
@@ -210,10 +216,12 @@ impl Trainer {
         total_steps: u64,
     ) -> Self {
         let opt = AdamW::new(cfg, master.params());
+        let height = master.sensor_height_m();
         let mut workers = vec![Worker::new(master)];
         for _ in 1..cfg.threads.max(1) {
             let mut net = Network::new(network_config, cfg.seed);
             copy_values(workers[0].net.params(), net.params_mut());
+            net.set_sensor_height_m(height);
             workers.push(Worker::new(net));
         }
         Self {
@@ -258,6 +266,15 @@ impl Trainer {
             a.extend_from_slice(&p.data);
         }
         self.proximal = Some((mu, anchor));
+    }
+
+    /// Trains in the frame of a sensor `h` metres above the road ([`crate::frame`]): before
+    /// training from scratch, the training data's sensor height. Samples from other heights
+    /// are moved into it.
+    pub fn set_sensor_height_m(&mut self, h: f32) {
+        for w in &mut self.workers {
+            w.net.set_sensor_height_m(h);
+        }
     }
 
     /// The master network (for detection or saving).
@@ -421,6 +438,11 @@ impl Trainer {
                             if let Err(e) = samples[i].points_into(&mut w.points) {
                                 return Some(TrainError::from(e));
                             }
+                            let dz = frame::z_shift_m(
+                                samples[i].sensor_height_m,
+                                w.net.sensor_height_m(),
+                            );
+                            frame::shift_points(&mut w.points, dz);
                             let head = w.net.forward(&w.points);
                             let grid = head.grid();
                             // Shapes come from the network itself; a mismatch is a bug there.
@@ -432,6 +454,8 @@ impl Trainer {
                                     detail: format!("decode failed: {e}"),
                                 });
                             }
+                            // Back in the sample's frame, where its boxes are.
+                            frame::shift_detections(out, -dz);
                         }
                         None
                     })

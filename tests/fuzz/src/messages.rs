@@ -278,7 +278,7 @@ pub fn msg_learner(data: &[u8]) -> Verdict {
                 }
             }
         }
-        learner.take_samples()
+        learner.take_samples(invs_perception::frame::DEFAULT_SENSOR_HEIGHT_M)
     });
     for s in &samples {
         for b in &s.boxes {

@@ -4,6 +4,10 @@
 //! Layout: `DATA/velodyne/*.bin` → `OUT/<frame>.txt`; `DATA/vehicle_<k>/velodyne/*.bin` →
 //! `OUT/vehicle_<k>/<frame>.txt`. Boxes go through each frame's `calib/<frame>.txt`, or the
 //! simulator's virtual camera when there is none.
+//!
+//! The clouds' sensor height (what moves them into the network's frame, `invs_perception::frame`)
+//! is `--sensor-height` when given, else what the data declare (a simulator export's
+//! `sensor.json`, a real KITTI calibration: 1.73 m), else the network's own.
 
 use anyhow::Context;
 use invs_dataset::{frame_stems, layout, read_calib_or_virtual, sequence_dirs};
@@ -30,6 +34,10 @@ pub struct Args {
     /// Override `detector.score_threshold`.
     #[arg(long)]
     pub score_threshold: Option<f32>,
+    /// Height of the LiDAR above the road, metres (default: what the data declare — a
+    /// simulator export's `sensor.json`, a KITTI calibration — else the weights' own frame).
+    #[arg(long, value_name = "M")]
+    pub sensor_height: Option<f64>,
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
@@ -57,6 +65,11 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     }
     let mut det = Detector::from_weights(&weights, decode)
         .with_context(|| format!("loading detector weights {}", weights.display()))?;
+    let forced_height = args
+        .sensor_height
+        .map(invs_perception::frame::check_sensor_height_m)
+        .transpose()
+        .map_err(|e| anyhow::anyhow!("--sensor-height: {e}"))?;
     let plain = args.data.join(layout::VELODYNE_DIR).is_dir();
     let seqs = sequence_dirs(&args.data)?;
     let mut points = Vec::new();
@@ -72,7 +85,27 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         };
         std::fs::create_dir_all(&out_dir)
             .with_context(|| format!("creating {}", out_dir.display()))?;
-        for (_, stem) in frame_stems(seq)? {
+        let stems = frame_stems(seq)?;
+        let declared = match (forced_height, stems.first()) {
+            (Some(h), _) => Some(h),
+            (None, Some((_, stem))) => {
+                invs_dataset::read::declared_sensor_height_m(seq, stem)?.map(|h| h as f32)
+            }
+            (None, None) => None,
+        };
+        let height = declared.unwrap_or(det.net.sensor_height_m());
+        det.set_source_sensor_height_m(height);
+        println!(
+            "{}: sensor {height:.3} m above the road ({}); the weights' frame {:.3} m",
+            seq.display(),
+            match (forced_height, declared) {
+                (Some(_), _) => "--sensor-height",
+                (None, Some(_)) => "declared by the data",
+                (None, None) => "undeclared: the weights' own",
+            },
+            det.net.sensor_height_m()
+        );
+        for (_, stem) in stems {
             let bin = layout::velodyne_path(seq, &stem);
             invs_kitti::read_velodyne_into(&bin, &mut points)?;
             let t0 = Instant::now();

@@ -50,6 +50,14 @@ pub struct Args {
     /// Also write per-epoch statistics as JSON lines here.
     #[arg(long)]
     pub log: Option<PathBuf>,
+    /// With --data: the LiDAR's height above the road, metres, overriding what the data
+    /// declare (a simulator export's `sensor.json`, a KITTI calibration).
+    #[arg(long, value_name = "M", requires = "data")]
+    pub sensor_height: Option<f64>,
+    /// Fine-tune: start from these weights (their layout and their frame) instead of a fresh
+    /// network; the schedule is `[detector.train]`'s.
+    #[arg(long, value_name = "WEIGHTS", conflicts_with = "resume")]
+    pub init: Option<PathBuf>,
 }
 
 fn parse_range(s: &str) -> Result<(u32, u32), String> {
@@ -103,8 +111,31 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             );
             t
         }
-        None => Trainer::new(&det.network, &tcfg, steps_per_epoch * tcfg.epochs as u64),
+        None => {
+            let steps = steps_per_epoch * tcfg.epochs as u64;
+            match &args.init {
+                Some(w) => {
+                    let file = WeightsFile::read(w)?;
+                    let (net, ncfg) = network_from_weights(&file)
+                        .with_context(|| format!("loading --init {}", w.display()))?;
+                    let mut t = Trainer::new(&ncfg, &tcfg, steps);
+                    t.load_weights_from(&net);
+                    t
+                }
+                None => {
+                    let mut t = Trainer::new(&det.network, &tcfg, steps);
+                    // A fresh network learns in its data's frame (invs_perception::frame).
+                    t.set_sensor_height_m(train[0].sensor_height_m);
+                    t
+                }
+            }
+        }
     };
+    println!(
+        "frame: the network sees a sensor {:.3} m above the road; the data's sensor is {:.3} m",
+        trainer.network().sensor_height_m(),
+        train[0].sensor_height_m
+    );
     println!(
         "train: {} samples, held out: {} samples; {} epochs x {} steps (batch {}, {} threads); {} parameters",
         train.len(),
@@ -169,8 +200,17 @@ fn load_samples(
     let range = args.frames.map(|(a, b)| a..=b);
     let t_data = Instant::now();
     let samples = match &args.data {
-        Some(dir) => read_export(dir, min_points, tcfg.frame_stride, range)
-            .with_context(|| format!("reading training data from {}", dir.display()))?,
+        Some(dir) => read_export(
+            dir,
+            min_points,
+            tcfg.frame_stride,
+            range,
+            args.sensor_height
+                .map(invs_perception::frame::check_sensor_height_m)
+                .transpose()
+                .map_err(|e| anyhow::anyhow!("--sensor-height: {e}"))?,
+        )
+        .with_context(|| format!("reading training data from {}", dir.display()))?,
         None => {
             let pb = ProgressBar::new(0);
             pb.set_style(

@@ -46,7 +46,7 @@ pub fn make_detector(cfg: &invs_scenario::Config) -> anyhow::Result<Box<dyn Loca
 
 fn learned_detector(cfg: &invs_scenario::Config) -> anyhow::Result<Box<dyn LocalDetector>> {
     let path = &cfg.detector.weights;
-    let det = invs_perception::Detector::from_weights(
+    let mut det = invs_perception::Detector::from_weights(
         path,
         invs_perception::DecodeParams::from_config(&cfg.detector),
     )
@@ -57,6 +57,9 @@ fn learned_detector(cfg: &invs_scenario::Config) -> anyhow::Result<Box<dyn Local
             path.display()
         )
     })?;
+    // The clouds come from this scenario's LiDAR; the weights may have been trained on another
+    // mount (invs_perception::frame).
+    det.set_source_sensor_height_m(cfg.lidar.mount_height_m as f32);
     Ok(Box::new(Learned { det, failures: 0 }))
 }
 

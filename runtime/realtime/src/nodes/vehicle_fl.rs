@@ -63,6 +63,8 @@ pub struct VehicleFl {
     /// (FL session, round) of the last round this vehicle took part in.
     last_round: Option<(u64, u32)>,
     clock: Arc<dyn Clock>,
+    /// This vehicle's LiDAR height: the frame of its training clouds and labels.
+    sensor_height_m: f32,
 }
 
 impl VehicleFl {
@@ -127,6 +129,7 @@ impl VehicleFl {
                 model_version: 0,
                 last_round: None,
                 clock: Arc::clone(&ctx.clock),
+                sensor_height_m: cfg.lidar.mount_height_m as f32,
             },
         ))
     }
@@ -243,7 +246,7 @@ impl VehicleFl {
             MODEL_TRAIN_ROUND if self.last_round != Some((h.fl_session, h.version)) => {
                 self.last_round = Some((h.fl_session, h.version));
                 if self.learner.is_collecting() {
-                    let samples = self.learner.take_samples();
+                    let samples = self.learner.take_samples(self.sensor_height_m);
                     let st = self.learner.stats;
                     if st.lost_frames() > 0 || st.unlabelled_frames() > 0 {
                         tracing::warn!(
@@ -286,7 +289,7 @@ impl VehicleFl {
                 // optimiser state are not needed any more. A vehicle that joined after the
                 // rounds never trained: it only drops what it collected.
                 if self.learner.is_collecting() {
-                    drop(self.learner.take_samples());
+                    drop(self.learner.take_samples(self.sensor_height_m));
                 }
                 self.worker = None;
                 self.setup = None;

@@ -79,6 +79,7 @@ pub fn scene(seed: u64, cars: usize) -> Sample {
         id: format!("synthetic_{seed}"),
         frame: seed as u32,
         points: PointSource::Memory(pts),
+        sensor_height_m: invs_perception::frame::DEFAULT_SENSOR_HEIGHT_M,
         boxes,
         ignore: Vec::new(),
     }
