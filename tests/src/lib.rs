@@ -196,9 +196,12 @@ pub fn wait_with_limit(mut child: Child, limit: Duration) -> Output {
     }
 }
 
+/// Reads a JSON file the runtime wrote; a repeated key in any object fails the test (a reader
+/// would see one of the two values, and which one depends on the reader).
 pub fn read_json(p: &Path) -> serde_json::Value {
     let t = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-    serde_json::from_str(&t).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+    invs_realtime::report::parse_json_unique_keys(&t)
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
 /// Pid of `node` from the run's `nodes.json`, once it is listed and running.

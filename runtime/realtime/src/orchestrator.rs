@@ -400,14 +400,11 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         fusion_bound_ms: cfg.runtime.fusion_bound_ms,
         duration_s: clock.elapsed(started).as_secs_f64(),
         ended,
-        frames,
-        deadline_misses: mon.counters.deadline_misses,
         deadline_miss_rate: if frames > 0 {
             mon.counters.deadline_misses as f64 / frames as f64
         } else {
             0.0
         },
-        maps_published: mon.counters.maps_published,
         counters: mon.counters.clone(),
         stages: Report::stages_from(&mon.histograms),
         ap: (!args.no_eval).then(|| mon.eval.live_ap()),

@@ -5,6 +5,7 @@ use crate::monitor::{EvalData, FlObserved, LiveAp, Recovery, RunCounters};
 use crate::nodes::fl_edge::reject_name;
 use crate::stats::{Histograms, Stage, StageSummary};
 use crate::supervisor::NodeRecord;
+use invs_eval::ApPair;
 use invs_msgs::FlStatus;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -23,10 +24,10 @@ pub struct Report {
     pub duration_s: f64,
     /// How the run ended: "scenario complete", "interrupted", "duration reached", …
     pub ended: String,
-    pub frames: u64,
-    pub deadline_misses: u64,
+    /// `deadline_misses` / `frames` (both in `counters`).
     pub deadline_miss_rate: f64,
-    pub maps_published: u64,
+    /// `frames`, `maps_published`, `deadline_misses`, the list counters…: at the top level of
+    /// report.json, each key once (the report keeps no copies of them).
     #[serde(flatten)]
     pub counters: RunCounters,
     pub stages: BTreeMap<&'static str, StageSummary>,
@@ -253,6 +254,15 @@ fn node_list<'a>(ks: impl IntoIterator<Item = &'a u32>) -> String {
     format!("[{}]", names.join(", "))
 }
 
+/// The one line a run without live FL prints: how to run the same scenario with it.
+fn live_fl_hint(config: &str) -> String {
+    format!(
+        "live FL: off (the detectors stay as loaded); to run the federated rounds in the \
+         world's pause after the train phase: invs-runtime --config {config} --set \
+         learning.enabled=true ([learning] sets the rounds and epochs)"
+    )
+}
+
 impl Report {
     pub fn stages_from(h: &Histograms) -> BTreeMap<&'static str, StageSummary> {
         Stage::ALL
@@ -278,9 +288,9 @@ impl Report {
         let _ = writeln!(
             o,
             "frames {}  maps {}  deadline misses {} ({:.3} %)  late maps {}  unpublished {}",
-            self.frames,
-            self.maps_published,
-            self.deadline_misses,
+            self.counters.frames,
+            self.counters.maps_published,
+            self.counters.deadline_misses,
             100.0 * self.deadline_miss_rate,
             self.counters.late_maps,
             self.counters.unpublished_frames
@@ -447,19 +457,29 @@ impl Report {
                 ("train-phase frames (no FL)", "test-phase frames (no FL)")
             };
             for (name, ap) in [(before, &p.train_phase), (after, &p.test_phase)] {
+                let per_vehicle = |pick: fn(&ApPair) -> Option<f64>| {
+                    ap.vehicles
+                        .iter()
+                        .map(|v| f(pick(v)))
+                        .collect::<Vec<_>>()
+                        .join(" ")
+                };
                 let _ = writeln!(
                     o,
-                    "AP@0.7 (R40, %) {name}, {} frames: from the global map BEV {} 3D {}; own maps BEV {}",
+                    "AP@0.7 (R40, %) {name}, {} frames: from the global map BEV {} 3D {}; own \
+                     maps BEV {} 3D {} (per vehicle BEV {}, 3D {})",
                     ap.frames,
                     f(ap.global_map.bev_r40),
                     f(ap.global_map.three_d_r40),
-                    ap.vehicles
-                        .iter()
-                        .map(|v| f(v.bev_r40))
-                        .collect::<Vec<_>>()
-                        .join(" ")
+                    f(ap.own_maps.bev_r40),
+                    f(ap.own_maps.three_d_r40),
+                    per_vehicle(|v| v.bev_r40),
+                    per_vehicle(|v| v.three_d_r40)
                 );
             }
+        }
+        if self.learning.is_none() {
+            let _ = writeln!(o, "{}", live_fl_hint(&self.config));
         }
         for n in &self.nodes {
             if n.restarts > 0 || !n.deaths.is_empty() {
@@ -493,6 +513,76 @@ impl Report {
     }
 }
 
+/// Parses JSON as `serde_json` does, but refuses an object with a repeated key (`serde_json`
+/// silently keeps the last value; other readers keep the first or fail). For the tests that
+/// read report.json and its siblings.
+pub fn parse_json_unique_keys(text: &str) -> Result<serde_json::Value, serde_json::Error> {
+    serde_json::from_str::<UniqueKeys>(text).map(|u| u.0)
+}
+
+/// A JSON value whose objects have no repeated key (see [`parse_json_unique_keys`]).
+struct UniqueKeys(serde_json::Value);
+
+impl<'de> serde::Deserialize<'de> for UniqueKeys {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        d.deserialize_any(UniqueKeysVisitor).map(UniqueKeys)
+    }
+}
+
+struct UniqueKeysVisitor;
+
+impl<'de> serde::de::Visitor<'de> for UniqueKeysVisitor {
+    type Value = serde_json::Value;
+
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("a JSON value")
+    }
+    fn visit_bool<E>(self, v: bool) -> Result<Self::Value, E> {
+        Ok(v.into())
+    }
+    fn visit_i64<E>(self, v: i64) -> Result<Self::Value, E> {
+        Ok(v.into())
+    }
+    fn visit_u64<E>(self, v: u64) -> Result<Self::Value, E> {
+        Ok(v.into())
+    }
+    fn visit_f64<E>(self, v: f64) -> Result<Self::Value, E> {
+        Ok(serde_json::Number::from_f64(v).map_or(serde_json::Value::Null, Into::into))
+    }
+    fn visit_str<E>(self, v: &str) -> Result<Self::Value, E> {
+        Ok(v.into())
+    }
+    fn visit_string<E>(self, v: String) -> Result<Self::Value, E> {
+        Ok(v.into())
+    }
+    fn visit_unit<E>(self) -> Result<Self::Value, E> {
+        Ok(serde_json::Value::Null)
+    }
+    fn visit_none<E>(self) -> Result<Self::Value, E> {
+        Ok(serde_json::Value::Null)
+    }
+    fn visit_some<D: serde::Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
+        serde::Deserialize::deserialize(d).map(|u: UniqueKeys| u.0)
+    }
+    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut a: A) -> Result<Self::Value, A::Error> {
+        let mut v = Vec::new();
+        while let Some(UniqueKeys(x)) = a.next_element()? {
+            v.push(x);
+        }
+        Ok(v.into())
+    }
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut a: A) -> Result<Self::Value, A::Error> {
+        let mut m = serde_json::Map::new();
+        while let Some(k) = a.next_key::<String>()? {
+            let UniqueKeys(v) = a.next_value()?;
+            if m.insert(k.clone(), v).is_some() {
+                return Err(serde::de::Error::custom(format!("duplicate key `{k}`")));
+            }
+        }
+        Ok(m.into())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -503,5 +593,106 @@ mod tests {
         assert_eq!(vehicle_label(4), "vehicle 5 (vehicle_4)");
         assert_eq!(node_list(&[0, 2]), "[vehicle_0, vehicle_2]");
         assert_eq!(node_list(&[]), "[]");
+    }
+
+    #[test]
+    fn the_strict_reader_refuses_a_repeated_key_at_any_depth() {
+        let v = parse_json_unique_keys(r#"{"a": [1, {"b": null}], "c": -2.5, "d": "x"}"#).unwrap();
+        assert_eq!(v["a"][1]["b"], serde_json::Value::Null);
+        assert_eq!(v["c"], -2.5);
+        for bad in [
+            r#"{"a": 1, "a": 2}"#,
+            r#"{"x": [{"b": 1, "c": 2, "b": 1}]}"#,
+        ] {
+            let e = parse_json_unique_keys(bad).unwrap_err().to_string();
+            assert!(e.contains("duplicate key"), "{bad}: {e}");
+        }
+    }
+
+    /// A report with every optional part that a plain run writes.
+    fn sample_report() -> Report {
+        let h = Histograms::new(std::time::Duration::from_secs(1));
+        Report {
+            scenario: "smoke".into(),
+            config: "config/smoke.toml".into(),
+            prefix: "p".into(),
+            run_id: 7,
+            detector: "learned".into(),
+            vehicles: 2,
+            rate_hz: 20.0,
+            fusion_bound_ms: 35.0,
+            duration_s: 3.0,
+            ended: "scenario complete".into(),
+            deadline_miss_rate: 1.0 / 60.0,
+            counters: RunCounters {
+                frames: 60,
+                maps_published: 59,
+                deadline_misses: 1,
+                lists_expected: 120,
+                lists_received: vec![60, 59],
+                skipped_clouds_by_vehicle: vec![0, 1],
+                ..Default::default()
+            },
+            stages: Report::stages_from(&h),
+            ap: Some(LiveAp::default()),
+            nodes: Vec::new(),
+            recoveries: Vec::new(),
+            stale_nodes_reclaimed: 0,
+            ap_by_phase: Some(PhaseAp {
+                train_frames_end: 30,
+                train_phase: LiveAp::default(),
+                test_phase: LiveAp::default(),
+            }),
+            learning: None,
+            chaos: None,
+            recording: None,
+        }
+    }
+
+    #[test]
+    fn report_json_has_every_key_once_with_the_counters_at_the_top_level() {
+        let text = serde_json::to_string_pretty(&sample_report()).unwrap();
+        let v = parse_json_unique_keys(&text).unwrap_or_else(|e| panic!("{e}:\n{text}"));
+        // The readers (tests, scripts) find the headline figures at the top level.
+        assert_eq!(v["frames"], 60);
+        assert_eq!(v["maps_published"], 59);
+        assert_eq!(v["deadline_misses"], 1);
+        assert_eq!(v["lists_expected"], 120);
+        assert!(v["stages"]["end_to_end"]["p99_us"].is_number());
+    }
+
+    #[test]
+    fn the_phase_lines_print_what_they_name_and_a_run_without_fl_says_how_to_run_it() {
+        let mut r = sample_report();
+        let pair = |bev: f64, three_d: f64| ApPair {
+            bev_r40: Some(bev),
+            three_d_r40: Some(three_d),
+            ..Default::default()
+        };
+        let p = r.ap_by_phase.as_mut().unwrap();
+        p.test_phase.frames = 30;
+        p.test_phase.own_maps = pair(0.5, 0.4);
+        p.test_phase.vehicles = vec![pair(0.61, 0.51), pair(0.62, 0.52)];
+        let text = r.to_text();
+        let line = text
+            .lines()
+            .find(|l| l.contains("test-phase frames"))
+            .unwrap_or_else(|| panic!("no test-phase line:\n{text}"));
+        assert!(
+            line.ends_with(
+                "own maps BEV 50.00 3D 40.00 (per vehicle BEV 61.00 62.00, 3D 51.00 52.00)"
+            ),
+            "{line}"
+        );
+        let hint: Vec<&str> = text
+            .lines()
+            .filter(|l| l.starts_with("live FL: off"))
+            .collect();
+        assert_eq!(hint.len(), 1, "{text}");
+        assert!(
+            hint[0].contains("--config config/smoke.toml --set learning.enabled=true"),
+            "{}",
+            hint[0]
+        );
     }
 }

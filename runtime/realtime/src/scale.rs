@@ -157,7 +157,7 @@ fn by_kind(per_node: &[(String, u64)], own: u64, k: u32) -> BTreeMap<String, u64
 pub fn point_of(o: &RunOutcome, k: u32, load: (Option<f64>, Option<f64>)) -> ScalePoint {
     let r = &o.report;
     let c = &r.counters;
-    let frames = r.frames.max(1) as f64;
+    let frames = c.frames.max(1) as f64;
     let cpu_ms_per_frame = by_kind(&o.cpu_ns, o.orchestrator_cpu_ns, k)
         .into_iter()
         .map(|(n, ns)| (n, ns as f64 / 1e6 / frames))
@@ -171,9 +171,9 @@ pub fn point_of(o: &RunOutcome, k: u32, load: (Option<f64>, Option<f64>)) -> Sca
         fusion_bound_ms: r.fusion_bound_ms,
         duration_s: r.duration_s,
         ended: r.ended.clone(),
-        frames: r.frames,
-        maps_published: r.maps_published,
-        deadline_misses: r.deadline_misses,
+        frames: c.frames,
+        maps_published: c.maps_published,
+        deadline_misses: c.deadline_misses,
         deadline_miss_rate: r.deadline_miss_rate,
         lists_expected: c.lists_expected,
         lists_late_or_missing: c.lists_late_or_missing,
@@ -192,7 +192,7 @@ pub fn point_of(o: &RunOutcome, k: u32, load: (Option<f64>, Option<f64>)) -> Sca
         global_map_ap_bev_r40: ap.and_then(|a| a.global_map.bev_r40),
         global_map_ap_3d_r40: ap.and_then(|a| a.global_map.three_d_r40),
         own_maps_ap_bev_r40: ap.and_then(|a| a.own_maps.bev_r40),
-        within_limits: r.frames > 0
+        within_limits: c.frames > 0
             && r.deadline_miss_rate <= MISS_RATE_LIMIT
             && list_rate <= LIST_LOSS_LIMIT,
         load_avg_before: load.0,

@@ -100,10 +100,10 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     let windows = o.histograms.end_to_end_windows.clone().finish();
     let soak = SoakReport {
         duration_s: r.duration_s,
-        frames: r.frames,
-        deadline_misses: r.deadline_misses,
-        misses_per_10k_frames: if r.frames > 0 {
-            r.deadline_misses as f64 * 1e4 / r.frames as f64
+        frames: r.counters.frames,
+        deadline_misses: r.counters.deadline_misses,
+        misses_per_10k_frames: if r.counters.frames > 0 {
+            r.counters.deadline_misses as f64 * 1e4 / r.counters.frames as f64
         } else {
             0.0
         },
