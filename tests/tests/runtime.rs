@@ -72,6 +72,16 @@ fn end_to_end_smoke_scenario_with_the_learned_detector() {
     );
     assert!(out_dir.join("latency.png").exists());
     assert_eq!(r["rejected_objects"], 0);
+    // The nodes log into files: plain text, no terminal colour codes.
+    let mut logs = 0;
+    for e in std::fs::read_dir(out_dir.join("logs")).unwrap() {
+        let p = e.unwrap().path();
+        let t = std::fs::read_to_string(&p).unwrap();
+        assert!(t.contains("INFO"), "{} logged nothing: {t}", p.display());
+        assert!(!t.contains('\x1b'), "{} has ANSI codes: {t:?}", p.display());
+        logs += 1;
+    }
+    assert_eq!(logs, 4, "world, edge and 2 vehicles");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -1,5 +1,5 @@
-//! The edge node: waits for the K object lists of a frame (blocking WaitSet, per-vehicle
-//! deadlines), fuses when all are in or at the fusion bound, whichever is first, and publishes
+//! The edge node: waits for the K object lists of a frame (blocking WaitSet, woken by the
+//! fusion bound), fuses when all are in or at the bound, whichever is first, and publishes
 //! the global map. Up to [`OPEN_FRAMES`] frames wait at once and are fused oldest first, so an
 //! edge that falls a period behind publishes every map (late) rather than dropping one. Lists
 //! for a frame already fused are late: dropped and counted. Malformed
@@ -61,6 +61,108 @@ pub struct FuseOutcome {
     pub fusion_ns: u64,
     /// Bit k: vehicle k is a student in this frame (`invs_learning::student_mask`).
     pub student_mask: u32,
+}
+
+/// Per vehicle, the run of global maps in a row that went out without its list (late or never
+/// sent by the fusion bound): exactly what the report counts as `missing_lists`, which reads
+/// each map's received mask. The edge logs a run once when it starts and once when it ends, so
+/// the log and the report count the same lists.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ListGaps {
+    /// Vehicle k: the first frame of its current run and the maps in it.
+    open: Vec<Option<(u64, u64)>>,
+    /// Lists missing from the maps published so far.
+    pub total: u64,
+}
+
+/// A run of maps without a vehicle's list starting or ending ([`ListGaps::on_map`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GapEvent {
+    Started {
+        vehicle: usize,
+        frame: u64,
+    },
+    /// `maps` maps from frame `first` on went out without the list; `back` is the first frame
+    /// with it again (None: the run ended first).
+    Ended {
+        vehicle: usize,
+        first: u64,
+        maps: u64,
+        back: Option<u64>,
+    },
+}
+
+impl ListGaps {
+    pub fn new(k: usize) -> Self {
+        Self {
+            open: vec![None; k],
+            total: 0,
+        }
+    }
+
+    /// A map for `frame` went out with the lists of `received_mask`.
+    pub fn on_map(&mut self, frame: u64, received_mask: u32, mut event: impl FnMut(GapEvent)) {
+        for (k, run) in self.open.iter_mut().enumerate() {
+            let got = received_mask & (1 << k) != 0;
+            match (got, run.as_mut()) {
+                (false, Some((_, maps))) => *maps += 1,
+                (false, None) => {
+                    *run = Some((frame, 1));
+                    event(GapEvent::Started { vehicle: k, frame });
+                }
+                (true, Some(&mut (first, maps))) => {
+                    *run = None;
+                    event(GapEvent::Ended {
+                        vehicle: k,
+                        first,
+                        maps,
+                        back: Some(frame),
+                    });
+                }
+                (true, None) => {}
+            }
+            self.total += !got as u64;
+        }
+    }
+
+    /// The runs still open when the edge stops.
+    pub fn finish(&mut self, mut event: impl FnMut(GapEvent)) {
+        for (k, run) in self.open.iter_mut().enumerate() {
+            if let Some((first, maps)) = run.take() {
+                event(GapEvent::Ended {
+                    vehicle: k,
+                    first,
+                    maps,
+                    back: None,
+                });
+            }
+        }
+    }
+}
+
+/// Logs a [`GapEvent`]: the lists it names are the report's `missing_lists` (a list late at the
+/// fusion bound is also in `late_lists` when it arrives).
+fn log_gap(e: GapEvent) {
+    match e {
+        GapEvent::Started { vehicle, frame } => tracing::warn!(
+            "vehicle_{vehicle}'s object list missing from the global map of frame {frame} \
+             (late or not sent by the fusion bound)"
+        ),
+        GapEvent::Ended {
+            vehicle,
+            first,
+            maps,
+            back,
+        } => {
+            let back = back.map_or("until the edge stopped".into(), |f| {
+                format!("back in the map of frame {f}")
+            });
+            tracing::warn!(
+                "vehicle_{vehicle}'s object list missing from {maps} global map(s) in a row, \
+                 from frame {first} on; {back}"
+            )
+        }
+    }
 }
 
 /// Frames the edge keeps open at once. An edge that was not scheduled for a period finds the
@@ -432,7 +534,7 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     let ws = transport::waitset(true)?;
     // Live: ticks, lists (each with a silence deadline) and the phase wake the edge. Replayed:
     // only the replayer's steps do; it sends a step's inputs before the step.
-    let (tick_guard, _phase_guard, guards, _step_guard) = match &follower {
+    let (tick_guard, _phase_guard, _list_guards, _step_guard) = match &follower {
         None => {
             let tick = ws
                 .attach_notification(inputs.tick.listener())
@@ -440,13 +542,14 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
             let phase = ws
                 .attach_notification(inputs.phase.listener())
                 .or_ws("cannot attach the phase listener")?;
-            // A vehicle silent for two periods shows up as a missed deadline (logged, not
-            // fatal).
-            let silence = frame_clock.period() * 2;
+            // No per-list deadlines: a WaitSet deadline resets only when the WaitSet itself
+            // sees that listener fire, and `drain` takes every vehicle's lists after any
+            // wake-up, so it "missed" lists that had arrived. Missing lists are logged from
+            // the maps instead (`ListGaps`), as the report counts them.
             let lists = inputs
                 .lists
                 .iter()
-                .map(|l| ws.attach_deadline(l.listener(), silence))
+                .map(|l| ws.attach_notification(l.listener()))
                 .collect::<Result<Vec<_>, _>>()
                 .or_ws("cannot attach a list listener")?;
             (Some(tick), Some(phase), lists, None)
@@ -463,7 +566,7 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     }
     tracing::info!(vehicles = k, replay = follower.is_some(), "edge ready");
 
-    let mut silent_mask = 0u32;
+    let mut gaps = ListGaps::new(k);
     let mut history_offered_ns = 0u64;
     loop {
         let timeout = match (&follower, core.bound_ns()) {
@@ -471,15 +574,9 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
             (None, Some(b)) => FrameClock::until(b, clock.now_ns()),
             (None, None) => frame_clock.period() * 2,
         };
-        let mut newly_silent = 0u32;
         let r = ws
             .wait_and_process_once_with_timeout(
                 |id| {
-                    for (v, g) in guards.iter().enumerate() {
-                        if id.has_missed_deadline(g) {
-                            newly_silent |= 1 << v;
-                        }
-                    }
                     if let Some(t) = &tick_guard {
                         let _ = id.has_event_from(t);
                     }
@@ -498,11 +595,6 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
             Some(None) => continue,
             Some(Some(step)) => step == Step::Wake,
         };
-        if newly_silent & !silent_mask != 0 {
-            tracing::warn!(mask = newly_silent, "vehicle lists missing for two periods");
-        }
-        silent_mask = newly_silent;
-
         inputs.drain(&mut core, clock);
         let now = clock.now_ns();
         if !decide {
@@ -515,7 +607,9 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
         while core.ready(now)
             && let Some(out) = core.fuse(now)
         {
-            publish(&map, &mut core, &out, clock);
+            if publish(&map, &mut core, &out, clock) {
+                gaps.on_map(out.frame, out.received_mask, log_gap);
+            }
         }
 
         if let Some(f) = &fl
@@ -529,7 +623,9 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
             while core.ready(u64::MAX)
                 && let Some(out) = core.fuse(clock.now_ns())
             {
-                publish(&map, &mut core, &out, clock);
+                if publish(&map, &mut core, &out, clock) {
+                    gaps.on_map(out.frame, out.received_mask, log_gap);
+                }
             }
             fl_done = true;
             if let Some(f) = fl.as_mut()
@@ -543,24 +639,35 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
             f.done()?;
         }
     }
-    tracing::info!(?core.total, "edge stopped");
+    gaps.finish(log_gap);
+    tracing::info!(?core.total, missing_lists = gaps.total, "edge stopped");
     Ok(core.total)
 }
 
-fn publish(map: &transport::MapOutlet, core: &mut EdgeCore, out: &FuseOutcome, clock: &dyn Clock) {
+/// Publishes the map of `out`; whether it went out.
+fn publish(
+    map: &transport::MapOutlet,
+    core: &mut EdgeCore,
+    out: &FuseOutcome,
+    clock: &dyn Clock,
+) -> bool {
     let mut header = core.header(out);
     let mut s = match map.loan_zeroed() {
         Ok(s) => s,
         Err(e) => {
             tracing::warn!("cannot loan a map sample: {e}");
-            return;
+            return false;
         }
     };
     core.write_map(s.payload_mut());
     header.send_ns = clock.now_ns();
     *s.user_header_mut() = header;
-    if let Err(e) = s.send() {
-        tracing::warn!("cannot send the global map: {e}");
+    match s.send() {
+        Ok(_) => true,
+        Err(e) => {
+            tracing::warn!("cannot send the global map: {e}");
+            false
+        }
     }
 }
 
@@ -782,5 +889,66 @@ mod tests {
         let (h, l) = list(0, 1, 0, &[]);
         c.on_list(0, &h, &l, 300_000_000);
         assert_eq!(c.total.late_lists, 1);
+    }
+
+    #[test]
+    fn list_gaps_count_the_maps_without_a_list_and_log_each_run_once() {
+        let mut g = ListGaps::new(3);
+        let mut ev = Vec::new();
+        // Vehicle 1 misses frames 11-13, vehicle 2 frame 12 and everything from 14 on.
+        for (frame, mask) in [
+            (10, 0b111),
+            (11, 0b101),
+            (12, 0b001),
+            (13, 0b101),
+            (14, 0b011),
+        ] {
+            g.on_map(frame, mask, |e| ev.push(e));
+        }
+        g.on_map(15, 0b011, |e| ev.push(e));
+        g.finish(|e| ev.push(e));
+        use GapEvent::*;
+        assert_eq!(
+            ev,
+            [
+                Started {
+                    vehicle: 1,
+                    frame: 11
+                },
+                Started {
+                    vehicle: 2,
+                    frame: 12
+                },
+                Ended {
+                    vehicle: 2,
+                    first: 12,
+                    maps: 1,
+                    back: Some(13)
+                },
+                Ended {
+                    vehicle: 1,
+                    first: 11,
+                    maps: 3,
+                    back: Some(14)
+                },
+                Started {
+                    vehicle: 2,
+                    frame: 14
+                },
+                Ended {
+                    vehicle: 2,
+                    first: 14,
+                    maps: 2,
+                    back: None
+                },
+            ]
+        );
+        // The report's missing_lists: expected − received per map, summed.
+        let expected: u64 = [0b111u32, 0b101, 0b001, 0b101, 0b011, 0b011]
+            .iter()
+            .map(|m| 3 - m.count_ones() as u64)
+            .sum();
+        assert_eq!(g.total, expected);
+        assert_eq!(g.total, 6);
     }
 }
