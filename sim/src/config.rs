@@ -123,6 +123,97 @@ impl KindMix {
     }
 }
 
+/// Sizes of one body kind, drawn per vehicle: l, w and h each normal, truncated at
+/// ±[`SIZE_TRUNCATION_SIGMA`] σ (a dataset's size statistics, e.g. KITTI's Car class).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SizeDistribution {
+    /// Mean (l, w, h).
+    pub mean_m: [f64; 3],
+    /// σ of (l, w, h); 0 gives every vehicle the mean.
+    pub sigma_m: [f64; 3],
+}
+
+/// Draws beyond this many σ are redrawn.
+pub const SIZE_TRUNCATION_SIGMA: f64 = 2.5;
+
+/// `[traffic.sizes]`: per-kind size distributions. A kind not listed keeps its nominal size
+/// (`shapes::nominal_size_m`) with the ±4 % jitter, drawn exactly as without the table.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KindSizes {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sedan: Option<SizeDistribution>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub suv: Option<SizeDistribution>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub van: Option<SizeDistribution>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub truck: Option<SizeDistribution>,
+}
+
+impl KindSizes {
+    /// The distribution of `kind`, if the table lists it.
+    pub fn of(&self, kind: VehicleKind) -> Option<&SizeDistribution> {
+        match kind {
+            VehicleKind::Sedan => self.sedan.as_ref(),
+            VehicleKind::Suv => self.suv.as_ref(),
+            VehicleKind::Van => self.van.as_ref(),
+            VehicleKind::Truck => self.truck.as_ref(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        VehicleKind::ALL.iter().all(|k| self.of(*k).is_none())
+    }
+}
+
+impl Validate for KindSizes {
+    fn validate(&self, s: &str) -> Result<(), FieldError> {
+        // The truncated extremes must stay inside what the map's conservative checks (spawn
+        // points, junction classes, building clearance) assume of any body, and above zero.
+        let max_m = [
+            crate::shapes::MAX_LENGTH_M as f64,
+            crate::shapes::MAX_WIDTH_M as f64,
+            crate::shapes::MAX_HEIGHT_M as f64,
+        ];
+        for kind in VehicleKind::ALL {
+            let Some(d) = self.of(kind) else { continue };
+            let at = join(s, kind.name());
+            for (i, dim) in ["l", "w", "h"].into_iter().enumerate() {
+                let (mean, sigma) = (d.mean_m[i], d.sigma_m[i]);
+                if !(mean > 0.0 && mean.is_finite()) {
+                    return Err(FieldError::new(
+                        join(&at, "mean_m"),
+                        format!("{dim} = {mean} must be a positive length"),
+                    ));
+                }
+                if !(sigma >= 0.0 && sigma.is_finite()) {
+                    return Err(FieldError::new(
+                        join(&at, "sigma_m"),
+                        format!("{dim} = {sigma} must be ≥ 0"),
+                    ));
+                }
+                let (lo, hi) = (
+                    mean - SIZE_TRUNCATION_SIGMA * sigma,
+                    mean + SIZE_TRUNCATION_SIGMA * sigma,
+                );
+                if lo <= 0.0 || hi > max_m[i] {
+                    return Err(FieldError::new(
+                        join(&at, "sigma_m"),
+                        format!(
+                            "{dim}: mean {mean} ± {SIZE_TRUNCATION_SIGMA} σ ({sigma}) spans \
+                             [{lo:.3}, {hi:.3}] m, which must lie in (0, {:.3}] m",
+                            max_m[i]
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrafficConfig {
@@ -152,6 +243,9 @@ pub struct TrafficConfig {
     /// GPS error of the reported poses: σ of x and y (m) and of yaw (degrees).
     pub gps_sigma_m: f64,
     pub gps_sigma_deg: f64,
+    /// Per-kind size distributions (`[traffic.sizes]`); empty by default.
+    #[serde(skip_serializing_if = "KindSizes::is_empty")]
+    pub sizes: KindSizes,
 }
 
 impl Default for TrafficConfig {
@@ -174,6 +268,7 @@ impl Default for TrafficConfig {
             signal_left_green_s: 5.0,
             gps_sigma_m: 0.0,
             gps_sigma_deg: 0.0,
+            sizes: KindSizes::default(),
         }
     }
 }
@@ -232,7 +327,8 @@ impl Validate for TrafficConfig {
             300.0,
         )?;
         check_range(s, "gps_sigma_m", self.gps_sigma_m, 0.0, 100.0)?;
-        check_range(s, "gps_sigma_deg", self.gps_sigma_deg, 0.0, 180.0)
+        check_range(s, "gps_sigma_deg", self.gps_sigma_deg, 0.0, 180.0)?;
+        self.sizes.validate(&join(s, "sizes"))
     }
 }
 
@@ -496,5 +592,67 @@ mod tests {
         };
         let e = validate_world(&ScenarioConfig::default(), &t, &LidarConfig::default());
         assert_eq!(e.unwrap_err().path, "traffic.ordinary_vehicles");
+    }
+
+    fn traffic_toml(sizes: &str) -> Result<TrafficConfig, String> {
+        toml::from_str::<TrafficConfig>(&format!("[sizes]\n{sizes}")).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn size_table_parses_and_defaults_to_empty() {
+        let t = traffic_toml("sedan = { mean_m = [3.9, 1.6, 1.55], sigma_m = [0.4, 0.1, 0.15] }")
+            .unwrap();
+        t.validate("traffic").unwrap();
+        let d = t.sizes.of(VehicleKind::Sedan).unwrap();
+        assert_eq!((d.mean_m, d.sigma_m), ([3.9, 1.6, 1.55], [0.4, 0.1, 0.15]));
+        assert!(t.sizes.of(VehicleKind::Truck).is_none());
+        assert!(TrafficConfig::default().sizes.is_empty());
+        // Without the table a config serializes as before it existed.
+        let text = toml::to_string(&TrafficConfig::default()).unwrap();
+        assert!(!text.contains("sizes"), "{text}");
+        // Unknown kinds and fields are refused.
+        let e = traffic_toml("bus = { mean_m = [9, 2.5, 3], sigma_m = [0, 0, 0] }").unwrap_err();
+        assert!(e.contains("bus"), "{e}");
+        let e = traffic_toml("van = { mean_m = [5, 2, 2] }").unwrap_err();
+        assert!(e.contains("sigma_m"), "{e}");
+    }
+
+    #[test]
+    fn bad_size_distributions_name_their_field() {
+        let check = |sizes: &str, path: &str, part: &str| {
+            let e = traffic_toml(sizes)
+                .unwrap()
+                .validate("traffic")
+                .unwrap_err();
+            assert_eq!(e.path, path, "{sizes}: {e:?}");
+            assert!(e.message.contains(part), "{sizes}: {}", e.message);
+        };
+        check(
+            "suv = { mean_m = [4.8, -1.0, 1.7], sigma_m = [0, 0, 0] }",
+            "traffic.sizes.suv.mean_m",
+            "w = -1",
+        );
+        check(
+            "sedan = { mean_m = [3.9, 1.6, 1.55], sigma_m = [0.4, 0.1, -0.1] }",
+            "traffic.sizes.sedan.sigma_m",
+            "h = -0.1",
+        );
+        // 7.6 + 2.5 · 0.2 = 8.1 m is longer than the longest body the checks allow.
+        check(
+            "truck = { mean_m = [7.6, 2.4, 3.2], sigma_m = [0.2, 0.0, 0.0] }",
+            "traffic.sizes.truck.sigma_m",
+            "l: mean 7.6",
+        );
+        check(
+            "van = { mean_m = [5.0, 2.0, 2.0], sigma_m = [0.1, 0.3, 0.1] }",
+            "traffic.sizes.van.sigma_m",
+            "w: mean 2",
+        );
+        // The truncated minimum must stay above zero.
+        check(
+            "sedan = { mean_m = [3.9, 1.6, 1.0], sigma_m = [0.4, 0.1, 0.5] }",
+            "traffic.sizes.sedan.sigma_m",
+            "h: mean 1",
+        );
     }
 }

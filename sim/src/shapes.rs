@@ -19,7 +19,10 @@ pub struct Part {
 /// Dimensions of the longest and widest kind (the truck); used for conservative checks.
 pub const MAX_LENGTH_M: f32 = 7.6 * MAX_SCALE;
 pub const MAX_WIDTH_M: f32 = 2.45 * MAX_SCALE;
-/// Per-vehicle size jitter is drawn from `1/MAX_SCALE ..= MAX_SCALE`.
+/// Height of the tallest kind (the truck).
+pub const MAX_HEIGHT_M: f32 = 3.3 * MAX_SCALE;
+/// Per-vehicle size jitter is drawn from `1/MAX_SCALE ..= MAX_SCALE` (unless
+/// `[traffic.sizes]` gives the kind a distribution, bounded by these same limits).
 pub const MAX_SCALE: f32 = 1.04;
 
 /// Nominal (l, w, h) of a kind.
@@ -93,7 +96,7 @@ mod tests {
             assert!((x1 - 0.5 * size.x).abs() < 1e-4, "{kind:?}");
             assert!((2.0 * y1 - size.y).abs() < 1e-4, "{kind:?}");
             assert!((z1 - size.z).abs() < 1e-4, "{kind:?}");
-            assert!(size.x <= MAX_LENGTH_M && size.y <= MAX_WIDTH_M);
+            assert!(size.x <= MAX_LENGTH_M && size.y <= MAX_WIDTH_M && size.z <= MAX_HEIGHT_M);
         }
     }
 }

@@ -5,13 +5,14 @@
 //! separating-axis check freezes any vehicle whose move would touch another.
 
 use crate::SimError;
-use crate::config::TrafficConfig;
+use crate::config::{KindSizes, SIZE_TRUNCATION_SIGMA, TrafficConfig};
 use crate::map::{Map, Movement, movement_allowed, rects_overlap};
 use crate::shapes::{MAX_SCALE, nominal_size_m};
 use crate::truth::VehicleKind;
 use glam::{Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 
 /// Hard standstill gap the position clamp keeps to the leader's rear (m).
 const HARD_GAP_M: f32 = 0.6;
@@ -67,6 +68,7 @@ struct Params {
     speed: [f32; 2],
     intelligent_speed: f32,
     mix: [(VehicleKind, f64); 4],
+    sizes: KindSizes,
 }
 
 /// Last seconds of a green phase in which no new vehicle is let into the junction, so the
@@ -179,6 +181,7 @@ impl Traffic {
             speed: [cfg.speed_mps[0] as f32, cfg.speed_mps[1] as f32],
             intelligent_speed: cfg.intelligent_speed_mps as f32,
             mix: cfg.kind_mix.weights(),
+            sizes: cfg.sizes.clone(),
         };
         let mut t = Traffic {
             vehicles: Vec::new(),
@@ -208,7 +211,7 @@ impl Traffic {
         }
         for (k, sp) in spawns.iter().take(k_n).enumerate() {
             let route = t.pick_movement(map, sp.arm, sp.lane);
-            let size = t.jittered_size(cfg.intelligent_kind);
+            let size = t.draw_size(cfg.intelligent_kind);
             let r = &map.routes[route];
             let s = r.start_s[1] - sp.before_stop_m - 0.5 * size.x;
             let v = t.make_vehicle(
@@ -230,7 +233,7 @@ impl Traffic {
         t.next_id = k_n as u32;
         for _ in 0..cfg.ordinary_vehicles {
             let kind = pick_kind(&mut t.rng, &t.p.mix);
-            let size = t.jittered_size(kind);
+            let size = t.draw_size(kind);
             let mut placed = None;
             for _attempt in 0..4000 {
                 let arm = map.arms[t.rng.random_range(0..map.arms.len())];
@@ -275,11 +278,32 @@ impl Traffic {
         Ok(t)
     }
 
-    fn jittered_size(&mut self, kind: VehicleKind) -> Vec3 {
-        let n = nominal_size_m(kind);
-        let sl = self.rng.random_range(1.0 / MAX_SCALE..=MAX_SCALE);
-        let sh = self.rng.random_range(1.0 / MAX_SCALE..=MAX_SCALE);
-        Vec3::new(n.x * sl, n.y * sl.sqrt(), n.z * sh)
+    /// The label size (l, w, h) of a new vehicle of `kind`: from its `[traffic.sizes]`
+    /// distribution if it has one, else the nominal size jittered. The jitter's two draws are
+    /// the only ones a kind without a distribution makes, so configs without the table give
+    /// the same bytes as before the table existed.
+    fn draw_size(&mut self, kind: VehicleKind) -> Vec3 {
+        let Some(d) = self.p.sizes.of(kind).cloned() else {
+            let n = nominal_size_m(kind);
+            let sl = self.rng.random_range(1.0 / MAX_SCALE..=MAX_SCALE);
+            let sh = self.rng.random_range(1.0 / MAX_SCALE..=MAX_SCALE);
+            return Vec3::new(n.x * sl, n.y * sl.sqrt(), n.z * sh);
+        };
+        // In order l, w, h.
+        let l = self.truncated_normal(d.mean_m[0], d.sigma_m[0]);
+        let w = self.truncated_normal(d.mean_m[1], d.sigma_m[1]);
+        let h = self.truncated_normal(d.mean_m[2], d.sigma_m[2]);
+        Vec3::new(l, w, h)
+    }
+
+    /// Normal(mean, σ) redrawn until within ±SIZE_TRUNCATION_SIGMA σ (accepts 98.8 %).
+    fn truncated_normal(&mut self, mean: f64, sigma: f64) -> f32 {
+        loop {
+            let z: f64 = self.rng.sample(StandardNormal);
+            if z.abs() <= SIZE_TRUNCATION_SIGMA {
+                return (mean + sigma * z) as f32;
+            }
+        }
     }
 
     /// A route from (arm, lane): left/right with their probabilities where allowed.
@@ -638,5 +662,109 @@ impl Traffic {
         }
         self.respawns += 1;
         self.vehicles[i] = v;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{ScenarioConfig, SizeDistribution};
+
+    /// σ of a normal truncated at ±2.5 σ, relative to the untruncated σ:
+    /// sqrt(1 − 2·2.5·φ(2.5) / (2Φ(2.5) − 1)).
+    const TRUNCATED_SIGMA_RATIO: f64 = 0.954_6;
+
+    fn traffic_with(sizes: KindSizes) -> Traffic {
+        let s = ScenarioConfig::default();
+        let cfg = TrafficConfig {
+            ordinary_vehicles: 4,
+            sizes,
+            ..Default::default()
+        };
+        Traffic::new(&Map::new(&s), &cfg, s.seed).unwrap()
+    }
+
+    fn kitti_car() -> SizeDistribution {
+        SizeDistribution {
+            mean_m: [3.9, 1.6, 1.55],
+            sigma_m: [0.4, 0.1, 0.15],
+        }
+    }
+
+    #[test]
+    fn drawn_sizes_follow_the_distribution_and_its_truncation() {
+        let d = kitti_car();
+        let mut t = traffic_with(KindSizes {
+            sedan: Some(d.clone()),
+            ..Default::default()
+        });
+        let n = 20_000;
+        let draws: Vec<Vec3> = (0..n).map(|_| t.draw_size(VehicleKind::Sedan)).collect();
+        for i in 0..3 {
+            let x: Vec<f64> = draws.iter().map(|v| v[i] as f64).collect();
+            let mean = x.iter().sum::<f64>() / n as f64;
+            let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+            let (m, s) = (d.mean_m[i], d.sigma_m[i]);
+            // Within 4 standard errors (σ/√n ≈ 0.003 m for l); σ's is ≈ 0.5 %.
+            assert!(
+                (mean - m).abs() < 4.0 * s / (n as f64).sqrt(),
+                "{i}: {mean}"
+            );
+            let ratio = var.sqrt() / s;
+            assert!(
+                (ratio - TRUNCATED_SIGMA_RATIO).abs() < 0.02,
+                "{i}: σ ratio {ratio}"
+            );
+            let (lo, hi) = x
+                .iter()
+                .fold((f64::MAX, f64::MIN), |a, v| (a.0.min(*v), a.1.max(*v)));
+            let edge = SIZE_TRUNCATION_SIGMA * s + 1e-5;
+            assert!(lo >= m - edge && hi <= m + edge, "{i}: [{lo}, {hi}]");
+            // The tails are cut at 2.5 σ, not tighter: draws reach past 2.3 σ on both sides.
+            assert!(lo < m - 2.3 * s && hi > m + 2.3 * s, "{i}: [{lo}, {hi}]");
+        }
+    }
+
+    #[test]
+    fn kinds_without_a_distribution_keep_the_jitter_and_zero_sigma_gives_the_mean() {
+        let mut t = traffic_with(KindSizes {
+            truck: Some(SizeDistribution {
+                mean_m: [7.0, 2.4, 3.0],
+                sigma_m: [0.0; 3],
+            }),
+            ..Default::default()
+        });
+        for _ in 0..200 {
+            assert_eq!(t.draw_size(VehicleKind::Truck), Vec3::new(7.0, 2.4, 3.0));
+            let n = nominal_size_m(VehicleKind::Sedan);
+            let v = t.draw_size(VehicleKind::Sedan);
+            for i in 0..3 {
+                assert!(v[i] >= n[i] / MAX_SCALE - 1e-5 && v[i] <= n[i] * MAX_SCALE + 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn vehicles_get_their_kinds_sizes() {
+        let d = kitti_car();
+        let t = traffic_with(KindSizes {
+            sedan: Some(d.clone()),
+            ..Default::default()
+        });
+        let nominal = nominal_size_m(VehicleKind::Sedan);
+        let sedans: Vec<&Vehicle> = t
+            .vehicles
+            .iter()
+            .filter(|v| v.kind == VehicleKind::Sedan)
+            .collect();
+        // The intelligent vehicles are sedans by default; none is the nominal 4.6 m.
+        assert!(sedans.len() >= 5);
+        for v in sedans {
+            for i in 0..3 {
+                let edge = SIZE_TRUNCATION_SIGMA * d.sigma_m[i] + 1e-5;
+                assert!((v.size_m[i] as f64 - d.mean_m[i]).abs() <= edge, "{v:?}");
+            }
+            assert!((v.size_m.x - nominal.x).abs() > 1e-3, "{v:?}");
+        }
     }
 }
