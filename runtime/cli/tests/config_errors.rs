@@ -11,9 +11,29 @@ fn config_dir() -> PathBuf {
 
 /// (file, line, column, field named in the message, part of the message)
 const GOLDEN: &[(&str, usize, usize, &str, &str)] = &[
-    ("unknown_field", 14, 1, "chanels", "unknown field"),
-    ("unknown_section", 13, 2, "lidarr", "unknown field"),
-    ("wrong_type", 14, 12, "sixty-four", "invalid type"),
+    (
+        "unknown_field",
+        14,
+        1,
+        "lidar.chanels",
+        "unknown field `lidar.chanels` (did you mean `lidar.channels`?); the fields of `[lidar]` \
+         are `channels`, `upper_fov_deg`",
+    ),
+    (
+        "unknown_section",
+        13,
+        2,
+        "lidarr",
+        "unknown section `[lidarr]` (did you mean `[lidar]`?); the sections are [scenario], \
+         [traffic], [lidar]",
+    ),
+    (
+        "wrong_type",
+        14,
+        12,
+        "lidar.channels",
+        "`lidar.channels`: invalid type: string \"sixty-four\", expected u32",
+    ),
     ("zero_channels", 14, 1, "lidar.channels", "out of range"),
     ("negative_rate", 7, 1, "scenario.rate_hz", "positive"),
     ("fov_over_360", 16, 1, "lidar.horizontal_fov_deg", "360"),
@@ -52,6 +72,51 @@ const GOLDEN: &[(&str, usize, usize, &str, &str)] = &[
         "traffic.turn_right_prob",
         "must not exceed 1",
     ),
+    // Cross-field rules (invs_scenario::rules): the message names every field involved.
+    (
+        "fusion_bound_past_period",
+        19,
+        1,
+        "runtime.fusion_bound_ms",
+        "runtime.fusion_bound_ms = 60 ms must be below the frame period 50 ms (1000 / \
+         scenario.rate_hz = 20 Hz)",
+    ),
+    (
+        "fusion_bound_max_below_bound",
+        20,
+        1,
+        "runtime.fusion_bound_max_ms",
+        "runtime.fusion_bound_max_ms = 30 ms must not be below runtime.fusion_bound_ms = 40 ms",
+    ),
+    (
+        "fusion_bound_max_past_period",
+        19,
+        1,
+        "runtime.fusion_bound_max_ms",
+        "runtime.fusion_bound_max_ms = 55 ms must be below the frame period 50 ms (1000 / \
+         scenario.rate_hz = 20 Hz)",
+    ),
+    (
+        "learning_no_test_frames",
+        21,
+        1,
+        "learning.train_frames_end",
+        "learning.train_frames_end = 10 must be below scenario.frames = 10",
+    ),
+    (
+        "learning_min_clients",
+        20,
+        1,
+        "learning.min_clients",
+        "learning.min_clients = 3 exceeds traffic.intelligent_vehicles = 2",
+    ),
+    (
+        "learning_without_detector",
+        22,
+        1,
+        "learning.enabled",
+        "learning.enabled = true needs runtime.detector = \"learned\"",
+    ),
 ];
 
 #[test]
@@ -82,7 +147,13 @@ fn golden_invalid_configs_name_file_line_column_and_field() {
         assert!(msg.contains(part), "{name}: `{msg}` does not say `{part}`");
         match err {
             ConfigError::Invalid { field: f, .. } => assert_eq!(f, field, "{name}"),
-            ConfigError::Parse { .. } => {}
+            ConfigError::Parse { field: f, .. } => {
+                assert_eq!(
+                    f.as_deref(),
+                    Some(field),
+                    "{name}: the key the error is about"
+                )
+            }
             ConfigError::Io { .. } => panic!("{name}: could not read the file"),
             e @ (ConfigError::Override { .. } | ConfigError::WithOverrides { .. }) => {
                 panic!("{name}: no --set was given, yet {e}")
@@ -136,7 +207,15 @@ fn set_overrides_the_file_and_a_bad_one_is_named() {
             "learning.rounds=0",
             "--set learning.rounds: invalid value for `learning.rounds`",
         ),
-        ("learning.roundz=2", "unknown field `roundz`"),
+        (
+            "learning.roundz=2",
+            "unknown field `learning.roundz` (did you mean `learning.rounds`?)",
+        ),
+        (
+            "runtime.fusion_bound_ms=60",
+            "--set runtime.fusion_bound_ms: invalid value for `runtime.fusion_bound_ms`: \
+             runtime.fusion_bound_ms = 60 ms must be below the frame period 50 ms",
+        ),
         ("rounds", "--set rounds: expected KEY=VALUE"),
     ] {
         let bad = run(&["--set", set, "check"]);

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 pub mod network;
+pub mod rules;
 pub mod runtime;
 pub use network::{HostRole, NetworkConfig};
 pub use runtime::{RuntimeConfig, VehicleDetector};
@@ -39,11 +40,15 @@ pub enum ConfigError {
         path: PathBuf,
         source: std::io::Error,
     },
+    /// A syntax error, or a key or value that does not fit the sections' structs (an unknown
+    /// section or field, a wrong type); `message` names the field where there is one.
     #[error("{path}:{line}:{column}: {message}")]
     Parse {
         path: PathBuf,
         line: usize,
         column: usize,
+        /// Dotted path of the key the error is about (`lidar.channels`), when it has one.
+        field: Option<String>,
         message: String,
     },
     #[error("{path}:{line}:{column}: invalid value for `{field}`: {message}")]
@@ -160,13 +165,39 @@ impl Config {
             .map(|o| o.key.as_str())
             .collect::<Vec<_>>()
             .join(", ");
-        let cfg: Config = Config::deserialize(table).map_err(|e| ConfigError::WithOverrides {
+        // Deserialized from the merged table written out again, so that a type error or an
+        // unknown key has a span, hence a key path, whether it came from the file or a --set.
+        let merged = toml::to_string(&table).map_err(|e| ConfigError::WithOverrides {
             path: path.to_path_buf(),
             keys: keys.clone(),
-            message: e.message().trim().to_string(),
+            message: e.to_string(),
+        })?;
+        let cfg: Config = toml::from_str(&merged).map_err(|e| {
+            let key = e.span().and_then(|s| key_at(&merged, s.start));
+            let (field, message) = describe(e.message(), key);
+            match field {
+                // A key of the file itself: its line and column there.
+                Some(f) if !overrides.iter().any(|o| names(&f, &o.key)) => {
+                    let (line, column) = locate_key(text, &f).unwrap_or((1, 1));
+                    ConfigError::Parse {
+                        path: path.to_path_buf(),
+                        line,
+                        column,
+                        field: Some(f),
+                        message,
+                    }
+                }
+                _ => ConfigError::WithOverrides {
+                    path: path.to_path_buf(),
+                    keys: keys.clone(),
+                    message,
+                },
+            }
         })?;
         cfg.validate().map_err(|fe| {
-            match overrides.iter().find(|o| fe.path.starts_with(&o.key)) {
+            // A cross-field rule names every field it involves in its message.
+            let involved = |o: &&Override| names(&fe.path, &o.key) || mentions(&fe.message, &o.key);
+            match overrides.iter().find(involved) {
                 Some(o) => ConfigError::Override {
                     key: o.key.clone(),
                     message: format!("invalid value for `{}`: {}", fe.path, fe.message),
@@ -207,7 +238,8 @@ impl Config {
         Ok(c)
     }
 
-    /// Checks every section and the rules that span sections.
+    /// Checks every section, then the rules that span sections: the world's
+    /// ([`invs_sim::config::validate_world`]) and the runtime's and learning's ([`rules`]).
     pub fn validate(&self) -> Result<(), FieldError> {
         self.scenario.validate("scenario")?;
         self.traffic.validate("traffic")?;
@@ -218,7 +250,7 @@ impl Config {
         self.runtime.validate("runtime")?;
         self.network.validate("network")?;
         invs_sim::config::validate_world(&self.scenario, &self.traffic, &self.lidar)?;
-        Ok(())
+        rules::validate(self)
     }
 }
 
@@ -239,15 +271,154 @@ pub fn resolve_config_path(name: &Path) -> PathBuf {
     name.to_path_buf()
 }
 
-/// A TOML syntax or type error at its line and column of `text`.
+/// A TOML syntax or type error at its line and column of `text`, naming the key it is about.
 fn parse_error(text: &str, path: &Path, e: &toml::de::Error) -> ConfigError {
-    let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((1, 1));
+    let start = e.span().map(|s| s.start);
+    let (line, column) = start.map(|p| line_col(text, p)).unwrap_or((1, 1));
+    let key = start.and_then(|p| key_at(text, p));
+    let (field, message) = describe(e.message(), key);
     ConfigError::Parse {
         path: path.to_path_buf(),
         line,
         column,
-        message: e.message().trim().to_string(),
+        field,
+        message,
     }
+}
+
+/// The key an error is about: its dotted path and whether its value is a table (a section).
+#[derive(Debug, Clone, PartialEq)]
+struct KeyAt {
+    path: String,
+    is_table: bool,
+}
+
+/// Rewords a serde/toml error `message` about `key` so that it names the field: an unknown
+/// top-level key is an unknown *section* (with the valid sections and the nearest one), an
+/// unknown key inside a section is an unknown field named by its dotted path (with the
+/// section's fields and the nearest one), and any other error (a
+/// wrong type, an unknown variant) is prefixed with the field's dotted path.
+fn describe(message: &str, key: Option<KeyAt>) -> (Option<String>, String) {
+    let message = message.trim();
+    let Some(key) = key else {
+        return (None, message.to_string());
+    };
+    if let Some((name, valid)) = unknown_field(message) {
+        let section = key.path.rsplit_once('.').map(|(s, _)| s);
+        let nearest = nearest(name, &valid);
+        let message = match section {
+            None => {
+                let what = if key.is_table {
+                    format!("unknown section `[{name}]`")
+                } else {
+                    format!("`{name}` lies outside every section: unknown section `[{name}]`")
+                };
+                let list = valid
+                    .iter()
+                    .map(|v| format!("[{v}]"))
+                    .collect::<Vec<_>>()
+                    .join(", ");
+                match nearest {
+                    Some(n) => format!("{what} (did you mean `[{n}]`?); the sections are {list}"),
+                    None => format!("{what}; the sections are {list}"),
+                }
+            }
+            Some(section) => {
+                let list = if valid.is_empty() {
+                    format!("`[{section}]` has no fields")
+                } else {
+                    format!("the fields of `[{section}]` are `{}`", valid.join("`, `"))
+                };
+                let what = format!("unknown field `{}`", key.path);
+                match nearest {
+                    Some(n) => format!("{what} (did you mean `{section}.{n}`?); {list}"),
+                    None => format!("{what}; {list}"),
+                }
+            }
+        };
+        return (Some(key.path), message);
+    }
+    let message = format!("`{}`: {message}", key.path);
+    (Some(key.path), message)
+}
+
+/// serde's `unknown field `NAME`, expected one of `A`, `B`` (or `…, there are no fields`):
+/// the name and the valid names.
+fn unknown_field(message: &str) -> Option<(&str, Vec<&str>)> {
+    let rest = message.strip_prefix("unknown field `")?;
+    let (name, rest) = rest.split_once('`')?;
+    let valid = rest
+        .split('`')
+        .skip(1)
+        .step_by(2)
+        .filter(|v| !v.is_empty())
+        .collect();
+    Some((name, valid))
+}
+
+/// The valid name closest to a misspelt `name`, if it is close (a typo, not another word).
+fn nearest<'a>(name: &str, valid: &[&'a str]) -> Option<&'a str> {
+    valid
+        .iter()
+        .map(|v| (edit_distance(name, v), *v))
+        .filter(|&(d, v)| d <= 2.max(v.len() / 4))
+        .min_by_key(|&(d, _)| d)
+        .map(|(_, v)| v)
+}
+
+/// Levenshtein distance over chars.
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut row: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut diag = row[0];
+        row[0] = i + 1;
+        for (j, &cb) in b.iter().enumerate() {
+            let next = (diag + usize::from(ca != cb))
+                .min(row[j] + 1)
+                .min(row[j + 1] + 1);
+            diag = row[j + 1];
+            row[j + 1] = next;
+        }
+    }
+    row[b.len()]
+}
+
+/// The deepest key of `text` whose key or value spans byte `pos`: `lidar.channels`,
+/// `traffic.speed_mps[1]`, `vehicles[2].spawn`.
+fn key_at(text: &str, pos: usize) -> Option<KeyAt> {
+    use toml::de::{DeTable, DeValue};
+    fn in_table(t: &DeTable<'_>, pos: usize, prefix: &str) -> Option<KeyAt> {
+        t.iter().find_map(|(k, v)| {
+            let path = invs_config::join(prefix, k.get_ref());
+            in_value(v, pos, path, k.span().contains(&pos))
+        })
+    }
+    fn in_value(
+        v: &toml::Spanned<DeValue<'_>>,
+        pos: usize,
+        path: String,
+        on_key: bool,
+    ) -> Option<KeyAt> {
+        // A table's own span may not cover its keys (a `[header]` section), so look inside
+        // whether or not it spans `pos`.
+        let inner = match v.get_ref() {
+            DeValue::Table(t) => in_table(t, pos, &path),
+            DeValue::Array(a) => a
+                .iter()
+                .enumerate()
+                .find_map(|(i, item)| in_value(item, pos, format!("{path}[{i}]"), false)),
+            _ => None,
+        };
+        inner.or_else(|| {
+            (on_key || v.span().contains(&pos)).then(|| KeyAt {
+                path,
+                is_table: matches!(v.get_ref(), DeValue::Table(_)),
+            })
+        })
+    }
+    let root = DeTable::parse(text).ok()?;
+    in_table(root.get_ref(), pos, "")
 }
 
 /// A value refused by `Validate`, at its key's line and column of `text`.
@@ -260,6 +431,24 @@ fn invalid(text: &str, path: &Path, fe: FieldError) -> ConfigError {
         field: fe.path,
         message: fe.message,
     }
+}
+
+/// Whether dotted `path` is `key` or lies inside it (`lidar.channels` in `lidar`, not in
+/// `lid`).
+fn names(path: &str, key: &str) -> bool {
+    path.strip_prefix(key)
+        .is_some_and(|rest| rest.is_empty() || rest.starts_with(['.', '[']))
+}
+
+/// Whether `message` names the dotted field `key` as a whole word (`runtime.fusion_bound_ms`,
+/// not inside `runtime.fusion_bound_ms_x`).
+fn mentions(message: &str, key: &str) -> bool {
+    let word = |c: char| c.is_alphanumeric() || c == '_' || c == '.';
+    message.match_indices(key).any(|(i, _)| {
+        let before = message[..i].chars().next_back();
+        let after = message[i + key.len()..].chars().next();
+        !before.is_some_and(word) && !after.is_some_and(|c| word(c) && c != '.')
+    })
 }
 
 /// Sets `o.key` (dotted) in `table`, creating the tables on the way; a key inside a value that
@@ -433,6 +622,176 @@ mod tests {
             let back = Config::from_toml_str(&written, &p).unwrap();
             assert_eq!(back, c, "{name}");
         }
+    }
+
+    #[test]
+    fn parse_errors_name_the_field() {
+        let (text, p) = crossroad();
+        let err = |from: &str, to: &str| {
+            assert!(text.contains(from), "{from}");
+            Config::from_toml_str(&text.replacen(from, to, 1), &p).unwrap_err()
+        };
+        // A wrong type names the field, at the value's line and column.
+        let e = err("channels = 64", "channels = \"sixty-four\"");
+        let msg = e.to_string();
+        assert!(
+            msg.contains("`lidar.channels`: invalid type: string \"sixty-four\", expected u32"),
+            "{msg}"
+        );
+        assert!(
+            matches!(&e, ConfigError::Parse { field: Some(f), .. } if f == "lidar.channels"),
+            "{e:?}"
+        );
+        // Inside an inline table and an array.
+        let e = err("sedan = 0.4", "sedan = \"x\"").to_string();
+        assert!(e.contains("`traffic.kind_mix.sedan`: invalid type"), "{e}");
+        let e = err("speed_mps = [7.0, 11.0]", "speed_mps = [7.0, \"x\"]").to_string();
+        assert!(e.contains("`traffic.speed_mps[1]`: invalid type"), "{e}");
+        // An unknown field names its section and the nearest field.
+        let e = err("channels = 64", "chanels = 64").to_string();
+        assert!(
+            e.contains(
+                "unknown field `lidar.chanels` (did you mean `lidar.channels`?); the fields of \
+                 `[lidar]` are `channels`, "
+            ),
+            "{e}"
+        );
+        // A misspelt section is an unknown section, with the sections listed.
+        let e = err("[lidar]", "[lidarr]").to_string();
+        assert!(
+            e.contains("unknown section `[lidarr]` (did you mean `[lidar]`?)")
+                && e.contains("[scenario], [traffic], [lidar]"),
+            "{e}"
+        );
+        assert!(!e.contains("unknown field"), "{e}");
+        // A word nowhere near a section gets no suggestion.
+        let e = err("[lidar]", "[zzzzzzzzzz]").to_string();
+        assert!(e.contains("unknown section `[zzzzzzzzzz]`;"), "{e}");
+    }
+
+    #[test]
+    fn override_type_errors_name_the_field_and_file_errors_keep_their_line() {
+        let (text, p) = crossroad();
+        let e = Config::from_toml_str_with(&text, &p, &[set("lidar.channels=\"x\"")])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("--set lidar.channels") && e.contains("`lidar.channels`: invalid type"),
+            "{e}"
+        );
+        // A wrong type in the file itself, with an unrelated --set: the file's line.
+        let bad = text.replacen("channels = 64", "channels = \"x\"", 1);
+        let line = bad
+            .lines()
+            .position(|l| l.starts_with("channels = "))
+            .unwrap()
+            + 1;
+        let e = Config::from_toml_str_with(&bad, &p, &[set("learning.rounds=1")]).unwrap_err();
+        assert!(
+            matches!(&e, ConfigError::Parse { line: l, field: Some(f), .. }
+                if *l == line && f == "lidar.channels"),
+            "{e:?}"
+        );
+    }
+
+    #[test]
+    fn cross_field_rules_name_every_field_involved() {
+        let (text, p) = crossroad();
+        let with = |sets: &[&str]| {
+            let sets: Vec<Override> = sets.iter().map(|s| set(s)).collect();
+            Config::from_toml_str_with(&text, &p, &sets).map_err(|e| e.to_string())
+        };
+        // The bound must lie before the 50 ms frame period of 20 Hz.
+        let e = with(&["runtime.fusion_bound_ms=60"]).unwrap_err();
+        assert!(
+            e.starts_with("--set runtime.fusion_bound_ms: ")
+                && e.contains(
+                    "runtime.fusion_bound_ms = 60 ms must be below the frame period 50 ms \
+                     (1000 / scenario.rate_hz = 20 Hz)"
+                ),
+            "{e}"
+        );
+        assert!(
+            with(&[
+                "runtime.fusion_bound_ms=49.5",
+                "runtime.fusion_bound_max_ms=49.5"
+            ])
+            .is_ok()
+        );
+        assert!(
+            with(&[
+                "runtime.fusion_bound_ms=50",
+                "runtime.fusion_bound_max_ms=50"
+            ])
+            .is_err()
+        );
+        // The maximum: not below the bound, and before the period too.
+        let e = with(&[
+            "runtime.fusion_bound_ms=45",
+            "runtime.fusion_bound_max_ms=40",
+        ])
+        .unwrap_err();
+        assert!(
+            e.contains("runtime.fusion_bound_max_ms = 40 ms must not be below runtime.fusion_bound_ms = 45 ms"),
+            "{e}"
+        );
+        let e = with(&["runtime.fusion_bound_max_ms=55"]).unwrap_err();
+        assert!(
+            e.contains("runtime.fusion_bound_max_ms = 55 ms must be below the frame period 50 ms"),
+            "{e}"
+        );
+        // A faster frame rate shortens the period: the --set of the rate is the one named.
+        let e = with(&["scenario.rate_hz=40", "lidar.rate_hz=40"]).unwrap_err();
+        assert!(
+            e.starts_with("--set scenario.rate_hz: ")
+                && e.contains(
+                    "runtime.fusion_bound_ms = 35 ms must be below the frame period 25 ms"
+                ),
+            "{e}"
+        );
+        // Live learning: a learned detector, test frames after the phase, enough clients.
+        let e = with(&["learning.enabled=true", "runtime.detector=none"]).unwrap_err();
+        assert!(e.contains("runtime.detector = \"learned\""), "{e}");
+        let e = with(&["learning.enabled=true", "learning.train_frames_end=1010"]).unwrap_err();
+        assert!(
+            e.contains("learning.train_frames_end = 1010 must be below scenario.frames = 1010"),
+            "{e}"
+        );
+        let e = with(&["learning.enabled=true", "traffic.intelligent_vehicles=2"]).unwrap_err();
+        assert!(
+            e.starts_with("--set traffic.intelligent_vehicles: ")
+                && e.contains("learning.min_clients = 3 exceeds traffic.intelligent_vehicles = 2"),
+            "{e}"
+        );
+        // Without live learning the phases are not the runtime's concern.
+        assert!(
+            with(&[
+                "learning.train_frames_end=5000",
+                "traffic.intelligent_vehicles=2"
+            ])
+            .is_ok()
+        );
+        assert!(with(&["learning.enabled=true"]).is_ok());
+    }
+
+    #[test]
+    fn mentions_and_names_match_whole_fields() {
+        assert!(names("lidar.channels", "lidar"));
+        assert!(names("network.connect[0]", "network.connect"));
+        assert!(!names("lidar.channels", "lid"));
+        assert!(mentions("a = 1 exceeds b.c = 2", "b.c"));
+        assert!(mentions("must be below b.c.", "b.c"));
+        assert!(!mentions("x.b.c = 2", "b.c"));
+        assert!(!mentions("b.c_max = 2", "b.c"));
+    }
+
+    #[test]
+    fn nearest_suggests_typos_only() {
+        let valid = ["channels", "rate_hz", "range_m"];
+        assert_eq!(nearest("chanels", &valid), Some("channels"));
+        assert_eq!(nearest("rate", &valid), None);
+        assert_eq!(nearest("zzz", &valid), None);
+        assert_eq!(edit_distance("kitten", "sitting"), 3);
     }
 
     #[test]
