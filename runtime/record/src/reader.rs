@@ -3,7 +3,7 @@
 //! it), and [`Recording::damage`] says where and why; [`Recording::require_replayable`]
 //! refuses it for replay, and refuses another message layout naming both hashes.
 
-use crate::{META_NAME, RAW_ENCODING, RecordError, RecordingMeta, Stream, mcap_error_text};
+use crate::{META_NAME, RAW_ENCODING, RecordError, RecordingMeta, Stream};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
@@ -176,17 +176,25 @@ impl Recording {
         )
         .map_err(|e| RecordError::NotMcap {
             path: path.to_path_buf(),
-            detail: mcap_error_text(&e),
+            detail: damage_text(&e),
         })?;
         let mut st = ReadState::default();
         for r in reader {
             let r = match r {
                 Ok(r) => r,
                 Err(e) => {
+                    // A record that runs past the end is told as such (where, how long),
+                    // whichever of its errors mcap gives for it.
+                    let what = match (&e, first_overrun(buf, magic)) {
+                        (
+                            mcap::McapError::RecordTooLarge { .. } | mcap::McapError::UnexpectedEof,
+                            Some(o),
+                        ) => o.to_string(),
+                        _ => damage_text(&e),
+                    };
                     st.damage(format!(
-                        "reading stopped after {} messages: {}",
-                        st.messages,
-                        mcap_error_text(&e)
+                        "reading stopped after {} messages: {what}",
+                        st.messages
                     ));
                     break;
                 }
@@ -244,7 +252,7 @@ impl Recording {
                     match r {
                         Ok(r) => inner.push(r.into_owned()),
                         Err(e) => {
-                            bad = Some(mcap_error_text(&e));
+                            bad = Some(damage_text(&e));
                             break;
                         }
                     }
@@ -387,6 +395,121 @@ impl Recording {
             }
         }
         out
+    }
+}
+
+/// What an MCAP record of type `opcode` is, in words.
+fn record_name(opcode: u8) -> String {
+    match opcode {
+        0x01 => "header",
+        0x02 => "footer",
+        0x03 => "schema",
+        0x04 => "channel",
+        0x05 => "message",
+        0x06 => "chunk",
+        0x07 => "message index",
+        0x08 => "chunk index",
+        0x09 => "attachment",
+        0x0a => "attachment index",
+        0x0b => "statistics",
+        0x0c => "metadata",
+        0x0d => "metadata index",
+        0x0e => "summary offset",
+        0x0f => "data end",
+        0x80.. => return format!("private (type {opcode:#04x})"),
+        _ => return format!("unknown (type {opcode:#04x})"),
+    }
+    .to_string()
+}
+
+/// An MCAP error in plain words: which record and what is wrong with it, with the record's
+/// name rather than its opcode (mcap's own text says "opcode 06").
+fn damage_text(e: &mcap::McapError) -> String {
+    use mcap::McapError as E;
+    match e {
+        E::Io(io) => io.to_string(),
+        E::BadMagic => "it does not start with the MCAP magic bytes".into(),
+        E::RecordTooLarge { opcode, len } => format!(
+            "a {} record declares {len} bytes, more than the file or chunk that holds it \
+             (truncated, or its length is damaged)",
+            record_name(*opcode)
+        ),
+        E::UnexpectedEof => "the file ends in the middle of a record (truncated)".into(),
+        E::UnexpectedEoc => "a chunk ends in the middle of a record".into(),
+        E::Parse(_) => "a record is malformed: its fields do not fit in its length".into(),
+        E::BadChunkLength { header, available } => format!(
+            "a chunk record says it holds {header} bytes of data but has room for {available}"
+        ),
+        E::BadSchemaLength { header, available } => format!(
+            "a schema record says it holds {header} bytes of data but has room for {available}"
+        ),
+        E::BadAttachmentLength { header, available } => format!(
+            "an attachment record says it holds {header} bytes of data but has room for \
+             {available}"
+        ),
+        E::BadAttachmentCrc { .. } => {
+            "an attachment's checksum does not match its bytes (they are damaged)".into()
+        }
+        E::BadChunkCrc { .. } => {
+            "a chunk's checksum does not match its bytes (they are damaged)".into()
+        }
+        E::InvalidSchemaId => "a schema record has id 0, which MCAP reserves".into(),
+        E::UnknownChannel(message, channel) => {
+            format!("message {message} names channel {channel}, which was never declared")
+        }
+        E::UnknownSchema(topic, schema) => {
+            format!("channel `{topic}` names schema {schema}, which was never declared")
+        }
+        E::UnsupportedCompression(c) => {
+            format!("a chunk is compressed with `{c}`, which this reader cannot decompress")
+        }
+        E::DecompressionError(d) => format!("a chunk cannot be decompressed: {d}"),
+        other => other.to_string(),
+    }
+}
+
+/// The first record after byte `from` of `buf` (whole records: opcode, u64 length, body) that
+/// runs past the end of `buf`.
+fn first_overrun(buf: &[u8], from: usize) -> Option<Overrun> {
+    let mut at = from;
+    while buf.len().saturating_sub(at) >= 9 {
+        let len = u64::from_le_bytes(buf[at + 1..at + 9].try_into().expect("8 bytes"));
+        let present = (buf.len() - at - 9) as u64;
+        if len > present {
+            return Some(Overrun {
+                at,
+                opcode: buf[at],
+                declared: len,
+                present,
+            });
+        }
+        at += 9 + len as usize;
+    }
+    None
+}
+
+/// A record that runs past the end of the file.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Overrun {
+    /// Byte offset of the record in the file.
+    at: usize,
+    opcode: u8,
+    /// The length its header declares, and the bytes after its header that the file holds.
+    declared: u64,
+    present: u64,
+}
+
+impl std::fmt::Display for Overrun {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the file ends inside a {} record at byte {} that declares {} bytes, of which only \
+             {} are there (the file is truncated, or that length is damaged)",
+            record_name(self.opcode),
+            self.at,
+            self.declared,
+            self.present
+        )
     }
 }
 
@@ -626,6 +749,84 @@ mod tests {
         let r = Recording::from_bytes(&bytes, &p).unwrap();
         let d = r.damage.expect("refused");
         assert!(d.contains("declares 4398046511104 bytes"), "{d}");
+        let _ = std::fs::remove_file(&p);
+    }
+
+    #[test]
+    fn damage_is_told_in_plain_words() {
+        let p = tmp("plain");
+        write_sample(&p, 400);
+        let bytes = std::fs::read(&p).unwrap();
+        let full = Recording::from_bytes(&bytes, &p).unwrap();
+        let first_chunk = {
+            let mut at = mcap::MAGIC.len();
+            while bytes[at] != 0x06 {
+                at += 9 + u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+            }
+            at
+        };
+        let chunk_len =
+            u64::from_le_bytes(bytes[first_chunk + 1..first_chunk + 9].try_into().unwrap());
+        let jargon = |d: &str| d.contains("opcode") || d.contains("0x06") || d.contains(" 06");
+
+        // Cut inside the first chunk: a truncated chunk record, where and how much is there.
+        let cut = &bytes[..first_chunk + 9 + 1000];
+        let d = Recording::from_bytes(cut, &p).unwrap().damage.unwrap();
+        assert!(!jargon(&d), "{d}");
+        assert!(
+            d.contains(&format!(
+                "the file ends inside a chunk record at byte {first_chunk} that declares \
+                 {chunk_len} bytes, of which only 1000 are there"
+            )) && d.contains("truncated"),
+            "{d}"
+        );
+
+        // A chunk length damaged to more than the whole file: the same words, the reading keeps
+        // what came before (nothing here: it is the first chunk).
+        let mut big = bytes.clone();
+        big[first_chunk + 1..first_chunk + 9].copy_from_slice(&(1u64 << 40).to_le_bytes());
+        let r = Recording::from_bytes(&big, &p).unwrap();
+        let d = r.damage.unwrap();
+        assert!(!jargon(&d), "{d}");
+        assert!(
+            d.contains("chunk record") && d.contains("1099511627776"),
+            "{d}"
+        );
+        assert!(r.raw.is_empty());
+
+        // Cut after the first chunk: its messages are kept, the damage is named.
+        let cut = &bytes[..first_chunk + 9 + chunk_len as usize + 20];
+        let r = Recording::from_bytes(cut, &p).unwrap();
+        let d = r.damage.clone().unwrap();
+        assert!(!jargon(&d), "{d}");
+        assert!(d.contains("truncated"), "{d}");
+        assert!(!r.raw.is_empty() && r.raw[..] == full.raw[..r.raw.len()]);
+
+        // Every mcap error the reader may pass on reads without opcodes.
+        for e in [
+            mcap::McapError::RecordTooLarge {
+                opcode: 0x06,
+                len: 99,
+            },
+            mcap::McapError::RecordTooLarge {
+                opcode: 0x42,
+                len: 99,
+            },
+            mcap::McapError::UnexpectedEof,
+            mcap::McapError::UnexpectedEoc,
+            mcap::McapError::UnknownChannel(3, 9),
+        ] {
+            let t = damage_text(&e);
+            assert!(!t.contains("opcode"), "{t}");
+        }
+        assert_eq!(
+            damage_text(&mcap::McapError::RecordTooLarge {
+                opcode: 0x05,
+                len: 7
+            }),
+            "a message record declares 7 bytes, more than the file or chunk that holds it \
+             (truncated, or its length is damaged)"
+        );
         let _ = std::fs::remove_file(&p);
     }
 
