@@ -12,6 +12,8 @@ use std::path::{Path, PathBuf};
 pub const FORMAT: &str = "invs-detector";
 /// Value of the `version` metadata entry; bump on any incompatible layout change.
 pub const VERSION: &str = "1";
+/// Longest header a safetensors file may have (the `safetensors` crate's limit, 100 MB).
+pub const MAX_HEADER_BYTES: u64 = 100_000_000;
 /// Prefix of optimiser-state tensors in checkpoints (ignored when loading weights only).
 pub const OPTIM_PREFIX: &str = "optim.";
 
@@ -24,6 +26,9 @@ pub enum WeightsError {
     },
     #[error("weights file {path} is truncated: {detail}")]
     Truncated { path: PathBuf, detail: String },
+    /// The file does not begin as a safetensors file does (random bytes, another format).
+    #[error("weights file {path} is not a safetensors file: {detail}")]
+    NotSafetensors { path: PathBuf, detail: String },
     #[error("weights file {path} is not a valid safetensors file: {detail}")]
     Corrupt { path: PathBuf, detail: String },
     #[error("weights file {path} lacks tensor `{name}`")]
@@ -74,12 +79,32 @@ impl WeightsFile {
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, WeightsError> {
         let p = || path.to_path_buf();
         if bytes.len() < 8 {
-            return Err(WeightsError::Truncated {
+            return Err(WeightsError::NotSafetensors {
                 path: p(),
-                detail: format!("{} bytes, the header length alone needs 8", bytes.len()),
+                detail: format!(
+                    "it holds {} bytes, and a safetensors file begins with an 8-byte header \
+                     length (an empty or cut-off file?)",
+                    bytes.len()
+                ),
             });
         }
+        // A safetensors file begins with the header's length (8 bytes, at most
+        // `MAX_HEADER_BYTES`) and the header, a JSON object: anything else is another kind
+        // of file, not a safetensors file cut short.
         let n = u64::from_le_bytes(bytes[..8].try_into().unwrap_or([0; 8]));
+        let not_st = |detail: String| WeightsError::NotSafetensors { path: p(), detail };
+        if n > MAX_HEADER_BYTES {
+            return Err(not_st(format!(
+                "it does not begin with a safetensors header (its first 8 bytes would give a \
+                 header of {n} bytes; safetensors allows at most {MAX_HEADER_BYTES})"
+            )));
+        }
+        if n < 2 || bytes.get(8).is_some_and(|&b| b != b'{') {
+            return Err(not_st(
+                "it does not begin with a safetensors header (a length, then a JSON object)"
+                    .to_string(),
+            ));
+        }
         if n > (bytes.len() - 8) as u64 {
             return Err(WeightsError::Truncated {
                 path: p(),
@@ -362,9 +387,46 @@ mod tests {
         let e = WeightsFile::from_bytes(&bytes[..20], &p).unwrap_err();
         assert!(e.to_string().contains("truncated"), "{e}");
         let e = WeightsFile::from_bytes(&bytes[..3], &p).unwrap_err();
-        assert!(e.to_string().contains("truncated"), "{e}");
-        let e = WeightsFile::from_bytes(b"\x04\0\0\0\0\0\0\0oops", &p).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("not a safetensors file: it holds 3 bytes"),
+            "{e}"
+        );
+        let e = WeightsFile::from_bytes(b"\x04\0\0\0\0\0\0\0{oops", &p).unwrap_err();
         assert!(matches!(e, WeightsError::Corrupt { .. }), "{e}");
+
+        // Other bytes: not a safetensors file, whatever their first 8 bytes say (random
+        // bytes, a huge header length; a plausible length followed by no JSON object; text).
+        let mut random = vec![0u8; 4096];
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        for b in &mut random {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            *b = x as u8;
+        }
+        random[..8].copy_from_slice(&16_580_555_527_519_091_693u64.to_le_bytes());
+        let mut small_len = random.clone();
+        small_len[..8].copy_from_slice(&100u64.to_le_bytes());
+        small_len[8] = b'P';
+        for (what, b) in [
+            ("random bytes", &random[..]),
+            ("a short length, no JSON", &small_len[..]),
+            ("text", &b"# my notes on the detector\n"[..]),
+            ("a zero length", &[0u8; 64][..]),
+        ] {
+            let e = WeightsFile::from_bytes(b, &p).unwrap_err();
+            let msg = e.to_string();
+            assert!(
+                matches!(e, WeightsError::NotSafetensors { .. }),
+                "{what}: {msg}"
+            );
+            assert!(
+                msg.contains("bad.safetensors is not a safetensors file")
+                    && !msg.contains("truncated"),
+                "{what}: {msg}"
+            );
+        }
 
         // Missing tensor.
         save(&p, &ps[..1], &[], base_metadata("{}".into())).unwrap();
