@@ -29,6 +29,22 @@ pub struct RenderOptions {
     pub px_per_m: f32,
 }
 
+impl RenderOptions {
+    /// Side of the square picture (pixels).
+    pub fn side_px(&self) -> u32 {
+        (2.0 * self.half_extent_m * self.px_per_m).round().max(1.0) as u32
+    }
+
+    /// World metres to picture pixels, north up: how [`render_bev`] and [`render_overlay`]
+    /// place things, so a caller can draw over their pictures.
+    pub fn to_px(&self, p: Vec2) -> (i32, i32) {
+        let d = (p - self.center_m) * self.px_per_m;
+        let h = self.side_px() as f32 * 0.5;
+        // North up: image y grows southwards.
+        ((h + d.x).floor() as i32, (h - d.y).floor() as i32)
+    }
+}
+
 impl Default for RenderOptions {
     fn default() -> Self {
         Self {
@@ -71,15 +87,11 @@ fn colour(c: [u8; 3]) -> RGBColor {
 /// World metres to image pixels, north up.
 struct View {
     o: RenderOptions,
-    side: u32,
 }
 
 impl View {
     fn px(&self, p: Vec2) -> (i32, i32) {
-        let d = (p - self.o.center_m) * self.o.px_per_m;
-        let h = self.side as f32 * 0.5;
-        // North up: image y grows southwards.
-        ((h + d.x).floor() as i32, (h - d.y).floor() as i32)
+        self.o.to_px(p)
     }
 
     fn poly(&self, poly: &[Vec2]) -> Vec<(i32, i32)> {
@@ -95,6 +107,11 @@ impl View {
 
 fn err<E: std::fmt::Display>(e: E) -> RenderError {
     RenderError(e.to_string())
+}
+
+/// The four corners of a box (centre, half length and width, heading), in order around it.
+pub fn box_corners(center: Vec2, half: Vec2, yaw: f32) -> [Vec2; 4] {
+    rect(center, half, yaw)
 }
 
 fn rect(center: Vec2, half: Vec2, yaw: f32) -> [Vec2; 4] {
@@ -116,8 +133,8 @@ fn scale(c: [u8; 3], f: f32) -> [u8; 3] {
 
 /// Draws the world's current frame (casting every LiDAR of the frame).
 pub fn render_bev(world: &mut World, o: &RenderOptions) -> Result<Image, RenderError> {
-    let side = (2.0 * o.half_extent_m * o.px_per_m).round().max(1.0) as u32;
-    let view = View { o: *o, side };
+    let side = o.side_px();
+    let view = View { o: *o };
     let mut rgb = vec![0u8; side as usize * side as usize * 3];
     {
         let root = BitMapBackend::with_buffer(&mut rgb, (side, side)).into_drawing_area();
@@ -260,8 +277,8 @@ pub fn render_overlay(
     clouds: &[OverlayCloud<'_>],
     boxes: &[OverlayBox],
 ) -> Result<Image, RenderError> {
-    let side = (2.0 * o.half_extent_m * o.px_per_m).round().max(1.0) as u32;
-    let view = View { o: *o, side };
+    let side = o.side_px();
+    let view = View { o: *o };
     let mut rgb = vec![0u8; side as usize * side as usize * 3];
     {
         let root = BitMapBackend::with_buffer(&mut rgb, (side, side)).into_drawing_area();

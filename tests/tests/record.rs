@@ -25,6 +25,27 @@ fn replay(rec: &Path, args: &[&str]) -> std::process::Output {
     wait_with_limit(c.spawn().unwrap(), Duration::from_secs(120))
 }
 
+/// A smoke run recorded with `--record` into `dir`/R.mcap (more run flags in `extra`).
+fn record_smoke(dir: &Path, name: &str, extra: &[&str]) -> std::path::PathBuf {
+    let rec_path = dir.join("R.mcap");
+    let out_dir = dir.join("out");
+    let prefix = unique_prefix(name);
+    let mut args = vec![
+        "--record",
+        rec_path.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--prefix",
+        &prefix,
+        "--quiet",
+    ];
+    args.extend(extra);
+    let run = runtime(&smoke(), &args).spawn().unwrap();
+    let out = wait_with_limit(run, Duration::from_secs(90));
+    assert!(out.status.success(), "{}", text(&out));
+    rec_path
+}
+
 /// `rec`'s raw messages written into a new recording at `to`, each passed through `edit`,
 /// with `meta` (the Rust writer, as the recorder writes).
 fn rewrite(
@@ -245,12 +266,39 @@ fn a_recorded_smoke_run_reads_back_and_replays_identically() {
         .stderr(Stdio::piped());
     let o = wait_with_limit(c.spawn().unwrap(), Duration::from_secs(60));
     assert!(o.status.success(), "{}", text(&o));
+    let printed = String::from_utf8_lossy(&o.stdout);
+    let recorded = rec.frames();
     for f in 20..=22 {
         let p = frames_dir.join(format!("frame_{f:06}.png"));
-        let (_, _, rgb) = invs_plot::read_rgb_png(&p).unwrap();
+        let (w, h, rgb) = invs_plot::read_rgb_png(&p).unwrap();
+        // The 160 m × 4 px/m map, a title above it and the legend beside it.
+        assert!(w > 640 && h > 640, "{}: {w}×{h}", p.display());
         let px = |c: [u8; 3]| rgb.chunks_exact(3).filter(|p| *p == c).count();
         assert!(px([0, 0, 0]) > 20, "{}: truth boxes (black)", p.display());
         assert!(px([220, 0, 0]) > 20, "{}: fused boxes (red)", p.display());
+        // Each vehicle's colour on the map, left of the legend (its ego filled, its local map
+        // outlined).
+        for c in invs_sim_palette() {
+            let on_map = rgb
+                .chunks_exact(3)
+                .enumerate()
+                .filter(|(i, p)| (i % w as usize) < 640 && **p == c)
+                .count();
+            assert!(on_map > 20, "{}: colour {c:?} on the map", p.display());
+        }
+        // The printout counts what the frame holds.
+        let d = &recorded[&f];
+        let local: usize = d.local_maps.iter().map(|l| l.2.len()).sum();
+        let line = printed
+            .lines()
+            .find(|l| l.contains(&format!("frame {f}: ")))
+            .unwrap_or_else(|| panic!("{printed}"));
+        assert!(
+            line.contains(&format!("truth {} (", d.truth.len()))
+                && line.contains(&format!("local maps {local} ("))
+                && line.contains(&format!("fused {} (", d.global_map.len())),
+            "{line}"
+        );
     }
 
     // One fused object's score changed by one ulp: the verify sees it and fails.
@@ -321,25 +369,7 @@ fn a_recorded_smoke_run_reads_back_and_replays_identically() {
 fn a_replay_publishes_the_recorded_lists_into_iceoryx2_and_the_edge_process_fuses_them() {
     let _g = serial();
     let dir = temp_dir("recbus");
-    let rec_path = dir.join("R.mcap");
-    let run = runtime(
-        &smoke(),
-        &[
-            "--record",
-            rec_path.to_str().unwrap(),
-            "--record-clouds",
-            "0",
-            "--out",
-            dir.join("out").to_str().unwrap(),
-            "--prefix",
-            &unique_prefix("recbus"),
-            "--quiet",
-        ],
-    )
-    .spawn()
-    .unwrap();
-    let out = wait_with_limit(run, Duration::from_secs(90));
-    assert!(out.status.success(), "{}", text(&out));
+    let rec_path = record_smoke(&dir, "recbus", &["--record-clouds", "0"]);
     let rec = Recording::read(&rec_path).unwrap();
     let recorded_lists: Vec<usize> = (0..2).map(|k| rec.of(Stream::Objects(k)).count()).collect();
     let recorded_maps: Vec<u64> = rec
@@ -411,6 +441,138 @@ fn a_replay_publishes_the_recorded_lists_into_iceoryx2_and_the_edge_process_fuse
         "{s}"
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `replay --only edge` honours `--set fusion.*` (and `--config`'s [fusion] section) on top of
+/// the recording's config and says so; what it cannot honour (an unknown field, another
+/// section, a vehicle replay, `render --recording`) is refused, naming the flag.
+#[test]
+fn replay_honours_fusion_overrides_and_refuses_flags_it_cannot_honour() {
+    let _g = serial();
+    let dir = temp_dir("recset");
+    let rec_path = record_smoke(&dir, "recset", &["--record-clouds", "0"]);
+    let maps = Recording::read(&rec_path)
+        .unwrap()
+        .of(Stream::GlobalMap)
+        .count();
+    let edge = |set: &[&str]| {
+        let mut a = vec!["--only", "edge", "--rate", "max", "--verify"];
+        a.extend(set);
+        replay(&rec_path, &a)
+    };
+
+    // An unknown field: the config error, naming it.
+    let o = edge(&["--set", "fusion.bogus=1"]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{}", text(&o));
+    assert!(e.contains("unknown field") && e.contains("bogus"), "{e}");
+
+    // Another pruning threshold: the edge fuses with it, the maps differ and the verify fails.
+    let o = edge(&["--set", "fusion.prune_iou=0.9"]);
+    let (s, e) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(!o.status.success(), "{}", text(&o));
+    let line = s
+        .lines()
+        .find(|l| l.starts_with(&format!("replayed {maps} frames, ")))
+        .unwrap_or_else(|| panic!("{s}"));
+    assert!(
+        line.ends_with(&format!(
+            "/{maps} global maps identical (fusion overridden: prune_iou=0.9)"
+        )),
+        "{line}"
+    );
+    let identical: usize = line
+        .trim_start_matches(&format!("replayed {maps} frames, "))
+        .split('/')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(identical < maps, "{line}");
+    assert!(
+        e.contains("replay differs from the recording") && e.contains("prune_iou=0.9"),
+        "{e}"
+    );
+
+    // --config with the recorded [fusion] section: honoured, nothing changed, N/N.
+    let o = replay(
+        &rec_path,
+        &[
+            "--config",
+            smoke().to_str().unwrap(),
+            "--only",
+            "edge",
+            "--rate",
+            "max",
+            "--verify",
+        ],
+    );
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        s.contains("its [fusion] section replaced the recording's"),
+        "{s}"
+    );
+    assert!(
+        s.contains(&format!(
+            "replayed {maps} frames, {maps}/{maps} global maps identical\n"
+        )),
+        "{s}"
+    );
+
+    // What cannot be honoured is refused, saying why.
+    let o = edge(&["--set", "runtime.fusion_bound_ms=30"]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{}", text(&o));
+    assert!(
+        e.contains("--set runtime.fusion_bound_ms") && e.contains("fusion.* settings only"),
+        "{e}"
+    );
+    let o = replay(
+        &rec_path,
+        &["--only", "vehicle_0", "--set", "fusion.prune_iou=0.9"],
+    );
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{}", text(&o));
+    assert!(
+        e.contains("cannot be honoured with --only vehicle_0"),
+        "{e}"
+    );
+    for (flags, named) in [
+        (
+            &["--set", "fusion.prune_iou=0.9"][..],
+            "--set fusion.prune_iou ",
+        ),
+        (&["--config", "smoke"][..], "--config smoke "),
+    ] {
+        let png = dir.join("f.png");
+        let mut c = Command::new(runtime_bin());
+        c.args(["render", "--recording"])
+            .arg(&rec_path)
+            .args(flags)
+            .args(["--frame", "20", "--out"])
+            .arg(&png)
+            .current_dir(workspace_root())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let o = wait_with_limit(c.spawn().unwrap(), Duration::from_secs(60));
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{}", text(&o));
+        assert!(
+            e.contains(named) && e.contains("cannot be honoured with --recording"),
+            "{e}"
+        );
+        assert!(!png.exists(), "refused, yet drew {}", png.display());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The vehicle colours of `render --recording` (invs_sim::render::PALETTE).
+fn invs_sim_palette() -> [[u8; 3]; 2] {
+    [[66, 160, 255], [255, 170, 40]]
 }
 
 fn invs_msgs_layout() -> u64 {

@@ -93,23 +93,36 @@ pub fn legend(
     max_w: i32,
     entries: &[(&str, RGBColor)],
 ) -> anyhow::Result<()> {
-    let style = text(22);
+    legend_sized(area, (x0, y0), max_w, entries, 22).map(|_| ())
+}
+
+/// [`legend`] with text `px` high (swatches and rows scaled with it); returns the y below its
+/// last row.
+pub fn legend_sized(
+    area: &Area<'_>,
+    (x0, y0): (i32, i32),
+    max_w: i32,
+    entries: &[(&str, RGBColor)],
+    px: u32,
+) -> anyhow::Result<i32> {
+    let style = text(px);
+    let s = |v: i32| v * px as i32 / 22;
     let (mut x, mut y) = (x0, y0);
     for (name, colour) in entries {
         let (tw, _) = area.estimate_text_size(name, &style)?;
-        let w = 26 + tw as i32 + 30;
+        let w = s(26) + tw as i32 + s(30);
         if x + w > x0 + max_w && x > x0 {
             x = x0;
-            y += 30;
+            y += s(30);
         }
         area.draw(&Rectangle::new(
-            [(x, y + 2), (x + 18, y + 18)],
+            [(x, y + s(2)), (x + s(18), y + s(18))],
             colour.filled(),
         ))?;
-        area.draw(&Text::new(name.to_string(), (x + 26, y), style.clone()))?;
+        area.draw(&Text::new(name.to_string(), (x + s(26), y), style.clone()))?;
         x += w;
     }
-    Ok(())
+    Ok(y + s(30))
 }
 
 /// Draws a `w × h` picture with `draw` on a white area and writes it to `path` as PNG.
@@ -118,8 +131,24 @@ pub fn draw_png(
     (w, h): (u32, u32),
     draw: impl FnOnce(&Area<'_>) -> anyhow::Result<()>,
 ) -> anyhow::Result<()> {
+    draw_png_on(path, (w, h), vec![255u8; w as usize * h as usize * 3], draw)
+}
+
+/// [`draw_png`] over a given picture: `rgb` (8-bit RGB, rows top to bottom, `w × h`) is the
+/// background `draw` draws on, e.g. a map rendered elsewhere, to add text and legends.
+pub fn draw_png_on(
+    path: &Path,
+    (w, h): (u32, u32),
+    mut rgb: Vec<u8>,
+    draw: impl FnOnce(&Area<'_>) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        rgb.len() == w as usize * h as usize * 3,
+        "{}: {} bytes for a {w}×{h} RGB background",
+        path.display(),
+        rgb.len()
+    );
     register_font();
-    let mut rgb = vec![255u8; w as usize * h as usize * 3];
     {
         let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
         draw(&root).with_context(|| format!("drawing {}", path.display()))?;

@@ -20,6 +20,11 @@
 //! Nothing of the comparison is relaxed except the two fields that are measurements of this
 //! machine's speed (`fusion_ns`, `send_ns`). A vehicle gets each recorded cloud at its recorded
 //! receive time (`cloud send_ns + list upstream_transit_ns`).
+//!
+//! With [`ReplayOptions::overrides`] (`fusion.*` only) the edge fuses the same inputs, woken at
+//! the same times, with other fusion settings: a what-if, compared with the recorded maps like
+//! any replay, its summary naming the settings that differ. Nothing else can be overridden:
+//! the inputs and their timing are the recording's, so other settings would not act as live.
 
 use crate::replay_clock::{ClockDriver, DriveError, Step};
 use crate::transport::{self, Domain, my_layout_hash};
@@ -66,6 +71,9 @@ pub struct ReplayOptions {
     pub exe: PathBuf,
     /// iceoryx2 prefix of the replay (None: a fresh one, so no running system is touched).
     pub prefix: Option<String>,
+    /// `fusion.*` settings over the recorded config, for the edge only: a what-if (the inputs
+    /// and their timing stay the recording's). Any other key, or a vehicle replay, is refused.
+    pub overrides: Vec<invs_scenario::Override>,
 }
 
 /// What a replay produced and how it compares.
@@ -86,14 +94,30 @@ pub struct ReplayOutcome {
     pub published: usize,
     /// Outputs the replayer received from the node on iceoryx2 (maps, object lists).
     pub received: usize,
+    /// The fusion settings that differ from the recorded ones (`prune_iou=0.9`), by name;
+    /// empty when the replay ran on the recorded config.
+    pub overridden: Vec<String>,
 }
 
 impl ReplayOutcome {
     pub fn summary_line(&self) -> String {
         format!(
-            "replayed {} frames, {}/{} {} identical",
-            self.frames, self.identical, self.frames, self.what
+            "replayed {} frames, {}/{} {} identical{}",
+            self.frames,
+            self.identical,
+            self.frames,
+            self.what,
+            self.overridden_note()
         )
+    }
+
+    /// ` (fusion overridden: prune_iou=0.9)`, or nothing when no setting differs.
+    pub fn overridden_note(&self) -> String {
+        if self.overridden.is_empty() {
+            String::new()
+        } else {
+            format!(" (fusion overridden: {})", self.overridden.join(", "))
+        }
     }
 }
 
@@ -102,11 +126,11 @@ const MAX_LISTED: usize = 10;
 /// Replays `rec` (see the module docs).
 pub fn replay(rec: &Recording, opts: &ReplayOptions) -> anyhow::Result<ReplayOutcome> {
     let meta = rec.require_replayable(my_layout_hash())?;
-    let mut cfg = invs_scenario::Config::from_toml_str(
+    let (mut cfg, overridden) = recorded_config(
         &meta.config_toml,
         Path::new(&format!("{} (as recorded)", meta.config_path)),
-    )
-    .context("the recording's scenario config")?;
+        opts,
+    )?;
     if let Some(w) = &opts.weights {
         cfg.detector.weights = w.clone();
     }
@@ -129,6 +153,7 @@ pub fn replay(rec: &Recording, opts: &ReplayOptions) -> anyhow::Result<ReplayOut
             meta.cloud_every,
         )?,
     };
+    o.overridden = overridden;
     let (name, pid, steps) = (s.role.clone(), s.child_pid(), s.driver_steps());
     s.stop()?;
     o.notes.push(format!(
@@ -137,6 +162,64 @@ pub fn replay(rec: &Recording, opts: &ReplayOptions) -> anyhow::Result<ReplayOut
         s.domain.prefix, o.published, o.received
     ));
     Ok(o)
+}
+
+/// The recording's config with `opts.overrides` applied, and the fusion settings that then
+/// differ from the recorded ones (`field=value`).
+fn recorded_config(
+    text: &str,
+    path: &Path,
+    opts: &ReplayOptions,
+) -> anyhow::Result<(invs_scenario::Config, Vec<String>)> {
+    let recorded = invs_scenario::Config::from_toml_str(text, path)
+        .context("the recording's scenario config")?;
+    if opts.overrides.is_empty() {
+        return Ok((recorded, Vec::new()));
+    }
+    if let Only::Vehicle(k) = opts.only {
+        anyhow::bail!(
+            "--set/--config cannot be honoured with --only vehicle_{k}: a vehicle replay reruns \
+             its detector on the recorded clouds with the recorded settings, which fusion \
+             settings do not reach (other weights: --weights W; other fusion settings: \
+             --only edge --set fusion.FIELD=VALUE)"
+        );
+    }
+    if let Some(o) = opts
+        .overrides
+        .iter()
+        .find(|o| !o.key.starts_with("fusion."))
+    {
+        anyhow::bail!(
+            "--set {}: a replay of the edge can change fusion.* settings only; it feeds the \
+             recorded inputs at their recorded times, so other settings would not act as they \
+             do live",
+            o.key
+        );
+    }
+    let cfg = invs_scenario::Config::from_toml_str_with(text, path, &opts.overrides)?;
+    let changed = fusion_changes(&recorded.fusion, &cfg.fusion)?;
+    Ok((cfg, changed))
+}
+
+/// The fields of `b` that differ from `a`, as `field=value` (TOML values).
+fn fusion_changes(
+    a: &invs_fusion::config::FusionConfig,
+    b: &invs_fusion::config::FusionConfig,
+) -> anyhow::Result<Vec<String>> {
+    let table = |c| match toml::Value::try_from(c) {
+        Ok(toml::Value::Table(t)) => Ok(t),
+        Ok(v) => anyhow::bail!(
+            "the fusion config serialises as {}, not a table",
+            v.type_str()
+        ),
+        Err(e) => Err(e).context("cannot write the fusion config as TOML"),
+    };
+    let (ta, tb) = (table(a)?, table(b)?);
+    Ok(tb
+        .iter()
+        .filter(|(k, v)| ta.get(*k) != Some(*v))
+        .map(|(k, v)| format!("{k}={v}"))
+        .collect())
 }
 
 /// One replay's iceoryx2 domain, the replayer's own iceoryx2 node and clock driver, and the
@@ -735,4 +818,81 @@ fn replay_vehicle(
     }
     o.differences.truncate(MAX_LISTED);
     Ok(o)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn opts(only: Only, sets: &[&str]) -> ReplayOptions {
+        ReplayOptions {
+            only,
+            rate: None,
+            weights: None,
+            exe: PathBuf::new(),
+            prefix: None,
+            overrides: sets.iter().map(|s| s.parse().unwrap()).collect(),
+        }
+    }
+
+    /// The smoke scenario as a recording keeps it (the config the run used, as TOML).
+    fn recorded() -> (String, &'static Path) {
+        let path = Path::new("smoke.toml (as recorded)");
+        let cfg =
+            invs_scenario::Config::from_toml_str(include_str!("../../../config/smoke.toml"), path)
+                .unwrap();
+        (cfg.to_toml().unwrap(), path)
+    }
+
+    #[test]
+    fn fusion_overrides_apply_and_name_what_changed() {
+        let (text, path) = recorded();
+        let (cfg, changed) = recorded_config(&text, path, &opts(Only::Edge, &[])).unwrap();
+        assert!(changed.is_empty());
+        let prune = cfg.fusion.prune_iou;
+        let (cfg, changed) = recorded_config(
+            &text,
+            path,
+            &opts(
+                Only::Edge,
+                &[
+                    "fusion.prune_iou=0.9",
+                    &format!("fusion.eps_m={}", cfg.fusion.eps_m),
+                ],
+            ),
+        )
+        .unwrap();
+        assert_ne!(prune, 0.9);
+        assert_eq!(cfg.fusion.prune_iou, 0.9);
+        // eps_m set to its recorded value: not a change.
+        assert_eq!(changed, ["prune_iou=0.9"]);
+    }
+
+    #[test]
+    fn unknown_fields_other_sections_and_vehicles_are_refused() {
+        let (text, path) = recorded();
+        let e = recorded_config(&text, path, &opts(Only::Edge, &["fusion.bogus=1"]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("bogus"), "{e}");
+        let e = recorded_config(
+            &text,
+            path,
+            &opts(Only::Edge, &["runtime.fusion_bound_ms=30"]),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("runtime.fusion_bound_ms") && e.contains("fusion.* settings only"),
+            "{e}"
+        );
+        let e = recorded_config(
+            &text,
+            path,
+            &opts(Only::Vehicle(0), &["fusion.prune_iou=0.9"]),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("--only vehicle_0"), "{e}");
+    }
 }

@@ -26,8 +26,10 @@ use std::path::PathBuf;
 #[command(name = "invs-runtime", version, about, long_about = None)]
 pub struct Cli {
     /// Scenario file; a NAME that is not an existing path is looked up as config/NAME(.toml).
-    #[arg(long, global = true, default_value = "config/crossroad.toml")]
-    pub config: PathBuf,
+    /// [default: config/crossroad.toml]
+    // No clap default: `replay` and `render --recording` tell a given --config from none.
+    #[arg(long, global = true, value_name = "CONFIG")]
+    pub config: Option<PathBuf>,
     /// Override one field of the scenario file, as `section.field=VALUE` (a TOML value; a bare
     /// word is a string); repeatable. A run writes the config it used, overrides included, to
     /// its output folder as config.toml.
@@ -98,14 +100,18 @@ pub fn init_tracing(verbose: u8) {
 /// every subcommand that reads the scenario file applies them the same way.
 static OVERRIDES: std::sync::OnceLock<Vec<invs_scenario::Override>> = std::sync::OnceLock::new();
 
+/// The scenario file when `--config` is not given.
+pub const DEFAULT_CONFIG: &str = "config/crossroad.toml";
+
 pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
-    let config = cli.config;
+    let given_config = cli.config.clone();
+    let config = cli.config.unwrap_or_else(|| PathBuf::from(DEFAULT_CONFIG));
     let _ = OVERRIDES.set(cli.set);
     match cli.command {
         None => run::run(&config, cli.run),
         Some(Command::Check(a)) => check::run(&config, a),
         Some(Command::Sim(a)) => sim::run(&config, a),
-        Some(Command::Render(a)) => render::run(&config, a),
+        Some(Command::Render(a)) => render::run(&config, given_config.is_some(), a),
         Some(Command::Eval(a)) => eval::run(a),
         Some(Command::Fuse(a)) => fuse::run(&config, a),
         Some(Command::Train(a)) => train::run(&config, a),
@@ -117,12 +123,16 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Scale(a)) => scale::run(&config, a),
         Some(Command::Experiment(a)) => experiment::run(&config, a),
         Some(Command::Record(a)) => record::run(&config, a),
-        Some(Command::Replay(a)) => replay::run(a),
+        Some(Command::Replay(a)) => replay::run(a, given_config.as_deref(), overrides()),
     }
+}
+
+/// The command line's `--set` overrides.
+pub fn overrides() -> &'static [invs_scenario::Override] {
+    OVERRIDES.get().map_or(&[][..], |o| &o[..])
 }
 
 /// Loads the config named on the command line, with the file in the error context.
 pub fn load_config(path: &std::path::Path) -> anyhow::Result<(invs_scenario::Config, PathBuf)> {
-    let overrides = OVERRIDES.get().map_or(&[][..], |o| &o[..]);
-    Ok(invs_scenario::Config::load_with(path, overrides)?)
+    Ok(invs_scenario::Config::load_with(path, overrides())?)
 }

@@ -2,11 +2,13 @@
 //! [--weights W] [--prefix P]`: publishes the recorded inputs of one node into iceoryx2, runs the
 //! real node on them (`node --replay-clock`, a child process) with a manual clock the replay
 //! drives, and compares its outputs with the recorded ones (invs_realtime::replay).
+//! `--set fusion.FIELD=V` (and `--config FILE`, whose [fusion] section is taken) replays the
+//! edge with other fusion settings on top of the recording's config: a what-if.
 
 use anyhow::Context;
 use invs_realtime::replay::{self, Only, ReplayOptions};
 use invs_record::reader::Recording;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -46,11 +48,29 @@ fn parse_rate(s: &str) -> Result<Rate, String> {
     }
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
+/// `config`: the `--config` given (None: none); `set`: the `--set` overrides.
+pub fn run(
+    args: Args,
+    config: Option<&Path>,
+    set: &[invs_scenario::Override],
+) -> anyhow::Result<()> {
     anyhow::ensure!(
         args.weights.is_none() || args.only != Only::Edge,
         "--weights replaces a vehicle's detector; use it with --only vehicle_K"
     );
+    // The recording's config, then FILE's [fusion] section, then each --set.
+    let (mut overrides, mut config_note) = (Vec::new(), None);
+    if let Some(file) = config {
+        let (cfg, path) = invs_scenario::Config::load(file)?;
+        overrides = fusion_section(&cfg)
+            .with_context(|| format!("the [fusion] section of {}", path.display()))?;
+        config_note = Some(format!(
+            "--config {}: its [fusion] section replaced the recording's; the rest of the config \
+             is the recording's (the replay feeds the recorded inputs)",
+            path.display()
+        ));
+    }
+    overrides.extend(set.iter().cloned());
     let rec = Recording::read(&args.recording)?;
     let o = replay::replay(
         &rec,
@@ -60,25 +80,40 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             weights: args.weights.clone(),
             exe: std::env::current_exe().context("cannot find the invs-runtime executable")?,
             prefix: args.prefix.clone(),
+            overrides,
         },
     )?;
     for d in &o.differences {
         println!("  differs: {d}");
     }
-    for n in &o.notes {
+    for n in config_note.iter().chain(&o.notes) {
         println!("  note: {n}");
     }
     println!("{}", o.summary_line());
     if args.verify && o.identical != o.frames {
         anyhow::bail!(
-            "replay differs from the recording in {} of {} {}",
+            "replay differs from the recording in {} of {} {}{}",
             o.frames - o.identical,
             o.frames,
-            o.what
+            o.what,
+            o.overridden_note()
         );
     }
     if args.verify && o.frames == 0 {
         anyhow::bail!("nothing to verify: the recording has no {}", o.what);
     }
     Ok(())
+}
+
+/// Every field of `cfg`'s [fusion] section as a `fusion.FIELD=VALUE` override.
+fn fusion_section(cfg: &invs_scenario::Config) -> anyhow::Result<Vec<invs_scenario::Override>> {
+    let toml::Value::Table(t) = toml::Value::try_from(&cfg.fusion)? else {
+        anyhow::bail!("it does not serialise as a TOML table");
+    };
+    Ok(t.into_iter()
+        .map(|(k, value)| invs_scenario::Override {
+            key: format!("fusion.{k}"),
+            value,
+        })
+        .collect())
 }
