@@ -182,10 +182,10 @@ impl Validate for KindSizes {
             let at = join(s, kind.name());
             for (i, dim) in ["l", "w", "h"].into_iter().enumerate() {
                 let (mean, sigma) = (d.mean_m[i], d.sigma_m[i]);
-                if !(mean > 0.0 && mean.is_finite()) {
+                if !(mean > 0.0 && mean <= max_m[i]) {
                     return Err(FieldError::new(
                         join(&at, "mean_m"),
-                        format!("{dim} = {mean} must be a positive length"),
+                        format!("{dim} = {mean} must be a length in (0, {:.3}] m", max_m[i]),
                     ));
                 }
                 if !(sigma >= 0.0 && sigma.is_finite()) {
@@ -489,7 +489,8 @@ pub fn validate_world(
         return Err(FieldError::new(
             "scenario.arm_length_m",
             format!(
-                "{} intelligent vehicles need entry lanes of at least {:.0} m (spawn points up                  to {far} m before the stop line), the arms give {entry_m:.0} m",
+                "{} intelligent vehicles need entry lanes of at least {:.0} m (spawn points up \
+                 to {far} m before the stop line), the arms give {entry_m:.0} m",
                 traffic.intelligent_vehicles,
                 far + crate::shapes::MAX_LENGTH_M as f64
             ),
@@ -642,6 +643,11 @@ mod tests {
             "truck = { mean_m = [7.6, 2.4, 3.2], sigma_m = [0.2, 0.0, 0.0] }",
             "traffic.sizes.truck.sigma_m",
             "l: mean 7.6",
+        );
+        check(
+            "truck = { mean_m = [8.0, 2.4, 3.2], sigma_m = [0.0, 0.0, 0.0] }",
+            "traffic.sizes.truck.mean_m",
+            "l = 8 must be a length in (0, 7.904] m",
         );
         check(
             "van = { mean_m = [5.0, 2.0, 2.0], sigma_m = [0.1, 0.3, 0.1] }",

@@ -169,6 +169,7 @@ fn the_scenario_files_load() {
         ("crossroad_val", 5, 1010),
         ("pretrain", 3, 2700),
         ("pretrain_sedans", 3, 900),
+        ("pretrain_kitti", 3, 2700),
         ("smoke", 2, 60),
     ] {
         let (cfg, _) = Config::load(&config_dir().join(format!("{name}.toml"))).unwrap();
@@ -181,6 +182,20 @@ fn the_scenario_files_load() {
     assert_eq!(c.traffic.ordinary_vehicles, 32);
     assert_eq!(c.lidar.channels, 64);
     assert_eq!(c.lidar.rays(), 28_800);
+    assert!(c.traffic.sizes.is_empty());
+    let (k, _) = Config::load(&config_dir().join("pretrain_kitti.toml")).unwrap();
+    let car = k
+        .traffic
+        .sizes
+        .sedan
+        .as_ref()
+        .expect("[traffic.sizes] sedan");
+    assert_eq!(
+        (car.mean_m, car.sigma_m),
+        ([3.9, 1.6, 1.55], [0.4, 0.1, 0.15])
+    );
+    assert_eq!((k.lidar.upper_fov_deg, k.lidar.lower_fov_deg), (2.0, -24.9));
+    assert_eq!(k.lidar.mount_height_m, 1.73);
 }
 
 /// `--set` reaches every subcommand that reads the file; a bad one is named on stderr.
