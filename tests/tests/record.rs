@@ -513,7 +513,8 @@ fn replay_honours_fusion_overrides_and_refuses_flags_it_cannot_honour() {
     let s = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}", text(&o));
     assert!(
-        s.contains("its [fusion] section replaced the recording's"),
+        s.contains("its [fusion] section replaced the recording's")
+            && s.contains("nothing overridden"),
         "{s}"
     );
     assert!(

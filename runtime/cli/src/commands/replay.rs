@@ -71,6 +71,7 @@ pub fn run(
         ));
     }
     overrides.extend(set.iter().cloned());
+    let any_override = !overrides.is_empty();
     let rec = Recording::read(&args.recording)?;
     let o = replay::replay(
         &rec,
@@ -88,6 +89,9 @@ pub fn run(
     }
     for n in config_note.iter().chain(&o.notes) {
         println!("  note: {n}");
+    }
+    if any_override && o.overridden.is_empty() {
+        println!("  note: the fusion settings given are the recorded ones: nothing overridden");
     }
     println!("{}", o.summary_line());
     if args.verify && o.identical != o.frames {
