@@ -39,9 +39,13 @@ fn export_is_byte_identical_for_the_same_seed() {
     let (fa, fb) = (files(&a), files(&b));
     assert_eq!(
         fa.len(),
-        6 + 2 * 4 * 6,
-        "world × 6 + 2 vehicles × 4 kinds × 6"
+        1 + 6 + 2 * 4 * 6,
+        "sensor.json + world × 6 + 2 vehicles × 4 kinds × 6"
     );
+    // The export declares its clouds' frame (invs_perception::frame reads it).
+    let sensor: invs_dataset::read::SensorInfo =
+        serde_json::from_slice(&std::fs::read(a.join("sensor.json")).unwrap()).unwrap();
+    assert_eq!(sensor.sensor_height_m, 2.5);
     assert_eq!(fa.len(), fb.len());
     for (x, y) in fa.iter().zip(&fb) {
         assert_eq!(x.strip_prefix(&a).unwrap(), y.strip_prefix(&b).unwrap());
