@@ -64,10 +64,7 @@ fn climbing_paths(line: &str) -> Vec<(usize, usize)> {
             let end = (i..bytes.len())
                 .find(|&j| !is_path(bytes[j]))
                 .unwrap_or(bytes.len());
-            let ups = line[i..end]
-                .split('/')
-                .take_while(|c| *c == "..")
-                .count();
+            let ups = line[i..end].split('/').take_while(|c| *c == "..").count();
             if ups > 0 {
                 found.push((i, ups));
             }
@@ -129,10 +126,20 @@ fn no_file_reads_a_path_above_the_workspace_root() {
 fn the_check_catches_the_old_kitti_path() {
     // The line services/kitti/tests/real_frame.rs held before the frame moved in: crate depth 2,
     // three `..`.
-    let line = r#"PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/kitti/training")"#;
-    assert_eq!(climbing_paths(line).iter().map(|p| p.1).collect::<Vec<_>>(), [3]);
+    let line =
+        r#"PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/kitti/training")"#;
+    assert_eq!(
+        climbing_paths(line).iter().map(|p| p.1).collect::<Vec<_>>(),
+        [3]
+    );
     let concat = r#"concat!(env!("CARGO_MANIFEST_DIR"), "/../config/crossroad.toml")"#;
-    assert_eq!(climbing_paths(concat).iter().map(|p| p.1).collect::<Vec<_>>(), [1]);
+    assert_eq!(
+        climbing_paths(concat)
+            .iter()
+            .map(|p| p.1)
+            .collect::<Vec<_>>(),
+        [1]
+    );
     assert!(climbing_paths("let a = b..c; x[1..]").is_empty());
     // And the walk finds such a line in a real tree.
     let dir = std::env::temp_dir().join(format!("invs-self-contained-{}", std::process::id()));
