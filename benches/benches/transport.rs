@@ -6,7 +6,7 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use invs_msgs::{FrameHeader, Point};
-use invs_realtime::transport::{self, Domain};
+use invs_transport::{self as transport, Domain};
 use std::io::{Read, Write};
 use std::os::unix::net::UnixStream;
 

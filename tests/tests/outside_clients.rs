@@ -96,10 +96,7 @@ fn check(line: &str, stdout: &str, prefix: &str) -> Kind {
         return Kind::List;
     }
     if line.starts_with("iox2 service details invs/edge/global_map") {
-        let layout = format!(
-            "value: \"{:016x}\"",
-            invs_realtime::transport::my_layout_hash()
-        );
+        let layout = format!("value: \"{:016x}\"", invs_transport::my_layout_hash());
         for s in [
             "key: \"invs.layout\"",
             layout.as_str(),

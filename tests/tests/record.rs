@@ -386,7 +386,7 @@ fn a_replay_publishes_the_recorded_lists_into_iceoryx2_and_the_edge_process_fuse
     let observer = {
         let (prefix, stop) = (prefix.clone(), stop.clone());
         std::thread::spawn(move || {
-            use invs_realtime::transport;
+            use invs_transport as transport;
             let domain = transport::Domain::new(&prefix).unwrap();
             let node = domain.node("observer", false).unwrap();
             let lists: Vec<_> = (0..2)
@@ -577,7 +577,7 @@ fn invs_sim_palette() -> [[u8; 3]; 2] {
 }
 
 fn invs_msgs_layout() -> u64 {
-    invs_realtime::transport::my_layout_hash()
+    invs_transport::my_layout_hash()
 }
 
 #[test]

@@ -373,7 +373,7 @@ fn an_outside_client_waiting_on_the_prefix_does_not_block_the_start() {
     let cfg = smoke_config(&dir, TestDetector::None, "");
     let out_dir = dir.join("out");
     let prefix = unique_prefix("client");
-    let domain = invs_realtime::transport::Domain::new(&prefix).unwrap();
+    let domain = invs_transport::Domain::new(&prefix).unwrap();
     let client = domain.node("py_client", false).unwrap();
     let out = runtime(
         &cfg,
@@ -409,7 +409,7 @@ fn an_outside_client_waiting_on_the_prefix_does_not_block_the_start() {
 /// lists and leaves while the run goes on; the run completes with a normal run's deadlines.
 #[test]
 fn an_outside_client_attaching_mid_run_and_leaving_does_not_disturb_the_deadlines() {
-    use invs_realtime::transport;
+    use invs_transport as transport;
     let _g = serial();
     let dir = temp_dir("midrun");
     let cfg = smoke_config(&dir, TestDetector::None, "");

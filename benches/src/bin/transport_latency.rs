@@ -12,12 +12,12 @@
 //! iceoryx2's own `benchmarks/publish-subscribe` and `benchmarks/event` (two threads pinned to
 //! cores 0 and 1 bounce a message; latency = total time / (2 · iterations)), run for a plain
 //! iceoryx2 setup configured like theirs (`[u8]` 8 KB, buffer 1; raw Notifier/Listener) and
-//! for the project's transport (ObjectList + FrameHeader via `invs_realtime::transport`;
+//! for the project's transport (ObjectList + FrameHeader via `invs_transport`;
 //! notify + WaitSet wake-up as the nodes do), in the same run.
 
 use iceoryx2::prelude::*;
 use invs_msgs::{FrameHeader, Point, mono_now_ns};
-use invs_realtime::transport::{self, Domain};
+use invs_transport::{self as transport, Domain};
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::process::{Command, Stdio};

@@ -27,8 +27,8 @@ use invs_msgs::{
     FrameHeader, FrameTick, GLOBAL_MAP_CAPACITY, MapHeader, MapObject, OBJECT_LIST_CAPACITY,
     ObjectMsg, names,
 };
-use invs_realtime::transport::{self, Domain, WaitSetContext};
 use invs_scenario::{HostRole, NetworkConfig};
+use invs_transport::{self as transport, Domain, WaitSetContext};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;

@@ -22,7 +22,7 @@ use crate::codec::{self, StampMap};
 use crate::envelope::{Channel, EDGE_SENDER, Verified, Verifier};
 use ed25519_dalek::SigningKey;
 use invs_msgs::{ModelHeader, UploadAck, UploadHeader, names};
-use invs_realtime::transport::{self, Domain};
+use invs_transport::{self as transport, Domain};
 use std::sync::Mutex;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
@@ -251,7 +251,7 @@ pub(crate) fn edge(mut l: FlLink<'_>) -> anyhow::Result<()> {
         .collect::<Result<Vec<_>, _>>()?;
     let mut pending: Vec<Option<(UploadHeader, transport::UploadPending)>> =
         (0..l.vehicles).map(|_| None).collect();
-    let mut stand_in: Vec<Option<iceoryx2::node::Node<transport::S>>> =
+    let mut stand_in: Vec<Option<iceoryx2::node::Node<transport::IpcService>>> =
         (0..l.vehicles).map(|_| None).collect();
     let mut last_alive = vec![0u64; l.vehicles as usize];
     let mut out = Out {
@@ -274,7 +274,7 @@ pub(crate) fn edge(mut l: FlLink<'_>) -> anyhow::Result<()> {
                     if v.payload == [1] {
                         last_alive[k as usize] = invs_msgs::mono_now_ns();
                         if stand_in[k as usize].is_none() {
-                            let name = invs_realtime::supervisor::remote_vehicle_node_name(k);
+                            let name = invs_transport::node_names::remote_vehicle_node_name(k);
                             stand_in[k as usize] = Some(l.domain.node(&name, false)?);
                             tracing::info!(vehicle = k, "remote vehicle alive");
                         }
@@ -393,7 +393,7 @@ pub(crate) fn vehicle(mut l: FlLink<'_>) -> anyhow::Result<()> {
         seal: Sealer::new(l.me, l.key),
         shared: l.shared,
     };
-    let own = invs_realtime::supervisor::NodeKind::Vehicle(k).name();
+    let own = invs_transport::node_names::NodeKind::Vehicle(k).name();
     let mut next_beat = 0u64;
     tracing::info!(vehicle = k, "FL relay ready (vehicle host)");
     while !STOP.load(Ordering::SeqCst) {

@@ -4,7 +4,7 @@
 //! signed with its sender's ed25519 key ([`envelope`]). [`netns`] runs a whole system on one
 //! machine as K + 1 hosts in Linux network namespaces (`invs-runtime multihost`).
 //!
-//! Only this crate imports zenoh; the algorithm crates and invs-realtime never do.
+//! Only this crate imports zenoh; the algorithm crates and invs-transport never do.
 
 pub mod bridge;
 pub mod codec;

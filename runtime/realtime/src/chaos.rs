@@ -10,11 +10,11 @@
 //! Events never overlap: the next one is drawn only after the previous one recovered (or gave
 //! up), `interval`…2×`interval` later, so a miss can be attributed to one fault at most.
 
-use crate::clock::mono_now_ns;
 use crate::monitor::{EDGE_SLOT, Liveness, Miss, MissKind, RunCounters};
 use crate::supervisor::Supervisor;
-use crate::transport::{self, Domain, TransportError};
 use invs_msgs::{LAYOUT_HASH, OBJECT_LIST_CAPACITY, ObjectMsg};
+use invs_transport::clock::mono_now_ns;
+use invs_transport::{self as transport, Domain, TransportError};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -200,7 +200,7 @@ enum Phase {
 struct RogueState {
     // Field order: the ports go before the node that owns them.
     outlet: Option<transport::ObjectsOutlet>,
-    _node: Option<iceoryx2::prelude::Node<transport::S>>,
+    _node: Option<iceoryx2::prelude::Node<transport::IpcService>>,
     vehicle: u32,
     sent: u32,
     next_send_ns: u64,

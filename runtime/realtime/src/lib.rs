@@ -5,7 +5,6 @@
 //! The command-line front end is `invs-runtime` (runtime/cli).
 
 pub mod chaos;
-pub mod clock;
 pub mod live_ap;
 pub mod memory;
 pub mod monitor;
@@ -14,9 +13,7 @@ pub mod orchestrator;
 pub mod plot;
 pub mod recorder;
 pub mod replay;
-pub mod replay_clock;
 pub mod report;
 pub mod scale;
 pub mod stats;
 pub mod supervisor;
-pub mod transport;

@@ -6,12 +6,12 @@
 //! ray cast and detector by their own nodes, cloud transit by the vehicle, list transit and
 //! fusion by the edge, map publish by this subscriber, end-to-end as map send − capture.
 
-use crate::clock::{Clock, FrameClock};
 use crate::nodes::{detection_from_map, detection_from_msg, pose_from_msg};
 use crate::stats::{Histograms, Recorder, Stage, StatsThread};
-use crate::transport::{self, Accept, Domain, TransportError, WaitSetContext};
 use iceoryx2::prelude::*;
 use invs_msgs::{FL_DONE, FL_ROUND_CLOSED, FlStatus, MAX_VEHICLES, PHASE_FL_PAUSE, PHASE_TEST};
+use invs_transport::clock::{Clock, FrameClock};
+use invs_transport::{self as transport, Accept, Domain, TransportError, WaitSetContext};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -177,7 +177,7 @@ struct MonitorPorts {
 }
 
 impl MonitorPorts {
-    fn open(node: &Node<transport::S>, k: usize) -> Result<Self, TransportError> {
+    fn open(node: &Node<transport::IpcService>, k: usize) -> Result<Self, TransportError> {
         let mut clouds = Vec::new();
         let mut lists = Vec::new();
         for v in 0..k as u32 {
@@ -201,7 +201,7 @@ impl MonitorPorts {
     /// each of them cost the monitor 2K + 5 wake-ups a frame, each reading every port, on the
     /// cores the detectors need before the bound (the orchestrator at K = 10: 4.6 → 3.8 ms of
     /// CPU per frame without them, BENCHMARKS.md).
-    fn wakers(&self) -> [&iceoryx2::port::listener::Listener<transport::S>; 5] {
+    fn wakers(&self) -> [&iceoryx2::port::listener::Listener<transport::IpcService>; 5] {
         [
             self.tick.listener(),
             self.truth.listener(),

@@ -4,15 +4,16 @@
 //! the end of the scenario / `--duration`, and prints and writes the report.
 
 use crate::chaos::{self, Chaos, ChaosPlan, ChaosReport};
-use crate::clock::{Clock, FrameClock, SystemClock, mono_now_ns};
 use crate::memory::{MemoryTrace, ORCHESTRATOR};
 use crate::monitor::{self, Liveness, MonitorOptions};
 use crate::report::{LearningReport, PhaseAp, Report};
 use crate::stats::Histograms;
-use crate::supervisor::{LaunchSpec, NodeKind, Supervisor};
-use crate::transport::Domain;
+use crate::supervisor::{LaunchSpec, Supervisor};
 use anyhow::Context;
 use invs_scenario::Config;
+use invs_transport::Domain;
+use invs_transport::clock::{Clock, FrameClock, SystemClock, mono_now_ns};
+use invs_transport::node_names::NodeKind;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -239,7 +240,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     check_learning(cfg)?;
     let domain = Domain::new(&prefix)?;
     // Outside clients (a Python subscriber waiting for the system) are not a runtime.
-    domain.refuse_if_running(crate::supervisor::is_runtime_node_name)?;
+    domain.refuse_if_running(invs_transport::node_names::is_runtime_node_name)?;
     let out_dir = args
         .out
         .clone()

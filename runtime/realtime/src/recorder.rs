@@ -8,10 +8,10 @@
 //! before the nodes) and `invs-runtime record --prefix P --out R.mcap` (attaching to a running
 //! system).
 
-use crate::transport::{self, Domain, WaitSetContext};
 use anyhow::Context;
 use iceoryx2::prelude::*;
 use invs_record::{RecordingMeta, Stream, bytes_of, bytes_of_slice, writer};
+use invs_transport::{self as transport, Domain, WaitSetContext};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -161,7 +161,7 @@ struct Ports {
     model: Option<transport::ModelInlet>,
 }
 
-fn open_ports(node: &Node<transport::S>, k: u32, models: bool) -> anyhow::Result<Ports> {
+fn open_ports(node: &Node<transport::IpcService>, k: u32, models: bool) -> anyhow::Result<Ports> {
     Ok(Ports {
         points: (0..k)
             .map(|v| transport::points_inlet(node, v))
@@ -207,7 +207,7 @@ fn capture_loop(
         .map_err(|e| fail(format!("{e}")))?;
     let ports = open_ports(&node, k, opts.models).map_err(|e| fail(format!("{e:#}")))?;
     let ws = transport::waitset(handle_signals).map_err(|e| fail(format!("{e}")))?;
-    let mut listeners: Vec<&iceoryx2::port::listener::Listener<transport::S>> = Vec::new();
+    let mut listeners: Vec<&iceoryx2::port::listener::Listener<transport::IpcService>> = Vec::new();
     listeners.extend(ports.points.iter().map(|p| p.listener()));
     listeners.extend(ports.objects.iter().map(|p| p.listener()));
     listeners.extend([
@@ -242,7 +242,7 @@ fn capture_loop(
             )
             .or_ws("recorder WaitSet failed");
         match r {
-            Ok(r) if crate::nodes::should_stop(&r) => break,
+            Ok(r) if invs_transport::should_stop(&r) => break,
             Ok(_) => {}
             Err(e) => {
                 tracing::warn!("{e}");

@@ -26,8 +26,6 @@
 //! any replay, its summary naming the settings that differ. Nothing else can be overridden:
 //! the inputs and their timing are the recording's, so other settings would not act as live.
 
-use crate::replay_clock::{ClockDriver, DriveError, Step};
-use crate::transport::{self, Domain, my_layout_hash};
 use anyhow::Context;
 use invs_msgs::{
     FrameHeader, FrameTick, GLOBAL_MAP_CAPACITY, GlobalMap, MapHeader, MapObject,
@@ -35,6 +33,8 @@ use invs_msgs::{
 };
 use invs_record::reader::Recording;
 use invs_record::{Stream, bytes_of, read_pod, read_pod_slice};
+use invs_transport::replay_clock::{ClockDriver, DriveError, Step};
+use invs_transport::{self as transport, Domain, my_layout_hash};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -226,7 +226,7 @@ fn fusion_changes(
 /// replayed node's process. Dropping it stops the process and removes its config.
 struct Session {
     domain: Domain,
-    node: iceoryx2::node::Node<transport::S>,
+    node: iceoryx2::node::Node<transport::IpcService>,
     driver: Option<ClockDriver>,
     child: Option<Child>,
     role: String,
@@ -248,7 +248,7 @@ impl Session {
             format!(
                 "invs-replay-{}-{:x}",
                 std::process::id(),
-                crate::clock::mono_now_ns()
+                invs_transport::clock::mono_now_ns()
             )
         });
         let domain = Domain::new(&prefix)?;

@@ -3,9 +3,10 @@
 //! after a grace period). Children die with the supervisor (PR_SET_PDEATHSIG), so a killed
 //! runtime leaves no orphans behind.
 
-use crate::clock::Clock;
 use crate::monitor::{EDGE_SLOT, Liveness};
 use anyhow::Context;
+use invs_transport::clock::Clock;
+use invs_transport::node_names::NodeKind;
 use serde::Serialize;
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
@@ -13,55 +14,6 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum NodeKind {
-    World,
-    Vehicle(u32),
-    Edge,
-    /// Multi-host: vehicle k's host's world, following the edge host's frame ticks.
-    HostWorld(u32),
-    /// Multi-host: the bridge of the edge host (`None`) or of vehicle k's host.
-    Bridge(Option<u32>),
-}
-
-/// The node the edge host's bridge holds while vehicle `k`, on its own host, is alive (its
-/// signed heartbeats arrive): the edge's FL rounds judge a vehicle's liveness by
-/// [`vehicle_present`], whichever host it runs on.
-pub fn remote_vehicle_node_name(k: u32) -> String {
-    format!("remote_vehicle_{k}")
-}
-
-/// Whether the node list of the edge's prefix (names of live nodes) shows vehicle `k`: its
-/// own node (one host) or the bridge's stand-in (multi-host).
-pub fn vehicle_present<'a>(alive: impl IntoIterator<Item = &'a str>, k: u32) -> bool {
-    let own = NodeKind::Vehicle(k).name();
-    let remote = remote_vehicle_node_name(k);
-    alive.into_iter().any(|n| n == own || n == remote)
-}
-
-/// Whether `name` is a node name the runtime itself gives (`world`, `edge`, `monitor`,
-/// `vehicle_<k>`): only those say "a runtime is running"; outside clients of any other name
-/// come and go freely.
-pub fn is_runtime_node_name(name: &str) -> bool {
-    matches!(name, "world" | "edge" | "monitor")
-        || name
-            .strip_prefix("vehicle_")
-            .is_some_and(|k| !k.is_empty() && k.bytes().all(|b| b.is_ascii_digit()))
-}
-
-impl NodeKind {
-    pub fn name(self) -> String {
-        match self {
-            NodeKind::World => "world".into(),
-            NodeKind::Vehicle(k) => format!("vehicle_{k}"),
-            NodeKind::Edge => "edge".into(),
-            NodeKind::HostWorld(k) => format!("vehicle_{k}_world"),
-            NodeKind::Bridge(None) => "bridge_edge".into(),
-            NodeKind::Bridge(Some(k)) => format!("bridge_vehicle_{k}"),
-        }
-    }
-}
 
 /// One host of a multi-host run on this machine: its network namespace and iceoryx2 prefix.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -510,7 +462,7 @@ mod tests {
             spec,
             &invs_scenario::RuntimeConfig::default(),
             Arc::new(Liveness::default()),
-            crate::clock::SystemClock::shared(),
+            invs_transport::clock::SystemClock::shared(),
         );
         let args = |k: NodeKind| -> Vec<String> {
             sup.args(k)
@@ -541,36 +493,5 @@ mod tests {
         assert_eq!(plan.slot(NodeKind::Edge).netns, "ns_edge");
         assert_eq!(NodeKind::HostWorld(3).name(), "vehicle_3_world");
         assert_eq!(NodeKind::Bridge(None).name(), "bridge_edge");
-    }
-
-    #[test]
-    fn only_the_runtimes_own_node_names_count() {
-        for n in ["world", "edge", "monitor", "vehicle_0", "vehicle_15"] {
-            assert!(is_runtime_node_name(n), "{n}");
-        }
-        for n in [
-            "py_client",
-            "vehicle_",
-            "vehicle_x",
-            "edge2",
-            "iox2_listener",
-            "",
-        ] {
-            assert!(!is_runtime_node_name(n), "{n}");
-        }
-        for k in [NodeKind::World, NodeKind::Edge, NodeKind::Vehicle(7)] {
-            assert!(is_runtime_node_name(&k.name()));
-        }
-        // The bridge's stand-in is not a runtime node: it does not block a start.
-        assert!(!is_runtime_node_name(&remote_vehicle_node_name(2)));
-    }
-
-    #[test]
-    fn a_vehicle_is_present_by_its_own_node_or_the_bridges_stand_in() {
-        let alive = ["edge", "vehicle_0", "remote_vehicle_2", "vehicle_30"];
-        assert!(vehicle_present(alive, 0));
-        assert!(vehicle_present(alive, 2));
-        assert!(!vehicle_present(alive, 1));
-        assert!(!vehicle_present(alive, 3), "vehicle_30 is not vehicle_3");
     }
 }

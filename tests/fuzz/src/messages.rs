@@ -11,10 +11,10 @@ use invs_msgs::{
     GLOBAL_MAP_CAPACITY, GlobalMap, LAYOUT_HASH, MapHeader, MapObject, OBJECT_LIST_CAPACITY,
     ObjectList, ObjectMsg, TeacherList, TeacherObject,
 };
-use invs_realtime::clock::FrameClock;
 use invs_realtime::nodes::detection_to_msg;
 use invs_realtime::nodes::edge::EdgeCore;
 use invs_realtime::nodes::vehicle::{CloudVerdict, VehicleCore};
+use invs_transport::clock::FrameClock;
 
 /// Largest single allocation while messages are handled (after the set-up of the node's
 /// buffers): the 20 Hz paths reuse buffers sized at start-up, so this does not grow with the

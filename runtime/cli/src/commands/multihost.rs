@@ -10,8 +10,8 @@
 use anyhow::Context;
 use invs_bridge::netns::{self, Hosts};
 use invs_bridge::report::{self, HostEntry};
-use invs_realtime::supervisor::{HostPlan, HostSlot};
-use invs_realtime::transport::Domain;
+use invs_transport::Domain;
+use invs_transport::node_names::{HostPlan, HostSlot};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -93,7 +93,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     let vehicle_prefix = |v: u32| format!("{base}v{v}_");
     for p in std::iter::once(edge_prefix.clone()).chain((0..k).map(vehicle_prefix)) {
         let d = Domain::new(&p)?;
-        d.refuse_if_running(invs_realtime::supervisor::is_runtime_node_name)?;
+        d.refuse_if_running(invs_transport::node_names::is_runtime_node_name)?;
         d.reclaim_stale()?;
         let _ = std::fs::remove_dir_all(d.state_dir());
     }

@@ -2,7 +2,7 @@
 //! system can be started by hand in several terminals or containers (same `--prefix`).
 
 use invs_realtime::nodes::{self, NodeContext};
-use invs_realtime::transport::{Domain, set_layout_override};
+use invs_transport::{Domain, set_layout_override};
 use std::path::Path;
 
 #[derive(Debug, clap::Args)]

@@ -5,7 +5,7 @@
 use anyhow::Context;
 use invs_realtime::orchestrator::parse_duration;
 use invs_realtime::recorder::{self, RecorderOptions};
-use invs_realtime::transport::Domain;
+use invs_transport::Domain;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -2,8 +2,8 @@
 //! got their global map in time, late, or never, and the run's counters from the headers.
 
 use super::RunCounters;
-use crate::clock::FrameClock;
 use invs_msgs::{FrameHeader, MapHeader};
+use invs_transport::clock::FrameClock;
 use std::collections::VecDeque;
 
 #[derive(Debug, Clone, Copy)]
@@ -274,7 +274,7 @@ impl FrameBook {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::clock::{Clock, ManualClock};
+    use invs_transport::clock::{Clock, ManualClock};
     use std::time::Duration;
 
     const MS: u64 = 1_000_000;

@@ -7,10 +7,7 @@
 //!
 //! [`EdgeCore`] is the frame logic without iceoryx2 (unit-tested); [`run`] is the process loop.
 
-use super::{NodeContext, detection_from_msg, pose_from_msg, should_stop};
-use crate::clock::{Clock, FrameClock, SystemClock};
-use crate::replay_clock::{ClockFollower, Step};
-use crate::transport::{self, Accept, TransportError, WaitSetContext, my_layout_hash};
+use super::{NodeContext, detection_from_msg, pose_from_msg};
 use anyhow::Context;
 use iceoryx2::prelude::*;
 use invs_fusion::{FusedMap, Fuser, Method};
@@ -19,6 +16,10 @@ use invs_msgs::{
     FrameHeader, GLOBAL_MAP_CAPACITY, GlobalMap, MAX_VEHICLES, MapHeader, MapObject,
     OBJECT_LIST_CAPACITY, ObjectList,
 };
+use invs_transport::clock::{Clock, FrameClock, SystemClock};
+use invs_transport::replay_clock::{ClockFollower, Step};
+use invs_transport::should_stop;
+use invs_transport::{self as transport, Accept, TransportError, WaitSetContext, my_layout_hash};
 use std::sync::Arc;
 
 #[derive(Debug, Clone)]
@@ -570,7 +571,7 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     let mut history_offered_ns = 0u64;
     loop {
         let timeout = match (&follower, core.bound_ns()) {
-            (Some(_), _) => super::REPLAY_POLL,
+            (Some(_), _) => invs_transport::REPLAY_POLL,
             (None, Some(b)) => FrameClock::until(b, clock.now_ns()),
             (None, None) => frame_clock.period() * 2,
         };

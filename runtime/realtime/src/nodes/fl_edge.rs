@@ -5,8 +5,6 @@
 //! answered, the live ones did, or the round timeout passed, aggregates, and publishes the
 //! round's stats. After the last round it broadcasts the final g and tells the world to resume.
 
-use crate::clock::Clock;
-use crate::transport::{self, Domain, my_layout_hash};
 use anyhow::Context;
 use iceoryx2::prelude::*;
 use invs_learning::perception::global_from_params;
@@ -16,6 +14,8 @@ use invs_msgs::{
     MODEL_TRAIN_ROUND, ModelHeader, REJECT_DECLINED, REJECT_FOREIGN, REJECT_MALFORMED, UploadAck,
     UploadHeader,
 };
+use invs_transport::clock::Clock;
+use invs_transport::{self as transport, Domain, my_layout_hash};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -65,7 +65,7 @@ impl FlEdge {
     /// Opens the FL services and loads the pretrained detector as g of version 0.
     pub fn open(
         cfg: &invs_scenario::Config,
-        node: &Node<transport::S>,
+        node: &Node<transport::IpcService>,
         clock: Arc<dyn Clock>,
     ) -> anyhow::Result<Self> {
         let det = invs_perception::Detector::from_weights(
@@ -188,7 +188,7 @@ impl FlEdge {
     /// `domain` the liveness of vehicle nodes.
     pub fn run_phase(
         &mut self,
-        node: &Node<transport::S>,
+        node: &Node<transport::IpcService>,
         domain: &Domain,
         run_id: u64,
     ) -> anyhow::Result<PhaseEnd> {
@@ -271,7 +271,7 @@ impl FlEdge {
                         .collect();
                     for v in 0..self.k {
                         let names = alive.iter().map(String::as_str);
-                        if !crate::supervisor::vehicle_present(names, v as u32) {
+                        if !invs_transport::node_names::vehicle_present(names, v as u32) {
                             dead |= 1 << v;
                         } else {
                             dead &= !(1 << v);

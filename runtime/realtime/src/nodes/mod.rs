@@ -8,19 +8,19 @@ pub mod vehicle;
 pub mod vehicle_fl;
 pub mod world;
 
-use crate::clock::{Clock, SystemClock};
 pub use invs_learner::convert::{
     box_from_truth, detection_from_map, detection_from_msg, detection_to_msg, pose_from_msg,
     pose_to_msg,
 };
 pub use invs_learner::learner;
+use invs_transport::clock::{Clock, SystemClock};
 use std::sync::Arc;
 
 /// What every node needs to join a run.
 #[derive(Debug, Clone)]
 pub struct NodeContext {
     pub cfg: invs_scenario::Config,
-    pub domain: crate::transport::Domain,
+    pub domain: invs_transport::Domain,
     /// 0 = adopt the run id of the world's samples (nodes started by hand).
     pub run_id: u64,
     /// Every timestamp and time decision of the node (a manual clock in tests and replay).
@@ -32,7 +32,7 @@ pub struct NodeContext {
 
 impl NodeContext {
     /// A node of a real run: the system clock.
-    pub fn new(cfg: invs_scenario::Config, domain: crate::transport::Domain, run_id: u64) -> Self {
+    pub fn new(cfg: invs_scenario::Config, domain: invs_transport::Domain, run_id: u64) -> Self {
         Self {
             cfg,
             domain,
@@ -42,24 +42,9 @@ impl NodeContext {
         }
     }
 
-    /// This node follows the replayer's clock ([`crate::replay_clock::ClockFollower`]).
+    /// This node follows the replayer's clock ([`invs_transport::replay_clock::ClockFollower`]).
     pub fn following_replay(mut self) -> Self {
         self.replay_clock = true;
         self
     }
-}
-
-/// How often a replayed node's WaitSet returns without a step, in real time: only to notice a
-/// termination request; such a wake-up changes nothing.
-pub(crate) const REPLAY_POLL: std::time::Duration = std::time::Duration::from_millis(500);
-
-/// Result of one WaitSet wake-up: whether the loop should end.
-///
-/// `Interrupt` is not a stop: Linux returns EINTR from a blocking wait after SIGSTOP/SIGCONT
-/// (job control, a debugger, a frozen cgroup) without any signal handler running, and iceoryx2
-/// reports that as `Interrupt`. A real SIGINT/SIGTERM is caught by iceoryx2's handler, and the
-/// next wait returns `TerminationRequest`.
-pub(crate) fn should_stop(r: &iceoryx2::waitset::WaitSetRunResult) -> bool {
-    use iceoryx2::waitset::WaitSetRunResult as R;
-    matches!(r, R::TerminationRequest | R::StopRequest)
 }

@@ -5,14 +5,15 @@
 //! that cannot keep up sheds frames instead of sending every list late).
 
 use super::vehicle_fl::VehicleFl;
-use super::{NodeContext, detection_to_msg, should_stop};
-use crate::clock::{Clock, FrameClock};
-use crate::replay_clock::ClockFollower;
-use crate::transport::{self, Accept, Newest, WaitSetContext, my_layout_hash};
+use super::{NodeContext, detection_to_msg};
 use iceoryx2::prelude::*;
 use invs_geometry::Detection;
 use invs_msgs::{FrameHeader, OBJECT_LIST_CAPACITY, ObjectMsg, Point};
 use invs_scenario::runtime::VehicleDetector;
+use invs_transport::clock::{Clock, FrameClock};
+use invs_transport::replay_clock::ClockFollower;
+use invs_transport::should_stop;
+use invs_transport::{self as transport, Accept, Newest, WaitSetContext, my_layout_hash};
 
 /// What a vehicle runs on a cloud: boxes in its own frame, score in (0, 1].
 pub trait LocalDetector {
@@ -296,7 +297,7 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
     loop {
         // While training or awaiting an ack, wake often enough to hand the upload over.
         let timeout = if follower.is_some() {
-            super::REPLAY_POLL
+            invs_transport::REPLAY_POLL
         } else if fl.as_ref().is_some_and(|f| f.busy()) {
             std::time::Duration::from_millis(10)
         } else {
@@ -465,8 +466,8 @@ fn inject_malformed(objects: &mut [ObjectMsg; OBJECT_LIST_CAPACITY], count: usiz
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::clock::ManualClock;
     use invs_msgs::LAYOUT_HASH;
+    use invs_transport::clock::ManualClock;
 
     fn cloud(frame: u64, send_ns: u64) -> FrameHeader {
         FrameHeader {

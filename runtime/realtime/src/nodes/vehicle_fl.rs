@@ -8,14 +8,14 @@
 use super::NodeContext;
 use super::learner::{Learner, TrainJob, TrainOutcome, TrainWorker, WorkerSetup};
 use super::vehicle::LocalDetector;
-use crate::clock::Clock;
-use crate::transport::{self, Accept, my_layout_hash};
 use anyhow::Context;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use invs_learning::perception::{check_layout, manifest_of};
 use invs_learning::{KdMode, Manifest, wire};
 use invs_msgs::{MODEL_FINAL, MODEL_TRAIN_ROUND, ModelHeader, Point, UploadHeader};
+use invs_transport::clock::Clock;
+use invs_transport::{self as transport, Accept, my_layout_hash};
 use std::sync::Arc;
 
 /// The vehicle's learning ports (borrowed by its WaitSet, hence apart from [`VehicleFl`]).
@@ -31,7 +31,7 @@ pub struct FlPorts {
 
 impl FlPorts {
     /// Listeners to wake the vehicle's WaitSet on.
-    pub fn listeners(&self) -> Vec<&Listener<transport::S>> {
+    pub fn listeners(&self) -> Vec<&Listener<transport::IpcService>> {
         let mut v = vec![self.train.listener(), self.model.listener()];
         if let Some(m) = &self.map {
             v.push(m.listener());
@@ -70,7 +70,7 @@ pub struct VehicleFl {
 impl VehicleFl {
     pub fn open(
         ctx: &NodeContext,
-        node: &Node<transport::S>,
+        node: &Node<transport::IpcService>,
         k: u32,
         detector: &mut dyn LocalDetector,
         nan_upload: bool,

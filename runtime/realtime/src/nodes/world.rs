@@ -17,9 +17,7 @@
 //! `rounds × round_timeout_s + 120 s` passes; then it publishes `PHASE_TEST` and goes on with
 //! the test frames. Frames keep their sequence numbers; only the capture times jump.
 
-use super::{NodeContext, pose_to_msg, should_stop};
-use crate::clock::{Clock, FrameClock};
-use crate::transport::{self, Accept, TransportError, WaitSetContext, my_layout_hash};
+use super::{NodeContext, pose_to_msg};
 use iceoryx2::prelude::*;
 use invs_geometry::Pose;
 use invs_learning::LearningConfig;
@@ -27,6 +25,9 @@ use invs_msgs::{
     FL_DONE, FrameHeader, FrameTick, MAX_VEHICLES, PHASE_FL_PAUSE, PHASE_TEST, PHASE_TRAIN,
     PhaseMsg, Point, TeacherList, TruthList, TruthObject,
 };
+use invs_transport::clock::{Clock, FrameClock};
+use invs_transport::should_stop;
+use invs_transport::{self as transport, Accept, TransportError, WaitSetContext, my_layout_hash};
 use std::time::Duration;
 
 /// What the world node needs from a simulator.
@@ -239,7 +240,7 @@ struct WorldPorts {
 
 impl WorldPorts {
     fn open(
-        node: &Node<transport::S>,
+        node: &Node<transport::IpcService>,
         k: u32,
         max_points: usize,
         learning: bool,
@@ -780,7 +781,7 @@ pub fn truth_object(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::clock::ManualClock;
+    use invs_transport::clock::ManualClock;
     use std::time::Duration;
 
     const PERIOD: Duration = Duration::from_millis(50);

@@ -4,7 +4,7 @@
 //! layout-hash + run-id check of an [`Accept`]. Nodes never touch the iceoryx2 ports nor write
 //! `unsafe`; the 20 Hz path gets `Copy` errors ([`SampleError`]) and allocates nothing.
 
-use super::S;
+use crate::IpcService;
 use core::fmt::Debug;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::{Notifier, NotifierNotifyError};
@@ -74,7 +74,7 @@ impl Accept {
     /// Samples of run `run_id` (0: of any run) and this process's layout.
     pub fn run(run_id: u64) -> Self {
         Self {
-            layout_hash: super::my_layout_hash(),
+            layout_hash: crate::my_layout_hash(),
             run_id,
         }
     }
@@ -119,31 +119,31 @@ unsafe impl ZeroValid for TeacherList {}
 
 /// Sending side of a data service and its event service.
 pub struct Outlet<P: ?Sized + Debug + IceoryxSend + 'static, H: Debug + ZeroCopySend + 'static> {
-    pub(super) publisher: Publisher<S, P, H>,
-    pub(super) notifier: Notifier<S>,
+    pub(super) publisher: Publisher<IpcService, P, H>,
+    pub(super) notifier: Notifier<IpcService>,
     pub name: String,
-    pub(super) _data: PubSubFactory<S, P, H>,
-    pub(super) _event: EventFactory<S>,
+    pub(super) _data: PubSubFactory<IpcService, P, H>,
+    pub(super) _event: EventFactory<IpcService>,
 }
 
 /// Receiving side of a data service and its event service.
 pub struct Inlet<P: ?Sized + Debug + IceoryxSend + 'static, H: Debug + ZeroCopySend + 'static> {
-    pub(super) subscriber: Subscriber<S, P, H>,
-    pub(super) listener: Listener<S>,
+    pub(super) subscriber: Subscriber<IpcService, P, H>,
+    pub(super) listener: Listener<IpcService>,
     pub name: String,
-    pub(super) _data: PubSubFactory<S, P, H>,
-    pub(super) _event: EventFactory<S>,
+    pub(super) _data: PubSubFactory<IpcService, P, H>,
+    pub(super) _event: EventFactory<IpcService>,
 }
 
 /// A loaned, fully initialised sample: write its payload and header (through `Deref` to
 /// iceoryx2's `SampleMut`), then [`Loan::send`] it.
 pub struct Loan<'a, P: ?Sized + Debug + IceoryxSend + 'static, H: Debug + ZeroCopySend + 'static> {
-    sample: SampleMut<S, P, H>,
+    sample: SampleMut<IpcService, P, H>,
     outlet: &'a Outlet<P, H>,
 }
 
 impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> core::ops::Deref for Loan<'_, P, H> {
-    type Target = SampleMut<S, P, H>;
+    type Target = SampleMut<IpcService, P, H>;
     fn deref(&self) -> &Self::Target {
         &self.sample
     }
@@ -210,7 +210,7 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Outlet<P, H> {
 
     /// The iceoryx2 publisher itself, for benchmarks that measure iceoryx2; nodes use the
     /// typed operations.
-    pub fn raw_publisher(&self) -> &Publisher<S, P, H> {
+    pub fn raw_publisher(&self) -> &Publisher<IpcService, P, H> {
         &self.publisher
     }
 }
@@ -310,7 +310,7 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Inlet<P, H> {
     }
 
     /// The event port, to attach to a WaitSet.
-    pub fn listener(&self) -> &Listener<S> {
+    pub fn listener(&self) -> &Listener<IpcService> {
         &self.listener
     }
 
@@ -321,7 +321,7 @@ impl<P: ?Sized + Debug + IceoryxSend, H: Debug + ZeroCopySend> Inlet<P, H> {
 
     /// The iceoryx2 subscriber itself, for benchmarks that measure iceoryx2; nodes use the
     /// typed operations.
-    pub fn raw_subscriber(&self) -> &Subscriber<S, P, H> {
+    pub fn raw_subscriber(&self) -> &Subscriber<IpcService, P, H> {
         &self.subscriber
     }
 }
@@ -332,7 +332,7 @@ macro_rules! inlet_ops {
         impl<$($g: Debug + ZeroCopySend,)* H: Debug + ZeroCopySend> Inlet<$payload, H> {
             /// Takes everything queued and keeps the newest; a receive failure ends the drain
             /// (an error only if nothing was received).
-            pub fn receive_newest(&self) -> Result<Newest<Sample<S, $payload, H>>, SampleError> {
+            pub fn receive_newest(&self) -> Result<Newest<Sample<IpcService, $payload, H>>, SampleError> {
                 self.drain_events();
                 let mut n = Newest { sample: None, older: 0 };
                 loop {
@@ -348,7 +348,7 @@ macro_rules! inlet_ops {
             /// Hands every queued sample to `f` in order; how many there were.
             pub fn for_each(
                 &self,
-                mut f: impl FnMut(&Sample<S, $payload, H>),
+                mut f: impl FnMut(&Sample<IpcService, $payload, H>),
             ) -> Result<usize, SampleError> {
                 self.drain_events();
                 let mut n = 0;
@@ -369,7 +369,7 @@ macro_rules! inlet_ops {
             pub fn for_each_accepted(
                 &self,
                 accept: &Accept,
-                mut f: impl FnMut(&Sample<S, $payload, H>),
+                mut f: impl FnMut(&Sample<IpcService, $payload, H>),
             ) -> Result<usize, SampleError>
             where
                 H: Stamped,

@@ -1,7 +1,11 @@
-//! The iceoryx2 transport: one domain (prefix) per run, the services of `docs/messages.md` with
-//! one shared QoS definition for both sides (`Qos`), the layout check, stale-resource reclaim
-//! and the "one runtime per prefix" rule. The typed operations nodes send and receive with are
-//! in `ports.rs`; set-up failures keep iceoryx2's typed errors ([`Iox2Error`]).
+//! The INVS runtime's transport, the floor every node, the recorder, the replayer and the
+//! bridge stand on (iceoryx2 and invs-msgs only): one domain (prefix) per run, the services of
+//! `docs/messages.md` with one shared QoS definition for both sides (`Qos`), the layout check,
+//! stale-resource reclaim and the "one runtime per prefix" rule. The typed operations nodes send
+//! and receive with are in `ports.rs`; set-up failures keep iceoryx2's typed errors
+//! ([`Iox2Error`]). Beside it: the clock seam ([`clock`]), the replayer's clock across processes
+//! ([`replay_clock`]), the runtime's node names ([`node_names`]) and the wait/stop rule
+//! ([`should_stop`]).
 
 use iceoryx2::node::{NodeCreationFailure, NodeListFailure, NodeView};
 use iceoryx2::port::listener::ListenerCreateError;
@@ -28,12 +32,16 @@ use invs_msgs::{
     TeacherList, TruthList, UploadAck, UploadHeader, layout_attribute_value, names,
 };
 
+pub mod clock;
+pub mod node_names;
 mod ports;
+pub mod replay_clock;
 pub use ports::{
     Accept, Inlet, Loan, Newest, Outlet, SampleError, SliceWriter, Stamped, ZeroValid,
 };
 
-pub type S = ipc::Service;
+/// The iceoryx2 service flavour every port of the runtime uses: inter-process shared memory.
+pub type IpcService = ipc::Service;
 
 /// Subscribers per data service: the consumer, the runtime's monitor and spares for outside
 /// clients (`iox2 service subscribe`, Python).
@@ -146,8 +154,23 @@ impl<T, E: Into<Iox2Error>> WaitSetContext<T> for Result<T, E> {
     }
 }
 
+/// How often a replayed node's WaitSet returns without a step, in real time: only to notice a
+/// termination request; such a wake-up changes nothing.
+pub const REPLAY_POLL: std::time::Duration = std::time::Duration::from_millis(500);
+
+/// Result of one WaitSet wake-up: whether the loop should end.
+///
+/// `Interrupt` is not a stop: Linux returns EINTR from a blocking wait after SIGSTOP/SIGCONT
+/// (job control, a debugger, a frozen cgroup) without any signal handler running, and iceoryx2
+/// reports that as `Interrupt`. A real SIGINT/SIGTERM is caught by iceoryx2's handler, and the
+/// next wait returns `TerminationRequest`.
+pub fn should_stop(r: &iceoryx2::waitset::WaitSetRunResult) -> bool {
+    use iceoryx2::waitset::WaitSetRunResult as R;
+    matches!(r, R::TerminationRequest | R::StopRequest)
+}
+
 /// A WaitSet of this transport; `handle_signals` as for [`Domain::node`].
-pub fn waitset(handle_signals: bool) -> Result<WaitSet<S>, TransportError> {
+pub fn waitset(handle_signals: bool) -> Result<WaitSet<IpcService>, TransportError> {
     let mode = if handle_signals {
         SignalHandlingMode::HandleTerminationRequests
     } else {
@@ -155,7 +178,7 @@ pub fn waitset(handle_signals: bool) -> Result<WaitSet<S>, TransportError> {
     };
     WaitSetBuilder::new()
         .signal_handling_mode(mode)
-        .create::<S>()
+        .create::<IpcService>()
         .or_ws("cannot create a WaitSet")
 }
 
@@ -200,7 +223,11 @@ impl Domain {
 
     /// A node of this domain. Signals (SIGINT/SIGTERM) end the node's WaitSets unless
     /// `handle_signals` is false (the orchestrator handles them itself).
-    pub fn node(&self, name: &str, handle_signals: bool) -> Result<Node<S>, TransportError> {
+    pub fn node(
+        &self,
+        name: &str,
+        handle_signals: bool,
+    ) -> Result<Node<IpcService>, TransportError> {
         let err = |e: Iox2Error| TransportError::Node {
             name: name.to_string(),
             source: e,
@@ -215,14 +242,14 @@ impl Domain {
             .name(&node_name)
             .config(&self.config)
             .signal_handling_mode(mode)
-            .create::<S>()
+            .create::<IpcService>()
             .map_err(|e| err(e.into()))
     }
 
     /// Nodes of this domain: `(name, pid, alive)`.
     pub fn list_nodes(&self) -> Result<Vec<(String, i32, bool)>, TransportError> {
         let mut out = Vec::new();
-        Node::<S>::list(&self.config, |state| {
+        Node::<IpcService>::list(&self.config, |state| {
             let (view, alive) = match &state {
                 NodeState::Alive(v) => (Some(v.details().clone()), true),
                 NodeState::Dead(v) => (Some(v.details().clone()), false),
@@ -240,7 +267,7 @@ impl Domain {
     /// Removes the resources of dead nodes of this domain; returns how many were reclaimed.
     pub fn reclaim_stale(&self) -> Result<usize, TransportError> {
         let mut dead = Vec::new();
-        Node::<S>::list(&self.config, |state| {
+        Node::<IpcService>::list(&self.config, |state| {
             if let NodeState::Dead(v) = state {
                 dead.push(v);
             }
@@ -305,7 +332,7 @@ fn existing_layout(
     pattern: MessagingPattern,
 ) -> String {
     let key = AttributeKey::new(LAYOUT_ATTRIBUTE.as_bytes()).expect("static key is valid");
-    match S::details(name, domain_cfg, pattern) {
+    match IpcService::details(name, domain_cfg, pattern) {
         Ok(Some(d)) => d
             .static_details
             .attributes()
@@ -347,7 +374,7 @@ impl OpenFailure for RequestResponseOpenOrCreateError {
 }
 
 fn map_open_error<E: OpenFailure>(
-    node: &Node<S>,
+    node: &Node<IpcService>,
     name: &str,
     sn: &ServiceName,
     e: E,
@@ -458,7 +485,10 @@ macro_rules! open_pubsub {
     }};
 }
 
-fn open_event(node: &Node<S>, name: &str) -> Result<EventFactory<S>, TransportError> {
+fn open_event(
+    node: &Node<IpcService>,
+    name: &str,
+) -> Result<EventFactory<IpcService>, TransportError> {
     let sn = service_name(name)?;
     node.service_builder(&sn)
         .event()
@@ -559,34 +589,40 @@ pub type ReplayClockInlet = Inlet<ReplayClock, ()>;
 pub type ModelOutlet = Outlet<[u8], ModelHeader>;
 pub type ModelInlet = Inlet<[u8], ModelHeader>;
 pub type UploadFactory = iceoryx2::service::port_factory::request_response::PortFactory<
-    S,
+    IpcService,
     [u8],
     UploadHeader,
     UploadAck,
     (),
 >;
-pub type UploadClient = iceoryx2::port::client::Client<S, [u8], UploadHeader, UploadAck, ()>;
-pub type UploadServer = iceoryx2::port::server::Server<S, [u8], UploadHeader, UploadAck, ()>;
+pub type UploadClient =
+    iceoryx2::port::client::Client<IpcService, [u8], UploadHeader, UploadAck, ()>;
+pub type UploadServer =
+    iceoryx2::port::server::Server<IpcService, [u8], UploadHeader, UploadAck, ()>;
 pub type UploadPending =
-    iceoryx2::pending_response::PendingResponse<S, [u8], UploadHeader, UploadAck, ()>;
+    iceoryx2::pending_response::PendingResponse<IpcService, [u8], UploadHeader, UploadAck, ()>;
 /// An upload request a server holds until it answers.
 pub type UploadActive =
-    iceoryx2::active_request::ActiveRequest<S, [u8], UploadHeader, UploadAck, ()>;
+    iceoryx2::active_request::ActiveRequest<IpcService, [u8], UploadHeader, UploadAck, ()>;
 
 /// Vehicle k's cloud publisher, sized for `max_points` points per scan.
-pub fn points_outlet(node: &Node<S>, k: u32, max: usize) -> Result<PointsOutlet, TransportError> {
+pub fn points_outlet(
+    node: &Node<IpcService>,
+    k: u32,
+    max: usize,
+) -> Result<PointsOutlet, TransportError> {
     outlet!(node, names::points(k), [Point], FrameHeader, FRAME, max)
 }
 
-pub fn points_inlet(node: &Node<S>, k: u32) -> Result<PointsInlet, TransportError> {
+pub fn points_inlet(node: &Node<IpcService>, k: u32) -> Result<PointsInlet, TransportError> {
     inlet!(node, names::points(k), [Point], FrameHeader, FRAME, 2)
 }
 
-pub fn objects_outlet(node: &Node<S>, k: u32) -> Result<ObjectsOutlet, TransportError> {
+pub fn objects_outlet(node: &Node<IpcService>, k: u32) -> Result<ObjectsOutlet, TransportError> {
     outlet!(node, names::objects(k), ObjectList, FrameHeader, FRAME)
 }
 
-pub fn objects_inlet(node: &Node<S>, k: u32) -> Result<ObjectsInlet, TransportError> {
+pub fn objects_inlet(node: &Node<IpcService>, k: u32) -> Result<ObjectsInlet, TransportError> {
     inlet!(node, names::objects(k), ObjectList, FrameHeader, FRAME, 2)
 }
 
@@ -594,7 +630,7 @@ pub fn objects_inlet(node: &Node<S>, k: u32) -> Result<ObjectsInlet, TransportEr
 /// from other sources would (the chaos soak's rogue publisher): the open must be refused with
 /// [`TransportError::LayoutMismatch`]; `Ok` means it was not.
 pub fn open_objects_claiming_layout(
-    node: &Node<S>,
+    node: &Node<IpcService>,
     k: u32,
     layout_hash: u64,
 ) -> Result<(), TransportError> {
@@ -608,52 +644,52 @@ pub fn open_objects_claiming_layout(
         .map_err(|e| map_open_error(node, &name, &sn, e))
 }
 
-pub fn map_outlet(node: &Node<S>) -> Result<MapOutlet, TransportError> {
+pub fn map_outlet(node: &Node<IpcService>) -> Result<MapOutlet, TransportError> {
     outlet!(node, names::GLOBAL_MAP.into(), GlobalMap, MapHeader, MAP)
 }
 
 /// The global map with the usual 2-sample buffer (monitor, clients).
-pub fn map_inlet(node: &Node<S>) -> Result<MapInlet, TransportError> {
+pub fn map_inlet(node: &Node<IpcService>) -> Result<MapInlet, TransportError> {
     inlet!(node, names::GLOBAL_MAP.into(), GlobalMap, MapHeader, MAP, 2)
 }
 
 /// An EDFL vehicle's global map: a queue of [`TRAIN_QUEUE_FRAMES`], so the map of every
 /// training frame reaches its labeller even while the detector is busy.
-pub fn map_label_inlet(node: &Node<S>) -> Result<MapInlet, TransportError> {
+pub fn map_label_inlet(node: &Node<IpcService>) -> Result<MapInlet, TransportError> {
     let n = TRAIN_QUEUE_FRAMES;
     inlet!(node, names::GLOBAL_MAP.into(), GlobalMap, MapHeader, MAP, n)
 }
 
-pub fn tick_outlet(node: &Node<S>) -> Result<TickOutlet, TransportError> {
+pub fn tick_outlet(node: &Node<IpcService>) -> Result<TickOutlet, TransportError> {
     outlet!(node, names::TICK.into(), FrameTick, FrameHeader, FRAME)
 }
 
-pub fn tick_inlet(node: &Node<S>) -> Result<TickInlet, TransportError> {
+pub fn tick_inlet(node: &Node<IpcService>) -> Result<TickInlet, TransportError> {
     inlet!(node, names::TICK.into(), FrameTick, FrameHeader, FRAME, 2)
 }
 
-pub fn truth_outlet(node: &Node<S>) -> Result<TruthOutlet, TransportError> {
+pub fn truth_outlet(node: &Node<IpcService>) -> Result<TruthOutlet, TransportError> {
     outlet!(node, names::TRUTH.into(), TruthList, FrameHeader, FRAME)
 }
 
-pub fn truth_inlet(node: &Node<S>) -> Result<TruthInlet, TransportError> {
+pub fn truth_inlet(node: &Node<IpcService>) -> Result<TruthInlet, TransportError> {
     inlet!(node, names::TRUTH.into(), TruthList, FrameHeader, FRAME, 2)
 }
 
 /// The world's per-vehicle teacher truth (perfect-FL labels; training frames only).
-pub fn teacher_outlet(node: &Node<S>, k: u32) -> Result<TeacherOutlet, TransportError> {
+pub fn teacher_outlet(node: &Node<IpcService>, k: u32) -> Result<TeacherOutlet, TransportError> {
     outlet!(node, names::teacher(k), TeacherList, FrameHeader, TRAIN)
 }
 
 /// Vehicle k's teacher lists, queued like its training clouds.
-pub fn teacher_inlet(node: &Node<S>, k: u32) -> Result<TeacherInlet, TransportError> {
+pub fn teacher_inlet(node: &Node<IpcService>, k: u32) -> Result<TeacherInlet, TransportError> {
     let n = TRAIN_QUEUE_FRAMES;
     inlet!(node, names::teacher(k), TeacherList, FrameHeader, TRAIN, n)
 }
 
 /// Vehicle k's training clouds (a copy of its cloud on each training frame), for `max` points.
 pub fn train_points_outlet(
-    node: &Node<S>,
+    node: &Node<IpcService>,
     k: u32,
     max: usize,
 ) -> Result<PointsOutlet, TransportError> {
@@ -668,43 +704,43 @@ pub fn train_points_outlet(
 }
 
 /// Vehicle k's training clouds, a queue of [`TRAIN_QUEUE_FRAMES`].
-pub fn train_points_inlet(node: &Node<S>, k: u32) -> Result<PointsInlet, TransportError> {
+pub fn train_points_inlet(node: &Node<IpcService>, k: u32) -> Result<PointsInlet, TransportError> {
     let n = TRAIN_QUEUE_FRAMES;
     inlet!(node, names::train_points(k), [Point], FrameHeader, TRAIN, n)
 }
 
-pub fn phase_outlet(node: &Node<S>) -> Result<PhaseOutlet, TransportError> {
+pub fn phase_outlet(node: &Node<IpcService>) -> Result<PhaseOutlet, TransportError> {
     outlet!(node, names::PHASE.into(), PhaseMsg, FrameHeader, LATEST)
 }
 
-pub fn phase_inlet(node: &Node<S>) -> Result<PhaseInlet, TransportError> {
+pub fn phase_inlet(node: &Node<IpcService>) -> Result<PhaseInlet, TransportError> {
     inlet!(node, names::PHASE.into(), PhaseMsg, FrameHeader, LATEST, 2)
 }
 
 /// A replay's clock steps (replayer → replayed node); history 1, so a step is never lost to a
 /// subscriber that connects late.
-pub fn replay_clock_outlet(node: &Node<S>) -> Result<ReplayClockOutlet, TransportError> {
+pub fn replay_clock_outlet(node: &Node<IpcService>) -> Result<ReplayClockOutlet, TransportError> {
     outlet!(node, names::REPLAY_CLOCK.into(), ReplayClock, (), LATEST)
 }
 
-pub fn replay_clock_inlet(node: &Node<S>) -> Result<ReplayClockInlet, TransportError> {
+pub fn replay_clock_inlet(node: &Node<IpcService>) -> Result<ReplayClockInlet, TransportError> {
     inlet!(node, names::REPLAY_CLOCK.into(), ReplayClock, (), LATEST, 2)
 }
 
 /// The replayed node's answers: the last clock step it has handled.
-pub fn replay_done_outlet(node: &Node<S>) -> Result<ReplayClockOutlet, TransportError> {
+pub fn replay_done_outlet(node: &Node<IpcService>) -> Result<ReplayClockOutlet, TransportError> {
     outlet!(node, names::REPLAY_DONE.into(), ReplayClock, (), LATEST)
 }
 
-pub fn replay_done_inlet(node: &Node<S>) -> Result<ReplayClockInlet, TransportError> {
+pub fn replay_done_inlet(node: &Node<IpcService>) -> Result<ReplayClockInlet, TransportError> {
     inlet!(node, names::REPLAY_DONE.into(), ReplayClock, (), LATEST, 2)
 }
 
-pub fn fl_status_outlet(node: &Node<S>) -> Result<FlStatusOutlet, TransportError> {
+pub fn fl_status_outlet(node: &Node<IpcService>) -> Result<FlStatusOutlet, TransportError> {
     outlet!(node, names::FL_STATUS.into(), FlStatus, FrameHeader, LATEST)
 }
 
-pub fn fl_status_inlet(node: &Node<S>) -> Result<FlStatusInlet, TransportError> {
+pub fn fl_status_inlet(node: &Node<IpcService>) -> Result<FlStatusInlet, TransportError> {
     inlet!(
         node,
         names::FL_STATUS.into(),
@@ -716,7 +752,10 @@ pub fn fl_status_inlet(node: &Node<S>) -> Result<FlStatusInlet, TransportError> 
 }
 
 /// The edge's global-model broadcast, sized for `max_bytes` (the encoded model).
-pub fn model_outlet(node: &Node<S>, max_bytes: usize) -> Result<ModelOutlet, TransportError> {
+pub fn model_outlet(
+    node: &Node<IpcService>,
+    max_bytes: usize,
+) -> Result<ModelOutlet, TransportError> {
     outlet!(
         node,
         names::GLOBAL_MODEL.into(),
@@ -728,7 +767,7 @@ pub fn model_outlet(node: &Node<S>, max_bytes: usize) -> Result<ModelOutlet, Tra
 }
 
 /// A vehicle's subscription to g; history 1, so a (re)started vehicle gets the latest g at once.
-pub fn model_inlet(node: &Node<S>) -> Result<ModelInlet, TransportError> {
+pub fn model_inlet(node: &Node<IpcService>) -> Result<ModelInlet, TransportError> {
     inlet!(
         node,
         names::GLOBAL_MODEL.into(),
@@ -739,7 +778,7 @@ pub fn model_inlet(node: &Node<S>) -> Result<ModelInlet, TransportError> {
     )
 }
 
-fn upload_service(node: &Node<S>) -> Result<UploadFactory, TransportError> {
+fn upload_service(node: &Node<IpcService>) -> Result<UploadFactory, TransportError> {
     let name = names::UPLOAD;
     let sn = service_name(name)?;
     node.service_builder(&sn)
@@ -756,7 +795,9 @@ fn upload_service(node: &Node<S>) -> Result<UploadFactory, TransportError> {
 }
 
 /// The edge's end of the upload service.
-pub fn upload_server(node: &Node<S>) -> Result<(UploadFactory, UploadServer), TransportError> {
+pub fn upload_server(
+    node: &Node<IpcService>,
+) -> Result<(UploadFactory, UploadServer), TransportError> {
     let svc = upload_service(node)?;
     let server = svc
         .server_builder()
@@ -767,7 +808,7 @@ pub fn upload_server(node: &Node<S>) -> Result<(UploadFactory, UploadServer), Tr
 
 /// A vehicle's end of the upload service, sized for `max_bytes` per upload.
 pub fn upload_client(
-    node: &Node<S>,
+    node: &Node<IpcService>,
     max_bytes: usize,
 ) -> Result<(UploadFactory, UploadClient), TransportError> {
     let svc = upload_service(node)?;

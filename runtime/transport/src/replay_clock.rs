@@ -26,9 +26,7 @@ pub enum Step {
 }
 
 use crate::clock::{Clock, ManualClock};
-use crate::transport::{
-    self, ReplayClockInlet, ReplayClockOutlet, S, TransportError, my_layout_hash,
-};
+use crate::{IpcService, ReplayClockInlet, ReplayClockOutlet, TransportError, my_layout_hash};
 use iceoryx2::prelude::*;
 use invs_msgs::{REPLAY_DELIVER, REPLAY_WAKE, ReplayClock};
 use std::sync::Arc;
@@ -46,11 +44,11 @@ pub struct ClockFollower {
 impl ClockFollower {
     /// Opens the two services and tells the replayer the node is ready (step 0): every input
     /// port of the node must exist by then, or the first inputs would find no subscriber.
-    pub fn open(node: &Node<S>) -> Result<Self, TransportError> {
+    pub fn open(node: &Node<IpcService>) -> Result<Self, TransportError> {
         Ok(Self {
             clock: ManualClock::new(0),
-            steps: transport::replay_clock_inlet(node)?,
-            done: transport::replay_done_outlet(node)?,
+            steps: crate::replay_clock_inlet(node)?,
+            done: crate::replay_done_outlet(node)?,
             seq: std::cell::Cell::new(0),
         })
     }
@@ -58,7 +56,7 @@ impl ClockFollower {
     /// A node's follower and clock: with `replay` (`node --replay-clock`) the replayer's,
     /// stepped; without, no follower and the node's own `clock`.
     pub fn for_node(
-        node: &Node<S>,
+        node: &Node<IpcService>,
         replay: bool,
         clock: &Arc<dyn Clock>,
     ) -> Result<(Option<Self>, Arc<dyn Clock>), TransportError> {
@@ -76,7 +74,7 @@ impl ClockFollower {
     }
 
     /// What to attach to the node's WaitSet.
-    pub fn listener(&self) -> &iceoryx2::port::listener::Listener<S> {
+    pub fn listener(&self) -> &iceoryx2::port::listener::Listener<IpcService> {
         self.steps.listener()
     }
 
@@ -150,10 +148,10 @@ pub struct ClockDriver {
 
 impl ClockDriver {
     /// Opens the services; do this before the node starts, so its first answer is not lost.
-    pub fn open(node: &Node<S>) -> Result<Self, TransportError> {
+    pub fn open(node: &Node<IpcService>) -> Result<Self, TransportError> {
         Ok(Self {
-            steps: transport::replay_clock_outlet(node)?,
-            done: transport::replay_done_inlet(node)?,
+            steps: crate::replay_clock_outlet(node)?,
+            done: crate::replay_done_inlet(node)?,
             seq: 0,
             timeout: Duration::from_secs(60),
         })
@@ -235,7 +233,7 @@ impl ClockDriver {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::transport::Domain;
+    use crate::Domain;
 
     /// Lockstep over real iceoryx2: each step reaches the follower with its time and kind
     /// before the driver goes on, and a dead follower is reported, not waited for forever.
