@@ -121,12 +121,23 @@ impl DetectorPool {
         threads: usize,
         source_sensor_height_m: f32,
     ) -> Self {
+        let models: Vec<(&Network, &NetworkConfig)> = models.iter().map(|m| (*m, ncfg)).collect();
+        Self::with_configs(&models, decode, threads, source_sensor_height_m)
+    }
+
+    /// [`DetectorPool::new`] for models of different layouts (the ladder's oracle).
+    pub fn with_configs(
+        models: &[(&Network, &NetworkConfig)],
+        decode: DecodeParams,
+        threads: usize,
+        source_sensor_height_m: f32,
+    ) -> Self {
         let workers = (0..threads.max(1))
             .map(|_| {
                 models
                     .iter()
-                    .map(|net| {
-                        let mut d = Detector::from_network((*net).clone(), ncfg.clone(), decode);
+                    .map(|(net, ncfg)| {
+                        let mut d = Detector::from_network((*net).clone(), (*ncfg).clone(), decode);
                         d.set_source_sensor_height_m(source_sensor_height_m);
                         d
                     })

@@ -13,6 +13,7 @@ pub mod data;
 pub mod fl;
 pub mod jackknife;
 pub mod labels;
+pub mod ladder;
 pub mod plot;
 pub mod replay;
 pub mod report;
@@ -60,6 +61,9 @@ pub struct Options {
     pub config_path: String,
     /// Markdown put into results.md under "Choices made on validation".
     pub notes: Option<String>,
+    /// The ladder's extra rungs: centralised fine-tuning and the oracle (`--no-ladder`: off;
+    /// the ladder then shows source, EDFL and perfect FL only).
+    pub ladder: bool,
 }
 
 impl Default for Options {
@@ -71,6 +75,7 @@ impl Default for Options {
             threads: 2,
             config_path: String::new(),
             notes: None,
+            ladder: true,
         }
     }
 }
@@ -132,13 +137,34 @@ fn stream(
     })
 }
 
-/// Runs `specs` on `threads` workers; results in spec order.
+/// The ladder's centralised rung, trained beside the FL runs.
+struct CentralisedJob<'a> {
+    /// Every vehicle's perfect-FL samples, pooled.
+    samples: Vec<&'a invs_perception::dataset::Sample>,
+    epochs: u32,
+    lr: f32,
+}
+
+type Centralised = (invs_perception::Network, ladder::CentralisedReport);
+
+/// Runs `specs` (and the centralised fine-tuning, first: it is the longest) on `threads`
+/// workers; FL results in spec order.
 fn run_fl_all(
     specs: &[FlSpec],
     ctx: &FlContext<'_>,
     threads: usize,
     mp: &MultiProgress,
-) -> anyhow::Result<Vec<FlOutcome>> {
+    centralised: Option<&CentralisedJob<'_>>,
+) -> anyhow::Result<(Vec<FlOutcome>, Option<Centralised>)> {
+    let central_bar = centralised.map(|c| {
+        let per_epoch = c
+            .samples
+            .len()
+            .div_ceil(ctx.train.batch_size.max(1) as usize) as u64;
+        bar(mp, per_epoch * c.epochs as u64, "centralised")
+    });
+    let central_slot: std::sync::Mutex<Option<anyhow::Result<Centralised>>> =
+        std::sync::Mutex::new(None);
     let bars: Vec<ProgressBar> = specs
         .iter()
         .map(|s| {
@@ -151,14 +177,35 @@ fn run_fl_all(
     let next = AtomicUsize::new(0);
     let slots: Vec<std::sync::Mutex<Option<anyhow::Result<FlOutcome>>>> =
         specs.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    let first = usize::from(centralised.is_some());
+    let jobs = specs.len() + first;
     std::thread::scope(|s| {
-        for _ in 0..threads.clamp(1, specs.len().max(1)) {
+        for _ in 0..threads.clamp(1, jobs.max(1)) {
             s.spawn(|| {
                 loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    if i >= specs.len() {
+                    let j = next.fetch_add(1, Ordering::Relaxed);
+                    if j >= jobs {
                         break;
                     }
+                    if let (Some(c), Some(pb), 0, 1) = (centralised, &central_bar, j, first) {
+                        pb.set_message(format!("{} epochs", c.epochs));
+                        let r = ladder::fine_tune_centralised(
+                            ctx.pretrained,
+                            ctx.network_config,
+                            ctx.train,
+                            &c.samples,
+                            c.epochs,
+                            c.lr,
+                            |_| pb.inc(1),
+                        )
+                        .context("centralised fine-tuning");
+                        pb.finish_with_message("done");
+                        if let Ok(mut slot) = central_slot.lock() {
+                            *slot = Some(r);
+                        }
+                        continue;
+                    }
+                    let i = j - first;
                     let r = fl::run_fl(&specs[i], ctx, &bars[i]);
                     bars[i].finish_with_message("done");
                     if let Ok(mut slot) = slots[i].lock() {
@@ -168,7 +215,7 @@ fn run_fl_all(
             });
         }
     });
-    slots
+    let outcomes = slots
         .into_iter()
         .zip(specs)
         .map(|(m, s)| {
@@ -178,7 +225,22 @@ fn run_fl_all(
                 .unwrap_or_else(|| Err(anyhow::anyhow!("FL run {} did not finish", s.name)))
                 .with_context(|| format!("FL run {}", s.name))
         })
-        .collect()
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let central = match centralised {
+        None => None,
+        Some(_) => Some(
+            central_slot
+                .into_inner()
+                .ok()
+                .flatten()
+                .unwrap_or_else(|| {
+                    Err(anyhow::anyhow!(
+                        "the centralised fine-tuning did not finish"
+                    ))
+                })?,
+        ),
+    };
+    Ok((outcomes, central))
 }
 
 fn entry(s: &SchemeScore) -> BTreeMap<String, SchemeEntry> {
@@ -219,6 +281,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         )
     })?;
     let ncfg = pretrained.network_config.clone();
+    let (oracle, oracle_absent) = load_oracle(lcfg, opts, decode)?;
     let rule = cfg.map_rule();
     let mut timings = Timings::default();
 
@@ -338,22 +401,39 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         train: &cfg.detector.train,
         learning: lcfg,
     };
-    let outcomes = run_fl_all(&specs, &ctx, threads, mp)?;
+    let central_job = (opts.ladder && lcfg.centralised_epochs > 0).then(|| CentralisedJob {
+        samples: perfect.iter().flatten().collect(),
+        epochs: lcfg.centralised_epochs,
+        lr: lcfg.lr,
+    });
+    let centralised_absent = if !opts.ladder {
+        Some("skipped: --no-ladder".to_string())
+    } else if lcfg.centralised_epochs == 0 {
+        Some("learning.centralised_epochs = 0".to_string())
+    } else {
+        None
+    };
+    let (outcomes, centralised) = run_fl_all(&specs, &ctx, threads, mp, central_job.as_ref())?;
+    drop(central_job);
     drop(perfect);
     drop(edfl);
     timings.fl_s = t.elapsed().as_secs_f64();
 
     // Phase 4: the test frames, every model.
     let t = Instant::now();
-    let mut nets = vec![&pretrained.net];
-    nets.extend(outcomes.iter().map(|o| &o.network));
-    let mut pool = DetectorPool::new(
-        &nets,
-        &ncfg,
-        decode,
-        threads,
-        cfg.lidar.mount_height_m as f32,
-    );
+    let mut nets = vec![(&pretrained.net, &ncfg)];
+    nets.extend(outcomes.iter().map(|o| (&o.network, &ncfg)));
+    // The ladder's models after every other: the indices of the schemes stay as they were.
+    let central_model = centralised.as_ref().map(|(net, _)| {
+        nets.push((net, &ncfg));
+        nets.len() - 1
+    });
+    let oracle_model = oracle.as_ref().map(|d| {
+        nets.push((&d.net, &d.network_config));
+        nets.len() - 1
+    });
+    let mut pool =
+        DetectorPool::with_configs(&nets, decode, threads, cfg.lidar.mount_height_m as f32);
     let pb = bar(mp, (frames - train_end) as u64, "test frames");
     let mut test: Vec<TestFrame> = Vec::with_capacity((frames - train_end) as usize);
     stream(
@@ -433,6 +513,30 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         None
     };
     let ceiling = ceiling(&mut test, k_n, &mut fuser, &rule);
+    let pb = bar(mp, 5, "ladder");
+    let mut rung = |m: usize| {
+        let r = ladder::RungScores::of(&test, m, k_n, &mut fuser, &rule);
+        pb.inc(1);
+        r
+    };
+    let (source, perfect_rung, edfl_rung) = (
+        rung(scheme::Model::Pretrained.index()),
+        rung(scheme::Model::PerfectFl.index()),
+        rung(scheme::Model::Edfl.index()),
+    );
+    let central_rung = central_model.map(&mut rung);
+    let oracle_rung = oracle_model.map(&mut rung);
+    pb.finish_and_clear();
+    let ladder = ladder::Ladder {
+        centralised_training: centralised.map(|(_, r)| r),
+        centralised_absent,
+        oracle_absent,
+        oracle_weights: oracle_rung
+            .and(lcfg.oracle_weights.as_ref())
+            .map(|p| p.display().to_string()),
+        ..ladder::Ladder::new(source, edfl_rung, perfect_rung, central_rung, oracle_rung)
+    };
+    tracing::info!(closed_gap = ?ladder.closed_gap, fl_efficiency = ?ladder.fl_efficiency, "ladder");
     timings.score_s = t.elapsed().as_secs_f64();
     timings.total_s = t_all.elapsed().as_secs_f64();
 
@@ -458,7 +562,40 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         jackknife,
         fl,
         robustness,
+        ladder: Some(ladder),
     })
+}
+
+/// The ladder's oracle detector, or why it is absent: `--no-ladder`, no
+/// `learning.oracle_weights`, or no such file. A file that exists but does not load is an error.
+fn load_oracle(
+    lcfg: &invs_learning::LearningConfig,
+    opts: &Options,
+    decode: DecodeParams,
+) -> anyhow::Result<(Option<Detector>, Option<String>)> {
+    if !opts.ladder {
+        return Ok((None, Some("skipped: --no-ladder".into())));
+    }
+    let Some(path) = &lcfg.oracle_weights else {
+        return Ok((None, Some("no learning.oracle_weights".into())));
+    };
+    if !path.exists() {
+        tracing::warn!(path = %path.display(), "the ladder's oracle weights are missing");
+        return Ok((
+            None,
+            Some(format!(
+                "learning.oracle_weights = {}: no such file",
+                path.display()
+            )),
+        ));
+    }
+    let d = Detector::from_weights(path, decode).with_context(|| {
+        format!(
+            "loading the ladder's oracle learning.oracle_weights = {}",
+            path.display()
+        )
+    })?;
+    Ok((Some(d), None))
 }
 
 /// What these definitions allow at best: an oracle detector that finds every object with at

@@ -329,6 +329,10 @@ pub struct Results {
     pub fl: BTreeMap<String, FlReport>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robustness: Option<Robustness>,
+    /// Source only · EDFL · perfect FL · centralised fine-tuning · oracle, with the closed gap
+    /// and FL efficiency (absent in results.json written before the ladder).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ladder: Option<crate::ladder::Ladder>,
 }
 
 impl Results {
@@ -488,6 +492,16 @@ pub fn write_plots(r: &Results, dir: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The "Choices made on validation" of a results.md that [`markdown`] wrote, as the notes that
+/// made it: `--replot` without `--notes` keeps notes given to an earlier `--replot --notes`,
+/// which results.json does not hold (it keeps the run's own), so results.md stays whole.
+pub fn notes_in_markdown(md: &str) -> Option<String> {
+    const HEAD: &str = "## Choices made on validation\n\n";
+    let start = md.find(&format!("\n{HEAD}"))? + 1 + HEAD.len();
+    let end = start + md[start..].rfind("\n\n## The paper's claims, checked\n")?;
+    Some(md[start..end].to_string())
+}
+
 /// The tables and the claims.
 // Long by design: results.md top to bottom, one block per section, in the order it is read.
 pub fn markdown(r: &Results) -> String {
@@ -547,6 +561,9 @@ pub fn markdown(r: &Results) -> String {
         t.total_s, run.threads, t.train_frames_s, t.labels_s, t.fl_s, t.test_frames_s, t.score_s
     );
 
+    if let Some(l) = &r.ladder {
+        s.push_str(&crate::ladder::markdown(l));
+    }
     let vehicles = r.vehicles();
     for (three_d, title) in [(false, "AP_BEV"), (true, "AP_3D")] {
         let _ = writeln!(s, "## {title} @ IoU 0.7 (R40), per vehicle\n");

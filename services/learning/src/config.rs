@@ -111,6 +111,15 @@ pub struct LearningConfig {
     /// directory, as `detector.weights`); its `[detector.train] frame_stride` and held-out
     /// split pick the frames, so they are pretraining frames, not its held-out ones.
     pub replay_config: std::path::PathBuf,
+    /// The experiment's ladder (DESIGN.md §7): epochs of centralised fine-tuning of w⁰ on the
+    /// perfect-FL label set of all vehicles pooled, one one-cycle AdamW schedule peaking at
+    /// `lr` — what those frames can give at all, against FL's fixed budget; 0 skips the rung.
+    /// Offline experiment only.
+    pub centralised_epochs: u32,
+    /// The ladder's oracle: a detector trained with truth in the fleet's domain (on a scenario
+    /// seed used neither for validation nor test). Absent, or the file missing: the oracle rung
+    /// is reported as absent. Offline experiment only.
+    pub oracle_weights: Option<std::path::PathBuf>,
     pub seed: u64,
 }
 
@@ -146,6 +155,8 @@ impl Default for LearningConfig {
             lr_final: 1e-6,
             replay_samples: 0,
             replay_config: "config/pretrain.toml".into(),
+            centralised_epochs: 20,
+            oracle_weights: None,
             seed: 7,
         }
     }
@@ -295,6 +306,7 @@ impl Validate for LearningConfig {
         check_range(s, "lr", self.lr, 1e-12, 10.0)?;
         check_range(s, "lr_final", self.lr_final, 1e-12, self.lr)?;
         check_range(s, "replay_samples", self.replay_samples, 0, 100_000)?;
+        check_range(s, "centralised_epochs", self.centralised_epochs, 0, 10_000)?;
         if self.replay_samples > 0 && self.replay_config.as_os_str().is_empty() {
             return Err(FieldError::new(
                 join(s, "replay_config"),
@@ -375,6 +387,10 @@ mod tests {
                 Box::new(|c| c.replay_samples = 200_000),
             ),
             (
+                "learning.centralised_epochs",
+                Box::new(|c| c.centralised_epochs = 20_000),
+            ),
+            (
                 "learning.replay_config",
                 Box::new(|c| {
                     c.replay_samples = 10;
@@ -410,6 +426,13 @@ mod tests {
         assert_eq!(c.teacher_scope, TeacherScope::Fleet);
         assert_eq!(c.kd_region_x_m, [0.0, 70.4]);
         assert_eq!(c.rounds, 5);
+        assert_eq!(c.oracle_weights, None);
+        let c: LearningConfig =
+            toml::from_str("oracle_weights = \"weights/oracle.safetensors\"\n").unwrap();
+        assert_eq!(
+            c.oracle_weights.as_deref(),
+            Some(std::path::Path::new("weights/oracle.safetensors"))
+        );
         let e = toml::from_str::<LearningConfig>("round = 3\n").unwrap_err();
         assert!(e.to_string().contains("round"), "{e}");
         let e = toml::from_str::<LearningConfig>("aggregator = \"krum\"\n").unwrap_err();
