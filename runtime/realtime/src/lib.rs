@@ -8,7 +8,6 @@ pub mod chaos;
 pub mod live_ap;
 pub mod memory;
 pub mod monitor;
-pub mod nodes;
 pub mod orchestrator;
 pub mod plot;
 pub mod recorder;

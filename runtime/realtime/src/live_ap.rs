@@ -5,10 +5,10 @@
 //! same frames measure the same thing: `global_map` here is the experiment's "all vehicles" of
 //! a fused scheme, `own_maps` its "no fusion".
 
-use crate::nodes::box_from_truth;
 use invs_eval::bins::{HD_MIN_VIEWERS, bev_distance_m};
 use invs_eval::{ApPair, Bin, MapRule, VehicleFrame, VehicleMap, VehicleTruth};
 use invs_geometry::{Detection, Pose};
+use invs_learner::convert::box_from_truth;
 use invs_msgs::TruthObject;
 use serde::Serialize;
 use std::collections::BTreeMap;

@@ -6,9 +6,9 @@
 //! ray cast and detector by their own nodes, cloud transit by the vehicle, list transit and
 //! fusion by the edge, map publish by this subscriber, end-to-end as map send − capture.
 
-use crate::nodes::{detection_from_map, detection_from_msg, pose_from_msg};
 use crate::stats::{Histograms, Recorder, Stage, StatsThread};
 use iceoryx2::prelude::*;
+use invs_learner::convert::{detection_from_map, detection_from_msg, pose_from_msg};
 use invs_msgs::{FL_DONE, FL_ROUND_CLOSED, FlStatus, MAX_VEHICLES, PHASE_FL_PAUSE, PHASE_TEST};
 use invs_transport::clock::{Clock, FrameClock};
 use invs_transport::{self as transport, Accept, Domain, TransportError, WaitSetContext};

@@ -2,11 +2,11 @@
 //! `report.json` (`deadline_misses`, `frames`, per stage `{"p50_us", "p99_us", "max_us", …}`).
 
 use crate::monitor::{EvalData, FlObserved, LiveAp, Recovery, RunCounters};
-use crate::nodes::fl_edge::reject_name;
 use crate::stats::{Histograms, Stage, StageSummary};
 use crate::supervisor::NodeRecord;
 use invs_eval::ApPair;
 use invs_msgs::FlStatus;
+use invs_nodes::fl_edge::reject_name;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;

@@ -11,9 +11,9 @@ use invs_msgs::{
     GLOBAL_MAP_CAPACITY, GlobalMap, LAYOUT_HASH, MapHeader, MapObject, OBJECT_LIST_CAPACITY,
     ObjectList, ObjectMsg, TeacherList, TeacherObject,
 };
-use invs_realtime::nodes::detection_to_msg;
-use invs_realtime::nodes::edge::EdgeCore;
-use invs_realtime::nodes::vehicle::{CloudVerdict, VehicleCore};
+use invs_nodes::detection_to_msg;
+use invs_nodes::edge::EdgeCore;
+use invs_nodes::vehicle::{CloudVerdict, VehicleCore};
 use invs_transport::clock::FrameClock;
 
 /// Largest single allocation while messages are handled (after the set-up of the node's
@@ -296,7 +296,7 @@ pub fn msg_learner(data: &[u8]) -> Verdict {
     }
 }
 
-/// The edge's judgement of FL uploads ([`invs_realtime::nodes::fl_edge::judge_upload`]) in one
+/// The edge's judgement of FL uploads ([`invs_nodes::fl_edge::judge_upload`]) in one
 /// open round of K vehicles: headers are arbitrary bytes under this build's layout hash (1 in 256
 /// foreign; run, session and vehicle mostly right), payloads either an encoded upload of values
 /// from the input (NaN and ∞ included, sometimes naming another vehicle) or raw bytes. Every
@@ -308,7 +308,7 @@ pub fn msg_fl_upload(data: &[u8]) -> Verdict {
         Aggregator, FlServer, GlobalModel, ModelUpdate, RoundPolicy, ValidationConfig, wire,
     };
     use invs_msgs::{FlStatus, UploadHeader};
-    use invs_realtime::nodes::fl_edge::{OpenRound, judge_upload, reject_name};
+    use invs_nodes::fl_edge::{OpenRound, judge_upload, reject_name};
     const SESSION: u64 = 11;
     let m = crate::parsers::manifest(&[6, 4]);
     let mut server = FlServer::new(

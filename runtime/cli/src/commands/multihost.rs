@@ -10,8 +10,8 @@
 use anyhow::Context;
 use invs_bridge::netns::{self, Hosts};
 use invs_bridge::report::{self, HostEntry};
+use invs_realtime::supervisor::{HostPlan, HostSlot};
 use invs_transport::Domain;
-use invs_transport::node_names::{HostPlan, HostSlot};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 

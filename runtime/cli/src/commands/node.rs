@@ -1,7 +1,7 @@
 //! `invs-runtime node world|vehicle --id K|edge`: one node of the real-time system, so the same
 //! system can be started by hand in several terminals or containers (same `--prefix`).
 
-use invs_realtime::nodes::{self, NodeContext};
+use invs_nodes::{self as nodes, NodeContext};
 use invs_transport::{Domain, set_layout_override};
 use std::path::Path;
 

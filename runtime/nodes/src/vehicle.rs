@@ -4,90 +4,16 @@
 //! so is a cloud whose list could not reach the edge by the fusion bound any more (a vehicle
 //! that cannot keep up sheds frames instead of sending every list late).
 
-use super::vehicle_fl::VehicleFl;
-use super::{NodeContext, detection_to_msg};
+use crate::detector::make_detector;
+use crate::vehicle_fl::VehicleFl;
+use crate::{NodeContext, detection_to_msg};
 use iceoryx2::prelude::*;
 use invs_geometry::Detection;
 use invs_msgs::{FrameHeader, OBJECT_LIST_CAPACITY, ObjectMsg, Point};
-use invs_scenario::runtime::VehicleDetector;
 use invs_transport::clock::{Clock, FrameClock};
 use invs_transport::replay_clock::ClockFollower;
 use invs_transport::should_stop;
 use invs_transport::{self as transport, Accept, Newest, WaitSetContext, my_layout_hash};
-
-/// What a vehicle runs on a cloud: boxes in its own frame, score in (0, 1].
-pub trait LocalDetector {
-    fn name(&self) -> &'static str;
-    /// Must not allocate once warmed up; `out` is cleared by the caller.
-    fn detect(&mut self, points: &[[f32; 4]], out: &mut Vec<Detection>);
-    /// The learned detector, for loading a federated global model (None: nothing to learn).
-    fn learned_mut(&mut self) -> Option<&mut invs_perception::Detector> {
-        None
-    }
-}
-
-/// `detector = "none"`: publishes empty lists (transport and timing checks only).
-#[derive(Debug, Default)]
-pub struct NoDetector;
-
-impl LocalDetector for NoDetector {
-    fn name(&self) -> &'static str {
-        "none"
-    }
-    fn detect(&mut self, _points: &[[f32; 4]], _out: &mut Vec<Detection>) {}
-}
-
-/// The detector selected by `[runtime] detector`.
-pub fn make_detector(cfg: &invs_scenario::Config) -> anyhow::Result<Box<dyn LocalDetector>> {
-    match cfg.runtime.detector {
-        VehicleDetector::None => Ok(Box::new(NoDetector)),
-        VehicleDetector::Learned => learned_detector(cfg),
-    }
-}
-
-fn learned_detector(cfg: &invs_scenario::Config) -> anyhow::Result<Box<dyn LocalDetector>> {
-    let path = &cfg.detector.weights;
-    let mut det = invs_perception::Detector::from_weights(
-        path,
-        invs_perception::DecodeParams::from_config(&cfg.detector),
-    )
-    .map_err(|e| {
-        anyhow::anyhow!(
-            "cannot load the detector weights {}: {e} (train them with `invs-runtime train`, \
-             or set `[runtime] detector = \"none\"` for a transport-only run)",
-            path.display()
-        )
-    })?;
-    // The clouds come from this scenario's LiDAR; the weights may have been trained on another
-    // mount (invs_perception::frame).
-    det.set_source_sensor_height_m(cfg.lidar.mount_height_m as f32);
-    Ok(Box::new(Learned { det, failures: 0 }))
-}
-
-/// The learned sparse-conv detector of invs-perception.
-struct Learned {
-    det: invs_perception::Detector,
-    failures: u64,
-}
-
-impl LocalDetector for Learned {
-    fn name(&self) -> &'static str {
-        "learned"
-    }
-    fn learned_mut(&mut self) -> Option<&mut invs_perception::Detector> {
-        Some(&mut self.det)
-    }
-    fn detect(&mut self, points: &[[f32; 4]], out: &mut Vec<Detection>) {
-        if let Err(e) = self.det.detect(points, out) {
-            // A decode failure costs this frame's list, never the node.
-            self.failures += 1;
-            out.clear();
-            if self.failures.is_power_of_two() {
-                tracing::warn!(failures = self.failures, "detector failed: {e}");
-            }
-        }
-    }
-}
 
 /// Fault injection for tests.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]

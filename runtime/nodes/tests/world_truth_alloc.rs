@@ -2,8 +2,8 @@
 //! allocates nothing after warm-up. Its own test binary: it installs a counting allocator.
 
 use invs_msgs::{TRUTH_CAPACITY, TeacherList, TeacherObject, TruthList, TruthObject};
-use invs_realtime::nodes::sim_world;
-use invs_realtime::nodes::world::WorldSource;
+use invs_nodes::sim_world;
+use invs_nodes::world::WorldSource;
 use invs_scenario::Config;
 use std::path::Path;
 

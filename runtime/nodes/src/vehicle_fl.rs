@@ -5,9 +5,9 @@
 //! The model traffic happens while the world is paused; the 20 Hz path only copies a training
 //! cloud into a buffer reserved at start-up.
 
-use super::NodeContext;
-use super::learner::{Learner, TrainJob, TrainOutcome, TrainWorker, WorkerSetup};
-use super::vehicle::LocalDetector;
+use crate::NodeContext;
+use crate::detector::LocalDetector;
+use crate::learner::{Learner, TrainJob, TrainOutcome, TrainWorker, WorkerSetup};
 use anyhow::Context;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
