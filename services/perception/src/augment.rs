@@ -1,9 +1,11 @@
 //! Global augmentation of one training sample (OpenPCDet defaults): mirror about the x axis,
-//! rotation about z, uniform scaling — applied to points and boxes together. Seeded: the same
-//! (seed, epoch, sample) gives the same transform.
+//! rotation about z, uniform scaling — applied to points and boxes together — and, before it,
+//! random object scaling (ST3D's ROS, [`scale_objects`]). Seeded: the same (seed, epoch,
+//! sample) gives the same transform.
 
 use crate::config::AugmentConfig;
-use invs_geometry::{Box3d, wrap_angle_rad_f32};
+use glam::Vec3;
+use invs_geometry::{Box3d, bev_iou, wrap_angle_rad_f32};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -132,5 +134,124 @@ mod tests {
             assert_eq!(p[3], 0.3);
         }
         assert!((boxes[0].size_m.x - 4.16).abs() < 1e-5);
+    }
+}
+
+/// Points within this distance of a box's faces are the object's (as in `paste.rs`).
+const OBJECT_MARGIN_M: f32 = 0.15;
+
+/// Random object scaling (ST3D's ROS): every box whose scaled footprint overlaps no other box
+/// gets a factor `s` drawn in `cfg.object_scale`; its points (those within
+/// [`OBJECT_MARGIN_M`] of the box) and the box are scaled by `s` about the box's bottom centre,
+/// so the object stays on the road, and other points inside the grown box are removed (they
+/// would be inside a solid body). Off (and no draw) when the range is `[1, 1]` or augmentation
+/// is disabled. Returns how many objects were scaled.
+pub fn scale_objects(
+    cfg: &AugmentConfig,
+    seed: u64,
+    epoch: u32,
+    sample: u64,
+    points: &mut Vec<[f32; 4]>,
+    boxes: &mut [Box3d],
+) -> u32 {
+    let [lo, hi] = cfg.object_scale;
+    if !cfg.enabled || (lo == 1.0 && hi == 1.0) {
+        return 0;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(
+        seed.rotate_left(7)
+            ^ (epoch as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+            ^ sample.wrapping_mul(0x1656_67B1_9E37_79F9),
+    );
+    let mut scaled = 0;
+    for i in 0..boxes.len() {
+        let s = if hi > lo {
+            rng.random_range(lo..=hi)
+        } else {
+            lo
+        };
+        let old = boxes[i];
+        let anchor = old.center_m - Vec3::new(0.0, 0.0, 0.5 * old.size_m.z);
+        let mut new = old;
+        new.size_m *= s;
+        new.center_m = anchor + Vec3::new(0.0, 0.0, 0.5 * new.size_m.z);
+        let clear = boxes
+            .iter()
+            .enumerate()
+            .all(|(j, b)| j == i || bev_iou(b, &new) <= 0.0);
+        if !clear || s == 1.0 {
+            continue;
+        }
+        points.retain_mut(|p| {
+            let q = Vec3::new(p[0], p[1], p[2]);
+            if old.contains_point(q, OBJECT_MARGIN_M) {
+                let r = anchor + s * (q - anchor);
+                (p[0], p[1], p[2]) = (r.x, r.y, r.z);
+                true
+            } else {
+                !new.contains_point(q, 0.0)
+            }
+        });
+        boxes[i] = new;
+        scaled += 1;
+    }
+    scaled
+}
+
+#[cfg(test)]
+mod object_scaling_tests {
+    use super::*;
+
+    fn cfg(range: [f32; 2]) -> AugmentConfig {
+        AugmentConfig {
+            object_scale: range,
+            ..AugmentConfig::default()
+        }
+    }
+
+    #[test]
+    fn an_object_grows_about_its_bottom_centre_with_its_points() {
+        let b = Box3d::new(Vec3::new(10.0, 0.0, -1.75), Vec3::new(4.0, 1.6, 1.5), 0.3);
+        let mut boxes = [b];
+        // A point on the roof, one on the road far away, one just beside the box that the
+        // grown box swallows.
+        let mut pts = vec![
+            [10.0, 0.0, -1.0, 0.5],
+            [30.0, 5.0, -2.5, 0.1],
+            [10.0 + 0.3_f32.cos() * 2.3, 0.3_f32.sin() * 2.3, -2.0, 0.2],
+        ];
+        let n = scale_objects(&cfg([1.2, 1.2]), 1, 0, 7, &mut pts, &mut boxes);
+        assert_eq!(n, 1);
+        let g = boxes[0];
+        assert!((g.size_m - b.size_m * 1.2).length() < 1e-5);
+        // The bottom stays on the road (z = -2.5).
+        assert!((g.center_m.z - 0.5 * g.size_m.z + 2.5).abs() < 1e-5);
+        assert_eq!(pts.len(), 2, "{pts:?}");
+        // The roof point moved up by 0.2 × its height above the road.
+        assert!(
+            (pts[0][2] - (-2.5 + 1.2 * 1.5)).abs() < 1e-5,
+            "{:?}",
+            pts[0]
+        );
+        assert_eq!(pts[1], [30.0, 5.0, -2.5, 0.1]);
+    }
+
+    #[test]
+    fn off_by_default_and_overlapping_boxes_keep_their_size() {
+        let a = Box3d::new(Vec3::new(10.0, 0.0, -1.75), Vec3::new(4.0, 1.6, 1.5), 0.0);
+        let b = Box3d::new(Vec3::new(14.1, 0.0, -1.75), Vec3::new(4.0, 1.6, 1.5), 0.0);
+        let mut boxes = [a, b];
+        let mut pts = vec![[10.0, 0.0, -1.0, 0.5]];
+        assert_eq!(
+            scale_objects(&AugmentConfig::default(), 1, 0, 7, &mut pts, &mut boxes),
+            0
+        );
+        // Grown by 1.1 each would overlap the other: neither is scaled.
+        assert_eq!(
+            scale_objects(&cfg([1.1, 1.1]), 1, 0, 7, &mut pts, &mut boxes),
+            0
+        );
+        assert_eq!(boxes, [a, b]);
+        assert_eq!(pts, vec![[10.0, 0.0, -1.0, 0.5]]);
     }
 }

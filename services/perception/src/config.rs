@@ -130,6 +130,11 @@ pub struct AugmentConfig {
     pub paste_min_length_m: f32,
     /// Only objects with at least this many points go into the bank.
     pub paste_min_points: u32,
+    /// Random object scaling (ST3D's ROS): each labelled object's points and box are scaled
+    /// about the box's bottom centre by a factor drawn uniformly in `[min, max]`, so a
+    /// detector pretrained on one body-size distribution does not learn it as a prior. `[1, 1]`
+    /// (the default) turns it off and draws nothing.
+    pub object_scale: [f32; 2],
 }
 
 impl Default for AugmentConfig {
@@ -143,6 +148,7 @@ impl Default for AugmentConfig {
             paste_objects: 0,
             paste_min_length_m: 6.0,
             paste_min_points: 20,
+            object_scale: [1.0, 1.0],
         }
     }
 }
@@ -201,7 +207,15 @@ impl Validate for AugmentConfig {
         check_range(s, "scale_max", self.scale_max, self.scale_min, 10.0)?;
         check_range(s, "paste_objects", self.paste_objects, 0, 64)?;
         check_range(s, "paste_min_length_m", self.paste_min_length_m, 0.0, 30.0)?;
-        check_range(s, "paste_min_points", self.paste_min_points, 1, 1_000_000)
+        check_range(s, "paste_min_points", self.paste_min_points, 1, 1_000_000)?;
+        check_range(s, "object_scale[0]", self.object_scale[0], 0.5, 2.0)?;
+        check_range(
+            s,
+            "object_scale[1]",
+            self.object_scale[1],
+            self.object_scale[0],
+            2.0,
+        )
     }
 }
 

@@ -3,8 +3,8 @@
 //! step (clipped, one-cycle LR). Checkpoints hold the weights, the AdamW moments and the
 //! position in the schedule, so a resumed run continues exactly.
 
-use crate::augment::GlobalAugment;
-use crate::config::TrainConfig;
+use crate::augment::{self, GlobalAugment};
+use crate::config::{AugmentConfig, TrainConfig};
 use crate::dataset::{DatasetError, Sample};
 use crate::decode::{DecodeParams, Decoder};
 use crate::detector::{network_from_weights, save_network};
@@ -133,6 +133,7 @@ impl Worker {
         &mut self,
         s: &Sample,
         paste: Option<(&ObjectBank, [u64; 2], u32)>,
+        object_scale: Option<(&AugmentConfig, u64, u32, u64)>,
         aug: GlobalAugment,
         tp: &TargetParams,
         weights: LossWeights,
@@ -146,6 +147,9 @@ impl Worker {
         frame::shift_boxes(&mut self.boxes, dz);
         if let Some((bank, [seed, id], epoch)) = paste {
             bank.paste(seed, epoch, id, &mut self.points, &mut self.boxes);
+        }
+        if let Some((cfg, seed, epoch, id)) = object_scale {
+            augment::scale_objects(cfg, seed, epoch, id, &mut self.points, &mut self.boxes);
         }
         self.ignore.clear();
         self.ignore.extend_from_slice(&s.ignore);
@@ -311,7 +315,8 @@ impl Trainer {
             for i in (wi..batch.len()).step_by(nw) {
                 let aug = GlobalAugment::draw(&aug_cfg, seed, epoch, ids[i]);
                 let paste = bank.map(|b| (b, [seed, ids[i]], epoch));
-                if let Err(e) = w.accumulate(batch[i], paste, aug, &tp, weights) {
+                let scale = Some((&aug_cfg, seed, epoch, ids[i]));
+                if let Err(e) = w.accumulate(batch[i], paste, scale, aug, &tp, weights) {
                     w.error = Some(e);
                     return;
                 }
