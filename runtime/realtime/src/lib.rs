@@ -10,8 +10,6 @@ pub mod memory;
 pub mod monitor;
 pub mod orchestrator;
 pub mod plot;
-pub mod recorder;
-pub mod replay;
 pub mod report;
 pub mod scale;
 pub mod stats;

@@ -308,9 +308,9 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     // Before the nodes: the recording holds the run's first frame.
     let recorder = match &args.record {
         Some(p) => Some(
-            crate::recorder::Recorder::spawn(
+            invs_replay::recorder::Recorder::spawn(
                 domain.clone(),
-                crate::recorder::RecorderOptions::new(p, cfg, config_path, &prefix, run_id)
+                invs_replay::recorder::RecorderOptions::new(p, cfg, config_path, &prefix, run_id)
                     .with_clouds_every(args.record_clouds),
             )
             .with_context(|| format!("cannot start the recording {}", p.display()))?,

@@ -45,7 +45,7 @@ pub struct Report {
     pub chaos: Option<crate::chaos::ChaosReport>,
     /// The MCAP recording of the run (`--record`).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub recording: Option<crate::recorder::RecordingReport>,
+    pub recording: Option<invs_replay::recorder::RecordingReport>,
 }
 
 #[derive(Debug, Clone, Serialize)]

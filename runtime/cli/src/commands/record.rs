@@ -1,10 +1,10 @@
 //! `invs-runtime record --prefix P --out R.mcap`: attaches to a running system as an outside
 //! client and records every service into an MCAP file until Ctrl-C or `--duration`
-//! (invs_realtime::recorder). `--config` must be the running system's scenario (K, rates).
+//! (invs_replay::recorder). `--config` must be the running system's scenario (K, rates).
 
 use anyhow::Context;
 use invs_realtime::orchestrator::parse_duration;
-use invs_realtime::recorder::{self, RecorderOptions};
+use invs_replay::recorder::{self, RecorderOptions};
 use invs_transport::Domain;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

@@ -1,13 +1,13 @@
 //! `invs-runtime replay R.mcap [--rate 1.0|max] [--only edge|vehicle_K] [--verify]
 //! [--weights W] [--prefix P]`: publishes the recorded inputs of one node into iceoryx2, runs the
 //! real node on them (`node --replay-clock`, a child process) with a manual clock the replay
-//! drives, and compares its outputs with the recorded ones (invs_realtime::replay).
+//! drives, and compares its outputs with the recorded ones (invs_replay::driver).
 //! `--set fusion.FIELD=V` (and `--config FILE`, whose [fusion] section is taken) replays the
 //! edge with other fusion settings on top of the recording's config: a what-if.
 
 use anyhow::Context;
-use invs_realtime::replay::{self, Only, ReplayOptions};
 use invs_record::reader::Recording;
+use invs_replay::driver::{self as replay, Only, ReplayOptions};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, clap::Args)]

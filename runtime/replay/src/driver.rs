@@ -1,7 +1,7 @@
 //! Replay: publishes the recorded inputs of one node into iceoryx2 and lets the real node run
 //! on them — the same process the `node` subcommand starts (`invs-runtime node --replay-clock
 //! edge` or `vehicle --id K`), under a fresh iceoryx2 prefix — with a manual clock the replayer
-//! drives ([`crate::replay_clock`]); it subscribes to the node's outputs on the real services
+//! drives ([`invs_transport::replay_clock`]); it subscribes to the node's outputs on the real services
 //! and compares them with the recorded ones.
 //!
 //! The edge's output depends on arrival timing through the fusion bound: a frame is fused when
