@@ -25,8 +25,10 @@ use serde::{Deserialize, Serialize};
 /// Frames per block: 1 s of the 20 Hz scenario.
 pub const BLOCK_FRAMES: usize = 20;
 
-/// The pairs the paper's claims compare (a − b).
-pub const PAIRS: [(Scheme, Scheme); 8] = [
+/// The pairs the paper's claims compare (a − b). The last nine complete "FL-based fusion beats
+/// every other scheme" for the suite ([`crate::suite`]); appended, so that the first eight keep
+/// their places in results.json.
+pub const PAIRS: [(Scheme, Scheme); 17] = [
     (Scheme::ThreeStage, Scheme::MaxScoreFusion),
     (Scheme::ThreeStage, Scheme::MeanFusion),
     (Scheme::Edfl, Scheme::NoFusion),
@@ -35,6 +37,15 @@ pub const PAIRS: [(Scheme, Scheme); 8] = [
     (Scheme::EdflFusion, Scheme::MaxScoreFusion),
     (Scheme::EdflFusion, Scheme::ThreeStage),
     (Scheme::PerfectFlFusion, Scheme::EdflFusion),
+    (Scheme::PerfectFlFusion, Scheme::ThreeStage),
+    (Scheme::PerfectFlFusion, Scheme::MeanFusion),
+    (Scheme::PerfectFlFusion, Scheme::NoFusion),
+    (Scheme::PerfectFlFusion, Scheme::Edfl),
+    (Scheme::PerfectFlFusion, Scheme::PerfectFl),
+    (Scheme::EdflFusion, Scheme::MeanFusion),
+    (Scheme::EdflFusion, Scheme::NoFusion),
+    (Scheme::EdflFusion, Scheme::Edfl),
+    (Scheme::EdflFusion, Scheme::PerfectFl),
 ];
 
 /// A difference in R40 AP points (×100), the jackknife standard error of the all-point AP

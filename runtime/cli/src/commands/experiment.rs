@@ -1,10 +1,11 @@
 //! `invs-runtime experiment`: the paper's comparison of fusion and FL schemes, end to end
 //! (see [`invs_experiment`]). Writes `results.json`, `results.md`, `ap_by_vehicle.png` and
-//! `bins_radar.png` (and `pose_noise.png` with `--robustness`) into `--out`.
+//! `bins_radar.png` (and `pose_noise.png` with `--robustness`) into `--out`; with `--suite`, one
+//! such folder per (setting, seed) and `suite.json` / `suite.md` over them.
 
 use anyhow::{Context, bail};
 use indicatif::MultiProgress;
-use invs_experiment::{self as experiment, Options, report};
+use invs_experiment::{self as experiment, Options, report, suite};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, clap::Args)]
@@ -40,9 +41,23 @@ pub struct Args {
     /// choice written down after the run), and results.json keeps the run's notes.
     #[arg(long, value_name = "FILE")]
     pub notes: Option<PathBuf>,
-    /// Only redraw results.md and the figures from an existing DIR/results.json.
+    /// Only redraw results.md and the figures from an existing DIR/results.json (results.json
+    /// is left as it is; without --notes, results.md keeps its "Choices made on validation").
     #[arg(long)]
     pub replot: bool,
+    /// Run the experiment for every (setting, seed) of a suite file (e.g.
+    /// config/suites/test_suite.toml) into DIR/<setting>/seed<S>/, then write DIR/suite.json and
+    /// DIR/suite.md: each claim pooled over the seeds with a 95 % interval over scenarios and
+    /// frame blocks. A scenario whose results.json exists is read, not rerun. --config is not
+    /// read; --set applies to every scenario.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["replot", "weights", "lr", "lr_final", "notes"])]
+    pub suite: Option<PathBuf>,
+    /// With --suite: only these settings (by name).
+    #[arg(long, value_delimiter = ',', requires = "suite")]
+    pub settings: Option<Vec<String>>,
+    /// With --suite: only these of its seeds.
+    #[arg(long, value_delimiter = ',', requires = "suite")]
+    pub seeds: Option<Vec<u64>>,
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
@@ -54,6 +69,11 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
         if let Some(n) = &args.notes {
             r.run.notes = Some(read_notes(n)?);
+        } else if let Some(n) = std::fs::read_to_string(args.out.join("results.md"))
+            .ok()
+            .and_then(|md| report::notes_in_markdown(&md))
+        {
+            r.run.notes = Some(n);
         }
         report::write_report(&r, &args.out)?;
         println!("redrew {}", args.out.display());
@@ -68,6 +88,9 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         .find(|s| !s.is_finite() || **s < 0.0)
     {
         bail!("--noise-sigmas: {s} is not a non-negative number");
+    }
+    if let Some(file) = &args.suite {
+        return run_suite(file, &args);
     }
     let (mut cfg, cfg_path) = super::load_config(config)?;
     if let Some(w) = &args.weights {
@@ -119,6 +142,37 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             100.0 * b,
             100.0 * d
         );
+    }
+    Ok(())
+}
+
+fn run_suite(file: &Path, args: &Args) -> anyhow::Result<()> {
+    let suite =
+        suite::Suite::load(file)?.select(args.settings.as_deref(), args.seeds.as_deref())?;
+    let ro = suite::RunOptions {
+        experiment: Options {
+            robustness: args.robustness,
+            noise_sigmas: args.noise_sigmas.clone(),
+            poison_vehicle: args.poison_vehicle - 1,
+            threads: args.threads.max(1),
+            ..Options::default()
+        },
+        overrides: super::overrides(),
+        progress: std::sync::Arc::new(|line: &str| eprintln!("{line}")),
+    };
+    let r =
+        suite::run(&suite, &args.out, &ro).with_context(|| format!("suite {}", file.display()))?;
+    println!(
+        "suite {} done -> {} and {}",
+        r.suite,
+        args.out.join("suite.json").display(),
+        args.out.join("suite.md").display()
+    );
+    for st in &r.settings {
+        println!("  {} ({} scenarios):", st.name, st.scenarios.len());
+        for c in &st.claims {
+            println!("    {:<3} {:<70} {}", c.id, c.claim, c.verdict.word());
+        }
     }
     Ok(())
 }
