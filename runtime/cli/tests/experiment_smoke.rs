@@ -25,6 +25,10 @@ fn smoke_experiment_writes_the_results_and_figures() {
             "--config",
             "config/smoke.toml",
             "--robustness",
+            // The ladder's oracle is w⁰ itself: its rung must equal the source's, and the
+            // closed gap (a zero denominator) is undefined.
+            "--set",
+            "learning.oracle_weights=weights/pretrained.safetensors",
             "--out",
         ])
         .arg(&out)
@@ -97,6 +101,54 @@ fn smoke_experiment_writes_the_results_and_figures() {
         );
     }
 
+    // The ladder: source, EDFL and perfect FL are the schemes' own numbers; centralised
+    // fine-tuning trained smoke.toml's 2 epochs on both vehicles' 10 frames pooled.
+    let lad = &v["ladder"];
+    for (rung, own, fused) in [
+        ("source", "no_fusion", "three_stage"),
+        ("edfl", "edfl", "edfl_fusion"),
+        ("perfect_fl", "perfect_fl", "perfect_fl_fusion"),
+    ] {
+        for m in ["bev_r40", "3d_r40"] {
+            assert_eq!(lad[rung]["alone"][m], schemes[own]["all"][m], "{rung}/{m}");
+            assert_eq!(
+                lad[rung]["fused"][m], schemes[fused]["all"][m],
+                "{rung}/{m}"
+            );
+        }
+    }
+    assert_eq!(lad["source"]["own_visible"], alone["pretrained"]);
+    assert_eq!(lad["oracle"], lad["source"], "the oracle here is w⁰");
+    assert_eq!(lad["oracle_weights"], "weights/pretrained.safetensors");
+    for view in ["alone", "own_visible", "fused"] {
+        for m in ["bev", "3d"] {
+            assert!(
+                lad["closed_gap"][view][m].is_null(),
+                "closed gap {view}/{m}"
+            );
+        }
+    }
+    let c = &lad["centralised_training"];
+    assert_eq!(c["epochs"], 2);
+    assert_eq!(c["samples"], 20);
+    assert_eq!(c["epoch_mean_loss"].as_array().unwrap().len(), 2);
+    for m in ["bev_r40", "3d_r40"] {
+        let x = lad["centralised"]["fused"][m].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&x), "centralised fused {m} = {x}");
+    }
+    // A ratio is a number or undefined, never inf or NaN (JSON could not hold them).
+    for r in ["closed_gap", "fl_efficiency"] {
+        for view in ["alone", "own_visible", "fused"] {
+            for m in ["bev", "3d"] {
+                let x = &lad[r][view][m];
+                assert!(
+                    x.is_null() || x.as_f64().is_some_and(f64::is_finite),
+                    "{r}/{view}/{m}: {x}"
+                );
+            }
+        }
+    }
+
     // FL: every round of the clean runs aggregated both vehicles.
     for run in ["perfect_fl", "edfl"] {
         let rounds = v["fl"][run]["rounds"].as_array().unwrap();
@@ -126,6 +178,9 @@ fn smoke_experiment_writes_the_results_and_figures() {
     let md = std::fs::read_to_string(out.join("results.md")).unwrap();
     for needle in [
         "## AP_BEV @ IoU 0.7 (R40), per vehicle",
+        "## The ladder: how much of the gap FL closes",
+        "| Oracle (`weights/pretrained.safetensors`) |",
+        "| Closed gap | undefined | undefined |",
         "## The paper's claims, checked",
         "Three-stage fusion beats mean and max-score",
         "EDFL and perfect FL beat no FL",
@@ -220,6 +275,13 @@ fn replayed_frames_reach_every_client() {
         );
     }
     assert_eq!(v["run"]["replay_samples"], 4);
+    // No learning.oracle_weights here: the oracle rung is absent, not an error; the centralised
+    // rung pools the same samples as perfect FL (with the replayed ones).
+    let lad = &v["ladder"];
+    assert!(lad["oracle"].is_null(), "{lad}");
+    assert_eq!(lad["oracle_absent"], "no learning.oracle_weights");
+    assert_eq!(lad["centralised_training"]["samples"], 28);
+    assert!(lad["centralised"]["alone"]["bev_r40"].is_f64(), "{lad}");
     let md = std::fs::read_to_string(out.join("results.md")).unwrap();
     assert!(
         md.contains(

@@ -707,3 +707,44 @@ fn robustness(
         },
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn oracle_of(path: Option<&str>, ladder: bool) -> anyhow::Result<Option<String>> {
+        let lcfg = invs_learning::LearningConfig {
+            oracle_weights: path.map(Into::into),
+            ..Default::default()
+        };
+        let opts = Options {
+            ladder,
+            ..Options::default()
+        };
+        let decode = DecodeParams::from_config(&Default::default());
+        let (d, why) = load_oracle(&lcfg, &opts, decode)?;
+        assert_eq!(d.is_some(), why.is_none());
+        Ok(why)
+    }
+
+    #[test]
+    fn a_missing_oracle_is_absent_and_a_broken_one_an_error() {
+        assert_eq!(
+            oracle_of(None, true).unwrap().as_deref(),
+            Some("no learning.oracle_weights")
+        );
+        let why = oracle_of(Some("/no/such/oracle.safetensors"), true).unwrap();
+        assert!(why.unwrap().contains("no such file"));
+        assert_eq!(
+            oracle_of(Some("/no/such/oracle.safetensors"), false)
+                .unwrap()
+                .as_deref(),
+            Some("skipped: --no-ladder")
+        );
+        let bad = std::env::temp_dir().join(format!("invs_bad_oracle_{}", std::process::id()));
+        std::fs::write(&bad, b"not a safetensors file").unwrap();
+        let e = oracle_of(bad.to_str(), true).unwrap_err();
+        assert!(format!("{e:#}").contains("learning.oracle_weights"), "{e:#}");
+        std::fs::remove_file(&bad).unwrap();
+    }
+}

@@ -58,6 +58,11 @@ pub struct Args {
     /// With --suite: only these of its seeds.
     #[arg(long, value_delimiter = ',', requires = "suite")]
     pub seeds: Option<Vec<u64>>,
+    /// Skip the ladder's extra rungs: centralised fine-tuning (`learning.centralised_epochs`
+    /// epochs on all vehicles' perfect labels pooled) and the oracle (`learning.oracle_weights`).
+    /// The ladder then shows source, EDFL and perfect FL, its ratios undefined.
+    #[arg(long)]
+    pub no_ladder: bool,
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
@@ -115,6 +120,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         threads: args.threads.max(1),
         config_path: cfg_path.display().to_string(),
         notes: args.notes.as_deref().map(read_notes).transpose()?,
+        ladder: !args.no_ladder,
     };
     let mp = MultiProgress::new();
     let results = experiment::run(&cfg, &opts, &mp)?;
@@ -143,6 +149,22 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             100.0 * d
         );
     }
+    if let Some(l) = &results.ladder {
+        let pct =
+            |v: Option<f64>| v.map_or("undefined".to_string(), |x| format!("{:.0} %", 100.0 * x));
+        println!(
+            "  ladder: closed gap alone BEV {} / 3D {}, fused BEV {} / 3D {}; FL efficiency alone \
+             BEV {} / 3D {}, fused BEV {} / 3D {}",
+            pct(l.closed_gap.alone.bev),
+            pct(l.closed_gap.alone.three_d),
+            pct(l.closed_gap.fused.bev),
+            pct(l.closed_gap.fused.three_d),
+            pct(l.fl_efficiency.alone.bev),
+            pct(l.fl_efficiency.alone.three_d),
+            pct(l.fl_efficiency.fused.bev),
+            pct(l.fl_efficiency.fused.three_d),
+        );
+    }
     Ok(())
 }
 
@@ -155,6 +177,7 @@ fn run_suite(file: &Path, args: &Args) -> anyhow::Result<()> {
             noise_sigmas: args.noise_sigmas.clone(),
             poison_vehicle: args.poison_vehicle - 1,
             threads: args.threads.max(1),
+            ladder: !args.no_ladder,
             ..Options::default()
         },
         overrides: super::overrides(),
