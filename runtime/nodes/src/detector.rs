@@ -1,6 +1,6 @@
 //! The detector adapter of a vehicle node: what it runs on a cloud ([`LocalDetector`]), chosen by
 //! `[runtime] detector` — none (transport and timing checks) or the learned sparse-conv detector
-//! of invs-perception, which the vehicle's FL side ([`crate::vehicle_fl`]) also loads global
+//! of invs-perception, which the vehicle's FL side (`vehicle_fl.rs`) also loads global
 //! models into.
 
 use invs_geometry::Detection;

@@ -10,7 +10,7 @@
 use anyhow::Context;
 use invs_bridge::netns::{self, Hosts};
 use invs_bridge::report::{self, HostEntry};
-use invs_realtime::supervisor::{HostPlan, HostSlot};
+use invs_realtime::run::supervisor::{HostPlan, HostSlot};
 use invs_transport::Domain;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -21,7 +21,7 @@ pub struct Args {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Stop after this long (e.g. 30s, 10m) instead of at the end of the scenario.
-    #[arg(long, value_parser = invs_realtime::orchestrator::parse_duration)]
+    #[arg(long, value_parser = invs_realtime::run::orchestrator::parse_duration)]
     pub duration: Option<Duration>,
     /// Intelligent vehicles K, overriding `[traffic] intelligent_vehicles`.
     #[arg(long, value_name = "K")]
@@ -41,7 +41,7 @@ pub struct Args {
     pub impair: Vec<u32>,
     /// The link heals this long after the start (e.g. 20s): --delay-ms / --loss end then;
     /// default: they last the whole run.
-    #[arg(long, value_parser = invs_realtime::orchestrator::parse_duration)]
+    #[arg(long, value_parser = invs_realtime::run::orchestrator::parse_duration)]
     pub impair_for: Option<Duration>,
     /// No live status line.
     #[arg(long)]
@@ -58,7 +58,7 @@ pub struct Args {
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     let (cfg, path) = super::load_config(config)?;
     let mut cfg = match args.vehicles {
-        Some(k) => invs_realtime::orchestrator::with_vehicles(&cfg, &path, k)?,
+        Some(k) => invs_realtime::run::orchestrator::with_vehicles(&cfg, &path, k)?,
         None => cfg,
     };
     if !netns::is_root() {
@@ -68,10 +68,9 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     for r in netns::clean_stale().context("cannot list the network namespaces")? {
         eprintln!("removed a stale namespace of a killed run: {r}");
     }
-    let out_dir = args
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("runs").join(invs_realtime::orchestrator::timestamp()));
+    let out_dir = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from("runs").join(invs_realtime::run::orchestrator::timestamp())
+    });
     std::fs::create_dir_all(&out_dir)
         .with_context(|| format!("cannot create the output folder {}", out_dir.display()))?;
     let out_abs = std::fs::canonicalize(&out_dir)?;
@@ -167,7 +166,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         hosts.edge.netns,
         hosts.vehicles.last().map_or("", |h| h.netns.as_str()),
     );
-    let sys = invs_realtime::orchestrator::Args {
+    let sys = invs_realtime::run::orchestrator::Args {
         out: Some(out_dir.clone()),
         prefix: Some(edge_prefix.clone()),
         duration: args.duration,
@@ -176,7 +175,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         hosts: Some(plan),
         ..Default::default()
     };
-    let outcome = invs_realtime::orchestrator::run(&cfg, &path, &sys);
+    let outcome = invs_realtime::run::orchestrator::run(&cfg, &path, &sys);
     let entries: Vec<HostEntry> = hosts
         .all()
         .map(|h| HostEntry {

@@ -112,7 +112,7 @@ fn parse_hex(s: &str) -> Result<u64, String> {
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     let (cfg, path) = super::load_config(config)?;
     let cfg = match args.vehicles {
-        Some(k) => invs_realtime::orchestrator::with_vehicles(&cfg, &path, k)?,
+        Some(k) => invs_realtime::run::orchestrator::with_vehicles(&cfg, &path, k)?,
         None => cfg,
     };
     if let Some(h) = args.layout_hash_override {

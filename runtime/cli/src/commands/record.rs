@@ -3,7 +3,7 @@
 //! (invs_replay::recorder). `--config` must be the running system's scenario (K, rates).
 
 use anyhow::Context;
-use invs_realtime::orchestrator::parse_duration;
+use invs_realtime::run::orchestrator::parse_duration;
 use invs_replay::recorder::{self, RecorderOptions};
 use invs_transport::Domain;
 use std::path::{Path, PathBuf};

@@ -1,6 +1,6 @@
 //! The main job: `invs-runtime --config config/crossroad.toml` starts the world, the K vehicles
 //! and the edge as child processes, runs the scenario in real time with a live status line, and
-//! prints and writes the report (`invs_realtime::orchestrator`).
+//! prints and writes the report (`invs_realtime::run::orchestrator`).
 //!
 //! `--summary` instead runs the world alone, as fast as it goes, and prints a compact per-frame
 //! summary: objects on the map, and per intelligent vehicle the points of its cloud, the
@@ -14,7 +14,7 @@ use std::time::Instant;
 #[derive(Debug, clap::Args)]
 pub struct Args {
     #[command(flatten)]
-    pub system: invs_realtime::orchestrator::Args,
+    pub system: invs_realtime::run::orchestrator::Args,
     /// Print the world's per-frame summary instead of running the real-time system.
     #[arg(long)]
     pub summary: bool,
@@ -26,7 +26,7 @@ pub struct Args {
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     let (cfg, path) = super::load_config(config)?;
     if !args.summary {
-        let o = invs_realtime::orchestrator::run(&cfg, &path, &args.system)?;
+        let o = invs_realtime::run::orchestrator::run(&cfg, &path, &args.system)?;
         print!("{}", o.report.to_text());
         println!(
             "written: {} (report.json, latency.png, nodes.json, logs/)",

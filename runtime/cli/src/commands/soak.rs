@@ -1,11 +1,11 @@
 //! `invs-runtime soak --config FILE --duration 10m`: repeats the scenario for a long time and
 //! reports deadline misses per 10 000 frames, latency percentiles over time and resident memory
 //! of every node at the start and the end. With `--chaos [--seed S]` it injects faults on a
-//! seeded schedule (invs_realtime::chaos); report.json then has a `chaos` section.
+//! seeded schedule (invs_realtime::campaigns::chaos); report.json then has a `chaos` section.
 
-use invs_realtime::chaos::ChaosPlan;
-use invs_realtime::orchestrator::{self, parse_duration};
-use invs_realtime::stats::{LatencyWindow, Stage};
+use invs_realtime::campaigns::chaos::ChaosPlan;
+use invs_realtime::observe::stats::{LatencyWindow, Stage};
+use invs_realtime::run::orchestrator::{self, parse_duration};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -57,9 +57,9 @@ struct SoakReport {
     end_to_end_windows: Vec<LatencyWindow>,
     /// Per node (and the orchestrator): its last process's resident memory, first reading,
     /// half-way and end, and the growth over the second half of its life.
-    memory_growth: Vec<invs_realtime::memory::Growth>,
+    memory_growth: Vec<invs_realtime::run::memory::Growth>,
     /// Every reading (every `every_s` seconds).
-    memory: invs_realtime::memory::MemoryTrace,
+    memory: invs_realtime::run::memory::MemoryTrace,
     /// With --record: the file's size per minute of soak (MB = 10^6 bytes), samples dropped.
     #[serde(skip_serializing_if = "Option::is_none")]
     recording_mb_per_minute: Option<f64>,

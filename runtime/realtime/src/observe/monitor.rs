@@ -6,7 +6,7 @@
 //! ray cast and detector by their own nodes, cloud transit by the vehicle, list transit and
 //! fusion by the edge, map publish by this subscriber, end-to-end as map send − capture.
 
-use crate::stats::{Histograms, Recorder, Stage, StatsThread};
+use crate::observe::stats::{Histograms, Recorder, Stage, StatsThread};
 use iceoryx2::prelude::*;
 use invs_learner::convert::{detection_from_map, detection_from_msg, pose_from_msg};
 use invs_msgs::{FL_DONE, FL_ROUND_CLOSED, FlStatus, MAX_VEHICLES, PHASE_FL_PAUSE, PHASE_TEST};
@@ -18,8 +18,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-mod accounting;
-pub use accounting::{FrameBook, ListWindow, Miss, MissKind};
+pub use crate::observe::accounting::{FrameBook, ListWindow, Miss, MissKind, RunCounters};
 
 /// Index of the edge in [`Liveness::death_ns`].
 pub const EDGE_SLOT: usize = MAX_VEHICLES;
@@ -61,41 +60,7 @@ pub struct Recovery {
     pub recovered_ms: f64,
 }
 
-/// Counters of the run.
-#[derive(Debug, Clone, Default, Serialize, PartialEq)]
-pub struct RunCounters {
-    /// Frames whose deadline passed during the run (the denominator of the miss rate).
-    pub frames: u64,
-    pub maps_published: u64,
-    /// Maps sent after capture + period, plus frames that never got a map.
-    pub deadline_misses: u64,
-    pub late_maps: u64,
-    pub unpublished_frames: u64,
-    /// Lists expected but not fused (vehicle dead, late or silent).
-    pub missing_lists: u64,
-    pub late_lists: u64,
-    pub rejected_objects: u64,
-    pub rejected_lists: u64,
-    /// Frames the edge skipped because a newer one arrived.
-    pub edge_skipped_frames: u64,
-    /// Clouds the vehicles skipped because a newer one was waiting.
-    pub vehicle_skipped_clouds: u64,
-    /// Maps fused at the bound (some list missing) rather than complete.
-    pub fused_at_bound: u64,
-    /// K lists per frame whose deadline passed (the denominator of the list loss rate).
-    pub lists_expected: u64,
-    /// Of those, lists not in their frame's global map: late at the fusion bound, never
-    /// sent (skipped, dead vehicle), rejected, or their frame never got a map.
-    pub lists_late_or_missing: u64,
-    pub lists_received: Vec<u64>,
-    /// Clouds each vehicle skipped (stale, or too late to make the fusion bound).
-    pub skipped_clouds_by_vehicle: Vec<u64>,
-    pub stats_ring_overflow: u64,
-    /// Lists expected and lost per window of capture time (filled at the end of the run).
-    pub lists_by_window: Vec<accounting::ListWindow>,
-}
-
-pub use crate::live_ap::{EvalData, LiveAp};
+pub use crate::observe::live_ap::{EvalData, LiveAp};
 
 /// What the monitor saw of the learning phases.
 #[derive(Debug, Default, Clone)]

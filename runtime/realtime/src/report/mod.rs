@@ -1,9 +1,11 @@
 //! The run report: printed at the end of every run (also after Ctrl-C) and written as
 //! `report.json` (`deadline_misses`, `frames`, per stage `{"p50_us", "p99_us", "max_us", …}`).
 
-use crate::monitor::{EvalData, FlObserved, LiveAp, Recovery, RunCounters};
-use crate::stats::{Histograms, Stage, StageSummary};
-use crate::supervisor::NodeRecord;
+pub mod latency_plot;
+
+use crate::observe::monitor::{EvalData, FlObserved, LiveAp, Recovery, RunCounters};
+use crate::observe::stats::{Histograms, Stage, StageSummary};
+use crate::run::supervisor::NodeRecord;
 use invs_eval::ApPair;
 use invs_msgs::FlStatus;
 use invs_nodes::fl_edge::reject_name;
@@ -42,7 +44,7 @@ pub struct Report {
     pub learning: Option<LearningReport>,
     /// The chaos soak's faults, recoveries and miss attribution (`soak --chaos`).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub chaos: Option<crate::chaos::ChaosReport>,
+    pub chaos: Option<crate::campaigns::chaos::ChaosReport>,
     /// The MCAP recording of the run (`--record`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub recording: Option<invs_replay::recorder::RecordingReport>,

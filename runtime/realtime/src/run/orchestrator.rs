@@ -3,12 +3,13 @@
 //! processes, watches the run (status line, monitor), stops everything on Ctrl-C / SIGTERM /
 //! the end of the scenario / `--duration`, and prints and writes the report.
 
-use crate::chaos::{self, Chaos, ChaosPlan, ChaosReport};
-use crate::memory::{MemoryTrace, ORCHESTRATOR};
-use crate::monitor::{self, Liveness, MonitorOptions};
+use crate::campaigns::chaos::{self, Chaos, ChaosPlan, ChaosReport};
+use crate::observe::monitor::{self, Liveness, MonitorOptions};
+use crate::observe::stats::Histograms;
 use crate::report::{LearningReport, PhaseAp, Report};
-use crate::stats::Histograms;
-use crate::supervisor::{LaunchSpec, Supervisor};
+use crate::run::memory::{MemoryTrace, ORCHESTRATOR};
+use crate::run::procfs::cpu_ns;
+use crate::run::supervisor::{LaunchSpec, Supervisor};
 use anyhow::Context;
 use invs_scenario::Config;
 use invs_transport::Domain;
@@ -69,7 +70,7 @@ pub struct Args {
     /// A multi-host run on this machine (`invs-runtime multihost`): where each node runs.
     /// `prefix` is then the edge host's prefix (the monitor's).
     #[arg(skip)]
-    pub hosts: Option<crate::supervisor::HostPlan>,
+    pub hosts: Option<crate::run::supervisor::HostPlan>,
 }
 
 /// `30s`, `10m`, `1h`, `250ms` or plain seconds.
@@ -163,19 +164,6 @@ pub struct RunOutcome {
     /// The orchestrator's own CPU time (monitor, stats, live AP, supervisor) from the start of
     /// [`run`] to the shutdown of its nodes (not what the process did before, nor the report).
     pub orchestrator_cpu_ns: u64,
-}
-
-/// User + system CPU time of a process in ns (`/proc/PID/stat` fields 14 and 15).
-pub fn cpu_ns(pid: u32) -> Option<u64> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // The command name (field 2) may hold spaces; the fields after it are plain numbers.
-    let rest = &s[s.rfind(')')? + 1..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
-    // SAFETY: sysconf has no preconditions.
-    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
-    let hz = if hz > 0 { hz as u64 } else { 100 };
-    Some(ticks * (1_000_000_000 / hz))
 }
 
 /// A learning run needs a learned detector and test frames after the training phase.
@@ -299,7 +287,9 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             evaluate: !args.no_eval,
             map_rule: cfg.map_rule(),
             stats_ring: cfg.runtime.stats_ring,
-            latency_window: args.latency_window.unwrap_or(crate::stats::DEFAULT_WINDOW),
+            latency_window: args
+                .latency_window
+                .unwrap_or(crate::observe::stats::DEFAULT_WINDOW),
             train_frames_end: cfg.learning.train_frames_end,
         },
         live.clone(),
@@ -450,7 +440,7 @@ fn write_outputs(
         serde_json::to_vec_pretty(report)?,
     )
     .context("cannot write report.json")?;
-    crate::plot::write_png(
+    crate::report::latency_plot::write_png(
         &out_dir.join("latency.png"),
         h.end_to_end.points(),
         h.jitter.points(),
@@ -658,7 +648,7 @@ fn wait_for_nodes(
 /// all K (their stats files say so), so the first frames cross.
 fn wait_for_links(
     sup: &mut Supervisor,
-    hosts: &crate::supervisor::HostPlan,
+    hosts: &crate::run::supervisor::HostPlan,
     k: u32,
     limit: Duration,
     clock: &dyn Clock,

@@ -1,10 +1,44 @@
 //! The monitor's deadline accounting without iceoryx2: which frames were opened (ticks), which
 //! got their global map in time, late, or never, and the run's counters from the headers.
 
-use super::RunCounters;
 use invs_msgs::{FrameHeader, MapHeader};
 use invs_transport::clock::FrameClock;
+use serde::Serialize;
 use std::collections::VecDeque;
+
+/// Counters of the run.
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct RunCounters {
+    /// Frames whose deadline passed during the run (the denominator of the miss rate).
+    pub frames: u64,
+    pub maps_published: u64,
+    /// Maps sent after capture + period, plus frames that never got a map.
+    pub deadline_misses: u64,
+    pub late_maps: u64,
+    pub unpublished_frames: u64,
+    /// Lists expected but not fused (vehicle dead, late or silent).
+    pub missing_lists: u64,
+    pub late_lists: u64,
+    pub rejected_objects: u64,
+    pub rejected_lists: u64,
+    /// Frames the edge skipped because a newer one arrived.
+    pub edge_skipped_frames: u64,
+    /// Clouds the vehicles skipped because a newer one was waiting.
+    pub vehicle_skipped_clouds: u64,
+    /// Maps fused at the bound (some list missing) rather than complete.
+    pub fused_at_bound: u64,
+    /// K lists per frame whose deadline passed (the denominator of the list loss rate).
+    pub lists_expected: u64,
+    /// Of those, lists not in their frame's global map: late at the fusion bound, never
+    /// sent (skipped, dead vehicle), rejected, or their frame never got a map.
+    pub lists_late_or_missing: u64,
+    pub lists_received: Vec<u64>,
+    /// Clouds each vehicle skipped (stale, or too late to make the fusion bound).
+    pub skipped_clouds_by_vehicle: Vec<u64>,
+    pub stats_ring_overflow: u64,
+    /// Lists expected and lost per window of capture time (filled at the end of the run).
+    pub lists_by_window: Vec<ListWindow>,
+}
 
 #[derive(Debug, Clone, Copy)]
 struct Pending {

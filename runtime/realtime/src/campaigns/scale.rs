@@ -1,13 +1,14 @@
 //! The cost curve (`invs-runtime scale --vehicles 1,2,4,8 --duration 30s --out DIR`): the whole
-//! real-time system ([`crate::orchestrator::run`]) once per K intelligent vehicles, in turn, each
+//! real-time system ([`crate::run::orchestrator::run`]) once per K intelligent vehicles, in turn, each
 //! for the same wall time and repeating the scenario if it is shorter. Per K it keeps deadline
 //! misses **and** lists late or missing at the fusion bound (a deadline met with lists missing
 //! is not real time), the latency percentiles, CPU time per frame of every process kind,
 //! resident memory and the global map's AP; `scale.json` and `scale.png` go to DIR, each
 //! run's own report to DIR/k<K>/.
 
-use crate::orchestrator::{self, RunOutcome};
 use crate::report::Report;
+use crate::run::orchestrator::{self, RunOutcome};
+use crate::run::procfs::load_avg_1m;
 use invs_plot::plotters::prelude::*;
 use invs_plot::{draw_png, house_mesh, text};
 use invs_scenario::Config;
@@ -125,16 +126,6 @@ fn kind_of(node: &str) -> &str {
     } else {
         node
     }
-}
-
-/// First field of /proc/loadavg.
-pub fn load_avg_1m() -> Option<f64> {
-    std::fs::read_to_string("/proc/loadavg")
-        .ok()?
-        .split_whitespace()
-        .next()?
-        .parse()
-        .ok()
 }
 
 /// Sums per kind; `vehicle` becomes the mean of one vehicle and `vehicles` the sum.
@@ -255,7 +246,7 @@ pub fn run(
     anyhow::ensure!(!opts.vehicles.is_empty(), "--vehicles: no K given");
     // Every K is checked before the first run starts, so a bad list fails at once.
     for &k in &opts.vehicles {
-        crate::orchestrator::with_vehicles(cfg, config_path, k)?;
+        crate::run::orchestrator::with_vehicles(cfg, config_path, k)?;
     }
     std::fs::create_dir_all(&opts.out)?;
     let base_prefix = opts

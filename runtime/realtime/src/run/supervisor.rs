@@ -3,7 +3,8 @@
 //! after a grace period). Children die with the supervisor (PR_SET_PDEATHSIG), so a killed
 //! runtime leaves no orphans behind.
 
-use crate::monitor::{EDGE_SLOT, Liveness};
+use crate::observe::monitor::{EDGE_SLOT, Liveness};
+use crate::run::procfs::nice_of;
 use anyhow::Context;
 use invs_transport::clock::Clock;
 use invs_transport::node_names::NodeKind;
@@ -79,16 +80,6 @@ pub struct NodeRecord {
     pub running: bool,
     /// Its nice value as the kernel reports it, read right after its (latest) start.
     pub nice: Option<i32>,
-}
-
-/// Nice value of a process (`/proc/PID/stat` field 19).
-pub fn nice_of(pid: u32) -> Option<i32> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    s[s.rfind(')')? + 1..]
-        .split_whitespace()
-        .nth(16)?
-        .parse()
-        .ok()
 }
 
 struct Slot {

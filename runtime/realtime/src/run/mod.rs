@@ -1,0 +1,8 @@
+//! Running the system on one host: the orchestrator (one `invs-runtime --config` run, from the
+//! domain check to the report), the supervisor of the node processes, and the memory and
+//! /proc readers that watch them.
+
+pub mod memory;
+pub mod orchestrator;
+pub mod procfs;
+pub mod supervisor;
