@@ -281,11 +281,8 @@ fn split(role: HostRole, me: u32, table: &[Crossing]) -> (Vec<usize>, Vec<usize>
     (out, inp)
 }
 
+/// Raised by SIGINT/SIGTERM ([`invs_transport::stop_signal`]) or when one direction ends.
 pub(crate) static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
-}
 
 /// `invs-runtime node bridge`: runs until SIGINT/SIGTERM.
 pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
@@ -301,11 +298,8 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
         net.vehicle_id,
         opts.vehicles
     );
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-    }
+    invs_transport::stop_signal::raise_on_stop_signals(&STOP)
+        .context("cannot install the SIGINT/SIGTERM handler")?;
     let me = match net.role {
         HostRole::Vehicle => net.vehicle_id,
         _ => EDGE_SENDER,

@@ -97,19 +97,8 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
     Ok(Duration::from_secs_f64(v * mul))
 }
 
+/// Raised by SIGINT/SIGTERM ([`invs_transport::stop_signal`]); cleared at the start of each run.
 static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
-}
-
-fn install_signal_handlers() {
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-    }
-}
 
 /// `YYYYmmdd-HHMMSS` (UTC) of now, for the default output folder.
 pub fn timestamp() -> String {
@@ -274,7 +263,8 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         c
     });
 
-    install_signal_handlers();
+    invs_transport::stop_signal::raise_on_stop_signals(&STOP)
+        .context("cannot install the SIGINT/SIGTERM handler")?;
     STOP.store(false, Ordering::SeqCst);
     let live = Arc::new(Liveness::default());
     let monitor = monitor::spawn(
