@@ -114,6 +114,7 @@ pub struct LearningConfig {
     /// The experiment's ladder (DESIGN.md §7): epochs of centralised fine-tuning of w⁰ on the
     /// perfect-FL label set of all vehicles pooled, one one-cycle AdamW schedule peaking at
     /// `lr` — what those frames can give at all, against FL's fixed budget; 0 skips the rung.
+    /// 30: the training loss had flattened on config/crossroad_val.toml (config/crossroad.toml).
     /// Offline experiment only.
     pub centralised_epochs: u32,
     /// The ladder's oracle: a detector trained with truth in the fleet's domain (on a scenario
@@ -155,7 +156,7 @@ impl Default for LearningConfig {
             lr_final: 1e-6,
             replay_samples: 0,
             replay_config: "config/pretrain.toml".into(),
-            centralised_epochs: 20,
+            centralised_epochs: 30,
             oracle_weights: None,
             seed: 7,
         }
