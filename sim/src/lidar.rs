@@ -41,6 +41,9 @@ struct Prim {
     reflectivity: f32,
 }
 
+/// splitmix64 (advance, then mix): the simulator's seeded hash. The runtime's copy is
+/// `invs_transport::run_id::splitmix64`; this one stays because sim cannot depend on runtime/
+/// and its output fixes the simulated clouds bit for bit.
 pub fn splitmix64(mut x: u64) -> u64 {
     x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
     let mut z = x;

@@ -741,7 +741,7 @@ fn inbound(
                 let delay_ns = if impaired { delay_ns } else { 0 };
                 // Loss first (the message never arrived), then the delay queue.
                 if impaired && net.loss > 0.0 {
-                    rng = splitmix(rng);
+                    rng = transport::run_id::splitmix64(rng);
                     if (rng >> 11) as f64 / (1u64 << 53) as f64 <= net.loss {
                         shared.lock().expect("stats lock").stats.injected.dropped += 1;
                         continue;
@@ -858,13 +858,6 @@ fn inbound(
         }
     }
     Ok(())
-}
-
-fn splitmix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 #[cfg(test)]

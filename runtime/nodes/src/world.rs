@@ -324,7 +324,7 @@ pub fn run<W: WorldSource>(
     let max_points = world.max_points_per_scan().max(1);
     let run_id = if ctx.run_id == 0 {
         // Started by hand: a run id of its own so peers can tell runs apart.
-        clock.now_ns() ^ ((std::process::id() as u64) << 32)
+        invs_transport::run_id::new_run_id()
     } else {
         ctx.run_id
     };

@@ -5,7 +5,7 @@
 //! and receive with are in `ports.rs`; set-up failures keep iceoryx2's typed errors
 //! ([`Iox2Error`]). Beside it: the clock seam ([`clock`]), the replayer's clock across processes
 //! ([`replay_clock`]), the runtime's node names ([`node_names`]) and the wait/stop rule
-//! ([`should_stop`]), and the one SIGINT/SIGTERM handler of the processes that poll a stop flag
+//! ([`should_stop`]), run ids ([`run_id`]) and the one SIGINT/SIGTERM handler of the processes that poll a stop flag
 //! ([`stop_signal`]).
 
 use iceoryx2::node::{NodeCreationFailure, NodeListFailure, NodeView};
@@ -37,6 +37,7 @@ pub mod clock;
 pub mod node_names;
 mod ports;
 pub mod replay_clock;
+pub mod run_id;
 pub mod stop_signal;
 pub use ports::{
     Accept, Inlet, Loan, Newest, Outlet, SampleError, SliceWriter, Stamped, ZeroValid,

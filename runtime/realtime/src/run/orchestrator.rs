@@ -73,7 +73,9 @@ pub struct Args {
     pub hosts: Option<crate::run::supervisor::HostPlan>,
 }
 
-/// `30s`, `10m`, `1h`, `250ms` or plain seconds.
+/// `30s`, `10m`, `1h`, `250ms` or plain seconds; the CLI's one duration parser. Not humantime
+/// (in Cargo.lock only through a dependency): it refuses plain seconds (`2`) and decimals
+/// (`1.5m`), which these flags accept.
 pub fn parse_duration(s: &str) -> Result<Duration, String> {
     let s = s.trim();
     let (num, mul) = if let Some(v) = s.strip_suffix("ms") {
@@ -123,20 +125,6 @@ pub fn timestamp() -> String {
         rem % 3600 / 60,
         rem % 60
     )
-}
-
-fn new_run_id() -> u64 {
-    let wall = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0);
-    // splitmix64 of wall time, monotonic time and pid: unique enough per start, never 0
-    // (entropy, not a time reading: the system clock whatever the run's clock).
-    let mut z = wall ^ mono_now_ns().rotate_left(17) ^ ((std::process::id() as u64) << 40);
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    (z ^ (z >> 31)) | 1
 }
 
 /// What `run` hands back besides printing it (the soak uses the histograms).
@@ -248,7 +236,7 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
     // The nodes are processes on CLOCK_MONOTONIC; the monitor and supervisor read the same.
     let clock = SystemClock::shared();
-    let run_id = new_run_id();
+    let run_id = invs_transport::run_id::new_run_id();
     let mut nan_upload = args.inject_nan_upload.clone();
     let mut chaos = args.chaos.clone().map(|plan| {
         let mut c = Chaos::new(plan, k, run_id, frame_clock.period_ns, domain.clone());
@@ -713,6 +701,5 @@ mod tests {
         let t = timestamp();
         assert_eq!(t.len(), 15, "{t}");
         assert!(t.starts_with("20"), "{t}");
-        assert_ne!(new_run_id(), 0);
     }
 }
