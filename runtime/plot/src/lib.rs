@@ -68,6 +68,25 @@ where
         .label_style(text(label_px))
         .axis_desc_style(text(desc_px))
 }
+/// The house style of a chart's series legend (the labels given with `.label(..).legend(..)`):
+/// upper left, on white at 85 % over the plot, black border, labels 15 px. Call `.draw()` on
+/// it, after changing what differs.
+pub fn house_series_labels<'a, 'b, DB, CT>(
+    chart: &'b mut plotters::chart::ChartContext<'a, DB, CT>,
+) -> plotters::chart::SeriesLabelStyle<'a, 'b, DB, CT>
+where
+    DB: plotters::backend::DrawingBackend + 'a,
+    CT: plotters::coord::CoordTranslate,
+{
+    let mut labels = chart.configure_series_labels();
+    labels
+        .position(plotters::chart::SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(text(15));
+    labels
+}
+
 /// Mid grey of secondary axes and their labels.
 pub const AXIS_GREY: RGBColor = RGBColor(120, 120, 120);
 
@@ -229,6 +248,43 @@ mod tests {
             .count();
         assert!(dark > 20, "no text drawn ({dark} dark pixels)");
         assert!(count_colour(&rgb, palette(5)) > 100, "legend swatch");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_series_legend_sits_upper_left_with_its_swatch_and_border() {
+        let dir = std::env::temp_dir().join(format!("invs_plot_labels_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("t.png");
+        let line = palette(3);
+        draw_png(&p, (300, 200), |a| {
+            let mut chart = ChartBuilder::on(a).build_cartesian_2d(0f64..1.0, 0f64..1.0)?;
+            // The line runs along the bottom, so only the legend can put its colour up top.
+            chart
+                .draw_series(LineSeries::new(
+                    [(0.0, 0.0), (1.0, 0.0)],
+                    line.stroke_width(2),
+                ))?
+                .label("a series")
+                .legend(move |(x, y)| {
+                    PathElement::new([(x, y), (x + 20, y)], line.stroke_width(2))
+                });
+            house_series_labels(&mut chart).draw()?;
+            Ok(())
+        })
+        .unwrap();
+        let (_, _, rgb) = read_rgb_png(&p).unwrap();
+        let upper_left = |c: RGBColor| {
+            (0..100)
+                .flat_map(|y| (0..150).map(move |x| 3 * (y * 300 + x)))
+                .filter(|&i| rgb[i..i + 3] == [c.0, c.1, c.2])
+                .count()
+        };
+        assert!(upper_left(line) >= 20, "legend swatch upper left");
+        assert!(
+            upper_left(BLACK) >= 40,
+            "legend border (and its text) upper left"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

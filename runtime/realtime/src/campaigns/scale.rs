@@ -10,7 +10,7 @@ use crate::report::Report;
 use crate::run::orchestrator::{self, RunOutcome};
 use crate::run::procfs::load_avg_1m;
 use invs_plot::plotters::prelude::*;
-use invs_plot::{draw_png, house_mesh, text};
+use invs_plot::{draw_png, house_mesh, house_series_labels, text};
 use invs_scenario::Config;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -375,13 +375,7 @@ fn panel(
             .label(name.as_str())
             .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], LIMIT.stroke_width(1)));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(text(15))
-        .draw()?;
+    house_series_labels(&mut chart).draw()?;
     Ok(())
 }
 

@@ -3,7 +3,7 @@
 //! bound and the deadline; bottom panel: frame-period jitter per frame.
 
 use invs_plot::plotters::prelude::*;
-use invs_plot::{Area, draw_png, house_mesh, text};
+use invs_plot::{Area, draw_png, house_mesh, house_series_labels, text};
 use std::path::Path;
 
 const W: u32 = 1200;
@@ -65,13 +65,7 @@ fn latency_panel(
             .label(name)
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(text(15))
-        .draw()?;
+    house_series_labels(&mut chart).draw()?;
     Ok(())
 }
 
