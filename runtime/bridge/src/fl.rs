@@ -17,9 +17,9 @@
 //! `--loss`) stand for a bad per-frame radio link and are not applied to it: zenoh's reliable
 //! channel over TCP retransmits what a real link would lose.
 
-use crate::bridge::{STOP, Sealer, Shared, real_now_ns};
 use crate::codec::{self, StampMap};
 use crate::envelope::{Channel, EDGE_SENDER, Verified, Verifier};
+use crate::link::{STOP, Sealer, Shared, real_now_ns};
 use ed25519_dalek::SigningKey;
 use invs_msgs::{ModelHeader, UploadAck, UploadHeader, names};
 use invs_transport::{self as transport, Domain};
@@ -43,7 +43,7 @@ pub struct FlCrossing {
 }
 
 /// Every FL crossing of a system of K vehicles (the frame path's are
-/// [`crate::bridge::crossing_services`]).
+/// [`crate::link::crossing_services`]).
 pub fn fl_crossings(k: u32) -> Vec<FlCrossing> {
     let mut v = vec![FlCrossing {
         channel: Channel::Model,
@@ -125,7 +125,7 @@ fn subscribe(
 ) -> anyhow::Result<Vec<zenoh::pubsub::Subscriber<()>>> {
     let mut subs = Vec::new();
     for (i, c) in table.iter().enumerate().filter(|(_, c)| wanted(c)) {
-        let ke = crate::bridge::key_expr(key_prefix, &c.name);
+        let ke = crate::link::key_expr(key_prefix, &c.name);
         let tx = tx.clone();
         subs.push(
             session
@@ -149,7 +149,7 @@ fn publisher(
     key_prefix: &str,
     c: &FlCrossing,
 ) -> anyhow::Result<zenoh::pubsub::Publisher<'static>> {
-    let ke = crate::bridge::key_expr(key_prefix, &c.name);
+    let ke = crate::link::key_expr(key_prefix, &c.name);
     session
         .declare_publisher(ke.clone())
         // zenoh's default reliability (reliable) with blocking instead of dropping.
@@ -479,7 +479,7 @@ mod tests {
         names.sort();
         names.dedup();
         assert_eq!(names.len(), t.len(), "one key per crossing: {t:?}");
-        for frame in crate::bridge::crossing_services(3) {
+        for frame in crate::link::crossing_services(3) {
             assert!(t.iter().all(|c| c.name != frame.service), "{frame:?}");
         }
         assert_eq!(

@@ -10,5 +10,6 @@ pub mod bridge;
 pub mod codec;
 pub mod envelope;
 pub mod fl;
+pub mod link;
 pub mod netns;
 pub mod report;

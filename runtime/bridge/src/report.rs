@@ -1,7 +1,7 @@
 //! report.json's `network` section, from the stats files the hosts' bridges wrote.
 
-use crate::bridge::{BridgeStats, LinkLatency};
 use crate::envelope::RejectCounts;
+use crate::link::{BridgeStats, LinkLatency};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -30,8 +30,8 @@ pub struct HostBytes {
     /// A vehicle host: its LiDAR cloud per frame (16 B per point), which stays on the host.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub raw_cloud_bytes_per_frame: Option<f64>,
-    pub sent: BTreeMap<String, crate::bridge::Traffic>,
-    pub received: BTreeMap<String, crate::bridge::Traffic>,
+    pub sent: BTreeMap<String, crate::link::Traffic>,
+    pub received: BTreeMap<String, crate::link::Traffic>,
 }
 
 /// Live FL's traffic of one host (g, w_k, acks, heartbeats), per key; not in the per-frame
@@ -40,8 +40,8 @@ pub struct HostBytes {
 pub struct HostFlTraffic {
     pub sent_bytes: u64,
     pub received_bytes: u64,
-    pub sent: BTreeMap<String, crate::bridge::Traffic>,
-    pub received: BTreeMap<String, crate::bridge::Traffic>,
+    pub sent: BTreeMap<String, crate::link::Traffic>,
+    pub received: BTreeMap<String, crate::link::Traffic>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -61,7 +61,7 @@ pub struct NetworkReport {
     pub rejected: RejectCounts,
     pub rejected_by_host: BTreeMap<String, RejectCounts>,
     pub undecodable: u64,
-    pub injected: BTreeMap<String, crate::bridge::Injected>,
+    pub injected: BTreeMap<String, crate::link::Injected>,
     /// Hosts whose bridge wrote no stats (it never started, or died before its first write).
     pub missing_stats: Vec<String>,
 }
