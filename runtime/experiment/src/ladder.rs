@@ -239,8 +239,12 @@ fn pts(v: Option<f64>) -> String {
     v.map_or("–".into(), |x| format!("{:.1}", 100.0 * x))
 }
 
-fn ratio_cell(v: Option<f64>) -> String {
-    v.map_or("undefined".into(), |x| format!("{:.0} %", 100.0 * x))
+/// A ratio in percent with one decimal; a share that rounds to zero is "0.0 %", not "-0.0 %".
+pub fn ratio_cell(v: Option<f64>) -> String {
+    v.map_or("undefined".into(), |x| {
+        let pct = (1000.0 * x).round() / 10.0;
+        format!("{:.1} %", if pct == 0.0 { 0.0 } else { pct })
+    })
 }
 
 /// The ladder's table for results.md: the rungs in BEV and 3D for each view, then the ratios.
@@ -432,6 +436,9 @@ mod tests {
         );
         assert!(md.contains("| Closed gap | undefined |"), "{md}");
         assert!(!md.contains("NaN") && !md.contains("inf"), "{md}");
+        assert_eq!(ratio_cell(Some(-0.0004)), "0.0 %");
+        assert_eq!(ratio_cell(Some(0.6657)), "66.6 %");
+        assert_eq!(ratio_cell(Some(-0.25)), "-25.0 %");
     }
 
     #[test]

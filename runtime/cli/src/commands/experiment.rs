@@ -150,8 +150,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         );
     }
     if let Some(l) = &results.ladder {
-        let pct =
-            |v: Option<f64>| v.map_or("undefined".to_string(), |x| format!("{:.0} %", 100.0 * x));
+        let pct = experiment::ladder::ratio_cell;
         println!(
             "  ladder: closed gap alone BEV {} / 3D {}, fused BEV {} / 3D {}; FL efficiency alone \
              BEV {} / 3D {}, fused BEV {} / 3D {}",
