@@ -744,7 +744,10 @@ mod tests {
         let bad = std::env::temp_dir().join(format!("invs_bad_oracle_{}", std::process::id()));
         std::fs::write(&bad, b"not a safetensors file").unwrap();
         let e = oracle_of(bad.to_str(), true).unwrap_err();
-        assert!(format!("{e:#}").contains("learning.oracle_weights"), "{e:#}");
+        assert!(
+            format!("{e:#}").contains("learning.oracle_weights"),
+            "{e:#}"
+        );
         std::fs::remove_file(&bad).unwrap();
     }
 }

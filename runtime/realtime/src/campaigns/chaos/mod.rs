@@ -22,13 +22,13 @@ pub use schedule::Chaos;
 
 #[cfg(test)]
 mod tests {
-    use crate::observe::monitor::{Miss, MissKind, RunCounters};
-    use invs_transport::Domain;
-    use std::time::Duration;
     use super::accounting::*;
     use super::faults::*;
     use super::plan::*;
     use super::schedule::*;
+    use crate::observe::monitor::{Miss, MissKind, RunCounters};
+    use invs_transport::Domain;
+    use std::time::Duration;
 
     #[test]
     fn a_nan_upload_recovers_when_its_round_refused_it_and_closed() {
