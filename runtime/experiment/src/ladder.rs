@@ -235,6 +235,11 @@ pub fn fine_tune_centralised(
     Ok((trainer.network().clone(), report))
 }
 
+/// One row of the ladder's tables: a name and its six cells (alone, own-visible, fused; BEV, 3D).
+fn table_row(s: &mut String, name: &str, cells: [String; 6]) {
+    let _ = writeln!(s, "| {name} | {} |", cells.join(" | "));
+}
+
 fn pts(v: Option<f64>) -> String {
     v.map_or("–".into(), |x| format!("{:.1}", 100.0 * x))
 }
@@ -290,18 +295,19 @@ pub fn markdown(l: &Ladder) -> String {
     ];
     for (name, r, why) in rungs {
         match r {
-            Some(r) => {
-                let _ = writeln!(
-                    s,
-                    "| {name} | {} | {} | {} | {} | {} | {} |",
-                    pts(r.alone.bev_r40),
-                    pts(r.alone.three_d_r40),
-                    pts(r.own_visible.bev_r40),
-                    pts(r.own_visible.three_d_r40),
-                    pts(r.fused.bev_r40),
-                    pts(r.fused.three_d_r40),
-                );
-            }
+            Some(r) => table_row(
+                &mut s,
+                name,
+                [
+                    r.alone.bev_r40,
+                    r.alone.three_d_r40,
+                    r.own_visible.bev_r40,
+                    r.own_visible.three_d_r40,
+                    r.fused.bev_r40,
+                    r.fused.three_d_r40,
+                ]
+                .map(pts),
+            ),
             None => {
                 let why = why.map_or(String::new(), |w| format!(" ({w})"));
                 let _ = writeln!(s, "| {name}: absent{why} | – | – | – | – | – | – |");
@@ -323,16 +329,15 @@ pub fn markdown(l: &Ladder) -> String {
         ("Closed gap", &l.closed_gap),
         ("FL efficiency", &l.fl_efficiency),
     ] {
-        let _ = writeln!(
-            s,
-            "| {name} | {} | {} | {} | {} | {} | {} |",
-            ratio_cell(r.alone.bev),
-            ratio_cell(r.alone.three_d),
-            ratio_cell(r.own_visible.bev),
-            ratio_cell(r.own_visible.three_d),
-            ratio_cell(r.fused.bev),
-            ratio_cell(r.fused.three_d),
-        );
+        let cells = [
+            r.alone.bev,
+            r.alone.three_d,
+            r.own_visible.bev,
+            r.own_visible.three_d,
+            r.fused.bev,
+            r.fused.three_d,
+        ];
+        table_row(&mut s, name, cells.map(ratio_cell));
     }
     if let Some(c) = &l.centralised_training {
         let losses: Vec<String> = c

@@ -288,11 +288,11 @@ pub struct SensorInfo {
     pub sensor_height_m: f64,
 }
 
-/// The height above the road of the sensor of sequence `seq` (its first frame `stem`), as
-/// the data declare it: a simulator export's `sensor.json` (in the sequence or the folder
-/// above it); else a real KITTI calibration (not the simulator's virtual camera) through
-/// [`Calib::kitti_velodyne_height_m`]; else `None` (undeclared).
-pub fn declared_sensor_height_m(seq: &Path, stem: &str) -> Result<Option<f64>, DatasetError> {
+/// The height above the road of the sensor of sequence `seq`, as the data declare it: a
+/// simulator export's `sensor.json` (in the sequence or the folder above it); else a real
+/// KITTI calibration of its first frame (not the simulator's virtual camera) through
+/// [`Calib::kitti_velodyne_height_m`]; else `None` (undeclared, or no frames).
+pub fn declared_sensor_height_m(seq: &Path) -> Result<Option<f64>, DatasetError> {
     for dir in [Some(seq), seq.parent()].into_iter().flatten() {
         let p = dir.join(layout::SENSOR_FILE);
         if p.is_file() {
@@ -314,7 +314,10 @@ pub fn declared_sensor_height_m(seq: &Path, stem: &str) -> Result<Option<f64>, D
             return Ok(Some(info.sensor_height_m));
         }
     }
-    let calib = layout::calib_path(seq, stem);
+    let Some((_, stem)) = frame_stems(seq)?.into_iter().next() else {
+        return Ok(None);
+    };
+    let calib = layout::calib_path(seq, &stem);
     if calib.is_file() {
         let c = Calib::read(&calib)?;
         if c != Calib::virtual_camera() {

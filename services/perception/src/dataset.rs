@@ -75,14 +75,12 @@ pub fn read_export(
         } else {
             format!("{}/", seq.file_name().unwrap_or_default().to_string_lossy())
         };
-        let stems = frame_stems(&seq)?;
-        let height = match (sensor_height_m, stems.first()) {
-            (Some(h), _) => h,
-            (None, Some((_, stem))) => invs_dataset::read::declared_sensor_height_m(&seq, stem)?
+        let height = match sensor_height_m {
+            Some(h) => h,
+            None => invs_dataset::read::declared_sensor_height_m(&seq)?
                 .map_or(crate::frame::DEFAULT_SENSOR_HEIGHT_M, |h| h as f32),
-            (None, None) => crate::frame::DEFAULT_SENSOR_HEIGHT_M,
         };
-        for (frame, stem) in stems {
+        for (frame, stem) in frame_stems(&seq)? {
             if frame % frame_stride.max(1) != 0
                 || frames.as_ref().is_some_and(|r| !r.contains(&frame))
             {

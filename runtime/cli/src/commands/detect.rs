@@ -85,13 +85,9 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         };
         std::fs::create_dir_all(&out_dir)
             .with_context(|| format!("creating {}", out_dir.display()))?;
-        let stems = frame_stems(seq)?;
-        let declared = match (forced_height, stems.first()) {
-            (Some(h), _) => Some(h),
-            (None, Some((_, stem))) => {
-                invs_dataset::read::declared_sensor_height_m(seq, stem)?.map(|h| h as f32)
-            }
-            (None, None) => None,
+        let declared = match forced_height {
+            Some(h) => Some(h),
+            None => invs_dataset::read::declared_sensor_height_m(seq)?.map(|h| h as f32),
         };
         let height = declared.unwrap_or(det.net.sensor_height_m());
         det.set_source_sensor_height_m(height);
@@ -105,7 +101,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             },
             det.net.sensor_height_m()
         );
-        for (_, stem) in stems {
+        for (_, stem) in frame_stems(seq)? {
             let bin = layout::velodyne_path(seq, &stem);
             invs_kitti::read_velodyne_into(&bin, &mut points)?;
             let t0 = Instant::now();
