@@ -19,7 +19,6 @@ pub mod replay;
 pub mod report;
 pub mod scheme;
 pub mod score;
-pub mod suite;
 
 use anyhow::{Context, bail};
 use data::{DetectorPool, TestFrame, TrainFrame, ego_boxes, scan_frame};

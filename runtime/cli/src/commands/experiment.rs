@@ -5,7 +5,8 @@
 
 use anyhow::{Context, bail};
 use indicatif::MultiProgress;
-use invs_experiment::{self as experiment, Options, report, suite};
+use invs_experiment::{self as experiment, Options, report};
+use invs_suite as suite;
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, clap::Args)]

@@ -7,7 +7,7 @@
 //!
 //! Scenario s gives a − b as its R40 difference d_s (AP points, all vehicles) and the
 //! delete-one-block jackknife standard error σ_s of that difference over its test frames
-//! ([`crate::jackknife`], blocks of consecutive frames, paired: both schemes lose the same
+//! ([`invs_experiment::jackknife`], blocks of consecutive frames, paired: both schemes lose the same
 //! block). The pooled difference is the plain mean D = Σ d_s / S: every test scenario counts
 //! the same, as the paper's "all vehicles" pools vehicles. Its 95 % interval is
 //! D ± max(t(S−1) · SE_between, 1.96 · SE_within), where
@@ -29,7 +29,7 @@
 //! scenarios a resample can only recombine five values, and a percentile interval of their mean
 //! is too narrow by √(4/5) and by the normal-vs-t quantile (≈ 2.78 vs 1.96 at 4 degrees of
 //! freedom) — it would call claims held that five scenarios cannot carry. Within a scenario a
-//! resample of frames inflates AP (see [`crate::jackknife`]). Deterministic, no seed needed.
+//! resample of frames inflates AP (see [`invs_experiment::jackknife`]). Deterministic, no seed needed.
 //!
 //! # Verdicts
 //!
@@ -41,9 +41,9 @@
 //! max-score"): fails if one of its pairs fails, holds if all hold, else mixed if one is mixed,
 //! else tie. Fewer than two scenarios: **not judged** (no claim is called held on one).
 
-use crate::report::{self, Results};
-use crate::scheme::Scheme::{self, *};
 use indicatif::{MultiProgress, ProgressDrawTarget, TermLike};
+use invs_experiment::report::{self, Results};
+use invs_experiment::scheme::Scheme::{self, *};
 use invs_scenario::{Config, Override};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
@@ -834,7 +834,7 @@ fn setting_md(s: &mut String, st: &SettingReport) {
 pub struct RunOptions<'a> {
     /// The experiment's options (threads, robustness); `config_path` and `notes` are set per
     /// scenario.
-    pub experiment: crate::Options,
+    pub experiment: invs_experiment::Options,
     /// `--set` overrides for every scenario (not `scenario.seed`: the suite sets it).
     pub overrides: &'a [Override],
     /// One line per scenario and phase.
@@ -921,7 +921,7 @@ pub fn run(suite: &Suite, out: &Path, ro: &RunOptions<'_>) -> anyhow::Result<Sui
                 opts.config_path = path.clone();
                 opts.notes = None;
                 let mp = phase_lines(&tag, Arc::clone(&ro.progress));
-                let r = crate::run(&cfg, &opts, &mp).with_context(|| tag.clone())?;
+                let r = invs_experiment::run(&cfg, &opts, &mp).with_context(|| tag.clone())?;
                 report::write_all(&r, &dir)?;
                 let t = &r.run.timings;
                 (ro.progress)(&format!(
@@ -1153,7 +1153,11 @@ mod tests {
     fn every_claims_pair_is_in_the_jackknife() {
         for c in &CLAIMS {
             for p in c.pairs {
-                assert!(crate::jackknife::PAIRS.contains(p), "claim {}: {p:?}", c.id);
+                assert!(
+                    invs_experiment::jackknife::PAIRS.contains(p),
+                    "claim {}: {p:?}",
+                    c.id
+                );
             }
         }
     }
