@@ -493,6 +493,24 @@ fn describe_map_difference(
 /// list).
 type LateList = (u64, usize, usize, Box<FrameHeader>, Box<ObjectList>);
 
+/// The recorded maps, in recorded order.
+type Maps = Vec<(Box<MapHeader>, Box<GlobalMap>)>;
+
+/// When the edge fused a recorded map.
+fn fused_at(h: &MapHeader) -> u64 {
+    h.send_ns.saturating_sub(h.fusion_ns)
+}
+
+/// The replayed maps by frame, the frames the recording has no map for, and the samples
+/// published to and received from the node.
+#[derive(Default)]
+struct EdgeRun {
+    replayed: HashMap<u64, (MapHeader, Box<GlobalMap>)>,
+    extra: Vec<u64>,
+    published: usize,
+    received: usize,
+}
+
 fn replay_edge(
     rec: &Recording,
     cfg: &invs_scenario::Config,
@@ -500,9 +518,27 @@ fn replay_edge(
     rate: Option<f64>,
 ) -> anyhow::Result<ReplayOutcome> {
     let k = cfg.traffic.intelligent_vehicles as usize;
+    let maps = recorded_maps(rec)?;
+    let by_frame: HashMap<u64, usize> = maps
+        .iter()
+        .enumerate()
+        .map(|(i, (h, _))| (h.frame, i))
+        .collect();
+    let (events, uncounted) = edge_events(rec, k, &maps, &by_frame);
+    let run = drive_edge(session, k, events, rate, &by_frame)?;
+    let mut o = compare_maps(&maps, run);
+    if uncounted > 0 {
+        o.notes.push(format!(
+            "{uncounted} late lists the recording has were counted by no map (the edge's queue \
+             dropped them, or they came after its last map); not replayed"
+        ));
+    }
+    Ok(o)
+}
 
-    // The recorded maps, and when the edge fused each one.
-    let mut maps: Vec<(Box<MapHeader>, Box<GlobalMap>)> = Vec::new();
+/// The recorded maps; an error when there are none.
+fn recorded_maps(rec: &Recording) -> anyhow::Result<Maps> {
+    let mut maps: Maps = Vec::new();
     for m in rec.of(Stream::GlobalMap) {
         let (Some(h), Some(p)) = (
             read_pod::<MapHeader>(&m.header),
@@ -517,13 +553,17 @@ fn replay_edge(
         "{}: no global maps were recorded, nothing to compare",
         rec.path.display()
     );
-    let fused_at = |h: &MapHeader| h.send_ns.saturating_sub(h.fusion_ns);
-    let by_frame: HashMap<u64, usize> = maps
-        .iter()
-        .enumerate()
-        .map(|(i, (h, _))| (h.frame, i))
-        .collect();
+    Ok(maps)
+}
 
+/// The edge's inputs and wakes at their recorded times, sorted, and how many late lists no
+/// map counted (left out).
+fn edge_events(
+    rec: &Recording,
+    k: usize,
+    maps: &Maps,
+    by_frame: &HashMap<u64, usize>,
+) -> (Vec<(u64, Event)>, usize) {
     let mut events: Vec<(u64, Event)> = Vec::new();
     for m in rec.of(Stream::Tick) {
         if let (Some(h), Some(p)) = (
@@ -562,10 +602,29 @@ fn replay_edge(
             events.push((t, Event::List { k: v, h, list }));
         }
     }
-    // A late list reached the edge after its frame's fusion, and the edge counted it into the
-    // `late_lists` of the next map it published: each map's count says how many arrived in its
-    // window (after the previous map, up to it). Late lists are handed out to those windows in
-    // the order they were sent, never to a window before their own frame's map.
+    let uncounted = place_late_lists(late, maps, &mut events);
+    for m in rec.of(Stream::Phase) {
+        if let (Some(h), Some(p)) = (
+            read_pod::<FrameHeader>(&m.header),
+            read_pod::<PhaseMsg>(&m.payload),
+        ) && p.phase == PHASE_FL_PAUSE
+        {
+            events.push((p.send_ns, Event::Pause(h, *p)));
+        }
+    }
+    for (h, _) in maps {
+        events.push((fused_at(h), Event::Wake));
+    }
+    events.sort_by_key(|(t, e)| (*t, e.order()));
+    (events, uncounted)
+}
+
+/// A late list reached the edge after its frame's fusion, and the edge counted it into the
+/// `late_lists` of the next map it published: each map's count says how many arrived in its
+/// window (after the previous map, up to it). Late lists are handed out to those windows in
+/// the order they were sent, never to a window before their own frame's map. Returns how many
+/// no map counted.
+fn place_late_lists(mut late: Vec<LateList>, maps: &Maps, events: &mut Vec<(u64, Event)>) -> usize {
     late.sort_by_key(|l| (l.0, l.1));
     let mut room: Vec<u32> = maps.iter().map(|(h, _)| h.late_lists).collect();
     let mut window = 0usize;
@@ -590,20 +649,17 @@ fn replay_edge(
             .min(fused_at(&maps[i].0));
         events.push((t, Event::List { k: v, h, list }));
     }
-    for m in rec.of(Stream::Phase) {
-        if let (Some(h), Some(p)) = (
-            read_pod::<FrameHeader>(&m.header),
-            read_pod::<PhaseMsg>(&m.payload),
-        ) && p.phase == PHASE_FL_PAUSE
-        {
-            events.push((p.send_ns, Event::Pause(h, *p)));
-        }
-    }
-    for (h, _) in &maps {
-        events.push((fused_at(h), Event::Wake));
-    }
-    events.sort_by_key(|(t, e)| (*t, e.order()));
+    uncounted
+}
 
+/// Starts the edge and steps it through `events`, collecting the maps it publishes.
+fn drive_edge(
+    session: &mut Session,
+    k: usize,
+    events: Vec<(u64, Event)>,
+    rate: Option<f64>,
+    by_frame: &HashMap<u64, usize>,
+) -> anyhow::Result<EdgeRun> {
     // The edge's inputs as the recorded world and vehicles published them, and its output.
     let node = &session.node;
     let tick_out = transport::tick_outlet(node)?;
@@ -615,10 +671,8 @@ fn replay_edge(
     let maps_in = transport::map_label_inlet(node)?;
     session.start()?;
 
-    let mut replayed: HashMap<u64, (MapHeader, Box<GlobalMap>)> = HashMap::new();
-    let mut extra = Vec::new();
+    let mut run = EdgeRun::default();
     let mut pace = Pace::new(rate);
-    let (mut published, mut received) = (0usize, 0usize);
     for (t, e) in events {
         pace.wait(t);
         // The node takes the step's input at `t`; it decides (and publishes) only where the
@@ -631,18 +685,18 @@ fn replay_edge(
         match e {
             Event::Tick(h, p) => {
                 tick_out.send_value(p, *h)?;
-                published += 1;
+                run.published += 1;
             }
             Event::List { k, h, list } => {
                 let mut s = list_outs[k].loan_zeroed()?;
                 *s.payload_mut() = *list;
                 *s.user_header_mut() = *h;
                 s.send()?;
-                published += 1;
+                run.published += 1;
             }
             Event::Pause(h, p) => {
                 phase_out.send_value(p, *h)?;
-                published += 1;
+                run.published += 1;
             }
             // Nothing to send: the step itself wakes the edge where it fused.
             Event::Wake => {}
@@ -650,33 +704,31 @@ fn replay_edge(
         session.step(Some((t, step)))?;
         maps_in
             .for_each(|m| {
-                received += 1;
+                run.received += 1;
                 let h = *m.user_header();
                 let mut g = empty_map();
                 *g = *m.payload();
                 if !by_frame.contains_key(&h.frame) {
-                    extra.push(h.frame);
+                    run.extra.push(h.frame);
                 }
-                replayed.insert(h.frame, (h, g));
+                run.replayed.insert(h.frame, (h, g));
             })
             .context("receiving the replayed global maps")?;
     }
+    Ok(run)
+}
 
+/// Each recorded map against the replayed one of its frame.
+fn compare_maps(maps: &Maps, run: EdgeRun) -> ReplayOutcome {
     let mut o = ReplayOutcome {
         what: "global maps",
         frames: maps.len(),
-        published,
-        received,
+        published: run.published,
+        received: run.received,
         ..Default::default()
     };
-    if uncounted > 0 {
-        o.notes.push(format!(
-            "{uncounted} late lists the recording has were counted by no map (the edge's queue \
-             dropped them, or they came after its last map); not replayed"
-        ));
-    }
-    for (h, m) in &maps {
-        match replayed.get(&h.frame) {
+    for (h, m) in maps {
+        match run.replayed.get(&h.frame) {
             Some((gh, gm))
                 if comparable(h) == comparable(gh) && bytes_of(&**m) == bytes_of(&**gm) =>
             {
@@ -689,13 +741,24 @@ fn replay_edge(
             )),
         }
     }
-    for f in extra {
+    for f in run.extra {
         o.differences.push(format!(
             "frame {f}: the replay fused a map the recording does not have"
         ));
     }
     o.differences.truncate(MAX_LISTED);
-    Ok(o)
+    o
+}
+
+/// Counts over a vehicle replay that end up in its notes.
+#[derive(Default)]
+struct VehicleTally {
+    /// Lists detected with a federated global model (not compared).
+    later_models: usize,
+    /// Lists whose cloud the recording left out by design (`--record-clouds N`).
+    not_recorded: usize,
+    objects_recorded: usize,
+    objects_replayed: usize,
 }
 
 fn replay_vehicle(
@@ -724,9 +787,7 @@ fn replay_vehicle(
         ..Default::default()
     };
     let mut pace = Pace::new(rate);
-    let mut later_models = 0;
-    let mut not_recorded = 0;
-    let (mut objects_recorded, mut objects_replayed) = (0usize, 0usize);
+    let mut tally = VehicleTally::default();
     for m in rec.of(Stream::Objects(k)) {
         let (Some(h), Some(list)) = (
             read_pod::<FrameHeader>(&m.header),
@@ -736,14 +797,14 @@ fn replay_vehicle(
         };
         if h.model_version != 0 && !other_weights {
             // Detected with a federated global model: not the recorded config's weights.
-            later_models += 1;
+            tally.later_models += 1;
             continue;
         }
         pace.wait(h.capture_ns);
         let Some((ch, pts)) = clouds.get(&h.frame) else {
             if cloud_every != 1 {
                 // Recorded with --record-clouds N: this frame's cloud was left out by design.
-                not_recorded += 1;
+                tally.not_recorded += 1;
                 continue;
             }
             o.frames += 1;
@@ -771,53 +832,75 @@ fn replay_vehicle(
                 }
             })
             .context("receiving the replayed object lists")?;
-        let Some(mine) = mine else {
-            o.differences.push(format!(
-                "frame {}: the replayed vehicle sent no list for it",
-                h.frame
+        compare_list(&mut o, &mut tally, h.frame, &list, mine);
+    }
+    tally.note(&mut o, other_weights, cloud_every);
+    o.differences.truncate(MAX_LISTED);
+    Ok(o)
+}
+
+/// The recorded list of `frame` against the replayed one (None: the vehicle sent none).
+fn compare_list(
+    o: &mut ReplayOutcome,
+    tally: &mut VehicleTally,
+    frame: u64,
+    list: &ObjectList,
+    mine: Option<Vec<ObjectMsg>>,
+) {
+    let Some(mine) = mine else {
+        o.differences.push(format!(
+            "frame {frame}: the replayed vehicle sent no list for it"
+        ));
+        return;
+    };
+    o.received += 1;
+    let theirs = &list.objects[..(list.count as usize).min(OBJECT_LIST_CAPACITY)];
+    tally.objects_recorded += theirs.len();
+    tally.objects_replayed += mine.len();
+    if mine.len() == theirs.len()
+        && invs_record::bytes_of_slice(&mine) == invs_record::bytes_of_slice(theirs)
+    {
+        o.identical += 1;
+    } else {
+        o.differences.push(format!(
+            "frame {frame}: recorded {} objects, replayed {}",
+            theirs.len(),
+            mine.len()
+        ));
+    }
+}
+
+impl VehicleTally {
+    /// The tally's notes (and skipped lists) on `o`.
+    fn note(self, o: &mut ReplayOutcome, other_weights: bool, cloud_every: u32) {
+        let Self {
+            later_models,
+            not_recorded,
+            objects_recorded,
+            objects_replayed,
+        } = self;
+        if other_weights {
+            // Comparing models on identical clouds: how many boxes each found.
+            o.notes.push(format!(
+                "objects over the compared lists: recorded {objects_recorded}, replayed with the \
+                 other weights {objects_replayed}"
             ));
-            continue;
-        };
-        o.received += 1;
-        let theirs = &list.objects[..(list.count as usize).min(OBJECT_LIST_CAPACITY)];
-        objects_recorded += theirs.len();
-        objects_replayed += mine.len();
-        if mine.len() == theirs.len()
-            && invs_record::bytes_of_slice(&mine) == invs_record::bytes_of_slice(theirs)
-        {
-            o.identical += 1;
-        } else {
-            o.differences.push(format!(
-                "frame {}: recorded {} objects, replayed {}",
-                h.frame,
-                theirs.len(),
-                mine.len()
+        }
+        if not_recorded > 0 {
+            o.skipped += not_recorded;
+            o.notes.push(format!(
+                "{not_recorded} lists have no recorded cloud (recorded with clouds of every \
+                 {cloud_every}-th frame only)"
+            ));
+        }
+        if later_models > 0 {
+            o.skipped += later_models;
+            o.notes.push(format!(
+                "{later_models} lists were detected with a federated global model (model_version > 0) \
+                 and are not compared; --weights W compares them against W"
             ));
         }
     }
-    if other_weights {
-        // Comparing models on identical clouds: how many boxes each found.
-        o.notes.push(format!(
-            "objects over the compared lists: recorded {objects_recorded}, replayed with the \
-             other weights {objects_replayed}"
-        ));
-    }
-    if not_recorded > 0 {
-        o.skipped += not_recorded;
-        o.notes.push(format!(
-            "{not_recorded} lists have no recorded cloud (recorded with clouds of every \
-             {cloud_every}-th frame only)"
-        ));
-    }
-    if later_models > 0 {
-        o.skipped += later_models;
-        o.notes.push(format!(
-            "{later_models} lists were detected with a federated global model (model_version > 0) \
-             and are not compared; --weights W compares them against W"
-        ));
-    }
-    o.differences.truncate(MAX_LISTED);
-    Ok(o)
 }
 
 #[cfg(test)]
