@@ -28,6 +28,18 @@ pub enum KdMode {
     Edfl,
 }
 
+/// When the offline experiment makes EDFL's labels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KdRelabel {
+    /// Once, before the first round, from the fused maps of w⁰ (paper Alg. 3 as written).
+    #[default]
+    Once,
+    /// Before every round, from the fused maps the current global model g makes of the same
+    /// training frames (iterative self-training, as ST3D): labels improve as g does.
+    EveryRound,
+}
+
 /// Which truth objects the perfect-FL teacher labels for vehicle k.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -94,6 +106,10 @@ pub struct LearningConfig {
     pub student_l2_threshold: f32,
     /// EDFL: a vehicle trains only on the frames where it is a student (paper Alg. 3).
     pub students_only: bool,
+    /// EDFL: labels made once from w⁰'s maps, or anew before every round from g's. Read by the
+    /// offline experiment; live FL needs no switch: it labels each frame from the maps the
+    /// fleet publishes at the time, made with g once a round has aggregated.
+    pub kd_relabel: KdRelabel,
     /// Vehicles keep every n-th frame for training…
     pub train_every_nth_frame: u32,
     /// …of the frames before this one (the rest of the scenario is the test phase).
@@ -150,6 +166,7 @@ impl Default for LearningConfig {
             kd_region_y_m: [-40.0, 40.0],
             student_l2_threshold: 0.5,
             students_only: true,
+            kd_relabel: KdRelabel::Once,
             train_every_nth_frame: 3,
             train_frames_end: 510,
             lr: 1e-4,

@@ -31,7 +31,7 @@ pub use aggregate::{
     AggregateError, Aggregator, RejectKind, RejectReason, ValidationConfig, add_proximal_grad,
     fedavg_into, l2_distance, median_into, proximal_loss, trimmed_mean_into, validate_update,
 };
-pub use config::{AggregatorKind, KdMode, LearningConfig, TeacherScope};
+pub use config::{AggregatorKind, KdMode, KdRelabel, LearningConfig, TeacherScope};
 pub use kd::{
     DetectionRegion, EdflParams, LabelStats, PointCounter, TeacherParams, TruthView, edfl_labels,
     teacher_labels, teacher_labels_world,
