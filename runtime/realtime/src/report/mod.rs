@@ -273,9 +273,29 @@ impl Report {
             .collect()
     }
 
-    // Long by design: one page of text, top to bottom, in the order it prints.
+    /// One page of text, top to bottom: each part in the order it prints.
     pub fn to_text(&self) -> String {
         let mut o = String::new();
+        self.write_counters(&mut o);
+        self.write_recording(&mut o);
+        self.write_stages(&mut o);
+        self.write_live_ap(&mut o);
+        if let Some(l) = &self.learning {
+            write_learning(&mut o, l);
+        }
+        self.write_phase_ap(&mut o);
+        if self.learning.is_none() {
+            let _ = writeln!(o, "{}", live_fl_hint(&self.config));
+        }
+        self.write_nodes(&mut o);
+        if let Some(c) = &self.chaos {
+            o.push_str(&c.to_text());
+        }
+        o
+    }
+
+    /// The run's line, then its frames, maps and lists.
+    fn write_counters(&self, o: &mut String) {
         let _ = writeln!(
             o,
             "INVS run {} — scenario {:?}, {} vehicles, {} Hz, detector {}, {:.1} s ({})",
@@ -319,6 +339,9 @@ impl Report {
             c.edge_skipped_frames,
             c.vehicle_skipped_clouds
         );
+    }
+
+    fn write_recording(&self, o: &mut String) {
         if let Some(r) = &self.recording {
             let _ = writeln!(
                 o,
@@ -333,6 +356,10 @@ impl Report {
                     .unwrap_or_default()
             );
         }
+    }
+
+    /// The latency table: one row per stage.
+    fn write_stages(&self, o: &mut String) {
         let _ = writeln!(
             o,
             "{:<20} {:>8} {:>10} {:>10} {:>10} {:>10} {:>10}",
@@ -352,137 +379,78 @@ impl Report {
                 v.max_us
             );
         }
-        if let Some(ap) = &self.ap {
-            let f = |v: Option<f64>| v.map(|x| format!("{:.2}", 100.0 * x)).unwrap_or("-".into());
+    }
+
+    /// The live AP over the whole run, pooled and per vehicle.
+    fn write_live_ap(&self, o: &mut String) {
+        let Some(ap) = &self.ap else { return };
+        let f = percent;
+        let _ = writeln!(
+            o,
+            "AP@0.7 (R40, %) over {} frames, every vehicle's map in its frame and region: \
+             from the global map BEV {} 3D {} (truth {}, detections {}); own maps BEV {} 3D {}",
+            ap.frames,
+            f(ap.global_map.bev_r40),
+            f(ap.global_map.three_d_r40),
+            ap.global_map.num_gt,
+            ap.global_map.num_det,
+            f(ap.own_maps.bev_r40),
+            f(ap.own_maps.three_d_r40)
+        );
+        for (k, v) in ap.vehicles.iter().enumerate() {
+            let g = ap.global_map_by_vehicle.get(k).copied().unwrap_or_default();
             let _ = writeln!(
                 o,
-                "AP@0.7 (R40, %) over {} frames, every vehicle's map in its frame and region: \
-                 from the global map BEV {} 3D {} (truth {}, detections {}); own maps BEV {} 3D {}",
+                "  {}: own map BEV {} 3D {} (truth {}, detections {}); from the global \
+                 map BEV {} 3D {}",
+                vehicle_label(k),
+                f(v.bev_r40),
+                f(v.three_d_r40),
+                v.num_gt,
+                v.num_det,
+                f(g.bev_r40),
+                f(g.three_d_r40)
+            );
+        }
+    }
+
+    /// The live AP of the train phase and of the test phase (before and after FL).
+    fn write_phase_ap(&self, o: &mut String) {
+        let Some(p) = &self.ap_by_phase else { return };
+        let f = percent;
+        let (before, after) = if self.learning.is_some() {
+            (
+                "frames before FL (train phase)",
+                "frames after FL (test phase)",
+            )
+        } else {
+            ("train-phase frames (no FL)", "test-phase frames (no FL)")
+        };
+        for (name, ap) in [(before, &p.train_phase), (after, &p.test_phase)] {
+            let per_vehicle = |pick: fn(&ApPair) -> Option<f64>| {
+                ap.vehicles
+                    .iter()
+                    .map(|v| f(pick(v)))
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            };
+            let _ = writeln!(
+                o,
+                "AP@0.7 (R40, %) {name}, {} frames: from the global map BEV {} 3D {}; own \
+                 maps BEV {} 3D {} (per vehicle BEV {}, 3D {})",
                 ap.frames,
                 f(ap.global_map.bev_r40),
                 f(ap.global_map.three_d_r40),
-                ap.global_map.num_gt,
-                ap.global_map.num_det,
                 f(ap.own_maps.bev_r40),
-                f(ap.own_maps.three_d_r40)
+                f(ap.own_maps.three_d_r40),
+                per_vehicle(|v| v.bev_r40),
+                per_vehicle(|v| v.three_d_r40)
             );
-            for (k, v) in ap.vehicles.iter().enumerate() {
-                let g = ap.global_map_by_vehicle.get(k).copied().unwrap_or_default();
-                let _ = writeln!(
-                    o,
-                    "  {}: own map BEV {} 3D {} (truth {}, detections {}); from the global \
-                     map BEV {} 3D {}",
-                    vehicle_label(k),
-                    f(v.bev_r40),
-                    f(v.three_d_r40),
-                    v.num_gt,
-                    v.num_det,
-                    f(g.bev_r40),
-                    f(g.three_d_r40)
-                );
-            }
         }
-        let f = |v: Option<f64>| v.map(|x| format!("{:.2}", 100.0 * x)).unwrap_or("-".into());
-        if let Some(l) = &self.learning {
-            let _ = writeln!(
-                o,
-                "federated learning ({} labels, E = {}, every {}-th of frames 0-{}): {} of {} rounds, \
-                 final model version {}, FL phase {} s (world paused), uploads accepted {} rejected {}{}",
-                l.kd_mode,
-                l.local_epochs,
-                l.train_every_nth_frame,
-                l.train_frames_end.saturating_sub(1),
-                l.rounds.len(),
-                l.rounds_configured,
-                l.final_model_version
-                    .map(|v| v.to_string())
-                    .unwrap_or("- (not finished)".into()),
-                l.fl_phase_s
-                    .map(|s| format!("{s:.1}"))
-                    .unwrap_or("-".into()),
-                l.uploads_accepted,
-                l.uploads_rejected,
-                if l.rejected_by_reason.is_empty() {
-                    String::new()
-                } else {
-                    format!(" ({:?})", l.rejected_by_reason)
-                }
-            );
-            for r in &l.rounds {
-                let rejected: Vec<String> = r
-                    .rejected
-                    .iter()
-                    .map(|(v, why)| format!("vehicle_{v}: {why}"))
-                    .collect();
-                let _ = writeln!(
-                    o,
-                    "  round {}: {} in {:.0} ms, accepted {}, rejected [{}], missing {}, |Δg| {:.4}",
-                    r.round,
-                    r.status,
-                    r.round_ms,
-                    node_list(r.accepted.iter().map(|a| &a.vehicle)),
-                    rejected.join(", "),
-                    node_list(&r.missing),
-                    r.global_delta_norm
-                );
-            }
-            for (phase, m) in &l.lists_by_model_version {
-                let _ = writeln!(o, "  {phase} object lists by model version: {m:?}");
-            }
-            for c in &l.capture {
-                let _ = writeln!(
-                    o,
-                    "  {} training frames: {} scheduled, {} kept, {} lost, {} labelled, {} unlabelled",
-                    vehicle_label(c.vehicle as usize),
-                    c.scheduled,
-                    c.kept,
-                    c.lost,
-                    c.labelled,
-                    c.unlabelled
-                );
-            }
-            if !l.capture_unreported.is_empty() {
-                let _ = writeln!(
-                    o,
-                    "  vehicles that reported no training frames: {}",
-                    node_list(&l.capture_unreported)
-                );
-            }
-        }
-        if let Some(p) = &self.ap_by_phase {
-            let (before, after) = if self.learning.is_some() {
-                (
-                    "frames before FL (train phase)",
-                    "frames after FL (test phase)",
-                )
-            } else {
-                ("train-phase frames (no FL)", "test-phase frames (no FL)")
-            };
-            for (name, ap) in [(before, &p.train_phase), (after, &p.test_phase)] {
-                let per_vehicle = |pick: fn(&ApPair) -> Option<f64>| {
-                    ap.vehicles
-                        .iter()
-                        .map(|v| f(pick(v)))
-                        .collect::<Vec<_>>()
-                        .join(" ")
-                };
-                let _ = writeln!(
-                    o,
-                    "AP@0.7 (R40, %) {name}, {} frames: from the global map BEV {} 3D {}; own \
-                     maps BEV {} 3D {} (per vehicle BEV {}, 3D {})",
-                    ap.frames,
-                    f(ap.global_map.bev_r40),
-                    f(ap.global_map.three_d_r40),
-                    f(ap.own_maps.bev_r40),
-                    f(ap.own_maps.three_d_r40),
-                    per_vehicle(|v| v.bev_r40),
-                    per_vehicle(|v| v.three_d_r40)
-                );
-            }
-        }
-        if self.learning.is_none() {
-            let _ = writeln!(o, "{}", live_fl_hint(&self.config));
-        }
+    }
+
+    /// Deaths, restarts and recoveries of the nodes, and what the start-up reclaimed.
+    fn write_nodes(&self, o: &mut String) {
         for n in &self.nodes {
             if n.restarts > 0 || !n.deaths.is_empty() {
                 let _ = writeln!(
@@ -508,10 +476,79 @@ impl Report {
                 self.stale_nodes_reclaimed
             );
         }
-        if let Some(c) = &self.chaos {
-            o.push_str(&c.to_text());
+    }
+}
+
+/// An AP as a percentage with two decimals, `-` when there was nothing to score.
+fn percent(v: Option<f64>) -> String {
+    v.map(|x| format!("{:.2}", 100.0 * x)).unwrap_or("-".into())
+}
+
+/// The live FL phases: the rounds, the lists by model version, each vehicle's capture.
+fn write_learning(o: &mut String, l: &LearningReport) {
+    let _ = writeln!(
+        o,
+        "federated learning ({} labels, E = {}, every {}-th of frames 0-{}): {} of {} rounds, \
+         final model version {}, FL phase {} s (world paused), uploads accepted {} rejected {}{}",
+        l.kd_mode,
+        l.local_epochs,
+        l.train_every_nth_frame,
+        l.train_frames_end.saturating_sub(1),
+        l.rounds.len(),
+        l.rounds_configured,
+        l.final_model_version
+            .map(|v| v.to_string())
+            .unwrap_or("- (not finished)".into()),
+        l.fl_phase_s
+            .map(|s| format!("{s:.1}"))
+            .unwrap_or("-".into()),
+        l.uploads_accepted,
+        l.uploads_rejected,
+        if l.rejected_by_reason.is_empty() {
+            String::new()
+        } else {
+            format!(" ({:?})", l.rejected_by_reason)
         }
-        o
+    );
+    for r in &l.rounds {
+        let rejected: Vec<String> = r
+            .rejected
+            .iter()
+            .map(|(v, why)| format!("vehicle_{v}: {why}"))
+            .collect();
+        let _ = writeln!(
+            o,
+            "  round {}: {} in {:.0} ms, accepted {}, rejected [{}], missing {}, |Δg| {:.4}",
+            r.round,
+            r.status,
+            r.round_ms,
+            node_list(r.accepted.iter().map(|a| &a.vehicle)),
+            rejected.join(", "),
+            node_list(&r.missing),
+            r.global_delta_norm
+        );
+    }
+    for (phase, m) in &l.lists_by_model_version {
+        let _ = writeln!(o, "  {phase} object lists by model version: {m:?}");
+    }
+    for c in &l.capture {
+        let _ = writeln!(
+            o,
+            "  {} training frames: {} scheduled, {} kept, {} lost, {} labelled, {} unlabelled",
+            vehicle_label(c.vehicle as usize),
+            c.scheduled,
+            c.kept,
+            c.lost,
+            c.labelled,
+            c.unlabelled
+        );
+    }
+    if !l.capture_unreported.is_empty() {
+        let _ = writeln!(
+            o,
+            "  vehicles that reported no training frames: {}",
+            node_list(&l.capture_unreported)
+        );
     }
 }
 
@@ -661,6 +698,140 @@ mod tests {
         assert_eq!(v["deadline_misses"], 1);
         assert_eq!(v["lists_expected"], 120);
         assert!(v["stages"]["end_to_end"]["p99_us"].is_number());
+    }
+
+    /// A report with every part the text prints (chaos aside, which prints its own lines).
+    fn full_report() -> Report {
+        let pair = |bev: f64, three_d: f64, gt: usize| ApPair {
+            bev_r40: Some(bev),
+            three_d_r40: Some(three_d),
+            num_gt: gt,
+            num_det: gt + 3,
+            ..Default::default()
+        };
+        let ap = LiveAp {
+            frames: 60,
+            global_map: pair(0.71, 0.52, 40),
+            global_map_by_vehicle: vec![pair(0.7, 0.5, 20)],
+            own_maps: pair(0.61, 0.42, 40),
+            vehicles: vec![pair(0.6, 0.4, 20), ApPair::default()],
+        };
+        let mut r = sample_report();
+        r.counters.late_maps = 2;
+        r.counters.missing_lists = 3;
+        r.counters.rejected_objects = 4;
+        r.recording = Some(invs_replay::recorder::RecordingReport {
+            path: "r.mcap".into(),
+            bytes: 2_345_678,
+            messages: BTreeMap::from([("a".to_string(), 5), ("b".to_string(), 6)]),
+            dropped: 1,
+            error: Some("disk full".into()),
+        });
+        r.ap = Some(ap.clone());
+        r.ap_by_phase = Some(PhaseAp {
+            train_frames_end: 30,
+            train_phase: ap.clone(),
+            test_phase: LiveAp::default(),
+        });
+        r.learning = Some(LearningReport {
+            kd_mode: "soft".into(),
+            rounds_configured: 3,
+            local_epochs: 2,
+            train_every_nth_frame: 5,
+            train_frames_end: 30,
+            fl_phase_s: Some(12.34),
+            edge_fl_s: Some(11.0),
+            final_model_version: None,
+            rounds: vec![RoundReport {
+                round: 0,
+                status: "aggregated".into(),
+                round_ms: 812.4,
+                accepted: vec![AcceptedUpload {
+                    vehicle: 0,
+                    update_norm: 1.5,
+                    samples: 6,
+                }],
+                rejected: vec![(1, "non_finite".into())],
+                missing: vec![],
+                global_delta_norm: 0.12345,
+            }],
+            uploads_accepted: 1,
+            uploads_rejected: 1,
+            rejected_by_reason: BTreeMap::from([("non_finite".to_string(), 1)]),
+            lists_by_model_version: BTreeMap::from([("train_phase", BTreeMap::from([(0, 60)]))]),
+            capture: vec![CaptureReport {
+                vehicle: 0,
+                scheduled: 6,
+                kept: 5,
+                lost: 1,
+                labelled: 4,
+                unlabelled: 1,
+            }],
+            capture_unreported: vec![1],
+        });
+        r.nodes = vec![
+            NodeRecord {
+                node: "edge".into(),
+                pid: 10,
+                restarts: 1,
+                deaths: vec!["signal 9".into()],
+                running: true,
+                nice: None,
+            },
+            NodeRecord {
+                node: "world".into(),
+                pid: 11,
+                restarts: 0,
+                deaths: vec![],
+                running: true,
+                nice: None,
+            },
+        ];
+        r.recoveries = vec![Recovery {
+            node: "edge".into(),
+            recovered_ms: 412.6,
+        }];
+        r.stale_nodes_reclaimed = 2;
+        r
+    }
+
+    #[test]
+    fn the_text_report_prints_every_part_in_order() {
+        // The text as it printed before to_text was split into its parts: kept byte for byte.
+        let want = concat!(
+            "INVS run 7 — scenario \"smoke\", 2 vehicles, 20 Hz, detector learned, 3.0 s (scenario complete)\n",
+            "frames 60  maps 59  deadline misses 1 (1.667 %)  late maps 2  unpublished 0\n",
+            "lists: 0 of 120 late or missing at the fusion bound (0.000 %); skipped clouds per vehicle [0, 1]\n",
+            "lists: missing 3  late (dropped) 0  rejected lists 0  rejected objects 4  fused at bound 0  skipped: edge frames 0, vehicle clouds 0\n",
+            "recording r.mcap: 11 messages, 2.3 MB, 1 samples dropped; disk full\n",
+            "stage (µs)              count        p50        p90        p99      p99.9        max\n",
+            "ray_cast                    0        0.0        0.0        0.0        0.0        0.0\n",
+            "cloud_transit               0        0.0        0.0        0.0        0.0        0.0\n",
+            "detector                    0        0.0        0.0        0.0        0.0        0.0\n",
+            "list_transit                0        0.0        0.0        0.0        0.0        0.0\n",
+            "fusion                      0        0.0        0.0        0.0        0.0        0.0\n",
+            "map_publish                 0        0.0        0.0        0.0        0.0        0.0\n",
+            "end_to_end                  0        0.0        0.0        0.0        0.0        0.0\n",
+            "frame_period_jitter         0        0.0        0.0        0.0        0.0        0.0\n",
+            "AP@0.7 (R40, %) over 60 frames, every vehicle's map in its frame and region: from the global map BEV 71.00 3D 52.00 (truth 40, detections 43); own maps BEV 61.00 3D 42.00\n",
+            "  vehicle 1 (vehicle_0): own map BEV 60.00 3D 40.00 (truth 20, detections 23); from the global map BEV 70.00 3D 50.00\n",
+            "  vehicle 2 (vehicle_1): own map BEV - 3D - (truth 0, detections 0); from the global map BEV - 3D -\n",
+            "federated learning (soft labels, E = 2, every 5-th of frames 0-29): 1 of 3 rounds, final model version - (not finished), FL phase 12.3 s (world paused), uploads accepted 1 rejected 1 ({\"non_finite\": 1})\n",
+            "  round 0: aggregated in 812 ms, accepted [vehicle_0], rejected [vehicle_1: non_finite], missing [], |Δg| 0.1235\n",
+            "  train_phase object lists by model version: {0: 60}\n",
+            "  vehicle 1 (vehicle_0) training frames: 6 scheduled, 5 kept, 1 lost, 4 labelled, 1 unlabelled\n",
+            "  vehicles that reported no training frames: [vehicle_1]\n",
+            "AP@0.7 (R40, %) frames before FL (train phase), 60 frames: from the global map BEV 71.00 3D 52.00; own maps BEV 61.00 3D 42.00 (per vehicle BEV 60.00 -, 3D 40.00 -)\n",
+            "AP@0.7 (R40, %) frames after FL (test phase), 0 frames: from the global map BEV - 3D -; own maps BEV - 3D - (per vehicle BEV , 3D )\n",
+            "node edge: 1 restarts, deaths: signal 9\n",
+            "edge back 413 ms after its death\n",
+            "reclaimed the resources of 2 dead node(s) at start-up\n",
+        );
+        let text = full_report().to_text();
+        for (i, (got, want)) in text.lines().zip(want.lines()).enumerate() {
+            assert_eq!(got, want, "line {}", i + 1);
+        }
+        assert_eq!(text, want);
     }
 
     #[test]
