@@ -28,12 +28,43 @@ pub enum Poison {
     Scale(f32),
 }
 
+/// Makes the clients' training sets anew from the current global model (EDFL with
+/// `kd_relabel = "every_round"`): `samples[k]` and how good the new labels are.
+pub type RelabelFn =
+    dyn Fn(&Network) -> anyhow::Result<(Vec<Vec<Sample>>, RoundLabels)> + Send + Sync;
+
+/// A shared [`RelabelFn`] (a newtype so that [`FlSpec`] stays `Debug`).
+#[derive(Clone)]
+pub struct Relabeller(pub Arc<RelabelFn>);
+
+impl std::fmt::Debug for Relabeller {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Relabeller")
+    }
+}
+
+/// The labels a relabelled round trained on, against the perfect ones.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RoundLabels {
+    pub labels: u64,
+    /// Share of the labels matching a perfect label at BEV IoU > 0.7 / 3D IoU > 0.7.
+    pub precision_07: f64,
+    pub precision_3d_07: f64,
+    /// Share of the perfect labels covered by a label at BEV IoU > 0.7 / 3D IoU > 0.7.
+    pub recall_07: f64,
+    pub recall_3d_07: f64,
+    /// Making them: detecting the training frames with g, fusing, distilling (s).
+    pub seconds: f64,
+}
+
 /// One FL run.
 #[derive(Debug, Clone)]
 pub struct FlSpec {
     pub name: String,
-    /// `samples[k]`: vehicle k's training set.
+    /// `samples[k]`: vehicle k's training set (of the first round, when relabelled).
     pub samples: Arc<Vec<Vec<Sample>>>,
+    /// Before every round after the first: new training sets from the current g.
+    pub relabel: Option<Relabeller>,
     /// (vehicle, poison): that vehicle does not train and uploads the poison every round.
     pub poison: Option<(usize, Poison)>,
     pub aggregator: Aggregator,
@@ -63,6 +94,9 @@ pub struct RoundSummary {
     pub global_delta_norm: f32,
     /// Mean training loss over the round's local steps of all vehicles.
     pub mean_loss: f64,
+    /// The round's labels when they were made anew from g (`kd_relabel = "every_round"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub labels: Option<RoundLabels>,
 }
 
 #[derive(Debug, Clone)]
@@ -121,7 +155,21 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
     let samples_per_client: Vec<u64> = (0..k_n).map(|k| spec.samples[k].len() as u64).collect();
     let ids: Vec<u32> = (0..k_n as u32).collect();
     let mut rounds = Vec::new();
+    let mut samples = Arc::clone(&spec.samples);
     for r in 0..lcfg.rounds {
+        let labels = match &spec.relabel {
+            Some(Relabeller(relabel)) if r > 0 => {
+                pb.set_message(format!("round {}/{} relabelling with g", r + 1, lcfg.rounds));
+                let mut g = ctx.pretrained.clone();
+                load_global(server.global(), g.params_mut())?;
+                let (fresh, quality) =
+                    relabel(&g).with_context(|| format!("{}: relabelling round {r}", spec.name))?;
+                tracing::info!(run = %spec.name, round = r, ?quality, "relabelled with g");
+                samples = Arc::new(fresh);
+                Some(quality)
+            }
+            _ => None,
+        };
         server.open_round(&ids)?;
         let lr = lcfg.lr_for_round(r);
         let (mut loss_sum, mut loss_n) = (0.0f64, 0u64);
@@ -130,10 +178,10 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
             let update = if let Some((_, p)) = spec.poison.filter(|(v, _)| *v == k) {
                 let mut params = server.global().params.clone();
                 poison_params(p, &mut params);
-                let n = spec.samples[k].len().max(1) as u64;
+                let n = samples[k].len().max(1) as u64;
                 ModelUpdate::from_flat(k as u32, r, n, Arc::clone(&manifest), params)?
-            } else if let Some(c) = client.as_mut() {
-                c.run_round(server.global(), r, lr, &spec.samples[k], |s| {
+            } else if let Some(c) = client.as_mut().filter(|_| !samples[k].is_empty()) {
+                c.run_round(server.global(), r, lr, &samples[k], |s| {
                     loss_sum += s.loss.total as f64;
                     loss_n += 1;
                     pb.inc(1);
@@ -169,6 +217,7 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
             } else {
                 loss_sum / loss_n as f64
             },
+            labels,
         });
     }
     let mut network = ctx.pretrained.clone();
@@ -238,6 +287,7 @@ mod tests {
             let spec = FlSpec {
                 name: "pin".into(),
                 samples: Arc::new(vec![samples(0, 3), samples(1, 2)]),
+                relabel: None,
                 poison: None,
                 aggregator: learning.aggregator(),
                 validation: learning.validation(),
@@ -269,5 +319,75 @@ mod tests {
             got.iter().all(|g| g.1 == g.2),
             "(mu, got, expected, rounds): {got:#?}"
         );
+    }
+
+    /// Relabelling runs before every round but the first, on the current g (not w⁰), and the
+    /// rounds train on what it returns: a relabeller that returns no boxes at all changes the
+    /// outcome, and its quality figures land in the round summaries.
+    #[test]
+    fn relabelling_runs_on_g_before_every_later_round() {
+        use std::sync::Mutex;
+        let ncfg = NetworkConfig::tiny();
+        let pretrained = Network::new(&ncfg, 3);
+        let train = TrainConfig {
+            batch_size: 2,
+            ..TrainConfig::default()
+        };
+        let learning = LearningConfig {
+            rounds: 3,
+            local_epochs: 1,
+            min_clients: 1,
+            lr: 3e-3,
+            lr_final: 3e-4,
+            ..LearningConfig::default()
+        };
+        let ctx = FlContext {
+            pretrained: &pretrained,
+            network_config: &ncfg,
+            train: &train,
+            learning: &learning,
+        };
+        let first = Arc::new(vec![samples(0, 3), samples(1, 2)]);
+        let seen: Arc<Mutex<Vec<f32>>> = Arc::default();
+        let seen_in = Arc::clone(&seen);
+        let relabel = move |g: &Network| {
+            // The first parameter's first value tells the models apart.
+            seen_in.lock().unwrap().push(g.params()[0].data[0]);
+            let mut fresh = vec![samples(0, 3), samples(1, 2)];
+            fresh.iter_mut().flatten().for_each(|s| s.boxes.clear());
+            Ok((
+                fresh,
+                RoundLabels {
+                    labels: 0,
+                    ..RoundLabels::default()
+                },
+            ))
+        };
+        let spec = |relabel: Option<Relabeller>| FlSpec {
+            name: "relabel".into(),
+            samples: Arc::clone(&first),
+            relabel,
+            poison: None,
+            aggregator: learning.aggregator(),
+            validation: learning.validation(),
+        };
+        let plain = run_fl(&spec(None), &ctx, &ProgressBar::hidden()).unwrap();
+        let relabelled = run_fl(
+            &spec(Some(Relabeller(Arc::new(relabel)))),
+            &ctx,
+            &ProgressBar::hidden(),
+        )
+        .unwrap();
+        let seen = seen.lock().unwrap().clone();
+        assert_eq!(seen.len(), 2, "once before rounds 2 and 3");
+        let w0 = pretrained.params()[0].data[0];
+        assert!(seen.iter().all(|&v| v != w0), "relabelled with w0: {seen:?}");
+        assert_ne!(seen[0], seen[1], "the same g twice");
+        assert!(relabelled.rounds[0].labels.is_none());
+        assert!(relabelled.rounds[1..].iter().all(|r| r.labels.is_some()));
+        assert!(plain.rounds.iter().all(|r| r.labels.is_none()));
+        // Round 1 is the same; later rounds trained on other labels.
+        assert_eq!(plain.rounds[0].mean_loss, relabelled.rounds[0].mean_loss);
+        assert_ne!(plain.rounds[2].mean_loss, relabelled.rounds[2].mean_loss);
     }
 }

@@ -93,14 +93,25 @@ fn matches_by(a: &[Detection], b: &[Detection], thr: f32, iou: fn(&Box3d, &Box3d
     n
 }
 
-/// Builds both label sets from the training frames and the pretrained detections
-/// (`dets[i][k]` for frame i, vehicle k). Consumes the clouds (they move into the samples).
+/// Which label sets [`build`] makes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Sets {
+    /// Perfect and EDFL.
+    Both,
+    /// EDFL only (`perfect` comes back empty): relabelling before an FL round.
+    EdflOnly,
+}
+
+/// Builds the label sets from the training frames and the detections the EDFL labels come from
+/// (`dets[i][k]` for frame i, vehicle k: w⁰'s, or g's when relabelling). The clouds are copied
+/// into the samples; the report compares the EDFL labels with the perfect ones either way.
 pub fn build(
-    frames: Vec<TrainFrame>,
+    frames: &[TrainFrame],
     dets: &[Vec<Vec<Detection>>],
     lcfg: &LearningConfig,
     fcfg: &FusionConfig,
     sensor_height_m: f32,
+    sets: Sets,
 ) -> anyhow::Result<LabelSets> {
     let k_n = frames.first().map_or(0, |f| f.clouds.len());
     let mut fuser = Fuser::new(fcfg)?;
@@ -119,7 +130,7 @@ pub fn build(
     let mut perfect: Vec<Vec<Sample>> = (0..k_n).map(|_| Vec::new()).collect();
     let mut edfl: Vec<Vec<Sample>> = (0..k_n).map(|_| Vec::new()).collect();
     let mut global = Vec::new();
-    for (i, tf) in frames.into_iter().enumerate() {
+    for (i, tf) in frames.iter().enumerate() {
         let d = &dets[i];
         // The edge's view: every vehicle's pretrained map with the pose it reports.
         fuser.begin();
@@ -144,7 +155,7 @@ pub fn build(
         );
         let is_student = |k: usize| students & (1 << k) != 0;
 
-        for (k, cloud) in tf.clouds.into_iter().enumerate() {
+        for (k, cloud) in tf.clouds.iter().enumerate() {
             let meta = &tf.metas[k];
             let (mut teach, mut teach_ignore) = (Vec::new(), Vec::new());
             teacher_labels(
@@ -163,7 +174,7 @@ pub fn build(
                 edfl_labels(
                     &global,
                     &meta.reported_world_from_vehicle,
-                    &cloud,
+                    cloud,
                     &edfl_p,
                     &mut kd,
                     &mut kd_ignore,
@@ -195,10 +206,13 @@ pub fn build(
                     ignore: kd_ignore,
                 });
             }
+            if sets == Sets::EdflOnly {
+                continue;
+            }
             perfect[k].push(Sample {
                 id,
                 frame: tf.frame,
-                points: PointSource::Memory(cloud),
+                points: PointSource::Memory(cloud.clone()),
                 sensor_height_m,
                 boxes: teach.iter().map(|x| x.bbox).collect(),
                 ignore: teach_ignore,

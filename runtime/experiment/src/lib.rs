@@ -22,12 +22,12 @@ pub mod score;
 
 use anyhow::{Context, bail};
 use data::{DetectorPool, TestFrame, TrainFrame, ego_boxes, scan_frame};
-use fl::{FlContext, FlOutcome, FlSpec, Poison};
+use fl::{FlContext, FlOutcome, FlSpec, Poison, Relabeller, RoundLabels};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use invs_dataset::VehicleFrameMeta;
 use invs_fusion::{Fuser, Method};
 use invs_geometry::{Box3d, Detection};
-use invs_learning::{Aggregator, ValidationConfig};
+use invs_learning::{Aggregator, KdRelabel, ValidationConfig};
 use invs_perception::Detector;
 use invs_perception::decode::DecodeParams;
 use invs_scenario::Config;
@@ -334,16 +334,22 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
 
     // Phase 2: labels.
     let t = Instant::now();
+    let sensor_height_m = cfg.lidar.mount_height_m as f32;
     let sets = labels::build(
-        train_frames,
+        &train_frames,
         &train_dets,
         lcfg,
         &cfg.fusion,
-        cfg.lidar.mount_height_m as f32,
+        sensor_height_m,
+        labels::Sets::Both,
     )?;
+    drop(train_dets);
     timings.labels_s = t.elapsed().as_secs_f64();
     let label_report = sets.report.clone();
     tracing::info!(?label_report, "labels");
+    // Relabelling keeps the training frames' clouds for g to detect on; otherwise they go.
+    let relabel = (lcfg.kd_relabel == KdRelabel::EveryRound)
+        .then(|| relabeller(train_frames, replay.clone(), cfg, &ncfg, decode));
 
     // Phase 3: federated learning, each client on its labels and its replayed share.
     let t = Instant::now();
@@ -355,6 +361,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         FlSpec {
             name: "perfect_fl".into(),
             samples: Arc::clone(&perfect),
+            relabel: None,
             poison: None,
             aggregator,
             validation,
@@ -362,6 +369,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         FlSpec {
             name: "edfl".into(),
             samples: Arc::clone(&edfl),
+            relabel: relabel.clone(),
             poison: None,
             aggregator,
             validation,
@@ -372,6 +380,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         specs.push(FlSpec {
             name: "edfl_poison_nan".into(),
             samples: Arc::clone(&edfl),
+            relabel: relabel.clone(),
             poison: Some((pv, Poison::Nan)),
             aggregator,
             validation,
@@ -379,6 +388,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         specs.push(FlSpec {
             name: "edfl_poison_x100".into(),
             samples: Arc::clone(&edfl),
+            relabel: relabel.clone(),
             poison: Some((pv, Poison::Scale(100.0))),
             aggregator,
             validation,
@@ -387,6 +397,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         specs.push(FlSpec {
             name: "edfl_poison_x100_median".into(),
             samples: Arc::clone(&edfl),
+            relabel: relabel.clone(),
             poison: Some((pv, Poison::Scale(100.0))),
             aggregator: Aggregator::Median,
             validation: ValidationConfig {
@@ -564,6 +575,47 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         robustness,
         ladder: Some(ladder),
     })
+}
+
+/// EDFL's labels made anew from the current g (`kd_relabel = "every_round"`): g detects every
+/// training frame of every vehicle, the edge fuses the maps, KD distils them — the same steps
+/// as the first labels from w⁰, on the same frames.
+fn relabeller(
+    frames: Vec<TrainFrame>,
+    replayed: Vec<Vec<invs_perception::dataset::Sample>>,
+    cfg: &Config,
+    ncfg: &invs_perception::NetworkConfig,
+    decode: DecodeParams,
+) -> Relabeller {
+    let (lcfg, fcfg, ncfg) = (cfg.learning.clone(), cfg.fusion.clone(), ncfg.clone());
+    let sensor_height_m = cfg.lidar.mount_height_m as f32;
+    Relabeller(Arc::new(move |g: &invs_perception::Network| {
+        let t = Instant::now();
+        // One thread: the FL runs beside this one have the others.
+        let mut pool = DetectorPool::new(&[g], &ncfg, decode, 1, sensor_height_m);
+        let dets = frames
+            .iter()
+            .map(|f| pool.detect(&f.clouds).map(|mut d| d.swap_remove(0)))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let sets = labels::build(
+            &frames,
+            &dets,
+            &lcfg,
+            &fcfg,
+            sensor_height_m,
+            labels::Sets::EdflOnly,
+        )?;
+        let r = &sets.report;
+        let quality = RoundLabels {
+            labels: r.edfl_labels,
+            precision_07: r.edfl_label_precision_07,
+            precision_3d_07: r.edfl_label_precision_3d_07,
+            recall_07: r.edfl_label_recall_07,
+            recall_3d_07: r.edfl_label_recall_3d_07,
+            seconds: t.elapsed().as_secs_f64(),
+        };
+        Ok((replay::with_replay(sets.edfl, replayed.clone()), quality))
+    }))
 }
 
 /// The ladder's oracle detector, or why it is absent: `--no-ladder`, no
