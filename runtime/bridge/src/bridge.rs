@@ -16,7 +16,9 @@
 //! nothing a peer sends ends the bridge.
 
 use crate::codec::{self, StampMap};
-use crate::envelope::{self, Channel, EDGE_SENDER, Keyring, RejectCounts, Verifier, sender_name};
+use crate::envelope::{
+    self, Channel, EDGE_SENDER, Keyring, RejectCounts, Verified, Verifier, sender_name,
+};
 pub use crate::link::{
     BridgeStats, Crossing, Injected, LinkLatency, Traffic, crossing_services, key_expr, real_now_ns,
 };
@@ -152,20 +154,7 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
         _ => EDGE_SENDER,
     };
     let host = sender_name(me);
-    let keys_dir = PathBuf::from(&net.keys_dir);
-    let secret_path = if net.secret_key.is_empty() {
-        keys_dir.join(format!("{host}.key"))
-    } else {
-        PathBuf::from(&net.secret_key)
-    };
-    let key = envelope::load_secret(&secret_path)?;
-    // The edge accepts every vehicle; a vehicle accepts the edge only.
-    let peers: Vec<u32> = match net.role {
-        HostRole::Edge => (0..opts.vehicles).collect(),
-        _ => vec![EDGE_SENDER],
-    };
-    let ring = Keyring::load(&keys_dir, peers)?;
-    let (fl_ring, fl_key) = (ring.clone(), key.clone());
+    let (key, ring) = load_keys(&opts, &host)?;
 
     let table = crossing_services(opts.vehicles);
     let (out_idx, in_idx) = split(net.role, me, &table);
@@ -189,11 +178,85 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
         .wait()
         .map_err(|e| anyhow::anyhow!("cannot open the zenoh session: {e}"))?;
     tracing::info!(host = %host, listen = ?net.listen, connect = ?net.connect, "zenoh session open");
+    let (subscribers, rx) = subscribe(&session, &net.key_prefix, &table, &in_idx)?;
+    let publishers = declare_publishers(&session, &net.key_prefix, &table, &out_idx)?;
+    let (fl_key, fl_ring) = (key.clone(), ring.clone());
+    let threads = Threads {
+        inbound: spawn_inbound(&opts, &table, &shared, ring, rx)?,
+        outbound: spawn_outbound(&opts, me, &table, &shared, key, publishers)?,
+        fl: opts
+            .learning
+            .then(|| spawn_fl(&opts, me, &session, &shared, fl_key, fl_ring))
+            .transpose()?,
+    };
+    tracing::info!(host = %host, out = out_idx.len(), r#in = in_idx.len(), fl = opts.learning, "bridge ready");
 
+    let write_stats = |s: &BridgeStats| {
+        if let Some(p) = &opts.stats {
+            let tmp = p.with_extension("json.tmp");
+            if let Ok(b) = serde_json::to_vec_pretty(s) {
+                let _ = std::fs::write(&tmp, b).and_then(|_| std::fs::rename(&tmp, p));
+            }
+        }
+    };
+    let mut ticks = 0u64;
+    while !STOP.load(Ordering::SeqCst) && threads.running() {
+        std::thread::sleep(Duration::from_millis(100));
+        ticks += 1;
+        // Peers at once while they connect (the orchestrator waits for them), then each second.
+        if ticks.is_multiple_of(10) || ticks < 100 {
+            let peers = session.info().peers_zid().wait().count();
+            let mut snap = shared.lock().map(|s| s.snapshot()).unwrap_or_default();
+            snap.connected_peers = peers;
+            write_stats(&snap);
+        }
+    }
+    STOP.store(true, Ordering::SeqCst);
+    let (r_in, r_out, r_fl) = threads.join()?;
+    drop(subscribers);
+    let _ = session.close().wait();
+    let snap = shared.lock().map(|s| s.snapshot()).unwrap_or_default();
+    write_stats(&snap);
+    r_in.context("bridge in thread")?;
+    r_out.context("bridge out thread")?;
+    if let Some(r) = r_fl {
+        r.context("bridge FL thread")?;
+    }
+    Ok(snap)
+}
+
+/// This host's secret key and the public keys of the peers it accepts: the edge accepts every
+/// vehicle; a vehicle accepts the edge only.
+fn load_keys(opts: &BridgeOptions, host: &str) -> anyhow::Result<(SigningKey, Keyring)> {
+    let net = &opts.net;
+    let keys_dir = PathBuf::from(&net.keys_dir);
+    let secret_path = if net.secret_key.is_empty() {
+        keys_dir.join(format!("{host}.key"))
+    } else {
+        PathBuf::from(&net.secret_key)
+    };
+    let key = envelope::load_secret(&secret_path)?;
+    let peers: Vec<u32> = match net.role {
+        HostRole::Edge => (0..opts.vehicles).collect(),
+        _ => vec![EDGE_SENDER],
+    };
+    Ok((key, Keyring::load(&keys_dir, peers)?))
+}
+
+/// A zenoh subscriber per incoming crossing, each feeding the in thread's queue.
+fn subscribe(
+    session: &zenoh::Session,
+    key_prefix: &str,
+    table: &[Crossing],
+    in_idx: &[usize],
+) -> anyhow::Result<(
+    Vec<zenoh::pubsub::Subscriber<()>>,
+    std::sync::mpsc::Receiver<Arrival>,
+)> {
     let (tx, rx) = std::sync::mpsc::sync_channel::<Arrival>(1024);
     let mut subscribers = Vec::new();
-    for &i in &in_idx {
-        let ke = key_expr(&net.key_prefix, &table[i].service);
+    for &i in in_idx {
+        let ke = key_expr(key_prefix, &table[i].service);
         let tx = tx.clone();
         let sub = session
             .declare_subscriber(&ke)
@@ -210,10 +273,19 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
             .map_err(|e| anyhow::anyhow!("cannot subscribe to {ke}: {e}"))?;
         subscribers.push(sub);
     }
-    drop(tx);
+    Ok((subscribers, rx))
+}
+
+/// A zenoh publisher per outgoing crossing, with its index into the table.
+fn declare_publishers(
+    session: &zenoh::Session,
+    key_prefix: &str,
+    table: &[Crossing],
+    out_idx: &[usize],
+) -> anyhow::Result<Vec<(usize, zenoh::pubsub::Publisher<'static>)>> {
     let mut publishers = Vec::new();
-    for &i in &out_idx {
-        let ke = key_expr(&net.key_prefix, &table[i].service);
+    for &i in out_idx {
+        let ke = key_expr(key_prefix, &table[i].service);
         let p = session
             .declare_publisher(ke.clone())
             // Real-time data: drop under congestion rather than block, and no batching.
@@ -223,126 +295,151 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
             .map_err(|e| anyhow::anyhow!("cannot declare the publisher {ke}: {e}"))?;
         publishers.push((i, p));
     }
+    Ok(publishers)
+}
 
-    let in_thread = {
-        let shared = Arc::clone(&shared);
-        let domain = opts.domain.clone();
-        let table = table.clone();
-        let net = net.clone();
-        let until = opts.impair_until_realtime_ns;
-        std::thread::Builder::new()
-            .name("bridge-in".into())
-            .spawn(move || {
-                inbound(
-                    &domain,
-                    &table,
-                    &net,
-                    until,
-                    Verifier::new(ring),
-                    rx,
-                    &shared,
-                )
-            })?
-    };
-    let out_thread = {
-        let shared = Arc::clone(&shared);
-        let domain = opts.domain.clone();
-        let table = table.clone();
-        let role = net.role;
-        let bad_every = opts.inject_bad_every;
-        std::thread::Builder::new()
-            .name("bridge-out".into())
-            .spawn(move || {
-                outbound(
-                    &domain,
-                    &table,
-                    role,
-                    me,
-                    &key,
-                    &publishers,
-                    bad_every,
-                    &shared,
-                )
-            })?
-    };
-    let fl_thread = opts
-        .learning
-        .then(|| {
-            let shared = Arc::clone(&shared);
-            let domain = opts.domain.clone();
-            let session = session.clone();
-            let key_prefix = net.key_prefix.clone();
-            let (vehicles, role, key) = (opts.vehicles, net.role, fl_key);
-            std::thread::Builder::new()
-                .name("bridge-fl".into())
-                .spawn(move || {
-                    let link = crate::fl::FlLink {
-                        domain: &domain,
-                        session: &session,
-                        key_prefix: &key_prefix,
-                        vehicles,
-                        me,
-                        key: &key,
-                        verifier: Verifier::new(fl_ring),
-                        shared: &shared,
-                    };
-                    match role {
-                        HostRole::Edge => crate::fl::edge(link),
-                        _ => crate::fl::vehicle(link),
-                    }
-                })
+/// The bridge's threads: in, out, and FL when learning is on.
+struct Threads {
+    inbound: Handle,
+    outbound: Handle,
+    fl: Option<Handle>,
+}
+
+/// What each thread ended with.
+type ThreadResults = (
+    anyhow::Result<()>,
+    anyhow::Result<()>,
+    Option<anyhow::Result<()>>,
+);
+
+type Handle = std::thread::JoinHandle<anyhow::Result<()>>;
+
+/// The in thread ([`inbound`]).
+fn spawn_inbound(
+    opts: &BridgeOptions,
+    table: &[Crossing],
+    shared: &Arc<Mutex<Shared>>,
+    ring: Keyring,
+    rx: std::sync::mpsc::Receiver<Arrival>,
+) -> std::io::Result<Handle> {
+    let shared = Arc::clone(shared);
+    let domain = opts.domain.clone();
+    let table = table.to_vec();
+    let net = opts.net.clone();
+    let until = opts.impair_until_realtime_ns;
+    std::thread::Builder::new()
+        .name("bridge-in".into())
+        .spawn(move || {
+            inbound(
+                &domain,
+                &table,
+                &net,
+                until,
+                Verifier::new(ring),
+                rx,
+                &shared,
+            )
         })
-        .transpose()?;
-    tracing::info!(host = %host, out = out_idx.len(), r#in = in_idx.len(), fl = opts.learning, "bridge ready");
+}
 
-    let write_stats = |s: &BridgeStats| {
-        if let Some(p) = &opts.stats {
-            let tmp = p.with_extension("json.tmp");
-            if let Ok(b) = serde_json::to_vec_pretty(s) {
-                let _ = std::fs::write(&tmp, b).and_then(|_| std::fs::rename(&tmp, p));
+/// The out thread ([`outbound`]).
+fn spawn_outbound(
+    opts: &BridgeOptions,
+    me: u32,
+    table: &[Crossing],
+    shared: &Arc<Mutex<Shared>>,
+    key: SigningKey,
+    publishers: Vec<(usize, zenoh::pubsub::Publisher<'static>)>,
+) -> std::io::Result<Handle> {
+    let shared = Arc::clone(shared);
+    let domain = opts.domain.clone();
+    let table = table.to_vec();
+    let role = opts.net.role;
+    let bad_every = opts.inject_bad_every;
+    std::thread::Builder::new()
+        .name("bridge-out".into())
+        .spawn(move || {
+            outbound(
+                &domain,
+                &table,
+                role,
+                me,
+                &key,
+                &publishers,
+                bad_every,
+                &shared,
+            )
+        })
+}
+
+/// The FL thread ([`crate::fl`]), for the edge's or a vehicle's host.
+fn spawn_fl(
+    opts: &BridgeOptions,
+    me: u32,
+    session: &zenoh::Session,
+    shared: &Arc<Mutex<Shared>>,
+    key: SigningKey,
+    ring: Keyring,
+) -> std::io::Result<Handle> {
+    let shared = Arc::clone(shared);
+    let domain = opts.domain.clone();
+    let session = session.clone();
+    let key_prefix = opts.net.key_prefix.clone();
+    let (vehicles, role) = (opts.vehicles, opts.net.role);
+    std::thread::Builder::new()
+        .name("bridge-fl".into())
+        .spawn(move || {
+            let link = crate::fl::FlLink {
+                domain: &domain,
+                session: &session,
+                key_prefix: &key_prefix,
+                vehicles,
+                me,
+                key: &key,
+                verifier: Verifier::new(ring),
+                shared: &shared,
+            };
+            match role {
+                HostRole::Edge => crate::fl::edge(link),
+                _ => crate::fl::vehicle(link),
             }
-        }
-    };
-    let mut ticks = 0u64;
-    let fl_alive = || fl_thread.as_ref().is_none_or(|t| !t.is_finished());
-    while !STOP.load(Ordering::SeqCst)
-        && !in_thread.is_finished()
-        && !out_thread.is_finished()
-        && fl_alive()
-    {
-        std::thread::sleep(Duration::from_millis(100));
-        ticks += 1;
-        // Peers at once while they connect (the orchestrator waits for them), then each second.
-        if ticks.is_multiple_of(10) || ticks < 100 {
-            let peers = session.info().peers_zid().wait().count();
-            let mut snap = shared.lock().map(|s| s.snapshot()).unwrap_or_default();
-            snap.connected_peers = peers;
-            write_stats(&snap);
-        }
-    }
-    STOP.store(true, Ordering::SeqCst);
-    let r_in = in_thread
-        .join()
-        .map_err(|_| anyhow::anyhow!("the bridge's in thread panicked"))?;
-    let r_out = out_thread
-        .join()
-        .map_err(|_| anyhow::anyhow!("the bridge's out thread panicked"))?;
-    let r_fl = fl_thread
-        .map(|t| {
-            t.join()
-                .map_err(|_| anyhow::anyhow!("the bridge's FL thread panicked"))
         })
-        .transpose()?;
-    drop(subscribers);
-    let _ = session.close().wait();
-    let snap = shared.lock().map(|s| s.snapshot()).unwrap_or_default();
-    write_stats(&snap);
-    r_in.context("bridge in thread")?;
-    r_out.context("bridge out thread")?;
-    if let Some(r) = r_fl {
-        r.context("bridge FL thread")?;
+}
+
+impl Threads {
+    /// None of them has ended.
+    fn running(&self) -> bool {
+        !self.inbound.is_finished()
+            && !self.outbound.is_finished()
+            && self.fl.as_ref().is_none_or(|t| !t.is_finished())
     }
-    Ok(snap)
+
+    /// Waits for each; an error only when one panicked.
+    fn join(self) -> anyhow::Result<ThreadResults> {
+        let r_in = self
+            .inbound
+            .join()
+            .map_err(|_| anyhow::anyhow!("the bridge's in thread panicked"))?;
+        let r_out = self
+            .outbound
+            .join()
+            .map_err(|_| anyhow::anyhow!("the bridge's out thread panicked"))?;
+        let r_fl = self
+            .fl
+            .map(|t| {
+                t.join()
+                    .map_err(|_| anyhow::anyhow!("the bridge's FL thread panicked"))
+            })
+            .transpose()?;
+        Ok((r_in, r_out, r_fl))
+    }
+}
+
+/// A local service the out thread forwards.
+enum In {
+    Objects(transport::ObjectsInlet),
+    Tick(transport::TickInlet),
+    Map(transport::MapInlet),
 }
 
 /// Local iceoryx2 samples → signed envelopes on zenoh.
@@ -358,11 +455,6 @@ fn outbound(
     shared: &Mutex<Shared>,
 ) -> anyhow::Result<()> {
     let node = domain.node("bridge_out", false)?;
-    enum In {
-        Objects(transport::ObjectsInlet),
-        Tick(transport::TickInlet),
-        Map(transport::MapInlet),
-    }
     let mut inlets = Vec::new();
     for (i, p) in publishers {
         let c = &table[*i];
@@ -400,11 +492,14 @@ fn outbound(
                 .or_ws("cannot attach the cloud listener")?,
         );
     }
-    let mut seal = Sealer::new(me, key);
-    let mut hdr = Vec::with_capacity(256);
-    let mut body = Vec::with_capacity(32 * 1024);
-    let mut lists_sent = 0u64;
-    let mut last_good: Vec<u8> = Vec::new();
+    let mut fwd = Forwarder {
+        seal: Sealer::new(me, key),
+        hdr: Vec::with_capacity(256),
+        body: Vec::with_capacity(32 * 1024),
+        lists_sent: 0,
+        last_good: Vec::new(),
+        bad_every,
+    };
     while !STOP.load(Ordering::SeqCst) {
         ws.wait_and_process_once_with_timeout(
             |_| CallbackProgression::Continue,
@@ -412,78 +507,114 @@ fn outbound(
         )
         .or_ws("bridge WaitSet failed")?;
         if let Some(c) = &cloud {
-            let (mut frames, mut bytes) = (0u64, 0u64);
-            let _ = c.for_each(|s| {
-                frames += 1;
-                bytes +=
-                    s.user_header().count as u64 * core::mem::size_of::<invs_msgs::Point>() as u64;
-            });
-            if frames > 0 {
-                let mut g = shared.lock().expect("stats lock");
-                g.stats.raw_cloud_frames += frames;
-                g.stats.raw_cloud_bytes += bytes;
-            }
+            count_cloud(c, shared);
         }
         for (c, p, inlet) in &inlets {
-            // Each sample: its header's bytes + only its valid elements, signed, put.
-            let mut sent = Vec::new();
-            match inlet {
-                In::Objects(x) => {
-                    let _ = x.for_each(|s| {
-                        let h = *s.user_header();
-                        let n = (h.count as usize).min(OBJECT_LIST_CAPACITY);
-                        hdr.clear();
-                        hdr.extend_from_slice(codec::bytes_of(&[h]));
-                        body.clear();
-                        body.extend_from_slice(codec::bytes_of(&s.payload().objects[..n]));
-                        let env = seal.seal(c.channel, &hdr, &body);
-                        sent.push((env.len(), p.put(env).wait().is_ok()));
-                        lists_sent += 1;
-                        if bad_every > 0 && lists_sent.is_multiple_of(bad_every as u64) {
-                            inject_bad(p, env, &last_good);
-                        }
-                        last_good.clear();
-                        last_good.extend_from_slice(env);
-                    });
-                }
-                In::Tick(x) => {
-                    let _ = x.for_each(|s| {
-                        hdr.clear();
-                        hdr.extend_from_slice(codec::bytes_of(&[*s.user_header()]));
-                        body.clear();
-                        body.extend_from_slice(codec::bytes_of(&[*s.payload()]));
-                        let env = seal.seal(c.channel, &hdr, &body);
-                        sent.push((env.len(), p.put(env).wait().is_ok()));
-                    });
-                }
-                In::Map(x) => {
-                    let _ = x.for_each(|s| {
-                        let m = s.payload();
-                        let n = (m.count as usize).min(GLOBAL_MAP_CAPACITY);
-                        hdr.clear();
-                        hdr.extend_from_slice(codec::bytes_of(&[*s.user_header()]));
-                        body.clear();
-                        body.extend_from_slice(codec::bytes_of(&m.objects[..n]));
-                        let env = seal.seal(c.channel, &hdr, &body);
-                        sent.push((env.len(), p.put(env).wait().is_ok()));
-                    });
-                }
+            fwd.forward(c, p, inlet, shared);
+        }
+    }
+    Ok(())
+}
+
+/// Counts the vehicle's clouds that arrived and their bytes (never forwarded).
+fn count_cloud(c: &transport::PointsInlet, shared: &Mutex<Shared>) {
+    let (mut frames, mut bytes) = (0u64, 0u64);
+    let _ = c.for_each(|s| {
+        frames += 1;
+        bytes += s.user_header().count as u64 * core::mem::size_of::<invs_msgs::Point>() as u64;
+    });
+    if frames > 0 {
+        let mut g = shared.lock().expect("stats lock");
+        g.stats.raw_cloud_frames += frames;
+        g.stats.raw_cloud_bytes += bytes;
+    }
+}
+
+/// The out thread's state between samples: the sealer, reused encode buffers, and for fault
+/// injection the lists sent and the last genuine envelope.
+struct Forwarder<'a> {
+    seal: Sealer<'a>,
+    hdr: Vec<u8>,
+    body: Vec<u8>,
+    lists_sent: u64,
+    last_good: Vec<u8>,
+    bad_every: u32,
+}
+
+impl Forwarder<'_> {
+    /// Every sample waiting on `inlet`: its header's bytes + only its valid elements, signed,
+    /// put on `p`, and counted.
+    fn forward(
+        &mut self,
+        c: &Crossing,
+        p: &zenoh::pubsub::Publisher<'static>,
+        inlet: &In,
+        shared: &Mutex<Shared>,
+    ) {
+        let Self {
+            seal,
+            hdr,
+            body,
+            lists_sent,
+            last_good,
+            bad_every,
+        } = self;
+        let mut sent = Vec::new();
+        match inlet {
+            In::Objects(x) => {
+                let _ = x.for_each(|s| {
+                    let h = *s.user_header();
+                    let n = (h.count as usize).min(OBJECT_LIST_CAPACITY);
+                    hdr.clear();
+                    hdr.extend_from_slice(codec::bytes_of(&[h]));
+                    body.clear();
+                    body.extend_from_slice(codec::bytes_of(&s.payload().objects[..n]));
+                    let env = seal.seal(c.channel, hdr, body);
+                    sent.push((env.len(), p.put(env).wait().is_ok()));
+                    *lists_sent += 1;
+                    if *bad_every > 0 && lists_sent.is_multiple_of(*bad_every as u64) {
+                        inject_bad(p, env, last_good);
+                    }
+                    last_good.clear();
+                    last_good.extend_from_slice(env);
+                });
             }
-            if !sent.is_empty() {
-                let mut g = shared.lock().expect("stats lock");
-                for (len, ok) in sent {
-                    g.stats.sent.entry(c.service.clone()).or_default().add(len);
-                    if c.channel == Channel::Tick {
-                        g.stats.ticks += 1;
-                    }
-                    if !ok {
-                        g.stats.send_failures += 1;
-                    }
+            In::Tick(x) => {
+                let _ = x.for_each(|s| {
+                    hdr.clear();
+                    hdr.extend_from_slice(codec::bytes_of(&[*s.user_header()]));
+                    body.clear();
+                    body.extend_from_slice(codec::bytes_of(&[*s.payload()]));
+                    let env = seal.seal(c.channel, hdr, body);
+                    sent.push((env.len(), p.put(env).wait().is_ok()));
+                });
+            }
+            In::Map(x) => {
+                let _ = x.for_each(|s| {
+                    let m = s.payload();
+                    let n = (m.count as usize).min(GLOBAL_MAP_CAPACITY);
+                    hdr.clear();
+                    hdr.extend_from_slice(codec::bytes_of(&[*s.user_header()]));
+                    body.clear();
+                    body.extend_from_slice(codec::bytes_of(&m.objects[..n]));
+                    let env = seal.seal(c.channel, hdr, body);
+                    sent.push((env.len(), p.put(env).wait().is_ok()));
+                });
+            }
+        }
+        if !sent.is_empty() {
+            let mut g = shared.lock().expect("stats lock");
+            for (len, ok) in sent {
+                g.stats.sent.entry(c.service.clone()).or_default().add(len);
+                if c.channel == Channel::Tick {
+                    g.stats.ticks += 1;
+                }
+                if !ok {
+                    g.stats.send_failures += 1;
                 }
             }
         }
     }
-    Ok(())
 }
 
 /// Fault injection: after a genuine list, the same list forged (a header byte altered after
@@ -501,22 +632,24 @@ fn inject_bad(p: &zenoh::pubsub::Publisher<'static>, good: &[u8], previous: &[u8
     let _ = p.put(unsigned).wait();
 }
 
+/// A local service the in thread publishes on.
+enum Out {
+    Objects(transport::ObjectsOutlet),
+    Tick(transport::TickOutlet),
+    Map(transport::MapOutlet),
+}
+
 /// Verified zenoh messages → local iceoryx2 samples, after the injected delay and loss.
 fn inbound(
     domain: &Domain,
     table: &[Crossing],
     net: &NetworkConfig,
     impair_until_realtime_ns: u64,
-    mut verifier: Verifier,
+    verifier: Verifier,
     rx: std::sync::mpsc::Receiver<Arrival>,
     shared: &Mutex<Shared>,
 ) -> anyhow::Result<()> {
     let node = domain.node("bridge_in", false)?;
-    enum Out {
-        Objects(transport::ObjectsOutlet),
-        Tick(transport::TickOutlet),
-        Map(transport::MapOutlet),
-    }
     let role = net.role;
     let me = net.vehicle_id;
     let (_, in_idx) = split(role, me, table);
@@ -532,11 +665,26 @@ fn inbound(
             other => anyhow::bail!("{other:?} is not a frame-path crossing"),
         });
     }
-    let delay_ns = (net.delay_ms * 1e6) as u64;
-    let mut rng = 0x9E37_79B9_7F4A_7C15u64 ^ real_now_ns();
+    let mut impair = Impairment {
+        delay_ns: (net.delay_ms * 1e6) as u64,
+        loss: net.loss,
+        until_realtime_ns: impair_until_realtime_ns,
+        rng: 0x9E37_79B9_7F4A_7C15u64 ^ real_now_ns(),
+    };
+    let mut deliver = Delivery {
+        table,
+        outlets,
+        verifier,
+        shared,
+        receiver: if role == HostRole::Edge {
+            EDGE_SENDER
+        } else {
+            me
+        },
+        objects: vec![ObjectMsg::default(); OBJECT_LIST_CAPACITY],
+        map_objects: vec![MapObject::default(); GLOBAL_MAP_CAPACITY],
+    };
     let mut pending: VecDeque<(u64, Arrival)> = VecDeque::new();
-    let mut objects = vec![ObjectMsg::default(); OBJECT_LIST_CAPACITY];
-    let mut map_objects = vec![MapObject::default(); GLOBAL_MAP_CAPACITY];
     while !STOP.load(Ordering::SeqCst) {
         let wait = match pending.front() {
             Some((due, _)) => Duration::from_nanos(due.saturating_sub(invs_msgs::mono_now_ns())),
@@ -544,21 +692,9 @@ fn inbound(
         };
         match rx.recv_timeout(wait) {
             Ok(a) => {
-                let impaired =
-                    impair_until_realtime_ns == 0 || real_now_ns() < impair_until_realtime_ns;
-                let delay_ns = if impaired { delay_ns } else { 0 };
-                // Loss first (the message never arrived), then the delay queue.
-                if impaired && net.loss > 0.0 {
-                    rng = transport::run_id::splitmix64(rng);
-                    if (rng >> 11) as f64 / (1u64 << 53) as f64 <= net.loss {
-                        shared.lock().expect("stats lock").stats.injected.dropped += 1;
-                        continue;
-                    }
+                if let Some(due) = impair.due(a.recv_mono_ns, shared) {
+                    pending.push_back((due, a));
                 }
-                if delay_ns > 0 {
-                    shared.lock().expect("stats lock").stats.injected.delayed += 1;
-                }
-                pending.push_back((a.recv_mono_ns + delay_ns, a));
             }
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
@@ -566,106 +702,159 @@ fn inbound(
         let now = invs_msgs::mono_now_ns();
         while pending.front().is_some_and(|(due, _)| *due <= now) {
             let (_, a) = pending.pop_front().expect("checked");
-            let c = &table[a.crossing];
-            let Some(out) = &outlets[a.crossing] else {
-                continue;
-            };
-            let v = match verifier.verify(&a.bytes) {
-                Ok(v) => v,
-                Err(e) => {
-                    tracing::debug!(service = %c.service, "rejected: {e}");
-                    shared.lock().expect("stats lock").stats.rejected = verifier.rejected;
-                    continue;
-                }
-            };
-            // A list on vehicle k's key must be signed by k; the tick and map by the edge.
-            let expected = c.vehicle.unwrap_or(EDGE_SENDER);
-            if v.sender != expected || v.channel != c.channel {
-                verifier.rejected.forged += 1;
-                shared.lock().expect("stats lock").stats.rejected = verifier.rejected;
-                continue;
-            }
-            // Publish with the sender's stamps mapped onto this host's monotonic clock; the
-            // delay injected here shows up as transit, as a slow link's would.
-            let map = StampMap::new(
-                v.sent_realtime_ns,
-                v.sent_mono_ns,
-                real_now_ns(),
-                invs_msgs::mono_now_ns(),
-            );
-            let published = match out {
-                Out::Objects(o) => codec::read::<FrameHeader>(v.header)
-                    .filter(|h| h.vehicle_id == expected)
-                    .and_then(|h| {
-                        let n = codec::read_objects(&h, v.payload, &mut objects)?;
-                        let mut s = o.loan_zeroed().ok()?;
-                        let p = s.payload_mut();
-                        p.count = n as u32;
-                        p.objects[..n].copy_from_slice(&objects[..n]);
-                        *s.user_header_mut() = FrameHeader {
-                            capture_ns: map.map(h.capture_ns),
-                            send_ns: map.map(h.send_ns),
-                            ..h
-                        };
-                        Some(s.send().is_ok())
-                    }),
-                Out::Tick(o) => codec::read::<FrameHeader>(v.header).and_then(|h| {
-                    let t = codec::read::<FrameTick>(v.payload)?;
-                    let h = FrameHeader {
-                        capture_ns: map.map(h.capture_ns),
-                        send_ns: map.map(h.send_ns),
-                        ..h
-                    };
-                    Some(o.send_value(t, h).is_ok())
-                }),
-                Out::Map(o) => codec::read::<MapHeader>(v.header).and_then(|h| {
-                    let n = codec::read_map_objects(v.payload, &mut map_objects)?;
-                    let mut s = o.loan_zeroed().ok()?;
-                    let p = s.payload_mut();
-                    p.count = n as u32;
-                    p.objects[..n].copy_from_slice(&map_objects[..n]);
-                    *s.user_header_mut() = MapHeader {
-                        capture_ns: map.map(h.capture_ns),
-                        send_ns: map.map(h.send_ns),
-                        ..h
-                    };
-                    Some(s.send().is_ok())
-                }),
-            };
-            let mut g = shared.lock().expect("stats lock");
-            g.stats
-                .received
-                .entry(c.service.clone())
-                .or_default()
-                .add(a.bytes.len());
-            match published {
-                None => g.stats.undecodable += 1,
-                Some(false) => g.stats.send_failures += 1,
-                Some(true) => {
-                    if c.channel == Channel::Tick {
-                        g.stats.ticks += 1;
-                    }
-                }
-            }
-            let link = format!(
-                "{}->{}",
-                sender_name(v.sender),
-                sender_name(if role == HostRole::Edge {
-                    EDGE_SENDER
-                } else {
-                    me
-                })
-            );
-            // Put on the sending host → published on this one (an injected delay included),
-            // both on CLOCK_REALTIME.
-            let us = real_now_ns().saturating_sub(v.sent_realtime_ns) / 1000;
-            g.latency
-                .entry(link)
-                .or_insert_with(|| Histogram::new_with_max(60_000_000, 3).expect("valid bounds"))
-                .saturating_record(us.max(1));
+            deliver.deliver(&a);
         }
     }
     Ok(())
+}
+
+/// The injected delay and loss of the per-frame link, until it heals.
+struct Impairment {
+    delay_ns: u64,
+    loss: f64,
+    /// CLOCK_REALTIME (ns) at which the link heals; 0 = never.
+    until_realtime_ns: u64,
+    rng: u64,
+}
+
+impl Impairment {
+    /// When a message received at `recv_mono_ns` is due to be published; None when the
+    /// injected loss drops it. Counts both.
+    fn due(&mut self, recv_mono_ns: u64, shared: &Mutex<Shared>) -> Option<u64> {
+        let impaired = self.until_realtime_ns == 0 || real_now_ns() < self.until_realtime_ns;
+        let delay_ns = if impaired { self.delay_ns } else { 0 };
+        // Loss first (the message never arrived), then the delay queue.
+        if impaired && self.loss > 0.0 {
+            self.rng = transport::run_id::splitmix64(self.rng);
+            if (self.rng >> 11) as f64 / (1u64 << 53) as f64 <= self.loss {
+                shared.lock().expect("stats lock").stats.injected.dropped += 1;
+                return None;
+            }
+        }
+        if delay_ns > 0 {
+            shared.lock().expect("stats lock").stats.injected.delayed += 1;
+        }
+        Some(recv_mono_ns + delay_ns)
+    }
+}
+
+/// The in thread's publishing side: the outlet per crossing, the verifier, and reused decode
+/// buffers.
+struct Delivery<'a> {
+    table: &'a [Crossing],
+    outlets: Vec<Option<Out>>,
+    verifier: Verifier,
+    shared: &'a Mutex<Shared>,
+    /// This host as the latency table's links name it.
+    receiver: u32,
+    objects: Vec<ObjectMsg>,
+    map_objects: Vec<MapObject>,
+}
+
+impl Delivery<'_> {
+    /// Verifies `a`, publishes it locally and counts it (bytes, outcome, link latency).
+    fn deliver(&mut self, a: &Arrival) {
+        let c = &self.table[a.crossing];
+        let Some(out) = &self.outlets[a.crossing] else {
+            return;
+        };
+        let v = match self.verifier.verify(&a.bytes) {
+            Ok(v) => v,
+            Err(e) => {
+                tracing::debug!(service = %c.service, "rejected: {e}");
+                self.shared.lock().expect("stats lock").stats.rejected = self.verifier.rejected;
+                return;
+            }
+        };
+        // A list on vehicle k's key must be signed by k; the tick and map by the edge.
+        let expected = c.vehicle.unwrap_or(EDGE_SENDER);
+        if v.sender != expected || v.channel != c.channel {
+            self.verifier.rejected.forged += 1;
+            self.shared.lock().expect("stats lock").stats.rejected = self.verifier.rejected;
+            return;
+        }
+        let published = publish(out, &v, expected, &mut self.objects, &mut self.map_objects);
+        let mut g = self.shared.lock().expect("stats lock");
+        g.stats
+            .received
+            .entry(c.service.clone())
+            .or_default()
+            .add(a.bytes.len());
+        match published {
+            None => g.stats.undecodable += 1,
+            Some(false) => g.stats.send_failures += 1,
+            Some(true) => {
+                if c.channel == Channel::Tick {
+                    g.stats.ticks += 1;
+                }
+            }
+        }
+        let link = format!("{}->{}", sender_name(v.sender), sender_name(self.receiver));
+        // Put on the sending host → published on this one (an injected delay included),
+        // both on CLOCK_REALTIME.
+        let us = real_now_ns().saturating_sub(v.sent_realtime_ns) / 1000;
+        g.latency
+            .entry(link)
+            .or_insert_with(|| Histogram::new_with_max(60_000_000, 3).expect("valid bounds"))
+            .saturating_record(us.max(1));
+    }
+}
+
+/// Publishes `v` on `out` with the sender's stamps mapped onto this host's monotonic clock
+/// (the delay injected here shows up as transit, as a slow link's would). None: it does not
+/// decode (or a list is not `expected`'s); Some(sent).
+fn publish(
+    out: &Out,
+    v: &Verified<'_>,
+    expected: u32,
+    objects: &mut [ObjectMsg],
+    map_objects: &mut [MapObject],
+) -> Option<bool> {
+    let map = StampMap::new(
+        v.sent_realtime_ns,
+        v.sent_mono_ns,
+        real_now_ns(),
+        invs_msgs::mono_now_ns(),
+    );
+    match out {
+        Out::Objects(o) => codec::read::<FrameHeader>(v.header)
+            .filter(|h| h.vehicle_id == expected)
+            .and_then(|h| {
+                let n = codec::read_objects(&h, v.payload, objects)?;
+                let mut s = o.loan_zeroed().ok()?;
+                let p = s.payload_mut();
+                p.count = n as u32;
+                p.objects[..n].copy_from_slice(&objects[..n]);
+                *s.user_header_mut() = FrameHeader {
+                    capture_ns: map.map(h.capture_ns),
+                    send_ns: map.map(h.send_ns),
+                    ..h
+                };
+                Some(s.send().is_ok())
+            }),
+        Out::Tick(o) => codec::read::<FrameHeader>(v.header).and_then(|h| {
+            let t = codec::read::<FrameTick>(v.payload)?;
+            let h = FrameHeader {
+                capture_ns: map.map(h.capture_ns),
+                send_ns: map.map(h.send_ns),
+                ..h
+            };
+            Some(o.send_value(t, h).is_ok())
+        }),
+        Out::Map(o) => codec::read::<MapHeader>(v.header).and_then(|h| {
+            let n = codec::read_map_objects(v.payload, map_objects)?;
+            let mut s = o.loan_zeroed().ok()?;
+            let p = s.payload_mut();
+            p.count = n as u32;
+            p.objects[..n].copy_from_slice(&map_objects[..n]);
+            *s.user_header_mut() = MapHeader {
+                capture_ns: map.map(h.capture_ns),
+                send_ns: map.map(h.send_ns),
+                ..h
+            };
+            Some(s.send().is_ok())
+        }),
+    }
 }
 
 #[cfg(test)]

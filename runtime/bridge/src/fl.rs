@@ -244,16 +244,7 @@ pub(crate) fn edge(mut l: FlLink<'_>) -> anyhow::Result<()> {
 
     let node = l.domain.node("bridge_fl", false)?;
     let model_in = transport::model_inlet(&node)?;
-    // One client per remote vehicle: a client has one request in flight, and the vehicles'
-    // uploads of a round overlap. PowerOfTwo grows the first loan to the model's size.
-    let clients = (0..l.vehicles)
-        .map(|_| transport::upload_client(&node, 1 << 20))
-        .collect::<Result<Vec<_>, _>>()?;
-    let mut pending: Vec<Option<(UploadHeader, transport::UploadPending)>> =
-        (0..l.vehicles).map(|_| None).collect();
-    let mut stand_in: Vec<Option<iceoryx2::node::Node<transport::IpcService>>> =
-        (0..l.vehicles).map(|_| None).collect();
-    let mut last_alive = vec![0u64; l.vehicles as usize];
+    let mut relay = EdgeRelay::new(&l, &node)?;
     let mut out = Out {
         seal: Sealer::new(l.me, l.key),
         shared: l.shared,
@@ -270,73 +261,12 @@ pub(crate) fn edge(mut l: FlLink<'_>) -> anyhow::Result<()> {
                 continue;
             };
             match c.channel {
-                Channel::Alive => {
-                    if v.payload == [1] {
-                        last_alive[k as usize] = invs_msgs::mono_now_ns();
-                        if stand_in[k as usize].is_none() {
-                            let name = invs_transport::node_names::remote_vehicle_node_name(k);
-                            stand_in[k as usize] = Some(l.domain.node(&name, false)?);
-                            tracing::info!(vehicle = k, "remote vehicle alive");
-                        }
-                    } else if stand_in[k as usize].take().is_some() {
-                        tracing::info!(vehicle = k, "remote vehicle's node is gone");
-                    }
-                }
-                Channel::Upload => {
-                    let Some(h) = codec::read::<UploadHeader>(v.header)
-                        .filter(|h| h.vehicle_id == k && !v.payload.is_empty())
-                    else {
-                        l.shared.lock().expect("stats lock").stats.undecodable += 1;
-                        continue;
-                    };
-                    let h = UploadHeader {
-                        send_ns: map_now(&v).map(h.send_ns),
-                        ..h
-                    };
-                    let client = &clients[k as usize].1;
-                    let sent = client
-                        .loan_slice_uninit(v.payload.len())
-                        .map_err(|e| format!("{e:?}"))
-                        .and_then(|mut req| {
-                            *req.user_header_mut() = h;
-                            req.write_from_slice(v.payload)
-                                .send()
-                                .map_err(|e| format!("{e:?}"))
-                        });
-                    match sent {
-                        // A newer upload of the same vehicle supersedes one not answered.
-                        Ok(p) => pending[k as usize] = Some((h, p)),
-                        Err(e) => {
-                            tracing::warn!(vehicle = k, "cannot relay an upload to the edge: {e}");
-                            l.shared.lock().expect("stats lock").stats.send_failures += 1;
-                        }
-                    }
-                }
+                Channel::Alive => relay.heartbeat(k, &v)?,
+                Channel::Upload => relay.upload(k, &v),
                 _ => {}
             }
         }
-        // The edge's answers, back to their vehicles.
-        for (k, slot) in pending.iter_mut().enumerate() {
-            let Some((h, p)) = slot else { continue };
-            match p.receive() {
-                Ok(Some(ack)) => {
-                    let ack: UploadAck = *ack.payload();
-                    let c = find(&table, Channel::UploadAck, Some(k as u32));
-                    out.put(
-                        &ack_pubs[k],
-                        c,
-                        codec::bytes_of(&[*h]),
-                        codec::bytes_of(&[ack]),
-                    );
-                    *slot = None;
-                }
-                Ok(None) => {}
-                Err(e) => {
-                    tracing::warn!(vehicle = k, "the edge's answer failed: {e:?}");
-                    *slot = None;
-                }
-            }
-        }
+        relay.answer(&table, &ack_pubs, &mut out);
         // Every broadcast of g, once to every vehicle host.
         let mut models = Vec::new();
         let _ = model_in.for_each(|s| {
@@ -353,17 +283,132 @@ pub(crate) fn edge(mut l: FlLink<'_>) -> anyhow::Result<()> {
                 "global model sent to the vehicle hosts"
             );
         }
+        relay.expire_silent();
+    }
+    Ok(())
+}
+
+/// The edge host's state between FL messages: a client of the edge per remote vehicle, the
+/// upload each awaits an answer to, and each vehicle's stand-in node and last heartbeat.
+struct EdgeRelay<'a> {
+    domain: &'a Domain,
+    shared: &'a Mutex<Shared>,
+    // Fields drop in this order: stand-ins, then the pending answers before their clients.
+    stand_in: Vec<Option<iceoryx2::node::Node<transport::IpcService>>>,
+    last_alive: Vec<u64>,
+    pending: Vec<Option<(UploadHeader, transport::UploadPending)>>,
+    clients: Vec<(transport::UploadFactory, transport::UploadClient)>,
+}
+
+impl<'a> EdgeRelay<'a> {
+    fn new(
+        l: &FlLink<'a>,
+        node: &iceoryx2::node::Node<transport::IpcService>,
+    ) -> anyhow::Result<Self> {
+        // One client per remote vehicle: a client has one request in flight, and the vehicles'
+        // uploads of a round overlap. PowerOfTwo grows the first loan to the model's size.
+        let clients = (0..l.vehicles)
+            .map(|_| transport::upload_client(node, 1 << 20))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self {
+            domain: l.domain,
+            shared: l.shared,
+            clients,
+            pending: (0..l.vehicles).map(|_| None).collect(),
+            stand_in: (0..l.vehicles).map(|_| None).collect(),
+            last_alive: vec![0u64; l.vehicles as usize],
+        })
+    }
+
+    /// Vehicle k's heartbeat: its node lives (a stand-in node appears) or is gone.
+    fn heartbeat(&mut self, k: u32, v: &Verified<'_>) -> anyhow::Result<()> {
+        if v.payload == [1] {
+            self.last_alive[k as usize] = invs_msgs::mono_now_ns();
+            if self.stand_in[k as usize].is_none() {
+                let name = invs_transport::node_names::remote_vehicle_node_name(k);
+                self.stand_in[k as usize] = Some(self.domain.node(&name, false)?);
+                tracing::info!(vehicle = k, "remote vehicle alive");
+            }
+        } else if self.stand_in[k as usize].take().is_some() {
+            tracing::info!(vehicle = k, "remote vehicle's node is gone");
+        }
+        Ok(())
+    }
+
+    /// Vehicle k's upload, relayed to the edge through k's client.
+    fn upload(&mut self, k: u32, v: &Verified<'_>) {
+        let Some(h) = codec::read::<UploadHeader>(v.header)
+            .filter(|h| h.vehicle_id == k && !v.payload.is_empty())
+        else {
+            self.shared.lock().expect("stats lock").stats.undecodable += 1;
+            return;
+        };
+        let h = UploadHeader {
+            send_ns: map_now(v).map(h.send_ns),
+            ..h
+        };
+        let client = &self.clients[k as usize].1;
+        let sent = client
+            .loan_slice_uninit(v.payload.len())
+            .map_err(|e| format!("{e:?}"))
+            .and_then(|mut req| {
+                *req.user_header_mut() = h;
+                req.write_from_slice(v.payload)
+                    .send()
+                    .map_err(|e| format!("{e:?}"))
+            });
+        match sent {
+            // A newer upload of the same vehicle supersedes one not answered.
+            Ok(p) => self.pending[k as usize] = Some((h, p)),
+            Err(e) => {
+                tracing::warn!(vehicle = k, "cannot relay an upload to the edge: {e}");
+                self.shared.lock().expect("stats lock").stats.send_failures += 1;
+            }
+        }
+    }
+
+    /// The edge's answers, back to their vehicles.
+    fn answer(
+        &mut self,
+        table: &[FlCrossing],
+        ack_pubs: &[zenoh::pubsub::Publisher<'static>],
+        out: &mut Out<'_>,
+    ) {
+        for (k, slot) in self.pending.iter_mut().enumerate() {
+            let Some((h, p)) = slot else { continue };
+            match p.receive() {
+                Ok(Some(ack)) => {
+                    let ack: UploadAck = *ack.payload();
+                    let c = find(table, Channel::UploadAck, Some(k as u32));
+                    out.put(
+                        &ack_pubs[k],
+                        c,
+                        codec::bytes_of(&[*h]),
+                        codec::bytes_of(&[ack]),
+                    );
+                    *slot = None;
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    tracing::warn!(vehicle = k, "the edge's answer failed: {e:?}");
+                    *slot = None;
+                }
+            }
+        }
+    }
+
+    /// A vehicle silent past the heartbeat timeout is taken for gone (its stand-in ends).
+    fn expire_silent(&mut self) {
         let now = invs_msgs::mono_now_ns();
-        for (k, slot) in stand_in.iter_mut().enumerate() {
+        for (k, slot) in self.stand_in.iter_mut().enumerate() {
             if slot.is_some()
-                && now.saturating_sub(last_alive[k]) > HEARTBEAT_TIMEOUT.as_nanos() as u64
+                && now.saturating_sub(self.last_alive[k]) > HEARTBEAT_TIMEOUT.as_nanos() as u64
             {
                 *slot = None;
                 tracing::info!(vehicle = k, "remote vehicle silent; taken for gone");
             }
         }
     }
-    Ok(())
 }
 
 /// Vehicle k's host: the upload server for its vehicle, g published on the host, heartbeats.
