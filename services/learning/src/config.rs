@@ -137,6 +137,10 @@ pub struct LearningConfig {
     /// seed used neither for validation nor test). Absent, or the file missing: the oracle rung
     /// is reported as absent. Offline experiment only.
     pub oracle_weights: Option<std::path::PathBuf>,
+    /// Live FL: after the run, off the deadline path, score the test-phase frames again with
+    /// w⁰ (`[detector] weights`) on re-created clouds, so the report gives g − w⁰ on the same
+    /// frames (invs-realtime's shadow pass). Runtime only; false skips it.
+    pub shadow_w0: bool,
     pub seed: u64,
 }
 
@@ -175,6 +179,7 @@ impl Default for LearningConfig {
             replay_config: "config/pretrain.toml".into(),
             centralised_epochs: 30,
             oracle_weights: None,
+            shadow_w0: true,
             seed: 7,
         }
     }
@@ -445,6 +450,12 @@ mod tests {
         assert_eq!(c.kd_region_x_m, [0.0, 70.4]);
         assert_eq!(c.rounds, 5);
         assert_eq!(c.oracle_weights, None);
+        assert!(c.shadow_w0, "the shadow pass is on by default");
+        assert!(
+            !toml::from_str::<LearningConfig>("shadow_w0 = false\n")
+                .unwrap()
+                .shadow_w0
+        );
         let c: LearningConfig =
             toml::from_str("oracle_weights = \"weights/oracle.safetensors\"\n").unwrap();
         assert_eq!(

@@ -16,23 +16,27 @@ use std::collections::BTreeMap;
 /// The paper's overlap threshold (AP@0.7, R40).
 pub const LIVE_IOU: f32 = 0.7;
 
-/// One vehicle's object list as it arrived: the pose it reported and its objects (own frame).
+/// One vehicle's object list as it arrived: the pose it reported, the version of the model
+/// that made it and its objects (own frame).
 #[derive(Debug, Clone)]
-struct ListIn {
-    reported_world_from_vehicle: Pose,
-    objects: Vec<Detection>,
+pub(crate) struct ListIn {
+    pub(crate) reported_world_from_vehicle: Pose,
+    pub(crate) model_version: u32,
+    pub(crate) objects: Vec<Detection>,
 }
 
 /// One frame's evaluation material.
 #[derive(Debug, Default)]
-struct LiveFrame {
-    scenario_frame: u32,
+pub(crate) struct LiveFrame {
+    pub(crate) scenario_frame: u32,
     /// The world's truth list (world frame).
-    truth: Vec<TruthObject>,
+    pub(crate) truth: Vec<TruthObject>,
     /// The global map (world frame).
-    map: Vec<Detection>,
+    pub(crate) map: Vec<Detection>,
+    /// The vehicles whose lists the edge fused into `map`; `None` while no map arrived.
+    pub(crate) map_mask: Option<u32>,
     /// `lists[k]`, when vehicle k's list arrived.
-    lists: Vec<Option<ListIn>>,
+    pub(crate) lists: Vec<Option<ListIn>>,
 }
 
 /// What the live AP is computed from.
@@ -75,12 +79,14 @@ impl EvalData {
         f.scenario_frame = scenario_frame;
     }
 
-    /// Vehicle `vehicle`'s object list of `frame`, in its own frame, with the pose it reported.
+    /// Vehicle `vehicle`'s object list of `frame`, in its own frame, with the pose it reported
+    /// and the version of the model that made it.
     pub fn set_list(
         &mut self,
         frame: u64,
         vehicle: usize,
         reported: Pose,
+        model_version: u32,
         objects: Vec<Detection>,
     ) {
         if vehicle >= self.k {
@@ -92,15 +98,40 @@ impl EvalData {
         }
         f.lists[vehicle] = Some(ListIn {
             reported_world_from_vehicle: reported,
+            model_version,
             objects,
         });
     }
 
-    /// The global map of `frame` (world frame).
-    pub fn set_map(&mut self, frame: u64, scenario_frame: u32, map: Vec<Detection>) {
+    /// The global map of `frame` (world frame), fused from the lists of `received_mask`.
+    pub fn set_map(
+        &mut self,
+        frame: u64,
+        scenario_frame: u32,
+        received_mask: u32,
+        map: Vec<Detection>,
+    ) {
         let f = self.frames.entry(frame).or_default();
         f.scenario_frame = scenario_frame;
         f.map = map;
+        f.map_mask = Some(received_mask);
+    }
+
+    /// Intelligent vehicles K and the rule that makes their maps.
+    pub(crate) fn fleet(&self) -> (usize, MapRule) {
+        (self.k, self.rule)
+    }
+
+    /// The frames the AP scores (run frame → material): those with truth whose scenario frame
+    /// satisfies `keep`, in run order. The shadow pass re-creates exactly these.
+    pub(crate) fn scored_frames(
+        &self,
+        keep: impl Fn(u32) -> bool,
+    ) -> impl Iterator<Item = (u64, &LiveFrame)> {
+        self.frames
+            .iter()
+            .filter(move |(_, f)| !f.truth.is_empty() && keep(f.scenario_frame))
+            .map(|(&seq, f)| (seq, f))
     }
 
     /// [`LiveAp`] over every frame that has truth. Frames without a map or a list count with
@@ -114,10 +145,7 @@ impl EvalData {
         let mut own: Vec<Vec<VehicleFrame>> = vec![Vec::new(); self.k];
         let mut fused: Vec<Vec<VehicleFrame>> = vec![Vec::new(); self.k];
         let mut frames = 0;
-        for (&seq, f) in &self.frames {
-            if f.truth.is_empty() || !keep(f.scenario_frame) {
-                continue;
-            }
+        for (seq, f) in self.scored_frames(keep) {
             frames += 1;
             let dense = frame_is_dense(&f.truth);
             for k in 0..self.k {
@@ -303,11 +331,12 @@ mod tests {
         e.set_truth(1, 0, &world());
         // Vehicle 0 misses objects 2 and 7 and reports a box outside its region.
         let me = Pose::new(0.0, 0.0, 2.5, 0.0);
-        e.set_list(1, 0, me, vec![det(100.0, 0.0, -1.7, 0.9)]);
+        e.set_list(1, 0, me, 0, vec![det(100.0, 0.0, -1.7, 0.9)]);
         // The global map: objects 7 and 2, and vehicle 0 itself (seen by vehicle 1).
         e.set_map(
             1,
             0,
+            0b01,
             vec![
                 det(60.0, 0.0, 0.8, 0.8),
                 det(0.0, 0.0, 0.8, 0.9),

@@ -401,8 +401,8 @@ impl Monitor<'_> {
                         .iter()
                         .map(detection_from_msg)
                         .collect();
-                    self.eval
-                        .set_list(h.frame, v, pose_from_msg(&h.world_from_vehicle), dets);
+                    let pose = pose_from_msg(&h.world_from_vehicle);
+                    self.eval.set_list(h.frame, v, pose, h.model_version, dets);
                 }
             });
         }
@@ -459,7 +459,8 @@ impl Monitor<'_> {
                     .iter()
                     .map(detection_from_map)
                     .collect();
-                self.eval.set_map(h.frame, h.scenario_frame, map);
+                self.eval
+                    .set_map(h.frame, h.scenario_frame, h.received_mask, map);
             }
         });
     }
