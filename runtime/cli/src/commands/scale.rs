@@ -1,9 +1,9 @@
 //! `invs-runtime scale --config FILE --vehicles 1,2,4,8,12,16 --duration 30s --out DIR`: the
-//! real-time system once per K, in turn (invs_realtime::campaigns::scale); writes scale.json and
+//! real-time system once per K, in turn (invs_campaigns::scale); writes scale.json and
 //! scale.png and prints the largest K within 0.1 % deadline misses and 1 % lists late or
 //! missing.
 
-use invs_realtime::campaigns::scale::{self, ScaleOptions};
+use invs_campaigns::scale::{self, ScaleOptions};
 use invs_realtime::run::orchestrator::{parse_duration, timestamp};
 use std::path::{Path, PathBuf};
 use std::time::Duration;

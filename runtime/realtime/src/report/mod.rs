@@ -1,6 +1,7 @@
 //! The run report: printed at the end of every run (also after Ctrl-C) and written as
 //! `report.json` (`deadline_misses`, `frames`, per stage `{"p50_us", "p99_us", "max_us", …}`).
 
+pub mod chaos;
 pub mod latency_plot;
 
 use crate::observe::monitor::{EvalData, FlObserved, LiveAp, Recovery, RunCounters};
@@ -42,9 +43,10 @@ pub struct Report {
     pub ap_by_phase: Option<PhaseAp>,
     /// The live FL/KD phases (`[learning] enabled`).
     pub learning: Option<LearningReport>,
-    /// The chaos soak's faults, recoveries and miss attribution (`soak --chaos`).
+    /// The chaos soak's faults, recoveries and miss attribution (`soak --chaos`, filled by
+    /// invs-campaigns through [`crate::run::campaign::FaultCampaign`]).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub chaos: Option<crate::campaigns::chaos::ChaosReport>,
+    pub chaos: Option<chaos::ChaosReport>,
     /// The MCAP recording of the run (`--record`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub recording: Option<invs_replay::recorder::RecordingReport>,

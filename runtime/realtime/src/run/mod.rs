@@ -1,7 +1,8 @@
 //! Running the system on one host: the orchestrator (one `invs-runtime --config` run, from the
-//! domain check to the report), the supervisor of the node processes, and the memory and
-//! /proc readers that watch them.
+//! domain check to the report), the hook a campaign of faults acts through inside a run, the
+//! supervisor of the node processes, and the memory and /proc readers that watch them.
 
+pub mod campaign;
 pub mod memory;
 pub mod orchestrator;
 pub mod procfs;

@@ -3,18 +3,19 @@
 //! processes, watches the run (status line, monitor), stops everything on Ctrl-C / SIGTERM /
 //! the end of the scenario / `--duration`, and prints and writes the report.
 
-use crate::campaigns::chaos::{self, Chaos, ChaosPlan, ChaosReport};
-use crate::observe::monitor::{self, Liveness, MonitorOptions};
+use crate::observe::monitor::{self, Liveness, MonitorOptions, MonitorResult};
 use crate::observe::stats::Histograms;
 use crate::report::{LearningReport, PhaseAp, Report};
+use crate::run::campaign::{BeforeReclaim, FaultCampaign, RunEnd, RunStart};
 use crate::run::memory::{MemoryTrace, ORCHESTRATOR};
 use crate::run::procfs::cpu_ns;
-use crate::run::supervisor::{LaunchSpec, Supervisor};
+use crate::run::supervisor::{LaunchSpec, NodeRecord, Supervisor};
 use anyhow::Context;
 use invs_scenario::Config;
 use invs_transport::Domain;
 use invs_transport::clock::{Clock, FrameClock, SystemClock, mono_now_ns};
 use invs_transport::node_names::NodeKind;
+use std::borrow::Cow;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -61,9 +62,6 @@ pub struct Args {
     /// Repeat the scenario until --duration ends (soak).
     #[arg(long, hide = true)]
     pub repeat: bool,
-    /// The chaos soak's fault schedule (`soak --chaos`).
-    #[arg(skip)]
-    pub chaos: Option<ChaosPlan>,
     /// Width of the end-to-end latency windows (`soak --window`; default 60 s).
     #[arg(skip)]
     pub latency_window: Option<Duration>,
@@ -175,34 +173,186 @@ pub fn with_vehicles(cfg: &Config, config_path: &Path, k: u32) -> anyhow::Result
 }
 
 /// Runs the whole system; see the module docs.
-// Long by design: the run's life in order (domain, monitor, supervisor, wait, shutdown,
-// report); each step is a few lines that share the run's state.
 pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunOutcome> {
+    run_with(cfg, config_path, args, None)
+}
+
+/// [`run`] with a campaign of faults acting in it (the chaos soak): see [`FaultCampaign`].
+pub fn run_with(
+    cfg: &Config,
+    config_path: &Path,
+    args: &Args,
+    mut campaign: Option<&mut (dyn FaultCampaign + '_)>,
+) -> anyhow::Result<RunOutcome> {
     // This process's CPU time is counted from here: a `scale` sweep runs one K after another in
     // the same process, and the earlier runs are not this one's cost.
     let own_cpu_start_ns = cpu_ns(std::process::id()).unwrap_or(0);
-    let overridden;
-    let cfg = match args.vehicles {
-        Some(k) => {
-            overridden = with_vehicles(cfg, config_path, k)?;
-            if overridden.runtime.fusion_bound_ms != cfg.runtime.fusion_bound_ms {
-                tracing::info!(
-                    vehicles = k,
-                    fusion_bound_ms = overridden.runtime.fusion_bound_ms,
-                    scenario_vehicles = cfg.traffic.intelligent_vehicles,
-                    scenario_bound_ms = cfg.runtime.fusion_bound_ms,
-                    "fusion bound grown with the fleet (runtime.fusion_bound_max_ms)"
-                );
-            }
-            &overridden
-        }
-        None => cfg,
+    let cfg = &*fleet_config(cfg, config_path, args)?;
+    check_learning(cfg)?;
+    let claimed = claim(cfg, args, campaign.as_deref_mut())?;
+    let k = cfg.traffic.intelligent_vehicles;
+    let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
+    // The nodes are processes on CLOCK_MONOTONIC; the monitor and supervisor read the same.
+    let clock = SystemClock::shared();
+    let run_id = invs_transport::run_id::new_run_id();
+    let mut nan_upload = args.inject_nan_upload.clone();
+    if let Some(c) = campaign.as_deref_mut() {
+        nan_upload.extend(c.start(RunStart {
+            vehicles: k,
+            run_id,
+            period_ns: frame_clock.period_ns,
+            domain: &claimed.domain,
+            learning: cfg.learning.enabled,
+            reclaimed: claimed.reclaimed,
+            reclaim_ms: claimed.reclaim_ms,
+        }));
+    }
+
+    invs_transport::stop_signal::raise_on_stop_signals(&STOP)
+        .context("cannot install the SIGINT/SIGTERM handler")?;
+    STOP.store(false, Ordering::SeqCst);
+    let live = Arc::new(Liveness::default());
+    let monitor = monitor::spawn(
+        claimed.domain.clone(),
+        MonitorOptions {
+            k: k as usize,
+            frame: frame_clock,
+            clock: Arc::clone(&clock),
+            run_id,
+            evaluate: !args.no_eval,
+            map_rule: cfg.map_rule(),
+            stats_ring: cfg.runtime.stats_ring,
+            latency_window: args
+                .latency_window
+                .unwrap_or(crate::observe::stats::DEFAULT_WINDOW),
+            train_frames_end: cfg.learning.train_frames_end,
+        },
+        live.clone(),
+    )?;
+    // Before the nodes: the recording holds the run's first frame.
+    let recorder = match &args.record {
+        Some(p) => Some(
+            invs_replay::recorder::Recorder::spawn(
+                claimed.domain.clone(),
+                invs_replay::recorder::RecorderOptions::new(
+                    p,
+                    cfg,
+                    config_path,
+                    &claimed.prefix,
+                    run_id,
+                )
+                .with_clouds_every(args.record_clouds),
+            )
+            .with_context(|| format!("cannot start the recording {}", p.display()))?,
+        ),
+        None => None,
     };
+    let mut sup = supervisor(cfg, args, &claimed, run_id, nan_upload, &live, &clock);
+    let nodes_json = claimed.out_dir.join("nodes.json");
+    let started = clock.now_ns();
+    let result = drive(
+        cfg,
+        args,
+        &claimed.domain,
+        &mut sup,
+        &live,
+        &nodes_json,
+        &*clock,
+        campaign.as_deref_mut(),
+    );
+    // Whatever happened, stop every child before reporting.
+    live.shutdown_ns.store(clock.now_ns(), Ordering::Relaxed);
+    sup.shutdown(Duration::from_secs(3));
+    let _ = std::fs::remove_dir_all(claimed.domain.state_dir());
+    let _ = sup.write_nodes(&nodes_json);
+    let recording = recorder.map(|r| r.stop());
+    live.stop.store(true, Ordering::Relaxed);
+    let mon = monitor
+        .join()
+        .map_err(|_| anyhow::anyhow!("the monitor thread panicked"))??;
+    // Before the report is written and plotted: that is not the run's cost.
+    let own_cpu_ns = cpu_ns(std::process::id())
+        .unwrap_or(0)
+        .saturating_sub(own_cpu_start_ns);
+    let (ended, memory, cpu) = result?;
+    if !args.quiet {
+        eprintln!();
+    }
+    let ran = Ran {
+        config_path,
+        args,
+        claimed: &claimed,
+        run_id,
+        period_ns: frame_clock.period_ns,
+        duration_s: clock.elapsed(started).as_secs_f64(),
+        ended,
+    };
+    let mut report = build_report(cfg, &ran, &mon, sup.records(), campaign);
+    report.recording = recording;
+    write_outputs(
+        &claimed.out_dir,
+        &report,
+        &mon.histograms,
+        frame_clock.period_ns as f64 / 1e6,
+        cfg.runtime.fusion_bound_ms,
+    )?;
+    Ok(RunOutcome {
+        report,
+        histograms: mon.histograms,
+        out_dir: claimed.out_dir,
+        memory,
+        cpu_ns: cpu,
+        orchestrator_cpu_ns: own_cpu_ns,
+    })
+}
+
+/// `cfg`, or with `--vehicles K` the config of that fleet.
+fn fleet_config<'a>(
+    cfg: &'a Config,
+    config_path: &Path,
+    args: &Args,
+) -> anyhow::Result<Cow<'a, Config>> {
+    let Some(k) = args.vehicles else {
+        return Ok(Cow::Borrowed(cfg));
+    };
+    let overridden = with_vehicles(cfg, config_path, k)?;
+    if overridden.runtime.fusion_bound_ms != cfg.runtime.fusion_bound_ms {
+        tracing::info!(
+            vehicles = k,
+            fusion_bound_ms = overridden.runtime.fusion_bound_ms,
+            scenario_vehicles = cfg.traffic.intelligent_vehicles,
+            scenario_bound_ms = cfg.runtime.fusion_bound_ms,
+            "fusion bound grown with the fleet (runtime.fusion_bound_max_ms)"
+        );
+    }
+    Ok(Cow::Owned(overridden))
+}
+
+/// The run's prefix, claimed, and its output folder, made.
+struct Claimed {
+    prefix: String,
+    domain: Domain,
+    out_dir: PathBuf,
+    log_dir: PathBuf,
+    /// The run's own config.toml, which the nodes read.
+    config_abs: PathBuf,
+    exe: PathBuf,
+    /// Dead nodes reclaimed under the prefix, and how long that took.
+    reclaimed: usize,
+    reclaim_ms: f64,
+}
+
+/// Claims the prefix (refusing a second runtime on it, reclaiming what dead nodes left) and
+/// makes the output folder with the run's config in it.
+fn claim(
+    cfg: &Config,
+    args: &Args,
+    campaign: Option<&mut (dyn FaultCampaign + '_)>,
+) -> anyhow::Result<Claimed> {
     let prefix = args
         .prefix
         .clone()
         .unwrap_or_else(|| cfg.runtime.prefix.clone());
-    check_learning(cfg)?;
     let domain = Domain::new(&prefix)?;
     // Outside clients (a Python subscriber waiting for the system) are not a runtime.
     domain.refuse_if_running(invs_transport::node_names::is_runtime_node_name)?;
@@ -223,76 +373,48 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
     .with_context(|| format!("cannot write {}", run_config.display()))?;
     let config_abs = std::fs::canonicalize(&run_config).unwrap_or(run_config);
     let exe = std::env::current_exe().context("cannot find the invs-runtime executable")?;
-    // Chaos: a dead node's shared memory under the prefix, for the reclaim below to meet.
-    let planted = args.chaos.as_ref().map(|_| {
-        chaos::plant_stale_node(&exe, &config_abs, &prefix, &domain).map_err(|e| format!("{e:#}"))
-    });
+    if let Some(c) = campaign {
+        c.before_reclaim(BeforeReclaim {
+            exe: &exe,
+            config: &config_abs,
+            prefix: &prefix,
+            domain: &domain,
+        });
+    }
     // State a previous run under this prefix left (the edge's final model of another run).
     let _ = std::fs::remove_dir_all(domain.state_dir());
     let reclaim_t0 = mono_now_ns();
     let reclaimed = domain.reclaim_stale()?;
     let reclaim_ms = (mono_now_ns() - reclaim_t0) as f64 / 1e6;
-    let k = cfg.traffic.intelligent_vehicles;
-    let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
-    // The nodes are processes on CLOCK_MONOTONIC; the monitor and supervisor read the same.
-    let clock = SystemClock::shared();
-    let run_id = invs_transport::run_id::new_run_id();
-    let mut nan_upload = args.inject_nan_upload.clone();
-    let mut chaos = args.chaos.clone().map(|plan| {
-        let mut c = Chaos::new(plan, k, run_id, frame_clock.period_ns, domain.clone());
-        if let Some(p) = planted.clone() {
-            c.record(chaos::stale_shm_event(p, reclaimed, reclaim_ms));
-        }
-        let v = c.pick_vehicle();
-        if cfg.learning.enabled {
-            nan_upload.push(v);
-        }
-        c.record(chaos::nan_upload_event(cfg.learning.enabled, v));
-        c
-    });
+    Ok(Claimed {
+        prefix,
+        domain,
+        out_dir,
+        log_dir,
+        config_abs,
+        exe,
+        reclaimed,
+        reclaim_ms,
+    })
+}
 
-    invs_transport::stop_signal::raise_on_stop_signals(&STOP)
-        .context("cannot install the SIGINT/SIGTERM handler")?;
-    STOP.store(false, Ordering::SeqCst);
-    let live = Arc::new(Liveness::default());
-    let monitor = monitor::spawn(
-        domain.clone(),
-        MonitorOptions {
-            k: k as usize,
-            frame: frame_clock,
-            clock: Arc::clone(&clock),
-            run_id,
-            evaluate: !args.no_eval,
-            map_rule: cfg.map_rule(),
-            stats_ring: cfg.runtime.stats_ring,
-            latency_window: args
-                .latency_window
-                .unwrap_or(crate::observe::stats::DEFAULT_WINDOW),
-            train_frames_end: cfg.learning.train_frames_end,
-        },
-        live.clone(),
-    )?;
-
-    // Before the nodes: the recording holds the run's first frame.
-    let recorder = match &args.record {
-        Some(p) => Some(
-            invs_replay::recorder::Recorder::spawn(
-                domain.clone(),
-                invs_replay::recorder::RecorderOptions::new(p, cfg, config_path, &prefix, run_id)
-                    .with_clouds_every(args.record_clouds),
-            )
-            .with_context(|| format!("cannot start the recording {}", p.display()))?,
-        ),
-        None => None,
-    };
-
-    let mut sup = Supervisor::new(
+/// The supervisor of the run's node processes (none started yet).
+fn supervisor(
+    cfg: &Config,
+    args: &Args,
+    claimed: &Claimed,
+    run_id: u64,
+    nan_upload: Vec<u32>,
+    live: &Arc<Liveness>,
+    clock: &Arc<dyn Clock>,
+) -> Supervisor {
+    Supervisor::new(
         LaunchSpec {
-            exe,
-            config: config_abs,
-            prefix: prefix.clone(),
+            exe: claimed.exe.clone(),
+            config: claimed.config_abs.clone(),
+            prefix: claimed.prefix.clone(),
             run_id,
-            log_dir: log_dir.clone(),
+            log_dir: claimed.log_dir.clone(),
             repeat_world: args.repeat,
             malformed: args.inject_malformed.clone(),
             nan_upload,
@@ -303,41 +425,31 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         },
         &cfg.runtime,
         live.clone(),
-        Arc::clone(&clock),
-    );
-    let nodes_json = out_dir.join("nodes.json");
-    let started = clock.now_ns();
-    let result = drive(
-        cfg,
-        args,
-        &domain,
-        &mut sup,
-        &live,
-        &nodes_json,
-        k,
-        &*clock,
-        chaos.as_mut(),
-    );
-    // Whatever happened, stop every child before reporting.
-    live.shutdown_ns.store(clock.now_ns(), Ordering::Relaxed);
-    sup.shutdown(Duration::from_secs(3));
-    let _ = std::fs::remove_dir_all(domain.state_dir());
-    let _ = sup.write_nodes(&nodes_json);
-    let recording = recorder.map(|r| r.stop());
-    live.stop.store(true, Ordering::Relaxed);
-    let mon = monitor
-        .join()
-        .map_err(|_| anyhow::anyhow!("the monitor thread panicked"))??;
-    // Before the report is written and plotted: that is not the run's cost.
-    let own_cpu_ns = cpu_ns(std::process::id())
-        .unwrap_or(0)
-        .saturating_sub(own_cpu_start_ns);
-    let (ended, memory, cpu) = result?;
-    if !args.quiet {
-        eprintln!();
-    }
+        Arc::clone(clock),
+    )
+}
 
+/// What the report says of the run besides what the monitor saw.
+struct Ran<'a> {
+    config_path: &'a Path,
+    args: &'a Args,
+    claimed: &'a Claimed,
+    run_id: u64,
+    period_ns: u64,
+    duration_s: f64,
+    ended: String,
+}
+
+/// The report of a finished run (without its recording, which the caller adds).
+fn build_report(
+    cfg: &Config,
+    ran: &Ran<'_>,
+    mon: &MonitorResult,
+    nodes: Vec<NodeRecord>,
+    campaign: Option<&mut (dyn FaultCampaign + '_)>,
+) -> Report {
     let frames = mon.counters.frames;
+    let no_eval = ran.args.no_eval;
     let learning = cfg.learning.enabled.then(|| {
         LearningReport::from_observed(
             &cfg.learning,
@@ -345,30 +457,24 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
             &mon.fl,
         )
     });
-    let chaos_report = args.chaos.as_ref().zip(chaos).map(|(plan, c)| {
-        let mut events = c.into_events();
-        let rounds = learning.as_ref().map_or(&[][..], |l| &l.rounds[..]);
-        chaos::resolve_nan_upload(&mut events, rounds);
-        ChaosReport::build(
-            plan,
-            events,
-            &mon.misses,
-            mon.misses_not_kept,
-            &mon.counters,
-            frame_clock.period_ns,
-        )
+    let chaos = campaign.map(|c| {
+        c.report(RunEnd {
+            monitor: mon,
+            learning: learning.as_ref(),
+            period_ns: ran.period_ns,
+        })
     });
-    let report = Report {
+    Report {
         scenario: cfg.scenario.name.clone(),
-        config: config_path.display().to_string(),
-        prefix,
-        run_id,
+        config: ran.config_path.display().to_string(),
+        prefix: ran.claimed.prefix.clone(),
+        run_id: ran.run_id,
         detector: format!("{:?}", cfg.runtime.detector).to_lowercase(),
-        vehicles: k,
+        vehicles: cfg.traffic.intelligent_vehicles,
         rate_hz: cfg.scenario.rate_hz,
         fusion_bound_ms: cfg.runtime.fusion_bound_ms,
-        duration_s: clock.elapsed(started).as_secs_f64(),
-        ended,
+        duration_s: ran.duration_s,
+        ended: ran.ended.clone(),
         deadline_miss_rate: if frames > 0 {
             mon.counters.deadline_misses as f64 / frames as f64
         } else {
@@ -376,33 +482,17 @@ pub fn run(cfg: &Config, config_path: &Path, args: &Args) -> anyhow::Result<RunO
         },
         counters: mon.counters.clone(),
         stages: Report::stages_from(&mon.histograms),
-        ap: (!args.no_eval).then(|| mon.eval.live_ap()),
-        nodes: sup.records(),
+        ap: (!no_eval).then(|| mon.eval.live_ap()),
+        nodes,
         recoveries: mon.recoveries.clone(),
-        stale_nodes_reclaimed: reclaimed,
-        ap_by_phase: (!args.no_eval
+        stale_nodes_reclaimed: ran.claimed.reclaimed,
+        ap_by_phase: (!no_eval
             && (cfg.learning.enabled || cfg.learning.train_frames_end < cfg.scenario.frames))
             .then(|| PhaseAp::from_eval(&mon.eval, cfg.learning.train_frames_end)),
         learning,
-        chaos: chaos_report,
-        recording,
-    };
-    let period_ms = frame_clock.period_ns as f64 / 1e6;
-    write_outputs(
-        &out_dir,
-        &report,
-        &mon.histograms,
-        period_ms,
-        cfg.runtime.fusion_bound_ms,
-    )?;
-    Ok(RunOutcome {
-        report,
-        histograms: mon.histograms,
-        out_dir,
-        memory,
-        cpu_ns: cpu,
-        orchestrator_cpu_ns: own_cpu_ns,
-    })
+        chaos,
+        recording: None,
+    }
 }
 
 /// `report.json` and `latency.png` in `out_dir`.
@@ -431,6 +521,8 @@ fn write_outputs(
 /// CPU time (ns) per node.
 type Cpu = Vec<(String, u64)>;
 
+/// Starts the nodes, then watches the run until it ends; returns how it ended, the memory
+/// readings and every node's CPU time.
 #[allow(clippy::too_many_arguments)]
 fn drive(
     cfg: &Config,
@@ -439,12 +531,50 @@ fn drive(
     sup: &mut Supervisor,
     live: &Liveness,
     nodes_json: &Path,
-    k: u32,
     clock: &dyn Clock,
-    mut chaos: Option<&mut Chaos>,
+    mut campaign: Option<&mut (dyn FaultCampaign + '_)>,
 ) -> anyhow::Result<(String, MemoryTrace, Cpu)> {
     let started = clock.now_ns();
-    // Consumers first, the world (the clock) last, so the first frames find everyone listening.
+    start_nodes(cfg, args, domain, sup, clock)?;
+    sup.write_nodes(nodes_json)?;
+    if let Some(c) = campaign.as_deref_mut() {
+        c.begin(clock.now_ns());
+    }
+    let mut memory = MemoryTrace::new(RSS_EVERY.as_secs_f64());
+    let ended = watch(
+        cfg,
+        args,
+        sup,
+        live,
+        nodes_json,
+        clock,
+        started,
+        &mut memory,
+        campaign.as_deref_mut(),
+    )?;
+    if let Some(c) = campaign {
+        // Before the shutdown: a stopped vehicle is continued so it can stop.
+        c.finish(clock.now_ns());
+    }
+    sample_memory(&mut memory, sup, clock.elapsed(started));
+    let cpu = sup
+        .pids()
+        .into_iter()
+        .filter_map(|(n, p)| cpu_ns(p).map(|c| (n, c)))
+        .collect();
+    Ok((ended, memory, cpu))
+}
+
+/// Starts every node and waits until each is up: consumers first, the world (the clock) last,
+/// so the first frames find everyone listening.
+fn start_nodes(
+    cfg: &Config,
+    args: &Args,
+    domain: &Domain,
+    sup: &mut Supervisor,
+    clock: &dyn Clock,
+) -> anyhow::Result<()> {
+    let k = cfg.traffic.intelligent_vehicles;
     let mut want: Vec<(Domain, String)> = Vec::new();
     if let Some(h) = &args.hosts {
         // Each host's bridge first: it opens the services that cross.
@@ -474,92 +604,93 @@ fn drive(
     if let Some(h) = &args.hosts {
         wait_for_links(sup, h, k, Duration::from_secs(20), clock)?;
     }
-    sup.start(NodeKind::World)?;
-    sup.write_nodes(nodes_json)?;
-    if let Some(c) = chaos.as_deref_mut() {
-        c.begin(clock.now_ns());
-    }
+    sup.start(NodeKind::World)
+}
 
+/// The orchestrator's loop, every 5 ms until the run ends: supervise, step the campaign, read
+/// memory, print the status line. Returns how the run ended.
+#[allow(clippy::too_many_arguments)]
+fn watch(
+    cfg: &Config,
+    args: &Args,
+    sup: &mut Supervisor,
+    live: &Liveness,
+    nodes_json: &Path,
+    clock: &dyn Clock,
+    started: u64,
+    memory: &mut MemoryTrace,
+    mut campaign: Option<&mut (dyn FaultCampaign + '_)>,
+) -> anyhow::Result<String> {
     let status_every = Duration::from_millis(cfg.runtime.status_interval_ms);
     let mut last_status = clock.now_ns();
     let mut restarts_seen = 0;
     let mut world_done_at: Option<u64> = None;
-    let mut memory = MemoryTrace::new(RSS_EVERY.as_secs_f64());
     // The first reading after start-up, then every RSS_EVERY.
     let mut next_rss = started + RSS_FIRST.as_nanos() as u64;
-    let ended = loop {
+    loop {
         if STOP.load(Ordering::SeqCst) {
-            break "interrupted".to_string();
+            return Ok("interrupted".to_string());
         }
         if let Some(d) = args.duration
             && clock.elapsed(started) >= d
         {
-            break "duration reached".to_string();
+            return Ok("duration reached".to_string());
         }
         sup.poll(false)?;
-        if let Some(c) = chaos.as_deref_mut() {
-            let may_start = args
+        if let Some(c) = campaign.as_deref_mut() {
+            let left = args
                 .duration
-                .is_none_or(|d| clock.elapsed(started) + chaos::END_MARGIN < d);
-            c.step(clock.now_ns(), sup, live, may_start);
+                .map(|d| d.saturating_sub(clock.elapsed(started)));
+            c.step(clock.now_ns(), sup, live, left);
         }
         if sup.total_restarts() != restarts_seen {
             restarts_seen = sup.total_restarts();
             sup.write_nodes(nodes_json)?;
         }
         if let Some(n) = sup.gave_up() {
-            break format!("node {n} died and is not restarted");
+            return Ok(format!("node {n} died and is not restarted"));
         }
         if sup.world_finished() && world_done_at.is_none() {
             world_done_at = Some(clock.now_ns());
         }
         // Give the last frame time to be fused and published.
         if world_done_at.is_some_and(|t| clock.elapsed(t) > Duration::from_millis(300)) {
-            break "scenario complete".to_string();
+            return Ok("scenario complete".to_string());
         }
         if clock.now_ns() >= next_rss {
             next_rss += RSS_EVERY.as_nanos() as u64;
-            sample_memory(&mut memory, sup, clock.elapsed(started));
-        }
-        if !args.quiet
-            && clock.elapsed(last_status) >= status_every
-            && live.fl_paused.load(Ordering::Relaxed)
-        {
-            last_status = clock.now_ns();
-            eprint!(
-                "\r[{:>6.1} s] world paused for federated learning: {}/{} rounds closed              ",
-                clock.elapsed(started).as_secs_f64(),
-                live.fl_rounds_closed.load(Ordering::Relaxed),
-                cfg.learning.rounds
-            );
-            let _ = std::io::stderr().flush();
+            sample_memory(memory, sup, clock.elapsed(started));
         }
         if !args.quiet && clock.elapsed(last_status) >= status_every {
             last_status = clock.now_ns();
-            eprint!(
-                "\r[{:>6.1} s] frame {:>6}  maps {:>6}  misses {:>4}  e2e {:>6.1} ms  restarts {}   ",
-                clock.elapsed(started).as_secs_f64(),
-                live.last_frame.load(Ordering::Relaxed),
-                live.maps.load(Ordering::Relaxed),
-                live.misses.load(Ordering::Relaxed),
-                live.last_e2e_us.load(Ordering::Relaxed) as f64 / 1e3,
-                sup.total_restarts()
-            );
-            let _ = std::io::stderr().flush();
+            print_status(cfg, sup, live, clock.elapsed(started));
         }
         std::thread::sleep(Duration::from_millis(5));
-    };
-    if let Some(c) = chaos {
-        // Before the shutdown: a stopped vehicle is continued so it can stop.
-        c.finish(clock.now_ns());
     }
-    sample_memory(&mut memory, sup, clock.elapsed(started));
-    let cpu = sup
-        .pids()
-        .into_iter()
-        .filter_map(|(n, p)| cpu_ns(p).map(|c| (n, c)))
-        .collect();
-    Ok((ended, memory, cpu))
+}
+
+/// The live status line (on stderr, over itself): the FL pause's rounds while the world is
+/// paused, the frames, maps, misses and restarts otherwise.
+fn print_status(cfg: &Config, sup: &Supervisor, live: &Liveness, t: Duration) {
+    if live.fl_paused.load(Ordering::Relaxed) {
+        eprint!(
+            "\r[{:>6.1} s] world paused for federated learning: {}/{} rounds closed              ",
+            t.as_secs_f64(),
+            live.fl_rounds_closed.load(Ordering::Relaxed),
+            cfg.learning.rounds
+        );
+    } else {
+        eprint!(
+            "\r[{:>6.1} s] frame {:>6}  maps {:>6}  misses {:>4}  e2e {:>6.1} ms  restarts {}   ",
+            t.as_secs_f64(),
+            live.last_frame.load(Ordering::Relaxed),
+            live.maps.load(Ordering::Relaxed),
+            live.misses.load(Ordering::Relaxed),
+            live.last_e2e_us.load(Ordering::Relaxed) as f64 / 1e3,
+            sup.total_restarts()
+        );
+    }
+    let _ = std::io::stderr().flush();
 }
 
 /// When the first memory reading is taken (after start-up) and how often after it.

@@ -3,9 +3,9 @@
 
 use super::faults::*;
 use super::plan::*;
-use crate::observe::monitor::{EDGE_SLOT, Liveness};
-use crate::run::supervisor::Supervisor;
 use invs_msgs::LAYOUT_HASH;
+use invs_realtime::observe::monitor::{EDGE_SLOT, Liveness};
+use invs_realtime::run::supervisor::Supervisor;
 use invs_transport::clock::mono_now_ns;
 use invs_transport::{self as transport, Domain, TransportError};
 use rand::seq::SliceRandom;

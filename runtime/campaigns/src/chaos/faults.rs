@@ -140,7 +140,10 @@ pub fn nan_upload_event(fl_enabled: bool, vehicle: u32) -> FaultEvent {
 /// The NaN upload's outcome, read from the FL rounds the edge reported: recovered when the
 /// edge refused the vehicle's upload as non-finite and the round still closed (its duration is
 /// the recovery: the fleet got a finite g without the poisoned upload).
-pub fn resolve_nan_upload(events: &mut [FaultEvent], rounds: &[crate::report::RoundReport]) {
+pub fn resolve_nan_upload(
+    events: &mut [FaultEvent],
+    rounds: &[invs_realtime::report::RoundReport],
+) {
     for e in events
         .iter_mut()
         .filter(|e| e.kind == FaultKind::NanUpload && e.skipped.is_none())

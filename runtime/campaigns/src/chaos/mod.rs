@@ -10,13 +10,21 @@
 //! Events never overlap: the next one is drawn only after the previous one recovered (or gave
 //! up), `interval`…2×`interval` later, so a miss can be attributed to one fault at most.
 
+//!
+//! The orchestrator runs the soak through [`ChaosCampaign`], invs-realtime's
+//! [`FaultCampaign`](invs_realtime::run::campaign::FaultCampaign); what it finds goes to the
+//! `chaos` section of report.json ([`ChaosReport`], defined with the report).
+
 mod accounting;
+mod campaign;
 mod faults;
 mod plan;
 mod schedule;
 
-pub use accounting::{ChaosReport, FrameAccount};
+pub use accounting::report;
+pub use campaign::ChaosCampaign;
 pub use faults::{nan_upload_event, plant_stale_node, resolve_nan_upload, stale_shm_event};
+pub use invs_realtime::report::chaos::{ChaosReport, FrameAccount};
 pub use plan::{ChaosPlan, END_MARGIN, FaultEvent, FaultKind, RogueOutcome, STOP_MS};
 pub use schedule::Chaos;
 
@@ -26,13 +34,13 @@ mod tests {
     use super::faults::*;
     use super::plan::*;
     use super::schedule::*;
-    use crate::observe::monitor::{Miss, MissKind, RunCounters};
+    use invs_realtime::observe::monitor::{Miss, MissKind, RunCounters};
     use invs_transport::Domain;
     use std::time::Duration;
 
     #[test]
     fn a_nan_upload_recovers_when_its_round_refused_it_and_closed() {
-        use crate::report::{AcceptedUpload, RoundReport};
+        use invs_realtime::report::{AcceptedUpload, RoundReport};
         let round = |rejected: Vec<(u32, String)>| RoundReport {
             round: 0,
             status: "aggregated".into(),
@@ -104,7 +112,7 @@ mod tests {
             seed: 7,
             interval: Duration::from_secs(1),
         };
-        let r = ChaosReport::build(&plan, events, &misses, 0, &c, P);
+        let r = report(&plan, events, &misses, 0, &c, P);
         assert_eq!((r.attributed_misses, r.unattributed_misses), (3, 2));
         assert_eq!(r.events[0].misses, 3);
         assert_eq!(r.events[1].misses, 0);

@@ -1,16 +1,16 @@
 //! The cost curve (`invs-runtime scale --vehicles 1,2,4,8 --duration 30s --out DIR`): the whole
-//! real-time system ([`crate::run::orchestrator::run`]) once per K intelligent vehicles, in turn, each
-//! for the same wall time and repeating the scenario if it is shorter. Per K it keeps deadline
+//! real-time system ([`orchestrator::run`]) once per K intelligent vehicles, in turn, each for
+//! the same wall time and repeating the scenario if it is shorter. Per K it keeps deadline
 //! misses **and** lists late or missing at the fusion bound (a deadline met with lists missing
 //! is not real time), the latency percentiles, CPU time per frame of every process kind,
 //! resident memory and the global map's AP; `scale.json` and `scale.png` go to DIR, each
 //! run's own report to DIR/k<K>/.
 
-use crate::report::Report;
-use crate::run::orchestrator::{self, RunOutcome};
-use crate::run::procfs::load_avg_1m;
 use invs_plot::plotters::prelude::*;
 use invs_plot::{draw_png, house_mesh, house_series_labels, text};
+use invs_realtime::report::Report;
+use invs_realtime::run::orchestrator::{self, RunOutcome};
+use invs_realtime::run::procfs::load_avg_1m;
 use invs_scenario::Config;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -246,7 +246,7 @@ pub fn run(
     anyhow::ensure!(!opts.vehicles.is_empty(), "--vehicles: no K given");
     // Every K is checked before the first run starts, so a bad list fails at once.
     for &k in &opts.vehicles {
-        crate::run::orchestrator::with_vehicles(cfg, config_path, k)?;
+        orchestrator::with_vehicles(cfg, config_path, k)?;
     }
     std::fs::create_dir_all(&opts.out)?;
     let base_prefix = opts

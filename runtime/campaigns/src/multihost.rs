@@ -1,0 +1,359 @@
+//! The multi-host run (`invs-runtime multihost`): the whole system on this machine as K + 1
+//! hosts — Linux network namespaces joined by veth pairs, each host with its own iceoryx2
+//! prefix, zenoh between them (invs-bridge). The edge host runs the world (frame clock and
+//! truth, no clouds), the edge and its bridge; vehicle k's host runs its own world follower
+//! (its cloud only), the vehicle and its bridge. Needs root. The namespaces are removed at the
+//! end, on Ctrl-C and on an error; a set left by a killed run is removed at the next start.
+//! report.json gets a `network` section (bytes per frame beside the raw cloud, latency per
+//! link, rejections).
+//!
+//! The run goes in phases: [`prepare`] (root, stale namespaces, output folder, keys), the
+//! hosts, [`claim_prefixes`], [`host_plan`] (each bridge's endpoints and link faults), the
+//! orchestrator's run over the plan, and [`add_network_section`].
+
+use anyhow::Context;
+use invs_bridge::netns::{self, Hosts};
+use invs_bridge::report::{self, HostEntry, NetworkReport};
+use invs_realtime::run::orchestrator::{self, RunOutcome};
+use invs_realtime::run::supervisor::{HostPlan, HostSlot};
+use invs_scenario::Config;
+use invs_transport::Domain;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+#[derive(Debug, Clone, Default)]
+pub struct MultihostOptions {
+    /// Output folder for report.json, logs/, keys/ and network/ (default runs/<start time>/).
+    pub out: Option<PathBuf>,
+    /// Stop after this long instead of at the end of the scenario.
+    pub duration: Option<Duration>,
+    /// Intelligent vehicles K, overriding `[traffic] intelligent_vehicles`.
+    pub vehicles: Option<u32>,
+    /// First part of every host's iceoryx2 prefix (default `[runtime] prefix` + "mh_").
+    pub prefix: Option<String>,
+    /// Delay added to every message crossing to and from the impaired vehicle hosts (ms).
+    pub delay_ms: f64,
+    /// Fraction of the messages crossing to and from the impaired vehicle hosts that are lost.
+    pub loss: f64,
+    /// Vehicle hosts whose link gets the delay and loss (empty: every link).
+    pub impair: Vec<u32>,
+    /// The link heals this long after the start (None: the faults last the whole run).
+    pub impair_for: Option<Duration>,
+    pub quiet: bool,
+    pub no_eval: bool,
+    /// Fault injection (tests): vehicle 0's bridge also sends every N-th list forged,
+    /// replayed and unsigned (0: none).
+    pub inject_bad_every: u32,
+}
+
+/// Each host's iceoryx2 prefix: the edge host's `<base>edge_`, vehicle k's `<base>v<k>_`.
+#[derive(Debug, Clone)]
+pub struct Prefixes {
+    pub base: String,
+}
+
+impl Prefixes {
+    pub fn edge(&self) -> String {
+        format!("{}edge_", self.base)
+    }
+    pub fn vehicle(&self, v: u32) -> String {
+        format!("{}v{v}_", self.base)
+    }
+}
+
+/// What a multi-host run hands back: its run and its `network` section.
+#[derive(Debug)]
+pub struct MultihostOutcome {
+    pub run: RunOutcome,
+    pub network: NetworkReport,
+    /// When the impaired links healed (from the options).
+    pub impair_for: Option<Duration>,
+}
+
+/// Runs the system as K + 1 namespaced hosts; `progress` gets the lines said before the run.
+pub fn run(
+    cfg: &Config,
+    config_path: &Path,
+    opts: &MultihostOptions,
+    mut progress: impl FnMut(&str),
+) -> anyhow::Result<MultihostOutcome> {
+    let (mut cfg, dirs) = prepare(cfg, config_path, opts, &mut progress)?;
+    let k = cfg.traffic.intelligent_vehicles;
+    let hosts = Hosts::create(k)?;
+    let prefixes = Prefixes {
+        base: opts
+            .prefix
+            .clone()
+            .unwrap_or_else(|| format!("{}mh_", cfg.runtime.prefix)),
+    };
+    claim_prefixes(&prefixes, k)?;
+    // Every host reads one config: the keys and the run's own zenoh key prefix here; each
+    // bridge's endpoints and link faults on its command line.
+    cfg.network.keys_dir = dirs.keys.display().to_string();
+    cfg.network.key_prefix = format!("invs/mh{}", std::process::id());
+    let plan = host_plan(opts, &hosts, &prefixes, dirs.stats.clone());
+    progress(&format!(
+        "multihost: {} hosts in network namespaces ({} … {}), zenoh on {}",
+        k + 1,
+        hosts.edge.netns,
+        hosts.vehicles.last().map_or("", |h| h.netns.as_str()),
+        hosts.edge_endpoint(),
+    ));
+    let sys = orchestrator::Args {
+        out: Some(dirs.out.clone()),
+        prefix: Some(prefixes.edge()),
+        duration: opts.duration,
+        quiet: opts.quiet,
+        no_eval: opts.no_eval,
+        hosts: Some(plan),
+        ..Default::default()
+    };
+    let outcome = orchestrator::run(&cfg, config_path, &sys);
+    let entries = host_entries(&hosts, &prefixes);
+    // The namespaces go first, whatever the run's outcome.
+    drop(hosts);
+    let run = outcome?;
+    let network = report::build(&dirs.stats, entries);
+    add_network_section(&run.out_dir.join("report.json"), &network)?;
+    Ok(MultihostOutcome {
+        run,
+        network,
+        impair_for: opts.impair_for,
+    })
+}
+
+/// The run's folders: `out` as given, `keys` and `stats` (the bridges' `network/`) in it.
+#[derive(Debug, Clone)]
+pub struct RunDirs {
+    pub out: PathBuf,
+    pub keys: PathBuf,
+    pub stats: PathBuf,
+}
+
+/// The fleet's config, checked for root, stale namespaces removed, the output folder made with
+/// fresh keys and an empty `network/`.
+pub fn prepare(
+    cfg: &Config,
+    config_path: &Path,
+    opts: &MultihostOptions,
+    progress: &mut impl FnMut(&str),
+) -> anyhow::Result<(Config, RunDirs)> {
+    let cfg = match opts.vehicles {
+        Some(k) => orchestrator::with_vehicles(cfg, config_path, k)?,
+        None => cfg.clone(),
+    };
+    if !netns::is_root() {
+        return Err(netns::NetnsError::NotRoot.into());
+    }
+    let k = cfg.traffic.intelligent_vehicles;
+    for r in netns::clean_stale().context("cannot list the network namespaces")? {
+        progress(&format!("removed a stale namespace of a killed run: {r}"));
+    }
+    let out = opts
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(orchestrator::timestamp()));
+    std::fs::create_dir_all(&out)
+        .with_context(|| format!("cannot create the output folder {}", out.display()))?;
+    let out_abs = std::fs::canonicalize(&out)?;
+    // Fresh keys per run; a deployment makes them once with `invs-runtime keygen`.
+    let keys = out_abs.join("keys");
+    invs_bridge::envelope::keygen(&keys, k)?;
+    let stats = out_abs.join("network");
+    std::fs::create_dir_all(&stats)?;
+    for f in std::fs::read_dir(&stats)?.flatten() {
+        let _ = std::fs::remove_file(f.path());
+    }
+    Ok((cfg, RunDirs { out, keys, stats }))
+}
+
+/// Every host's prefix: refused if a runtime is on it, dead nodes and old state removed.
+pub fn claim_prefixes(prefixes: &Prefixes, k: u32) -> anyhow::Result<()> {
+    for p in std::iter::once(prefixes.edge()).chain((0..k).map(|v| prefixes.vehicle(v))) {
+        let d = Domain::new(&p)?;
+        d.refuse_if_running(invs_transport::node_names::is_runtime_node_name)?;
+        d.reclaim_stale()?;
+        let _ = std::fs::remove_dir_all(d.state_dir());
+    }
+    Ok(())
+}
+
+/// Where each node runs, and each bridge's command line: the edge's listens, the vehicles'
+/// connect; the impaired links get the delay and loss.
+pub fn host_plan(
+    opts: &MultihostOptions,
+    hosts: &Hosts,
+    prefixes: &Prefixes,
+    stats_dir: PathBuf,
+) -> HostPlan {
+    let k = hosts.vehicles.len() as u32;
+    let endpoint = hosts.edge_endpoint();
+    let impaired = |v: u32| {
+        (opts.delay_ms > 0.0 || opts.loss > 0.0)
+            && (opts.impair.is_empty() || opts.impair.contains(&v))
+    };
+    // One absolute end for every bridge (CLOCK_REALTIME), so a restarted bridge does not
+    // start its faults over.
+    let impair_until_ns = opts.impair_for.map_or(0, |d| {
+        invs_bridge::bridge::real_now_ns() + d.as_nanos() as u64
+    });
+    let fault_args = || {
+        vec![
+            "--delay-ms".to_string(),
+            opts.delay_ms.to_string(),
+            "--loss".to_string(),
+            opts.loss.to_string(),
+            "--impair-until-realtime-ns".to_string(),
+            impair_until_ns.to_string(),
+        ]
+    };
+    let edge_args = {
+        let mut a = vec!["--listen".to_string(), endpoint.clone()];
+        // The edge side of an impaired link: the edge receives every vehicle's list, so a
+        // delay here is on all links; only when every link is impaired.
+        if (0..k).all(impaired) {
+            a.extend(fault_args());
+        }
+        a
+    };
+    let vehicle_slot = |v: u32, netns: &str| {
+        let mut a = vec!["--connect".to_string(), endpoint.clone()];
+        if impaired(v) {
+            a.extend(fault_args());
+        }
+        if v == 0 && opts.inject_bad_every > 0 {
+            a.extend([
+                "--inject-bad-every".into(),
+                opts.inject_bad_every.to_string(),
+            ]);
+        }
+        HostSlot {
+            netns: netns.to_string(),
+            prefix: prefixes.vehicle(v),
+            bridge_args: a,
+        }
+    };
+    HostPlan {
+        edge: HostSlot {
+            netns: hosts.edge.netns.clone(),
+            prefix: prefixes.edge(),
+            bridge_args: edge_args,
+        },
+        vehicles: hosts
+            .vehicles
+            .iter()
+            .enumerate()
+            .map(|(v, h)| vehicle_slot(v as u32, &h.netns))
+            .collect(),
+        stats_dir,
+    }
+}
+
+/// The hosts as the `network` section lists them.
+fn host_entries(hosts: &Hosts, prefixes: &Prefixes) -> Vec<HostEntry> {
+    hosts
+        .all()
+        .map(|h| HostEntry {
+            name: h.name.clone(),
+            namespace: h.netns.clone(),
+            address: h.address.clone(),
+            iceoryx2_prefix: if h.name == "edge" {
+                prefixes.edge()
+            } else {
+                prefixes.vehicle(h.name.trim_start_matches("vehicle_").parse().unwrap_or(0))
+            },
+        })
+        .collect()
+}
+
+/// Adds the `network` section to the run's report.json.
+pub fn add_network_section(report_path: &Path, net: &NetworkReport) -> anyhow::Result<()> {
+    let mut json: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(report_path)
+            .with_context(|| format!("cannot read {}", report_path.display()))?,
+    )?;
+    json["network"] = serde_json::to_value(net)?;
+    std::fs::write(report_path, serde_json::to_vec_pretty(&json)?)
+        .with_context(|| format!("cannot write {}", report_path.display()))
+}
+
+impl MultihostOutcome {
+    /// The run's report, the network's figures and, with healed links, whether the system
+    /// came back.
+    pub fn to_text(&self) -> String {
+        let mut s = self.run.report.to_text();
+        s.push_str(&network_text(&self.network));
+        if let Some(d) = self.impair_for {
+            // Whether the system came back once the link healed, window by window.
+            let w = &self.run.report.counters.lists_by_window;
+            let series: Vec<String> = w
+                .iter()
+                .map(|w| {
+                    format!(
+                        "{:.0}s {:.1}%",
+                        w.start_s,
+                        100.0 * w.lists_late_or_missing as f64 / w.lists_expected.max(1) as f64
+                    )
+                })
+                .collect();
+            let _ = writeln!(
+                s,
+                "  link healed {:.0} s after the start; lists late or missing per window: {}",
+                d.as_secs_f64(),
+                series.join(", ")
+            );
+        }
+        s
+    }
+}
+
+/// The `network` section in a few lines.
+pub fn network_text(n: &NetworkReport) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "network: {} between {} hosts ({})",
+        n.transport,
+        n.hosts.len(),
+        n.zenoh
+    );
+    for (host, b) in &n.bytes_per_frame {
+        let _ = write!(
+            s,
+            "  {host:<11} sent {:>8.0} B/frame  received {:>8.0} B/frame",
+            b.sent_bytes_per_frame, b.received_bytes_per_frame
+        );
+        if let Some(raw) = b.raw_cloud_bytes_per_frame {
+            let _ = write!(s, "  (its raw cloud {raw:.0} B/frame stays on the host)");
+        }
+        let _ = writeln!(s);
+    }
+    let _ = writeln!(
+        s,
+        "  point cloud bytes crossing hosts: {}",
+        n.point_cloud_bytes_crossing_hosts
+    );
+    for (link, l) in &n.latency {
+        let _ = writeln!(
+            s,
+            "  {link:<20} p50 {:>7.0} µs  p99 {:>7.0} µs  ({} messages)",
+            l.p50_us, l.p99_us, l.messages
+        );
+    }
+    let r = &n.rejected;
+    let _ = writeln!(
+        s,
+        "  rejected by signature check: {} (forged {}, replayed {}, unsigned {}, unknown sender {}, malformed {})",
+        r.total(),
+        r.forged,
+        r.replayed,
+        r.unsigned,
+        r.unknown_sender,
+        r.malformed
+    );
+    if !n.missing_stats.is_empty() {
+        let _ = writeln!(s, "  hosts without bridge stats: {:?}", n.missing_stats);
+    }
+    s
+}
