@@ -3,20 +3,11 @@
 //! every intelligent vehicle). Every field has a default (the paper's crossroad), so a section
 //! may list only what differs.
 
+use crate::layout;
+pub use crate::layout::Layout;
 use crate::truth::VehicleKind;
 use invs_config::{FieldError, Validate, check_positive, check_range, join};
 use serde::{Deserialize, Serialize};
-
-/// Road layout of a scenario.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum Layout {
-    /// Four-way junction (arms west, south, east, north).
-    #[default]
-    Crossroad,
-    /// Three-way junction: the north arm is missing.
-    Tjunction,
-}
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -464,8 +455,7 @@ pub fn validate_world(
             ),
         ));
     }
-    let spawns =
-        crate::map::intelligent_spawn_points(scenario.layout, scenario.lanes_per_direction);
+    let spawns = layout::intelligent_spawn_points(scenario.layout, scenario.lanes_per_direction);
     if traffic.intelligent_vehicles as usize > spawns.len() {
         return Err(FieldError::new(
             "traffic.intelligent_vehicles",
@@ -478,7 +468,11 @@ pub fn validate_world(
         ));
     }
     // Every spawn point in use must lie on its entry lane with room for the longest body.
-    let entry_m = crate::map::entry_length_m(scenario);
+    let entry_m = layout::entry_length_m(
+        scenario.arm_length_m,
+        scenario.lanes_per_direction,
+        scenario.lane_width_m,
+    );
     if let Some(far) = spawns
         .iter()
         .take(traffic.intelligent_vehicles as usize)
@@ -496,7 +490,12 @@ pub fn validate_world(
             ),
         ));
     }
-    let capacity = crate::map::vehicle_capacity(scenario);
+    let capacity = layout::vehicle_capacity(
+        scenario.layout,
+        scenario.arm_length_m,
+        scenario.lanes_per_direction,
+        scenario.lane_width_m,
+    );
     let total = (traffic.intelligent_vehicles + traffic.ordinary_vehicles) as usize;
     if total > capacity {
         return Err(FieldError::new(

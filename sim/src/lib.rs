@@ -14,6 +14,7 @@
 
 pub mod config;
 pub mod export;
+pub mod layout;
 pub mod lidar;
 pub mod map;
 pub mod noise;

@@ -5,15 +5,14 @@
 //! drives on the right. Arm `a` is the side a vehicle comes from: 0 west, 1 south, 2 east,
 //! 3 north; its inbound heading is `a·π/2`. Geometry is built for arm 0 (heading +x) and rotated.
 
-use crate::config::{Layout, ScenarioConfig};
+use crate::config::ScenarioConfig;
+use crate::layout::{CORNER_RADIUS_M, Layout, arms_of};
 use crate::shapes::{MAX_LENGTH_M, MAX_WIDTH_M};
 use glam::Vec2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::f32::consts::FRAC_PI_2;
 
-/// Radius added to the road's half width to get the junction's half size (corner rounding).
-const CORNER_RADIUS_M: f32 = 5.0;
 /// Clearance added around two vehicles when deciding whether their connectors conflict.
 const CONFLICT_MARGIN_M: f32 = 0.3;
 const SWEEP_STEP_M: f32 = 0.25;
@@ -151,77 +150,6 @@ pub struct Map {
     pub buildings: Vec<Building>,
 }
 
-/// Where an intelligent vehicle starts: arm, lane, distance of its front before the stop line.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SpawnPoint {
-    pub arm: u8,
-    pub lane: u8,
-    pub before_stop_m: f32,
-}
-
-/// The fixed starting places of the intelligent vehicles (vehicle k takes point k).
-pub fn intelligent_spawn_points(layout: Layout, lanes: u32) -> Vec<SpawnPoint> {
-    let raw: &[(u8, u8, f32)] = match layout {
-        Layout::Crossroad => &[
-            (0, 0, 30.0),
-            (2, 1, 45.0),
-            (1, 0, 60.0),
-            (3, 1, 25.0),
-            (0, 1, 75.0),
-            (2, 0, 18.0),
-            (1, 1, 35.0),
-            (3, 0, 55.0),
-            // 8..16 (issue 14, scaling to K = 16): a second vehicle on every lane, behind or
-            // ahead of the first one by ≥ 15 m on the same arm whatever the lane count, so
-            // the first eight (and every result made with them) are unchanged.
-            (0, 1, 50.0),
-            (2, 0, 70.0),
-            (1, 0, 85.0),
-            (3, 1, 40.0),
-            (0, 0, 90.0),
-            (2, 1, 95.0),
-            (1, 1, 10.0),
-            (3, 0, 80.0),
-        ],
-        Layout::Tjunction => &[
-            (0, 0, 30.0),
-            (2, 1, 40.0),
-            (1, 0, 25.0),
-            (0, 1, 62.0),
-            (2, 0, 55.0),
-            (1, 1, 48.0),
-        ],
-    };
-    let lanes = lanes.max(1) as u8;
-    raw.iter()
-        .map(|&(arm, lane, d)| SpawnPoint {
-            arm,
-            lane: lane % lanes,
-            before_stop_m: d,
-        })
-        .collect()
-}
-
-fn arms_of(layout: Layout) -> Vec<u8> {
-    match layout {
-        Layout::Crossroad => vec![0, 1, 2, 3],
-        Layout::Tjunction => vec![0, 1, 2],
-    }
-}
-
-/// Length of an entry lane, arm end to stop line (where the spawn points lie).
-pub fn entry_length_m(s: &ScenarioConfig) -> f64 {
-    s.arm_length_m - s.lanes_per_direction.max(1) as f64 * s.lane_width_m - CORNER_RADIUS_M as f64
-}
-
-/// Upper bound on the vehicles the lanes hold at the start (one per 12 m of lane).
-pub fn vehicle_capacity(s: &ScenarioConfig) -> usize {
-    let w = s.lanes_per_direction as f64 * s.lane_width_m;
-    let lane_len = (s.arm_length_m - w - CORNER_RADIUS_M as f64).max(0.0);
-    let lanes = 2.0 * s.lanes_per_direction as f64 * arms_of(s.layout).len() as f64;
-    (lanes * lane_len / 12.0) as usize
-}
-
 fn rot(v: Vec2, a: f32) -> Vec2 {
     Vec2::from_angle(a).rotate(v)
 }
@@ -297,26 +225,39 @@ pub fn rects_overlap(
     true
 }
 
-impl Map {
-    // Long by design: the layout built piece by piece (roads, lanes, routes, buildings, spawn
-    // points), each a commented block.
-    pub fn new(cfg: &ScenarioConfig) -> Map {
-        let lanes = cfg.lanes_per_direction.max(1);
-        let w = cfg.lane_width_m as f32;
-        let half_road = lanes as f32 * w;
-        let j = half_road + CORNER_RADIUS_M;
-        let arm_len = cfg.arm_length_m as f32;
-        let arms = arms_of(cfg.layout);
-        let offset = |i: u32| (i as f32 + 0.5) * w;
-        let mut segments = Vec::new();
-        let mut entry = [[u16::MAX; 3]; 4];
-        let mut exit = [[u16::MAX; 3]; 4];
-        for &a in &arms {
+/// The sizes [`Map::new`] builds every arm from, in the arm's own frame (heading +x).
+struct ArmGeometry {
+    lanes: u32,
+    lane_width_m: f32,
+    junction_half_m: f32,
+    arm_length_m: f32,
+}
+
+/// Segment index of every (arm, lane)'s entry and exit lane (`u16::MAX`: no such lane).
+struct LaneEnds {
+    entry: [[u16; 3]; 4],
+    exit: [[u16; 3]; 4],
+}
+
+impl ArmGeometry {
+    /// Offset of lane `i`'s centre line from the road's centre line.
+    fn lane_offset_m(&self, i: u32) -> f32 {
+        (i as f32 + 0.5) * self.lane_width_m
+    }
+
+    /// Pushes every arm's entry and exit lanes onto `segments`, lane by lane.
+    fn lane_segments(&self, arms: &[u8], segments: &mut Vec<Segment>) -> LaneEnds {
+        let (j, arm_len) = (self.junction_half_m, self.arm_length_m);
+        let mut ends = LaneEnds {
+            entry: [[u16::MAX; 3]; 4],
+            exit: [[u16::MAX; 3]; 4],
+        };
+        for &a in arms {
             let ang = a as f32 * FRAC_PI_2;
-            for i in 0..lanes {
-                let o = offset(i);
+            for i in 0..self.lanes {
+                let o = self.lane_offset_m(i);
                 // Inbound (heading +x in the arm's frame) on the right: y = −o.
-                entry[a as usize][i as usize] = segments.len() as u16;
+                ends.entry[a as usize][i as usize] = segments.len() as u16;
                 segments.push(Segment {
                     geom: rotate_geom(
                         SegGeom::Line {
@@ -332,7 +273,7 @@ impl Map {
                     },
                 });
                 // Outbound (heading −x in the arm's frame): y = +o.
-                exit[a as usize][i as usize] = segments.len() as u16;
+                ends.exit[a as usize][i as usize] = segments.len() as u16;
                 segments.push(Segment {
                     geom: rotate_geom(
                         SegGeom::Line {
@@ -349,59 +290,72 @@ impl Map {
                 });
             }
         }
+        ends
+    }
+
+    /// The junction path of movement `m` from the lane at offset `o`, in the arm's frame, with
+    /// its turn radius (infinite for straight on).
+    fn connector(&self, m: Movement, o: f32) -> (SegGeom, f32) {
+        let j = self.junction_half_m;
+        match m {
+            Movement::Straight => (
+                SegGeom::Line {
+                    start: Vec2::new(-j, -o),
+                    dir: Vec2::X,
+                    len: 2.0 * j,
+                },
+                f32::INFINITY,
+            ),
+            Movement::Right => {
+                let r = j - o;
+                (
+                    SegGeom::Arc {
+                        center: Vec2::new(-j, -j),
+                        radius: r,
+                        start_angle: FRAC_PI_2,
+                        sign: -1.0,
+                        len: r * FRAC_PI_2,
+                    },
+                    r,
+                )
+            }
+            Movement::Left => {
+                let r = j + o;
+                (
+                    SegGeom::Arc {
+                        center: Vec2::new(-j, j),
+                        radius: r,
+                        start_angle: -FRAC_PI_2,
+                        sign: 1.0,
+                        len: r * FRAC_PI_2,
+                    },
+                    r,
+                )
+            }
+        }
+    }
+
+    /// One route per allowed movement from every entry lane; pushes its connector onto
+    /// `segments`.
+    fn routes(&self, arms: &[u8], ends: &LaneEnds, segments: &mut Vec<Segment>) -> Vec<Route> {
         let mut routes = Vec::new();
-        for &a in &arms {
+        for &a in arms {
             let ang = a as f32 * FRAC_PI_2;
-            for i in 0..lanes {
-                let o = offset(i);
+            for i in 0..self.lanes {
+                let o = self.lane_offset_m(i);
                 for m in [Movement::Straight, Movement::Left, Movement::Right] {
                     let b = exit_arm(a, m);
-                    if !movement_allowed(i, lanes, m) || !arms.contains(&b) {
+                    if !movement_allowed(i, self.lanes, m) || !arms.contains(&b) {
                         continue;
                     }
-                    let (geom, radius) = match m {
-                        Movement::Straight => (
-                            SegGeom::Line {
-                                start: Vec2::new(-j, -o),
-                                dir: Vec2::X,
-                                len: 2.0 * j,
-                            },
-                            f32::INFINITY,
-                        ),
-                        Movement::Right => {
-                            let r = j - o;
-                            (
-                                SegGeom::Arc {
-                                    center: Vec2::new(-j, -j),
-                                    radius: r,
-                                    start_angle: FRAC_PI_2,
-                                    sign: -1.0,
-                                    len: r * FRAC_PI_2,
-                                },
-                                r,
-                            )
-                        }
-                        Movement::Left => {
-                            let r = j + o;
-                            (
-                                SegGeom::Arc {
-                                    center: Vec2::new(-j, j),
-                                    radius: r,
-                                    start_angle: -FRAC_PI_2,
-                                    sign: 1.0,
-                                    len: r * FRAC_PI_2,
-                                },
-                                r,
-                            )
-                        }
-                    };
+                    let (geom, radius) = self.connector(m, o);
                     let c = segments.len() as u16;
                     segments.push(Segment {
                         geom: rotate_geom(geom, ang),
                         kind: SegKind::Connector,
                     });
-                    let e = entry[a as usize][i as usize];
-                    let x = exit[b as usize][i as usize];
+                    let e = ends.entry[a as usize][i as usize];
+                    let x = ends.exit[b as usize][i as usize];
                     let l0 = segments[e as usize].geom.len();
                     let l1 = segments[c as usize].geom.len();
                     let l2 = segments[x as usize].geom.len();
@@ -417,6 +371,29 @@ impl Map {
                 }
             }
         }
+        routes
+    }
+}
+
+impl Map {
+    /// The map of a scenario: lanes on every arm, one connector per allowed movement (each
+    /// with its route), the conflict table, then the buildings.
+    pub fn new(cfg: &ScenarioConfig) -> Map {
+        let lanes = cfg.lanes_per_direction.max(1);
+        let w = cfg.lane_width_m as f32;
+        let half_road = lanes as f32 * w;
+        let j = half_road + CORNER_RADIUS_M;
+        let arm_len = cfg.arm_length_m as f32;
+        let arms = arms_of(cfg.layout);
+        let geo = ArmGeometry {
+            lanes,
+            lane_width_m: w,
+            junction_half_m: j,
+            arm_length_m: arm_len,
+        };
+        let mut segments = Vec::new();
+        let lane_ends = geo.lane_segments(&arms, &mut segments);
+        let routes = geo.routes(&arms, &lane_ends, &mut segments);
         let mut map = Map {
             layout: cfg.layout,
             lanes,
@@ -610,6 +587,7 @@ impl Map {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::layout::{entry_length_m, intelligent_spawn_points};
     use invs_geometry::wrap_angle_rad_f32 as wrap;
 
     fn close(a: Vec2, b: Vec2) -> bool {
@@ -637,7 +615,8 @@ mod tests {
                 (3, 0, 55.0)
             ]
         );
-        let entry = entry_length_m(&ScenarioConfig::default()) as f32;
+        let d = ScenarioConfig::default();
+        let entry = entry_length_m(d.arm_length_m, d.lanes_per_direction, d.lane_width_m) as f32;
         for lanes in [1, 2] {
             let cfg = ScenarioConfig {
                 lanes_per_direction: lanes,

@@ -202,7 +202,7 @@ impl Traffic {
             blocked: Vec::new(),
         };
         let k_n = cfg.intelligent_vehicles as usize;
-        let spawns = crate::map::intelligent_spawn_points(map.layout, map.lanes);
+        let spawns = crate::layout::intelligent_spawn_points(map.layout, map.lanes);
         if k_n > spawns.len() {
             return Err(SimError::Placement(format!(
                 "{k_n} intelligent vehicles but only {} spawn points",
@@ -429,9 +429,8 @@ impl Traffic {
         }
     }
 
-    /// Advances all vehicles by `dt_s`.
-    // Long by design: one traffic step in order (signals, reservations, IDM, lane changes,
-    // turns, despawn/spawn), each a commented block over the same vehicle arrays.
+    /// Advances all vehicles by `dt_s`: one traffic step in order, each phase over the same
+    /// vehicle arrays.
     pub fn step(&mut self, map: &Map, dt_s: f32) {
         self.step_count += 1;
         let n = self.vehicles.len();
@@ -441,8 +440,16 @@ impl Traffic {
         self.old.clear();
         self.old
             .extend(self.vehicles.iter().map(|v| (v.s_m, v.pos_m, v.yaw_rad)));
+        self.release_junction(map);
+        self.request_junction(map, green, admitting);
+        self.grant_junction(map);
+        self.follow(map, dt_s);
+        self.undo_overlaps();
+        self.leave_and_respawn(map);
+    }
 
-        // 1. Release the junction once the rear is out of it.
+    /// Phase 1: release the junction once a vehicle's rear is out of it.
+    fn release_junction(&mut self, map: &Map) {
         for v in self.vehicles.iter_mut() {
             if v.reserved && v.active {
                 let r = &map.routes[v.route as usize];
@@ -451,7 +458,12 @@ impl Traffic {
                 }
             }
         }
-        // 2. First-come-first-served requests of the first vehicle of each entry lane.
+    }
+
+    /// Phase 2a: first-come-first-served requests of the first vehicle of each entry lane
+    /// (under the signal phase `green`; none while the amber runs out, `!admitting`).
+    fn request_junction(&mut self, map: &Map, green: u8, admitting: bool) {
+        let n = self.vehicles.len();
         self.requests.clear();
         for i in 0..n {
             let v = &self.vehicles[i];
@@ -486,6 +498,11 @@ impl Traffic {
             };
             self.requests.push((!primary, since, v.id, i));
         }
+    }
+
+    /// Phase 2b: grant the requests in order (right of way first, then the longest waiting)
+    /// that conflict with no reserved vehicle and no waiting vehicle with right of way.
+    fn grant_junction(&mut self, map: &Map) {
         self.requests.sort_unstable();
         self.blocked.clear();
         for q in 0..self.requests.len() {
@@ -512,8 +529,11 @@ impl Traffic {
                 v.request_since = NO_REQUEST;
             }
         }
+    }
 
-        // 3. Car following.
+    /// Phase 3: car following (IDM towards the leader, the stop line or the turn's speed).
+    fn follow(&mut self, map: &Map, dt_s: f32) {
+        let n = self.vehicles.len();
         self.find_leaders(map);
         for i in 0..n {
             if !self.vehicles[i].active {
@@ -567,8 +587,11 @@ impl Traffic {
             v.pos_m = pos;
             v.yaw_rad = yaw;
         }
+    }
 
-        // 4. Final guard: no move may create an overlap; undo moves until none does.
+    /// Phase 4, the final guard: no move may create an overlap; undo moves until none does.
+    fn undo_overlaps(&mut self) {
+        let n = self.vehicles.len();
         for _round in 0..n.max(1) {
             let mut changed = false;
             for i in 0..n {
@@ -606,8 +629,11 @@ impl Traffic {
                 break;
             }
         }
+    }
 
-        // 5. Leave at the end of the route; come back at an arm's end when there is room.
+    /// Phase 5: leave at the end of the route; come back at an arm's end when there is room.
+    fn leave_and_respawn(&mut self, map: &Map) {
+        let n = self.vehicles.len();
         for i in 0..n {
             let v = &mut self.vehicles[i];
             if v.active && v.s_m + 0.5 * v.size_m.x >= map.routes[v.route as usize].len {
