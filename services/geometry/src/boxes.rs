@@ -12,6 +12,14 @@ pub struct Box3d {
     pub yaw_rad: f32,
 }
 
+/// Corners of a `l × w` rectangle at (cx, cy) turned by `yaw`, counter-clockwise from front-left.
+pub fn rectangle_corners(cx: f32, cy: f32, l: f32, w: f32, yaw: f32) -> [[f32; 2]; 4] {
+    let (s, c) = yaw.sin_cos();
+    let (hl, hw) = (0.5 * l, 0.5 * w);
+    let local = [[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]];
+    local.map(|[x, y]| [cx + c * x - s * y, cy + s * x + c * y])
+}
+
 /// Why a box or detection is unusable. `Copy` so hot paths can count it without allocating.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum BoxError {
@@ -64,7 +72,7 @@ impl Box3d {
 
     /// BEV corners, counter-clockwise, starting at front-left.
     pub fn bev_corners(&self) -> [[f32; 2]; 4] {
-        crate::iou::rectangle_corners(
+        rectangle_corners(
             self.center_m.x,
             self.center_m.y,
             self.size_m.x,

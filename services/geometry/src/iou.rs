@@ -3,14 +3,7 @@
 //! areas of nearly-identical boxes would otherwise lose their last digits.
 
 use crate::Box3d;
-
-/// Corners of a `l × w` rectangle at (cx, cy) turned by `yaw`, counter-clockwise from front-left.
-pub fn rectangle_corners(cx: f32, cy: f32, l: f32, w: f32, yaw: f32) -> [[f32; 2]; 4] {
-    let (s, c) = yaw.sin_cos();
-    let (hl, hw) = (0.5 * l, 0.5 * w);
-    let local = [[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]];
-    local.map(|[x, y]| [cx + c * x - s * y, cy + s * x + c * y])
-}
+use crate::boxes::rectangle_corners;
 
 fn corners_f64(b: &Box3d) -> [[f64; 2]; 4] {
     let (s, c) = (b.yaw_rad as f64).sin_cos();
