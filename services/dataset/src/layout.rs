@@ -1,5 +1,5 @@
 //! The simulator's export layout, one folder per intelligent vehicle. The simulator writes
-//! these paths and [`crate::read`] reads them; nothing else spells them out.
+//! these paths and the `read` module reads them; nothing else spells them out.
 //!
 //! ```text
 //! DIR/vehicle_<k>/velodyne/<frame:06>.bin   float32 x, y, z, intensity (LiDAR frame)
@@ -20,7 +20,7 @@ pub const VELODYNE_DIR: &str = "velodyne";
 pub const LABEL_DIR: &str = "label_2";
 pub const CALIB_DIR: &str = "calib";
 pub const META_DIR: &str = "meta";
-/// The export's sensor declaration ([`crate::read::SensorInfo`]), beside the vehicle folders.
+/// The export's sensor declaration (`read::SensorInfo`), beside the vehicle folders.
 pub const SENSOR_FILE: &str = "sensor.json";
 /// The folders of one vehicle's sequence.
 pub const SEQUENCE_DIRS: [&str; 4] = [VELODYNE_DIR, LABEL_DIR, CALIB_DIR, META_DIR];

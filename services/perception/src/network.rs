@@ -411,7 +411,7 @@ impl Builder {
 
 /// Name and shape of every parameter of the network `cfg` describes (which must have passed
 /// [`Validate`]), in [`Network::params`] order, without allocating the network: a loader checks
-/// them against a file before it builds anything ([`crate::detector::network_from_weights`]).
+/// them against a file before it builds anything (the detector's `network_from_weights`).
 pub fn param_shapes(cfg: &NetworkConfig) -> Vec<(String, Vec<usize>)> {
     let bl = Builder::plan(cfg);
     let mut out = Vec::with_capacity(2 * bl.layers.len());
