@@ -10,6 +10,7 @@
 use super::{NodeContext, detection_from_msg, pose_from_msg};
 use anyhow::Context;
 use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetGuard;
 use invs_fusion::{FusedMap, Fuser, Method};
 use invs_geometry::{Detection, Pose};
 use invs_msgs::{
@@ -527,50 +528,30 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     };
     let pauses = fl.is_some() || (cfg.learning.enabled && follower.is_some());
     // A restart after the rounds: the final g is offered again, and no second phase is run.
-    let mut fl_done = fl
+    let fl_done = fl
         .as_mut()
         .and_then(|f| f.restore_final(&ctx.domain.state_dir(), ctx.run_id))
         .is_some();
 
     let ws = transport::waitset(true)?;
-    // Live: ticks, lists (each with a silence deadline) and the phase wake the edge. Replayed:
-    // only the replayer's steps do; it sends a step's inputs before the step.
-    let (tick_guard, _phase_guard, _list_guards, _step_guard) = match &follower {
-        None => {
-            let tick = ws
-                .attach_notification(inputs.tick.listener())
-                .or_ws("cannot attach the tick listener")?;
-            let phase = ws
-                .attach_notification(inputs.phase.listener())
-                .or_ws("cannot attach the phase listener")?;
-            // No per-list deadlines: a WaitSet deadline resets only when the WaitSet itself
-            // sees that listener fire, and `drain` takes every vehicle's lists after any
-            // wake-up, so it "missed" lists that had arrived. Missing lists are logged from
-            // the maps instead (`ListGaps`), as the report counts them.
-            let lists = inputs
-                .lists
-                .iter()
-                .map(|l| ws.attach_notification(l.listener()))
-                .collect::<Result<Vec<_>, _>>()
-                .or_ws("cannot attach a list listener")?;
-            (Some(tick), Some(phase), lists, None)
-        }
-        Some(f) => {
-            let step = ws
-                .attach_notification(f.listener())
-                .or_ws("cannot attach the replay clock listener")?;
-            (None, None, Vec::new(), Some(step))
-        }
-    };
+    let wakes = attach_wakes(&ws, &inputs, follower.as_ref())?;
     if let Some(f) = &follower {
         f.ready()?;
     }
     tracing::info!(vehicles = k, replay = follower.is_some(), "edge ready");
 
-    let mut gaps = ListGaps::new(k);
-    let mut history_offered_ns = 0u64;
+    let mut st = EdgeLoop {
+        core,
+        map,
+        clock,
+        gaps: ListGaps::new(k),
+        fl,
+        fl_done,
+        pauses,
+        history_offered_ns: 0,
+    };
     loop {
-        let timeout = match (&follower, core.bound_ns()) {
+        let timeout = match (&follower, st.core.bound_ns()) {
             (Some(_), _) => invs_transport::REPLAY_POLL,
             (None, Some(b)) => FrameClock::until(b, clock.now_ns()),
             (None, None) => frame_clock.period() * 2,
@@ -578,7 +559,7 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
         let r = ws
             .wait_and_process_once_with_timeout(
                 |id| {
-                    if let Some(t) = &tick_guard {
+                    if let Some(t) = &wakes.tick {
                         let _ = id.has_event_from(t);
                     }
                     CallbackProgression::Continue
@@ -596,43 +577,11 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
             Some(None) => continue,
             Some(Some(step)) => step == Step::Wake,
         };
-        inputs.drain(&mut core, clock);
+        inputs.drain(&mut st.core, clock);
         let now = clock.now_ns();
-        if !decide {
-            if let Some(f) = &follower {
-                f.done()?;
-            }
-            continue;
-        }
-        // Oldest first; after a stall several frames may be due at once.
-        while core.ready(now)
-            && let Some(out) = core.fuse(now)
-        {
-            if publish(&map, &mut core, &out, clock) {
-                gaps.on_map(out.frame, out.received_mask, log_gap);
-            }
-        }
-
-        if let Some(f) = &fl
-            && now >= history_offered_ns + 100_000_000
-        {
-            history_offered_ns = now;
-            f.offer_history();
-        }
-        if inputs.fl_pause(&mut core) && !fl_done && pauses {
-            // The world's clock is paused: the last training frames are fused and published.
-            while core.ready(u64::MAX)
-                && let Some(out) = core.fuse(clock.now_ns())
-            {
-                if publish(&map, &mut core, &out, clock) {
-                    gaps.on_map(out.frame, out.received_mask, log_gap);
-                }
-            }
-            fl_done = true;
-            if let Some(f) = fl.as_mut()
-                && f.run_phase(&node, &ctx.domain, core.run_id)?
-                    == super::fl_edge::PhaseEnd::Terminated
-            {
+        if decide {
+            st.fuse_due(now);
+            if !st.learning(&inputs, now, &node, &ctx.domain)? {
                 break;
             }
         }
@@ -640,9 +589,129 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
             f.done()?;
         }
     }
-    gaps.finish(log_gap);
-    tracing::info!(?core.total, missing_lists = gaps.total, "edge stopped");
-    Ok(core.total)
+    st.gaps.finish(log_gap);
+    tracing::info!(core.total = ?st.core.total, missing_lists = st.gaps.total, "edge stopped");
+    Ok(st.core.total)
+}
+
+type Guard<'w, 'a> = WaitSetGuard<'w, 'a, transport::IpcService>;
+
+/// What wakes the edge. Live: ticks, lists and the phase; replayed: only the replayer's steps
+/// (it sends a step's inputs before the step).
+struct Wakes<'w, 'a> {
+    tick: Option<Guard<'w, 'a>>,
+    _phase: Option<Guard<'w, 'a>>,
+    _lists: Vec<Guard<'w, 'a>>,
+    _step: Option<Guard<'w, 'a>>,
+}
+
+fn attach_wakes<'w, 'a>(
+    ws: &'w WaitSet<transport::IpcService>,
+    inputs: &'a EdgeInputs,
+    follower: Option<&'a ClockFollower>,
+) -> anyhow::Result<Wakes<'w, 'a>> {
+    Ok(match follower {
+        None => {
+            let tick = ws
+                .attach_notification(inputs.tick.listener())
+                .or_ws("cannot attach the tick listener")?;
+            let phase = ws
+                .attach_notification(inputs.phase.listener())
+                .or_ws("cannot attach the phase listener")?;
+            // No per-list deadlines: a WaitSet deadline resets only when the WaitSet itself
+            // sees that listener fire, and `drain` takes every vehicle's lists after any
+            // wake-up, so it "missed" lists that had arrived. Missing lists are logged from
+            // the maps instead (`ListGaps`), as the report counts them.
+            let lists = inputs
+                .lists
+                .iter()
+                .map(|l| ws.attach_notification(l.listener()))
+                .collect::<Result<Vec<_>, _>>()
+                .or_ws("cannot attach a list listener")?;
+            Wakes {
+                tick: Some(tick),
+                _phase: Some(phase),
+                _lists: lists,
+                _step: None,
+            }
+        }
+        Some(f) => {
+            let step = ws
+                .attach_notification(f.listener())
+                .or_ws("cannot attach the replay clock listener")?;
+            Wakes {
+                tick: None,
+                _phase: None,
+                _lists: Vec::new(),
+                _step: Some(step),
+            }
+        }
+    })
+}
+
+/// The edge loop's state: the frame logic, the map port, the list gaps and the FL rounds.
+struct EdgeLoop<'a> {
+    core: EdgeCore,
+    map: transport::MapOutlet,
+    clock: &'a dyn Clock,
+    gaps: ListGaps,
+    fl: Option<super::fl_edge::FlEdge>,
+    /// The rounds ran (or a restart found them done): no second phase.
+    fl_done: bool,
+    /// The world's FL pause fuses the open frames (live FL, or its replay).
+    pauses: bool,
+    history_offered_ns: u64,
+}
+
+impl EdgeLoop<'_> {
+    /// Publishes the map of `out` and notes which lists it lacked.
+    fn emit(&mut self, out: &FuseOutcome) {
+        if publish(&self.map, &mut self.core, out, self.clock) {
+            self.gaps.on_map(out.frame, out.received_mask, log_gap);
+        }
+    }
+
+    /// Fuses every frame due at `now`, oldest first; after a stall several may be due at once.
+    fn fuse_due(&mut self, now: u64) {
+        while self.core.ready(now)
+            && let Some(out) = self.core.fuse(now)
+        {
+            self.emit(&out);
+        }
+    }
+
+    /// g and the FL status for nodes that joined (every 100 ms), and on the world's FL pause the
+    /// last training frames fused and the rounds run. false: terminated during the rounds.
+    fn learning(
+        &mut self,
+        inputs: &EdgeInputs,
+        now: u64,
+        node: &Node<transport::IpcService>,
+        domain: &invs_transport::Domain,
+    ) -> anyhow::Result<bool> {
+        if let Some(f) = &self.fl
+            && now >= self.history_offered_ns + 100_000_000
+        {
+            self.history_offered_ns = now;
+            f.offer_history();
+        }
+        if inputs.fl_pause(&mut self.core) && !self.fl_done && self.pauses {
+            // The world's clock is paused: the last training frames are fused and published.
+            while self.core.ready(u64::MAX)
+                && let Some(out) = self.core.fuse(self.clock.now_ns())
+            {
+                self.emit(&out);
+            }
+            self.fl_done = true;
+            if let Some(f) = self.fl.as_mut()
+                && f.run_phase(node, domain, self.core.run_id)?
+                    == super::fl_edge::PhaseEnd::Terminated
+            {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
 }
 
 /// Publishes the map of `out`; whether it went out.

@@ -203,11 +203,7 @@ impl FlEdge {
         );
         let manifest = std::sync::Arc::clone(&self.pretrained.manifest);
         let ids: Vec<u32> = (0..self.k as u32).collect();
-        let all: u32 = if self.k >= 32 {
-            u32::MAX
-        } else {
-            (1 << self.k) - 1
-        };
+        let all = all_vehicles(self.k);
         tracing::info!(
             rounds = self.cfg.rounds,
             vehicles = self.k,
@@ -229,8 +225,6 @@ impl FlEdge {
                 ..Default::default()
             };
             self.publish(st);
-            let mut answered = 0u32;
-            let mut dead = 0u32;
             let open = OpenRound {
                 run_id,
                 session,
@@ -238,79 +232,14 @@ impl FlEdge {
                 round: g.round,
                 manifest: &manifest,
             };
-            let mut last_live = clock.now_ns();
-            loop {
-                while let Some(req) = self
-                    .upload
-                    .receive()
-                    .map_err(|e| anyhow::anyhow!("upload server failed: {e:?}"))?
-                {
-                    let h = *req.user_header();
-                    let v = h.vehicle_id as usize;
-                    let ack = judge_upload(
-                        &h,
-                        req.payload(),
-                        &open,
-                        &mut server,
-                        &mut st,
-                        &mut answered,
-                    );
-                    if let Err(e) = req.send_copy(ack) {
-                        tracing::warn!(vehicle = v, "cannot answer an upload: {e:?}");
-                    }
-                }
-                // A dead vehicle will not upload: do not wait for it until the timeout.
-                if clock.elapsed(last_live) > Duration::from_millis(100) {
-                    last_live = clock.now_ns();
-                    self.offer_history();
-                    let alive: Vec<String> = domain
-                        .list_nodes()?
-                        .into_iter()
-                        .filter(|(_, _, a)| *a)
-                        .map(|(n, _, _)| n)
-                        .collect();
-                    for v in 0..self.k {
-                        let names = alive.iter().map(String::as_str);
-                        if !invs_transport::node_names::vehicle_present(names, v as u32) {
-                            dead |= 1 << v;
-                        } else {
-                            dead &= !(1 << v);
-                        }
-                    }
-                }
-                if server.should_close(clock.elapsed(t0)) || (answered | dead) & all == all {
-                    break;
-                }
-                match node.wait(Duration::from_millis(2)) {
-                    // EINTR after SIGSTOP/SIGCONT is not a stop (see `should_stop`).
-                    Ok(()) | Err(iceoryx2::node::NodeWaitFailure::Interrupt) => {}
-                    Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) => {
-                        return Ok(PhaseEnd::Terminated);
-                    }
-                }
+            if !self.collect_round(node, domain, &open, &mut server, &mut st, t0)? {
+                return Ok(PhaseEnd::Terminated);
             }
             let stats = server.close_round()?;
             st.state = FL_ROUND_CLOSED;
             st.round_ns = clock.elapsed(t0).as_nanos() as u64;
             st.model_version = server.global().round;
-            st.aggregated = matches!(stats.status, RoundStatus::Aggregated) as u32;
-            st.global_delta_norm = stats.global_delta_norm;
-            for &(c, n) in &stats.accepted {
-                st.accepted_mask |= 1 << c;
-                st.update_norm[c as usize] = n;
-            }
-            for (c, why) in &stats.rejected {
-                st.rejected_mask |= 1 << c;
-                st.reject_code[*c as usize] = reject_code(why.kind());
-            }
-            for v in 0..self.k {
-                if st.reject_code[v] == REJECT_MALFORMED {
-                    st.rejected_mask |= 1 << v;
-                }
-            }
-            for &c in &stats.missing {
-                st.missing_mask |= 1 << c;
-            }
+            record_close(&mut st, &stats, self.k);
             tracing::info!(
                 round = stats.round,
                 status = ?stats.status,
@@ -341,6 +270,98 @@ impl FlEdge {
             "FL phase done"
         );
         Ok(PhaseEnd::Done)
+    }
+
+    /// The open round (started at `t0`): answers uploads until the server closes it or every
+    /// vehicle has answered or is gone. false: a termination request came first.
+    fn collect_round(
+        &mut self,
+        node: &Node<transport::IpcService>,
+        domain: &Domain,
+        open: &OpenRound<'_>,
+        server: &mut FlServer,
+        st: &mut FlStatus,
+        t0: u64,
+    ) -> anyhow::Result<bool> {
+        let clock = Arc::clone(&self.clock);
+        let all = all_vehicles(self.k);
+        let mut answered = 0u32;
+        let mut dead = 0u32;
+        let mut last_live = clock.now_ns();
+        loop {
+            while let Some(req) = self
+                .upload
+                .receive()
+                .map_err(|e| anyhow::anyhow!("upload server failed: {e:?}"))?
+            {
+                let h = *req.user_header();
+                let v = h.vehicle_id as usize;
+                let ack = judge_upload(&h, req.payload(), open, server, st, &mut answered);
+                if let Err(e) = req.send_copy(ack) {
+                    tracing::warn!(vehicle = v, "cannot answer an upload: {e:?}");
+                }
+            }
+            // A dead vehicle will not upload: do not wait for it until the timeout.
+            if clock.elapsed(last_live) > Duration::from_millis(100) {
+                last_live = clock.now_ns();
+                self.offer_history();
+                dead = absent_vehicles(domain, self.k)?;
+            }
+            if server.should_close(clock.elapsed(t0)) || (answered | dead) & all == all {
+                return Ok(true);
+            }
+            match node.wait(Duration::from_millis(2)) {
+                // EINTR after SIGSTOP/SIGCONT is not a stop (see `should_stop`).
+                Ok(()) | Err(iceoryx2::node::NodeWaitFailure::Interrupt) => {}
+                Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) => return Ok(false),
+            }
+        }
+    }
+}
+
+/// The mask of vehicles 0..k.
+fn all_vehicles(k: usize) -> u32 {
+    if k >= 32 { u32::MAX } else { (1 << k) - 1 }
+}
+
+/// The mask of vehicles 0..k whose node is not alive in `domain`.
+fn absent_vehicles(domain: &Domain, k: usize) -> anyhow::Result<u32> {
+    let alive: Vec<String> = domain
+        .list_nodes()?
+        .into_iter()
+        .filter(|(_, _, a)| *a)
+        .map(|(n, _, _)| n)
+        .collect();
+    let mut dead = 0u32;
+    for v in 0..k {
+        let names = alive.iter().map(String::as_str);
+        if !invs_transport::node_names::vehicle_present(names, v as u32) {
+            dead |= 1 << v;
+        }
+    }
+    Ok(dead)
+}
+
+/// A closed round's verdicts in its status: aggregated or not, the accepted updates' norms,
+/// each rejection's code (a malformed upload's too), the vehicles that sent nothing.
+fn record_close(st: &mut FlStatus, stats: &invs_learning::RoundStats, k: usize) {
+    st.aggregated = matches!(stats.status, RoundStatus::Aggregated) as u32;
+    st.global_delta_norm = stats.global_delta_norm;
+    for &(c, n) in &stats.accepted {
+        st.accepted_mask |= 1 << c;
+        st.update_norm[c as usize] = n;
+    }
+    for (c, why) in &stats.rejected {
+        st.rejected_mask |= 1 << c;
+        st.reject_code[*c as usize] = reject_code(why.kind());
+    }
+    for v in 0..k {
+        if st.reject_code[v] == REJECT_MALFORMED {
+            st.rejected_mask |= 1 << v;
+        }
+    }
+    for &c in &stats.missing {
+        st.missing_mask |= 1 << c;
     }
 }
 

@@ -4,8 +4,8 @@
 //! so is a cloud whose list could not reach the edge by the fusion bound any more (a vehicle
 //! that cannot keep up sheds frames instead of sending every list late).
 
-use crate::detector::make_detector;
-use crate::vehicle_fl::VehicleFl;
+use crate::detector::{LocalDetector, make_detector};
+use crate::vehicle_fl::{FlPorts, VehicleFl};
 use crate::{NodeContext, detection_to_msg};
 use iceoryx2::prelude::*;
 use invs_geometry::Detection;
@@ -218,13 +218,24 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
         "vehicle ready"
     );
 
-    let mut core = VehicleCore::new(k);
-    let mut dets: Vec<Detection> = Vec::with_capacity(OBJECT_LIST_CAPACITY * 2);
+    let mut st = VehicleLoop {
+        k,
+        clock,
+        frame_clock,
+        faults,
+        cloud: &cloud,
+        objects: &objects,
+        fl_ports: fl_ports.as_ref(),
+        fl,
+        detector,
+        core: VehicleCore::new(k),
+        dets: Vec::with_capacity(OBJECT_LIST_CAPACITY * 2),
+    };
     loop {
         // While training or awaiting an ack, wake often enough to hand the upload over.
         let timeout = if follower.is_some() {
             invs_transport::REPLAY_POLL
-        } else if fl.as_ref().is_some_and(|f| f.busy()) {
+        } else if st.fl.as_ref().is_some_and(|f| f.busy()) {
             std::time::Duration::from_millis(10)
         } else {
             frame_clock.period() * 4
@@ -242,68 +253,103 @@ pub fn run(ctx: &NodeContext, k: u32, faults: Faults) -> anyhow::Result<()> {
         {
             continue;
         }
-        'wake: {
-            // Learning first: training clouds and their labels come off their own deep queues
-            // before the detector runs, and g sent before the world resumed is loaded before
-            // the next cloud.
-            if let (Some(f), Some(p)) = (fl.as_mut(), &fl_ports) {
-                f.poll(p, detector.as_mut());
-            }
-            let Ok(Newest {
-                sample: Some(sample),
-                older,
-            }) = cloud.receive_newest()
-            else {
-                break 'wake;
-            };
-            let recv_ns = clock.now_ns();
-            let h = *sample.user_header();
-            match core.on_cloud(older, &h) {
-                CloudVerdict::Detect => {}
-                CloudVerdict::Foreign => {
-                    tracing::warn!(vehicle = k, "cloud with a foreign message layout ignored");
-                    break 'wake;
-                }
-                CloudVerdict::Old => break 'wake,
-            }
-            if !core.in_time(recv_ns, frame_clock.fusion_bound_at_ns(h.capture_ns)) {
-                if core.shed_late.is_power_of_two() {
-                    tracing::info!(
-                        vehicle = k,
-                        shed = core.shed_late,
-                        "cloud shed: its list could not make the fusion bound"
-                    );
-                }
-                break 'wake;
-            }
-            let payload = sample.payload();
-            let n = (h.count as usize).min(payload.len());
-            let t0 = clock.now_ns();
-            dets.clear();
-            detector.detect(Point::as_arrays(&payload[..n]), &mut dets);
-            if faults.slow_detector {
-                clock.sleep(SLOW_DETECTOR);
-            }
-            let detect_ns = clock.now_ns().saturating_sub(t0);
-            core.detected(detect_ns);
-            drop(sample);
-            let model_version = match fl.as_mut() {
-                Some(f) => f.model_version,
-                None => 0,
-            };
-            let list = ListOut {
-                cloud: h,
-                recv_ns,
-                detect_ns,
-                model_version,
-            };
-            publish_list(&objects, &mut core, clock, &dets, &list, faults.malformed);
-        }
+        st.wake();
         if let Some(f) = &follower {
             f.done()?;
         }
     }
     Ok(())
+}
+
+/// The vehicle loop's state: its ports, the detector and its FL side, the frame logic and the
+/// reused detection buffer.
+struct VehicleLoop<'a> {
+    k: u32,
+    clock: &'a dyn Clock,
+    frame_clock: FrameClock,
+    faults: Faults,
+    cloud: &'a transport::PointsInlet,
+    objects: &'a transport::ObjectsOutlet,
+    fl_ports: Option<&'a FlPorts>,
+    fl: Option<VehicleFl>,
+    detector: Box<dyn LocalDetector>,
+    core: VehicleCore,
+    /// Reused: no allocation per frame.
+    dets: Vec<Detection>,
+}
+
+impl VehicleLoop<'_> {
+    /// One wake-up: the learning side first, then the newest cloud, detected and its list
+    /// published unless it is foreign, old or could not make the fusion bound.
+    fn wake(&mut self) {
+        let (k, clock) = (self.k, self.clock);
+        // Learning first: training clouds and their labels come off their own deep queues
+        // before the detector runs, and g sent before the world resumed is loaded before
+        // the next cloud.
+        if let (Some(f), Some(p)) = (self.fl.as_mut(), self.fl_ports) {
+            f.poll(p, self.detector.as_mut());
+        }
+        let Ok(Newest {
+            sample: Some(sample),
+            older,
+        }) = self.cloud.receive_newest()
+        else {
+            return;
+        };
+        let recv_ns = clock.now_ns();
+        let h = *sample.user_header();
+        match self.core.on_cloud(older, &h) {
+            CloudVerdict::Detect => {}
+            CloudVerdict::Foreign => {
+                tracing::warn!(vehicle = k, "cloud with a foreign message layout ignored");
+                return;
+            }
+            CloudVerdict::Old => return,
+        }
+        if !self
+            .core
+            .in_time(recv_ns, self.frame_clock.fusion_bound_at_ns(h.capture_ns))
+        {
+            if self.core.shed_late.is_power_of_two() {
+                tracing::info!(
+                    vehicle = k,
+                    shed = self.core.shed_late,
+                    "cloud shed: its list could not make the fusion bound"
+                );
+            }
+            return;
+        }
+        let payload = sample.payload();
+        let n = (h.count as usize).min(payload.len());
+        let t0 = clock.now_ns();
+        self.dets.clear();
+        self.detector
+            .detect(Point::as_arrays(&payload[..n]), &mut self.dets);
+        if self.faults.slow_detector {
+            clock.sleep(SLOW_DETECTOR);
+        }
+        let detect_ns = clock.now_ns().saturating_sub(t0);
+        self.core.detected(detect_ns);
+        drop(sample);
+        let model_version = match self.fl.as_mut() {
+            Some(f) => f.model_version,
+            None => 0,
+        };
+        let list = ListOut {
+            cloud: h,
+            recv_ns,
+            detect_ns,
+            model_version,
+        };
+        publish_list(
+            self.objects,
+            &mut self.core,
+            clock,
+            &self.dets,
+            &list,
+            self.faults.malformed,
+        );
+    }
 }
 
 /// What the object list of one cloud is made of, besides the detections.

@@ -19,6 +19,7 @@
 
 use super::{NodeContext, pose_to_msg};
 use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetGuard;
 use invs_geometry::Pose;
 use invs_learning::LearningConfig;
 use invs_msgs::{
@@ -329,7 +330,7 @@ pub fn run<W: WorldSource>(
         ctx.run_id
     };
     let lcfg = &cfg.learning;
-    let mut core = WorldCore::new(frames, opts, Some(lcfg));
+    let core = WorldCore::new(frames, opts, Some(lcfg));
     let perfect = core.learning() && lcfg.kd_mode == invs_learning::KdMode::Perfect;
 
     let node = ctx.domain.node("world", true)?;
@@ -357,22 +358,97 @@ pub fn run<W: WorldSource>(
         k: k as u32,
     };
     sender.phase(PHASE_TRAIN, core.next_seq(), 0);
-    // The next frame's clouds, cast ahead (one per vehicle; `None` where the loan failed), and
-    // whether the source was stepped for them. Reused: no allocation per frame.
-    let mut ahead: Vec<Option<Cast<'_>>> = Vec::with_capacity(k);
-    let mut stepped_ahead = false;
-    // When to cast ahead (see `cast_ahead_at_ns`), and how long the last batch took.
-    let mut cast_at_ns: Option<u64> = None;
-    let mut last_batch_ns = 0u64;
+    let mut st = WorldLoop {
+        sender: &sender,
+        core,
+        lcfg,
+        perfect,
+        cast_ahead,
+        frame_clock,
+        ahead: Vec::with_capacity(k),
+        stepped_ahead: false,
+        cast_at_ns: None,
+        last_batch_ns: 0,
+    };
     loop {
+        let Some(ticked) = st.wait(&ws, &interval)? else {
+            break;
+        };
+        if !ticked {
+            st.cast_ahead(&mut world);
+            continue;
+        }
+        let (seq, advance) = match st.wake(&world) {
+            Wake::Frame(seq, advance) => (seq, advance),
+            Wake::Idle => continue,
+            Wake::End => break,
+        };
+        let capture_ns = clock.now_ns();
+        match (advance, std::mem::take(&mut st.stepped_ahead)) {
+            (Advance::Stay, _) => {}
+            // Stepped before the tick, with the clouds.
+            (Advance::Step, true) => {}
+            (Advance::Step, false) => world.step(),
+            (Advance::Restart, _) => {
+                st.ahead.clear();
+                // The old world goes first: two worlds at once is a one-off heap step.
+                drop(world);
+                world = make()?;
+            }
+        }
+        st.publish(&mut world, seq, capture_ns);
+    }
+    let sent = st.core.next_seq() - opts.first_seq;
+    tracing::info!(frames = sent, "world stopped");
+    Ok(st.core.next_seq())
+}
+
+/// What a tick of the frame interval comes to.
+enum Wake {
+    /// Publish frame `seq`, the source moved as `Advance` says.
+    Frame(u64, Advance),
+    /// Nothing to publish (paused, or the pause just began).
+    Idle,
+    /// The scenario is over.
+    End,
+}
+
+/// The world loop's state between wake-ups (the source itself stays with the loop, which
+/// replaces it on a restart).
+struct WorldLoop<'p> {
+    sender: &'p Sender<'p>,
+    core: WorldCore,
+    lcfg: &'p LearningConfig,
+    /// Perfect-KD teacher lists on training frames.
+    perfect: bool,
+    cast_ahead: bool,
+    frame_clock: FrameClock,
+    /// The next frame's clouds, cast ahead (one per vehicle; `None` where the loan failed).
+    /// Reused: no allocation per frame.
+    ahead: Vec<Option<Cast<'p>>>,
+    /// Whether the source was stepped for `ahead`.
+    stepped_ahead: bool,
+    /// When to cast ahead (see `cast_ahead_at_ns`), and how long the last batch took.
+    cast_at_ns: Option<u64>,
+    last_batch_ns: u64,
+}
+
+impl<'p> WorldLoop<'p> {
+    /// Waits for the frame interval (or the cast-ahead time, which ends the wait first):
+    /// Some(whether the interval ticked), None on a stop request.
+    fn wait(
+        &mut self,
+        ws: &WaitSet<transport::IpcService>,
+        interval: &WaitSetGuard<'_, '_, transport::IpcService>,
+    ) -> anyhow::Result<Option<bool>> {
         let mut ticked = true;
-        let r = match cast_at_ns {
+        let r = match self.cast_at_ns {
             Some(at_ns) => {
                 ticked = false;
-                let wait = Duration::from_nanos(at_ns.saturating_sub(clock.now_ns()));
+                let wait = Duration::from_nanos(at_ns.saturating_sub(self.sender.clock.now_ns()));
                 ws.wait_and_process_once_with_timeout(
                     |id| {
-                        ticked |= id.has_event_from(&interval);
+                        ticked |= id.has_event_from(interval);
                         CallbackProgression::Continue
                     },
                     wait,
@@ -382,37 +458,48 @@ pub fn run<W: WorldSource>(
         }
         .or_ws("world WaitSet failed")?;
         if should_stop(&r) {
-            break;
+            return Ok(None);
         }
-        cast_at_ns = None;
-        if !ticked {
-            let t0 = clock.now_ns();
-            world.step();
-            stepped_ahead = true;
-            ahead.clear();
-            for (v, out) in ports.clouds.iter().enumerate() {
-                ahead.push(sender.clouds.cast(&mut world, v, out));
-            }
-            last_batch_ns = clock.now_ns().saturating_sub(t0);
-            continue;
+        self.cast_at_ns = None;
+        Ok(Some(ticked))
+    }
+
+    /// Steps the source to the next frame and casts its clouds before its tick.
+    fn cast_ahead<W: WorldSource>(&mut self, world: &mut W) {
+        let clock = self.sender.clock;
+        let t0 = clock.now_ns();
+        world.step();
+        self.stepped_ahead = true;
+        self.ahead.clear();
+        for (v, out) in self.sender.ports.clouds.iter().enumerate() {
+            self.ahead.push(self.sender.clouds.cast(world, v, out));
         }
-        let done = if core.is_paused() {
-            ports.fl_done(run_id)
+        self.last_batch_ns = clock.now_ns().saturating_sub(t0);
+    }
+
+    /// The frame logic's answer to a tick, with the phase messages it calls for.
+    fn wake<W: WorldSource>(&mut self, world: &W) -> Wake {
+        let sender = self.sender;
+        let done = if self.core.is_paused() {
+            sender.ports.fl_done(sender.run_id)
         } else {
             None
         };
         // The frame last published (the source is one ahead of it after a cast-ahead).
-        let published = world.frame() - u32::from(stepped_ahead);
-        let (seq, advance) = match core.on_wake(clock.now_ns(), published, done.is_some()) {
-            WorldAction::Wait => continue,
-            WorldAction::End => break,
+        let published = world.frame() - u32::from(self.stepped_ahead);
+        match self
+            .core
+            .on_wake(sender.clock.now_ns(), published, done.is_some())
+        {
+            WorldAction::Wait => Wake::Idle,
+            WorldAction::End => Wake::End,
             WorldAction::Pause {
                 last_frame,
                 next_scenario_frame: next,
             } => {
                 sender.phase(PHASE_FL_PAUSE, last_frame, next);
                 tracing::info!(next_frame = next, "frame clock paused for the FL rounds");
-                continue;
+                Wake::Idle
             }
             WorldAction::Frame {
                 seq,
@@ -426,47 +513,41 @@ pub fn run<W: WorldSource>(
                             tracing::info!(version = done, paused_s, "FL done; frame clock resumes")
                         }
                         ResumeReason::PauseLimit => tracing::warn!(
-                            limit = ?core.pause_limit(),
+                            limit = ?self.core.pause_limit(),
                             "FL not done within the pause limit; resuming anyway"
                         ),
                     }
                     sender.phase(PHASE_TEST, r.last_frame, r.next_scenario_frame);
                 }
-                (seq, advance)
-            }
-        };
-        let capture_ns = clock.now_ns();
-        match (advance, std::mem::take(&mut stepped_ahead)) {
-            (Advance::Stay, _) => {}
-            // Stepped before the tick, with the clouds.
-            (Advance::Step, true) => {}
-            (Advance::Step, false) => world.step(),
-            (Advance::Restart, _) => {
-                ahead.clear();
-                // The old world goes first: two worlds at once is a one-off heap step.
-                drop(world);
-                world = make()?;
+                Wake::Frame(seq, advance)
             }
         }
+    }
+
+    /// Publishes frame `seq` of the (moved) source, and when to cast the next one ahead.
+    fn publish<W: WorldSource>(&mut self, world: &mut W, seq: u64, capture_ns: u64) {
         let scenario_frame = world.frame();
         let base = FrameHeader {
             layout_hash: my_layout_hash(),
             scenario_frame,
-            ..FrameHeader::new(run_id, seq, capture_ns)
+            ..FrameHeader::new(self.sender.run_id, seq, capture_ns)
         };
-        let training = core.learning() && lcfg.is_training_frame(scenario_frame);
-        sender.frame(&mut world, &base, training, perfect && training, &mut ahead);
-        if cast_ahead && core.next_wake_steps(scenario_frame) {
-            cast_at_ns = Some(cast_ahead_at_ns(
-                frame_clock.fusion_bound_at_ns(capture_ns),
-                frame_clock.deadline_ns(capture_ns),
-                last_batch_ns,
+        let training = self.core.learning() && self.lcfg.is_training_frame(scenario_frame);
+        self.sender.frame(
+            world,
+            &base,
+            training,
+            self.perfect && training,
+            &mut self.ahead,
+        );
+        if self.cast_ahead && self.core.next_wake_steps(scenario_frame) {
+            self.cast_at_ns = Some(cast_ahead_at_ns(
+                self.frame_clock.fusion_bound_at_ns(capture_ns),
+                self.frame_clock.deadline_ns(capture_ns),
+                self.last_batch_ns,
             ));
         }
     }
-    let sent = core.next_seq() - opts.first_seq;
-    tracing::info!(frames = sent, "world stopped");
-    Ok(core.next_seq())
 }
 
 /// `invs-runtime node world --follow K`: vehicle K's host in a multi-host run. No frame clock
