@@ -253,8 +253,8 @@ fn entry(s: &SchemeScore) -> BTreeMap<String, SchemeEntry> {
 }
 
 /// Runs the experiment described by `cfg`.
-// Long by design: the five phases in order, each a commented block whose world, detector pools
-// and frames feed the next; the robustness figures are split off into `robustness`.
+// Long by design: the five phases in order, each a call or a short commented block; what stays
+// here is the hand-over of the world, detector pools, frames and timings from one to the next.
 pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<Results> {
     let t_all = Instant::now();
     let lcfg = &cfg.learning;
@@ -303,33 +303,14 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
     let n_train = (0..train_end)
         .filter(|&f| lcfg.is_training_frame(f))
         .count();
-    let mut pool = DetectorPool::new(
+    let pool = DetectorPool::new(
         &[&pretrained.net],
         &ncfg,
         decode,
         threads,
         cfg.lidar.mount_height_m as f32,
     );
-    let pb = bar(mp, n_train as u64, "train frames");
-    let mut train_frames: Vec<TrainFrame> = Vec::with_capacity(n_train);
-    let mut train_dets: Vec<Vec<Vec<Detection>>> = Vec::with_capacity(n_train);
-    stream(
-        &mut world,
-        train_end,
-        |f| lcfg.is_training_frame(f),
-        &mut pool,
-        &pb,
-        |(frame, clouds, metas, _), mut dets| {
-            train_frames.push(TrainFrame {
-                frame,
-                clouds,
-                metas,
-            });
-            train_dets.push(dets.swap_remove(0));
-        },
-    )?;
-    pb.finish_and_clear();
-    drop(pool);
+    let (train_frames, train_dets) = detect_train_frames(&mut world, lcfg, pool, n_train, mp)?;
     timings.train_frames_s = t.elapsed().as_secs_f64();
 
     // Phase 2: labels.
@@ -355,57 +336,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
     let t = Instant::now();
     let perfect = Arc::new(replay::with_replay(sets.perfect, replay.clone()));
     let edfl = Arc::new(replay::with_replay(sets.edfl, replay));
-    let validation = lcfg.validation();
-    let aggregator = lcfg.aggregator();
-    let mut specs = vec![
-        FlSpec {
-            name: "perfect_fl".into(),
-            samples: Arc::clone(&perfect),
-            relabel: None,
-            poison: None,
-            aggregator,
-            validation,
-        },
-        FlSpec {
-            name: "edfl".into(),
-            samples: Arc::clone(&edfl),
-            relabel: relabel.clone(),
-            poison: None,
-            aggregator,
-            validation,
-        },
-    ];
-    if opts.robustness {
-        let pv = opts.poison_vehicle;
-        specs.push(FlSpec {
-            name: "edfl_poison_nan".into(),
-            samples: Arc::clone(&edfl),
-            relabel: relabel.clone(),
-            poison: Some((pv, Poison::Nan)),
-            aggregator,
-            validation,
-        });
-        specs.push(FlSpec {
-            name: "edfl_poison_x100".into(),
-            samples: Arc::clone(&edfl),
-            relabel: relabel.clone(),
-            poison: Some((pv, Poison::Scale(100.0))),
-            aggregator,
-            validation,
-        });
-        // No norm bound at all: only the coordinate median stands between ×100 and g.
-        specs.push(FlSpec {
-            name: "edfl_poison_x100_median".into(),
-            samples: Arc::clone(&edfl),
-            relabel: relabel.clone(),
-            poison: Some((pv, Poison::Scale(100.0))),
-            aggregator: Aggregator::Median,
-            validation: ValidationConfig {
-                max_update_norm: f32::MAX,
-                max_update_norm_ratio: 0.0,
-            },
-        });
-    }
+    let specs = fl_specs(lcfg, opts, &perfect, &edfl, relabel.as_ref());
     let ctx = FlContext {
         pretrained: &pretrained.net,
         network_config: &ncfg,
@@ -443,79 +374,22 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         nets.push((&d.net, &d.network_config));
         nets.len() - 1
     });
-    let mut pool =
-        DetectorPool::with_configs(&nets, decode, threads, cfg.lidar.mount_height_m as f32);
-    let pb = bar(mp, (frames - train_end) as u64, "test frames");
-    let mut test: Vec<TestFrame> = Vec::with_capacity((frames - train_end) as usize);
-    stream(
-        &mut world,
-        frames,
-        |_| true,
-        &mut pool,
-        &pb,
-        |(frame, _clouds, metas, ego), dets| {
-            let dense = invs_eval::frame_is_dense(&metas);
-            test.push(TestFrame {
-                frame,
-                metas,
-                ego,
-                dense,
-                dets,
-            });
-        },
-    )?;
-    pb.finish_and_clear();
-    drop(pool);
+    let pool = DetectorPool::with_configs(&nets, decode, threads, cfg.lidar.mount_height_m as f32);
+    let mut test = detect_test_frames(&mut world, frames, pool, mp)?;
     timings.test_frames_s = t.elapsed().as_secs_f64();
 
     // Phase 5: scores. Model indices: 0 pretrained, 1 perfect FL, 2 EDFL, then robustness.
     let t = Instant::now();
     let mut fuser = Fuser::new(&cfg.fusion)?;
-    let reported = |t: &TestFrame, k: usize| t.metas[k].reported_world_from_vehicle;
-    let mut matches = Vec::with_capacity(Scheme::ALL.len());
-    let mut scheme_score = |s: Scheme| {
-        let model = s.model().index();
-        let frames = match s.fusion() {
-            Fusion::None => score::own_frames(&test, model, &rule),
-            Fusion::Method(m) => score::fused_frames(&test, model, m, &mut fuser, reported, &rule),
-        };
-        matches.push(jackknife::SchemeMatches::new(s, &frames, score::IOU));
-        score::score(&frames, k_n, true)
-    };
-    let scores: Vec<(Scheme, SchemeScore)> =
-        Scheme::ALL.iter().map(|&s| (s, scheme_score(s))).collect();
-    let jackknife = jackknife::run(&matches, test.len(), k_n);
-    drop(matches);
-    let mut schemes = BTreeMap::new();
-    for (s, sc) in &scores {
-        for (b, ap) in invs_eval::Bin::BREAKDOWN.iter().zip(&sc.bins) {
-            tracing::debug!(scheme = s.key(), bin = b.name(), ?ap, "bin");
-        }
-        schemes.insert(s.key().to_string(), entry(sc));
-    }
+    let SchemeScores {
+        scores,
+        schemes,
+        jackknife,
+    } = score_schemes(&test, k_n, &mut fuser, &rule);
 
     let fusion_diag = score::fusion_diagnostics(&test, 0, &mut fuser);
-    // Not in the paper's figure: the baselines on the perfect-FL maps, to see whether the
-    // ranking of the fusion methods depends on how good the local maps are.
-    let mut extra = BTreeMap::new();
-    let perfect = scheme::Model::PerfectFl.index();
-    for s in Scheme::FUSION_METHODS {
-        if let Fusion::Method(method) = s.fusion() {
-            let frames = score::fused_frames(&test, perfect, method, &mut fuser, reported, &rule);
-            extra.insert(s.on_perfect_fl_key(), score::score(&frames, k_n, false).all);
-        }
-    }
-    let detector_own_visible = [
-        ("pretrained", scheme::Model::Pretrained),
-        ("perfect_fl", scheme::Model::PerfectFl),
-        ("edfl", scheme::Model::Edfl),
-    ]
-    .into_iter()
-    .map(|(name, m)| {
-        let frames = score::own_visible_frames(&test, m.index(), &rule);
-        (name.to_string(), score::score(&frames, k_n, false).all)
-    })
-    .collect();
+    let extra = fusion_on_perfect_fl(&test, k_n, &mut fuser, &rule);
+    let detector_own_visible = detector_own_visible(&test, k_n, &rule);
     let robustness = if opts.robustness {
         Some(robustness(
             cfg, opts, &scores, &outcomes, &specs, &test, &mut fuser, &rule,
@@ -575,6 +449,220 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         robustness,
         ladder: Some(ladder),
     })
+}
+
+/// `dets[k]`: one model's detections on every vehicle's cloud of one frame.
+type FrameDetections = Vec<Vec<Detection>>;
+
+/// Phase 1: the training frames of the FL/KD phase and w⁰'s detections on them
+/// (`dets[i][k]`: frame i, vehicle k).
+fn detect_train_frames(
+    world: &mut World,
+    lcfg: &invs_learning::LearningConfig,
+    mut pool: DetectorPool,
+    n_train: usize,
+    mp: &MultiProgress,
+) -> anyhow::Result<(Vec<TrainFrame>, Vec<FrameDetections>)> {
+    let pb = bar(mp, n_train as u64, "train frames");
+    let mut train_frames: Vec<TrainFrame> = Vec::with_capacity(n_train);
+    let mut train_dets: Vec<FrameDetections> = Vec::with_capacity(n_train);
+    stream(
+        world,
+        lcfg.train_frames_end,
+        |f| lcfg.is_training_frame(f),
+        &mut pool,
+        &pb,
+        |(frame, clouds, metas, _), mut dets| {
+            train_frames.push(TrainFrame {
+                frame,
+                clouds,
+                metas,
+            });
+            train_dets.push(dets.swap_remove(0));
+        },
+    )?;
+    pb.finish_and_clear();
+    Ok((train_frames, train_dets))
+}
+
+/// Phase 4: every model on every test frame (from the world's current frame to `until`);
+/// the clouds are dropped once detected.
+fn detect_test_frames(
+    world: &mut World,
+    until: u32,
+    mut pool: DetectorPool,
+    mp: &MultiProgress,
+) -> anyhow::Result<Vec<TestFrame>> {
+    let n = until.saturating_sub(world.frame()) as usize;
+    let pb = bar(mp, n as u64, "test frames");
+    let mut test: Vec<TestFrame> = Vec::with_capacity(n);
+    stream(
+        world,
+        until,
+        |_| true,
+        &mut pool,
+        &pb,
+        |(frame, _clouds, metas, ego), dets| {
+            let dense = invs_eval::frame_is_dense(&metas);
+            test.push(TestFrame {
+                frame,
+                metas,
+                ego,
+                dense,
+                dets,
+            });
+        },
+    )?;
+    pb.finish_and_clear();
+    Ok(test)
+}
+
+/// Not in the paper's figure: the fusion baselines on the perfect-FL maps, to see whether the
+/// ranking of the fusion methods depends on how good the local maps are.
+fn fusion_on_perfect_fl(
+    test: &[TestFrame],
+    k_n: usize,
+    fuser: &mut Fuser,
+    rule: &invs_eval::MapRule,
+) -> BTreeMap<String, invs_eval::ApPair> {
+    let reported = |t: &TestFrame, k: usize| t.metas[k].reported_world_from_vehicle;
+    let perfect = scheme::Model::PerfectFl.index();
+    let mut extra = BTreeMap::new();
+    for s in Scheme::FUSION_METHODS {
+        if let Fusion::Method(method) = s.fusion() {
+            let frames = score::fused_frames(test, perfect, method, fuser, reported, rule);
+            extra.insert(s.on_perfect_fl_key(), score::score(&frames, k_n, false).all);
+        }
+    }
+    extra
+}
+
+/// Each model's detector alone on what its own LiDAR sees.
+fn detector_own_visible(
+    test: &[TestFrame],
+    k_n: usize,
+    rule: &invs_eval::MapRule,
+) -> BTreeMap<String, invs_eval::ApPair> {
+    [
+        ("pretrained", scheme::Model::Pretrained),
+        ("perfect_fl", scheme::Model::PerfectFl),
+        ("edfl", scheme::Model::Edfl),
+    ]
+    .into_iter()
+    .map(|(name, m)| {
+        let frames = score::own_visible_frames(test, m.index(), rule);
+        (name.to_string(), score::score(&frames, k_n, false).all)
+    })
+    .collect()
+}
+
+/// The FL runs: perfect FL and EDFL, and with `--robustness` the poisoned-client runs (on
+/// EDFL's labels).
+fn fl_specs(
+    lcfg: &invs_learning::LearningConfig,
+    opts: &Options,
+    perfect: &Arc<Vec<Vec<invs_perception::dataset::Sample>>>,
+    edfl: &Arc<Vec<Vec<invs_perception::dataset::Sample>>>,
+    relabel: Option<&Relabeller>,
+) -> Vec<FlSpec> {
+    let validation = lcfg.validation();
+    let aggregator = lcfg.aggregator();
+    let mut specs = vec![
+        FlSpec {
+            name: "perfect_fl".into(),
+            samples: Arc::clone(perfect),
+            relabel: None,
+            poison: None,
+            aggregator,
+            validation,
+        },
+        FlSpec {
+            name: "edfl".into(),
+            samples: Arc::clone(edfl),
+            relabel: relabel.cloned(),
+            poison: None,
+            aggregator,
+            validation,
+        },
+    ];
+    if opts.robustness {
+        let pv = opts.poison_vehicle;
+        specs.push(FlSpec {
+            name: "edfl_poison_nan".into(),
+            samples: Arc::clone(edfl),
+            relabel: relabel.cloned(),
+            poison: Some((pv, Poison::Nan)),
+            aggregator,
+            validation,
+        });
+        specs.push(FlSpec {
+            name: "edfl_poison_x100".into(),
+            samples: Arc::clone(edfl),
+            relabel: relabel.cloned(),
+            poison: Some((pv, Poison::Scale(100.0))),
+            aggregator,
+            validation,
+        });
+        // No norm bound at all: only the coordinate median stands between ×100 and g.
+        specs.push(FlSpec {
+            name: "edfl_poison_x100_median".into(),
+            samples: Arc::clone(edfl),
+            relabel: relabel.cloned(),
+            poison: Some((pv, Poison::Scale(100.0))),
+            aggregator: Aggregator::Median,
+            validation: ValidationConfig {
+                max_update_norm: f32::MAX,
+                max_update_norm_ratio: 0.0,
+            },
+        });
+    }
+    specs
+}
+
+/// What [`score_schemes`] gives.
+struct SchemeScores {
+    scores: Vec<(Scheme, SchemeScore)>,
+    /// results.json's `schemes`: scheme → vehicle ("1"…, "all") → entry.
+    schemes: BTreeMap<String, BTreeMap<String, SchemeEntry>>,
+    jackknife: Option<jackknife::Jackknife>,
+}
+
+/// The schemes of the paper's figure, scored on the test frames (pooled, per vehicle, per
+/// bin), with the matches the jackknife resamples.
+fn score_schemes(
+    test: &[TestFrame],
+    k_n: usize,
+    fuser: &mut Fuser,
+    rule: &invs_eval::MapRule,
+) -> SchemeScores {
+    let reported = |t: &TestFrame, k: usize| t.metas[k].reported_world_from_vehicle;
+    let mut matches = Vec::with_capacity(Scheme::ALL.len());
+    let mut scheme_score = |s: Scheme| {
+        let model = s.model().index();
+        let frames = match s.fusion() {
+            Fusion::None => score::own_frames(test, model, rule),
+            Fusion::Method(m) => score::fused_frames(test, model, m, fuser, reported, rule),
+        };
+        matches.push(jackknife::SchemeMatches::new(s, &frames, score::IOU));
+        score::score(&frames, k_n, true)
+    };
+    let scores: Vec<(Scheme, SchemeScore)> =
+        Scheme::ALL.iter().map(|&s| (s, scheme_score(s))).collect();
+    let jackknife = jackknife::run(&matches, test.len(), k_n);
+    drop(matches);
+    let mut schemes = BTreeMap::new();
+    for (s, sc) in &scores {
+        for (b, ap) in invs_eval::Bin::BREAKDOWN.iter().zip(&sc.bins) {
+            tracing::debug!(scheme = s.key(), bin = b.name(), ?ap, "bin");
+        }
+        schemes.insert(s.key().to_string(), entry(sc));
+    }
+
+    SchemeScores {
+        scores,
+        schemes,
+        jackknife,
+    }
 }
 
 /// EDFL's labels made anew from the current g (`kd_relabel = "every_round"`): g detects every
