@@ -448,16 +448,28 @@ impl Fuser {
     }
 
     /// Stages 2–4 on the objects added since [`Fuser::begin`]; writes the global map to `out`.
+    /// Each phase works in the fuser's own buffers (sized by [`Fuser::reserve`]): no allocation.
     pub fn finish(&mut self, method: Method, out: &mut FusedMap) -> FusionStats {
         out.clear();
-        // Stage 2: DBSCAN; the grid works on BEV centres, which no association distance is
-        // shorter than.
+        let nc = self.cluster();
+        self.stats.clusters = nc as u32;
+        self.group_members(nc);
+        self.fuse_clusters(nc, method);
+        self.rank_and_prune(nc);
+        self.write_map(nc, out);
+        out.num_clusters = nc;
+        self.stats
+    }
+
+    /// Stage 2: DBSCAN into `labels`, returning the cluster count; the grid works on BEV
+    /// centres, which no association distance is shorter than.
+    fn cluster(&mut self) -> usize {
         self.xy.clear();
         self.xy
             .extend(self.items.iter().map(|it| [it.center[0], it.center[1]]));
         let items = &self.items;
         let eps2 = self.eps_m * self.eps_m;
-        let nc = match self.association {
+        match self.association {
             Association::Centre => {
                 self.dbscan
                     .run(&self.xy, self.eps_m, self.min_samples, &mut self.labels)
@@ -469,10 +481,12 @@ impl Fuser {
                 &mut self.labels,
                 |i, j| box_distance_sq(&items[i], &items[j]) <= eps2,
             ),
-        };
-        self.stats.clusters = nc as u32;
+        }
+    }
 
-        // Group members by cluster, keeping input order inside each (a counting sort).
+    /// Groups the members by cluster into `members` (cluster c's slice starts at
+    /// `cluster_starts[c]`), keeping input order inside each (a counting sort); counts noise.
+    fn group_members(&mut self, nc: usize) {
         self.cluster_starts.clear();
         self.cluster_starts.resize(nc + 1, 0);
         for &l in &self.labels {
@@ -499,8 +513,10 @@ impl Fuser {
             self.members[*slot as usize] = i as u32;
             *slot += 1;
         }
+    }
 
-        // Stage 3: one box per cluster.
+    /// Stage 3: one box per cluster into `cand`.
+    fn fuse_clusters(&mut self, nc: usize, method: Method) {
         self.cand.clear();
         for c in 0..nc {
             let m =
@@ -514,8 +530,10 @@ impl Fuser {
                 (self.average_gate, self.average_min_iou),
             ));
         }
+    }
 
-        // Stage 4: greedy pruning by score (ties: cluster order = input order).
+    /// Stage 4: greedy pruning by score (ties: cluster order = input order) into `kept`.
+    fn rank_and_prune(&mut self, nc: usize) {
         self.order.clear();
         self.order.extend(0..nc as u32);
         let cand = &self.cand;
@@ -526,8 +544,10 @@ impl Fuser {
                 .then(a.cmp(&b))
         });
         self.prune();
+    }
 
-        // Output in score order, with support and associations.
+    /// The kept boxes into `out` in score order, with support and associations.
+    fn write_map(&mut self, nc: usize, out: &mut FusedMap) {
         self.fused_of_cluster.clear();
         self.fused_of_cluster.resize(nc, NOT_KEPT);
         for &c in &self.order {
@@ -569,8 +589,6 @@ impl Fuser {
         out.assignments.extend_from_slice(&self.assignments);
         out.vehicle_starts.extend_from_slice(&self.vehicle_starts);
         out.vehicle_ids.extend_from_slice(&self.vehicle_ids);
-        out.num_clusters = nc;
-        self.stats
     }
 
     /// Greedy suppression in `self.order`: a box is dropped when its 3D IoU with a kept box

@@ -75,72 +75,13 @@ impl WeightsFile {
         Self::from_bytes(&bytes, path)
     }
 
-    /// Parses safetensors bytes; `path` is only used in messages.
+    /// Parses safetensors bytes; `path` is only used in messages. The framing is checked
+    /// first, so a file of another kind or one cut short is named as such, not as "corrupt".
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, WeightsError> {
-        let p = || path.to_path_buf();
-        if bytes.len() < 8 {
-            return Err(WeightsError::NotSafetensors {
-                path: p(),
-                detail: format!(
-                    "it holds {} bytes, and a safetensors file begins with an 8-byte header \
-                     length (an empty or cut-off file?)",
-                    bytes.len()
-                ),
-            });
-        }
-        // A safetensors file begins with the header's length (8 bytes, at most
-        // `MAX_HEADER_BYTES`) and the header, a JSON object: anything else is another kind
-        // of file, not a safetensors file cut short.
-        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap_or([0; 8]));
-        let not_st = |detail: String| WeightsError::NotSafetensors { path: p(), detail };
-        if n > MAX_HEADER_BYTES {
-            return Err(not_st(format!(
-                "it does not begin with a safetensors header (its first 8 bytes would give a \
-                 header of {n} bytes; safetensors allows at most {MAX_HEADER_BYTES})"
-            )));
-        }
-        if n < 2 || bytes.get(8).is_some_and(|&b| b != b'{') {
-            return Err(not_st(
-                "it does not begin with a safetensors header (a length, then a JSON object)"
-                    .to_string(),
-            ));
-        }
-        if n > (bytes.len() - 8) as u64 {
-            return Err(WeightsError::Truncated {
-                path: p(),
-                detail: format!(
-                    "the header says {n} bytes but only {} follow",
-                    bytes.len() - 8
-                ),
-            });
-        }
-        // The header's largest data offset tells how long the file must be; checking it here
-        // turns safetensors' generic "incomplete buffer" into a message about truncation.
-        let header = &bytes[8..8 + n as usize];
-        let json: serde_json::Value =
-            serde_json::from_slice(header).map_err(|e| WeightsError::Corrupt {
-                path: p(),
-                detail: format!("header is not JSON: {e}"),
-            })?;
-        let data_len = json
-            .as_object()
-            .map(|o| {
-                o.iter()
-                    .filter(|(k, _)| k.as_str() != "__metadata__")
-                    .filter_map(|(_, v)| v.get("data_offsets")?.get(1)?.as_u64())
-                    .max()
-                    .unwrap_or(0)
-            })
-            .unwrap_or(0);
-        let have = (bytes.len() - 8 - n as usize) as u64;
-        if data_len > have {
-            return Err(WeightsError::Truncated {
-                path: p(),
-                detail: format!("tensor data needs {data_len} bytes but only {have} are present"),
-            });
-        }
+        let n = header_len(bytes, path)?;
+        check_data_len(bytes, n, path)?;
         let corrupt = |e: safetensors::SafeTensorError| WeightsError::Corrupt {
-            path: p(),
+            path: path.to_path_buf(),
             detail: e.to_string(),
         };
         let (_, meta) = SafeTensors::read_metadata(bytes).map_err(corrupt)?;
@@ -149,7 +90,7 @@ impl WeightsFile {
         for (name, view) in st.iter() {
             if view.dtype() != Dtype::F32 {
                 return Err(WeightsError::Dtype {
-                    path: p(),
+                    path: path.to_path_buf(),
                     name: name.to_string(),
                     found: format!("{:?}", view.dtype()),
                 });
@@ -247,6 +188,76 @@ impl WeightsFile {
         }
         Ok((s, v))
     }
+}
+
+/// The header's length, once `bytes` begin as a safetensors file does: the length (8 bytes, at
+/// most `MAX_HEADER_BYTES`) and then a JSON object, all of it present. Anything else is another
+/// kind of file, not a safetensors file cut short.
+fn header_len(bytes: &[u8], path: &Path) -> Result<usize, WeightsError> {
+    let p = || path.to_path_buf();
+    if bytes.len() < 8 {
+        return Err(WeightsError::NotSafetensors {
+            path: p(),
+            detail: format!(
+                "it holds {} bytes, and a safetensors file begins with an 8-byte header \
+                 length (an empty or cut-off file?)",
+                bytes.len()
+            ),
+        });
+    }
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap_or([0; 8]));
+    let not_st = |detail: String| WeightsError::NotSafetensors { path: p(), detail };
+    if n > MAX_HEADER_BYTES {
+        return Err(not_st(format!(
+            "it does not begin with a safetensors header (its first 8 bytes would give a \
+             header of {n} bytes; safetensors allows at most {MAX_HEADER_BYTES})"
+        )));
+    }
+    if n < 2 || bytes.get(8).is_some_and(|&b| b != b'{') {
+        return Err(not_st(
+            "it does not begin with a safetensors header (a length, then a JSON object)"
+                .to_string(),
+        ));
+    }
+    if n > (bytes.len() - 8) as u64 {
+        return Err(WeightsError::Truncated {
+            path: p(),
+            detail: format!(
+                "the header says {n} bytes but only {} follow",
+                bytes.len() - 8
+            ),
+        });
+    }
+    Ok(n as usize)
+}
+
+/// Fails when the tensor data is shorter than the header's largest data offset: this turns
+/// safetensors' generic "incomplete buffer" into a message about truncation.
+fn check_data_len(bytes: &[u8], n: usize, path: &Path) -> Result<(), WeightsError> {
+    let header = &bytes[8..8 + n];
+    let json: serde_json::Value =
+        serde_json::from_slice(header).map_err(|e| WeightsError::Corrupt {
+            path: path.to_path_buf(),
+            detail: format!("header is not JSON: {e}"),
+        })?;
+    let data_len = json
+        .as_object()
+        .map(|o| {
+            o.iter()
+                .filter(|(k, _)| k.as_str() != "__metadata__")
+                .filter_map(|(_, v)| v.get("data_offsets")?.get(1)?.as_u64())
+                .max()
+                .unwrap_or(0)
+        })
+        .unwrap_or(0);
+    let have = (bytes.len() - 8 - n) as u64;
+    if data_len > have {
+        return Err(WeightsError::Truncated {
+            path: path.to_path_buf(),
+            detail: format!("tensor data needs {data_len} bytes but only {have} are present"),
+        });
+    }
+    Ok(())
 }
 
 /// A tensor to write.
