@@ -1,5 +1,7 @@
 //! `invs-runtime`: the command-line front end. Each command parses its arguments and calls the
-//! library that does the work (invs-realtime, invs-experiment, invs-sim, …).
+//! library that does the work (invs-realtime for one run, invs-campaigns for soak / scale /
+//! multihost, invs-experiment, invs-sim, …); no orchestration lives here. Not to be confused
+//! with invs-realtime's `run` module (one run of the system), which the `run` command calls.
 
 mod commands;
 
