@@ -134,6 +134,80 @@ impl ReadState {
         }
         true
     }
+
+    /// Takes one chunk, whole or not at all: a damaged one ends the reading with only the
+    /// complete chunks before it. false when reading must stop (damage).
+    fn chunk(
+        &mut self,
+        header: &mcap::records::ChunkHeader,
+        data: std::borrow::Cow<'_, [u8]>,
+        rec: &mut Recording,
+    ) -> bool {
+        if header.uncompressed_size > MAX_CHUNK_BYTES {
+            self.damage(format!(
+                "a chunk after {} messages declares {} bytes uncompressed (at most {} \
+                 are read)",
+                self.messages, header.uncompressed_size, MAX_CHUNK_BYTES
+            ));
+            return false;
+        }
+        // Decompressed here, to the declared (checked) size, and its records read with
+        // their lengths bounded by the chunk: mcap's own chunk reader trusts a record
+        // length inside a chunk and resizes a buffer to it (a crash at 2^63).
+        let plain = match header.compression.as_str() {
+            "" => Ok(data.into_owned()),
+            "zstd" => zstd::bulk::decompress(&data, header.uncompressed_size as usize)
+                .map_err(|e| e.to_string()),
+            other => Err(format!("unsupported compression {other:?}")),
+        };
+        let plain = match plain {
+            Ok(p) if p.len() as u64 == header.uncompressed_size => p,
+            Ok(p) => {
+                self.damage(format!(
+                    "a chunk after {} messages holds {} bytes, not the {} it declares",
+                    self.messages,
+                    p.len(),
+                    header.uncompressed_size
+                ));
+                return false;
+            }
+            Err(e) => {
+                self.damage(format!(
+                    "a chunk after {} messages cannot be decompressed: {e}",
+                    self.messages
+                ));
+                return false;
+            }
+        };
+        if let Some(off) = first_bad_attachment(&plain) {
+            self.damage(format!(
+                "a chunk after {} messages holds a malformed attachment record at its \
+                 byte {off}",
+                self.messages
+            ));
+            return false;
+        }
+        let mut inner = Vec::new();
+        for r in mcap::read::LinearReader::sans_magic(&plain) {
+            match r {
+                Ok(r) => inner.push(r.into_owned()),
+                Err(e) => {
+                    let e = damage_text(&e);
+                    self.damage(format!(
+                        "a chunk after {} messages is damaged: {e}",
+                        self.messages
+                    ));
+                    return false;
+                }
+            }
+        }
+        for r in inner {
+            if !self.record(r, rec) {
+                return false;
+            }
+        }
+        true
+    }
 }
 
 impl Recording {
@@ -199,80 +273,11 @@ impl Recording {
                     break;
                 }
             };
-            if let mcap::records::Record::Chunk { header, data } = r {
-                if header.uncompressed_size > MAX_CHUNK_BYTES {
-                    st.damage(format!(
-                        "a chunk after {} messages declares {} bytes uncompressed (at most {} \
-                         are read)",
-                        st.messages, header.uncompressed_size, MAX_CHUNK_BYTES
-                    ));
-                    break;
-                }
-                // Decompressed here, to the declared (checked) size, and its records read with
-                // their lengths bounded by the chunk: mcap's own chunk reader trusts a record
-                // length inside a chunk and resizes a buffer to it (a crash at 2^63).
-                let plain = match header.compression.as_str() {
-                    "" => Ok(data.into_owned()),
-                    "zstd" => zstd::bulk::decompress(&data, header.uncompressed_size as usize)
-                        .map_err(|e| e.to_string()),
-                    other => Err(format!("unsupported compression {other:?}")),
-                };
-                let plain = match plain {
-                    Ok(p) if p.len() as u64 == header.uncompressed_size => p,
-                    Ok(p) => {
-                        st.damage(format!(
-                            "a chunk after {} messages holds {} bytes, not the {} it declares",
-                            st.messages,
-                            p.len(),
-                            header.uncompressed_size
-                        ));
-                        break;
-                    }
-                    Err(e) => {
-                        st.damage(format!(
-                            "a chunk after {} messages cannot be decompressed: {e}",
-                            st.messages
-                        ));
-                        break;
-                    }
-                };
-                if let Some(off) = first_bad_attachment(&plain) {
-                    st.damage(format!(
-                        "a chunk after {} messages holds a malformed attachment record at its \
-                         byte {off}",
-                        st.messages
-                    ));
-                    break;
-                }
-                // A chunk is kept whole or not at all: a damaged one ends the reading with
-                // only the complete chunks before it.
-                let mut inner = Vec::new();
-                let mut bad = None;
-                for r in mcap::read::LinearReader::sans_magic(&plain) {
-                    match r {
-                        Ok(r) => inner.push(r.into_owned()),
-                        Err(e) => {
-                            bad = Some(damage_text(&e));
-                            break;
-                        }
-                    }
-                }
-                if let Some(e) = bad {
-                    st.damage(format!(
-                        "a chunk after {} messages is damaged: {e}",
-                        st.messages
-                    ));
-                    break;
-                }
-                for r in inner {
-                    if !st.record(r, &mut rec) {
-                        break;
-                    }
-                }
-                if st.stopped {
-                    break;
-                }
-            } else if !st.record(r, &mut rec) {
+            let go_on = match r {
+                mcap::records::Record::Chunk { header, data } => st.chunk(&header, data, &mut rec),
+                r => st.record(r, &mut rec),
+            };
+            if !go_on {
                 break;
             }
         }

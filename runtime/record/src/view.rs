@@ -110,127 +110,141 @@ impl Views {
         }
     }
 
+    /// The view messages of one raw sample (none for a stream without a view, or a sample
+    /// too short to read).
     pub fn encode(&mut self, s: Stream, header: &[u8], payload: &[u8]) -> Vec<ViewMsg> {
         let mut out = Vec::new();
         match s {
-            Stream::Points(k) => {
-                let Some(h) = read_pod::<FrameHeader>(header) else {
-                    return out;
-                };
-                let p = &h.world_from_vehicle;
-                out.push(ViewMsg {
-                    topic: format!("/tf/vehicle_{k}"),
-                    schema: &FRAME_TRANSFORM,
-                    json: json!({
-                        "timestamp": stamp(h.capture_ns),
-                        "parent_frame_id": "world",
-                        "child_frame_id": format!("vehicle_{k}"),
-                        "translation": {"x": p.x_m, "y": p.y_m, "z": p.z_m},
-                        "rotation": yaw_quat(p.yaw_rad),
-                    })
-                    .to_string(),
-                });
-                let n = (h.count as usize * 16).min(payload.len() / 16 * 16);
-                out.push(ViewMsg {
-                    topic: format!("/view/vehicle_{k}/points"),
-                    schema: &POINT_CLOUD,
-                    json: json!({
-                        "timestamp": stamp(h.capture_ns),
-                        "frame_id": format!("vehicle_{k}"),
-                        // The cloud is in the sensor frame, mounted above the vehicle's origin.
-                        "pose": {"position": {"x": 0.0, "y": 0.0, "z": self.mount_height_m},
-                                 "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
-                        "point_stride": 16,
-                        "fields": [
-                            {"name": "x", "offset": 0, "type": 7},
-                            {"name": "y", "offset": 4, "type": 7},
-                            {"name": "z", "offset": 8, "type": 7},
-                            {"name": "intensity", "offset": 12, "type": 7},
-                        ],
-                        "data": base64::engine::general_purpose::STANDARD.encode(&payload[..n]),
-                    })
-                    .to_string(),
-                });
-            }
-            Stream::Objects(k) => {
-                let (Some(h), Some(l)) = (
-                    read_pod::<FrameHeader>(header),
-                    read_pod::<ObjectList>(payload),
-                ) else {
-                    return out;
-                };
-                let [r, g, b] = vehicle_rgb(k);
-                let n = (l.count as usize).min(l.objects.len());
-                let cubes = l.objects[..n]
-                    .iter()
-                    .map(|o| cube(o.center_m, o.size_m, o.yaw_rad, [r, g, b, 0.5]))
-                    .collect();
-                out.push(ViewMsg {
-                    topic: format!("/view/vehicle_{k}/local_map"),
-                    schema: &SCENE_UPDATE,
-                    json: scene(
-                        h.capture_ns,
-                        &format!("vehicle_{k}"),
-                        &format!("local_map_{k}"),
-                        cubes,
-                    ),
-                });
-            }
-            Stream::GlobalMap => {
-                let (Some(h), Some(m)) = (
-                    read_pod::<MapHeader>(header),
-                    read_pod::<GlobalMap>(payload),
-                ) else {
-                    return out;
-                };
-                let n = (m.count as usize).min(m.objects.len());
-                let cubes = m.objects[..n]
-                    .iter()
-                    .map(|o| cube(o.center_m, o.size_m, o.yaw_rad, [0.9, 0.1, 0.1, 0.6]))
-                    .collect();
-                out.push(ViewMsg {
-                    topic: "/view/global_map".into(),
-                    schema: &SCENE_UPDATE,
-                    json: scene(h.capture_ns, "world", "global_map", cubes),
-                });
-                let e2e_ms = h.send_ns.saturating_sub(h.capture_ns) as f64 / 1e6;
-                out.push(ViewMsg {
-                    topic: "/view/latency".into(),
-                    schema: &LATENCY,
-                    json: json!({
-                        "frame": h.frame,
-                        "e2e_ms": e2e_ms,
-                        "fusion_ms": h.fusion_ns as f64 / 1e6,
-                        "deadline_ms": self.period_ms,
-                        "deadline_miss": e2e_ms > self.period_ms,
-                        "received_mask": h.received_mask,
-                        "fused_at_bound": h.fused_at_bound != 0,
-                        "late_lists": h.late_lists,
-                        "objects": m.count,
-                    })
-                    .to_string(),
-                });
-            }
-            Stream::Truth => {
-                let (Some(h), Some(t)) = (
-                    read_pod::<FrameHeader>(header),
-                    read_pod::<TruthList>(payload),
-                ) else {
-                    return out;
-                };
-                let n = (t.count as usize).min(t.objects.len());
-                let cubes = t.objects[..n]
-                    .iter()
-                    .map(|o| cube(o.center_m, o.size_m, o.yaw_rad, [0.0, 0.0, 0.0, 0.35]))
-                    .collect();
-                out.push(ViewMsg {
-                    topic: "/view/truth".into(),
-                    schema: &SCENE_UPDATE,
-                    json: scene(h.capture_ns, "world", "truth", cubes),
-                });
-            }
+            Stream::Points(k) => self.points(k, header, payload, &mut out),
+            Stream::Objects(k) => local_map(k, header, payload, &mut out),
+            Stream::GlobalMap => self.global_map(header, payload, &mut out),
+            Stream::Truth => truth(header, payload, &mut out),
             _ => {}
         }
         out
     }
+
+    /// Vehicle k's cloud: its pose as a transform, and the points in its sensor frame.
+    fn points(&self, k: u32, header: &[u8], payload: &[u8], out: &mut Vec<ViewMsg>) {
+        let Some(h) = read_pod::<FrameHeader>(header) else {
+            return;
+        };
+        let p = &h.world_from_vehicle;
+        out.push(ViewMsg {
+            topic: format!("/tf/vehicle_{k}"),
+            schema: &FRAME_TRANSFORM,
+            json: json!({
+                "timestamp": stamp(h.capture_ns),
+                "parent_frame_id": "world",
+                "child_frame_id": format!("vehicle_{k}"),
+                "translation": {"x": p.x_m, "y": p.y_m, "z": p.z_m},
+                "rotation": yaw_quat(p.yaw_rad),
+            })
+            .to_string(),
+        });
+        let n = (h.count as usize * 16).min(payload.len() / 16 * 16);
+        out.push(ViewMsg {
+            topic: format!("/view/vehicle_{k}/points"),
+            schema: &POINT_CLOUD,
+            json: json!({
+                "timestamp": stamp(h.capture_ns),
+                "frame_id": format!("vehicle_{k}"),
+                // The cloud is in the sensor frame, mounted above the vehicle's origin.
+                "pose": {"position": {"x": 0.0, "y": 0.0, "z": self.mount_height_m},
+                         "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+                "point_stride": 16,
+                "fields": [
+                    {"name": "x", "offset": 0, "type": 7},
+                    {"name": "y", "offset": 4, "type": 7},
+                    {"name": "z", "offset": 8, "type": 7},
+                    {"name": "intensity", "offset": 12, "type": 7},
+                ],
+                "data": base64::engine::general_purpose::STANDARD.encode(&payload[..n]),
+            })
+            .to_string(),
+        });
+    }
+
+    /// The fused map as a scene, and its latency figures.
+    fn global_map(&self, header: &[u8], payload: &[u8], out: &mut Vec<ViewMsg>) {
+        let (Some(h), Some(m)) = (
+            read_pod::<MapHeader>(header),
+            read_pod::<GlobalMap>(payload),
+        ) else {
+            return;
+        };
+        let n = (m.count as usize).min(m.objects.len());
+        let cubes = m.objects[..n]
+            .iter()
+            .map(|o| cube(o.center_m, o.size_m, o.yaw_rad, [0.9, 0.1, 0.1, 0.6]))
+            .collect();
+        out.push(ViewMsg {
+            topic: "/view/global_map".into(),
+            schema: &SCENE_UPDATE,
+            json: scene(h.capture_ns, "world", "global_map", cubes),
+        });
+        let e2e_ms = h.send_ns.saturating_sub(h.capture_ns) as f64 / 1e6;
+        out.push(ViewMsg {
+            topic: "/view/latency".into(),
+            schema: &LATENCY,
+            json: json!({
+                "frame": h.frame,
+                "e2e_ms": e2e_ms,
+                "fusion_ms": h.fusion_ns as f64 / 1e6,
+                "deadline_ms": self.period_ms,
+                "deadline_miss": e2e_ms > self.period_ms,
+                "received_mask": h.received_mask,
+                "fused_at_bound": h.fused_at_bound != 0,
+                "late_lists": h.late_lists,
+                "objects": m.count,
+            })
+            .to_string(),
+        });
+    }
+}
+
+/// Vehicle k's object list as a scene in its own frame.
+fn local_map(k: u32, header: &[u8], payload: &[u8], out: &mut Vec<ViewMsg>) {
+    let (Some(h), Some(l)) = (
+        read_pod::<FrameHeader>(header),
+        read_pod::<ObjectList>(payload),
+    ) else {
+        return;
+    };
+    let [r, g, b] = vehicle_rgb(k);
+    let n = (l.count as usize).min(l.objects.len());
+    let cubes = l.objects[..n]
+        .iter()
+        .map(|o| cube(o.center_m, o.size_m, o.yaw_rad, [r, g, b, 0.5]))
+        .collect();
+    out.push(ViewMsg {
+        topic: format!("/view/vehicle_{k}/local_map"),
+        schema: &SCENE_UPDATE,
+        json: scene(
+            h.capture_ns,
+            &format!("vehicle_{k}"),
+            &format!("local_map_{k}"),
+            cubes,
+        ),
+    });
+}
+
+/// The ground truth as a scene.
+fn truth(header: &[u8], payload: &[u8], out: &mut Vec<ViewMsg>) {
+    let (Some(h), Some(t)) = (
+        read_pod::<FrameHeader>(header),
+        read_pod::<TruthList>(payload),
+    ) else {
+        return;
+    };
+    let n = (t.count as usize).min(t.objects.len());
+    let cubes = t.objects[..n]
+        .iter()
+        .map(|o| cube(o.center_m, o.size_m, o.yaw_rad, [0.0, 0.0, 0.0, 0.35]))
+        .collect();
+    out.push(ViewMsg {
+        topic: "/view/truth".into(),
+        schema: &SCENE_UPDATE,
+        json: scene(h.capture_ns, "world", "truth", cubes),
+    });
 }
