@@ -1,6 +1,7 @@
 //! `[learning]` section: federated rounds, aggregation, update validation, knowledge
 //! distillation and the training-data schedule (DESIGN.md §7, paper Alg. 2 and 3).
 
+use crate::kd::TeacherScope;
 use invs_config::{FieldError, Validate, check_positive, check_range, join};
 use serde::{Deserialize, Serialize};
 
@@ -38,17 +39,6 @@ pub enum KdRelabel {
     /// Before every round, from the fused maps the current global model g makes of the same
     /// training frames (iterative self-training, as ST3D): labels improve as g does.
     EveryRound,
-}
-
-/// Which truth objects the perfect-FL teacher labels for vehicle k.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum TeacherScope {
-    /// Objects with ≥ `teacher_min_points` points in vehicle k's own cloud.
-    #[default]
-    Own,
-    /// Objects with ≥ `teacher_min_points` points in the cloud of any intelligent vehicle.
-    Fleet,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -9,8 +9,19 @@
 //!   own cloud has more than `min_points` points inside the box grown by `margin_m`
 //!   ([`edfl_labels`]).
 
-use crate::config::TeacherScope;
 use invs_geometry::{Box3d, Detection, Pose};
+use serde::{Deserialize, Serialize};
+
+/// Which truth objects the perfect-FL teacher labels for vehicle k.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TeacherScope {
+    /// Objects with ≥ `teacher_min_points` points in vehicle k's own cloud.
+    #[default]
+    Own,
+    /// Objects with ≥ `teacher_min_points` points in the cloud of any intelligent vehicle.
+    Fleet,
+}
 
 /// Vehicle k's detection region in its own frame (inclusive ranges), tested on box centres.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -31,10 +31,10 @@ pub use aggregate::{
     AggregateError, Aggregator, RejectKind, RejectReason, ValidationConfig, add_proximal_grad,
     fedavg_into, l2_distance, median_into, proximal_loss, trimmed_mean_into, validate_update,
 };
-pub use config::{AggregatorKind, KdMode, KdRelabel, LearningConfig, TeacherScope};
+pub use config::{AggregatorKind, KdMode, KdRelabel, LearningConfig};
 pub use kd::{
-    DetectionRegion, EdflParams, LabelStats, PointCounter, TeacherParams, TruthView, edfl_labels,
-    teacher_labels, teacher_labels_world,
+    DetectionRegion, EdflParams, LabelStats, PointCounter, TeacherParams, TeacherScope, TruthView,
+    edfl_labels, teacher_labels, teacher_labels_world,
 };
 pub use model::{GlobalModel, Manifest, ModelError, ModelUpdate, TensorSpec};
 pub use round::{FlServer, RoundError, RoundPolicy, RoundStats, RoundStatus, SkipReason};
