@@ -174,3 +174,94 @@ fn radar_order(s: &mut String, r: &Results) {
         inner
     );
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::fixture;
+
+    /// The five claim lines of `r`.
+    fn lines(r: &Results) -> Vec<String> {
+        let mut s = String::new();
+        claims(&mut s, r);
+        let l: Vec<String> = s
+            .lines()
+            .filter(|l| l.starts_with(|c: char| c.is_ascii_digit()))
+            .map(str::to_string)
+            .collect();
+        assert_eq!(l.len(), 5, "{s}");
+        l
+    }
+
+    #[test]
+    fn every_claim_holds_on_the_fixture() {
+        let l = lines(&fixture::results());
+        assert!(l.iter().all(|l| !l.contains("does not hold")), "{l:#?}");
+        let held: Vec<usize> = l.iter().map(|l| l.matches("**holds**").count()).collect();
+        assert_eq!(held, [1, 2, 2, 2, 1]);
+        assert!(l[0].contains("AP_BEV 50.0 vs 45.0 (mean) / 44.0 (max-score); AP_3D 33.0 vs 30.0 / 29.0. Best of the three fusion methods in 8/8 bins"), "{}", l[0]);
+        assert!(
+            l[2].contains("vs best other 50.0; AP_3D 42.0 / 40.0 vs 33.0."),
+            "{}",
+            l[2]
+        );
+        assert!(
+            l[3].contains("AP_BEV +2.0, AP_3D +2.0; per bin (AP_3D): SR +3.0, MR +3.0, LR +1.0,"),
+            "{}",
+            l[3]
+        );
+        assert!(l[3].ends_with("mean of the other six +3.0."), "{}", l[3]);
+        assert!(l[4].contains("highest in 8/8 bins, no fusion lowest in 8/8 bins"));
+    }
+
+    /// Three-stage ahead in BEV but behind mean fusion in 3D: not a win.
+    #[test]
+    fn a_win_in_one_view_only_does_not_hold() {
+        let mut r = fixture::results();
+        fixture::set_all(&mut r, ThreeStage, true, 0.295);
+        let l = lines(&r);
+        assert!(
+            l[0].contains("— **does not hold**: all vehicles AP_BEV 50.0"),
+            "{}",
+            l[0]
+        );
+        assert!(l[1..].iter().all(|l| !l.contains("does not hold")));
+    }
+
+    /// EDFL fusion 10 points under perfect-FL fusion in BEV, level with three-stage: neither
+    /// close nor ahead of the rest; a tie is not a win.
+    #[test]
+    fn a_gap_over_five_points_is_not_close() {
+        let mut r = fixture::results();
+        fixture::set_all(&mut r, EdflFusion, false, 0.50);
+        let l = lines(&r);
+        assert!(
+            l[2].contains("perfect-FL fusion **holds**, EDFL fusion **does not hold**"),
+            "{}",
+            l[2]
+        );
+        assert!(
+            l[3].contains("close: **does not hold**, notably in LR and LO: **holds**"),
+            "{}",
+            l[3]
+        );
+        assert!(l[3].contains("AP_BEV +10.0, AP_3D +2.0"), "{}", l[3]);
+    }
+
+    /// A scheme missing from results.json counts as 0: perfect-FL fusion is then nowhere
+    /// outermost and never ahead.
+    #[test]
+    fn a_missing_scheme_counts_as_zero() {
+        let mut r = fixture::results();
+        r.schemes.remove(PerfectFlFusion.key());
+        let l = lines(&r);
+        assert!(
+            l[2].contains("perfect-FL fusion **does not hold**"),
+            "{}",
+            l[2]
+        );
+        assert!(l[4].contains("**does not hold**: perfect-FL fusion is highest in 0/8 bins"));
+        // The other claims do not use it.
+        assert!(!l[0].contains("does not hold") && !l[1].contains("does not hold"));
+    }
+}

@@ -121,3 +121,66 @@ fn pose_noise(rob: &Robustness, dir: &Path) -> anyhow::Result<()> {
         ],
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::fixture;
+
+    fn close(a: &[Option<f64>], b: &[Option<f64>]) -> bool {
+        a.len() == b.len()
+            && a.iter().zip(b).all(|(x, y)| match (x, y) {
+                (Some(x), Some(y)) => (x - y).abs() < 1e-12,
+                (None, None) => true,
+                _ => false,
+            })
+    }
+
+    #[test]
+    fn series_are_fractions_one_per_scheme() {
+        let r = fixture::results();
+        assert_eq!(vehicle_groups(&r), ["vehicle 1", "vehicle 2", "all"]);
+        let v = vehicle_series(&r, true);
+        assert_eq!(v.len(), Scheme::ALL.len());
+        assert!(
+            close(&v[0], &[Some(0.1546), Some(0.2546), Some(0.2046)]),
+            "{:?}",
+            v[0]
+        );
+        assert!(close(&v[7], &[Some(0.35), None, Some(0.40)]), "{:?}", v[7]);
+        let b = bin_series(&r, true);
+        assert_eq!(b.len(), Scheme::ALL.len());
+        let lr = Bin::BREAKDOWN
+            .iter()
+            .position(|b| b.name() == "LR")
+            .unwrap();
+        assert!(close(&b[7][lr..=lr], &[Some(0.41)]), "{:?}", b[7]);
+        assert!(close(&b[7][..1], &[Some(0.39)]), "{:?}", b[7]);
+        let rob = r.robustness.as_ref().unwrap();
+        let n = noise_series(rob, true);
+        assert_eq!(n.len(), Scheme::FUSION_METHODS.len());
+        assert!(
+            n.iter().all(|s| close(s, &[Some(0.3), Some(0.125)])),
+            "{n:?}"
+        );
+    }
+
+    #[test]
+    fn pose_noise_is_drawn_only_with_robustness() {
+        let dir = std::env::temp_dir().join(format!("invs_report_figs_{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let (with, without) = (dir.join("with"), dir.join("without"));
+        let mut r = fixture::results();
+        std::fs::create_dir_all(&with).unwrap();
+        write_plots(&r, &with).unwrap();
+        r.robustness = None;
+        std::fs::create_dir_all(&without).unwrap();
+        write_plots(&r, &without).unwrap();
+        for f in ["ap_by_vehicle.png", "bins_radar.png"] {
+            assert!(with.join(f).is_file() && without.join(f).is_file(), "{f}");
+        }
+        assert!(with.join("pose_noise.png").is_file());
+        assert!(!without.join("pose_noise.png").exists());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

@@ -498,3 +498,119 @@ fn pose_noise_md(s: &mut String, rob: &Robustness) {
     }
     let _ = writeln!(s);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::fixture;
+
+    /// Where each of `heads` starts in `md`, in order; panics on one that is missing.
+    fn positions(md: &str, heads: &[&str]) -> Vec<usize> {
+        heads
+            .iter()
+            .map(|h| {
+                md.find(&format!("\n{h}\n"))
+                    .or_else(|| md.starts_with(&format!("{h}\n")).then_some(0))
+                    .unwrap_or_else(|| panic!("no line {h:?} in\n{md}"))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_sections_come_in_reading_order() {
+        let md = markdown(&fixture::results());
+        let heads = [
+            "# The paper's comparison, reproduced: testville",
+            "## AP_BEV @ IoU 0.7 (R40), per vehicle",
+            "## AP_3D @ IoU 0.7 (R40), per vehicle",
+            "## AP_3D @ IoU 0.7 (R40) per bin, all vehicles",
+            "## AP_BEV @ IoU 0.7 (R40) per bin, all vehicles",
+            "## The paper's claims, checked",
+            "## The differences against the test frames' own spread",
+            "## Diagnostics",
+            "## Robustness",
+            "### A poisoned client (vehicle 2 uploads a bad model every round, EDFL)",
+        ];
+        let at = positions(&md, &heads);
+        assert!(at.windows(2).all(|w| w[0] < w[1]), "{at:?}");
+        assert!(md.contains("\n### Pose (GPS) noise on the three fusion methods"));
+        assert!(!md.contains("## Choices made on validation"));
+        assert!(
+            md.ends_with(", `pose_noise.png` (AP vs pose noise).\n"),
+            "{md}"
+        );
+    }
+
+    #[test]
+    fn numbers_are_points_with_one_decimal() {
+        let md = markdown(&fixture::results());
+        // AP_3D per vehicle: 0.1546 / 0.2546 / 0.2046 as points; no vehicle 2 for EDFL fusion.
+        let per_vehicle = &md[md.find("## AP_3D @ IoU 0.7 (R40), per vehicle").unwrap()..];
+        assert!(per_vehicle.starts_with(
+            "## AP_3D @ IoU 0.7 (R40), per vehicle\n\n| scheme | vehicle 1 | vehicle 2 | all |\n\
+             |---|---:|---:|---:|\n| No fusion / no FL | 15.5 | 25.5 | 20.5 |\n"
+        ));
+        assert!(per_vehicle.contains("\n| EDFL fusion | 35.0 | – | 40.0 |\n"));
+        // Per bin: EDFL fusion 1 point under perfect-FL fusion in LR and LO, 3 elsewhere.
+        assert!(md.contains(
+            "\n| EDFL fusion | 39.0 | 39.0 | 41.0 | 39.0 | 39.0 | 41.0 | 39.0 | 39.0 |\n"
+        ));
+        assert!(md.contains("peak lr 1e-3 (round 1) → 1e-4 (round 3)"));
+        assert!(
+            md.contains(
+                "Wall time 123 s on 2 threads (training frames 10 s, labels 0.3 s, FL 60 s"
+            )
+        );
+        assert!(md.contains("Truth objects pooled over vehicles and test frames: 120."));
+        // The jackknife: bold where the interval leaves 0 out.
+        assert!(md.contains(
+            "\n| Three-stage fusion − Mean fusion | **+5.00 [+3.04, +6.96]** | +3.00 [-0.50, +6.50] |\n"
+        ));
+        assert!(md.contains(
+            "| edfl_nan | NaN (every 1000th value) | fedavg, norm bound 10 / 3x median | 3/3 (not \
+             finite) | 35.0 | 25.0 | 57.5 | 40.0 | +0.0, +0.0, -0.5, +0.0 | yes |"
+        ));
+        assert!(md.contains("\n| method | σ=0 BEV | σ=0 3D | σ=0.5 BEV | σ=0.5 3D |\n"));
+        assert!(md.contains("\n| Mean fusion | 50.0 | 30.0 | 25.0 | 12.5 |\n"));
+        assert!(md.contains("own map 90.0 / 85.0, three-stage fused map 95.0 / 90.0."));
+    }
+
+    #[test]
+    fn optional_sections_are_left_out() {
+        let mut r = fixture::results();
+        r.jackknife = None;
+        r.robustness = None;
+        r.ceiling = None;
+        let md = markdown(&r);
+        for h in [
+            "## The differences against",
+            "## Robustness",
+            "Ceiling",
+            "pose_noise",
+        ] {
+            assert!(!md.contains(h), "{h}");
+        }
+        assert!(md.ends_with("`bins_radar.png` (the eight bins per scheme).\n"));
+        // The claims still come right after the per-bin tables.
+        positions(&md, &["## The paper's claims, checked", "## Diagnostics"]);
+    }
+
+    #[test]
+    fn notes_come_back_from_the_markdown() {
+        let mut r = fixture::results();
+        assert_eq!(notes_in_markdown(&markdown(&r)), None);
+        let notes =
+            "Chose lr 1e-3 on seeds 7717 and 4242.\n\n| lr | AP |\n|---|---|\n| 1e-3 | 36.1 |";
+        r.run.notes = Some(format!("{notes}\n\n"));
+        let md = markdown(&r);
+        let at = positions(
+            &md,
+            &[
+                "## Choices made on validation",
+                "## The paper's claims, checked",
+            ],
+        );
+        assert!(at[0] < at[1]);
+        assert_eq!(notes_in_markdown(&md).as_deref(), Some(notes));
+    }
+}

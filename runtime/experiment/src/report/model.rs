@@ -377,3 +377,127 @@ fn ordinal(n: u32) -> String {
         _ => format!("{n}th"),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::fixture;
+
+    /// Every section present, so every field goes through serde.
+    fn full() -> Results {
+        let mut r = fixture::results();
+        r.run.notes = Some("chosen on seed 4242".into());
+        r.run.replay_samples = 8;
+        r.run.replay_config = "config/kitti.toml".into();
+        r.fusion_on_perfect_fl = Scheme::FUSION_METHODS
+            .iter()
+            .map(|k| (k.on_perfect_fl_key(), fixture::ap(0.61, 0.43)))
+            .collect();
+        r.detector_own_visible = ["pretrained", "perfect_fl", "edfl"]
+            .iter()
+            .map(|k| (k.to_string(), fixture::ap(0.7, 0.6)))
+            .collect();
+        r.ladder = Some(crate::ladder::Ladder::default());
+        r
+    }
+
+    /// Written, read back and written again, byte for byte. The fixture's numbers have a few
+    /// decimals: serde_json (without `float_roundtrip`) may read a 17-digit one back an ulp off,
+    /// which is why `--replot` never writes results.json.
+    #[test]
+    fn serde_round_trip_is_byte_identical() {
+        let r = full();
+        let json = serde_json::to_string_pretty(&r).unwrap();
+        let back: Results = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, r);
+        assert_eq!(serde_json::to_string_pretty(&back).unwrap(), json);
+    }
+
+    #[test]
+    fn keys_are_spelled_as_published() {
+        let v = serde_json::to_value(fixture::results()).unwrap();
+        let cell = &v["schemes"]["no_fusion"];
+        // A vehicle's cell has no bins; "all" has both views' bins, by bin name.
+        assert!(cell["1"].get("bins").is_none(), "{}", cell["1"]);
+        assert!(cell["1"].get("3d_r40").is_some());
+        let bins = cell["all"]["bins"].as_object().unwrap();
+        let names: Vec<&str> = Bin::BREAKDOWN.iter().map(|b| b.name()).collect();
+        let mut sorted = names.clone();
+        sorted.sort_unstable();
+        assert_eq!(bins.keys().map(String::as_str).collect::<Vec<_>>(), sorted);
+        assert!(cell["all"]["bins_bev"].is_object());
+        // Absent sections are left out, not written as null.
+        assert!(v.get("ladder").is_none());
+        assert!(v["run"].get("notes").is_none());
+    }
+
+    /// A results.json from before the later sections and fields still reads, with them empty.
+    #[test]
+    fn an_older_results_json_reads_with_defaults() {
+        let mut v = serde_json::to_value(full()).unwrap();
+        let top = v.as_object_mut().unwrap();
+        for k in [
+            "fusion_diagnostics",
+            "fusion_on_perfect_fl",
+            "ceiling",
+            "detector_own_visible",
+            "jackknife",
+            "robustness",
+            "ladder",
+        ] {
+            assert!(top.remove(k).is_some(), "{k}");
+        }
+        let run = top["run"].as_object_mut().unwrap();
+        for k in ["replay_samples", "replay_config", "fusion", "notes"] {
+            assert!(run.remove(k).is_some(), "{k}");
+        }
+        run["timings"].as_object_mut().unwrap().remove("replay_s");
+        let r: Results = serde_json::from_value(v).unwrap();
+        assert_eq!(r.fusion_diagnostics, FusionDiagnostics::default());
+        assert!(r.fusion_on_perfect_fl.is_empty() && r.detector_own_visible.is_empty());
+        assert!(r.ceiling.is_none() && r.jackknife.is_none() && r.ladder.is_none());
+        assert_eq!((r.run.replay_samples, r.run.timings.replay_s), (0, 0.0));
+        assert_eq!(r.run.notes, None);
+        assert_eq!(r.schemes, fixture::results().schemes);
+    }
+
+    #[test]
+    fn lookups_are_in_points_and_none_without_a_cell() {
+        let r = fixture::results();
+        assert_eq!(r.vehicles(), ["1", "2", "all"]);
+        let edfl = r.ap(Scheme::Edfl, "all", false).unwrap();
+        assert!((edfl - 35.0).abs() < 1e-9, "{edfl}");
+        assert_eq!(r.ap(Scheme::EdflFusion, "2", true), None);
+        assert_eq!(r.ap(Scheme::Edfl, "3", true), None);
+        let lr = r.bin(Scheme::EdflFusion, "LR", true).unwrap();
+        assert!((lr - 41.0).abs() < 1e-9, "{lr}");
+        assert_eq!(r.bin(Scheme::Edfl, "XX", true), None);
+    }
+
+    #[test]
+    fn with_bins_names_the_bins_in_breakdown_order() {
+        let bins: Vec<ApPair> = (0..Bin::BREAKDOWN.len())
+            .map(|i| fixture::ap(i as f64 / 10.0, i as f64 / 100.0))
+            .collect();
+        let e = SchemeEntry::with_bins(fixture::ap(0.5, 0.4), &bins);
+        let (d3, bev) = (e.bins.unwrap(), e.bins_bev.unwrap());
+        for (i, b) in Bin::BREAKDOWN.iter().enumerate() {
+            assert_eq!(d3[b.name()], Some(i as f64 / 100.0), "{}", b.name());
+            assert_eq!(bev[b.name()], Some(i as f64 / 10.0), "{}", b.name());
+        }
+    }
+
+    #[test]
+    fn ordinals() {
+        let got: Vec<String> = [1, 2, 3, 4, 11, 12, 13, 21, 22, 23, 101, 111]
+            .map(ordinal)
+            .into();
+        assert_eq!(
+            got,
+            [
+                "frame", "2nd", "3rd", "4th", "11th", "12th", "13th", "21st", "22nd", "23rd",
+                "101st", "111th"
+            ]
+        );
+    }
+}
