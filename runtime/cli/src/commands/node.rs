@@ -66,37 +66,41 @@ pub enum Role {
     /// The edge: fuses the object lists into the global map.
     Edge,
     /// Multi-host: this host's bridge (zenoh between hosts, signed; `[network]`).
-    Bridge {
-        /// This host's role, overriding `[network] role`.
-        #[arg(long, value_enum)]
-        role: Option<BridgeRole>,
-        /// The vehicle of this host (role vehicle), overriding `[network] vehicle_id`.
-        #[arg(long)]
-        id: Option<u32>,
-        /// Write the bridge's stats (bytes, latency, rejections) to this JSON file every second.
-        #[arg(long)]
-        stats: Option<std::path::PathBuf>,
-        /// zenoh endpoint to listen on, replacing `[network] listen` (repeatable).
-        #[arg(long)]
-        listen: Vec<String>,
-        /// zenoh endpoint to connect to, replacing `[network] connect` (repeatable).
-        #[arg(long)]
-        connect: Vec<String>,
-        /// Delay added to every message this host receives (ms), replacing `[network] delay_ms`.
-        #[arg(long)]
-        delay_ms: Option<f64>,
-        /// Fraction of received messages dropped, replacing `[network] loss`.
-        #[arg(long)]
-        loss: Option<f64>,
-        /// Fault injection (tests): after every N-th list also send it forged, replayed and
-        /// unsigned.
-        #[arg(long, hide = true, default_value_t = 0)]
-        inject_bad_every: u32,
-        /// The injected delay and loss end at this CLOCK_REALTIME (ns since the epoch): the
-        /// link heals (`multihost --impair-for`); 0 = they last.
-        #[arg(long, default_value_t = 0)]
-        impair_until_realtime_ns: u64,
-    },
+    Bridge(BridgeArgs),
+}
+
+/// `node bridge`: what the command line changes of `[network]`, and the fault injection.
+#[derive(Debug, clap::Args)]
+pub struct BridgeArgs {
+    /// This host's role, overriding `[network] role`.
+    #[arg(long, value_enum)]
+    pub role: Option<BridgeRole>,
+    /// The vehicle of this host (role vehicle), overriding `[network] vehicle_id`.
+    #[arg(long)]
+    pub id: Option<u32>,
+    /// Write the bridge's stats (bytes, latency, rejections) to this JSON file every second.
+    #[arg(long)]
+    pub stats: Option<std::path::PathBuf>,
+    /// zenoh endpoint to listen on, replacing `[network] listen` (repeatable).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// zenoh endpoint to connect to, replacing `[network] connect` (repeatable).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Delay added to every message this host receives (ms), replacing `[network] delay_ms`.
+    #[arg(long)]
+    pub delay_ms: Option<f64>,
+    /// Fraction of received messages dropped, replacing `[network] loss`.
+    #[arg(long)]
+    pub loss: Option<f64>,
+    /// Fault injection (tests): after every N-th list also send it forged, replayed and
+    /// unsigned.
+    #[arg(long, hide = true, default_value_t = 0)]
+    pub inject_bad_every: u32,
+    /// The injected delay and loss end at this CLOCK_REALTIME (ns since the epoch): the
+    /// link heals (`multihost --impair-for`); 0 = they last.
+    #[arg(long, default_value_t = 0)]
+    pub impair_until_realtime_ns: u64,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -110,43 +114,7 @@ fn parse_hex(s: &str) -> Result<u64, String> {
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
-    let (cfg, path) = super::load_config(config)?;
-    let cfg = match args.vehicles {
-        Some(k) => invs_realtime::run::orchestrator::with_vehicles(&cfg, &path, k)?,
-        None => cfg,
-    };
-    if let Some(h) = args.layout_hash_override {
-        set_layout_override(h);
-    }
-    let prefix = args
-        .prefix
-        .clone()
-        .unwrap_or_else(|| cfg.runtime.prefix.clone());
-    let domain = Domain::new(&prefix)?;
-    let name = match &args.role {
-        Role::World { .. } => "world".to_string(),
-        Role::Vehicle { id, .. } => format!("vehicle_{id}"),
-        Role::Edge => "edge".to_string(),
-        Role::Bridge { .. } => "bridge_out".to_string(),
-    };
-    // One node of each name per domain; what a dead one left behind is reclaimed first.
-    domain.refuse_if_running(|n| n == name)?;
-    domain.reclaim_stale()?;
-    let mut ctx = NodeContext::new(cfg, domain, args.run_id);
-    if args.replay_clock {
-        match &args.role {
-            Role::World { .. } => anyhow::bail!(
-                "--replay-clock: the world is not replayed (a replay publishes its recorded samples)"
-            ),
-            // The fault sleeps on the node's clock, which only the replayer moves.
-            Role::Vehicle {
-                inject_slow_detector: true,
-                ..
-            } => anyhow::bail!("--replay-clock cannot be combined with --inject-slow-detector"),
-            _ => {}
-        }
-        ctx = ctx.following_replay();
-    }
+    let ctx = context(config, &args)?;
     match args.role {
         Role::World {
             first_seq,
@@ -169,59 +137,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
                 }
             }
         }
-        Role::Bridge {
-            role,
-            id,
-            stats,
-            listen,
-            connect,
-            delay_ms,
-            loss,
-            inject_bad_every,
-            impair_until_realtime_ns,
-        } => {
-            let mut net = ctx.cfg.network.clone();
-            if !listen.is_empty() {
-                net.listen = listen;
-            }
-            if !connect.is_empty() {
-                net.connect = connect;
-            }
-            if let Some(d) = delay_ms {
-                net.delay_ms = d;
-            }
-            if let Some(l) = loss {
-                net.loss = l;
-            }
-            {
-                use invs_config::Validate;
-                net.validate("network")
-                    .map_err(|e| anyhow::anyhow!("invalid bridge option: {e}"))?;
-            }
-            match role {
-                Some(BridgeRole::Edge) => net.role = invs_scenario::HostRole::Edge,
-                Some(BridgeRole::Vehicle) => net.role = invs_scenario::HostRole::Vehicle,
-                None => {}
-            }
-            if let Some(k) = id {
-                net.vehicle_id = k;
-            }
-            let s = invs_bridge::bridge::run(invs_bridge::bridge::BridgeOptions {
-                net,
-                vehicles: ctx.cfg.traffic.intelligent_vehicles,
-                domain: ctx.domain.clone(),
-                stats,
-                inject_bad_every,
-                learning: ctx.cfg.learning.enabled,
-                impair_until_realtime_ns,
-            })?;
-            eprintln!(
-                "bridge {}: {} ticks, {} messages rejected",
-                s.host,
-                s.ticks,
-                s.rejected.total()
-            );
-        }
+        Role::Bridge(b) => bridge(&ctx, b)?,
         Role::Vehicle {
             id,
             inject_malformed,
@@ -248,5 +164,105 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+/// The node's config (with `--vehicles`), its domain (refused when a node of its name runs
+/// there) and, with `--replay-clock`, the replayer's clock.
+fn context(config: &Path, args: &Args) -> anyhow::Result<NodeContext> {
+    let (cfg, path) = super::load_config(config)?;
+    let cfg = match args.vehicles {
+        Some(k) => invs_realtime::run::orchestrator::with_vehicles(&cfg, &path, k)?,
+        None => cfg,
+    };
+    if let Some(h) = args.layout_hash_override {
+        set_layout_override(h);
+    }
+    let prefix = args
+        .prefix
+        .clone()
+        .unwrap_or_else(|| cfg.runtime.prefix.clone());
+    let domain = Domain::new(&prefix)?;
+    let name = match &args.role {
+        Role::World { .. } => "world".to_string(),
+        Role::Vehicle { id, .. } => format!("vehicle_{id}"),
+        Role::Edge => "edge".to_string(),
+        Role::Bridge(_) => "bridge_out".to_string(),
+    };
+    // One node of each name per domain; what a dead one left behind is reclaimed first.
+    domain.refuse_if_running(|n| n == name)?;
+    domain.reclaim_stale()?;
+    let ctx = NodeContext::new(cfg, domain, args.run_id);
+    if !args.replay_clock {
+        return Ok(ctx);
+    }
+    match &args.role {
+        Role::World { .. } => anyhow::bail!(
+            "--replay-clock: the world is not replayed (a replay publishes its recorded samples)"
+        ),
+        // The fault sleeps on the node's clock, which only the replayer moves.
+        Role::Vehicle {
+            inject_slow_detector: true,
+            ..
+        } => anyhow::bail!("--replay-clock cannot be combined with --inject-slow-detector"),
+        _ => {}
+    }
+    Ok(ctx.following_replay())
+}
+
+/// `node bridge`: `[network]` with the command line's changes, validated, then the bridge.
+fn bridge(ctx: &NodeContext, b: BridgeArgs) -> anyhow::Result<()> {
+    let BridgeArgs {
+        role,
+        id,
+        stats,
+        listen,
+        connect,
+        delay_ms,
+        loss,
+        inject_bad_every,
+        impair_until_realtime_ns,
+    } = b;
+    let mut net = ctx.cfg.network.clone();
+    if !listen.is_empty() {
+        net.listen = listen;
+    }
+    if !connect.is_empty() {
+        net.connect = connect;
+    }
+    if let Some(d) = delay_ms {
+        net.delay_ms = d;
+    }
+    if let Some(l) = loss {
+        net.loss = l;
+    }
+    {
+        use invs_config::Validate;
+        net.validate("network")
+            .map_err(|e| anyhow::anyhow!("invalid bridge option: {e}"))?;
+    }
+    match role {
+        Some(BridgeRole::Edge) => net.role = invs_scenario::HostRole::Edge,
+        Some(BridgeRole::Vehicle) => net.role = invs_scenario::HostRole::Vehicle,
+        None => {}
+    }
+    if let Some(k) = id {
+        net.vehicle_id = k;
+    }
+    let s = invs_bridge::bridge::run(invs_bridge::bridge::BridgeOptions {
+        net,
+        vehicles: ctx.cfg.traffic.intelligent_vehicles,
+        domain: ctx.domain.clone(),
+        stats,
+        inject_bad_every,
+        learning: ctx.cfg.learning.enabled,
+        impair_until_realtime_ns,
+    })?;
+    eprintln!(
+        "bridge {}: {} ticks, {} messages rejected",
+        s.host,
+        s.ticks,
+        s.rejected.total()
+    );
     Ok(())
 }
