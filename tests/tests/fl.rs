@@ -114,6 +114,66 @@ fn a_learning_run_broadcasts_a_new_model_that_the_test_phase_uses() {
     // The pause is not a frame: no deadline misses came from it.
     assert_eq!(r["frames"], 60);
     assert_eq!(r["unpublished_frames"], 0, "{r:#}");
+    // The shadow pass scored the same test-phase frames with w⁰ beside g.
+    let s = &r["shadow_w0"];
+    assert_eq!(s["status"], "scored", "{s:#}");
+    assert_eq!(s["frames"], p["test_phase"]["frames"], "{s:#}");
+    assert_eq!(
+        s["with_g"], p["test_phase"],
+        "g's side is the live test phase"
+    );
+    assert_eq!(s["scenario_frames"], serde_json::json!([30, 59]), "{s:#}");
+    assert_eq!(
+        s["with_w0"]["global_map"]["num_gt"], p["test_phase"]["global_map"]["num_gt"],
+        "the same truth: {s:#}"
+    );
+    assert_eq!(
+        s["reproduction"]["w0_lists"], 0,
+        "every test list came from g"
+    );
+    assert!(s["own_maps_gain"].get("bev").is_some(), "{s:#}");
+    assert!(stdout.contains("learned g against w⁰"), "{stdout}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// No round aggregates (every upload is over the norm bound), so the test phase runs w⁰ and
+/// the shadow pass, re-creating its clouds from the seeded simulator, must reproduce every
+/// list and map of the real nodes bit for bit: the difference is exactly 0.
+#[test]
+fn without_a_learned_model_the_shadow_pass_reproduces_the_test_phase_exactly() {
+    let _g = serial();
+    let learning = format!("{LEARNING}\nmax_update_norm = 1e-9");
+    let (dir, child) = start("flshadow", &learning, &[], &[]);
+    let out = wait_with_limit(child, Duration::from_secs(120));
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&dir.join("out/report.json"));
+    assert_eq!(
+        r["learning"]["rounds"][0]["status"], "kept_previous",
+        "{r:#}"
+    );
+    // The version counts closed rounds: g of version 1 is w⁰ kept.
+    assert_eq!(versions(&r, "test_phase").len(), 1, "{:#}", r["learning"]);
+    let s = &r["shadow_w0"];
+    assert_eq!(s["status"], "no_learned_model", "{s:#}");
+    assert_eq!(s["frames"], r["ap_by_phase"]["test_phase"]["frames"]);
+    let repro = &s["reproduction"];
+    let n = repro["w0_lists"].as_u64().unwrap();
+    assert!(n > 0, "{s:#}");
+    assert_eq!(repro["w0_lists_identical"], n, "{s:#}");
+    let maps = repro["w0_maps"].as_u64().unwrap();
+    assert!(maps > 0, "{s:#}");
+    assert_eq!(repro["w0_maps_identical"], maps, "{s:#}");
+    assert!(
+        s["with_w0"]["own_maps"]["num_det"].as_u64().unwrap() > 0,
+        "w⁰ detects something, so equal lists mean equal clouds: {s:#}"
+    );
+    assert_eq!(s["with_w0"], s["with_g"], "{s:#}");
+    for side in ["own_maps_gain", "global_map_gain"] {
+        for ap in ["bev", "3d"] {
+            let g = &s[side][ap];
+            assert!(g.is_null() || g == 0.0, "{side}.{ap}: {s:#}");
+        }
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 

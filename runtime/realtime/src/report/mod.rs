@@ -43,6 +43,10 @@ pub struct Report {
     pub ap_by_phase: Option<PhaseAp>,
     /// The live FL/KD phases (`[learning] enabled`).
     pub learning: Option<LearningReport>,
+    /// The test phase with the learned g against the same frames with w⁰ (the shadow pass,
+    /// `[learning] shadow_w0`); without live FL it says it was skipped and why.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shadow_w0: Option<crate::observe::shadow::ShadowW0>,
     /// The chaos soak's faults, recoveries and miss attribution (`soak --chaos`, filled by
     /// invs-campaigns through [`crate::run::campaign::FaultCampaign`]).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -286,6 +290,10 @@ impl Report {
             write_learning(&mut o, l);
         }
         self.write_phase_ap(&mut o);
+        // Without live FL the hint below says so; the skipped pass adds nothing to it.
+        if let Some(sh) = self.shadow_w0.as_ref().filter(|_| self.learning.is_some()) {
+            o.push_str(&sh.to_text());
+        }
         if self.learning.is_none() {
             let _ = writeln!(o, "{}", live_fl_hint(&self.config));
         }
@@ -685,6 +693,7 @@ mod tests {
                 test_phase: LiveAp::default(),
             }),
             learning: None,
+            shadow_w0: None,
             chaos: None,
             recording: None,
         }

@@ -4,6 +4,7 @@
 //! the end of the scenario / `--duration`, and prints and writes the report.
 
 use crate::observe::monitor::{self, Liveness, MonitorOptions, MonitorResult};
+use crate::observe::shadow;
 use crate::observe::stats::Histograms;
 use crate::report::{LearningReport, PhaseAp, Report};
 use crate::run::campaign::{BeforeReclaim, FaultCampaign, RunEnd, RunStart};
@@ -490,6 +491,14 @@ fn build_report(
             && (cfg.learning.enabled || cfg.learning.train_frames_end < cfg.scenario.frames))
             .then(|| PhaseAp::from_eval(&mon.eval, cfg.learning.train_frames_end)),
         learning,
+        // After the nodes stopped: off the deadline path.
+        shadow_w0: Some(shadow::for_run(
+            cfg,
+            &mon.eval,
+            &mon.fl,
+            !no_eval,
+            ran.args.repeat,
+        )),
         chaos,
         recording: None,
     }
