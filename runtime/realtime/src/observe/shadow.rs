@@ -8,11 +8,12 @@
 //! section, and scores the result with the live AP's function on the same truth. g − w⁰ is then
 //! the learning alone: same frames, same vehicles, same lists lost on the way.
 //!
-//! Where a live list itself came from w⁰ (model version 0), the shadow's list must be identical
-//! to it, and a map fused only from such lists identical to the live map: `reproduction` counts
+//! Where a live list itself came from w⁰ (version 0, or a g of rounds that all kept the
+//! previous model), the shadow's list must be identical to it, and a map fused only from such lists identical to the live map: `reproduction` counts
 //! both, the check that the shadow saw what the run saw.
 
 use crate::observe::live_ap::{EvalData, LiveAp, LiveFrame};
+use crate::observe::monitor::FlObserved;
 use invs_geometry::{Detection, Pose};
 use invs_msgs::{
     FrameHeader, GLOBAL_MAP_CAPACITY, GlobalMap, MapObject, OBJECT_LIST_CAPACITY, ObjectList,
@@ -70,7 +71,7 @@ impl ApGain {
 /// The shadow's lists and maps against the live ones that w⁰ made.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct Reproduction {
-    /// Live test-phase lists made by w⁰ (model version 0), and how many of them the shadow
+    /// Live test-phase lists made by w⁰ (see [`w0_versions_below`]), and how many the shadow
     /// made identically (same pose, same boxes and scores, bit for bit).
     pub w0_lists: u64,
     pub w0_lists_identical: u64,
@@ -128,9 +129,24 @@ pub fn skip_reason(cfg: &Config, evaluate: bool, repeat: bool) -> Option<&'stati
     }
 }
 
-/// The pass for a finished run whose monitor kept `eval` (see the module docs); `evaluate`:
-/// the live AP was kept, `repeat`: the scenario repeated (soak).
-pub fn for_run(cfg: &Config, eval: &EvalData, evaluate: bool, repeat: bool) -> ShadowW0 {
+/// Model versions below this one are w⁰ itself: g after rounds that all kept the previous model
+/// (the version counts closed rounds, aggregated or not).
+pub fn w0_versions_below(fl: &FlObserved) -> u32 {
+    fl.rounds
+        .iter()
+        .find(|r| r.aggregated == 1)
+        .map_or(u32::MAX, |r| r.model_version)
+}
+
+/// The pass for a finished run whose monitor kept `eval` and saw `fl` (see the module docs);
+/// `evaluate`: the live AP was kept, `repeat`: the scenario repeated (soak).
+pub fn for_run(
+    cfg: &Config,
+    eval: &EvalData,
+    fl: &FlObserved,
+    evaluate: bool,
+    repeat: bool,
+) -> ShadowW0 {
     let weights = cfg.detector.weights.display().to_string();
     let done = |status, note: String, scores| ShadowW0 {
         status,
@@ -141,7 +157,7 @@ pub fn for_run(cfg: &Config, eval: &EvalData, evaluate: bool, repeat: bool) -> S
     if let Some(why) = skip_reason(cfg, evaluate, repeat) {
         return done(ShadowStatus::Skipped, why.to_string(), None);
     }
-    match score(cfg, eval) {
+    match score(cfg, eval, w0_versions_below(fl)) {
         Ok((s, _)) if s.frames == 0 => done(
             ShadowStatus::Skipped,
             "the run scored no test-phase frame".into(),
@@ -167,22 +183,26 @@ pub fn for_run(cfg: &Config, eval: &EvalData, evaluate: bool, repeat: bool) -> S
     }
 }
 
-/// The scores, and whether some test-phase list came from a learned model.
-fn score(cfg: &Config, eval: &EvalData) -> anyhow::Result<(ShadowScores, bool)> {
+/// The scores, and whether some test-phase list came from a learned model (a version from
+/// `w0_below` on).
+fn score(cfg: &Config, eval: &EvalData, w0_below: u32) -> anyhow::Result<(ShadowScores, bool)> {
     let t0 = Instant::now();
     let end = cfg.learning.train_frames_end;
     let test = |f: u32| f >= end;
     let frames: Vec<(u64, &LiveFrame)> = eval.scored_frames(test).collect();
     let (k, rule) = eval.fleet();
-    let learned = frames
-        .iter()
-        .any(|(_, f)| f.lists.iter().flatten().any(|l| l.model_version != 0));
+    let learned = frames.iter().any(|(_, f)| {
+        f.lists
+            .iter()
+            .flatten()
+            .any(|l| l.model_version >= w0_below)
+    });
     tracing::info!(
         frames = frames.len(),
         weights = %cfg.detector.weights.display(),
         "shadow pass: the test-phase frames again with w⁰ (off the deadline path)"
     );
-    let mut pass = Pass::new(cfg, k)?;
+    let mut pass = Pass::new(cfg, k, w0_below)?;
     let mut shadow = EvalData::new(k, rule);
     let mut repro = Reproduction::default();
     let mut last_log = Instant::now();
@@ -231,6 +251,8 @@ struct Pass<'c> {
     world: SimWorld,
     detector: Box<dyn invs_nodes::detector::LocalDetector>,
     edge: EdgeCore,
+    /// Live lists of a version below this one came from w⁰.
+    w0_below: u32,
     cloud: Vec<[f32; 4]>,
     dets: Vec<Detection>,
     list: Box<ObjectList>,
@@ -239,7 +261,7 @@ struct Pass<'c> {
 }
 
 impl<'c> Pass<'c> {
-    fn new(cfg: &'c Config, k: usize) -> anyhow::Result<Self> {
+    fn new(cfg: &'c Config, k: usize, w0_below: u32) -> anyhow::Result<Self> {
         let world = sim_world::make(cfg)?;
         let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
         Ok(Self {
@@ -249,6 +271,7 @@ impl<'c> Pass<'c> {
             world,
             detector: invs_nodes::detector::make_detector(cfg)?,
             edge: EdgeCore::new(k, frame_clock, &cfg.fusion, SHADOW_RUN_ID)?,
+            w0_below,
             dets: Vec::new(),
             list: Box::new(ObjectList {
                 count: 0,
@@ -304,7 +327,7 @@ impl<'c> Pass<'c> {
                 .iter()
                 .map(detection_from_msg)
                 .collect();
-            if let Some(l) = live.filter(|l| l.model_version == 0) {
+            if let Some(l) = live.filter(|l| l.model_version < self.w0_below) {
                 repro.w0_lists += 1;
                 repro.w0_lists_identical +=
                     u64::from(l.reported_world_from_vehicle == pose && l.objects == sent);
@@ -335,7 +358,7 @@ impl<'c> Pass<'c> {
             .collect();
         let all_w0 = (0..self.k)
             .filter(|v| mask & (1 << v) != 0)
-            .all(|v| live_list(v).is_some_and(|l| l.model_version == 0));
+            .all(|v| live_list(v).is_some_and(|l| l.model_version < self.w0_below));
         if all_w0 {
             repro.w0_maps += 1;
             repro.w0_maps_identical += u64::from(map == f.map);
@@ -465,7 +488,7 @@ mod tests {
     fn the_pass_is_skipped_with_its_reason() {
         let mut cfg = smoke();
         let eval = EvalData::new(2, cfg.map_rule());
-        let s = for_run(&cfg, &eval, true, false);
+        let s = for_run(&cfg, &eval, &FlObserved::default(), true, false);
         assert_eq!(s.status, ShadowStatus::Skipped);
         assert!(s.note.as_deref().unwrap().contains("live FL off"), "{s:?}");
         assert!(
@@ -475,7 +498,7 @@ mod tests {
         );
         cfg.learning.enabled = true;
         cfg.learning.shadow_w0 = false;
-        let s = for_run(&cfg, &eval, true, false);
+        let s = for_run(&cfg, &eval, &FlObserved::default(), true, false);
         assert_eq!(s.note.as_deref(), Some("learning.shadow_w0 = false"));
         cfg.learning.shadow_w0 = true;
         assert!(
@@ -583,7 +606,13 @@ mod tests {
     #[test]
     fn with_g_equal_to_w0_the_difference_is_exactly_zero() {
         let cfg = learning_smoke(6);
-        let s = for_run(&cfg, &live_run(&cfg, false), true, false);
+        let s = for_run(
+            &cfg,
+            &live_run(&cfg, false),
+            &FlObserved::default(),
+            true,
+            false,
+        );
         assert_eq!(s.status, ShadowStatus::NoLearnedModel, "{s:?}");
         let sc = s.scores.as_ref().unwrap();
         assert_eq!(sc.frames, 6);
@@ -605,12 +634,34 @@ mod tests {
         );
         assert!(text.contains("(+0.00)"), "{text}");
 
-        let off = for_run(&cfg, &live_run(&cfg, true), true, false);
+        let off = for_run(
+            &cfg,
+            &live_run(&cfg, true),
+            &FlObserved::default(),
+            true,
+            false,
+        );
         let r = off.scores.unwrap().reproduction;
         assert!(
             r.w0_lists_identical < r.w0_lists,
             "clouds a frame off: {r:?}"
         );
+    }
+
+    #[test]
+    fn w0_lasts_until_the_first_round_that_aggregated() {
+        let round = |model_version, aggregated| invs_msgs::FlStatus {
+            model_version,
+            aggregated,
+            ..Default::default()
+        };
+        let mut fl = FlObserved::default();
+        assert_eq!(w0_versions_below(&fl), u32::MAX, "no round: w⁰ throughout");
+        fl.rounds = vec![round(1, 0), round(2, 0)];
+        assert_eq!(w0_versions_below(&fl), u32::MAX, "every round kept w⁰");
+        fl.rounds.push(round(3, 1));
+        fl.rounds.push(round(4, 0));
+        assert_eq!(w0_versions_below(&fl), 3, "g of version 3 on is learned");
     }
 
     /// A cast is the world's scan, cut as the world node cuts it into its loan.
