@@ -1,7 +1,8 @@
 //! The road layout's shape, which the configuration's checks and the map both need: the kind
 //! of junction, its arms, the intelligent vehicles' spawn points, an entry lane's length and how
-//! many vehicles the lanes hold. Not the map itself (segments, routes, conflicts, buildings:
-//! `map.rs`), which is built from these.
+//! many vehicles the lanes hold; the map (segments, routes, conflicts, buildings: `map.rs`) is
+//! built from these.
+//! Not the export's folder layout (invs-dataset's `layout`).
 
 use serde::{Deserialize, Serialize};
 

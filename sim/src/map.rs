@@ -1,5 +1,6 @@
 //! Road network and static scenery: arms with lanes, a junction with one connector per allowed
 //! movement (straight, left, right), the conflict table between connectors, and buildings.
+//! Not an object map (the fused global map: invs-fusion; scoring one: invs-eval's `map`).
 //!
 //! World frame: x east, y north, z up, junction centre at the origin, road at z = 0. Traffic
 //! drives on the right. Arm `a` is the side a vehicle comes from: 0 west, 1 south, 2 east,

@@ -3,6 +3,7 @@
 //! returns dimmed, so the shadows that buildings and vehicles cast are visible), the
 //! intelligent vehicles filled in their colour with their field of view drawn. Boxes that no
 //! LiDAR has ≥ 5 points on are drawn in red: hidden from the whole fleet.
+//! Not the `invs-runtime render` command, which draws with it (and also draws recorded runs).
 //!
 //! plotters directly, not `invs-plot`: the simulator sits below `runtime/` and this picture
 //! has no text, so it needs neither the shared font nor the chart styling.

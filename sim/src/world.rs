@@ -1,4 +1,5 @@
 //! The world: map, traffic and one LiDAR per intelligent vehicle, advanced frame by frame.
+//! Not the world node (invs-nodes' `world`), the process that steps it on the frame clock.
 
 use crate::SimError;
 use crate::config::{LidarConfig, ScenarioConfig, TrafficConfig, validate_world};

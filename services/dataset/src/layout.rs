@@ -1,5 +1,6 @@
 //! The simulator's export layout, one folder per intelligent vehicle. The simulator writes
 //! these paths and the `read` module reads them; nothing else spells them out.
+//! Not a scenario's road layout (invs-sim's `layout`).
 //!
 //! ```text
 //! DIR/vehicle_<k>/velodyne/<frame:06>.bin   float32 x, y, z, intensity (LiDAR frame)

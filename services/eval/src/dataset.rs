@@ -1,6 +1,7 @@
 //! Evaluation frames from disk: KITTI label directories (truth in `label_2/`, detections with a
 //! 16th score column) and, optionally, the simulator's per-vehicle `meta/` directory, read
 //! through the one export reader (`invs_dataset::read`).
+//! Not training samples (invs-perception's `dataset`) nor the reader itself (invs-dataset).
 
 use crate::bins::VehicleFrame;
 use invs_dataset::{DatasetError, list_files, read_car_boxes, read_detections, read_meta};

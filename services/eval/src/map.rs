@@ -1,6 +1,7 @@
 //! "Vehicle k's map, cropped and scored" — the one implementation of DESIGN.md §8's per-vehicle
 //! rule, used by the live monitor, the experiment and the offline `fuse --sim` / `eval` path,
 //! so that their figures for the same frames agree.
+//! An object map, not the simulator's road map (invs-sim's `map`).
 //!
 //! Vehicle k's map in frame t is either its own detections (its frame) or the global map
 //! (world frame) brought into its frame with the pose k *reports* (as k itself would). Either

@@ -1,5 +1,6 @@
 //! Three-stage map fusion (DESIGN.md §6) and the mean / max-score baselines, on reusable
 //! buffers so the real-time edge can call it every frame without allocating.
+//! Not the `invs-runtime fuse` command (invs-runtime's `commands::fuse`), which calls it offline.
 
 use crate::config::{Association, AverageGate, FusionConfig, ScoreRule};
 use crate::dbscan::{Dbscan, NOISE};

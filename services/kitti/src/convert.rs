@@ -1,4 +1,5 @@
 //! LiDAR-frame boxes ↔ KITTI camera boxes, and projection into the image.
+//! Not the wire conversions (invs-learner's `convert`: invs-msgs ↔ geometry types).
 //!
 //! Conventions (the devkit's and OpenPCDet's `boxes3d_kitti_camera_to_lidar`):
 //! - a LiDAR box has its geometric centre, size (l, w, h) and yaw about +z (x fwd, y left, z up);

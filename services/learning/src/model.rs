@@ -1,6 +1,7 @@
 //! The model as federated learning sees it: one flat `f32` vector plus a manifest of tensor
 //! names and shapes. Flat so aggregation is a few streaming passes; the manifest so an upload
 //! with the wrong architecture is caught before it is averaged.
+//! Not the experiment's results model (invs-experiment's `report::model`).
 
 use std::ops::Range;
 use std::sync::Arc;

@@ -1,5 +1,6 @@
 //! Training samples: one LiDAR cloud and the boxes to learn (vehicle frame), read from a
 //! simulator/KITTI export or built in memory.
+//! Not the export reader (invs-dataset) nor evaluation frames (invs-eval's `dataset`).
 //!
 //! The folders are read through the one export reader (`invs_dataset::read`): the simulator's
 //! export `DIR/vehicle_<k>/{velodyne,label_2,calib,meta}/<frame>.*` or a plain KITTI

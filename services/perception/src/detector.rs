@@ -1,4 +1,5 @@
 //! The detector: the network plus decode, with reusable buffers, and its weights I/O.
+//! Not the vehicle node's adapter (invs-nodes' `detector`, which runs none or this one).
 
 use crate::decode::{DecodeError, DecodeParams, Decoder};
 use crate::frame;

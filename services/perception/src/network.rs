@@ -1,5 +1,6 @@
 //! The detector's network: voxelizer → SECOND-like sparse 3-D backbone →
 //! height collapse to BEV → sparse 2-D stage → sparse centre head.
+//! Not the multi-host `[network]` section (invs-scenario's `network`).
 //!
 //! What [`NetworkConfig::default`] builds ("R1" of `shared/notes/detector.md`
 //! with `stage_kernel = 2`), `[x, y, z]` order, on the 800 × 800 × 20 grid of

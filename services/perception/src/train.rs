@@ -2,6 +2,7 @@
 //! samples of one batch computed on `threads` network replicas and averaged, then one AdamW
 //! step (clipped, one-cycle LR). Checkpoints hold the weights, the AdamW moments and the
 //! position in the schedule, so a resumed run continues exactly.
+//! Not the `invs-runtime train` command, which runs this loop on a scenario's data.
 
 use crate::augment::{self, GlobalAugment};
 use crate::config::{AugmentConfig, TrainConfig};

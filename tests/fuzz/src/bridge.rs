@@ -1,5 +1,6 @@
 //! Harness of what crosses hosts: the bridge's signed envelope and the decoders of its
 //! header and payload bytes, as a bridge applies them to whatever zenoh delivers.
+//! Not the bridge process itself (invs-bridge's `bridge`).
 
 use crate::alloc::with_limit;
 use crate::input::Input;
