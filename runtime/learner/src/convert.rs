@@ -1,4 +1,5 @@
 //! Wire messages (invs-msgs) ↔ geometry types: the one place both sides of the wire convert.
+//! Not KITTI's box conversions (invs-kitti's `convert`: LiDAR ↔ camera frame).
 
 use invs_geometry::{Detection, Pose};
 use invs_msgs::{MapObject, ObjectMsg, PoseMsg, TruthObject};
