@@ -2,6 +2,7 @@
 //! default role `single` is the one-host system of shared memory only, unchanged; `edge` and
 //! `vehicle` run a bridge (invs-bridge) that carries the object-level services between hosts
 //! on zenoh, signed with ed25519.
+//! Not the detector's neural network (invs-perception's `network`).
 
 use invs_config::{FieldError, Validate, check_range, join};
 use serde::{Deserialize, Serialize};
