@@ -1,5 +1,6 @@
 //! The monitor's deadline accounting without iceoryx2: which frames were opened (ticks), which
 //! got their global map in time, late, or never, and the run's counters from the headers.
+//! Not the chaos accounting (invs-campaigns' `chaos::accounting`: misses tied to faults).
 
 use invs_msgs::{FrameHeader, MapHeader};
 use invs_transport::clock::FrameClock;
