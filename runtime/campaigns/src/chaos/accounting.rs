@@ -1,6 +1,7 @@
 //! The chaos accounting: every frame on time, late or unpublished, and every deadline miss tied
 //! to the fault whose window it fell in (or to none) — what fills the `chaos` section of
 //! report.json ([`ChaosReport`], defined with the report in invs-realtime).
+//! Not the monitor's deadline accounting (invs-realtime's `observe::accounting`).
 
 use super::plan::*;
 use invs_realtime::observe::monitor::{Miss, MissKind, RunCounters};
