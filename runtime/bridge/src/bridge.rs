@@ -1,4 +1,5 @@
 //! The bridge process of one host: iceoryx2 inside the host, zenoh between hosts.
+//! Not the fuzz harness of the same name (tests/fuzz's `bridge`).
 //!
 //! Two threads, each with its own iceoryx2 node (ports are `!Send`):
 //! - **out** waits on the local services that leave this host (edge: frame tick and global
