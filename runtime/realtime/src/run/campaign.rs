@@ -2,6 +2,7 @@
 //! fixed points of the run and puts what it reports in report.json's `chaos` section. The
 //! points are the orchestrator's; what happens at them is the campaign's (the chaos soak,
 //! invs-campaigns' `chaos`), so this crate needs nothing of it.
+//! Not a campaign itself (the chaos soak's is invs-campaigns' `chaos::campaign`).
 
 use crate::observe::monitor::{Liveness, MonitorResult};
 use crate::report::LearningReport;
