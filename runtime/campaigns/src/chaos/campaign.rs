@@ -1,5 +1,6 @@
 //! The chaos soak inside one run: what it does at each of the orchestrator's points
 //! ([`FaultCampaign`]).
+//! Not the hook it implements (invs-realtime's `run::campaign`, the orchestrator's side).
 
 use super::accounting;
 use super::faults::{nan_upload_event, plant_stale_node, resolve_nan_upload, stale_shm_event};
