@@ -1,6 +1,7 @@
 //! The chaos soak (`invs-runtime soak --chaos`): a seeded schedule of faults that the
 //! orchestrator executes on its own children while the monitor watches, and the accounting
 //! that ties every deadline miss to a fault (or to none).
+//! Not the report's `chaos` section (invs-realtime's `report::chaos`), which it fills.
 //!
 //! Faults: SIGKILL of a random vehicle, SIGKILL of the edge, SIGSTOP/SIGCONT of a vehicle, a
 //! rogue publisher sending malformed lists on a vehicle's service (and trying to open it with
