@@ -2,6 +2,7 @@
 //! `[runtime] detector` — none (transport and timing checks) or the learned sparse-conv detector
 //! of invs-perception, which the vehicle's FL side (`vehicle_fl.rs`) also loads global
 //! models into.
+//! Not the detector itself (invs-perception's `detector`: network, decode, weights I/O).
 
 use invs_geometry::Detection;
 use invs_scenario::runtime::VehicleDetector;
