@@ -1,6 +1,7 @@
 //! Federated learning across hosts: the global model g down, the uploads w_k up and the
 //! edge's answers back, each a signed envelope, plus a heartbeat per vehicle host so the
 //! edge's rounds know which vehicles live (the same liveness rule as on one host).
+//! Not the FL rounds (invs-learning) nor the offline FL experiment (invs-experiment's `fl`).
 //!
 //! On one host the vehicle is a client of the edge's upload server (iceoryx2
 //! request-response). Across hosts the request-response is split in two pub-sub crossings
