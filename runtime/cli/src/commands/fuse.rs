@@ -1,4 +1,5 @@
 //! `invs-runtime fuse`: fuse local object maps into a global map (DESIGN.md §6), offline.
+//! The command only; the fusion itself is invs-fusion's `fuse` (the edge's three stages).
 //!
 //! Two modes:
 //! - `--input local.json --output global.json`: object lists per vehicle and frame in JSON
