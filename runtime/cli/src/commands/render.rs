@@ -4,6 +4,7 @@
 //! field of view and its local map shaded in that colour, the fused global map red with each
 //! box's score (`FP` where it overlaps no truth box), a title, legend and scale bar;
 //! `--frames A-B` writes one PNG per frame into the folder `--out`.
+//! The command only; a simulated frame's picture is invs-sim's `render`.
 
 use anyhow::Context;
 use glam::Vec2;
