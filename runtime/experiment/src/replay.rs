@@ -1,6 +1,7 @@
 //! Source-data replay (ST3D++ keeps its labelled source data while it self-trains on the
 //! target): every FL client trains, besides its own labelled frames, on a fixed share of the
 //! pretraining scenario's labelled frames (`[learning] replay_samples`, `replay_config`).
+//! Not the replay of a recorded run (invs-replay, `invs-runtime replay`).
 //!
 //! The shares are pretraining frames, not its held-out ones: the replayed scenario's
 //! `[detector.train] frame_stride` and held-out split pick them, spread over the whole scenario
