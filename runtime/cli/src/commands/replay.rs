@@ -4,6 +4,7 @@
 //! drives, and compares its outputs with the recorded ones (invs_replay::driver).
 //! `--set fusion.FIELD=V` (and `--config FILE`, whose [fusion] section is taken) replays the
 //! edge with other fusion settings on top of the recording's config: a what-if.
+//! Not the experiment's source-data replay during FL (invs-experiment's `replay`).
 
 use anyhow::Context;
 use invs_record::reader::Recording;
