@@ -1,5 +1,6 @@
 //! `results.json`, `results.md` (tables and the paper's claims checked against the numbers)
 //! and the figures, all from [`Results`] so they can be regenerated from the JSON.
+//! Not a run's report.json (invs-realtime's `report`; its `network` part: invs-bridge's).
 //!
 //! - `model`: the serde structs of results.json;
 //! - `markdown`: results.md, section by section;
