@@ -1,5 +1,6 @@
 //! The run report: printed at the end of every run (also after Ctrl-C) and written as
 //! `report.json` (`deadline_misses`, `frames`, per stage `{"p50_us", "p99_us", "max_us", …}`).
+//! Not the experiment's results (invs-experiment's `report`: results.json, results.md).
 
 pub mod chaos;
 pub mod latency_plot;
