@@ -1,4 +1,5 @@
 //! report.json's `network` section, from the stats files the hosts' bridges wrote.
+//! Not the run report (invs-realtime's `report`) nor the experiment's (invs-experiment's).
 
 use crate::envelope::RejectCounts;
 use crate::link::{BridgeStats, LinkLatency};
