@@ -1,6 +1,7 @@
 //! `invs-runtime train`: trains the detector on the scenario's data (generated in-process from
 //! the simulator, or read from an export with `--data`), prints loss and held-out AP per epoch,
 //! checkpoints every epoch and can resume.
+//! The command only; the training loop itself is invs-perception's `train`.
 
 use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
