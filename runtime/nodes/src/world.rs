@@ -2,6 +2,7 @@
 //! the simulator, publishes the frame tick, casts each vehicle's LiDAR straight into a loaned
 //! shared-memory sample (no intermediate copy) and publishes the ground truth (for live
 //! evaluation only; vehicles never subscribe to it).
+//! Not the simulated world itself (invs-sim's `world`), which it steps.
 //!
 //! With `[runtime] cast_ahead` (the default) the stepping and casting of frame t + 1 happen
 //! before its tick, once frame t's fusion bound has passed, into samples the world holds on
