@@ -357,3 +357,96 @@ pub fn network_text(n: &NetworkReport) -> String {
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use invs_bridge::netns::Host;
+    use std::mem::ManuallyDrop;
+
+    /// Hosts that were never made: never dropped, since dropping removes their namespaces.
+    fn hosts(k: u32) -> ManuallyDrop<Hosts> {
+        let host = |name: String, last: u32| Host {
+            netns: format!("ns-{name}"),
+            address: format!("10.9.0.{last}"),
+            name,
+        };
+        ManuallyDrop::new(Hosts {
+            edge: host("edge".into(), 1),
+            vehicles: (0..k)
+                .map(|v| host(format!("vehicle_{v}"), 10 + v))
+                .collect(),
+        })
+    }
+
+    fn has(args: &[String], flag: &str, value: &str) -> bool {
+        args.windows(2).any(|w| w[0] == flag && w[1] == value)
+    }
+
+    #[test]
+    fn only_the_impaired_links_get_the_faults_and_the_edge_only_when_every_link_is() {
+        let hosts = hosts(3);
+        let prefixes = Prefixes { base: "t_".into() };
+        let endpoint = hosts.edge_endpoint();
+        let opts = MultihostOptions {
+            delay_ms: 20.0,
+            impair: vec![1],
+            inject_bad_every: 3,
+            ..Default::default()
+        };
+        let plan = host_plan(&opts, &hosts, &prefixes, PathBuf::from("net"));
+        assert_eq!(plan.edge.bridge_args, ["--listen", endpoint.as_str()]);
+        assert_eq!(plan.edge.prefix, "t_edge_");
+        assert_eq!(plan.edge.netns, "ns-edge");
+        let v: Vec<&[String]> = plan.vehicles.iter().map(|s| &s.bridge_args[..]).collect();
+        assert!(v.iter().all(|a| has(a, "--connect", &endpoint)));
+        assert!(has(v[1], "--delay-ms", "20") && has(v[1], "--impair-until-realtime-ns", "0"));
+        assert!(!v[0].contains(&"--delay-ms".to_string()));
+        assert!(!v[2].contains(&"--delay-ms".to_string()));
+        // The forged lists come from vehicle 0's bridge only.
+        assert!(has(v[0], "--inject-bad-every", "3"));
+        assert!(!v[1].contains(&"--inject-bad-every".to_string()));
+        assert_eq!(plan.vehicles[2].prefix, "t_v2_");
+        assert_eq!(plan.vehicles[2].netns, "ns-vehicle_2");
+
+        let every = MultihostOptions {
+            loss: 0.25,
+            ..Default::default()
+        };
+        let plan = host_plan(&every, &hosts, &prefixes, PathBuf::from("net"));
+        assert!(has(&plan.edge.bridge_args, "--loss", "0.25"));
+        assert!(
+            plan.vehicles
+                .iter()
+                .all(|s| has(&s.bridge_args, "--loss", "0.25"))
+        );
+        // No delay and no loss: no link is impaired.
+        let plan = host_plan(
+            &MultihostOptions::default(),
+            &hosts,
+            &prefixes,
+            PathBuf::new(),
+        );
+        assert!(plan.vehicles.iter().all(|s| s.bridge_args.len() == 2));
+    }
+
+    #[test]
+    fn the_network_section_is_added_to_report_json_keeping_the_rest() {
+        let dir = std::env::temp_dir().join(format!("invs_mh_net_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("report.json");
+        std::fs::write(
+            &p,
+            r#"{"frames": 60, "stages": {"fusion": {"p99_us": 1.5}}}"#,
+        )
+        .unwrap();
+        let net = report::build(&dir, Vec::new());
+        add_network_section(&p, &net).unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&p).unwrap()).unwrap();
+        assert_eq!(v["frames"], 60);
+        assert_eq!(v["stages"]["fusion"]["p99_us"], 1.5);
+        assert_eq!(v["network"], serde_json::to_value(&net).unwrap());
+        assert!(network_text(&net).starts_with("network: "));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

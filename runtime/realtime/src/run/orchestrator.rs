@@ -213,39 +213,18 @@ pub fn run_with(
         .context("cannot install the SIGINT/SIGTERM handler")?;
     STOP.store(false, Ordering::SeqCst);
     let live = Arc::new(Liveness::default());
-    let monitor = monitor::spawn(
-        claimed.domain.clone(),
-        MonitorOptions {
-            k: k as usize,
-            frame: frame_clock,
-            clock: Arc::clone(&clock),
-            run_id,
-            evaluate: !args.no_eval,
-            map_rule: cfg.map_rule(),
-            stats_ring: cfg.runtime.stats_ring,
-            latency_window: args
-                .latency_window
-                .unwrap_or(crate::observe::stats::DEFAULT_WINDOW),
-            train_frames_end: cfg.learning.train_frames_end,
-        },
-        live.clone(),
+    let monitor = spawn_monitor(
+        cfg,
+        args,
+        &claimed.domain,
+        frame_clock,
+        &clock,
+        run_id,
+        &live,
     )?;
     // Before the nodes: the recording holds the run's first frame.
     let recorder = match &args.record {
-        Some(p) => Some(
-            invs_replay::recorder::Recorder::spawn(
-                claimed.domain.clone(),
-                invs_replay::recorder::RecorderOptions::new(
-                    p,
-                    cfg,
-                    config_path,
-                    &claimed.prefix,
-                    run_id,
-                )
-                .with_clouds_every(args.record_clouds),
-            )
-            .with_context(|| format!("cannot start the recording {}", p.display()))?,
-        ),
+        Some(p) => Some(start_recorder(cfg, config_path, args, &claimed, run_id, p)?),
         None => None,
     };
     let mut sup = supervisor(cfg, args, &claimed, run_id, nan_upload, &live, &clock);
@@ -397,6 +376,58 @@ fn claim(
         reclaimed,
         reclaim_ms,
     })
+}
+
+/// The monitor thread, its services open.
+fn spawn_monitor(
+    cfg: &Config,
+    args: &Args,
+    domain: &Domain,
+    frame: FrameClock,
+    clock: &Arc<dyn Clock>,
+    run_id: u64,
+    live: &Arc<Liveness>,
+) -> anyhow::Result<std::thread::JoinHandle<anyhow::Result<MonitorResult>>> {
+    monitor::spawn(
+        domain.clone(),
+        MonitorOptions {
+            k: cfg.traffic.intelligent_vehicles as usize,
+            frame,
+            clock: Arc::clone(clock),
+            run_id,
+            evaluate: !args.no_eval,
+            map_rule: cfg.map_rule(),
+            stats_ring: cfg.runtime.stats_ring,
+            latency_window: args
+                .latency_window
+                .unwrap_or(crate::observe::stats::DEFAULT_WINDOW),
+            train_frames_end: cfg.learning.train_frames_end,
+        },
+        live.clone(),
+    )
+}
+
+/// The recording of the run into `path` (`--record`).
+fn start_recorder(
+    cfg: &Config,
+    config_path: &Path,
+    args: &Args,
+    claimed: &Claimed,
+    run_id: u64,
+    path: &Path,
+) -> anyhow::Result<invs_replay::recorder::Recorder> {
+    invs_replay::recorder::Recorder::spawn(
+        claimed.domain.clone(),
+        invs_replay::recorder::RecorderOptions::new(
+            path,
+            cfg,
+            config_path,
+            &claimed.prefix,
+            run_id,
+        )
+        .with_clouds_every(args.record_clouds),
+    )
+    .with_context(|| format!("cannot start the recording {}", path.display()))
 }
 
 /// The supervisor of the run's node processes (none started yet).
