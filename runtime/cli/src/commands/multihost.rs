@@ -2,6 +2,7 @@
 //! namespaces joined by veth pairs, zenoh between them (invs_campaigns::multihost, which says
 //! how). Needs root. report.json gets a `network` section. `invs-runtime keygen` writes the
 //! hosts' ed25519 keys for real machines.
+//! The command only; the run itself is invs-campaigns' `multihost`.
 
 use invs_campaigns::multihost::{self, MultihostOptions};
 use std::path::{Path, PathBuf};
