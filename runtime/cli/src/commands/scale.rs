@@ -2,6 +2,7 @@
 //! real-time system once per K, in turn (invs_campaigns::scale); writes scale.json and
 //! scale.png and prints the largest K within 0.1 % deadline misses and 1 % lists late or
 //! missing.
+//! The command only; the campaign itself is invs-campaigns' `scale`.
 
 use invs_campaigns::scale::{self, ScaleOptions};
 use invs_realtime::run::orchestrator::{parse_duration, timestamp};
