@@ -3,6 +3,7 @@
 //! of every node at the start and the end (invs_campaigns::soak). With `--chaos [--seed S]` it
 //! injects faults on a seeded schedule (invs_campaigns::chaos); report.json then has a `chaos`
 //! section.
+//! The command only; the campaign itself is invs-campaigns' `soak`.
 
 use invs_campaigns::chaos::ChaosPlan;
 use invs_campaigns::soak::{self, SoakOptions};
