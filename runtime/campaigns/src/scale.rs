@@ -5,6 +5,7 @@
 //! is not real time), the latency percentiles, CPU time per frame of every process kind,
 //! resident memory and the global map's AP; `scale.json` and `scale.png` go to DIR, each
 //! run's own report to DIR/k<K>/.
+//! Not the command's argument handling (invs-runtime's `commands::scale`).
 
 use invs_plot::plotters::prelude::*;
 use invs_plot::{draw_png, house_mesh, house_series_labels, text};
