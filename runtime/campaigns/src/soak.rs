@@ -3,6 +3,7 @@
 //! time and every node's resident memory at the start and the end (`soak.json`). With a
 //! [`ChaosPlan`] the run is under the chaos soak's faults and report.json gets its `chaos`
 //! section.
+//! Not the command's argument handling (invs-runtime's `commands::soak`).
 
 use crate::chaos::{ChaosCampaign, ChaosPlan};
 use invs_realtime::observe::stats::LatencyWindow;
