@@ -6,6 +6,7 @@
 //! end, on Ctrl-C and on an error; a set left by a killed run is removed at the next start.
 //! report.json gets a `network` section (bytes per frame beside the raw cloud, latency per
 //! link, rejections).
+//! Not the command's argument handling (invs-runtime's `commands::multihost`).
 //!
 //! The run goes in phases: [`prepare`] (root, stale namespaces, output folder, keys), the
 //! hosts, [`claim_prefixes`], [`host_plan`] (each bridge's endpoints and link faults), the
