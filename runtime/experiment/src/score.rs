@@ -184,32 +184,71 @@ pub fn fusion_diagnostics(
     model: usize,
     fuser: &mut Fuser,
 ) -> FusionDiagnostics {
-    use invs_fusion::Assignment;
-    let mut d = FusionDiagnostics::default();
+    let mut tally = Tally::default();
     let mut maps = [FusedMap::new(), FusedMap::new(), FusedMap::new()];
-    let methods = [Method::ThreeStage, Method::Mean, Method::MaxScore];
-    let (mut iou_sum, mut hit, mut best_hit, mut spread, mut ms_best) =
-        ([0.0f64; 3], [0u64; 3], 0u64, 0u64, 0u64);
-    let (mut hit_agree, mut hit_disagree) = ([0u64; 3], [0u64; 3]);
-    let (mut all_scores, mut all_ious) = (Vec::new(), Vec::new());
-    let (mut within_sum, mut within_n) = (0.0f64, 0u64);
-    // Per body type: the fits being counted, and 3D hits (three-stage, mean, max-score, best
-    // member); the totals over all types are their sums.
-    let mut kinds: BTreeMap<&'static str, (KindFit, [u64; 4])> = BTreeMap::new();
     for t in test {
-        let k_n = t.metas.len();
-        for (m, map) in methods.iter().zip(maps.iter_mut()) {
-            fuser.begin();
-            for k in 0..k_n {
-                fuser.add_vehicle(
-                    k as u32,
-                    &t.metas[k].reported_world_from_vehicle,
-                    &t.dets[model][k],
-                );
-            }
-            fuser.finish(*m, map);
+        fuse_each_method(t, model, fuser, &mut maps);
+        let truth = Truth::of(t, &mut tally.kinds);
+        let members = cluster_members(t, model, &maps[0]);
+        tally.d.clusters += members.len() as u64;
+        for (c, mem) in members.iter().enumerate() {
+            tally.add_cluster(mem, cluster_boxes(&maps, c as u32), &truth);
         }
-        // Counting truth in the world frame, each object once.
+    }
+    tally.finish()
+}
+
+/// The methods of [`FusionDiagnostics`]' triples, in their order.
+const METHODS: [Method; 3] = [Method::ThreeStage, Method::Mean, Method::MaxScore];
+
+/// `model`'s maps of frame `t` fused by each of [`METHODS`] into `maps`.
+fn fuse_each_method(t: &TestFrame, model: usize, fuser: &mut Fuser, maps: &mut [FusedMap; 3]) {
+    for (m, map) in METHODS.iter().zip(maps.iter_mut()) {
+        fuser.begin();
+        for (k, meta) in t.metas.iter().enumerate() {
+            fuser.add_vehicle(
+                k as u32,
+                &meta.reported_world_from_vehicle,
+                &t.dets[model][k],
+            );
+        }
+        fuser.finish(*m, map);
+    }
+}
+
+/// Members per cluster (world frame, reported poses), from the three-stage map's associations.
+fn cluster_members(t: &TestFrame, model: usize, three_stage: &FusedMap) -> Vec<Vec<Detection>> {
+    use invs_fusion::Assignment;
+    let mut members: Vec<Vec<Detection>> = vec![Vec::new(); three_stage.num_clusters()];
+    for (k, meta) in t.metas.iter().enumerate() {
+        let pose = meta.reported_world_from_vehicle;
+        for (n, a) in three_stage.assignments(k).iter().enumerate() {
+            if let Assignment::Clustered { cluster, .. } = a {
+                let det = t.dets[model][k][n];
+                members[*cluster as usize]
+                    .push(Detection::new(pose.transform_box(&det.bbox), det.score));
+            }
+        }
+    }
+    members
+}
+
+/// Cluster `c`'s box under each method (absent when pruned).
+fn cluster_boxes(maps: &[FusedMap; 3], c: u32) -> [Option<Box3d>; 3] {
+    maps.each_ref().map(|mp| {
+        mp.objects()
+            .iter()
+            .find(|o| o.cluster == c)
+            .map(|o| o.detection.bbox)
+    })
+}
+
+/// A frame's counting truth in the world frame, each object once.
+struct Truth(Vec<(u32, Box3d, VehicleKind)>);
+
+impl Truth {
+    /// Also counts each object under its body type in `kinds`.
+    fn of(t: &TestFrame, kinds: &mut BTreeMap<&'static str, (KindFit, [u64; 4])>) -> Self {
         let mut truth: Vec<(u32, Box3d, VehicleKind)> = Vec::new();
         for m in &t.metas {
             for o in m.objects.iter().filter(|o| !o.seen_by.is_empty()) {
@@ -220,131 +259,149 @@ pub fn fusion_diagnostics(
                 }
             }
         }
-        // Members per cluster (world frame), from the three-stage map's associations.
-        let nc = maps[0].num_clusters();
-        d.clusters += nc as u64;
-        let mut members: Vec<Vec<Detection>> = vec![Vec::new(); nc];
-        for k in 0..k_n {
-            let pose = t.metas[k].reported_world_from_vehicle;
-            for (n, a) in maps[0].assignments(k).iter().enumerate() {
-                if let Assignment::Clustered { cluster, .. } = a {
-                    let det = t.dets[model][k][n];
-                    members[*cluster as usize]
-                        .push(Detection::new(pose.transform_box(&det.bbox), det.score));
-                }
-            }
+        Self(truth)
+    }
+
+    /// The truth object `b` overlaps most in BEV: that IoU and its body type.
+    fn nearest(&self, b: &Box3d) -> Option<(f32, VehicleKind)> {
+        self.0
+            .iter()
+            .map(|(_, g, k)| (bev_iou(b, g), *k))
+            .max_by(|a, b| a.0.total_cmp(&b.0))
+    }
+
+    fn best_bev(&self, b: &Box3d) -> f32 {
+        self.nearest(b).map_or(0.0, |(iou, _)| iou)
+    }
+
+    fn best_3d(&self, b: &Box3d) -> f32 {
+        self.0
+            .iter()
+            .map(|(_, g, _)| iou_3d(b, g))
+            .fold(0.0f32, f32::max)
+    }
+}
+
+/// The largest yaw difference (π-aligned, so a box turned round counts as agreeing) of any
+/// member from `mem[from]`.
+fn yaw_spread_rad(mem: &[Detection], from: usize) -> f64 {
+    let y0 = mem[from].bbox.yaw_rad as f64;
+    mem.iter()
+        .map(|m| {
+            let dy = invs_geometry::wrap_angle_rad(m.bbox.yaw_rad as f64 - y0).abs();
+            dy.min(std::f64::consts::PI - dy)
+        })
+        .fold(0.0f64, f64::max)
+}
+
+/// The counts and sums behind [`FusionDiagnostics`], cluster by cluster; triples are
+/// three-stage, mean, max-score.
+#[derive(Default)]
+struct Tally {
+    /// The plain counts (clusters, single members, clusters on truth).
+    d: FusionDiagnostics,
+    iou_sum: [f64; 3],
+    hit: [u64; 3],
+    best_hit: u64,
+    spread: u64,
+    ms_best: u64,
+    hit_agree: [u64; 3],
+    hit_disagree: [u64; 3],
+    all_scores: Vec<f32>,
+    all_ious: Vec<f32>,
+    within_sum: f64,
+    within_n: u64,
+    /// Per body type: the fits being counted, and 3D hits (three-stage, mean, max-score, best
+    /// member); the totals over all types are their sums.
+    kinds: BTreeMap<&'static str, (KindFit, [u64; 4])>,
+}
+
+impl Tally {
+    /// One cluster with its members and its box under each method.
+    fn add_cluster(&mut self, mem: &[Detection], boxes: [Option<Box3d>; 3], truth: &Truth) {
+        if mem.len() < 2 {
+            self.d.single_member += mem.len().min(1) as u64;
+            return;
         }
-        // The truth object a box overlaps most in BEV: that IoU and its body type.
-        let nearest_truth = |b: &Box3d| {
-            truth
-                .iter()
-                .map(|(_, g, k)| (bev_iou(b, g), *k))
-                .max_by(|a, b| a.0.total_cmp(&b.0))
+        let Some((_, kind)) = boxes[0]
+            .and_then(|ts| truth.nearest(&ts))
+            .filter(|&(iou, _)| iou > 0.1)
+        else {
+            return;
         };
-        let best_truth = |b: &Box3d| nearest_truth(b).map_or(0.0, |(iou, _)| iou);
-        let best_truth_3d = |b: &Box3d| {
-            truth
-                .iter()
-                .map(|(_, g, _)| iou_3d(b, g))
-                .fold(0.0f32, f32::max)
+        self.d.multi_on_truth += 1;
+        let (by_kind, kind_hits) = &mut *self.kinds.entry(kind.name()).or_default();
+        by_kind.multi_on_truth += 1;
+        let mut hits = [0u64; 3];
+        for (i, b) in boxes.iter().enumerate() {
+            let iou = b.map_or(0.0, |b| truth.best_bev(&b)) as f64;
+            self.iou_sum[i] += iou;
+            hits[i] = (iou > 0.7) as u64;
+            self.hit[i] += hits[i];
+            kind_hits[i] += b.is_some_and(|b| truth.best_3d(&b) > 0.7) as u64;
+        }
+        kind_hits[3] += mem.iter().any(|m| truth.best_3d(&m.bbox) > 0.7) as u64;
+        let ious: Vec<f32> = mem.iter().map(|m| truth.best_bev(&m.bbox)).collect();
+        let scores: Vec<f32> = mem.iter().map(|m| m.score).collect();
+        if let Some(rho) = spearman(&scores, &ious) {
+            self.within_sum += rho;
+            self.within_n += 1;
+        }
+        self.all_scores.extend_from_slice(&scores);
+        self.all_ious.extend_from_slice(&ious);
+        let best = ious.iter().copied().fold(0.0f32, f32::max);
+        self.best_hit += (best > 0.7) as u64;
+        let conf = mem
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.score.total_cmp(&b.1.score))
+            .map_or(0, |(i, _)| i);
+        self.ms_best += (ious[conf] >= best) as u64;
+        let disagree = yaw_spread_rad(mem, conf) > 20f64.to_radians();
+        self.spread += disagree as u64;
+        let acc = if disagree {
+            &mut self.hit_disagree
+        } else {
+            &mut self.hit_agree
         };
-        for (c, mem) in members.iter().enumerate() {
-            if mem.len() < 2 {
-                d.single_member += mem.len().min(1) as u64;
-                continue;
-            }
-            // The cluster's box under each method (absent when pruned).
-            let boxes: Vec<Option<Box3d>> = maps
-                .iter()
-                .map(|mp| {
-                    mp.objects()
-                        .iter()
-                        .find(|o| o.cluster == c as u32)
-                        .map(|o| o.detection.bbox)
-                })
-                .collect();
-            let Some((_, kind)) = boxes[0]
-                .and_then(|ts| nearest_truth(&ts))
-                .filter(|&(iou, _)| iou > 0.1)
-            else {
-                continue;
-            };
-            d.multi_on_truth += 1;
-            let (by_kind, kind_hits) = &mut *kinds.entry(kind.name()).or_default();
-            by_kind.multi_on_truth += 1;
-            let mut hits = [0u64; 3];
-            for (i, b) in boxes.iter().enumerate() {
-                let iou = b.map_or(0.0, |b| best_truth(&b)) as f64;
-                iou_sum[i] += iou;
-                hits[i] = (iou > 0.7) as u64;
-                hit[i] += hits[i];
-                kind_hits[i] += b.is_some_and(|b| best_truth_3d(&b) > 0.7) as u64;
-            }
-            kind_hits[3] += mem.iter().any(|m| best_truth_3d(&m.bbox) > 0.7) as u64;
-            let ious: Vec<f32> = mem.iter().map(|m| best_truth(&m.bbox)).collect();
-            let scores: Vec<f32> = mem.iter().map(|m| m.score).collect();
-            if let Some(rho) = spearman(&scores, &ious) {
-                within_sum += rho;
-                within_n += 1;
-            }
-            all_scores.extend_from_slice(&scores);
-            all_ious.extend_from_slice(&ious);
-            let best = ious.iter().copied().fold(0.0f32, f32::max);
-            best_hit += (best > 0.7) as u64;
-            let conf = mem
-                .iter()
-                .enumerate()
-                .max_by(|a, b| a.1.score.total_cmp(&b.1.score))
-                .map_or(0, |(i, _)| i);
-            ms_best += (ious[conf] >= best) as u64;
-            let y0 = mem[conf].bbox.yaw_rad as f64;
-            let max_dev = mem
-                .iter()
-                .map(|m| {
-                    let dy = invs_geometry::wrap_angle_rad(m.bbox.yaw_rad as f64 - y0).abs();
-                    dy.min(std::f64::consts::PI - dy)
-                })
-                .fold(0.0f64, f64::max);
-            let disagree = max_dev > 20f64.to_radians();
-            spread += disagree as u64;
-            let acc = if disagree {
-                &mut hit_disagree
-            } else {
-                &mut hit_agree
-            };
-            for i in 0..3 {
-                acc[i] += hits[i];
-            }
+        for i in 0..3 {
+            acc[i] += hits[i];
         }
     }
-    let n = d.multi_on_truth.max(1) as f64;
-    d.mean_iou = iou_sum.map(|s| s / n);
-    d.share_iou_07 = hit.map(|h| h as f64 / n);
-    d.share_best_member_07 = best_hit as f64 / n;
-    d.share_yaw_spread_20deg = spread as f64 / n;
-    d.share_max_score_is_best = ms_best as f64 / n;
-    d.yaw_agree = d.multi_on_truth - spread;
-    let na = d.yaw_agree.max(1) as f64;
-    let nd = spread.max(1) as f64;
-    d.share_iou_07_yaw_agree = hit_agree.map(|h| h as f64 / na);
-    d.share_iou_07_yaw_disagree = hit_disagree.map(|h| h as f64 / nd);
-    d.score_iou_spearman = spearman(&all_scores, &all_ious).unwrap_or(0.0);
-    d.score_iou_spearman_within = within_sum / within_n.max(1) as f64;
-    let hit3d = kinds.values().fold([0u64; 4], |acc, (_, h)| {
-        std::array::from_fn(|i| acc[i] + h[i])
-    });
-    d.share_iou3d_07 = [hit3d[0], hit3d[1], hit3d[2]].map(|h| h as f64 / n);
-    d.share_best_member_3d_07 = hit3d[3] as f64 / n;
-    d.by_kind = kinds
-        .into_iter()
-        .map(|(name, (mut f, h))| {
-            let n = f.multi_on_truth.max(1) as f64;
-            f.share_iou3d_07 = [h[0], h[1], h[2]].map(|x| x as f64 / n);
-            f.share_best_member_3d_07 = h[3] as f64 / n;
-            (name.to_string(), f)
-        })
-        .collect();
-    d
+
+    /// The shares and means over the clusters counted.
+    fn finish(self) -> FusionDiagnostics {
+        let mut d = self.d;
+        let n = d.multi_on_truth.max(1) as f64;
+        d.mean_iou = self.iou_sum.map(|s| s / n);
+        d.share_iou_07 = self.hit.map(|h| h as f64 / n);
+        d.share_best_member_07 = self.best_hit as f64 / n;
+        d.share_yaw_spread_20deg = self.spread as f64 / n;
+        d.share_max_score_is_best = self.ms_best as f64 / n;
+        d.yaw_agree = d.multi_on_truth - self.spread;
+        let na = d.yaw_agree.max(1) as f64;
+        let nd = self.spread.max(1) as f64;
+        d.share_iou_07_yaw_agree = self.hit_agree.map(|h| h as f64 / na);
+        d.share_iou_07_yaw_disagree = self.hit_disagree.map(|h| h as f64 / nd);
+        d.score_iou_spearman = spearman(&self.all_scores, &self.all_ious).unwrap_or(0.0);
+        d.score_iou_spearman_within = self.within_sum / self.within_n.max(1) as f64;
+        let hit3d = self.kinds.values().fold([0u64; 4], |acc, (_, h)| {
+            std::array::from_fn(|i| acc[i] + h[i])
+        });
+        d.share_iou3d_07 = [hit3d[0], hit3d[1], hit3d[2]].map(|h| h as f64 / n);
+        d.share_best_member_3d_07 = hit3d[3] as f64 / n;
+        d.by_kind = self
+            .kinds
+            .into_iter()
+            .map(|(name, (mut f, h))| {
+                let n = f.multi_on_truth.max(1) as f64;
+                f.share_iou3d_07 = [h[0], h[1], h[2]].map(|x| x as f64 / n);
+                f.share_best_member_3d_07 = h[3] as f64 / n;
+                (name.to_string(), f)
+            })
+            .collect();
+        d
+    }
 }
 
 /// Ranks of `v` from 1, ties sharing their mean rank.
