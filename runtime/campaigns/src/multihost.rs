@@ -25,7 +25,7 @@ use std::time::Duration;
 
 #[derive(Debug, Clone, Default)]
 pub struct MultihostOptions {
-    /// Output folder for report.json, logs/, keys/ and network/ (default runs/<start time>/).
+    /// Output folder for report.json, logs/, keys/ and network/ (default `runs/<start time>/`).
     pub out: Option<PathBuf>,
     /// Stop after this long instead of at the end of the scenario.
     pub duration: Option<Duration>,

@@ -4,7 +4,7 @@
 //! misses **and** lists late or missing at the fusion bound (a deadline met with lists missing
 //! is not real time), the latency percentiles, CPU time per frame of every process kind,
 //! resident memory and the global map's AP; `scale.json` and `scale.png` go to DIR, each
-//! run's own report to DIR/k<K>/.
+//! run's own report to `DIR/k<K>/`.
 //! Not the command's argument handling (invs-runtime's `commands::scale`).
 
 use invs_plot::plotters::prelude::*;

@@ -195,3 +195,78 @@ impl ChaosReport {
         o
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_chaos_text_has_the_balance_a_line_per_event_and_the_totals() {
+        let killed = FaultEvent {
+            t_s: Some(12.25),
+            recovery_ms: Some(310.04),
+            misses: 2,
+            ..FaultEvent::new(FaultKind::KillEdge, "edge".into())
+        };
+        let skipped = FaultEvent {
+            skipped: Some("live FL off".into()),
+            ..FaultEvent::new(FaultKind::NanUpload, "vehicle_1".into())
+        };
+        let lost = FaultEvent {
+            t_s: Some(30.0),
+            detail: Some("not recovered within 5 s".into()),
+            ..FaultEvent::new(FaultKind::StopVehicle, "vehicle_0".into())
+        };
+        let r = ChaosReport {
+            seed: 3,
+            interval_s: 20.0,
+            events: vec![killed, skipped, lost],
+            frames: FrameAccount {
+                frames: 100,
+                on_time: 97,
+                late: 1,
+                unpublished: 2,
+                balanced: true,
+                late_by_cause: BTreeMap::new(),
+                unpublished_by_cause: BTreeMap::new(),
+            },
+            attributed_misses: 2,
+            unattributed_misses: 1,
+            unattributed_miss_rate: 0.01,
+            misses_not_kept: 0,
+            recovery_ms_max: Some(310.04),
+            recovery_ms_median: Some(310.04),
+            not_recovered: 1,
+            rejected_inputs: BTreeMap::new(),
+            rogue_lists_all_counted: false,
+        };
+        let text = r.to_text();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 5, "{text}");
+        assert_eq!(
+            lines[0],
+            "chaos (seed 3): 100 frames = 97 on time + 1 late + 2 unpublished (all accounted)"
+        );
+        assert_eq!(
+            lines[1],
+            "  t=   12.2 s  kill_edge     edge       recovered in 310.0 ms  misses 2"
+        );
+        assert!(
+            lines[2].starts_with("    before run  nan_upload"),
+            "{}",
+            lines[2]
+        );
+        assert!(lines[2].contains("skipped: live FL off"), "{}", lines[2]);
+        assert!(
+            lines[3].ends_with("NOT RECOVERED  misses 0  (not recovered within 5 s)"),
+            "{}",
+            lines[3]
+        );
+        assert!(
+            lines[4].contains("recovery max 310.0 ms, median 310.0 ms"),
+            "{}",
+            lines[4]
+        );
+        assert!(lines[4].contains("(1.000 % of frames)"), "{}", lines[4]);
+    }
+}
