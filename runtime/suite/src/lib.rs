@@ -713,6 +713,22 @@ fn setting_md(s: &mut String, st: &SettingReport) {
         st.config,
         seeds.join(", ")
     );
+    claims_md(s, st);
+    ap_per_scenario_md(s, st);
+    for three_d in [false, true] {
+        diffs_per_scenario_md(s, st, three_d);
+    }
+    let wall: f64 = st.scenarios.iter().map(|r| r.wall_s).sum();
+    let _ = writeln!(
+        s,
+        "Test frames {} per scenario; the experiments' wall time {:.0} s in all.\n",
+        st.scenarios.first().map_or("–", |r| r.test_frames.as_str()),
+        wall
+    );
+}
+
+/// Each claim's pairs with their pooled intervals and verdicts.
+fn claims_md(s: &mut String, st: &SettingReport) {
     let _ = writeln!(s, "### Claims\n");
     let _ = writeln!(
         s,
@@ -753,6 +769,10 @@ fn setting_md(s: &mut String, st: &SettingReport) {
         }
     }
     let _ = writeln!(s);
+}
+
+/// Every scheme's AP on each scenario, and the mean where every scenario has it.
+fn ap_per_scenario_md(s: &mut String, st: &SettingReport) {
     let _ = writeln!(
         s,
         "### AP per scenario (R40, all vehicles, AP_BEV / AP_3D)\n"
@@ -789,42 +809,38 @@ fn setting_md(s: &mut String, st: &SettingReport) {
         }
     }
     let _ = writeln!(s);
-    for (three_d, view) in [(false, "AP_BEV"), (true, "AP_3D")] {
-        let _ = writeln!(
-            s,
-            "### a − b per scenario, {view} (R40 points; ± 1.96 × that scenario's jackknife SE)\n"
-        );
-        let _ = write!(s, "| a − b |");
-        for r in &st.scenarios {
-            let _ = write!(s, " seed {} |", r.seed);
-        }
-        let _ = writeln!(s, " pooled [95 %] |");
-        let _ = writeln!(s, "|---|{}---:|", "---:|".repeat(st.scenarios.len()));
-        for p in &st.pairs {
-            let v = if three_d { &p.three_d } else { &p.bev };
-            let _ = write!(s, "| {} − {} |", label(&p.a), label(&p.b));
-            for d in &v.per_scenario {
-                let _ = write!(
-                    s,
-                    " {} |",
-                    d.map_or("–".into(), |d| format!(
-                        "{:+.2} ± {:.2}",
-                        d.diff,
-                        1.96 * d.se
-                    ))
-                );
-            }
-            let _ = writeln!(s, " {} |", interval(v.pooled.as_ref()));
-        }
-        let _ = writeln!(s);
-    }
-    let wall: f64 = st.scenarios.iter().map(|r| r.wall_s).sum();
+}
+
+/// Each pair's difference on each scenario in one view, then pooled.
+fn diffs_per_scenario_md(s: &mut String, st: &SettingReport, three_d: bool) {
+    let view = if three_d { "AP_3D" } else { "AP_BEV" };
     let _ = writeln!(
         s,
-        "Test frames {} per scenario; the experiments' wall time {:.0} s in all.\n",
-        st.scenarios.first().map_or("–", |r| r.test_frames.as_str()),
-        wall
+        "### a − b per scenario, {view} (R40 points; ± 1.96 × that scenario's jackknife SE)\n"
     );
+    let _ = write!(s, "| a − b |");
+    for r in &st.scenarios {
+        let _ = write!(s, " seed {} |", r.seed);
+    }
+    let _ = writeln!(s, " pooled [95 %] |");
+    let _ = writeln!(s, "|---|{}---:|", "---:|".repeat(st.scenarios.len()));
+    for p in &st.pairs {
+        let v = if three_d { &p.three_d } else { &p.bev };
+        let _ = write!(s, "| {} − {} |", label(&p.a), label(&p.b));
+        for d in &v.per_scenario {
+            let _ = write!(
+                s,
+                " {} |",
+                d.map_or("–".into(), |d| format!(
+                    "{:+.2} ± {:.2}",
+                    d.diff,
+                    1.96 * d.se
+                ))
+            );
+        }
+        let _ = writeln!(s, " {} |", interval(v.pooled.as_ref()));
+    }
+    let _ = writeln!(s);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1323,5 +1339,137 @@ config = "config/crossroad_from_kitti.toml"
         let got = lines.lock().unwrap().clone();
         assert_eq!(got.len(), 1, "{got:?}");
         assert!(got[0].starts_with("s: test frames (20)"), "{got:?}");
+    }
+
+    /// A setting of two scenarios, one claim of two pairs: the second pair holds in BEV only
+    /// and the second scenario lacks EDFL fusion.
+    fn setting() -> SettingReport {
+        let view = |d: [Option<(f64, f64)>; 2]| {
+            let per: Vec<Option<ScenarioDiff>> = d
+                .iter()
+                .map(|x| x.map(|(diff, se)| ScenarioDiff { diff, se }))
+                .collect();
+            let all: Option<Vec<ScenarioDiff>> = per.iter().copied().collect();
+            ViewReport {
+                pooled: all.as_deref().and_then(pool),
+                per_scenario: per,
+            }
+        };
+        let pairs = vec![
+            PairReport {
+                a: "three_stage".into(),
+                b: "mean_fusion".into(),
+                bev: view([Some((2.5, 0.5)), Some((2.5, 0.5))]),
+                three_d: view([Some((2.0, 0.25)), Some((2.0, 0.25))]),
+            },
+            PairReport {
+                a: "three_stage".into(),
+                b: "max_score_fusion".into(),
+                bev: view([Some((2.0, 0.5)), Some((2.0, 0.5))]),
+                three_d: view([Some((1.0, 0.5)), None]),
+            },
+        ];
+        let verdicts: Vec<(Verdict, Verdict)> = pairs
+            .iter()
+            .map(|p| {
+                (
+                    Kind::Beats.verdict(p.bev.pooled.as_ref()),
+                    Kind::Beats.verdict(p.three_d.pooled.as_ref()),
+                )
+            })
+            .collect();
+        let cp: Vec<ClaimPair> = pairs
+            .iter()
+            .zip(&verdicts)
+            .map(|(p, &(bev, three_d))| ClaimPair {
+                a: p.a.clone(),
+                b: p.b.clone(),
+                bev,
+                three_d,
+                verdict: Verdict::of_views(bev, three_d),
+            })
+            .collect();
+        let row = |seed: u64, edfl_fusion: Option<f64>| ScenarioRow {
+            seed,
+            dir: format!("s/seed{seed}"),
+            test_frames: "20-39 (20 frames)".into(),
+            wall_s: 100.0,
+            ap_all: [
+                ("edfl".to_string(), [Some(30.0 + seed as f64), Some(20.0)]),
+                ("edfl_fusion".to_string(), [edfl_fusion, Some(25.0)]),
+            ]
+            .into_iter()
+            .collect(),
+        };
+        SettingReport {
+            name: "s".into(),
+            config: "config/s.toml".into(),
+            seeds: vec![1, 2],
+            scenarios: vec![row(1, Some(40.0)), row(2, None)],
+            claims: vec![ClaimReport {
+                id: "1".into(),
+                claim: "Three-stage fusion beats mean and max-score fusion".into(),
+                verdict: Verdict::of_pairs(&cp.iter().map(|p| p.verdict).collect::<Vec<_>>()),
+                pairs: cp,
+            }],
+            pairs,
+        }
+    }
+
+    #[test]
+    fn a_settings_markdown_has_its_tables_in_order() {
+        let mut s = String::new();
+        setting_md(&mut s, &setting());
+        let heads = [
+            "## Setting `s` (`config/s.toml`), seeds 1, 2",
+            "### Claims",
+            "### AP per scenario (R40, all vehicles, AP_BEV / AP_3D)",
+            "### a − b per scenario, AP_BEV (R40 points; ± 1.96 × that scenario's jackknife SE)",
+            "### a − b per scenario, AP_3D (R40 points; ± 1.96 × that scenario's jackknife SE)",
+        ];
+        let at: Vec<usize> = heads
+            .iter()
+            .map(|h| {
+                s.find(&format!("{h}\n"))
+                    .unwrap_or_else(|| panic!("{h}\n{s}"))
+            })
+            .collect();
+        assert!(at.windows(2).all(|w| w[0] < w[1]), "{at:?}");
+        // The first pair holds in both views; the second is not judged in 3D (a scenario
+        // lacks it), so the claim is not judged either, and neither is bold.
+        let claims = &s[at[1]..at[2]];
+        assert!(
+            claims.contains(
+                "| 1. Three-stage fusion beats mean and max-score fusion | Three-stage fusion − \
+                 Mean fusion | +2.50 [+1.81, +3.19] | +2.00 [+1.65, +2.35] | holds | not judged |"
+            ),
+            "{claims}"
+        );
+        assert!(
+            claims.contains("| not judged (BEV holds, 3D not judged) |  |"),
+            "{claims}"
+        );
+        // AP: the mean only where every scenario has both views.
+        assert!(
+            s.contains("\n| EDFL | 31.0 / 20.0 | 32.0 / 20.0 | 31.5 / 20.0 |\n"),
+            "{s}"
+        );
+        assert!(
+            s.contains("\n| EDFL fusion | 40.0 / 25.0 | – / 25.0 | – |\n"),
+            "{s}"
+        );
+        assert!(
+            s.contains("\n| No fusion / no FL | – / – | – / – | – |\n"),
+            "{s}"
+        );
+        // Per scenario: ± 1.96 σ; "–" where the scenario lacks the pair, and then no pool.
+        let d3 = &s[at[4]..];
+        assert!(
+            d3.contains("\n| Three-stage fusion − Max-score fusion | +1.00 ± 0.98 | – | – |\n"),
+            "{d3}"
+        );
+        assert!(s.ends_with(
+            "Test frames 20-39 (20 frames) per scenario; the experiments' wall time 200 s in all.\n\n"
+        ));
     }
 }
