@@ -159,7 +159,11 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
     for r in 0..lcfg.rounds {
         let labels = match &spec.relabel {
             Some(Relabeller(relabel)) if r > 0 => {
-                pb.set_message(format!("round {}/{} relabelling with g", r + 1, lcfg.rounds));
+                pb.set_message(format!(
+                    "round {}/{} relabelling with g",
+                    r + 1,
+                    lcfg.rounds
+                ));
                 let mut g = ctx.pretrained.clone();
                 load_global(server.global(), g.params_mut())?;
                 let (fresh, quality) =
@@ -381,7 +385,10 @@ mod tests {
         let seen = seen.lock().unwrap().clone();
         assert_eq!(seen.len(), 2, "once before rounds 2 and 3");
         let w0 = pretrained.params()[0].data[0];
-        assert!(seen.iter().all(|&v| v != w0), "relabelled with w0: {seen:?}");
+        assert!(
+            seen.iter().all(|&v| v != w0),
+            "relabelled with w0: {seen:?}"
+        );
         assert_ne!(seen[0], seen[1], "the same g twice");
         assert!(relabelled.rounds[0].labels.is_none());
         assert!(relabelled.rounds[1..].iter().all(|r| r.labels.is_some()));
