@@ -3,6 +3,7 @@
 //! augmentation, one-cycle schedule peaking at the round's learning rate; its AdamW moments
 //! persist across rounds), uploads w_k, and the edge's [`FlServer`] validates and aggregates.
 //! A poisoned client can be injected for the robustness figures.
+//! Offline, one process: not live FL (invs-nodes' `fl_edge`, `vehicle_fl`) nor across hosts.
 
 use anyhow::Context;
 use indicatif::ProgressBar;
