@@ -11,13 +11,20 @@
 //!   `foxglove.FrameTransform` world ← vehicle k, and the latency/deadline figures, all JSON
 //!   with JSON Schemas (Foxglove's `json` message encoding).
 //!
+//! With the `ros2` [`Profile`] the view channels are ROS 2 messages instead (CDR, `ros2msg`
+//! schemas: PointCloud2, MarkerArray, TFMessage; `ros2.rs`), the raw channels stay (so
+//! `replay --verify` reads such a file too), and the file is written as a rosbag2 folder with
+//! its `metadata.yaml` ([`Profile::files`]).
+//!
 //! [`writer::start`] hands a [`writer::Capture`] to the thread that receives samples; every
 //! push is a wait-free copy into an rtrb byte ring, and a writer thread of its own (niced)
 //! encodes, compresses (zstd chunks) and writes. A write error stops the recording, never the
 //! caller. [`reader::Recording::read`] reads a file back, keeping what is readable of a
 //! truncated one.
 
+pub mod cdr;
 pub mod reader;
+mod ros2;
 mod view;
 pub mod writer;
 
@@ -30,6 +37,74 @@ use invs_msgs::{
 pub const RAW_ENCODING: &str = "invs.raw";
 /// Name of the MCAP metadata record that describes the run ([`RecordingMeta`]).
 pub const META_NAME: &str = "invs.recording";
+
+/// What a recording holds besides the raw channels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Profile {
+    /// MCAP profile `invs`: the Foxglove view channels (JSON), one file.
+    #[default]
+    Invs,
+    /// MCAP profile `ros2`: ROS 2 messages (CDR) a `ros2 bag` reads, in a rosbag2 folder.
+    Ros2,
+}
+
+impl Profile {
+    pub const ALL: [Profile; 2] = [Profile::Invs, Profile::Ros2];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Profile::Invs => "invs",
+            Profile::Ros2 => "ros2",
+        }
+    }
+
+    /// Where a recording asked for at `path` goes: (the MCAP file, the rosbag2 folder's
+    /// `metadata.yaml` if any). `ros2` writes `R/R_0.mcap` and `R/metadata.yaml` for
+    /// `R.mcap` (or `R`), the folder `ros2 bag record -s mcap -o R` makes.
+    pub fn files(self, path: &std::path::Path) -> (std::path::PathBuf, Option<std::path::PathBuf>) {
+        match self {
+            Profile::Invs => (path.to_path_buf(), None),
+            Profile::Ros2 => {
+                let dir = if path.extension().is_some_and(|e| e == "mcap") {
+                    path.with_extension("")
+                } else {
+                    path.to_path_buf()
+                };
+                let stem = dir
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| "recording".into());
+                (
+                    dir.join(format!("{stem}_0.mcap")),
+                    Some(dir.join("metadata.yaml")),
+                )
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for Profile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Profile {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        Profile::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Profile::ALL.iter().map(|p| p.name()).collect();
+                format!(
+                    "unknown recording profile {s:?}; allowed: {}",
+                    names.join(", ")
+                )
+            })
+    }
+}
 
 /// A service whose samples are recorded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -359,6 +434,27 @@ mod tests {
         assert_eq!(Stream::from_service("invs/world/vehicle_x/points"), None);
         assert_eq!(Stream::from_service("invs/world/vehicle_99/points"), None);
         assert_eq!(Stream::from_service("invs/edge/fl_upload"), None);
+    }
+
+    #[test]
+    fn profiles_parse_by_name_and_lay_out_their_files() {
+        assert_eq!("ros2".parse::<Profile>(), Ok(Profile::Ros2));
+        assert_eq!("invs".parse::<Profile>(), Ok(Profile::Invs));
+        let e = "ros1".parse::<Profile>().unwrap_err();
+        assert!(e.contains("\"ros1\"") && e.contains("invs, ros2"), "{e}");
+        let p = std::path::Path::new("/tmp/x/R.mcap");
+        assert_eq!(Profile::Invs.files(p), (p.to_path_buf(), None));
+        assert_eq!(
+            Profile::Ros2.files(p),
+            (
+                "/tmp/x/R/R_0.mcap".into(),
+                Some("/tmp/x/R/metadata.yaml".into())
+            )
+        );
+        assert_eq!(
+            Profile::Ros2.files("bag".as_ref()).0,
+            std::path::PathBuf::from("bag/bag_0.mcap")
+        );
     }
 
     #[test]

@@ -611,7 +611,13 @@ mod tests {
     }
 
     fn write_sample(path: &Path, frames: u64) -> writer::Summary {
-        let (mut cap, w) = writer::start(writer::Options::new(path, meta(LAYOUT_HASH))).unwrap();
+        write_sample_as(path, frames, crate::Profile::Invs)
+    }
+
+    fn write_sample_as(path: &Path, frames: u64, profile: crate::Profile) -> writer::Summary {
+        let mut opts = writer::Options::new(path, meta(LAYOUT_HASH));
+        opts.profile = profile;
+        let (mut cap, w) = writer::start(opts).unwrap();
         let pts: Vec<Point> = (0..1000)
             .map(|i| Point::new(i as f32 * 0.1, (i % 7) as f32, -2.0, 0.5))
             .collect();
@@ -686,6 +692,58 @@ mod tests {
             "{e}"
         );
         let _ = std::fs::remove_file(&p);
+    }
+
+    #[test]
+    fn a_ros2_recording_is_a_bag_folder_with_cdr_channels_and_the_raw_ones() {
+        let dir = std::env::temp_dir().join(format!("invs_record_{}_ros2", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let s = write_sample_as(&dir.with_extension("mcap"), 10, crate::Profile::Ros2);
+        assert!(s.error.is_none(), "{:?}", s.error);
+        let file = dir.join(format!(
+            "{}_0.mcap",
+            dir.file_name().unwrap().to_string_lossy()
+        ));
+        assert_eq!(s.path, file);
+        let r = Recording::read(&file).unwrap();
+        r.require_replayable(LAYOUT_HASH).unwrap();
+        assert_eq!(r.of(Stream::Objects(0)).count(), 10);
+        let by_topic = |t: &str| r.channels.iter().find(|c| c.topic == t).unwrap();
+        let pc = by_topic("/invs/vehicle_0/points");
+        assert_eq!(
+            (pc.schema.as_str(), pc.message_encoding.as_str()),
+            ("sensor_msgs/msg/PointCloud2", "cdr")
+        );
+        assert_eq!(pc.metadata["offered_qos_profiles"], "");
+        assert_eq!(by_topic("/tf").schema, "tf2_msgs/msg/TFMessage");
+        assert_eq!(
+            by_topic("/invs/vehicle_0/local_map").schema,
+            "visualization_msgs/msg/MarkerArray"
+        );
+        assert!(!r.channels.iter().any(|c| c.topic.starts_with("/view/")));
+        assert_eq!(
+            (r.counts["/tf"], r.counts["/invs/vehicle_0/points"]),
+            (10, 10)
+        );
+        // A cloud's points are the recorded bytes, after the fixed fields.
+        let bytes = std::fs::read(&file).unwrap();
+        let cloud = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(|m| m.unwrap())
+            .find(|m| m.channel.topic == "/invs/vehicle_0/points")
+            .unwrap();
+        let pts: Vec<Point> = (0..1000)
+            .map(|i| Point::new(i as f32 * 0.1, (i % 7) as f32, -2.0, 0.5))
+            .collect();
+        let raw = bytes_of_slice(&pts);
+        let d = &cloud.data;
+        assert_eq!(&d[..4], &[0, 1, 0, 0]);
+        assert_eq!(&d[d.len() - 1 - raw.len()..d.len() - 1], raw);
+        assert_eq!(d[d.len() - 1], 1, "is_dense");
+        let yaml = std::fs::read_to_string(dir.join("metadata.yaml")).unwrap();
+        assert!(yaml.contains("storage_identifier: mcap"), "{yaml}");
+        assert!(yaml.contains("  message_count: 30\n"), "{yaml}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -3,7 +3,9 @@
 //! the recording with a clear message; the capture side then drops everything it is handed,
 //! and the run goes on.
 
-use crate::{RAW_ENCODING, RecordError, RecordingMeta, Stream, mcap_error_text, view};
+use crate::{
+    Profile, RAW_ENCODING, RecordError, RecordingMeta, Stream, mcap_error_text, ros2, view,
+};
 use std::collections::{BTreeMap, HashMap};
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -23,8 +25,11 @@ pub struct Options {
     pub ring_bytes: usize,
     /// zstd level of the chunks (1: fastest).
     pub zstd_level: u32,
-    /// Write the Foxglove view channels (JSON) besides the raw ones.
+    /// Write the Foxglove view channels (JSON) besides the raw ones (`invs` profile only).
     pub views: bool,
+    /// `ros2`: ROS 2 channels instead of the JSON views, a rosbag2 folder at `path` minus
+    /// `.mcap` ([`Profile::files`]).
+    pub profile: Profile,
 }
 
 impl Options {
@@ -36,6 +41,7 @@ impl Options {
             // About 4 s of a 5-vehicle crossroad's clouds: room for a slow disk or a stall.
             ring_bytes: 128 << 20,
             zstd_level: 1,
+            profile: Profile::Invs,
         }
     }
 }
@@ -154,7 +160,15 @@ impl WriterHandle {
 }
 
 /// Creates the file (an error here is the caller's to report) and starts the writer thread.
-pub fn start(opts: Options) -> Result<(Capture, WriterHandle), RecordError> {
+pub fn start(mut opts: Options) -> Result<(Capture, WriterHandle), RecordError> {
+    let (mcap_path, bag_yaml) = opts.profile.files(&opts.path);
+    if let Some(dir) = bag_yaml.as_deref().and_then(Path::parent) {
+        std::fs::create_dir_all(dir).map_err(|source| RecordError::Create {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+    }
+    opts.path = mcap_path;
     let file = std::fs::File::create(&opts.path).map_err(|source| RecordError::Create {
         path: opts.path.clone(),
         source,
@@ -164,7 +178,7 @@ pub fn start(opts: Options) -> Result<(Capture, WriterHandle), RecordError> {
     let sh = Arc::clone(&shared);
     let thread = std::thread::Builder::new()
         .name("recorder-writer".into())
-        .spawn(move || writer_loop(file, rx, opts, sh))
+        .spawn(move || writer_loop(file, rx, opts, bag_yaml, sh))
         .map_err(|e| RecordError::Start {
             path: PathBuf::new(),
             detail: format!("cannot spawn the writer thread: {e}"),
@@ -186,6 +200,10 @@ struct Channels {
     ids: HashMap<String, u16>,
     seq: HashMap<u16, u32>,
     counts: BTreeMap<String, u64>,
+    /// `ros2msg` schema ids by type name.
+    ros2_schemas: HashMap<&'static str, u16>,
+    /// The ROS 2 topics (for the bag's metadata.yaml).
+    ros2_topics: ros2::BagTopics,
 }
 
 impl Channels {
@@ -222,6 +240,30 @@ impl Channels {
         Ok(id)
     }
 
+    fn ros2(
+        &mut self,
+        w: &mut McapWriter,
+        topic: &str,
+        ty: &ros2::Ros2Type,
+    ) -> Result<u16, mcap::McapError> {
+        if let Some(&id) = self.ids.get(topic) {
+            return Ok(id);
+        }
+        let sid = match self.ros2_schemas.get(ty.name) {
+            Some(&sid) => sid,
+            None => {
+                let sid = w.add_schema(ty.name, "ros2msg", ty.definition.as_bytes())?;
+                self.ros2_schemas.insert(ty.name, sid);
+                sid
+            }
+        };
+        // rosbag2 reads the QoS the topic was offered with from here; none to say.
+        let md = BTreeMap::from([("offered_qos_profiles".to_string(), String::new())]);
+        let id = w.add_channel(sid, topic, "cdr", &md)?;
+        self.ids.insert(topic.to_string(), id);
+        Ok(id)
+    }
+
     fn write(
         &mut self,
         w: &mut McapWriter,
@@ -242,7 +284,12 @@ impl Channels {
             },
             data,
         )?;
-        *self.counts.entry(topic.to_string()).or_insert(0) += 1;
+        match self.counts.get_mut(topic) {
+            Some(n) => *n += 1,
+            None => {
+                self.counts.insert(topic.to_string(), 1);
+            }
+        }
         Ok(())
     }
 }
@@ -264,7 +311,7 @@ fn open_mcap(file: std::fs::File, opts: &Options) -> Result<McapWriter, mcap::Mc
         // No zstd worker threads: compression stays on the (niced) writer thread.
         .compression_threads(0)
         .chunk_size(Some(4 << 20))
-        .profile("invs")
+        .profile(opts.profile.name())
         .library(format!("invs-record/{}", env!("CARGO_PKG_VERSION")))
         .create(BufWriter::with_capacity(1 << 20, file))?;
     w.write_metadata(&mcap::records::Metadata {
@@ -291,6 +338,7 @@ fn writer_loop(
     file: std::fs::File,
     mut rx: rtrb::Consumer<u8>,
     opts: Options,
+    bag_yaml: Option<PathBuf>,
     shared: Arc<Shared>,
 ) -> Summary {
     nice_this_thread();
@@ -302,8 +350,12 @@ fn writer_loop(
         ids: HashMap::new(),
         seq: HashMap::new(),
         counts: BTreeMap::new(),
+        ros2_schemas: HashMap::new(),
+        ros2_topics: ros2::BagTopics::default(),
     };
     let mut views = view::Views::new(&opts.meta);
+    let ros2_types = ros2::Types::new();
+    let mut ros2_enc = (opts.profile == Profile::Ros2).then(|| ros2::Ros2::new(&opts.meta));
     let mut buf: Vec<u8> = Vec::with_capacity(1 << 20);
     loop {
         let avail = rx.slots();
@@ -345,7 +397,15 @@ fn writer_loop(
         let r = (|| -> Result<(), mcap::McapError> {
             let id = ch.raw(mw, stream, &opts.meta.layout)?;
             ch.write(mw, id, &stream.service(), log, publish, body)?;
-            if opts.views {
+            if let Some(enc) = ros2_enc.as_mut() {
+                enc.encode(stream, &body[..hlen], &body[hlen..], |m| {
+                    let ty = ros2_types.of(m.kind);
+                    let id = ch.ros2(mw, m.topic, ty)?;
+                    ch.write(mw, id, m.topic, log, publish, m.cdr)?;
+                    ch.ros2_topics.add(m.topic, ty.name, log);
+                    Ok::<(), mcap::McapError>(())
+                })?;
+            } else if opts.views {
                 for m in views.encode(stream, &body[..hlen], &body[hlen..]) {
                     let id = ch.view(mw, &m.topic, m.schema)?;
                     ch.write(mw, id, &m.topic, log, publish, m.json.as_bytes())?;
@@ -373,6 +433,21 @@ fn writer_loop(
     }
     // After a failure the writer refuses further writes; dropping it tries no more.
     drop(w);
+    // The rosbag2 folder's index, also after a failure: what reached the file is readable.
+    if let Some(yaml) = &bag_yaml {
+        let file = opts
+            .path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned());
+        let text = ch
+            .ros2_topics
+            .metadata_yaml(file.as_deref().unwrap_or_default());
+        if let Err(e) = std::fs::write(yaml, text) {
+            let msg = format!("cannot write the bag's {}: {e}", yaml.display());
+            tracing::error!("{msg}");
+            failed.get_or_insert(msg);
+        }
+    }
     Summary {
         bytes: std::fs::metadata(&opts.path).map(|m| m.len()).unwrap_or(0),
         path: opts.path,
