@@ -2,11 +2,12 @@
 //! `cdr`) made on the writer thread from the raw samples, as `ros2 bag record` would have
 //! stored them:
 //! - `/invs/vehicle_k/points`: `sensor_msgs/msg/PointCloud2` (x, y, z, intensity FLOAT32) in
-//!   `vehicle_k_lidar`, the sensor frame;
+//!   `vehicle_k`;
 //! - `/invs/vehicle_k/local_map`, `/invs/global_map`, `/invs/truth`:
 //!   `visualization_msgs/msg/MarkerArray`, one CUBE per object;
-//! - `/tf`: `tf2_msgs/msg/TFMessage` per cloud: world ← `vehicle_k` (the recorded pose) and
-//!   `vehicle_k` ← `vehicle_k_lidar` (the mount height).
+//! - `/tf`: `tf2_msgs/msg/TFMessage` per cloud: world ← `vehicle_k`, the pose the cloud's
+//!   header carries. That pose is the LiDAR's (its z is the mount height), so `vehicle_k` is the
+//!   sensor frame the clouds and the local maps are in.
 //!
 //! Stamps are the frame's capture time. Each channel owns a [`CdrWriter`] kept between
 //! messages, so the per-message cost is the encoding, not allocations.
@@ -190,7 +191,6 @@ struct Vehicle {
     points_topic: String,
     map_topic: String,
     frame: String,
-    lidar_frame: String,
     points: CdrWriter,
     map: CdrWriter,
     tf: CdrWriter,
@@ -202,7 +202,6 @@ impl Vehicle {
             points_topic: format!("/invs/vehicle_{k}/points"),
             map_topic: format!("/invs/vehicle_{k}/local_map"),
             frame: format!("vehicle_{k}"),
-            lidar_frame: format!("vehicle_{k}_lidar"),
             points: CdrWriter::new(),
             map: CdrWriter::new(),
             tf: CdrWriter::new(),
@@ -212,7 +211,6 @@ impl Vehicle {
 
 /// The encoder of the `ros2` channels (one per recording, on the writer thread).
 pub(crate) struct Ros2 {
-    mount_height_m: f64,
     /// Marker lifetime: two frame periods, so a box whose object is gone disappears instead of
     /// staying where it was last seen (ids are list indices, reused every frame).
     lifetime_ns: u64,
@@ -291,7 +289,6 @@ impl Ros2 {
     pub fn new(meta: &RecordingMeta) -> Self {
         let period_ns = (1e9 / meta.rate_hz.max(1e-3)) as u64;
         Self {
-            mount_height_m: meta.mount_height_m,
             lifetime_ns: 2 * period_ns,
             vehicles: (0..meta.vehicles).map(Vehicle::new).collect(),
             global_map: CdrWriter::new(),
@@ -322,15 +319,14 @@ impl Ros2 {
                 let Some(h) = read_pod::<FrameHeader>(header_bytes) else {
                     return Ok(());
                 };
-                let mount = self.mount_height_m;
                 let v = self.vehicle(k);
-                tf_msg(&mut v.tf, &h, &v.frame, &v.lidar_frame, mount);
+                tf_msg(&mut v.tf, &h, &v.frame);
                 out(Ros2Msg {
                     topic: TF_TOPIC,
                     kind: Kind::TfMessage,
                     cdr: v.tf.as_bytes(),
                 })?;
-                cloud_msg(&mut v.points, &h, &v.lidar_frame, payload);
+                cloud_msg(&mut v.points, &h, &v.frame, payload);
                 out(Ros2Msg {
                     topic: &v.points_topic,
                     kind: Kind::PointCloud2,
@@ -419,27 +415,23 @@ impl Ros2 {
     }
 }
 
-/// TFMessage: world ← vehicle (the recorded pose), vehicle ← its LiDAR (the mount height).
-fn tf_msg(w: &mut CdrWriter, h: &FrameHeader, frame: &str, lidar_frame: &str, mount_m: f64) {
+/// TFMessage: world ← vehicle, the recorded pose.
+fn tf_msg(w: &mut CdrWriter, h: &FrameHeader, frame: &str) {
     let p = &h.world_from_vehicle;
-    w.begin().seq_len(2);
+    w.begin().seq_len(1);
     header(w, h.capture_ns, "world");
     w.string(frame);
     w.f64(p.x_m).f64(p.y_m).f64(p.z_m);
     yaw_quat(w, p.yaw_rad);
-    header(w, h.capture_ns, frame);
-    w.string(lidar_frame);
-    w.f64(0.0).f64(0.0).f64(mount_m);
-    yaw_quat(w, 0.0);
 }
 
 /// PointCloud2 of the points as recorded (`[x, y, z, intensity]` f32, 16 bytes each, in this
 /// machine's byte order: little-endian on every target the runtime builds for).
-fn cloud_msg(w: &mut CdrWriter, h: &FrameHeader, lidar_frame: &str, payload: &[u8]) {
+fn cloud_msg(w: &mut CdrWriter, h: &FrameHeader, frame: &str, payload: &[u8]) {
     const STEP: usize = core::mem::size_of::<invs_msgs::Point>();
     let n = (h.count as usize).min(payload.len() / STEP);
     w.begin();
-    header(w, h.capture_ns, lidar_frame);
+    header(w, h.capture_ns, frame);
     w.u32(1).u32(n as u32).seq_len(4);
     for (i, name) in ["x", "y", "z", "intensity"].into_iter().enumerate() {
         w.string(name).u32(4 * i as u32).u8(7).u32(1); // FLOAT32, one each

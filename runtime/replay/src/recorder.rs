@@ -10,7 +10,7 @@
 
 use anyhow::Context;
 use iceoryx2::prelude::*;
-use invs_record::{RecordingMeta, Stream, bytes_of, bytes_of_slice, writer};
+use invs_record::{Profile, RecordingMeta, Stream, bytes_of, bytes_of_slice, writer};
 use invs_transport::{self as transport, Domain, WaitSetContext};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -24,6 +24,17 @@ pub struct RecorderOptions {
     pub meta: RecordingMeta,
     /// Also record the global-model broadcasts (~1.2 MB each, a few per run).
     pub models: bool,
+    /// `ros2`: ROS 2 channels instead of the Foxglove JSON views, as a rosbag2 folder.
+    pub profile: Profile,
+}
+
+/// The profile [`RecorderOptions::new`] starts from: set once by the command line
+/// (`--record-profile`), because the orchestrator builds the options of `--record` itself.
+static RUN_PROFILE: std::sync::OnceLock<Profile> = std::sync::OnceLock::new();
+
+/// Sets the profile of every recording this process starts (first call wins).
+pub fn set_run_profile(p: Profile) {
+    let _ = RUN_PROFILE.set(p);
 }
 
 impl RecorderOptions {
@@ -56,11 +67,23 @@ impl RecorderOptions {
                 cloud_every: 1,
             },
             models: true,
+            profile: Profile::Invs,
         }
+        .with_profile(RUN_PROFILE.get().copied().unwrap_or_default())
     }
 }
 
 impl RecorderOptions {
+    /// The recording's profile; `ros2` writes no JSON view channels (its ROS 2 ones replace
+    /// them).
+    pub fn with_profile(mut self, p: Profile) -> Self {
+        self.profile = p;
+        if p == Profile::Ros2 {
+            self.meta.views = false;
+        }
+        self
+    }
+
     /// Clouds of every n-th frame only (0: none).
     pub fn with_clouds_every(mut self, n: u32) -> Self {
         self.meta.cloud_every = n;
@@ -228,6 +251,7 @@ fn capture_loop(
         .map_err(|e| fail(format!("{e}")))?;
     let mut wopts = writer::Options::new(&opts.path, opts.meta.clone());
     wopts.views = opts.meta.views;
+    wopts.profile = opts.profile;
     let (mut cap, w) = writer::start(wopts).map_err(|e| fail(format!("{e}")))?;
     if let Some(r) = ready {
         let _ = r.send(Ok(()));

@@ -28,10 +28,19 @@ pub struct Args {
     /// Raw channels only (no Foxglove view channels).
     #[arg(long)]
     pub no_views: bool,
+    /// What the recording holds besides the raw channels: `invs` (Foxglove JSON views) or
+    /// `ros2` (ROS 2 messages in CDR, written as the rosbag2 folder OUT minus `.mcap`).
+    #[arg(long, value_name = "PROFILE", default_value = "invs", value_parser = parse_profile)]
+    pub profile: invs_record::Profile,
     /// Fault injection (tests): stamp this message layout hash (hex) into the recording, as a
     /// build from other invs-msgs would.
     #[arg(long, hide = true, value_parser = parse_hex)]
     pub layout_hash_override: Option<u64>,
+}
+
+/// A recording profile by name (the error names the allowed ones).
+pub fn parse_profile(s: &str) -> Result<invs_record::Profile, String> {
+    s.parse()
 }
 
 fn parse_hex(s: &str) -> Result<u64, String> {
@@ -45,6 +54,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     let mut opts =
         RecorderOptions::new(&args.out, &cfg, &path, &prefix, 0).with_clouds_every(args.clouds);
     opts.meta.views = !args.no_views;
+    let mut opts = opts.with_profile(args.profile);
     if let Some(h) = args.layout_hash_override {
         opts.meta.layout = invs_msgs_layout(h);
     }
