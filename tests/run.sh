@@ -11,6 +11,8 @@
 #   against a live run; the version must equal the crates' (=0.10.0) or they do not see each other;
 # - the Python `mcap` package: tests/tests/record.rs reads a recording back with it
 #   (examples/python/read_recording.py);
+# - the Python `mcap-ros2-support` 0.6.0 and `rosbags` 0.11.9: tests/tests/ros2_bag.rs decodes a
+#   `--record-profile ros2` bag with both (examples/python/read_ros2_bag.py);
 # - `ip` (Debian's iproute2, as root only): tests/tests/multihost.rs makes network namespaces.
 # Set INVS_NO_INSTALL=1 to install nothing (the tests that need a missing tool then fail and say
 # which).
@@ -32,6 +34,14 @@ if [ "${INVS_NO_INSTALL:-0}" != 1 ]; then
     if [ -z "$(py_version mcap)" ]; then
         echo "tests/run.sh: installing the Python mcap package" >&2
         python3 -m pip install --quiet mcap
+    fi
+    if [ "$(py_version mcap-ros2-support)" != "0.6.0" ]; then
+        echo "tests/run.sh: installing the Python mcap-ros2-support 0.6.0" >&2
+        python3 -m pip install --quiet mcap-ros2-support==0.6.0
+    fi
+    if [ "$(py_version rosbags)" != "0.11.9" ]; then
+        echo "tests/run.sh: installing the Python rosbags 0.11.9" >&2
+        python3 -m pip install --quiet rosbags==0.11.9
     fi
     if ! command -v ip >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
         echo "tests/run.sh: installing iproute2 (ip) for the multi-host test" >&2
