@@ -75,6 +75,7 @@ pub fn run(cfg: &Config, config_path: &Path, opts: &SoakOptions) -> anyhow::Resu
             quiet: opts.quiet,
             record: opts.record.clone(),
             record_clouds: opts.record_clouds,
+            record_profile: Default::default(),
             no_eval: true,
             vehicles: opts.vehicles,
             inject_malformed: Vec::new(),

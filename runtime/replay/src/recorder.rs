@@ -10,7 +10,8 @@
 
 use anyhow::Context;
 use iceoryx2::prelude::*;
-use invs_record::{Profile, RecordingMeta, Stream, bytes_of, bytes_of_slice, writer};
+pub use invs_record::Profile;
+use invs_record::{RecordingMeta, Stream, bytes_of, bytes_of_slice, writer};
 use invs_transport::{self as transport, Domain, WaitSetContext};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -26,15 +27,6 @@ pub struct RecorderOptions {
     pub models: bool,
     /// `ros2`: ROS 2 channels instead of the Foxglove JSON views, as a rosbag2 folder.
     pub profile: Profile,
-}
-
-/// The profile [`RecorderOptions::new`] starts from: set once by the command line
-/// (`--record-profile`), because the orchestrator builds the options of `--record` itself.
-static RUN_PROFILE: std::sync::OnceLock<Profile> = std::sync::OnceLock::new();
-
-/// Sets the profile of every recording this process starts (first call wins).
-pub fn set_run_profile(p: Profile) {
-    let _ = RUN_PROFILE.set(p);
 }
 
 impl RecorderOptions {
@@ -69,7 +61,6 @@ impl RecorderOptions {
             models: true,
             profile: Profile::Invs,
         }
-        .with_profile(RUN_PROFILE.get().copied().unwrap_or_default())
     }
 }
 

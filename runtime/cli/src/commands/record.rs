@@ -30,17 +30,12 @@ pub struct Args {
     pub no_views: bool,
     /// What the recording holds besides the raw channels: `invs` (Foxglove JSON views) or
     /// `ros2` (ROS 2 messages in CDR, written as the rosbag2 folder OUT minus `.mcap`).
-    #[arg(long, value_name = "PROFILE", default_value = "invs", value_parser = parse_profile)]
+    #[arg(long, value_name = "PROFILE", default_value = "invs", value_parser = str::parse::<invs_record::Profile>)]
     pub profile: invs_record::Profile,
     /// Fault injection (tests): stamp this message layout hash (hex) into the recording, as a
     /// build from other invs-msgs would.
     #[arg(long, hide = true, value_parser = parse_hex)]
     pub layout_hash_override: Option<u64>,
-}
-
-/// A recording profile by name (the error names the allowed ones).
-pub fn parse_profile(s: &str) -> Result<invs_record::Profile, String> {
-    s.parse()
 }
 
 fn parse_hex(s: &str) -> Result<u64, String> {

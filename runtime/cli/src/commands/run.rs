@@ -21,18 +21,11 @@ pub struct Args {
     /// With --summary: frames to run (default: the scenario's `frames`).
     #[arg(long, requires = "summary")]
     pub frames: Option<u32>,
-    /// With --record: `invs` (Foxglove JSON view channels) or `ros2` (ROS 2 messages in CDR:
-    /// PointCloud2, MarkerArray, TFMessage, written as the rosbag2 folder R/ for R.mcap, with
-    /// its metadata.yaml; `ros2 bag info R/`). Both keep the raw channels replay reads.
-    #[arg(long, value_name = "PROFILE", default_value = "invs", requires = "record",
-          value_parser = super::record::parse_profile)]
-    pub record_profile: invs_record::Profile,
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     let (cfg, path) = super::load_config(config)?;
     if !args.summary {
-        invs_replay::recorder::set_run_profile(args.record_profile);
         let o = invs_realtime::run::orchestrator::run(&cfg, &path, &args.system)?;
         print!("{}", o.report.to_text());
         println!(
