@@ -60,7 +60,6 @@ pub(crate) const VEHICLE_RGB: [[f32; 3]; 8] = [
 ];
 
 pub(crate) struct Views {
-    mount_height_m: f64,
     period_ms: f64,
 }
 
@@ -105,7 +104,6 @@ pub(crate) fn vehicle_rgb(k: u32) -> [f32; 3] {
 impl Views {
     pub fn new(meta: &RecordingMeta) -> Self {
         Self {
-            mount_height_m: meta.mount_height_m,
             period_ms: 1e3 / meta.rate_hz.max(1e-3),
         }
     }
@@ -149,8 +147,9 @@ impl Views {
             json: json!({
                 "timestamp": stamp(h.capture_ns),
                 "frame_id": format!("vehicle_{k}"),
-                // The cloud is in the sensor frame, mounted above the vehicle's origin.
-                "pose": {"position": {"x": 0.0, "y": 0.0, "z": self.mount_height_m},
+                // The cloud is in vehicle k's frame, the sensor's: /tf's world ← vehicle_k is
+                // the LiDAR's pose (its z the mount height), so no offset here.
+                "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
                          "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
                 "point_stride": 16,
                 "fields": [
@@ -247,4 +246,57 @@ fn truth(header: &[u8], payload: &[u8], out: &mut Vec<ViewMsg>) {
         schema: &SCENE_UPDATE,
         json: scene(h.capture_ns, "world", "truth", cubes),
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{bytes_of, bytes_of_slice};
+    use invs_msgs::{FrameHeader, Point, PoseMsg};
+
+    /// A point on the road under the sensor (z = −mount height in the sensor frame) must land
+    /// at world z = 0 through the cloud's pose and /tf's world ← vehicle_k (the LiDAR's pose).
+    #[test]
+    fn a_road_point_under_the_sensor_lands_on_the_road() {
+        let mount_m = 2.5;
+        let meta = RecordingMeta {
+            layout: String::new(),
+            vehicles: 1,
+            rate_hz: 20.0,
+            fusion_bound_ms: 35.0,
+            mount_height_m: mount_m,
+            config_toml: String::new(),
+            config_path: String::new(),
+            prefix: String::new(),
+            run_id: 1,
+            views: true,
+            cloud_every: 1,
+        };
+        let header = FrameHeader {
+            world_from_vehicle: PoseMsg {
+                x_m: 10.0,
+                y_m: -3.0,
+                z_m: mount_m,
+                yaw_rad: 0.0,
+            },
+            count: 1,
+            ..FrameHeader::default()
+        };
+        let point = Point::new(0.0, 0.0, -mount_m as f32, 0.5);
+        let msgs = Views::new(&meta).encode(
+            Stream::Points(0),
+            bytes_of(&header),
+            bytes_of_slice(std::slice::from_ref(&point)),
+        );
+        let json_of = |topic: &str| -> Value {
+            let m = msgs.iter().find(|m| m.topic == topic).expect(topic);
+            serde_json::from_str(&m.json).unwrap()
+        };
+        let tf_z = json_of("/tf/vehicle_0")["translation"]["z"].as_f64().unwrap();
+        let cloud_z = json_of("/view/vehicle_0/points")["pose"]["position"]["z"]
+            .as_f64()
+            .unwrap();
+        let world_z = tf_z + cloud_z + point.z_m as f64;
+        assert!(world_z.abs() < 1e-6, "the road point sits at z = {world_z} m");
+    }
 }
