@@ -292,11 +292,16 @@ mod tests {
             let m = msgs.iter().find(|m| m.topic == topic).expect(topic);
             serde_json::from_str(&m.json).unwrap()
         };
-        let tf_z = json_of("/tf/vehicle_0")["translation"]["z"].as_f64().unwrap();
+        let tf_z = json_of("/tf/vehicle_0")["translation"]["z"]
+            .as_f64()
+            .unwrap();
         let cloud_z = json_of("/view/vehicle_0/points")["pose"]["position"]["z"]
             .as_f64()
             .unwrap();
         let world_z = tf_z + cloud_z + point.z_m as f64;
-        assert!(world_z.abs() < 1e-6, "the road point sits at z = {world_z} m");
+        assert!(
+            world_z.abs() < 1e-6,
+            "the road point sits at z = {world_z} m"
+        );
     }
 }
