@@ -23,6 +23,7 @@
 //! truncated one.
 
 pub mod cdr;
+pub mod pointcloud2;
 pub mod reader;
 mod ros2;
 mod view;
