@@ -673,7 +673,7 @@ pub fn markdown(r: &SuiteReport) -> String {
          interval over scenarios and frame blocks — ± max(t(S−1) · SE over scenarios, 1.96 · SE \
          of the test frames), where the second is each scenario's delete-one-block jackknife \
          (blocks of consecutive test frames, both schemes losing the same block) pooled; see \
-         `invs_experiment::suite` for why. A claim **holds** where the interval lies above 0 in \
+         the invs-suite crate's documentation (`runtime/suite/src/lib.rs`) for why. A claim **holds** where the interval lies above 0 in \
          BEV and in 3D, is a tie where it holds 0, **fails** where it lies below; mixed where \
          BEV and 3D disagree; \"close\" holds where the interval lies inside ±{} points. A claim \
          of several pairs fails if one fails and holds if all hold. One scenario is not judged.\n",
