@@ -224,12 +224,12 @@ fn fusion_changes(
 
 /// One replay's iceoryx2 domain, the replayer's own iceoryx2 node and clock driver, and the
 /// replayed node's process. Dropping it stops the process and removes its config.
-struct Session {
-    domain: Domain,
-    node: iceoryx2::node::Node<transport::IpcService>,
+pub(crate) struct Session {
+    pub(crate) domain: Domain,
+    pub(crate) node: iceoryx2::node::Node<transport::IpcService>,
     driver: Option<ClockDriver>,
     child: Option<Child>,
-    role: String,
+    pub(crate) role: String,
     dir: PathBuf,
     args: Vec<String>,
     exe: PathBuf,
@@ -239,7 +239,7 @@ impl Session {
     /// A fresh domain (or `opts.prefix`), the recorded config (with `--weights`) written for the
     /// node; the node process itself starts with [`Session::start`], after the replayer's
     /// ports exist.
-    fn open(
+    pub(crate) fn open(
         opts: &ReplayOptions,
         cfg: &invs_scenario::Config,
         run_id: u64,
@@ -296,7 +296,7 @@ impl Session {
     }
 
     /// Starts the node process and waits until its ports are open.
-    fn start(&mut self) -> anyhow::Result<()> {
+    pub(crate) fn start(&mut self) -> anyhow::Result<()> {
         let mut cmd = Command::new(&self.exe);
         cmd.args(&self.args)
             .stdin(Stdio::null())
@@ -323,16 +323,16 @@ impl Session {
         self.step(None)
     }
 
-    fn child_pid(&self) -> u32 {
+    pub(crate) fn child_pid(&self) -> u32 {
         self.child.as_ref().map_or(0, |c| c.id())
     }
 
-    fn driver_steps(&self) -> u64 {
+    pub(crate) fn driver_steps(&self) -> u64 {
         self.driver.as_ref().map_or(0, |d| d.steps())
     }
 
     /// One clock step (None: the node's "ready"), waiting for the node.
-    fn step(&mut self, step: Option<(u64, Step)>) -> anyhow::Result<()> {
+    pub(crate) fn step(&mut self, step: Option<(u64, Step)>) -> anyhow::Result<()> {
         let (Some(driver), Some(child)) = (self.driver.as_mut(), self.child.as_mut()) else {
             anyhow::bail!("the replayed node is not running");
         };
@@ -349,7 +349,7 @@ impl Session {
     }
 
     /// Stops the node (SIGTERM, as the supervisor does) and checks that it ended cleanly.
-    fn stop(&mut self) -> anyhow::Result<()> {
+    pub(crate) fn stop(&mut self) -> anyhow::Result<()> {
         let Some(mut child) = self.child.take() else {
             return Ok(());
         };

@@ -11,6 +11,7 @@ pub mod node;
 pub mod record;
 pub mod render;
 pub mod replay;
+pub mod replay_points;
 pub mod run;
 pub mod scale;
 pub mod sim;
@@ -75,7 +76,8 @@ pub enum Command {
     Experiment(experiment::Args),
     /// Record a running system (an outside client) into an MCAP file.
     Record(record::Args),
-    /// Replay a recording into one node and compare its outputs with the recorded ones.
+    /// Replay a recording into one node and compare its outputs with the recorded ones; or,
+    /// with --points, run a vehicle node on real LiDAR (a ROS 2 bag or a KITTI folder).
     Replay(replay::Args),
 }
 

@@ -5,6 +5,10 @@
 //! `--set fusion.FIELD=V` (and `--config FILE`, whose [fusion] section is taken) replays the
 //! edge with other fusion settings on top of the recording's config: a what-if.
 //! Not the experiment's source-data replay during FL (invs-experiment's `replay`).
+//!
+//! `invs-runtime replay --points BAG|KITTI_DIR …` runs a vehicle node on real LiDAR instead
+//! (replay_points.rs); there `--config` (default config/crossroad.toml) and `--set` give the
+//! node's whole config (detector weights and thresholds).
 
 use anyhow::Context;
 use invs_record::reader::Recording;
@@ -14,7 +18,8 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The recording (`invs-runtime --record` or `invs-runtime record`).
-    pub recording: PathBuf,
+    #[arg(required_unless_present = "points")]
+    pub recording: Option<PathBuf>,
     /// Pace: a multiple of the recorded pace (1.0 = as recorded), or `max`.
     #[arg(long, default_value = "1.0", value_parser = parse_rate)]
     pub rate: Rate,
@@ -22,7 +27,7 @@ pub struct Args {
     #[arg(long, default_value = "edge")]
     pub only: Only,
     /// Exit non-zero unless every replayed output is identical to the recorded one.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "points")]
     pub verify: bool,
     /// A vehicle's detector weights instead of the recorded ones (compare models on
     /// identical clouds).
@@ -32,6 +37,8 @@ pub struct Args {
     /// system is touched); outside clients may subscribe there.
     #[arg(long)]
     pub prefix: Option<String>,
+    #[command(flatten)]
+    pub lidar: super::replay_points::PointsArgs,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -55,6 +62,19 @@ pub fn run(
     config: Option<&Path>,
     set: &[invs_scenario::Override],
 ) -> anyhow::Result<()> {
+    let recording = match (&args.recording, &args.lidar.points) {
+        (_, Some(points)) => {
+            return super::replay_points::run(
+                &args.lidar,
+                points,
+                args.weights.as_deref(),
+                args.prefix.clone(),
+                config,
+            );
+        }
+        (Some(r), None) => r.clone(),
+        (None, None) => anyhow::bail!("replay needs a recording (or --points BAG|KITTI_DIR)"),
+    };
     anyhow::ensure!(
         args.weights.is_none() || args.only != Only::Edge,
         "--weights replaces a vehicle's detector; use it with --only vehicle_K"
@@ -73,7 +93,7 @@ pub fn run(
     }
     overrides.extend(set.iter().cloned());
     let any_override = !overrides.is_empty();
-    let rec = Recording::read(&args.recording)?;
+    let rec = Recording::read(&recording)?;
     let o = replay::replay(
         &rec,
         &ReplayOptions {
