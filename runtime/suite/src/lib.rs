@@ -41,6 +41,8 @@
 //! max-score"): fails if one of its pairs fails, holds if all hold, else mixed if one is mixed,
 //! else tie. Fewer than two scenarios: **not judged** (no claim is called held on one).
 
+pub mod ladder;
+
 use indicatif::{MultiProgress, ProgressDrawTarget, TermLike};
 use invs_experiment::report::{self, Results};
 use invs_experiment::scheme::Scheme::{self, *};
@@ -470,6 +472,10 @@ pub struct SettingReport {
     pub scenarios: Vec<ScenarioRow>,
     pub pairs: Vec<PairReport>,
     pub claims: Vec<ClaimReport>,
+    /// Source · EDFL · perfect FL · oracle per scenario and the pooled closed gap (absent
+    /// when no scenario ran the ladder).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ladder: Option<ladder::LadderSummary>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -626,6 +632,7 @@ pub fn setting_report(
         scenarios: rows,
         pairs,
         claims,
+        ladder: ladder::summary(scenarios),
     }
 }
 
@@ -717,6 +724,9 @@ fn setting_md(s: &mut String, st: &SettingReport) {
     ap_per_scenario_md(s, st);
     for three_d in [false, true] {
         diffs_per_scenario_md(s, st, three_d);
+    }
+    if let Some(l) = &st.ladder {
+        ladder::markdown(s, l);
     }
     let wall: f64 = st.scenarios.iter().map(|r| r.wall_s).sum();
     let _ = writeln!(
@@ -1413,6 +1423,7 @@ config = "config/crossroad_from_kitti.toml"
                 pairs: cp,
             }],
             pairs,
+            ladder: None,
         }
     }
 
