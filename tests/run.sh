@@ -12,7 +12,8 @@
 # - the Python `mcap` package: tests/tests/record.rs reads a recording back with it
 #   (examples/python/read_recording.py);
 # - the Python `mcap-ros2-support` 0.6.0 and `rosbags` 0.11.9: tests/tests/ros2_bag.rs decodes a
-#   `--record-profile ros2` bag with both (examples/python/read_ros2_bag.py);
+#   `--record-profile ros2` bag with both (examples/python/read_ros2_bag.py); tests/tests/real_lidar.rs
+#   writes the KITTI frame as a bag with rosbags;
 # - `ip` (Debian's iproute2, as root only): tests/tests/multihost.rs makes network namespaces.
 # Set INVS_NO_INSTALL=1 to install nothing (the tests that need a missing tool then fail and say
 # which).
