@@ -39,37 +39,37 @@ fn ladder_of(r: &Results) -> Option<&Ladder> {
     r.ladder.as_ref()
 }
 
+/// One view of a rung: the detector alone or the fused maps, BEV or 3D.
+fn view(x: &RungScores, fused: bool, three_d: bool) -> Option<f64> {
+    let ap = if fused { &x.fused } else { &x.alone };
+    if three_d { ap.three_d_r40 } else { ap.bev_r40 }
+}
+
 /// Σ over rows of `a − source` divided by Σ of `oracle − source`, in one view; `None` unless
 /// every row has all three values and an oracle.
 fn pooled(
     rows: &[LadderRow],
     rung: fn(&LadderRow) -> &RungScores,
-    view: fn(&RungScores) -> Option<f64>,
+    fused: bool,
+    three_d: bool,
 ) -> Option<f64> {
-    let n = rows.len() as f64;
     if rows.is_empty() {
         return None;
     }
+    let n = rows.len() as f64;
     let (mut a, mut s, mut o) = (0.0, 0.0, 0.0);
     for r in rows {
-        a += view(rung(r))?;
-        s += view(&r.source)?;
-        o += view(r.oracle.as_ref()?)?;
+        a += view(rung(r), fused, three_d)?;
+        s += view(&r.source, fused, three_d)?;
+        o += view(r.oracle.as_ref()?, fused, three_d)?;
     }
     gain_ratio(Some(a / n), Some(s / n), Some(o / n))
 }
 
 fn pair(rows: &[LadderRow], rung: fn(&LadderRow) -> &RungScores, fused: bool) -> RatioPair {
-    if fused {
-        RatioPair {
-            bev: pooled(rows, rung, |x| x.fused.bev_r40),
-            three_d: pooled(rows, rung, |x| x.fused.three_d_r40),
-        }
-    } else {
-        RatioPair {
-            bev: pooled(rows, rung, |x| x.alone.bev_r40),
-            three_d: pooled(rows, rung, |x| x.alone.three_d_r40),
-        }
+    RatioPair {
+        bev: pooled(rows, rung, fused, false),
+        three_d: pooled(rows, rung, fused, true),
     }
 }
 
@@ -133,19 +133,16 @@ pub fn markdown(s: &mut String, l: &LadderSummary) {
     for r in &l.rows {
         let o = r.oracle.as_ref();
         let gap = |fused: bool| {
-            let one = |v: fn(&RungScores) -> Option<f64>| {
-                gain_ratio(v(&r.edfl), v(&r.source), o.and_then(v))
+            let one = |three_d: bool| {
+                gain_ratio(
+                    view(&r.edfl, fused, three_d),
+                    view(&r.source, fused, three_d),
+                    o.and_then(|o| view(o, fused, three_d)),
+                )
             };
-            if fused {
-                RatioPair {
-                    bev: one(|x| x.fused.bev_r40),
-                    three_d: one(|x| x.fused.three_d_r40),
-                }
-            } else {
-                RatioPair {
-                    bev: one(|x| x.alone.bev_r40),
-                    three_d: one(|x| x.alone.three_d_r40),
-                }
+            RatioPair {
+                bev: one(false),
+                three_d: one(true),
             }
         };
         let _ = writeln!(
