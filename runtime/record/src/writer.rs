@@ -334,6 +334,44 @@ fn fail(shared: &Shared, opts: &Options, e: &mcap::McapError, written: u64) -> S
     msg
 }
 
+/// Ends the file (unless it failed before) and writes the rosbag2 folder's `metadata.yaml`;
+/// the first error, if any.
+fn finish(
+    mut w: Option<McapWriter>,
+    mut failed: Option<String>,
+    opts: &Options,
+    bag_yaml: Option<&Path>,
+    topics: &ros2::BagTopics,
+) -> Option<String> {
+    if failed.is_none()
+        && let Some(Err(e)) = w.as_mut().map(|w| w.finish())
+    {
+        let msg = format!(
+            "recording {} could not be finished: {}",
+            opts.path.display(),
+            mcap_error_text(&e)
+        );
+        tracing::error!("{msg}");
+        failed = Some(msg);
+    }
+    // After a failure the writer refuses further writes; dropping it tries no more.
+    drop(w);
+    // The rosbag2 folder's index, also after a failure: what reached the file is readable.
+    if let Some(yaml) = bag_yaml {
+        let file = opts
+            .path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned());
+        let text = topics.metadata_yaml(file.as_deref().unwrap_or_default());
+        if let Err(e) = std::fs::write(yaml, text) {
+            let msg = format!("cannot write the bag's {}: {e}", yaml.display());
+            tracing::error!("{msg}");
+            failed.get_or_insert(msg);
+        }
+    }
+    failed
+}
+
 fn writer_loop(
     file: std::fs::File,
     mut rx: rtrb::Consumer<u8>,
@@ -420,34 +458,7 @@ fn writer_loop(
             w = None;
         }
     }
-    if failed.is_none()
-        && let Some(Err(e)) = w.as_mut().map(|w| w.finish())
-    {
-        let msg = format!(
-            "recording {} could not be finished: {}",
-            opts.path.display(),
-            mcap_error_text(&e)
-        );
-        tracing::error!("{msg}");
-        failed = Some(msg);
-    }
-    // After a failure the writer refuses further writes; dropping it tries no more.
-    drop(w);
-    // The rosbag2 folder's index, also after a failure: what reached the file is readable.
-    if let Some(yaml) = &bag_yaml {
-        let file = opts
-            .path
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned());
-        let text = ch
-            .ros2_topics
-            .metadata_yaml(file.as_deref().unwrap_or_default());
-        if let Err(e) = std::fs::write(yaml, text) {
-            let msg = format!("cannot write the bag's {}: {e}", yaml.display());
-            tracing::error!("{msg}");
-            failed.get_or_insert(msg);
-        }
-    }
+    let failed = finish(w, failed, &opts, bag_yaml.as_deref(), &ch.ros2_topics);
     Summary {
         bytes: std::fs::metadata(&opts.path).map(|m| m.len()).unwrap_or(0),
         path: opts.path,
