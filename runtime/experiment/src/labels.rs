@@ -102,6 +102,68 @@ pub enum Sets {
     EdflOnly,
 }
 
+/// How the EDFL labels agree with the perfect ones, summed over vehicles and frames.
+#[derive(Debug, Default)]
+struct Agreement {
+    matched07: u64,
+    matched05: u64,
+    covered07: u64,
+    covered05: u64,
+    matched3d: u64,
+    covered3d: u64,
+}
+
+impl Agreement {
+    fn add(&mut self, kd: &[Detection], teach: &[Detection]) {
+        self.matched07 += matches(kd, teach, 0.7);
+        self.matched05 += matches(kd, teach, 0.5);
+        self.covered07 += matches(teach, kd, 0.7);
+        self.covered05 += matches(teach, kd, 0.5);
+        self.matched3d += matches_by(kd, teach, 0.7, iou_3d);
+        self.covered3d += matches_by(teach, kd, 0.7, iou_3d);
+    }
+
+    /// Precision and recall into `r`, whose label counts are complete.
+    fn finish(self, r: &mut LabelReport) {
+        let ratio = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+        r.edfl_matching_perfect_07 = self.matched07;
+        r.edfl_label_precision_07 = ratio(self.matched07, r.edfl_labels);
+        r.edfl_label_precision_05 = ratio(self.matched05, r.edfl_labels);
+        r.edfl_label_recall_07 = ratio(self.covered07, r.perfect_labels);
+        r.edfl_label_recall_05 = ratio(self.covered05, r.perfect_labels);
+        r.edfl_label_precision_3d_07 = ratio(self.matched3d, r.edfl_labels);
+        r.edfl_label_recall_3d_07 = ratio(self.covered3d, r.perfect_labels);
+    }
+}
+
+/// The edge's view of one frame: every vehicle's map (`d[k]`) fused with the pose it reports
+/// into `global`; returns the student mask (bit k: some local box of vehicle k lies far from
+/// the fused box of its cluster).
+fn edge_view(
+    fuser: &mut Fuser,
+    map: &mut FusedMap,
+    tf: &TrainFrame,
+    d: &[Vec<Detection>],
+    lcfg: &LearningConfig,
+    global: &mut Vec<Detection>,
+) -> u32 {
+    fuser.begin();
+    for (k, m) in tf.metas.iter().enumerate() {
+        fuser.add_vehicle(k as u32, &m.reported_world_from_vehicle, &d[k]);
+    }
+    fuser.finish(Method::ThreeStage, map);
+    global.clear();
+    global.extend(map.objects().iter().map(|o| o.detection));
+    student_mask(
+        map,
+        tf.metas
+            .iter()
+            .zip(d)
+            .map(|(m, dk)| (&m.reported_world_from_vehicle, dk.as_slice())),
+        lcfg.student_l2_threshold,
+    )
+}
+
 /// Builds the label sets from the training frames and the detections the EDFL labels come from
 /// (`dets[i][k]` for frame i, vehicle k: w⁰'s, or g's when relabelling). The clouds are copied
 /// into the samples; the report compares the EDFL labels with the perfect ones either way.
@@ -124,35 +186,17 @@ pub fn build(
         edfl_frames: vec![0; k_n],
         ..Default::default()
     };
-    let (mut edfl_stats, mut matched05, mut covered07, mut covered05) =
-        (LabelStats::default(), 0u64, 0u64, 0u64);
-    let (mut matched3d, mut covered3d) = (0u64, 0u64);
+    let mut edfl_stats = LabelStats::default();
+    let mut agreement = Agreement::default();
     let mut perfect: Vec<Vec<Sample>> = (0..k_n).map(|_| Vec::new()).collect();
     let mut edfl: Vec<Vec<Sample>> = (0..k_n).map(|_| Vec::new()).collect();
     let mut global = Vec::new();
     for (i, tf) in frames.iter().enumerate() {
-        let d = &dets[i];
-        // The edge's view: every vehicle's pretrained map with the pose it reports.
-        fuser.begin();
-        for (k, m) in tf.metas.iter().enumerate() {
-            fuser.add_vehicle(k as u32, &m.reported_world_from_vehicle, &d[k]);
-        }
-        fuser.finish(Method::ThreeStage, &mut map);
-        global.clear();
-        global.extend(map.objects().iter().map(|o| o.detection));
+        let students = edge_view(&mut fuser, &mut map, tf, &dets[i], lcfg, &mut global);
         report.edfl_low_score_dropped += global
             .iter()
             .filter(|d| d.score.is_nan() || d.score < lcfg.kd_min_score)
             .count() as u64;
-        // Student rule: some local box far from the fused box of its cluster.
-        let students = student_mask(
-            &map,
-            tf.metas
-                .iter()
-                .zip(d)
-                .map(|(m, dk)| (&m.reported_world_from_vehicle, dk.as_slice())),
-            lcfg.student_l2_threshold,
-        );
         let is_student = |k: usize| students & (1 << k) != 0;
 
         for (k, cloud) in tf.clouds.iter().enumerate() {
@@ -184,12 +228,7 @@ pub fn build(
             report.edfl_labels += kd.len() as u64;
             report.edfl_ignored += kd_ignore.len() as u64;
             report.perfect_ignored += teach_ignore.len() as u64;
-            report.edfl_matching_perfect_07 += matches(&kd, &teach, 0.7);
-            matched05 += matches(&kd, &teach, 0.5);
-            covered07 += matches(&teach, &kd, 0.7);
-            covered05 += matches(&teach, &kd, 0.5);
-            matched3d += matches_by(&kd, &teach, 0.7, iou_3d);
-            covered3d += matches_by(&teach, &kd, 0.7, iou_3d);
+            agreement.add(&kd, &teach);
             if is_student(k) {
                 report.student_frames[k] += 1;
             }
@@ -221,13 +260,7 @@ pub fn build(
     }
     report.edfl_outside_region = edfl_stats.outside_region as u64;
     report.edfl_too_few_points = edfl_stats.too_few_points as u64;
-    let ratio = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
-    report.edfl_label_precision_07 = ratio(report.edfl_matching_perfect_07, report.edfl_labels);
-    report.edfl_label_precision_05 = ratio(matched05, report.edfl_labels);
-    report.edfl_label_recall_07 = ratio(covered07, report.perfect_labels);
-    report.edfl_label_recall_05 = ratio(covered05, report.perfect_labels);
-    report.edfl_label_precision_3d_07 = ratio(matched3d, report.edfl_labels);
-    report.edfl_label_recall_3d_07 = ratio(covered3d, report.perfect_labels);
+    agreement.finish(&mut report);
     Ok(LabelSets {
         perfect,
         edfl,
