@@ -4,6 +4,8 @@
 //!   names and shapes; conversions from/to per-tensor buffers (e.g. the detector's parameters).
 //! - [`aggregate`]: FedAvg weighted by sample counts, coordinate median, trimmed mean, the
 //!   FedProx proximal gradient, and per-upload validation with typed [`RejectReason`]s.
+//! - [`fedavg_stream`]: [`FedAvgAccumulator`], FedAvg folded upload by upload into one f64
+//!   accumulator (the server's streaming path for rounds of many clients).
 //! - [`round`]: [`FlServer`], the edge's round protocol (minimum clients, timeout,
 //!   `accept_failures`, deterministic client order, round stats).
 //! - [`wire`]: the byte format of uploads and of the global-model broadcast.
@@ -17,6 +19,7 @@
 
 pub mod aggregate;
 pub mod config;
+pub mod fedavg_stream;
 pub mod kd;
 #[cfg(feature = "perception")]
 pub mod local;
@@ -32,6 +35,7 @@ pub use aggregate::{
     fedavg_into, l2_distance, median_into, proximal_loss, trimmed_mean_into, validate_update,
 };
 pub use config::{AggregatorKind, KdMode, KdRelabel, LearningConfig};
+pub use fedavg_stream::FedAvgAccumulator;
 pub use kd::{
     DetectionRegion, EdflParams, LabelStats, PointCounter, TeacherParams, TeacherScope, TruthView,
     edfl_labels, teacher_labels, teacher_labels_world,

@@ -3,6 +3,11 @@
 //! order (so the result does not depend on arrival order), and keep the previous global model
 //! when too few clients made it.
 //!
+//! FedAvg can stream ([`FlServer::streaming`]): each accepted upload is folded into one f64
+//! accumulator as soon as the relative norm check can no longer refuse it, and freed, so a
+//! round of K clients holds the accumulator, not K uploads. Median and trimmed mean always
+//! keep every accepted upload until the close (they need them all at once).
+//!
 //! The server owns no clock and no transport: the caller (runtime or experiment) feeds uploads
 //! and asks [`FlServer::should_close`] with the time elapsed since the round opened.
 
@@ -10,6 +15,7 @@ use crate::aggregate::{
     AggregateError, Aggregator, RejectKind, RejectReason, ValidationConfig, l2_distance,
     validate_update,
 };
+use crate::fedavg_stream::FedAvgAccumulator;
 use crate::model::{GlobalModel, ModelUpdate};
 use std::time::Duration;
 
@@ -97,8 +103,78 @@ pub enum RoundError {
 struct OpenRound {
     expected: Vec<u32>,
     received: usize,
+    /// Accepted uploads kept whole: all of them on the batch path; on the streaming path only
+    /// those the relative norm check could still refuse. In arrival order.
     accepted: Vec<(ModelUpdate, f32)>,
+    /// Streaming path: (client, norm) of the accepted uploads already folded into `acc`.
+    folded: Vec<(u32, f32)>,
+    /// Streaming path: Σ n_k w_k and Σ n_k of the folded uploads.
+    acc: Option<FedAvgAccumulator>,
     rejected: Vec<(u32, RejectReason)>,
+    /// Expected clients that answered (accepted or refused), for the median's lower bound.
+    answered: usize,
+}
+
+impl OpenRound {
+    fn has_answered(&self, id: u32) -> bool {
+        self.accepted.iter().any(|(u, _)| u.client_id == id)
+            || self.folded.iter().any(|&(c, _)| c == id)
+            || self.rejected.iter().any(|&(c, _)| c == id)
+    }
+
+    /// Norms of every accepted upload, folded or kept.
+    fn norms(&self) -> Vec<f32> {
+        self.accepted
+            .iter()
+            .map(|(_, n)| *n)
+            .chain(self.folded.iter().map(|&(_, n)| n))
+            .collect()
+    }
+
+    /// Streaming path: folds every kept upload the relative check can no longer refuse, and
+    /// frees it. The round's final median norm is at least the median of today's norms plus a
+    /// zero for every expected client yet to answer (a median never rises when a value drops
+    /// to 0 or a zero is added), so a norm within `ratio` × that bound stays within `ratio` ×
+    /// the final median, whoever answers next.
+    fn fold_safe(&mut self, ratio: f32) {
+        if self.acc.is_none() || self.accepted.is_empty() {
+            return;
+        }
+        let bound = if ratio > 0.0 {
+            let mut norms = self.norms();
+            norms.resize(norms.len() + self.expected.len() - self.answered, 0.0);
+            ratio * median_of(&mut norms)
+        } else {
+            f32::INFINITY
+        };
+        let Some(acc) = self.acc.as_mut() else {
+            return;
+        };
+        let folded = &mut self.folded;
+        self.accepted.retain(|(u, norm)| {
+            if *norm > bound {
+                return true;
+            }
+            // Lengths were validated against the global model, which sized `acc`.
+            acc.add(&u.params, u.num_samples)
+                .expect("validated upload length");
+            folded.push((u.client_id, *norm));
+            false
+        });
+    }
+}
+
+/// Median of `v` (mean of the two middle values for an even count); 0 for none. Sorts `v`.
+fn median_of(v: &mut [f32]) -> f32 {
+    v.sort_unstable_by(f32::total_cmp);
+    let k = v.len();
+    if k == 0 {
+        0.0
+    } else if k % 2 == 1 {
+        v[k / 2]
+    } else {
+        0.5 * (v[k / 2 - 1] + v[k / 2])
+    }
 }
 
 /// FL server: the global model and the round in progress.
@@ -109,8 +185,11 @@ pub struct FlServer {
     validation: ValidationConfig,
     policy: RoundPolicy,
     open: Option<OpenRound>,
-    /// Output buffer of the aggregation, swapped with the global parameters.
+    /// Output buffer of the batch aggregation, swapped with the global parameters (sized on
+    /// first use: the streaming path writes the global model in place).
     next: Vec<f32>,
+    /// FedAvg folds each upload into one accumulator as it arrives ([`FlServer::streaming`]).
+    streaming: bool,
 }
 
 impl FlServer {
@@ -120,15 +199,41 @@ impl FlServer {
         validation: ValidationConfig,
         policy: RoundPolicy,
     ) -> Self {
-        let next = vec![0.0; global.params.len()];
         Self {
             global,
             aggregator,
             validation,
             policy,
             open: None,
-            next,
+            next: Vec::new(),
+            streaming: false,
         }
+    }
+
+    /// Streaming FedAvg (for rounds of many clients): each accepted upload is folded into one
+    /// f64 accumulator of Σ n_k w_k and Σ n_k (see [`crate::fedavg_stream`]) and freed, so a
+    /// round holds the accumulator (2 models' worth of bytes) instead of every upload. An upload
+    /// is folded as soon as the relative norm check (`max_update_norm_ratio`) can no longer
+    /// refuse it — at once when that check is off; the others are kept until that is known or
+    /// the round closes, so the same uploads are accepted and refused as on the batch path. The
+    /// new model is the batch FedAvg's up to float rounding (f64 sums: as close to the exact
+    /// mean or closer), but it follows the fold order, so two arrival orders can differ by one
+    /// f32 ulp in rare coordinates (the batch path is bit-identical for any order). Ignored by
+    /// Median and TrimmedMean, which need every upload at once.
+    pub fn streaming(mut self, on: bool) -> Self {
+        self.streaming = on;
+        self
+    }
+
+    /// True when rounds fold FedAvg uploads as they arrive.
+    pub fn is_streaming(&self) -> bool {
+        self.streaming && self.aggregator == Aggregator::FedAvg
+    }
+
+    /// Accepted uploads of the open round kept whole (all of them on the batch path; on the
+    /// streaming path those the relative norm check may still refuse).
+    pub fn kept_uploads(&self) -> usize {
+        self.open.as_ref().map_or(0, |o| o.accepted.len())
     }
 
     /// The current global model; `global().round` is the index of the next round to run.
@@ -152,11 +257,15 @@ impl FlServer {
         let mut expected = expected_clients.to_vec();
         expected.sort_unstable();
         expected.dedup();
+        let streaming = self.is_streaming();
         self.open = Some(OpenRound {
-            accepted: Vec::with_capacity(expected.len()),
+            accepted: Vec::with_capacity(if streaming { 0 } else { expected.len() }),
+            folded: Vec::with_capacity(if streaming { expected.len() } else { 0 }),
+            acc: streaming.then(|| FedAvgAccumulator::new(self.global.params.len())),
             expected,
             received: 0,
             rejected: Vec::new(),
+            answered: 0,
         });
         Ok(self.global.round)
     }
@@ -174,9 +283,7 @@ impl FlServer {
             if open.expected.binary_search(&id).is_err() {
                 return Err(RejectReason::UnexpectedClient { client_id: id });
             }
-            if open.accepted.iter().any(|(u, _)| u.client_id == id)
-                || open.rejected.iter().any(|&(c, _)| c == id)
-            {
+            if open.has_answered(id) {
                 return Err(RejectReason::DuplicateClient { client_id: id });
             }
             if update.round != round {
@@ -187,7 +294,13 @@ impl FlServer {
             }
             validate_update(&update, &self.global, &self.validation)
         })();
-        match verdict {
+        if !matches!(
+            verdict,
+            Err(RejectReason::UnexpectedClient { .. } | RejectReason::DuplicateClient { .. })
+        ) {
+            open.answered += 1;
+        }
+        let out = match verdict {
             Ok(norm) => {
                 tracing::debug!(client = id, round, norm, "upload accepted");
                 open.accepted.push((update, norm));
@@ -198,17 +311,17 @@ impl FlServer {
                 open.rejected.push((id, reason));
                 Err(reason)
             }
-        }
+        };
+        // A refusal raises the median's lower bound too (one client fewer may answer 0).
+        open.fold_safe(self.validation.max_update_norm_ratio);
+        out
     }
 
     /// Every expected client has answered (with a valid or a refused upload).
     pub fn all_answered(&self) -> bool {
-        self.open.as_ref().is_some_and(|o| {
-            o.expected.iter().all(|id| {
-                o.accepted.iter().any(|(u, _)| u.client_id == *id)
-                    || o.rejected.iter().any(|(c, _)| c == id)
-            })
-        })
+        self.open
+            .as_ref()
+            .is_some_and(|o| o.expected.iter().all(|&id| o.has_answered(id)))
     }
 
     /// Close now? True when all expected clients answered or `elapsed` reached the timeout.
@@ -225,14 +338,9 @@ impl FlServer {
         // Relative bound: only meaningful against a non-zero median.
         let ratio = self.validation.max_update_norm_ratio;
         if ratio > 0.0 && !open.accepted.is_empty() {
-            let mut norms: Vec<f32> = open.accepted.iter().map(|(_, n)| *n).collect();
-            norms.sort_unstable_by(f32::total_cmp);
-            let k = norms.len();
-            let median = if k % 2 == 1 {
-                norms[k / 2]
-            } else {
-                0.5 * (norms[k / 2 - 1] + norms[k / 2])
-            };
+            let median = median_of(&mut open.norms());
+            // Streaming: every folded upload was within the bound of a lower median.
+            debug_assert!(open.folded.iter().all(|&(_, n)| n <= ratio * median));
             if median > 0.0 {
                 let mut kept = Vec::with_capacity(open.accepted.len());
                 for (u, norm) in open.accepted.drain(..) {
@@ -254,11 +362,20 @@ impl FlServer {
 
         // Deterministic order: client id, whatever the arrival order was.
         open.accepted.sort_by_key(|(u, _)| u.client_id);
-        let accepted: Vec<(u32, f32)> = open
+        if let Some(acc) = open.acc.as_mut() {
+            // Streaming: what is left passed the relative check; fold it too.
+            for (u, norm) in open.accepted.drain(..) {
+                acc.add(&u.params, u.num_samples)?;
+                open.folded.push((u.client_id, norm));
+            }
+        }
+        let mut accepted: Vec<(u32, f32)> = open
             .accepted
             .iter()
             .map(|(u, n)| (u.client_id, *n))
+            .chain(open.folded.iter().copied())
             .collect();
+        accepted.sort_by_key(|&(c, _)| c);
         let missing: Vec<u32> = open
             .expected
             .iter()
@@ -283,6 +400,17 @@ impl FlServer {
             Some(reason) => {
                 tracing::warn!(round, %reason, "round keeps the previous global model");
                 (RoundStatus::KeptPrevious(reason), 0.0)
+            }
+            None if open.acc.is_some() => {
+                let acc = open.acc.take().expect("checked");
+                let delta = acc.finish_replace(&mut self.global.params)?;
+                tracing::info!(
+                    round,
+                    clients = accepted.len(),
+                    delta_norm = delta,
+                    "round aggregated (streamed)"
+                );
+                (RoundStatus::Aggregated, delta)
             }
             None => {
                 let models: Vec<&[f32]> = open
