@@ -256,3 +256,53 @@ fn replot_leaves_a_published_results_json_byte_identical() {
     assert!(std::fs::read(dir.join("results.json")).unwrap() == json);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `--jobs 2` runs the two scenarios side by side and writes the same files as one at a time:
+/// each scenario's results.json (timings aside) and the suite's pooled claims.
+#[test]
+fn two_jobs_give_what_one_job_gives() {
+    let dir = temp("suite_jobs");
+    let file = dir.join("tiny.toml");
+    std::fs::write(&file, TINY).unwrap();
+    let f = file.to_str().unwrap();
+    let (one, two) = (dir.join("one"), dir.join("two"));
+    let o = experiment(&["--suite", f, "--threads", "1"], &one);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = experiment(&["--suite", f, "--threads", "1", "--jobs", "2"], &two);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("[1/2] smoke seed 7: done in")
+            && stderr.contains("[2/2] smoke seed 8: done in"),
+        "{stderr}"
+    );
+    let without_timings = |p: PathBuf| {
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
+        v["run"]["timings"] = serde_json::Value::Null;
+        for (_, fl) in v["fl"].as_object_mut().unwrap() {
+            fl["train_s"] = serde_json::Value::Null;
+        }
+        if let Some(c) = v["ladder"]["centralised_training"].as_object_mut() {
+            c.insert("train_s".into(), serde_json::Value::Null);
+        }
+        v
+    };
+    for seed in [7, 8] {
+        let rel = format!("smoke/seed{seed}/results.json");
+        assert_eq!(
+            without_timings(one.join(&rel)),
+            without_timings(two.join(&rel)),
+            "{rel}"
+        );
+    }
+    let claims = |d: &Path| {
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("suite.json")).unwrap()).unwrap();
+        (
+            v["settings"][0]["pairs"].clone(),
+            v["settings"][0]["claims"].clone(),
+        )
+    };
+    assert_eq!(claims(&one), claims(&two));
+}

@@ -865,6 +865,8 @@ pub struct RunOptions<'a> {
     pub overrides: &'a [Override],
     /// One line per scenario and phase.
     pub progress: Arc<dyn Fn(&str) + Send + Sync>,
+    /// Scenarios run at the same time (each with `experiment.threads` threads).
+    pub jobs: usize,
 }
 
 /// Runs every (setting, seed) of `suite` not already in `out` (a scenario whose results.json
@@ -905,69 +907,35 @@ pub fn run(suite: &Suite, out: &Path, ro: &RunOptions<'_>) -> anyhow::Result<Sui
         configs.push(per_seed);
     }
     let total = suite.settings.len() * suite.seeds.len();
-    let mut settings = Vec::new();
-    let mut i = 0;
-    for (st, per_seed) in suite.settings.iter().zip(configs) {
-        let mut scenarios = Vec::new();
-        let config_path = per_seed.first().map(|(_, p)| p.clone()).unwrap_or_default();
+    let mut jobs = Vec::with_capacity(total);
+    let mut config_paths = Vec::new();
+    for (si, (st, per_seed)) in suite.settings.iter().zip(configs).enumerate() {
+        config_paths.push(per_seed.first().map(|(_, p)| p.clone()).unwrap_or_default());
         for (&seed, (cfg, path)) in suite.seeds.iter().zip(per_seed) {
-            i += 1;
-            let tag = format!("[{i}/{total}] {} seed {seed}", st.name);
-            let dir = out.join(scenario_dir(st, seed));
-            let json = dir.join("results.json");
-            let read = || -> anyhow::Result<Results> {
-                let text = std::fs::read_to_string(&json)
-                    .with_context(|| format!("reading {}", json.display()))?;
-                serde_json::from_str(&text).with_context(|| {
-                    format!(
-                        "parsing {} (remove it to rerun this scenario)",
-                        json.display()
-                    )
-                })
-            };
-            let results = if json.exists() {
-                let r = read()?;
-                if r.run.seed != seed || r.run.config != path {
-                    bail!(
-                        "{} is of --config {} seed {}, not of {path} seed {seed}: remove it or \
-                         choose another --out",
-                        json.display(),
-                        r.run.config,
-                        r.run.seed
-                    );
-                }
-                (ro.progress)(&format!(
-                    "{tag}: {} exists, read, not rerun",
-                    json.display()
-                ));
-                r
-            } else {
-                (ro.progress)(&format!("{tag}: running {path} --set scenario.seed={seed}"));
-                let mut opts = ro.experiment.clone();
-                opts.config_path = path.clone();
-                opts.notes = None;
-                let mp = phase_lines(&tag, Arc::clone(&ro.progress));
-                let r = invs_experiment::run(&cfg, &opts, &mp).with_context(|| tag.clone())?;
-                report::write_all(&r, &dir)?;
-                let t = &r.run.timings;
-                (ro.progress)(&format!(
-                    "{tag}: done in {:.0} s (training frames {:.0} s, labels {:.0} s, FL {:.0} s, \
-                     test frames {:.0} s, scoring {:.0} s) -> {}",
-                    t.total_s,
-                    t.train_frames_s,
-                    t.labels_s,
-                    t.fl_s,
-                    t.test_frames_s,
-                    t.score_s,
-                    dir.display()
-                ));
-                // The suite is pooled from results.json as written, so that a resumed suite
-                // gives the same bytes (a float read back can differ in its last digit).
-                read()?
-            };
-            scenarios.push((seed, results));
+            jobs.push(Job {
+                setting: si,
+                seed,
+                tag: format!("[{}/{total}] {} seed {seed}", jobs.len() + 1, st.name),
+                dir: out.join(scenario_dir(st, seed)),
+                cfg,
+                path,
+            });
         }
-        settings.push(setting_report(st, &config_path, &scenarios));
+    }
+    let mut results = run_jobs(&jobs, ro)?.into_iter();
+    let mut settings = Vec::new();
+    for (si, st) in suite.settings.iter().enumerate() {
+        let scenarios: Vec<(u64, Results)> = jobs
+            .iter()
+            .filter(|j| j.setting == si)
+            .map(|j| {
+                (
+                    j.seed,
+                    results.next().expect("one result per job, in job order"),
+                )
+            })
+            .collect();
+        settings.push(setting_report(st, &config_paths[si], &scenarios));
     }
     let report = SuiteReport {
         suite: suite.name.clone(),
@@ -977,6 +945,122 @@ pub fn run(suite: &Suite, out: &Path, ro: &RunOptions<'_>) -> anyhow::Result<Sui
     };
     write(&report, out)?;
     Ok(report)
+}
+
+/// One (setting, seed) of a suite run.
+struct Job {
+    setting: usize,
+    seed: u64,
+    cfg: Config,
+    /// The scenario file, as results.json records it.
+    path: String,
+    tag: String,
+    dir: PathBuf,
+}
+
+/// Every job's results, in job order: `ro.jobs` scenarios at a time. The first failure stops
+/// the workers taking new scenarios; the ones running finish and are kept on disk (a rerun
+/// reads them).
+fn run_jobs(jobs: &[Job], ro: &RunOptions<'_>) -> anyhow::Result<Vec<Results>> {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let slots: Vec<Mutex<Option<anyhow::Result<Results>>>> =
+        jobs.iter().map(|_| Mutex::new(None)).collect();
+    std::thread::scope(|s| {
+        for _ in 0..ro.jobs.clamp(1, jobs.len().max(1)) {
+            s.spawn(|| {
+                while !failed.load(Ordering::Relaxed) {
+                    let j = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(job) = jobs.get(j) else { break };
+                    let r = scenario(job, ro);
+                    if r.is_err() {
+                        failed.store(true, Ordering::Relaxed);
+                    }
+                    if let Ok(mut slot) = slots[j].lock() {
+                        *slot = Some(r);
+                    }
+                }
+            });
+        }
+    });
+    let mut out = Vec::with_capacity(jobs.len());
+    let mut not_run = None;
+    for (job, slot) in jobs.iter().zip(slots) {
+        match slot.into_inner().ok().flatten() {
+            Some(r) => out.push(r?),
+            None => not_run = not_run.or(Some(&job.tag)),
+        }
+    }
+    match not_run {
+        // Only after a failure does a job stay unrun, and that failure returned above.
+        Some(tag) => anyhow::bail!("{tag}: not run"),
+        None => Ok(out),
+    }
+}
+
+/// One scenario's results: read from its results.json when it exists (a resumed suite), else
+/// the experiment run and written there.
+fn scenario(job: &Job, ro: &RunOptions<'_>) -> anyhow::Result<Results> {
+    use anyhow::{Context, bail};
+    let Job {
+        seed,
+        cfg,
+        path,
+        tag,
+        dir,
+        ..
+    } = job;
+    let json = dir.join("results.json");
+    let read = || -> anyhow::Result<Results> {
+        let text = std::fs::read_to_string(&json)
+            .with_context(|| format!("reading {}", json.display()))?;
+        serde_json::from_str(&text).with_context(|| {
+            format!(
+                "parsing {} (remove it to rerun this scenario)",
+                json.display()
+            )
+        })
+    };
+    if json.exists() {
+        let r = read()?;
+        if r.run.seed != *seed || r.run.config != *path {
+            bail!(
+                "{} is of --config {} seed {}, not of {path} seed {seed}: remove it or choose \
+                 another --out",
+                json.display(),
+                r.run.config,
+                r.run.seed
+            );
+        }
+        (ro.progress)(&format!(
+            "{tag}: {} exists, read, not rerun",
+            json.display()
+        ));
+        return Ok(r);
+    }
+    (ro.progress)(&format!("{tag}: running {path} --set scenario.seed={seed}"));
+    let mut opts = ro.experiment.clone();
+    opts.config_path = path.clone();
+    opts.notes = None;
+    let mp = phase_lines(tag, Arc::clone(&ro.progress));
+    let r = invs_experiment::run(cfg, &opts, &mp).with_context(|| tag.clone())?;
+    report::write_all(&r, dir)?;
+    let t = &r.run.timings;
+    (ro.progress)(&format!(
+        "{tag}: done in {:.0} s (training frames {:.0} s, labels {:.0} s, FL {:.0} s, test \
+         frames {:.0} s, scoring {:.0} s) -> {}",
+        t.total_s,
+        t.train_frames_s,
+        t.labels_s,
+        t.fl_s,
+        t.test_frames_s,
+        t.score_s,
+        dir.display()
+    ));
+    // The suite is pooled from results.json as written, so that a resumed suite gives the
+    // same bytes (a float read back can differ in its last digit).
+    read()
 }
 
 /// `suite.json` and `suite.md` into `dir`.

@@ -59,6 +59,10 @@ pub struct Args {
     /// With --suite: only these of its seeds.
     #[arg(long, value_delimiter = ',', requires = "suite")]
     pub seeds: Option<Vec<u64>>,
+    /// With --suite: scenarios run at the same time, each with --threads threads (on two
+    /// cores: `--jobs 2 --threads 1`, the two FL runs of a scenario then in turn).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64), requires = "suite")]
+    pub jobs: u32,
     /// Skip the ladder's extra rungs: centralised fine-tuning (`learning.centralised_epochs`
     /// epochs on all vehicles' perfect labels pooled) and the oracle (`learning.oracle_weights`).
     /// The ladder then shows source, EDFL and perfect FL, its ratios undefined.
@@ -182,6 +186,7 @@ fn run_suite(file: &Path, args: &Args) -> anyhow::Result<()> {
         },
         overrides: super::overrides(),
         progress: std::sync::Arc::new(|line: &str| eprintln!("{line}")),
+        jobs: args.jobs as usize,
     };
     let r =
         suite::run(&suite, &args.out, &ro).with_context(|| format!("suite {}", file.display()))?;
