@@ -7,7 +7,7 @@
 //! scenarios, not a mean of ratios: a scenario whose gap is small would otherwise swing it
 //! (a 2-point gap closed by 1 point weighs as much as a 40-point gap closed by 20).
 
-use invs_experiment::ladder::{Ladder, RatioPair, RungScores, gain_ratio};
+use invs_experiment::ladder::{RatioPair, RungScores, gain_ratio};
 use invs_experiment::report::Results;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -33,10 +33,6 @@ pub struct LadderSummary {
     /// The same for perfect FL (the paper's budget with perfect labels).
     pub perfect_fl_gap_alone: RatioPair,
     pub perfect_fl_gap_fused: RatioPair,
-}
-
-fn ladder_of(r: &Results) -> Option<&Ladder> {
-    r.ladder.as_ref()
 }
 
 /// One view of a rung: the detector alone or the fused maps, BEV or 3D.
@@ -78,7 +74,7 @@ pub fn summary(scenarios: &[(u64, Results)]) -> Option<LadderSummary> {
     let rows: Vec<LadderRow> = scenarios
         .iter()
         .filter_map(|(seed, r)| {
-            let l = ladder_of(r)?;
+            let l = r.ladder.as_ref()?;
             Some(LadderRow {
                 seed: *seed,
                 source: l.source,

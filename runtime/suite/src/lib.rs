@@ -781,18 +781,23 @@ fn claims_md(s: &mut String, st: &SettingReport) {
     let _ = writeln!(s);
 }
 
+/// A table's head with one column per scenario between `first` and `last`.
+fn seed_columns(s: &mut String, st: &SettingReport, first: &str, last: &str) {
+    let _ = write!(s, "| {first} |");
+    for r in &st.scenarios {
+        let _ = write!(s, " seed {} |", r.seed);
+    }
+    let _ = writeln!(s, " {last} |");
+    let _ = writeln!(s, "|---|{}---:|", "---:|".repeat(st.scenarios.len()));
+}
+
 /// Every scheme's AP on each scenario, and the mean where every scenario has it.
 fn ap_per_scenario_md(s: &mut String, st: &SettingReport) {
     let _ = writeln!(
         s,
         "### AP per scenario (R40, all vehicles, AP_BEV / AP_3D)\n"
     );
-    let _ = write!(s, "| scheme |");
-    for r in &st.scenarios {
-        let _ = write!(s, " seed {} |", r.seed);
-    }
-    let _ = writeln!(s, " mean |");
-    let _ = writeln!(s, "|---|{}---:|", "---:|".repeat(st.scenarios.len()));
+    seed_columns(s, st, "scheme", "mean");
     let f = |v: Option<f64>| v.map_or("–".into(), |x| format!("{x:.1}"));
     for sc in Scheme::ALL {
         let _ = write!(s, "| {} |", sc.label());
@@ -828,12 +833,7 @@ fn diffs_per_scenario_md(s: &mut String, st: &SettingReport, three_d: bool) {
         s,
         "### a − b per scenario, {view} (R40 points; ± 1.96 × that scenario's jackknife SE)\n"
     );
-    let _ = write!(s, "| a − b |");
-    for r in &st.scenarios {
-        let _ = write!(s, " seed {} |", r.seed);
-    }
-    let _ = writeln!(s, " pooled [95 %] |");
-    let _ = writeln!(s, "|---|{}---:|", "---:|".repeat(st.scenarios.len()));
+    seed_columns(s, st, "a − b", "pooled [95 %]");
     for p in &st.pairs {
         let v = if three_d { &p.three_d } else { &p.bev };
         let _ = write!(s, "| {} − {} |", label(&p.a), label(&p.b));
