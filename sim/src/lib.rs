@@ -22,11 +22,13 @@ pub mod render;
 pub mod scene;
 pub mod shapes;
 pub mod traffic;
+pub mod visibility;
 mod world;
 
 /// The truth types live in `invs-dataset` (their one home); re-exported for the simulator's users.
 pub use invs_dataset::truth;
 
+pub use visibility::SeenObject;
 pub use world::{MIN_POINTS_SEEN, World};
 
 /// Why a world could not be built.
