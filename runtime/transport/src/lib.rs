@@ -759,14 +759,29 @@ pub fn model_outlet(
     node: &Node<IpcService>,
     max_bytes: usize,
 ) -> Result<ModelOutlet, TransportError> {
-    outlet!(
-        node,
-        names::GLOBAL_MODEL.into(),
-        [u8],
-        ModelHeader,
-        MODEL,
-        max_bytes
-    )
+    model_outlet_on(node, names::GLOBAL_MODEL, max_bytes)
+}
+
+/// Multi-edge runs: `[u8]` (an `INVM` update: the edge's g and its round's samples) +
+/// ModelHeader, from the edge to its host's bridge, which puts it to the cloud.
+pub const CLOUD_UPLOAD: &str = "invs/edge/cloud_upload";
+/// Multi-edge runs: `[u8]` (the cloud's `INVM` global model) + ModelHeader, from the edge
+/// host's bridge to the edge.
+pub const CLOUD_MODEL: &str = "invs/edge/cloud_model";
+
+/// A model-typed service of another name (`[u8]` + ModelHeader, the model's QoS): the edge's
+/// exchange with the cloud ([`CLOUD_UPLOAD`], [`CLOUD_MODEL`]).
+pub fn model_outlet_on(
+    node: &Node<IpcService>,
+    name: &str,
+    max_bytes: usize,
+) -> Result<ModelOutlet, TransportError> {
+    outlet!(node, name.into(), [u8], ModelHeader, MODEL, max_bytes)
+}
+
+/// The subscriber of [`model_outlet_on`]'s service `name`.
+pub fn model_inlet_on(node: &Node<IpcService>, name: &str) -> Result<ModelInlet, TransportError> {
+    inlet!(node, name.into(), [u8], ModelHeader, MODEL, 2)
 }
 
 /// A vehicle's subscription to g; history 1, so a (re)started vehicle gets the latest g at once.

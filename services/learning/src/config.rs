@@ -132,6 +132,15 @@ pub struct LearningConfig {
     /// frames (invs-realtime's shadow pass). Runtime only; false skips it.
     pub shadow_w0: bool,
     pub seed: u64,
+    /// Multi-edge runs (`invs-runtime multihost --edges N` sets it): the edge's rounds take
+    /// part in the cloud's, uploading its g and the round's samples to the cloud.
+    pub cloud: bool,
+    /// With `cloud`: a cloud round after every this many edge rounds (and after the last), whose
+    /// model the edge broadcasts as g.
+    pub cloud_every_rounds: u32,
+    /// With `cloud`: the edge waits this long for the cloud's model, then keeps its own; the
+    /// cloud closes a round this long after its first upload, with the edges that answered.
+    pub cloud_timeout_s: f64,
 }
 
 impl Default for LearningConfig {
@@ -171,6 +180,9 @@ impl Default for LearningConfig {
             oracle_weights: None,
             shadow_w0: true,
             seed: 7,
+            cloud: false,
+            cloud_every_rounds: 1,
+            cloud_timeout_s: 120.0,
         }
     }
 }
@@ -190,6 +202,14 @@ impl LearningConfig {
         let t = (round.min(self.rounds - 1)) as f64 / (self.rounds - 1) as f64;
         let (a, b) = (self.lr as f64, self.lr_final as f64);
         (a * (b / a).powf(t)) as f32
+    }
+
+    /// With `cloud`: whether 0-based edge round `round` ends with a cloud round (every
+    /// `cloud_every_rounds`-th, and the last, so the test phase runs on the cloud's model).
+    pub fn is_cloud_round(&self, round: u32) -> bool {
+        self.cloud
+            && ((round + 1).is_multiple_of(self.cloud_every_rounds.max(1))
+                || round + 1 >= self.rounds)
     }
 
     /// The aggregation rule with its parameter.
@@ -272,6 +292,9 @@ impl Validate for LearningConfig {
         check_range(s, "min_clients", self.min_clients, 1, 100_000)?;
         check_positive(s, "round_timeout_s", self.round_timeout_s)?;
         check_range(s, "round_timeout_s", self.round_timeout_s, 1e-3, 86_400.0)?;
+        check_range(s, "cloud_every_rounds", self.cloud_every_rounds, 1, 10_000)?;
+        check_positive(s, "cloud_timeout_s", self.cloud_timeout_s)?;
+        check_range(s, "cloud_timeout_s", self.cloud_timeout_s, 1e-3, 86_400.0)?;
         check_positive(s, "max_update_norm", self.max_update_norm as f64)?;
         if self.max_update_norm_ratio != 0.0 {
             check_range(
@@ -343,6 +366,23 @@ mod tests {
     use super::*;
 
     #[test]
+    fn cloud_rounds_come_every_r_edge_rounds_and_after_the_last() {
+        let c = LearningConfig {
+            cloud: true,
+            rounds: 5,
+            cloud_every_rounds: 2,
+            ..LearningConfig::default()
+        };
+        let at: Vec<u32> = (0..5).filter(|&r| c.is_cloud_round(r)).collect();
+        assert_eq!(at, [1, 3, 4]);
+        let off = LearningConfig {
+            cloud: false,
+            ..c.clone()
+        };
+        assert!((0..5).all(|r| !off.is_cloud_round(r)));
+    }
+
+    #[test]
     fn defaults_validate() {
         assert!(LearningConfig::default().validate("learning").is_ok());
     }
@@ -362,6 +402,14 @@ mod tests {
             (
                 "learning.round_timeout_s",
                 Box::new(|c| c.round_timeout_s = f64::NAN),
+            ),
+            (
+                "learning.cloud_every_rounds",
+                Box::new(|c| c.cloud_every_rounds = 0),
+            ),
+            (
+                "learning.cloud_timeout_s",
+                Box::new(|c| c.cloud_timeout_s = f64::NAN),
             ),
             (
                 "learning.max_update_norm",
