@@ -8,8 +8,10 @@
 //!   capture time, publish time = the sample's `send_ns`.
 //! - **view**, for viewers (Foxglove, Lichtblick): `foxglove.PointCloud` per vehicle,
 //!   `foxglove.SceneUpdate` boxes for each local map, the global map and the truth,
-//!   `foxglove.FrameTransform` world ← vehicle k, and the latency/deadline figures, all JSON
-//!   with JSON Schemas (Foxglove's `json` message encoding).
+//!   `foxglove.FrameTransforms` world ← vehicle k — the `foxglove` crate's protobuf messages
+//!   and schemas — and the latency/deadline figures (`invs.Latency`, JSON). [`view`] builds
+//!   them; the live view (invs-viewer) serves the same messages over the Foxglove WebSocket
+//!   protocol.
 //!
 //! With the `ros2` [`Profile`] the view channels are ROS 2 messages instead (CDR, `ros2msg`
 //! schemas: PointCloud2, MarkerArray, TFMessage; `ros2.rs`), the raw channels stay (so
@@ -26,7 +28,7 @@ pub mod cdr;
 pub mod pointcloud2;
 pub mod reader;
 mod ros2;
-mod view;
+pub mod view;
 pub mod writer;
 
 use invs_msgs::{

@@ -676,7 +676,7 @@ mod tests {
         let schemas: Vec<&str> = r.channels.iter().map(|c| c.schema.as_str()).collect();
         assert!(schemas.contains(&"foxglove.PointCloud"), "{schemas:?}");
         assert!(schemas.contains(&"foxglove.SceneUpdate"), "{schemas:?}");
-        assert!(schemas.contains(&"foxglove.FrameTransform"), "{schemas:?}");
+        assert!(schemas.contains(&"foxglove.FrameTransforms"), "{schemas:?}");
         assert_eq!(r.counts["/view/vehicle_0/points"], 40);
         r.require_replayable(LAYOUT_HASH).unwrap();
         let e = r

@@ -25,9 +25,10 @@ pub struct Options {
     pub ring_bytes: usize,
     /// zstd level of the chunks (1: fastest).
     pub zstd_level: u32,
-    /// Write the Foxglove view channels (JSON) besides the raw ones (`invs` profile only).
+    /// Write the Foxglove view channels (protobuf, [`view`]) besides the raw ones (`invs`
+    /// profile only).
     pub views: bool,
-    /// `ros2`: ROS 2 channels instead of the JSON views, a rosbag2 folder at `path` minus
+    /// `ros2`: ROS 2 channels instead of the Foxglove views, a rosbag2 folder at `path` minus
     /// `.mcap` ([`Profile::files`]).
     pub profile: Profile,
 }
@@ -202,6 +203,8 @@ struct Channels {
     counts: BTreeMap<String, u64>,
     /// `ros2msg` schema ids by type name.
     ros2_schemas: HashMap<&'static str, u16>,
+    /// View schema ids by kind (one schema record each).
+    view_schemas: HashMap<view::ViewKind, u16>,
     /// The ROS 2 topics (for the bag's metadata.yaml).
     ros2_topics: ros2::BagTopics,
 }
@@ -229,13 +232,21 @@ impl Channels {
         &mut self,
         w: &mut McapWriter,
         topic: &str,
-        schema: &view::Schema,
+        kind: view::ViewKind,
     ) -> Result<u16, mcap::McapError> {
         if let Some(&id) = self.ids.get(topic) {
             return Ok(id);
         }
-        let sid = w.add_schema(schema.name, "jsonschema", schema.json.as_bytes())?;
-        let id = w.add_channel(sid, topic, "json", &BTreeMap::new())?;
+        let sid = match self.view_schemas.get(&kind) {
+            Some(&sid) => sid,
+            None => {
+                let s = kind.schema();
+                let sid = w.add_schema(&s.name, &s.encoding, &s.data)?;
+                self.view_schemas.insert(kind, sid);
+                sid
+            }
+        };
+        let id = w.add_channel(sid, topic, kind.message_encoding(), &BTreeMap::new())?;
         self.ids.insert(topic.to_string(), id);
         Ok(id)
     }
@@ -389,9 +400,10 @@ fn writer_loop(
         seq: HashMap::new(),
         counts: BTreeMap::new(),
         ros2_schemas: HashMap::new(),
+        view_schemas: HashMap::new(),
         ros2_topics: ros2::BagTopics::default(),
     };
-    let mut views = view::Views::new(&opts.meta);
+    let mut views = view::Views::new(opts.meta.rate_hz);
     let ros2_types = ros2::Types::new();
     let mut ros2_enc = (opts.profile == Profile::Ros2).then(|| ros2::Ros2::new(&opts.meta));
     let mut buf: Vec<u8> = Vec::with_capacity(1 << 20);
@@ -445,8 +457,8 @@ fn writer_loop(
                 })?;
             } else if opts.views {
                 for m in views.encode(stream, &body[..hlen], &body[hlen..]) {
-                    let id = ch.view(mw, &m.topic, m.schema)?;
-                    ch.write(mw, id, &m.topic, log, publish, m.json.as_bytes())?;
+                    let id = ch.view(mw, &m.topic, m.kind)?;
+                    ch.write(mw, id, &m.topic, log, publish, &m.data)?;
                 }
             }
             Ok(())
