@@ -31,6 +31,8 @@ mod ros2;
 pub mod view;
 pub mod writer;
 
+pub use ros2::{global_map_markers, local_map_markers};
+
 use invs_msgs::{
     FlStatus, FrameHeader, FrameTick, GlobalMap, MapHeader, ModelHeader, ObjectList, PhaseMsg,
     TruthList, names,

@@ -14,7 +14,7 @@
 
 use crate::cdr::CdrWriter;
 use crate::{RecordingMeta, Stream, read_pod, view::vehicle_rgb};
-use invs_msgs::{FrameHeader, GlobalMap, MapHeader, ObjectList, TruthList};
+use invs_msgs::{FrameHeader, GlobalMap, MapHeader, MapObject, ObjectList, ObjectMsg, TruthList};
 
 /// A ROS 2 message type: its name and its definition as `ros2 bag` stores it (the type's .msg
 /// text, then each type it uses after a line of 80 `=` and `MSG: pkg/Type`).
@@ -285,6 +285,55 @@ fn marker_array_msg(
     }
 }
 
+/// Colour of the global map's boxes (the renders' fused-map red).
+const GLOBAL_MAP_RGBA: [f32; 4] = [0.9, 0.1, 0.1, 0.6];
+
+/// `visualization_msgs/msg/MarkerArray` of a global map, as the `ros2` profile writes it on
+/// `/invs/global_map`: one CUBE per object in `world`, namespace `global_map`, id = index,
+/// stamped `stamp_ns` (ns since the clock's epoch), shown for `lifetime_ns`. Also what the
+/// bridge publishes as a ROS 2 topic over zenoh (invs-bridge's `ros2`).
+pub fn global_map_markers(
+    w: &mut CdrWriter,
+    stamp_ns: u64,
+    lifetime_ns: u64,
+    objects: &[MapObject],
+) {
+    marker_array_msg(
+        w,
+        stamp_ns,
+        "world",
+        "global_map",
+        lifetime_ns,
+        GLOBAL_MAP_RGBA,
+        objects.iter().map(|o| (o.center_m, o.size_m, o.yaw_rad)),
+    );
+}
+
+/// `visualization_msgs/msg/MarkerArray` of vehicle k's object list (its local map), as the
+/// `ros2` profile writes it on `/invs/vehicle_k/local_map`: one CUBE per object in the frame
+/// `frame_id` the objects are in (the bag: the vehicle's own `vehicle_k`), namespace
+/// `marker_ns` (`vehicle_k`), in the vehicle's colour.
+pub fn local_map_markers(
+    w: &mut CdrWriter,
+    stamp_ns: u64,
+    lifetime_ns: u64,
+    vehicle: u32,
+    frame_id: &str,
+    marker_ns: &str,
+    objects: &[ObjectMsg],
+) {
+    let [r, g, b] = vehicle_rgb(vehicle);
+    marker_array_msg(
+        w,
+        stamp_ns,
+        frame_id,
+        marker_ns,
+        lifetime_ns,
+        [r, g, b, 0.5],
+        objects.iter().map(|o| (o.center_m, o.size_m, o.yaw_rad)),
+    );
+}
+
 impl Ros2 {
     pub fn new(meta: &RecordingMeta) -> Self {
         let period_ns = (1e9 / meta.rate_hz.max(1e-3)) as u64;
@@ -340,19 +389,16 @@ impl Ros2 {
                 ) else {
                     return Ok(());
                 };
-                let [r, g, b] = vehicle_rgb(k);
                 let v = self.vehicle(k);
                 let n = (l.count as usize).min(l.objects.len());
-                marker_array_msg(
+                local_map_markers(
                     &mut v.map,
                     h.capture_ns,
-                    &v.frame,
-                    &v.frame,
                     lifetime_ns,
-                    [r, g, b, 0.5],
-                    l.objects[..n]
-                        .iter()
-                        .map(|o| (o.center_m, o.size_m, o.yaw_rad)),
+                    k,
+                    &v.frame,
+                    &v.frame,
+                    &l.objects[..n],
                 );
                 out(Ros2Msg {
                     topic: &v.map_topic,
@@ -368,16 +414,11 @@ impl Ros2 {
                     return Ok(());
                 };
                 let n = (m.count as usize).min(m.objects.len());
-                marker_array_msg(
+                global_map_markers(
                     &mut self.global_map,
                     h.capture_ns,
-                    "world",
-                    "global_map",
                     lifetime_ns,
-                    [0.9, 0.1, 0.1, 0.6],
-                    m.objects[..n]
-                        .iter()
-                        .map(|o| (o.center_m, o.size_m, o.yaw_rad)),
+                    &m.objects[..n],
                 );
                 out(Ros2Msg {
                     topic: GLOBAL_MAP_TOPIC,
