@@ -11,6 +11,7 @@ pub mod frame;
 pub mod loss;
 pub mod metrics;
 pub mod network;
+pub mod noise_model;
 pub mod optim;
 pub mod paste;
 pub mod pretrain;
