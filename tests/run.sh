@@ -14,6 +14,8 @@
 # - the Python `mcap-ros2-support` 0.6.0 and `rosbags` 0.11.9: tests/tests/ros2_bag.rs decodes a
 #   `--record-profile ros2` bag with both (examples/python/read_ros2_bag.py); tests/tests/real_lidar.rs
 #   writes the KITTI frame as a bag with rosbags;
+# - the Python `websockets` 17.4 and `protobuf` 7.37.1: tests/tests/live_view.rs connects a
+#   Foxglove WebSocket client to `--view` and decodes what it serves (examples/python/live_view.py);
 # - `ip` (Debian's iproute2, as root only): tests/tests/multihost.rs makes network namespaces.
 # Set INVS_NO_INSTALL=1 to install nothing (the tests that need a missing tool then fail and say
 # which).
@@ -43,6 +45,14 @@ if [ "${INVS_NO_INSTALL:-0}" != 1 ]; then
     if [ "$(py_version rosbags)" != "0.11.9" ]; then
         echo "tests/run.sh: installing the Python rosbags 0.11.9" >&2
         python3 -m pip install --quiet rosbags==0.11.9
+    fi
+    if [ "$(py_version websockets)" != "17.4" ]; then
+        echo "tests/run.sh: installing the Python websockets 17.4" >&2
+        python3 -m pip install --quiet websockets==17.4
+    fi
+    if [ "$(py_version protobuf)" != "7.37.1" ]; then
+        echo "tests/run.sh: installing the Python protobuf 7.37.1" >&2
+        python3 -m pip install --quiet protobuf==7.37.1
     fi
     if ! command -v ip >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
         echo "tests/run.sh: installing iproute2 (ip) for the multi-host test" >&2
