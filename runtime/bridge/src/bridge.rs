@@ -56,6 +56,9 @@ pub struct BridgeOptions {
     pub learning: bool,
     /// The injected delay and loss end at this CLOCK_REALTIME (ns): the link heals; 0 = never.
     pub impair_until_realtime_ns: u64,
+    /// Multi-edge runs, the edge host: its link to the cloud ([`crate::cloud`]), carried by
+    /// the FL thread.
+    pub cloud: Option<crate::cloud::CloudLinkOptions>,
 }
 
 /// A message zenoh delivered, with this host's monotonic clock read in the callback.
@@ -173,6 +176,7 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
         },
         latency: BTreeMap::new(),
         fl_rejected: RejectCounts::default(),
+        cloud_rejected: RejectCounts::default(),
     }));
 
     let session = zenoh::open(zenoh_config(net)?)
@@ -387,6 +391,7 @@ fn spawn_fl(
     let session = session.clone();
     let key_prefix = opts.net.key_prefix.clone();
     let (vehicles, role) = (opts.vehicles, opts.net.role);
+    let cloud = opts.cloud.clone();
     std::thread::Builder::new()
         .name("bridge-fl".into())
         .spawn(move || {
@@ -401,7 +406,7 @@ fn spawn_fl(
                 shared: &shared,
             };
             match role {
-                HostRole::Edge => crate::fl::edge(link),
+                HostRole::Edge => crate::fl::edge(link, cloud.as_ref()),
                 _ => crate::fl::vehicle(link),
             }
         })

@@ -32,6 +32,8 @@ pub const FIXED_BYTES: usize = 48;
 pub const SIGNATURE_BYTES: usize = 64;
 /// Sender id of the edge host (vehicles are 0..16).
 pub const EDGE_SENDER: u32 = u32::MAX;
+/// Sender id of the cloud host of a multi-edge run (on the cloud link, edge e is sender e).
+pub const CLOUD_SENDER: u32 = u32::MAX - 1;
 /// Largest envelope accepted on the per-frame channels (the global map with 512 objects is
 /// ~25 KB).
 pub const MAX_ENVELOPE_BYTES: usize = 1 << 20;
@@ -56,8 +58,14 @@ pub enum Channel {
     Upload = 5,
     /// The edge's answer to an upload (UploadHeader of the upload answered + UploadAck).
     UploadAck = 6,
-    /// A vehicle host's heartbeat (one byte: 1 while its vehicle node is alive).
+    /// A vehicle host's heartbeat (one byte: 1 while its vehicle node is alive); on the cloud
+    /// link an edge host's (1 while its edge node is alive).
     Alive = 7,
+    /// An edge's model for a cloud round (cloud round u32 + the `INVM` update with its samples).
+    CloudUpload = 8,
+    /// The cloud's answer to a cloud round (round u32, aggregated u32, accepted edges u32 + the
+    /// `INVM` global model, empty when the round kept the previous model).
+    CloudModel = 9,
 }
 
 impl Channel {
@@ -70,6 +78,8 @@ impl Channel {
             5 => Some(Self::Upload),
             6 => Some(Self::UploadAck),
             7 => Some(Self::Alive),
+            8 => Some(Self::CloudUpload),
+            9 => Some(Self::CloudModel),
             _ => None,
         }
     }
@@ -77,7 +87,9 @@ impl Channel {
     /// The largest envelope this channel accepts.
     pub fn max_envelope_bytes(self) -> usize {
         match self {
-            Self::Model | Self::Upload => MAX_MODEL_ENVELOPE_BYTES,
+            Self::Model | Self::Upload | Self::CloudUpload | Self::CloudModel => {
+                MAX_MODEL_ENVELOPE_BYTES
+            }
             _ => MAX_ENVELOPE_BYTES,
         }
     }
@@ -87,6 +99,8 @@ impl Channel {
 pub fn sender_name(sender: u32) -> String {
     if sender == EDGE_SENDER {
         "edge".into()
+    } else if sender == CLOUD_SENDER {
+        "cloud".into()
     } else {
         format!("vehicle_{sender}")
     }

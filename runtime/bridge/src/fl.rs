@@ -220,8 +220,12 @@ pub(crate) struct FlLink<'a> {
 }
 
 /// The edge host: g out to every vehicle host, uploads in to the edge, its acks back, and a
-/// stand-in node per live remote vehicle.
-pub(crate) fn edge(mut l: FlLink<'_>) -> anyhow::Result<()> {
+/// stand-in node per live remote vehicle; in a multi-edge run also its link to the cloud
+/// ([`crate::cloud`]).
+pub(crate) fn edge(
+    mut l: FlLink<'_>,
+    cloud: Option<&crate::cloud::CloudLinkOptions>,
+) -> anyhow::Result<()> {
     let table = fl_crossings(l.vehicles);
     let (tx, rx) = std::sync::mpsc::sync_channel::<Arrival>(256);
     let _subs = subscribe(
@@ -246,6 +250,20 @@ pub(crate) fn edge(mut l: FlLink<'_>) -> anyhow::Result<()> {
     let node = l.domain.node("bridge_fl", false)?;
     let model_in = transport::model_inlet(&node)?;
     let mut relay = EdgeRelay::new(&l, &node)?;
+    let cloud_key = cloud
+        .map(|c| {
+            crate::envelope::load_secret(
+                &c.keys_dir
+                    .join(format!("{}.key", crate::cloud::edge_name(c.edge_index))),
+            )
+        })
+        .transpose()?;
+    let mut cloud_relay = match (cloud, &cloud_key) {
+        (Some(c), Some(k)) => Some(crate::cloud::EdgeCloudRelay::open(
+            c, l.session, &node, l.domain, k, l.shared,
+        )?),
+        _ => None,
+    };
     let mut out = Out {
         seal: Sealer::new(l.me, l.key),
         shared: l.shared,
@@ -285,6 +303,9 @@ pub(crate) fn edge(mut l: FlLink<'_>) -> anyhow::Result<()> {
             );
         }
         relay.expire_silent();
+        if let Some(c) = cloud_relay.as_mut() {
+            c.step();
+        }
     }
     Ok(())
 }

@@ -7,6 +7,7 @@
 //! Only this crate imports zenoh; the algorithm crates and invs-transport never do.
 
 pub mod bridge;
+pub mod cloud;
 pub mod codec;
 pub mod envelope;
 pub mod fl;

@@ -131,12 +131,17 @@ pub(crate) struct Shared {
     pub(crate) latency: BTreeMap<String, Histogram<u64>>,
     /// The FL thread's verifier's refusals (its channels have their own counters).
     pub(crate) fl_rejected: RejectCounts,
+    /// The edge host's cloud link's refusals (multi-edge runs; its own verifier).
+    pub(crate) cloud_rejected: RejectCounts,
 }
 
 impl Shared {
     pub(crate) fn snapshot(&self) -> BridgeStats {
         let mut s = self.stats.clone();
-        s.rejected = s.rejected.plus(&self.fl_rejected);
+        s.rejected = s
+            .rejected
+            .plus(&self.fl_rejected)
+            .plus(&self.cloud_rejected);
         s.links = self
             .latency
             .iter()

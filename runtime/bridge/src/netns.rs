@@ -177,6 +177,97 @@ impl Drop for Hosts {
     }
 }
 
+/// The cloud link's /24 (cloud .1, edge e .(10 + e)); each edge's own hosts keep [`SUBNET`]
+/// in their own namespaces.
+pub const CLOUD_SUBNET: &str = "10.232.0";
+
+/// The cloud host of a multi-edge run: its namespace (bridge `br0`, [`CLOUD_SUBNET`].1);
+/// removed on drop. Each edge's run links its edge host to it ([`link_to_cloud`]).
+#[derive(Debug)]
+pub struct CloudHost {
+    pub netns: String,
+    pub address: String,
+}
+
+impl CloudHost {
+    pub fn create() -> Result<Self, NetnsError> {
+        if !is_root() {
+            return Err(NetnsError::NotRoot);
+        }
+        let h = Self {
+            netns: format!("{NS_PREFIX}-{}-cloud", std::process::id()),
+            address: format!("{CLOUD_SUBNET}.1"),
+        };
+        let n = h.netns.clone();
+        ip(&["netns", "add", &n])?;
+        ip(&["-n", &n, "link", "set", "lo", "up"])?;
+        ip(&["-n", &n, "link", "add", "br0", "type", "bridge"])?;
+        ip(&[
+            "-n",
+            &n,
+            "addr",
+            "add",
+            &format!("{}/24", h.address),
+            "dev",
+            "br0",
+        ])?;
+        ip(&["-n", &n, "link", "set", "br0", "up"])?;
+        Ok(h)
+    }
+
+    /// The cloud's zenoh endpoint.
+    pub fn endpoint(&self, port: u16) -> String {
+        format!("tcp/{}:{port}", self.address)
+    }
+}
+
+impl Drop for CloudHost {
+    fn drop(&mut self) {
+        if let Err(e) = ip(&["netns", "delete", &self.netns]) {
+            tracing::debug!("cannot remove namespace {}: {e}", self.netns);
+        }
+    }
+}
+
+/// The cloud-side name of edge e's veth (`ip -n CLOUD link set e<e> down` drops its link).
+pub fn cloud_link_name(e: u32) -> String {
+    format!("e{e}")
+}
+
+/// Joins edge e's host (namespace `edge_netns`) to the cloud's `br0`: a veth pair, `cloud0`
+/// with [`CLOUD_SUBNET`].(10 + e) on the edge's side. It goes with the edge's namespace.
+pub fn link_to_cloud(edge_netns: &str, cloud_netns: &str, e: u32) -> Result<(), NetnsError> {
+    let end = cloud_link_name(e);
+    ip(&[
+        "-n",
+        edge_netns,
+        "link",
+        "add",
+        "cloud0",
+        "type",
+        "veth",
+        "peer",
+        "name",
+        &end,
+        "netns",
+        cloud_netns,
+    ])?;
+    ip(&[
+        "-n",
+        cloud_netns,
+        "link",
+        "set",
+        &end,
+        "master",
+        "br0",
+        "up",
+    ])?;
+    let cidr = format!("{CLOUD_SUBNET}.{}/24", 10 + e);
+    ip(&["-n", edge_netns, "addr", "add", &cidr, "dev", "cloud0"])?;
+    ip(&["-n", edge_netns, "link", "set", "cloud0", "up"])?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
