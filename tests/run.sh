@@ -16,6 +16,9 @@
 #   writes the KITTI frame as a bag with rosbags;
 # - the Python `websockets` 17.4 and `protobuf` 7.37.1: tests/tests/live_view.rs connects a
 #   Foxglove WebSocket client to `--view` and decodes what it serves (examples/python/live_view.py);
+# - the Python `eclipse-zenoh` 1.10.2 (the zenoh crate's version) and `xxhash` 3.5.0:
+#   tests/tests/ros2_zenoh.rs takes the bridge's ROS 2 topics as an rmw_zenoh node would
+#   (examples/python/ros2_zenoh_sub.py; rosbags decodes the CDR, xxhash checks the GIDs);
 # - `ip` (Debian's iproute2, as root only): tests/tests/multihost.rs makes network namespaces.
 # Set INVS_NO_INSTALL=1 to install nothing (the tests that need a missing tool then fail and say
 # which).
@@ -53,6 +56,14 @@ if [ "${INVS_NO_INSTALL:-0}" != 1 ]; then
     if [ "$(py_version protobuf)" != "7.37.1" ]; then
         echo "tests/run.sh: installing the Python protobuf 7.37.1" >&2
         python3 -m pip install --quiet protobuf==7.37.1
+    fi
+    if [ "$(py_version eclipse-zenoh)" != "1.10.2" ]; then
+        echo "tests/run.sh: installing the Python eclipse-zenoh 1.10.2" >&2
+        python3 -m pip install --quiet eclipse-zenoh==1.10.2
+    fi
+    if [ "$(py_version xxhash)" != "3.5.0" ]; then
+        echo "tests/run.sh: installing the Python xxhash 3.5.0" >&2
+        python3 -m pip install --quiet xxhash==3.5.0
     fi
     if ! command -v ip >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
         echo "tests/run.sh: installing iproute2 (ip) for the multi-host test" >&2
