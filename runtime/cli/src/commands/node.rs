@@ -65,13 +65,6 @@ pub enum Role {
     },
     /// The edge: fuses the object lists into the global map.
     Edge,
-    /// Noise-model vehicles A..B in one process (`[runtime] detector = "noise-model"`,
-    /// synthetic load): each its own node and services, lists from the detector's error model.
-    Fleet {
-        /// Vehicles A to B − 1 (`A..B`), or one vehicle K.
-        #[arg(long, value_name = "A..B", value_parser = nodes::fleet::parse_range)]
-        vehicles: std::ops::Range<u32>,
-    },
     /// Multi-host: this host's bridge (zenoh between hosts, signed; `[network]`).
     Bridge(BridgeArgs),
 }
@@ -196,7 +189,6 @@ fn context(config: &Path, args: &Args) -> anyhow::Result<NodeContext> {
         Role::Edge => "edge".to_string(),
         Role::Bridge(_) => "bridge_out".to_string(),
     };
-        Role::Fleet { vehicles } => nodes::fleet::run(&ctx, vehicles)?,
     // One node of each name per domain; what a dead one left behind is reclaimed first.
     domain.refuse_if_running(|n| n == name)?;
     domain.reclaim_stale()?;
@@ -232,7 +224,6 @@ fn bridge(ctx: &NodeContext, b: BridgeArgs) -> anyhow::Result<()> {
         impair_until_realtime_ns,
     } = b;
     let mut net = ctx.cfg.network.clone();
-        Role::Fleet { vehicles } => format!("vehicle_{}", vehicles.start),
     if !listen.is_empty() {
         net.listen = listen;
     }
