@@ -17,7 +17,7 @@ import time
 
 import iceoryx2 as iox2
 
-MAX_VEHICLES = 16
+MAX_VEHICLES = 1024
 GLOBAL_MAP_CAPACITY = 512
 
 
@@ -50,6 +50,16 @@ class GlobalMap(ctypes.Structure):
         return "invs::GlobalMap"
 
 
+class VehicleMask(ctypes.Structure):
+    """Vehicle k: bit k % 64 of words[k // 64]."""
+
+    _fields_ = [("words", ctypes.c_uint64 * (MAX_VEHICLES // 64))]
+
+    @staticmethod
+    def type_name() -> str:
+        return "invs::VehicleMask"
+
+
 class MapHeader(ctypes.Structure):
     _fields_ = [
         ("layout_hash", ctypes.c_uint64),
@@ -58,8 +68,8 @@ class MapHeader(ctypes.Structure):
         ("capture_ns", ctypes.c_uint64),
         ("send_ns", ctypes.c_uint64),
         ("fusion_ns", ctypes.c_uint64),
-        ("list_transit_ns", ctypes.c_uint64 * MAX_VEHICLES),
         ("expected_lists", ctypes.c_uint32),
+        ("received_lists", ctypes.c_uint32),
         ("received_mask", ctypes.c_uint32),
         ("fused_at_bound", ctypes.c_uint32),
         ("late_lists", ctypes.c_uint32),
@@ -68,7 +78,8 @@ class MapHeader(ctypes.Structure):
         ("skipped_frames", ctypes.c_uint32),
         ("scenario_frame", ctypes.c_uint32),
         ("student_mask", ctypes.c_uint32),
-        ("_reserved", ctypes.c_uint32),
+        ("received", VehicleMask),
+        ("list_transit_ns", ctypes.c_uint64 * MAX_VEHICLES),
     ]
 
     @staticmethod
@@ -98,7 +109,7 @@ def print_map(h, m) -> None:
     now_ns = time.clock_gettime_ns(time.CLOCK_MONOTONIC)
     print(
         f"frame {h.frame} (scenario {h.scenario_frame}): {m.count} objects, "
-        f"lists {bin(h.received_mask).count('1')}/{h.expected_lists}, "
+        f"lists {h.received_lists}/{h.expected_lists}, "
         f"capture->publish {(h.send_ns - h.capture_ns) / 1e6:.2f} ms, "
         f"age {(now_ns - h.capture_ns) / 1e6:.2f} ms",
         flush=True,

@@ -103,7 +103,7 @@ fn check(line: &str, stdout: &str, prefix: &str) -> Kind {
             "type_name: \"invs::GlobalMap\"",
             "type_name: \"invs::MapHeader\"",
             "size: 24584",
-            "size: 216",
+            "size: 8408",
             "history_size: 1",
             "max_subscribers: 19",
             "name: Some(\"edge\")",

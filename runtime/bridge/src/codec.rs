@@ -18,7 +18,7 @@ pub unsafe trait Wire: Copy + Default {}
 
 // The sizes pin "no padding": each equals the sum of its fields (docs/messages.md).
 const _: () = assert!(core::mem::size_of::<FrameHeader>() == 112);
-const _: () = assert!(core::mem::size_of::<MapHeader>() == 216);
+const _: () = assert!(core::mem::size_of::<MapHeader>() == 8408);
 const _: () = assert!(core::mem::size_of::<FrameTick>() == 16);
 const _: () = assert!(core::mem::size_of::<ObjectMsg>() == 40);
 const _: () = assert!(core::mem::size_of::<MapObject>() == 48);

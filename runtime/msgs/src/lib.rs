@@ -14,9 +14,16 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped by hand when a field changes meaning without changing the layout.
-pub const MSG_VERSION: u32 = 2;
-/// Most intelligent vehicles a run may have (`supporting vehicle` masks are `u32`).
-pub const MAX_VEHICLES: usize = 16;
+pub const MSG_VERSION: u32 = 3;
+/// Most intelligent vehicles a run may have: the edge's fan-in, the size of the map header's
+/// per-vehicle arrays ([`MapHeader::list_transit_ns`], the [`VehicleMask`]s). A scenario with
+/// more is refused at start naming this limit.
+pub const MAX_VEHICLES: usize = 1024;
+/// Most vehicles live federated learning runs with (the per-vehicle arrays and `u32` masks of
+/// [`FlStatus`]); a run with learning and more intelligent vehicles is refused at start.
+pub const MAX_FL_VEHICLES: usize = 16;
+/// `u64` words of a [`VehicleMask`].
+pub const VEHICLE_MASK_WORDS: usize = MAX_VEHICLES / 64;
 /// Depth of a vehicle's training-phase queues (training clouds, teacher lists, global maps):
 /// with every 3rd frame training, a detector may stall for 64 × 3 frames (9.6 s at 20 Hz) before
 /// a training frame is lost; a loss beyond that is counted and reported, never silent.
@@ -27,6 +34,8 @@ pub const OBJECT_LIST_CAPACITY: usize = 256;
 pub const GLOBAL_MAP_CAPACITY: usize = 512;
 /// Capacity of the ground-truth list.
 pub const TRUTH_CAPACITY: usize = 512;
+/// Capacity of one vehicle's seen list ([`SeenList`]).
+pub const SEEN_CAPACITY: usize = 256;
 /// `vehicle_id` of samples not sent by a vehicle (world tick, truth, edge map).
 pub const NO_VEHICLE: u32 = u32::MAX;
 /// iceoryx2 service attribute that carries [`LAYOUT_HASH`] (as 16 lower-case hex digits).
@@ -182,9 +191,80 @@ pub struct GlobalMap {
     pub objects: [MapObject; GLOBAL_MAP_CAPACITY],
 }
 
+/// A set of vehicles 0..[`MAX_VEHICLES`]: bit `k % 64` of `words[k / 64]` is vehicle k.
+/// Layout: 16 × u64, 128 bytes, align 8.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("invs::VehicleMask")]
+pub struct VehicleMask {
+    pub words: [u64; VEHICLE_MASK_WORDS],
+}
+
+impl VehicleMask {
+    /// The empty set.
+    pub const EMPTY: Self = Self {
+        words: [0; VEHICLE_MASK_WORDS],
+    };
+
+    /// Vehicles 0..k (k at most [`MAX_VEHICLES`]; beyond it, all of them).
+    pub fn first(k: usize) -> Self {
+        let mut m = Self::EMPTY;
+        let k = k.min(MAX_VEHICLES);
+        for (i, w) in m.words.iter_mut().enumerate() {
+            let lo = i * 64;
+            *w = match k.saturating_sub(lo) {
+                0 => 0,
+                n if n >= 64 => u64::MAX,
+                n => (1u64 << n) - 1,
+            };
+        }
+        m
+    }
+
+    /// Adds vehicle `k` (ignored beyond [`MAX_VEHICLES`], which no run reaches: a larger
+    /// fleet is refused at start).
+    #[inline]
+    pub fn insert(&mut self, k: usize) {
+        if let Some(w) = self.words.get_mut(k / 64) {
+            *w |= 1u64 << (k % 64);
+        }
+    }
+
+    #[inline]
+    pub fn contains(&self, k: usize) -> bool {
+        self.words
+            .get(k / 64)
+            .is_some_and(|w| w & (1u64 << (k % 64)) != 0)
+    }
+
+    /// Vehicles in the set.
+    pub fn count(&self) -> u32 {
+        self.words.iter().map(|w| w.count_ones()).sum()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.words.iter().all(|&w| w == 0)
+    }
+
+    /// The set of the vehicles whose bits `mask` sets (vehicles 0..32).
+    pub fn from_u32(mask: u32) -> Self {
+        let mut m = Self::EMPTY;
+        m.words[0] = u64::from(mask);
+        m
+    }
+
+    /// Every vehicle of `self` is in `other`.
+    pub fn is_subset(&self, other: &Self) -> bool {
+        self.words
+            .iter()
+            .zip(&other.words)
+            .all(|(a, b)| a & !b == 0)
+    }
+}
+
 /// The user header of a global-map sample: the frame, its timing and what went into it.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("invs::MapHeader")]
 pub struct MapHeader {
     pub layout_hash: u64,
@@ -196,11 +276,12 @@ pub struct MapHeader {
     pub send_ns: u64,
     /// Time spent in fusion (ns).
     pub fusion_ns: u64,
-    /// Per vehicle: list transit (vehicle send → edge receive, ns); 0 when its list is missing.
-    pub list_transit_ns: [u64; MAX_VEHICLES],
     /// Lists expected for the frame (K).
     pub expected_lists: u32,
-    /// Bit k set: vehicle k's list was fused.
+    /// Lists fused (the vehicles of `received`).
+    pub received_lists: u32,
+    /// Bit k: vehicle k's list was fused — vehicles 0..32 only (clients of fleets of up to
+    /// 32 read this; `received` holds every vehicle).
     pub received_mask: u32,
     /// 1 when the fusion bound fired before all lists were in, else 0.
     pub fused_at_bound: u32,
@@ -215,9 +296,39 @@ pub struct MapHeader {
     pub scenario_frame: u32,
     /// Bit k set: vehicle k is a student in this frame (DESIGN.md §7: some box of its list
     /// differs from the fused box of its cluster by more than `student_l2_threshold` in L2
-    /// over x, y, z, l, w, h). Only fused lists count.
+    /// over x, y, z, l, w, h). Only fused lists count. Computed for fleets of up to 32
+    /// vehicles (live FL's limit is [`MAX_FL_VEHICLES`]); 0 beyond.
     pub student_mask: u32,
-    pub _reserved: u32,
+    /// Every vehicle whose list was fused.
+    pub received: VehicleMask,
+    /// Per vehicle: list transit (vehicle send → edge receive, ns); 0 when its list is missing
+    /// (and for k ≥ `expected_lists`).
+    pub list_transit_ns: [u64; MAX_VEHICLES],
+}
+
+impl Default for MapHeader {
+    fn default() -> Self {
+        Self {
+            layout_hash: 0,
+            run_id: 0,
+            frame: 0,
+            capture_ns: 0,
+            send_ns: 0,
+            fusion_ns: 0,
+            expected_lists: 0,
+            received_lists: 0,
+            received_mask: 0,
+            fused_at_bound: 0,
+            late_lists: 0,
+            rejected_objects: 0,
+            rejected_lists: 0,
+            skipped_frames: 0,
+            scenario_frame: 0,
+            student_mask: 0,
+            received: VehicleMask::EMPTY,
+            list_transit_ns: [0; MAX_VEHICLES],
+        }
+    }
 }
 
 /// Payload of the world's frame tick: tells the edge a frame was captured.
@@ -289,6 +400,36 @@ pub struct TeacherList {
     pub count: u32,
     pub _reserved: u32,
     pub objects: [TeacherObject; TRUTH_CAPACITY],
+}
+
+/// One object a noise-model vehicle could see (`[runtime] detector = "noise-model"`): its
+/// truth box in the vehicle's frame, its range and how much of it is visible (the world's
+/// coarse visibility cast). Layout: 48 bytes, align 4.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("invs::SeenObject")]
+pub struct SeenObjectMsg {
+    pub center_m: [f32; 3],
+    pub size_m: [f32; 3],
+    pub yaw_rad: f32,
+    /// Distance from the sensor to the box centre (m).
+    pub range_m: f32,
+    /// Share of the object the sensor sees, in [0, 1].
+    pub visible_fraction: f32,
+    /// The object's slot in the world's truth (stable for the scenario).
+    pub slot: u32,
+    pub _reserved: [u32; 2],
+}
+
+/// What vehicle k could see in one frame, instead of its cloud (noise-model vehicles):
+/// `objects[..count]` are valid; the header is the cloud's would be (pose, frame, capture).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("invs::SeenList")]
+pub struct SeenList {
+    pub count: u32,
+    pub _reserved: u32,
+    pub objects: [SeenObjectMsg; SEEN_CAPACITY],
 }
 
 /// `PhaseMsg::phase`: frames 0 … train_frames_end−1 run, vehicles keep training samples.
@@ -453,16 +594,16 @@ pub struct FlStatus {
     /// ‖g_new − g_old‖₂.
     pub global_delta_norm: f32,
     /// Per vehicle: why its upload was refused (see [`UploadAck::reject_code`]); 0 = not refused.
-    pub reject_code: [u32; MAX_VEHICLES],
+    pub reject_code: [u32; MAX_FL_VEHICLES],
     /// Per vehicle: ‖w_k − g‖₂ of its upload (0 when none was validated).
-    pub update_norm: [f32; MAX_VEHICLES],
+    pub update_norm: [f32; MAX_FL_VEHICLES],
     /// Per vehicle: the sample count n_k of its upload.
-    pub samples: [u32; MAX_VEHICLES],
+    pub samples: [u32; MAX_FL_VEHICLES],
     /// Per vehicle, from its upload: training frames scheduled, kept and labelled
     /// ([`UploadHeader::frames_scheduled`] …); all 0 when it never answered.
-    pub frames_scheduled: [u32; MAX_VEHICLES],
-    pub frames_kept: [u32; MAX_VEHICLES],
-    pub frames_labelled: [u32; MAX_VEHICLES],
+    pub frames_scheduled: [u32; MAX_FL_VEHICLES],
+    pub frames_kept: [u32; MAX_FL_VEHICLES],
+    pub frames_labelled: [u32; MAX_FL_VEHICLES],
 }
 
 /// Service names (relative to the iceoryx2 prefix of the run). Each data service has an event
@@ -495,6 +636,11 @@ pub mod names {
     /// truth for vehicle k (training frames only).
     pub fn teacher(k: u32) -> String {
         format!("invs/world/vehicle_{k}/teacher")
+    }
+    /// [`SeenList`](super::SeenList) + [`FrameHeader`](super::FrameHeader): what noise-model
+    /// vehicle k could see (instead of its cloud).
+    pub fn seen(k: u32) -> String {
+        format!("invs/world/vehicle_{k}/seen")
     }
     /// `[Point]` + [`FrameHeader`](super::FrameHeader): a copy of vehicle k's cloud on each
     /// training frame of the training phase, on a deep queue
@@ -602,6 +748,7 @@ const LAYOUT_WORDS: &[u64] = layout_words!(
         _reserved,
         objects
     },
+    VehicleMask { words },
     MapHeader {
         layout_hash,
         run_id,
@@ -609,8 +756,8 @@ const LAYOUT_WORDS: &[u64] = layout_words!(
         capture_ns,
         send_ns,
         fusion_ns,
-        list_transit_ns,
         expected_lists,
+        received_lists,
         received_mask,
         fused_at_bound,
         late_lists,
@@ -619,7 +766,8 @@ const LAYOUT_WORDS: &[u64] = layout_words!(
         skipped_frames,
         scenario_frame,
         student_mask,
-        _reserved
+        received,
+        list_transit_ns
     },
     FrameTick {
         period_ns,
@@ -650,6 +798,20 @@ const LAYOUT_WORDS: &[u64] = layout_words!(
         fleet_seen
     },
     TeacherList {
+        count,
+        _reserved,
+        objects
+    },
+    SeenObjectMsg {
+        center_m,
+        size_m,
+        yaw_rad,
+        range_m,
+        visible_fraction,
+        slot,
+        _reserved
+    },
+    SeenList {
         count,
         _reserved,
         objects
@@ -765,10 +927,20 @@ mod tests {
         assert_eq!(size_of::<ObjectList>(), 8 + 40 * OBJECT_LIST_CAPACITY);
         assert_eq!(size_of::<MapObject>(), 48);
         assert_eq!(size_of::<GlobalMap>(), 8 + 48 * GLOBAL_MAP_CAPACITY);
-        assert_eq!(size_of::<MapHeader>(), 48 + 8 * MAX_VEHICLES + 40);
-        assert_eq!(offset_of!(MapHeader, expected_lists), 176);
-        assert_eq!(offset_of!(MapHeader, scenario_frame), 204);
-        assert_eq!(offset_of!(MapHeader, student_mask), 208);
+        assert_eq!(
+            (size_of::<VehicleMask>(), align_of::<VehicleMask>()),
+            (128, 8)
+        );
+        assert_eq!(size_of::<MapHeader>(), 48 + 40 + 128 + 8 * MAX_VEHICLES);
+        assert_eq!(size_of::<MapHeader>(), 8408);
+        assert_eq!(offset_of!(MapHeader, expected_lists), 48);
+        assert_eq!(offset_of!(MapHeader, received_mask), 56);
+        assert_eq!(offset_of!(MapHeader, scenario_frame), 80);
+        assert_eq!(offset_of!(MapHeader, student_mask), 84);
+        assert_eq!(offset_of!(MapHeader, received), 88);
+        assert_eq!(offset_of!(MapHeader, list_transit_ns), 216);
+        assert_eq!(size_of::<SeenObjectMsg>(), 48);
+        assert_eq!(size_of::<SeenList>(), 8 + 48 * SEEN_CAPACITY);
         assert_eq!(size_of::<FrameTick>(), 16);
         assert_eq!(size_of::<TruthObject>(), 48);
         assert_eq!(size_of::<TruthList>(), 8 + 48 * TRUTH_CAPACITY);
@@ -820,6 +992,9 @@ mod tests {
             row!(MapObject, "MapObject"),
             row!(GlobalMap, "GlobalMap"),
             row!(MapHeader, "MapHeader"),
+            row!(VehicleMask, "VehicleMask"),
+            row!(SeenObjectMsg, "SeenObjectMsg"),
+            row!(SeenList, "SeenList"),
             row!(TruthObject, "TruthObject"),
             row!(TruthList, "TruthList"),
             row!(PhaseMsg, "PhaseMsg"),
@@ -879,6 +1054,8 @@ mod tests {
             assert_eq!(ObjectList::type_name(), "invs::ObjectList");
             assert_eq!(GlobalMap::type_name(), "invs::GlobalMap");
             assert_eq!(MapHeader::type_name(), "invs::MapHeader");
+            assert_eq!(VehicleMask::type_name(), "invs::VehicleMask");
+            assert_eq!(SeenList::type_name(), "invs::SeenList");
             assert_eq!(TruthList::type_name(), "invs::TruthList");
             assert_eq!(FrameTick::type_name(), "invs::FrameTick");
             assert_eq!(TeacherList::type_name(), "invs::TeacherList");
@@ -916,6 +1093,31 @@ mod tests {
             Point::as_arrays(&p),
             &[[1.0, 2.0, 3.0, 0.5], [4.0, 5.0, 6.0, 1.0]]
         );
+    }
+
+    #[test]
+    fn vehicle_masks_hold_every_vehicle_of_the_largest_fleet() {
+        let mut m = VehicleMask::EMPTY;
+        assert!(m.is_empty());
+        for k in [0, 31, 32, 63, 64, 255, MAX_VEHICLES - 1] {
+            m.insert(k);
+            assert!(m.contains(k), "{k}");
+        }
+        assert_eq!(m.count(), 7);
+        assert!(!m.contains(1) && !m.contains(MAX_VEHICLES));
+        m.insert(MAX_VEHICLES);
+        assert_eq!(m.count(), 7, "beyond the limit: no bit");
+        assert_eq!(VehicleMask::first(0), VehicleMask::EMPTY);
+        assert_eq!(VehicleMask::first(5), VehicleMask::from_u32(0b11111));
+        let all = VehicleMask::first(256);
+        assert_eq!(all.count(), 256);
+        assert!(all.contains(255) && !all.contains(256));
+        assert_eq!(
+            VehicleMask::first(MAX_VEHICLES + 9).count(),
+            MAX_VEHICLES as u32
+        );
+        assert!(VehicleMask::from_u32(0b101).is_subset(&VehicleMask::first(3)));
+        assert!(!VehicleMask::first(4).is_subset(&VehicleMask::first(3)));
     }
 
     #[test]

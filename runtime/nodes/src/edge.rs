@@ -10,12 +10,12 @@
 use super::{NodeContext, detection_from_msg, pose_from_msg};
 use anyhow::Context;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetGuard;
+use iceoryx2::waitset::{WaitSetAttachmentId, WaitSetGuard};
 use invs_fusion::{FusedMap, Fuser, Method};
 use invs_geometry::{Detection, Pose};
 use invs_msgs::{
     FrameHeader, GLOBAL_MAP_CAPACITY, GlobalMap, MAX_VEHICLES, MapHeader, MapObject,
-    OBJECT_LIST_CAPACITY, ObjectList,
+    OBJECT_LIST_CAPACITY, ObjectList, VehicleMask,
 };
 use invs_transport::clock::{Clock, FrameClock, SystemClock};
 use invs_transport::replay_clock::{ClockFollower, Step};
@@ -37,7 +37,9 @@ struct OpenFrame {
     run_id: u64,
     capture_ns: u64,
     bound_ns: u64,
-    mask: u32,
+    mask: VehicleMask,
+    /// Vehicles in `mask` (all in when it reaches K).
+    received: usize,
 }
 
 /// Counters since the previous map (they go into its header) and in total.
@@ -58,10 +60,11 @@ pub struct FuseOutcome {
     pub scenario_frame: u32,
     pub run_id: u64,
     pub capture_ns: u64,
-    pub received_mask: u32,
+    pub received_mask: VehicleMask,
     pub at_bound: bool,
     pub fusion_ns: u64,
-    /// Bit k: vehicle k is a student in this frame (`invs_learning::student_mask`).
+    /// Bit k: vehicle k is a student in this frame (`invs_learning::student_mask`; fleets of
+    /// up to [`STUDENT_RULE_VEHICLES`] only, 0 beyond).
     pub student_mask: u32,
 }
 
@@ -103,9 +106,14 @@ impl ListGaps {
     }
 
     /// A map for `frame` went out with the lists of `received_mask`.
-    pub fn on_map(&mut self, frame: u64, received_mask: u32, mut event: impl FnMut(GapEvent)) {
+    pub fn on_map(
+        &mut self,
+        frame: u64,
+        received_mask: &VehicleMask,
+        mut event: impl FnMut(GapEvent),
+    ) {
         for (k, run) in self.open.iter_mut().enumerate() {
-            let got = received_mask & (1 << k) != 0;
+            let got = received_mask.contains(k);
             match (got, run.as_mut()) {
                 (false, Some((_, maps))) => *maps += 1,
                 (false, None) => {
@@ -166,6 +174,11 @@ fn log_gap(e: GapEvent) {
         }
     }
 }
+
+/// The student rule (`invs_learning::student_mask`, a `u32` of sender bits) runs for fleets of
+/// up to this many vehicles; live FL, which reads it, has at most
+/// [`invs_msgs::MAX_FL_VEHICLES`].
+pub const STUDENT_RULE_VEHICLES: usize = 32;
 
 /// Frames the edge keeps open at once. An edge that was not scheduled for a period finds the
 /// next tick before it fused the previous frame; it fuses both (the older one late) instead of
@@ -236,14 +249,6 @@ impl EdgeCore {
         self
     }
 
-    fn all_mask(&self) -> u32 {
-        if self.k >= 32 {
-            u32::MAX
-        } else {
-            (1u32 << self.k) - 1
-        }
-    }
-
     /// Opens `frame` unless it is old (fused already, or older than every open frame of a full
     /// window); a full window skips its oldest frame (counted). Returns the frame's index in
     /// `open`.
@@ -271,7 +276,8 @@ impl EdgeCore {
             run_id: h.run_id,
             capture_ns: h.capture_ns,
             bound_ns: self.clock.fusion_bound_at_ns(h.capture_ns),
-            mask: 0,
+            mask: VehicleMask::EMPTY,
+            received: 0,
         };
         self.open.insert(at, (o, slots));
         Some(at)
@@ -320,11 +326,12 @@ impl EdgeCore {
         let (open, slots) = &mut self.open[i];
         // One list per vehicle and frame: a second one (a rogue peer on the vehicle's
         // service) would silently replace the first, so it is rejected and counted instead.
-        if open.mask & (1 << k) != 0 {
+        if open.mask.contains(k) {
             self.reject_list();
             return;
         }
-        open.mask |= 1 << k;
+        open.mask.insert(k);
+        open.received += 1;
         let slot = &mut slots[k];
         slot.dets.clear();
         // The fuser validates every object (NaN, sizes, range) and counts rejections.
@@ -344,7 +351,7 @@ impl EdgeCore {
     pub fn ready(&self, now_ns: u64) -> bool {
         self.open
             .first()
-            .is_some_and(|(o, _)| o.mask == self.all_mask() || now_ns >= o.bound_ns)
+            .is_some_and(|(o, _)| o.received == self.k || now_ns >= o.bound_ns)
     }
 
     /// Fuses the oldest open frame (call when [`EdgeCore::ready`]).
@@ -358,7 +365,7 @@ impl EdgeCore {
         let t0 = self.time.now_ns();
         self.fuser.begin();
         for k in 0..self.k {
-            if o.mask & (1 << k) != 0 {
+            if o.mask.contains(k) {
                 let s = &self.slots[k];
                 self.fuser.add_vehicle(k as u32, &s.pose, &s.dets);
             }
@@ -366,16 +373,20 @@ impl EdgeCore {
         let stats = self.fuser.finish(self.method, &mut self.fused);
         let fusion_ns = self.time.now_ns().saturating_sub(t0);
         // The same senders, in the same order, as went into the fuser.
-        let student_mask = invs_learning::student_mask(
-            &self.fused,
-            (0..self.k)
-                .filter(|k| o.mask & (1 << k) != 0)
-                .map(|k| (&self.slots[k].pose, self.slots[k].dets.as_slice())),
-            self.student_l2_threshold,
-        );
+        let student_mask = if self.k <= STUDENT_RULE_VEHICLES {
+            invs_learning::student_mask(
+                &self.fused,
+                (0..self.k)
+                    .filter(|&k| o.mask.contains(k))
+                    .map(|k| (&self.slots[k].pose, self.slots[k].dets.as_slice())),
+                self.student_l2_threshold,
+            )
+        } else {
+            0
+        };
         self.delta.rejected_objects += stats.rejected() as u64;
         self.total.rejected_objects += stats.rejected() as u64;
-        let at_bound = o.mask != self.all_mask() && now_ns >= o.bound_ns;
+        let at_bound = o.received != self.k && now_ns >= o.bound_ns;
         self.total.fused_at_bound += at_bound as u64;
         self.last_done = Some(o.frame);
         Some(FuseOutcome {
@@ -394,7 +405,7 @@ impl EdgeCore {
     pub fn header(&mut self, out: &FuseOutcome) -> MapHeader {
         let mut list_transit_ns = [0u64; MAX_VEHICLES];
         for (k, t) in list_transit_ns.iter_mut().enumerate().take(self.k) {
-            if out.received_mask & (1 << k) != 0 {
+            if out.received_mask.contains(k) {
                 *t = self.slots[k].transit_ns.max(1);
             }
         }
@@ -408,9 +419,9 @@ impl EdgeCore {
             capture_ns: out.capture_ns,
             send_ns: 0,
             fusion_ns: out.fusion_ns,
-            list_transit_ns,
             expected_lists: self.k as u32,
-            received_mask: out.received_mask,
+            received_lists: out.received_mask.count(),
+            received_mask: out.received_mask.words[0] as u32,
             fused_at_bound: out.at_bound as u32,
             late_lists: sat(c.late_lists),
             rejected_objects: sat(c.rejected_objects),
@@ -418,7 +429,8 @@ impl EdgeCore {
             skipped_frames: sat(c.skipped_frames),
             scenario_frame: out.scenario_frame,
             student_mask: out.student_mask,
-            _reserved: 0,
+            received: out.received_mask,
+            list_transit_ns,
         }
     }
 
@@ -456,15 +468,23 @@ struct EdgeInputs {
 }
 
 impl EdgeInputs {
-    /// Hands every tick and list that arrived to the core.
-    fn drain(&self, core: &mut EdgeCore, clock: &dyn Clock) {
+    /// Hands every tick and list that arrived to the core (`fired`: only the lists of these
+    /// vehicles, whose listeners woke the WaitSet — the others hold no new list, and at K in
+    /// the hundreds reading every port on each of a frame's K wake-ups costs K² receives;
+    /// `None`: every list, as a replay step does).
+    fn drain(&self, core: &mut EdgeCore, clock: &dyn Clock, fired: Option<&[usize]>) {
         let _ = self.tick.for_each(|s| core.on_tick(s.user_header()));
-        for (v, l) in self.lists.iter().enumerate() {
+        let mut take = |v: usize| {
+            let Some(l) = self.lists.get(v) else { return };
             if let Err(e) =
                 l.for_each(|s| core.on_list(v, s.user_header(), s.payload(), clock.now_ns()))
             {
                 tracing::warn!(vehicle = v, "receive failed: {e}");
             }
+        };
+        match fired {
+            Some(vs) => vs.iter().for_each(|&v| take(v)),
+            None => (0..self.lists.len()).for_each(take),
         }
     }
 
@@ -540,6 +560,15 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     }
     tracing::info!(vehicles = k, replay = follower.is_some(), "edge ready");
 
+    // List attachment id → vehicle, sorted for a binary search per fired attachment.
+    let mut list_ids: Vec<(WaitSetAttachmentId<transport::IpcService>, usize)> = wakes
+        .lists
+        .iter()
+        .enumerate()
+        .map(|(v, g)| (WaitSetAttachmentId::from_guard(g), v))
+        .collect();
+    list_ids.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut fired: Vec<usize> = Vec::with_capacity(k);
     let mut st = EdgeLoop {
         core,
         map,
@@ -556,11 +585,12 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
             (None, Some(b)) => FrameClock::until(b, clock.now_ns()),
             (None, None) => frame_clock.period() * 2,
         };
+        fired.clear();
         let r = ws
             .wait_and_process_once_with_timeout(
                 |id| {
-                    if let Some(t) = &wakes.tick {
-                        let _ = id.has_event_from(t);
+                    if let Ok(i) = list_ids.binary_search_by(|(x, _)| x.cmp(&id)) {
+                        fired.push(list_ids[i].1);
                     }
                     CallbackProgression::Continue
                 },
@@ -577,7 +607,8 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
             Some(None) => continue,
             Some(Some(step)) => step == Step::Wake,
         };
-        inputs.drain(&mut st.core, clock);
+        let only = follower.is_none().then_some(fired.as_slice());
+        inputs.drain(&mut st.core, clock, only);
         let now = clock.now_ns();
         if decide {
             st.fuse_due(now);
@@ -599,9 +630,9 @@ type Guard<'w, 'a> = WaitSetGuard<'w, 'a, transport::IpcService>;
 /// What wakes the edge. Live: ticks, lists and the phase; replayed: only the replayer's steps
 /// (it sends a step's inputs before the step).
 struct Wakes<'w, 'a> {
-    tick: Option<Guard<'w, 'a>>,
+    _tick: Option<Guard<'w, 'a>>,
     _phase: Option<Guard<'w, 'a>>,
-    _lists: Vec<Guard<'w, 'a>>,
+    lists: Vec<Guard<'w, 'a>>,
     _step: Option<Guard<'w, 'a>>,
 }
 
@@ -629,9 +660,9 @@ fn attach_wakes<'w, 'a>(
                 .collect::<Result<Vec<_>, _>>()
                 .or_ws("cannot attach a list listener")?;
             Wakes {
-                tick: Some(tick),
+                _tick: Some(tick),
                 _phase: Some(phase),
-                _lists: lists,
+                lists,
                 _step: None,
             }
         }
@@ -640,9 +671,9 @@ fn attach_wakes<'w, 'a>(
                 .attach_notification(f.listener())
                 .or_ws("cannot attach the replay clock listener")?;
             Wakes {
-                tick: None,
+                _tick: None,
                 _phase: None,
-                _lists: Vec::new(),
+                lists: Vec::new(),
                 _step: Some(step),
             }
         }
@@ -667,7 +698,7 @@ impl EdgeLoop<'_> {
     /// Publishes the map of `out` and notes which lists it lacked.
     fn emit(&mut self, out: &FuseOutcome) {
         if publish(&self.map, &mut self.core, out, self.clock) {
-            self.gaps.on_map(out.frame, out.received_mask, log_gap);
+            self.gaps.on_map(out.frame, &out.received_mask, log_gap);
         }
     }
 
@@ -810,7 +841,7 @@ mod tests {
         c.on_list(1, &h, &l, 2_000);
         assert!(c.ready(2_000));
         let out = c.fuse(2_000).unwrap();
-        assert_eq!(out.received_mask, 0b11);
+        assert_eq!(out.received_mask, VehicleMask::from_u32(0b11));
         assert!(!out.at_bound);
         assert_eq!(c.fused.objects().len(), 1, "one car seen by both");
         let hdr = c.header(&out);
@@ -866,7 +897,7 @@ mod tests {
         assert!(c.ready(35_000_000));
         let out = c.fuse(35_000_000).unwrap();
         assert!(out.at_bound);
-        assert_eq!(out.received_mask, 0b01);
+        assert_eq!(out.received_mask, VehicleMask::from_u32(0b01));
         let (h, l) = list(1, 1, 0, &[car(10.0, 0.9)]);
         c.on_list(1, &h, &l, 36_000_000);
         assert_eq!(c.total.late_lists, 1);
@@ -931,7 +962,7 @@ mod tests {
         let now = 90_000_000;
         assert!(c.ready(now));
         let a = c.fuse(now).unwrap();
-        assert_eq!((a.frame, a.received_mask), (1, 1));
+        assert_eq!((a.frame, a.received_mask), (1, VehicleMask::from_u32(1)));
         assert_eq!(c.fused.objects().len(), 1);
         assert!(c.ready(now));
         assert_eq!(c.fuse(now).unwrap().frame, 2);
@@ -973,7 +1004,7 @@ mod tests {
             (13, 0b101),
             (14, 0b011),
         ] {
-            g.on_map(frame, mask, |e| ev.push(e));
+            g.on_map(frame, &VehicleMask::from_u32(mask), |e| ev.push(e));
         }
         g.on_map(15, 0b011, |e| ev.push(e));
         g.finish(|e| ev.push(e));

@@ -1,12 +1,14 @@
 //! The node processes of the INVS runtime: the world (frame clock, LiDAR, truth), a vehicle
-//! (detector, and its side of federated learning in [`vehicle_fl`]) and the edge (fusion, and
-//! its FL rounds in [`fl_edge`]). Each runs one blocking WaitSet loop that does not allocate or
+//! (detector, and its side of federated learning in [`vehicle_fl`]), a fleet of noise-model
+//! vehicles in one process ([`fleet`], synthetic load) and the edge (fusion, and its FL rounds
+//! in [`fl_edge`]). Each runs one blocking WaitSet loop that does not allocate or
 //! lock, around a testable core (inputs in, actions out) with the I/O in a thin shell. They talk
 //! only through invs-transport; the orchestration that starts them is invs-realtime.
 
 pub mod detector;
 pub mod edge;
 pub mod fl_edge;
+pub mod fleet;
 pub mod sim_world;
 pub mod vehicle;
 pub mod vehicle_fl;

@@ -2,7 +2,9 @@
 
 use super::world::{WorldSource, truth_object};
 use anyhow::Context;
-use invs_msgs::{MAX_VEHICLES, TRUTH_CAPACITY, TeacherList, TeacherObject, TruthList};
+use invs_msgs::{
+    SEEN_CAPACITY, SeenList, SeenObjectMsg, TRUTH_CAPACITY, TeacherList, TeacherObject, TruthList,
+};
 use invs_scenario::Config;
 use invs_sim::truth::VehicleKind;
 
@@ -11,6 +13,12 @@ pub struct SimWorld {
     k: usize,
     /// `(object id, region mask, seen mask)` of the current frame, reused between frames.
     masks: Vec<(u32, u32, u32)>,
+    /// One vehicle's coarse visibility cast, reused between vehicles and frames.
+    seen: Vec<invs_sim::visibility::SeenObject>,
+    /// Noise-model vehicles: the truth's masks come from their visibility casts (per traffic
+    /// slot, bit k for vehicles k < 32), not from the clouds, which are never cast.
+    noise_model: bool,
+    seen_by_slot: Vec<u32>,
 }
 
 /// A fresh world at frame 0 from the config's scenario, traffic and LiDAR sections.
@@ -21,6 +29,9 @@ pub fn make(cfg: &Config) -> anyhow::Result<SimWorld> {
         world,
         k: cfg.traffic.intelligent_vehicles as usize,
         masks: Vec::with_capacity(TRUTH_CAPACITY),
+        seen: Vec::with_capacity(SEEN_CAPACITY),
+        noise_model: cfg.runtime.detector == invs_scenario::runtime::VehicleDetector::NoiseModel,
+        seen_by_slot: Vec::new(),
     })
 }
 
@@ -45,6 +56,7 @@ impl WorldSource for SimWorld {
     }
     fn step(&mut self) {
         self.world.step();
+        self.seen_by_slot.iter_mut().for_each(|m| *m = 0);
     }
     fn reported_world_from_vehicle(&self, k: usize) -> invs_geometry::Pose {
         self.world.reported_world_from_vehicle(k)
@@ -71,11 +83,45 @@ impl WorldSource for SimWorld {
         });
         out.count = n as u32;
     }
+    fn seen(&mut self, k: usize, out: &mut SeenList) {
+        self.world.seen_by(k, &mut self.seen);
+        // The nearest first, so a crowd beyond the capacity loses its farthest objects.
+        if self.seen.len() > SEEN_CAPACITY {
+            self.seen
+                .select_nth_unstable_by(SEEN_CAPACITY, |a, b| a.range_m.total_cmp(&b.range_m));
+        }
+        let n = self.seen.len().min(SEEN_CAPACITY);
+        let slots = self.world.vehicles().len();
+        if self.seen_by_slot.len() < slots {
+            self.seen_by_slot.resize(slots, 0);
+        }
+        let bit = 1u32.checked_shl(k as u32).unwrap_or(0);
+        for (o, m) in self.seen[..n].iter().zip(out.objects.iter_mut()) {
+            if let Some(mask) = self.seen_by_slot.get_mut(o.slot as usize) {
+                *mask |= bit;
+            }
+            let b = &o.box_vehicle;
+            *m = SeenObjectMsg {
+                center_m: b.center_m.to_array(),
+                size_m: b.size_m.to_array(),
+                yaw_rad: b.yaw_rad,
+                range_m: o.range_m,
+                visible_fraction: o.visible_fraction,
+                slot: o.slot,
+                _reserved: [0; 2],
+            };
+        }
+        out.count = n as u32;
+    }
     fn truth(&mut self, out: &mut TruthList) {
         // Which vehicle's region holds each object and whose cloud sees it (≥ 5 points), in
         // reused buffers: this runs in the world's 20 Hz loop and must not allocate.
         self.masks.clear();
-        for k in 0..self.k.min(MAX_VEHICLES) {
+        if self.noise_model {
+            return self.truth_from_seen(out);
+        }
+        // Truth masks are u32: vehicles 0..32 (the live AP's per-vehicle view).
+        for k in 0..self.k.min(32) {
             let masks = &mut self.masks;
             self.world.for_each_view(k, |o| {
                 if let Some(m) = masks.iter_mut().find(|m| m.0 == o.id) {
@@ -102,6 +148,42 @@ impl WorldSource for SimWorld {
                     kind_code(o.kind),
                     o.intelligent_index,
                     region,
+                    seen,
+                );
+                n += 1;
+            }
+        });
+        out.count = n as u32;
+    }
+}
+
+impl SimWorld {
+    /// The truth of a noise-model run: region and seen masks are the vehicles' visibility
+    /// casts of this frame (bit k for k < 32), so no cloud is ever cast.
+    fn truth_from_seen(&mut self, out: &mut TruthList) {
+        let cap = out.objects.len().min(TRUTH_CAPACITY);
+        let mut n = 0;
+        // `for_each_object` visits the active traffic slots in order.
+        let mut slots = self
+            .world
+            .vehicles()
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.active)
+            .map(|(slot, _)| slot);
+        let seen_by_slot = &self.seen_by_slot;
+        self.world.for_each_object(|o| {
+            let seen = slots
+                .next()
+                .and_then(|slot| seen_by_slot.get(slot).copied())
+                .unwrap_or(0);
+            if n < cap {
+                out.objects[n] = truth_object(
+                    &o.world_box,
+                    o.id,
+                    kind_code(o.kind),
+                    o.intelligent_index,
+                    seen,
                     seen,
                 );
                 n += 1;

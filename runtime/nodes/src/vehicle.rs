@@ -353,14 +353,15 @@ impl VehicleLoop<'_> {
 }
 
 /// What the object list of one cloud is made of, besides the detections.
-struct ListOut {
-    cloud: FrameHeader,
-    recv_ns: u64,
-    detect_ns: u64,
-    model_version: u32,
+pub(crate) struct ListOut {
+    pub(crate) cloud: FrameHeader,
+    pub(crate) recv_ns: u64,
+    pub(crate) detect_ns: u64,
+    pub(crate) model_version: u32,
 }
 
-fn publish_list(
+/// Publishes vehicle `core`'s list of `dets` (also the fleet's noise-model vehicles).
+pub(crate) fn publish_list(
     objects: &transport::ObjectsOutlet,
     core: &mut VehicleCore,
     clock: &dyn Clock,

@@ -25,7 +25,7 @@ use invs_geometry::Pose;
 use invs_learning::LearningConfig;
 use invs_msgs::{
     FL_DONE, FrameHeader, FrameTick, MAX_VEHICLES, PHASE_FL_PAUSE, PHASE_TEST, PHASE_TRAIN,
-    PhaseMsg, Point, TeacherList, TruthList, TruthObject,
+    PhaseMsg, Point, SeenList, TeacherList, TruthList, TruthObject,
 };
 use invs_transport::clock::{Clock, FrameClock};
 use invs_transport::should_stop;
@@ -52,6 +52,9 @@ pub trait WorldSource {
     fn teacher(&mut self, _k: usize, out: &mut TeacherList) {
         out.count = 0;
     }
+    /// What noise-model vehicle `k` could see (its frame) into `out` (`count` set, at most the
+    /// capacity): the world's coarse visibility cast, instead of its cloud.
+    fn seen(&mut self, k: usize, out: &mut SeenList);
 }
 
 /// Where the world starts and whether it repeats the scenario.
@@ -236,6 +239,8 @@ struct WorldPorts {
     truth: transport::TruthOutlet,
     teachers: Vec<transport::TeacherOutlet>,
     train_clouds: Vec<transport::PointsOutlet>,
+    /// Noise-model vehicles' seen lists (instead of clouds).
+    seen: Vec<transport::SeenOutlet>,
     phase: Option<transport::PhaseOutlet>,
     fl_status: Option<transport::FlStatusInlet>,
 }
@@ -248,6 +253,7 @@ impl WorldPorts {
         learning: bool,
         perfect: bool,
         clouds: bool,
+        seen: bool,
     ) -> Result<Self, TransportError> {
         fn each<T>(
             n: u32,
@@ -269,6 +275,7 @@ impl WorldPorts {
             train_clouds: each(n(learning && clouds), |v| {
                 transport::train_points_outlet(node, v, max_points)
             })?,
+            seen: each(n(seen), |v| transport::seen_outlet(node, v))?,
             phase: learning
                 .then(|| transport::phase_outlet(node))
                 .transpose()?,
@@ -321,8 +328,14 @@ pub fn run<W: WorldSource>(
     let k = world.num_intelligent();
     anyhow::ensure!(
         k <= MAX_VEHICLES,
-        "the world has {k} intelligent vehicles; the messages carry at most {MAX_VEHICLES}"
+        "the world has {k} intelligent vehicles; the messages carry at most MAX_VEHICLES = \
+         {MAX_VEHICLES}"
     );
+    // Noise-model vehicles get what they could see instead of a cloud.
+    let seen = cfg.runtime.detector == invs_scenario::runtime::VehicleDetector::NoiseModel
+        && !opts.no_clouds;
+    let clouds = !opts.no_clouds && !seen;
+    invs_transport::limits::prepare_for_vehicles(k)?;
     let max_points = world.max_points_per_scan().max(1);
     let run_id = if ctx.run_id == 0 {
         // Started by hand: a run id of its own so peers can tell runs apart.
@@ -341,14 +354,22 @@ pub fn run<W: WorldSource>(
         max_points,
         core.learning(),
         perfect,
-        !opts.no_clouds,
+        clouds,
+        seen,
     )?;
     let ws = transport::waitset(true)?;
     let interval = ws
         .attach_interval(frame_clock.period())
         .or_ws("cannot attach the frame interval")?;
-    let cast_ahead = cfg.runtime.cast_ahead && !opts.no_clouds;
-    tracing::info!(vehicles = k, max_points, frames, cast_ahead, "world ready");
+    let cast_ahead = cfg.runtime.cast_ahead && clouds;
+    tracing::info!(
+        vehicles = k,
+        max_points,
+        frames,
+        cast_ahead,
+        seen,
+        "world ready"
+    );
 
     let sender = Sender {
         clock,
@@ -720,6 +741,9 @@ impl Sender<'_> {
             }
         }
         ahead.clear();
+        for (v, out) in p.seen.iter().enumerate() {
+            self.clouds.seen(world, v, out, base);
+        }
         if let Ok(mut s) = p.truth.loan_zeroed() {
             world.truth(s.payload_mut());
             let count = s.payload().count;
@@ -734,6 +758,35 @@ impl Sender<'_> {
 }
 
 impl CloudSender<'_> {
+    /// Vehicle `v`'s seen list, stamped as its cloud would be (pose, frame, capture time;
+    /// `proc_ns` = the visibility cast).
+    fn seen<W: WorldSource>(
+        &self,
+        world: &mut W,
+        v: usize,
+        out: &transport::SeenOutlet,
+        base: &FrameHeader,
+    ) {
+        let t0 = self.clock.now_ns();
+        let Ok(mut s) = out.loan_zeroed() else {
+            tracing::warn!(vehicle = v, "cannot loan a seen sample");
+            return;
+        };
+        world.seen(v, s.payload_mut());
+        let count = s.payload().count;
+        *s.user_header_mut() = FrameHeader {
+            vehicle_id: v as u32,
+            count,
+            proc_ns: self.clock.now_ns().saturating_sub(t0),
+            world_from_vehicle: pose_to_msg(&world.reported_world_from_vehicle(v)),
+            send_ns: self.clock.now_ns(),
+            ..*base
+        };
+        if let Err(e) = s.send() {
+            tracing::warn!(vehicle = v, "cannot send a seen list: {e}");
+        }
+    }
+
     fn teacher<W: WorldSource>(
         &self,
         world: &mut W,

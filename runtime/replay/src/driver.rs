@@ -469,7 +469,9 @@ fn describe_map_difference(
     field!(
         run_id,
         capture_ns,
+        received_lists,
         received_mask,
+        received,
         fused_at_bound,
         late_lists,
         rejected_objects,
@@ -589,7 +591,7 @@ fn edge_events(
             };
             let t = match by_frame.get(&h.frame).map(|&i| (i, &*maps[i].0)) {
                 // Fused: at the edge's own receive time, which its map recorded.
-                Some((_, mh)) if mh.received_mask & (1 << v) != 0 && mh.run_id == h.run_id => {
+                Some((_, mh)) if mh.received.contains(v) && mh.run_id == h.run_id => {
                     h.send_ns.saturating_add(mh.list_transit_ns[v])
                 }
                 // Not taken by its frame's map: late, placed below.

@@ -14,8 +14,37 @@ pub fn frame_period_ms(cfg: &Config) -> f64 {
 
 /// Checks the cross-section rules the runtime relies on.
 pub fn validate(cfg: &Config) -> Result<(), FieldError> {
+    fleet_size(cfg)?;
     fusion_bounds(cfg)?;
     learning_phase(cfg)
+}
+
+/// K fits the messages: the map header's per-vehicle arrays ([`invs_msgs::MAX_VEHICLES`]) and,
+/// with live FL, the FL status's ([`invs_msgs::MAX_FL_VEHICLES`]). Never a silent cap.
+fn fleet_size(cfg: &Config) -> Result<(), FieldError> {
+    let k = cfg.traffic.intelligent_vehicles as usize;
+    if k > invs_msgs::MAX_VEHICLES {
+        return Err(FieldError::new(
+            "traffic.intelligent_vehicles",
+            format!(
+                "traffic.intelligent_vehicles = {k} exceeds the messages' limit MAX_VEHICLES = \
+                 {} (runtime/msgs: the map header's per-vehicle arrays)",
+                invs_msgs::MAX_VEHICLES
+            ),
+        ));
+    }
+    if cfg.learning.enabled && k > invs_msgs::MAX_FL_VEHICLES {
+        return Err(FieldError::new(
+            "traffic.intelligent_vehicles",
+            format!(
+                "traffic.intelligent_vehicles = {k} with learning.enabled = true exceeds live \
+                 FL's limit MAX_FL_VEHICLES = {} (runtime/msgs: the FL status's per-vehicle \
+                 arrays)",
+                invs_msgs::MAX_FL_VEHICLES
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// The edge fuses a frame at its fusion bound and must publish the map before the next frame
@@ -78,8 +107,11 @@ fn learning_phase(cfg: &Config) -> Result<(), FieldError> {
     if cfg.runtime.detector != VehicleDetector::Learned {
         return Err(FieldError::new(
             "learning.enabled",
-            "learning.enabled = true needs runtime.detector = \"learned\": there is nothing to \
-             train with runtime.detector = \"none\"",
+            format!(
+                "learning.enabled = true needs runtime.detector = \"learned\": there is nothing \
+                 to train with runtime.detector = \"{}\"",
+                cfg.runtime.detector.name()
+            ),
         ));
     }
     if l.train_frames_end >= cfg.scenario.frames {

@@ -3,7 +3,8 @@
 use invs_config::{FieldError, Validate, check_range};
 use serde::{Deserialize, Serialize};
 
-/// What a vehicle node runs on its clouds.
+/// What a vehicle node runs on its clouds: `[runtime] detector` (the one key for it; issue 31
+/// calls it `[vehicle] detector`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum VehicleDetector {
@@ -12,6 +13,33 @@ pub enum VehicleDetector {
     /// No detector: vehicles publish empty lists. Only for transport and timing checks; the
     /// report says so and its AP is meaningless.
     None,
+    /// Synthetic load: no clouds and no network. The world sends each vehicle what it could
+    /// see (a coarse visibility cast) and the vehicle makes its object list from it through
+    /// the shipped detector's measured error model (`noise_model`); vehicles are hosted many
+    /// per process (`fleet_vehicles_per_process`), each with its own node and services, so
+    /// the edge sees exactly what it would of separate vehicles. Every report says
+    /// "synthetic load (noise-model)".
+    #[serde(rename = "noise-model")]
+    NoiseModel,
+}
+
+impl VehicleDetector {
+    /// The label every report of such a run carries (`None`: real detectors).
+    pub fn synthetic_load(self) -> Option<&'static str> {
+        match self {
+            VehicleDetector::NoiseModel => Some("synthetic load (noise-model)"),
+            VehicleDetector::Learned | VehicleDetector::None => None,
+        }
+    }
+
+    /// The name in the config file (`learned`, `none`, `noise-model`).
+    pub fn name(self) -> &'static str {
+        match self {
+            VehicleDetector::Learned => "learned",
+            VehicleDetector::None => "none",
+            VehicleDetector::NoiseModel => "noise-model",
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -52,6 +80,11 @@ pub struct RuntimeConfig {
     /// them: the simulator's ray casting, which a real sensor does not have, leaves the
     /// frame's critical path. `false` casts every cloud at its tick, one vehicle after another.
     pub cast_ahead: bool,
+    /// `detector = "noise-model"`: the error model vehicles sample their lists from.
+    pub noise_model: std::path::PathBuf,
+    /// `detector = "noise-model"`: vehicles per fleet process (`node fleet --vehicles a..b`);
+    /// K vehicles run in ⌈K / this⌉ processes.
+    pub fleet_vehicles_per_process: u32,
 }
 
 impl Default for RuntimeConfig {
@@ -69,6 +102,8 @@ impl Default for RuntimeConfig {
             world_edge_nice: -5,
             vehicle_nice: 0,
             cast_ahead: true,
+            noise_model: "models/noise_model.json".into(),
+            fleet_vehicles_per_process: 128,
         }
     }
 }
@@ -117,6 +152,13 @@ impl Validate for RuntimeConfig {
         check_range(s, "stats_ring", self.stats_ring, 16, 1 << 24)?;
         check_range(s, "status_interval_ms", self.status_interval_ms, 10, 60_000)?;
         check_range(s, "world_edge_nice", self.world_edge_nice, -20, 19)?;
+        check_range(
+            s,
+            "fleet_vehicles_per_process",
+            self.fleet_vehicles_per_process,
+            1,
+            invs_msgs::MAX_VEHICLES as u32,
+        )?;
         check_range(s, "vehicle_nice", self.vehicle_nice, -20, 19)
     }
 }
@@ -159,6 +201,22 @@ mod tests {
         );
         let t: RuntimeConfig = toml::from_str("detector = 'none'\nprefix = 'x_'").unwrap();
         assert_eq!(t.detector, VehicleDetector::None);
+        let t: RuntimeConfig = toml::from_str("detector = 'noise-model'").unwrap();
+        assert_eq!(t.detector, VehicleDetector::NoiseModel);
+        assert_eq!(t.detector.name(), "noise-model");
+        assert_eq!(
+            t.detector.synthetic_load(),
+            Some("synthetic load (noise-model)")
+        );
+        assert_eq!(VehicleDetector::Learned.synthetic_load(), None);
+        let c = RuntimeConfig {
+            fleet_vehicles_per_process: 0,
+            ..Default::default()
+        };
+        assert_eq!(
+            c.validate("runtime").unwrap_err().path,
+            "runtime.fleet_vehicles_per_process"
+        );
         assert!(toml::from_str::<RuntimeConfig>("bogus = 1").is_err());
     }
 

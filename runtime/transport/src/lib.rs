@@ -28,12 +28,14 @@ use iceoryx2::service::port_factory::server::ServerCreateError;
 use iceoryx2::service::service_name::ServiceNameError;
 use iceoryx2::waitset::{WaitSetAttachmentError, WaitSetCreateError, WaitSetRunError};
 use invs_msgs::{
-    FlStatus, FrameHeader, FrameTick, GlobalMap, LAYOUT_ATTRIBUTE, LAYOUT_HASH, MAX_VEHICLES,
-    MapHeader, ModelHeader, ObjectList, PhaseMsg, Point, ReplayClock, TRAIN_QUEUE_FRAMES,
-    TeacherList, TruthList, UploadAck, UploadHeader, layout_attribute_value, names,
+    FlStatus, FrameHeader, FrameTick, GlobalMap, LAYOUT_ATTRIBUTE, LAYOUT_HASH, MAX_FL_VEHICLES,
+    MapHeader, ModelHeader, ObjectList, PhaseMsg, Point, ReplayClock, SeenList,
+    TRAIN_QUEUE_FRAMES, TeacherList, TruthList, UploadAck, UploadHeader, layout_attribute_value,
+    names,
 };
 
 pub mod clock;
+pub mod limits;
 pub mod node_names;
 mod ports;
 pub mod replay_clock;
@@ -51,7 +53,10 @@ pub type IpcService = ipc::Service;
 pub const MAX_SUBSCRIBERS: usize = 5;
 /// A restarted node opens a second publisher while the dead one is not yet reclaimed.
 pub const MAX_PUBLISHERS: usize = 2;
-const MAX_NODES: usize = 24;
+/// Nodes per service: its publisher and consumers, restarts, the monitor, a recorder and
+/// outside clients. Per-vehicle services have a handful; the shared ones (the global map and
+/// model, the upload service) every vehicle with live FL, at most [`MAX_FL_VEHICLES`].
+pub const MAX_NODES: usize = 24;
 
 macro_rules! iox2_error {
     ($($v:ident($t:ty)),* $(,)?) => {
@@ -81,6 +86,7 @@ iox2_error!(
     ServiceName(ServiceNameError),
     Node(NodeCreationFailure),
     List(NodeListFailure),
+    ServiceList(iceoryx2::service::ServiceListError),
     PubSub(PublishSubscribeOpenOrCreateError),
     Event(EventOpenOrCreateError),
     RequestResponse(RequestResponseOpenOrCreateError),
@@ -133,6 +139,8 @@ pub enum TransportError {
     },
     #[error("cannot list iceoryx2 nodes: {0}")]
     List(Iox2Error),
+    #[error("cannot list iceoryx2 services: {0}")]
+    ServiceList(Iox2Error),
     /// A WaitSet could not be created, attached to or waited on; `what` says which.
     #[error("{what}: {source}")]
     WaitSet {
@@ -420,11 +428,12 @@ pub fn my_layout_hash() -> u64 {
 }
 
 /// Subscribers of the services every vehicle reads (the global model; the global map, which
-/// EDFL vehicles read for their labels): every vehicle, a restarted one before its dead
+/// EDFL vehicles read for their labels): every vehicle of live FL (at most
+/// [`MAX_FL_VEHICLES`]; without FL no vehicle reads them), a restarted one before its dead
 /// predecessor is reclaimed, the monitor and outside clients.
-pub const MODEL_MAX_SUBSCRIBERS: usize = MAX_VEHICLES + 3;
-/// Clients of the upload service (one per vehicle, plus restarts).
-pub const UPLOAD_MAX_CLIENTS: usize = MAX_VEHICLES + 3;
+pub const MODEL_MAX_SUBSCRIBERS: usize = MAX_FL_VEHICLES + 3;
+/// Clients of the upload service (one per vehicle of live FL, plus restarts).
+pub const UPLOAD_MAX_CLIENTS: usize = MAX_FL_VEHICLES + 3;
 /// Subscribers of a vehicle's training services: the vehicle and a restarted one (no monitor,
 /// no clients: each holds a queue of [`TRAIN_QUEUE_FRAMES`] clouds of shared memory).
 pub const TRAIN_SUBSCRIBERS: usize = 2;
@@ -579,6 +588,8 @@ pub type MapOutlet = Outlet<GlobalMap, MapHeader>;
 pub type MapInlet = Inlet<GlobalMap, MapHeader>;
 pub type TickOutlet = Outlet<FrameTick, FrameHeader>;
 pub type TickInlet = Inlet<FrameTick, FrameHeader>;
+pub type SeenOutlet = Outlet<SeenList, FrameHeader>;
+pub type SeenInlet = Inlet<SeenList, FrameHeader>;
 pub type TruthOutlet = Outlet<TruthList, FrameHeader>;
 pub type TruthInlet = Inlet<TruthList, FrameHeader>;
 pub type TeacherOutlet = Outlet<TeacherList, FrameHeader>;
@@ -627,6 +638,15 @@ pub fn objects_outlet(node: &Node<IpcService>, k: u32) -> Result<ObjectsOutlet, 
 
 pub fn objects_inlet(node: &Node<IpcService>, k: u32) -> Result<ObjectsInlet, TransportError> {
     inlet!(node, names::objects(k), ObjectList, FrameHeader, FRAME, 2)
+}
+
+/// What noise-model vehicle k could see, the world's side (instead of its cloud).
+pub fn seen_outlet(node: &Node<IpcService>, k: u32) -> Result<SeenOutlet, TransportError> {
+    outlet!(node, names::seen(k), SeenList, FrameHeader, FRAME)
+}
+
+pub fn seen_inlet(node: &Node<IpcService>, k: u32) -> Result<SeenInlet, TransportError> {
+    inlet!(node, names::seen(k), SeenList, FrameHeader, FRAME, 2)
 }
 
 /// Opens vehicle k's object-list service claiming another message layout, as a peer built
@@ -1006,7 +1026,7 @@ mod tests {
         assert_eq!(ack.payload().accepted, 1);
     }
 
-    /// The shared services are sized for the largest fleet (K = MAX_VEHICLES): every vehicle
+    /// The shared services are sized for the largest FL fleet (K = MAX_FL_VEHICLES): every vehicle
     /// reads g and the global map from its own node, with the edge publishing, the monitor
     /// and a restarted vehicle (its dead predecessor not yet reclaimed) subscribed too.
     #[test]
@@ -1018,7 +1038,7 @@ mod tests {
         let (_s, _server) = upload_server(&edge).unwrap();
         // K vehicles, one restarted vehicle, the monitor (maps only).
         let mut held = Vec::new();
-        for v in 0..=MAX_VEHICLES {
+        for v in 0..=MAX_FL_VEHICLES {
             let node = d.node(&format!("ut_vehicle_{v}"), false).unwrap();
             let map = map_label_inlet(&node).unwrap_or_else(|e| panic!("vehicle {v}: map: {e}"));
             let model = model_inlet(&node).unwrap_or_else(|e| panic!("vehicle {v}: g: {e}"));

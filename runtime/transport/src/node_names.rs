@@ -11,6 +11,12 @@ pub enum NodeKind {
     HostWorld(u32),
     /// Multi-host: the bridge of the edge host (`None`) or of vehicle k's host.
     Bridge(Option<u32>),
+    /// A fleet process of noise-model vehicles `first .. first + count` (each hosted vehicle
+    /// is its own iceoryx2 node `vehicle_<k>`; this names the process).
+    Fleet {
+        first: u32,
+        count: u32,
+    },
 }
 
 /// The node the edge host's bridge holds while vehicle `k`, on its own host, is alive (its
@@ -47,6 +53,16 @@ impl NodeKind {
             NodeKind::HostWorld(k) => format!("vehicle_{k}_world"),
             NodeKind::Bridge(None) => "bridge_edge".into(),
             NodeKind::Bridge(Some(k)) => format!("bridge_vehicle_{k}"),
+            NodeKind::Fleet { first, count } => format!("fleet_{first}-{}", first + count),
+        }
+    }
+
+    /// The vehicles this node's process is: one for a vehicle, a fleet's range, none else.
+    pub fn vehicles(self) -> std::ops::Range<u32> {
+        match self {
+            NodeKind::Vehicle(k) => k..k + 1,
+            NodeKind::Fleet { first, count } => first..first + count,
+            _ => 0..0,
         }
     }
 }
@@ -75,6 +91,15 @@ mod tests {
         }
         // The bridge's stand-in is not a runtime node: it does not block a start.
         assert!(!is_runtime_node_name(&remote_vehicle_node_name(2)));
+        // A fleet process is named for the supervisor; its vehicles are `vehicle_<k>` nodes.
+        let f = NodeKind::Fleet {
+            first: 128,
+            count: 128,
+        };
+        assert_eq!(f.name(), "fleet_128-256");
+        assert_eq!(f.vehicles(), 128..256);
+        assert_eq!(NodeKind::Vehicle(3).vehicles(), 3..4);
+        assert!(NodeKind::Edge.vehicles().is_empty());
     }
 
     #[test]

@@ -17,8 +17,8 @@ use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use invs_msgs::{
-    FlStatus, FrameHeader, GlobalMap, MapHeader, ModelHeader, ObjectList, PhaseMsg, TeacherList,
-    TruthList, UploadHeader,
+    FlStatus, FrameHeader, GlobalMap, MapHeader, ModelHeader, ObjectList, PhaseMsg, SeenList,
+    TeacherList, TruthList, UploadHeader,
 };
 use std::mem::MaybeUninit;
 
@@ -116,6 +116,8 @@ unsafe impl ZeroValid for GlobalMap {}
 unsafe impl ZeroValid for TruthList {}
 // SAFETY: as above.
 unsafe impl ZeroValid for TeacherList {}
+// SAFETY: as above.
+unsafe impl ZeroValid for SeenList {}
 
 /// Sending side of a data service and its event service.
 pub struct Outlet<P: ?Sized + Debug + IceoryxSend + 'static, H: Debug + ZeroCopySend + 'static> {

@@ -65,6 +65,13 @@ pub enum Role {
     },
     /// The edge: fuses the object lists into the global map.
     Edge,
+    /// Noise-model vehicles A..B in one process (`[runtime] detector = "noise-model"`,
+    /// synthetic load): each its own node and services, lists from the detector's error model.
+    Fleet {
+        /// Vehicles A to B − 1 (`A..B`), or one vehicle K.
+        #[arg(long, value_name = "A..B", value_parser = nodes::fleet::parse_range)]
+        vehicles: std::ops::Range<u32>,
+    },
     /// Multi-host: this host's bridge (zenoh between hosts, signed; `[network]`).
     Bridge(BridgeArgs),
 }
@@ -152,6 +159,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
                 slow_detector: inject_slow_detector,
             },
         )?,
+        Role::Fleet { vehicles } => nodes::fleet::run(&ctx, vehicles)?,
         Role::Edge => {
             let total = nodes::edge::run(&ctx)?;
             eprintln!(
@@ -187,6 +195,7 @@ fn context(config: &Path, args: &Args) -> anyhow::Result<NodeContext> {
         Role::World { .. } => "world".to_string(),
         Role::Vehicle { id, .. } => format!("vehicle_{id}"),
         Role::Edge => "edge".to_string(),
+        Role::Fleet { vehicles } => format!("vehicle_{}", vehicles.start),
         Role::Bridge(_) => "bridge_out".to_string(),
     };
     // One node of each name per domain; what a dead one left behind is reclaimed first.

@@ -264,7 +264,7 @@ impl FrameBook {
             c.late_maps += 1;
             c.deadline_misses += 1;
         }
-        let received = h.received_mask.count_ones() as u64;
+        let received = h.received_lists as u64;
         let lost = (h.expected_lists as u64).saturating_sub(received);
         c.missing_lists += lost;
         c.lists_expected += h.expected_lists as u64;
@@ -325,6 +325,7 @@ mod tests {
             capture_ns,
             send_ns,
             expected_lists: 2,
+            received_lists: 2,
             received_mask: 0b11,
             ..Default::default()
         }
@@ -451,6 +452,7 @@ mod tests {
         let (mut b, _) = book();
         let mut m = map(1, 0, MS);
         m.received_mask = 0b01;
+        m.received_lists = 1;
         m.late_lists = 2;
         m.rejected_objects = 3;
         m.rejected_lists = 1;

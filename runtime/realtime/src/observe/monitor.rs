@@ -23,11 +23,16 @@ pub use crate::observe::accounting::{FrameBook, ListWindow, Miss, MissKind, RunC
 /// Index of the edge in [`Liveness::death_ns`].
 pub const EDGE_SLOT: usize = MAX_VEHICLES;
 
+/// One slot per vehicle (up to [`MAX_VEHICLES`]) and the edge's, all 0.
+fn vehicle_slots() -> Box<[AtomicU64]> {
+    (0..=MAX_VEHICLES).map(|_| AtomicU64::new(0)).collect()
+}
+
 /// Shared between the supervisor (writes) and the monitor (reads), lock-free.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Liveness {
     /// When vehicle k (or the edge at [`EDGE_SLOT`]) was seen dead and is awaited back; 0 = none.
-    pub death_ns: [AtomicU64; MAX_VEHICLES + 1],
+    pub death_ns: Box<[AtomicU64]>,
     /// When the world died (frames are not expected until it is back); 0 = alive.
     pub world_down_ns: AtomicU64,
     pub frames: AtomicU64,
@@ -45,12 +50,35 @@ pub struct Liveness {
     pub fl_paused: AtomicBool,
     /// Send time of the newest list of vehicle k (the edge's newest map at [`EDGE_SLOT`]) the
     /// monitor accepted: the chaos soak's "the node is back".
-    pub output_ns: [AtomicU64; MAX_VEHICLES + 1],
+    pub output_ns: Box<[AtomicU64]>,
     /// The edge's rejection and late counters so far (from the map headers).
     pub rejected_lists: AtomicU64,
     pub rejected_objects: AtomicU64,
     pub late_lists: AtomicU64,
     pub stop: AtomicBool,
+}
+
+impl Default for Liveness {
+    fn default() -> Self {
+        Self {
+            death_ns: vehicle_slots(),
+            world_down_ns: AtomicU64::new(0),
+            frames: AtomicU64::new(0),
+            maps: AtomicU64::new(0),
+            misses: AtomicU64::new(0),
+            last_frame: AtomicU64::new(0),
+            last_capture_ns: AtomicU64::new(0),
+            last_e2e_us: AtomicU64::new(0),
+            shutdown_ns: AtomicU64::new(0),
+            fl_rounds_closed: AtomicU64::new(0),
+            fl_paused: AtomicBool::new(false),
+            output_ns: vehicle_slots(),
+            rejected_lists: AtomicU64::new(0),
+            rejected_objects: AtomicU64::new(0),
+            late_lists: AtomicU64::new(0),
+            stop: AtomicBool::new(false),
+        }
+    }
 }
 
 /// A node that came back after a death: how long from death to its first output.
@@ -91,6 +119,8 @@ pub struct MonitorResult {
 #[derive(Debug, Clone)]
 pub struct MonitorOptions {
     pub k: usize,
+    /// The vehicles read clouds (false for noise-model vehicles: no cloud services exist).
+    pub clouds: bool,
     pub frame: FrameClock,
     /// The clock the nodes and the supervisor stamp their times with.
     pub clock: Arc<dyn Clock>,
@@ -142,11 +172,17 @@ struct MonitorPorts {
 }
 
 impl MonitorPorts {
-    fn open(node: &Node<transport::IpcService>, k: usize) -> Result<Self, TransportError> {
+    fn open(
+        node: &Node<transport::IpcService>,
+        k: usize,
+        with_clouds: bool,
+    ) -> Result<Self, TransportError> {
         let mut clouds = Vec::new();
         let mut lists = Vec::new();
         for v in 0..k as u32 {
-            clouds.push(transport::points_inlet(node, v)?);
+            if with_clouds {
+                clouds.push(transport::points_inlet(node, v)?);
+            }
             lists.push(transport::objects_inlet(node, v)?);
         }
         Ok(Self {
@@ -184,7 +220,7 @@ fn monitor_thread(
     ready: crossbeam::channel::Sender<Result<(), String>>,
 ) -> anyhow::Result<MonitorResult> {
     let opened = domain.node("monitor", false).and_then(|node| {
-        let ports = MonitorPorts::open(&node, opts.k)?;
+        let ports = MonitorPorts::open(&node, opts.k, opts.clouds)?;
         Ok((node, ports))
     });
     let (_node, ports) = match opened {
@@ -433,7 +469,7 @@ impl Monitor<'_> {
             self.live.output_ns[EDGE_SLOT].fetch_max(h.send_ns, Ordering::Relaxed);
             let rec = &mut self.rec;
             for v in 0..k.min(MAX_VEHICLES) {
-                if h.received_mask & (1 << v) != 0 {
+                if h.received.contains(v) {
                     rec.record(
                         Stage::ListTransit,
                         h.frame,

@@ -22,6 +22,11 @@ pub struct Report {
     pub prefix: String,
     pub run_id: u64,
     pub detector: String,
+    /// "synthetic load (noise-model)" when the vehicles make their lists from the detector's
+    /// error model instead of running it (`[runtime] detector = "noise-model"`); absent with
+    /// real detectors.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub synthetic_load: Option<String>,
     pub vehicles: u32,
     pub rate_hz: f64,
     pub fusion_bound_ms: f64,
@@ -318,6 +323,12 @@ impl Report {
             self.duration_s,
             self.ended
         );
+        if let Some(l) = &self.synthetic_load {
+            let _ = writeln!(
+                o,
+                "{l}: the vehicles' lists are sampled from the detector's error model"
+            );
+        }
         let _ = writeln!(
             o,
             "frames {}  maps {}  deadline misses {} ({:.3} %)  late maps {}  unpublished {}",
@@ -668,6 +679,7 @@ mod tests {
             prefix: "p".into(),
             run_id: 7,
             detector: "learned".into(),
+            synthetic_load: None,
             vehicles: 2,
             rate_hz: 20.0,
             fusion_bound_ms: 35.0,

@@ -398,6 +398,7 @@ fn spawn_monitor(
         domain.clone(),
         MonitorOptions {
             k: cfg.traffic.intelligent_vehicles as usize,
+            clouds: cfg.runtime.detector != invs_scenario::runtime::VehicleDetector::NoiseModel,
             frame,
             clock: Arc::clone(clock),
             run_id,
@@ -508,7 +509,8 @@ fn build_report(
         config: ran.config_path.display().to_string(),
         prefix: ran.claimed.prefix.clone(),
         run_id: ran.run_id,
-        detector: format!("{:?}", cfg.runtime.detector).to_lowercase(),
+        detector: cfg.runtime.detector.name().to_string(),
+        synthetic_load: cfg.runtime.detector.synthetic_load().map(str::to_string),
         vehicles: cfg.traffic.intelligent_vehicles,
         rate_hz: cfg.scenario.rate_hz,
         fusion_bound_ms: cfg.runtime.fusion_bound_ms,
@@ -644,8 +646,19 @@ fn start_nodes(
     }
     want.push((domain.clone(), "edge".into()));
     sup.start(NodeKind::Edge)?;
-    for v in 0..k {
-        sup.start(NodeKind::Vehicle(v))?;
+    if cfg.runtime.detector == invs_scenario::runtime::VehicleDetector::NoiseModel {
+        // Synthetic load: the vehicles hosted many per process, each its own node.
+        let per = cfg.runtime.fleet_vehicles_per_process;
+        for r in invs_nodes::fleet::fleet_ranges(k, per) {
+            sup.start(NodeKind::Fleet {
+                first: r.start,
+                count: r.end - r.start,
+            })?;
+        }
+    } else {
+        for v in 0..k {
+            sup.start(NodeKind::Vehicle(v))?;
+        }
     }
     wait_for_nodes(sup, &want, Duration::from_secs(20), clock)?;
     if let Some(h) = &args.hosts {

@@ -43,7 +43,10 @@ impl HostPlan {
             NodeKind::Vehicle(k) | NodeKind::HostWorld(k) | NodeKind::Bridge(Some(k)) => {
                 &self.vehicles[k as usize]
             }
-            NodeKind::World | NodeKind::Edge | NodeKind::Bridge(None) => &self.edge,
+            // Noise-model fleets are a one-host load (multihost runs real vehicles).
+            NodeKind::World | NodeKind::Edge | NodeKind::Bridge(None) | NodeKind::Fleet { .. } => {
+                &self.edge
+            }
         }
     }
 }
@@ -181,6 +184,11 @@ impl Supervisor {
                 }
             }
             NodeKind::Edge => a.push("edge".into()),
+            NodeKind::Fleet { first, count } => a.extend([
+                "fleet".into(),
+                "--vehicles".into(),
+                format!("{first}..{}", first + count).into(),
+            ]),
             NodeKind::HostWorld(k) => {
                 a.extend(["world".into(), "--follow".into(), k.to_string().into()]);
             }
@@ -237,7 +245,7 @@ impl Supervisor {
             cmd.env("RUST_LOG", "info");
         }
         let nice = match kind {
-            NodeKind::Vehicle(_) => self.spec.vehicle_nice,
+            NodeKind::Vehicle(_) | NodeKind::Fleet { .. } => self.spec.vehicle_nice,
             // The bridges and host worlds carry the frame's deadline path as the world does.
             NodeKind::World | NodeKind::Edge | NodeKind::HostWorld(_) | NodeKind::Bridge(_) => {
                 self.spec.world_edge_nice
@@ -291,11 +299,15 @@ impl Supervisor {
         self.spawn_slot(self.slots.len() - 1)
     }
 
-    fn liveness_slot(kind: NodeKind) -> Option<usize> {
+    /// The monitor's liveness slots of a node: its vehicle, a fleet's vehicles (the fleet
+    /// process's death is each of its vehicles' death, restarted by the same rules), the edge.
+    fn liveness_slots(kind: NodeKind) -> std::ops::Range<usize> {
         match kind {
-            NodeKind::Vehicle(k) => Some(k as usize),
-            NodeKind::Edge => Some(EDGE_SLOT),
-            NodeKind::World | NodeKind::HostWorld(_) | NodeKind::Bridge(_) => None,
+            NodeKind::Edge => EDGE_SLOT..EDGE_SLOT + 1,
+            k => {
+                let v = k.vehicles();
+                v.start as usize..v.end as usize
+            }
         }
     }
 
@@ -320,9 +332,11 @@ impl Supervisor {
                 let what = describe(&st);
                 tracing::warn!(node = %kind.name(), pid = s.pid, "node died ({what})");
                 s.deaths.push(what);
-                if let Some(l) = Self::liveness_slot(kind) {
-                    let died = self.clock.now_ns();
-                    self.live.death_ns[l].store(died, Ordering::Relaxed);
+                let died = self.clock.now_ns();
+                for l in Self::liveness_slots(kind) {
+                    if let Some(d) = self.live.death_ns.get(l) {
+                        d.store(died, Ordering::Relaxed);
+                    }
                 }
                 let s = &mut self.slots[i];
                 if self.restart && s.restarts < self.max_restarts {
@@ -480,6 +494,17 @@ mod tests {
         let f = args(NodeKind::HostWorld(0));
         assert!(has(&f, &["--prefix", "p_v0_"]) && has(&f, &["world", "--follow", "0"]));
         assert!(has(&args(NodeKind::Vehicle(1)), &["--prefix", "p_v1_"]));
+        let fleet = NodeKind::Fleet {
+            first: 0,
+            count: 16,
+        };
+        assert!(has(&args(fleet), &["fleet", "--vehicles", "0..16"]));
+        assert_eq!(Supervisor::liveness_slots(fleet), 0..16);
+        assert_eq!(
+            Supervisor::liveness_slots(NodeKind::Edge),
+            EDGE_SLOT..EDGE_SLOT + 1
+        );
+        assert!(Supervisor::liveness_slots(NodeKind::World).is_empty());
         assert_eq!(plan.slot(NodeKind::Vehicle(1)).netns, "ns_v1");
         assert_eq!(plan.slot(NodeKind::Edge).netns, "ns_edge");
         assert_eq!(NodeKind::HostWorld(3).name(), "vehicle_3_world");
