@@ -322,3 +322,138 @@ fn a_slow_link_that_heals_costs_lists_only_while_it_is_slow() {
     assert!(inj["until_realtime_ns"].as_u64().unwrap() > 0, "{inj}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Many edges and a cloud: three edges, each with its own fleet (its own scenario seed) and
+/// its own FL rounds, and a cloud host that averages the edges' models (by samples) after
+/// every edge round. Every edge round and every cloud round aggregates and the vehicles' test
+/// phase runs on the cloud's model; edge 2's link to the cloud goes down after the first cloud
+/// round: the second closes without it (gone: no heartbeat) and averages the other two, and
+/// edge 2 keeps its own g once its wait for the cloud times out. No cloud crosses a host.
+#[test]
+fn three_edges_and_a_cloud_average_every_round_and_a_missing_edge_does_not_stop_the_cloud() {
+    require_root();
+    let _g = serial();
+    let dir = temp_dir("mhedges");
+    let cfg = smoke_config(&dir, TestDetector::LearnedUntrained, "");
+    with_learning(
+        &cfg,
+        "enabled = true\nrounds = 2\nlocal_epochs = 1\nmin_clients = 1\n\
+         train_every_nth_frame = 3\ntrain_frames_end = 30\nstudents_only = false\n\
+         round_timeout_s = 60.0\nlr = 2e-4\nlr_final = 2e-4\nshadow_w0 = false\n\
+         cloud_every_rounds = 1\ncloud_timeout_s = 15.0",
+        &[],
+    );
+    let out_dir = dir.join("out");
+    let child = multihost(
+        &cfg,
+        "mhedges",
+        &out_dir,
+        &[],
+        // Edge 2's host takes its link to the cloud down (`ip link set … down`) once the
+        // first cloud model reached it: before its second upload.
+        &[
+            "--edges",
+            "3",
+            "--vehicles",
+            "1",
+            "--no-eval",
+            "--inject-cloud-link-down-after",
+            "2:1",
+        ],
+    );
+    let pid = child.id();
+    let out = wait_with_limit(child, Duration::from_secs(240));
+    assert!(out.status.success(), "{}", text(&out));
+    let left = our_namespaces();
+    assert!(
+        left.iter()
+            .all(|n| !n.starts_with(&format!("invsmh-{pid}-"))),
+        "namespaces left behind: {left:?}"
+    );
+
+    let r = read_json(&out_dir.join("multi_edge.json"));
+    let rounds = r["cloud_rounds"].as_array().unwrap();
+    assert_eq!(rounds.len(), 2, "{r:#}");
+    let edges_of = |round: &serde_json::Value, field: &str| -> Vec<u64> {
+        round[field]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| a.get("edge").unwrap_or(a).as_u64().unwrap())
+            .collect()
+    };
+    for c in rounds {
+        assert_eq!(c["status"], "aggregated", "{c:#}");
+        assert!(c["rejected"].as_array().unwrap().is_empty(), "{c:#}");
+    }
+    assert_eq!(edges_of(&rounds[0], "accepted"), [0, 1, 2], "{r:#}");
+    assert_eq!(edges_of(&rounds[1], "accepted"), [0, 1], "{r:#}");
+    assert_eq!(edges_of(&rounds[1], "missing"), [2], "{r:#}");
+    assert_eq!(
+        edges_of(&rounds[1], "gone"),
+        [2],
+        "edge 2 gone, not waited for: {r:#}"
+    );
+    assert!(
+        rounds[1]["round_s"].as_f64().unwrap() < 15.0,
+        "the round did not wait for edge 2 until the timeout: {r:#}"
+    );
+    for a in rounds[0]["accepted"].as_array().unwrap() {
+        assert_eq!(a["samples"], 10, "one vehicle's 10 training frames: {a}");
+    }
+
+    let edges = r["per_edge"].as_array().unwrap();
+    assert_eq!(edges.len(), 3);
+    let mut seeds = Vec::new();
+    for e in edges {
+        assert_eq!(e["ended"], "scenario complete", "{e:#}");
+        seeds.push(e["scenario_seed"].as_u64().unwrap());
+        // Every edge round aggregated its vehicle's upload.
+        let er = e["rounds"].as_array().unwrap();
+        assert_eq!(er.len(), 2, "{e:#}");
+        assert!(er.iter().all(|x| x["status"] == "aggregated"), "{e:#}");
+        assert_eq!(e["point_cloud_bytes_crossing_hosts"], 0, "{e:#}");
+    }
+    seeds.dedup();
+    assert_eq!(seeds.len(), 3, "each edge its own fleet: {seeds:?}");
+    // Edges 0 and 1 end on the second cloud model; their test phase ran on it.
+    for e in &edges[..2] {
+        assert_eq!(e["final_model_version"], 100_002, "{e:#}");
+        assert_eq!(e["final_model_from_cloud"], true, "{e:#}");
+        let test: std::collections::BTreeMap<String, u64> =
+            serde_json::from_value(e["test_lists_by_model_version"].clone()).unwrap();
+        let cloud = test.get("100002").copied().unwrap_or(0);
+        let all: u64 = test.values().sum();
+        assert!(
+            all > 0 && cloud * 10 >= all * 9,
+            "test-phase lists by version {test:?}"
+        );
+    }
+    // Edge 2 got the first cloud model, then kept its own g after the timeout.
+    assert_eq!(edges[2]["final_model_version"], 2, "{:#}", edges[2]);
+
+    assert_eq!(r["point_cloud_bytes_crossing_hosts"], 0, "{r:#}");
+    assert_eq!(r["cloud_rejected"]["forged"], 0, "{r:#}");
+    let links = &r["links"];
+    for e in 0..3 {
+        let l = &links[format!("edge_{e}<->cloud")];
+        assert!(
+            l["up_bytes_per_round"].as_f64().unwrap() > 100_000.0,
+            "an edge's model is the whole model: {l}"
+        );
+        let v = &links[format!("edge_{e}/vehicle_0<->edge_{e}")];
+        assert!(v["up_bytes_per_round"].as_f64().unwrap() > 100_000.0, "{v}");
+        assert!(
+            v["down_bytes_per_round"].as_f64().unwrap() > 100_000.0,
+            "{v}"
+        );
+    }
+    assert!(
+        links["edge_0<->cloud"]["down_bytes_per_round"]
+            .as_f64()
+            .unwrap()
+            > 100_000.0,
+        "{links:#}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -90,6 +90,9 @@ pub struct CloudLinkOptions {
     pub edge_index: u32,
     /// The cloud link's zenoh key prefix (the same on every edge and the cloud).
     pub key_prefix: String,
+    /// Fault injection (tests): once this many cloud models came down, the edge host takes
+    /// its link to the cloud down (`ip link set cloud0 down` in its namespace); 0: never.
+    pub link_down_after: u32,
 }
 
 /// Header of a [`Channel::CloudUpload`] envelope: the cloud round.
@@ -181,6 +184,9 @@ pub(crate) struct EdgeCloudRelay<'a> {
     down: transport::ModelOutlet,
     /// (run id, FL session) of the edge's last upload: the answer is published with them.
     last: Option<(u64, u64)>,
+    /// Cloud models relayed, and when to take the link down (fault injection; 0: never).
+    answers: u32,
+    link_down_after: u32,
     next_beat: u64,
     domain: &'a Domain,
 }
@@ -214,6 +220,8 @@ impl<'a> EdgeCloudRelay<'a> {
             // The cloud's model is the edge's size: PowerOfTwo grows the first loan to it.
             down: transport::model_outlet_on(node, transport::CLOUD_MODEL, 1 << 20)?,
             last: None,
+            answers: 0,
+            link_down_after: o.link_down_after,
             next_beat: 0,
             domain,
         })
@@ -296,6 +304,14 @@ impl<'a> EdgeCloudRelay<'a> {
                 accepted_mask = ans.accepted_mask,
                 "cloud model received"
             );
+            self.answers += 1;
+            if self.answers == self.link_down_after {
+                // A real link failure, at a known point: before this edge's next upload.
+                let st = std::process::Command::new("ip")
+                    .args(["link", "set", "cloud0", "down"])
+                    .status();
+                tracing::warn!(ok = ?st.map(|s| s.success()), "fault injection: the link to the cloud is down");
+            }
         }
         let now = invs_msgs::mono_now_ns();
         if now >= self.next_beat {
@@ -667,11 +683,16 @@ impl Cloud<'_> {
             } else {
                 "kept_previous".into()
             },
-            accepted: open
-                .accepted
-                .into_iter()
-                .filter(|u| accepted_mask & (1 << u.edge) != 0)
-                .collect(),
+            accepted: {
+                let mut a: Vec<EdgeUpload> = open
+                    .accepted
+                    .into_iter()
+                    .filter(|u| accepted_mask & (1 << u.edge) != 0)
+                    .collect();
+                // By edge, whatever the arrival order (arrived_s keeps it).
+                a.sort_by_key(|u| u.edge);
+                a
+            },
             rejected,
             missing: stats.missing.clone(),
             gone: (0..self.edges).filter(|e| gone & (1 << e) != 0).collect(),

@@ -12,6 +12,7 @@
 //! `scale` and `multihost` commands (runtime/cli) are thin calls into this crate.
 
 pub mod chaos;
+pub mod multi_edge;
 pub mod multihost;
 pub mod scale;
 pub mod soak;

@@ -46,6 +46,29 @@ pub struct MultihostOptions {
     /// Fault injection (tests): vehicle 0's bridge also sends every N-th list forged,
     /// replayed and unsigned (0: none).
     pub inject_bad_every: u32,
+    /// Multi-edge (`--edges N`, N ≥ 2): N such systems and a cloud host ([`crate::multi_edge`]).
+    pub edges: u32,
+    /// One edge's system of a multi-edge run: its link to the cloud.
+    pub cloud: Option<EdgeCloud>,
+    /// Fault injection (tests, `--edges`): edge E's host takes its link to the cloud down once
+    /// N cloud models came, as (E, N).
+    pub cloud_link_down: Option<(u32, u32)>,
+}
+
+/// The cloud an edge's system is linked to (one edge of a multi-edge run).
+#[derive(Debug, Clone)]
+pub struct EdgeCloud {
+    pub edge_index: u32,
+    /// The cloud host's namespace, which the edge host's veth joins.
+    pub netns: String,
+    /// The cloud's zenoh endpoint.
+    pub endpoint: String,
+    /// The cloud link's keys (`edge_<e>.key`, `cloud.pub`).
+    pub keys_dir: PathBuf,
+    pub key_prefix: String,
+    /// Fault injection (tests): the edge host takes its link to the cloud down once this many
+    /// cloud models came (0: never).
+    pub link_down_after: u32,
 }
 
 /// Each host's iceoryx2 prefix: the edge host's `<base>edge_`, vehicle k's `<base>v<k>_`.
@@ -89,6 +112,9 @@ pub fn run(
             .unwrap_or_else(|| format!("{}mh_", cfg.runtime.prefix)),
     };
     claim_prefixes(&prefixes, k)?;
+    if let Some(c) = &opts.cloud {
+        netns::link_to_cloud(&hosts.edge.netns, &c.netns, c.edge_index)?;
+    }
     // Every host reads one config: the keys and the run's own zenoh key prefix here; each
     // bridge's endpoints and link faults on its command line.
     cfg.network.keys_dir = dirs.keys.display().to_string();
@@ -211,6 +237,24 @@ pub fn host_plan(
     };
     let edge_args = {
         let mut a = vec!["--listen".to_string(), endpoint.clone()];
+        if let Some(c) = &opts.cloud {
+            a.extend([
+                "--connect".into(),
+                c.endpoint.clone(),
+                "--cloud-keys".into(),
+                c.keys_dir.display().to_string(),
+                "--edge-index".into(),
+                c.edge_index.to_string(),
+                "--cloud-key-prefix".into(),
+                c.key_prefix.clone(),
+            ]);
+            if c.link_down_after > 0 {
+                a.extend([
+                    "--inject-cloud-link-down-after".into(),
+                    c.link_down_after.to_string(),
+                ]);
+            }
+        }
         // The edge side of an impaired link: the edge receives every vehicle's list, so a
         // delay here is on all links; only when every link is impaired.
         if (0..k).all(impaired) {

@@ -4,6 +4,14 @@
 //! and shapes, finite, norm bound), answers with an ack, closes the round when every vehicle
 //! answered, the live ones did, or the round timeout passed, aggregates, and publishes the
 //! round's stats. After the last round it broadcasts the final g and tells the world to resume.
+//!
+//! In a multi-edge run (`[learning] cloud`) every `cloud_every_rounds`-th round and the last end
+//! with a cloud round: the edge puts its g and the round's samples on its host's bridge
+//! ([`transport::CLOUD_UPLOAD`]), which carries them to the cloud; the cloud's FedAvg over the
+//! edges comes back ([`transport::CLOUD_MODEL`]) and becomes the edge's g, broadcast with version
+//! [`CLOUD_VERSION_BASE`] + the cloud rounds closed, so the vehicles' lists say they ran the
+//! cloud's model. No answer within `cloud_timeout_s` (a cloud or link down): the edge keeps its
+//! own g and goes on.
 
 use anyhow::Context;
 use iceoryx2::prelude::*;
@@ -41,6 +49,19 @@ pub fn reject_name(code: u32) -> &'static str {
 /// The file [`FlEdge::persist_final`] writes in the prefix's state folder.
 pub const FINAL_MODEL_FILE: &str = "edge_final_model.invm";
 
+/// The version of a model the cloud aggregated: this plus the cloud rounds closed so far
+/// (`[learning] rounds` ≤ 10 000 keeps the edges' own versions below it).
+pub const CLOUD_VERSION_BASE: u32 = 100_000;
+/// `ModelHeader::purpose` of the cloud exchange's models (the edge's upload, the cloud's answer).
+pub const MODEL_CLOUD: u32 = 3;
+
+/// The edge's ports to its host's bridge for the cloud rounds.
+struct CloudPorts {
+    up: transport::ModelOutlet,
+    down: transport::ModelInlet,
+    bytes: Vec<u8>,
+}
+
 pub struct FlEdge {
     cfg: LearningConfig,
     k: usize,
@@ -51,6 +72,8 @@ pub struct FlEdge {
     upload: transport::UploadServer,
     bytes: Vec<u8>,
     clock: Arc<dyn Clock>,
+    /// Multi-edge runs only (`[learning] cloud`).
+    cloud: Option<CloudPorts>,
 }
 
 /// How an FL phase ended.
@@ -81,7 +104,16 @@ impl FlEdge {
         let pretrained = global_from_params(det.net.params()).context("pretrained model")?;
         let max_bytes = wire::encoded_len(pretrained.params.len());
         let (upload_svc, upload) = transport::upload_server(node)?;
+        let cloud = match cfg.learning.cloud {
+            true => Some(CloudPorts {
+                up: transport::model_outlet_on(node, transport::CLOUD_UPLOAD, max_bytes)?,
+                down: transport::model_inlet_on(node, transport::CLOUD_MODEL)?,
+                bytes: Vec::with_capacity(max_bytes),
+            }),
+            false => None,
+        };
         Ok(Self {
+            cloud,
             cfg: cfg.learning.clone(),
             k: cfg.traffic.intelligent_vehicles as usize,
             model: transport::model_outlet(node, max_bytes)?,
@@ -129,7 +161,7 @@ impl FlEdge {
         };
         // The model only: the FL status of the phase (its FL_DONE, its duration) was published
         // by the edge that ran it and stays the monitor's record.
-        self.broadcast(&g, run_id, 0, MODEL_FINAL, 0.0);
+        self.broadcast(&g, g.round, run_id, 0, MODEL_FINAL, 0.0);
         tracing::info!(
             version = g.round,
             "restarted after the rounds: final global model restored"
@@ -143,14 +175,24 @@ impl FlEdge {
         self.status.offer_history();
     }
 
-    fn broadcast(&mut self, g: &GlobalModel, run_id: u64, session: u64, purpose: u32, lr: f32) {
+    /// Broadcasts `g` (its version, `g.round`, is what the vehicles run and report) for round
+    /// `round` (the header's version: the round they train for, `server.global().round`).
+    fn broadcast(
+        &mut self,
+        g: &GlobalModel,
+        round: u32,
+        run_id: u64,
+        session: u64,
+        purpose: u32,
+        lr: f32,
+    ) {
         wire::encode_global_into(g, &mut self.bytes);
         let header = ModelHeader {
             layout_hash: my_layout_hash(),
             run_id,
             send_ns: self.clock.now_ns(),
             fl_session: session,
-            version: g.round,
+            version: round,
             purpose,
             rounds: self.cfg.rounds,
             lr,
@@ -204,6 +246,11 @@ impl FlEdge {
         let manifest = std::sync::Arc::clone(&self.pretrained.manifest);
         let ids: Vec<u32> = (0..self.k as u32).collect();
         let all = all_vehicles(self.k);
+        // The cloud's version of g once a cloud round answered (None: the edge's own g).
+        let mut cloud_version: Option<u32> = None;
+        let mut cloud_rounds = 0u32;
+        // Σ n_k of the latest aggregated round: the edge's FedAvg weight at the cloud.
+        let mut samples = 0u64;
         tracing::info!(
             rounds = self.cfg.rounds,
             vehicles = self.k,
@@ -212,9 +259,16 @@ impl FlEdge {
         for r in 0..self.cfg.rounds {
             let t0 = clock.now_ns();
             server.open_round(&ids)?;
-            let g = server.global().clone();
+            let g = labelled(server.global(), cloud_version);
             let lr = self.cfg.lr_for_round(r);
-            self.broadcast(&g, run_id, session, MODEL_TRAIN_ROUND, lr);
+            self.broadcast(
+                &g,
+                server.global().round,
+                run_id,
+                session,
+                MODEL_TRAIN_ROUND,
+                lr,
+            );
             let mut st = FlStatus {
                 run_id,
                 state: FL_ROUND_OPEN,
@@ -238,8 +292,37 @@ impl FlEdge {
             let stats = server.close_round()?;
             st.state = FL_ROUND_CLOSED;
             st.round_ns = clock.elapsed(t0).as_nanos() as u64;
-            st.model_version = server.global().round;
             record_close(&mut st, &stats, self.k);
+            if matches!(stats.status, RoundStatus::Aggregated) {
+                cloud_version = None;
+                samples = stats
+                    .accepted
+                    .iter()
+                    .map(|&(c, _)| st.samples[c as usize] as u64)
+                    .sum();
+            }
+            if self.cfg.is_cloud_round(r) {
+                let c = cloud_rounds;
+                cloud_rounds += 1;
+                match self.cloud_round(node, &server, run_id, session, c, samples)? {
+                    CloudAnswer::Model(cloud_g) => {
+                        cloud_version = Some(CLOUD_VERSION_BASE + cloud_g.round);
+                        // The cloud's parameters, the edge's round count.
+                        server = FlServer::new(
+                            GlobalModel {
+                                round: server.global().round,
+                                ..cloud_g
+                            },
+                            self.cfg.aggregator(),
+                            self.cfg.validation(),
+                            self.cfg.round_policy(),
+                        );
+                    }
+                    CloudAnswer::None => {}
+                    CloudAnswer::Terminated => return Ok(PhaseEnd::Terminated),
+                }
+            }
+            st.model_version = cloud_version.unwrap_or(server.global().round);
             tracing::info!(
                 round = stats.round,
                 status = ?stats.status,
@@ -251,8 +334,8 @@ impl FlEdge {
             );
             self.publish(st);
         }
-        let g = server.global().clone();
-        self.broadcast(&g, run_id, session, MODEL_FINAL, 0.0);
+        let g = labelled(server.global(), cloud_version);
+        self.broadcast(&g, server.global().round, run_id, session, MODEL_FINAL, 0.0);
         self.persist_final(&domain.state_dir(), run_id, &g);
         self.publish(FlStatus {
             run_id,
@@ -270,6 +353,111 @@ impl FlEdge {
             "FL phase done"
         );
         Ok(PhaseEnd::Done)
+    }
+
+    /// Cloud round `c`: puts g (as an update of `samples` samples) on the cloud upload service
+    /// and waits up to `cloud_timeout_s` for the cloud's model of that round.
+    fn cloud_round(
+        &mut self,
+        node: &Node<transport::IpcService>,
+        server: &FlServer,
+        run_id: u64,
+        session: u64,
+        c: u32,
+        samples: u64,
+    ) -> anyhow::Result<CloudAnswer> {
+        let clock = Arc::clone(&self.clock);
+        let Some(cloud) = self.cloud.as_mut() else {
+            return Ok(CloudAnswer::None);
+        };
+        // No aggregated round yet: nothing of this edge's fleet to add to the cloud's model.
+        if samples == 0 {
+            tracing::warn!(
+                cloud_round = c,
+                "no aggregated round: not uploading to the cloud"
+            );
+            return Ok(CloudAnswer::None);
+        }
+        let g = server.global();
+        let update = invs_learning::ModelUpdate {
+            client_id: 0,
+            round: c,
+            num_samples: samples,
+            manifest: Arc::clone(&g.manifest),
+            params: g.params.clone(),
+        };
+        wire::encode_update_into(&update, &mut cloud.bytes);
+        let header = ModelHeader {
+            layout_hash: my_layout_hash(),
+            run_id,
+            send_ns: clock.now_ns(),
+            fl_session: session,
+            version: c,
+            purpose: MODEL_CLOUD,
+            rounds: g.round,
+            lr: 0.0,
+            num_bytes: cloud.bytes.len() as u32,
+            _reserved: 0,
+        };
+        let t0 = clock.now_ns();
+        cloud
+            .up
+            .send_slice(&cloud.bytes, header)
+            .map_err(|e| anyhow::anyhow!("cannot send the edge's model to the cloud: {e}"))?;
+        tracing::info!(
+            cloud_round = c,
+            samples,
+            bytes = cloud.bytes.len(),
+            "model sent to the cloud"
+        );
+        let timeout = Duration::from_secs_f64(self.cfg.cloud_timeout_s);
+        let manifest = Arc::clone(&g.manifest);
+        while clock.elapsed(t0) < timeout {
+            let mut got = None;
+            let _ = cloud.down.for_each(|s| {
+                let h = *s.user_header();
+                let n = (h.num_bytes as usize).min(s.payload().len());
+                if h.run_id == run_id && h.fl_session == session && h.version == c {
+                    // Empty: the cloud round kept its previous model (too few edges).
+                    got = Some((n > 0).then(|| wire::decode_global(&s.payload()[..n], &manifest)));
+                }
+            });
+            match got {
+                Some(None) => {
+                    tracing::warn!(
+                        cloud_round = c,
+                        "the cloud kept its model: the edge keeps its own"
+                    );
+                    return Ok(CloudAnswer::None);
+                }
+                Some(Some(Ok(m))) if m.params.iter().all(|v| v.is_finite()) => {
+                    tracing::info!(
+                        cloud_round = c,
+                        version = CLOUD_VERSION_BASE + m.round,
+                        wait_s = clock.elapsed(t0).as_secs_f64(),
+                        "cloud model received"
+                    );
+                    return Ok(CloudAnswer::Model(m));
+                }
+                Some(Some(Ok(_))) => {
+                    tracing::warn!(cloud_round = c, "cloud model not finite: ignored")
+                }
+                Some(Some(Err(e))) => tracing::warn!(cloud_round = c, "cloud model ignored: {e}"),
+                None => {}
+            }
+            match node.wait(Duration::from_millis(10)) {
+                Ok(()) | Err(iceoryx2::node::NodeWaitFailure::Interrupt) => {}
+                Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) => {
+                    return Ok(CloudAnswer::Terminated);
+                }
+            }
+        }
+        tracing::warn!(
+            cloud_round = c,
+            timeout_s = timeout.as_secs_f64(),
+            "no cloud model in time: the edge keeps its own"
+        );
+        Ok(CloudAnswer::None)
     }
 
     /// The open round (started at `t0`): answers uploads until the server closes it or every
@@ -317,6 +505,23 @@ impl FlEdge {
             }
         }
     }
+}
+
+/// What a cloud round gave the edge.
+enum CloudAnswer {
+    Model(GlobalModel),
+    /// No model: the edge keeps its own g.
+    None,
+    Terminated,
+}
+
+/// `g` as broadcast: with the cloud's version once the cloud's model is g.
+fn labelled(g: &GlobalModel, cloud_version: Option<u32>) -> GlobalModel {
+    let mut out = g.clone();
+    if let Some(v) = cloud_version {
+        out.round = v;
+    }
+    out
 }
 
 /// The mask of vehicles 0..k.

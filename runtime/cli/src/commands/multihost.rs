@@ -46,6 +46,30 @@ pub struct Args {
     /// replayed and unsigned.
     #[arg(long, hide = true, default_value_t = 0)]
     pub inject_bad_every: u32,
+    /// Many edges and a cloud: N edges (2–16), each this system with its own fleet
+    /// (`[scenario] seed` + e), and a cloud host averaging the edges' models every `[learning]
+    /// cloud_every_rounds` edge rounds; needs live FL. OUT/multi_edge.json, OUT/edge_<e>/.
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub edges: u32,
+    /// One edge of a multi-edge run (set by `--edges`): this edge's index.
+    #[arg(long, hide = true, requires_all = ["cloud_netns", "cloud_connect", "cloud_keys", "cloud_key_prefix"])]
+    pub edge_index: Option<u32>,
+    /// One edge of a multi-edge run: the cloud host's network namespace.
+    #[arg(long, hide = true)]
+    pub cloud_netns: Option<String>,
+    /// One edge of a multi-edge run: the cloud's zenoh endpoint.
+    #[arg(long, hide = true)]
+    pub cloud_connect: Option<String>,
+    /// One edge of a multi-edge run: the cloud link's keys folder.
+    #[arg(long, hide = true)]
+    pub cloud_keys: Option<PathBuf>,
+    /// One edge of a multi-edge run: the cloud link's zenoh key prefix.
+    #[arg(long, hide = true)]
+    pub cloud_key_prefix: Option<String>,
+    /// Fault injection (tests): with --edges, `E:N` takes edge E's link to the cloud down once
+    /// N cloud models reached it; for one edge of a multi-edge run, N.
+    #[arg(long, hide = true, value_name = "E:N|N")]
+    pub inject_cloud_link_down_after: Option<String>,
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
@@ -62,7 +86,47 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         quiet: args.quiet,
         no_eval: args.no_eval,
         inject_bad_every: args.inject_bad_every,
+        edges: args.edges,
+        cloud_link_down: match &args.inject_cloud_link_down_after {
+            Some(v) if args.edges > 1 => Some(parse_edge_n(v)?),
+            _ => None,
+        },
+        cloud: match (
+            args.edge_index,
+            args.cloud_netns,
+            args.cloud_connect,
+            args.cloud_keys,
+            args.cloud_key_prefix,
+        ) {
+            (Some(edge_index), Some(netns), Some(endpoint), Some(keys_dir), Some(key_prefix)) => {
+                Some(multihost::EdgeCloud {
+                    edge_index,
+                    netns,
+                    endpoint,
+                    keys_dir,
+                    key_prefix,
+                    link_down_after: match &args.inject_cloud_link_down_after {
+                        Some(n) => n.parse().map_err(|_| {
+                            anyhow::anyhow!("--inject-cloud-link-down-after {n:?}: not a count")
+                        })?,
+                        None => 0,
+                    },
+                })
+            }
+            _ => None,
+        },
     };
+    if opts.edges > 1 {
+        let r = invs_campaigns::multi_edge::run(&cfg, &path, &opts, |line| eprintln!("{line}"))?;
+        print!("{}", r.to_text());
+        println!(
+            "written: {} (multi_edge.json; each edge's run in edge_<e>/, logs/, network/cloud.json)",
+            opts.out
+                .as_deref()
+                .map_or_else(|| "runs/<start time>".into(), |p| p.display().to_string())
+        );
+        return Ok(());
+    }
     let o = multihost::run(&cfg, &path, &opts, |line| eprintln!("{line}"))?;
     print!("{}", o.to_text());
     println!(
@@ -95,4 +159,11 @@ pub fn keygen(config: &Path, args: KeygenArgs) -> anyhow::Result<()> {
         args.out.display()
     );
     Ok(())
+}
+
+/// `E:N` of `--inject-cloud-link-down-after`.
+fn parse_edge_n(v: &str) -> anyhow::Result<(u32, u32)> {
+    let bad = || anyhow::anyhow!("--inject-cloud-link-down-after {v:?}: expected E:N");
+    let (e, n) = v.split_once(':').ok_or_else(bad)?;
+    Ok((e.parse().map_err(|_| bad())?, n.parse().map_err(|_| bad())?))
 }

@@ -74,6 +74,29 @@ pub enum Role {
     },
     /// Multi-host: this host's bridge (zenoh between hosts, signed; `[network]`).
     Bridge(BridgeArgs),
+    /// Multi-edge (`multihost --edges N`): the cloud host, averaging the edges' models every
+    /// `[learning] cloud_every_rounds` edge rounds (invs-bridge's `cloud`).
+    Cloud(CloudArgs),
+}
+
+/// `node cloud`: the cloud host's zenoh side and its rounds.
+#[derive(Debug, clap::Args)]
+pub struct CloudArgs {
+    /// Edges of the run (their keys `edge_<e>.pub` are in --keys).
+    #[arg(long)]
+    pub edges: u32,
+    /// zenoh endpoint to listen on (repeatable), e.g. tcp/10.232.0.1:7448.
+    #[arg(long, required = true)]
+    pub listen: Vec<String>,
+    /// Folder with `cloud.key` and every `edge_<e>.pub`.
+    #[arg(long)]
+    pub keys: std::path::PathBuf,
+    /// The cloud link's zenoh key prefix (the edges' `--cloud-key-prefix`).
+    #[arg(long)]
+    pub key_prefix: String,
+    /// Write the cloud's rounds and traffic to this JSON file every second.
+    #[arg(long)]
+    pub stats: Option<std::path::PathBuf>,
 }
 
 /// `node bridge`: what the command line changes of `[network]`, and the fault injection.
@@ -108,6 +131,19 @@ pub struct BridgeArgs {
     /// link heals (`multihost --impair-for`); 0 = they last.
     #[arg(long, default_value_t = 0)]
     pub impair_until_realtime_ns: u64,
+    /// Multi-edge, the edge host: the folder with this edge's cloud-link key
+    /// (`edge_<e>.key`) and `cloud.pub`; the cloud's endpoint goes in --connect.
+    #[arg(long, requires_all = ["edge_index", "cloud_key_prefix"])]
+    pub cloud_keys: Option<std::path::PathBuf>,
+    /// Multi-edge: this edge's index among the run's edges.
+    #[arg(long)]
+    pub edge_index: Option<u32>,
+    /// Multi-edge: the cloud link's zenoh key prefix.
+    #[arg(long)]
+    pub cloud_key_prefix: Option<String>,
+    /// Fault injection (tests): take the link to the cloud down once N cloud models came.
+    #[arg(long, hide = true, default_value_t = 0)]
+    pub inject_cloud_link_down_after: u32,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -145,6 +181,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             }
         }
         Role::Bridge(b) => bridge(&ctx, b)?,
+        Role::Cloud(c) => cloud(&ctx, c)?,
         Role::Vehicle {
             id,
             inject_malformed,
@@ -197,6 +234,7 @@ fn context(config: &Path, args: &Args) -> anyhow::Result<NodeContext> {
         Role::Edge => "edge".to_string(),
         Role::Fleet { vehicles } => format!("vehicle_{}", vehicles.start),
         Role::Bridge(_) => "bridge_out".to_string(),
+        Role::Cloud(_) => "cloud".to_string(),
     };
     // One node of each name per domain; what a dead one left behind is reclaimed first.
     domain.refuse_if_running(|n| n == name)?;
@@ -231,6 +269,10 @@ fn bridge(ctx: &NodeContext, b: BridgeArgs) -> anyhow::Result<()> {
         loss,
         inject_bad_every,
         impair_until_realtime_ns,
+        cloud_keys,
+        edge_index,
+        cloud_key_prefix,
+        inject_cloud_link_down_after,
     } = b;
     let mut net = ctx.cfg.network.clone();
     if !listen.is_empty() {
@@ -266,11 +308,48 @@ fn bridge(ctx: &NodeContext, b: BridgeArgs) -> anyhow::Result<()> {
         inject_bad_every,
         learning: ctx.cfg.learning.enabled,
         impair_until_realtime_ns,
+        cloud: cloud_keys.map(|keys_dir| invs_bridge::cloud::CloudLinkOptions {
+            keys_dir,
+            edge_index: edge_index.unwrap_or(0),
+            key_prefix: cloud_key_prefix.unwrap_or_default(),
+            link_down_after: inject_cloud_link_down_after,
+        }),
     })?;
     eprintln!(
         "bridge {}: {} ticks, {} messages rejected",
         s.host,
         s.ticks,
+        s.rejected.total()
+    );
+    Ok(())
+}
+
+/// `node cloud`: w⁰ from `[detector] weights`, then the cloud's rounds until SIGTERM.
+fn cloud(ctx: &NodeContext, c: CloudArgs) -> anyhow::Result<()> {
+    let cfg = &ctx.cfg;
+    let det = invs_perception::Detector::from_weights(
+        &cfg.detector.weights,
+        invs_perception::DecodeParams::from_config(&cfg.detector),
+    )
+    .map_err(|e| {
+        anyhow::anyhow!(
+            "the cloud cannot load w⁰ {}: {e}",
+            cfg.detector.weights.display()
+        )
+    })?;
+    let initial = invs_learning::perception::global_from_params(det.net.params())?;
+    let s = invs_bridge::cloud::run(invs_bridge::cloud::CloudOptions {
+        edges: c.edges,
+        listen: c.listen,
+        keys_dir: c.keys,
+        key_prefix: c.key_prefix,
+        learning: cfg.learning.clone(),
+        initial,
+        stats: c.stats,
+    })?;
+    eprintln!(
+        "cloud: {} rounds, {} messages rejected",
+        s.rounds.len(),
         s.rejected.total()
     );
     Ok(())
