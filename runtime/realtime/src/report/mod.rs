@@ -179,7 +179,7 @@ impl LearningReport {
             .iter()
             .map(|m| {
                 let bits = |mask: u32| -> Vec<u32> {
-                    (0..invs_msgs::MAX_VEHICLES as u32)
+                    (0..invs_msgs::MAX_FL_VEHICLES as u32)
                         .filter(|v| mask & (1 << v) != 0)
                         .collect()
                 };
