@@ -164,7 +164,7 @@ fn a_recorded_smoke_run_reads_back_and_replays_identically() {
     for (schema, n) in [
         ("foxglove.PointCloud", 2),
         ("foxglove.SceneUpdate", 2 + 2),
-        ("foxglove.FrameTransform", 2),
+        ("foxglove.FrameTransforms", 2),
     ] {
         let got = rec.channels.iter().filter(|c| c.schema == schema).count();
         assert_eq!(got, n, "{schema} channels: {:?}", rec.channels);
@@ -185,12 +185,12 @@ fn a_recorded_smoke_run_reads_back_and_replays_identically() {
     assert!(att.damage.is_none(), "{:?}", att.damage);
     assert_eq!(att.of(Stream::GlobalMap).count() as u64, maps);
 
-    // The Python `mcap` package (`.ci/run` installs it).
+    // The Python `mcap` and `protobuf` packages (tests/run.sh installs them).
     require_tool(
         "python3",
-        &["-c", "import mcap; print('mcap ok')"],
+        &["-c", "import mcap, google.protobuf; print('mcap ok')"],
         "mcap ok",
-        "python3 -m pip install mcap",
+        "python3 -m pip install mcap protobuf==7.37.1",
     );
     let py = Command::new("python3")
         .arg(workspace_root().join("examples/python/read_recording.py"))
@@ -214,7 +214,7 @@ fn a_recorded_smoke_run_reads_back_and_replays_identically() {
     assert_eq!(t["/view/vehicle_0/points"]["schema"], "foxglove.PointCloud");
     assert_eq!(t["/view/global_map"]["schema"], "foxglove.SceneUpdate");
     assert_eq!(t["/view/truth"]["schema"], "foxglove.SceneUpdate");
-    assert_eq!(t["/tf/vehicle_1"]["schema"], "foxglove.FrameTransform");
+    assert_eq!(t["/tf/vehicle_1"]["schema"], "foxglove.FrameTransforms");
     assert_eq!(v["clouds_checked"].as_u64(), Some(2 * frames));
     let py_frames: Vec<u64> = v["map_frames"]
         .as_array()

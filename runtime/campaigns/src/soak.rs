@@ -76,6 +76,7 @@ pub fn run(cfg: &Config, config_path: &Path, opts: &SoakOptions) -> anyhow::Resu
             record: opts.record.clone(),
             record_clouds: opts.record_clouds,
             record_profile: Default::default(),
+            view: None,
             no_eval: true,
             vehicles: opts.vehicles,
             inject_malformed: Vec::new(),

@@ -5,7 +5,9 @@
 //! each vehicle's cloud and object list, the truth and the global map, serving the Foxglove
 //! WebSocket protocol (the `foxglove` crate's server, subprotocol `foxglove.websocket.v1`) with
 //! the recording's view channels — the same messages, made by the same functions
-//! ([`invs_record::view::Views::encode`]).
+//! ([`invs_record::view::Views::encode`]). The crate's server negotiates the protocol as
+//! `foxglove.sdk.v1`; clients offering its first name `foxglove.websocket.v1` (Lichtblick,
+//! ws-protocol clients) are served too (`compat.rs`).
 //!
 //! Off the real-time path by construction:
 //! - its own process, niced, so a viewer never shares a node's address space or locks;
@@ -19,6 +21,7 @@
 //!   so a slow, absent or vanished viewer costs the viewer process memory at most, never a
 //!   publisher a wait.
 
+mod compat;
 mod live;
 mod ports;
 

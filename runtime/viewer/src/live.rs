@@ -1,14 +1,17 @@
 //! The Foxglove WebSocket server and its channels: every view channel of the run advertised
 //! from the start (a client sees them before the first frame), each sample encoded by
-//! [`Views::encode`] only when a client subscribes to one of its channels.
+//! [`Views::encode`] only when a client subscribes to one of its channels. The server listens
+//! on loopback; clients connect through the [`Front`] on the user's address, which also
+//! accepts the protocol's old name.
 
+use crate::compat::Front;
 use crate::{ViewerError, ViewerOptions};
 use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, WebSocketServerHandle};
 use invs_record::Stream;
 use invs_record::view::{self, Views};
 use std::collections::HashMap;
-use std::net::SocketAddr;
+use std::net::{Ipv4Addr, SocketAddr};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -38,7 +41,7 @@ pub(crate) struct Live {
     // Owns the channels; dropped last.
     _ctx: Arc<Context>,
     server: WebSocketServerHandle,
-    addr: SocketAddr,
+    front: Front,
     by_topic: HashMap<String, Arc<RawChannel>>,
     by_stream: HashMap<Stream, Vec<Arc<RawChannel>>>,
     views: Views,
@@ -74,7 +77,7 @@ impl Live {
         let server = ctx
             .websocket_server()
             .name(format!("invs-runtime {}", env!("CARGO_PKG_VERSION")))
-            .bind(opts.addr.ip().to_string(), opts.addr.port())
+            .bind(Ipv4Addr::LOCALHOST.to_string(), 0)
             .message_backlog_size(opts.backlog.max(1))
             .listener(clients.clone())
             .start_blocking()
@@ -82,11 +85,21 @@ impl Live {
                 addr: opts.addr,
                 detail: e.to_string(),
             })?;
-        let addr = SocketAddr::new(opts.addr.ip(), server.port());
+        let inner = SocketAddr::from((Ipv4Addr::LOCALHOST, server.port()));
+        let front = match Front::start(opts.addr, inner) {
+            Ok(f) => f,
+            Err(e) => {
+                server.stop().wait_blocking();
+                return Err(ViewerError::Serve {
+                    addr: opts.addr,
+                    detail: e.to_string(),
+                });
+            }
+        };
         Ok(Self {
             _ctx: ctx,
             server,
-            addr,
+            front,
             by_topic,
             by_stream,
             views: Views::new(opts.rate_hz),
@@ -95,7 +108,7 @@ impl Live {
     }
 
     pub fn addr(&self) -> SocketAddr {
-        self.addr
+        self.front.addr()
     }
 
     /// Encodes one raw sample and hands its view messages to the server (which queues them
@@ -120,7 +133,9 @@ impl Live {
 
     /// Stops the server (closing every client's connection); how many clients connected.
     pub fn stop(self) -> u64 {
+        // The server's end closes the relays' inner sockets, then the front stops accepting.
         self.server.stop().wait_blocking();
+        drop(self.front);
         self.clients.connected.load(Ordering::Relaxed)
     }
 }

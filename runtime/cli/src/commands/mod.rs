@@ -17,6 +17,7 @@ pub mod scale;
 pub mod sim;
 pub mod soak;
 pub mod train;
+pub mod view;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -79,6 +80,8 @@ pub enum Command {
     /// Replay a recording into one node and compare its outputs with the recorded ones; or,
     /// with --points, run a vehicle node on real LiDAR (a ROS 2 bag or a KITTI folder).
     Replay(replay::Args),
+    /// Serve the live view of a running system to Foxglove / Lichtblick (WebSocket).
+    View(view::Args),
 }
 
 pub fn init_tracing(verbose: u8) {
@@ -125,6 +128,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Scale(a)) => scale::run(&config, a),
         Some(Command::Experiment(a)) => experiment::run(&config, a),
         Some(Command::Record(a)) => record::run(&config, a),
+        Some(Command::View(a)) => view::run(&config, a),
         Some(Command::Replay(a)) => replay::run(a, given_config.as_deref(), overrides()),
     }
 }

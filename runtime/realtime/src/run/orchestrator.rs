@@ -47,6 +47,11 @@ pub struct Args {
     #[arg(long, value_name = "PROFILE", default_value = "invs", requires = "record",
           value_parser = str::parse::<invs_replay::recorder::Profile>)]
     pub record_profile: invs_replay::recorder::Profile,
+    /// Serve the live view (Foxglove WebSocket protocol, for Foxglove and Lichtblick) on ADDR
+    /// while the run lasts [default ADDR: 127.0.0.1:8765]: `invs-runtime view` as a child
+    /// process, off the real-time path (logs/viewer.log).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    pub view: Option<std::net::SocketAddr>,
     /// No live status line.
     #[arg(long)]
     pub quiet: bool,
@@ -228,6 +233,11 @@ pub fn run_with(
         run_id,
         &live,
     )?;
+    // Before the nodes, as the recording: a viewer already connected sees the first frame.
+    let viewer = match args.view {
+        Some(addr) => Some(start_viewer(args, &claimed, addr)?),
+        None => None,
+    };
     // Before the nodes: the recording holds the run's first frame.
     let recorder = match &args.record {
         Some(p) => Some(start_recorder(cfg, config_path, args, &claimed, run_id, p)?),
@@ -249,6 +259,9 @@ pub fn run_with(
     // Whatever happened, stop every child before reporting.
     live.shutdown_ns.store(clock.now_ns(), Ordering::Relaxed);
     sup.shutdown(Duration::from_secs(3));
+    if let Some(v) = viewer {
+        v.stop();
+    }
     let _ = std::fs::remove_dir_all(claimed.domain.state_dir());
     let _ = sup.write_nodes(&nodes_json);
     let recording = recorder.map(|r| r.stop());
@@ -436,6 +449,25 @@ fn start_recorder(
         .with_profile(args.record_profile),
     )
     .with_context(|| format!("cannot start the recording {}", path.display()))
+}
+
+/// The live view of the run on `addr` (`--view`), serving before this returns.
+fn start_viewer(
+    args: &Args,
+    claimed: &Claimed,
+    addr: std::net::SocketAddr,
+) -> anyhow::Result<crate::run::viewer_child::ViewerChild> {
+    let v = crate::run::viewer_child::ViewerChild::spawn(
+        &claimed.exe,
+        &claimed.config_abs,
+        &claimed.prefix,
+        addr,
+        &claimed.log_dir,
+    )?;
+    if !args.quiet {
+        eprintln!("{}", v.ready_line);
+    }
+    Ok(v)
 }
 
 /// The supervisor of the run's node processes (none started yet).
