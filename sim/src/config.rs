@@ -4,7 +4,8 @@
 //! may list only what differs.
 
 use crate::layout;
-pub use crate::layout::Layout;
+use crate::layout::JunctionGrid;
+pub use crate::layout::{Layout, MAX_INTELLIGENT_VEHICLES};
 use crate::truth::VehicleKind;
 use invs_config::{FieldError, Validate, check_positive, check_range, join};
 use serde::{Deserialize, Serialize};
@@ -17,6 +18,15 @@ pub struct ScenarioConfig {
     pub frames: u32,
     pub rate_hz: f64,
     pub layout: Layout,
+    /// `layout = "grid"`: junctions in rows (south to north) and columns (west to east),
+    /// `block_m` apart centre to centre; the outer arms are `arm_length_m` long. Not written
+    /// out when they hold their defaults, so other layouts' files read as before.
+    #[serde(skip_serializing_if = "is_default_grid_rows")]
+    pub grid_rows: u32,
+    #[serde(skip_serializing_if = "is_default_grid_cols")]
+    pub grid_cols: u32,
+    #[serde(skip_serializing_if = "is_default_block_m")]
+    pub block_m: f64,
     /// Lanes per direction on every arm.
     pub lanes_per_direction: u32,
     pub lane_width_m: f64,
@@ -40,6 +50,9 @@ impl Default for ScenarioConfig {
             frames: 1010,
             rate_hz: 20.0,
             layout: Layout::Crossroad,
+            grid_rows: DEFAULT_GRID_ROWS,
+            grid_cols: DEFAULT_GRID_COLS,
+            block_m: DEFAULT_BLOCK_M,
             lanes_per_direction: 2,
             lane_width_m: 3.5,
             arm_length_m: 120.0,
@@ -48,6 +61,38 @@ impl Default for ScenarioConfig {
             region_x_m: [0.0, 80.0],
             region_y_m: [-40.0, 40.0],
         }
+    }
+}
+
+const DEFAULT_GRID_ROWS: u32 = 3;
+const DEFAULT_GRID_COLS: u32 = 3;
+const DEFAULT_BLOCK_M: f64 = 250.0;
+/// Most rows or columns a grid may have.
+pub const MAX_GRID_SIDE: u32 = 12;
+
+fn is_default_grid_rows(v: &u32) -> bool {
+    *v == DEFAULT_GRID_ROWS
+}
+
+fn is_default_grid_cols(v: &u32) -> bool {
+    *v == DEFAULT_GRID_COLS
+}
+
+fn is_default_block_m(v: &f64) -> bool {
+    *v == DEFAULT_BLOCK_M
+}
+
+impl ScenarioConfig {
+    /// Where this layout's junctions stand (one at the origin but for a grid).
+    pub fn junction_grid(&self) -> JunctionGrid {
+        JunctionGrid::new(
+            self.layout,
+            (self.grid_rows, self.grid_cols),
+            self.block_m,
+            self.lanes_per_direction,
+            self.lane_width_m,
+            self.arm_length_m,
+        )
     }
 }
 
@@ -78,7 +123,24 @@ impl Validate for ScenarioConfig {
         check_range(s, "building_setback_m", self.building_setback_m, 0.5, 50.0)?;
         check_interval(s, "building_height_m", self.building_height_m, 1.0, 300.0)?;
         check_interval(s, "region_x_m", self.region_x_m, -500.0, 500.0)?;
-        check_interval(s, "region_y_m", self.region_y_m, -500.0, 500.0)
+        check_interval(s, "region_y_m", self.region_y_m, -500.0, 500.0)?;
+        if self.layout == Layout::Grid {
+            check_range(s, "grid_rows", self.grid_rows, 1, MAX_GRID_SIDE)?;
+            check_range(s, "grid_cols", self.grid_cols, 1, MAX_GRID_SIDE)?;
+            // Two junctions and room for a row of buildings and a queue between them.
+            let min_block_m = layout::min_block_m(self.lanes_per_direction, self.lane_width_m);
+            if !(self.block_m >= min_block_m && self.block_m <= 2000.0) {
+                return Err(FieldError::new(
+                    join(s, "block_m"),
+                    format!(
+                        "{} is out of range (expected {min_block_m} ..= 2000 with {} lanes of \
+                         {} m: two junctions and a block of buildings between them)",
+                        self.block_m, self.lanes_per_direction, self.lane_width_m
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -266,8 +328,19 @@ impl Default for TrafficConfig {
 
 impl Validate for TrafficConfig {
     fn validate(&self, s: &str) -> Result<(), FieldError> {
-        check_range(s, "intelligent_vehicles", self.intelligent_vehicles, 1, 16)?;
-        check_range(s, "ordinary_vehicles", self.ordinary_vehicles, 0, 200)?;
+        // The lower bound and the layout's own limit (its spawn points) are
+        // `validate_world`'s, which names the layout.
+        if self.intelligent_vehicles > MAX_INTELLIGENT_VEHICLES {
+            return Err(FieldError::new(
+                join(s, "intelligent_vehicles"),
+                format!(
+                    "{} is out of range (expected 1 ..= {MAX_INTELLIGENT_VEHICLES}, the most \
+                     any layout has)",
+                    self.intelligent_vehicles
+                ),
+            ));
+        }
+        check_range(s, "ordinary_vehicles", self.ordinary_vehicles, 0, 4096)?;
         // The mix's fields are named as the kinds are.
         let weights = self.kind_mix.weights();
         for (kind, v) in weights {
@@ -455,47 +528,45 @@ pub fn validate_world(
             ),
         ));
     }
-    let spawns = layout::intelligent_spawn_points(scenario.layout, scenario.lanes_per_direction);
-    if traffic.intelligent_vehicles as usize > spawns.len() {
+    let grid = scenario.junction_grid();
+    let spawns = layout::spawn_points(&grid);
+    let k = traffic.intelligent_vehicles;
+    if k == 0 || k as usize > spawns.len() {
         return Err(FieldError::new(
             "traffic.intelligent_vehicles",
             format!(
-                "{} intelligent vehicles but the {:?} layout has only {} spawn points",
-                traffic.intelligent_vehicles,
+                "{k} is out of range (expected 1 ..= {n}): the {:?} layout has only {n} spawn \
+                 points",
                 scenario.layout,
-                spawns.len()
+                n = spawns.len()
             ),
         ));
     }
-    // Every spawn point in use must lie on its entry lane with room for the longest body.
+    // Every spawn point in use must lie on its entry lane with room for the longest body (a
+    // grid's points are made to fit their lanes).
     let entry_m = layout::entry_length_m(
         scenario.arm_length_m,
         scenario.lanes_per_direction,
         scenario.lane_width_m,
     );
-    if let Some(far) = spawns
-        .iter()
-        .take(traffic.intelligent_vehicles as usize)
-        .map(|p| p.before_stop_m as f64)
-        .reduce(f64::max)
+    if scenario.layout != Layout::Grid
+        && let Some(far) = spawns
+            .iter()
+            .take(k as usize)
+            .map(|p| p.before_stop_m as f64)
+            .reduce(f64::max)
         && far + crate::shapes::MAX_LENGTH_M as f64 > entry_m
     {
         return Err(FieldError::new(
             "scenario.arm_length_m",
             format!(
-                "{} intelligent vehicles need entry lanes of at least {:.0} m (spawn points up \
+                "{k} intelligent vehicles need entry lanes of at least {:.0} m (spawn points up \
                  to {far} m before the stop line), the arms give {entry_m:.0} m",
-                traffic.intelligent_vehicles,
                 far + crate::shapes::MAX_LENGTH_M as f64
             ),
         ));
     }
-    let capacity = layout::vehicle_capacity(
-        scenario.layout,
-        scenario.arm_length_m,
-        scenario.lanes_per_direction,
-        scenario.lane_width_m,
-    );
+    let capacity = layout::vehicle_capacity(&grid);
     let total = (traffic.intelligent_vehicles + traffic.ordinary_vehicles) as usize;
     if total > capacity {
         return Err(FieldError::new(
@@ -558,6 +629,22 @@ mod tests {
         let e = e.unwrap_err();
         assert_eq!(e.path, "traffic.intelligent_vehicles");
         assert!(e.message.contains("only 16 spawn points"), "{}", e.message);
+        assert!(e.message.contains("1 ..= 16"), "{}", e.message);
+        let t0 = TrafficConfig {
+            intelligent_vehicles: 0,
+            ..Default::default()
+        };
+        t0.validate("traffic").unwrap();
+        let e = validate_world(&ScenarioConfig::default(), &t0, &LidarConfig::default());
+        assert!(e.unwrap_err().message.contains("1 ..= 16"));
+        let t_max = TrafficConfig {
+            intelligent_vehicles: MAX_INTELLIGENT_VEHICLES + 1,
+            ..Default::default()
+        };
+        assert_eq!(
+            t_max.validate("traffic").unwrap_err().path,
+            "traffic.intelligent_vehicles"
+        );
         let tj = ScenarioConfig {
             layout: Layout::Tjunction,
             ..Default::default()
@@ -592,6 +679,80 @@ mod tests {
         };
         let e = validate_world(&ScenarioConfig::default(), &t, &LidarConfig::default());
         assert_eq!(e.unwrap_err().path, "traffic.ordinary_vehicles");
+    }
+
+    #[test]
+    fn grid_fields_are_checked_and_only_written_when_set() {
+        let grid = ScenarioConfig {
+            layout: Layout::Grid,
+            ..Default::default()
+        };
+        grid.validate("scenario").unwrap();
+        let bad = |f: fn(&mut ScenarioConfig), path: &str| {
+            let mut c = grid.clone();
+            f(&mut c);
+            assert_eq!(c.validate("scenario").unwrap_err().path, path);
+        };
+        bad(|c| c.grid_rows = 0, "scenario.grid_rows");
+        bad(|c| c.grid_cols = MAX_GRID_SIDE + 1, "scenario.grid_cols");
+        // Two junctions of 2 · (2 · 3.5 + 5) m need 40 m of road between them.
+        bad(|c| c.block_m = 63.0, "scenario.block_m");
+        let mut ok = grid.clone();
+        ok.block_m = 64.0;
+        ok.validate("scenario").unwrap();
+        // Other layouts ignore them, and files without them serialize as before.
+        let mut cross = ScenarioConfig {
+            grid_rows: 0,
+            ..Default::default()
+        };
+        cross.validate("scenario").unwrap();
+        cross.grid_rows = DEFAULT_GRID_ROWS;
+        let text = toml::to_string(&cross).unwrap();
+        assert!(
+            !text.contains("grid") && !text.contains("block_m"),
+            "{text}"
+        );
+        let text = toml::to_string(&ScenarioConfig {
+            grid_rows: 4,
+            ..grid
+        })
+        .unwrap();
+        assert!(
+            text.contains("grid_rows = 4") && !text.contains("grid_cols"),
+            "{text}"
+        );
+        assert_eq!(
+            toml::from_str::<ScenarioConfig>(&text).unwrap().grid_rows,
+            4
+        );
+    }
+
+    #[test]
+    fn a_grid_holds_its_spawn_points_and_its_vehicles() {
+        let grid = ScenarioConfig {
+            layout: Layout::Grid,
+            ..Default::default()
+        };
+        let n = layout::spawn_points(&grid.junction_grid()).len();
+        assert!(n >= 100, "{n}");
+        let lidar = LidarConfig::default();
+        let fits = |k: u32, o: u32| {
+            validate_world(
+                &grid,
+                &TrafficConfig {
+                    intelligent_vehicles: k,
+                    ordinary_vehicles: o,
+                    ..Default::default()
+                },
+                &lidar,
+            )
+        };
+        fits(n as u32, 0).unwrap();
+        let e = fits(n as u32 + 1, 0).unwrap_err();
+        assert!(e.message.contains(&format!("1 ..= {n}")), "{}", e.message);
+        let cap = layout::vehicle_capacity(&grid.junction_grid()) as u32;
+        assert_eq!(fits(1, cap).unwrap_err().path, "traffic.ordinary_vehicles");
+        fits(1, cap - 1).unwrap();
     }
 
     fn traffic_toml(sizes: &str) -> Result<TrafficConfig, String> {

@@ -1,13 +1,18 @@
-//! Road network and static scenery: arms with lanes, a junction with one connector per allowed
+//! Road network and static scenery: arms with lanes, junctions with one connector per allowed
 //! movement (straight, left, right), the conflict table between connectors, and buildings.
+//! A grid's junctions are joined by roads whose lanes are one junction's exit and the next
+//! one's entry; a route ends there and the vehicle takes a route of the next junction.
 //! Not an object map (the fused global map: invs-fusion; scoring one: invs-eval's `map`).
 //!
-//! World frame: x east, y north, z up, junction centre at the origin, road at z = 0. Traffic
-//! drives on the right. Arm `a` is the side a vehicle comes from: 0 west, 1 south, 2 east,
-//! 3 north; its inbound heading is `a·π/2`. Geometry is built for arm 0 (heading +x) and rotated.
+//! World frame: x east, y north, z up, the (middle) junction's centre at the origin, road at
+//! z = 0. Traffic drives on the right. Arm `a` is the side a vehicle comes from: 0 west,
+//! 1 south, 2 east, 3 north; its inbound heading is `a·π/2`. Geometry is built for arm 0
+//! (heading +x) and rotated, then moved to its junction.
 
 use crate::config::ScenarioConfig;
-use crate::layout::{CORNER_RADIUS_M, Layout, arms_of};
+use crate::layout::{CORNER_RADIUS_M, JunctionGrid, Layout, SpawnPoint, arms_of, spawn_points};
+/// The footprints' overlap test lives with the shapes (the layout's spawn points need it too).
+pub use crate::shapes::rects_overlap;
 use crate::shapes::{MAX_LENGTH_M, MAX_WIDTH_M};
 use glam::Vec2;
 use rand::{Rng, SeedableRng};
@@ -96,7 +101,8 @@ pub struct Segment {
     pub kind: SegKind,
 }
 
-/// Entry lane → connector → exit lane. Route coordinate `s` runs from the arm's end.
+/// Entry lane → connector → exit lane. Route coordinate `s` runs from the entry lane's start
+/// (an arm's end, or the previous junction's edge in a grid).
 #[derive(Debug, Clone, Copy)]
 pub struct Route {
     pub segs: [u16; 3],
@@ -108,7 +114,19 @@ pub struct Route {
     pub movement: Movement,
     /// Radius of the turn (infinite for straight on).
     pub radius_m: f32,
+    /// Junction the connector crosses.
+    pub junction: u16,
+    /// Index among its junction's routes (every junction of a map has the same routes).
+    pub local: u16,
+    /// Junction the exit lane leads to ([`NO_JUNCTION`]: off the map).
+    pub next_junction: u16,
+    /// This route's coordinate minus that of its twin on junction 0 (same connector shape):
+    /// how far the conflict table's positions shift.
+    pub clear_shift_m: f32,
 }
+
+/// [`Route::next_junction`] of an exit lane that leaves the map.
+pub const NO_JUNCTION: u16 = u16::MAX;
 
 impl Route {
     /// Index (0..3) of the segment holding route coordinate `s`.
@@ -141,14 +159,31 @@ pub struct Map {
     /// Half size of the square junction; the stop lines are at this distance from the centre.
     pub junction_half_m: f32,
     pub arm_length_m: f32,
+    /// The arms of every junction.
     pub arms: Vec<u8>,
+    /// Where the junctions stand (one at the origin but for a grid).
+    pub grid: JunctionGrid,
     pub segments: Vec<Segment>,
     pub routes: Vec<Route>,
-    /// `clear_s[((ca * 2 + cb) * n + a) * n + b]`: route coordinate past which a vehicle of
-    /// size class ca on route a can no longer touch one of class cb on route b in the junction;
-    /// −∞ when they never conflict.
+    /// `clear_s[((ca * 2 + cb) * n + a) * n + b]` for junction 0's n routes: route coordinate
+    /// past which a vehicle of size class ca on route a can no longer touch one of class cb on
+    /// route b in the junction; −∞ when they never conflict. Another junction's routes use
+    /// their twins' entries shifted by [`Route::clear_shift_m`].
     pub clear_s: Vec<f32>,
     pub buildings: Vec<Building>,
+    /// The intelligent vehicles' starting places (vehicle k takes point k).
+    pub spawns: Vec<SpawnPoint>,
+    /// (junction, arm) of every entry lane group, in order: where the ordinary vehicles are
+    /// first placed.
+    pub entries: Vec<(u16, u8)>,
+    /// (junction, arm) of the entries from the map's edge: where vehicles come back.
+    pub edge_entries: Vec<(u16, u8)>,
+    /// Routes starting on each segment (empty but for entry lanes), in route order.
+    pub routes_by_entry: Vec<Vec<u16>>,
+    /// `route_at[(junction · 4 + arm) · lanes + lane][movement]`: the route, or `u16::MAX`.
+    route_at: Vec<[u16; 3]>,
+    /// Junction 0's routes, the first ones (the conflict table's).
+    local_routes: usize,
 }
 
 fn rot(v: Vec2, a: f32) -> Vec2 {
@@ -194,36 +229,40 @@ pub fn exit_arm(arm: u8, m: Movement) -> u8 {
     }
 }
 
-/// Separating-axis test of two rectangles (centre, heading, half extents) grown by `margin`.
-pub fn rects_overlap(
-    c1: Vec2,
-    yaw1: f32,
-    h1: Vec2,
-    c2: Vec2,
-    yaw2: f32,
-    h2: Vec2,
-    margin: f32,
-) -> bool {
-    let (h1, h2) = (
-        h1 + Vec2::splat(margin * 0.5),
-        h2 + Vec2::splat(margin * 0.5),
-    );
-    let d = c2 - c1;
-    let r = h1.length() + h2.length();
-    if d.length_squared() > r * r {
-        return false;
+/// `g` moved by `by` (left as it is at the origin, so a single junction's numbers stay bit
+/// for bit those it always had).
+fn translate_geom(g: SegGeom, by: Vec2) -> SegGeom {
+    if by == Vec2::ZERO {
+        return g;
     }
-    let a1 = Vec2::from_angle(yaw1);
-    let a2 = Vec2::from_angle(yaw2);
-    let axes = [a1, a1.perp(), a2, a2.perp()];
-    for ax in axes {
-        let p1 = h1.x * a1.dot(ax).abs() + h1.y * a1.perp().dot(ax).abs();
-        let p2 = h2.x * a2.dot(ax).abs() + h2.y * a2.perp().dot(ax).abs();
-        if d.dot(ax).abs() > p1 + p2 {
-            return false;
-        }
+    match g {
+        SegGeom::Line { start, dir, len } => SegGeom::Line {
+            start: start + by,
+            dir,
+            len,
+        },
+        SegGeom::Arc {
+            center,
+            radius,
+            start_angle,
+            sign,
+            len,
+        } => SegGeom::Arc {
+            center: center + by,
+            radius,
+            start_angle,
+            sign,
+            len,
+        },
     }
-    true
+}
+
+fn movement_index(m: Movement) -> usize {
+    match m {
+        Movement::Straight => 0,
+        Movement::Left => 1,
+        Movement::Right => 2,
+    }
 }
 
 /// The sizes [`Map::new`] builds every arm from, in the arm's own frame (heading +x).
@@ -235,10 +274,16 @@ struct ArmGeometry {
 }
 
 /// Segment index of every (arm, lane)'s entry and exit lane (`u16::MAX`: no such lane).
+#[derive(Clone, Copy)]
 struct LaneEnds {
     entry: [[u16; 3]; 4],
     exit: [[u16; 3]; 4],
 }
+
+const NO_LANES: LaneEnds = LaneEnds {
+    entry: [[u16::MAX; 3]; 4],
+    exit: [[u16::MAX; 3]; 4],
+};
 
 impl ArmGeometry {
     /// Offset of lane `i`'s centre line from the road's centre line.
@@ -246,49 +291,97 @@ impl ArmGeometry {
         (i as f32 + 0.5) * self.lane_width_m
     }
 
-    /// Pushes every arm's entry and exit lanes onto `segments`, lane by lane.
+    /// Pushes every arm's entry and exit lanes onto `segments`, lane by lane: the single
+    /// junction's arms.
     fn lane_segments(&self, arms: &[u8], segments: &mut Vec<Segment>) -> LaneEnds {
-        let (j, arm_len) = (self.junction_half_m, self.arm_length_m);
-        let mut ends = LaneEnds {
-            entry: [[u16::MAX; 3]; 4],
-            exit: [[u16::MAX; 3]; 4],
-        };
+        let mut ends = NO_LANES;
         for &a in arms {
+            self.arm_lanes(a, self.arm_length_m, Vec2::ZERO, true, &mut ends, segments);
+        }
+        ends
+    }
+
+    /// Pushes arm `a`'s entry lanes (and its exit lanes with `exits`) onto `segments`: lanes
+    /// from `reach_m` before the centre `at` to the junction's edge and back.
+    fn arm_lanes(
+        &self,
+        a: u8,
+        reach_m: f32,
+        at: Vec2,
+        exits: bool,
+        ends: &mut LaneEnds,
+        segments: &mut Vec<Segment>,
+    ) {
+        let (j, arm_len) = (self.junction_half_m, reach_m);
+        {
             let ang = a as f32 * FRAC_PI_2;
             for i in 0..self.lanes {
                 let o = self.lane_offset_m(i);
                 // Inbound (heading +x in the arm's frame) on the right: y = −o.
                 ends.entry[a as usize][i as usize] = segments.len() as u16;
                 segments.push(Segment {
-                    geom: rotate_geom(
-                        SegGeom::Line {
-                            start: Vec2::new(-arm_len, -o),
-                            dir: Vec2::X,
-                            len: arm_len - j,
-                        },
-                        ang,
+                    geom: translate_geom(
+                        rotate_geom(
+                            SegGeom::Line {
+                                start: Vec2::new(-arm_len, -o),
+                                dir: Vec2::X,
+                                len: arm_len - j,
+                            },
+                            ang,
+                        ),
+                        at,
                     ),
                     kind: SegKind::Entry {
                         arm: a,
                         lane: i as u8,
                     },
                 });
+                if !exits {
+                    continue;
+                }
                 // Outbound (heading −x in the arm's frame): y = +o.
                 ends.exit[a as usize][i as usize] = segments.len() as u16;
                 segments.push(Segment {
-                    geom: rotate_geom(
-                        SegGeom::Line {
-                            start: Vec2::new(-j, o),
-                            dir: -Vec2::X,
-                            len: arm_len - j,
-                        },
-                        ang,
+                    geom: translate_geom(
+                        rotate_geom(
+                            SegGeom::Line {
+                                start: Vec2::new(-j, o),
+                                dir: -Vec2::X,
+                                len: arm_len - j,
+                            },
+                            ang,
+                        ),
+                        at,
                     ),
                     kind: SegKind::Exit {
                         arm: a,
                         lane: i as u8,
                     },
                 });
+            }
+        }
+    }
+
+    /// Every junction's lanes of a grid: an outer arm's entry and exit lanes, and once per
+    /// road between two junctions its lanes each way, each the entry of the junction it
+    /// leads to and the exit of the one it leaves.
+    fn grid_lane_segments(&self, g: &JunctionGrid, segments: &mut Vec<Segment>) -> Vec<LaneEnds> {
+        let mut ends = vec![NO_LANES; g.junctions()];
+        for (j, e) in ends.iter_mut().enumerate() {
+            for a in 0..4u8 {
+                let (reach, exits) = match g.neighbour(j, a) {
+                    Some(_) => (g.block_m - self.junction_half_m, false),
+                    None => (self.arm_length_m, true),
+                };
+                self.arm_lanes(a, reach, g.center(j), exits, e, segments);
+            }
+        }
+        for j in 0..g.junctions() {
+            for a in 0..4u8 {
+                if let Some(n) = g.neighbour(j, a) {
+                    let back = ((a + 2) % 4) as usize;
+                    ends[n].exit[back] = ends[j].entry[a as usize];
+                }
             }
         }
         ends
@@ -336,9 +429,15 @@ impl ArmGeometry {
         }
     }
 
-    /// One route per allowed movement from every entry lane; pushes its connector onto
-    /// `segments`.
-    fn routes(&self, arms: &[u8], ends: &LaneEnds, segments: &mut Vec<Segment>) -> Vec<Route> {
+    /// One route per allowed movement from every entry lane of the junction at `at`; pushes
+    /// its connector onto `segments`. `next[b]`: the junction exit arm b leads to.
+    fn routes(
+        &self,
+        arms: &[u8],
+        ends: &LaneEnds,
+        (junction, at, next): (u16, Vec2, [u16; 4]),
+        segments: &mut Vec<Segment>,
+    ) -> Vec<Route> {
         let mut routes = Vec::new();
         for &a in arms {
             let ang = a as f32 * FRAC_PI_2;
@@ -352,7 +451,7 @@ impl ArmGeometry {
                     let (geom, radius) = self.connector(m, o);
                     let c = segments.len() as u16;
                     segments.push(Segment {
-                        geom: rotate_geom(geom, ang),
+                        geom: translate_geom(rotate_geom(geom, ang), at),
                         kind: SegKind::Connector,
                     });
                     let e = ends.entry[a as usize][i as usize];
@@ -368,6 +467,10 @@ impl ArmGeometry {
                         lane: i as u8,
                         movement: m,
                         radius_m: radius,
+                        junction,
+                        local: routes.len() as u16,
+                        next_junction: next[b as usize],
+                        clear_shift_m: 0.0,
                     });
                 }
             }
@@ -386,6 +489,7 @@ impl Map {
         let j = half_road + CORNER_RADIUS_M;
         let arm_len = cfg.arm_length_m as f32;
         let arms = arms_of(cfg.layout);
+        let grid = cfg.junction_grid();
         let geo = ArmGeometry {
             lanes,
             lane_width_m: w,
@@ -393,8 +497,20 @@ impl Map {
             arm_length_m: arm_len,
         };
         let mut segments = Vec::new();
-        let lane_ends = geo.lane_segments(&arms, &mut segments);
-        let routes = geo.routes(&arms, &lane_ends, &mut segments);
+        let mut routes = Vec::new();
+        if cfg.layout == Layout::Grid {
+            let ends = geo.grid_lane_segments(&grid, &mut segments);
+            for (jn, e) in ends.iter().enumerate() {
+                let next =
+                    [0u8, 1, 2, 3].map(|b| grid.neighbour(jn, b).map_or(NO_JUNCTION, |n| n as u16));
+                let at = (jn as u16, grid.center(jn), next);
+                routes.extend(geo.routes(&arms, e, at, &mut segments));
+            }
+        } else {
+            let lane_ends = geo.lane_segments(&arms, &mut segments);
+            let at = (0, Vec2::ZERO, [NO_JUNCTION; 4]);
+            routes = geo.routes(&arms, &lane_ends, at, &mut segments);
+        }
         let mut map = Map {
             layout: cfg.layout,
             lanes,
@@ -403,14 +519,61 @@ impl Map {
             junction_half_m: j,
             arm_length_m: arm_len,
             arms,
+            grid,
             segments,
             routes,
             clear_s: Vec::new(),
             buildings: Vec::new(),
+            spawns: spawn_points(&grid),
+            entries: Vec::new(),
+            edge_entries: Vec::new(),
+            routes_by_entry: Vec::new(),
+            route_at: Vec::new(),
+            local_routes: 0,
         };
+        map.index_routes();
         map.clear_s = map.compute_conflicts();
-        map.buildings = map.make_buildings(cfg);
+        map.buildings = match cfg.layout {
+            Layout::Grid => map.make_grid_buildings(cfg),
+            _ => map.make_buildings(cfg),
+        };
         map
+    }
+
+    /// The lookup tables over the routes: by (junction, arm, lane, movement), by entry
+    /// segment, the entries, and every route's shift against its junction-0 twin.
+    fn index_routes(&mut self) {
+        let lanes = self.lanes as usize;
+        let junctions = self.grid.junctions();
+        self.route_at = vec![[u16::MAX; 3]; junctions * 4 * lanes];
+        self.routes_by_entry = vec![Vec::new(); self.segments.len()];
+        for (i, r) in self.routes.iter().enumerate() {
+            let at = (r.junction as usize * 4 + r.arm as usize) * lanes + r.lane as usize;
+            let slot = &mut self.route_at[at][movement_index(r.movement)];
+            if *slot == u16::MAX {
+                *slot = i as u16;
+            }
+            self.routes_by_entry[r.segs[0] as usize].push(i as u16);
+        }
+        let n0 = self.routes.iter().take_while(|r| r.junction == 0).count();
+        self.local_routes = n0;
+        for i in n0..self.routes.len() {
+            let twin = self.routes[self.routes[i].local as usize].start_s[1];
+            self.routes[i].clear_shift_m = self.routes[i].start_s[1] - twin;
+        }
+        for jn in 0..junctions {
+            for &a in &self.arms {
+                self.entries.push((jn as u16, a));
+                if self.layout != Layout::Grid || self.grid.neighbour(jn, a).is_none() {
+                    self.edge_entries.push((jn as u16, a));
+                }
+            }
+        }
+    }
+
+    /// Number of junctions.
+    pub fn junctions(&self) -> usize {
+        self.grid.junctions()
     }
 
     /// Position and heading at coordinate `s` of route `r`.
@@ -422,29 +585,38 @@ impl Map {
             .pose_at(s - route.start_s[k])
     }
 
+    /// Index into `clear_s` of junction-0 routes a and b.
     fn clear_index(&self, a: usize, ca: usize, b: usize, cb: usize) -> usize {
-        let n = self.routes.len();
+        let n = self.local_routes;
         ((ca * 2 + cb) * n + a) * n + b
     }
 
-    /// Routes a and b may not be in the junction together (vehicles of classes ca, cb).
+    /// Routes a and b may not be in the junction together (vehicles of classes ca, cb); routes
+    /// through different junctions never conflict.
     pub fn conflict(&self, a: usize, ca: usize, b: usize, cb: usize) -> bool {
-        self.clear_s[self.clear_index(a, ca, b, cb)] > f32::NEG_INFINITY
+        let (ra, rb) = (&self.routes[a], &self.routes[b]);
+        ra.junction == rb.junction
+            && self.clear_s[self.clear_index(ra.local as usize, ca, rb.local as usize, cb)]
+                > f32::NEG_INFINITY
     }
 
     /// A vehicle of class ca at coordinate `s_a` of route a still conflicts with a vehicle of
     /// class cb on route b.
     pub fn conflict_at(&self, a: usize, ca: usize, s_a: f32, b: usize, cb: usize) -> bool {
-        s_a <= self.clear_s[self.clear_index(a, ca, b, cb)]
+        let (ra, rb) = (&self.routes[a], &self.routes[b]);
+        ra.junction == rb.junction
+            && s_a - ra.clear_shift_m
+                <= self.clear_s[self.clear_index(ra.local as usize, ca, rb.local as usize, cb)]
     }
 
     /// Two routes conflict when the largest vehicle driving one of them through the junction
     /// (from its front at the stop line until its rear has left) could touch the largest vehicle
     /// on the other; the conflict on a ends at the last such position of a. Routes from the
     /// same entry lane never conflict: they follow each other.
+    /// Junction 0's routes stand for every junction's (the same shapes, moved).
     #[allow(clippy::needless_range_loop)]
     fn compute_conflicts(&self) -> Vec<f32> {
-        let n = self.routes.len();
+        let n = self.local_routes;
         let mut out = vec![f32::NEG_INFINITY; 4 * n * n];
         for ca in 0..2 {
             for cb in ca..2 {
@@ -479,7 +651,7 @@ impl Map {
 
     /// Poses along every route from the front at the stop line to the rear out of the junction.
     fn sweeps(&self, length_m: f32) -> Vec<Vec<(f32, Vec2, f32)>> {
-        let n = self.routes.len();
+        let n = self.local_routes;
         (0..n)
             .map(|r| {
                 let route = &self.routes[r];
@@ -563,17 +735,154 @@ impl Map {
         out
     }
 
-    /// Index of the route from (arm, lane) with movement `m`, if the map has it.
-    pub fn find_route(&self, arm: u8, lane: u8, m: Movement) -> Option<usize> {
-        self.routes
-            .iter()
-            .position(|r| r.arm == arm && r.lane == lane && r.movement == m)
+    /// Buildings of a grid: in every block between the roads (and beyond the outer junctions,
+    /// out to the map's edge), a block on each junction corner and rows along every road
+    /// side, with alleys between them, as the single junction's.
+    fn make_grid_buildings(&self, cfg: &ScenarioConfig) -> Vec<Building> {
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xB01D_1265);
+        let [hlo, hhi] = [
+            cfg.building_height_m[0] as f32,
+            cfg.building_height_m[1] as f32,
+        ];
+        let g = &self.grid;
+        let edge = self.half_road_m + cfg.building_setback_m as f32;
+        let far = self.arm_length_m * 0.95;
+        // (lo, hi, road at lo, road at hi) between the road lines and out to the edges.
+        let spans = |lines: Vec<f32>| {
+            let mut out = vec![(lines[0] - far, lines[0] - edge, false, true)];
+            for w in lines.windows(2) {
+                out.push((w[0] + edge, w[1] - edge, true, true));
+            }
+            let last = lines[lines.len() - 1];
+            out.push((last + edge, last + far, true, false));
+            out
+        };
+        let xs = spans((0..g.cols as usize).map(|c| g.center(c).x).collect());
+        let ys = spans(
+            (0..g.rows as usize)
+                .map(|r| g.center(r * g.cols as usize).y)
+                .collect(),
+        );
+        const CORNER_M: f32 = 22.0;
+        const BLOCK_M: f32 = 18.0;
+        const DEPTH_M: f32 = 14.0;
+        const ALLEY_M: f32 = 8.0;
+        let mut out = Vec::new();
+        let mut push = |x0: f32, x1: f32, y0: f32, y1: f32, rng: &mut ChaCha8Rng| {
+            out.push(Building {
+                center: Vec2::new(0.5 * (x0 + x1), 0.5 * (y0 + y1)),
+                half: Vec2::new(0.5 * (x1 - x0), 0.5 * (y1 - y0)),
+                height_m: rng.random_range(hlo..=hhi),
+            });
+        };
+        // Blocks of BLOCK_M along [lo, hi], leaving a corner block and an alley at a road end.
+        let run = |lo: f32, hi: f32, corner_lo: bool, corner_hi: bool| {
+            let skip = CORNER_M + ALLEY_M;
+            let (lo, hi) = (
+                lo + if corner_lo { skip } else { 0.0 },
+                hi - if corner_hi { skip } else { 0.0 },
+            );
+            let mut at = Vec::new();
+            let mut x = lo;
+            while x + BLOCK_M < hi {
+                at.push(x);
+                x += BLOCK_M + ALLEY_M;
+            }
+            at
+        };
+        for &(x0, x1, west, east) in &xs {
+            for &(y0, y1, south, north) in &ys {
+                for (road, cx, cy) in [
+                    (west && south, x0, y0),
+                    (east && south, x1 - CORNER_M, y0),
+                    (east && north, x1 - CORNER_M, y1 - CORNER_M),
+                    (west && north, x0, y1 - CORNER_M),
+                ] {
+                    if road {
+                        push(cx, cx + CORNER_M, cy, cy + CORNER_M, &mut rng);
+                    }
+                }
+                if south {
+                    for x in run(x0, x1, west, east) {
+                        push(x, x + BLOCK_M, y0, y0 + DEPTH_M, &mut rng);
+                    }
+                }
+                if north {
+                    for x in run(x0, x1, west, east) {
+                        push(x, x + BLOCK_M, y1 - DEPTH_M, y1, &mut rng);
+                    }
+                }
+                if west {
+                    for y in run(y0, y1, south, north) {
+                        push(x0, x0 + DEPTH_M, y, y + BLOCK_M, &mut rng);
+                    }
+                }
+                if east {
+                    for y in run(y0, y1, south, north) {
+                        push(x1 - DEPTH_M, x1, y, y + BLOCK_M, &mut rng);
+                    }
+                }
+            }
+        }
+        out
     }
 
-    /// The routes starting on (arm, lane).
+    /// Index of junction 0's route from (arm, lane) with movement `m`, if the map has it.
+    pub fn find_route(&self, arm: u8, lane: u8, m: Movement) -> Option<usize> {
+        self.find_route_at(0, arm, lane, m)
+    }
+
+    /// Index of junction `junction`'s route from (arm, lane) with movement `m`, if any.
+    pub fn find_route_at(&self, junction: u16, arm: u8, lane: u8, m: Movement) -> Option<usize> {
+        let at = (junction as usize * 4 + arm as usize) * self.lanes as usize + lane as usize;
+        self.route_at
+            .get(at)
+            .map(|r| r[movement_index(m)])
+            .filter(|&r| r != u16::MAX)
+            .map(usize::from)
+    }
+
+    /// Junction 0's routes starting on (arm, lane).
     pub fn routes_from(&self, arm: u8, lane: u8) -> impl Iterator<Item = usize> + '_ {
-        (0..self.routes.len())
-            .filter(move |&r| self.routes[r].arm == arm && self.routes[r].lane == lane)
+        (0..self.routes.len()).filter(move |&r| {
+            let route = &self.routes[r];
+            route.junction == 0 && route.arm == arm && route.lane == lane
+        })
+    }
+
+    /// The road's surface as rectangles (centre, half extents, heading): every arm and every
+    /// junction's square.
+    pub fn road_rects(&self) -> Vec<(Vec2, Vec2, f32)> {
+        let (w, l) = (self.half_road_m, self.arm_length_m);
+        let mut out = Vec::new();
+        for jn in 0..self.junctions() {
+            let at = self.grid.center(jn);
+            for &a in &self.arms {
+                let dir =
+                    Vec2::from_angle(a as f32 * std::f32::consts::FRAC_PI_2 + std::f32::consts::PI);
+                let reach = match (self.layout, self.grid.neighbour(jn, a)) {
+                    // A road between two junctions is drawn once, from its west or south end.
+                    (Layout::Grid, Some(_)) if a == 0 || a == 1 => continue,
+                    (Layout::Grid, Some(_)) => self.grid.block_m,
+                    _ => l,
+                };
+                let c = dir * (0.5 * reach);
+                out.push((
+                    if at == Vec2::ZERO { c } else { c + at },
+                    Vec2::new(0.5 * reach, w),
+                    dir.y.atan2(dir.x),
+                ));
+            }
+            out.push((at, Vec2::splat(self.junction_half_m), 0.0));
+        }
+        out
+    }
+
+    /// Half the side of a square around the origin that holds the whole map.
+    pub fn half_extent_m(&self) -> f32 {
+        let g = &self.grid;
+        let half_grid = 0.5 * (g.rows.max(g.cols) - 1) as f32 * g.block_m;
+        half_grid + self.arm_length_m
     }
 
     /// `true` when the BEV point lies inside a building (grown by `margin`).
@@ -588,7 +897,7 @@ impl Map {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::layout::{entry_length_m, intelligent_spawn_points};
+    use crate::layout::{entry_length_m, spawn_points};
     use invs_geometry::wrap_angle_rad_f32 as wrap;
 
     fn close(a: Vec2, b: Vec2) -> bool {
@@ -597,7 +906,7 @@ mod tests {
 
     #[test]
     fn sixteen_crossroad_spawn_points_apart_and_on_their_lanes() {
-        let sp = intelligent_spawn_points(Layout::Crossroad, 2);
+        let sp = spawn_points(&ScenarioConfig::default().junction_grid());
         assert_eq!(sp.len(), 16);
         // The first eight are pinned: earlier results and tests were made with them.
         assert_eq!(
@@ -624,7 +933,7 @@ mod tests {
                 ..Default::default()
             };
             let map = Map::new(&cfg);
-            let sp = intelligent_spawn_points(Layout::Crossroad, lanes);
+            let sp = spawn_points(&cfg.junction_grid());
             // The largest vehicle's footprint at each point, as the traffic places it.
             let rects: Vec<(Vec2, f32)> = sp
                 .iter()

@@ -155,17 +155,11 @@ pub fn render_bev(world: &mut World, o: &RenderOptions) -> Result<Image, RenderE
 /// Roads and buildings.
 fn draw_scenery(root: &Area<'_>, view: &View, world: &World) -> Result<(), RenderError> {
     let map = world.map();
-    let (w, l) = (map.half_road_m, map.arm_length_m);
     let road = colour(ROAD).filled();
-    for &a in &map.arms {
-        let dir = Vec2::from_angle(a as f32 * std::f32::consts::FRAC_PI_2 + std::f32::consts::PI);
-        let c = dir * (0.5 * l);
-        let r = rect(c, Vec2::new(0.5 * l, w), dir.y.atan2(dir.x));
+    for (c, half, yaw) in map.road_rects() {
+        let r = rect(c, half, yaw);
         root.draw(&Polygon::new(view.poly(&r), road)).map_err(err)?;
     }
-    let j = map.junction_half_m;
-    let r = rect(Vec2::ZERO, Vec2::splat(j), 0.0);
-    root.draw(&Polygon::new(view.poly(&r), road)).map_err(err)?;
     for b in &map.buildings {
         let r = rect(b.center, b.half, 0.0);
         root.draw(&Polygon::new(view.poly(&r), colour(BUILDING).filled()))
@@ -285,18 +279,11 @@ pub fn render_overlay(
         let root = BitMapBackend::with_buffer(&mut rgb, (side, side)).into_drawing_area();
         root.fill(&colour(PAPER)).map_err(err)?;
         let map = world.map();
-        let (w, l) = (map.half_road_m, map.arm_length_m);
-        for &a in &map.arms {
-            let dir =
-                Vec2::from_angle(a as f32 * std::f32::consts::FRAC_PI_2 + std::f32::consts::PI);
-            let r = rect(dir * (0.5 * l), Vec2::new(0.5 * l, w), dir.y.atan2(dir.x));
+        for (c, half, yaw) in map.road_rects() {
+            let r = rect(c, half, yaw);
             root.draw(&Polygon::new(view.poly(&r), colour(PAPER_ROAD).filled()))
                 .map_err(err)?;
         }
-        let j = map.junction_half_m;
-        let r = rect(Vec2::ZERO, Vec2::splat(j), 0.0);
-        root.draw(&Polygon::new(view.poly(&r), colour(PAPER_ROAD).filled()))
-            .map_err(err)?;
         for b in &map.buildings {
             let r = rect(b.center, b.half, 0.0);
             root.draw(&Polygon::new(

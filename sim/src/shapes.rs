@@ -1,8 +1,9 @@
 //! Vehicle bodies: each kind is a union of boxes (lower body + cabin, or cab + cargo box) with
 //! its own dimensions. The label box is the tight box around all parts, from the road up.
+//! Also the footprints' overlap test, which the traffic, the map and the spawn points use.
 
 use crate::truth::VehicleKind;
-use glam::Vec3;
+use glam::{Vec2, Vec3};
 
 /// One box of a vehicle's shape, in the vehicle frame (origin at the footprint centre on the
 /// road, x forward, z up).
@@ -68,6 +69,38 @@ pub fn parts(kind: VehicleKind, size_m: Vec3) -> [Part; 2] {
         z_m: [z0 * sz, z1 * sz],
         reflectivity: refl,
     })
+}
+
+/// Separating-axis test of two rectangles (centre, heading, half extents) grown by `margin`.
+pub fn rects_overlap(
+    c1: Vec2,
+    yaw1: f32,
+    h1: Vec2,
+    c2: Vec2,
+    yaw2: f32,
+    h2: Vec2,
+    margin: f32,
+) -> bool {
+    let (h1, h2) = (
+        h1 + Vec2::splat(margin * 0.5),
+        h2 + Vec2::splat(margin * 0.5),
+    );
+    let d = c2 - c1;
+    let r = h1.length() + h2.length();
+    if d.length_squared() > r * r {
+        return false;
+    }
+    let a1 = Vec2::from_angle(yaw1);
+    let a2 = Vec2::from_angle(yaw2);
+    let axes = [a1, a1.perp(), a2, a2.perp()];
+    for ax in axes {
+        let p1 = h1.x * a1.dot(ax).abs() + h1.y * a1.perp().dot(ax).abs();
+        let p2 = h2.x * a2.dot(ax).abs() + h2.y * a2.perp().dot(ax).abs();
+        if d.dot(ax).abs() > p1 + p2 {
+            return false;
+        }
+    }
+    true
 }
 
 #[cfg(test)]

@@ -1,12 +1,17 @@
 //! Traffic: vehicles drive along routes (entry lane → connector → exit lane) with IDM car
-//! following; the junction is shared by first-come-first-served reservations of non-conflicting
+//! following; a junction is shared by first-come-first-served reservations of non-conflicting
 //! connectors. Two hard guards make overlaps impossible rather than unlikely: a vehicle never
 //! advances past its leader's current rear (minus a gap) or an unreserved stop line, and a final
 //! separating-axis check freezes any vehicle whose move would touch another.
+//!
+//! In a grid, an exit lane is the next junction's entry lane: once out of a junction a vehicle
+//! takes one of the next junction's routes from that lane (drawn as at the start), and it is
+//! let into a junction only when its exit lane has room for it behind the queue there, so no
+//! vehicle stops in a junction and blocks the crossing traffic.
 
 use crate::SimError;
 use crate::config::{KindSizes, SIZE_TRUNCATION_SIGMA, TrafficConfig};
-use crate::map::{Map, Movement, movement_allowed, rects_overlap};
+use crate::map::{Map, Movement, NO_JUNCTION, movement_allowed, rects_overlap};
 use crate::shapes::{MAX_SCALE, nominal_size_m};
 use crate::truth::VehicleKind;
 use glam::{Vec2, Vec3};
@@ -154,7 +159,14 @@ pub struct Traffic {
     leader: Vec<(f32, f32)>,
     requests: Vec<(bool, u32, u32, usize)>,
     blocked: Vec<usize>,
+    /// Per segment: the rear of the last vehicle on it (m from its start), then less the
+    /// room claimed by vehicles let into a junction towards it (grid exits only).
+    exit_room: Vec<f32>,
 }
+
+/// Room kept on an exit lane beyond a vehicle's length and standstill gap before it is let
+/// into the junction (m).
+const EXIT_ROOM_MARGIN_M: f32 = 1.0;
 
 fn pick_kind(rng: &mut ChaCha8Rng, mix: &[(VehicleKind, f64); 4]) -> VehicleKind {
     let total: f64 = mix.iter().map(|m| m.1).sum();
@@ -200,9 +212,10 @@ impl Traffic {
             leader: Vec::new(),
             requests: Vec::new(),
             blocked: Vec::new(),
+            exit_room: Vec::new(),
         };
         let k_n = cfg.intelligent_vehicles as usize;
-        let spawns = crate::layout::intelligent_spawn_points(map.layout, map.lanes);
+        let spawns = &map.spawns;
         if k_n > spawns.len() {
             return Err(SimError::Placement(format!(
                 "{k_n} intelligent vehicles but only {} spawn points",
@@ -210,7 +223,7 @@ impl Traffic {
             )));
         }
         for (k, sp) in spawns.iter().take(k_n).enumerate() {
-            let route = t.pick_movement(map, sp.arm, sp.lane);
+            let route = t.pick_movement(map, sp.junction, sp.arm, sp.lane);
             let size = t.draw_size(cfg.intelligent_kind);
             let r = &map.routes[route];
             let s = r.start_s[1] - sp.before_stop_m - 0.5 * size.x;
@@ -236,9 +249,9 @@ impl Traffic {
             let size = t.draw_size(kind);
             let mut placed = None;
             for _attempt in 0..4000 {
-                let arm = map.arms[t.rng.random_range(0..map.arms.len())];
+                let (junction, arm) = map.entries[t.rng.random_range(0..map.entries.len())];
                 let lane = t.rng.random_range(0..map.lanes) as u8;
-                let route = t.pick_movement(map, arm, lane);
+                let route = t.pick_movement(map, junction, arm, lane);
                 let r = &map.routes[route];
                 let half = 0.5 * size.x;
                 // On the entry lane before the stop line, or on the exit lane.
@@ -306,15 +319,15 @@ impl Traffic {
         }
     }
 
-    /// A route from (arm, lane): left/right with their probabilities where allowed.
-    fn pick_movement(&mut self, map: &Map, arm: u8, lane: u8) -> usize {
+    /// A route from (junction, arm, lane): left/right with their probabilities where allowed.
+    fn pick_movement(&mut self, map: &Map, junction: u16, arm: u8, lane: u8) -> usize {
         let mut opts: [(usize, f32); 3] = [(usize::MAX, 0.0); 3];
         let mut n = 0;
         for m in [Movement::Straight, Movement::Left, Movement::Right] {
             if !movement_allowed(lane as u32, map.lanes, m) {
                 continue;
             }
-            if let Some(r) = map.find_route(arm, lane, m) {
+            if let Some(r) = map.find_route_at(junction, arm, lane, m) {
                 let w = match m {
                     Movement::Left => self.p.p_left,
                     Movement::Right => self.p.p_right,
@@ -448,16 +461,36 @@ impl Traffic {
         self.leave_and_respawn(map);
     }
 
-    /// Phase 1: release the junction once a vehicle's rear is out of it.
+    /// Phase 1: release the junction once a vehicle's rear is out of it; in a grid, a vehicle
+    /// out of its junction takes a route of the next one.
     fn release_junction(&mut self, map: &Map) {
-        for v in self.vehicles.iter_mut() {
-            if v.reserved && v.active {
-                let r = &map.routes[v.route as usize];
-                if v.s_m - 0.5 * v.size_m.x > r.start_s[2] + 0.5 {
-                    v.reserved = false;
-                }
+        for i in 0..self.vehicles.len() {
+            let v = &mut self.vehicles[i];
+            if !v.active {
+                continue;
+            }
+            let r = &map.routes[v.route as usize];
+            if v.reserved && v.s_m - 0.5 * v.size_m.x > r.start_s[2] + 0.5 {
+                v.reserved = false;
+            }
+            if !v.reserved && r.next_junction != NO_JUNCTION && r.seg_index(v.s_m) == 2 {
+                self.next_route(map, i);
             }
         }
+    }
+
+    /// Vehicle i, on its route's exit lane, onto a route of the junction that lane leads to:
+    /// the same lane, the same place on it.
+    fn next_route(&mut self, map: &Map, i: usize) {
+        let v = self.vehicles[i];
+        let r = &map.routes[v.route as usize];
+        let arm = (crate::map::exit_arm(r.arm, r.movement) + 2) % 4;
+        let route = self.pick_movement(map, r.next_junction, arm, r.lane);
+        debug_assert_eq!(map.routes[route].segs[0], r.segs[2]);
+        let v = &mut self.vehicles[i];
+        v.s_m -= r.start_s[2];
+        v.route = route as u16;
+        v.request_since = NO_REQUEST;
     }
 
     /// Phase 2a: first-come-first-served requests of the first vehicle of each entry lane
@@ -500,15 +533,47 @@ impl Traffic {
         }
     }
 
+    /// The room left on every segment behind its last vehicle, less what the vehicles in a
+    /// junction towards it will take (only the grid's exits, which lead to a junction, need it).
+    fn measure_exit_room(&mut self, map: &Map) {
+        self.exit_room.clear();
+        self.exit_room
+            .extend(map.segments.iter().map(|s| s.geom.len()));
+        for v in self.vehicles.iter().filter(|v| v.active) {
+            let r = &map.routes[v.route as usize];
+            let k = r.seg_index(v.s_m);
+            let seg = r.segs[k] as usize;
+            let rear = v.s_m - r.start_s[k] - 0.5 * v.size_m.x;
+            self.exit_room[seg] = self.exit_room[seg].min(rear);
+            if v.reserved && k < 2 {
+                self.exit_room[r.segs[2] as usize] -= v.size_m.x + self.p.s0;
+            }
+        }
+    }
+
     /// Phase 2b: grant the requests in order (right of way first, then the longest waiting)
-    /// that conflict with no reserved vehicle and no waiting vehicle with right of way.
+    /// that conflict with no reserved vehicle and no waiting vehicle with right of way, and,
+    /// in a grid, whose exit lane has room for them.
     fn grant_junction(&mut self, map: &Map) {
         self.requests.sort_unstable();
         self.blocked.clear();
+        if map.junctions() > 1 && !self.requests.is_empty() {
+            self.measure_exit_room(map);
+        }
         for q in 0..self.requests.len() {
             let (permissive, since, _, i) = self.requests[q];
             let ri = self.vehicles[i].route as usize;
             let ci = self.vehicles[i].class();
+            let route = &map.routes[ri];
+            if route.next_junction != NO_JUNCTION {
+                let need = self.vehicles[i].size_m.x + self.p.s0;
+                let exit = route.segs[2] as usize;
+                if self.exit_room[exit] < need + EXIT_ROOM_MARGIN_M {
+                    // Waits at the stop line; blocks nobody (its exit is not theirs).
+                    self.vehicles[i].request_since = since;
+                    continue;
+                }
+            }
             let conflicting = self.vehicles.iter().any(|o| {
                 o.active
                     && o.reserved
@@ -527,6 +592,9 @@ impl Traffic {
             } else {
                 v.reserved = true;
                 v.request_since = NO_REQUEST;
+                if route.next_junction != NO_JUNCTION {
+                    self.exit_room[route.segs[2] as usize] -= v.size_m.x + self.p.s0;
+                }
             }
         }
     }
@@ -650,9 +718,9 @@ impl Traffic {
     }
 
     fn try_respawn(&mut self, map: &Map, i: usize) {
-        let arm = map.arms[self.rng.random_range(0..map.arms.len())];
+        let (junction, arm) = map.edge_entries[self.rng.random_range(0..map.edge_entries.len())];
         let lane = self.rng.random_range(0..map.lanes) as u8;
-        let route = self.pick_movement(map, arm, lane);
+        let route = self.pick_movement(map, junction, arm, lane);
         let old = self.vehicles[i];
         let s = 0.5 * old.size_m.x + 0.5;
         let id = match old.intelligent {
