@@ -5,6 +5,7 @@ pub mod detect;
 pub mod detector_errors;
 pub mod eval;
 pub mod experiment;
+pub mod fit_noise_model;
 pub mod fuse;
 pub mod multihost;
 pub mod node;
@@ -73,6 +74,9 @@ pub enum Command {
     Soak(soak::Args),
     /// Run K = k1, k2, … intelligent vehicles in turn: the cost curve (scale.json, scale.png).
     Scale(scale::Args),
+    /// Fit the detector's error model for noise-model (synthetic-load) vehicles on the
+    /// validation scenario.
+    FitNoiseModel(fit_noise_model::Args),
     /// Reproduce the paper's comparison of fusion and FL schemes.
     Experiment(experiment::Args),
     /// Record a running system (an outside client) into an MCAP file.
@@ -127,6 +131,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Soak(a)) => soak::run(&config, a),
         Some(Command::Scale(a)) => scale::run(&config, a),
         Some(Command::Experiment(a)) => experiment::run(&config, a),
+        Some(Command::FitNoiseModel(a)) => fit_noise_model::run(&config, a),
         Some(Command::Record(a)) => record::run(&config, a),
         Some(Command::View(a)) => view::run(&config, a),
         Some(Command::Replay(a)) => replay::run(a, given_config.as_deref(), overrides()),
