@@ -68,6 +68,18 @@ fn view_channels() -> BTreeMap<String, (Stream, ViewKind)> {
     m
 }
 
+/// A decoded number equals `want` (the JSON between Python and here may round its last bit;
+/// the bytes themselves are compared exactly).
+fn close(got: &serde_json::Value, want: f64) {
+    let g = got
+        .as_f64()
+        .unwrap_or_else(|| panic!("{got} is not a number"));
+    assert!(
+        (g - want).abs() <= 1e-9 * want.abs().max(1.0),
+        "{g} != {want}"
+    );
+}
+
 #[test]
 fn a_live_view_serves_the_recordings_view_channels() {
     let _g = serial();
@@ -175,7 +187,7 @@ fn a_live_view_serves_the_recordings_view_channels() {
                     .collect();
                 assert_eq!(names, ["x", "y", "z", "intensity"]);
                 let p0 = read_pod::<invs_msgs::Point>(&raw.payload).unwrap();
-                assert_eq!(d["first_point"][0].as_f64(), Some(p0.x_m as f64));
+                close(&d["first_point"][0], p0.x_m as f64);
             }
             Stream::Points(k) => {
                 let h = read_pod::<FrameHeader>(&raw.header).unwrap();
@@ -184,8 +196,8 @@ fn a_live_view_serves_the_recordings_view_channels() {
                     (&t["parent"], &t["child"]),
                     (&"world".into(), &format!("vehicle_{k}").into())
                 );
-                assert_eq!(t["translation"][0].as_f64(), Some(h.world_from_vehicle.x_m));
-                assert_eq!(t["translation"][2].as_f64(), Some(h.world_from_vehicle.z_m));
+                close(&t["translation"][0], h.world_from_vehicle.x_m);
+                close(&t["translation"][2], h.world_from_vehicle.z_m);
             }
             Stream::Objects(k) => {
                 let l = read_pod::<ObjectList>(&raw.payload).unwrap();
@@ -200,12 +212,12 @@ fn a_live_view_serves_the_recordings_view_channels() {
                 assert_eq!(e["cubes"].as_u64(), Some(g.count as u64), "{topic}");
                 assert_eq!(e["frame_id"], "world");
                 let c0 = &e["first_cube"];
-                assert_eq!(c0[0].as_f64(), Some(g.objects[0].center_m[0] as f64));
+                close(&c0[0], g.objects[0].center_m[0] as f64);
             }
             Stream::GlobalMap => {
                 let g = read_pod::<GlobalMap>(&raw.payload).unwrap();
                 assert_eq!(d["objects"].as_u64(), Some(g.count as u64));
-                assert_eq!(d["deadline_ms"].as_f64(), Some(50.0));
+                close(&d["deadline_ms"], 50.0);
             }
             Stream::Truth => {
                 let t = read_pod::<TruthList>(&raw.payload).unwrap();
