@@ -56,6 +56,8 @@ pub struct BridgeOptions {
     pub learning: bool,
     /// The injected delay and loss end at this CLOCK_REALTIME (ns): the link heals; 0 = never.
     pub impair_until_realtime_ns: u64,
+    /// The scenario's frame period (ns): the ROS 2 markers' lifetime ([`crate::ros2`]).
+    pub frame_period_ns: u64,
     /// Multi-edge runs, the edge host: its link to the cloud ([`crate::cloud`]), carried by
     /// the FL thread.
     pub cloud: Option<crate::cloud::CloudLinkOptions>,
@@ -196,6 +198,18 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
     };
     tracing::info!(host = %host, out = out_idx.len(), r#in = in_idx.len(), fl = opts.learning, "bridge ready");
 
+    // `[network.ros2]`: the map (and lists) as ROS 2 topics, on a zenoh session of its own.
+    let ros2 = net
+        .ros2
+        .enabled
+        .then(|| {
+            crate::ros2::spawn(
+                crate::ros2::Ros2Options::of(&opts, opts.frame_period_ns),
+                &STOP,
+            )
+        })
+        .transpose()?;
+
     let write_stats = |s: &BridgeStats| {
         if let Some(p) = &opts.stats {
             let tmp = p.with_extension("json.tmp");
@@ -218,6 +232,10 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
     }
     STOP.store(true, Ordering::SeqCst);
     let (r_in, r_out, r_fl) = threads.join()?;
+    if let Some(t) = ros2 {
+        // Its failure is logged there; the bridge's own links do not depend on it.
+        let _ = t.join();
+    }
     drop(subscribers);
     let _ = session.close().wait();
     let snap = shared.lock().map(|s| s.snapshot()).unwrap_or_default();

@@ -131,6 +131,11 @@ pub struct BridgeArgs {
     /// link heals (`multihost --impair-for`); 0 = they last.
     #[arg(long, default_value_t = 0)]
     pub impair_until_realtime_ns: u64,
+    /// Publish the global map (and with `[network.ros2] vehicle_lists` the lists) as ROS 2
+    /// topics by rmw_zenoh's conventions (`[network.ros2] enabled`); with `[network] role =
+    /// "single"` the bridge does only this.
+    #[arg(long)]
+    pub ros2: bool,
     /// Multi-edge, the edge host: the folder with this edge's cloud-link key
     /// (`edge_<e>.key`) and `cloud.pub`; the cloud's endpoint goes in --connect.
     #[arg(long, requires_all = ["edge_index", "cloud_key_prefix"])]
@@ -273,6 +278,7 @@ fn bridge(ctx: &NodeContext, b: BridgeArgs) -> anyhow::Result<()> {
         edge_index,
         cloud_key_prefix,
         inject_cloud_link_down_after,
+        ros2,
     } = b;
     let mut net = ctx.cfg.network.clone();
     if !listen.is_empty() {
@@ -300,6 +306,11 @@ fn bridge(ctx: &NodeContext, b: BridgeArgs) -> anyhow::Result<()> {
     if let Some(k) = id {
         net.vehicle_id = k;
     }
+    net.ros2.enabled |= ros2;
+    let frame_period_ns = (1e9 / ctx.cfg.scenario.rate_hz) as u64;
+    if net.role == invs_scenario::HostRole::Single && net.ros2.enabled {
+        return ros2_only(ctx, net, stats, frame_period_ns);
+    }
     let s = invs_bridge::bridge::run(invs_bridge::bridge::BridgeOptions {
         net,
         vehicles: ctx.cfg.traffic.intelligent_vehicles,
@@ -308,6 +319,7 @@ fn bridge(ctx: &NodeContext, b: BridgeArgs) -> anyhow::Result<()> {
         inject_bad_every,
         learning: ctx.cfg.learning.enabled,
         impair_until_realtime_ns,
+        frame_period_ns,
         cloud: cloud_keys.map(|keys_dir| invs_bridge::cloud::CloudLinkOptions {
             keys_dir,
             edge_index: edge_index.unwrap_or(0),
@@ -352,5 +364,29 @@ fn cloud(ctx: &NodeContext, c: CloudArgs) -> anyhow::Result<()> {
         s.rounds.len(),
         s.rejected.total()
     );
+    Ok(())
+}
+
+/// `node bridge --ros2` on a one-host system: the ROS 2 topics only, until SIGINT/SIGTERM.
+fn ros2_only(
+    ctx: &NodeContext,
+    net: invs_scenario::NetworkConfig,
+    stats: Option<std::path::PathBuf>,
+    frame_period_ns: u64,
+) -> anyhow::Result<()> {
+    let s = invs_bridge::ros2::run_host(&invs_bridge::ros2::Ros2Options {
+        cfg: net.ros2,
+        domain: ctx.domain.clone(),
+        vehicles: ctx.cfg.traffic.intelligent_vehicles,
+        own_vehicle: None,
+        frame_period_ns,
+        stats,
+    })?;
+    let put: Vec<String> = s
+        .topics
+        .iter()
+        .map(|(t, n)| format!("{t} {}", n.messages))
+        .collect();
+    eprintln!("bridge ros2 (domain {}): {}", s.domain_id, put.join(", "));
     Ok(())
 }
