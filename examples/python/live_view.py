@@ -136,6 +136,10 @@ async def run(args) -> dict:
                 frame = await asyncio.wait_for(ws.recv(), timeout=max(0.05, t_end - time.monotonic()))
             except asyncio.TimeoutError:
                 break
+            except websockets.exceptions.ConnectionClosed:
+                # The run ended (its view stops with it).
+                out["closed_by_server"] = True
+                break
             if isinstance(frame, str):
                 msg = json.loads(frame)
                 op = msg.get("op")
