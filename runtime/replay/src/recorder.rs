@@ -25,7 +25,7 @@ pub struct RecorderOptions {
     pub meta: RecordingMeta,
     /// Also record the global-model broadcasts (~1.2 MB each, a few per run).
     pub models: bool,
-    /// `ros2`: ROS 2 channels instead of the Foxglove JSON views, as a rosbag2 folder.
+    /// `ros2`: ROS 2 channels instead of the Foxglove views, as a rosbag2 folder.
     pub profile: Profile,
 }
 
@@ -65,7 +65,7 @@ impl RecorderOptions {
 }
 
 impl RecorderOptions {
-    /// The recording's profile; `ros2` writes no JSON view channels (its ROS 2 ones replace
+    /// The recording's profile; `ros2` writes no Foxglove view channels (its ROS 2 ones replace
     /// them).
     pub fn with_profile(mut self, p: Profile) -> Self {
         self.profile = p;

@@ -28,7 +28,7 @@ pub struct Args {
     /// Raw channels only (no Foxglove view channels).
     #[arg(long)]
     pub no_views: bool,
-    /// What the recording holds besides the raw channels: `invs` (Foxglove JSON views) or
+    /// What the recording holds besides the raw channels: `invs` (Foxglove views, protobuf) or
     /// `ros2` (ROS 2 messages in CDR, written as the rosbag2 folder OUT minus `.mcap`).
     #[arg(long, value_name = "PROFILE", default_value = "invs", value_parser = str::parse::<invs_record::Profile>)]
     pub profile: invs_record::Profile,
