@@ -22,9 +22,9 @@ What it does, independently of the bridge's code:
 - the payload: CDR decoded by rosbags' deserializer (`deserialize_cdr`) as a MarkerArray.
 
 Prints one JSON object: `type_hash`, `tokens` (by kind), and per topic the messages received in
-order (`sequence`, `source_timestamp_ns`, `stamp_ns`, the markers' `frame_id`, `ns`, `id`,
-`type`, `action`, `position`, `scale`, `yaw_rad`) plus `errors` (every convention broken;
-empty when all hold). The test `ros2_zenoh.rs` (tests/tests) runs it against a smoke run.
+order (`sequence`, `source_timestamp_ns`, `received_ns` (CLOCK_REALTIME here), `stamp_ns`, the
+markers' `frame_id`, `ns`, `id`, `type`, `action`, `position`, `scale`, `yaw_rad`) plus
+`errors` (every convention broken; empty when all hold). The test `ros2_zenoh.rs` (tests/tests) runs it against a smoke run.
 """
 
 import argparse
@@ -184,6 +184,7 @@ def main():
 
     def on_data(topic):
         def cb(sample):
+            recv_ns = time.time_ns()
             att = sample.attachment
             att = bytes(att.to_bytes()) if att is not None else b""
             if len(att) != 33 or att[16] != 16:
@@ -211,7 +212,7 @@ def main():
             stamp = (msg.markers[0].header.stamp if msg.markers else None)
             with lock:
                 out["topics"][topic].append({
-                    "sequence": seq, "source_timestamp_ns": src_ts,
+                    "sequence": seq, "source_timestamp_ns": src_ts, "received_ns": recv_ns,
                     "stamp_ns": stamp.sec * 1_000_000_000 + stamp.nanosec if stamp else None,
                     "markers": markers,
                 })
