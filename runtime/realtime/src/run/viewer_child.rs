@@ -88,6 +88,9 @@ impl ViewerChild {
                 let log = std::fs::read_to_string(&log_path).unwrap_or_default();
                 let said = match other {
                     Ok(line) => format!("it said {line:?}"),
+                    Err(crossbeam::channel::RecvTimeoutError::Disconnected) => {
+                        "it exited".to_string()
+                    }
                     Err(_) => format!("it did not serve within {} s", START_LIMIT.as_secs()),
                 };
                 anyhow::bail!(
