@@ -203,10 +203,17 @@ pub fn run(opts: BridgeOptions) -> anyhow::Result<BridgeStats> {
         .ros2
         .enabled
         .then(|| {
-            crate::ros2::spawn(
-                crate::ros2::Ros2Options::of(&opts, opts.frame_period_ns),
-                &STOP,
-            )
+            let ros2 = crate::ros2::Ros2Options {
+                cfg: net.ros2.clone(),
+                domain: opts.domain.clone(),
+                vehicles: opts.vehicles,
+                // A vehicle host has its own list; the edge host every vehicle's.
+                own_vehicle: (net.role == HostRole::Vehicle).then_some(net.vehicle_id),
+                frame_period_ns: opts.frame_period_ns,
+                // Its counts go to the log; the stats file is the bridge's.
+                stats: None,
+            };
+            crate::ros2::spawn(ros2, &STOP)
         })
         .transpose()?;
 

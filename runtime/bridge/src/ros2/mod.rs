@@ -22,7 +22,6 @@ use anyhow::Context;
 use iceoryx2::prelude::*;
 use invs_msgs::{GLOBAL_MAP_CAPACITY, OBJECT_LIST_CAPACITY, ObjectMsg, PoseMsg};
 use invs_record::cdr::CdrWriter;
-use invs_scenario::HostRole;
 use invs_scenario::network::Ros2Config;
 use invs_transport::{self as transport, Domain, WaitSetContext};
 use serde::Serialize;
@@ -55,20 +54,6 @@ pub struct Ros2Options {
     pub frame_period_ns: u64,
     /// Where [`Ros2Stats`] go (JSON, once the topics are declared, then every second).
     pub stats: Option<std::path::PathBuf>,
-}
-
-impl Ros2Options {
-    /// The ROS 2 side of the bridge `b` (stats in the bridge's own file, not here).
-    pub fn of(b: &crate::bridge::BridgeOptions, frame_period_ns: u64) -> Self {
-        Self {
-            cfg: b.net.ros2.clone(),
-            domain: b.domain.clone(),
-            vehicles: b.vehicles,
-            own_vehicle: (b.net.role == HostRole::Vehicle).then_some(b.net.vehicle_id),
-            frame_period_ns,
-            stats: None,
-        }
-    }
 }
 
 /// Messages and bytes put on one topic.
