@@ -476,6 +476,32 @@ mod tests {
     }
 
     #[test]
+    fn one_edge_of_a_multi_edge_run_connects_its_bridge_to_the_cloud_with_its_keys() {
+        let hosts = hosts(2);
+        let prefixes = Prefixes { base: "t_".into() };
+        let opts = MultihostOptions {
+            cloud: Some(EdgeCloud {
+                edge_index: 2,
+                netns: "ns-cloud".into(),
+                endpoint: "tcp/10.232.0.1:7448".into(),
+                keys_dir: PathBuf::from("/k"),
+                key_prefix: "invs/cloud9".into(),
+                link_down_after: 1,
+            }),
+            ..Default::default()
+        };
+        let plan = host_plan(&opts, &hosts, &prefixes, PathBuf::from("net"));
+        let a = &plan.edge.bridge_args;
+        assert!(has(a, "--listen", &hosts.edge_endpoint()));
+        assert!(has(a, "--connect", "tcp/10.232.0.1:7448"));
+        assert!(has(a, "--cloud-keys", "/k") && has(a, "--edge-index", "2"));
+        assert!(has(a, "--cloud-key-prefix", "invs/cloud9"));
+        assert!(has(a, "--inject-cloud-link-down-after", "1"));
+        // The vehicles' bridges know nothing of the cloud.
+        assert!(plan.vehicles.iter().all(|s| s.bridge_args.len() == 2));
+    }
+
+    #[test]
     fn the_network_section_is_added_to_report_json_keeping_the_rest() {
         let dir = std::env::temp_dir().join(format!("invs_mh_net_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
