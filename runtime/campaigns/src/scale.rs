@@ -36,12 +36,47 @@ pub struct ScaleOptions {
     pub quiet: bool,
 }
 
-/// p50 and p99 of one stage (µs).
+/// p50, p99 and p99.9 of one stage (µs).
 #[derive(Debug, Clone, Copy, Serialize, PartialEq)]
 pub struct Percentiles {
     pub count: u64,
     pub p50_us: f64,
     pub p99_us: f64,
+    pub p999_us: f64,
+}
+
+/// One process kind's open files at the mid-run reading: the most of one process, and that
+/// process's soft RLIMIT_NOFILE.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq, Eq, Default)]
+pub struct OpenFiles {
+    pub processes: usize,
+    pub max_in_use: usize,
+    pub limit: Option<u64>,
+}
+
+/// What one K's run used of iceoryx2 and the machine, read once at 80 % of the run,
+/// against the limits it was configured with.
+#[derive(Debug, Clone, Serialize, PartialEq, Default)]
+pub struct Resources {
+    /// When it was read (s after the run began).
+    pub sampled_at_s: f64,
+    /// Live iceoryx2 nodes of the run's prefix (each vehicle is one, wherever it runs).
+    pub nodes: usize,
+    /// iceoryx2 services of the prefix (a data service and its event service are two).
+    pub services: usize,
+    /// The prefix's files in /dev/shm and the memory they hold, against /dev/shm's size.
+    pub shm_files: usize,
+    pub shm_bytes: u64,
+    pub shm_total_bytes: u64,
+    pub shm_free_bytes: u64,
+    /// By process kind (`edge`, `world`, `vehicle` / `fleet`, `orchestrator`).
+    pub open_files: BTreeMap<String, OpenFiles>,
+    /// The configured limits: the messages' fleet (MAX_VEHICLES) and the per-service QoS of
+    /// runtime/transport (constant in K: each vehicle has its own services).
+    pub max_vehicles: usize,
+    pub per_service_max_subscribers: usize,
+    pub per_service_max_publishers: usize,
+    pub per_service_max_nodes: usize,
 }
 
 /// One K of the curve.
@@ -69,6 +104,9 @@ pub struct ScalePoint {
     pub vehicle_skipped_clouds: u64,
     pub skipped_clouds_by_vehicle: Vec<u64>,
     pub maps_fused_at_bound: u64,
+    /// "synthetic load (noise-model)" for noise-model vehicles; absent with real detectors.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub synthetic_load: Option<String>,
     pub end_to_end: Percentiles,
     pub detector: Percentiles,
     pub fusion: Percentiles,
@@ -79,6 +117,8 @@ pub struct ScalePoint {
     pub cpu_ms_per_frame: BTreeMap<String, f64>,
     /// Resident memory at the end (kB), by the same kinds.
     pub rss_kb: BTreeMap<String, u64>,
+    /// iceoryx2 resources in use at 80 % of the run, against their limits.
+    pub resources: Option<Resources>,
     /// AP@0.7 R40 of every vehicle's map taken from the global map, over the frames run.
     pub ap_frames: usize,
     pub global_map_ap_bev_r40: Option<f64>,
@@ -102,6 +142,9 @@ pub struct ScaleReport {
     /// The scenario's own bound; each point has the one its K ran with.
     pub fusion_bound_ms: f64,
     pub detector: String,
+    /// "synthetic load (noise-model)" for noise-model vehicles; absent with real detectors.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub synthetic_load: Option<String>,
     pub duration_per_k_s: f64,
     pub cpus: usize,
     pub miss_rate_limit: f64,
@@ -117,12 +160,14 @@ fn percentiles(r: &Report, key: &str) -> Percentiles {
         count: s.count,
         p50_us: s.p50_us,
         p99_us: s.p99_us,
+        p999_us: s.p999_us,
     }
 }
 
-/// The kind of a node name: `vehicle_3` → `vehicle`.
+/// The kind of a node name: `vehicle_3` → `vehicle`; a fleet process of noise-model vehicles
+/// (`fleet_0-128`) counts as its vehicles.
 fn kind_of(node: &str) -> &str {
-    if node.starts_with("vehicle_") {
+    if node.starts_with("vehicle_") || node.starts_with("fleet_") {
         "vehicle"
     } else {
         node
@@ -174,12 +219,14 @@ pub fn point_of(o: &RunOutcome, k: u32, load: (Option<f64>, Option<f64>)) -> Sca
         vehicle_skipped_clouds: c.vehicle_skipped_clouds,
         skipped_clouds_by_vehicle: c.skipped_clouds_by_vehicle.clone(),
         maps_fused_at_bound: c.fused_at_bound,
+        synthetic_load: r.synthetic_load.clone(),
         end_to_end: percentiles(r, "end_to_end"),
         detector: percentiles(r, "detector"),
         fusion: percentiles(r, "fusion"),
         ray_cast: percentiles(r, "ray_cast"),
         cpu_ms_per_frame,
         rss_kb,
+        resources: None,
         ap_frames: ap.map(|a| a.frames).unwrap_or(0),
         global_map_ap_bev_r40: ap.and_then(|a| a.global_map.bev_r40),
         global_map_ap_3d_r40: ap.and_then(|a| a.global_map.three_d_r40),
@@ -209,7 +256,8 @@ pub fn point_line(p: &ScalePoint) -> String {
     format!(
         "scale: K = {:>2}: bound {:.0} ms, {} frames, deadline misses {} ({:.3} %), lists late or \
          missing {} of {} ({:.2} %), skipped clouds {}, e2e p50/p99 {:.1}/{:.1} ms, detector \
-         p50/p99 {:.1}/{:.1} ms, fusion p99 {:.2} ms, CPU {:.1} ms/frame, AP BEV {}{}",
+         p50/p99 {:.1}/{:.1} ms, fusion p50/p99/p99.9 {:.2}/{:.2}/{:.2} ms, CPU {:.1} ms/frame \
+         (edge {:.2}), edge RSS {} MB, AP BEV {}{}{}",
         p.vehicles,
         p.fusion_bound_ms,
         p.frames,
@@ -223,8 +271,12 @@ pub fn point_line(p: &ScalePoint) -> String {
         ms(p.end_to_end.p99_us),
         ms(p.detector.p50_us),
         ms(p.detector.p99_us),
+        ms(p.fusion.p50_us),
         ms(p.fusion.p99_us),
+        ms(p.fusion.p999_us),
         p.cpu_ms_per_frame.get("total").copied().unwrap_or(0.0),
+        p.cpu_ms_per_frame.get("edge").copied().unwrap_or(0.0),
+        p.rss_kb.get("edge").copied().unwrap_or(0) / 1024,
         p.global_map_ap_bev_r40
             .map(|a| format!("{:.2}", 100.0 * a))
             .unwrap_or("-".into()),
@@ -232,7 +284,11 @@ pub fn point_line(p: &ScalePoint) -> String {
             ""
         } else {
             "  [over the limits]"
-        }
+        },
+        p.synthetic_load
+            .as_deref()
+            .map(|l| format!("  [{l}]"))
+            .unwrap_or_default()
     )
 }
 
@@ -263,12 +319,16 @@ pub fn run(
             opts.duration.as_secs_f64()
         ));
         let before = load_avg_1m();
+        let prefix = format!("{base_prefix}k{k}_");
+        let run_dir = opts.out.join(format!("k{k}"));
+        // Late in the run: a large fleet takes seconds to start.
+        let probe = ResourceProbe::spawn(&prefix, &run_dir, opts.duration.mul_f64(0.8))?;
         let o = orchestrator::run(
             cfg,
             config_path,
             &orchestrator::Args {
-                out: Some(opts.out.join(format!("k{k}"))),
-                prefix: Some(format!("{base_prefix}k{k}_")),
+                out: Some(run_dir.clone()),
+                prefix: Some(prefix.clone()),
                 duration: Some(opts.duration),
                 quiet: opts.quiet,
                 no_eval: false,
@@ -277,7 +337,8 @@ pub fn run(
                 ..Default::default()
             },
         )?;
-        let p = point_of(&o, k, (before, load_avg_1m()));
+        let mut p = point_of(&o, k, (before, load_avg_1m()));
+        p.resources = probe.join();
         progress(&point_line(&p));
         let interrupted = p.ended == "interrupted";
         points.push(p);
@@ -291,7 +352,8 @@ pub fn run(
         scenario: cfg.scenario.name.clone(),
         rate_hz: cfg.scenario.rate_hz,
         fusion_bound_ms: cfg.runtime.fusion_bound_ms,
-        detector: format!("{:?}", cfg.runtime.detector).to_lowercase(),
+        detector: cfg.runtime.detector.name().to_string(),
+        synthetic_load: cfg.runtime.detector.synthetic_load().map(str::to_string),
         duration_per_k_s: opts.duration.as_secs_f64(),
         cpus: std::thread::available_parallelism()
             .map(|n| n.get())
@@ -311,6 +373,91 @@ pub fn run(
         1e3 / cfg.scenario.rate_hz,
     )?;
     Ok(report)
+}
+
+/// Reads a run's resources once, `after` its start, from a thread beside the run: the prefix's
+/// iceoryx2 nodes, services and shared memory, and the open files of the processes the run's
+/// nodes.json lists.
+struct ResourceProbe {
+    handle: std::thread::JoinHandle<Option<Resources>>,
+}
+
+impl ResourceProbe {
+    fn spawn(prefix: &str, run_dir: &Path, after: Duration) -> anyhow::Result<Self> {
+        let domain = invs_transport::Domain::new(prefix)?;
+        let nodes_json = run_dir.join("nodes.json");
+        let handle = std::thread::Builder::new()
+            .name("invs-scale-probe".into())
+            .spawn(move || {
+                let t0 = std::time::Instant::now();
+                std::thread::sleep(after);
+                read_resources(&domain, &nodes_json, t0.elapsed().as_secs_f64())
+            })?;
+        Ok(Self { handle })
+    }
+
+    fn join(self) -> Option<Resources> {
+        self.handle.join().ok().flatten()
+    }
+}
+
+fn read_resources(
+    domain: &invs_transport::Domain,
+    nodes_json: &Path,
+    sampled_at_s: f64,
+) -> Option<Resources> {
+    use invs_transport::limits;
+    let u = limits::domain_usage(domain).ok()?;
+    let mut open_files: BTreeMap<String, OpenFiles> = BTreeMap::new();
+    let mut add = |kind: &str, pid: u32| {
+        let Some(n) = limits::open_files_of(pid) else {
+            return;
+        };
+        let e = open_files.entry(kind.to_string()).or_default();
+        e.processes += 1;
+        if n >= e.max_in_use {
+            e.max_in_use = n;
+            e.limit = soft_open_files_limit(pid);
+        }
+    };
+    let nodes: Vec<serde_json::Value> = std::fs::read(nodes_json)
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+        .unwrap_or_default();
+    for n in &nodes {
+        if let (Some(name), Some(pid)) = (n["node"].as_str(), n["pid"].as_u64())
+            && n["running"].as_bool() == Some(true)
+        {
+            let kind = if name.starts_with("fleet_") {
+                "fleet"
+            } else {
+                kind_of(name)
+            };
+            add(kind, pid as u32);
+        }
+    }
+    add("orchestrator", std::process::id());
+    Some(Resources {
+        sampled_at_s,
+        nodes: u.nodes,
+        services: u.services,
+        shm_files: u.shm_files,
+        shm_bytes: u.shm_bytes,
+        shm_total_bytes: u.shm_total_bytes,
+        shm_free_bytes: u.shm_free_bytes,
+        open_files,
+        max_vehicles: invs_msgs::MAX_VEHICLES,
+        per_service_max_subscribers: invs_transport::MODEL_MAX_SUBSCRIBERS,
+        per_service_max_publishers: invs_transport::MAX_PUBLISHERS,
+        per_service_max_nodes: invs_transport::MAX_NODES,
+    })
+}
+
+/// Process `pid`'s soft RLIMIT_NOFILE (`/proc/PID/limits`).
+fn soft_open_files_limit(pid: u32) -> Option<u64> {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/limits")).ok()?;
+    let line = text.lines().find(|l| l.starts_with("Max open files"))?;
+    line.split_whitespace().nth(3)?.parse().ok()
 }
 
 const W: u32 = 1100;

@@ -517,6 +517,10 @@ fn slot_set(k: usize) -> Vec<Slot> {
 pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     let cfg = &ctx.cfg;
     let k = cfg.traffic.intelligent_vehicles as usize;
+    invs_transport::limits::prepare_for_vehicles(
+        k,
+        invs_transport::limits::FILES_PER_READ_VEHICLE,
+    )?;
     let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
     let node = ctx.domain.node("edge", true)?;
     // `node --replay-clock`: time is the replayer's, step by step (replay_clock.rs).

@@ -89,7 +89,10 @@ pub fn run(ctx: &NodeContext, vehicles: Range<u32>) -> anyhow::Result<()> {
         vehicles.end
     );
     let hosted_n = vehicles.len();
-    let files = invs_transport::limits::prepare_for_vehicles(hosted_n)?;
+    let files = invs_transport::limits::prepare_for_vehicles(
+        hosted_n,
+        invs_transport::limits::FILES_PER_HOSTED_VEHICLE,
+    )?;
     let path = &cfg.runtime.noise_model;
     let model = NoiseModel::load(path).with_context(|| {
         format!(

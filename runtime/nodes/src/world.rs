@@ -335,7 +335,10 @@ pub fn run<W: WorldSource>(
     let seen = cfg.runtime.detector == invs_scenario::runtime::VehicleDetector::NoiseModel
         && !opts.no_clouds;
     let clouds = !opts.no_clouds && !seen;
-    invs_transport::limits::prepare_for_vehicles(k)?;
+    invs_transport::limits::prepare_for_vehicles(
+        k,
+        invs_transport::limits::FILES_PER_READ_VEHICLE,
+    )?;
     let max_points = world.max_points_per_scan().max(1);
     let run_id = if ctx.run_id == 0 {
         // Started by hand: a run id of its own so peers can tell runs apart.
@@ -361,7 +364,7 @@ pub fn run<W: WorldSource>(
     let interval = ws
         .attach_interval(frame_clock.period())
         .or_ws("cannot attach the frame interval")?;
-    let cast_ahead = cfg.runtime.cast_ahead && clouds;
+    let cast_ahead = cfg.runtime.cast_ahead && (clouds || seen);
     tracing::info!(
         vehicles = k,
         max_points,
@@ -388,6 +391,7 @@ pub fn run<W: WorldSource>(
         cast_ahead,
         frame_clock,
         ahead: Vec::with_capacity(k),
+        ahead_seen: Vec::with_capacity(k),
         stepped_ahead: false,
         cast_at_ns: None,
         last_batch_ns: 0,
@@ -413,6 +417,7 @@ pub fn run<W: WorldSource>(
             (Advance::Step, false) => world.step(),
             (Advance::Restart, _) => {
                 st.ahead.clear();
+                st.ahead_seen.clear();
                 // The old world goes first: two worlds at once is a one-off heap step.
                 drop(world);
                 world = make()?;
@@ -448,6 +453,8 @@ struct WorldLoop<'p> {
     /// The next frame's clouds, cast ahead (one per vehicle; `None` where the loan failed).
     /// Reused: no allocation per frame.
     ahead: Vec<Option<Cast<'p>>>,
+    /// The same for noise-model vehicles' seen lists.
+    ahead_seen: Vec<Option<SeenCast<'p>>>,
     /// Whether the source was stepped for `ahead`.
     stepped_ahead: bool,
     /// When to cast ahead (see `cast_ahead_at_ns`), and how long the last batch took.
@@ -495,6 +502,11 @@ impl<'p> WorldLoop<'p> {
         self.ahead.clear();
         for (v, out) in self.sender.ports.clouds.iter().enumerate() {
             self.ahead.push(self.sender.clouds.cast(world, v, out));
+        }
+        self.ahead_seen.clear();
+        for (v, out) in self.sender.ports.seen.iter().enumerate() {
+            self.ahead_seen
+                .push(self.sender.clouds.cast_seen(world, v, out));
         }
         self.last_batch_ns = clock.now_ns().saturating_sub(t0);
     }
@@ -561,6 +573,7 @@ impl<'p> WorldLoop<'p> {
             training,
             self.perfect && training,
             &mut self.ahead,
+            &mut self.ahead_seen,
         );
         if self.cast_ahead && self.core.next_wake_steps(scenario_frame) {
             self.cast_at_ns = Some(cast_ahead_at_ns(
@@ -709,6 +722,7 @@ impl Sender<'_> {
         training: bool,
         teacher: bool,
         ahead: &mut Vec<Option<Cast<'p>>>,
+        ahead_seen: &mut Vec<Option<SeenCast<'p>>>,
     ) {
         let p = self.ports;
         // The tick first: the edge opens the frame before any list can arrive.
@@ -742,8 +756,12 @@ impl Sender<'_> {
         }
         ahead.clear();
         for (v, out) in p.seen.iter().enumerate() {
-            self.clouds.seen(world, v, out, base);
+            let cast = ahead_seen.get_mut(v).and_then(Option::take);
+            if let Some(c) = cast.or_else(|| self.clouds.cast_seen(world, v, out)) {
+                self.clouds.send_seen(world, v, c, base);
+            }
         }
+        ahead_seen.clear();
         if let Ok(mut s) = p.truth.loan_zeroed() {
             world.truth(s.payload_mut());
             let count = s.payload().count;
@@ -758,31 +776,52 @@ impl Sender<'_> {
 }
 
 impl CloudSender<'_> {
-    /// Vehicle `v`'s seen list, stamped as its cloud would be (pose, frame, capture time;
-    /// `proc_ns` = the visibility cast).
-    fn seen<W: WorldSource>(
+    /// Vehicle `v`'s coarse visibility cast into a sample loaned from `out`; `None` (logged)
+    /// when no sample can be loaned.
+    fn cast_seen<'p, W: WorldSource>(
         &self,
         world: &mut W,
         v: usize,
-        out: &transport::SeenOutlet,
+        out: &'p transport::SeenOutlet,
+    ) -> Option<SeenCast<'p>> {
+        let t0 = self.clock.now_ns();
+        let mut sample = match out.loan_zeroed() {
+            Ok(s) => s,
+            Err(e) => {
+                tracing::warn!(vehicle = v, "cannot loan a seen sample: {e}");
+                return None;
+            }
+        };
+        world.seen(v, sample.payload_mut());
+        Some(SeenCast {
+            sample,
+            cast_ns: self.clock.now_ns().saturating_sub(t0),
+        })
+    }
+
+    /// Stamps and sends vehicle `v`'s seen list as its cloud would be (pose, frame, capture
+    /// time; `proc_ns` = the visibility cast).
+    fn send_seen<W: WorldSource>(
+        &self,
+        world: &W,
+        v: usize,
+        cast: SeenCast<'_>,
         base: &FrameHeader,
     ) {
-        let t0 = self.clock.now_ns();
-        let Ok(mut s) = out.loan_zeroed() else {
-            tracing::warn!(vehicle = v, "cannot loan a seen sample");
-            return;
-        };
-        world.seen(v, s.payload_mut());
-        let count = s.payload().count;
-        *s.user_header_mut() = FrameHeader {
+        let SeenCast {
+            mut sample,
+            cast_ns,
+        } = cast;
+        let count = sample.payload().count;
+        *sample.user_header_mut() = FrameHeader {
             vehicle_id: v as u32,
             count,
-            proc_ns: self.clock.now_ns().saturating_sub(t0),
+            proc_ns: cast_ns,
             world_from_vehicle: pose_to_msg(&world.reported_world_from_vehicle(v)),
             send_ns: self.clock.now_ns(),
             ..*base
         };
-        if let Err(e) = s.send() {
+        if let Err(e) = sample.send() {
             tracing::warn!(vehicle = v, "cannot send a seen list: {e}");
         }
     }
@@ -890,6 +929,12 @@ struct Cast<'p> {
     points: usize,
     /// How long the cast took (the cloud header's `proc_ns`).
     raycast_ns: u64,
+}
+
+/// One noise-model vehicle's seen list, cast into its loaned sample and not sent yet.
+struct SeenCast<'p> {
+    sample: transport::Loan<'p, SeenList, FrameHeader>,
+    cast_ns: u64,
 }
 
 /// Fills one truth object (shared by every [`WorldSource`] implementation).

@@ -10,10 +10,13 @@ use crate::{Domain, IpcService, TransportError};
 use iceoryx2::prelude::*;
 use invs_msgs::MAX_VEHICLES;
 
-/// Open files a process needs per vehicle it hosts (a noise-model fleet) or reads (the edge):
-/// each iceoryx2 port keeps its shared-memory segment and event socket open. Measured on the
-/// fleet process (`/proc/PID/fd`): 6–8 per hosted vehicle; this keeps room.
-pub const OPEN_FILES_PER_VEHICLE: u64 = 12;
+/// Open files a process needs per vehicle it hosts (a noise-model fleet: the vehicle's node,
+/// its seen subscriber and object-list publisher with their segments and event sockets).
+/// Measured (`/proc/PID/fd`, `scale` on the city grid): 32.5 per hosted vehicle.
+pub const FILES_PER_HOSTED_VEHICLE: u64 = 36;
+/// Open files a process needs per vehicle it reads or serves (the edge: a list subscriber and
+/// listener; the world: a seen or cloud publisher and notifier). Measured: 16 per vehicle.
+pub const FILES_PER_READ_VEHICLE: u64 = 18;
 /// Open files of a node besides its per-vehicle ports.
 pub const OPEN_FILES_BASE: u64 = 256;
 
@@ -28,7 +31,8 @@ pub enum LimitError {
     #[error(
         "{vehicles} vehicles in one process need about {need} open files, but the hard limit \
          RLIMIT_NOFILE is {hard} (`ulimit -Hn`); raise it or host fewer vehicles per process \
-         (`[runtime] fleet_vehicles_per_process`)"
+         (a fleet process can also host fewer vehicles: \
+         `[runtime] fleet_vehicles_per_process`)"
     )]
     OpenFiles {
         vehicles: usize,
@@ -37,19 +41,20 @@ pub enum LimitError {
     },
 }
 
-/// Open files a process that hosts or reads `vehicles` vehicles needs.
-pub fn open_files_needed(vehicles: usize) -> u64 {
-    OPEN_FILES_BASE + OPEN_FILES_PER_VEHICLE * vehicles as u64
+/// Open files a process that hosts or reads `vehicles` vehicles needs, at `per_vehicle` each
+/// ([`FILES_PER_HOSTED_VEHICLE`], [`FILES_PER_READ_VEHICLE`]).
+pub fn open_files_needed(vehicles: usize, per_vehicle: u64) -> u64 {
+    OPEN_FILES_BASE.saturating_add(per_vehicle.saturating_mul(vehicles as u64))
 }
 
 /// Checks `vehicles` against [`MAX_VEHICLES`] and raises this process's soft RLIMIT_NOFILE to
-/// what it needs (at most the hard limit; a need above the hard limit is an error naming it).
-/// Returns the soft limit now in force.
-pub fn prepare_for_vehicles(vehicles: usize) -> Result<u64, LimitError> {
+/// what it needs at `per_vehicle` files each (at most the hard limit; a need above the hard
+/// limit is an error naming it). Returns the soft limit now in force.
+pub fn prepare_for_vehicles(vehicles: usize, per_vehicle: u64) -> Result<u64, LimitError> {
     if vehicles > MAX_VEHICLES {
         return Err(LimitError::Vehicles { vehicles });
     }
-    let need = open_files_needed(vehicles);
+    let need = open_files_needed(vehicles, per_vehicle);
     let (soft, hard) = open_files_limit();
     if need <= soft {
         return Ok(soft);
@@ -166,13 +171,19 @@ mod tests {
 
     #[test]
     fn a_fleet_beyond_the_messages_is_refused_naming_the_limit() {
-        let e = prepare_for_vehicles(MAX_VEHICLES + 1)
+        let e = prepare_for_vehicles(MAX_VEHICLES + 1, FILES_PER_READ_VEHICLE)
             .unwrap_err()
             .to_string();
         assert!(e.contains("MAX_VEHICLES = 1024"), "{e}");
         // 16 vehicles fit any machine's default limit (1024 soft).
-        assert!(prepare_for_vehicles(16).unwrap() >= open_files_needed(16));
-        assert_eq!(open_files_needed(0), OPEN_FILES_BASE);
+        let need = open_files_needed(16, FILES_PER_READ_VEHICLE);
+        assert!(prepare_for_vehicles(16, FILES_PER_READ_VEHICLE).unwrap() >= need);
+        assert_eq!(open_files_needed(0, 36), OPEN_FILES_BASE);
+        // Beyond any hard limit: refused naming RLIMIT_NOFILE.
+        let e = prepare_for_vehicles(MAX_VEHICLES, u64::MAX / 4096)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("RLIMIT_NOFILE"), "{e}");
     }
 
     #[test]

@@ -6,6 +6,7 @@
 
 use invs_campaigns::scale::{self, ScaleOptions};
 use invs_realtime::run::orchestrator::{parse_duration, timestamp};
+use invs_scenario::runtime::VehicleDetector;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -26,10 +27,31 @@ pub struct Args {
     /// No live status line during the runs.
     #[arg(long)]
     pub quiet: bool,
+    /// What the vehicles run, overriding `[runtime] detector`: `learned`, `none`, or
+    /// `noise-model` (synthetic load for the edge's capacity: lists from the detector's
+    /// measured error model, vehicles hosted many per process; every report says so).
+    #[arg(long, value_parser = parse_detector)]
+    pub detector: Option<VehicleDetector>,
+}
+
+fn parse_detector(s: &str) -> Result<VehicleDetector, String> {
+    [
+        VehicleDetector::Learned,
+        VehicleDetector::None,
+        VehicleDetector::NoiseModel,
+    ]
+    .into_iter()
+    .find(|d| d.name() == s)
+    .ok_or_else(|| format!("{s:?}: expected learned, none or noise-model"))
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
-    let (cfg, path) = super::load_config(config)?;
+    let (mut cfg, path) = super::load_config(config)?;
+    if let Some(d) = args.detector {
+        cfg.runtime.detector = d;
+        cfg.validate()
+            .map_err(|e| anyhow::anyhow!("--detector {}: {}: {}", d.name(), e.path, e.message))?;
+    }
     let out = args
         .out
         .unwrap_or_else(|| PathBuf::from("runs").join(format!("scale-{}", timestamp())));

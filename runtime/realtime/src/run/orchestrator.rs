@@ -615,8 +615,10 @@ fn drive(
     clock: &dyn Clock,
     mut campaign: Option<&mut (dyn FaultCampaign + '_)>,
 ) -> anyhow::Result<(String, MemoryTrace, Cpu)> {
-    let started = clock.now_ns();
     start_nodes(cfg, args, domain, sup, clock)?;
+    // `--duration` counts from the frame clock's start: a fleet of hundreds of vehicles takes
+    // seconds to open its services, and those are not the run.
+    let started = clock.now_ns();
     sup.write_nodes(nodes_json)?;
     if let Some(c) = campaign.as_deref_mut() {
         c.begin(clock.now_ns());
@@ -692,7 +694,9 @@ fn start_nodes(
             sup.start(NodeKind::Vehicle(v))?;
         }
     }
-    wait_for_nodes(sup, &want, Duration::from_secs(20), clock)?;
+    // Opening a vehicle's services takes tens of ms on a loaded machine: the limit grows with K.
+    let limit = Duration::from_secs(20) + Duration::from_millis(60) * k;
+    wait_for_nodes(sup, &want, limit, clock)?;
     if let Some(h) = &args.hosts {
         wait_for_links(sup, h, k, Duration::from_secs(20), clock)?;
     }
