@@ -4,11 +4,12 @@
 //! the truth they could see, conditioned on how occluded it is, at a small fraction of a scan's
 //! cost.
 //!
-//! Per object in the sensor's field of view and range, [`RAYS`] horizontal-bearing rays go from
-//! the sensor to points spread over the object's visible faces at mid height; a ray is blocked
-//! by a building or another vehicle's label box that it passes through below that box's top
-//! before it reaches the object (the rays descend from the mount height to the object's mid
-//! height, so a low car does not hide a truck's upper half). A ray whose bearing leaves the
+//! Per object in the sensor's field of view and range, [`RAYS`] rays go from the sensor to
+//! points spread over the object's visible faces ([`BEARINGS`] bearings across its silhouette,
+//! each at mid height and near the top, [`HEIGHTS`]); a ray is blocked by a building or
+//! another vehicle's label box that it passes through below that box's top before it reaches
+//! the object (the rays descend from the mount height to their end points, so a low car does
+//! not hide a truck's upper half). A ray whose bearing leaves the
 //! field of view counts as blocked (truncation). `visible_fraction` is the share of unblocked
 //! rays. Every body is its upright label box here, not the scan's two-part shape: coarse by
 //! design.
@@ -19,8 +20,13 @@ use invs_geometry::Box3d;
 use std::cell::RefCell;
 use std::f32::consts::{PI, TAU};
 
+/// Bearings sampled across an object's silhouette.
+pub const BEARINGS: usize = 12;
+/// Heights of the rays' end points on the object, as shares of its height: mid height, and
+/// near the top, which a lower body in front does not hide (a van behind a sedan).
+pub const HEIGHTS: [f32; 2] = [0.5, 0.9];
 /// Rays cast per object.
-pub const RAYS: usize = 12;
+pub const RAYS: usize = BEARINGS * HEIGHTS.len();
 
 /// One object vehicle k could see this frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -281,10 +287,9 @@ fn visible_rays(bodies: &[Body], ti: usize, view: &View) -> usize {
     let target = &bodies[ti];
     let (lo, hi) = target.angular_extent();
     let reach_m = target.dist_m + target.half.length();
-    let target_z = 0.5 * target.height_m;
     let mut visible = 0;
-    for i in 0..RAYS {
-        let bearing = target.bearing_rad + lo + (hi - lo) * (i as f32 + 0.5) / RAYS as f32;
+    for i in 0..BEARINGS {
+        let bearing = target.bearing_rad + lo + (hi - lo) * (i as f32 + 0.5) / BEARINGS as f32;
         if !view.in_fov(bearing) {
             continue;
         }
@@ -292,27 +297,28 @@ fn visible_rays(bodies: &[Body], ti: usize, view: &View) -> usize {
         // Where the ray meets the target's near face (the centre's distance if rounding
         // grazes it past a corner).
         let hit_m = target.slab(dir).map_or(target.dist_m, |(t0, _)| t0);
-        let blocked = bodies.iter().enumerate().any(|(oi, o)| {
-            if oi == ti
-                || o.dist_m - o.half.length() >= reach_m
-                || wrap_pi(o.bearing_rad - bearing).abs() > o.half_angle_rad
-            {
-                return false;
-            }
-            let Some((t0, t1)) = o.slab(dir) else {
-                return false;
-            };
-            if t0 >= hit_m {
-                return false;
-            }
-            // The ray descends linearly from the mount height to the target's mid height;
-            // over [t0, min(t1, hit)] it is within the occluder when it is below its top.
-            let z_at = |t: f32| mount_m + (target_z - mount_m) * t / hit_m.max(1e-3);
-            let z_lo = z_at(t0).min(z_at(t1.min(hit_m)));
-            z_lo <= o.height_m
-        });
-        if !blocked {
-            visible += 1;
+        for share in HEIGHTS {
+            let target_z = share * target.height_m;
+            let blocked = bodies.iter().enumerate().any(|(oi, o)| {
+                if oi == ti
+                    || o.dist_m - o.half.length() >= reach_m
+                    || wrap_pi(o.bearing_rad - bearing).abs() > o.half_angle_rad
+                {
+                    return false;
+                }
+                let Some((t0, t1)) = o.slab(dir) else {
+                    return false;
+                };
+                if t0 >= hit_m {
+                    return false;
+                }
+                // The ray descends (or climbs) linearly from the mount height to its end
+                // point; over [t0, min(t1, hit)] it is inside the occluder when below its top.
+                let z_at = |t: f32| mount_m + (target_z - mount_m) * t / hit_m.max(1e-3);
+                let z_lo = z_at(t0).min(z_at(t1.min(hit_m)));
+                z_lo <= o.height_m
+            });
+            visible += usize::from(!blocked);
         }
     }
     visible
@@ -415,7 +421,7 @@ mod tests {
     }
 
     /// On the crossroad the coarse cast agrees with the real scan: an object the scan puts
-    /// ≥ 100 points on is seen, one seen ≥ 75 % within 60 m has points, and the cast's share
+    /// ≥ 5 (and ≥ 100) points on is seen, one seen ≥ 75 % within 60 m has points, and the cast's share
     /// follows the scan's own visibility (points / points cast alone); its box is the one
     /// `for_each_view` gives.
     #[test]
@@ -430,6 +436,7 @@ mod tests {
         let (mut well_hit, mut well_hit_seen) = (0usize, 0usize);
         let (mut clear, mut clear_hit) = (0usize, 0usize);
         let mut pairs: Vec<(f32, f32)> = Vec::new();
+        let (mut with_points, mut with_points_seen) = (0usize, 0usize);
         for _ in 0..30 {
             for _ in 0..6 {
                 w.step();
@@ -454,6 +461,16 @@ mod tests {
                         pairs.push((o.visible_fraction, t.visibility));
                     }
                 }
+                for t in truth
+                    .objects
+                    .iter()
+                    .filter(|t| t.points >= crate::MIN_POINTS_SEEN)
+                {
+                    with_points += 1;
+                    let slot = w.vehicles().iter().position(|v| v.id == t.id);
+                    with_points_seen +=
+                        usize::from(out.iter().any(|o| Some(o.slot as usize) == slot));
+                }
                 for slot in 0..w.vehicles().len() {
                     if w.points_on(k, slot).0 >= 100 {
                         well_hit += 1;
@@ -465,10 +482,18 @@ mod tests {
         }
         assert!(well_hit > 100 && clear > 100, "{well_hit} {clear}");
         assert!(
-            well_hit_seen as f64 > 0.95 * well_hit as f64,
+            well_hit_seen as f64 > 0.97 * well_hit as f64,
             "{well_hit_seen}/{well_hit}"
         );
         assert!(clear_hit as f64 > 0.9 * clear as f64, "{clear_hit}/{clear}");
+        // An object k's own cloud has ≥ 5 points on (the truth k's detector is scored on).
+        eprintln!(
+            "{with_points_seen}/{with_points} {well_hit_seen}/{well_hit} {clear_hit}/{clear}"
+        );
+        assert!(
+            with_points_seen as f64 > 0.98 * with_points as f64,
+            "{with_points_seen}/{with_points}"
+        );
         // Pearson correlation of the two visibilities over the objects in the region.
         let n = pairs.len() as f64;
         let (ma, mb) = pairs.iter().fold((0.0, 0.0), |(a, b), p| {
@@ -482,6 +507,6 @@ mod tests {
             sbb += b * b;
         }
         let r = sab / (saa * sbb).sqrt();
-        assert!(r > 0.5, "correlation {r} over {} objects", pairs.len());
+        assert!(r > 0.65, "correlation {r} over {} objects", pairs.len());
     }
 }
