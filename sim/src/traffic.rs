@@ -8,6 +8,12 @@
 //! takes one of the next junction's routes from that lane (drawn as at the start), and it is
 //! let into a junction only when its exit lane has room for it behind the queue there, so no
 //! vehicle stops in a junction and blocks the crossing traffic.
+//!
+//! The phases look vehicles up by road segment and by grid cell ([`index`]) rather than
+//! comparing every pair, with the same results as the pairwise loops, ties included (a step
+//! with ~1300 vehicles costs about as much as the pairwise one did with ~100).
+
+mod index;
 
 use crate::SimError;
 use crate::config::{KindSizes, SIZE_TRUNCATION_SIGMA, TrafficConfig};
@@ -15,6 +21,7 @@ use crate::map::{Map, Movement, NO_JUNCTION, movement_allowed, rects_overlap};
 use crate::shapes::{MAX_SCALE, nominal_size_m};
 use crate::truth::VehicleKind;
 use glam::{Vec2, Vec3};
+use index::{Buckets, CellGrid};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -162,7 +169,21 @@ pub struct Traffic {
     /// Per segment: the rear of the last vehicle on it (m from its start), then less the
     /// room claimed by vehicles let into a junction towards it (grid exits only).
     exit_room: Vec<f32>,
+    /// Active vehicles by the segment they are on.
+    by_segment: Buckets,
+    /// Active vehicles by grid cell.
+    cells: CellGrid,
+    /// Largest half diagonal of any vehicle's footprint (sizes never change).
+    max_half_m: f32,
+    near: Vec<u32>,
+    moved_to: Vec<Vec2>,
+    reserved_now: Vec<u32>,
+    /// Vehicles back on the map in this step's respawn phase.
+    fresh: Vec<u32>,
 }
+
+/// Side of the traffic's grid cells (m): about one car length and gap.
+const CELL_M: f32 = 8.0;
 
 /// Room kept on an exit lane beyond a vehicle's length and standstill gap before it is let
 /// into the junction (m).
@@ -213,6 +234,13 @@ impl Traffic {
             requests: Vec::new(),
             blocked: Vec::new(),
             exit_room: Vec::new(),
+            by_segment: Buckets::default(),
+            cells: CellGrid::new(map.half_extent_m() + 10.0, CELL_M),
+            max_half_m: 0.0,
+            near: Vec::new(),
+            moved_to: Vec::new(),
+            reserved_now: Vec::new(),
+            fresh: Vec::new(),
         };
         let k_n = cfg.intelligent_vehicles as usize;
         let spawns = &map.spawns;
@@ -280,7 +308,17 @@ impl Traffic {
         }
         // Start at speeds that can stop behind the leader and at the stop line.
         let n = t.vehicles.len();
+        t.max_half_m = t
+            .vehicles
+            .iter()
+            .map(|v| v.half_xy().length())
+            .fold(0.0, f32::max);
+        // Sized once: the steps then allocate nothing.
+        for v in [&mut t.near, &mut t.reserved_now, &mut t.fresh] {
+            v.reserve(n);
+        }
         t.leader.resize(n, (f32::INFINITY, 0.0));
+        t.index_segments(map);
         t.find_leaders(map);
         for i in 0..n {
             let (gap, _) = t.leader[i];
@@ -400,41 +438,72 @@ impl Traffic {
         })
     }
 
+    /// Groups the active vehicles by the segment they are on (for the phases that look along
+    /// the lanes).
+    fn index_segments(&mut self, map: &Map) {
+        let vs = &self.vehicles;
+        self.by_segment.build(map.segments.len(), vs.len(), |i| {
+            let v = &vs[i];
+            v.active.then(|| {
+                let r = &map.routes[v.route as usize];
+                r.segs[r.seg_index(v.s_m)] as u32
+            })
+        });
+    }
+
     /// For every active vehicle: the gap (m, bumper to bumper along its route) to the nearest
-    /// vehicle ahead on its lanes, and that vehicle's speed.
+    /// vehicle ahead on its lanes, and that vehicle's speed; of equal gaps, the lowest index's.
+    /// Looks at the vehicles on the segments ahead on its route and, before its connector's
+    /// end, on the connectors that leave its entry lane (`index_segments` first).
     fn find_leaders(&mut self, map: &Map) {
         let n = self.vehicles.len();
         for i in 0..n {
             let me = &self.vehicles[i];
             let mut best = (f32::INFINITY, 0.0f32);
+            let mut best_j = usize::MAX;
             if me.active {
                 let r = &map.routes[me.route as usize];
                 let k = r.seg_index(me.s_m);
                 let front = me.s_m + 0.5 * me.size_m.x;
-                for (j, o) in self.vehicles.iter().enumerate() {
-                    if j == i || !o.active {
-                        continue;
+                let mut consider = |seg: u16| {
+                    for &j in self.by_segment.of(seg as usize) {
+                        let j = j as usize;
+                        if j == i {
+                            continue;
+                        }
+                        let o = &self.vehicles[j];
+                        let ro = &map.routes[o.route as usize];
+                        let ko = ro.seg_index(o.s_m);
+                        let seg = ro.segs[ko];
+                        // Where the other vehicle is in my route's coordinate, if on my lanes.
+                        let m = if r.segs[k..].contains(&seg) {
+                            r.segs.iter().position(|&x| x == seg)
+                        } else if ko == 1 && k <= 1 && ro.segs[0] == r.segs[0] {
+                            // Already turning off my entry lane onto a sibling connector.
+                            Some(1)
+                        } else {
+                            None
+                        };
+                        let Some(m) = m else { continue };
+                        let at = r.start_s[m] + (o.s_m - ro.start_s[ko]);
+                        if at <= me.s_m {
+                            continue;
+                        }
+                        let gap = at - 0.5 * o.size_m.x - front;
+                        if gap < best.0 || (gap == best.0 && j < best_j) {
+                            best = (gap, o.v_mps);
+                            best_j = j;
+                        }
                     }
-                    let ro = &map.routes[o.route as usize];
-                    let ko = ro.seg_index(o.s_m);
-                    let seg = ro.segs[ko];
-                    // Where the other vehicle is in my route's coordinate, if on my lanes.
-                    let m = if r.segs[k..].contains(&seg) {
-                        r.segs.iter().position(|&x| x == seg)
-                    } else if ko == 1 && k <= 1 && ro.segs[0] == r.segs[0] {
-                        // Already turning off my entry lane onto a sibling connector.
-                        Some(1)
-                    } else {
-                        None
-                    };
-                    let Some(m) = m else { continue };
-                    let at = r.start_s[m] + (o.s_m - ro.start_s[ko]);
-                    if at <= me.s_m {
-                        continue;
-                    }
-                    let gap = at - 0.5 * o.size_m.x - front;
-                    if gap < best.0 {
-                        best = (gap, o.v_mps);
+                };
+                for &seg in &r.segs[k..] {
+                    consider(seg);
+                }
+                if k <= 1 {
+                    for &sib in &map.routes_by_entry[r.segs[0] as usize] {
+                        if sib != me.route {
+                            consider(map.routes[sib as usize].segs[1]);
+                        }
                     }
                 }
             }
@@ -454,6 +523,7 @@ impl Traffic {
         self.old
             .extend(self.vehicles.iter().map(|v| (v.s_m, v.pos_m, v.yaw_rad)));
         self.release_junction(map);
+        self.index_segments(map);
         self.request_junction(map, green, admitting);
         self.grant_junction(map);
         self.follow(map, dt_s);
@@ -515,9 +585,9 @@ impl Traffic {
             if to_stop > (v.v_mps * v.v_mps / (2.0 * self.p.b_comf) + 4.0).max(8.0) {
                 continue;
             }
-            let first = !self.vehicles.iter().any(|o| {
-                o.active
-                    && o.s_m > v.s_m
+            let first = !self.by_segment.of(r.segs[0] as usize).iter().any(|&j| {
+                let o = &self.vehicles[j as usize];
+                o.s_m > v.s_m
                     && map.routes[o.route as usize].segs[0] == r.segs[0]
                     && map.routes[o.route as usize].seg_index(o.s_m) == 0
             });
@@ -557,9 +627,18 @@ impl Traffic {
     fn grant_junction(&mut self, map: &Map) {
         self.requests.sort_unstable();
         self.blocked.clear();
-        if map.junctions() > 1 && !self.requests.is_empty() {
+        if self.requests.is_empty() {
+            return;
+        }
+        if map.junctions() > 1 {
             self.measure_exit_room(map);
         }
+        self.reserved_now.clear();
+        self.reserved_now
+            .extend((0..self.vehicles.len() as u32).filter(|&o| {
+                let o = &self.vehicles[o as usize];
+                o.active && o.reserved
+            }));
         for q in 0..self.requests.len() {
             let (permissive, since, _, i) = self.requests[q];
             let ri = self.vehicles[i].route as usize;
@@ -574,10 +653,9 @@ impl Traffic {
                     continue;
                 }
             }
-            let conflicting = self.vehicles.iter().any(|o| {
-                o.active
-                    && o.reserved
-                    && map.conflict_at(o.route as usize, o.class(), o.s_m, ri, ci)
+            let conflicting = self.reserved_now.iter().any(|&o| {
+                let o = &self.vehicles[o as usize];
+                map.conflict_at(o.route as usize, o.class(), o.s_m, ri, ci)
             }) || self.blocked.iter().any(|&b| {
                 let o = &self.vehicles[b];
                 map.conflict(ri, ci, o.route as usize, o.class())
@@ -592,6 +670,7 @@ impl Traffic {
             } else {
                 v.reserved = true;
                 v.request_since = NO_REQUEST;
+                self.reserved_now.push(i as u32);
                 if route.next_junction != NO_JUNCTION {
                     self.exit_room[route.segs[2] as usize] -= v.size_m.x + self.p.s0;
                 }
@@ -658,12 +737,40 @@ impl Traffic {
     }
 
     /// Phase 4, the final guard: no move may create an overlap; undo moves until none does.
+    /// Pairs in index order, as a loop over all pairs would take them; only pairs whose moved
+    /// centres are close enough to touch from where either vehicle was or went are looked at.
     fn undo_overlaps(&mut self) {
         let n = self.vehicles.len();
+        self.moved_to.clear();
+        self.moved_to.extend(self.vehicles.iter().map(|v| v.pos_m));
+        let moved = self
+            .vehicles
+            .iter()
+            .zip(&self.old)
+            .filter(|(v, _)| v.active)
+            .map(|(v, o)| (v.pos_m - o.1).length())
+            .fold(0.0f32, f32::max);
+        // rects_overlap never reports boxes whose centres are further apart than their grown
+        // half diagonals (each ≤ half diagonal + 0.75 · margin).
+        let reach = 2.0 * self.max_half_m + 1.5 * OVERLAP_MARGIN_M + 2.0 * moved + 0.01;
+        let vs = &self.vehicles;
+        self.cells.build(n, |i| vs[i].active.then_some(vs[i].pos_m));
         for _round in 0..n.max(1) {
             let mut changed = false;
             for i in 0..n {
-                for j in (i + 1)..n {
+                if !self.vehicles[i].active {
+                    continue;
+                }
+                self.near.clear();
+                let near = &mut self.near;
+                self.cells.for_each_near(self.moved_to[i], reach, |j| {
+                    if j as usize > i {
+                        near.push(j);
+                    }
+                });
+                self.near.sort_unstable();
+                for q in 0..self.near.len() {
+                    let j = self.near[q] as usize;
                     let (a, b) = (&self.vehicles[i], &self.vehicles[j]);
                     if !a.active || !b.active {
                         continue;
@@ -710,11 +817,41 @@ impl Traffic {
                 v.request_since = NO_REQUEST;
             }
         }
+        if self.vehicles.iter().all(|v| v.active) {
+            return;
+        }
+        self.index_segments(map);
+        let vs = &self.vehicles;
+        self.cells.build(n, |i| vs[i].active.then_some(vs[i].pos_m));
+        self.fresh.clear();
         for i in 0..n {
             if !self.vehicles[i].active {
                 self.try_respawn(map, i);
             }
         }
+    }
+
+    /// [`Traffic::overlaps_any`] by the grid cells, for the respawn phase: the vehicles in the
+    /// cells (built at its start) and those back on the map since.
+    fn overlaps_near(&self, v: &Vehicle, margin: f32) -> bool {
+        let touches = |j: u32| {
+            let o = &self.vehicles[j as usize];
+            o.active
+                && rects_overlap(
+                    v.pos_m,
+                    v.yaw_rad,
+                    v.half_xy(),
+                    o.pos_m,
+                    o.yaw_rad,
+                    o.half_xy(),
+                    margin,
+                )
+        };
+        let reach = v.half_xy().length() + self.max_half_m + 1.5 * margin + 0.01;
+        let mut hit = false;
+        self.cells
+            .for_each_near(v.pos_m, reach, |j| hit = hit || touches(j));
+        hit || self.fresh.iter().any(|&j| touches(j))
     }
 
     fn try_respawn(&mut self, map: &Map, i: usize) {
@@ -728,20 +865,24 @@ impl Traffic {
             None => self.next_id,
         };
         let mut v = self.make_vehicle(map, id, old.kind, old.size_m, old.intelligent, route, s);
-        if self.overlaps_any(&v, 2.0 * self.p.s0) {
+        if self.overlaps_near(&v, 2.0 * self.p.s0) {
             return;
         }
-        // Enter no faster than the vehicle ahead allows.
+        // Enter no faster than the vehicle ahead allows (of equal gaps, the lowest index's).
         let r = &map.routes[route];
         let mut gap = f32::INFINITY;
         let mut v_lead = v.desired_mps;
-        for o in self.vehicles.iter().filter(|o| o.active) {
+        let mut lead_j = u32::MAX;
+        let on_lane = self.by_segment.of(r.segs[0] as usize);
+        for &j in on_lane.iter().chain(&self.fresh) {
+            let o = &self.vehicles[j as usize];
             let ro = &map.routes[o.route as usize];
             if ro.segs[0] == r.segs[0] && ro.seg_index(o.s_m) == 0 {
                 let g = o.s_m - 0.5 * o.size_m.x - (s + 0.5 * v.size_m.x);
-                if g < gap {
+                if g < gap || (g == gap && j < lead_j) {
                     gap = g;
                     v_lead = o.v_mps;
+                    lead_j = j;
                 }
             }
         }
@@ -756,6 +897,7 @@ impl Traffic {
         }
         self.respawns += 1;
         self.vehicles[i] = v;
+        self.fresh.push(i as u32);
     }
 }
 
