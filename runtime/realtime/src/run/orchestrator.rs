@@ -41,7 +41,7 @@ pub struct Args {
     /// a recording (~440 KB per vehicle and frame, ~9 MB/s per vehicle at 20 Hz).
     #[arg(long, value_name = "N", default_value_t = 1, requires = "record")]
     pub record_clouds: u32,
-    /// With --record: `invs` (Foxglove JSON view channels) or `ros2` (ROS 2 messages in CDR:
+    /// With --record: `invs` (Foxglove view channels, protobuf) or `ros2` (ROS 2 messages in CDR:
     /// PointCloud2, MarkerArray, TFMessage, written as the rosbag2 folder R/ for R.mcap, with
     /// its metadata.yaml; `ros2 bag info R/`). Both keep the raw channels replay reads.
     #[arg(long, value_name = "PROFILE", default_value = "invs", requires = "record",
