@@ -9,7 +9,10 @@
 //! in z, size ratios (l, w, h, detection / truth), yaw (the share of ~180° flips and the
 //! residual after removing them) and the score. Each error is stored as quantiles at fixed
 //! probabilities and drawn by inverse-CDF sampling, so heavy tails survive (a Gaussian would
-//! spread the few badly placed boxes over all of them). False positives are counted per frame
+//! spread the few badly placed boxes over all of them); their dependence on each other and on
+//! the score is a Gaussian copula (`copula`), so a badly placed box is also badly sized and
+//! scores low, as the detector's do — without it the model's AP falls well below the
+//! detector's even where every histogram matches. False positives are counted per frame
 //! by range, with their own size, height and score quantiles; they are drawn at uniform
 //! bearings in the field of view. A bin with too few samples of its own carries its range
 //! row's figures (or the whole fit's), and says so (`pooled`).
@@ -18,6 +21,7 @@
 //! `train --eval-only --errors` (nearest centre within [`MATCH_DISTANCE_M`], best score first)
 //! and fills the bins; `invs-runtime fit-noise-model` feeds it the validation scenario.
 
+mod copula;
 mod fit;
 
 pub use fit::{FitOptions, NoiseModelFit, match_detections};
@@ -101,6 +105,10 @@ pub struct TruthBin {
     /// Heading error after removing a flip (rad, in [−π/2, π/2]).
     pub yaw_residual_rad: Quantiles,
     pub score: Quantiles,
+    /// Their dependence: the packed lower-triangular Cholesky factor (row-major, 36 entries)
+    /// of the normal-scores correlation of (along, across, dz, l, w, h, yaw residual, score),
+    /// a Gaussian copula; the identity draws them independently.
+    pub copula_cholesky: Vec<f32>,
 }
 
 /// Detections on no truth.
@@ -348,6 +356,7 @@ impl NoiseModel {
                 0.5 * PI + 1e-4,
             )?;
             quant(f("score"), &b.score, 0.0, 1.0)?;
+            copula::check(&b.copula_cholesky).map_err(|r| (f("copula_cholesky"), r))?;
         }
         let fp = &self.false_positives;
         if fp.per_frame_by_range.len() != self.range_bins() {
@@ -396,20 +405,25 @@ impl NoiseModel {
             }
             let t = &s.box_m;
             let r = t.center_m.truncate().length();
-            let u = if r > 1e-3 {
+            let u_los = if r > 1e-3 {
                 t.center_m.truncate() / r
             } else {
                 glam::Vec2::X
             };
-            let n = glam::Vec2::new(-u.y, u.x);
-            let along = b.along_m.sample(probs, &mut rng);
-            let across = b.across_m.sample(probs, &mut rng);
-            let dz = b.dz_m.sample(probs, &mut rng);
-            let c = t.center_m.truncate() + u * along + n * across;
+            let n = glam::Vec2::new(-u_los.y, u_los.x);
+            let mut normals = [0.0f32; copula::DIMS];
+            for z in &mut normals {
+                *z = standard_normal(&mut rng);
+            }
+            let u = copula::uniforms(&b.copula_cholesky, &normals);
+            let along = b.along_m.at(probs, u[0]);
+            let across = b.across_m.at(probs, u[1]);
+            let dz = b.dz_m.at(probs, u[2]);
+            let c = t.center_m.truncate() + u_los * along + n * across;
             let size = glam::Vec3::new(
-                t.size_m.x * b.l_ratio.sample(probs, &mut rng),
-                t.size_m.y * b.w_ratio.sample(probs, &mut rng),
-                t.size_m.z * b.h_ratio.sample(probs, &mut rng),
+                t.size_m.x * b.l_ratio.at(probs, u[3]),
+                t.size_m.y * b.w_ratio.at(probs, u[4]),
+                t.size_m.z * b.h_ratio.at(probs, u[5]),
             )
             .max(glam::Vec3::splat(0.1));
             let flip = if rng.random::<f32>() < b.p_flip {
@@ -417,8 +431,8 @@ impl NoiseModel {
             } else {
                 0.0
             };
-            let yaw = wrap_pi(t.yaw_rad + flip + b.yaw_residual_rad.sample(probs, &mut rng));
-            let score = b.score.sample(probs, &mut rng);
+            let yaw = wrap_pi(t.yaw_rad + flip + b.yaw_residual_rad.at(probs, u[6]));
+            let score = b.score.at(probs, u[7]);
             out.push(Detection::new(
                 Box3d::new(glam::Vec3::new(c.x, c.y, t.center_m.z + dz), size, yaw),
                 clamp_score(score),
@@ -472,6 +486,13 @@ pub fn poisson(lambda: f32, rng: &mut impl Rng) -> u32 {
         k += 1;
     }
     k
+}
+
+/// A standard normal draw (Box–Muller, one of the pair).
+fn standard_normal(rng: &mut impl Rng) -> f32 {
+    let u1 = 1.0 - rng.random::<f32>();
+    let u2 = rng.random::<f32>();
+    (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()
 }
 
 /// A score in (0, 1], as the detector's sigmoid gives.

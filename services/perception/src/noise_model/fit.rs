@@ -26,7 +26,8 @@ impl Default for FitOptions {
     fn default() -> Self {
         Self {
             range_edges_m: vec![0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 80.0, 100.0],
-            // With 12 rays the fractions are k / 12; the last bin holds the fully visible.
+            // The cast's fractions are k / 24 (invs_sim::visibility::RAYS); the last bin holds
+            // the fully visible.
             visibility_edges: vec![0.0, 0.25, 0.5, 0.75, 0.999, 1.001],
             quantile_probs: vec![
                 0.0, 0.01, 0.025, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.975,
@@ -311,6 +312,19 @@ impl NoiseModelFit {
                     p_flip: src.flips as f32 / src.detected.max(1) as f32,
                     yaw_residual_rad: q(&src.yaw, -0.5 * PI, 0.5 * PI, 0.0),
                     score: q(&src.score, 0.0, 1.0, 0.5),
+                    copula_cholesky: super::copula::fit(
+                        [
+                            &src.along,
+                            &src.across,
+                            &src.dz,
+                            &src.l,
+                            &src.w,
+                            &src.h,
+                            &src.yaw,
+                            &src.score,
+                        ],
+                        o.min_matches_per_bin as usize,
+                    ),
                 }
             })
             .collect();

@@ -38,11 +38,12 @@ fn normal(rng: &mut ChaCha8Rng) -> f32 {
 }
 
 /// The known detector: P(detect) = 0.3 + 0.6 · visible fraction; centre + N(0, 0.3 m) in x
-/// and y; length × N(1, 0.05); yaw + N(0, 0.05 rad), flipped 10 % of the time; score U(0.3,
-/// 0.9); and 0.5 false positives per frame at 30–40 m.
+/// and y; yaw + N(0, 0.05 rad), flipped 10 % of the time; score 0.6 + 0.1 s and length
+/// × (1 + 0.05 (0.8 s + 0.6 e)) for standard normal s, e (a longer box scores higher:
+/// correlation 0.8); and 0.5 false positives per frame at 30–40 m.
 fn fake_detections(rng: &mut ChaCha8Rng, seen: &[SeenTruth]) -> Vec<Detection> {
     let pos = |rng: &mut ChaCha8Rng| 0.3 * normal(rng);
-    let len = |rng: &mut ChaCha8Rng| 1.0 + 0.05 * normal(rng);
+    let len = |z: f32| 1.0 + 0.05 * z;
     let yaw = |rng: &mut ChaCha8Rng| 0.05 * normal(rng);
     let mut out = Vec::new();
     for s in seen {
@@ -52,10 +53,11 @@ fn fake_detections(rng: &mut ChaCha8Rng, seen: &[SeenTruth]) -> Vec<Detection> {
         let mut b = s.box_m;
         b.center_m.x += pos(rng);
         b.center_m.y += pos(rng);
-        b.size_m.x *= len(rng);
+        let (sc, e) = (normal(rng), normal(rng));
+        b.size_m.x *= len(0.8 * sc + 0.6 * e);
         b.yaw_rad =
             wrap_pi(b.yaw_rad + yaw(rng) + if rng.random::<f32>() < 0.1 { PI } else { 0.0 });
-        out.push(Detection::new(b, 0.3 + 0.6 * rng.random::<f32>()));
+        out.push(Detection::new(b, 0.6 + 0.1 * sc));
     }
     let fps = poisson(0.5, rng);
     for _ in 0..fps {
@@ -128,7 +130,14 @@ fn the_fit_recovers_a_known_error() {
         assert!((s - 0.05).abs() < 0.01, "bin {i} yaw: σ {s}");
         assert!((b.p_flip - 0.1).abs() < 0.04, "bin {i} flips {}", b.p_flip);
         let p = &m.quantile_probs;
-        assert!((b.score.at(p, 0.5) - 0.6).abs() < 0.05);
+        assert!((b.score.at(p, 0.5) - 0.6).abs() < 0.02);
+        let r = copula::correlation(&b.copula_cholesky, 3, 7);
+        assert!(
+            (r - 0.8).abs() < 0.06,
+            "bin {i}: length-score correlation {r}"
+        );
+        let r = copula::correlation(&b.copula_cholesky, 0, 7);
+        assert!(r.abs() < 0.12, "bin {i}: along-score correlation {r}");
     }
     let fp = &m.false_positives;
     for (r, rate) in fp.per_frame_by_range.iter().enumerate() {
@@ -187,6 +196,44 @@ fn sampling_is_seeded_and_its_recall_matches_the_model() {
             "recall {recall} vs p {p} at {s:?}"
         );
     }
+}
+
+#[test]
+fn sampled_hits_keep_the_errors_dependence() {
+    let m = fitted(5000, 13);
+    let seen: Vec<SeenTruth> = (0..8)
+        .map(|i| {
+            let r = 12.0 + 11.0 * i as f32;
+            SeenTruth {
+                box_m: Box3d::new(Vec3::new(r, 0.0, -1.8), Vec3::new(4.6, 1.85, 1.45), 0.2),
+                range_m: r,
+                visible_fraction: 1.0,
+            }
+        })
+        .collect();
+    let (mut l, mut sc) = (Vec::new(), Vec::new());
+    let mut out = Vec::new();
+    for seed in 0..3000 {
+        m.sample(&seen, seed, &mut out);
+        for d in out.iter().filter(|d| d.score != 0.2) {
+            l.push(d.bbox.size_m.x as f64);
+            sc.push(d.score as f64);
+        }
+    }
+    let n = l.len() as f64;
+    let (ml, ms) = (l.iter().sum::<f64>() / n, sc.iter().sum::<f64>() / n);
+    let cov: f64 = l
+        .iter()
+        .zip(&sc)
+        .map(|(a, b)| (a - ml) * (b - ms))
+        .sum::<f64>();
+    let vl: f64 = l.iter().map(|a| (a - ml).powi(2)).sum::<f64>();
+    let vs: f64 = sc.iter().map(|b| (b - ms).powi(2)).sum::<f64>();
+    let r = cov / (vl * vs).sqrt();
+    assert!(
+        (r - 0.8).abs() < 0.06,
+        "length-score correlation of the samples {r}"
+    );
 }
 
 #[test]
