@@ -107,6 +107,18 @@ pub fn run(
     for r in netns::clean_stale().context("cannot list the network namespaces")? {
         progress(&format!("removed a stale namespace of a killed run: {r}"));
     }
+    // `[learning]` as each edge runs it: linked to the cloud.
+    let mut l = cfg.learning.clone();
+    l.cloud = true;
+    let cloud_rounds = (0..l.rounds).filter(|&r| l.is_cloud_round(r)).count() as f64;
+    // The world resumes after rounds × round_timeout_s + 120 s whatever the edge does; the
+    // cloud's waits are not in that limit.
+    if cloud_rounds * l.cloud_timeout_s > 120.0 {
+        progress(&format!(
+            "note: {cloud_rounds} cloud rounds × cloud_timeout_s {} s may outlast the world's FL              pause limit (rounds × round_timeout_s + 120 s) if the cloud never answers",
+            l.cloud_timeout_s
+        ));
+    }
     let t0 = Instant::now();
     let out = opts.out.clone().unwrap_or_else(|| {
         PathBuf::from("runs").join(invs_realtime::run::orchestrator::timestamp())
@@ -129,7 +141,7 @@ pub fn run(
     for e in 0..edges {
         let mut c = cfg.clone();
         c.scenario.seed = cfg.scenario.seed + e as u64;
-        c.learning.cloud = true;
+        c.learning = l.clone();
         let p = out.join(format!("edge_{e}.toml"));
         std::fs::write(&p, c.to_toml().context("cannot write the config as TOML")?)?;
         configs.push((p, c.scenario.seed));
