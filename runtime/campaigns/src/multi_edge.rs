@@ -93,6 +93,15 @@ pub fn run(
         "--edges takes 2 to 16 edges, not {edges}"
     );
     anyhow::ensure!(
+        opts.delay_ms == 0.0
+            && opts.loss == 0.0
+            && opts.impair.is_empty()
+            && opts.impair_for.is_none()
+            && opts.inject_bad_every == 0,
+        "--edges takes no --delay-ms, --loss, --impair, --impair-for or --inject-bad-every: \
+         run one edge's system (without --edges) for a bad vehicle link"
+    );
+    anyhow::ensure!(
         cfg.learning.enabled,
         "--edges runs the edges' FL rounds and the cloud's: it needs live FL \
          (`--set learning.enabled=true`)"
