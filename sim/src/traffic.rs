@@ -910,6 +910,97 @@ mod tests {
     /// sqrt(1 − 2·2.5·φ(2.5) / (2Φ(2.5) − 1)).
     const TRUNCATED_SIGMA_RATIO: f64 = 0.954_6;
 
+    /// Two junctions, west (0) and east (1), 100 m apart; one intelligent vehicle at the west
+    /// junction's stop line going straight on towards the east one, under a green light.
+    fn two_junctions() -> (Map, Traffic) {
+        let s = ScenarioConfig {
+            layout: crate::config::Layout::Grid,
+            grid_rows: 1,
+            grid_cols: 2,
+            block_m: 100.0,
+            ..Default::default()
+        };
+        let map = Map::new(&s);
+        let cfg = TrafficConfig {
+            intelligent_vehicles: 1,
+            ordinary_vehicles: 0,
+            ..Default::default()
+        };
+        let mut t = Traffic::new(&map, &cfg, 1).unwrap();
+        let r = map.find_route_at(0, 0, 0, Movement::Straight).unwrap();
+        assert_eq!(map.routes[r].next_junction, 1);
+        let size = t.vehicles[0].size_m;
+        let s_m = map.routes[r].start_s[1] - 1.0 - 0.5 * size.x;
+        let mut a = t.make_vehicle(&map, 0, VehicleKind::Sedan, size, Some(0), r, s_m);
+        a.v_mps = 0.0;
+        t.vehicles = vec![a];
+        (map, t)
+    }
+
+    /// A stopped vehicle on the east junction's entry lane 0 from the west, its rear `rear_m`
+    /// past the west junction's edge.
+    fn queue_at(map: &Map, t: &mut Traffic, rear_m: f32) {
+        let r = map.find_route_at(1, 0, 0, Movement::Straight).unwrap();
+        let size = Vec3::new(4.6, 1.9, 1.5);
+        let mut b = t.make_vehicle(map, 1, VehicleKind::Sedan, size, None, r, rear_m + 2.3);
+        b.v_mps = 0.0;
+        b.desired_mps = 0.5;
+        t.vehicles.truncate(1);
+        t.vehicles.push(b);
+    }
+
+    #[test]
+    fn a_grid_vehicle_waits_at_the_stop_line_until_its_exit_has_room() {
+        let (map, mut t) = two_junctions();
+        let r = t.vehicles[0].route as usize;
+        // The queue on its exit reaches back to 2 m from the junction: no room for a sedan.
+        queue_at(&map, &mut t, 2.0);
+        for _ in 0..20 {
+            t.step(&map, 0.05);
+            assert!(
+                !t.vehicles[0].reserved,
+                "let into a junction it cannot leave"
+            );
+            assert!(t.vehicles[0].s_m + 0.5 * t.vehicles[0].size_m.x < map.routes[r].start_s[1]);
+        }
+        // The queue moves up: room for it, and it goes.
+        let (map, mut t) = two_junctions();
+        queue_at(&map, &mut t, 12.0);
+        t.step(&map, 0.05);
+        assert!(t.vehicles[0].reserved);
+        // Back west, the lanes lead to junction 0, and from its west arm off the map.
+        let (map, _) = two_junctions();
+        let west = map.find_route_at(1, 2, 0, Movement::Straight).unwrap();
+        assert_eq!(map.routes[west].next_junction, 0);
+        let out = map.find_route_at(0, 2, 0, Movement::Straight).unwrap();
+        assert_eq!(map.routes[out].next_junction, crate::map::NO_JUNCTION);
+    }
+
+    #[test]
+    fn out_of_a_junction_a_vehicle_takes_a_route_of_the_next_one_in_place() {
+        let (map, mut t) = two_junctions();
+        let r0 = t.vehicles[0].route as usize;
+        let (mut handed, mut last) = (false, t.vehicles[0].pos_m);
+        for _ in 0..400 {
+            t.step(&map, 0.05);
+            let v = &t.vehicles[0];
+            assert!(
+                (v.pos_m - last).length() < 1.0,
+                "jumped from {last} to {}",
+                v.pos_m
+            );
+            last = v.pos_m;
+            let r = &map.routes[v.route as usize];
+            if r.junction == 1 {
+                assert_eq!(r.segs[0], map.routes[r0].segs[2]);
+                assert_eq!((r.arm, r.lane), (0, map.routes[r0].lane));
+                handed = true;
+                break;
+            }
+        }
+        assert!(handed, "never reached the east junction's routes");
+    }
+
     fn traffic_with(sizes: KindSizes) -> Traffic {
         let s = ScenarioConfig::default();
         let cfg = TrafficConfig {

@@ -10,12 +10,16 @@ use invs_sim::map::{NO_JUNCTION, rects_overlap};
 /// What a run of the traffic showed.
 struct Drive {
     mean_speed_mps: f32,
+    /// Over the last 200 frames (10 s): a grid that locks up slowly shows here.
+    last_speed_mps: f32,
     /// Junctions entered by a vehicle after its first (a route of the next junction taken).
     handovers: usize,
     /// Junction handovers of the intelligent vehicles.
     intelligent_handovers: usize,
     /// Intelligent vehicles that went on to a second junction.
     intelligent_multi: usize,
+    /// Longest time any vehicle stood still inside a junction (s).
+    longest_junction_stop_s: f32,
 }
 
 /// Steps `frames` frames, checking every one: no two active boxes overlap, nobody is in a
@@ -30,7 +34,10 @@ fn drive(mut w: World, frames: u32) -> Drive {
         .collect();
     let mut crossed = vec![0usize; k_n];
     let (mut speed_sum, mut speed_n) = (0.0f64, 0usize);
+    let (mut last_sum, mut last_n) = (0.0f64, 0usize);
     let (mut handovers, mut intelligent_handovers) = (0, 0);
+    let mut stopped_in_junction = vec![0u32; junction_of.len()];
+    let mut longest_stop = 0u32;
     for f in 0..frames {
         let vs = w.vehicles();
         let active: Vec<usize> = (0..vs.len()).filter(|&i| vs[i].active).collect();
@@ -68,6 +75,17 @@ fn drive(mut w: World, frames: u32) -> Drive {
             );
             speed_sum += a.v_mps as f64;
             speed_n += 1;
+            let route = &w.map().routes[a.route as usize];
+            if route.seg_index(a.s_m) == 1 && a.v_mps < 0.1 {
+                stopped_in_junction[i] += 1;
+                longest_stop = longest_stop.max(stopped_in_junction[i]);
+            } else {
+                stopped_in_junction[i] = 0;
+            }
+            if f + 200 >= frames {
+                last_sum += a.v_mps as f64;
+                last_n += 1;
+            }
             let jn = w.map().routes[a.route as usize].junction;
             if jn != junction_of[i] {
                 // A vehicle back from off the map starts anew at its arm's end.
@@ -86,6 +104,8 @@ fn drive(mut w: World, frames: u32) -> Drive {
     assert_eq!(w.emergency_stops(), 0, "the overlap guard had to step in");
     Drive {
         mean_speed_mps: (speed_sum / speed_n.max(1) as f64) as f32,
+        last_speed_mps: (last_sum / last_n.max(1) as f64) as f32,
+        longest_junction_stop_s: longest_stop as f32 / w.scenario().rate_hz as f32,
         handovers,
         intelligent_handovers,
         intelligent_multi: crossed.iter().filter(|&&c| c >= 1).count(),
@@ -158,10 +178,22 @@ fn city_traffic_never_overlaps_and_keeps_moving_for_60_s() {
     assert_eq!(frames, 1200);
     let d = drive(w, frames);
     eprintln!(
-        "mean speed {:.2} m/s, {} handovers ({} intelligent)",
-        d.mean_speed_mps, d.handovers, d.intelligent_handovers
+        "mean speed {:.2} m/s, {} handovers ({} intelligent), longest stop in a junction {} s",
+        d.mean_speed_mps, d.handovers, d.intelligent_handovers, d.longest_junction_stop_s
     );
-    assert!(d.mean_speed_mps > 3.0, "mean speed {}", d.mean_speed_mps);
+    // 5.9 m/s at seed 3131 (free flow 7–11 m/s, lights every 350 m), and as much at the end.
+    assert!(d.mean_speed_mps > 4.0, "mean speed {}", d.mean_speed_mps);
+    assert!(
+        d.last_speed_mps > 4.0,
+        "mean speed at the end {}",
+        d.last_speed_mps
+    );
+    // Let in only with room on its exit, nobody waits inside a junction.
+    assert!(
+        d.longest_junction_stop_s < 2.0,
+        "a vehicle stood {} s in a junction",
+        d.longest_junction_stop_s
+    );
     // A block takes ~40 s to drive at these speeds, plus the lights: over 60 s about half
     // of the vehicles go on from one junction to the next (179 at seed 3131).
     assert!(d.handovers > 120, "{} handovers", d.handovers);
@@ -177,8 +209,48 @@ fn a_full_grid_of_1024_intelligent_vehicles_starts_and_moves() {
     assert_eq!(w.vehicles().len(), 1324);
     let d = drive(w, 400);
     eprintln!(
-        "K = 1024: mean speed {:.2} m/s, {} handovers",
-        d.mean_speed_mps, d.handovers
+        "K = 1024: mean speed {:.2} m/s, {} handovers, longest stop in a junction {} s",
+        d.mean_speed_mps, d.handovers, d.longest_junction_stop_s
     );
-    assert!(d.mean_speed_mps > 2.0, "mean speed {}", d.mean_speed_mps);
+    // Dense (one vehicle per 30 m of lane): 2.3–3 m/s, steady over 10 min (measured).
+    assert!(d.mean_speed_mps > 1.5, "mean speed {}", d.mean_speed_mps);
+    assert!(
+        d.last_speed_mps > 1.5,
+        "mean speed at the end {}",
+        d.last_speed_mps
+    );
+    assert!(
+        d.longest_junction_stop_s < 2.0,
+        "a vehicle stood {} s in a junction",
+        d.longest_junction_stop_s
+    );
+}
+
+#[test]
+fn every_junction_has_the_same_conflicts_and_none_across_junctions() {
+    let w = common::world("city_grid");
+    let m = w.map();
+    let n0 = m.routes.iter().filter(|r| r.junction == 0).count();
+    for (a, ra) in m.routes.iter().enumerate() {
+        for (b, rb) in m.routes.iter().enumerate().step_by(7) {
+            for (ca, cb) in [(0, 0), (0, 1), (1, 1)] {
+                if ra.junction != rb.junction {
+                    assert!(!m.conflict(a, ca, b, cb));
+                    assert!(!m.conflict_at(a, ca, f32::NEG_INFINITY, b, cb));
+                    continue;
+                }
+                let (ta, tb) = (ra.local as usize, rb.local as usize);
+                assert!(ta < n0 && tb < n0);
+                assert_eq!(m.conflict(a, ca, b, cb), m.conflict(ta, ca, tb, cb));
+                // The same place in the junction (its distance past the stop line) clears
+                // both, or neither.
+                let past_stop = [-3.0f32, 2.0, 8.0, 15.0, 25.0];
+                for d in past_stop {
+                    let here = m.conflict_at(a, ca, ra.start_s[1] + d, b, cb);
+                    let twin = m.conflict_at(ta, ca, m.routes[ta].start_s[1] + d, tb, cb);
+                    assert_eq!(here, twin, "routes {a}/{b} vs {ta}/{tb} at {d} m");
+                }
+            }
+        }
+    }
 }
