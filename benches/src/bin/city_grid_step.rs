@@ -1,7 +1,8 @@
 //! `World::step` (the traffic of one frame) on the city grid, for fleets of K intelligent
 //! vehicles beside the ordinary ones: wall time per step (p50, p99, max), the thread's CPU
 //! per step, and what the traffic did (mean speed, vehicles back from off the map, stops of
-//! the overlap guard). The world is stepped `--warm` frames first, untimed.
+//! the overlap guard); then, for scale, one LiDAR scan of intelligent vehicle 0 (mean of 20,
+//! wall). The world is stepped `--warm` frames first, untimed.
 //!
 //! `city_grid_step [--config config/city_grid.toml] [--k 256,1024] [--ordinary 300]
 //! [--frames 1200] [--warm 100]`
@@ -63,9 +64,9 @@ fn main() -> Result<()> {
         .map_err(|e| anyhow::anyhow!("{e}"))
         .with_context(|| args.config.display().to_string())?;
     println!(
-        "| K | vehicles | build ms | step p50 ms | p99 ms | max ms | CPU ms/step | mean speed m/s | respawns | guard stops |"
+        "| K | vehicles | build ms | step p50 ms | p99 ms | max ms | CPU ms/step | mean speed m/s | respawns | guard stops | scan ms |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for &k in &args.ks {
         let mut c = cfg
             .with_intelligent_vehicles(k)
@@ -93,8 +94,15 @@ fn main() -> Result<()> {
         }
         let cpu_ms = (thread_cpu_ms() - cpu0) / args.frames as f64;
         ns.sort_unstable();
+        let mut cloud = Vec::with_capacity(w.max_points_per_scan());
+        w.scan_into(0, &mut cloud);
+        let t = Instant::now();
+        for _ in 0..20 {
+            w.scan_into(0, &mut cloud);
+        }
+        let scan_ms = t.elapsed().as_secs_f64() * 1e3 / 20.0;
         println!(
-            "| {k} | {} | {build_ms:.0} | {:.3} | {:.3} | {:.3} | {cpu_ms:.3} | {:.2} | {} | {} |",
+            "| {k} | {} | {build_ms:.0} | {:.3} | {:.3} | {:.3} | {cpu_ms:.3} | {:.2} | {} | {} | {scan_ms:.2} |",
             w.vehicles().len(),
             quantile_ms(&ns, 0.5),
             quantile_ms(&ns, 0.99),
