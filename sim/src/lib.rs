@@ -1,6 +1,7 @@
-//! The crossroad world that stands in for CARLA: a junction with lanes, turning traffic of
-//! shaped vehicles, buildings that occlude, one angular-grid LiDAR per intelligent vehicle,
-//! exact ground truth and KITTI-format export.
+//! The world that stands in for CARLA: a junction with lanes (a crossroad, a T-junction, or a
+//! city grid of junctions joined by roads), turning traffic of shaped vehicles, buildings that
+//! occlude, one angular-grid LiDAR per intelligent vehicle, exact ground truth and
+//! KITTI-format export.
 //!
 //! ```no_run
 //! use invs_sim::{World, config::*};
