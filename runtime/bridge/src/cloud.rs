@@ -18,8 +18,9 @@
 //! blocking on congestion, counted per key as the FL traffic is.
 
 use crate::envelope::{self, CLOUD_SENDER, Channel, Keyring, RejectCounts, Verifier};
-use crate::fl::{HEARTBEAT_EVERY, HEARTBEAT_TIMEOUT};
-use crate::link::{STOP, Sealer, Shared, Traffic, key_expr, real_now_ns};
+use crate::link::{
+    HEARTBEAT_EVERY, HEARTBEAT_TIMEOUT, STOP, Sealer, Shared, Traffic, key_expr, real_now_ns,
+};
 use ed25519_dalek::SigningKey;
 use invs_learning::{FlServer, GlobalModel, LearningConfig, RoundPolicy, RoundStatus, wire};
 use invs_msgs::ModelHeader;

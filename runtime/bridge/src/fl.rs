@@ -20,7 +20,7 @@
 
 use crate::codec::{self, StampMap};
 use crate::envelope::{Channel, EDGE_SENDER, Verified, Verifier};
-use crate::link::{STOP, Sealer, Shared, real_now_ns};
+use crate::link::{HEARTBEAT_EVERY, HEARTBEAT_TIMEOUT, STOP, Sealer, Shared, real_now_ns};
 use ed25519_dalek::SigningKey;
 use invs_msgs::{ModelHeader, UploadAck, UploadHeader, names};
 use invs_transport::{self as transport, Domain};
@@ -28,11 +28,6 @@ use std::sync::Mutex;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 use zenoh::Wait;
-
-/// A vehicle host sends its heartbeat this often.
-pub const HEARTBEAT_EVERY: Duration = Duration::from_millis(250);
-/// The edge host takes a vehicle for gone after this long without a heartbeat.
-pub const HEARTBEAT_TIMEOUT: Duration = Duration::from_secs(1);
 
 /// One FL crossing: the channel and the name its zenoh key is made of (under the run's key
 /// prefix), for vehicle k or for every vehicle host (`None`: the model).

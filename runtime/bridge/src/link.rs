@@ -1,5 +1,5 @@
-//! What the bridge's two directions (bridge.rs) and its FL link (fl.rs) share: the stop flag,
-//! the cross-host clock, the crossing table and key expressions, the sealer of outgoing
+//! What the bridge's two directions (bridge.rs), its FL link (fl.rs) and the cloud link
+//! (cloud.rs) share: the stop flag, the heartbeat period and timeout, the cross-host clock, the crossing table and key expressions, the sealer of outgoing
 //! messages and the stats both write to.
 
 use crate::envelope::{self, Channel, Outgoing, RejectCounts};
@@ -9,9 +9,15 @@ use invs_msgs::names;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::sync::atomic::AtomicBool;
+use std::time::Duration;
 
 /// Raised by SIGINT/SIGTERM ([`invs_transport::stop_signal`]) or when one direction ends.
 pub(crate) static STOP: AtomicBool = AtomicBool::new(false);
+
+/// A vehicle host (an edge host, on the cloud link) sends its heartbeat this often.
+pub const HEARTBEAT_EVERY: Duration = Duration::from_millis(250);
+/// The receiving side takes a sender for gone after this long without a heartbeat.
+pub const HEARTBEAT_TIMEOUT: Duration = Duration::from_secs(1);
 
 /// CLOCK_REALTIME in ns: the cross-host time base (assumed synchronised by PTP/chrony).
 pub fn real_now_ns() -> u64 {
