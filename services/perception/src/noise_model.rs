@@ -7,21 +7,22 @@
 //! fraction of `invs_sim::World::seen_by`; per bin it holds the detection probability and the
 //! errors of the detections matched to truth: position along and across the line of sight and
 //! in z, size ratios (l, w, h, detection / truth), yaw (the share of ~180° flips and the
-//! residual after removing them) and the score. Each error is stored as quantiles at fixed
-//! probabilities and drawn by inverse-CDF sampling, so heavy tails survive (a Gaussian would
-//! spread the few badly placed boxes over all of them); their dependence on each other and on
-//! the score is a Gaussian copula (`copula`), so a badly placed box is also badly sized and
-//! scores low, as the detector's do — without it the model's AP falls well below the
-//! detector's even where every histogram matches. False positives are counted per frame
-//! by range, with their own size, height and score quantiles; they are drawn at uniform
-//! bearings in the field of view. A bin with too few samples of its own carries its range
-//! row's figures (or the whole fit's), and says so (`pooled`).
+//! residual after removing them) and the score. The errors are kept as measured hits, whole
+//! (`hits`: up to [`FitOptions::max_hits_per_bin`] error vectors per bin, spread over the fit's
+//! frames), and a sampled detection takes one of them: what made the detector's boxes good or
+//! bad stays together — a badly placed box is also badly sized and scores low. Drawing each
+//! error from its own distribution (independently, or through a Gaussian copula of their
+//! normal scores) matched every histogram and still scored 4–11 AP points (BEV, IoU 0.7)
+//! below the detector on the validation frames; the hits come within ~2 (the dependence is in
+//! the errors' sizes, not their signs). False positives are counted per
+//! frame by range, with their own size, height and score quantiles; they are drawn at uniform
+//! bearings in the field of view. A bin with too few hits of its own carries its range row's
+//! (or the whole fit's), and says so (`pooled`).
 //!
 //! The fit ([`NoiseModelFit`]) takes frames of (seen truth, detections), matches them like
 //! `train --eval-only --errors` (nearest centre within [`MATCH_DISTANCE_M`], best score first)
 //! and fills the bins; `invs-runtime fit-noise-model` feeds it the validation scenario.
 
-mod copula;
 mod fit;
 
 pub use fit::{FitOptions, NoiseModelFit, match_detections};
@@ -91,25 +92,42 @@ pub struct TruthBin {
     /// `true` when the errors below are the range row's or the whole fit's (too few matches
     /// here).
     pub pooled: bool,
-    /// Centre error along the line of sight (away from the sensor positive), across it (to the
-    /// left positive) and in z (m).
-    pub along_m: Quantiles,
-    pub across_m: Quantiles,
-    pub dz_m: Quantiles,
-    /// Detection / truth for length, width, height.
-    pub l_ratio: Quantiles,
-    pub w_ratio: Quantiles,
-    pub h_ratio: Quantiles,
     /// Share of detections whose heading is off by more than 90° (the ~180° flips).
     pub p_flip: f32,
-    /// Heading error after removing a flip (rad, in [−π/2, π/2]).
-    pub yaw_residual_rad: Quantiles,
-    pub score: Quantiles,
-    /// Their dependence: the packed lower-triangular Cholesky factor (row-major, 36 entries)
-    /// of the normal-scores correlation of (along, across, dz, l, w, h, yaw residual, score),
-    /// a Gaussian copula; the identity draws them independently.
-    pub copula_cholesky: Vec<f32>,
+    /// The measured errors of this bin's hits, one [`Hit`] each.
+    pub hits: Vec<Hit>,
 }
+
+/// One detection's measured error against its truth box: centre error along the line of sight
+/// (away from the sensor positive), across it (to the left positive) and in z (m); length,
+/// width and height ratios (detection / truth); the heading error after removing a flip (rad,
+/// in [−π/2, π/2]); the score.
+pub type Hit = [f32; HIT_FIELDS];
+
+/// Entries of a [`Hit`].
+pub const HIT_FIELDS: usize = 8;
+/// Names of a [`Hit`]'s entries, in order (for errors and reports).
+pub const HIT_NAMES: [&str; HIT_FIELDS] = [
+    "along_m",
+    "across_m",
+    "dz_m",
+    "l_ratio",
+    "w_ratio",
+    "h_ratio",
+    "yaw_residual_rad",
+    "score",
+];
+/// Each entry's allowed range.
+const HIT_LIMITS: [(f32, f32); HIT_FIELDS] = [
+    (-10.0, 10.0),
+    (-10.0, 10.0),
+    (-10.0, 10.0),
+    (0.01, 20.0),
+    (0.01, 20.0),
+    (0.01, 20.0),
+    (-0.5 * PI - 1e-3, 0.5 * PI + 1e-3),
+    (0.0, 1.0),
+];
 
 /// Detections on no truth.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -257,11 +275,12 @@ impl NoiseModel {
             path: path.to_path_buf(),
             source,
         };
-        let mut text =
+        let pretty =
             serde_json::to_string_pretty(self).map_err(|source| NoiseModelError::Parse {
                 path: path.to_path_buf(),
                 source,
             })?;
+        let mut text = inline_number_arrays(&pretty);
         text.push('\n');
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(io)?;
@@ -339,24 +358,19 @@ impl NoiseModel {
             if b.detected > b.truth {
                 return Err((f("detected"), "exceeds truth".into()));
             }
-            quant(f("along_m"), &b.along_m, -10.0, 10.0)?;
-            quant(f("across_m"), &b.across_m, -10.0, 10.0)?;
-            quant(f("dz_m"), &b.dz_m, -10.0, 10.0)?;
-            for (n, q) in [
-                ("l_ratio", &b.l_ratio),
-                ("w_ratio", &b.w_ratio),
-                ("h_ratio", &b.h_ratio),
-            ] {
-                quant(f(n), q, 0.01, 20.0)?;
+            if b.p_detect > 0.0 && b.hits.is_empty() {
+                return Err((f("hits"), "empty, but p_detect > 0".into()));
             }
-            quant(
-                f("yaw_residual_rad"),
-                &b.yaw_residual_rad,
-                -0.5 * PI - 1e-4,
-                0.5 * PI + 1e-4,
-            )?;
-            quant(f("score"), &b.score, 0.0, 1.0)?;
-            copula::check(&b.copula_cholesky).map_err(|r| (f("copula_cholesky"), r))?;
+            for (h, hit) in b.hits.iter().enumerate() {
+                for (v, ((lo, hi), name)) in hit.iter().zip(HIT_LIMITS.iter().zip(HIT_NAMES)) {
+                    if !(v.is_finite() && v >= lo && v <= hi) {
+                        return Err((
+                            format!("detections[{i}].hits[{h}] ({name})"),
+                            format!("{v} is outside [{lo}, {hi}]"),
+                        ));
+                    }
+                }
+            }
         }
         let fp = &self.false_positives;
         if fp.per_frame_by_range.len() != self.range_bins() {
@@ -411,28 +425,19 @@ impl NoiseModel {
                 glam::Vec2::X
             };
             let n = glam::Vec2::new(-u_los.y, u_los.x);
-            let mut normals = [0.0f32; copula::DIMS];
-            for z in &mut normals {
-                *z = standard_normal(&mut rng);
-            }
-            let u = copula::uniforms(&b.copula_cholesky, &normals);
-            let along = b.along_m.at(probs, u[0]);
-            let across = b.across_m.at(probs, u[1]);
-            let dz = b.dz_m.at(probs, u[2]);
+            let Some(hit) = pick(&b.hits, &mut rng) else {
+                continue;
+            };
+            let [along, across, dz, l, w, h, yaw_residual, score] = *hit;
             let c = t.center_m.truncate() + u_los * along + n * across;
-            let size = glam::Vec3::new(
-                t.size_m.x * b.l_ratio.at(probs, u[3]),
-                t.size_m.y * b.w_ratio.at(probs, u[4]),
-                t.size_m.z * b.h_ratio.at(probs, u[5]),
-            )
-            .max(glam::Vec3::splat(0.1));
+            let size = glam::Vec3::new(t.size_m.x * l, t.size_m.y * w, t.size_m.z * h)
+                .max(glam::Vec3::splat(0.1));
             let flip = if rng.random::<f32>() < b.p_flip {
                 PI
             } else {
                 0.0
             };
-            let yaw = wrap_pi(t.yaw_rad + flip + b.yaw_residual_rad.at(probs, u[6]));
-            let score = b.score.at(probs, u[7]);
+            let yaw = wrap_pi(t.yaw_rad + flip + yaw_residual);
             out.push(Detection::new(
                 Box3d::new(glam::Vec3::new(c.x, c.y, t.center_m.z + dz), size, yaw),
                 clamp_score(score),
@@ -488,11 +493,52 @@ pub fn poisson(lambda: f32, rng: &mut impl Rng) -> u32 {
     k
 }
 
-/// A standard normal draw (Box–Muller, one of the pair).
-fn standard_normal(rng: &mut impl Rng) -> f32 {
-    let u1 = 1.0 - rng.random::<f32>();
-    let u2 = rng.random::<f32>();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()
+/// Pretty JSON with every array of plain numbers on one line (a hit, the bin edges), so the
+/// file reads one hit per line instead of one number per line.
+fn inline_number_arrays(pretty: &str) -> String {
+    let lines: Vec<&str> = pretty.lines().collect();
+    let is_number = |l: &str| {
+        let t = l.trim().trim_end_matches(',');
+        !t.is_empty() && t.parse::<f64>().is_ok()
+    };
+    let mut out = String::with_capacity(pretty.len());
+    let mut i = 0;
+    while i < lines.len() {
+        let line = lines[i];
+        if line.trim_end().ends_with('[') {
+            // Only numbers up to the closing bracket?
+            let mut j = i + 1;
+            while j < lines.len() && is_number(lines[j]) {
+                j += 1;
+            }
+            if j > i + 1 && j < lines.len() && lines[j].trim().trim_end_matches(',') == "]" {
+                out.push_str(line.trim_end());
+                let nums: Vec<&str> = lines[i + 1..j]
+                    .iter()
+                    .map(|l| l.trim().trim_end_matches(','))
+                    .collect();
+                out.push_str(&nums.join(", "));
+                out.push_str(lines[j].trim());
+                out.push('\n');
+                i = j + 1;
+                continue;
+            }
+        }
+        out.push_str(line);
+        out.push('\n');
+        i += 1;
+    }
+    out.pop();
+    out
+}
+
+/// One of `hits`, uniformly.
+fn pick<'a>(hits: &'a [Hit], rng: &mut impl Rng) -> Option<&'a Hit> {
+    if hits.is_empty() {
+        None
+    } else {
+        Some(&hits[rng.random_range(0..hits.len())])
+    }
 }
 
 /// A score in (0, 1], as the detector's sigmoid gives.

@@ -139,7 +139,7 @@ fn collect(
     let t0 = Instant::now();
     let wanted = frames.div_ceil(stride);
     for f in 0..frames {
-        if f % stride == 0 {
+        if f.is_multiple_of(stride) {
             let (clouds, metas) = scan_frame(&mut world);
             let ego = ego_boxes(&world, &metas);
             let dense = invs_eval::frame_is_dense(&metas);
@@ -159,7 +159,7 @@ fn collect(
                 });
             }
             let done = f / stride + 1;
-            if done % 20 == 0 || done == wanted {
+            if done.is_multiple_of(20) || done == wanted {
                 let el = t0.elapsed().as_secs_f64();
                 eprintln!(
                     "fit-noise-model: frame {f} ({done}/{wanted} used), {el:.0} s, ~{:.0} s left",
@@ -224,7 +224,18 @@ pub fn run(config: &Path, a: Args) -> anyhow::Result<()> {
     );
     if let Some(dir) = &a.report {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        let rep = report::score(&cfg, &model, &held_out, fit.detections_on_unseen());
+        let mut in_fit = NoiseModelFit::new(fit.options().clone());
+        for r in &held_out {
+            in_fit.add_frame(&r.seen, &r.unseen, &r.dets);
+        }
+        let in_sample = in_fit.finish(model.provenance.clone(), NOTE);
+        let rep = report::score(
+            &cfg,
+            &model,
+            &in_sample,
+            &held_out,
+            fit.detections_on_unseen(),
+        );
         let json = dir.join("report.json");
         std::fs::write(&json, serde_json::to_string_pretty(&rep)? + "\n")
             .with_context(|| format!("writing {}", json.display()))?;

@@ -1,7 +1,7 @@
 //! Fitting a [`NoiseModel`] from frames of seen truth and the real detector's boxes.
 
 use super::{
-    FLIP_THRESHOLD_RAD, FalsePositives, MATCH_DISTANCE_M, NOISE_MODEL_VERSION, NoiseModel,
+    FLIP_THRESHOLD_RAD, FalsePositives, Hit, MATCH_DISTANCE_M, NOISE_MODEL_VERSION, NoiseModel,
     Provenance, Quantiles, SeenTruth, TruthBin, bin_of, wrap_pi,
 };
 use invs_geometry::{Box3d, Detection};
@@ -18,6 +18,9 @@ pub struct FitOptions {
     pub min_truth_per_bin: u32,
     /// A bin with fewer matches takes its range row's errors (or the whole fit's).
     pub min_matches_per_bin: u32,
+    /// Hits kept per bin (spread evenly over the bin's matches in frame order): the file's
+    /// size against the variety of the sampled errors.
+    pub max_hits_per_bin: u32,
     pub fov_deg: f32,
     pub fov_center_deg: f32,
 }
@@ -36,6 +39,7 @@ impl Default for FitOptions {
             match_distance_m: MATCH_DISTANCE_M,
             min_truth_per_bin: 20,
             min_matches_per_bin: 30,
+            max_hits_per_bin: 64,
             fov_deg: 90.0,
             fov_center_deg: 0.0,
         }
@@ -133,6 +137,29 @@ fn record(s: &mut Samples, t: &Box3d, d: &Detection) {
         s.yaw.push(dyaw);
     }
     s.score.push(d.score);
+}
+
+/// Up to `max` of the bin's measured hits, evenly spread over them, rounded to 1e-3 (mm,
+/// mrad, 0.1 % of a size), clamped to the file's limits.
+fn hits_of(s: &Samples, max: usize) -> Vec<Hit> {
+    let n = s.along.len();
+    let keep = n.min(max);
+    let r = |x: f32, lo: f32, hi: f32| ((x * 1000.0).round() / 1000.0).clamp(lo, hi);
+    (0..keep)
+        .map(|i| {
+            let j = i * n / keep;
+            [
+                r(s.along[j], -10.0, 10.0),
+                r(s.across[j], -10.0, 10.0),
+                r(s.dz[j], -10.0, 10.0),
+                r(s.l[j], 0.01, 20.0),
+                r(s.w[j], 0.01, 20.0),
+                r(s.h[j], 0.01, 20.0),
+                r(s.yaw[j], -0.5 * PI, 0.5 * PI),
+                r(s.score[j], 0.001, 1.0),
+            ]
+        })
+        .collect()
 }
 
 /// Quantiles of `v` at `probs`, clamped to [lo, hi]; `neutral` everywhere when empty.
@@ -297,34 +324,13 @@ impl NoiseModelFit {
                 } else {
                     (&all, true)
                 };
-                let q = |v: &[f32], lo, hi, neutral| quantiles(v, probs, lo, hi, neutral);
                 TruthBin {
                     truth: own.truth,
                     detected: own.detected,
                     p_detect: p_detect.clamp(0.0, 1.0),
                     pooled,
-                    along_m: q(&src.along, -10.0, 10.0, 0.0),
-                    across_m: q(&src.across, -10.0, 10.0, 0.0),
-                    dz_m: q(&src.dz, -10.0, 10.0, 0.0),
-                    l_ratio: q(&src.l, 0.01, 20.0, 1.0),
-                    w_ratio: q(&src.w, 0.01, 20.0, 1.0),
-                    h_ratio: q(&src.h, 0.01, 20.0, 1.0),
                     p_flip: src.flips as f32 / src.detected.max(1) as f32,
-                    yaw_residual_rad: q(&src.yaw, -0.5 * PI, 0.5 * PI, 0.0),
-                    score: q(&src.score, 0.0, 1.0, 0.5),
-                    copula_cholesky: super::copula::fit(
-                        [
-                            &src.along,
-                            &src.across,
-                            &src.dz,
-                            &src.l,
-                            &src.w,
-                            &src.h,
-                            &src.yaw,
-                            &src.score,
-                        ],
-                        o.min_matches_per_bin as usize,
-                    ),
+                    hits: hits_of(src, o.max_hits_per_bin as usize),
                 }
             })
             .collect();

@@ -60,19 +60,37 @@ fn fake_detections(rng: &mut ChaCha8Rng, seen: &[SeenTruth]) -> Vec<Detection> {
         out.push(Detection::new(b, 0.6 + 0.1 * sc));
     }
     let fps = poisson(0.5, rng);
-    for _ in 0..fps {
+    let mut placed = 0;
+    while placed < fps {
+        // On no truth (the fit would take it for a hit), at 30–40 m.
         let r = 30.0 + 10.0 * rng.random::<f32>();
+        let a = (rng.random::<f32>() - 0.5) * 0.5 * PI;
+        let c = Vec2::new(r * a.cos(), r * a.sin());
+        if seen
+            .iter()
+            .any(|t| (t.box_m.center_m.truncate() - c).length() < 4.0)
+        {
+            continue;
+        }
         out.push(Detection::new(
-            Box3d::new(Vec3::new(r, 0.0, -1.5), Vec3::new(3.0, 1.5, 1.2), 0.0),
+            Box3d::new(Vec3::new(c.x, c.y, -1.5), Vec3::new(3.0, 1.5, 1.2), 0.0),
             0.2,
         ));
+        placed += 1;
     }
     out
 }
 
 fn fitted(frames: usize, seed: u64) -> NoiseModel {
+    fitted_with(frames, seed, FitOptions::default().max_hits_per_bin)
+}
+
+fn fitted_with(frames: usize, seed: u64, max_hits_per_bin: u32) -> NoiseModel {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut fit = NoiseModelFit::new(FitOptions::default());
+    let mut fit = NoiseModelFit::new(FitOptions {
+        max_hits_per_bin,
+        ..FitOptions::default()
+    });
     for _ in 0..frames {
         let seen = truth(&mut rng, 12);
         let dets = fake_detections(&mut rng, &seen);
@@ -81,17 +99,31 @@ fn fitted(frames: usize, seed: u64) -> NoiseModel {
     fit.finish(Provenance::default(), "synthetic load (test)")
 }
 
-/// σ of a normal from the model's 20 % and 80 % quantiles.
-fn sigma(m: &NoiseModel, q: &Quantiles) -> f32 {
-    let p = &m.quantile_probs;
-    (q.at(p, 0.8) - q.at(p, 0.2)) / (2.0 * 0.841_621)
+/// Column `c` of a bin's hits.
+fn col(b: &TruthBin, c: usize) -> Vec<f64> {
+    b.hits.iter().map(|h| h[c] as f64).collect()
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+fn std(v: &[f64]) -> f64 {
+    let m = mean(v);
+    (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
+}
+
+fn corr(a: &[f64], b: &[f64]) -> f64 {
+    let (ma, mb) = (mean(a), mean(b));
+    let cov: f64 = a.iter().zip(b).map(|(x, y)| (x - ma) * (y - mb)).sum();
+    cov / (a.len() as f64 * std(a) * std(b))
 }
 
 #[test]
 fn the_fit_recovers_a_known_error() {
-    // Enough frames that the smallest bin (0–10 m, barely visible) has ~600 matches: the
-    // quantile-based σ's standard error there is ~0.013 m.
-    let m = fitted(20_000, 7);
+    // Enough frames that the smallest bin (0–10 m, barely visible) has ~600 matches, all kept:
+    // σ's standard error there is ~0.009 m.
+    let m = fitted_with(20_000, 7, 100_000);
     m.validate().unwrap();
     assert_eq!(m.provenance.vehicle_frames, 20_000);
     let nv = m.visibility_bins();
@@ -109,35 +141,34 @@ fn the_fit_recovers_a_known_error() {
             "bin {i}: {} vs {want}",
             b.p_detect
         );
-        if b.pooled {
-            continue;
+        assert!(!b.pooled && b.hits.len() == b.detected as usize, "bin {i}");
+        for (name, c) in [("along", 0), ("across", 1)] {
+            let (mu, s) = (mean(&col(b, c)), std(&col(b, c)));
+            assert!((s - 0.3).abs() < 0.04, "bin {i} {name}: σ {s}");
+            assert!(mu.abs() < 0.05, "bin {i} {name}: mean {mu}");
         }
-        for (name, q) in [("along", &b.along_m), ("across", &b.across_m)] {
-            let s = sigma(&m, q);
-            assert!((s - 0.3).abs() < 0.05, "bin {i} {name}: σ {s}");
-            assert!(
-                q.at(&m.quantile_probs, 0.5).abs() < 0.05,
-                "bin {i} {name} median"
-            );
-        }
-        let s = sigma(&m, &b.l_ratio);
-        assert!((s - 0.05).abs() < 0.01, "bin {i} length: σ {s}");
+        let s = std(&col(b, 3));
+        assert!((s - 0.05).abs() < 0.008, "bin {i} length: σ {s}");
+        // Exact but for a false positive that lands on a missed truth now and then.
+        let exact = col(b, 4)
+            .iter()
+            .filter(|w| (**w - 1.0).abs() < 1e-3)
+            .count();
         assert!(
-            (sigma(&m, &b.w_ratio)).abs() < 1e-4,
+            exact as f64 > 0.97 * b.hits.len() as f64,
             "bin {i}: width is exact"
         );
-        let s = sigma(&m, &b.yaw_residual_rad);
-        assert!((s - 0.05).abs() < 0.01, "bin {i} yaw: σ {s}");
+        let s = std(&col(b, 6));
+        assert!((s - 0.05).abs() < 0.008, "bin {i} yaw: σ {s}");
         assert!((b.p_flip - 0.1).abs() < 0.04, "bin {i} flips {}", b.p_flip);
-        let p = &m.quantile_probs;
-        assert!((b.score.at(p, 0.5) - 0.6).abs() < 0.02);
-        let r = copula::correlation(&b.copula_cholesky, 3, 7);
+        assert!((mean(&col(b, 7)) - 0.6).abs() < 0.02);
+        let r = corr(&col(b, 3), &col(b, 7));
         assert!(
             (r - 0.8).abs() < 0.06,
             "bin {i}: length-score correlation {r}"
         );
-        let r = copula::correlation(&b.copula_cholesky, 0, 7);
-        assert!(r.abs() < 0.12, "bin {i}: along-score correlation {r}");
+        let r = corr(&col(b, 0), &col(b, 7));
+        assert!(r.abs() < 0.15, "bin {i}: along-score correlation {r}");
     }
     let fp = &m.false_positives;
     for (r, rate) in fp.per_frame_by_range.iter().enumerate() {
@@ -201,6 +232,8 @@ fn sampling_is_seeded_and_its_recall_matches_the_model() {
 #[test]
 fn sampled_hits_keep_the_errors_dependence() {
     let m = fitted(5000, 13);
+    // The file keeps a capped sample of the hits.
+    assert!(m.detections.iter().all(|b| b.hits.len() <= 64));
     let seen: Vec<SeenTruth> = (0..8)
         .map(|i| {
             let r = 12.0 + 11.0 * i as f32;
@@ -243,6 +276,14 @@ fn files_round_trip_and_bad_ones_name_the_file_and_the_field() {
     let path = dir.join("m.json");
     m.save(&path).unwrap();
     assert_eq!(NoiseModel::load(&path).unwrap(), m);
+    // One hit per line.
+    let text = std::fs::read_to_string(&path).unwrap();
+    let hits: usize = m.detections.iter().map(|b| b.hits.len()).sum();
+    assert!(
+        text.lines().count() < hits + 400,
+        "{} lines",
+        text.lines().count()
+    );
 
     let text = std::fs::read_to_string(&path).unwrap();
     let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();

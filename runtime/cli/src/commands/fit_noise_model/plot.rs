@@ -15,7 +15,7 @@ pub const MODEL: RGBColor = RGBColor(245, 150, 40);
 fn panel(
     area: &invs_plot::Area<'_>,
     caption: &str,
-    x_desc: &str,
+    (x_desc, y_desc): (&str, &str),
     (x0, x1): (f64, f64),
     real: &[(f64, f64)],
     model: &[(f64, f64)],
@@ -31,12 +31,13 @@ fn panel(
         .caption(caption, text(17))
         .margin(8)
         .x_label_area_size(34)
-        .y_label_area_size(52)
+        .y_label_area_size(62)
         .build_cartesian_2d(x0..x1, 0f64..y_max)?;
     house_mesh(
         chart
             .configure_mesh()
             .x_desc(x_desc)
+            .y_desc(y_desc)
             .x_labels(6)
             .y_labels(5)
             .y_label_formatter(&|v| format!("{v:.2}")),
@@ -84,15 +85,12 @@ pub fn write_png(path: &Path, rep: &Report) -> anyhow::Result<()> {
         ))?;
         let cells = body.split_evenly((3, 4));
         for (h, cell) in rep.histograms.iter().zip(&cells) {
-            let caption = if h.unit.is_empty() {
-                format!("{} (n {} / {})", h.name, h.real_n, h.model_n)
-            } else {
-                format!("{} ({}; n {} / {})", h.name, h.unit, h.real_n, h.model_n)
-            };
+            let caption = format!("{} (hits {} / {})", h.name, h.real_n, h.model_n);
+            let x_desc = if h.unit.is_empty() { "" } else { h.unit };
             panel(
                 cell,
                 &caption,
-                "share of the hits per bin",
+                (x_desc, "share of the hits"),
                 (h.lo, h.hi),
                 &steps(h.lo, h.hi, &h.real),
                 &steps(h.lo, h.hi, &h.model),
@@ -114,7 +112,7 @@ pub fn write_png(path: &Path, rep: &Report) -> anyhow::Result<()> {
         panel(
             &cells[8],
             "recall of the seen truth by range",
-            "range (m)",
+            ("range (m)", "recall"),
             (0.0, x_end),
             &xy(&b.real_recall),
             &xy(&b.model_recall),
@@ -122,7 +120,7 @@ pub fn write_png(path: &Path, rep: &Report) -> anyhow::Result<()> {
         panel(
             &cells[9],
             "false positives per vehicle frame by range",
-            "range (m)",
+            ("range (m)", "per vehicle frame"),
             (0.0, x_end),
             &xy(&b.real_fp_per_frame),
             &xy(&b.model_fp_per_frame),
@@ -131,7 +129,10 @@ pub fn write_png(path: &Path, rep: &Report) -> anyhow::Result<()> {
         let area = &cells[10];
         let style = text(15);
         area.draw(&Text::new(
-            format!("AP R40 at IoU {} (%): real / noise model", rep.iou),
+            format!(
+                "AP R40 at IoU {} (%): real / noise model / in-sample",
+                rep.iou
+            ),
             (12, 14),
             text(17),
         ))?;
@@ -145,13 +146,15 @@ pub fn write_png(path: &Path, rep: &Report) -> anyhow::Result<()> {
             };
             cell.draw(&Text::new(
                 format!(
-                    "{:<5} {:<3}  BEV {} / {}   3D {} / {}",
+                    "{:<5} {:<3}  BEV {} / {} / {}   3D {} / {} / {}",
                     row.truth,
                     row.bin,
                     pct(row.real.bev_r40),
                     pct(row.model.bev_r40),
+                    pct(row.model_in_sample.bev_r40),
                     pct(row.real.three_d_r40),
-                    pct(row.model.three_d_r40)
+                    pct(row.model.three_d_r40),
+                    pct(row.model_in_sample.three_d_r40)
                 ),
                 (12, y),
                 style.clone(),

@@ -20,6 +20,9 @@ pub struct ApRow {
     pub bin: &'static str,
     pub real: ApPair,
     pub model: ApPair,
+    /// A model fitted on the held-out frames themselves: what is left of the gap without the
+    /// difference between the halves (the model's own limits).
+    pub model_in_sample: ApPair,
 }
 
 /// One error's histogram, both lists, as shares of their matches per bin.
@@ -203,6 +206,7 @@ fn histogram(
 pub fn score(
     cfg: &invs_scenario::Config,
     model: &NoiseModel,
+    in_sample: &NoiseModel,
     held_out: &[&Record],
     real_hits_on_unseen_fit: u64,
 ) -> Report {
@@ -215,7 +219,7 @@ pub fn score(
     );
     let nr = model.range_bins();
     let (mut real_e, mut model_e) = (Errors::new(nr), Errors::new(nr));
-    let (mut real_frames, mut model_frames) = (Vec::new(), Vec::new());
+    let (mut real_frames, mut model_frames, mut in_frames) = (Vec::new(), Vec::new(), Vec::new());
     let mut seen_by_range = vec![0usize; nr];
     let mut sampled = Vec::new();
     for r in held_out {
@@ -233,6 +237,12 @@ pub fn score(
         let truth = VehicleTruth::from_meta(&r.meta, r.ego, r.dense);
         real_frames.push(rule.vehicle_frame(&truth, VehicleMap::Own(&r.dets)));
         model_frames.push(rule.vehicle_frame(&truth, VehicleMap::Own(&sampled)));
+        in_sample.sample(
+            &r.seen,
+            sample_seed(cfg.scenario.seed, r.frame, r.vehicle),
+            &mut sampled,
+        );
+        in_frames.push(rule.vehicle_frame(&truth, VehicleMap::Own(&sampled)));
     }
     // The "own" truth: objects this vehicle itself has ≥ 5 points on.
     let own = |frames: &[VehicleFrame]| -> Vec<VehicleFrame> {
@@ -248,7 +258,7 @@ pub fn score(
             })
             .collect()
     };
-    let (real_own, model_own) = (own(&real_frames), own(&model_frames));
+    let (real_own, model_own, in_own) = (own(&real_frames), own(&model_frames), own(&in_frames));
     let mut ap = Vec::new();
     for bin in [
         Bin::All,
@@ -264,6 +274,7 @@ pub fn score(
             bin: bin.name(),
             real: ApPair::of(&real_own, bin, IOU),
             model: ApPair::of(&model_own, bin, IOU),
+            model_in_sample: ApPair::of(&in_own, bin, IOU),
         });
     }
     for bin in [Bin::All, Bin::Sr, Bin::Mr, Bin::Lr] {
@@ -272,6 +283,7 @@ pub fn score(
             bin: bin.name(),
             real: ApPair::of(&real_frames, bin, IOU),
             model: ApPair::of(&model_frames, bin, IOU),
+            model_in_sample: ApPair::of(&in_frames, bin, IOU),
         });
     }
     let frames = held_out.len().max(1) as f64;
@@ -380,16 +392,18 @@ pub fn print(rep: &Report) {
          synthetic load), AP R40 at IoU {}:",
         rep.held_out_frames, rep.held_out_vehicle_frames, rep.iou
     );
-    println!("  truth  bin  | real BEV  3D   | model BEV  3D");
+    println!("  truth  bin  | real BEV  3D   | model BEV  3D  | in-sample BEV  3D");
     for row in &rep.ap {
         println!(
-            "  {:<6} {:<4} |    {} {} |     {} {}",
+            "  {:<6} {:<4} |    {} {} |     {} {} |         {} {}",
             row.truth,
             row.bin,
             pct(row.real.bev_r40),
             pct(row.real.three_d_r40),
             pct(row.model.bev_r40),
-            pct(row.model.three_d_r40)
+            pct(row.model.three_d_r40),
+            pct(row.model_in_sample.bev_r40),
+            pct(row.model_in_sample.three_d_r40)
         );
     }
     let b = &rep.by_range;
