@@ -18,7 +18,7 @@ import time
 import iceoryx2 as iox2
 
 MAX_VEHICLES = 1024
-GLOBAL_MAP_CAPACITY = 512
+GLOBAL_MAP_CAPACITY = 2048
 
 
 class MapObject(ctypes.Structure):

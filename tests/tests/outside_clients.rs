@@ -102,7 +102,7 @@ fn check(line: &str, stdout: &str, prefix: &str) -> Kind {
             layout.as_str(),
             "type_name: \"invs::GlobalMap\"",
             "type_name: \"invs::MapHeader\"",
-            "size: 24584",
+            "size: 98312",
             "size: 8408",
             "history_size: 1",
             "max_subscribers: 19",

@@ -30,10 +30,12 @@ pub const VEHICLE_MASK_WORDS: usize = MAX_VEHICLES / 64;
 pub const TRAIN_QUEUE_FRAMES: usize = 64;
 /// Capacity of one vehicle's object list.
 pub const OBJECT_LIST_CAPACITY: usize = 256;
-/// Capacity of the global map.
-pub const GLOBAL_MAP_CAPACITY: usize = 512;
-/// Capacity of the ground-truth list.
-pub const TRUTH_CAPACITY: usize = 512;
+/// Capacity of the global map: every object of the largest fleet's world (a city grid's
+/// [`MAX_VEHICLES`] intelligent and hundreds of other vehicles) with room for false positives.
+pub const GLOBAL_MAP_CAPACITY: usize = 2048;
+/// Capacity of the ground-truth list (and of a teacher list): every object of the world; a
+/// scenario with more vehicles is refused at start naming it.
+pub const TRUTH_CAPACITY: usize = 2048;
 /// Capacity of one vehicle's seen list ([`SeenList`]).
 pub const SEEN_CAPACITY: usize = 256;
 /// `vehicle_id` of samples not sent by a vehicle (world tick, truth, edge map).

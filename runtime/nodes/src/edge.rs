@@ -1010,7 +1010,7 @@ mod tests {
         ] {
             g.on_map(frame, &VehicleMask::from_u32(mask), |e| ev.push(e));
         }
-        g.on_map(15, 0b011, |e| ev.push(e));
+        g.on_map(15, &VehicleMask::from_u32(0b011), |e| ev.push(e));
         g.finish(|e| ev.push(e));
         use GapEvent::*;
         assert_eq!(

@@ -19,6 +19,8 @@ pub struct SimWorld {
     /// slot, bit k for vehicles k < 32), not from the clouds, which are never cast.
     noise_model: bool,
     seen_by_slot: Vec<u32>,
+    /// `vehicle_from_world` of vehicles 0..32 this frame (reused).
+    poses: Vec<invs_geometry::Pose>,
 }
 
 /// A fresh world at frame 0 from the config's scenario, traffic and LiDAR sections.
@@ -32,6 +34,7 @@ pub fn make(cfg: &Config) -> anyhow::Result<SimWorld> {
         seen: Vec::with_capacity(SEEN_CAPACITY),
         noise_model: cfg.runtime.detector == invs_scenario::runtime::VehicleDetector::NoiseModel,
         seen_by_slot: Vec::new(),
+        poses: Vec::with_capacity(32),
     })
 }
 
@@ -158,8 +161,9 @@ impl WorldSource for SimWorld {
 }
 
 impl SimWorld {
-    /// The truth of a noise-model run: region and seen masks are the vehicles' visibility
-    /// casts of this frame (bit k for k < 32), so no cloud is ever cast.
+    /// The truth of a noise-model run, without casting a cloud: region mask bit k when the
+    /// object's centre lies in vehicle k's detection region (as for clouds), seen mask bit k
+    /// when k's visibility cast this frame reached it; vehicles k < 32 (the masks are u32).
     fn truth_from_seen(&mut self, out: &mut TruthList) {
         let cap = out.objects.len().min(TRUTH_CAPACITY);
         let mut n = 0;
@@ -172,18 +176,31 @@ impl SimWorld {
             .filter(|(_, v)| v.active)
             .map(|(slot, _)| slot);
         let seen_by_slot = &self.seen_by_slot;
-        self.world.for_each_object(|o| {
+        let world = &self.world;
+        let k_masked = self.k.min(32);
+        self.poses.clear();
+        self.poses
+            .extend((0..k_masked).map(|k| world.world_from_vehicle(k).inverse()));
+        let poses = &self.poses;
+        world.for_each_object(|o| {
             let seen = slots
                 .next()
                 .and_then(|slot| seen_by_slot.get(slot).copied())
                 .unwrap_or(0);
             if n < cap {
+                let mut region = 0u32;
+                for (k, vehicle_from_world) in poses.iter().enumerate() {
+                    let own = o.intelligent_index == Some(k as u32);
+                    if !own && world.in_region(&vehicle_from_world.transform_box(&o.world_box)) {
+                        region |= 1 << k;
+                    }
+                }
                 out.objects[n] = truth_object(
                     &o.world_box,
                     o.id,
                     kind_code(o.kind),
                     o.intelligent_index,
-                    seen,
+                    region,
                     seen,
                 );
                 n += 1;

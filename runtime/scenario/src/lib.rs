@@ -752,6 +752,8 @@ mod tests {
         // Live learning: a learned detector, test frames after the phase, enough clients.
         let e = with(&["learning.enabled=true", "runtime.detector=none"]).unwrap_err();
         assert!(e.contains("runtime.detector = \"learned\""), "{e}");
+        let e = with(&["learning.enabled=true", "runtime.detector=noise-model"]).unwrap_err();
+        assert!(e.contains("runtime.detector = \"noise-model\""), "{e}");
         let e = with(&["learning.enabled=true", "learning.train_frames_end=1010"]).unwrap_err();
         assert!(
             e.contains("learning.train_frames_end = 1010 must be below scenario.frames = 1010"),

@@ -33,6 +33,18 @@ fn fleet_size(cfg: &Config) -> Result<(), FieldError> {
             ),
         ));
     }
+    let objects = k + cfg.traffic.ordinary_vehicles as usize;
+    if objects > invs_msgs::TRUTH_CAPACITY {
+        return Err(FieldError::new(
+            "traffic.ordinary_vehicles",
+            format!(
+                "traffic.intelligent_vehicles = {k} + traffic.ordinary_vehicles = {} = {objects} \
+                 vehicles exceed the truth list's TRUTH_CAPACITY = {} (runtime/msgs)",
+                cfg.traffic.ordinary_vehicles,
+                invs_msgs::TRUTH_CAPACITY
+            ),
+        ));
+    }
     if cfg.learning.enabled && k > invs_msgs::MAX_FL_VEHICLES {
         return Err(FieldError::new(
             "traffic.intelligent_vehicles",

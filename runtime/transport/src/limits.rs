@@ -89,7 +89,7 @@ pub fn open_files_limit() -> (u64, u64) {
     };
     // SAFETY: getrlimit writes into a valid rlimit.
     unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut lim) };
-    (lim.rlim_cur as u64, lim.rlim_max as u64)
+    (lim.rlim_cur, lim.rlim_max)
 }
 
 /// What a running domain uses.

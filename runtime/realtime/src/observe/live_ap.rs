@@ -148,7 +148,9 @@ impl EvalData {
         for (seq, f) in self.scored_frames(keep) {
             frames += 1;
             let dense = frame_is_dense(&f.truth);
-            for k in 0..self.k {
+            // The truth's region and seen masks are u32: vehicles 0..32 are scored (at a
+            // larger K, a sample of the fleet; the global map holds every vehicle's objects).
+            for k in 0..self.k.min(SCORED_VEHICLES) {
                 let list = f.lists.get(k).and_then(|l| l.as_ref());
                 let reported = list.map(|l| &l.reported_world_from_vehicle);
                 let Some((truth, true_pose)) =
@@ -176,6 +178,10 @@ impl EvalData {
         }
     }
 }
+
+/// Vehicles whose maps the live AP scores: the truth's per-vehicle masks are `u32`
+/// ([`TruthObject::region_mask`]); a fleet beyond them is scored on its first 32.
+pub const SCORED_VEHICLES: usize = 32;
 
 /// The frame-wide high-density rule (DESIGN.md §8) on the world's truth list: some object is
 /// seen by at least three intelligent vehicles.

@@ -594,7 +594,12 @@ mod tests {
             let m = map.objects[..map.count as usize]
                 .iter()
                 .map(detection_from_map);
-            eval.set_map(seq, scenario_frame, out.received_mask, m.collect());
+            eval.set_map(
+                seq,
+                scenario_frame,
+                out.received_mask.words[0] as u32,
+                m.collect(),
+            );
             world.truth(&mut truth);
             eval.set_truth(seq, scenario_frame, &truth.objects[..truth.count as usize]);
         }
