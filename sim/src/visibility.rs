@@ -27,6 +27,8 @@ pub const BEARINGS: usize = 12;
 pub const HEIGHTS: [f32; 2] = [0.5, 0.9];
 /// Rays cast per object.
 pub const RAYS: usize = BEARINGS * HEIGHTS.len();
+/// Possible occluders of one object kept on the stack; beyond it every body is tested.
+const MAX_CANDIDATES: usize = 64;
 
 /// One object vehicle k could see this frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -287,6 +289,26 @@ fn visible_rays(bodies: &[Body], ti: usize, view: &View) -> usize {
     let target = &bodies[ti];
     let (lo, hi) = target.angular_extent();
     let reach_m = target.dist_m + target.half.length();
+    // The bodies that can stand in front of the target: nearer than its far side, their
+    // bearing window overlapping its own. Kept on the stack (no allocation); with more than
+    // fit, every body is tested.
+    let (mid, half_width) = (target.bearing_rad + 0.5 * (lo + hi), 0.5 * (hi - lo));
+    let mut cands = [0u32; MAX_CANDIDATES];
+    let mut n_cands = 0;
+    for (oi, o) in bodies.iter().enumerate() {
+        if oi != ti
+            && o.dist_m - o.half.length() < reach_m
+            && wrap_pi(o.bearing_rad - mid).abs() <= o.half_angle_rad + half_width + 1e-4
+        {
+            if n_cands < MAX_CANDIDATES {
+                cands[n_cands] = oi as u32;
+            }
+            n_cands += 1;
+        }
+    }
+    let all: &[u32] = &[];
+    let use_all = n_cands > MAX_CANDIDATES;
+    let cands = if use_all { all } else { &cands[..n_cands] };
     let mut visible = 0;
     for i in 0..BEARINGS {
         let bearing = target.bearing_rad + lo + (hi - lo) * (i as f32 + 0.5) / BEARINGS as f32;
@@ -297,29 +319,37 @@ fn visible_rays(bodies: &[Body], ti: usize, view: &View) -> usize {
         // Where the ray meets the target's near face (the centre's distance if rounding
         // grazes it past a corner).
         let hit_m = target.slab(dir).map_or(target.dist_m, |(t0, _)| t0);
-        for share in HEIGHTS {
-            let target_z = share * target.height_m;
-            let blocked = bodies.iter().enumerate().any(|(oi, o)| {
-                if oi == ti
-                    || o.dist_m - o.half.length() >= reach_m
-                    || wrap_pi(o.bearing_rad - bearing).abs() > o.half_angle_rad
-                {
-                    return false;
-                }
-                let Some((t0, t1)) = o.slab(dir) else {
-                    return false;
-                };
-                if t0 >= hit_m {
-                    return false;
-                }
+        let mut blocked = [false; HEIGHTS.len()];
+        let mut test = |o: &Body| {
+            if wrap_pi(o.bearing_rad - bearing).abs() > o.half_angle_rad {
+                return;
+            }
+            let Some((t0, t1)) = o.slab(dir) else {
+                return;
+            };
+            if t0 >= hit_m {
+                return;
+            }
+            for (b, share) in blocked.iter_mut().zip(HEIGHTS) {
                 // The ray descends (or climbs) linearly from the mount height to its end
                 // point; over [t0, min(t1, hit)] it is inside the occluder when below its top.
+                let target_z = share * target.height_m;
                 let z_at = |t: f32| mount_m + (target_z - mount_m) * t / hit_m.max(1e-3);
-                let z_lo = z_at(t0).min(z_at(t1.min(hit_m)));
-                z_lo <= o.height_m
-            });
-            visible += usize::from(!blocked);
+                *b |= z_at(t0).min(z_at(t1.min(hit_m))) <= o.height_m;
+            }
+        };
+        if use_all {
+            for (oi, o) in bodies.iter().enumerate() {
+                if oi != ti && o.dist_m - o.half.length() < reach_m {
+                    test(o);
+                }
+            }
+        } else {
+            for &oi in cands {
+                test(&bodies[oi as usize]);
+            }
         }
+        visible += blocked.iter().filter(|b| !**b).count();
     }
     visible
 }
