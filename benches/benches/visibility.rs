@@ -1,0 +1,75 @@
+//! The coarse visibility cast that feeds noise-model vehicles (`World::seen_by`) against the
+//! LiDAR scan it stands in for (`World::scan_into`), on the crossroad (5 intelligent + 32 other
+//! vehicles), and the noise model's sampling of one vehicle's list.
+//!
+//! `cargo bench -p invs-benches --bench visibility`
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use invs_perception::noise_model::{NoiseModel, SeenTruth};
+use invs_scenario::Config;
+use invs_sim::World;
+use std::hint::black_box;
+use std::path::Path;
+
+fn crossroad_at(frame: u32) -> World {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/crossroad.toml");
+    let (cfg, _) = Config::load(&path).expect("config/crossroad.toml");
+    let mut w = World::new(&cfg.scenario, &cfg.traffic, &cfg.lidar).expect("world");
+    for _ in 0..frame {
+        w.step();
+    }
+    w
+}
+
+fn seen_by_vs_scan(c: &mut Criterion) {
+    let mut g = c.benchmark_group("sim/visibility");
+    for frame in [0u32, 300, 700] {
+        let mut w = crossroad_at(frame);
+        let mut seen = Vec::with_capacity(w.vehicles().len());
+        g.bench_with_input(
+            BenchmarkId::new("seen_by_one_vehicle", frame),
+            &frame,
+            |b, _| {
+                b.iter(|| {
+                    w.seen_by(0, &mut seen);
+                    black_box(seen.len())
+                })
+            },
+        );
+        let mut cloud = Vec::with_capacity(w.max_points_per_scan());
+        g.bench_with_input(
+            BenchmarkId::new("scan_into_one_vehicle", frame),
+            &frame,
+            |b, _| b.iter(|| black_box(w.scan_into(0, &mut cloud))),
+        );
+    }
+    g.finish();
+}
+
+fn sample(c: &mut Criterion) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/noise_model.json");
+    let model = NoiseModel::load(&path).expect("models/noise_model.json");
+    let w = crossroad_at(300);
+    let mut seen = Vec::new();
+    w.seen_by(0, &mut seen);
+    let truth: Vec<SeenTruth> = seen
+        .iter()
+        .map(|o| SeenTruth {
+            box_m: o.box_vehicle,
+            range_m: o.range_m,
+            visible_fraction: o.visible_fraction,
+        })
+        .collect();
+    let mut out = Vec::with_capacity(64);
+    let mut seed = 0u64;
+    c.bench_function("perception/noise_model_sample_one_vehicle/300", |b| {
+        b.iter(|| {
+            seed += 1;
+            model.sample(&truth, seed, &mut out);
+            black_box(out.len())
+        })
+    });
+}
+
+criterion_group!(benches, seen_by_vs_scan, sample);
+criterion_main!(benches);
