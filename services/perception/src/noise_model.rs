@@ -30,6 +30,7 @@ pub use fit::{FitOptions, NoiseModelFit, match_detections};
 use invs_geometry::{Box3d, Detection};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::Distribution;
 use serde::{Deserialize, Serialize};
 use std::f32::consts::PI;
 use std::path::{Path, PathBuf};
@@ -477,20 +478,13 @@ impl NoiseModel {
     }
 }
 
-/// A Poisson draw of mean `lambda` (Knuth's product of uniforms: exact, and cheap for the few
-/// false positives per bin and frame; capped at 1000 draws).
+/// A Poisson draw of mean `lambda` (rand_distr's; 0 for a mean ≤ 0 or not finite, which
+/// rand_distr refuses).
 pub fn poisson(lambda: f32, rng: &mut impl Rng) -> u32 {
-    let limit = (-lambda.clamp(0.0, 80.0)).exp();
-    let mut p = 1.0f32;
-    let mut k = 0;
-    while k < 1000 {
-        p *= rng.random::<f32>();
-        if p <= limit {
-            break;
-        }
-        k += 1;
+    match rand_distr::Poisson::new(f64::from(lambda)) {
+        Ok(d) => d.sample(rng).min(f64::from(u32::MAX)) as u32,
+        Err(_) => 0,
     }
-    k
 }
 
 /// Pretty JSON with every array of plain numbers on one line (a hit, the bin edges), so the

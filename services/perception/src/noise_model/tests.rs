@@ -30,11 +30,9 @@ fn truth(rng: &mut ChaCha8Rng, n: usize) -> Vec<SeenTruth> {
     out
 }
 
-/// A standard normal draw (Box–Muller).
+/// A standard normal draw.
 fn normal(rng: &mut ChaCha8Rng) -> f32 {
-    let u1 = 1.0 - rng.random::<f32>();
-    let u2 = rng.random::<f32>();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()
+    rng.sample(rand_distr::StandardNormal)
 }
 
 /// The known detector: P(detect) = 0.3 + 0.6 · visible fraction; centre + N(0, 0.3 m) in x
