@@ -30,7 +30,7 @@ fn toy_noise_model(dir: &Path) -> PathBuf {
         let dets: Vec<Detection> = seen
             .iter()
             .enumerate()
-            .filter(|(i, _)| (*i as u32 + f) % 3 != 0)
+            .filter(|(i, _)| !(*i as u32 + f).is_multiple_of(3))
             .map(|(_, s)| {
                 let mut b = s.box_m;
                 b.center_m.x += 0.3;
