@@ -101,13 +101,14 @@ fn upload_header(round: u32) -> [u8; 4] {
     round.to_le_bytes()
 }
 
-/// Header of a [`Channel::CloudModel`] envelope.
+/// Header of a [`Channel::CloudModel`] envelope (public for the fuzz harness of what crosses
+/// hosts).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct ModelAnswer {
-    round: u32,
-    aggregated: bool,
+pub struct ModelAnswer {
+    pub round: u32,
+    pub aggregated: bool,
     /// Bit e: edge e's model was averaged.
-    accepted_mask: u32,
+    pub accepted_mask: u32,
 }
 
 impl ModelAnswer {
@@ -119,7 +120,8 @@ impl ModelAnswer {
         b
     }
 
-    fn decode(b: &[u8]) -> Option<Self> {
+    /// None unless exactly 12 bytes.
+    pub fn decode(b: &[u8]) -> Option<Self> {
         let u = |i: usize| Some(u32::from_le_bytes(b.get(i..i + 4)?.try_into().ok()?));
         (b.len() == 12).then_some(())?;
         Some(Self {

@@ -29,9 +29,8 @@ use iceoryx2::service::service_name::ServiceNameError;
 use iceoryx2::waitset::{WaitSetAttachmentError, WaitSetCreateError, WaitSetRunError};
 use invs_msgs::{
     FlStatus, FrameHeader, FrameTick, GlobalMap, LAYOUT_ATTRIBUTE, LAYOUT_HASH, MAX_FL_VEHICLES,
-    MapHeader, ModelHeader, ObjectList, PhaseMsg, Point, ReplayClock, SeenList,
-    TRAIN_QUEUE_FRAMES, TeacherList, TruthList, UploadAck, UploadHeader, layout_attribute_value,
-    names,
+    MapHeader, ModelHeader, ObjectList, PhaseMsg, Point, ReplayClock, SeenList, TRAIN_QUEUE_FRAMES,
+    TeacherList, TruthList, UploadAck, UploadHeader, layout_attribute_value, names,
 };
 
 pub mod clock;

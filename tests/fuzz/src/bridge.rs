@@ -12,7 +12,7 @@ use invs_msgs::{
     OBJECT_LIST_CAPACITY, ObjectMsg, UploadAck, UploadHeader,
 };
 
-const CHANNELS: [Channel; 7] = [
+const CHANNELS: [Channel; 9] = [
     Channel::Objects,
     Channel::Tick,
     Channel::GlobalMap,
@@ -20,6 +20,8 @@ const CHANNELS: [Channel; 7] = [
     Channel::Upload,
     Channel::UploadAck,
     Channel::Alive,
+    Channel::CloudUpload,
+    Channel::CloudModel,
 ];
 
 fn verifier() -> Verifier {
@@ -55,6 +57,9 @@ fn decode(channel: Channel, header: &[u8], payload: &[u8]) -> bool {
                 && codec::read::<UploadAck>(payload).is_some()
         }
         Channel::Alive => header.is_empty() && payload.len() == 1,
+        // The cloud round (u32) + the edge's INVM update.
+        Channel::CloudUpload => header.len() == 4 && !payload.is_empty(),
+        Channel::CloudModel => invs_bridge::cloud::ModelAnswer::decode(header).is_some(),
     }
 }
 
