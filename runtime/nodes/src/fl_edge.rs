@@ -18,7 +18,7 @@ use iceoryx2::prelude::*;
 use invs_learning::perception::global_from_params;
 use invs_learning::{FlServer, GlobalModel, LearningConfig, RejectKind, RoundStatus, wire};
 use invs_msgs::{
-    FL_DONE, FL_ROUND_CLOSED, FL_ROUND_OPEN, FlStatus, FrameHeader, MAX_VEHICLES, MODEL_FINAL,
+    FL_DONE, FL_ROUND_CLOSED, FL_ROUND_OPEN, FlStatus, FrameHeader, MAX_FL_VEHICLES, MODEL_FINAL,
     MODEL_TRAIN_ROUND, ModelHeader, REJECT_DECLINED, REJECT_FOREIGN, REJECT_MALFORMED, UploadAck,
     UploadHeader,
 };
@@ -603,7 +603,7 @@ pub fn judge_upload(
     if h.layout_hash != my_layout_hash()
         || h.run_id != open.run_id
         || h.fl_session != open.session
-        || v >= open.k.min(MAX_VEHICLES)
+        || v >= open.k.min(MAX_FL_VEHICLES)
     {
         ack.reject_code = REJECT_FOREIGN;
         tracing::warn!(

@@ -203,30 +203,32 @@ impl Stream {
         }
     }
 
-    /// A compact code for the hand-off ring.
+    /// A compact code for the hand-off ring: the kind in the top four bits, a vehicle's index
+    /// (< MAX_VEHICLES ≤ 4096) in the other twelve.
     fn code(self) -> u16 {
+        const _: () = assert!(invs_msgs::MAX_VEHICLES <= 0x1000);
         match self {
             Stream::Points(k) => k as u16,
-            Stream::Objects(k) => 0x100 | k as u16,
-            Stream::Tick => 0x200,
-            Stream::Truth => 0x201,
-            Stream::GlobalMap => 0x202,
-            Stream::Phase => 0x203,
-            Stream::FlStatus => 0x204,
-            Stream::Model => 0x205,
+            Stream::Objects(k) => 0x1000 | k as u16,
+            Stream::Tick => 0x2000,
+            Stream::Truth => 0x2001,
+            Stream::GlobalMap => 0x2002,
+            Stream::Phase => 0x2003,
+            Stream::FlStatus => 0x2004,
+            Stream::Model => 0x2005,
         }
     }
 
     fn from_code(c: u16) -> Option<Stream> {
         Some(match c {
-            0..=0xff => Stream::Points(c as u32),
-            0x100..=0x1ff => Stream::Objects((c & 0xff) as u32),
-            0x200 => Stream::Tick,
-            0x201 => Stream::Truth,
-            0x202 => Stream::GlobalMap,
-            0x203 => Stream::Phase,
-            0x204 => Stream::FlStatus,
-            0x205 => Stream::Model,
+            0..=0xfff => Stream::Points(c as u32),
+            0x1000..=0x1fff => Stream::Objects((c & 0xfff) as u32),
+            0x2000 => Stream::Tick,
+            0x2001 => Stream::Truth,
+            0x2002 => Stream::GlobalMap,
+            0x2003 => Stream::Phase,
+            0x2004 => Stream::FlStatus,
+            0x2005 => Stream::Model,
             _ => return None,
         })
     }
@@ -424,7 +426,9 @@ mod tests {
         let all = [
             Stream::Points(0),
             Stream::Points(15),
+            Stream::Points(invs_msgs::MAX_VEHICLES as u32 - 1),
             Stream::Objects(3),
+            Stream::Objects(invs_msgs::MAX_VEHICLES as u32 - 1),
             Stream::Tick,
             Stream::Truth,
             Stream::GlobalMap,
@@ -437,7 +441,15 @@ mod tests {
             assert_eq!(Stream::from_code(s.code()), Some(s), "{s:?}");
         }
         assert_eq!(Stream::from_service("invs/world/vehicle_x/points"), None);
-        assert_eq!(Stream::from_service("invs/world/vehicle_99/points"), None);
+        // Vehicles past the messages' limit are no stream.
+        let last = invs_msgs::MAX_VEHICLES - 1;
+        let last_service = format!("invs/world/vehicle_{last}/points");
+        assert_eq!(
+            Stream::from_service(&last_service),
+            Some(Stream::Points(last as u32))
+        );
+        let beyond = format!("invs/world/vehicle_{}/points", invs_msgs::MAX_VEHICLES);
+        assert_eq!(Stream::from_service(&beyond), None);
         assert_eq!(Stream::from_service("invs/edge/fl_upload"), None);
     }
 
