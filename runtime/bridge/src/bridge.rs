@@ -525,7 +525,7 @@ fn outbound(
     }
     let mut fwd = Forwarder {
         seal: Sealer::new(me, key),
-        hdr: Vec::with_capacity(256),
+        hdr: Vec::with_capacity(core::mem::size_of::<MapHeader>()),
         body: Vec::with_capacity(32 * 1024),
         lists_sent: 0,
         last_good: Vec::new(),
@@ -625,7 +625,7 @@ impl Forwarder<'_> {
                     let m = s.payload();
                     let n = (m.count as usize).min(GLOBAL_MAP_CAPACITY);
                     hdr.clear();
-                    hdr.extend_from_slice(codec::bytes_of(&[*s.user_header()]));
+                    hdr.extend_from_slice(codec::map_header_bytes(s.user_header()));
                     body.clear();
                     body.extend_from_slice(codec::bytes_of(&m.objects[..n]));
                     let env = seal.seal(c.channel, hdr, body);
@@ -872,7 +872,7 @@ fn publish(
             };
             Some(o.send_value(t, h).is_ok())
         }),
-        Out::Map(o) => codec::read::<MapHeader>(v.header).and_then(|h| {
+        Out::Map(o) => codec::read_map_header(v.header).and_then(|h| {
             let n = codec::read_map_objects(v.payload, map_objects)?;
             let mut s = o.loan_zeroed().ok()?;
             let p = s.payload_mut();

@@ -1,6 +1,7 @@
 //! The bytes of the invs-msgs types that cross hosts: each header as it is in shared memory
-//! (the layout of docs/messages.md, which the layout hash in the header pins) and only the
-//! valid elements of a list (`count` × 40 bytes of a 10 KB object list), so an empty list
+//! (the layout of docs/messages.md, which the layout hash in the header pins; the map header
+//! without the unused tail of its per-vehicle transit array) and only the valid elements of a
+//! list (`count` × 40 bytes of a 10 KB object list), so an empty list
 //! costs its header. Decoding checks every length and count; a bad one is a malformed
 //! message, never a panic.
 
@@ -82,6 +83,38 @@ pub fn read_objects(h: &FrameHeader, b: &[u8], out: &mut [ObjectMsg]) -> Option<
     (n == h.count as usize).then_some(n)
 }
 
+/// Bytes of a map header up to its `list_transit_ns` (the part every map carries in full).
+const MAP_HEADER_FIXED: usize = core::mem::offset_of!(MapHeader, list_transit_ns);
+
+/// A map header's bytes on the wire: the fixed part and the transit times of its
+/// `expected_lists` vehicles only (the rest are 0 by the header's rule), so a map of a
+/// 5-vehicle fleet costs 256 header bytes, not the 8 KiB of the 1024-vehicle array.
+pub fn map_header_bytes(h: &MapHeader) -> &[u8] {
+    let k = (h.expected_lists as usize).min(h.list_transit_ns.len());
+    &bytes_of(core::slice::from_ref(h))[..MAP_HEADER_FIXED + 8 * k]
+}
+
+/// A map header from [`map_header_bytes`]: the fixed part plus `expected_lists` transit times,
+/// exactly; the rest of the array 0.
+pub fn read_map_header(b: &[u8]) -> Option<MapHeader> {
+    let mut h = MapHeader::default();
+    let full = core::mem::size_of::<MapHeader>();
+    if b.len() < MAP_HEADER_FIXED || b.len() > full {
+        return None;
+    }
+    // SAFETY: `MapHeader: Wire` (no padding, every bit pattern valid), `b.len()` ≤ its size
+    // was checked, and the source and the local value do not overlap.
+    unsafe {
+        core::ptr::copy_nonoverlapping(
+            b.as_ptr(),
+            (&mut h as *mut MapHeader).cast::<u8>(),
+            b.len(),
+        );
+    }
+    let k = (h.expected_lists as usize).min(h.list_transit_ns.len());
+    (b.len() == MAP_HEADER_FIXED + 8 * k).then_some(h)
+}
+
 /// A global map's objects from the wire (the header's own count is in the payload struct,
 /// so the byte length decides, bounded by the capacity).
 pub fn read_map_objects(b: &[u8], out: &mut [MapObject]) -> Option<usize> {
@@ -123,6 +156,39 @@ impl StampMap {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_map_header_crosses_with_its_fleets_transit_times_only() {
+        let mut h = MapHeader {
+            frame: 7,
+            expected_lists: 5,
+            received_lists: 4,
+            ..Default::default()
+        };
+        h.list_transit_ns[..5].copy_from_slice(&[1, 2, 0, 4, 5]);
+        let b = map_header_bytes(&h);
+        assert_eq!(b.len(), MAP_HEADER_FIXED + 40);
+        assert!(b.len() < 300, "{}", b.len());
+        let back = read_map_header(b).unwrap();
+        assert_eq!(bytes_of(&[back]), bytes_of(&[h]));
+        // A length that does not match its own expected_lists, or past the header, is refused.
+        assert!(read_map_header(&b[..b.len() - 8]).is_none());
+        assert!(read_map_header(&b[..MAP_HEADER_FIXED - 1]).is_none());
+        let mut long = b.to_vec();
+        long.extend_from_slice(&[0; 8]);
+        assert!(read_map_header(&long).is_none());
+        assert!(read_map_header(&vec![0; core::mem::size_of::<MapHeader>() + 1]).is_none());
+        // A header claiming more vehicles than the array holds sends the whole array.
+        let all = MapHeader {
+            expected_lists: u32::MAX,
+            ..Default::default()
+        };
+        assert_eq!(
+            map_header_bytes(&all).len(),
+            core::mem::size_of::<MapHeader>()
+        );
+        assert!(read_map_header(map_header_bytes(&all)).is_some());
+    }
 
     #[test]
     fn headers_and_lists_round_trip_and_bad_lengths_are_refused() {

@@ -8,8 +8,8 @@ use crate::{Verdict, check_message};
 use invs_bridge::codec;
 use invs_bridge::envelope::{self, Channel, EDGE_SENDER, Keyring, Outgoing, Verifier};
 use invs_msgs::{
-    FrameHeader, FrameTick, GLOBAL_MAP_CAPACITY, MapHeader, MapObject, ModelHeader,
-    OBJECT_LIST_CAPACITY, ObjectMsg, UploadAck, UploadHeader,
+    FrameHeader, FrameTick, GLOBAL_MAP_CAPACITY, MapObject, ModelHeader, OBJECT_LIST_CAPACITY,
+    ObjectMsg, UploadAck, UploadHeader,
 };
 
 const CHANNELS: [Channel; 9] = [
@@ -45,7 +45,7 @@ fn decode(channel: Channel, header: &[u8], payload: &[u8]) -> bool {
                 && codec::read::<FrameTick>(payload).is_some()
         }
         Channel::GlobalMap => {
-            codec::read::<MapHeader>(header).is_some()
+            codec::read_map_header(header).is_some()
                 && codec::read_map_objects(payload, &mut map)
                     .is_some_and(|n| n <= GLOBAL_MAP_CAPACITY)
         }
