@@ -176,6 +176,23 @@ pub fn runtime(cfg: &Path, args: &[&str]) -> Command {
     c
 }
 
+/// A whole run: `invs-runtime --config CFG --out OUT_DIR --prefix PREFIX --quiet` with `extra`
+/// after those, stdout/stderr captured.
+pub fn system(cfg: &Path, out_dir: &Path, prefix: &str, extra: &[&str]) -> Command {
+    let mut c = runtime(
+        cfg,
+        &[
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--prefix",
+            prefix,
+            "--quiet",
+        ],
+    );
+    c.args(extra);
+    c
+}
+
 /// Waits for a child with a limit; kills it (and fails) past the limit.
 pub fn wait_with_limit(mut child: Child, limit: Duration) -> Output {
     let t0 = Instant::now();

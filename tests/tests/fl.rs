@@ -21,15 +21,7 @@ fn start(
     with_learning(&cfg, learning, subst);
     let out_dir = dir.join("out");
     let prefix = unique_prefix(tag);
-    let mut args = vec![
-        "--out",
-        out_dir.to_str().unwrap(),
-        "--prefix",
-        &prefix,
-        "--quiet",
-    ];
-    args.extend_from_slice(extra);
-    let child = runtime(&cfg, &args).spawn().unwrap();
+    let child = system(&cfg, &out_dir, &prefix, extra).spawn().unwrap();
     (dir, child)
 }
 

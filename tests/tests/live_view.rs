@@ -91,18 +91,15 @@ fn a_live_view_serves_the_recordings_view_channels() {
     let (json, dump) = (dir.join("client.json"), dir.join("dump"));
     let prefix = unique_prefix("live_view");
     // 200 frames (10 s): time for the client to connect, subscribe and get its messages.
-    let run = runtime(
+    let run = system(
         &smoke(),
+        &out_dir,
+        &prefix,
         &[
             "--view",
             &addr,
             "--record",
             rec_path.to_str().unwrap(),
-            "--out",
-            out_dir.to_str().unwrap(),
-            "--prefix",
-            &prefix,
-            "--quiet",
             "--set",
             "scenario.frames=200",
         ],
@@ -250,17 +247,11 @@ fn an_attached_view_killed_mid_run_costs_the_run_nothing() {
     let out_dir = dir.join("out");
     let json = dir.join("client.json");
     let prefix = unique_prefix("live_attach");
-    let run = runtime(
+    let run = system(
         &smoke(),
-        &[
-            "--out",
-            out_dir.to_str().unwrap(),
-            "--prefix",
-            &prefix,
-            "--quiet",
-            "--set",
-            "scenario.frames=200",
-        ],
+        &out_dir,
+        &prefix,
+        &["--set", "scenario.frames=200"],
     )
     .spawn()
     .unwrap();

@@ -84,15 +84,7 @@ fn run(tag: &str, extra: &[&str]) -> (PathBuf, std::process::Child) {
     let cfg = fleet_config(&dir);
     let out_dir = dir.join("out");
     let prefix = unique_prefix(tag);
-    let mut args = vec![
-        "--out",
-        out_dir.to_str().unwrap(),
-        "--prefix",
-        &prefix,
-        "--quiet",
-    ];
-    args.extend_from_slice(extra);
-    let child = runtime(&cfg, &args).spawn().unwrap();
+    let child = system(&cfg, &out_dir, &prefix, extra).spawn().unwrap();
     (out_dir, child)
 }
 

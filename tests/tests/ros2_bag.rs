@@ -77,18 +77,15 @@ fn a_ros2_profile_recording_decodes_with_mcap_ros2_and_rosbags() {
     let asked = dir.join("R.mcap");
     let prefix = unique_prefix("ros2bag");
     let out_dir = dir.join("out");
-    let run = runtime(
+    let run = system(
         &workspace_root().join("config/smoke.toml"),
+        &out_dir,
+        &prefix,
         &[
             "--record",
             asked.to_str().unwrap(),
             "--record-profile",
             "ros2",
-            "--out",
-            out_dir.to_str().unwrap(),
-            "--prefix",
-            &prefix,
-            "--quiet",
         ],
     )
     .spawn()

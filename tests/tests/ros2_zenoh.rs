@@ -136,18 +136,15 @@ fn a_python_zenoh_subscriber_takes_the_global_map_by_rmw_zenohs_conventions() {
     let prefix = unique_prefix("ros2z");
     let out_dir = dir.join("out");
     // 10 s of frames: the bridge and the subscriber start while it runs.
-    let system = runtime(
+    let system = invs_tests::system(
         &smoke,
+        &out_dir,
+        &prefix,
         &[
             "--set",
             "scenario.frames=200",
             "--record",
             rec_path.to_str().unwrap(),
-            "--out",
-            out_dir.to_str().unwrap(),
-            "--prefix",
-            &prefix,
-            "--quiet",
         ],
     )
     .spawn()
