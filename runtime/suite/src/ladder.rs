@@ -102,8 +102,10 @@ fn pts(v: Option<f64>) -> String {
     v.map_or("–".into(), |x| format!("{:.1}", 100.0 * x))
 }
 
-fn bev_3d(a: Option<f64>, b: Option<f64>) -> String {
-    format!("{} / {}", pts(a), pts(b))
+/// A rung's "BEV / 3D" cell, alone or fused; "– / –" without the rung.
+fn bev_3d(x: Option<&RungScores>, fused: bool) -> String {
+    let one = |three_d| pts(x.and_then(|x| view(x, fused, three_d)));
+    format!("{} / {}", one(false), one(true))
 }
 
 fn pct(p: &RatioPair) -> String {
@@ -145,20 +147,14 @@ pub fn markdown(s: &mut String, l: &LadderSummary) {
             s,
             "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             r.seed,
-            bev_3d(r.source.alone.bev_r40, r.source.alone.three_d_r40),
-            bev_3d(r.edfl.alone.bev_r40, r.edfl.alone.three_d_r40),
-            bev_3d(r.perfect_fl.alone.bev_r40, r.perfect_fl.alone.three_d_r40),
-            bev_3d(
-                o.and_then(|o| o.alone.bev_r40),
-                o.and_then(|o| o.alone.three_d_r40)
-            ),
+            bev_3d(Some(&r.source), false),
+            bev_3d(Some(&r.edfl), false),
+            bev_3d(Some(&r.perfect_fl), false),
+            bev_3d(o, false),
             pct(&gap(false)),
-            bev_3d(r.source.fused.bev_r40, r.source.fused.three_d_r40),
-            bev_3d(r.edfl.fused.bev_r40, r.edfl.fused.three_d_r40),
-            bev_3d(
-                o.and_then(|o| o.fused.bev_r40),
-                o.and_then(|o| o.fused.three_d_r40)
-            ),
+            bev_3d(Some(&r.source), true),
+            bev_3d(Some(&r.edfl), true),
+            bev_3d(o, true),
             pct(&gap(true)),
         );
     }
