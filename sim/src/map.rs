@@ -190,10 +190,16 @@ fn rot(v: Vec2, a: f32) -> Vec2 {
     Vec2::from_angle(a).rotate(v)
 }
 
-fn rotate_geom(g: SegGeom, a: f32) -> SegGeom {
+/// `g` rotated by `a` about the origin, then moved by `at` (the move left out at the origin, so
+/// a single junction's numbers stay bit for bit those it always had).
+fn place_geom(g: SegGeom, a: f32, at: Vec2) -> SegGeom {
+    let place = |p: Vec2| {
+        let p = rot(p, a);
+        if at == Vec2::ZERO { p } else { p + at }
+    };
     match g {
         SegGeom::Line { start, dir, len } => SegGeom::Line {
-            start: rot(start, a),
+            start: place(start),
             dir: rot(dir, a),
             len,
         },
@@ -204,7 +210,7 @@ fn rotate_geom(g: SegGeom, a: f32) -> SegGeom {
             sign,
             len,
         } => SegGeom::Arc {
-            center: rot(center, a),
+            center: place(center),
             radius,
             start_angle: start_angle + a,
             sign,
@@ -226,34 +232,6 @@ pub fn exit_arm(arm: u8, m: Movement) -> u8 {
         Movement::Straight => (arm + 2) % 4,
         Movement::Right => (arm + 1) % 4,
         Movement::Left => (arm + 3) % 4,
-    }
-}
-
-/// `g` moved by `by` (left as it is at the origin, so a single junction's numbers stay bit
-/// for bit those it always had).
-fn translate_geom(g: SegGeom, by: Vec2) -> SegGeom {
-    if by == Vec2::ZERO {
-        return g;
-    }
-    match g {
-        SegGeom::Line { start, dir, len } => SegGeom::Line {
-            start: start + by,
-            dir,
-            len,
-        },
-        SegGeom::Arc {
-            center,
-            radius,
-            start_angle,
-            sign,
-            len,
-        } => SegGeom::Arc {
-            center: center + by,
-            radius,
-            start_angle,
-            sign,
-            len,
-        },
     }
 }
 
@@ -313,52 +291,46 @@ impl ArmGeometry {
         segments: &mut Vec<Segment>,
     ) {
         let (j, arm_len) = (self.junction_half_m, reach_m);
-        {
-            let ang = a as f32 * FRAC_PI_2;
-            for i in 0..self.lanes {
-                let o = self.lane_offset_m(i);
-                // Inbound (heading +x in the arm's frame) on the right: y = −o.
-                ends.entry[a as usize][i as usize] = segments.len() as u16;
-                segments.push(Segment {
-                    geom: translate_geom(
-                        rotate_geom(
-                            SegGeom::Line {
-                                start: Vec2::new(-arm_len, -o),
-                                dir: Vec2::X,
-                                len: arm_len - j,
-                            },
-                            ang,
-                        ),
-                        at,
-                    ),
-                    kind: SegKind::Entry {
-                        arm: a,
-                        lane: i as u8,
+        let ang = a as f32 * FRAC_PI_2;
+        for i in 0..self.lanes {
+            let o = self.lane_offset_m(i);
+            // Inbound (heading +x in the arm's frame) on the right: y = −o.
+            ends.entry[a as usize][i as usize] = segments.len() as u16;
+            segments.push(Segment {
+                geom: place_geom(
+                    SegGeom::Line {
+                        start: Vec2::new(-arm_len, -o),
+                        dir: Vec2::X,
+                        len: arm_len - j,
                     },
-                });
-                if !exits {
-                    continue;
-                }
-                // Outbound (heading −x in the arm's frame): y = +o.
-                ends.exit[a as usize][i as usize] = segments.len() as u16;
-                segments.push(Segment {
-                    geom: translate_geom(
-                        rotate_geom(
-                            SegGeom::Line {
-                                start: Vec2::new(-j, o),
-                                dir: -Vec2::X,
-                                len: arm_len - j,
-                            },
-                            ang,
-                        ),
-                        at,
-                    ),
-                    kind: SegKind::Exit {
-                        arm: a,
-                        lane: i as u8,
-                    },
-                });
+                    ang,
+                    at,
+                ),
+                kind: SegKind::Entry {
+                    arm: a,
+                    lane: i as u8,
+                },
+            });
+            if !exits {
+                continue;
             }
+            // Outbound (heading −x in the arm's frame): y = +o.
+            ends.exit[a as usize][i as usize] = segments.len() as u16;
+            segments.push(Segment {
+                geom: place_geom(
+                    SegGeom::Line {
+                        start: Vec2::new(-j, o),
+                        dir: -Vec2::X,
+                        len: arm_len - j,
+                    },
+                    ang,
+                    at,
+                ),
+                kind: SegKind::Exit {
+                    arm: a,
+                    lane: i as u8,
+                },
+            });
         }
     }
 
@@ -451,7 +423,7 @@ impl ArmGeometry {
                     let (geom, radius) = self.connector(m, o);
                     let c = segments.len() as u16;
                     segments.push(Segment {
-                        geom: translate_geom(rotate_geom(geom, ang), at),
+                        geom: place_geom(geom, ang, at),
                         kind: SegKind::Connector,
                     });
                     let e = ends.entry[a as usize][i as usize];
