@@ -11,6 +11,7 @@
 use anyhow::Context;
 use iceoryx2::prelude::*;
 pub use invs_record::Profile;
+use invs_record::view::log_time_ns;
 use invs_record::{RecordingMeta, Stream, bytes_of, bytes_of_slice, writer};
 use invs_transport::{self as transport, Domain, WaitSetContext};
 use std::path::{Path, PathBuf};
@@ -197,11 +198,6 @@ fn open_ports(node: &Node<transport::IpcService>, k: u32, models: bool) -> anyho
     })
 }
 
-/// Log time of a sample: its frame's capture time, or its send time where it has none.
-fn log_time(capture_ns: u64, send_ns: u64) -> u64 {
-    if capture_ns != 0 { capture_ns } else { send_ns }
-}
-
 fn capture_loop(
     domain: &Domain,
     opts: &RecorderOptions,
@@ -290,7 +286,7 @@ fn drain(p: &Ports, cap: &mut writer::Capture, cloud_every: u32) {
             let n = (h.count as usize).min(pts.len());
             cap.push(
                 Stream::Points(k as u32),
-                log_time(h.capture_ns, h.send_ns),
+                log_time_ns(h.capture_ns, h.send_ns),
                 h.send_ns,
                 bytes_of(h),
                 bytes_of_slice(&pts[..n]),
@@ -302,7 +298,7 @@ fn drain(p: &Ports, cap: &mut writer::Capture, cloud_every: u32) {
             let h = s.user_header();
             cap.push(
                 Stream::Objects(k as u32),
-                log_time(h.capture_ns, h.send_ns),
+                log_time_ns(h.capture_ns, h.send_ns),
                 h.send_ns,
                 bytes_of(h),
                 bytes_of(s.payload()),
@@ -316,7 +312,7 @@ fn drain(p: &Ports, cap: &mut writer::Capture, cloud_every: u32) {
                 let send: u64 = $send;
                 cap.push(
                     $stream,
-                    log_time(h.capture_ns, send),
+                    log_time_ns(h.capture_ns, send),
                     send,
                     bytes_of(h),
                     bytes_of($s.payload()),
