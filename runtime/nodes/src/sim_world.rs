@@ -6,7 +6,7 @@ use invs_msgs::{
     SEEN_CAPACITY, SeenList, SeenObjectMsg, TRUTH_CAPACITY, TeacherList, TeacherObject, TruthList,
 };
 use invs_scenario::Config;
-use invs_sim::truth::VehicleKind;
+use invs_sim::truth::{VehicleKind, WorldObject};
 
 pub struct SimWorld {
     world: invs_sim::World,
@@ -135,29 +135,41 @@ impl WorldSource for SimWorld {
                 }
             });
         }
-        let cap = out.objects.len().min(TRUTH_CAPACITY);
-        let mut n = 0;
         let masks = &self.masks;
-        self.world.for_each_object(|o| {
-            if n < cap {
-                let (region, seen) = masks
-                    .iter()
-                    .find(|m| m.0 == o.id)
-                    .map(|m| (m.1, m.2))
-                    .unwrap_or((0, 0));
-                out.objects[n] = truth_object(
-                    &o.world_box,
-                    o.id,
-                    kind_code(o.kind),
-                    o.intelligent_index,
-                    region,
-                    seen,
-                );
-                n += 1;
-            }
+        fill_truth(&self.world, out, |o| {
+            masks
+                .iter()
+                .find(|m| m.0 == o.id)
+                .map(|m| (m.1, m.2))
+                .unwrap_or((0, 0))
         });
-        out.count = n as u32;
     }
+}
+
+/// The world's objects into `out` (at most its capacity), `masks` giving each one's region
+/// and seen masks: the truth of both the cloud and the noise-model runs.
+fn fill_truth(
+    world: &invs_sim::World,
+    out: &mut TruthList,
+    mut masks: impl FnMut(&WorldObject) -> (u32, u32),
+) {
+    let cap = out.objects.len().min(TRUTH_CAPACITY);
+    let mut n = 0;
+    world.for_each_object(|o| {
+        if n < cap {
+            let (region, seen) = masks(&o);
+            out.objects[n] = truth_object(
+                &o.world_box,
+                o.id,
+                kind_code(o.kind),
+                o.intelligent_index,
+                region,
+                seen,
+            );
+            n += 1;
+        }
+    });
+    out.count = n as u32;
 }
 
 impl SimWorld {
@@ -165,8 +177,6 @@ impl SimWorld {
     /// object's centre lies in vehicle k's detection region (as for clouds), seen mask bit k
     /// when k's visibility cast this frame reached it; vehicles k < 32 (the masks are u32).
     fn truth_from_seen(&mut self, out: &mut TruthList) {
-        let cap = out.objects.len().min(TRUTH_CAPACITY);
-        let mut n = 0;
         // `for_each_object` visits the active traffic slots in order.
         let mut slots = self
             .world
@@ -182,30 +192,20 @@ impl SimWorld {
         self.poses
             .extend((0..k_masked).map(|k| world.world_from_vehicle(k).inverse()));
         let poses = &self.poses;
-        world.for_each_object(|o| {
+        // Called for the objects in order up to the capacity: the slots stay in step.
+        fill_truth(world, out, |o| {
             let seen = slots
                 .next()
                 .and_then(|slot| seen_by_slot.get(slot).copied())
                 .unwrap_or(0);
-            if n < cap {
-                let mut region = 0u32;
-                for (k, vehicle_from_world) in poses.iter().enumerate() {
-                    let own = o.intelligent_index == Some(k as u32);
-                    if !own && world.in_region(&vehicle_from_world.transform_box(&o.world_box)) {
-                        region |= 1 << k;
-                    }
+            let mut region = 0u32;
+            for (k, vehicle_from_world) in poses.iter().enumerate() {
+                let own = o.intelligent_index == Some(k as u32);
+                if !own && world.in_region(&vehicle_from_world.transform_box(&o.world_box)) {
+                    region |= 1 << k;
                 }
-                out.objects[n] = truth_object(
-                    &o.world_box,
-                    o.id,
-                    kind_code(o.kind),
-                    o.intelligent_index,
-                    region,
-                    seen,
-                );
-                n += 1;
             }
+            (region, seen)
         });
-        out.count = n as u32;
     }
 }
