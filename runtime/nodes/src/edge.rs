@@ -38,8 +38,6 @@ struct OpenFrame {
     capture_ns: u64,
     bound_ns: u64,
     mask: VehicleMask,
-    /// Vehicles in `mask` (all in when it reaches K).
-    received: usize,
 }
 
 /// Counters since the previous map (they go into its header) and in total.
@@ -277,7 +275,6 @@ impl EdgeCore {
             capture_ns: h.capture_ns,
             bound_ns: self.clock.fusion_bound_at_ns(h.capture_ns),
             mask: VehicleMask::EMPTY,
-            received: 0,
         };
         self.open.insert(at, (o, slots));
         Some(at)
@@ -331,7 +328,6 @@ impl EdgeCore {
             return;
         }
         open.mask.insert(k);
-        open.received += 1;
         let slot = &mut slots[k];
         slot.dets.clear();
         // The fuser validates every object (NaN, sizes, range) and counts rejections.
@@ -351,7 +347,12 @@ impl EdgeCore {
     pub fn ready(&self, now_ns: u64) -> bool {
         self.open
             .first()
-            .is_some_and(|(o, _)| o.received == self.k || now_ns >= o.bound_ns)
+            .is_some_and(|(o, _)| self.all_in(o) || now_ns >= o.bound_ns)
+    }
+
+    /// Every vehicle's list of `o` is in (k < K ≤ MAX_VEHICLES: each has its bit).
+    fn all_in(&self, o: &OpenFrame) -> bool {
+        o.mask.count() as usize == self.k
     }
 
     /// Fuses the oldest open frame (call when [`EdgeCore::ready`]).
@@ -386,7 +387,7 @@ impl EdgeCore {
         };
         self.delta.rejected_objects += stats.rejected() as u64;
         self.total.rejected_objects += stats.rejected() as u64;
-        let at_bound = o.received != self.k && now_ns >= o.bound_ns;
+        let at_bound = !self.all_in(&o) && now_ns >= o.bound_ns;
         self.total.fused_at_bound += at_bound as u64;
         self.last_done = Some(o.frame);
         Some(FuseOutcome {
