@@ -18,6 +18,7 @@
 //! blocking on congestion, counted per key as the FL traffic is.
 
 use crate::envelope::{self, CLOUD_SENDER, Channel, Keyring, RejectCounts, Verifier};
+use crate::fl::{Arrival, drain, model_publisher, node_alive, subscribe_keys, take_models};
 use crate::link::{
     HEARTBEAT_EVERY, HEARTBEAT_TIMEOUT, STOP, Sealer, Shared, Traffic, key_expr, real_now_ns,
 };
@@ -132,47 +133,6 @@ impl ModelAnswer {
     }
 }
 
-fn publisher(
-    session: &zenoh::Session,
-    ke: String,
-) -> anyhow::Result<zenoh::pubsub::Publisher<'static>> {
-    session
-        .declare_publisher(ke.clone())
-        .congestion_control(zenoh::qos::CongestionControl::Block)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("cannot declare the publisher {ke}: {e}"))
-}
-
-/// A message zenoh delivered on a cloud key: the bytes and which key (an index of the caller's).
-struct Arrival {
-    bytes: Vec<u8>,
-    key: usize,
-}
-
-fn subscribe(
-    session: &zenoh::Session,
-    keys: &[String],
-    tx: std::sync::mpsc::SyncSender<Arrival>,
-) -> anyhow::Result<Vec<zenoh::pubsub::Subscriber<()>>> {
-    keys.iter()
-        .enumerate()
-        .map(|(i, ke)| {
-            let tx = tx.clone();
-            session
-                .declare_subscriber(ke)
-                .callback(move |sample| {
-                    // A full queue drops (the thread is stalled): never block zenoh.
-                    let _ = tx.try_send(Arrival {
-                        bytes: sample.payload().to_bytes().into_owned(),
-                        key: i,
-                    });
-                })
-                .wait()
-                .map_err(|e| anyhow::anyhow!("cannot subscribe to {ke}: {e}"))
-        })
-        .collect()
-}
-
 /// The edge host's side of the cloud link, stepped by its bridge's FL thread.
 pub(crate) struct EdgeCloudRelay<'a> {
     e: u32,
@@ -209,14 +169,14 @@ impl<'a> EdgeCloudRelay<'a> {
             envelope::load_public(&o.keys_dir.join("cloud.pub"))?,
         );
         let (tx, rx) = std::sync::mpsc::sync_channel(16);
-        let sub = subscribe(session, &[model_key(&o.key_prefix)], tx)?;
+        let sub = subscribe_keys(session, [(0, model_key(&o.key_prefix))], tx)?;
         Ok(Self {
             e: o.edge_index,
             shared,
             seal: Sealer::new(o.edge_index, key),
             verifier: Verifier::new(ring),
-            upload_pub: publisher(session, upload_key(&o.key_prefix, o.edge_index))?,
-            alive_pub: publisher(session, alive_key(&o.key_prefix, o.edge_index))?,
+            upload_pub: model_publisher(session, upload_key(&o.key_prefix, o.edge_index))?,
+            alive_pub: model_publisher(session, alive_key(&o.key_prefix, o.edge_index))?,
             rx,
             _sub: sub,
             up: transport::model_inlet_on(node, transport::CLOUD_UPLOAD)?,
@@ -242,13 +202,7 @@ impl<'a> EdgeCloudRelay<'a> {
 
     /// The edge's uploads up, the cloud's answers down, the heartbeat when due.
     pub(crate) fn step(&mut self) {
-        let mut ups = Vec::new();
-        let _ = self.up.for_each(|s| {
-            let h = *s.user_header();
-            let n = (h.num_bytes as usize).min(s.payload().len());
-            ups.push((h, s.payload()[..n].to_vec()));
-        });
-        for (h, bytes) in ups {
+        for (h, bytes) in take_models(&self.up) {
             self.last = Some((h.run_id, h.fl_session));
             let env = self
                 .seal
@@ -319,11 +273,7 @@ impl<'a> EdgeCloudRelay<'a> {
         let now = invs_msgs::mono_now_ns();
         if now >= self.next_beat {
             self.next_beat = now + HEARTBEAT_EVERY.as_nanos() as u64;
-            let alive = self
-                .domain
-                .list_nodes()
-                .map(|v| v.iter().any(|(n, _, a)| *a && n == "edge"))
-                .unwrap_or(false);
+            let alive = node_alive(self.domain, "edge");
             let env = self.seal.seal(Channel::Alive, &[], &[alive as u8]);
             let len = env.len();
             let _ = self.alive_pub.put(env).wait();
@@ -442,8 +392,8 @@ pub fn run(o: CloudOptions) -> anyhow::Result<CloudStats> {
         .chain((0..o.edges).map(|e| alive_key(&o.key_prefix, e)))
         .collect();
     let (tx, rx) = std::sync::mpsc::sync_channel(256);
-    let _subs = subscribe(&session, &keys, tx)?;
-    let model_pub = publisher(&session, model_key(&o.key_prefix))?;
+    let _subs = subscribe_keys(&session, keys.into_iter().enumerate(), tx)?;
+    let model_pub = model_publisher(&session, model_key(&o.key_prefix))?;
     tracing::info!(edges = o.edges, listen = ?o.listen, "cloud ready");
 
     let mut cloud = Cloud {
@@ -479,13 +429,11 @@ pub fn run(o: CloudOptions) -> anyhow::Result<CloudStats> {
     };
     let mut last_write = 0u64;
     while !STOP.load(Ordering::SeqCst) {
-        match rx.recv_timeout(Duration::from_millis(20)) {
-            Ok(a) => cloud.arrival(&a),
-            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
-            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
-        }
-        for a in rx.try_iter().collect::<Vec<_>>() {
-            cloud.arrival(&a);
+        let Some(arrivals) = drain(&rx, Duration::from_millis(20)) else {
+            break;
+        };
+        for a in &arrivals {
+            cloud.arrival(a);
         }
         if let Some(ans) = cloud.maybe_close(invs_msgs::mono_now_ns())? {
             let env = cloud

@@ -69,11 +69,11 @@ fn find(table: &[FlCrossing], channel: Channel, vehicle: Option<u32>) -> &FlCros
         .expect("every FL crossing is in the table")
 }
 
-/// A message zenoh delivered on an FL key.
-struct Arrival {
-    bytes: Vec<u8>,
-    /// Index into the table.
-    crossing: usize,
+/// A message zenoh delivered on an FL or cloud key.
+pub(crate) struct Arrival {
+    pub(crate) bytes: Vec<u8>,
+    /// Index into the caller's table of keys.
+    pub(crate) key: usize,
 }
 
 /// The sending half of one host's FL traffic: signs, puts and counts.
@@ -119,25 +119,37 @@ fn subscribe(
     wanted: impl Fn(&FlCrossing) -> bool,
     tx: std::sync::mpsc::SyncSender<Arrival>,
 ) -> anyhow::Result<Vec<zenoh::pubsub::Subscriber<()>>> {
-    let mut subs = Vec::new();
-    for (i, c) in table.iter().enumerate().filter(|(_, c)| wanted(c)) {
-        let ke = crate::link::key_expr(key_prefix, &c.name);
-        let tx = tx.clone();
-        subs.push(
+    let keys = table
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| wanted(c))
+        .map(|(i, c)| (i, crate::link::key_expr(key_prefix, &c.name)));
+    subscribe_keys(session, keys, tx)
+}
+
+/// Subscribes to each (index, key): what arrives on a key is queued as an [`Arrival`] with
+/// its index.
+pub(crate) fn subscribe_keys(
+    session: &zenoh::Session,
+    keys: impl IntoIterator<Item = (usize, String)>,
+    tx: std::sync::mpsc::SyncSender<Arrival>,
+) -> anyhow::Result<Vec<zenoh::pubsub::Subscriber<()>>> {
+    keys.into_iter()
+        .map(|(i, ke)| {
+            let tx = tx.clone();
             session
                 .declare_subscriber(&ke)
                 .callback(move |sample| {
-                    // A full queue drops (the FL thread is stalled): never block zenoh.
+                    // A full queue drops (the thread is stalled): never block zenoh.
                     let _ = tx.try_send(Arrival {
                         bytes: sample.payload().to_bytes().into_owned(),
-                        crossing: i,
+                        key: i,
                     });
                 })
                 .wait()
-                .map_err(|e| anyhow::anyhow!("cannot subscribe to {ke}: {e}"))?,
-        );
-    }
-    Ok(subs)
+                .map_err(|e| anyhow::anyhow!("cannot subscribe to {ke}: {e}"))
+        })
+        .collect()
 }
 
 fn publisher(
@@ -145,17 +157,46 @@ fn publisher(
     key_prefix: &str,
     c: &FlCrossing,
 ) -> anyhow::Result<zenoh::pubsub::Publisher<'static>> {
-    let ke = crate::link::key_expr(key_prefix, &c.name);
+    model_publisher(session, crate::link::key_expr(key_prefix, &c.name))
+}
+
+/// A publisher for model traffic: zenoh's default reliability (reliable) with blocking
+/// instead of dropping.
+pub(crate) fn model_publisher(
+    session: &zenoh::Session,
+    ke: String,
+) -> anyhow::Result<zenoh::pubsub::Publisher<'static>> {
     session
         .declare_publisher(ke.clone())
-        // zenoh's default reliability (reliable) with blocking instead of dropping.
         .congestion_control(zenoh::qos::CongestionControl::Block)
         .wait()
         .map_err(|e| anyhow::anyhow!("cannot declare the publisher {ke}: {e}"))
 }
 
+/// Whether the node `name` lives on this host (what a heartbeat carries).
+pub(crate) fn node_alive(domain: &Domain, name: &str) -> bool {
+    domain
+        .list_nodes()
+        .map(|v| v.iter().any(|(n, _, a)| *a && n == name))
+        .unwrap_or(false)
+}
+
+/// Every model queued on `inlet`, copied out (header, the header's `num_bytes` of payload).
+pub(crate) fn take_models(inlet: &transport::ModelInlet) -> Vec<(ModelHeader, Vec<u8>)> {
+    let mut models = Vec::new();
+    let _ = inlet.for_each(|s| {
+        let h = *s.user_header();
+        let n = (h.num_bytes as usize).min(s.payload().len());
+        models.push((h, s.payload()[..n].to_vec()));
+    });
+    models
+}
+
 /// Takes what arrived within `wait` (at least one message, then whatever else is queued).
-fn drain(rx: &std::sync::mpsc::Receiver<Arrival>, wait: Duration) -> Option<Vec<Arrival>> {
+pub(crate) fn drain(
+    rx: &std::sync::mpsc::Receiver<Arrival>,
+    wait: Duration,
+) -> Option<Vec<Arrival>> {
     let first = match rx.recv_timeout(wait) {
         Ok(a) => a,
         Err(std::sync::mpsc::RecvTimeoutError::Timeout) => return Some(Vec::new()),
@@ -269,7 +310,7 @@ pub(crate) fn edge(
             break;
         };
         for a in &arrivals {
-            let c = &table[a.crossing];
+            let c = &table[a.key];
             let Some(k) = c.vehicle else { continue };
             let Some(v) = verify(&mut l.verifier, l.shared, c, a) else {
                 continue;
@@ -282,13 +323,7 @@ pub(crate) fn edge(
         }
         relay.answer(&table, &ack_pubs, &mut out);
         // Every broadcast of g, once to every vehicle host.
-        let mut models = Vec::new();
-        let _ = model_in.for_each(|s| {
-            let h = *s.user_header();
-            let n = (h.num_bytes as usize).min(s.payload().len());
-            models.push((h, s.payload()[..n].to_vec()));
-        });
-        for (h, bytes) in models {
+        for (h, bytes) in take_models(&model_in) {
             out.put(&model_pub, &model_c, codec::bytes_of(&[h]), &bytes);
             tracing::info!(
                 version = h.version,
@@ -463,7 +498,7 @@ pub(crate) fn vehicle(mut l: FlLink<'_>) -> anyhow::Result<()> {
             break;
         };
         for a in &arrivals {
-            let c = &table[a.crossing];
+            let c = &table[a.key];
             let Some(v) = verify(&mut l.verifier, l.shared, c, a) else {
                 continue;
             };
@@ -517,11 +552,7 @@ pub(crate) fn vehicle(mut l: FlLink<'_>) -> anyhow::Result<()> {
         let now = invs_msgs::mono_now_ns();
         if now >= next_beat {
             next_beat = now + HEARTBEAT_EVERY.as_nanos() as u64;
-            let alive = l
-                .domain
-                .list_nodes()
-                .map(|v| v.iter().any(|(n, _, a)| *a && *n == own))
-                .unwrap_or(false);
+            let alive = node_alive(l.domain, &own);
             out.put(&alive_pub, &alive_c, &[], &[alive as u8]);
         }
     }
