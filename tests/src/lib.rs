@@ -320,3 +320,32 @@ pub fn require_python_iceoryx2() {
         "python3 -m pip install iceoryx2==0.10.0",
     );
 }
+
+/// `python3 -c "import IMPORTS"` works, or the test fails saying how to install what is
+/// missing; with INVS_ALLOW_SKIP=1 a missing package skips it instead (loudly). False: skip.
+/// `what` names the packages in the messages ("the ROS 2 bag readers").
+pub fn python_imports_or_skip(imports: &str, what: &str, install: &str) -> bool {
+    let probe = Command::new("python3")
+        .args(["-c", &format!("import {imports}")])
+        .output();
+    let why = match &probe {
+        Ok(o) if o.status.success() => return true,
+        Ok(o) => String::from_utf8_lossy(&o.stderr).trim().to_string(),
+        Err(e) => e.to_string(),
+    };
+    let install = format!("{install} (tests/run.sh does)");
+    if std::env::var("INVS_ALLOW_SKIP").as_deref() == Ok("1") {
+        eprintln!(
+            "\n!!!!!!!! SKIPPED: {what} missing ({why}); INVS_ALLOW_SKIP=1 lets this test pass \
+             without running. Install: {install}\n"
+        );
+        return false;
+    }
+    panic!("{what} missing ({why}): {install}");
+}
+
+/// A TCP port on 127.0.0.1 that was free a moment ago.
+pub fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    l.local_addr().unwrap().port()
+}

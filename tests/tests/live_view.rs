@@ -21,11 +21,6 @@ fn smoke() -> PathBuf {
     workspace_root().join("config/smoke.toml")
 }
 
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    l.local_addr().unwrap().port()
-}
-
 /// `python3` with `websockets` and `protobuf` (tests/run.sh installs them).
 fn require_python_client() {
     require_tool(

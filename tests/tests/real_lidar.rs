@@ -60,26 +60,13 @@ with Writer(out, version=8, storage_plugin=StoragePlugin.MCAP) as w:
         w.write(conn, t_ns, ts.serialize_cdr(msg, PointCloud2.__msgtype__))
 "#;
 
-/// `rosbags` (and its numpy) are there, or the test fails saying how to install them; with
-/// INVS_ALLOW_SKIP=1 a missing package skips it instead (loudly). False: skip.
+/// `rosbags` (and its numpy) (see [`python_imports_or_skip`]).
 fn rosbags_present() -> bool {
-    let probe = Command::new("python3")
-        .args(["-c", "import numpy, rosbags.rosbag2, rosbags.typesys"])
-        .output();
-    let why = match &probe {
-        Ok(o) if o.status.success() => return true,
-        Ok(o) => String::from_utf8_lossy(&o.stderr).trim().to_string(),
-        Err(e) => e.to_string(),
-    };
-    let install = "python3 -m pip install rosbags==0.11.9 (tests/run.sh does)";
-    if std::env::var("INVS_ALLOW_SKIP").as_deref() == Ok("1") {
-        eprintln!(
-            "\n!!!!!!!! SKIPPED: rosbags is missing ({why}); INVS_ALLOW_SKIP=1 lets this test \
-             pass without running. Install it: {install}\n"
-        );
-        return false;
-    }
-    panic!("rosbags is missing ({why}): {install}");
+    python_imports_or_skip(
+        "numpy, rosbags.rosbag2, rosbags.typesys",
+        "rosbags is",
+        "python3 -m pip install rosbags==0.11.9",
+    )
 }
 
 fn kitti() -> std::path::PathBuf {

@@ -12,28 +12,13 @@ use serde_json::Value;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-/// The Python packages the test reads the bag with are there, or the test fails saying how to
-/// install them; with INVS_ALLOW_SKIP=1 a missing package skips it instead (loudly). False:
-/// skip.
+/// The Python packages the test reads the bag with (see [`python_imports_or_skip`]).
 fn python_readers_present() -> bool {
-    let probe = Command::new("python3")
-        .args(["-c", "import mcap, mcap_ros2.decoder, rosbags.highlevel"])
-        .output();
-    let why = match &probe {
-        Ok(o) if o.status.success() => return true,
-        Ok(o) => String::from_utf8_lossy(&o.stderr).trim().to_string(),
-        Err(e) => e.to_string(),
-    };
-    let install =
-        "python3 -m pip install mcap-ros2-support==0.6.0 rosbags==0.11.9 (tests/run.sh does)";
-    if std::env::var("INVS_ALLOW_SKIP").as_deref() == Ok("1") {
-        eprintln!(
-            "\n!!!!!!!! SKIPPED: the ROS 2 bag readers are missing ({why}); INVS_ALLOW_SKIP=1 \
-             lets this test pass without running. Install them: {install}\n"
-        );
-        return false;
-    }
-    panic!("the ROS 2 bag readers are missing ({why}): {install}");
+    python_imports_or_skip(
+        "mcap, mcap_ros2.decoder, rosbags.highlevel",
+        "the ROS 2 bag readers are",
+        "python3 -m pip install mcap-ros2-support==0.6.0 rosbags==0.11.9",
+    )
 }
 
 fn f64s(v: &Value) -> Vec<f64> {

@@ -21,35 +21,13 @@ const MARKER_ARRAY_HASH: &str =
     "RIHS01_86cb8800b6fb05b5eff1abd7a56f62a5641d3ae9a1c29e78e67e704f1d067dcf";
 const DDS_TYPE: &str = "visualization_msgs::msg::dds_::MarkerArray_";
 
-/// The Python packages of the ROS 2 side are there, or the test fails saying how to install
-/// them; with INVS_ALLOW_SKIP=1 a missing one skips it instead (loudly). False: skip.
+/// The Python packages of the ROS 2 side (see [`python_imports_or_skip`]).
 fn python_side_present() -> bool {
-    let probe = Command::new("python3")
-        .args(["-c", "import zenoh, xxhash, rosbags.typesys"])
-        .output();
-    let why = match &probe {
-        Ok(o) if o.status.success() => return true,
-        Ok(o) => String::from_utf8_lossy(&o.stderr).trim().to_string(),
-        Err(e) => e.to_string(),
-    };
-    let install = "python3 -m pip install eclipse-zenoh==1.10.2 xxhash==3.5.0 rosbags==0.11.9 \
-                   (tests/run.sh does)";
-    if std::env::var("INVS_ALLOW_SKIP").as_deref() == Ok("1") {
-        eprintln!(
-            "\n!!!!!!!! SKIPPED: the ROS 2 side's Python packages are missing ({why}); \
-             INVS_ALLOW_SKIP=1 lets this test pass without running. Install them: {install}\n"
-        );
-        return false;
-    }
-    panic!("the ROS 2 side's Python packages are missing ({why}): {install}");
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    python_imports_or_skip(
+        "zenoh, xxhash, rosbags.typesys",
+        "the ROS 2 side's Python packages are",
+        "python3 -m pip install eclipse-zenoh==1.10.2 xxhash==3.5.0 rosbags==0.11.9",
+    )
 }
 
 /// CLOCK_REALTIME − CLOCK_MONOTONIC now (ns): the bridge stamps ROS messages with the capture
