@@ -27,7 +27,7 @@ mod fit;
 
 pub use fit::{FitOptions, NoiseModelFit, match_detections};
 
-use invs_geometry::{Box3d, Detection};
+use invs_geometry::{Box3d, Detection, wrap_angle_rad_f32};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::Distribution;
@@ -211,10 +211,6 @@ pub fn bin_of(edges: &[f32], x: f32) -> usize {
         .partition_point(|&e| e <= x)
         .saturating_sub(1)
         .min(n - 1)
-}
-
-fn wrap_pi(a: f32) -> f32 {
-    invs_geometry::wrap_angle_rad_f32(a)
 }
 
 impl NoiseModel {
@@ -438,7 +434,7 @@ impl NoiseModel {
             } else {
                 0.0
             };
-            let yaw = wrap_pi(t.yaw_rad + flip + yaw_residual);
+            let yaw = wrap_angle_rad_f32(t.yaw_rad + flip + yaw_residual);
             out.push(Detection::new(
                 Box3d::new(glam::Vec3::new(c.x, c.y, t.center_m.z + dz), size, yaw),
                 clamp_score(score),
@@ -462,7 +458,7 @@ impl NoiseModel {
                     fp.h_m.sample(probs, &mut rng),
                 )
                 .max(glam::Vec3::splat(0.1));
-                let yaw = wrap_pi(2.0 * PI * rng.random::<f32>());
+                let yaw = wrap_angle_rad_f32(2.0 * PI * rng.random::<f32>());
                 let z = fp.z_m.sample(probs, &mut rng);
                 let score = fp.score.sample(probs, &mut rng);
                 out.push(Detection::new(

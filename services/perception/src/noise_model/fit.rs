@@ -2,9 +2,9 @@
 
 use super::{
     FLIP_THRESHOLD_RAD, FalsePositives, Hit, MATCH_DISTANCE_M, NOISE_MODEL_VERSION, NoiseModel,
-    Provenance, Quantiles, SeenTruth, TruthBin, bin_of, wrap_pi,
+    Provenance, Quantiles, SeenTruth, TruthBin, bin_of,
 };
-use invs_geometry::{Box3d, Detection};
+use invs_geometry::{Box3d, Detection, wrap_angle_rad_f32};
 use std::f32::consts::PI;
 
 /// The fit's bins and pooling rules.
@@ -129,10 +129,10 @@ fn record(s: &mut Samples, t: &Box3d, d: &Detection) {
     s.l.push(d.bbox.size_m.x / t.size_m.x);
     s.w.push(d.bbox.size_m.y / t.size_m.y);
     s.h.push(d.bbox.size_m.z / t.size_m.z);
-    let dyaw = wrap_pi(d.bbox.yaw_rad - t.yaw_rad);
+    let dyaw = wrap_angle_rad_f32(d.bbox.yaw_rad - t.yaw_rad);
     if dyaw.abs() > FLIP_THRESHOLD_RAD {
         s.flips += 1;
-        s.yaw.push(wrap_pi(dyaw - PI));
+        s.yaw.push(wrap_angle_rad_f32(dyaw - PI));
     } else {
         s.yaw.push(dyaw);
     }

@@ -53,8 +53,9 @@ fn fake_detections(rng: &mut ChaCha8Rng, seen: &[SeenTruth]) -> Vec<Detection> {
         b.center_m.y += pos(rng);
         let (sc, e) = (normal(rng), normal(rng));
         b.size_m.x *= len(0.8 * sc + 0.6 * e);
-        b.yaw_rad =
-            wrap_pi(b.yaw_rad + yaw(rng) + if rng.random::<f32>() < 0.1 { PI } else { 0.0 });
+        b.yaw_rad = wrap_angle_rad_f32(
+            b.yaw_rad + yaw(rng) + if rng.random::<f32>() < 0.1 { PI } else { 0.0 },
+        );
         out.push(Detection::new(b, 0.6 + 0.1 * sc));
     }
     let fps = poisson(0.5, rng);
