@@ -10,7 +10,7 @@
 use super::{NodeContext, detection_from_msg, pose_from_msg};
 use anyhow::Context;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::{WaitSetAttachmentId, WaitSetGuard};
+use iceoryx2::waitset::WaitSetGuard;
 use invs_fusion::{FusedMap, Fuser, Method};
 use invs_geometry::{Detection, Pose};
 use invs_msgs::{
@@ -565,14 +565,8 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
     }
     tracing::info!(vehicles = k, replay = follower.is_some(), "edge ready");
 
-    // List attachment id → vehicle, sorted for a binary search per fired attachment.
-    let mut list_ids: Vec<(WaitSetAttachmentId<transport::IpcService>, usize)> = wakes
-        .lists
-        .iter()
-        .enumerate()
-        .map(|(v, g)| (WaitSetAttachmentId::from_guard(g), v))
-        .collect();
-    list_ids.sort_by(|a, b| a.0.cmp(&b.0));
+    // List attachment id → vehicle.
+    let list_ids = transport::AttachmentIndex::new(&wakes.lists);
     let mut fired: Vec<usize> = Vec::with_capacity(k);
     let mut st = EdgeLoop {
         core,
@@ -594,8 +588,8 @@ pub fn run(ctx: &NodeContext) -> anyhow::Result<EdgeCounters> {
         let r = ws
             .wait_and_process_once_with_timeout(
                 |id| {
-                    if let Ok(i) = list_ids.binary_search_by(|(x, _)| x.cmp(&id)) {
-                        fired.push(list_ids[i].1);
+                    if let Some(v) = list_ids.get(&id) {
+                        fired.push(v);
                     }
                     CallbackProgression::Continue
                 },

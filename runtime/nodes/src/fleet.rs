@@ -15,7 +15,6 @@ use crate::NodeContext;
 use crate::vehicle::{CloudVerdict, ListOut, VehicleCore, publish_list};
 use anyhow::Context;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetAttachmentId;
 use invs_geometry::{Box3d, Detection};
 use invs_msgs::{FrameHeader, OBJECT_LIST_CAPACITY, SEEN_CAPACITY, SeenList};
 use invs_perception::noise_model::{NoiseModel, SeenTruth};
@@ -119,13 +118,8 @@ pub fn run(ctx: &NodeContext, vehicles: Range<u32>) -> anyhow::Result<()> {
         .map(|h| ws.attach_notification(h.seen.listener()))
         .collect::<Result<Vec<_>, _>>()
         .or_ws("cannot attach a seen listener")?;
-    // Attachment id → hosted index, sorted for a binary search per fired attachment.
-    let mut ids: Vec<(WaitSetAttachmentId<IpcService>, usize)> = guards
-        .iter()
-        .enumerate()
-        .map(|(i, g)| (WaitSetAttachmentId::from_guard(g), i))
-        .collect();
-    ids.sort_by(|a, b| a.0.cmp(&b.0));
+    // Attachment id → hosted index.
+    let ids = transport::AttachmentIndex::new(&guards);
     tracing::info!(
         vehicles = ?vehicles,
         open_files_limit = files,
@@ -146,8 +140,8 @@ pub fn run(ctx: &NodeContext, vehicles: Range<u32>) -> anyhow::Result<()> {
         let r = ws
             .wait_and_process_once_with_timeout(
                 |id| {
-                    if let Ok(i) = ids.binary_search_by(|(x, _)| x.cmp(&id)) {
-                        fired.push(ids[i].1);
+                    if let Some(i) = ids.get(&id) {
+                        fired.push(i);
                     }
                     CallbackProgression::Continue
                 },

@@ -192,6 +192,34 @@ pub fn waitset(handle_signals: bool) -> Result<WaitSet<IpcService>, TransportErr
         .or_ws("cannot create a WaitSet")
 }
 
+/// Attachment id → the index of the port it was attached for (the order of the guards), sorted
+/// so that a WaitSet callback finds each fired attachment by binary search: no scan of K ports,
+/// no allocation.
+pub struct AttachmentIndex(Vec<(iceoryx2::waitset::WaitSetAttachmentId<IpcService>, usize)>);
+
+impl AttachmentIndex {
+    /// Index i is the i-th of `guards`.
+    pub fn new<'g, 'w: 'g, 'a: 'g>(
+        guards: impl IntoIterator<Item = &'g iceoryx2::waitset::WaitSetGuard<'w, 'a, IpcService>>,
+    ) -> Self {
+        let mut ids: Vec<_> = guards
+            .into_iter()
+            .enumerate()
+            .map(|(i, g)| (iceoryx2::waitset::WaitSetAttachmentId::from_guard(g), i))
+            .collect();
+        ids.sort_by(|a, b| a.0.cmp(&b.0));
+        Self(ids)
+    }
+
+    /// The index of attachment `id`, or None when it is none of the guards'.
+    pub fn get(&self, id: &iceoryx2::waitset::WaitSetAttachmentId<IpcService>) -> Option<usize> {
+        self.0
+            .binary_search_by(|(x, _)| x.cmp(id))
+            .ok()
+            .map(|i| self.0[i].1)
+    }
+}
+
 /// One iceoryx2 domain: a config with its own `global.prefix`.
 #[derive(Debug, Clone)]
 pub struct Domain {
