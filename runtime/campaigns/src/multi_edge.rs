@@ -17,7 +17,7 @@
 use crate::multihost::MultihostOptions;
 use anyhow::Context;
 use invs_bridge::cloud::{self, CloudRound, CloudStats};
-use invs_bridge::netns::{self, CloudHost};
+use invs_bridge::netns::CloudHost;
 use invs_scenario::Config;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -106,16 +106,9 @@ pub fn run(
         "--edges runs the edges' FL rounds and the cloud's: it needs live FL \
          (`--set learning.enabled=true`)"
     );
-    if let Some(k) = opts.vehicles {
-        // Refused here, naming the file and the field, rather than in every edge's run.
-        invs_realtime::run::orchestrator::with_vehicles(cfg, config_path, k)?;
-    }
-    if !netns::is_root() {
-        return Err(netns::NetnsError::NotRoot.into());
-    }
-    for r in netns::clean_stale().context("cannot list the network namespaces")? {
-        progress(&format!("removed a stale namespace of a killed run: {r}"));
-    }
+    // A bad --vehicles is refused here, naming the file and the field, rather than in every
+    // edge's run (each applies it itself).
+    crate::multihost::preflight(cfg, config_path, opts, &mut progress)?;
     // `[learning]` as each edge runs it: linked to the cloud.
     let mut l = cfg.learning.clone();
     l.cloud = true;

@@ -166,17 +166,8 @@ pub fn prepare(
     opts: &MultihostOptions,
     progress: &mut impl FnMut(&str),
 ) -> anyhow::Result<(Config, RunDirs)> {
-    let cfg = match opts.vehicles {
-        Some(k) => orchestrator::with_vehicles(cfg, config_path, k)?,
-        None => cfg.clone(),
-    };
-    if !netns::is_root() {
-        return Err(netns::NetnsError::NotRoot.into());
-    }
+    let cfg = preflight(cfg, config_path, opts, progress)?;
     let k = cfg.traffic.intelligent_vehicles;
-    for r in netns::clean_stale().context("cannot list the network namespaces")? {
-        progress(&format!("removed a stale namespace of a killed run: {r}"));
-    }
     let out = opts
         .out
         .clone()
@@ -193,6 +184,27 @@ pub fn prepare(
         let _ = std::fs::remove_file(f.path());
     }
     Ok((cfg, RunDirs { out, keys, stats }))
+}
+
+/// The fleet's config (`--vehicles` applied), checked for root, stale namespaces removed: what
+/// a run must pass before it makes any namespace (one edge's, or the multi-edge run's).
+pub fn preflight(
+    cfg: &Config,
+    config_path: &Path,
+    opts: &MultihostOptions,
+    progress: &mut impl FnMut(&str),
+) -> anyhow::Result<Config> {
+    let cfg = match opts.vehicles {
+        Some(k) => orchestrator::with_vehicles(cfg, config_path, k)?,
+        None => cfg.clone(),
+    };
+    if !netns::is_root() {
+        return Err(netns::NetnsError::NotRoot.into());
+    }
+    for r in netns::clean_stale().context("cannot list the network namespaces")? {
+        progress(&format!("removed a stale namespace of a killed run: {r}"));
+    }
+    Ok(cfg)
 }
 
 /// Every host's prefix: refused if a runtime is on it, dead nodes and old state removed.
