@@ -60,9 +60,9 @@ impl LidarOutcome {
 /// the declared sensor height on `clouds`, one clock step per cloud. The node's clock and the
 /// clouds' headers are its own (frame i at (i + 1) frame periods): a source's stamps may repeat,
 /// go back or be zero, and the node needs none of them.
-pub fn detect_clouds(
+pub fn detect_clouds<C: AsRef<[Point]>>(
     cfg: &invs_scenario::Config,
-    clouds: &[Vec<Point>],
+    clouds: &[C],
     opts: &LidarOptions,
 ) -> anyhow::Result<LidarOutcome> {
     let k = opts.vehicle;
@@ -91,7 +91,7 @@ pub fn detect_clouds(
     };
     let run_id = invs_transport::clock::mono_now_ns() | 1;
     let mut s = Session::open(&replay_opts, &cfg, run_id)?;
-    let max_points = clouds.iter().map(|c| c.len()).max().unwrap_or(1);
+    let max_points = clouds.iter().map(|c| c.as_ref().len()).max().unwrap_or(1);
     let cloud_out = transport::points_outlet(&s.node, k, max_points)?;
     let lists_in = transport::objects_inlet(&s.node, k)?;
     s.start()?;
@@ -99,7 +99,7 @@ pub fn detect_clouds(
     // bound (the node sheds a cloud whose list could not make it).
     let period_ns = (1e9 / cfg.scenario.rate_hz).round().max(1.0) as u64;
     let mut o = LidarOutcome::default();
-    for (i, c) in clouds.iter().enumerate() {
+    for (i, c) in clouds.iter().map(AsRef::as_ref).enumerate() {
         let t_ns = (i as u64 + 1) * period_ns;
         let mut h = FrameHeader::new(run_id, i as u64, t_ns);
         h.send_ns = t_ns;

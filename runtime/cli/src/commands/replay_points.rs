@@ -121,7 +121,8 @@ pub fn run(
     if let Some(w) = weights {
         cfg.detector.weights = w.to_path_buf();
     }
-    let clouds: Vec<Vec<Point>> = sources.iter().map(|s| s.points.clone()).collect();
+    // Borrowed: a KITTI sequence's clouds are hundreds of MB, not to be held twice.
+    let clouds: Vec<&[Point]> = sources.iter().map(|s| s.points.as_slice()).collect();
     let o = points_in::detect_clouds(
         &cfg,
         &clouds,
