@@ -221,6 +221,16 @@ pub fn read_json(p: &Path) -> serde_json::Value {
         .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
+/// The entry of `node` in a report's `nodes` list (fails the test if it is not there).
+pub fn report_node<'r>(r: &'r serde_json::Value, node: &str) -> &'r serde_json::Value {
+    r["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["node"] == node)
+        .unwrap_or_else(|| panic!("no node {node}: {r:#}"))
+}
+
 /// Pid of `node` from the run's `nodes.json`, once it is listed and running.
 pub fn node_pid(out: &Path, node: &str, limit: Duration) -> u32 {
     let t0 = Instant::now();

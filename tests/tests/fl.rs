@@ -27,14 +27,7 @@ fn start(
 
 /// How often the report says `node` was restarted.
 fn restarts(r: &serde_json::Value, node: &str) -> u64 {
-    r["nodes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|n| n["node"] == node)
-        .unwrap_or_else(|| panic!("no node {node}: {r:#}"))["restarts"]
-        .as_u64()
-        .unwrap()
+    report_node(r, node)["restarts"].as_u64().unwrap()
 }
 
 fn versions(r: &serde_json::Value, phase: &str) -> Vec<(u64, u64)> {

@@ -158,12 +158,7 @@ fn a_killed_vehicle_hosts_bridge_is_restarted_and_its_lists_come_back() {
     let out = wait_with_limit(child, Duration::from_secs(90));
     assert!(out.status.success(), "{}", text(&out));
     let r = read_json(&out_dir.join("report.json"));
-    let bridge = r["nodes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|n| n["node"] == "bridge_vehicle_1")
-        .unwrap();
+    let bridge = report_node(&r, "bridge_vehicle_1");
     assert_eq!(bridge["restarts"], 1, "{bridge}");
     // The restarted bridge's lists reached the edge (its counters start above its
     // predecessor's, so none was taken for a replay).

@@ -166,13 +166,7 @@ fn a_killed_fleet_process_is_restarted_and_its_vehicles_return() {
     let out = wait_with_limit(child, Duration::from_secs(90));
     assert!(out.status.success(), "{}", text(&out));
     let r = read_json(&out_dir.join("report.json"));
-    let fleet = r["nodes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|n| n["node"] == "fleet_8-16")
-        .cloned()
-        .unwrap_or_else(|| panic!("fleet_8-16 in nodes: {r:#}"));
+    let fleet = report_node(&r, "fleet_8-16");
     assert_eq!(fleet["restarts"], 1, "{fleet:#}");
     assert_eq!(fleet["running"], false, "stopped at the end: {fleet:#}");
     // Its vehicles came back: each of them was seen again after the death.
