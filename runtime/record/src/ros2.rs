@@ -475,7 +475,10 @@ fn cloud_msg(w: &mut CdrWriter, h: &FrameHeader, frame: &str, payload: &[u8]) {
     header(w, h.capture_ns, frame);
     w.u32(1).u32(n as u32).seq_len(4);
     for (i, name) in ["x", "y", "z", "intensity"].into_iter().enumerate() {
-        w.string(name).u32(4 * i as u32).u8(7).u32(1); // FLOAT32, one each
+        w.string(name)
+            .u32(4 * i as u32)
+            .u8(crate::pointcloud2::datatype::FLOAT32)
+            .u32(1); // one each
     }
     w.bool(cfg!(target_endian = "big"))
         .u32(STEP as u32)
