@@ -18,10 +18,10 @@
 //! blocking on congestion, counted per key as the FL traffic is.
 
 use crate::envelope::{self, CLOUD_SENDER, Channel, Keyring, RejectCounts, Verifier};
-use crate::fl::{Arrival, drain, model_publisher, node_alive, subscribe_keys, take_models};
 use crate::link::{
     HEARTBEAT_EVERY, HEARTBEAT_TIMEOUT, STOP, Sealer, Shared, Traffic, key_expr, real_now_ns,
 };
+use crate::model_link::{Arrival, drain, model_publisher, node_alive, subscribe_keys, take_models};
 use ed25519_dalek::SigningKey;
 use invs_learning::{FlServer, GlobalModel, LearningConfig, RoundPolicy, RoundStatus, wire};
 use invs_msgs::ModelHeader;

@@ -13,6 +13,7 @@ pub mod codec;
 pub mod envelope;
 pub mod fl;
 pub mod link;
+mod model_link;
 pub mod netns;
 pub mod report;
 pub mod ros2;
