@@ -103,7 +103,12 @@ fn a_ros2_profile_recording_decodes_with_mcap_ros2_and_rosbags() {
         .of(Stream::GlobalMap)
         .map(|m| read_pod::<GlobalMap>(&m.payload).unwrap().count as u64)
         .collect();
-    let first_map = rec.of(Stream::GlobalMap).next().unwrap();
+    // The readers report the first marker of the first map that has one: an empty first map
+    // (its lists missed the bound on a loaded machine) has none.
+    let first_map = rec
+        .of(Stream::GlobalMap)
+        .find(|m| read_pod::<GlobalMap>(&m.payload).unwrap().count > 0)
+        .expect("a global map with an object");
     let first_map_h = read_pod::<MapHeader>(&first_map.header).unwrap();
     let first_map_obj = read_pod::<GlobalMap>(&first_map.payload).unwrap().objects[0];
     let truth_counts: Vec<u64> = rec
