@@ -123,8 +123,11 @@ impl Dbscan {
                 if !self.core[j] {
                     continue;
                 }
-                self.for_each_neighbour(points, j, eps2, &near, |q| {
-                    if labels[q] == UNSET {
+                // The label first: in a dense cluster most candidates are claimed already, and
+                // the distance (the caller's metric) is the costly part.
+                let p = points[j];
+                self.grid.for_each_candidate(p, |q| {
+                    if labels[q] == UNSET && within(p, points[q], eps2) && near(j, q) {
                         labels[q] = c;
                         stack.push(q as u32);
                     }

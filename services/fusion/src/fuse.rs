@@ -7,7 +7,9 @@ use crate::dbscan::{Dbscan, NOISE};
 use crate::grid::CellGrid;
 use glam::Vec3;
 use invs_config::{FieldError, Validate};
-use invs_geometry::{Box3d, BoxError, Detection, Pose, bev_iou, iou_3d, wrap_angle_rad};
+use invs_geometry::{
+    Box3d, BoxError, Detection, Pose, PreparedBox, bev_iou, iou_3d_prepared, wrap_angle_rad,
+};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -309,6 +311,9 @@ pub struct Fuser {
     cand: Vec<Detection>,
     order: Vec<u32>,
     prune_grid: CellGrid,
+    /// Each candidate prepared for IoUs, and its footprint circumradius (stage 4).
+    prepared: Vec<PreparedBox>,
+    radius: Vec<f32>,
     kept: Vec<bool>,
     fused_of_cluster: Vec<u32>,
     // Per frame, filled by `add_vehicle`.
@@ -344,6 +349,8 @@ impl Fuser {
             cand: Vec::new(),
             order: Vec::new(),
             prune_grid: CellGrid::default(),
+            prepared: Vec::new(),
+            radius: Vec::new(),
             kept: Vec::new(),
             fused_of_cluster: Vec::new(),
             assignments: Vec::new(),
@@ -365,6 +372,8 @@ impl Fuser {
         self.cand.reserve(objects);
         self.order.reserve(objects);
         self.prune_grid.reserve(objects);
+        self.prepared.reserve(objects);
+        self.radius.reserve(objects);
         self.kept.reserve(objects);
         self.fused_of_cluster.reserve(objects);
         self.assignments.reserve(objects);
@@ -599,11 +608,14 @@ impl Fuser {
         let n = self.cand.len();
         self.kept.clear();
         self.kept.resize(n, false);
-        let r_max = self
-            .cand
-            .iter()
-            .map(|d| 0.5 * d.bbox.size_m.x.hypot(d.bbox.size_m.y))
-            .fold(0.0f32, f32::max) as f64;
+        // Each box's corners and circumradius once, not once per pair.
+        self.prepared.clear();
+        self.prepared
+            .extend(self.cand.iter().map(|d| PreparedBox::new(&d.bbox)));
+        self.radius.clear();
+        self.radius
+            .extend(self.prepared.iter().map(|p| p.radius_m() as f32));
+        let r_max = self.radius.iter().copied().fold(0.0f32, f32::max) as f64;
         // Boxes overlap only if their centres are closer than the sum of their circumradii.
         let reach = (2.0 * r_max).max(1e-3) * (1.0 + 1e-6);
         self.prune_grid.build(
@@ -616,10 +628,26 @@ impl Fuser {
             let i = i as usize;
             let b = &self.cand[i].bbox;
             let mut suppressed = false;
-            let (kept, cand, thr) = (&self.kept, &self.cand, self.prune_iou);
+            let (kept, cand, radius, prepared, thr) = (
+                &self.kept,
+                &self.cand,
+                &self.radius,
+                &self.prepared,
+                self.prune_iou,
+            );
+            let ri = radius[i];
             self.prune_grid
                 .for_each_candidate([b.center_m.x as f64, b.center_m.y as f64], |j| {
-                    if !suppressed && kept[j] && iou_3d(b, &cand[j].bbox) > thr {
+                    if suppressed || !kept[j] {
+                        return;
+                    }
+                    // Footprints whose circumcircles are apart cannot overlap: most kept boxes
+                    // in the 2 × 2 cells are, and the IoU's polygon clipping is the cost.
+                    let d = b.center_m.truncate() - cand[j].bbox.center_m.truncate();
+                    let r = ri + radius[j];
+                    if d.length_squared() < r * r
+                        && iou_3d_prepared(&prepared[i], &prepared[j]) > thr
+                    {
                         suppressed = true;
                     }
                 });
@@ -723,9 +751,15 @@ fn fuse_cluster(
     // exactly when the member is gated out (valid scores are > 0). The noisy-or and agreement
     // scores' products over the members that enter run along: 1 − Π(1 − p), 1 − Π(1 − p·o).
     weights.clear();
+    // Prepared only where a second member needs it (most clusters at a busy junction are one
+    // vehicle's box).
+    let best_prepared = std::cell::OnceCell::new();
     let overlap = |a: &Box3d, b: &Box3d| match gate {
         AverageGate::Bev => bev_iou(a, b),
-        AverageGate::ThreeD => iou_3d(a, b),
+        AverageGate::ThreeD => iou_3d_prepared(
+            &PreparedBox::new(a),
+            best_prepared.get_or_init(|| PreparedBox::new(b)),
+        ),
     };
     let need_overlap =
         method == Method::ThreeStage && (average_min_iou > 0.0 || rule == ScoreRule::Agreement);
@@ -787,4 +821,58 @@ fn fuse_cluster(
         },
         score as f32,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use invs_geometry::iou_3d;
+    use proptest::prelude::*;
+
+    /// Greedy suppression over every pair: the oracle of [`Fuser::prune`]'s grid and its
+    /// circumcircle pre-test.
+    fn prune_brute_force(cand: &[Detection], order: &[u32], thr: f32) -> Vec<bool> {
+        let mut kept = vec![false; cand.len()];
+        for &i in order {
+            let i = i as usize;
+            kept[i] =
+                !(0..cand.len()).any(|j| kept[j] && iou_3d(&cand[i].bbox, &cand[j].bbox) > thr);
+        }
+        kept
+    }
+
+    proptest! {
+        #[test]
+        fn pruning_equals_brute_force(
+            boxes in prop::collection::vec(
+                (0.0f32..30.0, 0.0f32..30.0, -0.5f32..0.5, 0.5f32..14.0, 0.5f32..3.0,
+                 1.0f32..4.0, -3.1f32..3.1, 0.05f32..1.0, 0u32..3),
+                0..80,
+            ),
+            prune_iou in prop::sample::select(vec![0.0, 0.1, 0.5]),
+        ) {
+            // Sizes from a car to a bus, in a 30 m square, so boxes of every size overlap.
+            let mut lists = vec![Vec::new(); 3];
+            for &(x, y, z, l, w, h, yaw, score, k) in &boxes {
+                lists[k as usize].push(Detection::new(
+                    Box3d::new(Vec3::new(x, y, z), Vec3::new(l, w, h), yaw),
+                    score,
+                ));
+            }
+            let cfg = FusionConfig { prune_iou, ..FusionConfig::default() };
+            let mut f = Fuser::new(&cfg).unwrap();
+            let inputs: Vec<VehicleInput<'_>> = lists
+                .iter()
+                .enumerate()
+                .map(|(k, l)| VehicleInput {
+                    vehicle_id: k as u32,
+                    world_from_vehicle: Pose::new(0.0, 0.0, 0.0, 0.0),
+                    objects: l,
+                })
+                .collect();
+            let mut out = FusedMap::new();
+            f.fuse(&inputs, Method::ThreeStage, &mut out);
+            prop_assert_eq!(&f.kept, &prune_brute_force(&f.cand, &f.order, prune_iou as f32));
+        }
+    }
 }

@@ -26,20 +26,34 @@ pub fn polygon_area(p: &[[f64; 2]]) -> f64 {
 
 /// Area of the intersection of the two boxes' ground-plane rectangles (m²).
 pub fn bev_intersection_area(a: &Box3d, b: &Box3d) -> f64 {
-    // Quick reject on circumscribed circles.
-    let dx = (a.center_m.x - b.center_m.x) as f64;
-    let dy = (a.center_m.y - b.center_m.y) as f64;
-    let ra = 0.5 * ((a.size_m.x as f64).hypot(a.size_m.y as f64));
-    let rb = 0.5 * ((b.size_m.x as f64).hypot(b.size_m.y as f64));
-    if dx * dx + dy * dy >= (ra + rb) * (ra + rb) {
+    if circles_apart(
+        a.center_m.truncate(),
+        circumradius(a),
+        b.center_m.truncate(),
+        circumradius(b),
+    ) {
         return 0.0;
     }
-    let pa = corners_f64(a);
-    let pb = corners_f64(b);
-    // Clip polygon `pa` by each edge of the convex CCW polygon `pb`.
+    clipped_area(&corners_f64(a), &corners_f64(b))
+}
+
+fn circumradius(b: &Box3d) -> f64 {
+    0.5 * ((b.size_m.x as f64).hypot(b.size_m.y as f64))
+}
+
+/// Quick reject on circumscribed circles.
+#[inline]
+fn circles_apart(ca: glam::Vec2, ra: f64, cb: glam::Vec2, rb: f64) -> bool {
+    let dx = (ca.x - cb.x) as f64;
+    let dy = (ca.y - cb.y) as f64;
+    dx * dx + dy * dy >= (ra + rb) * (ra + rb)
+}
+
+/// Area of the intersection of two convex CCW quadrilaterals: clips `pa` by each edge of `pb`.
+fn clipped_area(pa: &[[f64; 2]; 4], pb: &[[f64; 2]; 4]) -> f64 {
     let mut buf = [[0.0f64; 2]; 16];
     let mut tmp = [[0.0f64; 2]; 16];
-    buf[..4].copy_from_slice(&pa);
+    buf[..4].copy_from_slice(pa);
     let mut n = 4usize;
     for e in 0..4 {
         let p0 = pb[e];
@@ -72,6 +86,62 @@ pub fn bev_intersection_area(a: &Box3d, b: &Box3d) -> f64 {
         buf[..n].copy_from_slice(&tmp[..n]);
     }
     polygon_area(&buf[..n]).max(0.0)
+}
+
+/// A box with what [`iou_3d`] derives from it (footprint corners, circumradius, height range,
+/// volume) computed once, for a box compared with many others (the fusion's pruning and its
+/// average's gate). [`iou_3d_prepared`] gives bit for bit what [`iou_3d`] gives.
+#[derive(Debug, Clone, Copy)]
+pub struct PreparedBox {
+    corners: [[f64; 2]; 4],
+    center: glam::Vec2,
+    radius: f64,
+    z_range: (f32, f32),
+    volume_m3: f32,
+}
+
+impl PreparedBox {
+    pub fn new(b: &Box3d) -> Self {
+        Self {
+            corners: corners_f64(b),
+            center: b.center_m.truncate(),
+            radius: circumradius(b),
+            z_range: b.z_range_m(),
+            volume_m3: b.volume_m3(),
+        }
+    }
+
+    /// The footprint's circumradius (m).
+    pub fn radius_m(&self) -> f64 {
+        self.radius
+    }
+}
+
+/// [`iou_3d`] of two prepared boxes.
+pub fn iou_3d_prepared(a: &PreparedBox, b: &PreparedBox) -> f32 {
+    let va = a.volume_m3 as f64;
+    let vb = b.volume_m3 as f64;
+    if !(va > 0.0 && vb > 0.0) {
+        return 0.0;
+    }
+    let (a0, a1) = a.z_range;
+    let (b0, b1) = b.z_range;
+    let dz = (a1.min(b1) - a0.max(b0)) as f64;
+    if dz <= 0.0 {
+        return 0.0;
+    }
+    let area = if circles_apart(a.center, a.radius, b.center, b.radius) {
+        0.0
+    } else {
+        clipped_area(&a.corners, &b.corners)
+    };
+    let inter = area * dz;
+    let union = va + vb - inter;
+    if union <= 0.0 {
+        0.0
+    } else {
+        (inter / union).clamp(0.0, 1.0) as f32
+    }
 }
 
 /// [`bev_intersection_area`] by parry2d's convex-polygon intersection (O'Rourke's algorithm,
@@ -182,6 +252,24 @@ mod tests {
     }
 
     proptest! {
+        #[test]
+        fn prepared_equals_iou_3d_bit_for_bit(
+            a in arb_box(),
+            b in arb_box(),
+            shift in (-3.0f32..3.0, -3.0f32..3.0, -1.0f32..1.0),
+            near in any::<bool>(),
+        ) {
+            // Half the pairs overlap: b moved next to a.
+            let b = if near {
+                Box3d { center_m: a.center_m + Vec3::new(shift.0, shift.1, shift.2), ..b }
+            } else {
+                b
+            };
+            let (pa, pb) = (PreparedBox::new(&a), PreparedBox::new(&b));
+            prop_assert_eq!(iou_3d_prepared(&pa, &pb).to_bits(), iou_3d(&a, &b).to_bits());
+            prop_assert_eq!(iou_3d_prepared(&pb, &pa).to_bits(), iou_3d(&b, &a).to_bits());
+        }
+
         #[test]
         fn iou_symmetric_bounded(a in arb_box(), b in arb_box()) {
             let ab = bev_iou(&a, &b);

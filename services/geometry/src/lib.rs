@@ -11,7 +11,10 @@ mod nms;
 mod pose;
 
 pub use boxes::{Box3d, BoxError, Detection, rectangle_corners};
-pub use iou::{bev_intersection_area, bev_intersection_area_parry, bev_iou, iou_3d, polygon_area};
+pub use iou::{
+    PreparedBox, bev_intersection_area, bev_intersection_area_parry, bev_iou, iou_3d,
+    iou_3d_prepared, polygon_area,
+};
 pub use nms::{nms_bev, nms_bev_into};
 pub use pose::Pose;
 
