@@ -14,6 +14,11 @@ const K: u32 = 24;
 /// A small error model fitted on made-up frames (the fleet's plumbing is under test here, not
 /// the shipped model's fit): detections 0.3 m off the truth, every third object missed.
 fn toy_noise_model(dir: &Path) -> PathBuf {
+    toy_noise_model_named(dir, "noise_model.json", 0.3)
+}
+
+/// As [`toy_noise_model`], with detections `offset_m` off, into `dir`/`name`.
+fn toy_noise_model_named(dir: &Path, name: &str, offset_m: f32) -> PathBuf {
     let mut fit = NoiseModelFit::new(FitOptions::default());
     for f in 0..200u32 {
         let seen: Vec<SeenTruth> = (0..10u32)
@@ -33,13 +38,13 @@ fn toy_noise_model(dir: &Path) -> PathBuf {
             .filter(|(i, _)| !(*i as u32 + f).is_multiple_of(3))
             .map(|(_, s)| {
                 let mut b = s.box_m;
-                b.center_m.x += 0.3;
+                b.center_m.x += offset_m;
                 Detection::new(b, 0.8)
             })
             .collect();
         fit.add_frame(&seen, &[], &dets);
     }
-    let p = dir.join("noise_model.json");
+    let p = dir.join(name);
     fit.finish(Provenance::default(), "synthetic load (test)")
         .save(&p)
         .expect("saving the toy noise model");
@@ -181,4 +186,134 @@ fn a_killed_fleet_process_is_restarted_and_its_vehicles_return() {
         assert!(recovered.contains(&name.as_str()), "{name}: {recovered:?}");
     }
     assert!(r["frames"].as_u64().unwrap() > 60, "{r:#}");
+}
+
+/// Per (vehicle, scenario frame), the first list a recording holds; per scenario frame, the
+/// first global map with every vehicle's list in it.
+type Lists = std::collections::BTreeMap<(u32, u32), Vec<invs_msgs::ObjectMsg>>;
+type Maps = std::collections::BTreeMap<u32, Vec<invs_msgs::MapObject>>;
+
+fn lists_and_full_maps(path: &Path) -> (Lists, Maps) {
+    use invs_msgs::{FrameHeader, GlobalMap, MapHeader, ObjectList};
+    use invs_record::{Stream, read_pod, reader::Recording};
+    let rec = Recording::read(path).unwrap();
+    assert!(rec.damage.is_none(), "{:?}", rec.damage);
+    let (mut lists, mut maps) = (Lists::new(), Maps::new());
+    for m in &rec.raw {
+        match m.stream {
+            Stream::Objects(k) => {
+                let h = read_pod::<FrameHeader>(&m.header).unwrap();
+                let l = read_pod::<ObjectList>(&m.payload).unwrap();
+                lists
+                    .entry((k, h.scenario_frame))
+                    .or_insert_with(|| l.objects[..l.count as usize].to_vec());
+            }
+            Stream::GlobalMap => {
+                let h = read_pod::<MapHeader>(&m.header).unwrap();
+                let g = read_pod::<GlobalMap>(&m.payload).unwrap();
+                if h.received_lists == K {
+                    maps.entry(h.scenario_frame)
+                        .or_insert_with(|| g.objects[..g.count as usize].to_vec());
+                }
+            }
+            _ => {}
+        }
+    }
+    (lists, maps)
+}
+
+/// `detector = "recorded"`: a noise-model run recorded, then run again from its recording.
+/// Every vehicle publishes, frame for frame, the list it published then, the edge fuses the
+/// same maps from them, and the report says which synthetic load it was. The recorded run
+/// used another error model than the config's (2 m off, not 0.3 m), so lists equal to the
+/// recording's cannot come from the config's model. A recording of another scenario seed is
+/// refused, naming the difference.
+#[test]
+fn recorded_lists_are_published_again_frame_for_frame() {
+    let _g = serial();
+    let dir = temp_dir("recorded");
+    let cfg = fleet_config(&dir);
+    let first = dir.join("first.mcap");
+    let run = |out: &str, tag: &str, extra: &[&str]| {
+        let child = system(&cfg, &dir.join(out), &unique_prefix(tag), extra)
+            .spawn()
+            .unwrap();
+        wait_with_limit(child, Duration::from_secs(120))
+    };
+    let other_model = toy_noise_model_named(&dir, "other_model.json", 2.0);
+    let other = format!("runtime.noise_model={}", other_model.display());
+    let out = run(
+        "out1",
+        "recorded1",
+        &["--record", first.to_str().unwrap(), "--set", &other],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+
+    let second = dir.join("second.mcap");
+    let from = format!("runtime.recorded_lists={}", first.display());
+    let out = run(
+        "out2",
+        "recorded2",
+        &[
+            "--record",
+            second.to_str().unwrap(),
+            "--set",
+            "runtime.detector=recorded",
+            "--set",
+            &from,
+        ],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    let r = read_json(&dir.join("out2/report.json"));
+    assert_eq!(r["detector"], "recorded", "{r:#}");
+    assert_eq!(r["synthetic_load"], "synthetic load (recorded lists)");
+    assert_eq!(r["deadline_misses"], 0, "{r:#}");
+
+    let (lists1, maps1) = lists_and_full_maps(&first);
+    let (lists2, maps2) = lists_and_full_maps(&second);
+    // Every list of the second run is the first run's list of that vehicle and frame.
+    assert!(
+        lists2.len() * 10 >= lists1.len() * 9,
+        "{} of {}",
+        lists2.len(),
+        lists1.len()
+    );
+    let objects: usize = lists2.values().map(Vec::len).sum();
+    assert!(objects > 0, "the toy model's lists carry detections");
+    for (key, l) in &lists2 {
+        assert_eq!(Some(l), lists1.get(key), "vehicle, scenario frame {key:?}");
+    }
+    // Frames fused from all K lists in both runs gave the same map.
+    let both: Vec<u32> = maps2
+        .keys()
+        .filter(|f| maps1.contains_key(f))
+        .copied()
+        .collect();
+    assert!(
+        both.len() >= 40,
+        "frames fused whole in both runs: {}",
+        both.len()
+    );
+    for f in both {
+        assert_eq!(maps1[&f], maps2[&f], "scenario frame {f}");
+    }
+
+    // Another seed's world: the fleet refuses the recording and names why.
+    let seed = "scenario.seed=9";
+    let out = run(
+        "out3",
+        "recorded3",
+        &[
+            "--set",
+            "runtime.detector=recorded",
+            "--set",
+            &from,
+            "--set",
+            seed,
+        ],
+    );
+    assert!(!out.status.success(), "{}", text(&out));
+    let log = std::fs::read_to_string(dir.join("out3/logs/fleet_0-8.log")).unwrap_or_default();
+    let all = format!("{}{log}", text(&out));
+    assert!(all.contains("[scenario] differs"), "{all}");
 }

@@ -34,9 +34,10 @@ pub fn make_detector(cfg: &invs_scenario::Config) -> anyhow::Result<Box<dyn Loca
     match cfg.runtime.detector {
         VehicleDetector::None => Ok(Box::new(NoDetector)),
         VehicleDetector::Learned => learned_detector(cfg),
-        VehicleDetector::NoiseModel => anyhow::bail!(
-            "`[runtime] detector = \"noise-model\"` vehicles have no cloud detector: they run in \
-             a fleet process (`invs-runtime node fleet --vehicles A..B`)"
+        d @ (VehicleDetector::NoiseModel | VehicleDetector::Recorded) => anyhow::bail!(
+            "`[runtime] detector = \"{}\"` vehicles have no cloud detector: they run in a fleet \
+             process (`invs-runtime node fleet --vehicles A..B`)",
+            d.name()
         ),
     }
 }

@@ -1,10 +1,12 @@
-//! A fleet process: many noise-model vehicles (`[runtime] detector = "noise-model"`) in one
-//! process, `invs-runtime node fleet --vehicles a..b`. Synthetic load for the edge: no cloud,
-//! no network. Each hosted vehicle has its own iceoryx2 node (`vehicle_<k>`, the name a real
-//! vehicle has), reads its own seen service (what the world's coarse visibility cast says it
-//! could see, in its frame, stamped as its cloud would be), makes its object list through the
-//! shipped detector's measured error model (`invs_perception::noise_model`, seeded by the
-//! scenario seed, frame and vehicle) and publishes it on the service a real vehicle uses, with
+//! A fleet process: many noise-model or recorded vehicles (`[runtime] detector =
+//! "noise-model"` or `"recorded"`) in one process, `invs-runtime node fleet --vehicles a..b`.
+//! Synthetic load for the edge: no cloud, no network. Each hosted vehicle has its own iceoryx2
+//! node (`vehicle_<k>`, the name a real vehicle has), reads its own seen service (what the
+//! world's coarse visibility cast says it could see, in its frame, stamped as its cloud would
+//! be), makes its object list — through the shipped detector's measured error model
+//! (`invs_perception::noise_model`, seeded by the scenario seed, frame and vehicle), or as the
+//! list it published in that scenario frame of a recording ([`RecordedLists`]) — and
+//! publishes it on the service a real vehicle uses, with
 //! the same header rules ([`VehicleCore`]: stale inputs counted, lists that could not make the
 //! fusion bound shed) — so the edge cannot tell them from real vehicles.
 //!
@@ -12,6 +14,7 @@
 //! vehicles whose listener fired (looked up by attachment id), allocating nothing.
 
 use crate::NodeContext;
+use crate::recorded_lists::RecordedLists;
 use crate::vehicle::{CloudVerdict, ListOut, VehicleCore, publish_list};
 use anyhow::Context;
 use iceoryx2::prelude::*;
@@ -74,9 +77,9 @@ struct Hosted {
 pub fn run(ctx: &NodeContext, vehicles: Range<u32>) -> anyhow::Result<()> {
     let cfg = &ctx.cfg;
     anyhow::ensure!(
-        cfg.runtime.detector == VehicleDetector::NoiseModel,
-        "a fleet process hosts noise-model vehicles: set `[runtime] detector = \"noise-model\"` \
-         (it is {:?})",
+        cfg.runtime.detector.fleet_hosted(),
+        "a fleet process hosts noise-model or recorded vehicles: set `[runtime] detector = \
+         \"noise-model\"` or `\"recorded\"` (it is {:?})",
         cfg.runtime.detector.name()
     );
     let k_all = cfg.traffic.intelligent_vehicles;
@@ -92,13 +95,20 @@ pub fn run(ctx: &NodeContext, vehicles: Range<u32>) -> anyhow::Result<()> {
         hosted_n,
         invs_transport::limits::FILES_PER_HOSTED_VEHICLE,
     )?;
-    let path = &cfg.runtime.noise_model;
-    let model = NoiseModel::load(path).with_context(|| {
-        format!(
-            "cannot load the noise model {} (`[runtime] noise_model`)",
-            path.display()
-        )
-    })?;
+    let source = if cfg.runtime.detector == VehicleDetector::Recorded {
+        let path = &cfg.runtime.recorded_lists;
+        let lists = RecordedLists::load(path, cfg, vehicles.clone())?;
+        tracing::info!(lists = lists.len(), recording = %path.display(), "recorded lists read");
+        ListSource::Recorded(lists)
+    } else {
+        let path = &cfg.runtime.noise_model;
+        ListSource::Model(Box::new(NoiseModel::load(path).with_context(|| {
+            format!(
+                "cannot load the noise model {} (`[runtime] noise_model`)",
+                path.display()
+            )
+        })?))
+    };
     let frame_clock = FrameClock::new(cfg.scenario.rate_hz, cfg.runtime.fusion_bound_ms);
     let clock = &*ctx.clock;
     let mut hosted = Vec::with_capacity(hosted_n);
@@ -123,13 +133,14 @@ pub fn run(ctx: &NodeContext, vehicles: Range<u32>) -> anyhow::Result<()> {
     tracing::info!(
         vehicles = ?vehicles,
         open_files_limit = files,
-        model = %path.display(),
-        "fleet ready (synthetic load: noise-model vehicles)"
+        "fleet ready ({})",
+        cfg.runtime.detector.synthetic_load().unwrap_or_default()
     );
     let mut st = FleetLoop {
         clock,
         frame_clock,
-        model: &model,
+        source: &source,
+        not_recorded: 0,
         scenario_seed: cfg.scenario.seed,
         truths: Vec::with_capacity(SEEN_CAPACITY),
         dets: Vec::with_capacity(OBJECT_LIST_CAPACITY * 2),
@@ -156,15 +167,28 @@ pub fn run(ctx: &NodeContext, vehicles: Range<u32>) -> anyhow::Result<()> {
         }
     }
     drop(guards);
-    tracing::info!(vehicles = ?vehicles, "fleet stopped");
+    tracing::info!(
+        vehicles = ?vehicles,
+        lists_not_in_the_recording = st.not_recorded,
+        "fleet stopped"
+    );
     Ok(())
 }
 
-/// What every hosted vehicle shares: the clock, the model and the reused buffers.
+/// Where the hosted vehicles' lists come from.
+enum ListSource {
+    Model(Box<NoiseModel>),
+    Recorded(RecordedLists),
+}
+
+/// What every hosted vehicle shares: the clock, the list source and the reused buffers.
 struct FleetLoop<'a> {
     clock: &'a dyn Clock,
     frame_clock: FrameClock,
-    model: &'a NoiseModel,
+    source: &'a ListSource,
+    /// Frames a recorded vehicle had no list for (its recorded list was late or lost): it
+    /// publishes none, as it did then.
+    not_recorded: u64,
     scenario_seed: u64,
     truths: Vec<SeenTruth>,
     dets: Vec<Detection>,
@@ -200,10 +224,25 @@ impl FleetLoop<'_> {
             return;
         }
         let t0 = self.clock.now_ns();
-        fill_truths(sample.payload(), &mut self.truths);
-        drop(sample);
-        let seed = list_seed(self.scenario_seed, head.scenario_frame, h.k);
-        self.model.sample(&self.truths, seed, &mut self.dets);
+        let dets: &[Detection] = match self.source {
+            ListSource::Model(model) => {
+                fill_truths(sample.payload(), &mut self.truths);
+                drop(sample);
+                let seed = list_seed(self.scenario_seed, head.scenario_frame, h.k);
+                model.sample(&self.truths, seed, &mut self.dets);
+                &self.dets
+            }
+            ListSource::Recorded(lists) => {
+                drop(sample);
+                match lists.get(h.k, head.scenario_frame) {
+                    Some(d) => d,
+                    None => {
+                        self.not_recorded += 1;
+                        return;
+                    }
+                }
+            }
+        };
         let detect_ns = self.clock.now_ns().saturating_sub(t0);
         core.detected(detect_ns);
         let list = ListOut {
@@ -212,7 +251,7 @@ impl FleetLoop<'_> {
             detect_ns,
             model_version: 0,
         };
-        publish_list(&h.objects, core, self.clock, &self.dets, &list, false);
+        publish_list(&h.objects, core, self.clock, dets, &list, false);
     }
 }
 

@@ -9,6 +9,7 @@ pub mod detector;
 pub mod edge;
 pub mod fl_edge;
 pub mod fleet;
+pub mod recorded_lists;
 pub mod sim_world;
 pub mod vehicle;
 pub mod vehicle_fl;

@@ -15,9 +15,10 @@ pub struct SimWorld {
     masks: Vec<(u32, u32, u32)>,
     /// One vehicle's coarse visibility cast, reused between vehicles and frames.
     seen: Vec<invs_sim::visibility::SeenObject>,
-    /// Noise-model vehicles: the truth's masks come from their visibility casts (per traffic
-    /// slot, bit k for vehicles k < 32), not from the clouds, which are never cast.
-    noise_model: bool,
+    /// Fleet-hosted vehicles (noise-model, recorded): the truth's masks come from their
+    /// visibility casts (per traffic slot, bit k for vehicles k < 32), not from the clouds,
+    /// which are never cast.
+    fleet_hosted: bool,
     seen_by_slot: Vec<u32>,
     /// `vehicle_from_world` of vehicles 0..32 this frame (reused).
     poses: Vec<invs_geometry::Pose>,
@@ -32,7 +33,7 @@ pub fn make(cfg: &Config) -> anyhow::Result<SimWorld> {
         k: cfg.traffic.intelligent_vehicles as usize,
         masks: Vec::with_capacity(TRUTH_CAPACITY),
         seen: Vec::with_capacity(SEEN_CAPACITY),
-        noise_model: cfg.runtime.detector == invs_scenario::runtime::VehicleDetector::NoiseModel,
+        fleet_hosted: cfg.runtime.detector.fleet_hosted(),
         seen_by_slot: Vec::new(),
         poses: Vec::with_capacity(32),
     })
@@ -120,7 +121,7 @@ impl WorldSource for SimWorld {
         // Which vehicle's region holds each object and whose cloud sees it (≥ 5 points), in
         // reused buffers: this runs in the world's 20 Hz loop and must not allocate.
         self.masks.clear();
-        if self.noise_model {
+        if self.fleet_hosted {
             return self.truth_from_seen(out);
         }
         // Truth masks are u32: vehicles 0..32 (the live AP's per-vehicle view).

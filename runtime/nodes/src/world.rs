@@ -331,9 +331,8 @@ pub fn run<W: WorldSource>(
         "the world has {k} intelligent vehicles; the messages carry at most MAX_VEHICLES = \
          {MAX_VEHICLES}"
     );
-    // Noise-model vehicles get what they could see instead of a cloud.
-    let seen = cfg.runtime.detector == invs_scenario::runtime::VehicleDetector::NoiseModel
-        && !opts.no_clouds;
+    // Fleet-hosted vehicles (noise-model, recorded) get what they could see instead of a cloud.
+    let seen = cfg.runtime.detector.fleet_hosted() && !opts.no_clouds;
     let clouds = !opts.no_clouds && !seen;
     invs_transport::limits::prepare_for_vehicles(
         k,

@@ -67,7 +67,12 @@ impl ReadState {
     }
 
     /// Takes one record; false when reading must stop (damage).
-    fn record(&mut self, r: mcap::records::Record<'_>, rec: &mut Recording) -> bool {
+    fn record(
+        &mut self,
+        r: mcap::records::Record<'_>,
+        rec: &mut Recording,
+        sink: &mut dyn FnMut(RawMessage),
+    ) -> bool {
         use mcap::records::Record;
         match r {
             Record::Schema { header, .. } => {
@@ -120,7 +125,7 @@ impl ReadState {
                         self.damage(format!("message {n} on {t} is shorter than its header"));
                         return false;
                     }
-                    rec.raw.push(RawMessage {
+                    sink(RawMessage {
                         stream: *s,
                         log_time_ns: header.log_time,
                         publish_time_ns: header.publish_time,
@@ -142,6 +147,7 @@ impl ReadState {
         header: &mcap::records::ChunkHeader,
         data: std::borrow::Cow<'_, [u8]>,
         rec: &mut Recording,
+        sink: &mut dyn FnMut(RawMessage),
     ) -> bool {
         if header.uncompressed_size > MAX_CHUNK_BYTES {
             self.damage(format!(
@@ -202,7 +208,7 @@ impl ReadState {
             }
         }
         for r in inner {
-            if !self.record(r, rec) {
+            if !self.record(r, rec, sink) {
                 return false;
             }
         }
@@ -220,8 +226,34 @@ impl Recording {
         Self::from_bytes(&buf, path)
     }
 
+    /// As [`Recording::read`], but each raw sample goes to `sink` in file order instead of
+    /// into [`Recording::raw`] (left empty): for a reader that keeps only part of a long
+    /// recording (one fleet's object lists) without holding all of it.
+    pub fn read_with(
+        path: &Path,
+        sink: &mut dyn FnMut(RawMessage),
+    ) -> Result<Recording, RecordError> {
+        let buf = std::fs::read(path).map_err(|source| RecordError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_bytes_with(&buf, path, sink)
+    }
+
     /// As [`Recording::read`], from bytes (`path` names them in messages).
     pub fn from_bytes(buf: &[u8], path: &Path) -> Result<Recording, RecordError> {
+        let mut raw = Vec::new();
+        let mut rec = Self::from_bytes_with(buf, path, &mut |m| raw.push(m))?;
+        rec.raw = raw;
+        Ok(rec)
+    }
+
+    /// As [`Recording::read_with`], from bytes.
+    pub fn from_bytes_with(
+        buf: &[u8],
+        path: &Path,
+        sink: &mut dyn FnMut(RawMessage),
+    ) -> Result<Recording, RecordError> {
         if !buf.starts_with(mcap::MAGIC) {
             return Err(RecordError::NotMcap {
                 path: path.to_path_buf(),
@@ -274,8 +306,10 @@ impl Recording {
                 }
             };
             let go_on = match r {
-                mcap::records::Record::Chunk { header, data } => st.chunk(&header, data, &mut rec),
-                r => st.record(r, &mut rec),
+                mcap::records::Record::Chunk { header, data } => {
+                    st.chunk(&header, data, &mut rec, sink)
+                }
+                r => st.record(r, &mut rec, sink),
             };
             if !go_on {
                 break;

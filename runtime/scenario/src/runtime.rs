@@ -21,6 +21,12 @@ pub enum VehicleDetector {
     /// "synthetic load (noise-model)".
     #[serde(rename = "noise-model")]
     NoiseModel,
+    /// Synthetic load: no clouds and no network. Each vehicle publishes, frame by frame, the
+    /// list it published in a recording (`recorded_lists`, made by `--record` of a run of the
+    /// same scenario and seed). Hosted in fleet processes as "noise-model" is, and the world
+    /// sends the same seen lists (their headers pace the vehicles; their truth masks score
+    /// the maps). Every report says "synthetic load (recorded lists)".
+    Recorded,
 }
 
 impl VehicleDetector {
@@ -28,16 +34,27 @@ impl VehicleDetector {
     pub fn synthetic_load(self) -> Option<&'static str> {
         match self {
             VehicleDetector::NoiseModel => Some("synthetic load (noise-model)"),
+            VehicleDetector::Recorded => Some("synthetic load (recorded lists)"),
             VehicleDetector::Learned | VehicleDetector::None => None,
         }
     }
 
-    /// The name in the config file (`learned`, `none`, `noise-model`).
+    /// Vehicles hosted many per process (`node fleet`), paced by the world's seen lists
+    /// instead of clouds: "noise-model" and "recorded".
+    pub fn fleet_hosted(self) -> bool {
+        matches!(
+            self,
+            VehicleDetector::NoiseModel | VehicleDetector::Recorded
+        )
+    }
+
+    /// The name in the config file (`learned`, `none`, `noise-model`, `recorded`).
     pub fn name(self) -> &'static str {
         match self {
             VehicleDetector::Learned => "learned",
             VehicleDetector::None => "none",
             VehicleDetector::NoiseModel => "noise-model",
+            VehicleDetector::Recorded => "recorded",
         }
     }
 }
@@ -82,7 +99,10 @@ pub struct RuntimeConfig {
     pub cast_ahead: bool,
     /// `detector = "noise-model"`: the error model vehicles sample their lists from.
     pub noise_model: std::path::PathBuf,
-    /// `detector = "noise-model"`: vehicles per fleet process (`node fleet --vehicles a..b`);
+    /// `detector = "recorded"`: the recording (`.mcap`, from `--record`) whose object lists
+    /// the vehicles publish again.
+    pub recorded_lists: std::path::PathBuf,
+    /// `detector = "noise-model"` or `"recorded"`: vehicles per fleet process (`node fleet --vehicles a..b`);
     /// K vehicles run in ⌈K / this⌉ processes.
     pub fleet_vehicles_per_process: u32,
 }
@@ -103,6 +123,7 @@ impl Default for RuntimeConfig {
             vehicle_nice: 0,
             cast_ahead: true,
             noise_model: "models/noise_model.json".into(),
+            recorded_lists: std::path::PathBuf::new(),
             fleet_vehicles_per_process: 128,
         }
     }
@@ -159,6 +180,14 @@ impl Validate for RuntimeConfig {
             1,
             invs_msgs::MAX_VEHICLES as u32,
         )?;
+        if self.detector == VehicleDetector::Recorded && self.recorded_lists.as_os_str().is_empty()
+        {
+            return Err(FieldError::new(
+                format!("{s}.recorded_lists"),
+                "detector = \"recorded\" needs the recording to take the lists from: set \
+                 `recorded_lists = \"PATH.mcap\"` (a run's `--record` file of the same scenario)",
+            ));
+        }
         check_range(s, "vehicle_nice", self.vehicle_nice, -20, 19)
     }
 }
@@ -218,6 +247,17 @@ mod tests {
             "runtime.fleet_vehicles_per_process"
         );
         assert!(toml::from_str::<RuntimeConfig>("bogus = 1").is_err());
+        let t: RuntimeConfig = toml::from_str("detector = 'recorded'").unwrap();
+        assert_eq!(t.detector.name(), "recorded");
+        assert!(t.detector.fleet_hosted() && VehicleDetector::NoiseModel.fleet_hosted());
+        assert!(!VehicleDetector::Learned.fleet_hosted());
+        assert_eq!(
+            t.validate("runtime").unwrap_err().path,
+            "runtime.recorded_lists"
+        );
+        let t: RuntimeConfig =
+            toml::from_str("detector = 'recorded'\nrecorded_lists = 'r.mcap'").unwrap();
+        t.validate("runtime").unwrap();
     }
 
     #[test]

@@ -27,9 +27,11 @@ pub struct Args {
     /// No live status line during the runs.
     #[arg(long)]
     pub quiet: bool,
-    /// What the vehicles run, overriding `[runtime] detector`: `learned`, `none`, or
+    /// What the vehicles run, overriding `[runtime] detector`: `learned`, `none`,
     /// `noise-model` (synthetic load for the edge's capacity: lists from the detector's
-    /// measured error model, vehicles hosted many per process; every report says so).
+    /// measured error model, vehicles hosted many per process; every report says so) or
+    /// `recorded` (the lists of `[runtime] recorded_lists`, a recording of the same scenario
+    /// with the same K).
     #[arg(long, value_parser = parse_detector)]
     pub detector: Option<VehicleDetector>,
 }
@@ -39,10 +41,11 @@ fn parse_detector(s: &str) -> Result<VehicleDetector, String> {
         VehicleDetector::Learned,
         VehicleDetector::None,
         VehicleDetector::NoiseModel,
+        VehicleDetector::Recorded,
     ]
     .into_iter()
     .find(|d| d.name() == s)
-    .ok_or_else(|| format!("{s:?}: expected learned, none or noise-model"))
+    .ok_or_else(|| format!("{s:?}: expected learned, none, noise-model or recorded"))
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {

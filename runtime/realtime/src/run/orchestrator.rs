@@ -411,7 +411,7 @@ fn spawn_monitor(
         domain.clone(),
         MonitorOptions {
             k: cfg.traffic.intelligent_vehicles as usize,
-            clouds: cfg.runtime.detector != invs_scenario::runtime::VehicleDetector::NoiseModel,
+            clouds: !cfg.runtime.detector.fleet_hosted(),
             frame,
             clock: Arc::clone(clock),
             run_id,
@@ -680,7 +680,7 @@ fn start_nodes(
     }
     want.push((domain.clone(), "edge".into()));
     sup.start(NodeKind::Edge)?;
-    if cfg.runtime.detector == invs_scenario::runtime::VehicleDetector::NoiseModel {
+    if cfg.runtime.detector.fleet_hosted() {
         // Synthetic load: the vehicles hosted many per process, each its own node.
         let per = cfg.runtime.fleet_vehicles_per_process;
         for r in invs_nodes::fleet::fleet_ranges(k, per) {
