@@ -267,6 +267,11 @@ fn recorded_lists_are_published_again_frame_for_frame() {
     let r = read_json(&dir.join("out2/report.json"));
     assert_eq!(r["detector"], "recorded", "{r:#}");
     assert_eq!(r["synthetic_load"], "synthetic load (recorded lists)");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("synthetic load (recorded lists): the vehicles' lists are published again"),
+        "the text report says so: {stdout}"
+    );
     assert_eq!(r["deadline_misses"], 0, "{r:#}");
 
     let (lists1, maps1) = lists_and_full_maps(&first);

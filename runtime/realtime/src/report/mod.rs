@@ -324,10 +324,11 @@ impl Report {
             self.ended
         );
         if let Some(l) = &self.synthetic_load {
-            let _ = writeln!(
-                o,
-                "{l}: the vehicles' lists are sampled from the detector's error model"
-            );
+            let how = match self.detector.as_str() {
+                "recorded" => "published again from a recording of this world (`recorded_lists`)",
+                _ => "sampled from the detector's error model",
+            };
+            let _ = writeln!(o, "{l}: the vehicles' lists are {how}");
         }
         let _ = writeln!(
             o,
