@@ -5,7 +5,7 @@
 //! `cargo bench -p invs-benches --bench visibility`
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use invs_perception::noise_model::{NoiseModel, SeenTruth};
+use invs_perception::noise_model::NoiseModel;
 use invs_scenario::Config;
 use invs_sim::World;
 use std::hint::black_box;
@@ -52,14 +52,7 @@ fn sample(c: &mut Criterion) {
     let w = crossroad_at(300);
     let mut seen = Vec::new();
     w.seen_by(0, &mut seen);
-    let truth: Vec<SeenTruth> = seen
-        .iter()
-        .map(|o| SeenTruth {
-            box_m: o.box_vehicle,
-            range_m: o.range_m,
-            visible_fraction: o.visible_fraction,
-        })
-        .collect();
+    let truth = invs_benches::seen_truths(&seen);
     let mut out = Vec::with_capacity(64);
     let mut seed = 0u64;
     c.bench_function("perception/noise_model_sample_one_vehicle/300", |b| {

@@ -14,3 +14,16 @@ pub fn thread_cpu_ms() -> f64 {
     assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID)");
     ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
 }
+
+/// What a vehicle could see (the world's coarse visibility cast) as the noise model's input.
+pub fn seen_truths(
+    seen: &[invs_sim::visibility::SeenObject],
+) -> Vec<invs_perception::noise_model::SeenTruth> {
+    seen.iter()
+        .map(|o| invs_perception::noise_model::SeenTruth {
+            box_m: o.box_vehicle,
+            range_m: o.range_m,
+            visible_fraction: o.visible_fraction,
+        })
+        .collect()
+}

@@ -11,7 +11,7 @@
 use clap::Parser;
 use invs_fusion::{FusedMap, Fuser, FusionConfig, Method, VehicleInput};
 use invs_geometry::{Detection, Pose};
-use invs_perception::noise_model::{NoiseModel, SeenTruth};
+use invs_perception::noise_model::NoiseModel;
 use invs_scenario::Config;
 use invs_sim::World;
 use std::path::Path;
@@ -55,14 +55,7 @@ fn frames(k: usize, args: &Args, model: &NoiseModel) -> anyhow::Result<(Vec<Fram
         };
         for v in 0..k {
             w.seen_by(v, &mut seen);
-            let truth: Vec<SeenTruth> = seen
-                .iter()
-                .map(|o| SeenTruth {
-                    box_m: o.box_vehicle,
-                    range_m: o.range_m,
-                    visible_fraction: o.visible_fraction,
-                })
-                .collect();
+            let truth = invs_benches::seen_truths(&seen);
             let mut dets = Vec::new();
             let seed = (cfg.scenario.seed << 32) ^ ((args.start + f) as u64) << 12 ^ v as u64;
             model.sample(&truth, seed, &mut dets);
