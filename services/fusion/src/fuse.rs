@@ -642,10 +642,11 @@ impl Fuser {
                         return;
                     }
                     // Footprints whose circumcircles are apart cannot overlap: most kept boxes
-                    // in the 2 × 2 cells are, and the IoU's polygon clipping is the cost.
+                    // in the 2 × 2 cells are, and the IoU's polygon clipping is the cost. The
+                    // slack keeps f32 rounding from refusing a pair the IoU's f64 test takes.
                     let d = b.center_m.truncate() - cand[j].bbox.center_m.truncate();
                     let r = ri + radius[j];
-                    if d.length_squared() < r * r
+                    if d.length_squared() < r * r * (1.0 + 1e-5)
                         && iou_3d_prepared(&prepared[i], &prepared[j]) > thr
                     {
                         suppressed = true;
