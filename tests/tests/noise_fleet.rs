@@ -96,7 +96,7 @@ fn run(tag: &str, extra: &[&str]) -> (PathBuf, std::process::Child) {
 #[test]
 fn noise_model_vehicles_in_fleet_processes_reach_the_edge_in_time() {
     let _g = serial();
-    let (out_dir, child) = run("noisefleet", &[]);
+    let (out_dir, child) = run("noisefleet", &["--set", "runtime.world_edge_rt_priority=3"]);
     let out = wait_with_limit(child, Duration::from_secs(120));
     assert!(out.status.success(), "{}", text(&out));
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -123,6 +123,19 @@ fn noise_model_vehicles_in_fleet_processes_reach_the_edge_in_time() {
         !nodes.iter().any(|n| n.starts_with("vehicle_")),
         "{nodes:?}"
     );
+    // The world and the edge run SCHED_FIFO at 3 where permitted (root), the fleets never.
+    // SAFETY: geteuid has no preconditions.
+    let root = unsafe { libc::geteuid() } == 0;
+    for n in r["nodes"].as_array().unwrap() {
+        let name = n["node"].as_str().unwrap();
+        let rt = n["rt_priority"].as_u64().unwrap_or_else(|| panic!("{n}"));
+        let want = if name == "world" || name == "edge" {
+            3
+        } else {
+            0
+        };
+        assert!(rt == want || (!root && rt == 0), "{n}");
+    }
     // Every frame's map, in time, with every vehicle's list.
     let frames = r["frames"].as_u64().unwrap();
     assert!((58..=60).contains(&frames), "frames {frames}");

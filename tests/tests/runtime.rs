@@ -807,6 +807,8 @@ fn a_short_scale_run_writes_consistent_figures_per_k() {
         let own = unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) };
         for n in r["nodes"].as_array().unwrap() {
             let nice = n["nice"].as_i64().unwrap_or_else(|| panic!("{n}")) as i32;
+            // No node runs SCHED_FIFO unless `world_edge_rt_priority` asks for it.
+            assert_eq!(n["rt_priority"], 0, "{n}");
             if n["node"].as_str().unwrap().starts_with("vehicle_") {
                 assert_eq!(nice, own, "{n}");
             } else {

@@ -89,6 +89,13 @@ pub struct RuntimeConfig {
     /// runtime's own). When K detectors need more CPU than there is, the vehicles wait — and
     /// shed the frames they cannot make — rather than the tick and the map.
     pub world_edge_nice: i32,
+    /// SCHED_FIFO priority (1–99) of the world and the edge, where permitted (root or
+    /// CAP_SYS_NICE; without it they stay under the normal scheduler, and nodes.json says
+    /// which took); 0 (the default) leaves them to the normal scheduler with `world_edge_nice`.
+    /// On a machine shared with other work, the deadline path then runs whenever it is ready,
+    /// ahead of everything at normal priority. Off by default: each node blocks on its WaitSet
+    /// between frames, but one that spun would hold a core.
+    pub world_edge_rt_priority: u32,
     /// Nice value of the vehicle processes. Raising it always works, but on a machine shared
     /// with other work it also puts the detectors behind that work, hence 0.
     pub vehicle_nice: i32,
@@ -120,6 +127,7 @@ impl Default for RuntimeConfig {
             stats_ring: 1 << 16,
             status_interval_ms: 500,
             world_edge_nice: -5,
+            world_edge_rt_priority: 0,
             vehicle_nice: 0,
             cast_ahead: true,
             noise_model: "models/noise_model.json".into(),
@@ -173,6 +181,13 @@ impl Validate for RuntimeConfig {
         check_range(s, "stats_ring", self.stats_ring, 16, 1 << 24)?;
         check_range(s, "status_interval_ms", self.status_interval_ms, 10, 60_000)?;
         check_range(s, "world_edge_nice", self.world_edge_nice, -20, 19)?;
+        check_range(
+            s,
+            "world_edge_rt_priority",
+            self.world_edge_rt_priority,
+            0,
+            99,
+        )?;
         check_range(
             s,
             "fleet_vehicles_per_process",
@@ -238,6 +253,14 @@ mod tests {
             Some("synthetic load (noise-model)")
         );
         assert_eq!(VehicleDetector::Learned.synthetic_load(), None);
+        let c = RuntimeConfig {
+            world_edge_rt_priority: 100,
+            ..Default::default()
+        };
+        assert_eq!(
+            c.validate("runtime").unwrap_err().path,
+            "runtime.world_edge_rt_priority"
+        );
         let c = RuntimeConfig {
             fleet_vehicles_per_process: 0,
             ..Default::default()

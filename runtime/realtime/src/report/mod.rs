@@ -802,6 +802,7 @@ mod tests {
                 deaths: vec!["signal 9".into()],
                 running: true,
                 nice: None,
+                rt_priority: None,
             },
             NodeRecord {
                 node: "world".into(),
@@ -810,6 +811,7 @@ mod tests {
                 deaths: vec![],
                 running: true,
                 nice: None,
+                rt_priority: None,
             },
         ];
         r.recoveries = vec![Recovery {

@@ -492,6 +492,7 @@ fn supervisor(
             nan_upload,
             slow_detector: args.inject_slow_detector.clone(),
             world_edge_nice: cfg.runtime.world_edge_nice,
+            world_edge_rt_priority: cfg.runtime.world_edge_rt_priority,
             vehicle_nice: cfg.runtime.vehicle_nice,
             hosts: args.hosts.clone(),
         },

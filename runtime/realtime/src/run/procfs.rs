@@ -105,6 +105,18 @@ pub fn nice_of(pid: u32) -> Option<i32> {
         .ok()
 }
 
+/// Its real-time priority (1–99 under SCHED_FIFO or SCHED_RR, 0 under the normal
+/// scheduler), from /proc/PID/stat.
+pub fn rt_priority_of(pid: u32) -> Option<u32> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Field 40 of stat(5), the 38th after the state.
+    s[s.rfind(')')? + 1..]
+        .split_whitespace()
+        .nth(37)?
+        .parse()
+        .ok()
+}
+
 /// First field of /proc/loadavg.
 pub fn load_avg_1m() -> Option<f64> {
     std::fs::read_to_string("/proc/loadavg")

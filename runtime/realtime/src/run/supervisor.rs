@@ -4,7 +4,7 @@
 //! runtime leaves no orphans behind.
 
 use crate::observe::monitor::{EDGE_SLOT, Liveness};
-use crate::run::procfs::nice_of;
+use crate::run::procfs::{nice_of, rt_priority_of};
 use anyhow::Context;
 use invs_transport::clock::Clock;
 use invs_transport::node_names::NodeKind;
@@ -66,8 +66,9 @@ pub struct LaunchSpec {
     pub nan_upload: Vec<u32>,
     /// Vehicles whose detector is slowed down (tests).
     pub slow_detector: Vec<u32>,
-    /// `[runtime] world_edge_nice` and `vehicle_nice`.
+    /// `[runtime] world_edge_nice`, `world_edge_rt_priority` and `vehicle_nice`.
     pub world_edge_nice: i32,
+    pub world_edge_rt_priority: u32,
     pub vehicle_nice: i32,
     /// A multi-host run on this machine (`invs-runtime multihost`); `None`: one host.
     pub hosts: Option<HostPlan>,
@@ -83,6 +84,8 @@ pub struct NodeRecord {
     pub running: bool,
     /// Its nice value as the kernel reports it, read right after its (latest) start.
     pub nice: Option<i32>,
+    /// Its real-time (SCHED_FIFO) priority as the kernel reports it; 0: normal scheduler.
+    pub rt_priority: Option<u32>,
 }
 
 struct Slot {
@@ -97,6 +100,7 @@ struct Slot {
     finished: bool,
     gave_up: bool,
     nice: Option<i32>,
+    rt_priority: Option<u32>,
 }
 
 pub struct Supervisor {
@@ -244,15 +248,16 @@ impl Supervisor {
         if std::env::var_os("RUST_LOG").is_none() {
             cmd.env("RUST_LOG", "info");
         }
-        let nice = match kind {
-            NodeKind::Vehicle(_) | NodeKind::Fleet { .. } => self.spec.vehicle_nice,
+        let (nice, rt_priority) = match kind {
+            NodeKind::Vehicle(_) | NodeKind::Fleet { .. } => (self.spec.vehicle_nice, 0),
             // The bridges and host worlds carry the frame's deadline path as the world does.
-            NodeKind::World | NodeKind::Edge | NodeKind::HostWorld(_) | NodeKind::Bridge(_) => {
-                self.spec.world_edge_nice
-            }
+            NodeKind::World | NodeKind::Edge | NodeKind::HostWorld(_) | NodeKind::Bridge(_) => (
+                self.spec.world_edge_nice,
+                self.spec.world_edge_rt_priority as i32,
+            ),
         };
-        // SAFETY: prctl and setpriority are plain system calls, async-signal-safe, and touch
-        // no memory of the parent.
+        // SAFETY: prctl, setpriority and sched_setscheduler are plain system calls,
+        // async-signal-safe, and touch no memory of the parent (`param` is on this stack).
         unsafe {
             use std::os::unix::process::CommandExt;
             cmd.pre_exec(move || {
@@ -267,6 +272,14 @@ impl Supervisor {
                         libc::setpriority(libc::PRIO_PROCESS, 0, (own + nice).clamp(-20, 19));
                     }
                 }
+                if rt_priority > 0 {
+                    // Likewise: without the privilege the node runs under the normal
+                    // scheduler, and nodes.json shows rt_priority 0.
+                    let param = libc::sched_param {
+                        sched_priority: rt_priority,
+                    };
+                    libc::sched_setscheduler(0, libc::SCHED_FIFO, &param);
+                }
                 Ok(())
             });
         }
@@ -278,6 +291,7 @@ impl Supervisor {
         s.pid = child.id();
         // spawn returns after the exec, so the pre-exec priority is in place.
         s.nice = nice_of(s.pid);
+        s.rt_priority = rt_priority_of(s.pid);
         s.child = Some(child);
         s.restart_at = None;
         Ok(())
@@ -295,6 +309,7 @@ impl Supervisor {
             finished: false,
             gave_up: false,
             nice: None,
+            rt_priority: None,
         });
         self.spawn_slot(self.slots.len() - 1)
     }
@@ -389,6 +404,7 @@ impl Supervisor {
                 deaths: s.deaths.clone(),
                 running: s.child.is_some(),
                 nice: s.nice,
+                rt_priority: s.rt_priority,
             })
             .collect()
     }
@@ -435,6 +451,9 @@ mod tests {
         let own = unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) };
         assert_eq!(nice_of(std::process::id()), Some(own));
         assert_eq!(nice_of(u32::MAX), None);
+        // The test runs under the normal scheduler.
+        assert_eq!(rt_priority_of(std::process::id()), Some(0));
+        assert_eq!(rt_priority_of(u32::MAX), None);
     }
 
     #[test]
@@ -460,6 +479,7 @@ mod tests {
             nan_upload: Vec::new(),
             slow_detector: Vec::new(),
             world_edge_nice: 0,
+            world_edge_rt_priority: 0,
             vehicle_nice: 0,
             hosts: Some(plan.clone()),
         };
