@@ -424,18 +424,7 @@ impl Traffic {
     }
 
     fn overlaps_any(&self, v: &Vehicle, margin: f32) -> bool {
-        self.vehicles.iter().any(|o| {
-            o.active
-                && rects_overlap(
-                    v.pos_m,
-                    v.yaw_rad,
-                    v.half_xy(),
-                    o.pos_m,
-                    o.yaw_rad,
-                    o.half_xy(),
-                    margin,
-                )
-        })
+        self.vehicles.iter().any(|o| blocks(v, o, margin))
     }
 
     /// Groups the active vehicles by the segment they are on (for the phases that look along
@@ -834,19 +823,7 @@ impl Traffic {
     /// [`Traffic::overlaps_any`] by the grid cells, for the respawn phase: the vehicles in the
     /// cells (built at its start) and those back on the map since.
     fn overlaps_near(&self, v: &Vehicle, margin: f32) -> bool {
-        let touches = |j: u32| {
-            let o = &self.vehicles[j as usize];
-            o.active
-                && rects_overlap(
-                    v.pos_m,
-                    v.yaw_rad,
-                    v.half_xy(),
-                    o.pos_m,
-                    o.yaw_rad,
-                    o.half_xy(),
-                    margin,
-                )
-        };
+        let touches = |j: u32| blocks(v, &self.vehicles[j as usize], margin);
         let reach = v.half_xy().length() + self.max_half_m + 1.5 * margin + 0.01;
         let mut hit = false;
         self.cells
@@ -899,6 +876,20 @@ impl Traffic {
         self.vehicles[i] = v;
         self.fresh.push(i as u32);
     }
+}
+
+/// Whether `o` is on the map and its footprint, grown by `margin`, overlaps `v`'s.
+fn blocks(v: &Vehicle, o: &Vehicle, margin: f32) -> bool {
+    o.active
+        && rects_overlap(
+            v.pos_m,
+            v.yaw_rad,
+            v.half_xy(),
+            o.pos_m,
+            o.yaw_rad,
+            o.half_xy(),
+            margin,
+        )
 }
 
 #[cfg(test)]

@@ -24,6 +24,28 @@ struct Drive {
 
 /// Steps `frames` frames, checking every one: no two active boxes overlap, nobody is in a
 /// building or off the map.
+impl Drive {
+    /// Mean speed above `min_mps` over the run and at its end, and no vehicle standing 2 s
+    /// or more inside a junction.
+    fn assert_flows(&self, min_mps: f32) {
+        assert!(
+            self.mean_speed_mps > min_mps,
+            "mean speed {}",
+            self.mean_speed_mps
+        );
+        assert!(
+            self.last_speed_mps > min_mps,
+            "mean speed at the end {}",
+            self.last_speed_mps
+        );
+        assert!(
+            self.longest_junction_stop_s < 2.0,
+            "a vehicle stood {} s in a junction",
+            self.longest_junction_stop_s
+        );
+    }
+}
+
 fn drive(mut w: World, frames: u32) -> Drive {
     let half = w.map().half_extent_m() + 1.0;
     let k_n = w.num_intelligent();
@@ -181,19 +203,9 @@ fn city_traffic_never_overlaps_and_keeps_moving_for_60_s() {
         "mean speed {:.2} m/s, {} handovers ({} intelligent), longest stop in a junction {} s",
         d.mean_speed_mps, d.handovers, d.intelligent_handovers, d.longest_junction_stop_s
     );
-    // 5.9 m/s at seed 3131 (free flow 7–11 m/s, lights every 350 m), and as much at the end.
-    assert!(d.mean_speed_mps > 4.0, "mean speed {}", d.mean_speed_mps);
-    assert!(
-        d.last_speed_mps > 4.0,
-        "mean speed at the end {}",
-        d.last_speed_mps
-    );
-    // Let in only with room on its exit, nobody waits inside a junction.
-    assert!(
-        d.longest_junction_stop_s < 2.0,
-        "a vehicle stood {} s in a junction",
-        d.longest_junction_stop_s
-    );
+    // 5.9 m/s at seed 3131 (free flow 7–11 m/s, lights every 350 m), and as much at the end;
+    // let in only with room on its exit, nobody waits inside a junction.
+    d.assert_flows(4.0);
     // A block takes ~40 s to drive at these speeds, plus the lights: over 60 s about half
     // of the vehicles go on from one junction to the next (179 at seed 3131).
     assert!(d.handovers > 120, "{} handovers", d.handovers);
@@ -213,17 +225,7 @@ fn a_full_grid_of_1024_intelligent_vehicles_starts_and_moves() {
         d.mean_speed_mps, d.handovers, d.longest_junction_stop_s
     );
     // Dense (one vehicle per 30 m of lane): 2.3–3 m/s, steady over 10 min (measured).
-    assert!(d.mean_speed_mps > 1.5, "mean speed {}", d.mean_speed_mps);
-    assert!(
-        d.last_speed_mps > 1.5,
-        "mean speed at the end {}",
-        d.last_speed_mps
-    );
-    assert!(
-        d.longest_junction_stop_s < 2.0,
-        "a vehicle stood {} s in a junction",
-        d.longest_junction_stop_s
-    );
+    d.assert_flows(1.5);
 }
 
 #[test]
