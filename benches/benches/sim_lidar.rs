@@ -4,25 +4,12 @@
 //! `cargo bench -p invs-benches --bench sim_lidar`
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use invs_scenario::Config;
-use invs_sim::World;
 use std::hint::black_box;
-use std::path::Path;
-
-fn crossroad_at(frame: u32) -> World {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/crossroad.toml");
-    let (cfg, _) = Config::load(&path).expect("config/crossroad.toml");
-    let mut w = World::new(&cfg.scenario, &cfg.traffic, &cfg.lidar).expect("world");
-    for _ in 0..frame {
-        w.step();
-    }
-    w
-}
 
 fn lidar(c: &mut Criterion) {
     let mut g = c.benchmark_group("sim/lidar");
     for frame in [0u32, 300, 700] {
-        let mut w = crossroad_at(frame);
+        let mut w = invs_benches::crossroad_at(frame);
         let k_n = w.num_intelligent();
         let mut buf = vec![[0.0f32; 4]; w.max_points_per_scan()];
         g.throughput(Throughput::Elements((w.max_points_per_scan() * k_n) as u64));
@@ -40,7 +27,7 @@ fn lidar(c: &mut Criterion) {
             },
         );
     }
-    let mut w = crossroad_at(300);
+    let mut w = invs_benches::crossroad_at(300);
     let mut buf = vec![[0.0f32; 4]; w.max_points_per_scan()];
     g.throughput(Throughput::Elements(w.max_points_per_scan() as u64));
     g.bench_function("crossroad_one_cloud/300", |b| {
@@ -50,9 +37,9 @@ fn lidar(c: &mut Criterion) {
 }
 
 fn traffic(c: &mut Criterion) {
-    let mut w = crossroad_at(300);
+    let mut w = invs_benches::crossroad_at(300);
     c.bench_function("sim/traffic/crossroad_step", |b| b.iter(|| w.step()));
-    let mut w = crossroad_at(300);
+    let mut w = invs_benches::crossroad_at(300);
     let k_n = w.num_intelligent();
     for k in 0..k_n {
         w.scan(k, |_, _| {});

@@ -6,25 +6,13 @@
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use invs_perception::noise_model::NoiseModel;
-use invs_scenario::Config;
-use invs_sim::World;
 use std::hint::black_box;
 use std::path::Path;
-
-fn crossroad_at(frame: u32) -> World {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/crossroad.toml");
-    let (cfg, _) = Config::load(&path).expect("config/crossroad.toml");
-    let mut w = World::new(&cfg.scenario, &cfg.traffic, &cfg.lidar).expect("world");
-    for _ in 0..frame {
-        w.step();
-    }
-    w
-}
 
 fn seen_by_vs_scan(c: &mut Criterion) {
     let mut g = c.benchmark_group("sim/visibility");
     for frame in [0u32, 300, 700] {
-        let mut w = crossroad_at(frame);
+        let mut w = invs_benches::crossroad_at(frame);
         let mut seen = Vec::with_capacity(w.vehicles().len());
         g.bench_with_input(
             BenchmarkId::new("seen_by_one_vehicle", frame),
@@ -49,7 +37,7 @@ fn seen_by_vs_scan(c: &mut Criterion) {
 fn sample(c: &mut Criterion) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/noise_model.json");
     let model = NoiseModel::load(&path).expect("models/noise_model.json");
-    let w = crossroad_at(300);
+    let w = invs_benches::crossroad_at(300);
     let mut seen = Vec::new();
     w.seen_by(0, &mut seen);
     let truth = invs_benches::seen_truths(&seen);

@@ -27,3 +27,14 @@ pub fn seen_truths(
         })
         .collect()
 }
+
+/// config/crossroad.toml's world stepped to `frame`.
+pub fn crossroad_at(frame: u32) -> invs_sim::World {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/crossroad.toml");
+    let (cfg, _) = invs_scenario::Config::load(&path).expect("config/crossroad.toml");
+    let mut w = invs_sim::World::new(&cfg.scenario, &cfg.traffic, &cfg.lidar).expect("world");
+    for _ in 0..frame {
+        w.step();
+    }
+    w
+}

@@ -97,10 +97,16 @@ pub fn cpu_ns(pid: u32) -> Option<u64> {
 
 /// The nice value of a process (`/proc/PID/stat` field 19).
 pub fn nice_of(pid: u32) -> Option<i32> {
+    stat_field(pid, 19)
+}
+
+/// Field `n` (1-based, as stat(5) numbers them; n ≥ 3) of /proc/PID/stat, parsed. Counted
+/// after the command's closing parenthesis, which may itself hold spaces.
+fn stat_field<T: std::str::FromStr>(pid: u32, n: usize) -> Option<T> {
     let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     s[s.rfind(')')? + 1..]
         .split_whitespace()
-        .nth(16)?
+        .nth(n - 3)?
         .parse()
         .ok()
 }
@@ -108,13 +114,7 @@ pub fn nice_of(pid: u32) -> Option<i32> {
 /// Its real-time priority (1–99 under SCHED_FIFO or SCHED_RR, 0 under the normal
 /// scheduler), from /proc/PID/stat.
 pub fn rt_priority_of(pid: u32) -> Option<u32> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // Field 40 of stat(5), the 38th after the state.
-    s[s.rfind(')')? + 1..]
-        .split_whitespace()
-        .nth(37)?
-        .parse()
-        .ok()
+    stat_field(pid, 40)
 }
 
 /// First field of /proc/loadavg.
