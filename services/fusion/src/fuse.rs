@@ -311,9 +311,8 @@ pub struct Fuser {
     cand: Vec<Detection>,
     order: Vec<u32>,
     prune_grid: CellGrid,
-    /// Each candidate prepared for IoUs, and its footprint circumradius (stage 4).
+    /// Each candidate prepared for IoUs (stage 4).
     prepared: Vec<PreparedBox>,
-    radius: Vec<f32>,
     kept: Vec<bool>,
     fused_of_cluster: Vec<u32>,
     // Per frame, filled by `add_vehicle`.
@@ -350,7 +349,6 @@ impl Fuser {
             order: Vec::new(),
             prune_grid: CellGrid::default(),
             prepared: Vec::new(),
-            radius: Vec::new(),
             kept: Vec::new(),
             fused_of_cluster: Vec::new(),
             assignments: Vec::new(),
@@ -373,7 +371,6 @@ impl Fuser {
         self.order.reserve(objects);
         self.prune_grid.reserve(objects);
         self.prepared.reserve(objects);
-        self.radius.reserve(objects);
         self.kept.reserve(objects);
         self.fused_of_cluster.reserve(objects);
         self.assignments.reserve(objects);
@@ -612,10 +609,11 @@ impl Fuser {
         self.prepared.clear();
         self.prepared
             .extend(self.cand.iter().map(|d| PreparedBox::new(&d.bbox)));
-        self.radius.clear();
-        self.radius
-            .extend(self.prepared.iter().map(|p| p.radius_m() as f32));
-        let r_max = self.radius.iter().copied().fold(0.0f32, f32::max) as f64;
+        let r_max = self
+            .prepared
+            .iter()
+            .map(PreparedBox::radius_m)
+            .fold(0.0, f64::max);
         // Boxes overlap only if their centres are closer than the sum of their circumradii.
         let reach = (2.0 * r_max).max(1e-3) * (1.0 + 1e-6);
         self.prune_grid.build(
@@ -628,25 +626,14 @@ impl Fuser {
             let i = i as usize;
             let b = &self.cand[i].bbox;
             let mut suppressed = false;
-            let (kept, cand, radius, prepared, thr) = (
-                &self.kept,
-                &self.cand,
-                &self.radius,
-                &self.prepared,
-                self.prune_iou,
-            );
-            let ri = radius[i];
+            let (kept, prepared, thr) = (&self.kept, &self.prepared, self.prune_iou);
             self.prune_grid
                 .for_each_candidate([b.center_m.x as f64, b.center_m.y as f64], |j| {
-                    if suppressed || !kept[j] {
-                        return;
-                    }
                     // Footprints whose circumcircles are apart cannot overlap: most kept boxes
-                    // in the 2 × 2 cells are, and the IoU's polygon clipping is the cost. The
-                    // slack keeps f32 rounding from refusing a pair the IoU's f64 test takes.
-                    let d = b.center_m.truncate() - cand[j].bbox.center_m.truncate();
-                    let r = ri + radius[j];
-                    if d.length_squared() < r * r * (1.0 + 1e-5)
+                    // in the 2 × 2 cells are, and the IoU's polygon clipping is the cost.
+                    if !suppressed
+                        && kept[j]
+                        && !prepared[i].footprints_apart(&prepared[j])
                         && iou_3d_prepared(&prepared[i], &prepared[j]) > thr
                     {
                         suppressed = true;

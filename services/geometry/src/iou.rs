@@ -115,6 +115,13 @@ impl PreparedBox {
     pub fn radius_m(&self) -> f64 {
         self.radius
     }
+
+    /// The footprints' circumcircles do not meet, so they cannot overlap: the quick reject
+    /// of [`iou_3d_prepared`], for a caller that tests many pairs before the IoU itself.
+    #[inline]
+    pub fn footprints_apart(&self, other: &PreparedBox) -> bool {
+        circles_apart(self.center, self.radius, other.center, other.radius)
+    }
 }
 
 /// [`iou_3d`] of two prepared boxes.
@@ -130,7 +137,7 @@ pub fn iou_3d_prepared(a: &PreparedBox, b: &PreparedBox) -> f32 {
     if dz <= 0.0 {
         return 0.0;
     }
-    let area = if circles_apart(a.center, a.radius, b.center, b.radius) {
+    let area = if a.footprints_apart(b) {
         0.0
     } else {
         clipped_area(&a.corners, &b.corners)
