@@ -60,15 +60,10 @@ pub struct OpenFiles {
 pub struct Resources {
     /// When it was read (s after the run began).
     pub sampled_at_s: f64,
-    /// Live iceoryx2 nodes of the run's prefix (each vehicle is one, wherever it runs).
-    pub nodes: usize,
-    /// iceoryx2 services of the prefix (a data service and its event service are two).
-    pub services: usize,
-    /// The prefix's files in /dev/shm and the memory they hold, against /dev/shm's size.
-    pub shm_files: usize,
-    pub shm_bytes: u64,
-    pub shm_total_bytes: u64,
-    pub shm_free_bytes: u64,
+    /// The run's prefix: live nodes (each vehicle is one, wherever it runs), services, and
+    /// its files in /dev/shm against /dev/shm's size.
+    #[serde(flatten)]
+    pub usage: invs_transport::limits::DomainUsage,
     /// By process kind (`edge`, `world`, `vehicle` / `fleet`, `orchestrator`).
     pub open_files: BTreeMap<String, OpenFiles>,
     /// The configured limits: the messages' fleet (MAX_VEHICLES) and the per-service QoS of
@@ -439,12 +434,7 @@ fn read_resources(
     add("orchestrator", std::process::id());
     Some(Resources {
         sampled_at_s,
-        nodes: u.nodes,
-        services: u.services,
-        shm_files: u.shm_files,
-        shm_bytes: u.shm_bytes,
-        shm_total_bytes: u.shm_total_bytes,
-        shm_free_bytes: u.shm_free_bytes,
+        usage: u,
         open_files,
         max_vehicles: invs_msgs::MAX_VEHICLES,
         per_service_max_subscribers: invs_transport::MODEL_MAX_SUBSCRIBERS,

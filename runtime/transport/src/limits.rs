@@ -93,7 +93,7 @@ pub fn open_files_limit() -> (u64, u64) {
 }
 
 /// What a running domain uses.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct DomainUsage {
     /// Live iceoryx2 nodes of the prefix.
     pub nodes: usize,
