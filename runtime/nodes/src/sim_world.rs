@@ -148,7 +148,7 @@ impl WorldSource for SimWorld {
 }
 
 /// The world's objects into `out` (at most its capacity), `masks` giving each one's region
-/// and seen masks: the truth of both the cloud and the noise-model runs.
+/// and seen masks: the truth of both the cloud and the fleet-hosted runs.
 fn fill_truth(
     world: &invs_sim::World,
     out: &mut TruthList,
@@ -174,7 +174,7 @@ fn fill_truth(
 }
 
 impl SimWorld {
-    /// The truth of a noise-model run, without casting a cloud: region mask bit k when the
+    /// The truth of a fleet-hosted (noise-model or recorded) run, without casting a cloud: region mask bit k when the
     /// object's centre lies in vehicle k's detection region (as for clouds), seen mask bit k
     /// when k's visibility cast this frame reached it; vehicles k < 32 (the masks are u32).
     fn truth_from_seen(&mut self, out: &mut TruthList) {

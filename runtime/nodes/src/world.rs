@@ -452,7 +452,7 @@ struct WorldLoop<'p> {
     /// The next frame's clouds, cast ahead (one per vehicle; `None` where the loan failed).
     /// Reused: no allocation per frame.
     ahead: Vec<Option<Cast<'p>>>,
-    /// The same for noise-model vehicles' seen lists.
+    /// The same for fleet-hosted vehicles' seen lists.
     ahead_seen: Vec<Option<SeenCast<'p>>>,
     /// Whether the source was stepped for `ahead`.
     stepped_ahead: bool,

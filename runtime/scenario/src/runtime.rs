@@ -48,6 +48,29 @@ impl VehicleDetector {
         )
     }
 
+    pub const ALL: [VehicleDetector; 4] = [
+        VehicleDetector::Learned,
+        VehicleDetector::None,
+        VehicleDetector::NoiseModel,
+        VehicleDetector::Recorded,
+    ];
+
+    /// The detector of a config-file name (`None` for an unknown one).
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|d| d.name() == name)
+    }
+
+    /// Where a synthetic load's lists come from, for reports (`None`: a detector makes them).
+    pub fn lists_origin(self) -> Option<&'static str> {
+        match self {
+            VehicleDetector::NoiseModel => Some("sampled from the detector's error model"),
+            VehicleDetector::Recorded => {
+                Some("published again from a recording of this world (`recorded_lists`)")
+            }
+            VehicleDetector::Learned | VehicleDetector::None => None,
+        }
+    }
+
     /// The name in the config file (`learned`, `none`, `noise-model`, `recorded`).
     pub fn name(self) -> &'static str {
         match self {
@@ -272,6 +295,11 @@ mod tests {
         assert!(toml::from_str::<RuntimeConfig>("bogus = 1").is_err());
         let t: RuntimeConfig = toml::from_str("detector = 'recorded'").unwrap();
         assert_eq!(t.detector.name(), "recorded");
+        for d in VehicleDetector::ALL {
+            assert_eq!(VehicleDetector::from_name(d.name()), Some(d));
+            assert_eq!(d.synthetic_load().is_some(), d.lists_origin().is_some());
+        }
+        assert_eq!(VehicleDetector::from_name("bogus"), None);
         assert!(t.detector.fleet_hosted() && VehicleDetector::NoiseModel.fleet_hosted());
         assert!(!VehicleDetector::Learned.fleet_hosted());
         assert_eq!(

@@ -37,15 +37,8 @@ pub struct Args {
 }
 
 fn parse_detector(s: &str) -> Result<VehicleDetector, String> {
-    [
-        VehicleDetector::Learned,
-        VehicleDetector::None,
-        VehicleDetector::NoiseModel,
-        VehicleDetector::Recorded,
-    ]
-    .into_iter()
-    .find(|d| d.name() == s)
-    .ok_or_else(|| format!("{s:?}: expected learned, none, noise-model or recorded"))
+    VehicleDetector::from_name(s)
+        .ok_or_else(|| format!("{s:?}: expected learned, none, noise-model or recorded"))
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {

@@ -324,10 +324,9 @@ impl Report {
             self.ended
         );
         if let Some(l) = &self.synthetic_load {
-            let how = match self.detector.as_str() {
-                "recorded" => "published again from a recording of this world (`recorded_lists`)",
-                _ => "sampled from the detector's error model",
-            };
+            let how = invs_scenario::VehicleDetector::from_name(&self.detector)
+                .and_then(|d| d.lists_origin())
+                .unwrap_or("synthetic");
             let _ = writeln!(o, "{l}: the vehicles' lists are {how}");
         }
         let _ = writeln!(
