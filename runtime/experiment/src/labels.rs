@@ -7,10 +7,13 @@ use super::data::TrainFrame;
 use invs_fusion::{FusedMap, Fuser, FusionConfig, Method};
 use invs_geometry::{Box3d, Detection, bev_iou, iou_3d};
 use invs_learning::{
-    LabelStats, LearningConfig, TruthView, edfl_labels, student_mask, teacher_labels,
+    LabelStats, LearningConfig, RefineStats, SizePrior, TruthView, complete_length, edfl_labels,
+    refine_labels, student_mask, teacher_labels,
 };
 use invs_perception::dataset::{PointSource, Sample};
+use invs_sim::config::LidarConfig;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 /// Per-vehicle training sets of both label kinds.
 #[derive(Debug)]
@@ -34,6 +37,20 @@ pub struct LabelReport {
     pub edfl_ignored: u64,
     #[serde(default)]
     pub perfect_ignored: u64,
+    /// EDFL labels refined on the vehicle's points (`kd_refine`), left as they were for too
+    /// few seed points, and left for a cluster that is no single vehicle.
+    #[serde(default)]
+    pub edfl_refined: u64,
+    #[serde(default)]
+    pub edfl_refine_few_points: u64,
+    #[serde(default)]
+    pub edfl_refine_not_one_object: u64,
+    /// Objects whose length the vehicles' points measured (the size prior), and labels
+    /// lengthened from it.
+    #[serde(default)]
+    pub edfl_size_prior_shapes: u64,
+    #[serde(default)]
+    pub edfl_lengthened: u64,
     /// Global-map objects dropped for scoring below `kd_min_score`.
     pub edfl_low_score_dropped: u64,
     /// EDFL candidates outside the vehicle's region / with too few of its points.
@@ -52,10 +69,26 @@ pub struct LabelReport {
     pub edfl_label_precision_3d_07: f64,
     #[serde(default)]
     pub edfl_label_recall_3d_07: f64,
+    /// Per body type (`sedan`, `suv`, …): the perfect labels of that type and those some EDFL
+    /// label covers — where across a size gap the labels fail.
+    #[serde(default)]
+    pub edfl_recall_by_kind: BTreeMap<String, KindRecall>,
     /// Frames in which vehicle k is a student (its map differs from the global map).
     pub student_frames: Vec<u32>,
     /// Frames vehicle k trains on in EDFL.
     pub edfl_frames: Vec<u32>,
+}
+
+/// One body type's perfect labels and how many of them an EDFL label covers.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct KindRecall {
+    pub perfect: u64,
+    /// Perfect labels of that type with an EDFL label at BEV IoU > 0.5 / > 0.7 / > 0.1 (the
+    /// last: found at all, however badly sized).
+    pub covered_05: u64,
+    pub covered_07: u64,
+    #[serde(default)]
+    pub covered_01: u64,
 }
 
 fn add(a: &mut LabelStats, b: LabelStats) {
@@ -66,6 +99,17 @@ fn add(a: &mut LabelStats, b: LabelStats) {
     a.ignored += b.ignored;
     a.low_score += b.low_score;
     a.invalid += b.invalid;
+}
+
+/// One vehicle-frame's labels, kept for the second pass (lengths from the size prior).
+struct Pending {
+    k: usize,
+    /// Index of its sample in `edfl[k]`, if it trains on it.
+    sample: Option<usize>,
+    kd: Vec<Detection>,
+    observed: Vec<bool>,
+    teach: Vec<Detection>,
+    teach_kinds: Vec<&'static str>,
 }
 
 /// Greedy one-to-one matches of `a` against `b` at BEV IoU > `thr`.
@@ -111,6 +155,7 @@ struct Agreement {
     covered05: u64,
     matched3d: u64,
     covered3d: u64,
+    by_kind: BTreeMap<String, KindRecall>,
 }
 
 impl Agreement {
@@ -123,8 +168,23 @@ impl Agreement {
         self.covered3d += matches_by(teach, kd, 0.7, iou_3d);
     }
 
+    /// One perfect label of body type `kind` against the EDFL labels (any of them, not
+    /// one-to-one: a per-type diagnosis, not the precision/recall above).
+    fn add_kind(&mut self, kind: &'static str, teach: &Box3d, kd: &[Detection]) {
+        let best = kd
+            .iter()
+            .map(|x| bev_iou(teach, &x.bbox))
+            .fold(0.0f32, f32::max);
+        let e = self.by_kind.entry(kind.to_string()).or_default();
+        e.perfect += 1;
+        e.covered_05 += u64::from(best > 0.5);
+        e.covered_01 += u64::from(best > 0.1);
+        e.covered_07 += u64::from(best > 0.7);
+    }
+
     /// Precision and recall into `r`, whose label counts are complete.
     fn finish(self, r: &mut LabelReport) {
+        r.edfl_recall_by_kind = self.by_kind;
         let ratio = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
         r.edfl_matching_perfect_07 = self.matched07;
         r.edfl_label_precision_07 = ratio(self.matched07, r.edfl_labels);
@@ -172,13 +232,18 @@ pub fn build(
     dets: &[Vec<Vec<Detection>>],
     lcfg: &LearningConfig,
     fcfg: &FusionConfig,
-    sensor_height_m: f32,
+    lidar: &LidarConfig,
     sets: Sets,
 ) -> anyhow::Result<LabelSets> {
+    let sensor_height_m = lidar.mount_height_m as f32;
     let k_n = frames.first().map_or(0, |f| f.clouds.len());
     let mut fuser = Fuser::new(fcfg)?;
     let mut map = FusedMap::new();
     let edfl_p = lcfg.edfl();
+    let refine_p = lcfg.refine(lidar.horizontal_center_deg, lidar.horizontal_fov_deg);
+    let mut refine_stats = RefineStats::default();
+    let mut prior = SizePrior::default();
+    let mut pending: Vec<Pending> = Vec::new();
     let teacher_p = lcfg.teacher();
     let mut report = LabelReport {
         frames_per_vehicle: frames.len() as u32,
@@ -202,16 +267,18 @@ pub fn build(
         for (k, cloud) in tf.clouds.iter().enumerate() {
             let meta = &tf.metas[k];
             let (mut teach, mut teach_ignore) = (Vec::new(), Vec::new());
-            teacher_labels(
-                meta.objects.iter().map(|o| TruthView {
+            // One object at a time, so that each label keeps its body type for the report.
+            let mut teach_kinds = Vec::new();
+            for o in &meta.objects {
+                let before = teach.len();
+                let view = TruthView {
                     vehicle_box: o.vehicle_box,
                     own_points: o.points,
                     fleet_seen: !o.seen_by.is_empty(),
-                }),
-                &teacher_p,
-                &mut teach,
-                &mut teach_ignore,
-            );
+                };
+                teacher_labels([view], &teacher_p, &mut teach, &mut teach_ignore);
+                teach_kinds.extend((before..teach.len()).map(|_| o.kind.name()));
+            }
             let (mut kd, mut kd_ignore) = (Vec::new(), Vec::new());
             add(
                 &mut edfl_stats,
@@ -224,16 +291,36 @@ pub fn build(
                     &mut kd_ignore,
                 ),
             );
+            let mut observed = Vec::new();
+            if let Some(rp) = &refine_p {
+                refine_stats.add(refine_labels(
+                    &mut kd,
+                    cloud,
+                    sensor_height_m,
+                    rp,
+                    &mut observed,
+                ));
+                for (d, _) in kd.iter().zip(&observed).filter(|(_, o)| **o) {
+                    prior.observe(&d.bbox);
+                }
+            }
             report.perfect_labels += teach.len() as u64;
             report.edfl_labels += kd.len() as u64;
             report.edfl_ignored += kd_ignore.len() as u64;
             report.perfect_ignored += teach_ignore.len() as u64;
-            agreement.add(&kd, &teach);
             if is_student(k) {
                 report.student_frames[k] += 1;
             }
             let id = format!("vehicle_{k}/{:06}", tf.frame);
             let use_edfl = is_student(k) || !lcfg.students_only;
+            pending.push(Pending {
+                k,
+                sample: use_edfl.then_some(edfl[k].len()),
+                kd: kd.clone(),
+                observed,
+                teach: teach.clone(),
+                teach_kinds,
+            });
             if use_edfl {
                 report.edfl_frames[k] += 1;
                 edfl[k].push(Sample {
@@ -258,7 +345,33 @@ pub fn build(
             });
         }
     }
+    // Second pass: the lengths no point measured, from the lengths the fleet measured.
+    for p in &mut pending {
+        if refine_p.is_some() {
+            for (d, _) in p.kd.iter_mut().zip(&p.observed).filter(|(_, o)| !**o) {
+                if let Some(l) = prior.length_for(&d.bbox) {
+                    let b = complete_length(&d.bbox, l);
+                    if b != d.bbox {
+                        report.edfl_lengthened += 1;
+                    }
+                    d.bbox = b;
+                }
+            }
+            if let Some(i) = p.sample {
+                edfl[p.k][i].boxes = p.kd.iter().map(|x| x.bbox).collect();
+            }
+        }
+        agreement.add(&p.kd, &p.teach);
+        for (t, kind) in p.teach.iter().zip(&p.teach_kinds) {
+            agreement.add_kind(kind, &t.bbox, &p.kd);
+        }
+    }
+    report.edfl_size_prior_shapes = prior.len() as u64;
     report.edfl_outside_region = edfl_stats.outside_region as u64;
+    report.edfl_refined = refine_stats.refined as u64;
+    report.edfl_refine_few_points = refine_stats.few_points as u64;
+    report.edfl_refine_not_one_object = refine_stats.not_one_object as u64;
+    tracing::info!(?refine_stats, "label refinement");
     report.edfl_too_few_points = edfl_stats.too_few_points as u64;
     agreement.finish(&mut report);
     Ok(LabelSets {

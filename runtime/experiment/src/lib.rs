@@ -296,36 +296,9 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
     pb.finish_and_clear();
     timings.replay_s = t.elapsed().as_secs_f64();
 
-    // Phase 1: the FL/KD frames, with the pretrained detector.
-    let t = Instant::now();
-    let mut world = World::new(&cfg.scenario, &cfg.traffic, &cfg.lidar)
-        .context("building the simulated world")?;
-    let n_train = (0..train_end)
-        .filter(|&f| lcfg.is_training_frame(f))
-        .count();
-    let pool = DetectorPool::new(
-        &[&pretrained.net],
-        &ncfg,
-        decode,
-        threads,
-        cfg.lidar.mount_height_m as f32,
-    );
-    let (train_frames, train_dets) = detect_train_frames(&mut world, lcfg, pool, n_train, mp)?;
-    timings.train_frames_s = t.elapsed().as_secs_f64();
-
-    // Phase 2: labels.
-    let t = Instant::now();
-    let sensor_height_m = cfg.lidar.mount_height_m as f32;
-    let sets = labels::build(
-        &train_frames,
-        &train_dets,
-        lcfg,
-        &cfg.fusion,
-        sensor_height_m,
-        labels::Sets::Both,
-    )?;
-    drop(train_dets);
-    timings.labels_s = t.elapsed().as_secs_f64();
+    // Phases 1 and 2: the FL/KD frames with the pretrained detector, and their labels.
+    let (mut world, train_frames, sets) =
+        train_labels(cfg, &pretrained, decode, threads, &mut timings, mp)?;
     let label_report = sets.report.clone();
     tracing::info!(?label_report, "labels");
     // Relabelling keeps the training frames' clouds for g to detect on; otherwise they go.
@@ -435,7 +408,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
             cfg,
             opts,
             pretrained.net.num_parameters(),
-            n_train,
+            label_report.frames_per_vehicle as usize,
             &test,
             timings,
         ),
@@ -456,6 +429,71 @@ type FrameDetections = Vec<Vec<Detection>>;
 
 /// Phase 1: the training frames of the FL/KD phase and w⁰'s detections on them
 /// (`dets[i][k]`: frame i, vehicle k).
+/// Phase 1, the FL/KD frames detected by `pretrained`, and phase 2, their label sets; returns
+/// the world at the first frame after them.
+fn train_labels(
+    cfg: &Config,
+    pretrained: &Detector,
+    decode: DecodeParams,
+    threads: usize,
+    timings: &mut Timings,
+    mp: &MultiProgress,
+) -> anyhow::Result<(World, Vec<TrainFrame>, labels::LabelSets)> {
+    let lcfg = &cfg.learning;
+    let t = Instant::now();
+    let mut world = World::new(&cfg.scenario, &cfg.traffic, &cfg.lidar)
+        .context("building the simulated world")?;
+    let n_train = (0..lcfg.train_frames_end)
+        .filter(|&f| lcfg.is_training_frame(f))
+        .count();
+    let pool = DetectorPool::new(
+        &[&pretrained.net],
+        &pretrained.network_config,
+        decode,
+        threads,
+        cfg.lidar.mount_height_m as f32,
+    );
+    let (train_frames, train_dets) = detect_train_frames(&mut world, lcfg, pool, n_train, mp)?;
+    timings.train_frames_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let sets = labels::build(
+        &train_frames,
+        &train_dets,
+        lcfg,
+        &cfg.fusion,
+        &cfg.lidar,
+        labels::Sets::Both,
+    )?;
+    timings.labels_s = t.elapsed().as_secs_f64();
+    Ok((world, train_frames, sets))
+}
+
+/// Phases 1 and 2 alone (`experiment --labels-only`): what a label rule gives against the
+/// perfect labels, in a minute instead of the FL runs' ten.
+pub fn labels_only(
+    cfg: &Config,
+    opts: &Options,
+    mp: &MultiProgress,
+) -> anyhow::Result<labels::LabelReport> {
+    let decode = DecodeParams::from_config(&cfg.detector);
+    let pretrained = Detector::from_weights(&cfg.detector.weights, decode).with_context(|| {
+        format!(
+            "loading the pretrained detector {}",
+            cfg.detector.weights.display()
+        )
+    })?;
+    let mut timings = Timings::default();
+    let (_, _, sets) = train_labels(
+        cfg,
+        &pretrained,
+        decode,
+        opts.threads.max(1),
+        &mut timings,
+        mp,
+    )?;
+    Ok(sets.report)
+}
+
 fn detect_train_frames(
     world: &mut World,
     lcfg: &invs_learning::LearningConfig,
@@ -676,7 +714,8 @@ fn relabeller(
     decode: DecodeParams,
 ) -> Relabeller {
     let (lcfg, fcfg, ncfg) = (cfg.learning.clone(), cfg.fusion.clone(), ncfg.clone());
-    let sensor_height_m = cfg.lidar.mount_height_m as f32;
+    let lidar = cfg.lidar.clone();
+    let sensor_height_m = lidar.mount_height_m as f32;
     Relabeller(Arc::new(move |g: &invs_perception::Network| {
         let t = Instant::now();
         // One thread: the FL runs beside this one have the others.
@@ -685,14 +724,7 @@ fn relabeller(
             .iter()
             .map(|f| pool.detect(&f.clouds).map(|mut d| d.swap_remove(0)))
             .collect::<anyhow::Result<Vec<_>>>()?;
-        let sets = labels::build(
-            &frames,
-            &dets,
-            &lcfg,
-            &fcfg,
-            sensor_height_m,
-            labels::Sets::EdflOnly,
-        )?;
+        let sets = labels::build(&frames, &dets, &lcfg, &fcfg, &lidar, labels::Sets::EdflOnly)?;
         let r = &sets.report;
         let quality = RoundLabels {
             labels: r.edfl_labels,

@@ -87,6 +87,17 @@ pub struct LearningConfig {
     /// rule is unsure of: EDFL's uncertain band and its boxes with too few own points (but at
     /// least one), and the teacher's objects with too few own points (but at least one).
     pub kd_ignore_uncertain: bool,
+    /// EDFL: each vehicle refines its labels on its own points before training
+    /// ([`crate::refine`]): a box keeps its heading and grows to the cluster of non-ground
+    /// points it sits on, flush with the faces the sensor sees.
+    pub kd_refine: bool,
+    /// Refinement: points closer than this are one object (m).
+    pub kd_refine_link_m: f32,
+    /// Refinement: the cluster is searched this far beyond the box's ends and sides (m).
+    pub kd_refine_search_m: [f32; 2],
+    /// Refinement: a cluster larger than this (length, width, height; m) is not one vehicle
+    /// and leaves the label as it was.
+    pub kd_refine_max_size_m: [f32; 3],
     /// Vehicle k's detection region, x range in its own frame (m), inclusive.
     pub kd_region_x_m: [f32; 2],
     /// Vehicle k's detection region, y range in its own frame (m), inclusive.
@@ -165,6 +176,10 @@ impl Default for LearningConfig {
             kd_min_score: 0.3,
             kd_confident_score: 0.3,
             kd_ignore_uncertain: false,
+            kd_refine: false,
+            kd_refine_link_m: 0.6,
+            kd_refine_search_m: [4.0, 1.0],
+            kd_refine_max_size_m: [12.0, 3.0, 4.2],
             kd_region_x_m: [0.0, 80.0],
             kd_region_y_m: [-40.0, 40.0],
             student_l2_threshold: 0.5,
@@ -252,6 +267,20 @@ impl LearningConfig {
         }
     }
 
+    /// The label refinement's parameters for a sensor whose horizontal field of view is
+    /// centred on `fov_center_deg` and `fov_deg` wide; `None` when `kd_refine` is off.
+    pub fn refine(&self, fov_center_deg: f64, fov_deg: f64) -> Option<crate::RefineParams> {
+        self.kd_refine.then(|| crate::RefineParams {
+            fov_center_rad: fov_center_deg.to_radians() as f32,
+            fov_half_rad: (0.5 * fov_deg).to_radians() as f32,
+            link_m: self.kd_refine_link_m,
+            search_length_m: self.kd_refine_search_m[0],
+            search_width_m: self.kd_refine_search_m[1],
+            max_size_m: self.kd_refine_max_size_m,
+            ..crate::RefineParams::default()
+        })
+    }
+
     /// The perfect-FL teacher parameters.
     pub fn teacher(&self) -> crate::TeacherParams {
         crate::TeacherParams {
@@ -322,6 +351,24 @@ impl Validate for LearningConfig {
             self.kd_min_score,
             1.0,
         )?;
+        check_range(s, "kd_refine_link_m", self.kd_refine_link_m, 0.05, 5.0)?;
+        check_range(
+            s,
+            "kd_refine_search_m",
+            self.kd_refine_search_m[0],
+            0.0,
+            50.0,
+        )?;
+        check_range(
+            s,
+            "kd_refine_search_m",
+            self.kd_refine_search_m[1],
+            0.0,
+            50.0,
+        )?;
+        for v in self.kd_refine_max_size_m {
+            check_range(s, "kd_refine_max_size_m", v, 0.1, 100.0)?;
+        }
         check_interval(s, "kd_region_x_m", self.kd_region_x_m, -1000.0, 1000.0)?;
         check_interval(s, "kd_region_y_m", self.kd_region_y_m, -1000.0, 1000.0)?;
         check_range(

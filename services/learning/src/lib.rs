@@ -10,6 +10,7 @@
 //!   `accept_failures`, deterministic client order, round stats).
 //! - [`wire`]: the byte format of uploads and of the global-model broadcast.
 //! - [`kd`]: perfect-FL (teacher) and EDFL (ensemble) labels.
+//! - [`refine`]: EDFL labels refined on the vehicle's own points (`kd_refine`).
 //! - [`student`]: the student-set rule (`student_mask` on a fused frame with feature `fusion`).
 //! - `perception` (feature `perception`): conversions from/to the detector's `Param` tensors.
 //! - `local` (feature `perception`): [`local::LocalTrainer`], the FL client's local round
@@ -26,6 +27,7 @@ pub mod local;
 pub mod model;
 #[cfg(feature = "perception")]
 pub mod perception;
+pub mod refine;
 pub mod round;
 pub mod student;
 pub mod wire;
@@ -41,6 +43,7 @@ pub use kd::{
     edfl_labels, teacher_labels, teacher_labels_world,
 };
 pub use model::{GlobalModel, Manifest, ModelError, ModelUpdate, TensorSpec};
+pub use refine::{RefineParams, RefineStats, SizePrior, complete_length, refine_labels};
 pub use round::{FlServer, RoundError, RoundPolicy, RoundStats, RoundStatus, SkipReason};
 #[cfg(feature = "fusion")]
 pub use student::student_mask;

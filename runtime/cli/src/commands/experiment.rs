@@ -68,6 +68,11 @@ pub struct Args {
     /// The ladder then shows source, EDFL and perfect FL, its ratios undefined.
     #[arg(long)]
     pub no_ladder: bool,
+    /// Only the training frames and their labels: writes DIR/labels.json (the EDFL labels
+    /// against the perfect ones, per body type too) and prints it — a label rule's effect in a
+    /// minute, before a full run.
+    #[arg(long, conflicts_with_all = ["replot", "suite", "robustness"])]
+    pub labels_only: bool,
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
@@ -128,6 +133,51 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         ladder: !args.no_ladder,
     };
     let mp = MultiProgress::new();
+    if args.labels_only {
+        let r = experiment::labels_only(&cfg, &opts, &mp)?;
+        mp.clear().ok();
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("creating {}", args.out.display()))?;
+        let path = args.out.join("labels.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&r)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!(
+            "labels of {} -> {}: EDFL {} against perfect {}; precision / recall {:.1} / {:.1} % at \
+             BEV IoU > 0.7, {:.1} / {:.1} % at > 0.5, {:.1} / {:.1} % at 3D IoU > 0.7",
+            cfg.scenario.name,
+            path.display(),
+            r.edfl_labels,
+            r.perfect_labels,
+            100.0 * r.edfl_label_precision_07,
+            100.0 * r.edfl_label_recall_07,
+            100.0 * r.edfl_label_precision_05,
+            100.0 * r.edfl_label_recall_05,
+            100.0 * r.edfl_label_precision_3d_07,
+            100.0 * r.edfl_label_recall_3d_07,
+        );
+        if r.edfl_refined + r.edfl_refine_few_points + r.edfl_refine_not_one_object > 0 {
+            println!(
+                "  refined on the vehicles' points: {} changed, {} with too few points, {} on no single vehicle; \
+                 {} lengths measured, {} labels lengthened from them",
+                r.edfl_refined,
+                r.edfl_refine_few_points,
+                r.edfl_refine_not_one_object,
+                r.edfl_size_prior_shapes,
+                r.edfl_lengthened
+            );
+        }
+        for (kind, k) in &r.edfl_recall_by_kind {
+            let pct = |n: u64| 100.0 * n as f64 / k.perfect.max(1) as f64;
+            println!(
+                "  {kind:<6} {:>5} perfect labels, covered {:.1} % at BEV IoU > 0.1, {:.1} % at > 0.5, {:.1} % at > 0.7",
+                k.perfect,
+                pct(k.covered_01),
+                pct(k.covered_05),
+                pct(k.covered_07)
+            );
+        }
+        return Ok(());
+    }
     let results = experiment::run(&cfg, &opts, &mp)?;
     mp.clear().ok();
     report::write_all(&results, &args.out)?;

@@ -256,6 +256,39 @@ fn labels_md(s: &mut String, r: &Results) {
         100.0 * l.edfl_label_precision_3d_07,
         100.0 * l.edfl_label_recall_3d_07,
     );
+    if l.edfl_refined + l.edfl_refine_few_points + l.edfl_refine_not_one_object > 0 {
+        let _ = writeln!(
+            s,
+            "- EDFL labels refined on the vehicles' own points (`kd_refine`): {} changed, {} left \
+             for too few points, {} left on a cluster that is no single vehicle; {} lengths \
+             measured by the points, {} labels lengthened from them.",
+            l.edfl_refined,
+            l.edfl_refine_few_points,
+            l.edfl_refine_not_one_object,
+            l.edfl_size_prior_shapes,
+            l.edfl_lengthened,
+        );
+    }
+    if !l.edfl_recall_by_kind.is_empty() {
+        let cells: Vec<String> = l
+            .edfl_recall_by_kind
+            .iter()
+            .map(|(kind, k)| {
+                let pct = |n: u64| 100.0 * n as f64 / k.perfect.max(1) as f64;
+                format!(
+                    "{kind} {:.1} / {:.1} % of {}",
+                    pct(k.covered_05),
+                    pct(k.covered_07),
+                    k.perfect
+                )
+            })
+            .collect();
+        let _ = writeln!(
+            s,
+            "- Perfect labels covered by an EDFL label, by body type (BEV IoU > 0.5 / > 0.7): {}.",
+            cells.join(", ")
+        );
+    }
     let _ = writeln!(
         s,
         "- Student frames per vehicle: {:?}; EDFL training frames per vehicle: {:?}.",

@@ -1,0 +1,600 @@
+//! EDFL label refinement on the vehicle's own points (`[learning] kd_refine`).
+//!
+//! A cloud trained on compact cars puts car-sized boxes on vans and trucks, and the fused map
+//! inherits them: at BEV IoU > 0.5 the labels cover most vans, at > 0.7 half of them. The
+//! vehicle that trains on a label holds the points the box sits on, so it can correct the
+//! box's extent before training: the label keeps its heading, and grows to the cluster of
+//! non-ground points it lies on. Only a face the sensor sees is trusted: along each box axis
+//! the box keeps at least its own size, is aligned with the observed face nearer the sensor,
+//! and grows to the observed extent when the points reach further.
+//!
+//! A cluster that is larger than any vehicle (a wall, two cars touching) or that runs out of
+//! the search window leaves the label as it was.
+
+use invs_geometry::{Box3d, Detection};
+use std::collections::HashMap;
+
+/// How labels are refined (`[learning] kd_refine_*`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefineParams {
+    /// Points closer than this belong to one object (m).
+    pub link_m: f32,
+    /// Points lower than the road plus this are road (m).
+    pub ground_clearance_m: f32,
+    /// How far beyond the box's ends, and beyond its sides, the cluster is searched (m).
+    pub search_length_m: f32,
+    pub search_width_m: f32,
+    /// Largest refined box (length, width, height, m); a larger cluster is not one vehicle.
+    pub max_size_m: [f32; 3],
+    /// Seeds: at least this many of the cluster's points inside the label's box.
+    pub min_seed_points: u32,
+    /// The sensor's horizontal field of view (centre, half width; rad): a cluster reaching
+    /// its edge is cut by it, not by the object's end.
+    pub fov_center_rad: f32,
+    pub fov_half_rad: f32,
+    /// The refined box must keep at least this BEV IoU with the label: a larger move means
+    /// the cluster is another object's.
+    pub min_iou_with_label: f32,
+}
+
+impl Default for RefineParams {
+    fn default() -> Self {
+        Self {
+            link_m: 0.6,
+            ground_clearance_m: 0.3,
+            search_length_m: 4.0,
+            search_width_m: 1.0,
+            max_size_m: [12.0, 3.0, 4.2],
+            min_seed_points: 5,
+            fov_center_rad: 0.0,
+            fov_half_rad: std::f32::consts::PI,
+            min_iou_with_label: 0.4,
+        }
+    }
+}
+
+/// What happened to the labels of one [`refine_labels`] call.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RefineStats {
+    /// Boxes whose extent or position changed.
+    pub refined: u32,
+    /// Too few seed points on the box: left as it was.
+    pub few_points: u32,
+    /// The cluster is no single vehicle: the sum of the four reasons after it.
+    pub not_one_object: u32,
+    pub cut_by_fov: u32,
+    pub leaves_window: u32,
+    pub too_large: u32,
+    pub moved_off: u32,
+}
+
+impl RefineStats {
+    pub fn add(&mut self, o: RefineStats) {
+        self.refined += o.refined;
+        self.few_points += o.few_points;
+        self.not_one_object += o.not_one_object;
+        self.cut_by_fov += o.cut_by_fov;
+        self.leaves_window += o.leaves_window;
+        self.too_large += o.too_large;
+        self.moved_off += o.moved_off;
+    }
+}
+
+/// Refines `labels` (vehicle frame, LiDAR at the origin) on `points` (the same frame, x y z
+/// intensity) of a sensor `sensor_height_m` above a flat road. `length_observed[i]` tells
+/// whether label i's length is measured by its points (the sensor sees a side of the object
+/// and the points span at least the label's length): such shapes feed a [`SizePrior`], the
+/// others may take their length from it ([`complete_length`]).
+pub fn refine_labels(
+    labels: &mut [Detection],
+    points: &[[f32; 4]],
+    sensor_height_m: f32,
+    p: &RefineParams,
+    length_observed: &mut Vec<bool>,
+) -> RefineStats {
+    let mut s = RefineStats::default();
+    let mut scratch = Scratch::default();
+    length_observed.clear();
+    for d in labels.iter_mut() {
+        match refine_box(&d.bbox, points, -sensor_height_m, p, &mut scratch) {
+            Refined::Box(b, observed) => {
+                if b != d.bbox {
+                    s.refined += 1;
+                }
+                d.bbox = b;
+                length_observed.push(observed);
+            }
+            Refined::FewPoints => {
+                s.few_points += 1;
+                length_observed.push(false);
+            }
+            Refined::NotOneObject(why) => {
+                s.not_one_object += 1;
+                match why {
+                    Why::Fov => s.cut_by_fov += 1,
+                    Why::Window => s.leaves_window += 1,
+                    Why::TooLarge => s.too_large += 1,
+                    Why::Moved => s.moved_off += 1,
+                }
+                length_observed.push(false);
+            }
+        }
+    }
+    s
+}
+
+enum Refined {
+    /// The refined box, and whether its length is measured.
+    Box(Box3d, bool),
+    FewPoints,
+    NotOneObject(Why),
+}
+
+/// Why a cluster is no single vehicle.
+enum Why {
+    /// It reaches the field of view's edge.
+    Fov,
+    /// It runs out of the search window.
+    Window,
+    /// It is larger than `max_size_m`.
+    TooLarge,
+    /// The box it gives keeps less than `min_iou_with_label` of the label.
+    Moved,
+}
+
+/// Lengths of the objects whose length the fleet's own points measured, by width and height:
+/// the size prior of the fleet's domain, learnt without labels. A vehicle seen from behind
+/// shows its width and height but not its length; a cloud trained on compact cars then
+/// labels a van with a car's length.
+#[derive(Debug, Clone, Default)]
+pub struct SizePrior {
+    /// (width, height, length) of each measured object, m.
+    shapes: Vec<[f32; 3]>,
+}
+
+impl SizePrior {
+    /// Neighbours within this of the query's width and height (m) vote…
+    pub const TOLERANCE_M: f32 = 0.25;
+    /// …when there are at least this many of them.
+    pub const MIN_VOTES: usize = 20;
+
+    pub fn observe(&mut self, b: &Box3d) {
+        self.shapes.push([b.size_m.y, b.size_m.z, b.size_m.x]);
+    }
+
+    pub fn len(&self) -> usize {
+        self.shapes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.shapes.is_empty()
+    }
+
+    /// The median length of the measured objects as wide and as high as `b`, if enough.
+    pub fn length_for(&self, b: &Box3d) -> Option<f32> {
+        let t = Self::TOLERANCE_M;
+        let mut ls: Vec<f32> = self
+            .shapes
+            .iter()
+            .filter(|s| (s[0] - b.size_m.y).abs() <= t && (s[1] - b.size_m.z).abs() <= t)
+            .map(|s| s[2])
+            .collect();
+        if ls.len() < Self::MIN_VOTES {
+            return None;
+        }
+        let mid = ls.len() / 2;
+        Some(*ls.select_nth_unstable_by(mid, f32::total_cmp).1)
+    }
+}
+
+/// `b` (vehicle frame, LiDAR at the origin) lengthened to `length_m` on its far side, the
+/// side the sensor cannot see; a box at least that long is returned as it is.
+pub fn complete_length(b: &Box3d, length_m: f32) -> Box3d {
+    if !(length_m > b.size_m.x) {
+        return *b;
+    }
+    let (sin, cos) = b.yaw_rad.sin_cos();
+    // The far end lies along +axis when the centre is ahead of the sensor along it.
+    let ahead = cos * b.center_m.x + sin * b.center_m.y;
+    let shift = 0.5 * (length_m - b.size_m.x) * if ahead >= 0.0 { 1.0 } else { -1.0 };
+    let mut out = *b;
+    out.center_m.x += cos * shift;
+    out.center_m.y += sin * shift;
+    out.size_m.x = length_m;
+    out
+}
+
+/// Reused buffers: candidate points in the box's frame, the grid and the BFS queue.
+#[derive(Default)]
+struct Scratch {
+    local: Vec<[f32; 3]>,
+    azimuth: Vec<f32>,
+    /// Road points inside the label's footprint (its frame, u v).
+    road: Vec<[f32; 2]>,
+    grid: HashMap<(i32, i32, i32), Vec<u32>>,
+    in_cluster: Vec<bool>,
+    queue: Vec<u32>,
+}
+
+fn refine_box(
+    b: &Box3d,
+    points: &[[f32; 4]],
+    ground_z_m: f32,
+    p: &RefineParams,
+    s: &mut Scratch,
+) -> Refined {
+    let (sin, cos) = b.yaw_rad.sin_cos();
+    let (half_l, half_w) = (0.5 * b.size_m.x, 0.5 * b.size_m.y);
+    let (win_u, win_v) = (half_l + p.search_length_m, half_w + p.search_width_m);
+    let z_lo = ground_z_m + p.ground_clearance_m;
+    let z_hi = ground_z_m + p.max_size_m[2] + p.link_m;
+    let to_local = |x: f32, y: f32| {
+        let (dx, dy) = (x - b.center_m.x, y - b.center_m.y);
+        (cos * dx + sin * dy, -sin * dx + cos * dy)
+    };
+    let radius_sq = win_u * win_u + win_v * win_v;
+    s.local.clear();
+    s.azimuth.clear();
+    s.road.clear();
+    let road_lo = ground_z_m - p.ground_clearance_m;
+    for q in points {
+        let (dx, dy) = (q[0] - b.center_m.x, q[1] - b.center_m.y);
+        if dx * dx + dy * dy > radius_sq || q[2] <= road_lo || q[2] > z_hi {
+            continue;
+        }
+        let (u, v) = to_local(q[0], q[1]);
+        if u.abs() > win_u || v.abs() > win_v {
+            continue;
+        }
+        if q[2] <= z_lo {
+            // The road where a label is: the sensor sees through that part of the box.
+            if u.abs() <= half_l && v.abs() <= half_w {
+                s.road.push([u, v]);
+            }
+        } else {
+            s.local.push([u, v, q[2]]);
+            s.azimuth.push(q[1].atan2(q[0]));
+        }
+    }
+    // Seeds: the candidates inside the label's footprint grown by half a link (a label a
+    // little off still sits on its object).
+    s.in_cluster.clear();
+    s.in_cluster.resize(s.local.len(), false);
+    s.queue.clear();
+    let grow = 0.5 * p.link_m;
+    for (i, q) in s.local.iter().enumerate() {
+        if q[0].abs() <= half_l + grow && q[1].abs() <= half_w + grow {
+            s.in_cluster[i] = true;
+            s.queue.push(i as u32);
+        }
+    }
+    if (s.queue.len() as u32) < p.min_seed_points {
+        return Refined::FewPoints;
+    }
+    let cell = |q: &[f32; 3]| {
+        (
+            (q[0] / p.link_m).floor() as i32,
+            (q[1] / p.link_m).floor() as i32,
+            (q[2] / p.link_m).floor() as i32,
+        )
+    };
+    for v in s.grid.values_mut() {
+        v.clear();
+    }
+    for (i, q) in s.local.iter().enumerate() {
+        s.grid.entry(cell(q)).or_default().push(i as u32);
+    }
+    // Breadth-first growth over the grid's 27-neighbourhoods.
+    let link_sq = p.link_m * p.link_m;
+    let mut head = 0;
+    while head < s.queue.len() {
+        let q = s.local[s.queue[head] as usize];
+        head += 1;
+        let (cx, cy, cz) = cell(&q);
+        for ix in cx - 1..=cx + 1 {
+            for iy in cy - 1..=cy + 1 {
+                for iz in cz - 1..=cz + 1 {
+                    let Some(members) = s.grid.get(&(ix, iy, iz)) else {
+                        continue;
+                    };
+                    for &j in members {
+                        if s.in_cluster[j as usize] {
+                            continue;
+                        }
+                        let r = s.local[j as usize];
+                        let d = [r[0] - q[0], r[1] - q[1], r[2] - q[2]];
+                        if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= link_sq {
+                            s.in_cluster[j as usize] = true;
+                            s.queue.push(j);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let (mut u0, mut u1, mut v0, mut v1, mut z1) =
+        (f32::MAX, f32::MIN, f32::MAX, f32::MIN, f32::MIN);
+    // Within a degree of the field of view's edge: the object may go on outside it.
+    let fov_inner = p.fov_half_rad - 1f32.to_radians();
+    for &i in &s.queue {
+        let off = angle_diff(s.azimuth[i as usize], p.fov_center_rad);
+        if p.fov_half_rad < std::f32::consts::PI && off.abs() > fov_inner {
+            return Refined::NotOneObject(Why::Fov);
+        }
+        let q = s.local[i as usize];
+        u0 = u0.min(q[0]);
+        u1 = u1.max(q[0]);
+        v0 = v0.min(q[1]);
+        v1 = v1.max(q[1]);
+        z1 = z1.max(q[2]);
+    }
+    // A cluster touching the window's edge may go on beyond it.
+    let edge = p.link_m;
+    if u0 < -win_u + edge || u1 > win_u - edge || v0 < -win_v + edge || v1 > win_v - edge {
+        return Refined::NotOneObject(Why::Window);
+    }
+    if u1 - u0 > p.max_size_m[0] || v1 - v0 > p.max_size_m[1] || z1 - ground_z_m > p.max_size_m[2] {
+        return Refined::NotOneObject(Why::TooLarge);
+    }
+    let (mut ua, mut ub) = fit_axis(u0, u1, b.size_m.x);
+    let (mut va, mut vb) = fit_axis(v0, v1, b.size_m.y);
+    // A part of the label beyond the points where the sensor sees the road is empty: trim.
+    let seen_road = |ua: f32, ub: f32, va: f32, vb: f32| {
+        s.road
+            .iter()
+            .filter(|r| r[0] >= ua && r[0] <= ub && r[1] >= va && r[1] <= vb)
+            .count()
+            >= ROAD_POINTS_SEEN
+    };
+    let tol = TRIM_TOLERANCE_M;
+    if u0 - ua > tol && seen_road(ua, u0 - tol, v0, v1) {
+        ua = u0;
+    }
+    if ub - u1 > tol && seen_road(u1 + tol, ub, v0, v1) {
+        ub = u1;
+    }
+    if v0 - va > tol && seen_road(ua, ub, va, v0 - tol) {
+        va = v0;
+    }
+    if vb - v1 > tol && seen_road(ua, ub, v1 + tol, vb) {
+        vb = v1;
+    }
+    let (cu, l) = (0.5 * (ua + ub), ub - ua);
+    let (cv, w) = (0.5 * (va + vb), vb - va);
+    let h = b.size_m.z.max(z1 - ground_z_m);
+    let center = glam::Vec3::new(
+        b.center_m.x + cos * cu - sin * cv,
+        b.center_m.y + sin * cu + cos * cv,
+        ground_z_m + 0.5 * h,
+    );
+    let refined = Box3d::new(center, glam::Vec3::new(l, w, h), b.yaw_rad);
+    if invs_geometry::bev_iou(&refined, b) < p.min_iou_with_label {
+        return Refined::NotOneObject(Why::Moved);
+    }
+    // The sensor sees a side (it is off the box's sides) and the points span the length.
+    let sv = -sin * (-b.center_m.x) + cos * (-b.center_m.y) - cv;
+    let observed = sv.abs() > 0.5 * w + 0.3 && u1 - u0 >= b.size_m.x;
+    Refined::Box(refined, observed)
+}
+
+/// `a − b` wrapped into (−π, π].
+fn angle_diff(a: f32, b: f32) -> f32 {
+    let d = (a - b).rem_euclid(std::f32::consts::TAU);
+    if d > std::f32::consts::PI {
+        d - std::f32::consts::TAU
+    } else {
+        d
+    }
+}
+
+/// One box axis: the label's interval `[-size/2, size/2]` (its own frame) grown to hold the
+/// cluster's observed interval `[lo, hi]`. The box never shrinks here and never moves off its
+/// points: a face cut by an occluder is no face. (It is trimmed where the road shows through.)
+fn fit_axis(lo: f32, hi: f32, size: f32) -> (f32, f32) {
+    (lo.min(-0.5 * size), hi.max(0.5 * size))
+}
+
+/// Road points that show a strip of a label to be empty…
+const ROAD_POINTS_SEEN: usize = 3;
+/// …when the strip reaches this far beyond the object's points (m).
+const TRIM_TOLERANCE_M: f32 = 0.2;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Vec3;
+
+    const SENSOR_HEIGHT_M: f32 = 2.5;
+    const GROUND_Z_M: f32 = -SENSOR_HEIGHT_M;
+
+    /// A box standing on the road, centre (x, y), size (l, w, h), heading `yaw`.
+    fn standing(x: f32, y: f32, l: f32, w: f32, h: f32, yaw: f32) -> Box3d {
+        Box3d::new(
+            Vec3::new(x, y, GROUND_Z_M + 0.5 * h),
+            Vec3::new(l, w, h),
+            yaw,
+        )
+    }
+
+    /// The faces of `b` the sensor at the origin sees (a convex box hides nothing else of
+    /// itself), sampled every 0.1 m, plus a patch of road around it.
+    fn cloud_of(b: &Box3d) -> Vec<[f32; 4]> {
+        let (sin, cos) = b.yaw_rad.sin_cos();
+        let (hl, hw, hh) = (0.5 * b.size_m.x, 0.5 * b.size_m.y, 0.5 * b.size_m.z);
+        let world = |u: f32, v: f32, z: f32| {
+            [
+                b.center_m.x + cos * u - sin * v,
+                b.center_m.y + sin * u + cos * v,
+                b.center_m.z + z,
+                0.5,
+            ]
+        };
+        let steps = |half: f32| {
+            let n = (2.0 * half / 0.1).round() as i32;
+            (0..=n).map(move |i| -half + 2.0 * half * i as f32 / n as f32)
+        };
+        let mut out = Vec::new();
+        // (normal in the box frame, the face's samples)
+        for (nu, nv) in [(1.0f32, 0.0f32), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
+            let face = world(nu * hl, nv * hw, 0.0);
+            let n_world = [cos * nu - sin * nv, sin * nu + cos * nv];
+            if n_world[0] * -face[0] + n_world[1] * -face[1] <= 0.0 {
+                continue;
+            }
+            let half_along = if nu != 0.0 { hw } else { hl };
+            for t in steps(half_along) {
+                for z in steps(hh) {
+                    let (u, v) = if nu != 0.0 {
+                        (nu * hl, t)
+                    } else {
+                        (t, nv * hw)
+                    };
+                    out.push(world(u, v, z));
+                }
+            }
+        }
+        // The roof, seen from above when lower than the sensor.
+        if b.center_m.z + hh < 0.0 {
+            for u in steps(hl) {
+                for v in steps(hw) {
+                    out.push(world(u, v, hh));
+                }
+            }
+        }
+        // The road, where the box does not hide it (the ray from the sensor to it misses the box).
+        let inside = |q: [f32; 3]| {
+            let (dx, dy) = (q[0] - b.center_m.x, q[1] - b.center_m.y);
+            (cos * dx + sin * dy).abs() <= hl
+                && (-sin * dx + cos * dy).abs() <= hw
+                && (q[2] - b.center_m.z).abs() <= hh
+        };
+        for i in -20..=20 {
+            for j in -20..=20 {
+                let r = [
+                    b.center_m.x + 0.3 * i as f32,
+                    b.center_m.y + 0.3 * j as f32,
+                    GROUND_Z_M,
+                ];
+                let hidden = (1..=200).any(|k| {
+                    let t = k as f32 / 200.0;
+                    inside([t * r[0], t * r[1], t * (r[2] + 0.01)])
+                });
+                if !hidden {
+                    out.push([r[0], r[1], r[2], 0.1]);
+                }
+            }
+        }
+        out
+    }
+
+    fn params() -> RefineParams {
+        RefineParams {
+            fov_center_rad: 0.0,
+            fov_half_rad: 45f32.to_radians(),
+            ..RefineParams::default()
+        }
+    }
+
+    fn refine_one(label: Box3d, cloud: &[[f32; 4]]) -> (Box3d, bool, RefineStats) {
+        let mut labels = [Detection::new(label, 0.8)];
+        let mut observed = Vec::new();
+        let s = refine_labels(
+            &mut labels,
+            cloud,
+            SENSOR_HEIGHT_M,
+            &params(),
+            &mut observed,
+        );
+        (labels[0].bbox, observed[0], s)
+    }
+
+    fn close(a: f32, b: f32, tol: f32) -> bool {
+        (a - b).abs() <= tol
+    }
+
+    #[test]
+    fn a_car_sized_label_grows_to_the_van_it_sits_on() {
+        // Ahead and to the left: the sensor sees the van's rear and its right side.
+        let van = standing(20.0, 6.0, 5.2, 2.0, 2.1, 0.0);
+        let label = standing(19.0, 6.1, 4.2, 1.8, 1.6, 0.0);
+        let (b, observed, s) = refine_one(label, &cloud_of(&van));
+        assert_eq!(s.refined, 1, "{s:?}");
+        assert!(observed, "the side is in view: the length is measured");
+        assert!(close(b.size_m.x, 5.2, 0.15), "{b:?}");
+        assert!(close(b.size_m.z, 2.1, 0.15), "{b:?}");
+        assert!(close(b.center_m.x, 20.0, 0.1), "{b:?}");
+        assert!(invs_geometry::bev_iou(&b, &van) > 0.85, "{b:?}");
+    }
+
+    #[test]
+    fn a_true_box_stays_where_it_is() {
+        for (x, y, yaw) in [(15.0, -4.0, 0.3), (30.0, 8.0, 1.2), (40.0, 0.0, 0.0)] {
+            let car = standing(x, y, 4.6, 1.85, 1.45, yaw);
+            let (b, _, _) = refine_one(car, &cloud_of(&car));
+            assert!(invs_geometry::bev_iou(&b, &car) > 0.95, "{car:?} -> {b:?}");
+        }
+    }
+
+    #[test]
+    fn a_van_seen_from_behind_takes_its_length_from_the_size_prior() {
+        // Straight ahead and taller than the sensor: only the rear face is seen, neither a
+        // side nor the roof shows the length.
+        let van = standing(20.0, 0.0, 5.2, 2.0, 2.8, 0.0);
+        let label = standing(19.7, 0.0, 4.2, 2.0, 2.8, 0.0);
+        let (b, observed, _) = refine_one(label, &cloud_of(&van));
+        assert!(!observed);
+        // Flush with the rear face the label missed by 0.2 m; no point shows the rest.
+        assert!(close(b.center_m.x - 0.5 * b.size_m.x, 17.4, 0.02), "{b:?}");
+        assert!(close(b.size_m.x, 4.4, 0.02), "{b:?}");
+        let mut prior = SizePrior::default();
+        assert_eq!(prior.length_for(&b), None);
+        // Vans the fleet saw from the side, and sedans of another height.
+        for i in 0..SizePrior::MIN_VOTES {
+            prior.observe(&standing(0.0, 0.0, 5.1 + 0.01 * i as f32, 2.0, 2.8, 0.0));
+            prior.observe(&standing(0.0, 0.0, 4.6, 1.85, 1.45, 0.0));
+        }
+        let l = prior.length_for(&b).expect("enough vans");
+        assert!(close(l, 5.2, 0.02), "{l}");
+        let done = complete_length(&b, l);
+        // Lengthened on the far side: the rear face stays where the points are.
+        assert!(
+            close(done.center_m.x - 0.5 * done.size_m.x, 17.4, 0.05),
+            "{done:?}"
+        );
+        assert!(invs_geometry::bev_iou(&done, &van) > 0.9, "{done:?}");
+    }
+
+    #[test]
+    fn lengthening_goes_away_from_the_sensor_either_way() {
+        let ahead = standing(10.0, 0.0, 4.0, 1.8, 1.5, 0.0);
+        assert!(close(complete_length(&ahead, 5.0).center_m.x, 10.5, 1e-5));
+        // Heading back towards the sensor: the far side is still further away.
+        let facing = standing(10.0, 0.0, 4.0, 1.8, 1.5, std::f32::consts::PI);
+        assert!(close(complete_length(&facing, 5.0).center_m.x, 10.5, 1e-4));
+        assert_eq!(complete_length(&ahead, 3.0), ahead, "never shortened");
+        assert_eq!(complete_length(&ahead, f32::NAN), ahead);
+    }
+
+    #[test]
+    fn an_object_cut_by_the_field_of_view_is_left_as_it_was() {
+        // At ~44° azimuth: its far part lies outside the 90° field of view.
+        let car = standing(10.0, 9.8, 4.6, 1.85, 1.45, 0.0);
+        let label = standing(10.0, 9.8, 3.8, 1.6, 1.4, 0.0);
+        let cloud: Vec<_> = cloud_of(&car)
+            .into_iter()
+            .filter(|p| p[1].atan2(p[0]).abs() <= 45f32.to_radians())
+            .collect();
+        let (b, observed, s) = refine_one(label, &cloud);
+        assert_eq!((b, observed, s.not_one_object), (label, false, 1));
+    }
+
+    #[test]
+    fn a_wall_is_no_vehicle_and_an_empty_box_no_seed() {
+        let wall = standing(20.0, 6.0, 30.0, 0.3, 3.0, 0.0);
+        let label = standing(20.0, 5.5, 4.2, 1.8, 1.6, 0.0);
+        let (b, _, s) = refine_one(label, &cloud_of(&wall));
+        assert_eq!((b, s.not_one_object), (label, 1));
+        let (b, _, s) = refine_one(label, &[]);
+        assert_eq!((b, s.few_points), (label, 1));
+    }
+}
