@@ -291,3 +291,52 @@ fn replayed_frames_reach_every_client() {
     );
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+/// `experiment --labels-only` stops after the labels: labels.json and no results; the label
+/// refinement changes EDFL boxes, never the perfect labels, and the recall by body type covers
+/// every perfect label.
+#[test]
+fn labels_only_reports_the_labels_with_and_without_refinement() {
+    let run = |name: &str, sets: &[&str]| {
+        let out = std::env::temp_dir().join(format!(
+            "invs_experiment_labels_{name}_{}",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&out);
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_invs-runtime"));
+        cmd.current_dir(workspace_root()).args([
+            "experiment",
+            "--config",
+            "config/smoke.toml",
+            "--labels-only",
+        ]);
+        for s in sets {
+            cmd.args(["--set", s]);
+        }
+        let o = cmd.arg("--out").arg(&out).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("precision / recall"));
+        assert!(!out.join("results.json").exists());
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("labels.json")).unwrap())
+                .unwrap();
+        let _ = std::fs::remove_dir_all(&out);
+        v
+    };
+    let plain = run("plain", &[]);
+    let refined = run(
+        "refined",
+        &["learning.kd_refine=true", "learning.kd_discover=true"],
+    );
+    let n = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap();
+    assert!(n(&plain, "perfect_labels") > 0);
+    assert_eq!(n(&plain, "perfect_labels"), n(&refined, "perfect_labels"));
+    assert_eq!(n(&plain, "edfl_refined"), 0);
+    assert!(n(&refined, "edfl_refined") > 0, "{refined}");
+    let by_kind = plain["edfl_recall_by_kind"].as_object().unwrap();
+    let total: u64 = by_kind
+        .values()
+        .map(|k| k["perfect"].as_u64().unwrap())
+        .sum();
+    assert_eq!(total, n(&plain, "perfect_labels"));
+}

@@ -7,8 +7,8 @@ use super::data::TrainFrame;
 use invs_fusion::{FusedMap, Fuser, FusionConfig, Method};
 use invs_geometry::{Box3d, Detection, bev_iou, iou_3d};
 use invs_learning::{
-    LabelStats, LearningConfig, RefineStats, SizePrior, TruthView, complete_length, edfl_labels,
-    refine_labels, student_mask, teacher_labels,
+    LabelRefiner, LabelStats, LearningConfig, MeasuredFrame, TruthView, edfl_labels, student_mask,
+    teacher_labels,
 };
 use invs_perception::dataset::{PointSource, Sample};
 use invs_sim::config::LidarConfig;
@@ -51,6 +51,12 @@ pub struct LabelReport {
     pub edfl_size_prior_shapes: u64,
     #[serde(default)]
     pub edfl_lengthened: u64,
+    /// Labels discovered on clusters no label explained (`kd_discover`), and those kept (a
+    /// single face whose length the size prior cannot give is dropped).
+    #[serde(default)]
+    pub edfl_discovered: u64,
+    #[serde(default)]
+    pub edfl_discovered_kept: u64,
     /// Global-map objects dropped for scoring below `kd_min_score`.
     pub edfl_low_score_dropped: u64,
     /// EDFL candidates outside the vehicle's region / with too few of its points.
@@ -107,7 +113,8 @@ struct Pending {
     /// Index of its sample in `edfl[k]`, if it trains on it.
     sample: Option<usize>,
     kd: Vec<Detection>,
-    observed: Vec<bool>,
+    /// What the label refiner measured, to be completed.
+    measured: Option<MeasuredFrame>,
     teach: Vec<Detection>,
     teach_kinds: Vec<&'static str>,
 }
@@ -240,9 +247,13 @@ pub fn build(
     let mut fuser = Fuser::new(fcfg)?;
     let mut map = FusedMap::new();
     let edfl_p = lcfg.edfl();
-    let refine_p = lcfg.refine(lidar.horizontal_center_deg, lidar.horizontal_fov_deg);
-    let mut refine_stats = RefineStats::default();
-    let mut prior = SizePrior::default();
+    // Measured over every frame first, so that the size prior knows the whole phase.
+    let mut refiner = LabelRefiner::new(
+        lcfg,
+        sensor_height_m,
+        lidar.horizontal_center_deg,
+        lidar.horizontal_fov_deg,
+    );
     let mut pending: Vec<Pending> = Vec::new();
     let teacher_p = lcfg.teacher();
     let mut report = LabelReport {
@@ -291,21 +302,8 @@ pub fn build(
                     &mut kd_ignore,
                 ),
             );
-            let mut observed = Vec::new();
-            if let Some(rp) = &refine_p {
-                refine_stats.add(refine_labels(
-                    &mut kd,
-                    cloud,
-                    sensor_height_m,
-                    rp,
-                    &mut observed,
-                ));
-                for (d, _) in kd.iter().zip(&observed).filter(|(_, o)| **o) {
-                    prior.observe(&d.bbox);
-                }
-            }
+            let measured = refiner.as_mut().map(|r| r.measure(&mut kd, cloud));
             report.perfect_labels += teach.len() as u64;
-            report.edfl_labels += kd.len() as u64;
             report.edfl_ignored += kd_ignore.len() as u64;
             report.perfect_ignored += teach_ignore.len() as u64;
             if is_student(k) {
@@ -317,7 +315,7 @@ pub fn build(
                 k,
                 sample: use_edfl.then_some(edfl[k].len()),
                 kd: kd.clone(),
-                observed,
+                measured,
                 teach: teach.clone(),
                 teach_kinds,
             });
@@ -347,31 +345,30 @@ pub fn build(
     }
     // Second pass: the lengths no point measured, from the lengths the fleet measured.
     for p in &mut pending {
-        if refine_p.is_some() {
-            for (d, _) in p.kd.iter_mut().zip(&p.observed).filter(|(_, o)| !**o) {
-                if let Some(l) = prior.length_for(&d.bbox) {
-                    let b = complete_length(&d.bbox, l);
-                    if b != d.bbox {
-                        report.edfl_lengthened += 1;
-                    }
-                    d.bbox = b;
-                }
-            }
+        if let (Some(r), Some(m)) = (refiner.as_mut(), &p.measured) {
+            r.complete(&mut p.kd, m);
             if let Some(i) = p.sample {
                 edfl[p.k][i].boxes = p.kd.iter().map(|x| x.bbox).collect();
             }
         }
+        report.edfl_labels += p.kd.len() as u64;
         agreement.add(&p.kd, &p.teach);
         for (t, kind) in p.teach.iter().zip(&p.teach_kinds) {
             agreement.add_kind(kind, &t.bbox, &p.kd);
         }
     }
-    report.edfl_size_prior_shapes = prior.len() as u64;
+    if let Some(r) = &refiner {
+        let st = r.stats;
+        tracing::info!(?st, "labels refined on the vehicles' points");
+        report.edfl_size_prior_shapes = r.prior().len() as u64;
+        report.edfl_refined = st.refine.refined as u64;
+        report.edfl_refine_few_points = st.refine.few_points as u64;
+        report.edfl_refine_not_one_object = st.refine.not_one_object as u64;
+        report.edfl_lengthened = st.lengthened as u64;
+        report.edfl_discovered = st.discovered as u64;
+        report.edfl_discovered_kept = st.discovered_kept as u64;
+    }
     report.edfl_outside_region = edfl_stats.outside_region as u64;
-    report.edfl_refined = refine_stats.refined as u64;
-    report.edfl_refine_few_points = refine_stats.few_points as u64;
-    report.edfl_refine_not_one_object = refine_stats.not_one_object as u64;
-    tracing::info!(?refine_stats, "label refinement");
     report.edfl_too_few_points = edfl_stats.too_few_points as u64;
     agreement.finish(&mut report);
     Ok(LabelSets {

@@ -13,7 +13,8 @@
 use invs_geometry::{Box3d, Detection, Pose};
 use invs_learning::local::LocalTrainer;
 use invs_learning::{
-    GlobalModel, KdMode, LearningConfig, Manifest, TruthView, edfl_labels, teacher_labels, wire,
+    GlobalModel, KdMode, LabelRefiner, LearningConfig, Manifest, RefinerStats, TruthView,
+    edfl_labels, teacher_labels, wire,
 };
 use invs_msgs::{FrameHeader, GLOBAL_MAP_CAPACITY, GlobalMap, MapHeader, TeacherList};
 use invs_perception::config::TrainConfig;
@@ -122,6 +123,9 @@ pub struct Learner {
     maps: Pending<MapLabel>,
     global: Vec<Detection>,
     scratch: Vec<Detection>,
+    /// EDFL labels refined and discovered on the vehicle's own points (`kd_refine`,
+    /// `kd_discover`), each frame completed with the size prior learnt so far.
+    refiner: Option<LabelRefiner>,
     pub stats: LearnerStats,
 }
 
@@ -181,11 +185,24 @@ impl Learner {
             maps,
             global: Vec::with_capacity(GLOBAL_MAP_CAPACITY),
             scratch: Vec::with_capacity(GLOBAL_MAP_CAPACITY),
+            refiner: None,
             stats: LearnerStats {
                 scheduled_frames: n as u32,
                 ..Default::default()
             },
         }
+    }
+
+    /// Refines the EDFL labels on the kept clouds (see [`LabelRefiner`]). Off the deadline
+    /// path, but not allocation-free: its grids and clusters grow with the cloud.
+    pub fn with_refiner(mut self, refiner: Option<LabelRefiner>) -> Self {
+        self.refiner = refiner;
+        self
+    }
+
+    /// What the label refiner did so far.
+    pub fn refiner_stats(&self) -> Option<RefinerStats> {
+        self.refiner.as_ref().map(|r| r.stats)
     }
 
     /// Whether the cloud of `scenario_frame` is to be kept.
@@ -242,6 +259,7 @@ impl Learner {
                         m.student,
                         &mut self.global,
                         &mut self.scratch,
+                        self.refiner.as_mut(),
                         &mut self.stats,
                     );
                 }
@@ -288,6 +306,7 @@ impl Learner {
                 student,
                 &mut self.global,
                 &mut self.scratch,
+                self.refiner.as_mut(),
                 &mut self.stats,
             ),
             None if self.cfg.is_training_frame(h.scenario_frame) => {
@@ -376,6 +395,7 @@ fn label_from_map(
     student: bool,
     global: &mut Vec<Detection>,
     scratch: &mut Vec<Detection>,
+    refiner: Option<&mut LabelRefiner>,
     stats: &mut LearnerStats,
 ) {
     let n = (map.count as usize).min(map.objects.len());
@@ -384,7 +404,7 @@ fn label_from_map(
     global.extend(objs.iter().map(crate::convert::detection_from_map));
     scratch.clear();
     f.ignore.clear();
-    let s = edfl_labels(
+    edfl_labels(
         global,
         &f.world_from_vehicle,
         &f.points,
@@ -392,12 +412,16 @@ fn label_from_map(
         scratch,
         &mut f.ignore,
     );
+    if let Some(r) = refiner {
+        let m = r.measure(scratch, &f.points);
+        r.complete(scratch, &m);
+    }
     f.labels.clear();
     f.labels.extend(scratch.iter().map(|d| d.bbox));
     f.labelled = true;
     f.student = student;
     stats.labelled_frames += 1;
-    stats.labels += s.kept as u64;
+    stats.labels += scratch.len() as u64;
     stats.student_frames += f.student as u32;
 }
 
@@ -623,6 +647,61 @@ mod tests {
         assert_eq!(s[0].frame, 3);
         assert!((s[0].boxes[0].center_m.x - 10.0).abs() < 1e-4);
         assert!(!l.wants(0), "collection ends with the hand-over");
+    }
+
+    /// With `kd_refine`, a car-sized label on a van grows to the van's points before training.
+    #[test]
+    fn a_refiner_grows_the_labels_to_the_points_they_sit_on() {
+        // A van 5.2 m long ahead on the left (vehicle frame, road at z = -2.5): its right
+        // side and its rear face, every 0.2 m.
+        let mut pts = Vec::new();
+        for i in 0..=26 {
+            for j in 0..=8 {
+                let z = -2.1 + 0.2 * j as f32;
+                pts.push([9.4 + 0.2 * i as f32, 3.0, z, 1.0]);
+                if i <= 10 {
+                    pts.push([9.4, 3.0 + 0.2 * i as f32, z, 1.0]);
+                }
+            }
+        }
+        let label_length = |refine: bool| {
+            let c = LearningConfig {
+                kd_refine: refine,
+                ..cfg(KdMode::Edfl)
+            };
+            let refiner = LabelRefiner::new(&c, 2.5, 0.0, 90.0);
+            assert_eq!(refiner.is_some(), refine);
+            let mut l = Learner::new(&c, 0, 60, pts.len()).with_refiner(refiner);
+            l.keep(&header(103, 3), &pts);
+            let mut map = empty_map();
+            map.count = 1;
+            map.objects[0] = MapObject {
+                center_m: [110.9, 4.0, -1.7],
+                size_m: [4.0, 1.8, 1.5],
+                score: 0.9,
+                ..Default::default()
+            };
+            l.on_map(
+                &MapHeader {
+                    frame: 103,
+                    scenario_frame: 3,
+                    ..Default::default()
+                },
+                &map,
+            );
+            assert_eq!(l.stats.labels, 1);
+            let s = l.take_samples(2.5);
+            let b = s[0].boxes[0];
+            (b.center_m.x + 0.5 * b.size_m.x, b.size_m.x)
+        };
+        let (front, length) = label_length(false);
+        assert!(
+            (front - 12.9).abs() < 1e-4 && length == 4.0,
+            "{front} {length}"
+        );
+        let (front, length) = label_length(true);
+        assert!((front - 14.6).abs() < 0.05, "{front}");
+        assert!(length > 5.2, "{length}");
     }
 
     #[test]

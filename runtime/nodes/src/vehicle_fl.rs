@@ -97,7 +97,13 @@ impl VehicleFl {
             k,
             cfg.scenario.frames,
             cfg.lidar.rays().max(1),
-        );
+        )
+        .with_refiner(invs_learning::LabelRefiner::new(
+            &cfg.learning,
+            cfg.lidar.mount_height_m as f32,
+            cfg.lidar.horizontal_center_deg,
+            cfg.lidar.horizontal_fov_deg,
+        ));
         let setup = WorkerSetup {
             vehicle: k,
             network: det.net.clone(),

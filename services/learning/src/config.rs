@@ -98,6 +98,11 @@ pub struct LearningConfig {
     /// Refinement: a cluster larger than this (length, width, height; m) is not one vehicle
     /// and leaves the label as it was.
     pub kd_refine_max_size_m: [f32; 3],
+    /// EDFL: each vehicle also labels the clusters of its own points that no label explains
+    /// and that stand taller than `kd_discover_min_height_m` ([`crate::discover`]): the
+    /// vehicles a cloud trained on cars does not see.
+    pub kd_discover: bool,
+    pub kd_discover_min_height_m: f32,
     /// Vehicle k's detection region, x range in its own frame (m), inclusive.
     pub kd_region_x_m: [f32; 2],
     /// Vehicle k's detection region, y range in its own frame (m), inclusive.
@@ -180,6 +185,8 @@ impl Default for LearningConfig {
             kd_refine_link_m: 0.6,
             kd_refine_search_m: [4.0, 1.0],
             kd_refine_max_size_m: [12.0, 3.0, 4.2],
+            kd_discover: false,
+            kd_discover_min_height_m: 2.5,
             kd_region_x_m: [0.0, 80.0],
             kd_region_y_m: [-40.0, 40.0],
             student_l2_threshold: 0.5,
@@ -281,6 +288,19 @@ impl LearningConfig {
         })
     }
 
+    /// The label discovery's parameters (sizes and link shared with the refinement); `None`
+    /// when `kd_discover` is off.
+    pub fn discover(&self, fov_center_deg: f64, fov_deg: f64) -> Option<crate::DiscoverParams> {
+        self.kd_discover.then(|| crate::DiscoverParams {
+            link_m: self.kd_refine_link_m,
+            min_height_m: self.kd_discover_min_height_m,
+            max_size_m: self.kd_refine_max_size_m,
+            fov_center_rad: fov_center_deg.to_radians() as f32,
+            fov_half_rad: (0.5 * fov_deg).to_radians() as f32,
+            ..crate::DiscoverParams::default()
+        })
+    }
+
     /// The perfect-FL teacher parameters.
     pub fn teacher(&self) -> crate::TeacherParams {
         crate::TeacherParams {
@@ -369,6 +389,13 @@ impl Validate for LearningConfig {
         for v in self.kd_refine_max_size_m {
             check_range(s, "kd_refine_max_size_m", v, 0.1, 100.0)?;
         }
+        check_range(
+            s,
+            "kd_discover_min_height_m",
+            self.kd_discover_min_height_m,
+            0.5,
+            self.kd_refine_max_size_m[2],
+        )?;
         check_interval(s, "kd_region_x_m", self.kd_region_x_m, -1000.0, 1000.0)?;
         check_interval(s, "kd_region_y_m", self.kd_region_y_m, -1000.0, 1000.0)?;
         check_range(

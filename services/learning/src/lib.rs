@@ -10,6 +10,7 @@
 //!   `accept_failures`, deterministic client order, round stats).
 //! - [`wire`]: the byte format of uploads and of the global-model broadcast.
 //! - [`kd`]: perfect-FL (teacher) and EDFL (ensemble) labels.
+//! - [`discover`]: EDFL labels for the clusters no label explains (`kd_discover`).
 //! - [`refine`]: EDFL labels refined on the vehicle's own points (`kd_refine`).
 //! - [`student`]: the student-set rule (`student_mask` on a fused frame with feature `fusion`).
 //! - `perception` (feature `perception`): conversions from/to the detector's `Param` tensors.
@@ -19,7 +20,9 @@
 //! A pure library: no transport, no clock, no iceoryx2.
 
 pub mod aggregate;
+pub mod cluster;
 pub mod config;
+pub mod discover;
 pub mod fedavg_stream;
 pub mod kd;
 #[cfg(feature = "perception")]
@@ -30,6 +33,8 @@ pub mod perception;
 pub mod refine;
 pub mod round;
 pub mod student;
+#[cfg(test)]
+mod test_cloud;
 pub mod wire;
 
 pub use aggregate::{
@@ -37,13 +42,17 @@ pub use aggregate::{
     fedavg_into, l2_distance, median_into, proximal_loss, trimmed_mean_into, validate_update,
 };
 pub use config::{AggregatorKind, KdMode, KdRelabel, LearningConfig};
+pub use discover::{DiscoverParams, DiscoverScratch, discover_labels};
 pub use fedavg_stream::FedAvgAccumulator;
 pub use kd::{
     DetectionRegion, EdflParams, LabelStats, PointCounter, TeacherParams, TeacherScope, TruthView,
     edfl_labels, teacher_labels, teacher_labels_world,
 };
 pub use model::{GlobalModel, Manifest, ModelError, ModelUpdate, TensorSpec};
-pub use refine::{RefineParams, RefineStats, SizePrior, complete_length, refine_labels};
+pub use refine::{
+    LabelRefiner, MeasuredFrame, RefineParams, RefineStats, RefinerStats, SizePrior,
+    complete_length, refine_labels,
+};
 pub use round::{FlServer, RoundError, RoundPolicy, RoundStats, RoundStatus, SkipReason};
 #[cfg(feature = "fusion")]
 pub use student::student_mask;

@@ -11,8 +11,8 @@
 //! A cluster that is larger than any vehicle (a wall, two cars touching) or that runs out of
 //! the search window leaves the label as it was.
 
+use crate::cluster::Grower;
 use invs_geometry::{Box3d, Detection};
-use std::collections::HashMap;
 
 /// How labels are refined (`[learning] kd_refine_*`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -123,6 +123,124 @@ pub fn refine_labels(
     s
 }
 
+/// The labels of one frame after [`LabelRefiner::measure`]: which lengths the points
+/// measured, and where the discovered labels begin.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct MeasuredFrame {
+    pub length_observed: Vec<bool>,
+    pub first_discovered: usize,
+}
+
+/// What a [`LabelRefiner`] did, summed over its frames.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RefinerStats {
+    pub refine: RefineStats,
+    /// Labels discovered, and those kept by [`LabelRefiner::complete`].
+    pub discovered: u32,
+    pub discovered_kept: u32,
+    /// Labels lengthened from the size prior.
+    pub lengthened: u32,
+}
+
+/// A vehicle's labels on its own points, frame after frame: refinement, discovery and the
+/// size prior they share. The offline experiment measures every frame before it completes
+/// any (the prior then knows the whole phase); a live vehicle completes each frame at once
+/// with the prior so far.
+#[derive(Debug)]
+pub struct LabelRefiner {
+    refine: Option<RefineParams>,
+    discover: Option<crate::DiscoverParams>,
+    region: crate::DetectionRegion,
+    sensor_height_m: f32,
+    prior: SizePrior,
+    scratch: crate::DiscoverScratch,
+    pub stats: RefinerStats,
+}
+
+impl LabelRefiner {
+    /// From `[learning]`, for a sensor `sensor_height_m` above the road whose horizontal field
+    /// of view is `fov_deg` wide around `fov_center_deg`; `None` when `kd_refine` and
+    /// `kd_discover` are both off.
+    pub fn new(
+        lcfg: &crate::LearningConfig,
+        sensor_height_m: f32,
+        fov_center_deg: f64,
+        fov_deg: f64,
+    ) -> Option<Self> {
+        let refine = lcfg.refine(fov_center_deg, fov_deg);
+        let discover = lcfg.discover(fov_center_deg, fov_deg);
+        (refine.is_some() || discover.is_some()).then(|| Self {
+            refine,
+            discover,
+            region: lcfg.region(),
+            sensor_height_m,
+            prior: SizePrior::default(),
+            scratch: crate::DiscoverScratch::default(),
+            stats: RefinerStats::default(),
+        })
+    }
+
+    pub fn prior(&self) -> &SizePrior {
+        &self.prior
+    }
+
+    /// Refines `labels` on `points` and appends the discovered ones; the lengths the points
+    /// measured join the size prior.
+    pub fn measure(&mut self, labels: &mut Vec<Detection>, points: &[[f32; 4]]) -> MeasuredFrame {
+        let mut observed = Vec::with_capacity(labels.len());
+        if let Some(rp) = &self.refine {
+            let s = refine_labels(labels, points, self.sensor_height_m, rp, &mut observed);
+            self.stats.refine.add(s);
+        }
+        observed.resize(labels.len(), false);
+        let first_discovered = labels.len();
+        if let Some(dp) = &self.discover {
+            self.stats.discovered += crate::discover_labels(
+                points,
+                labels,
+                self.sensor_height_m,
+                &self.region,
+                dp,
+                &mut self.scratch,
+                &mut observed,
+            );
+        }
+        for (d, _) in labels.iter().zip(&observed).filter(|(_, o)| **o) {
+            self.prior.observe(&d.bbox);
+        }
+        MeasuredFrame {
+            length_observed: observed,
+            first_discovered,
+        }
+    }
+
+    /// Lengthens from the size prior the labels of `labels` (as [`Self::measure`] left them)
+    /// whose length no point measured; drops a discovered face the prior cannot lengthen.
+    pub fn complete(&mut self, labels: &mut Vec<Detection>, f: &MeasuredFrame) {
+        let mut i = 0;
+        labels.retain_mut(|d| {
+            let observed = f.length_observed.get(i).copied().unwrap_or(true);
+            let discovered = i >= f.first_discovered;
+            i += 1;
+            if observed {
+                self.stats.discovered_kept += discovered as u32;
+                return true;
+            }
+            match self.prior.length_for(&d.bbox) {
+                Some(l) => {
+                    let b = complete_length(&d.bbox, l);
+                    self.stats.lengthened += (b != d.bbox) as u32;
+                    d.bbox = b;
+                    self.stats.discovered_kept += discovered as u32;
+                    true
+                }
+                // A discovered face whose length nobody measured is no box.
+                None => !discovered,
+            }
+        });
+    }
+}
+
 enum Refined {
     /// The refined box, and whether its length is measured.
     Box(Box3d, bool),
@@ -157,6 +275,8 @@ impl SizePrior {
     pub const TOLERANCE_M: f32 = 0.25;
     /// …when there are at least this many of them.
     pub const MIN_VOTES: usize = 20;
+    /// The quantile of their lengths taken.
+    pub const QUANTILE: f32 = 0.75;
 
     pub fn observe(&mut self, b: &Box3d) {
         self.shapes.push([b.size_m.y, b.size_m.z, b.size_m.x]);
@@ -170,7 +290,7 @@ impl SizePrior {
         self.shapes.is_empty()
     }
 
-    /// The median length of the measured objects as wide and as high as `b`, if enough.
+    /// The upper-quartile length of the measured objects as wide and as high as `b`, if enough.
     pub fn length_for(&self, b: &Box3d) -> Option<f32> {
         let t = Self::TOLERANCE_M;
         let mut ls: Vec<f32> = self
@@ -182,8 +302,10 @@ impl SizePrior {
         if ls.len() < Self::MIN_VOTES {
             return None;
         }
-        let mid = ls.len() / 2;
-        Some(*ls.select_nth_unstable_by(mid, f32::total_cmp).1)
+        // A measured length is a lower bound (an occluder cuts a side short, nothing makes it
+        // longer): an upper quantile, not the median.
+        let at = ((ls.len() - 1) as f32 * Self::QUANTILE).round() as usize;
+        Some(*ls.select_nth_unstable_by(at, f32::total_cmp).1)
     }
 }
 
@@ -211,8 +333,7 @@ struct Scratch {
     azimuth: Vec<f32>,
     /// Road points inside the label's footprint (its frame, u v).
     road: Vec<[f32; 2]>,
-    grid: HashMap<(i32, i32, i32), Vec<u32>>,
-    in_cluster: Vec<bool>,
+    grower: Grower,
     queue: Vec<u32>,
 }
 
@@ -258,60 +379,19 @@ fn refine_box(
     }
     // Seeds: the candidates inside the label's footprint grown by half a link (a label a
     // little off still sits on its object).
-    s.in_cluster.clear();
-    s.in_cluster.resize(s.local.len(), false);
+    s.grower.index(&s.local, p.link_m);
     s.queue.clear();
     let grow = 0.5 * p.link_m;
     for (i, q) in s.local.iter().enumerate() {
         if q[0].abs() <= half_l + grow && q[1].abs() <= half_w + grow {
-            s.in_cluster[i] = true;
+            s.grower.taken[i] = true;
             s.queue.push(i as u32);
         }
     }
     if (s.queue.len() as u32) < p.min_seed_points {
         return Refined::FewPoints;
     }
-    let cell = |q: &[f32; 3]| {
-        (
-            (q[0] / p.link_m).floor() as i32,
-            (q[1] / p.link_m).floor() as i32,
-            (q[2] / p.link_m).floor() as i32,
-        )
-    };
-    for v in s.grid.values_mut() {
-        v.clear();
-    }
-    for (i, q) in s.local.iter().enumerate() {
-        s.grid.entry(cell(q)).or_default().push(i as u32);
-    }
-    // Breadth-first growth over the grid's 27-neighbourhoods.
-    let link_sq = p.link_m * p.link_m;
-    let mut head = 0;
-    while head < s.queue.len() {
-        let q = s.local[s.queue[head] as usize];
-        head += 1;
-        let (cx, cy, cz) = cell(&q);
-        for ix in cx - 1..=cx + 1 {
-            for iy in cy - 1..=cy + 1 {
-                for iz in cz - 1..=cz + 1 {
-                    let Some(members) = s.grid.get(&(ix, iy, iz)) else {
-                        continue;
-                    };
-                    for &j in members {
-                        if s.in_cluster[j as usize] {
-                            continue;
-                        }
-                        let r = s.local[j as usize];
-                        let d = [r[0] - q[0], r[1] - q[1], r[2] - q[2]];
-                        if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= link_sq {
-                            s.in_cluster[j as usize] = true;
-                            s.queue.push(j);
-                        }
-                    }
-                }
-            }
-        }
-    }
+    s.grower.grow(&s.local, &mut s.queue);
     let (mut u0, mut u1, mut v0, mut v1, mut z1) =
         (f32::MAX, f32::MIN, f32::MAX, f32::MIN, f32::MIN);
     // Within a degree of the field of view's edge: the object may go on outside it.
@@ -373,12 +453,12 @@ fn refine_box(
     }
     // The sensor sees a side (it is off the box's sides) and the points span the length.
     let sv = -sin * (-b.center_m.x) + cos * (-b.center_m.y) - cv;
-    let observed = sv.abs() > 0.5 * w + 0.3 && u1 - u0 >= b.size_m.x;
+    let observed = sv.abs() > 0.5 * w + crate::discover::SIDE_IN_VIEW_M && u1 - u0 >= b.size_m.x;
     Refined::Box(refined, observed)
 }
 
 /// `a − b` wrapped into (−π, π].
-fn angle_diff(a: f32, b: f32) -> f32 {
+pub(crate) fn angle_diff(a: f32, b: f32) -> f32 {
     let d = (a - b).rem_euclid(std::f32::consts::TAU);
     if d > std::f32::consts::PI {
         d - std::f32::consts::TAU
@@ -402,90 +482,8 @@ const TRIM_TOLERANCE_M: f32 = 0.2;
 #[cfg(test)]
 mod tests {
     use super::*;
-    use glam::Vec3;
 
-    const SENSOR_HEIGHT_M: f32 = 2.5;
-    const GROUND_Z_M: f32 = -SENSOR_HEIGHT_M;
-
-    /// A box standing on the road, centre (x, y), size (l, w, h), heading `yaw`.
-    fn standing(x: f32, y: f32, l: f32, w: f32, h: f32, yaw: f32) -> Box3d {
-        Box3d::new(
-            Vec3::new(x, y, GROUND_Z_M + 0.5 * h),
-            Vec3::new(l, w, h),
-            yaw,
-        )
-    }
-
-    /// The faces of `b` the sensor at the origin sees (a convex box hides nothing else of
-    /// itself), sampled every 0.1 m, plus a patch of road around it.
-    fn cloud_of(b: &Box3d) -> Vec<[f32; 4]> {
-        let (sin, cos) = b.yaw_rad.sin_cos();
-        let (hl, hw, hh) = (0.5 * b.size_m.x, 0.5 * b.size_m.y, 0.5 * b.size_m.z);
-        let world = |u: f32, v: f32, z: f32| {
-            [
-                b.center_m.x + cos * u - sin * v,
-                b.center_m.y + sin * u + cos * v,
-                b.center_m.z + z,
-                0.5,
-            ]
-        };
-        let steps = |half: f32| {
-            let n = (2.0 * half / 0.1).round() as i32;
-            (0..=n).map(move |i| -half + 2.0 * half * i as f32 / n as f32)
-        };
-        let mut out = Vec::new();
-        // (normal in the box frame, the face's samples)
-        for (nu, nv) in [(1.0f32, 0.0f32), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
-            let face = world(nu * hl, nv * hw, 0.0);
-            let n_world = [cos * nu - sin * nv, sin * nu + cos * nv];
-            if n_world[0] * -face[0] + n_world[1] * -face[1] <= 0.0 {
-                continue;
-            }
-            let half_along = if nu != 0.0 { hw } else { hl };
-            for t in steps(half_along) {
-                for z in steps(hh) {
-                    let (u, v) = if nu != 0.0 {
-                        (nu * hl, t)
-                    } else {
-                        (t, nv * hw)
-                    };
-                    out.push(world(u, v, z));
-                }
-            }
-        }
-        // The roof, seen from above when lower than the sensor.
-        if b.center_m.z + hh < 0.0 {
-            for u in steps(hl) {
-                for v in steps(hw) {
-                    out.push(world(u, v, hh));
-                }
-            }
-        }
-        // The road, where the box does not hide it (the ray from the sensor to it misses the box).
-        let inside = |q: [f32; 3]| {
-            let (dx, dy) = (q[0] - b.center_m.x, q[1] - b.center_m.y);
-            (cos * dx + sin * dy).abs() <= hl
-                && (-sin * dx + cos * dy).abs() <= hw
-                && (q[2] - b.center_m.z).abs() <= hh
-        };
-        for i in -20..=20 {
-            for j in -20..=20 {
-                let r = [
-                    b.center_m.x + 0.3 * i as f32,
-                    b.center_m.y + 0.3 * j as f32,
-                    GROUND_Z_M,
-                ];
-                let hidden = (1..=200).any(|k| {
-                    let t = k as f32 / 200.0;
-                    inside([t * r[0], t * r[1], t * (r[2] + 0.01)])
-                });
-                if !hidden {
-                    out.push([r[0], r[1], r[2], 0.1]);
-                }
-            }
-        }
-        out
-    }
+    use crate::test_cloud::{SENSOR_HEIGHT_M, cloud_of, standing};
 
     fn params() -> RefineParams {
         RefineParams {

@@ -166,6 +166,12 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
                 r.edfl_lengthened
             );
         }
+        if r.edfl_discovered > 0 {
+            println!(
+                "  discovered on the vehicles' points: {} labels, {} kept",
+                r.edfl_discovered, r.edfl_discovered_kept
+            );
+        }
         for (kind, k) in &r.edfl_recall_by_kind {
             let pct = |n: u64| 100.0 * n as f64 / k.perfect.max(1) as f64;
             println!(

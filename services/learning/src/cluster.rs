@@ -1,0 +1,93 @@
+//! Euclidean clusters of points by breadth-first growth over a hash grid whose cells are one
+//! link wide: two points closer than the link belong to one cluster. Used by the label
+//! refinement and discovery on a vehicle's own points.
+
+use std::collections::HashMap;
+
+/// Reused buffers of [`Grower`]: the grid and the membership flags.
+#[derive(Debug, Default)]
+pub struct Grower {
+    grid: HashMap<(i32, i32, i32), Vec<u32>>,
+    /// `taken[i]`: point i belongs to a grown cluster.
+    pub taken: Vec<bool>,
+    link_m: f32,
+}
+
+impl Grower {
+    /// Indexes `points` for growth with link `link_m`; every point starts untaken.
+    pub fn index(&mut self, points: &[[f32; 3]], link_m: f32) {
+        self.link_m = link_m;
+        for v in self.grid.values_mut() {
+            v.clear();
+        }
+        for (i, q) in points.iter().enumerate() {
+            self.grid.entry(self.cell(q)).or_default().push(i as u32);
+        }
+        self.taken.clear();
+        self.taken.resize(points.len(), false);
+    }
+
+    fn cell(&self, q: &[f32; 3]) -> (i32, i32, i32) {
+        (
+            (q[0] / self.link_m).floor() as i32,
+            (q[1] / self.link_m).floor() as i32,
+            (q[2] / self.link_m).floor() as i32,
+        )
+    }
+
+    /// Grows the cluster from `queue` (indices into the indexed `points`, already marked
+    /// taken) over the 27 neighbouring cells; `queue` ends holding the whole cluster.
+    pub fn grow(&mut self, points: &[[f32; 3]], queue: &mut Vec<u32>) {
+        let link_sq = self.link_m * self.link_m;
+        let mut head = 0;
+        while head < queue.len() {
+            let q = points[queue[head] as usize];
+            head += 1;
+            let (cx, cy, cz) = self.cell(&q);
+            for ix in cx - 1..=cx + 1 {
+                for iy in cy - 1..=cy + 1 {
+                    for iz in cz - 1..=cz + 1 {
+                        let Some(members) = self.grid.get(&(ix, iy, iz)) else {
+                            continue;
+                        };
+                        for &j in members {
+                            if self.taken[j as usize] {
+                                continue;
+                            }
+                            let r = points[j as usize];
+                            let d = [r[0] - q[0], r[1] - q[1], r[2] - q[2]];
+                            if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= link_sq {
+                                self.taken[j as usize] = true;
+                                queue.push(j);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn points_closer_than_the_link_are_one_cluster() {
+        // Two rows of points 0.5 m apart, the rows 1 m apart.
+        let mut pts: Vec<[f32; 3]> = (0..10).map(|i| [0.5 * i as f32, 0.0, 0.0]).collect();
+        pts.extend((0..10).map(|i| [0.5 * i as f32, 1.0, 0.0]));
+        let mut g = Grower::default();
+        g.index(&pts, 0.6);
+        g.taken[0] = true;
+        let mut q = vec![0];
+        g.grow(&pts, &mut q);
+        q.sort_unstable();
+        assert_eq!(q, (0..10).collect::<Vec<u32>>());
+        g.index(&pts, 1.05);
+        g.taken[0] = true;
+        let mut q = vec![0];
+        g.grow(&pts, &mut q);
+        assert_eq!(q.len(), 20);
+    }
+}
