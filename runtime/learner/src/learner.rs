@@ -252,11 +252,11 @@ impl Learner {
             }
             KdMode::Edfl => {
                 if let Some(m) = self.maps.take(h.frame) {
+                    self.frames[i].student = m.student;
                     label_from_map(
                         &self.cfg,
                         &mut self.frames[i],
                         &m.map,
-                        m.student,
                         &mut self.global,
                         &mut self.scratch,
                         self.refiner.as_mut(),
@@ -299,16 +299,18 @@ impl Learner {
             .iter()
             .rposition(|f| f.seq == h.frame && !f.labelled)
         {
-            Some(i) => label_from_map(
-                &self.cfg,
-                &mut self.frames[i],
-                map,
-                student,
-                &mut self.global,
-                &mut self.scratch,
-                self.refiner.as_mut(),
-                &mut self.stats,
-            ),
+            Some(i) => {
+                self.frames[i].student = student;
+                label_from_map(
+                    &self.cfg,
+                    &mut self.frames[i],
+                    map,
+                    &mut self.global,
+                    &mut self.scratch,
+                    self.refiner.as_mut(),
+                    &mut self.stats,
+                )
+            }
             None if self.cfg.is_training_frame(h.scenario_frame) => {
                 // Its cloud is still queued (or lost): label it when it is kept.
                 self.maps.store(h.frame, |m| {
@@ -388,11 +390,11 @@ fn label_from_teacher(
     stats.labels += s.kept as u64;
 }
 
+/// Labels `f` from the edge's map; `f.student` holds the edge's verdict of its frame.
 fn label_from_map(
     cfg: &LearningConfig,
     f: &mut KeptFrame,
     map: &GlobalMap,
-    student: bool,
     global: &mut Vec<Detection>,
     scratch: &mut Vec<Detection>,
     refiner: Option<&mut LabelRefiner>,
@@ -419,7 +421,6 @@ fn label_from_map(
     f.labels.clear();
     f.labels.extend(scratch.iter().map(|d| d.bbox));
     f.labelled = true;
-    f.student = student;
     stats.labelled_frames += 1;
     stats.labels += scratch.len() as u64;
     stats.student_frames += f.student as u32;

@@ -312,7 +312,8 @@ impl SizePrior {
 /// `b` (vehicle frame, LiDAR at the origin) lengthened to `length_m` on its far side, the
 /// side the sensor cannot see; a box at least that long is returned as it is.
 pub fn complete_length(b: &Box3d, length_m: f32) -> Box3d {
-    if !(length_m > b.size_m.x) {
+    // NaN compares false: no length, no change.
+    if length_m.partial_cmp(&b.size_m.x) != Some(std::cmp::Ordering::Greater) {
         return *b;
     }
     let (sin, cos) = b.yaw_rad.sin_cos();
