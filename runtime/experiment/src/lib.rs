@@ -274,12 +274,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
     }
     let threads = opts.threads.max(1);
     let decode = DecodeParams::from_config(&cfg.detector);
-    let pretrained = Detector::from_weights(&cfg.detector.weights, decode).with_context(|| {
-        format!(
-            "loading the pretrained detector {}",
-            cfg.detector.weights.display()
-        )
-    })?;
+    let pretrained = load_pretrained(cfg, decode)?;
     let ncfg = pretrained.network_config.clone();
     let (oracle, oracle_absent) = load_oracle(lcfg, opts, decode)?;
     let rule = cfg.map_rule();
@@ -468,6 +463,16 @@ fn train_labels(
     Ok((world, train_frames, sets))
 }
 
+/// w⁰, the detector of `[detector] weights`.
+fn load_pretrained(cfg: &Config, decode: DecodeParams) -> anyhow::Result<Detector> {
+    Detector::from_weights(&cfg.detector.weights, decode).with_context(|| {
+        format!(
+            "loading the pretrained detector {}",
+            cfg.detector.weights.display()
+        )
+    })
+}
+
 /// Phases 1 and 2 alone (`experiment --labels-only`): what a label rule gives against the
 /// perfect labels, in a minute instead of the FL runs' ten.
 pub fn labels_only(
@@ -476,12 +481,7 @@ pub fn labels_only(
     mp: &MultiProgress,
 ) -> anyhow::Result<labels::LabelReport> {
     let decode = DecodeParams::from_config(&cfg.detector);
-    let pretrained = Detector::from_weights(&cfg.detector.weights, decode).with_context(|| {
-        format!(
-            "loading the pretrained detector {}",
-            cfg.detector.weights.display()
-        )
-    })?;
+    let pretrained = load_pretrained(cfg, decode)?;
     let mut timings = Timings::default();
     let (_, _, sets) = train_labels(
         cfg,

@@ -88,8 +88,9 @@ pub struct LearningConfig {
     /// least one), and the teacher's objects with too few own points (but at least one).
     pub kd_ignore_uncertain: bool,
     /// EDFL: each vehicle refines its labels on its own points before training
-    /// ([`crate::refine`]): a box keeps its heading and grows to the cluster of non-ground
-    /// points it sits on, flush with the faces the sensor sees.
+    /// ([`crate::refine`]): a box keeps its heading, grows to hold the cluster of non-ground
+    /// points it sits on, is trimmed where the road shows through it, and takes a length no
+    /// point measured from the lengths the fleet's points measured.
     pub kd_refine: bool,
     /// Refinement: points closer than this are one object (m).
     pub kd_refine_link_m: f32,
@@ -495,6 +496,22 @@ mod tests {
             ),
             ("learning.kd_margin_m", Box::new(|c| c.kd_margin_m = -0.1)),
             ("learning.kd_min_score", Box::new(|c| c.kd_min_score = 1.5)),
+            (
+                "learning.kd_refine_link_m",
+                Box::new(|c| c.kd_refine_link_m = f32::NAN),
+            ),
+            (
+                "learning.kd_refine_search_m",
+                Box::new(|c| c.kd_refine_search_m = [-1.0, 1.0]),
+            ),
+            (
+                "learning.kd_refine_max_size_m",
+                Box::new(|c| c.kd_refine_max_size_m = [12.0, 0.0, 4.2]),
+            ),
+            (
+                "learning.kd_discover_min_height_m",
+                Box::new(|c| c.kd_discover_min_height_m = 5.0),
+            ),
             (
                 "learning.kd_region_x_m",
                 Box::new(|c| c.kd_region_x_m = [80.0, 0.0]),

@@ -163,15 +163,7 @@ fn fit_vehicle(
     use std::f32::consts::FRAC_PI_2;
     let theta = l_shape_heading(xy);
     let (sin, cos) = theta.sin_cos();
-    let (mut a0, mut a1, mut b0, mut b1) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
-    for q in xy {
-        let a = cos * q[0] + sin * q[1];
-        let b = -sin * q[0] + cos * q[1];
-        a0 = a0.min(a);
-        a1 = a1.max(a);
-        b0 = b0.min(b);
-        b1 = b1.max(b);
-    }
+    let [a0, a1, b0, b1] = extents(xy, sin, cos);
     let (ca, cb) = (0.5 * (a0 + a1), 0.5 * (b0 + b1));
     let (cx, cy) = (cos * ca - sin * cb, sin * ca + cos * cb);
     // The longer side is the length…
@@ -212,6 +204,17 @@ fn fit_vehicle(
     Some((Box3d::new(center, Vec3::new(len, long, h), heading), false))
 }
 
+/// The footprint's extents along the axes (cos, sin) and (−sin, cos): [a0, a1, b0, b1].
+fn extents(xy: &[[f32; 2]], sin: f32, cos: f32) -> [f32; 4] {
+    let mut e = [f32::MAX, f32::MIN, f32::MAX, f32::MIN];
+    for q in xy {
+        let a = cos * q[0] + sin * q[1];
+        let b = -sin * q[0] + cos * q[1];
+        e = [e[0].min(a), e[1].max(a), e[2].min(b), e[3].max(b)];
+    }
+    e
+}
+
 /// The heading in [0, π/2) whose rectangle the points hug closest: the closeness criterion
 /// of Zhang et al. (2017), Σ 1 / max(d, 1 cm) with d each point's distance to the nearer of
 /// the rectangle's edges, searched in 1° steps.
@@ -220,15 +223,7 @@ fn l_shape_heading(xy: &[[f32; 2]]) -> f32 {
     for step in 0..90 {
         let theta = (step as f32).to_radians();
         let (sin, cos) = theta.sin_cos();
-        let (mut a0, mut a1, mut b0, mut b1) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
-        for q in xy {
-            let a = cos * q[0] + sin * q[1];
-            let b = -sin * q[0] + cos * q[1];
-            a0 = a0.min(a);
-            a1 = a1.max(a);
-            b0 = b0.min(b);
-            b1 = b1.max(b);
-        }
+        let [a0, a1, b0, b1] = extents(xy, sin, cos);
         let mut score = 0.0;
         for q in xy {
             let a = cos * q[0] + sin * q[1];

@@ -2,14 +2,19 @@
 //!
 //! A cloud trained on compact cars puts car-sized boxes on vans and trucks, and the fused map
 //! inherits them: at BEV IoU > 0.5 the labels cover most vans, at > 0.7 half of them. The
-//! vehicle that trains on a label holds the points the box sits on, so it can correct the
-//! box's extent before training: the label keeps its heading, and grows to the cluster of
-//! non-ground points it lies on. Only a face the sensor sees is trusted: along each box axis
-//! the box keeps at least its own size, is aligned with the observed face nearer the sensor,
-//! and grows to the observed extent when the points reach further.
+//! vehicle that trains on a label holds the points the box sits on, so it can correct the box
+//! before training:
 //!
-//! A cluster that is larger than any vehicle (a wall, two cars touching) or that runs out of
-//! the search window leaves the label as it was.
+//! - the label keeps its heading and grows to hold the cluster of non-ground points it sits on
+//!   (it never shrinks to them: an occluder cuts a face, and a cut face is no face);
+//! - a part of the box beyond the points where the sensor sees the road is empty: trimmed;
+//! - a length the points measure (a side is in view and they span it) joins the
+//!   [`SizePrior`]; a length they do not (a vehicle seen from behind) comes from it, the box
+//!   lengthened on its far side ([`complete_length`]).
+//!
+//! A cluster that is no single vehicle (larger than any, out of the search window, cut by the
+//! field of view, or moving the box off its label) leaves the label as it was. [`LabelRefiner`]
+//! runs refinement, discovery ([`crate::discover`]) and the prior together, frame by frame.
 
 use crate::cluster::Grower;
 use invs_geometry::{Box3d, Detection};
