@@ -1,6 +1,6 @@
 //! Euclidean clusters of points by breadth-first growth over a hash grid whose cells are one
 //! link wide: two points closer than the link belong to one cluster. Used by the label
-//! refinement and discovery on a vehicle's own points.
+//! refinement and discovery on a vehicle's own points, with the bits of view geometry both use.
 
 use std::collections::HashMap;
 
@@ -65,6 +65,19 @@ impl Grower {
                 }
             }
         }
+    }
+}
+
+/// The sensor sees a side of a box when it is this far off the box's sides (m).
+pub const SIDE_IN_VIEW_M: f32 = 0.3;
+
+/// `a − b` wrapped into (−π, π].
+pub fn angle_diff(a: f32, b: f32) -> f32 {
+    let d = (a - b).rem_euclid(std::f32::consts::TAU);
+    if d > std::f32::consts::PI {
+        d - std::f32::consts::TAU
+    } else {
+        d
     }
 }
 

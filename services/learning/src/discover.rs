@@ -6,13 +6,13 @@
 //! cluster of non-ground points, taller than any car, that no label explains. Such a cluster
 //! becomes a label: its heading from an L-shape fit (the rectangle whose edges the points hug,
 //! Zhang et al. 2017), its extents from the points, a length no point measured from the
-//! fleet's [`crate::SizePrior`] afterwards.
+//! fleet's size prior afterwards.
 //!
 //! Only what the detector cannot see is added (the height floor), and only what is one object
 //! (sizes of a vehicle, not cut by the field of view, the region or the search height). The
 //! simulated street has no furniture; a real one would also need a drivable-area mask.
 
-use crate::cluster::Grower;
+use crate::cluster::{Grower, SIDE_IN_VIEW_M, angle_diff};
 use crate::kd::DetectionRegion;
 use glam::Vec3;
 use invs_geometry::{Box3d, Detection};
@@ -58,9 +58,6 @@ impl Default for DiscoverParams {
     }
 }
 
-/// The sensor sees a side when it is this far off the box's sides (m).
-pub const SIDE_IN_VIEW_M: f32 = 0.3;
-
 /// Reused buffers of [`discover_labels`].
 #[derive(Debug, Default)]
 pub struct DiscoverScratch {
@@ -73,7 +70,7 @@ pub struct DiscoverScratch {
 /// Appends to `labels` a label for every cluster of `points` (vehicle frame, LiDAR at the
 /// origin, `sensor_height_m` above a flat road) in `region` that none of the boxes already in
 /// `labels` explains and that is a vehicle taller than `min_height_m`; `length_observed` gets
-/// one flag per added label (see [`crate::refine_labels`]). Returns how many were added.
+/// one flag per added label (true: the length is measured). Returns how many were added.
 #[allow(clippy::too_many_arguments)]
 pub fn discover_labels(
     points: &[[f32; 4]],
@@ -132,7 +129,7 @@ pub fn discover_labels(
         for &i in &s.queue {
             let q = s.points[i as usize];
             top = top.max(q[2]);
-            let off = crate::refine::angle_diff(q[1].atan2(q[0]), p.fov_center_rad);
+            let off = angle_diff(q[1].atan2(q[0]), p.fov_center_rad);
             cut |= p.fov_half_rad < std::f32::consts::PI && off.abs() > fov_inner;
             s.xy.push([q[0], q[1]]);
         }

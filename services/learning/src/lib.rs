@@ -11,6 +11,7 @@
 //! - [`wire`]: the byte format of uploads and of the global-model broadcast.
 //! - [`kd`]: perfect-FL (teacher) and EDFL (ensemble) labels.
 //! - [`discover`]: EDFL labels for the clusters no label explains (`kd_discover`).
+//! - [`label_refiner`]: [`LabelRefiner`], refinement + discovery + size prior per vehicle.
 //! - [`refine`]: EDFL labels refined on the vehicle's own points (`kd_refine`).
 //! - [`student`]: the student-set rule (`student_mask` on a fused frame with feature `fusion`).
 //! - `perception` (feature `perception`): conversions from/to the detector's `Param` tensors.
@@ -25,6 +26,7 @@ pub mod config;
 pub mod discover;
 pub mod fedavg_stream;
 pub mod kd;
+pub mod label_refiner;
 #[cfg(feature = "perception")]
 pub mod local;
 pub mod model;
@@ -48,11 +50,9 @@ pub use kd::{
     DetectionRegion, EdflParams, LabelStats, PointCounter, TeacherParams, TeacherScope, TruthView,
     edfl_labels, teacher_labels, teacher_labels_world,
 };
+pub use label_refiner::{LabelRefiner, MeasuredFrame, RefinerStats};
 pub use model::{GlobalModel, Manifest, ModelError, ModelUpdate, TensorSpec};
-pub use refine::{
-    LabelRefiner, MeasuredFrame, RefineParams, RefineStats, RefinerStats, SizePrior,
-    complete_length, refine_labels,
-};
+pub use refine::{RefineParams, RefineStats, SizePrior, complete_length, refine_labels};
 pub use round::{FlServer, RoundError, RoundPolicy, RoundStats, RoundStatus, SkipReason};
 #[cfg(feature = "fusion")]
 pub use student::student_mask;

@@ -13,10 +13,10 @@
 //!   lengthened on its far side ([`complete_length`]).
 //!
 //! A cluster that is no single vehicle (larger than any, out of the search window, cut by the
-//! field of view, or moving the box off its label) leaves the label as it was. [`LabelRefiner`]
-//! runs refinement, discovery ([`crate::discover`]) and the prior together, frame by frame.
+//! field of view, or moving the box off its label) leaves the label as it was. The label
+//! refiner (`label_refiner.rs`) runs refinement, discovery and the prior together, frame by frame.
 
-use crate::cluster::Grower;
+use crate::cluster::{Grower, SIDE_IN_VIEW_M, angle_diff};
 use invs_geometry::{Box3d, Detection};
 
 /// How labels are refined (`[learning] kd_refine_*`).
@@ -126,124 +126,6 @@ pub fn refine_labels(
         }
     }
     s
-}
-
-/// The labels of one frame after [`LabelRefiner::measure`]: which lengths the points
-/// measured, and where the discovered labels begin.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct MeasuredFrame {
-    pub length_observed: Vec<bool>,
-    pub first_discovered: usize,
-}
-
-/// What a [`LabelRefiner`] did, summed over its frames.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct RefinerStats {
-    pub refine: RefineStats,
-    /// Labels discovered, and those kept by [`LabelRefiner::complete`].
-    pub discovered: u32,
-    pub discovered_kept: u32,
-    /// Labels lengthened from the size prior.
-    pub lengthened: u32,
-}
-
-/// A vehicle's labels on its own points, frame after frame: refinement, discovery and the
-/// size prior they share. The offline experiment measures every frame before it completes
-/// any (the prior then knows the whole phase); a live vehicle completes each frame at once
-/// with the prior so far.
-#[derive(Debug)]
-pub struct LabelRefiner {
-    refine: Option<RefineParams>,
-    discover: Option<crate::DiscoverParams>,
-    region: crate::DetectionRegion,
-    sensor_height_m: f32,
-    prior: SizePrior,
-    scratch: crate::DiscoverScratch,
-    pub stats: RefinerStats,
-}
-
-impl LabelRefiner {
-    /// From `[learning]`, for a sensor `sensor_height_m` above the road whose horizontal field
-    /// of view is `fov_deg` wide around `fov_center_deg`; `None` when `kd_refine` and
-    /// `kd_discover` are both off.
-    pub fn new(
-        lcfg: &crate::LearningConfig,
-        sensor_height_m: f32,
-        fov_center_deg: f64,
-        fov_deg: f64,
-    ) -> Option<Self> {
-        let refine = lcfg.refine(fov_center_deg, fov_deg);
-        let discover = lcfg.discover(fov_center_deg, fov_deg);
-        (refine.is_some() || discover.is_some()).then(|| Self {
-            refine,
-            discover,
-            region: lcfg.region(),
-            sensor_height_m,
-            prior: SizePrior::default(),
-            scratch: crate::DiscoverScratch::default(),
-            stats: RefinerStats::default(),
-        })
-    }
-
-    pub fn prior(&self) -> &SizePrior {
-        &self.prior
-    }
-
-    /// Refines `labels` on `points` and appends the discovered ones; the lengths the points
-    /// measured join the size prior.
-    pub fn measure(&mut self, labels: &mut Vec<Detection>, points: &[[f32; 4]]) -> MeasuredFrame {
-        let mut observed = Vec::with_capacity(labels.len());
-        if let Some(rp) = &self.refine {
-            let s = refine_labels(labels, points, self.sensor_height_m, rp, &mut observed);
-            self.stats.refine.add(s);
-        }
-        observed.resize(labels.len(), false);
-        let first_discovered = labels.len();
-        if let Some(dp) = &self.discover {
-            self.stats.discovered += crate::discover_labels(
-                points,
-                labels,
-                self.sensor_height_m,
-                &self.region,
-                dp,
-                &mut self.scratch,
-                &mut observed,
-            );
-        }
-        for (d, _) in labels.iter().zip(&observed).filter(|(_, o)| **o) {
-            self.prior.observe(&d.bbox);
-        }
-        MeasuredFrame {
-            length_observed: observed,
-            first_discovered,
-        }
-    }
-
-    /// Lengthens from the size prior the labels of `labels` (as [`Self::measure`] left them)
-    /// whose length no point measured; drops a discovered face the prior cannot lengthen.
-    pub fn complete(&mut self, labels: &mut Vec<Detection>, f: &MeasuredFrame) {
-        let mut i = 0;
-        labels.retain_mut(|d| {
-            let observed = f.length_observed.get(i).copied().unwrap_or(true);
-            let discovered = i >= f.first_discovered;
-            i += 1;
-            if observed {
-                self.stats.discovered_kept += discovered as u32;
-                return true;
-            }
-            match self.prior.length_for(&d.bbox) {
-                Some(l) => {
-                    let b = complete_length(&d.bbox, l);
-                    self.stats.lengthened += (b != d.bbox) as u32;
-                    d.bbox = b;
-                    self.stats.discovered_kept += discovered as u32;
-                    true
-                }
-                // A discovered face whose length nobody measured is no box.
-                None => !discovered,
-            }
-        });
-    }
 }
 
 enum Refined {
@@ -459,18 +341,8 @@ fn refine_box(
     }
     // The sensor sees a side (it is off the box's sides) and the points span the length.
     let sv = -sin * (-b.center_m.x) + cos * (-b.center_m.y) - cv;
-    let observed = sv.abs() > 0.5 * w + crate::discover::SIDE_IN_VIEW_M && u1 - u0 >= b.size_m.x;
+    let observed = sv.abs() > 0.5 * w + SIDE_IN_VIEW_M && u1 - u0 >= b.size_m.x;
     Refined::Box(refined, observed)
-}
-
-/// `a − b` wrapped into (−π, π].
-pub(crate) fn angle_diff(a: f32, b: f32) -> f32 {
-    let d = (a - b).rem_euclid(std::f32::consts::TAU);
-    if d > std::f32::consts::PI {
-        d - std::f32::consts::TAU
-    } else {
-        d
-    }
 }
 
 /// One box axis: the label's interval `[-size/2, size/2]` (its own frame) grown to hold the
@@ -558,7 +430,8 @@ mod tests {
             prior.observe(&standing(0.0, 0.0, 4.6, 1.85, 1.45, 0.0));
         }
         let l = prior.length_for(&b).expect("enough vans");
-        assert!(close(l, 5.2, 0.02), "{l}");
+        // The upper quartile of 5.10 … 5.29 (a measured length is a lower bound).
+        assert!(close(l, 5.24, 0.005), "{l}");
         let done = complete_length(&b, l);
         // Lengthened on the far side: the rear face stays where the points are.
         assert!(
