@@ -71,8 +71,16 @@ impl Grower {
 /// The sensor sees a side of a box when it is this far off the box's sides (m).
 pub const SIDE_IN_VIEW_M: f32 = 0.3;
 
+/// Whether azimuth `azimuth_rad` lies within a degree of the edge of a horizontal field of
+/// view centred on `center_rad`, `half_rad` wide on each side (never for a full turn): an
+/// object with a point there may go on outside the view.
+pub fn near_fov_edge(azimuth_rad: f32, center_rad: f32, half_rad: f32) -> bool {
+    half_rad < std::f32::consts::PI
+        && angle_diff(azimuth_rad, center_rad).abs() > half_rad - 1f32.to_radians()
+}
+
 /// `a − b` wrapped into (−π, π].
-pub fn angle_diff(a: f32, b: f32) -> f32 {
+fn angle_diff(a: f32, b: f32) -> f32 {
     let d = (a - b).rem_euclid(std::f32::consts::TAU);
     if d > std::f32::consts::PI {
         d - std::f32::consts::TAU

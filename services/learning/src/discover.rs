@@ -12,7 +12,7 @@
 //! (sizes of a vehicle, not cut by the field of view, the region or the search height). The
 //! simulated street has no furniture; a real one would also need a drivable-area mask.
 
-use crate::cluster::{Grower, SIDE_IN_VIEW_M, angle_diff};
+use crate::cluster::{Grower, SIDE_IN_VIEW_M, near_fov_edge};
 use crate::kd::DetectionRegion;
 use glam::Vec3;
 use invs_geometry::{Box3d, Detection};
@@ -111,7 +111,6 @@ pub fn discover_labels(
     }
     s.grower.index(&s.points, p.link_m);
     let mut added = 0;
-    let fov_inner = p.fov_half_rad - 1f32.to_radians();
     for seed in 0..s.points.len() {
         if s.grower.taken[seed] {
             continue;
@@ -129,8 +128,7 @@ pub fn discover_labels(
         for &i in &s.queue {
             let q = s.points[i as usize];
             top = top.max(q[2]);
-            let off = angle_diff(q[1].atan2(q[0]), p.fov_center_rad);
-            cut |= p.fov_half_rad < std::f32::consts::PI && off.abs() > fov_inner;
+            cut |= near_fov_edge(q[1].atan2(q[0]), p.fov_center_rad, p.fov_half_rad);
             s.xy.push([q[0], q[1]]);
         }
         let h = top - ground;

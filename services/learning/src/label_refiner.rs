@@ -4,7 +4,9 @@
 use crate::config::LearningConfig;
 use crate::discover::{DiscoverParams, DiscoverScratch, discover_labels};
 use crate::kd::DetectionRegion;
-use crate::refine::{RefineParams, RefineStats, SizePrior, complete_length, refine_labels};
+use crate::refine::{
+    RefineParams, RefineScratch, RefineStats, SizePrior, complete_length, refine_labels,
+};
 use invs_geometry::Detection;
 
 /// The labels of one frame after [`LabelRefiner::measure`]: which lengths the points
@@ -37,6 +39,7 @@ pub struct LabelRefiner {
     region: DetectionRegion,
     sensor_height_m: f32,
     prior: SizePrior,
+    refine_scratch: RefineScratch,
     scratch: DiscoverScratch,
     pub stats: RefinerStats,
 }
@@ -59,6 +62,7 @@ impl LabelRefiner {
             region: lcfg.region(),
             sensor_height_m,
             prior: SizePrior::default(),
+            refine_scratch: RefineScratch::default(),
             scratch: DiscoverScratch::default(),
             stats: RefinerStats::default(),
         })
@@ -73,7 +77,14 @@ impl LabelRefiner {
     pub fn measure(&mut self, labels: &mut Vec<Detection>, points: &[[f32; 4]]) -> MeasuredFrame {
         let mut observed = Vec::with_capacity(labels.len());
         if let Some(rp) = &self.refine {
-            let s = refine_labels(labels, points, self.sensor_height_m, rp, &mut observed);
+            let s = refine_labels(
+                labels,
+                points,
+                self.sensor_height_m,
+                rp,
+                &mut self.refine_scratch,
+                &mut observed,
+            );
             self.stats.refine.add(s);
         }
         observed.resize(labels.len(), false);

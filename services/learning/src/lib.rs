@@ -52,7 +52,9 @@ pub use kd::{
 };
 pub use label_refiner::{LabelRefiner, MeasuredFrame, RefinerStats};
 pub use model::{GlobalModel, Manifest, ModelError, ModelUpdate, TensorSpec};
-pub use refine::{RefineParams, RefineStats, SizePrior, complete_length, refine_labels};
+pub use refine::{
+    RefineParams, RefineScratch, RefineStats, SizePrior, complete_length, refine_labels,
+};
 pub use round::{FlServer, RoundError, RoundPolicy, RoundStats, RoundStatus, SkipReason};
 #[cfg(feature = "fusion")]
 pub use student::student_mask;

@@ -16,7 +16,7 @@
 //! field of view, or moving the box off its label) leaves the label as it was. The label
 //! refiner (`label_refiner.rs`) runs refinement, discovery and the prior together, frame by frame.
 
-use crate::cluster::{Grower, SIDE_IN_VIEW_M, angle_diff};
+use crate::cluster::{Grower, SIDE_IN_VIEW_M, near_fov_edge};
 use invs_geometry::{Box3d, Detection};
 
 /// How labels are refined (`[learning] kd_refine_*`).
@@ -95,13 +95,13 @@ pub fn refine_labels(
     points: &[[f32; 4]],
     sensor_height_m: f32,
     p: &RefineParams,
+    scratch: &mut RefineScratch,
     length_observed: &mut Vec<bool>,
 ) -> RefineStats {
     let mut s = RefineStats::default();
-    let mut scratch = Scratch::default();
     length_observed.clear();
     for d in labels.iter_mut() {
-        match refine_box(&d.bbox, points, -sensor_height_m, p, &mut scratch) {
+        match refine_box(&d.bbox, points, -sensor_height_m, p, scratch) {
             Refined::Box(b, observed) => {
                 if b != d.bbox {
                     s.refined += 1;
@@ -214,9 +214,10 @@ pub fn complete_length(b: &Box3d, length_m: f32) -> Box3d {
     out
 }
 
-/// Reused buffers: candidate points in the box's frame, the grid and the BFS queue.
-#[derive(Default)]
-struct Scratch {
+/// Reused buffers of [`refine_labels`]: candidate points in the box's frame, the grid and the
+/// BFS queue (kept from frame to frame, they stop allocating once grown).
+#[derive(Debug, Default)]
+pub struct RefineScratch {
     local: Vec<[f32; 3]>,
     azimuth: Vec<f32>,
     /// Road points inside the label's footprint (its frame, u v).
@@ -230,7 +231,7 @@ fn refine_box(
     points: &[[f32; 4]],
     ground_z_m: f32,
     p: &RefineParams,
-    s: &mut Scratch,
+    s: &mut RefineScratch,
 ) -> Refined {
     let (sin, cos) = b.yaw_rad.sin_cos();
     let (half_l, half_w) = (0.5 * b.size_m.x, 0.5 * b.size_m.y);
@@ -282,11 +283,8 @@ fn refine_box(
     s.grower.grow(&s.local, &mut s.queue);
     let (mut u0, mut u1, mut v0, mut v1, mut z1) =
         (f32::MAX, f32::MIN, f32::MAX, f32::MIN, f32::MIN);
-    // Within a degree of the field of view's edge: the object may go on outside it.
-    let fov_inner = p.fov_half_rad - 1f32.to_radians();
     for &i in &s.queue {
-        let off = angle_diff(s.azimuth[i as usize], p.fov_center_rad);
-        if p.fov_half_rad < std::f32::consts::PI && off.abs() > fov_inner {
+        if near_fov_edge(s.azimuth[i as usize], p.fov_center_rad, p.fov_half_rad) {
             return Refined::NotOneObject(Why::Fov);
         }
         let q = s.local[i as usize];
@@ -379,6 +377,7 @@ mod tests {
             cloud,
             SENSOR_HEIGHT_M,
             &params(),
+            &mut RefineScratch::default(),
             &mut observed,
         );
         (labels[0].bbox, observed[0], s)
