@@ -41,6 +41,10 @@ pub struct LabelReport {
     /// few seed points, and left for a cluster that is no single vehicle.
     #[serde(default)]
     pub edfl_refined: u64,
+    /// Of the refined, those first turned to the heading their points show
+    /// (`kd_refine_reorient`).
+    #[serde(default)]
+    pub edfl_reoriented: u64,
     #[serde(default)]
     pub edfl_refine_few_points: u64,
     #[serde(default)]
@@ -57,6 +61,9 @@ pub struct LabelReport {
     pub edfl_discovered: u64,
     #[serde(default)]
     pub edfl_discovered_kept: u64,
+    /// Discovered clusters joined to the label of the vehicle they continue instead.
+    #[serde(default)]
+    pub edfl_discovered_merged: u64,
     /// Global-map objects dropped for scoring below `kd_min_score`.
     pub edfl_low_score_dropped: u64,
     /// EDFL candidates outside the vehicle's region / with too few of its points.
@@ -362,11 +369,13 @@ pub fn build(
         tracing::info!(?st, "labels refined on the vehicles' points");
         report.edfl_size_prior_shapes = r.prior().len() as u64;
         report.edfl_refined = st.refine.refined as u64;
+        report.edfl_reoriented = st.refine.reoriented as u64;
         report.edfl_refine_few_points = st.refine.few_points as u64;
         report.edfl_refine_not_one_object = st.refine.not_one_object as u64;
         report.edfl_lengthened = st.lengthened as u64;
         report.edfl_discovered = st.discovered as u64;
         report.edfl_discovered_kept = st.discovered_kept as u64;
+        report.edfl_discovered_merged = st.discovered_merged as u64;
     }
     report.edfl_outside_region = edfl_stats.outside_region as u64;
     report.edfl_too_few_points = edfl_stats.too_few_points as u64;

@@ -79,6 +79,41 @@ pub fn near_fov_edge(azimuth_rad: f32, center_rad: f32, half_rad: f32) -> bool {
         && angle_diff(azimuth_rad, center_rad).abs() > half_rad - 1f32.to_radians()
 }
 
+/// The footprint's extents along the axes (cos, sin) and (−sin, cos): [a0, a1, b0, b1].
+pub fn extents(xy: &[[f32; 2]], sin: f32, cos: f32) -> [f32; 4] {
+    let mut e = [f32::MAX, f32::MIN, f32::MAX, f32::MIN];
+    for q in xy {
+        let a = cos * q[0] + sin * q[1];
+        let b = -sin * q[0] + cos * q[1];
+        e = [e[0].min(a), e[1].max(a), e[2].min(b), e[3].max(b)];
+    }
+    e
+}
+
+/// The heading in [0, π/2) whose rectangle the points hug closest: the closeness criterion
+/// of Zhang et al. (2017), Σ 1 / max(d, 1 cm) with d each point's distance to the nearer of
+/// the rectangle's edges, searched in 1° steps.
+pub fn l_shape_heading(xy: &[[f32; 2]]) -> f32 {
+    let mut best = (f32::MIN, 0.0);
+    for step in 0..90 {
+        let theta = (step as f32).to_radians();
+        let (sin, cos) = theta.sin_cos();
+        let [a0, a1, b0, b1] = extents(xy, sin, cos);
+        let mut score = 0.0;
+        for q in xy {
+            let a = cos * q[0] + sin * q[1];
+            let b = -sin * q[0] + cos * q[1];
+            let da = (a - a0).min(a1 - a);
+            let db = (b - b0).min(b1 - b);
+            score += 1.0 / da.min(db).max(0.01);
+        }
+        if score > best.0 {
+            best = (score, theta);
+        }
+    }
+    best.1
+}
+
 /// `a − b` wrapped into (−π, π].
 fn angle_diff(a: f32, b: f32) -> f32 {
     let d = (a - b).rem_euclid(std::f32::consts::TAU);

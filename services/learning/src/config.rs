@@ -92,6 +92,10 @@ pub struct LearningConfig {
     /// points it sits on, is trimmed where the road shows through it, and takes a length no
     /// point measured from the lengths the fleet's points measured.
     pub kd_refine: bool,
+    /// Refinement: first turn each label to the heading its points show (an L-shape fit of
+    /// the cluster it sits on; [`crate::refine`]): a cloud trained on cars lays some boxes
+    /// across a van or a truck.
+    pub kd_refine_reorient: bool,
     /// Refinement: points closer than this are one object (m).
     pub kd_refine_link_m: f32,
     /// Refinement: the cluster is searched this far beyond the box's ends and sides (m).
@@ -183,6 +187,7 @@ impl Default for LearningConfig {
             kd_confident_score: 0.3,
             kd_ignore_uncertain: false,
             kd_refine: false,
+            kd_refine_reorient: false,
             kd_refine_link_m: 0.6,
             kd_refine_search_m: [4.0, 1.0],
             kd_refine_max_size_m: [12.0, 3.0, 4.2],
@@ -285,6 +290,7 @@ impl LearningConfig {
             search_length_m: self.kd_refine_search_m[0],
             search_width_m: self.kd_refine_search_m[1],
             max_size_m: self.kd_refine_max_size_m,
+            reorient: self.kd_refine_reorient,
             ..crate::RefineParams::default()
         })
     }

@@ -12,7 +12,7 @@
 //! (sizes of a vehicle, not cut by the field of view, the region or the search height). The
 //! simulated street has no furniture; a real one would also need a drivable-area mask.
 
-use crate::cluster::{Grower, SIDE_IN_VIEW_M, near_fov_edge};
+use crate::cluster::{Grower, SIDE_IN_VIEW_M, extents, l_shape_heading, near_fov_edge};
 use crate::kd::DetectionRegion;
 use glam::Vec3;
 use invs_geometry::{Box3d, Detection};
@@ -30,6 +30,8 @@ pub struct DiscoverParams {
     pub max_size_m: [f32; 3],
     /// A face at least this wide (m) is measured; narrower, the cluster is a single face.
     pub min_width_m: f32,
+    /// Shortest vehicle (m): a footprint of two faces, both shorter, is a corner of one.
+    pub min_length_m: f32,
     /// Fewest points of a candidate.
     pub min_points: u32,
     /// Points inside a label grown by this (m) are the label's, not a new object's.
@@ -49,6 +51,7 @@ impl Default for DiscoverParams {
             min_height_m: 2.5,
             max_size_m: [12.0, 3.0, 4.2],
             min_width_m: 1.2,
+            min_length_m: 3.0,
             min_points: 30,
             label_margin_m: 0.3,
             fov_center_rad: 0.0,
@@ -69,8 +72,11 @@ pub struct DiscoverScratch {
 
 /// Appends to `labels` a label for every cluster of `points` (vehicle frame, LiDAR at the
 /// origin, `sensor_height_m` above a flat road) in `region` that none of the boxes already in
-/// `labels` explains and that is a vehicle taller than `min_height_m`; `length_observed` gets
-/// one flag per added label (true: the length is measured). Returns how many were added.
+/// `labels` explains and that is a vehicle taller than `min_height_m`; `length_observed` (one
+/// flag per label in `labels`, true: the length is measured; filled with true if short) gets
+/// one flag per added label. A cluster whose length is unseen and that continues a label's
+/// vehicle away from the sensor ([`continued_label`]) joins that label instead, whose length
+/// is then unseen too.
 #[allow(clippy::too_many_arguments)]
 pub fn discover_labels(
     points: &[[f32; 4]],
@@ -80,7 +86,7 @@ pub fn discover_labels(
     p: &DiscoverParams,
     scratch: &mut DiscoverScratch,
     length_observed: &mut Vec<bool>,
-) -> u32 {
+) -> Discovered {
     let ground = -sensor_height_m;
     let (z_lo, z_hi) = (
         ground + p.ground_clearance_m,
@@ -110,7 +116,9 @@ pub fn discover_labels(
         s.points.push([q[0], q[1], q[2]]);
     }
     s.grower.index(&s.points, p.link_m);
-    let mut added = 0;
+    let n_labels = labels.len();
+    length_observed.resize(n_labels, true);
+    let (mut added, mut merged) = (0, 0);
     for seed in 0..s.points.len() {
         if s.grower.taken[seed] {
             continue;
@@ -138,13 +146,86 @@ pub fn discover_labels(
         if let Some((b, observed)) = fit_vehicle(&s.xy, ground, h, p)
             && region.contains(&b)
         {
+            if !observed && let Some(j) = continued_label(&b, &labels[..n_labels]) {
+                // The rest of a labelled vehicle (a truck's box behind the cab the detector
+                // took for a car): one label, its length from the prior.
+                labels[j].bbox = joined(&labels[j].bbox, &b);
+                length_observed[j] = false;
+                merged += 1;
+                continue;
+            }
             labels.push(Detection::new(b, p.score));
             length_observed.push(observed);
             added += 1;
         }
     }
-    added
+    Discovered { added, merged }
 }
+
+/// What one [`discover_labels`] call did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Discovered {
+    /// New labels appended.
+    pub added: u32,
+    /// Clusters joined to the label of the vehicle they continue.
+    pub merged: u32,
+}
+
+/// The label among `labels` whose vehicle discovered box `b` (its far part, the length
+/// unseen) continues: as headed, within its width, nearer the sensor and at most
+/// [`JOIN_GAP_M`] from it along its axis. The nearest such, if any.
+fn continued_label(b: &Box3d, labels: &[Detection]) -> Option<usize> {
+    let (sin, cos) = b.yaw_rad.sin_cos();
+    let range = b.center_m.truncate().length();
+    labels
+        .iter()
+        .enumerate()
+        .filter_map(|(j, l)| {
+            let c = l.bbox.center_m;
+            let (dx, dy) = (c.x - b.center_m.x, c.y - b.center_m.y);
+            let (u, v) = (cos * dx + sin * dy, -sin * dx + cos * dy);
+            let turn = (l.bbox.yaw_rad - b.yaw_rad).rem_euclid(std::f32::consts::PI);
+            let aligned = turn.min(std::f32::consts::PI - turn) <= JOIN_TURN_RAD;
+            let gap = u.abs() - 0.5 * (l.bbox.size_m.x + b.size_m.x);
+            (aligned
+                && v.abs() <= 0.5 * b.size_m.y
+                && gap <= JOIN_GAP_M
+                && c.truncate().length() < range)
+                .then_some((j, gap))
+        })
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(j, _)| j)
+}
+
+/// The box holding `l` and `d`, headed as `d` (whose heading the points gave), on the road.
+fn joined(l: &Box3d, d: &Box3d) -> Box3d {
+    let (sin, cos) = d.yaw_rad.sin_cos();
+    let (dx, dy) = (l.center_m.x - d.center_m.x, l.center_m.y - d.center_m.y);
+    let (u, v) = (cos * dx + sin * dy, -sin * dx + cos * dy);
+    // The label's footprint along d's axes (it is within JOIN_TURN_RAD of them).
+    let (hl, hw) = (0.5 * l.size_m.x, 0.5 * l.size_m.y);
+    let u0 = (u - hl).min(-0.5 * d.size_m.x);
+    let u1 = (u + hl).max(0.5 * d.size_m.x);
+    let v0 = (v - hw).min(-0.5 * d.size_m.y);
+    let v1 = (v + hw).max(0.5 * d.size_m.y);
+    let (cu, cv) = (0.5 * (u0 + u1), 0.5 * (v0 + v1));
+    let ground = d.center_m.z - 0.5 * d.size_m.z;
+    let h = d.size_m.z.max(l.size_m.z);
+    Box3d::new(
+        Vec3::new(
+            d.center_m.x + cos * cu - sin * cv,
+            d.center_m.y + sin * cu + cos * cv,
+            ground + 0.5 * h,
+        ),
+        Vec3::new(u1 - u0, v1 - v0, h),
+        d.yaw_rad,
+    )
+}
+
+/// [`continued_label`]: the farthest a label may end short of the discovered part (m)…
+const JOIN_GAP_M: f32 = 1.0;
+/// …and its largest turn from it.
+const JOIN_TURN_RAD: f32 = 0.26;
 
 /// The box of one cluster's footprint `xy` standing on the road at `ground_z_m`, `h` tall:
 /// heading from the L-shape fit, and whether its length is measured. `None` when the
@@ -173,6 +254,18 @@ fn fit_vehicle(
         if long > max_l || short > max_w {
             return None;
         }
+        if long < p.min_length_m {
+            // Shorter than any vehicle: a corner of one (a truck's cab under the front of its
+            // box), its length unseen. The length runs along the axis nearer the line of sight.
+            let ray = cy.atan2(cx);
+            let (yaw, along, across) = if (theta - ray).cos().abs() >= (theta - ray).sin().abs() {
+                (theta, a1 - a0, b1 - b0)
+            } else {
+                (theta + FRAC_PI_2, b1 - b0, a1 - a0)
+            };
+            let b = Box3d::new(Vec3::new(cx, cy, z), Vec3::new(along, across, h), yaw);
+            return Some((b, false));
+        }
         let b = Box3d::new(Vec3::new(cx, cy, z), Vec3::new(long, short, h), long_yaw);
         // The length is measured where the sensor sees a side (it is off the box's sides);
         // from behind, a side's points end where the beams stop reaching it.
@@ -199,41 +292,6 @@ fn fit_vehicle(
     Some((Box3d::new(center, Vec3::new(len, long, h), heading), false))
 }
 
-/// The footprint's extents along the axes (cos, sin) and (−sin, cos): [a0, a1, b0, b1].
-fn extents(xy: &[[f32; 2]], sin: f32, cos: f32) -> [f32; 4] {
-    let mut e = [f32::MAX, f32::MIN, f32::MAX, f32::MIN];
-    for q in xy {
-        let a = cos * q[0] + sin * q[1];
-        let b = -sin * q[0] + cos * q[1];
-        e = [e[0].min(a), e[1].max(a), e[2].min(b), e[3].max(b)];
-    }
-    e
-}
-
-/// The heading in [0, π/2) whose rectangle the points hug closest: the closeness criterion
-/// of Zhang et al. (2017), Σ 1 / max(d, 1 cm) with d each point's distance to the nearer of
-/// the rectangle's edges, searched in 1° steps.
-fn l_shape_heading(xy: &[[f32; 2]]) -> f32 {
-    let mut best = (f32::MIN, 0.0);
-    for step in 0..90 {
-        let theta = (step as f32).to_radians();
-        let (sin, cos) = theta.sin_cos();
-        let [a0, a1, b0, b1] = extents(xy, sin, cos);
-        let mut score = 0.0;
-        for q in xy {
-            let a = cos * q[0] + sin * q[1];
-            let b = -sin * q[0] + cos * q[1];
-            let da = (a - a0).min(a1 - a);
-            let db = (b - b0).min(b1 - b);
-            score += 1.0 / da.min(db).max(0.01);
-        }
-        if score > best.0 {
-            best = (score, theta);
-        }
-    }
-    best.1
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -257,11 +315,11 @@ mod tests {
             &mut DiscoverScratch::default(),
             &mut observed,
         );
-        assert_eq!(n as usize, out.len() - labels.len());
+        assert_eq!(n.added as usize, out.len() - labels.len());
         out[labels.len()..]
             .iter()
             .map(|d| d.bbox)
-            .zip(observed)
+            .zip(observed[labels.len()..].iter().copied())
             .collect()
     }
 
@@ -292,6 +350,55 @@ mod tests {
         assert!(b.yaw_rad.cos().abs() > 0.99, "{b:?}");
         let done = crate::complete_length(&b, 7.6);
         assert!(invs_geometry::bev_iou(&done, &truck) > 0.9, "{done:?}");
+    }
+
+    #[test]
+    fn a_footprint_shorter_than_any_vehicle_is_a_corner_headed_along_the_line_of_sight() {
+        // 2 m deep, 2.45 m wide, rear and right side in view: the L of a truck's first
+        // two metres, not a 2.45 m long vehicle across the lane.
+        let corner = standing(30.0, 4.0, 2.0, 2.45, 3.3, 0.0);
+        let found = discover(&cloud_of(&corner), &[]);
+        assert_eq!(found.len(), 1, "{found:?}");
+        let (b, observed) = found[0];
+        assert!(!observed, "its length is unseen");
+        assert!(b.yaw_rad.cos().abs() > 0.99, "{b:?}");
+        assert!((b.size_m.y - 2.45).abs() < 0.1, "{b:?}");
+    }
+
+    #[test]
+    fn a_far_part_joins_the_label_of_the_vehicle_it_continues() {
+        // A car-sized label on a truck's cab, 20-23.9 m ahead; the box behind the cab,
+        // seen as a face at 24.4 m whose length runs away from the sensor.
+        let cab = Detection::new(standing(21.95, 0.1, 3.9, 1.8, 1.6, 0.02), 0.7);
+        let part = standing(25.0, 0.0, 1.2, 2.45, 3.3, 0.0);
+        assert_eq!(continued_label(&part, &[cab]), Some(0));
+        let j = joined(&cab.bbox, &part);
+        assert!(
+            (j.center_m.x - 0.5 * j.size_m.x - 20.0).abs() < 0.05,
+            "{j:?}"
+        );
+        assert!(
+            (j.center_m.x + 0.5 * j.size_m.x - 25.6).abs() < 0.05,
+            "{j:?}"
+        );
+        assert!(
+            (j.size_m.y - 2.45).abs() < 0.05 && (j.size_m.z - 3.3).abs() < 1e-4,
+            "{j:?}"
+        );
+        assert_eq!(j.yaw_rad, part.yaw_rad);
+        // Not across the lane, not beside it, not behind the part, not beyond the gap.
+        for other in [
+            standing(21.95, 0.1, 3.9, 1.8, 1.6, 1.5),
+            standing(21.95, 2.5, 3.9, 1.8, 1.6, 0.0),
+            standing(28.5, 0.0, 3.9, 1.8, 1.6, 0.0),
+            standing(20.0, 0.0, 3.9, 1.8, 1.6, 0.0),
+        ] {
+            assert_eq!(
+                continued_label(&part, &[Detection::new(other, 0.7)]),
+                None,
+                "{other:?}"
+            );
+        }
     }
 
     #[test]

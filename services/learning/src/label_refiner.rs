@@ -24,6 +24,8 @@ pub struct RefinerStats {
     /// Labels discovered, and those kept by [`LabelRefiner::complete`].
     pub discovered: u32,
     pub discovered_kept: u32,
+    /// Discovered clusters joined to the label of the vehicle they continue.
+    pub discovered_merged: u32,
     /// Labels lengthened from the size prior.
     pub lengthened: u32,
 }
@@ -90,7 +92,7 @@ impl LabelRefiner {
         observed.resize(labels.len(), false);
         let first_discovered = labels.len();
         if let Some(dp) = &self.discover {
-            self.stats.discovered += discover_labels(
+            let found = discover_labels(
                 points,
                 labels,
                 self.sensor_height_m,
@@ -99,6 +101,8 @@ impl LabelRefiner {
                 &mut self.scratch,
                 &mut observed,
             );
+            self.stats.discovered += found.added;
+            self.stats.discovered_merged += found.merged;
         }
         for (d, _) in labels.iter().zip(&observed).filter(|(_, o)| **o) {
             self.prior.observe(&d.bbox);

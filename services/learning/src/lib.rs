@@ -44,7 +44,7 @@ pub use aggregate::{
     fedavg_into, l2_distance, median_into, proximal_loss, trimmed_mean_into, validate_update,
 };
 pub use config::{AggregatorKind, KdMode, KdRelabel, LearningConfig};
-pub use discover::{DiscoverParams, DiscoverScratch, discover_labels};
+pub use discover::{DiscoverParams, DiscoverScratch, Discovered, discover_labels};
 pub use fedavg_stream::FedAvgAccumulator;
 pub use kd::{
     DetectionRegion, EdflParams, LabelStats, PointCounter, TeacherParams, TeacherScope, TruthView,

@@ -16,7 +16,7 @@
 //! field of view, or moving the box off its label) leaves the label as it was. The label
 //! refiner (`label_refiner.rs`) runs refinement, discovery and the prior together, frame by frame.
 
-use crate::cluster::{Grower, SIDE_IN_VIEW_M, near_fov_edge};
+use crate::cluster::{Grower, SIDE_IN_VIEW_M, extents, l_shape_heading, near_fov_edge};
 use invs_geometry::{Box3d, Detection};
 
 /// How labels are refined (`[learning] kd_refine_*`).
@@ -40,6 +40,8 @@ pub struct RefineParams {
     /// The refined box must keep at least this BEV IoU with the label: a larger move means
     /// the cluster is another object's.
     pub min_iou_with_label: f32,
+    /// Turn the label to the heading its points show before growing it ([`reorient`]).
+    pub reorient: bool,
 }
 
 impl Default for RefineParams {
@@ -54,6 +56,7 @@ impl Default for RefineParams {
             fov_center_rad: 0.0,
             fov_half_rad: std::f32::consts::PI,
             min_iou_with_label: 0.4,
+            reorient: false,
         }
     }
 }
@@ -63,6 +66,8 @@ impl Default for RefineParams {
 pub struct RefineStats {
     /// Boxes whose extent or position changed.
     pub refined: u32,
+    /// Of those, boxes turned to the heading their points show.
+    pub reoriented: u32,
     /// Too few seed points on the box: left as it was.
     pub few_points: u32,
     /// The cluster is no single vehicle: the sum of the four reasons after it.
@@ -76,6 +81,7 @@ pub struct RefineStats {
 impl RefineStats {
     pub fn add(&mut self, o: RefineStats) {
         self.refined += o.refined;
+        self.reoriented += o.reoriented;
         self.few_points += o.few_points;
         self.not_one_object += o.not_one_object;
         self.cut_by_fov += o.cut_by_fov;
@@ -101,10 +107,16 @@ pub fn refine_labels(
     let mut s = RefineStats::default();
     length_observed.clear();
     for d in labels.iter_mut() {
-        match refine_box(&d.bbox, points, -sensor_height_m, p, scratch) {
+        let turned = p
+            .reorient
+            .then(|| reorient(&d.bbox, points, -sensor_height_m, p, scratch))
+            .flatten();
+        let label = turned.map_or(d.bbox, |yaw_rad| Box3d { yaw_rad, ..d.bbox });
+        match refine_box(&label, points, -sensor_height_m, p, scratch) {
             Refined::Box(b, observed) => {
                 if b != d.bbox {
                     s.refined += 1;
+                    s.reoriented += turned.is_some() as u32;
                 }
                 d.bbox = b;
                 length_observed.push(observed);
@@ -224,6 +236,9 @@ pub struct RefineScratch {
     road: Vec<[f32; 2]>,
     grower: Grower,
     queue: Vec<u32>,
+    /// The cluster's footprint for [`reorient`], and the part of it the fit looks at.
+    xy: Vec<[f32; 2]>,
+    fit: Vec<[f32; 2]>,
 }
 
 fn refine_box(
@@ -343,6 +358,130 @@ fn refine_box(
     Refined::Box(refined, observed)
 }
 
+/// The heading the points under label `b` show, where it differs from the label's: the
+/// cluster the label sits on (grown as in [`refine_box`], in a square window around it),
+/// its rectangle from the L-shape fit ([`l_shape_heading`]), and its long side the length:
+///
+/// - two faces in view, one clearly longer: that one is the length (a cloud trained on cars
+///   may lay a car's box across a van);
+/// - two faces of about one size, or a single face of neither a rear's nor a side's width:
+///   the rectangle's axis nearest the label's (a small correction);
+/// - a single face as wide as a vehicle's rear: the length runs away from it; one as long as a
+///   side: along it.
+///
+/// `None` keeps the label's heading: too few points, a cluster that is no single vehicle, or
+/// a turn below [`REORIENT_MIN_TURN_RAD`].
+fn reorient(
+    b: &Box3d,
+    points: &[[f32; 4]],
+    ground_z_m: f32,
+    p: &RefineParams,
+    s: &mut RefineScratch,
+) -> Option<f32> {
+    use std::f32::consts::{FRAC_PI_2, PI};
+    let (sin, cos) = b.yaw_rad.sin_cos();
+    let (half_l, half_w) = (0.5 * b.size_m.x, 0.5 * b.size_m.y);
+    let win = half_l.max(half_w) + p.search_length_m;
+    let z_lo = ground_z_m + p.ground_clearance_m;
+    let z_hi = ground_z_m + p.max_size_m[2] + p.link_m;
+    s.local.clear();
+    s.azimuth.clear();
+    for q in points {
+        if q[2] <= z_lo || q[2] > z_hi {
+            continue;
+        }
+        let (dx, dy) = (q[0] - b.center_m.x, q[1] - b.center_m.y);
+        let (u, v) = (cos * dx + sin * dy, -sin * dx + cos * dy);
+        if u.abs() > win || v.abs() > win {
+            continue;
+        }
+        s.local.push([u, v, q[2]]);
+        s.azimuth.push(q[1].atan2(q[0]));
+    }
+    s.grower.index(&s.local, p.link_m);
+    s.queue.clear();
+    let grow = 0.5 * p.link_m;
+    for (i, q) in s.local.iter().enumerate() {
+        if q[0].abs() <= half_l + grow && q[1].abs() <= half_w + grow {
+            s.grower.taken[i] = true;
+            s.queue.push(i as u32);
+        }
+    }
+    if (s.queue.len() as u32) < p.min_seed_points {
+        return None;
+    }
+    s.grower.grow(&s.local, &mut s.queue);
+    if s.queue.len() < REORIENT_MIN_POINTS {
+        return None;
+    }
+    s.xy.clear();
+    let edge = win - p.link_m;
+    for &i in &s.queue {
+        let q = s.local[i as usize];
+        if q[0].abs() > edge
+            || q[1].abs() > edge
+            || near_fov_edge(s.azimuth[i as usize], p.fov_center_rad, p.fov_half_rad)
+        {
+            return None;
+        }
+        s.xy.push([q[0], q[1]]);
+    }
+    // The fit's cost grows with the points; a few hundred show the rectangle as well.
+    let stride = s.xy.len().div_ceil(REORIENT_FIT_POINTS);
+    s.fit.clear();
+    s.fit.extend(s.xy.iter().step_by(stride));
+    let theta = l_shape_heading(&s.fit);
+    let (st, ct) = theta.sin_cos();
+    let [a0, a1, b0, b1] = extents(&s.xy, st, ct);
+    let (ea, eb) = (a1 - a0, b1 - b0);
+    if ea > p.max_size_m[0] || eb > p.max_size_m[0] || ea.min(eb) > p.max_size_m[1] {
+        return None;
+    }
+    let (long, short, long_dir) = if ea >= eb {
+        (ea, eb, theta)
+    } else {
+        (eb, ea, theta + FRAC_PI_2)
+    };
+    // The turn from the label's axis, wrapped into (−π/2, π/2]: a box is the same box turned
+    // by π.
+    let wrap = |a: f32| {
+        let d = (a + FRAC_PI_2).rem_euclid(PI) - FRAC_PI_2;
+        if d <= -FRAC_PI_2 { d + PI } else { d }
+    };
+    let nearest = || {
+        let (d0, d1) = (wrap(theta), wrap(theta + FRAC_PI_2));
+        if d0.abs() <= d1.abs() { d0 } else { d1 }
+    };
+    let turn = if short >= REORIENT_FACE_M {
+        if long >= REORIENT_LONGER * short {
+            wrap(long_dir)
+        } else {
+            nearest()
+        }
+    } else if long >= REORIENT_SIDE_M {
+        wrap(long_dir)
+    } else if (REORIENT_FACE_M..=REORIENT_REAR_MAX_M).contains(&long) {
+        wrap(long_dir + FRAC_PI_2)
+    } else {
+        nearest()
+    };
+    (turn.abs() >= REORIENT_MIN_TURN_RAD).then_some(b.yaw_rad + turn)
+}
+
+/// [`reorient`]: fewest cluster points to fit…
+const REORIENT_MIN_POINTS: usize = 30;
+/// …the most the fit looks at…
+const REORIENT_FIT_POINTS: usize = 400;
+/// …a face at least this long is seen (m)…
+const REORIENT_FACE_M: f32 = 1.2;
+/// …the length is the side at least this much longer than the other…
+const REORIENT_LONGER: f32 = 1.3;
+/// …a single face this long is a side (m), up to this long a rear or front (m)…
+const REORIENT_SIDE_M: f32 = 3.0;
+const REORIENT_REAR_MAX_M: f32 = 2.6;
+/// …and a smaller turn is the fit's step, not the label's error.
+const REORIENT_MIN_TURN_RAD: f32 = 0.05;
+
 /// One box axis: the label's interval `[-size/2, size/2]` (its own frame) grown to hold the
 /// cluster's observed interval `[lo, hi]`. The box never shrinks here and never moves off its
 /// points: a face cut by an occluder is no face. (It is trimmed where the road shows through.)
@@ -370,17 +509,89 @@ mod tests {
     }
 
     fn refine_one(label: Box3d, cloud: &[[f32; 4]]) -> (Box3d, bool, RefineStats) {
+        refine_with(&params(), label, cloud)
+    }
+
+    fn refine_with(
+        p: &RefineParams,
+        label: Box3d,
+        cloud: &[[f32; 4]],
+    ) -> (Box3d, bool, RefineStats) {
         let mut labels = [Detection::new(label, 0.8)];
         let mut observed = Vec::new();
         let s = refine_labels(
             &mut labels,
             cloud,
             SENSOR_HEIGHT_M,
-            &params(),
+            p,
             &mut RefineScratch::default(),
             &mut observed,
         );
         (labels[0].bbox, observed[0], s)
+    }
+
+    fn reorienting() -> RefineParams {
+        RefineParams {
+            reorient: true,
+            ..params()
+        }
+    }
+
+    /// Heading difference modulo π (a box turned by π is the same box), in degrees.
+    fn heading_error_deg(a: &Box3d, b: &Box3d) -> f32 {
+        let d = (a.yaw_rad - b.yaw_rad).rem_euclid(std::f32::consts::PI);
+        d.min(std::f32::consts::PI - d).to_degrees()
+    }
+
+    #[test]
+    fn a_car_box_laid_across_a_van_is_turned_to_the_van_and_grows_to_it() {
+        // Ahead and to the left, the rear and the right side in view; the label lies across.
+        let van = standing(20.0, 6.0, 5.2, 2.0, 2.1, 0.0);
+        let across = standing(19.0, 6.1, 4.2, 1.8, 1.6, std::f32::consts::FRAC_PI_2);
+        let (kept, _, s) = refine_one(across, &cloud_of(&van));
+        assert_eq!(s.reoriented, 0);
+        assert!(
+            invs_geometry::bev_iou(&kept, &van) < 0.5,
+            "without: {kept:?}"
+        );
+        let (b, observed, s) = refine_with(&reorienting(), across, &cloud_of(&van));
+        assert_eq!((s.refined, s.reoriented), (1, 1), "{s:?}");
+        assert!(heading_error_deg(&b, &van) < 2.0, "{b:?}");
+        assert!(observed, "the side is in view once the box lies along it");
+        assert!(invs_geometry::bev_iou(&b, &van) > 0.85, "{b:?}");
+    }
+
+    #[test]
+    fn a_box_a_little_off_takes_the_heading_of_its_points() {
+        let car = standing(25.0, -5.0, 4.6, 1.85, 1.45, 0.3);
+        let off = Box3d {
+            yaw_rad: 0.3 + 12f32.to_radians(),
+            ..car
+        };
+        let (b, _, s) = refine_with(&reorienting(), off, &cloud_of(&car));
+        assert_eq!(s.reoriented, 1, "{s:?}");
+        assert!(heading_error_deg(&b, &car) < 2.0, "{b:?}");
+        assert!(invs_geometry::bev_iou(&b, &car) > 0.85, "{b:?}");
+    }
+
+    #[test]
+    fn a_true_box_is_not_turned() {
+        for (x, y, yaw) in [(15.0, -4.0, 0.3), (30.0, 8.0, 1.2), (40.0, 0.0, 0.0)] {
+            let car = standing(x, y, 4.6, 1.85, 1.45, yaw);
+            let (b, _, s) = refine_with(&reorienting(), car, &cloud_of(&car));
+            assert_eq!(s.reoriented, 0, "{car:?} -> {b:?}");
+            assert!(invs_geometry::bev_iou(&b, &car) > 0.95, "{car:?} -> {b:?}");
+        }
+    }
+
+    #[test]
+    fn a_van_seen_from_behind_under_a_box_across_it_is_turned_away_from_its_rear() {
+        // Only the rear face (2 m wide) in view: the length runs away from it.
+        let van = standing(20.0, 0.0, 5.2, 2.0, 2.8, 0.0);
+        let across = standing(18.2, 0.0, 4.2, 2.0, 2.8, std::f32::consts::FRAC_PI_2);
+        let (b, _, s) = refine_with(&reorienting(), across, &cloud_of(&van));
+        assert_eq!(s.reoriented, 1, "{s:?}");
+        assert!(heading_error_deg(&b, &van) < 2.0, "{b:?}");
     }
 
     fn close(a: f32, b: f32, tol: f32) -> bool {

@@ -165,11 +165,17 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
                 r.edfl_size_prior_shapes,
                 r.edfl_lengthened
             );
+            if r.edfl_reoriented > 0 {
+                println!(
+                    "  of the changed, {} first turned to the heading their points show",
+                    r.edfl_reoriented
+                );
+            }
         }
         if r.edfl_discovered > 0 {
             println!(
-                "  discovered on the vehicles' points: {} labels, {} kept",
-                r.edfl_discovered, r.edfl_discovered_kept
+                "  discovered on the vehicles' points: {} labels, {} kept; {} joined to the label they continue",
+                r.edfl_discovered, r.edfl_discovered_kept, r.edfl_discovered_merged
             );
         }
         for (kind, k) in &r.edfl_recall_by_kind {

@@ -268,6 +268,14 @@ fn labels_md(s: &mut String, r: &Results) {
             l.edfl_size_prior_shapes,
             l.edfl_lengthened,
         );
+        if l.edfl_reoriented > 0 {
+            let _ = writeln!(
+                s,
+                "- Of the changed, {} were first turned to the heading their points show \
+                 (`kd_refine_reorient`).",
+                l.edfl_reoriented
+            );
+        }
     }
     if !l.edfl_recall_by_kind.is_empty() {
         let cells: Vec<String> = l
