@@ -749,6 +749,23 @@ mod tests {
                 ),
             "{e}"
         );
+        // EDFL's confident band starts at or above the lowest score kept: raising the floor
+        // alone is the --set named, not a line of the file that never sets the band.
+        let e = with(&["learning.kd_min_score=0.5"]).unwrap_err();
+        assert!(
+            e.starts_with("--set learning.kd_min_score: ")
+                && e.contains(
+                    "`learning.kd_confident_score`: 0.3 is below `learning.kd_min_score` = 0.5"
+                ),
+            "{e}"
+        );
+        assert!(
+            with(&[
+                "learning.kd_min_score=0.5",
+                "learning.kd_confident_score=0.5"
+            ])
+            .is_ok()
+        );
         // Live learning: a learned detector, test frames after the phase, enough clients.
         let e = with(&["learning.enabled=true", "runtime.detector=none"]).unwrap_err();
         assert!(e.contains("runtime.detector = \"learned\""), "{e}");

@@ -48,6 +48,29 @@ pub fn check_range<T: PartialOrd + std::fmt::Display + Copy>(
 }
 
 /// `v > 0` (and finite for floats), else an error naming `section.field`.
+/// A field bounded by another field of the same section: `v` must not lie below the value
+/// `bound` of `other` (`above = false`) or above it (`above = true`). The message names
+/// `other` in full, so that an error raised by a `--set` of either field is put on it.
+pub fn check_against<T: PartialOrd + std::fmt::Display + Copy>(
+    section: &str,
+    field: &str,
+    v: T,
+    other: &str,
+    bound: T,
+    above: bool,
+) -> Result<(), FieldError> {
+    // Written so that NaN is refused too.
+    let ok = if above { v <= bound } else { v >= bound };
+    if !ok {
+        let side = if above { "above" } else { "below" };
+        return Err(FieldError::new(
+            join(section, field),
+            format!("{v} is {side} `{}` = {bound}", join(section, other)),
+        ));
+    }
+    Ok(())
+}
+
 pub fn check_positive(section: &str, field: &str, v: f64) -> Result<(), FieldError> {
     if !(v > 0.0 && v.is_finite()) {
         return Err(FieldError::new(

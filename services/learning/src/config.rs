@@ -2,7 +2,7 @@
 //! distillation and the training-data schedule (DESIGN.md §7, paper Alg. 2 and 3).
 
 use crate::kd::TeacherScope;
-use invs_config::{FieldError, Validate, check_positive, check_range, join};
+use invs_config::{FieldError, Validate, check_against, check_positive, check_range, join};
 use serde::{Deserialize, Serialize};
 
 /// How the edge combines the accepted uploads of a round.
@@ -371,12 +371,14 @@ impl Validate for LearningConfig {
         check_range(s, "kd_min_points", self.kd_min_points, 0, 1_000_000)?;
         check_range(s, "kd_margin_m", self.kd_margin_m, 0.0, 10.0)?;
         check_range(s, "kd_min_score", self.kd_min_score, 0.0, 1.0)?;
-        check_range(
+        check_range(s, "kd_confident_score", self.kd_confident_score, 0.0, 1.0)?;
+        check_against(
             s,
             "kd_confident_score",
             self.kd_confident_score,
+            "kd_min_score",
             self.kd_min_score,
-            1.0,
+            false,
         )?;
         check_range(s, "kd_refine_link_m", self.kd_refine_link_m, 0.05, 5.0)?;
         check_range(
@@ -401,7 +403,15 @@ impl Validate for LearningConfig {
             "kd_discover_min_height_m",
             self.kd_discover_min_height_m,
             0.5,
+            100.0,
+        )?;
+        check_against(
+            s,
+            "kd_discover_min_height_m",
+            self.kd_discover_min_height_m,
+            "kd_refine_max_size_m",
             self.kd_refine_max_size_m[2],
+            true,
         )?;
         check_interval(s, "kd_region_x_m", self.kd_region_x_m, -1000.0, 1000.0)?;
         check_interval(s, "kd_region_y_m", self.kd_region_y_m, -1000.0, 1000.0)?;
