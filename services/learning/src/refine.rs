@@ -241,6 +241,29 @@ pub struct RefineScratch {
     fit: Vec<[f32; 2]>,
 }
 
+impl RefineScratch {
+    /// Grows, over the candidates in `local` (the label's frame), the cluster the label sits
+    /// on into `queue`: seeded by the candidates inside its footprint (half extents `half_l`,
+    /// `half_w`) grown by half a link, since a label a little off still sits on its object.
+    /// False when there are fewer than `min_seed_points` seeds.
+    fn grow_from_footprint(&mut self, half_l: f32, half_w: f32, p: &RefineParams) -> bool {
+        self.grower.index(&self.local, p.link_m);
+        self.queue.clear();
+        let grow = 0.5 * p.link_m;
+        for (i, q) in self.local.iter().enumerate() {
+            if q[0].abs() <= half_l + grow && q[1].abs() <= half_w + grow {
+                self.grower.taken[i] = true;
+                self.queue.push(i as u32);
+            }
+        }
+        if (self.queue.len() as u32) < p.min_seed_points {
+            return false;
+        }
+        self.grower.grow(&self.local, &mut self.queue);
+        true
+    }
+}
+
 fn refine_box(
     b: &Box3d,
     points: &[[f32; 4]],
@@ -281,21 +304,9 @@ fn refine_box(
             s.azimuth.push(q[1].atan2(q[0]));
         }
     }
-    // Seeds: the candidates inside the label's footprint grown by half a link (a label a
-    // little off still sits on its object).
-    s.grower.index(&s.local, p.link_m);
-    s.queue.clear();
-    let grow = 0.5 * p.link_m;
-    for (i, q) in s.local.iter().enumerate() {
-        if q[0].abs() <= half_l + grow && q[1].abs() <= half_w + grow {
-            s.grower.taken[i] = true;
-            s.queue.push(i as u32);
-        }
-    }
-    if (s.queue.len() as u32) < p.min_seed_points {
+    if !s.grow_from_footprint(half_l, half_w, p) {
         return Refined::FewPoints;
     }
-    s.grower.grow(&s.local, &mut s.queue);
     let (mut u0, mut u1, mut v0, mut v1, mut z1) =
         (f32::MAX, f32::MIN, f32::MAX, f32::MIN, f32::MIN);
     for &i in &s.queue {
@@ -398,20 +409,7 @@ fn reorient(
         s.local.push([u, v, q[2]]);
         s.azimuth.push(q[1].atan2(q[0]));
     }
-    s.grower.index(&s.local, p.link_m);
-    s.queue.clear();
-    let grow = 0.5 * p.link_m;
-    for (i, q) in s.local.iter().enumerate() {
-        if q[0].abs() <= half_l + grow && q[1].abs() <= half_w + grow {
-            s.grower.taken[i] = true;
-            s.queue.push(i as u32);
-        }
-    }
-    if (s.queue.len() as u32) < p.min_seed_points {
-        return None;
-    }
-    s.grower.grow(&s.local, &mut s.queue);
-    if s.queue.len() < REORIENT_MIN_POINTS {
+    if !s.grow_from_footprint(half_l, half_w, p) || s.queue.len() < REORIENT_MIN_POINTS {
         return None;
     }
     s.xy.clear();
