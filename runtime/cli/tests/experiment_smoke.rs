@@ -320,6 +320,32 @@ fn labels_only_reports_the_labels_with_and_without_refinement() {
         let v: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(out.join("labels.json")).unwrap())
                 .unwrap();
+        // One line per perfect label, its best EDFL label beside it.
+        let pairs: Vec<serde_json::Value> = std::fs::read_to_string(out.join("label_pairs.jsonl"))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(pairs.len() as u64, v["perfect_labels"].as_u64().unwrap());
+        let covered_07 = pairs
+            .iter()
+            .filter(|p| p["bev_iou"].as_f64().unwrap() > 0.7)
+            .count() as u64;
+        let by_kind_07: u64 = v["edfl_recall_by_kind"]
+            .as_object()
+            .unwrap()
+            .values()
+            .map(|k| k["covered_07"].as_u64().unwrap())
+            .sum();
+        assert_eq!(
+            covered_07, by_kind_07,
+            "the pairs are the per-type counts' labels"
+        );
+        assert!(
+            pairs
+                .iter()
+                .all(|p| p["edfl"].is_null() == (p["bev_iou"].as_f64() == Some(0.0)))
+        );
         let _ = std::fs::remove_dir_all(&out);
         v
     };

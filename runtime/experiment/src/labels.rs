@@ -23,6 +23,24 @@ pub struct LabelSets {
     /// `edfl[k]`: vehicle k's EDFL frames (all of them, or only those where it is a student).
     pub edfl: Vec<Vec<Sample>>,
     pub report: LabelReport,
+    /// Every perfect label against its best EDFL label, in frame order.
+    pub pairs: Vec<LabelPair>,
+}
+
+/// One perfect label and the EDFL label that overlaps it most in BEV, none if no EDFL label
+/// overlaps it (`experiment --labels-only` writes them to `label_pairs.jsonl`): the errors
+/// behind the report's rates, e.g. how far off a van's label lies in heading or length.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LabelPair {
+    /// The vehicle (0-based) and frame the label is for; boxes in that vehicle's frame.
+    pub vehicle: usize,
+    pub frame: u32,
+    /// The object's body type.
+    pub kind: String,
+    pub perfect: Box3d,
+    pub edfl: Option<Box3d>,
+    /// BEV IoU of the two (0 without an EDFL label).
+    pub bev_iou: f32,
 }
 
 /// What the labels look like (summed over vehicles and frames unless per vehicle).
@@ -117,6 +135,7 @@ fn add(a: &mut LabelStats, b: LabelStats) {
 /// One vehicle-frame's labels, kept for the second pass (lengths from the size prior).
 struct Pending {
     k: usize,
+    frame: u32,
     /// Index of its sample in `edfl[k]`, if it trains on it.
     sample: Option<usize>,
     kd: Vec<Detection>,
@@ -182,13 +201,10 @@ impl Agreement {
         self.covered3d += matches_by(teach, kd, 0.7, iou_3d);
     }
 
-    /// One perfect label of body type `kind` against the EDFL labels (any of them, not
-    /// one-to-one: a per-type diagnosis, not the precision/recall above).
-    fn add_kind(&mut self, kind: &'static str, teach: &Box3d, kd: &[Detection]) {
-        let best = kd
-            .iter()
-            .map(|x| bev_iou(teach, &x.bbox))
-            .fold(0.0f32, f32::max);
+    /// One perfect label of body type `kind` whose best EDFL label (any of them, not
+    /// one-to-one: a per-type diagnosis, not the precision/recall above) overlaps it by
+    /// `best` in BEV.
+    fn add_kind(&mut self, kind: &'static str, best: f32) {
         let e = self.by_kind.entry(kind.to_string()).or_default();
         e.perfect += 1;
         e.covered_05 += u64::from(best > 0.5);
@@ -320,6 +336,7 @@ pub fn build(
             let use_edfl = is_student(k) || !lcfg.students_only;
             pending.push(Pending {
                 k,
+                frame: tf.frame,
                 sample: use_edfl.then_some(edfl[k].len()),
                 kd: kd.clone(),
                 measured,
@@ -350,6 +367,7 @@ pub fn build(
             });
         }
     }
+    let mut pairs = Vec::with_capacity(report.perfect_labels as usize);
     // Second pass: the lengths no point measured, from the lengths the fleet measured.
     for p in &mut pending {
         if let (Some(r), Some(m)) = (refiner.as_mut(), &p.measured) {
@@ -361,7 +379,21 @@ pub fn build(
         report.edfl_labels += p.kd.len() as u64;
         agreement.add(&p.kd, &p.teach);
         for (t, kind) in p.teach.iter().zip(&p.teach_kinds) {
-            agreement.add_kind(kind, &t.bbox, &p.kd);
+            let best =
+                p.kd.iter()
+                    .map(|x| (bev_iou(&t.bbox, &x.bbox), x.bbox))
+                    .filter(|(iou, _)| *iou > 0.0)
+                    .max_by(|a, b| a.0.total_cmp(&b.0));
+            let iou = best.map_or(0.0, |b| b.0);
+            agreement.add_kind(kind, iou);
+            pairs.push(LabelPair {
+                vehicle: p.k,
+                frame: p.frame,
+                kind: kind.to_string(),
+                perfect: t.bbox,
+                edfl: best.map(|b| b.1),
+                bev_iou: iou,
+            });
         }
     }
     if let Some(r) = &refiner {
@@ -384,6 +416,7 @@ pub fn build(
         perfect,
         edfl,
         report,
+        pairs,
     })
 }
 

@@ -474,12 +474,13 @@ fn load_pretrained(cfg: &Config, decode: DecodeParams) -> anyhow::Result<Detecto
 }
 
 /// Phases 1 and 2 alone (`experiment --labels-only`): what a label rule gives against the
-/// perfect labels, in a minute instead of the FL runs' ten.
+/// perfect labels, in a minute instead of the FL runs' ten; the report and every perfect
+/// label's pair.
 pub fn labels_only(
     cfg: &Config,
     opts: &Options,
     mp: &MultiProgress,
-) -> anyhow::Result<labels::LabelReport> {
+) -> anyhow::Result<(labels::LabelReport, Vec<labels::LabelPair>)> {
     let decode = DecodeParams::from_config(&cfg.detector);
     let pretrained = load_pretrained(cfg, decode)?;
     let mut timings = Timings::default();
@@ -491,7 +492,7 @@ pub fn labels_only(
         &mut timings,
         mp,
     )?;
-    Ok(sets.report)
+    Ok((sets.report, sets.pairs))
 }
 
 fn detect_train_frames(

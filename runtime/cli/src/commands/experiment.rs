@@ -69,8 +69,9 @@ pub struct Args {
     #[arg(long)]
     pub no_ladder: bool,
     /// Only the training frames and their labels: writes DIR/labels.json (the EDFL labels
-    /// against the perfect ones, per body type too) and prints it — a label rule's effect in a
-    /// minute, before a full run.
+    /// against the perfect ones, per body type too) and prints it, and DIR/label_pairs.jsonl
+    /// (each perfect label beside the EDFL label that overlaps it most) — a label rule's
+    /// effect in a minute, before a full run.
     #[arg(long, conflicts_with_all = ["replot", "suite", "robustness"])]
     pub labels_only: bool,
 }
@@ -134,13 +135,14 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     };
     let mp = MultiProgress::new();
     if args.labels_only {
-        let r = experiment::labels_only(&cfg, &opts, &mp)?;
+        let (r, pairs) = experiment::labels_only(&cfg, &opts, &mp)?;
         mp.clear().ok();
         std::fs::create_dir_all(&args.out)
             .with_context(|| format!("creating {}", args.out.display()))?;
         let path = args.out.join("labels.json");
         std::fs::write(&path, serde_json::to_string_pretty(&r)?)
             .with_context(|| format!("writing {}", path.display()))?;
+        write_label_pairs(&args.out.join("label_pairs.jsonl"), &pairs)?;
         println!(
             "labels of {} -> {}: EDFL {} against perfect {}; precision / recall {:.1} / {:.1} % at \
              BEV IoU > 0.7, {:.1} / {:.1} % at > 0.5, {:.1} / {:.1} % at 3D IoU > 0.7",
@@ -269,4 +271,19 @@ fn run_suite(file: &Path, args: &Args) -> anyhow::Result<()> {
 
 fn read_notes(p: &Path) -> anyhow::Result<String> {
     std::fs::read_to_string(p).with_context(|| format!("reading --notes {}", p.display()))
+}
+
+/// One JSON object per line, per perfect label (`experiment --labels-only`).
+fn write_label_pairs(path: &Path, pairs: &[experiment::labels::LabelPair]) -> anyhow::Result<()> {
+    use std::io::Write;
+    let write = || -> anyhow::Result<()> {
+        let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+        for p in pairs {
+            serde_json::to_writer(&mut w, p)?;
+            w.write_all(b"\n")?;
+        }
+        w.flush()?;
+        Ok(())
+    };
+    write().with_context(|| format!("writing {}", path.display()))
 }
