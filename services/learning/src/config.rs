@@ -88,9 +88,10 @@ pub struct LearningConfig {
     /// least one), and the teacher's objects with too few own points (but at least one).
     pub kd_ignore_uncertain: bool,
     /// EDFL: each vehicle refines its labels on its own points before training
-    /// ([`crate::refine`]): a box keeps its heading, grows to hold the cluster of non-ground
-    /// points it sits on, is trimmed where the road shows through it, and takes a length no
-    /// point measured from the lengths the fleet's points measured.
+    /// ([`crate::refine`]): a box keeps its heading (unless `kd_refine_reorient`), grows to
+    /// hold the cluster of non-ground points it sits on, is trimmed where the road shows
+    /// through it, and takes a length no point measured from the lengths the fleet's points
+    /// measured.
     pub kd_refine: bool,
     /// Refinement: first turn each label to the heading its points show (an L-shape fit of
     /// the cluster it sits on; [`crate::refine`]): a cloud trained on cars lays some boxes

@@ -5,7 +5,9 @@
 //! vehicle that trains on a label holds the points the box sits on, so it can correct the box
 //! before training:
 //!
-//! - the label keeps its heading and grows to hold the cluster of non-ground points it sits on
+//! - the label keeps its heading (with `kd_refine_reorient`, it first turns to the heading of
+//!   the cluster it sits on: an L-shape fit, since a cloud trained on cars lays some boxes
+//!   across a van) and grows to hold the cluster of non-ground points it sits on
 //!   (it never shrinks to them: an occluder cuts a face, and a cut face is no face);
 //! - a part of the box beyond the points where the sensor sees the road is empty: trimmed;
 //! - a length the points measure (a side is in view and they span it) joins the
@@ -40,7 +42,8 @@ pub struct RefineParams {
     /// The refined box must keep at least this BEV IoU with the label: a larger move means
     /// the cluster is another object's.
     pub min_iou_with_label: f32,
-    /// Turn the label to the heading its points show before growing it ([`reorient`]).
+    /// Turn the label to the heading its points show before growing it (`kd_refine_reorient`;
+    /// the L-shape fit of the cluster it sits on).
     pub reorient: bool,
 }
 
@@ -236,7 +239,7 @@ pub struct RefineScratch {
     road: Vec<[f32; 2]>,
     grower: Grower,
     queue: Vec<u32>,
-    /// The cluster's footprint for [`reorient`], and the part of it the fit looks at.
+    /// The cluster's footprint for the reorientation, and the part of it the fit looks at.
     xy: Vec<[f32; 2]>,
     fit: Vec<[f32; 2]>,
 }
