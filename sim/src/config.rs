@@ -36,6 +36,13 @@ pub struct ScenarioConfig {
     pub building_setback_m: f64,
     /// Building heights are drawn uniformly from this range.
     pub building_height_m: [f64; 2],
+    /// Static roadside objects (poles, hedges and low walls, kiosks and bins) per 100 m of every
+    /// road side, placed between the kerb and the buildings (`sim/src/clutter.rs`). 0 (the
+    /// default, not written out) leaves a scene of roads, buildings and vehicles only: then
+    /// anything between car and building height at range is a car, which a detector trained
+    /// there also believes of a real street's hedges and posts.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub roadside_clutter_per_100m: f64,
     /// Detection region of every vehicle, in its LiDAR frame: objects whose centre lies inside
     /// are labelled and listed in its metadata.
     pub region_x_m: [f64; 2],
@@ -58,6 +65,7 @@ impl Default for ScenarioConfig {
             arm_length_m: 120.0,
             building_setback_m: 3.0,
             building_height_m: [10.0, 25.0],
+            roadside_clutter_per_100m: 0.0,
             region_x_m: [0.0, 80.0],
             region_y_m: [-40.0, 40.0],
         }
@@ -69,6 +77,10 @@ const DEFAULT_GRID_COLS: u32 = 3;
 const DEFAULT_BLOCK_M: f64 = 250.0;
 /// Most rows or columns a grid may have.
 pub const MAX_GRID_SIDE: u32 = 12;
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
 
 fn is_default_grid_rows(v: &u32) -> bool {
     *v == DEFAULT_GRID_ROWS
@@ -122,6 +134,13 @@ impl Validate for ScenarioConfig {
         check_range(s, "arm_length_m", self.arm_length_m, 40.0, 1000.0)?;
         check_range(s, "building_setback_m", self.building_setback_m, 0.5, 50.0)?;
         check_interval(s, "building_height_m", self.building_height_m, 1.0, 300.0)?;
+        check_range(
+            s,
+            "roadside_clutter_per_100m",
+            self.roadside_clutter_per_100m,
+            0.0,
+            100.0,
+        )?;
         check_interval(s, "region_x_m", self.region_x_m, -500.0, 500.0)?;
         check_interval(s, "region_y_m", self.region_y_m, -500.0, 500.0)?;
         if self.layout == Layout::Grid {

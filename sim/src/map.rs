@@ -509,6 +509,16 @@ impl Map {
             Layout::Grid => map.make_grid_buildings(cfg),
             _ => map.make_buildings(cfg),
         };
+        if cfg.roadside_clutter_per_100m > 0.0 {
+            let clutter = crate::clutter::roadside_clutter(
+                &map.road_rects(),
+                &map.buildings,
+                cfg.building_setback_m as f32,
+                cfg.roadside_clutter_per_100m as f32,
+                cfg.seed,
+            );
+            map.buildings.extend(clutter);
+        }
         map
     }
 
@@ -978,12 +988,29 @@ mod tests {
 
     #[test]
     fn roads_are_clear_of_buildings() {
-        for layout in [Layout::Crossroad, Layout::Tjunction] {
+        for (layout, clutter) in [
+            (Layout::Crossroad, 0.0),
+            (Layout::Tjunction, 0.0),
+            (Layout::Crossroad, 20.0),
+            (Layout::Tjunction, 20.0),
+        ] {
             let cfg = ScenarioConfig {
                 layout,
+                building_setback_m: 7.0,
+                roadside_clutter_per_100m: clutter,
                 ..Default::default()
             };
             let map = Map::new(&cfg);
+            let plain = Map::new(&ScenarioConfig {
+                roadside_clutter_per_100m: 0.0,
+                ..cfg.clone()
+            });
+            // Clutter only adds: the buildings come first and are the same.
+            assert_eq!(map.buildings[..plain.buildings.len()], plain.buildings[..]);
+            assert_eq!(
+                map.buildings.len() > plain.buildings.len() + 50,
+                clutter > 0.0
+            );
             assert!(map.buildings.len() >= 10);
             for r in 0..map.routes.len() {
                 let len = map.routes[r].len;
@@ -991,8 +1018,13 @@ mod tests {
                 while s < len {
                     let (p, _) = map.route_pose(r, s);
                     assert!(
-                        !map.in_building(p, MAX_WIDTH_M),
+                        !plain.in_building(p, MAX_WIDTH_M),
                         "route {r} at s={s} hits a building"
+                    );
+                    // Roadside objects stand off the road: half the widest body and 0.5 m.
+                    assert!(
+                        !map.in_building(p, 0.5 * MAX_WIDTH_M + 0.5),
+                        "route {r} at s={s} hits a roadside object"
                     );
                     s += 0.5;
                 }
