@@ -447,3 +447,50 @@ fn fuse_sim_writes_per_vehicle_maps_that_eval_scores() {
     );
     let _ = std::fs::remove_dir_all(&d);
 }
+
+#[test]
+fn kitti_levels_follow_the_devkit_on_the_real_frame() {
+    // The real KITTI frame's labels, and as detections its six cars (score 0.5) behind two boxes
+    // the benchmark does not score: one 20 px tall, one inside the first DontCare region.
+    let gt = root().join("tests/data/kitti/training/label_2");
+    let labels = std::fs::read_to_string(gt.join("000008.txt")).unwrap();
+    let d = tmp("kitti-levels");
+    let mut dets: String = labels
+        .lines()
+        .filter(|l| l.starts_with("Car "))
+        .map(|l| format!("{l} 0.5\n"))
+        .collect();
+    dets.push_str("Car 0 0 0 600 180 640 200 1.5 1.6 3.9 1.0 1.7 50.0 0.0 0.9\n");
+    // 30 px tall, so only the DontCare rule drops it at moderate.
+    dets.push_str("Car 0 0 0 801 160 825 190 1.5 1.6 3.9 9.0 1.65 60.0 0.0 0.8\n");
+    write(&d.join("000008.txt"), &dets);
+    let v = run_json(&[
+        "eval",
+        "--gt",
+        gt.to_str().unwrap(),
+        "--det",
+        d.to_str().unwrap(),
+        "--kitti-levels",
+        "--format",
+        "json",
+    ]);
+    // §8's rule: six of eight boxes right at every recall.
+    assert_eq!(v["num_gt"], 6);
+    assert!(
+        (v["bev"]["r40"].as_f64().unwrap() - 0.75).abs() < 1e-9,
+        "{v}"
+    );
+    // Easy counts the one unoccluded car over 40 px; moderate and hard the four cars with
+    // occlusion ≤ 1 over 25 px (the other two have occlusion 3, unknown).
+    let levels = &v["kitti_levels"];
+    for (level, n) in [("easy", 1), ("moderate", 4), ("hard", 4)] {
+        assert_eq!(levels[level]["num_gt"], n, "{level}: {v}");
+        for k in ["bev", "3d"] {
+            assert_eq!(
+                levels[level][k]["r40"].as_f64(),
+                Some(1.0),
+                "{level} {k}: {v}"
+            );
+        }
+    }
+}

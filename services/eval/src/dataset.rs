@@ -6,6 +6,7 @@
 use crate::bins::VehicleFrame;
 use invs_dataset::{DatasetError, list_files, read_car_boxes, read_detections, read_meta};
 use invs_geometry::Box3d;
+use invs_kitti::KittiLabel;
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -71,4 +72,29 @@ pub fn spread_density(frames: &mut [VehicleFrame]) {
     for f in frames.iter_mut() {
         f.dense = dense[&f.frame];
     }
+}
+
+/// Every frame of `gt_dir` as whole label lines (all classes, `DontCare` too) beside the lines
+/// of `det_dir/<same name>` (a missing file = no detections), for [`crate::kitti`]'s levels.
+/// Every detection `Car` line must carry a score.
+pub fn load_kitti_frames(
+    gt_dir: &Path,
+    det_dir: &Path,
+) -> Result<Vec<(Vec<KittiLabel>, Vec<KittiLabel>)>, DatasetError> {
+    if !det_dir.is_dir() {
+        return Err(DatasetError::NotADirectory(det_dir.to_path_buf()));
+    }
+    let mut out = Vec::new();
+    for (stem, gt_path) in list_files(gt_dir, "txt")? {
+        let det_path = det_dir.join(format!("{stem}.txt"));
+        let dets = if det_path.exists() {
+            // Checks the scores, with the line of a missing one.
+            read_detections(&det_path)?;
+            invs_kitti::read_labels(&det_path)?
+        } else {
+            Vec::new()
+        };
+        out.push((invs_kitti::read_labels(&gt_path)?, dets));
+    }
+    Ok(out)
 }

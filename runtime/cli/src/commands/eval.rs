@@ -6,11 +6,13 @@
 //! the metadata's objects under the per-vehicle rule (≥ 5 points in some intelligent vehicle's
 //! cloud; the label files then only say which frames exist) and the SR/MR/LR, NO/PO/LO, LD/HD
 //! bins are reported too. Repeat `--gt`/`--det` (and `--meta`) to pool several vehicles into one
-//! "all vehicles" AP.
+//! "all vehicles" AP. With `--kitti-levels` (real KITTI labels) the devkit's easy / moderate /
+//! hard rows are added: vans, `DontCare` regions and boxes under the level's height in the
+//! image are not scored (`invs_eval::kitti`).
 
 use anyhow::{Context, bail};
 use invs_eval::bins::{Bin, BinReport, VehicleFrame, evaluate_all_bins, evaluate_bin};
-use invs_eval::{ApResult, IouKind, dataset};
+use invs_eval::{ApResult, Difficulty, EvalFrame, IouKind, average_precision, dataset, kitti};
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -37,6 +39,11 @@ pub struct Args {
     /// per-vehicle truth rule.
     #[arg(long, value_name = "DIR")]
     pub meta: Vec<PathBuf>,
+    /// Also score the KITTI benchmark's easy / moderate / hard levels, for real KITTI labels:
+    /// cars counted by 2D height, occlusion and truncation; vans, `DontCare` regions and boxes
+    /// too short in the image not scored (the devkit's rules). Not with --meta.
+    #[arg(long, conflicts_with = "meta")]
+    pub kitti_levels: bool,
 }
 
 fn ap_json(r: &ApResult) -> serde_json::Value {
@@ -88,6 +95,30 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .filter(|(b, _)| *b != Bin::All)
             .collect()
     };
+    let levels: Vec<(Difficulty, ApResult, ApResult)> = if args.kitti_levels {
+        let mut lines = Vec::new();
+        for (gt, det) in args.gt.iter().zip(&args.det) {
+            lines.extend(dataset::load_kitti_frames(gt, det).with_context(|| {
+                format!("loading --gt {} --det {}", gt.display(), det.display())
+            })?);
+        }
+        Difficulty::ALL
+            .into_iter()
+            .map(|level| {
+                let frames: Vec<EvalFrame> = lines
+                    .iter()
+                    .map(|(t, d)| kitti::eval_frame(t, d, level))
+                    .collect();
+                (
+                    level,
+                    average_precision(&frames, IouKind::Bev, args.iou),
+                    average_precision(&frames, IouKind::ThreeD, args.iou),
+                )
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
     match args.format {
         Format::Json => {
             let mut out = json!({
@@ -108,6 +139,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
                 out["bins"] = serde_json::Value::Object(m);
             }
+            if !levels.is_empty() {
+                let mut m = serde_json::Map::new();
+                for (level, b, t) in &levels {
+                    m.insert(
+                        level.name().to_string(),
+                        json!({"num_gt": b.num_gt, "bev": ap_json(b), "3d": ap_json(t)}),
+                    );
+                }
+                out["kitti_levels"] = serde_json::Value::Object(m);
+            }
             println!("{out}");
         }
         Format::Text => {
@@ -118,13 +159,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 bev.num_gt,
                 bev.num_det
             );
+            let w = if levels.is_empty() { 5 } else { 8 };
             println!(
-                "{:<5} {:>6}  {:>7} {:>7}  {:>7} {:>7}",
+                "{:<w$} {:>6}  {:>7} {:>7}  {:>7} {:>7}",
                 "bin", "gt", "BEV R40", "BEV R11", "3D R40", "3D R11"
             );
             let row = |name: &str, b: &ApResult, t: &ApResult| {
                 println!(
-                    "{:<5} {:>6}  {:>7} {:>7}  {:>7} {:>7}",
+                    "{:<w$} {:>6}  {:>7} {:>7}  {:>7} {:>7}",
                     name,
                     b.num_gt,
                     fmt_ap(b.r40),
@@ -136,6 +178,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             row("all", &bev, &d3);
             for (b, r) in &bins {
                 row(b.name(), &r.bev, &r.three_d);
+            }
+            for (level, b, t) in &levels {
+                row(level.name(), b, t);
             }
         }
     }
