@@ -11,14 +11,36 @@ use glam::Vec2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// (share, along-road length, depth, height) ranges in metres of each kind.
-const KINDS: [(f32, [f32; 2], [f32; 2], [f32; 2]); 3] = [
+/// One kind of object: its share of the objects and its size ranges (m).
+struct Kind {
+    share: f32,
+    length_m: [f32; 2],
+    depth_m: [f32; 2],
+    height_m: [f32; 2],
+}
+
+const KINDS: [Kind; 3] = [
     // Posts: street lights, signs, trees' trunks.
-    (0.35, [0.15, 0.4], [0.15, 0.4], [2.5, 8.0]),
+    Kind {
+        share: 0.35,
+        length_m: [0.15, 0.4],
+        depth_m: [0.15, 0.4],
+        height_m: [2.5, 8.0],
+    },
     // Hedges and low walls, often car-sized.
-    (0.35, [1.5, 8.0], [0.4, 1.2], [0.5, 2.0]),
+    Kind {
+        share: 0.35,
+        length_m: [1.5, 8.0],
+        depth_m: [0.4, 1.2],
+        height_m: [0.5, 2.0],
+    },
     // Kiosks, bins, shelters, parked trailers.
-    (0.30, [0.6, 3.0], [0.6, 2.0], [0.8, 2.6]),
+    Kind {
+        share: 0.30,
+        length_m: [0.6, 3.0],
+        depth_m: [0.6, 2.0],
+        height_m: [0.8, 2.6],
+    },
 ];
 /// Clear space kept to the road's edge and to the buildings.
 const KERB_GAP_M: f32 = 0.3;
@@ -50,7 +72,7 @@ pub fn roadside_clutter(
     per_100m: f32,
     seed: u64,
 ) -> Vec<Building> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xC1_077E_12);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xC107_7E12);
     let road_boxes: Vec<(Vec2, Vec2)> = roads
         .iter()
         .map(|&(c, h, yaw)| (c, axis_half(h, yaw)))
@@ -64,14 +86,15 @@ pub fn roadside_clutter(
             let n = expected.floor() as usize + usize::from(rng.random::<f32>() < expected.fract());
             for _ in 0..n {
                 let u: f32 = rng.random();
-                let (_, len, depth, height) = *KINDS
+                let kind = KINDS
                     .iter()
                     .scan(0.0, |acc, k| {
-                        *acc += k.0;
+                        *acc += k.share;
                         Some((*acc, k))
                     })
                     .find(|(acc, _)| u < *acc)
                     .map_or(&KINDS[KINDS.len() - 1], |(_, k)| k);
+                let (len, depth, height) = (kind.length_m, kind.depth_m, kind.height_m);
                 let l = rng.random_range(len[0]..=len[1]);
                 let d = rng.random_range(depth[0]..=depth[1]);
                 let h = rng.random_range(height[0]..=height[1]);

@@ -4,9 +4,9 @@
 //! Not training samples (invs-perception's `dataset`) nor the reader itself (invs-dataset).
 
 use crate::bins::VehicleFrame;
+use crate::kitti::KittiLines;
 use invs_dataset::{DatasetError, list_files, read_car_boxes, read_detections, read_meta};
 use invs_geometry::Box3d;
-use invs_kitti::KittiLabel;
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -77,10 +77,7 @@ pub fn spread_density(frames: &mut [VehicleFrame]) {
 /// Every frame of `gt_dir` as whole label lines (all classes, `DontCare` too) beside the lines
 /// of `det_dir/<same name>` (a missing file = no detections), for [`crate::kitti`]'s levels.
 /// Every detection `Car` line must carry a score.
-pub fn load_kitti_frames(
-    gt_dir: &Path,
-    det_dir: &Path,
-) -> Result<Vec<(Vec<KittiLabel>, Vec<KittiLabel>)>, DatasetError> {
+pub fn load_kitti_frames(gt_dir: &Path, det_dir: &Path) -> Result<Vec<KittiLines>, DatasetError> {
     if !det_dir.is_dir() {
         return Err(DatasetError::NotADirectory(det_dir.to_path_buf()));
     }
@@ -94,7 +91,10 @@ pub fn load_kitti_frames(
         } else {
             Vec::new()
         };
-        out.push((invs_kitti::read_labels(&gt_path)?, dets));
+        out.push(KittiLines {
+            truth: invs_kitti::read_labels(&gt_path)?,
+            dets,
+        });
     }
     Ok(out)
 }

@@ -92,6 +92,14 @@ fn comparison_box(l: &KittiLabel) -> Box3d {
         .expect("the virtual camera is invertible")
 }
 
+/// One frame's label lines as written: the truth (every class, `DontCare` too) and the
+/// detections (with scores).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct KittiLines {
+    pub truth: Vec<KittiLabel>,
+    pub dets: Vec<KittiLabel>,
+}
+
 /// One frame's truth and detection lines (detections carry scores) scored at `level`.
 pub fn eval_frame(truth: &[KittiLabel], dets: &[KittiLabel], level: Difficulty) -> EvalFrame {
     let mut f = EvalFrame::default();

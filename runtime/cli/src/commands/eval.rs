@@ -107,7 +107,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .map(|level| {
                 let frames: Vec<EvalFrame> = lines
                     .iter()
-                    .map(|(t, d)| kitti::eval_frame(t, d, level))
+                    .map(|f| kitti::eval_frame(&f.truth, &f.dets, level))
                     .collect();
                 (
                     level,
