@@ -1,10 +1,11 @@
 //! Static roadside objects between the kerb and the buildings: posts, hedges and low walls,
 //! kiosks and bins.
 //!
-//! A scene of roads, buildings and vehicles only teaches a detector that anything between car
-//! and building height is a car; on a real street that rule scores hedges and posts as cars.
+//! In a scene of roads, buildings and vehicles only, anything between car and building height
+//! is a car, and a detector trained there may score a real street's hedges and posts as cars.
 //! These objects are boxes like the buildings (the LiDAR, the occlusion test and the renderer
-//! treat them as buildings) and are never labelled.
+//! treat them as buildings) and are never labelled. Measured once: a KITTI cloud trained among
+//! them did worse on the real KITTI frame (`results/kitti_cloud_clutter/README.md`).
 
 use crate::map::Building;
 use glam::Vec2;

@@ -38,9 +38,9 @@ pub struct ScenarioConfig {
     pub building_height_m: [f64; 2],
     /// Static roadside objects (poles, hedges and low walls, kiosks and bins) per 100 m of every
     /// road side, placed between the kerb and the buildings (`sim/src/clutter.rs`). 0 (the
-    /// default, not written out) leaves a scene of roads, buildings and vehicles only: then
-    /// anything between car and building height at range is a car, which a detector trained
-    /// there also believes of a real street's hedges and posts.
+    /// default, not written out) leaves a scene of roads, buildings and vehicles only, where
+    /// anything between car and building height is a car. A KITTI cloud trained with 10 did
+    /// worse on the real KITTI frame: `results/kitti_cloud_clutter/README.md`.
     #[serde(skip_serializing_if = "is_zero")]
     pub roadside_clutter_per_100m: f64,
     /// Detection region of every vehicle, in its LiDAR frame: objects whose centre lies inside
