@@ -419,9 +419,13 @@ impl Validate for TrafficConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct LidarConfig {
     pub channels: u32,
-    /// Elevation of the top and bottom channel (degrees; channels are evenly spaced).
+    /// Elevation of the top and bottom channel (degrees).
     pub upper_fov_deg: f64,
     pub lower_fov_deg: f64,
+    /// How the channels are spread between the two: evenly (the default, not written out), or
+    /// in two blocks as the HDL-64E's (`two_blocks`).
+    #[serde(skip_serializing_if = "ChannelLayout::is_even")]
+    pub channel_layout: ChannelLayout,
     /// Horizontal field of view and the azimuth of its centre (0 = forward, + = left).
     pub horizontal_fov_deg: f64,
     pub horizontal_center_deg: f64,
@@ -437,12 +441,32 @@ pub struct LidarConfig {
     pub dropout: f64,
 }
 
+/// `[lidar] channel_layout`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ChannelLayout {
+    /// Evenly spaced from `upper_fov_deg` to `lower_fov_deg`.
+    #[default]
+    Even,
+    /// The Velodyne HDL-64E's two laser blocks: the upper half of the channels evenly spaced,
+    /// the lower half 1.5 times as far apart, and one lower step between the blocks (KITTI's
+    /// sensor: about 1/3° from +2° to −8.3°, 1/2° from −8.8° to −24.3°).
+    TwoBlocks,
+}
+
+impl ChannelLayout {
+    fn is_even(&self) -> bool {
+        *self == ChannelLayout::Even
+    }
+}
+
 impl Default for LidarConfig {
     fn default() -> Self {
         Self {
             channels: 64,
             upper_fov_deg: 10.0,
             lower_fov_deg: -30.0,
+            channel_layout: ChannelLayout::Even,
             horizontal_fov_deg: 90.0,
             horizontal_center_deg: 0.0,
             azimuth_step_deg: 0.2,
@@ -461,6 +485,37 @@ impl LidarConfig {
         (self.horizontal_fov_deg / self.azimuth_step_deg)
             .round()
             .max(1.0) as usize
+    }
+
+    /// Each channel's elevation (degrees), top channel first. In `f32`, as the caster uses
+    /// them (the even layout's values are the caster's since the first release, bit for bit).
+    pub fn elevations_deg(&self) -> Vec<f32> {
+        let n = self.channels as usize;
+        let (up, lo) = (self.upper_fov_deg as f32, self.lower_fov_deg as f32);
+        if n == 1 {
+            return vec![up];
+        }
+        match self.channel_layout {
+            ChannelLayout::Even => (0..n)
+                .map(|c| up - (up - lo) * c as f32 / (n - 1) as f32)
+                .collect(),
+            ChannelLayout::TwoBlocks => {
+                // Upper block: `upper` channels `a` apart; then `lower` channels, each a step
+                // of 1.5 a below the one above, the first one step below the upper block.
+                let upper = n / 2;
+                let lower = n - upper;
+                let a = (up - lo) / ((upper - 1) as f32 + 1.5 * lower as f32);
+                (0..n)
+                    .map(|c| {
+                        if c < upper {
+                            up - a * c as f32
+                        } else {
+                            up - a * (upper - 1) as f32 - 1.5 * a * (c - upper + 1) as f32
+                        }
+                    })
+                    .collect()
+            }
+        }
     }
 
     /// Rays of one scan (an upper bound on its points).

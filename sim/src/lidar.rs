@@ -106,15 +106,10 @@ impl Caster {
         let step = fov / cols as f32;
         let alpha0 = -0.5 * fov + 0.5 * step;
         let center = (cfg.horizontal_center_deg as f32).to_radians();
-        let (up, lo) = (cfg.upper_fov_deg as f32, cfg.lower_fov_deg as f32);
-        let elev: Vec<f32> = (0..channels)
-            .map(|c| {
-                if channels == 1 {
-                    up.to_radians()
-                } else {
-                    (up - (up - lo) * c as f32 / (channels - 1) as f32).to_radians()
-                }
-            })
+        let elev: Vec<f32> = cfg
+            .elevations_deg()
+            .into_iter()
+            .map(f32::to_radians)
             .collect();
         // Keep tan e away from 0 so z-slab divisions stay finite.
         let tan_e: Vec<f32> = elev

@@ -405,3 +405,39 @@ fn world_is_send_and_clone() {
     fn assert_send<T: Send + Clone>() {}
     assert_send::<World>();
 }
+
+#[test]
+fn two_block_channels_are_denser_above_as_the_hdl64e() {
+    use invs_sim::config::ChannelLayout;
+    let mut w = common::world_with("smoke", |s| {
+        s.lidar.upper_fov_deg = 2.0;
+        s.lidar.lower_fov_deg = -24.9;
+        s.lidar.mount_height_m = 1.73;
+        s.lidar.channel_layout = ChannelLayout::TwoBlocks;
+    });
+    let e = w.lidar_config().elevations_deg();
+    assert_eq!(e.len(), 64);
+    assert_eq!(e[0], 2.0);
+    assert!((e[63] + 24.9).abs() < 1e-4, "{}", e[63]);
+    let step = |i: usize| e[i] - e[i + 1];
+    // KITTI's sensor: about 1/3° apart in the upper block, 1/2° in the lower, and one lower
+    // step between them.
+    assert!((step(0) - 0.3405).abs() < 1e-3 && (step(30) - step(0)).abs() < 1e-4);
+    assert!((step(31) - 1.5 * step(0)).abs() < 1e-4 && (step(62) - step(31)).abs() < 1e-4);
+    let mut cloud = Vec::new();
+    assert!(w.scan_into(0, &mut cloud) > 10_000);
+    for p in &cloud {
+        let el = (p[2] / (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt())
+            .asin()
+            .to_degrees();
+        assert!((-24.92..=2.02).contains(&el), "elevation {el}");
+    }
+    // The even layout keeps its spacing.
+    let even = invs_sim::config::LidarConfig {
+        upper_fov_deg: 2.0,
+        lower_fov_deg: -24.9,
+        ..Default::default()
+    }
+    .elevations_deg();
+    assert!((even[0] - even[1] - 26.9 / 63.0).abs() < 1e-4);
+}
