@@ -7,7 +7,7 @@
 //! treat them as buildings) and are never labelled. Measured once: a KITTI cloud trained among
 //! them did worse on the real KITTI frame (`results/kitti_cloud_clutter/README.md`).
 
-use crate::map::Building;
+use crate::building::Building;
 use glam::Vec2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -13,6 +13,7 @@
 //! # Ok::<(), invs_sim::SimError>(())
 //! ```
 
+pub mod building;
 pub mod clutter;
 pub mod config;
 pub mod export;
