@@ -112,16 +112,10 @@ pub fn roadside_clutter(
                     .any(|&(rc, rh)| overlaps(centre, item_half, rc, rh, KERB_GAP_M))
                     || buildings
                         .iter()
-                        .chain(out.iter())
-                        .enumerate()
-                        .any(|(i, b)| {
-                            let gap = if i < buildings.len() {
-                                BUILDING_GAP_M
-                            } else {
-                                ITEM_GAP_M
-                            };
-                            overlaps(centre, item_half, b.center, b.half, gap)
-                        });
+                        .any(|b| overlaps(centre, item_half, b.center, b.half, BUILDING_GAP_M))
+                    || out
+                        .iter()
+                        .any(|o| overlaps(centre, item_half, o.center, o.half, ITEM_GAP_M));
                 if !blocked {
                     out.push(Building {
                         center: centre,

@@ -47,7 +47,6 @@ pub fn check_range<T: PartialOrd + std::fmt::Display + Copy>(
     Ok(())
 }
 
-/// `v > 0` (and finite for floats), else an error naming `section.field`.
 /// A field bounded by another field of the same section: `v` must not lie below the value
 /// `bound` of `other` (`above = false`) or above it (`above = true`). The message names
 /// `other` in full, so that an error raised by a `--set` of either field is put on it.
@@ -71,6 +70,7 @@ pub fn check_against<T: PartialOrd + std::fmt::Display + Copy>(
     Ok(())
 }
 
+/// `v > 0` (and finite for floats), else an error naming `section.field`.
 pub fn check_positive(section: &str, field: &str, v: f64) -> Result<(), FieldError> {
     if !(v > 0.0 && v.is_finite()) {
         return Err(FieldError::new(

@@ -11,9 +11,9 @@ pub mod read;
 pub mod truth;
 
 pub use read::{
-    DatasetError, SimExport, SimFrame, frame_stems, list_files, read_calib_or_virtual,
-    read_car_boxes, read_detections, read_meta, read_training_boxes, read_world, sequence_dirs,
-    sim_vehicle_dirs,
+    DatasetError, SimExport, SimFrame, comparison_box, frame_stems, list_files,
+    read_calib_or_virtual, read_car_boxes, read_detections, read_meta, read_scored_labels,
+    read_training_boxes, read_world, sequence_dirs, sim_vehicle_dirs,
 };
 pub use truth::{
     MIN_POINTS_SEEN, ObjectView, VehicleFrameMeta, VehicleKind, Viewers, WorldFrameTruth,

@@ -11,7 +11,7 @@
 use crate::layout;
 use crate::truth::{VehicleFrameMeta, WorldFrameTruth};
 use invs_geometry::{Box3d, Detection};
-use invs_kitti::{Calib, KittiError, read_labels};
+use invs_kitti::{Calib, KittiError, KittiLabel, read_labels};
 use serde::de::DeserializeOwned;
 use std::path::{Path, PathBuf};
 
@@ -203,51 +203,53 @@ pub fn read_world(path: &Path) -> Result<WorldFrameTruth, DatasetError> {
     parse_world(&read_text(path)?, path)
 }
 
+/// A label's box in the z-up comparison frame (the simulator's virtual camera), where truth
+/// and detections read from label files are compared.
+pub fn comparison_box(l: &KittiLabel) -> Box3d {
+    l.to_lidar_box(&Calib::virtual_camera())
+        .expect("the virtual camera is invertible")
+}
+
 /// `Car` boxes of a label file in the z-up comparison frame, with their scores (if any).
 pub fn read_car_boxes(path: &Path) -> Result<Vec<(Box3d, Option<f32>)>, DatasetError> {
-    let calib = Calib::virtual_camera();
     Ok(read_labels(path)?
         .into_iter()
         .filter(|l| l.is_car())
-        .map(|l| {
-            let b = l
-                .to_lidar_box(&calib)
-                .expect("the virtual camera is invertible");
-            (b, l.score)
-        })
+        .map(|l| (comparison_box(&l), l.score))
         .collect())
 }
 
-/// Detections of a label file (every `Car` line must carry a score), in the comparison frame.
-pub fn read_detections(path: &Path) -> Result<Vec<Detection>, DatasetError> {
+/// Every line of a detection label file, all types kept; every `Car` line must carry a score
+/// (else the error names its line).
+pub fn read_scored_labels(path: &Path) -> Result<Vec<KittiLabel>, DatasetError> {
     let text = std::fs::read_to_string(path).map_err(io(path))?;
     let labels = invs_kitti::parse_labels(&text, &path.display().to_string())?;
-    let calib = Calib::virtual_camera();
-    let mut out = Vec::new();
-    let mut line_no = 0;
     let mut lines = text
         .lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty());
-    for l in labels {
-        if let Some((i, _)) = lines.next() {
-            line_no = i + 1;
-        }
-        if !l.is_car() {
-            continue;
-        }
-        let Some(score) = l.score else {
+    for l in &labels {
+        let line_no = lines.next().map_or(0, |(i, _)| i + 1);
+        if l.is_car() && l.score.is_none() {
             return Err(DatasetError::MissingScore {
                 path: path.to_path_buf(),
                 line: line_no,
             });
-        };
-        let b = l
-            .to_lidar_box(&calib)
-            .expect("the virtual camera is invertible");
-        out.push(Detection::new(b, score));
+        }
     }
-    Ok(out)
+    Ok(labels)
+}
+
+/// Detections of a label file (every `Car` line must carry a score), in the comparison frame.
+pub fn read_detections(path: &Path) -> Result<Vec<Detection>, DatasetError> {
+    Ok(read_scored_labels(path)?
+        .into_iter()
+        .filter(|l| l.is_car())
+        .map(|l| {
+            let score = l.score.expect("read_scored_labels checked every Car line");
+            Detection::new(comparison_box(&l), score)
+        })
+        .collect())
 }
 
 /// The trainable boxes of frame `stem` of sequence `seq` (vehicle frame, geometric centre): with

@@ -5,7 +5,9 @@
 
 use crate::bins::VehicleFrame;
 use crate::kitti::KittiLines;
-use invs_dataset::{DatasetError, list_files, read_car_boxes, read_detections, read_meta};
+use invs_dataset::{
+    DatasetError, list_files, read_car_boxes, read_detections, read_meta, read_scored_labels,
+};
 use invs_geometry::Box3d;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -85,9 +87,7 @@ pub fn load_kitti_frames(gt_dir: &Path, det_dir: &Path) -> Result<Vec<KittiLines
     for (stem, gt_path) in list_files(gt_dir, "txt")? {
         let det_path = det_dir.join(format!("{stem}.txt"));
         let dets = if det_path.exists() {
-            // Checks the scores, with the line of a missing one.
-            read_detections(&det_path)?;
-            invs_kitti::read_labels(&det_path)?
+            read_scored_labels(&det_path)?
         } else {
             Vec::new()
         };

@@ -17,8 +17,9 @@
 //! where the devkit lets each truth pick its detection. On a frame those orders rarely differ.
 
 use crate::ap::EvalFrame;
-use invs_geometry::{Box3d, Detection};
-use invs_kitti::{Calib, KittiLabel};
+use invs_dataset::comparison_box;
+use invs_geometry::Detection;
+use invs_kitti::KittiLabel;
 use serde::Serialize;
 
 /// A difficulty level of the KITTI object benchmark.
@@ -84,12 +85,6 @@ fn overlap_of_first(a: &[f32; 4], b: &[f32; 4]) -> f32 {
     let h = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
     let area = (a[2] - a[0]) * (a[3] - a[1]);
     if area > 0.0 { w * h / area } else { 0.0 }
-}
-
-fn comparison_box(l: &KittiLabel) -> Box3d {
-    // The frame `read_car_boxes` and `read_detections` use, so IoUs agree with theirs.
-    l.to_lidar_box(&Calib::virtual_camera())
-        .expect("the virtual camera is invertible")
 }
 
 /// One frame's label lines as written: the truth (every class, `DontCare` too) and the

@@ -90,6 +90,16 @@ pub fn extents(xy: &[[f32; 2]], sin: f32, cos: f32) -> [f32; 4] {
     e
 }
 
+/// The rectangle at heading `theta` with extents `[a0, a1, b0, b1]` ([`extents`]): its
+/// longer side, its shorter side and the heading along the longer one.
+pub fn long_side(theta: f32, [a0, a1, b0, b1]: [f32; 4]) -> (f32, f32, f32) {
+    if a1 - a0 >= b1 - b0 {
+        (a1 - a0, b1 - b0, theta)
+    } else {
+        (b1 - b0, a1 - a0, theta + std::f32::consts::FRAC_PI_2)
+    }
+}
+
 /// The heading in [0, π/2) whose rectangle the points hug closest: the closeness criterion
 /// of Zhang et al. (2017), Σ 1 / max(d, 1 cm) with d each point's distance to the nearer of
 /// the rectangle's edges, searched in 1° steps.

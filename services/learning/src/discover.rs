@@ -12,7 +12,7 @@
 //! (sizes of a vehicle, not cut by the field of view, the region or the search height). The
 //! simulated street has no furniture; a real one would also need a drivable-area mask.
 
-use crate::cluster::{Grower, SIDE_IN_VIEW_M, extents, l_shape_heading, near_fov_edge};
+use crate::cluster::{Grower, SIDE_IN_VIEW_M, extents, l_shape_heading, long_side, near_fov_edge};
 use crate::kd::DetectionRegion;
 use glam::Vec3;
 use invs_geometry::{Box3d, Detection};
@@ -239,15 +239,12 @@ fn fit_vehicle(
     use std::f32::consts::FRAC_PI_2;
     let theta = l_shape_heading(xy);
     let (sin, cos) = theta.sin_cos();
-    let [a0, a1, b0, b1] = extents(xy, sin, cos);
+    let ext = extents(xy, sin, cos);
+    let [a0, a1, b0, b1] = ext;
     let (ca, cb) = (0.5 * (a0 + a1), 0.5 * (b0 + b1));
     let (cx, cy) = (cos * ca - sin * cb, sin * ca + cos * cb);
     // The longer side is the length…
-    let (long, short, long_yaw) = if a1 - a0 >= b1 - b0 {
-        (a1 - a0, b1 - b0, theta)
-    } else {
-        (b1 - b0, a1 - a0, theta + FRAC_PI_2)
-    };
+    let (long, short, long_yaw) = long_side(theta, ext);
     let [max_l, max_w, _] = p.max_size_m;
     let z = ground_z_m + 0.5 * h;
     if short >= p.min_width_m {

@@ -18,7 +18,7 @@
 //! field of view, or moving the box off its label) leaves the label as it was. The label
 //! refiner (`label_refiner.rs`) runs refinement, discovery and the prior together, frame by frame.
 
-use crate::cluster::{Grower, SIDE_IN_VIEW_M, extents, l_shape_heading, near_fov_edge};
+use crate::cluster::{Grower, SIDE_IN_VIEW_M, extents, l_shape_heading, long_side, near_fov_edge};
 use invs_geometry::{Box3d, Detection};
 
 /// How labels are refined (`[learning] kd_refine_*`).
@@ -433,16 +433,10 @@ fn reorient(
     s.fit.extend(s.xy.iter().step_by(stride));
     let theta = l_shape_heading(&s.fit);
     let (st, ct) = theta.sin_cos();
-    let [a0, a1, b0, b1] = extents(&s.xy, st, ct);
-    let (ea, eb) = (a1 - a0, b1 - b0);
-    if ea > p.max_size_m[0] || eb > p.max_size_m[0] || ea.min(eb) > p.max_size_m[1] {
+    let (long, short, long_dir) = long_side(theta, extents(&s.xy, st, ct));
+    if long > p.max_size_m[0] || short > p.max_size_m[1] {
         return None;
     }
-    let (long, short, long_dir) = if ea >= eb {
-        (ea, eb, theta)
-    } else {
-        (eb, ea, theta + FRAC_PI_2)
-    };
     // The turn from the label's axis, wrapped into (−π/2, π/2]: a box is the same box turned
     // by π.
     let wrap = |a: f32| {
