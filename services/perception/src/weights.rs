@@ -5,7 +5,7 @@
 
 use crate::optim::TrainableParam;
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 /// Value of the `format` metadata entry.
@@ -284,7 +284,40 @@ pub fn to_bytes(
             TensorView::new(Dtype::F32, t.shape.to_vec(), bytes)?,
         ));
     }
-    safetensors::serialize(views, Some(metadata))
+    safetensors::serialize(views, Some(metadata)).map(sorted_header)
+}
+
+/// A safetensors header with its metadata keys and tensor names in sorted order.
+#[derive(serde::Deserialize, serde::Serialize)]
+struct SortedHeader {
+    #[serde(
+        rename = "__metadata__",
+        default,
+        skip_serializing_if = "Option::is_none"
+    )]
+    metadata: Option<BTreeMap<String, String>>,
+    #[serde(flatten)]
+    tensors: BTreeMap<String, serde_json::Value>,
+}
+
+/// The `safetensors` crate writes `__metadata__` from a `HashMap`, in an order that changes from
+/// process to process, so two runs of the same seeded training wrote different bytes. Rewriting
+/// the header sorted makes a file's bytes a function of its contents: a retrain reproduces its
+/// sha256. The sorted header holds the same entries, so it has the same length and the tensor
+/// data stay where they are.
+fn sorted_header(mut bytes: Vec<u8>) -> Vec<u8> {
+    let n = u64::from_le_bytes(bytes[..8].try_into().expect("a header length")) as usize;
+    let header: SortedHeader =
+        serde_json::from_slice(&bytes[8..8 + n]).expect("safetensors wrote this header");
+    let text = serde_json::to_string(&header).expect("strings and JSON values serialise");
+    assert!(
+        text.len() <= n && n - text.len() < 8,
+        "the sorted header ({} bytes) has the length of the written one ({n}, padded to 8)",
+        text.len()
+    );
+    bytes[8..8 + text.len()].copy_from_slice(text.as_bytes());
+    bytes[8 + text.len()..8 + n].fill(b' ');
+    bytes
 }
 
 /// Metadata of a weights file for a network with config JSON `network_config`.
@@ -383,6 +416,39 @@ mod tests {
         let st = SafeTensors::deserialize(&bytes).unwrap();
         let v = st.tensor("conv1.bias").unwrap();
         assert_eq!(&v.data()[4..8], &(-1.0f32).to_le_bytes());
+    }
+
+    #[test]
+    fn the_same_contents_give_the_same_bytes_whatever_the_metadata_order() {
+        // Each HashMap has its own random hasher, so six entries come out in a new order nearly
+        // every time; the bytes must not follow it.
+        let ps = params();
+        let files: Vec<Vec<u8>> = (0..8)
+            .map(|_| {
+                let mut md = base_metadata("{\"a\":1}".into());
+                for k in ["sensor_height_m", "trained_on", "zeta"] {
+                    md.insert(k.into(), format!("value of {k}"));
+                }
+                to_bytes(&tensor_refs(&ps), md).unwrap()
+            })
+            .collect();
+        assert!(files.iter().all(|f| f == &files[0]));
+        let n = u64::from_le_bytes(files[0][..8].try_into().unwrap()) as usize;
+        let header = std::str::from_utf8(&files[0][8..8 + n]).unwrap();
+        assert!(
+            header.starts_with(
+                "{\"__metadata__\":{\"format\":\"invs-detector\",\"network_config\":\"{\\\"a\\\":1}\",\"sensor_height_m\""
+            ),
+            "{header}"
+        );
+        // Still a safetensors file, with the same tensors.
+        let p = tmp("sorted.safetensors");
+        std::fs::write(&p, &files[0]).unwrap();
+        let f = WeightsFile::read(&p).unwrap();
+        assert_eq!(f.meta("trained_on").unwrap(), "value of trained_on");
+        let mut back = params();
+        f.load_into(&mut back).unwrap();
+        assert_eq!(back[0].data, ps[0].data);
     }
 
     #[test]
