@@ -11,8 +11,8 @@
 //! Because each object's rays are enumerated on their own, the caster also counts, per object,
 //! every ray that hits its surface whatever is in front: the points it would get alone.
 
+use crate::building::Building;
 use crate::config::LidarConfig;
-use crate::map::Building;
 use crate::shapes;
 use crate::traffic::Vehicle;
 use glam::{Vec2, Vec3};

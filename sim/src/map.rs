@@ -9,7 +9,7 @@
 //! 1 south, 2 east, 3 north; its inbound heading is `a·π/2`. Geometry is built for arm 0
 //! (heading +x) and rotated, then moved to its junction.
 
-pub use crate::building::Building;
+use crate::building::Building;
 use crate::config::ScenarioConfig;
 use crate::layout::{CORNER_RADIUS_M, JunctionGrid, Layout, SpawnPoint, arms_of, spawn_points};
 /// The footprints' overlap test lives with the shapes (the layout's spawn points need it too).

@@ -7,8 +7,8 @@
 //! [`crate::lidar`] and the separating-axis test [`crate::map::rects_overlap`]. This module is
 //! their oracle in the property tests and their opponent in the benchmark.
 
+use crate::building::Building;
 use crate::lidar::Hit;
-use crate::map::Building;
 use crate::shapes;
 use crate::traffic::Vehicle;
 use glam::{Vec2, Vec3};

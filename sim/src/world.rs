@@ -2,9 +2,10 @@
 //! Not the world node (invs-nodes' `world`), the process that steps it on the frame clock.
 
 use crate::SimError;
+use crate::building::Building;
 use crate::config::{LidarConfig, ScenarioConfig, TrafficConfig, validate_world};
 use crate::lidar::{Caster, splitmix64};
-use crate::map::{Building, Map};
+use crate::map::Map;
 use crate::noise::PoseNoise;
 use crate::traffic::{Traffic, Vehicle};
 use crate::truth::{ObjectView, VehicleFrameMeta, Viewers, WorldFrameTruth, WorldObject};

@@ -6,9 +6,10 @@
 mod common;
 
 use glam::{Vec2, Vec3};
+use invs_sim::building::Building;
 use invs_sim::config::LidarConfig;
 use invs_sim::lidar::Caster;
-use invs_sim::map::{Building, rects_overlap};
+use invs_sim::map::rects_overlap;
 use invs_sim::scene::{Scene, rects_overlap_parry};
 use invs_sim::traffic::Vehicle;
 use proptest::prelude::*;
