@@ -8,6 +8,7 @@ pub mod dataset;
 pub mod decode;
 pub mod detector;
 pub mod frame;
+pub mod ground;
 pub mod loss;
 pub mod metrics;
 pub mod network;

@@ -8,6 +8,9 @@
 //! The clouds' sensor height (what moves them into the network's frame, `invs_perception::frame`)
 //! is `--sensor-height` when given, else what the data declare (a simulator export's
 //! `sensor.json`, a real KITTI calibration: 1.73 m), else the network's own.
+//!
+//! `--local-ground` seats every box on the road measured around it (`invs_perception::ground`):
+//! for real streets, which are not the plane the sensor height implies.
 
 use anyhow::Context;
 use invs_dataset::{frame_stems, layout, read_calib_or_virtual, sequence_dirs};
@@ -38,6 +41,11 @@ pub struct Args {
     /// simulator export's `sensor.json`, a KITTI calibration — else the weights' own frame).
     #[arg(long, value_name = "M")]
     pub sensor_height: Option<f64>,
+    /// Seat each box on the road around it (the median of the lowest third of the points in a
+    /// 2 m ring): the road of a real street is not the plane the sensor height implies. Only
+    /// the boxes' heights (z) change.
+    #[arg(long)]
+    pub local_ground: bool,
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
@@ -77,6 +85,9 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
     let mut forward_ns: Vec<u64> = Vec::new();
     let mut n_boxes = 0usize;
     let mut text = String::new();
+    let ground = invs_perception::ground::LocalGround::default();
+    let mut seat_stats = invs_perception::ground::SeatStats::default();
+    let mut heights = Vec::new();
     for seq in &seqs {
         let out_dir = if plain {
             args.out.clone()
@@ -108,6 +119,14 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
             det.detect(&points, &mut dets)
                 .with_context(|| format!("decoding {}", bin.display()))?;
             forward_ns.push(t0.elapsed().as_nanos() as u64);
+            if args.local_ground {
+                seat_stats.add(invs_perception::ground::seat_on_local_ground(
+                    &mut dets,
+                    &points,
+                    &ground,
+                    &mut heights,
+                ));
+            }
             let calib = read_calib_or_virtual(seq, &stem)?;
             text.clear();
             for d in &dets {
@@ -150,6 +169,12 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         q(0.99),
         q(1.0)
     );
+    if args.local_ground {
+        println!(
+            "local ground: {} boxes seated on the road around them, {} left (too few ring points), {} left (road more than {} m off)",
+            seat_stats.seated, seat_stats.few_points, seat_stats.too_far, ground.max_shift_m
+        );
+    }
     if let Some(p) = &args.stats {
         std::fs::write(p, format!("{stats}\n"))
             .with_context(|| format!("writing {}", p.display()))?;
