@@ -182,7 +182,11 @@ mod tests {
         assert_eq!(s.seated, 1);
         let road = -1.73 + 0.005 * 30.0;
         // The ring spans 8 m of the slope (4 cm), and its lowest third lies on the near side.
-        assert!((bottom(&dets[0]) - road).abs() < 0.04, "bottom {}", bottom(&dets[0]));
+        assert!(
+            (bottom(&dets[0]) - road).abs() < 0.04,
+            "bottom {}",
+            bottom(&dets[0])
+        );
         // Only z moves.
         assert_eq!(dets[0].bbox.center_m.x, before.bbox.center_m.x);
         assert_eq!(dets[0].bbox.center_m.y, before.bbox.center_m.y);
