@@ -494,3 +494,56 @@ fn kitti_levels_follow_the_devkit_on_the_real_frame() {
         }
     }
 }
+
+/// `invs-runtime detect` on the real KITTI frame with the KITTI cloud: each label line's
+/// fields (KITTI columns: type, truncated, occluded, alpha, 2D box ×4, h w l, x y z, ry, score).
+fn detect_kitti(out: &Path, extra: &[&str]) -> (Vec<Vec<f64>>, String) {
+    let o = bin()
+        .args(["detect", "--weights"])
+        .arg(root().join("weights/pretrained_kitti.safetensors"))
+        .arg("--data")
+        .arg(root().join("tests/data/kitti/training"))
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let lines = std::fs::read_to_string(out.join("000008.txt"))
+        .unwrap()
+        .lines()
+        .map(|l| l.split(' ').skip(1).map(|x| x.parse().unwrap()).collect())
+        .collect();
+    (lines, String::from_utf8_lossy(&o.stdout).into_owned())
+}
+
+#[test]
+fn local_ground_moves_the_real_frames_boxes_up_or_down_and_nothing_else() {
+    let d = tmp("local-ground");
+    let (plain, _) = detect_kitti(&d.join("plain"), &[]);
+    let (seated, stdout) = detect_kitti(&d.join("seated"), &["--local-ground"]);
+    assert!(stdout.contains("boxes seated"), "{stdout}");
+    assert_eq!(plain.len(), seated.len());
+    assert!(!plain.is_empty());
+    let mut moved = 0;
+    for (a, b) in plain.iter().zip(&seated) {
+        // Camera y (down) is about the velodyne's -z: the box's bottom. The image box moves
+        // with it, so only the 3D fields are compared: size, heading and score stay; x and z
+        // move by the calibration's small tilt only; y moves by at most 0.5 m.
+        for i in [7, 8, 9, 13, 14] {
+            assert_eq!(a[i], b[i], "column {i}: {a:?} vs {b:?}");
+        }
+        let dy = (a[11] - b[11]).abs();
+        for i in [10, 12] {
+            assert!(
+                (a[i] - b[i]).abs() <= 0.02 * dy + 1e-5,
+                "column {i}: {a:?} vs {b:?}"
+            );
+        }
+        assert!(dy <= 0.5 + 1e-6, "{a:?} vs {b:?}");
+        moved += (dy > 1e-3) as usize;
+    }
+    // This street rises ahead: most boxes the ring can measure move.
+    assert!(moved >= plain.len() / 4, "{moved} of {} moved", plain.len());
+    let _ = std::fs::remove_dir_all(&d);
+}
