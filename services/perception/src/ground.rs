@@ -75,7 +75,7 @@ pub fn road_height_m(
     let (half_l, half_w) = (0.5 * b.size_m.x, 0.5 * b.size_m.y);
     let (out_u, out_v) = (half_l + p.ring_m, half_w + p.ring_m);
     let (in_u, in_v) = (half_l + p.clearance_m, half_w + p.clearance_m);
-    let z_max = b.center_m.z - 0.5 * b.size_m.z + p.max_above_bottom_m;
+    let z_max = b.z_range_m().0 + p.max_above_bottom_m;
     let radius_sq = out_u * out_u + out_v * out_v;
     heights.clear();
     for q in points {
@@ -91,14 +91,10 @@ pub fn road_height_m(
     if heights.len() < p.min_points.max(1) {
         return None;
     }
+    // Partitioned at its (third - 1)-th smallest, the front `third` heights are the lowest third.
     let third = (heights.len() / 3).max(1);
-    let (lowest, _, _) = heights.select_nth_unstable_by(third - 1, f32::total_cmp);
-    // `lowest` holds the third - 1 points below the pivot; with the pivot, the lowest third.
-    let mid = (third - 1) / 2;
-    if mid == third - 1 {
-        return Some(heights[third - 1]);
-    }
-    let (_, m, _) = lowest.select_nth_unstable_by(mid, f32::total_cmp);
+    heights.select_nth_unstable_by(third - 1, f32::total_cmp);
+    let (_, m, _) = heights[..third].select_nth_unstable_by((third - 1) / 2, f32::total_cmp);
     Some(*m)
 }
 
@@ -116,7 +112,7 @@ pub fn seat_on_local_ground(
             s.few_points += 1;
             continue;
         };
-        let shift_m = road_m - (d.bbox.center_m.z - 0.5 * d.bbox.size_m.z);
+        let shift_m = road_m - d.bbox.z_range_m().0;
         if shift_m.abs() > p.max_shift_m {
             s.too_far += 1;
             continue;
@@ -169,7 +165,14 @@ mod tests {
     }
 
     fn bottom(d: &Detection) -> f32 {
-        d.bbox.center_m.z - 0.5 * d.bbox.size_m.z
+        d.bbox.z_range_m().0
+    }
+
+    /// The bottom of a car at `x` decoded with its bottom at `bottom_z`, once seated on `pts`.
+    fn seated_bottom(pts: &[[f32; 4]], x: f32, bottom_z: f32) -> f32 {
+        let mut dets = vec![car(x, bottom_z)];
+        seat_on_local_ground(&mut dets, pts, &LocalGround::default(), &mut Vec::new());
+        bottom(&dets[0])
     }
 
     #[test]
@@ -198,17 +201,13 @@ mod tests {
     #[test]
     fn on_a_flat_road_a_seated_box_barely_moves() {
         let pts = scene(-1.73, 0.0, 20.0);
-        let mut dets = vec![car(20.0, -1.73)];
-        seat_on_local_ground(&mut dets, &pts, &LocalGround::default(), &mut Vec::new());
-        assert!((bottom(&dets[0]) + 1.73).abs() < 0.02);
+        assert!((seated_bottom(&pts, 20.0, -1.73) + 1.73).abs() < 0.02);
     }
 
     #[test]
     fn a_box_sunk_into_the_road_comes_up_to_it() {
         let pts = scene(-1.73, 0.0, 20.0);
-        let mut dets = vec![car(20.0, -1.95)];
-        seat_on_local_ground(&mut dets, &pts, &LocalGround::default(), &mut Vec::new());
-        assert!((bottom(&dets[0]) + 1.73).abs() < 0.02);
+        assert!((seated_bottom(&pts, 20.0, -1.95) + 1.73).abs() < 0.02);
     }
 
     #[test]
