@@ -95,6 +95,10 @@ pub struct RoundSummary {
     pub global_delta_norm: f32,
     /// Mean training loss over the round's local steps of all vehicles.
     pub mean_loss: f64,
+    /// (vehicle 1-based, objects) of the clients' ground-truth sampling banks; empty without
+    /// `[detector.train.augment] paste_objects`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub bank_objects: Vec<(u32, u64)>,
     /// The round's labels when they were made anew from g (`kd_relabel = "every_round"`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub labels: Option<RoundLabels>,
@@ -178,6 +182,7 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
         server.open_round(&ids)?;
         let lr = lcfg.lr_for_round(r);
         let (mut loss_sum, mut loss_n) = (0.0f64, 0u64);
+        let mut bank_objects = Vec::new();
         for (k, client) in clients.iter_mut().enumerate() {
             pb.set_message(format!("round {}/{} vehicle {}", r + 1, lcfg.rounds, k + 1));
             let update = if let Some((_, p)) = spec.poison.filter(|(v, _)| *v == k) {
@@ -186,13 +191,17 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
                 let n = samples[k].len().max(1) as u64;
                 ModelUpdate::from_flat(k as u32, r, n, Arc::clone(&manifest), params)?
             } else if let Some(c) = client.as_mut().filter(|_| !samples[k].is_empty()) {
-                c.run_round(server.global(), r, lr, &samples[k], |s| {
-                    loss_sum += s.loss.total as f64;
-                    loss_n += 1;
-                    pb.inc(1);
-                })
-                .with_context(|| format!("{}: vehicle {} round {r}", spec.name, k + 1))?
-                .update
+                let local = c
+                    .run_round(server.global(), r, lr, &samples[k], |s| {
+                        loss_sum += s.loss.total as f64;
+                        loss_n += 1;
+                        pb.inc(1);
+                    })
+                    .with_context(|| format!("{}: vehicle {} round {r}", spec.name, k + 1))?;
+                if ctx.train.augment.paste_objects > 0 {
+                    bank_objects.push((k as u32 + 1, local.bank_objects as u64));
+                }
+                local.update
             } else {
                 // No samples: this vehicle sits the round out (counted as missing).
                 continue;
@@ -222,6 +231,7 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
             } else {
                 loss_sum / loss_n as f64
             },
+            bank_objects,
             labels,
         });
     }

@@ -358,6 +358,16 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
     let fusion_diag = score::fusion_diagnostics(&test, 0, &mut fuser);
     let extra = fusion_on_perfect_fl(&test, k_n, &mut fuser, &rule);
     let detector_own_visible = detector_own_visible(&test, k_n, &rule);
+    let mut recall_models = vec![
+        ("pretrained", scheme::Model::Pretrained.index()),
+        ("perfect_fl", scheme::Model::PerfectFl.index()),
+        ("edfl", scheme::Model::Edfl.index()),
+    ];
+    recall_models.extend(oracle_model.map(|m| ("oracle", m)));
+    let detector_recall_by_kind = recall_models
+        .into_iter()
+        .map(|(name, m)| (name.to_string(), score::recall_by_kind(&test, m, &rule)))
+        .collect();
     let robustness = if opts.robustness {
         Some(robustness(
             cfg, opts, &scores, &outcomes, &specs, &test, &mut fuser, &rule,
@@ -412,6 +422,7 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
         fusion_on_perfect_fl: extra,
         ceiling: Some(ceiling),
         detector_own_visible,
+        detector_recall_by_kind,
         jackknife,
         fl,
         robustness,

@@ -51,6 +51,43 @@ pub fn own_visible_frames(test: &[TestFrame], model: usize, rule: &MapRule) -> V
     frames
 }
 
+/// How many of one body type's objects a detector's own maps cover.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct KindRecall {
+    /// Objects the vehicle itself sees (≥ [`invs_dataset::MIN_POINTS_SEEN`] own points), in its
+    /// region, over every vehicle and test frame.
+    pub objects: u64,
+    /// Of them, covered by some box of the map at BEV IoU > [`IOU`] / 3D IoU > [`IOU`].
+    pub bev: u64,
+    pub three_d: u64,
+}
+
+/// `model`'s own maps under `rule` against the objects each vehicle itself sees, by body type:
+/// the recall every box of the map reaches (what AP's highest recall level can be), so a body
+/// type the detector never finds shows apart from one it finds badly.
+pub fn recall_by_kind(
+    test: &[TestFrame],
+    model: usize,
+    rule: &MapRule,
+) -> BTreeMap<String, KindRecall> {
+    let frames = own_visible_frames(test, model, rule);
+    let n = test.len();
+    let mut out: BTreeMap<String, KindRecall> = BTreeMap::new();
+    for (i, f) in frames.iter().enumerate() {
+        let meta = &test[i % n].metas[i / n];
+        for (t, o) in f.truth.iter().zip(&meta.objects) {
+            if !t.counts {
+                continue;
+            }
+            let r = out.entry(o.kind.name().to_string()).or_default();
+            r.objects += 1;
+            r.bev += u64::from(f.dets.iter().any(|d| bev_iou(&d.bbox, &t.bbox) > IOU));
+            r.three_d += u64::from(f.dets.iter().any(|d| iou_3d(&d.bbox, &t.bbox) > IOU));
+        }
+    }
+    out
+}
+
 /// Fused maps of `model`'s detections by `method`, every vehicle reporting `pose(t, k)`, each
 /// vehicle's copy brought into its frame with its own reported pose, under `rule`.
 /// Vehicle-major.
@@ -497,6 +534,58 @@ mod tests {
         let s = &d.by_kind["sedan"];
         assert_eq!((s.truth_objects, s.multi_on_truth), (1, 0));
         assert_eq!(d.by_kind.len(), 2, "{:?}", d.by_kind);
+    }
+
+    /// Two vehicles see a truck and a sedan; vehicle 0's map covers the truck in BEV only (its
+    /// box is 1 m too low) and the sedan fully, vehicle 1's has nothing; a van with too few own
+    /// points is not counted.
+    #[test]
+    fn recall_by_kind_counts_the_objects_each_vehicle_sees() {
+        let truck = Box3d::new(Vec3::new(20.0, 0.0, 1.5), Vec3::new(7.6, 2.45, 3.3), 0.0);
+        let sedan = Box3d::new(Vec3::new(30.0, 8.0, 0.7), Vec3::new(4.6, 1.85, 1.45), 0.0);
+        let mut hidden = view(4, VehicleKind::Van, sedan, vec![0]);
+        hidden.vehicle_box.center_m.y = -10.0;
+        hidden.points = 2;
+        let objects = vec![
+            view(1, VehicleKind::Truck, truck, vec![0, 1]),
+            view(2, VehicleKind::Sedan, sedan, vec![0, 1]),
+            hidden,
+        ];
+        let meta = |k: u32| VehicleFrameMeta {
+            frame: 0,
+            vehicle_index: k,
+            object_id: 90 + k,
+            world_from_vehicle: Pose::IDENTITY,
+            reported_world_from_vehicle: Pose::IDENTITY,
+            objects: objects.clone(),
+        };
+        let mut low = truck;
+        low.center_m.z -= 1.0;
+        let ego = Box3d::new(Vec3::new(-1.0, 0.0, 0.7), Vec3::new(4.6, 1.85, 1.45), 0.0);
+        let test = vec![TestFrame {
+            frame: 0,
+            metas: vec![meta(0), meta(1)],
+            ego: vec![ego, ego],
+            dense: false,
+            dets: vec![vec![
+                vec![Detection::new(low, 0.9), Detection::new(sedan, 0.8)],
+                vec![],
+            ]],
+        }];
+        let region = invs_eval::Region {
+            x_m: [0.0, 80.0],
+            y_m: [-40.0, 40.0],
+        };
+        let rule = MapRule::new(region, invs_eval::BoxLimits::default());
+        let r = recall_by_kind(&test, 0, &rule);
+        let kr = |objects, bev, three_d| KindRecall {
+            objects,
+            bev,
+            three_d,
+        };
+        assert_eq!(r["truck"], kr(2, 1, 0));
+        assert_eq!(r["sedan"], kr(2, 1, 1));
+        assert!(!r.contains_key("van"), "{r:?}");
     }
 
     #[test]

@@ -8,7 +8,7 @@
 use invs_learning::local::LocalTrainer;
 use invs_learning::perception::global_from_params;
 use invs_learning::{GlobalModel, LearningConfig, wire};
-use invs_perception::config::TrainConfig;
+use invs_perception::config::{AugmentConfig, TrainConfig};
 use invs_perception::dataset::{PointSource, Sample};
 use invs_perception::voxel::synthetic;
 use invs_perception::{Network, NetworkConfig};
@@ -105,4 +105,40 @@ fn the_round_index_drives_the_augmentation() {
     assert_eq!(a.update.params, b.update.params, "deterministic");
     assert_ne!(a.update.params, c.update.params);
     assert!(a.mean_loss.is_finite() && a.mean_loss > 0.0);
+}
+
+/// `[detector.train.augment] paste_objects` reaches FL's local round: the client's bank is made
+/// of its own labels long enough for it, and pasting changes what it uploads.
+#[test]
+fn ground_truth_sampling_pastes_from_the_clients_own_labels() {
+    let net = Network::new(&NetworkConfig::tiny(), 3);
+    let g0 = global_from_params(net.params()).unwrap();
+    let data = samples(3);
+    let round = |paste_objects: u32, paste_min_length_m: f32| {
+        let train = TrainConfig {
+            batch_size: 2,
+            augment: AugmentConfig {
+                paste_objects,
+                paste_min_length_m,
+                paste_min_points: 5,
+                ..AugmentConfig::default()
+            },
+            ..TrainConfig::default()
+        };
+        let learning = LearningConfig {
+            local_epochs: 1,
+            ..LearningConfig::default()
+        };
+        let mut c = LocalTrainer::new(2, net.clone(), &NetworkConfig::tiny(), &train, &learning);
+        c.run_round(&g0, 0, 3e-3, &data, |_| {}).unwrap()
+    };
+    let off = round(0, 3.0);
+    assert_eq!(off.bank_objects, 0);
+    // The synthetic cars are 3.8-4.8 m long: all of them qualify at 3 m, none at 20 m.
+    let on = round(1, 3.0);
+    assert!(on.bank_objects >= 3, "bank of {} objects", on.bank_objects);
+    assert_ne!(on.update.params, off.update.params);
+    let none_long = round(1, 20.0);
+    assert_eq!(none_long.bank_objects, 0);
+    assert_eq!(none_long.update.params, off.update.params);
 }

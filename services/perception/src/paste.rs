@@ -39,8 +39,8 @@ impl ObjectBank {
     ///
     /// Entries are kept in the frame of a network at `network_height_m` ([`crate::frame`]),
     /// the frame the samples they are pasted into are moved to.
-    pub fn build(
-        samples: &[Sample],
+    pub fn build<'a>(
+        samples: impl IntoIterator<Item = &'a Sample>,
         cfg: &AugmentConfig,
         network_height_m: f32,
     ) -> Result<Self, DatasetError> {

@@ -161,6 +161,7 @@ pub fn results() -> Results {
             three_stage: ap(0.95, 0.9),
         }),
         detector_own_visible: BTreeMap::new(),
+        detector_recall_by_kind: BTreeMap::new(),
         jackknife: Some(Jackknife {
             block_frames: 5,
             blocks: 4,

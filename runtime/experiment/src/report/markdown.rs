@@ -408,6 +408,43 @@ fn other_maps_md(s: &mut String, r: &Results) {
             p("edfl", true),
         );
     }
+    if !r.detector_recall_by_kind.is_empty() {
+        let models = [
+            ("pretrained", "pretrained"),
+            ("perfect_fl", "perfect FL"),
+            ("edfl", "EDFL"),
+            ("oracle", "oracle"),
+        ];
+        let per_model: Vec<String> = models
+            .iter()
+            .filter_map(|(key, label)| {
+                let kinds = r.detector_recall_by_kind.get(*key)?;
+                let per_kind: Vec<String> = kinds
+                    .iter()
+                    .map(|(kind, k)| {
+                        let pct = |c: u64| 100.0 * c as f64 / k.objects.max(1) as f64;
+                        format!("{kind} {:.1} / {:.1}", pct(k.bev), pct(k.three_d))
+                    })
+                    .collect();
+                Some(format!("{label}: {}", per_kind.join(", ")))
+            })
+            .collect();
+        let objects: Vec<String> = r
+            .detector_recall_by_kind
+            .values()
+            .next()
+            .into_iter()
+            .flatten()
+            .map(|(kind, k)| format!("{kind} {}", k.objects))
+            .collect();
+        let _ = writeln!(
+            s,
+            "- Each detector's own maps, the share of the objects the vehicle itself sees that \
+             some box covers, by body type (BEV IoU > 0.7 / 3D IoU > 0.7, %; objects {}): {}.",
+            objects.join(", "),
+            per_model.join("; "),
+        );
+    }
     if let Some(c) = &r.ceiling {
         let _ = writeln!(
             s,
@@ -443,7 +480,7 @@ fn fl_rounds_md(s: &mut String, r: &Results) {
                 .collect();
             let _ = writeln!(
                 s,
-                "  round {}: lr {:.1e}, mean loss {:.3}, {}; update norms [{}]; ‖Δg‖ {:.3}{}",
+                "  round {}: lr {:.1e}, mean loss {:.3}, {}; update norms [{}]; ‖Δg‖ {:.3}{}{}",
                 rd.round + 1,
                 rd.lr,
                 rd.mean_loss,
@@ -454,6 +491,16 @@ fn fl_rounds_md(s: &mut String, r: &Results) {
                     String::new()
                 } else {
                     format!("; rejected: {}", rej.join("; "))
+                },
+                if rd.bank_objects.is_empty() {
+                    String::new()
+                } else {
+                    let b: Vec<String> = rd
+                        .bank_objects
+                        .iter()
+                        .map(|(c, n)| format!("v{c} {n}"))
+                        .collect();
+                    format!("; objects to paste [{}]", b.join(", "))
                 }
             );
         }
