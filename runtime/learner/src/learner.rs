@@ -123,9 +123,6 @@ pub struct Learner {
     maps: Pending<MapLabel>,
     global: Vec<Detection>,
     scratch: Vec<Detection>,
-    /// EDFL labels refined and discovered on the vehicle's own points (`kd_refine`,
-    /// `kd_discover`), each frame completed with the size prior learnt so far.
-    refiner: Option<LabelRefiner>,
     pub stats: LearnerStats,
 }
 
@@ -185,24 +182,11 @@ impl Learner {
             maps,
             global: Vec::with_capacity(GLOBAL_MAP_CAPACITY),
             scratch: Vec::with_capacity(GLOBAL_MAP_CAPACITY),
-            refiner: None,
             stats: LearnerStats {
                 scheduled_frames: n as u32,
                 ..Default::default()
             },
         }
-    }
-
-    /// Refines the EDFL labels on the kept clouds (see [`LabelRefiner`]). Off the deadline
-    /// path, but not allocation-free: its grids and clusters grow with the cloud.
-    pub fn with_refiner(mut self, refiner: Option<LabelRefiner>) -> Self {
-        self.refiner = refiner;
-        self
-    }
-
-    /// What the label refiner did so far.
-    pub fn refiner_stats(&self) -> Option<RefinerStats> {
-        self.refiner.as_ref().map(|r| r.stats)
     }
 
     /// Whether the cloud of `scenario_frame` is to be kept.
@@ -259,7 +243,6 @@ impl Learner {
                         &m.map,
                         &mut self.global,
                         &mut self.scratch,
-                        self.refiner.as_mut(),
                         &mut self.stats,
                     );
                 }
@@ -307,7 +290,6 @@ impl Learner {
                     map,
                     &mut self.global,
                     &mut self.scratch,
-                    self.refiner.as_mut(),
                     &mut self.stats,
                 )
             }
@@ -397,7 +379,6 @@ fn label_from_map(
     map: &GlobalMap,
     global: &mut Vec<Detection>,
     scratch: &mut Vec<Detection>,
-    refiner: Option<&mut LabelRefiner>,
     stats: &mut LearnerStats,
 ) {
     let n = (map.count as usize).min(map.objects.len());
@@ -414,16 +395,37 @@ fn label_from_map(
         scratch,
         &mut f.ignore,
     );
-    if let Some(r) = refiner {
-        let m = r.measure(scratch, &f.points);
-        r.complete(scratch, &m);
-    }
     f.labels.clear();
     f.labels.extend(scratch.iter().map(|d| d.bbox));
     f.labelled = true;
     stats.labelled_frames += 1;
     stats.labels += scratch.len() as u64;
     stats.student_frames += f.student as u32;
+}
+
+/// Refines and discovers the EDFL labels of a vehicle's training set on its own points
+/// (`kd_refine`, `kd_discover`): every frame is measured first, then each is completed with the
+/// size prior of the vehicle's whole training phase (offline, the prior is the fleet's). The
+/// training thread runs it before its first round, so the 20 Hz loop never clusters a cloud.
+pub fn refine_samples(
+    refiner: &mut LabelRefiner,
+    samples: &mut [Sample],
+) -> Result<RefinerStats, invs_perception::dataset::DatasetError> {
+    let mut points = Vec::new();
+    let mut labels: Vec<Vec<Detection>> = Vec::with_capacity(samples.len());
+    let mut measured = Vec::with_capacity(samples.len());
+    for s in samples.iter() {
+        s.points_into(&mut points)?;
+        // The refinement reads boxes only; a discovered label carries its own score.
+        let mut l: Vec<Detection> = s.boxes.iter().map(|&b| Detection::new(b, 1.0)).collect();
+        measured.push(refiner.measure(&mut l, &points));
+        labels.push(l);
+    }
+    for ((s, mut l), m) in samples.iter_mut().zip(labels).zip(&measured) {
+        refiner.complete(&mut l, m);
+        s.boxes = l.into_iter().map(|d| d.bbox).collect();
+    }
+    Ok(refiner.stats)
 }
 
 /// One round of local training.
@@ -467,6 +469,9 @@ pub struct WorkerSetup {
     pub manifest: Arc<Manifest>,
     /// Fault injection (tests): upload the trained model with every 1000th value NaN.
     pub nan_upload: bool,
+    /// EDFL labels refined and discovered on the vehicle's points ([`refine_samples`]) before
+    /// the first round; `None` trains on the labels as the edge's map gave them.
+    pub refiner: Option<LabelRefiner>,
 }
 
 impl TrainWorker {
@@ -513,12 +518,25 @@ impl Drop for TrainWorker {
 }
 
 fn worker_loop(
-    setup: WorkerSetup,
-    samples: Vec<Sample>,
+    mut setup: WorkerSetup,
+    mut samples: Vec<Sample>,
     jobs: crossbeam::channel::Receiver<TrainJob>,
     results: crossbeam::channel::Sender<TrainOutcome>,
 ) {
     let k = setup.vehicle;
+    if let Some(r) = setup.refiner.as_mut() {
+        let t0 = std::time::Instant::now();
+        match refine_samples(r, &mut samples) {
+            Ok(st) => tracing::info!(
+                vehicle = k,
+                ms = t0.elapsed().as_millis() as u64,
+                stats = ?st,
+                "EDFL labels refined on the vehicle's points"
+            ),
+            // In-memory clouds cannot fail to read; train on the labels as they came.
+            Err(e) => tracing::warn!(vehicle = k, error = %e, "label refinement skipped"),
+        }
+    }
     let mut client = LocalTrainer::new(
         k,
         setup.network,
@@ -650,7 +668,8 @@ mod tests {
         assert!(!l.wants(0), "collection ends with the hand-over");
     }
 
-    /// With `kd_refine`, a car-sized label on a van grows to the van's points before training.
+    /// With `kd_refine`, a car-sized label on a van grows to the van's points before training
+    /// (on the training thread, from the samples the learner hands over).
     #[test]
     fn a_refiner_grows_the_labels_to_the_points_they_sit_on() {
         // A van 5.2 m long ahead on the left (vehicle frame, road at z = -2.5): its right
@@ -670,9 +689,9 @@ mod tests {
                 kd_refine: refine,
                 ..cfg(KdMode::Edfl)
             };
-            let refiner = LabelRefiner::new(&c, 2.5, 0.0, 90.0);
+            let mut refiner = LabelRefiner::new(&c, 2.5, 0.0, 90.0);
             assert_eq!(refiner.is_some(), refine);
-            let mut l = Learner::new(&c, 0, 60, pts.len()).with_refiner(refiner);
+            let mut l = Learner::new(&c, 0, 60, pts.len());
             l.keep(&header(103, 3), &pts);
             let mut map = empty_map();
             map.count = 1;
@@ -691,7 +710,11 @@ mod tests {
                 &map,
             );
             assert_eq!(l.stats.labels, 1);
-            let s = l.take_samples(2.5);
+            let mut s = l.take_samples(2.5);
+            if let Some(r) = refiner.as_mut() {
+                let st = refine_samples(r, &mut s).unwrap();
+                assert_eq!(st.refine.refined, 1);
+            }
             let b = s[0].boxes[0];
             (b.center_m.x + 0.5 * b.size_m.x, b.size_m.x)
         };
@@ -863,6 +886,7 @@ mod tests {
                 },
                 manifest: Arc::clone(&manifest),
                 nan_upload: false,
+                refiner: None,
             };
             let mut w = TrainWorker::spawn(setup, samples.clone()).unwrap();
             let mut h = 0xcbf2_9ce4_8422_2325u64;

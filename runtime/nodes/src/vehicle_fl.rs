@@ -97,13 +97,7 @@ impl VehicleFl {
             k,
             cfg.scenario.frames,
             cfg.lidar.rays().max(1),
-        )
-        .with_refiner(invs_learning::LabelRefiner::new(
-            &cfg.learning,
-            cfg.lidar.mount_height_m as f32,
-            cfg.lidar.horizontal_center_deg,
-            cfg.lidar.horizontal_fov_deg,
-        ));
+        );
         let setup = WorkerSetup {
             vehicle: k,
             network: det.net.clone(),
@@ -112,6 +106,13 @@ impl VehicleFl {
             learning: cfg.learning.clone(),
             manifest: Arc::clone(&manifest),
             nan_upload,
+            // The labels are refined on the training thread, not on the 20 Hz loop.
+            refiner: invs_learning::LabelRefiner::new(
+                &cfg.learning,
+                cfg.lidar.mount_height_m as f32,
+                cfg.lidar.horizontal_center_deg,
+                cfg.lidar.horizontal_fov_deg,
+            ),
         };
         let ports = FlPorts {
             train,

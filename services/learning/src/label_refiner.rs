@@ -31,9 +31,10 @@ pub struct RefinerStats {
 }
 
 /// A vehicle's labels on its own points, frame after frame: refinement, discovery and the
-/// size prior they share. The offline experiment measures every frame before it completes
-/// any (the prior then knows the whole phase); a live vehicle completes each frame at once
-/// with the prior so far.
+/// size prior they share. Every frame is measured before any is completed, so the prior knows
+/// the whole training phase: the offline experiment's prior is the fleet's (one refiner for
+/// all vehicles), a live vehicle's its own (invs-learner's `refine_samples`, on its training
+/// thread).
 #[derive(Debug)]
 pub struct LabelRefiner {
     refine: Option<RefineParams>,
