@@ -494,6 +494,18 @@ mod tests {
         }
     }
 
+    /// Vehicle k's view of frame 0, at the origin, seeing `objects`.
+    fn meta(k: u32, objects: &[ObjectView]) -> VehicleFrameMeta {
+        VehicleFrameMeta {
+            frame: 0,
+            vehicle_index: k,
+            object_id: 90 + k,
+            world_from_vehicle: Pose::IDENTITY,
+            reported_world_from_vehicle: Pose::IDENTITY,
+            objects: objects.to_vec(),
+        }
+    }
+
     /// A truck seen by both vehicles (one two-member cluster, the second member 0.3 m off) and a
     /// sedan seen by one: the truck's cluster is counted for trucks, the sedan only as truth.
     #[test]
@@ -504,19 +516,11 @@ mod tests {
             view(1, VehicleKind::Truck, truck, vec![0, 1]),
             view(2, VehicleKind::Sedan, sedan, vec![0]),
         ];
-        let meta = |k: u32| VehicleFrameMeta {
-            frame: 0,
-            vehicle_index: k,
-            object_id: 90 + k,
-            world_from_vehicle: Pose::IDENTITY,
-            reported_world_from_vehicle: Pose::IDENTITY,
-            objects: objects.clone(),
-        };
         let mut off = truck;
         off.center_m.x += 0.3;
         let test = vec![TestFrame {
             frame: 0,
-            metas: vec![meta(0), meta(1)],
+            metas: vec![meta(0, &objects), meta(1, &objects)],
             ego: vec![],
             dense: false,
             dets: vec![vec![
@@ -551,20 +555,12 @@ mod tests {
             view(2, VehicleKind::Sedan, sedan, vec![0, 1]),
             hidden,
         ];
-        let meta = |k: u32| VehicleFrameMeta {
-            frame: 0,
-            vehicle_index: k,
-            object_id: 90 + k,
-            world_from_vehicle: Pose::IDENTITY,
-            reported_world_from_vehicle: Pose::IDENTITY,
-            objects: objects.clone(),
-        };
         let mut low = truck;
         low.center_m.z -= 1.0;
         let ego = Box3d::new(Vec3::new(-1.0, 0.0, 0.7), Vec3::new(4.6, 1.85, 1.45), 0.0);
         let test = vec![TestFrame {
             frame: 0,
-            metas: vec![meta(0), meta(1)],
+            metas: vec![meta(0, &objects), meta(1, &objects)],
             ego: vec![ego, ego],
             dense: false,
             dets: vec![vec![
