@@ -198,8 +198,8 @@ pub fn run_fl(spec: &FlSpec, ctx: &FlContext<'_>, pb: &ProgressBar) -> anyhow::R
                         pb.inc(1);
                     })
                     .with_context(|| format!("{}: vehicle {} round {r}", spec.name, k + 1))?;
-                if ctx.train.augment.paste_objects > 0 {
-                    bank_objects.push((k as u32 + 1, local.bank_objects as u64));
+                if let Some(n) = local.bank_objects {
+                    bank_objects.push((k as u32 + 1, n as u64));
                 }
                 local.update
             } else {

@@ -18,7 +18,6 @@ use invs_perception::NetworkConfig;
 use invs_perception::config::TrainConfig;
 use invs_perception::dataset::Sample;
 use invs_perception::optim::OneCycle;
-use invs_perception::paste::ObjectBank;
 use invs_perception::train::{StepStats, TrainError, Trainer, epoch_order};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -207,11 +206,7 @@ pub fn fine_tune_centralised(
     };
     trainer.state.step = 0;
     // Ground-truth sampling as FL's clients do it (`invs_learning::local`), from the pooled set.
-    let aug = &trainer.cfg.augment;
-    if aug.enabled && aug.paste_objects > 0 {
-        let bank = ObjectBank::build(samples.iter().copied(), aug, pretrained.sensor_height_m())?;
-        trainer.set_object_bank(Some(bank));
-    }
+    trainer.paste_from(samples.iter().copied())?;
     // An order seed of its own, apart from the FL clients' `seed ^ ((k + 1) << 40)`.
     let order_seed = trainer.cfg.seed ^ (0xCE47 << 40);
     let batch = trainer.cfg.batch_size.max(1) as usize;

@@ -357,17 +357,8 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
 
     let fusion_diag = score::fusion_diagnostics(&test, 0, &mut fuser);
     let extra = fusion_on_perfect_fl(&test, k_n, &mut fuser, &rule);
-    let detector_own_visible = detector_own_visible(&test, k_n, &rule);
-    let mut recall_models = vec![
-        ("pretrained", scheme::Model::Pretrained.index()),
-        ("perfect_fl", scheme::Model::PerfectFl.index()),
-        ("edfl", scheme::Model::Edfl.index()),
-    ];
-    recall_models.extend(oracle_model.map(|m| ("oracle", m)));
-    let detector_recall_by_kind = recall_models
-        .into_iter()
-        .map(|(name, m)| (name.to_string(), score::recall_by_kind(&test, m, &rule)))
-        .collect();
+    let (detector_own_visible, detector_recall_by_kind) =
+        detector_own_visible(&test, k_n, &rule, oracle_model);
     let robustness = if opts.robustness {
         Some(robustness(
             cfg, opts, &scores, &outcomes, &specs, &test, &mut fuser, &rule,
@@ -587,23 +578,32 @@ fn fusion_on_perfect_fl(
     extra
 }
 
-/// Each model's detector alone on what its own LiDAR sees.
+/// Each model's detector alone on what its own LiDAR sees: the AP of w⁰, perfect FL and EDFL,
+/// and the recall by body type of those and of the oracle (`oracle_model`, when loaded).
 fn detector_own_visible(
     test: &[TestFrame],
     k_n: usize,
     rule: &invs_eval::MapRule,
-) -> BTreeMap<String, invs_eval::ApPair> {
-    [
-        ("pretrained", scheme::Model::Pretrained),
-        ("perfect_fl", scheme::Model::PerfectFl),
-        ("edfl", scheme::Model::Edfl),
-    ]
-    .into_iter()
-    .map(|(name, m)| {
-        let frames = score::own_visible_frames(test, m.index(), rule);
-        (name.to_string(), score::score(&frames, k_n, false).all)
-    })
-    .collect()
+    oracle_model: Option<usize>,
+) -> (BTreeMap<String, invs_eval::ApPair>, score::RecallByModel) {
+    let mut ap = BTreeMap::new();
+    let mut by_kind = BTreeMap::new();
+    let models = [
+        ("pretrained", scheme::Model::Pretrained.index()),
+        ("perfect_fl", scheme::Model::PerfectFl.index()),
+        ("edfl", scheme::Model::Edfl.index()),
+    ];
+    for (name, m) in models
+        .into_iter()
+        .chain(oracle_model.map(|m| ("oracle", m)))
+    {
+        let frames = score::own_visible_frames(test, m, rule);
+        if name != "oracle" {
+            ap.insert(name.to_string(), score::score(&frames, k_n, false).all);
+        }
+        by_kind.insert(name.to_string(), score::recall_by_kind(test, &frames));
+    }
+    (ap, by_kind)
 }
 
 /// The FL runs: perfect FL and EDFL, and with `--robustness` the poisoned-client runs (on

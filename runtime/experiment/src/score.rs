@@ -62,15 +62,13 @@ pub struct KindRecall {
     pub three_d: u64,
 }
 
-/// `model`'s own maps under `rule` against the objects each vehicle itself sees, by body type:
-/// the recall every box of the map reaches (what AP's highest recall level can be), so a body
-/// type the detector never finds shows apart from one it finds badly.
-pub fn recall_by_kind(
-    test: &[TestFrame],
-    model: usize,
-    rule: &MapRule,
-) -> BTreeMap<String, KindRecall> {
-    let frames = own_visible_frames(test, model, rule);
+/// model → body type → [`KindRecall`] (results.json's `detector_recall_by_kind`).
+pub type RecallByModel = BTreeMap<String, BTreeMap<String, KindRecall>>;
+
+/// A model's [`own_visible_frames`] of `test` against the objects each vehicle itself sees, by
+/// body type: the recall every box of the map reaches (what AP's highest recall level can be),
+/// so a body type the detector never finds shows apart from one it finds badly.
+pub fn recall_by_kind(test: &[TestFrame], frames: &[VehicleFrame]) -> BTreeMap<String, KindRecall> {
     let n = test.len();
     let mut out: BTreeMap<String, KindRecall> = BTreeMap::new();
     for (i, f) in frames.iter().enumerate() {
@@ -573,7 +571,7 @@ mod tests {
             y_m: [-40.0, 40.0],
         };
         let rule = MapRule::new(region, invs_eval::BoxLimits::default());
-        let r = recall_by_kind(&test, 0, &rule);
+        let r = recall_by_kind(&test, &own_visible_frames(&test, 0, &rule));
         let kr = |objects, bev, three_d| KindRecall {
             objects,
             bev,

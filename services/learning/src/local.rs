@@ -14,7 +14,6 @@ use crate::perception::{AdapterError, load_global, update_from_params};
 use invs_perception::config::TrainConfig;
 use invs_perception::dataset::Sample;
 use invs_perception::optim::OneCycle;
-use invs_perception::paste::ObjectBank;
 use invs_perception::train::{StepStats, TrainError, Trainer};
 use invs_perception::{Network, NetworkConfig};
 
@@ -38,8 +37,8 @@ pub struct LocalUpdate {
     pub steps: u64,
     /// Mean training loss over the round's steps (0 without steps).
     pub mean_loss: f64,
-    /// Objects in the round's ground-truth sampling bank (0 without `paste_objects`).
-    pub bank_objects: usize,
+    /// Objects in the round's ground-truth sampling bank (`None` without `paste_objects`).
+    pub bank_objects: Option<usize>,
 }
 
 /// One FL client's trainer: its detector replica, AdamW state and round parameters.
@@ -114,14 +113,7 @@ impl LocalTrainer {
         // Ground-truth sampling as in pretraining (`[detector.train.augment] paste_objects`),
         // the bank made of this client's own labels of this round: a body the labels hold
         // in a few frames (trucks) is seen in every sample, so E epochs teach it more.
-        let aug = &t.cfg.augment;
-        let mut bank_objects = 0;
-        if aug.enabled && aug.paste_objects > 0 {
-            let h = t.network().sensor_height_m();
-            let bank = ObjectBank::build(samples, aug, h).map_err(TrainError::from)?;
-            bank_objects = bank.len();
-            t.set_object_bank(Some(bank));
-        }
+        let bank_objects = t.paste_from(samples).map_err(TrainError::from)?;
         let order_seed = t.cfg.seed ^ ((k + 1) << 40);
         let (mut loss_sum, mut loss_n) = (0.0f64, 0u64);
         for e in 0..self.local_epochs {

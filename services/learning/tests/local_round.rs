@@ -133,12 +133,16 @@ fn ground_truth_sampling_pastes_from_the_clients_own_labels() {
         c.run_round(&g0, 0, 3e-3, &data, |_| {}).unwrap()
     };
     let off = round(0, 3.0);
-    assert_eq!(off.bank_objects, 0);
+    assert_eq!(off.bank_objects, None);
     // The synthetic cars are 3.8-4.8 m long: all of them qualify at 3 m, none at 20 m.
     let on = round(1, 3.0);
-    assert!(on.bank_objects >= 3, "bank of {} objects", on.bank_objects);
+    assert!(
+        on.bank_objects >= Some(3),
+        "bank of {:?} objects",
+        on.bank_objects
+    );
     assert_ne!(on.update.params, off.update.params);
     let none_long = round(1, 20.0);
-    assert_eq!(none_long.bank_objects, 0);
+    assert_eq!(none_long.bank_objects, Some(0));
     assert_eq!(none_long.update.params, off.update.params);
 }

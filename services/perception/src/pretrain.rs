@@ -5,7 +5,6 @@
 
 use crate::dataset::Sample;
 use crate::decode::DecodeParams;
-use crate::paste::ObjectBank;
 use crate::train::{EpochStats, EvalStats, StepStats, TrainError, Trainer};
 use std::path::Path;
 use std::time::Instant;
@@ -48,7 +47,7 @@ impl FitObserver for () {}
 /// Trains `trainer` until it has completed `trainer.cfg.epochs` epochs (a resumed trainer
 /// continues at `trainer.state.epoch`), evaluating on `held` and writing `checkpoint` after
 /// every epoch; with `augment.paste_objects` > 0 the training samples get objects pasted from a
-/// bank of `train`'s long bodies ([`ObjectBank`]). Returns the last held-out evaluation.
+/// bank of `train`'s long bodies ([`crate::paste::ObjectBank`]). Returns the last held-out evaluation.
 pub fn fit(
     trainer: &mut Trainer,
     train: &[Sample],
@@ -61,11 +60,8 @@ pub fn fit(
     let seed = trainer.cfg.seed;
     let steps = trainer.steps_per_epoch(train.len());
     let mut last_eval = None;
-    let aug = &trainer.cfg.augment;
-    if aug.enabled && aug.paste_objects > 0 {
-        let bank = ObjectBank::build(train, aug, trainer.network().sensor_height_m())?;
-        observer.object_bank(bank.len());
-        trainer.set_object_bank(Some(bank));
+    if let Some(objects) = trainer.paste_from(train)? {
+        observer.object_bank(objects);
     }
     while trainer.state.epoch < epochs {
         let epoch = trainer.state.epoch;

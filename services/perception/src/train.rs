@@ -192,7 +192,7 @@ pub struct Trainer {
     pub schedule: OneCycle,
     pub state: TrainState,
     pub target_params: TargetParams,
-    /// Ground-truth sampling for pretraining ([`Trainer::set_object_bank`]); none in FL.
+    /// Ground-truth sampling ([`Trainer::paste_from`], [`Trainer::set_object_bank`]).
     object_bank: Option<std::sync::Arc<ObjectBank>>,
     /// FedProx: `(μ, anchor weights per parameter)`; each step adds μ(w − anchor) to the
     /// averaged gradient before the optimiser update. `None` = plain local training.
@@ -254,6 +254,23 @@ impl Trainer {
     /// augmentation); `None` stops it.
     pub fn set_object_bank(&mut self, bank: Option<ObjectBank>) {
         self.object_bank = bank.filter(|b| !b.is_empty()).map(std::sync::Arc::new);
+    }
+
+    /// Ground-truth sampling as `[detector.train.augment]` asks (`paste_objects` > 0, augmentation
+    /// on): a bank of `samples`' long bodies, in this trainer's network frame, pasted from now
+    /// on. Returns the bank's size, or `None` (and changes nothing) when the config asks for none.
+    pub fn paste_from<'a>(
+        &mut self,
+        samples: impl IntoIterator<Item = &'a Sample>,
+    ) -> Result<Option<usize>, DatasetError> {
+        let aug = &self.cfg.augment;
+        if !aug.enabled || aug.paste_objects == 0 {
+            return Ok(None);
+        }
+        let bank = ObjectBank::build(samples, aug, self.network().sensor_height_m())?;
+        let n = bank.len();
+        self.set_object_bank(Some(bank));
+        Ok(Some(n))
     }
 
     /// FedProx local training: from now on every step pulls the weights towards the current

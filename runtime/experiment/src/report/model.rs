@@ -323,7 +323,7 @@ pub struct Results {
     /// model → body type → how many of the objects the vehicle itself sees its own maps cover
     /// (absent in results.json written before it).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
-    pub detector_recall_by_kind: BTreeMap<String, BTreeMap<String, crate::score::KindRecall>>,
+    pub detector_recall_by_kind: crate::score::RecallByModel,
     /// The claims' differences with their block-jackknife intervals over test frames.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub jackknife: Option<crate::jackknife::Jackknife>,
