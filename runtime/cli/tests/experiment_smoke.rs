@@ -29,8 +29,10 @@ fn smoke_experiment_writes_the_results_and_figures() {
             // closed gap (a zero denominator) is undefined.
             "--set",
             "learning.oracle_weights=weights/pretrained.safetensors",
-            "--out",
+            "--save-models",
         ])
+        .arg(out.join("models"))
+        .arg("--out")
         .arg(&out)
         .status()
         .unwrap();
@@ -158,6 +160,29 @@ fn smoke_experiment_writes_the_results_and_figures() {
             assert_eq!(r["accepted"].as_array().unwrap().len(), 2);
         }
     }
+    // --save-models: every trained model loads as a detector, in w⁰'s layout and frame, and
+    // none is w⁰ itself.
+    let decode = invs_perception::DecodeParams::default();
+    let w0 = invs_perception::Detector::from_weights(
+        &workspace_root().join("weights/pretrained.safetensors"),
+        decode,
+    )
+    .unwrap();
+    for name in ["perfect_fl", "edfl", "centralised"] {
+        let path = out.join("models").join(format!("{name}.safetensors"));
+        let d = invs_perception::Detector::from_weights(&path, decode)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        assert_eq!(d.network_config, w0.network_config, "{name}");
+        assert_eq!(d.net.sensor_height_m(), w0.net.sensor_height_m(), "{name}");
+        let moved = d
+            .net
+            .params()
+            .iter()
+            .zip(w0.net.params())
+            .any(|(a, b)| a.data != b.data);
+        assert!(moved, "{name} is w⁰");
+    }
+
     // Robustness: NaN and ×100 are refused every round, the median run takes the upload in.
     let rob = &v["robustness"];
     let poison = rob["poison"].as_array().unwrap();

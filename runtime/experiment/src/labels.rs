@@ -371,9 +371,12 @@ pub fn build(
     // Second pass: the lengths no point measured, from the lengths the fleet measured.
     for p in &mut pending {
         if let (Some(r), Some(m)) = (refiner.as_mut(), &p.measured) {
-            r.complete(&mut p.kd, m);
+            let mut ignore = Vec::new();
+            r.complete(&mut p.kd, m, &mut ignore);
+            report.edfl_ignored += ignore.len() as u64;
             if let Some(i) = p.sample {
                 edfl[p.k][i].boxes = p.kd.iter().map(|x| x.bbox).collect();
+                edfl[p.k][i].ignore.extend(ignore);
             }
         }
         report.edfl_labels += p.kd.len() as u64;

@@ -64,6 +64,9 @@ pub struct Options {
     /// The ladder's extra rungs: centralised fine-tuning and the oracle (`--no-ladder`: off;
     /// the ladder then shows source, EDFL and perfect FL only).
     pub ladder: bool,
+    /// Where to write every trained model (`<scheme>.safetensors`: each FL run's global model,
+    /// and `centralised.safetensors`), to inspect them with `train --eval-only`; none when unset.
+    pub save_models: Option<std::path::PathBuf>,
 }
 
 impl Default for Options {
@@ -76,6 +79,7 @@ impl Default for Options {
             config_path: String::new(),
             notes: None,
             ladder: true,
+            save_models: None,
         }
     }
 }
@@ -243,6 +247,26 @@ fn run_fl_all(
     Ok((outcomes, central))
 }
 
+/// Writes each FL run's global model and the centralised one into `dir` (`--save-models`).
+fn save_models(
+    dir: &std::path::Path,
+    outcomes: &[FlOutcome],
+    centralised: Option<&invs_perception::Network>,
+    ncfg: &invs_perception::NetworkConfig,
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let named = outcomes
+        .iter()
+        .map(|o| (o.name.as_str(), &o.network))
+        .chain(centralised.map(|n| ("centralised", n)));
+    for (name, net) in named {
+        let path = dir.join(format!("{name}.safetensors"));
+        invs_perception::detector::save_network(&path, net, ncfg, &[], Default::default())
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
 fn entry(s: &SchemeScore) -> BTreeMap<String, SchemeEntry> {
     let mut m = BTreeMap::new();
     for (k, ap) in s.per_vehicle.iter().enumerate() {
@@ -328,6 +352,9 @@ pub fn run(cfg: &Config, opts: &Options, mp: &MultiProgress) -> anyhow::Result<R
     drop(perfect);
     drop(edfl);
     timings.fl_s = t.elapsed().as_secs_f64();
+    if let Some(dir) = &opts.save_models {
+        save_models(dir, &outcomes, centralised.as_ref().map(|c| &c.0), &ncfg)?;
+    }
 
     // Phase 4: the test frames, every model.
     let t = Instant::now();

@@ -422,7 +422,7 @@ pub fn refine_samples(
         labels.push(l);
     }
     for ((s, mut l), m) in samples.iter_mut().zip(labels).zip(&measured) {
-        refiner.complete(&mut l, m);
+        refiner.complete(&mut l, m, &mut s.ignore);
         s.boxes = l.into_iter().map(|d| d.bbox).collect();
     }
     Ok(refiner.stats)

@@ -109,6 +109,10 @@ pub struct LearningConfig {
     /// vehicles a cloud trained on cars does not see.
     pub kd_discover: bool,
     pub kd_discover_min_height_m: f32,
+    /// EDFL with `kd_discover`: a cluster as tall as a candidate that becomes no label (cut by
+    /// the field of view, no vehicle's footprint) and a discovered face no length can complete
+    /// are left out of the heatmap loss instead of teaching "background".
+    pub kd_discover_ignore: bool,
     /// Vehicle k's detection region, x range in its own frame (m), inclusive.
     pub kd_region_x_m: [f32; 2],
     /// Vehicle k's detection region, y range in its own frame (m), inclusive.
@@ -194,6 +198,7 @@ impl Default for LearningConfig {
             kd_refine_max_size_m: [12.0, 3.0, 4.2],
             kd_discover: false,
             kd_discover_min_height_m: 2.5,
+            kd_discover_ignore: false,
             kd_region_x_m: [0.0, 80.0],
             kd_region_y_m: [-40.0, 40.0],
             student_l2_threshold: 0.5,
@@ -303,6 +308,7 @@ impl LearningConfig {
             link_m: self.kd_refine_link_m,
             min_height_m: self.kd_discover_min_height_m,
             max_size_m: self.kd_refine_max_size_m,
+            ignore_rejected: self.kd_discover_ignore,
             fov_center_rad: fov_center_deg.to_radians() as f32,
             fov_half_rad: (0.5 * fov_deg).to_radians() as f32,
             ..crate::DiscoverParams::default()

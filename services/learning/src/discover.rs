@@ -41,6 +41,10 @@ pub struct DiscoverParams {
     pub fov_half_rad: f32,
     /// The fused score a discovered label carries.
     pub score: f32,
+    /// A cluster as tall as a candidate that becomes no label (cut by the field of view, no
+    /// vehicle's footprint, outside the region) is returned to be left out of the heatmap
+    /// loss: the vehicle cannot label it, so it must not teach "background" either.
+    pub ignore_rejected: bool,
 }
 
 impl Default for DiscoverParams {
@@ -57,6 +61,7 @@ impl Default for DiscoverParams {
             fov_center_rad: 0.0,
             fov_half_rad: std::f32::consts::PI,
             score: 0.5,
+            ignore_rejected: false,
         }
     }
 }
@@ -76,7 +81,8 @@ pub struct DiscoverScratch {
 /// flag per label in `labels`, true: the length is measured; filled with true if short) gets
 /// one flag per added label. A cluster whose length is unseen and that continues a label's
 /// vehicle away from the sensor ([`continued_label`]) joins that label instead, whose length
-/// is then unseen too.
+/// is then unseen too. With `ignore_rejected`, the box around every candidate cluster that
+/// becomes no label is appended to `rejected`.
 #[allow(clippy::too_many_arguments)]
 pub fn discover_labels(
     points: &[[f32; 4]],
@@ -86,6 +92,7 @@ pub fn discover_labels(
     p: &DiscoverParams,
     scratch: &mut DiscoverScratch,
     length_observed: &mut Vec<bool>,
+    rejected: &mut Vec<Box3d>,
 ) -> Discovered {
     let ground = -sensor_height_m;
     let (z_lo, z_hi) = (
@@ -140,10 +147,15 @@ pub fn discover_labels(
             s.xy.push([q[0], q[1]]);
         }
         let h = top - ground;
-        if cut || h < p.min_height_m || h > p.max_size_m[2] {
+        if h < p.min_height_m || h > p.max_size_m[2] {
             continue;
         }
-        if let Some((b, observed)) = fit_vehicle(&s.xy, ground, h, p)
+        let fit = if cut {
+            None
+        } else {
+            fit_vehicle(&s.xy, ground, h, p)
+        };
+        if let Some((b, observed)) = fit
             && region.contains(&b)
         {
             if !observed && let Some(j) = continued_label(&b, &labels[..n_labels]) {
@@ -157,9 +169,31 @@ pub fn discover_labels(
             labels.push(Detection::new(b, p.score));
             length_observed.push(observed);
             added += 1;
+        } else if p.ignore_rejected {
+            rejected.push(footprint_box(&s.xy, ground, h));
         }
     }
     Discovered { added, merged }
+}
+
+/// The axis-aligned box around footprint `xy`, from the road at `ground_z_m` up `h`.
+fn footprint_box(xy: &[[f32; 2]], ground_z_m: f32, h: f32) -> Box3d {
+    let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
+    for q in xy {
+        for d in 0..2 {
+            lo[d] = lo[d].min(q[d]);
+            hi[d] = hi[d].max(q[d]);
+        }
+    }
+    Box3d::new(
+        Vec3::new(
+            0.5 * (lo[0] + hi[0]),
+            0.5 * (lo[1] + hi[1]),
+            ground_z_m + 0.5 * h,
+        ),
+        Vec3::new(hi[0] - lo[0], hi[1] - lo[1], h),
+        0.0,
+    )
 }
 
 /// What one [`discover_labels`] call did.
@@ -311,6 +345,7 @@ mod tests {
             &params(),
             &mut DiscoverScratch::default(),
             &mut observed,
+            &mut Vec::new(),
         );
         assert_eq!(n.added as usize, out.len() - labels.len());
         out[labels.len()..]
@@ -411,5 +446,54 @@ mod tests {
         assert!(found.is_empty(), "{found:?}");
         let found = discover(&cloud, &[]);
         assert_eq!(found.len(), 1, "only the unlabelled van: {found:?}");
+    }
+
+    #[test]
+    fn a_truck_the_field_of_view_cuts_is_no_label_but_is_left_out_of_the_loss() {
+        // A truck across the right edge of the 90° view (bearing −45°), a car and a tall block.
+        let truck = standing(20.0, -20.0, 7.6, 2.45, 3.3, 0.3);
+        let car = standing(25.0, 6.0, 4.6, 1.85, 1.45, 0.0);
+        let block = standing(50.0, 20.0, 10.0, 10.0, 15.0, 0.0);
+        let mut cloud = cloud_of(&truck);
+        cloud.extend(cloud_of(&car));
+        cloud.extend(cloud_of(&block));
+        let run = |ignore_rejected: bool| {
+            let p = DiscoverParams {
+                ignore_rejected,
+                ..params()
+            };
+            let (mut labels, mut observed, mut rejected) = (Vec::new(), Vec::new(), Vec::new());
+            discover_labels(
+                &cloud,
+                &mut labels,
+                SENSOR_HEIGHT_M,
+                &DetectionRegion::default(),
+                &p,
+                &mut DiscoverScratch::default(),
+                &mut observed,
+                &mut rejected,
+            );
+            (labels, rejected)
+        };
+        let (labels, rejected) = run(false);
+        assert!(
+            labels.is_empty() && rejected.is_empty(),
+            "{labels:?} {rejected:?}"
+        );
+        let (labels, rejected) = run(true);
+        assert!(labels.is_empty(), "{labels:?}");
+        assert_eq!(
+            rejected.len(),
+            1,
+            "only the truck, not the car or the block: {rejected:?}"
+        );
+        let r = rejected[0];
+        // The box around the truck's points in view: on the road, as tall as the truck.
+        assert!(invs_geometry::bev_iou(&r, &truck) > 0.2, "{r:?}");
+        assert!(
+            (r.center_m.z - 0.5 * r.size_m.z + SENSOR_HEIGHT_M).abs() < 1e-4,
+            "{r:?}"
+        );
+        assert!((r.size_m.z - 3.3).abs() < 0.1, "{r:?}");
     }
 }

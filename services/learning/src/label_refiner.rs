@@ -7,14 +7,16 @@ use crate::kd::DetectionRegion;
 use crate::refine::{
     RefineParams, RefineScratch, RefineStats, SizePrior, complete_length, refine_labels,
 };
-use invs_geometry::Detection;
+use invs_geometry::{Box3d, Detection};
 
 /// The labels of one frame after [`LabelRefiner::measure`]: which lengths the points
 /// measured, and where the discovered labels begin.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct MeasuredFrame {
     pub length_observed: Vec<bool>,
     pub first_discovered: usize,
+    /// Candidate clusters the discovery made no label of (`kd_discover_ignore`).
+    pub rejected: Vec<Box3d>,
 }
 
 /// What a [`LabelRefiner`] did, summed over its frames.
@@ -28,6 +30,9 @@ pub struct RefinerStats {
     pub discovered_merged: u32,
     /// Labels lengthened from the size prior.
     pub lengthened: u32,
+    /// Boxes left out of the heatmap loss (`kd_discover_ignore`): candidate clusters that
+    /// became no label, and discovered faces the prior could not lengthen.
+    pub ignored: u32,
 }
 
 /// A vehicle's labels on its own points, frame after frame: refinement, discovery and the
@@ -92,6 +97,7 @@ impl LabelRefiner {
         }
         observed.resize(labels.len(), false);
         let first_discovered = labels.len();
+        let mut rejected = Vec::new();
         if let Some(dp) = &self.discover {
             let found = discover_labels(
                 points,
@@ -101,6 +107,7 @@ impl LabelRefiner {
                 dp,
                 &mut self.scratch,
                 &mut observed,
+                &mut rejected,
             );
             self.stats.discovered += found.added;
             self.stats.discovered_merged += found.merged;
@@ -111,12 +118,24 @@ impl LabelRefiner {
         MeasuredFrame {
             length_observed: observed,
             first_discovered,
+            rejected,
         }
     }
 
     /// Lengthens from the size prior the labels of `labels` (as [`Self::measure`] left them)
-    /// whose length no point measured; drops a discovered face the prior cannot lengthen.
-    pub fn complete(&mut self, labels: &mut Vec<Detection>, f: &MeasuredFrame) {
+    /// whose length no point measured; drops a discovered face the prior cannot lengthen. With
+    /// `kd_discover_ignore`, the dropped faces and the clusters `f` rejected go to `ignore`.
+    pub fn complete(
+        &mut self,
+        labels: &mut Vec<Detection>,
+        f: &MeasuredFrame,
+        ignore: &mut Vec<Box3d>,
+    ) {
+        let keep_ignored = self.discover.is_some_and(|d| d.ignore_rejected);
+        let before = ignore.len();
+        if keep_ignored {
+            ignore.extend_from_slice(&f.rejected);
+        }
         let mut i = 0;
         labels.retain_mut(|d| {
             let observed = f.length_observed.get(i).copied().unwrap_or(true);
@@ -135,8 +154,14 @@ impl LabelRefiner {
                     true
                 }
                 // A discovered face whose length nobody measured is no box.
-                None => !discovered,
+                None => {
+                    if discovered && keep_ignored {
+                        ignore.push(d.bbox);
+                    }
+                    !discovered
+                }
             }
         });
+        self.stats.ignored += (ignore.len() - before) as u32;
     }
 }

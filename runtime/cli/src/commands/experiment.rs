@@ -74,6 +74,11 @@ pub struct Args {
     /// effect in a minute, before a full run.
     #[arg(long, conflicts_with_all = ["replot", "suite", "robustness"])]
     pub labels_only: bool,
+    /// Also write every trained model into this folder (`perfect_fl.safetensors`,
+    /// `edfl.safetensors`, …, `centralised.safetensors`), to inspect one with
+    /// `invs-runtime train --eval-only FILE --errors`.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["replot", "suite", "labels_only"])]
+    pub save_models: Option<PathBuf>,
 }
 
 pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
@@ -132,6 +137,7 @@ pub fn run(config: &Path, args: Args) -> anyhow::Result<()> {
         config_path: cfg_path.display().to_string(),
         notes: args.notes.as_deref().map(read_notes).transpose()?,
         ladder: !args.no_ladder,
+        save_models: args.save_models.clone(),
     };
     let mp = MultiProgress::new();
     if args.labels_only {
