@@ -371,6 +371,12 @@ fn labels_only_reports_the_labels_with_and_without_refinement() {
                 .iter()
                 .all(|p| p["edfl"].is_null() == (p["bev_iou"].as_f64() == Some(0.0)))
         );
+        // A perfect label is an object with at least kd_min_points (5) of the vehicle's points.
+        assert!(
+            pairs.iter().all(|p| p["own_points"].as_u64() >= Some(5)),
+            "{:?}",
+            pairs.iter().find(|p| p["own_points"].as_u64() < Some(5))
+        );
         let _ = std::fs::remove_dir_all(&out);
         v
     };

@@ -37,6 +37,8 @@ pub struct LabelPair {
     pub frame: u32,
     /// The object's body type.
     pub kind: String,
+    /// The object's points in the vehicle's own cloud.
+    pub own_points: u32,
     pub perfect: Box3d,
     pub edfl: Option<Box3d>,
     /// BEV IoU of the two (0 without an EDFL label).
@@ -142,7 +144,8 @@ struct Pending {
     /// What the label refiner measured, to be completed.
     measured: Option<MeasuredFrame>,
     teach: Vec<Detection>,
-    teach_kinds: Vec<&'static str>,
+    /// Body type and own points of each perfect label.
+    teach_kinds: Vec<(&'static str, u32)>,
 }
 
 /// Greedy one-to-one matches of `a` against `b` at BEV IoU > `thr`.
@@ -311,7 +314,7 @@ pub fn build(
                     fleet_seen: !o.seen_by.is_empty(),
                 };
                 teacher_labels([view], &teacher_p, &mut teach, &mut teach_ignore);
-                teach_kinds.extend((before..teach.len()).map(|_| o.kind.name()));
+                teach_kinds.extend((before..teach.len()).map(|_| (o.kind.name(), o.points)));
             }
             let (mut kd, mut kd_ignore) = (Vec::new(), Vec::new());
             add(
@@ -381,7 +384,7 @@ pub fn build(
         }
         report.edfl_labels += p.kd.len() as u64;
         agreement.add(&p.kd, &p.teach);
-        for (t, kind) in p.teach.iter().zip(&p.teach_kinds) {
+        for (t, &(kind, own_points)) in p.teach.iter().zip(&p.teach_kinds) {
             let best =
                 p.kd.iter()
                     .map(|x| (bev_iou(&t.bbox, &x.bbox), x.bbox))
@@ -393,6 +396,7 @@ pub fn build(
                 vehicle: p.k,
                 frame: p.frame,
                 kind: kind.to_string(),
+                own_points,
                 perfect: t.bbox,
                 edfl: best.map(|b| b.1),
                 bev_iou: iou,
