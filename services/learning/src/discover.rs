@@ -433,15 +433,21 @@ mod tests {
         }
     }
 
+    /// The points of `b`, of a low car and of a tall block.
+    fn beside_a_car_and_a_block(b: &Box3d) -> Vec<[f32; 4]> {
+        let car = standing(25.0, 6.0, 4.6, 1.85, 1.45, 0.0);
+        let block = standing(50.0, 20.0, 10.0, 10.0, 15.0, 0.0);
+        let mut cloud = cloud_of(b);
+        cloud.extend(cloud_of(&car));
+        cloud.extend(cloud_of(&block));
+        cloud
+    }
+
     #[test]
     fn labelled_cars_and_buildings_are_not_discovered() {
         // A van the detector labelled (its points are the label's), a low car, a tall block.
         let van = standing(20.0, -6.0, 5.2, 2.0, 2.6, 0.0);
-        let car = standing(25.0, 6.0, 4.6, 1.85, 1.45, 0.0);
-        let block = standing(50.0, 20.0, 10.0, 10.0, 15.0, 0.0);
-        let mut cloud = cloud_of(&van);
-        cloud.extend(cloud_of(&car));
-        cloud.extend(cloud_of(&block));
+        let cloud = beside_a_car_and_a_block(&van);
         let found = discover(&cloud, &[Detection::new(van, 0.6)]);
         assert!(found.is_empty(), "{found:?}");
         let found = discover(&cloud, &[]);
@@ -452,11 +458,7 @@ mod tests {
     fn a_truck_the_field_of_view_cuts_is_no_label_but_is_left_out_of_the_loss() {
         // A truck across the right edge of the 90° view (bearing −45°), a car and a tall block.
         let truck = standing(20.0, -20.0, 7.6, 2.45, 3.3, 0.3);
-        let car = standing(25.0, 6.0, 4.6, 1.85, 1.45, 0.0);
-        let block = standing(50.0, 20.0, 10.0, 10.0, 15.0, 0.0);
-        let mut cloud = cloud_of(&truck);
-        cloud.extend(cloud_of(&car));
-        cloud.extend(cloud_of(&block));
+        let cloud = beside_a_car_and_a_block(&truck);
         let run = |ignore_rejected: bool| {
             let p = DiscoverParams {
                 ignore_rejected,
