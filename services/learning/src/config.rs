@@ -420,6 +420,13 @@ impl Validate for LearningConfig {
             self.kd_refine_max_size_m[2],
             true,
         )?;
+        if self.kd_discover_ignore && !self.kd_discover {
+            return Err(FieldError::new(
+                join(s, "kd_discover_ignore"),
+                "leaves out what the label discovery refuses, so it needs kd_discover = true"
+                    .to_string(),
+            ));
+        }
         check_interval(s, "kd_region_x_m", self.kd_region_x_m, -1000.0, 1000.0)?;
         check_interval(s, "kd_region_y_m", self.kd_region_y_m, -1000.0, 1000.0)?;
         check_range(
@@ -534,6 +541,10 @@ mod tests {
             (
                 "learning.kd_discover_min_height_m",
                 Box::new(|c| c.kd_discover_min_height_m = 5.0),
+            ),
+            (
+                "learning.kd_discover_ignore",
+                Box::new(|c| c.kd_discover_ignore = true),
             ),
             (
                 "learning.kd_region_x_m",
