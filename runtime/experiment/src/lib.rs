@@ -615,17 +615,18 @@ fn detector_own_visible(
 ) -> (BTreeMap<String, invs_eval::ApPair>, score::RecallByModel) {
     let mut ap = BTreeMap::new();
     let mut by_kind = BTreeMap::new();
+    // (name, model index, whether its AP is reported: the oracle's is the ladder's).
     let models = [
-        ("pretrained", scheme::Model::Pretrained.index()),
-        ("perfect_fl", scheme::Model::PerfectFl.index()),
-        ("edfl", scheme::Model::Edfl.index()),
+        ("pretrained", scheme::Model::Pretrained.index(), true),
+        ("perfect_fl", scheme::Model::PerfectFl.index(), true),
+        ("edfl", scheme::Model::Edfl.index(), true),
     ];
-    for (name, m) in models
+    for (name, m, with_ap) in models
         .into_iter()
-        .chain(oracle_model.map(|m| ("oracle", m)))
+        .chain(oracle_model.map(|m| ("oracle", m, false)))
     {
         let frames = score::own_visible_frames(test, m, rule);
-        if name != "oracle" {
+        if with_ap {
             ap.insert(name.to_string(), score::score(&frames, k_n, false).all);
         }
         by_kind.insert(name.to_string(), score::recall_by_kind(test, &frames));

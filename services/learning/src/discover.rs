@@ -178,20 +178,10 @@ pub fn discover_labels(
 
 /// The axis-aligned box around footprint `xy`, from the road at `ground_z_m` up `h`.
 fn footprint_box(xy: &[[f32; 2]], ground_z_m: f32, h: f32) -> Box3d {
-    let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
-    for q in xy {
-        for d in 0..2 {
-            lo[d] = lo[d].min(q[d]);
-            hi[d] = hi[d].max(q[d]);
-        }
-    }
+    let [x0, x1, y0, y1] = extents(xy, 0.0, 1.0);
     Box3d::new(
-        Vec3::new(
-            0.5 * (lo[0] + hi[0]),
-            0.5 * (lo[1] + hi[1]),
-            ground_z_m + 0.5 * h,
-        ),
-        Vec3::new(hi[0] - lo[0], hi[1] - lo[1], h),
+        Vec3::new(0.5 * (x0 + x1), 0.5 * (y0 + y1), ground_z_m + 0.5 * h),
+        Vec3::new(x1 - x0, y1 - y0, h),
         0.0,
     )
 }

@@ -133,9 +133,8 @@ impl LabelRefiner {
     ) {
         let keep_ignored = self.discover.is_some_and(|d| d.ignore_rejected);
         let before = ignore.len();
-        if keep_ignored {
-            ignore.extend_from_slice(&f.rejected);
-        }
+        // Empty unless `kd_discover_ignore` (the discovery fills it only then).
+        ignore.extend_from_slice(&f.rejected);
         let mut i = 0;
         labels.retain_mut(|d| {
             let observed = f.length_observed.get(i).copied().unwrap_or(true);
